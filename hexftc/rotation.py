@@ -1,0 +1,117 @@
+"""Attitude maths shared by plant and controller: scalar code on 3-vectors and quaternions.
+
+Conventions: quaternion (w, x, y, z), Hamilton product, q maps body FRD to inertial NED
+(v_ned = R(q) v_frd, R = R_IB of the paper). Euler angles are ZYX (yaw, pitch, roll), used only
+at interfaces (MAVLink ATTITUDE) and for display. Functions take and return plain floats/tuples:
+on 3-vectors this is several times faster than numpy calls (np.cross costs ~17 us here).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def cross(a, b) -> tuple[float, float, float]:
+    return (
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    )
+
+
+def dot(a, b) -> float:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def norm(a) -> float:
+    return math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+
+
+def quat_multiply(p, q) -> tuple[float, float, float, float]:
+    pw, px, py, pz = p
+    qw, qx, qy, qz = q
+    return (
+        pw * qw - px * qx - py * qy - pz * qz,
+        pw * qx + px * qw + py * qz - pz * qy,
+        pw * qy - px * qz + py * qw + pz * qx,
+        pw * qz + px * qy - py * qx + pz * qw,
+    )
+
+
+def quat_normalize(q) -> tuple[float, float, float, float]:
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
+
+
+def quat_to_rot(q) -> tuple:
+    """R_IB as a row-major tuple of 9 floats (body -> NED)."""
+    w, x, y, z = q
+    xx, yy, zz = x * x, y * y, z * z
+    xy, xz, yz = x * y, x * z, y * z
+    wx, wy, wz = w * x, w * y, w * z
+    return (
+        1.0 - 2.0 * (yy + zz), 2.0 * (xy - wz), 2.0 * (xz + wy),
+        2.0 * (xy + wz), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - wx),
+        2.0 * (xz - wy), 2.0 * (yz + wx), 1.0 - 2.0 * (xx + yy),
+    )  # fmt: skip
+
+
+def rot_apply(R, v) -> tuple[float, float, float]:
+    """R v for R a row-major 9-tuple."""
+    return (
+        R[0] * v[0] + R[1] * v[1] + R[2] * v[2],
+        R[3] * v[0] + R[4] * v[1] + R[5] * v[2],
+        R[6] * v[0] + R[7] * v[1] + R[8] * v[2],
+    )
+
+
+def rot_apply_T(R, v) -> tuple[float, float, float]:
+    """R^T v for R a row-major 9-tuple."""
+    return (
+        R[0] * v[0] + R[3] * v[1] + R[6] * v[2],
+        R[1] * v[0] + R[4] * v[1] + R[7] * v[2],
+        R[2] * v[0] + R[5] * v[1] + R[8] * v[2],
+    )
+
+
+def euler_to_quat(roll_rad: float, pitch_rad: float, yaw_rad: float) -> tuple:
+    """ZYX Euler angles to quaternion (body -> NED)."""
+    cr, sr = math.cos(0.5 * roll_rad), math.sin(0.5 * roll_rad)
+    cp, sp = math.cos(0.5 * pitch_rad), math.sin(0.5 * pitch_rad)
+    cy, sy = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
+
+
+def quat_to_euler(q) -> tuple[float, float, float]:
+    """Quaternion to ZYX Euler (roll, pitch, yaw) in rad; pitch clamped at +-90 deg."""
+    w, x, y, z = q
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    s = 2.0 * (w * y - z * x)
+    pitch = math.asin(max(-1.0, min(1.0, s)))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def quat_from_rotvec(phi) -> tuple[float, float, float, float]:
+    """Quaternion of the rotation vector phi (rad), exact for any angle."""
+    a = norm(phi)
+    if a < 1e-12:
+        return quat_normalize((1.0, 0.5 * phi[0], 0.5 * phi[1], 0.5 * phi[2]))
+    s = math.sin(0.5 * a) / a
+    return (math.cos(0.5 * a), s * phi[0], s * phi[1], s * phi[2])
+
+
+def quats_to_euler_array(q_wxyz: np.ndarray) -> np.ndarray:
+    """Vectorised quat_to_euler for an (N, 4) array: (N, 3) roll, pitch, yaw in rad."""
+    w, x, y, z = (q_wxyz[:, i] for i in range(4))
+    roll = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0))
+    yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return np.stack([roll, pitch, yaw], axis=1)
