@@ -1,0 +1,56 @@
+"""Control allocators (section 4.1): nu_d (T, L, M, N) and lam_hat -> normalised commands u_bar.
+
+    from hexftc.allocation import make_allocator, ALLOCATORS
+    alloc = make_allocator("newton", vehicle)          # or "paper", "wls", "pinv"
+    u_bar = alloc.allocate(nu_d, lam_hat, u_prev=None) # (6,) in [0, 1]
+    alloc.nu_achieved(u_bar, lam_hat)                  # (4,) SI, what the command produces
+
+See docs/allocation.md for the measured comparison and the recommended default.
+"""
+
+from __future__ import annotations
+
+from hexftc.allocation.base import Allocator
+from hexftc.allocation.common import Problem, attainable_range
+from hexftc.allocation.newton import NewtonAllocator
+from hexftc.allocation.paper import PaperAllocator
+from hexftc.allocation.pinv import PinvAllocator
+from hexftc.allocation.wls import WlsAllocator
+from hexftc.vehicle import Vehicle
+
+ALLOCATORS: dict[str, type[Allocator]] = {
+    "paper": PaperAllocator,
+    "newton": NewtonAllocator,
+    "wls": WlsAllocator,
+    "pinv": PinvAllocator,
+}
+
+DEFAULT_ALLOCATOR = "wls"
+
+
+def make_allocator(name: str, vehicle: Vehicle | None = None, **options) -> Allocator:
+    """A new allocator `name` (one of ALLOCATORS) for `vehicle` (Firefly default) with options."""
+    try:
+        cls = ALLOCATORS[name]
+    except KeyError:
+        raise ValueError(
+            f"allocator name = {name!r} is unknown (known: {', '.join(ALLOCATORS)})"
+        ) from None
+    try:
+        return cls(vehicle, **options)
+    except TypeError as e:
+        raise ValueError(f"allocator {name!r}: bad option ({e})") from None
+
+
+__all__ = [
+    "ALLOCATORS",
+    "DEFAULT_ALLOCATOR",
+    "Allocator",
+    "NewtonAllocator",
+    "PaperAllocator",
+    "PinvAllocator",
+    "Problem",
+    "WlsAllocator",
+    "attainable_range",
+    "make_allocator",
+]

@@ -1,0 +1,205 @@
+"""The allocation problem (14)-(18) shared by all allocators.
+
+Normalisation (15)-(16): u = u_min + S u_bar, nu_bar = nu - B Lambda u_min = B_bar Lambda u_bar.
+Row scaling (ERRATA 4): each virtual-control row is divided by its nominal attainable range
+`range_r = max over u_bar in [0,1]^6 of |B_bar_r u_bar|` (Firefly: 35.3 N, 2.53, 2.19, 0.28 N m),
+so that W = diag(100, 100, 20, 1) weighs dimensionless residuals. With `row_scaling=False` the
+scale is 1 (the literal SI version of the paper).
+
+In scaled units, with A = D^-1 B_bar (4x6), nu_s = D^-1 nu_bar_d and r = nu_s - A Lambda u_bar:
+
+    J(u_bar) = 1/2 r' W r + sum_i mu/2 (1/(1 - u_i)^2 + 1/u_i^2)                    (17)
+    grad J   = -Lambda A' W r + mu (1/(1 - u_i)^3 - 1/u_i^3)_i                          (18)
+    Hess J   = Lambda A' W A Lambda + diag(3 mu (1/(1 - u_i)^4 + 1/u_i^4))
+
+The allocators evaluate the quadratic part as 1/2 u'Q u - q'u + c0 with Q = Lambda G Lambda,
+G = A' W A (constant), q = Lambda A' W nu_s: identical numbers, but the line searches then cost
+only the barrier terms. The numpy functions here (`cost`, `gradient`, `hessian`, ...) are the
+readable reference versions, used by tests and tools; the hot paths are scalar Python.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from hexftc.vehicle import N_ROTORS, Vehicle
+
+DEFAULT_W = (100.0, 100.0, 20.0, 1.0)  # Table 1, rows (T, L, M, N)
+DEFAULT_MU = 1e-4  # Table 1
+# Demands beyond this many attainable ranges are clipped there (keeps the arithmetic finite for
+# absurd inputs such as 1e300 N; the answer is saturated long before).
+DEMAND_CLIP_RANGES = 1e6
+
+
+def attainable_range(vehicle: Vehicle) -> np.ndarray:
+    """Nominal AVCS extent of each row of (16): max over u_bar in [0,1]^6 of |B_bar_r u_bar|.
+
+    Returns (4,) in N, N m, N m, N m (Firefly: 35.3, 2.53, 2.19, 0.28).
+    """
+    Bb = np.asarray(vehicle.B_bar, dtype=float)
+    return np.maximum(np.clip(Bb, 0.0, None).sum(axis=1), -np.clip(Bb, None, 0.0).sum(axis=1))
+
+
+def as_floats(x, n: int, name: str) -> list[float]:
+    """`x` as a list of `n` finite floats, or ValueError naming `name` and the bad value."""
+    try:
+        vals = x.tolist() if isinstance(x, np.ndarray) else list(x)
+        if len(vals) != n:
+            raise ValueError
+        out = [float(v) for v in vals]
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} = {x!r} must be a sequence of {n} numbers") from None
+    for i, v in enumerate(out):
+        if not math.isfinite(v):
+            raise ValueError(f"{name}[{i}] = {v!r} is not finite")
+    return out
+
+
+class Problem:
+    """The normalised, optionally row-scaled problem (16)-(17) for one vehicle.
+
+    Inputs of the methods: nu_d (4,) = (T [N], L, M, N [N m]) in the body frame of (5); lam (6,)
+    effectiveness in [0, 1]; u_bar (6,) normalised commands (15).
+    """
+
+    def __init__(self, vehicle: Vehicle | None = None, W=DEFAULT_W, row_scaling: bool = True):
+        self.vehicle = vehicle if vehicle is not None else Vehicle()
+        W = np.asarray(W, dtype=float)
+        if W.shape == (4, 4):
+            if np.any(W != np.diag(np.diag(W))):
+                raise ValueError(f"W = {W.tolist()!r} must be diagonal")
+            W = np.diag(W).copy()
+        if W.shape != (4,) or not np.all(np.isfinite(W)) or np.any(W <= 0):
+            raise ValueError(f"W = {W.tolist()!r} must be 4 positive weights (or a 4x4 diagonal)")
+        self.W = W
+        self.row_scaling = bool(row_scaling)
+        self.range = attainable_range(self.vehicle)  # (4,) N, N m
+        self.scale = self.range.copy() if self.row_scaling else np.ones(4)
+        v = self.vehicle
+        self.A = v.B_bar / self.scale[:, None]  # D^-1 B_bar, (4, 6)
+        self.G = self.A.T @ (self.W[:, None] * self.A)  # A' W A, (6, 6)
+        self.P = v.B_nu_omega * v.u_min / self.scale[:, None]  # D^-1 B diag(u_min), (4, 6)
+        self.clip = DEMAND_CLIP_RANGES * self.range / self.scale  # (4,), in scaled units
+        # Scalar copies for the hot paths.
+        self._A = tuple(tuple(float(a) for a in row) for row in self.A)
+        self._AW = tuple(
+            tuple(float(self.A[r, j] * self.W[r]) for r in range(4)) for j in range(N_ROTORS)
+        )
+        self._G = tuple(tuple(float(g) for g in row) for row in self.G)
+        self._P = tuple(tuple(float(p) for p in row) for row in self.P)
+        self._inv_scale = tuple(float(1.0 / s) for s in self.scale)
+        self._clip = tuple(float(c) for c in self.clip)
+        self._W = tuple(float(w) for w in self.W)
+
+    # -- hot-path pieces (scalar Python) ---------------------------------------------------------
+    def check(self, nu_d, lam_hat) -> tuple[list[float], list[float]]:
+        """Validate; return (nu_s (4,) scaled nu_bar_d of (16), lam (6,) clipped to [0, 1])."""
+        nu = as_floats(nu_d, 4, "nu_d")
+        lam = [min(1.0, max(0.0, x)) for x in as_floats(lam_hat, N_ROTORS, "lam_hat")]
+        nu_s = []
+        for r in range(4):
+            Pr = self._P[r]
+            off = sum(Pr[j] * lam[j] for j in range(N_ROTORS))  # D^-1 nu_offset, (16)
+            c = self._clip[r]
+            nu_s.append(min(c, max(-c, nu[r] * self._inv_scale[r])) - off)
+        return nu_s, lam
+
+    def quadratic(self, nu_s, lam) -> tuple[list[list[float]], list[float], float]:
+        """(Q, q, c0): 1/2 r'W r = 1/2 u'Qu - q'u + c0, Q = Lambda G Lambda, q = Lambda A'W nu_s."""
+        G = self._G
+        Q = [[lam[i] * lam[j] * G[i][j] for j in range(N_ROTORS)] for i in range(N_ROTORS)]
+        AW = self._AW
+        q = [
+            lam[j]
+            * (AW[j][0] * nu_s[0] + AW[j][1] * nu_s[1] + AW[j][2] * nu_s[2] + AW[j][3] * nu_s[3])
+            for j in range(N_ROTORS)
+        ]
+        W = self._W
+        c0 = 0.5 * (
+            W[0] * nu_s[0] ** 2 + W[1] * nu_s[1] ** 2 + W[2] * nu_s[2] ** 2 + W[3] * nu_s[3] ** 2
+        )
+        return Q, q, c0
+
+    # -- numpy reference versions (tests, tools) -------------------------------------------------
+    def nu_s(self, nu_d, lam) -> np.ndarray:
+        """Scaled transformed demand D^-1 (nu_d - nu_offset) of (16), (4,)."""
+        lam = np.clip(np.asarray(lam, dtype=float), 0.0, 1.0)
+        nu = np.clip(np.asarray(nu_d, dtype=float) / self.scale, -self.clip, self.clip)
+        return nu - self.P @ lam
+
+    def residual(self, u_bar, nu_d, lam) -> np.ndarray:
+        """Scaled residual r = D^-1 (nu_d - B Lambda u(u_bar)), (4,) (dimensionless if scaled)."""
+        lam = np.clip(np.asarray(lam, dtype=float), 0.0, 1.0)
+        return self.nu_s(nu_d, lam) - self.A @ (lam * np.asarray(u_bar, dtype=float))
+
+    def weighted_residual(self, u_bar, nu_d, lam) -> float:
+        """r' W r, the primary objective (without the 1/2 of (17))."""
+        r = self.residual(u_bar, nu_d, lam)
+        return float(r @ (self.W * r))
+
+    def cost(self, u_bar, nu_d, lam, mu: float = DEFAULT_MU) -> float:
+        """J of (17); +inf outside the open box (0, 1)^6."""
+        u = np.asarray(u_bar, dtype=float)
+        if np.any(u <= 0.0) or np.any(u >= 1.0):
+            return math.inf
+        r = self.residual(u, nu_d, lam)
+        return float(0.5 * r @ (self.W * r) + 0.5 * mu * np.sum(1.0 / (1.0 - u) ** 2 + 1.0 / u**2))
+
+    def gradient(self, u_bar, nu_d, lam, mu: float = DEFAULT_MU) -> np.ndarray:
+        """grad J of (18), (6,)."""
+        lam = np.clip(np.asarray(lam, dtype=float), 0.0, 1.0)
+        u = np.asarray(u_bar, dtype=float)
+        r = self.residual(u, nu_d, lam)
+        return -lam * (self.A.T @ (self.W * r)) + mu * (1.0 / (1.0 - u) ** 3 - 1.0 / u**3)
+
+    def hessian(self, u_bar, lam, mu: float = DEFAULT_MU) -> np.ndarray:
+        """Hessian of (17), (6, 6)."""
+        lam = np.clip(np.asarray(lam, dtype=float), 0.0, 1.0)
+        u = np.asarray(u_bar, dtype=float)
+        return lam[:, None] * self.G * lam[None, :] + np.diag(
+            3.0 * mu * (1.0 / (1.0 - u) ** 4 + 1.0 / u**4)
+        )
+
+    def nu_achieved(self, u_bar, lam) -> np.ndarray:
+        """B Lambda u(u_bar) in SI, (4,) (T [N], L, M, N [N m])."""
+        lam = np.clip(np.asarray(lam, dtype=float), 0.0, 1.0)
+        v = self.vehicle
+        return v.B_nu_omega @ (lam * v.u_bar_to_u(u_bar))
+
+
+def chol_solve(H, b, idx) -> list[float]:
+    """Solve H[idx, idx] x = b[idx] by Cholesky (H symmetric positive definite, lists of lists).
+
+    Returns x as a list aligned with `idx`. Scalar Python: faster than numpy for n <= 6.
+    """
+    n = len(idx)
+    L = [[0.0] * n for _ in range(n)]
+    for a in range(n):
+        Ha = H[idx[a]]
+        La = L[a]
+        for k in range(a + 1):
+            Lk = L[k]
+            s = Ha[idx[k]]
+            for m in range(k):
+                s -= La[m] * Lk[m]
+            if k == a:
+                if s <= 0.0:
+                    s = 1e-300  # numerically singular: keeps the result finite, caller checks
+                La[a] = math.sqrt(s)
+            else:
+                La[k] = s / Lk[k]
+    y = [0.0] * n
+    for a in range(n):
+        s = b[idx[a]]
+        La = L[a]
+        for m in range(a):
+            s -= La[m] * y[m]
+        y[a] = s / La[a]
+    for a in range(n - 1, -1, -1):
+        s = y[a]
+        for m in range(a + 1, n):
+            s -= L[m][a] * y[m]
+        y[a] = s / L[a][a]
+    return y

@@ -1,0 +1,91 @@
+"""`newton`: the exact minimiser of (17), damped Newton with backtracking inside the box.
+
+Each iteration solves Hess J p = -grad J (Cholesky, scalar Python), limits the step to stay a
+fraction `tau` of the way to the box boundary, and backtracks (Armijo, c = 1e-4) on J of (17).
+Stops when the Newton decrement -grad' p / 2 < tol. Warm-started: a few iterations per call.
+"""
+
+from __future__ import annotations
+
+from hexftc.allocation.base import Allocator
+from hexftc.allocation.common import DEFAULT_MU, DEFAULT_W, chol_solve
+from hexftc.vehicle import N_ROTORS, Vehicle
+
+R6 = range(N_ROTORS)
+IDX6 = list(R6)
+
+
+class NewtonAllocator(Allocator):
+    """Options: max_iter (per call), tol (on the Newton decrement of J), mu, W, row_scaling,
+    margin (warm starts are moved at least `margin` inside the box), tau (fraction to boundary)."""
+
+    name = "newton"
+    stat_keys = ("calls", "iterations", "converged_calls", "backtracks")
+
+    def __init__(
+        self,
+        vehicle: Vehicle | None = None,
+        *,
+        max_iter: int = 10,
+        tol: float = 1e-14,
+        mu: float = DEFAULT_MU,
+        W=DEFAULT_W,
+        row_scaling: bool = True,
+        margin: float = 1e-3,
+        tau: float = 0.9,
+    ):
+        checks = {
+            "max_iter": isinstance(max_iter, int) and max_iter >= 1,
+            "tol": tol > 0,
+            "mu": mu > 0,
+            "margin": 0 < margin < 0.5,
+            "tau": 0 < tau < 1,
+        }
+        for key, ok in checks.items():
+            if not ok:
+                raise ValueError(f"newton allocator: {key} = {locals()[key]!r} is out of range")
+        self.max_iter, self.tol, self.mu = max_iter, float(tol), float(mu)
+        self.margin, self.tau = float(margin), float(tau)
+        super().__init__(vehicle, W=W, row_scaling=row_scaling)
+
+    def _solve(self, nu_s, lam, start):
+        Q, q, _ = self.problem.quadratic(nu_s, lam)
+        mu, half_mu, tau = self.mu, 0.5 * self.mu, self.tau
+        lo, hi = self.margin, 1.0 - self.margin
+        u = [min(hi, max(lo, x)) for x in start]
+        st = self.stats
+        for _ in range(self.max_iter):
+            st["iterations"] += 1
+            Qu = [sum(Qi[j] * u[j] for j in R6) for Qi in Q]
+            g_ls = [Qu[i] - q[i] for i in R6]
+            inv_a = [1.0 / (1.0 - x) for x in u]
+            inv_b = [1.0 / x for x in u]
+            g = [g_ls[i] + mu * (inv_a[i] ** 3 - inv_b[i] ** 3) for i in R6]  # (18)
+            H = [list(Qi) for Qi in Q]
+            for i in R6:
+                H[i][i] += 3.0 * mu * (inv_a[i] ** 4 + inv_b[i] ** 4)  # Hessian of (17)
+            p = chol_solve(H, [-gi for gi in g], IDX6)
+            gp = sum(g[i] * p[i] for i in R6)
+            if -0.5 * gp < self.tol:
+                st["converged_calls"] += 1
+                break
+            s = 1.0
+            for i in R6:  # fraction to the boundary
+                if p[i] < 0.0:
+                    s = min(s, -tau * u[i] / p[i])
+                elif p[i] > 0.0:
+                    s = min(s, tau * (1.0 - u[i]) / p[i])
+            pQp = sum(p[i] * sum(Q[i][j] * p[j] for j in R6) for i in R6)
+            gls_p = sum(g_ls[i] * p[i] for i in R6)
+            Jb0 = half_mu * sum(a * a + b * b for a, b in zip(inv_a, inv_b, strict=True))
+            for _ in range(60):
+                trial = [u[i] + s * p[i] for i in R6]
+                Jb1 = half_mu * sum(1.0 / (1.0 - x) ** 2 + 1.0 / x**2 for x in trial)
+                if s * gls_p + 0.5 * s * s * pQp + (Jb1 - Jb0) <= 1e-4 * s * gp:
+                    break
+                st["backtracks"] += 1
+                s *= 0.5
+            else:
+                break  # no decrease possible at machine precision
+            u = trial
+        return u

@@ -1,0 +1,116 @@
+"""`wls`: active-set solver of the box-constrained weighted least-squares allocation.
+
+    min over u_bar in [0, 1]^6 of gamma ||W^(1/2) (nu_s - A Lambda u_bar)||^2 + ||u_bar - u_pref||^2
+
+(Haerkegaard 2002's WLS with W_u = I, W_v = W; A, nu_s the row-scaled problem of common.py). The
+small secondary term picks one solution among the redundant ones (u_pref = hover command by
+default). Unlike the barrier of (17) it reaches the bounds. Primal active-set method on the
+normal equations H u = c, H = gamma Lambda G Lambda + I, c = gamma q + u_pref; warm-started
+from the previous solution and its active set (entries exactly at 0 or 1).
+"""
+
+from __future__ import annotations
+
+from hexftc.allocation.base import Allocator
+from hexftc.allocation.common import DEFAULT_W, as_floats, chol_solve
+from hexftc.vehicle import N_ROTORS, Vehicle
+
+R6 = range(N_ROTORS)
+
+
+class WlsAllocator(Allocator):
+    """Options: gamma (primary weight), u_pref (6,) or None (hover), max_iter, W, row_scaling."""
+
+    name = "wls"
+    stat_keys = ("calls", "iterations", "max_iter_hits")
+
+    def __init__(
+        self,
+        vehicle: Vehicle | None = None,
+        *,
+        gamma: float = 1e6,
+        u_pref=None,
+        max_iter: int = 20,
+        W=DEFAULT_W,
+        row_scaling: bool = True,
+    ):
+        if not gamma > 0:
+            raise ValueError(f"wls allocator: gamma = {gamma!r} must be > 0")
+        if not (isinstance(max_iter, int) and max_iter >= 1):
+            raise ValueError(f"wls allocator: max_iter = {max_iter!r} must be an int >= 1")
+        super().__init__(vehicle, W=W, row_scaling=row_scaling)
+        self.gamma, self.max_iter = float(gamma), max_iter
+        if u_pref is None:
+            self.u_pref = list(self.u_neutral)
+        else:
+            self.u_pref = as_floats(u_pref, N_ROTORS, "u_pref")
+            if not all(0.0 <= x <= 1.0 for x in self.u_pref):
+                raise ValueError(f"wls allocator: u_pref = {u_pref!r} must lie in [0, 1]^6")
+        self._tol = 1e-9 * self.gamma  # multiplier tolerance, in units of the scaled gradient
+
+    def _solve(self, nu_s, lam, start):
+        gam = self.gamma
+        G = self.problem._G
+        AW = self.problem._AW
+        up = self.u_pref
+        gl = [gam * x for x in lam]
+        H = [[gl[i] * lam[j] * G[i][j] for j in R6] for i in R6]
+        for i in R6:
+            H[i][i] += 1.0
+        c = [
+            gl[j]
+            * (AW[j][0] * nu_s[0] + AW[j][1] * nu_s[1] + AW[j][2] * nu_s[2] + AW[j][3] * nu_s[3])
+            + up[j]
+            for j in R6
+        ]
+        u = list(start)  # feasible, in [0, 1]
+        # Working set from the warm start: -1 at the lower bound, +1 at the upper, 0 free.
+        ws = [-1 if x <= 0.0 else (1 if x >= 1.0 else 0) for x in u]
+        st = self.stats
+        tol = self._tol
+        for _ in range(self.max_iter):
+            st["iterations"] += 1
+            free = [i for i in R6 if ws[i] == 0]
+            if free:
+                bound = [i for i in R6 if ws[i] != 0]
+                rhs = list(c)
+                for i in free:
+                    Hi = H[i]
+                    rhs[i] -= sum(Hi[j] * u[j] for j in bound)
+                x = chol_solve(H, rhs, free)  # optimum on the free variables
+            else:
+                x = []
+            # Largest feasible step from u towards x (1 if x is feasible).
+            step, block = 1.0, -1
+            for k, i in enumerate(free):
+                xi, ui = x[k], u[i]
+                if xi < 0.0:
+                    t = ui / (ui - xi)
+                    if t < step:
+                        step, block = t, i
+                elif xi > 1.0:
+                    t = (1.0 - ui) / (xi - ui)
+                    if t < step:
+                        step, block = t, i
+            if block >= 0:
+                for k, i in enumerate(free):
+                    u[i] += step * (x[k] - u[i])
+                u[block] = 0.0 if x[free.index(block)] < 0.0 else 1.0
+                ws[block] = -1 if u[block] == 0.0 else 1
+                continue
+            for k, i in enumerate(free):
+                u[i] = x[k]
+            # KKT: multipliers of the active bounds from the gradient H u - c.
+            worst, worst_i = -tol, -1
+            for i in R6:
+                if ws[i] != 0:
+                    Hi = H[i]
+                    gi = sum(Hi[j] * u[j] for j in R6) - c[i]
+                    m = gi if ws[i] < 0 else -gi
+                    if m < worst:
+                        worst, worst_i = m, i
+            if worst_i < 0:
+                return u
+            ws[worst_i] = 0
+        st["max_iter_hits"] += 1
+        return u
