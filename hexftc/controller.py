@@ -1,0 +1,275 @@
+"""The 3 ms controller step: navigation -> position loop -> attitude loop -> allocation, with the
+effectiveness estimator closing the adaptive loop (Fig. 2 of the paper).
+
+I/O-free: fed with sensor samples (`hexftc.sensing`), returns normalised motor commands. The
+same object runs in the in-process simulator, in the companion process and in the benchmarks.
+It only ever sees measurements (IMU, AHRS attitude, GPS), never the plant's true state, and it
+never learns of a fault except through its own estimator.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hexftc.allocation import ALLOCATORS, make_allocator
+from hexftc.attitude import AttitudeConfig, AttitudeLoop
+from hexftc.estimation import EffectivenessEstimator, EstimatorConfig
+from hexftc.navigation import NavConfig, NavFilter
+from hexftc.position import PositionConfig, PositionLoop
+from hexftc.rotation import euler_to_quat, quat_to_rot
+from hexftc.sensing import AttitudeSample, GpsSample, ImuSample
+from hexftc.vehicle import Vehicle
+
+DEFAULT_ALLOCATOR = "wls"
+
+
+class ControllerConfigError(ValueError):
+    """An unknown or invalid controller setting."""
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    dt_s: float = 0.003  # control period
+    allocator: str = DEFAULT_ALLOCATOR
+    allocator_options: dict = field(default_factory=dict)
+    nss: bool = True  # null-space shaping (21)-(23) in the estimator that drives the allocator
+    shadow_estimator: bool = False  # run the other NSS setting alongside (Fig. 6 from one run)
+    position: PositionConfig = field(default_factory=PositionConfig)
+    attitude: AttitudeConfig = field(default_factory=AttitudeConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    navigation: NavConfig = field(default_factory=NavConfig)
+
+    @classmethod
+    def from_overrides(cls, overrides: dict | None = None) -> ControllerConfig:
+        """Build from a dict (scenario `[controller]` table, CLI): unknown keys are refused.
+
+        Nested tables `position`, `attitude`, `estimator`, `navigation` override those configs.
+        """
+        overrides = dict(overrides or {})
+        base = cls()
+        kwargs = {}
+        names = {f.name: f for f in dataclasses.fields(cls)}
+        for key, value in overrides.items():
+            if key not in names:
+                raise ControllerConfigError(
+                    f"controller.{key}: unknown setting (known: {', '.join(sorted(names))})"
+                )
+            current = getattr(base, key)
+            if key in ("position", "attitude"):
+                if not isinstance(value, dict):
+                    raise ControllerConfigError(f"controller.{key} = {value!r} must be a table")
+                kwargs[key] = _override_dataclass(current, value, f"controller.{key}")
+            elif key in ("estimator", "navigation"):
+                if not isinstance(value, dict):
+                    raise ControllerConfigError(f"controller.{key} = {value!r} must be a table")
+                try:
+                    kwargs[key] = type(current).from_overrides(value)
+                except (TypeError, ValueError) as exc:
+                    raise ControllerConfigError(f"controller.{key}: {exc}") from None
+            elif key == "allocator":
+                if value not in ALLOCATORS:
+                    raise ControllerConfigError(
+                        f"controller.allocator = {value!r}: unknown (known: {', '.join(ALLOCATORS)})"
+                    )
+                kwargs[key] = value
+            elif key in ("nss", "shadow_estimator"):
+                if not isinstance(value, bool):
+                    raise ControllerConfigError(f"controller.{key} = {value!r} must be true/false")
+                kwargs[key] = value
+            elif key == "allocator_options":
+                if not isinstance(value, dict):
+                    raise ControllerConfigError(f"controller.{key} = {value!r} must be a table")
+                kwargs[key] = dict(value)
+            elif key == "dt_s":
+                if (
+                    isinstance(value, bool)
+                    or not isinstance(value, (int, float))
+                    or not (0.0005 <= value <= 0.05)
+                ):
+                    raise ControllerConfigError(
+                        f"controller.dt_s = {value!r} must be in [0.0005, 0.05]"
+                    )
+                kwargs[key] = float(value)
+        return dataclasses.replace(base, **kwargs)
+
+
+def _override_dataclass(obj, values: dict, where: str):
+    names = {f.name for f in dataclasses.fields(obj)}
+    kwargs = {}
+    for key, value in values.items():
+        if key not in names:
+            raise ControllerConfigError(
+                f"{where}.{key}: unknown (known: {', '.join(sorted(names))})"
+            )
+        current = getattr(obj, key)
+        if isinstance(current, bool):
+            if not isinstance(value, bool):
+                raise ControllerConfigError(f"{where}.{key} = {value!r} must be true/false")
+            kwargs[key] = value
+        elif isinstance(current, tuple):
+            try:
+                arr = [float(x) for x in value]
+            except (TypeError, ValueError):
+                raise ControllerConfigError(f"{where}.{key} = {value!r} must be numbers") from None
+            if len(arr) != len(current) or not all(math.isfinite(x) for x in arr):
+                raise ControllerConfigError(
+                    f"{where}.{key} = {value!r} must be {len(current)} finite numbers"
+                )
+            kwargs[key] = tuple(arr)
+        else:
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not math.isfinite(value)
+            ):
+                raise ControllerConfigError(f"{where}.{key} = {value!r} must be a finite number")
+            kwargs[key] = float(value)
+    return dataclasses.replace(obj, **kwargs)
+
+
+class Controller:
+    """Adaptive fault-tolerant position controller (the companion computer's job).
+
+    `step(imu, att, gps)` once per control period returns u_bar (6,) in [0, 1], always finite.
+    """
+
+    def __init__(
+        self,
+        vehicle: Vehicle | None = None,
+        config: ControllerConfig | dict | None = None,
+        home_lla: tuple = (48.0, 11.0, 500.0),
+    ) -> None:
+        self.vehicle = v = vehicle or Vehicle()
+        if config is None or isinstance(config, dict):
+            config = ControllerConfig.from_overrides(config)
+        self.cfg = cfg = config
+        # Thrust limits from the vehicle: the loops never ask for more than ~90 % of full thrust.
+        tau_max = 0.9 * float(v.B_nu_omega[0] @ v.u_max) / v.mass_kg
+        self.position = PositionLoop(
+            dataclasses.replace(cfg.position, max_specific_thrust_m_s2=tau_max)
+        )
+        self.attitude = AttitudeLoop(
+            v.J, dataclasses.replace(cfg.attitude, tau_max_m_s2=tau_max), mass_kg=v.mass_kg
+        )
+        self.allocator = make_allocator(cfg.allocator, v, **cfg.allocator_options)
+        self.estimator = EffectivenessEstimator(v, dt_s=cfg.dt_s, nss=cfg.nss, config=cfg.estimator)
+        self.shadow = (
+            EffectivenessEstimator(v, dt_s=cfg.dt_s, nss=not cfg.nss, config=cfg.estimator)
+            if cfg.shadow_estimator
+            else None
+        )
+        self.nav = NavFilter(cfg.navigation, home_lla=home_lla)
+        self.home_lla = tuple(home_lla)
+        self._mass = v.mass_kg
+        self.reset()
+
+    def reset(self) -> None:
+        v = self.vehicle
+        self.u_bar = np.full(6, v.u_bar_hover)  # last command (what the rotors now follow)
+        self.lam_hat = np.ones(6)
+        self.x_c = None  # commanded position, NED m (None: hold the first estimate)
+        self.omega_z_c = 0.0
+        self.nu_d = np.array([v.hover_thrust_N, 0.0, 0.0, 0.0])
+        self.nu_alloc = self.nu_d.copy()
+        self.a_c = (0.0, 0.0, -9.80665)
+        self.R_IB = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+        self.gyro = (0.0, 0.0, 0.0)
+        self._last_time_us = None
+        self.steps = 0
+        self.rejected_inputs = 0
+        self.fallbacks = 0
+        self.step_time_us = 0.0
+        self._pos_started = False
+
+    # -- inputs ------------------------------------------------------------------------------
+    def set_position_command(self, position_ned_m, yaw_rate_rad_s: float = 0.0) -> None:
+        """Pilot command: position x_c (NED, m) and yaw rate (rad/s). Non-finite is refused."""
+        x = tuple(float(c) for c in position_ned_m)
+        if len(x) != 3 or not all(math.isfinite(c) for c in x) or not math.isfinite(yaw_rate_rad_s):
+            raise ValueError(
+                f"position command {position_ned_m!r}, {yaw_rate_rad_s!r} is not finite"
+            )
+        self.x_c = x
+        self.omega_z_c = float(yaw_rate_rad_s)
+
+    # -- the 3 ms step -------------------------------------------------------------------------
+    def step(self, imu: ImuSample, att: AttitudeSample, gps: GpsSample | None = None) -> np.ndarray:
+        t0 = time.perf_counter()
+        cfg = self.cfg
+        dt = cfg.dt_s
+        if self._last_time_us is not None:
+            measured = (imu.time_us - self._last_time_us) * 1e-6
+            if 0.0 < measured < 10.0 * cfg.dt_s:
+                dt = measured
+        self._last_time_us = imu.time_us
+
+        accel, gyro = imu.accel_frd_m_s2, imu.gyro_frd_rad_s
+        angles = (att.roll_rad, att.pitch_rad, att.yaw_rad)
+        if not all(math.isfinite(x) for x in (*accel, *gyro, *angles)):
+            # Untrusted input: keep the last command rather than feed NaN to any filter.
+            self.rejected_inputs += 1
+            return self.u_bar.copy()
+        R_IB = quat_to_rot(euler_to_quat(*angles))
+        self.R_IB, self.gyro = R_IB, gyro
+
+        # Navigation filter: predict with the IMU, correct with GPS when a fix arrives.
+        self.nav.predict(accel, R_IB, dt)
+        if gps is not None:
+            self.nav.update_gps(gps, imu.time_us)
+
+        # Effectiveness estimation (19)-(23) with the command the rotors are following.
+        self.lam_hat = self.estimator.update(gyro, accel, self.u_bar)
+        if self.shadow is not None:
+            self.shadow.update(gyro, accel, self.u_bar)
+
+        # Position loop (6)-(7) -> specific thrust command.
+        if self.nav.initialized:
+            x, vel = self.nav.position_ned_m, self.nav.velocity_ned_m_s
+            if not self._pos_started:
+                self.position.reset(x)
+                if self.x_c is None:
+                    self.x_c = tuple(x)
+                self._pos_started = True
+            a_c = self.position.step(self.x_c, x, vel, dt)
+        else:
+            a_c = (0.0, 0.0, -9.80665)  # no position yet: level hover
+        self.a_c = a_c
+
+        # Attitude loop (9)-(12) -> nu_d.
+        tau, M_d = self.attitude.step(a_c, R_IB, gyro, self.omega_z_c, dt)
+        nu_d = self.nu_d
+        nu_d[0] = self._mass * tau
+        nu_d[1], nu_d[2], nu_d[3] = M_d
+
+        # Allocation (15)-(18), warm-started from the last command.
+        try:
+            u = self.allocator.allocate(nu_d, self.lam_hat, self.u_bar)
+        except (ValueError, np.linalg.LinAlgError):
+            u = None
+        if u is None or not np.all(np.isfinite(u)):
+            self.fallbacks += 1
+            u = self.u_bar  # never a NaN on a motor: hold the last good command
+        u = np.clip(u, 0.0, 1.0)
+        self.u_bar = u
+        self.nu_alloc = self.allocator.nu_achieved(u, self.lam_hat)
+        self.steps += 1
+        self.step_time_us = (time.perf_counter() - t0) * 1e6
+        return u.copy()
+
+    # -- outputs for telemetry and traces --------------------------------------------------------
+    @property
+    def x_d(self) -> np.ndarray:
+        return np.array(self.position.x_d)
+
+    @property
+    def v_d(self) -> np.ndarray:
+        return np.array(self.position.v_d)
+
+    @property
+    def detected(self) -> np.ndarray:
+        return self.lam_hat < self.cfg.estimator.lambda_TH

@@ -1,0 +1,122 @@
+"""Run summary (`summary.json`) from a trace: the numbers the paper reports, per fault event.
+
+Errors are true position against the reference position x_d of (6), so a commanded step is not
+counted as drift. Event window: from the event to the next event or 15 s, whichever is first.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+EVENT_WINDOW_S = 15.0
+RECOVERY_RADIUS_M = 0.5
+SETTLE_TOLERANCE = 0.1
+STEADY_YAW_WINDOW_S = 5.0
+
+
+def _finite(x):
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
+def _settle_time(t, ok, t0):
+    """Time after t0 from which `ok` holds until the end of the window (None if not at the end)."""
+    if len(ok) == 0 or not ok[-1]:
+        return None
+    bad = np.nonzero(~ok)[0]
+    if len(bad) == 0:
+        return 0.0
+    return float(t[bad[-1] + 1] - t0) if bad[-1] + 1 < len(t) else None
+
+
+def event_metrics(tr: dict, t_event: float, t_end: float, rotor: int) -> dict:
+    t = tr["t_s"]
+    m = (t >= t_event) & (t < t_end)
+    if not np.any(m):
+        return {
+            "max_altitude_loss_m": None,
+            "max_horizontal_drift_m": None,
+            "recovery_time_s": None,
+            "lambda_hat_settle_time_s": None,
+            "mean_yaw_rate_deg_s": None,
+        }
+    tw = t[m]
+    err = tr["pos_true_ned_m"][m] - tr["pos_ref_ned_m"][m]
+    alt_loss = float(np.max(err[:, 2]))  # NED: positive down = below the reference
+    horiz = np.hypot(err[:, 0], err[:, 1])
+    dist = np.linalg.norm(err, axis=1)
+    recovery = _settle_time(tw, dist < RECOVERY_RADIUS_M, t_event)
+    i = rotor - 1
+    lam_ok = np.abs(tr["lam_hat"][m, i] - tr["lambda_true"][m, i]) < SETTLE_TOLERANCE
+    settle = _settle_time(tw, lam_ok, t_event)
+    # Mean |yaw rate| over the last seconds before the next event (steady spin after a failure).
+    t_next = min(t_end, float(t[-1]))
+    y = (t >= max(t_event, t_next - STEADY_YAW_WINDOW_S)) & (t <= t_next)
+    yaw = (
+        float(np.degrees(np.mean(np.abs(tr["omega_true_body_rad_s"][y, 2])))) if np.any(y) else None
+    )
+    return {
+        "max_altitude_loss_m": max(alt_loss, 0.0),
+        "max_horizontal_drift_m": float(np.max(horiz)),
+        "recovery_time_s": recovery,
+        "lambda_hat_settle_time_s": settle,
+        "mean_yaw_rate_deg_s": yaw,
+    }
+
+
+def summarize(tr: dict, scenario, meta: dict) -> dict:
+    """The summary.json dict. `meta` holds scenario name, seed, allocator, nss, crashed, ..."""
+    t = tr["t_s"]
+    err = tr["pos_true_ned_m"] - tr["pos_ref_ned_m"]
+    dist = np.linalg.norm(err, axis=1)
+    valid = np.all(np.isfinite(err), axis=1)
+    steps = tr["controller_step_us"]
+    steps = steps[np.isfinite(steps) & (steps > 0)]
+    out = {
+        "scenario": meta.get("scenario", getattr(scenario, "name", "")),
+        "seed": int(meta.get("seed", getattr(scenario, "seed", 0))),
+        "allocator": meta.get("allocator", ""),
+        "nss": bool(meta.get("nss", True)),
+        "duration_s": float(t[-1] - t[0]) if len(t) else 0.0,
+        "crashed": bool(meta.get("crashed", False)),
+        "position_rmse_m": float(np.sqrt(np.mean(dist[valid] ** 2))) if np.any(valid) else None,
+        "max_position_error_m": float(np.max(dist[valid])) if np.any(valid) else None,
+        "max_yaw_rate_deg_s": float(np.degrees(np.max(np.abs(tr["omega_true_body_rad_s"][:, 2])))),
+        "lambda_hat_final": [float(x) for x in tr["lam_hat"][-1]],
+        "lambda_true_final": [float(x) for x in tr["lambda_true"][-1]],
+        "events": [],
+        "commands": [],
+        "controller_step_us": {
+            "median": float(np.median(steps)) if len(steps) else None,
+            "p99": float(np.percentile(steps, 99)) if len(steps) else None,
+        },
+    }
+    faults = list(getattr(scenario, "faults", []))
+    t_last = float(t[-1]) if len(t) else 0.0
+    for k, f in enumerate(faults):
+        t_next = faults[k + 1].t_s if k + 1 < len(faults) else math.inf
+        t_end = min(t_next, f.t_s + EVENT_WINDOW_S, t_last + 1e-9)
+        ev = {"t_s": float(f.t_s), "rotor": int(f.rotor), "effectiveness": float(f.effectiveness)}
+        ev.update(event_metrics(tr, f.t_s, t_end, f.rotor))
+        out["events"].append(ev)
+    # Position commands: error of the true position against x_c over the last 2 s of each hold.
+    cmds = list(getattr(scenario, "commands", []))
+    for k, c in enumerate(cmds):
+        t_next = cmds[k + 1].t_s if k + 1 < len(cmds) else t_last
+        m = (t >= t_next - 2.0) & (t <= t_next) & (t >= c.t_s)
+        e = None
+        if np.any(m):
+            d = tr["pos_true_ned_m"][m] - np.asarray(c.position_ned_m)
+            e = float(np.mean(np.linalg.norm(d, axis=1)))
+        out["commands"].append(
+            {
+                "t_s": float(c.t_s),
+                "position_ned_m": [float(x) for x in c.position_ned_m],
+                "final_error_m": _finite(e),
+            }  # fmt: skip
+        )
+    for key in ("wall_time_s", "realtime_factor", "crash", "allocator_stats", "link"):
+        if key in meta:
+            out[key] = meta[key]
+    return out
