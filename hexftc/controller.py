@@ -74,7 +74,8 @@ class ControllerConfig:
             elif key == "allocator":
                 if value not in ALLOCATORS:
                     raise ControllerConfigError(
-                        f"controller.allocator = {value!r}: unknown (known: {', '.join(ALLOCATORS)})"
+                        f"controller.allocator = {value!r}: unknown "
+                        f"(known: {', '.join(ALLOCATORS)})"
                     )
                 kwargs[key] = value
             elif key in ("nss", "shadow_estimator"):
