@@ -146,7 +146,7 @@ class AttitudeLoop:
         ff = a_d if cfg.literal_td_in_u2 else ad_dot
         v = (ff[0] + Kt[0] * e_a[0], ff[1] + Kt[1] * e_a[1], ff[2] + Kt[2] * e_a[2])
         w = _mul_T(R_IB, v)  # R_BI (t_d_dot + K_t e_t)
-        # (12): u_2 = T_u^-1 R_BI (t_d_dot + K_t e_t), T_u^-1 = [[0, 1/T, 0], [-1/T, 0, 0], [0, 0, -1]]
+        # (12): u_2 = T_u^-1 R_BI (t_d_dot + K_t e_t); T_u^-1 maps (a, b, c) to (b/T, -a/T, -c)
         u2x, u2y, u2z = w[1] / tau, -w[0] / tau, -w[2]
         lim = cfg.max_rate_cmd_rad_s
         u2x = min(lim, max(-lim, u2x))
