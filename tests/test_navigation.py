@@ -111,10 +111,10 @@ def test_matches_numpy_reference_kalman_filter_at_delayed_horizon():
         return np.array([[1.0, T, -0.5 * T * T], [0.0, 1.0, -T], [0.0, 0.0, 1.0]])
 
     def Qd(T, qa, qb):
-        return qa * np.array([[T**3 / 3, T**2 / 2, 0], [T**2 / 2, T, 0], [0, 0, 0]]) + qb * np.array(
-            [[T**5 / 20, T**4 / 8, -(T**3) / 6], [T**4 / 8, T**3 / 3, -(T**2) / 2],
-             [-(T**3) / 6, -(T**2) / 2, T]]
-        )  # fmt: skip
+        Qa = np.array([[T**3 / 3, T**2 / 2, 0], [T**2 / 2, T, 0], [0, 0, 0]])
+        Qb = np.array([[T**5 / 20, T**4 / 8, -(T**3) / 6], [T**4 / 8, T**3 / 3, -(T**2) / 2],
+                       [-(T**3) / 6, -(T**2) / 2, T]])  # fmt: skip
+        return qa * Qa + qb * Qb
 
     qa = cfg.accel_noise_density_m_s2_rtHz**2
     qb = [cfg.accel_bias_rw_h_m_s3_rtHz**2] * 2 + [cfg.accel_bias_rw_v_m_s3_rtHz**2]
@@ -122,7 +122,11 @@ def test_matches_numpy_reference_kalman_filter_at_delayed_horizon():
     Rm.append(np.diag([cfg.gps_pos_white_sigma_v_m**2, cfg.gps_vel_sigma_v_m_s**2]))
     H = np.array([[1.0, 0, 0], [0, 1.0, 0]])
     B = np.array([0.5 * DT_S**2, DT_S, 0.0])
-    a_ned = np.array([np.array(r).reshape(3, 3) @ a for r, a in zip(rots, acc)]) + [0, 0, G_M_S2]
+    a_ned = np.array([np.array(r).reshape(3, 3) @ a for r, a in zip(rots, acc, strict=True)]) + [
+        0,
+        0,
+        G_M_S2,
+    ]
 
     xr = Pr = None  # reference at its horizon step kh
     kh = None
@@ -170,8 +174,15 @@ def test_noisy_gps_is_averaged_below_white_sigma():
     cfg = NavConfig()
     nav = NavFilter(cfg)
     acc = lambda t: (0.5 * math.sin(0.5 * t), 0.4 * math.cos(0.3 * t), 0.2 * math.sin(0.7 * t))  # noqa: E731
-    t, p, v, ep, ev, _ = _fly(nav, 60.0, acc, rng=rng, pos_sigma=(0.2, 0.2, 0.4), vel_sigma=0.05,
-                              imu_sigma=0.02 / math.sqrt(DT_S))  # fmt: skip
+    t, p, v, ep, ev, _ = _fly(
+        nav,
+        60.0,
+        acc,
+        rng=rng,
+        pos_sigma=(0.2, 0.2, 0.4),
+        vel_sigma=0.05,
+        imu_sigma=0.02 / math.sqrt(DT_S),
+    )
     i0 = np.searchsorted(t, 10.0)
     err_p = ep[i0:] - p[i0:]
     err_v = ev[i0:] - v[i0:]
@@ -193,8 +204,9 @@ def test_latency_compensation_unbiased_where_uncompensated_lags():
     for comp in (True, False):
         rng = np.random.default_rng(3)
         nav = NavFilter(NavConfig(latency_compensation=comp, gate_sigma=1e3))
-        t, p, v, ep, ev, _ = _fly(nav, 12.0, acc, rng=rng, pos_sigma=(0.2, 0.2, 0.4),
-                                  vel_sigma=0.05)  # fmt: skip
+        t, p, v, ep, ev, _ = _fly(
+            nav, 12.0, acc, rng=rng, pos_sigma=(0.2, 0.2, 0.4), vel_sigma=0.05
+        )
         w = (t > 6.0) & (t < 12.0)  # v from 6 to 12 m/s
         res[comp] = ((ep[w, 0] - p[w, 0]).mean(), (ev[w, 0] - v[w, 0]).mean())
     (pc, vc), (pu, vu) = res[True], res[False]
@@ -223,9 +235,17 @@ def test_vertical_bias_estimated_while_spinning_with_body_frame_bias():
     bias = (0.2, -0.2, 0.25)
     att = lambda t: (0.05, -0.03, math.radians(200.0) * t)  # noqa: E731
     nav = NavFilter()
-    t, p, v, ep, ev, eb = _fly(nav, 30.0, _const_accel((0.0, 0.0, 0.0)), rng=rng,
-                               pos_sigma=(0.2, 0.2, 0.4), vel_sigma=0.05,
-                               imu_sigma=0.02 / math.sqrt(DT_S), bias_frd=bias, att_fn=att)  # fmt: skip
+    t, p, v, ep, ev, eb = _fly(
+        nav,
+        30.0,
+        _const_accel((0.0, 0.0, 0.0)),
+        rng=rng,
+        pos_sigma=(0.2, 0.2, 0.4),
+        vel_sigma=0.05,
+        imu_sigma=0.02 / math.sqrt(DT_S),
+        bias_frd=bias,
+        att_fn=att,
+    )
     w = t > 15.0
     assert abs(eb[w, 2].mean() - bias[2]) < 0.03
     err = ep[w] - p[w]
