@@ -61,14 +61,16 @@ class NavConfig:
     accel_noise_density_m_s2_rtHz: float = 0.02
     # Random walk of the NED accelerometer bias, m/s^3/sqrt(Hz). Horizontal is larger: it also
     # absorbs AHRS tilt errors and a body-frame bias that rotates in NED when the vehicle yaws.
+    # Both horizontal values 0 give a vertical-only bias (the horizontal bias stays 0).
     accel_bias_rw_h_m_s3_rtHz: float = 0.01
-    accel_bias_rw_v_m_s3_rtHz: float = 0.002
-    init_accel_bias_sigma_m_s2: float = 0.3  # prior 1-sigma of each bias at initialisation
+    accel_bias_rw_v_m_s3_rtHz: float = 0.006  # sitl.sensors' accel bias random walk
+    init_accel_bias_sigma_h_m_s2: float = 0.2  # prior 1-sigma of the bias at initialisation
+    init_accel_bias_sigma_v_m_s2: float = 0.2
     # GPS measurement noise (1-sigma). White part: enters the gain.
     gps_pos_white_sigma_h_m: float = 0.2
     gps_pos_white_sigma_v_m: float = 0.4
     gps_vel_sigma_h_m_s: float = 0.05
-    gps_vel_sigma_v_m_s: float = 0.05
+    gps_vel_sigma_v_m_s: float = 0.1
     # Slow Gauss-Markov wander of GPS position: indistinguishable from truth, not in the gain;
     # only added to the reported position_std_ned_m.
     gps_pos_wander_sigma_h_m: float = 0.5
@@ -87,7 +89,6 @@ class NavConfig:
     def __post_init__(self) -> None:
         positive = (
             "accel_noise_density_m_s2_rtHz",
-            "init_accel_bias_sigma_m_s2",
             "gps_pos_white_sigma_h_m",
             "gps_pos_white_sigma_v_m",
             "gps_vel_sigma_h_m_s",
@@ -100,6 +101,8 @@ class NavConfig:
         non_negative = (
             "accel_bias_rw_h_m_s3_rtHz",
             "accel_bias_rw_v_m_s3_rtHz",
+            "init_accel_bias_sigma_h_m_s2",
+            "init_accel_bias_sigma_v_m_s2",
             "gps_pos_wander_sigma_h_m",
             "gps_pos_wander_sigma_v_m",
         )
@@ -242,8 +245,7 @@ class NavFilter:
         self._bn = self._be = self._bd = 0.0
         self._initialized = False
         self._tf = self._t
-        s2 = self.config.init_accel_bias_sigma_m_s2**2
-        self._P = [[0.0, 0.0, 0.0, 0.0, 0.0, s2] for _ in range(3)]
+        self._P = [[0.0, 0.0, 0.0, 0.0, 0.0, s2] for s2 in self._init_bb()]
         # Ring buffer: (t_s, pn, pe, pd, vn, ve, vd, bn, be, bd, an, ae, ad) with a_* the raw NED
         # acceleration input (R_IB f + g) applied over the step that ends at t_s.
         self._buf = [None] * self._nbuf
@@ -452,13 +454,12 @@ class NavFilter:
 
     def _reset(self, k: int, t_v: float, z, keep_bias: bool) -> None:
         """(Re)initialise at t_v from fix z and re-integrate the buffered inputs up to now."""
-        cfg = self.config
         if keep_bias:
             b = (self._bn, self._be, self._bd)
             bb = [self._P[ax][5] for ax in range(3)]
         else:
             b = (0.0, 0.0, 0.0)
-            bb = [cfg.init_accel_bias_sigma_m_s2**2] * 3
+            bb = self._init_bb()
         self._P = [[self._R[ax][0], 0.0, 0.0, self._R[ax][1], 0.0, bb[ax]] for ax in range(3)]
         self._tf = t_v
         self._consec = 0
@@ -476,6 +477,10 @@ class NavFilter:
             buf[i] = (e[0], *x, e[10], e[11], e[12])
             t_prev = e[0]
         self._load_head()
+
+    def _init_bb(self) -> list:
+        h, v = self.config.init_accel_bias_sigma_h_m_s2, self.config.init_accel_bias_sigma_v_m_s2
+        return [h * h, h * h, v * v]
 
     def _load_head(self) -> None:
         e = self._buf[self._head]

@@ -139,8 +139,10 @@ def test_matches_numpy_reference_kalman_filter_at_delayed_horizon():
             nav.update_gps_ned(tuple(z[0]), tuple(z[1]), kv * DT_US, k * DT_US)
             if xr is None:  # initialisation at the validity step, bias 0
                 xr = [np.array([z[0][ax], z[1][ax], 0.0]) for ax in range(3)]
-                s2 = cfg.init_accel_bias_sigma_m_s2**2
-                Pr = [np.diag([Rm[ax][0, 0], Rm[ax][1, 1], s2]) for ax in range(3)]
+                s2 = [cfg.init_accel_bias_sigma_h_m_s2**2] * 2 + [
+                    cfg.init_accel_bias_sigma_v_m_s2**2
+                ]
+                Pr = [np.diag([Rm[ax][0, 0], Rm[ax][1, 1], s2[ax]]) for ax in range(3)]
             else:
                 for j in range(kh + 1, kv + 1):  # reference predict kh -> kv, one step at a time
                     for ax in range(3):
