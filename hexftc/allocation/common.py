@@ -98,10 +98,11 @@ class Problem:
         """Validate; return (nu_s (4,) scaled nu_bar_d of (16), lam (6,) clipped to [0, 1])."""
         nu = as_floats(nu_d, 4, "nu_d")
         lam = [min(1.0, max(0.0, x)) for x in as_floats(lam_hat, N_ROTORS, "lam_hat")]
+        l0, l1, l2, l3, l4, l5 = lam
         nu_s = []
         for r in range(4):
-            Pr = self._P[r]
-            off = sum(Pr[j] * lam[j] for j in range(N_ROTORS))  # D^-1 nu_offset, (16)
+            p0, p1, p2, p3, p4, p5 = self._P[r]
+            off = p0 * l0 + p1 * l1 + p2 * l2 + p3 * l3 + p4 * l4 + p5 * l5  # D^-1 nu_offset (16)
             c = self._clip[r]
             nu_s.append(min(c, max(-c, nu[r] * self._inv_scale[r])) - off)
         return nu_s, lam

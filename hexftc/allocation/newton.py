@@ -2,7 +2,9 @@
 
 Each iteration solves Hess J p = -grad J (Cholesky, scalar Python), limits the step to stay a
 fraction `tau` of the way to the box boundary, and backtracks (Armijo, c = 1e-4) on J of (17).
-Stops when the Newton decrement -grad' p / 2 < tol. Warm-started: a few iterations per call.
+Stops when the Newton decrement -grad' p / 2 < tol, or after a full step with a decrement
+< sqrt(tol) (quadratic convergence: the next one would be below tol). Warm-started: a few
+iterations per call.
 """
 
 from __future__ import annotations
@@ -46,6 +48,7 @@ class NewtonAllocator(Allocator):
                 raise ValueError(f"newton allocator: {key} = {locals()[key]!r} is out of range")
         self.max_iter, self.tol, self.mu = max_iter, float(tol), float(mu)
         self.margin, self.tau = float(margin), float(tau)
+        self._quad_tol = self.tol**0.5
         super().__init__(vehicle, W=W, row_scaling=row_scaling)
 
     def _solve(self, nu_s, lam, start):
@@ -66,7 +69,8 @@ class NewtonAllocator(Allocator):
                 H[i][i] += 3.0 * mu * (inv_a[i] ** 4 + inv_b[i] ** 4)  # Hessian of (17)
             p = chol_solve(H, [-gi for gi in g], IDX6)
             gp = sum(g[i] * p[i] for i in R6)
-            if -0.5 * gp < self.tol:
+            dec = -0.5 * gp  # Newton decrement^2 / 2: predicted decrease of J
+            if dec < self.tol:
                 st["converged_calls"] += 1
                 break
             s = 1.0
@@ -88,4 +92,7 @@ class NewtonAllocator(Allocator):
             else:
                 break  # no decrease possible at machine precision
             u = trial
+            if s == 1.0 and dec < self._quad_tol:  # quadratic convergence: next dec < ~tol
+                st["converged_calls"] += 1
+                break
         return u

@@ -54,14 +54,16 @@ class WlsAllocator(Allocator):
         AW = self.problem._AW
         up = self.u_pref
         gl = [gam * x for x in lam]
-        H = [[gl[i] * lam[j] * G[i][j] for j in R6] for i in R6]
+        H = [
+            [gli * lj * Gij for lj, Gij in zip(lam, Gi, strict=True)]
+            for gli, Gi in zip(gl, G, strict=True)
+        ]
         for i in R6:
-            H[i][i] += 1.0
+            H[i][i] += 1.0  # W_u = I
+        n0, n1, n2, n3 = nu_s
         c = [
-            gl[j]
-            * (AW[j][0] * nu_s[0] + AW[j][1] * nu_s[1] + AW[j][2] * nu_s[2] + AW[j][3] * nu_s[3])
-            + up[j]
-            for j in R6
+            gli * (a[0] * n0 + a[1] * n1 + a[2] * n2 + a[3] * n3) + upi
+            for gli, a, upi in zip(gl, AW, up, strict=True)
         ]
         u = list(start)  # feasible, in [0, 1]
         # Working set from the warm start: -1 at the lower bound, +1 at the upper, 0 free.
@@ -72,11 +74,13 @@ class WlsAllocator(Allocator):
             st["iterations"] += 1
             free = [i for i in R6 if ws[i] == 0]
             if free:
-                bound = [i for i in R6 if ws[i] != 0]
-                rhs = list(c)
-                for i in free:
-                    Hi = H[i]
-                    rhs[i] -= sum(Hi[j] * u[j] for j in bound)
+                rhs = c
+                if len(free) < N_ROTORS:
+                    bound = [i for i in R6 if ws[i] != 0]
+                    rhs = list(c)
+                    for i in free:
+                        Hi = H[i]
+                        rhs[i] -= sum(Hi[j] * u[j] for j in bound)
                 x = chol_solve(H, rhs, free)  # optimum on the free variables
             else:
                 x = []
