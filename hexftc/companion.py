@@ -1,0 +1,338 @@
+"""`hexftc companion`: the controller as a MAVLink 2 onboard computer (sysid 1, compid 191).
+
+Thin shell around `hexftc.controller.Controller` (built by the same `build_controller` as
+`hexftc sim`). Receives HIGHRES_IMU, ATTITUDE, GLOBAL_POSITION_INT and
+SET_POSITION_TARGET_LOCAL_NED from the plant (which also routes a ground station's), runs one
+controller step per sensor sample and answers each HIGHRES_IMU with an ACTUATOR_OUTPUT_STATUS
+carrying the same time_usec.
+
+- lockstep: every sample is stepped, in order; a resent sample (same time_usec) gets the same
+  answer again without a second step, so runs are deterministic;
+- real time: the sensor clock (a sample every 3 ms) drives the loop; each step's deadline is
+  the next period after the sample's arrival. Overruns (answer later than the deadline), samples
+  skipped because the loop fell behind, step time and period jitter are counted and reported.
+
+It never sends a non-finite or out-of-range command (a bad controller output is replaced by the
+last good one and counted). Telemetry (simulation-time decimated, 10 Hz): NAMED_VALUE_FLOAT
+LAM1..LAM6 (lam_hat), POSITION_TARGET_LOCAL_NED (x_d, v_d); STATUSTEXT when a rotor's detection
+flag (lam_hat below lambda_TH) changes; HEARTBEAT 1 Hz.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import select
+import signal
+import sys
+import time
+
+import numpy as np
+
+from hexftc import mavlink_io as mio
+from hexftc.mavlink_factory import DEFAULT_FACTORY
+from hexftc.mavlink_factory import load as load_factory
+
+m2 = mio.mavlink2
+TELEMETRY_PERIOD_US = 100_000  # LAM1..6 and POSITION_TARGET_LOCAL_NED, simulation time
+ACCEPTED_TARGET_COMPONENTS = (0, mio.COMPID_PLANT, mio.COMPID_COMPANION)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "scenario",
+        nargs="?",
+        default=None,
+        help="scenario TOML: vehicle and [controller] only (default: paper)",
+    )
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--lockstep", dest="lockstep", action="store_true", default=True)
+    mode.add_argument("--realtime", dest="lockstep", action="store_false")
+    p.add_argument(
+        "--port-base",
+        type=int,
+        default=mio.DEFAULT_PORT_BASE,
+        help="plant on N, companion listens on N+1",
+    )
+    p.add_argument("--allocator", default=None, help="controller allocator override")
+    p.add_argument(
+        "--no-nss",
+        dest="nss",
+        action="store_false",
+        default=None,
+        help="disable null-space shaping",
+    )
+    p.add_argument("--trace", default=None, help="write controller trace rows (.npz) here")
+    p.add_argument("--stats", default=None, help="write loop statistics (.json) here")
+    p.add_argument(
+        "--idle-exit",
+        type=float,
+        default=30.0,
+        help="exit after this long without a sensor sample once started, s",
+    )
+    p.add_argument("--factory", default=DEFAULT_FACTORY, help=argparse.SUPPRESS)
+
+
+class CompanionNode:
+    """Companion process state; `run()` is the main loop."""
+
+    def __init__(self, args, factory=None) -> None:
+        self.f = factory or load_factory(args.factory)
+        self.scenario = self.f.load_scenario(args.scenario)
+        overrides = {"allocator": args.allocator, "nss": args.nss, "shadow_estimator": True}
+        self.ctrl = self.f.build_controller(self.scenario, overrides)
+        self.lockstep = bool(args.lockstep)
+        self.args = args
+        self.mav = mio.make_mav(mio.SYSID, mio.COMPID_COMPANION)
+        base = int(args.port_base)
+        self.sock = mio.udp_socket(base + 1)
+        self.plant_addr = ("127.0.0.1", base)
+        self.parser = mio.DatagramParser()
+        self.link = mio.LinkStats()
+        self.trace = self.f.TraceRecorder() if args.trace else None
+        self.stop = False
+        self.dropped: dict[str, int] = {}
+        self.att = None
+        self.gps = None
+        self.last_t_us = -1
+        self.last_packet = None  # answer to the last stepped sample (resent on duplicates)
+        self.u_good = None
+        self.guarded = 0
+        self.step_errors = 0
+        self.steps = 0
+        self.overruns = 0
+        self.skipped = 0
+        self.step_s: list[float] = []
+        self.start_wall: list[float] = []
+        self.detected = tuple(bool(x) for x in getattr(self.ctrl, "detected", [False] * 6))
+        self.next_telemetry_us = 0
+        self.next_hb_wall = 0.0
+        self.last_rx_wall = time.monotonic()
+        self.started = False
+
+    def _drop(self, why: str) -> None:
+        self.dropped[why] = self.dropped.get(why, 0) + 1
+
+    def send(self, packets: list[bytes]) -> None:
+        try:
+            self.sock.sendto(b"".join(packets), self.plant_addr)
+        except OSError:
+            self._drop("send_error")
+
+    def statustext(self, text: str, severity: int = m2.MAV_SEVERITY_INFO) -> None:
+        self.send([mio.pack(self.mav, self.mav.statustext_encode(severity, text[:50].encode()))])
+
+    def heartbeat_if_due(self) -> None:
+        now = time.monotonic()
+        if now >= self.next_hb_wall:
+            self.next_hb_wall = now + 1.0
+            hb = self.mav.heartbeat_encode(
+                m2.MAV_TYPE_ONBOARD_CONTROLLER, m2.MAV_AUTOPILOT_INVALID, 0, 0, m2.MAV_STATE_ACTIVE
+            )
+            self.send([mio.pack(self.mav, hb)])
+
+    # ------------------------------------------------------------ input
+
+    def handle(self, msg) -> bool:
+        """Apply one message; True if it is a new HIGHRES_IMU to step on."""
+        t = msg.get_type()
+        try:
+            if t == "HIGHRES_IMU":
+                self.imu = mio.msg_to_imu(msg)
+                return True
+            if t == "ATTITUDE":
+                self.att = mio.msg_to_attitude(msg)
+            elif t == "GLOBAL_POSITION_INT":
+                self.gps = mio.msg_to_gps(msg)
+            elif t == "SET_POSITION_TARGET_LOCAL_NED":
+                if msg.target_system not in (0, mio.SYSID) or (
+                    msg.target_component not in ACCEPTED_TARGET_COMPONENTS
+                ):
+                    self._drop("unknown_target")
+                    return False
+                pos, yaw_rate = mio.msg_to_position_target(msg)
+                self.ctrl.set_position_command(pos, yaw_rate)
+        except mio.MavlinkInputError:
+            self._drop(f"bad_{t.lower()}")
+        return False
+
+    # ------------------------------------------------------------ step
+
+    def step(self, imu, rx_wall: float) -> None:
+        """One controller step on `imu`; answers with ACTUATOR_OUTPUT_STATUS(time_usec)."""
+        t0 = time.perf_counter()
+        try:
+            u = self.ctrl.step(imu, self.att, self.gps)
+            u = [float(x) for x in u]
+            if len(u) != mio.N_MOTORS or not all(math.isfinite(x) for x in u):
+                raise ValueError(f"controller output {u!r}")
+        except Exception as exc:  # noqa: BLE001 - a bad step must not reach the motors
+            self.step_errors += 1
+            if self.step_errors <= 3:
+                print(f"companion: step at {imu.time_us} us failed: {exc!r}", file=sys.stderr)
+            u = None
+        self.gps = None  # each fix goes to the controller once
+        if u is None:
+            u = self.u_good if self.u_good is not None else [0.0] * mio.N_MOTORS
+        else:
+            clipped = [min(1.0, max(0.0, x)) for x in u]
+            if clipped != u:
+                self.guarded += 1
+            u = clipped
+            self.u_good = u
+        pkt = mio.pack(self.mav, mio.u_bar_to_msg(self.mav, imu.time_us, u))
+        self.send([pkt])
+        t1 = time.perf_counter()
+        self.last_packet = pkt
+        self.last_t_us = imu.time_us
+        self.steps += 1
+        self.step_s.append(t1 - t0)
+        if not self.lockstep:
+            self.start_wall.append(t0)
+            if t1 - rx_wall > mio.PERIOD_US * 1e-6:
+                self.overruns += 1
+        if self.trace is not None:
+            self.trace.append(self.f.controller_row(self.ctrl, imu.time_us * 1e-6))
+        self.telemetry(imu.time_us)
+
+    def telemetry(self, t_us: int) -> None:
+        det = tuple(bool(x) for x in self.ctrl.detected)
+        if det != self.detected:
+            for i, (a, b) in enumerate(zip(self.detected, det, strict=True)):
+                if a != b:
+                    lam = float(self.ctrl.lam_hat[i])
+                    what = "below" if b else "back above"
+                    self.statustext(
+                        f"companion: rotor {i + 1} {what} lambda_TH (lam_hat {lam:.2f})",
+                        m2.MAV_SEVERITY_WARNING if b else m2.MAV_SEVERITY_NOTICE,
+                    )
+            self.detected = det
+        if t_us < self.next_telemetry_us:
+            return
+        self.next_telemetry_us = t_us + TELEMETRY_PERIOD_US
+        mav, ms = self.mav, t_us // 1000
+        pk = [
+            mio.pack(mav, mav.named_value_float_encode(ms, f"LAM{i + 1}".encode(), float(v)))
+            for i, v in enumerate(self.ctrl.lam_hat)
+        ]
+        x_d, v_d = tuple(self.ctrl.x_d), tuple(self.ctrl.v_d)
+        if all(math.isfinite(x) for x in x_d + v_d):
+            mask = (
+                m2.POSITION_TARGET_TYPEMASK_AX_IGNORE
+                | m2.POSITION_TARGET_TYPEMASK_AY_IGNORE
+                | m2.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+                | m2.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+            )
+            pt = mav.position_target_local_ned_encode(
+                ms, m2.MAV_FRAME_LOCAL_NED, mask, *x_d, *v_d, 0.0, 0.0, 0.0, 0.0, 0.0
+            )
+            pk.append(mio.pack(mav, pt))
+        self.send(pk)
+
+    # ------------------------------------------------------------ loop
+
+    def run(self) -> int:
+        while not self.stop:
+            self.heartbeat_if_due()
+            try:
+                r, _, _ = select.select([self.sock], [], [], 0.2)
+            except InterruptedError:
+                continue
+            now = time.monotonic()
+            if not r:
+                if self.started and now - self.last_rx_wall > self.args.idle_exit:
+                    print("companion: plant silent, exiting", file=sys.stderr)
+                    return 0
+                continue
+            rx_wall = time.perf_counter()
+            self.last_rx_wall = now
+            pending = None  # real time: newest sample of this batch
+            for data, _addr in mio.recv_all(self.sock):
+                for msg in self.parser.parse(data):
+                    self.link.on_message(msg)
+                    if not self.handle(msg):
+                        continue
+                    imu = self.imu
+                    self.started = True
+                    if imu.time_us == self.last_t_us and self.last_packet is not None:
+                        self.send([self.last_packet])  # resent sample: same answer
+                    elif imu.time_us < self.last_t_us:
+                        self._drop("old_sample")
+                    elif self.att is None:
+                        self._drop("no_attitude_yet")
+                    elif self.lockstep:
+                        self.step(imu, rx_wall)
+                    else:
+                        if pending is not None:
+                            self.skipped += 1
+                        pending = imu
+            if pending is not None:
+                self.step(pending, rx_wall)
+        return 0
+
+    def stats(self) -> dict:
+        st = np.asarray(self.step_s) * 1e3
+        d = {
+            "mode": "lockstep" if self.lockstep else "realtime",
+            "steps": self.steps,
+            "from_plant": self.link.as_dict(),
+            "bad_packets": self.parser.bad,
+            "dropped": dict(self.dropped),
+            "guarded_commands": self.guarded,
+            "step_errors": self.step_errors,
+            "step_time_ms": _stats_ms(st),
+        }
+        if not self.lockstep:
+            per = np.diff(np.asarray(self.start_wall)) * 1e3
+            d["overruns"] = self.overruns
+            d["skipped_samples"] = self.skipped
+            d["period_ms"] = _stats_ms(per)
+            d["period_jitter_ms"] = float(np.std(per)) if per.size else None
+        return d
+
+    def close(self) -> None:
+        if self.trace is not None and self.args.trace:
+            np.savez(self.args.trace, **self.trace.arrays())
+        if self.args.stats:
+            with open(self.args.stats, "w") as fh:
+                json.dump(self.stats(), fh, indent=2)
+        self.sock.close()
+
+
+def _stats_ms(x: np.ndarray) -> dict:
+    if x.size == 0:
+        return {"n": 0}
+    return {
+        "n": int(x.size),
+        "mean": float(np.mean(x)),
+        "std": float(np.std(x)),
+        "p50": float(np.percentile(x, 50)),
+        "p99": float(np.percentile(x, 99)),
+        "max": float(np.max(x)),
+    }
+
+
+def run(args) -> int:
+    node = CompanionNode(args)
+
+    def _stop(signum, frame):  # noqa: ARG001
+        node.stop = True
+
+    old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        return node.run()
+    finally:
+        node.close()
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="hexftc companion", description=__doc__.splitlines()[0])
+    add_arguments(p)
+    return run(p.parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

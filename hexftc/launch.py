@@ -1,0 +1,201 @@
+"""`hexftc launch`: run the MAVLink SITL pair (plant + companion) through a scenario.
+
+Starts `sitl.mavlink_plant` and `hexftc.companion` as subprocesses (`sys.executable -m ...`),
+waits for the plant to finish the scenario, stops the companion, then writes into --out:
+  telemetry.tlog   every MAVLink message both ways (written by the plant, the hub of the link)
+  trace.npz        plant rows and controller rows merged by time (same keys as `hexftc sim`)
+  summary.json     `hexftc.metrics.summarize` of the trace (as `hexftc sim`) plus "link":
+                   message counts, losses, resends, overruns, round-trip latency, jitter.
+Ctrl-C stops both processes; each writes what it has, so the tlog stays readable.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from hexftc import mavlink_io as mio
+from hexftc.mavlink_factory import DEFAULT_FACTORY
+from hexftc.mavlink_factory import load as load_factory
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", nargs="?", default=None, help="scenario TOML (default: paper)")
+    p.add_argument("--out", required=True, help="output directory")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument(
+        "--lockstep",
+        dest="lockstep",
+        action="store_true",
+        default=True,
+        help="deterministic, as fast as the machine allows (default)",
+    )
+    mode.add_argument(
+        "--realtime", dest="lockstep", action="store_false", help="plant on the wall clock"
+    )
+    p.add_argument(
+        "--gcs",
+        action="append",
+        default=None,
+        metavar="URL",
+        help=f"ground station URL (repeatable; default {mio.DEFAULT_GCS_URL}, 'none' for none)",
+    )
+    p.add_argument("--duration", type=float, default=None, help="s (default: scenario)")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument(
+        "--port-base",
+        type=int,
+        default=mio.DEFAULT_PORT_BASE,
+        help="UDP ports N (plant), N+1 (companion), N+2 (plant's GCS socket)",
+    )
+    p.add_argument("--allocator", default=None)
+    p.add_argument("--no-nss", dest="nss", action="store_false", default=None)
+    p.add_argument("--factory", default=DEFAULT_FACTORY, help=argparse.SUPPRESS)
+
+
+def _commands(args, out: Path) -> tuple[list[str], list[str]]:
+    py = sys.executable
+    common = ["--port-base", str(args.port_base), "--factory", args.factory]
+    common.append("--lockstep" if args.lockstep else "--realtime")
+    if args.scenario is not None:
+        common.insert(0, str(args.scenario))
+    plant = [py, "-m", "sitl.mavlink_plant", *common]
+    plant += ["--tlog", str(out / "telemetry.tlog"), "--trace", str(out / "plant_trace.npz")]
+    plant += ["--stats", str(out / "plant_stats.json")]
+    for url in args.gcs or [mio.DEFAULT_GCS_URL]:
+        plant += ["--gcs", url]
+    if args.duration is not None:
+        plant += ["--duration", repr(float(args.duration))]
+    if args.seed is not None:
+        plant += ["--seed", str(args.seed)]
+    comp = [py, "-m", "hexftc.companion", *common]
+    comp += ["--trace", str(out / "companion_trace.npz")]
+    comp += ["--stats", str(out / "companion_stats.json")]
+    if args.allocator is not None:
+        comp += ["--allocator", args.allocator]
+    if args.nss is False:
+        comp.append("--no-nss")
+    return plant, comp
+
+
+def _stop(proc: subprocess.Popen, sig=signal.SIGTERM, timeout_s: float = 15.0) -> int:
+    if proc.poll() is None:
+        proc.send_signal(sig)
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return proc.returncode
+
+
+def _read_json(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, float | np.floating):
+        return float(x) if math.isfinite(x) else None
+    if isinstance(x, np.integer | np.bool_):
+        return x.item()
+    return x
+
+
+def link_summary(plant_stats: dict, comp_stats: dict) -> dict:
+    """The "link" block of summary.json from the two processes' statistics files."""
+    return {"plant": plant_stats, "companion": comp_stats}
+
+
+def merge_outputs(out: Path, factory, scenario, meta: dict) -> dict:
+    """Merge DIR/plant_trace.npz + DIR/companion_trace.npz -> DIR/trace.npz; summary dict."""
+    summary: dict = {}
+    try:
+        with np.load(out / "plant_trace.npz") as zp, np.load(out / "companion_trace.npz") as zc:
+            tp = {k: zp[k] for k in zp.files}
+            tc = {k: zc[k] for k in zc.files}
+        tr = factory.merge_by_time(tp, tc)
+        np.savez_compressed(out / "trace.npz", **tr)
+        if len(tr.get("t_s", ())) > 0:
+            summary = factory.summarize(tr, scenario, meta)
+        else:
+            summary = {"error": "empty trace"}
+    except Exception as exc:  # noqa: BLE001 - an interrupted run still gets a summary
+        summary = {"error": f"no merged trace: {exc!r}"}
+    return summary
+
+
+def run(args) -> int:
+    """Run the pair; 0 if the scenario completed, else the plant's code (130 on Ctrl-C)."""
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    factory = load_factory(args.factory)
+    scenario = factory.load_scenario(args.scenario)  # fail fast on a bad scenario
+    seed = scenario.seed if args.seed is None else int(args.seed)
+    plant_cmd, comp_cmd = _commands(args, out)
+    env = dict(os.environ)
+    interrupted = False
+    wall0 = time.perf_counter()
+    comp = subprocess.Popen(comp_cmd, env=env)
+    plant = subprocess.Popen(plant_cmd, env=env)
+    rc = 0
+    try:
+        rc = plant.wait()
+    except KeyboardInterrupt:
+        interrupted = True
+        _stop(plant, signal.SIGINT)
+        rc = 130
+    finally:
+        _stop(plant, signal.SIGINT)
+        _stop(comp, signal.SIGTERM)
+    wall = time.perf_counter() - wall0
+    ps = _read_json(out / "plant_stats.json")
+    cs = _read_json(out / "companion_stats.json")
+    meta = {
+        "scenario": getattr(scenario, "name", None),
+        "seed": seed,
+        "transport": "mavlink",
+        "mode": "lockstep" if args.lockstep else "realtime",
+        "crashed": bool(ps.get("crashed", False)),
+        "wall_time_s": wall,
+        "realtime_factor": ps.get("realtime_factor"),
+        "interrupted": interrupted,
+    }
+    summary = merge_outputs(out, factory, scenario, meta)
+    summary["link"] = link_summary(ps, cs)
+    summary.setdefault("meta_mavlink", meta)
+    (out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
+    if not interrupted:
+        print(
+            f"launch: {ps.get('exit_reason', '?')}, sim {ps.get('sim_time_s', 0):.2f} s in "
+            f"{wall:.1f} s wall; {out}/summary.json, trace.npz, telemetry.tlog",
+            file=sys.stderr,
+        )
+    return rc
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="hexftc launch", description=__doc__.splitlines()[0])
+    add_arguments(p)
+    return run(p.parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,656 @@
+"""`hexftc plant`: the plant + sensors as a MAVLink 2 vehicle (sysid 1, compid 1, HEXAROTOR).
+
+Thin shell around `sitl.plant.Plant` and `sitl.sensors.SensorSuite` (built by the same
+`build_plant` as `hexftc sim`). Every 3 ms of simulation time it sends GLOBAL_POSITION_INT (when
+the GPS yields a fix), ATTITUDE and HIGHRES_IMU to the companion in one datagram, and applies the
+u_bar of the ACTUATOR_OUTPUT_STATUS it gets back.
+
+- lockstep (default): time advances one period only when the ACTUATOR_OUTPUT_STATUS whose
+  time_usec equals the last HIGHRES_IMU time_usec has arrived (the sensor datagram is resent if
+  the answer is lost), so a run is deterministic and the loop is identical to `hexftc sim`;
+- real time: a 1 ms wall-clock loop steps the plant with the latest command (zero-order hold).
+
+Also the vehicle's MAVLink face: ground-station telemetry (ports as PX4/ArduPilot SITL:
+udp:127.0.0.1:14550 by default), routing GCS <-> companion by target system/component, the
+PARAM protocol for SIM_MOT1_EFF..SIM_MOT6_EFF, MAV_CMD_INJECT_FAILURE (PX4 convention),
+scenario faults and commands (commands are sent to the companion as SET_POSITION_TARGET_LOCAL_NED,
+faults never: the companion must find them itself), and a .tlog of every message both ways.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import select
+import signal
+import sys
+import time
+
+import numpy as np
+
+from hexftc import mavlink_io as mio
+from hexftc.mavlink_factory import DEFAULT_FACTORY
+from hexftc.mavlink_factory import load as load_factory
+from hexftc.rotation import quat_to_euler
+
+m2 = mio.mavlink2
+PERIOD_S = mio.PERIOD_US * 1e-6
+SUBSTEP_US = 1000  # real-time plant step, us
+CRASH_GRACE_S = 1.0  # as hexftc.sim: keep simulating this long after a crash
+RESEND_AFTER_S = 0.2  # lockstep: resend the sensor datagram if unanswered this long (wall)
+PARAM_NAMES = tuple(f"SIM_MOT{i}_EFF" for i in range(1, mio.N_MOTORS + 1))
+# Ground-station telemetry periods, simulation time, us.
+GCS_PERIOD_US = {"fast": 40_000, "slow": 100_000, "status": 1_000_000}
+# Messages the plant answers itself; they are not forwarded to the companion unless addressed
+# to it (an INJECT_FAILURE or SIM_MOTn_EFF must never reach the controller).
+LOCAL_TYPES = frozenset(
+    {"PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET", "COMMAND_LONG", "COMMAND_INT"}
+)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("scenario", nargs="?", default=None, help="scenario TOML (default: paper)")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--lockstep", dest="lockstep", action="store_true", default=True)
+    mode.add_argument("--realtime", dest="lockstep", action="store_false")
+    p.add_argument(
+        "--port-base",
+        type=int,
+        default=mio.DEFAULT_PORT_BASE,
+        help="plant listens on N, companion on N+1, GCS socket on N+2",
+    )
+    p.add_argument(
+        "--gcs",
+        action="append",
+        default=None,
+        metavar="URL",
+        help=f"ground station to send telemetry to (repeatable, default "
+        f"{mio.DEFAULT_GCS_URL}; 'none' for no ground station)",
+    )
+    p.add_argument("--duration", type=float, default=None, help="s (default: scenario)")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--tlog", default=None, help="write every message both ways here")
+    p.add_argument("--trace", default=None, help="write plant trace rows (.npz) here")
+    p.add_argument("--stats", default=None, help="write link statistics (.json) here")
+    p.add_argument("--start-timeout", type=float, default=60.0, help="wait for companion, s")
+    p.add_argument("--link-timeout", type=float, default=20.0, help="lockstep: give up, s")
+    p.add_argument("--factory", default=DEFAULT_FACTORY, help=argparse.SUPPRESS)
+
+
+def _gcs_addresses(urls) -> list[tuple[str, int]]:
+    if urls is None:
+        urls = [mio.DEFAULT_GCS_URL]
+    return [mio.parse_udp_url(u) for u in urls if u.lower() != "none"]
+
+
+class PlantNode:
+    """Plant process state: sockets, plant, routing, statistics. `run()` is the main loop."""
+
+    def __init__(self, args, factory=None) -> None:
+        self.f = factory or load_factory(args.factory)
+        self.scenario = self.f.load_scenario(args.scenario)
+        sc = self.scenario
+        self.seed = sc.seed if args.seed is None else int(args.seed)
+        self.plant, self.sensors = self.f.build_plant(sc, self.seed)
+        self.lockstep = bool(args.lockstep)
+        self.duration_s = float(sc.duration_s if args.duration is None else args.duration)
+        if not (math.isfinite(self.duration_s) and self.duration_s >= 0):
+            raise ValueError(f"--duration = {self.duration_s!r} must be >= 0")
+        self.home_lla = tuple(sc.home_lla)
+        self.faults = sorted(sc.faults, key=lambda x: x.t_s)
+        self.commands = sorted(sc.commands, key=lambda x: x.t_s)
+        self.mav = mio.make_mav(mio.SYSID, mio.COMPID_PLANT)
+        base = int(args.port_base)
+        self.sock_c = mio.udp_socket(base)  # companion link
+        self.sock_g = mio.udp_socket(base + 2)  # ground stations
+        self.companion_addr = ("127.0.0.1", base + 1)
+        self.gcs_peers = _gcs_addresses(args.gcs)
+        self.parser_c, self.parser_g = mio.DatagramParser(), mio.DatagramParser()
+        self.stats_c, self.stats_g = mio.LinkStats(), mio.LinkStats()
+        self.tlog = mio.TlogWriter(args.tlog) if args.tlog else None
+        self.trace = self.f.TraceRecorder() if args.trace else None
+        self.args = args
+        self.stop = False
+        self.dropped: dict[str, int] = {}
+        self.u_bar = tuple(float(x) for x in _hover_u_bar(self.plant))
+        self.answer_time_us = -1  # time_usec of the latest ACTUATOR_OUTPUT_STATUS taken
+        self.sent_wall: dict[int, float] = {}  # sensor time_us -> wall send time
+        self.rtt_s: list[float] = []
+        self.tick_late_s: list[float] = []
+        self.resends = 0
+        self.unanswered = 0
+        self.companion_seen = False
+        self.last_gps = None
+        self.next_gcs = dict.fromkeys(GCS_PERIOD_US, 0)
+        self.next_hb_wall = 0.0
+        self.next_flush_wall = 0.0
+        self.t_us = 0
+        self.wall0 = time.perf_counter()
+        self.exit_reason = "running"
+
+    # ------------------------------------------------------------ sending / logging
+
+    def _log(self, packet: bytes) -> None:
+        if self.tlog is not None:
+            self.tlog.write(time.time_ns() // 1000, packet)
+
+    def _pack(self, msg) -> bytes:
+        buf = mio.pack(self.mav, msg)
+        self._log(buf)
+        return buf
+
+    def send_companion(self, packets: list[bytes]) -> None:
+        try:
+            self.sock_c.sendto(b"".join(packets), self.companion_addr)
+        except OSError:
+            self._drop("send_companion_error")
+
+    def send_gcs(self, packets: list[bytes]) -> None:
+        if not packets:
+            return
+        data = b"".join(packets)
+        for addr in self.gcs_peers:
+            try:
+                self.sock_g.sendto(data, addr)
+            except OSError:
+                self._drop("send_gcs_error")
+
+    def statustext(self, text: str, severity: int = m2.MAV_SEVERITY_INFO) -> None:
+        """To the ground stations only (never to the companion)."""
+        msg = self.mav.statustext_encode(severity, text[:50].encode())
+        self.send_gcs([self._pack(msg)])
+
+    def _drop(self, why: str) -> None:
+        self.dropped[why] = self.dropped.get(why, 0) + 1
+
+    # ------------------------------------------------------------ receiving / routing
+
+    def poll(self, timeout_s: float) -> None:
+        """Wait up to timeout_s for traffic, then handle every waiting datagram."""
+        try:
+            r, _, _ = select.select([self.sock_c, self.sock_g], [], [], max(0.0, timeout_s))
+        except InterruptedError:
+            return
+        if self.sock_c in r:
+            for data, _addr in mio.recv_all(self.sock_c):
+                for msg in self.parser_c.parse(data):
+                    self.stats_c.on_message(msg)
+                    self._log(msg.get_msgbuf())
+                    self.from_companion(msg)
+        if self.sock_g in r:
+            for data, addr in mio.recv_all(self.sock_g):
+                msgs = self.parser_g.parse(data)
+                if msgs and addr not in self.gcs_peers:
+                    self.gcs_peers.append(addr)  # answer whoever talks to us, as PX4 does
+                for msg in msgs:
+                    self.stats_g.on_message(msg)
+                    self._log(msg.get_msgbuf())
+                    self.from_gcs(msg)
+
+    def from_companion(self, msg) -> None:
+        h = msg.get_header()
+        if h.srcSystem != mio.SYSID or h.srcComponent != mio.COMPID_COMPANION:
+            self._drop("companion_link_foreign_source")
+            return
+        self.companion_seen = True
+        t = msg.get_type()
+        if t == "ACTUATOR_OUTPUT_STATUS":
+            try:
+                u = mio.msg_to_u_bar(msg)
+            except mio.MavlinkInputError:
+                self._drop("bad_actuator_output")
+                return
+            tu = int(msg.time_usec)
+            if tu <= self.answer_time_us:
+                self._drop("stale_actuator_output")  # duplicate answer of a resent sample
+                return
+            self.answer_time_us = tu
+            self.u_bar = u
+            sent = self.sent_wall.pop(tu, None)
+            if sent is not None:
+                self.rtt_s.append(time.perf_counter() - sent)
+            return
+        ts = getattr(msg, "target_system", None)
+        if ts is not None and ts == mio.SYSID and getattr(msg, "target_component", 0) in (0, 1):
+            self.handle_local(msg)
+            return
+        self.send_gcs([bytes(msg.get_msgbuf())])  # companion telemetry -> ground stations
+
+    def from_gcs(self, msg) -> None:
+        t = msg.get_type()
+        if t == "ACTUATOR_OUTPUT_STATUS":
+            self._drop("gcs_actuator_output")  # motors obey the companion only
+            return
+        ts = getattr(msg, "target_system", None)
+        tc = getattr(msg, "target_component", None)
+        if ts is None:  # broadcast message type (HEARTBEAT, ...): pass on
+            self.send_companion([bytes(msg.get_msgbuf())])
+            return
+        if ts not in (0, mio.SYSID):
+            self._drop("unknown_target_system")
+            return
+        if tc == mio.COMPID_COMPANION or (
+            t == "SET_POSITION_TARGET_LOCAL_NED" and tc in (0, mio.COMPID_PLANT)
+        ):  # the companion is this vehicle's position controller
+            self.send_companion([bytes(msg.get_msgbuf())])
+        elif tc == mio.COMPID_PLANT:
+            self.handle_local(msg)
+        elif tc == 0:
+            if t in LOCAL_TYPES:
+                self.handle_local(msg)
+            else:
+                self.send_companion([bytes(msg.get_msgbuf())])
+        else:
+            self._drop("unknown_target_component")
+
+    # ------------------------------------------------------------ PARAM / COMMAND
+
+    def handle_local(self, msg) -> None:
+        t = msg.get_type()
+        if t == "PARAM_REQUEST_LIST":
+            self.send_gcs([self._param_value(i) for i in range(mio.N_MOTORS)])
+        elif t == "PARAM_REQUEST_READ":
+            i = self._param_index(msg.param_id, msg.param_index)
+            if i is None:
+                self._drop("unknown_param")
+            else:
+                self.send_gcs([self._param_value(i)])
+        elif t == "PARAM_SET":
+            i = self._param_index(msg.param_id, -1)
+            v = msg.param_value
+            if i is None:
+                self._drop("unknown_param")
+                return
+            if math.isfinite(v) and 0.0 <= v <= 1.0:
+                self.plant.set_effectiveness(i + 1, float(v))
+                self.statustext(f"plant: rotor {i + 1} effectiveness {v:.3f} (param)")
+            else:
+                self._drop("bad_param_value")
+            self.send_gcs([self._param_value(i)])  # the value now in force, as PX4 answers
+        elif t == "COMMAND_LONG":
+            self._command_long(msg)
+        elif t == "COMMAND_INT":
+            self._ack(msg, m2.MAV_RESULT_UNSUPPORTED)
+
+    def _param_index(self, param_id, index: int) -> int | None:
+        name = param_id.decode(errors="replace") if isinstance(param_id, bytes) else param_id
+        name = name.rstrip("\x00")
+        if name in PARAM_NAMES:
+            return PARAM_NAMES.index(name)
+        if name == "" and 0 <= index < mio.N_MOTORS:
+            return index
+        return None
+
+    def _param_value(self, i: int) -> bytes:
+        msg = self.mav.param_value_encode(
+            PARAM_NAMES[i].encode(),
+            float(self.plant.effectiveness[i]),
+            m2.MAV_PARAM_TYPE_REAL32,
+            mio.N_MOTORS,
+            i,
+        )
+        return self._pack(msg)
+
+    def _ack(self, msg, result: int) -> None:
+        h = msg.get_header()
+        ack = self.mav.command_ack_encode(msg.command, result, 0, 0, h.srcSystem, h.srcComponent)
+        self.send_gcs([self._pack(ack)])
+
+    def _command_long(self, msg) -> None:
+        if msg.command != m2.MAV_CMD_INJECT_FAILURE:
+            self._ack(msg, m2.MAV_RESULT_UNSUPPORTED)
+            return
+        p1, p2, p3 = msg.param1, msg.param2, msg.param3
+        if not all(math.isfinite(x) for x in (p1, p2, p3)):
+            self._drop("bad_command_param")
+            self._ack(msg, m2.MAV_RESULT_DENIED)
+            return
+        unit, ftype, inst = int(p1), int(p2), int(p3)
+        if (
+            unit != m2.FAILURE_UNIT_SYSTEM_MOTOR
+            or ftype not in (m2.FAILURE_TYPE_OK, m2.FAILURE_TYPE_OFF)
+            or not 0 <= inst <= mio.N_MOTORS
+        ):
+            self._ack(msg, m2.MAV_RESULT_UNSUPPORTED)
+            return
+        value = 1.0 if ftype == m2.FAILURE_TYPE_OK else 0.0
+        rotors = range(1, mio.N_MOTORS + 1) if inst == 0 else (inst,)  # 0: all motors (PX4)
+        for r in rotors:
+            self.plant.set_effectiveness(r, value)
+        self._ack(msg, m2.MAV_RESULT_ACCEPTED)
+        self.statustext(f"plant: failure injected, motor {inst} {'OK' if value else 'OFF'}")
+
+    # ------------------------------------------------------------ telemetry
+
+    def heartbeat_if_due(self) -> None:
+        now = time.monotonic()
+        if now < self.next_hb_wall:
+            return
+        self.next_hb_wall = now + 1.0
+        hb = self.mav.heartbeat_encode(
+            m2.MAV_TYPE_HEXAROTOR,
+            m2.MAV_AUTOPILOT_GENERIC,
+            m2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | m2.MAV_MODE_FLAG_SAFETY_ARMED,
+            0,
+            m2.MAV_STATE_ACTIVE if not self.plant.crashed else m2.MAV_STATE_EMERGENCY,
+        )
+        buf = self._pack(hb)
+        self.send_gcs([buf])
+        self.send_companion([buf])
+        if self.tlog is not None and now >= self.next_flush_wall:
+            self.tlog.flush()
+            self.next_flush_wall = now + 0.5
+
+    def gcs_telemetry(self, t_us: int) -> None:
+        """Ground-station rate telemetry of the true state (simulation-time decimated)."""
+        nxt = self.next_gcs
+        if t_us < nxt["fast"] and t_us < nxt["slow"] and t_us < nxt["status"]:
+            return
+        if not self.gcs_peers:
+            return
+        s = self.plant.state
+        mav = self.mav
+        ms = t_us // 1000
+        p, v = tuple(s.position_ned_m), tuple(s.velocity_ned_m_s)
+        out = []
+        if t_us >= nxt["fast"]:
+            nxt["fast"] = t_us + GCS_PERIOD_US["fast"]
+            r, pi, y = quat_to_euler(tuple(s.quaternion_wxyz))
+            w = tuple(s.omega_body_rad_s)
+            out.append(mav.attitude_encode(ms, r, pi, y, w[0], w[1], w[2]))
+            out.append(mav.local_position_ned_encode(ms, *p, *v))
+        if t_us >= nxt["slow"]:
+            nxt["slow"] = t_us + GCS_PERIOD_US["slow"]
+            lat, lon, alt = mio.ned_to_lla(self.home_lla, p)
+            hdg = round(math.degrees(quat_to_euler(tuple(s.quaternion_wxyz))[2]) % 360.0 * 100)
+            vi = [max(-32768, min(32767, round(x * 100))) for x in v]
+            out.append(
+                mav.global_position_int_encode(
+                    ms,
+                    round(lat * 1e7),
+                    round(lon * 1e7),
+                    round(alt * 1000),
+                    round(-p[2] * 1000),
+                    vi[0],
+                    vi[1],
+                    vi[2],
+                    hdg % 36000,
+                )
+            )
+            gs = math.hypot(v[0], v[1])
+            thr = round(100 * sum(self.u_bar) / mio.N_MOTORS)
+            out.append(mav.vfr_hud_encode(gs, gs, (hdg // 100) % 360, thr, -p[2], -v[2]))
+            out.append(
+                mav.actuator_output_status_encode(
+                    t_us, mio.ACTIVE_MASK, list(self.u_bar) + [0.0] * 26
+                )
+            )
+            g = self.last_gps
+            if g is not None:
+                out.append(
+                    mav.gps_raw_int_encode(
+                        g.time_us,
+                        m2.GPS_FIX_TYPE_3D_FIX,
+                        round(g.lat_deg * 1e7),
+                        round(g.lon_deg * 1e7),
+                        round(g.alt_m * 1000),
+                        100,
+                        150,
+                        round(math.hypot(g.vel_ned_m_s[0], g.vel_ned_m_s[1]) * 100),
+                        65535,
+                        12,
+                    )
+                )
+        if t_us >= nxt["status"]:
+            nxt["status"] = t_us + GCS_PERIOD_US["status"]
+            rx = self.stats_c.received
+            drop = min(10000, round(10000 * self.stats_c.lost / rx)) if rx else 0
+            out.append(mav.sys_status_encode(0, 0, 0, 0, 65535, -1, -1, drop, 0, 0, 0, 0, 0))
+        self.send_gcs([self._pack(m) for m in out])
+
+    # ------------------------------------------------------------ scenario
+
+    def _scenario_events(self, t_s: float, state: list[int], packets: list[bytes]) -> None:
+        fi, ci = state
+        while fi < len(self.faults) and self.faults[fi].t_s <= t_s + 1e-9:
+            f = self.faults[fi]
+            self.plant.set_effectiveness(f.rotor, f.effectiveness)
+            self.statustext(f"plant: scenario fault rotor {f.rotor} eff {f.effectiveness:.2f}")
+            fi += 1
+        while ci < len(self.commands) and self.commands[ci].t_s <= t_s + 1e-9:
+            c = self.commands[ci]
+            msg = mio.position_target_to_msg(
+                self.mav,
+                round(t_s * 1000),
+                tuple(c.position_ned_m),
+                math.radians(c.yaw_rate_deg_s),
+                mio.COMPID_COMPANION,
+            )
+            packets.append(self._pack(msg))
+            ci += 1
+        state[0], state[1] = fi, ci
+
+    def _sensor_packets(self, t_us: int, packets: list[bytes]) -> None:
+        imu, att, gps = self.sensors.sample(self.plant, t_us)
+        if gps is not None:
+            self.last_gps = gps
+            packets.append(self._pack(mio.gps_to_msg(self.mav, gps, self.home_lla[2])))
+        packets.append(self._pack(mio.attitude_to_msg(self.mav, att, imu.gyro_frd_rad_s)))
+        packets.append(self._pack(mio.imu_to_msg(self.mav, imu)))  # last: triggers the step
+
+    # ------------------------------------------------------------ main loops
+
+    def wait_for_companion(self) -> bool:
+        deadline = time.monotonic() + self.args.start_timeout
+        while not self.companion_seen and not self.stop:
+            if time.monotonic() > deadline:
+                return False
+            self.heartbeat_if_due()
+            self.poll(0.05)
+        return self.companion_seen
+
+    def run(self) -> int:
+        self.statustext("plant: waiting for companion")
+        if not self.wait_for_companion():
+            self.exit_reason = "interrupted" if self.stop else "no companion"
+            print(f"plant: {self.exit_reason}", file=sys.stderr)
+            return 0 if self.stop else 3
+        self.statustext(f"plant: start ({'lockstep' if self.lockstep else 'real time'})")
+        self.wall0 = time.perf_counter()
+        rc = self._run_lockstep() if self.lockstep else self._run_realtime()
+        self.statustext(f"plant: end ({self.exit_reason}) t={self.t_us * 1e-6:.3f} s")
+        return rc
+
+    def _run_lockstep(self) -> int:
+        n_steps = int(round(self.duration_s / PERIOD_S))
+        ev = [0, 0]
+        crash_t = None
+        for k in range(n_steps + 1):
+            if self.stop:
+                self.exit_reason = "interrupted"
+                return 0
+            t_us = k * mio.PERIOD_US
+            t_s = t_us * 1e-6
+            self.t_us = t_us
+            packets: list[bytes] = []
+            self._scenario_events(t_s, ev, packets)
+            self._sensor_packets(t_us, packets)
+            self.sent_wall[t_us] = time.perf_counter()
+            self.send_companion(packets)
+            if not self._await_answer(t_us, packets):
+                return 0 if self.stop else 4
+            u = self.u_bar
+            if self.trace is not None:
+                self.trace.append(self.f.plant_row(self.plant, t_s, u))
+            self.gcs_telemetry(t_us)
+            self.heartbeat_if_due()
+            if k == n_steps:
+                break
+            self.plant.step(np.asarray(u), PERIOD_S)
+            if self.plant.crashed and crash_t is None:
+                crash_t = t_s
+                self.statustext("plant: crashed", m2.MAV_SEVERITY_CRITICAL)
+            if crash_t is not None and t_s - crash_t > CRASH_GRACE_S:
+                self.exit_reason = "crashed"
+                return 0
+        self.exit_reason = "completed"
+        return 0
+
+    def _await_answer(self, t_us: int, packets: list[bytes]) -> bool:
+        t_sent = time.monotonic()
+        t_resend = t_sent + RESEND_AFTER_S
+        while self.answer_time_us != t_us:
+            now = time.monotonic()
+            if self.stop:
+                self.exit_reason = "interrupted"
+                return False
+            if now - t_sent > self.args.link_timeout:
+                self.exit_reason = "link timeout"
+                print(
+                    f"plant: no answer to t={t_us} us for {self.args.link_timeout} s",
+                    file=sys.stderr,
+                )
+                return False
+            if now >= t_resend:
+                self.send_companion(packets)  # same bytes: the companion answers duplicates
+                self.resends += 1
+                t_resend = now + RESEND_AFTER_S
+                self.heartbeat_if_due()
+            self.poll(min(0.05, max(0.0, t_resend - now)))
+        return True
+
+    def _run_realtime(self) -> int:
+        n_sub = int(round(self.duration_s * 1e6 / SUBSTEP_US))
+        ev = [0, 0]
+        crash_t = None
+        t0 = time.perf_counter()
+        per_sensor = mio.PERIOD_US // SUBSTEP_US
+        for j in range(n_sub + 1):
+            due = t0 + j * SUBSTEP_US * 1e-6
+            while True:  # serve the links until this substep is due
+                now = time.perf_counter()
+                if now >= due or self.stop:
+                    break
+                self.poll(due - now)
+            if self.stop:
+                self.exit_reason = "interrupted"
+                return 0
+            t_us = j * SUBSTEP_US
+            self.t_us = t_us
+            if j % per_sensor == 0:
+                t_s = t_us * 1e-6
+                self.tick_late_s.append(time.perf_counter() - due)
+                packets: list[bytes] = []
+                self._scenario_events(t_s, ev, packets)
+                self._sensor_packets(t_us, packets)
+                self.sent_wall[t_us] = time.perf_counter()
+                self.send_companion(packets)
+                if len(self.sent_wall) > 300:  # unanswered for ~1 s: count as lost
+                    for key in sorted(self.sent_wall)[:-300]:
+                        del self.sent_wall[key]
+                        self.unanswered += 1
+                if self.trace is not None:
+                    self.trace.append(self.f.plant_row(self.plant, t_s, self.u_bar))
+                self.gcs_telemetry(t_us)
+                self.heartbeat_if_due()
+            if j == n_sub:
+                break
+            self.poll(0.0)  # take a command that arrived meanwhile
+            self.plant.step(np.asarray(self.u_bar), SUBSTEP_US * 1e-6)
+            if self.plant.crashed and crash_t is None:
+                crash_t = t_us * 1e-6
+                self.statustext("plant: crashed", m2.MAV_SEVERITY_CRITICAL)
+            if crash_t is not None and t_us * 1e-6 - crash_t > CRASH_GRACE_S:
+                self.exit_reason = "crashed"
+                return 0
+        self.unanswered += len(self.sent_wall)
+        self.exit_reason = "completed"
+        return 0
+
+    # ------------------------------------------------------------ outputs
+
+    def stats(self) -> dict:
+        wall = time.perf_counter() - self.wall0
+        rtt = np.asarray(self.rtt_s) * 1e3
+        late = np.asarray(self.tick_late_s) * 1e3
+        d = {
+            "mode": "lockstep" if self.lockstep else "realtime",
+            "exit_reason": self.exit_reason,
+            "sim_time_s": self.t_us * 1e-6,
+            "wall_time_s": wall,
+            "realtime_factor": self.t_us * 1e-6 / wall if wall > 0 else None,
+            "from_companion": self.stats_c.as_dict(),
+            "from_gcs": self.stats_g.as_dict(),
+            "bad_packets": self.parser_c.bad + self.parser_g.bad,
+            "dropped": dict(self.dropped),
+            "lockstep_resends": self.resends,
+            "unanswered_samples": self.unanswered,
+            "tlog_records": self.tlog.records if self.tlog is not None else 0,
+            "gcs_peers": [f"{h}:{p}" for h, p in self.gcs_peers],
+            "crashed": bool(self.plant.crashed),
+            "round_trip_ms": _stats_ms(rtt),
+        }
+        if not self.lockstep:
+            d["sensor_tick_lateness_ms"] = _stats_ms(late)
+            d["sensor_ticks_late_over_1ms"] = int(np.sum(late > 1.0))
+        return d
+
+    def close(self) -> None:
+        args = self.args
+        if self.trace is not None and args.trace:
+            np.savez(args.trace, **self.trace.arrays())
+        if args.stats:
+            with open(args.stats, "w") as fh:
+                json.dump(self.stats(), fh, indent=2)
+        if self.tlog is not None:
+            self.tlog.close()
+        self.sock_c.close()
+        self.sock_g.close()
+
+
+def _stats_ms(x: np.ndarray) -> dict:
+    if x.size == 0:
+        return {"n": 0}
+    return {
+        "n": int(x.size),
+        "mean": float(np.mean(x)),
+        "std": float(np.std(x)),
+        "p50": float(np.percentile(x, 50)),
+        "p99": float(np.percentile(x, 99)),
+        "max": float(np.max(x)),
+    }
+
+
+def _hover_u_bar(plant) -> np.ndarray:
+    """Command held until the companion's first answer (real time only): hover for the model."""
+    v = getattr(plant, "vehicle", None)
+    hover = getattr(v, "u_bar_hover", None)
+    if hover is None:
+        return np.zeros(mio.N_MOTORS)
+    return np.clip(np.broadcast_to(np.asarray(hover, dtype=float), (mio.N_MOTORS,)), 0.0, 1.0)
+
+
+def run(args) -> int:
+    node = PlantNode(args)
+
+    def _stop(signum, frame):  # noqa: ARG001
+        node.stop = True
+
+    old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        return node.run()
+    finally:
+        node.close()
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="hexftc plant", description=__doc__.splitlines()[0])
+    add_arguments(p)
+    return run(p.parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
