@@ -281,13 +281,15 @@ class CompanionNode:
             "dropped": dict(self.dropped),
             "guarded_commands": self.guarded,
             "step_errors": self.step_errors,
-            "step_time_ms": _stats_ms(st),
+            "step_time_ms": mio.stats_ms(st),
+            "allocator": getattr(getattr(self.ctrl, "cfg", None), "allocator", None),
+            "nss": getattr(getattr(self.ctrl, "cfg", None), "nss", None),
         }
         if not self.lockstep:
             per = np.diff(np.asarray(self.start_wall)) * 1e3
             d["overruns"] = self.overruns
             d["skipped_samples"] = self.skipped
-            d["period_ms"] = _stats_ms(per)
+            d["period_ms"] = mio.stats_ms(per)
             d["period_jitter_ms"] = float(np.std(per)) if per.size else None
         return d
 
@@ -298,19 +300,6 @@ class CompanionNode:
             with open(self.args.stats, "w") as fh:
                 json.dump(self.stats(), fh, indent=2)
         self.sock.close()
-
-
-def _stats_ms(x: np.ndarray) -> dict:
-    if x.size == 0:
-        return {"n": 0}
-    return {
-        "n": int(x.size),
-        "mean": float(np.mean(x)),
-        "std": float(np.std(x)),
-        "p50": float(np.percentile(x, 50)),
-        "p99": float(np.percentile(x, 99)),
-        "max": float(np.max(x)),
-    }
 
 
 def run(args) -> int:

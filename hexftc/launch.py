@@ -171,6 +171,8 @@ def run(args) -> int:
     meta = {
         "scenario": getattr(scenario, "name", None),
         "seed": seed,
+        "allocator": cs.get("allocator"),
+        "nss": cs.get("nss"),
         "transport": "mavlink",
         "mode": "lockstep" if args.lockstep else "realtime",
         "crashed": bool(ps.get("crashed", False)),
@@ -179,8 +181,10 @@ def run(args) -> int:
         "interrupted": interrupted,
     }
     summary = merge_outputs(out, factory, scenario, meta)
+    summary["transport"] = {
+        k: meta[k] for k in ("transport", "mode", "wall_time_s", "realtime_factor", "interrupted")
+    }
     summary["link"] = link_summary(ps, cs)
-    summary.setdefault("meta_mavlink", meta)
     (out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
     if not interrupted:
         print(

@@ -275,6 +275,7 @@ class LinkStats:
     def __init__(self) -> None:
         self.received = 0
         self.lost = 0
+        self.duplicates = 0
         self._last_seq: dict[tuple[int, int], int] = {}
 
     def on_message(self, msg) -> None:
@@ -283,11 +284,31 @@ class LinkStats:
         key = (h.srcSystem, h.srcComponent)
         last = self._last_seq.get(key)
         if last is not None:
+            if h.seq == last:
+                self.duplicates += 1  # a resent datagram
+                return
             self.lost += (h.seq - last - 1) & 0xFF
         self._last_seq[key] = h.seq
 
     def as_dict(self) -> dict:
-        return {"received": self.received, "lost": self.lost}
+        return {"received": self.received, "lost": self.lost, "duplicates": self.duplicates}
+
+
+def stats_ms(x) -> dict:
+    """n, mean, std, p50, p99, max of a sequence of durations already in ms."""
+    import numpy as np
+
+    x = np.asarray(x, dtype=float)
+    if x.size == 0:
+        return {"n": 0}
+    return {
+        "n": int(x.size),
+        "mean": float(np.mean(x)),
+        "std": float(np.std(x)),
+        "p50": float(np.percentile(x, 50)),
+        "p99": float(np.percentile(x, 99)),
+        "max": float(np.max(x)),
+    }
 
 
 # ---------------------------------------------------------------- tlog

@@ -100,7 +100,9 @@ class PlantNode:
         self.home_lla = tuple(sc.home_lla)
         self.faults = sorted(sc.faults, key=lambda x: x.t_s)
         self.commands = sorted(sc.commands, key=lambda x: x.t_s)
-        self.mav = mio.make_mav(mio.SYSID, mio.COMPID_PLANT)
+        # One encoder per link, so each receiver sees a gap-free sequence (loss counting).
+        self.mav = mio.make_mav(mio.SYSID, mio.COMPID_PLANT)  # ground-station link
+        self.mav_c = mio.make_mav(mio.SYSID, mio.COMPID_PLANT)  # companion link
         base = int(args.port_base)
         self.sock_c = mio.udp_socket(base)  # companion link
         self.sock_g = mio.udp_socket(base + 2)  # ground stations
@@ -135,8 +137,8 @@ class PlantNode:
         if self.tlog is not None:
             self.tlog.write(time.time_ns() // 1000, packet)
 
-    def _pack(self, msg) -> bytes:
-        buf = mio.pack(self.mav, msg)
+    def _pack(self, msg, mav=None) -> bytes:
+        buf = mio.pack(mav or self.mav, msg)
         self._log(buf)
         return buf
 
@@ -203,7 +205,7 @@ class PlantNode:
                 return
             tu = int(msg.time_usec)
             if tu <= self.answer_time_us:
-                self._drop("stale_actuator_output")  # duplicate answer of a resent sample
+                self._drop("duplicate_actuator_output")  # answer to a resent sample
                 return
             self.answer_time_us = tu
             self.u_bar = u
@@ -335,9 +337,8 @@ class PlantNode:
             0,
             m2.MAV_STATE_ACTIVE if not self.plant.crashed else m2.MAV_STATE_EMERGENCY,
         )
-        buf = self._pack(hb)
-        self.send_gcs([buf])
-        self.send_companion([buf])
+        self.send_gcs([self._pack(hb)])
+        self.send_companion([self._pack(hb, self.mav_c)])
         if self.tlog is not None and now >= self.next_flush_wall:
             self.tlog.flush()
             self.next_flush_wall = now + 0.5
@@ -421,23 +422,24 @@ class PlantNode:
         while ci < len(self.commands) and self.commands[ci].t_s <= t_s + 1e-9:
             c = self.commands[ci]
             msg = mio.position_target_to_msg(
-                self.mav,
+                self.mav_c,
                 round(t_s * 1000),
                 tuple(c.position_ned_m),
                 math.radians(c.yaw_rate_deg_s),
                 mio.COMPID_COMPANION,
             )
-            packets.append(self._pack(msg))
+            packets.append(self._pack(msg, self.mav_c))
             ci += 1
         state[0], state[1] = fi, ci
 
     def _sensor_packets(self, t_us: int, packets: list[bytes]) -> None:
         imu, att, gps = self.sensors.sample(self.plant, t_us)
+        mav = self.mav_c
         if gps is not None:
             self.last_gps = gps
-            packets.append(self._pack(mio.gps_to_msg(self.mav, gps, self.home_lla[2])))
-        packets.append(self._pack(mio.attitude_to_msg(self.mav, att, imu.gyro_frd_rad_s)))
-        packets.append(self._pack(mio.imu_to_msg(self.mav, imu)))  # last: triggers the step
+            packets.append(self._pack(mio.gps_to_msg(mav, gps, self.home_lla[2]), mav))
+        packets.append(self._pack(mio.attitude_to_msg(mav, att, imu.gyro_frd_rad_s), mav))
+        packets.append(self._pack(mio.imu_to_msg(mav, imu), mav))  # last: triggers the step
 
     # ------------------------------------------------------------ main loops
 
@@ -589,10 +591,10 @@ class PlantNode:
             "tlog_records": self.tlog.records if self.tlog is not None else 0,
             "gcs_peers": [f"{h}:{p}" for h, p in self.gcs_peers],
             "crashed": bool(self.plant.crashed),
-            "round_trip_ms": _stats_ms(rtt),
+            "round_trip_ms": mio.stats_ms(rtt),
         }
         if not self.lockstep:
-            d["sensor_tick_lateness_ms"] = _stats_ms(late)
+            d["sensor_tick_lateness_ms"] = mio.stats_ms(late)
             d["sensor_ticks_late_over_1ms"] = int(np.sum(late > 1.0))
         return d
 
@@ -607,19 +609,6 @@ class PlantNode:
             self.tlog.close()
         self.sock_c.close()
         self.sock_g.close()
-
-
-def _stats_ms(x: np.ndarray) -> dict:
-    if x.size == 0:
-        return {"n": 0}
-    return {
-        "n": int(x.size),
-        "mean": float(np.mean(x)),
-        "std": float(np.std(x)),
-        "p50": float(np.percentile(x, 50)),
-        "p99": float(np.percentile(x, 99)),
-        "max": float(np.max(x)),
-    }
 
 
 def _hover_u_bar(plant) -> np.ndarray:
