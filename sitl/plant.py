@@ -1,0 +1,557 @@
+"""Hexacopter plant: rigid body (1)-(3), first-order motors, effectiveness (14), drag, ground.
+
+Pure and deterministic: numbers in, numbers out; the only randomness is the wind's seeded noise.
+
+State: position_ned_m, velocity_ned_m_s, quaternion_wxyz (body FRD -> NED), omega_body_rad_s,
+and the squared rotor speeds u_i = omega_i^2. Model (see docs/plant.md):
+
+    x' = v                                                          (2)
+    m v' = R (F_prop + F_rd + F_fus) + m g e_z  (+ ground reaction)   (1)
+    J w' = -w x J w + M_prop + M_rd - d_rot w                         (3)
+    q' = q (x) (0, w) / 2
+    (T, L, M, N) = B_nu_omega Lambda u,  F_prop = (0, 0, -T)          (5), (14)
+    u_i' = (u_cmd,i - u_i) / T_act,  u_cmd = u_bar_to_u(clip(u_bar, 0, 1))   (15)
+    F_rd,i = -k_D lambda_i omega_i v_perp,i at hub r_i (RotorS' rotor drag)
+    F_fus = -c |v_air| v_air
+
+Integration: classical RK4 with step <= integration_step_s. The motor ODE is linear and decoupled
+with the command held over a `step()` call, so the motor state is included exactly: every RK4
+stage uses u(tau) = u_cmd + (u_0 - u_cmd) exp(-tau / T_act), the exact solution at the stage's
+time. The quaternion is renormalised after each RK4 step. The wind is sampled once per RK4 step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from hexftc.vehicle import G_M_S2, N_ROTORS, Vehicle
+from sitl.wind import Wind
+
+_RAD2DEG = 180.0 / math.pi
+
+
+@dataclass(frozen=True)
+class PlantState:
+    """Snapshot of the plant (copies). SI units, NED / body FRD."""
+
+    t_s: float
+    position_ned_m: np.ndarray  # (3,)
+    velocity_ned_m_s: np.ndarray  # (3,)
+    quaternion_wxyz: np.ndarray  # (4,) body FRD -> NED
+    omega_body_rad_s: np.ndarray  # (3,)
+    rotor_speed_rad_s: np.ndarray  # (6,) actual rotor speeds, sqrt(u)
+
+
+def _vec(name: str, value, n: int) -> tuple[float, ...]:
+    try:
+        out = tuple(float(x) for x in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} = {value!r} must be {n} numbers") from None
+    if len(out) != n or not all(math.isfinite(x) for x in out):
+        raise ValueError(f"{name} = {value!r} must be {n} finite numbers")
+    return out
+
+
+def _scalar(name: str, value, lo: float = -math.inf, lo_open: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{name} = {value!r} must be a number")
+    value = float(value)
+    if not math.isfinite(value) or value < lo or (lo_open and value == lo):
+        raise ValueError(f"{name} = {value!r} must be finite and {'>' if lo_open else '>='} {lo}")
+    return value
+
+
+def _make_derivative(veh: Vehicle):
+    """The rigid-body right-hand side as a closure over the vehicle constants (scalar maths).
+
+    Inputs: 10 state floats (v NED, q wxyz, w body), propulsion (T_N, L, M, N in N m),
+    rotor-drag sums (C = sum c_i, Cx = sum c_i r_x,i, Cy = sum c_i r_y,i, Crr = sum c_i |r_i|^2
+    with c_i = k_D lambda_i omega_i, N s/m), wind NED (m/s), contact flag.
+    Output: the 10 derivatives of (v, q, w).
+    """
+    inv_m = 1.0 / veh.mass_kg
+    g = G_M_S2
+    c_fus = veh.body_drag_coeff_N_s2_m2
+    d_rot = veh.rot_damping_N_m_s
+    (j00, j01, j02), (j10, j11, j12), (j20, j21, j22) = veh.J.tolist()
+    (i00, i01, i02), (i10, i11, i12), (i20, i21, i22) = veh.J_inv.tolist()
+
+    def deriv(
+        vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, T, L, M, N, C, Cx, Cy, Crr, wn, we, wd, contact
+    ):
+        # R_IB from q (body -> NED)
+        xx, yy, zz = qx * qx, qy * qy, qz * qz
+        xy, xz, yz = qx * qy, qx * qz, qy * qz
+        sx, sy, sz = qw * qx, qw * qy, qw * qz
+        r00 = 1.0 - 2.0 * (yy + zz)
+        r01 = 2.0 * (xy - sz)
+        r02 = 2.0 * (xz + sy)
+        r10 = 2.0 * (xy + sz)
+        r11 = 1.0 - 2.0 * (xx + zz)
+        r12 = 2.0 * (yz - sx)
+        r20 = 2.0 * (xz - sy)
+        r21 = 2.0 * (yz + sx)
+        r22 = 1.0 - 2.0 * (xx + yy)
+        # air-relative velocity in body axes
+        an, ae, ad = vx - wn, vy - we, vz - wd
+        bx = r00 * an + r10 * ae + r20 * ad
+        by = r01 * an + r11 * ae + r21 * ad
+        bz = r02 * an + r12 * ae + r22 * ad
+        # fuselage drag F = -c |v_air| v_air; rotor drag sum_i -c_i (v_air + w x r_i)_perp
+        f = -c_fus * math.sqrt(bx * bx + by * by + bz * bz)
+        fx = (f - C) * bx + wz * Cy
+        fy = (f - C) * by - wz * Cx
+        fz = f * bz - T  # thrust along -z_B, (1) with t = -T z_B
+        # (1): m v' = R F + m g
+        ax = (r00 * fx + r01 * fy + r02 * fz) * inv_m
+        ay = (r10 * fx + r11 * fy + r12 * fz) * inv_m
+        az = (r20 * fx + r21 * fy + r22 * fz) * inv_m + g
+        if contact and az > 0.0:
+            az = 0.0  # ground reaction cancels the net downward force
+        # (3): J w' = -w x J w + M_p + M_rd - d w;  M_rd,z = sum r_i x F_rd,i
+        hx = j00 * wx + j01 * wy + j02 * wz
+        hy = j10 * wx + j11 * wy + j12 * wz
+        hz = j20 * wx + j21 * wy + j22 * wz
+        mx = L - d_rot * wx - (wy * hz - wz * hy)
+        my = M - d_rot * wy - (wz * hx - wx * hz)
+        mz = N + bx * Cy - by * Cx - wz * Crr - d_rot * wz - (wx * hy - wy * hx)
+        return (
+            ax,
+            ay,
+            az,
+            -0.5 * (qx * wx + qy * wy + qz * wz),  # q' = q (x) (0, w) / 2
+            0.5 * (qw * wx + qy * wz - qz * wy),
+            0.5 * (qw * wy - qx * wz + qz * wx),
+            0.5 * (qw * wz + qx * wy - qy * wx),
+            i00 * mx + i01 * my + i02 * mz,
+            i10 * mx + i11 * my + i12 * mz,
+            i20 * mx + i21 * my + i22 * mz,
+        )
+
+    return deriv
+
+
+def _make_rk4(deriv):
+    """One classical RK4 step of (v, q, w) and (2), explicit scalar code (no lists: faster).
+
+    Inputs: state s (13: p, v, q, w), step h (s), propulsion (T, L, M, N) at the stage times
+    0, h/2, h (p0, pm, p1), rotor-drag sums at those times (d0, dm, d1), wind NED, contact flag.
+    Output: the new 13-state as a list, quaternion not yet renormalised.
+    """
+
+    def rk4(s, h, p0, pm, p1, d0, dm, d1, wn, we, wd, contact):
+        px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz = s
+        hh = 0.5 * h
+        a1, b1, c1, e1, f1, g1, i1, j1, k1, l1 = deriv(
+            vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, *p0, *d0, wn, we, wd, contact
+        )
+        vx2, vy2, vz2 = vx + hh * a1, vy + hh * b1, vz + hh * c1
+        a2, b2, c2, e2, f2, g2, i2, j2, k2, l2 = deriv(
+            vx2, vy2, vz2, qw + hh * e1, qx + hh * f1, qy + hh * g1, qz + hh * i1,
+            wx + hh * j1, wy + hh * k1, wz + hh * l1, *pm, *dm, wn, we, wd, contact,
+        )  # fmt: skip
+        vx3, vy3, vz3 = vx + hh * a2, vy + hh * b2, vz + hh * c2
+        a3, b3, c3, e3, f3, g3, i3, j3, k3, l3 = deriv(
+            vx3, vy3, vz3, qw + hh * e2, qx + hh * f2, qy + hh * g2, qz + hh * i2,
+            wx + hh * j2, wy + hh * k2, wz + hh * l2, *pm, *dm, wn, we, wd, contact,
+        )  # fmt: skip
+        vx4, vy4, vz4 = vx + h * a3, vy + h * b3, vz + h * c3
+        a4, b4, c4, e4, f4, g4, i4, j4, k4, l4 = deriv(
+            vx4, vy4, vz4, qw + h * e3, qx + h * f3, qy + h * g3, qz + h * i3,
+            wx + h * j3, wy + h * k3, wz + h * l3, *p1, *d1, wn, we, wd, contact,
+        )  # fmt: skip
+        h6 = h / 6.0
+        return [
+            px + h6 * (vx + 2.0 * (vx2 + vx3) + vx4),  # (2)
+            py + h6 * (vy + 2.0 * (vy2 + vy3) + vy4),
+            pz + h6 * (vz + 2.0 * (vz2 + vz3) + vz4),
+            vx + h6 * (a1 + 2.0 * (a2 + a3) + a4),  # (1)
+            vy + h6 * (b1 + 2.0 * (b2 + b3) + b4),
+            vz + h6 * (c1 + 2.0 * (c2 + c3) + c4),
+            qw + h6 * (e1 + 2.0 * (e2 + e3) + e4),
+            qx + h6 * (f1 + 2.0 * (f2 + f3) + f4),
+            qy + h6 * (g1 + 2.0 * (g2 + g3) + g4),
+            qz + h6 * (i1 + 2.0 * (i2 + i3) + i4),
+            wx + h6 * (j1 + 2.0 * (j2 + j3) + j4),  # (3)
+            wy + h6 * (k1 + 2.0 * (k2 + k3) + k4),
+            wz + h6 * (l1 + 2.0 * (l2 + l3) + l4),
+        ]
+
+    return rk4
+
+
+class Plant:
+    """Hexacopter physics. SI units; NED inertial, FRD body; rotors numbered 1..6 (paper Fig. 1).
+
+    Construction: see the keyword list below; `wind` is None (still air), a `Wind`, or a dict of
+    `Wind` keyword arguments (its seed defaults to this plant's `seed`).
+    `step(u_bar, dt_s)` advances dt_s seconds holding the six normalised commands u_bar (15).
+    """
+
+    def __init__(
+        self,
+        vehicle: Vehicle | None = None,
+        seed: int = 0,
+        integration_step_s: float = 0.001,
+        wind: Wind | dict | None = None,
+        initial_position_ned_m=(0.0, 0.0, 0.0),
+        initial_yaw_rad: float = 0.0,
+        initial_rotor_speed_rad_s=None,
+        ground_z_m: float = 0.0,
+        T_act_s: float | None = None,
+        *,
+        initial_velocity_ned_m_s=(0.0, 0.0, 0.0),
+        initial_quaternion_wxyz=None,
+        initial_omega_body_rad_s=(0.0, 0.0, 0.0),
+        crash_impact_speed_m_s: float = 3.0,
+        ground_friction_coeff: float = 0.6,
+        ground_rate_damping_time_s: float = 0.05,
+    ) -> None:
+        veh = vehicle if vehicle is not None else Vehicle()
+        if not isinstance(veh, Vehicle):
+            raise ValueError(f"vehicle = {veh!r} must be a hexftc.vehicle.Vehicle")
+        self.vehicle = veh
+        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+            raise ValueError(f"seed = {seed!r} must be an integer")
+        self.seed = int(seed)
+        self.integration_step_s = _scalar("integration_step_s", integration_step_s, 0.0, True)
+        self.T_act_s = (
+            veh.T_act_s if T_act_s is None else _scalar("T_act_s", T_act_s, 0.0, lo_open=True)
+        )
+        self.ground_z_m = _scalar("ground_z_m", ground_z_m)
+        self.crash_impact_speed_m_s = _scalar("crash_impact_speed_m_s", crash_impact_speed_m_s, 0)
+        self.ground_friction_coeff = _scalar("ground_friction_coeff", ground_friction_coeff, 0.0)
+        self.ground_rate_damping_time_s = _scalar(
+            "ground_rate_damping_time_s", ground_rate_damping_time_s, 0.0, lo_open=True
+        )
+        if wind is None or isinstance(wind, Wind):
+            self._wind = wind
+        elif isinstance(wind, dict):
+            self._wind = Wind(**{"seed": self.seed, **wind})
+        else:
+            raise ValueError(f"wind = {wind!r} must be None, a sitl.wind.Wind or a dict")
+
+        # -- initial state ---------------------------------------------------------------------
+        px, py, pz = _vec("initial_position_ned_m", initial_position_ned_m, 3)
+        if pz > self.ground_z_m:
+            raise ValueError(
+                f"initial_position_ned_m z = {pz!r} is below the ground (ground_z_m = "
+                f"{self.ground_z_m!r}; NED z is down)"
+            )
+        self._on_ground = pz == self.ground_z_m
+        if initial_quaternion_wxyz is None:
+            yaw = _scalar("initial_yaw_rad", initial_yaw_rad)
+            q = (math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw))
+        else:
+            q = _vec("initial_quaternion_wxyz", initial_quaternion_wxyz, 4)
+            n = math.sqrt(sum(c * c for c in q))
+            if n < 1e-9:
+                raise ValueError(f"initial_quaternion_wxyz = {q!r} has zero norm")
+            q = tuple(c / n for c in q)
+        vx, vy, vz = _vec("initial_velocity_ned_m_s", initial_velocity_ned_m_s, 3)
+        wx, wy, wz = _vec("initial_omega_body_rad_s", initial_omega_body_rad_s, 3)
+        self._s = [px, py, pz, vx, vy, vz, *q, wx, wy, wz]
+        if initial_rotor_speed_rad_s is None:
+            w0 = veh.omega_min_rad_s if self._on_ground else veh.omega_hover_rad_s
+            w_rot = (w0,) * N_ROTORS
+        elif np.ndim(initial_rotor_speed_rad_s) == 0:
+            w_rot = (_scalar("initial_rotor_speed_rad_s", initial_rotor_speed_rad_s, 0.0),) * 6
+        else:
+            w_rot = _vec("initial_rotor_speed_rad_s", initial_rotor_speed_rad_s, N_ROTORS)
+            if min(w_rot) < 0.0:
+                raise ValueError(f"initial_rotor_speed_rad_s = {w_rot!r} must be >= 0")
+        self._u = [w * w for w in w_rot]  # squared rotor speeds, (rad/s)^2
+        self._u_cmd = list(self._u)
+        self._lam = [1.0] * N_ROTORS
+
+        # -- constants for the hot path --------------------------------------------------------
+        self._deriv = _make_derivative(veh)
+        self._rk4 = _make_rk4(self._deriv)
+        B = veh.B_nu_omega
+        self._cols = [tuple(float(B[r, i]) for r in range(4)) for i in range(N_ROTORS)]
+        self._u_min = veh.u_min.tolist()
+        self._u_span = (veh.u_max - veh.u_min).tolist()
+        self._kD = veh.rotor_drag_k_D_N_s_m
+        rp = veh.rotor_position_frd_m
+        self._rotor_xy = [(float(r[0]), float(r[1]), float(r[0] ** 2 + r[1] ** 2)) for r in rp]
+        self._exp_cache = (None, 0.0, 0.0)
+        self._t_s = 0.0
+        self._wind_ned = self._wind.wind_ned_m_s if self._wind is not None else (0.0, 0.0, 0.0)
+        self._events: list[dict] = []
+        self._crashed = False
+        self._tilted = self._tilt_cos() < 0.0
+        if self._tilted:
+            self._record("crash", self._t_s, None)
+        self._current = None  # cache of (derivative at the current state)
+
+    # -- effectiveness (14) -------------------------------------------------------------------
+    def set_effectiveness(self, rotor: int, value: float) -> None:
+        """Set lambda of `rotor` (1..6) to `value` in [0, 1]; scales its thrust and drag, (14)."""
+        if isinstance(rotor, bool) or not isinstance(rotor, (int, np.integer)):
+            raise ValueError(f"rotor = {rotor!r} must be an integer 1..6")
+        if not 1 <= rotor <= N_ROTORS:
+            raise ValueError(f"rotor = {rotor!r} must be in 1..6")
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+            raise ValueError(f"effectiveness value = {value!r} for rotor {rotor} must be a number")
+        value = float(value)
+        if not (0.0 <= value <= 1.0):
+            raise ValueError(f"effectiveness value = {value!r} for rotor {rotor} not in [0, 1]")
+        self._lam[int(rotor) - 1] = value
+        self._current = None
+
+    @property
+    def effectiveness(self) -> np.ndarray:
+        """(6,) copy of lambda_1..6."""
+        return np.array(self._lam)
+
+    # -- stepping -----------------------------------------------------------------------------
+    def _sums(self, u) -> tuple[float, float, float, float]:
+        """(T, L, M, N) = B_nu_omega Lambda u for squared speeds u, (5) and (14)."""
+        T = L = M = N = 0.0
+        for (b0, b1, b2, b3), lam, ui in zip(self._cols, self._lam, u, strict=True):
+            lu = lam * ui
+            T += b0 * lu
+            L += b1 * lu
+            M += b2 * lu
+            N += b3 * lu
+        return T, L, M, N
+
+    def _drag_sums(self, uc, du, e) -> tuple[float, float, float, float]:
+        """Rotor-drag sums (C, Cx, Cy, Crr) at squared speeds u = uc + du e."""
+        C = Cx = Cy = Crr = 0.0
+        kD = self._kD
+        if kD == 0.0:
+            return C, Cx, Cy, Crr
+        for (rx, ry, rr), lam, a, b in zip(self._rotor_xy, self._lam, uc, du, strict=True):
+            if lam == 0.0:
+                continue
+            u = a + b * e
+            c = kD * lam * math.sqrt(u if u > 0.0 else 0.0)
+            C += c
+            Cx += c * rx
+            Cy += c * ry
+            Crr += c * rr
+        return C, Cx, Cy, Crr
+
+    def step(self, u_bar, dt_s: float) -> None:
+        """Advance by dt_s (s) holding the normalised commands u_bar (6, clipped to [0, 1]).
+
+        Substeps of at most integration_step_s. Non-finite input -> ValueError.
+        """
+        if not (isinstance(dt_s, (int, float, np.floating)) and math.isfinite(dt_s) and dt_s > 0):
+            raise ValueError(f"dt_s = {dt_s!r} must be finite and > 0")
+        try:
+            ub = list(map(float, u_bar))
+        except (TypeError, ValueError):
+            raise ValueError(f"u_bar = {u_bar!r} must be 6 numbers") from None
+        if len(ub) != N_ROTORS:
+            raise ValueError(f"u_bar has {len(ub)} entries, expected 6")
+        if not all(map(math.isfinite, ub)):
+            i = next(i for i, x in enumerate(ub) if not math.isfinite(x))
+            raise ValueError(f"u_bar[{i}] (rotor {i + 1}) = {ub[i]!r} is not finite")
+        # (15): u_cmd = u_min + (u_max - u_min) clip(u_bar)
+        uc = [
+            a + s * (0.0 if x < 0.0 else 1.0 if x > 1.0 else x)
+            for a, s, x in zip(self._u_min, self._u_span, ub, strict=True)
+        ]
+        self._u_cmd = uc
+        du = [a - b for a, b in zip(self._u, uc, strict=True)]
+        Tc, Lc, Mc, Nc = self._sums(uc)
+        dT, dL, dM, dN = self._sums(du)
+
+        n = max(1, math.ceil(dt_s / self.integration_step_s - 1e-9))
+        h = dt_s / n
+        key, e_half, e_full = self._exp_cache
+        if key != (h, self.T_act_s):
+            e_half = math.exp(-0.5 * h / self.T_act_s)
+            e_full = e_half * e_half
+            self._exp_cache = ((h, self.T_act_s), e_half, e_full)
+        rk4 = self._rk4
+        wind = self._wind
+        zg = self.ground_z_m
+        s = self._s
+        e0 = 1.0
+        drag0 = drag1 = self._drag_sums(uc, du, e0)
+        motors_settled = not any(du)  # exactly at the command: drag sums constant
+        for _ in range(n):
+            em, e1 = e0 * e_half, e0 * e_full
+            if not motors_settled:
+                drag1 = self._drag_sums(uc, du, e1)
+            # drag coefficients (sqrt u) at h/2 by averaging the ends: O(h^2), see docstring
+            if motors_settled:
+                dragm = drag0
+            else:
+                c0, cx0, cy0, crr0 = drag0
+                c1, cx1, cy1, crr1 = drag1
+                dragm = (0.5 * (c0 + c1), 0.5 * (cx0 + cx1), 0.5 * (cy0 + cy1), 0.5 * (crr0 + crr1))
+            if wind is not None:
+                w_old = self._wind_ned
+                airspeed = math.sqrt(
+                    (s[3] - w_old[0]) ** 2 + (s[4] - w_old[1]) ** 2 + (s[5] - w_old[2]) ** 2
+                )
+                wn, we, wd = self._wind_ned = wind.step(h, airspeed, zg - s[2])
+            else:
+                wn = we = wd = 0.0
+            contact = self._on_ground
+            # RK4; motor state exact at each stage time (0, h/2, h/2, h)
+            s_new = rk4(
+                s, h,
+                (Tc + dT * e0, Lc + dL * e0, Mc + dM * e0, Nc + dN * e0),
+                (Tc + dT * em, Lc + dL * em, Mc + dM * em, Nc + dN * em),
+                (Tc + dT * e1, Lc + dL * e1, Mc + dM * e1, Nc + dN * e1),
+                drag0, dragm, drag1, wn, we, wd, contact,
+            )  # fmt: skip
+            qw, qx, qy, qz = s_new[6:10]
+            qn = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+            s_new[6:10] = qw / qn, qx / qn, qy / qn, qz / qn
+            if s_new[2] >= zg or contact:
+                self._contact(s, s_new, h, Tc + dT * e1)
+            s = self._s = s_new
+            self._t_s += h
+            e0, drag0 = e1, drag1
+            tilted = 1.0 - 2.0 * (s[7] * s[7] + s[8] * s[8]) < 0.0  # R_33 = cos(tilt) < 0
+            if tilted != self._tilted:
+                self._tilted = tilted
+                if tilted:
+                    self._record("crash", self._t_s, None)
+        self._u = [a + b * e0 for a, b in zip(uc, du, strict=True)]
+        self._current = None
+
+    def _contact(self, s0, s1, h, T_N) -> None:
+        """Ground: clamp, record touchdown/crash, friction and rate damping while in contact.
+
+        s0, s1: state before / after the RK4 step (s1 modified in place); T_N thrust at its end.
+        """
+        zg = self.ground_z_m
+        if s1[2] < zg:
+            self._on_ground = False
+            return
+        if not self._on_ground:
+            # first contact: vertical speed at the crossing, linearly interpolated in the step
+            dz = s1[2] - s0[2]
+            frac = (zg - s0[2]) / dz if dz > 0.0 else 1.0
+            v_imp = s0[5] + frac * (s1[5] - s0[5])
+            t_imp = self._t_s + frac * h
+            self._record("touchdown", t_imp, v_imp)
+            if v_imp > self.crash_impact_speed_m_s:
+                self._record("crash", t_imp, v_imp)
+            self._on_ground = True
+        s1[2] = zg
+        if s1[5] > 0.0:
+            s1[5] = 0.0
+        # Coulomb friction mu * N / m on horizontal velocity, N / m from the clamped reaction
+        r22 = 1.0 - 2.0 * (s1[7] * s1[7] + s1[8] * s1[8])
+        normal_acc = max(G_M_S2 - r22 * T_N / self.vehicle.mass_kg, 0.0)
+        vh = math.hypot(s1[3], s1[4])
+        dv = self.ground_friction_coeff * normal_acc * h
+        if vh <= dv:
+            s1[0], s1[1], s1[3], s1[4] = s0[0], s0[1], 0.0, 0.0  # static: stays put
+        else:
+            f = 1.0 - dv / vh
+            s1[3] *= f
+            s1[4] *= f
+        d = math.exp(-h / self.ground_rate_damping_time_s)
+        s1[10] *= d
+        s1[11] *= d
+        s1[12] *= d
+
+    def _tilt_cos(self) -> float:
+        s = self._s
+        return 1.0 - 2.0 * (s[7] * s[7] + s[8] * s[8])  # R_33 = cos(tilt)
+
+    def _record(self, kind: str, t_s: float, impact_speed_m_s) -> None:
+        tilt = math.degrees(math.acos(max(-1.0, min(1.0, self._tilt_cos()))))
+        self._events.append(
+            {"t_s": t_s, "kind": kind, "impact_speed_m_s": impact_speed_m_s, "tilt_deg": tilt}
+        )
+        if kind == "crash":
+            self._crashed = True
+
+    # -- outputs ------------------------------------------------------------------------------
+    def _eval_current(self):
+        if self._current is None:
+            s = self._s
+            zero = [0.0] * N_ROTORS
+            self._current = self._deriv(
+                *s[3:],
+                *self._sums(self._u),
+                *self._drag_sums(self._u, zero, 0.0),
+                *self._wind_ned,
+                self._on_ground,
+            )
+        return self._current
+
+    @property
+    def t_s(self) -> float:
+        return self._t_s
+
+    @property
+    def state(self) -> PlantState:
+        s = self._s
+        return PlantState(
+            t_s=self._t_s,
+            position_ned_m=np.array(s[0:3]),
+            velocity_ned_m_s=np.array(s[3:6]),
+            quaternion_wxyz=np.array(s[6:10]),
+            omega_body_rad_s=np.array(s[10:13]),
+            rotor_speed_rad_s=np.sqrt(np.array(self._u)),
+        )
+
+    @property
+    def specific_force_frd_m_s2(self) -> tuple[float, float, float]:
+        """Ideal accelerometer reading (m/s^2, body FRD): non-gravitational force / m, including
+        the ground reaction when resting. R^T (a - g e_z)."""
+        d = self._eval_current()
+        s = self._s
+        qw, qx, qy, qz = s[6:10]
+        ax, ay, az = d[0], d[1], d[2] - G_M_S2
+        r = (
+            1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy - qw * qz), 2.0 * (qx * qz + qw * qy),
+            2.0 * (qx * qy + qw * qz), 1.0 - 2.0 * (qx * qx + qz * qz), 2.0 * (qy * qz - qw * qx),
+            2.0 * (qx * qz - qw * qy), 2.0 * (qy * qz + qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy),
+        )  # fmt: skip
+        return (
+            r[0] * ax + r[3] * ay + r[6] * az,
+            r[1] * ax + r[4] * ay + r[7] * az,
+            r[2] * ax + r[5] * ay + r[8] * az,
+        )
+
+    @property
+    def omega_dot_body_rad_s2(self) -> tuple[float, float, float]:
+        """Angular acceleration (rad/s^2, body) at the current state, from (3)."""
+        d = self._eval_current()
+        return (d[7], d[8], d[9])
+
+    @property
+    def nu_true(self) -> np.ndarray:
+        """(4,) actual (T in N, L, M, N in N m) = B_nu_omega Lambda u from the rotor states."""
+        return np.array(self._sums(self._u))
+
+    @property
+    def u_true(self) -> np.ndarray:
+        """(6,) actual squared rotor speeds u = omega^2, (rad/s)^2."""
+        return np.array(self._u)
+
+    @property
+    def wind_ned_m_s(self) -> np.ndarray:
+        """(3,) wind NED (m/s) of the last substep."""
+        return np.array(self._wind_ned)
+
+    @property
+    def on_ground(self) -> bool:
+        return self._on_ground
+
+    @property
+    def events(self) -> list[dict]:
+        """Touchdown / crash events (copies): dicts {t_s, kind, impact_speed_m_s, tilt_deg}.
+
+        impact_speed_m_s is the vertical speed at first contact (m/s), None for a tilt crash.
+        """
+        return [dict(e) for e in self._events]
+
+    @property
+    def crashed(self) -> bool:
+        return self._crashed
