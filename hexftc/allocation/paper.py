@@ -34,7 +34,7 @@ class PaperAllocator(Allocator):
         vehicle: Vehicle | None = None,
         *,
         k_max: int = 5,
-        i_max: int = 10,
+        i_max: int = 30,
         eps: float = 10.0,
         alpha: float = 0.5,
         c: float = 0.3,
