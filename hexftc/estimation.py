@@ -1,0 +1,493 @@
+"""Rotor-effectiveness estimator: concurrent learning with null-space shaping, section 4.2.
+
+`EffectivenessEstimator.update` is called once per control step (dt_s, 3 ms) with the IMU sample
+of this step and the normalised command u_bar sent at the previous step (the one the rotors are
+following now). It returns lam_hat (6,), the estimated effectiveness lambda_i of each rotor
+(1 = nominal, 0 = total failure), eq. (14).
+
+Pipeline per step (see docs/estimation.md for the choices and the measurements):
+  actuator model U (first-order lag, exact discretisation) -> output y = (omega_dot +
+  J^-1 omega x J omega, f_z) -> identical low-pass filters on y and U (19) -> history stack of p
+  points (recording rule + age limit, ERRATA 6) -> gradient law (20) with normalised gain
+  (ERRATA 5) and null-space shaping (21)-(23) -> clamp to the band.
+
+The paper's model ignores aerodynamic damping: a body rate omega adds a moment -D omega that the
+model attributes to the rotors (biasing lam_hat, mainly through the weak yaw row during the
+spin after a failure). `EstimatorConfig.rot_damping_N_m_s` can compensate a known D; default 0
+(the paper's model).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from hexftc.vehicle import G_M_S2, N_ROTORS, Vehicle
+
+RECORD_RULES = ("min_eig", "condition", "fifo")
+GAIN_MODES = ("normalised", "literal")
+
+
+class EstimatorError(ValueError):
+    """An estimator config value or an input to `update` is invalid."""
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Estimator parameters (SI units). Table 1 values where the paper gives them.
+
+    T_act_s: actuator model time constant of the squared rotor speeds, s (None = vehicle.T_act_s).
+    T_f_s: time constant of the low-pass filters on y and U (19), s.
+    filter_order: number of identical first-order sections (T_f_s each) in the y and U filters;
+        1 is the paper's filter, 2 attenuates gyro-derivative noise more (same on y and U, so
+        (19) still holds).
+    p: history stack size (number of recorded points).
+    gain_mode: "normalised": gamma = gamma_0 / (dt_s * tr H) in (20) (ERRATA 5); "literal":
+        gamma = `gamma` used directly (diverges with 0.1, kept for the ERRATA test).
+    gamma_0: normalised gain, dimensionless: the fraction of the gradient step along H / tr H
+        taken per update (stable for gamma_0 < 2; 0.1 = Table 1).
+    gamma: literal gain of (20), 1 / (s (rad/s^2)^2) (used only with gain_mode="literal").
+    k_w: gain on the null-space shaping term Q_xi w of (20), 1/s (1 = the paper's unscaled term).
+    lambda_TH: fault-detection threshold of sigma_i (23).
+    max_age_s: stored points older than this are replaced by the current point (ERRATA 6), s;
+        None = no age limit.
+    record_rule: "min_eig": when the stack is full, a new point replaces the stored point whose
+        replacement maximises the smallest eigenvalue of H, if that improves on the current
+        one (Chowdhary); "condition": same, minimising the condition number; "fifo": replace
+        the oldest point.
+    record_threshold: a point is considered for recording when the relative change of the
+        filtered rotor speeds since the last recorded point, |U_f - U_f,last| / |U_f,last|,
+        reaches this value (Chowdhary's novelty test).
+    record_min_interval_s: minimum time between two recording attempts, s (bounds the cost of
+        the eigenvalue evaluations).
+    band: (low, high) clamp of lam_hat.
+    min_thrust_ratio: minimum excitation: no point is recorded, and lam_hat is frozen, while the
+        nominal thrust of U_f is below this fraction of m g (on the ground the specific force is
+        the ground's, not the rotors').
+    min_trace_H: below this tr H ((rad/s^2)^2) the CL term is off (no information).
+    y_weights: weights of the 4 output rows (roll acc., pitch acc., yaw acc., f_z) in J_CL;
+        (1, 1, 1, 1) = the paper.
+    include_current: include the current point (y_f, U_f) in xi and H (usual in CL).
+    rot_damping_N_m_s: known linear aerodynamic rotational damping D per body axis, N m s/rad,
+        added back to y (the paper's model: 0).
+    warmup_s: after reset, the filters settle this long before anything is recorded or lam_hat
+        moves, s.
+    lam_hat_init: initial estimate (a number or 6 numbers).
+    gyro_range_rad_s, accel_range_m_s2: IMU measurement range; larger finite inputs are clipped
+        (as a saturated IMU would report them).
+    """
+
+    T_act_s: float | None = None
+    T_f_s: float = 0.05
+    filter_order: int = 1
+    p: int = 10
+    gain_mode: str = "normalised"
+    gamma_0: float = 0.1
+    gamma: float = 0.1
+    k_w: float = 1.0
+    lambda_TH: float = 0.6
+    max_age_s: float | None = 1.5
+    record_rule: str = "min_eig"
+    record_threshold: float = 0.01
+    record_min_interval_s: float = 0.03
+    band: tuple = (0.0, 1.0)
+    min_thrust_ratio: float = 0.3
+    min_trace_H: float = 1e-6
+    y_weights: tuple = (1.0, 1.0, 30.0, 10.0)
+    include_current: bool = True
+    rot_damping_N_m_s: tuple = (0.0, 0.0, 0.0)
+    warmup_s: float = 0.3
+    lam_hat_init: float | tuple = 1.0
+    gyro_range_rad_s: float = 35.0
+    accel_range_m_s2: float = 160.0
+
+    def __post_init__(self) -> None:
+        def bad(name: str, why: str) -> EstimatorError:
+            return EstimatorError(f"estimator.{name} = {getattr(self, name)!r}: {why}")
+
+        def pos(name: str, allow_zero: bool = False) -> None:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise bad(name, "must be a finite number")
+            if v < 0 or (v == 0 and not allow_zero):
+                raise bad(name, "must be > 0" if not allow_zero else "must be >= 0")
+
+        if self.T_act_s is not None:
+            pos("T_act_s")
+        for name in ("T_f_s", "gamma_0", "gamma", "record_min_interval_s", "min_trace_H"):
+            pos(name, allow_zero=name in ("record_min_interval_s",))
+        for name in ("k_w", "lambda_TH", "record_threshold", "min_thrust_ratio", "warmup_s"):
+            pos(name, allow_zero=True)
+        pos("gyro_range_rad_s")
+        pos("accel_range_m_s2")
+        if self.max_age_s is not None:
+            pos("max_age_s")
+        for name in ("filter_order", "p"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise bad(name, "must be an integer >= 1")
+        if self.gain_mode not in GAIN_MODES:
+            raise bad("gain_mode", f"must be one of {GAIN_MODES}")
+        if self.record_rule not in RECORD_RULES:
+            raise bad("record_rule", f"must be one of {RECORD_RULES}")
+        if self.gain_mode == "normalised" and self.gamma_0 >= 2.0:
+            raise bad("gamma_0", "must be < 2 (the normalised Euler step diverges beyond)")
+        vecs = {"band": 2, "y_weights": 4, "rot_damping_N_m_s": 3}
+        for name, n in vecs.items():
+            arr = _floats(getattr(self, name))
+            if arr is None or arr.shape != (n,) or not np.all(np.isfinite(arr)):
+                raise bad(name, f"must be {n} finite numbers")
+            object.__setattr__(self, name, tuple(float(x) for x in arr))
+        if not self.band[0] < self.band[1]:
+            raise bad("band", "needs low < high")
+        if any(x <= 0 for x in self.y_weights):
+            raise bad("y_weights", "must be > 0")
+        if any(x < 0 for x in self.rot_damping_N_m_s):
+            raise bad("rot_damping_N_m_s", "must be >= 0")
+        if not isinstance(self.include_current, bool):
+            raise bad("include_current", "must be a bool")
+        lam0 = _floats(self.lam_hat_init)
+        if lam0 is None or lam0.shape not in ((), (N_ROTORS,)) or not np.all(np.isfinite(lam0)):
+            raise bad("lam_hat_init", f"must be a number or {N_ROTORS} numbers")
+        if np.any(lam0 < self.band[0]) or np.any(lam0 > self.band[1]):
+            raise bad("lam_hat_init", f"must lie in the band {self.band}")
+
+    @classmethod
+    def from_overrides(cls, overrides: dict | None = None) -> EstimatorConfig:
+        """A config with `overrides` (field name -> value) applied to the defaults.
+
+        Unknown keys raise EstimatorError naming them.
+        """
+        names = {f.name for f in dataclasses.fields(cls)}
+        overrides = dict(overrides or {})
+        unknown = sorted(set(overrides) - names)
+        if unknown:
+            raise EstimatorError(
+                f"estimator: unknown field(s) {', '.join(unknown)} "
+                f"(known: {', '.join(sorted(names))})"
+            )
+        return cls(**overrides)
+
+
+def _floats(value) -> np.ndarray | None:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        return None
+    return arr
+
+
+class EffectivenessEstimator:
+    """Concurrent-learning estimate of the rotor effectiveness lambda, eqs. (19)-(23).
+
+    Args:
+        vehicle: the vehicle model (Firefly default); B_y_omega is built from it.
+        dt_s: update period, s.
+        nss: null-space shaping (21)-(23) on/off.
+        config: EstimatorConfig (defaults if None).
+
+    Attributes (read-only views, valid after each `update`):
+        lam_hat (6,): current estimate. detected (6,) bool: lam_hat < lambda_TH (sigma_i = 0).
+        H (6x6): history stack matrix of (20), sum over stored points of U_f,i B' B U_f,i,
+            in (rad/s^2)^2 (weighted by y_weights). stack_size: number of stored points.
+        stack_U_f (stack_size x 6): stored diag(U_f,i), (rad/s)^2; stack_y_f (stack_size x 4);
+        stack_time_s (stack_size,): recording times since reset.
+        U (6,), U_f (6,), y_f (4,): actuator-model state and filtered signals.
+        B_y_omega (4x6): [J^-1 B_M_omega; -(1/m) B_T_omega] (unweighted).
+    """
+
+    def __init__(
+        self,
+        vehicle: Vehicle | None = None,
+        dt_s: float = 0.003,
+        nss: bool = True,
+        config: EstimatorConfig | None = None,
+    ) -> None:
+        if isinstance(dt_s, bool) or not isinstance(dt_s, (int, float)) or not dt_s > 0:
+            raise EstimatorError(f"estimator dt_s = {dt_s!r} must be a number > 0")
+        if not math.isfinite(dt_s):
+            raise EstimatorError(f"estimator dt_s = {dt_s!r} must be finite")
+        self.vehicle = vehicle or Vehicle()
+        self.config = cfg = config or EstimatorConfig()
+        self.dt_s = float(dt_s)
+        self.nss = bool(nss)
+        v = self.vehicle
+        T_act = cfg.T_act_s if cfg.T_act_s is not None else v.T_act_s
+        self._a_act = 1.0 - math.exp(-self.dt_s / T_act)  # exact discretisation of U lag
+        self._a_f = 1.0 - math.exp(-self.dt_s / cfg.T_f_s)  # exact discretisation of (19) filters
+        self.B_y_omega = np.vstack([v.J_inv @ v.B_M_omega, -v.B_T_omega / v.mass_kg])  # (19)
+        self.B_y_omega.setflags(write=False)
+        self._sqw = np.sqrt(np.array(cfg.y_weights))
+        self._By = self.B_y_omega * self._sqw[:, None]  # weighted rows: J_CL = sum |W^.5 y~|^2
+        self._J = [list(map(float, r)) for r in v.J]
+        self._Ji = [list(map(float, r)) for r in v.J_inv]
+        self._D = cfg.rot_damping_N_m_s
+        self._u_min = np.array(v.u_min, dtype=float)
+        self._du = np.array(v.u_max - v.u_min, dtype=float)
+        self._BT = np.array(v.B_T_omega[0], dtype=float)
+        self._min_thrust_N = cfg.min_thrust_ratio * v.mass_kg * G_M_S2
+        self._warmup_steps = int(math.ceil(cfg.warmup_s / self.dt_s))
+        self._max_age_steps = (
+            None if cfg.max_age_s is None else max(1, int(round(cfg.max_age_s / self.dt_s)))
+        )
+        self._min_interval_steps = int(round(cfg.record_min_interval_s / self.dt_s))
+        self._lo, self._hi = cfg.band
+        self._order = cfg.filter_order
+        p = cfg.p
+        self._stack_U = np.zeros((p, N_ROTORS))
+        self._stack_y = np.zeros((p, 4))  # weighted
+        self._stack_step = np.zeros(p, dtype=np.int64)
+        self._stack_A = np.zeros((p, 4, N_ROTORS))  # W^.5 B_y diag(U_f,i)
+        self._stack_AtA = np.zeros((p, N_ROTORS, N_ROTORS))
+        self._H = np.zeros((N_ROTORS, N_ROTORS))
+        self._b = np.zeros(N_ROTORS)
+        self._eye = np.eye(N_ROTORS)
+        self.reset()
+
+    # -- state ------------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget everything: filters re-initialise on the next update, empty stack, lam_hat0."""
+        self._lam = np.empty(N_ROTORS)
+        self._lam[:] = np.asarray(self.config.lam_hat_init, dtype=float)
+        self._n = 0
+        self._H[:] = 0.0
+        self._b[:] = 0.0
+        self._step = 0
+        self._started = False
+        self._U = np.zeros(N_ROTORS)
+        self._U_prev = np.zeros(N_ROTORS)
+        self._U_f = np.zeros((self._order, N_ROTORS))
+        self._y_f = [[0.0] * 4 for _ in range(self._order)]
+        self._gyro_prev = (0.0, 0.0, 0.0)
+        self._fz_prev = 0.0
+        self._U_last_rec = None
+        self._last_try_step = -(10**9)
+        self._score = 0.0
+        self.n_recorded = 0  # points recorded since reset (diagnostics)
+
+    @property
+    def lam_hat(self) -> np.ndarray:
+        return self._lam.copy()
+
+    @property
+    def detected(self) -> np.ndarray:
+        return self._lam < self.config.lambda_TH  # sigma_i = 0 in (23)
+
+    @property
+    def H(self) -> np.ndarray:
+        return self._H.copy()
+
+    @property
+    def stack_size(self) -> int:
+        return self._n
+
+    @property
+    def stack_U_f(self) -> np.ndarray:
+        return self._stack_U[: self._n].copy()
+
+    @property
+    def stack_y_f(self) -> np.ndarray:
+        return self._stack_y[: self._n] / self._sqw
+
+    @property
+    def stack_time_s(self) -> np.ndarray:
+        return self._stack_step[: self._n] * self.dt_s
+
+    @property
+    def U(self) -> np.ndarray:
+        return self._U.copy()
+
+    @property
+    def U_f(self) -> np.ndarray:
+        return self._U_f[-1].copy()
+
+    @property
+    def y_f(self) -> np.ndarray:
+        return np.array(self._y_f[-1])
+
+    # -- the step ---------------------------------------------------------------------------
+    def update(self, gyro_frd_rad_s, accel_frd_m_s2, u_bar_cmd) -> np.ndarray:
+        """One estimator step.
+
+        Args:
+            gyro_frd_rad_s: (3,) body rate measured at this step, rad/s.
+            accel_frd_m_s2: (3,) specific force measured at this step, m/s^2 (z < 0 in hover).
+            u_bar_cmd: (6,) normalised command of the previous step, [0, 1] (clipped).
+        Returns:
+            lam_hat (6,) (a copy).
+        Raises:
+            EstimatorError (a ValueError) naming the input if it is malformed or non-finite; the
+            estimator state is then unchanged.
+        """
+        g = _vec(gyro_frd_rad_s, 3, "gyro_frd_rad_s", self.config.gyro_range_rad_s)
+        a = _vec(accel_frd_m_s2, 3, "accel_frd_m_s2", self.config.accel_range_m_s2)
+        try:
+            ub = np.asarray(u_bar_cmd, dtype=float)
+        except (TypeError, ValueError):
+            raise EstimatorError(f"u_bar_cmd = {u_bar_cmd!r} must be {N_ROTORS} numbers") from None
+        if ub.shape != (N_ROTORS,) or not np.all(np.isfinite(ub)):
+            raise EstimatorError(f"u_bar_cmd = {u_bar_cmd!r} must be {N_ROTORS} finite numbers")
+        U_cmd = self._u_min + self._du * np.clip(ub, 0.0, 1.0)  # (15)
+
+        if not self._started:  # steady-state initialisation of the filters
+            self._started = True
+            self._U[:] = U_cmd
+            self._U_prev[:] = U_cmd
+            self._gyro_prev = g
+            self._fz_prev = a[2]
+        # Actuator model dU/dt = (U_cmd - U) / T_act, exact discretisation (section 4.2).
+        U, U_prev = self._U, self._U_prev
+        U_prev[:] = U
+        U += self._a_act * (U_cmd - U)
+        # omega_dot by backward difference is the mean over the last step; align U and omega
+        # with it by taking their mid-step values.
+        U_mid = 0.5 * (U + U_prev)
+        gp = self._gyro_prev
+        idt = 1.0 / self.dt_s
+        wx, wy, wz = 0.5 * (g[0] + gp[0]), 0.5 * (g[1] + gp[1]), 0.5 * (g[2] + gp[2])
+        J, Ji, D = self._J, self._Ji, self._D
+        hx = J[0][0] * wx + J[0][1] * wy + J[0][2] * wz
+        hy = J[1][0] * wx + J[1][1] * wy + J[1][2] * wz
+        hz = J[2][0] * wx + J[2][1] * wy + J[2][2] * wz
+        cx = wy * hz - wz * hy + D[0] * wx  # omega x J omega (+ known damping D omega)
+        cy = wz * hx - wx * hz + D[1] * wy
+        cz = wx * hy - wy * hx + D[2] * wz
+        # y of section 4.2: (omega_dot + J^-1 (omega x J omega), f_z)
+        y = [
+            (g[0] - gp[0]) * idt + Ji[0][0] * cx + Ji[0][1] * cy + Ji[0][2] * cz,
+            (g[1] - gp[1]) * idt + Ji[1][0] * cx + Ji[1][1] * cy + Ji[1][2] * cz,
+            (g[2] - gp[2]) * idt + Ji[2][0] * cx + Ji[2][1] * cy + Ji[2][2] * cz,
+            0.5 * (a[2] + self._fz_prev),  # f_z, mid-step like omega_dot
+        ]
+        self._gyro_prev = g
+        self._fz_prev = a[2]
+        # Low-pass filters (19), identical on y and U so that y_f = B_y U_f lambda holds.
+        af = self._a_f
+        u_in = U_mid
+        for k in range(self._order):
+            Uf = self._U_f[k]
+            yf = self._y_f[k]
+            if self._step == 0:
+                Uf[:] = u_in
+                yf[:] = y
+            else:
+                Uf += af * (u_in - Uf)
+                for j in range(4):
+                    yf[j] += af * (y[j] - yf[j])
+            u_in, y = Uf, yf
+        self._step += 1
+        if self._step <= self._warmup_steps:
+            return self._lam.copy()
+        Uf = self._U_f[-1]
+        if float(self._BT @ Uf) < self._min_thrust_N:  # no excitation: on the ground / idle
+            return self._lam.copy()
+        sw = self._sqw
+        yw = np.array(self._y_f[-1]) * sw
+        self._record(Uf, yw)
+
+        # Update law (20)-(23).
+        if self.config.include_current:
+            A = self._By * Uf  # W^.5 B_y U_f (U_f diagonal)
+            H = self._H + A.T @ A
+            xi = H @ self._lam - (self._b + A.T @ yw)  # xi of (20)
+        else:
+            H = self._H
+            xi = H @ self._lam - self._b
+        trH = H.trace()
+        if self.config.gain_mode == "normalised":
+            gamma = (
+                self.config.gamma_0 / (self.dt_s * trH) if trH > self.config.min_trace_H else 0.0
+            )
+        else:
+            gamma = self.config.gamma
+        lam_dot = -gamma * xi
+        if self.nss and self.config.k_w > 0.0:
+            w = np.where(self._lam < self.config.lambda_TH, 0.0, 1.0 - self._lam)  # (23)
+            xx = float(xi @ xi)
+            if xx > 1e-300:
+                w -= xi * (float(xi @ w) / xx)  # Q_xi w, (21)
+            lam_dot += self.config.k_w * w
+        self._lam += self.dt_s * lam_dot  # Euler integration of (20)
+        np.clip(self._lam, self._lo, self._hi, out=self._lam)
+        if not np.all(np.isfinite(self._lam)):  # cannot happen with finite inputs; belt and braces
+            raise EstimatorError("estimator produced a non-finite lam_hat (internal error)")
+        return self._lam.copy()
+
+    # -- history stack --------------------------------------------------------------------------
+    def _record(self, Uf: np.ndarray, yw: np.ndarray) -> None:
+        """Recording rule of the history stack (see docs/estimation.md)."""
+        cfg = self.config
+        n, p, step = self._n, cfg.p, self._step
+        force = False
+        if n > 0 and self._max_age_steps is not None:
+            old = int(np.argmin(self._stack_step[:n]))
+            if step - self._stack_step[old] > self._max_age_steps:  # ERRATA 6: age limit
+                self._store(old, Uf, yw)
+                return
+        if n == 0:
+            force = True
+        elif step - self._last_try_step < self._min_interval_steps:
+            return
+        else:
+            last = self._U_last_rec
+            d = Uf - last
+            if float(d @ d) < cfg.record_threshold**2 * float(last @ last):  # novelty test
+                return
+        self._last_try_step = step
+        if n < p:
+            self._store(n, Uf, yw)
+            return
+        if force:  # unreachable with n == p; kept explicit
+            return
+        if cfg.record_rule == "fifo":
+            self._store(int(np.argmin(self._stack_step[:n])), Uf, yw)
+            return
+        A = self._By * Uf
+        AtA = A.T @ A
+        cand = self._H + AtA - self._stack_AtA  # (p, 6, 6): H with point j replaced
+        eig = np.linalg.eigvalsh(cand)  # ascending
+        if cfg.record_rule == "min_eig":
+            scores = eig[:, 0]
+        else:  # "condition": maximise 1 / cond
+            scores = eig[:, 0] / np.maximum(eig[:, -1], 1e-300)
+        j = int(np.argmax(scores))
+        if scores[j] > self._score:
+            self._store(j, Uf, yw, A, AtA, score=float(scores[j]))
+
+    def _store(self, j, Uf, yw, A=None, AtA=None, score=None) -> None:
+        if A is None:
+            A = self._By * Uf
+            AtA = A.T @ A
+        self._stack_U[j] = Uf
+        self._stack_y[j] = yw
+        self._stack_A[j] = A
+        self._stack_AtA[j] = AtA
+        self._stack_step[j] = self._step
+        if j == self._n:
+            self._n += 1
+        n = self._n
+        self._H[:] = self._stack_AtA[:n].sum(axis=0)  # H of (20)
+        self._b[:] = np.einsum("kij,ki->j", self._stack_A[:n], self._stack_y[:n])
+        self._U_last_rec = Uf.copy()
+        self.n_recorded += 1
+        if score is not None:
+            self._score = score
+        elif self.config.record_rule != "fifo" and n == self.config.p:
+            e = np.linalg.eigvalsh(self._H)
+            self._score = float(
+                e[0] if self.config.record_rule == "min_eig" else e[0] / max(e[-1], 1e-300)
+            )
+
+
+def _vec(value, n: int, name: str, limit: float) -> tuple:
+    """n finite floats, clipped to +-limit; EstimatorError naming `name` otherwise."""
+    try:
+        vals = tuple(float(x) for x in value)
+    except (TypeError, ValueError):
+        raise EstimatorError(f"{name} = {value!r} must be {n} numbers") from None
+    if len(vals) != n or not all(math.isfinite(x) for x in vals):
+        raise EstimatorError(f"{name} = {value!r} must be {n} finite numbers")
+    return tuple(min(max(x, -limit), limit) for x in vals)
