@@ -105,21 +105,20 @@ def run(seed: int, quick: bool) -> None:
     print(f"attainable (cold set): {n_att}/{len(cold)}")
 
     variants = [
-        ("paper", {}),
-        ("paper", {"i_max": 30}),
-        ("newton", {}),
-        ("wls", {}),
-        ("pinv", {}),
+        ("paper", "paper", {}),
+        ("paper(i_max=10)", "paper", {"i_max": 10}),  # Table 1
+        ("paper(i_max=10,SI)", "paper", {"i_max": 10, "row_scaling": False}),  # ERRATA 4
+        ("newton", "newton", {}),
+        ("wls", "wls", {}),
+        ("pinv", "pinv", {}),
     ]
     hdr = (
-        f"{'allocator':<18}{'mode':<5}{'J/Jmin p50':>11}{'p99':>9}{'inf%':>6}"
-        f"{'res/opt p50':>12}{'p99':>9}{'att res p50':>12}{'p99':>9}{'pass%':>7}"
+        f"{'allocator':<22}{'mode':<5}{'J/Jmin p50':>11}{'p99':>10}{'inf%':>6}"
+        f"{'res/opt p50':>12}{'p99':>10}{'att res p50':>12}{'p99':>10}{'pass%':>7}"
         f"{'t p50 us':>9}{'p99':>7}{'acc%':>6}"
     )
     print(hdr)
-    for name, opts in variants:
-        label = name + ("" if not opts else "(" + ",".join(f"{k}={o}" for k, o in opts.items()))
-        label += ")" if opts else ""
+    for label, name, opts in variants:
         for mode in ("cold", "warm"):
             alloc = make_allocator(name, v, **opts)
             if mode == "cold":
@@ -160,9 +159,9 @@ def run(seed: int, quick: bool) -> None:
             t_us = np.array(times) / 1e3
             acc_s = f"{100.0 * acc / len(cases):6.1f}" if name == "paper" else ""
             print(
-                f"{label:<18}{mode:<5}{pct(jr, 50):11.4g}{pct(jr, 99):9.4g}"
-                f"{100.0 * (1 - fin.mean()):6.1f}{pct(rr, 50):12.4g}{pct(rr, 99):9.4g}"
-                f"{pct(r[~una], 50):12.3g}{pct(r[~una], 99):9.3g}{100.0 * ok.mean():7.1f}"
+                f"{label:<22}{mode:<5}{pct(jr, 50):11.4g} {pct(jr, 99):9.4g}"
+                f"{100.0 * (1 - fin.mean()):6.1f}{pct(rr, 50):12.4g} {pct(rr, 99):9.4g}"
+                f"{pct(r[~una], 50):12.3g} {pct(r[~una], 99):9.3g}{100.0 * ok.mean():7.1f}"
                 f"{pct(t_us, 50):9.1f}{pct(t_us, 99):7.1f}{acc_s}"
             )
 
