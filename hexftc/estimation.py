@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from operator import mul as _mul
 
 import numpy as np
 
@@ -225,9 +226,13 @@ class EffectivenessEstimator:
         self._J = [list(map(float, r)) for r in v.J]
         self._Ji = [list(map(float, r)) for r in v.J_inv]
         self._D = cfg.rot_damping_N_m_s
-        self._u_min = np.array(v.u_min, dtype=float)
-        self._du = np.array(v.u_max - v.u_min, dtype=float)
-        self._BT = np.array(v.B_T_omega[0], dtype=float)
+        self._u_min_l = [float(x) for x in v.u_min]
+        self._du_l = [float(x) for x in v.u_max - v.u_min]
+        self._BT_l = [float(x) for x in v.B_T_omega[0]]
+        self._By_l = self._By.tolist()
+        self._sqw_l = self._sqw.tolist()
+        self._colnorm2 = (self._By**2).sum(axis=0).tolist()  # tr(A'A) = sum_j colnorm2_j U_j^2
+        self._oldest = 0
         self._min_thrust_N = cfg.min_thrust_ratio * v.mass_kg * G_M_S2
         self._warmup_steps = int(math.ceil(cfg.warmup_s / self.dt_s))
         self._max_age_steps = (
@@ -250,16 +255,18 @@ class EffectivenessEstimator:
     # -- state ------------------------------------------------------------------------------
     def reset(self) -> None:
         """Forget everything: filters re-initialise on the next update, empty stack, lam_hat0."""
-        self._lam = np.empty(N_ROTORS)
-        self._lam[:] = np.asarray(self.config.lam_hat_init, dtype=float)
+        lam0 = np.broadcast_to(np.asarray(self.config.lam_hat_init, dtype=float), (N_ROTORS,))
+        self._lam = [float(x) for x in lam0]
         self._n = 0
         self._H[:] = 0.0
         self._b[:] = 0.0
+        self._H_l = [[0.0] * N_ROTORS for _ in range(N_ROTORS)]  # scalar copies for the hot path
+        self._b_l = [0.0] * N_ROTORS
+        self._trH = 0.0
         self._step = 0
         self._started = False
-        self._U = np.zeros(N_ROTORS)
-        self._U_prev = np.zeros(N_ROTORS)
-        self._U_f = np.zeros((self._order, N_ROTORS))
+        self._U = [0.0] * N_ROTORS
+        self._U_f = [[0.0] * N_ROTORS for _ in range(self._order)]
         self._y_f = [[0.0] * 4 for _ in range(self._order)]
         self._gyro_prev = (0.0, 0.0, 0.0)
         self._fz_prev = 0.0
@@ -270,11 +277,11 @@ class EffectivenessEstimator:
 
     @property
     def lam_hat(self) -> np.ndarray:
-        return self._lam.copy()
+        return np.array(self._lam)
 
     @property
     def detected(self) -> np.ndarray:
-        return self._lam < self.config.lambda_TH  # sigma_i = 0 in (23)
+        return np.array(self._lam) < self.config.lambda_TH  # sigma_i = 0 in (23)
 
     @property
     def H(self) -> np.ndarray:
@@ -298,11 +305,11 @@ class EffectivenessEstimator:
 
     @property
     def U(self) -> np.ndarray:
-        return self._U.copy()
+        return np.array(self._U)
 
     @property
     def U_f(self) -> np.ndarray:
-        return self._U_f[-1].copy()
+        return np.array(self._U_f[-1])
 
     @property
     def y_f(self) -> np.ndarray:
@@ -317,34 +324,31 @@ class EffectivenessEstimator:
             accel_frd_m_s2: (3,) specific force measured at this step, m/s^2 (z < 0 in hover).
             u_bar_cmd: (6,) normalised command of the previous step, [0, 1] (clipped).
         Returns:
-            lam_hat (6,) (a copy).
+            lam_hat (6,) (a new array).
         Raises:
             EstimatorError (a ValueError) naming the input if it is malformed or non-finite; the
             estimator state is then unchanged.
         """
-        g = _vec(gyro_frd_rad_s, 3, "gyro_frd_rad_s", self.config.gyro_range_rad_s)
-        a = _vec(accel_frd_m_s2, 3, "accel_frd_m_s2", self.config.accel_range_m_s2)
-        try:
-            ub = np.asarray(u_bar_cmd, dtype=float)
-        except (TypeError, ValueError):
-            raise EstimatorError(f"u_bar_cmd = {u_bar_cmd!r} must be {N_ROTORS} numbers") from None
-        if ub.shape != (N_ROTORS,) or not np.all(np.isfinite(ub)):
-            raise EstimatorError(f"u_bar_cmd = {u_bar_cmd!r} must be {N_ROTORS} finite numbers")
-        U_cmd = self._u_min + self._du * np.clip(ub, 0.0, 1.0)  # (15)
+        cfg = self.config
+        g = _vec(gyro_frd_rad_s, 3, "gyro_frd_rad_s", cfg.gyro_range_rad_s)
+        a = _vec(accel_frd_m_s2, 3, "accel_frd_m_s2", cfg.accel_range_m_s2)
+        ub = _vec(u_bar_cmd, N_ROTORS, "u_bar_cmd", None)
+        u_min, du = self._u_min_l, self._du_l
+        U_cmd = [u_min[i] + du[i] * min(max(ub[i], 0.0), 1.0) for i in range(N_ROTORS)]  # (15)
 
         if not self._started:  # steady-state initialisation of the filters
             self._started = True
-            self._U[:] = U_cmd
-            self._U_prev[:] = U_cmd
+            self._U = U_cmd[:]
             self._gyro_prev = g
             self._fz_prev = a[2]
         # Actuator model dU/dt = (U_cmd - U) / T_act, exact discretisation (section 4.2).
-        U, U_prev = self._U, self._U_prev
-        U_prev[:] = U
-        U += self._a_act * (U_cmd - U)
-        # omega_dot by backward difference is the mean over the last step; align U and omega
-        # with it by taking their mid-step values.
-        U_mid = 0.5 * (U + U_prev)
+        # omega_dot by backward difference is the mean over the last step; U, omega and f_z are
+        # aligned with it by taking their mid-step values.
+        aa = self._a_act
+        U_old = self._U
+        U = [U_old[i] + aa * (U_cmd[i] - U_old[i]) for i in range(N_ROTORS)]
+        U_mid = [0.5 * (U[i] + U_old[i]) for i in range(N_ROTORS)]
+        self._U = U
         gp = self._gyro_prev
         idt = 1.0 / self.dt_s
         wx, wy, wz = 0.5 * (g[0] + gp[0]), 0.5 * (g[1] + gp[1]), 0.5 * (g[2] + gp[2])
@@ -360,92 +364,93 @@ class EffectivenessEstimator:
             (g[0] - gp[0]) * idt + Ji[0][0] * cx + Ji[0][1] * cy + Ji[0][2] * cz,
             (g[1] - gp[1]) * idt + Ji[1][0] * cx + Ji[1][1] * cy + Ji[1][2] * cz,
             (g[2] - gp[2]) * idt + Ji[2][0] * cx + Ji[2][1] * cy + Ji[2][2] * cz,
-            0.5 * (a[2] + self._fz_prev),  # f_z, mid-step like omega_dot
+            0.5 * (a[2] + self._fz_prev),
         ]
         self._gyro_prev = g
         self._fz_prev = a[2]
         # Low-pass filters (19), identical on y and U so that y_f = B_y U_f lambda holds.
         af = self._a_f
         u_in = U_mid
+        first = self._step == 0
         for k in range(self._order):
-            Uf = self._U_f[k]
-            yf = self._y_f[k]
-            if self._step == 0:
-                Uf[:] = u_in
-                yf[:] = y
-            else:
-                Uf += af * (u_in - Uf)
-                for j in range(4):
-                    yf[j] += af * (y[j] - yf[j])
+            Uf, yf = self._U_f[k], self._y_f[k]
+            for i in range(N_ROTORS):
+                Uf[i] = u_in[i] if first else Uf[i] + af * (u_in[i] - Uf[i])
+            for i in range(4):
+                yf[i] = y[i] if first else yf[i] + af * (y[i] - yf[i])
             u_in, y = Uf, yf
         self._step += 1
+        lam = self._lam
         if self._step <= self._warmup_steps:
-            return self._lam.copy()
-        Uf = self._U_f[-1]
-        if float(self._BT @ Uf) < self._min_thrust_N:  # no excitation: on the ground / idle
-            return self._lam.copy()
-        sw = self._sqw
-        yw = np.array(self._y_f[-1]) * sw
+            return np.array(lam)
+        Uf, yf = self._U_f[-1], self._y_f[-1]
+        BT = self._BT_l
+        if sum(map(_mul, BT, Uf)) < self._min_thrust_N:
+            return np.array(lam)  # no excitation: on the ground / idle
+        sw = self._sqw_l
+        yw = [yf[i] * sw[i] for i in range(4)]
         self._record(Uf, yw)
 
-        # Update law (20)-(23).
-        if self.config.include_current:
-            A = self._By * Uf  # W^.5 B_y U_f (U_f diagonal)
-            H = self._H + A.T @ A
-            xi = H @ self._lam - (self._b + A.T @ yw)  # xi of (20)
+        # Update law (20)-(23): xi = H lam - b (+ current point U_f' B' (B U_f lam - y_f)).
+        H, b = self._H_l, self._b_l
+        xi = [sum(map(_mul, H[i], lam)) - b[i] for i in range(N_ROTORS)]
+        trH = self._trH
+        if cfg.include_current:
+            By = self._By_l
+            ul = list(map(_mul, Uf, lam))
+            r = [sum(map(_mul, By[i], ul)) - yw[i] for i in range(4)]
+            for j in range(N_ROTORS):
+                xi[j] += Uf[j] * (
+                    By[0][j] * r[0] + By[1][j] * r[1] + By[2][j] * r[2] + By[3][j] * r[3]
+                )
+                trH += self._colnorm2[j] * Uf[j] * Uf[j]
+        if cfg.gain_mode == "normalised":
+            gamma = cfg.gamma_0 / (self.dt_s * trH) if trH > cfg.min_trace_H else 0.0  # ERRATA 5
         else:
-            H = self._H
-            xi = H @ self._lam - self._b
-        trH = H.trace()
-        if self.config.gain_mode == "normalised":
-            gamma = (
-                self.config.gamma_0 / (self.dt_s * trH) if trH > self.config.min_trace_H else 0.0
-            )
-        else:
-            gamma = self.config.gamma
-        lam_dot = -gamma * xi
-        if self.nss and self.config.k_w > 0.0:
-            w = np.where(self._lam < self.config.lambda_TH, 0.0, 1.0 - self._lam)  # (23)
-            xx = float(xi @ xi)
+            gamma = cfg.gamma
+        dt, lo, hi = self.dt_s, self._lo, self._hi
+        step = [-gamma * x for x in xi]
+        if self.nss and cfg.k_w > 0.0:
+            th = cfg.lambda_TH
+            w = [0.0 if lam[i] < th else 1.0 - lam[i] for i in range(N_ROTORS)]  # (23)
+            xx = sum(map(_mul, xi, xi))
             if xx > 1e-300:
-                w -= xi * (float(xi @ w) / xx)  # Q_xi w, (21)
-            lam_dot += self.config.k_w * w
-        self._lam += self.dt_s * lam_dot  # Euler integration of (20)
-        np.clip(self._lam, self._lo, self._hi, out=self._lam)
-        if not np.all(np.isfinite(self._lam)):  # cannot happen with finite inputs; belt and braces
+                c = sum(map(_mul, xi, w)) / xx
+                w = [w[i] - c * xi[i] for i in range(N_ROTORS)]  # Q_xi w, (21)
+            kw = cfg.k_w
+            step = [step[i] + kw * w[i] for i in range(N_ROTORS)]
+        # Euler integration of (20), clamp to the band.
+        lam = [min(max(lam[i] + dt * step[i], lo), hi) for i in range(N_ROTORS)]
+        if not all(math.isfinite(x) for x in lam):  # unreachable with finite inputs
             raise EstimatorError("estimator produced a non-finite lam_hat (internal error)")
-        return self._lam.copy()
+        self._lam = lam
+        return np.array(lam)
 
     # -- history stack --------------------------------------------------------------------------
-    def _record(self, Uf: np.ndarray, yw: np.ndarray) -> None:
+    def _record(self, Uf: list, yw: list) -> None:
         """Recording rule of the history stack (see docs/estimation.md)."""
         cfg = self.config
         n, p, step = self._n, cfg.p, self._step
-        force = False
         if n > 0 and self._max_age_steps is not None:
-            old = int(np.argmin(self._stack_step[:n]))
+            old = self._oldest
             if step - self._stack_step[old] > self._max_age_steps:  # ERRATA 6: age limit
                 self._store(old, Uf, yw)
                 return
-        if n == 0:
-            force = True
-        elif step - self._last_try_step < self._min_interval_steps:
-            return
-        else:
+        if n > 0:
+            if step - self._last_try_step < self._min_interval_steps:
+                return
             last = self._U_last_rec
-            d = Uf - last
-            if float(d @ d) < cfg.record_threshold**2 * float(last @ last):  # novelty test
+            d2 = sum((Uf[i] - last[i]) ** 2 for i in range(N_ROTORS))
+            if d2 < cfg.record_threshold**2 * sum(x * x for x in last):  # novelty test
                 return
         self._last_try_step = step
         if n < p:
             self._store(n, Uf, yw)
             return
-        if force:  # unreachable with n == p; kept explicit
-            return
         if cfg.record_rule == "fifo":
-            self._store(int(np.argmin(self._stack_step[:n])), Uf, yw)
+            self._store(self._oldest, Uf, yw)
             return
-        A = self._By * Uf
+        A = self._By * np.array(Uf)
         AtA = A.T @ A
         cand = self._H + AtA - self._stack_AtA  # (p, 6, 6): H with point j replaced
         eig = np.linalg.eigvalsh(cand)  # ascending
@@ -458,8 +463,9 @@ class EffectivenessEstimator:
             self._store(j, Uf, yw, A, AtA, score=float(scores[j]))
 
     def _store(self, j, Uf, yw, A=None, AtA=None, score=None) -> None:
+        """Put the point (U_f, W^.5 y_f) into slot j; recompute H and b of (20)."""
         if A is None:
-            A = self._By * Uf
+            A = self._By * np.array(Uf)
             AtA = A.T @ A
         self._stack_U[j] = Uf
         self._stack_y[j] = yw
@@ -469,9 +475,13 @@ class EffectivenessEstimator:
         if j == self._n:
             self._n += 1
         n = self._n
+        self._oldest = int(np.argmin(self._stack_step[:n]))
         self._H[:] = self._stack_AtA[:n].sum(axis=0)  # H of (20)
         self._b[:] = np.einsum("kij,ki->j", self._stack_A[:n], self._stack_y[:n])
-        self._U_last_rec = Uf.copy()
+        self._H_l = self._H.tolist()
+        self._b_l = self._b.tolist()
+        self._trH = float(self._H.trace())
+        self._U_last_rec = list(Uf)
         self.n_recorded += 1
         if score is not None:
             self._score = score
@@ -482,12 +492,14 @@ class EffectivenessEstimator:
             )
 
 
-def _vec(value, n: int, name: str, limit: float) -> tuple:
-    """n finite floats, clipped to +-limit; EstimatorError naming `name` otherwise."""
+def _vec(value, n: int, name: str, limit: float | None) -> list:
+    """n finite floats, clipped to +-limit (if given); EstimatorError naming `name` otherwise."""
     try:
-        vals = tuple(float(x) for x in value)
+        vals = list(map(float, value))
     except (TypeError, ValueError):
         raise EstimatorError(f"{name} = {value!r} must be {n} numbers") from None
-    if len(vals) != n or not all(math.isfinite(x) for x in vals):
+    if len(vals) != n or not all(map(math.isfinite, vals)):
         raise EstimatorError(f"{name} = {value!r} must be {n} finite numbers")
-    return tuple(min(max(x, -limit), limit) for x in vals)
+    if limit is not None:
+        vals = [min(max(x, -limit), limit) for x in vals]
+    return vals
