@@ -1,0 +1,194 @@
+"""Wire format of the SITL pair: exact round trips, validation, parser robustness, tlog."""
+
+from __future__ import annotations
+
+import math
+import os
+
+import numpy as np
+import pytest
+
+from hexftc import mavlink_io as mio
+from hexftc.sensing import (
+    AttitudeSample,
+    GpsSample,
+    ImuSample,
+    quantize_attitude,
+    quantize_gps,
+    quantize_imu,
+)
+
+m2 = mio.mavlink2
+
+
+def _wire(mav, msg):
+    """Encode, then parse as a receiver does: the decoded message object."""
+    msgs = mio.DatagramParser().parse(mio.pack(mav, msg))
+    assert len(msgs) == 1
+    return msgs[0]
+
+
+@pytest.fixture
+def mav():
+    return mio.make_mav(1, 1)
+
+
+def test_sensor_round_trip_is_exactly_the_quantised_sample(mav):
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        t_us = int(rng.integers(0, 10**9)) // 3000 * 3000
+        a, g = tuple(rng.normal(0, 10, 3)), tuple(rng.normal(0, 3, 3))
+        imu = quantize_imu(ImuSample(t_us, a, g))
+        assert mio.msg_to_imu(_wire(mav, mio.imu_to_msg(mav, imu))) == imu
+        att = quantize_attitude(AttitudeSample(t_us, *rng.uniform(-3.1, 3.1, 3)))
+        assert mio.msg_to_attitude(_wire(mav, mio.attitude_to_msg(mav, att, g))) == att
+        lat, lon = rng.uniform(-89, 89), rng.uniform(-179, 179)
+        v = tuple(rng.normal(0, 20, 3))
+        gps = quantize_gps(GpsSample(t_us, lat, lon, rng.uniform(-100, 4000), v))
+        back = mio.msg_to_gps(_wire(mav, mio.gps_to_msg(mav, gps, 500.0)))
+        assert back == gps
+
+
+def test_u_bar_round_trip_float32_and_time(mav):
+    u = (0.0, 1.0, 0.123456789, 0.5, 0.999999, 1e-9)
+    back = mio.msg_to_u_bar(_wire(mav, mio.u_bar_to_msg(mav, 123_456_789, u)))
+    assert back == tuple(float(np.float32(x)) for x in u)
+    m = _wire(mav, mio.u_bar_to_msg(mav, 123_456_789, u))
+    assert m.time_usec == 123_456_789
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -0.01, 1.01])
+def test_u_bar_out_of_range_never_encoded_nor_decoded(mav, bad):
+    u = [0.5] * 6
+    u[4] = bad
+    with pytest.raises(mio.MavlinkInputError, match=r"u_bar\[4\]"):
+        mio.u_bar_to_msg(mav, 0, u)
+    raw = mav.actuator_output_status_encode(0, mio.ACTIVE_MASK, u + [0.0] * 26)
+    with pytest.raises(mio.MavlinkInputError, match=r"actuator\[4\]"):
+        mio.msg_to_u_bar(_wire(mav, raw))
+
+
+def test_u_bar_wrong_active_mask_rejected(mav):
+    raw = mav.actuator_output_status_encode(0, 0x0F, [0.5] * 32)
+    with pytest.raises(mio.MavlinkInputError, match="active"):
+        mio.msg_to_u_bar(_wire(mav, raw))
+
+
+def test_non_finite_sensor_fields_rejected(mav):
+    m = mav.highres_imu_encode(0, math.nan, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0x3F)
+    with pytest.raises(mio.MavlinkInputError, match="HIGHRES_IMU.acc"):
+        mio.msg_to_imu(_wire(mav, m))
+    m = mav.attitude_encode(0, 0.0, math.inf, 0.0, 0, 0, 0)
+    with pytest.raises(mio.MavlinkInputError, match="ATTITUDE.pitch"):
+        mio.msg_to_attitude(_wire(mav, m))
+    m = mav.global_position_int_encode(0, 950_000_000, 0, 0, 0, 0, 0, 0, 0)
+    with pytest.raises(mio.MavlinkInputError, match="lat/lon"):
+        mio.msg_to_gps(_wire(mav, m))
+    with pytest.raises(mio.MavlinkInputError, match="vx"):
+        mio.gps_to_msg(mav, GpsSample(0, 0.0, 0.0, 0.0, (400.0, 0.0, 0.0)))
+
+
+def test_position_target_round_trip_and_validation(mav):
+    m = _wire(mav, mio.position_target_to_msg(mav, 5, (1.5, -2.25, -10.0), 0.25, 191))
+    assert mio.msg_to_position_target(m) == ((1.5, -2.25, -10.0), 0.25)
+    assert (m.target_system, m.target_component) == (1, 191)
+    # yaw rate flagged ignored -> 0
+    raw = mav.set_position_target_local_ned_encode(
+        0, 1, 191, 1, mio.POS_YAWRATE_TYPE_MASK | 2048, 1, 2, 3, 0, 0, 0, 0, 0, 0, 0, 9.0
+    )
+    assert mio.msg_to_position_target(_wire(mav, raw)) == ((1.0, 2.0, 3.0), 0.0)
+    cases = [
+        (dict(x=math.nan), "x"),
+        (dict(z=1e6), "z"),
+        (dict(yaw_rate=math.inf), "yaw_rate"),
+        (dict(frame=6), "coordinate_frame"),
+        (dict(mask=mio.POS_YAWRATE_TYPE_MASK | 1), "type_mask"),
+    ]
+    for kw, field in cases:
+        raw = mav.set_position_target_local_ned_encode(
+            0, 1, 191, kw.get("frame", 1), kw.get("mask", mio.POS_YAWRATE_TYPE_MASK),
+            kw.get("x", 0.0), 0.0, kw.get("z", -1.0), 0, 0, 0, 0, 0, 0, 0,
+            kw.get("yaw_rate", 0.0),
+        )  # fmt: skip
+        with pytest.raises(mio.MavlinkInputError, match=field):
+            mio.msg_to_position_target(_wire(mav, raw))
+
+
+def test_parser_counts_garbage_truncation_bad_crc_and_keeps_good_packets(mav):
+    p = mio.DatagramParser()
+    good = mio.pack(mav, mav.heartbeat_encode(13, 0, 0, 0, 4))
+    assert [m.get_type() for m in p.parse(good + good)] == ["HEARTBEAT", "HEARTBEAT"]
+    assert p.bad == 0
+    bad_crc = bytearray(good)
+    bad_crc[-1] ^= 0xFF
+    assert p.parse(bytes(bad_crc)) == []
+    assert p.bad == 1
+    assert p.parse(good[:-3]) == []  # truncated by the datagram end
+    assert p.bad == 2
+    # the truncated tail must not poison the next datagram
+    assert [m.get_type() for m in p.parse(good)] == ["HEARTBEAT"]
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        p.parse(rng.bytes(int(rng.integers(1, 300))))  # never raises
+    assert p.bad > 2
+    assert [m.get_type() for m in p.parse(b"\x00\x01" + good)] == ["HEARTBEAT"]
+
+
+def test_link_stats_counts_sequence_gaps_and_duplicates(mav):
+    st = mio.LinkStats()
+    p = mio.DatagramParser()
+    pk = [mio.pack(mav, mav.heartbeat_encode(13, 0, 0, 0, 4)) for _ in range(300)]
+    keep = [k for k in range(300) if k % 10 != 5]  # 30 lost, across a seq wrap at 256
+    for k in keep:
+        st.on_message(p.parse(pk[k])[0])
+    st.on_message(p.parse(pk[keep[-1]])[0])  # a resent datagram
+    assert st.as_dict() == {"received": len(keep) + 1, "lost": 30, "duplicates": 1}
+
+
+def test_tlog_readable_by_pymavlink(tmp_path, mav):
+    os.environ["MAVLINK20"] = "1"
+    from pymavlink import mavutil
+
+    path = tmp_path / "x.tlog"
+    w = mio.TlogWriter(path)
+    t0 = 1_700_000_000_000_000
+    n_bytes = 0
+    for k in range(50):
+        imu = ImuSample(k * 3000, (0.0, 0.0, -9.8), (0.0, 0.0, 0.01 * k))
+        a = mio.pack(mav, mio.imu_to_msg(mav, imu))
+        b = mio.pack(mav, mio.u_bar_to_msg(mav, k * 3000, [0.5] * 6))
+        w.write(t0 + k * 3000, a)
+        w.write(t0 + k * 3000 + 100, b)
+        n_bytes += 16 + len(a) + len(b)
+    w.close()
+    assert path.stat().st_size == n_bytes  # 8-byte timestamp + raw packet, nothing else
+    log = mavutil.mavlink_connection(str(path))
+    got = []
+    while (m := log.recv_match()) is not None:
+        got.append((m.get_type(), m._timestamp, getattr(m, "time_usec", None)))
+    assert len(got) == 100
+    assert got[0] == ("HIGHRES_IMU", pytest.approx(t0 * 1e-6), 0)
+    assert got[-1][0] == "ACTUATOR_OUTPUT_STATUS" and got[-1][2] == 49 * 3000
+    assert got[-1][1] == pytest.approx((t0 + 49 * 3000 + 100) * 1e-6, abs=1e-6)
+
+
+@pytest.mark.parametrize(
+    "url, want",
+    [("udp:127.0.0.1:14550", ("127.0.0.1", 14550)), ("localhost:1", ("127.0.0.1", 1))],
+)
+def test_parse_udp_url(url, want):
+    assert mio.parse_udp_url(url) == want
+
+
+@pytest.mark.parametrize("url", ["udp:127.0.0.1", "udp:127.0.0.1:0", "udp:example.com:5", "x"])
+def test_parse_udp_url_rejects(url):
+    with pytest.raises(ValueError, match="ground-station URL"):
+        mio.parse_udp_url(url)
+
+
+def test_ned_to_lla_flat_earth():
+    lat, lon, alt = mio.ned_to_lla((47.0, 8.0, 500.0), (111.0, 0.0, -10.0))
+    assert lat - 47.0 == pytest.approx(math.degrees(111.0 / mio.EARTH_RADIUS_M), rel=1e-12)
+    assert (lon, alt) == (8.0, 510.0)
+    _, lon, _ = mio.ned_to_lla((60.0, 8.0, 0.0), (0.0, 100.0, 0.0))
+    assert (lon - 8.0) == pytest.approx(math.degrees(200.0 / mio.EARTH_RADIUS_M), rel=1e-9)
