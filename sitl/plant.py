@@ -17,7 +17,16 @@ and the squared rotor speeds u_i = omega_i^2. Model (see docs/plant.md):
 Integration: classical RK4 with step <= integration_step_s. The motor ODE is linear and decoupled
 with the command held over a `step()` call, so the motor state is included exactly: every RK4
 stage uses u(tau) = u_cmd + (u_0 - u_cmd) exp(-tau / T_act), the exact solution at the stage's
-time. The quaternion is renormalised after each RK4 step. The wind is sampled once per RK4 step.
+time. Rotor drag depends on sqrt(u); its coefficients are exact at the stage times 0 and h and
+averaged between them for the two h/2 stages (an O(h^2 / T_act^2) relative error on a small
+force). The quaternion is renormalised after each RK4 step. The wind is sampled once per RK4 step.
+
+Ground (NED z = ground_z_m, z > ground is below): in contact the net downward acceleration is
+cancelled (normal reaction, part of the specific force), z is clamped, downward velocity killed,
+horizontal velocity reduced by Coulomb friction mu N / m per step (static friction holds the
+position), body rates damped with time constant ground_rate_damping_time_s. Events: touchdown at
+first contact (vertical speed at the crossing), crash if that speed > crash_impact_speed_m_s, crash
+whenever the tilt passes 90 deg (R_33 < 0), in the air or on the ground.
 """
 
 from __future__ import annotations
