@@ -272,5 +272,10 @@ class Controller:
         return np.array(self.position.v_d)
 
     @property
+    def position_started(self) -> bool:
+        """True once the navigation filter has a fix and the position loop runs."""
+        return self._pos_started
+
+    @property
     def detected(self) -> np.ndarray:
         return self.lam_hat < self.cfg.estimator.lambda_TH

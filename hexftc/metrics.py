@@ -2,6 +2,12 @@
 
 Errors are true position against the reference position x_d of (6), so a commanded step is not
 counted as drift. Event window: from the event to the next event or 15 s, whichever is first.
+
+Per event, altitude loss, drift and recovery are measured on the change of that error since the
+second before the event (`pre_event_error_ned_m`, reported): the GPS wander (Gauss-Markov,
+~1 m vertical, tau ~200 s) offsets the whole flight by a slowly varying amount that no GPS-based
+controller can see, and it is not what the fault did. `max_true_altitude_error_m` gives the
+raw number too.
 """
 
 from __future__ import annotations
@@ -35,6 +41,8 @@ def event_metrics(tr: dict, t_event: float, t_end: float, rotor: int) -> dict:
     m = (t >= t_event) & (t < t_end)
     if not np.any(m):
         return {
+            "pre_event_error_ned_m": None,
+            "max_true_altitude_error_m": None,
             "max_altitude_loss_m": None,
             "max_horizontal_drift_m": None,
             "recovery_time_s": None,
@@ -42,7 +50,11 @@ def event_metrics(tr: dict, t_event: float, t_end: float, rotor: int) -> dict:
             "mean_yaw_rate_deg_s": None,
         }
     tw = t[m]
-    err = tr["pos_true_ned_m"][m] - tr["pos_ref_ned_m"][m]
+    raw = tr["pos_true_ned_m"] - tr["pos_ref_ned_m"]
+    pre_m = (t >= t_event - 1.0) & (t < t_event) & np.all(np.isfinite(raw), axis=1)
+    pre = np.mean(raw[pre_m], axis=0) if np.any(pre_m) else np.zeros(3)
+    err_raw = np.where(np.isfinite(raw[m]), raw[m], 0.0)
+    err = err_raw - pre
     alt_loss = float(np.max(err[:, 2]))  # NED: positive down = below the reference
     horiz = np.hypot(err[:, 0], err[:, 1])
     dist = np.linalg.norm(err, axis=1)
@@ -57,6 +69,8 @@ def event_metrics(tr: dict, t_event: float, t_end: float, rotor: int) -> dict:
         float(np.degrees(np.mean(np.abs(tr["omega_true_body_rad_s"][y, 2])))) if np.any(y) else None
     )
     return {
+        "pre_event_error_ned_m": [float(x) for x in pre],
+        "max_true_altitude_error_m": float(np.max(err_raw[:, 2])),
         "max_altitude_loss_m": max(alt_loss, 0.0),
         "max_horizontal_drift_m": float(np.max(horiz)),
         "recovery_time_s": recovery,

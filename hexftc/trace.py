@@ -6,7 +6,8 @@ so the MAVLink pair can record each in its own process and the launcher merge th
 Keys (N rows; NED in m and m/s, body FRD in rad/s, nu = (T [N], L, M, N [N m])):
   plant:      t_s, pos_true_ned_m (N,3), vel_true_ned_m_s (N,3), quat_true_wxyz (N,4),
               euler_true_rad (N,3), omega_true_body_rad_s (N,3), lambda_true (N,6),
-              rotor_speed_rad_s (N,6), nu_true (N,4), u_bar_applied (N,6), wind_ned_m_s (N,3)
+              rotor_speed_rad_s (N,6), nu_true (N,4), u_bar_applied (N,6), wind_ned_m_s (N,3),
+              gps_error_ned_m (N,3) (GPS position error at that instant, from the sensor model)
   controller: t_s, pos_est_ned_m, vel_est_ned_m_s, pos_cmd_ned_m, pos_ref_ned_m,
               vel_ref_ned_m_s, yaw_rate_cmd_rad_s (N,), gyro_rad_s (N,3),
               omega_cmd_body_rad_s (N,3), z_des_ned (N,3), euler_est_rad (N,3), lam_hat (N,6),
@@ -24,6 +25,7 @@ import numpy as np
 from hexftc.rotation import quat_to_euler
 
 _NAN6 = (math.nan,) * 6
+_NAN3 = (math.nan,) * 3
 
 
 class TraceRecorder:
@@ -71,14 +73,17 @@ def controller_row(ctrl, t_s: float) -> dict:
     lam = tuple(ctrl.lam_hat)
     shadow = tuple(ctrl.shadow.lam_hat) if ctrl.shadow is not None else _NAN6
     R = ctrl.R_IB
-    x_c = ctrl.x_c if ctrl.x_c is not None else (math.nan,) * 3
+    started = ctrl.position_started
+    x_c = ctrl.x_c if ctrl.x_c is not None else _NAN3
+    x_d = tuple(pos.x_d) if started else _NAN3
+    v_d = tuple(pos.v_d) if started else _NAN3
     return {
         "t_s": t_s,
         "pos_est_ned_m": tuple(ctrl.nav.position_ned_m),
         "vel_est_ned_m_s": tuple(ctrl.nav.velocity_ned_m_s),
         "pos_cmd_ned_m": tuple(x_c),
-        "pos_ref_ned_m": tuple(pos.x_d),
-        "vel_ref_ned_m_s": tuple(pos.v_d),
+        "pos_ref_ned_m": x_d,
+        "vel_ref_ned_m_s": v_d,
         "yaw_rate_cmd_rad_s": ctrl.omega_z_c,
         "gyro_rad_s": tuple(ctrl.gyro),
         "omega_cmd_body_rad_s": tuple(att.omega_d),
