@@ -34,6 +34,11 @@ class AttitudeConfig:
     tau_min_m_s2: float = 2.0  # T = 0 guard: the inverse of T_u uses max(tau, tau_min)
     tau_max_m_s2: float = 22.0  # upper bound of the allocated specific thrust
     max_rate_cmd_rad_s: float = 6.0  # bound on omega_d x/y (keeps a bad estimate from flipping)
+    # Motor lag in a spinning body: a moment commanded now is produced T_act later, when the body
+    # has turned by r T_act about z; the produced (L, M) lag the demand by atan(r T_act) in the
+    # body frame. Rotating the demand ahead by that angle removes the roll/pitch cross-coupling
+    # that otherwise destabilises the loop in the fast spin after a rotor failure. 0 disables.
+    spin_lag_T_s: float = 0.08
     # Literal-paper switches, only for the ERRATA tests: the sign of (10), t_d instead of its
     # derivative in u_2 of (12), and thrust in newtons instead of specific thrust.
     literal_ref_sign: bool = False
@@ -187,6 +192,11 @@ class AttitudeLoop:
             omega[2] * Jw[0] - omega[0] * Jw[2] + Jin[1],
             omega[0] * Jw[1] - omega[1] * Jw[0] + Jin[2],
         )
+
+        if cfg.spin_lag_T_s > 0.0:
+            phi = -math.atan(omega[2] * cfg.spin_lag_T_s)
+            c, s = math.cos(phi), math.sin(phi)
+            M_d = (c * M_d[0] - s * M_d[1], s * M_d[0] + c * M_d[1], M_d[2])
 
         # Integrate the states: thrust filter, reference model (exact rotation), T_d = int u_2z.
         self.tau_d = tau_d + tau_dot_d * dt_s

@@ -11,7 +11,9 @@ from hexftc.rotation import quat_from_rotvec, quat_multiply, quat_normalize, qua
 from hexftc.vehicle import Vehicle
 
 
-def fly_attitude(cfg: AttitudeConfig, tilt0_deg=20.0, T_s=4.0, T_act_s=0.08, a_c=None):
+def fly_attitude(
+    cfg: AttitudeConfig, tilt0_deg=20.0, T_s=4.0, T_act_s=0.08, a_c=None, yaw_rate_rad_s=0.0
+):
     """Rigid-body rotation with first-order lag on the moments and thrust (T_act).
 
     Returns (t, tilt_deg, tau_u, omega_norm) arrays.
@@ -27,7 +29,7 @@ def fly_attitude(cfg: AttitudeConfig, tilt0_deg=20.0, T_s=4.0, T_act_s=0.08, a_c
     out = []
     for k in range(int(T_s / dt_c)):
         R = quat_to_rot(q)
-        tau, M_d = loop.step(a_c, R, tuple(w), 0.0, dt_c)
+        tau, M_d = loop.step(a_c, R, tuple(w), yaw_rate_rad_s, dt_c)
         for _ in range(sub):
             h = dt_c / sub
             M += (np.asarray(M_d) - M) * (1.0 - math.exp(-h / T_act_s))

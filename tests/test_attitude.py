@@ -119,3 +119,16 @@ def test_controller_refuses_nonfinite_position_command(bad):
     c = Controller()
     with pytest.raises(ValueError):
         c.set_position_command((0.0, bad, -10.0), 0.0)
+
+
+def test_spin_lag_compensation_keeps_level_in_a_fast_spin():
+    # At ~230 deg/s (the spin after a rotor failure) the 0.08 s motor lag turns the produced
+    # roll/pitch moments by atan(r T_act) ~ 18 deg in the body frame: uncompensated the loop
+    # limit-cycles (and in the full closed loop with the paper allocator it flipped at 107 s);
+    # rotating the demand ahead removes it.
+    t, tilt, _, _ = fly_attitude(
+        AttitudeConfig(spin_lag_T_s=0.0), tilt0_deg=5.0, T_s=8.0, yaw_rate_rad_s=4.0
+    )
+    assert np.max(_late(t, tilt)) > 1.0
+    t, tilt, _, _ = fly_attitude(AttitudeConfig(), tilt0_deg=5.0, T_s=8.0, yaw_rate_rad_s=4.0)
+    assert np.max(_late(t, tilt)) < 0.05
