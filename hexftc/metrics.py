@@ -119,16 +119,19 @@ def summarize(tr: dict, scenario, meta: dict) -> dict:
     for k, c in enumerate(cmds):
         t_next = cmds[k + 1].t_s if k + 1 < len(cmds) else t_last
         m = (t >= t_next - 2.0) & (t <= t_next) & (t >= c.t_s)
-        e = None
+        e = g = None
         if np.any(m):
             d = tr["pos_true_ned_m"][m] - np.asarray(c.position_ned_m)
             e = float(np.mean(np.linalg.norm(d, axis=1)))
+            if "gps_error_ned_m" in tr:
+                g = float(np.mean(np.linalg.norm(tr["gps_error_ned_m"][m], axis=1)))
         out["commands"].append(
             {
                 "t_s": float(c.t_s),
                 "position_ned_m": [float(x) for x in c.position_ned_m],
                 "final_error_m": _finite(e),
-            }  # fmt: skip
+                "gps_error_m": _finite(g),
+            }
         )
     for key in ("wall_time_s", "realtime_factor", "crash", "allocator_stats", "link"):
         if key in meta:

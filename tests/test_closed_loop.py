@@ -64,7 +64,7 @@ def test_paper_allocator_accepts_a_step_in_most_calls(paper_run):
     _, s = paper_run
     st = s["allocator_stats"]
     assert st["calls"] > 40000
-    assert st["calls_with_accepted_step"] / st["calls"] >= 0.95
+    assert st["calls_with_an_accepted_step"] / st["calls"] >= 0.95
 
 
 def test_controller_runs_on_measurements_only(paper_run):
