@@ -175,8 +175,7 @@ class Controller:
         self.lam_hat = np.ones(6)
         self.x_c = None  # commanded position, NED m (None: hold the first estimate)
         self.omega_z_c = 0.0
-        self.nu_d = np.array([v.hover_thrust_N, 0.0, 0.0, 0.0])
-        self.nu_alloc = self.nu_d.copy()
+        self.nu_d = (v.hover_thrust_N, 0.0, 0.0, 0.0)
         self.a_c = (0.0, 0.0, -9.80665)
         self.R_IB = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
         self.gyro = (0.0, 0.0, 0.0)
@@ -243,24 +242,27 @@ class Controller:
 
         # Attitude loop (9)-(12) -> nu_d.
         tau, M_d = self.attitude.step(a_c, R_IB, gyro, self.omega_z_c, dt)
-        nu_d = self.nu_d
-        nu_d[0] = self._mass * tau
-        nu_d[1], nu_d[2], nu_d[3] = M_d
+        nu_d = (self._mass * tau, M_d[0], M_d[1], M_d[2])
+        self.nu_d = nu_d
 
         # Allocation (15)-(18), warm-started from the last command.
         try:
             u = self.allocator.allocate(nu_d, self.lam_hat, self.u_bar)
         except (ValueError, np.linalg.LinAlgError):
             u = None
-        if u is None or not np.all(np.isfinite(u)):
+        # Never a NaN or out-of-range value on a motor: hold the last good command instead.
+        if u is None or not all(0.0 <= x <= 1.0 for x in u):
             self.fallbacks += 1
-            u = self.u_bar  # never a NaN on a motor: hold the last good command
-        u = np.clip(u, 0.0, 1.0)
+            u = self.u_bar
         self.u_bar = u
-        self.nu_alloc = self.allocator.nu_achieved(u, self.lam_hat)
         self.steps += 1
         self.step_time_us = (time.perf_counter() - t0) * 1e6
         return u.copy()
+
+    @property
+    def nu_alloc(self) -> np.ndarray:
+        """B Lambda_hat u(u_bar): the virtual control the last command achieves under lam_hat."""
+        return self.allocator.nu_achieved(self.u_bar, self.lam_hat)
 
     # -- outputs for telemetry and traces --------------------------------------------------------
     @property
