@@ -1,0 +1,624 @@
+"""Benchmark suite (issue 6): controller step time, allocation quality, simulation and link speed.
+
+Usage: .venv/bin/python tools/bench.py [--json FILE] [--quick] [--skip-mavlink]
+
+Measures in one run (definitions in docs/benchmarks.md):
+1. controller step time, total and per component (navigation, estimation, position, attitude,
+   allocation, allocation's nu_achieved, other), in three phases of a hover with rotor 3 failing
+   (healthy; failed transient, the 3 s after the failure; failed steady). Sensor samples are
+   recorded once from the closed loop, then replayed `repeats` times into fresh controllers
+   (same inputs -> same computation, checked bit for bit). Per step index the median over the
+   repeats removes OS preemption but keeps the controller's own variation (GPS steps, allocator
+   iterations); median and p99 are then taken over the steps. Component times come from a
+   separate replay in which the component classes are swapped, in this process only, for
+   subclasses whose methods are wrapped with timers (no instrumentation in the product code).
+2. allocation quality on the seeded case set of tools/alloc_quality.py (cold and warm):
+   J (17) over its true minimum, r'Wr over the lsq_linear optimum, fraction not worse than pinv,
+   per-call time.
+3. in-process simulation speed on the paper scenario (hexftc.sim.run).
+4. the MAVLink pair (`hexftc launch`): lockstep speed, real time overruns, jitter, latency.
+
+Prints a table and writes JSON (--json). --quick: smaller everything, < 60 s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import alloc_quality as aq  # noqa: E402  (tools/alloc_quality.py: case set and references)
+
+from hexftc import sim  # noqa: E402
+from hexftc.allocation import Problem, make_allocator  # noqa: E402
+from hexftc.vehicle import Vehicle  # noqa: E402
+from sitl.scenario import FaultEvent, PositionCommand, load_scenario  # noqa: E402
+
+PAPER = ROOT / "sitl" / "scenarios" / "paper.toml"
+FAILED_ROTOR = 3  # paper numbering (1..6); the paper's failed rotor
+TRANSIENT_S = 3.0  # the "failed transient" phase: this long after the failure
+PERIOD_MS = 3.0  # control period (ControllerConfig.dt_s)
+COMPONENTS = ("navigation", "estimation", "position", "attitude", "allocation", "nu_achieved")
+SCHEMA_KEYS = (
+    "controller_step_us",
+    "allocation",
+    "sim_realtime_factor",
+    "lockstep_realtime_factor",
+    "realtime",
+    "machine",
+)
+
+
+# ------------------------------------------------------------------------------- helpers
+def pct(x, q: float) -> float | None:
+    """q-th percentile (linear; nearest rank above when x holds +inf, which cannot interpolate)."""
+    x = np.asarray(x, dtype=float)
+    if not x.size:
+        return None
+    return float(np.percentile(x, q, method="higher" if np.isinf(x).any() else "linear"))
+
+
+def finite_or_none(x) -> float | None:
+    return float(x) if x is not None and math.isfinite(x) else None
+
+
+def machine() -> str:
+    """CPU model, cores, OS, Python and numpy versions, as one string."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return (
+        f"{cpu}, {os.cpu_count()} cores, {platform.system()} {platform.release()}, "
+        f"Python {platform.python_version()}, numpy {np.__version__}"
+    )
+
+
+# ------------------------------------------------------------------------------- 1. controller
+def failure_scenario(t_fail_s: float, duration_s: float):
+    """The paper scenario's vehicle, sensors, home and hover, with only rotor 3 -> 0 at t_fail_s."""
+    base = load_scenario(PAPER)
+    hold = PositionCommand(0.0, tuple(base.initial_position_ned_m), 0.0)
+    return dataclasses.replace(
+        base,
+        name="bench_rotor3_fail",
+        duration_s=duration_s,
+        commands=(hold,),
+        faults=(FaultEvent(t_fail_s, FAILED_ROTOR, 0.0),),
+    )
+
+
+def record(scenario) -> dict:
+    """Fly `scenario` in process (shadow estimator off) and record the controller's inputs.
+
+    Returns {"samples": [(imu, att, gps)], "commands": {step: (pos, yaw_rate)}, "u": (n, 6)}.
+    """
+    ctrl = sim.build_controller(scenario, {"shadow_estimator": False})
+    plant, sensors = sim.build_plant(scenario)
+    dt = ctrl.cfg.dt_s
+    n = int(round(scenario.duration_s / dt))
+    faults = sorted(scenario.faults, key=lambda f: f.t_s)
+    cmds = sorted(scenario.commands, key=lambda c: c.t_s)
+    fi = ci = 0
+    samples, commands, us = [], {}, []
+    for k in range(n):
+        t_s = k * dt
+        while fi < len(faults) and faults[fi].t_s <= t_s + 1e-9:
+            plant.set_effectiveness(faults[fi].rotor, faults[fi].effectiveness)
+            fi += 1
+        while ci < len(cmds) and cmds[ci].t_s <= t_s + 1e-9:
+            c = cmds[ci]
+            commands[k] = (c.position_ned_m, math.radians(c.yaw_rate_deg_s))
+            ctrl.set_position_command(*commands[k])
+            ci += 1
+        s = sensors.sample(plant, int(round(t_s * 1e6)))
+        u = ctrl.step(*s)
+        samples.append(s)
+        us.append(u)
+        plant.step(u, dt)
+    if plant.crashed:
+        raise RuntimeError(f"{scenario.name}: the vehicle crashed while recording")
+    return {"samples": samples, "commands": commands, "u": np.array(us)}
+
+
+def _timed_subclass(obj, methods: dict, acc: dict) -> None:
+    """Swap obj's class for a subclass whose `methods` {method: component} add their wall time
+    (ns) to acc[component]. Works with __slots__ classes (the subclass adds no slots)."""
+    base = type(obj)
+    ns = {"__slots__": ()}
+    for meth, comp in methods.items():
+        orig = getattr(base, meth)
+
+        def wrapper(self, *a, _orig=orig, _comp=comp, **kw):
+            t0 = time.perf_counter_ns()
+            out = _orig(self, *a, **kw)
+            acc[_comp] += time.perf_counter_ns() - t0
+            return out
+
+        ns[meth] = wrapper
+    obj.__class__ = type("Timed" + base.__name__, (base,), ns)
+
+
+def replay(scenario, rec: dict, components: bool) -> tuple[np.ndarray, dict]:
+    """Feed the recorded inputs into a fresh controller; (total_ns (n,), {component: (n,)}).
+
+    Checks that the outputs equal the recorded closed-loop commands bit for bit.
+    """
+    ctrl = sim.build_controller(scenario, {"shadow_estimator": False})
+    acc = dict.fromkeys(COMPONENTS, 0)
+    if components:
+        _timed_subclass(ctrl.nav, {"predict": "navigation", "update_gps": "navigation"}, acc)
+        _timed_subclass(ctrl.estimator, {"update": "estimation"}, acc)
+        _timed_subclass(ctrl.position, {"step": "position"}, acc)
+        _timed_subclass(ctrl.attitude, {"step": "attitude"}, acc)
+        _timed_subclass(
+            ctrl.allocator, {"allocate": "allocation", "nu_achieved": "nu_achieved"}, acc
+        )
+    samples, commands, u_rec = rec["samples"], rec["commands"], rec["u"]
+    n = len(samples)
+    total = np.empty(n)
+    comp = {c: np.empty(n) for c in COMPONENTS}
+    step = ctrl.step
+    clock = time.perf_counter_ns
+    for k in range(n):
+        if k in commands:
+            ctrl.set_position_command(*commands[k])
+        if components:
+            for c in COMPONENTS:
+                acc[c] = 0
+        imu, att, gps = samples[k]
+        t0 = clock()
+        u = step(imu, att, gps)
+        total[k] = clock() - t0
+        if components:
+            for c in COMPONENTS:
+                comp[c][k] = acc[c]
+        if k % 97 == 0 and not np.array_equal(u, u_rec[k]):
+            raise RuntimeError(f"replay diverged from the closed loop at step {k}")
+    return total, comp
+
+
+def step_stats(ns_by_repeat: np.ndarray) -> dict:
+    """ns_by_repeat (repeats, n): per-step median over repeats, then median/p99/max over steps
+    (us); "raw_*" pool all repeats (includes OS noise)."""
+    us = np.asarray(ns_by_repeat, dtype=float) / 1e3
+    per_step = np.median(us, axis=0)
+    return {
+        "median": pct(per_step, 50),
+        "p99": pct(per_step, 99),
+        "max": float(per_step.max()),
+        "raw_median": pct(us, 50),
+        "raw_p99": pct(us, 99),
+        "steps": int(us.shape[1]),
+        "repeats": int(us.shape[0]),
+    }
+
+
+def bench_controller(quick: bool, repeats: int) -> dict:
+    t_fail, duration = (3.0, 8.0) if quick else (10.0, 25.0)
+    scn = failure_scenario(t_fail, duration)
+    rec = record(scn)
+    n = len(rec["samples"])
+    k_fail = int(round(t_fail / 0.003))
+    k_steady = int(round((t_fail + TRANSIENT_S) / 0.003))
+    k_start = int(round(1.0 / 0.003))  # skip the first second (navigation start-up)
+    phases = {
+        "healthy": slice(k_start, k_fail),
+        "failed_transient": slice(k_fail, k_steady),
+        "failed_steady": slice(k_steady, n),
+    }
+    tot, comp = [], {c: [] for c in COMPONENTS}
+    for _ in range(repeats):  # interleave the plain and the instrumented replays
+        t, _c = replay(scn, rec, components=False)
+        tot.append(t)
+        _t, c = replay(scn, rec, components=True)
+        for name in COMPONENTS:
+            comp[name].append(c[name])
+        comp.setdefault("_instrumented_total", []).append(_t)
+    tot = np.array(tot)
+    out = {"scenario": f"paper hover, rotor {FAILED_ROTOR} -> 0 at {t_fail} s", "phases": {}}
+    for ph, sl in phases.items():
+        d = {"total": step_stats(tot[:, sl])}
+        comp_sum = np.zeros_like(tot[:, sl])
+        for name in COMPONENTS:
+            arr = np.array(comp[name])[:, sl]
+            comp_sum += arr
+            d[name] = step_stats(arr)
+        other = np.array(comp["_instrumented_total"])[:, sl] - comp_sum
+        d["other"] = step_stats(other)
+        out["phases"][ph] = d
+    worst_med = max(out["phases"].items(), key=lambda kv: kv[1]["total"]["median"])
+    worst_p99 = max(out["phases"].items(), key=lambda kv: kv[1]["total"]["p99"])
+    out["median"] = worst_med[1]["total"]["median"]
+    out["p99"] = worst_p99[1]["total"]["p99"]
+    out["median_phase"], out["p99_phase"] = worst_med[0], worst_p99[0]
+    out["hot_spots"] = profile(scn, rec, phases["failed_transient"])
+    return out
+
+
+def top_functions(pr, n_steps: int, top: int) -> list:
+    """The `top` functions of a cProfile.Profile by own time, per step (us) and calls per step."""
+    import pstats
+
+    rows = []
+    for (file, line, func), (_cc, ncalls, tt, _ct, _callers) in pstats.Stats(pr).stats.items():
+        rel = os.path.relpath(file, ROOT) if file.startswith(str(ROOT)) else file
+        rows.append(
+            {
+                "function": f"{rel}:{line}({func})",
+                "calls_per_step": ncalls / n_steps,
+                "own_us_per_step": tt / n_steps * 1e6,
+            }
+        )
+    rows.sort(key=lambda r: -r["own_us_per_step"])
+    return rows[:top]
+
+
+def profile(scenario, rec: dict, sl: slice, top: int = 20) -> list:
+    """cProfile of one replay; the `top` functions by own time over the steps in `sl`."""
+    import cProfile
+
+    ctrl = sim.build_controller(scenario, {"shadow_estimator": False})
+    samples, commands = rec["samples"], rec["commands"]
+    for k in range(sl.start):  # bring the controller to the phase, unprofiled
+        if k in commands:
+            ctrl.set_position_command(*commands[k])
+        ctrl.step(*samples[k])
+    n = sl.stop - sl.start
+    pr = cProfile.Profile()
+    pr.enable()
+    for k in range(sl.start, sl.stop):
+        if k in commands:
+            ctrl.set_position_command(*commands[k])
+        ctrl.step(*samples[k])
+    pr.disable()
+    return top_functions(pr, n, top)
+
+
+# ------------------------------------------------------------------------------- 2. allocation
+def bench_allocation(quick: bool, seed: int = 1) -> dict:
+    v = Vehicle()
+    P = Problem(v)
+    n_cold, n_seq, seq_len = (4, 1, 40) if quick else (40, 4, 100)
+    cold, warm = aq.case_set(seed, n_cold, n_seq, seq_len, v)
+    flat_warm = [(lam, nu) for lam, seq in warm for nu in seq]
+    ref = aq.reference_allocator(v)
+    refs = {"cold": aq.references(P, ref, cold), "warm": aq.references(P, ref, flat_warm)}
+    cases = {"cold": cold, "warm": flat_warm}
+    check = reference_check(P, cold[:: 4 if quick else 8], refs["cold"][0][:: 4 if quick else 8])
+    # pinv per case, the "never worse than pinv" baseline (same mode)
+    r_pinv = {}
+    for mode in ("cold", "warm"):
+        ev = aq.evaluate(make_allocator("pinv", v), mode, cold, warm, repeats=1)
+        r_pinv[mode] = aq.metrics(P, ev["u"], cases[mode], *refs[mode])["r"]
+    out = {}
+    for label, name, opts in aq.VARIANTS:
+        entry = {"allocator": name, "options": opts}
+        for mode in ("warm", "cold"):
+            ev = aq.evaluate(make_allocator(name, v, **opts), mode, cold, warm)
+            m = aq.metrics(P, ev["u"], cases[mode], *refs[mode])
+            d = quality(m, refs[mode][1], r_pinv[mode], ev, name)
+            if mode == "warm":
+                entry.update(d)
+            else:
+                entry["cold"] = d
+        out[label] = entry
+    att = int(np.sum(refs["cold"][1] < aq.ATTAINABLE))
+    meta = {
+        "cases_cold": len(cold),
+        "cases_warm": len(flat_warm),
+        "warm_sequences": len(warm),
+        "attainable_cold": att,
+        "reference_check": check,
+    }
+    return {"cases": meta, "allocators": out}
+
+
+def quality(m: dict, r_opt, r_pinv, ev: dict, name: str) -> dict:
+    """The allocation keys of the JSON from per-case metrics (definitions: docs/benchmarks.md)."""
+    jr, una, r = m["J_ratio"], m["unattainable"], m["r"]
+    fin = np.isfinite(jr)
+    rr = r[una] / r_opt[una]
+    t_us = ev["t_ns"] / 1e3
+    d = {
+        # J/J_min over all cases (boundary outputs count as +inf): p99 null when > 1 % are inf.
+        "cost_ratio_p99": finite_or_none(pct(jr, 99)),
+        "cost_ratio_p50": finite_or_none(pct(jr, 50)),
+        "cost_ratio_p99_finite": pct(jr[fin], 99) if fin.any() else None,
+        "cost_boundary_fraction": float(1.0 - fin.mean()),
+        "cost_within_5pct_fraction": float(np.mean(jr <= 1.05)),
+        "residual_ratio_p99": pct(rr, 99),
+        "residual_ratio_p50": pct(rr, 50),
+        "residual_attainable_p99": pct(r[~una], 99),
+        "residual_pass_fraction": float(m["res_pass"].mean()),
+        "worse_than_pinv_fraction": float(np.mean(r > r_pinv + aq.RES_TOL_ABS)),
+        "step_us_median": pct(t_us, 50),
+        "step_us_p99": pct(t_us, 99),
+    }
+    if name == "paper":
+        d["accepted_step_fraction"] = ev["accepted"] / len(t_us)
+    return d
+
+
+def reference_check(P: Problem, cases, J_ref) -> dict:
+    """Is the newton reference the true minimum of (17)? scipy minimize (L-BFGS-B, tight) from
+    hover and from the reference on a subset; reports the largest relative improvement found."""
+    from scipy.optimize import minimize
+
+    eps = 1e-9
+    worst = 0.0
+    for (lam, nu), J0 in zip(cases, J_ref, strict=True):
+        for x0 in (np.full(6, P.vehicle.u_bar_hover), None):
+            if x0 is None:
+                ref = aq.reference_allocator(P.vehicle)
+                x0 = np.clip(ref.allocate(nu, lam), eps, 1 - eps)
+            res = minimize(
+                P.cost,
+                x0,
+                args=(nu, lam),
+                jac=P.gradient,
+                method="L-BFGS-B",
+                bounds=[(eps, 1 - eps)] * 6,
+                options={"ftol": 1e-15, "gtol": 1e-12, "maxiter": 5000},
+            )
+            J = P.cost(res.x, nu, lam)
+            if math.isfinite(J):
+                worst = max(worst, (J0 - J) / J0)
+    return {"cases": len(cases), "max_relative_improvement_by_scipy": worst}
+
+
+# ------------------------------------------------------------------------------- 3. in process
+def bench_sim(quick: bool) -> dict:
+    scn = load_scenario(PAPER)
+    duration = 15.0 if quick else None
+    out = {}
+    for label, shadow in (("default", True), ("no_shadow", False)):
+        _, summ = sim.run(scn, shadow_estimator=shadow, duration_s=duration, progress=False)
+        out[label] = {
+            "realtime_factor": summ.get("realtime_factor")
+            or summ.get("meta", {}).get("realtime_factor"),
+            "crashed": summ.get("crashed", summ.get("meta", {}).get("crashed")),
+        }
+    out["sim_s"] = duration if duration is not None else scn.duration_s
+    out["hot_spots"] = profile_sim(scn, 3.0 if quick else 10.0)
+    return out
+
+
+def profile_sim(scn, duration_s: float, top: int = 20) -> list:
+    """cProfile of `sim.run` (shadow on) over duration_s; per control step (3 ms of sim)."""
+    import cProfile
+
+    pr = cProfile.Profile()
+    pr.enable()
+    sim.run(scn, shadow_estimator=True, duration_s=duration_s, progress=False)
+    pr.disable()
+    return top_functions(pr, int(round(duration_s / 0.003)), top)
+
+
+# ------------------------------------------------------------------------------- 4. MAVLink
+def launch(mode: str, duration_s: float | None, timeout_s: float) -> dict:
+    """Run `hexftc launch` (lockstep or realtime) on the paper scenario; its summary.json."""
+    from hexftc import mavlink_io as mio
+
+    with tempfile.TemporaryDirectory(prefix="hexftc_bench_") as tmp:
+        cmd = [sys.executable, "-m", "hexftc.cli", "launch", str(PAPER), "--out", tmp]
+        cmd += ["--gcs", "none", "--port-base", str(mio.free_port_base()), f"--{mode}"]
+        if duration_s is not None:
+            cmd += ["--duration", str(duration_s)]
+        t0 = time.perf_counter()
+        p = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=timeout_s)
+        wall = time.perf_counter() - t0
+        path = Path(tmp) / "summary.json"
+        if p.returncode != 0 or not path.exists():
+            raise RuntimeError(f"hexftc launch --{mode} failed ({p.returncode}): {p.stderr[-500:]}")
+        summ = json.loads(path.read_text())
+    summ["_wall_incl_startup_s"] = wall
+    return summ
+
+
+def bench_lockstep(quick: bool) -> dict:
+    try:
+        s = launch("lockstep", 6.0 if quick else None, 120.0 if quick else 900.0)
+    except Exception as exc:  # noqa: BLE001 - keep the schema, say why
+        return {"realtime_factor": None, "reason": f"{exc}"}
+    ps = s.get("link", {}).get("plant", {})
+    return {
+        "realtime_factor": ps.get("realtime_factor"),
+        "sim_s": ps.get("sim_time_s"),
+        "wall_s": ps.get("wall_time_s"),
+        "wall_incl_startup_s": s["_wall_incl_startup_s"],
+        "exit_reason": ps.get("exit_reason"),
+        "round_trip_ms": ps.get("round_trip_ms"),
+    }
+
+
+def bench_realtime(quick: bool) -> dict:
+    null = {"overrun_fraction": None, "jitter_p99_ms": None, "latency_p99_ms": None}
+    try:
+        s = launch("realtime", 4.0 if quick else 30.0, 120.0)
+    except Exception as exc:  # noqa: BLE001
+        return {**null, "reason": f"{exc}"}
+    link = s.get("link", {})
+    ps, cs = link.get("plant", {}), link.get("companion", {})
+    steps = cs.get("steps") or 0
+    per = cs.get("period_ms", {})
+    rtt = ps.get("round_trip_ms", {})
+    if not steps or "p99" not in per or "p99" not in rtt:
+        return {**null, "reason": f"no real-time statistics in summary.json: {sorted(link)}"}
+    return {
+        # answers later than one period after the sample's arrival, over steps
+        "overrun_fraction": cs.get("overruns", 0) / steps,
+        "skipped_fraction": cs.get("skipped_samples", 0) / steps,
+        # late side of the step-start period: p99 of the period minus the nominal 3 ms
+        "jitter_p99_ms": per["p99"] - PERIOD_MS,
+        "period_ms": per,
+        "period_std_ms": cs.get("period_jitter_ms"),
+        "sensor_tick_lateness_ms": ps.get("sensor_tick_lateness_ms"),
+        # sensor datagram sent by the plant -> its command received back (wall)
+        "latency_p50_ms": rtt["p50"],
+        "latency_p99_ms": rtt["p99"],
+        "steps": steps,
+        "sim_s": ps.get("sim_time_s"),
+    }
+
+
+# ------------------------------------------------------------------------------- table, main
+def table(res: dict) -> str:
+    f = "{:.3g}".format
+
+    def g(x):
+        return "null" if x is None else f(x)
+
+    c = res["controller"]
+    lines = [f"machine: {res['machine']}", f"load (1, 5, 15 min): {res['load_start']}"]
+    lines.append("controller step [us]  (per-step median over repeats; median / p99 / max)")
+    hdr = f"  {'phase':<18}" + "".join(f"{k:>12}" for k in ("total", *COMPONENTS, "other"))
+    lines.append(hdr)
+    for ph, d in c["phases"].items():
+        for stat in ("median", "p99"):
+            row = f"  {ph + ' ' + stat:<18}"
+            row += "".join(f"{d[k][stat]:12.1f}" for k in ("total", *COMPONENTS, "other"))
+            lines.append(row)
+    lines.append(
+        f"  worst phase: median {c['median']:.1f} us ({c['median_phase']}), "
+        f"p99 {c['p99']:.1f} us ({c['p99_phase']})   [target 100 / 300]"
+    )
+    lines.append("hot spots (cProfile, failed transient, own time per step):")
+    for r in c["hot_spots"][:12]:
+        lines.append(
+            f"  {r['own_us_per_step']:7.1f} us  {r['calls_per_step']:5.1f} calls  {r['function']}"
+        )
+    a = res["allocation_detail"]
+    lines.append(
+        f"allocation: cold {a['cases']['cases_cold']} cases, warm {a['cases']['cases_warm']}; "
+        f"reference check {a['cases']['reference_check']}"
+    )
+    cols = (
+        ("J/Jmin p99", "cost_ratio_p99"),
+        ("fin p99", "cost_ratio_p99_finite"),
+        ("bound%", "cost_boundary_fraction"),
+        ("J<=1.05%", "cost_within_5pct_fraction"),
+        ("r/ropt p99", "residual_ratio_p99"),
+        ("att r p99", "residual_attainable_p99"),
+        ("r pass%", "residual_pass_fraction"),
+        (">pinv%", "worse_than_pinv_fraction"),
+        ("t p50 us", "step_us_median"),
+        ("t p99 us", "step_us_p99"),
+    )
+    lines.append(f"  {'allocator':<20}{'mode':<5}" + "".join(f"{h:>11}" for h, _ in cols))
+    for label, e in a["allocators"].items():
+        for mode, d in (("warm", e), ("cold", e["cold"])):
+            row = f"  {label:<20}{mode:<5}"
+            for _, k in cols:
+                x = d[k]
+                if k.endswith("fraction"):
+                    row += f"{'null' if x is None else f'{100 * x:.1f}':>11}"
+                else:
+                    row += f"{g(x):>11}"
+            lines.append(row)
+    s = res["sim"]
+    lines.append(
+        f"in-process paper scenario ({s['sim_s']} s): {g(s['default']['realtime_factor'])}x "
+        f"(shadow estimator on, as `hexftc sim`), {g(s['no_shadow']['realtime_factor'])}x "
+        "without   [target 20x]"
+    )
+    lines.append("  hot spots (cProfile, own time per 3 ms step):")
+    for r in s["hot_spots"][:10]:
+        lines.append(
+            f"  {r['own_us_per_step']:7.1f} us  {r['calls_per_step']:5.1f} calls  {r['function']}"
+        )
+    lk = res["lockstep"]
+    lines.append(
+        f"lockstep MAVLink pair: {g(lk.get('realtime_factor'))}x   [target 5x]"
+        + (f"  ({lk['reason']})" if "reason" in lk else "")
+    )
+    rt = res["realtime"]
+    if rt.get("overrun_fraction") is None:
+        lines.append(f"real time: null ({rt.get('reason')})")
+    else:
+        lines.append(
+            f"real time ({rt['sim_s']} s): overruns {100 * rt['overrun_fraction']:.2f} % "
+            f"[<0.5], jitter p99 {rt['jitter_p99_ms']:.3f} ms [<0.5], latency p50 "
+            f"{rt['latency_p50_ms']:.3f} / p99 {rt['latency_p99_ms']:.3f} ms [<1]"
+        )
+    lines.append(f"load at end: {res['load_end']}; wall {res['wall_s']:.1f} s")
+    return "\n".join(lines)
+
+
+def run(quick: bool, mavlink: bool = True) -> dict:
+    wall0 = time.perf_counter()
+    res = {"machine": machine(), "quick": quick, "load_start": list(os.getloadavg())}
+    res["controller"] = bench_controller(quick, repeats=3 if quick else 7)
+    res["load_after_controller"] = list(os.getloadavg())
+    res["allocation_detail"] = bench_allocation(quick)
+    res["sim"] = bench_sim(quick)
+    if mavlink:
+        res["lockstep"] = bench_lockstep(quick)
+        res["realtime"] = bench_realtime(quick)
+    else:
+        res["lockstep"] = {"realtime_factor": None, "reason": "skipped (--skip-mavlink)"}
+        res["realtime"] = {
+            "overrun_fraction": None,
+            "jitter_p99_ms": None,
+            "latency_p99_ms": None,
+            "reason": "skipped (--skip-mavlink)",
+        }
+    res["load_end"] = list(os.getloadavg())
+    res["wall_s"] = time.perf_counter() - wall0
+    # The keys issue 6 requires, at the top level.
+    res["controller_step_us"] = {
+        "median": res["controller"]["median"],
+        "p99": res["controller"]["p99"],
+    }
+    res["allocation"] = res["allocation_detail"]["allocators"]
+    res["sim_realtime_factor"] = res["sim"]["default"]["realtime_factor"]
+    res["lockstep_realtime_factor"] = res["lockstep"].get("realtime_factor")
+    return res
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, float | np.floating):
+        return float(x) if math.isfinite(x) else None
+    if isinstance(x, np.integer | np.bool_):
+        return x.item()
+    return x
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--json", help="write the results here")
+    ap.add_argument("--quick", action="store_true", help="smaller everything (< 60 s)")
+    ap.add_argument("--skip-mavlink", action="store_true", help="no `hexftc launch` runs")
+    a = ap.parse_args(argv)
+    res = _jsonable(run(a.quick, mavlink=not a.skip_mavlink))
+    print(table(res))
+    if a.json:
+        Path(a.json).write_text(json.dumps(res, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
