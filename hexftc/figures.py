@@ -1,0 +1,603 @@
+"""The paper's figures and a report from a run (trace.npz + summary.json in DIR).
+
+    hexftc figures DIR [--no-html]     writes DIR/figures/*.png, DIR/report.md, DIR/report.html
+
+Figures (file names in `FIGURES`): Fig. 3/4 AVCS slices (nominal, rotor 3 failed, the run's
+lam_hat), Fig. 6 effectiveness estimates with and without NSS (one run: the controller runs a
+shadow estimator with the other NSS setting on the same data), Fig. 7/8 position and velocity,
+Fig. 9 attitude and yaw rate, Fig. 10 virtual controls (optimal allocation from the trace vs the
+pseudo-inverse allocation recomputed offline on the same nu_d and lam_hat), Fig. 11 normalised
+rotor commands, and the north-east ground track. Fault phases come from `lambda_true` changes in
+the trace (any run, no scenario file needed): degradation shaded orange, total failure red.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: E402
+
+from hexftc import avcs  # noqa: E402
+from hexftc.trace import load_trace  # noqa: E402
+from hexftc.vehicle import G_M_S2, N_ROTORS, Vehicle  # noqa: E402
+
+FIGURES = (
+    "fig03_avcs_T_mg.png",
+    "fig04_avcs_L_M_0.png",
+    "fig06_effectiveness.png",
+    "fig07_position.png",
+    "fig08_velocity.png",
+    "fig09_attitude.png",
+    "fig10_virtual_controls.png",
+    "fig11_rotor_commands.png",
+    "ground_track.png",
+)
+PINV_SUBSAMPLE = 10  # offline pinv allocation on every 10th trace row (Fig. 10/11, report)
+SAT_TOL = 1e-3  # u_bar within this of 0 or 1 counts as saturated
+DEGRADED_COLOR = "#f2b35c"
+FAILED_COLOR = "#e8645a"
+PHASE_ALPHA = 0.28
+DPI = 110
+C_TRUE, C_EST, C_REF, C_CMD = "#1f4e9c", "#2ca02c", "#ff7f0e", "#7f7f7f"
+C_OPT, C_PINV, C_DES = "#1f4e9c", "#d62728", "#444444"
+ROTOR_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b")
+
+
+@dataclass
+class Phase:
+    """A contiguous span with the same lambda_true: t0_s..t1_s, kind in nominal/degraded/failed."""
+
+    t0_s: float
+    t1_s: float
+    kind: str
+    lam: tuple
+
+
+@dataclass
+class Event:
+    """A change of lambda_true at t_s: rotor (1-based) goes to effectiveness."""
+
+    t_s: float
+    rotor: int
+    effectiveness: float
+
+
+def fault_events(t, lambda_true) -> list[Event]:
+    """Every change of one rotor's lambda_true, from the trace (t (N,) s, lambda_true (N, 6))."""
+    lt = np.asarray(lambda_true)
+    out = []
+    for k in np.nonzero(np.any(np.diff(lt, axis=0) != 0, axis=1))[0] + 1:
+        for i in np.nonzero(lt[k] != lt[k - 1])[0]:
+            out.append(Event(float(t[k]), int(i) + 1, float(lt[k, i])))
+    return out
+
+
+def fault_phases(t, lambda_true) -> list[Phase]:
+    """Spans of constant lambda_true; kind 'failed' if any lambda is 0, 'degraded' if any < 1."""
+    lt = np.asarray(lambda_true)
+    t = np.asarray(t)
+    cuts = [0, *(np.nonzero(np.any(np.diff(lt, axis=0) != 0, axis=1))[0] + 1), len(t)]
+    out = []
+    for a, b in zip(cuts[:-1], cuts[1:]):
+        lam = lt[a]
+        kind = "failed" if np.any(lam <= 0.0) else "degraded" if np.any(lam < 1.0) else "nominal"
+        t1 = float(t[b]) if b < len(t) else float(t[-1])
+        out.append(Phase(float(t[a]), t1, kind, tuple(float(x) for x in lam)))
+    return out
+
+
+@dataclass
+class Run:
+    """A loaded run: trace arrays, summary dict, vehicle and the derived fault timeline."""
+
+    out_dir: Path
+    tr: dict
+    summary: dict
+    vehicle: Vehicle
+    events: list = field(default_factory=list)
+    phases: list = field(default_factory=list)
+    rotor: int = 3  # the faulted rotor (1-based) whose lambda is overlaid
+    _pinv: tuple | None = None
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.tr["t_s"]
+
+    def pinv(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Offline pinv allocation on every PINV_SUBSAMPLE-th row: (idx, u_bar (n,6), nu (n,4))."""
+        if self._pinv is None:
+            from hexftc.allocation import make_allocator
+
+            alloc = make_allocator("pinv", self.vehicle)
+            nu_d, lam = self.tr["nu_d"], self.tr["lam_hat"]
+            idx = np.arange(0, len(self.t), PINV_SUBSAMPLE)
+            idx = idx[
+                np.all(np.isfinite(nu_d[idx]), axis=1) & np.all(np.isfinite(lam[idx]), axis=1)
+            ]
+            u = np.empty((len(idx), N_ROTORS))
+            nu = np.empty((len(idx), 4))
+            for j, k in enumerate(idx):
+                u[j] = alloc.allocate(nu_d[k], lam[k])
+                nu[j] = alloc.nu_achieved(u[j], lam[k])
+            self._pinv = (idx, u, nu)
+        return self._pinv
+
+
+def load_run(out_dir, vehicle: Vehicle | None = None) -> Run:
+    """Load DIR/trace.npz and DIR/summary.json; ValueError naming a missing file or key."""
+    d = Path(out_dir)
+    for name in ("trace.npz", "summary.json"):
+        if not (d / name).is_file():
+            raise ValueError(f"run directory {str(d)!r} has no {name}")
+    tr = load_trace(d / "trace.npz")
+    need = ("t_s", "lambda_true", "lam_hat", "nu_d", "u_bar_cmd", "pos_true_ned_m")
+    for k in need:
+        if k not in tr:
+            raise ValueError(f"{d / 'trace.npz'}: key {k!r} missing")
+    if len(tr["t_s"]) < 2:
+        raise ValueError(f"{d / 'trace.npz'}: t_s has {len(tr['t_s'])} rows, need >= 2")
+    summary = json.loads((d / "summary.json").read_text())
+    run = Run(d, tr, summary, vehicle if vehicle is not None else Vehicle())
+    run.events = fault_events(tr["t_s"], tr["lambda_true"])
+    run.phases = fault_phases(tr["t_s"], tr["lambda_true"])
+    lt = tr["lambda_true"]
+    if np.any(lt < 1.0):
+        run.rotor = int(np.argmin(np.min(lt, axis=0))) + 1
+    return run
+
+
+# ---------------------------------------------------------------- plot helpers
+
+
+def _shade(ax, run: Run) -> None:
+    for p in run.phases:
+        if p.kind != "nominal":
+            c = FAILED_COLOR if p.kind == "failed" else DEGRADED_COLOR
+            ax.axvspan(p.t0_s, p.t1_s, color=c, alpha=PHASE_ALPHA, lw=0, zorder=0)
+
+
+def _lam_axis(ax, run: Run, label: bool = True):
+    """lambda of the faulted rotor on a secondary axis (as the paper overlays lambda_3)."""
+    ax2 = ax.twinx()
+    ax2.plot(run.t, run.tr["lambda_true"][:, run.rotor - 1], color="k", ls=":", lw=1.0)
+    ax2.set_ylim(-0.05, 1.15)
+    ax2.set_yticks([0, 0.5, 1])
+    if label:
+        ax2.set_ylabel(f"λ{run.rotor} [-]", color="0.3")
+    ax2.tick_params(axis="y", colors="0.3", labelsize=8)
+    ax.set_zorder(ax2.get_zorder() + 1)  # data above the overlay
+    ax.patch.set_visible(False)
+    return ax2
+
+
+def _phase_handles(run: Run) -> list:
+    from matplotlib.patches import Patch
+
+    kinds = {p.kind for p in run.phases}
+    h = []
+    if "degraded" in kinds:
+        h.append(Patch(color=DEGRADED_COLOR, alpha=0.6, label="degradation"))
+    if "failed" in kinds:
+        h.append(Patch(color=FAILED_COLOR, alpha=0.6, label="total failure"))
+    h.append(plt.Line2D([], [], color="k", ls=":", lw=1.0, label=f"λ{run.rotor} true (right axis)"))
+    return h
+
+
+def _time_figure(run: Run, n_rows: int, title: str, height_in: float | None = None):
+    fig, axes = plt.subplots(
+        n_rows, 1, sharex=True, figsize=(10, height_in or 1.0 + 2.0 * n_rows), layout="constrained"
+    )
+    axes = np.atleast_1d(axes)
+    fig.suptitle(title, fontsize=12)
+    for ax in axes:
+        _shade(ax, run)
+        ax.grid(True, alpha=0.3)
+        ax.margins(x=0)
+    axes[-1].set_xlabel("time [s]")
+    axes[-1].set_xlim(run.t[0], run.t[-1])
+    return fig, axes
+
+
+def _legend_top(fig, handles) -> None:
+    fig.legend(handles=handles, loc="outside upper center", ncol=min(len(handles), 6), fontsize=9)
+
+
+def _save(fig, path: Path) -> Path:
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+    return path
+
+
+def _wrap_gaps(y, jump=math.pi):
+    """y with NaN inserted where it wraps (so +-180 deg jumps are not drawn as lines)."""
+    y = np.array(y, dtype=float)
+    y[1:][np.abs(np.diff(y)) > jump] = np.nan
+    return y
+
+
+# ---------------------------------------------------------------- AVCS (Fig. 3 / 4)
+
+
+def _avcs_cases(run: Run | None) -> list[tuple[str, np.ndarray, str]]:
+    cases = [
+        ("nominal", np.ones(N_ROTORS), "#1f77b4"),
+        ("rotor 3 failed (paper)", np.array([1, 1, 0, 1, 1, 1.0]), "#d62728"),
+    ]
+    if run is not None:
+        t_star, lam = lam_hat_of_interest(run)
+        cases.append((f"λ̂ at t = {t_star:.1f} s", np.clip(lam, 0, 1), "#2ca02c"))
+    return cases
+
+
+def lam_hat_of_interest(run: Run) -> tuple[float, np.ndarray]:
+    """(t_s, lam_hat): at the end of the most severe fault phase, or the final one if no fault."""
+    severe = [p for p in run.phases if p.kind != "nominal"]
+    if severe:
+        p = min(severe, key=lambda p: (min(p.lam), -(p.t1_s - p.t0_s)))
+        k = max(0, int(np.searchsorted(run.t, p.t1_s)) - 1)
+    else:
+        k = len(run.t) - 1
+    return float(run.t[k]), np.asarray(run.tr["lam_hat"][k], dtype=float)
+
+
+def _lam_text(lam) -> str:
+    return "(" + ", ".join(f"{x:.2f}" for x in lam) + ")"
+
+
+def plot_avcs_T(vehicle: Vehicle, cases, path: Path, T_N: float | None = None) -> Path:
+    """Fig. 3: slice T = m g of the AVCS in (L, M, N), one 3-D panel per case, same limits."""
+    T = vehicle.mass_kg * G_M_S2 if T_N is None else T_N
+    slices = []
+    for name, lam, color in cases:
+        try:
+            slices.append((name, lam, color, avcs.avcs_slice(vehicle, lam, {"T": T})))
+        except avcs.AvcsError:
+            slices.append((name, lam, color, None))
+    nominal = slices[0][3]
+    fig = plt.figure(figsize=(5.0 * len(cases), 5.6), layout="constrained")
+    fig.suptitle(f"Fig. 3: attainable virtual controls at T = m g = {T:.2f} N", fontsize=12)
+    lim = np.max(np.abs(nominal), axis=0) * 1.08 if nominal is not None else np.ones(3)
+    for j, (name, lam, color, P) in enumerate(slices):
+        ax = fig.add_subplot(1, len(cases), j + 1, projection="3d")
+        if nominal is not None and j > 0:
+            ax.add_collection3d(
+                Poly3DCollection(avcs.facets_3d(nominal), facecolor="none", edgecolor="0.6", lw=0.5)
+            )
+        if P is not None:
+            ax.add_collection3d(
+                Poly3DCollection(
+                    avcs.facets_3d(P), facecolor=color, alpha=0.35, edgecolor="k", lw=0.6
+                )
+            )
+        else:
+            ax.text2D(0.5, 0.5, "empty slice", transform=ax.transAxes, ha="center")
+        ax.scatter([0], [0], [0], color="k", s=18, depthshade=False)
+        ax.set_xlim(-lim[0], lim[0])
+        ax.set_ylim(-lim[1], lim[1])
+        ax.set_zlim(-lim[2], lim[2])
+        ax.set_xlabel("L [N m]")
+        ax.set_ylabel("M [N m]")
+        ax.set_zlabel("N [N m]", labelpad=6)
+        ax.set_box_aspect((1, 1, 0.8))
+        ax.view_init(elev=22, azim=-60)
+        sub = f"{name}\nλ = {_lam_text(lam)}"
+        if j > 0:
+            sub += "\n(grey: nominal)"
+        ax.set_title(sub, fontsize=9)
+    return _save(fig, path)
+
+
+def plot_avcs_LM0(vehicle: Vehicle, cases, path: Path) -> Path:
+    """Fig. 4: slice L = M = 0 of the AVCS in (T, N), all cases overlaid."""
+    fig, ax = plt.subplots(figsize=(8, 5.2), layout="constrained")
+    fig.suptitle("Fig. 4: attainable virtual controls at L = M = 0", fontsize=12)
+    for name, lam, color in cases:
+        try:
+            P = avcs.avcs_slice(vehicle, lam, {"L": 0.0, "M": 0.0})
+        except avcs.AvcsError:
+            ax.plot([], [], color=color, label=f"{name}: empty")
+            continue
+        Q = np.vstack([P, P[:1]])
+        ax.fill(P[:, 0], P[:, 1], color=color, alpha=0.18)
+        ax.plot(Q[:, 0], Q[:, 1], color=color, lw=1.8, label=f"{name}  λ = {_lam_text(lam)}")
+    mg = vehicle.mass_kg * G_M_S2
+    ax.axvline(mg, color="k", ls="--", lw=1.0, label=f"hover T = m g = {mg:.1f} N")
+    ax.axhline(0.0, color="0.5", lw=0.6)
+    ax.set_xlabel("T [N]")
+    ax.set_ylabel("N (yaw moment) [N m]")
+    ax.grid(True, alpha=0.3)
+    fig.legend(loc="outside lower center", fontsize=8, ncol=2)
+    return _save(fig, path)
+
+
+# ---------------------------------------------------------------- time-series figures
+
+
+def plot_effectiveness(run: Run, path: Path) -> Path:
+    """Fig. 6: lam_hat with and without NSS (same run: active + shadow estimator) vs truth."""
+    tr, t = run.tr, run.t
+    active = "with NSS" if run.summary.get("nss", True) else "without NSS"
+    fig, axes = _time_figure(
+        run,
+        2,
+        "Fig. 6: effectiveness estimates without (a) and with (b) null-space shaping\n"
+        f"one run: the controller flew {active}, the other estimator ran as a shadow "
+        "on the same data",
+        height_in=7.0,
+    )
+    for ax, key, tag in ((axes[0], "lam_hat_no_nss", "(a) without NSS"),
+                         (axes[1], "lam_hat_nss", "(b) with NSS")):  # fmt: skip
+        lam = tr.get(key)
+        if lam is None or not np.any(np.isfinite(lam)):
+            ax.text(0.5, 0.5, "estimator did not run", transform=ax.transAxes, ha="center")
+        else:
+            for i in range(N_ROTORS):
+                ax.plot(t, lam[:, i], color=ROTOR_COLORS[i], lw=1.0)
+        for i in range(N_ROTORS):
+            ax.plot(t, tr["lambda_true"][:, i], color=ROTOR_COLORS[i], ls="--", lw=1.0)
+        ax.set_ylabel(f"{tag}\nλ̂ [-]")
+        ax.set_ylim(-0.08, 1.25)
+    h = [plt.Line2D([], [], color=ROTOR_COLORS[i], label=f"λ̂{i + 1}") for i in range(N_ROTORS)]
+    h.append(plt.Line2D([], [], color="k", ls="--", label="true λ (dashed)"))
+    _legend_top(fig, h + _phase_handles(run)[:-1])
+    return _save(fig, path)
+
+
+_AXES = ("north", "east", "height (up)")
+
+
+def _ned_to_plot(a):
+    a = np.array(a, dtype=float)
+    a[..., 2] *= -1.0  # show height / climb rate, not down
+    return a
+
+
+def plot_position(run: Run, path: Path) -> Path:
+    """Fig. 7: position per axis: command x_c, reference x_d, estimate, truth."""
+    tr, t = run.tr, run.t
+    fig, axes = _time_figure(run, 3, "Fig. 7: position tracking")
+    series = (
+        ("pos_cmd_ned_m", C_CMD, "--", "command x_c"),
+        ("pos_ref_ned_m", C_REF, "-", "reference x_d"),
+        ("pos_est_ned_m", C_EST, "-", "estimate (nav filter)"),
+        ("pos_true_ned_m", C_TRUE, "-", "truth"),
+    )
+    for j, ax in enumerate(axes):
+        for key, c, ls, _ in series:
+            if key in tr:
+                ax.plot(t, _ned_to_plot(tr[key])[:, j], color=c, ls=ls, lw=1.0)
+        ax.set_ylabel(f"{_AXES[j]} [m]")
+        _lam_axis(ax, run)
+    h = [plt.Line2D([], [], color=c, ls=ls, label=lab) for _, c, ls, lab in series]
+    _legend_top(fig, h + _phase_handles(run))
+    return _save(fig, path)
+
+
+def plot_velocity(run: Run, path: Path) -> Path:
+    """Fig. 8: velocity per axis: reference v_d, estimate, truth."""
+    tr, t = run.tr, run.t
+    fig, axes = _time_figure(run, 3, "Fig. 8: velocity tracking")
+    series = (
+        ("vel_ref_ned_m_s", C_REF, "reference v_d"),
+        ("vel_est_ned_m_s", C_EST, "estimate (nav filter)"),
+        ("vel_true_ned_m_s", C_TRUE, "truth"),
+    )
+    names = ("north", "east", "climb (up)")
+    for j, ax in enumerate(axes):
+        for key, c, _ in series:
+            if key in tr:
+                ax.plot(t, _ned_to_plot(tr[key])[:, j], color=c, lw=0.9)
+        ax.set_ylabel(f"{names[j]} [m/s]")
+        _lam_axis(ax, run)
+    h = [plt.Line2D([], [], color=c, label=lab) for _, c, lab in series]
+    _legend_top(fig, h + _phase_handles(run))
+    return _save(fig, path)
+
+
+def commanded_roll_pitch(z_des_ned, yaw_rad) -> tuple[np.ndarray, np.ndarray]:
+    """Roll and pitch [rad] of the desired thrust direction z_d (NED) at heading yaw_rad.
+
+    z_d = R(yaw, pitch, roll) e3 gives Rz(yaw)^T z_d = (sin pitch cos roll, -sin roll,
+    cos pitch cos roll).
+    """
+    z = np.asarray(z_des_ned, dtype=float)
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    x1 = c * z[:, 0] + s * z[:, 1]
+    y1 = -s * z[:, 0] + c * z[:, 1]
+    roll = -np.arcsin(np.clip(y1 / np.linalg.norm(z, axis=1), -1, 1))
+    pitch = np.arctan2(x1, z[:, 2])
+    return roll, pitch
+
+
+def plot_attitude(run: Run, path: Path) -> Path:
+    """Fig. 9: roll, pitch (commanded from z_d, estimate, truth), yaw, yaw rate."""
+    tr, t = run.tr, run.t
+    fig, axes = _time_figure(
+        run, 4, "Fig. 9: attitude tracking (Euler angles for display only)", height_in=9.5
+    )
+    eul_t = np.degrees(tr["euler_true_rad"])
+    eul_e = np.degrees(tr["euler_est_rad"]) if "euler_est_rad" in tr else None
+    if "z_des_ned" in tr and eul_e is not None:
+        r_c, p_c = commanded_roll_pitch(tr["z_des_ned"], tr["euler_est_rad"][:, 2])
+        cmd = (np.degrees(r_c), np.degrees(p_c))
+    else:
+        cmd = None
+    for j, name in enumerate(("roll φ", "pitch θ")):
+        ax = axes[j]
+        if cmd is not None:
+            ax.plot(t, cmd[j], color=C_REF, lw=0.8)
+        if eul_e is not None:
+            ax.plot(t, eul_e[:, j], color=C_EST, lw=0.8)
+        ax.plot(t, eul_t[:, j], color=C_TRUE, lw=0.9)
+        ax.set_ylabel(f"{name} [deg]")
+        _lam_axis(ax, run)
+    ax = axes[2]
+    if eul_e is not None:
+        ax.plot(t, _wrap_gaps(eul_e[:, 2], 180.0), color=C_EST, lw=0.8)
+    ax.plot(t, _wrap_gaps(eul_t[:, 2], 180.0), color=C_TRUE, lw=0.9)
+    ax.set_ylim(-185, 185)
+    ax.set_yticks([-180, -90, 0, 90, 180])
+    ax.set_ylabel("yaw ψ [deg]")
+    _lam_axis(ax, run)
+    ax = axes[3]
+    if "yaw_rate_cmd_rad_s" in tr:
+        ax.plot(t, np.degrees(tr["yaw_rate_cmd_rad_s"]), color=C_REF, lw=1.0)
+    if "gyro_rad_s" in tr:
+        ax.plot(t, np.degrees(tr["gyro_rad_s"][:, 2]), color=C_EST, lw=0.6)
+    ax.plot(t, np.degrees(tr["omega_true_body_rad_s"][:, 2]), color=C_TRUE, lw=0.9)
+    ax.set_ylabel("yaw rate r [deg/s]")
+    _lam_axis(ax, run)
+    h = [
+        plt.Line2D([], [], color=C_REF, label="command (from z_d; r_c)"),
+        plt.Line2D([], [], color=C_EST, label="estimate / gyro"),
+        plt.Line2D([], [], color=C_TRUE, label="truth"),
+    ]
+    _legend_top(fig, h + _phase_handles(run))
+    return _save(fig, path)
+
+
+def plot_virtual_controls(run: Run, path: Path) -> Path:
+    """Fig. 10: nu_d, nu achieved by the run's allocator and by offline pinv (both under lam_hat)."""
+    tr, t = run.tr, run.t
+    idx, _, nu_p = run.pinv()
+    alloc = run.summary.get("allocator", "optimal") or "optimal"
+    fig, axes = _time_figure(
+        run, 4, f"Fig. 10: virtual controls under Λ = Λ̂ ({alloc} from the run; pinv offline)"
+    )
+    labels = ("T [N]", "L [N m]", "M [N m]", "N [N m]")
+    for j, ax in enumerate(axes):
+        ax.plot(t, tr["nu_d"][:, j], color=C_DES, lw=1.4)
+        if "nu_alloc" in tr:
+            ax.plot(t, tr["nu_alloc"][:, j], color=C_OPT, lw=0.8)
+        ax.plot(t[idx], nu_p[:, j], color=C_PINV, lw=0.8, alpha=0.85)
+        ax.set_ylabel(labels[j])
+        _lam_axis(ax, run)
+    h = [
+        plt.Line2D([], [], color=C_DES, lw=1.4, label="desired ν_d"),
+        plt.Line2D([], [], color=C_OPT, label=f"achieved, {alloc} allocation"),
+        plt.Line2D([], [], color=C_PINV, label="achieved, pseudo-inverse (offline)"),
+    ]
+    _legend_top(fig, h + _phase_handles(run))
+    return _save(fig, path)
+
+
+def plot_rotor_commands(run: Run, path: Path) -> Path:
+    """Fig. 11: u_bar per rotor, the run's allocator vs offline pinv; saturation at 0 and 1."""
+    tr, t = run.tr, run.t
+    idx, u_p, _ = run.pinv()
+    alloc = run.summary.get("allocator", "optimal") or "optimal"
+    fig, axes = _time_figure(
+        run, 6, f"Fig. 11: normalised rotor commands ū ({alloc} vs pseudo-inverse)", 11.5
+    )
+    for i, ax in enumerate(axes):
+        ax.axhline(0.0, color="k", lw=0.6)
+        ax.axhline(1.0, color="k", lw=0.6)
+        ax.plot(t[idx], u_p[:, i], color=C_PINV, lw=0.8, alpha=0.85)
+        ax.plot(t, tr["u_bar_cmd"][:, i], color=C_OPT, lw=0.8)
+        ax.set_ylim(-0.08, 1.08)
+        ax.set_ylabel(f"ū{i + 1} [-]")
+        _lam_axis(ax, run, label=False)
+    h = [
+        plt.Line2D([], [], color=C_OPT, label=f"{alloc} (flown)"),
+        plt.Line2D([], [], color=C_PINV, label="pseudo-inverse (offline, same ν_d, λ̂)"),
+    ]
+    _legend_top(fig, h + _phase_handles(run))
+    return _save(fig, path)
+
+
+def plot_ground_track(run: Run, path: Path) -> Path:
+    """North-east ground track (east right, north up) with commands and fault onsets marked."""
+    tr = run.tr
+    fig, ax = plt.subplots(figsize=(7.5, 7.0), layout="constrained")
+    fig.suptitle("Ground track (north-east plane)", fontsize=12)
+    p = tr["pos_true_ned_m"]
+    if "pos_est_ned_m" in tr:
+        pe = tr["pos_est_ned_m"]
+        ax.plot(pe[:, 1], pe[:, 0], color=C_EST, lw=0.6, alpha=0.7, label="estimate")
+    ax.plot(p[:, 1], p[:, 0], color=C_TRUE, lw=0.9, label="truth")
+    if "pos_cmd_ned_m" in tr:
+        c = tr["pos_cmd_ned_m"]
+        c = c[np.all(np.isfinite(c), axis=1)]
+        if len(c):
+            cu = np.unique(np.round(c[:, :2], 6), axis=0)
+            ax.scatter(cu[:, 1], cu[:, 0], marker="X", s=90, color=C_REF, zorder=5,
+                       label="position commands")  # fmt: skip
+    for e in run.events:
+        k = min(int(np.searchsorted(run.t, e.t_s)), len(run.t) - 1)
+        col = FAILED_COLOR if e.effectiveness <= 0 else DEGRADED_COLOR
+        if e.effectiveness >= 1:
+            col = "#55a868"
+        ax.scatter([p[k, 1]], [p[k, 0]], s=60, color=col, edgecolor="k", zorder=6)
+        ax.annotate(f"{e.t_s:.0f} s: λ{e.rotor}→{e.effectiveness:.2f}", (p[k, 1], p[k, 0]),
+                    xytext=(6, 4), textcoords="offset points", fontsize=8)  # fmt: skip
+    from matplotlib.patches import Patch
+
+    h, _ = ax.get_legend_handles_labels()
+    h += [
+        Patch(color=DEGRADED_COLOR, label="fault onset (degradation)"),
+        Patch(color=FAILED_COLOR, label="fault onset (total failure)"),
+        Patch(color="#55a868", label="rotor healthy again"),
+    ]
+    fig.legend(handles=h, loc="outside lower center", ncol=3, fontsize=8)
+    ax.set_xlabel("east [m]")
+    ax.set_ylabel("north [m]")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.grid(True, alpha=0.3)
+    return _save(fig, path)
+
+
+# ---------------------------------------------------------------- entry points
+
+
+def make_figures(run: Run, fig_dir: Path) -> list[Path]:
+    """Draw every figure of FIGURES into fig_dir; returns the paths in FIGURES order."""
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    cases = _avcs_cases(run)
+    names = iter(FIGURES)
+    out = [
+        plot_avcs_T(run.vehicle, cases, fig_dir / next(names)),
+        plot_avcs_LM0(run.vehicle, cases, fig_dir / next(names)),
+        plot_effectiveness(run, fig_dir / next(names)),
+        plot_position(run, fig_dir / next(names)),
+        plot_velocity(run, fig_dir / next(names)),
+        plot_attitude(run, fig_dir / next(names)),
+        plot_virtual_controls(run, fig_dir / next(names)),
+        plot_rotor_commands(run, fig_dir / next(names)),
+        plot_ground_track(run, fig_dir / next(names)),
+    ]
+    return out
+
+
+def make_all(out_dir, vehicle: Vehicle | None = None, html: bool = True) -> list[Path]:
+    """Figures into DIR/figures/, then DIR/report.md (and report.html). Returns every path."""
+    from hexftc import report
+
+    run = load_run(out_dir, vehicle)
+    pngs = make_figures(run, Path(out_dir) / "figures")
+    return pngs + report.write_report(run, pngs, html=html)
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("dir", help="run directory holding trace.npz and summary.json")
+    parser.add_argument("--no-html", action="store_true", help="write report.md only")
+
+
+def run(args) -> int:
+    import sys
+
+    try:
+        paths = make_all(args.dir, html=not args.no_html)
+    except ValueError as e:
+        print(f"hexftc figures: {e}", file=sys.stderr)
+        return 2
+    for p in paths:
+        print(p)
+    return 0
