@@ -264,12 +264,14 @@ class PlantNode:
             if i is None:
                 self._drop("unknown_param")
                 return
-            if math.isfinite(v) and 0.0 <= v <= 1.0:
+            ok = math.isfinite(v) and 0.0 <= v <= 1.0
+            if ok:
                 self.plant.set_effectiveness(i + 1, float(v))
-                self.statustext(f"plant: rotor {i + 1} effectiveness {v:.3f} (param)")
             else:
                 self._drop("bad_param_value")
             self.send_gcs([self._param_value(i)])  # the value now in force, as PX4 answers
+            if ok:
+                self.statustext(f"plant: rotor {i + 1} effectiveness {v:.3f} (param)")
         elif t == "COMMAND_LONG":
             self._command_long(msg)
         elif t == "COMMAND_INT":

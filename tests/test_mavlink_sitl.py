@@ -257,7 +257,7 @@ def test_set_position_target_from_pymavlink_client_moves_vehicle(tmp_path):
 def test_realtime_hover_reports_overruns_jitter_latency(tmp_path):
     s = launch(tmp_path, SCEN / "hover.toml", "--realtime", "--duration", "20", timeout_s=120)
     p, c = s["link"]["plant"], s["link"]["companion"]
-    n = round(20 / 0.003) + 1
+    n = 20_000 // 3 + 1  # sensor ticks at 0, 3, ..., 19998 ms
     rtt = p["round_trip_ms"]
     print(json.dumps({"plant": p, "companion": c}, indent=1))
     assert rtt["n"] > 0.9 * n and rtt["p50"] < 3.0  # answers within the period, typically

@@ -1,0 +1,131 @@
+"""A real ground station: headless MAVProxy on the plant's GCS port, real-time launch.
+
+MAVProxy detects the vehicle and both components, injects `long INJECT_FAILURE 101 1 3`
+(motor 3 off), restores it, sets SIM_MOT2_EFF = 0.5; the plant applies each, and the companion's
+lam_hat follows (seen in the merged trace and in MAVProxy's own tlog).
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hexftc import mavlink_io as mio
+
+ROOT = Path(__file__).resolve().parent.parent
+MAVPROXY = Path(sys.executable).parent / "mavproxy.py"
+
+
+class Console:
+    """MAVProxy's stdout as a queue of lines; `wait_for(text)` blocks until it appears."""
+
+    def __init__(self, proc):
+        self.proc, self.lines, self.q = proc, [], queue.Queue()
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self):
+        for line in self.proc.stdout:
+            self.q.put(line)
+
+    def wait_for(self, text: str, timeout_s: float, also: str = "") -> bool:
+        t_end = time.time() + timeout_s
+        while time.time() < t_end:
+            if any(text in x and also in x.split(text, 1)[1] for x in self.lines):
+                return True
+            try:
+                self.lines.append(self.q.get(timeout=0.2))
+            except queue.Empty:
+                pass
+        return False
+
+    def send(self, cmd: str) -> None:
+        self.proc.stdin.write(cmd + "\n")
+        self.proc.stdin.flush()
+
+
+@pytest.mark.skipif(not MAVPROXY.exists() and not shutil.which("mavproxy.py"), reason="MAVProxy")
+def test_mavproxy_detects_injects_and_sets_params(tmp_path):
+    base = mio.free_port_base()
+    gcs_port = mio.free_port_base(n=1)
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
+    out = tmp_path / "run"
+    launch = subprocess.Popen(
+        [sys.executable, "-m", "hexftc.launch", str(ROOT / "sitl/scenarios/hover.toml"),
+         "--realtime", "--duration", "18", "--out", str(out), "--port-base", str(base),
+         "--gcs", f"udp:127.0.0.1:{gcs_port}"],
+        env=env, stdout=subprocess.DEVNULL, stderr=(tmp_path / "launch.err").open("w"),
+    )  # fmt: skip
+    # Interactive mode reads commands from stdin (--non-interactive / --daemon ignore stdin).
+    mp = subprocess.Popen(
+        [str(MAVPROXY), f"--master=udpin:127.0.0.1:{gcs_port}", f"--state-basedir={tmp_path}",
+         "--default-modules=link,param,cmdlong"],
+        cwd=tmp_path, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT, text=True, bufsize=1,
+    )  # fmt: skip
+    con = Console(mp)
+    try:
+        assert con.wait_for("Detected vehicle 1:1 ", 90), con.lines[-20:]
+        assert con.wait_for("plant: start", 60), (tmp_path / "launch.err").read_text()[-3000:]
+        assert con.wait_for("Detected vehicle 1:191", 10), con.lines[-20:]
+        time.sleep(3.0)
+        con.send("long INJECT_FAILURE 101 1 3")
+        assert con.wait_for("INJECT_FAILURE: ACCEPTED", 10), con.lines[-20:]
+        time.sleep(4.0)
+        con.send("long INJECT_FAILURE 101 0 3")
+        time.sleep(1.0)
+        con.send("param set SIM_MOT2_EFF 0.5")
+        assert con.wait_for("rotor 2 effectiveness 0.500", 10), con.lines[-20:]
+        time.sleep(0.5)
+        con.send("param show SIM_MOT2_EFF")
+        assert con.wait_for("SIM_MOT2_EFF", 10, also="0.5"), "".join(con.lines[-30:])
+        launch.wait(timeout=120)
+        assert launch.returncode == 0, (tmp_path / "launch.err").read_text()[-3000:]
+    finally:
+        if launch.poll() is None:
+            launch.terminate()
+            launch.wait(30)
+        try:
+            con.send("exit")  # MAVProxy's interactive shell ignores SIGTERM for a while
+            mp.stdin.close()
+            mp.wait(10)
+        except (OSError, subprocess.TimeoutExpired):
+            mp.kill()
+            mp.wait()
+    acks = [x for x in con.lines if "INJECT_FAILURE: ACCEPTED" in x]
+    assert len(acks) == 2, acks  # OFF and OK both acknowledged
+
+    with np.load(out / "trace.npz") as z:
+        t, lam, lam_hat = z["t_s"], z["lambda_true"], z["lam_hat"]
+        u = z["u_bar_applied"]
+    assert np.all(np.isfinite(u)) and u.min() >= 0 and u.max() <= 1
+    off = lam[:, 2] == 0.0
+    assert off.any() and lam[-1, 2] == 1.0  # injected, then restored
+    assert 3.0 < t[off].max() - t[off].min() < 6.0
+    assert lam_hat[off, 2].min() < 0.3  # the estimator found motor 3 off
+    assert lam[-1, 1] == 0.5  # SIM_MOT2_EFF applied
+    assert lam_hat[-1, 1] < 0.7  # and lam_hat_2 followed it down from 1
+
+    # MAVProxy's own tlog: telemetry from both components.
+    os.environ["MAVLINK20"] = "1"
+    from pymavlink import mavutil
+
+    seen = set()
+    log = mavutil.mavlink_connection(str(tmp_path / "mav.tlog"))
+    while (m := log.recv_match()) is not None:
+        seen.add((m.get_srcComponent(), m.get_type()))
+    for want in [(1, "HEARTBEAT"), (1, "ATTITUDE"), (1, "GLOBAL_POSITION_INT"),
+                 (1, "LOCAL_POSITION_NED"), (1, "VFR_HUD"), (1, "SYS_STATUS"),
+                 (1, "GPS_RAW_INT"), (1, "ACTUATOR_OUTPUT_STATUS"), (1, "PARAM_VALUE"),
+                 (191, "HEARTBEAT"), (191, "NAMED_VALUE_FLOAT"),
+                 (191, "POSITION_TARGET_LOCAL_NED"), (191, "STATUSTEXT")]:  # fmt: skip
+        assert want in seen, want
