@@ -52,7 +52,7 @@ class Vehicle:
     # both translational drag and the yaw damping that makes a one-rotor failure settle into a
     # steady spin. RotorS' Firefly value is 8.06428e-05, which with the ~0.006 N m of yaw moment
     # left after a rotor failure would give a ~60 deg/s spin; 1.5e-05 gives a yaw damping of
-    # ~0.0023 N m s/rad and a spin of the order of the paper's flight (see docs/model.md).
+    # ~0.0023 N m s/rad and a spin of the order of the paper's flight (see docs/plant.md).
     rotor_drag_k_D_N_s_m: float = 1.5e-05
     body_drag_coeff_N_s2_m2: float = 0.04  # quadratic fuselage drag, F = -c |v| v (Cd*A*rho/2)
     rot_damping_N_m_s: float = 0.0005  # linear fuselage rotational damping about each body axis
