@@ -88,8 +88,8 @@ def _fixed_map(fixed: dict) -> dict[int, float]:
         if not math.isfinite(x):
             raise ValueError(f"slice value {NU_NAMES[i]} = {v!r} is not finite")
         out[i] = x
-    if not 1 <= len(out) <= 2:
-        raise ValueError(f"slice must fix 1 or 2 of (T, L, M, N), got {fixed!r}")
+    if not 1 <= len(out) <= 3:
+        raise ValueError(f"slice must fix 1 to 3 of (T, L, M, N), got {fixed!r}")
     return out
 
 
@@ -135,7 +135,7 @@ def polytope_vertices(A, b) -> np.ndarray:
     x0, r = chebyshev_center(A, b)
     scale = max(1.0, float(np.max(np.abs(b))))
     if not r > 1e-9 * scale:
-        raise AvcsError("slice is empty or has no interior (radius %.3g)" % r)
+        raise AvcsError(f"slice is empty or has no interior (radius {r:.3g})")
     hs = HalfspaceIntersection(np.hstack([A, -b[:, None]]), x0)
     pts = hs.intersections
     pts = pts[np.all(np.isfinite(pts), axis=1)]
@@ -170,7 +170,7 @@ def support_lp(vehicle: Vehicle, lam, fixed: dict, direction) -> float:
         c,
         A_eq=BL[idx],
         b_eq=[fx[i] for i in idx],
-        bounds=list(zip(vehicle.u_min, vehicle.u_max)),
+        bounds=list(zip(vehicle.u_min, vehicle.u_max, strict=True)),
         method="highs",
     )
     if res.status != 0:
@@ -183,7 +183,7 @@ def facets_3d(vertices) -> list[np.ndarray]:
     P = np.asarray(vertices, dtype=float)
     hull = ConvexHull(P)
     groups: dict[tuple, set] = {}
-    for simplex, eq in zip(hull.simplices, hull.equations):
+    for simplex, eq in zip(hull.simplices, hull.equations, strict=True):
         key = tuple(np.round(eq, 6))
         groups.setdefault(key, set()).update(simplex.tolist())
     faces = []

@@ -86,7 +86,7 @@ def fault_phases(t, lambda_true) -> list[Phase]:
     t = np.asarray(t)
     cuts = [0, *(np.nonzero(np.any(np.diff(lt, axis=0) != 0, axis=1))[0] + 1), len(t)]
     out = []
-    for a, b in zip(cuts[:-1], cuts[1:]):
+    for a, b in zip(cuts[:-1], cuts[1:], strict=True):
         lam = lt[a]
         kind = "failed" if np.any(lam <= 0.0) else "degraded" if np.any(lam < 1.0) else "nominal"
         t1 = float(t[b]) if b < len(t) else float(t[-1])
@@ -145,6 +145,13 @@ def load_run(out_dir, vehicle: Vehicle | None = None) -> Run:
     if len(tr["t_s"]) < 2:
         raise ValueError(f"{d / 'trace.npz'}: t_s has {len(tr['t_s'])} rows, need >= 2")
     summary = json.loads((d / "summary.json").read_text())
+    if "pos_ref_ned_m" in tr:  # the navigation filter reports zeros until it is initialised
+        started = np.all(np.isfinite(tr["pos_ref_ned_m"]), axis=1)
+        k0 = int(np.argmax(started)) if np.any(started) else len(started)
+        for key in ("pos_est_ned_m", "vel_est_ned_m_s"):
+            if key in tr and k0 > 0:
+                tr[key] = np.array(tr[key], dtype=float)
+                tr[key][:k0] = np.nan
     run = Run(d, tr, summary, vehicle if vehicle is not None else Vehicle())
     run.events = fault_events(tr["t_s"], tr["lambda_true"])
     run.phases = fault_phases(tr["t_s"], tr["lambda_true"])
@@ -207,7 +214,7 @@ def _time_figure(run: Run, n_rows: int, title: str, height_in: float | None = No
 
 
 def _legend_top(fig, handles) -> None:
-    fig.legend(handles=handles, loc="outside upper center", ncol=min(len(handles), 6), fontsize=9)
+    fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 5), fontsize=9)
 
 
 def _save(fig, path: Path) -> Path:
@@ -262,8 +269,12 @@ def plot_avcs_T(vehicle: Vehicle, cases, path: Path, T_N: float | None = None) -
         except avcs.AvcsError:
             slices.append((name, lam, color, None))
     nominal = slices[0][3]
-    fig = plt.figure(figsize=(5.0 * len(cases), 5.6), layout="constrained")
-    fig.suptitle(f"Fig. 3: attainable virtual controls at T = m g = {T:.2f} N", fontsize=12)
+    fig = plt.figure(figsize=(5.0 * len(cases), 6.0))
+    fig.subplots_adjust(left=0.0, right=0.97, top=0.78, bottom=0.04, wspace=0.05)
+    fig.suptitle(
+        f"Fig. 3: attainable virtual controls at T = m g = {T:.2f} N (black dot: L = M = N = 0)",
+        fontsize=12,
+    )
     lim = np.max(np.abs(nominal), axis=0) * 1.08 if nominal is not None else np.ones(3)
     for j, (name, lam, color, P) in enumerate(slices):
         ax = fig.add_subplot(1, len(cases), j + 1, projection="3d")
@@ -277,8 +288,12 @@ def plot_avcs_T(vehicle: Vehicle, cases, path: Path, T_N: float | None = None) -
                     avcs.facets_3d(P), facecolor=color, alpha=0.35, edgecolor="k", lw=0.6
                 )
             )
+            n_rng = _n_range_at_zero_LM(vehicle, lam, T)
+            note = "at L = M = 0: N in " + (
+                "(empty)" if n_rng is None else f"[{n_rng[0]:+.3f}, {n_rng[1]:+.3f}] N m"
+            )
         else:
-            ax.text2D(0.5, 0.5, "empty slice", transform=ax.transAxes, ha="center")
+            note = "slice empty"
         ax.scatter([0], [0], [0], color="k", s=18, depthshade=False)
         ax.set_xlim(-lim[0], lim[0])
         ax.set_ylim(-lim[1], lim[1])
@@ -288,26 +303,38 @@ def plot_avcs_T(vehicle: Vehicle, cases, path: Path, T_N: float | None = None) -
         ax.set_zlabel("N [N m]", labelpad=6)
         ax.set_box_aspect((1, 1, 0.8))
         ax.view_init(elev=22, azim=-60)
-        sub = f"{name}\nλ = {_lam_text(lam)}"
-        if j > 0:
-            sub += "\n(grey: nominal)"
+        sub = f"{name}\nλ = {_lam_text(lam)}\n{note}"
+        sub += "\n(grey outline: nominal)" if j > 0 else "\n"
         ax.set_title(sub, fontsize=9)
     return _save(fig, path)
+
+
+def _n_range_at_zero_LM(vehicle: Vehicle, lam, T_N: float) -> tuple[float, float] | None:
+    """Attainable yaw moment range [N m] at (T, L, M) = (T_N, 0, 0), by LP; None if none."""
+    fixed = {"T": T_N, "L": 0.0, "M": 0.0}
+    try:
+        hi = avcs.support_lp(vehicle, lam, fixed, [1.0])
+        lo = -avcs.support_lp(vehicle, lam, fixed, [-1.0])
+    except (avcs.AvcsError, ValueError):
+        return None
+    return lo, hi
 
 
 def plot_avcs_LM0(vehicle: Vehicle, cases, path: Path) -> Path:
     """Fig. 4: slice L = M = 0 of the AVCS in (T, N), all cases overlaid."""
     fig, ax = plt.subplots(figsize=(8, 5.2), layout="constrained")
     fig.suptitle("Fig. 4: attainable virtual controls at L = M = 0", fontsize=12)
-    for name, lam, color in cases:
+    styles = (("-", 1.8), ("-", 3.2), ("--", 1.6))  # a coinciding lam_hat stays visible
+    for j, (name, lam, color) in enumerate(cases):
+        ls, lw = styles[min(j, len(styles) - 1)]
         try:
             P = avcs.avcs_slice(vehicle, lam, {"L": 0.0, "M": 0.0})
         except avcs.AvcsError:
             ax.plot([], [], color=color, label=f"{name}: empty")
             continue
         Q = np.vstack([P, P[:1]])
-        ax.fill(P[:, 0], P[:, 1], color=color, alpha=0.18)
-        ax.plot(Q[:, 0], Q[:, 1], color=color, lw=1.8, label=f"{name}  λ = {_lam_text(lam)}")
+        ax.fill(P[:, 0], P[:, 1], color=color, alpha=0.15)
+        ax.plot(Q[:, 0], Q[:, 1], color=color, ls=ls, lw=lw, label=f"{name}  λ = {_lam_text(lam)}")
     mg = vehicle.mass_kg * G_M_S2
     ax.axvline(mg, color="k", ls="--", lw=1.0, label=f"hover T = m g = {mg:.1f} N")
     ax.axhline(0.0, color="0.5", lw=0.6)
@@ -432,11 +459,11 @@ def plot_attitude(run: Run, path: Path) -> Path:
         cmd = None
     for j, name in enumerate(("roll φ", "pitch θ")):
         ax = axes[j]
-        if cmd is not None:
-            ax.plot(t, cmd[j], color=C_REF, lw=0.8)
         if eul_e is not None:
-            ax.plot(t, eul_e[:, j], color=C_EST, lw=0.8)
+            ax.plot(t, eul_e[:, j], color=C_EST, lw=0.5, alpha=0.6)
         ax.plot(t, eul_t[:, j], color=C_TRUE, lw=0.9)
+        if cmd is not None:
+            ax.plot(t, cmd[j], color=C_REF, lw=0.9)
         ax.set_ylabel(f"{name} [deg]")
         _lam_axis(ax, run)
     ax = axes[2]
@@ -448,11 +475,11 @@ def plot_attitude(run: Run, path: Path) -> Path:
     ax.set_ylabel("yaw ψ [deg]")
     _lam_axis(ax, run)
     ax = axes[3]
+    if "gyro_rad_s" in tr:
+        ax.plot(t, np.degrees(tr["gyro_rad_s"][:, 2]), color=C_EST, lw=0.5, alpha=0.6)
+    ax.plot(t, np.degrees(tr["omega_true_body_rad_s"][:, 2]), color=C_TRUE, lw=0.9)
     if "yaw_rate_cmd_rad_s" in tr:
         ax.plot(t, np.degrees(tr["yaw_rate_cmd_rad_s"]), color=C_REF, lw=1.0)
-    if "gyro_rad_s" in tr:
-        ax.plot(t, np.degrees(tr["gyro_rad_s"][:, 2]), color=C_EST, lw=0.6)
-    ax.plot(t, np.degrees(tr["omega_true_body_rad_s"][:, 2]), color=C_TRUE, lw=0.9)
     ax.set_ylabel("yaw rate r [deg/s]")
     _lam_axis(ax, run)
     h = [
@@ -465,7 +492,7 @@ def plot_attitude(run: Run, path: Path) -> Path:
 
 
 def plot_virtual_controls(run: Run, path: Path) -> Path:
-    """Fig. 10: nu_d, nu achieved by the run's allocator and by offline pinv (both under lam_hat)."""
+    """Fig. 10: nu_d; nu achieved by the run's allocator and by offline pinv, under lam_hat."""
     tr, t = run.tr, run.t
     idx, _, nu_p = run.pinv()
     alloc = run.summary.get("allocator", "optimal") or "optimal"
@@ -516,7 +543,7 @@ def plot_rotor_commands(run: Run, path: Path) -> Path:
 def plot_ground_track(run: Run, path: Path) -> Path:
     """North-east ground track (east right, north up) with commands and fault onsets marked."""
     tr = run.tr
-    fig, ax = plt.subplots(figsize=(7.5, 7.0), layout="constrained")
+    fig, ax = plt.subplots(figsize=(9.5, 7.0), layout="constrained")
     fig.suptitle("Ground track (north-east plane)", fontsize=12)
     p = tr["pos_true_ned_m"]
     if "pos_est_ned_m" in tr:
@@ -530,14 +557,18 @@ def plot_ground_track(run: Run, path: Path) -> Path:
             cu = np.unique(np.round(c[:, :2], 6), axis=0)
             ax.scatter(cu[:, 1], cu[:, 0], marker="X", s=90, color=C_REF, zorder=5,
                        label="position commands")  # fmt: skip
-    for e in run.events:
+    lines = []
+    for n, e in enumerate(run.events, start=1):
         k = min(int(np.searchsorted(run.t, e.t_s)), len(run.t) - 1)
         col = FAILED_COLOR if e.effectiveness <= 0 else DEGRADED_COLOR
         if e.effectiveness >= 1:
             col = "#55a868"
-        ax.scatter([p[k, 1]], [p[k, 0]], s=60, color=col, edgecolor="k", zorder=6)
-        ax.annotate(f"{e.t_s:.0f} s: λ{e.rotor}→{e.effectiveness:.2f}", (p[k, 1], p[k, 0]),
-                    xytext=(6, 4), textcoords="offset points", fontsize=8)  # fmt: skip
+        ax.scatter([p[k, 1]], [p[k, 0]], s=150, color=col, edgecolor="k", zorder=6)
+        ax.text(p[k, 1], p[k, 0], str(n), ha="center", va="center", fontsize=7, zorder=7)
+        lines.append(f"{n}: t = {e.t_s:.1f} s, λ{e.rotor} → {e.effectiveness:.2f}")
+    if lines:
+        ax.text(1.02, 1.0, "fault events\n" + "\n".join(lines), transform=ax.transAxes,
+                va="top", ha="left", fontsize=8, family="monospace")  # fmt: skip
     from matplotlib.patches import Patch
 
     h, _ = ax.get_legend_handles_labels()

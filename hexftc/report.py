@@ -76,7 +76,7 @@ def report_numbers(run) -> dict:
     out: dict = {"summary": s, "dt_s": dt}
     # saturation: seconds with any u_bar at a bound, per phase kind
     sat_opt = saturated(tr["u_bar_cmd"], SAT_TOL)
-    idx, u_p, _ = run.pinv()
+    idx, u_p, nu_p = run.pinv()
     sat_p = saturated(u_p, SAT_TOL)
     sat = {}
     for kind in ("all", "nominal", "degraded", "failed"):
@@ -97,6 +97,15 @@ def report_numbers(run) -> dict:
                 else None
             ),
         }
+        m_opt = (tr["u_bar_cmd"][m] <= SAT_TOL) | (tr["u_bar_cmd"][m] >= 1 - SAT_TOL)
+        sat[kind]["optimal_rotor_frac"] = [float(x) for x in np.mean(m_opt, axis=0)]
+        # virtual-control error under lam_hat, RMS per axis (T [N], L, M, N [N m])
+        if "nu_alloc" in tr:
+            e_o = tr["nu_alloc"][m] - tr["nu_d"][m]
+            sat[kind]["nu_rms_optimal"] = [float(x) for x in np.sqrt(np.mean(e_o**2, axis=0))]
+        if np.any(mp):
+            e_p = nu_p[mp] - tr["nu_d"][idx[mp]]
+            sat[kind]["nu_rms_pinv"] = [float(x) for x in np.sqrt(np.mean(e_p**2, axis=0))]
     out["saturation"] = sat
     # estimation accuracy, each estimator
     est = {}
@@ -285,6 +294,27 @@ def _blocks(run, num: dict, pngs: list[Path]) -> list[tuple]:
     ]
     B.append(("table", ["phase", "duration [s]", f"{s.get('allocator')} [s]", "pinv [s]"],
               sat_rows))  # fmt: skip
+    per_rotor = [
+        [f"{k}: {name}"] + [fmt(100 * x, 0) for x in v[key]]
+        for k, v in sat.items()
+        if k != "all"
+        for name, key in ((s.get("allocator"), "optimal_rotor_frac"), ("pinv", "pinv_rotor_frac"))
+        if v.get(key) is not None
+    ]
+    if per_rotor:
+        B.append(("p", "Share of the phase each rotor's ū sits at a bound [%]:"))
+        B.append(("table", ["phase: allocator"] + [f"ū{i + 1}" for i in range(6)], per_rotor))
+    nu_rows = [
+        [f"{k}: {name}"] + [fmt(x, 3) for x in v[key]]
+        for k, v in sat.items()
+        if k != "all"
+        for name, key in ((s.get("allocator"), "nu_rms_optimal"), ("pinv", "nu_rms_pinv"))
+        if v.get(key) is not None
+    ]
+    if nu_rows:
+        B.append(("p", "Virtual-control error under Λ̂, RMS of ν_achieved − ν_d (Fig. 10):"))
+        B.append(("table", ["phase: allocator", "T [N]", "L [N m]", "M [N m]", "N [N m]"],
+                  nu_rows))  # fmt: skip
     # --- estimation table
     B.append(("h2", "Estimation accuracy with and without NSS"))
     if est:
