@@ -4,7 +4,7 @@ Usage: .venv/bin/python tools/bench.py [--json FILE] [--quick] [--skip-mavlink]
 
 Measures in one run (definitions in docs/benchmarks.md):
 1. controller step time, total and per component (navigation, estimation, position, attitude,
-   allocation, allocation's nu_achieved, other), in three phases of a hover with rotor 3 failing
+   allocation, other = the rest of Controller.step), in three phases of a hover with rotor 3 failing
    (healthy; failed transient, the 3 s after the failure; failed steady). Sensor samples are
    recorded once from the closed loop, then replayed `repeats` times into fresh controllers
    (same inputs -> same computation, checked bit for bit). Per step index the median over the
@@ -51,7 +51,7 @@ PAPER = ROOT / "sitl" / "scenarios" / "paper.toml"
 FAILED_ROTOR = 3  # paper numbering (1..6); the paper's failed rotor
 TRANSIENT_S = 3.0  # the "failed transient" phase: this long after the failure
 PERIOD_MS = 3.0  # control period (ControllerConfig.dt_s)
-COMPONENTS = ("navigation", "estimation", "position", "attitude", "allocation", "nu_achieved")
+COMPONENTS = ("navigation", "estimation", "position", "attitude", "allocation")
 SCHEMA_KEYS = (
     "controller_step_us",
     "allocation",
@@ -73,6 +73,23 @@ def pct(x, q: float) -> float | None:
 
 def finite_or_none(x) -> float | None:
     return float(x) if x is not None and math.isfinite(x) else None
+
+
+def git_commit() -> str | None:
+    """HEAD commit of the checkout, "+dirty" if hexftc/ or sitl/ have uncommitted changes."""
+    try:
+        head = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--", "hexftc", "sitl"],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+        ).stdout.strip()
+    except OSError:
+        return None
+    return (head + ("+dirty" if dirty else "")) or None
 
 
 def machine() -> str:
@@ -487,7 +504,8 @@ def table(res: dict) -> str:
         return "null" if x is None else f(x)
 
     c = res["controller"]
-    lines = [f"machine: {res['machine']}", f"load (1, 5, 15 min): {res['load_start']}"]
+    lines = [f"machine: {res['machine']}; commit {res['git_commit']}"]
+    lines.append(f"load (1, 5, 15 min): {[round(x, 2) for x in res['load_start']]}")
     lines.append("controller step [us]  (per-step median over repeats; median / p99 / max)")
     hdr = f"  {'phase':<18}" + "".join(f"{k:>12}" for k in ("total", *COMPONENTS, "other"))
     lines.append(hdr)
@@ -558,13 +576,16 @@ def table(res: dict) -> str:
             f"[<0.5], jitter p99 {rt['jitter_p99_ms']:.3f} ms [<0.5], latency p50 "
             f"{rt['latency_p50_ms']:.3f} / p99 {rt['latency_p99_ms']:.3f} ms [<1]"
         )
-    lines.append(f"load at end: {res['load_end']}; wall {res['wall_s']:.1f} s")
+    lines.append(
+        f"load at end: {[round(x, 2) for x in res['load_end']]}; wall {res['wall_s']:.1f} s"
+    )
     return "\n".join(lines)
 
 
 def run(quick: bool, mavlink: bool = True) -> dict:
     wall0 = time.perf_counter()
-    res = {"machine": machine(), "quick": quick, "load_start": list(os.getloadavg())}
+    res = {"machine": machine(), "git_commit": git_commit(), "quick": quick}
+    res["load_start"] = list(os.getloadavg())
     res["controller"] = bench_controller(quick, repeats=3 if quick else 7)
     res["load_after_controller"] = list(os.getloadavg())
     res["allocation_detail"] = bench_allocation(quick)

@@ -1,0 +1,145 @@
+"""tools/bench.py: `--quick` runs and writes the issue-6 JSON schema; its pieces measure what
+they claim (replay reproduces the closed loop, the timers see the components, the quality
+ratios are the ones defined in docs/benchmarks.md)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "tools"))
+
+import bench  # noqa: E402
+
+
+def _num(x) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool) and np.isfinite(x)
+
+
+@pytest.fixture(scope="module")
+def quick_json(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench") / "bench.json"
+    p = subprocess.run(
+        [sys.executable, str(ROOT / "tools" / "bench.py"), "--quick", "--json", str(out)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=170,
+    )
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert "controller step" in p.stdout and "allocation" in p.stdout
+    return json.loads(out.read_text())
+
+
+def test_quick_json_schema(quick_json):
+    d = quick_json
+    for key in bench.SCHEMA_KEYS:
+        assert key in d, key
+    assert isinstance(d["machine"], str) and "cores" in d["machine"] and "numpy" in d["machine"]
+    st = d["controller_step_us"]
+    assert _num(st["median"]) and _num(st["p99"]) and 0 < st["median"] <= st["p99"]
+    assert set(d["allocation"]) >= {"paper", "paper(i_max=10)", "newton", "wls", "pinv"}
+    for name, a in d["allocation"].items():
+        for k in ("cost_ratio_p99", "residual_ratio_p99", "step_us_median"):
+            assert k in a and k in a["cold"], (name, k)
+            assert a[k] is None or _num(a[k]), (name, k, a[k])
+        assert _num(a["step_us_median"]) and a["step_us_median"] > 0
+        assert 0.0 <= a["cost_boundary_fraction"] <= 1.0
+    assert _num(d["sim_realtime_factor"]) and d["sim_realtime_factor"] > 0
+    lk = d["lockstep_realtime_factor"]
+    assert (lk is None and "reason" in d["lockstep"]) or (_num(lk) and lk > 0)
+    rt = d["realtime"]
+    for k in ("overrun_fraction", "jitter_p99_ms", "latency_p99_ms"):
+        assert k in rt
+    if rt["overrun_fraction"] is None:
+        assert isinstance(rt.get("reason"), str)
+    else:
+        assert 0.0 <= rt["overrun_fraction"] <= 1.0 and rt["latency_p99_ms"] > 0
+    assert len(d["load_start"]) == 3
+
+
+def test_quick_json_consistent(quick_json):
+    """Known facts the numbers must reproduce: newton is the minimiser of (17) that the
+    reference is (ratio 1), wls reaches the lsq_linear optimum, pinv is never worse than pinv,
+    the worst phase is the one reported, and the components fit inside the total."""
+    a = quick_json["allocation"]
+    for mode in (a["newton"], a["newton"]["cold"]):
+        assert 1.0 - 1e-9 <= mode["cost_ratio_p99"] < 1.01
+        assert mode["cost_within_5pct_fraction"] == 1.0
+    assert a["wls"]["residual_ratio_p99"] == pytest.approx(1.0, abs=1e-6)
+    assert a["wls"]["residual_pass_fraction"] == 1.0
+    assert a["pinv"]["worse_than_pinv_fraction"] == 0.0
+    # wls lands on the box boundary under failures: J = inf there, so p99 is null, not a number
+    assert a["wls"]["cost_boundary_fraction"] > 0.01 and a["wls"]["cost_ratio_p99"] is None
+    ref = quick_json["allocation_detail"]["cases"]["reference_check"]
+    assert ref["max_relative_improvement_by_scipy"] < 1e-9
+    c = quick_json["controller"]
+    phases = c["phases"]
+    assert c["p99"] == max(p["total"]["p99"] for p in phases.values())
+    assert c["median"] == max(p["total"]["median"] for p in phases.values())
+    for p in phases.values():
+        parts = sum(p[k]["median"] for k in bench.COMPONENTS)
+        assert 0.3 * p["total"]["median"] < parts < 1.5 * p["total"]["median"]
+
+
+def test_replay_reproduces_closed_loop_and_times_components():
+    scn = bench.failure_scenario(0.6, 1.2)
+    rec = bench.record(scn)
+    n = len(rec["samples"])
+    assert n == 400 and len(rec["u"]) == n
+    total, comp = bench.replay(scn, rec, components=True)  # raises if the outputs diverge
+    assert total.shape == (n,) and np.all(total > 0)
+    for name in bench.COMPONENTS:  # every component runs every step (position: once navigating)
+        assert np.all(comp[name][200:] > 0), name
+    assert np.all(comp["navigation"] > 0) and np.any(comp["position"] == 0)
+    assert np.all(sum(comp.values()) < total)
+    # the instrumentation lives in this process only: a fresh controller has the plain classes
+    fresh = bench.sim.build_controller(scn, {"shadow_estimator": False})
+    assert not type(fresh.allocator).__name__.startswith("Timed")
+    # a corrupted recording is detected
+    rec["u"] = rec["u"].copy()
+    rec["u"][97] += 1e-3
+    with pytest.raises(RuntimeError, match="diverged"):
+        bench.replay(scn, rec, components=False)
+
+
+def test_step_stats_per_step_median_removes_outliers():
+    rng = np.random.default_rng(0)
+    base = np.repeat(rng.uniform(50e3, 60e3, size=(1, 1000)), 5, axis=0)  # ns
+    noisy = base.copy()
+    noisy[rng.integers(0, 5, 1000), np.arange(1000)] += 5e6  # one preempted repeat per step
+    s = bench.step_stats(noisy)
+    assert s["p99"] < 60.0  # us: the per-step median ignores the single outlier
+    assert s["raw_p99"] > 1000.0  # the pooled statistic does not
+    assert s["median"] == pytest.approx(np.median(base) / 1e3)
+
+
+def test_quality_definitions():
+    """cost ratio: boundary outputs are +inf and make p99 null; residual ratio only over
+    unattainable demands; worse-than-pinv against the per-case pinv residual."""
+    n = 200
+    m = {
+        "J_ratio": np.r_[np.full(n - 10, 1.01), np.full(10, np.inf)],
+        "r": np.r_[np.full(n - 2, 2.0), 1e-13, 1e-13],
+        "unattainable": np.r_[np.ones(n - 2, bool), False, False],
+        "res_pass": np.ones(n, bool),
+    }
+    r_opt = np.r_[np.full(n - 2, 1.0), 0.0, 0.0]
+    r_pinv = np.r_[np.full(n - 1, 3.0), 1.0]
+    ev = {"t_ns": np.full(n, 1e4), "accepted": 0}
+    d = bench.quality(m, r_opt, r_pinv, ev, "wls")
+    assert d["cost_ratio_p99"] is None and d["cost_ratio_p99_finite"] == pytest.approx(1.01)
+    assert d["cost_boundary_fraction"] == pytest.approx(10 / n)
+    assert d["cost_within_5pct_fraction"] == pytest.approx((n - 10) / n)
+    assert d["residual_ratio_p99"] == pytest.approx(2.0)
+    assert d["worse_than_pinv_fraction"] == 0.0
+    m["r"][0] = 4.0  # now worse than pinv's 3.0 there
+    assert bench.quality(m, r_opt, r_pinv, ev, "wls")["worse_than_pinv_fraction"] == 1 / n
+    m["J_ratio"][-10:] = 1.0
+    assert bench.quality(m, r_opt, r_pinv, ev, "wls")["cost_ratio_p99"] == pytest.approx(1.01)
