@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+DEAD_LAM = 0.05  # rotors with lam_hat below this are ignored in "effective" saturation
 SETTLE_EXCLUDE_S = 2.0  # "steady" estimation error leaves out this long after each change
 
 
@@ -78,6 +79,10 @@ def report_numbers(run) -> dict:
     sat_opt = saturated(tr["u_bar_cmd"], SAT_TOL)
     idx, u_p, nu_p = run.pinv()
     sat_p = saturated(u_p, SAT_TOL)
+    live = tr["lam_hat"] >= DEAD_LAM
+    at_b = (tr["u_bar_cmd"] <= SAT_TOL) | (tr["u_bar_cmd"] >= 1 - SAT_TOL)
+    sat_opt_eff = np.any(at_b & live, axis=1)
+    sat_p_eff = np.any(((u_p <= SAT_TOL) | (u_p >= 1 - SAT_TOL)) & live[idx], axis=1)
     sat = {}
     for kind in ("all", "nominal", "degraded", "failed"):
         m = _phase_mask(run, t, kind)
@@ -87,6 +92,9 @@ def report_numbers(run) -> dict:
             continue
         sat[kind] = {
             "duration_s": dur,
+            # ignoring rotors the estimate calls dead (their command has no effect)
+            "optimal_effective_frac": float(np.mean(sat_opt_eff[m])),
+            "pinv_effective_frac": float(np.mean(sat_p_eff[mp])) if np.any(mp) else None,
             "optimal_s": float(np.sum(sat_opt & m) * dt),
             "pinv_s": float(np.mean(sat_p[mp]) * dur) if np.any(mp) else None,
             "optimal_frac": float(np.mean(sat_opt[m])),
@@ -195,7 +203,7 @@ def _blocks(run, num: dict, pngs: list[Path]) -> list[tuple]:
         )
         rows.append(
             [
-                "steady yaw rate in total failure (mean |r|, last 5 s of the event window)",
+                "steady yaw rate in total failure (mean abs(r), last 5 s of the event window)",
                 f"{fmt(fail['mean_yaw_rate_deg_s'], 0)} deg/s "
                 f"(max in run {fmt(s.get('max_yaw_rate_deg_s'), 0)} deg/s)",
                 "about 200 deg/s",
@@ -282,18 +290,19 @@ def _blocks(run, num: dict, pngs: list[Path]) -> list[tuple]:
         )
     )
     sat_rows = [
-        [
-            k,
-            fmt(v["duration_s"], 1),
-            f"{fmt(v['optimal_s'], 1)} ({fmt(100 * v['optimal_frac'], 0)} %)",
-            "-"
-            if v["pinv_s"] is None
-            else f"{fmt(v['pinv_s'], 1)} ({fmt(100 * v['pinv_frac'], 0)} %)",
-        ]  # fmt: skip
+        [k, fmt(v["duration_s"], 1), f"{fmt(v['optimal_s'], 1)} ({fmt(100 * v['optimal_frac'], 0)} %)",
+         "-" if v["pinv_s"] is None
+         else f"{fmt(v['pinv_s'], 1)} ({fmt(100 * v['pinv_frac'], 0)} %)",
+         fmt(100 * v["optimal_effective_frac"], 0),
+         fmt(None if v["pinv_effective_frac"] is None else 100 * v["pinv_effective_frac"], 0)]
         for k, v in sat.items()
-    ]
-    B.append(("table", ["phase", "duration [s]", f"{s.get('allocator')} [s]", "pinv [s]"],
+    ]  # fmt: skip
+    alloc_name = s.get("allocator")
+    B.append(("table", ["phase", "duration [s]", f"{alloc_name} [s]", "pinv [s]",
+                        f"{alloc_name}, live rotors only [%]", "pinv, live rotors only [%]"],
               sat_rows))  # fmt: skip
+    B.append(("p", f"'Live rotors only' ignores rotors with λ̂ < {DEAD_LAM:g}: their command "
+                   "has no effect (the allocators park a dead rotor anywhere)."))  # fmt: skip
     per_rotor = [
         [f"{k}: {name}"] + [fmt(100 * x, 0) for x in v[key]]
         for k, v in sat.items()
@@ -328,7 +337,7 @@ def _blocks(run, num: dict, pngs: list[Path]) -> list[tuple]:
         )
         B.append(
             ("table", ["estimator", "RMS all [-]", "RMS all, settled [-]",
-                       f"RMS rotor {run.rotor} [-]", "RMS healthy [-]", "max |err| healthy [-]"],
+                       f"RMS rotor {run.rotor} [-]", "RMS healthy [-]", "max abs err healthy [-]"],
              [[k, fmt(v["rms_all"], 3), fmt(v["rms_all_settled"], 3), fmt(v["rms_faulted"], 3),
                fmt(v["rms_healthy"], 3), fmt(v["max_abs_healthy"], 3)] for k, v in est.items()])
         )  # fmt: skip
