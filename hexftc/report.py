@@ -290,7 +290,8 @@ def _blocks(run, num: dict, pngs: list[Path]) -> list[tuple]:
         )
     )
     sat_rows = [
-        [k, fmt(v["duration_s"], 1), f"{fmt(v['optimal_s'], 1)} ({fmt(100 * v['optimal_frac'], 0)} %)",
+        [k, fmt(v["duration_s"], 1),
+         f"{fmt(v['optimal_s'], 1)} ({fmt(100 * v['optimal_frac'], 0)} %)",
          "-" if v["pinv_s"] is None
          else f"{fmt(v['pinv_s'], 1)} ({fmt(100 * v['pinv_frac'], 0)} %)",
          fmt(100 * v["optimal_effective_frac"], 0),
