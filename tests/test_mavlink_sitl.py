@@ -303,3 +303,26 @@ def test_ctrl_c_leaves_readable_tlog_and_summary(tmp_path):
     assert s["transport"]["interrupted"] is True
     assert s["link"]["plant"]["exit_reason"] == "interrupted"
     assert s["n_rows"] > 100  # the partial trace was merged and summarised
+
+
+@pytest.mark.slow
+def test_paper_scenario_lockstep_summary_equals_sim(tmp_path):
+    """Full paper scenario (140 s): ~70 s lockstep + ~25 s in process on 2 cores."""
+    from hexftc import sim
+    from sitl.scenario import load_scenario
+
+    s_mav = launch(tmp_path, None, timeout_s=600)  # default scenario: the paper's
+    _, s_sim = sim.run(load_scenario(SCEN / "paper.toml"), progress=False)
+    assert s_mav["crashed"] is s_sim["crashed"] is False
+    # measured: rmse 0.94493 vs 0.94474 m, max error equal to 2e-6 m, max yaw rate 95.509 vs
+    # 95.511 deg/s; after the total failure the spin amplifies float32 differences to ~mm.
+    for k in ("position_rmse_m", "max_position_error_m", "max_yaw_rate_deg_s"):
+        assert s_mav[k] == pytest.approx(s_sim[k], rel=0.01), k
+    assert len(s_mav["events"]) == len(s_sim["events"])
+    for ea, eb in zip(s_mav["events"], s_sim["events"], strict=True):
+        assert ea["max_horizontal_drift_m"] == pytest.approx(eb["max_horizontal_drift_m"], abs=5e-3)
+        assert ea["max_true_altitude_error_m"] == pytest.approx(
+            eb["max_true_altitude_error_m"], abs=5e-3
+        )
+    assert s_mav["lambda_hat_final"] == pytest.approx(s_sim["lambda_hat_final"], abs=1e-2)
+    assert s_mav["link"]["plant"]["realtime_factor"] > 1.0  # faster than real time
