@@ -74,14 +74,16 @@ def avcs_halfspaces(vehicle: Vehicle, lam) -> tuple[np.ndarray, np.ndarray]:
     eq = hull.equations  # rows (a, c) with a . (nu / scale) + c <= 0 inside
     A = eq[:, :4] / scale
     nrm = np.linalg.norm(A, axis=1)
-    eq = np.unique(np.round(np.hstack([A / nrm[:, None], (-eq[:, 4] / nrm)[:, None]]), 9), axis=0)
+    eq = np.hstack([A / nrm[:, None], (-eq[:, 4] / nrm)[:, None]])
+    _, first = np.unique(np.round(eq, 9), axis=0, return_index=True)  # merge, keep full precision
+    eq = eq[np.sort(first)]
     return eq[:, :4].copy(), eq[:, 4].copy()
 
 
 def _fixed_map(fixed: dict) -> dict[int, float]:
     out = {}
     for k, v in dict(fixed).items():
-        i = NU_NAMES.index(k) if isinstance(k, str) else int(k)
+        i = NU_NAMES.index(k) if k in NU_NAMES else k if isinstance(k, int) else -1
         if not 0 <= i < 4:
             raise ValueError(f"slice coordinate {k!r} must be one of 0..3 or {NU_NAMES}")
         x = float(v)
