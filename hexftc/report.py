@@ -53,9 +53,10 @@ def saturated(u_bar, tol: float) -> np.ndarray:
 
 def _phase_mask(run, t, kind: str) -> np.ndarray:
     m = np.zeros(len(t), bool)
-    for p in run.phases:
+    for j, p in enumerate(run.phases):
         if kind == "all" or p.kind == kind:
-            m |= (t >= p.t0_s) & (t < p.t1_s)
+            last = j == len(run.phases) - 1  # the final phase includes the final row
+            m |= (t >= p.t0_s) & ((t <= p.t1_s) if last else (t < p.t1_s))
     if kind == "all":
         m[:] = True
     return m

@@ -1,0 +1,145 @@
+"""Figures and report from a short faulted run: every file, report numbers = summary.json."""
+
+import dataclasses
+import json
+import math
+import re
+
+import numpy as np
+import pytest
+
+from hexftc import figures, report
+from hexftc.rotation import euler_to_quat, quat_to_rot
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory):
+    from hexftc import sim
+    from sitl.scenario import load_scenario
+
+    sc = load_scenario("sitl/scenarios/rotor_fail.toml")
+    sc = dataclasses.replace(sc, duration_s=9.0)  # fault at 5 s, 4 s of total failure
+    out = tmp_path_factory.mktemp("run")
+    sim.run(sc, out_dir=out, progress=False)
+    paths = figures.make_all(out)
+    return out, paths
+
+
+def test_every_file_written(run_dir):
+    out, paths = run_dir
+    names = {p.name for p in paths}
+    for name in (*figures.FIGURES, "report.md", "report.html"):
+        assert name in names
+    for name in figures.FIGURES:
+        data = (out / "figures" / name).read_bytes()
+        assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
+    html = (out / "report.html").read_text()
+    assert html.count("data:image/png;base64,") == len(figures.FIGURES)
+    assert 'src="figures/' not in html  # self-contained
+
+
+def _md_table(md: str, first_header: str) -> list[list[str]]:
+    lines = md.splitlines()
+    i = next(k for k, ln in enumerate(lines) if ln.startswith(f"| {first_header} |"))
+    rows = []
+    for ln in lines[i + 2 :]:
+        if not ln.startswith("|"):
+            break
+        rows.append([c.strip() for c in ln.strip("|").split("|")])
+    return rows
+
+
+def _close(cell: str, value, digits: int) -> bool:
+    if value is None:
+        return cell == "-"
+    return abs(float(cell) - value) <= 0.5 * 10**-digits + 1e-12
+
+
+def test_report_numbers_equal_summary(run_dir):
+    out, _ = run_dir
+    s = json.loads((out / "summary.json").read_text())
+    md = (out / "report.md").read_text()
+    rows = _md_table(md, "t [s]")
+    assert len(rows) == len(s["events"]) >= 1
+    keys = (
+        ("t_s", 1), ("rotor", 0), ("effectiveness", 2), ("max_altitude_loss_m", 2),
+        ("max_horizontal_drift_m", 2), ("recovery_time_s", 2),
+        ("lambda_hat_settle_time_s", 2), ("mean_yaw_rate_deg_s", 1),
+    )  # fmt: skip
+    for row, ev in zip(rows, s["events"], strict=True):
+        for cell, (k, digits) in zip(row, keys, strict=True):
+            assert _close(cell, ev[k], digits), (k, cell, ev[k])
+    # the paper-comparison row for the total failure quotes the same numbers
+    fail = next(e for e in s["events"] if e["effectiveness"] == 0.0)
+    line = next(ln for ln in md.splitlines() if ln.startswith("| height loss at total failure"))
+    assert f"{fail['max_altitude_loss_m']:.2f} m" in line
+    line = next(ln for ln in md.splitlines() if ln.startswith("| steady yaw rate"))
+    assert f"{fail['mean_yaw_rate_deg_s']:.0f} deg/s" in line
+    assert f"{s['max_yaw_rate_deg_s']:.0f} deg/s" in line
+    assert f"Position RMSE {s['position_rmse_m']:.2f} m" in md
+    html = (out / "report.html").read_text()
+    assert f"{fail['max_horizontal_drift_m']:.2f} m" in html
+
+
+def test_report_trace_numbers(run_dir):
+    """Saturation and estimation numbers recomputed independently from the trace."""
+    out, _ = run_dir
+    run = figures.load_run(out)
+    num = report.report_numbers(run)
+    tr = run.tr
+    u = tr["u_bar_cmd"]
+    sat = np.any((u <= figures.SAT_TOL) | (u >= 1 - figures.SAT_TOL), axis=1)
+    dt = float(np.median(np.diff(tr["t_s"])))
+    assert num["saturation"]["all"]["optimal_s"] == pytest.approx(np.sum(sat) * dt)
+    failed = tr["lambda_true"][:, 0] == 0.0
+    assert num["saturation"]["failed"]["duration_s"] == pytest.approx(np.sum(failed) * dt)
+    e = tr["lam_hat_nss"] - tr["lambda_true"]
+    assert num["estimation"]["with NSS"]["rms_all"] == pytest.approx(np.sqrt(np.mean(e**2)))
+    md = (out / "report.md").read_text()
+    row = next(r for r in _md_table(md, "estimator") if r[0] == "with NSS")
+    assert _close(row[1], num["estimation"]["with NSS"]["rms_all"], 3)
+    # offline pinv reproduces the allocator on a sampled row
+    from hexftc.allocation import make_allocator
+
+    idx, u_p, nu_p = run.pinv()
+    k = idx[len(idx) // 2]
+    a = make_allocator("pinv", run.vehicle)
+    np.testing.assert_allclose(u_p[len(idx) // 2], a.allocate(tr["nu_d"][k], tr["lam_hat"][k]))
+
+
+def test_fault_timeline_from_lambda_true():
+    t = np.arange(10) * 0.5
+    lt = np.ones((10, 6))
+    lt[2:5, 2] = 0.3
+    lt[5:8, 2] = 0.0
+    ev = figures.fault_events(t, lt)
+    assert [(e.t_s, e.rotor, e.effectiveness) for e in ev] == [
+        (1.0, 3, 0.3), (2.5, 3, 0.0), (4.0, 3, 1.0)
+    ]  # fmt: skip
+    ph = figures.fault_phases(t, lt)
+    assert [(p.t0_s, p.t1_s, p.kind) for p in ph] == [
+        (0.0, 1.0, "nominal"), (1.0, 2.5, "degraded"), (2.5, 4.0, "failed"),
+        (4.0, 4.5, "nominal"),
+    ]  # fmt: skip
+
+
+def test_commanded_roll_pitch_inverts_rotation():
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        roll, pitch, yaw = rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6), rng.uniform(-3, 3)
+        R = quat_to_rot(euler_to_quat(roll, pitch, yaw))
+        z = np.array([[R[2], R[5], R[8]]])  # body z axis in NED = third column
+        r, p = figures.commanded_roll_pitch(z, np.array([yaw]))
+        assert r[0] == pytest.approx(roll, abs=1e-12)
+        assert p[0] == pytest.approx(pitch, abs=1e-12)
+
+
+def test_bad_run_dir(tmp_path):
+    with pytest.raises(ValueError, match="trace.npz"):
+        figures.load_run(tmp_path)
+
+
+def test_fmt():
+    assert report.fmt(None) == "-" and report.fmt(math.nan) == "-"
+    assert report.fmt(1.005, 1) == "1.0" and report.fmt(2, 0) == "2"
+    assert re.fullmatch(r"-?\d+\.\d{2}", report.fmt(-0.123))
