@@ -466,6 +466,12 @@ class PlantNode:
         self.statustext(f"plant: end ({self.exit_reason}) t={self.t_us * 1e-6:.3f} s")
         return rc
 
+    def _record(self, t_s: float, u_bar) -> None:
+        row = self.f.plant_row(self.plant, t_s, u_bar)
+        if hasattr(self.sensors, "gps_error_ned_m"):  # as hexftc.sim records it
+            row["gps_error_ned_m"] = tuple(self.sensors.gps_error_ned_m)
+        self.trace.append(row)
+
     def _run_lockstep(self) -> int:
         n_steps = int(round(self.duration_s / PERIOD_S))
         ev = [0, 0]
@@ -486,7 +492,7 @@ class PlantNode:
                 return 0 if self.stop else 4
             u = self.u_bar
             if self.trace is not None:
-                self.trace.append(self.f.plant_row(self.plant, t_s, u))
+                self._record(t_s, u)
             self.gcs_telemetry(t_us)
             self.heartbeat_if_due()
             if k == n_steps:
@@ -555,7 +561,7 @@ class PlantNode:
                         del self.sent_wall[key]
                         self.unanswered += 1
                 if self.trace is not None:
-                    self.trace.append(self.f.plant_row(self.plant, t_s, self.u_bar))
+                    self._record(t_s, self.u_bar)
                 self.gcs_telemetry(t_us)
                 self.heartbeat_if_due()
             if j == n_sub:
