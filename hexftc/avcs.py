@@ -40,7 +40,7 @@ def check_lam(lam) -> np.ndarray:
         raise ValueError(f"lam = {lam!r} must have {N_ROTORS} entries")
     for i, x in enumerate(a):
         if not (math.isfinite(x) and 0.0 <= x <= 1.0):
-            raise ValueError(f"lam[{i}] = {x!r} must be a finite number in [0, 1]")
+            raise ValueError(f"lam[{i}] = {float(x)!r} must be a finite number in [0, 1]")
     return a
 
 

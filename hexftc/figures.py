@@ -255,7 +255,7 @@ def lam_hat_of_interest(run: Run) -> tuple[float, np.ndarray]:
     return float(run.t[k]), np.asarray(run.tr["lam_hat"][k], dtype=float)
 
 
-def _lam_text(lam) -> str:
+def lam_text(lam) -> str:
     return "(" + ", ".join(f"{x:.2f}" for x in lam) + ")"
 
 
@@ -288,7 +288,7 @@ def plot_avcs_T(vehicle: Vehicle, cases, path: Path, T_N: float | None = None) -
                     avcs.facets_3d(P), facecolor=color, alpha=0.35, edgecolor="k", lw=0.6
                 )
             )
-            n_rng = _n_range_at_zero_LM(vehicle, lam, T)
+            n_rng = yaw_range_at_hover(vehicle, lam, T)
             note = "at L = M = 0: N in " + (
                 "(empty)" if n_rng is None else f"[{n_rng[0]:+.3f}, {n_rng[1]:+.3f}] N m"
             )
@@ -303,13 +303,13 @@ def plot_avcs_T(vehicle: Vehicle, cases, path: Path, T_N: float | None = None) -
         ax.set_zlabel("N [N m]", labelpad=6)
         ax.set_box_aspect((1, 1, 0.8))
         ax.view_init(elev=22, azim=-60)
-        sub = f"{name}\nλ = {_lam_text(lam)}\n{note}"
+        sub = f"{name}\nλ = {lam_text(lam)}\n{note}"
         sub += "\n(grey outline: nominal)" if j > 0 else "\n"
         ax.set_title(sub, fontsize=9)
     return _save(fig, path)
 
 
-def _n_range_at_zero_LM(vehicle: Vehicle, lam, T_N: float) -> tuple[float, float] | None:
+def yaw_range_at_hover(vehicle: Vehicle, lam, T_N: float) -> tuple[float, float] | None:
     """Attainable yaw moment range [N m] at (T, L, M) = (T_N, 0, 0), by LP; None if none."""
     fixed = {"T": T_N, "L": 0.0, "M": 0.0}
     try:
@@ -334,7 +334,7 @@ def plot_avcs_LM0(vehicle: Vehicle, cases, path: Path) -> Path:
             continue
         Q = np.vstack([P, P[:1]])
         ax.fill(P[:, 0], P[:, 1], color=color, alpha=0.15)
-        ax.plot(Q[:, 0], Q[:, 1], color=color, ls=ls, lw=lw, label=f"{name}  λ = {_lam_text(lam)}")
+        ax.plot(Q[:, 0], Q[:, 1], color=color, ls=ls, lw=lw, label=f"{name}  λ = {lam_text(lam)}")
     mg = vehicle.mass_kg * G_M_S2
     ax.axvline(mg, color="k", ls="--", lw=1.0, label=f"hover T = m g = {mg:.1f} N")
     ax.axhline(0.0, color="0.5", lw=0.6)
