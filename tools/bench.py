@@ -186,7 +186,7 @@ def replay(scenario, rec: dict, components: bool) -> tuple[np.ndarray, dict]:
         _timed_subclass(ctrl.position, {"step": "position"}, acc)
         _timed_subclass(ctrl.attitude, {"step": "attitude"}, acc)
         _timed_subclass(
-            ctrl.allocator, {"allocate": "allocation", "nu_achieved": "nu_achieved"}, acc
+            ctrl.allocator, {"allocate": "allocation", "nu_achieved": "allocation"}, acc
         )
     samples, commands, u_rec = rec["samples"], rec["commands"], rec["u"]
     n = len(samples)
