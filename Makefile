@@ -19,7 +19,7 @@ test: setup
 	$(BIN)/pytest -q
 
 paper: setup
-	$(BIN)/hexftc sim sitl/scenarios/paper.toml --out $(OUT)
+	$(BIN)/hexftc launch sitl/scenarios/paper.toml --out $(OUT)
 
 lint: setup
 	$(BIN)/ruff check .

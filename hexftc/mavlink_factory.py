@@ -45,10 +45,10 @@ def TraceRecorder():  # noqa: N802 - mirrors the class name
     return _T()
 
 
-def plant_row(plant, t_s, u_bar_applied):
+def plant_row(plant, t_s, u_bar_applied, sensors=None):
     from hexftc.trace import plant_row as _row
 
-    return _row(plant, t_s, u_bar_applied)
+    return _row(plant, t_s, u_bar_applied, sensors)
 
 
 def controller_row(ctrl, t_s):

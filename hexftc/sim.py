@@ -120,9 +120,7 @@ def run(
             ci += 1
         imu, att, gps = sensors.sample(plant, t_us)
         u = ctrl.step(imu, att, gps)
-        row = plant_row(plant, t_s, u)
-        row["gps_error_ned_m"] = tuple(sensors.gps_error_ned_m)
-        rec_p.append(row)
+        rec_p.append(plant_row(plant, t_s, u, sensors))
         rec_c.append(controller_row(ctrl, t_s))
         if k == n_steps:
             break

@@ -49,7 +49,8 @@ class TraceRecorder:
         return {k: np.asarray(v, dtype=float) for k, v in self._cols.items()}
 
 
-def plant_row(plant, t_s: float, u_bar_applied) -> dict:
+def plant_row(plant, t_s: float, u_bar_applied, sensors=None) -> dict:
+    """Truth at t_s; with `sensors` (a `SensorSuite`) also the GPS error it had then."""
     s = plant.state
     q = tuple(s.quaternion_wxyz)
     return {
@@ -64,6 +65,7 @@ def plant_row(plant, t_s: float, u_bar_applied) -> dict:
         "nu_true": tuple(plant.nu_true),
         "u_bar_applied": tuple(u_bar_applied),
         "wind_ned_m_s": tuple(plant.wind_ned_m_s),
+        **({"gps_error_ned_m": tuple(sensors.gps_error_ned_m)} if sensors is not None else {}),
     }
 
 

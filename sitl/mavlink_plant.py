@@ -33,11 +33,11 @@ from hexftc import mavlink_io as mio
 from hexftc.mavlink_factory import DEFAULT_FACTORY
 from hexftc.mavlink_factory import load as load_factory
 from hexftc.rotation import quat_to_euler
+from hexftc.sim import CRASH_GRACE_S
 
 m2 = mio.mavlink2
 PERIOD_S = mio.PERIOD_US * 1e-6
 SUBSTEP_US = 1000  # real-time plant step, us
-CRASH_GRACE_S = 1.0  # as hexftc.sim: keep simulating this long after a crash
 RESEND_AFTER_S = 0.2  # lockstep: resend the sensor datagram if unanswered this long (wall)
 PARAM_NAMES = tuple(f"SIM_MOT{i}_EFF" for i in range(1, mio.N_MOTORS + 1))
 # Ground-station telemetry periods, simulation time, us.
@@ -467,10 +467,8 @@ class PlantNode:
         return rc
 
     def _record(self, t_s: float, u_bar) -> None:
-        row = self.f.plant_row(self.plant, t_s, u_bar)
-        if hasattr(self.sensors, "gps_error_ned_m"):  # as hexftc.sim records it
-            row["gps_error_ned_m"] = tuple(self.sensors.gps_error_ned_m)
-        self.trace.append(row)
+        sensors = self.sensors if hasattr(self.sensors, "gps_error_ned_m") else None
+        self.trace.append(self.f.plant_row(self.plant, t_s, u_bar, sensors))
 
     def _run_lockstep(self) -> int:
         n_steps = int(round(self.duration_s / PERIOD_S))

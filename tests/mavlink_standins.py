@@ -211,7 +211,7 @@ class TraceRecorder:
         return {k: np.asarray(v, dtype=float) for k, v in self.cols.items()}
 
 
-def plant_row(plant, t_s, u_bar_applied):
+def plant_row(plant, t_s, u_bar_applied, sensors=None):
     return {
         "t_s": t_s,
         "pos_true_ned_m": tuple(plant.state.position_ned_m),
