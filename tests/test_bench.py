@@ -62,6 +62,8 @@ def test_quick_json_schema(quick_json):
     else:
         assert 0.0 <= rt["overrun_fraction"] <= 1.0 and rt["latency_p99_ms"] > 0
     assert len(d["load_start"]) == 3
+    md = bench.markdown(d)
+    assert "| controller step p99 (worst phase) | <= 300 us |" in md and d["machine"] in md
 
 
 def test_quick_json_consistent(quick_json):

@@ -582,6 +582,84 @@ def table(res: dict) -> str:
     return "\n".join(lines)
 
 
+def markdown(res: dict) -> str:
+    """The targets table of docs/benchmarks.md (issue 6) from a results dict."""
+
+    def g(x, fmt="{:.3g}"):
+        return "null" if x is None else fmt.format(x)
+
+    def pc(x):
+        return "null" if x is None else f"{100 * x:.1f} %"
+
+    c, a, rt = res["controller"], res["allocation"], res["realtime"]
+    w = a["wls"]
+    p10 = a["paper(i_max=10)"]
+    ph = c["phases"]
+    comp = ", ".join(
+        f"{k} {max(p[k]['median'] for p in ph.values()):.0f}" for k in (*COMPONENTS, "other")
+    )
+    rows = [
+        ("controller step median (worst phase)", "<= 100 us", f"{c['median']:.0f} us"),
+        ("controller step p99 (worst phase)", "<= 300 us", f"{c['p99']:.0f} us"),
+        ("  per component, median (worst phase)", "", comp + " us"),
+        ("wls warm: J (17) <= 1.05 J_min", ">= 99 % of cases", pc(w["cost_within_5pct_fraction"])),
+        (
+            "wls warm: J (17) on the box boundary (J = inf)",
+            "",
+            pc(w["cost_boundary_fraction"]),
+        ),
+        ("wls warm: r'Wr / lsq_linear optimum p99", "<= 1.25", g(w["residual_ratio_p99"])),
+        ("wls warm: cases worse than pinv", "0", pc(w["worse_than_pinv_fraction"])),
+        (
+            "newton warm: J <= 1.05 J_min; r'Wr ratio p99",
+            "",
+            f"{pc(a['newton']['cost_within_5pct_fraction'])}; "
+            f"{g(a['newton']['residual_ratio_p99'])}",
+        ),
+        (
+            "paper (i_max 30) warm / cold: J <= 1.05 J_min; r'Wr ratio p99",
+            "",
+            f"{pc(a['paper']['cost_within_5pct_fraction'])} / "
+            f"{pc(a['paper']['cold']['cost_within_5pct_fraction'])}; "
+            f"{g(a['paper']['residual_ratio_p99'])} / "
+            f"{g(a['paper']['cold']['residual_ratio_p99'])}",
+        ),
+        (
+            "paper 5 x 10 warm / cold: J <= 1.05 J_min",
+            "",
+            f"{pc(p10['cost_within_5pct_fraction'])} / "
+            f"{pc(p10['cold']['cost_within_5pct_fraction'])}",
+        ),
+        (
+            "paper 5 x 10 warm / cold: r'Wr ratio p99",
+            "",
+            f"{g(p10['residual_ratio_p99'])} / {g(p10['cold']['residual_ratio_p99'])}",
+        ),
+        ("wls warm per call, median", "", f"{g(w['step_us_median'], '{:.0f}')} us"),
+        ("in-process paper scenario", ">= 20x", f"{g(res['sim_realtime_factor'])}x"),
+        (
+            "lockstep MAVLink pair, paper scenario",
+            ">= 5x",
+            f"{g(res['lockstep_realtime_factor'])}x",
+        ),
+        ("real time: overruns", "< 0.5 %", pc(rt.get("overrun_fraction"))),
+        ("real time: period jitter p99", "< 0.5 ms", f"{g(rt.get('jitter_p99_ms'))} ms"),
+        (
+            "real time: latency p50 / p99",
+            "p99 < 1 ms",
+            f"{g(rt.get('latency_p50_ms'))} / {g(rt.get('latency_p99_ms'))} ms",
+        ),
+    ]
+    load = [round(x, 1) for x in res["load_start"]]
+    head = (
+        f"Machine: {res['machine']}. Commit {res['git_commit']}, "
+        f"{'--quick' if res['quick'] else 'full'} run, load average at start {load}.\n\n"
+    )
+    lines = ["| what | target | measured |", "|---|---|---|"]
+    lines += [f"| {w_} | {t} | {m} |" for w_, t, m in rows]
+    return head + "\n".join(lines) + "\n"
+
+
 def run(quick: bool, mavlink: bool = True) -> dict:
     wall0 = time.perf_counter()
     res = {"machine": machine(), "git_commit": git_commit(), "quick": quick}
@@ -633,11 +711,14 @@ def main(argv=None) -> int:
     ap.add_argument("--json", help="write the results here")
     ap.add_argument("--quick", action="store_true", help="smaller everything (< 60 s)")
     ap.add_argument("--skip-mavlink", action="store_true", help="no `hexftc launch` runs")
+    ap.add_argument("--markdown", help="write the targets table (docs/benchmarks.md) here")
     a = ap.parse_args(argv)
     res = _jsonable(run(a.quick, mavlink=not a.skip_mavlink))
     print(table(res))
     if a.json:
         Path(a.json).write_text(json.dumps(res, indent=2) + "\n")
+    if a.markdown:
+        Path(a.markdown).write_text(markdown(res))
     return 0
 
 
