@@ -85,16 +85,10 @@ def run_sim(args) -> int:
         return 2
     print_summary(summary)
     if not args.no_figures:
-        _figures(args.out)
+        from hexftc.figures import make_all
+
+        make_all(args.out, vehicle=scenario.vehicle)
     return 0
-
-
-def _figures(out_dir) -> None:
-    try:
-        figures = importlib.import_module("hexftc.figures")
-    except ModuleNotFoundError:
-        return
-    figures.make_all(out_dir)
 
 
 def print_summary(s: dict) -> None:

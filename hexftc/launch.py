@@ -59,6 +59,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--allocator", default=None)
     p.add_argument("--no-nss", dest="nss", action="store_false", default=None)
+    p.add_argument("--no-figures", action="store_true", help="do not draw figures and report")
     p.add_argument("--factory", default=DEFAULT_FACTORY, help=argparse.SUPPRESS)
 
 
@@ -192,6 +193,15 @@ def run(args) -> int:
             f"{wall:.1f} s wall; {out}/summary.json, trace.npz, telemetry.tlog",
             file=sys.stderr,
         )
+    if args.factory == DEFAULT_FACTORY and (out / "trace.npz").exists():
+        from hexftc.cli import print_summary
+
+        print_summary(summary)
+        if not args.no_figures:
+            from hexftc.figures import make_all
+
+            make_all(out, vehicle=getattr(scenario, "vehicle", None))
+            print(f"launch: figures and report in {out}/figures, report.html", file=sys.stderr)
     return rc
 
 
