@@ -585,8 +585,8 @@ def table(res: dict) -> str:
 def markdown(res: dict) -> str:
     """The targets table of docs/benchmarks.md (issue 6) from a results dict."""
 
-    def g(x, fmt="{:.3g}"):
-        return "null" if x is None else fmt.format(x)
+    def g(x, fmt="{:.3g}", unit=""):
+        return "null" if x is None else fmt.format(x) + unit
 
     def pc(x):
         return "null" if x is None else f"{100 * x:.1f} %"
@@ -635,19 +635,19 @@ def markdown(res: dict) -> str:
             "",
             f"{g(p10['residual_ratio_p99'])} / {g(p10['cold']['residual_ratio_p99'])}",
         ),
-        ("wls warm per call, median", "", f"{g(w['step_us_median'], '{:.0f}')} us"),
-        ("in-process paper scenario", ">= 20x", f"{g(res['sim_realtime_factor'])}x"),
+        ("wls warm per call, median", "", g(w["step_us_median"], "{:.0f}", " us")),
+        ("in-process paper scenario", ">= 20x", g(res["sim_realtime_factor"], unit="x")),
         (
             "lockstep MAVLink pair, paper scenario",
             ">= 5x",
-            f"{g(res['lockstep_realtime_factor'])}x",
+            g(res["lockstep_realtime_factor"], unit="x"),
         ),
         ("real time: overruns", "< 0.5 %", pc(rt.get("overrun_fraction"))),
-        ("real time: period jitter p99", "< 0.5 ms", f"{g(rt.get('jitter_p99_ms'))} ms"),
+        ("real time: period jitter p99", "< 0.5 ms", g(rt.get("jitter_p99_ms"), unit=" ms")),
         (
             "real time: latency p50 / p99",
             "p99 < 1 ms",
-            f"{g(rt.get('latency_p50_ms'))} / {g(rt.get('latency_p99_ms'))} ms",
+            f"{g(rt.get('latency_p50_ms'))} / {g(rt.get('latency_p99_ms'), unit=' ms')}",
         ),
     ]
     load = [round(x, 1) for x in res["load_start"]]
