@@ -207,7 +207,7 @@ def replay(scenario, rec: dict, components: bool) -> tuple[np.ndarray, dict]:
         if components:
             for c in COMPONENTS:
                 comp[c][k] = acc[c]
-        if k % 97 == 0 and not np.array_equal(u, u_rec[k]):
+        if not np.array_equal(u, u_rec[k]):
             raise RuntimeError(f"replay diverged from the closed loop at step {k}")
     return total, comp
 
@@ -491,6 +491,7 @@ def bench_realtime(quick: bool) -> dict:
         # sensor datagram sent by the plant -> its command received back (wall)
         "latency_p50_ms": rtt["p50"],
         "latency_p99_ms": rtt["p99"],
+        "companion_step_ms": cs.get("step_time_ms"),
         "steps": steps,
         "sim_s": ps.get("sim_time_s"),
     }
