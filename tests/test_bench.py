@@ -5,6 +5,7 @@ ratios are the ones defined in docs/benchmarks.md)."""
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -62,6 +63,9 @@ def test_quick_json_schema(quick_json):
     else:
         assert 0.0 <= rt["overrun_fraction"] <= 1.0 and rt["latency_p99_ms"] > 0
     assert len(d["load_start"]) == 3
+    for sec in ("controller", "allocation", "sim", "lockstep", "realtime"):
+        share = d["cpu_share"][sec]["process"]
+        assert 0.0 < share <= os.cpu_count() + 0.05, (sec, share)  # BLAS may add threads
     md = bench.markdown(d)
     assert "| controller step p99 (worst phase) | <= 300 us |" in md and d["machine"] in md
 

@@ -29,6 +29,7 @@ import json
 import math
 import os
 import platform
+import resource
 import subprocess
 import sys
 import tempfile
@@ -430,6 +431,17 @@ def profile_sim(scn, duration_s: float, top: int = 20) -> list:
 
 
 # ------------------------------------------------------------------------------- 4. MAVLink
+def _launch_help() -> str:
+    p = subprocess.run(
+        [sys.executable, "-m", "hexftc.cli", "launch", "--help"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    return p.stdout
+
+
 def launch(mode: str, duration_s: float | None, timeout_s: float) -> dict:
     """Run `hexftc launch` (lockstep or realtime) on the paper scenario; its summary.json."""
     from hexftc import mavlink_io as mio
@@ -437,6 +449,8 @@ def launch(mode: str, duration_s: float | None, timeout_s: float) -> dict:
     with tempfile.TemporaryDirectory(prefix="hexftc_bench_") as tmp:
         cmd = [sys.executable, "-m", "hexftc.cli", "launch", str(PAPER), "--out", tmp]
         cmd += ["--gcs", "none", "--port-base", str(mio.free_port_base()), f"--{mode}"]
+        if "--no-figures" in _launch_help():
+            cmd.append("--no-figures")  # figures are drawn after the run; not measured here
         if duration_s is not None:
             cmd += ["--duration", str(duration_s)]
         t0 = time.perf_counter()
@@ -654,24 +668,65 @@ def markdown(res: dict) -> str:
     load = [round(x, 1) for x in res["load_start"]]
     head = (
         f"Machine: {res['machine']}. Commit {res['git_commit']}, "
-        f"{'--quick' if res['quick'] else 'full'} run, load average at start {load}.\n\n"
+        f"{'--quick' if res['quick'] else 'full'} run, load average at start {load}"
     )
+    cs = res.get("cpu_share", {})
+    if "controller" in cs and "sim" in cs:
+        head += (
+            f", CPU share (process CPU s per wall s) controller {cs['controller']['process']:.2f}, "
+            f"sim {cs['sim']['process']:.2f}"
+        )
+    head += ".\n\n"
     lines = ["| what | target | measured |", "|---|---|---|"]
     lines += [f"| {w_} | {t} | {m} |" for w_, t, m in rows]
     return head + "\n".join(lines) + "\n"
+
+
+class CpuShare:
+    """CPU time this process (and its finished children) got per wall second of a section:
+    ~1 on an idle core for in-process work; well below 1 means other jobs took the CPU and
+    wall-clock timings of that section are inflated."""
+
+    def __enter__(self):
+        self.w0, self.p0 = time.perf_counter(), time.process_time()
+        self.c0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return self
+
+    def __exit__(self, *exc):
+        wall = time.perf_counter() - self.w0
+        c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        child = (c1.ru_utime + c1.ru_stime) - (self.c0.ru_utime + self.c0.ru_stime)
+        self.value = {
+            "wall_s": wall,
+            "process": (time.process_time() - self.p0) / wall if wall > 0 else None,
+            "children": child / wall if wall > 0 else None,
+            "load_end": list(os.getloadavg()),
+        }
+        return False
 
 
 def run(quick: bool, mavlink: bool = True) -> dict:
     wall0 = time.perf_counter()
     res = {"machine": machine(), "git_commit": git_commit(), "quick": quick}
     res["load_start"] = list(os.getloadavg())
-    res["controller"] = bench_controller(quick, repeats=3 if quick else 7)
+    cpu = res["cpu_share"] = {}
+    with CpuShare() as c:
+        res["controller"] = bench_controller(quick, repeats=3 if quick else 7)
+    cpu["controller"] = c.value
     res["load_after_controller"] = list(os.getloadavg())
-    res["allocation_detail"] = bench_allocation(quick)
-    res["sim"] = bench_sim(quick)
+    with CpuShare() as c:
+        res["allocation_detail"] = bench_allocation(quick)
+    cpu["allocation"] = c.value
+    with CpuShare() as c:
+        res["sim"] = bench_sim(quick)
+    cpu["sim"] = c.value
     if mavlink:
-        res["lockstep"] = bench_lockstep(quick)
-        res["realtime"] = bench_realtime(quick)
+        with CpuShare() as c:
+            res["lockstep"] = bench_lockstep(quick)
+        cpu["lockstep"] = c.value
+        with CpuShare() as c:
+            res["realtime"] = bench_realtime(quick)
+        cpu["realtime"] = c.value
     else:
         res["lockstep"] = {"realtime_factor": None, "reason": "skipped (--skip-mavlink)"}
         res["realtime"] = {
