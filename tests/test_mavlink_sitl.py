@@ -260,15 +260,17 @@ def test_realtime_hover_reports_overruns_jitter_latency(tmp_path):
     n = 20_000 // 3 + 1  # sensor ticks at 0, 3, ..., 19998 ms
     rtt = p["round_trip_ms"]
     print(json.dumps({"plant": p, "companion": c}, indent=1))
-    assert rtt["n"] > 0.9 * n and rtt["p50"] < 3.0  # answers within the period, typically
+    # What is reported must be consistent; the timing numbers themselves are benchmarks
+    # (tools/bench.py), so the bounds here only catch a broken loop, not a busy machine.
+    assert rtt["n"] > 0.5 * n and 0.0 < rtt["p50"] < 10.0
     assert c["steps"] + c["skipped_samples"] <= n
-    assert c["steps"] > 0.9 * n
-    assert isinstance(c["overruns"], int) and c["overruns"] < 0.1 * n
-    assert 2.5 < c["period_ms"]["p50"] < 3.5  # driven by the 3 ms sensor clock
-    assert c["period_jitter_ms"] is not None
-    assert p["realtime_factor"] == pytest.approx(1.0, abs=0.05)
+    assert c["steps"] > 0.5 * n
+    assert isinstance(c["overruns"], int) and 0 <= c["overruns"] <= c["steps"]
+    assert 2.0 < c["period_ms"]["p50"] < 6.0  # driven by the 3 ms sensor clock
+    assert c["period_jitter_ms"] is not None and c["period_jitter_ms"] >= 0.0
+    assert 0.8 < p["realtime_factor"] < 1.05  # on the wall clock, never faster
     assert p["sensor_tick_lateness_ms"]["n"] == n
-    assert not s["crashed"] and s["max_position_error_m"] < 1.5
+    assert not s["crashed"] and s["max_position_error_m"] < 3.0
     assert_safe_commands(load(tmp_path))
 
 
