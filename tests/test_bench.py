@@ -66,6 +66,8 @@ def test_quick_json_schema(quick_json):
     for sec in ("controller", "allocation", "sim", "lockstep", "realtime"):
         share = d["cpu_share"][sec]["process"]
         assert 0.0 < share <= os.cpu_count() + 0.05, (sec, share)  # BLAS may add threads
+        busy = d["cpu_share"][sec].get("machine_busy", 0.5)
+        assert 0.0 < busy <= 1.0, (sec, busy)  # fraction of all CPUs
     md = bench.markdown(d)
     assert "| controller step p99 (worst phase) | <= 300 us |" in md and d["machine"] in md
 

@@ -591,6 +591,13 @@ def table(res: dict) -> str:
             f"[<0.5], jitter p99 {rt['jitter_p99_ms']:.3f} ms [<0.5], latency p50 "
             f"{rt['latency_p50_ms']:.3f} / p99 {rt['latency_p99_ms']:.3f} ms [<1]"
         )
+    share = ", ".join(
+        f"{k} {v['process']:.2f}"
+        + (f"+{v['children']:.2f}" if v["children"] else "")
+        + (f" (machine {100 * v['machine_busy']:.0f} %)" if "machine_busy" in v else "")
+        for k, v in res.get("cpu_share", {}).items()
+    )
+    lines.append(f"CPU share per wall s (process+children; machine busy): {share}")
     lines.append(
         f"load at end: {[round(x, 2) for x in res['load_end']]}; wall {res['wall_s']:.1f} s"
     )
@@ -676,6 +683,11 @@ def markdown(res: dict) -> str:
             f", CPU share (process CPU s per wall s) controller {cs['controller']['process']:.2f}, "
             f"sim {cs['sim']['process']:.2f}"
         )
+        if "machine_busy" in cs["controller"]:
+            head += (
+                f"; whole machine busy {100 * cs['controller']['machine_busy']:.0f} % of "
+                f"{os.cpu_count()} CPUs during the controller part"
+            )
     head += ".\n\n"
     lines = ["| what | target | measured |", "|---|---|---|"]
     lines += [f"| {w_} | {t} | {m} |" for w_, t, m in rows]
@@ -685,9 +697,23 @@ def markdown(res: dict) -> str:
 class CpuShare:
     """CPU time this process (and its finished children) got per wall second of a section:
     ~1 on an idle core for in-process work; well below 1 means other jobs took the CPU and
-    wall-clock timings of that section are inflated."""
+    wall-clock timings of that section are inflated. Also the whole machine's busy and steal
+    fractions (/proc/stat): a busy sibling CPU slows this one down even at share 1.0."""
+
+    @staticmethod
+    def _stat():
+        """(busy, steal, total) jiffies over all CPUs from /proc/stat, or None."""
+        try:
+            f = [int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]]
+        except (OSError, ValueError):
+            return None
+        idle = f[3] + (f[4] if len(f) > 4 else 0)
+        steal = f[7] if len(f) > 7 else 0
+        total = sum(f[:8])
+        return total - idle - steal, steal, total
 
     def __enter__(self):
+        self.s0 = self._stat()
         self.w0, self.p0 = time.perf_counter(), time.process_time()
         self.c0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         return self
@@ -702,6 +728,12 @@ class CpuShare:
             "children": child / wall if wall > 0 else None,
             "load_end": list(os.getloadavg()),
         }
+        s1 = self._stat()
+        if self.s0 is not None and s1 is not None and s1[2] > self.s0[2]:
+            dt = s1[2] - self.s0[2]
+            # whole machine, all CPUs: busy (user+system+irq) and hypervisor steal, of capacity
+            self.value["machine_busy"] = (s1[0] - self.s0[0]) / dt
+            self.value["machine_steal"] = (s1[1] - self.s0[1]) / dt
         return False
 
 
