@@ -133,10 +133,15 @@ class AttitudeLoop:
 
         # Desired specific thrust vector (11) and its first two derivatives.
         a_d = (-tau_d * z_d[0], -tau_d * z_d[1], -tau_d * z_d[2])
-        ad_dot = tuple(-tau_dot_d * z_d[i] - tau_d * zd_dot[i] for i in range(3))
-        ad_ddot = tuple(
-            -tau_ddot_d * z_d[i] - 2.0 * tau_dot_d * zd_dot[i] - tau_d * zd_ddot[i]
-            for i in range(3)
+        ad_dot = (
+            -tau_dot_d * z_d[0] - tau_d * zd_dot[0],
+            -tau_dot_d * z_d[1] - tau_d * zd_dot[1],
+            -tau_dot_d * z_d[2] - tau_d * zd_dot[2],
+        )
+        ad_ddot = (
+            -tau_ddot_d * z_d[0] - 2.0 * tau_dot_d * zd_dot[0] - tau_d * zd_ddot[0],
+            -tau_ddot_d * z_d[1] - 2.0 * tau_dot_d * zd_dot[1] - tau_d * zd_ddot[1],
+            -tau_ddot_d * z_d[2] - 2.0 * tau_dot_d * zd_dot[2] - tau_d * zd_ddot[2],
         )
 
         # Current thrust vector a = -tau_u z_B (allocated thrust, measured attitude).
@@ -160,7 +165,11 @@ class AttitudeLoop:
         # omega_d_dot analytically: d/dt R_BI v = -omega x w + R_BI v_dot,
         # v_dot = t_d_ddot + K_t (t_d_dot - a_dot), a_dot = R_IB (-tau w_y, tau w_x, -tau_dot).
         a_dot = _mul(R_IB, (-self.tau_u * omega[1], self.tau_u * omega[0], -u2z))
-        v_dot = tuple(ad_ddot[i] + Kt[i] * (ad_dot[i] - a_dot[i]) for i in range(3))
+        v_dot = (
+            ad_ddot[0] + Kt[0] * (ad_dot[0] - a_dot[0]),
+            ad_ddot[1] + Kt[1] * (ad_dot[1] - a_dot[1]),
+            ad_ddot[2] + Kt[2] * (ad_dot[2] - a_dot[2]),
+        )
         r = _mul_T(R_IB, v_dot)
         w_dot = (r[0] - (omega[1] * w[2] - omega[2] * w[1]),
                  r[1] - (omega[2] * w[0] - omega[0] * w[2]),
