@@ -21,7 +21,7 @@ from hexftc.attitude import AttitudeConfig, AttitudeLoop
 from hexftc.estimation import EffectivenessEstimator, EstimatorConfig
 from hexftc.navigation import NavConfig, NavFilter
 from hexftc.position import PositionConfig, PositionLoop
-from hexftc.rotation import euler_to_quat, quat_to_rot
+from hexftc.rotation import euler_to_rot
 from hexftc.sensing import AttitudeSample, GpsSample, ImuSample
 from hexftc.vehicle import Vehicle
 
@@ -209,12 +209,13 @@ class Controller:
         self._last_time_us = imu.time_us
 
         accel, gyro = imu.accel_frd_m_s2, imu.gyro_frd_rad_s
-        angles = (att.roll_rad, att.pitch_rad, att.yaw_rad)
-        if not all(math.isfinite(x) for x in (*accel, *gyro, *angles)):
-            # Untrusted input: keep the last command rather than feed NaN to any filter.
+        roll, pitch, yaw = att.roll_rad, att.pitch_rad, att.yaw_rad
+        # Untrusted input: on a non-finite value keep the last command rather than feed NaN to
+        # any filter (x - x is 0.0 for finite x, NaN for NaN and inf).
+        if (sum(accel) + sum(gyro) + roll + pitch + yaw) * 0.0 != 0.0:
             self.rejected_inputs += 1
             return self.u_bar.copy()
-        R_IB = quat_to_rot(euler_to_quat(*angles))
+        R_IB = euler_to_rot(roll, pitch, yaw)
         self.R_IB, self.gyro = R_IB, gyro
 
         # Navigation filter: predict with the IMU, correct with GPS when a fix arrives.

@@ -89,6 +89,18 @@ def euler_to_quat(roll_rad: float, pitch_rad: float, yaw_rad: float) -> tuple:
     )
 
 
+def euler_to_rot(roll_rad: float, pitch_rad: float, yaw_rad: float) -> tuple:
+    """R_IB (row-major 9-tuple) of ZYX Euler angles: R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    cr, sr = math.cos(roll_rad), math.sin(roll_rad)
+    cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
+    cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
+    return (
+        cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr,
+        sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr,
+        -sp, cp * sr, cp * cr,
+    )  # fmt: skip
+
+
 def quat_to_euler(q) -> tuple[float, float, float]:
     """Quaternion to ZYX Euler (roll, pitch, yaw) in rad; pitch clamped at +-90 deg."""
     w, x, y, z = q

@@ -1,0 +1,86 @@
+"""The 3 ms controller step: bad input handling, configuration, rotation helper."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from hexftc.controller import Controller, ControllerConfig, ControllerConfigError
+from hexftc.rotation import euler_to_quat, euler_to_rot, quat_to_rot
+from hexftc.sensing import AttitudeSample, GpsSample, ImuSample
+
+HOME = (47.397742, 8.545594, 488.0)
+
+
+def _hover_samples(k: int):
+    t = k * 3000
+    imu = ImuSample(t, (0.0, 0.0, -9.80665), (0.0, 0.0, 0.0))
+    att = AttitudeSample(t, 0.0, 0.0, 0.0)
+    gps = GpsSample(t, HOME[0], HOME[1], HOME[2] + 10.0, (0.0, 0.0, 0.0)) if k % 33 == 0 else None
+    return imu, att, gps
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+@pytest.mark.parametrize("field", ["accel", "gyro", "roll", "yaw"])
+def test_nonfinite_sample_keeps_last_command(bad, field):
+    c = Controller(home_lla=HOME)
+    for k in range(100):
+        u_good = c.step(*_hover_samples(k))
+    imu, att, gps = _hover_samples(100)
+    if field == "accel":
+        imu = ImuSample(imu.time_us, (0.0, bad, -9.8), imu.gyro_frd_rad_s)
+    elif field == "gyro":
+        imu = ImuSample(imu.time_us, imu.accel_frd_m_s2, (bad, 0.0, 0.0))
+    else:
+        att = AttitudeSample(att.time_us, bad if field == "roll" else 0.0, 0.0,
+                             bad if field == "yaw" else 0.0)  # fmt: skip
+    u = c.step(imu, att, gps)
+    assert c.rejected_inputs == 1
+    assert np.array_equal(u, u_good)
+    # and the filters were not poisoned: the next good sample gives a finite command
+    u = c.step(*_hover_samples(101))
+    assert np.all(np.isfinite(u)) and np.all((u >= 0) & (u <= 1))
+    assert np.all(np.isfinite(c.lam_hat))
+
+
+def test_hover_from_measurements_commands_hover():
+    c = Controller(home_lla=HOME)
+    for k in range(1000):
+        u = c.step(*_hover_samples(k))
+    assert np.allclose(u, c.vehicle.u_bar_hover, atol=0.02)
+    assert np.allclose(c.x_d, (0.0, 0.0, -10.0), atol=0.05)
+
+
+@pytest.mark.parametrize(
+    "overrides, needle",
+    [
+        ({"alocator": "wls"}, "controller.alocator"),
+        ({"allocator": "magic"}, "'magic'"),
+        ({"nss": 1}, "controller.nss = 1"),
+        ({"position": {"K_x": [1, 2]}}, "controller.position.K_x"),
+        ({"attitude": {"K_omega": "fast"}}, "controller.attitude.K_omega"),
+        ({"attitude": {"spin_lag_T_s": math.nan}}, "controller.attitude.spin_lag_T_s"),
+        ({"dt_s": 0.5}, "controller.dt_s = 0.5"),
+        ({"estimator": {"nope": 1}}, "nope"),
+    ],
+)
+def test_config_errors_name_the_field(overrides, needle):
+    with pytest.raises(ControllerConfigError) as e:
+        ControllerConfig.from_overrides(overrides)
+    assert needle in str(e.value)
+
+
+def test_config_overrides_apply():
+    cfg = ControllerConfig.from_overrides(
+        {"allocator": "paper", "nss": False, "position": {"K_x": [1, 1, 2]}}
+    )
+    assert cfg.allocator == "paper" and cfg.nss is False and cfg.position.K_x == (1.0, 1.0, 2.0)
+
+
+def test_euler_to_rot_equals_quaternion_path():
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        e = rng.uniform(-3.0, 3.0, 3) * (1.0, 0.5, 1.0)
+        assert np.allclose(euler_to_rot(*e), quat_to_rot(euler_to_quat(*e)), atol=1e-14)
