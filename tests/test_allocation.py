@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+
+import allocation_reference
 import numpy as np
 import pytest
 from scipy.optimize import lsq_linear, minimize
@@ -293,3 +296,19 @@ def test_make_allocator_rejects_unknown_names_and_options():
         make_allocator("paper", alpha=1.5)
     with pytest.raises(ValueError, match="W"):
         make_allocator("wls", W=(1.0, 1.0, -1.0, 1.0))
+
+
+# -- recorded outputs (issue 6: the speed work must not change behaviour) ----------------------
+
+REFERENCE = json.loads(allocation_reference.PATH.read_text())
+
+
+@pytest.mark.parametrize(
+    "run", REFERENCE["runs"], ids=lambda r: f"{r['name']}-{json.dumps(r['options'])}"
+)
+def test_outputs_equal_the_recorded_reference(run):
+    outs, stats = allocation_reference.replay(run["name"], run["options"], REFERENCE["calls"])
+    got, want = np.array(outs), np.array(run["outputs"])
+    # rounding only: 1e-12 relative to the unit box of u_bar
+    np.testing.assert_allclose(got, want, rtol=0.0, atol=1e-12)
+    assert stats == run["stats"]
