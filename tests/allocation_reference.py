@@ -98,8 +98,13 @@ def calls(seed: int = 6) -> list[dict]:
     return out
 
 
-def replay(name: str, options: dict, seq: list[dict]) -> tuple[list[list[float]], dict]:
-    """Outputs (one list of 6 per call) and the final stats of allocator `name` over `seq`."""
+def replay(
+    name: str, options: dict, seq: list[dict], fast: bool = False
+) -> tuple[list[list[float]], dict]:
+    """Outputs (one list of 6 per call) and the final stats of allocator `name` over `seq`.
+
+    fast: call `allocate_fast` (lists and tuples in, list out) instead of `allocate`.
+    """
     alloc = make_allocator(name, **options)
     last = None
     outs = []
@@ -113,7 +118,10 @@ def replay(name: str, options: dict, seq: list[dict]) -> tuple[list[list[float]]
             u_prev = None
         else:
             u_prev = np.array(c["u_prev"])
-        u = alloc.allocate(np.array(c["nu"]), np.array(c["lam"]), u_prev)
+        if fast:
+            u = alloc.allocate_fast(tuple(c["nu"]), c["lam"], u_prev)
+        else:
+            u = alloc.allocate(np.array(c["nu"]), np.array(c["lam"]), u_prev)
         last = u
         outs.append([float(x) for x in u])
     return outs, dict(alloc.stats)

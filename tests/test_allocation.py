@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.optimize import lsq_linear, minimize
 
-from hexftc.allocation import ALLOCATORS, Problem, attainable_range, make_allocator
+from hexftc.allocation import ALLOCATORS, Problem, attainable_range, common, make_allocator
 from hexftc.vehicle import G_M_S2, Vehicle
 
 V = Vehicle()
@@ -306,9 +306,32 @@ REFERENCE = json.loads(allocation_reference.PATH.read_text())
 @pytest.mark.parametrize(
     "run", REFERENCE["runs"], ids=lambda r: f"{r['name']}-{json.dumps(r['options'])}"
 )
-def test_outputs_equal_the_recorded_reference(run):
-    outs, stats = allocation_reference.replay(run["name"], run["options"], REFERENCE["calls"])
+@pytest.mark.parametrize("fast", [False, True], ids=["allocate", "allocate_fast"])
+def test_outputs_equal_the_recorded_reference(run, fast):
+    outs, stats = allocation_reference.replay(
+        run["name"], run["options"], REFERENCE["calls"], fast=fast
+    )
     got, want = np.array(outs), np.array(run["outputs"])
     # rounding only: 1e-12 relative to the unit box of u_bar
     np.testing.assert_allclose(got, want, rtol=0.0, atol=1e-12)
     assert stats == run["stats"]
+
+
+def test_unrolled_cholesky_equals_the_loops_and_solves():
+    rng = np.random.default_rng(5)
+    for n_sub in range(7):
+        for _ in range(5):
+            M = rng.standard_normal((6, 6))
+            H = (M @ M.T + 0.1 * np.eye(6)).tolist()
+            b = rng.standard_normal(6).tolist()
+            idx = sorted(rng.choice(6, size=n_sub, replace=False).tolist())
+            x = common.chol_solve(H, b, idx)
+            assert x == common.chol_solve_loops(H, b, idx)  # same operations, same numbers
+            if idx:
+                Hs = np.array(H)[np.ix_(idx, idx)]
+                np.testing.assert_allclose(Hs @ x, np.array(b)[idx], rtol=1e-9, atol=1e-9)
+    # a singular matrix stays finite (the guard), as in the loop version
+    H = [[0.0] * 6 for _ in range(6)]
+    x = common.chol_solve(H, [1.0] * 6, list(range(6)))
+    assert x == common.chol_solve_loops(H, [1.0] * 6, list(range(6)))
+    assert np.all(np.isfinite(x))

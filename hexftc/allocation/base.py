@@ -1,6 +1,7 @@
 """The allocator interface shared by all methods.
 
     alloc.allocate(nu_d, lam_hat, u_prev=None) -> u_bar (6,) in [0, 1], finite
+    alloc.allocate_fast(nu_d, lam_hat, u_prev) -> list of 6 floats in [0, 1], finite
     alloc.nu_achieved(u_bar, lam_hat) -> (4,) = B Lambda u(u_bar), SI
     alloc.name, alloc.stats (dict of counters), alloc.reset()
 
@@ -17,6 +18,8 @@ import numpy as np
 
 from hexftc.allocation.common import DEFAULT_W, Problem, as_floats
 from hexftc.vehicle import N_ROTORS, Vehicle
+
+_isfinite = math.isfinite
 
 
 class Allocator:
@@ -39,24 +42,54 @@ class Allocator:
 
     def allocate(self, nu_d, lam_hat, u_prev=None) -> np.ndarray:
         """u_bar (6,) in [0, 1] for demand nu_d (4,) [N, N m] and effectiveness lam_hat (6,)."""
-        nu_s, lam = self.problem.check(nu_d, lam_hat)
+        nu = as_floats(nu_d, 4, "nu_d")
+        lam = as_floats(lam_hat, N_ROTORS, "lam_hat")
         if u_prev is not None:
-            start = [min(1.0, max(0.0, x)) for x in as_floats(u_prev, N_ROTORS, "u_prev")]
+            u_prev = as_floats(u_prev, N_ROTORS, "u_prev")
+        return np.array(self.allocate_fast(nu, lam, u_prev))
+
+    def allocate_fast(self, nu_d, lam_hat, u_prev) -> list[float]:
+        """`allocate` without input validation, for callers that guarantee the contract.
+
+        Contract: nu_d a sequence of 4 finite floats [N, N m]; lam_hat a list, tuple or numpy
+        array of 6 finite floats (any value: clipped to [0, 1]); u_prev None or 6 finite floats
+        (list, tuple or numpy array; clipped to [0, 1]). Non-finite inputs here give undefined
+        (but in-box, finite) outputs instead of a ValueError. Returns a new list of 6 floats in
+        [0, 1], the same numbers `allocate` returns.
+        """
+        if type(lam_hat) is np.ndarray:
+            lam_hat = lam_hat.tolist()
+        l0, l1, l2, l3, l4, l5 = lam_hat
+        lam = [
+            0.0 if l0 <= 0.0 else (1.0 if l0 >= 1.0 else l0),
+            0.0 if l1 <= 0.0 else (1.0 if l1 >= 1.0 else l1),
+            0.0 if l2 <= 0.0 else (1.0 if l2 >= 1.0 else l2),
+            0.0 if l3 <= 0.0 else (1.0 if l3 >= 1.0 else l3),
+            0.0 if l4 <= 0.0 else (1.0 if l4 >= 1.0 else l4),
+            0.0 if l5 <= 0.0 else (1.0 if l5 >= 1.0 else l5),
+        ]
+        if u_prev is not None:
+            if type(u_prev) is np.ndarray:
+                u_prev = u_prev.tolist()
+            start = [0.0 if x <= 0.0 else (1.0 if x >= 1.0 else x) for x in u_prev]
         elif self._last is not None:
             start = self._last
         else:
             start = self.u_neutral
         self.stats["calls"] += 1
-        u = self._solve(nu_s, lam, start)
-        out = []
-        for x in u:
-            if not math.isfinite(x):  # never expected; a guard, counted
+        u = self._solve(self.problem.nu_s_fast(nu_d, lam), lam, start)
+        u0, u1, u2, u3, u4, u5 = u
+        if _isfinite(u0 + u1 + u2 + u3 + u4 + u5):  # all finite (or an overflow: checked below)
+            out = [0.0 if x <= 0.0 else (1.0 if x >= 1.0 else x) for x in u]
+        else:
+            out = [x for x in u if _isfinite(x)]
+            if len(out) == N_ROTORS:
+                out = [0.0 if x <= 0.0 else (1.0 if x >= 1.0 else x) for x in u]
+            else:  # never expected; a guard, counted
                 self.stats["nonfinite_fallbacks"] += 1
                 out = list(start)
-                break
-            out.append(min(1.0, max(0.0, x)))
         self._last = out
-        return np.array(out)
+        return list(out)
 
     def nu_achieved(self, u_bar, lam_hat) -> np.ndarray:
         """B Lambda u(u_bar) (4,) in SI (T [N], L, M, N [N m]), lam_hat clipped to [0, 1]."""

@@ -45,15 +45,18 @@ def attainable_range(vehicle: Vehicle) -> np.ndarray:
 def as_floats(x, n: int, name: str) -> list[float]:
     """`x` as a list of `n` finite floats, or ValueError naming `name` and the bad value."""
     try:
-        vals = x.tolist() if isinstance(x, np.ndarray) else list(x)
+        vals = x.tolist() if isinstance(x, np.ndarray) else x
+        if type(vals) is not list and type(vals) is not tuple:
+            vals = list(vals)
         if len(vals) != n:
             raise ValueError
         out = [float(v) for v in vals]
     except (TypeError, ValueError):
         raise ValueError(f"{name} = {x!r} must be a sequence of {n} numbers") from None
-    for i, v in enumerate(out):
-        if not math.isfinite(v):
-            raise ValueError(f"{name}[{i}] = {v!r} is not finite")
+    if not math.isfinite(sum(out)):  # a NaN or inf somewhere (or an overflow of the sum)
+        for i, v in enumerate(out):
+            if not math.isfinite(v):
+                raise ValueError(f"{name}[{i}] = {v!r} is not finite")
     return out
 
 
@@ -97,15 +100,48 @@ class Problem:
     def check(self, nu_d, lam_hat) -> tuple[list[float], list[float]]:
         """Validate; return (nu_s (4,) scaled nu_bar_d of (16), lam (6,) clipped to [0, 1])."""
         nu = as_floats(nu_d, 4, "nu_d")
-        lam = [min(1.0, max(0.0, x)) for x in as_floats(lam_hat, N_ROTORS, "lam_hat")]
+        lam = [
+            0.0 if x <= 0.0 else (1.0 if x >= 1.0 else x) for x in as_floats(lam_hat, 6, "lam_hat")
+        ]
+        return self.nu_s_fast(nu, lam), lam
+
+    def nu_s_fast(self, nu_d, lam) -> list[float]:
+        """nu_s (4,) = D^-1 (clip(nu_d) - nu_offset(lam)) of (16), no checks.
+
+        nu_d: 4 finite floats [N, N m]; lam: 6 floats already clipped to [0, 1].
+        """
         l0, l1, l2, l3, l4, l5 = lam
-        nu_s = []
-        for r in range(4):
-            p0, p1, p2, p3, p4, p5 = self._P[r]
-            off = p0 * l0 + p1 * l1 + p2 * l2 + p3 * l3 + p4 * l4 + p5 * l5  # D^-1 nu_offset (16)
-            c = self._clip[r]
-            nu_s.append(min(c, max(-c, nu[r] * self._inv_scale[r])) - off)
-        return nu_s, lam
+        n0, n1, n2, n3 = nu_d
+        (
+            (a0, a1, a2, a3, a4, a5),
+            (b0, b1, b2, b3, b4, b5),
+            (c0, c1, c2, c3, c4, c5),
+            (
+                d0,
+                d1,
+                d2,
+                d3,
+                d4,
+                d5,
+            ),
+        ) = self._P
+        s0, s1, s2, s3 = self._inv_scale
+        k0, k1, k2, k3 = self._clip
+        # D^-1 nu_offset (16): left to right, as the reference
+        o0 = a0 * l0 + a1 * l1 + a2 * l2 + a3 * l3 + a4 * l4 + a5 * l5
+        o1 = b0 * l0 + b1 * l1 + b2 * l2 + b3 * l3 + b4 * l4 + b5 * l5
+        o2 = c0 * l0 + c1 * l1 + c2 * l2 + c3 * l3 + c4 * l4 + c5 * l5
+        o3 = d0 * l0 + d1 * l1 + d2 * l2 + d3 * l3 + d4 * l4 + d5 * l5
+        n0 *= s0
+        n1 *= s1
+        n2 *= s2
+        n3 *= s3
+        return [
+            (k0 if n0 >= k0 else (-k0 if n0 <= -k0 else n0)) - o0,
+            (k1 if n1 >= k1 else (-k1 if n1 <= -k1 else n1)) - o1,
+            (k2 if n2 >= k2 else (-k2 if n2 <= -k2 else n2)) - o2,
+            (k3 if n3 >= k3 else (-k3 if n3 <= -k3 else n3)) - o3,
+        ]
 
     def quadratic(self, nu_s, lam) -> tuple[list[list[float]], list[float], float]:
         """(Q, q, c0): 1/2 r'W r = 1/2 u'Qu - q'u + c0, Q = Lambda G Lambda, q = Lambda A'W nu_s."""
@@ -173,8 +209,18 @@ class Problem:
 def chol_solve(H, b, idx) -> list[float]:
     """Solve H[idx, idx] x = b[idx] by Cholesky (H symmetric positive definite, lists of lists).
 
-    Returns x as a list aligned with `idx`. Scalar Python: faster than numpy for n <= 6.
+    Returns x as a list aligned with `idx`. Scalar Python: faster than numpy for n <= 6. Reads
+    the lower triangle of H[idx, idx] only. n <= 6 runs unrolled code (`_CHOL`), with the
+    operations in the same order as `chol_solve_loops`, hence the same numbers.
     """
+    n = len(idx)
+    if n <= _CHOL_MAX_N:
+        return _CHOL[n](H, b, idx)
+    return chol_solve_loops(H, b, idx)
+
+
+def chol_solve_loops(H, b, idx) -> list[float]:
+    """`chol_solve` with loops, for any n: the reference for the unrolled versions."""
     n = len(idx)
     L = [[0.0] * n for _ in range(n)]
     for a in range(n):
@@ -204,3 +250,40 @@ def chol_solve(H, b, idx) -> list[float]:
             s -= L[m][a] * y[m]
         y[a] = s / L[a][a]
     return y
+
+
+def _chol_source(n: int) -> str:
+    """Source of an unrolled `chol_solve` for size n (same operation order as the loops)."""
+    lines = [f"def _chol_{n}(H, b, idx):"]
+    if n == 0:
+        return lines[0] + "\n    return []\n"
+    ix = ", ".join(f"i{a}" for a in range(n))
+    lines.append(f"    {ix}, = idx")
+    for a in range(n):
+        lines.append(f"    R{a} = H[i{a}]")
+        lines += [f"    h{a}_{k} = R{a}[i{k}]" for k in range(a + 1)]
+    for a in range(n):
+        for k in range(a):
+            terms = "".join(f" - L{a}_{m} * L{k}_{m}" for m in range(k))
+            lines.append(f"    L{a}_{k} = (h{a}_{k}{terms}) / L{k}_{k}")
+        terms = "".join(f" - L{a}_{m} * L{a}_{m}" for m in range(a))
+        lines.append(f"    s = h{a}_{a}{terms}")
+        lines.append(f"    L{a}_{a} = sqrt(1e-300 if s <= 0.0 else s)")
+    for a in range(n):
+        terms = "".join(f" - L{a}_{m} * y{m}" for m in range(a))
+        lines.append(f"    y{a} = (b[i{a}]{terms}) / L{a}_{a}")
+    for a in range(n - 1, -1, -1):
+        terms = "".join(f" - L{m}_{a} * x{m}" for m in range(a + 1, n))
+        lines.append(f"    x{a} = (y{a}{terms}) / L{a}_{a}")
+    lines.append(f"    return [{', '.join(f'x{a}' for a in range(n))}]")
+    return "\n".join(lines) + "\n"
+
+
+def _make_chol(n: int):
+    scope = {"sqrt": math.sqrt}
+    exec(_chol_source(n), scope)  # generated from the fixed template above, no outside input
+    return scope[f"_chol_{n}"]
+
+
+_CHOL_MAX_N = N_ROTORS
+_CHOL = [_make_chol(n) for n in range(_CHOL_MAX_N + 1)]
