@@ -143,53 +143,302 @@ def _make_derivative(veh: Vehicle):
     return deriv
 
 
-def _make_rk4(deriv):
-    """One classical RK4 step of (v, q, w) and (2), explicit scalar code (no lists: faster).
+def _make_rk4(veh):
+    """One classical RK4 step of (v, q, w) and (2), the derivative of _make_derivative inlined.
 
     Inputs: state s (13: p, v, q, w), step h (s), propulsion (T, L, M, N) at the stage times
-    0, h/2, h (p0, pm, p1), rotor-drag sums at those times (d0, dm, d1), wind NED, contact flag.
-    Output: the new 13-state as a list, quaternion not yet renormalised.
+    0, h/2, h (p0, pm, p1), rotor-drag sums (C, Cx, Cy, Crr) at those times (d0, dm, d1), wind
+    NED, contact flag. Output: the new 13-state as a list, quaternion not yet renormalised.
+    Bit-identical to four `deriv` calls (same operations in the same order), ~2x faster.
     """
+    inv_m = 1.0 / veh.mass_kg
+    g = G_M_S2
+    c_fus = veh.body_drag_coeff_N_s2_m2
+    d_rot = veh.rot_damping_N_m_s
+    (j00, j01, j02), (j10, j11, j12), (j20, j21, j22) = veh.J.tolist()
+    (i00, i01, i02), (i10, i11, i12), (i20, i21, i22) = veh.J_inv.tolist()
+    sqrt = math.sqrt
 
     def rk4(s, h, p0, pm, p1, d0, dm, d1, wn, we, wd, contact):
         px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz = s
+        T0, L0, M0, N0 = p0
+        Tm, Lm, Mm, Nm = pm
+        T1, L1, M1, N1 = p1
+        C0, Cx0, Cy0, Crr0 = d0
+        Cm, Cxm, Cym, Crrm = dm
+        C1, Cx1, Cy1, Crr1 = d1
         hh = 0.5 * h
-        a1, b1, c1, e1, f1, g1, i1, j1, k1, l1 = deriv(
-            vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, *p0, *d0, wn, we, wd, contact
-        )
-        vx2, vy2, vz2 = vx + hh * a1, vy + hh * b1, vz + hh * c1
-        a2, b2, c2, e2, f2, g2, i2, j2, k2, l2 = deriv(
-            vx2, vy2, vz2, qw + hh * e1, qx + hh * f1, qy + hh * g1, qz + hh * i1,
-            wx + hh * j1, wy + hh * k1, wz + hh * l1, *pm, *dm, wn, we, wd, contact,
-        )  # fmt: skip
-        vx3, vy3, vz3 = vx + hh * a2, vy + hh * b2, vz + hh * c2
-        a3, b3, c3, e3, f3, g3, i3, j3, k3, l3 = deriv(
-            vx3, vy3, vz3, qw + hh * e2, qx + hh * f2, qy + hh * g2, qz + hh * i2,
-            wx + hh * j2, wy + hh * k2, wz + hh * l2, *pm, *dm, wn, we, wd, contact,
-        )  # fmt: skip
-        vx4, vy4, vz4 = vx + h * a3, vy + h * b3, vz + h * c3
-        a4, b4, c4, e4, f4, g4, i4, j4, k4, l4 = deriv(
-            vx4, vy4, vz4, qw + h * e3, qx + h * f3, qy + h * g3, qz + h * i3,
-            wx + h * j3, wy + h * k3, wz + h * l3, *p1, *d1, wn, we, wd, contact,
-        )  # fmt: skip
+        # stage 1: derivative at (s, t); R_IB from q
+        xx, yy, zz = qx * qx, qy * qy, qz * qz
+        xy, xz, yz = qx * qy, qx * qz, qy * qz
+        sx, sy, sz = qw * qx, qw * qy, qw * qz
+        r00 = 1.0 - 2.0 * (yy + zz)
+        r01 = 2.0 * (xy - sz)
+        r02 = 2.0 * (xz + sy)
+        r10 = 2.0 * (xy + sz)
+        r11 = 1.0 - 2.0 * (xx + zz)
+        r12 = 2.0 * (yz - sx)
+        r20 = 2.0 * (xz - sy)
+        r21 = 2.0 * (yz + sx)
+        r22 = 1.0 - 2.0 * (xx + yy)
+        an, ae, ad = vx - wn, vy - we, vz - wd
+        bx = r00 * an + r10 * ae + r20 * ad
+        by = r01 * an + r11 * ae + r21 * ad
+        bz = r02 * an + r12 * ae + r22 * ad
+        f = -c_fus * sqrt(bx * bx + by * by + bz * bz)
+        fx = (f - C0) * bx + wz * Cy0
+        fy = (f - C0) * by - wz * Cx0
+        fz = f * bz - T0
+        ax1 = (r00 * fx + r01 * fy + r02 * fz) * inv_m  # (1)
+        ay1 = (r10 * fx + r11 * fy + r12 * fz) * inv_m
+        az1 = (r20 * fx + r21 * fy + r22 * fz) * inv_m + g
+        if contact and az1 > 0.0:
+            az1 = 0.0
+        hx = j00 * wx + j01 * wy + j02 * wz
+        hy = j10 * wx + j11 * wy + j12 * wz
+        hz = j20 * wx + j21 * wy + j22 * wz
+        mx = L0 - d_rot * wx - (wy * hz - wz * hy)  # (3)
+        my = M0 - d_rot * wy - (wz * hx - wx * hz)
+        mz = N0 + bx * Cy0 - by * Cx0 - wz * Crr0 - d_rot * wz - (wx * hy - wy * hx)
+        dqw1 = -0.5 * (qx * wx + qy * wy + qz * wz)
+        dqx1 = 0.5 * (qw * wx + qy * wz - qz * wy)
+        dqy1 = 0.5 * (qw * wy - qx * wz + qz * wx)
+        dqz1 = 0.5 * (qw * wz + qx * wy - qy * wx)
+        dwx1 = i00 * mx + i01 * my + i02 * mz
+        dwy1 = i10 * mx + i11 * my + i12 * mz
+        dwz1 = i20 * mx + i21 * my + i22 * mz
+        # stage 2 state: s + hh * k1
+        vx2 = vx + hh * ax1
+        vy2 = vy + hh * ay1
+        vz2 = vz + hh * az1
+        qw2 = qw + hh * dqw1
+        qx2 = qx + hh * dqx1
+        qy2 = qy + hh * dqy1
+        qz2 = qz + hh * dqz1
+        wx2 = wx + hh * dwx1
+        wy2 = wy + hh * dwy1
+        wz2 = wz + hh * dwz1
+        # stage 2: derivative at (t + h/2, from k1); R_IB from q
+        xx, yy, zz = qx2 * qx2, qy2 * qy2, qz2 * qz2
+        xy, xz, yz = qx2 * qy2, qx2 * qz2, qy2 * qz2
+        sx, sy, sz = qw2 * qx2, qw2 * qy2, qw2 * qz2
+        r00 = 1.0 - 2.0 * (yy + zz)
+        r01 = 2.0 * (xy - sz)
+        r02 = 2.0 * (xz + sy)
+        r10 = 2.0 * (xy + sz)
+        r11 = 1.0 - 2.0 * (xx + zz)
+        r12 = 2.0 * (yz - sx)
+        r20 = 2.0 * (xz - sy)
+        r21 = 2.0 * (yz + sx)
+        r22 = 1.0 - 2.0 * (xx + yy)
+        an, ae, ad = vx2 - wn, vy2 - we, vz2 - wd
+        bx = r00 * an + r10 * ae + r20 * ad
+        by = r01 * an + r11 * ae + r21 * ad
+        bz = r02 * an + r12 * ae + r22 * ad
+        f = -c_fus * sqrt(bx * bx + by * by + bz * bz)
+        fx = (f - Cm) * bx + wz2 * Cym
+        fy = (f - Cm) * by - wz2 * Cxm
+        fz = f * bz - Tm
+        ax2 = (r00 * fx + r01 * fy + r02 * fz) * inv_m  # (1)
+        ay2 = (r10 * fx + r11 * fy + r12 * fz) * inv_m
+        az2 = (r20 * fx + r21 * fy + r22 * fz) * inv_m + g
+        if contact and az2 > 0.0:
+            az2 = 0.0
+        hx = j00 * wx2 + j01 * wy2 + j02 * wz2
+        hy = j10 * wx2 + j11 * wy2 + j12 * wz2
+        hz = j20 * wx2 + j21 * wy2 + j22 * wz2
+        mx = Lm - d_rot * wx2 - (wy2 * hz - wz2 * hy)  # (3)
+        my = Mm - d_rot * wy2 - (wz2 * hx - wx2 * hz)
+        mz = Nm + bx * Cym - by * Cxm - wz2 * Crrm - d_rot * wz2 - (wx2 * hy - wy2 * hx)
+        dqw2 = -0.5 * (qx2 * wx2 + qy2 * wy2 + qz2 * wz2)
+        dqx2 = 0.5 * (qw2 * wx2 + qy2 * wz2 - qz2 * wy2)
+        dqy2 = 0.5 * (qw2 * wy2 - qx2 * wz2 + qz2 * wx2)
+        dqz2 = 0.5 * (qw2 * wz2 + qx2 * wy2 - qy2 * wx2)
+        dwx2 = i00 * mx + i01 * my + i02 * mz
+        dwy2 = i10 * mx + i11 * my + i12 * mz
+        dwz2 = i20 * mx + i21 * my + i22 * mz
+        # stage 3 state: s + hh * k2
+        vx3 = vx + hh * ax2
+        vy3 = vy + hh * ay2
+        vz3 = vz + hh * az2
+        qw3 = qw + hh * dqw2
+        qx3 = qx + hh * dqx2
+        qy3 = qy + hh * dqy2
+        qz3 = qz + hh * dqz2
+        wx3 = wx + hh * dwx2
+        wy3 = wy + hh * dwy2
+        wz3 = wz + hh * dwz2
+        # stage 3: derivative at (t + h/2, from k2); R_IB from q
+        xx, yy, zz = qx3 * qx3, qy3 * qy3, qz3 * qz3
+        xy, xz, yz = qx3 * qy3, qx3 * qz3, qy3 * qz3
+        sx, sy, sz = qw3 * qx3, qw3 * qy3, qw3 * qz3
+        r00 = 1.0 - 2.0 * (yy + zz)
+        r01 = 2.0 * (xy - sz)
+        r02 = 2.0 * (xz + sy)
+        r10 = 2.0 * (xy + sz)
+        r11 = 1.0 - 2.0 * (xx + zz)
+        r12 = 2.0 * (yz - sx)
+        r20 = 2.0 * (xz - sy)
+        r21 = 2.0 * (yz + sx)
+        r22 = 1.0 - 2.0 * (xx + yy)
+        an, ae, ad = vx3 - wn, vy3 - we, vz3 - wd
+        bx = r00 * an + r10 * ae + r20 * ad
+        by = r01 * an + r11 * ae + r21 * ad
+        bz = r02 * an + r12 * ae + r22 * ad
+        f = -c_fus * sqrt(bx * bx + by * by + bz * bz)
+        fx = (f - Cm) * bx + wz3 * Cym
+        fy = (f - Cm) * by - wz3 * Cxm
+        fz = f * bz - Tm
+        ax3 = (r00 * fx + r01 * fy + r02 * fz) * inv_m  # (1)
+        ay3 = (r10 * fx + r11 * fy + r12 * fz) * inv_m
+        az3 = (r20 * fx + r21 * fy + r22 * fz) * inv_m + g
+        if contact and az3 > 0.0:
+            az3 = 0.0
+        hx = j00 * wx3 + j01 * wy3 + j02 * wz3
+        hy = j10 * wx3 + j11 * wy3 + j12 * wz3
+        hz = j20 * wx3 + j21 * wy3 + j22 * wz3
+        mx = Lm - d_rot * wx3 - (wy3 * hz - wz3 * hy)  # (3)
+        my = Mm - d_rot * wy3 - (wz3 * hx - wx3 * hz)
+        mz = Nm + bx * Cym - by * Cxm - wz3 * Crrm - d_rot * wz3 - (wx3 * hy - wy3 * hx)
+        dqw3 = -0.5 * (qx3 * wx3 + qy3 * wy3 + qz3 * wz3)
+        dqx3 = 0.5 * (qw3 * wx3 + qy3 * wz3 - qz3 * wy3)
+        dqy3 = 0.5 * (qw3 * wy3 - qx3 * wz3 + qz3 * wx3)
+        dqz3 = 0.5 * (qw3 * wz3 + qx3 * wy3 - qy3 * wx3)
+        dwx3 = i00 * mx + i01 * my + i02 * mz
+        dwy3 = i10 * mx + i11 * my + i12 * mz
+        dwz3 = i20 * mx + i21 * my + i22 * mz
+        # stage 4 state: s + h * k3
+        vx4 = vx + h * ax3
+        vy4 = vy + h * ay3
+        vz4 = vz + h * az3
+        qw4 = qw + h * dqw3
+        qx4 = qx + h * dqx3
+        qy4 = qy + h * dqy3
+        qz4 = qz + h * dqz3
+        wx4 = wx + h * dwx3
+        wy4 = wy + h * dwy3
+        wz4 = wz + h * dwz3
+        # stage 4: derivative at (t + h, from k3); R_IB from q
+        xx, yy, zz = qx4 * qx4, qy4 * qy4, qz4 * qz4
+        xy, xz, yz = qx4 * qy4, qx4 * qz4, qy4 * qz4
+        sx, sy, sz = qw4 * qx4, qw4 * qy4, qw4 * qz4
+        r00 = 1.0 - 2.0 * (yy + zz)
+        r01 = 2.0 * (xy - sz)
+        r02 = 2.0 * (xz + sy)
+        r10 = 2.0 * (xy + sz)
+        r11 = 1.0 - 2.0 * (xx + zz)
+        r12 = 2.0 * (yz - sx)
+        r20 = 2.0 * (xz - sy)
+        r21 = 2.0 * (yz + sx)
+        r22 = 1.0 - 2.0 * (xx + yy)
+        an, ae, ad = vx4 - wn, vy4 - we, vz4 - wd
+        bx = r00 * an + r10 * ae + r20 * ad
+        by = r01 * an + r11 * ae + r21 * ad
+        bz = r02 * an + r12 * ae + r22 * ad
+        f = -c_fus * sqrt(bx * bx + by * by + bz * bz)
+        fx = (f - C1) * bx + wz4 * Cy1
+        fy = (f - C1) * by - wz4 * Cx1
+        fz = f * bz - T1
+        ax4 = (r00 * fx + r01 * fy + r02 * fz) * inv_m  # (1)
+        ay4 = (r10 * fx + r11 * fy + r12 * fz) * inv_m
+        az4 = (r20 * fx + r21 * fy + r22 * fz) * inv_m + g
+        if contact and az4 > 0.0:
+            az4 = 0.0
+        hx = j00 * wx4 + j01 * wy4 + j02 * wz4
+        hy = j10 * wx4 + j11 * wy4 + j12 * wz4
+        hz = j20 * wx4 + j21 * wy4 + j22 * wz4
+        mx = L1 - d_rot * wx4 - (wy4 * hz - wz4 * hy)  # (3)
+        my = M1 - d_rot * wy4 - (wz4 * hx - wx4 * hz)
+        mz = N1 + bx * Cy1 - by * Cx1 - wz4 * Crr1 - d_rot * wz4 - (wx4 * hy - wy4 * hx)
+        dqw4 = -0.5 * (qx4 * wx4 + qy4 * wy4 + qz4 * wz4)
+        dqx4 = 0.5 * (qw4 * wx4 + qy4 * wz4 - qz4 * wy4)
+        dqy4 = 0.5 * (qw4 * wy4 - qx4 * wz4 + qz4 * wx4)
+        dqz4 = 0.5 * (qw4 * wz4 + qx4 * wy4 - qy4 * wx4)
+        dwx4 = i00 * mx + i01 * my + i02 * mz
+        dwy4 = i10 * mx + i11 * my + i12 * mz
+        dwz4 = i20 * mx + i21 * my + i22 * mz
         h6 = h / 6.0
         return [
             px + h6 * (vx + 2.0 * (vx2 + vx3) + vx4),  # (2)
             py + h6 * (vy + 2.0 * (vy2 + vy3) + vy4),
             pz + h6 * (vz + 2.0 * (vz2 + vz3) + vz4),
-            vx + h6 * (a1 + 2.0 * (a2 + a3) + a4),  # (1)
-            vy + h6 * (b1 + 2.0 * (b2 + b3) + b4),
-            vz + h6 * (c1 + 2.0 * (c2 + c3) + c4),
-            qw + h6 * (e1 + 2.0 * (e2 + e3) + e4),
-            qx + h6 * (f1 + 2.0 * (f2 + f3) + f4),
-            qy + h6 * (g1 + 2.0 * (g2 + g3) + g4),
-            qz + h6 * (i1 + 2.0 * (i2 + i3) + i4),
-            wx + h6 * (j1 + 2.0 * (j2 + j3) + j4),  # (3)
-            wy + h6 * (k1 + 2.0 * (k2 + k3) + k4),
-            wz + h6 * (l1 + 2.0 * (l2 + l3) + l4),
+            vx + h6 * (ax1 + 2.0 * (ax2 + ax3) + ax4),  # (1)
+            vy + h6 * (ay1 + 2.0 * (ay2 + ay3) + ay4),
+            vz + h6 * (az1 + 2.0 * (az2 + az3) + az4),
+            qw + h6 * (dqw1 + 2.0 * (dqw2 + dqw3) + dqw4),
+            qx + h6 * (dqx1 + 2.0 * (dqx2 + dqx3) + dqx4),
+            qy + h6 * (dqy1 + 2.0 * (dqy2 + dqy3) + dqy4),
+            qz + h6 * (dqz1 + 2.0 * (dqz2 + dqz3) + dqz4),
+            wx + h6 * (dwx1 + 2.0 * (dwx2 + dwx3) + dwx4),  # (3)
+            wy + h6 * (dwy1 + 2.0 * (dwy2 + dwy3) + dwy4),
+            wz + h6 * (dwz1 + 2.0 * (dwz2 + dwz3) + dwz4),
         ]
 
     return rk4
+
+
+def _make_sums(veh: Vehicle):
+    """(T, L, M, N) = B_nu_omega Lambda u, (5) and (14), unrolled over the six rotors.
+
+    Inputs: lam (6), u (6 squared speeds, (rad/s)^2). Same operation order as a loop
+    accumulating from 0.0 (so bit-identical to it).
+    """
+    B = veh.B_nu_omega.tolist()
+    t0, t1, t2, t3, t4, t5 = B[0]
+    l0, l1, l2, l3, l4, l5 = B[1]
+    m0, m1, m2, m3, m4, m5 = B[2]
+    n0, n1, n2, n3, n4, n5 = B[3]
+
+    def sums(lam, u):
+        a0, a1, a2, a3, a4, a5 = lam
+        u0, u1, u2, u3, u4, u5 = u
+        lu0, lu1, lu2, lu3, lu4, lu5 = a0 * u0, a1 * u1, a2 * u2, a3 * u3, a4 * u4, a5 * u5
+        return (
+            t0 * lu0 + t1 * lu1 + t2 * lu2 + t3 * lu3 + t4 * lu4 + t5 * lu5,
+            l0 * lu0 + l1 * lu1 + l2 * lu2 + l3 * lu3 + l4 * lu4 + l5 * lu5,
+            m0 * lu0 + m1 * lu1 + m2 * lu2 + m3 * lu3 + m4 * lu4 + m5 * lu5,
+            n0 * lu0 + n1 * lu1 + n2 * lu2 + n3 * lu3 + n4 * lu4 + n5 * lu5,
+        )
+
+    return sums
+
+
+def _make_drag_sums(veh: Vehicle):
+    """Rotor-drag sums (C, Cx, Cy, Crr) at squared speeds u = uc + du e, unrolled.
+
+    Inputs: kl (6: k_D lambda_i, N s/m), uc, du (6 each, (rad/s)^2), e (decay factor).
+    c_i = k_D lambda_i sqrt(max(u_i, 0)); C = sum c_i, Cx = sum c_i r_x,i, Cy = sum c_i r_y,i,
+    Crr = sum c_i |r_xy,i|^2 (same order as a loop from 0.0).
+    """
+    rp = veh.rotor_position_frd_m.tolist()
+    (x0, y0, _), (x1, y1, _), (x2, y2, _), (x3, y3, _), (x4, y4, _), (x5, y5, _) = rp
+    r0, r1, r2, r3, r4, r5 = (float(r[0] ** 2 + r[1] ** 2) for r in veh.rotor_position_frd_m)
+    sqrt = math.sqrt
+
+    def drag_sums(kl, uc, du, e):
+        k0, k1, k2, k3, k4, k5 = kl
+        a0, a1, a2, a3, a4, a5 = uc
+        b0, b1, b2, b3, b4, b5 = du
+        u = a0 + b0 * e
+        c0 = k0 * sqrt(u if u > 0.0 else 0.0)
+        u = a1 + b1 * e
+        c1 = k1 * sqrt(u if u > 0.0 else 0.0)
+        u = a2 + b2 * e
+        c2 = k2 * sqrt(u if u > 0.0 else 0.0)
+        u = a3 + b3 * e
+        c3 = k3 * sqrt(u if u > 0.0 else 0.0)
+        u = a4 + b4 * e
+        c4 = k4 * sqrt(u if u > 0.0 else 0.0)
+        u = a5 + b5 * e
+        c5 = k5 * sqrt(u if u > 0.0 else 0.0)
+        return (
+            c0 + c1 + c2 + c3 + c4 + c5,
+            c0 * x0 + c1 * x1 + c2 * x2 + c3 * x3 + c4 * x4 + c5 * x5,
+            c0 * y0 + c1 * y1 + c2 * y2 + c3 * y3 + c4 * y4 + c5 * y5,
+            c0 * r0 + c1 * r1 + c2 * r2 + c3 * r3 + c4 * r4 + c5 * r5,
+        )
+
+    return drag_sums
 
 
 class Plant:
@@ -278,14 +527,13 @@ class Plant:
 
         # -- constants for the hot path --------------------------------------------------------
         self._deriv = _make_derivative(veh)
-        self._rk4 = _make_rk4(self._deriv)
-        B = veh.B_nu_omega
-        self._cols = [tuple(float(B[r, i]) for r in range(4)) for i in range(N_ROTORS)]
+        self._rk4 = _make_rk4(veh)
+        self._sums_of = _make_sums(veh)
+        self._drag_of = _make_drag_sums(veh)
         self._u_min = veh.u_min.tolist()
         self._u_span = (veh.u_max - veh.u_min).tolist()
         self._kD = veh.rotor_drag_k_D_N_s_m
-        rp = veh.rotor_position_frd_m
-        self._rotor_xy = [(float(r[0]), float(r[1]), float(r[0] ** 2 + r[1] ** 2)) for r in rp]
+        self._kl = [self._kD * lam for lam in self._lam]  # k_D lambda_i, N s/m
         self._exp_cache = (None, 0.0, 0.0)
         self._t_s = 0.0
         self._wind_ned = self._wind.wind_ned_m_s if self._wind is not None else (0.0, 0.0, 0.0)
@@ -309,6 +557,7 @@ class Plant:
         if not (0.0 <= value <= 1.0):
             raise ValueError(f"effectiveness value = {value!r} for rotor {rotor} not in [0, 1]")
         self._lam[int(rotor) - 1] = value
+        self._kl[int(rotor) - 1] = self._kD * value
         self._current = None
 
     @property
@@ -319,31 +568,13 @@ class Plant:
     # -- stepping -----------------------------------------------------------------------------
     def _sums(self, u) -> tuple[float, float, float, float]:
         """(T, L, M, N) = B_nu_omega Lambda u for squared speeds u, (5) and (14)."""
-        T = L = M = N = 0.0
-        for (b0, b1, b2, b3), lam, ui in zip(self._cols, self._lam, u, strict=True):
-            lu = lam * ui
-            T += b0 * lu
-            L += b1 * lu
-            M += b2 * lu
-            N += b3 * lu
-        return T, L, M, N
+        return self._sums_of(self._lam, u)
 
     def _drag_sums(self, uc, du, e) -> tuple[float, float, float, float]:
         """Rotor-drag sums (C, Cx, Cy, Crr) at squared speeds u = uc + du e."""
-        C = Cx = Cy = Crr = 0.0
-        kD = self._kD
-        if kD == 0.0:
-            return C, Cx, Cy, Crr
-        for (rx, ry, rr), lam, a, b in zip(self._rotor_xy, self._lam, uc, du, strict=True):
-            if lam == 0.0:
-                continue
-            u = a + b * e
-            c = kD * lam * math.sqrt(u if u > 0.0 else 0.0)
-            C += c
-            Cx += c * rx
-            Cy += c * ry
-            Crr += c * rr
-        return C, Cx, Cy, Crr
+        if self._kD == 0.0:
+            return 0.0, 0.0, 0.0, 0.0
+        return self._drag_of(self._kl, uc, du, e)
 
     def step(self, u_bar, dt_s: float) -> None:
         """Advance by dt_s (s) holding the normalised commands u_bar (6, clipped to [0, 1]).
@@ -352,24 +583,37 @@ class Plant:
         """
         if not (isinstance(dt_s, (int, float, np.floating)) and math.isfinite(dt_s) and dt_s > 0):
             raise ValueError(f"dt_s = {dt_s!r} must be finite and > 0")
-        try:
-            ub = list(map(float, u_bar))
-        except (TypeError, ValueError):
-            raise ValueError(f"u_bar = {u_bar!r} must be 6 numbers") from None
-        if len(ub) != N_ROTORS:
-            raise ValueError(f"u_bar has {len(ub)} entries, expected 6")
-        if not all(map(math.isfinite, ub)):
+        if type(u_bar) is np.ndarray and u_bar.dtype == np.float64 and u_bar.shape == (6,):
+            ub = u_bar.tolist()  # fast path for the controller's output: same floats
+        else:
+            try:
+                ub = list(map(float, u_bar))
+            except (TypeError, ValueError):
+                raise ValueError(f"u_bar = {u_bar!r} must be 6 numbers") from None
+            if len(ub) != N_ROTORS:
+                raise ValueError(f"u_bar has {len(ub)} entries, expected 6")
+        x0, x1, x2, x3, x4, x5 = ub
+        if (x0 + x1 + x2 + x3 + x4 + x5) * 0.0 != 0.0 and not all(map(math.isfinite, ub)):
             i = next(i for i, x in enumerate(ub) if not math.isfinite(x))
             raise ValueError(f"u_bar[{i}] (rotor {i + 1}) = {ub[i]!r} is not finite")
         # (15): u_cmd = u_min + (u_max - u_min) clip(u_bar)
+        m0, m1, m2, m3, m4, m5 = self._u_min
+        s0, s1, s2, s3, s4, s5 = self._u_span
         uc = [
-            a + s * (0.0 if x < 0.0 else 1.0 if x > 1.0 else x)
-            for a, s, x in zip(self._u_min, self._u_span, ub, strict=True)
+            m0 + s0 * (0.0 if x0 < 0.0 else 1.0 if x0 > 1.0 else x0),
+            m1 + s1 * (0.0 if x1 < 0.0 else 1.0 if x1 > 1.0 else x1),
+            m2 + s2 * (0.0 if x2 < 0.0 else 1.0 if x2 > 1.0 else x2),
+            m3 + s3 * (0.0 if x3 < 0.0 else 1.0 if x3 > 1.0 else x3),
+            m4 + s4 * (0.0 if x4 < 0.0 else 1.0 if x4 > 1.0 else x4),
+            m5 + s5 * (0.0 if x5 < 0.0 else 1.0 if x5 > 1.0 else x5),
         ]
         self._u_cmd = uc
-        du = [a - b for a, b in zip(self._u, uc, strict=True)]
-        Tc, Lc, Mc, Nc = self._sums(uc)
-        dT, dL, dM, dN = self._sums(du)
+        u0, u1, u2, u3, u4, u5 = self._u
+        c0, c1, c2, c3, c4, c5 = uc
+        du = [u0 - c0, u1 - c1, u2 - c2, u3 - c3, u4 - c4, u5 - c5]
+        sums, lam = self._sums_of, self._lam
+        Tc, Lc, Mc, Nc = sums(lam, uc)
+        dT, dL, dM, dN = sums(lam, du)
 
         n = max(1, math.ceil(dt_s / self.integration_step_s - 1e-9))
         h = dt_s / n
@@ -383,19 +627,20 @@ class Plant:
         zg = self.ground_z_m
         s = self._s
         e0 = 1.0
-        drag0 = drag1 = self._drag_sums(uc, du, e0)
-        motors_settled = not any(du)  # exactly at the command: drag sums constant
+        no_drag = self._kD == 0.0
+        drag_of, kl = self._drag_of, self._kl
+        drag0 = drag1 = (0.0, 0.0, 0.0, 0.0) if no_drag else drag_of(kl, uc, du, e0)
+        motors_settled = no_drag or not any(du)  # drag sums constant
         for _ in range(n):
             em, e1 = e0 * e_half, e0 * e_full
-            if not motors_settled:
-                drag1 = self._drag_sums(uc, du, e1)
             # drag coefficients (sqrt u) at h/2 by averaging the ends: O(h^2), see docstring
             if motors_settled:
                 dragm = drag0
             else:
-                c0, cx0, cy0, crr0 = drag0
-                c1, cx1, cy1, crr1 = drag1
-                dragm = (0.5 * (c0 + c1), 0.5 * (cx0 + cx1), 0.5 * (cy0 + cy1), 0.5 * (crr0 + crr1))
+                drag1 = drag_of(kl, uc, du, e1)
+                d0c, d0x, d0y, d0r = drag0
+                d1c, d1x, d1y, d1r = drag1
+                dragm = (0.5 * (d0c + d1c), 0.5 * (d0x + d1x), 0.5 * (d0y + d1y), 0.5 * (d0r + d1r))
             if wind is not None:
                 w_old = self._wind_ned
                 airspeed = math.sqrt(
@@ -415,7 +660,10 @@ class Plant:
             )  # fmt: skip
             qw, qx, qy, qz = s_new[6:10]
             qn = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-            s_new[6:10] = qw / qn, qx / qn, qy / qn, qz / qn
+            s_new[6] = qw / qn
+            s_new[7] = qx / qn
+            s_new[8] = qy / qn
+            s_new[9] = qz / qn
             if s_new[2] >= zg or contact:
                 self._contact(s, s_new, h, Tc + dT * e1)
             s = self._s = s_new
@@ -426,7 +674,15 @@ class Plant:
                 self._tilted = tilted
                 if tilted:
                     self._record("crash", self._t_s, None)
-        self._u = [a + b * e0 for a, b in zip(uc, du, strict=True)]
+        d0, d1, d2, d3, d4, d5 = du
+        self._u = [
+            c0 + d0 * e0,
+            c1 + d1 * e0,
+            c2 + d2 * e0,
+            c3 + d3 * e0,
+            c4 + d4 * e0,
+            c5 + d5 * e0,
+        ]
         self._current = None
 
     def _contact(self, s0, s1, h, T_N) -> None:
@@ -508,6 +764,25 @@ class Plant:
             omega_body_rad_s=np.array(s[10:13]),
             rotor_speed_rad_s=np.sqrt(np.array(self._u)),
         )
+
+    def state_tuple(self) -> tuple[float, ...]:
+        """The state as 13 floats, no arrays (cheap, for sensors and traces): position NED (m),
+        velocity NED (m/s), quaternion wxyz (body FRD -> NED), body rates FRD (rad/s)."""
+        return tuple(self._s)
+
+    def trace_tuple(self) -> tuple[float, ...]:
+        """Everything a trace row records of the plant, as 32 floats (no arrays):
+        `state_tuple()` (13), lambda (6), rotor speeds sqrt(u) (6, rad/s), nu_true (4: T in N,
+        L, M, N in N m), wind NED of the last substep (3, m/s). Equal to the array properties."""
+        sqrt = math.sqrt
+        u0, u1, u2, u3, u4, u5 = u = self._u
+        return (
+            *self._s,
+            *self._lam,
+            sqrt(u0), sqrt(u1), sqrt(u2), sqrt(u3), sqrt(u4), sqrt(u5),
+            *self._sums_of(self._lam, u),
+            *self._wind_ned,
+        )  # fmt: skip
 
     @property
     def specific_force_frd_m_s2(self) -> tuple[float, float, float]:

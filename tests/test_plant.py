@@ -449,3 +449,81 @@ def test_zero_turbulence_is_the_mean_wind():
     p = Plant(wind=w, initial_position_ned_m=(0, 0, -5))
     p.step([0.5] * 6, 0.01)
     np.testing.assert_array_equal(p.wind_ned_m_s, (1.0, -2.0, 0.5))
+
+
+# -- fast paths: same numbers as before the performance work ------------------------------------
+def _reference_rk4(deriv, s, h, p0, pm, p1, d0, dm, d1, wn, we, wd, contact):
+    """RK4 of the pre-optimisation plant: four `deriv` calls, as list arithmetic."""
+    x, v = s[0:3], s[3:6]
+    rest = (wn, we, wd, contact)
+    k1 = deriv(*s[3:], *p0, *d0, *rest)
+    y2 = [a + 0.5 * h * b for a, b in zip(s[3:], k1, strict=True)]
+    k2 = deriv(*y2, *pm, *dm, *rest)
+    y3 = [a + 0.5 * h * b for a, b in zip(s[3:], k2, strict=True)]
+    k3 = deriv(*y3, *pm, *dm, *rest)
+    y4 = [a + h * b for a, b in zip(s[3:], k3, strict=True)]
+    k4 = deriv(*y4, *p1, *d1, *rest)
+    h6 = h / 6.0
+    vels = [v, y2[0:3], y3[0:3], y4[0:3]]
+    pos = [
+        x[i] + h6 * (vels[0][i] + 2.0 * (vels[1][i] + vels[2][i]) + vels[3][i]) for i in range(3)
+    ]
+    rates = [s[3 + i] + h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i]) for i in range(10)]
+    return pos + rates
+
+
+@pytest.mark.parametrize("full_inertia", [False, True])
+def test_inlined_rk4_equals_four_derivative_calls(full_inertia):
+    from sitl.plant import _make_derivative, _make_rk4
+
+    veh = Vehicle()
+    if full_inertia:
+        J = [[0.035, 0.001, -0.002], [0.001, 0.046, 0.003], [-0.002, 0.003, 0.098]]
+        veh = Vehicle.from_overrides({"inertia_kg_m2": J})
+    deriv, rk4 = _make_derivative(veh), _make_rk4(veh)
+    rng = np.random.default_rng(5)
+    for _ in range(300):
+        s = rng.uniform(-5.0, 5.0, 13)
+        s[6:10] /= np.linalg.norm(s[6:10])
+        s = s.tolist()
+        p = [tuple(rng.uniform(-20.0, 20.0, 4).tolist()) for _ in range(3)]
+        d = [tuple(rng.uniform(0.0, 0.1, 4).tolist()) for _ in range(3)]
+        wind = rng.uniform(-3.0, 3.0, 3).tolist()
+        contact = bool(rng.random() < 0.3)
+        args = (s, 1e-3, *p, *d, *wind, contact)
+        assert rk4(*args) == _reference_rk4(deriv, *args)  # exact: same operations, same order
+
+
+def test_trajectories_equal_the_stored_pre_optimisation_ones():
+    """tests/data/plant_reference_d15c4ec.npz was written by tests/data/make_plant_reference.py
+    with the plant of commit d15c4ec (before the speed-up): wind + turbulence, a full inertia
+    matrix, ground contact, faults, repeated commands, list and array commands, uneven dt."""
+    import importlib.util
+    from pathlib import Path
+
+    here = Path(__file__).parent / "data"
+    spec = importlib.util.spec_from_file_location("make_ref", here / "make_plant_reference.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    ref = np.load(here / "plant_reference_d15c4ec.npz")
+    new = mod.runs()
+    assert sorted(new) == sorted(ref.files)
+    for key in ref.files:
+        np.testing.assert_array_equal(new[key], ref[key], err_msg=key)  # bit-identical
+
+
+def test_state_tuple_and_trace_tuple_match_the_array_properties():
+    p = Plant(wind={"mean_ned_m_s": (2.0, 1.0, 0.0), "turbulence_sigma_m_s": 0.5},
+              initial_position_ned_m=(0.0, 0.0, -5.0))  # fmt: skip
+    p.set_effectiveness(4, 0.4)
+    p.step(np.full(6, 0.6), 0.003)
+    st = p.state
+    expected = np.concatenate(
+        [st.position_ned_m, st.velocity_ned_m_s, st.quaternion_wxyz, st.omega_body_rad_s]
+    )
+    assert p.state_tuple() == tuple(expected.tolist())
+    full = np.concatenate(
+        [expected, p.effectiveness, st.rotor_speed_rad_s, p.nu_true, p.wind_ned_m_s]
+    )
+    assert p.trace_tuple() == tuple(full.tolist())
+    assert all(type(x) is float for x in p.trace_tuple())
