@@ -357,14 +357,21 @@ class SensorSuite:
         if abs(plant.t_s * 1e6 - t_us) > 1000.0:
             raise ValueError(f"t_us = {t_us}: plant.t_s = {plant.t_s!r} s is more than 1 ms off")
         self._t_last_us = t_us
-        st = plant.state
-        f0, f1, f2 = _floats(plant.specific_force_frd_m_s2)
-        w0, w1, w2 = _floats(st.omega_body_rad_s)
-        q = _floats(st.quaternion_wxyz)
+        state_tuple = getattr(plant, "state_tuple", None)
+        if state_tuple is not None:  # sitl.plant.Plant: 13 floats, no arrays
+            st = state_tuple()
+            q = st[6:10]
+            w0, w1, w2 = st[10:13]
+        else:  # any plant with a `state` of arrays / sequences
+            st = plant.state
+            w0, w1, w2 = _floats(st.omega_body_rad_s)
+            q = _floats(st.quaternion_wxyz)
+        sf = plant.specific_force_frd_m_s2
+        f0, f1, f2 = sf if type(sf) is tuple else _floats(sf)
         if not math.isfinite(f0 + f1 + f2 + w0 + w1 + w2 + q[0] + q[1] + q[2] + q[3]):
             raise ValueError(
                 f"plant state not finite at t_us = {t_us}: specific_force_frd_m_s2 = "
-                f"{(f0, f1, f2)}, omega_body_rad_s = {(w0, w1, w2)}, quaternion_wxyz = {q}"
+                f"{(f0, f1, f2)}, omega_body_rad_s = {(w0, w1, w2)}, quaternion_wxyz = {list(q)}"
             )
 
         # IMU: truth + bias (turn-on + random walk) + white.
@@ -428,8 +435,12 @@ class SensorSuite:
         return imu, att, gps
 
     def _gps_fix(self, st, t_us: int) -> None:
-        p = _floats(st.position_ned_m)
-        v = _floats(st.velocity_ned_m_s)
+        """Take a fix from `st`: a 13-float `state_tuple()` or a plant `state` object."""
+        if type(st) is tuple:
+            p, v = st[0:3], list(st[3:6])
+        else:
+            p = _floats(st.position_ned_m)
+            v = _floats(st.velocity_ned_m_s)
         if not math.isfinite(p[0] + p[1] + p[2] + v[0] + v[1] + v[2]):
             raise ValueError(
                 f"plant state not finite at t_us = {t_us}: position_ned_m = {p}, "

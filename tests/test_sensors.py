@@ -325,3 +325,30 @@ def test_fast_wire_quantisation_is_bit_identical_to_reference():
         assert _imu_wire(t, *v.tolist()) == ref
         ref = quantize_attitude(AttitudeSample(t, *v[:3].tolist()))
         assert _attitude_wire(t, *v[:3].tolist()) == ref
+
+
+def test_plant_fast_path_equals_the_generic_state_path():
+    """A real Plant is read through `state_tuple()`; the same plant seen only through `state`
+    (arrays) and `specific_force_frd_m_s2` must give identical samples."""
+    from sitl.plant import Plant
+
+    class ArraysOnly:
+        def __init__(self, plant):
+            self._p = plant
+
+        t_s = property(lambda self: self._p.t_s)
+        state = property(lambda self: self._p.state)
+        specific_force_frd_m_s2 = property(lambda self: self._p.specific_force_frd_m_s2)
+
+    p = Plant(initial_position_ned_m=(0.0, 0.0, -10.0), initial_omega_body_rad_s=(0.2, -0.1, 0.3))
+    s_fast, s_ref = suite(seed=3), suite(seed=3)
+    rng = np.random.default_rng(0)
+    fixes = 0
+    for k in range(200):
+        t = 3000 * k
+        a, b = s_fast.sample(p, t), s_ref.sample(ArraysOnly(p), t)
+        assert a == b
+        fixes += a[2] is not None
+        p.step(np.clip(p.vehicle.u_bar_hover + 0.05 * rng.standard_normal(6), 0, 1), 0.003)
+    assert fixes >= 4  # 0.6 s at 10 Hz, 0.1 s latency
+    assert s_fast.gps_error_ned_m == s_ref.gps_error_ned_m
