@@ -225,7 +225,7 @@ class EffectivenessEstimator:
         self._By = self.B_y_omega * self._sqw[:, None]  # weighted rows: J_CL = sum |W^.5 y~|^2
         self._J = [list(map(float, r)) for r in v.J]
         self._Ji = [list(map(float, r)) for r in v.J_inv]
-        self._D = cfg.rot_damping_N_m_s
+        self._D = tuple(cfg.rot_damping_N_m_s)
         self._u_min_l = [float(x) for x in v.u_min]
         self._du_l = [float(x) for x in v.u_max - v.u_min]
         self._BT_l = [float(x) for x in v.B_T_omega[0]]
@@ -241,6 +241,9 @@ class EffectivenessEstimator:
         self._min_interval_steps = int(round(cfg.record_min_interval_s / self.dt_s))
         self._lo, self._hi = cfg.band
         self._order = cfg.filter_order
+        self._idt = 1.0 / self.dt_s
+        self._normalised = cfg.gain_mode == "normalised"
+        self._use_nss = self.nss and cfg.k_w > 0.0
         p = cfg.p
         self._stack_U = np.zeros((p, N_ROTORS))
         self._stack_y = np.zeros((p, 4))  # weighted
@@ -260,6 +263,9 @@ class EffectivenessEstimator:
         self._n = 0
         self._H[:] = 0.0
         self._b[:] = 0.0
+        self._stack_step[:] = 0
+        self._steps_l = [0] * self.config.p  # recording steps (scalar copy of _stack_step)
+        self._v, self._v_version = None, -1  # H's smallest eigenvector, at n_recorded
         self._H_l = [[0.0] * N_ROTORS for _ in range(N_ROTORS)]  # scalar copies for the hot path
         self._b_l = [0.0] * N_ROTORS
         self._trH = 0.0
@@ -329,102 +335,143 @@ class EffectivenessEstimator:
             EstimatorError (a ValueError) naming the input if it is malformed or non-finite; the
             estimator state is then unchanged.
         """
-        cfg = self.config
-        g = _vec(gyro_frd_rad_s, 3, "gyro_frd_rad_s", cfg.gyro_range_rad_s)
-        a = _vec(accel_frd_m_s2, 3, "accel_frd_m_s2", cfg.accel_range_m_s2)
+        g = _vec(gyro_frd_rad_s, 3, "gyro_frd_rad_s", None)
+        a = _vec(accel_frd_m_s2, 3, "accel_frd_m_s2", None)
         ub = _vec(u_bar_cmd, N_ROTORS, "u_bar_cmd", None)
-        u_min, du = self._u_min_l, self._du_l
-        U_cmd = [u_min[i] + du[i] * min(max(ub[i], 0.0), 1.0) for i in range(N_ROTORS)]  # (15)
+        return np.array(self._update(g[0], g[1], g[2], a[2], ub))
 
+    def update_fast(self, gyro_frd_rad_s, accel_frd_m_s2, u_bar_cmd) -> list:
+        """`update` for a trusted caller (the controller): same state change, same numbers.
+
+        Args: as `update`, but as tuples / lists of Python floats (3, 3, 6); numpy arrays work
+            but their scalars make the arithmetic slower.
+        Returns:
+            lam_hat as a new list of 6 floats.
+        Raises:
+            EstimatorError naming the input if it is non-finite or malformed (checked by one
+            sum; the state is then unchanged).
+        """
+        try:
+            g0, g1, g2 = gyro_frd_rad_s
+            a0, a1, a2 = accel_frd_m_s2
+            chk = g0 + g1 + g2 + a0 + a1 + a2 + sum(u_bar_cmd)
+            ok = chk - chk == 0.0 and len(u_bar_cmd) == N_ROTORS
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:  # name the bad input
+            return self.update(gyro_frd_rad_s, accel_frd_m_s2, u_bar_cmd).tolist()
+        return self._update(g0, g1, g2, a2, u_bar_cmd)[:]
+
+    def _update(self, g0: float, g1: float, g2: float, a2: float, ub) -> list:
+        """The step on finite floats: gyro (3 components), accel z, u_bar (6). Returns _lam."""
+        cfg = self.config
+        lg = cfg.gyro_range_rad_s  # clip to the IMU range
+        g0 = -lg if g0 < -lg else (lg if g0 > lg else g0)
+        g1 = -lg if g1 < -lg else (lg if g1 > lg else g1)
+        g2 = -lg if g2 < -lg else (lg if g2 > lg else g2)
+        la = cfg.accel_range_m_s2
+        a2 = -la if a2 < -la else (la if a2 > la else a2)
+        U_cmd = [  # (15), u_bar clipped to [0, 1]
+            m + d * (0.0 if x <= 0.0 else (1.0 if x >= 1.0 else x))
+            for m, d, x in zip(self._u_min_l, self._du_l, ub, strict=True)
+        ]
         if not self._started:  # steady-state initialisation of the filters
             self._started = True
             self._U = U_cmd[:]
-            self._gyro_prev = g
-            self._fz_prev = a[2]
+            self._gyro_prev = (g0, g1, g2)
+            self._fz_prev = a2
         # Actuator model dU/dt = (U_cmd - U) / T_act, exact discretisation (section 4.2).
         # omega_dot by backward difference is the mean over the last step; U, omega and f_z are
         # aligned with it by taking their mid-step values.
         aa = self._a_act
         U_old = self._U
-        U = [U_old[i] + aa * (U_cmd[i] - U_old[i]) for i in range(N_ROTORS)]
-        U_mid = [0.5 * (U[i] + U_old[i]) for i in range(N_ROTORS)]
+        U = [uo + aa * (uc - uo) for uo, uc in zip(U_old, U_cmd, strict=True)]
+        U_mid = [0.5 * (un + uo) for un, uo in zip(U, U_old, strict=True)]
         self._U = U
-        gp = self._gyro_prev
-        idt = 1.0 / self.dt_s
-        wx, wy, wz = 0.5 * (g[0] + gp[0]), 0.5 * (g[1] + gp[1]), 0.5 * (g[2] + gp[2])
-        J, Ji, D = self._J, self._Ji, self._D
-        hx = J[0][0] * wx + J[0][1] * wy + J[0][2] * wz
-        hy = J[1][0] * wx + J[1][1] * wy + J[1][2] * wz
-        hz = J[2][0] * wx + J[2][1] * wy + J[2][2] * wz
-        cx = wy * hz - wz * hy + D[0] * wx  # omega x J omega (+ known damping D omega)
-        cy = wz * hx - wx * hz + D[1] * wy
-        cz = wx * hy - wy * hx + D[2] * wz
+        p0, p1, p2 = self._gyro_prev
+        idt = self._idt
+        wx, wy, wz = 0.5 * (g0 + p0), 0.5 * (g1 + p1), 0.5 * (g2 + p2)
+        (J00, J01, J02), (J10, J11, J12), (J20, J21, J22) = self._J
+        D0, D1, D2 = self._D
+        hx = J00 * wx + J01 * wy + J02 * wz
+        hy = J10 * wx + J11 * wy + J12 * wz
+        hz = J20 * wx + J21 * wy + J22 * wz
+        cx = wy * hz - wz * hy + D0 * wx  # omega x J omega (+ known damping D omega)
+        cy = wz * hx - wx * hz + D1 * wy
+        cz = wx * hy - wy * hx + D2 * wz
+        (K00, K01, K02), (K10, K11, K12), (K20, K21, K22) = self._Ji
         # y of section 4.2: (omega_dot + J^-1 (omega x J omega), f_z)
         y = [
-            (g[0] - gp[0]) * idt + Ji[0][0] * cx + Ji[0][1] * cy + Ji[0][2] * cz,
-            (g[1] - gp[1]) * idt + Ji[1][0] * cx + Ji[1][1] * cy + Ji[1][2] * cz,
-            (g[2] - gp[2]) * idt + Ji[2][0] * cx + Ji[2][1] * cy + Ji[2][2] * cz,
-            0.5 * (a[2] + self._fz_prev),
+            (g0 - p0) * idt + K00 * cx + K01 * cy + K02 * cz,
+            (g1 - p1) * idt + K10 * cx + K11 * cy + K12 * cz,
+            (g2 - p2) * idt + K20 * cx + K21 * cy + K22 * cz,
+            0.5 * (a2 + self._fz_prev),
         ]
-        self._gyro_prev = g
-        self._fz_prev = a[2]
+        self._gyro_prev = (g0, g1, g2)
+        self._fz_prev = a2
         # Low-pass filters (19), identical on y and U so that y_f = B_y U_f lambda holds.
         af = self._a_f
         u_in = U_mid
         first = self._step == 0
         for k in range(self._order):
-            Uf, yf = self._U_f[k], self._y_f[k]
-            for i in range(N_ROTORS):
-                Uf[i] = u_in[i] if first else Uf[i] + af * (u_in[i] - Uf[i])
-            for i in range(4):
-                yf[i] = y[i] if first else yf[i] + af * (y[i] - yf[i])
+            if first:
+                Uf, yf = u_in[:], y[:]
+            else:
+                Uf = [f + af * (x - f) for f, x in zip(self._U_f[k], u_in, strict=True)]
+                yf = [f + af * (x - f) for f, x in zip(self._y_f[k], y, strict=True)]
+            self._U_f[k], self._y_f[k] = Uf, yf
             u_in, y = Uf, yf
         self._step += 1
         lam = self._lam
         if self._step <= self._warmup_steps:
-            return np.array(lam)
-        Uf, yf = self._U_f[-1], self._y_f[-1]
-        BT = self._BT_l
-        if sum(map(_mul, BT, Uf)) < self._min_thrust_N:
-            return np.array(lam)  # no excitation: on the ground / idle
-        sw = self._sqw_l
-        yw = [yf[i] * sw[i] for i in range(4)]
+            return lam
+        if sum(map(_mul, self._BT_l, Uf)) < self._min_thrust_N:
+            return lam  # no excitation: on the ground / idle
+        yw = list(map(_mul, yf, self._sqw_l))
         self._record(Uf, yw)
 
         # Update law (20)-(23): xi = H lam - b (+ current point U_f' B' (B U_f lam - y_f)).
-        H, b = self._H_l, self._b_l
-        xi = [sum(map(_mul, H[i], lam)) - b[i] for i in range(N_ROTORS)]
+        xi = [sum(map(_mul, Hi, lam)) - bi for Hi, bi in zip(self._H_l, self._b_l, strict=True)]
         trH = self._trH
         if cfg.include_current:
-            By = self._By_l
+            By0, By1, By2, By3 = self._By_l
             ul = list(map(_mul, Uf, lam))
-            r = [sum(map(_mul, By[i], ul)) - yw[i] for i in range(4)]
-            for j in range(N_ROTORS):
-                xi[j] += Uf[j] * (
-                    By[0][j] * r[0] + By[1][j] * r[1] + By[2][j] * r[2] + By[3][j] * r[3]
-                )
-                trH += self._colnorm2[j] * Uf[j] * Uf[j]
-        if cfg.gain_mode == "normalised":
+            r0 = sum(map(_mul, By0, ul)) - yw[0]
+            r1 = sum(map(_mul, By1, ul)) - yw[1]
+            r2 = sum(map(_mul, By2, ul)) - yw[2]
+            r3 = sum(map(_mul, By3, ul)) - yw[3]
+            xi = [
+                x + u * (b0 * r0 + b1 * r1 + b2 * r2 + b3 * r3)
+                for x, u, b0, b1, b2, b3 in zip(xi, Uf, By0, By1, By2, By3, strict=True)
+            ]
+            for c, u in zip(self._colnorm2, Uf, strict=True):
+                trH += c * u * u
+        if self._normalised:
             gamma = cfg.gamma_0 / (self.dt_s * trH) if trH > cfg.min_trace_H else 0.0  # ERRATA 5
         else:
             gamma = cfg.gamma
         dt, lo, hi = self.dt_s, self._lo, self._hi
-        step = [-gamma * x for x in xi]
-        if self.nss and cfg.k_w > 0.0:
+        if self._use_nss:
             th = cfg.lambda_TH
-            w = [0.0 if lam[i] < th else 1.0 - lam[i] for i in range(N_ROTORS)]  # (23)
+            w = [0.0 if x < th else 1.0 - x for x in lam]  # (23)
             xx = sum(map(_mul, xi, xi))
             if xx > 1e-300:
                 c = sum(map(_mul, xi, w)) / xx
-                w = [w[i] - c * xi[i] for i in range(N_ROTORS)]  # Q_xi w, (21)
+                w = [wi - c * x for wi, x in zip(w, xi, strict=True)]  # Q_xi w, (21)
             kw = cfg.k_w
-            step = [step[i] + kw * w[i] for i in range(N_ROTORS)]
+            step = [-gamma * x + kw * wi for x, wi in zip(xi, w, strict=True)]
+        else:
+            step = [-gamma * x for x in xi]
         # Euler integration of (20), clamp to the band.
-        lam = [min(max(lam[i] + dt * step[i], lo), hi) for i in range(N_ROTORS)]
-        if not all(math.isfinite(x) for x in lam):  # unreachable with finite inputs
+        new = []
+        for x, s in zip(lam, step, strict=True):
+            x = x + dt * s
+            new.append(lo if x < lo else (hi if x > hi else x))
+        chk = sum(new)
+        if chk - chk != 0.0:  # unreachable with finite inputs
             raise EstimatorError("estimator produced a non-finite lam_hat (internal error)")
-        self._lam = lam
-        return np.array(lam)
+        self._lam = new
+        return new
 
     # -- history stack --------------------------------------------------------------------------
     def _record(self, Uf: list, yw: list) -> None:
@@ -433,7 +480,7 @@ class EffectivenessEstimator:
         n, p, step = self._n, cfg.p, self._step
         if n > 0 and self._max_age_steps is not None:
             old = self._oldest
-            if step - self._stack_step[old] > self._max_age_steps:  # ERRATA 6: age limit
+            if step - self._steps_l[old] > self._max_age_steps:  # ERRATA 6: age limit
                 self._store(old, Uf, yw)
                 return
         if n > 0:
@@ -453,14 +500,21 @@ class EffectivenessEstimator:
         A = self._By * np.array(Uf)
         AtA = A.T @ A
         cand = self._H + AtA - self._stack_AtA  # (p, 6, 6): H with point j replaced
-        eig = np.linalg.eigvalsh(cand)  # ascending
         if cfg.record_rule == "min_eig":
-            scores = eig[:, 0]
-        else:  # "condition": maximise 1 / cond
-            scores = eig[:, 0] / np.maximum(eig[:, -1], 1e-300)
-        j = int(np.argmax(scores))
-        if scores[j] > self._score:
-            self._store(j, Uf, yw, A, AtA, score=float(scores[j]))
+            j, score = _best_min_eig(cand, self._score, self._min_eigvec(), self._trH)
+            if j is not None:
+                self._store(j, Uf, yw, A, AtA, score=score)
+            return
+        j, score = _reference_best_candidate(cand, self._score, cfg.record_rule)
+        if j is not None:
+            self._store(j, Uf, yw, A, AtA, score=score)
+
+    def _min_eigvec(self) -> np.ndarray:
+        """Unit eigenvector of the smallest eigenvalue of H (cached until H changes)."""
+        if self._v_version != self.n_recorded:
+            self._v = np.linalg.eigh(self._H)[1][:, 0]
+            self._v_version = self.n_recorded
+        return self._v
 
     def _store(self, j, Uf, yw, A=None, AtA=None, score=None) -> None:
         """Put the point (U_f, W^.5 y_f) into slot j; recompute H and b of (20)."""
@@ -472,10 +526,12 @@ class EffectivenessEstimator:
         self._stack_A[j] = A
         self._stack_AtA[j] = AtA
         self._stack_step[j] = self._step
+        steps = self._steps_l
+        steps[j] = self._step
         if j == self._n:
             self._n += 1
         n = self._n
-        self._oldest = int(np.argmin(self._stack_step[:n]))
+        self._oldest = min(range(n), key=steps.__getitem__)  # first index of the oldest
         self._H[:] = self._stack_AtA[:n].sum(axis=0)  # H of (20)
         self._b[:] = np.einsum("kij,ki->j", self._stack_A[:n], self._stack_y[:n])
         self._H_l = self._H.tolist()
@@ -490,6 +546,39 @@ class EffectivenessEstimator:
             self._score = float(
                 e[0] if self.config.record_rule == "min_eig" else e[0] / max(e[-1], 1e-300)
             )
+
+
+def _best_min_eig(cand: np.ndarray, score: float, v: np.ndarray, trH: float):
+    """The "min_eig" replacement: (slot, its smallest eigenvalue) or (None, None).
+
+    Same decision and numbers as `_reference_best_candidate(cand, score, "min_eig")`, cheaper:
+    the Rayleigh quotient v' H_j v (v: any unit vector, here H's smallest eigenvector) bounds
+    lambda_min(H_j) from above, so slots whose bound is below `score` (minus a margin of 1e-12
+    tr H, far above the rounding of both computations) cannot win and are not decomposed.
+    eigvalsh of a subset gives, per matrix, the same bits as of the whole stack.
+    """
+    bound = (cand @ v) @ v  # v' H_j v >= lambda_min(H_j)
+    keep = np.flatnonzero(bound > score - 1e-12 * trH)
+    if keep.size == 0:
+        return None, None
+    scores = np.linalg.eigvalsh(cand[keep])[:, 0]
+    k = int(np.argmax(scores))
+    if scores[k] > score:
+        return int(keep[k]), float(scores[k])
+    return None, None
+
+
+def _reference_best_candidate(cand: np.ndarray, score: float, rule: str):
+    """Chowdhary's replacement on the full stack: (slot, score) or (None, None)."""
+    eig = np.linalg.eigvalsh(cand)  # ascending
+    if rule == "min_eig":
+        scores = eig[:, 0]
+    else:  # "condition": maximise 1 / cond
+        scores = eig[:, 0] / np.maximum(eig[:, -1], 1e-300)
+    j = int(np.argmax(scores))
+    if scores[j] > score:
+        return j, float(scores[j])
+    return None, None
 
 
 def _vec(value, n: int, name: str, limit: float | None) -> list:
