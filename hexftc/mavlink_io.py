@@ -176,6 +176,109 @@ def msg_to_u_bar(msg) -> tuple:
     return u
 
 
+# ---------------------------------------------------------------- fast path (333 Hz messages)
+# The hot messages are framed here from pymavlink's own generated classes (payload struct,
+# crc_extra, id) and pymavlink's CRC (fastcrc when installed): the same bytes as `msg.pack`,
+# without building a message object, a header object and four bytearrays per packet.
+# Unsigned MAVLink 2 only; a signing `mav` takes pymavlink's path. Equality with pymavlink is
+# tested byte for byte (tests/test_mavlink_io.py).
+
+_HDR2 = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sys, comp, id lo, id hi
+_CRC16 = struct.Struct("<H")
+_mcrf4xx = getattr(mavlink2, "mcrf4xx", None)
+
+
+def _crc(buf: bytes, extra: bytes) -> int:
+    """X.25 CRC of `buf` then the crc_extra byte, as pymavlink's `x25crc` computes it."""
+    if _mcrf4xx is not None:
+        return _mcrf4xx(extra, _mcrf4xx(buf, 0xFFFF))
+    c = mavlink2.x25crc(buf)
+    c.accumulate(extra)
+    return c.crc
+
+
+class _Wire:
+    """One message type's wire layout, taken from its pymavlink class."""
+
+    __slots__ = ("cls", "id_lo", "id_hi", "payload", "size", "extra", "fields")
+
+    def __init__(self, cls) -> None:
+        if cls.orders != list(range(len(cls.orders))) or any(
+            t == "char" for t in cls.fieldtypes
+        ):  # the fast decoder assumes wire order = field order and no strings
+            raise TypeError(f"{cls.msgname}: not a fast-path message layout")
+        self.cls = cls
+        self.id_lo, self.id_hi = cls.id & 0xFFFF, cls.id >> 16
+        self.payload = cls.unpacker  # struct of the payload in wire order
+        self.size = cls.unpacker.size
+        self.extra = bytes((cls.crc_extra,))
+        # (start, length) in the unpacked tuple of each field (arrays as lists)
+        self.fields = None if sum(cls.lengths) == len(cls.lengths) else _array_fields(cls)
+
+    def frame(self, mav, payload: bytes) -> bytes:
+        """Header + payload (trailing zeros cut, MAVLink 2) + CRC; advances mav.seq."""
+        p = payload.rstrip(b"\x00") or payload[:1]
+        hdr = _HDR2.pack(
+            253, len(p), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, self.id_lo, self.id_hi
+        )
+        body = hdr[1:] + p
+        mav.seq = (mav.seq + 1) & 0xFF
+        return b"\xfd" + body + _CRC16.pack(_crc(body, self.extra))
+
+
+def _array_fields(cls) -> tuple:
+    out, tip = [], 0
+    for n in cls.lengths:
+        out.append((tip, n))
+        tip += n
+    return tuple(out)
+
+
+_W_IMU = _Wire(mavlink2.MAVLink_highres_imu_message)
+_W_ATT = _Wire(mavlink2.MAVLink_attitude_message)
+_W_ACT = _Wire(mavlink2.MAVLink_actuator_output_status_message)
+_W_GPI = _Wire(mavlink2.MAVLink_global_position_int_message)
+_FAST_DECODE = {w.cls.id: w for w in (_W_IMU, _W_ATT, _W_ACT, _W_GPI)}
+_ZEROS_26 = (0.0,) * 26
+_PACK_IMU = _W_IMU.payload.pack
+_PACK_ATT = _W_ATT.payload.pack
+_PACK_ACT = _W_ACT.payload.pack
+
+
+def pack_imu(mav, imu: ImuSample) -> bytes:
+    """Bytes of `pack(mav, imu_to_msg(mav, imu))` (HIGHRES_IMU), built directly."""
+    if mav.signing.sign_outgoing:
+        return pack(mav, imu_to_msg(mav, imu))
+    a, g = imu.accel_frd_m_s2, imu.gyro_frd_rad_s
+    payload = _PACK_IMU(
+        imu.time_us, a[0], a[1], a[2], g[0], g[1], g[2], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0x3F, 0
+    )
+    return _W_IMU.frame(mav, payload)
+
+
+def pack_attitude(mav, att: AttitudeSample, gyro_frd_rad_s=(0.0, 0.0, 0.0)) -> bytes:
+    """Bytes of `pack(mav, attitude_to_msg(mav, att, gyro_frd_rad_s))` (ATTITUDE)."""
+    if mav.signing.sign_outgoing:
+        return pack(mav, attitude_to_msg(mav, att, gyro_frd_rad_s))
+    g = gyro_frd_rad_s
+    payload = _PACK_ATT(
+        att.time_us // 1000, att.roll_rad, att.pitch_rad, att.yaw_rad, g[0], g[1], g[2]
+    )
+    return _W_ATT.frame(mav, payload)
+
+
+def pack_u_bar(mav, time_us: int, u_bar) -> bytes:
+    """Bytes of `pack(mav, u_bar_to_msg(mav, time_us, u_bar))`; same validation (raises
+    `MavlinkInputError` naming u_bar[i] unless 0 <= u_bar[i] <= 1)."""
+    u = [float(u_bar[i]) for i in range(N_MOTORS)]
+    for i, v in enumerate(u):
+        if not 0.0 <= v <= 1.0:  # False for NaN too
+            raise MavlinkInputError(f"u_bar[{i}] = {v!r} is not in [0, 1]")
+    if mav.signing.sign_outgoing:
+        return pack(mav, u_bar_to_msg(mav, time_us, u))
+    return _W_ACT.frame(mav, _PACK_ACT(time_us, ACTIVE_MASK, *u, *_ZEROS_26))
+
+
 # ---------------------------------------------------------------- position targets
 
 
@@ -242,14 +345,70 @@ def ned_to_lla(home_lla, ned_m) -> tuple[float, float, float]:
 
 
 class DatagramParser:
-    """Parse one UDP datagram at a time (a datagram holds whole packets; leftovers are bad)."""
+    """Parse one UDP datagram at a time (a datagram holds whole packets; leftovers are bad).
 
-    def __init__(self) -> None:
+    Unsigned MAVLink 2 packets of the 333 Hz types (HIGHRES_IMU, ATTITUDE,
+    ACTUATOR_OUTPUT_STATUS, and GLOBAL_POSITION_INT) with a good CRC are decoded here into the
+    same pymavlink message objects `MAVLink.decode` builds; everything else (other types, bad
+    CRC, signed, MAVLink 1, garbage) goes through pymavlink's parser packet by packet, so the
+    result equals pymavlink's on any input (`fast=False`: pymavlink only, the reference).
+    """
+
+    def __init__(self, fast: bool = True) -> None:
         self._mav = make_mav(0, 0)
+        self._fast = bool(fast) and not mavlink2.MAVLINK_IGNORE_CRC
         self.bad = 0  # bad CRC, bad prefix, unknown id, truncated packets
 
     def parse(self, data: bytes) -> list:
         """Messages in `data` (BAD_DATA / unknown-id ones counted in `bad` and left out)."""
+        if not self._fast:
+            out: list = []
+            self._slow(data, out)
+            return out
+        if type(data) is not bytes:
+            data = bytes(data)
+        out = []
+        n = len(data)
+        i = 0
+        fast = _FAST_DECODE
+        header = mavlink2.MAVLink_header
+        while n - i >= 12 and data[i] == 253 and data[i + 2] == 0:  # unsigned MAVLink 2
+            mlen = data[i + 1]
+            end = i + 12 + mlen
+            if end > n:
+                break  # cut by the datagram end: pymavlink counts it
+            msg_id = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+            w = fast.get(msg_id)
+            crc = data[end - 2] | data[end - 1] << 8
+            if w is None or _crc(data[i + 1 : end - 2], w.extra) != crc:
+                self._slow(data[i:end], out)  # other type or bad CRC: pymavlink decides
+                i = end
+                continue
+            payload = data[i + 10 : end - 2]
+            if mlen < w.size:
+                payload += bytes(w.size - mlen)  # MAVLink 2 trailing-zero truncation
+            elif mlen > w.size:
+                payload = payload[: w.size]
+            t = w.payload.unpack(payload)
+            if w.fields is None:
+                m = w.cls(*t)
+            else:
+                m = w.cls(*[t[a] if k == 1 else list(t[a : a + k]) for a, k in w.fields])
+            # what MAVLink.decode sets (including its _payload offset)
+            pkt = bytearray(data[i:end])
+            m._signed = False
+            m._msgbuf = pkt
+            m._payload = pkt[6:-2]
+            m._crc = crc
+            m._header = header(msg_id, 0, data[i + 3], mlen, data[i + 4], data[i + 5], data[i + 6])
+            out.append(m)
+            i = end
+        if i < n:
+            self._slow(data[i:], out)
+        return out
+
+    def _slow(self, data, out: list) -> None:
+        """pymavlink's parser on `data` (whole packets expected); appends good messages."""
         mav = self._mav
         try:
             msgs = mav.parse_buffer(data) or []
@@ -260,13 +419,11 @@ class DatagramParser:
         mav.buf = bytearray()
         mav.buf_index = 0
         mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
-        out = []
         for m in msgs:
             if m is None or isinstance(m, mavlink2.MAVLink_bad_data | mavlink2.MAVLink_unknown):
                 self.bad += 1
             else:
                 out.append(m)
-        return out
 
 
 class LinkStats:

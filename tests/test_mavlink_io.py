@@ -192,3 +192,106 @@ def test_ned_to_lla_flat_earth():
     assert (lon, alt) == (8.0, 510.0)
     _, lon, _ = mio.ned_to_lla((60.0, 8.0, 0.0), (0.0, 100.0, 0.0))
     assert (lon - 8.0) == pytest.approx(math.degrees(200.0 / mio.EARTH_RADIUS_M), rel=1e-9)
+
+
+# ---------------------------------------------------------------- fast path == pymavlink
+
+
+def _random_sample(rng, k):
+    t_us = int(rng.integers(0, 2**40))
+    if k % 9 == 0:  # all-zero tail: MAVLink 2 trailing-zero truncation
+        return ImuSample(t_us, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)), [0.5] * 5 + [0.0]
+    a, g = tuple(rng.normal(0, 10, 3)), tuple(rng.normal(0, 3, 3))
+    u = list(rng.uniform(0, 1, 6))
+    return ImuSample(t_us, a, g), u
+
+
+def test_fast_encoders_give_pymavlinks_bytes_and_sequence():
+    rng = np.random.default_rng(11)
+    fast, ref = mio.make_mav(1, 1), mio.make_mav(1, 1)
+    for k in range(600):  # > 256: sequence wrap
+        imu, u = _random_sample(rng, k)
+        att = AttitudeSample(int(rng.integers(0, 2**32)) * 1000, *rng.uniform(-3.2, 3.2, 3))
+        g = imu.gyro_frd_rad_s
+        assert mio.pack_imu(fast, imu) == mio.pack(ref, mio.imu_to_msg(ref, imu))
+        assert mio.pack_attitude(fast, att, g) == mio.pack(ref, mio.attitude_to_msg(ref, att, g))
+        assert mio.pack_u_bar(fast, imu.time_us, u) == mio.pack(
+            ref, mio.u_bar_to_msg(ref, imu.time_us, u)
+        )
+        assert fast.seq == ref.seq
+
+
+@pytest.mark.parametrize("bad", [math.nan, -0.01, 1.01, math.inf])
+def test_fast_u_bar_encoder_validates_like_the_message_one(mav, bad):
+    u = [0.5] * 6
+    u[2] = bad
+    with pytest.raises(mio.MavlinkInputError, match=r"u_bar\[2\]"):
+        mio.pack_u_bar(mav, 0, u)
+    assert mav.seq == 0
+
+
+def test_fast_encoders_fall_back_to_pymavlink_when_signing():
+    fast, ref = mio.make_mav(1, 1), mio.make_mav(1, 1)
+    for m in (fast, ref):
+        m.signing.secret_key = bytes(range(32))
+        m.signing.sign_outgoing = True
+        m.signing.timestamp = 1000
+    imu = ImuSample(3000, (0.1, 0.2, -9.8), (0.0, 0.01, 0.0))
+    got = mio.pack_imu(fast, imu)
+    assert got == mio.pack(ref, mio.imu_to_msg(ref, imu))
+    assert got[2] & m2.MAVLINK_IFLAG_SIGNED
+
+
+def _msg_key(m):
+    h = m.get_header()
+    fields = tuple((f, repr(getattr(m, f))) for f in m.get_fieldnames())
+    return (
+        m.get_type(),
+        fields,
+        (h.msgId, h.incompat_flags, h.compat_flags, h.mlen, h.seq, h.srcSystem, h.srcComponent),
+        type(m.get_msgbuf()),
+        bytes(m.get_msgbuf()),
+        bytes(m.get_payload()),
+        m.get_crc(),
+        m.get_signed(),
+    )
+
+
+def test_fast_parser_equals_pymavlink_parser_on_good_bad_and_foreign_traffic():
+    """Random datagrams of hot and other packets, corrupted, truncated, signed, MAVLink 1."""
+    rng = np.random.default_rng(5)
+    mav = mio.make_mav(1, 191)
+    signer = mio.make_mav(1, 1)
+    signer.signing.secret_key = bytes(32)
+    signer.signing.sign_outgoing = True
+    fast, ref = mio.DatagramParser(), mio.DatagramParser(fast=False)
+    n_msgs = 0
+    for k in range(1500):
+        imu, u = _random_sample(rng, k)
+        att = AttitudeSample(imu.time_us // 1000 * 1000, *rng.uniform(-3.2, 3.2, 3))
+        gps = GpsSample(imu.time_us, *rng.uniform(-80, 80, 2), 500.0, (1.0, -2.0, 0.5))
+        pool = [
+            mio.pack_imu(mav, imu),
+            mio.pack_attitude(mav, att, imu.gyro_frd_rad_s),
+            mio.pack_u_bar(mav, imu.time_us, u),
+            mio.pack(mav, mio.gps_to_msg(mav, gps, 400.0)),
+            mio.pack(mav, mav.heartbeat_encode(13, 0, 0, 0, 4)),
+            mio.pack(mav, mav.statustext_encode(4, b"hello")),
+            mio.pack(signer, mio.imu_to_msg(signer, imu)),
+            mio.imu_to_msg(mav, imu).pack(mav, force_mavlink1=True),
+        ]
+        parts = [bytearray(pool[j]) for j in rng.integers(0, len(pool), rng.integers(1, 5))]
+        what = k % 6
+        j = int(rng.integers(0, len(parts)))
+        if what == 1:  # one flipped byte anywhere in a packet (CRC, header or payload)
+            parts[j][int(rng.integers(0, len(parts[j])))] ^= 1 << int(rng.integers(0, 8))
+        elif what == 2:
+            parts.insert(j, bytearray(rng.bytes(int(rng.integers(1, 20)))))  # garbage
+        data = b"".join(parts)
+        if what == 3:
+            data = data[: int(rng.integers(1, len(data) + 1))]  # cut by the datagram end
+        got, want = fast.parse(data), ref.parse(data)
+        assert [_msg_key(m) for m in got] == [_msg_key(m) for m in want]
+        assert fast.bad == ref.bad
+        n_msgs += len(want)
+    assert n_msgs > 2000 and ref.bad > 300  # the cases were exercised
