@@ -29,51 +29,86 @@ _NAN3 = (math.nan,) * 3
 
 
 class TraceRecorder:
-    """Append rows (dicts of scalars / short sequences) fast; `arrays()` stacks them."""
+    """Append rows (dicts of scalars / short sequences, the same keys in the same order every
+    row) fast: one tuple of the row's values per row; `arrays()` stacks them per key."""
 
     def __init__(self) -> None:
-        self._cols: dict[str, list] = {}
+        self._keys: tuple[str, ...] | None = None
+        self._rows: list[tuple] = []
 
     def append(self, row: dict) -> None:
-        cols = self._cols
-        if not cols:
-            for k in row:
-                cols[k] = []
-        for k, v in row.items():
-            cols[k].append(v)
+        keys = tuple(row)
+        if keys != self._keys:
+            if self._keys is not None:
+                raise ValueError(f"trace row keys {keys} differ from the first row's {self._keys}")
+            self._keys = keys
+        self._rows.append(tuple(row.values()))
 
     def __len__(self) -> int:
-        return len(next(iter(self._cols.values()))) if self._cols else 0
+        return len(self._rows)
 
     def arrays(self) -> dict[str, np.ndarray]:
-        return {k: np.asarray(v, dtype=float) for k, v in self._cols.items()}
+        """{key: array (N,) or (N, k)}, float64."""
+        if self._keys is None:
+            return {}
+        cols = zip(*self._rows, strict=True)
+        return {k: np.asarray(c, dtype=float) for k, c in zip(self._keys, cols, strict=True)}
+
+
+def _tup(x) -> tuple | list:
+    """A short vector as a tuple (numpy arrays through tolist: Python floats, same values)."""
+    return x.tolist() if type(x) is np.ndarray else tuple(x)
 
 
 def plant_row(plant, t_s: float, u_bar_applied, sensors=None) -> dict:
-    """Truth at t_s; with `sensors` (a `SensorSuite`) also the GPS error it had then."""
-    s = plant.state
-    q = tuple(s.quaternion_wxyz)
-    return {
-        "t_s": t_s,
-        "pos_true_ned_m": tuple(s.position_ned_m),
-        "vel_true_ned_m_s": tuple(s.velocity_ned_m_s),
-        "quat_true_wxyz": q,
-        "euler_true_rad": quat_to_euler(q),
-        "omega_true_body_rad_s": tuple(s.omega_body_rad_s),
-        "lambda_true": tuple(plant.effectiveness),
-        "rotor_speed_rad_s": tuple(s.rotor_speed_rad_s),
-        "nu_true": tuple(plant.nu_true),
-        "u_bar_applied": tuple(u_bar_applied),
-        "wind_ned_m_s": tuple(plant.wind_ned_m_s),
-        **({"gps_error_ned_m": tuple(sensors.gps_error_ned_m)} if sensors is not None else {}),
-    }
+    """Truth at t_s; with `sensors` (a `SensorSuite`) also the GPS error it had then.
+
+    A `sitl.plant.Plant` is read through `trace_tuple()` (no arrays); any other plant through
+    `state`, `effectiveness`, `nu_true`, `wind_ned_m_s`. Same values either way.
+    """
+    trace_tuple = getattr(plant, "trace_tuple", None)
+    if trace_tuple is not None:
+        v = trace_tuple()
+        q = v[6:10]
+        row = {
+            "t_s": t_s,
+            "pos_true_ned_m": v[0:3],
+            "vel_true_ned_m_s": v[3:6],
+            "quat_true_wxyz": q,
+            "euler_true_rad": quat_to_euler(q),
+            "omega_true_body_rad_s": v[10:13],
+            "lambda_true": v[13:19],
+            "rotor_speed_rad_s": v[19:25],
+            "nu_true": v[25:29],
+            "u_bar_applied": _tup(u_bar_applied),
+            "wind_ned_m_s": v[29:32],
+        }
+    else:
+        s = plant.state
+        q = tuple(s.quaternion_wxyz)
+        row = {
+            "t_s": t_s,
+            "pos_true_ned_m": tuple(s.position_ned_m),
+            "vel_true_ned_m_s": tuple(s.velocity_ned_m_s),
+            "quat_true_wxyz": q,
+            "euler_true_rad": quat_to_euler(q),
+            "omega_true_body_rad_s": tuple(s.omega_body_rad_s),
+            "lambda_true": tuple(plant.effectiveness),
+            "rotor_speed_rad_s": tuple(s.rotor_speed_rad_s),
+            "nu_true": tuple(plant.nu_true),
+            "u_bar_applied": tuple(u_bar_applied),
+            "wind_ned_m_s": tuple(plant.wind_ned_m_s),
+        }
+    if sensors is not None:
+        row["gps_error_ned_m"] = tuple(sensors.gps_error_ned_m)
+    return row
 
 
 def controller_row(ctrl, t_s: float) -> dict:
     pos = ctrl.position
     att = ctrl.attitude
-    lam = tuple(ctrl.lam_hat)
-    shadow = tuple(ctrl.shadow.lam_hat) if ctrl.shadow is not None else _NAN6
+    lam = _tup(ctrl.lam_hat)
+    shadow = _tup(ctrl.shadow.lam_hat) if ctrl.shadow is not None else _NAN6
     R = ctrl.R_IB
     started = ctrl.position_started
     x_c = ctrl.x_c if ctrl.x_c is not None else _NAN3
@@ -98,9 +133,9 @@ def controller_row(ctrl, t_s: float) -> dict:
         "lam_hat": lam,
         "lam_hat_nss": lam if ctrl.cfg.nss else shadow,
         "lam_hat_no_nss": shadow if ctrl.cfg.nss else lam,
-        "nu_d": tuple(ctrl.nu_d),
-        "nu_alloc": tuple(ctrl.nu_alloc),
-        "u_bar_cmd": tuple(ctrl.u_bar),
+        "nu_d": _tup(ctrl.nu_d),
+        "nu_alloc": _tup(ctrl.nu_alloc),
+        "u_bar_cmd": _tup(ctrl.u_bar),
         "controller_step_us": ctrl.step_time_us,
     }
 
