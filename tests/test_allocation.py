@@ -314,7 +314,7 @@ def test_outputs_equal_the_recorded_reference(run, fast):
     got, want = np.array(outs), np.array(run["outputs"])
     # rounding only: 1e-12 relative to the unit box of u_bar
     np.testing.assert_allclose(got, want, rtol=0.0, atol=1e-12)
-    assert stats == run["stats"]
+    assert {k: stats.get(k) for k in run["stats"]} == run["stats"]  # new counters may be added
 
 
 def test_unrolled_cholesky_equals_the_loops_and_solves():
@@ -335,3 +335,27 @@ def test_unrolled_cholesky_equals_the_loops_and_solves():
     x = common.chol_solve(H, [1.0] * 6, list(range(6)))
     assert x == common.chol_solve_loops(H, [1.0] * 6, list(range(6)))
     assert np.all(np.isfinite(x))
+
+
+def test_pinv_closed_form_equals_numpy_pinv():
+    alloc = make_allocator("pinv")
+    rng = np.random.default_rng(9)
+    lams = [rng.uniform(0.0, 1.0, 6) for _ in range(200)]
+    lams += [lam_with(i, e) for i in range(6) for e in (0.0, 1e-3, 0.3)]
+    lams += [np.where(rng.uniform(size=6) < 0.3, 0.0, 1.0) for _ in range(50)]
+    lams += [np.full(6, 1e-12), np.zeros(6), np.array([0, 1, 1, 0, 1, 1.0])]
+    n_svd = 0
+    for lam in lams:
+        nu = demands(rng, 1)[0] * rng.choice([0.1, 1.0, 3.0])
+        nu_s, lam_c = P.check(nu, lam)
+        before = alloc.stats["svd_calls"]
+        u = alloc._solve(nu_s, lam_c, None)
+        n_svd += alloc.stats["svd_calls"] - before
+        np.testing.assert_allclose(u, alloc._solve_svd(nu_s, lam_c), rtol=0.0, atol=1e-12)
+    # the SVD runs only for the rank-deficient or badly conditioned cases, not for one failure
+    assert 2 <= n_svd < 0.2 * len(lams)
+    alloc = make_allocator("pinv")
+    for i in range(6):
+        for e in (0.0, 0.3):
+            alloc.allocate([MG, 0.1, 0.1, 0.1], lam_with(i, e))
+    assert alloc.stats["svd_calls"] == 0  # no SVD for a single failure
