@@ -145,18 +145,18 @@ class Problem:
 
     def quadratic(self, nu_s, lam) -> tuple[list[list[float]], list[float], float]:
         """(Q, q, c0): 1/2 r'W r = 1/2 u'Qu - q'u + c0, Q = Lambda G Lambda, q = Lambda A'W nu_s."""
-        G = self._G
-        Q = [[lam[i] * lam[j] * G[i][j] for j in range(N_ROTORS)] for i in range(N_ROTORS)]
-        AW = self._AW
-        q = [
-            lam[j]
-            * (AW[j][0] * nu_s[0] + AW[j][1] * nu_s[1] + AW[j][2] * nu_s[2] + AW[j][3] * nu_s[3])
-            for j in range(N_ROTORS)
+        l0, l1, l2, l3, l4, l5 = lam
+        Q = [
+            [li * l0 * G0, li * l1 * G1, li * l2 * G2, li * l3 * G3, li * l4 * G4, li * l5 * G5]
+            for li, (G0, G1, G2, G3, G4, G5) in zip(lam, self._G, strict=True)
         ]
-        W = self._W
-        c0 = 0.5 * (
-            W[0] * nu_s[0] ** 2 + W[1] * nu_s[1] ** 2 + W[2] * nu_s[2] ** 2 + W[3] * nu_s[3] ** 2
-        )
+        n0, n1, n2, n3 = nu_s
+        q = [
+            lj * (a0 * n0 + a1 * n1 + a2 * n2 + a3 * n3)
+            for lj, (a0, a1, a2, a3) in zip(lam, self._AW, strict=True)
+        ]
+        W0, W1, W2, W3 = self._W
+        c0 = 0.5 * (W0 * n0**2 + W1 * n1**2 + W2 * n2**2 + W3 * n3**2)
         return Q, q, c0
 
     # -- numpy reference versions (tests, tools) -------------------------------------------------

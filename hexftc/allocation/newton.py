@@ -9,6 +9,8 @@ iterations per call.
 
 from __future__ import annotations
 
+from operator import mul as _mul
+
 from hexftc.allocation.base import Allocator
 from hexftc.allocation.common import DEFAULT_MU, DEFAULT_W, chol_solve
 from hexftc.vehicle import N_ROTORS, Vehicle
@@ -54,37 +56,43 @@ class NewtonAllocator(Allocator):
     def _solve(self, nu_s, lam, start):
         Q, q, _ = self.problem.quadratic(nu_s, lam)
         mu, half_mu, tau = self.mu, 0.5 * self.mu, self.tau
+        three_mu = 3.0 * mu
         lo, hi = self.margin, 1.0 - self.margin
-        u = [min(hi, max(lo, x)) for x in start]
+        u = [lo if x <= lo else (hi if x >= hi else x) for x in start]
         st = self.stats
         for _ in range(self.max_iter):
             st["iterations"] += 1
-            Qu = [sum(Qi[j] * u[j] for j in R6) for Qi in Q]
-            g_ls = [Qu[i] - q[i] for i in R6]
+            g_ls = [sum(map(_mul, Qi, u)) - qi for Qi, qi in zip(Q, q, strict=True)]
             inv_a = [1.0 / (1.0 - x) for x in u]
             inv_b = [1.0 / x for x in u]
-            g = [g_ls[i] + mu * (inv_a[i] ** 3 - inv_b[i] ** 3) for i in R6]  # (18)
+            g = [
+                gi + mu * (a**3 - b**3) for gi, a, b in zip(g_ls, inv_a, inv_b, strict=True)
+            ]  # (18)
             H = [list(Qi) for Qi in Q]
             for i in R6:
-                H[i][i] += 3.0 * mu * (inv_a[i] ** 4 + inv_b[i] ** 4)  # Hessian of (17)
+                H[i][i] += three_mu * (inv_a[i] ** 4 + inv_b[i] ** 4)  # Hessian of (17)
             p = chol_solve(H, [-gi for gi in g], IDX6)
-            gp = sum(g[i] * p[i] for i in R6)
+            gp = sum(map(_mul, g, p))
             dec = -0.5 * gp  # Newton decrement^2 / 2: predicted decrease of J
             if dec < self.tol:
                 st["converged_calls"] += 1
                 break
             s = 1.0
-            for i in R6:  # fraction to the boundary
-                if p[i] < 0.0:
-                    s = min(s, -tau * u[i] / p[i])
-                elif p[i] > 0.0:
-                    s = min(s, tau * (1.0 - u[i]) / p[i])
-            pQp = sum(p[i] * sum(Q[i][j] * p[j] for j in R6) for i in R6)
-            gls_p = sum(g_ls[i] * p[i] for i in R6)
-            Jb0 = half_mu * sum(a * a + b * b for a, b in zip(inv_a, inv_b, strict=True))
+            for pi, ui in zip(p, u, strict=True):  # fraction to the boundary
+                if pi < 0.0:
+                    t = -tau * ui / pi
+                    if t < s:
+                        s = t
+                elif pi > 0.0:
+                    t = tau * (1.0 - ui) / pi
+                    if t < s:
+                        s = t
+            pQp = sum(map(_mul, p, [sum(map(_mul, Qi, p)) for Qi in Q]))
+            gls_p = sum(map(_mul, g_ls, p))
+            Jb0 = half_mu * sum([a * a + b * b for a, b in zip(inv_a, inv_b, strict=True)])
             for _ in range(60):
-                trial = [u[i] + s * p[i] for i in R6]
-                Jb1 = half_mu * sum(1.0 / (1.0 - x) ** 2 + 1.0 / x**2 for x in trial)
+                trial = [ui + s * pi for ui, pi in zip(u, p, strict=True)]
+                Jb1 = half_mu * sum([1.0 / (1.0 - x) ** 2 + 1.0 / x**2 for x in trial])
                 if s * gls_p + 0.5 * s * s * pQp + (Jb1 - Jb0) <= 1e-4 * s * gp:
                     break
                 st["backtracks"] += 1
