@@ -359,3 +359,20 @@ def test_pinv_closed_form_equals_numpy_pinv():
         for e in (0.0, 0.3):
             alloc.allocate([MG, 0.1, 0.1, 0.1], lam_with(i, e))
     assert alloc.stats["svd_calls"] == 0  # no SVD for a single failure
+
+
+def test_paper_gradient_stop_is_off_by_default_and_stops_when_on():
+    nu = np.array([MG, 0.1, -0.1, -0.1])
+    lam = lam_with(2, 0.0)
+    off, on = make_allocator("paper"), make_allocator("paper", g_tol=1e-3)
+    u_off, u_on = converge(off, nu, lam, 300), converge(on, nu, lam, 300)
+    g_off = np.linalg.norm(P.gradient(u_off, nu, lam))
+    g_on = np.linalg.norm(P.gradient(u_on, nu, lam))
+    assert g_on <= 1e-3 < 1e-2
+    assert g_off < g_on  # off: Fig. 5 keeps trying (and stalls below 1e-3 here)
+    before = on.stats["line_search_trials"]
+    on.allocate(nu, lam)
+    assert on.stats["line_search_trials"] == before  # stopped before any trial
+    assert P.cost(u_on, nu, lam) <= P.cost(u_off, nu, lam) * (1 + 1e-2)
+    with pytest.raises(ValueError, match="g_tol"):
+        make_allocator("paper", g_tol=-1.0)

@@ -9,6 +9,8 @@ accepts a step).
 
 from __future__ import annotations
 
+from operator import mul as _mul
+
 from hexftc.allocation.base import Allocator
 from hexftc.allocation.common import DEFAULT_MU, DEFAULT_W
 from hexftc.vehicle import N_ROTORS, Vehicle
@@ -18,7 +20,8 @@ R6 = range(N_ROTORS)
 
 class PaperAllocator(Allocator):
     """Options: k_max, i_max, eps, alpha, c, mu, W, row_scaling, margin (warm starts are moved
-    at least `margin` inside the box, where the barrier is finite)."""
+    at least `margin` inside the box, where the barrier is finite), g_tol (stop when
+    ||grad J||_2 <= g_tol; 0, the default, is Fig. 5: no stop criterion)."""
 
     name = "paper"
     stat_keys = (
@@ -42,6 +45,7 @@ class PaperAllocator(Allocator):
         W=DEFAULT_W,
         row_scaling: bool = True,
         margin: float = 1e-3,
+        g_tol: float = 0.0,
     ):
         checks = {
             "k_max": isinstance(k_max, int) and k_max >= 0,
@@ -51,46 +55,54 @@ class PaperAllocator(Allocator):
             "c": 0 < c < 1,
             "mu": mu > 0,
             "margin": 0 < margin < 0.5,
+            "g_tol": g_tol >= 0,
         }
         for key, ok in checks.items():
             if not ok:
                 raise ValueError(f"paper allocator: {key} = {locals()[key]!r} is out of range")
         self.k_max, self.i_max = k_max, i_max
         self.eps, self.alpha, self.c, self.mu = float(eps), float(alpha), float(c), float(mu)
-        self.margin = float(margin)
+        self.margin, self.g_tol = float(margin), float(g_tol)
         super().__init__(vehicle, W=W, row_scaling=row_scaling)
 
     def _solve(self, nu_s, lam, start):
         Q, q, _ = self.problem.quadratic(nu_s, lam)
         mu, half_mu, c, alpha = self.mu, 0.5 * self.mu, self.c, self.alpha
+        eps, i_max, g_tol2 = self.eps, self.i_max, self.g_tol * self.g_tol
         lo, hi = self.margin, 1.0 - self.margin
-        u = [min(hi, max(lo, x)) for x in start]
+        u = [lo if x <= lo else (hi if x >= hi else x) for x in start]
         st = self.stats
         accepted_any = False
+        iterations = trials = accepted = 0
         for _ in range(self.k_max):
-            st["iterations"] += 1
-            Qu = [sum(Qi[j] * u[j] for j in R6) for Qi in Q]
-            g_ls = [Qu[i] - q[i] for i in R6]  # quadratic part of (18)
-            d = [-(g_ls[i] + mu * (1.0 / (1.0 - u[i]) ** 3 - 1.0 / u[i] ** 3)) for i in R6]  # (18)
-            gd = -sum(di * di for di in d)  # grad' d
-            if gd == 0.0:
+            iterations += 1
+            g_ls = [sum(map(_mul, Qi, u)) - qi for Qi, qi in zip(Q, q, strict=True)]  # of (18)
+            d = [
+                -(gi + mu * (1.0 / (1.0 - x) ** 3 - 1.0 / x**3))
+                for gi, x in zip(g_ls, u, strict=True)
+            ]  # -grad J (18)
+            gd = -sum(map(_mul, d, d))  # grad' d
+            if gd == 0.0 or -gd <= g_tol2:  # g_tol = 0 (default): Fig. 5, no stop criterion
                 break
-            gls_d = sum(g_ls[i] * d[i] for i in R6)
-            dQd = sum(d[i] * sum(Q[i][j] * d[j] for j in R6) for i in R6)
-            Jb0 = half_mu * sum(1.0 / (1.0 - x) ** 2 + 1.0 / x**2 for x in u)  # barrier of (17)
-            s = self.eps
-            for _ in range(self.i_max):
-                st["line_search_trials"] += 1
-                trial = [u[i] + s * d[i] for i in R6]
-                if all(0.0 < x < 1.0 for x in trial):
-                    Jb1 = half_mu * sum(1.0 / (1.0 - x) ** 2 + 1.0 / x**2 for x in trial)
+            gls_d = sum(map(_mul, g_ls, d))
+            dQd = sum(map(_mul, d, [sum(map(_mul, Qi, d)) for Qi in Q]))
+            Jb0 = half_mu * sum([1.0 / (1.0 - x) ** 2 + 1.0 / x**2 for x in u])  # barrier (17)
+            s = eps
+            for _ in range(i_max):
+                trials += 1
+                trial = [ui + s * di for ui, di in zip(u, d, strict=True)]
+                if min(trial) > 0.0 and max(trial) < 1.0:
+                    Jb1 = half_mu * sum([1.0 / (1.0 - x) ** 2 + 1.0 / x**2 for x in trial])
                     dJ = s * gls_d + 0.5 * s * s * dQd + (Jb1 - Jb0)  # J(u + s d) - J(u), (17)
                     if dJ <= c * s * gd:  # Armijo-Goldstein
                         u = trial
                         accepted_any = True
-                        st["accepted_steps"] += 1
+                        accepted += 1
                         break
                 s *= alpha
+        st["iterations"] += iterations
+        st["line_search_trials"] += trials
+        st["accepted_steps"] += accepted
         if accepted_any:
             st["calls_with_an_accepted_step"] += 1
         return u
