@@ -277,6 +277,7 @@ class EffectivenessEstimator:
         self._gyro_prev = (0.0, 0.0, 0.0)
         self._fz_prev = 0.0
         self._U_last_rec = None
+        self._novelty_d2 = 0.0  # record_threshold^2 |U_f,last|^2
         self._last_try_step = -(10**9)
         self._score = 0.0
         self.n_recorded = 0  # points recorded since reset (diagnostics)
@@ -485,10 +486,11 @@ class EffectivenessEstimator:
                 return
         if n > 0:
             if step - self._last_try_step < self._min_interval_steps:
+                self._housekeeping()
                 return
-            last = self._U_last_rec
-            d2 = sum((Uf[i] - last[i]) ** 2 for i in range(N_ROTORS))
-            if d2 < cfg.record_threshold**2 * sum(x * x for x in last):  # novelty test
+            d2 = sum([(a - b) ** 2 for a, b in zip(Uf, self._U_last_rec, strict=True)])
+            if d2 < self._novelty_d2:  # novelty test
+                self._housekeeping()
                 return
         self._last_try_step = step
         if n < p:
@@ -497,11 +499,13 @@ class EffectivenessEstimator:
         if cfg.record_rule == "fifo":
             self._store(self._oldest, Uf, yw)
             return
+        if self._score is None:  # the score of the current H (if housekeeping has not yet)
+            self._set_score()
         A = self._By * np.array(Uf)
         AtA = A.T @ A
         cand = self._H + AtA - self._stack_AtA  # (p, 6, 6): H with point j replaced
         if cfg.record_rule == "min_eig":
-            j, score = _best_min_eig(cand, self._score, self._min_eigvec(), self._trH)
+            j, score = _best_min_eig(cand, self._score, self._trH, self._bound_vectors())
             if j is not None:
                 self._store(j, Uf, yw, A, AtA, score=score)
             return
@@ -509,12 +513,34 @@ class EffectivenessEstimator:
         if j is not None:
             self._store(j, Uf, yw, A, AtA, score=score)
 
-    def _min_eigvec(self) -> np.ndarray:
-        """Unit eigenvector of the smallest eigenvalue of H (cached until H changes)."""
+    def _housekeeping(self) -> None:
+        """On a step that records nothing, prepare what the next candidate evaluation needs (the
+        score of H, then its smallest eigenvector), one per step: the same numbers as computing
+        them there, the cost spread over the otherwise cheap steps."""
+        if self._score is None:
+            self._set_score()
+        elif self._v_version != self.n_recorded and self._n == self.config.p:
+            if self.config.record_rule == "min_eig":
+                self._v = np.linalg.eigh(self._H)[1][:, 0]
+                self._v_version = self.n_recorded
+
+    def _set_score(self) -> None:
+        """The recording score of the current H: its smallest eigenvalue (or 1 / cond)."""
+        e = np.linalg.eigvalsh(self._H)
+        self._score = float(
+            e[0] if self.config.record_rule == "min_eig" else e[0] / max(e[-1], 1e-300)
+        )
+
+    def _bound_vectors(self):
+        """Unit vectors for the candidate bound: the cached eigenvector of the smallest eigenvalue
+        of H (of an older H if H changed since: still a valid bound, often a good one), then,
+        only if slots survive it, the eigenvector of the current H."""
+        if self._v is not None:
+            yield self._v
         if self._v_version != self.n_recorded:
             self._v = np.linalg.eigh(self._H)[1][:, 0]
             self._v_version = self.n_recorded
-        return self._v
+            yield self._v
 
     def _store(self, j, Uf, yw, A=None, AtA=None, score=None) -> None:
         """Put the point (U_f, W^.5 y_f) into slot j; recompute H and b of (20)."""
@@ -536,31 +562,33 @@ class EffectivenessEstimator:
         self._b[:] = np.einsum("kij,ki->j", self._stack_A[:n], self._stack_y[:n])
         self._H_l = self._H.tolist()
         self._b_l = self._b.tolist()
-        self._trH = float(self._H.trace())
-        self._U_last_rec = list(Uf)
+        H = self._H_l
+        self._trH = H[0][0] + H[1][1] + H[2][2] + H[3][3] + H[4][4] + H[5][5]  # = H.trace()
+        self._U_last_rec = Uf
+        self._novelty_d2 = self.config.record_threshold**2 * sum(x * x for x in Uf)
         self.n_recorded += 1
         if score is not None:
             self._score = score
         elif self.config.record_rule != "fifo" and n == self.config.p:
-            e = np.linalg.eigvalsh(self._H)
-            self._score = float(
-                e[0] if self.config.record_rule == "min_eig" else e[0] / max(e[-1], 1e-300)
-            )
+            self._score = None  # the score of this H, computed when a candidate needs it
 
 
-def _best_min_eig(cand: np.ndarray, score: float, v: np.ndarray, trH: float):
+def _best_min_eig(cand: np.ndarray, score: float, trH: float, vectors):
     """The "min_eig" replacement: (slot, its smallest eigenvalue) or (None, None).
 
     Same decision and numbers as `_reference_best_candidate(cand, score, "min_eig")`, cheaper:
-    the Rayleigh quotient v' H_j v (v: any unit vector, here H's smallest eigenvector) bounds
-    lambda_min(H_j) from above, so slots whose bound is below `score` (minus a margin of 1e-12
-    tr H, far above the rounding of both computations) cannot win and are not decomposed.
-    eigvalsh of a subset gives, per matrix, the same bits as of the whole stack.
+    for any unit vector v, the Rayleigh quotient v' H_j v bounds lambda_min(H_j) from above, so
+    slots whose bound is below `score` (minus a margin of 1e-12 tr H, far above the rounding of
+    both computations) cannot win and are not decomposed. `vectors`: an iterable of unit
+    vectors (6,) tried in turn while slots survive. eigvalsh of a subset gives, per matrix, the
+    same bits as of the whole stack.
     """
-    bound = (cand @ v) @ v  # v' H_j v >= lambda_min(H_j)
-    keep = np.flatnonzero(bound > score - 1e-12 * trH)
-    if keep.size == 0:
-        return None, None
+    thr = score - 1e-12 * trH
+    keep = np.arange(len(cand))
+    for v in vectors:
+        keep = keep[(cand[keep] @ v) @ v > thr]  # v' H_j v >= lambda_min(H_j)
+        if keep.size == 0:
+            return None, None
     scores = np.linalg.eigvalsh(cand[keep])[:, 0]
     k = int(np.argmax(scores))
     if scores[k] > score:
