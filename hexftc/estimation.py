@@ -28,6 +28,7 @@ import numpy as np
 
 from hexftc.vehicle import G_M_S2, N_ROTORS, Vehicle
 
+_isfinite = math.isfinite
 RECORD_RULES = ("min_eig", "condition", "fifo")
 GAIN_MODES = ("normalised", "literal")
 
@@ -356,7 +357,7 @@ class EffectivenessEstimator:
             g0, g1, g2 = gyro_frd_rad_s
             a0, a1, a2 = accel_frd_m_s2
             chk = g0 + g1 + g2 + a0 + a1 + a2 + sum(u_bar_cmd)
-            ok = chk - chk == 0.0 and len(u_bar_cmd) == N_ROTORS
+            ok = _isfinite(chk) and len(u_bar_cmd) == N_ROTORS
         except (TypeError, ValueError):
             ok = False
         if not ok:  # name the bad input

@@ -301,3 +301,142 @@ def test_errata_7_nss_biases_a_partial_fault_above_threshold_towards_one():
     assert abs(mean3[False] - 0.75) < 0.01, mean3
     assert mean3[True] > 0.75 + 0.02, mean3  # pulled towards 1 (docs/estimation.md)
     assert mean3[True] < 1.0
+
+
+# -- fast path and performance rewrite: same numbers ---------------------------------------------
+# Computed with the estimator before the performance rewrite (commit d15c4ec) on `simulate(est,
+# _lam_step_at_2s, 5.0, seed=3)`: n_recorded, sum of lam_hat, sum of (k + 1) lam_hat[k], final
+# lam_hat. The rewrite reproduces them bit for bit (the recording decisions and every rounding).
+REFERENCE_BEFORE_REWRITE = {
+    "default": (
+        True,
+        {},
+        91,
+        9364.793607903714,
+        7561155.426783941,
+        [1.0, 1.0, 0.2982780459523667, 1.0, 1.0, 0.9921300367659494],
+    ),
+    "no_nss": (
+        False,
+        {},
+        91,
+        9327.478657345773,
+        7513798.621767616,
+        [1.0, 1.0, 0.29041132142511794, 1.0, 1.0, 0.9585682280616845],
+    ),
+    "condition": (
+        True,
+        {"record_rule": "condition"},
+        96,
+        9356.137365927563,
+        7552593.377818279,
+        [0.9998359710873322, 1.0, 0.2979438194208853, 1.0, 0.9996897065285302, 0.9924769867718853],
+    ),
+    "fifo_order2": (
+        True,
+        {"record_rule": "fifo", "filter_order": 2},
+        157,
+        9316.215326675363,
+        7519657.357160332,
+        [1.0, 0.9934535972897266, 0.3053782574165189, 0.9940855179480252, 1.0, 1.0],
+    ),
+    "no_current_p4": (
+        True,
+        {"include_current": False, "p": 4, "max_age_s": None},
+        34,
+        9321.483413815466,
+        7491421.875430995,
+        [1.0, 1.0, 0.3482826156170705, 1.0, 1.0, 0.7944239535830843],
+    ),
+}
+
+
+def _lam_step_at_2s(t):
+    return np.array([1.0, 1.0, 0.3 if t >= 2.0 else 1.0, 1.0, 1.0, 1.0])
+
+
+@pytest.mark.parametrize("name", sorted(REFERENCE_BEFORE_REWRITE))
+def test_estimates_equal_those_before_the_performance_rewrite(name):
+    nss, overrides, n_rec, s1, s2, lam_end = REFERENCE_BEFORE_REWRITE[name]
+    est = EffectivenessEstimator(nss=nss, config=cfg(**overrides))
+    _, lam_hat, _ = simulate(est, _lam_step_at_2s, 5.0, seed=3)
+    w = np.arange(1, len(lam_hat) + 1)[:, None]
+    assert est.n_recorded == n_rec
+    np.testing.assert_allclose(lam_hat[-1], lam_end, rtol=1e-12, atol=0.0)
+    assert lam_hat.sum() == pytest.approx(s1, rel=1e-12)
+    assert (w * lam_hat).sum() == pytest.approx(s2, rel=1e-12)
+
+
+class _Twin:
+    """Feeds every sample to `est.update` and, as lists, to `twin.update_fast`; checks equality."""
+
+    def __init__(self, est, twin):
+        self.est, self.twin, self.steps = est, twin, 0
+
+    def update(self, g, a, u):
+        out = self.est.update(g, a, u)
+        fast = self.twin.update_fast(tuple(g.tolist()), tuple(a.tolist()), u.tolist())
+        assert type(fast) is list and fast == out.tolist(), self.steps
+        self.steps += 1
+        return out
+
+
+@pytest.mark.parametrize("overrides", [{}, {"record_rule": "condition", "filter_order": 2}])
+def test_update_fast_equals_update(overrides):
+    est = EffectivenessEstimator(config=cfg(**overrides))
+    twin = EffectivenessEstimator(config=cfg(**overrides))
+    probe = _Twin(est, twin)
+    simulate(probe, _lam_step_at_2s, 4.0, seed=5)
+    assert probe.steps > 1000 and est.n_recorded == twin.n_recorded > 20
+    np.testing.assert_array_equal(est.H, twin.H)
+    np.testing.assert_array_equal(est.stack_time_s, twin.stack_time_s)
+
+
+def test_update_fast_refuses_bad_input_naming_it():
+    est = EffectivenessEstimator()
+    hover = [float(VEH.u_bar_hover)] * 6
+    for _ in range(150):
+        est.update_fast((0.0, 0.0, 0.0), (0.0, 0.0, -9.8), hover)
+    before = (est.lam_hat, est.U_f, est.y_f, est.H)
+    for args, name in [
+        (((0.0, float("nan"), 0.0), (0.0, 0.0, -9.8), hover), "gyro_frd_rad_s"),
+        (((0.0, 0.0, 0.0), (0.0, 0.0, float("-inf")), hover), "accel_frd_m_s2"),
+        (((0.0, 0.0, 0.0), (0.0, 0.0, -9.8), hover[:5] + [float("nan")]), "u_bar_cmd"),
+        (((0.0, 0.0), (0.0, 0.0, -9.8), hover), "gyro_frd_rad_s"),
+        (((0.0, 0.0, 0.0), (0.0, 0.0, -9.8), hover[:5]), "u_bar_cmd"),
+        (((0.0, 0.0, 0.0), None, hover), "accel_frd_m_s2"),
+    ]:
+        with pytest.raises(EstimatorError, match=name):
+            est.update_fast(*args)
+    for a, b in zip(before, (est.lam_hat, est.U_f, est.y_f, est.H), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_pruned_candidate_evaluation_equals_the_full_one():
+    """`_best_min_eig` (Rayleigh-bound pruning) makes the decision of the full eigvalsh over the
+    candidate stack, with the same score bits, for any unit vectors, including ill-conditioned
+    stacks and current scores placed just below / at / above the best candidate."""
+    from hexftc.estimation import _best_min_eig, _reference_best_candidate
+
+    rng = np.random.default_rng(11)
+    decided = {"store": 0, "keep": 0}
+    for trial in range(400):
+        X = rng.standard_normal((10, 6, 6)) * 10.0 ** rng.uniform(-4, 2, (10, 1, 6))
+        cand = X @ X.transpose(0, 2, 1)
+        if trial % 4 == 0:  # nearly singular along a common direction (hover-like)
+            d = rng.standard_normal(6)
+            P = np.eye(6) - np.outer(d, d) / (d @ d) * (1.0 - 1e-7)
+            cand = P @ cand @ P
+        trH = float(np.trace(cand.mean(axis=0)))
+        eig_min = np.linalg.eigvalsh(cand)[:, 0]
+        best = float(eig_min.max())
+        for score in (0.0, best * (1 - 1e-15), best, float(np.sort(eig_min)[-2]), 2 * best):
+            vecs = [np.linalg.eigh(cand[rng.integers(10)])[1][:, 0]]
+            if trial % 2:
+                u = rng.standard_normal(6)
+                vecs.insert(0, u / np.linalg.norm(u))
+            got = _best_min_eig(cand, score, trH, vecs)
+            ref = _reference_best_candidate(cand, score, "min_eig")
+            assert got == ref, (trial, score, got, ref)
+            decided["store" if ref[0] is not None else "keep"] += 1
+    assert min(decided.values()) > 300, decided
