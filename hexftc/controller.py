@@ -171,8 +171,8 @@ class Controller:
 
     def reset(self) -> None:
         v = self.vehicle
-        self.u_bar = np.full(6, v.u_bar_hover)  # last command (what the rotors now follow)
-        self.lam_hat = np.ones(6)
+        self._u = [float(v.u_bar_hover)] * 6  # last command (what the rotors now follow)
+        self._lam = [1.0] * 6
         self.x_c = None  # commanded position, NED m (None: hold the first estimate)
         self.omega_z_c = 0.0
         self.nu_d = (v.hover_thrust_N, 0.0, 0.0, 0.0)
@@ -214,7 +214,7 @@ class Controller:
         # any filter (x - x is 0.0 for finite x, NaN for NaN and inf).
         if (sum(accel) + sum(gyro) + roll + pitch + yaw) * 0.0 != 0.0:
             self.rejected_inputs += 1
-            return self.u_bar.copy()
+            return np.array(self._u)
         R_IB = euler_to_rot(roll, pitch, yaw)
         self.R_IB, self.gyro = R_IB, gyro
 
@@ -224,9 +224,10 @@ class Controller:
             self.nav.update_gps(gps, imu.time_us)
 
         # Effectiveness estimation (19)-(23) with the command the rotors are following.
-        self.lam_hat = self.estimator.update(gyro, accel, self.u_bar)
+        u_prev = self._u
+        self._lam = lam = self.estimator.update_fast(gyro, accel, u_prev)
         if self.shadow is not None:
-            self.shadow.update(gyro, accel, self.u_bar)
+            self.shadow.update_fast(gyro, accel, u_prev)
 
         # Position loop (6)-(7) -> specific thrust command.
         if self.nav.initialized:
@@ -247,23 +248,35 @@ class Controller:
         self.nu_d = nu_d
 
         # Allocation (15)-(18), warm-started from the last command.
+        # nu_d is finite here: every input was checked and every state is bounded (a non-finite
+        # nu_d would still give an in-box command; the range check below is the last guard).
         try:
-            u = self.allocator.allocate(nu_d, self.lam_hat, self.u_bar)
-        except (ValueError, np.linalg.LinAlgError):
+            u = self.allocator.allocate_fast(nu_d, lam, u_prev)
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError):
             u = None
         # Never a NaN or out-of-range value on a motor: hold the last good command instead.
         if u is None or not all(0.0 <= x <= 1.0 for x in u):
             self.fallbacks += 1
-            u = self.u_bar
-        self.u_bar = u
+            u = u_prev
+        self._u = u
         self.steps += 1
         self.step_time_us = (time.perf_counter() - t0) * 1e6
-        return u.copy()
+        return np.array(u)
+
+    @property
+    def u_bar(self) -> np.ndarray:
+        """The last command u_bar (6,) in [0, 1] (what the rotors are following)."""
+        return np.array(self._u)
+
+    @property
+    def lam_hat(self) -> np.ndarray:
+        """The effectiveness estimate (6,) driving the allocation."""
+        return np.array(self._lam)
 
     @property
     def nu_alloc(self) -> np.ndarray:
         """B Lambda_hat u(u_bar): the virtual control the last command achieves under lam_hat."""
-        return self.allocator.nu_achieved(self.u_bar, self.lam_hat)
+        return self.allocator.nu_achieved(self._u, self._lam)
 
     # -- outputs for telemetry and traces --------------------------------------------------------
     @property
