@@ -21,6 +21,7 @@ readable reference versions, used by tests and tools; the hot paths are scalar P
 from __future__ import annotations
 
 import math
+import operator
 
 import numpy as np
 
@@ -86,6 +87,9 @@ class Problem:
         self.P = v.B_nu_omega * v.u_min / self.scale[:, None]  # D^-1 B diag(u_min), (4, 6)
         self.clip = DEMAND_CLIP_RANGES * self.range / self.scale  # (4,), in scaled units
         # Scalar copies for the hot paths.
+        self._B = tuple(tuple(float(b) for b in row) for row in v.B_nu_omega)
+        self._u_min = tuple(float(x) for x in v.u_min)
+        self._u_span = tuple(float(x) for x in (v.u_max - v.u_min))
         self._A = tuple(tuple(float(a) for a in row) for row in self.A)
         self._AW = tuple(
             tuple(float(self.A[r, j] * self.W[r]) for r in range(4)) for j in range(N_ROTORS)
@@ -200,10 +204,15 @@ class Problem:
         )
 
     def nu_achieved(self, u_bar, lam) -> np.ndarray:
-        """B Lambda u(u_bar) in SI, (4,) (T [N], L, M, N [N m])."""
-        lam = np.clip(np.asarray(lam, dtype=float), 0.0, 1.0)
-        v = self.vehicle
-        return v.B_nu_omega @ (lam * v.u_bar_to_u(u_bar))
+        """B Lambda u(u_bar) in SI, (4,) (T [N], L, M, N [N m]); lam clipped to [0, 1].
+
+        Scalar sums (it runs once per trace row): equal to the numpy product to rounding.
+        """
+        lu = [
+            (0.0 if l <= 0.0 else (1.0 if l >= 1.0 else l)) * (m + s * x)
+            for l, m, s, x in zip(lam, self._u_min, self._u_span, u_bar, strict=True)
+        ]
+        return np.array([sum(map(operator.mul, row, lu)) for row in self._B])
 
 
 def chol_solve(H, b, idx) -> list[float]:
