@@ -226,8 +226,6 @@ class Controller:
         # Effectiveness estimation (19)-(23) with the command the rotors are following.
         u_prev = self._u
         self._lam = lam = self.estimator.update_fast(gyro, accel, u_prev)
-        if self.shadow is not None:
-            self.shadow.update_fast(gyro, accel, u_prev)
 
         # Position loop (6)-(7) -> specific thrust command.
         if self.nav.initialized:
@@ -261,6 +259,8 @@ class Controller:
         self._u = u
         self.steps += 1
         self.step_time_us = (time.perf_counter() - t0) * 1e6
+        if self.shadow is not None:  # analysis only (Fig. 6 from one run): outside the timing
+            self.shadow.update_fast(gyro, accel, u_prev)
         return np.array(u)
 
     @property
