@@ -183,11 +183,13 @@ def replay(scenario, rec: dict, components: bool) -> tuple[np.ndarray, dict]:
     acc = dict.fromkeys(COMPONENTS, 0)
     if components:
         _timed_subclass(ctrl.nav, {"predict": "navigation", "update_gps": "navigation"}, acc)
-        _timed_subclass(ctrl.estimator, {"update": "estimation"}, acc)
+        _timed_subclass(ctrl.estimator, {"update": "estimation", "update_fast": "estimation"}, acc)
         _timed_subclass(ctrl.position, {"step": "position"}, acc)
         _timed_subclass(ctrl.attitude, {"step": "attitude"}, acc)
         _timed_subclass(
-            ctrl.allocator, {"allocate": "allocation", "nu_achieved": "allocation"}, acc
+            ctrl.allocator,
+            {"allocate": "allocation", "allocate_fast": "allocation", "nu_achieved": "allocation"},
+            acc,
         )
     samples, commands, u_rec = rec["samples"], rec["commands"], rec["u"]
     n = len(samples)
