@@ -110,6 +110,7 @@ class CompanionNode:
         self.next_hb_wall = 0.0
         self.last_rx_wall = time.monotonic()
         self.started = False
+        self.gc = None  # GcPacer while the loop runs
 
     def _drop(self, why: str) -> None:
         self.dropped[why] = self.dropped.get(why, 0) + 1
@@ -165,7 +166,7 @@ class CompanionNode:
         try:
             u = self.ctrl.step(imu, self.att, self.gps)
             u = [float(x) for x in u]
-            if len(u) != mio.N_MOTORS or not all(math.isfinite(x) for x in u):
+            if len(u) != mio.N_MOTORS or not all(map(math.isfinite, u)):
                 raise ValueError(f"controller output {u!r}")
         except Exception as exc:  # noqa: BLE001 - a bad step must not reach the motors
             self.step_errors += 1
@@ -181,7 +182,7 @@ class CompanionNode:
                 self.guarded += 1
             u = clipped
             self.u_good = u
-        pkt = mio.pack(self.mav, mio.u_bar_to_msg(self.mav, imu.time_us, u))
+        pkt = mio.pack_u_bar(self.mav, imu.time_us, u)
         self.send([pkt])
         t1 = time.perf_counter()
         self.last_packet = pkt
@@ -233,6 +234,13 @@ class CompanionNode:
     # ------------------------------------------------------------ loop
 
     def run(self) -> int:
+        self.gc = mio.GcPacer()
+        try:
+            return self._loop()
+        finally:
+            self.gc.close()
+
+    def _loop(self) -> int:
         while not self.stop:
             self.heartbeat_if_due()
             try:
@@ -269,6 +277,7 @@ class CompanionNode:
                         pending = imu
             if pending is not None:
                 self.step(pending, rx_wall)
+            self.gc.tick()  # answer sent: the idle part of the period
         return 0
 
     def stats(self) -> dict:
@@ -282,6 +291,7 @@ class CompanionNode:
             "guarded_commands": self.guarded,
             "step_errors": self.step_errors,
             "step_time_ms": mio.stats_ms(st),
+            "gc_collections": list(self.gc.collections) if self.gc is not None else None,
             "allocator": getattr(getattr(self.ctrl, "cfg", None), "allocator", None),
             "nss": getattr(getattr(self.ctrl, "cfg", None), "nss", None),
         }

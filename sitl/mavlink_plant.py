@@ -129,6 +129,7 @@ class PlantNode:
         self.next_flush_wall = 0.0
         self.t_us = 0
         self.wall0 = time.perf_counter()
+        self.gc = None  # GcPacer while the loop runs
         self.exit_reason = "running"
 
     # ------------------------------------------------------------ sending / logging
@@ -440,8 +441,12 @@ class PlantNode:
         if gps is not None:
             self.last_gps = gps
             packets.append(self._pack(mio.gps_to_msg(mav, gps, self.home_lla[2]), mav))
-        packets.append(self._pack(mio.attitude_to_msg(mav, att, imu.gyro_frd_rad_s), mav))
-        packets.append(self._pack(mio.imu_to_msg(mav, imu), mav))  # last: triggers the step
+        a = mio.pack_attitude(mav, att, imu.gyro_frd_rad_s)
+        b = mio.pack_imu(mav, imu)  # last: triggers the step
+        if self.tlog is not None:
+            self._log(a)
+            self._log(b)
+        packets += (a, b)
 
     # ------------------------------------------------------------ main loops
 
@@ -461,8 +466,12 @@ class PlantNode:
             print(f"plant: {self.exit_reason}", file=sys.stderr)
             return 0 if self.stop else 3
         self.statustext(f"plant: start ({'lockstep' if self.lockstep else 'real time'})")
+        self.gc = mio.GcPacer()
         self.wall0 = time.perf_counter()
-        rc = self._run_lockstep() if self.lockstep else self._run_realtime()
+        try:
+            rc = self._run_lockstep() if self.lockstep else self._run_realtime()
+        finally:
+            self.gc.close()
         self.statustext(f"plant: end ({self.exit_reason}) t={self.t_us * 1e-6:.3f} s")
         return rc
 
@@ -486,6 +495,7 @@ class PlantNode:
             self._sensor_packets(t_us, packets)
             self.sent_wall[t_us] = time.perf_counter()
             self.send_companion(packets)
+            self.gc.tick()  # while the companion computes
             if not self._await_answer(t_us, packets):
                 return 0 if self.stop else 4
             u = self.u_bar
@@ -566,6 +576,7 @@ class PlantNode:
                 break
             self.poll(0.0)  # take a command that arrived meanwhile
             self.plant.step(np.asarray(self.u_bar), SUBSTEP_US * 1e-6)
+            self.gc.tick()  # before waiting for the next substep
             if self.plant.crashed and crash_t is None:
                 crash_t = t_us * 1e-6
                 self.statustext("plant: crashed", m2.MAV_SEVERITY_CRITICAL)
@@ -597,6 +608,7 @@ class PlantNode:
             "tlog_records": self.tlog.records if self.tlog is not None else 0,
             "gcs_peers": [f"{h}:{p}" for h, p in self.gcs_peers],
             "crashed": bool(self.plant.crashed),
+            "gc_collections": list(self.gc.collections) if self.gc is not None else None,
             "round_trip_ms": mio.stats_ms(rtt),
         }
         if not self.lockstep:

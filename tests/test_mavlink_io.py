@@ -295,3 +295,31 @@ def test_fast_parser_equals_pymavlink_parser_on_good_bad_and_foreign_traffic():
         assert fast.bad == ref.bad
         n_msgs += len(want)
     assert n_msgs > 2000 and ref.bad > 300  # the cases were exercised
+
+
+def test_gc_pacer_collects_cycles_only_at_tick_and_restores_gc():
+    import gc
+    import weakref
+
+    class Node:
+        pass
+
+    enabled = gc.isenabled()
+    pacer = mio.GcPacer()
+    try:
+        assert not gc.isenabled() and gc.get_freeze_count() > 0
+        a = Node()
+        a.self = a  # a reference cycle: only the collector frees it
+        ref = weakref.ref(a)
+        del a
+        junk = [[] for _ in range(3 * gc.get_threshold()[0])]  # net allocations past gen 0's
+        assert ref() is not None  # no automatic collection while paced
+        pacer.tick()
+        assert ref() is None and sum(pacer.collections) == 1
+        del junk
+        pacer.tick()  # below the threshold again: nothing to do
+        assert sum(pacer.collections) == 1
+    finally:
+        pacer.close()
+        gc.unfreeze()
+    assert gc.isenabled() == enabled
