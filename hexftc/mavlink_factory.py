@@ -39,31 +39,20 @@ def build_controller(scenario, overrides):
     return _build(scenario, overrides)
 
 
-def TraceRecorder():  # noqa: N802 - mirrors the class name
-    from hexftc.trace import TraceRecorder as _T
+# The per-row functions run every 3 ms: re-exported directly, not wrapped.
+from hexftc.metrics import summarize  # noqa: E402
+from hexftc.trace import TraceRecorder, controller_row, merge_by_time, plant_row  # noqa: E402
 
-    return _T()
-
-
-def plant_row(plant, t_s, u_bar_applied, sensors=None):
-    from hexftc.trace import plant_row as _row
-
-    return _row(plant, t_s, u_bar_applied, sensors)
-
-
-def controller_row(ctrl, t_s):
-    from hexftc.trace import controller_row as _row
-
-    return _row(ctrl, t_s)
-
-
-def merge_by_time(plant_arrays, controller_arrays):
-    from hexftc.trace import merge_by_time as _merge
-
-    return _merge(plant_arrays, controller_arrays)
-
-
-def summarize(trace_arrays, scenario, meta):
-    from hexftc.metrics import summarize as _summarize
-
-    return _summarize(trace_arrays, scenario, meta)
+__all__ = [
+    "DEFAULT_FACTORY",
+    "PAPER_SCENARIO",
+    "TraceRecorder",
+    "build_controller",
+    "build_plant",
+    "controller_row",
+    "load",
+    "load_scenario",
+    "merge_by_time",
+    "plant_row",
+    "summarize",
+]
