@@ -12,7 +12,6 @@ socket on N+2 (it sends to every `--gcs` address and answers whoever talks to it
 
 from __future__ import annotations
 
-import gc
 import math
 import os
 import socket
@@ -21,6 +20,7 @@ import struct
 os.environ["MAVLINK20"] = "1"  # before any pymavlink.mavutil import in this process
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
+from hexftc.gcpacer import GcPacer  # noqa: F401 - re-exported for the shells
 from hexftc.sensing import AttitudeSample, GpsSample, ImuSample  # noqa: E402
 
 SYSID = 1
@@ -467,37 +467,6 @@ def stats_ms(x) -> dict:
         "p99": float(np.percentile(x, 99)),
         "max": float(np.max(x)),
     }
-
-
-class GcPacer:
-    """Garbage collection moved to a safe point of a shell's loop (not inside a step).
-
-    At construction: a full collection, then `gc.freeze()` (everything alive after start-up,
-    modules and models, is never scanned again) and `gc.disable()`. `tick()` at the safe point
-    (after an answer is sent, before waiting for the next sample) runs the collection CPython
-    would have run by now by the same thresholds (`gc.get_threshold()`: gen 0 after t0 net
-    allocations, gen 1 after t1 gen-0 runs, gen 2 after t2 gen-1 runs). `close()` re-enables.
-    """
-
-    def __init__(self) -> None:
-        gc.collect()
-        gc.freeze()
-        self._t0, self._t1, self._t2 = gc.get_threshold()
-        self._was_enabled = gc.isenabled()
-        gc.disable()
-        self.collections = [0, 0, 0]  # per generation, run by tick()
-
-    def tick(self) -> None:
-        c0, c1, c2 = gc.get_count()
-        if c0 < self._t0:
-            return
-        gen = 2 if c2 >= self._t2 else 1 if c1 >= self._t1 else 0
-        gc.collect(gen)
-        self.collections[gen] += 1
-
-    def close(self) -> None:
-        if self._was_enabled:
-            gc.enable()
 
 
 # ---------------------------------------------------------------- tlog

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from hexftc.controller import Controller, ControllerConfig
+from hexftc.gcpacer import GcPacer
 from hexftc.metrics import summarize
 from hexftc.trace import TraceRecorder, controller_row, plant_row, save_trace
 
@@ -107,6 +108,7 @@ def run(
     rec_p, rec_c = TraceRecorder(), TraceRecorder()
     prog = _Progress(duration, sys.stderr.isatty() if progress is None else progress)
     crash_t = None
+    pacer = GcPacer()  # no cyclic-GC pass inside a step (the trace lists grow all run)
     wall0 = time.perf_counter()
     for k in range(n_steps + 1):
         t_s = k * dt
@@ -125,12 +127,14 @@ def run(
         if k == n_steps:
             break
         plant.step(u, dt)
+        pacer.tick()
         if plant.crashed and crash_t is None:
             crash_t = t_s
         if crash_t is not None and t_s - crash_t > CRASH_GRACE_S:
             break
         prog.update(t_s)
     prog.close()
+    pacer.close()
     wall = time.perf_counter() - wall0
     tr = rec_p.arrays()
     tr.update({k: v for k, v in rec_c.arrays().items() if k != "t_s"})

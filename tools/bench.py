@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import gc
 import json
 import math
 import os
@@ -45,6 +46,7 @@ import alloc_quality as aq  # noqa: E402  (tools/alloc_quality.py: case set and 
 
 from hexftc import sim  # noqa: E402
 from hexftc.allocation import Problem, make_allocator  # noqa: E402
+from hexftc.gcpacer import GcPacer  # noqa: E402
 from hexftc.vehicle import Vehicle  # noqa: E402
 from sitl.scenario import FaultEvent, PositionCommand, load_scenario  # noqa: E402
 
@@ -193,6 +195,17 @@ def replay(scenario, rec: dict, components: bool) -> tuple[np.ndarray, dict]:
         )
     samples, commands, u_rec = rec["samples"], rec["commands"], rec["u"]
     n = len(samples)
+    # As in the companion and the simulator (GcPacer): no cyclic-GC pass inside a timed step;
+    # the bench's own large heap (recordings, results) would otherwise be scanned mid-step.
+    pacer = GcPacer()
+    try:
+        return _replay_loop(ctrl, samples, commands, u_rec, n, components, acc, pacer)
+    finally:
+        pacer.close()
+        gc.unfreeze()
+
+
+def _replay_loop(ctrl, samples, commands, u_rec, n, components, acc, pacer):
     total = np.empty(n)
     comp = {c: np.empty(n) for c in COMPONENTS}
     step = ctrl.step
@@ -212,6 +225,7 @@ def replay(scenario, rec: dict, components: bool) -> tuple[np.ndarray, dict]:
                 comp[c][k] = acc[c]
         if not np.array_equal(u, u_rec[k]):
             raise RuntimeError(f"replay diverged from the closed loop at step {k}")
+        pacer.tick()
     return total, comp
 
 
