@@ -537,6 +537,10 @@ def table(res: dict) -> str:
     c = res["controller"]
     lines = [f"machine: {res['machine']}; commit {res['git_commit']}"]
     lines.append(f"load (1, 5, 15 min): {[round(x, 2) for x in res['load_start']]}")
+    lines.append(
+        f"speed probe (attitude step, lower is a faster machine): "
+        f"{res['speed_probe_us']:.1f} us at start, {res['speed_probe_end_us']:.1f} us at end"
+    )
     lines.append("controller step [us]  (per-step median over repeats; median / p99 / max)")
     hdr = f"  {'phase':<18}" + "".join(f"{k:>12}" for k in ("total", *COMPONENTS, "other"))
     lines.append(hdr)
@@ -691,7 +695,9 @@ def markdown(res: dict) -> str:
     load = [round(x, 1) for x in res["load_start"]]
     head = (
         f"Machine: {res['machine']}. Commit {res['git_commit']}, "
-        f"{'--quick' if res['quick'] else 'full'} run, load average at start {load}"
+        f"{'--quick' if res['quick'] else 'full'} run, load average at start {load}, "
+        f"speed probe {res['speed_probe_us']:.1f} / {res['speed_probe_end_us']:.1f} us "
+        "(start / end; attitude step, lower = faster machine)"
     )
     cs = res.get("cpu_share", {})
     if "controller" in cs and "sim" in cs:
@@ -753,9 +759,31 @@ class CpuShare:
         return False
 
 
+def speed_probe(n: int = 20000, repeats: int = 5) -> float:
+    """A fixed pure-Python workload (one attitude-loop step on fixed inputs), min over repeats, us.
+
+    The VM's speed drifts by tens of percent over minutes (same code, same load: this probe
+    read 21.7 us and 28.0 us 20 minutes apart); quote it beside the timings to compare runs.
+    """
+    from hexftc.attitude import AttitudeLoop
+    from hexftc.rotation import euler_to_rot
+
+    loop = AttitudeLoop(Vehicle().J)
+    R = euler_to_rot(0.1, -0.05, 0.3)
+    args = ((0.5, -0.3, -9.7), R, (0.1, -0.2, 0.3), 0.1, 0.003)
+    best = math.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            loop.step(*args)
+        best = min(best, (time.perf_counter() - t0) / n * 1e6)
+    return best
+
+
 def run(quick: bool, mavlink: bool = True) -> dict:
     wall0 = time.perf_counter()
     res = {"machine": machine(), "git_commit": git_commit(), "quick": quick}
+    res["speed_probe_us"] = speed_probe(5000 if quick else 20000)
     res["load_start"] = list(os.getloadavg())
     cpu = res["cpu_share"] = {}
     with CpuShare() as c:
@@ -784,6 +812,7 @@ def run(quick: bool, mavlink: bool = True) -> dict:
             "reason": "skipped (--skip-mavlink)",
         }
     res["load_end"] = list(os.getloadavg())
+    res["speed_probe_end_us"] = speed_probe(5000 if quick else 20000)
     res["wall_s"] = time.perf_counter() - wall0
     # The keys issue 6 requires, at the top level.
     res["controller_step_us"] = {
