@@ -24,7 +24,6 @@ import argparse
 import json
 import math
 import select
-import signal
 import sys
 import time
 
@@ -313,18 +312,7 @@ class CompanionNode:
 
 
 def run(args) -> int:
-    node = CompanionNode(args)
-
-    def _stop(signum, frame):  # noqa: ARG001
-        node.stop = True
-
-    old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        return node.run()
-    finally:
-        node.close()
-        for s, h in old.items():
-            signal.signal(s, h)
+    return mio.run_node(CompanionNode(args))
 
 
 def main(argv=None) -> int:

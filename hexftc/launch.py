@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import signal
 import subprocess
@@ -26,6 +25,7 @@ import numpy as np
 from hexftc import mavlink_io as mio
 from hexftc.mavlink_factory import DEFAULT_FACTORY
 from hexftc.mavlink_factory import load as load_factory
+from hexftc.metrics import jsonable
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -106,20 +106,6 @@ def _read_json(path: Path) -> dict:
         return {}
 
 
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, float | np.floating):
-        return float(x) if math.isfinite(x) else None
-    if isinstance(x, np.integer | np.bool_):
-        return x.item()
-    return x
-
-
 def link_summary(plant_stats: dict, comp_stats: dict) -> dict:
     """The "link" block of summary.json from the two processes' statistics files."""
     return {"plant": plant_stats, "companion": comp_stats}
@@ -186,7 +172,7 @@ def run(args) -> int:
         k: meta[k] for k in ("transport", "mode", "wall_time_s", "realtime_factor", "interrupted")
     }
     summary["link"] = link_summary(ps, cs)
-    (out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
+    (out / "summary.json").write_text(json.dumps(jsonable(summary), indent=2) + "\n")
     if not interrupted:
         print(
             f"launch: {ps.get('exit_reason', '?')}, sim {ps.get('sim_time_s', 0):.2f} s in "

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import os
+import signal
 import socket
 import struct
 
@@ -559,3 +560,19 @@ def free_port_base(n: int = 3, start: int = 20000, stop: int = 60000, seed=None)
             for s in socks:
                 s.close()
     raise RuntimeError("no free UDP port range found on 127.0.0.1")
+
+
+def run_node(node) -> int:
+    """Run a shell's `node.run()` with SIGINT/SIGTERM setting `node.stop` (a clean stop that
+    still writes logs and stats), `node.close()` always, the old handlers restored."""
+
+    def _stop(signum, frame):  # noqa: ARG001
+        node.stop = True
+
+    old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        return node.run()
+    finally:
+        node.close()
+        for s, h in old.items():
+            signal.signal(s, h)

@@ -12,6 +12,7 @@ raw number too.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -137,3 +138,21 @@ def summarize(tr: dict, scenario, meta: dict) -> dict:
         if key in meta:
             out[key] = meta[key]
     return out
+
+
+def jsonable(x):
+    """`x` with numpy scalars/arrays, tuples and dataclasses turned into JSON types; non-finite
+    floats become null (summary.json must be strict JSON)."""
+    if isinstance(x, dict):
+        return {str(k): jsonable(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return jsonable(x.tolist())
+    if isinstance(x, float | np.floating):
+        return float(x) if math.isfinite(x) else None
+    if isinstance(x, np.integer | np.bool_):
+        return x.item()
+    if dataclasses.is_dataclass(x) and not isinstance(x, type):
+        return jsonable(dataclasses.asdict(x))
+    return x

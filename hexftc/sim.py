@@ -6,18 +6,15 @@ same vehicle, sensors and controller.
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 from hexftc.controller import Controller, ControllerConfig
 from hexftc.gcpacer import GcPacer
-from hexftc.metrics import summarize
+from hexftc.metrics import jsonable, summarize
 from hexftc.trace import TraceRecorder, controller_row, plant_row, save_trace
 
 CRASH_GRACE_S = 1.0  # keep simulating this long after a crash, then stop
@@ -161,18 +158,4 @@ def write_run(out_dir, trace: dict, summary: dict) -> None:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     save_trace(out / "trace.npz", trace)
-    (out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
-
-
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, (np.floating, float)):
-        return float(x) if math.isfinite(x) else None
-    if isinstance(x, np.integer):
-        return int(x)
-    if dataclasses.is_dataclass(x):
-        return _jsonable(dataclasses.asdict(x))
-    return x
+    (out / "summary.json").write_text(json.dumps(jsonable(summary), indent=2) + "\n")

@@ -23,7 +23,6 @@ import argparse
 import json
 import math
 import select
-import signal
 import sys
 import time
 
@@ -639,18 +638,7 @@ def _hover_u_bar(plant) -> np.ndarray:
 
 
 def run(args) -> int:
-    node = PlantNode(args)
-
-    def _stop(signum, frame):  # noqa: ARG001
-        node.stop = True
-
-    old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        return node.run()
-    finally:
-        node.close()
-        for s, h in old.items():
-            signal.signal(s, h)
+    return mio.run_node(PlantNode(args))
 
 
 def main(argv=None) -> int:

@@ -47,6 +47,7 @@ import alloc_quality as aq  # noqa: E402  (tools/alloc_quality.py: case set and 
 from hexftc import sim  # noqa: E402
 from hexftc.allocation import Problem, make_allocator  # noqa: E402
 from hexftc.gcpacer import GcPacer  # noqa: E402
+from hexftc.metrics import jsonable  # noqa: E402
 from hexftc.vehicle import Vehicle  # noqa: E402
 from sitl.scenario import FaultEvent, PositionCommand, load_scenario  # noqa: E402
 
@@ -825,20 +826,6 @@ def run(quick: bool, mavlink: bool = True) -> dict:
     return res
 
 
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return _jsonable(x.tolist())
-    if isinstance(x, float | np.floating):
-        return float(x) if math.isfinite(x) else None
-    if isinstance(x, np.integer | np.bool_):
-        return x.item()
-    return x
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--json", help="write the results here")
@@ -846,7 +833,7 @@ def main(argv=None) -> int:
     ap.add_argument("--skip-mavlink", action="store_true", help="no `hexftc launch` runs")
     ap.add_argument("--markdown", help="write the targets table (docs/benchmarks.md) here")
     a = ap.parse_args(argv)
-    res = _jsonable(run(a.quick, mavlink=not a.skip_mavlink))
+    res = jsonable(run(a.quick, mavlink=not a.skip_mavlink))
     print(table(res))
     if a.json:
         Path(a.json).write_text(json.dumps(res, indent=2) + "\n")
