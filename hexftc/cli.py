@@ -46,7 +46,21 @@ def _seed(text: str) -> int:
     return x
 
 
-def _allocator_names() -> list[str]:
+def _port_base(text: str) -> int:
+    try:
+        x = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"port base {text!r} is not an integer") from None
+    if not 1024 <= x <= 65532:
+        raise argparse.ArgumentTypeError(f"port base {text!r} must be in [1024, 65532]")
+    return x
+
+
+# Argument types shared by every sub-command (untrusted input: a clear error, not a traceback).
+arg_duration_s, arg_seed, arg_port_base = _positive_float, _seed, _port_base
+
+
+def allocator_names() -> list[str]:
     from hexftc.allocation import ALLOCATORS
 
     return list(ALLOCATORS)
@@ -55,7 +69,7 @@ def _allocator_names() -> list[str]:
 def add_sim_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="scenario TOML file (e.g. sitl/scenarios/paper.toml)")
     p.add_argument("--out", required=True, help="output directory (trace.npz, summary.json)")
-    p.add_argument("--allocator", choices=_allocator_names(), help="control allocator")
+    p.add_argument("--allocator", choices=allocator_names(), help="control allocator")
     p.add_argument("--no-nss", action="store_true", help="estimator without null-space shaping")
     p.add_argument("--seed", type=_seed, help="override the scenario's seed")
     p.add_argument("--duration", type=_positive_float, help="override the duration, s")

@@ -30,6 +30,7 @@ import time
 import numpy as np
 
 from hexftc import mavlink_io as mio
+from hexftc.cli import allocator_names, arg_port_base
 from hexftc.mavlink_factory import DEFAULT_FACTORY
 from hexftc.mavlink_factory import load as load_factory
 
@@ -50,11 +51,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     mode.add_argument("--realtime", dest="lockstep", action="store_false")
     p.add_argument(
         "--port-base",
-        type=int,
+        type=arg_port_base,
         default=mio.DEFAULT_PORT_BASE,
         help="plant on N, companion listens on N+1",
     )
-    p.add_argument("--allocator", default=None, help="controller allocator override")
+    p.add_argument(
+        "--allocator", default=None, choices=allocator_names(), help="controller allocator override"
+    )
     p.add_argument(
         "--no-nss",
         dest="nss",

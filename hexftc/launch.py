@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from hexftc import mavlink_io as mio
+from hexftc.cli import allocator_names, arg_duration_s, arg_port_base, arg_seed
 from hexftc.mavlink_factory import DEFAULT_FACTORY
 from hexftc.mavlink_factory import load as load_factory
 from hexftc.metrics import jsonable
@@ -49,15 +50,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="URL",
         help=f"ground station URL (repeatable; default {mio.DEFAULT_GCS_URL}, 'none' for none)",
     )
-    p.add_argument("--duration", type=float, default=None, help="s (default: scenario)")
-    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--duration", type=arg_duration_s, default=None, help="s (default: scenario)")
+    p.add_argument("--seed", type=arg_seed, default=None)
     p.add_argument(
         "--port-base",
-        type=int,
+        type=arg_port_base,
         default=mio.DEFAULT_PORT_BASE,
         help="UDP ports N (plant), N+1 (companion), N+2 (plant's GCS socket)",
     )
-    p.add_argument("--allocator", default=None)
+    p.add_argument("--allocator", default=None, choices=allocator_names())
     p.add_argument("--no-nss", dest="nss", action="store_false", default=None)
     p.add_argument("--no-figures", action="store_true", help="do not draw figures and report")
     p.add_argument("--factory", default=DEFAULT_FACTORY, help=argparse.SUPPRESS)

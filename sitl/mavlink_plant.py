@@ -29,6 +29,7 @@ import time
 import numpy as np
 
 from hexftc import mavlink_io as mio
+from hexftc.cli import arg_duration_s, arg_port_base, arg_seed
 from hexftc.mavlink_factory import DEFAULT_FACTORY
 from hexftc.mavlink_factory import load as load_factory
 from hexftc.rotation import quat_to_euler
@@ -55,7 +56,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     mode.add_argument("--realtime", dest="lockstep", action="store_false")
     p.add_argument(
         "--port-base",
-        type=int,
+        type=arg_port_base,
         default=mio.DEFAULT_PORT_BASE,
         help="plant listens on N, companion on N+1, GCS socket on N+2",
     )
@@ -67,8 +68,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help=f"ground station to send telemetry to (repeatable, default "
         f"{mio.DEFAULT_GCS_URL}; 'none' for no ground station)",
     )
-    p.add_argument("--duration", type=float, default=None, help="s (default: scenario)")
-    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--duration", type=arg_duration_s, default=None, help="s (default: scenario)")
+    p.add_argument("--seed", type=arg_seed, default=None)
     p.add_argument("--tlog", default=None, help="write every message both ways here")
     p.add_argument("--trace", default=None, help="write plant trace rows (.npz) here")
     p.add_argument("--stats", default=None, help="write link statistics (.json) here")

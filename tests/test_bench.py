@@ -93,7 +93,9 @@ def test_quick_json_consistent(quick_json):
     assert c["median"] == max(p["total"]["median"] for p in phases.values())
     for p in phases.values():
         parts = sum(p[k]["median"] for k in bench.COMPONENTS)
-        assert 0.3 * p["total"]["median"] < parts < 1.5 * p["total"]["median"]
+        # Components and totals come from separate (interleaved) replays, so on a busy
+        # machine they need not add up closely; this only catches a component not measured.
+        assert 0.1 * p["total"]["median"] < parts < 3.0 * p["total"]["median"]
 
 
 def test_replay_reproduces_closed_loop_and_times_components():

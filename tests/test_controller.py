@@ -84,3 +84,26 @@ def test_euler_to_rot_equals_quaternion_path():
     for _ in range(200):
         e = rng.uniform(-3.0, 3.0, 3) * (1.0, 0.5, 1.0)
         assert np.allclose(euler_to_rot(*e), quat_to_rot(euler_to_quat(*e)), atol=1e-14)
+
+
+@pytest.mark.parametrize("sub", ["launch", "plant", "companion", "sim"])
+@pytest.mark.parametrize(
+    "bad",
+    [["--seed", "-1"], ["--port-base", "80"], ["--duration", "nan"], ["--allocator", "magic"]],
+)
+def test_cli_refuses_bad_flags_with_a_message(sub, bad, capsys):
+    from hexftc.cli import main
+
+    args = [sub] + (["sitl/scenarios/hover.toml"] if sub == "sim" else []) + ["--out", "/tmp/x"]
+    if sub == "companion":
+        args = [sub]
+    if (sub, bad[0]) in {("companion", "--seed"), ("companion", "--duration"),
+                         ("plant", "--allocator"), ("sim", "--port-base")}:  # fmt: skip
+        pytest.skip("flag not offered by this sub-command")
+    if sub == "plant":
+        args = [sub]
+    with pytest.raises(SystemExit) as e:
+        main(args + bad)
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert bad[0] in err and bad[1] in err
