@@ -226,14 +226,7 @@ def controller_row(ctrl, t_s):
     return {"t_s": t_s, "pos_cmd_ned_m": tuple(x_c), "u_bar_cmd": tuple(ctrl.u_bar)}
 
 
-def merge_by_time(plant, controller):
-    tp = np.round(plant["t_s"] * 1e6).astype(np.int64)
-    tc = np.round(controller["t_s"] * 1e6).astype(np.int64)
-    common, ip, ic = np.intersect1d(tp, tc, return_indices=True)
-    out = {k: v[ip] for k, v in plant.items()}
-    out.update({k: v[ic] for k, v in controller.items() if k != "t_s"})
-    out["t_s"] = common * 1e-6
-    return out
+from hexftc.trace import merge_by_time  # noqa: E402, F401 - the real join, not a copy
 
 
 def summarize(tr, scenario, meta):
