@@ -166,8 +166,7 @@ class CompanionNode:
         """One controller step on `imu`; answers with ACTUATOR_OUTPUT_STATUS(time_usec)."""
         t0 = time.perf_counter()
         try:
-            u = self.ctrl.step(imu, self.att, self.gps)
-            u = [float(x) for x in u]
+            u = self.ctrl.command(imu, self.att, self.gps)
             if len(u) != mio.N_MOTORS or not all(map(math.isfinite, u)):
                 raise ValueError(f"controller output {u!r}")
         except Exception as exc:  # noqa: BLE001 - a bad step must not reach the motors
@@ -186,14 +185,21 @@ class CompanionNode:
             self.u_good = u
         pkt = mio.pack_u_bar(self.mav, imu.time_us, u)
         self.send([pkt])
-        t1 = time.perf_counter()
         self.last_packet = pkt
         self.last_t_us = imu.time_us
         self.steps += 1
-        self.step_s.append(t1 - t0)
+        # Learning, trace and telemetry after the command is out: they overlap the plant's step.
+        try:
+            self.ctrl.learn()
+        except Exception as exc:  # noqa: BLE001 - keep flying on the last lam_hat
+            self.step_errors += 1
+            if self.step_errors <= 3:
+                print(f"companion: learn at {imu.time_us} us failed: {exc!r}", file=sys.stderr)
+        t2 = time.perf_counter()
+        self.step_s.append(t2 - t0)  # the whole period's work (command + learn)
         if not self.lockstep:
             self.start_wall.append(t0)
-            if t1 - rx_wall > mio.PERIOD_US * 1e-6:
+            if t2 - rx_wall > mio.PERIOD_US * 1e-6:
                 self.overruns += 1
         if self.trace is not None:
             self.trace.append(self.f.controller_row(self.ctrl, imu.time_us * 1e-6))

@@ -183,7 +183,10 @@ class Controller:
         self.steps = 0
         self.rejected_inputs = 0
         self.fallbacks = 0
-        self.step_time_us = 0.0
+        self.step_time_us = 0.0  # command + learn, us (shadow estimator excluded)
+        self.command_time_us = 0.0  # sensors -> u_bar part, us
+        self.learn_time_us = 0.0  # estimator update, us
+        self._pending = None  # (gyro, accel, u_prev) of the sample `learn` has not seen yet
         self._pos_started = False
 
     # -- inputs ------------------------------------------------------------------------------
@@ -199,6 +202,21 @@ class Controller:
 
     # -- the 3 ms step -------------------------------------------------------------------------
     def step(self, imu: ImuSample, att: AttitudeSample, gps: GpsSample | None = None) -> np.ndarray:
+        """One period: `command` then `learn`. Returns u_bar (6,) in [0, 1]."""
+        u = self.command(imu, att, gps)
+        self.learn()
+        return np.array(u)
+
+    def command(self, imu: ImuSample, att: AttitudeSample, gps: GpsSample | None = None) -> list:
+        """The part of the period between the sensors and the motors: navigation, (6)-(12) and
+        the allocation (15)-(18) with the lam_hat learnt so far. Returns u_bar as 6 floats.
+
+        The estimator update (19)-(23) on this sample is left to `learn` (called here first if the
+        caller skipped it), so a MAVLink node can send the command before learning: lam_hat then
+        reaches the allocation one period (3 ms) later, against lam_hat's ~1 s settling time.
+        """
+        if self._pending is not None:
+            self.learn()
         t0 = time.perf_counter()
         cfg = self.cfg
         dt = cfg.dt_s
@@ -214,7 +232,7 @@ class Controller:
         # any filter (x - x is 0.0 for finite x, NaN for NaN and inf).
         if (sum(accel) + sum(gyro) + roll + pitch + yaw) * 0.0 != 0.0:
             self.rejected_inputs += 1
-            return np.array(self._u)
+            return list(self._u)
         R_IB = euler_to_rot(roll, pitch, yaw)
         self.R_IB, self.gyro = R_IB, gyro
 
@@ -222,10 +240,6 @@ class Controller:
         self.nav.predict(accel, R_IB, dt)
         if gps is not None:
             self.nav.update_gps(gps, imu.time_us)
-
-        # Effectiveness estimation (19)-(23) with the command the rotors are following.
-        u_prev = self._u
-        self._lam = lam = self.estimator.update_fast(gyro, accel, u_prev)
 
         # Position loop (6)-(7) -> specific thrust command.
         if self.nav.initialized:
@@ -245,11 +259,13 @@ class Controller:
         nu_d = (self._mass * tau, M_d[0], M_d[1], M_d[2])
         self.nu_d = nu_d
 
-        # Allocation (15)-(18), warm-started from the last command.
-        # nu_d is finite here: every input was checked and every state is bounded (a non-finite
-        # nu_d would still give an in-box command; the range check below is the last guard).
+        # Allocation (15)-(18) with lam_hat (learnt up to the last sample), warm-started from
+        # the last command. nu_d is finite here: every input was checked and every state is
+        # bounded (a non-finite nu_d would still give an in-box command; the range check below
+        # is the last guard).
+        u_prev = self._u
         try:
-            u = self.allocator.allocate_fast(nu_d, lam, u_prev)
+            u = self.allocator.allocate_fast(nu_d, self._lam, u_prev)
         except (ValueError, ArithmeticError, np.linalg.LinAlgError):
             u = None
         # Never a NaN or out-of-range value on a motor: hold the last good command instead.
@@ -258,10 +274,25 @@ class Controller:
             u = u_prev
         self._u = u
         self.steps += 1
-        self.step_time_us = (time.perf_counter() - t0) * 1e6
+        # (19)-(23) on this sample, with the command the rotors were following (u_prev).
+        self._pending = (gyro, accel, u_prev)
+        self.command_time_us = (time.perf_counter() - t0) * 1e6
+        self.step_time_us = self.command_time_us
+        return list(u)
+
+    def learn(self) -> None:
+        """Effectiveness estimation (19)-(23) on the last sample given to `command` (no-op if
+        there is none); the new lam_hat drives the next allocation."""
+        pending = self._pending
+        if pending is None:
+            return
+        self._pending = None
+        t0 = time.perf_counter()
+        self._lam = self.estimator.update_fast(*pending)
+        self.learn_time_us = (time.perf_counter() - t0) * 1e6
+        self.step_time_us = self.command_time_us + self.learn_time_us  # the full period's work
         if self.shadow is not None:  # analysis only (Fig. 6 from one run): outside the timing
-            self.shadow.update_fast(gyro, accel, u_prev)
-        return np.array(u)
+            self.shadow.update_fast(*pending)
 
     @property
     def u_bar(self) -> np.ndarray:

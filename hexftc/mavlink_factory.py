@@ -2,9 +2,11 @@
 
 A factory is a module exposing `load_scenario(path)`, `build_plant(scenario, seed) ->
 (plant, sensors)`, `build_controller(scenario, overrides)`, `TraceRecorder`, `plant_row`,
-`controller_row`, `merge_by_time`, `summarize`. The shells take `--factory MODULE` (hidden
-option) so tests can run the transport with tiny stand-ins; by default they use this module,
-which re-exports the objects `hexftc sim` uses, so both paths fly identical objects.
+`controller_row`, `merge_by_time`, `summarize`. The controller offers `command(imu, att, gps)
+-> 6 floats` and `learn()` (the companion sends the command between the two). The shells take
+`--factory MODULE` (hidden option) so tests can run the transport with tiny stand-ins; by
+default they use this module, which re-exports the objects `hexftc sim` uses, so both paths fly
+identical objects.
 """
 
 from __future__ import annotations

@@ -475,9 +475,12 @@ class PlantNode:
         self.statustext(f"plant: end ({self.exit_reason}) t={self.t_us * 1e-6:.3f} s")
         return rc
 
-    def _record(self, t_s: float, u_bar) -> None:
+    def _row(self, t_s: float, u_bar) -> dict:
         sensors = self.sensors if hasattr(self.sensors, "gps_error_ned_m") else None
-        self.trace.append(self.f.plant_row(self.plant, t_s, u_bar, sensors))
+        return self.f.plant_row(self.plant, t_s, u_bar, sensors)
+
+    def _record(self, t_s: float, u_bar) -> None:
+        self.trace.append(self._row(t_s, u_bar))
 
     def _run_lockstep(self) -> int:
         n_steps = int(round(self.duration_s / PERIOD_S))
@@ -495,14 +498,18 @@ class PlantNode:
             self._sensor_packets(t_us, packets)
             self.sent_wall[t_us] = time.perf_counter()
             self.send_companion(packets)
-            self.gc.tick()  # while the companion computes
+            # While the companion computes: the trace row of this instant (its u_bar filled in
+            # below), ground-station telemetry, heartbeat, a GC slice.
+            row = self._row(t_s, self.u_bar) if self.trace is not None else None
+            self.gcs_telemetry(t_us)
+            self.heartbeat_if_due()
+            self.gc.tick()
             if not self._await_answer(t_us, packets):
                 return 0 if self.stop else 4
             u = self.u_bar
-            if self.trace is not None:
-                self._record(t_s, u)
-            self.gcs_telemetry(t_us)
-            self.heartbeat_if_due()
+            if row is not None:
+                row["u_bar_applied"] = tuple(u)
+                self.trace.append(row)
             if k == n_steps:
                 break
             self.plant.step(np.asarray(u), PERIOD_S)

@@ -172,6 +172,14 @@ class StandinController:
         self.yaw_rate = float(yaw_rate_rad_s)
 
     def step(self, imu, att, gps):
+        u = self.command(imu, att, gps)
+        self.learn()
+        return np.array(u)
+
+    def learn(self):
+        pass  # nothing to learn
+
+    def command(self, imu, att, gps):
         self.steps += 1
         if gps is not None:
             lat0, lon0, alt0 = self.home
@@ -180,14 +188,14 @@ class StandinController:
             self.pos = (n, e, alt0 - gps.alt_m)
             self.vel = gps.vel_ned_m_s
         if self.pos is None or self.x_c is None:
-            return self.u_bar.copy()
+            return self.u_bar.tolist()
         a = [2.0 * (self.x_c[i] - self.pos[i]) - 2.5 * self.vel[i] for i in range(3)]
         mean = min(1.0, max(0.0, (G - a[2]) / A_MAX))
         dx = max(-0.2, min(0.2, a[0] / K_XY / 2.0))
         dy = max(-0.2, min(0.2, a[1] / K_XY / 2.0))
         u = [mean + dx, mean + dy, mean - dx, mean - dx, mean - dy, mean + dx]
         self.u_bar = np.clip(np.array(u), 0.0, 1.0)
-        return self.u_bar.copy()
+        return self.u_bar.tolist()
 
 
 def build_plant(scenario, seed):
