@@ -9,17 +9,189 @@ normal equations H u = c, H = gamma Lambda G Lambda + I, c = gamma q + u_pref; w
 from the previous solution and its active set (entries exactly at 0 or 1). H depends on lam only
 and is kept from the last call while lam is unchanged (29 % of the paper scenario's steps); gamma,
 G are fixed at construction.
+
+Compiled path (numba, `hexftc.jit`): one call of `_wls_kernel` per `allocate_fast` does the lam and
+start clipping, the row-scaled demand (16), H, c, the active-set iterations and the output guard,
+with the operations of the pure code in the same order (bit-identical outputs and counters). The
+pure `_solve` stays the reference; HEXFTC_JIT=0 (or no numba) selects it.
 """
 
 from __future__ import annotations
 
+import math
+import sys
 from operator import mul as _mul
 
+import numpy as np
+
+from hexftc import jit
 from hexftc.allocation.base import Allocator
 from hexftc.allocation.common import DEFAULT_W, as_floats, chol_solve
 from hexftc.vehicle import N_ROTORS, Vehicle
 
 R6 = range(N_ROTORS)
+# sum() of floats is compensated (Neumaier) from CPython 3.12 on; the kernel copies whichever
+# the pure path's `sum(map(mul, ...))` does.
+_NEUMAIER_SUM = sys.version_info >= (3, 12)
+# Layout of the kernel's constant vector (float64): offsets of each block.
+_K_P, _K_SCALE, _K_CLIP, _K_G, _K_AW, _K_UPREF = 0, 24, 28, 32, 68, 92
+_K_GAMMA, _K_TOL, _K_MAXIT, _K_NEUM, _K_LEN = 98, 99, 100, 101, 102
+_WORK_ROWS = 21  # kernel work array (21, 6); row 0 is the output u_bar
+
+
+def _clip01(x):
+    return 0.0 if x <= 0.0 else (1.0 if x >= 1.0 else x)
+
+
+def _row_dot(H, i, u, neumaier):
+    """sum(map(mul, H[i], u)) as CPython computes it: naive, or Neumaier-compensated (>= 3.12)."""
+    t = 0.0 + H[i, 0] * u[0]  # sum's start is the int 0
+    if not neumaier:
+        for j in range(1, 6):
+            t += H[i, j] * u[j]
+        return t
+    comp = 0.0
+    for j in range(1, 6):
+        p = H[i, j] * u[j]
+        tt = t + p
+        if abs(t) >= abs(p):
+            comp += (t - tt) + p
+        else:
+            comp += (p - tt) + t
+        t = tt
+    if comp != 0.0 and math.isfinite(comp):
+        t += comp
+    return t
+
+
+def _wls_kernel(n0, n1, n2, n3, l0, l1, l2, l3, l4, l5, s0, s1, s2, s3, s4, s5, wk, k):
+    """One `allocate_fast` (after the start choice): the pure path's numbers, compiled.
+
+    nu_d = (n0..n3) [N, N m]; lam_hat (l0..l5), unclipped; start (s0..s5), unclipped. wk (21, 6)
+    float64 work array, row 0 receives u_bar; k the constants (layout _K_*). Returns
+    4 * iterations + 2 * (max_iter hit) + (non-finite fallback).
+    """
+    u, lam, c, ws, free, x = wk[0], wk[1], wk[2], wk[3], wk[4], wk[5]
+    rhs, start, H, L, nus = wk[6], wk[7], wk[8:14], wk[14:20], wk[20]
+    lam[0], lam[1], lam[2] = _clip01(l0), _clip01(l1), _clip01(l2)
+    lam[3], lam[4], lam[5] = _clip01(l3), _clip01(l4), _clip01(l5)
+    start[0], start[1], start[2] = _clip01(s0), _clip01(s1), _clip01(s2)
+    start[3], start[4], start[5] = _clip01(s3), _clip01(s4), _clip01(s5)
+    # nu_s = D^-1 (clip(nu_d) - nu_offset(lam)) (16), as Problem.nu_s_fast
+    ns = (n0 * k[_K_SCALE], n1 * k[_K_SCALE + 1], n2 * k[_K_SCALE + 2], n3 * k[_K_SCALE + 3])
+    for r in range(4):
+        o = k[_K_P + 6 * r] * lam[0]
+        for j in range(1, 6):
+            o += k[_K_P + 6 * r + j] * lam[j]
+        kr, nr = k[_K_CLIP + r], ns[r]
+        nus[r] = (kr if nr >= kr else (-kr if nr <= -kr else nr)) - o
+    # H = gamma Lambda G Lambda + I, c = gamma Lambda A'W nu_s + u_pref (normal equations)
+    gam = k[_K_GAMMA]
+    for i in range(6):
+        g = gam * lam[i]
+        for j in range(6):
+            H[i, j] = g * lam[j] * k[_K_G + 6 * i + j]
+        H[i, i] += 1.0
+        a = k[_K_AW + 4 * i] * nus[0] + k[_K_AW + 4 * i + 1] * nus[1]
+        a = a + k[_K_AW + 4 * i + 2] * nus[2] + k[_K_AW + 4 * i + 3] * nus[3]
+        c[i] = gam * lam[i] * a + k[_K_UPREF + i]
+    tol, max_iter, neumaier = k[_K_TOL], int(k[_K_MAXIT]), k[_K_NEUM] != 0.0
+    for i in range(6):
+        ui = start[i]
+        u[i] = ui
+        ws[i] = -1.0 if ui <= 0.0 else (1.0 if ui >= 1.0 else 0.0)
+    iters, hit, done = 0, 0, False
+    while iters < max_iter:
+        iters += 1
+        nf = 0
+        for i in range(6):
+            if ws[i] == 0.0:
+                free[nf] = i
+                nf += 1
+        if nf > 0:
+            for a in range(nf):
+                i = int(free[a])
+                if nf < 6:
+                    s = 0.0
+                    for j in range(6):
+                        if ws[j] != 0.0:
+                            s += H[i, j] * u[j]
+                    rhs[i] = c[i] - s
+                else:
+                    rhs[i] = c[i]
+            # Cholesky of H[free, free], then the two triangular solves (as chol_solve_loops)
+            for a in range(nf):
+                ia = int(free[a])
+                for b in range(a + 1):
+                    s = H[ia, int(free[b])]
+                    for m in range(b):
+                        s -= L[a, m] * L[b, m]
+                    if b == a:
+                        L[a, a] = math.sqrt(1e-300 if s <= 0.0 else s)
+                    else:
+                        L[a, b] = s / L[b, b]
+            for a in range(nf):
+                s = rhs[int(free[a])]
+                for m in range(a):
+                    s -= L[a, m] * x[m]
+                x[a] = s / L[a, a]
+            for a in range(nf - 1, -1, -1):
+                s = x[a]
+                for m in range(a + 1, nf):
+                    s -= L[m, a] * x[m]
+                x[a] = s / L[a, a]
+        # Largest feasible step from u towards x (1 if x is feasible).
+        step, block, xb = 1.0, -1, 0.0
+        for a in range(nf):
+            i, xi = int(free[a]), x[a]
+            if xi < 0.0:
+                ui = u[i]
+                t = ui / (ui - xi)
+                if t < step:
+                    step, block, xb = t, i, xi
+            elif xi > 1.0:
+                ui = u[i]
+                t = (1.0 - ui) / (xi - ui)
+                if t < step:
+                    step, block, xb = t, i, xi
+        if block >= 0:
+            for a in range(nf):
+                i = int(free[a])
+                u[i] += step * (x[a] - u[i])
+            u[block] = 0.0 if xb < 0.0 else 1.0
+            ws[block] = -1.0 if u[block] == 0.0 else 1.0
+            continue
+        for a in range(nf):
+            u[int(free[a])] = x[a]
+        # KKT: multipliers of the active bounds from the gradient H u - c.
+        worst, worst_i = -tol, -1
+        for i in range(6):
+            w = ws[i]
+            if w != 0.0:
+                gi = _row_dot(H, i, u, neumaier) - c[i]
+                m = gi if w < 0.0 else -gi
+                if m < worst:
+                    worst, worst_i = m, i
+        if worst_i < 0:
+            done = True
+            break
+        ws[worst_i] = 0.0
+    if not done:
+        hit = 1
+    # Output guard of Allocator.allocate_fast: clip, or the start if anything is not finite.
+    fallback = 0
+    for i in range(6):
+        if not math.isfinite(u[i]):
+            fallback = 1
+    for i in range(6):
+        u[i] = start[i] if fallback else _clip01(u[i])
+    return 4 * iters + 2 * hit + fallback
+
+
+# the kernel calls the compiled helpers (None without numba: then the kernel is None too)
+_clip01 = jit.njit(_clip01) or _clip01
+_row_dot = jit.njit(_row_dot) or _row_dot
+_KERNEL = jit.njit(_wls_kernel)
 
 
 class WlsAllocator(Allocator):
@@ -51,11 +223,51 @@ class WlsAllocator(Allocator):
             if not all(0.0 <= x <= 1.0 for x in self.u_pref):
                 raise ValueError(f"wls allocator: u_pref = {u_pref!r} must lie in [0, 1]^6")
         self._tol = 1e-9 * self.gamma  # multiplier tolerance, in units of the scaled gradient
+        self._kernel = _KERNEL if jit.use_jit() else None
+        if self._kernel is not None:
+            P = self.problem
+            k = np.zeros(_K_LEN)
+            k[_K_P : _K_P + 24] = np.asarray(P._P, dtype=float).ravel()
+            k[_K_SCALE : _K_SCALE + 4] = P._inv_scale
+            k[_K_CLIP : _K_CLIP + 4] = P._clip
+            k[_K_G : _K_G + 36] = np.asarray(P._G, dtype=float).ravel()
+            k[_K_AW : _K_AW + 24] = np.asarray(P._AW, dtype=float).ravel()
+            k[_K_UPREF : _K_UPREF + 6] = self.u_pref
+            k[_K_GAMMA], k[_K_TOL], k[_K_MAXIT] = self.gamma, self._tol, max_iter
+            k[_K_NEUM] = 1.0 if _NEUMAIER_SUM else 0.0
+            self._k = k
+            self._wk = np.zeros((_WORK_ROWS, N_ROTORS))
+            self._out = self._wk[0]
 
     def reset(self) -> None:
         super().reset()
         self._H_lam: list[float] | None = None  # lam of the cached normal matrix self._H
         self._H: list[list[float]] = []
+
+    def allocate_fast(self, nu_d, lam_hat, u_prev) -> list[float]:
+        """`Allocator.allocate_fast` (same numbers and counters); compiled: one kernel call."""
+        kern = self._kernel
+        if kern is None:
+            return Allocator.allocate_fast(self, nu_d, lam_hat, u_prev)
+        if type(lam_hat) is np.ndarray:
+            lam_hat = lam_hat.tolist()
+        if u_prev is None:
+            u_prev = self._last if self._last is not None else self.u_neutral
+        elif type(u_prev) is np.ndarray:
+            u_prev = u_prev.tolist()
+        n0, n1, n2, n3 = nu_d
+        l0, l1, l2, l3, l4, l5 = lam_hat
+        s0, s1, s2, s3, s4, s5 = u_prev
+        st = self.stats
+        st["calls"] += 1
+        r = kern(n0, n1, n2, n3, l0, l1, l2, l3, l4, l5, s0, s1, s2, s3, s4, s5, self._wk, self._k)
+        st["iterations"] += r >> 2
+        if r & 3:
+            st["max_iter_hits"] += (r >> 1) & 1
+            st["nonfinite_fallbacks"] += r & 1
+        out = self._out.tolist()
+        self._last = out
+        return out[:]
 
     def _solve(self, nu_s, lam, start):
         if lam == self._H_lam:  # same lam_hat as the last call (frequent): same H

@@ -1,0 +1,266 @@
+"""Compiled wls allocator (numba, hexftc.jit) against the pure-Python reference path.
+
+Each test builds the same allocator twice, with `jit.ENABLED` False (pure `_solve`) and True
+(one `_wls_kernel` call per `allocate_fast`), feeds both the same inputs and requires the same
+outputs bit for bit and the same counters. Skipped when numba is not installed.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import operator
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("numba")
+
+import allocation_reference  # noqa: E402
+
+from hexftc import jit  # noqa: E402
+from hexftc.allocation import make_allocator, wls  # noqa: E402
+from hexftc.vehicle import Vehicle  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+import alloc_quality as aq  # noqa: E402  (the bench's seeded case set)
+
+pytestmark = pytest.mark.skipif(not jit.AVAILABLE, reason="compiled path off (HEXFTC_JIT=0)")
+
+V = Vehicle()
+# The allocator variants of the recorded reference (defaults, SI, other gamma/u_pref, max_iter).
+VARIANTS = [opts for name, opts in allocation_reference.VARIANTS if name == "wls"]
+
+
+def pair(monkeypatch, **options):
+    """(pure, compiled) wls allocators with the same options."""
+    monkeypatch.setattr(jit, "ENABLED", False)
+    pure = make_allocator("wls", V, **options)
+    monkeypatch.setattr(jit, "ENABLED", True)
+    comp = make_allocator("wls", V, **options)
+    assert pure._kernel is None and comp._kernel is not None  # really two different paths
+    return pure, comp
+
+
+def same(a: list[float], b: list[float]) -> bool:
+    """Bit-identical lists of floats (also distinguishes 0.0 from -0.0)."""
+    return [x.hex() for x in a] == [x.hex() for x in b]
+
+
+def _flat(x) -> list[float]:
+    return [float(v) for v in x]
+
+
+@pytest.fixture(scope="module")
+def cases():
+    return aq.case_set(1, 40, 4, 100, V)  # as tools/bench.py (full): 760 cold, 7600 warm calls
+
+
+@pytest.mark.parametrize("options", VARIANTS, ids=json.dumps)
+def test_cold_case_set_equal(monkeypatch, cases, options):
+    pure, comp = pair(monkeypatch, **options)
+    cold, _ = cases
+    for lam, nu in cold:
+        pure.reset()
+        comp.reset()
+        nu_t, lam_l = tuple(_flat(nu)), _flat(lam)
+        a = pure.allocate_fast(nu_t, lam_l, None)
+        b = comp.allocate_fast(nu_t, lam_l, None)
+        assert same(a, b), (lam, nu, a, b)
+        assert pure.stats == comp.stats
+
+
+@pytest.mark.parametrize("options", VARIANTS, ids=json.dumps)
+def test_warm_ramps_equal_over_consecutive_steps(monkeypatch, cases, options):
+    # 76 ramps of 100 calls, warm-started from the last output (u_prev) as the controller does,
+    # and from the allocator's own last output (u_prev None) every 3rd call.
+    pure, comp = pair(monkeypatch, **options)
+    _, warm = cases
+    n = 0
+    for lam, seq in warm:
+        pure.reset()
+        comp.reset()
+        ua = ub = None
+        lam_l = _flat(lam)
+        for k, nu in enumerate([seq[0]] * 20 + list(seq)):
+            nu_t = tuple(_flat(nu))
+            own = k % 3 == 2
+            ua = pure.allocate_fast(nu_t, lam_l, None if own else ua)
+            ub = comp.allocate_fast(nu_t, lam_l, None if own else ub)
+            assert same(ua, ub), (lam, nu, k, ua, ub)
+            n += 1
+        assert pure.stats == comp.stats
+    assert n == 76 * 120
+    assert comp.stats["iterations"] > 0
+
+
+def test_allocate_and_numpy_inputs_equal(monkeypatch, cases):
+    # `allocate` (arrays in and out) and numpy lam_hat/u_prev through allocate_fast
+    pure, comp = pair(monkeypatch)
+    _, warm = cases
+    for lam, seq in warm[::7]:
+        ua = ub = None
+        for nu in seq:
+            ua = pure.allocate(nu, lam, ua)
+            ub = comp.allocate(nu, lam, ub)
+            assert np.array_equal(ua, ub)
+            fa = pure.allocate_fast(tuple(nu), lam, ua)
+            fb = comp.allocate_fast(tuple(nu), lam, ub)
+            assert same(fa, fb)
+    assert pure.stats == comp.stats
+
+
+@pytest.mark.parametrize("options", VARIANTS, ids=json.dumps)
+@pytest.mark.parametrize("fast", [False, True], ids=["allocate", "allocate_fast"])
+def test_recorded_reference_sequence_equal(monkeypatch, options, fast):
+    # cold, controller ramps with a rotor failing, own-last starts, u_prev and lam outside the
+    # box, absurd demands (1e300), all-zero and integer lam
+    calls = allocation_reference.calls()
+    monkeypatch.setattr(jit, "ENABLED", False)
+    out_p, st_p = allocation_reference.replay("wls", options, calls, fast=fast)
+    monkeypatch.setattr(jit, "ENABLED", True)
+    out_c, st_c = allocation_reference.replay("wls", options, calls, fast=fast)
+    assert all(same(a, b) for a, b in zip(out_p, out_c, strict=True))
+    assert st_p == st_c
+
+
+def test_random_single_calls_equal(monkeypatch):
+    # wide random inputs: lam and u_prev partly outside [0, 1], demands up to 3x the hover range
+    pure, comp = pair(monkeypatch)
+    rng = np.random.default_rng(11)
+    mg = V.mass_kg * 9.80665
+    for _ in range(2000):
+        nu = (rng.uniform(-1.0, 3.0) * mg, *rng.uniform(-4.0, 4.0, 2), rng.uniform(-0.8, 0.8))
+        lam = rng.uniform(-0.2, 1.2, 6)
+        lam[rng.random(6) < 0.2] = 0.0
+        u_prev = None if rng.random() < 0.3 else rng.uniform(-0.3, 1.3, 6).tolist()
+        a = pure.allocate_fast(nu, lam.tolist(), u_prev)
+        b = comp.allocate_fast(nu, lam.tolist(), u_prev)
+        assert same(a, b), (nu, lam, u_prev)
+    assert pure.stats == comp.stats
+    assert pure.stats["max_iter_hits"] == 0
+
+
+def test_max_iter_hits_counted_equally(monkeypatch, cases):
+    pure, comp = pair(monkeypatch, max_iter=1)
+    cold, _ = cases
+    for lam, nu in cold[:200]:
+        a = pure.allocate_fast(tuple(nu), lam, None)
+        b = comp.allocate_fast(tuple(nu), lam, None)
+        assert same(a, b)
+    assert pure.stats == comp.stats
+    assert comp.stats["max_iter_hits"] > 50
+
+
+def test_nonfinite_inputs_give_the_same_finite_fallback(monkeypatch):
+    # allocate_fast's contract excludes them; both paths must still keep NaN off the motors and
+    # agree (the output guard falls back to the start and counts it)
+    pure, comp = pair(monkeypatch)
+    start = [0.1, 0.9, 0.5, 1.5, -0.2, 0.3]
+    for nu, lam in (
+        ((math.nan, 0.0, 0.0, 0.0), [1.0] * 6),
+        ((10.0, math.inf, -math.inf, 0.0), [1.0] * 6),
+        ((10.0, 0.1, 0.0, 0.0), [1.0, math.nan, 1.0, 1.0, 1.0, 1.0]),
+        ((10.0, 0.1, 0.0, 0.0), [math.inf, -math.inf, 1.0, 1.0, 0.5, 1.0]),
+    ):
+        a = pure.allocate_fast(nu, lam, start)
+        b = comp.allocate_fast(nu, lam, start)
+        assert same(a, b), (nu, lam, a, b)
+        assert all(0.0 <= x <= 1.0 for x in b)
+    assert pure.stats == comp.stats
+    assert comp.stats["nonfinite_fallbacks"] >= 2
+    with pytest.raises(ValueError):  # allocate keeps rejecting them before the kernel
+        comp.allocate([math.nan, 0.0, 0.0, 0.0], np.ones(6))
+
+
+def test_output_is_a_fresh_list_and_state_is_kept(monkeypatch):
+    _, comp = pair(monkeypatch)
+    u = comp.allocate_fast((V.mass_kg * 9.80665, 0.0, 0.0, 0.0), [1.0] * 6, None)
+    assert type(u) is list and type(u[0]) is float
+    u[0] = 99.0  # the caller's list: not the warm start
+    assert comp._last[0] != 99.0
+    v = comp.allocate_fast((V.mass_kg * 9.80665, 0.0, 0.0, 0.0), [1.0] * 6, None)
+    assert v == comp._last and v is not comp._last
+
+
+def neumaier_sum(iterable, start=0):
+    """CPython >= 3.12 sum() of floats (Python/bltinmodule.c, Neumaier compensation)."""
+    it = iter(iterable)
+    for x in it:
+        f, c = start + x, 0.0
+        break
+    else:
+        return start
+    for x in it:
+        t = f + x
+        if abs(f) >= abs(x):
+            c += (f - t) + x
+        else:
+            c += (x - t) + f
+        f = t
+    if c and math.isfinite(c):
+        f += c
+    return f
+
+
+def test_neumaier_transcription():
+    # equal to this Python's sum() from 3.12 on; before, at least as accurate as the naive sum
+    rng = np.random.default_rng(3)
+    exact = 0
+    for _ in range(2000):
+        xs = (rng.standard_normal(6) * 10.0 ** rng.integers(-8, 9, 6)).tolist()
+        ref = math.fsum(xs)
+        got = neumaier_sum(xs)
+        if sys.version_info >= (3, 12):
+            assert got.hex() == sum(xs).hex()
+        assert abs(got - ref) <= abs(_naive_sum(xs) - ref)
+        exact += got == ref
+    assert exact >= 1990
+    assert wls._NEUMAIER_SUM == (sys.version_info >= (3, 12))
+
+
+@pytest.mark.parametrize("compensated", [False, True])
+def test_kkt_row_sum_is_bit_identical_to_both_sum_flavours(compensated):
+    # the multiplier test's H[i] . u: rarely decisive on real data, so checked directly
+    rng = np.random.default_rng(4)
+    ref = neumaier_sum if compensated else _naive_sum
+    differ = 0
+    for _ in range(3000):
+        H = rng.standard_normal((6, 6)) * 10.0 ** rng.integers(-3, 7, (6, 6))
+        u = rng.uniform(0.0, 1.0, 6)
+        u[rng.random(6) < 0.3] = rng.integers(0, 2)
+        i = int(rng.integers(0, 6))
+        want = ref(map(operator.mul, H[i].tolist(), u.tolist()))
+        got = wls._row_dot(H, i, u, compensated)
+        assert got.hex() == want.hex()
+        differ += neumaier_sum(H[i] * u) != _naive_sum(H[i] * u)
+    assert differ > 100  # the flavours are distinguishable on this data
+
+
+@pytest.mark.parametrize("compensated", [False, True])
+def test_kernel_copies_both_sum_flavours(monkeypatch, cases, compensated):
+    # The pure KKT sums use builtin sum(), compensated from CPython 3.12 on; the kernel follows
+    # a flag. Here both flavours are forced on both paths, whatever this Python is.
+    if compensated:
+        monkeypatch.setattr(wls, "sum", neumaier_sum, raising=False)
+    else:
+        monkeypatch.setattr(wls, "sum", _naive_sum, raising=False)
+    pure, comp = pair(monkeypatch)
+    comp._k[wls._K_NEUM] = 1.0 if compensated else 0.0
+    _, warm = cases
+    for lam, seq in warm[::3]:
+        ua = ub = None
+        for nu in seq:
+            ua = pure.allocate_fast(tuple(nu), lam, ua)
+            ub = comp.allocate_fast(tuple(nu), lam, ub)
+            assert same(ua, ub)
+    assert pure.stats == comp.stats
+
+
+def _naive_sum(it):
+    s = 0
+    for x in it:
+        s = s + x
+    return s
