@@ -1,0 +1,273 @@
+"""Compiled plant step (numba) against the pure-Python reference: same numbers, same events.
+
+The compiled path runs `Plant.step`'s substep loop in one kernel call when there is no wind and
+the vehicle is in the air; wind, ground contact and tilt events go through the Python loop (with
+the compiled RK4 step). Every comparison here is exact: the kernels do the same IEEE operations
+in the same order (no fastmath, no exp/log in the kernels).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+pytest.importorskip("numba")
+
+from hexftc import jit  # noqa: E402
+from hexftc.vehicle import Vehicle  # noqa: E402
+from sitl import plant as plant_mod  # noqa: E402
+from sitl.plant import Plant  # noqa: E402
+
+pytestmark = pytest.mark.skipif(not jit.AVAILABLE, reason="numba off (HEXFTC_JIT=0)")
+
+FULL_J = [[0.035, 0.001, -0.002], [0.001, 0.046, 0.003], [-0.002, 0.003, 0.098]]
+
+
+def _pair(monkeypatch, **kw) -> tuple[Plant, Plant]:
+    """(pure, compiled) plants built from the same arguments."""
+    monkeypatch.setattr(jit, "ENABLED", False)
+    pure = Plant(**kw)
+    monkeypatch.setattr(jit, "ENABLED", True)
+    fast = Plant(**kw)
+    assert pure._jstep is None and fast._jstep is not None
+    return pure, fast
+
+
+def _bits(values) -> list[int]:
+    """The float64 bit patterns (distinguishes -0.0 from 0.0; NaN never equal to a number)."""
+    return np.asarray(values, dtype=np.float64).view(np.int64).tolist()
+
+
+def _outputs(p: Plant) -> list[float]:
+    """Everything the plant exposes, as floats (the cached end-state outputs included)."""
+    st = p.state
+    return [
+        p.t_s,
+        *p.state_tuple(),
+        *p.trace_tuple(),
+        *p.specific_force_frd_m_s2,
+        *p.omega_dot_body_rad_s2,
+        *p.u_true,
+        *st.rotor_speed_rad_s,
+        *p.nu_true,
+        *p.wind_ned_m_s,
+        float(p.on_ground),
+        float(p.crashed),
+    ]
+
+
+def _assert_same(pure: Plant, fast: Plant, where: str) -> None:
+    a, b = _outputs(pure), _outputs(fast)
+    if _bits(a) != _bits(b):
+        i = next(i for i, (x, y) in enumerate(zip(_bits(a), _bits(b), strict=True)) if x != y)
+        pytest.fail(f"{where}: output {i} pure {a[i]!r} != compiled {b[i]!r}")
+    assert pure.events == fast.events, where
+    assert all(type(x) is float for x in fast.trace_tuple())
+    assert all(type(x) is float for x in fast.state_tuple())
+
+
+def _count_kernel(p: Plant) -> dict:
+    """Wrap the plant's step kernel to count (substeps completed -> calls)."""
+    kern, counts = p._jstep, {}
+
+    def counted(*args):
+        k = kern(*args)
+        counts[k] = counts.get(k, 0) + 1
+        return k
+
+    p._jstep = counted
+    return counts
+
+
+def _fly(pure, fast, commands, dts, faults=None, check_every=1, stabilise=False, vz_ref=None):
+    """Step both plants with the same commands (varying input types), compare after each step.
+
+    stabilise: add a PD attitude / altitude loop on the (pure) plant's state to the commands, so
+    that the random commands fly a level, realistic path instead of tumbling; vz_ref (one per
+    step, None for no loop) the PD's vertical speed reference instead of holding z = -500 m.
+    """
+    faults = faults or {}
+    for k, (u, dt) in enumerate(zip(commands, dts, strict=True)):
+        if stabilise or (vz_ref is not None and vz_ref[k] is not None):
+            u = np.clip(u - u_bar_pd(pure, None if vz_ref is None else vz_ref[k]), -0.1, 1.1)
+        for rotor, value in faults.get(k, ()):
+            pure.set_effectiveness(rotor, value)
+            fast.set_effectiveness(rotor, value)
+        kind = k % 4
+        if kind == 1:
+            u_in = u.tolist()  # list
+        elif kind == 2:
+            u_in = np.repeat(u, 2)[::2]  # non-contiguous float64 view
+        elif kind == 3:
+            u_in = u.astype(np.float32)  # converted through the list path
+        else:
+            u_in = u  # the controller's float64 (6,) array
+        pure.step(u_in, dt)
+        fast.step(u_in, dt)
+        if k % check_every == 0:
+            _assert_same(pure, fast, f"step {k}")
+    _assert_same(pure, fast, "end")
+
+
+def u_bar_pd(p: Plant, vz_ref: float | None = None) -> np.ndarray:
+    """Command correction of a PD loop on roll, pitch, yaw rate and altitude (z = -500 m), or
+    on the vertical speed vz_ref (m/s, NED: > 0 descends) when given."""
+    veh = p.vehicle
+    _, _, z, _, _, vz, qw, qx, qy, qz, wx, wy, wz = p.state_tuple()
+    # small-angle attitude error from the quaternion vector part, PD to body moments (N m)
+    M = np.array([-2.0 * qx * 0.8 - 0.15 * wx, -2.0 * qy * 0.8 - 0.15 * wy, -0.05 * wz])
+    if vz_ref is None:
+        dT = veh.mass_kg * (2.0 * (z + 500.0) + 2.0 * vz)  # N, NED z down
+    else:
+        dT = veh.mass_kg * 3.0 * (vz - vz_ref)
+    du = np.linalg.pinv(veh.B_nu_omega) @ np.array([dT, *M])  # (rad/s)^2
+    return -du / (veh.u_max - veh.u_min)
+
+
+def _random_commands(rng, u0, n, sigma=0.08):
+    return [np.clip(u0 + sigma * rng.standard_normal(6), -0.1, 1.1) for _ in range(n)]
+
+
+def _dts(n):
+    return [0.0025 if k % 37 == 0 else 0.001 if k % 53 == 0 else 0.0047 if k % 71 == 0 else 0.003
+            for k in range(n)]  # fmt: skip
+
+
+# -- single kernels: numba-compiled cores equal CPython on the same inputs ---------------------
+def test_compiled_cores_equal_the_python_cores_on_random_inputs():
+    rng = np.random.default_rng(11)
+    veh = Vehicle.from_overrides({"inertia_kg_m2": FULL_J})
+    K = np.array(plant_mod._rigid_constants(veh))
+    B = np.array(veh.B_nu_omega.ravel())
+    R = np.array(plant_mod._rotor_geometry(veh))
+    for _ in range(300):
+        s = rng.uniform(-5.0, 5.0, 13)
+        s[6:10] /= np.linalg.norm(s[6:10])
+        s = tuple(s.tolist())
+        p = [tuple(rng.uniform(-20.0, 20.0, 4).tolist()) for _ in range(3)]
+        d = [tuple(rng.uniform(0.0, 0.1, 4).tolist()) for _ in range(3)]
+        wind = tuple(rng.uniform(-3.0, 3.0, 3).tolist())
+        contact = bool(rng.random() < 0.3)
+        h = float(rng.uniform(1e-4, 1e-2))
+        args = (s, h, *p, *d, *wind, contact)
+        assert _bits(plant_mod._RK4_J(*args, K)) == _bits(plant_mod._rk4_core(*args, tuple(K)))
+        dargs = (*s[3:], *p[0], *d[0], *wind, contact)
+        assert _bits(plant_mod._DERIV_J(*dargs, K)) == _bits(
+            plant_mod._deriv_core(*dargs, tuple(K))
+        )
+        lam = rng.uniform(0.0, 1.0, 6)
+        u = rng.uniform(-1e4, 6e5, 6)
+        du = rng.uniform(-3e5, 3e5, 6)
+        e = float(rng.uniform(0.0, 1.0))
+        assert _bits(plant_mod._SUMS_J(lam, u, B)) == _bits(
+            plant_mod._sums_core(lam.tolist(), u.tolist(), tuple(B))
+        )
+        kl = lam * veh.rotor_drag_k_D_N_s_m
+        assert _bits(plant_mod._DRAG_J(kl, u, du, e, R)) == _bits(
+            plant_mod._drag_core(kl.tolist(), u.tolist(), du.tolist(), e, tuple(R))
+        )
+        q = s[6:10]
+        acc = tuple(rng.uniform(-30.0, 30.0, 3).tolist())
+        assert _bits(plant_mod._SF_J(*q, *acc)) == _bits(plant_mod._specific_force_core(*q, *acc))
+
+
+# -- trajectories --------------------------------------------------------------------------------
+@pytest.mark.parametrize("vehicle", ["default", "full_inertia", "no_drag"])
+def test_random_flight_with_rotor_faults_is_bit_identical(monkeypatch, vehicle):
+    veh = {
+        "default": Vehicle(),
+        "full_inertia": Vehicle.from_overrides({"inertia_kg_m2": FULL_J}),
+        "no_drag": Vehicle.from_overrides({"rotor_drag_k_D_N_s_m": 0.0}),
+    }[vehicle]
+    pure, fast = _pair(
+        monkeypatch, vehicle=veh, initial_position_ned_m=(0.0, 0.0, -500.0),
+        initial_omega_body_rad_s=(0.3, -0.2, 0.5),
+    )  # fmt: skip
+    counts = _count_kernel(fast)
+    rng = np.random.default_rng(7)
+    n = 3000
+    cmds = _random_commands(rng, veh.u_bar_hover, n, 0.04)
+    for k in range(0, n, 250):
+        cmds[k] = np.full(6, veh.u_bar_hover)  # the same command twice: motors settled
+        cmds[k + 1] = np.full(6, veh.u_bar_hover)
+    faults = {1000: [(2, 0.6)], 1800: [(2, 1.0), (5, 0.7)], 2500: [(5, 0.5)]}
+    _fly(pure, fast, cmds, _dts(n), faults, stabilise=True)
+    assert not fast.on_ground and not fast.events
+    z = fast.state_tuple()[2]
+    assert -510.0 < z < -490.0 and fast.trace_tuple()[19:25] != (fast.trace_tuple()[19],) * 6
+    assert sum(counts.values()) == n  # every step in one kernel call, and
+    assert set(counts) == {1, 3, 5}  # all its substeps done there (dt of 1, 2.5, 3, 4.7 ms)
+
+
+def test_wind_and_turbulence_take_the_python_loop_and_stay_identical(monkeypatch):
+    wind = {"mean_ned_m_s": (3.0, -1.0, 0.2), "turbulence_sigma_m_s": 1.0}
+    pure, fast = _pair(monkeypatch, seed=3, wind=wind, initial_position_ned_m=(0.0, 0.0, -20.0))
+    counts = _count_kernel(fast)
+    rng = np.random.default_rng(8)
+    n = 1500
+    _fly(pure, fast, _random_commands(rng, fast.vehicle.u_bar_hover, n), _dts(n), {700: [(4, 0.5)]})
+    assert counts == {}  # wind: never the kernel
+    assert any(x != 0.0 for x in fast.wind_ned_m_s)
+
+
+def test_landing_touchdown_rest_take_off_and_impact_crash(monkeypatch):
+    pure, fast = _pair(monkeypatch, initial_position_ned_m=(0.0, 0.0, -1.0),
+                       initial_velocity_ned_m_s=(1.5, -0.5, 0.0))  # fmt: skip
+    counts = _count_kernel(fast)
+    rng = np.random.default_rng(9)
+    u0 = fast.vehicle.u_bar_hover
+    phases = [(800, 0.5), (400, -1.5), (1500, 0.5), (500, -2.5), (600, None)]  # (steps, vz_ref)
+    cmds, vz_ref = [], []
+    for steps, vz in phases:  # land, take off, land, climb, rotors idle: fall and crash
+        cmds += _random_commands(rng, u0 if vz is not None else 0.0 * u0, steps, 0.02)
+        vz_ref += [vz] * steps
+    cmds[-600:] = [np.zeros(6)] * 600
+    _fly(pure, fast, cmds, _dts(len(cmds)), vz_ref=vz_ref)
+    kinds = [e["kind"] for e in fast.events]
+    assert kinds == ["touchdown", "touchdown", "touchdown", "crash"], fast.events
+    assert fast.events[0]["impact_speed_m_s"] < 1.0  # soft landings
+    assert fast.events[-1]["impact_speed_m_s"] > fast.crash_impact_speed_m_s
+    assert fast.on_ground and fast.crashed
+    assert counts.get(3, 0) > 500  # airborne steps in the kernel
+    assert sum(v for k, v in counts.items() if k < 3) >= 3  # stopped at each first contact
+
+
+def test_rotor_killed_in_hover_tilts_past_90_deg_the_same_crash(monkeypatch):
+    pure, fast = _pair(monkeypatch, initial_position_ned_m=(0.0, 0.0, -200.0))
+    counts = _count_kernel(fast)
+    rng = np.random.default_rng(12)
+    n = 800
+    cmds = _random_commands(rng, fast.vehicle.u_bar_hover, n, 0.01)
+    _fly(pure, fast, cmds, [0.003] * n, {50: [(3, 0.0)]})  # open loop: rolls over
+    crash = [e for e in fast.events if e["kind"] == "crash"]
+    assert crash and crash[0]["impact_speed_m_s"] is None and crash[0]["tilt_deg"] > 90.0
+    assert sum(v for k, v in counts.items() if k < 3) >= 1  # the kernel stopped at the tilt
+    assert not fast.on_ground
+
+
+def test_start_on_the_ground_and_take_off(monkeypatch):
+    pure, fast = _pair(monkeypatch, initial_position_ned_m=(0.0, 0.0, 0.0))
+    counts = _count_kernel(fast)
+    u0 = fast.vehicle.u_bar_hover
+    rng = np.random.default_rng(10)
+    cmds = [np.full(6, 0.3 * u0)] * 100 + _random_commands(rng, 1.2 * u0, 900, 0.03)
+    _fly(pure, fast, cmds, _dts(len(cmds)))
+    assert not fast.on_ground and fast.state_tuple()[2] < -1.0
+    assert counts.get(3, 0) > 500
+
+
+def test_validation_unchanged_and_no_nan_reaches_the_state(monkeypatch):
+    pure, fast = _pair(monkeypatch, initial_position_ned_m=(0.0, 0.0, -10.0))
+    before = fast.state_tuple()
+    for bad in ([0.5] * 5 + [math.nan], np.array([0.5] * 5 + [math.inf]), [0.5] * 5):
+        for p in (pure, fast):
+            with pytest.raises(ValueError):
+                p.step(bad, 0.003)
+    with pytest.raises(ValueError):
+        fast.step(np.full(6, 0.5), math.nan)
+    assert fast.state_tuple() == before
+    pure.step(np.full(6, 0.5), 0.003)
+    fast.step(np.full(6, 0.5), 0.003)
+    _assert_same(pure, fast, "after refused input")
