@@ -15,17 +15,22 @@ The paper's model ignores aerodynamic damping: a body rate omega adds a moment -
 model attributes to the rotors (biasing lam_hat, mainly through the weak yaw row during the
 spin after a failure). `EstimatorConfig.rot_damping_N_m_s` can compensate a known D; default 0
 (the paper's model).
+
+With numba (`hexftc.jit`), the step runs as a compiled kernel with the same numbers bit for bit
+(`_step_py` / `_law_py`, docs/estimation.md); `_update` is the pure reference (HEXFTC_JIT=0).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 from dataclasses import dataclass
 from operator import mul as _mul
 
 import numpy as np
 
+from hexftc import jit
 from hexftc.vehicle import G_M_S2, N_ROTORS, Vehicle
 
 _isfinite = math.isfinite
@@ -254,6 +259,10 @@ class EffectivenessEstimator:
         self._H = np.zeros((N_ROTORS, N_ROTORS))
         self._b = np.zeros(N_ROTORS)
         self._eye = np.eye(N_ROTORS)
+        # Compiled path (hexftc.jit): the per-step work in one kernel call on the buffers below.
+        self._kern = _STEP_KERNEL if jit.use_jit() else None
+        if self._kern is not None:
+            self._jit_init()
         self.reset()
 
     # -- state ------------------------------------------------------------------------------
@@ -282,6 +291,8 @@ class EffectivenessEstimator:
         self._last_try_step = -(10**9)
         self._score = 0.0
         self.n_recorded = 0  # points recorded since reset (diagnostics)
+        if self._kern is not None:
+            self._jit_reset()
 
     @property
     def lam_hat(self) -> np.ndarray:
@@ -313,14 +324,20 @@ class EffectivenessEstimator:
 
     @property
     def U(self) -> np.ndarray:
+        if self._kern is not None:
+            return self._U_a.copy()
         return np.array(self._U)
 
     @property
     def U_f(self) -> np.ndarray:
+        if self._kern is not None:
+            return self._Uf_last.copy()
         return np.array(self._U_f[-1])
 
     @property
     def y_f(self) -> np.ndarray:
+        if self._kern is not None:
+            return self._yf_last.copy()
         return np.array(self._y_f[-1])
 
     # -- the step ---------------------------------------------------------------------------
@@ -340,13 +357,17 @@ class EffectivenessEstimator:
         g = _vec(gyro_frd_rad_s, 3, "gyro_frd_rad_s", None)
         a = _vec(accel_frd_m_s2, 3, "accel_frd_m_s2", None)
         ub = _vec(u_bar_cmd, N_ROTORS, "u_bar_cmd", None)
+        if self._kern is not None:
+            self._update_jit(g[0], g[1], g[2], a[2], ub)
+            return self._lam_a.copy()
         return np.array(self._update(g[0], g[1], g[2], a[2], ub))
 
     def update_fast(self, gyro_frd_rad_s, accel_frd_m_s2, u_bar_cmd) -> list:
         """`update` for a trusted caller (the controller): same state change, same numbers.
 
         Args: as `update`, but as tuples / lists of Python floats (3, 3, 6); numpy arrays work
-            but their scalars make the arithmetic slower.
+            but their scalars make the arithmetic slower (compiled path: other scalar types than
+            float / numpy float64 compile a kernel specialisation, seconds, on first use).
         Returns:
             lam_hat as a new list of 6 floats.
         Raises:
@@ -362,6 +383,8 @@ class EffectivenessEstimator:
             ok = False
         if not ok:  # name the bad input
             return self.update(gyro_frd_rad_s, accel_frd_m_s2, u_bar_cmd).tolist()
+        if self._kern is not None:
+            return self._update_jit(g0, g1, g2, a2, u_bar_cmd)[:]
         return self._update(g0, g1, g2, a2, u_bar_cmd)[:]
 
     def _update(self, g0: float, g1: float, g2: float, a2: float, ub) -> list:
@@ -474,6 +497,90 @@ class EffectivenessEstimator:
             raise EstimatorError("estimator produced a non-finite lam_hat (internal error)")
         self._lam = new
         return new
+
+    # -- compiled path (hexftc.jit) ------------------------------------------------------------
+    def _jit_init(self) -> None:
+        """Buffers of the compiled step: constants and filter state in one float64 array, the
+        counters, flags and stack recording steps in one int64 array (layout: _F_* / _I_* below).
+        H, b and the stack steps become views into them, so the Python recording code (`_record`,
+        `_store`, `_housekeeping`, unchanged) writes where the kernel reads."""
+        cfg, p = self.config, self.config.p
+        fb = np.zeros(_F_UF + 10 * self._order)
+        ib = np.zeros(_I_STACK_STEP + p, dtype=np.int64)
+        fb[_F_A_ACT], fb[_F_A_F], fb[_F_IDT] = self._a_act, self._a_f, self._idt
+        fb[_F_MIN_THRUST] = self._min_thrust_N
+        fb[_F_GYRO_RANGE], fb[_F_ACCEL_RANGE] = cfg.gyro_range_rad_s, cfg.accel_range_m_s2
+        fb[_F_GAMMA_0], fb[_F_GAMMA], fb[_F_DT] = cfg.gamma_0, cfg.gamma, self.dt_s
+        fb[_F_LO], fb[_F_HI], fb[_F_TH] = self._lo, self._hi, cfg.lambda_TH
+        fb[_F_KW], fb[_F_MIN_TRH] = cfg.k_w, cfg.min_trace_H
+        fb[_F_U_MIN : _F_U_MIN + 6] = self._u_min_l
+        fb[_F_DU : _F_DU + 6] = self._du_l
+        fb[_F_BT : _F_BT + 6] = self._BT_l
+        fb[_F_SQW : _F_SQW + 4] = self._sqw_l
+        fb[_F_COLN2 : _F_COLN2 + 6] = self._colnorm2
+        fb[_F_J : _F_J + 9] = np.ravel(self._J)
+        fb[_F_JI : _F_JI + 9] = np.ravel(self._Ji)
+        fb[_F_D : _F_D + 3] = self._D
+        fb[_F_BY : _F_BY + 24] = self._By.ravel()
+        ib[_I_MAX_AGE] = -1 if self._max_age_steps is None else self._max_age_steps
+        ib[_I_MIN_INT], ib[_I_WARMUP], ib[_I_ORDER] = (
+            self._min_interval_steps,
+            self._warmup_steps,
+            self._order,
+        )
+        ib[_I_CURRENT], ib[_I_NORMALISED] = cfg.include_current, self._normalised
+        ib[_I_NSS], ib[_I_NEUMAIER] = self._use_nss, _PY_SUM_NEUMAIER
+        self._fb, self._ib = fb, ib
+        self._H = fb[_F_H : _F_H + 36].reshape(N_ROTORS, N_ROTORS)
+        self._b = fb[_F_B : _F_B + 6]
+        self._stack_step = ib[_I_STACK_STEP:]
+        self._lam_a = fb[_F_LAM : _F_LAM + 6]
+        self._U_a = fb[_F_U : _F_U + 6]
+        o = self._order
+        self._Uf_last = fb[_F_UF + 6 * (o - 1) : _F_UF + 6 * o]
+        self._yf_last = fb[_F_UF + 6 * o + 4 * (o - 1) : _F_UF + 10 * o]
+        self._yw_a = fb[_F_YW : _F_YW + 4]
+
+    def _jit_reset(self) -> None:
+        """`reset` of the kernel state (the recording state is reset by `reset` itself)."""
+        fb, ib = self._fb, self._ib
+        fb[_F_U : _F_U + 6] = 0.0
+        fb[_F_UF:] = 0.0
+        fb[_F_GYRO_PREV : _F_GYRO_PREV + 3] = 0.0
+        fb[_F_FZ_PREV] = 0.0
+        self._lam_a[:] = self._lam
+        ib[_I_STEP] = ib[_I_STARTED] = 0
+        self._jit_sync_record()
+
+    def _jit_sync_record(self) -> None:
+        """Copy the recording state the kernel reads (after `_record` ran in Python)."""
+        fb, ib = self._fb, self._ib
+        ib[_I_N], ib[_I_OLDEST], ib[_I_LAST_TRY] = self._n, self._oldest, self._last_try_step
+        # Whether `_housekeeping` has work (then the step goes through `_record` in Python).
+        ib[_I_HOUSEKEEPING] = self._score is None or (
+            self._v_version != self.n_recorded
+            and self._n == self.config.p
+            and self.config.record_rule == "min_eig"
+        )
+        fb[_F_TRH], fb[_F_NOVELTY_D2] = self._trH, self._novelty_d2
+        if self._U_last_rec is not None:
+            fb[_F_U_LAST : _F_U_LAST + 6] = self._U_last_rec
+
+    def _update_jit(self, g0: float, g1: float, g2: float, a2: float, ub) -> list:
+        """`_update` by the compiled kernel: same numbers. Steps that store a point, evaluate a
+        candidate or have housekeeping to do run `_record` (numpy) between the kernel's two
+        halves; the others (~93 % on the paper scenario) are one kernel call."""
+        u0, u1, u2, u3, u4, u5 = ub
+        code = self._kern(self._fb, self._ib, g0, g1, g2, a2, u0, u1, u2, u3, u4, u5)
+        self._step += 1  # the kernel's ib[_I_STEP], kept for `_record` / `_store`
+        if code == _NEEDS_RECORD:
+            self._record(self._Uf_last.tolist(), self._yw_a.tolist())
+            self._jit_sync_record()
+            code = _LAW_KERNEL(self._fb, self._ib)
+        if code:  # unreachable with finite inputs
+            raise EstimatorError("estimator produced a non-finite lam_hat (internal error)")
+        self._lam = lam = self._lam_a.tolist()
+        return lam
 
     # -- history stack --------------------------------------------------------------------------
     def _record(self, Uf: list, yw: list) -> None:
@@ -621,3 +728,229 @@ def _vec(value, n: int, name: str, limit: float | None) -> list:
     if limit is not None:
         vals = [min(max(x, -limit), limit) for x in vals]
     return vals
+
+
+# -- compiled kernels (hexftc.jit) -----------------------------------------------------------------
+# The step of `EffectivenessEstimator._update` on flat buffers, operation for operation (same order
+# of every + and *: bit-identical results without fastmath). Python's sum() of floats is a
+# left-to-right sum up to 3.11 and Neumaier-compensated from 3.12: `_sumprod` does the same.
+_PY_SUM_NEUMAIER = sys.version_info >= (3, 12)
+_DONE, _NEEDS_RECORD, _NON_FINITE = 0, 1, 2
+
+
+def _offsets(fields):
+    out, off = [], 0
+    for n in fields:
+        out.append(off)
+        off += n
+    return out
+
+
+# float64 buffer: constants, state, scratch; then U_f (order x 6) and y_f (order x 4) sections.
+(
+    _F_A_ACT, _F_A_F, _F_IDT, _F_MIN_THRUST, _F_GYRO_RANGE, _F_ACCEL_RANGE, _F_GAMMA_0, _F_GAMMA,
+    _F_DT, _F_LO, _F_HI, _F_TH, _F_KW, _F_MIN_TRH, _F_FZ_PREV, _F_TRH, _F_NOVELTY_D2,
+    _F_U_MIN, _F_DU, _F_BT, _F_SQW, _F_COLN2, _F_J, _F_JI, _F_D, _F_BY,
+    _F_U, _F_GYRO_PREV, _F_LAM, _F_YW, _F_U_LAST, _F_H, _F_B,
+    _F_UCMD, _F_UMID, _F_Y, _F_XI, _F_W, _F_UL, _F_NEW, _F_UF,
+) = _offsets(
+    [1] * 17  # scalars
+    + [6, 6, 6, 4, 6, 9, 9, 3, 24]  # vectors / matrices of constants
+    + [6, 3, 6, 4, 6, 36, 6]  # state (U .. b)
+    + [6, 6, 4, 6, 6, 6, 6, 0]  # scratch; U_f at the end
+)  # fmt: skip
+# int64 buffer: counters and flags, then the recording steps of the p stack slots.
+(
+    _I_STEP, _I_STARTED, _I_N, _I_OLDEST, _I_LAST_TRY, _I_HOUSEKEEPING, _I_MAX_AGE, _I_MIN_INT,
+    _I_WARMUP, _I_ORDER, _I_CURRENT, _I_NORMALISED, _I_NSS, _I_NEUMAIER, _I_STACK_STEP,
+) = range(15)  # fmt: skip
+
+
+def _sumprod_py(a, b, n, neumaier):
+    """sum(map(mul, a[:n], b[:n])) as CPython computes it (neumaier: the 3.12+ algorithm)."""
+    s = 0.0
+    c = 0.0
+    for i in range(n):
+        x = a[i] * b[i]
+        if neumaier and i > 0:
+            t = s + x
+            if abs(s) >= abs(x):
+                c += (s - t) + x
+            else:
+                c += (x - t) + s
+            s = t
+        else:
+            s += x
+    if neumaier and c != 0.0 and math.isfinite(c):
+        s += c
+    return s
+
+
+def _clip01_py(x):
+    return 0.0 if x <= 0.0 else (1.0 if x >= 1.0 else x)
+
+
+def _step_py(fb, ib, g0, g1, g2, a2, u0, u1, u2, u3, u4, u5):
+    """One step up to the recording rule, then the update law unless `_record` has work:
+    returns _DONE (lam_hat in fb updated or frozen), _NEEDS_RECORD (U_f and W^.5 y_f in fb;
+    the caller runs `_record`, then `_law`) or _NON_FINITE."""
+    neu = ib[_I_NEUMAIER] != 0
+    lg = fb[_F_GYRO_RANGE]  # clip to the IMU range
+    g0 = -lg if g0 < -lg else (lg if g0 > lg else g0)
+    g1 = -lg if g1 < -lg else (lg if g1 > lg else g1)
+    g2 = -lg if g2 < -lg else (lg if g2 > lg else g2)
+    la = fb[_F_ACCEL_RANGE]
+    a2 = -la if a2 < -la else (la if a2 > la else a2)
+    ucmd = fb[_F_UCMD : _F_UCMD + 6]  # (15), u_bar clipped to [0, 1]
+    m, d = fb[_F_U_MIN : _F_U_MIN + 6], fb[_F_DU : _F_DU + 6]
+    ucmd[0] = m[0] + d[0] * _clip01(u0)
+    ucmd[1] = m[1] + d[1] * _clip01(u1)
+    ucmd[2] = m[2] + d[2] * _clip01(u2)
+    ucmd[3] = m[3] + d[3] * _clip01(u3)
+    ucmd[4] = m[4] + d[4] * _clip01(u4)
+    ucmd[5] = m[5] + d[5] * _clip01(u5)
+    U = fb[_F_U : _F_U + 6]
+    gp = fb[_F_GYRO_PREV : _F_GYRO_PREV + 3]
+    if ib[_I_STARTED] == 0:  # steady-state initialisation of the filters
+        ib[_I_STARTED] = 1
+        U[:] = ucmd
+        gp[0], gp[1], gp[2] = g0, g1, g2
+        fb[_F_FZ_PREV] = a2
+    # Actuator model, exact discretisation; mid-step values (see `_update`).
+    aa = fb[_F_A_ACT]
+    umid = fb[_F_UMID : _F_UMID + 6]
+    for i in range(6):
+        uo = U[i]
+        un = uo + aa * (ucmd[i] - uo)
+        umid[i] = 0.5 * (un + uo)
+        U[i] = un
+    p0, p1, p2 = gp[0], gp[1], gp[2]
+    idt = fb[_F_IDT]
+    wx, wy, wz = 0.5 * (g0 + p0), 0.5 * (g1 + p1), 0.5 * (g2 + p2)
+    J, K, D = fb[_F_J : _F_J + 9], fb[_F_JI : _F_JI + 9], fb[_F_D : _F_D + 3]
+    hx = J[0] * wx + J[1] * wy + J[2] * wz
+    hy = J[3] * wx + J[4] * wy + J[5] * wz
+    hz = J[6] * wx + J[7] * wy + J[8] * wz
+    cx = wy * hz - wz * hy + D[0] * wx  # omega x J omega (+ known damping D omega)
+    cy = wz * hx - wx * hz + D[1] * wy
+    cz = wx * hy - wy * hx + D[2] * wz
+    y = fb[_F_Y : _F_Y + 4]  # y of section 4.2: (omega_dot + J^-1 (omega x J omega), f_z)
+    y[0] = (g0 - p0) * idt + K[0] * cx + K[1] * cy + K[2] * cz
+    y[1] = (g1 - p1) * idt + K[3] * cx + K[4] * cy + K[5] * cz
+    y[2] = (g2 - p2) * idt + K[6] * cx + K[7] * cy + K[8] * cz
+    y[3] = 0.5 * (a2 + fb[_F_FZ_PREV])
+    gp[0], gp[1], gp[2] = g0, g1, g2
+    fb[_F_FZ_PREV] = a2
+    # Low-pass filters (19), `order` cascaded sections, identical on y and U.
+    af = fb[_F_A_F]
+    order = ib[_I_ORDER]
+    first = ib[_I_STEP] == 0
+    u_in, y_in = umid, y
+    for k in range(order):
+        uf = fb[_F_UF + 6 * k : _F_UF + 6 * k + 6]
+        yf = fb[_F_UF + 6 * order + 4 * k : _F_UF + 6 * order + 4 * k + 4]
+        if first:
+            uf[:] = u_in
+            yf[:] = y_in
+        else:
+            for i in range(6):
+                f = uf[i]
+                uf[i] = f + af * (u_in[i] - f)
+            for i in range(4):
+                f = yf[i]
+                yf[i] = f + af * (y_in[i] - f)
+        u_in, y_in = uf, yf
+    ib[_I_STEP] += 1
+    step = ib[_I_STEP]
+    if step <= ib[_I_WARMUP]:
+        return _DONE
+    if _sumprod(fb[_F_BT : _F_BT + 6], u_in, 6, neu) < fb[_F_MIN_THRUST]:
+        return _DONE  # no excitation: on the ground / idle
+    yw, sqw = fb[_F_YW : _F_YW + 4], fb[_F_SQW : _F_SQW + 4]
+    for i in range(4):
+        yw[i] = y_in[i] * sqw[i]
+    # Recording rule (`_record`): only its cheap outcome (no attempt, nothing to prepare) here.
+    n = ib[_I_N]
+    if n == 0:
+        return _NEEDS_RECORD
+    max_age = ib[_I_MAX_AGE]
+    if max_age >= 0 and step - ib[_I_STACK_STEP + ib[_I_OLDEST]] > max_age:
+        return _NEEDS_RECORD  # ERRATA 6: age limit
+    if step - ib[_I_LAST_TRY] >= ib[_I_MIN_INT]:
+        diff = fb[_F_NEW : _F_NEW + 6]  # scratch
+        last = fb[_F_U_LAST : _F_U_LAST + 6]
+        for i in range(6):
+            diff[i] = u_in[i] - last[i]
+        if not _sumprod(diff, diff, 6, neu) < fb[_F_NOVELTY_D2]:  # novelty test
+            return _NEEDS_RECORD
+    if ib[_I_HOUSEKEEPING] != 0:
+        return _NEEDS_RECORD
+    return _law(fb, ib)
+
+
+def _law_py(fb, ib):
+    """Update law (20)-(23) with lam_hat, H, b, tr H, U_f and W^.5 y_f from the buffers."""
+    neu = ib[_I_NEUMAIER] != 0
+    o = ib[_I_ORDER]
+    uf = fb[_F_UF + 6 * (o - 1) : _F_UF + 6 * o]
+    lam, yw = fb[_F_LAM : _F_LAM + 6], fb[_F_YW : _F_YW + 4]
+    H, b = fb[_F_H : _F_H + 36], fb[_F_B : _F_B + 6]
+    xi = fb[_F_XI : _F_XI + 6]  # xi = H lam - b (+ current point U_f' B' (B U_f lam - y_f))
+    for i in range(6):
+        xi[i] = _sumprod(H[6 * i : 6 * i + 6], lam, 6, neu) - b[i]
+    trH = fb[_F_TRH]
+    if ib[_I_CURRENT] != 0:
+        By = fb[_F_BY : _F_BY + 24]
+        ul = fb[_F_UL : _F_UL + 6]
+        for i in range(6):
+            ul[i] = uf[i] * lam[i]
+        r0 = _sumprod(By[0:6], ul, 6, neu) - yw[0]
+        r1 = _sumprod(By[6:12], ul, 6, neu) - yw[1]
+        r2 = _sumprod(By[12:18], ul, 6, neu) - yw[2]
+        r3 = _sumprod(By[18:24], ul, 6, neu) - yw[3]
+        for i in range(6):
+            xi[i] = xi[i] + uf[i] * (
+                By[i] * r0 + By[6 + i] * r1 + By[12 + i] * r2 + By[18 + i] * r3
+            )
+        cn = fb[_F_COLN2 : _F_COLN2 + 6]
+        for i in range(6):
+            trH += cn[i] * uf[i] * uf[i]
+    if ib[_I_NORMALISED] != 0:  # ERRATA 5
+        gamma = fb[_F_GAMMA_0] / (fb[_F_DT] * trH) if trH > fb[_F_MIN_TRH] else 0.0
+    else:
+        gamma = fb[_F_GAMMA]
+    dt, lo, hi = fb[_F_DT], fb[_F_LO], fb[_F_HI]
+    new = fb[_F_NEW : _F_NEW + 6]  # Euler step of (20), clamped to the band
+    if ib[_I_NSS] != 0:
+        th = fb[_F_TH]
+        w = fb[_F_W : _F_W + 6]
+        for i in range(6):
+            w[i] = 0.0 if lam[i] < th else 1.0 - lam[i]  # (23)
+        xx = _sumprod(xi, xi, 6, neu)
+        if xx > 1e-300:
+            c = _sumprod(xi, w, 6, neu) / xx
+            for i in range(6):
+                w[i] = w[i] - c * xi[i]  # Q_xi w, (21)
+        kw = fb[_F_KW]
+        for i in range(6):
+            x = lam[i] + dt * (-gamma * xi[i] + kw * w[i])
+            new[i] = lo if x < lo else (hi if x > hi else x)
+    else:
+        for i in range(6):
+            x = lam[i] + dt * (-gamma * xi[i])
+            new[i] = lo if x < lo else (hi if x > hi else x)
+    chk = 0.0
+    for i in range(6):
+        chk += new[i]
+    if chk - chk != 0.0:  # unreachable with finite inputs
+        return _NON_FINITE
+    lam[:] = new
+    return _DONE
+
+
+# Compiled lazily on the first call (None without numba); the kernels call each other by name.
+_sumprod = jit.njit(_sumprod_py)
+_clip01 = jit.njit(_clip01_py)
+_law = jit.njit(_law_py)
+_STEP_KERNEL = jit.njit(_step_py)
+_LAW_KERNEL = _law
