@@ -307,6 +307,9 @@ class Controller:
     @property
     def nu_alloc(self) -> np.ndarray:
         """B Lambda_hat u(u_bar): the virtual control the last command achieves under lam_hat."""
+        problem = getattr(self.allocator, "problem", None)
+        if problem is not None:  # the internal lists are 6 trusted floats: skip the checks
+            return problem.nu_achieved(self._u, self._lam)
         return self.allocator.nu_achieved(self._u, self._lam)
 
     # -- outputs for telemetry and traces --------------------------------------------------------

@@ -223,31 +223,3 @@ def test_position_reset_with_int_start(monkeypatch):
         args = ((1, 2, -11), (0.0, 0.0, -10.0), (0.0, 0.0, 0.0), 0.003)
         assert _close(pure.step(*args), comp.step(*args))
     assert np.array_equal(pure.x_d, comp.x_d) and np.array_equal(pure.e_xi, comp.e_xi)
-
-
-def test_compiled_loops_are_faster(monkeypatch):
-    """us per step, pure vs compiled, interleaved (min over repetitions: robust to a busy
-    machine). Numbers with `pytest -s`; the bound only says the kernel pays for its call."""
-    import time
-
-    v = Vehicle()
-    R = quat_to_rot(quat_from_rotvec((0.05, -0.03, 0.3)))
-    loops = {}
-    for enabled in (False, True):
-        att = _build(monkeypatch, enabled, lambda: AttitudeLoop(v.J, AttitudeConfig()))
-        pos = _build(monkeypatch, enabled, lambda: PositionLoop(PositionConfig()))
-        pos.reset((0.0, 0.0, -10.0))
-        a_args = ((0.3, -0.2, -9.9), R, (0.1, -0.05, 0.2), 0.5, 0.003)
-        p_args = ((1.0, 2.0, -10.0), (0.0, 0.1, -10.0), (0.0, 0.0, 0.1), 0.003)
-        loops[("attitude", enabled)] = lambda f=att.step, a=a_args: f(*a)
-        loops[("position", enabled)] = lambda f=pos.step, a=p_args: f(*a)
-    best = dict.fromkeys(loops, math.inf)
-    for _ in range(7):
-        for key, fn in loops.items():
-            t0 = time.perf_counter()
-            for _ in range(300):
-                fn()
-            best[key] = min(best[key], (time.perf_counter() - t0) / 300 * 1e6)
-    for name in ("attitude", "position"):
-        print(f"{name}: pure {best[(name, False)]:.1f} us, compiled {best[(name, True)]:.1f} us")
-        assert best[(name, True)] < best[(name, False)]

@@ -44,7 +44,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import alloc_quality as aq  # noqa: E402  (tools/alloc_quality.py: case set and references)
 
-from hexftc import sim  # noqa: E402
+from hexftc import jit, sim  # noqa: E402
 from hexftc.allocation import Problem, make_allocator  # noqa: E402
 from hexftc.gcpacer import GcPacer  # noqa: E402
 from hexftc.metrics import jsonable  # noqa: E402
@@ -108,7 +108,8 @@ def machine() -> str:
         pass
     return (
         f"{cpu}, {os.cpu_count()} cores, {platform.system()} {platform.release()}, "
-        f"Python {platform.python_version()}, numpy {np.__version__}"
+        f"Python {platform.python_version()}, numpy {np.__version__}, "
+        f"compiled path: {jit.describe()}"
     )
 
 
@@ -423,7 +424,11 @@ def reference_check(P: Problem, cases, J_ref) -> dict:
 def bench_sim(quick: bool) -> dict:
     scn = load_scenario(PAPER)
     duration = 15.0 if quick else None
-    out = {}
+    # First use in a process loads the compiled kernels from numba's disk cache (~1-2 s; a
+    # compile after a source change ~20 s): timed apart, so the factors below are steady state.
+    t0 = time.perf_counter()
+    sim.run(scn, shadow_estimator=True, duration_s=0.03, progress=False)
+    out = {"first_use_s": time.perf_counter() - t0, "compiled_path": jit.describe()}
     for label, shadow in (("default", True), ("no_shadow", False)):
         _, summ = sim.run(scn, shadow_estimator=shadow, duration_s=duration, progress=False)
         out[label] = {
@@ -591,7 +596,8 @@ def table(res: dict) -> str:
     lines.append(
         f"in-process paper scenario ({s['sim_s']} s): {g(s['default']['realtime_factor'])}x "
         f"(shadow estimator on, as `hexftc sim`), {g(s['no_shadow']['realtime_factor'])}x "
-        "without   [target 20x]"
+        f"without   [target 20x]; first use (kernel load) {s['first_use_s']:.2f} s, "
+        f"{s['compiled_path']}"
     )
     lines.append("  hot spots (cProfile, own time per 3 ms step):")
     for r in s["hot_spots"][:10]:
@@ -769,7 +775,11 @@ def speed_probe(n: int = 20000, repeats: int = 5) -> float:
     from hexftc.attitude import AttitudeLoop
     from hexftc.rotation import euler_to_rot
 
-    loop = AttitudeLoop(Vehicle().J)
+    enabled, jit.ENABLED = jit.ENABLED, False  # always the pure path: a measure of the machine
+    try:
+        loop = AttitudeLoop(Vehicle().J)
+    finally:
+        jit.ENABLED = enabled
     R = euler_to_rot(0.1, -0.05, 0.3)
     args = ((0.5, -0.3, -9.7), R, (0.1, -0.2, 0.3), 0.1, 0.003)
     best = math.inf
