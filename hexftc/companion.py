@@ -84,6 +84,8 @@ class CompanionNode:
         self.scenario = self.f.load_scenario(args.scenario)
         overrides = {"allocator": args.allocator, "nss": args.nss, "shadow_estimator": True}
         self.ctrl = self.f.build_controller(self.scenario, overrides)
+        warm = getattr(self.f, "warm_up", None)  # kernels loaded before the first heartbeat
+        self.warm_up_s = warm(self.scenario, plant=False) if warm is not None else 0.0
         self.lockstep = bool(args.lockstep)
         self.args = args
         self.mav = mio.make_mav(mio.SYSID, mio.COMPID_COMPANION)
@@ -292,6 +294,7 @@ class CompanionNode:
         st = np.asarray(self.step_s) * 1e3
         d = {
             "mode": "lockstep" if self.lockstep else "realtime",
+            "warm_up_s": self.warm_up_s,
             "steps": self.steps,
             "from_plant": self.link.as_dict(),
             "bad_packets": self.parser.bad,

@@ -2,11 +2,11 @@
 
 A factory is a module exposing `load_scenario(path)`, `build_plant(scenario, seed) ->
 (plant, sensors)`, `build_controller(scenario, overrides)`, `TraceRecorder`, `plant_row`,
-`controller_row`, `merge_by_time`, `summarize`. The controller offers `command(imu, att, gps)
--> 6 floats` and `learn()` (the companion sends the command between the two). The shells take
-`--factory MODULE` (hidden option) so tests can run the transport with tiny stand-ins; by
-default they use this module, which re-exports the objects `hexftc sim` uses, so both paths fly
-identical objects.
+`controller_row`, `merge_by_time`, `summarize`, and optionally `warm_up(scenario, controller,
+plant)` (run before the first step). The controller offers `command(imu, att, gps) -> 6 floats`
+and `learn()` (the companion sends the command between the two). The shells take `--factory
+MODULE` (hidden option) so tests can run the transport with tiny stand-ins; by default they use
+this module, which re-exports the objects `hexftc sim` uses, so both paths fly identical objects.
 """
 
 from __future__ import annotations
@@ -35,6 +35,13 @@ def build_plant(scenario, seed):
     return _build(scenario, seed)
 
 
+def warm_up(scenario, controller: bool = True, plant: bool = True) -> float:
+    """Load (or compile) the compiled kernels before the first real step; seconds taken."""
+    from hexftc.sim import warm_up as _warm
+
+    return _warm(scenario, controller=controller, plant=plant)
+
+
 def build_controller(scenario, overrides):
     from hexftc.sim import build_controller as _build
 
@@ -57,4 +64,5 @@ __all__ = [
     "merge_by_time",
     "plant_row",
     "summarize",
+    "warm_up",
 ]

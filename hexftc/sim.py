@@ -62,6 +62,37 @@ def build_controller(scenario, overrides: dict | None = None) -> Controller:
     )
 
 
+def warm_up(scenario, controller: bool = True, plant: bool = True, duration_s: float = 1.5):
+    """Fly throwaway copies of the scenario's objects for duration_s (no faults, no traces) so
+    that the compiled kernels of the controller and/or the plant are loaded from numba's disk
+    cache, or compiled on a fresh checkout (~10-20 s), before a real run's first step. Returns
+    the seconds it took; 0.0 on the pure path.
+
+    Without it the first step of a process takes seconds: a lockstep resend, real-time overruns.
+    1.5 s covers the estimator's recording branch and the position loop (first GPS fix). With
+    `plant` off the throwaway plant takes the pure path (nothing of it to load); with
+    `controller` off the plant holds the hover command.
+    """
+    from hexftc import jit
+
+    if not jit.use_jit() or not (controller or plant):
+        return 0.0
+    t0 = time.perf_counter()
+    ctrl = build_controller(scenario, {"shadow_estimator": False}) if controller else None
+    prev, jit.ENABLED = jit.ENABLED, plant
+    try:
+        p, sensors = build_plant(scenario)
+    finally:
+        jit.ENABLED = prev
+    dt = 0.003 if ctrl is None else ctrl.cfg.dt_s
+    u = [p.vehicle.u_bar_hover] * 6
+    for k in range(int(round(duration_s / dt))):
+        if ctrl is not None:
+            u = ctrl.step(*sensors.sample(p, k * int(round(dt * 1e6))))
+        p.step(u, dt)
+    return time.perf_counter() - t0
+
+
 class _Progress:
     def __init__(self, total_s: float, enabled: bool) -> None:
         self.total, self.enabled, self.next = total_s, enabled, 0.0
@@ -105,6 +136,7 @@ def run(
     rec_p, rec_c = TraceRecorder(), TraceRecorder()
     prog = _Progress(duration, sys.stderr.isatty() if progress is None else progress)
     crash_t = None
+    first_use_s = warm_up(scenario)  # kernel loading is not part of the run's wall time
     pacer = GcPacer()  # no cyclic-GC pass inside a step (the trace lists grow all run)
     wall0 = time.perf_counter()
     for k in range(n_steps + 1):
@@ -143,6 +175,7 @@ def run(
         "nss": ctrl.cfg.nss,
         "crashed": bool(plant.crashed),
         "wall_time_s": wall,
+        "warm_up_s": first_use_s,
         "realtime_factor": sim_time / wall if wall > 0 else None,
         "allocator_stats": dict(getattr(ctrl.allocator, "stats", {}) or {}),
     }

@@ -93,6 +93,8 @@ class PlantNode:
         sc = self.scenario
         self.seed = sc.seed if args.seed is None else int(args.seed)
         self.plant, self.sensors = self.f.build_plant(sc, self.seed)
+        warm = getattr(self.f, "warm_up", None)  # kernels loaded before the first period
+        self.warm_up_s = warm(sc, controller=False) if warm is not None else 0.0
         self.lockstep = bool(args.lockstep)
         self.duration_s = float(sc.duration_s if args.duration is None else args.duration)
         if not (math.isfinite(self.duration_s) and self.duration_s >= 0):
@@ -602,6 +604,7 @@ class PlantNode:
         late = np.asarray(self.tick_late_s) * 1e3
         d = {
             "mode": "lockstep" if self.lockstep else "realtime",
+            "warm_up_s": self.warm_up_s,
             "exit_reason": self.exit_reason,
             "sim_time_s": self.t_us * 1e-6,
             "wall_time_s": wall,
