@@ -66,6 +66,7 @@ def flight():
     sc = load_scenario("sitl/scenarios/rotor_fail.toml")
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(EffectivenessEstimator, "update_fast", recording)
+        mp.setattr(sim, "warm_up", lambda *a, **k: 0.0)  # record the flight's steps only
         sim.run(sc, progress=False, shadow_estimator=False, duration_s=9.0)
     assert len(rows) == 3001
     return rows
