@@ -134,7 +134,7 @@ def summarize(tr: dict, scenario, meta: dict) -> dict:
                 "gps_error_m": _finite(g),
             }
         )
-    for key in ("wall_time_s", "realtime_factor", "crash", "allocator_stats", "link"):
+    for key in ("wall_time_s", "warm_up_s", "realtime_factor", "crash", "allocator_stats", "link"):
         if key in meta:
             out[key] = meta[key]
     return out
