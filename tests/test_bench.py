@@ -68,8 +68,16 @@ def test_quick_json_schema(quick_json):
         assert 0.0 < share <= os.cpu_count() + 0.05, (sec, share)  # BLAS may add threads
         busy = d["cpu_share"][sec].get("machine_busy", 0.5)
         assert 0.0 < busy <= 1.0, (sec, busy)  # fraction of all CPUs
+    k = d["allocation_detail"]["compatibility"]
+    assert k["cases_from"] == "warm" and k["cases"] == len(range(0, k["of_cases"], k["stride"]))
+    assert set(k["by_kind"]) == {"nominal", "rotor_at_0", "rotor_at_0.3", "rotor_at_0.7"}
+    for part in (k, *k["by_kind"].values()):
+        for key in ("incompatible_fraction", "implied_min_residual_fail_fraction"):
+            assert 0.0 <= part[key] <= 1.0, key
+        assert isinstance(part["can_meet_both"], bool)
     md = bench.markdown(d)
     assert "| controller step p99 (worst phase) | <= 300 us |" in md and d["machine"] in md
+    assert "(a) with (b), any allocator" in md
 
 
 def test_quick_json_consistent(quick_json):
@@ -87,6 +95,14 @@ def test_quick_json_consistent(quick_json):
     assert a["wls"]["cost_boundary_fraction"] > 0.01 and a["wls"]["cost_ratio_p99"] is None
     ref = quick_json["allocation_detail"]["cases"]["reference_check"]
     assert ref["max_relative_improvement_by_scipy"] < 1e-9
+    # (a) and (b) cannot hold together (docs/benchmarks.md), and the per-case solver is exact:
+    # dual bound and SLSQP agree with it, every answer meets the cost constraint
+    k = quick_json["allocation_detail"]["compatibility"]
+    assert not k["can_meet_both"] and k["implied_min_residual_fail_fraction"] > 0.5
+    sv = k["solver"]
+    assert sv["max_relative_duality_gap"] < 1e-8 and sv["undecided_cases"] == 0
+    assert sv["infeasible_outputs"] == 0 and sv["slsqp"]["cases"] >= 10
+    assert sv["slsqp"]["max_relative_disagreement"] < 1e-7
     c = quick_json["controller"]
     phases = c["phases"]
     assert c["p99"] == max(p["total"]["p99"] for p in phases.values())
@@ -153,3 +169,55 @@ def test_quality_definitions():
     assert bench.quality(m, r_opt, r_pinv, ev, "wls")["worse_than_pinv_fraction"] == 1 / n
     m["J_ratio"][-10:] = 1.0
     assert bench.quality(m, r_opt, r_pinv, ev, "wls")["cost_ratio_p99"] == pytest.approx(1.01)
+
+
+def test_compatibility_per_case_bounds():
+    """r_both lies between the lsq_linear optimum and the (17) minimiser's r'Wr, meets the cost
+    constraint, sits on it where active, and SLSQP from the (17) minimiser finds the same."""
+    import alloc_quality as aq
+
+    v = bench.Vehicle()
+    P = bench.Problem(v)
+    _, warm = aq.case_set(3, 1, 1, 6, v)
+    cases = [(lam, nu) for lam, seq in warm[::3] for nu in seq[::2]]  # 7 configurations x 3
+    ref = aq.reference_allocator(v)
+    J_min, r_opt = aq.references(P, ref, cases)
+    sol = aq.min_residual_meeting_cost(P, cases, J_min)
+    r17 = []
+    for lam, nu in cases:
+        ref.reset()
+        r17.append(P.weighted_residual(ref.allocate(nu, lam), nu, lam))
+    rb, rl = sol["r_both"], sol["r_lower"]
+    assert np.all(sol["feasible"]) and np.all(rl <= rb)
+    assert np.all(rb >= r_opt * (1 - 1e-9) - 1e-15) and np.all(rb <= np.array(r17) * (1 + 1e-12))
+    on = sol["t"] > 0
+    J = np.array([P.cost(u, nu, lam) for u, (lam, nu) in zip(sol["u"], cases, strict=True)])
+    assert np.allclose(J[on], 1.05 * J_min[on], rtol=1e-10)
+    assert np.all((rb - rl)[on] <= 1e-8 * rb[on])
+    i = np.flatnonzero(on)[:4]
+    chk = aq.slsqp_check(P, [cases[j] for j in i], J_min[i], rb[i], rl[i], ref)
+    assert chk["max_relative_disagreement"] < 1e-7
+
+
+def test_can_meet_both_counting():
+    """The counting argument: 1 % cost misses may go to the worst cases, no more."""
+    import alloc_quality as aq
+
+    n = 200
+    r_opt = np.r_[np.ones(n - 20), np.zeros(20)]  # 180 unattainable, 20 attainable
+    r_pinv = np.full(n, 10.0)
+    r_both = r_opt.copy()
+    r_both[:2] = 3.0  # two incompatible cases: the two misses allowed (1 % of 200) cover them
+    d = aq.can_meet_both(r_both, r_opt, r_pinv)
+    assert d["cost_misses_allowed"] == 2 and d["can_meet_both"]
+    assert d["best_residual_ratio_p99"] == 1.0 and d["implied_min_residual_fail_fraction"] == 0
+    r_both[:5] = 3.0  # five: three of 180 unattainable must fail (1.7 % > 1 %)
+    d = aq.can_meet_both(r_both, r_opt, r_pinv)
+    assert d["implied_min_residual_fail_fraction"] == pytest.approx(3 / 180)
+    assert not d["can_meet_residual_ratio"] and not d["can_meet_both"]
+    assert d["incompatible_fraction"] == pytest.approx(5 / n)
+    r_both = r_opt.copy()
+    r_both[-3:] = 20.0  # attainable, no ratio; but worse than pinv on 3 > 2 cases
+    d = aq.can_meet_both(r_both, r_opt, r_pinv)
+    assert d["can_meet_residual_ratio"] and not d["can_meet_not_worse_than_pinv"]
+    assert not d["can_meet_both"] and d["implied_min_residual_fail_fraction"] == 0

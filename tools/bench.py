@@ -14,7 +14,8 @@ Measures in one run (definitions in docs/benchmarks.md):
    subclasses whose methods are wrapped with timers (no instrumentation in the product code).
 2. allocation quality on the seeded case set of tools/alloc_quality.py (cold and warm):
    J (17) over its true minimum, r'Wr over the lsq_linear optimum, fraction not worse than pinv,
-   per-call time.
+   per-call time; and whether any allocator can meet the cost and residual targets together
+   (per warm case, the least r'Wr with J <= 1.05 J_min: `compatibility`).
 3. in-process simulation speed on the paper scenario (hexftc.sim.run).
 4. the MAVLink pair (`hexftc launch`): lockstep speed, real time overruns, jitter, latency.
 
@@ -357,6 +358,8 @@ def bench_allocation(quick: bool, seed: int = 1) -> dict:
                 entry["cold"] = d
         out[label] = entry
     att = int(np.sum(refs["cold"][1] < aq.ATTAINABLE))
+    # can any allocator meet (a) and (b) together? On the warm demands (the targets' set)
+    compat = aq.compatibility(P, flat_warm, *refs["warm"], ref, n_check=24 if quick else 100)
     meta = {
         "cases_cold": len(cold),
         "cases_warm": len(flat_warm),
@@ -364,7 +367,7 @@ def bench_allocation(quick: bool, seed: int = 1) -> dict:
         "attainable_cold": att,
         "reference_check": check,
     }
-    return {"cases": meta, "allocators": out}
+    return {"cases": meta, "allocators": out, "compatibility": compat}
 
 
 def quality(m: dict, r_opt, r_pinv, ev: dict, name: str) -> dict:
@@ -418,6 +421,39 @@ def reference_check(P: Problem, cases, J_ref) -> dict:
             if math.isfinite(J):
                 worst = max(worst, (J0 - J) / J0)
     return {"cases": len(cases), "max_relative_improvement_by_scipy": worst}
+
+
+def _forced_by_kind(k: dict) -> str:
+    """'nominal 95 %, rotor at 0 63 %, ...': residual fails forced by (a), per kind."""
+    out = []
+    for name, d in k["by_kind"].items():
+        f = d["implied_min_residual_fail_fraction"]
+        if f is not None:
+            out.append(f"{name.replace('rotor_at_', 'rotor at ')} {100 * f:.0f} %")
+    return ", ".join(out)
+
+
+def compat_lines(k: dict) -> list[str]:
+    """Table lines: can (a) and (b) hold together (tools/alloc_quality.py `compatibility`)."""
+    sv, f = k["solver"], k["implied_min_residual_fail_fraction"]
+    f = None if f is None else 100 * f
+    return [
+        f"  (a) and (b) together possible: {'yes' if k['can_meet_both'] else 'no'} (warm demands, "
+        f"{k['cases']} of {k['of_cases']}, stride {k['stride']}; {k['seconds']:.1f} s)",
+        f"    any allocator meeting (a): r'Wr > 1.25 r_opt on >= {g3(f)} % of unattainable "
+        f"cases [b: <= 1 %] ({_forced_by_kind(k)}); best p99 ratio "
+        f"{g3(k['best_residual_ratio_p99'])}; worse than pinv on >= "
+        f"{100 * k['pinv_forced_fraction']:.1f} % of cases [0]",
+        f"    incompatible cases {100 * k['incompatible_fraction']:.1f} % of all; solver: "
+        f"duality gap {sv['max_relative_duality_gap']:.1e}, undecided {sv['undecided_cases']}, "
+        f"SLSQP disagreement {sv['slsqp']['max_relative_disagreement']:.1e} "
+        f"({sv['slsqp']['cases']} cases)",
+    ]
+
+
+def g3(x) -> str:
+    """3 significant digits, or null."""
+    return "null" if x is None else f"{x:.3g}"
 
 
 # ------------------------------------------------------------------------------- 3. in process
@@ -569,6 +605,8 @@ def table(res: dict) -> str:
         f"allocation: cold {a['cases']['cases_cold']} cases, warm {a['cases']['cases_warm']}; "
         f"reference check {a['cases']['reference_check']}"
     )
+    if "compatibility" in a:  # JSON from before the check has none
+        lines += compat_lines(a["compatibility"])
     cols = (
         ("J/Jmin p99", "cost_ratio_p99"),
         ("fin p99", "cost_ratio_p99_finite"),
@@ -631,6 +669,19 @@ def table(res: dict) -> str:
     return "\n".join(lines)
 
 
+def compat_row(k: dict) -> tuple[str, str, str]:
+    """Markdown row: the residual-fail fraction (a) forces on any allocator, per kind."""
+    f = k["implied_min_residual_fail_fraction"]
+    f = None if f is None else 100 * f
+    return (
+        "(a) with (b), any allocator: unattainable warm cases with r'Wr > 1.25 r_opt forced by "
+        "(a); best reachable p99 ratio",
+        "<= 1 % (both met)",
+        f"{'compatible' if k['can_meet_both'] else 'incompatible'}: >= {g3(f)} % "
+        f"({_forced_by_kind(k)}); {g3(k['best_residual_ratio_p99'])}",
+    )
+
+
 def markdown(res: dict) -> str:
     """The targets table of docs/benchmarks.md (issue 6) from a results dict."""
 
@@ -683,6 +734,11 @@ def markdown(res: dict) -> str:
             "paper 5 x 10 warm / cold: r'Wr ratio p99",
             "",
             f"{g(p10['residual_ratio_p99'])} / {g(p10['cold']['residual_ratio_p99'])}",
+        ),
+        *(
+            [compat_row(res["allocation_detail"]["compatibility"])]
+            if "compatibility" in res.get("allocation_detail", {})
+            else []
         ),
         ("wls warm per call, median", "", g(w["step_us_median"], "{:.0f}", " us")),
         ("in-process paper scenario", ">= 20x", g(res["sim_realtime_factor"], unit="x")),
