@@ -120,8 +120,13 @@ def run(
     duration_s: float | None = None,
     progress: bool | None = None,
     controller_overrides: dict | None = None,
+    warm: bool = True,
 ):
-    """Fly `scenario` in process. Returns (trace arrays, summary dict); writes them if out_dir."""
+    """Fly `scenario` in process. Returns (trace arrays, summary dict); writes them if out_dir.
+
+    `warm`: run `warm_up` first (kernel loading outside the run's wall time; no effect on the
+    flight). Off only for profiles of an already warm process.
+    """
     seed = scenario.seed if seed is None else int(seed)
     overrides = dict(controller_overrides or {})
     overrides.update({"allocator": allocator, "nss": nss, "shadow_estimator": shadow_estimator})
@@ -136,7 +141,7 @@ def run(
     rec_p, rec_c = TraceRecorder(), TraceRecorder()
     prog = _Progress(duration, sys.stderr.isatty() if progress is None else progress)
     crash_t = None
-    first_use_s = warm_up(scenario)  # kernel loading is not part of the run's wall time
+    first_use_s = warm_up(scenario) if warm else 0.0  # kernel loading: not in the wall time
     pacer = GcPacer()  # no cyclic-GC pass inside a step (the trace lists grow all run)
     wall0 = time.perf_counter()
     for k in range(n_steps + 1):

@@ -481,9 +481,10 @@ def profile_sim(scn, duration_s: float, top: int = 20) -> list:
     """cProfile of `sim.run` (shadow on) over duration_s; per control step (3 ms of sim)."""
     import cProfile
 
+    sim.warm_up(scn)
     pr = cProfile.Profile()
     pr.enable()
-    sim.run(scn, shadow_estimator=True, duration_s=duration_s, progress=False)
+    sim.run(scn, shadow_estimator=True, duration_s=duration_s, progress=False, warm=False)
     pr.disable()
     return top_functions(pr, int(round(duration_s / 0.003)), top)
 
