@@ -514,7 +514,7 @@ class PlantNode:
                 self.trace.append(row)
             if k == n_steps:
                 break
-            self.plant.step(np.asarray(u), PERIOD_S)
+            self.plant.step(u, PERIOD_S)  # a tuple of 6 floats: no array needed
             if self.plant.crashed and crash_t is None:
                 crash_t = t_s
                 self.statustext("plant: crashed", m2.MAV_SEVERITY_CRITICAL)
@@ -584,7 +584,7 @@ class PlantNode:
             if j == n_sub:
                 break
             self.poll(0.0)  # take a command that arrived meanwhile
-            self.plant.step(np.asarray(self.u_bar), SUBSTEP_US * 1e-6)
+            self.plant.step(self.u_bar, SUBSTEP_US * 1e-6)
             self.gc.tick()  # before waiting for the next substep
             if self.plant.crashed and crash_t is None:
                 crash_t = t_us * 1e-6
