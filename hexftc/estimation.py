@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import sys
 from dataclasses import dataclass
 from operator import mul as _mul
 
@@ -732,9 +731,10 @@ def _vec(value, n: int, name: str, limit: float | None) -> list:
 
 # -- compiled kernels (hexftc.jit) -----------------------------------------------------------------
 # The step of `EffectivenessEstimator._update` on flat buffers, operation for operation (same order
-# of every + and *: bit-identical results without fastmath). Python's sum() of floats is a
-# left-to-right sum up to 3.11 and Neumaier-compensated from 3.12: `_sumprod` does the same.
-_PY_SUM_NEUMAIER = sys.version_info >= (3, 12)
+# of every + and *: bit-identical results without fastmath); sums as CPython's sum() does them
+# (`jit.sumprod`, plain up to 3.11, Neumaier-compensated from 3.12).
+_PY_SUM_NEUMAIER = jit.PY_SUM_NEUMAIER
+_sumprod, _clip01 = jit.sumprod, jit.clip01
 _DONE, _NEEDS_RECORD, _NON_FINITE = 0, 1, 2
 
 
@@ -764,30 +764,6 @@ def _offsets(fields):
     _I_STEP, _I_STARTED, _I_N, _I_OLDEST, _I_LAST_TRY, _I_HOUSEKEEPING, _I_MAX_AGE, _I_MIN_INT,
     _I_WARMUP, _I_ORDER, _I_CURRENT, _I_NORMALISED, _I_NSS, _I_NEUMAIER, _I_STACK_STEP,
 ) = range(15)  # fmt: skip
-
-
-def _sumprod_py(a, b, n, neumaier):
-    """sum(map(mul, a[:n], b[:n])) as CPython computes it (neumaier: the 3.12+ algorithm)."""
-    s = 0.0
-    c = 0.0
-    for i in range(n):
-        x = a[i] * b[i]
-        if neumaier and i > 0:
-            t = s + x
-            if abs(s) >= abs(x):
-                c += (s - t) + x
-            else:
-                c += (x - t) + s
-            s = t
-        else:
-            s += x
-    if neumaier and c != 0.0 and math.isfinite(c):
-        s += c
-    return s
-
-
-def _clip01_py(x):
-    return 0.0 if x <= 0.0 else (1.0 if x >= 1.0 else x)
 
 
 def _step_py(fb, ib, g0, g1, g2, a2, u0, u1, u2, u3, u4, u5):
@@ -949,8 +925,6 @@ def _law_py(fb, ib):
 
 
 # Compiled lazily on the first call (None without numba); the kernels call each other by name.
-_sumprod = jit.njit(_sumprod_py)
-_clip01 = jit.njit(_clip01_py)
 _law = jit.njit(_law_py)
 _STEP_KERNEL = jit.njit(_step_py)
 _LAW_KERNEL = _law

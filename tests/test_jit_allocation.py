@@ -233,7 +233,7 @@ def test_kkt_row_sum_is_bit_identical_to_both_sum_flavours(compensated):
         u[rng.random(6) < 0.3] = rng.integers(0, 2)
         i = int(rng.integers(0, 6))
         want = ref(map(operator.mul, H[i].tolist(), u.tolist()))
-        got = wls._row_dot(H, i, u, compensated)
+        got = jit.sumprod(H[i], u, 6, compensated)
         assert got.hex() == want.hex()
         differ += neumaier_sum(H[i] * u) != _naive_sum(H[i] * u)
     assert differ > 100  # the flavours are distinguishable on this data

@@ -19,7 +19,6 @@ pure `_solve` stays the reference; HEXFTC_JIT=0 (or no numba) selects it.
 from __future__ import annotations
 
 import math
-import sys
 from operator import mul as _mul
 
 import numpy as np
@@ -31,37 +30,13 @@ from hexftc.vehicle import N_ROTORS, Vehicle
 
 R6 = range(N_ROTORS)
 # sum() of floats is compensated (Neumaier) from CPython 3.12 on; the kernel copies whichever
-# the pure path's `sum(map(mul, ...))` does.
-_NEUMAIER_SUM = sys.version_info >= (3, 12)
+# the pure path's `sum(map(mul, ...))` does (`jit.sumprod`).
+_NEUMAIER_SUM = jit.PY_SUM_NEUMAIER
+_clip01, _sumprod = jit.clip01, jit.sumprod
 # Layout of the kernel's constant vector (float64): offsets of each block.
 _K_P, _K_SCALE, _K_CLIP, _K_G, _K_AW, _K_UPREF = 0, 24, 28, 32, 68, 92
 _K_GAMMA, _K_TOL, _K_MAXIT, _K_NEUM, _K_LEN = 98, 99, 100, 101, 102
 _WORK_ROWS = 21  # kernel work array (21, 6); row 0 is the output u_bar
-
-
-def _clip01(x):
-    return 0.0 if x <= 0.0 else (1.0 if x >= 1.0 else x)
-
-
-def _row_dot(H, i, u, neumaier):
-    """sum(map(mul, H[i], u)) as CPython computes it: naive, or Neumaier-compensated (>= 3.12)."""
-    t = 0.0 + H[i, 0] * u[0]  # sum's start is the int 0
-    if not neumaier:
-        for j in range(1, 6):
-            t += H[i, j] * u[j]
-        return t
-    comp = 0.0
-    for j in range(1, 6):
-        p = H[i, j] * u[j]
-        tt = t + p
-        if abs(t) >= abs(p):
-            comp += (t - tt) + p
-        else:
-            comp += (p - tt) + t
-        t = tt
-    if comp != 0.0 and math.isfinite(comp):
-        t += comp
-    return t
 
 
 def _wls_kernel(n0, n1, n2, n3, l0, l1, l2, l3, l4, l5, s0, s1, s2, s3, s4, s5, wk, k):
@@ -168,7 +143,7 @@ def _wls_kernel(n0, n1, n2, n3, l0, l1, l2, l3, l4, l5, s0, s1, s2, s3, s4, s5, 
         for i in range(6):
             w = ws[i]
             if w != 0.0:
-                gi = _row_dot(H, i, u, neumaier) - c[i]
+                gi = _sumprod(H[i], u, 6, neumaier) - c[i]
                 m = gi if w < 0.0 else -gi
                 if m < worst:
                     worst, worst_i = m, i
@@ -188,9 +163,6 @@ def _wls_kernel(n0, n1, n2, n3, l0, l1, l2, l3, l4, l5, s0, s1, s2, s3, s4, s5, 
     return 4 * iters + 2 * hit + fallback
 
 
-# the kernel calls the compiled helpers (None without numba: then the kernel is None too)
-_clip01 = jit.njit(_clip01) or _clip01
-_row_dot = jit.njit(_row_dot) or _row_dot
 _KERNEL = jit.njit(_wls_kernel)
 
 
