@@ -107,3 +107,60 @@ def test_cli_refuses_bad_flags_with_a_message(sub, bad, capsys):
     assert e.value.code == 2
     err = capsys.readouterr().err
     assert bad[0] in err and bad[1] in err
+
+
+def _rotor_fail_inputs(n: int):
+    """Sensor samples of a closed-loop hover in which rotor 1 fails at 1.5 s (seed 3)."""
+    from hexftc import sim
+    from sitl.scenario import load_scenario
+
+    sc = load_scenario("sitl/scenarios/rotor_fail.toml")
+    ctrl = sim.build_controller(sc, {"shadow_estimator": False})
+    plant, sensors = sim.build_plant(sc, seed=3)
+    samples = []
+    for k in range(n):
+        if k == 500:
+            plant.set_effectiveness(1, 0.0)
+        s = sensors.sample(plant, k * 3000)
+        samples.append(s)
+        plant.step(ctrl.step(*s), 0.003)
+    return sc, samples
+
+
+def test_command_then_learn_equals_step_and_learn_is_caught_up():
+    """The companion's order (command, send, learn) and a caller that never calls learn fly
+    the numbers of `step`; lam_hat moves only in learn."""
+    from hexftc import sim
+
+    sc, samples = _rotor_fail_inputs(1200)
+    a, b, c = (sim.build_controller(sc, {"shadow_estimator": False}) for _ in range(3))
+    moved = False
+    for k, s in enumerate(samples):
+        ua = a.step(*s)
+        lam_before = b.lam_hat
+        ub = b.command(*s)
+        assert np.array_equal(b.lam_hat, lam_before), k  # command does not learn
+        b.learn()
+        uc = c.command(*s)  # learn() left to the next command
+        assert np.array_equal(ua, ub) and np.array_equal(ua, uc), k
+        assert np.array_equal(a.lam_hat, b.lam_hat)
+        if k > 600 and not np.array_equal(lam_before, b.lam_hat):
+            moved = True
+    assert moved  # the failure was being learnt
+    assert a.lam_hat[0] < 0.5 and b.learn_time_us > 0.0
+    b.learn()  # nothing pending: no-op
+    assert np.array_equal(a.lam_hat, b.lam_hat)
+
+
+def test_warm_up_changes_nothing_of_the_run():
+    from hexftc import jit, sim
+    from sitl.scenario import load_scenario
+
+    sc = load_scenario("sitl/scenarios/rotor_fail.toml")
+    enabled = jit.ENABLED
+    tr1, s1 = sim.run(sc, duration_s=2.0, progress=False, warm=True)
+    assert jit.ENABLED == enabled
+    tr2, s2 = sim.run(sc, duration_s=2.0, progress=False, warm=False)
+    for key in ("pos_true_ned_m", "u_bar_applied", "lam_hat", "lam_hat_no_nss"):
+        assert np.array_equal(tr1[key], tr2[key], equal_nan=True), key
+    assert s2["warm_up_s"] == 0.0 and (s1["warm_up_s"] > 0.0) == jit.use_jit()
