@@ -187,6 +187,7 @@ class CompanionNode:
             self.u_good = u
         pkt = mio.pack_u_bar(self.mav, imu.time_us, u)
         self.send([pkt])
+        t_sent = time.perf_counter()
         self.last_packet = pkt
         self.last_t_us = imu.time_us
         self.steps += 1
@@ -201,7 +202,7 @@ class CompanionNode:
         self.step_s.append(t2 - t0)  # the whole period's work (command + learn)
         if not self.lockstep:
             self.start_wall.append(t0)
-            if t2 - rx_wall > mio.PERIOD_US * 1e-6:
+            if t_sent - rx_wall > mio.PERIOD_US * 1e-6:  # the answer was late
                 self.overruns += 1
         if self.trace is not None:
             self.trace.append(self.f.controller_row(self.ctrl, imu.time_us * 1e-6))
