@@ -1,4 +1,4 @@
-"""In-process closed loop: plant + sensors + controller in one process, no sockets.
+"""`hexftc sim`: the in-process closed loop: plant + sensors + controller, no sockets.
 
 The MAVLink pair builds its objects with the same `build_*` functions, so both paths fly the
 same vehicle, sensors and controller.
@@ -6,91 +6,21 @@ same vehicle, sensors and controller.
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import sys
 import time
 from pathlib import Path
 
-from hexftc.controller import Controller, ControllerConfig
-from hexftc.gcpacer import GcPacer
-from hexftc.metrics import jsonable, summarize
-from hexftc.trace import TraceRecorder, controller_row, plant_row, save_trace
-
-CRASH_GRACE_S = 1.0  # keep simulating this long after a crash, then stop
-
-
-def build_plant(scenario, seed: int | None = None):
-    """Plant (with wind) and sensor suite for a scenario; `seed` overrides the scenario's."""
-    from sitl.plant import Plant
-    from sitl.sensors import SensorSuite
-    from sitl.wind import Wind
-
-    seed = scenario.seed if seed is None else int(seed)
-    w = scenario.wind
-    wind = None
-    if w is not None and (any(x != 0.0 for x in w.mean_ned_m_s) or w.turbulence_sigma_m_s > 0):
-        wind = Wind(
-            mean_ned_m_s=tuple(w.mean_ned_m_s),
-            turbulence_sigma_m_s=w.turbulence_sigma_m_s,
-            seed=seed + 7919,
-            **({"length_scale_m": w.length_scale_m} if getattr(w, "length_scale_m", None) else {}),
-        )
-    plant = Plant(
-        vehicle=scenario.vehicle,
-        seed=seed,
-        wind=wind,
-        initial_position_ned_m=tuple(scenario.initial_position_ned_m),
-        initial_yaw_rad=math.radians(scenario.initial_yaw_deg),
-    )
-    sensors = SensorSuite(scenario.sensors, home_lla=tuple(scenario.home_lla), seed=seed + 104729)
-    return plant, sensors
-
-
-def controller_config(scenario, overrides: dict | None = None) -> ControllerConfig:
-    merged = dict(getattr(scenario, "controller", {}) or {})
-    merged.update({k: v for k, v in (overrides or {}).items() if v is not None})
-    return ControllerConfig.from_overrides(merged)
-
-
-def build_controller(scenario, overrides: dict | None = None) -> Controller:
-    """The controller for a scenario: scenario `[controller]` table, then `overrides` on top."""
-    return Controller(
-        vehicle=scenario.vehicle,
-        config=controller_config(scenario, overrides),
-        home_lla=tuple(scenario.home_lla),
-    )
-
-
-def warm_up(scenario, controller: bool = True, plant: bool = True, duration_s: float = 1.5):
-    """Fly throwaway copies of the scenario's objects for duration_s (no faults, no traces) so
-    that the compiled kernels of the controller and/or the plant are loaded from numba's disk
-    cache, or compiled on a fresh checkout (~10-20 s), before a real run's first step. Returns
-    the seconds it took; 0.0 on the pure path.
-
-    Without it the first step of a process takes seconds: a lockstep resend, real-time overruns.
-    1.5 s covers the estimator's recording branch and the position loop (first GPS fix). With
-    `plant` off the throwaway plant takes the pure path (nothing of it to load); with
-    `controller` off the plant holds the hover command.
-    """
-    from hexftc import jit
-
-    if not jit.use_jit() or not (controller or plant):
-        return 0.0
-    t0 = time.perf_counter()
-    ctrl = build_controller(scenario, {"shadow_estimator": False}) if controller else None
-    prev, jit.ENABLED = jit.ENABLED, plant
-    try:
-        p, sensors = build_plant(scenario)
-    finally:
-        jit.ENABLED = prev
-    dt = 0.003 if ctrl is None else ctrl.cfg.dt_s
-    u = [p.vehicle.u_bar_hover] * 6
-    for k in range(int(round(duration_s / dt))):
-        if ctrl is not None:
-            u = ctrl.step(*sensors.sample(p, k * int(round(dt * 1e6))))
-        p.step(u, dt)
-    return time.perf_counter() - t0
+from hexftc import args as cli_args
+from hexftc.control.allocation import ALLOCATORS
+from hexftc.control.controller import build_controller
+from hexftc.link.gcpacer import GcPacer
+from hexftc.outputs.metrics import format_summary, jsonable, summarize
+from hexftc.outputs.trace import TraceRecorder, controller_row, plant_row, save_trace
+from hexftc.warmup import warm_up
+from sitl.build import CRASH_GRACE_S, build_plant
 
 
 class _Progress:
@@ -197,3 +127,40 @@ def write_run(out_dir, trace: dict, summary: dict) -> None:
     out.mkdir(parents=True, exist_ok=True)
     save_trace(out / "trace.npz", trace)
     (out / "summary.json").write_text(json.dumps(jsonable(summary), indent=2) + "\n")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    cli_args.add_scenario(p, optional=False)
+    p.add_argument("--out", required=True, help="output directory (trace.npz, summary.json)")
+    cli_args.add_controller_overrides(p, ALLOCATORS)
+    cli_args.add_run_overrides(p)
+    p.add_argument("--no-figures", action="store_true", help="do not draw figures and report")
+
+
+def run_cli(args) -> int:
+    """`hexftc sim`: 0, or 2 with one line on a bad scenario or controller setting."""
+    from sitl.scenario import ScenarioError, load_scenario
+
+    try:
+        scenario = load_scenario(args.scenario)
+    except (OSError, ScenarioError) as exc:
+        print(f"hexftc sim: {exc}", file=sys.stderr)
+        return 2
+    try:
+        _, summary = run(
+            scenario,
+            out_dir=args.out,
+            seed=args.seed,
+            allocator=args.allocator,
+            nss=args.nss,
+            duration_s=args.duration,
+        )
+    except ValueError as exc:  # invalid controller settings in the scenario
+        print(f"hexftc sim: {exc}", file=sys.stderr)
+        return 2
+    print(format_summary(summary))
+    if not args.no_figures:
+        from hexftc.outputs.figures import make_all
+
+        make_all(args.out, vehicle=scenario.vehicle)
+    return 0

@@ -20,6 +20,7 @@ faults never: the companion must find them itself), and a .tlog of every message
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import math
 import select
@@ -28,12 +29,10 @@ import time
 
 import numpy as np
 
-from hexftc import mavlink_io as mio
-from hexftc.cli import arg_duration_s, arg_port_base, arg_seed
-from hexftc.mavlink_factory import DEFAULT_FACTORY
-from hexftc.mavlink_factory import load as load_factory
-from hexftc.rotation import quat_to_euler
-from hexftc.sim import CRASH_GRACE_S
+from hexftc import args as cli_args
+from hexftc.link import mavlink_io as mio
+from hexftc.model.rotation import quat_to_euler
+from sitl.build import CRASH_GRACE_S
 
 m2 = mio.mavlink2
 PERIOD_S = mio.PERIOD_US * 1e-6
@@ -50,32 +49,17 @@ LOCAL_TYPES = frozenset(
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("scenario", nargs="?", default=None, help="scenario TOML (default: paper)")
-    mode = p.add_mutually_exclusive_group()
-    mode.add_argument("--lockstep", dest="lockstep", action="store_true", default=True)
-    mode.add_argument("--realtime", dest="lockstep", action="store_false")
-    p.add_argument(
-        "--port-base",
-        type=arg_port_base,
-        default=mio.DEFAULT_PORT_BASE,
-        help="plant listens on N, companion on N+1, GCS socket on N+2",
-    )
-    p.add_argument(
-        "--gcs",
-        action="append",
-        default=None,
-        metavar="URL",
-        help=f"ground station to send telemetry to (repeatable, default "
-        f"{mio.DEFAULT_GCS_URL}; 'none' for no ground station)",
-    )
-    p.add_argument("--duration", type=arg_duration_s, default=None, help="s (default: scenario)")
-    p.add_argument("--seed", type=arg_seed, default=None)
+    cli_args.add_scenario(p)
+    cli_args.add_mode(p)
+    cli_args.add_port_base(p)
+    cli_args.add_gcs(p, mio.DEFAULT_GCS_URL)
+    cli_args.add_run_overrides(p)
     p.add_argument("--tlog", default=None, help="write every message both ways here")
     p.add_argument("--trace", default=None, help="write plant trace rows (.npz) here")
     p.add_argument("--stats", default=None, help="write link statistics (.json) here")
     p.add_argument("--start-timeout", type=float, default=60.0, help="wait for companion, s")
     p.add_argument("--link-timeout", type=float, default=20.0, help="lockstep: give up, s")
-    p.add_argument("--factory", default=DEFAULT_FACTORY, help=argparse.SUPPRESS)
+    cli_args.add_factory(p)
 
 
 def _gcs_addresses(urls) -> list[tuple[str, int]]:
@@ -88,13 +72,13 @@ class PlantNode:
     """Plant process state: sockets, plant, routing, statistics. `run()` is the main loop."""
 
     def __init__(self, args, factory=None) -> None:
-        self.f = factory or load_factory(args.factory)
+        self.f = factory or importlib.import_module(args.factory or "sitl.factory")
         self.scenario = self.f.load_scenario(args.scenario)
         sc = self.scenario
         self.seed = sc.seed if args.seed is None else int(args.seed)
         self.plant, self.sensors = self.f.build_plant(sc, self.seed)
         warm = getattr(self.f, "warm_up", None)  # kernels loaded before the first period
-        self.warm_up_s = warm(sc, controller=False) if warm is not None else 0.0
+        self.warm_up_s = warm(sc) if warm is not None else 0.0
         self.lockstep = bool(args.lockstep)
         self.duration_s = float(sc.duration_s if args.duration is None else args.duration)
         if not (math.isfinite(self.duration_s) and self.duration_s >= 0):
@@ -648,14 +632,14 @@ def _hover_u_bar(plant) -> np.ndarray:
     return np.clip(np.broadcast_to(np.asarray(hover, dtype=float), (mio.N_MOTORS,)), 0.0, 1.0)
 
 
-def run(args) -> int:
+def run_cli(args) -> int:
     return mio.run_node(PlantNode(args))
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="hexftc plant", description=__doc__.splitlines()[0])
     add_arguments(p)
-    return run(p.parse_args(argv))
+    return run_cli(p.parse_args(argv))
 
 
 if __name__ == "__main__":

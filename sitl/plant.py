@@ -28,7 +28,7 @@ position), body rates damped with time constant ground_rate_damping_time_s. Even
 first contact (vertical speed at the crossing), crash if that speed > crash_impact_speed_m_s, crash
 whenever the tilt passes 90 deg (R_33 < 0), in the air or on the ground.
 
-Compiled path (hexftc.jit, numba; HEXFTC_JIT=0 turns it off): the scalar cores (_rk4_core,
+Compiled path (hexftc.model.jit, numba; HEXFTC_JIT=0 turns it off): the scalar cores (_rk4_core,
 _deriv_core, _sums_core, _drag_core, _specific_force_core) are the same source for CPython (the
 reference) and numba. Without wind and in the air, a step() is one _step_kernel call (the
 substep loop, plus the outputs at the end state); wind, ground contact and tilt events run the
@@ -43,8 +43,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hexftc import jit
-from hexftc.vehicle import G_M_S2, N_ROTORS, Vehicle
+from hexftc.model import jit
+from hexftc.model.vehicle import G_M_S2, N_ROTORS, Vehicle
 from sitl.wind import Wind
 
 _RAD2DEG = 180.0 / math.pi
@@ -646,7 +646,7 @@ class Plant:
     ) -> None:
         veh = vehicle if vehicle is not None else Vehicle()
         if not isinstance(veh, Vehicle):
-            raise ValueError(f"vehicle = {veh!r} must be a hexftc.vehicle.Vehicle")
+            raise ValueError(f"vehicle = {veh!r} must be a hexftc.model.vehicle.Vehicle")
         self.vehicle = veh
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
             raise ValueError(f"seed = {seed!r} must be an integer")

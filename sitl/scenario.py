@@ -13,10 +13,11 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from hexftc.vehicle import N_ROTORS, Vehicle, VehicleError
+from hexftc.model.vehicle import N_ROTORS, Vehicle, VehicleError
 from sitl.sensors import SensorConfig, SensorConfigError
 
 DEFAULT_HOME_LLA = (47.397742, 8.545594, 488.0)  # PX4 SITL's default home (Zurich), deg/deg/m
+PAPER_SCENARIO = Path(__file__).resolve().parent / "scenarios" / "paper.toml"
 
 
 class ScenarioError(ValueError):
@@ -310,9 +311,10 @@ def _parse_faults(raw, duration_s: float) -> tuple[FaultEvent, ...]:
     return tuple(sorted(out, key=lambda f: f.t_s))
 
 
-def load_scenario(path) -> Scenario:
-    """Read and validate a scenario TOML file; the name defaults to the file's stem."""
-    p = Path(path)
+def load_scenario(path=None) -> Scenario:
+    """Read and validate a scenario TOML file (None: the paper's); the name defaults to the
+    file's stem."""
+    p = Path(PAPER_SCENARIO if path is None else path)
     try:
         with p.open("rb") as fh:
             data = tomllib.load(fh)

@@ -1,7 +1,7 @@
 """Sensor models of the SITL plant: IMU, AHRS attitude and GPS from the plant's true state.
 
 `SensorSuite.sample(plant, t_us)` is called once per control period (3 ms) and returns the
-samples of `hexftc.sensing`, already passed through the wire quantisation (`quantize_*`), so the
+samples of `model.sensing`, already passed through the wire quantisation (`quantize_*`), so the
 in-process simulator and the MAVLink pair feed the controller identical numbers.
 
 Noise models (every component can be switched off; `noise=False` switches all off and gives
@@ -20,7 +20,7 @@ exact quantised truth):
 - AHRS (ZYX Euler): truth + white (0.2 deg roll/pitch, 0.5 deg yaw) + a yaw random walk
   (0.05 deg/sqrt(s): ~0.6 deg after 140 s, a magnetometer-aided heading wandering slowly).
 - GPS: position truth(t_v) + white + first-order Gauss-Markov, velocity truth(t_v) + white,
-  converted to WGS-84 with `hexftc.geodesy.LocalFrame` about `home_lla`. Fixes are taken at the
+  converted to WGS-84 with `geodesy.LocalFrame` about `home_lla`. Fixes are taken at the
   first call at or after each epoch (rate `gps_rate_hz`, epochs counted from the first call);
   t_v, the time of that call, is `GpsSample.time_us`. A fix is delivered at the first call at or
   after t_v + latency, at most one per call. Defaults: u-blox M8N/M9N class. The datasheet CEP
@@ -45,16 +45,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hexftc.geodesy import LocalFrame
-from hexftc.rotation import quat_to_euler
-from hexftc.sensing import (
+from hexftc.model.geodesy import LocalFrame
+from hexftc.model.rotation import quat_to_euler
+from hexftc.model.sensing import (
     AttitudeSample,
     GpsSample,
     ImuSample,
     quantize_gps,
     quantize_imu,
 )
-from hexftc.vehicle import G_M_S2
+from hexftc.model.vehicle import G_M_S2
 
 _D2R = math.pi / 180.0
 _TWO_PI = 2.0 * math.pi

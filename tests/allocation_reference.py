@@ -14,8 +14,8 @@ import pathlib
 
 import numpy as np
 
-from hexftc.allocation import make_allocator
-from hexftc.vehicle import G_M_S2, Vehicle
+from hexftc.control.allocation import make_allocator
+from hexftc.model.vehicle import G_M_S2, Vehicle
 
 PATH = pathlib.Path(__file__).with_name("allocation_reference.json")
 

@@ -6,9 +6,9 @@ import math
 
 import numpy as np
 
-from hexftc.attitude import AttitudeConfig, AttitudeLoop
-from hexftc.rotation import quat_from_rotvec, quat_multiply, quat_normalize, quat_to_rot
-from hexftc.vehicle import Vehicle
+from hexftc.control.attitude import AttitudeConfig, AttitudeLoop
+from hexftc.model.rotation import quat_from_rotvec, quat_multiply, quat_normalize, quat_to_rot
+from hexftc.model.vehicle import Vehicle
 
 
 def fly_attitude(

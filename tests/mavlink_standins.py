@@ -12,8 +12,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hexftc.mavlink_io import ned_to_lla
-from hexftc.sensing import (
+from hexftc.link.mavlink_io import ned_to_lla
+from hexftc.model.sensing import (
     AttitudeSample,
     GpsSample,
     ImuSample,
@@ -234,7 +234,7 @@ def controller_row(ctrl, t_s):
     return {"t_s": t_s, "pos_cmd_ned_m": tuple(x_c), "u_bar_cmd": tuple(ctrl.u_bar)}
 
 
-from hexftc.trace import merge_by_time  # noqa: E402, F401 - the real join, not a copy
+from hexftc.outputs.trace import merge_by_time  # noqa: E402, F401 - the real join, not a copy
 
 
 def summarize(tr, scenario, meta):

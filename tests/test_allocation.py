@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from scipy.optimize import lsq_linear, minimize
 
-from hexftc.allocation import ALLOCATORS, Problem, attainable_range, common, make_allocator
-from hexftc.vehicle import G_M_S2, Vehicle
+from hexftc.control.allocation import ALLOCATORS, Problem, attainable_range, common, make_allocator
+from hexftc.model.vehicle import G_M_S2, Vehicle
 
 V = Vehicle()
 MG = V.mass_kg * G_M_S2

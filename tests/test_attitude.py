@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from attitude_harness import fly_attitude
 
-from hexftc.attitude import AttitudeConfig, AttitudeLoop
-from hexftc.position import PositionConfig, PositionLoop
-from hexftc.rotation import quat_from_rotvec, quat_multiply, quat_normalize, quat_to_rot
-from hexftc.vehicle import Vehicle
+from hexftc.control.attitude import AttitudeConfig, AttitudeLoop
+from hexftc.control.position import PositionConfig, PositionLoop
+from hexftc.model.rotation import quat_from_rotvec, quat_multiply, quat_normalize, quat_to_rot
+from hexftc.model.vehicle import Vehicle
 
 
 def _late(t, x, last_s=2.0):
@@ -114,7 +114,7 @@ def test_position_error_dynamics_are_those_of_8():
 
 @pytest.mark.parametrize("bad", [math.nan, math.inf])
 def test_controller_refuses_nonfinite_position_command(bad):
-    from hexftc.controller import Controller
+    from hexftc.control.controller import Controller
 
     c = Controller()
     with pytest.raises(ValueError):

@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from hexftc.controller import Controller, ControllerConfig, ControllerConfigError
-from hexftc.rotation import euler_to_quat, euler_to_rot, quat_to_rot
-from hexftc.sensing import AttitudeSample, GpsSample, ImuSample
+from hexftc.control.controller import Controller, ControllerConfig, ControllerConfigError
+from hexftc.model.rotation import euler_to_quat, euler_to_rot, quat_to_rot
+from hexftc.model.sensing import AttitudeSample, GpsSample, ImuSample
 
 HOME = (47.397742, 8.545594, 488.0)
 
@@ -153,7 +153,8 @@ def test_command_then_learn_equals_step_and_learn_is_caught_up():
 
 
 def test_warm_up_changes_nothing_of_the_run():
-    from hexftc import jit, sim
+    from hexftc import sim
+    from hexftc.model import jit
     from sitl.scenario import load_scenario
 
     sc = load_scenario("sitl/scenarios/rotor_fail.toml")

@@ -13,8 +13,8 @@ import math
 import numpy as np
 import pytest
 
-from hexftc.estimation import EffectivenessEstimator, EstimatorConfig, EstimatorError
-from hexftc.vehicle import Vehicle
+from hexftc.control.estimation import EffectivenessEstimator, EstimatorConfig, EstimatorError
+from hexftc.model.vehicle import Vehicle
 
 DT = 0.003
 VEH = Vehicle()
@@ -416,7 +416,7 @@ def test_pruned_candidate_evaluation_equals_the_full_one():
     """`_best_min_eig` (Rayleigh-bound pruning) makes the decision of the full eigvalsh over the
     candidate stack, with the same score bits, for any unit vectors, including ill-conditioned
     stacks and current scores placed just below / at / above the best candidate."""
-    from hexftc.estimation import _best_min_eig, _reference_best_candidate
+    from hexftc.control.estimation import _best_min_eig, _reference_best_candidate
 
     rng = np.random.default_rng(11)
     decided = {"store": 0, "keep": 0}

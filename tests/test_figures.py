@@ -8,8 +8,8 @@ import re
 import numpy as np
 import pytest
 
-from hexftc import figures, report
-from hexftc.rotation import euler_to_quat, quat_to_rot
+from hexftc.model.rotation import euler_to_quat, quat_to_rot
+from hexftc.outputs import figures, report
 
 
 @pytest.fixture(scope="module")
@@ -99,7 +99,7 @@ def test_report_trace_numbers(run_dir):
     row = next(r for r in _md_table(md, "estimator") if r[0] == "with NSS")
     assert _close(row[1], num["estimation"]["with NSS"]["rms_all"], 3)
     # offline pinv reproduces the allocator on a sampled row
-    from hexftc.allocation import make_allocator
+    from hexftc.control.allocation import make_allocator
 
     idx, u_p, nu_p = run.pinv()
     k = idx[len(idx) // 2]

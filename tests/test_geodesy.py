@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from hexftc import geodesy as g
+from hexftc.model import geodesy as g
 
 HOME = (47.397742, 8.545594, 488.0)
 

@@ -1,4 +1,4 @@
-"""Compiled wls allocator (numba, hexftc.jit) against the pure-Python reference path.
+"""Compiled wls allocator (numba, hexftc.model.jit) against the pure-Python reference path.
 
 Each test builds the same allocator twice, with `jit.ENABLED` False (pure `_solve`) and True
 (one `_wls_kernel` call per `allocate_fast`), feeds both the same inputs and requires the same
@@ -20,9 +20,9 @@ pytest.importorskip("numba")
 
 import allocation_reference  # noqa: E402
 
-from hexftc import jit  # noqa: E402
-from hexftc.allocation import make_allocator, wls  # noqa: E402
-from hexftc.vehicle import Vehicle  # noqa: E402
+from hexftc.control.allocation import make_allocator, wls  # noqa: E402
+from hexftc.model import jit  # noqa: E402
+from hexftc.model.vehicle import Vehicle  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
 import alloc_quality as aq  # noqa: E402  (the bench's seeded case set)

@@ -1,4 +1,4 @@
-"""Compiled effectiveness-estimator step (numba, hexftc.jit) against the pure-Python reference.
+"""Compiled effectiveness-estimator step (numba, model.jit) against the pure-Python reference.
 
 Each test builds the same estimator twice, with `jit.ENABLED` False (pure `_update`) and True
 (the `_step_py` kernel, `_record` in Python when it has work), feeds both identical inputs and
@@ -21,8 +21,9 @@ pytest.importorskip("numba")
 
 from test_estimation import VEH, _lam_step_at_2s, simulate  # noqa: E402
 
-from hexftc import estimation, jit  # noqa: E402
-from hexftc.estimation import RECORD_RULES, EffectivenessEstimator, EstimatorConfig  # noqa: E402
+from hexftc.control import estimation  # noqa: E402
+from hexftc.control.estimation import RECORD_RULES, EffectivenessEstimator, EstimatorConfig  # noqa: E402
+from hexftc.model import jit  # noqa: E402
 
 pytestmark = pytest.mark.skipif(not jit.AVAILABLE, reason="compiled path off (HEXFTC_JIT=0)")
 

@@ -1,6 +1,6 @@
 """Compiled (numba) attitude and position loops against the pure-Python reference.
 
-Each test builds the same loop twice, once with `hexftc.jit.ENABLED` False (pure) and once True
+Each test builds the same loop twice, once with `model.jit.ENABLED` False (pure) and once True
 (compiled kernel), feeds both the same realistic input sequence (thousands of steps) and compares
 every output and state after every step. The attitude loop is bit-identical; the position loop
 too except a_c when the tilt limit is active (numba's hypot may differ from CPython's in the
@@ -18,16 +18,16 @@ pytest.importorskip("numba")
 
 from attitude_harness import fly_attitude  # noqa: E402
 
-from hexftc import jit  # noqa: E402
-from hexftc.attitude import AttitudeConfig, AttitudeLoop  # noqa: E402
-from hexftc.position import PositionConfig, PositionLoop  # noqa: E402
-from hexftc.rotation import (  # noqa: E402
+from hexftc.control.attitude import AttitudeConfig, AttitudeLoop  # noqa: E402
+from hexftc.control.position import PositionConfig, PositionLoop  # noqa: E402
+from hexftc.model import jit  # noqa: E402
+from hexftc.model.rotation import (  # noqa: E402
     quat_from_rotvec,
     quat_multiply,
     quat_normalize,
     quat_to_rot,
 )
-from hexftc.vehicle import Vehicle  # noqa: E402
+from hexftc.model.vehicle import Vehicle  # noqa: E402
 
 if not jit.AVAILABLE:  # HEXFTC_JIT=0: nothing compiled to compare
     pytest.skip("compiled path disabled (HEXFTC_JIT=0)", allow_module_level=True)

@@ -15,8 +15,8 @@ import pytest
 
 pytest.importorskip("numba")
 
-from hexftc import jit  # noqa: E402
-from hexftc.vehicle import Vehicle  # noqa: E402
+from hexftc.model import jit  # noqa: E402
+from hexftc.model.vehicle import Vehicle  # noqa: E402
 from sitl import plant as plant_mod  # noqa: E402
 from sitl.plant import Plant  # noqa: E402
 

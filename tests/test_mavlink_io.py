@@ -8,8 +8,8 @@ import os
 import numpy as np
 import pytest
 
-from hexftc import mavlink_io as mio
-from hexftc.sensing import (
+from hexftc.link import mavlink_io as mio
+from hexftc.model.sensing import (
     AttitudeSample,
     GpsSample,
     ImuSample,

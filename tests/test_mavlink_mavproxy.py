@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hexftc import mavlink_io as mio
+from hexftc.link import mavlink_io as mio
 
 ROOT = Path(__file__).resolve().parent.parent
 MAVPROXY = Path(sys.executable).parent / "mavproxy.py"
@@ -60,7 +60,7 @@ def test_mavproxy_detects_injects_and_sets_params(tmp_path):
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
     out = tmp_path / "run"
     launch = subprocess.Popen(
-        [sys.executable, "-m", "hexftc.launch", str(ROOT / "sitl/scenarios/hover.toml"),
+        [sys.executable, "-m", "hexftc.link.launch", str(ROOT / "sitl/scenarios/hover.toml"),
          "--realtime", "--duration", "18", "--out", str(out), "--port-base", str(base),
          "--gcs", f"udp:127.0.0.1:{gcs_port}"],
         env=env, stdout=subprocess.DEVNULL, stderr=(tmp_path / "launch.err").open("w"),

@@ -1,6 +1,6 @@
 """The MAVLink SITL pair over real UDP sockets on 127.0.0.1 (random free ports per test).
 
-Each test launches `hexftc.launch` (which starts the plant and companion processes) with the real
+Each test launches `hexftc launch` (which starts the plant and companion processes) with the real
 plant, sensors and controller, except the Ctrl-C test, which uses the transport stand-ins.
 """
 
@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hexftc import mavlink_io as mio
+from hexftc.link import mavlink_io as mio
 
 ROOT = Path(__file__).resolve().parent.parent
 SCEN = ROOT / "sitl" / "scenarios"
@@ -37,7 +37,7 @@ def _env():
 def launch(out: Path, scenario, *extra: str, timeout_s: float = 240.0) -> dict:
     """Run `hexftc launch` in a subprocess; returns summary.json (asserts success)."""
     base = mio.free_port_base()
-    cmd = [PY, "-m", "hexftc.launch"] + ([str(scenario)] if scenario else [])
+    cmd = [PY, "-m", "hexftc.link.launch"] + ([str(scenario)] if scenario else [])
     cmd += ["--out", str(out), "--port-base", str(base), *extra]
     if "--gcs" not in extra:
         cmd += ["--gcs", "none"]
@@ -188,7 +188,7 @@ def test_malformed_traffic_is_dropped_and_changes_nothing(clean_run, tmp_path):
     base = mio.free_port_base()
     stop, counts = threading.Event(), {}
     th = threading.Thread(target=_malformed_traffic, args=(base, stop, counts), daemon=True)
-    cmd = [PY, "-m", "hexftc.launch", str(SCEN / "rotor_fail.toml"), "--duration", "7"]
+    cmd = [PY, "-m", "hexftc.link.launch", str(SCEN / "rotor_fail.toml"), "--duration", "7"]
     cmd += ["--out", str(tmp_path), "--port-base", str(base), "--gcs", "none"]
     th.start()
     try:
@@ -276,7 +276,7 @@ def test_realtime_hover_reports_overruns_jitter_latency(tmp_path):
 
 def test_ctrl_c_leaves_readable_tlog_and_summary(tmp_path):
     base = mio.free_port_base()
-    cmd = [PY, "-m", "hexftc.launch", "--factory", "mavlink_standins", "--duration", "600"]
+    cmd = [PY, "-m", "hexftc.link.launch", "--factory", "mavlink_standins", "--duration", "600"]
     cmd += ["--out", str(tmp_path), "--port-base", str(base), "--gcs", "none", "--realtime"]
     proc = subprocess.Popen(cmd, env=_env(), stderr=subprocess.PIPE, text=True)
     tlog = tmp_path / "telemetry.tlog"

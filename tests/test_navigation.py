@@ -1,4 +1,4 @@
-"""Tests of hexftc.navigation: exactness, averaging, latency compensation, bias, gating, input."""
+"""Tests of control.navigation: exactness, averaging, latency compensation, bias, gating, input."""
 
 from __future__ import annotations
 
@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from hexftc.navigation import NavConfig, NavConfigError, NavFilter
-from hexftc.rotation import euler_to_quat, quat_to_rot, rot_apply_T
-from hexftc.sensing import GpsSample
-from hexftc.vehicle import G_M_S2
+from hexftc.control.navigation import NavConfig, NavConfigError, NavFilter
+from hexftc.model.rotation import euler_to_quat, quat_to_rot, rot_apply_T
+from hexftc.model.sensing import GpsSample
+from hexftc.model.vehicle import G_M_S2
 
 DT_S = 0.003
 DT_US = 3000
@@ -339,7 +339,7 @@ def test_stale_and_out_of_order_fixes_are_skipped():
 
 
 def test_update_gps_wgs84_wrapper_uses_local_frame():
-    geodesy = pytest.importorskip("hexftc.geodesy")
+    geodesy = pytest.importorskip("hexftc.model.geodesy")
     home = (47.397742, 8.545594, 488.0)
     frame = geodesy.LocalFrame(*home)
     nav = NavFilter(home_lla=home)

@@ -10,8 +10,8 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.optimize import linprog
 
-from hexftc.rotation import quat_to_rot
-from hexftc.vehicle import G_M_S2, Vehicle
+from hexftc.model.rotation import quat_to_rot
+from hexftc.model.vehicle import G_M_S2, Vehicle
 from sitl.plant import Plant
 from sitl.wind import Wind
 

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from hexftc.vehicle import Vehicle
+from hexftc.model.vehicle import Vehicle
 from sitl.scenario import (
     FaultEvent,
     PositionCommand,

@@ -6,10 +6,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from hexftc.geodesy import LocalFrame
-from hexftc.rotation import euler_to_quat, quat_to_euler
-from hexftc.sensing import AttitudeSample, ImuSample, quantize_attitude, quantize_imu
-from hexftc.vehicle import G_M_S2
+from hexftc.model.geodesy import LocalFrame
+from hexftc.model.rotation import euler_to_quat, quat_to_euler
+from hexftc.model.sensing import AttitudeSample, ImuSample, quantize_attitude, quantize_imu
+from hexftc.model.vehicle import G_M_S2
 from sitl.sensors import SensorConfig, SensorConfigError, SensorSuite
 
 HOME = (47.397742, 8.545594, 488.0)
@@ -313,7 +313,7 @@ def test_bad_calls_raise():
 
 
 def test_fast_wire_quantisation_is_bit_identical_to_reference():
-    from hexftc.sensing import quantize_attitude, quantize_imu
+    from hexftc.model.sensing import quantize_attitude, quantize_imu
     from sitl.sensors import _attitude_wire, _imu_wire
 
     rng = np.random.default_rng(0)

@@ -6,9 +6,10 @@ import math
 import numpy as np
 import pytest
 
-from hexftc.rotation import quat_to_euler
-from hexftc.sim import build_controller, build_plant
-from hexftc.trace import TraceRecorder, controller_row, plant_row
+from hexftc.control.controller import build_controller
+from hexftc.model.rotation import quat_to_euler
+from hexftc.outputs.trace import TraceRecorder, controller_row, plant_row
+from sitl.build import build_plant
 from sitl.scenario import load_scenario
 
 _NAN6, _NAN3 = (math.nan,) * 6, (math.nan,) * 3

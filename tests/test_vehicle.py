@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from hexftc.vehicle import G_M_S2, Vehicle, VehicleError
+from hexftc.model.vehicle import G_M_S2, Vehicle, VehicleError
 
 
 def test_B_nu_omega_is_the_papers_matrix_5():

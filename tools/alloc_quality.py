@@ -23,9 +23,9 @@ import time
 import numpy as np
 from scipy.optimize import lsq_linear
 
-from hexftc.allocation import Problem, make_allocator
-from hexftc.allocation.common import DEFAULT_MU
-from hexftc.vehicle import G_M_S2, Vehicle
+from hexftc.control.allocation import Problem, make_allocator
+from hexftc.control.allocation.common import DEFAULT_MU
+from hexftc.model.vehicle import G_M_S2, Vehicle
 
 RES_TOL_ABS = 1e-6  # absolute tolerance of the (b) pass test, r'W r (dimensionless)
 REPEATS = 3  # timing: min over this many identical calls

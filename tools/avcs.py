@@ -15,8 +15,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np  # noqa: E402
 
-from hexftc import avcs, figures  # noqa: E402
-from hexftc.vehicle import G_M_S2, Vehicle  # noqa: E402
+from hexftc.model.vehicle import G_M_S2, Vehicle  # noqa: E402
+from hexftc.outputs import (
+    avcs,  # noqa: E402
+    figures,  # noqa: E402
+)
 
 COLORS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e", "#8c564b")
 

@@ -45,11 +45,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import alloc_quality as aq  # noqa: E402  (tools/alloc_quality.py: case set and references)
 
-from hexftc import jit, sim  # noqa: E402
-from hexftc.allocation import Problem, make_allocator  # noqa: E402
-from hexftc.gcpacer import GcPacer  # noqa: E402
-from hexftc.metrics import jsonable  # noqa: E402
-from hexftc.vehicle import Vehicle  # noqa: E402
+from hexftc import sim  # noqa: E402
+from hexftc.control.allocation import Problem, make_allocator  # noqa: E402
+from hexftc.link.gcpacer import GcPacer  # noqa: E402
+from hexftc.model import jit  # noqa: E402
+from hexftc.model.vehicle import Vehicle  # noqa: E402
+from hexftc.outputs.metrics import jsonable  # noqa: E402
 from sitl.scenario import FaultEvent, PositionCommand, load_scenario  # noqa: E402
 
 PAPER = ROOT / "sitl" / "scenarios" / "paper.toml"
@@ -503,7 +504,7 @@ def _launch_help() -> str:
 
 def launch(mode: str, duration_s: float | None, timeout_s: float) -> dict:
     """Run `hexftc launch` (lockstep or realtime) on the paper scenario; its summary.json."""
-    from hexftc import mavlink_io as mio
+    from hexftc.link import mavlink_io as mio
 
     with tempfile.TemporaryDirectory(prefix="hexftc_bench_") as tmp:
         cmd = [sys.executable, "-m", "hexftc.cli", "launch", str(PAPER), "--out", tmp]
@@ -829,8 +830,8 @@ def speed_probe(n: int = 20000, repeats: int = 5) -> float:
     The VM's speed drifts by tens of percent over minutes (same code, same load: this probe
     read 21.7 us and 28.0 us 20 minutes apart); quote it beside the timings to compare runs.
     """
-    from hexftc.attitude import AttitudeLoop
-    from hexftc.rotation import euler_to_rot
+    from hexftc.control.attitude import AttitudeLoop
+    from hexftc.model.rotation import euler_to_rot
 
     enabled, jit.ENABLED = jit.ENABLED, False  # always the pure path: a measure of the machine
     try:

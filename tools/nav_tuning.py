@@ -15,9 +15,9 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from hexftc.navigation import NavConfig, NavFilter
-from hexftc.rotation import euler_to_quat, quat_to_rot, rot_apply
-from hexftc.vehicle import G_M_S2
+from hexftc.control.navigation import NavConfig, NavFilter
+from hexftc.model.rotation import euler_to_quat, quat_to_rot, rot_apply
+from hexftc.model.vehicle import G_M_S2
 from sitl.sensors import SensorSuite
 
 DT_S, DT_US = 0.003, 3000

@@ -5,7 +5,7 @@ Run: python tests/data/make_plant_reference.py tests/data/plant_reference_d15c4e
 
 import numpy as np
 
-from hexftc.vehicle import Vehicle
+from hexftc.model.vehicle import Vehicle
 from sitl.plant import Plant
 
 

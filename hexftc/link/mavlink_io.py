@@ -1,7 +1,7 @@
 """MAVLink 2 wire format of the SITL pair: encode/decode, validation, tlog, UDP helpers.
 
-Shared by the plant process (`sitl.mavlink_plant`) and the companion (`hexftc.companion`).
-Sensor samples (`hexftc.sensing`) map 1:1 onto HIGHRES_IMU, ATTITUDE and GLOBAL_POSITION_INT;
+Shared by the plant process (`sitl.mavlink_plant`) and the companion (`hexftc.link.companion`).
+Sensor samples (`hexftc.model.sensing`) map 1:1 onto HIGHRES_IMU, ATTITUDE and GLOBAL_POSITION_INT;
 the normalised rotor commands u_bar (eq. 15) onto ACTUATOR_OUTPUT_STATUS.actuator[0..5].
 Decoders validate: a non-finite or out-of-range field raises `MavlinkInputError` naming it, so
 the shells drop and count bad traffic instead of passing a NaN on.
@@ -21,8 +21,8 @@ import struct
 os.environ["MAVLINK20"] = "1"  # before any pymavlink.mavutil import in this process
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
-from hexftc.gcpacer import GcPacer  # noqa: F401 - re-exported for the shells
-from hexftc.sensing import AttitudeSample, GpsSample, ImuSample  # noqa: E402
+from hexftc.link.gcpacer import GcPacer  # noqa: F401 - re-exported for the shells
+from hexftc.model.sensing import AttitudeSample, GpsSample, ImuSample  # noqa: E402
 
 SYSID = 1
 COMPID_PLANT = mavlink2.MAV_COMP_ID_AUTOPILOT1  # 1

@@ -25,9 +25,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: E402
 
-from hexftc import avcs  # noqa: E402
-from hexftc.trace import load_trace  # noqa: E402
-from hexftc.vehicle import G_M_S2, N_ROTORS, Vehicle  # noqa: E402
+from hexftc.model.vehicle import G_M_S2, N_ROTORS, Vehicle  # noqa: E402
+from hexftc.outputs import avcs  # noqa: E402
+from hexftc.outputs.trace import load_trace  # noqa: E402
 
 FIGURES = (
     "fig03_avcs_T_mg.png",
@@ -114,7 +114,7 @@ class Run:
     def pinv(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Offline pinv allocation on every PINV_SUBSAMPLE-th row: (idx, u_bar (n,6), nu (n,4))."""
         if self._pinv is None:
-            from hexftc.allocation import make_allocator
+            from hexftc.control.allocation import make_allocator
 
             alloc = make_allocator("pinv", self.vehicle)
             nu_d, lam = self.tr["nu_d"], self.tr["lam_hat"]
@@ -609,7 +609,7 @@ def make_figures(run: Run, fig_dir: Path) -> list[Path]:
 
 def make_all(out_dir, vehicle: Vehicle | None = None, html: bool = True) -> list[Path]:
     """Figures into DIR/figures/, then DIR/report.md (and report.html). Returns every path."""
-    from hexftc import report
+    from hexftc.outputs import report
 
     run = load_run(out_dir, vehicle)
     pngs = make_figures(run, Path(out_dir) / "figures")
@@ -621,7 +621,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--no-html", action="store_true", help="write report.md only")
 
 
-def run(args) -> int:
+def run_cli(args) -> int:
     import sys
 
     try:

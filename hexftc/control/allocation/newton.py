@@ -11,9 +11,9 @@ from __future__ import annotations
 
 from operator import mul as _mul
 
-from hexftc.allocation.base import Allocator
-from hexftc.allocation.common import DEFAULT_MU, DEFAULT_W, chol_solve
-from hexftc.vehicle import N_ROTORS, Vehicle
+from hexftc.control.allocation.base import Allocator
+from hexftc.control.allocation.common import DEFAULT_MU, DEFAULT_W, chol_solve
+from hexftc.model.vehicle import N_ROTORS, Vehicle
 
 R6 = range(N_ROTORS)
 IDX6 = list(R6)

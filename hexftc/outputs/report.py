@@ -1,6 +1,6 @@
 """DIR/report.md and a self-contained DIR/report.html: the run's numbers beside the paper's.
 
-Every number comes from summary.json (event metrics, as `hexftc.metrics.summarize` wrote them)
+Every number comes from summary.json (event metrics, as `metrics.summarize` wrote them)
 or from the trace (saturation, estimation accuracy, drift direction), via `report_numbers`.
 Both files are rendered from the same block list, so they show the same numbers.
 """
@@ -32,7 +32,7 @@ def _bearing_name(deg: float) -> str:
 
 def drift_direction_deg(tr: dict, t_event: float, t_end: float) -> float | None:
     """Bearing [deg, 0 = north, 90 = east] of the largest horizontal drift in [t_event, t_end),
-    measured against the mean error of the second before (as `hexftc.metrics` does)."""
+    measured against the mean error of the second before (as `hexftc.outputs.metrics` does)."""
     t = tr["t_s"]
     raw = tr["pos_true_ned_m"] - tr["pos_ref_ned_m"]
     pre_m = (t >= t_event - 1.0) & (t < t_event) & np.all(np.isfinite(raw), axis=1)
@@ -71,7 +71,7 @@ def _settled_mask(run, t) -> np.ndarray:
 
 def report_numbers(run) -> dict:
     """Numbers of the report (floats, None where not defined), from summary and trace."""
-    from hexftc.figures import SAT_TOL
+    from hexftc.outputs.figures import SAT_TOL
 
     s, tr, t = run.summary, run.tr, run.t
     dt = float(np.median(np.diff(t)))
@@ -143,7 +143,7 @@ def report_numbers(run) -> dict:
     if fail is not None:
         k = evs.index(fail)
         t_next = evs[k + 1]["t_s"] if k + 1 < len(evs) else math.inf
-        from hexftc.metrics import EVENT_WINDOW_S
+        from hexftc.outputs.metrics import EVENT_WINDOW_S
 
         t_end = min(t_next, fail["t_s"] + EVENT_WINDOW_S, float(t[-1]) + 1e-9)
         out["failure_drift_bearing_deg"] = drift_direction_deg(tr, fail["t_s"], t_end)
@@ -154,7 +154,7 @@ def report_numbers(run) -> dict:
 
 
 def _blocks(run, num: dict, pngs: list[Path]) -> list[tuple]:
-    from hexftc.figures import FIGURES, SAT_TOL, lam_hat_of_interest
+    from hexftc.outputs.figures import FIGURES, SAT_TOL, lam_hat_of_interest
 
     s = num["summary"]
     B: list[tuple] = []
@@ -369,7 +369,7 @@ def _blocks(run, num: dict, pngs: list[Path]) -> list[tuple]:
 
 
 def run_pinv_step() -> int:
-    from hexftc.figures import PINV_SUBSAMPLE
+    from hexftc.outputs.figures import PINV_SUBSAMPLE
 
     return PINV_SUBSAMPLE
 

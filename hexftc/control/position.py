@@ -11,8 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hexftc import jit
-from hexftc.vehicle import G_M_S2
+from hexftc.model import jit
+from hexftc.model.vehicle import G_M_S2
 
 
 @dataclass(frozen=True)

@@ -22,8 +22,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hexftc import jit
-from hexftc.rotation import quat_from_rotvec, quat_multiply, quat_normalize, quat_to_rot
+from hexftc.model import jit
+from hexftc.model.rotation import quat_from_rotvec, quat_multiply, quat_normalize, quat_to_rot
 
 
 @dataclass(frozen=True)

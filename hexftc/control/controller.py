@@ -1,7 +1,7 @@
 """The 3 ms controller step: navigation -> position loop -> attitude loop -> allocation, with the
 effectiveness estimator closing the adaptive loop (Fig. 2 of the paper).
 
-I/O-free: fed with sensor samples (`hexftc.sensing`), returns normalised motor commands. The
+I/O-free: fed with sensor samples (`hexftc.model.sensing`), returns normalised motor commands. The
 same object runs in the in-process simulator, in the companion process and in the benchmarks.
 It only ever sees measurements (IMU, AHRS attitude, GPS), never the plant's true state, and it
 never learns of a fault except through its own estimator.
@@ -16,14 +16,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hexftc.allocation import ALLOCATORS, make_allocator
-from hexftc.attitude import AttitudeConfig, AttitudeLoop
-from hexftc.estimation import EffectivenessEstimator, EstimatorConfig
-from hexftc.navigation import NavConfig, NavFilter
-from hexftc.position import PositionConfig, PositionLoop
-from hexftc.rotation import euler_to_rot
-from hexftc.sensing import AttitudeSample, GpsSample, ImuSample
-from hexftc.vehicle import Vehicle
+from hexftc.control.allocation import ALLOCATORS, make_allocator
+from hexftc.control.attitude import AttitudeConfig, AttitudeLoop
+from hexftc.control.estimation import EffectivenessEstimator, EstimatorConfig
+from hexftc.control.navigation import NavConfig, NavFilter
+from hexftc.control.position import PositionConfig, PositionLoop
+from hexftc.model.rotation import euler_to_rot
+from hexftc.model.sensing import AttitudeSample, GpsSample, ImuSample
+from hexftc.model.vehicle import Vehicle
 
 DEFAULT_ALLOCATOR = "wls"
 
@@ -329,3 +329,20 @@ class Controller:
     @property
     def detected(self) -> np.ndarray:
         return self.lam_hat < self.cfg.estimator.lambda_TH
+
+
+def controller_config(scenario, overrides: dict | None = None) -> ControllerConfig:
+    """The scenario's `[controller]` table, then the non-None `overrides` on top, validated."""
+    merged = dict(getattr(scenario, "controller", {}) or {})
+    merged.update({k: v for k, v in (overrides or {}).items() if v is not None})
+    return ControllerConfig.from_overrides(merged)
+
+
+def build_controller(scenario, overrides: dict | None = None) -> Controller:
+    """The controller for a scenario (its vehicle, home and `[controller]` table; `overrides`
+    on top). `hexftc sim` and the companion process both build theirs here."""
+    return Controller(
+        vehicle=scenario.vehicle,
+        config=controller_config(scenario, overrides),
+        home_lla=tuple(scenario.home_lla),
+    )

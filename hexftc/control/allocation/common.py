@@ -25,7 +25,7 @@ import operator
 
 import numpy as np
 
-from hexftc.vehicle import N_ROTORS, Vehicle
+from hexftc.model.vehicle import N_ROTORS, Vehicle
 
 DEFAULT_W = (100.0, 100.0, 20.0, 1.0)  # Table 1, rows (T, L, M, N)
 DEFAULT_MU = 1e-4  # Table 1

@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from hexftc.rotation import quat_to_euler
+from hexftc.model.rotation import quat_to_euler
 
 _NAN6 = (math.nan,) * 6
 _NAN3 = (math.nan,) * 3

@@ -2,7 +2,7 @@
 
 `ENABLED` is True when numba imports and the environment does not set HEXFTC_JIT=0. Objects read
 it when they are built, so a test can build the same component with either path (set
-`hexftc.jit.ENABLED` before construction) and compare the numbers. `njit(fn)` returns the numba
+`model.jit.ENABLED` before construction) and compare the numbers. `njit(fn)` returns the numba
 dispatcher (compiled on first call, cached on disk) or None when the compiled path is off; kernels
 take their constants as arguments (no closures) so that the on-disk cache can be reused.
 """

@@ -10,7 +10,7 @@ from the previous solution and its active set (entries exactly at 0 or 1). H dep
 and is kept from the last call while lam is unchanged (29 % of the paper scenario's steps); gamma,
 G are fixed at construction.
 
-Compiled path (numba, `hexftc.jit`): one call of `_wls_kernel` per `allocate_fast` does the lam and
+Compiled path (numba, `model.jit`): one call of `_wls_kernel` per `allocate_fast` does the lam and
 start clipping, the row-scaled demand (16), H, c, the active-set iterations and the output guard,
 with the operations of the pure code in the same order (bit-identical outputs and counters). The
 pure `_solve` stays the reference; HEXFTC_JIT=0 (or no numba) selects it.
@@ -23,10 +23,10 @@ from operator import mul as _mul
 
 import numpy as np
 
-from hexftc import jit
-from hexftc.allocation.base import Allocator
-from hexftc.allocation.common import DEFAULT_W, as_floats, chol_solve
-from hexftc.vehicle import N_ROTORS, Vehicle
+from hexftc.control.allocation.base import Allocator
+from hexftc.control.allocation.common import DEFAULT_W, as_floats, chol_solve
+from hexftc.model import jit
+from hexftc.model.vehicle import N_ROTORS, Vehicle
 
 R6 = range(N_ROTORS)
 # sum() of floats is compensated (Neumaier) from CPython 3.12 on; the kernel copies whichever

@@ -1,6 +1,6 @@
 """Control allocators (section 4.1): nu_d (T, L, M, N) and lam_hat -> normalised commands u_bar.
 
-    from hexftc.allocation import make_allocator, ALLOCATORS
+    from hexftc.control.allocation import make_allocator, ALLOCATORS
     alloc = make_allocator("newton", vehicle)          # or "paper", "wls", "pinv"
     u_bar = alloc.allocate(nu_d, lam_hat, u_prev=None) # (6,) in [0, 1]
     alloc.nu_achieved(u_bar, lam_hat)                  # (4,) SI, what the command produces
@@ -10,13 +10,13 @@ See docs/allocation.md for the measured comparison and the recommended default.
 
 from __future__ import annotations
 
-from hexftc.allocation.base import Allocator
-from hexftc.allocation.common import Problem, attainable_range
-from hexftc.allocation.newton import NewtonAllocator
-from hexftc.allocation.paper import PaperAllocator
-from hexftc.allocation.pinv import PinvAllocator
-from hexftc.allocation.wls import WlsAllocator
-from hexftc.vehicle import Vehicle
+from hexftc.control.allocation.base import Allocator
+from hexftc.control.allocation.common import Problem, attainable_range
+from hexftc.control.allocation.newton import NewtonAllocator
+from hexftc.control.allocation.paper import PaperAllocator
+from hexftc.control.allocation.pinv import PinvAllocator
+from hexftc.control.allocation.wls import WlsAllocator
+from hexftc.model.vehicle import Vehicle
 
 ALLOCATORS: dict[str, type[Allocator]] = {
     "paper": PaperAllocator,

@@ -39,7 +39,7 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
-from hexftc.vehicle import G_M_S2
+from hexftc.model.vehicle import G_M_S2
 
 __all__ = ["NavConfig", "NavConfigError", "NavFilter", "NavStats"]
 
@@ -219,7 +219,7 @@ class NavFilter:
                 ) from exc
             if not all(math.isfinite(v) for v in (lat, lon, alt)) or abs(lat) > 90.0:
                 raise ValueError(f"home_lla = {home_lla!r} is not a valid WGS-84 position")
-            from hexftc.geodesy import LocalFrame  # noqa: PLC0415 (another engineer's module)
+            from hexftc.model.geodesy import LocalFrame  # noqa: PLC0415 (another engineer's module)
 
             self._frame = LocalFrame(lat, lon, alt)
         self._max_dt = cfg.max_dt_s
@@ -256,7 +256,7 @@ class NavFilter:
     # -- hot path ----------------------------------------------------------------------------
     def predict(self, accel_frd_m_s2, R_IB, dt_s: float) -> None:
         """Advance by dt_s (s) with specific force f (m/s^2, body FRD) and R_IB (row-major 9-tuple,
-        body -> NED, as `hexftc.rotation.quat_to_rot`). Raises ValueError on non-finite input or
+        body -> NED, as `rotation.quat_to_rot`). Raises ValueError on non-finite input or
         dt_s outside (0, max_dt_s]; the state is then unchanged."""
         fx, fy, fz = accel_frd_m_s2
         r0, r1, r2, r3, r4, r5, r6, r7, r8 = R_IB
@@ -301,7 +301,7 @@ class NavFilter:
 
     # -- GPS ---------------------------------------------------------------------------------
     def update_gps(self, gps, now_us: int) -> bool:
-        """Fuse a `hexftc.sensing.GpsSample` (WGS-84, validity time gps.time_us) at now_us.
+        """Fuse a `hexftc.model.sensing.GpsSample` (WGS-84, validity time gps.time_us) at now_us.
         Needs `home_lla`. Returns True when the fix was fused (or initialised the filter)."""
         if self._frame is None:
             raise ValueError("NavFilter.update_gps needs home_lla (or use update_gps_ned)")

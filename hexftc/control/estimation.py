@@ -16,7 +16,7 @@ model attributes to the rotors (biasing lam_hat, mainly through the weak yaw row
 spin after a failure). `EstimatorConfig.rot_damping_N_m_s` can compensate a known D; default 0
 (the paper's model).
 
-With numba (`hexftc.jit`), the step runs as a compiled kernel with the same numbers bit for bit
+With numba (`model.jit`), the step runs as a compiled kernel with the same numbers bit for bit
 (`_step_py` / `_law_py`, docs/estimation.md); `_update` is the pure reference (HEXFTC_JIT=0).
 """
 
@@ -29,8 +29,8 @@ from operator import mul as _mul
 
 import numpy as np
 
-from hexftc import jit
-from hexftc.vehicle import G_M_S2, N_ROTORS, Vehicle
+from hexftc.model import jit
+from hexftc.model.vehicle import G_M_S2, N_ROTORS, Vehicle
 
 _isfinite = math.isfinite
 RECORD_RULES = ("min_eig", "condition", "fifo")
@@ -258,7 +258,7 @@ class EffectivenessEstimator:
         self._H = np.zeros((N_ROTORS, N_ROTORS))
         self._b = np.zeros(N_ROTORS)
         self._eye = np.eye(N_ROTORS)
-        # Compiled path (hexftc.jit): the per-step work in one kernel call on the buffers below.
+        # Compiled path (model.jit): the per-step work in one kernel call on the buffers below.
         self._kern = _STEP_KERNEL if jit.use_jit() else None
         if self._kern is not None:
             self._jit_init()
@@ -497,7 +497,7 @@ class EffectivenessEstimator:
         self._lam = new
         return new
 
-    # -- compiled path (hexftc.jit) ------------------------------------------------------------
+    # -- compiled path (hexftc.model.jit) ----------------------------------------------------------
     def _jit_init(self) -> None:
         """Buffers of the compiled step: constants and filter state in one float64 array, the
         counters, flags and stack recording steps in one int64 array (layout: _F_* / _I_* below).
@@ -729,7 +729,7 @@ def _vec(value, n: int, name: str, limit: float | None) -> list:
     return vals
 
 
-# -- compiled kernels (hexftc.jit) -----------------------------------------------------------------
+# -- compiled kernels (hexftc.model.jit) -----------------------------------------------------------
 # The step of `EffectivenessEstimator._update` on flat buffers, operation for operation (same order
 # of every + and *: bit-identical results without fastmath); sums as CPython's sum() does them
 # (`jit.sumprod`, plain up to 3.11, Neumaier-compensated from 3.12).

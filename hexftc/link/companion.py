@@ -1,6 +1,6 @@
 """`hexftc companion`: the controller as a MAVLink 2 onboard computer (sysid 1, compid 191).
 
-Thin shell around `hexftc.controller.Controller` (built by the same `build_controller` as
+Thin shell around `hexftc.control.controller.Controller` (built by the same `build_controller` as
 `hexftc sim`). Receives HIGHRES_IMU, ATTITUDE, GLOBAL_POSITION_INT and
 SET_POSITION_TARGET_LOCAL_NED from the plant (which also routes a ground station's), runs one
 controller step per sensor sample and answers each HIGHRES_IMU with an ACTUATOR_OUTPUT_STATUS
@@ -29,10 +29,10 @@ import time
 
 import numpy as np
 
-from hexftc import mavlink_io as mio
-from hexftc.cli import allocator_names, arg_port_base
-from hexftc.mavlink_factory import DEFAULT_FACTORY
-from hexftc.mavlink_factory import load as load_factory
+from hexftc import args as cli_args
+from hexftc.control.allocation import ALLOCATORS
+from hexftc.link import mavlink_io as mio
+from hexftc.link.factory import load as load_factory
 
 m2 = mio.mavlink2
 TELEMETRY_PERIOD_US = 100_000  # LAM1..6 and POSITION_TARGET_LOCAL_NED, simulation time
@@ -40,31 +40,10 @@ ACCEPTED_TARGET_COMPONENTS = (0, mio.COMPID_PLANT, mio.COMPID_COMPANION)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "scenario",
-        nargs="?",
-        default=None,
-        help="scenario TOML: vehicle and [controller] only (default: paper)",
-    )
-    mode = p.add_mutually_exclusive_group()
-    mode.add_argument("--lockstep", dest="lockstep", action="store_true", default=True)
-    mode.add_argument("--realtime", dest="lockstep", action="store_false")
-    p.add_argument(
-        "--port-base",
-        type=arg_port_base,
-        default=mio.DEFAULT_PORT_BASE,
-        help="plant on N, companion listens on N+1",
-    )
-    p.add_argument(
-        "--allocator", default=None, choices=allocator_names(), help="controller allocator override"
-    )
-    p.add_argument(
-        "--no-nss",
-        dest="nss",
-        action="store_false",
-        default=None,
-        help="disable null-space shaping",
-    )
+    cli_args.add_scenario(p, what=": vehicle and [controller] only")
+    cli_args.add_mode(p)
+    cli_args.add_port_base(p)
+    cli_args.add_controller_overrides(p, ALLOCATORS)
     p.add_argument("--trace", default=None, help="write controller trace rows (.npz) here")
     p.add_argument("--stats", default=None, help="write loop statistics (.json) here")
     p.add_argument(
@@ -73,7 +52,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=30.0,
         help="exit after this long without a sensor sample once started, s",
     )
-    p.add_argument("--factory", default=DEFAULT_FACTORY, help=argparse.SUPPRESS)
+    cli_args.add_factory(p)
 
 
 class CompanionNode:
@@ -85,7 +64,7 @@ class CompanionNode:
         overrides = {"allocator": args.allocator, "nss": args.nss, "shadow_estimator": True}
         self.ctrl = self.f.build_controller(self.scenario, overrides)
         warm = getattr(self.f, "warm_up", None)  # kernels loaded before the first heartbeat
-        self.warm_up_s = warm(self.scenario, plant=False) if warm is not None else 0.0
+        self.warm_up_s = warm(self.scenario) if warm is not None else 0.0
         self.lockstep = bool(args.lockstep)
         self.args = args
         self.mav = mio.make_mav(mio.SYSID, mio.COMPID_COMPANION)
@@ -324,14 +303,14 @@ class CompanionNode:
         self.sock.close()
 
 
-def run(args) -> int:
+def run_cli(args) -> int:
     return mio.run_node(CompanionNode(args))
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="hexftc companion", description=__doc__.splitlines()[0])
     add_arguments(p)
-    return run(p.parse_args(argv))
+    return run_cli(p.parse_args(argv))
 
 
 if __name__ == "__main__":

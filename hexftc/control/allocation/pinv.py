@@ -17,9 +17,9 @@ import math
 
 import numpy as np
 
-from hexftc.allocation.base import Allocator
-from hexftc.allocation.common import DEFAULT_W
-from hexftc.vehicle import N_ROTORS, Vehicle
+from hexftc.control.allocation.base import Allocator
+from hexftc.control.allocation.common import DEFAULT_W
+from hexftc.model.vehicle import N_ROTORS, Vehicle
 
 # Below this pivot / max diagonal ratio of M M' (cond(M)^2 ~ 1e2 or more) the SVD path runs:
 # the normal equations then lose more than ~1e-13 relative to the SVD.

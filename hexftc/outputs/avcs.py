@@ -22,7 +22,7 @@ import numpy as np
 from scipy.optimize import linprog
 from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError
 
-from hexftc.vehicle import N_ROTORS, Vehicle
+from hexftc.model.vehicle import N_ROTORS, Vehicle
 
 NU_NAMES = ("T", "L", "M", "N")
 NU_UNITS = ("N", "N m", "N m", "N m")

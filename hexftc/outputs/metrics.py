@@ -13,6 +13,7 @@ raw number too.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 
 import numpy as np
@@ -156,3 +157,31 @@ def jsonable(x):
     if dataclasses.is_dataclass(x) and not isinstance(x, type):
         return jsonable(dataclasses.asdict(x))
     return x
+
+
+def format_summary(s: dict) -> str:
+    """The terminal lines of a run's summary (hexftc sim, hexftc launch)."""
+    lines = []
+
+    def f(x, fmt="{:.2f}"):
+        return "-" if x is None else fmt.format(x)
+
+    lines.append(
+        f"{s['scenario']}: seed {s['seed']}, allocator {s['allocator']}, nss {s['nss']}, "
+        f"{s['duration_s']:.1f} s, crashed {s['crashed']}"
+    )
+    lines.append(
+        f"  position rmse {f(s['position_rmse_m'])} m, max error {f(s['max_position_error_m'])} m, "
+        f"max yaw rate {f(s['max_yaw_rate_deg_s'], '{:.0f}')} deg/s, "
+        f"controller step median {f(s['controller_step_us']['median'], '{:.0f}')} us"
+    )
+    for e in s["events"]:
+        lines.append(
+            f"  t={e['t_s']:6.1f} s rotor {e['rotor']} -> {e['effectiveness']:.2f}: "
+            f"alt loss {f(e['max_altitude_loss_m'])} m, drift {f(e['max_horizontal_drift_m'])} m, "
+            f"recovery {f(e['recovery_time_s'], '{:.1f}')} s, "
+            f"lam settle {f(e['lambda_hat_settle_time_s'], '{:.1f}')} s, "
+            f"yaw {f(e.get('mean_yaw_rate_deg_s'), '{:.0f}')} deg/s"
+        )
+    lines.append("  lam_hat final " + json.dumps([round(x, 3) for x in s["lambda_hat_final"]]))
+    return "\n".join(lines)

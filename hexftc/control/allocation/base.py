@@ -16,8 +16,8 @@ import math
 
 import numpy as np
 
-from hexftc.allocation.common import DEFAULT_W, Problem, as_floats
-from hexftc.vehicle import N_ROTORS, Vehicle
+from hexftc.control.allocation.common import DEFAULT_W, Problem, as_floats
+from hexftc.model.vehicle import N_ROTORS, Vehicle
 
 _isfinite = math.isfinite
 

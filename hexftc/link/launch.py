@@ -1,10 +1,10 @@
 """`hexftc launch`: run the MAVLink SITL pair (plant + companion) through a scenario.
 
-Starts `sitl.mavlink_plant` and `hexftc.companion` as subprocesses (`sys.executable -m ...`),
+Starts `sitl.mavlink_plant` and `hexftc.link.companion` as subprocesses (`sys.executable -m ...`),
 waits for the plant to finish the scenario, stops the companion, then writes into --out:
   telemetry.tlog   every MAVLink message both ways (written by the plant, the hub of the link)
   trace.npz        plant rows and controller rows merged by time (same keys as `hexftc sim`)
-  summary.json     `hexftc.metrics.summarize` of the trace (as `hexftc sim`) plus "link":
+  summary.json     `hexftc.outputs.metrics.summarize` of the trace (as `hexftc sim`) plus "link":
                    message counts, losses, resends, overruns, round-trip latency, jitter.
 Ctrl-C stops both processes; each writes what it has, so the tlog stays readable.
 """
@@ -22,51 +22,30 @@ from pathlib import Path
 
 import numpy as np
 
-from hexftc import mavlink_io as mio
-from hexftc.cli import allocator_names, arg_duration_s, arg_port_base, arg_seed
-from hexftc.mavlink_factory import DEFAULT_FACTORY
-from hexftc.mavlink_factory import load as load_factory
-from hexftc.metrics import jsonable
+from hexftc import args as cli_args
+from hexftc.control.allocation import ALLOCATORS
+from hexftc.link import mavlink_io as mio
+from hexftc.link.factory import load as load_factory
+from hexftc.outputs.metrics import format_summary, jsonable
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("scenario", nargs="?", default=None, help="scenario TOML (default: paper)")
+    cli_args.add_scenario(p)
     p.add_argument("--out", required=True, help="output directory")
-    mode = p.add_mutually_exclusive_group()
-    mode.add_argument(
-        "--lockstep",
-        dest="lockstep",
-        action="store_true",
-        default=True,
-        help="deterministic, as fast as the machine allows (default)",
-    )
-    mode.add_argument(
-        "--realtime", dest="lockstep", action="store_false", help="plant on the wall clock"
-    )
-    p.add_argument(
-        "--gcs",
-        action="append",
-        default=None,
-        metavar="URL",
-        help=f"ground station URL (repeatable; default {mio.DEFAULT_GCS_URL}, 'none' for none)",
-    )
-    p.add_argument("--duration", type=arg_duration_s, default=None, help="s (default: scenario)")
-    p.add_argument("--seed", type=arg_seed, default=None)
-    p.add_argument(
-        "--port-base",
-        type=arg_port_base,
-        default=mio.DEFAULT_PORT_BASE,
-        help="UDP ports N (plant), N+1 (companion), N+2 (plant's GCS socket)",
-    )
-    p.add_argument("--allocator", default=None, choices=allocator_names())
-    p.add_argument("--no-nss", dest="nss", action="store_false", default=None)
+    cli_args.add_mode(p)
+    cli_args.add_gcs(p, mio.DEFAULT_GCS_URL)
+    cli_args.add_run_overrides(p)
+    cli_args.add_port_base(p)
+    cli_args.add_controller_overrides(p, ALLOCATORS)
     p.add_argument("--no-figures", action="store_true", help="do not draw figures and report")
-    p.add_argument("--factory", default=DEFAULT_FACTORY, help=argparse.SUPPRESS)
+    cli_args.add_factory(p)
 
 
 def _commands(args, out: Path) -> tuple[list[str], list[str]]:
     py = sys.executable
-    common = ["--port-base", str(args.port_base), "--factory", args.factory]
+    common = ["--port-base", str(args.port_base)]
+    if args.factory is not None:
+        common += ["--factory", args.factory]
     common.append("--lockstep" if args.lockstep else "--realtime")
     if args.scenario is not None:
         common.insert(0, str(args.scenario))
@@ -79,7 +58,7 @@ def _commands(args, out: Path) -> tuple[list[str], list[str]]:
         plant += ["--duration", repr(float(args.duration))]
     if args.seed is not None:
         plant += ["--seed", str(args.seed)]
-    comp = [py, "-m", "hexftc.companion", *common]
+    comp = [py, "-m", "hexftc.link.companion", *common]
     comp += ["--trace", str(out / "companion_trace.npz")]
     comp += ["--stats", str(out / "companion_stats.json")]
     if args.allocator is not None:
@@ -130,7 +109,7 @@ def merge_outputs(out: Path, factory, scenario, meta: dict) -> dict:
     return summary
 
 
-def run(args) -> int:
+def run_cli(args) -> int:
     """Run the pair; 0 if the scenario completed, else the plant's code (130 on Ctrl-C)."""
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -180,12 +159,10 @@ def run(args) -> int:
             f"{wall:.1f} s wall; {out}/summary.json, trace.npz, telemetry.tlog",
             file=sys.stderr,
         )
-    if args.factory == DEFAULT_FACTORY and (out / "trace.npz").exists():
-        from hexftc.cli import print_summary
-
-        print_summary(summary)
+    if args.factory is None and (out / "trace.npz").exists():
+        print(format_summary(summary))
         if not args.no_figures:
-            from hexftc.figures import make_all
+            from hexftc.outputs.figures import make_all
 
             make_all(out, vehicle=getattr(scenario, "vehicle", None))
             print(f"launch: figures and report in {out}/figures, report.html", file=sys.stderr)
@@ -195,7 +172,7 @@ def run(args) -> int:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="hexftc launch", description=__doc__.splitlines()[0])
     add_arguments(p)
-    return run(p.parse_args(argv))
+    return run_cli(p.parse_args(argv))
 
 
 if __name__ == "__main__":

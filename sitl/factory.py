@@ -1,0 +1,18 @@
+"""The plant process's default factory: where `hexftc plant` gets its core objects.
+
+A plant factory is a module exposing `load_scenario(path)`, `build_plant(scenario, seed) ->
+(plant, sensors)`, `TraceRecorder`, `plant_row`, and optionally `warm_up(scenario)` (run before
+the first step). The shells take `--factory MODULE` (hidden option) so that tests can run the
+transport with tiny stand-ins; this default re-exports the objects `hexftc sim` flies.
+"""
+
+from __future__ import annotations
+
+from hexftc.outputs.trace import TraceRecorder, plant_row
+from sitl.build import build_plant
+from sitl.build import warm_up_plant as warm_up
+from sitl.scenario import load_scenario
+
+NAME = "sitl.factory"
+
+__all__ = ["NAME", "TraceRecorder", "build_plant", "load_scenario", "plant_row", "warm_up"]
