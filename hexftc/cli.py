@@ -18,7 +18,7 @@ SUBCOMMANDS = {
     "launch": "hexftc.link.launch",
     "plant": "sitl.mavlink_plant",
     "companion": "hexftc.link.companion",
-    "figures": "hexftc.outputs.figures",
+    "figures": "hexftc.outputs.make",
 }
 
 

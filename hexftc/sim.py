@@ -160,7 +160,7 @@ def run_cli(args) -> int:
         return 2
     print(format_summary(summary))
     if not args.no_figures:
-        from hexftc.outputs.figures import make_all
+        from hexftc.outputs.make import make_all
 
         make_all(args.out, vehicle=scenario.vehicle)
     return 0

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from hexftc.model.rotation import euler_to_quat, quat_to_rot
-from hexftc.outputs import figures, report
+from hexftc.outputs import figures, make, report
+from hexftc.outputs import run as run_mod
 
 
 @pytest.fixture(scope="module")
@@ -21,7 +22,7 @@ def run_dir(tmp_path_factory):
     sc = dataclasses.replace(sc, duration_s=9.0)  # fault at 5 s, 4 s of total failure
     out = tmp_path_factory.mktemp("run")
     sim.run(sc, out_dir=out, progress=False)
-    paths = figures.make_all(out)
+    paths = make.make_all(out)
     return out, paths
 
 
@@ -84,11 +85,11 @@ def test_report_numbers_equal_summary(run_dir):
 def test_report_trace_numbers(run_dir):
     """Saturation and estimation numbers recomputed independently from the trace."""
     out, _ = run_dir
-    run = figures.load_run(out)
+    run = run_mod.load_run(out)
     num = report.report_numbers(run)
     tr = run.tr
     u = tr["u_bar_cmd"]
-    sat = np.any((u <= figures.SAT_TOL) | (u >= 1 - figures.SAT_TOL), axis=1)
+    sat = np.any((u <= run_mod.SAT_TOL) | (u >= 1 - run_mod.SAT_TOL), axis=1)
     dt = float(np.median(np.diff(tr["t_s"])))
     assert num["saturation"]["all"]["optimal_s"] == pytest.approx(np.sum(sat) * dt)
     failed = tr["lambda_true"][:, 0] == 0.0
@@ -112,11 +113,11 @@ def test_fault_timeline_from_lambda_true():
     lt = np.ones((10, 6))
     lt[2:5, 2] = 0.3
     lt[5:8, 2] = 0.0
-    ev = figures.fault_events(t, lt)
+    ev = run_mod.fault_events(t, lt)
     assert [(e.t_s, e.rotor, e.effectiveness) for e in ev] == [
         (1.0, 3, 0.3), (2.5, 3, 0.0), (4.0, 3, 1.0)
     ]  # fmt: skip
-    ph = figures.fault_phases(t, lt)
+    ph = run_mod.fault_phases(t, lt)
     assert [(p.t0_s, p.t1_s, p.kind) for p in ph] == [
         (0.0, 1.0, "nominal"), (1.0, 2.5, "degraded"), (2.5, 4.0, "failed"),
         (4.0, 4.5, "nominal"),
@@ -136,7 +137,7 @@ def test_commanded_roll_pitch_inverts_rotation():
 
 def test_bad_run_dir(tmp_path):
     with pytest.raises(ValueError, match="trace.npz"):
-        figures.load_run(tmp_path)
+        run_mod.load_run(tmp_path)
 
 
 def test_fmt():

@@ -162,7 +162,7 @@ def run_cli(args) -> int:
     if args.factory is None and (out / "trace.npz").exists():
         print(format_summary(summary))
         if not args.no_figures:
-            from hexftc.outputs.figures import make_all
+            from hexftc.outputs.make import make_all
 
             make_all(out, vehicle=getattr(scenario, "vehicle", None))
             print(f"launch: figures and report in {out}/figures, report.html", file=sys.stderr)

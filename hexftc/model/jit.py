@@ -1,22 +1,78 @@
-"""Optional compiled path (numba) for the hot kernels; the pure-Python code is the reference.
+"""One source per kernel: compiled by numba when it is there, the same code as plain Python.
 
-`ENABLED` is True when numba imports and the environment does not set HEXFTC_JIT=0. Objects read
-it when they are built, so a test can build the same component with either path (set
-`model.jit.ENABLED` before construction) and compare the numbers. `njit(fn)` returns the numba
-dispatcher (compiled on first call, cached on disk) or None when the compiled path is off; kernels
-take their constants as arguments (no closures) so that the on-disk cache can be reused.
+Every hot algorithm (plant step, estimator step, `wls` allocation, attitude and position loops)
+is written once as a *kernel*: a module-level function of floats, tuples and flat buffers, with
+no numpy calls, no slicing and no closures. `njit(fn)` compiles it with numba (nopython, cached
+on disk, IEEE maths: no fastmath); without numba, or with HEXFTC_JIT=0, the very same function
+runs under CPython. A component picks its path when it is built (`use_jit()`), so a test can
+build it both ways (set `ENABLED` before construction) and compare the numbers bit for bit.
+
+Buffers: a kernel's state lives in one flat buffer described by a `layout` (named offsets and
+the total size). `new_buffer(layout, compiled)` gives a float64 numpy array for numba and a list
+of Python floats for CPython (list indexing is ~4x cheaper than numpy scalar indexing there).
+Kernels index it as `buf[L.name + i]`; numba folds the namedtuple offsets into constants.
+
+Stale kernels: numba's disk cache keys a kernel on its own file only, so a kernel whose callee
+lives in another file would keep running the old callee after that file changes. Here the cache
+directory is named by a hash of every file in `KERNEL_SOURCES`, so any change to any of them
+starts a fresh cache; `tests/test_jit.py` checks that every compiled kernel and every kernel
+it calls is defined in one of those files.
 """
 
 from __future__ import annotations
 
+import collections
+import hashlib
 import math
 import os
 import sys
+from pathlib import Path
 
-try:  # numba is an optional dependency (`pip install hexftc[fast]`; in `dev`)
+_ROOT = Path(__file__).resolve().parent.parent.parent
+# Every file that defines a kernel or a scalar core a kernel calls (tests/test_jit.py checks).
+KERNEL_SOURCES = (
+    "hexftc/model/jit.py",
+    "hexftc/model/rotation.py",
+    "hexftc/control/estimation.py",
+    "hexftc/control/allocation/wls.py",
+    "hexftc/control/attitude.py",
+    "hexftc/control/position.py",
+    "sitl/plant.py",
+)
+
+
+def sources_digest() -> str:
+    """sha256 (first 16 hex digits) over the contents of KERNEL_SOURCES."""
+    h = hashlib.sha256()
+    for rel in KERNEL_SOURCES:
+        h.update(rel.encode())
+        try:
+            h.update((_ROOT / rel).read_bytes())
+        except OSError:
+            h.update(b"<missing>")
+    return h.hexdigest()[:16]
+
+
+def cache_dir() -> Path:
+    """Where compiled kernels are cached: one directory per KERNEL_SOURCES digest."""
+    base = os.environ.get("HEXFTC_CACHE_DIR") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache"),
+        "hexftc",
+    )
+    return Path(base) / f"numba-{sources_digest()}"
+
+
+try:  # numba is optional (`pip install hexftc[fast]`; in `dev`)
     if os.environ.get("HEXFTC_JIT", "1").strip() == "0":
         raise ImportError("HEXFTC_JIT=0")
     import numba as _numba
+
+    try:
+        _dir = cache_dir()
+        _dir.mkdir(parents=True, exist_ok=True)
+        _numba.config.CACHE_DIR = str(_dir)
+    except OSError:  # read-only home: numba's default (__pycache__ beside the sources)
+        pass
 except ImportError:  # pragma: no cover - depends on the environment
     _numba = None
 
@@ -25,10 +81,15 @@ ENABLED = AVAILABLE
 
 
 def njit(fn):
-    """Compile `fn` with numba (nopython, cached, IEEE maths: no fastmath) or return None."""
+    """`fn` compiled with numba (nopython, cached, no fastmath), or None without numba."""
     if _numba is None:
         return None
     return _numba.njit(cache=True, nogil=True)(fn)
+
+
+def kernel(fn):
+    """(compiled, pure) pair of one kernel source: compiled is None without numba."""
+    return njit(fn), fn
 
 
 def use_jit() -> bool:
@@ -37,16 +98,40 @@ def use_jit() -> bool:
 
 
 def describe() -> str:
-    """One line for benchmarks and logs."""
+    """One line for benchmarks, logs and run provenance."""
     if not AVAILABLE:
         return "pure Python (numba not installed or HEXFTC_JIT=0)"
     return f"numba {_numba.__version__} ({'on' if ENABLED else 'off'})"
 
 
+# -- buffer layouts ------------------------------------------------------------------------------
+def layout(name: str, **sizes: int):
+    """Named offsets into one flat buffer: layout("X", a=1, U=6) -> X(a=0, U=1, size=7).
+
+    A namedtuple, so numba reads its fields as compile-time constants and CPython as attributes.
+    """
+    offsets, off = {}, 0
+    for field, n in sizes.items():
+        if not isinstance(n, int) or n < 0:
+            raise ValueError(f"layout {name}.{field}: size {n!r} must be an integer >= 0")
+        offsets[field] = off
+        off += n
+    cls = collections.namedtuple(name, [*offsets, "size"])
+    return cls(**offsets, size=off)
+
+
+def new_buffer(lay, compiled: bool, dtype=float):
+    """A zeroed buffer of lay.size: numpy (float64 or int64) for numba, a list for CPython."""
+    if compiled:
+        import numpy as np
+
+        return np.zeros(lay.size, dtype=np.float64 if dtype is float else np.int64)
+    return [dtype(0)] * lay.size
+
+
 # -- helpers shared by the kernels ---------------------------------------------------------------
 # CPython's sum() of floats is a plain left-to-right sum up to 3.11 and Neumaier-compensated from
-# 3.12; the kernels copy whichever the pure path's `sum(map(mul, a, b))` does, bit for bit.
-# (numba's cache keys a kernel on its own file only: after editing these, clear __pycache__.)
+# 3.12; `sumprod` computes sum(map(mul, a, b)) the way this interpreter does, bit for bit.
 PY_SUM_NEUMAIER = sys.version_info >= (3, 12)
 
 
@@ -71,7 +156,7 @@ def sumprod_py(a, b, n, neumaier):
 
 
 def clip01_py(x):
-    """x clipped to [0, 1] (the pure paths' conditional expression)."""
+    """x clipped to [0, 1]."""
     return 0.0 if x <= 0.0 else (1.0 if x >= 1.0 else x)
 
 

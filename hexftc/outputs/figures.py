@@ -13,9 +13,7 @@ the trace (any run, no scenario file needed): degradation shaded orange, total f
 
 from __future__ import annotations
 
-import json
 import math
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import matplotlib
@@ -27,7 +25,7 @@ from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: E402
 
 from hexftc.model.vehicle import G_M_S2, N_ROTORS, Vehicle  # noqa: E402
 from hexftc.outputs import avcs  # noqa: E402
-from hexftc.outputs.trace import load_trace  # noqa: E402
+from hexftc.outputs.run import Run, lam_hat_of_interest  # noqa: E402
 
 FIGURES = (
     "fig03_avcs_T_mg.png",
@@ -40,8 +38,6 @@ FIGURES = (
     "fig11_rotor_commands.png",
     "ground_track.png",
 )
-PINV_SUBSAMPLE = 10  # offline pinv allocation on every 10th trace row (Fig. 10/11, report)
-SAT_TOL = 1e-3  # u_bar within this of 0 or 1 counts as saturated
 DEGRADED_COLOR = "#f2b35c"
 FAILED_COLOR = "#e8645a"
 PHASE_ALPHA = 0.28
@@ -49,116 +45,6 @@ DPI = 110
 C_TRUE, C_EST, C_REF, C_CMD = "#1f4e9c", "#2ca02c", "#ff7f0e", "#7f7f7f"
 C_OPT, C_PINV, C_DES = "#1f4e9c", "#d62728", "#444444"
 ROTOR_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b")
-
-
-@dataclass
-class Phase:
-    """A contiguous span with the same lambda_true: t0_s..t1_s, kind in nominal/degraded/failed."""
-
-    t0_s: float
-    t1_s: float
-    kind: str
-    lam: tuple
-
-
-@dataclass
-class Event:
-    """A change of lambda_true at t_s: rotor (1-based) goes to effectiveness."""
-
-    t_s: float
-    rotor: int
-    effectiveness: float
-
-
-def fault_events(t, lambda_true) -> list[Event]:
-    """Every change of one rotor's lambda_true, from the trace (t (N,) s, lambda_true (N, 6))."""
-    lt = np.asarray(lambda_true)
-    out = []
-    for k in np.nonzero(np.any(np.diff(lt, axis=0) != 0, axis=1))[0] + 1:
-        for i in np.nonzero(lt[k] != lt[k - 1])[0]:
-            out.append(Event(float(t[k]), int(i) + 1, float(lt[k, i])))
-    return out
-
-
-def fault_phases(t, lambda_true) -> list[Phase]:
-    """Spans of constant lambda_true; kind 'failed' if any lambda is 0, 'degraded' if any < 1."""
-    lt = np.asarray(lambda_true)
-    t = np.asarray(t)
-    cuts = [0, *(np.nonzero(np.any(np.diff(lt, axis=0) != 0, axis=1))[0] + 1), len(t)]
-    out = []
-    for a, b in zip(cuts[:-1], cuts[1:], strict=True):
-        lam = lt[a]
-        kind = "failed" if np.any(lam <= 0.0) else "degraded" if np.any(lam < 1.0) else "nominal"
-        t1 = float(t[b]) if b < len(t) else float(t[-1])
-        out.append(Phase(float(t[a]), t1, kind, tuple(float(x) for x in lam)))
-    return out
-
-
-@dataclass
-class Run:
-    """A loaded run: trace arrays, summary dict, vehicle and the derived fault timeline."""
-
-    out_dir: Path
-    tr: dict
-    summary: dict
-    vehicle: Vehicle
-    events: list = field(default_factory=list)
-    phases: list = field(default_factory=list)
-    rotor: int = 3  # the faulted rotor (1-based) whose lambda is overlaid
-    _pinv: tuple | None = None
-
-    @property
-    def t(self) -> np.ndarray:
-        return self.tr["t_s"]
-
-    def pinv(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Offline pinv allocation on every PINV_SUBSAMPLE-th row: (idx, u_bar (n,6), nu (n,4))."""
-        if self._pinv is None:
-            from hexftc.control.allocation import make_allocator
-
-            alloc = make_allocator("pinv", self.vehicle)
-            nu_d, lam = self.tr["nu_d"], self.tr["lam_hat"]
-            idx = np.arange(0, len(self.t), PINV_SUBSAMPLE)
-            idx = idx[
-                np.all(np.isfinite(nu_d[idx]), axis=1) & np.all(np.isfinite(lam[idx]), axis=1)
-            ]
-            u = np.empty((len(idx), N_ROTORS))
-            nu = np.empty((len(idx), 4))
-            for j, k in enumerate(idx):
-                u[j] = alloc.allocate(nu_d[k], lam[k])
-                nu[j] = alloc.nu_achieved(u[j], lam[k])
-            self._pinv = (idx, u, nu)
-        return self._pinv
-
-
-def load_run(out_dir, vehicle: Vehicle | None = None) -> Run:
-    """Load DIR/trace.npz and DIR/summary.json; ValueError naming a missing file or key."""
-    d = Path(out_dir)
-    for name in ("trace.npz", "summary.json"):
-        if not (d / name).is_file():
-            raise ValueError(f"run directory {str(d)!r} has no {name}")
-    tr = load_trace(d / "trace.npz")
-    need = ("t_s", "lambda_true", "lam_hat", "nu_d", "u_bar_cmd", "pos_true_ned_m")
-    for k in need:
-        if k not in tr:
-            raise ValueError(f"{d / 'trace.npz'}: key {k!r} missing")
-    if len(tr["t_s"]) < 2:
-        raise ValueError(f"{d / 'trace.npz'}: t_s has {len(tr['t_s'])} rows, need >= 2")
-    summary = json.loads((d / "summary.json").read_text())
-    if "pos_ref_ned_m" in tr:  # the navigation filter reports zeros until it is initialised
-        started = np.all(np.isfinite(tr["pos_ref_ned_m"]), axis=1)
-        k0 = int(np.argmax(started)) if np.any(started) else len(started)
-        for key in ("pos_est_ned_m", "vel_est_ned_m_s"):
-            if key in tr and k0 > 0:
-                tr[key] = np.array(tr[key], dtype=float)
-                tr[key][:k0] = np.nan
-    run = Run(d, tr, summary, vehicle if vehicle is not None else Vehicle())
-    run.events = fault_events(tr["t_s"], tr["lambda_true"])
-    run.phases = fault_phases(tr["t_s"], tr["lambda_true"])
-    lt = tr["lambda_true"]
-    if np.any(lt < 1.0):
-        run.rotor = int(np.argmin(np.min(lt, axis=0))) + 1
-    return run
 
 
 # ---------------------------------------------------------------- plot helpers
@@ -242,17 +128,6 @@ def _avcs_cases(run: Run | None) -> list[tuple[str, np.ndarray, str]]:
         t_star, lam = lam_hat_of_interest(run)
         cases.append((f"λ̂ at t = {t_star:.1f} s", np.clip(lam, 0, 1), "#2ca02c"))
     return cases
-
-
-def lam_hat_of_interest(run: Run) -> tuple[float, np.ndarray]:
-    """(t_s, lam_hat): at the end of the most severe fault phase, or the final one if no fault."""
-    severe = [p for p in run.phases if p.kind != "nominal"]
-    if severe:
-        p = min(severe, key=lambda p: (min(p.lam), -(p.t1_s - p.t0_s)))
-        k = max(0, int(np.searchsorted(run.t, p.t1_s)) - 1)
-    else:
-        k = len(run.t) - 1
-    return float(run.t[k]), np.asarray(run.tr["lam_hat"][k], dtype=float)
 
 
 def lam_text(lam) -> str:
@@ -605,30 +480,3 @@ def make_figures(run: Run, fig_dir: Path) -> list[Path]:
         plot_ground_track(run, fig_dir / next(names)),
     ]
     return out
-
-
-def make_all(out_dir, vehicle: Vehicle | None = None, html: bool = True) -> list[Path]:
-    """Figures into DIR/figures/, then DIR/report.md (and report.html). Returns every path."""
-    from hexftc.outputs import report
-
-    run = load_run(out_dir, vehicle)
-    pngs = make_figures(run, Path(out_dir) / "figures")
-    return pngs + report.write_report(run, pngs, html=html)
-
-
-def add_arguments(parser) -> None:
-    parser.add_argument("dir", help="run directory holding trace.npz and summary.json")
-    parser.add_argument("--no-html", action="store_true", help="write report.md only")
-
-
-def run_cli(args) -> int:
-    import sys
-
-    try:
-        paths = make_all(args.dir, html=not args.no_html)
-    except ValueError as e:
-        print(f"hexftc figures: {e}", file=sys.stderr)
-        return 2
-    for p in paths:
-        print(p)
-    return 0

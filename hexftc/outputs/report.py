@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from hexftc.outputs.run import PINV_SUBSAMPLE, SAT_TOL, lam_hat_of_interest
+
 DEAD_LAM = 0.05  # rotors with lam_hat below this are ignored in "effective" saturation
 SETTLE_EXCLUDE_S = 2.0  # "steady" estimation error leaves out this long after each change
 
@@ -71,7 +73,6 @@ def _settled_mask(run, t) -> np.ndarray:
 
 def report_numbers(run) -> dict:
     """Numbers of the report (floats, None where not defined), from summary and trace."""
-    from hexftc.outputs.figures import SAT_TOL
 
     s, tr, t = run.summary, run.tr, run.t
     dt = float(np.median(np.diff(t)))
@@ -154,7 +155,7 @@ def report_numbers(run) -> dict:
 
 
 def _blocks(run, num: dict, pngs: list[Path]) -> list[tuple]:
-    from hexftc.outputs.figures import FIGURES, SAT_TOL, lam_hat_of_interest
+    from hexftc.outputs.figures import FIGURES
 
     s = num["summary"]
     B: list[tuple] = []
@@ -369,7 +370,6 @@ def _blocks(run, num: dict, pngs: list[Path]) -> list[tuple]:
 
 
 def run_pinv_step() -> int:
-    from hexftc.outputs.figures import PINV_SUBSAMPLE
 
     return PINV_SUBSAMPLE
 
