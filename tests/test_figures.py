@@ -29,14 +29,32 @@ def run_dir(tmp_path_factory):
 def test_every_file_written(run_dir):
     out, paths = run_dir
     names = {p.name for p in paths}
-    for name in (*figures.FIGURES, "report.md", "report.html"):
+    files = [f.file for f in figures.FIGURES.values()]
+    for name in (*files, "report.md", "report.html"):
         assert name in names
-    for name in figures.FIGURES:
+    for name in files:
         data = (out / "figures" / name).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
     html = (out / "report.html").read_text()
     assert html.count("data:image/png;base64,") == len(figures.FIGURES)
     assert 'src="figures/' not in html  # self-contained
+
+
+def test_captions_by_name(run_dir):
+    """Each figure appears in the report under its own caption (the catalogue's, by name), in
+    the catalogue's order; swapping two entries' files would put a caption on the wrong image."""
+    out, _ = run_dir
+    run = run_mod.load_run(out)
+    md = (out / "report.md").read_text()
+    pos = []
+    for name, f in figures.FIGURES.items():
+        cap = figures.caption(name, run)
+        line = f"![{cap}](figures/{f.file})"
+        assert line in md, (name, line)
+        pos.append(md.index(line))
+    assert pos == sorted(pos)
+    t_star, _ = run_mod.lam_hat_of_interest(run)
+    assert f"λ̂ at t = {t_star:.1f} s." in figures.caption("avcs_T", run)
 
 
 def _md_table(md: str, first_header: str) -> list[list[str]]:

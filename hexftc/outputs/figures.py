@@ -2,18 +2,21 @@
 
     hexftc figures DIR [--no-html]     writes DIR/figures/*.png, DIR/report.md, DIR/report.html
 
-Figures (file names in `FIGURES`): Fig. 3/4 AVCS slices (nominal, rotor 3 failed, the run's
-lam_hat), Fig. 6 effectiveness estimates with and without NSS (one run: the controller runs a
-shadow estimator with the other NSS setting on the same data), Fig. 7/8 position and velocity,
-Fig. 9 attitude and yaw rate, Fig. 10 virtual controls (optimal allocation from the trace vs the
-pseudo-inverse allocation recomputed offline on the same nu_d and lam_hat), Fig. 11 normalised
-rotor commands, and the north-east ground track. Fault phases come from `lambda_true` changes in
-the trace (any run, no scenario file needed): degradation shaded orange, total failure red.
+Figures (`FIGURES`: name -> file, caption, drawing function; the report refers to them by
+name): Fig. 3/4 AVCS slices (nominal, rotor 3 failed, the run's lam_hat), Fig. 6 effectiveness
+estimates with and without NSS (one run: the controller runs a shadow estimator with the other
+NSS setting on the same data), Fig. 7/8 position and velocity, Fig. 9 attitude and yaw rate,
+Fig. 10 virtual controls (optimal allocation from the trace vs the pseudo-inverse allocation
+recomputed offline on the same nu_d and lam_hat), Fig. 11 normalised rotor commands, and the
+north-east ground track. Fault phases come from `lambda_true` changes in the trace (any run, no
+scenario file needed): degradation shaded orange, total failure red.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import matplotlib
@@ -27,17 +30,6 @@ from hexftc.model.vehicle import G_M_S2, N_ROTORS, Vehicle  # noqa: E402
 from hexftc.outputs import avcs  # noqa: E402
 from hexftc.outputs.run import Run, lam_hat_of_interest  # noqa: E402
 
-FIGURES = (
-    "fig03_avcs_T_mg.png",
-    "fig04_avcs_L_M_0.png",
-    "fig06_effectiveness.png",
-    "fig07_position.png",
-    "fig08_velocity.png",
-    "fig09_attitude.png",
-    "fig10_virtual_controls.png",
-    "fig11_rotor_commands.png",
-    "ground_track.png",
-)
 DEGRADED_COLOR = "#f2b35c"
 FAILED_COLOR = "#e8645a"
 PHASE_ALPHA = 0.28
@@ -460,23 +452,75 @@ def plot_ground_track(run: Run, path: Path) -> Path:
     return _save(fig, path)
 
 
+# ---------------------------------------------------------------- the catalogue
+
+
+def draw_avcs_T(run: Run, path: Path) -> Path:
+    return plot_avcs_T(run.vehicle, _avcs_cases(run), path)
+
+
+def draw_avcs_LM0(run: Run, path: Path) -> Path:
+    return plot_avcs_LM0(run.vehicle, _avcs_cases(run), path)
+
+
+@dataclass(frozen=True)
+class Figure:
+    """One figure of a run: its file under DIR/figures/, its caption in the report (`{t_star}`:
+    the time [s] of the lam_hat drawn in Fig. 3/4) and the function drawing it (run, path)."""
+
+    file: str
+    caption: str
+    draw: Callable[[Run, Path], Path]
+
+
+# name -> Figure, in the order of the report. Figures and report refer to a figure by name.
+FIGURES: dict[str, Figure] = {
+    "avcs_T": Figure(
+        "fig03_avcs_T_mg.png",
+        "Fig. 3: AVCS slice at T = m g in (L, M, N): nominal, rotor 3 failed, and "
+        "this run's λ̂ at t = {t_star:.1f} s.",
+        draw_avcs_T,
+    ),
+    "avcs_LM0": Figure(
+        "fig04_avcs_L_M_0.png", "Fig. 4: AVCS slice at L = M = 0 in (T, N).", draw_avcs_LM0
+    ),
+    "effectiveness": Figure(
+        "fig06_effectiveness.png",
+        "Fig. 6: effectiveness estimates without and with NSS (one run, shadow "
+        "estimator), true values dashed.",
+        plot_effectiveness,
+    ),
+    "position": Figure(
+        "fig07_position.png", "Fig. 7: position per axis (height up).", plot_position
+    ),
+    "velocity": Figure(
+        "fig08_velocity.png", "Fig. 8: velocity per axis (climb rate up).", plot_velocity
+    ),
+    "attitude": Figure("fig09_attitude.png", "Fig. 9: attitude and yaw rate.", plot_attitude),
+    "virtual_controls": Figure(
+        "fig10_virtual_controls.png",
+        "Fig. 10: virtual controls desired vs achieved (flown allocator, offline pinv).",
+        plot_virtual_controls,
+    ),
+    "rotor_commands": Figure(
+        "fig11_rotor_commands.png", "Fig. 11: normalised rotor commands.", plot_rotor_commands
+    ),
+    "ground_track": Figure(
+        "ground_track.png", "Ground track with fault onsets.", plot_ground_track
+    ),
+}
+
+
+def caption(name: str, run: Run) -> str:
+    """The report's caption of figure `name` for this run."""
+    t_star, _ = lam_hat_of_interest(run)
+    return FIGURES[name].caption.format(t_star=t_star)
+
+
 # ---------------------------------------------------------------- entry points
 
 
-def make_figures(run: Run, fig_dir: Path) -> list[Path]:
-    """Draw every figure of FIGURES into fig_dir; returns the paths in FIGURES order."""
+def make_figures(run: Run, fig_dir: Path) -> dict[str, Path]:
+    """Draw every figure of FIGURES into fig_dir; returns name -> path, in FIGURES order."""
     fig_dir.mkdir(parents=True, exist_ok=True)
-    cases = _avcs_cases(run)
-    names = iter(FIGURES)
-    out = [
-        plot_avcs_T(run.vehicle, cases, fig_dir / next(names)),
-        plot_avcs_LM0(run.vehicle, cases, fig_dir / next(names)),
-        plot_effectiveness(run, fig_dir / next(names)),
-        plot_position(run, fig_dir / next(names)),
-        plot_velocity(run, fig_dir / next(names)),
-        plot_attitude(run, fig_dir / next(names)),
-        plot_virtual_controls(run, fig_dir / next(names)),
-        plot_rotor_commands(run, fig_dir / next(names)),
-        plot_ground_track(run, fig_dir / next(names)),
-    ]
-    return out
+    return {name: f.draw(run, fig_dir / f.file) for name, f in FIGURES.items()}

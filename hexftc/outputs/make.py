@@ -14,8 +14,8 @@ from hexftc.outputs.run import load_run
 def make_all(out_dir, vehicle: Vehicle | None = None, html: bool = True) -> list[Path]:
     """Figures into DIR/figures/, then DIR/report.md (and report.html). Returns every path."""
     run = load_run(out_dir, vehicle)
-    pngs = make_figures(run, Path(out_dir) / "figures")
-    return pngs + report.write_report(run, pngs, html=html)
+    figs = make_figures(run, Path(out_dir) / "figures")
+    return list(figs.values()) + report.write_report(run, figs, html=html)
 
 
 def add_arguments(parser) -> None:

@@ -14,7 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from hexftc.outputs.run import PINV_SUBSAMPLE, SAT_TOL, lam_hat_of_interest
+from hexftc.outputs.figures import caption
+from hexftc.outputs.metrics import EVENT_WINDOW_S
+from hexftc.outputs.run import PINV_SUBSAMPLE, SAT_TOL
 
 DEAD_LAM = 0.05  # rotors with lam_hat below this are ignored in "effective" saturation
 SETTLE_EXCLUDE_S = 2.0  # "steady" estimation error leaves out this long after each change
@@ -71,20 +73,26 @@ def _settled_mask(run, t) -> np.ndarray:
     return m
 
 
-def report_numbers(run) -> dict:
-    """Numbers of the report (floats, None where not defined), from summary and trace."""
+def _at_bound(u) -> np.ndarray:
+    """(N, 6) bool: u_bar within SAT_TOL of 0 or 1."""
+    return (u <= SAT_TOL) | (u >= 1 - SAT_TOL)
 
-    s, tr, t = run.summary, run.tr, run.t
-    dt = float(np.median(np.diff(t)))
-    out: dict = {"summary": s, "dt_s": dt}
-    # saturation: seconds with any u_bar at a bound, per phase kind
-    sat_opt = saturated(tr["u_bar_cmd"], SAT_TOL)
+
+def _rms(e) -> list[float]:
+    return [float(x) for x in np.sqrt(np.mean(e**2, axis=0))]
+
+
+def _saturation_numbers(run, dt: float) -> dict:
+    """Per phase kind: seconds and shares with any u_bar at a bound (flown allocator on every
+    row, offline pinv on every PINV_SUBSAMPLE-th), per rotor, and the nu error RMS per axis."""
+    tr, t = run.tr, run.t
+    u = tr["u_bar_cmd"]
+    sat_opt = saturated(u, SAT_TOL)
     idx, u_p, nu_p = run.pinv()
     sat_p = saturated(u_p, SAT_TOL)
-    live = tr["lam_hat"] >= DEAD_LAM
-    at_b = (tr["u_bar_cmd"] <= SAT_TOL) | (tr["u_bar_cmd"] >= 1 - SAT_TOL)
-    sat_opt_eff = np.any(at_b & live, axis=1)
-    sat_p_eff = np.any(((u_p <= SAT_TOL) | (u_p >= 1 - SAT_TOL)) & live[idx], axis=1)
+    live = tr["lam_hat"] >= DEAD_LAM  # ignoring rotors the estimate calls dead (no effect)
+    sat_opt_eff = np.any(_at_bound(u) & live, axis=1)
+    sat_p_eff = np.any(_at_bound(u_p) & live[idx], axis=1)
     sat = {}
     for kind in ("all", "nominal", "degraded", "failed"):
         m = _phase_mask(run, t, kind)
@@ -92,37 +100,34 @@ def report_numbers(run) -> dict:
         dur = float(np.sum(m) * dt)
         if dur <= 0:
             continue
-        sat[kind] = {
+        p = np.any(mp)
+        d = sat[kind] = {
             "duration_s": dur,
-            # ignoring rotors the estimate calls dead (their command has no effect)
             "optimal_effective_frac": float(np.mean(sat_opt_eff[m])),
-            "pinv_effective_frac": float(np.mean(sat_p_eff[mp])) if np.any(mp) else None,
+            "pinv_effective_frac": float(np.mean(sat_p_eff[mp])) if p else None,
             "optimal_s": float(np.sum(sat_opt & m) * dt),
-            "pinv_s": float(np.mean(sat_p[mp]) * dur) if np.any(mp) else None,
+            "pinv_s": float(np.mean(sat_p[mp]) * dur) if p else None,
             "optimal_frac": float(np.mean(sat_opt[m])),
-            "pinv_frac": float(np.mean(sat_p[mp])) if np.any(mp) else None,
-            "pinv_rotor_frac": (
-                [float(x) for x in np.mean((u_p[mp] <= SAT_TOL) | (u_p[mp] >= 1 - SAT_TOL), 0)]
-                if np.any(mp)
-                else None
-            ),
+            "pinv_frac": float(np.mean(sat_p[mp])) if p else None,
+            "pinv_rotor_frac": [float(x) for x in np.mean(_at_bound(u_p[mp]), 0)] if p else None,
+            "optimal_rotor_frac": [float(x) for x in np.mean(_at_bound(u[m]), axis=0)],
         }
-        m_opt = (tr["u_bar_cmd"][m] <= SAT_TOL) | (tr["u_bar_cmd"][m] >= 1 - SAT_TOL)
-        sat[kind]["optimal_rotor_frac"] = [float(x) for x in np.mean(m_opt, axis=0)]
         # virtual-control error under lam_hat, RMS per axis (T [N], L, M, N [N m])
         if "nu_alloc" in tr:
-            e_o = tr["nu_alloc"][m] - tr["nu_d"][m]
-            sat[kind]["nu_rms_optimal"] = [float(x) for x in np.sqrt(np.mean(e_o**2, axis=0))]
-        if np.any(mp):
-            e_p = nu_p[mp] - tr["nu_d"][idx[mp]]
-            sat[kind]["nu_rms_pinv"] = [float(x) for x in np.sqrt(np.mean(e_p**2, axis=0))]
-    out["saturation"] = sat
-    # estimation accuracy, each estimator
-    est = {}
+            d["nu_rms_optimal"] = _rms(tr["nu_alloc"][m] - tr["nu_d"][m])
+        if p:
+            d["nu_rms_pinv"] = _rms(nu_p[mp] - tr["nu_d"][idx[mp]])
+    return sat
+
+
+def _estimation_numbers(run) -> dict:
+    """RMS of lam_hat - lambda per estimator (with / without NSS) that ran the whole run."""
+    tr = run.tr
     lt = tr["lambda_true"]
-    settled = _settled_mask(run, t)
+    settled = _settled_mask(run, run.t)
     i_f = run.rotor - 1
     healthy = [i for i in range(lt.shape[1]) if i != i_f]
+    est = {}
     for key, name in (("lam_hat_nss", "with NSS"), ("lam_hat_no_nss", "without NSS")):
         lam = tr.get(key)
         if lam is None or not np.all(np.isfinite(lam)):
@@ -135,32 +140,43 @@ def report_numbers(run) -> dict:
             "rms_healthy": float(np.sqrt(np.mean(err[:, healthy] ** 2))),
             "max_abs_healthy": float(np.max(np.abs(err[:, healthy]))),
         }
-    out["estimation"] = est
-    # paper comparison: first degradation event and first total failure
-    evs = s.get("events", [])
+    return est
+
+
+def _paper_events(run) -> dict:
+    """The first degradation and the first total failure of summary.json, and the bearing of
+    the failure's largest drift (within its event window)."""
+    evs = run.summary.get("events", [])
     deg = next((e for e in evs if 0.0 < e["effectiveness"] < 1.0), None)
     fail = next((e for e in evs if e["effectiveness"] <= 0.0), None)
-    out["degradation_event"], out["failure_event"] = deg, fail
+    out = {"degradation_event": deg, "failure_event": fail}
     if fail is not None:
         k = evs.index(fail)
         t_next = evs[k + 1]["t_s"] if k + 1 < len(evs) else math.inf
-        from hexftc.outputs.metrics import EVENT_WINDOW_S
+        t_end = min(t_next, fail["t_s"] + EVENT_WINDOW_S, float(run.t[-1]) + 1e-9)
+        out["failure_drift_bearing_deg"] = drift_direction_deg(run.tr, fail["t_s"], t_end)
+    return out
 
-        t_end = min(t_next, fail["t_s"] + EVENT_WINDOW_S, float(t[-1]) + 1e-9)
-        out["failure_drift_bearing_deg"] = drift_direction_deg(tr, fail["t_s"], t_end)
+
+def report_numbers(run) -> dict:
+    """Numbers of the report (floats, None where not defined), from summary and trace."""
+    dt = float(np.median(np.diff(run.t)))
+    out: dict = {"summary": run.summary, "dt_s": dt}
+    out["saturation"] = _saturation_numbers(run, dt)
+    out["estimation"] = _estimation_numbers(run)
+    out.update(_paper_events(run))
     return out
 
 
 # ---------------------------------------------------------------- document blocks
+# A block is ("h1" | "h2" | "p", text), ("table", header, rows) or ("img", caption, path).
+# One function per section of the report, each (run, num) -> blocks.
 
 
-def _blocks(run, num: dict, pngs: list[Path]) -> list[tuple]:
-    from hexftc.outputs.figures import FIGURES
-
+def _title(run, num: dict) -> list[tuple]:
     s = num["summary"]
-    B: list[tuple] = []
-    B.append(("h1", f"Run report: {s.get('scenario', '?')} (seed {s.get('seed', '?')})"))
-    B.append(
+    return [
+        ("h1", f"Run report: {s.get('scenario', '?')} (seed {s.get('seed', '?')})"),
         (
             "p",
             f"Allocator **{s.get('allocator', '?')}**, NSS {'on' if s.get('nss') else 'off'}, "
@@ -169,48 +185,40 @@ def _blocks(run, num: dict, pngs: list[Path]) -> list[tuple]:
             f"{fmt(s.get('max_position_error_m'))} m, max yaw rate "
             f"{fmt(s.get('max_yaw_rate_deg_s'), 0)} deg/s. Controller step median "
             f"{fmt((s.get('controller_step_us') or {}).get('median'), 0)} us.",
-        )
-    )
-    # --- beside the paper
+        ),
+    ]
+
+
+def _event_name(e: dict) -> str:
+    return f"t = {fmt(e['t_s'], 1)} s, λ{e['rotor']} → {fmt(e['effectiveness'])}"
+
+
+def _failure_rows(num: dict, fail: dict) -> list[list[str]]:
+    """Paper rows of the first total failure: height loss, drift (and bearing), yaw rate."""
+    s = num["summary"]
+    b = num.get("failure_drift_bearing_deg")
+    where = "" if b is None else f", toward bearing {fmt(b, 0)} deg ({_bearing_name(b)})"
+    return [
+        [f"height loss at total failure ({_event_name(fail)})",
+         f"{fmt(fail['max_altitude_loss_m'])} m", "about 2 m"],
+        ["horizontal drift at total failure",
+         f"{fmt(fail['max_horizontal_drift_m'])} m{where}", "about 2 m south"],
+        ["steady yaw rate in total failure (mean abs(r), last 5 s of the event window)",
+         f"{fmt(fail['mean_yaw_rate_deg_s'], 0)} deg/s "
+         f"(max in run {fmt(s.get('max_yaw_rate_deg_s'), 0)} deg/s)",
+         "about 200 deg/s"],
+    ]  # fmt: skip
+
+
+def _paper_rows(num: dict) -> list[list[str]]:
+    """(quantity, this run, paper) for each of the paper's section-5 numbers this run has."""
+    s, deg, fail = num["summary"], num["degradation_event"], num["failure_event"]
     rows = []
-    deg, fail = num["degradation_event"], num["failure_event"]
-
-    def ev_name(e):
-        return f"t = {fmt(e['t_s'], 1)} s, λ{e['rotor']} → {fmt(e['effectiveness'])}"
-
     if deg is not None:
-        rows.append(
-            [
-                f"height loss at degradation ({ev_name(deg)})",
-                f"{fmt(deg['max_altitude_loss_m'])} m",
-                "about 2 m",
-            ]  # fmt: skip
-        )
+        rows.append([f"height loss at degradation ({_event_name(deg)})",
+                     f"{fmt(deg['max_altitude_loss_m'])} m", "about 2 m"])  # fmt: skip
     if fail is not None:
-        rows.append(
-            [
-                f"height loss at total failure ({ev_name(fail)})",
-                f"{fmt(fail['max_altitude_loss_m'])} m",
-                "about 2 m",
-            ]  # fmt: skip
-        )
-        b = num.get("failure_drift_bearing_deg")
-        where = "" if b is None else f", toward bearing {fmt(b, 0)} deg ({_bearing_name(b)})"
-        rows.append(
-            [
-                "horizontal drift at total failure",
-                f"{fmt(fail['max_horizontal_drift_m'])} m{where}",
-                "about 2 m south",
-            ]  # fmt: skip
-        )
-        rows.append(
-            [
-                "steady yaw rate in total failure (mean abs(r), last 5 s of the event window)",
-                f"{fmt(fail['mean_yaw_rate_deg_s'], 0)} deg/s "
-                f"(max in run {fmt(s.get('max_yaw_rate_deg_s'), 0)} deg/s)",
-                "about 200 deg/s",
-            ]  # fmt: skip
-        )
+        rows += _failure_rows(num, fail)
     est = num["estimation"]
     if est:
         cell = "; ".join(
@@ -219,25 +227,27 @@ def _blocks(run, num: dict, pngs: list[Path]) -> list[tuple]:
         )
         rows.append(["estimation error, RMS of λ̂ − λ over all rotors [-]", cell,
                      "NSS more accurate than without"])  # fmt: skip
-    sat = num["saturation"]
-    if "failed" in sat:
-        f = sat["failed"]
+    f = num["saturation"].get("failed")
+    if f is not None:
         rotors = f["pinv_rotor_frac"]
         many = sum(x > 0.5 for x in rotors) if rotors else 0
         rows.append(
-            [
-                "time saturated during total failure (any ū at 0 or 1)",
-                f"{s.get('allocator')}: {fmt(f['optimal_s'], 1)} s of {fmt(f['duration_s'], 1)} s; "
-                f"pinv: {fmt(f['pinv_s'], 1)} s ({many} of 6 rotors saturated > 50 % of the time)",
-                "pinv saturated most of the time for 4 of 6 rotors",
-            ]  # fmt: skip
-        )
-    B.append(("h2", "Beside the paper"))
+            ["time saturated during total failure (any ū at 0 or 1)",
+             f"{s.get('allocator')}: {fmt(f['optimal_s'], 1)} s of {fmt(f['duration_s'], 1)} s; "
+             f"pinv: {fmt(f['pinv_s'], 1)} s ({many} of 6 rotors saturated > 50 % of the time)",
+             "pinv saturated most of the time for 4 of 6 rotors"]
+        )  # fmt: skip
+    return rows
+
+
+def _beside_the_paper(run, num: dict) -> list[tuple]:
+    rows = _paper_rows(num)
+    out: list[tuple] = [("h2", "Beside the paper")]
     if rows:
-        B.append(("table", ["quantity", "this run", "paper (Falconí et al., section 5)"], rows))
+        out.append(("table", ["quantity", "this run", "paper (Falconí et al., section 5)"], rows))
     else:
-        B.append(("p", "No fault in this run: nothing to compare with the paper's events."))
-    B.append(
+        out.append(("p", "No fault in this run: nothing to compare with the paper's events."))
+    out.append(
         (
             "p",
             "Altitude loss and drift are the change of the true-position error against the "
@@ -245,53 +255,53 @@ def _blocks(run, num: dict, pngs: list[Path]) -> list[tuple]:
             "hexftc/metrics.py); the paper's numbers are read from its flight-test plots.",
         )
     )
-    # --- events from summary.json
-    B.append(("h2", "Fault events (summary.json)"))
-    ev_rows = []
-    for e in s.get("events", []):
-        ev_rows.append(
-            [
-                fmt(e["t_s"], 1),
-                str(e["rotor"]),
-                fmt(e["effectiveness"]),
-                fmt(e.get("max_altitude_loss_m")),
-                fmt(e.get("max_horizontal_drift_m")),
-                fmt(e.get("recovery_time_s")),
-                fmt(e.get("lambda_hat_settle_time_s")),
-                fmt(e.get("mean_yaw_rate_deg_s"), 1),
-            ]  # fmt: skip
-        )
-    if ev_rows:
-        B.append(
-            (
-                "table",
-                [
-                    "t [s]",
-                    "rotor",
-                    "λ new",
-                    "alt. loss [m]",
-                    "drift [m]",
-                    "recovery [s]",
-                    "λ̂ settle [s]",
-                    "yaw rate [deg/s]",
-                ],
-                ev_rows,
-            )  # fmt: skip
-        )
-    else:
-        B.append(("p", "No fault events."))
-    # --- saturation table
-    B.append(("h2", "Time saturated under each allocator"))
-    B.append(
+    return out
+
+
+_EVENT_HEADER = ["t [s]", "rotor", "λ new", "alt. loss [m]", "drift [m]", "recovery [s]",
+                 "λ̂ settle [s]", "yaw rate [deg/s]"]  # fmt: skip
+
+
+def _fault_events(run, num: dict) -> list[tuple]:
+    rows = [
+        [fmt(e["t_s"], 1), str(e["rotor"]), fmt(e["effectiveness"]),
+         fmt(e.get("max_altitude_loss_m")), fmt(e.get("max_horizontal_drift_m")),
+         fmt(e.get("recovery_time_s")), fmt(e.get("lambda_hat_settle_time_s")),
+         fmt(e.get("mean_yaw_rate_deg_s"), 1)]
+        for e in num["summary"].get("events", [])
+    ]  # fmt: skip
+    body = ("table", _EVENT_HEADER, rows) if rows else ("p", "No fault events.")
+    return [("h2", "Fault events (summary.json)"), body]
+
+
+def _per_phase_rows(num: dict, keys: tuple, cell) -> list[list[str]]:
+    """One row per (fault phase, allocator) of the per-rotor / per-axis lists in `keys`
+    ((flown allocator's key, pinv's key)); `cell` formats one number."""
+    s, sat = num["summary"], num["saturation"]
+    names = (s.get("allocator"), "pinv")
+    return [
+        [f"{k}: {name}"] + [cell(x) for x in v[key]]
+        for k, v in sat.items()
+        if k != "all"
+        for name, key in zip(names, keys, strict=True)
+        if v.get(key) is not None
+    ]
+
+
+def _saturation(run, num: dict) -> list[tuple]:
+    s, sat = num["summary"], num["saturation"]
+    alloc = s.get("allocator")
+    out: list[tuple] = [("h2", "Time saturated under each allocator")]
+    out.append(
         (
             "p",
             f"A row counts as saturated when any ū is within {SAT_TOL:g} of 0 or 1. The flown "
-            f"allocator ({s.get('allocator')}) is measured on every trace row; the pseudo-inverse "
+            f"allocator ({alloc}) is measured on every trace row; the pseudo-inverse "
             f"allocation sat(pinv(B Λ̂) ν_d) is recomputed offline on every "
-            f"{run_pinv_step()}-th row with the same ν_d and λ̂ (it was not flown).",
+            f"{PINV_SUBSAMPLE}-th row with the same ν_d and λ̂ (it was not flown).",
         )
     )
-    sat_rows = [
+    rows = [
         [k, fmt(v["duration_s"], 1),
          f"{fmt(v['optimal_s'], 1)} ({fmt(100 * v['optimal_frac'], 0)} %)",
          "-" if v["pinv_s"] is None
@@ -300,78 +310,62 @@ def _blocks(run, num: dict, pngs: list[Path]) -> list[tuple]:
          fmt(None if v["pinv_effective_frac"] is None else 100 * v["pinv_effective_frac"], 0)]
         for k, v in sat.items()
     ]  # fmt: skip
-    alloc_name = s.get("allocator")
-    B.append(("table", ["phase", "duration [s]", f"{alloc_name} [s]", "pinv [s]",
-                        f"{alloc_name}, live rotors only [%]", "pinv, live rotors only [%]"],
-              sat_rows))  # fmt: skip
-    B.append(("p", f"'Live rotors only' ignores rotors with λ̂ < {DEAD_LAM:g}: their command "
-                   "has no effect (the allocators park a dead rotor anywhere)."))  # fmt: skip
-    per_rotor = [
-        [f"{k}: {name}"] + [fmt(100 * x, 0) for x in v[key]]
-        for k, v in sat.items()
-        if k != "all"
-        for name, key in ((s.get("allocator"), "optimal_rotor_frac"), ("pinv", "pinv_rotor_frac"))
-        if v.get(key) is not None
-    ]
+    out.append(("table", ["phase", "duration [s]", f"{alloc} [s]", "pinv [s]",
+                          f"{alloc}, live rotors only [%]", "pinv, live rotors only [%]"],
+                rows))  # fmt: skip
+    out.append(("p", f"'Live rotors only' ignores rotors with λ̂ < {DEAD_LAM:g}: their command "
+                     "has no effect (the allocators park a dead rotor anywhere)."))  # fmt: skip
+    per_rotor = _per_phase_rows(
+        num, ("optimal_rotor_frac", "pinv_rotor_frac"), lambda x: fmt(100 * x, 0)
+    )
     if per_rotor:
-        B.append(("p", "Share of the phase each rotor's ū sits at a bound [%]:"))
-        B.append(("table", ["phase: allocator"] + [f"ū{i + 1}" for i in range(6)], per_rotor))
-    nu_rows = [
-        [f"{k}: {name}"] + [fmt(x, 3) for x in v[key]]
-        for k, v in sat.items()
-        if k != "all"
-        for name, key in ((s.get("allocator"), "nu_rms_optimal"), ("pinv", "nu_rms_pinv"))
-        if v.get(key) is not None
-    ]
+        out.append(("p", "Share of the phase each rotor's ū sits at a bound [%]:"))
+        out.append(("table", ["phase: allocator"] + [f"ū{i + 1}" for i in range(6)], per_rotor))
+    nu_rows = _per_phase_rows(num, ("nu_rms_optimal", "nu_rms_pinv"), lambda x: fmt(x, 3))
     if nu_rows:
-        B.append(("p", "Virtual-control error under Λ̂, RMS of ν_achieved − ν_d (Fig. 10):"))
-        B.append(("table", ["phase: allocator", "T [N]", "L [N m]", "M [N m]", "N [N m]"],
-                  nu_rows))  # fmt: skip
-    # --- estimation table
-    B.append(("h2", "Estimation accuracy with and without NSS"))
-    if est:
-        B.append(
-            (
-                "p",
-                "One run: the controller flies one estimator and runs the other NSS setting as a "
-                f"shadow on the same data. Faulted rotor: {run.rotor}. 'Settled' leaves out "
-                f"{fmt(SETTLE_EXCLUDE_S, 1)} s after each change of λ.",
-            )
+        out.append(("p", "Virtual-control error under Λ̂, RMS of ν_achieved − ν_d (Fig. 10):"))
+        out.append(("table", ["phase: allocator", "T [N]", "L [N m]", "M [N m]", "N [N m]"],
+                    nu_rows))  # fmt: skip
+    return out
+
+
+def _estimation(run, num: dict) -> list[tuple]:
+    est = num["estimation"]
+    out: list[tuple] = [("h2", "Estimation accuracy with and without NSS")]
+    if not est:
+        out.append(("p", "The trace holds no estimator comparison (shadow estimator not run)."))
+        return out
+    out.append(
+        (
+            "p",
+            "One run: the controller flies one estimator and runs the other NSS setting as a "
+            f"shadow on the same data. Faulted rotor: {run.rotor}. 'Settled' leaves out "
+            f"{fmt(SETTLE_EXCLUDE_S, 1)} s after each change of λ.",
         )
-        B.append(
-            ("table", ["estimator", "RMS all [-]", "RMS all, settled [-]",
-                       f"RMS rotor {run.rotor} [-]", "RMS healthy [-]", "max abs err healthy [-]"],
-             [[k, fmt(v["rms_all"], 3), fmt(v["rms_all_settled"], 3), fmt(v["rms_faulted"], 3),
-               fmt(v["rms_healthy"], 3), fmt(v["max_abs_healthy"], 3)] for k, v in est.items()])
-        )  # fmt: skip
-    else:
-        B.append(("p", "The trace holds no estimator comparison (shadow estimator not run)."))
-    # --- figures
-    B.append(("h2", "Figures"))
-    t_star, lam = lam_hat_of_interest(run)
-    captions = {
-        FIGURES[0]: "Fig. 3: AVCS slice at T = m g in (L, M, N): nominal, rotor 3 failed, and "
-        f"this run's λ̂ at t = {t_star:.1f} s.",
-        FIGURES[1]: "Fig. 4: AVCS slice at L = M = 0 in (T, N).",
-        FIGURES[2]: "Fig. 6: effectiveness estimates without and with NSS (one run, shadow "
-        "estimator), true values dashed.",
-        FIGURES[3]: "Fig. 7: position per axis (height up).",
-        FIGURES[4]: "Fig. 8: velocity per axis (climb rate up).",
-        FIGURES[5]: "Fig. 9: attitude and yaw rate.",
-        FIGURES[
-            6
-        ]: "Fig. 10: virtual controls desired vs achieved (flown allocator, offline pinv).",
-        FIGURES[7]: "Fig. 11: normalised rotor commands.",
-        FIGURES[8]: "Ground track with fault onsets.",
-    }
-    for p in pngs:
-        B.append(("img", captions.get(p.name, p.name), p))
-    return B
+    )
+    out.append(
+        ("table", ["estimator", "RMS all [-]", "RMS all, settled [-]",
+                   f"RMS rotor {run.rotor} [-]", "RMS healthy [-]", "max abs err healthy [-]"],
+         [[k, fmt(v["rms_all"], 3), fmt(v["rms_all_settled"], 3), fmt(v["rms_faulted"], 3),
+           fmt(v["rms_healthy"], 3), fmt(v["max_abs_healthy"], 3)] for k, v in est.items()])
+    )  # fmt: skip
+    return out
 
 
-def run_pinv_step() -> int:
+SECTIONS = (_title, _beside_the_paper, _fault_events, _saturation, _estimation)
 
-    return PINV_SUBSAMPLE
+
+def _figures(run, figs: dict[str, Path]) -> list[tuple]:
+    """The drawn figures (name -> png path, as `figures.make_figures` returns), captioned by
+    name from `figures.FIGURES`."""
+    out: list[tuple] = [("h2", "Figures")]
+    out += [("img", caption(name, run), path) for name, path in figs.items()]
+    return out
+
+
+def _blocks(run, num: dict, figs: dict[str, Path]) -> list[tuple]:
+    blocks = [b for section in SECTIONS for b in section(run, num)]
+    return blocks + _figures(run, figs)
 
 
 def render_markdown(blocks, base: Path) -> str:
@@ -437,10 +431,11 @@ def render_html(blocks) -> str:
     )
 
 
-def write_report(run, pngs: list[Path], html: bool = True) -> list[Path]:
-    """Write DIR/report.md (and DIR/report.html); returns the paths written."""
+def write_report(run, figs: dict[str, Path], html: bool = True) -> list[Path]:
+    """Write DIR/report.md (and DIR/report.html) with the figures `figs` (name -> png, as
+    `figures.make_figures` returns); returns the paths written."""
     num = report_numbers(run)
-    blocks = _blocks(run, num, list(pngs))
+    blocks = _blocks(run, num, dict(figs))
     d = Path(run.out_dir)
     md = d / "report.md"
     md.write_text(render_markdown(blocks, d))
