@@ -17,6 +17,7 @@ from hexftc import args as cli_args
 from hexftc.control.allocation import ALLOCATORS
 from hexftc.control.controller import build_controller
 from hexftc.link.gcpacer import GcPacer
+from hexftc.outputs import provenance
 from hexftc.outputs.metrics import format_summary, jsonable, summarize
 from hexftc.outputs.trace import TraceRecorder, controller_row, plant_row, save_trace
 from hexftc.warmup import warm_up
@@ -59,7 +60,9 @@ def run(
     """
     seed = scenario.seed if seed is None else int(seed)
     overrides = dict(controller_overrides or {})
-    overrides.update({"allocator": allocator, "nss": nss, "shadow_estimator": shadow_estimator})
+    # the arguments win over controller_overrides, except where they are None (not given)
+    given = {"allocator": allocator, "nss": nss, "shadow_estimator": shadow_estimator}
+    overrides.update({k: v for k, v in given.items() if v is not None})
     ctrl = build_controller(scenario, overrides)
     plant, sensors = build_plant(scenario, seed)
     dt = ctrl.cfg.dt_s
@@ -72,6 +75,7 @@ def run(
     prog = _Progress(duration, sys.stderr.isatty() if progress is None else progress)
     crash_t = None
     first_use_s = warm_up(scenario) if warm else 0.0  # kernel loading: not in the wall time
+    prov = provenance.collect(scenario, seed, ctrl.cfg)  # git, versions: not in the wall time
     pacer = GcPacer()  # no cyclic-GC pass inside a step (the trace lists grow all run)
     wall0 = time.perf_counter()
     for k in range(n_steps + 1):
@@ -117,14 +121,18 @@ def run(
     if plant.crashed:
         meta["crash"] = [e for e in plant.events if e.get("kind") == "crash"][:1]
     summary = summarize(tr, scenario, meta)
+    summary["provenance"] = prov
     if out_dir is not None:
         write_run(out_dir, tr, summary)
     return tr, summary
 
 
 def write_run(out_dir, trace: dict, summary: dict) -> None:
+    """DIR/trace.npz and DIR/summary.json; the summary's provenance goes into both."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    if "provenance" in summary:
+        trace = {**trace, provenance.TRACE_KEY: provenance.trace_entry(summary["provenance"])}
     save_trace(out / "trace.npz", trace)
     (out / "summary.json").write_text(json.dumps(jsonable(summary), indent=2) + "\n")
 

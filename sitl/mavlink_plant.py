@@ -32,6 +32,7 @@ import numpy as np
 from hexftc import args as cli_args
 from hexftc.link import mavlink_io as mio
 from hexftc.model.rotation import quat_to_euler
+from hexftc.outputs import provenance
 from sitl.build import CRASH_GRACE_S
 
 m2 = mio.mavlink2
@@ -77,6 +78,7 @@ class PlantNode:
         sc = self.scenario
         self.seed = sc.seed if args.seed is None else int(args.seed)
         self.plant, self.sensors = self.f.build_plant(sc, self.seed)
+        self.provenance = provenance.plant_part(sc, self.seed)
         warm = getattr(self.f, "warm_up", None)  # kernels loaded before the first period
         self.warm_up_s = warm(sc) if warm is not None else 0.0
         self.lockstep = bool(args.lockstep)
@@ -604,6 +606,7 @@ class PlantNode:
             "crashed": bool(self.plant.crashed),
             "gc_collections": list(self.gc.collections) if self.gc is not None else None,
             "round_trip_ms": mio.stats_ms(rtt),
+            "provenance": self.provenance,  # launch moves it into summary.json's provenance
         }
         if not self.lockstep:
             d["sensor_tick_lateness_ms"] = mio.stats_ms(late)

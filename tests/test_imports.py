@@ -21,6 +21,7 @@ ALLOWED = {
         "hexftc.link.mavlink_io",
         "hexftc.link.gcpacer",
         "hexftc.outputs.trace",
+        "hexftc.outputs.provenance",
     ),
     "hexftc.outputs": ("hexftc.model", "hexftc.control", "hexftc.outputs"),
     "hexftc.args": (),

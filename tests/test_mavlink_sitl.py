@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from hexftc.link import mavlink_io as mio
+from hexftc.outputs import provenance
 
 ROOT = Path(__file__).resolve().parent.parent
 SCEN = ROOT / "sitl" / "scenarios"
@@ -92,7 +93,7 @@ def test_lockstep_matches_in_process_sim(clean_run):
 
     out, s_mav, tr_mav = clean_run
     tr, s_sim = sim.run(load_scenario(SCEN / "rotor_fail.toml"), duration_s=7.0, progress=False)
-    assert set(tr) == set(tr_mav)
+    assert set(tr) | {provenance.TRACE_KEY} == set(tr_mav)  # the file adds the provenance
     assert len(tr["t_s"]) == len(tr_mav["t_s"])
     d = np.max(np.abs(tr["pos_true_ned_m"] - tr_mav["pos_true_ned_m"]))
     assert d < 1e-3, d  # measured ~1e-6 m over 7 s incl. the rotor failure
@@ -101,6 +102,30 @@ def test_lockstep_matches_in_process_sim(clean_run):
         assert s_mav[k] == pytest.approx(s_sim[k], rel=1e-3, abs=1e-4), k
     assert s_mav["lambda_hat_final"] == pytest.approx(s_sim["lambda_hat_final"], abs=1e-3)
     assert s_mav["crashed"] == s_sim["crashed"]
+
+
+def test_launch_records_provenance(clean_run):
+    """Each process's part reaches summary.json and trace.npz: the plant's scenario and seed,
+    the companion's controller configuration (it rebuilds the flown one), both jit flags."""
+    from hexftc.control.controller import build_controller
+    from hexftc.model import jit
+    from sitl.scenario import load_scenario
+
+    out, s, tr = clean_run
+    prov = s["provenance"]
+    assert provenance.from_trace(tr) == prov
+    assert prov["code"]["version"] == "0.1.0" and "numpy" in prov["packages"]
+    if prov["code"]["source"] == "git":
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True)
+        assert prov["code"]["commit"] == head.stdout.decode().strip()
+    assert prov["scenario"]["name"] == "rotor_fail" and prov["seed"] == s["seed"]
+    assert prov["scenario"]["faults"][0]["rotor"] == 1
+    flags = prov["jit"]
+    assert flags["controller"]["compiled"] == jit.use_jit() == flags["plant"]["compiled"]
+    sc = load_scenario(SCEN / "rotor_fail.toml")
+    flown = build_controller(sc, {"shadow_estimator": True}).cfg
+    assert build_controller(sc, prov["controller"]).cfg == flown
+    assert "provenance" not in s["link"]["plant"] and "provenance" not in s["link"]["companion"]
 
 
 def test_mavlogdump_reads_tlog(clean_run):

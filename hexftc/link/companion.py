@@ -33,6 +33,7 @@ from hexftc import args as cli_args
 from hexftc.control.allocation import ALLOCATORS
 from hexftc.link import mavlink_io as mio
 from hexftc.link.factory import load as load_factory
+from hexftc.outputs import provenance
 
 m2 = mio.mavlink2
 TELEMETRY_PERIOD_US = 100_000  # LAM1..6 and POSITION_TARGET_LOCAL_NED, simulation time
@@ -63,6 +64,7 @@ class CompanionNode:
         self.scenario = self.f.load_scenario(args.scenario)
         overrides = {"allocator": args.allocator, "nss": args.nss, "shadow_estimator": True}
         self.ctrl = self.f.build_controller(self.scenario, overrides)
+        self.provenance = provenance.controller_part(getattr(self.ctrl, "cfg", None))
         warm = getattr(self.f, "warm_up", None)  # kernels loaded before the first heartbeat
         self.warm_up_s = warm(self.scenario) if warm is not None else 0.0
         self.lockstep = bool(args.lockstep)
@@ -285,6 +287,7 @@ class CompanionNode:
             "gc_collections": list(self.gc.collections) if self.gc is not None else None,
             "allocator": getattr(getattr(self.ctrl, "cfg", None), "allocator", None),
             "nss": getattr(getattr(self.ctrl, "cfg", None), "nss", None),
+            "provenance": self.provenance,  # launch moves it into summary.json's provenance
         }
         if not self.lockstep:
             per = np.diff(np.asarray(self.start_wall)) * 1e3

@@ -5,7 +5,10 @@ waits for the plant to finish the scenario, stops the companion, then writes int
   telemetry.tlog   every MAVLink message both ways (written by the plant, the hub of the link)
   trace.npz        plant rows and controller rows merged by time (same keys as `hexftc sim`)
   summary.json     `hexftc.outputs.metrics.summarize` of the trace (as `hexftc sim`) plus "link":
-                   message counts, losses, resends, overruns, round-trip latency, jitter.
+                   message counts, losses, resends, overruns, round-trip latency, jitter; and
+                   "provenance" (`hexftc.outputs.provenance`: the plant's scenario and seed, the
+                   companion's controller configuration, both compiled-path flags, code,
+                   packages, machine), also in trace.npz as `provenance_json`.
 Ctrl-C stops both processes; each writes what it has, so the tlog stays readable.
 """
 
@@ -26,6 +29,7 @@ from hexftc import args as cli_args
 from hexftc.control.allocation import ALLOCATORS
 from hexftc.link import mavlink_io as mio
 from hexftc.link.factory import load as load_factory
+from hexftc.outputs import provenance
 from hexftc.outputs.metrics import format_summary, jsonable
 
 
@@ -91,15 +95,25 @@ def link_summary(plant_stats: dict, comp_stats: dict) -> dict:
     return {"plant": plant_stats, "companion": comp_stats}
 
 
-def merge_outputs(out: Path, factory, scenario, meta: dict) -> dict:
-    """Merge DIR/plant_trace.npz + DIR/companion_trace.npz -> DIR/trace.npz; summary dict."""
+def run_provenance(scenario, seed, plant_part: dict | None, companion_part: dict | None) -> dict:
+    """This process's code, packages and machine, then what the plant (scenario, seed, its
+    compiled path) and the companion (controller configuration, its compiled path) reported;
+    launch's own parse of the scenario stands in if the plant wrote none (interrupted)."""
+    own = {"scenario": provenance.as_data(scenario), "seed": seed}
+    return provenance.merge(provenance.base(), own, plant_part, companion_part)
+
+
+def merge_outputs(out: Path, factory, scenario, meta: dict, prov: dict | None = None) -> dict:
+    """Merge DIR/plant_trace.npz + DIR/companion_trace.npz -> DIR/trace.npz (with `prov` as
+    its provenance entry); summary dict."""
     summary: dict = {}
     try:
         with np.load(out / "plant_trace.npz") as zp, np.load(out / "companion_trace.npz") as zc:
             tp = {k: zp[k] for k in zp.files}
             tc = {k: zc[k] for k in zc.files}
         tr = factory.merge_by_time(tp, tc)
-        np.savez_compressed(out / "trace.npz", **tr)
+        extra = {} if prov is None else {provenance.TRACE_KEY: provenance.trace_entry(prov)}
+        np.savez_compressed(out / "trace.npz", **tr, **extra)
         if len(tr.get("t_s", ())) > 0:
             summary = factory.summarize(tr, scenario, meta)
         else:
@@ -135,6 +149,7 @@ def run_cli(args) -> int:
     wall = time.perf_counter() - wall0
     ps = _read_json(out / "plant_stats.json")
     cs = _read_json(out / "companion_stats.json")
+    prov = run_provenance(scenario, seed, ps.pop("provenance", None), cs.pop("provenance", None))
     meta = {
         "scenario": getattr(scenario, "name", None),
         "seed": seed,
@@ -147,11 +162,12 @@ def run_cli(args) -> int:
         "realtime_factor": ps.get("realtime_factor"),
         "interrupted": interrupted,
     }
-    summary = merge_outputs(out, factory, scenario, meta)
+    summary = merge_outputs(out, factory, scenario, meta, prov)
     summary["transport"] = {
         k: meta[k] for k in ("transport", "mode", "wall_time_s", "realtime_factor", "interrupted")
     }
     summary["link"] = link_summary(ps, cs)
+    summary["provenance"] = prov
     (out / "summary.json").write_text(json.dumps(jsonable(summary), indent=2) + "\n")
     if not interrupted:
         print(

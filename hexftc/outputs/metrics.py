@@ -142,8 +142,9 @@ def summarize(tr: dict, scenario, meta: dict) -> dict:
 
 
 def jsonable(x):
-    """`x` with numpy scalars/arrays, tuples and dataclasses turned into JSON types; non-finite
-    floats become null (summary.json must be strict JSON)."""
+    """`x` with numpy scalars/arrays, tuples, dataclasses and pydantic models turned into JSON
+    types; non-finite floats become null (summary.json must be strict JSON). Dataclass fields
+    named `_...` (derived caches) are left out, as pydantic leaves out private attributes."""
     if isinstance(x, dict):
         return {str(k): jsonable(v) for k, v in x.items()}
     if isinstance(x, list | tuple):
@@ -154,8 +155,13 @@ def jsonable(x):
         return float(x) if math.isfinite(x) else None
     if isinstance(x, np.integer | np.bool_):
         return x.item()
-    if dataclasses.is_dataclass(x) and not isinstance(x, type):
-        return jsonable(dataclasses.asdict(x))
+    if isinstance(x, type):
+        return x
+    if dataclasses.is_dataclass(x):
+        fields = dataclasses.fields(x)
+        return {f.name: jsonable(getattr(x, f.name)) for f in fields if f.name[0] != "_"}
+    if callable(getattr(x, "model_dump", None)):  # a pydantic v2 model
+        return jsonable(x.model_dump())
     return x
 
 
