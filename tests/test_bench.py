@@ -1,6 +1,6 @@
-"""tools/bench.py: `--quick` runs and writes the issue-6 JSON schema; its pieces measure what
-they claim (replay reproduces the closed loop, the timers see the components, the quality
-ratios are the ones defined in docs/benchmarks.md)."""
+"""tools/bench (the package; `python tools/bench.py` launches it): `--quick` runs and writes the
+issue-6 JSON schema; its pieces measure what they claim (replay reproduces the closed loop, the
+timers see the components, the quality ratios are the ones defined in docs/benchmarks.md)."""
 
 from __future__ import annotations
 
@@ -16,7 +16,12 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tools"))
 
-import bench  # noqa: E402
+from bench import allocation, controller, report, suite  # noqa: E402
+
+from hexftc.control.allocation import Problem  # noqa: E402
+from hexftc.control.controller import build_controller  # noqa: E402
+from hexftc.model.vehicle import Vehicle  # noqa: E402
+from hexftc.outputs import provenance  # noqa: E402
 
 
 def _num(x) -> bool:
@@ -40,7 +45,7 @@ def quick_json(tmp_path_factory):
 
 def test_quick_json_schema(quick_json):
     d = quick_json
-    for key in bench.SCHEMA_KEYS:
+    for key in suite.SCHEMA_KEYS:
         assert key in d, key
     assert isinstance(d["machine"], str) and "cores" in d["machine"] and "numpy" in d["machine"]
     st = d["controller_step_us"]
@@ -75,7 +80,14 @@ def test_quick_json_schema(quick_json):
         for key in ("incompatible_fraction", "implied_min_residual_fail_fraction"):
             assert 0.0 <= part[key] <= 1.0, key
         assert isinstance(part["can_meet_both"], bool)
-    md = bench.markdown(d)
+    prov = d["provenance"]  # the run's provenance (hexftc.outputs.provenance), as sim's
+    assert prov["code"]["version"] == "0.1.0" and prov["packages"]["numpy"] == np.__version__
+    assert d["git_commit"] == provenance.commit_label(prov["code"])
+    assert (
+        prov["machine"]["cpu"] in d["machine"]
+        and f"{prov['machine']['cores']} cores" in d["machine"]
+    )
+    md = report.markdown(d)
     assert "| controller step p99 (worst phase) | <= 300 us |" in md and d["machine"] in md
     assert "(a) with (b), any allocator" in md
 
@@ -108,31 +120,33 @@ def test_quick_json_consistent(quick_json):
     assert c["p99"] == max(p["total"]["p99"] for p in phases.values())
     assert c["median"] == max(p["total"]["median"] for p in phases.values())
     for p in phases.values():
-        parts = sum(p[k]["median"] for k in bench.COMPONENTS)
+        parts = sum(p[k]["median"] for k in controller.COMPONENTS)
         # Components and totals come from separate (interleaved) replays, so on a busy
         # machine they need not add up closely; this only catches a component not measured.
         assert 0.1 * p["total"]["median"] < parts < 3.0 * p["total"]["median"]
 
 
 def test_replay_reproduces_closed_loop_and_times_components():
-    scn = bench.failure_scenario(0.6, 1.2)
-    rec = bench.record(scn)
+    scn = controller.failure_scenario(0.6, 1.2)
+    rec = controller.record(scn)
     n = len(rec["samples"])
     assert n == 400 and len(rec["u"]) == n
-    total, comp = bench.replay(scn, rec, components=True)  # raises if the outputs diverge
+    total, comp = controller.replay(scn, rec, components=True)  # raises if the outputs diverge
     assert total.shape == (n,) and np.all(total > 0)
-    for name in bench.COMPONENTS:  # every component runs every step (position: once navigating)
+    for (
+        name
+    ) in controller.COMPONENTS:  # every component runs every step (position: once navigating)
         assert np.all(comp[name][200:] > 0), name
     assert np.all(comp["navigation"] > 0) and np.any(comp["position"] == 0)
     assert np.all(sum(comp.values()) < total)
     # the instrumentation lives in this process only: a fresh controller has the plain classes
-    fresh = bench.sim.build_controller(scn, {"shadow_estimator": False})
+    fresh = build_controller(scn, {"shadow_estimator": False})
     assert not type(fresh.allocator).__name__.startswith("Timed")
     # a corrupted recording is detected
     rec["u"] = rec["u"].copy()
     rec["u"][97] += 1e-3
     with pytest.raises(RuntimeError, match="diverged"):
-        bench.replay(scn, rec, components=False)
+        controller.replay(scn, rec, components=False)
 
 
 def test_step_stats_per_step_median_removes_outliers():
@@ -140,7 +154,7 @@ def test_step_stats_per_step_median_removes_outliers():
     base = np.repeat(rng.uniform(50e3, 60e3, size=(1, 1000)), 5, axis=0)  # ns
     noisy = base.copy()
     noisy[rng.integers(0, 5, 1000), np.arange(1000)] += 5e6  # one preempted repeat per step
-    s = bench.step_stats(noisy)
+    s = controller.step_stats(noisy)
     assert s["p99"] < 60.0  # us: the per-step median ignores the single outlier
     assert s["raw_p99"] > 1000.0  # the pooled statistic does not
     assert s["median"] == pytest.approx(np.median(base) / 1e3)
@@ -159,16 +173,16 @@ def test_quality_definitions():
     r_opt = np.r_[np.full(n - 2, 1.0), 0.0, 0.0]
     r_pinv = np.r_[np.full(n - 1, 3.0), 1.0]
     ev = {"t_ns": np.full(n, 1e4), "accepted": 0}
-    d = bench.quality(m, r_opt, r_pinv, ev, "wls")
+    d = allocation.quality(m, r_opt, r_pinv, ev, "wls")
     assert d["cost_ratio_p99"] is None and d["cost_ratio_p99_finite"] == pytest.approx(1.01)
     assert d["cost_boundary_fraction"] == pytest.approx(10 / n)
     assert d["cost_within_5pct_fraction"] == pytest.approx((n - 10) / n)
     assert d["residual_ratio_p99"] == pytest.approx(2.0)
     assert d["worse_than_pinv_fraction"] == 0.0
     m["r"][0] = 4.0  # now worse than pinv's 3.0 there
-    assert bench.quality(m, r_opt, r_pinv, ev, "wls")["worse_than_pinv_fraction"] == 1 / n
+    assert allocation.quality(m, r_opt, r_pinv, ev, "wls")["worse_than_pinv_fraction"] == 1 / n
     m["J_ratio"][-10:] = 1.0
-    assert bench.quality(m, r_opt, r_pinv, ev, "wls")["cost_ratio_p99"] == pytest.approx(1.01)
+    assert allocation.quality(m, r_opt, r_pinv, ev, "wls")["cost_ratio_p99"] == pytest.approx(1.01)
 
 
 def test_compatibility_per_case_bounds():
@@ -176,8 +190,8 @@ def test_compatibility_per_case_bounds():
     constraint, sits on it where active, and SLSQP from the (17) minimiser finds the same."""
     import alloc_quality as aq
 
-    v = bench.Vehicle()
-    P = bench.Problem(v)
+    v = Vehicle()
+    P = Problem(v)
     _, warm = aq.case_set(3, 1, 1, 6, v)
     cases = [(lam, nu) for lam, seq in warm[::3] for nu in seq[::2]]  # 7 configurations x 3
     ref = aq.reference_allocator(v)
@@ -221,3 +235,14 @@ def test_can_meet_both_counting():
     d = aq.can_meet_both(r_both, r_opt, r_pinv)
     assert d["can_meet_residual_ratio"] and not d["can_meet_not_worse_than_pinv"]
     assert not d["can_meet_both"] and d["implied_min_residual_fail_fraction"] == 0
+
+
+def test_launchers_run_the_same_command_line():
+    """`python tools/bench.py` (the launcher) and `python -m tools.bench` parse the same flags."""
+    for how in ([str(ROOT / "tools" / "bench.py")], ["-m", "tools.bench"]):
+        p = subprocess.run(
+            [sys.executable, *how, "--help"], cwd=ROOT, capture_output=True, text=True, timeout=120
+        )
+        assert p.returncode == 0, p.stderr[-1000:]
+        for flag in ("--quick", "--json", "--markdown", "--skip-mavlink"):
+            assert flag in p.stdout, (how, flag)

@@ -1,0 +1,94 @@
+"""The whole bench in order (controller, allocation, in-process sim, MAVLink pair), each section
+timed for its CPU share; the results dict (issue-6 keys at the top level) and the command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+from hexftc.outputs import provenance
+from hexftc.outputs.metrics import jsonable
+
+from .allocation import bench_allocation
+from .controller import bench_controller
+from .link import bench_lockstep, bench_realtime
+from .machine import CpuShare, git_commit, machine, speed_probe
+from .report import markdown, table
+from .sim import bench_sim
+
+DESCRIPTION = (
+    "Benchmark suite (issue 6): controller step time, allocation quality, simulation and link "
+    "speed."
+)
+SCHEMA_KEYS = (
+    "controller_step_us",
+    "allocation",
+    "sim_realtime_factor",
+    "lockstep_realtime_factor",
+    "realtime",
+    "machine",
+)
+
+
+def _section(cpu: dict, name: str, fn, *args):
+    """fn(*args), with the CPU share it got recorded as cpu[name]."""
+    with CpuShare() as c:
+        out = fn(*args)
+    cpu[name] = c.value
+    return out
+
+
+def run(quick: bool, mavlink: bool = True) -> dict:
+    wall0 = time.perf_counter()
+    res = {"machine": machine(), "git_commit": git_commit(), "quick": quick}
+    res["provenance"] = provenance.collect()  # code, packages, machine, compiled path
+    res["speed_probe_us"] = speed_probe(5000 if quick else 20000)
+    res["load_start"] = list(os.getloadavg())
+    cpu = res["cpu_share"] = {}
+    res["controller"] = _section(cpu, "controller", bench_controller, quick, 3 if quick else 7)
+    res["load_after_controller"] = list(os.getloadavg())
+    res["allocation_detail"] = _section(cpu, "allocation", bench_allocation, quick)
+    res["sim"] = _section(cpu, "sim", bench_sim, quick)
+    if mavlink:
+        res["lockstep"] = _section(cpu, "lockstep", bench_lockstep, quick)
+        res["realtime"] = _section(cpu, "realtime", bench_realtime, quick)
+    else:
+        why = "skipped (--skip-mavlink)"
+        res["lockstep"] = {"realtime_factor": None, "reason": why}
+        res["realtime"] = {
+            "overrun_fraction": None,
+            "jitter_p99_ms": None,
+            "latency_p99_ms": None,
+            "reason": why,
+        }
+    res["load_end"] = list(os.getloadavg())
+    res["speed_probe_end_us"] = speed_probe(5000 if quick else 20000)
+    res["wall_s"] = time.perf_counter() - wall0
+    # The keys issue 6 requires, at the top level.
+    res["controller_step_us"] = {
+        "median": res["controller"]["median"],
+        "p99": res["controller"]["p99"],
+    }
+    res["allocation"] = res["allocation_detail"]["allocators"]
+    res["sim_realtime_factor"] = res["sim"]["default"]["realtime_factor"]
+    res["lockstep_realtime_factor"] = res["lockstep"].get("realtime_factor")
+    return res
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="tools/bench.py", description=DESCRIPTION)
+    ap.add_argument("--json", help="write the results here")
+    ap.add_argument("--quick", action="store_true", help="smaller everything (< 60 s)")
+    ap.add_argument("--skip-mavlink", action="store_true", help="no `hexftc launch` runs")
+    ap.add_argument("--markdown", help="write the targets table (docs/benchmarks.md) here")
+    a = ap.parse_args(argv)
+    res = jsonable(run(a.quick, mavlink=not a.skip_mavlink))
+    print(table(res))
+    if a.json:
+        Path(a.json).write_text(json.dumps(res, indent=2) + "\n")
+    if a.markdown:
+        Path(a.markdown).write_text(markdown(res))
+    return 0
