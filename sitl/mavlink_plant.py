@@ -30,16 +30,18 @@ import time
 import numpy as np
 
 from hexftc import args as cli_args
-from hexftc.link import mavlink_io as mio
+from hexftc.link import transport, wire
+from hexftc.link.gcpacer import GcPacer
+from hexftc.model.geodesy import LocalFrame
 from hexftc.model.rotation import quat_to_euler
 from hexftc.outputs import provenance
 from sitl.build import CRASH_GRACE_S
 
-m2 = mio.mavlink2
-PERIOD_S = mio.PERIOD_US * 1e-6
+m2 = wire.mavlink2
+PERIOD_S = wire.PERIOD_US * 1e-6
 SUBSTEP_US = 1000  # real-time plant step, us
 RESEND_AFTER_S = 0.2  # lockstep: resend the sensor datagram if unanswered this long (wall)
-PARAM_NAMES = tuple(f"SIM_MOT{i}_EFF" for i in range(1, mio.N_MOTORS + 1))
+PARAM_NAMES = tuple(f"SIM_MOT{i}_EFF" for i in range(1, wire.N_MOTORS + 1))
 # Ground-station telemetry periods, simulation time, us.
 GCS_PERIOD_US = {"fast": 40_000, "slow": 100_000, "status": 1_000_000}
 # Messages the plant answers itself; they are not forwarded to the companion unless addressed
@@ -53,7 +55,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     cli_args.add_scenario(p)
     cli_args.add_mode(p)
     cli_args.add_port_base(p)
-    cli_args.add_gcs(p, mio.DEFAULT_GCS_URL)
+    cli_args.add_gcs(p, transport.DEFAULT_GCS_URL)
     cli_args.add_run_overrides(p)
     p.add_argument("--tlog", default=None, help="write every message both ways here")
     p.add_argument("--trace", default=None, help="write plant trace rows (.npz) here")
@@ -65,8 +67,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def _gcs_addresses(urls) -> list[tuple[str, int]]:
     if urls is None:
-        urls = [mio.DEFAULT_GCS_URL]
-    return [mio.parse_udp_url(u) for u in urls if u.lower() != "none"]
+        urls = [transport.DEFAULT_GCS_URL]
+    return [transport.parse_udp_url(u) for u in urls if u.lower() != "none"]
 
 
 class PlantNode:
@@ -86,19 +88,20 @@ class PlantNode:
         if not (math.isfinite(self.duration_s) and self.duration_s >= 0):
             raise ValueError(f"--duration = {self.duration_s!r} must be >= 0")
         self.home_lla = tuple(sc.home_lla)
+        self.home_frame = LocalFrame(*self.home_lla)  # ground-station position telemetry
         self.faults = sorted(sc.faults, key=lambda x: x.t_s)
         self.commands = sorted(sc.commands, key=lambda x: x.t_s)
         # One encoder per link, so each receiver sees a gap-free sequence (loss counting).
-        self.mav = mio.make_mav(mio.SYSID, mio.COMPID_PLANT)  # ground-station link
-        self.mav_c = mio.make_mav(mio.SYSID, mio.COMPID_PLANT)  # companion link
+        self.mav = wire.make_mav(wire.SYSID, wire.COMPID_PLANT)  # ground-station link
+        self.mav_c = wire.make_mav(wire.SYSID, wire.COMPID_PLANT)  # companion link
         base = int(args.port_base)
-        self.sock_c = mio.udp_socket(base)  # companion link
-        self.sock_g = mio.udp_socket(base + 2)  # ground stations
+        self.sock_c = transport.udp_socket(base)  # companion link
+        self.sock_g = transport.udp_socket(base + 2)  # ground stations
         self.companion_addr = ("127.0.0.1", base + 1)
         self.gcs_peers = _gcs_addresses(args.gcs)
-        self.parser_c, self.parser_g = mio.DatagramParser(), mio.DatagramParser()
-        self.stats_c, self.stats_g = mio.LinkStats(), mio.LinkStats()
-        self.tlog = mio.TlogWriter(args.tlog) if args.tlog else None
+        self.parser_c, self.parser_g = wire.DatagramParser(), wire.DatagramParser()
+        self.stats_c, self.stats_g = transport.LinkStats(), transport.LinkStats()
+        self.tlog = transport.TlogWriter(args.tlog) if args.tlog else None
         self.trace = self.f.TraceRecorder() if args.trace else None
         self.args = args
         self.stop = False
@@ -127,7 +130,7 @@ class PlantNode:
             self.tlog.write(time.time_ns() // 1000, packet)
 
     def _pack(self, msg, mav=None) -> bytes:
-        buf = mio.pack(mav or self.mav, msg)
+        buf = wire.pack(mav or self.mav, msg)
         self._log(buf)
         return buf
 
@@ -164,13 +167,13 @@ class PlantNode:
         except InterruptedError:
             return
         if self.sock_c in r:
-            for data, _addr in mio.recv_all(self.sock_c):
+            for data, _addr in transport.recv_all(self.sock_c):
                 for msg in self.parser_c.parse(data):
                     self.stats_c.on_message(msg)
                     self._log(msg.get_msgbuf())
                     self.from_companion(msg)
         if self.sock_g in r:
-            for data, addr in mio.recv_all(self.sock_g):
+            for data, addr in transport.recv_all(self.sock_g):
                 msgs = self.parser_g.parse(data)
                 if msgs and addr not in self.gcs_peers:
                     self.gcs_peers.append(addr)  # answer whoever talks to us, as PX4 does
@@ -181,15 +184,15 @@ class PlantNode:
 
     def from_companion(self, msg) -> None:
         h = msg.get_header()
-        if h.srcSystem != mio.SYSID or h.srcComponent != mio.COMPID_COMPANION:
+        if h.srcSystem != wire.SYSID or h.srcComponent != wire.COMPID_COMPANION:
             self._drop("companion_link_foreign_source")
             return
         self.companion_seen = True
         t = msg.get_type()
         if t == "ACTUATOR_OUTPUT_STATUS":
             try:
-                u = mio.msg_to_u_bar(msg)
-            except mio.MavlinkInputError:
+                u = wire.msg_to_u_bar(msg)
+            except wire.MavlinkInputError:
                 self._drop("bad_actuator_output")
                 return
             tu = int(msg.time_usec)
@@ -203,7 +206,7 @@ class PlantNode:
                 self.rtt_s.append(time.perf_counter() - sent)
             return
         ts = getattr(msg, "target_system", None)
-        if ts is not None and ts == mio.SYSID and getattr(msg, "target_component", 0) in (0, 1):
+        if ts is not None and ts == wire.SYSID and getattr(msg, "target_component", 0) in (0, 1):
             self.handle_local(msg)
             return
         self.send_gcs([bytes(msg.get_msgbuf())])  # companion telemetry -> ground stations
@@ -218,14 +221,14 @@ class PlantNode:
         if ts is None:  # broadcast message type (HEARTBEAT, ...): pass on
             self.send_companion([bytes(msg.get_msgbuf())])
             return
-        if ts not in (0, mio.SYSID):
+        if ts not in (0, wire.SYSID):
             self._drop("unknown_target_system")
             return
-        if tc == mio.COMPID_COMPANION or (
-            t == "SET_POSITION_TARGET_LOCAL_NED" and tc in (0, mio.COMPID_PLANT)
+        if tc == wire.COMPID_COMPANION or (
+            t == "SET_POSITION_TARGET_LOCAL_NED" and tc in (0, wire.COMPID_PLANT)
         ):  # the companion is this vehicle's position controller
             self.send_companion([bytes(msg.get_msgbuf())])
-        elif tc == mio.COMPID_PLANT:
+        elif tc == wire.COMPID_PLANT:
             self.handle_local(msg)
         elif tc == 0:
             if t in LOCAL_TYPES:
@@ -240,7 +243,7 @@ class PlantNode:
     def handle_local(self, msg) -> None:
         t = msg.get_type()
         if t == "PARAM_REQUEST_LIST":
-            self.send_gcs([self._param_value(i) for i in range(mio.N_MOTORS)])
+            self.send_gcs([self._param_value(i) for i in range(wire.N_MOTORS)])
         elif t == "PARAM_REQUEST_READ":
             i = self._param_index(msg.param_id, msg.param_index)
             if i is None:
@@ -271,7 +274,7 @@ class PlantNode:
         name = name.rstrip("\x00")
         if name in PARAM_NAMES:
             return PARAM_NAMES.index(name)
-        if name == "" and 0 <= index < mio.N_MOTORS:
+        if name == "" and 0 <= index < wire.N_MOTORS:
             return index
         return None
 
@@ -280,7 +283,7 @@ class PlantNode:
             PARAM_NAMES[i].encode(),
             float(self.plant.effectiveness[i]),
             m2.MAV_PARAM_TYPE_REAL32,
-            mio.N_MOTORS,
+            wire.N_MOTORS,
             i,
         )
         return self._pack(msg)
@@ -303,12 +306,12 @@ class PlantNode:
         if (
             unit != m2.FAILURE_UNIT_SYSTEM_MOTOR
             or ftype not in (m2.FAILURE_TYPE_OK, m2.FAILURE_TYPE_OFF)
-            or not 0 <= inst <= mio.N_MOTORS
+            or not 0 <= inst <= wire.N_MOTORS
         ):
             self._ack(msg, m2.MAV_RESULT_UNSUPPORTED)
             return
         value = 1.0 if ftype == m2.FAILURE_TYPE_OK else 0.0
-        rotors = range(1, mio.N_MOTORS + 1) if inst == 0 else (inst,)  # 0: all motors (PX4)
+        rotors = range(1, wire.N_MOTORS + 1) if inst == 0 else (inst,)  # 0: all motors (PX4)
         for r in rotors:
             self.plant.set_effectiveness(r, value)
         self._ack(msg, m2.MAV_RESULT_ACCEPTED)
@@ -354,7 +357,7 @@ class PlantNode:
             out.append(mav.local_position_ned_encode(ms, *p, *v))
         if t_us >= nxt["slow"]:
             nxt["slow"] = t_us + GCS_PERIOD_US["slow"]
-            lat, lon, alt = mio.ned_to_lla(self.home_lla, p)
+            lat, lon, alt = self.home_frame.to_lla(*p)  # as the GPS model's geodesy
             hdg = round(math.degrees(quat_to_euler(tuple(s.quaternion_wxyz))[2]) % 360.0 * 100)
             vi = [max(-32768, min(32767, round(x * 100))) for x in v]
             out.append(
@@ -371,11 +374,11 @@ class PlantNode:
                 )
             )
             gs = math.hypot(v[0], v[1])
-            thr = round(100 * sum(self.u_bar) / mio.N_MOTORS)
+            thr = round(100 * sum(self.u_bar) / wire.N_MOTORS)
             out.append(mav.vfr_hud_encode(gs, gs, (hdg // 100) % 360, thr, -p[2], -v[2]))
             out.append(
                 mav.actuator_output_status_encode(
-                    t_us, mio.ACTIVE_MASK, list(self.u_bar) + [0.0] * 26
+                    t_us, wire.ACTIVE_MASK, list(self.u_bar) + [0.0] * 26
                 )
             )
             g = self.last_gps
@@ -412,12 +415,12 @@ class PlantNode:
             fi += 1
         while ci < len(self.commands) and self.commands[ci].t_s <= t_s + 1e-9:
             c = self.commands[ci]
-            msg = mio.position_target_to_msg(
+            msg = wire.position_target_to_msg(
                 self.mav_c,
                 round(t_s * 1000),
                 tuple(c.position_ned_m),
                 math.radians(c.yaw_rate_deg_s),
-                mio.COMPID_COMPANION,
+                wire.COMPID_COMPANION,
             )
             packets.append(self._pack(msg, self.mav_c))
             ci += 1
@@ -428,9 +431,9 @@ class PlantNode:
         mav = self.mav_c
         if gps is not None:
             self.last_gps = gps
-            packets.append(self._pack(mio.gps_to_msg(mav, gps, self.home_lla[2]), mav))
-        a = mio.pack_attitude(mav, att, imu.gyro_frd_rad_s)
-        b = mio.pack_imu(mav, imu)  # last: triggers the step
+            packets.append(self._pack(wire.gps_to_msg(mav, gps, self.home_lla[2]), mav))
+        a = wire.pack_attitude(mav, att, imu.gyro_frd_rad_s)
+        b = wire.pack_imu(mav, imu)  # last: triggers the step
         if self.tlog is not None:
             self._log(a)
             self._log(b)
@@ -454,7 +457,7 @@ class PlantNode:
             print(f"plant: {self.exit_reason}", file=sys.stderr)
             return 0 if self.stop else 3
         self.statustext(f"plant: start ({'lockstep' if self.lockstep else 'real time'})")
-        self.gc = mio.GcPacer()
+        self.gc = GcPacer()
         self.wall0 = time.perf_counter()
         try:
             rc = self._run_lockstep() if self.lockstep else self._run_realtime()
@@ -478,7 +481,7 @@ class PlantNode:
             if self.stop:
                 self.exit_reason = "interrupted"
                 return 0
-            t_us = k * mio.PERIOD_US
+            t_us = k * wire.PERIOD_US
             t_s = t_us * 1e-6
             self.t_us = t_us
             packets: list[bytes] = []
@@ -538,7 +541,7 @@ class PlantNode:
         ev = [0, 0]
         crash_t = None
         t0 = time.perf_counter()
-        per_sensor = mio.PERIOD_US // SUBSTEP_US
+        per_sensor = wire.PERIOD_US // SUBSTEP_US
         for j in range(n_sub + 1):
             due = t0 + j * SUBSTEP_US * 1e-6
             while True:  # serve the links until this substep is due
@@ -605,11 +608,11 @@ class PlantNode:
             "gcs_peers": [f"{h}:{p}" for h, p in self.gcs_peers],
             "crashed": bool(self.plant.crashed),
             "gc_collections": list(self.gc.collections) if self.gc is not None else None,
-            "round_trip_ms": mio.stats_ms(rtt),
+            "round_trip_ms": transport.stats_ms(rtt),
             "provenance": self.provenance,  # launch moves it into summary.json's provenance
         }
         if not self.lockstep:
-            d["sensor_tick_lateness_ms"] = mio.stats_ms(late)
+            d["sensor_tick_lateness_ms"] = transport.stats_ms(late)
             d["sensor_ticks_late_over_1ms"] = int(np.sum(late > 1.0))
         return d
 
@@ -631,12 +634,12 @@ def _hover_u_bar(plant) -> np.ndarray:
     v = getattr(plant, "vehicle", None)
     hover = getattr(v, "u_bar_hover", None)
     if hover is None:
-        return np.zeros(mio.N_MOTORS)
-    return np.clip(np.broadcast_to(np.asarray(hover, dtype=float), (mio.N_MOTORS,)), 0.0, 1.0)
+        return np.zeros(wire.N_MOTORS)
+    return np.clip(np.broadcast_to(np.asarray(hover, dtype=float), (wire.N_MOTORS,)), 0.0, 1.0)
 
 
 def run_cli(args) -> int:
-    return mio.run_node(PlantNode(args))
+    return transport.run_node(PlantNode(args))
 
 
 def main(argv=None) -> int:

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from hexftc.link.mavlink_io import ned_to_lla
+from hexftc.model.geodesy import lla_to_ned, ned_to_lla
 from hexftc.model.sensing import (
     AttitudeSample,
     GpsSample,
@@ -141,7 +141,7 @@ class StandinSensors:
         att = quantize_attitude(AttitudeSample(t_us, 0.0, 0.0, 0.0))
         gps = None
         if t_us % 100_000 == 0:
-            lat, lon, alt = ned_to_lla(self.home, plant.state.position_ned_m)
+            lat, lon, alt = ned_to_lla(*plant.state.position_ned_m, *self.home)
             v = plant.state.velocity_ned_m_s
             gps = quantize_gps(GpsSample(t_us, lat, lon, alt, (v[0], v[1], v[2])))
         return imu, att, gps
@@ -182,10 +182,7 @@ class StandinController:
     def command(self, imu, att, gps):
         self.steps += 1
         if gps is not None:
-            lat0, lon0, alt0 = self.home
-            n = math.radians(gps.lat_deg - lat0) * 6378137.0
-            e = math.radians(gps.lon_deg - lon0) * 6378137.0 * math.cos(math.radians(lat0))
-            self.pos = (n, e, alt0 - gps.alt_m)
+            self.pos = lla_to_ned(gps.lat_deg, gps.lon_deg, gps.alt_m, *self.home)
             self.vel = gps.vel_ned_m_s
         if self.pos is None or self.x_c is None:
             return self.u_bar.tolist()

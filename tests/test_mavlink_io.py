@@ -2,13 +2,19 @@
 
 from __future__ import annotations
 
+import importlib.metadata
 import math
 import os
+import subprocess
+import sys
+import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from hexftc.link import mavlink_io as mio
+from hexftc.link import mavlink_compat, transport, wire
+from hexftc.link.gcpacer import GcPacer
 from hexftc.model.sensing import (
     AttitudeSample,
     GpsSample,
@@ -18,19 +24,20 @@ from hexftc.model.sensing import (
     quantize_imu,
 )
 
-m2 = mio.mavlink2
+m2 = wire.mavlink2
+ROOT = Path(__file__).resolve().parent.parent
 
 
 def _wire(mav, msg):
     """Encode, then parse as a receiver does: the decoded message object."""
-    msgs = mio.DatagramParser().parse(mio.pack(mav, msg))
+    msgs = wire.DatagramParser().parse(wire.pack(mav, msg))
     assert len(msgs) == 1
     return msgs[0]
 
 
 @pytest.fixture
 def mav():
-    return mio.make_mav(1, 1)
+    return wire.make_mav(1, 1)
 
 
 def test_sensor_round_trip_is_exactly_the_quantised_sample(mav):
@@ -39,21 +46,21 @@ def test_sensor_round_trip_is_exactly_the_quantised_sample(mav):
         t_us = int(rng.integers(0, 10**9)) // 3000 * 3000
         a, g = tuple(rng.normal(0, 10, 3)), tuple(rng.normal(0, 3, 3))
         imu = quantize_imu(ImuSample(t_us, a, g))
-        assert mio.msg_to_imu(_wire(mav, mio.imu_to_msg(mav, imu))) == imu
+        assert wire.msg_to_imu(_wire(mav, wire.imu_to_msg(mav, imu))) == imu
         att = quantize_attitude(AttitudeSample(t_us, *rng.uniform(-3.1, 3.1, 3)))
-        assert mio.msg_to_attitude(_wire(mav, mio.attitude_to_msg(mav, att, g))) == att
+        assert wire.msg_to_attitude(_wire(mav, wire.attitude_to_msg(mav, att, g))) == att
         lat, lon = rng.uniform(-89, 89), rng.uniform(-179, 179)
         v = tuple(rng.normal(0, 20, 3))
         gps = quantize_gps(GpsSample(t_us, lat, lon, rng.uniform(-100, 4000), v))
-        back = mio.msg_to_gps(_wire(mav, mio.gps_to_msg(mav, gps, 500.0)))
+        back = wire.msg_to_gps(_wire(mav, wire.gps_to_msg(mav, gps, 500.0)))
         assert back == gps
 
 
 def test_u_bar_round_trip_float32_and_time(mav):
     u = (0.0, 1.0, 0.123456789, 0.5, 0.999999, 1e-9)
-    back = mio.msg_to_u_bar(_wire(mav, mio.u_bar_to_msg(mav, 123_456_789, u)))
+    back = wire.msg_to_u_bar(_wire(mav, wire.u_bar_to_msg(mav, 123_456_789, u)))
     assert back == tuple(float(np.float32(x)) for x in u)
-    m = _wire(mav, mio.u_bar_to_msg(mav, 123_456_789, u))
+    m = _wire(mav, wire.u_bar_to_msg(mav, 123_456_789, u))
     assert m.time_usec == 123_456_789
 
 
@@ -61,62 +68,62 @@ def test_u_bar_round_trip_float32_and_time(mav):
 def test_u_bar_out_of_range_never_encoded_nor_decoded(mav, bad):
     u = [0.5] * 6
     u[4] = bad
-    with pytest.raises(mio.MavlinkInputError, match=r"u_bar\[4\]"):
-        mio.u_bar_to_msg(mav, 0, u)
-    raw = mav.actuator_output_status_encode(0, mio.ACTIVE_MASK, u + [0.0] * 26)
-    with pytest.raises(mio.MavlinkInputError, match=r"actuator\[4\]"):
-        mio.msg_to_u_bar(_wire(mav, raw))
+    with pytest.raises(wire.MavlinkInputError, match=r"u_bar\[4\]"):
+        wire.u_bar_to_msg(mav, 0, u)
+    raw = mav.actuator_output_status_encode(0, wire.ACTIVE_MASK, u + [0.0] * 26)
+    with pytest.raises(wire.MavlinkInputError, match=r"actuator\[4\]"):
+        wire.msg_to_u_bar(_wire(mav, raw))
 
 
 def test_u_bar_wrong_active_mask_rejected(mav):
     raw = mav.actuator_output_status_encode(0, 0x0F, [0.5] * 32)
-    with pytest.raises(mio.MavlinkInputError, match="active"):
-        mio.msg_to_u_bar(_wire(mav, raw))
+    with pytest.raises(wire.MavlinkInputError, match="active"):
+        wire.msg_to_u_bar(_wire(mav, raw))
 
 
 def test_non_finite_sensor_fields_rejected(mav):
     m = mav.highres_imu_encode(0, math.nan, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0x3F)
-    with pytest.raises(mio.MavlinkInputError, match="HIGHRES_IMU.acc"):
-        mio.msg_to_imu(_wire(mav, m))
+    with pytest.raises(wire.MavlinkInputError, match="HIGHRES_IMU.acc"):
+        wire.msg_to_imu(_wire(mav, m))
     m = mav.attitude_encode(0, 0.0, math.inf, 0.0, 0, 0, 0)
-    with pytest.raises(mio.MavlinkInputError, match="ATTITUDE.pitch"):
-        mio.msg_to_attitude(_wire(mav, m))
+    with pytest.raises(wire.MavlinkInputError, match="ATTITUDE.pitch"):
+        wire.msg_to_attitude(_wire(mav, m))
     m = mav.global_position_int_encode(0, 950_000_000, 0, 0, 0, 0, 0, 0, 0)
-    with pytest.raises(mio.MavlinkInputError, match="lat/lon"):
-        mio.msg_to_gps(_wire(mav, m))
-    with pytest.raises(mio.MavlinkInputError, match="vx"):
-        mio.gps_to_msg(mav, GpsSample(0, 0.0, 0.0, 0.0, (400.0, 0.0, 0.0)))
+    with pytest.raises(wire.MavlinkInputError, match="lat/lon"):
+        wire.msg_to_gps(_wire(mav, m))
+    with pytest.raises(wire.MavlinkInputError, match="vx"):
+        wire.gps_to_msg(mav, GpsSample(0, 0.0, 0.0, 0.0, (400.0, 0.0, 0.0)))
 
 
 def test_position_target_round_trip_and_validation(mav):
-    m = _wire(mav, mio.position_target_to_msg(mav, 5, (1.5, -2.25, -10.0), 0.25, 191))
-    assert mio.msg_to_position_target(m) == ((1.5, -2.25, -10.0), 0.25)
+    m = _wire(mav, wire.position_target_to_msg(mav, 5, (1.5, -2.25, -10.0), 0.25, 191))
+    assert wire.msg_to_position_target(m) == ((1.5, -2.25, -10.0), 0.25)
     assert (m.target_system, m.target_component) == (1, 191)
     # yaw rate flagged ignored -> 0
     raw = mav.set_position_target_local_ned_encode(
-        0, 1, 191, 1, mio.POS_YAWRATE_TYPE_MASK | 2048, 1, 2, 3, 0, 0, 0, 0, 0, 0, 0, 9.0
+        0, 1, 191, 1, wire.POS_YAWRATE_TYPE_MASK | 2048, 1, 2, 3, 0, 0, 0, 0, 0, 0, 0, 9.0
     )
-    assert mio.msg_to_position_target(_wire(mav, raw)) == ((1.0, 2.0, 3.0), 0.0)
+    assert wire.msg_to_position_target(_wire(mav, raw)) == ((1.0, 2.0, 3.0), 0.0)
     cases = [
         (dict(x=math.nan), "x"),
         (dict(z=1e6), "z"),
         (dict(yaw_rate=math.inf), "yaw_rate"),
         (dict(frame=6), "coordinate_frame"),
-        (dict(mask=mio.POS_YAWRATE_TYPE_MASK | 1), "type_mask"),
+        (dict(mask=wire.POS_YAWRATE_TYPE_MASK | 1), "type_mask"),
     ]
     for kw, field in cases:
         raw = mav.set_position_target_local_ned_encode(
-            0, 1, 191, kw.get("frame", 1), kw.get("mask", mio.POS_YAWRATE_TYPE_MASK),
+            0, 1, 191, kw.get("frame", 1), kw.get("mask", wire.POS_YAWRATE_TYPE_MASK),
             kw.get("x", 0.0), 0.0, kw.get("z", -1.0), 0, 0, 0, 0, 0, 0, 0,
             kw.get("yaw_rate", 0.0),
         )  # fmt: skip
-        with pytest.raises(mio.MavlinkInputError, match=field):
-            mio.msg_to_position_target(_wire(mav, raw))
+        with pytest.raises(wire.MavlinkInputError, match=field):
+            wire.msg_to_position_target(_wire(mav, raw))
 
 
 def test_parser_counts_garbage_truncation_bad_crc_and_keeps_good_packets(mav):
-    p = mio.DatagramParser()
-    good = mio.pack(mav, mav.heartbeat_encode(13, 0, 0, 0, 4))
+    p = wire.DatagramParser()
+    good = wire.pack(mav, mav.heartbeat_encode(13, 0, 0, 0, 4))
     assert [m.get_type() for m in p.parse(good + good)] == ["HEARTBEAT", "HEARTBEAT"]
     assert p.bad == 0
     bad_crc = bytearray(good)
@@ -135,9 +142,9 @@ def test_parser_counts_garbage_truncation_bad_crc_and_keeps_good_packets(mav):
 
 
 def test_link_stats_counts_sequence_gaps_and_duplicates(mav):
-    st = mio.LinkStats()
-    p = mio.DatagramParser()
-    pk = [mio.pack(mav, mav.heartbeat_encode(13, 0, 0, 0, 4)) for _ in range(300)]
+    st = transport.LinkStats()
+    p = wire.DatagramParser()
+    pk = [wire.pack(mav, mav.heartbeat_encode(13, 0, 0, 0, 4)) for _ in range(300)]
     keep = [k for k in range(300) if k % 10 != 5]  # 30 lost, across a seq wrap at 256
     for k in keep:
         st.on_message(p.parse(pk[k])[0])
@@ -150,13 +157,13 @@ def test_tlog_readable_by_pymavlink(tmp_path, mav):
     from pymavlink import mavutil
 
     path = tmp_path / "x.tlog"
-    w = mio.TlogWriter(path)
+    w = transport.TlogWriter(path)
     t0 = 1_700_000_000_000_000
     n_bytes = 0
     for k in range(50):
         imu = ImuSample(k * 3000, (0.0, 0.0, -9.8), (0.0, 0.0, 0.01 * k))
-        a = mio.pack(mav, mio.imu_to_msg(mav, imu))
-        b = mio.pack(mav, mio.u_bar_to_msg(mav, k * 3000, [0.5] * 6))
+        a = wire.pack(mav, wire.imu_to_msg(mav, imu))
+        b = wire.pack(mav, wire.u_bar_to_msg(mav, k * 3000, [0.5] * 6))
         w.write(t0 + k * 3000, a)
         w.write(t0 + k * 3000 + 100, b)
         n_bytes += 16 + len(a) + len(b)
@@ -177,21 +184,13 @@ def test_tlog_readable_by_pymavlink(tmp_path, mav):
     [("udp:127.0.0.1:14550", ("127.0.0.1", 14550)), ("localhost:1", ("127.0.0.1", 1))],
 )
 def test_parse_udp_url(url, want):
-    assert mio.parse_udp_url(url) == want
+    assert transport.parse_udp_url(url) == want
 
 
 @pytest.mark.parametrize("url", ["udp:127.0.0.1", "udp:127.0.0.1:0", "udp:example.com:5", "x"])
 def test_parse_udp_url_rejects(url):
     with pytest.raises(ValueError, match="ground-station URL"):
-        mio.parse_udp_url(url)
-
-
-def test_ned_to_lla_flat_earth():
-    lat, lon, alt = mio.ned_to_lla((47.0, 8.0, 500.0), (111.0, 0.0, -10.0))
-    assert lat - 47.0 == pytest.approx(math.degrees(111.0 / mio.EARTH_RADIUS_M), rel=1e-12)
-    assert (lon, alt) == (8.0, 510.0)
-    _, lon, _ = mio.ned_to_lla((60.0, 8.0, 0.0), (0.0, 100.0, 0.0))
-    assert (lon - 8.0) == pytest.approx(math.degrees(200.0 / mio.EARTH_RADIUS_M), rel=1e-9)
+        transport.parse_udp_url(url)
 
 
 # ---------------------------------------------------------------- fast path == pymavlink
@@ -208,15 +207,15 @@ def _random_sample(rng, k):
 
 def test_fast_encoders_give_pymavlinks_bytes_and_sequence():
     rng = np.random.default_rng(11)
-    fast, ref = mio.make_mav(1, 1), mio.make_mav(1, 1)
+    fast, ref = wire.make_mav(1, 1), wire.make_mav(1, 1)
     for k in range(600):  # > 256: sequence wrap
         imu, u = _random_sample(rng, k)
         att = AttitudeSample(int(rng.integers(0, 2**32)) * 1000, *rng.uniform(-3.2, 3.2, 3))
         g = imu.gyro_frd_rad_s
-        assert mio.pack_imu(fast, imu) == mio.pack(ref, mio.imu_to_msg(ref, imu))
-        assert mio.pack_attitude(fast, att, g) == mio.pack(ref, mio.attitude_to_msg(ref, att, g))
-        assert mio.pack_u_bar(fast, imu.time_us, u) == mio.pack(
-            ref, mio.u_bar_to_msg(ref, imu.time_us, u)
+        assert wire.pack_imu(fast, imu) == wire.pack(ref, wire.imu_to_msg(ref, imu))
+        assert wire.pack_attitude(fast, att, g) == wire.pack(ref, wire.attitude_to_msg(ref, att, g))
+        assert wire.pack_u_bar(fast, imu.time_us, u) == wire.pack(
+            ref, wire.u_bar_to_msg(ref, imu.time_us, u)
         )
         assert fast.seq == ref.seq
 
@@ -225,20 +224,20 @@ def test_fast_encoders_give_pymavlinks_bytes_and_sequence():
 def test_fast_u_bar_encoder_validates_like_the_message_one(mav, bad):
     u = [0.5] * 6
     u[2] = bad
-    with pytest.raises(mio.MavlinkInputError, match=r"u_bar\[2\]"):
-        mio.pack_u_bar(mav, 0, u)
+    with pytest.raises(wire.MavlinkInputError, match=r"u_bar\[2\]"):
+        wire.pack_u_bar(mav, 0, u)
     assert mav.seq == 0
 
 
 def test_fast_encoders_fall_back_to_pymavlink_when_signing():
-    fast, ref = mio.make_mav(1, 1), mio.make_mav(1, 1)
+    fast, ref = wire.make_mav(1, 1), wire.make_mav(1, 1)
     for m in (fast, ref):
         m.signing.secret_key = bytes(range(32))
         m.signing.sign_outgoing = True
         m.signing.timestamp = 1000
     imu = ImuSample(3000, (0.1, 0.2, -9.8), (0.0, 0.01, 0.0))
-    got = mio.pack_imu(fast, imu)
-    assert got == mio.pack(ref, mio.imu_to_msg(ref, imu))
+    got = wire.pack_imu(fast, imu)
+    assert got == wire.pack(ref, wire.imu_to_msg(ref, imu))
     assert got[2] & m2.MAVLINK_IFLAG_SIGNED
 
 
@@ -260,25 +259,25 @@ def _msg_key(m):
 def test_fast_parser_equals_pymavlink_parser_on_good_bad_and_foreign_traffic():
     """Random datagrams of hot and other packets, corrupted, truncated, signed, MAVLink 1."""
     rng = np.random.default_rng(5)
-    mav = mio.make_mav(1, 191)
-    signer = mio.make_mav(1, 1)
+    mav = wire.make_mav(1, 191)
+    signer = wire.make_mav(1, 1)
     signer.signing.secret_key = bytes(32)
     signer.signing.sign_outgoing = True
-    fast, ref = mio.DatagramParser(), mio.DatagramParser(fast=False)
+    fast, ref = wire.DatagramParser(), wire.DatagramParser(fast=False)
     n_msgs = 0
     for k in range(1500):
         imu, u = _random_sample(rng, k)
         att = AttitudeSample(imu.time_us // 1000 * 1000, *rng.uniform(-3.2, 3.2, 3))
         gps = GpsSample(imu.time_us, *rng.uniform(-80, 80, 2), 500.0, (1.0, -2.0, 0.5))
         pool = [
-            mio.pack_imu(mav, imu),
-            mio.pack_attitude(mav, att, imu.gyro_frd_rad_s),
-            mio.pack_u_bar(mav, imu.time_us, u),
-            mio.pack(mav, mio.gps_to_msg(mav, gps, 400.0)),
-            mio.pack(mav, mav.heartbeat_encode(13, 0, 0, 0, 4)),
-            mio.pack(mav, mav.statustext_encode(4, b"hello")),
-            mio.pack(signer, mio.imu_to_msg(signer, imu)),
-            mio.imu_to_msg(mav, imu).pack(mav, force_mavlink1=True),
+            wire.pack_imu(mav, imu),
+            wire.pack_attitude(mav, att, imu.gyro_frd_rad_s),
+            wire.pack_u_bar(mav, imu.time_us, u),
+            wire.pack(mav, wire.gps_to_msg(mav, gps, 400.0)),
+            wire.pack(mav, mav.heartbeat_encode(13, 0, 0, 0, 4)),
+            wire.pack(mav, mav.statustext_encode(4, b"hello")),
+            wire.pack(signer, wire.imu_to_msg(signer, imu)),
+            wire.imu_to_msg(mav, imu).pack(mav, force_mavlink1=True),
         ]
         parts = [bytearray(pool[j]) for j in rng.integers(0, len(pool), rng.integers(1, 5))]
         what = k % 6
@@ -305,7 +304,7 @@ def test_gc_pacer_collects_cycles_only_at_tick_and_restores_gc():
         pass
 
     enabled = gc.isenabled()
-    pacer = mio.GcPacer()
+    pacer = GcPacer()
     try:
         assert not gc.isenabled() and gc.get_freeze_count() > 0
         a = Node()
@@ -323,3 +322,101 @@ def test_gc_pacer_collects_cycles_only_at_tick_and_restores_gc():
         pacer.close()
         gc.unfreeze()
     assert gc.isenabled() == enabled
+
+
+# ---------------------------------------------------------------- pymavlink internals (adapter)
+# hexftc.link.mavlink_compat is the one place that relies on pymavlink below its public API;
+# these fail if an installed pymavlink changes what it relies on.
+
+
+def _state(m) -> dict:
+    """Every instance attribute of a message, the header by value."""
+    return {k: vars(v) if isinstance(v, m2.MAVLink_header) else v for k, v in vars(m).items()}
+
+
+def test_pymavlink_internals_decoded_message_attributes():
+    """The fast decoder sets on a message exactly the attributes `MAVLink.decode` sets."""
+    rng = np.random.default_rng(2)
+    mav = wire.make_mav(1, 191)
+    for k in range(40):
+        imu, u = _random_sample(rng, k)
+        att = AttitudeSample(imu.time_us // 1000 * 1000, *rng.uniform(-3.2, 3.2, 3))
+        gps = GpsSample(imu.time_us, *rng.uniform(-80, 80, 2), 500.0, (1.0, -2.0, 0.5))
+        for pkt in (
+            wire.pack_imu(mav, imu),
+            wire.pack_attitude(mav, att, imu.gyro_frd_rad_s),
+            wire.pack_u_bar(mav, imu.time_us, u),
+            wire.pack(mav, wire.gps_to_msg(mav, gps, 400.0)),
+        ):
+            (fast,) = wire.DatagramParser().parse(pkt)
+            ref = wire.make_mav(0, 0).decode(bytearray(pkt))
+            assert type(fast) is type(ref)
+            assert _state(fast) == _state(ref), ref.get_type()
+
+
+def test_pymavlink_internals_parser_reset_leaves_a_fresh_parser():
+    """After `reset_parser`, every plain attribute of a MAVLink parser is as a new one's
+    (counters and start time aside): a new piece of parse state would show up here."""
+    src = wire.make_mav(1, 1)
+    good = wire.pack(src, src.heartbeat_encode(13, 0, 0, 0, 4))
+    mav, fresh = wire.make_mav(0, 0), wire.make_mav(0, 0)
+    mav.parse_buffer(b"\x01\x02" + good + good[:-3])  # garbage, a packet, a cut-off one
+    assert mav.buf_len() > 0
+    mavlink_compat.reset_parser(mav)
+    plain = (int, float, bool, str, bytes, bytearray, type(None))
+    a, b = vars(mav), vars(fresh)
+    assert set(a) == set(b)
+    differ = [
+        k
+        for k in a
+        if isinstance(b[k], plain) and a[k] != b[k] and not k.startswith("total_")
+        and k != "startup_time"
+    ]  # fmt: skip
+    assert differ == []
+    assert [m.get_type() for m in mav.parse_buffer(good)] == ["HEARTBEAT"]
+
+
+def test_pymavlink_internals_layout_and_crc():
+    rng = np.random.default_rng(4)
+    for cls in (
+        m2.MAVLink_highres_imu_message,
+        m2.MAVLink_attitude_message,
+        m2.MAVLink_actuator_output_status_message,
+        m2.MAVLink_global_position_int_message,
+    ):
+        lay = mavlink_compat.MessageLayout(cls)
+        assert lay.id_lo | lay.id_hi << 16 == cls.id and lay.extra == bytes((cls.crc_extra,))
+        assert lay.size == cls.unpacker.size == sum(
+            {"uint64_t": 8, "uint32_t": 4, "uint16_t": 2, "float": 4, "int32_t": 4,
+             "int16_t": 2, "uint8_t": 1}[t] * n
+            for t, n in zip(cls.fieldtypes, cls.lengths, strict=True)
+        )  # fmt: skip
+    with pytest.raises(TypeError, match="STATUSTEXT"):
+        mavlink_compat.MessageLayout(m2.MAVLink_statustext_message)  # char fields
+    for _ in range(50):
+        buf, extra = rng.bytes(int(rng.integers(1, 300))), rng.bytes(1)
+        c = m2.x25crc(buf)
+        c.accumulate(extra)
+        assert mavlink_compat.crc16(buf, extra) == c.crc
+
+
+def test_dialect_is_explicit_and_the_environment_untouched():
+    assert wire.mavlink2.__name__ == "pymavlink.dialects.v20.common"
+    assert wire.mavlink2.WIRE_PROTOCOL_VERSION == "2.0"
+    env = {k: v for k, v in os.environ.items() if k != "MAVLINK20"}
+    code = (
+        "import os, hexftc.link.wire, hexftc.link.transport, hexftc.link.companion, "
+        "sitl.mavlink_plant; print('MAVLINK20' in os.environ)"
+    )
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout.strip() == "False", r.stderr[-500:]
+
+
+def test_installed_pymavlink_is_in_the_pinned_range():
+    """The adapter is tested against the installed pymavlink; pyproject pins that range."""
+    from packaging.requirements import Requirement
+
+    deps = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]
+    (req,) = [Requirement(d) for d in deps if d.startswith("pymavlink")]
+    assert req.specifier and "<" in str(req.specifier)  # an upper bound
+    assert req.specifier.contains(importlib.metadata.version("pymavlink"))

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hexftc.link import mavlink_io as mio
+from hexftc.link import transport
 
 ROOT = Path(__file__).resolve().parent.parent
 MAVPROXY = Path(sys.executable).parent / "mavproxy.py"
@@ -54,8 +54,8 @@ class Console:
 
 @pytest.mark.skipif(not MAVPROXY.exists() and not shutil.which("mavproxy.py"), reason="MAVProxy")
 def test_mavproxy_detects_injects_and_sets_params(tmp_path):
-    base = mio.free_port_base()
-    gcs_port = mio.free_port_base(n=1)
+    base = transport.free_port_base()
+    gcs_port = transport.free_port_base(n=1)
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
     out = tmp_path / "run"

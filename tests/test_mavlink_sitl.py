@@ -19,14 +19,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from hexftc.link import mavlink_io as mio
+from hexftc.link import transport, wire
 from hexftc.outputs import provenance
 
 ROOT = Path(__file__).resolve().parent.parent
 SCEN = ROOT / "sitl" / "scenarios"
 PY = sys.executable
 TIMING_KEYS = {"controller_step_us"}  # wall-clock measurements, not flight data
-m2 = mio.mavlink2
+m2 = wire.mavlink2
 
 
 def _env():
@@ -37,7 +37,7 @@ def _env():
 
 def launch(out: Path, scenario, *extra: str, timeout_s: float = 240.0) -> dict:
     """Run `hexftc launch` in a subprocess; returns summary.json (asserts success)."""
-    base = mio.free_port_base()
+    base = transport.free_port_base()
     cmd = [PY, "-m", "hexftc.link.launch"] + ([str(scenario)] if scenario else [])
     cmd += ["--out", str(out), "--port-base", str(base), *extra]
     if "--gcs" not in extra:
@@ -160,46 +160,46 @@ def test_mavlogdump_reads_tlog(clean_run):
 def _malformed_traffic(base: int, stop: threading.Event, counts: dict) -> None:
     """Garbage, bad CRC, truncation, NaN/out-of-range fields, unknown targets, spoofed motors."""
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    gcs = mio.make_mav(255, 190)
-    spoof = mio.make_mav(1, 191)
+    gcs = wire.make_mav(255, 190)
+    spoof = wire.make_mav(1, 191)
     rng = np.random.default_rng(5)
-    valid_pt = mio.pack(gcs, mio.position_target_to_msg(gcs, 0, (0.0, 0.0, -10.0), 0.0, 191))
+    valid_pt = wire.pack(gcs, wire.position_target_to_msg(gcs, 0, (0.0, 0.0, -10.0), 0.0, 191))
     bad_pt = gcs.set_position_target_local_ned_encode(
-        0, 1, 191, 1, mio.POS_YAWRATE_TYPE_MASK, math.nan, 0, -10, 0, 0, 0, 0, 0, 0, 0, 0
+        0, 1, 191, 1, wire.POS_YAWRATE_TYPE_MASK, math.nan, 0, -10, 0, 0, 0, 0, 0, 0, 0, 0
     )
     far_pt = gcs.set_position_target_local_ned_encode(
-        0, 7, 191, 1, mio.POS_YAWRATE_TYPE_MASK, 5.0, 0, -10, 0, 0, 0, 0, 0, 0, 0, 0
+        0, 7, 191, 1, wire.POS_YAWRATE_TYPE_MASK, 5.0, 0, -10, 0, 0, 0, 0, 0, 0, 0, 0
     )  # system 7 does not exist
     wrong_comp = gcs.set_position_target_local_ned_encode(
-        0, 1, 42, 1, mio.POS_YAWRATE_TYPE_MASK, 5.0, 0, -10, 0, 0, 0, 0, 0, 0, 0, 0
+        0, 1, 42, 1, wire.POS_YAWRATE_TYPE_MASK, 5.0, 0, -10, 0, 0, 0, 0, 0, 0, 0, 0
     )
     while not stop.is_set():
-        good = mio.pack(gcs, gcs.heartbeat_encode(6, 8, 0, 0, 4))
-        crc = bytearray(mio.pack(gcs, bad_pt))
+        good = wire.pack(gcs, gcs.heartbeat_encode(6, 8, 0, 0, 4))
+        crc = bytearray(wire.pack(gcs, bad_pt))
         crc[-2] ^= 0x55
         pk = [
             rng.bytes(int(rng.integers(1, 280))),
             bytes(crc),
-            mio.pack(gcs, bad_pt)[:-5],
-            mio.pack(gcs, bad_pt),
-            mio.pack(gcs, far_pt),
-            mio.pack(gcs, wrong_comp),
-            mio.pack(gcs, gcs.param_set_encode(1, 1, b"SIM_MOT1_EFF", math.nan, 9)),
-            mio.pack(gcs, gcs.param_set_encode(1, 1, b"SIM_MOT1_EFF", 7.0, 9)),
-            mio.pack(gcs, gcs.command_long_encode(1, 1, 420, 0, 101, 1, math.nan, 0, 0, 0, 0)),
-            mio.pack(gcs, gcs.actuator_output_status_encode(0, 63, [0.0] * 32)),
+            wire.pack(gcs, bad_pt)[:-5],
+            wire.pack(gcs, bad_pt),
+            wire.pack(gcs, far_pt),
+            wire.pack(gcs, wrong_comp),
+            wire.pack(gcs, gcs.param_set_encode(1, 1, b"SIM_MOT1_EFF", math.nan, 9)),
+            wire.pack(gcs, gcs.param_set_encode(1, 1, b"SIM_MOT1_EFF", 7.0, 9)),
+            wire.pack(gcs, gcs.command_long_encode(1, 1, 420, 0, 101, 1, math.nan, 0, 0, 0, 0)),
+            wire.pack(gcs, gcs.actuator_output_status_encode(0, 63, [0.0] * 32)),
             good[:3] + b"\xff" * 40,  # length field lies
         ]
         for p in pk:
             s.sendto(p, ("127.0.0.1", base + 2))  # plant's ground-station port
-        for p in (valid_pt[:-1], mio.pack(gcs, bad_pt), rng.bytes(50)):
+        for p in (valid_pt[:-1], wire.pack(gcs, bad_pt), rng.bytes(50)):
             s.sendto(p, ("127.0.0.1", base + 1))  # companion directly
         nan_imu = spoof.highres_imu_encode(0, math.nan, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 63)
-        s.sendto(mio.pack(spoof, nan_imu), ("127.0.0.1", base + 1))
+        s.sendto(wire.pack(spoof, nan_imu), ("127.0.0.1", base + 1))
         act = [math.nan] * 6 + [0.0] * 26
         for p in (
-            mio.pack(spoof, spoof.actuator_output_status_encode(0, 63, act)),
-            mio.pack(spoof, spoof.actuator_output_status_encode(0, 63, [2.0] * 32)),
+            wire.pack(spoof, spoof.actuator_output_status_encode(0, 63, act)),
+            wire.pack(spoof, spoof.actuator_output_status_encode(0, 63, [2.0] * 32)),
             rng.bytes(30),
         ):
             s.sendto(p, ("127.0.0.1", base))  # plant's companion port
@@ -210,7 +210,7 @@ def _malformed_traffic(base: int, stop: threading.Event, counts: dict) -> None:
 
 def test_malformed_traffic_is_dropped_and_changes_nothing(clean_run, tmp_path):
     _, _, tr_clean = clean_run
-    base = mio.free_port_base()
+    base = transport.free_port_base()
     stop, counts = threading.Event(), {}
     th = threading.Thread(target=_malformed_traffic, args=(base, stop, counts), daemon=True)
     cmd = [PY, "-m", "hexftc.link.launch", str(SCEN / "rotor_fail.toml"), "--duration", "7"]
@@ -241,7 +241,7 @@ def test_set_position_target_from_pymavlink_client_moves_vehicle(tmp_path):
     os.environ["MAVLINK20"] = "1"
     from pymavlink import mavutil
 
-    gcs_port = mio.free_port_base(n=1)
+    gcs_port = transport.free_port_base(n=1)
     conn = mavutil.mavlink_connection(
         f"udpin:127.0.0.1:{gcs_port}", source_system=255, source_component=190
     )
@@ -254,7 +254,7 @@ def test_set_position_target_from_pymavlink_client_moves_vehicle(tmp_path):
             m = conn.recv_match(type="NAMED_VALUE_FLOAT", blocking=True, timeout=1)
             if m is not None and m.get_srcComponent() == 191:  # the companion is flying
                 conn.mav.set_position_target_local_ned_send(
-                    0, 1, 191, 1, mio.POS_YAWRATE_TYPE_MASK, *target, 0, 0, 0, 0, 0, 0, 0, 0
+                    0, 1, 191, 1, wire.POS_YAWRATE_TYPE_MASK, *target, 0, 0, 0, 0, 0, 0, 0, 0
                 )
                 res["sent"] = time.time()
         while time.time() < t_end and "seen" not in res:
@@ -300,7 +300,7 @@ def test_realtime_hover_reports_overruns_jitter_latency(tmp_path):
 
 
 def test_ctrl_c_leaves_readable_tlog_and_summary(tmp_path):
-    base = mio.free_port_base()
+    base = transport.free_port_base()
     cmd = [PY, "-m", "hexftc.link.launch", "--factory", "mavlink_standins", "--duration", "600"]
     cmd += ["--out", str(tmp_path), "--port-base", str(base), "--gcs", "none", "--realtime"]
     proc = subprocess.Popen(cmd, env=_env(), stderr=subprocess.PIPE, text=True)

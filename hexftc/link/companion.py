@@ -31,13 +31,14 @@ import numpy as np
 
 from hexftc import args as cli_args
 from hexftc.control.allocation import ALLOCATORS
-from hexftc.link import mavlink_io as mio
+from hexftc.link import transport, wire
 from hexftc.link.factory import load as load_factory
+from hexftc.link.gcpacer import GcPacer
 from hexftc.outputs import provenance
 
-m2 = mio.mavlink2
+m2 = wire.mavlink2
 TELEMETRY_PERIOD_US = 100_000  # LAM1..6 and POSITION_TARGET_LOCAL_NED, simulation time
-ACCEPTED_TARGET_COMPONENTS = (0, mio.COMPID_PLANT, mio.COMPID_COMPANION)
+ACCEPTED_TARGET_COMPONENTS = (0, wire.COMPID_PLANT, wire.COMPID_COMPANION)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -69,12 +70,12 @@ class CompanionNode:
         self.warm_up_s = warm(self.scenario) if warm is not None else 0.0
         self.lockstep = bool(args.lockstep)
         self.args = args
-        self.mav = mio.make_mav(mio.SYSID, mio.COMPID_COMPANION)
+        self.mav = wire.make_mav(wire.SYSID, wire.COMPID_COMPANION)
         base = int(args.port_base)
-        self.sock = mio.udp_socket(base + 1)
+        self.sock = transport.udp_socket(base + 1)
         self.plant_addr = ("127.0.0.1", base)
-        self.parser = mio.DatagramParser()
-        self.link = mio.LinkStats()
+        self.parser = wire.DatagramParser()
+        self.link = transport.LinkStats()
         self.trace = self.f.TraceRecorder() if args.trace else None
         self.stop = False
         self.dropped: dict[str, int] = {}
@@ -107,7 +108,7 @@ class CompanionNode:
             self._drop("send_error")
 
     def statustext(self, text: str, severity: int = m2.MAV_SEVERITY_INFO) -> None:
-        self.send([mio.pack(self.mav, self.mav.statustext_encode(severity, text[:50].encode()))])
+        self.send([wire.pack(self.mav, self.mav.statustext_encode(severity, text[:50].encode()))])
 
     def heartbeat_if_due(self) -> None:
         now = time.monotonic()
@@ -116,7 +117,7 @@ class CompanionNode:
             hb = self.mav.heartbeat_encode(
                 m2.MAV_TYPE_ONBOARD_CONTROLLER, m2.MAV_AUTOPILOT_INVALID, 0, 0, m2.MAV_STATE_ACTIVE
             )
-            self.send([mio.pack(self.mav, hb)])
+            self.send([wire.pack(self.mav, hb)])
 
     # ------------------------------------------------------------ input
 
@@ -125,21 +126,21 @@ class CompanionNode:
         t = msg.get_type()
         try:
             if t == "HIGHRES_IMU":
-                self.imu = mio.msg_to_imu(msg)
+                self.imu = wire.msg_to_imu(msg)
                 return True
             if t == "ATTITUDE":
-                self.att = mio.msg_to_attitude(msg)
+                self.att = wire.msg_to_attitude(msg)
             elif t == "GLOBAL_POSITION_INT":
-                self.gps = mio.msg_to_gps(msg)
+                self.gps = wire.msg_to_gps(msg)
             elif t == "SET_POSITION_TARGET_LOCAL_NED":
-                if msg.target_system not in (0, mio.SYSID) or (
+                if msg.target_system not in (0, wire.SYSID) or (
                     msg.target_component not in ACCEPTED_TARGET_COMPONENTS
                 ):
                     self._drop("unknown_target")
                     return False
-                pos, yaw_rate = mio.msg_to_position_target(msg)
+                pos, yaw_rate = wire.msg_to_position_target(msg)
                 self.ctrl.set_position_command(pos, yaw_rate)
-        except mio.MavlinkInputError:
+        except wire.MavlinkInputError:
             self._drop(f"bad_{t.lower()}")
         return False
 
@@ -150,7 +151,7 @@ class CompanionNode:
         t0 = time.perf_counter()
         try:
             u = self.ctrl.command(imu, self.att, self.gps)
-            if len(u) != mio.N_MOTORS or not all(map(math.isfinite, u)):
+            if len(u) != wire.N_MOTORS or not all(map(math.isfinite, u)):
                 raise ValueError(f"controller output {u!r}")
         except Exception as exc:  # noqa: BLE001 - a bad step must not reach the motors
             self.step_errors += 1
@@ -159,14 +160,14 @@ class CompanionNode:
             u = None
         self.gps = None  # each fix goes to the controller once
         if u is None:
-            u = self.u_good if self.u_good is not None else [0.0] * mio.N_MOTORS
+            u = self.u_good if self.u_good is not None else [0.0] * wire.N_MOTORS
         else:
             clipped = [min(1.0, max(0.0, x)) for x in u]
             if clipped != u:
                 self.guarded += 1
             u = clipped
             self.u_good = u
-        pkt = mio.pack_u_bar(self.mav, imu.time_us, u)
+        pkt = wire.pack_u_bar(self.mav, imu.time_us, u)
         self.send([pkt])
         t_sent = time.perf_counter()
         self.last_packet = pkt
@@ -183,7 +184,7 @@ class CompanionNode:
         self.step_s.append(t2 - t0)  # the whole period's work (command + learn)
         if not self.lockstep:
             self.start_wall.append(t0)
-            if t_sent - rx_wall > mio.PERIOD_US * 1e-6:  # the answer was late
+            if t_sent - rx_wall > wire.PERIOD_US * 1e-6:  # the answer was late
                 self.overruns += 1
         if self.trace is not None:
             self.trace.append(self.f.controller_row(self.ctrl, imu.time_us * 1e-6))
@@ -206,7 +207,7 @@ class CompanionNode:
         self.next_telemetry_us = t_us + TELEMETRY_PERIOD_US
         mav, ms = self.mav, t_us // 1000
         pk = [
-            mio.pack(mav, mav.named_value_float_encode(ms, f"LAM{i + 1}".encode(), float(v)))
+            wire.pack(mav, mav.named_value_float_encode(ms, f"LAM{i + 1}".encode(), float(v)))
             for i, v in enumerate(self.ctrl.lam_hat)
         ]
         x_d, v_d = tuple(self.ctrl.x_d), tuple(self.ctrl.v_d)
@@ -220,13 +221,13 @@ class CompanionNode:
             pt = mav.position_target_local_ned_encode(
                 ms, m2.MAV_FRAME_LOCAL_NED, mask, *x_d, *v_d, 0.0, 0.0, 0.0, 0.0, 0.0
             )
-            pk.append(mio.pack(mav, pt))
+            pk.append(wire.pack(mav, pt))
         self.send(pk)
 
     # ------------------------------------------------------------ loop
 
     def run(self) -> int:
-        self.gc = mio.GcPacer()
+        self.gc = GcPacer()
         try:
             return self._loop()
         finally:
@@ -248,7 +249,7 @@ class CompanionNode:
             rx_wall = time.perf_counter()
             self.last_rx_wall = now
             pending = None  # real time: newest sample of this batch
-            for data, _addr in mio.recv_all(self.sock):
+            for data, _addr in transport.recv_all(self.sock):
                 for msg in self.parser.parse(data):
                     self.link.on_message(msg)
                     if not self.handle(msg):
@@ -283,7 +284,7 @@ class CompanionNode:
             "dropped": dict(self.dropped),
             "guarded_commands": self.guarded,
             "step_errors": self.step_errors,
-            "step_time_ms": mio.stats_ms(st),
+            "step_time_ms": transport.stats_ms(st),
             "gc_collections": list(self.gc.collections) if self.gc is not None else None,
             "allocator": getattr(getattr(self.ctrl, "cfg", None), "allocator", None),
             "nss": getattr(getattr(self.ctrl, "cfg", None), "nss", None),
@@ -293,7 +294,7 @@ class CompanionNode:
             per = np.diff(np.asarray(self.start_wall)) * 1e3
             d["overruns"] = self.overruns
             d["skipped_samples"] = self.skipped
-            d["period_ms"] = mio.stats_ms(per)
+            d["period_ms"] = transport.stats_ms(per)
             d["period_jitter_ms"] = float(np.std(per)) if per.size else None
         return d
 
@@ -307,7 +308,7 @@ class CompanionNode:
 
 
 def run_cli(args) -> int:
-    return mio.run_node(CompanionNode(args))
+    return transport.run_node(CompanionNode(args))
 
 
 def main(argv=None) -> int:

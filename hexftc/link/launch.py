@@ -27,7 +27,7 @@ import numpy as np
 
 from hexftc import args as cli_args
 from hexftc.control.allocation import ALLOCATORS
-from hexftc.link import mavlink_io as mio
+from hexftc.link import transport
 from hexftc.link.factory import load as load_factory
 from hexftc.outputs import provenance
 from hexftc.outputs.metrics import format_summary, jsonable
@@ -37,7 +37,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     cli_args.add_scenario(p)
     p.add_argument("--out", required=True, help="output directory")
     cli_args.add_mode(p)
-    cli_args.add_gcs(p, mio.DEFAULT_GCS_URL)
+    cli_args.add_gcs(p, transport.DEFAULT_GCS_URL)
     cli_args.add_run_overrides(p)
     cli_args.add_port_base(p)
     cli_args.add_controller_overrides(p, ALLOCATORS)
@@ -56,7 +56,7 @@ def _commands(args, out: Path) -> tuple[list[str], list[str]]:
     plant = [py, "-m", "sitl.mavlink_plant", *common]
     plant += ["--tlog", str(out / "telemetry.tlog"), "--trace", str(out / "plant_trace.npz")]
     plant += ["--stats", str(out / "plant_stats.json")]
-    for url in args.gcs or [mio.DEFAULT_GCS_URL]:
+    for url in args.gcs or [transport.DEFAULT_GCS_URL]:
         plant += ["--gcs", url]
     if args.duration is not None:
         plant += ["--duration", repr(float(args.duration))]

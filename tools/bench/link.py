@@ -26,11 +26,11 @@ def _launch_help() -> str:
 
 def launch(mode: str, duration_s: float | None, timeout_s: float) -> dict:
     """Run `hexftc launch` (lockstep or realtime) on the paper scenario; its summary.json."""
-    from hexftc.link import mavlink_io as mio
+    from hexftc.link import transport
 
     with tempfile.TemporaryDirectory(prefix="hexftc_bench_") as tmp:
         cmd = [sys.executable, "-m", "hexftc.cli", "launch", str(PAPER), "--out", tmp]
-        cmd += ["--gcs", "none", "--port-base", str(mio.free_port_base()), f"--{mode}"]
+        cmd += ["--gcs", "none", "--port-base", str(transport.free_port_base()), f"--{mode}"]
         if "--no-figures" in _launch_help():
             cmd.append("--no-figures")  # figures are drawn after the run; not measured here
         if duration_s is not None:

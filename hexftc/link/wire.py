@@ -1,38 +1,36 @@
-"""MAVLink 2 wire format of the SITL pair: encode/decode, validation, tlog, UDP helpers.
+"""MAVLink 2 wire format of the SITL pair: encode/decode and validation of its messages, the fast
+framing of the 333 Hz ones, and the datagram parser. No sockets (those are `hexftc.link.transport`).
 
 Shared by the plant process (`sitl.mavlink_plant`) and the companion (`hexftc.link.companion`).
 Sensor samples (`hexftc.model.sensing`) map 1:1 onto HIGHRES_IMU, ATTITUDE and GLOBAL_POSITION_INT;
 the normalised rotor commands u_bar (eq. 15) onto ACTUATOR_OUTPUT_STATUS.actuator[0..5].
 Decoders validate: a non-finite or out-of-range field raises `MavlinkInputError` naming it, so
-the shells drop and count bad traffic instead of passing a NaN on.
-
-Ports (`port_base` N): plant <- companion on N, companion on N+1, plant's ground-station
-socket on N+2 (it sends to every `--gcs` address and answers whoever talks to it).
+the shells drop and count bad traffic instead of passing a NaN on. Dialect: MAVLink 2 `common`
+(`mavlink2`, from `hexftc.link.mavlink_compat`, the one place that uses pymavlink internals).
 """
 
 from __future__ import annotations
 
 import math
-import os
-import signal
-import socket
 import struct
 
-os.environ["MAVLINK20"] = "1"  # before any pymavlink.mavutil import in this process
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
-
-from hexftc.link.gcpacer import GcPacer  # noqa: F401 - re-exported for the shells
-from hexftc.model.sensing import AttitudeSample, GpsSample, ImuSample  # noqa: E402
+from hexftc.link.mavlink_compat import (
+    MessageLayout,
+    crc16,
+    crc_checks_enabled,
+    mark_decoded,
+    mavlink2,
+    reset_parser,
+)
+from hexftc.model.sensing import AttitudeSample, GpsSample, ImuSample
 
 SYSID = 1
 COMPID_PLANT = mavlink2.MAV_COMP_ID_AUTOPILOT1  # 1
 COMPID_COMPANION = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 PERIOD_US = 3000  # control / sensor period of the pair, us
-DEFAULT_PORT_BASE = 14600
-DEFAULT_GCS_URL = "udp:127.0.0.1:14550"
 N_MOTORS = 6
 ACTIVE_MASK = (1 << N_MOTORS) - 1  # ACTUATOR_OUTPUT_STATUS.active: actuator[0..5] used
-EARTH_RADIUS_M = 6378137.0
+
 # SET_POSITION_TARGET_LOCAL_NED: position valid, velocity/accel/yaw ignored, yaw rate valid.
 POS_YAWRATE_TYPE_MASK = (
     mavlink2.POSITION_TARGET_TYPEMASK_VX_IGNORE
@@ -187,35 +185,12 @@ def msg_to_u_bar(msg) -> tuple:
 
 _HDR2 = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sys, comp, id lo, id hi
 _CRC16 = struct.Struct("<H")
-_mcrf4xx = getattr(mavlink2, "mcrf4xx", None)
 
 
-def _crc(buf: bytes, extra: bytes) -> int:
-    """X.25 CRC of `buf` then the crc_extra byte, as pymavlink's `x25crc` computes it."""
-    if _mcrf4xx is not None:
-        return _mcrf4xx(extra, _mcrf4xx(buf, 0xFFFF))
-    c = mavlink2.x25crc(buf)
-    c.accumulate(extra)
-    return c.crc
+class _Wire(MessageLayout):
+    """A message type's layout (`MessageLayout`, from its pymavlink class) and its framing."""
 
-
-class _Wire:
-    """One message type's wire layout, taken from its pymavlink class."""
-
-    __slots__ = ("cls", "id_lo", "id_hi", "payload", "size", "extra", "fields")
-
-    def __init__(self, cls) -> None:
-        if cls.orders != list(range(len(cls.orders))) or any(
-            t == "char" for t in cls.fieldtypes
-        ):  # the fast decoder assumes wire order = field order and no strings
-            raise TypeError(f"{cls.msgname}: not a fast-path message layout")
-        self.cls = cls
-        self.id_lo, self.id_hi = cls.id & 0xFFFF, cls.id >> 16
-        self.payload = cls.unpacker  # struct of the payload in wire order
-        self.size = cls.unpacker.size
-        self.extra = bytes((cls.crc_extra,))
-        # (start, length) in the unpacked tuple of each field (arrays as lists)
-        self.fields = None if sum(cls.lengths) == len(cls.lengths) else _array_fields(cls)
+    __slots__ = ()
 
     def frame(self, mav, payload: bytes) -> bytes:
         """Header + payload (trailing zeros cut, MAVLink 2) + CRC; advances mav.seq."""
@@ -225,15 +200,7 @@ class _Wire:
         )
         body = hdr[1:] + p
         mav.seq = (mav.seq + 1) & 0xFF
-        return b"\xfd" + body + _CRC16.pack(_crc(body, self.extra))
-
-
-def _array_fields(cls) -> tuple:
-    out, tip = [], 0
-    for n in cls.lengths:
-        out.append((tip, n))
-        tip += n
-    return tuple(out)
+        return b"\xfd" + body + _CRC16.pack(crc16(body, self.extra))
 
 
 _W_IMU = _Wire(mavlink2.MAVLink_highres_imu_message)
@@ -332,18 +299,7 @@ def msg_to_position_target(msg) -> tuple[tuple[float, float, float], float]:
     return pos, r
 
 
-def ned_to_lla(home_lla, ned_m) -> tuple[float, float, float]:
-    """Flat-earth NED offset (m) from home (deg, deg, m) -> (lat_deg, lon_deg, alt_m).
-
-    Display only (ground-station telemetry of the true state); the sensor models own the GPS.
-    """
-    lat0, lon0, alt0 = home_lla
-    lat = lat0 + math.degrees(ned_m[0] / EARTH_RADIUS_M)
-    lon = lon0 + math.degrees(ned_m[1] / (EARTH_RADIUS_M * math.cos(math.radians(lat0))))
-    return lat, lon, alt0 - ned_m[2]
-
-
-# ---------------------------------------------------------------- parsing and statistics
+# ---------------------------------------------------------------- parsing
 
 
 class DatagramParser:
@@ -358,7 +314,7 @@ class DatagramParser:
 
     def __init__(self, fast: bool = True) -> None:
         self._mav = make_mav(0, 0)
-        self._fast = bool(fast) and not mavlink2.MAVLINK_IGNORE_CRC
+        self._fast = bool(fast) and crc_checks_enabled()
         self.bad = 0  # bad CRC, bad prefix, unknown id, truncated packets
 
     def parse(self, data: bytes) -> list:
@@ -373,7 +329,6 @@ class DatagramParser:
         n = len(data)
         i = 0
         fast = _FAST_DECODE
-        header = mavlink2.MAVLink_header
         while n - i >= 12 and data[i] == 253 and data[i + 2] == 0:  # unsigned MAVLink 2
             mlen = data[i + 1]
             end = i + 12 + mlen
@@ -382,7 +337,7 @@ class DatagramParser:
             msg_id = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
             w = fast.get(msg_id)
             crc = data[end - 2] | data[end - 1] << 8
-            if w is None or _crc(data[i + 1 : end - 2], w.extra) != crc:
+            if w is None or crc16(data[i + 1 : end - 2], w.extra) != crc:
                 self._slow(data[i:end], out)  # other type or bad CRC: pymavlink decides
                 i = end
                 continue
@@ -396,13 +351,7 @@ class DatagramParser:
                 m = w.cls(*t)
             else:
                 m = w.cls(*[t[a] if k == 1 else list(t[a : a + k]) for a, k in w.fields])
-            # what MAVLink.decode sets (including its _payload offset)
-            pkt = bytearray(data[i:end])
-            m._signed = False
-            m._msgbuf = pkt
-            m._payload = pkt[6:-2]
-            m._crc = crc
-            m._header = header(msg_id, 0, data[i + 3], mlen, data[i + 4], data[i + 5], data[i + 6])
+            mark_decoded(m, bytearray(data[i:end]), crc, msg_id)  # as MAVLink.decode does
             out.append(m)
             i = end
         if i < n:
@@ -418,161 +367,9 @@ class DatagramParser:
             msgs = [None]
         if mav.buf_len() > 0:  # a packet cut short by the datagram end
             self.bad += 1
-        mav.buf = bytearray()
-        mav.buf_index = 0
-        mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
+        reset_parser(mav)
         for m in msgs:
             if m is None or isinstance(m, mavlink2.MAVLink_bad_data | mavlink2.MAVLink_unknown):
                 self.bad += 1
             else:
                 out.append(m)
-
-
-class LinkStats:
-    """Counts received messages and sequence-number gaps (losses) per (sysid, compid)."""
-
-    def __init__(self) -> None:
-        self.received = 0
-        self.lost = 0
-        self.duplicates = 0
-        self._last_seq: dict[tuple[int, int], int] = {}
-
-    def on_message(self, msg) -> None:
-        self.received += 1
-        h = msg.get_header()
-        key = (h.srcSystem, h.srcComponent)
-        last = self._last_seq.get(key)
-        if last is not None:
-            if h.seq == last:
-                self.duplicates += 1  # a resent datagram
-                return
-            self.lost += (h.seq - last - 1) & 0xFF
-        self._last_seq[key] = h.seq
-
-    def as_dict(self) -> dict:
-        return {"received": self.received, "lost": self.lost, "duplicates": self.duplicates}
-
-
-def stats_ms(x) -> dict:
-    """n, mean, std, p50, p99, max of a sequence of durations already in ms."""
-    import numpy as np
-
-    x = np.asarray(x, dtype=float)
-    if x.size == 0:
-        return {"n": 0}
-    return {
-        "n": int(x.size),
-        "mean": float(np.mean(x)),
-        "std": float(np.std(x)),
-        "p50": float(np.percentile(x, 50)),
-        "p99": float(np.percentile(x, 99)),
-        "max": float(np.max(x)),
-    }
-
-
-# ---------------------------------------------------------------- tlog
-
-
-class TlogWriter:
-    """The standard .tlog: per message an 8-byte big-endian unix time (us) + the raw packet.
-
-    `write` takes the timestamp from the caller (the shell owns the clock). Buffered; call
-    `flush` periodically and `close` at exit so an interrupted run still leaves a readable log.
-    """
-
-    _ts = struct.Struct(">Q")
-
-    def __init__(self, path) -> None:
-        self._f = open(path, "wb", buffering=1 << 16)  # noqa: SIM115 - closed in close()
-        self.records = 0
-
-    def write(self, time_unix_us: int, packet: bytes) -> None:
-        self._f.write(self._ts.pack(time_unix_us) + bytes(packet))
-        self.records += 1
-
-    def flush(self) -> None:
-        self._f.flush()
-
-    def close(self) -> None:
-        if not self._f.closed:
-            self._f.close()
-
-
-# ---------------------------------------------------------------- UDP
-
-
-def parse_udp_url(url: str) -> tuple[str, int]:
-    """'udp:HOST:PORT' (or 'udpout:', or 'HOST:PORT') -> (host, port); IPv4 literals only."""
-    s = url
-    for prefix in ("udpout:", "udp:"):
-        if s.startswith(prefix):
-            s = s[len(prefix) :]
-    host, sep, port = s.rpartition(":")
-    if host == "localhost":
-        host = "127.0.0.1"
-    try:
-        socket.inet_aton(host)
-        p = int(port)
-    except (OSError, ValueError):
-        raise ValueError(f"ground-station URL {url!r}: want udp:A.B.C.D:PORT") from None
-    if not sep or not 0 < p < 65536:
-        raise ValueError(f"ground-station URL {url!r}: port out of range")
-    return host, p
-
-
-def udp_socket(port: int, host: str = "127.0.0.1") -> socket.socket:
-    """A non-blocking UDP socket bound to host:port (0 = ephemeral)."""
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-    s.bind((host, port))
-    s.setblocking(False)
-    return s
-
-
-def recv_all(sock: socket.socket, limit: int = 1000) -> list[tuple[bytes, tuple]]:
-    """Every datagram waiting on a non-blocking socket (at most `limit`)."""
-    out = []
-    for _ in range(limit):
-        try:
-            out.append(sock.recvfrom(65535))
-        except (BlockingIOError, InterruptedError):
-            break
-        except ConnectionRefusedError:  # ICMP from an earlier send to a closed port
-            continue
-    return out
-
-
-def free_port_base(n: int = 3, start: int = 20000, stop: int = 60000, seed=None) -> int:
-    """A base port N with N..N+n-1 bindable on 127.0.0.1 now (random start, for tests)."""
-    import random
-
-    rnd = random.Random(seed)
-    for _ in range(200):
-        base = rnd.randrange(start, stop - n)
-        socks = []
-        try:
-            for k in range(n):
-                socks.append(udp_socket(base + k))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free UDP port range found on 127.0.0.1")
-
-
-def run_node(node) -> int:
-    """Run a shell's `node.run()` with SIGINT/SIGTERM setting `node.stop` (a clean stop that
-    still writes logs and stats), `node.close()` always, the old handlers restored."""
-
-    def _stop(signum, frame):  # noqa: ARG001
-        node.stop = True
-
-    old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        return node.run()
-    finally:
-        node.close()
-        for s, h in old.items():
-            signal.signal(s, h)

@@ -1,0 +1,164 @@
+"""Transport of the SITL pair: UDP sockets on 127.0.0.1, link statistics, the .tlog writer and
+the signal-safe run loop of a shell process. The bytes themselves are `hexftc.link.wire`'s.
+
+Ports (`port_base` N, `hexftc.args`): plant <- companion on N, companion on N+1, plant's
+ground-station socket on N+2 (it sends to every `--gcs` address and answers whoever talks to it).
+"""
+
+from __future__ import annotations
+
+import signal
+import socket
+import struct
+
+DEFAULT_GCS_URL = "udp:127.0.0.1:14550"
+
+
+class LinkStats:
+    """Counts received messages and sequence-number gaps (losses) per (sysid, compid)."""
+
+    def __init__(self) -> None:
+        self.received = 0
+        self.lost = 0
+        self.duplicates = 0
+        self._last_seq: dict[tuple[int, int], int] = {}
+
+    def on_message(self, msg) -> None:
+        self.received += 1
+        h = msg.get_header()
+        key = (h.srcSystem, h.srcComponent)
+        last = self._last_seq.get(key)
+        if last is not None:
+            if h.seq == last:
+                self.duplicates += 1  # a resent datagram
+                return
+            self.lost += (h.seq - last - 1) & 0xFF
+        self._last_seq[key] = h.seq
+
+    def as_dict(self) -> dict:
+        return {"received": self.received, "lost": self.lost, "duplicates": self.duplicates}
+
+
+def stats_ms(x) -> dict:
+    """n, mean, std, p50, p99, max of a sequence of durations already in ms."""
+    import numpy as np
+
+    x = np.asarray(x, dtype=float)
+    if x.size == 0:
+        return {"n": 0}
+    return {
+        "n": int(x.size),
+        "mean": float(np.mean(x)),
+        "std": float(np.std(x)),
+        "p50": float(np.percentile(x, 50)),
+        "p99": float(np.percentile(x, 99)),
+        "max": float(np.max(x)),
+    }
+
+
+# ---------------------------------------------------------------- tlog
+
+
+class TlogWriter:
+    """The standard .tlog: per message an 8-byte big-endian unix time (us) + the raw packet.
+
+    `write` takes the timestamp from the caller (the shell owns the clock). Buffered; call
+    `flush` periodically and `close` at exit so an interrupted run still leaves a readable log.
+    """
+
+    _ts = struct.Struct(">Q")
+
+    def __init__(self, path) -> None:
+        self._f = open(path, "wb", buffering=1 << 16)  # noqa: SIM115 - closed in close()
+        self.records = 0
+
+    def write(self, time_unix_us: int, packet: bytes) -> None:
+        self._f.write(self._ts.pack(time_unix_us) + bytes(packet))
+        self.records += 1
+
+    def flush(self) -> None:
+        self._f.flush()
+
+    def close(self) -> None:
+        if not self._f.closed:
+            self._f.close()
+
+
+# ---------------------------------------------------------------- UDP
+
+
+def parse_udp_url(url: str) -> tuple[str, int]:
+    """'udp:HOST:PORT' (or 'udpout:', or 'HOST:PORT') -> (host, port); IPv4 literals only."""
+    s = url
+    for prefix in ("udpout:", "udp:"):
+        if s.startswith(prefix):
+            s = s[len(prefix) :]
+    host, sep, port = s.rpartition(":")
+    if host == "localhost":
+        host = "127.0.0.1"
+    try:
+        socket.inet_aton(host)
+        p = int(port)
+    except (OSError, ValueError):
+        raise ValueError(f"ground-station URL {url!r}: want udp:A.B.C.D:PORT") from None
+    if not sep or not 0 < p < 65536:
+        raise ValueError(f"ground-station URL {url!r}: port out of range")
+    return host, p
+
+
+def udp_socket(port: int, host: str = "127.0.0.1") -> socket.socket:
+    """A non-blocking UDP socket bound to host:port (0 = ephemeral)."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+    s.bind((host, port))
+    s.setblocking(False)
+    return s
+
+
+def recv_all(sock: socket.socket, limit: int = 1000) -> list[tuple[bytes, tuple]]:
+    """Every datagram waiting on a non-blocking socket (at most `limit`)."""
+    out = []
+    for _ in range(limit):
+        try:
+            out.append(sock.recvfrom(65535))
+        except (BlockingIOError, InterruptedError):
+            break
+        except ConnectionRefusedError:  # ICMP from an earlier send to a closed port
+            continue
+    return out
+
+
+def free_port_base(n: int = 3, start: int = 20000, stop: int = 60000, seed=None) -> int:
+    """A base port N with N..N+n-1 bindable on 127.0.0.1 now (random start, for tests)."""
+    import random
+
+    rnd = random.Random(seed)
+    for _ in range(200):
+        base = rnd.randrange(start, stop - n)
+        socks = []
+        try:
+            for k in range(n):
+                socks.append(udp_socket(base + k))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise RuntimeError("no free UDP port range found on 127.0.0.1")
+
+
+def run_node(node) -> int:
+    """Run a shell's `node.run()` with SIGINT/SIGTERM setting `node.stop` (a clean stop that
+    still writes logs and stats), `node.close()` always, the old handlers restored."""
+
+    def _stop(signum, frame):  # noqa: ARG001
+        node.stop = True
+
+    old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        return node.run()
+    finally:
+        node.close()
+        for s, h in old.items():
+            signal.signal(s, h)
