@@ -16,7 +16,7 @@ import sys
 SUBCOMMANDS = {
     "sim": "hexftc.sim",
     "launch": "hexftc.link.launch",
-    "plant": "sitl.mavlink_plant",
+    "plant": "sitl.autopilot.node",
     "companion": "hexftc.link.companion",
     "figures": "hexftc.outputs.make",
 }

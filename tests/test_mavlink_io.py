@@ -406,7 +406,7 @@ def test_dialect_is_explicit_and_the_environment_untouched():
     env = {k: v for k, v in os.environ.items() if k != "MAVLINK20"}
     code = (
         "import os, hexftc.link.wire, hexftc.link.transport, hexftc.link.companion, "
-        "sitl.mavlink_plant; print('MAVLINK20' in os.environ)"
+        "sitl.autopilot.node; print('MAVLINK20' in os.environ)"
     )
     r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
     assert r.returncode == 0 and r.stdout.strip() == "False", r.stderr[-500:]

@@ -1,6 +1,6 @@
 """`hexftc launch`: run the MAVLink SITL pair (plant + companion) through a scenario.
 
-Starts `sitl.mavlink_plant` and `hexftc.link.companion` as subprocesses (`sys.executable -m ...`),
+Starts `sitl.autopilot.node` and `hexftc.link.companion` as subprocesses (`sys.executable -m ...`),
 waits for the plant to finish the scenario, stops the companion, then writes into --out:
   telemetry.tlog   every MAVLink message both ways (written by the plant, the hub of the link)
   trace.npz        plant rows and controller rows merged by time (same keys as `hexftc sim`)
@@ -53,7 +53,7 @@ def _commands(args, out: Path) -> tuple[list[str], list[str]]:
     common.append("--lockstep" if args.lockstep else "--realtime")
     if args.scenario is not None:
         common.insert(0, str(args.scenario))
-    plant = [py, "-m", "sitl.mavlink_plant", *common]
+    plant = [py, "-m", "sitl.autopilot.node", *common]
     plant += ["--tlog", str(out / "telemetry.tlog"), "--trace", str(out / "plant_trace.npz")]
     plant += ["--stats", str(out / "plant_stats.json")]
     for url in args.gcs or [transport.DEFAULT_GCS_URL]:

@@ -33,22 +33,15 @@ from hexftc import args as cli_args
 from hexftc.link import transport, wire
 from hexftc.link.gcpacer import GcPacer
 from hexftc.model.geodesy import LocalFrame
-from hexftc.model.rotation import quat_to_euler
 from hexftc.outputs import provenance
+from sitl.autopilot.services import LOCAL_TYPES, Services
+from sitl.autopilot.telemetry import Telemetry
 from sitl.build import CRASH_GRACE_S
 
 m2 = wire.mavlink2
 PERIOD_S = wire.PERIOD_US * 1e-6
 SUBSTEP_US = 1000  # real-time plant step, us
 RESEND_AFTER_S = 0.2  # lockstep: resend the sensor datagram if unanswered this long (wall)
-PARAM_NAMES = tuple(f"SIM_MOT{i}_EFF" for i in range(1, wire.N_MOTORS + 1))
-# Ground-station telemetry periods, simulation time, us.
-GCS_PERIOD_US = {"fast": 40_000, "slow": 100_000, "status": 1_000_000}
-# Messages the plant answers itself; they are not forwarded to the companion unless addressed
-# to it (an INJECT_FAILURE or SIM_MOTn_EFF must never reach the controller).
-LOCAL_TYPES = frozenset(
-    {"PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET", "COMMAND_LONG", "COMMAND_INT"}
-)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -115,9 +108,8 @@ class PlantNode:
         self.unanswered = 0
         self.companion_seen = False
         self.last_gps = None
-        self.next_gcs = dict.fromkeys(GCS_PERIOD_US, 0)
-        self.next_hb_wall = 0.0
-        self.next_flush_wall = 0.0
+        self.services = Services(self)
+        self.telemetry = Telemetry(self)
         self.t_us = 0
         self.wall0 = time.perf_counter()
         self.gc = None  # GcPacer while the loop runs
@@ -129,7 +121,7 @@ class PlantNode:
         if self.tlog is not None:
             self.tlog.write(time.time_ns() // 1000, packet)
 
-    def _pack(self, msg, mav=None) -> bytes:
+    def pack(self, msg, mav=None) -> bytes:
         buf = wire.pack(mav or self.mav, msg)
         self._log(buf)
         return buf
@@ -138,7 +130,7 @@ class PlantNode:
         try:
             self.sock_c.sendto(b"".join(packets), self.companion_addr)
         except OSError:
-            self._drop("send_companion_error")
+            self.drop("send_companion_error")
 
     def send_gcs(self, packets: list[bytes]) -> None:
         if not packets:
@@ -148,14 +140,14 @@ class PlantNode:
             try:
                 self.sock_g.sendto(data, addr)
             except OSError:
-                self._drop("send_gcs_error")
+                self.drop("send_gcs_error")
 
     def statustext(self, text: str, severity: int = m2.MAV_SEVERITY_INFO) -> None:
         """To the ground stations only (never to the companion)."""
         msg = self.mav.statustext_encode(severity, text[:50].encode())
-        self.send_gcs([self._pack(msg)])
+        self.send_gcs([self.pack(msg)])
 
-    def _drop(self, why: str) -> None:
+    def drop(self, why: str) -> None:
         self.dropped[why] = self.dropped.get(why, 0) + 1
 
     # ------------------------------------------------------------ receiving / routing
@@ -185,7 +177,7 @@ class PlantNode:
     def from_companion(self, msg) -> None:
         h = msg.get_header()
         if h.srcSystem != wire.SYSID or h.srcComponent != wire.COMPID_COMPANION:
-            self._drop("companion_link_foreign_source")
+            self.drop("companion_link_foreign_source")
             return
         self.companion_seen = True
         t = msg.get_type()
@@ -193,11 +185,11 @@ class PlantNode:
             try:
                 u = wire.msg_to_u_bar(msg)
             except wire.MavlinkInputError:
-                self._drop("bad_actuator_output")
+                self.drop("bad_actuator_output")
                 return
             tu = int(msg.time_usec)
             if tu <= self.answer_time_us:
-                self._drop("duplicate_actuator_output")  # answer to a resent sample
+                self.drop("duplicate_actuator_output")  # answer to a resent sample
                 return
             self.answer_time_us = tu
             self.u_bar = u
@@ -207,14 +199,14 @@ class PlantNode:
             return
         ts = getattr(msg, "target_system", None)
         if ts is not None and ts == wire.SYSID and getattr(msg, "target_component", 0) in (0, 1):
-            self.handle_local(msg)
+            self.services.handle(msg)
             return
         self.send_gcs([bytes(msg.get_msgbuf())])  # companion telemetry -> ground stations
 
     def from_gcs(self, msg) -> None:
         t = msg.get_type()
         if t == "ACTUATOR_OUTPUT_STATUS":
-            self._drop("gcs_actuator_output")  # motors obey the companion only
+            self.drop("gcs_actuator_output")  # motors obey the companion only
             return
         ts = getattr(msg, "target_system", None)
         tc = getattr(msg, "target_component", None)
@@ -222,187 +214,25 @@ class PlantNode:
             self.send_companion([bytes(msg.get_msgbuf())])
             return
         if ts not in (0, wire.SYSID):
-            self._drop("unknown_target_system")
+            self.drop("unknown_target_system")
             return
         if tc == wire.COMPID_COMPANION or (
             t == "SET_POSITION_TARGET_LOCAL_NED" and tc in (0, wire.COMPID_PLANT)
         ):  # the companion is this vehicle's position controller
             self.send_companion([bytes(msg.get_msgbuf())])
         elif tc == wire.COMPID_PLANT:
-            self.handle_local(msg)
+            self.services.handle(msg)
         elif tc == 0:
             if t in LOCAL_TYPES:
-                self.handle_local(msg)
+                self.services.handle(msg)
             else:
                 self.send_companion([bytes(msg.get_msgbuf())])
         else:
-            self._drop("unknown_target_component")
+            self.drop("unknown_target_component")
 
     # ------------------------------------------------------------ PARAM / COMMAND
 
-    def handle_local(self, msg) -> None:
-        t = msg.get_type()
-        if t == "PARAM_REQUEST_LIST":
-            self.send_gcs([self._param_value(i) for i in range(wire.N_MOTORS)])
-        elif t == "PARAM_REQUEST_READ":
-            i = self._param_index(msg.param_id, msg.param_index)
-            if i is None:
-                self._drop("unknown_param")
-            else:
-                self.send_gcs([self._param_value(i)])
-        elif t == "PARAM_SET":
-            i = self._param_index(msg.param_id, -1)
-            v = msg.param_value
-            if i is None:
-                self._drop("unknown_param")
-                return
-            ok = math.isfinite(v) and 0.0 <= v <= 1.0
-            if ok:
-                self.plant.set_effectiveness(i + 1, float(v))
-            else:
-                self._drop("bad_param_value")
-            self.send_gcs([self._param_value(i)])  # the value now in force, as PX4 answers
-            if ok:
-                self.statustext(f"plant: rotor {i + 1} effectiveness {v:.3f} (param)")
-        elif t == "COMMAND_LONG":
-            self._command_long(msg)
-        elif t == "COMMAND_INT":
-            self._ack(msg, m2.MAV_RESULT_UNSUPPORTED)
-
-    def _param_index(self, param_id, index: int) -> int | None:
-        name = param_id.decode(errors="replace") if isinstance(param_id, bytes) else param_id
-        name = name.rstrip("\x00")
-        if name in PARAM_NAMES:
-            return PARAM_NAMES.index(name)
-        if name == "" and 0 <= index < wire.N_MOTORS:
-            return index
-        return None
-
-    def _param_value(self, i: int) -> bytes:
-        msg = self.mav.param_value_encode(
-            PARAM_NAMES[i].encode(),
-            float(self.plant.effectiveness[i]),
-            m2.MAV_PARAM_TYPE_REAL32,
-            wire.N_MOTORS,
-            i,
-        )
-        return self._pack(msg)
-
-    def _ack(self, msg, result: int) -> None:
-        h = msg.get_header()
-        ack = self.mav.command_ack_encode(msg.command, result, 0, 0, h.srcSystem, h.srcComponent)
-        self.send_gcs([self._pack(ack)])
-
-    def _command_long(self, msg) -> None:
-        if msg.command != m2.MAV_CMD_INJECT_FAILURE:
-            self._ack(msg, m2.MAV_RESULT_UNSUPPORTED)
-            return
-        p1, p2, p3 = msg.param1, msg.param2, msg.param3
-        if not all(math.isfinite(x) for x in (p1, p2, p3)):
-            self._drop("bad_command_param")
-            self._ack(msg, m2.MAV_RESULT_DENIED)
-            return
-        unit, ftype, inst = int(p1), int(p2), int(p3)
-        if (
-            unit != m2.FAILURE_UNIT_SYSTEM_MOTOR
-            or ftype not in (m2.FAILURE_TYPE_OK, m2.FAILURE_TYPE_OFF)
-            or not 0 <= inst <= wire.N_MOTORS
-        ):
-            self._ack(msg, m2.MAV_RESULT_UNSUPPORTED)
-            return
-        value = 1.0 if ftype == m2.FAILURE_TYPE_OK else 0.0
-        rotors = range(1, wire.N_MOTORS + 1) if inst == 0 else (inst,)  # 0: all motors (PX4)
-        for r in rotors:
-            self.plant.set_effectiveness(r, value)
-        self._ack(msg, m2.MAV_RESULT_ACCEPTED)
-        self.statustext(f"plant: failure injected, motor {inst} {'OK' if value else 'OFF'}")
-
     # ------------------------------------------------------------ telemetry
-
-    def heartbeat_if_due(self) -> None:
-        now = time.monotonic()
-        if now < self.next_hb_wall:
-            return
-        self.next_hb_wall = now + 1.0
-        hb = self.mav.heartbeat_encode(
-            m2.MAV_TYPE_HEXAROTOR,
-            m2.MAV_AUTOPILOT_GENERIC,
-            m2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | m2.MAV_MODE_FLAG_SAFETY_ARMED,
-            0,
-            m2.MAV_STATE_ACTIVE if not self.plant.crashed else m2.MAV_STATE_EMERGENCY,
-        )
-        self.send_gcs([self._pack(hb)])
-        self.send_companion([self._pack(hb, self.mav_c)])
-        if self.tlog is not None and now >= self.next_flush_wall:
-            self.tlog.flush()
-            self.next_flush_wall = now + 0.5
-
-    def gcs_telemetry(self, t_us: int) -> None:
-        """Ground-station rate telemetry of the true state (simulation-time decimated)."""
-        nxt = self.next_gcs
-        if t_us < nxt["fast"] and t_us < nxt["slow"] and t_us < nxt["status"]:
-            return
-        if not self.gcs_peers:
-            return
-        s = self.plant.state
-        mav = self.mav
-        ms = t_us // 1000
-        p, v = tuple(s.position_ned_m), tuple(s.velocity_ned_m_s)
-        out = []
-        if t_us >= nxt["fast"]:
-            nxt["fast"] = t_us + GCS_PERIOD_US["fast"]
-            r, pi, y = quat_to_euler(tuple(s.quaternion_wxyz))
-            w = tuple(s.omega_body_rad_s)
-            out.append(mav.attitude_encode(ms, r, pi, y, w[0], w[1], w[2]))
-            out.append(mav.local_position_ned_encode(ms, *p, *v))
-        if t_us >= nxt["slow"]:
-            nxt["slow"] = t_us + GCS_PERIOD_US["slow"]
-            lat, lon, alt = self.home_frame.to_lla(*p)  # as the GPS model's geodesy
-            hdg = round(math.degrees(quat_to_euler(tuple(s.quaternion_wxyz))[2]) % 360.0 * 100)
-            vi = [max(-32768, min(32767, round(x * 100))) for x in v]
-            out.append(
-                mav.global_position_int_encode(
-                    ms,
-                    round(lat * 1e7),
-                    round(lon * 1e7),
-                    round(alt * 1000),
-                    round(-p[2] * 1000),
-                    vi[0],
-                    vi[1],
-                    vi[2],
-                    hdg % 36000,
-                )
-            )
-            gs = math.hypot(v[0], v[1])
-            thr = round(100 * sum(self.u_bar) / wire.N_MOTORS)
-            out.append(mav.vfr_hud_encode(gs, gs, (hdg // 100) % 360, thr, -p[2], -v[2]))
-            out.append(
-                mav.actuator_output_status_encode(
-                    t_us, wire.ACTIVE_MASK, list(self.u_bar) + [0.0] * 26
-                )
-            )
-            g = self.last_gps
-            if g is not None:
-                out.append(
-                    mav.gps_raw_int_encode(
-                        g.time_us,
-                        m2.GPS_FIX_TYPE_3D_FIX,
-                        round(g.lat_deg * 1e7),
-                        round(g.lon_deg * 1e7),
-                        round(g.alt_m * 1000),
-                        100,
-                        150,
-                        round(math.hypot(g.vel_ned_m_s[0], g.vel_ned_m_s[1]) * 100),
-                        65535,
-                        12,
-                    )
-                )
-        if t_us >= nxt["status"]:
-            nxt["status"] = t_us + GCS_PERIOD_US["status"]
-            rx = self.stats_c.received
-            drop = min(10000, round(10000 * self.stats_c.lost / rx)) if rx else 0
-            out.append(mav.sys_status_encode(0, 0, 0, 0, 65535, -1, -1, drop, 0, 0, 0, 0, 0))
-        self.send_gcs([self._pack(m) for m in out])
 
     # ------------------------------------------------------------ scenario
 
@@ -422,7 +252,7 @@ class PlantNode:
                 math.radians(c.yaw_rate_deg_s),
                 wire.COMPID_COMPANION,
             )
-            packets.append(self._pack(msg, self.mav_c))
+            packets.append(self.pack(msg, self.mav_c))
             ci += 1
         state[0], state[1] = fi, ci
 
@@ -431,7 +261,7 @@ class PlantNode:
         mav = self.mav_c
         if gps is not None:
             self.last_gps = gps
-            packets.append(self._pack(wire.gps_to_msg(mav, gps, self.home_lla[2]), mav))
+            packets.append(self.pack(wire.gps_to_msg(mav, gps, self.home_lla[2]), mav))
         a = wire.pack_attitude(mav, att, imu.gyro_frd_rad_s)
         b = wire.pack_imu(mav, imu)  # last: triggers the step
         if self.tlog is not None:
@@ -446,7 +276,7 @@ class PlantNode:
         while not self.companion_seen and not self.stop:
             if time.monotonic() > deadline:
                 return False
-            self.heartbeat_if_due()
+            self.telemetry.heartbeat_if_due()
             self.poll(0.05)
         return self.companion_seen
 
@@ -492,8 +322,8 @@ class PlantNode:
             # While the companion computes: the trace row of this instant (its u_bar filled in
             # below), ground-station telemetry, heartbeat, a GC slice.
             row = self._row(t_s, self.u_bar) if self.trace is not None else None
-            self.gcs_telemetry(t_us)
-            self.heartbeat_if_due()
+            self.telemetry.tick(t_us)
+            self.telemetry.heartbeat_if_due()
             self.gc.tick()
             if not self._await_answer(t_us, packets):
                 return 0 if self.stop else 4
@@ -532,7 +362,7 @@ class PlantNode:
                 self.send_companion(packets)  # same bytes: the companion answers duplicates
                 self.resends += 1
                 t_resend = now + RESEND_AFTER_S
-                self.heartbeat_if_due()
+                self.telemetry.heartbeat_if_due()
             self.poll(min(0.05, max(0.0, t_resend - now)))
         return True
 
@@ -568,8 +398,8 @@ class PlantNode:
                         self.unanswered += 1
                 if self.trace is not None:
                     self._record(t_s, self.u_bar)
-                self.gcs_telemetry(t_us)
-                self.heartbeat_if_due()
+                self.telemetry.tick(t_us)
+                self.telemetry.heartbeat_if_due()
             if j == n_sub:
                 break
             self.poll(0.0)  # take a command that arrived meanwhile
