@@ -139,12 +139,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run_cli(args) -> int:
     """`hexftc sim`: 0, or 2 with one line on a bad scenario or controller setting."""
+    from hexftc.control.config import ControllerConfigError, controller_config
     from sitl.scenario import ScenarioError, load_scenario
 
     try:
         scenario = load_scenario(args.scenario)
     except (OSError, ScenarioError) as exc:
         print(f"hexftc sim: {exc}", file=sys.stderr)
+        return 2
+    try:  # the [controller] table, before the warm-up and the flight
+        controller_config(scenario, {"allocator": args.allocator, "nss": args.nss})
+    except ControllerConfigError as exc:
+        print(f"hexftc sim: {scenario.source}: {exc}", file=sys.stderr)
         return 2
     try:
         _, summary = run(

@@ -37,11 +37,9 @@ change any other's noise. Normals are drawn in blocks of 3072 and served as Pyth
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import struct
 from collections import deque
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -55,6 +53,7 @@ from hexftc.model.sensing import (
     quantize_imu,
 )
 from hexftc.model.vehicle import G_M_S2
+from sitl.config import SensorConfig, SensorConfigError  # noqa: F401 (re-exported)
 
 _D2R = math.pi / 180.0
 _TWO_PI = 2.0 * math.pi
@@ -77,102 +76,6 @@ _STREAMS = (
     "gps_markov",
     "gps_vel",
 )
-
-
-class SensorConfigError(ValueError):
-    """A sensor configuration field is unknown, of the wrong type or out of range."""
-
-
-# Fields that must be strictly positive (others: >= 0).
-_POSITIVE = (
-    "imu_noise_bandwidth_hz",
-    "gps_rate_hz",
-    "gps_markov_tau_h_s",
-    "gps_markov_tau_v_s",
-)
-
-
-@dataclass(frozen=True)
-class SensorConfig:
-    """Sensor noise configuration. Sigmas are 1-sigma per axis; units in the names.
-
-    Switches: `noise` (all noise), then per component. A component is active only if `noise`
-    and its own switch are both true.
-    """
-
-    noise: bool = True
-    # --- IMU (body FRD) ---
-    imu_white_noise: bool = True
-    imu_bias_random_walk: bool = True
-    imu_turn_on_bias: bool = True
-    accel_noise_density_ug_rthz: float = 100.0  # ICM-20602; MPU-6000: 400
-    gyro_noise_density_mdps_rthz: float = 4.0  # ICM-20602; MPU-6000: 5
-    imu_noise_bandwidth_hz: float = 1.0 / (2.0 * 0.003)  # noise-equivalent bandwidth, Hz
-    accel_bias_random_walk_m_s3_rthz: float = 6.0e-3  # RotorS / PX4 SITL default
-    gyro_bias_random_walk_rad_s2_rthz: float = 3.8785e-5  # RotorS / PX4 SITL default
-    accel_turn_on_bias_sigma_m_s2: float = 0.003 * G_M_S2  # 3 mg after calibration
-    gyro_turn_on_bias_sigma_rad_s: float = 0.1 * _D2R  # 0.1 deg/s after calibration
-    # --- AHRS attitude (ZYX Euler) ---
-    ahrs_white_noise: bool = True
-    ahrs_yaw_random_walk: bool = True
-    ahrs_roll_pitch_sigma_deg: float = 0.2
-    ahrs_yaw_sigma_deg: float = 0.5
-    ahrs_yaw_random_walk_deg_rt_s: float = 0.05  # deg/sqrt(s)
-    # --- GPS ---
-    gps_rate_hz: float = 10.0
-    gps_latency_s: float = 0.1  # delivery time - time of validity
-    gps_white_noise: bool = True
-    gps_markov_noise: bool = True
-    gps_velocity_noise: bool = True
-    gps_white_sigma_h_m: float = 0.2  # north and east, each
-    gps_white_sigma_v_m: float = 0.4  # down
-    gps_markov_sigma_h_m: float = 0.5  # stationary sigma of the Gauss-Markov error
-    gps_markov_sigma_v_m: float = 1.0
-    gps_markov_tau_h_s: float = 200.0  # correlation time
-    gps_markov_tau_v_s: float = 200.0
-    gps_markov_stationary_start: bool = True  # False: the wandering error starts at 0
-    gps_vel_sigma_h_m_s: float = 0.05
-    gps_vel_sigma_v_m_s: float = 0.1
-
-    def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            value = getattr(self, f.name)
-            if isinstance(f.default, bool):
-                if not isinstance(value, bool):
-                    raise SensorConfigError(f"sensors.{f.name} = {value!r}: must be true/false")
-                continue
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise SensorConfigError(f"sensors.{f.name} = {value!r}: must be a number")
-            if not math.isfinite(value):
-                raise SensorConfigError(f"sensors.{f.name} = {value!r}: must be finite")
-            if f.name in _POSITIVE and value <= 0:
-                raise SensorConfigError(f"sensors.{f.name} = {value!r}: must be > 0")
-            if value < 0:
-                raise SensorConfigError(f"sensors.{f.name} = {value!r}: must be >= 0")
-            object.__setattr__(self, f.name, float(value))
-
-    @classmethod
-    def from_overrides(
-        cls, overrides: dict | None = None, base: SensorConfig | None = None
-    ) -> SensorConfig:
-        """`base` (default config) with `overrides` (field name -> value) applied.
-
-        Raises SensorConfigError naming the field and value for unknown keys, wrong types
-        (a bool is not a number, a number is not a bool) and out-of-range values.
-        """
-        base = base or cls()
-        overrides = dict(overrides or {})
-        names = [f.name for f in dataclasses.fields(cls)]
-        for key, value in overrides.items():
-            if key not in names:
-                raise SensorConfigError(
-                    f"sensors.{key} = {value!r}: unknown key (known: {', '.join(names)})"
-                )
-        return dataclasses.replace(base, **overrides)
-
-    def active(self, switch: str) -> bool:
-        """True if noise component `switch` (e.g. 'gps_white_noise') is on."""
-        return self.noise and getattr(self, switch)
 
 
 class _Normals:

@@ -105,23 +105,23 @@ def test_effectiveness_at():
         (("wind", "gust"), 3.0, "wind.gust = 3.0: unknown key"),
         (("commands", 1, "yaw"), 0.0, "commands[1].yaw = 0.0: unknown key"),
         (("faults", 2, "motor"), 3, "faults[2].motor = 3: unknown key"),
-        (("vehicle", "mass"), 1.0, "vehicle.mass: unknown field"),
+        (("vehicle", "mass"), 1.0, "vehicle.mass = 1.0: unknown key (known: mass_kg, "),
         (("sensors", "gps_hz"), 5.0, "sensors.gps_hz = 5.0: unknown key"),
         # wrong types (bool is not a number)
         (("duration_s",), True, "duration_s = True: must be a number"),
         (("duration_s",), "30", "duration_s = '30': must be a number"),
-        (("seed",), 1.5, "seed = 1.5: must be a non-negative integer"),
-        (("seed",), -1, "seed = -1: must be a non-negative integer"),
+        (("seed",), 1.5, "seed = 1.5: must be an integer >= 0"),
+        (("seed",), -1, "seed = -1: must be >= 0"),
         (("faults", 0, "rotor"), 3.0, "faults[0].rotor = 3.0: must be an integer 1..6"),
         (("faults", 0, "rotor"), True, "faults[0].rotor = True: must be an integer"),
         (("faults", 1, "effectiveness"), False, "faults[1].effectiveness = False: must be a num"),
         (("initial_yaw_deg",), [30], "initial_yaw_deg = [30]: must be a number"),
-        (("vehicle", "mass_kg"), True, "vehicle.mass_kg = True must be a number"),
+        (("vehicle", "mass_kg"), True, "vehicle.mass_kg = True: must be a number"),
         (("sensors", "noise"), 0, "sensors.noise = 0: must be true/false"),
         (("wind",), 3.0, "wind = 3.0: must be a table"),
         (("controller",), "paper", "controller = 'paper': must be a table"),
         (("commands",), {"t_s": 1}, "commands = {'t_s': 1}: must be an array of tables"),
-        (("name",), 5, "name = 5: must be a non-empty string"),
+        (("name",), 5, "name = 5: must be a string"),
         # rotor and effectiveness ranges
         (("faults", 2, "rotor"), 7, "faults[2].rotor = 7: must be 1..6"),
         (("faults", 2, "rotor"), 0, "faults[2].rotor = 0: must be 1..6"),
@@ -151,20 +151,44 @@ def test_effectiveness_at():
         (("commands", 0, "position_ned_m", 2), "up", "commands[0].position_ned_m[2] = 'up': must"),
         (("wind", "mean_ned_m_s"), [1, 2, 3, 4], "wind.mean_ned_m_s = [1, 2, 3, 4]: must be a li"),
         # latitude / longitude
-        (("home_lla", 0), 91.0, "home_lla[0] = 91.0: latitude must be within +-90 deg"),
-        (("home_lla", 0), -90.5, "home_lla[0] = -90.5: latitude"),
-        (("home_lla", 1), 181.0, "home_lla[1] = 181.0: longitude must be within +-180 deg"),
+        (("home_lla", 0), 91.0, "home_lla[0] = 91.0: must be within -90..90 deg"),
+        (("home_lla", 0), -90.5, "home_lla[0] = -90.5: must be within -90..90 deg"),
+        (("home_lla", 1), 181.0, "home_lla[1] = 181.0: must be within -180..180 deg"),
         # other ranges
         (("sensors", "gps_rate_hz"), 0.0, "sensors.gps_rate_hz = 0.0: must be > 0"),
-        (("vehicle", "mass_kg"), -1.0, "vehicle.mass_kg = -1.0 is out of range"),
+        (("vehicle", "mass_kg"), -1.0, "vehicle.mass_kg = -1.0: must be > 0 kg"),
         (("wind", "turbulence_sigma_m_s"), -1.0, "wind.turbulence_sigma_m_s = -1.0: must be >= 0"),
         (("wind", "length_scale_m"), 0.0, "wind.length_scale_m = 0.0: must be > 0"),
+        (("name",), "", "name = '': must be a non-empty string"),
+        (("source",), "x.toml", "source = 'x.toml': unknown key"),
+        # the limits shared with the wire (hexftc.model.config, hexftc.link.mavlink_io)
+        (("duration_s",), 1e300, "duration_s = 1e+300: must be <= 1000000 s"),
+        (
+            ("commands", 0, "position_ned_m", 0),
+            1e6,
+            "commands[0].position_ned_m[0] = 1000000.0: must be within -10000..10000 m",
+        ),
+        (("commands", 0, "position_ned_m", 2), -10000.5, "position_ned_m[2] = -10000.5: must be"),
+        (("initial_position_ned_m", 1), 2e4, "initial_position_ned_m[1] = 20000.0: must be within"),
+        (
+            ("commands", 0, "yaw_rate_deg_s"),
+            600.0,
+            "commands[0].yaw_rate_deg_s = 600.0: must be within -572.9577951308232..572.95",
+        ),
+        # a fault beyond the end, an element of [[faults]] that is not a table
+        (("faults", 2, "t_s"), 30.5, "faults[2].t_s = 30.5: is beyond duration_s = 30.0"),
+        (("faults", 1), 3, "faults[1] = 3: must be a table"),
+        (("faults",), [], None),
     ],
 )
 def test_refuses_mistakes_naming_field_and_value(path, value, message):
+    if message is None:  # the control case: the change is valid
+        parse_scenario(with_change(path, value))
+        return
     with pytest.raises(ScenarioError) as e:
         parse_scenario(with_change(path, value))
     assert message in str(e.value)
+    assert "\n" not in str(e.value)  # one line
 
 
 def test_load_names_file_and_field(tmp_path):
@@ -180,6 +204,17 @@ def test_load_names_file_and_field(tmp_path):
         load_scenario(f)
     with pytest.raises(ScenarioError, match="cannot read"):
         load_scenario(tmp_path / "missing.toml")
+    f.write_bytes(b"duration_s = 10\nname = '\xff\xfe'\n")  # not UTF-8
+    with pytest.raises(ScenarioError, match=r"bad\.toml: not UTF-8 text \(byte 24\)"):
+        load_scenario(f)
+    f.write_bytes(b"\x89PNG\r\n\x1a\n\x00\x00")  # binary
+    with pytest.raises(ScenarioError, match=r"bad\.toml: not UTF-8"):
+        load_scenario(f)
+    f.write_text("duration_s = 1e300\n")  # 2 GB of trace in 25 s before this was refused
+    with pytest.raises(ScenarioError, match=r"bad\.toml: duration_s = 1e\+300: must be <= "):
+        load_scenario(f)
+    with pytest.raises(ScenarioError, match="cannot read"):
+        load_scenario(tmp_path)  # a directory
     f.write_text("duration_s = 10\n")
     s = load_scenario(f)
     assert s.name == "bad" and s.source == str(f)

@@ -18,35 +18,12 @@ allocated): the paper calls both T_d (ERRATA 2), we keep them apart.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
+from hexftc.control.config import AttitudeConfig
 from hexftc.model import jit
 from hexftc.model.rotation import quat_from_rotvec, quat_multiply, quat_normalize, quat_to_rot
-
-
-@dataclass(frozen=True)
-class AttitudeConfig:
-    K_t: tuple = (4.0, 4.0, 4.0)  # 1/s, Table 1
-    K_omega: tuple = (20.0, 20.0, 5.0)  # 1/s, Table 1
-    K_thrust_rad_s: float = 15.0  # K of the thrust filter (9)
-    # Reference model (10): K_p = w_n^2, K_d = 2 zeta w_n; slower than the tracking loop.
-    ref_omega_n_rad_s: float = 8.0
-    ref_zeta: float = 0.9
-    tau_min_m_s2: float = 2.0  # T = 0 guard: the inverse of T_u uses max(tau, tau_min)
-    tau_max_m_s2: float = 22.0  # upper bound of the allocated specific thrust
-    max_rate_cmd_rad_s: float = 6.0  # bound on omega_d x/y (keeps a bad estimate from flipping)
-    # Motor lag in a spinning body: a moment commanded now is produced T_act later, when the body
-    # has turned by r T_act about z; the produced (L, M) lag the demand by atan(r T_act) in the
-    # body frame. Rotating the demand ahead by that angle removes the roll/pitch cross-coupling
-    # that otherwise destabilises the loop in the fast spin after a rotor failure. 0 disables.
-    spin_lag_T_s: float = 0.08
-    # Literal-paper switches, only for the ERRATA tests: the sign of (10), t_d instead of its
-    # derivative in u_2 of (12), and thrust in newtons instead of specific thrust.
-    literal_ref_sign: bool = False
-    literal_td_in_u2: bool = False
-    literal_newton_units: bool = False
 
 
 class AttitudeLoop:

@@ -12,125 +12,23 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 
-from hexftc.control.allocation import ALLOCATORS, make_allocator
-from hexftc.control.attitude import AttitudeConfig, AttitudeLoop
-from hexftc.control.estimation import EffectivenessEstimator, EstimatorConfig
-from hexftc.control.navigation import NavConfig, NavFilter
-from hexftc.control.position import PositionConfig, PositionLoop
+from hexftc.control.allocation import make_allocator
+from hexftc.control.attitude import AttitudeLoop
+from hexftc.control.config import (  # noqa: F401 (re-exported)
+    DEFAULT_ALLOCATOR,
+    ControllerConfig,
+    ControllerConfigError,
+    controller_config,
+)
+from hexftc.control.estimation import EffectivenessEstimator
+from hexftc.control.navigation import NavFilter
+from hexftc.control.position import PositionLoop
 from hexftc.model.rotation import euler_to_rot
 from hexftc.model.sensing import AttitudeSample, GpsSample, ImuSample
 from hexftc.model.vehicle import Vehicle
-
-DEFAULT_ALLOCATOR = "wls"
-
-
-class ControllerConfigError(ValueError):
-    """An unknown or invalid controller setting."""
-
-
-@dataclass(frozen=True)
-class ControllerConfig:
-    dt_s: float = 0.003  # control period
-    allocator: str = DEFAULT_ALLOCATOR
-    allocator_options: dict = field(default_factory=dict)
-    nss: bool = True  # null-space shaping (21)-(23) in the estimator that drives the allocator
-    shadow_estimator: bool = False  # run the other NSS setting alongside (Fig. 6 from one run)
-    position: PositionConfig = field(default_factory=PositionConfig)
-    attitude: AttitudeConfig = field(default_factory=AttitudeConfig)
-    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
-    navigation: NavConfig = field(default_factory=NavConfig)
-
-    @classmethod
-    def from_overrides(cls, overrides: dict | None = None) -> ControllerConfig:
-        """Build from a dict (scenario `[controller]` table, CLI): unknown keys are refused.
-
-        Nested tables `position`, `attitude`, `estimator`, `navigation` override those configs.
-        """
-        overrides = dict(overrides or {})
-        base = cls()
-        kwargs = {}
-        names = {f.name: f for f in dataclasses.fields(cls)}
-        for key, value in overrides.items():
-            if key not in names:
-                raise ControllerConfigError(
-                    f"controller.{key}: unknown setting (known: {', '.join(sorted(names))})"
-                )
-            current = getattr(base, key)
-            if key in ("position", "attitude"):
-                if not isinstance(value, dict):
-                    raise ControllerConfigError(f"controller.{key} = {value!r} must be a table")
-                kwargs[key] = _override_dataclass(current, value, f"controller.{key}")
-            elif key in ("estimator", "navigation"):
-                if not isinstance(value, dict):
-                    raise ControllerConfigError(f"controller.{key} = {value!r} must be a table")
-                try:
-                    kwargs[key] = type(current).from_overrides(value)
-                except (TypeError, ValueError) as exc:
-                    raise ControllerConfigError(f"controller.{key}: {exc}") from None
-            elif key == "allocator":
-                if value not in ALLOCATORS:
-                    raise ControllerConfigError(
-                        f"controller.allocator = {value!r}: unknown "
-                        f"(known: {', '.join(ALLOCATORS)})"
-                    )
-                kwargs[key] = value
-            elif key in ("nss", "shadow_estimator"):
-                if not isinstance(value, bool):
-                    raise ControllerConfigError(f"controller.{key} = {value!r} must be true/false")
-                kwargs[key] = value
-            elif key == "allocator_options":
-                if not isinstance(value, dict):
-                    raise ControllerConfigError(f"controller.{key} = {value!r} must be a table")
-                kwargs[key] = dict(value)
-            elif key == "dt_s":
-                if (
-                    isinstance(value, bool)
-                    or not isinstance(value, (int, float))
-                    or not (0.0005 <= value <= 0.05)
-                ):
-                    raise ControllerConfigError(
-                        f"controller.dt_s = {value!r} must be in [0.0005, 0.05]"
-                    )
-                kwargs[key] = float(value)
-        return dataclasses.replace(base, **kwargs)
-
-
-def _override_dataclass(obj, values: dict, where: str):
-    names = {f.name for f in dataclasses.fields(obj)}
-    kwargs = {}
-    for key, value in values.items():
-        if key not in names:
-            raise ControllerConfigError(
-                f"{where}.{key}: unknown (known: {', '.join(sorted(names))})"
-            )
-        current = getattr(obj, key)
-        if isinstance(current, bool):
-            if not isinstance(value, bool):
-                raise ControllerConfigError(f"{where}.{key} = {value!r} must be true/false")
-            kwargs[key] = value
-        elif isinstance(current, tuple):
-            try:
-                arr = [float(x) for x in value]
-            except (TypeError, ValueError):
-                raise ControllerConfigError(f"{where}.{key} = {value!r} must be numbers") from None
-            if len(arr) != len(current) or not all(math.isfinite(x) for x in arr):
-                raise ControllerConfigError(
-                    f"{where}.{key} = {value!r} must be {len(current)} finite numbers"
-                )
-            kwargs[key] = tuple(arr)
-        else:
-            if (
-                isinstance(value, bool)
-                or not isinstance(value, (int, float))
-                or not math.isfinite(value)
-            ):
-                raise ControllerConfigError(f"{where}.{key} = {value!r} must be a finite number")
-            kwargs[key] = float(value)
-    return dataclasses.replace(obj, **kwargs)
 
 
 class Controller:
@@ -329,13 +227,6 @@ class Controller:
     @property
     def detected(self) -> np.ndarray:
         return self.lam_hat < self.cfg.estimator.lambda_TH
-
-
-def controller_config(scenario, overrides: dict | None = None) -> ControllerConfig:
-    """The scenario's `[controller]` table, then the non-None `overrides` on top, validated."""
-    merged = dict(getattr(scenario, "controller", {}) or {})
-    merged.update({k: v for k, v in (overrides or {}).items() if v is not None})
-    return ControllerConfig.from_overrides(merged)
 
 
 def build_controller(scenario, overrides: dict | None = None) -> Controller:

@@ -22,168 +22,16 @@ With numba (`model.jit`), the step runs as a compiled kernel with the same numbe
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from dataclasses import dataclass
 from operator import mul as _mul
 
 import numpy as np
 
+from hexftc.control.config import RECORD_RULES, EstimatorConfig, EstimatorError  # noqa: F401
 from hexftc.model import jit
 from hexftc.model.vehicle import G_M_S2, N_ROTORS, Vehicle
 
 _isfinite = math.isfinite
-RECORD_RULES = ("min_eig", "condition", "fifo")
-GAIN_MODES = ("normalised", "literal")
-
-
-class EstimatorError(ValueError):
-    """An estimator config value or an input to `update` is invalid."""
-
-
-@dataclass(frozen=True)
-class EstimatorConfig:
-    """Estimator parameters (SI units). Table 1 values where the paper gives them.
-
-    T_act_s: actuator model time constant of the squared rotor speeds, s (None = vehicle.T_act_s).
-    T_f_s: time constant of the low-pass filters on y and U (19), s.
-    filter_order: number of identical first-order sections (T_f_s each) in the y and U filters;
-        1 is the paper's filter, 2 attenuates gyro-derivative noise more (same on y and U, so
-        (19) still holds).
-    p: history stack size (number of recorded points).
-    gain_mode: "normalised": gamma = gamma_0 / (dt_s * tr H) in (20) (ERRATA 5); "literal":
-        gamma = `gamma` used directly (diverges with 0.1, kept for the ERRATA test).
-    gamma_0: normalised gain, dimensionless: the fraction of the gradient step along H / tr H
-        taken per update (stable for gamma_0 < 2; 0.1 = Table 1).
-    gamma: literal gain of (20), 1 / (s (rad/s^2)^2) (used only with gain_mode="literal").
-    k_w: gain on the null-space shaping term Q_xi w of (20), 1/s (1 = the paper's unscaled term).
-    lambda_TH: fault-detection threshold of sigma_i (23).
-    max_age_s: stored points older than this are replaced by the current point (ERRATA 6), s;
-        None = no age limit.
-    record_rule: "min_eig": when the stack is full, a new point replaces the stored point whose
-        replacement maximises the smallest eigenvalue of H, if that improves on the current
-        one (Chowdhary); "condition": same, minimising the condition number; "fifo": replace
-        the oldest point.
-    record_threshold: a point is considered for recording when the relative change of the
-        filtered rotor speeds since the last recorded point, |U_f - U_f,last| / |U_f,last|,
-        reaches this value (Chowdhary's novelty test).
-    record_min_interval_s: minimum time between two recording attempts, s (bounds the cost of
-        the eigenvalue evaluations).
-    band: (low, high) clamp of lam_hat.
-    min_thrust_ratio: minimum excitation: no point is recorded, and lam_hat is frozen, while the
-        nominal thrust of U_f is below this fraction of m g (on the ground the specific force is
-        the ground's, not the rotors').
-    min_trace_H: below this tr H ((rad/s^2)^2) the CL term is off (no information).
-    y_weights: weights of the 4 output rows (roll acc., pitch acc., yaw acc., f_z) in J_CL;
-        (1, 1, 1, 1) = the paper.
-    include_current: include the current point (y_f, U_f) in xi and H (usual in CL).
-    rot_damping_N_m_s: known linear aerodynamic rotational damping D per body axis, N m s/rad,
-        added back to y (the paper's model: 0).
-    warmup_s: after reset, the filters settle this long before anything is recorded or lam_hat
-        moves, s.
-    lam_hat_init: initial estimate (a number or 6 numbers).
-    gyro_range_rad_s, accel_range_m_s2: IMU measurement range; larger finite inputs are clipped
-        (as a saturated IMU would report them).
-    """
-
-    T_act_s: float | None = None
-    T_f_s: float = 0.05
-    filter_order: int = 1
-    p: int = 10
-    gain_mode: str = "normalised"
-    gamma_0: float = 0.1
-    gamma: float = 0.1
-    k_w: float = 1.0
-    lambda_TH: float = 0.6
-    max_age_s: float | None = 1.5
-    record_rule: str = "min_eig"
-    record_threshold: float = 0.01
-    record_min_interval_s: float = 0.03
-    band: tuple = (0.0, 1.0)
-    min_thrust_ratio: float = 0.3
-    min_trace_H: float = 1e-6
-    y_weights: tuple = (1.0, 1.0, 30.0, 10.0)
-    include_current: bool = True
-    rot_damping_N_m_s: tuple = (0.0, 0.0, 0.0)
-    warmup_s: float = 0.3
-    lam_hat_init: float | tuple = 1.0
-    gyro_range_rad_s: float = 35.0
-    accel_range_m_s2: float = 160.0
-
-    def __post_init__(self) -> None:
-        def bad(name: str, why: str) -> EstimatorError:
-            return EstimatorError(f"estimator.{name} = {getattr(self, name)!r}: {why}")
-
-        def pos(name: str, allow_zero: bool = False) -> None:
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise bad(name, "must be a finite number")
-            if v < 0 or (v == 0 and not allow_zero):
-                raise bad(name, "must be > 0" if not allow_zero else "must be >= 0")
-
-        if self.T_act_s is not None:
-            pos("T_act_s")
-        for name in ("T_f_s", "gamma_0", "gamma", "record_min_interval_s", "min_trace_H"):
-            pos(name, allow_zero=name in ("record_min_interval_s",))
-        for name in ("k_w", "lambda_TH", "record_threshold", "min_thrust_ratio", "warmup_s"):
-            pos(name, allow_zero=True)
-        pos("gyro_range_rad_s")
-        pos("accel_range_m_s2")
-        if self.max_age_s is not None:
-            pos("max_age_s")
-        for name in ("filter_order", "p"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise bad(name, "must be an integer >= 1")
-        if self.gain_mode not in GAIN_MODES:
-            raise bad("gain_mode", f"must be one of {GAIN_MODES}")
-        if self.record_rule not in RECORD_RULES:
-            raise bad("record_rule", f"must be one of {RECORD_RULES}")
-        if self.gain_mode == "normalised" and self.gamma_0 >= 2.0:
-            raise bad("gamma_0", "must be < 2 (the normalised Euler step diverges beyond)")
-        vecs = {"band": 2, "y_weights": 4, "rot_damping_N_m_s": 3}
-        for name, n in vecs.items():
-            arr = _floats(getattr(self, name))
-            if arr is None or arr.shape != (n,) or not np.all(np.isfinite(arr)):
-                raise bad(name, f"must be {n} finite numbers")
-            object.__setattr__(self, name, tuple(float(x) for x in arr))
-        if not self.band[0] < self.band[1]:
-            raise bad("band", "needs low < high")
-        if any(x <= 0 for x in self.y_weights):
-            raise bad("y_weights", "must be > 0")
-        if any(x < 0 for x in self.rot_damping_N_m_s):
-            raise bad("rot_damping_N_m_s", "must be >= 0")
-        if not isinstance(self.include_current, bool):
-            raise bad("include_current", "must be a bool")
-        lam0 = _floats(self.lam_hat_init)
-        if lam0 is None or lam0.shape not in ((), (N_ROTORS,)) or not np.all(np.isfinite(lam0)):
-            raise bad("lam_hat_init", f"must be a number or {N_ROTORS} numbers")
-        if np.any(lam0 < self.band[0]) or np.any(lam0 > self.band[1]):
-            raise bad("lam_hat_init", f"must lie in the band {self.band}")
-
-    @classmethod
-    def from_overrides(cls, overrides: dict | None = None) -> EstimatorConfig:
-        """A config with `overrides` (field name -> value) applied to the defaults.
-
-        Unknown keys raise EstimatorError naming them.
-        """
-        names = {f.name for f in dataclasses.fields(cls)}
-        overrides = dict(overrides or {})
-        unknown = sorted(set(overrides) - names)
-        if unknown:
-            raise EstimatorError(
-                f"estimator: unknown field(s) {', '.join(unknown)} "
-                f"(known: {', '.join(sorted(names))})"
-            )
-        return cls(**overrides)
-
-
-def _floats(value) -> np.ndarray | None:
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        return None
-    return arr
 
 
 class EffectivenessEstimator:

@@ -35,116 +35,13 @@ GPS rate (10 Hz). See docs/navigation.md for the choices and the measured number
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 
+from hexftc.control.config import NavConfig, NavConfigError
 from hexftc.model.vehicle import G_M_S2
 
 __all__ = ["NavConfig", "NavConfigError", "NavFilter", "NavStats"]
-
-
-class NavConfigError(ValueError):
-    """A navigation-filter setting is unknown or out of its valid range."""
-
-
-@dataclass(frozen=True)
-class NavConfig:
-    """Tuning of `NavFilter`. Horizontal (h) settings apply to N and E, vertical (v) to D.
-
-    Defaults: a MEMS IMU on a multirotor (density inflated for vibration and AHRS attitude noise)
-    and a u-blox M8-class GPS receiver.
-    """
-
-    # IMU (prediction). Effective white noise of the NED acceleration input, m/s^2/sqrt(Hz):
-    # raw chips are ~0.002-0.004; vibration and AHRS attitude noise (g * sigma_att) add to it.
-    accel_noise_density_m_s2_rtHz: float = 0.02
-    # Random walk of the NED accelerometer bias, m/s^3/sqrt(Hz). Horizontal is larger: it also
-    # absorbs AHRS tilt errors and a body-frame bias that rotates in NED when the vehicle yaws.
-    # Both horizontal values 0 give a vertical-only bias (the horizontal bias stays 0).
-    accel_bias_rw_h_m_s3_rtHz: float = 0.01
-    accel_bias_rw_v_m_s3_rtHz: float = 0.006  # sitl.sensors' accel bias random walk
-    init_accel_bias_sigma_h_m_s2: float = 0.2  # prior 1-sigma of the bias at initialisation
-    init_accel_bias_sigma_v_m_s2: float = 0.2
-    # GPS measurement noise (1-sigma). White part: enters the gain.
-    gps_pos_white_sigma_h_m: float = 0.2
-    gps_pos_white_sigma_v_m: float = 0.4
-    gps_vel_sigma_h_m_s: float = 0.05
-    gps_vel_sigma_v_m_s: float = 0.1
-    # Slow Gauss-Markov wander of GPS position: indistinguishable from truth, not in the gain;
-    # only added to the reported position_std_ned_m.
-    gps_pos_wander_sigma_h_m: float = 0.5
-    gps_pos_wander_sigma_v_m: float = 1.0
-    # Outlier gating: a fix is rejected when any axis' 2-DOF innovation NIS exceeds the
-    # chi-square quantile with the tail probability of a `gate_sigma` Gaussian event.
-    gate_sigma: float = 5.0
-    # Re-initialise from GPS after this many consecutive rejected fixes (1 s at 10 Hz).
-    max_consecutive_rejections: int = 10
-    # Latency compensation (False: treat each fix as valid now; for comparison only).
-    latency_compensation: bool = True
-    buffer_s: float = 0.5  # history kept for latency compensation, s (> the GPS latency)
-    nominal_dt_s: float = 0.003  # control step, s; sizes the ring buffer
-    max_dt_s: float = 0.05  # predict refuses a larger step, s
-
-    def __post_init__(self) -> None:
-        positive = (
-            "accel_noise_density_m_s2_rtHz",
-            "gps_pos_white_sigma_h_m",
-            "gps_pos_white_sigma_v_m",
-            "gps_vel_sigma_h_m_s",
-            "gps_vel_sigma_v_m_s",
-            "gate_sigma",
-            "buffer_s",
-            "nominal_dt_s",
-            "max_dt_s",
-        )
-        non_negative = (
-            "accel_bias_rw_h_m_s3_rtHz",
-            "accel_bias_rw_v_m_s3_rtHz",
-            "init_accel_bias_sigma_h_m_s2",
-            "init_accel_bias_sigma_v_m_s2",
-            "gps_pos_wander_sigma_h_m",
-            "gps_pos_wander_sigma_v_m",
-        )
-        for name in positive + non_negative:
-            value = getattr(self, name)
-            ok = isinstance(value, (int, float)) and not isinstance(value, bool)
-            ok = ok and math.isfinite(value) and (value > 0 if name in positive else value >= 0)
-            if not ok:
-                raise NavConfigError(
-                    f"nav.{name} = {value!r} must be a finite number > 0"
-                    if name in positive
-                    else f"nav.{name} = {value!r} must be a finite number >= 0"
-                )
-        m = self.max_consecutive_rejections
-        if not isinstance(m, int) or isinstance(m, bool) or m < 1:
-            raise NavConfigError(f"nav.max_consecutive_rejections = {m!r} must be an int >= 1")
-        if not isinstance(self.latency_compensation, bool):
-            raise NavConfigError(
-                f"nav.latency_compensation = {self.latency_compensation!r} must be a bool"
-            )
-        if self.buffer_s / self.nominal_dt_s > 100_000:
-            raise NavConfigError(
-                f"nav.buffer_s / nav.nominal_dt_s = {self.buffer_s / self.nominal_dt_s:.0f} "
-                "buffer entries is unreasonable (> 100000)"
-            )
-
-    @classmethod
-    def from_overrides(cls, overrides: dict | None = None) -> NavConfig:
-        """Defaults with `overrides` (field name -> value) applied; unknown keys are refused."""
-        names = {f.name for f in dataclasses.fields(cls)}
-        for key in overrides or {}:
-            if key not in names:
-                raise NavConfigError(
-                    f"nav.{key}: unknown field (known: {', '.join(sorted(names))})"
-                )
-        return cls(**dict(overrides or {}))
-
-    @property
-    def gate_nis(self) -> float:
-        """Chi-square (2 DOF) threshold on the per-axis NIS: P(chi2_2 > x) = erfc(N / sqrt 2)."""
-        p = math.erfc(self.gate_sigma / math.sqrt(2.0))
-        return -2.0 * math.log(max(p, 1e-300))  # chi2_2 survival function is exp(-x / 2)
 
 
 @dataclass(frozen=True)

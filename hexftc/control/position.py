@@ -7,32 +7,12 @@ specific thrust vector a_c = t_c / m in NED. Scalar maths on 3-vectors (runs eve
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
+from hexftc.control.config import PositionConfig
 from hexftc.model import jit
 from hexftc.model.vehicle import G_M_S2
-
-
-@dataclass(frozen=True)
-class PositionConfig:
-    """Gains per axis (N, E, D). Defaults: Table 1 for K_x, K_v, K_i; reference model ours."""
-
-    K_x: tuple = (0.5, 0.5, 0.5)  # 1/s^2 (7)
-    K_v: tuple = (1.5, 1.5, 1.5)  # 1/s   (7)
-    K_i: tuple = (0.05, 0.05, 0.1)  # 1/s^3 (7)
-    # Reference model (6): K_p = w_n^2, K_d = 2 zeta w_n. Critically damped at 0.8 rad/s
-    # (horizontal) and 1.0 rad/s (vertical): a 3 m step peaks near 0.9 m/s and needs < 0.6 m/s^2,
-    # well inside what the vehicle has left after a rotor failure.
-    ref_omega_n_rad_s: tuple = (0.8, 0.8, 1.0)
-    ref_zeta: tuple = (1.0, 1.0, 1.0)
-    # Anti-windup: the integral term's authority is limited to this specific force per axis, and
-    # integration stops on an axis while the command is being limited (conditional integration).
-    integral_limit_m_s2: tuple = (1.5, 1.5, 2.5)
-    max_tilt_deg: float = 35.0  # limit on the angle of a_c from the vertical
-    max_specific_thrust_m_s2: float = 20.0  # |a_c| limit (set from the vehicle by the controller)
-    min_specific_thrust_m_s2: float = 2.0  # keep away from the T = 0 singularity
 
 
 class PositionLoop:

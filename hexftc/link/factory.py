@@ -2,7 +2,9 @@
 
 A companion factory is a module exposing `load_scenario(path)`, `build_controller(scenario,
 overrides)`, `TraceRecorder`, `controller_row`, and optionally `warm_up(scenario)` (run before
-the first step); launch also uses its `merge_by_time` and `summarize`. The controller offers
+the first step); launch also uses its `merge_by_time` and `summarize`, and, if present,
+`controller_config(scenario, overrides)` to validate the `[controller]` table before it starts
+any process. The controller offers
 `command(imu, att, gps) -> 6 floats` and `learn()` (the companion sends the command between the
 two). The plant process's counterpart is `sitl.factory`. `--factory MODULE` (hidden option)
 replaces both, so tests can run the transport with tiny stand-ins.
@@ -12,6 +14,7 @@ from __future__ import annotations
 
 import importlib
 
+from hexftc.control.config import controller_config
 from hexftc.control.controller import build_controller
 from hexftc.outputs.metrics import summarize
 from hexftc.outputs.trace import TraceRecorder, controller_row, merge_by_time
@@ -32,6 +35,7 @@ __all__ = [
     "PLANT_FACTORY",
     "TraceRecorder",
     "build_controller",
+    "controller_config",
     "controller_row",
     "load",
     "load_scenario",

@@ -109,12 +109,35 @@ def merge_outputs(out: Path, factory, scenario, meta: dict) -> dict:
     return summary
 
 
+def _checked_scenario(factory, args):
+    """The scenario, its `[controller]` table validated with the CLI overrides (the
+    factory's `controller_config`, as the companion will build it), before any process
+    starts; None after printing one line on a bad file or setting."""
+    try:
+        scenario = factory.load_scenario(args.scenario)
+    except (ValueError, OSError) as exc:  # ScenarioError: one line naming the file and field
+        print(f"hexftc launch: {exc}", file=sys.stderr)
+        return None
+    check = getattr(factory, "controller_config", None)
+    if check is not None:
+        try:
+            check(scenario, {"allocator": args.allocator, "nss": args.nss})
+        except ValueError as exc:  # ControllerConfigError: `controller.x = v: why`
+            where = getattr(scenario, "source", None)
+            print(f"hexftc launch: {where + ': ' if where else ''}{exc}", file=sys.stderr)
+            return None
+    return scenario
+
+
 def run_cli(args) -> int:
-    """Run the pair; 0 if the scenario completed, else the plant's code (130 on Ctrl-C)."""
+    """Run the pair; 0 if the scenario completed, else the plant's code (130 on Ctrl-C); 2
+    with one line, before anything starts, on a bad scenario or controller setting."""
+    factory = load_factory(args.factory)
+    scenario = _checked_scenario(factory, args)
+    if scenario is None:
+        return 2
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    factory = load_factory(args.factory)
-    scenario = factory.load_scenario(args.scenario)  # fail fast on a bad scenario
     seed = scenario.seed if args.seed is None else int(args.seed)
     plant_cmd, comp_cmd = _commands(args, out)
     env = dict(os.environ)

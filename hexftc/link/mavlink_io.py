@@ -22,6 +22,7 @@ os.environ["MAVLINK20"] = "1"  # before any pymavlink.mavutil import in this pro
 from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
 
 from hexftc.link.gcpacer import GcPacer  # noqa: F401 - re-exported for the shells
+from hexftc.model.config import MAX_TARGET_DISTANCE_M, MAX_YAW_RATE_RAD_S  # noqa: E402 - as scenarios
 from hexftc.model.sensing import AttitudeSample, GpsSample, ImuSample  # noqa: E402
 
 SYSID = 1
@@ -48,8 +49,6 @@ _POS_IGNORE = (
     | mavlink2.POSITION_TARGET_TYPEMASK_Y_IGNORE
     | mavlink2.POSITION_TARGET_TYPEMASK_Z_IGNORE
 )
-MAX_TARGET_DISTANCE_M = 10000.0  # accepted |x|, |y|, |z| of a position target
-MAX_YAW_RATE_RAD_S = 10.0  # accepted |yaw_rate| of a position target
 _isfinite = math.isfinite
 
 

@@ -1,9 +1,10 @@
 """The one vehicle model: geometry, mass properties, rotor constants and limits.
 
 Plant (`sitl`) and controller (`hexftc`) both read a `Vehicle`; a scenario may override any field
-(`Vehicle.from_overrides`). Defaults are the AscTec Firefly as published in RotorS'
-`firefly.xacro` (mass, arm, inertia, k_T, k_M, max speed); the idle speed and the aerodynamic
-coefficients are our choices, documented per field.
+(`Vehicle.from_overrides`). The class is a schema (`hexftc.model.config`): each field's unit,
+range and description are in its declaration. Defaults are the AscTec Firefly as published in
+RotorS' `firefly.xacro` (mass, arm, inertia, k_T, k_M, max speed); the idle speed and the
+aerodynamic coefficients are our choices, documented per field.
 
 Frames: body FRD. Rotor numbering as in the paper's Fig. 1 and B matrix (5): rotor 1 front-right
 (30 deg), then clockwise seen from above: 2 right, 3 rear-right, 4 rear-left, 5 left, 6 front-left.
@@ -14,9 +15,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from dataclasses import dataclass
+from typing import Annotated
 
 import numpy as np
+from pydantic import BeforeValidator, model_validator
+from pydantic_core import PydanticCustomError
+
+from hexftc.model.config import ConfigError, Number, Vec3, fail, param, schema
 
 N_ROTORS = 6
 G_M_S2 = 9.80665
@@ -27,7 +32,7 @@ ROTOR_AZIMUTH_DEG = (30.0, 90.0, 150.0, 210.0, 270.0, 330.0)
 ROTOR_YAW_SIGN = (-1.0, 1.0, -1.0, 1.0, -1.0, 1.0)
 
 
-class VehicleError(ValueError):
+class VehicleError(ConfigError):
     """A vehicle field override is unknown or out of its valid range."""
 
 
@@ -35,96 +40,95 @@ def _diag3(a: float, b: float, c: float) -> tuple:
     return ((a, 0.0, 0.0), (0.0, b, 0.0), (0.0, 0.0, c))
 
 
-@dataclass(frozen=True)
+def _inertia_input(value):
+    """3 numbers (the diagonal) or a 3x3 matrix (nested lists, tuples or an array)."""
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    if not isinstance(value, list | tuple) or len(value) != 3:
+        raise PydanticCustomError("config", "must be 3 numbers (the diagonal) or a 3x3 matrix")
+    if not any(isinstance(x, list | tuple) for x in value):
+        return _diag3(*value)
+    return value
+
+
+Matrix3 = Annotated[tuple[Vec3, Vec3, Vec3], BeforeValidator(_inertia_input)]
+
+
+@schema(VehicleError, "vehicle")
 class Vehicle:
     """Hexacopter parameters (SI units). Derived matrices are computed once at construction."""
 
-    mass_kg: float = 1.5
-    arm_length_m: float = 0.215
-    inertia_kg_m2: tuple = _diag3(0.0347563, 0.0458929, 0.0977)
-    k_T_N_s2: float = 8.54858e-06  # thrust per squared rotor speed, N/(rad/s)^2
-    k_M_m: float = 0.016  # drag-moment to thrust ratio, m: k_M = k_M_m * k_T
-    omega_min_rad_s: float = 120.0  # idle (armed) speed, ~1150 rpm; ESCs do not stop the rotor
-    omega_max_rad_s: float = 838.0
-    T_act_s: float = 0.08  # first-order time constant of the squared rotor speed (Table 1)
+    mass_kg: Number = param(1.5, "vehicle mass", unit="kg", gt=0)
+    arm_length_m: Number = param(0.215, "rotor arm length (hub to rotor axis)", unit="m", gt=0)
+    inertia_kg_m2: Matrix3 = param(
+        _diag3(0.0347563, 0.0458929, 0.0977),
+        "inertia about the centre of mass, body FRD; 3 numbers (diagonal) or a symmetric "
+        "positive definite 3x3 matrix",
+        unit="kg m^2",
+    )
+    k_T_N_s2: Number = param(
+        8.54858e-06, "thrust per squared rotor speed", unit="N/(rad/s)^2", gt=0
+    )
+    k_M_m: Number = param(0.016, "drag-moment to thrust ratio: k_M = k_M_m * k_T", unit="m", gt=0)
+    omega_min_rad_s: Number = param(
+        120.0,
+        "idle (armed) rotor speed, ~1150 rpm; ESCs do not stop the rotor; < omega_max",
+        unit="rad/s",
+        ge=0,
+    )
+    omega_max_rad_s: Number = param(838.0, "maximum rotor speed", unit="rad/s", gt=0)
+    T_act_s: Number = param(
+        0.08, "first-order time constant of the squared rotor speed (Table 1)", unit="s", gt=0
+    )
     # Aerodynamics (plant only). Rotor drag as in RotorS' motor model: each rotor feels
     # F = -k_D * omega_i * v_perp (hub air velocity perpendicular to the rotor axis). It yields
     # both translational drag and the yaw damping that makes a one-rotor failure settle into a
     # steady spin. RotorS' Firefly value is 8.06428e-05, which with the ~0.006 N m of yaw moment
     # left after a rotor failure would give a ~60 deg/s spin; 1.5e-05 gives a yaw damping of
     # ~0.0023 N m s/rad and a spin of the order of the paper's flight (see docs/plant.md).
-    rotor_drag_k_D_N_s_m: float = 1.5e-05
-    body_drag_coeff_N_s2_m2: float = 0.04  # quadratic fuselage drag, F = -c |v| v (Cd*A*rho/2)
-    rot_damping_N_m_s: float = 0.0005  # linear fuselage rotational damping about each body axis
+    rotor_drag_k_D_N_s_m: Number = param(
+        1.5e-05,
+        "rotor drag F = -k_D omega_i v_perp (plant only; docs/plant.md)",
+        unit="N s/m",
+        ge=0,
+    )
+    body_drag_coeff_N_s2_m2: Number = param(
+        0.04,
+        "quadratic fuselage drag F = -c |v| v, c = Cd A rho / 2 (plant only)",
+        unit="N s^2/m^2",
+        ge=0,
+    )
+    rot_damping_N_m_s: Number = param(
+        0.0005,
+        "linear fuselage rotational damping about each body axis (plant only)",
+        unit="N m s",
+        ge=0,
+    )
 
-    def __post_init__(self) -> None:
-        J = np.array(self.inertia_kg_m2, dtype=float)
-        checks = {
-            "mass_kg": self.mass_kg > 0,
-            "arm_length_m": self.arm_length_m > 0,
-            "k_T_N_s2": self.k_T_N_s2 > 0,
-            "k_M_m": self.k_M_m > 0,
-            "omega_min_rad_s": 0 <= self.omega_min_rad_s < self.omega_max_rad_s,
-            "omega_max_rad_s": self.omega_max_rad_s > 0,
-            "T_act_s": self.T_act_s > 0,
-            "rotor_drag_k_D_N_s_m": self.rotor_drag_k_D_N_s_m >= 0,
-            "body_drag_coeff_N_s2_m2": self.body_drag_coeff_N_s2_m2 >= 0,
-            "rot_damping_N_m_s": self.rot_damping_N_m_s >= 0,
-        }
-        for name, ok in checks.items():
-            value = getattr(self, name)
-            if not (ok and all(math.isfinite(v) for v in np.ravel(value))):
-                raise VehicleError(f"vehicle.{name} = {value!r} is out of range")
-        if (
-            J.shape != (3, 3)
-            or not np.all(np.isfinite(J))
-            or not np.allclose(J, J.T)
-            or np.any(np.linalg.eigvalsh(J) <= 0)
-        ):
-            raise VehicleError(
-                f"vehicle.inertia_kg_m2 = {self.inertia_kg_m2!r} must be a symmetric positive "
-                "definite 3x3 matrix"
+    @model_validator(mode="after")
+    def _check_and_derive(self):
+        if not self.omega_min_rad_s < self.omega_max_rad_s:
+            fail(
+                ("omega_min_rad_s",),
+                self.omega_min_rad_s,
+                f"must be < omega_max_rad_s = {self.omega_max_rad_s!r}",
             )
-        object.__setattr__(self, "inertia_kg_m2", tuple(tuple(float(x) for x in r) for r in J))
-        d = _derive(self, J)
-        for k, v in d.items():
+        J = np.array(self.inertia_kg_m2, dtype=float)
+        if not np.allclose(J, J.T) or np.any(np.linalg.eigvalsh(J) <= 0):
+            fail(
+                ("inertia_kg_m2",),
+                self.inertia_kg_m2,
+                "must be a symmetric positive definite 3x3 matrix",
+            )
+        for k, v in _derive(self, J).items():
             if isinstance(v, np.ndarray):
                 v.setflags(write=False)
             object.__setattr__(self, k, v)
+        return self
 
-    # -- construction ------------------------------------------------------------------------
     @classmethod
     def field_names(cls) -> tuple[str, ...]:
         return tuple(f.name for f in dataclasses.fields(cls))
-
-    @classmethod
-    def from_overrides(cls, overrides: dict | None = None, base: Vehicle | None = None) -> Vehicle:
-        """A vehicle with `overrides` (field name -> value) applied to `base` (Firefly default).
-
-        `inertia_kg_m2` may be given as 3 numbers (diagonal) or a 3x3 nested list.
-        """
-        base = base or cls()
-        overrides = dict(overrides or {})
-        names = cls.field_names()
-        kwargs = {}
-        for key, value in overrides.items():
-            if key not in names:
-                raise VehicleError(
-                    f"vehicle.{key}: unknown field (known: {', '.join(sorted(names))})"
-                )
-            if key == "inertia_kg_m2":
-                arr = np.asarray(value, dtype=float) if _is_numeric_seq(value) else None
-                if arr is None or arr.shape not in ((3,), (3, 3)):
-                    raise VehicleError(
-                        f"vehicle.inertia_kg_m2 = {value!r} must be 3 numbers or a 3x3 matrix"
-                    )
-                value = _diag3(*arr) if arr.shape == (3,) else tuple(map(tuple, arr))
-            else:
-                if isinstance(value, bool) or not isinstance(value, (int, float)):
-                    raise VehicleError(f"vehicle.{key} = {value!r} must be a number")
-                value = float(value)
-            kwargs[key] = value
-        return dataclasses.replace(base, **kwargs)
 
     # -- allocation helpers (15)-(16) ----------------------------------------------------------
     def nu_offset(self, lam) -> np.ndarray:
@@ -142,14 +146,6 @@ class Vehicle:
     @property
     def hover_thrust_N(self) -> float:
         return self.mass_kg * G_M_S2
-
-
-def _is_numeric_seq(value) -> bool:
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError):
-        return False
-    return arr.dtype.kind == "f"
 
 
 def _derive(v: Vehicle, J: np.ndarray) -> dict:

@@ -1,0 +1,260 @@
+"""Every scenario field reaches the object it configures.
+
+For each leaf of the scenario schema (and of the controller schema, for `[controller]`), a
+scenario with a non-default valid value is loaded and the objects built from it
+(`sitl.build.build_plant`: plant, wind, sensors; `build_controller`: the controller and its
+parts) must carry that value. The bug this catches: `wind.min_airspeed_m_s` was validated and
+documented but dropped on the way to `Wind` (scenario 5.0, plant 1.0). A new field without a
+rule in `carried` fails here until it is wired and checked.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import numpy as np
+import pytest
+
+from hexftc.control.config import ALLOCATOR_OPTIONS, ControllerConfig
+from hexftc.control.controller import build_controller
+from hexftc.model.config import json_schema, schema_node
+from hexftc.model.rotation import quat_to_euler
+from sitl.build import build_plant
+from sitl.config import Scenario
+from sitl.scenario import parse_scenario
+
+BASE = {
+    "name": "reach",
+    "duration_s": 30.0,
+    "initial_position_ned_m": [0.0, 0.0, -10.0],
+    # a wind that exists (build_wind gives None in still air), so each wind field can be seen
+    "wind": {"mean_ned_m_s": [1.0, 0.5, 0.0], "turbulence_sigma_m_s": 0.5},
+    "commands": [{"t_s": 10.0, "position_ned_m": [1.0, 2.0, -11.0], "yaw_rate_deg_s": 2.0}],
+    "faults": [{"t_s": 5.0, "rotor": 3, "effectiveness": 0.3}],
+}
+# Values the generic rule below would get wrong (cross-field rules, a None default, ...).
+SPECIAL = {
+    ("controller", "estimator", "lam_hat_init"): 0.8,
+    ("controller", "estimator", "band"): [0.1, 1.2],
+    ("initial_position_ned_m",): [1.0, -2.0, -12.0],
+    ("vehicle", "inertia_kg_m2"): [[0.04, 0.001, 0.0], [0.001, 0.05, 0.0], [0.0, 0.0, 0.1]],
+    ("wind", "turbulence_sigma_m_s"): 0.8,  # BASE has 0.5
+}
+
+
+def _changed(node: dict, root: dict, default):
+    """A valid value different from `default` for the schema node."""
+    node = schema_node(node, root)
+    if "enum" in node:
+        return next(v for v in node["enum"] if v != default)
+    if "prefixItems" in node:
+        items = node["prefixItems"]
+        base = default if default is not None else [None] * len(items)
+        return [_changed(i, root, d) for i, d in zip(items, base, strict=True)]
+    t = node.get("type")
+    if t == "boolean":
+        return not default
+    if t == "integer":
+        hi = node.get("maximum")
+        return default + 1 if hi is None or default + 1 <= hi else default - 1
+    if t == "number":
+        lo = node.get("minimum", node.get("exclusiveMinimum"))
+        hi = node.get("maximum", node.get("exclusiveMaximum"))
+        x = 0.5 if default in (None, 0.0) else default * 1.25
+        if hi is not None and x >= hi:
+            x = ((lo if lo is not None else 0.0) + default) / 2.0
+        if lo is not None and x <= lo:
+            x = lo + 0.5 * ((hi if hi is not None else lo + 1.0) - lo)
+        return x
+    if t == "string":
+        return (default or "") + "-changed"
+    raise AssertionError(f"no rule for a value of {node}")
+
+
+def _leaves(cls, prefix: tuple):
+    """(path, value) for each leaf field of the schema `cls` (nested tables recursed)."""
+    root = json_schema(cls)
+    defaults = cls()
+    for name, raw in root["properties"].items():
+        node = schema_node(raw, root)
+        path = (*prefix, name)
+        if raw.get("internal") or name == "allocator_options":  # options: per allocator below
+            continue
+        if "properties" in node:
+            yield from _leaves(type(getattr(defaults, name)), path)
+        else:
+            yield (
+                path,
+                SPECIAL[path] if path in SPECIAL else _changed(node, root, getattr(defaults, name)),
+            )
+
+
+def _controller_leaves():
+    yield from _leaves(ControllerConfig, ("controller",))
+    for alloc, cls in ALLOCATOR_OPTIONS.items():
+        root = json_schema(cls)
+        for key, node in root["properties"].items():
+            default = getattr(cls(), key)
+            value = [0.4] * 6 if key == "u_pref" else _changed(node, root, default)
+            yield ("controller", "allocator_options", alloc, key), value
+
+
+def _scenario_leaves() -> list:
+    """The scenario's leaves: top-level keys, nested tables, the first [[commands]] and
+    [[faults]] entry of BASE, and the controller schema's leaves for [controller]."""
+    out = []
+    root = json_schema(Scenario)
+    base = parse_scenario(copy.deepcopy(BASE))
+    for name, raw in root["properties"].items():
+        node = schema_node(raw, root)
+        if raw.get("internal"):
+            continue
+        if "properties" in node:
+            out += list(_leaves(type(getattr(base, name)), (name,)))
+        elif node.get("type") == "array" and "prefixItems" not in node:
+            item = schema_node(node["items"], root)
+            for key, inner in item["properties"].items():
+                value = _changed(inner, root, BASE[name][0].get(key))
+                out.append(((name, 0, key), value))
+        elif name == "controller":
+            out += list(_controller_leaves())
+        else:
+            default = BASE.get(name, getattr(base, name))
+            out.append(((name,), SPECIAL.get((name,)) or _changed(node, root, default)))
+    return out
+
+
+LEAVES = _scenario_leaves()
+
+
+def _with(path: tuple, value) -> dict:
+    d = copy.deepcopy(BASE)
+    if path[:2] == ("controller", "allocator_options"):
+        d["controller"] = {"allocator": path[2], "allocator_options": {path[3]: value}}
+        return d
+    node = d
+    for k in path[:-1]:
+        if isinstance(k, str) and k not in node:
+            node[k] = {}
+        node = node[k]
+    node[path[-1]] = value
+    return d
+
+
+def _same(a, b) -> bool:
+    if isinstance(b, str | bool) or b is None or isinstance(a, str | bool) or a is None:
+        return a == b
+    return np.array_equal(np.asarray(a, dtype=float), np.asarray(b, dtype=float))
+
+
+def carried(path: tuple, value, sc, plant, sensors, ctrl) -> list:
+    """What the built objects carry for `path`: a list of values that must all equal `value`."""
+    head = path[0]
+    if head == "vehicle":
+        return [getattr(plant.vehicle, path[1]), getattr(ctrl.vehicle, path[1])]
+    if head == "sensors":
+        return [getattr(sensors.config, path[1])]
+    if head == "wind":
+        return [getattr(plant._wind, path[1])]
+    if head == "home_lla":
+        f = sensors.frame
+        return [(f.home_lat_deg, f.home_lon_deg, f.home_alt_m), ctrl.home_lla]
+    if head == "initial_position_ned_m":
+        return [plant.state.position_ned_m]
+    if head == "initial_yaw_deg":
+        return [math.degrees(quat_to_euler(plant.state.quaternion_wxyz)[2])]
+    if head == "seed":
+        other = build_plant(parse_scenario(copy.deepcopy(BASE)))[1]
+        differs = not np.array_equal(
+            sensors.accel_turn_on_bias_frd_m_s2, other.accel_turn_on_bias_frd_m_s2
+        )
+        return [plant.seed, plant._wind.seed - 7919, value if differs else None]
+    if head in ("name", "description", "duration_s"):  # read from the scenario by the loop
+        return [getattr(sc, head)]
+    if head == "commands":  # the plant process / sim loop read command_at
+        t = value if path[2] == "t_s" else BASE["commands"][0]["t_s"]
+        cmd = sc.command_at(t)
+        return [cmd.t_s if path[2] == "t_s" else getattr(cmd, path[2])]
+    if head == "faults":  # the plant applies effectiveness_at
+        f = {**BASE["faults"][0], path[2]: value}
+        lam = sc.effectiveness_at(f["t_s"])
+        before = sc.effectiveness_at(f["t_s"] - 1e-6)[f["rotor"] - 1]
+        got = {"t_s": f["t_s"] if before == 1.0 else None, "rotor": None, "effectiveness": None}
+        moved = [i + 1 for i in range(6) if lam[i] != 1.0]
+        got["rotor"] = moved[0] if moved == [f["rotor"]] else None
+        got["effectiveness"] = lam[f["rotor"] - 1]
+        return [got[path[2]]]
+    if head == "controller":
+        return _controller_carried(path[1:], ctrl)
+    raise AssertionError(f"no rule saying which object carries {path}: add one")
+
+
+def _controller_carried(path: tuple, ctrl) -> list:
+    section = path[0]
+    parts = {
+        "position": ctrl.position.cfg,
+        "attitude": ctrl.attitude.cfg,
+        "estimator": ctrl.estimator.config,
+        "navigation": ctrl.nav.config,
+    }
+    if section in parts:
+        out = [getattr(parts[section], path[1])]
+        if section == "estimator" and ctrl.shadow is not None:
+            out.append(getattr(ctrl.shadow.config, path[1]))
+        return out
+    if section == "dt_s":
+        return [ctrl.cfg.dt_s, ctrl.estimator.dt_s]
+    if section == "allocator":
+        return [ctrl.allocator.name]
+    if section == "nss":
+        return [ctrl.estimator.nss]
+    if section == "shadow_estimator":
+        return [ctrl.shadow is not None]
+    if section == "allocator_options":
+        alloc, key = ctrl.allocator, path[2]
+        if key in ("W", "row_scaling"):
+            return [getattr(alloc.problem, key)]
+        return [getattr(alloc, key)]
+    raise AssertionError(f"no rule saying which object carries controller.{path}: add one")
+
+
+def test_the_walk_covers_every_section():
+    heads = {p[0] for p, _ in LEAVES}
+    assert heads >= {"vehicle", "sensors", "wind", "commands", "faults", "controller", "seed"}
+    sections = {p[1] for p, _ in LEAVES if p[0] == "controller"}
+    assert sections >= {"position", "attitude", "estimator", "navigation", "allocator_options"}
+    assert len(LEAVES) > 140
+
+
+@pytest.mark.parametrize("path, value", LEAVES, ids=[".".join(map(str, p)) for p, _ in LEAVES])
+def test_every_scenario_field_reaches_its_object(path, value):
+    sc = parse_scenario(_with(path, value))
+    plant, sensors = build_plant(sc)
+    ctrl = build_controller(sc)
+    got = carried(path, value, sc, plant, sensors, ctrl)
+    assert got and all(_same(g, value) for g in got), f"{path} = {value!r}, built objects: {got}"
+    # and the value differs from what the defaults build (so the check can fail)
+    base = copy.deepcopy(BASE)
+    if path[:2] == ("controller", "allocator_options"):
+        base["controller"] = {"allocator": path[2]}
+    base = parse_scenario(base)
+    bp, bs = build_plant(base)
+    before = carried(path, value, base, bp, bs, build_controller(base))
+    assert not all(_same(b, value) for b in before), f"{path}: {value!r} is the default"
+
+
+def test_a_dropped_field_is_caught(monkeypatch):
+    """The bug of 32a5b51: build_wind not passing min_airspeed_m_s. The check sees it."""
+    import sitl.build as build
+    from sitl.wind import Wind
+
+    def dropping(scenario, seed):
+        w = scenario.wind
+        return Wind(w.mean_ned_m_s, w.turbulence_sigma_m_s, w.length_scale_m, seed + 7919)
+
+    monkeypatch.setattr(build, "build_wind", dropping)
+    sc = parse_scenario(_with(("wind", "min_airspeed_m_s"), 5.0))
+    plant, sensors = build.build_plant(sc)
+    got = carried(("wind", "min_airspeed_m_s"), 5.0, sc, plant, sensors, None)
+    assert got == [1.0]  # dropped: the plant flies the default
