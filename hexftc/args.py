@@ -6,17 +6,21 @@ from __future__ import annotations
 
 import argparse
 
+from hexftc.model.config import MAX_DURATION_S
+
 DEFAULT_PORT_BASE = 14600  # plant N, companion N+1, plant's ground-station socket N+2
 
 
 def duration_s(text: str) -> float:
-    """A positive duration in seconds (below 1e7 s: ~116 days)."""
+    """A positive duration in seconds, at most MAX_DURATION_S (as a scenario's duration_s)."""
     try:
         x = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (x > 0 and x < 1e7):
-        raise argparse.ArgumentTypeError(f"{text!r} must be a positive duration in seconds")
+    if not (x > 0 and x <= MAX_DURATION_S):
+        raise argparse.ArgumentTypeError(
+            f"{text!r} must be a duration in seconds, > 0 and <= {MAX_DURATION_S:.0f}"
+        )
     return x
 
 

@@ -23,7 +23,7 @@ ALLOWED = {
         "hexftc.outputs.trace",
     ),
     "hexftc.outputs": ("hexftc.model", "hexftc.control", "hexftc.outputs"),
-    "hexftc.args": (),
+    "hexftc.args": ("hexftc.model.config",),  # the limits shared with the schemas
     "hexftc.warmup": ("hexftc.model", "hexftc.control", "sitl"),
     "hexftc.link": (
         "hexftc.model",

@@ -105,18 +105,20 @@ def schema(error: type[ConfigError] = ConfigError, prefix: str = ""):
 def _from_overrides(cls, overrides: dict | None = None, base=None):
     """`base` (default: the defaults) with `overrides` (field name -> value, nested tables for
     nested schemas) applied and validated; errors name the field (`prefix.field = value`)."""
-    data = _merged(base, overrides or {}) if base is not None else dict(overrides or {})
-    return validate(cls, data)
+    if base is None:
+        return validate(cls, dict(overrides or {}))
+    return _replace(base, overrides or {})
 
 
-def _merged(base, overrides: dict) -> dict:
-    out = {f.name: getattr(base, f.name) for f in dataclasses.fields(base) if f.init}
+def _replace(obj, overrides: dict):
+    """dataclasses.replace with nested tables applied to nested schemas (validated)."""
+    changes = {}
     for key, value in overrides.items():
-        current = out.get(key)
+        current = getattr(obj, key, None)
         if isinstance(value, dict) and dataclasses.is_dataclass(current):
-            value = _merged(current, value)
-        out[key] = value
-    return out
+            value = _replace(current, value)
+        changes[key] = value
+    return dataclasses.replace(obj, **changes)
 
 
 def validate(cls, data, prefix: str | None = None):
@@ -180,6 +182,9 @@ def _one(e: dict, cls, prefix: str) -> str:
 def _parts(e: dict, cls) -> tuple[tuple, Any, str | None]:
     """(loc, value, reason) of one pydantic error; reason None for a missing key."""
     kind, loc, value = e["type"], tuple(e["loc"]), e.get("input")
+    if loc and isinstance(loc[0], int) and dataclasses.is_dataclass(cls):  # a positional arg
+        names = [f.name for f in dataclasses.fields(cls) if f.init]
+        loc = (names[loc[0]] if loc[0] < len(names) else "args", *loc[1:])
     if kind in ("missing", "missing_argument") and loc and isinstance(loc[-1], int):
         loc = loc[:-1]  # a short vector: the vector is wrong, not its element
         kind = "too_short"

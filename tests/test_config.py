@@ -1,0 +1,203 @@
+"""The shared configuration base (hexftc/model/config.py) and the schemas built on it: one-line
+messages naming the path and the value, construction validating like loading, the allocator
+options matching the allocators, the limits shared with the wire, and the entry points
+refusing a bad scenario or [controller] table with one line and exit code 2."""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import math
+
+import pytest
+
+from hexftc.control import config as cc
+from hexftc.control.allocation import ALLOCATORS
+from hexftc.control.allocation import common as alloc_common
+from hexftc.model.config import (
+    MAX_DURATION_S,
+    MAX_TARGET_DISTANCE_M,
+    MAX_YAW_RATE_RAD_S,
+    ConfigError,
+    path_text,
+)
+from hexftc.model.vehicle import Vehicle, VehicleError
+from sitl.config import FaultEvent, PositionCommand, SensorConfig, SensorConfigError
+from sitl.scenario import ScenarioError, parse_scenario
+
+
+def test_path_text():
+    assert path_text(("faults", 2, "rotor")) == "faults[2].rotor"
+    assert path_text(("inertia_kg_m2", 1, 2), "vehicle") == "vehicle.inertia_kg_m2[1][2]"
+    assert path_text((), "controller") == "controller"
+
+
+@pytest.mark.parametrize(
+    "make, error, message",
+    [
+        (lambda: Vehicle(mass_kg=0.0), VehicleError, "vehicle.mass_kg = 0.0: must be > 0 kg"),
+        (lambda: Vehicle(omega_max_rad_s=100.0), VehicleError,
+         "vehicle.omega_min_rad_s = 120.0: must be < omega_max_rad_s = 100.0"),
+        (lambda: SensorConfig(gps_rate_hz=-1), SensorConfigError,
+         "sensors.gps_rate_hz = -1: must be > 0 Hz"),
+        (lambda: FaultEvent(1.0, 7, 0.0), ScenarioError, "rotor = 7: must be 1..6"),
+        (lambda: PositionCommand(0.0, (0.0, 0.0)), ScenarioError,
+         "position_ned_m = (0.0, 0.0): must be a list of 3 numbers"),
+        (lambda: cc.NavConfig(gate_sigma=True), cc.NavConfigError,
+         "nav.gate_sigma = True: must be a number"),
+        (lambda: cc.EstimatorConfig(p=2.5), cc.EstimatorError,
+         "estimator.p = 2.5: must be an integer >= 1"),
+        (lambda: cc.PositionConfig(K_i=(0.1, 0.1, -0.1)), cc.ControllerConfigError,
+         "controller.position.K_i[2] = -0.1: must be >= 0"),
+        (lambda: dataclasses.replace(cc.AttitudeConfig(), ref_zeta=math.inf),
+         cc.ControllerConfigError, "controller.attitude.ref_zeta = inf: must be finite"),
+        (lambda: cc.ControllerConfig(allocator="newton", allocator_options={"tau": 1.0}),
+         cc.ControllerConfigError,
+         "controller.allocator_options.tau = 1.0: must be < 1"),
+        (lambda: cc.ControllerConfig.from_overrides({"estimator": {"T_f_s": 0, "p": 0}}),
+         cc.EstimatorError.__base__, "controller.estimator.T_f_s = 0: must be > 0 s (and 1 more)"),
+    ],
+)  # fmt: skip
+def test_construction_raises_the_schema_error_in_one_line(make, error, message):
+    with pytest.raises(error) as e:
+        make()
+    assert str(e.value) == message or (message in str(e.value) and "known" in str(e.value))
+    assert isinstance(e.value, ConfigError) and isinstance(e.value, ValueError)
+
+
+def test_missing_and_unknown_keys():
+    with pytest.raises(ScenarioError) as e:
+        parse_scenario({"duration_s": 1.0, "faults": [{"t_s": 0.5, "rotor": 2}]}, name="x")
+    assert str(e.value) == "faults[0].effectiveness: missing"
+    with pytest.raises(ScenarioError) as e:
+        parse_scenario({"duration_s": 1.0, "wind": {"gusts": 1}}, name="x")
+    assert str(e.value) == (
+        "wind.gusts = 1: unknown key (known: mean_ned_m_s, turbulence_sigma_m_s, "
+        "length_scale_m, min_airspeed_m_s)"
+    )
+    with pytest.raises(ScenarioError) as e:  # `source` is set by the loader, not a key
+        parse_scenario({"duration_s": 1.0, "colour": 1}, name="x")
+    assert "source" not in str(e.value) and "controller)" in str(e.value)
+
+
+def test_schemas_are_frozen_dataclasses_comparing_by_fields():
+    v = Vehicle()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        v.mass_kg = 2.0
+    assert v == Vehicle() and v != Vehicle(mass_kg=1.6) and hash(v) == hash(Vehicle())
+    assert dataclasses.replace(v, mass_kg=3.0).hover_thrust_N == pytest.approx(3.0 * 9.80665)
+    assert (
+        Vehicle.from_overrides({"mass_kg": 2}, base=Vehicle(arm_length_m=0.3)).arm_length_m == 0.3
+    )
+    c = cc.ControllerConfig.from_overrides({"position": {"K_x": [1, 1, 1]}})
+    merged = cc.ControllerConfig.from_overrides({"position": {"K_v": [2, 2, 2]}}, base=c)
+    assert merged.position.K_x == (1.0, 1.0, 1.0) and merged.position.K_v == (2.0, 2.0, 2.0)
+    assert dataclasses.asdict(c)["position"]["K_x"] == (1.0, 1.0, 1.0)
+
+
+def test_computed_limits_are_refused_in_a_table():
+    for section, key in cc.COMPUTED:
+        with pytest.raises(cc.ControllerConfigError, match=f"controller.{section}.{key} = 3.0: "
+                           "is set from the vehicle"):  # fmt: skip
+            cc.ControllerConfig.from_overrides({section: {key: 3.0}})
+
+
+@pytest.mark.parametrize("name", sorted(ALLOCATORS))
+def test_allocator_options_are_the_constructor_keywords(name):
+    """The options schema and the allocator's keyword defaults are the same (names, defaults):
+    an option is neither refused when the allocator takes it nor passed when it does not."""
+    schema = cc.ALLOCATOR_OPTIONS[name]
+    sig = inspect.signature(ALLOCATORS[name].__init__)
+    kw = {p.name: p.default for p in sig.parameters.values() if p.name not in ("self", "vehicle")}
+    fields = {f.name: getattr(schema(), f.name) for f in dataclasses.fields(schema)}
+    assert kw == fields
+    assert set(cc.ALLOCATOR_OPTIONS) == set(ALLOCATORS)
+    assert cc.DEFAULT_W == alloc_common.DEFAULT_W and cc.DEFAULT_MU == alloc_common.DEFAULT_MU
+
+
+def test_allocator_options_reach_the_allocator_converted():
+    from hexftc.control.controller import Controller
+
+    ctrl = Controller(config={"allocator_options": {"gamma": 1000, "max_iter": 5}})
+    assert ctrl.allocator.gamma == 1000.0 and ctrl.allocator.max_iter == 5
+    assert ctrl.cfg.allocator_options == {"gamma": 1000.0, "max_iter": 5}
+
+
+# -- limits shared with the wire ----------------------------------------------------------------
+def _wire_accepts(position_ned_m, yaw_rate_rad_s) -> bool:
+    mio = pytest.importorskip("hexftc.link.mavlink_io")
+    mav = mio.make_mav(1, 1)
+    msg = mio.position_target_to_msg(mav, 0, position_ned_m, yaw_rate_rad_s, 191)
+    (decoded,) = mio.DatagramParser().parse(mio.pack(mav, msg))
+    try:
+        mio.msg_to_position_target(decoded)
+    except mio.MavlinkInputError:
+        return False
+    return True
+
+
+def _scenario_accepts(position_ned_m, yaw_rate_deg_s) -> bool:
+    cmd = {"t_s": 1.0, "position_ned_m": list(position_ned_m), "yaw_rate_deg_s": yaw_rate_deg_s}
+    try:
+        parse_scenario({"duration_s": 2.0, "commands": [cmd]}, name="x")
+    except ScenarioError:
+        return False
+    return True
+
+
+@pytest.mark.parametrize(
+    "position, yaw_rate_deg_s",
+    [
+        ((MAX_TARGET_DISTANCE_M, -MAX_TARGET_DISTANCE_M, 0.0), 0.0),
+        ((MAX_TARGET_DISTANCE_M + 1.0, 0.0, 0.0), 0.0),
+        ((0.0, 0.0, -MAX_TARGET_DISTANCE_M - 1.0), 0.0),
+        ((0.0, 5e4, 0.0), 0.0),
+        ((0.0, 0.0, -10.0), math.degrees(MAX_YAW_RATE_RAD_S)),
+        ((0.0, 0.0, -10.0), -573.0),
+        ((0.0, 0.0, -10.0), 10.0),
+    ],
+)
+def test_scenario_and_wire_accept_the_same_targets(position, yaw_rate_deg_s):
+    """What the plant sends (the scenario's command, yaw rate in rad/s) is accepted by the
+    companion's decoder exactly when the scenario loader accepted it."""
+    wire = _wire_accepts(position, math.radians(yaw_rate_deg_s))
+    assert _scenario_accepts(position, yaw_rate_deg_s) == wire
+
+
+def test_duration_bound():
+    assert parse_scenario({"duration_s": MAX_DURATION_S}, name="x").duration_s == MAX_DURATION_S
+    for bad in (MAX_DURATION_S * 1.000001, 1e300):
+        with pytest.raises(ScenarioError, match="duration_s = .*: must be <= 1000000 s"):
+            parse_scenario({"duration_s": bad}, name="x")
+
+
+# -- entry points -------------------------------------------------------------------------------
+@pytest.mark.parametrize("sub", ["sim", "launch"])
+@pytest.mark.parametrize(
+    "content, needle",
+    [
+        (b"duration_s = 5.0\n[controller]\nallocator = 'magic'\n",
+         "controller.allocator = 'magic': must be one of 'paper', 'newton', 'wls' or 'pinv'"),
+        (b"duration_s = 5.0\n[controller.estimator]\ngamma_0 = 3.0\n",
+         "controller.estimator.gamma_0 = 3.0: must be < 2"),
+        (b"duration_s = 5.0\n[controller]\nallocator_options = { k_max = 3 }\n",
+         "controller.allocator_options.k_max = 3: unknown key"),
+        (b"duration_s = 1e300\n", "duration_s = 1e+300: must be <= 1000000 s"),
+        (b"duration_s = 5.0\nname = '\xff'\n", "not UTF-8 text"),
+        (b"duration_s = [\n", "not valid TOML"),
+    ],
+)  # fmt: skip
+def test_entry_points_refuse_bad_input_with_one_line_before_starting(
+    sub, content, needle, tmp_path, capsys
+):
+    pytest.importorskip("pymavlink")
+    from hexftc.cli import main
+
+    bad = tmp_path / "bad.toml"
+    bad.write_bytes(content)
+    out = tmp_path / "out"
+    assert main([sub, str(bad), "--out", str(out), "--no-figures"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err and str(bad) in err and len(err.splitlines()) == 1, err
+    assert err.startswith(f"hexftc {sub}: ")
+    assert not out.exists()  # nothing started, nothing written
