@@ -201,3 +201,20 @@ def test_entry_points_refuse_bad_input_with_one_line_before_starting(
     assert needle in err and str(bad) in err and len(err.splitlines()) == 1, err
     assert err.startswith(f"hexftc {sub}: ")
     assert not out.exists()  # nothing started, nothing written
+
+
+def test_validated_objects_pickle_and_copy():
+    """Campaign workers (dask) and subprocesses get scenarios and configs by pickle: the round
+    trip keeps the fields, the derived vehicle matrices and the timeline helpers."""
+    import copy
+    import pickle
+
+    from hexftc.control.config import controller_config
+    from sitl.scenario import load_scenario
+
+    s = load_scenario()
+    s2 = pickle.loads(pickle.dumps(s))
+    assert s2 == s and s2.effectiveness_at(80.0) == s.effectiveness_at(80.0)
+    assert (s2.vehicle.B_nu_omega == s.vehicle.B_nu_omega).all()
+    c = controller_config(s)
+    assert pickle.loads(pickle.dumps(c)) == c and copy.deepcopy(s) == s
