@@ -77,7 +77,7 @@ def _cell(text: str) -> str:
 
 def _key(name: str, node: dict, root: dict) -> str:
     kind = type_text(node, root)
-    if kind == "table" and "$ref" in str(node):
+    if kind == "table":  # a TOML table ([name] or an inline { ... })
         return f"`[{name}]`"
     if kind == "array of tables":
         return f"`[[{name}]]`"
