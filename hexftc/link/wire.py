@@ -22,6 +22,7 @@ from hexftc.link.mavlink_compat import (
     mavlink2,
     reset_parser,
 )
+from hexftc.model.config import MAX_TARGET_DISTANCE_M, MAX_YAW_RATE_RAD_S  # as scenarios
 from hexftc.model.sensing import AttitudeSample, GpsSample, ImuSample
 
 SYSID = 1
@@ -46,8 +47,6 @@ _POS_IGNORE = (
     | mavlink2.POSITION_TARGET_TYPEMASK_Y_IGNORE
     | mavlink2.POSITION_TARGET_TYPEMASK_Z_IGNORE
 )
-MAX_TARGET_DISTANCE_M = 10000.0  # accepted |x|, |y|, |z| of a position target
-MAX_YAW_RATE_RAD_S = 10.0  # accepted |yaw_rate| of a position target
 _isfinite = math.isfinite
 
 

@@ -136,8 +136,9 @@ def as_data(obj):
 
 def controller_part(config) -> dict:
     """What the controller's process knows: its resolved configuration and compiled path."""
+    settings = getattr(config, "settings", None)  # ControllerConfig: without derived limits
     return {
-        "controller": None if config is None else as_data(config),
+        "controller": None if config is None else as_data(settings() if settings else config),
         "jit": {"controller": compiled_path()},
     }
 
