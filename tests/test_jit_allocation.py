@@ -1,8 +1,8 @@
-"""Compiled wls allocator (numba, hexftc.model.jit) against the pure-Python reference path.
+"""The wls kernel compiled (numba, hexftc.model.jit) against the same source run by CPython.
 
-Each test builds the same allocator twice, with `jit.ENABLED` False (pure `_solve`) and True
-(one `_wls_kernel` call per `allocate_fast`), feeds both the same inputs and requires the same
-outputs bit for bit and the same counters. Skipped when numba is not installed.
+Each test builds the same allocator twice, with `jit.ENABLED` False (`wls._allocate` as plain
+Python on a list buffer) and True (compiled, on a numpy buffer), feeds both the same inputs and
+requires the same outputs bit for bit and the same counters. Skipped when numba is not installed.
 """
 
 from __future__ import annotations
@@ -241,14 +241,11 @@ def test_kkt_row_sum_is_bit_identical_to_both_sum_flavours(compensated):
 
 @pytest.mark.parametrize("compensated", [False, True])
 def test_kernel_copies_both_sum_flavours(monkeypatch, cases, compensated):
-    # The pure KKT sums use builtin sum(), compensated from CPython 3.12 on; the kernel follows
-    # a flag. Here both flavours are forced on both paths, whatever this Python is.
-    if compensated:
-        monkeypatch.setattr(wls, "sum", neumaier_sum, raising=False)
-    else:
-        monkeypatch.setattr(wls, "sum", _naive_sum, raising=False)
+    # The KKT sums follow this interpreter's sum() (compensated from CPython 3.12 on) through a
+    # buffer flag; here both flavours are forced on both paths, whatever this Python is.
     pure, comp = pair(monkeypatch)
-    comp._k[wls._K_NEUM] = 1.0 if compensated else 0.0
+    for alloc in (pure, comp):
+        alloc._b[wls._L.neumaier] = 1.0 if compensated else 0.0
     _, warm = cases
     for lam, seq in warm[::3]:
         ua = ub = None
@@ -257,6 +254,28 @@ def test_kernel_copies_both_sum_flavours(monkeypatch, cases, compensated):
             ub = comp.allocate_fast(tuple(nu), lam, ub)
             assert same(ua, ub)
     assert pure.stats == comp.stats
+
+
+def test_kkt_sum_with_offsets_is_pythons_sum():
+    # jit.sumprod_at (offsets into one flat buffer, as the kernel calls it) against this
+    # interpreter's sum() of the products, pure and compiled
+    rng = np.random.default_rng(5)
+    buf = (rng.standard_normal(48) * 10.0 ** rng.integers(-6, 7, 48)).tolist()
+    arr = np.array(buf)
+    kern = jit.njit(_sumprod_at_kernel)
+    for ia in range(0, 36, 6):
+        want = sum(map(operator.mul, buf[ia : ia + 6], buf[42:48]))
+        for flag in (False, True):
+            ref = (neumaier_sum if flag else _naive_sum)(
+                map(operator.mul, buf[ia : ia + 6], buf[42:48])
+            )
+            assert jit.sumprod_at(buf, ia, buf, 42, 6, flag).hex() == ref.hex()
+            assert kern(arr, ia, flag).hex() == ref.hex()
+        assert jit.sumprod_at(buf, ia, buf, 42, 6, jit.PY_SUM_NEUMAIER).hex() == want.hex()
+
+
+def _sumprod_at_kernel(a, ia, flag):
+    return jit.sumprod_at(a, ia, a, 42, 6, flag)
 
 
 def _naive_sum(it):

@@ -1,10 +1,10 @@
-"""Compiled (numba) attitude and position loops against the pure-Python reference.
+"""The attitude and position kernels compiled (numba) against the same source run by CPython.
 
-Each test builds the same loop twice, once with `model.jit.ENABLED` False (pure) and once True
-(compiled kernel), feeds both the same realistic input sequence (thousands of steps) and compares
-every output and state after every step. The attitude loop is bit-identical; the position loop
-too except a_c when the tilt limit is active (numba's hypot may differ from CPython's in the
-last bit), which is compared to 1e-12.
+Each test builds the same loop twice, once with `model.jit.ENABLED` False (the kernel as plain
+Python on a list buffer) and once True (compiled, numpy buffer), feeds both the same realistic
+input sequence (thousands of steps) and compares every output and state after every step, bit
+for bit (the tilt limit of the position loop uses sqrt(a0^2 + a1^2), not math.hypot, whose
+CPython and numba versions differ in the last bit).
 """
 
 from __future__ import annotations
@@ -60,10 +60,6 @@ def _same(a, b) -> bool:
     if isinstance(a, (tuple, list)):
         return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
     return a == b
-
-
-def _close(a, b, rel=1e-12) -> bool:
-    return all(abs(x - y) <= rel * max(1.0, abs(x), abs(y)) for x, y in zip(a, b, strict=True))
 
 
 def _attitude_inputs(n: int, seed: int):
@@ -152,7 +148,6 @@ def _position_run(monkeypatch, cfg, commands, closed_loop: bool):
     x, v = np.array([0.0, 0.0, -10.0]), np.zeros(3)
     pure.reset((0.0, 0.0, -10.0))
     comp.reset((0.0, 0.0, -10.0))
-    lists = [getattr(comp, a) for a in ("x_d", "v_d", "vdot_d", "e_xi")]
     rng = np.random.default_rng(3)
     n_limited = n_tilt = 0
     for k, x_c in enumerate(commands):
@@ -161,7 +156,7 @@ def _position_run(monkeypatch, cfg, commands, closed_loop: bool):
         a_p = pure.step(x_c, xt, vt, dt)
         a_c = comp.step(x_c, xt, vt, dt)
         assert type(a_c) is tuple and all(type(c) is float for c in a_c)
-        assert _close(a_p, a_c), (k, a_p, a_c)
+        assert _same(a_p, a_c), (k, a_p, a_c)
         for attr in POS_STATE:
             assert _same(getattr(pure, attr), getattr(comp, attr)), (k, attr)
         n_limited += pure.limited
@@ -173,10 +168,11 @@ def _position_run(monkeypatch, cfg, commands, closed_loop: bool):
         else:
             x = x + rng.normal(0.0, 0.05, 3)
             v = 0.9 * v + rng.normal(0.0, 0.2, 3)
-    # the state lists are updated in place (callers may hold them), as in the pure loop
-    assert [getattr(comp, a) for a in ("x_d", "v_d", "vdot_d", "e_xi")] == lists
-    assert all(a is b for a, b in zip(lists, (comp.x_d, comp.v_d, comp.vdot_d, comp.e_xi),
-                                      strict=True))  # fmt: skip
+    # the state attributes are fresh lists of floats (views of the kernel's buffer)
+    for a in ("x_d", "v_d", "vdot_d", "e_xi"):
+        got = getattr(comp, a)
+        assert type(got) is list and all(type(c) is float for c in got)
+        assert got is not getattr(comp, a)
     return n_limited, n_tilt
 
 
@@ -221,5 +217,5 @@ def test_position_reset_with_int_start(monkeypatch):
         loop.reset((0, 0, -10))
     for _ in range(200):
         args = ((1, 2, -11), (0.0, 0.0, -10.0), (0.0, 0.0, 0.0), 0.003)
-        assert _close(pure.step(*args), comp.step(*args))
-    assert np.array_equal(pure.x_d, comp.x_d) and np.array_equal(pure.e_xi, comp.e_xi)
+        assert _same(pure.step(*args), comp.step(*args))
+    assert _same(pure.x_d, comp.x_d) and _same(pure.e_xi, comp.e_xi)

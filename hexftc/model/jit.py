@@ -92,6 +92,19 @@ def kernel(fn):
     return njit(fn), fn
 
 
+def core(fn):
+    """Mark `fn` as a scalar core that kernels call: returns `fn` itself (CPython calls it as it
+    is), and with numba registers it so that a call from a compiled kernel compiles it too
+    (numba.extending.register_jitable). One source for both paths, no dispatcher on the pure
+    path. The file defining it must be in KERNEL_SOURCES."""
+    if _numba is not None:
+        from numba.extending import register_jitable
+
+        register_jitable(fn)
+    fn.hexftc_core = True
+    return fn
+
+
 def use_jit() -> bool:
     """Whether a component built now should take the compiled path."""
     return ENABLED and AVAILABLE
@@ -135,12 +148,14 @@ def new_buffer(lay, compiled: bool, dtype=float):
 PY_SUM_NEUMAIER = sys.version_info >= (3, 12)
 
 
-def sumprod_py(a, b, n, neumaier):
-    """sum(map(mul, a[:n], b[:n])) as CPython computes it (neumaier: the 3.12+ algorithm)."""
+@core
+def sumprod_at(a, ia, b, ib, n, neumaier):
+    """sum(a[ia + i] * b[ib + i] for i < n) as CPython's sum() computes it (neumaier: the 3.12+
+    algorithm): offsets into flat buffers, for kernels."""
     s = 0.0
     c = 0.0
     for i in range(n):
-        x = a[i] * b[i]
+        x = a[ia + i] * b[ib + i]
         if neumaier and i > 0:
             t = s + x
             if abs(s) >= abs(x):
@@ -155,6 +170,12 @@ def sumprod_py(a, b, n, neumaier):
     return s
 
 
+def sumprod_py(a, b, n, neumaier):
+    """sum(map(mul, a[:n], b[:n])) as CPython computes it (neumaier: the 3.12+ algorithm)."""
+    return sumprod_at(a, 0, b, 0, n, neumaier)
+
+
+@core
 def clip01_py(x):
     """x clipped to [0, 1]."""
     return 0.0 if x <= 0.0 else (1.0 if x >= 1.0 else x)

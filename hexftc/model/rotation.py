@@ -4,6 +4,7 @@ Conventions: quaternion (w, x, y, z), Hamilton product, q maps body FRD to inert
 (v_ned = R(q) v_frd, R = R_IB of the paper). Euler angles are ZYX (yaw, pitch, roll), used only
 at interfaces (MAVLink ATTITUDE) and for display. Functions take and return plain floats/tuples:
 on 3-vectors this is several times faster than numpy calls (np.cross costs ~17 us here).
+Functions marked `@jit.core` are also callable from compiled kernels (hexftc.model.jit).
 """
 
 from __future__ import annotations
@@ -12,7 +13,10 @@ import math
 
 import numpy as np
 
+from hexftc.model import jit
 
+
+@jit.core
 def cross(a, b) -> tuple[float, float, float]:
     return (
         a[1] * b[2] - a[2] * b[1],
@@ -25,10 +29,12 @@ def dot(a, b) -> float:
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
+@jit.core
 def norm(a) -> float:
     return math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
 
 
+@jit.core
 def quat_multiply(p, q) -> tuple[float, float, float, float]:
     pw, px, py, pz = p
     qw, qx, qy, qz = q
@@ -40,6 +46,7 @@ def quat_multiply(p, q) -> tuple[float, float, float, float]:
     )
 
 
+@jit.core
 def quat_normalize(q) -> tuple[float, float, float, float]:
     n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
     return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
@@ -58,6 +65,7 @@ def quat_to_rot(q) -> tuple:
     )  # fmt: skip
 
 
+@jit.core
 def rot_apply(R, v) -> tuple[float, float, float]:
     """R v for R a row-major 9-tuple."""
     return (
@@ -67,6 +75,7 @@ def rot_apply(R, v) -> tuple[float, float, float]:
     )
 
 
+@jit.core
 def rot_apply_T(R, v) -> tuple[float, float, float]:
     """R^T v for R a row-major 9-tuple."""
     return (
@@ -111,6 +120,7 @@ def quat_to_euler(q) -> tuple[float, float, float]:
     return roll, pitch, yaw
 
 
+@jit.core
 def quat_from_rotvec(phi) -> tuple[float, float, float, float]:
     """Quaternion of the rotation vector phi (rad), exact for any angle."""
     a = norm(phi)
@@ -118,6 +128,39 @@ def quat_from_rotvec(phi) -> tuple[float, float, float, float]:
         return quat_normalize((1.0, 0.5 * phi[0], 0.5 * phi[1], 0.5 * phi[2]))
     s = math.sin(0.5 * a) / a
     return (math.cos(0.5 * a), s * phi[0], s * phi[1], s * phi[2])
+
+
+@jit.core
+def rot_from_quat(qw, qx, qy, qz) -> tuple:
+    """R_IB (row-major 9-tuple, body -> NED) of the unit quaternion (qw, qx, qy, qz): the scalar
+    core of quat_to_rot (the same expressions), for kernels."""
+    xx, yy, zz = qx * qx, qy * qy, qz * qz
+    xy, xz, yz = qx * qy, qx * qz, qy * qz
+    wx, wy, wz = qw * qx, qw * qy, qw * qz
+    return (
+        1.0 - 2.0 * (yy + zz), 2.0 * (xy - wz), 2.0 * (xz + wy),
+        2.0 * (xy + wz), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - wx),
+        2.0 * (xz - wy), 2.0 * (yz + wx), 1.0 - 2.0 * (xx + yy),
+    )  # fmt: skip
+
+
+def quat_from_rot(R) -> tuple[float, float, float, float]:
+    """Unit quaternion (w, x, y, z) of a row-major rotation matrix R (Shepperd's method)."""
+    m00, m01, m02, m10, m11, m12, m20, m21, m22 = R
+    tr = m00 + m11 + m22
+    if tr > 0.0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        q = (0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s)
+    elif m00 > m11 and m00 > m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        q = ((m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s)
+    elif m11 > m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        q = ((m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s)
+    else:
+        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+        q = ((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s)
+    return quat_normalize(q)
 
 
 def quats_to_euler_array(q_wxyz: np.ndarray) -> np.ndarray:

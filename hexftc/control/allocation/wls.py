@@ -4,166 +4,271 @@
 
 (Haerkegaard 2002's WLS with W_u = I, W_v = W; A, nu_s the row-scaled problem of common.py). The
 small secondary term picks one solution among the redundant ones (u_pref = hover command by
-default). Unlike the barrier of (17) it reaches the bounds. Primal active-set method on the
+default). Unlike the barrier of eq. (17) it reaches the bounds. Primal active-set method on the
 normal equations H u = c, H = gamma Lambda G Lambda + I, c = gamma q + u_pref; warm-started
 from the previous solution and its active set (entries exactly at 0 or 1). H depends on lam only
 and is kept from the last call while lam is unchanged (29 % of the paper scenario's steps); gamma,
 G are fixed at construction.
 
-Compiled path (numba, `model.jit`): one call of `_wls_kernel` per `allocate_fast` does the lam and
-start clipping, the row-scaled demand (16), H, c, the active-set iterations and the output guard,
-with the operations of the pure code in the same order (bit-identical outputs and counters). The
-pure `_solve` stays the reference; HEXFTC_JIT=0 (or no numba) selects it.
+One source (hexftc.model.jit): `_allocate` and the functions it calls are the solver, compiled
+by numba or run as they are under CPython (HEXFTC_JIT=0); constants and work arrays live in one
+flat buffer (layout `_L`). One call per `allocate_fast`: problem setup (lam and start clipping,
+the demand of eq. (16), H, c), the active-set iterations, the output guard of
+`Allocator.allocate_fast`. Checked against scipy's lsq_linear and the recorded references
+(tests/test_allocation.py).
 """
 
 from __future__ import annotations
 
 import math
-from operator import mul as _mul
 
 import numpy as np
 
 from hexftc.control.allocation.base import Allocator
-from hexftc.control.allocation.common import DEFAULT_W, as_floats, chol_solve
+from hexftc.control.allocation.common import DEFAULT_W, as_floats
 from hexftc.model import jit
 from hexftc.model.vehicle import N_ROTORS, Vehicle
 
-R6 = range(N_ROTORS)
-# sum() of floats is compensated (Neumaier) from CPython 3.12 on; the kernel copies whichever
-# the pure path's `sum(map(mul, ...))` does (`jit.sumprod`).
+# sum() of floats is compensated (Neumaier) from CPython 3.12 on; the KKT sums follow this
+# interpreter's flavour (`jit.sumprod_at`), as the pure path's sum() did before the kernel.
 _NEUMAIER_SUM = jit.PY_SUM_NEUMAIER
-_clip01, _sumprod = jit.clip01, jit.sumprod
-# Layout of the kernel's constant vector (float64): offsets of each block.
-_K_P, _K_SCALE, _K_CLIP, _K_G, _K_AW, _K_UPREF = 0, 24, 28, 32, 68, 92
-_K_GAMMA, _K_TOL, _K_MAXIT, _K_NEUM, _K_LEN = 98, 99, 100, 101, 102
-_WORK_ROWS = 21  # kernel work array (21, 6); row 0 is the output u_bar
+_clip01, _sumprod_at = jit.clip01_py, jit.sumprod_at
+
+# The solver's buffer: constants (set once), then the per-call work arrays. Matrices row-major.
+_L = jit.layout(
+    "WlsBuffer",
+    P=24,  # D^-1 B diag(u_min), 4 x 6: the offset of eq. (16) is P lam
+    inv_scale=4,  # D^-1 (row scaling, errata 4)
+    clip=4,  # demand bound (scaled units)
+    G=36,  # A'WA, 6 x 6
+    AW=24,  # A'W, 6 x 4 (row j: A[r, j] W[r])
+    u_pref=6,
+    gamma=1,
+    tol=1,  # multiplier tolerance (scaled gradient units)
+    max_iter=1,
+    neumaier=1,  # 1.0: compensated KKT sums (CPython >= 3.12's sum)
+    lam=6,  # lam_hat clipped to [0, 1]
+    start=6,  # warm start clipped to [0, 1]
+    nu_s=4,  # scaled demand of eq. (16)
+    H=36,  # gamma Lambda G Lambda + I
+    H_lam=6,  # the lam H was built for
+    H_ok=1,  # 1.0 once H is built (0 after reset)
+    c=6,  # gamma Lambda A'W nu_s + u_pref
+    u=6,  # iterate, then the output u_bar
+    rhs=6,  # right-hand side of the free subproblem
+    x=6,  # its solution (aligned with free)
+    chol=36,  # Cholesky factor of H[free, free] (stride 6)
+)
+# ... and its integer buffer (the working set and the free indices: list indices for CPython).
+_LI = jit.layout(
+    "WlsIndex",
+    ws=6,  # working set: -1 at the lower bound, +1 at the upper, 0 free
+    free=6,  # indices of the free entries (the first nf)
+)
 
 
-def _wls_kernel(n0, n1, n2, n3, l0, l1, l2, l3, l4, l5, s0, s1, s2, s3, s4, s5, wk, k):
-    """One `allocate_fast` (after the start choice): the pure path's numbers, compiled.
+@jit.core
+def _demand(b, r, n):
+    """Row r of nu_s = D^-1 (clip(nu_d) - nu_offset(lam)), eq. (16); n = nu_d[r] (N or N m)."""
+    P, lam = _L.P + 6 * r, _L.lam
+    o = b[P] * b[lam]
+    for j in range(1, 6):
+        o += b[P + j] * b[lam + j]
+    k, ns = b[_L.clip + r], n * b[_L.inv_scale + r]
+    b[_L.nu_s + r] = (k if ns >= k else (-k if ns <= -k else ns)) - o
 
-    nu_d = (n0..n3) [N, N m]; lam_hat (l0..l5), unclipped; start (s0..s5), unclipped. wk (21, 6)
-    float64 work array, row 0 receives u_bar; k the constants (layout _K_*). Returns
-    4 * iterations + 2 * (max_iter hit) + (non-finite fallback).
-    """
-    u, lam, c, ws, free, x = wk[0], wk[1], wk[2], wk[3], wk[4], wk[5]
-    rhs, start, H, L, nus = wk[6], wk[7], wk[8:14], wk[14:20], wk[20]
-    lam[0], lam[1], lam[2] = _clip01(l0), _clip01(l1), _clip01(l2)
-    lam[3], lam[4], lam[5] = _clip01(l3), _clip01(l4), _clip01(l5)
-    start[0], start[1], start[2] = _clip01(s0), _clip01(s1), _clip01(s2)
-    start[3], start[4], start[5] = _clip01(s3), _clip01(s4), _clip01(s5)
-    # nu_s = D^-1 (clip(nu_d) - nu_offset(lam)) (16), as Problem.nu_s_fast
-    ns = (n0 * k[_K_SCALE], n1 * k[_K_SCALE + 1], n2 * k[_K_SCALE + 2], n3 * k[_K_SCALE + 3])
-    for r in range(4):
-        o = k[_K_P + 6 * r] * lam[0]
-        for j in range(1, 6):
-            o += k[_K_P + 6 * r + j] * lam[j]
-        kr, nr = k[_K_CLIP + r], ns[r]
-        nus[r] = (kr if nr >= kr else (-kr if nr <= -kr else nr)) - o
-    # H = gamma Lambda G Lambda + I, c = gamma Lambda A'W nu_s + u_pref (normal equations)
-    gam = k[_K_GAMMA]
-    for i in range(6):
-        g = gam * lam[i]
-        for j in range(6):
-            H[i, j] = g * lam[j] * k[_K_G + 6 * i + j]
-        H[i, i] += 1.0
-        a = k[_K_AW + 4 * i] * nus[0] + k[_K_AW + 4 * i + 1] * nus[1]
-        a = a + k[_K_AW + 4 * i + 2] * nus[2] + k[_K_AW + 4 * i + 3] * nus[3]
-        c[i] = gam * lam[i] * a + k[_K_UPREF + i]
-    tol, max_iter, neumaier = k[_K_TOL], int(k[_K_MAXIT]), k[_K_NEUM] != 0.0
-    for i in range(6):
-        ui = start[i]
-        u[i] = ui
-        ws[i] = -1.0 if ui <= 0.0 else (1.0 if ui >= 1.0 else 0.0)
-    iters, hit, done = 0, 0, False
-    while iters < max_iter:
-        iters += 1
-        nf = 0
+
+@jit.core
+def _normal_matrix(b):
+    """H = gamma Lambda G Lambda + I, unless it is already built for this lam."""
+    H, G, lam, H_lam = _L.H, _L.G, _L.lam, _L.H_lam
+    if b[_L.H_ok] != 0.0:
+        same = True
         for i in range(6):
-            if ws[i] == 0.0:
-                free[nf] = i
-                nf += 1
+            if b[lam + i] != b[H_lam + i]:
+                same = False
+        if same:
+            return
+    gam = b[_L.gamma]
+    for i in range(6):
+        g, row = gam * b[lam + i], 6 * i
+        for j in range(6):
+            b[H + row + j] = g * b[lam + j] * b[G + row + j]
+        b[H + row + i] += 1.0
+        b[H_lam + i] = b[lam + i]
+    b[_L.H_ok] = 1.0
+
+
+@jit.core
+def _setup(b, n0, n1, n2, n3, l0, l1, l2, l3, l4, l5, s0, s1, s2, s3, s4, s5):
+    """lam and start clipped to [0, 1], nu_s, H and c = gamma Lambda A'W nu_s + u_pref."""
+    lam, start, nu_s, AW, c, u_pref = _L.lam, _L.start, _L.nu_s, _L.AW, _L.c, _L.u_pref
+    b[lam], b[lam + 1], b[lam + 2] = _clip01(l0), _clip01(l1), _clip01(l2)
+    b[lam + 3], b[lam + 4], b[lam + 5] = _clip01(l3), _clip01(l4), _clip01(l5)
+    b[start], b[start + 1], b[start + 2] = _clip01(s0), _clip01(s1), _clip01(s2)
+    b[start + 3], b[start + 4], b[start + 5] = _clip01(s3), _clip01(s4), _clip01(s5)
+    _demand(b, 0, n0)
+    _demand(b, 1, n1)
+    _demand(b, 2, n2)
+    _demand(b, 3, n3)
+    _normal_matrix(b)
+    gam = b[_L.gamma]
+    for i in range(6):
+        aw = AW + 4 * i
+        a = b[aw] * b[nu_s] + b[aw + 1] * b[nu_s + 1] + b[aw + 2] * b[nu_s + 2]
+        a = a + b[aw + 3] * b[nu_s + 3]
+        b[c + i] = gam * b[lam + i] * a + b[u_pref + i]
+
+
+@jit.core
+def _free_rhs(b, ib):
+    """Collects the free indices; rhs = c - H[:, bound] u[bound] on them. Returns their number."""
+    L, LI = _L, _LI
+    ws, free, H, u = LI.ws, LI.free, L.H, L.u
+    nf = 0
+    for i in range(6):
+        if ib[ws + i] == 0:
+            ib[free + nf] = i
+            nf += 1
+    for a in range(nf):
+        i = ib[free + a]
+        hi, s = H + 6 * i, 0.0
+        for j in range(6):
+            if ib[ws + j] != 0:
+                s += b[hi + j] * b[u + j]
+        b[L.rhs + i] = b[L.c + i] - s
+    return nf
+
+
+@jit.core
+def _cholesky(b, ib, nf):
+    """chol = the lower Cholesky factor of H[free, free] (a singular pivot becomes 1e-300)."""
+    C, H, free = _L.chol, _L.H, _LI.free
+    for a in range(nf):
+        ra, ha = C + 6 * a, H + 6 * ib[free + a]
+        for k in range(a):
+            rk, s = C + 6 * k, b[ha + ib[free + k]]
+            for m in range(k):
+                s -= b[ra + m] * b[rk + m]
+            b[ra + k] = s / b[rk + k]
+        s = b[ha + ib[free + a]]
+        for m in range(a):
+            s -= b[ra + m] * b[ra + m]
+        b[ra + a] = math.sqrt(1e-300 if s <= 0.0 else s)
+
+
+@jit.core
+def _chol_solve(b, ib, nf):
+    """x = H[free, free]^-1 rhs[free] from the factor: forward, then back substitution."""
+    C, x, rhs, free = _L.chol, _L.x, _L.rhs, _LI.free
+    for a in range(nf):
+        ra, s = C + 6 * a, b[rhs + ib[free + a]]
+        for m in range(a):
+            s -= b[ra + m] * b[x + m]
+        b[x + a] = s / b[ra + a]
+    for a in range(nf - 1, -1, -1):
+        s = b[x + a]
+        for m in range(a + 1, nf):
+            s -= b[C + 6 * m + a] * b[x + m]
+        b[x + a] = s / b[C + 7 * a]
+
+
+@jit.core
+def _step_to_box(b, ib, nf):
+    """Largest step in [0, 1] from u towards x that stays in the box, and the entry that blocks
+    it (-1 if x is feasible). Returns (step, block, x[block])."""
+    u, x, free = _L.u, _L.x, _LI.free
+    step, block, xb = 1.0, -1, 0.0
+    for a in range(nf):
+        i, xi = ib[free + a], b[x + a]
+        if xi < 0.0:
+            ui = b[u + i]
+            t = ui / (ui - xi)
+            if t < step:
+                step, block, xb = t, i, xi
+        elif xi > 1.0:
+            ui = b[u + i]
+            t = (1.0 - ui) / (xi - ui)
+            if t < step:
+                step, block, xb = t, i, xi
+    return step, block, xb
+
+
+@jit.core
+def _worst_multiplier(b, ib):
+    """The active bound whose multiplier (from the gradient H u - c) is most negative below
+    -tol: it leaves the working set. -1 if none (u is optimal)."""
+    L, ws = _L, _LI.ws
+    neumaier = b[L.neumaier] != 0.0
+    worst, worst_i = -b[L.tol], -1
+    for i in range(6):
+        w = ib[ws + i]
+        if w != 0:
+            g = _sumprod_at(b, L.H + 6 * i, b, L.u, 6, neumaier) - b[L.c + i]
+            m = g if w < 0 else -g
+            if m < worst:
+                worst, worst_i = m, i
+    return worst_i
+
+
+@jit.core
+def _active_set(b, ib):
+    """Primal active-set iterations from u = start, the working set its entries at a bound.
+    Returns (iterations, converged)."""
+    u, x, start, ws, free = _L.u, _L.x, _L.start, _LI.ws, _LI.free
+    for i in range(6):
+        ui = b[start + i]
+        b[u + i] = ui
+        ib[ws + i] = -1 if ui <= 0.0 else (1 if ui >= 1.0 else 0)
+    max_iter = int(b[_L.max_iter])
+    for it in range(1, max_iter + 1):
+        nf = _free_rhs(b, ib)
         if nf > 0:
+            _cholesky(b, ib, nf)
+            _chol_solve(b, ib, nf)  # optimum on the free entries, the bound ones fixed
+        step, block, xb = _step_to_box(b, ib, nf)
+        if block >= 0:  # move to the box boundary; the blocking entry becomes bound
             for a in range(nf):
-                i = int(free[a])
-                if nf < 6:
-                    s = 0.0
-                    for j in range(6):
-                        if ws[j] != 0.0:
-                            s += H[i, j] * u[j]
-                    rhs[i] = c[i] - s
-                else:
-                    rhs[i] = c[i]
-            # Cholesky of H[free, free], then the two triangular solves (as chol_solve_loops)
-            for a in range(nf):
-                ia = int(free[a])
-                for b in range(a + 1):
-                    s = H[ia, int(free[b])]
-                    for m in range(b):
-                        s -= L[a, m] * L[b, m]
-                    if b == a:
-                        L[a, a] = math.sqrt(1e-300 if s <= 0.0 else s)
-                    else:
-                        L[a, b] = s / L[b, b]
-            for a in range(nf):
-                s = rhs[int(free[a])]
-                for m in range(a):
-                    s -= L[a, m] * x[m]
-                x[a] = s / L[a, a]
-            for a in range(nf - 1, -1, -1):
-                s = x[a]
-                for m in range(a + 1, nf):
-                    s -= L[m, a] * x[m]
-                x[a] = s / L[a, a]
-        # Largest feasible step from u towards x (1 if x is feasible).
-        step, block, xb = 1.0, -1, 0.0
-        for a in range(nf):
-            i, xi = int(free[a]), x[a]
-            if xi < 0.0:
-                ui = u[i]
-                t = ui / (ui - xi)
-                if t < step:
-                    step, block, xb = t, i, xi
-            elif xi > 1.0:
-                ui = u[i]
-                t = (1.0 - ui) / (xi - ui)
-                if t < step:
-                    step, block, xb = t, i, xi
-        if block >= 0:
-            for a in range(nf):
-                i = int(free[a])
-                u[i] += step * (x[a] - u[i])
-            u[block] = 0.0 if xb < 0.0 else 1.0
-            ws[block] = -1.0 if u[block] == 0.0 else 1.0
+                i = ib[free + a]
+                b[u + i] += step * (b[x + a] - b[u + i])
+            b[u + block] = 0.0 if xb < 0.0 else 1.0
+            ib[ws + block] = -1 if b[u + block] == 0.0 else 1
             continue
         for a in range(nf):
-            u[int(free[a])] = x[a]
-        # KKT: multipliers of the active bounds from the gradient H u - c.
-        worst, worst_i = -tol, -1
-        for i in range(6):
-            w = ws[i]
-            if w != 0.0:
-                gi = _sumprod(H[i], u, 6, neumaier) - c[i]
-                m = gi if w < 0.0 else -gi
-                if m < worst:
-                    worst, worst_i = m, i
-        if worst_i < 0:
-            done = True
-            break
-        ws[worst_i] = 0.0
-    if not done:
-        hit = 1
-    # Output guard of Allocator.allocate_fast: clip, or the start if anything is not finite.
+            b[u + ib[free + a]] = b[x + a]
+        worst = _worst_multiplier(b, ib)
+        if worst < 0:
+            return it, True
+        ib[ws + worst] = 0
+    return max_iter, False
+
+
+@jit.core
+def _output_guard(b):
+    """u clipped to [0, 1], or the start if any entry is not finite. Returns 1 on the fallback."""
+    u, start = _L.u, _L.start
     fallback = 0
     for i in range(6):
-        if not math.isfinite(u[i]):
+        if not math.isfinite(b[u + i]):
             fallback = 1
     for i in range(6):
-        u[i] = start[i] if fallback else _clip01(u[i])
-    return 4 * iters + 2 * hit + fallback
+        b[u + i] = b[start + i] if fallback else _clip01(b[u + i])
+    return fallback
 
 
-_KERNEL = jit.njit(_wls_kernel)
+def _allocate(b, ib, n0, n1, n2, n3, l0, l1, l2, l3, l4, l5, s0, s1, s2, s3, s4, s5):
+    """One `allocate_fast` after the start choice, on buffers b (layout _L) and ib (_LI).
+
+    nu_d = (n0..n3) [N, N m]; lam_hat (l0..l5) and the start (s0..s5), unclipped. u_bar goes to
+    b[_L.u:]. Returns 4 * iterations + 2 * (max_iter hit) + (non-finite fallback).
+    """
+    _setup(b, n0, n1, n2, n3, l0, l1, l2, l3, l4, l5, s0, s1, s2, s3, s4, s5)
+    iterations, converged = _active_set(b, ib)
+    fallback = _output_guard(b)
+    return 4 * iterations + (0 if converged else 2) + fallback
+
+
+_ALLOCATE_COMPILED, _ALLOCATE_PURE = jit.kernel(_allocate)
 
 
 class WlsAllocator(Allocator):
@@ -195,32 +300,30 @@ class WlsAllocator(Allocator):
             if not all(0.0 <= x <= 1.0 for x in self.u_pref):
                 raise ValueError(f"wls allocator: u_pref = {u_pref!r} must lie in [0, 1]^6")
         self._tol = 1e-9 * self.gamma  # multiplier tolerance, in units of the scaled gradient
-        self._kernel = _KERNEL if jit.use_jit() else None
-        if self._kernel is not None:
-            P = self.problem
-            k = np.zeros(_K_LEN)
-            k[_K_P : _K_P + 24] = np.asarray(P._P, dtype=float).ravel()
-            k[_K_SCALE : _K_SCALE + 4] = P._inv_scale
-            k[_K_CLIP : _K_CLIP + 4] = P._clip
-            k[_K_G : _K_G + 36] = np.asarray(P._G, dtype=float).ravel()
-            k[_K_AW : _K_AW + 24] = np.asarray(P._AW, dtype=float).ravel()
-            k[_K_UPREF : _K_UPREF + 6] = self.u_pref
-            k[_K_GAMMA], k[_K_TOL], k[_K_MAXIT] = self.gamma, self._tol, max_iter
-            k[_K_NEUM] = 1.0 if _NEUMAIER_SUM else 0.0
-            self._k = k
-            self._wk = np.zeros((_WORK_ROWS, N_ROTORS))
-            self._out = self._wk[0]
+        compiled = jit.use_jit()
+        self._kernel = _ALLOCATE_COMPILED if compiled else None
+        self._allocate = _ALLOCATE_COMPILED if compiled else _ALLOCATE_PURE
+        self._b = b = jit.new_buffer(_L, compiled)
+        self._ib = jit.new_buffer(_LI, compiled, int)
+        P, L = self.problem, _L
+        for name, rows in (("P", P._P), ("G", P._G), ("AW", P._AW)):
+            for k, v in enumerate(x for row in rows for x in row):
+                b[getattr(L, name) + k] = v
+        for i in range(4):
+            b[L.inv_scale + i], b[L.clip + i] = P._inv_scale[i], P._clip[i]
+        for i in range(N_ROTORS):
+            b[L.u_pref + i] = self.u_pref[i]
+        b[L.gamma], b[L.tol], b[L.max_iter] = self.gamma, self._tol, max_iter
+        b[L.neumaier] = 1.0 if _NEUMAIER_SUM else 0.0
+        self._u_view = None if type(b) is list else b[L.u : L.u + N_ROTORS]  # numpy: a view
 
     def reset(self) -> None:
         super().reset()
-        self._H_lam: list[float] | None = None  # lam of the cached normal matrix self._H
-        self._H: list[list[float]] = []
+        if hasattr(self, "_b"):
+            self._b[_L.H_ok] = 0.0  # rebuild H on the next call
 
     def allocate_fast(self, nu_d, lam_hat, u_prev) -> list[float]:
-        """`Allocator.allocate_fast` (same numbers and counters); compiled: one kernel call."""
-        kern = self._kernel
-        if kern is None:
-            return Allocator.allocate_fast(self, nu_d, lam_hat, u_prev)
+        """`Allocator.allocate_fast` (same contract, numbers and counters): one kernel call."""
         if type(lam_hat) is np.ndarray:
             lam_hat = lam_hat.tolist()
         if u_prev is None:
@@ -232,89 +335,19 @@ class WlsAllocator(Allocator):
         s0, s1, s2, s3, s4, s5 = u_prev
         st = self.stats
         st["calls"] += 1
-        r = kern(n0, n1, n2, n3, l0, l1, l2, l3, l4, l5, s0, s1, s2, s3, s4, s5, self._wk, self._k)
+        r = self._allocate(self._b, self._ib, n0, n1, n2, n3, l0, l1, l2, l3, l4, l5,
+                           s0, s1, s2, s3, s4, s5)  # fmt: skip
         st["iterations"] += r >> 2
         if r & 3:
             st["max_iter_hits"] += (r >> 1) & 1
             st["nonfinite_fallbacks"] += r & 1
-        out = self._out.tolist()
+        view = self._u_view
+        out = view.tolist() if view is not None else self._b[_L.u : _L.u + N_ROTORS]
         self._last = out
         return out[:]
 
-    def _solve(self, nu_s, lam, start):
-        if lam == self._H_lam:  # same lam_hat as the last call (frequent): same H
-            H = self._H
-        else:
-            gam = self.gamma
-            l0, l1, l2, l3, l4, l5 = lam
-            H = []
-            for i, (G0, G1, G2, G3, G4, G5) in enumerate(self.problem._G):
-                g = gam * lam[i]
-                Hi = [g * l0 * G0, g * l1 * G1, g * l2 * G2, g * l3 * G3, g * l4 * G4, g * l5 * G5]
-                Hi[i] += 1.0  # W_u = I
-                H.append(Hi)
-            self._H, self._H_lam = H, list(lam)
-        n0, n1, n2, n3 = nu_s
-        gam = self.gamma
-        c = [
-            gam * li * (a0 * n0 + a1 * n1 + a2 * n2 + a3 * n3) + upi
-            for li, (a0, a1, a2, a3), upi in zip(lam, self.problem._AW, self.u_pref, strict=True)
-        ]
-        u = list(start)  # feasible, in [0, 1]
-        # Working set from the warm start: -1 at the lower bound, +1 at the upper, 0 free.
-        ws = [-1 if x <= 0.0 else (1 if x >= 1.0 else 0) for x in u]
-        st = self.stats
-        tol = self._tol
-        for _ in range(self.max_iter):
-            st["iterations"] += 1
-            free = [i for i in R6 if ws[i] == 0]
-            if free:
-                rhs = c
-                if len(free) < N_ROTORS:
-                    bound = [i for i in R6 if ws[i] != 0]
-                    rhs = list(c)
-                    for i in free:
-                        Hi = H[i]
-                        s = 0
-                        for j in bound:
-                            s += Hi[j] * u[j]
-                        rhs[i] -= s
-                x = chol_solve(H, rhs, free)  # optimum on the free variables
-            else:
-                x = []
-            # Largest feasible step from u towards x (1 if x is feasible).
-            step, block = 1.0, -1
-            for k, i in enumerate(free):
-                xi = x[k]
-                if xi < 0.0:
-                    ui = u[i]
-                    t = ui / (ui - xi)
-                    if t < step:
-                        step, block = t, i
-                elif xi > 1.0:
-                    ui = u[i]
-                    t = (1.0 - ui) / (xi - ui)
-                    if t < step:
-                        step, block = t, i
-            if block >= 0:
-                for k, i in enumerate(free):
-                    u[i] += step * (x[k] - u[i])
-                u[block] = 0.0 if x[free.index(block)] < 0.0 else 1.0
-                ws[block] = -1 if u[block] == 0.0 else 1
-                continue
-            for k, i in enumerate(free):
-                u[i] = x[k]
-            # KKT: multipliers of the active bounds from the gradient H u - c.
-            worst, worst_i = -tol, -1
-            for i in R6:
-                w = ws[i]
-                if w != 0:
-                    gi = sum(map(_mul, H[i], u)) - c[i]
-                    m = gi if w < 0 else -gi
-                    if m < worst:
-                        worst, worst_i = m, i
-            if worst_i < 0:
-                return u
-            ws[worst_i] = 0
-        st["max_iter_hits"] += 1
-        return u
+    def warm_up(self) -> None:
+        """Load (or compile) the kernel: one hover allocation on a scratch copy of the buffer."""
+        T = float(self.vehicle.mass_kg) * 9.80665
+        b, ib = self._b.copy(), self._ib.copy()
+        self._allocate(b, ib, T, 0.0, 0.0, 0.0, *([1.0] * 6), *self.u_neutral)
