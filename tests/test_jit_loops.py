@@ -219,3 +219,40 @@ def test_position_reset_with_int_start(monkeypatch):
         args = ((1, 2, -11), (0.0, 0.0, -10.0), (0.0, 0.0, 0.0), 0.003)
         assert _same(pure.step(*args), comp.step(*args))
     assert _same(pure.x_d, comp.x_d) and _same(pure.e_xi, comp.e_xi)
+
+
+def test_warm_up_leaves_the_state_and_loads_what_the_controller_calls(tmp_path):
+    # In a fresh process: each component's warm_up() loads (or compiles) its kernel with the
+    # argument types of the real calls, so flying the controller afterwards adds no signature
+    # (a missing one would compile, seconds, inside the first 3 ms step); the state is unchanged.
+    code = """
+import json, sys
+from hexftc import sim
+from hexftc.control import attitude, position
+from hexftc.control.allocation import wls
+from hexftc.control.controller import build_controller
+from sitl.scenario import load_scenario
+scn = load_scenario("sitl/scenarios/paper.toml")
+ctrl = build_controller(scn)
+parts = (ctrl.position, ctrl.attitude, ctrl.allocator)
+state = [list(p._b) for p in parts]
+for p in parts:
+    p.warm_up()
+assert [list(p._b) for p in parts] == state
+kernels = (position._STEP_COMPILED, attitude._STEP_COMPILED, wls._ALLOCATE_COMPILED)
+before = [sorted(map(str, k.signatures)) for k in kernels]
+sim.run(scn, duration_s=2.0, warm=False, shadow_estimator=False, progress=False)
+after = [sorted(map(str, k.signatures)) for k in kernels]
+print(json.dumps([before, after]))
+"""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True,
+                         timeout=300, check=True).stdout  # fmt: skip
+    before, after = json.loads(out.strip().splitlines()[-1])
+    assert all(len(b) == 1 for b in before), before
+    assert after == before

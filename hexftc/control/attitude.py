@@ -100,17 +100,6 @@ def _vec4(b, off):
 
 
 @jit.core
-def _put3(b, off, v):
-    """b[off : off + 3] = v."""
-    b[off], b[off + 1], b[off + 2] = v[0], v[1], v[2]
-
-
-@jit.core
-def _put4(b, off, v):
-    b[off], b[off + 1], b[off + 2], b[off + 3] = v[0], v[1], v[2], v[3]
-
-
-@jit.core
 def _command_split(a_c, z_prev):
     """T_c = |t_c|, z_c = -t_c / T_c; for |t_c| < 1e-6 m/s^2 z_c holds the last z_d."""
     tau_c = math.sqrt(a_c[0] * a_c[0] + a_c[1] * a_c[1] + a_c[2] * a_c[2])
@@ -177,8 +166,8 @@ def _u2(R_IB, a_d, ff, tau_u, tau, K_t, rate_max):
     u_2x, u_2y (the rate commands) bounded by rate_max. Returns (e_t, w = R_BI (...), u_2).
     """
     e_t = (a_d[0] + tau_u * R_IB[2], a_d[1] + tau_u * R_IB[5], a_d[2] + tau_u * R_IB[8])
-    w = rot_apply_T(R_IB, (ff[0] + K_t[0] * e_t[0], ff[1] + K_t[1] * e_t[1],
-                           ff[2] + K_t[2] * e_t[2]))  # fmt: skip
+    v = (ff[0] + K_t[0] * e_t[0], ff[1] + K_t[1] * e_t[1], ff[2] + K_t[2] * e_t[2])
+    w = rot_apply_T(R_IB, v)
     u2x = min(rate_max, max(-rate_max, w[1] / tau))
     u2y = min(rate_max, max(-rate_max, -w[0] / tau))
     return e_t, w, (u2x, u2y, -w[2])
@@ -186,13 +175,16 @@ def _u2(R_IB, a_d, ff, tau_u, tau, K_t, rate_max):
 
 @jit.core
 def _omega_d_dot(R_IB, omega, w, a_d_dot, a_d_ddot, tau_u, u2z, tau, K_t):
-    """d/dt (u_2x, u_2y) of eq. (12) analytically: d/dt R_BI v = -omega x w + R_BI v_dot,
-    v_dot = a_d_ddot + K_t (a_d_dot - a_dot), a_dot = R_IB (-tau_u w_y, tau_u w_x, -u_2z);
-    tau_dot = u_2z. Returns omega_d_dot (the z component 0: omega_z_c is held)."""
+    """d/dt (u_2x, u_2y) of eq. (12) analytically: with w = R_BI v, d/dt w = -omega x w +
+    R_BI v_dot, v_dot = a_d_ddot + K_t (a_d_dot - a_dot), a_dot = R_IB (-tau_u omega_y,
+    tau_u omega_x, -u_2z), tau_dot = u_2z. Returns omega_d_dot (z: 0, omega_z_c is held)."""
     a_dot = rot_apply(R_IB, (-tau_u * omega[1], tau_u * omega[0], -u2z))
-    r = rot_apply_T(R_IB, (a_d_ddot[0] + K_t[0] * (a_d_dot[0] - a_dot[0]),
-                           a_d_ddot[1] + K_t[1] * (a_d_dot[1] - a_dot[1]),
-                           a_d_ddot[2] + K_t[2] * (a_d_dot[2] - a_dot[2])))  # fmt: skip
+    v_dot = (
+        a_d_ddot[0] + K_t[0] * (a_d_dot[0] - a_dot[0]),
+        a_d_ddot[1] + K_t[1] * (a_d_dot[1] - a_dot[1]),
+        a_d_ddot[2] + K_t[2] * (a_d_dot[2] - a_dot[2]),
+    )
+    r = rot_apply_T(R_IB, v_dot)
     wx = cross(omega, w)
     w_dot0, w_dot1 = r[0] - wx[0], r[1] - wx[1]
     return (
@@ -247,15 +239,26 @@ def _integrate(b, w_r_dot, tau_dot_d, u2z, dt_s):
     """The states over one period: eq. (9) (Euler), eq. (10) (exact rotation of R_IR by
     omega_r dt, then omega_r Euler), eq. (12) tau_u = int u_2z dt within [tau_min, tau_max]."""
     L = _L
-    w_r = _vec3(b, L.omega_r)
+    q, w = L.q_r, L.omega_r
     b[L.tau_d] += tau_dot_d * dt_s
     b[L.tau_dot_d] = tau_dot_d
-    q = quat_multiply(_vec4(b, L.q_r), quat_from_rotvec((w_r[0] * dt_s, w_r[1] * dt_s,
-                                                           w_r[2] * dt_s)))  # fmt: skip
-    _put4(b, L.q_r, quat_normalize(q))
-    _put3(b, L.omega_r, (w_r[0] + w_r_dot[0] * dt_s, w_r[1] + w_r_dot[1] * dt_s,
-                        w_r[2] + w_r_dot[2] * dt_s))  # fmt: skip
+    turn = quat_from_rotvec((b[w] * dt_s, b[w + 1] * dt_s, b[w + 2] * dt_s))
+    b[q], b[q + 1], b[q + 2], b[q + 3] = quat_normalize(quat_multiply(_vec4(b, q), turn))
+    b[w] += w_r_dot[0] * dt_s
+    b[w + 1] += w_r_dot[1] * dt_s
+    b[w + 2] += w_r_dot[2] * dt_s
     b[L.tau_u] = min(b[L.tau_max], max(b[L.tau_min], b[L.tau_u] + u2z * dt_s))
+
+
+@jit.core
+def _store_outputs(b, z_d, e_t, omega_d, omega_dot_d, M_d):
+    """The step's outputs into the buffer (the loop's read-only attributes)."""
+    z, e, w, wd, M = _L.z_d, _L.e_a, _L.omega_d, _L.omega_dot_d, _L.M_d
+    b[z], b[z + 1], b[z + 2] = z_d
+    b[e], b[e + 1], b[e + 2] = e_t
+    b[w], b[w + 1], b[w + 2] = omega_d
+    b[wd], b[wd + 1], b[wd + 2] = omega_dot_d
+    b[M], b[M + 1], b[M + 2] = M_d
 
 
 def _step(b, a_c, R_IB, omega, omega_z_c, dt_s):
@@ -267,23 +270,18 @@ def _step(b, a_c, R_IB, omega, omega_z_c, dt_s):
     q_r, w_r = _vec4(b, L.q_r), _vec3(b, L.omega_r)
     Rr = rot_from_quat(q_r[0], q_r[1], q_r[2], q_r[3])  # R_IR
     w_r_dot = _reference_accel(Rr, w_r, z_c, b[L.K_p], b[L.K_d])  # eq. (10)
-    z_d, z_d_dot, z_d_ddot = _z_d_derivatives(Rr, w_r, w_r_dot)
-    a_d, a_d_dot, a_d_ddot = _desired_thrust(tau_d, tau_dot_d, tau_ddot_d, z_d, z_d_dot,
-                                             z_d_ddot)  # eq. (11)  # fmt: skip
+    z_d, z_dot, z_ddot = _z_d_derivatives(Rr, w_r, w_r_dot)
+    a_d, a_d_dot, a_d_ddot = _desired_thrust(tau_d, tau_dot_d, tau_ddot_d, z_d, z_dot, z_ddot)
     tau_u, K_t = b[L.tau_u], _vec3(b, L.K_t)
     tau = max(tau_u, b[L.tau_min])  # T = 0 guard
-    ff = a_d if b[L.literal_td] != 0.0 else a_d_dot
+    ff = a_d if b[L.literal_td] != 0.0 else a_d_dot  # errata 2
     e_t, w, u2 = _u2(R_IB, a_d, ff, tau_u, tau, K_t, b[L.rate_max])  # eq. (12), u_2
     omega_d = (u2[0], u2[1], omega_z_c)
     omega_dot_d = _omega_d_dot(R_IB, omega, w, a_d_dot, a_d_ddot, tau_u, u2[2], tau, K_t)
     M_d = _moment(b, R_IB, omega, e_t, omega_d, omega_dot_d, tau)  # eq. (12), M_d
     M_d = _spin_lag(M_d, omega[2], b[L.spin_lag_T])
     _integrate(b, w_r_dot, tau_dot_d, u2[2], dt_s)
-    _put3(b, L.z_d, z_d)
-    _put3(b, L.e_a, e_t)
-    _put3(b, L.omega_d, omega_d)
-    _put3(b, L.omega_dot_d, omega_dot_d)
-    _put3(b, L.M_d, M_d)
+    _store_outputs(b, z_d, e_t, omega_d, omega_dot_d, M_d)
     return tau, M_d
 
 
@@ -295,7 +293,7 @@ def _read(name: str, n: int = 3, doc: str = ""):
     off = getattr(_L, name)
     if n == 1:
         return property(lambda self: float(self._b[off]), doc=doc)
-    return property(lambda self: tuple(float(x) for x in self._b[off : off + n]), doc=doc)
+    return property(lambda self: tuple(jit.read(self._b, off, n)), doc=doc)
 
 
 class AttitudeLoop:
@@ -308,32 +306,34 @@ class AttitudeLoop:
         self._kernel = _STEP_COMPILED if compiled else None
         self._step = _STEP_COMPILED if compiled else _STEP_PURE
         self._b = b = jit.new_buffer(_L, compiled)
-        L = _L
-        b[L.K_thrust] = cfg.K_thrust_rad_s
-        b[L.K_p] = cfg.ref_omega_n_rad_s**2 * (-1.0 if cfg.literal_ref_sign else 1.0)
-        b[L.K_d] = 2.0 * cfg.ref_zeta * cfg.ref_omega_n_rad_s
-        _put3(b, L.K_t, tuple(float(k) for k in cfg.K_t))
-        _put3(b, L.K_omega, tuple(float(k) for k in cfg.K_omega))
-        b[L.tau_min], b[L.tau_max] = cfg.tau_min_m_s2, cfg.tau_max_m_s2
-        b[L.rate_max] = cfg.max_rate_cmd_rad_s
-        # In newtons the coupling T_w^T R_BI e_t is m^2 times the specific-thrust one (errata 3).
-        b[L.coupling] = mass_kg**2 if cfg.literal_newton_units else 1.0
-        b[L.spin_lag_T] = cfg.spin_lag_T_s
-        b[L.literal_td] = 1.0 if cfg.literal_td_in_u2 else 0.0
-        for k, x in enumerate(x for row in self.J for x in row):
-            b[L.J + k] = x
+        jit.fill(
+            b,
+            _L,
+            K_thrust=cfg.K_thrust_rad_s,
+            K_p=cfg.ref_omega_n_rad_s**2 * (-1.0 if cfg.literal_ref_sign else 1.0),  # errata 1
+            K_d=2.0 * cfg.ref_zeta * cfg.ref_omega_n_rad_s,
+            K_t=cfg.K_t,
+            K_omega=cfg.K_omega,
+            tau_min=cfg.tau_min_m_s2,
+            tau_max=cfg.tau_max_m_s2,
+            rate_max=cfg.max_rate_cmd_rad_s,
+            # In newtons the coupling T_w^T R_BI e_t is m^2 times the specific-thrust one (errata 3)
+            coupling=mass_kg**2 if cfg.literal_newton_units else 1.0,
+            spin_lag_T=cfg.spin_lag_T_s,
+            literal_td=1.0 if cfg.literal_td_in_u2 else 0.0,  # errata 2
+            J=[x for row in self.J for x in row],
+            q_r=(1.0, 0.0, 0.0, 0.0),  # R_IR = I
+            tau_d=9.81,
+            tau_u=9.81,
+            z_d=(0.0, 0.0, 1.0),
+        )
         self.initialized = False
-        _put4(b, L.q_r, (1.0, 0.0, 0.0, 0.0))
-        b[L.tau_d] = b[L.tau_u] = 9.81
-        _put3(b, L.z_d, (0.0, 0.0, 1.0))
 
     def reset(self, R_IB, tau0: float) -> None:
         """Start the reference model at the measured attitude (z_d = z_B), at rest."""
-        b, L = self._b, _L
-        _put4(b, L.q_r, quat_from_rot(R_IB))  # R_IR = R_IB
-        _put3(b, L.omega_r, (0.0, 0.0, 0.0))
-        b[L.tau_d] = b[L.tau_u] = max(tau0, self.cfg.tau_min_m_s2)
-        b[L.tau_dot_d] = 0.0
+        tau = max(tau0, self.cfg.tau_min_m_s2)
+        q_r = quat_from_rot(R_IB)  # R_IR = R_IB
+        jit.fill(self._b, _L, q_r=q_r, omega_r=(0.0, 0.0, 0.0), tau_d=tau, tau_dot_d=0.0, tau_u=tau)
         self.initialized = True
 
     def step(self, a_c, R_IB, omega, omega_z_c: float, dt_s: float):

@@ -123,9 +123,10 @@ def _step(b, x_c, x, v, dt_s):
 _STEP_COMPILED, _STEP_PURE = jit.kernel(_step)
 
 
-def _read(b, name: str, n: int = 3) -> list[float]:
+def _list3(name: str, doc: str):
+    """A read-only attribute: buffer field `name` as a new list of 3 floats."""
     off = getattr(_L, name)
-    return b[off : off + n] if type(b) is list else b[off : off + n].tolist()
+    return property(lambda self: jit.read(self._b, off, 3), doc=doc)
 
 
 class PositionLoop:
@@ -141,25 +142,28 @@ class PositionLoop:
         self._kernel = _STEP_COMPILED if compiled else None
         self._step = _STEP_COMPILED if compiled else _STEP_PURE
         self._b = b = jit.new_buffer(_L, compiled)
-        L = _L
-        for i in range(3):
-            w, z, k_i = cfg.ref_omega_n_rad_s[i], cfg.ref_zeta[i], cfg.K_i[i]
-            b[L.K_p + i], b[L.K_d + i] = w * w, 2.0 * z * w
-            b[L.K_x + i], b[L.K_v + i], b[L.K_i + i] = cfg.K_x[i], cfg.K_v[i], k_i
-            b[L.e_xi_max + i] = cfg.integral_limit_m_s2[i] / k_i if k_i > 0 else 0.0
-        b[L.up_min] = cfg.min_specific_thrust_m_s2
-        b[L.up_max] = cfg.max_specific_thrust_m_s2 * math.cos(math.radians(cfg.max_tilt_deg))
-        b[L.tan_tilt] = math.tan(math.radians(cfg.max_tilt_deg))
-        b[L.a_max_sq] = cfg.max_specific_thrust_m_s2**2
+        w, z, tilt = cfg.ref_omega_n_rad_s, cfg.ref_zeta, math.radians(cfg.max_tilt_deg)
+        lim = cfg.integral_limit_m_s2
+        jit.fill(
+            b,
+            _L,
+            K_p=[w[i] * w[i] for i in range(3)],
+            K_d=[2.0 * z[i] * w[i] for i in range(3)],
+            K_x=cfg.K_x,
+            K_v=cfg.K_v,
+            K_i=cfg.K_i,
+            e_xi_max=[lim[i] / k if k > 0 else 0.0 for i, k in enumerate(cfg.K_i)],
+            up_min=cfg.min_specific_thrust_m_s2,
+            up_max=cfg.max_specific_thrust_m_s2 * math.cos(tilt),
+            tan_tilt=math.tan(tilt),
+            a_max_sq=cfg.max_specific_thrust_m_s2**2,
+        )
         self.reset()
 
     def reset(self, x0=(0.0, 0.0, 0.0)) -> None:
         """Reference at x0 (m), at rest; integrator zeroed."""
-        b, L = self._b, _L
-        for i in range(3):
-            b[L.x_d + i] = float(x0[i])
-            b[L.v_d + i] = b[L.vdot_d + i] = b[L.e_xi + i] = 0.0
-        b[L.limited] = 0.0
+        zero = (0.0, 0.0, 0.0)
+        jit.fill(self._b, _L, x_d=x0, v_d=zero, vdot_d=zero, e_xi=zero, limited=0.0)
         self.a_c = (0.0, 0.0, -G_M_S2)
 
     def step(self, x_c, x, v, dt_s: float) -> tuple[float, float, float]:
@@ -175,8 +179,8 @@ class PositionLoop:
         b = self._b.copy()
         self._step(b, (0.0, 0.0, -10.0), (0.0, 0.0, -10.0), (0.0, 0.0, 0.0), 0.003)
 
-    x_d = property(lambda self: _read(self._b, "x_d"), doc="reference position (m), eq. (6)")
-    v_d = property(lambda self: _read(self._b, "v_d"), doc="reference velocity (m/s)")
-    vdot_d = property(lambda self: _read(self._b, "vdot_d"), doc="reference acceleration")
-    e_xi = property(lambda self: _read(self._b, "e_xi"), doc="integrated position error (m s)")
+    x_d = _list3("x_d", "reference position (m), eq. (6)")
+    v_d = _list3("v_d", "reference velocity (m/s)")
+    vdot_d = _list3("vdot_d", "reference acceleration of the last step (m/s^2)")
+    e_xi = _list3("e_xi", "integrated position error (m s), eq. (7)")
     limited = property(lambda self: bool(self._b[_L.limited]), doc="last command limited")

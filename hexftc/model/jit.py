@@ -142,6 +142,27 @@ def new_buffer(lay, compiled: bool, dtype=float):
     return [dtype(0)] * lay.size
 
 
+def fill(buf, lay, **fields) -> None:
+    """Set fields of a float buffer by name (shell code, not kernels): fill(b, L, K=2, U=(0, 1)).
+
+    Each value a number or a sequence of exactly the field's size; stored as Python floats.
+    """
+    names = lay._fields
+    for name, value in fields.items():
+        off = getattr(lay, name)
+        size = getattr(lay, names[names.index(name) + 1]) - off  # "size" follows the last
+        vals = list(value) if hasattr(value, "__len__") else [value]
+        if len(vals) != size:
+            raise ValueError(f"{type(lay).__name__}.{name}: {len(vals)} values for size {size}")
+        for i, v in enumerate(vals):
+            buf[off + i] = float(v)
+
+
+def read(buf, off: int, n: int) -> list:
+    """buf[off : off + n] as a new list of Python numbers (list or numpy buffer)."""
+    return buf[off : off + n] if type(buf) is list else buf[off : off + n].tolist()
+
+
 # -- helpers shared by the kernels ---------------------------------------------------------------
 # CPython's sum() of floats is a plain left-to-right sum up to 3.11 and Neumaier-compensated from
 # 3.12; `sumprod` computes sum(map(mul, a, b)) the way this interpreter does, bit for bit.

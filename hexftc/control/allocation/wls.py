@@ -305,17 +305,22 @@ class WlsAllocator(Allocator):
         self._allocate = _ALLOCATE_COMPILED if compiled else _ALLOCATE_PURE
         self._b = b = jit.new_buffer(_L, compiled)
         self._ib = jit.new_buffer(_LI, compiled, int)
-        P, L = self.problem, _L
-        for name, rows in (("P", P._P), ("G", P._G), ("AW", P._AW)):
-            for k, v in enumerate(x for row in rows for x in row):
-                b[getattr(L, name) + k] = v
-        for i in range(4):
-            b[L.inv_scale + i], b[L.clip + i] = P._inv_scale[i], P._clip[i]
-        for i in range(N_ROTORS):
-            b[L.u_pref + i] = self.u_pref[i]
-        b[L.gamma], b[L.tol], b[L.max_iter] = self.gamma, self._tol, max_iter
-        b[L.neumaier] = 1.0 if _NEUMAIER_SUM else 0.0
-        self._u_view = None if type(b) is list else b[L.u : L.u + N_ROTORS]  # numpy: a view
+        P = self.problem
+        jit.fill(
+            b,
+            _L,
+            P=[x for row in P._P for x in row],
+            inv_scale=P._inv_scale,
+            clip=P._clip,
+            G=[x for row in P._G for x in row],
+            AW=[x for row in P._AW for x in row],
+            u_pref=self.u_pref,
+            gamma=self.gamma,
+            tol=self._tol,
+            max_iter=max_iter,
+            neumaier=1.0 if _NEUMAIER_SUM else 0.0,
+        )
+        self._u_view = None if type(b) is list else b[_L.u : _L.u + N_ROTORS]  # numpy: a view
 
     def reset(self) -> None:
         super().reset()
