@@ -7,10 +7,16 @@ on disk, IEEE maths: no fastmath); without numba, or with HEXFTC_JIT=0, the very
 runs under CPython. A component picks its path when it is built (`use_jit()`), so a test can
 build it both ways (set `ENABLED` before construction) and compare the numbers bit for bit.
 
+Cores: the functions a kernel calls are marked `@core` (numba's register_jitable): CPython calls
+the plain function, numba compiles it into the kernel (small ones get inlined; a large one stays
+a call, ~10 ns). So a kernel can be split where its maths splits and stay one source.
+
 Buffers: a kernel's state lives in one flat buffer described by a `layout` (named offsets and
 the total size). `new_buffer(layout, compiled)` gives a float64 numpy array for numba and a list
 of Python floats for CPython (list indexing is ~4x cheaper than numpy scalar indexing there).
-Kernels index it as `buf[L.name + i]`; numba folds the namedtuple offsets into constants.
+Kernels index it as `buf[L.name + i]`; numba folds the namedtuple offsets into constants. Shell
+code sets fields by name with `fill(buf, L, name=value)` (size-checked) and reads them with
+`read(buf, off, n)`.
 
 Stale kernels: numba's disk cache keys a kernel on its own file only, so a kernel whose callee
 lives in another file would keep running the old callee after that file changes. Here the cache
@@ -92,6 +98,19 @@ def kernel(fn):
     return njit(fn), fn
 
 
+def core(fn):
+    """Mark `fn` as a scalar core that kernels call: returns `fn` itself (CPython calls it as it
+    is), and with numba registers it so that a call from a compiled kernel compiles it too
+    (numba.extending.register_jitable). One source for both paths, no dispatcher on the pure
+    path. The file defining it must be in KERNEL_SOURCES."""
+    if _numba is not None:
+        from numba.extending import register_jitable
+
+        register_jitable(fn)
+    fn.hexftc_core = True
+    return fn
+
+
 def use_jit() -> bool:
     """Whether a component built now should take the compiled path."""
     return ENABLED and AVAILABLE
@@ -129,18 +148,41 @@ def new_buffer(lay, compiled: bool, dtype=float):
     return [dtype(0)] * lay.size
 
 
+def fill(buf, lay, **fields) -> None:
+    """Set fields of a float buffer by name (shell code, not kernels): fill(b, L, K=2, U=(0, 1)).
+
+    Each value a number or a sequence of exactly the field's size; stored as Python floats.
+    """
+    names = lay._fields
+    for name, value in fields.items():
+        off = getattr(lay, name)
+        size = getattr(lay, names[names.index(name) + 1]) - off  # "size" follows the last
+        vals = list(value) if hasattr(value, "__len__") else [value]
+        if len(vals) != size:
+            raise ValueError(f"{type(lay).__name__}.{name}: {len(vals)} values for size {size}")
+        for i, v in enumerate(vals):
+            buf[off + i] = float(v)
+
+
+def read(buf, off: int, n: int) -> list:
+    """buf[off : off + n] as a new list of Python numbers (list or numpy buffer)."""
+    return buf[off : off + n] if type(buf) is list else buf[off : off + n].tolist()
+
+
 # -- helpers shared by the kernels ---------------------------------------------------------------
 # CPython's sum() of floats is a plain left-to-right sum up to 3.11 and Neumaier-compensated from
 # 3.12; `sumprod` computes sum(map(mul, a, b)) the way this interpreter does, bit for bit.
 PY_SUM_NEUMAIER = sys.version_info >= (3, 12)
 
 
-def sumprod_py(a, b, n, neumaier):
-    """sum(map(mul, a[:n], b[:n])) as CPython computes it (neumaier: the 3.12+ algorithm)."""
+@core
+def sumprod_at(a, ia, b, ib, n, neumaier):
+    """sum(a[ia + i] * b[ib + i] for i < n) as CPython's sum() computes it (neumaier: the 3.12+
+    algorithm): offsets into flat buffers, for kernels."""
     s = 0.0
     c = 0.0
     for i in range(n):
-        x = a[i] * b[i]
+        x = a[ia + i] * b[ib + i]
         if neumaier and i > 0:
             t = s + x
             if abs(s) >= abs(x):
@@ -155,6 +197,12 @@ def sumprod_py(a, b, n, neumaier):
     return s
 
 
+def sumprod_py(a, b, n, neumaier):
+    """sum(map(mul, a[:n], b[:n])) as CPython computes it (neumaier: the 3.12+ algorithm)."""
+    return sumprod_at(a, 0, b, 0, n, neumaier)
+
+
+@core
 def clip01_py(x):
     """x clipped to [0, 1]."""
     return 0.0 if x <= 0.0 else (1.0 if x >= 1.0 else x)
