@@ -158,7 +158,7 @@ def test_filtered_signals_satisfy_eq_19():
     class Probe:
         def update(self, g, a, u):
             out = est.update(g, a, u)
-            if est._step > 200:
+            if est._I[est._IL.step] > 200:  # steps since reset
                 pred = B_Y @ (est.U_f * lam)
                 rel.append(np.abs(est.y_f - pred) / np.array([15.0, 10.0, 0.4, 1.6]))
             return out
@@ -180,7 +180,8 @@ def test_H_is_the_sum_over_the_stored_points():
         H_ref += A.T @ A  # U_f,i^T B^T W B U_f,i, eq. (20)
         b_ref += A.T @ (WEIGHTS**0.5 * y_f)
     np.testing.assert_allclose(est.H, H_ref, rtol=1e-12)
-    np.testing.assert_allclose(est._b, b_ref, rtol=1e-12)
+    b = np.array(est._F[est._FL.b : est._FL.b + 6])
+    np.testing.assert_allclose(b, b_ref, rtol=1e-12)
     assert np.linalg.eigvalsh(est.H)[0] > 0  # exciting data: H positive definite
     assert np.all(est.stack_time_s >= 3.0 - est.config.max_age_s - 0.01)
 

@@ -1,11 +1,12 @@
-"""Compiled effectiveness-estimator step (numba, model.jit) against the pure-Python reference.
+"""The estimator's one kernel source, compiled (numba, model.jit) against itself in CPython.
 
-Each test builds the same estimator twice, with `jit.ENABLED` False (pure `_update`) and True
-(the `_step_py` kernel, `_record` in Python when it has work), feeds both identical inputs and
-requires identical outputs bit for bit: lam_hat at every step, then H, b, the stack, the filter
-states and the counters. Inputs: the estimator inputs of an in-process flight with a total rotor
-failure (`hexftc.sim.run`, sitl/scenarios/rotor_fail.toml) and the synthetic model data of
-tests/test_estimation.py. Skipped when numba is not installed or HEXFTC_JIT=0.
+Each test builds the same estimator twice, with `jit.ENABLED` False (`_step_kernel` and `_law`
+run as plain Python on list buffers) and True (the same functions compiled, on numpy buffers),
+feeds both identical inputs and requires identical outputs bit for bit: lam_hat at every step,
+then both whole buffers (filter states, stack, H, b, counters). Inputs: the estimator inputs of
+an in-process flight with a total rotor failure (`hexftc.sim.run`,
+sitl/scenarios/rotor_fail.toml) and the synthetic model data of tests/test_estimation.py.
+Skipped when numba is not installed or HEXFTC_JIT=0.
 """
 
 from __future__ import annotations
@@ -35,7 +36,9 @@ def pair(monkeypatch, nss=True, **overrides):
     pure = EffectivenessEstimator(VEH, nss=nss, config=cfg)
     monkeypatch.setattr(jit, "ENABLED", True)
     comp = EffectivenessEstimator(VEH, nss=nss, config=cfg)
-    assert pure._kern is None and comp._kern is not None
+    # really two different paths: the Python functions on lists, the compiled ones on arrays
+    assert pure._step_k is estimation._step_kernel and type(pure._F) is list
+    assert comp._step_k is estimation._STEP_KERNEL and isinstance(comp._F, np.ndarray)
     return pure, comp
 
 
@@ -43,12 +46,10 @@ def assert_same_state(pure, comp):
     for name in ("lam_hat", "detected", "H", "stack_U_f", "stack_y_f", "stack_time_s", "U", "U_f"):
         np.testing.assert_array_equal(getattr(pure, name), getattr(comp, name), err_msg=name)
     np.testing.assert_array_equal(pure.y_f, comp.y_f)
-    np.testing.assert_array_equal(pure._b, comp._b)
-    assert (pure.stack_size, pure.n_recorded, pure._step) == (
-        comp.stack_size,
-        comp.n_recorded,
-        comp._step,
-    )
+    assert (pure.stack_size, pure.n_recorded) == (comp.stack_size, comp.n_recorded)
+    # the whole state, bit for bit (as float64 / int64 bits)
+    np.testing.assert_array_equal(np.array(pure._F).view(np.int64), comp._F.view(np.int64))
+    np.testing.assert_array_equal(np.array(pure._I, dtype=np.int64), comp._I)
 
 
 @pytest.fixture(scope="module")
@@ -74,7 +75,7 @@ def flight():
 
 
 class Counting:
-    """Wraps the kernel: keeps its last outcome (whether `_record` then ran in Python)."""
+    """Wraps the step kernel: keeps its last outcome (numpy work for `_record`, or _DONE)."""
 
     def __init__(self, kern):
         self.kern, self.last = kern, None
@@ -85,14 +86,15 @@ class Counting:
 
 
 def _record_state(est):
-    return (est.n_recorded, est._last_try_step, est._score is None, est._v_version)
+    I, IL = est._I, est._IL
+    return (est.n_recorded, I[IL.last_try], I[IL.score_ok], I[IL.v_version])
 
 
 @pytest.mark.parametrize("rule", RECORD_RULES)
 @pytest.mark.parametrize("nss", [True, False])
 def test_compiled_equals_pure_on_a_rotor_failure_flight(monkeypatch, flight, nss, rule):
     pure, comp = pair(monkeypatch, nss=nss, record_rule=rule)
-    comp._kern = counting = Counting(comp._kern)
+    comp._step_k = counting = Counting(comp._step_k)
     lam, in_python = [], 0
     for k, (g, a, u) in enumerate(flight):
         before = _record_state(pure)
@@ -100,11 +102,10 @@ def test_compiled_equals_pure_on_a_rotor_failure_flight(monkeypatch, flight, nss
         got = comp.update_fast(g, a, u)
         assert type(got) is list and got == want, k
         lam.append(got)
-        # The kernel hands over to `_record` exactly on the steps where it has work (a store, a
-        # candidate evaluation, housekeeping): a wrong cheap branch would give the same numbers
-        # (`_record` decides again) but cost time, or defer housekeeping.
+        # The kernel hands over to numpy exactly on the steps where the recording rule has work
+        # (a store, a candidate evaluation, housekeeping), never for nothing.
         work = _record_state(pure) != before
-        assert (counting.last == estimation._NEEDS_RECORD) == work, k
+        assert (counting.last != estimation._DONE) == work, k
         in_python += work
     assert_same_state(pure, comp)
     lam = np.array(lam)
@@ -167,7 +168,7 @@ def test_compiled_bad_input_leaves_state_unchanged(monkeypatch):
     hover = [float(VEH.u_bar_hover)] * 6
     for _ in range(150):
         comp.update_fast((0.01, 0.0, 0.0), (0.0, 0.0, -9.8), hover)
-    before = (comp.lam_hat, comp.U, comp.U_f, comp.y_f, comp.H, comp._fb.copy(), comp._ib.copy())
+    before = (comp.lam_hat, comp.U, comp.U_f, comp.y_f, comp.H, comp._F.copy(), comp._I.copy())
     for args in [
         ((0.0, math.nan, 0.0), (0.0, 0.0, -9.8), hover),
         ((0.0, 0.0, 0.0), (0.0, 0.0, -9.8), hover[:5] + [math.inf]),
@@ -175,7 +176,7 @@ def test_compiled_bad_input_leaves_state_unchanged(monkeypatch):
     ]:
         with pytest.raises(estimation.EstimatorError):
             comp.update_fast(*args)
-    after = (comp.lam_hat, comp.U, comp.U_f, comp.y_f, comp.H, comp._fb, comp._ib)
+    after = (comp.lam_hat, comp.U, comp.U_f, comp.y_f, comp.H, comp._F, comp._I)
     for x, y in zip(before, after, strict=True):
         np.testing.assert_array_equal(x, y)
 
@@ -193,9 +194,11 @@ def _cpython_sum_312(values):
 
 
 def test_kernel_sum_is_pythons_sum():
-    """`_sumprod` rounds like this interpreter's sum(map(mul, a, b)) (plain up to 3.11,
-    Neumaier from 3.12) and like the other algorithm with the other flag; ill-conditioned sums
-    (cancellation) tell the two apart."""
+    """The estimator's `_sumprod`, compiled (`jit.sumprod`, the same source) and as Python, rounds
+    like this interpreter's sum(map(mul, a, b)) (plain up to 3.11, Neumaier from 3.12) and like
+    the other algorithm with the other flag; ill-conditioned sums (cancellation) tell the two
+    apart."""
+    assert estimation._sumprod is jit.sumprod_py and jit.sumprod.py_func is jit.sumprod_py
     rng = np.random.default_rng(3)
     differ = 0
     for _ in range(2000):
@@ -207,9 +210,42 @@ def test_kernel_sum_is_pythons_sum():
         plain = 0.0
         for x in terms:
             plain += x
-        assert estimation._sumprod(a, b, 6, False) == plain
-        assert estimation._sumprod(a, b, 6, True) == neu
-        assert estimation._sumprod(a, b, 6, estimation._PY_SUM_NEUMAIER) == sum(terms)
+        ta, tb = tuple(a.tolist()), tuple(b.tolist())  # as the kernel passes them
+        for f in (jit.sumprod, estimation._sumprod):
+            assert f(ta, tb, 6, False) == plain
+            assert f(ta, tb, 6, True) == neu
+            assert f(ta, tb, 6, jit.PY_SUM_NEUMAIER) == sum(terms)
         differ += plain != neu
     assert differ > 100  # the data separate the two algorithms
-    assert estimation._PY_SUM_NEUMAIER == (sys.version_info >= (3, 12))
+    assert jit.PY_SUM_NEUMAIER == (sys.version_info >= (3, 12))
+
+
+def test_warm_up_compiles_the_signatures_real_calls_use(monkeypatch):
+    """`warm_up` calls each kernel once with the argument types of real calls: afterwards a flight
+    (through `update_fast` and `update`) adds no specialisation, and the state is unchanged."""
+    pure, comp = pair(monkeypatch)
+    for est in (pure, comp):
+        before = (np.array(est._F).copy(), np.array(est._I).copy())
+        assert est.warm_up() >= 0.0
+        np.testing.assert_array_equal(np.array(est._F), before[0])
+        np.testing.assert_array_equal(np.array(est._I), before[1])
+    kernels = (estimation._STEP_KERNEL, estimation._LAW_KERNEL)
+    signatures = [list(k.signatures) for k in kernels]
+    assert all(len(s) >= 1 for s in signatures)
+    twin = _Twin(pure, comp)
+    simulate(twin, _lam_step_at_2s, 3.0, seed=2)
+    assert comp.n_recorded > 20
+    assert [list(k.signatures) for k in kernels] == signatures
+
+
+class _Twin:
+    """Feeds `update` (numpy inputs) to one estimator and `update_fast` (lists) to the other."""
+
+    def __init__(self, a, b):
+        self.a, self.b = a, b
+
+    def update(self, g, a, u):
+        want = self.a.update(g, a, u)
+        got = self.b.update_fast(tuple(g.tolist()), tuple(a.tolist()), u.tolist())
+        assert got == want.tolist()
+        return want

@@ -7,25 +7,30 @@ following now). It returns lam_hat (6,), the estimated effectiveness lambda_i of
 
 Pipeline per step (see docs/estimation.md for the choices and the measurements):
   actuator model U (first-order lag, exact discretisation) -> output y = (omega_dot +
-  J^-1 omega x J omega, f_z) -> identical low-pass filters on y and U (19) -> history stack of p
-  points (recording rule + age limit, ERRATA 6) -> gradient law (20) with normalised gain
-  (ERRATA 5) and null-space shaping (21)-(23) -> clamp to the band.
+  J^-1 omega x J omega, f_z) -> identical low-pass filters on y and U, eq. (19) -> history stack
+  of p points (recording rule + age limit, errata 6) -> update law eq. (20) with normalised gain
+  (errata 5) and null-space shaping eqs. (21)-(23) -> clamp to the band.
 
 The paper's model ignores aerodynamic damping: a body rate omega adds a moment -D omega that the
 model attributes to the rotors (biasing lam_hat, mainly through the weak yaw row during the
 spin after a failure). `EstimatorConfig.rot_damping_N_m_s` can compensate a known D; default 0
 (the paper's model).
 
-With numba (`model.jit`), the step runs as a compiled kernel with the same numbers bit for bit
-(`_step_py` / `_law_py`, docs/estimation.md); `_update` is the pure reference (HEXFTC_JIT=0).
+One source (hexftc.model.jit): the whole numeric state is one float buffer `_F` and one int
+buffer `_I` (layouts at the end of this file); one kernel per step, `_step_kernel`, made of the
+cores `_actuator`, `_output`, `_filters`, `_recording_rule`, `_law` (with `_xi_stack`,
+`_current_point`, `_shaping`), runs compiled by numba or, unchanged, as plain Python
+(HEXFTC_JIT=0). The parts of the recording rule that need eigenvalues or BLAS (`_store`,
+`_evaluate_candidate`, `_housekeeping`) run in numpy between the kernel's two calls, on the
+same buffers.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from dataclasses import dataclass
-from operator import mul as _mul
 
 import numpy as np
 
@@ -192,15 +197,16 @@ class EffectivenessEstimator:
     Args:
         vehicle: the vehicle model (Firefly default); B_y_omega is built from it.
         dt_s: update period, s.
-        nss: null-space shaping (21)-(23) on/off.
+        nss: null-space shaping eqs. (21)-(23) on/off.
         config: EstimatorConfig (defaults if None).
 
-    Attributes (read-only views, valid after each `update`):
+    Attributes (read-only copies, valid after each `update`):
         lam_hat (6,): current estimate. detected (6,) bool: lam_hat < lambda_TH (sigma_i = 0).
-        H (6x6): history stack matrix of (20), sum over stored points of U_f,i B' B U_f,i,
+        H (6x6): history stack matrix of eq. (20), sum over stored points of U_f,i B' B U_f,i,
             in (rad/s^2)^2 (weighted by y_weights). stack_size: number of stored points.
         stack_U_f (stack_size x 6): stored diag(U_f,i), (rad/s)^2; stack_y_f (stack_size x 4);
-        stack_time_s (stack_size,): recording times since reset.
+        stack_time_s (stack_size,): recording times since reset. n_recorded: points recorded
+        since reset (diagnostics).
         U (6,), U_f (6,), y_f (4,): actuator-model state and filtered signals.
         B_y_omega (4x6): [J^-1 B_M_omega; -(1/m) B_T_omega] (unweighted).
     """
@@ -216,128 +222,132 @@ class EffectivenessEstimator:
             raise EstimatorError(f"estimator dt_s = {dt_s!r} must be a number > 0")
         if not math.isfinite(dt_s):
             raise EstimatorError(f"estimator dt_s = {dt_s!r} must be finite")
-        self.vehicle = vehicle or Vehicle()
+        self.vehicle = v = vehicle or Vehicle()
         self.config = cfg = config or EstimatorConfig()
-        self.dt_s = float(dt_s)
+        self.dt_s = dt = float(dt_s)
         self.nss = bool(nss)
-        v = self.vehicle
-        T_act = cfg.T_act_s if cfg.T_act_s is not None else v.T_act_s
-        self._a_act = 1.0 - math.exp(-self.dt_s / T_act)  # exact discretisation of U lag
-        self._a_f = 1.0 - math.exp(-self.dt_s / cfg.T_f_s)  # exact discretisation of (19) filters
-        self.B_y_omega = np.vstack([v.J_inv @ v.B_M_omega, -v.B_T_omega / v.mass_kg])  # (19)
+        self.B_y_omega = np.vstack([v.J_inv @ v.B_M_omega, -v.B_T_omega / v.mass_kg])  # eq. (19)
         self.B_y_omega.setflags(write=False)
         self._sqw = np.sqrt(np.array(cfg.y_weights))
         self._By = self.B_y_omega * self._sqw[:, None]  # weighted rows: J_CL = sum |W^.5 y~|^2
-        self._J = [list(map(float, r)) for r in v.J]
-        self._Ji = [list(map(float, r)) for r in v.J_inv]
-        self._D = tuple(cfg.rot_damping_N_m_s)
-        self._u_min_l = [float(x) for x in v.u_min]
-        self._du_l = [float(x) for x in v.u_max - v.u_min]
-        self._BT_l = [float(x) for x in v.B_T_omega[0]]
-        self._By_l = self._By.tolist()
-        self._sqw_l = self._sqw.tolist()
-        self._colnorm2 = (self._By**2).sum(axis=0).tolist()  # tr(A'A) = sum_j colnorm2_j U_j^2
-        self._oldest = 0
-        self._min_thrust_N = cfg.min_thrust_ratio * v.mass_kg * G_M_S2
-        self._warmup_steps = int(math.ceil(cfg.warmup_s / self.dt_s))
-        self._max_age_steps = (
-            None if cfg.max_age_s is None else max(1, int(round(cfg.max_age_s / self.dt_s)))
+        self._p, self._rule = cfg.p, RECORD_RULES.index(cfg.record_rule)
+        # The two buffers (layouts `_F`, `_I` below, plus the sections whose sizes depend on
+        # filter_order and p) and the kernels that run on them: compiled or plain Python.
+        self._compiled = jit.use_jit()
+        if self._compiled:
+            self._step_k, self._law_k = _STEP_KERNEL, _LAW_KERNEL
+        else:
+            self._step_k, self._law_k = _step_kernel, _law
+        self._FL, self._IL = FL, IL = _buffer_layouts(cfg.filter_order, cfg.p)
+        self._F = jit.new_buffer(FL, self._compiled)
+        self._I = jit.new_buffer(IL, self._compiled, dtype=int)
+        T_act = cfg.T_act_s if cfg.T_act_s is not None else v.T_act_s
+        consts = {
+            "a_act": 1.0 - math.exp(-dt / T_act),  # exact discretisation of the U lag
+            "a_f": 1.0 - math.exp(-dt / cfg.T_f_s),  # exact discretisation of the eq. (19) filters
+            "idt": 1.0 / dt,
+            "dt": dt,
+            "min_thrust": cfg.min_thrust_ratio * v.mass_kg * G_M_S2,
+            "gyro_range": cfg.gyro_range_rad_s,
+            "accel_range": cfg.accel_range_m_s2,
+            "gamma_0": cfg.gamma_0,
+            "gamma": cfg.gamma,
+            "lo": cfg.band[0],
+            "hi": cfg.band[1],
+            "lambda_TH": cfg.lambda_TH,
+            "k_w": cfg.k_w,
+            "min_trace_H": cfg.min_trace_H,
+            "u_min": v.u_min,
+            "du": v.u_max - v.u_min,
+            "B_T": v.B_T_omega[0],
+            "sqw": self._sqw,
+            "colnorm2": (self._By**2).sum(axis=0),  # tr(A'A) = sum_j colnorm2_j U_j^2
+            "J": v.J,
+            "J_inv": v.J_inv,
+            "D": cfg.rot_damping_N_m_s,
+            "B_y": self._By,
+        }
+        for name, value in consts.items():
+            self._put(getattr(FL, name), value)
+        I = self._I
+        I[IL.warmup] = int(math.ceil(cfg.warmup_s / dt))
+        I[IL.max_age] = -1 if cfg.max_age_s is None else max(1, int(round(cfg.max_age_s / dt)))
+        I[IL.min_interval] = int(round(cfg.record_min_interval_s / dt))
+        I[IL.order], I[IL.p], I[IL.rule] = cfg.filter_order, cfg.p, self._rule
+        I[IL.current], I[IL.normalised] = (
+            int(cfg.include_current),
+            int(cfg.gain_mode == GAIN_MODES[0]),
         )
-        self._min_interval_steps = int(round(cfg.record_min_interval_s / self.dt_s))
-        self._lo, self._hi = cfg.band
-        self._order = cfg.filter_order
-        self._idt = 1.0 / self.dt_s
-        self._normalised = cfg.gain_mode == "normalised"
-        self._use_nss = self.nss and cfg.k_w > 0.0
-        p = cfg.p
-        self._stack_U = np.zeros((p, N_ROTORS))
-        self._stack_y = np.zeros((p, 4))  # weighted
-        self._stack_step = np.zeros(p, dtype=np.int64)
-        self._stack_A = np.zeros((p, 4, N_ROTORS))  # W^.5 B_y diag(U_f,i)
-        self._stack_AtA = np.zeros((p, N_ROTORS, N_ROTORS))
-        self._H = np.zeros((N_ROTORS, N_ROTORS))
-        self._b = np.zeros(N_ROTORS)
-        self._eye = np.eye(N_ROTORS)
-        # Compiled path (model.jit): the per-step work in one kernel call on the buffers below.
-        self._kern = _STEP_KERNEL if jit.use_jit() else None
-        if self._kern is not None:
-            self._jit_init()
+        I[IL.nss], I[IL.neumaier] = int(self.nss and cfg.k_w > 0.0), int(jit.PY_SUM_NEUMAIER)
         self.reset()
 
     # -- state ------------------------------------------------------------------------------
     def reset(self) -> None:
         """Forget everything: filters re-initialise on the next update, empty stack, lam_hat0."""
+        F, I, FL, IL = self._F, self._I, self._FL, self._IL
+        F[FL.U :] = [0.0] * (FL.size - FL.U)
+        I[IL.step :] = [0] * (IL.size - IL.step)
         lam0 = np.broadcast_to(np.asarray(self.config.lam_hat_init, dtype=float), (N_ROTORS,))
-        self._lam = [float(x) for x in lam0]
-        self._n = 0
-        self._H[:] = 0.0
-        self._b[:] = 0.0
-        self._stack_step[:] = 0
-        self._steps_l = [0] * self.config.p  # recording steps (scalar copy of _stack_step)
-        self._v, self._v_version = None, -1  # H's smallest eigenvector, at n_recorded
-        self._H_l = [[0.0] * N_ROTORS for _ in range(N_ROTORS)]  # scalar copies for the hot path
-        self._b_l = [0.0] * N_ROTORS
-        self._trH = 0.0
-        self._step = 0
-        self._started = False
-        self._U = [0.0] * N_ROTORS
-        self._U_f = [[0.0] * N_ROTORS for _ in range(self._order)]
-        self._y_f = [[0.0] * 4 for _ in range(self._order)]
-        self._gyro_prev = (0.0, 0.0, 0.0)
-        self._fz_prev = 0.0
-        self._U_last_rec = None
-        self._novelty_d2 = 0.0  # record_threshold^2 |U_f,last|^2
-        self._last_try_step = -(10**9)
-        self._score = 0.0
-        self.n_recorded = 0  # points recorded since reset (diagnostics)
-        if self._kern is not None:
-            self._jit_reset()
+        self._put(FL.lam, lam0)
+        I[IL.score_ok] = 1  # the score of the empty stack: 0.0
+        I[IL.v_version] = -1  # no eigenvector of H yet
+        I[IL.last_try] = -(10**9)
 
     @property
     def lam_hat(self) -> np.ndarray:
-        return np.array(self._lam)
+        return self._get(self._FL.lam, N_ROTORS)
 
     @property
     def detected(self) -> np.ndarray:
-        return np.array(self._lam) < self.config.lambda_TH  # sigma_i = 0 in (23)
+        return self.lam_hat < self.config.lambda_TH  # sigma_i = 0 in eq. (23)
 
     @property
     def H(self) -> np.ndarray:
-        return self._H.copy()
+        return self._get(self._FL.H, 36, (6, 6))
 
     @property
     def stack_size(self) -> int:
-        return self._n
+        return int(self._I[self._IL.n])
+
+    @property
+    def n_recorded(self) -> int:
+        return int(self._I[self._IL.n_recorded])
 
     @property
     def stack_U_f(self) -> np.ndarray:
-        return self._stack_U[: self._n].copy()
+        return self._get(self._FL.stack_U, 6 * self._p, (self._p, 6))[: self.stack_size]
 
     @property
     def stack_y_f(self) -> np.ndarray:
-        return self._stack_y[: self._n] / self._sqw
+        yw = self._get(self._FL.stack_yw, 4 * self._p, (self._p, 4))
+        return yw[: self.stack_size] / self._sqw
 
     @property
     def stack_time_s(self) -> np.ndarray:
-        return self._stack_step[: self._n] * self.dt_s
+        o = self._IL.stack_step
+        return np.array(self._I[o : o + self.stack_size], dtype=np.int64) * self.dt_s
 
     @property
     def U(self) -> np.ndarray:
-        if self._kern is not None:
-            return self._U_a.copy()
-        return np.array(self._U)
+        return self._get(self._FL.U, N_ROTORS)
 
     @property
     def U_f(self) -> np.ndarray:
-        if self._kern is not None:
-            return self._Uf_last.copy()
-        return np.array(self._U_f[-1])
+        return self._get(self._FL.U_f + 6 * (self.config.filter_order - 1), N_ROTORS)
 
     @property
     def y_f(self) -> np.ndarray:
-        if self._kern is not None:
-            return self._yf_last.copy()
-        return np.array(self._y_f[-1])
+        return self._get(self._FL.y_f + 4 * (self.config.filter_order - 1), 4)
+
+    def _get(self, off: int, n: int, shape=None) -> np.ndarray:
+        """A numpy copy of F[off : off + n] (reshaped)."""
+        a = np.array(self._F[off : off + n], dtype=float)
+        return a if shape is None else a.reshape(shape)
+
+    def _put(self, off: int, values) -> None:
+        """F[off : off + len] = values (as Python floats: the pure path's list stays floats)."""
+        vals = np.ravel(np.asarray(values, dtype=float)).tolist()
+        self._F[off : off + len(vals)] = vals
 
     # -- the step ---------------------------------------------------------------------------
     def update(self, gyro_frd_rad_s, accel_frd_m_s2, u_bar_cmd) -> np.ndarray:
@@ -353,13 +363,10 @@ class EffectivenessEstimator:
             EstimatorError (a ValueError) naming the input if it is malformed or non-finite; the
             estimator state is then unchanged.
         """
-        g = _vec(gyro_frd_rad_s, 3, "gyro_frd_rad_s", None)
-        a = _vec(accel_frd_m_s2, 3, "accel_frd_m_s2", None)
-        ub = _vec(u_bar_cmd, N_ROTORS, "u_bar_cmd", None)
-        if self._kern is not None:
-            self._update_jit(g[0], g[1], g[2], a[2], ub)
-            return self._lam_a.copy()
-        return np.array(self._update(g[0], g[1], g[2], a[2], ub))
+        g = _vec(gyro_frd_rad_s, 3, "gyro_frd_rad_s")
+        a = _vec(accel_frd_m_s2, 3, "accel_frd_m_s2")
+        ub = _vec(u_bar_cmd, N_ROTORS, "u_bar_cmd")
+        return np.array(self._run(g[0], g[1], g[2], a[2], ub))
 
     def update_fast(self, gyro_frd_rad_s, accel_frd_m_s2, u_bar_cmd) -> list:
         """`update` for a trusted caller (the controller): same state change, same numbers.
@@ -382,302 +389,130 @@ class EffectivenessEstimator:
             ok = False
         if not ok:  # name the bad input
             return self.update(gyro_frd_rad_s, accel_frd_m_s2, u_bar_cmd).tolist()
-        if self._kern is not None:
-            return self._update_jit(g0, g1, g2, a2, u_bar_cmd)[:]
-        return self._update(g0, g1, g2, a2, u_bar_cmd)[:]
+        return self._run(g0, g1, g2, a2, u_bar_cmd)
 
-    def _update(self, g0: float, g1: float, g2: float, a2: float, ub) -> list:
-        """The step on finite floats: gyro (3 components), accel z, u_bar (6). Returns _lam."""
-        cfg = self.config
-        lg = cfg.gyro_range_rad_s  # clip to the IMU range
-        g0 = -lg if g0 < -lg else (lg if g0 > lg else g0)
-        g1 = -lg if g1 < -lg else (lg if g1 > lg else g1)
-        g2 = -lg if g2 < -lg else (lg if g2 > lg else g2)
-        la = cfg.accel_range_m_s2
-        a2 = -la if a2 < -la else (la if a2 > la else a2)
-        U_cmd = [  # (15), u_bar clipped to [0, 1]
-            m + d * (0.0 if x <= 0.0 else (1.0 if x >= 1.0 else x))
-            for m, d, x in zip(self._u_min_l, self._du_l, ub, strict=True)
-        ]
-        if not self._started:  # steady-state initialisation of the filters
-            self._started = True
-            self._U = U_cmd[:]
-            self._gyro_prev = (g0, g1, g2)
-            self._fz_prev = a2
-        # Actuator model dU/dt = (U_cmd - U) / T_act, exact discretisation (section 4.2).
-        # omega_dot by backward difference is the mean over the last step; U, omega and f_z are
-        # aligned with it by taking their mid-step values.
-        aa = self._a_act
-        U_old = self._U
-        U = [uo + aa * (uc - uo) for uo, uc in zip(U_old, U_cmd, strict=True)]
-        U_mid = [0.5 * (un + uo) for un, uo in zip(U, U_old, strict=True)]
-        self._U = U
-        p0, p1, p2 = self._gyro_prev
-        idt = self._idt
-        wx, wy, wz = 0.5 * (g0 + p0), 0.5 * (g1 + p1), 0.5 * (g2 + p2)
-        (J00, J01, J02), (J10, J11, J12), (J20, J21, J22) = self._J
-        D0, D1, D2 = self._D
-        hx = J00 * wx + J01 * wy + J02 * wz
-        hy = J10 * wx + J11 * wy + J12 * wz
-        hz = J20 * wx + J21 * wy + J22 * wz
-        cx = wy * hz - wz * hy + D0 * wx  # omega x J omega (+ known damping D omega)
-        cy = wz * hx - wx * hz + D1 * wy
-        cz = wx * hy - wy * hx + D2 * wz
-        (K00, K01, K02), (K10, K11, K12), (K20, K21, K22) = self._Ji
-        # y of section 4.2: (omega_dot + J^-1 (omega x J omega), f_z)
-        y = [
-            (g0 - p0) * idt + K00 * cx + K01 * cy + K02 * cz,
-            (g1 - p1) * idt + K10 * cx + K11 * cy + K12 * cz,
-            (g2 - p2) * idt + K20 * cx + K21 * cy + K22 * cz,
-            0.5 * (a2 + self._fz_prev),
-        ]
-        self._gyro_prev = (g0, g1, g2)
-        self._fz_prev = a2
-        # Low-pass filters (19), identical on y and U so that y_f = B_y U_f lambda holds.
-        af = self._a_f
-        u_in = U_mid
-        first = self._step == 0
-        for k in range(self._order):
-            if first:
-                Uf, yf = u_in[:], y[:]
-            else:
-                Uf = [f + af * (x - f) for f, x in zip(self._U_f[k], u_in, strict=True)]
-                yf = [f + af * (x - f) for f, x in zip(self._y_f[k], y, strict=True)]
-            self._U_f[k], self._y_f[k] = Uf, yf
-            u_in, y = Uf, yf
-        self._step += 1
-        lam = self._lam
-        if self._step <= self._warmup_steps:
-            return lam
-        if sum(map(_mul, self._BT_l, Uf)) < self._min_thrust_N:
-            return lam  # no excitation: on the ground / idle
-        yw = list(map(_mul, yf, self._sqw_l))
-        self._record(Uf, yw)
-
-        # Update law (20)-(23): xi = H lam - b (+ current point U_f' B' (B U_f lam - y_f)).
-        xi = [sum(map(_mul, Hi, lam)) - bi for Hi, bi in zip(self._H_l, self._b_l, strict=True)]
-        trH = self._trH
-        if cfg.include_current:
-            By0, By1, By2, By3 = self._By_l
-            ul = list(map(_mul, Uf, lam))
-            r0 = sum(map(_mul, By0, ul)) - yw[0]
-            r1 = sum(map(_mul, By1, ul)) - yw[1]
-            r2 = sum(map(_mul, By2, ul)) - yw[2]
-            r3 = sum(map(_mul, By3, ul)) - yw[3]
-            xi = [
-                x + u * (b0 * r0 + b1 * r1 + b2 * r2 + b3 * r3)
-                for x, u, b0, b1, b2, b3 in zip(xi, Uf, By0, By1, By2, By3, strict=True)
-            ]
-            for c, u in zip(self._colnorm2, Uf, strict=True):
-                trH += c * u * u
-        if self._normalised:
-            gamma = cfg.gamma_0 / (self.dt_s * trH) if trH > cfg.min_trace_H else 0.0  # ERRATA 5
-        else:
-            gamma = cfg.gamma
-        dt, lo, hi = self.dt_s, self._lo, self._hi
-        if self._use_nss:
-            th = cfg.lambda_TH
-            w = [0.0 if x < th else 1.0 - x for x in lam]  # (23)
-            xx = sum(map(_mul, xi, xi))
-            if xx > 1e-300:
-                c = sum(map(_mul, xi, w)) / xx
-                w = [wi - c * x for wi, x in zip(w, xi, strict=True)]  # Q_xi w, (21)
-            kw = cfg.k_w
-            step = [-gamma * x + kw * wi for x, wi in zip(xi, w, strict=True)]
-        else:
-            step = [-gamma * x for x in xi]
-        # Euler integration of (20), clamp to the band.
-        new = []
-        for x, s in zip(lam, step, strict=True):
-            x = x + dt * s
-            new.append(lo if x < lo else (hi if x > hi else x))
-        chk = sum(new)
-        if chk - chk != 0.0:  # unreachable with finite inputs
-            raise EstimatorError("estimator produced a non-finite lam_hat (internal error)")
-        self._lam = new
-        return new
-
-    # -- compiled path (hexftc.model.jit) ----------------------------------------------------------
-    def _jit_init(self) -> None:
-        """Buffers of the compiled step: constants and filter state in one float64 array, the
-        counters, flags and stack recording steps in one int64 array (layout: _F_* / _I_* below).
-        H, b and the stack steps become views into them, so the Python recording code (`_record`,
-        `_store`, `_housekeeping`, unchanged) writes where the kernel reads."""
-        cfg, p = self.config, self.config.p
-        fb = np.zeros(_F_UF + 10 * self._order)
-        ib = np.zeros(_I_STACK_STEP + p, dtype=np.int64)
-        fb[_F_A_ACT], fb[_F_A_F], fb[_F_IDT] = self._a_act, self._a_f, self._idt
-        fb[_F_MIN_THRUST] = self._min_thrust_N
-        fb[_F_GYRO_RANGE], fb[_F_ACCEL_RANGE] = cfg.gyro_range_rad_s, cfg.accel_range_m_s2
-        fb[_F_GAMMA_0], fb[_F_GAMMA], fb[_F_DT] = cfg.gamma_0, cfg.gamma, self.dt_s
-        fb[_F_LO], fb[_F_HI], fb[_F_TH] = self._lo, self._hi, cfg.lambda_TH
-        fb[_F_KW], fb[_F_MIN_TRH] = cfg.k_w, cfg.min_trace_H
-        fb[_F_U_MIN : _F_U_MIN + 6] = self._u_min_l
-        fb[_F_DU : _F_DU + 6] = self._du_l
-        fb[_F_BT : _F_BT + 6] = self._BT_l
-        fb[_F_SQW : _F_SQW + 4] = self._sqw_l
-        fb[_F_COLN2 : _F_COLN2 + 6] = self._colnorm2
-        fb[_F_J : _F_J + 9] = np.ravel(self._J)
-        fb[_F_JI : _F_JI + 9] = np.ravel(self._Ji)
-        fb[_F_D : _F_D + 3] = self._D
-        fb[_F_BY : _F_BY + 24] = self._By.ravel()
-        ib[_I_MAX_AGE] = -1 if self._max_age_steps is None else self._max_age_steps
-        ib[_I_MIN_INT], ib[_I_WARMUP], ib[_I_ORDER] = (
-            self._min_interval_steps,
-            self._warmup_steps,
-            self._order,
-        )
-        ib[_I_CURRENT], ib[_I_NORMALISED] = cfg.include_current, self._normalised
-        ib[_I_NSS], ib[_I_NEUMAIER] = self._use_nss, _PY_SUM_NEUMAIER
-        self._fb, self._ib = fb, ib
-        self._H = fb[_F_H : _F_H + 36].reshape(N_ROTORS, N_ROTORS)
-        self._b = fb[_F_B : _F_B + 6]
-        self._stack_step = ib[_I_STACK_STEP:]
-        self._lam_a = fb[_F_LAM : _F_LAM + 6]
-        self._U_a = fb[_F_U : _F_U + 6]
-        o = self._order
-        self._Uf_last = fb[_F_UF + 6 * (o - 1) : _F_UF + 6 * o]
-        self._yf_last = fb[_F_UF + 6 * o + 4 * (o - 1) : _F_UF + 10 * o]
-        self._yw_a = fb[_F_YW : _F_YW + 4]
-
-    def _jit_reset(self) -> None:
-        """`reset` of the kernel state (the recording state is reset by `reset` itself)."""
-        fb, ib = self._fb, self._ib
-        fb[_F_U : _F_U + 6] = 0.0
-        fb[_F_UF:] = 0.0
-        fb[_F_GYRO_PREV : _F_GYRO_PREV + 3] = 0.0
-        fb[_F_FZ_PREV] = 0.0
-        self._lam_a[:] = self._lam
-        ib[_I_STEP] = ib[_I_STARTED] = 0
-        self._jit_sync_record()
-
-    def _jit_sync_record(self) -> None:
-        """Copy the recording state the kernel reads (after `_record` ran in Python)."""
-        fb, ib = self._fb, self._ib
-        ib[_I_N], ib[_I_OLDEST], ib[_I_LAST_TRY] = self._n, self._oldest, self._last_try_step
-        # Whether `_housekeeping` has work (then the step goes through `_record` in Python).
-        ib[_I_HOUSEKEEPING] = self._score is None or (
-            self._v_version != self.n_recorded
-            and self._n == self.config.p
-            and self.config.record_rule == "min_eig"
-        )
-        fb[_F_TRH], fb[_F_NOVELTY_D2] = self._trH, self._novelty_d2
-        if self._U_last_rec is not None:
-            fb[_F_U_LAST : _F_U_LAST + 6] = self._U_last_rec
-
-    def _update_jit(self, g0: float, g1: float, g2: float, a2: float, ub) -> list:
-        """`_update` by the compiled kernel: same numbers. Steps that store a point, evaluate a
-        candidate or have housekeeping to do run `_record` (numpy) between the kernel's two
-        halves; the others (~93 % on the paper scenario) are one kernel call."""
+    def _run(self, g0, g1, g2, a2, ub) -> list:
+        """The step on finite inputs: gyro (3 components), accel z, u_bar (6). Returns lam_hat."""
+        F, I = self._F, self._I
         u0, u1, u2, u3, u4, u5 = ub
-        code = self._kern(self._fb, self._ib, g0, g1, g2, a2, u0, u1, u2, u3, u4, u5)
-        self._step += 1  # the kernel's ib[_I_STEP], kept for `_record` / `_store`
-        if code == _NEEDS_RECORD:
-            self._record(self._Uf_last.tolist(), self._yw_a.tolist())
-            self._jit_sync_record()
-            code = _LAW_KERNEL(self._fb, self._ib)
-        if code:  # unreachable with finite inputs
+        action = self._step_k(F, I, g0, g1, g2, a2, u0, u1, u2, u3, u4, u5)
+        if action > _DONE:  # the recording rule has numpy work (~7 % of the steps)
+            self._record(action)
+            action = self._law_k(F, I)
+        if action != _DONE:  # unreachable with finite inputs
             raise EstimatorError("estimator produced a non-finite lam_hat (internal error)")
-        self._lam = lam = self._lam_a.tolist()
-        return lam
+        o = _F.lam
+        return F[o : o + 6].tolist() if self._compiled else F[o : o + 6]
 
-    # -- history stack --------------------------------------------------------------------------
-    def _record(self, Uf: list, yw: list) -> None:
-        """Recording rule of the history stack (see docs/estimation.md)."""
-        cfg = self.config
-        n, p, step = self._n, cfg.p, self._step
-        if n > 0 and self._max_age_steps is not None:
-            old = self._oldest
-            if step - self._steps_l[old] > self._max_age_steps:  # ERRATA 6: age limit
-                self._store(old, Uf, yw)
-                return
-        if n > 0:
-            if step - self._last_try_step < self._min_interval_steps:
-                self._housekeeping()
-                return
-            d2 = sum([(a - b) ** 2 for a, b in zip(Uf, self._U_last_rec, strict=True)])
-            if d2 < self._novelty_d2:  # novelty test
-                self._housekeeping()
-                return
-        self._last_try_step = step
-        if n < p:
-            self._store(n, Uf, yw)
-            return
-        if cfg.record_rule == "fifo":
-            self._store(self._oldest, Uf, yw)
-            return
-        if self._score is None:  # the score of the current H (if housekeeping has not yet)
+    def warm_up(self) -> float:
+        """Load (or compile) the kernels without flying: one call of each on scratch copies of
+        the buffers, with the argument types of real calls (so no second specialisation), and
+        one call of the eigenvalue routines of the recording rule. The state is unchanged.
+        Returns the time it took, s."""
+        t0 = time.perf_counter()
+        F, I = self._F.copy(), self._I.copy()
+        self._step_k(F, I, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        self._law_k(F, I)
+        np.linalg.eigvalsh(np.eye(N_ROTORS))
+        np.linalg.eigh(np.eye(N_ROTORS))
+        return time.perf_counter() - t0
+
+    # -- history stack: the numpy part of the recording rule ----------------------------------
+    def _record(self, action: int) -> None:
+        """What `_recording_rule` (in the kernel) asked for: a store, a candidate evaluation
+        (Chowdhary's replacement rule) or housekeeping (docs/estimation.md)."""
+        if action == _STORE:
+            self._store(int(self._I[_I.slot]))
+        elif action == _CANDIDATE:
+            self._evaluate_candidate()
+        else:
+            self._housekeeping()
+
+    def _evaluate_candidate(self) -> None:
+        """Stack full, current point novel: replace the stored point whose replacement maximises
+        the score of H (smallest eigenvalue, or 1 / condition number), if that beats H's."""
+        FL, p = self._FL, self._p
+        if not self._I[_I.score_ok]:  # the score of the current H (if housekeeping has not yet)
             self._set_score()
-        A = self._By * np.array(Uf)
+        A = self._By * self._get(self._uf_off(), N_ROTORS)
         AtA = A.T @ A
-        cand = self._H + AtA - self._stack_AtA  # (p, 6, 6): H with point j replaced
-        if cfg.record_rule == "min_eig":
-            j, score = _best_min_eig(cand, self._score, self._trH, self._bound_vectors())
-            if j is not None:
-                self._store(j, Uf, yw, A, AtA, score=score)
-            return
-        j, score = _reference_best_candidate(cand, self._score, cfg.record_rule)
+        H = self._get(FL.H, 36, (6, 6))
+        cand = H + AtA - self._get(FL.stack_AtA, 36 * p, (p, 6, 6))  # H with point j replaced
+        score, trH = self._F[FL.score], self._F[FL.trH]
+        if self._rule == _MIN_EIG:
+            j, score = _best_min_eig(cand, score, trH, self._bound_vectors(H))
+        else:
+            j, score = _reference_best_candidate(cand, score, RECORD_RULES[self._rule])
         if j is not None:
-            self._store(j, Uf, yw, A, AtA, score=score)
+            self._store(j, A, AtA, score=score)
 
     def _housekeeping(self) -> None:
         """On a step that records nothing, prepare what the next candidate evaluation needs (the
         score of H, then its smallest eigenvector), one per step: the same numbers as computing
         them there, the cost spread over the otherwise cheap steps."""
-        if self._score is None:
+        I = self._I
+        if not I[_I.score_ok]:
             self._set_score()
-        elif self._v_version != self.n_recorded and self._n == self.config.p:
-            if self.config.record_rule == "min_eig":
-                self._v = np.linalg.eigh(self._H)[1][:, 0]
-                self._v_version = self.n_recorded
+        elif I[_I.v_version] != I[_I.n_recorded] and I[_I.n] == self._p and self._rule == _MIN_EIG:
+            self._set_eigenvector(self._get(self._FL.H, 36, (6, 6)))
 
     def _set_score(self) -> None:
         """The recording score of the current H: its smallest eigenvalue (or 1 / cond)."""
-        e = np.linalg.eigvalsh(self._H)
-        self._score = float(
-            e[0] if self.config.record_rule == "min_eig" else e[0] / max(e[-1], 1e-300)
-        )
+        e = np.linalg.eigvalsh(self._get(self._FL.H, 36, (6, 6)))
+        self._F[_F.score] = float(e[0] if self._rule == _MIN_EIG else e[0] / max(e[-1], 1e-300))
+        self._I[_I.score_ok] = 1
 
-    def _bound_vectors(self):
+    def _set_eigenvector(self, H: np.ndarray) -> np.ndarray:
+        """v: the eigenvector of H's smallest eigenvalue, cached in F (version n_recorded)."""
+        v = np.linalg.eigh(H)[1][:, 0]
+        self._put(_F.v, v)
+        self._I[_I.v_version] = self._I[_I.n_recorded]
+        return v
+
+    def _bound_vectors(self, H: np.ndarray):
         """Unit vectors for the candidate bound: the cached eigenvector of the smallest eigenvalue
         of H (of an older H if H changed since: still a valid bound, often a good one), then,
         only if slots survive it, the eigenvector of the current H."""
-        if self._v is not None:
-            yield self._v
-        if self._v_version != self.n_recorded:
-            self._v = np.linalg.eigh(self._H)[1][:, 0]
-            self._v_version = self.n_recorded
-            yield self._v
+        I = self._I
+        if I[_I.v_version] >= 0:
+            yield self._get(_F.v, N_ROTORS)
+        if I[_I.v_version] != I[_I.n_recorded]:
+            yield self._set_eigenvector(H)
 
-    def _store(self, j, Uf, yw, A=None, AtA=None, score=None) -> None:
-        """Put the point (U_f, W^.5 y_f) into slot j; recompute H and b of (20)."""
+    def _store(self, j: int, A=None, AtA=None, score=None) -> None:
+        """Put the current point (U_f, W^.5 y_f) into slot j; recompute H and b of eq. (20)."""
+        F, I, FL, IL, p = self._F, self._I, self._FL, self._IL, self._p
+        Uf = self._get(self._uf_off(), N_ROTORS)
         if A is None:
-            A = self._By * np.array(Uf)
+            A = self._By * Uf
             AtA = A.T @ A
-        self._stack_U[j] = Uf
-        self._stack_y[j] = yw
-        self._stack_A[j] = A
-        self._stack_AtA[j] = AtA
-        self._stack_step[j] = self._step
-        steps = self._steps_l
-        steps[j] = self._step
-        if j == self._n:
-            self._n += 1
-        n = self._n
-        self._oldest = min(range(n), key=steps.__getitem__)  # first index of the oldest
-        self._H[:] = self._stack_AtA[:n].sum(axis=0)  # H of (20)
-        self._b[:] = np.einsum("kij,ki->j", self._stack_A[:n], self._stack_y[:n])
-        self._H_l = self._H.tolist()
-        self._b_l = self._b.tolist()
-        H = self._H_l
-        self._trH = H[0][0] + H[1][1] + H[2][2] + H[3][3] + H[4][4] + H[5][5]  # = H.trace()
-        self._U_last_rec = Uf
-        self._novelty_d2 = self.config.record_threshold**2 * sum(x * x for x in Uf)
-        self.n_recorded += 1
+        self._put(FL.stack_U + 6 * j, Uf)
+        self._put(FL.stack_yw + 4 * j, self._get(FL.yw, 4))
+        self._put(FL.stack_AtA + 36 * j, AtA)
+        I[IL.stack_step + j] = I[IL.step]
+        n = int(I[IL.n]) + (j == I[IL.n])
+        I[IL.n] = n
+        steps = I[IL.stack_step : IL.stack_step + n]
+        I[IL.oldest] = min(range(n), key=steps.__getitem__)  # first index of the oldest
+        H = self._get(FL.stack_AtA, 36 * p, (p, 6, 6))[:n].sum(axis=0)  # H of eq. (20)
+        A_all = self._By * self._get(FL.stack_U, 6 * p, (p, 1, 6))[:n]  # W^.5 B_y diag(U_f,i)
+        b = np.einsum("kij,ki->j", A_all, self._get(FL.stack_yw, 4 * p, (p, 4))[:n])
+        self._put(FL.H, H)
+        self._put(FL.b, b)
+        h = H.tolist()
+        F[FL.trH] = h[0][0] + h[1][1] + h[2][2] + h[3][3] + h[4][4] + h[5][5]  # = H.trace()
+        u = Uf.tolist()
+        self._put(FL.U_last, u)
+        F[FL.novelty_d2] = self.config.record_threshold**2 * sum(x * x for x in u)
+        I[IL.n_recorded] += 1
         if score is not None:
-            self._score = score
-        elif self.config.record_rule != "fifo" and n == self.config.p:
-            self._score = None  # the score of this H, computed when a candidate needs it
+            F[FL.score], I[IL.score_ok] = score, 1
+        elif self._rule != _FIFO and n == p:
+            I[IL.score_ok] = 0  # the score of this H, computed when a candidate needs it
+
+    def _uf_off(self) -> int:
+        """Offset of U_f (the last filter section) in F."""
+        return self._FL.U_f + 6 * (self.config.filter_order - 1)
 
 
 def _best_min_eig(cand: np.ndarray, score: float, trH: float, vectors):
@@ -716,215 +551,321 @@ def _reference_best_candidate(cand: np.ndarray, score: float, rule: str):
     return None, None
 
 
-def _vec(value, n: int, name: str, limit: float | None) -> list:
-    """n finite floats, clipped to +-limit (if given); EstimatorError naming `name` otherwise."""
+def _vec(value, n: int, name: str) -> list:
+    """n finite floats; EstimatorError naming `name` otherwise."""
     try:
         vals = list(map(float, value))
     except (TypeError, ValueError):
         raise EstimatorError(f"{name} = {value!r} must be {n} numbers") from None
     if len(vals) != n or not all(map(math.isfinite, vals)):
         raise EstimatorError(f"{name} = {value!r} must be {n} finite numbers")
-    if limit is not None:
-        vals = [min(max(x, -limit), limit) for x in vals]
     return vals
 
 
-# -- compiled kernels (hexftc.model.jit) -----------------------------------------------------------
-# The step of `EffectivenessEstimator._update` on flat buffers, operation for operation (same order
-# of every + and *: bit-identical results without fastmath); sums as CPython's sum() does them
-# (`jit.sumprod`, plain up to 3.11, Neumaier-compensated from 3.12).
-_PY_SUM_NEUMAIER = jit.PY_SUM_NEUMAIER
-_sumprod, _clip01 = jit.sumprod, jit.clip01
-_DONE, _NEEDS_RECORD, _NON_FINITE = 0, 1, 2
-
-
-def _offsets(fields):
-    out, off = [], 0
-    for n in fields:
-        out.append(off)
-        off += n
-    return out
-
-
-# float64 buffer: constants, state, scratch; then U_f (order x 6) and y_f (order x 4) sections.
-(
-    _F_A_ACT, _F_A_F, _F_IDT, _F_MIN_THRUST, _F_GYRO_RANGE, _F_ACCEL_RANGE, _F_GAMMA_0, _F_GAMMA,
-    _F_DT, _F_LO, _F_HI, _F_TH, _F_KW, _F_MIN_TRH, _F_FZ_PREV, _F_TRH, _F_NOVELTY_D2,
-    _F_U_MIN, _F_DU, _F_BT, _F_SQW, _F_COLN2, _F_J, _F_JI, _F_D, _F_BY,
-    _F_U, _F_GYRO_PREV, _F_LAM, _F_YW, _F_U_LAST, _F_H, _F_B,
-    _F_UCMD, _F_UMID, _F_Y, _F_XI, _F_W, _F_UL, _F_NEW, _F_UF,
-) = _offsets(
-    [1] * 17  # scalars
-    + [6, 6, 6, 4, 6, 9, 9, 3, 24]  # vectors / matrices of constants
-    + [6, 3, 6, 4, 6, 36, 6]  # state (U .. b)
-    + [6, 6, 4, 6, 6, 6, 6, 0]  # scratch; U_f at the end
+# -- the kernel (hexftc.model.jit): buffers --------------------------------------------------------
+# Float buffer F: the kernel's constants (set once by __init__), then the state. After `_F.size`
+# come the sections whose sizes depend on the config (`_buffer_layouts`): the filter states U_f
+# (filter_order x 6) and y_f (filter_order x 4), read by the kernel, then the history stack
+# (numpy side only): U_f,i (p x 6), W^.5 y_f,i (p x 4), A_i' A_i (p x 36).
+_F_FIELDS = dict(
+    a_act=1, a_f=1, idt=1, dt=1, min_thrust=1, gyro_range=1, accel_range=1, gamma_0=1, gamma=1,
+    lo=1, hi=1, lambda_TH=1, k_w=1, min_trace_H=1,
+    u_min=6, du=6, B_T=6, sqw=4, colnorm2=6, J=9, J_inv=9, D=3, B_y=24,  # row-major matrices
+    # state: actuator model, previous sample, filter inputs, current point, estimate, stack sums
+    U=6, gyro_prev=3, fz_prev=1, U_mid=6, y=4, yw=4, lam=6, H=36, b=6, trH=1,
+    U_last=6, novelty_d2=1, score=1, v=6,  # recording rule: last recorded U_f, score of H, its v
 )  # fmt: skip
-# int64 buffer: counters and flags, then the recording steps of the p stack slots.
-(
-    _I_STEP, _I_STARTED, _I_N, _I_OLDEST, _I_LAST_TRY, _I_HOUSEKEEPING, _I_MAX_AGE, _I_MIN_INT,
-    _I_WARMUP, _I_ORDER, _I_CURRENT, _I_NORMALISED, _I_NSS, _I_NEUMAIER, _I_STACK_STEP,
-) = range(15)  # fmt: skip
+# Int buffer I: config (set once), then counters and flags, then the p slots' recording steps.
+_I_FIELDS = dict(
+    warmup=1, max_age=1, min_interval=1, order=1, p=1, rule=1, current=1, normalised=1, nss=1,
+    neumaier=1,
+    step=1, started=1, n=1, oldest=1, last_try=1, score_ok=1, v_version=1, n_recorded=1, slot=1,
+)  # fmt: skip
+_F = jit.layout("EstimatorF", **_F_FIELDS)
+_I = jit.layout("EstimatorI", **_I_FIELDS)
+_MIN_EIG, _FIFO = RECORD_RULES.index("min_eig"), RECORD_RULES.index("fifo")
+# Kernel outcomes: lam_hat updated (or frozen); the recording rule's numpy work to do (then
+# `_law`); a non-finite lam_hat (unreachable with finite inputs).
+_DONE, _STORE, _CANDIDATE, _HOUSEKEEPING, _NON_FINITE = 0, 1, 2, 3, -1
 
 
-def _step_py(fb, ib, g0, g1, g2, a2, u0, u1, u2, u3, u4, u5):
-    """One step up to the recording rule, then the update law unless `_record` has work:
-    returns _DONE (lam_hat in fb updated or frozen), _NEEDS_RECORD (U_f and W^.5 y_f in fb;
-    the caller runs `_record`, then `_law`) or _NON_FINITE."""
-    neu = ib[_I_NEUMAIER] != 0
-    lg = fb[_F_GYRO_RANGE]  # clip to the IMU range
-    g0 = -lg if g0 < -lg else (lg if g0 > lg else g0)
-    g1 = -lg if g1 < -lg else (lg if g1 > lg else g1)
-    g2 = -lg if g2 < -lg else (lg if g2 > lg else g2)
-    la = fb[_F_ACCEL_RANGE]
-    a2 = -la if a2 < -la else (la if a2 > la else a2)
-    ucmd = fb[_F_UCMD : _F_UCMD + 6]  # (15), u_bar clipped to [0, 1]
-    m, d = fb[_F_U_MIN : _F_U_MIN + 6], fb[_F_DU : _F_DU + 6]
-    ucmd[0] = m[0] + d[0] * _clip01(u0)
-    ucmd[1] = m[1] + d[1] * _clip01(u1)
-    ucmd[2] = m[2] + d[2] * _clip01(u2)
-    ucmd[3] = m[3] + d[3] * _clip01(u3)
-    ucmd[4] = m[4] + d[4] * _clip01(u4)
-    ucmd[5] = m[5] + d[5] * _clip01(u5)
-    U = fb[_F_U : _F_U + 6]
-    gp = fb[_F_GYRO_PREV : _F_GYRO_PREV + 3]
-    if ib[_I_STARTED] == 0:  # steady-state initialisation of the filters
-        ib[_I_STARTED] = 1
-        U[:] = ucmd
-        gp[0], gp[1], gp[2] = g0, g1, g2
-        fb[_F_FZ_PREV] = a2
-    # Actuator model, exact discretisation; mid-step values (see `_update`).
-    aa = fb[_F_A_ACT]
-    umid = fb[_F_UMID : _F_UMID + 6]
+def _buffer_layouts(order: int, p: int):
+    """(float, int) layouts of one estimator's buffers: `_F` / `_I` and the sized sections."""
+    FL = jit.layout(
+        "EstimatorBuffer",
+        **_F_FIELDS,
+        U_f=6 * order,
+        y_f=4 * order,
+        stack_U=6 * p,
+        stack_yw=4 * p,
+        stack_AtA=36 * p,
+    )
+    IL = jit.layout("EstimatorIntBuffer", **_I_FIELDS, stack_step=p)
+    assert FL.U_f == _F.size and IL.stack_step == _I.size  # where the kernel expects them
+    return FL, IL
+
+
+_sumprod = jit.sumprod_py  # sum(map(mul, a, b)) rounded as this CPython's sum() (jit.core)
+_clip01 = jit.clip01_py
+
+
+@jit.core
+def _vec6(F, o):
+    return (F[o], F[o + 1], F[o + 2], F[o + 3], F[o + 4], F[o + 5])
+
+
+@jit.core
+def _vec4(F, o):
+    return (F[o], F[o + 1], F[o + 2], F[o + 3])
+
+
+@jit.core
+def _clip(x, lo, hi):
+    return lo if x < lo else (hi if x > hi else x)
+
+
+# -- the kernel: the maths of one step --------------------------------------------------------
+@jit.core
+def _actuator(F, u0, u1, u2, u3, u4, u5, start):
+    """Actuator model (section 4.2): U_cmd = u_min + (u_max - u_min) clip(u_bar, 0, 1), eq. (15),
+    and dU/dt = (U_cmd - U) / T_act discretised exactly; writes U and its mid-step value U_mid
+    (omega_dot by backward difference is the mean over the step, see `_output`). `start`: the
+    first step after reset, U starts at U_cmd (steady state)."""
+    ub = (_clip01(u0), _clip01(u1), _clip01(u2), _clip01(u3), _clip01(u4), _clip01(u5))
+    a = F[_F.a_act]
     for i in range(6):
-        uo = U[i]
-        un = uo + aa * (ucmd[i] - uo)
-        umid[i] = 0.5 * (un + uo)
-        U[i] = un
-    p0, p1, p2 = gp[0], gp[1], gp[2]
-    idt = fb[_F_IDT]
+        uc = F[_F.u_min + i] + F[_F.du + i] * ub[i]
+        uo = uc if start else F[_F.U + i]
+        un = uo + a * (uc - uo)
+        F[_F.U_mid + i] = 0.5 * (un + uo)
+        F[_F.U + i] = un
+
+
+@jit.core
+def _output(F, g0, g1, g2, a2):
+    """Output y (section 4.2) into F.y: (omega_dot + J^-1 (omega x J omega + D omega), f_z).
+
+    omega_dot is the gyro's backward difference, the mean over the last step, so omega (in the
+    gyroscopic and damping terms) and f_z are the means of this and the previous sample. D is
+    the known aerodynamic damping (0 in the paper's model). Keeps this sample for the next step.
+    """
+    og, oJ, oK, oD = _F.gyro_prev, _F.J, _F.J_inv, _F.D
+    p0, p1, p2 = F[og], F[og + 1], F[og + 2]
     wx, wy, wz = 0.5 * (g0 + p0), 0.5 * (g1 + p1), 0.5 * (g2 + p2)
-    J, K, D = fb[_F_J : _F_J + 9], fb[_F_JI : _F_JI + 9], fb[_F_D : _F_D + 3]
-    hx = J[0] * wx + J[1] * wy + J[2] * wz
-    hy = J[3] * wx + J[4] * wy + J[5] * wz
-    hz = J[6] * wx + J[7] * wy + J[8] * wz
-    cx = wy * hz - wz * hy + D[0] * wx  # omega x J omega (+ known damping D omega)
-    cy = wz * hx - wx * hz + D[1] * wy
-    cz = wx * hy - wy * hx + D[2] * wz
-    y = fb[_F_Y : _F_Y + 4]  # y of section 4.2: (omega_dot + J^-1 (omega x J omega), f_z)
-    y[0] = (g0 - p0) * idt + K[0] * cx + K[1] * cy + K[2] * cz
-    y[1] = (g1 - p1) * idt + K[3] * cx + K[4] * cy + K[5] * cz
-    y[2] = (g2 - p2) * idt + K[6] * cx + K[7] * cy + K[8] * cz
-    y[3] = 0.5 * (a2 + fb[_F_FZ_PREV])
-    gp[0], gp[1], gp[2] = g0, g1, g2
-    fb[_F_FZ_PREV] = a2
-    # Low-pass filters (19), `order` cascaded sections, identical on y and U.
-    af = fb[_F_A_F]
-    order = ib[_I_ORDER]
-    first = ib[_I_STEP] == 0
-    u_in, y_in = umid, y
-    for k in range(order):
-        uf = fb[_F_UF + 6 * k : _F_UF + 6 * k + 6]
-        yf = fb[_F_UF + 6 * order + 4 * k : _F_UF + 6 * order + 4 * k + 4]
-        if first:
-            uf[:] = u_in
-            yf[:] = y_in
-        else:
-            for i in range(6):
-                f = uf[i]
-                uf[i] = f + af * (u_in[i] - f)
-            for i in range(4):
-                f = yf[i]
-                yf[i] = f + af * (y_in[i] - f)
-        u_in, y_in = uf, yf
-    ib[_I_STEP] += 1
-    step = ib[_I_STEP]
-    if step <= ib[_I_WARMUP]:
-        return _DONE
-    if _sumprod(fb[_F_BT : _F_BT + 6], u_in, 6, neu) < fb[_F_MIN_THRUST]:
-        return _DONE  # no excitation: on the ground / idle
-    yw, sqw = fb[_F_YW : _F_YW + 4], fb[_F_SQW : _F_SQW + 4]
-    for i in range(4):
-        yw[i] = y_in[i] * sqw[i]
-    # Recording rule (`_record`): only its cheap outcome (no attempt, nothing to prepare) here.
-    n = ib[_I_N]
-    if n == 0:
-        return _NEEDS_RECORD
-    max_age = ib[_I_MAX_AGE]
-    if max_age >= 0 and step - ib[_I_STACK_STEP + ib[_I_OLDEST]] > max_age:
-        return _NEEDS_RECORD  # ERRATA 6: age limit
-    if step - ib[_I_LAST_TRY] >= ib[_I_MIN_INT]:
-        diff = fb[_F_NEW : _F_NEW + 6]  # scratch
-        last = fb[_F_U_LAST : _F_U_LAST + 6]
-        for i in range(6):
-            diff[i] = u_in[i] - last[i]
-        if not _sumprod(diff, diff, 6, neu) < fb[_F_NOVELTY_D2]:  # novelty test
-            return _NEEDS_RECORD
-    if ib[_I_HOUSEKEEPING] != 0:
-        return _NEEDS_RECORD
-    return _law(fb, ib)
+    hx = F[oJ] * wx + F[oJ + 1] * wy + F[oJ + 2] * wz  # J omega
+    hy = F[oJ + 3] * wx + F[oJ + 4] * wy + F[oJ + 5] * wz
+    hz = F[oJ + 6] * wx + F[oJ + 7] * wy + F[oJ + 8] * wz
+    cx = wy * hz - wz * hy + F[oD] * wx  # omega x J omega + D omega
+    cy = wz * hx - wx * hz + F[oD + 1] * wy
+    cz = wx * hy - wy * hx + F[oD + 2] * wz
+    idt, oy = F[_F.idt], _F.y
+    F[oy] = (g0 - p0) * idt + F[oK] * cx + F[oK + 1] * cy + F[oK + 2] * cz
+    F[oy + 1] = (g1 - p1) * idt + F[oK + 3] * cx + F[oK + 4] * cy + F[oK + 5] * cz
+    F[oy + 2] = (g2 - p2) * idt + F[oK + 6] * cx + F[oK + 7] * cy + F[oK + 8] * cz
+    F[oy + 3] = 0.5 * (a2 + F[_F.fz_prev])
+    F[og] = g0
+    F[og + 1] = g1
+    F[og + 2] = g2
+    F[_F.fz_prev] = a2
 
 
-def _law_py(fb, ib):
-    """Update law (20)-(23) with lam_hat, H, b, tr H, U_f and W^.5 y_f from the buffers."""
-    neu = ib[_I_NEUMAIER] != 0
-    o = ib[_I_ORDER]
-    uf = fb[_F_UF + 6 * (o - 1) : _F_UF + 6 * o]
-    lam, yw = fb[_F_LAM : _F_LAM + 6], fb[_F_YW : _F_YW + 4]
-    H, b = fb[_F_H : _F_H + 36], fb[_F_B : _F_B + 6]
-    xi = fb[_F_XI : _F_XI + 6]  # xi = H lam - b (+ current point U_f' B' (B U_f lam - y_f))
+@jit.core
+def _lowpass(F, o_in, o_f, n, a, first):
+    """One first-order section of eq. (19), exact discretisation: f += a (x - f) on n values
+    (f = x on the first step)."""
+    for i in range(n):
+        f = F[o_f + i]
+        F[o_f + i] = F[o_in + i] if first else f + a * (F[o_in + i] - f)
+
+
+@jit.core
+def _filters(F, I, first):
+    """The low-pass filters of eq. (19): `filter_order` identical cascaded sections on U_mid and
+    on y (the same filter on both, so that y_f = B_y U_f lambda still holds)."""
+    a, order = F[_F.a_f], I[_I.order]
+    o_u, o_y = _F.size, _F.size + 6 * order  # U_f and y_f sections
+    _lowpass(F, _F.U_mid, o_u, 6, a, first)
+    _lowpass(F, _F.y, o_y, 4, a, first)
+    for k in range(1, order):
+        _lowpass(F, o_u + 6 * (k - 1), o_u + 6 * k, 6, a, first)
+        _lowpass(F, o_y + 4 * (k - 1), o_y + 4 * k, 4, a, first)
+
+
+@jit.core
+def _housekeeping_due(I):
+    """Whether `_housekeeping` has work: the score of H, then (min_eig, stack full) its
+    smallest eigenvector, when not yet computed for the current H."""
+    if I[_I.score_ok] == 0:
+        return True
+    return I[_I.rule] == _MIN_EIG and I[_I.n] == I[_I.p] and I[_I.v_version] != I[_I.n_recorded]
+
+
+@jit.core
+def _recording_rule(F, I, step, uf, neu):
+    """The recording rule's decision for the current point (docs/estimation.md): _DONE
+    (nothing to record, nothing to prepare), _STORE into slot I.slot, _CANDIDATE (numpy
+    evaluates the replacement) or _HOUSEKEEPING."""
+    n = I[_I.n]
+    if n > 0:
+        max_age = I[_I.max_age]
+        oldest = I[_I.oldest]
+        if max_age >= 0 and step - I[_I.size + oldest] > max_age:  # errata 6: age limit
+            I[_I.slot] = oldest
+            return _STORE
+        novel = False
+        if step - I[_I.last_try] >= I[_I.min_interval]:
+            last = _vec6(F, _F.U_last)
+            d = (uf[0] - last[0], uf[1] - last[1], uf[2] - last[2],
+                 uf[3] - last[3], uf[4] - last[4], uf[5] - last[5])  # fmt: skip
+            novel = not _sumprod(d, d, 6, neu) < F[_F.novelty_d2]  # |dU_f| >= thr |U_f,last|
+        if not novel:
+            return _HOUSEKEEPING if _housekeeping_due(I) else _DONE
+    I[_I.last_try] = step
+    if n < I[_I.p]:
+        I[_I.slot] = n
+        return _STORE
+    if I[_I.rule] == _FIFO:
+        I[_I.slot] = I[_I.oldest]
+        return _STORE
+    return _CANDIDATE
+
+
+@jit.core
+def _xi_stack(F, lam, neu):
+    """H lam - b: the history stack's part of xi in eq. (20) (H, b kept by `_store`)."""
+    oH, ob = _F.H, _F.b
+    return (
+        _sumprod(_vec6(F, oH), lam, 6, neu) - F[ob],
+        _sumprod(_vec6(F, oH + 6), lam, 6, neu) - F[ob + 1],
+        _sumprod(_vec6(F, oH + 12), lam, 6, neu) - F[ob + 2],
+        _sumprod(_vec6(F, oH + 18), lam, 6, neu) - F[ob + 3],
+        _sumprod(_vec6(F, oH + 24), lam, 6, neu) - F[ob + 4],
+        _sumprod(_vec6(F, oH + 30), lam, 6, neu) - F[ob + 5],
+    )
+
+
+@jit.core
+def _current_point(F, xi, trH, uf, lam, neu):
+    """(xi, tr H) with the current point c added, as usual in CL: xi += A_c' (A_c lam - W^.5
+    y_f), tr H += tr(A_c' A_c), A_c = W^.5 B_y diag(U_f)."""
+    ob = _F.B_y
+    B0, B1, B2, B3 = _vec6(F, ob), _vec6(F, ob + 6), _vec6(F, ob + 12), _vec6(F, ob + 18)
+    yw = _vec4(F, _F.yw)
+    ul = (uf[0] * lam[0], uf[1] * lam[1], uf[2] * lam[2],
+          uf[3] * lam[3], uf[4] * lam[4], uf[5] * lam[5])  # fmt: skip
+    r0 = _sumprod(B0, ul, 6, neu) - yw[0]  # residual W^.5 (B_y U_f lam - y_f)
+    r1 = _sumprod(B1, ul, 6, neu) - yw[1]
+    r2 = _sumprod(B2, ul, 6, neu) - yw[2]
+    r3 = _sumprod(B3, ul, 6, neu) - yw[3]
+    xi = (
+        xi[0] + uf[0] * (B0[0] * r0 + B1[0] * r1 + B2[0] * r2 + B3[0] * r3),
+        xi[1] + uf[1] * (B0[1] * r0 + B1[1] * r1 + B2[1] * r2 + B3[1] * r3),
+        xi[2] + uf[2] * (B0[2] * r0 + B1[2] * r1 + B2[2] * r2 + B3[2] * r3),
+        xi[3] + uf[3] * (B0[3] * r0 + B1[3] * r1 + B2[3] * r2 + B3[3] * r3),
+        xi[4] + uf[4] * (B0[4] * r0 + B1[4] * r1 + B2[4] * r2 + B3[4] * r3),
+        xi[5] + uf[5] * (B0[5] * r0 + B1[5] * r1 + B2[5] * r2 + B3[5] * r3),
+    )
     for i in range(6):
-        xi[i] = _sumprod(H[6 * i : 6 * i + 6], lam, 6, neu) - b[i]
-    trH = fb[_F_TRH]
-    if ib[_I_CURRENT] != 0:
-        By = fb[_F_BY : _F_BY + 24]
-        ul = fb[_F_UL : _F_UL + 6]
-        for i in range(6):
-            ul[i] = uf[i] * lam[i]
-        r0 = _sumprod(By[0:6], ul, 6, neu) - yw[0]
-        r1 = _sumprod(By[6:12], ul, 6, neu) - yw[1]
-        r2 = _sumprod(By[12:18], ul, 6, neu) - yw[2]
-        r3 = _sumprod(By[18:24], ul, 6, neu) - yw[3]
-        for i in range(6):
-            xi[i] = xi[i] + uf[i] * (
-                By[i] * r0 + By[6 + i] * r1 + By[12 + i] * r2 + By[18 + i] * r3
-            )
-        cn = fb[_F_COLN2 : _F_COLN2 + 6]
-        for i in range(6):
-            trH += cn[i] * uf[i] * uf[i]
-    if ib[_I_NORMALISED] != 0:  # ERRATA 5
-        gamma = fb[_F_GAMMA_0] / (fb[_F_DT] * trH) if trH > fb[_F_MIN_TRH] else 0.0
+        trH += F[_F.colnorm2 + i] * uf[i] * uf[i]
+    return xi, trH
+
+
+@jit.core
+def _sigma_w(lam_i, lambda_TH):
+    """w_i = sigma_i (1 - lam_i) of eq. (23): sigma_i = 0 once lam_i < lambda_TH (detected)."""
+    return 0.0 if lam_i < lambda_TH else 1.0 - lam_i
+
+
+@jit.core
+def _shaping(xi, lam, lambda_TH, neu):
+    """Null-space shaping: Q_xi w of eq. (21), w_i = sigma_i (1 - lam_i) with sigma_i = 0 when
+    lam_i < lambda_TH (eq. (23)); Q_xi w = w - xi (xi'w) / (xi'xi) (Q_xi = I if xi = 0)."""
+    th = lambda_TH
+    w = (_sigma_w(lam[0], th), _sigma_w(lam[1], th), _sigma_w(lam[2], th),
+         _sigma_w(lam[3], th), _sigma_w(lam[4], th), _sigma_w(lam[5], th))  # fmt: skip
+    xx = _sumprod(xi, xi, 6, neu)
+    if xx > 1e-300:
+        c = _sumprod(xi, w, 6, neu) / xx
+        w = (w[0] - c * xi[0], w[1] - c * xi[1], w[2] - c * xi[2],
+             w[3] - c * xi[3], w[4] - c * xi[4], w[5] - c * xi[5])  # fmt: skip
+    return w
+
+
+@jit.core
+def _law(F, I):
+    """Update law of eq. (20) on lam_hat: xi from the stack (and the current point), gain
+    gamma = gamma_0 / (dt tr H) (errata 5; off below min_trace_H) or the literal gamma,
+    null-space shaping eqs. (21)-(23); one Euler step, clamped to the band.
+
+    Returns _DONE, or _NON_FINITE (lam_hat then unchanged)."""
+    neu = I[_I.neumaier] != 0
+    lam = _vec6(F, _F.lam)
+    xi = _xi_stack(F, lam, neu)
+    trH = F[_F.trH]
+    if I[_I.current] != 0:
+        uf = _vec6(F, _F.size + 6 * (I[_I.order] - 1))
+        xi, trH = _current_point(F, xi, trH, uf, lam, neu)
+    if I[_I.normalised] != 0:  # errata 5
+        gamma = F[_F.gamma_0] / (F[_F.dt] * trH) if trH > F[_F.min_trace_H] else 0.0
     else:
-        gamma = fb[_F_GAMMA]
-    dt, lo, hi = fb[_F_DT], fb[_F_LO], fb[_F_HI]
-    new = fb[_F_NEW : _F_NEW + 6]  # Euler step of (20), clamped to the band
-    if ib[_I_NSS] != 0:
-        th = fb[_F_TH]
-        w = fb[_F_W : _F_W + 6]
-        for i in range(6):
-            w[i] = 0.0 if lam[i] < th else 1.0 - lam[i]  # (23)
-        xx = _sumprod(xi, xi, 6, neu)
-        if xx > 1e-300:
-            c = _sumprod(xi, w, 6, neu) / xx
-            for i in range(6):
-                w[i] = w[i] - c * xi[i]  # Q_xi w, (21)
-        kw = fb[_F_KW]
-        for i in range(6):
-            x = lam[i] + dt * (-gamma * xi[i] + kw * w[i])
-            new[i] = lo if x < lo else (hi if x > hi else x)
+        gamma = F[_F.gamma]
+    if I[_I.nss] != 0:
+        w, kw = _shaping(xi, lam, F[_F.lambda_TH], neu), F[_F.k_w]
+        s = (-gamma * xi[0] + kw * w[0], -gamma * xi[1] + kw * w[1],
+             -gamma * xi[2] + kw * w[2], -gamma * xi[3] + kw * w[3],
+             -gamma * xi[4] + kw * w[4], -gamma * xi[5] + kw * w[5])  # fmt: skip
     else:
-        for i in range(6):
-            x = lam[i] + dt * (-gamma * xi[i])
-            new[i] = lo if x < lo else (hi if x > hi else x)
-    chk = 0.0
-    for i in range(6):
-        chk += new[i]
+        s = (-gamma * xi[0], -gamma * xi[1], -gamma * xi[2],
+             -gamma * xi[3], -gamma * xi[4], -gamma * xi[5])  # fmt: skip
+    dt, lo, hi = F[_F.dt], F[_F.lo], F[_F.hi]
+    new = (_clip(lam[0] + dt * s[0], lo, hi), _clip(lam[1] + dt * s[1], lo, hi),
+           _clip(lam[2] + dt * s[2], lo, hi), _clip(lam[3] + dt * s[3], lo, hi),
+           _clip(lam[4] + dt * s[4], lo, hi), _clip(lam[5] + dt * s[5], lo, hi))  # fmt: skip
+    chk = new[0] + new[1] + new[2] + new[3] + new[4] + new[5]
     if chk - chk != 0.0:  # unreachable with finite inputs
         return _NON_FINITE
-    lam[:] = new
+    for i in range(6):
+        F[_F.lam + i] = new[i]
     return _DONE
 
 
-# Compiled lazily on the first call (None without numba); the kernels call each other by name.
-_law = jit.njit(_law_py)
-_STEP_KERNEL = jit.njit(_step_py)
-_LAW_KERNEL = _law
+def _step_kernel(F, I, g0, g1, g2, a2, u0, u1, u2, u3, u4, u5):
+    """One estimator step on the buffers: gyro (3 components, rad/s), accel z (m/s^2), u_bar (6)
+    of the previous step, all finite.
+
+    Returns _DONE (lam_hat updated, or frozen during warm-up and without excitation), or the
+    recording rule's numpy work (_STORE, _CANDIDATE, _HOUSEKEEPING: the caller does it, then
+    runs `_law`), or _NON_FINITE.
+    """
+    lg, la = F[_F.gyro_range], F[_F.accel_range]  # finite values beyond the IMU range: clipped
+    g0, g1, g2, a2 = _clip(g0, -lg, lg), _clip(g1, -lg, lg), _clip(g2, -lg, lg), _clip(a2, -la, la)
+    start = I[_I.started] == 0
+    if start:  # steady-state initialisation of the actuator model and the previous sample
+        I[_I.started] = 1
+        F[_F.gyro_prev] = g0
+        F[_F.gyro_prev + 1] = g1
+        F[_F.gyro_prev + 2] = g2
+        F[_F.fz_prev] = a2
+    _actuator(F, u0, u1, u2, u3, u4, u5, start)
+    _output(F, g0, g1, g2, a2)
+    _filters(F, I, I[_I.step] == 0)
+    step = I[_I.step] + 1
+    I[_I.step] = step
+    if step <= I[_I.warmup]:
+        return _DONE  # the filters settle
+    neu = I[_I.neumaier] != 0
+    o_uf, o_yf = _F.size + 6 * (I[_I.order] - 1), _F.size + 6 * I[_I.order] + 4 * (I[_I.order] - 1)
+    uf = _vec6(F, o_uf)
+    if _sumprod(_vec6(F, _F.B_T), uf, 6, neu) < F[_F.min_thrust]:
+        return _DONE  # no excitation: on the ground / idle
+    for i in range(4):
+        F[_F.yw + i] = F[o_yf + i] * F[_F.sqw + i]  # the current point's weighted output
+    action = _recording_rule(F, I, step, uf, neu)
+    if action != _DONE:
+        return action
+    return _law(F, I)
+
+
+# Compiled on first use (loaded from numba's cache), None without numba; `warm_up` loads them.
+_STEP_KERNEL = jit.njit(_step_kernel)
+_LAW_KERNEL = jit.njit(_law)

@@ -87,6 +87,19 @@ def njit(fn):
     return _numba.njit(cache=True, nogil=True)(fn)
 
 
+def core(fn):
+    """Make `fn` (a scalar core or buffer helper) callable from kernels; returns fn itself.
+
+    CPython calls it as it is; numba compiles it into every kernel that calls it by name
+    (`numba.extending.register_jitable`), so one source serves both paths.
+    """
+    if _numba is not None:
+        from numba.extending import register_jitable
+
+        register_jitable(fn)
+    return fn
+
+
 def kernel(fn):
     """(compiled, pure) pair of one kernel source: compiled is None without numba."""
     return njit(fn), fn
@@ -162,3 +175,5 @@ def clip01_py(x):
 
 sumprod = njit(sumprod_py) or sumprod_py
 clip01 = njit(clip01_py) or clip01_py
+core(sumprod_py)  # kernels written with `core` helpers call the _py names (one source)
+core(clip01_py)
