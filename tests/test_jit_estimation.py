@@ -20,6 +20,7 @@ import pytest
 
 pytest.importorskip("numba")
 
+import reference_estimation  # noqa: E402
 from test_estimation import VEH, _lam_step_at_2s, simulate  # noqa: E402
 
 from hexftc.control import estimation  # noqa: E402
@@ -55,21 +56,7 @@ def assert_same_state(pure, comp):
 @pytest.fixture(scope="module")
 def flight():
     """Estimator inputs (gyro, accel, u_prev) of 9 s in process: hover, rotor 1 off at 5 s."""
-    from hexftc import sim
-    from sitl.scenario import load_scenario
-
-    rows = []
-    orig = EffectivenessEstimator.update_fast
-
-    def recording(self, g, a, u):
-        rows.append((tuple(g), tuple(a), list(u)))
-        return orig(self, g, a, u)
-
-    sc = load_scenario("sitl/scenarios/rotor_fail.toml")
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(EffectivenessEstimator, "update_fast", recording)
-        mp.setattr(sim, "warm_up", lambda *a, **k: 0.0)  # record the flight's steps only
-        sim.run(sc, progress=False, shadow_estimator=False, duration_s=9.0)
+    rows = reference_estimation.record_flight("sitl/scenarios/rotor_fail.toml", 9.0)
     assert len(rows) == 3001
     return rows
 

@@ -344,10 +344,18 @@ class EffectivenessEstimator:
         a = np.array(self._F[off : off + n], dtype=float)
         return a if shape is None else a.reshape(shape)
 
+    def _arr(self, off: int, n: int, shape=None) -> np.ndarray:
+        """F[off : off + n] (reshaped) for the numpy code: a view of the compiled path's buffer,
+        a copy of the pure path's list. Read it; do not keep it across a `_put` of its range."""
+        if not self._compiled:
+            return self._get(off, n, shape)
+        a = self._F[off : off + n]
+        return a if shape is None else a.reshape(shape)
+
     def _put(self, off: int, values) -> None:
-        """F[off : off + len] = values (as Python floats: the pure path's list stays floats)."""
-        vals = np.ravel(np.asarray(values, dtype=float)).tolist()
-        self._F[off : off + len(vals)] = vals
+        """F[off : off + len] = values (Python floats on the pure path: the list stays floats)."""
+        vals = np.ravel(values)
+        self._F[off : off + vals.size] = vals if self._compiled else vals.tolist()
 
     # -- the step ---------------------------------------------------------------------------
     def update(self, gyro_frd_rad_s, accel_frd_m_s2, u_bar_cmd) -> np.ndarray:
@@ -434,10 +442,10 @@ class EffectivenessEstimator:
         FL, p = self._FL, self._p
         if not self._I[_I.score_ok]:  # the score of the current H (if housekeeping has not yet)
             self._set_score()
-        A = self._By * self._get(self._uf_off(), N_ROTORS)
+        A = self._By * self._arr(self._uf_off(), N_ROTORS)
         AtA = A.T @ A
-        H = self._get(FL.H, 36, (6, 6))
-        cand = H + AtA - self._get(FL.stack_AtA, 36 * p, (p, 6, 6))  # H with point j replaced
+        H = self._arr(FL.H, 36, (6, 6))
+        cand = H + AtA - self._arr(FL.stack_AtA, 36 * p, (p, 6, 6))  # H with point j replaced
         score, trH = self._F[FL.score], self._F[FL.trH]
         if self._rule == _MIN_EIG:
             j, score = _best_min_eig(cand, score, trH, self._bound_vectors(H))
@@ -454,11 +462,11 @@ class EffectivenessEstimator:
         if not I[_I.score_ok]:
             self._set_score()
         elif I[_I.v_version] != I[_I.n_recorded] and I[_I.n] == self._p and self._rule == _MIN_EIG:
-            self._set_eigenvector(self._get(self._FL.H, 36, (6, 6)))
+            self._set_eigenvector(self._arr(self._FL.H, 36, (6, 6)))
 
     def _set_score(self) -> None:
         """The recording score of the current H: its smallest eigenvalue (or 1 / cond)."""
-        e = np.linalg.eigvalsh(self._get(self._FL.H, 36, (6, 6)))
+        e = np.linalg.eigvalsh(self._arr(self._FL.H, 36, (6, 6)))
         self._F[_F.score] = float(e[0] if self._rule == _MIN_EIG else e[0] / max(e[-1], 1e-300))
         self._I[_I.score_ok] = 1
 
@@ -475,28 +483,28 @@ class EffectivenessEstimator:
         only if slots survive it, the eigenvector of the current H."""
         I = self._I
         if I[_I.v_version] >= 0:
-            yield self._get(_F.v, N_ROTORS)
+            yield self._get(_F.v, N_ROTORS)  # a copy: the next vector overwrites F.v
         if I[_I.v_version] != I[_I.n_recorded]:
             yield self._set_eigenvector(H)
 
     def _store(self, j: int, A=None, AtA=None, score=None) -> None:
         """Put the current point (U_f, W^.5 y_f) into slot j; recompute H and b of eq. (20)."""
         F, I, FL, IL, p = self._F, self._I, self._FL, self._IL, self._p
-        Uf = self._get(self._uf_off(), N_ROTORS)
+        Uf = self._arr(self._uf_off(), N_ROTORS)
         if A is None:
             A = self._By * Uf
             AtA = A.T @ A
         self._put(FL.stack_U + 6 * j, Uf)
-        self._put(FL.stack_yw + 4 * j, self._get(FL.yw, 4))
+        self._put(FL.stack_yw + 4 * j, self._arr(FL.yw, 4))
         self._put(FL.stack_AtA + 36 * j, AtA)
         I[IL.stack_step + j] = I[IL.step]
-        n = int(I[IL.n]) + (j == I[IL.n])
+        n = int(I[IL.n])
+        n += j == n
         I[IL.n] = n
-        steps = I[IL.stack_step : IL.stack_step + n]
-        I[IL.oldest] = min(range(n), key=steps.__getitem__)  # first index of the oldest
-        H = self._get(FL.stack_AtA, 36 * p, (p, 6, 6))[:n].sum(axis=0)  # H of eq. (20)
-        A_all = self._By * self._get(FL.stack_U, 6 * p, (p, 1, 6))[:n]  # W^.5 B_y diag(U_f,i)
-        b = np.einsum("kij,ki->j", A_all, self._get(FL.stack_yw, 4 * p, (p, 4))[:n])
+        I[IL.oldest] = int(np.argmin(I[IL.stack_step : IL.stack_step + n]))  # first oldest slot
+        H = self._arr(FL.stack_AtA, 36 * p, (p, 6, 6))[:n].sum(axis=0)  # H of eq. (20)
+        A_all = self._By * self._arr(FL.stack_U, 6 * p, (p, 1, 6))[:n]  # W^.5 B_y diag(U_f,i)
+        b = np.einsum("kij,ki->j", A_all, self._arr(FL.stack_yw, 4 * p, (p, 4))[:n])
         self._put(FL.H, H)
         self._put(FL.b, b)
         h = H.tolist()
