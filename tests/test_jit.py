@@ -61,6 +61,20 @@ def test_every_kernel_source_is_covered_by_the_cache_digest():
     assert not outside, f"kernels defined outside jit.KERNEL_SOURCES (stale-cache risk): {outside}"
 
 
+def test_every_core_is_defined_in_a_kernel_source():
+    """`jit.core` functions are compiled into the kernels that call them: an edit to one must
+    start a fresh cache too, so they must live in KERNEL_SOURCES files."""
+    list(_project_modules())  # import everything, so that every core is registered
+    files = {str((ROOT / rel).resolve()) for rel in jit.KERNEL_SOURCES}
+    assert len(jit.CORES) >= 5
+    outside = sorted(
+        f"{f.__module__}.{f.__name__}"
+        for f in jit.CORES
+        if str(Path(f.__code__.co_filename).resolve()) not in files
+    )
+    assert not outside, f"cores defined outside jit.KERNEL_SOURCES (stale-cache risk): {outside}"
+
+
 def test_the_cache_digest_changes_with_any_kernel_source(tmp_path, monkeypatch):
     for rel in jit.KERNEL_SOURCES:
         dst = tmp_path / rel

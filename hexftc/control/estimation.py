@@ -269,16 +269,20 @@ class EffectivenessEstimator:
         }
         for name, value in consts.items():
             self._put(getattr(FL, name), value)
-        I = self._I
-        I[IL.warmup] = int(math.ceil(cfg.warmup_s / dt))
-        I[IL.max_age] = -1 if cfg.max_age_s is None else max(1, int(round(cfg.max_age_s / dt)))
-        I[IL.min_interval] = int(round(cfg.record_min_interval_s / dt))
-        I[IL.order], I[IL.p], I[IL.rule] = cfg.filter_order, cfg.p, self._rule
-        I[IL.current], I[IL.normalised] = (
-            int(cfg.include_current),
-            int(cfg.gain_mode == GAIN_MODES[0]),
-        )
-        I[IL.nss], I[IL.neumaier] = int(self.nss and cfg.k_w > 0.0), int(jit.PY_SUM_NEUMAIER)
+        ints = {
+            "warmup": int(math.ceil(cfg.warmup_s / dt)),
+            "max_age": -1 if cfg.max_age_s is None else max(1, int(round(cfg.max_age_s / dt))),
+            "min_interval": int(round(cfg.record_min_interval_s / dt)),
+            "order": cfg.filter_order,
+            "p": cfg.p,
+            "rule": self._rule,
+            "current": int(cfg.include_current),
+            "normalised": int(cfg.gain_mode == "normalised"),
+            "nss": int(self.nss and cfg.k_w > 0.0),
+            "neumaier": int(jit.PY_SUM_NEUMAIER),
+        }
+        for name, value in ints.items():
+            self._I[getattr(IL, name)] = value
         self.reset()
 
     # -- state ------------------------------------------------------------------------------
@@ -787,7 +791,8 @@ def _sigma_w(lam_i, lambda_TH):
 @jit.core
 def _shaping(xi, lam, lambda_TH, neu):
     """Null-space shaping: Q_xi w of eq. (21), w_i = sigma_i (1 - lam_i) with sigma_i = 0 when
-    lam_i < lambda_TH (eq. (23)); Q_xi w = w - xi (xi'w) / (xi'xi) (Q_xi = I if xi = 0)."""
+    lam_i < lambda_TH (eq. (23)); Q_xi w = w - xi (xi'w) / (xi'xi) (Q_xi = I if xi = 0). It is
+    orthogonal to xi, so it leaves the Lyapunov rate of eq. (22) unchanged."""
     th = lambda_TH
     w = (_sigma_w(lam[0], th), _sigma_w(lam[1], th), _sigma_w(lam[2], th),
          _sigma_w(lam[3], th), _sigma_w(lam[4], th), _sigma_w(lam[5], th))  # fmt: skip
@@ -861,8 +866,8 @@ def _step_kernel(F, I, g0, g1, g2, a2, u0, u1, u2, u3, u4, u5):
     I[_I.step] = step
     if step <= I[_I.warmup]:
         return _DONE  # the filters settle
-    neu = I[_I.neumaier] != 0
-    o_uf, o_yf = _F.size + 6 * (I[_I.order] - 1), _F.size + 6 * I[_I.order] + 4 * (I[_I.order] - 1)
+    neu, order = I[_I.neumaier] != 0, I[_I.order]
+    o_uf, o_yf = _F.size + 6 * (order - 1), _F.size + 6 * order + 4 * (order - 1)  # last sections
     uf = _vec6(F, o_uf)
     if _sumprod(_vec6(F, _F.B_T), uf, 6, neu) < F[_F.min_thrust]:
         return _DONE  # no excitation: on the ground / idle

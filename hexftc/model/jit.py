@@ -93,11 +93,15 @@ def core(fn):
     CPython calls it as it is; numba compiles it into every kernel that calls it by name
     (`numba.extending.register_jitable`), so one source serves both paths.
     """
+    CORES.append(fn)
     if _numba is not None:
         from numba.extending import register_jitable
 
         register_jitable(fn)
     return fn
+
+
+CORES: list = []  # every `core` (tests/test_jit.py: each lives in a KERNEL_SOURCES file)
 
 
 def kernel(fn):
