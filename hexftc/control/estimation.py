@@ -241,6 +241,7 @@ class EffectivenessEstimator:
         self._FL, self._IL = FL, IL = _buffer_layouts(cfg.filter_order, cfg.p)
         self._F = jit.new_buffer(FL, self._compiled)
         self._I = jit.new_buffer(IL, self._compiled, dtype=int)
+        self._lam_view = self._F[FL.lam : FL.lam + N_ROTORS] if self._compiled else None
         T_act = cfg.T_act_s if cfg.T_act_s is not None else v.T_act_s
         consts = {
             "a_act": 1.0 - math.exp(-dt / T_act),  # exact discretisation of the U lag
@@ -413,8 +414,9 @@ class EffectivenessEstimator:
             action = self._law_k(F, I)
         if action != _DONE:  # unreachable with finite inputs
             raise EstimatorError("estimator produced a non-finite lam_hat (internal error)")
-        o = _F.lam
-        return F[o : o + 6].tolist() if self._compiled else F[o : o + 6]
+        if self._compiled:
+            return self._lam_view.tolist()
+        return F[_F.lam : _F.lam + 6]
 
     def warm_up(self) -> float:
         """Load (or compile) the kernels without flying: one call of each on scratch copies of

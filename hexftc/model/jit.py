@@ -6,6 +6,9 @@ no numpy calls, no slicing and no closures. `njit(fn)` compiles it with numba (n
 on disk, IEEE maths: no fastmath); without numba, or with HEXFTC_JIT=0, the very same function
 runs under CPython. A component picks its path when it is built (`use_jit()`), so a test can
 build it both ways (set `ENABLED` before construction) and compare the numbers bit for bit.
+Functions a kernel calls (scalar cores, buffer helpers) are marked `core(fn)`: CPython calls
+them as they are and numba compiles them into each kernel that calls them, so a kernel and its
+cores run unchanged on both paths.
 
 Buffers: a kernel's state lives in one flat buffer described by a `layout` (named offsets and
 the total size). `new_buffer(layout, compiled)` gives a float64 numpy array for numba and a list
