@@ -31,19 +31,24 @@ def _dispatchers():
     numba = pytest.importorskip("numba")
     from numba.core.registry import CPUDispatcher
 
+    def compiled(v) -> bool:  # a kernel, or a scalar core (jit.core) a kernel calls
+        return isinstance(v, CPUDispatcher) or getattr(v, "hexftc_core", False)
+
     seen, todo = {}, []
     for mod in _project_modules():
         todo += [v for v in vars(mod).values() if isinstance(v, CPUDispatcher)]
-    while todo:  # kernels and every compiled function they call by name
+    while todo:  # kernels and every compiled function they call by name (module attributes too)
         d = todo.pop()
         if id(d) in seen:
             continue
         seen[id(d)] = d
-        code = d.py_func.__code__
-        for name in code.co_names:
-            v = d.py_func.__globals__.get(name)
-            if isinstance(v, CPUDispatcher):
+        fn = getattr(d, "py_func", d)
+        for name in fn.__code__.co_names:
+            v = fn.__globals__.get(name)
+            if compiled(v):
                 todo.append(v)
+            elif getattr(v, "__name__", "").startswith(("hexftc", "sitl")):  # e.g. jit.sumprod_at
+                todo += [w for w in vars(v).values() if compiled(w)]
     assert numba is not None
     return list(seen.values())
 
@@ -53,26 +58,14 @@ def test_every_kernel_source_is_covered_by_the_cache_digest():
     files = {str((ROOT / rel).resolve()) for rel in jit.KERNEL_SOURCES}
     kernels = _dispatchers()
     assert len(kernels) >= 5
-    outside = sorted(
-        f"{d.py_func.__module__}.{d.py_func.__name__}"
-        for d in kernels
-        if str(Path(d.py_func.__code__.co_filename).resolve()) not in files
-    )
-    assert not outside, f"kernels defined outside jit.KERNEL_SOURCES (stale-cache risk): {outside}"
-
-
-def test_every_core_is_defined_in_a_kernel_source():
-    """`jit.core` functions are compiled into the kernels that call them: an edit to one must
-    start a fresh cache too, so they must live in KERNEL_SOURCES files."""
-    list(_project_modules())  # import everything, so that every core is registered
-    files = {str((ROOT / rel).resolve()) for rel in jit.KERNEL_SOURCES}
-    assert len(jit.CORES) >= 5
+    fns = [getattr(d, "py_func", d) for d in kernels]
+    assert any(getattr(f, "hexftc_core", False) for f in fns)  # the cores are walked too
     outside = sorted(
         f"{f.__module__}.{f.__name__}"
-        for f in jit.CORES
+        for f in fns
         if str(Path(f.__code__.co_filename).resolve()) not in files
     )
-    assert not outside, f"cores defined outside jit.KERNEL_SOURCES (stale-cache risk): {outside}"
+    assert not outside, f"kernels defined outside jit.KERNEL_SOURCES (stale-cache risk): {outside}"
 
 
 def test_the_cache_digest_changes_with_any_kernel_source(tmp_path, monkeypatch):
@@ -103,3 +96,30 @@ def test_layout_offsets_and_buffers():
     assert arr.shape == (L.size,) and arr.dtype.name == "float64"
     with pytest.raises(ValueError, match="Bad.x"):
         jit.layout("Bad", x=-1)
+
+
+def test_fill_and_read_by_field_name():
+    L = jit.layout("Demo", a=1, U=3, b=2)
+    for compiled in (False, True) if jit.AVAILABLE else (False,):
+        buf = jit.new_buffer(L, compiled)
+        jit.fill(buf, L, a=2, U=(1, 2, 3), b=[0.5, -1])
+        assert jit.read(buf, L.U, 3) == [1.0, 2.0, 3.0] and jit.read(buf, 0, 1) == [2.0]
+        assert all(type(x) is float for x in jit.read(buf, 0, L.size))
+        with pytest.raises(ValueError, match=r"Demo.U: 2 values for size 3"):
+            jit.fill(buf, L, U=(1, 2))
+        with pytest.raises(ValueError, match=r"Demo.b: 1 values for size 2"):
+            jit.fill(buf, L, b=1.0)
+
+
+def test_core_is_the_plain_function_and_compiles_inside_a_kernel():
+    def twice(x):
+        return 2.0 * x
+
+    core = jit.core(twice)
+    assert core is twice and core.hexftc_core  # CPython calls the function itself
+    if jit.AVAILABLE:
+
+        def kern(x):
+            return twice(x) + 1.0
+
+        assert jit.njit(kern)(3.0) == 7.0

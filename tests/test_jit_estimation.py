@@ -181,11 +181,11 @@ def _cpython_sum_312(values):
 
 
 def test_kernel_sum_is_pythons_sum():
-    """The estimator's `_sumprod`, compiled (`jit.sumprod`, the same source) and as Python, rounds
-    like this interpreter's sum(map(mul, a, b)) (plain up to 3.11, Neumaier from 3.12) and like
-    the other algorithm with the other flag; ill-conditioned sums (cancellation) tell the two
-    apart."""
-    assert estimation._sumprod is jit.sumprod_py and jit.sumprod.py_func is jit.sumprod_py
+    """The estimator's `_sumprod` (`jit.sumprod_at`), as Python and compiled (`jit.sumprod` calls
+    the same source), rounds like this interpreter's sum(map(mul, a, b)) (plain up to 3.11,
+    Neumaier from 3.12) and like the other algorithm with the other flag, with offsets into a
+    buffer as with tuples; ill-conditioned sums (cancellation) tell the two apart."""
+    assert estimation._sumprod is jit.sumprod_at and jit.sumprod.py_func is jit.sumprod_py
     rng = np.random.default_rng(3)
     differ = 0
     for _ in range(2000):
@@ -198,10 +198,11 @@ def test_kernel_sum_is_pythons_sum():
         for x in terms:
             plain += x
         ta, tb = tuple(a.tolist()), tuple(b.tolist())  # as the kernel passes them
-        for f in (jit.sumprod, estimation._sumprod):
-            assert f(ta, tb, 6, False) == plain
-            assert f(ta, tb, 6, True) == neu
-            assert f(ta, tb, 6, jit.PY_SUM_NEUMAIER) == sum(terms)
+        buf = [0.0, *ta, 0.0, *tb]  # or as offsets into a buffer
+        for flag, want in ((False, plain), (True, neu), (jit.PY_SUM_NEUMAIER, sum(terms))):
+            assert jit.sumprod(ta, tb, 6, flag) == want
+            assert estimation._sumprod(ta, 0, tb, 0, 6, flag) == want
+            assert estimation._sumprod(buf, 1, buf, 8, 6, flag) == want
         differ += plain != neu
     assert differ > 100  # the data separate the two algorithms
     assert jit.PY_SUM_NEUMAIER == (sys.version_info >= (3, 12))

@@ -268,8 +268,7 @@ class EffectivenessEstimator:
             "D": cfg.rot_damping_N_m_s,
             "B_y": self._By,
         }
-        for name, value in consts.items():
-            self._put(getattr(FL, name), value)
+        jit.fill(self._F, FL, **{name: np.ravel(value) for name, value in consts.items()})
         ints = {
             "warmup": int(math.ceil(cfg.warmup_s / dt)),
             "max_age": -1 if cfg.max_age_s is None else max(1, int(round(cfg.max_age_s / dt))),
@@ -619,7 +618,7 @@ def _buffer_layouts(order: int, p: int):
     return FL, IL
 
 
-_sumprod = jit.sumprod_py  # sum(map(mul, a, b)) rounded as this CPython's sum() (jit.core)
+_sumprod = jit.sumprod_at  # sum(a[ia + i] * b[ib + i]) rounded as this CPython's sum()
 _clip01 = jit.clip01_py
 
 
@@ -731,7 +730,7 @@ def _recording_rule(F, I, step, uf, neu):
             last = _vec6(F, _F.U_last)
             d = (uf[0] - last[0], uf[1] - last[1], uf[2] - last[2],
                  uf[3] - last[3], uf[4] - last[4], uf[5] - last[5])  # fmt: skip
-            novel = not _sumprod(d, d, 6, neu) < F[_F.novelty_d2]  # |dU_f| >= thr |U_f,last|
+            novel = not _sumprod(d, 0, d, 0, 6, neu) < F[_F.novelty_d2]  # |dU_f| >= thr |U_f,last|
         if not novel:
             return _HOUSEKEEPING if _housekeeping_due(I) else _DONE
     I[_I.last_try] = step
@@ -749,12 +748,12 @@ def _xi_stack(F, lam, neu):
     """H lam - b: the history stack's part of xi in eq. (20) (H, b kept by `_store`)."""
     oH, ob = _F.H, _F.b
     return (
-        _sumprod(_vec6(F, oH), lam, 6, neu) - F[ob],
-        _sumprod(_vec6(F, oH + 6), lam, 6, neu) - F[ob + 1],
-        _sumprod(_vec6(F, oH + 12), lam, 6, neu) - F[ob + 2],
-        _sumprod(_vec6(F, oH + 18), lam, 6, neu) - F[ob + 3],
-        _sumprod(_vec6(F, oH + 24), lam, 6, neu) - F[ob + 4],
-        _sumprod(_vec6(F, oH + 30), lam, 6, neu) - F[ob + 5],
+        _sumprod(F, oH, lam, 0, 6, neu) - F[ob],
+        _sumprod(F, oH + 6, lam, 0, 6, neu) - F[ob + 1],
+        _sumprod(F, oH + 12, lam, 0, 6, neu) - F[ob + 2],
+        _sumprod(F, oH + 18, lam, 0, 6, neu) - F[ob + 3],
+        _sumprod(F, oH + 24, lam, 0, 6, neu) - F[ob + 4],
+        _sumprod(F, oH + 30, lam, 0, 6, neu) - F[ob + 5],
     )
 
 
@@ -767,10 +766,10 @@ def _current_point(F, xi, trH, uf, lam, neu):
     yw = _vec4(F, _F.yw)
     ul = (uf[0] * lam[0], uf[1] * lam[1], uf[2] * lam[2],
           uf[3] * lam[3], uf[4] * lam[4], uf[5] * lam[5])  # fmt: skip
-    r0 = _sumprod(B0, ul, 6, neu) - yw[0]  # residual W^.5 (B_y U_f lam - y_f)
-    r1 = _sumprod(B1, ul, 6, neu) - yw[1]
-    r2 = _sumprod(B2, ul, 6, neu) - yw[2]
-    r3 = _sumprod(B3, ul, 6, neu) - yw[3]
+    r0 = _sumprod(B0, 0, ul, 0, 6, neu) - yw[0]  # residual W^.5 (B_y U_f lam - y_f)
+    r1 = _sumprod(B1, 0, ul, 0, 6, neu) - yw[1]
+    r2 = _sumprod(B2, 0, ul, 0, 6, neu) - yw[2]
+    r3 = _sumprod(B3, 0, ul, 0, 6, neu) - yw[3]
     xi = (
         xi[0] + uf[0] * (B0[0] * r0 + B1[0] * r1 + B2[0] * r2 + B3[0] * r3),
         xi[1] + uf[1] * (B0[1] * r0 + B1[1] * r1 + B2[1] * r2 + B3[1] * r3),
@@ -798,9 +797,9 @@ def _shaping(xi, lam, lambda_TH, neu):
     th = lambda_TH
     w = (_sigma_w(lam[0], th), _sigma_w(lam[1], th), _sigma_w(lam[2], th),
          _sigma_w(lam[3], th), _sigma_w(lam[4], th), _sigma_w(lam[5], th))  # fmt: skip
-    xx = _sumprod(xi, xi, 6, neu)
+    xx = _sumprod(xi, 0, xi, 0, 6, neu)
     if xx > 1e-300:
-        c = _sumprod(xi, w, 6, neu) / xx
+        c = _sumprod(xi, 0, w, 0, 6, neu) / xx
         w = (w[0] - c * xi[0], w[1] - c * xi[1], w[2] - c * xi[2],
              w[3] - c * xi[3], w[4] - c * xi[4], w[5] - c * xi[5])  # fmt: skip
     return w
@@ -871,7 +870,7 @@ def _step_kernel(F, I, g0, g1, g2, a2, u0, u1, u2, u3, u4, u5):
     neu, order = I[_I.neumaier] != 0, I[_I.order]
     o_uf, o_yf = _F.size + 6 * (order - 1), _F.size + 6 * order + 4 * (order - 1)  # last sections
     uf = _vec6(F, o_uf)
-    if _sumprod(_vec6(F, _F.B_T), uf, 6, neu) < F[_F.min_thrust]:
+    if _sumprod(F, _F.B_T, F, o_uf, 6, neu) < F[_F.min_thrust]:
         return _DONE  # no excitation: on the ground / idle
     for i in range(4):
         F[_F.yw + i] = F[o_yf + i] * F[_F.sqw + i]  # the current point's weighted output

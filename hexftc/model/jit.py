@@ -6,9 +6,6 @@ no numpy calls, no slicing and no closures. `njit(fn)` compiles it with numba (n
 on disk, IEEE maths: no fastmath); without numba, or with HEXFTC_JIT=0, the very same function
 runs under CPython. A component picks its path when it is built (`use_jit()`), so a test can
 build it both ways (set `ENABLED` before construction) and compare the numbers bit for bit.
-Functions a kernel calls (scalar cores, buffer helpers) are marked `core(fn)`: CPython calls
-them as they are and numba compiles them into each kernel that calls them, so a kernel and its
-cores run unchanged on both paths.
 
 Buffers: a kernel's state lives in one flat buffer described by a `layout` (named offsets and
 the total size). `new_buffer(layout, compiled)` gives a float64 numpy array for numba and a list
@@ -90,26 +87,22 @@ def njit(fn):
     return _numba.njit(cache=True, nogil=True)(fn)
 
 
-def core(fn):
-    """Make `fn` (a scalar core or buffer helper) callable from kernels; returns fn itself.
+def kernel(fn):
+    """(compiled, pure) pair of one kernel source: compiled is None without numba."""
+    return njit(fn), fn
 
-    CPython calls it as it is; numba compiles it into every kernel that calls it by name
-    (`numba.extending.register_jitable`), so one source serves both paths.
-    """
-    CORES.append(fn)
+
+def core(fn):
+    """Mark `fn` as a scalar core that kernels call: returns `fn` itself (CPython calls it as it
+    is), and with numba registers it so that a call from a compiled kernel compiles it too
+    (numba.extending.register_jitable). One source for both paths, no dispatcher on the pure
+    path. The file defining it must be in KERNEL_SOURCES."""
     if _numba is not None:
         from numba.extending import register_jitable
 
         register_jitable(fn)
+    fn.hexftc_core = True
     return fn
-
-
-CORES: list = []  # every `core` (tests/test_jit.py: each lives in a KERNEL_SOURCES file)
-
-
-def kernel(fn):
-    """(compiled, pure) pair of one kernel source: compiled is None without numba."""
-    return njit(fn), fn
 
 
 def use_jit() -> bool:
@@ -149,18 +142,41 @@ def new_buffer(lay, compiled: bool, dtype=float):
     return [dtype(0)] * lay.size
 
 
+def fill(buf, lay, **fields) -> None:
+    """Set fields of a float buffer by name (shell code, not kernels): fill(b, L, K=2, U=(0, 1)).
+
+    Each value a number or a sequence of exactly the field's size; stored as Python floats.
+    """
+    names = lay._fields
+    for name, value in fields.items():
+        off = getattr(lay, name)
+        size = getattr(lay, names[names.index(name) + 1]) - off  # "size" follows the last
+        vals = list(value) if hasattr(value, "__len__") else [value]
+        if len(vals) != size:
+            raise ValueError(f"{type(lay).__name__}.{name}: {len(vals)} values for size {size}")
+        for i, v in enumerate(vals):
+            buf[off + i] = float(v)
+
+
+def read(buf, off: int, n: int) -> list:
+    """buf[off : off + n] as a new list of Python numbers (list or numpy buffer)."""
+    return buf[off : off + n] if type(buf) is list else buf[off : off + n].tolist()
+
+
 # -- helpers shared by the kernels ---------------------------------------------------------------
 # CPython's sum() of floats is a plain left-to-right sum up to 3.11 and Neumaier-compensated from
 # 3.12; `sumprod` computes sum(map(mul, a, b)) the way this interpreter does, bit for bit.
 PY_SUM_NEUMAIER = sys.version_info >= (3, 12)
 
 
-def sumprod_py(a, b, n, neumaier):
-    """sum(map(mul, a[:n], b[:n])) as CPython computes it (neumaier: the 3.12+ algorithm)."""
+@core
+def sumprod_at(a, ia, b, ib, n, neumaier):
+    """sum(a[ia + i] * b[ib + i] for i < n) as CPython's sum() computes it (neumaier: the 3.12+
+    algorithm): offsets into flat buffers, for kernels."""
     s = 0.0
     c = 0.0
     for i in range(n):
-        x = a[i] * b[i]
+        x = a[ia + i] * b[ib + i]
         if neumaier and i > 0:
             t = s + x
             if abs(s) >= abs(x):
@@ -175,6 +191,12 @@ def sumprod_py(a, b, n, neumaier):
     return s
 
 
+def sumprod_py(a, b, n, neumaier):
+    """sum(map(mul, a[:n], b[:n])) as CPython computes it (neumaier: the 3.12+ algorithm)."""
+    return sumprod_at(a, 0, b, 0, n, neumaier)
+
+
+@core
 def clip01_py(x):
     """x clipped to [0, 1]."""
     return 0.0 if x <= 0.0 else (1.0 if x >= 1.0 else x)
@@ -182,5 +204,3 @@ def clip01_py(x):
 
 sumprod = njit(sumprod_py) or sumprod_py
 clip01 = njit(clip01_py) or clip01_py
-core(sumprod_py)  # kernels written with `core` helpers call the _py names (one source)
-core(clip01_py)
