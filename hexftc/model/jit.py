@@ -7,10 +7,16 @@ on disk, IEEE maths: no fastmath); without numba, or with HEXFTC_JIT=0, the very
 runs under CPython. A component picks its path when it is built (`use_jit()`), so a test can
 build it both ways (set `ENABLED` before construction) and compare the numbers bit for bit.
 
+Cores: the functions a kernel calls are marked `@core` (numba's register_jitable): CPython calls
+the plain function, numba compiles it into the kernel (small ones get inlined; a large one stays
+a call, ~10 ns). So a kernel can be split where its maths splits and stay one source.
+
 Buffers: a kernel's state lives in one flat buffer described by a `layout` (named offsets and
 the total size). `new_buffer(layout, compiled)` gives a float64 numpy array for numba and a list
 of Python floats for CPython (list indexing is ~4x cheaper than numpy scalar indexing there).
-Kernels index it as `buf[L.name + i]`; numba folds the namedtuple offsets into constants.
+Kernels index it as `buf[L.name + i]`; numba folds the namedtuple offsets into constants. Shell
+code sets fields by name with `fill(buf, L, name=value)` (size-checked) and reads them with
+`read(buf, off, n)`.
 
 Stale kernels: numba's disk cache keys a kernel on its own file only, so a kernel whose callee
 lives in another file would keep running the old callee after that file changes. Here the cache
