@@ -28,11 +28,13 @@ position), body rates damped with time constant ground_rate_damping_time_s. Even
 first contact (vertical speed at the crossing), crash if that speed > crash_impact_speed_m_s, crash
 whenever the tilt passes 90 deg (R_33 < 0), in the air or on the ground.
 
-Compiled path (hexftc.model.jit, numba; HEXFTC_JIT=0 turns it off): the scalar cores (_rk4_core,
-_deriv_core, _sums_core, _drag_core, _specific_force_core) are the same source for CPython (the
-reference) and numba. Without wind and in the air, a step() is one _step_kernel call (the
-substep loop, plus the outputs at the end state); wind, ground contact and tilt events run the
-Python loop with the compiled RK4 step. Both paths give bit-identical numbers
+One source (hexftc.model.jit): the physics is scalar cores (`_deriv_core`, `_rk4_core`, ...) and
+the substep loop is one kernel (`_run`, entered through `_step` with the command shaping (15)),
+compiled by numba or run unchanged by CPython (HEXFTC_JIT=0), on the flat buffers `_P`
+(parameters) and `_W` (state and work). `Plant.step` calls the kernel the same way in both modes;
+the kernel returns where Python is needed: before each substep in wind (the Dryden noise is
+sampled in Python) and at a substep that touches the ground or changes the tilt state (contact,
+friction and events in Python, then the kernel resumes). Both modes give bit-identical numbers
 (tests/test_jit_plant.py).
 """
 
@@ -44,10 +46,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from hexftc.model import jit
+from hexftc.model.rotation import rot_from_quat
 from hexftc.model.vehicle import G_M_S2, N_ROTORS, Vehicle
 from sitl.wind import Wind
 
-_RAD2DEG = 180.0 / math.pi
+jit.jitable(rot_from_quat, inline=True)  # called by _deriv_core and _specific_force_core
 
 
 @dataclass(frozen=True)
@@ -81,9 +84,10 @@ def _scalar(name: str, value, lo: float = -math.inf, lo_open: bool = False) -> f
     return value
 
 
+# -- physics: scalar cores (tuples of floats in, tuples out; one source for CPython and numba) ---
 def _rigid_constants(veh: Vehicle) -> tuple[float, ...]:
-    """K for _deriv_core / _rk4_core: 1/m (1/kg), g (m/s^2), fuselage drag c (N s^2/m^2),
-    d_rot (N m s), J (9, kg m^2, row-major), J^-1 (9)."""
+    """K for _deriv_core: 1/m (1/kg), g (m/s^2), fuselage drag c (N s^2/m^2), d_rot (N m s),
+    J (9, kg m^2, row-major), J^-1 (9)."""
     return (
         1.0 / veh.mass_kg,
         G_M_S2,
@@ -94,26 +98,31 @@ def _rigid_constants(veh: Vehicle) -> tuple[float, ...]:
     )
 
 
-def _deriv_core(
-    vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, T, L, M, N, C, Cx, Cy, Crr, wn, we, wd, contact, K
-):
-    """The rigid-body right-hand side; K = _rigid_constants(vehicle) (see _make_derivative)."""
+@jit.jitable
+def _ground_reaction(az, contact):
+    """In contact the ground's reaction cancels a net downward acceleration az (m/s^2, NED)."""
+    if contact and az > 0.0:
+        return 0.0
+    return az
+
+
+@jit.jitable(inline=True)
+def _deriv_core(y, nu, drag, wind, contact, K):
+    """The rigid-body right-hand side: (v', q', w') of y = (v NED m/s, q wxyz, w body rad/s).
+
+    nu = (T N, L, M, N N m) propulsion, (5) and (14); drag = rotor-drag sums (C = sum c_i,
+    Cx = sum c_i r_x,i, Cy = sum c_i r_y,i, Crr = sum c_i |r_i|^2, c_i = k_D lambda_i omega_i,
+    N s/m); wind NED (m/s); contact: on the ground (the reaction cancels a net downward force);
+    K = _rigid_constants(vehicle). Returns the 10 derivatives.
+    """
     (inv_m, g, c_fus, d_rot, j00, j01, j02, j10, j11, j12, j20, j21, j22,
      i00, i01, i02, i10, i11, i12, i20, i21, i22) = K  # fmt: skip
-    # R_IB from q (body -> NED)
-    xx, yy, zz = qx * qx, qy * qy, qz * qz
-    xy, xz, yz = qx * qy, qx * qz, qy * qz
-    sx, sy, sz = qw * qx, qw * qy, qw * qz
-    r00 = 1.0 - 2.0 * (yy + zz)
-    r01 = 2.0 * (xy - sz)
-    r02 = 2.0 * (xz + sy)
-    r10 = 2.0 * (xy + sz)
-    r11 = 1.0 - 2.0 * (xx + zz)
-    r12 = 2.0 * (yz - sx)
-    r20 = 2.0 * (xz - sy)
-    r21 = 2.0 * (yz + sx)
-    r22 = 1.0 - 2.0 * (xx + yy)
-    # air-relative velocity in body axes
+    vx, vy, vz, qw, qx, qy, qz, wx, wy, wz = y
+    T, L, M, N = nu
+    C, Cx, Cy, Crr = drag
+    wn, we, wd = wind
+    r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot_from_quat(qw, qx, qy, qz)  # R_IB
+    # air-relative velocity in body axes, R^T (v - wind)
     an, ae, ad = vx - wn, vy - we, vz - wd
     bx = r00 * an + r10 * ae + r20 * ad
     by = r01 * an + r11 * ae + r21 * ad
@@ -127,8 +136,7 @@ def _deriv_core(
     ax = (r00 * fx + r01 * fy + r02 * fz) * inv_m
     ay = (r10 * fx + r11 * fy + r12 * fz) * inv_m
     az = (r20 * fx + r21 * fy + r22 * fz) * inv_m + g
-    if contact and az > 0.0:
-        az = 0.0  # ground reaction cancels the net downward force
+    az = _ground_reaction(az, contact)
     # (3): J w' = -w x J w + M_p + M_rd - d w;  M_rd,z = sum r_i x F_rd,i
     hx = j00 * wx + j01 * wy + j02 * wz
     hy = j10 * wx + j11 * wy + j12 * wz
@@ -150,263 +158,50 @@ def _deriv_core(
     )
 
 
-def _make_derivative(veh: Vehicle):
-    """The rigid-body right-hand side with the vehicle constants bound (scalar maths).
+@jit.jitable(inline=True)
+def _stage(y, a, k):
+    """y + a k on the 10-tuples of (v, q, w): an RK4 stage's state."""
+    return (
+        y[0] + a * k[0], y[1] + a * k[1], y[2] + a * k[2], y[3] + a * k[3], y[4] + a * k[4],
+        y[5] + a * k[5], y[6] + a * k[6], y[7] + a * k[7], y[8] + a * k[8], y[9] + a * k[9],
+    )  # fmt: skip
 
-    Inputs: 10 state floats (v NED, q wxyz, w body), propulsion (T_N, L, M, N in N m),
-    rotor-drag sums (C = sum c_i, Cx = sum c_i r_x,i, Cy = sum c_i r_y,i, Crr = sum c_i |r_i|^2
-    with c_i = k_D lambda_i omega_i, N s/m), wind NED (m/s), contact flag.
-    Output: the 10 derivatives of (v, q, w).
+
+@jit.jitable(inline=True)
+def _rk4_core(s, h, nu0, nu_m, nu1, drag0, drag_m, drag1, wind, contact, K):
+    """One classical RK4 step of h (s): (2) and _deriv_core at the stage times 0, h/2, h/2, h.
+
+    s: the 13-state (p, v, q, w); nu*, drag*: propulsion and rotor-drag sums at the stage times
+    0, h/2, h. Returns the new 13-state, quaternion not yet renormalised.
     """
-    K = _rigid_constants(veh)
-
-    def deriv(
-        vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, T, L, M, N, C, Cx, Cy, Crr, wn, we, wd, contact
-    ):
-        return _deriv_core(
-            vx, vy, vz, qw, qx, qy, qz, wx, wy, wz, T, L, M, N, C, Cx, Cy, Crr, wn, we, wd,
-            contact, K,
-        )  # fmt: skip
-
-    return deriv
-
-
-def _rk4_core(s, h, p0, pm, p1, d0, dm, d1, wn, we, wd, contact, K):
-    """One RK4 step; K = _rigid_constants(vehicle); returns a 13-tuple (see _make_rk4)."""
-    (inv_m, g, c_fus, d_rot, j00, j01, j02, j10, j11, j12, j20, j21, j22,
-     i00, i01, i02, i10, i11, i12, i20, i21, i22) = K  # fmt: skip
-    px, py, pz, vx, vy, vz, qw, qx, qy, qz, wx, wy, wz = s
-    T0, L0, M0, N0 = p0
-    Tm, Lm, Mm, Nm = pm
-    T1, L1, M1, N1 = p1
-    C0, Cx0, Cy0, Crr0 = d0
-    Cm, Cxm, Cym, Crrm = dm
-    C1, Cx1, Cy1, Crr1 = d1
+    y1 = (s[3], s[4], s[5], s[6], s[7], s[8], s[9], s[10], s[11], s[12])
     hh = 0.5 * h
-    # stage 1: derivative at (s, t); R_IB from q
-    xx, yy, zz = qx * qx, qy * qy, qz * qz
-    xy, xz, yz = qx * qy, qx * qz, qy * qz
-    sx, sy, sz = qw * qx, qw * qy, qw * qz
-    r00 = 1.0 - 2.0 * (yy + zz)
-    r01 = 2.0 * (xy - sz)
-    r02 = 2.0 * (xz + sy)
-    r10 = 2.0 * (xy + sz)
-    r11 = 1.0 - 2.0 * (xx + zz)
-    r12 = 2.0 * (yz - sx)
-    r20 = 2.0 * (xz - sy)
-    r21 = 2.0 * (yz + sx)
-    r22 = 1.0 - 2.0 * (xx + yy)
-    an, ae, ad = vx - wn, vy - we, vz - wd
-    bx = r00 * an + r10 * ae + r20 * ad
-    by = r01 * an + r11 * ae + r21 * ad
-    bz = r02 * an + r12 * ae + r22 * ad
-    f = -c_fus * math.sqrt(bx * bx + by * by + bz * bz)
-    fx = (f - C0) * bx + wz * Cy0
-    fy = (f - C0) * by - wz * Cx0
-    fz = f * bz - T0
-    ax1 = (r00 * fx + r01 * fy + r02 * fz) * inv_m  # (1)
-    ay1 = (r10 * fx + r11 * fy + r12 * fz) * inv_m
-    az1 = (r20 * fx + r21 * fy + r22 * fz) * inv_m + g
-    if contact and az1 > 0.0:
-        az1 = 0.0
-    hx = j00 * wx + j01 * wy + j02 * wz
-    hy = j10 * wx + j11 * wy + j12 * wz
-    hz = j20 * wx + j21 * wy + j22 * wz
-    mx = L0 - d_rot * wx - (wy * hz - wz * hy)  # (3)
-    my = M0 - d_rot * wy - (wz * hx - wx * hz)
-    mz = N0 + bx * Cy0 - by * Cx0 - wz * Crr0 - d_rot * wz - (wx * hy - wy * hx)
-    dqw1 = -0.5 * (qx * wx + qy * wy + qz * wz)
-    dqx1 = 0.5 * (qw * wx + qy * wz - qz * wy)
-    dqy1 = 0.5 * (qw * wy - qx * wz + qz * wx)
-    dqz1 = 0.5 * (qw * wz + qx * wy - qy * wx)
-    dwx1 = i00 * mx + i01 * my + i02 * mz
-    dwy1 = i10 * mx + i11 * my + i12 * mz
-    dwz1 = i20 * mx + i21 * my + i22 * mz
-    # stage 2 state: s + hh * k1
-    vx2 = vx + hh * ax1
-    vy2 = vy + hh * ay1
-    vz2 = vz + hh * az1
-    qw2 = qw + hh * dqw1
-    qx2 = qx + hh * dqx1
-    qy2 = qy + hh * dqy1
-    qz2 = qz + hh * dqz1
-    wx2 = wx + hh * dwx1
-    wy2 = wy + hh * dwy1
-    wz2 = wz + hh * dwz1
-    # stage 2: derivative at (t + h/2, from k1); R_IB from q
-    xx, yy, zz = qx2 * qx2, qy2 * qy2, qz2 * qz2
-    xy, xz, yz = qx2 * qy2, qx2 * qz2, qy2 * qz2
-    sx, sy, sz = qw2 * qx2, qw2 * qy2, qw2 * qz2
-    r00 = 1.0 - 2.0 * (yy + zz)
-    r01 = 2.0 * (xy - sz)
-    r02 = 2.0 * (xz + sy)
-    r10 = 2.0 * (xy + sz)
-    r11 = 1.0 - 2.0 * (xx + zz)
-    r12 = 2.0 * (yz - sx)
-    r20 = 2.0 * (xz - sy)
-    r21 = 2.0 * (yz + sx)
-    r22 = 1.0 - 2.0 * (xx + yy)
-    an, ae, ad = vx2 - wn, vy2 - we, vz2 - wd
-    bx = r00 * an + r10 * ae + r20 * ad
-    by = r01 * an + r11 * ae + r21 * ad
-    bz = r02 * an + r12 * ae + r22 * ad
-    f = -c_fus * math.sqrt(bx * bx + by * by + bz * bz)
-    fx = (f - Cm) * bx + wz2 * Cym
-    fy = (f - Cm) * by - wz2 * Cxm
-    fz = f * bz - Tm
-    ax2 = (r00 * fx + r01 * fy + r02 * fz) * inv_m  # (1)
-    ay2 = (r10 * fx + r11 * fy + r12 * fz) * inv_m
-    az2 = (r20 * fx + r21 * fy + r22 * fz) * inv_m + g
-    if contact and az2 > 0.0:
-        az2 = 0.0
-    hx = j00 * wx2 + j01 * wy2 + j02 * wz2
-    hy = j10 * wx2 + j11 * wy2 + j12 * wz2
-    hz = j20 * wx2 + j21 * wy2 + j22 * wz2
-    mx = Lm - d_rot * wx2 - (wy2 * hz - wz2 * hy)  # (3)
-    my = Mm - d_rot * wy2 - (wz2 * hx - wx2 * hz)
-    mz = Nm + bx * Cym - by * Cxm - wz2 * Crrm - d_rot * wz2 - (wx2 * hy - wy2 * hx)
-    dqw2 = -0.5 * (qx2 * wx2 + qy2 * wy2 + qz2 * wz2)
-    dqx2 = 0.5 * (qw2 * wx2 + qy2 * wz2 - qz2 * wy2)
-    dqy2 = 0.5 * (qw2 * wy2 - qx2 * wz2 + qz2 * wx2)
-    dqz2 = 0.5 * (qw2 * wz2 + qx2 * wy2 - qy2 * wx2)
-    dwx2 = i00 * mx + i01 * my + i02 * mz
-    dwy2 = i10 * mx + i11 * my + i12 * mz
-    dwz2 = i20 * mx + i21 * my + i22 * mz
-    # stage 3 state: s + hh * k2
-    vx3 = vx + hh * ax2
-    vy3 = vy + hh * ay2
-    vz3 = vz + hh * az2
-    qw3 = qw + hh * dqw2
-    qx3 = qx + hh * dqx2
-    qy3 = qy + hh * dqy2
-    qz3 = qz + hh * dqz2
-    wx3 = wx + hh * dwx2
-    wy3 = wy + hh * dwy2
-    wz3 = wz + hh * dwz2
-    # stage 3: derivative at (t + h/2, from k2); R_IB from q
-    xx, yy, zz = qx3 * qx3, qy3 * qy3, qz3 * qz3
-    xy, xz, yz = qx3 * qy3, qx3 * qz3, qy3 * qz3
-    sx, sy, sz = qw3 * qx3, qw3 * qy3, qw3 * qz3
-    r00 = 1.0 - 2.0 * (yy + zz)
-    r01 = 2.0 * (xy - sz)
-    r02 = 2.0 * (xz + sy)
-    r10 = 2.0 * (xy + sz)
-    r11 = 1.0 - 2.0 * (xx + zz)
-    r12 = 2.0 * (yz - sx)
-    r20 = 2.0 * (xz - sy)
-    r21 = 2.0 * (yz + sx)
-    r22 = 1.0 - 2.0 * (xx + yy)
-    an, ae, ad = vx3 - wn, vy3 - we, vz3 - wd
-    bx = r00 * an + r10 * ae + r20 * ad
-    by = r01 * an + r11 * ae + r21 * ad
-    bz = r02 * an + r12 * ae + r22 * ad
-    f = -c_fus * math.sqrt(bx * bx + by * by + bz * bz)
-    fx = (f - Cm) * bx + wz3 * Cym
-    fy = (f - Cm) * by - wz3 * Cxm
-    fz = f * bz - Tm
-    ax3 = (r00 * fx + r01 * fy + r02 * fz) * inv_m  # (1)
-    ay3 = (r10 * fx + r11 * fy + r12 * fz) * inv_m
-    az3 = (r20 * fx + r21 * fy + r22 * fz) * inv_m + g
-    if contact and az3 > 0.0:
-        az3 = 0.0
-    hx = j00 * wx3 + j01 * wy3 + j02 * wz3
-    hy = j10 * wx3 + j11 * wy3 + j12 * wz3
-    hz = j20 * wx3 + j21 * wy3 + j22 * wz3
-    mx = Lm - d_rot * wx3 - (wy3 * hz - wz3 * hy)  # (3)
-    my = Mm - d_rot * wy3 - (wz3 * hx - wx3 * hz)
-    mz = Nm + bx * Cym - by * Cxm - wz3 * Crrm - d_rot * wz3 - (wx3 * hy - wy3 * hx)
-    dqw3 = -0.5 * (qx3 * wx3 + qy3 * wy3 + qz3 * wz3)
-    dqx3 = 0.5 * (qw3 * wx3 + qy3 * wz3 - qz3 * wy3)
-    dqy3 = 0.5 * (qw3 * wy3 - qx3 * wz3 + qz3 * wx3)
-    dqz3 = 0.5 * (qw3 * wz3 + qx3 * wy3 - qy3 * wx3)
-    dwx3 = i00 * mx + i01 * my + i02 * mz
-    dwy3 = i10 * mx + i11 * my + i12 * mz
-    dwz3 = i20 * mx + i21 * my + i22 * mz
-    # stage 4 state: s + h * k3
-    vx4 = vx + h * ax3
-    vy4 = vy + h * ay3
-    vz4 = vz + h * az3
-    qw4 = qw + h * dqw3
-    qx4 = qx + h * dqx3
-    qy4 = qy + h * dqy3
-    qz4 = qz + h * dqz3
-    wx4 = wx + h * dwx3
-    wy4 = wy + h * dwy3
-    wz4 = wz + h * dwz3
-    # stage 4: derivative at (t + h, from k3); R_IB from q
-    xx, yy, zz = qx4 * qx4, qy4 * qy4, qz4 * qz4
-    xy, xz, yz = qx4 * qy4, qx4 * qz4, qy4 * qz4
-    sx, sy, sz = qw4 * qx4, qw4 * qy4, qw4 * qz4
-    r00 = 1.0 - 2.0 * (yy + zz)
-    r01 = 2.0 * (xy - sz)
-    r02 = 2.0 * (xz + sy)
-    r10 = 2.0 * (xy + sz)
-    r11 = 1.0 - 2.0 * (xx + zz)
-    r12 = 2.0 * (yz - sx)
-    r20 = 2.0 * (xz - sy)
-    r21 = 2.0 * (yz + sx)
-    r22 = 1.0 - 2.0 * (xx + yy)
-    an, ae, ad = vx4 - wn, vy4 - we, vz4 - wd
-    bx = r00 * an + r10 * ae + r20 * ad
-    by = r01 * an + r11 * ae + r21 * ad
-    bz = r02 * an + r12 * ae + r22 * ad
-    f = -c_fus * math.sqrt(bx * bx + by * by + bz * bz)
-    fx = (f - C1) * bx + wz4 * Cy1
-    fy = (f - C1) * by - wz4 * Cx1
-    fz = f * bz - T1
-    ax4 = (r00 * fx + r01 * fy + r02 * fz) * inv_m  # (1)
-    ay4 = (r10 * fx + r11 * fy + r12 * fz) * inv_m
-    az4 = (r20 * fx + r21 * fy + r22 * fz) * inv_m + g
-    if contact and az4 > 0.0:
-        az4 = 0.0
-    hx = j00 * wx4 + j01 * wy4 + j02 * wz4
-    hy = j10 * wx4 + j11 * wy4 + j12 * wz4
-    hz = j20 * wx4 + j21 * wy4 + j22 * wz4
-    mx = L1 - d_rot * wx4 - (wy4 * hz - wz4 * hy)  # (3)
-    my = M1 - d_rot * wy4 - (wz4 * hx - wx4 * hz)
-    mz = N1 + bx * Cy1 - by * Cx1 - wz4 * Crr1 - d_rot * wz4 - (wx4 * hy - wy4 * hx)
-    dqw4 = -0.5 * (qx4 * wx4 + qy4 * wy4 + qz4 * wz4)
-    dqx4 = 0.5 * (qw4 * wx4 + qy4 * wz4 - qz4 * wy4)
-    dqy4 = 0.5 * (qw4 * wy4 - qx4 * wz4 + qz4 * wx4)
-    dqz4 = 0.5 * (qw4 * wz4 + qx4 * wy4 - qy4 * wx4)
-    dwx4 = i00 * mx + i01 * my + i02 * mz
-    dwy4 = i10 * mx + i11 * my + i12 * mz
-    dwz4 = i20 * mx + i21 * my + i22 * mz
+    k1 = _deriv_core(y1, nu0, drag0, wind, contact, K)
+    y2 = _stage(y1, hh, k1)
+    k2 = _deriv_core(y2, nu_m, drag_m, wind, contact, K)
+    y3 = _stage(y1, hh, k2)
+    k3 = _deriv_core(y3, nu_m, drag_m, wind, contact, K)
+    y4 = _stage(y1, h, k3)
+    k4 = _deriv_core(y4, nu1, drag1, wind, contact, K)
     h6 = h / 6.0
     return (
-        px + h6 * (vx + 2.0 * (vx2 + vx3) + vx4),  # (2)
-        py + h6 * (vy + 2.0 * (vy2 + vy3) + vy4),
-        pz + h6 * (vz + 2.0 * (vz2 + vz3) + vz4),
-        vx + h6 * (ax1 + 2.0 * (ax2 + ax3) + ax4),  # (1)
-        vy + h6 * (ay1 + 2.0 * (ay2 + ay3) + ay4),
-        vz + h6 * (az1 + 2.0 * (az2 + az3) + az4),
-        qw + h6 * (dqw1 + 2.0 * (dqw2 + dqw3) + dqw4),
-        qx + h6 * (dqx1 + 2.0 * (dqx2 + dqx3) + dqx4),
-        qy + h6 * (dqy1 + 2.0 * (dqy2 + dqy3) + dqy4),
-        qz + h6 * (dqz1 + 2.0 * (dqz2 + dqz3) + dqz4),
-        wx + h6 * (dwx1 + 2.0 * (dwx2 + dwx3) + dwx4),  # (3)
-        wy + h6 * (dwy1 + 2.0 * (dwy2 + dwy3) + dwy4),
-        wz + h6 * (dwz1 + 2.0 * (dwz2 + dwz3) + dwz4),
+        s[0] + h6 * (y1[0] + 2.0 * (y2[0] + y3[0]) + y4[0]),  # (2): x' = v
+        s[1] + h6 * (y1[1] + 2.0 * (y2[1] + y3[1]) + y4[1]),
+        s[2] + h6 * (y1[2] + 2.0 * (y2[2] + y3[2]) + y4[2]),
+        y1[0] + h6 * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]),  # (1)
+        y1[1] + h6 * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]),
+        y1[2] + h6 * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]),
+        y1[3] + h6 * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]),  # q
+        y1[4] + h6 * (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4]),
+        y1[5] + h6 * (k1[5] + 2.0 * (k2[5] + k3[5]) + k4[5]),
+        y1[6] + h6 * (k1[6] + 2.0 * (k2[6] + k3[6]) + k4[6]),
+        y1[7] + h6 * (k1[7] + 2.0 * (k2[7] + k3[7]) + k4[7]),  # (3)
+        y1[8] + h6 * (k1[8] + 2.0 * (k2[8] + k3[8]) + k4[8]),
+        y1[9] + h6 * (k1[9] + 2.0 * (k2[9] + k3[9]) + k4[9]),
     )
 
 
-def _make_rk4(veh):
-    """One classical RK4 step of (v, q, w) and (2), the derivative of _make_derivative inlined.
-
-    Inputs: state s (13: p, v, q, w), step h (s), propulsion (T, L, M, N) at the stage times
-    0, h/2, h (p0, pm, p1), rotor-drag sums (C, Cx, Cy, Crr) at those times (d0, dm, d1), wind
-    NED, contact flag. Output: the new 13-state as a list, quaternion not yet renormalised.
-    Bit-identical to four `deriv` calls (same operations in the same order), ~2x faster.
-    """
-    K = _rigid_constants(veh)
-    core = _rk4_core
-
-    def rk4(s, h, p0, pm, p1, d0, dm, d1, wn, we, wd, contact):
-        return list(core(s, h, p0, pm, p1, d0, dm, d1, wn, we, wd, contact, K))
-
-    return rk4
-
-
+@jit.jitable(inline=True)
 def _sums_core(lam, u, B):
     """(T, L, M, N) = B_nu_omega Lambda u, (5) and (14), unrolled over the six rotors.
 
@@ -426,17 +221,6 @@ def _sums_core(lam, u, B):
     )
 
 
-def _make_sums(veh: Vehicle):
-    """sums(lam, u) = _sums_core(lam, u, B_nu_omega) for this vehicle."""
-    B = tuple(veh.B_nu_omega.ravel().tolist())
-    core = _sums_core
-
-    def sums(lam, u):
-        return core(lam, u, B)
-
-    return sums
-
-
 def _rotor_geometry(veh: Vehicle) -> tuple[float, ...]:
     """R for _drag_core: rotor x (6, m), y (6, m), x^2 + y^2 (6, m^2), FRD."""
     rp = veh.rotor_position_frd_m
@@ -447,6 +231,7 @@ def _rotor_geometry(veh: Vehicle) -> tuple[float, ...]:
     )
 
 
+@jit.jitable(inline=True)
 def _drag_core(kl, uc, du, e, R):
     """Rotor-drag sums (C, Cx, Cy, Crr) at squared speeds u = uc + du e, unrolled.
 
@@ -479,24 +264,10 @@ def _drag_core(kl, uc, du, e, R):
     )
 
 
-def _make_drag_sums(veh: Vehicle):
-    """drag_sums(kl, uc, du, e) = _drag_core(kl, uc, du, e, R) for this vehicle."""
-    R = _rotor_geometry(veh)
-    core = _drag_core
-
-    def drag_sums(kl, uc, du, e):
-        return core(kl, uc, du, e, R)
-
-    return drag_sums
-
-
+@jit.jitable(inline=True)
 def _specific_force_core(qw, qx, qy, qz, ax, ay, az):
     """R^T (ax, ay, az): NED acceleration less gravity to body FRD (m/s^2)."""
-    r = (
-        1.0 - 2.0 * (qy * qy + qz * qz), 2.0 * (qx * qy - qw * qz), 2.0 * (qx * qz + qw * qy),
-        2.0 * (qx * qy + qw * qz), 1.0 - 2.0 * (qx * qx + qz * qz), 2.0 * (qy * qz - qw * qx),
-        2.0 * (qx * qz - qw * qy), 2.0 * (qy * qz + qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy),
-    )  # fmt: skip
+    r = rot_from_quat(qw, qx, qy, qz)
     return (
         r[0] * ax + r[3] * ay + r[6] * az,
         r[1] * ax + r[4] * ay + r[7] * az,
@@ -504,117 +275,214 @@ def _specific_force_core(qw, qx, qy, qz, ax, ay, az):
     )
 
 
-# -- compiled path (numba, optional; see hexftc/jit.py) ------------------------------------------
-# The cores above run as they are under CPython (the reference) and compiled under numba.
-# Params array P (float64): K (0:22), B_nu_omega (22:46), R (46:64), u_min (64:70),
-# u_max - u_min (70:76), k_D (76). Work array W (float64, in/out): s (0:13), u (13:19),
-# u_cmd (19:25), t_s (25), motor decay factor e (26), derivative at the end state (27:37),
-# specific force FRD (37:40), rotor speeds sqrt(u) (40:46), nu_true (46:50).
-_P_LEN, _W_LEN = 77, 50
-_RK4_J = jit.njit(_rk4_core)
-_DERIV_J = jit.njit(_deriv_core)
-_SUMS_J = jit.njit(_sums_core)
-_DRAG_J = jit.njit(_drag_core)
-_SF_J = jit.njit(_specific_force_core)
+@jit.jitable(inline=True)
+def _cos_tilt(qx, qy):
+    """R_33 = cos(tilt) of a unit quaternion; < 0 past 90 deg."""
+    return 1.0 - 2.0 * (qx * qx + qy * qy)
 
 
-def _step_kernel(W, ub, LK, P, n, h, e_half, e_full, zg, tilted):
-    """`Plant.step`'s substep loop without wind, airborne: the same operations as the Python loop.
+# -- the substep loop: one kernel on two flat buffers ---------------------------------------------
+# Parameters: the vehicle's, fixed at construction but for lam / kl (set_effectiveness).
+_P = jit.layout(
+    "PlantParams",
+    K=22,  # _rigid_constants
+    B=24,  # B_nu_omega, row-major
+    R=18,  # _rotor_geometry
+    u_min=6,  # (rad/s)^2
+    u_span=6,  # u_max - u_min, (rad/s)^2
+    k_D=1,  # N s/m
+    lam=6,  # effectiveness (14)
+    kl=6,  # k_D lambda_i, N s/m
+    z_ground=1,  # ground_z_m (NED, m)
+    per_substep=1,  # 1.0: one substep per kernel call (in wind: sampled in Python between them)
+    eager=1,  # 1.0: the outputs at the step's end in the kernel call (else when first read)
+)
+# State and work. First what the accessors read (the compiled path's list copy is the first
+# _N_PUBLIC), then the step's terms, then a substep the kernel left to the shell.
+_W = jit.layout(
+    "PlantWork",
+    s=13,  # p NED (m), v NED (m/s), q wxyz body -> NED, w body FRD (rad/s)
+    t=1,  # t_s (s)
+    u=6,  # squared rotor speeds at t_s, (rad/s)^2
+    deriv=10,  # outputs at the current state: _deriv_core (v', q', w')
+    sf=3,  # specific force FRD (m/s^2)
+    rotor=6,  # rotor speeds sqrt(u) (rad/s)
+    nu=4,  # nu_true (T N, L, M, N N m)
+    wind=3,  # wind NED of the (last) substep (m/s); rotor .. wind: trace_tuple's tail
+    h=1,  # substep (s), and the motor decay over h/2 and h (set by the shell, Plant._motor_decay)
+    e_half=1,
+    e_full=1,
+    u_cmd=6,  # (15), held over the step, (rad/s)^2
+    du=6,  # u - u_cmd at the step's start: u(tau) = u_cmd + du exp(-tau / T_act)
+    nu_cmd=4,  # B_nu_omega Lambda u_cmd
+    nu_du=4,  # B_nu_omega Lambda du
+    e=1,  # exp(-tau / T_act) at t_s
+    drag=4,  # rotor-drag sums at t_s
+    pending=1,  # 1.0: the kernel left a substep to the shell (Plant._finish_substep):
+    s_new=13,  # its end state, e and drag sums
+    e_new=1,
+    drag_new=4,
+)
+_N_PUBLIC = _W.wind + 3
+# what the accessors read
+_T, _STATE, _SF = _W.t, slice(_W.s, _W.s + 13), slice(_W.sf, _W.sf + 3)
+_OMEGA_DOT, _TRACE_TAIL = slice(_W.deriv + 7, _W.deriv + 10), slice(_W.rotor, _W.wind + 3)
+_ZERO4 = (0.0, 0.0, 0.0, 0.0)
+_ZERO6 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+# The kernels read constants through slices (a view under numba, a copy under CPython) and never
+# write through one.
 
-    ub (6) normalised commands (finite, checked by the caller); LK: lambda (6), k_D lambda (6);
-    n substeps of h (s); e_half, e_full = exp(-h / (2 T_act)), exp(-h / T_act); zg ground z (m);
-    tilted: R_33 < 0 at the start. Runs substeps until n are done, or stops before committing one
-    that ends at or below the ground or changes the tilt state (the caller redoes it in Python).
-    Writes s, t_s, e, u_cmd into W (and u and the end-state outputs when all n are done).
-    Returns the number of substeps completed.
+
+@jit.jitable
+def _shape_command(W, P, ub):
+    """(15) u_cmd = u_min + (u_max - u_min) clip(u_bar, 0, 1), held over the step; the motor lag's
+    du = u - u_cmd; their B-sums (5), (14); the rotor-drag sums at the step's start."""
+    o_min, o_span, o_cmd, o_du, o_u = _P.u_min, _P.u_span, _W.u_cmd, _W.du, _W.u
+    for i in range(6):
+        x = ub[i]
+        c = P[o_min + i] + P[o_span + i] * (0.0 if x < 0.0 else 1.0 if x > 1.0 else x)
+        W[o_cmd + i] = c
+        W[o_du + i] = W[o_u + i] - c
+    lam, B = P[_P.lam : _P.lam + 6], P[_P.B : _P.B + 24]
+    uc, du = W[o_cmd : o_cmd + 6], W[o_du : o_du + 6]
+    nc = _sums_core(lam, uc, B)
+    nd = _sums_core(lam, du, B)
+    drag = _ZERO4 if P[_P.k_D] == 0.0 else _drag_core(P[_P.kl : _P.kl + 6], uc, du, 1.0,
+                                                      P[_P.R : _P.R + 18])  # fmt: skip
+    o_nc, o_nd, o_dr = _W.nu_cmd, _W.nu_du, _W.drag
+    for i in range(4):
+        W[o_nc + i] = nc[i]
+        W[o_nd + i] = nd[i]
+        W[o_dr + i] = drag[i]
+    W[_W.e] = 1.0
+
+
+@jit.jitable
+def _substeps(W, P, m, contact, tilted):
+    """Up to m RK4 substeps of h, the motor state exact at each stage time; returns how many.
+
+    contact: on the ground; tilted: R_33 < 0 now. Stops before committing a substep that ends at
+    or below the ground, starts in contact, or changes the tilt state: that one is left in
+    s_new, e_new, drag_new (pending = 1) for the shell, which commits it.
     """
-    K, B, R = P[0:22], P[22:46], P[46:64]
-    lam, kl = LK[0:6], LK[6:12]
-    no_drag = P[76] == 0.0
-    x0, x1, x2, x3, x4, x5 = ub
-    m0, m1, m2, m3, m4, m5 = P[64:70]
-    s0, s1, s2, s3, s4, s5 = P[70:76]
-    # (15): u_cmd = u_min + (u_max - u_min) clip(u_bar)
-    c0 = m0 + s0 * (0.0 if x0 < 0.0 else 1.0 if x0 > 1.0 else x0)
-    c1 = m1 + s1 * (0.0 if x1 < 0.0 else 1.0 if x1 > 1.0 else x1)
-    c2 = m2 + s2 * (0.0 if x2 < 0.0 else 1.0 if x2 > 1.0 else x2)
-    c3 = m3 + s3 * (0.0 if x3 < 0.0 else 1.0 if x3 > 1.0 else x3)
-    c4 = m4 + s4 * (0.0 if x4 < 0.0 else 1.0 if x4 > 1.0 else x4)
-    c5 = m5 + s5 * (0.0 if x5 < 0.0 else 1.0 if x5 > 1.0 else x5)
-    uc = (c0, c1, c2, c3, c4, c5)
-    du = (W[13] - c0, W[14] - c1, W[15] - c2, W[16] - c3, W[17] - c4, W[18] - c5)
-    Tc, Lc, Mc, Nc = _SUMS_J(lam, uc, B)  # (5), (14)
-    dT, dL, dM, dN = _SUMS_J(lam, du, B)
-    e0 = 1.0
-    zero4 = (0.0, 0.0, 0.0, 0.0)
-    drag0 = zero4 if no_drag else _DRAG_J(kl, uc, du, e0, R)
-    drag1 = drag0
-    settled = no_drag or (
+    K, R = P[_P.K : _P.K + 22], P[_P.R : _P.R + 18]
+    kl, z_ground = P[_P.kl : _P.kl + 6], P[_P.z_ground]
+    h, e_half, e_full = W[_W.h], W[_W.e_half], W[_W.e_full]
+    o_s, o_dr = _W.s, _W.drag
+    o = o_s
+    s = (W[o], W[o + 1], W[o + 2], W[o + 3], W[o + 4], W[o + 5], W[o + 6],
+         W[o + 7], W[o + 8], W[o + 9], W[o + 10], W[o + 11], W[o + 12])  # fmt: skip
+    o = _W.u_cmd
+    uc = (W[o], W[o + 1], W[o + 2], W[o + 3], W[o + 4], W[o + 5])
+    o = _W.du
+    du = (W[o], W[o + 1], W[o + 2], W[o + 3], W[o + 4], W[o + 5])
+    o = _W.nu_cmd
+    Tc, Lc, Mc, Nc = W[o], W[o + 1], W[o + 2], W[o + 3]
+    o = _W.nu_du
+    dT, dL, dM, dN = W[o], W[o + 1], W[o + 2], W[o + 3]
+    drag0 = (W[o_dr], W[o_dr + 1], W[o_dr + 2], W[o_dr + 3])
+    o = _W.wind
+    wind = (W[o], W[o + 1], W[o + 2])
+    t, e0 = W[_W.t], W[_W.e]
+    settled = P[_P.k_D] == 0.0 or (  # drag sums constant over the step
         du[0] == 0.0 and du[1] == 0.0 and du[2] == 0.0
         and du[3] == 0.0 and du[4] == 0.0 and du[5] == 0.0
     )  # fmt: skip
-    s = (W[0], W[1], W[2], W[3], W[4], W[5], W[6], W[7], W[8], W[9], W[10], W[11], W[12])
-    t = W[25]
+    W[_W.pending] = 0.0
     k = 0
-    while k < n:
+    while k < m:
         em, e1 = e0 * e_half, e0 * e_full
         if settled:
-            dragm = drag0
-        else:
-            drag1 = _DRAG_J(kl, uc, du, e1, R)
-            dragm = (
+            drag_m = drag1 = drag0
+        else:  # sqrt(u) at h/2 by averaging the ends: O(h^2), see the module docstring
+            drag1 = _drag_core(kl, uc, du, e1, R)
+            drag_m = (
                 0.5 * (drag0[0] + drag1[0]), 0.5 * (drag0[1] + drag1[1]),
                 0.5 * (drag0[2] + drag1[2]), 0.5 * (drag0[3] + drag1[3]),
             )  # fmt: skip
-        sn = _RK4_J(
+        sn = _rk4_core(
             s, h,
-            (Tc + dT * e0, Lc + dL * e0, Mc + dM * e0, Nc + dN * e0),
+            (Tc + dT * e0, Lc + dL * e0, Mc + dM * e0, Nc + dN * e0),  # (5) at 0, h/2, h
             (Tc + dT * em, Lc + dL * em, Mc + dM * em, Nc + dN * em),
             (Tc + dT * e1, Lc + dL * e1, Mc + dM * e1, Nc + dN * e1),
-            drag0, dragm, drag1, 0.0, 0.0, 0.0, False, K,
+            drag0, drag_m, drag1, wind, contact, K,
         )  # fmt: skip
         qw, qx, qy, qz = sn[6], sn[7], sn[8], sn[9]
         qn = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
         qw, qx, qy, qz = qw / qn, qx / qn, qy / qn, qz / qn
-        if sn[2] >= zg:
-            break  # ground contact: Python
-        if (1.0 - 2.0 * (qx * qx + qy * qy) < 0.0) != tilted:
-            break  # tilt event (R_33 = cos(tilt) changes sign): Python
-        s = (sn[0], sn[1], sn[2], sn[3], sn[4], sn[5], qw, qx, qy, qz, sn[10], sn[11], sn[12])
-        t += h
-        e0, drag0 = e1, drag1
+        sn = (sn[0], sn[1], sn[2], sn[3], sn[4], sn[5], qw, qx, qy, qz, sn[10], sn[11], sn[12])
+        if sn[2] >= z_ground or contact or (_cos_tilt(qx, qy) < 0.0) != tilted:
+            o = _W.s_new
+            for i in range(13):
+                W[o + i] = sn[i]
+            o = _W.drag_new
+            for i in range(4):
+                W[o + i] = drag1[i]
+            W[_W.e_new] = e1
+            W[_W.pending] = 1.0
+            break
+        s, t, e0, drag0 = sn, t + h, e1, drag1
         k += 1
     for i in range(13):
-        W[i] = s[i]
-    for i in range(6):
-        W[19 + i] = uc[i]
-    W[25] = t
-    W[26] = e0
-    if k < n:
-        return k
-    u = (c0 + du[0] * e0, c1 + du[1] * e0, c2 + du[2] * e0,
-         c3 + du[3] * e0, c4 + du[4] * e0, c5 + du[5] * e0)  # fmt: skip
-    # outputs at the end state (as Plant._eval_current, specific_force, trace_tuple compute them)
-    nu = _SUMS_J(lam, u, B)
-    dc = zero4 if no_drag else _DRAG_J(kl, u, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0), 0.0, R)
-    d = _DERIV_J(
-        s[3], s[4], s[5], s[6], s[7], s[8], s[9], s[10], s[11], s[12],
-        nu[0], nu[1], nu[2], nu[3], dc[0], dc[1], dc[2], dc[3], 0.0, 0.0, 0.0, False, K,
-    )  # fmt: skip
-    f = _SF_J(s[6], s[7], s[8], s[9], d[0], d[1], d[2] - K[1])
-    for i in range(6):
-        W[13 + i] = u[i]
-        W[40 + i] = math.sqrt(u[i])
-    for i in range(10):
-        W[27 + i] = d[i]
-    for i in range(3):
-        W[37 + i] = f[i]
+        W[o_s + i] = s[i]
     for i in range(4):
-        W[46 + i] = nu[i]
+        W[o_dr + i] = drag0[i]
+    W[_W.t] = t
+    W[_W.e] = e0
     return k
 
 
-_STEP_J = jit.njit(_step_kernel)
+@jit.jitable
+def _outputs(W, P, contact):
+    """At the current state: derivative, specific force R^T (a - g e_z), rotor speeds, nu_true."""
+    K, o, o_u = P[_P.K : _P.K + 22], _W.s, _W.u
+    u = W[o_u : o_u + 6]
+    nu = _sums_core(P[_P.lam : _P.lam + 6], u, P[_P.B : _P.B + 24])
+    drag = _ZERO4 if P[_P.k_D] == 0.0 else _drag_core(P[_P.kl : _P.kl + 6], u, _ZERO6, 0.0,
+                                                      P[_P.R : _P.R + 18])  # fmt: skip
+    y = (W[o + 3], W[o + 4], W[o + 5], W[o + 6], W[o + 7],
+         W[o + 8], W[o + 9], W[o + 10], W[o + 11], W[o + 12])  # fmt: skip
+    o = _W.wind
+    d = _deriv_core(y, nu, drag, (W[o], W[o + 1], W[o + 2]), contact, K)
+    f = _specific_force_core(y[3], y[4], y[5], y[6], d[0], d[1], d[2] - K[1])
+    o = _W.deriv
+    for i in range(10):
+        W[o + i] = d[i]
+    o = _W.sf
+    for i in range(3):
+        W[o + i] = f[i]
+    o_r, o_nu = _W.rotor, _W.nu
+    for i in range(6):
+        W[o_r + i] = math.sqrt(u[i])
+    for i in range(4):
+        W[o_nu + i] = nu[i]
+
+
+@jit.jitable
+def _run(W, P, n_left, contact, tilted):
+    """The substep loop kernel: `_substeps` (all n_left, or one with per_substep), then, when the
+    step's last is done, the motor state at its end and (eager) the outputs. Returns the number
+    of substeps done: fewer than asked at an event (pending) or per_substep."""
+    m = 1 if P[_P.per_substep] != 0.0 and n_left > 1 else n_left
+    k = _substeps(W, P, m, contact, tilted)
+    if k == n_left:
+        e, o_u, o_c, o_d = W[_W.e], _W.u, _W.u_cmd, _W.du
+        for i in range(6):
+            W[o_u + i] = W[o_c + i] + W[o_d + i] * e
+        if P[_P.eager] != 0.0:
+            _outputs(W, P, contact)
+    return k
+
+
+def _step(W, P, ub, n, contact, tilted):
+    """A step()'s first kernel call: (15) from the commands ub (6), then `_run` of its n."""
+    _shape_command(W, P, ub)
+    return _run(W, P, n, contact, tilted)
+
+
+# (step, run, outputs): numba-compiled (None without numba) and the same sources under CPython
+_COMPILED = (jit.njit(_step), jit.njit(_run), jit.njit(_outputs))
+_PURE = (_step, _run, _outputs)
 
 
 class Plant:
@@ -655,7 +523,7 @@ class Plant:
         self.T_act_s = (
             veh.T_act_s if T_act_s is None else _scalar("T_act_s", T_act_s, 0.0, lo_open=True)
         )
-        self.ground_z_m = _scalar("ground_z_m", ground_z_m)
+        self._ground_z_m = _scalar("ground_z_m", ground_z_m)  # read-only: the kernel has it
         self.crash_impact_speed_m_s = _scalar("crash_impact_speed_m_s", crash_impact_speed_m_s, 0)
         self.ground_friction_coeff = _scalar("ground_friction_coeff", ground_friction_coeff, 0.0)
         self.ground_rate_damping_time_s = _scalar(
@@ -687,7 +555,6 @@ class Plant:
             q = tuple(c / n for c in q)
         vx, vy, vz = _vec("initial_velocity_ned_m_s", initial_velocity_ned_m_s, 3)
         wx, wy, wz = _vec("initial_omega_body_rad_s", initial_omega_body_rad_s, 3)
-        self._s = [px, py, pz, vx, vy, vz, *q, wx, wy, wz]
         if initial_rotor_speed_rad_s is None:
             w0 = veh.omega_min_rad_s if self._on_ground else veh.omega_hover_rad_s
             w_rot = (w0,) * N_ROTORS
@@ -697,54 +564,69 @@ class Plant:
             w_rot = _vec("initial_rotor_speed_rad_s", initial_rotor_speed_rad_s, N_ROTORS)
             if min(w_rot) < 0.0:
                 raise ValueError(f"initial_rotor_speed_rad_s = {w_rot!r} must be >= 0")
-        self._u = [w * w for w in w_rot]  # squared rotor speeds, (rad/s)^2
-        self._u_cmd = list(self._u)
+        u0 = [w * w for w in w_rot]  # squared rotor speeds, (rad/s)^2
         self._lam = [1.0] * N_ROTORS
-
-        # -- constants for the hot path --------------------------------------------------------
-        self._deriv = _make_derivative(veh)
-        self._rk4 = _make_rk4(veh)
-        self._sums_of = _make_sums(veh)
-        self._drag_of = _make_drag_sums(veh)
-        self._u_min = veh.u_min.tolist()
-        self._u_span = (veh.u_max - veh.u_min).tolist()
         self._kD = veh.rotor_drag_k_D_N_s_m
-        self._kl = [self._kD * lam for lam in self._lam]  # k_D lambda_i, N s/m
-        self._exp_cache = (None, 0.0, 0.0)
-        self._t_s = 0.0
-        self._wind_ned = self._wind.wind_ned_m_s if self._wind is not None else (0.0, 0.0, 0.0)
+
+        # -- the kernel buffers (numpy for numba, lists for CPython) and kernels ---------------
+        self._compiled = jit.use_jit()
+        self._kernels = _COMPILED if self._compiled else _PURE
+        P = self._P = jit.new_buffer(_P, self._compiled)
+        P[_P.K : _P.K + 22] = _rigid_constants(veh)
+        P[_P.B : _P.B + 24] = veh.B_nu_omega.ravel().tolist()
+        P[_P.R : _P.R + 18] = _rotor_geometry(veh)
+        P[_P.u_min : _P.u_min + 6] = veh.u_min.tolist()
+        P[_P.u_span : _P.u_span + 6] = (veh.u_max - veh.u_min).tolist()
+        P[_P.k_D] = self._kD
+        P[_P.lam : _P.lam + 6] = self._lam
+        P[_P.kl : _P.kl + 6] = [self._kD * lam for lam in self._lam]  # k_D lambda_i, N s/m
+        P[_P.z_ground] = self._ground_z_m
+        P[_P.per_substep] = 0.0 if self._wind is None else 1.0
+        # a compiled call makes the outputs for ~0.3 us; under CPython they wait to be read
+        self._eager_outputs = self._compiled
+        P[_P.eager] = 1.0 if self._eager_outputs else 0.0
+        W = self._W = jit.new_buffer(_W, self._compiled)
+        W[_W.s : _W.s + 13] = [px, py, pz, vx, vy, vz, *q, wx, wy, wz]
+        W[_W.u : _W.u + 6] = u0
+        W[_W.u_cmd : _W.u_cmd + 6] = u0
+        if self._wind is not None:
+            W[_W.wind : _W.wind + 3] = self._wind.wind_ned_m_s
+        W[_W.t] = 0.0
+        W[_W.e] = 1.0
+        self._ub = np.zeros(N_ROTORS) if self._compiled else None  # commands for numba
+        self._stale = None if self._compiled else W  # `_values` after W changed, see _vals
+        self._values = self._stale
+        self._outputs_valid = False  # deriv, sf, rotor, nu of W at the current state
+        self._h = None  # the substep h of W's h, e_half, e_full
         self._events: list[dict] = []
         self._crashed = False
         self._tilted = self._tilt_cos() < 0.0
         if self._tilted:
-            self._record("crash", self._t_s, None)
-        self._current = None  # cache of (derivative at the current state)
-        self._sf = None  # cache of the specific force at the current state
-        self._rot_nu = None  # cache of (sqrt(u) (6), nu_true (4)) at the current state
+            self._record("crash", 0.0, None)
 
-        # -- compiled path: one kernel call per step() without wind in the air ----------------
-        self._jstep = _STEP_J if jit.use_jit() else None
-        if self._jstep is not None:
-            self._jp = np.array(
-                [*_rigid_constants(veh), *veh.B_nu_omega.ravel().tolist(),
-                 *_rotor_geometry(veh), *self._u_min, *self._u_span, self._kD],
-                dtype=np.float64,
-            )  # fmt: skip
-            assert self._jp.shape == (_P_LEN,)
-            self._jlk = np.array([*self._lam, *self._kl], dtype=np.float64)  # lambda, k_D lambda
-            self._jw = np.zeros(_W_LEN)
-            self._jub = np.zeros(N_ROTORS)
-            self._jsync = False  # W holds s, u, t_s of the lists
-            jK = self._jp[0:22]
-            rk4_j, deriv_j = _RK4_J, _DERIV_J
+    # -- buffer access ------------------------------------------------------------------------
+    def _vals(self) -> list:
+        """W's public fields (_N_PUBLIC) as Python floats: the buffer itself under CPython, a
+        list copy of the numpy buffer on the compiled path, cached until `_changed`."""
+        v = self._values
+        if v is None:
+            v = self._values = self._W[:_N_PUBLIC].tolist()
+        return v
 
-            def rk4(s, h, p0, pm, p1, d0, dm, d1, wn, we, wd, contact):  # the Python loop's
-                return list(rk4_j(tuple(s), h, p0, pm, p1, d0, dm, d1, wn, we, wd, contact, jK))
+    def _all(self) -> list:
+        """All of W as Python floats (the shell's event and wind code; not cached)."""
+        return self._W.tolist() if self._compiled else self._W
 
-            def deriv(*a):
-                return deriv_j(*a, jK)
+    def _changed(self) -> None:
+        self._values = self._stale
 
-            self._rk4, self._deriv = rk4, deriv
+    def _view(self) -> list:
+        """`_vals()` with the outputs (deriv, sf, rotor, nu) valid at the current state."""
+        if not self._outputs_valid:
+            self._kernels[2](self._W, self._P, self._on_ground)
+            self._outputs_valid = True
+            self._changed()
+        return self._vals()
 
     # -- effectiveness (14) -------------------------------------------------------------------
     def set_effectiveness(self, rotor: int, value: float) -> None:
@@ -758,12 +640,11 @@ class Plant:
         value = float(value)
         if not (0.0 <= value <= 1.0):
             raise ValueError(f"effectiveness value = {value!r} for rotor {rotor} not in [0, 1]")
-        self._lam[int(rotor) - 1] = value
-        self._kl[int(rotor) - 1] = self._kD * value
-        if self._jstep is not None:
-            self._jlk[int(rotor) - 1] = value
-            self._jlk[int(rotor) + 5] = self._kl[int(rotor) - 1]
-        self._current = self._sf = self._rot_nu = None
+        i = int(rotor) - 1
+        self._lam[i] = value
+        self._P[_P.lam + i] = value
+        self._P[_P.kl + i] = self._kD * value
+        self._outputs_valid = False
 
     @property
     def effectiveness(self) -> np.ndarray:
@@ -771,16 +652,6 @@ class Plant:
         return np.array(self._lam)
 
     # -- stepping -----------------------------------------------------------------------------
-    def _sums(self, u) -> tuple[float, float, float, float]:
-        """(T, L, M, N) = B_nu_omega Lambda u for squared speeds u, (5) and (14)."""
-        return self._sums_of(self._lam, u)
-
-    def _drag_sums(self, uc, du, e) -> tuple[float, float, float, float]:
-        """Rotor-drag sums (C, Cx, Cy, Crr) at squared speeds u = uc + du e."""
-        if self._kD == 0.0:
-            return 0.0, 0.0, 0.0, 0.0
-        return self._drag_of(self._kl, uc, du, e)
-
     def step(self, u_bar, dt_s: float) -> None:
         """Advance by dt_s (s) holding the normalised commands u_bar (6, clipped to [0, 1]).
 
@@ -788,9 +659,22 @@ class Plant:
         """
         if not (isinstance(dt_s, (int, float, np.floating)) and math.isfinite(dt_s) and dt_s > 0):
             raise ValueError(f"dt_s = {dt_s!r} must be finite and > 0")
+        ub = self._checked_command(u_bar)
+        n = max(1, math.ceil(dt_s / self.integration_step_s - 1e-9))
+        h = dt_s / n
+        self._motor_decay(h)
+        self._outputs_valid = False
+        self._substep_loop(ub, n, h)
+        self._outputs_valid = self._eager_outputs
+        self._values = self._stale
+
+    def _checked_command(self, u_bar):
+        """u_bar as the kernel's (15) takes it: 6 finite floats, a list (CPython) or a float64
+        array (compiled); ValueError naming the entry otherwise. A float64 (6,) array is the
+        fast path (the controller's output)."""
         fast = type(u_bar) is np.ndarray and u_bar.dtype == np.float64 and u_bar.shape == (6,)
         if fast:
-            ub = u_bar.tolist()  # fast path for the controller's output: same floats
+            ub = u_bar.tolist()
         else:
             try:
                 ub = list(map(float, u_bar))
@@ -802,121 +686,68 @@ class Plant:
         if (x0 + x1 + x2 + x3 + x4 + x5) * 0.0 != 0.0 and not all(map(math.isfinite, ub)):
             i = next(i for i, x in enumerate(ub) if not math.isfinite(x))
             raise ValueError(f"u_bar[{i}] (rotor {i + 1}) = {ub[i]!r} is not finite")
-        n = max(1, math.ceil(dt_s / self.integration_step_s - 1e-9))
-        h = dt_s / n
-        key, e_half, e_full = self._exp_cache
-        if key != (h, self.T_act_s):
-            e_half = math.exp(-0.5 * h / self.T_act_s)
-            e_full = e_half * e_half
-            self._exp_cache = ((h, self.T_act_s), e_half, e_full)
-        e0 = 1.0
-        if self._jstep is not None and self._wind is None and not self._on_ground:
-            w = self._jw
-            if not self._jsync:
-                w[0:13] = self._s
-                w[13:19] = self._u
-                w[25] = self._t_s
-            if fast:
-                ub_a = u_bar
-            else:
-                ub_a = self._jub
-                ub_a[:] = ub
-            k0 = self._jstep(w, ub_a, self._jlk, self._jp, n, h, e_half, e_full,
-                             self.ground_z_m, self._tilted)  # fmt: skip
-            v = w.tolist()
-            self._s = v[0:13]
-            self._t_s = v[25]
-            if k0 == n:
-                self._u = v[13:19]
-                self._u_cmd = v[19:25]
-                self._current = tuple(v[27:37])
-                self._sf = (v[37], v[38], v[39])
-                self._rot_nu = v[40:50]
-                self._jsync = True
-                return
-            n -= k0  # the rest, from the substep that touches the ground or tilts, in Python
-            e0 = v[26]
-        # (15): u_cmd = u_min + (u_max - u_min) clip(u_bar)
-        m0, m1, m2, m3, m4, m5 = self._u_min
-        s0, s1, s2, s3, s4, s5 = self._u_span
-        uc = [
-            m0 + s0 * (0.0 if x0 < 0.0 else 1.0 if x0 > 1.0 else x0),
-            m1 + s1 * (0.0 if x1 < 0.0 else 1.0 if x1 > 1.0 else x1),
-            m2 + s2 * (0.0 if x2 < 0.0 else 1.0 if x2 > 1.0 else x2),
-            m3 + s3 * (0.0 if x3 < 0.0 else 1.0 if x3 > 1.0 else x3),
-            m4 + s4 * (0.0 if x4 < 0.0 else 1.0 if x4 > 1.0 else x4),
-            m5 + s5 * (0.0 if x5 < 0.0 else 1.0 if x5 > 1.0 else x5),
-        ]
-        self._u_cmd = uc
-        u0, u1, u2, u3, u4, u5 = self._u
-        c0, c1, c2, c3, c4, c5 = uc
-        du = [u0 - c0, u1 - c1, u2 - c2, u3 - c3, u4 - c4, u5 - c5]
-        sums, lam = self._sums_of, self._lam
-        Tc, Lc, Mc, Nc = sums(lam, uc)
-        dT, dL, dM, dN = sums(lam, du)
+        if not self._compiled:
+            return ub
+        if fast:
+            return u_bar
+        self._ub[:] = ub
+        return self._ub
 
-        rk4 = self._rk4
-        wind = self._wind
-        zg = self.ground_z_m
-        s = self._s
-        no_drag = self._kD == 0.0
-        drag_of, kl = self._drag_of, self._kl
-        drag0 = drag1 = (0.0, 0.0, 0.0, 0.0) if no_drag else drag_of(kl, uc, du, e0)
-        motors_settled = no_drag or not any(du)  # drag sums constant
-        for _ in range(n):
-            em, e1 = e0 * e_half, e0 * e_full
-            # drag coefficients (sqrt u) at h/2 by averaging the ends: O(h^2), see docstring
-            if motors_settled:
-                dragm = drag0
-            else:
-                drag1 = drag_of(kl, uc, du, e1)
-                d0c, d0x, d0y, d0r = drag0
-                d1c, d1x, d1y, d1r = drag1
-                dragm = (0.5 * (d0c + d1c), 0.5 * (d0x + d1x), 0.5 * (d0y + d1y), 0.5 * (d0r + d1r))
-            if wind is not None:
-                w_old = self._wind_ned
-                airspeed = math.sqrt(
-                    (s[3] - w_old[0]) ** 2 + (s[4] - w_old[1]) ** 2 + (s[5] - w_old[2]) ** 2
-                )
-                wn, we, wd = self._wind_ned = wind.step(h, airspeed, zg - s[2])
-            else:
-                wn = we = wd = 0.0
-            contact = self._on_ground
-            # RK4; motor state exact at each stage time (0, h/2, h/2, h)
-            s_new = rk4(
-                s, h,
-                (Tc + dT * e0, Lc + dL * e0, Mc + dM * e0, Nc + dN * e0),
-                (Tc + dT * em, Lc + dL * em, Mc + dM * em, Nc + dN * em),
-                (Tc + dT * e1, Lc + dL * e1, Mc + dM * e1, Nc + dN * e1),
-                drag0, dragm, drag1, wn, we, wd, contact,
-            )  # fmt: skip
-            qw, qx, qy, qz = s_new[6:10]
-            qn = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-            s_new[6] = qw / qn
-            s_new[7] = qx / qn
-            s_new[8] = qy / qn
-            s_new[9] = qz / qn
-            if s_new[2] >= zg or contact:
-                self._contact(s, s_new, h, Tc + dT * e1)
-            s = self._s = s_new
-            self._t_s += h
-            e0, drag0 = e1, drag1
-            tilted = 1.0 - 2.0 * (s[7] * s[7] + s[8] * s[8]) < 0.0  # R_33 = cos(tilt) < 0
-            if tilted != self._tilted:
-                self._tilted = tilted
-                if tilted:
-                    self._record("crash", self._t_s, None)
-        d0, d1, d2, d3, d4, d5 = du
-        self._u = [
-            c0 + d0 * e0,
-            c1 + d1 * e0,
-            c2 + d2 * e0,
-            c3 + d3 * e0,
-            c4 + d4 * e0,
-            c5 + d5 * e0,
-        ]
-        self._current = self._sf = self._rot_nu = None
-        self._jsync = False
+    def _motor_decay(self, h: float) -> None:
+        """The substep h and the motor lag over h/2 and h, exp(-h / (2 T_act)), exp(-h / T_act),
+        into W when h changes (exp stays in Python: both modes use the same libm value)."""
+        if self._h != h:
+            e_half = math.exp(-0.5 * h / self.T_act_s)
+            W = self._W
+            W[_W.h], W[_W.e_half], W[_W.e_full] = h, e_half, e_half * e_half
+            self._h = h
+
+    def _substep_loop(self, ub, n: int, h: float) -> None:
+        """n substeps of h: kernel calls, and between them what needs Python (the wind sample
+        before each substep in wind; contact and events at a substep the kernel left)."""
+        step, run, _ = self._kernels
+        W, P = self._W, self._P
+        if self._wind is not None:
+            self._sample_wind(h)
+        done = step(W, P, ub, n, self._on_ground, self._tilted)
+        while done < n:  # stopped early: one substep per call in wind, or an event
+            if W[_W.pending] != 0.0:  # substep `done` reached the ground, is in contact or tilts
+                self._finish_substep(h)
+                done += 1
+            if self._wind is not None and done < n:
+                self._sample_wind(h)
+            done += run(W, P, n - done, self._on_ground, self._tilted)  # n - done may be 0
+
+    def _sample_wind(self, h: float) -> None:
+        """The wind over the next substep, from the state and wind of the one before."""
+        v = self._all()
+        o = _W.s
+        w_old = v[_W.wind : _W.wind + 3]
+        airspeed = math.sqrt(
+            (v[o + 3] - w_old[0]) ** 2 + (v[o + 4] - w_old[1]) ** 2 + (v[o + 5] - w_old[2]) ** 2
+        )
+        self._W[_W.wind : _W.wind + 3] = self._wind.step(h, airspeed, self.ground_z_m - v[o + 2])
+
+    def _finish_substep(self, h: float) -> None:
+        """The substep the kernel left (s_new): ground contact, commit, then the tilt event."""
+        W = self._W
+        self._changed()
+        v = self._all()
+        s0, s1 = v[_W.s : _W.s + 13], v[_W.s_new : _W.s_new + 13]
+        if s1[2] >= self.ground_z_m or self._on_ground:
+            e1 = v[_W.e_new]
+            self._contact(s0, s1, h, v[_W.nu_cmd] + v[_W.nu_du] * e1)  # thrust at its end
+        t_s = v[_W.t] + h
+        W[_W.s : _W.s + 13] = s1
+        W[_W.t] = t_s
+        W[_W.e] = v[_W.e_new]
+        W[_W.drag : _W.drag + 4] = v[_W.drag_new : _W.drag_new + 4]
+        self._changed()
+        tilted = _cos_tilt(s1[7], s1[8]) < 0.0
+        if tilted != self._tilted:
+            self._tilted = tilted
+            if tilted:
+                self._record("crash", t_s, None)
 
     def _contact(self, s0, s1, h, T_N) -> None:
         """Ground: clamp, record touchdown/crash, friction and rate damping while in contact.
@@ -932,7 +763,7 @@ class Plant:
             dz = s1[2] - s0[2]
             frac = (zg - s0[2]) / dz if dz > 0.0 else 1.0
             v_imp = s0[5] + frac * (s1[5] - s0[5])
-            t_imp = self._t_s + frac * h
+            t_imp = self.t_s + frac * h
             self._record("touchdown", t_imp, v_imp)
             if v_imp > self.crash_impact_speed_m_s:
                 self._record("crash", t_imp, v_imp)
@@ -941,7 +772,7 @@ class Plant:
         if s1[5] > 0.0:
             s1[5] = 0.0
         # Coulomb friction mu * N / m on horizontal velocity, N / m from the clamped reaction
-        r22 = 1.0 - 2.0 * (s1[7] * s1[7] + s1[8] * s1[8])
+        r22 = _cos_tilt(s1[7], s1[8])
         normal_acc = max(G_M_S2 - r22 * T_N / self.vehicle.mass_kg, 0.0)
         vh = math.hypot(s1[3], s1[4])
         dv = self.ground_friction_coeff * normal_acc * h
@@ -957,8 +788,8 @@ class Plant:
         s1[12] *= d
 
     def _tilt_cos(self) -> float:
-        s = self._s
-        return 1.0 - 2.0 * (s[7] * s[7] + s[8] * s[8])  # R_33 = cos(tilt)
+        v = self._vals()
+        return _cos_tilt(v[_W.s + 7], v[_W.s + 8])  # R_33 = cos(tilt)
 
     def _record(self, kind: str, t_s: float, impact_speed_m_s) -> None:
         tilt = math.degrees(math.acos(max(-1.0, min(1.0, self._tilt_cos()))))
@@ -969,85 +800,67 @@ class Plant:
             self._crashed = True
 
     # -- outputs ------------------------------------------------------------------------------
-    def _eval_current(self):
-        if self._current is None:
-            s = self._s
-            zero = [0.0] * N_ROTORS
-            self._current = self._deriv(
-                *s[3:],
-                *self._sums(self._u),
-                *self._drag_sums(self._u, zero, 0.0),
-                *self._wind_ned,
-                self._on_ground,
-            )
-        return self._current
+    @property
+    def ground_z_m(self) -> float:
+        """Ground level (NED z, m), fixed at construction."""
+        return self._ground_z_m
 
     @property
     def t_s(self) -> float:
-        return self._t_s
+        return (self._values or self._vals())[_T]
 
     @property
     def state(self) -> PlantState:
-        s = self._s
+        v = self._vals()
+        o = _W.s
         return PlantState(
-            t_s=self._t_s,
-            position_ned_m=np.array(s[0:3]),
-            velocity_ned_m_s=np.array(s[3:6]),
-            quaternion_wxyz=np.array(s[6:10]),
-            omega_body_rad_s=np.array(s[10:13]),
-            rotor_speed_rad_s=np.sqrt(np.array(self._u)),
+            t_s=v[_T],
+            position_ned_m=np.array(v[o : o + 3]),
+            velocity_ned_m_s=np.array(v[o + 3 : o + 6]),
+            quaternion_wxyz=np.array(v[o + 6 : o + 10]),
+            omega_body_rad_s=np.array(v[o + 10 : o + 13]),
+            rotor_speed_rad_s=np.sqrt(np.array(v[_W.u : _W.u + 6])),
         )
 
     def state_tuple(self) -> tuple[float, ...]:
         """The state as 13 floats, no arrays (cheap, for sensors and traces): position NED (m),
         velocity NED (m/s), quaternion wxyz (body FRD -> NED), body rates FRD (rad/s)."""
-        return tuple(self._s)
+        return tuple((self._values or self._vals())[_STATE])
 
     def trace_tuple(self) -> tuple[float, ...]:
         """Everything a trace row records of the plant, as 32 floats (no arrays):
         `state_tuple()` (13), lambda (6), rotor speeds sqrt(u) (6, rad/s), nu_true (4: T in N,
         L, M, N in N m), wind NED of the last substep (3, m/s). Equal to the array properties."""
-        tail = self._rot_nu
-        if tail is None:
-            sqrt = math.sqrt
-            u0, u1, u2, u3, u4, u5 = u = self._u
-            tail = self._rot_nu = [
-                sqrt(u0), sqrt(u1), sqrt(u2), sqrt(u3), sqrt(u4), sqrt(u5),
-                *self._sums_of(self._lam, u),
-            ]  # fmt: skip
-        return (*self._s, *self._lam, *tail, *self._wind_ned)
+        v = self._values if self._outputs_valid else None
+        v = v or self._view()
+        return (*v[_STATE], *self._lam, *v[_TRACE_TAIL])
 
     @property
     def specific_force_frd_m_s2(self) -> tuple[float, float, float]:
         """Ideal accelerometer reading (m/s^2, body FRD): non-gravitational force / m, including
         the ground reaction when resting. R^T (a - g e_z)."""
-        sf = self._sf
-        if sf is None:
-            d = self._eval_current()
-            s = self._s
-            sf = self._sf = _specific_force_core(s[6], s[7], s[8], s[9], d[0], d[1], d[2] - G_M_S2)
-        return sf
+        v = self._values if self._outputs_valid else None
+        return tuple((v or self._view())[_SF])
 
     @property
     def omega_dot_body_rad_s2(self) -> tuple[float, float, float]:
         """Angular acceleration (rad/s^2, body) at the current state, from (3)."""
-        d = self._eval_current()
-        return (d[7], d[8], d[9])
+        return tuple(self._view()[_OMEGA_DOT])
 
     @property
     def nu_true(self) -> np.ndarray:
         """(4,) actual (T in N, L, M, N in N m) = B_nu_omega Lambda u from the rotor states."""
-        return np.array(self._sums(self._u))
+        return np.array(self._view()[_W.nu : _W.nu + 4])
 
     @property
     def u_true(self) -> np.ndarray:
         """(6,) actual squared rotor speeds u = omega^2, (rad/s)^2."""
-        return np.array(self._u)
+        return np.array(self._vals()[_W.u : _W.u + 6])
 
     @property
     def wind_ned_m_s(self) -> np.ndarray:
         """(3,) wind NED (m/s) of the last substep."""
-        return np.array(self._wind_ned)
+        return np.array(self._vals()[_W.wind : _W.wind + 3])
 
     @property
     def on_ground(self) -> bool:

@@ -1,9 +1,10 @@
-"""Compiled plant step (numba) against the pure-Python reference: same numbers, same events.
+"""Compiled plant step (numba) against the same source under CPython: same numbers, same events.
 
-The compiled path runs `Plant.step`'s substep loop in one kernel call when there is no wind and
-the vehicle is in the air; wind, ground contact and tilt events go through the Python loop (with
-the compiled RK4 step). Every comparison here is exact: the kernels do the same IEEE operations
-in the same order (no fastmath, no exp/log in the kernels).
+`Plant.step` calls one kernel source (`_step`, then `_run` to resume) in both modes: all of a
+step's substeps in one call in the air without wind; one substep per call in wind (sampled in
+Python); stopping at a substep that touches the ground or changes the tilt state (finished in
+Python). Every comparison here is exact: the kernels do the same IEEE operations in the same
+order (no fastmath, no exp/log in the kernels).
 """
 
 from __future__ import annotations
@@ -31,7 +32,8 @@ def _pair(monkeypatch, **kw) -> tuple[Plant, Plant]:
     pure = Plant(**kw)
     monkeypatch.setattr(jit, "ENABLED", True)
     fast = Plant(**kw)
-    assert pure._jstep is None and fast._jstep is not None
+    assert pure._kernels == plant_mod._PURE and fast._kernels == plant_mod._COMPILED
+    assert isinstance(pure._W, list) and isinstance(fast._W, np.ndarray)
     return pure, fast
 
 
@@ -69,16 +71,29 @@ def _assert_same(pure: Plant, fast: Plant, where: str) -> None:
 
 
 def _count_kernel(p: Plant) -> dict:
-    """Wrap the plant's step kernel to count (substeps completed -> calls)."""
-    kern, counts = p._jstep, {}
+    """Wrap the plant's kernels to count calls: {("step" | "run", substeps left, done): calls}."""
+    step, run, outputs = p._kernels
+    counts = {}
 
-    def counted(*args):
-        k = kern(*args)
-        counts[k] = counts.get(k, 0) + 1
-        return k
+    def counted(name, kern, m_arg):
+        def call(*args):
+            k = kern(*args)
+            key = (name, args[m_arg], k)
+            counts[key] = counts.get(key, 0) + 1
+            return k
 
-    p._jstep = counted
+        return call
+
+    p._kernels = (counted("step", step, 3), counted("run", run, 2), outputs)
     return counts
+
+
+def _calls(counts, name=None, stopped=None) -> int:
+    """Number of kernel calls (of `name`; that stopped early, or ran all substeps left)."""
+    return sum(
+        v for (nm, m, k), v in counts.items()
+        if (name is None or nm == name) and (stopped is None or (k < m) == stopped)
+    )  # fmt: skip
 
 
 def _fly(pure, fast, commands, dts, faults=None, check_every=1, stabilise=False, vz_ref=None):
@@ -142,6 +157,10 @@ def test_compiled_cores_equal_the_python_cores_on_random_inputs():
     K = np.array(plant_mod._rigid_constants(veh))
     B = np.array(veh.B_nu_omega.ravel())
     R = np.array(plant_mod._rotor_geometry(veh))
+    rk4_j, deriv_j, sums_j, drag_j, sf_j = (
+        jit.njit(f) for f in (plant_mod._rk4_core, plant_mod._deriv_core, plant_mod._sums_core,
+                              plant_mod._drag_core, plant_mod._specific_force_core)
+    )  # fmt: skip
     for _ in range(300):
         s = rng.uniform(-5.0, 5.0, 13)
         s[6:10] /= np.linalg.norm(s[6:10])
@@ -151,26 +170,37 @@ def test_compiled_cores_equal_the_python_cores_on_random_inputs():
         wind = tuple(rng.uniform(-3.0, 3.0, 3).tolist())
         contact = bool(rng.random() < 0.3)
         h = float(rng.uniform(1e-4, 1e-2))
-        args = (s, h, *p, *d, *wind, contact)
-        assert _bits(plant_mod._RK4_J(*args, K)) == _bits(plant_mod._rk4_core(*args, tuple(K)))
-        dargs = (*s[3:], *p[0], *d[0], *wind, contact)
-        assert _bits(plant_mod._DERIV_J(*dargs, K)) == _bits(
-            plant_mod._deriv_core(*dargs, tuple(K))
-        )
+        args = (s, h, *p, *d, wind, contact)
+        assert _bits(rk4_j(*args, K)) == _bits(plant_mod._rk4_core(*args, tuple(K)))
+        dargs = (s[3:], p[0], d[0], wind, contact)
+        assert _bits(deriv_j(*dargs, K)) == _bits(plant_mod._deriv_core(*dargs, tuple(K)))
         lam = rng.uniform(0.0, 1.0, 6)
         u = rng.uniform(-1e4, 6e5, 6)
         du = rng.uniform(-3e5, 3e5, 6)
         e = float(rng.uniform(0.0, 1.0))
-        assert _bits(plant_mod._SUMS_J(lam, u, B)) == _bits(
+        assert _bits(sums_j(lam, u, B)) == _bits(
             plant_mod._sums_core(lam.tolist(), u.tolist(), tuple(B))
         )
         kl = lam * veh.rotor_drag_k_D_N_s_m
-        assert _bits(plant_mod._DRAG_J(kl, u, du, e, R)) == _bits(
+        assert _bits(drag_j(kl, u, du, e, R)) == _bits(
             plant_mod._drag_core(kl.tolist(), u.tolist(), du.tolist(), e, tuple(R))
         )
         q = s[6:10]
         acc = tuple(rng.uniform(-30.0, 30.0, 3).tolist())
-        assert _bits(plant_mod._SF_J(*q, *acc)) == _bits(plant_mod._specific_force_core(*q, *acc))
+        assert _bits(sf_j(*q, *acc)) == _bits(plant_mod._specific_force_core(*q, *acc))
+
+
+def test_every_jitable_core_of_the_plant_is_in_a_digested_kernel_source():
+    """A core numba compiles into the kernels must be in jit.KERNEL_SOURCES (stale-cache guard;
+    tests/test_jit.py follows compiled dispatchers, not `jit.jitable` functions)."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parent.parent
+    files = {str((root / rel).resolve()) for rel in jit.KERNEL_SOURCES}
+    cores = [v for v in vars(plant_mod).values() if getattr(v, "_jitable", False)]
+    assert plant_mod._deriv_core in cores and plant_mod.rot_from_quat in cores
+    where = {f.__name__: str(Path(f.__code__.co_filename).resolve()) for f in cores}
+    assert not {name for name, path in where.items() if path not in files}
 
 
 # -- trajectories --------------------------------------------------------------------------------
@@ -197,8 +227,8 @@ def test_random_flight_with_rotor_faults_is_bit_identical(monkeypatch, vehicle):
     assert not fast.on_ground and not fast.events
     z = fast.state_tuple()[2]
     assert -510.0 < z < -490.0 and fast.trace_tuple()[19:25] != (fast.trace_tuple()[19],) * 6
-    assert sum(counts.values()) == n  # every step in one kernel call, and
-    assert set(counts) == {1, 3, 5}  # all its substeps done there (dt of 1, 2.5, 3, 4.7 ms)
+    assert sum(counts.values()) == n  # every step in one kernel call, all its substeps done
+    assert set(counts) == {("step", m, m) for m in (1, 3, 5)}  # (dt of 1, 2.5, 3, 4.7 ms)
 
 
 def test_wind_and_turbulence_take_the_python_loop_and_stay_identical(monkeypatch):
@@ -208,7 +238,9 @@ def test_wind_and_turbulence_take_the_python_loop_and_stay_identical(monkeypatch
     rng = np.random.default_rng(8)
     n = 1500
     _fly(pure, fast, _random_commands(rng, fast.vehicle.u_bar_hover, n), _dts(n), {700: [(4, 0.5)]})
-    assert counts == {}  # wind: never the kernel
+    # wind: one substep per call (the Dryden noise sampled in Python in between), all in the air
+    assert {k for _, _, k in counts} <= {0, 1} and _calls(counts, "step") == n
+    assert _calls(counts, "run") > n
     assert any(x != 0.0 for x in fast.wind_ned_m_s)
 
 
@@ -230,8 +262,8 @@ def test_landing_touchdown_rest_take_off_and_impact_crash(monkeypatch):
     assert fast.events[0]["impact_speed_m_s"] < 1.0  # soft landings
     assert fast.events[-1]["impact_speed_m_s"] > fast.crash_impact_speed_m_s
     assert fast.on_ground and fast.crashed
-    assert counts.get(3, 0) > 500  # airborne steps in the kernel
-    assert sum(v for k, v in counts.items() if k < 3) >= 3  # stopped at each first contact
+    assert counts.get(("step", 3, 3), 0) > 500  # airborne steps in one kernel call
+    assert _calls(counts, stopped=True) >= 3  # stopped at each first contact (and on the ground)
 
 
 def test_rotor_killed_in_hover_tilts_past_90_deg_the_same_crash(monkeypatch):
@@ -243,7 +275,7 @@ def test_rotor_killed_in_hover_tilts_past_90_deg_the_same_crash(monkeypatch):
     _fly(pure, fast, cmds, [0.003] * n, {50: [(3, 0.0)]})  # open loop: rolls over
     crash = [e for e in fast.events if e["kind"] == "crash"]
     assert crash and crash[0]["impact_speed_m_s"] is None and crash[0]["tilt_deg"] > 90.0
-    assert sum(v for k, v in counts.items() if k < 3) >= 1  # the kernel stopped at the tilt
+    assert _calls(counts, stopped=True) >= 1  # the kernel stopped at the tilt
     assert not fast.on_ground
 
 
@@ -255,7 +287,7 @@ def test_start_on_the_ground_and_take_off(monkeypatch):
     cmds = [np.full(6, 0.3 * u0)] * 100 + _random_commands(rng, 1.2 * u0, 900, 0.03)
     _fly(pure, fast, cmds, _dts(len(cmds)))
     assert not fast.on_ground and fast.state_tuple()[2] < -1.0
-    assert counts.get(3, 0) > 500
+    assert counts.get(("step", 3, 3), 0) > 500
 
 
 def test_validation_unchanged_and_no_nan_reaches_the_state(monkeypatch):

@@ -452,17 +452,16 @@ def test_zero_turbulence_is_the_mean_wind():
 
 
 # -- fast paths: same numbers as before the performance work ------------------------------------
-def _reference_rk4(deriv, s, h, p0, pm, p1, d0, dm, d1, wn, we, wd, contact):
+def _reference_rk4(deriv, s, h, p0, pm, p1, d0, dm, d1, wind, contact):
     """RK4 of the pre-optimisation plant: four `deriv` calls, as list arithmetic."""
     x, v = s[0:3], s[3:6]
-    rest = (wn, we, wd, contact)
-    k1 = deriv(*s[3:], *p0, *d0, *rest)
+    k1 = deriv(s[3:], p0, d0, wind, contact)
     y2 = [a + 0.5 * h * b for a, b in zip(s[3:], k1, strict=True)]
-    k2 = deriv(*y2, *pm, *dm, *rest)
+    k2 = deriv(y2, pm, dm, wind, contact)
     y3 = [a + 0.5 * h * b for a, b in zip(s[3:], k2, strict=True)]
-    k3 = deriv(*y3, *pm, *dm, *rest)
+    k3 = deriv(y3, pm, dm, wind, contact)
     y4 = [a + h * b for a, b in zip(s[3:], k3, strict=True)]
-    k4 = deriv(*y4, *p1, *d1, *rest)
+    k4 = deriv(y4, p1, d1, wind, contact)
     h6 = h / 6.0
     vels = [v, y2[0:3], y3[0:3], y4[0:3]]
     pos = [
@@ -473,25 +472,30 @@ def _reference_rk4(deriv, s, h, p0, pm, p1, d0, dm, d1, wn, we, wd, contact):
 
 
 @pytest.mark.parametrize("full_inertia", [False, True])
-def test_inlined_rk4_equals_four_derivative_calls(full_inertia):
-    from sitl.plant import _make_derivative, _make_rk4
+def test_rk4_core_equals_the_list_rk4_of_four_derivative_calls(full_inertia):
+    from sitl.plant import _deriv_core, _rigid_constants, _rk4_core
 
     veh = Vehicle()
     if full_inertia:
         J = [[0.035, 0.001, -0.002], [0.001, 0.046, 0.003], [-0.002, 0.003, 0.098]]
         veh = Vehicle.from_overrides({"inertia_kg_m2": J})
-    deriv, rk4 = _make_derivative(veh), _make_rk4(veh)
+    K = _rigid_constants(veh)
+
+    def deriv(y, nu, drag, wind, contact):
+        return _deriv_core(tuple(y), nu, drag, wind, contact, K)
+
     rng = np.random.default_rng(5)
     for _ in range(300):
         s = rng.uniform(-5.0, 5.0, 13)
         s[6:10] /= np.linalg.norm(s[6:10])
-        s = s.tolist()
+        s = tuple(s.tolist())
         p = [tuple(rng.uniform(-20.0, 20.0, 4).tolist()) for _ in range(3)]
         d = [tuple(rng.uniform(0.0, 0.1, 4).tolist()) for _ in range(3)]
-        wind = rng.uniform(-3.0, 3.0, 3).tolist()
+        wind = tuple(rng.uniform(-3.0, 3.0, 3).tolist())
         contact = bool(rng.random() < 0.3)
-        args = (s, 1e-3, *p, *d, *wind, contact)
-        assert rk4(*args) == _reference_rk4(deriv, *args)  # exact: same operations, same order
+        args = (s, 1e-3, *p, *d, wind, contact)
+        # exact: same operations in the same order
+        assert list(_rk4_core(*args, K)) == _reference_rk4(deriv, *args)
 
 
 def test_trajectories_equal_the_stored_pre_optimisation_ones():

@@ -92,6 +92,26 @@ def kernel(fn):
     return njit(fn), fn
 
 
+def jitable(fn=None, *, inline: bool = False):
+    """`fn` itself, made callable from compiled kernels (numba's `register_jitable`).
+
+    For scalar cores and kernel parts: CPython calls the plain function, numba compiles it into
+    each kernel that calls it; `inline=True` inlines it there at numba IR level (small
+    branch-free cores called in a hot loop: LLVM does not inline them across numba's compiled
+    functions). Use as `@jitable` or `@jitable(inline=True)`. Idempotent (a core in a numba-free
+    module, e.g. `rotation.rot_from_quat`, is registered by the kernel modules that call it). Its
+    file must be in KERNEL_SOURCES.
+    """
+    if fn is None:
+        return lambda f: jitable(f, inline=inline)
+    if _numba is not None and not getattr(fn, "_jitable", False):
+        from numba.extending import register_jitable
+
+        register_jitable(inline="always" if inline else "never")(fn)
+        fn._jitable = True
+    return fn
+
+
 def use_jit() -> bool:
     """Whether a component built now should take the compiled path."""
     return ENABLED and AVAILABLE

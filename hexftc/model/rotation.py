@@ -45,17 +45,26 @@ def quat_normalize(q) -> tuple[float, float, float, float]:
     return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
 
 
-def quat_to_rot(q) -> tuple:
-    """R_IB as a row-major tuple of 9 floats (body -> NED)."""
-    w, x, y, z = q
-    xx, yy, zz = x * x, y * y, z * z
-    xy, xz, yz = x * y, x * z, y * z
-    wx, wy, wz = w * x, w * y, w * z
+def rot_from_quat(qw, qx, qy, qz) -> tuple:
+    """R_IB(q) as a row-major 9-tuple (body FRD -> NED): the one R(q) formula of the tree.
+
+    A scalar core: the plant's kernels call it compiled (they register it, `jit.jitable`; this
+    module stays free of numba's import cost), everything else as plain Python. Every caller
+    depends on this exact operation order (bit-identical results): do not reorder.
+    """
+    xx, yy, zz = qx * qx, qy * qy, qz * qz
+    xy, xz, yz = qx * qy, qx * qz, qy * qz
+    sx, sy, sz = qw * qx, qw * qy, qw * qz
     return (
-        1.0 - 2.0 * (yy + zz), 2.0 * (xy - wz), 2.0 * (xz + wy),
-        2.0 * (xy + wz), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - wx),
-        2.0 * (xz - wy), 2.0 * (yz + wx), 1.0 - 2.0 * (xx + yy),
+        1.0 - 2.0 * (yy + zz), 2.0 * (xy - sz), 2.0 * (xz + sy),
+        2.0 * (xy + sz), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - sx),
+        2.0 * (xz - sy), 2.0 * (yz + sx), 1.0 - 2.0 * (xx + yy),
     )  # fmt: skip
+
+
+def quat_to_rot(q) -> tuple:
+    """R_IB as a row-major tuple of 9 floats (body -> NED), `rot_from_quat` of q = (w, x, y, z)."""
+    return rot_from_quat(q[0], q[1], q[2], q[3])
 
 
 def rot_apply(R, v) -> tuple[float, float, float]:
