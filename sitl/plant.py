@@ -330,7 +330,7 @@ _OMEGA_DOT, _TRACE_TAIL = slice(_W.deriv + 7, _W.deriv + 10), slice(_W.rotor, _W
 _ZERO4 = (0.0, 0.0, 0.0, 0.0)
 _ZERO6 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 # The kernels read constants through slices (a view under numba, a copy under CPython) and never
-# write through one.
+# write through one; they write by slice assignment from tuples (a copy into W in both).
 
 
 @jit.jitable
@@ -349,11 +349,9 @@ def _shape_command(W, P, ub):
     nd = _sums_core(lam, du, B)
     drag = _ZERO4 if P[_P.k_D] == 0.0 else _drag_core(P[_P.kl : _P.kl + 6], uc, du, 1.0,
                                                       P[_P.R : _P.R + 18])  # fmt: skip
-    o_nc, o_nd, o_dr = _W.nu_cmd, _W.nu_du, _W.drag
-    for i in range(4):
-        W[o_nc + i] = nc[i]
-        W[o_nd + i] = nd[i]
-        W[o_dr + i] = drag[i]
+    W[_W.nu_cmd : _W.nu_cmd + 4] = nc
+    W[_W.nu_du : _W.nu_du + 4] = nd
+    W[_W.drag : _W.drag + 4] = drag
     W[_W.e] = 1.0
 
 
@@ -412,21 +410,15 @@ def _substeps(W, P, m, contact, tilted):
         qw, qx, qy, qz = qw / qn, qx / qn, qy / qn, qz / qn
         sn = (sn[0], sn[1], sn[2], sn[3], sn[4], sn[5], qw, qx, qy, qz, sn[10], sn[11], sn[12])
         if sn[2] >= z_ground or contact or (_cos_tilt(qx, qy) < 0.0) != tilted:
-            o = _W.s_new
-            for i in range(13):
-                W[o + i] = sn[i]
-            o = _W.drag_new
-            for i in range(4):
-                W[o + i] = drag1[i]
+            W[_W.s_new : _W.s_new + 13] = sn
+            W[_W.drag_new : _W.drag_new + 4] = drag1
             W[_W.e_new] = e1
             W[_W.pending] = 1.0
             break
         s, t, e0, drag0 = sn, t + h, e1, drag1
         k += 1
-    for i in range(13):
-        W[o_s + i] = s[i]
-    for i in range(4):
-        W[o_dr + i] = drag0[i]
+    W[o_s : o_s + 13] = s
+    W[o_dr : o_dr + 4] = drag0
     W[_W.t] = t
     W[_W.e] = e0
     return k
@@ -445,17 +437,12 @@ def _outputs(W, P, contact):
     o = _W.wind
     d = _deriv_core(y, nu, drag, (W[o], W[o + 1], W[o + 2]), contact, K)
     f = _specific_force_core(y[3], y[4], y[5], y[6], d[0], d[1], d[2] - K[1])
-    o = _W.deriv
-    for i in range(10):
-        W[o + i] = d[i]
-    o = _W.sf
-    for i in range(3):
-        W[o + i] = f[i]
-    o_r, o_nu = _W.rotor, _W.nu
+    W[_W.deriv : _W.deriv + 10] = d
+    W[_W.sf : _W.sf + 3] = f
+    W[_W.nu : _W.nu + 4] = nu
+    o = _W.rotor
     for i in range(6):
-        W[o_r + i] = math.sqrt(u[i])
-    for i in range(4):
-        W[o_nu + i] = nu[i]
+        W[o + i] = math.sqrt(u[i])
 
 
 @jit.jitable
@@ -464,7 +451,7 @@ def _run(W, P, n_left, contact, tilted):
     step's last is done, the motor state at its end and (eager) the outputs. Returns the number
     of substeps done: fewer than asked at an event (pending) or per_substep."""
     m = 1 if P[_P.per_substep] != 0.0 and n_left > 1 else n_left
-    k = _substeps(W, P, m, contact, tilted)
+    k = _substeps(W, P, m, contact, tilted) if m > 0 else 0
     if k == n_left:
         e, o_u, o_c, o_d = W[_W.e], _W.u, _W.u_cmd, _W.du
         for i in range(6):

@@ -3,15 +3,18 @@ statistical checks."""
 
 from __future__ import annotations
 
+import inspect
 import math
 
 import numpy as np
 import pytest
+import rigid_body_reference as reference
 from scipy.integrate import solve_ivp
 from scipy.optimize import linprog
 
 from hexftc.model.rotation import quat_to_rot
 from hexftc.model.vehicle import G_M_S2, Vehicle
+from sitl import plant as plant_mod
 from sitl.plant import Plant
 from sitl.wind import Wind
 
@@ -90,33 +93,81 @@ def test_torque_free_rotation_conserves_momentum_rk4_order():
     np.testing.assert_allclose(p.state.omega_body_rad_s, ref.y[:, -1], atol=1e-6)
 
 
-def _reference_derivative(veh, q, v, w, u, lam, wind_ned):
-    """Independent numpy model: per-rotor forces and moments summed explicitly."""
-    R = _R(q)
-    v_air_b = R.T @ (np.asarray(v) - wind_ned)
-    F = np.zeros(3)
-    Mo = np.zeros(3)
-    kT, kM, kD = veh.k_T_N_s2, veh.k_M_N_m_s2, veh.rotor_drag_k_D_N_s_m
-    for i in range(6):
-        r = veh.rotor_position_frd_m[i]
-        f_thrust = np.array([0.0, 0.0, -kT * lam[i] * u[i]])
-        v_hub = v_air_b + np.cross(w, r)
-        v_perp = v_hub - np.array([0.0, 0.0, v_hub[2]])
-        f_drag = -kD * lam[i] * math.sqrt(u[i]) * v_perp
-        F += f_thrust + f_drag
-        Mo += np.cross(r, f_thrust + f_drag)
-        Mo[2] += veh.rotor_yaw_sign[i] * kM * lam[i] * u[i]
-    F += -veh.body_drag_coeff_N_s2_m2 * np.linalg.norm(v_air_b) * v_air_b
-    Mo += -veh.rot_damping_N_m_s * np.asarray(w)
-    w_dot = veh.J_inv @ (Mo - np.cross(w, veh.J @ w))
-    return F / veh.mass_kg, w_dot
+FULL_J_DRAG = {
+    "inertia_kg_m2": [[0.03, 0.001, -0.002], [0.001, 0.05, 0.0005], [-0.002, 0.0005, 0.1]],
+    "rotor_drag_k_D_N_s_m": 8e-5,
+}
+# _deriv_core vs the numpy reference (tests/rigid_body_reference.py): per 3-block (v', q', w'),
+# |error| <= DERIV_RTOL * (1 + |reference block|_inf). Different summation orders (per-rotor
+# sums, Euler-Rodrigues R, np.linalg.solve for J^-1) leave ~1e-15 relative; 1e-12 has margin.
+DERIV_RTOL = 1e-12
+
+
+def _deriv_cases(n=200, seed=21):
+    """Random (vehicle, y, nu, drag, wind, contact, reference) for _deriv_core: full inertia,
+    rotor and fuselage drag, wind, faults, in the air and resting (with a net downward force)."""
+    rng = np.random.default_rng(seed)
+    veh = Vehicle.from_overrides(FULL_J_DRAG | {"body_drag_coeff_N_s2_m2": 0.02})
+    K = plant_mod._rigid_constants(veh)
+    B, R = tuple(veh.B_nu_omega.ravel().tolist()), plant_mod._rotor_geometry(veh)
+    for k in range(n):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        v, w, wind = rng.normal(size=3) * 4, rng.normal(size=3) * 3, rng.normal(size=3) * 3
+        u = rng.uniform(100.0, 800.0, size=6) ** 2 * (0.3 if k % 4 == 3 else 1.0)
+        lam = np.where(rng.random(6) < 0.3, rng.uniform(0.0, 1.0, 6), 1.0)
+        contact = k % 2 == 1
+        nu = plant_mod._sums_core(lam.tolist(), u.tolist(), B)
+        kl = (veh.rotor_drag_k_D_N_s_m * lam).tolist()
+        drag = plant_mod._drag_core(kl, u.tolist(), [0.0] * 6, 0.0, R)
+        y = (*v.tolist(), *q.tolist(), *w.tolist())
+        ref = reference.derivative(veh, v, q, w, u, lam, wind, contact)
+        yield y, nu, drag, tuple(wind.tolist()), contact, K, ref
+
+
+def _deriv_error(deriv) -> float:
+    """max over the cases and the blocks (v', q', w') of |deriv - reference| / (1 + |ref|_inf)."""
+    worst = 0.0
+    for y, nu, drag, wind, contact, K, ref in _deriv_cases():
+        d = np.array(deriv(y, nu, drag, wind, contact, K))
+        for got, want in ((d[0:3], ref.v_dot_ned_m_s2), (d[3:7], ref.q_dot),
+                          (d[7:10], ref.w_dot_body_rad_s2)):  # fmt: skip
+            worst = max(worst, float(np.max(np.abs(got - want)) / (1.0 + np.max(np.abs(want)))))
+    return worst
+
+
+def test_deriv_core_matches_the_numpy_reference_of_eqs_1_to_3():
+    cases = list(_deriv_cases())
+    assert any(c[4] and c[6].v_dot_ned_m_s2[2] == 0.0 for c in cases)  # the reaction is exercised
+    assert _deriv_error(plant_mod._deriv_core) <= DERIV_RTOL
+
+
+@pytest.mark.parametrize(
+    "old, new",
+    [
+        ("r01 * fy", "r10 * fy"),  # R and R^T mixed up in (1)
+        ("- wz * Crr", ""),  # rotor-drag yaw damping dropped
+        ("- (wy * hz - wz * hy)", "+ (wy * hz - wz * hy)"),  # gyroscopic sign in (3)
+        ("f = -c_fus *", "f = c_fus *"),  # fuselage drag pushes
+        ("0.5 * (qw * wy - qx * wz + qz * wx)", "0.5 * (qw * wy + qx * wz - qz * wx)"),  # q'
+        ("az > 0.0", "az < 0.0"),  # the ground holds the vehicle up instead of down
+    ],
+)
+def test_the_reference_comparison_fails_on_a_deliberately_broken_derivative(old, new):
+    src = inspect.getsource(plant_mod._deriv_core)
+    assert src.count(old) == 1 or old == "az > 0.0"
+    ns = dict(vars(plant_mod))
+    exec(src.replace(old, new).replace("@jit.jitable(inline=True)\n", ""), ns)  # noqa: S102
+    if old == "az > 0.0":  # the clamp lives in _ground_reaction
+        gsrc = inspect.getsource(plant_mod._ground_reaction).replace("@jit.jitable\n", "")
+        exec(gsrc.replace(old, new), ns)  # noqa: S102
+    assert _deriv_error(ns["_deriv_core"]) > 1e6 * DERIV_RTOL
 
 
 def test_forces_and_moments_match_per_rotor_reference():
+    """The plant's outputs (specific force, w', nu_true) against the reference."""
     rng = np.random.default_rng(3)
-    veh = Vehicle.from_overrides({"inertia_kg_m2": [[0.03, 0.001, -0.002], [0.001, 0.05, 0.0005],
-                                                     [-0.002, 0.0005, 0.1]],
-                                  "rotor_drag_k_D_N_s_m": 8e-5})  # fmt: skip
+    veh = Vehicle.from_overrides(FULL_J_DRAG)
     for _ in range(5):
         q = rng.normal(size=4)
         q /= np.linalg.norm(q)
@@ -134,9 +185,12 @@ def test_forces_and_moments_match_per_rotor_reference():
         )
         for i in range(6):
             p.set_effectiveness(i + 1, lam[i])
-        f_ref, wd_ref = _reference_derivative(veh, q, v, w, omega**2, lam, np.array(wind))
-        np.testing.assert_allclose(p.specific_force_frd_m_s2, f_ref, rtol=1e-12, atol=1e-12)
-        np.testing.assert_allclose(p.omega_dot_body_rad_s2, wd_ref, rtol=1e-12, atol=1e-12)
+        ref = reference.derivative(veh, v, q, w, omega**2, lam, wind)
+        np.testing.assert_allclose(
+            p.specific_force_frd_m_s2, ref.specific_force_frd_m_s2, rtol=1e-12, atol=1e-12
+        )
+        np.testing.assert_allclose(p.omega_dot_body_rad_s2, ref.w_dot_body_rad_s2, rtol=1e-12,
+                                   atol=1e-12)  # fmt: skip
         np.testing.assert_allclose(p.nu_true, veh.B_nu_omega @ (lam * omega**2), rtol=1e-14)
 
 
