@@ -50,8 +50,6 @@ from hexftc.model.rotation import rot_from_quat
 from hexftc.model.vehicle import G_M_S2, N_ROTORS, Vehicle
 from sitl.wind import Wind
 
-jit.jitable(rot_from_quat, inline=True)  # called by _deriv_core and _specific_force_core
-
 
 @dataclass(frozen=True)
 class PlantState:
@@ -98,7 +96,6 @@ def _rigid_constants(veh: Vehicle) -> tuple[float, ...]:
     )
 
 
-@jit.jitable
 def _ground_reaction(az, contact):
     """In contact the ground's reaction cancels a net downward acceleration az (m/s^2, NED)."""
     if contact and az > 0.0:
@@ -106,7 +103,6 @@ def _ground_reaction(az, contact):
     return az
 
 
-@jit.jitable(inline=True)
 def _deriv_core(y, nu, drag, wind, contact, K):
     """The rigid-body right-hand side: (v', q', w') of y = (v NED m/s, q wxyz, w body rad/s).
 
@@ -158,7 +154,6 @@ def _deriv_core(y, nu, drag, wind, contact, K):
     )
 
 
-@jit.jitable(inline=True)
 def _stage(y, a, k):
     """y + a k on the 10-tuples of (v, q, w): an RK4 stage's state."""
     return (
@@ -167,7 +162,6 @@ def _stage(y, a, k):
     )  # fmt: skip
 
 
-@jit.jitable(inline=True)
 def _rk4_core(s, h, nu0, nu_m, nu1, drag0, drag_m, drag1, wind, contact, K):
     """One classical RK4 step of h (s): (2) and _deriv_core at the stage times 0, h/2, h/2, h.
 
@@ -201,7 +195,6 @@ def _rk4_core(s, h, nu0, nu_m, nu1, drag0, drag_m, drag1, wind, contact, K):
     )
 
 
-@jit.jitable(inline=True)
 def _sums_core(lam, u, B):
     """(T, L, M, N) = B_nu_omega Lambda u, (5) and (14), unrolled over the six rotors.
 
@@ -231,7 +224,6 @@ def _rotor_geometry(veh: Vehicle) -> tuple[float, ...]:
     )
 
 
-@jit.jitable(inline=True)
 def _drag_core(kl, uc, du, e, R):
     """Rotor-drag sums (C, Cx, Cy, Crr) at squared speeds u = uc + du e, unrolled.
 
@@ -264,7 +256,6 @@ def _drag_core(kl, uc, du, e, R):
     )
 
 
-@jit.jitable(inline=True)
 def _specific_force_core(qw, qx, qy, qz, ax, ay, az):
     """R^T (ax, ay, az): NED acceleration less gravity to body FRD (m/s^2)."""
     r = rot_from_quat(qw, qx, qy, qz)
@@ -275,7 +266,6 @@ def _specific_force_core(qw, qx, qy, qz, ax, ay, az):
     )
 
 
-@jit.jitable(inline=True)
 def _cos_tilt(qx, qy):
     """R_33 = cos(tilt) of a unit quaternion; < 0 past 90 deg."""
     return 1.0 - 2.0 * (qx * qx + qy * qy)
@@ -333,7 +323,6 @@ _ZERO6 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 # write through one; they write by slice assignment from tuples (a copy into W in both).
 
 
-@jit.jitable
 def _shape_command(W, P, ub):
     """(15) u_cmd = u_min + (u_max - u_min) clip(u_bar, 0, 1), held over the step; the motor lag's
     du = u - u_cmd; their B-sums (5), (14); the rotor-drag sums at the step's start."""
@@ -355,7 +344,6 @@ def _shape_command(W, P, ub):
     W[_W.e] = 1.0
 
 
-@jit.jitable
 def _substeps(W, P, m, contact, tilted):
     """Up to m RK4 substeps of h, the motor state exact at each stage time; returns how many.
 
@@ -424,7 +412,6 @@ def _substeps(W, P, m, contact, tilted):
     return k
 
 
-@jit.jitable
 def _outputs(W, P, contact):
     """At the current state: derivative, specific force R^T (a - g e_z), rotor speeds, nu_true."""
     K, o, o_u = P[_P.K : _P.K + 22], _W.s, _W.u
@@ -445,7 +432,6 @@ def _outputs(W, P, contact):
         W[o + i] = math.sqrt(u[i])
 
 
-@jit.jitable
 def _run(W, P, n_left, contact, tilted):
     """The substep loop kernel: `_substeps` (all n_left, or one with per_substep), then, when the
     step's last is done, the motor state at its end and (eager) the outputs. Returns the number
@@ -467,8 +453,16 @@ def _step(W, P, ub, n, contact, tilted):
     return _run(W, P, n, contact, tilted)
 
 
-# (step, run, outputs): numba-compiled (None without numba) and the same sources under CPython
-_COMPILED = (jit.njit(_step), jit.njit(_run), jit.njit(_outputs))
+# The compiled path: twins of these functions (the same code) calling each other compiled, the
+# scalar cores inlined into the kernels (None without numba); the pure path runs them as they are.
+_TWINS = jit.twins(
+    globals(),
+    compiled=("_step", "_run", "_outputs", "_shape_command", "_substeps"),
+    inline=("rot_from_quat", "_deriv_core", "_ground_reaction", "_stage", "_rk4_core",
+            "_sums_core", "_drag_core", "_specific_force_core", "_cos_tilt"),
+)  # fmt: skip
+_STEP_J, _RUN_J, _OUTPUTS_J = (_TWINS.get(k) for k in ("_step", "_run", "_outputs"))
+_COMPILED = (_STEP_J, _RUN_J, _OUTPUTS_J)  # (step, run, outputs) kernels, as Plant calls them
 _PURE = (_step, _run, _outputs)
 
 

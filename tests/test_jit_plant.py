@@ -157,9 +157,10 @@ def test_compiled_cores_equal_the_python_cores_on_random_inputs():
     K = np.array(plant_mod._rigid_constants(veh))
     B = np.array(veh.B_nu_omega.ravel())
     R = np.array(plant_mod._rotor_geometry(veh))
+    ns = plant_mod._STEP_J.py_func.__globals__  # the compiled twins (called from Python here)
     rk4_j, deriv_j, sums_j, drag_j, sf_j = (
-        jit.njit(f) for f in (plant_mod._rk4_core, plant_mod._deriv_core, plant_mod._sums_core,
-                              plant_mod._drag_core, plant_mod._specific_force_core)
+        ns[f] for f in ("_rk4_core", "_deriv_core", "_sums_core", "_drag_core",
+                        "_specific_force_core")
     )  # fmt: skip
     for _ in range(300):
         s = rng.uniform(-5.0, 5.0, 13)
@@ -190,17 +191,17 @@ def test_compiled_cores_equal_the_python_cores_on_random_inputs():
         assert _bits(sf_j(*q, *acc)) == _bits(plant_mod._specific_force_core(*q, *acc))
 
 
-def test_every_jitable_core_of_the_plant_is_in_a_digested_kernel_source():
-    """A core numba compiles into the kernels must be in jit.KERNEL_SOURCES (stale-cache guard;
-    tests/test_jit.py follows compiled dispatchers, not `jit.jitable` functions)."""
-    from pathlib import Path
+def test_the_compiled_kernels_run_the_same_code_objects_as_the_pure_path():
+    """One source: every compiled function of the plant is a twin of a plain one (the same code
+    object), and the compiled kernels call compiled twins, never the plain functions."""
+    from numba.core.registry import CPUDispatcher
 
-    root = Path(__file__).resolve().parent.parent
-    files = {str((root / rel).resolve()) for rel in jit.KERNEL_SOURCES}
-    cores = [v for v in vars(plant_mod).values() if getattr(v, "_jitable", False)]
-    assert plant_mod._deriv_core in cores and plant_mod.rot_from_quat in cores
-    where = {f.__name__: str(Path(f.__code__.co_filename).resolve()) for f in cores}
-    assert not {name for name, path in where.items() if path not in files}
+    ns = plant_mod._STEP_J.py_func.__globals__
+    for name in (*plant_mod._TWINS, "_deriv_core", "_rk4_core", "rot_from_quat"):
+        twin = ns[name]
+        assert isinstance(twin, CPUDispatcher), name
+        assert twin.py_func.__code__ is getattr(plant_mod, name).__code__, name
+    assert plant_mod._deriv_core is not ns["_deriv_core"]  # the module's name stays plain
 
 
 # -- trajectories --------------------------------------------------------------------------------

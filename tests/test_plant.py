@@ -157,10 +157,9 @@ def test_the_reference_comparison_fails_on_a_deliberately_broken_derivative(old,
     src = inspect.getsource(plant_mod._deriv_core)
     assert src.count(old) == 1 or old == "az > 0.0"
     ns = dict(vars(plant_mod))
-    exec(src.replace(old, new).replace("@jit.jitable(inline=True)\n", ""), ns)  # noqa: S102
+    exec(src.replace(old, new), ns)  # noqa: S102
     if old == "az > 0.0":  # the clamp lives in _ground_reaction
-        gsrc = inspect.getsource(plant_mod._ground_reaction).replace("@jit.jitable\n", "")
-        exec(gsrc.replace(old, new), ns)  # noqa: S102
+        exec(inspect.getsource(plant_mod._ground_reaction).replace(old, new), ns)  # noqa: S102
     assert _deriv_error(ns["_deriv_core"]) > 1e6 * DERIV_RTOL
 
 

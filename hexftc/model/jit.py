@@ -26,6 +26,7 @@ import hashlib
 import math
 import os
 import sys
+import types
 from pathlib import Path
 
 _ROOT = Path(__file__).resolve().parent.parent.parent
@@ -92,24 +93,29 @@ def kernel(fn):
     return njit(fn), fn
 
 
-def jitable(fn=None, *, inline: bool = False):
-    """`fn` itself, made callable from compiled kernels (numba's `register_jitable`).
+def twins(namespace: dict, compiled, inline=()) -> dict:
+    """Compiled twins of functions of one module, the same source as the plain ones.
 
-    For scalar cores and kernel parts: CPython calls the plain function, numba compiles it into
-    each kernel that calls it; `inline=True` inlines it there at numba IR level (small
-    branch-free cores called in a hot loop: LLVM does not inline them across numba's compiled
-    functions). Use as `@jitable` or `@jitable(inline=True)`. Idempotent (a core in a numba-free
-    module, e.g. `rotation.rot_from_quat`, is registered by the kernel modules that call it). Its
-    file must be in KERNEL_SOURCES.
+    namespace: the module's globals(); compiled, inline: names of its functions. Each twin is a
+    copy of a function (same code object) whose globals resolve these names to the other twins,
+    so a compiled kernel calls compiled cores, while the module's own names stay the plain
+    functions CPython runs (HEXFTC_JIT=0, or a component built with ENABLED off). `compiled`
+    twins are compiled on their own (cached, as `njit`); `inline` twins are inlined into their
+    callers at numba IR level (small cores in hot loops: numba does not inline across compiled
+    functions, and inlining overloads instead compiles several times slower). A function from
+    another module (e.g. `rotation.rot_from_quat`) keeps its own globals: it must call nothing.
+    Returns {name: dispatcher} for `compiled` ({} without numba).
     """
-    if fn is None:
-        return lambda f: jitable(f, inline=inline)
-    if _numba is not None and not getattr(fn, "_jitable", False):
-        from numba.extending import register_jitable
-
-        register_jitable(inline="always" if inline else "never")(fn)
-        fn._jitable = True
-    return fn
+    if _numba is None:
+        return {}
+    ns = dict(namespace)
+    for name in (*inline, *compiled):
+        fn = namespace[name]
+        g = ns if fn.__globals__ is namespace else fn.__globals__
+        twin = types.FunctionType(fn.__code__, g, fn.__name__, fn.__defaults__, fn.__closure__)
+        twin.__qualname__, twin.__doc__ = fn.__qualname__, fn.__doc__
+        ns[name] = _numba.njit(inline="always")(twin) if name in inline else njit(twin)
+    return {name: ns[name] for name in compiled}
 
 
 def use_jit() -> bool:

@@ -48,9 +48,10 @@ def quat_normalize(q) -> tuple[float, float, float, float]:
 def rot_from_quat(qw, qx, qy, qz) -> tuple:
     """R_IB(q) as a row-major 9-tuple (body FRD -> NED): the one R(q) formula of the tree.
 
-    A scalar core: the plant's kernels call it compiled (they register it, `jit.jitable`; this
-    module stays free of numba's import cost), everything else as plain Python. Every caller
-    depends on this exact operation order (bit-identical results): do not reorder.
+    A scalar core: kernels call its compiled twin (`jit.twins(..., inline=("rot_from_quat",
+    ...))` in the kernel's module; this one stays free of numba's import cost), everything else
+    this plain function. Every caller depends on this exact operation order (bit-identical
+    results): do not reorder.
     """
     xx, yy, zz = qx * qx, qy * qy, qz * qz
     xy, xz, yz = qx * qy, qx * qz, qy * qz
