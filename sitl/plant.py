@@ -96,13 +96,6 @@ def _rigid_constants(veh: Vehicle) -> tuple[float, ...]:
     )
 
 
-def _ground_reaction(az, contact):
-    """In contact the ground's reaction cancels a net downward acceleration az (m/s^2, NED)."""
-    if contact and az > 0.0:
-        return 0.0
-    return az
-
-
 def _deriv_core(y, nu, drag, wind, contact, K):
     """The rigid-body right-hand side: (v', q', w') of y = (v NED m/s, q wxyz, w body rad/s).
 
@@ -132,7 +125,7 @@ def _deriv_core(y, nu, drag, wind, contact, K):
     ax = (r00 * fx + r01 * fy + r02 * fz) * inv_m
     ay = (r10 * fx + r11 * fy + r12 * fz) * inv_m
     az = (r20 * fx + r21 * fy + r22 * fz) * inv_m + g
-    az = _ground_reaction(az, contact)
+    az = 0.0 if contact and az > 0.0 else az  # the ground's reaction cancels a net downward force
     # (3): J w' = -w x J w + M_p + M_rd - d w;  M_rd,z = sum r_i x F_rd,i
     hx = j00 * wx + j01 * wy + j02 * wz
     hy = j10 * wx + j11 * wy + j12 * wz
@@ -458,7 +451,7 @@ def _step(W, P, ub, n, contact, tilted):
 _TWINS = jit.twins(
     globals(),
     compiled=("_step", "_run", "_outputs", "_shape_command", "_substeps"),
-    inline=("rot_from_quat", "_deriv_core", "_ground_reaction", "_stage", "_rk4_core",
+    inline=("rot_from_quat", "_deriv_core", "_stage", "_rk4_core",
             "_sums_core", "_drag_core", "_specific_force_core", "_cos_tilt"),
 )  # fmt: skip
 _STEP_J, _RUN_J, _OUTPUTS_J = (_TWINS.get(k) for k in ("_step", "_run", "_outputs"))

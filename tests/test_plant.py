@@ -155,11 +155,9 @@ def test_deriv_core_matches_the_numpy_reference_of_eqs_1_to_3():
 )
 def test_the_reference_comparison_fails_on_a_deliberately_broken_derivative(old, new):
     src = inspect.getsource(plant_mod._deriv_core)
-    assert src.count(old) == 1 or old == "az > 0.0"
+    assert src.count(old) == 1
     ns = dict(vars(plant_mod))
     exec(src.replace(old, new), ns)  # noqa: S102
-    if old == "az > 0.0":  # the clamp lives in _ground_reaction
-        exec(inspect.getsource(plant_mod._ground_reaction).replace(old, new), ns)  # noqa: S102
     assert _deriv_error(ns["_deriv_core"]) > 1e6 * DERIV_RTOL
 
 
