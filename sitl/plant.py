@@ -542,10 +542,24 @@ class Plant:
         self._lam = [1.0] * N_ROTORS
         self._kD = veh.rotor_drag_k_D_N_s_m
 
-        # -- the kernel buffers (numpy for numba, lists for CPython) and kernels ---------------
         self._compiled = jit.use_jit()
         self._kernels = _COMPILED if self._compiled else _PURE
-        P = self._P = jit.new_buffer(_P, self._compiled)
+        self._P = self._params(veh)
+        self._W = self._work([px, py, pz, vx, vy, vz, *q, wx, wy, wz], u0)
+        self._ub = np.zeros(N_ROTORS) if self._compiled else None  # commands for numba
+        self._stale = None if self._compiled else self._W  # `_values` after W changed: _vals
+        self._values = self._stale
+        self._outputs_valid = False  # deriv, sf, rotor, nu of W at the current state
+        self._h = None  # the substep h of W's h, e_half, e_full
+        self._events: list[dict] = []
+        self._crashed = False
+        self._tilted = self._tilt_cos() < 0.0
+        if self._tilted:
+            self._record("crash", 0.0, None)
+
+    def _params(self, veh: Vehicle):
+        """The kernel's parameter buffer _P (numpy for numba, a list for CPython)."""
+        P = jit.new_buffer(_P, self._compiled)
         P[_P.K : _P.K + 22] = _rigid_constants(veh)
         P[_P.B : _P.B + 24] = veh.B_nu_omega.ravel().tolist()
         P[_P.R : _P.R + 18] = _rotor_geometry(veh)
@@ -559,24 +573,19 @@ class Plant:
         # a compiled call makes the outputs for ~0.3 us; under CPython they wait to be read
         self._eager_outputs = self._compiled
         P[_P.eager] = 1.0 if self._eager_outputs else 0.0
-        W = self._W = jit.new_buffer(_W, self._compiled)
-        W[_W.s : _W.s + 13] = [px, py, pz, vx, vy, vz, *q, wx, wy, wz]
+        return P
+
+    def _work(self, s0, u0):
+        """The kernel's state and work buffer _W at the initial state s0 (13), rotor speeds^2 u0."""
+        W = jit.new_buffer(_W, self._compiled)
+        W[_W.s : _W.s + 13] = s0
         W[_W.u : _W.u + 6] = u0
         W[_W.u_cmd : _W.u_cmd + 6] = u0
         if self._wind is not None:
             W[_W.wind : _W.wind + 3] = self._wind.wind_ned_m_s
         W[_W.t] = 0.0
         W[_W.e] = 1.0
-        self._ub = np.zeros(N_ROTORS) if self._compiled else None  # commands for numba
-        self._stale = None if self._compiled else W  # `_values` after W changed, see _vals
-        self._values = self._stale
-        self._outputs_valid = False  # deriv, sf, rotor, nu of W at the current state
-        self._h = None  # the substep h of W's h, e_half, e_full
-        self._events: list[dict] = []
-        self._crashed = False
-        self._tilted = self._tilt_cos() < 0.0
-        if self._tilted:
-            self._record("crash", 0.0, None)
+        return W
 
     # -- buffer access ------------------------------------------------------------------------
     def _vals(self) -> list:
