@@ -550,7 +550,7 @@ class Plant:
         self._stale = None if self._compiled else self._W  # `_values` after W changed: _vals
         self._values = self._stale
         self._outputs_valid = False  # deriv, sf, rotor, nu of W at the current state
-        self._h = None  # the substep h of W's h, e_half, e_full
+        self._h = None  # (h, T_act_s) of W's h, e_half, e_full
         self._events: list[dict] = []
         self._crashed = False
         self._tilted = self._tilt_cos() < 0.0
@@ -649,7 +649,7 @@ class Plant:
         self._outputs_valid = False
         self._substep_loop(ub, n, h)
         self._outputs_valid = self._eager_outputs
-        self._values = self._stale
+        self._changed()
 
     def _checked_command(self, u_bar):
         """u_bar as the kernel's (15) takes it: 6 finite floats, a list (CPython) or a float64
@@ -679,27 +679,27 @@ class Plant:
     def _motor_decay(self, h: float) -> None:
         """The substep h and the motor lag over h/2 and h, exp(-h / (2 T_act)), exp(-h / T_act),
         into W when h changes (exp stays in Python: both modes use the same libm value)."""
-        if self._h != h:
+        if self._h != (h, self.T_act_s):
             e_half = math.exp(-0.5 * h / self.T_act_s)
             W = self._W
             W[_W.h], W[_W.e_half], W[_W.e_full] = h, e_half, e_half * e_half
-            self._h = h
+            self._h = (h, self.T_act_s)
 
     def _substep_loop(self, ub, n: int, h: float) -> None:
         """n substeps of h: kernel calls, and between them what needs Python (the wind sample
         before each substep in wind; contact and events at a substep the kernel left)."""
-        step, run, _ = self._kernels
+        k_step, k_run, _ = self._kernels
         W, P = self._W, self._P
         if self._wind is not None:
             self._sample_wind(h)
-        done = step(W, P, ub, n, self._on_ground, self._tilted)
+        done = k_step(W, P, ub, n, self._on_ground, self._tilted)
         while done < n:  # stopped early: one substep per call in wind, or an event
             if W[_W.pending] != 0.0:  # substep `done` reached the ground, is in contact or tilts
                 self._finish_substep(h)
                 done += 1
             if self._wind is not None and done < n:
                 self._sample_wind(h)
-            done += run(W, P, n - done, self._on_ground, self._tilted)  # n - done may be 0
+            done += k_run(W, P, n - done, self._on_ground, self._tilted)  # n - done may be 0
 
     def _sample_wind(self, h: float) -> None:
         """The wind over the next substep, from the state and wind of the one before."""
