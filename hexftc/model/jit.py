@@ -32,6 +32,7 @@ import hashlib
 import math
 import os
 import sys
+import types
 from pathlib import Path
 
 _ROOT = Path(__file__).resolve().parent.parent.parent
@@ -109,6 +110,31 @@ def core(fn):
         register_jitable(fn)
     fn.hexftc_core = True
     return fn
+
+
+def twins(namespace: dict, compiled, inline=()) -> dict:
+    """Compiled twins of functions of one module, the same source as the plain ones.
+
+    namespace: the module's globals(); compiled, inline: names of its functions. Each twin is a
+    copy of a function (same code object) whose globals resolve these names to the other twins,
+    so a compiled kernel calls compiled cores, while the module's own names stay the plain
+    functions CPython runs (HEXFTC_JIT=0, or a component built with ENABLED off). `compiled`
+    twins are compiled on their own (cached, as `njit`); `inline` twins are inlined into their
+    callers at numba IR level (small cores in hot loops: numba does not inline across compiled
+    functions, and inlining overloads instead compiles several times slower). A function from
+    another module (e.g. `rotation.rot_from_quat`) keeps its own globals: it must call nothing.
+    Returns {name: dispatcher} for `compiled` ({} without numba).
+    """
+    if _numba is None:
+        return {}
+    ns = dict(namespace)
+    for name in (*inline, *compiled):
+        fn = namespace[name]
+        g = ns if fn.__globals__ is namespace else fn.__globals__
+        twin = types.FunctionType(fn.__code__, g, fn.__name__, fn.__defaults__, fn.__closure__)
+        twin.__qualname__, twin.__doc__ = fn.__qualname__, fn.__doc__
+        ns[name] = _numba.njit(inline="always")(twin) if name in inline else njit(twin)
+    return {name: ns[name] for name in compiled}
 
 
 def use_jit() -> bool:
