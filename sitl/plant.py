@@ -1,16 +1,16 @@
-"""Hexacopter plant: rigid body (1)-(3), first-order motors, effectiveness (14), drag, ground.
+"""Hexacopter plant: rigid body eqs. (1)-(3), first-order motors, effectiveness eq. (14), drag.
 
 Pure and deterministic: numbers in, numbers out; the only randomness is the wind's seeded noise.
 
 State: position_ned_m, velocity_ned_m_s, quaternion_wxyz (body FRD -> NED), omega_body_rad_s,
 and the squared rotor speeds u_i = omega_i^2. Model (see docs/plant.md):
 
-    x' = v                                                          (2)
-    m v' = R (F_prop + F_rd + F_fus) + m g e_z  (+ ground reaction)   (1)
-    J w' = -w x J w + M_prop + M_rd - d_rot w                         (3)
+    x' = v                                                          eq. (2)
+    m v' = R (F_prop + F_rd + F_fus) + m g e_z  (+ ground reaction)   eq. (1)
+    J w' = -w x J w + M_prop + M_rd - d_rot w                         eq. (3)
     q' = q (x) (0, w) / 2
-    (T, L, M, N) = B_nu_omega Lambda u,  F_prop = (0, 0, -T)          (5), (14)
-    u_i' = (u_cmd,i - u_i) / T_act,  u_cmd = u_bar_to_u(clip(u_bar, 0, 1))   (15)
+    (T, L, M, N) = B_nu_omega Lambda u,  F_prop = (0, 0, -T)          eqs. (5), (14)
+    u_i' = (u_cmd,i - u_i) / T_act,  u_cmd = u_bar_to_u(clip(u_bar, 0, 1))   eq. (15)
     F_rd,i = -k_D lambda_i omega_i v_perp,i at hub r_i (RotorS' rotor drag)
     F_fus = -c |v_air| v_air
 
@@ -29,7 +29,7 @@ first contact (vertical speed at the crossing), crash if that speed > crash_impa
 whenever the tilt passes 90 deg (R_33 < 0), in the air or on the ground.
 
 One source (hexftc.model.jit): the physics is scalar cores (`_deriv_core`, `_rk4_core`, ...) and
-the substep loop is one kernel (`_run`, entered through `_step` with the command shaping (15)),
+the substep loop is one kernel (`_run`, entered through `_step` with the command shaping eq. (15)),
 compiled by numba or run unchanged by CPython (HEXFTC_JIT=0), on the flat buffers `_P`
 (parameters) and `_W` (state and work). `Plant.step` calls the kernel the same way in both modes;
 the kernel returns where Python is needed: before each substep in wind (the Dryden noise is
@@ -99,7 +99,7 @@ def _rigid_constants(veh: Vehicle) -> tuple[float, ...]:
 def _deriv_core(y, nu, drag, wind, contact, K):
     """The rigid-body right-hand side: (v', q', w') of y = (v NED m/s, q wxyz, w body rad/s).
 
-    nu = (T N, L, M, N N m) propulsion, (5) and (14); drag = rotor-drag sums (C = sum c_i,
+    nu = (T N, L, M, N N m) propulsion, eqs. (5) and (14); drag = rotor-drag sums (C = sum c_i,
     Cx = sum c_i r_x,i, Cy = sum c_i r_y,i, Crr = sum c_i |r_i|^2, c_i = k_D lambda_i omega_i,
     N s/m); wind NED (m/s); contact: on the ground (the reaction cancels a net downward force);
     K = _rigid_constants(vehicle). Returns the 10 derivatives.
@@ -120,13 +120,13 @@ def _deriv_core(y, nu, drag, wind, contact, K):
     f = -c_fus * math.sqrt(bx * bx + by * by + bz * bz)
     fx = (f - C) * bx + wz * Cy
     fy = (f - C) * by - wz * Cx
-    fz = f * bz - T  # thrust along -z_B, (1) with t = -T z_B
-    # (1): m v' = R F + m g
+    fz = f * bz - T  # thrust along -z_B, eq. (1) with t = -T z_B
+    # eq. (1): m v' = R F + m g
     ax = (r00 * fx + r01 * fy + r02 * fz) * inv_m
     ay = (r10 * fx + r11 * fy + r12 * fz) * inv_m
     az = (r20 * fx + r21 * fy + r22 * fz) * inv_m + g
     az = 0.0 if contact and az > 0.0 else az  # the ground's reaction cancels a net downward force
-    # (3): J w' = -w x J w + M_p + M_rd - d w;  M_rd,z = sum r_i x F_rd,i
+    # eq. (3): J w' = -w x J w + M_p + M_rd - d w;  M_rd,z = sum r_i x F_rd,i
     hx = j00 * wx + j01 * wy + j02 * wz
     hy = j10 * wx + j11 * wy + j12 * wz
     hz = j20 * wx + j21 * wy + j22 * wz
@@ -156,7 +156,7 @@ def _stage(y, a, k):
 
 
 def _rk4_core(s, h, nu0, nu_m, nu1, drag0, drag_m, drag1, wind, contact, K):
-    """One classical RK4 step of h (s): (2) and _deriv_core at the stage times 0, h/2, h/2, h.
+    """One classical RK4 step of h (s): eq. (2) and _deriv_core at the stage times 0, h/2, h/2, h.
 
     s: the 13-state (p, v, q, w); nu*, drag*: propulsion and rotor-drag sums at the stage times
     0, h/2, h. Returns the new 13-state, quaternion not yet renormalised.
@@ -172,24 +172,24 @@ def _rk4_core(s, h, nu0, nu_m, nu1, drag0, drag_m, drag1, wind, contact, K):
     k4 = _deriv_core(y4, nu1, drag1, wind, contact, K)
     h6 = h / 6.0
     return (
-        s[0] + h6 * (y1[0] + 2.0 * (y2[0] + y3[0]) + y4[0]),  # (2): x' = v
+        s[0] + h6 * (y1[0] + 2.0 * (y2[0] + y3[0]) + y4[0]),  # eq. (2): x' = v
         s[1] + h6 * (y1[1] + 2.0 * (y2[1] + y3[1]) + y4[1]),
         s[2] + h6 * (y1[2] + 2.0 * (y2[2] + y3[2]) + y4[2]),
-        y1[0] + h6 * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]),  # (1)
+        y1[0] + h6 * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]),  # eq. (1)
         y1[1] + h6 * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]),
         y1[2] + h6 * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]),
         y1[3] + h6 * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]),  # q
         y1[4] + h6 * (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4]),
         y1[5] + h6 * (k1[5] + 2.0 * (k2[5] + k3[5]) + k4[5]),
         y1[6] + h6 * (k1[6] + 2.0 * (k2[6] + k3[6]) + k4[6]),
-        y1[7] + h6 * (k1[7] + 2.0 * (k2[7] + k3[7]) + k4[7]),  # (3)
+        y1[7] + h6 * (k1[7] + 2.0 * (k2[7] + k3[7]) + k4[7]),  # eq. (3)
         y1[8] + h6 * (k1[8] + 2.0 * (k2[8] + k3[8]) + k4[8]),
         y1[9] + h6 * (k1[9] + 2.0 * (k2[9] + k3[9]) + k4[9]),
     )
 
 
 def _sums_core(lam, u, B):
-    """(T, L, M, N) = B_nu_omega Lambda u, (5) and (14), unrolled over the six rotors.
+    """(T, L, M, N) = B_nu_omega Lambda u, eqs. (5) and (14), unrolled over the six rotors.
 
     lam (6), u (6 squared speeds, (rad/s)^2), B = B_nu_omega row-major (24). Same operation
     order as a loop accumulating from 0.0 (so bit-identical to it).
@@ -274,7 +274,7 @@ _P = jit.layout(
     u_min=6,  # (rad/s)^2
     u_span=6,  # u_max - u_min, (rad/s)^2
     k_D=1,  # N s/m
-    lam=6,  # effectiveness (14)
+    lam=6,  # effectiveness eq. (14)
     kl=6,  # k_D lambda_i, N s/m
     z_ground=1,  # ground_z_m (NED, m)
     per_substep=1,  # 1.0: one substep per kernel call (in wind: sampled in Python between them)
@@ -295,7 +295,7 @@ _W = jit.layout(
     h=1,  # substep (s), and the motor decay over h/2 and h (set by the shell, Plant._motor_decay)
     e_half=1,
     e_full=1,
-    u_cmd=6,  # (15), held over the step, (rad/s)^2
+    u_cmd=6,  # eq. (15), held over the step, (rad/s)^2
     du=6,  # u - u_cmd at the step's start: u(tau) = u_cmd + du exp(-tau / T_act)
     nu_cmd=4,  # B_nu_omega Lambda u_cmd
     nu_du=4,  # B_nu_omega Lambda du
@@ -317,8 +317,8 @@ _ZERO6 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 def _shape_command(W, P, ub):
-    """(15) u_cmd = u_min + (u_max - u_min) clip(u_bar, 0, 1), held over the step; the motor lag's
-    du = u - u_cmd; their B-sums (5), (14); the rotor-drag sums at the step's start."""
+    """u_cmd = u_min + (u_max - u_min) clip(u_bar, 0, 1) (eq. (15)), held over the step; the lag's
+    du = u - u_cmd; their B-sums eqs. (5), (14); the rotor-drag sums at the step's start."""
     o_min, o_span, o_cmd, o_du, o_u = _P.u_min, _P.u_span, _W.u_cmd, _W.du, _W.u
     for i in range(6):
         x = ub[i]
@@ -381,7 +381,7 @@ def _substeps(W, P, m, contact, tilted):
             )  # fmt: skip
         sn = _rk4_core(
             s, h,
-            (Tc + dT * e0, Lc + dL * e0, Mc + dM * e0, Nc + dN * e0),  # (5) at 0, h/2, h
+            (Tc + dT * e0, Lc + dL * e0, Mc + dM * e0, Nc + dN * e0),  # eq. (5) at 0, h/2, h
             (Tc + dT * em, Lc + dL * em, Mc + dM * em, Nc + dN * em),
             (Tc + dT * e1, Lc + dL * e1, Mc + dM * e1, Nc + dN * e1),
             drag0, drag_m, drag1, wind, contact, K,
@@ -441,7 +441,7 @@ def _run(W, P, n_left, contact, tilted):
 
 
 def _step(W, P, ub, n, contact, tilted):
-    """A step()'s first kernel call: (15) from the commands ub (6), then `_run` of its n."""
+    """A step()'s first kernel call: eq. (15) from the commands ub (6), then `_run` of its n."""
     _shape_command(W, P, ub)
     return _run(W, P, n, contact, tilted)
 
@@ -464,7 +464,7 @@ class Plant:
 
     Construction: see the keyword list below; `wind` is None (still air), a `Wind`, or a dict of
     `Wind` keyword arguments (its seed defaults to this plant's `seed`).
-    `step(u_bar, dt_s)` advances dt_s seconds holding the six normalised commands u_bar (15).
+    `step(u_bar, dt_s)` advances dt_s seconds holding the six normalised commands u_bar eq. (15).
     """
 
     def __init__(
@@ -576,7 +576,8 @@ class Plant:
         return P
 
     def _work(self, s0, u0):
-        """The kernel's state and work buffer _W at the initial state s0 (13), rotor speeds^2 u0."""
+        """The kernel's state and work buffer _W at the initial state s0 (13 values), rotor speeds^2
+        u0."""
         W = jit.new_buffer(_W, self._compiled)
         W[_W.s : _W.s + 13] = s0
         W[_W.u : _W.u + 6] = u0
@@ -611,9 +612,9 @@ class Plant:
             self._changed()
         return self._vals()
 
-    # -- effectiveness (14) -------------------------------------------------------------------
+    # -- effectiveness eq. (14) -------------------------------------------------------------------
     def set_effectiveness(self, rotor: int, value: float) -> None:
-        """Set lambda of `rotor` (1..6) to `value` in [0, 1]; scales its thrust and drag, (14)."""
+        """Set lambda of `rotor` (1..6) to `value` in [0, 1] (eq. (14)): its thrust and drag."""
         if isinstance(rotor, bool) or not isinstance(rotor, (int, np.integer)):
             raise ValueError(f"rotor = {rotor!r} must be an integer 1..6")
         if not 1 <= rotor <= N_ROTORS:
@@ -652,7 +653,7 @@ class Plant:
         self._changed()
 
     def _checked_command(self, u_bar):
-        """u_bar as the kernel's (15) takes it: 6 finite floats, a list (CPython) or a float64
+        """u_bar as the kernel's eq. (15) takes it: 6 finite floats, a list (CPython) or a float64
         array (compiled); ValueError naming the entry otherwise. A float64 (6,) array is the
         fast path (the controller's output)."""
         fast = type(u_bar) is np.ndarray and u_bar.dtype == np.float64 and u_bar.shape == (6,)
@@ -827,7 +828,7 @@ class Plant:
 
     @property
     def omega_dot_body_rad_s2(self) -> tuple[float, float, float]:
-        """Angular acceleration (rad/s^2, body) at the current state, from (3)."""
+        """Angular acceleration (rad/s^2, body) at the current state, from eq. (3)."""
         return tuple(self._view()[_OMEGA_DOT])
 
     @property

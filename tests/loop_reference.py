@@ -70,7 +70,7 @@ def thrust_limits(a, up_min, up_max, max_tilt_deg, a_max):
 
 
 def position_step(state: dict, x_c, x, v, dt_s: float, cfg) -> tuple[np.ndarray, dict]:
-    """One period of PositionLoop: eq. (6) and (7), the limits, conditional integration of
+    """One period of PositionLoop: eqs. (6) and (7), the limits, conditional integration of
     e_xi (bounded by integral_limit / K_i) and the reference model by semi-implicit Euler.
     state: x_d, v_d, e_xi (3,) each. Returns (a_c, new state incl. vdot_d and limited)."""
     w, z = np.asarray(cfg.ref_omega_n_rad_s), np.asarray(cfg.ref_zeta)

@@ -5,8 +5,8 @@ sitl/plant.py, for tests/test_plant.py to compare `sitl.plant._deriv_core` again
 Frames: NED inertial, FRD body, q = (w, x, y, z) maps body to NED. Per rotor i at r_i (FRD),
 effectiveness lambda_i, squared speed u_i = omega_i^2:
 
-    thrust       f_T,i = (0, 0, -k_T lambda_i u_i) at r_i                            (5), (14)
-    yaw reaction M_Q,i = (0, 0, s_i k_M lambda_i u_i)                                (5), (14)
+    thrust       f_T,i = (0, 0, -k_T lambda_i u_i) at r_i                            eqs. (5), (14)
+    yaw reaction M_Q,i = (0, 0, s_i k_M lambda_i u_i)                                eqs. (5), (14)
     rotor drag   f_D,i = -k_D lambda_i omega_i P (v_a + w x r_i) at r_i   (RotorS' rotor drag)
     fuselage     F_fus = -c |v_a| v_a
 
@@ -15,7 +15,7 @@ with v_a = R^T (v - wind) the body air velocity and P = diag(1, 1, 0) the rotor 
     (2)  x' = v
     (1)  m v' = R F_B + m g e_z,   F_B = sum_i (f_T,i + f_D,i) + F_fus
          (on the ground a net downward v'_z is cancelled by the normal reaction)
-    (3)  J w' = -w x J w + sum_i (r_i x (f_T,i + f_D,i) + M_Q,i) - d_rot w
+    eq. (3)  J w' = -w x J w + sum_i (r_i x (f_T,i + f_D,i) + M_Q,i) - d_rot w
          q' = q (x) (0, w) / 2
 
 R(q) here is the Euler-Rodrigues form R = (w^2 - e.e) I + 2 e e^T + 2 w [e]_x (e the vector
@@ -57,7 +57,7 @@ def quat_product(p, q) -> np.ndarray:
 
 
 def derivative(veh, v, q, w, u, lam, wind_ned=(0.0, 0.0, 0.0), contact=False) -> Derivative:
-    """The right-hand side of (1), (3) and q' for `veh` (a hexftc.model.vehicle.Vehicle).
+    """The right-hand side of eqs. (1), (3) and q' for `veh` (a hexftc.model.vehicle.Vehicle).
 
     v NED (m/s), q wxyz, w body (rad/s), u (6) squared rotor speeds ((rad/s)^2), lam (6)
     effectiveness, wind NED (m/s), contact: resting on the ground.

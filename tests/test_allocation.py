@@ -1,4 +1,5 @@
-"""Allocators (section 4.1): cost (17), gradient (18), and each method against reference solvers."""
+"""Allocators (section 4.1): cost eq. (17), gradient eq. (18), each method against reference
+solvers."""
 
 from __future__ import annotations
 
@@ -60,7 +61,7 @@ def converge(alloc, nu_d, lam, calls):
     return u
 
 
-# -- the problem: (15)-(18) -------------------------------------------------------------------
+# -- the problem: eqs. (15)-(18) -------------------------------------------------------------------
 
 
 def test_attainable_range_matches_errata():
@@ -113,11 +114,11 @@ def test_nu_achieved_is_B_lambda_u():
     alloc = make_allocator("wls")
     u_bar = np.linspace(0.1, 0.9, 6)
     lam = lam_with(2, 0.3)
-    u = V.u_min + (V.u_max - V.u_min) * u_bar  # (15)
+    u = V.u_min + (V.u_max - V.u_min) * u_bar  # eq. (15)
     np.testing.assert_allclose(alloc.nu_achieved(u_bar, lam), V.B_nu_omega @ (lam * u))
 
 
-# -- newton is the true minimum of (17) --------------------------------------------------------
+# -- newton is the true minimum of eq. (17) --------------------------------------------------------
 
 
 @pytest.mark.parametrize("lam", [lam_with(), lam_with(2, 0.3), lam_with(2, 0.0)])
@@ -149,7 +150,7 @@ def test_paper_warm_started_reaches_nu_d(lam):
     u = converge(alloc, nu, lam, 300)
     err = np.linalg.norm(alloc.nu_achieved(u, lam) - nu) / np.linalg.norm(nu)
     assert err < 1e-3
-    # and it is (17)'s minimiser, not just any command that matches nu_d
+    # and it is eq. (17)'s minimiser, not just any command that matches nu_d
     u_ref = converge(make_allocator("newton", max_iter=100, tol=1e-22), nu, lam, 1)
     assert P.cost(u, nu, lam) <= P.cost(u_ref, nu, lam) * (1 + 1e-2)
 
@@ -173,7 +174,7 @@ def test_errata4_literal_si_version_never_accepts_a_step():
 # -- everyone against lsq_linear ---------------------------------------------------------------
 
 # Bounds measured on this case set (seed 7): wls reaches the bvls optimum (ratio 1.000); the
-# barrier of (17) (mu = 1e-4) keeps u_bar off the bounds (ERRATA 9): r'W r up to 3.9x the
+# barrier of eq. (17) (mu = 1e-4) keeps u_bar off the bounds (errata 9): r'W r up to 3.9x the
 # optimum's on unattainable demands and up to 0.005 on attainable ones (optimum 0); pinv has no
 # prioritisation and misses by a factor > 10 at the median under a failure.
 BARRIER_RATIO, BARRIER_ABS = 5.0, 0.01

@@ -1,4 +1,4 @@
-"""Attitude loop (9)-(12) and the ERRATA items 1-3: each literal version fails, ours flies."""
+"""Attitude loop eqs. (9)-(12) and the errata items 1-3: each literal version fails, ours flies."""
 
 from __future__ import annotations
 
@@ -62,7 +62,7 @@ def test_reference_model_converges_to_command_almost_globally():
 
 
 def test_omega_dot_d_matches_finite_difference_of_omega_d():
-    # The analytic derivative of omega_d in (12) against a numerical one along a transient in
+    # The analytic derivative of omega_d in eq. (12) against a numerical one along a transient in
     # which the body really rotates with omega (rigid body, no motor lag, small step).
     v = Vehicle()
     loop = AttitudeLoop(v.J, AttitudeConfig(), mass_kg=v.mass_kg)
@@ -100,7 +100,7 @@ def test_position_loop_hover_output_and_limits():
 
 
 def test_position_error_dynamics_are_those_of_8():
-    # Closed loop with a perfect thrust vector: x'' = a_c + g; tracking error decays like (8).
+    # Closed loop with a perfect thrust vector: x'' = a_c + g; tracking error decays like eq. (8).
     pl = PositionLoop(PositionConfig())
     x, v = np.array([0.0, 0.0, -10.0]), np.zeros(3)
     pl.reset(tuple(x))

@@ -1,4 +1,4 @@
-"""AVCS (14) slices against an independent LP support function over the input box."""
+"""AVCS eq. (14) slices against an independent LP support function over the input box."""
 
 import numpy as np
 import pytest

@@ -93,7 +93,7 @@ def test_quick_json_schema(quick_json):
 
 
 def test_quick_json_consistent(quick_json):
-    """Known facts the numbers must reproduce: newton is the minimiser of (17) that the
+    """Known facts the numbers must reproduce: newton is the minimiser of eq. (17) that the
     reference is (ratio 1), wls reaches the lsq_linear optimum, pinv is never worse than pinv,
     the worst phase is the one reported, and the components fit inside the total."""
     a = quick_json["allocation"]
@@ -186,8 +186,8 @@ def test_quality_definitions():
 
 
 def test_compatibility_per_case_bounds():
-    """r_both lies between the lsq_linear optimum and the (17) minimiser's r'Wr, meets the cost
-    constraint, sits on it where active, and SLSQP from the (17) minimiser finds the same."""
+    """r_both lies between the lsq_linear optimum and the eq. (17) minimiser's r'Wr, meets the cost
+    constraint, sits on it where active, and SLSQP from the eq. (17) minimiser finds the same."""
     import alloc_quality as aq
 
     v = Vehicle()

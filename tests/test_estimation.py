@@ -1,4 +1,4 @@
-"""Tests of the rotor-effectiveness estimator (section 4.2, ERRATA 5-7).
+"""Tests of the rotor-effectiveness estimator (section 4.2, errata 5-7).
 
 Synthetic data come straight from the estimator's model: rotor state U follows the command with
 the same first-order lag, body rates are integrated from B_y_omega U lambda (so the gyro
@@ -149,7 +149,7 @@ def test_random_and_absurd_inputs_stay_in_band_and_finite():
 
 # -- the model path --------------------------------------------------------------------------------
 def test_filtered_signals_satisfy_eq_19():
-    """y_f = B_y U_f lambda (19) on noise-free model data: the derivative, the gyroscopic term,
+    """y_f = B_y U_f lambda eq. (19) on noise-free model data: the derivative, the gyroscopic term,
     the actuator model and the two filters are mutually consistent."""
     est = EffectivenessEstimator(config=cfg(y_weights=(1.0, 1.0, 1.0, 1.0)))
     lam = LAM_3_AT_03
@@ -259,7 +259,7 @@ def test_no_excitation_leaves_the_unobservable_part_unchanged():
     assert np.abs(R.T @ (lam_hat[-1] - lam)).max() < 0.25 * np.abs(R.T @ err0).max()
 
 
-# -- ERRATA ----------------------------------------------------------------------------------------
+# -- errata ----------------------------------------------------------------------------------------
 def test_errata_5_literal_gain_diverges_where_normalised_converges():
     res = {}
     for mode in ("literal", "normalised"):

@@ -3,8 +3,8 @@ errata 5 (tests/reference_estimation.py), step by step over a recorded flight (h
 fails at 5 s: sitl/scenarios/rotor_fail.toml, 9 s, 3001 steps), on the pure and the compiled
 path.
 
-The signal path (actuator model, output y, filters (19)) is integrated by the reference on its
-own from the same inputs; the update law (20)-(23) is evaluated by the reference from the
+The signal path (actuator model, output y, filters eq. (19)) is integrated by the reference on its
+own from the same inputs; the update law eqs. (20)-(23) is evaluated by the reference from the
 kernel's lam_hat before the step and its history stack after the recording rule (the recording
 decisions are the numpy code's own, tested in tests/test_estimation.py).
 

@@ -133,7 +133,7 @@ def test_attitude_inputs_cover_the_branches(monkeypatch):
     ],
 )
 def test_attitude_closed_loop_trajectories_identical(monkeypatch, name, kwargs):
-    # The ERRATA and spin-lag flights of tests/test_attitude.py, closed loop with motor lag.
+    # The errata and spin-lag flights of tests/test_attitude.py, closed loop with motor lag.
     monkeypatch.setattr(jit, "ENABLED", False)
     pure = fly_attitude(ATT_CONFIGS[name], **kwargs)
     monkeypatch.setattr(jit, "ENABLED", True)

@@ -145,9 +145,9 @@ def test_deriv_core_matches_the_numpy_reference_of_eqs_1_to_3():
 @pytest.mark.parametrize(
     "old, new",
     [
-        ("r01 * fy", "r10 * fy"),  # R and R^T mixed up in (1)
+        ("r01 * fy", "r10 * fy"),  # R and R^T mixed up in eq. (1)
         ("- wz * Crr", ""),  # rotor-drag yaw damping dropped
-        ("- (wy * hz - wz * hy)", "+ (wy * hz - wz * hy)"),  # gyroscopic sign in (3)
+        ("- (wy * hz - wz * hy)", "+ (wy * hz - wz * hy)"),  # gyroscopic sign in eq. (3)
         ("f = -c_fus *", "f = c_fus *"),  # fuselage drag pushes
         ("0.5 * (qw * wy - qx * wz + qz * wx)", "0.5 * (qw * wy + qx * wz - qz * wx)"),  # q'
         ("az > 0.0", "az < 0.0"),  # the ground holds the vehicle up instead of down
@@ -234,7 +234,7 @@ def test_killing_a_rotor_in_hover_gives_the_moment_B_predicts(rotor):
     p.step([veh.u_bar_hover] * 6, 0.01)
     np.testing.assert_allclose(p.omega_dot_body_rad_s2, 0.0, atol=1e-10)
     p.set_effectiveness(rotor, 0.0)
-    lost = -veh.B_nu_omega[1:, rotor - 1] * veh.omega_hover_rad_s**2  # moment change (14)
+    lost = -veh.B_nu_omega[1:, rotor - 1] * veh.omega_hover_rad_s**2  # moment change eq. (14)
     wdot = np.array(p.omega_dot_body_rad_s2)
     np.testing.assert_allclose(wdot, veh.J_inv @ lost, rtol=1e-12, atol=1e-12)
     for axis in range(3):

@@ -1,4 +1,4 @@
-"""The one vehicle model: B_nu_omega against the paper's matrix (5), (15)-(16), overrides."""
+"""The one vehicle model: B_nu_omega against the paper's matrix eqs. (5), (15)-(16), overrides."""
 
 from __future__ import annotations
 
@@ -34,7 +34,7 @@ def test_hover_and_normalisation_15_16():
     u = v.u_bar_to_u(u_bar)
     np.testing.assert_allclose(v.u_to_u_bar(u), u_bar, atol=1e-15)
     lam = np.array([1.0, 1.0, 0.3, 1.0, 0.0, 1.0])
-    # (16): nu - nu_offset = B S Lambda u_bar
+    # eq. (16): nu - nu_offset = B S Lambda u_bar
     np.testing.assert_allclose(
         v.B_nu_omega @ (lam * u) - v.nu_offset(lam), v.B_bar @ (lam * u_bar), rtol=1e-12
     )

@@ -5,7 +5,7 @@ hover, T in [0.6, 1.4] mg, L, M in +-1.5 N m, N in +-0.3 N m (attainable and una
 Cold: each demand alone after reset(). Warm: sequences of slowly varying demands (linear ramps
 between two random demands over 100 calls), warm-started over consecutive calls.
 
-(a) J (17) over the true minimum of (17) (newton, converged tight);
+(a) J eq. (17) over the true minimum of eq. (17) (newton, converged tight);
 (b) weighted residual r'W r (row-scaled) over the box-constrained optimum (lsq_linear, bvls);
 (c) per-call time (median, p99);  (d) for paper: fraction of calls accepting a step;
 (e) `compatibility`: can any allocator meet (a) J <= 1.05 J_min in >= 99 % of cases and (b)
@@ -89,7 +89,7 @@ def pct(x, q) -> float:
 VARIANTS = [
     ("paper", "paper", {}),
     ("paper(i_max=10)", "paper", {"i_max": 10}),  # Table 1
-    ("paper(i_max=10,SI)", "paper", {"i_max": 10, "row_scaling": False}),  # ERRATA 4
+    ("paper(i_max=10,SI)", "paper", {"i_max": 10, "row_scaling": False}),  # errata 4
     ("newton", "newton", {}),
     ("wls", "wls", {}),
     ("pinv", "pinv", {}),
@@ -97,12 +97,12 @@ VARIANTS = [
 
 
 def reference_allocator(v: Vehicle):
-    """The converged minimiser of (17) used as J_min (newton, 200 iterations, tol 1e-22)."""
+    """The converged minimiser of eq. (17) used as J_min (newton, 200 iterations, tol 1e-22)."""
     return make_allocator("newton", v, max_iter=200, tol=1e-22)
 
 
 def references(P: Problem, ref, cases) -> tuple[np.ndarray, np.ndarray]:
-    """(J_min, r_opt) per case (lam, nu_d): min of (17) from hover, and the lsq_linear r'Wr."""
+    """(J_min, r_opt) per case (lam, nu_d): min of eq. (17) from hover, and the lsq_linear r'Wr."""
     J_min, r_opt = [], []
     for lam, nu in cases:
         ref.reset()
@@ -147,7 +147,7 @@ def evaluate(alloc, mode: str, cold, warm, repeats: int = REPEATS) -> dict:
 
 
 def metrics(P: Problem, us, cases, J_min, r_opt) -> dict:
-    """Per-case arrays: J (17), r'Wr, and the masks used by the table (see the module doc)."""
+    """Per-case arrays: J eq. (17), r'Wr, and the masks used by the table (see the module doc)."""
     J = np.array([P.cost(u, nu, lam) for u, (lam, nu) in zip(us, cases, strict=True)])
     r = np.array([P.weighted_residual(u, nu, lam) for u, (lam, nu) in zip(us, cases, strict=True)])
     return {
@@ -162,9 +162,9 @@ def metrics(P: Problem, us, cases, J_min, r_opt) -> dict:
 # ------------------------------------------------------------------ can (a) and (b) hold together?
 # Per case (lam, nu_d): the smallest r'Wr any allocator can have while meeting (a) there,
 #     r_both = min r'Wr(u)  s.t.  J(u) <= (1 + COST_SLACK) J_min,  u in (0, 1)^6,
-# a convex problem (J of (17) is a quadratic plus a convex barrier). With multiplier lambda its
+# a convex problem (J of eq. (17) is a quadratic plus a convex barrier). With multiplier lambda its
 # KKT conditions say: the solution minimises 1/2 r'Wr + t B(u), t = lambda / (2 + lambda) in
-# [0, 1) (B the barrier of (17)), a point of the barrier's central path from the (17) minimiser
+# [0, 1) (B the barrier of eq. (17)), a point of the barrier's central path from the minimiser
 # (t = 1) to the lsq_linear optimum (t -> 0), along which J rises monotonically as t falls (the
 # dual function is concave). So r_both comes from a 1-D search in t with an exact inner Newton
 # solve, and every case carries a Lagrange-dual lower bound: for the minimiser u_t at t < 1,
@@ -203,9 +203,9 @@ def _path_newton(U, t, Q, q, c0, mu, max_iter=200, tau=0.99):
         u, Qa, tm = U[act], Q[act], tmu[act][:, None]
         ia, ib = 1.0 / (1.0 - u), 1.0 / u
         g_ls = np.einsum("nij,nj->ni", Qa, u) - q[act]
-        g = g_ls + tm * (ia**3 - ib**3)  # (18), barrier times t
+        g = g_ls + tm * (ia**3 - ib**3)  # eq. (18), barrier times t
         H = Qa.copy()
-        H[:, d6, d6] += 3.0 * tm * (ia**4 + ib**4)  # Hessian of (17), barrier times t
+        H[:, d6, d6] += 3.0 * tm * (ia**4 + ib**4)  # Hessian of eq. (17), barrier times t
         p = np.linalg.solve(H, -g[..., None])[..., 0]
         gp = np.sum(g * p, axis=1)
         Jb0 = 0.5 * tm[:, 0] * np.sum(ia**2 + ib**2, axis=1)
@@ -246,7 +246,7 @@ def _path_newton(U, t, Q, q, c0, mu, max_iter=200, tau=0.99):
 def min_residual_meeting_cost(P: Problem, cases, J_min, mu: float = DEFAULT_MU) -> dict:
     """Per case (lam, nu_d): r_both (module comment above) and its dual lower bound.
 
-    J_min: (n,) the minimum of (17) per case (`references`). Returns per-case arrays: "r_both"
+    J_min: (n,) the minimum of eq. (17) per case (`references`). Returns per-case arrays: "r_both"
     (r'Wr at a point with J <= 1.05 J_min: achievable), "r_lower" (the dual bound, <= r_both
     up to the inner solves' rounding; 0 where the constraint is inactive), "t"
     (path parameter at that point; 0 where the cost constraint is inactive down to t = 1e-12),
@@ -261,7 +261,7 @@ def min_residual_meeting_cost(P: Problem, cases, J_min, mu: float = DEFAULT_MU) 
     c = (1.0 + COST_SLACK) * np.asarray(J_min, dtype=float)
     c_in = c * (1.0 - 1e-12)  # aim just inside: the rounding of J cannot leave the set
 
-    def rho_J(U, i):  # r'Wr and J (17) of rows i
+    def rho_J(U, i):  # r'Wr and J eq. (17) of rows i
         r = nus[i] - (lam[i] * U) @ P.A.T
         rho = np.sum(P.W * r * r, axis=1)
         return rho, 0.5 * rho + 0.5 * mu * np.sum(1.0 / (1.0 - U) ** 2 + 1.0 / U**2, axis=1)
@@ -275,7 +275,7 @@ def min_residual_meeting_cost(P: Problem, cases, J_min, mu: float = DEFAULT_MU) 
 
     every = np.arange(n)
     U_hi, _ = _path_newton(np.full((n, 6), P.vehicle.u_bar_hover), np.ones(n), Q, q, c0, mu)
-    t_hi, t_lo, U_lo = np.ones(n), np.zeros(n), U_hi.copy()  # t = 1: the (17) minimiser
+    t_hi, t_lo, U_lo = np.ones(n), np.zeros(n), U_hi.copy()  # t = 1: the eq. (17) minimiser
     open_ = every
     for k in range(1, 13):  # bracket by decades, following the path from t = 1
         if open_.size:
@@ -388,7 +388,7 @@ def compatibility(P: Problem, cases, J_min, r_opt, ref, stride: int = 1, n_check
     ]
     pick = np.concatenate(pick) if pick else np.array([], dtype=int)
     out["solver"] = {
-        "method": "central path of (17)'s barrier, bisection in t, batched Newton; dual bound",
+        "method": "central path of eq. (17)'s barrier, bisection in t, batched Newton; dual bound",
         "max_relative_duality_gap": float(np.max(((rb - rl) / rb)[big], initial=0.0)),
         "undecided_cases": int(np.sum(inc & (rl <= thr))),  # the gap straddles the threshold
         "infeasible_outputs": int(np.sum(~sol["feasible"])),
@@ -400,7 +400,7 @@ def compatibility(P: Problem, cases, J_min, r_opt, ref, stride: int = 1, n_check
 
 
 def _slsqp(P: Problem, lam, nu, c: float, x0) -> np.ndarray:
-    """scipy SLSQP on min r'Wr s.t. J (17) <= c inside the box, from x0; analytic gradients."""
+    """scipy SLSQP on min r'Wr s.t. J eq. (17) <= c inside the box, from x0; analytic gradients."""
     from scipy.optimize import minimize
 
     la = np.clip(np.asarray(lam, dtype=float), 0.0, 1.0)
@@ -415,10 +415,10 @@ def _slsqp(P: Problem, lam, nu, c: float, x0) -> np.ndarray:
     def g(u):
         return (c - P.cost(u, nu, lam)) / c
 
-    def dg(u):  # (18)
+    def dg(u):  # eq. (18)
         return -P.gradient(u, nu, lam) / c
 
-    # each barrier term of (17) is >= mu/2 / d^2 at distance d from a bound: J <= c keeps every
+    # each barrier term of eq. (17) is >= mu/2 / d^2 at distance d from a bound: J <= c keeps every
     # u_i at least sqrt(mu / 2c) inside; bounds at half that do not cut the feasible set
     eps = 0.5 * math.sqrt(0.5 * DEFAULT_MU / c)
     res = minimize(
@@ -435,7 +435,7 @@ def _slsqp(P: Problem, lam, nu, c: float, x0) -> np.ndarray:
 
 def slsqp_check(P: Problem, cases, J_min, r_both, r_lower, ref) -> dict:
     """The central-path answer against a second method on a few cases: SLSQP (`_slsqp`) from
-    the (17) minimiser (`ref`, the reference allocator). Relative to max(r_both, 1e-6): the
+    the eq. (17) minimiser (`ref`, the reference allocator). Relative to max(r_both, 1e-6): the
     worst disagreement, the most SLSQP beat r_both by (>> 1e-9: r_both is not the minimum),
     how far it fell below the dual bound (> ~1e-12, SLSQP's constraint violation: a bug), and
     SLSQP's largest relative violation of J <= 1.05 J_min."""

@@ -315,7 +315,7 @@ class AttitudeLoop:
     def step(self, a_c, R_IB, omega, omega_z_c: float, dt_s: float):
         """One period.
 
-        a_c: commanded specific thrust vector (NED, m/s^2) from (7); R_IB: measured attitude
+        a_c: commanded specific thrust vector (NED, m/s^2) from eq. (7); R_IB: measured attitude
         (row-major 9-tuple, body -> NED); omega: measured body rate (rad/s); omega_z_c: yaw rate
         command (rad/s). Returns (T_d / m in m/s^2, M_d in N m).
         """

@@ -142,7 +142,7 @@ class NavConfig:
 # -- position loop ------------------------------------------------------------------------------
 @schema(ControllerConfigError, "controller.position")
 class PositionConfig:
-    """Gains per axis (N, E, D) of (6)-(7). Defaults: Table 1 for K_x, K_v, K_i; reference
+    """Gains per axis (N, E, D) of eqs. (6)-(7). Defaults: Table 1 for K_x, K_v, K_i; reference
     model ours."""
 
     K_x: PositiveVec3 = param((0.5, 0.5, 0.5), "position gain of eq. (7) (Table 1)", unit="1/s^2")
@@ -150,13 +150,13 @@ class PositionConfig:
     K_i: NonNegativeVec3 = param(
         (0.05, 0.05, 0.1), "integral gain of eq. (7) (Table 1)", unit="1/s^3"
     )
-    # Reference model (6): K_p = w_n^2, K_d = 2 zeta w_n. Critically damped at 0.8 rad/s
+    # Reference model eq. (6): K_p = w_n^2, K_d = 2 zeta w_n. Critically damped at 0.8 rad/s
     # (horizontal) and 1.0 rad/s (vertical): a 3 m step peaks near 0.9 m/s and needs < 0.6 m/s^2,
     # well inside what the vehicle has left after a rotor failure.
     ref_omega_n_rad_s: PositiveVec3 = param(
         (0.8, 0.8, 1.0), "natural frequency of the reference model eq. (6)", unit="rad/s"
     )
-    ref_zeta: PositiveVec3 = param((1.0, 1.0, 1.0), "damping ratio of the reference model (6)")
+    ref_zeta: PositiveVec3 = param((1.0, 1.0, 1.0), "damping ratio of the reference model eq. (6)")
     # Anti-windup: integration stops on an axis while the command is being limited.
     integral_limit_m_s2: NonNegativeVec3 = param(
         (1.5, 1.5, 2.5), "authority of the integral term, specific force per axis", unit="m/s^2"
@@ -179,7 +179,8 @@ class PositionConfig:
 # -- attitude loop ------------------------------------------------------------------------------
 @schema(ControllerConfigError, "controller.attitude")
 class AttitudeConfig:
-    """Thrust filter (9), reduced-attitude reference model (10)-(11), backstepping (12)."""
+    """Thrust filter eq. (9), reduced-attitude reference model eqs. (10)-(11), backstepping
+    eq. (12)."""
 
     K_t: PositiveVec3 = param(
         (4.0, 4.0, 4.0), "thrust-vector gain of eq. (12) (Table 1)", unit="1/s"
@@ -212,9 +213,9 @@ class AttitudeConfig:
     spin_lag_T_s: NonNegative = param(
         0.08, "motor-lag compensation of the moment in a spin (0 disables)", unit="s"
     )
-    literal_ref_sign: Flag = param(False, "literal paper: the sign of (10) (errata tests only)")
+    literal_ref_sign: Flag = param(False, "literal paper: the sign of eq. (10) (errata tests only)")
     literal_td_in_u2: Flag = param(
-        False, "literal paper: t_d instead of its derivative in u_2 of (12) (errata tests only)"
+        False, "literal paper: t_d instead of its derivative in u_2 of eq. (12) (errata tests only)"
     )
     literal_newton_units: Flag = param(
         False, "literal paper: thrust in newtons, not specific thrust (errata tests only)"
@@ -246,14 +247,16 @@ class EstimatorConfig:
         "actuator model time constant of the squared rotor speeds (absent: the vehicle's T_act_s)",
         unit="s",
     )
-    T_f_s: Positive = param(0.05, "time constant of the low-pass filters on y and U (19)", unit="s")
+    T_f_s: Positive = param(
+        0.05, "time constant of the low-pass filters on y and U, eq. (19)", unit="s"
+    )
     filter_order: Integer = param(
         1, "identical first-order sections in the y and U filters (1: the paper's)", ge=1
     )
     p: Integer = param(10, "history stack size (recorded points)", ge=1)
     gain_mode: Literal["normalised", "literal"] = param(
         "normalised",
-        "normalised: gamma = gamma_0 / (dt_s tr H) in (20) (errata 5); literal: "
+        "normalised: gamma = gamma_0 / (dt_s tr H) in eq. (20) (errata 5); literal: "
         "gamma used directly (diverges with 0.1; errata test)",
     )
     gamma_0: Positive = param(
@@ -262,12 +265,12 @@ class EstimatorConfig:
         "for < 2; 0.1 = Table 1)",
     )
     gamma: Positive = param(
-        0.1, "literal gain of (20) (gain_mode = literal only)", unit="1/(s (rad/s^2)^2)"
+        0.1, "literal gain of eq. (20) (gain_mode = literal only)", unit="1/(s (rad/s^2)^2)"
     )
     k_w: NonNegative = param(
-        1.0, "gain on the null-space shaping term Q_xi w of (20) (1: the paper's)", unit="1/s"
+        1.0, "gain on the null-space shaping term Q_xi w of eq. (20) (1: the paper's)", unit="1/s"
     )
-    lambda_TH: NonNegative = param(0.6, "fault-detection threshold of sigma_i (23)")
+    lambda_TH: NonNegative = param(0.6, "fault-detection threshold of sigma_i eq. (23)")
     max_age_s: Positive | None = param(
         1.5,
         "stored points older than this are replaced by the current point (errata 6); "
@@ -363,14 +366,14 @@ class WlsOptions:
 
 @schema(ControllerConfigError, "controller.allocator_options")
 class PaperOptions:
-    """Options of the `paper` allocator (Fig. 5: gradient steps with line search on (17))."""
+    """Options of the `paper` allocator (Fig. 5: gradient steps with line search on eq. (17))."""
 
     k_max: Integer = param(5, "outer iterations (0: the warm start as is)", ge=0)
     i_max: Integer = param(30, "line-search trials per iteration", ge=1)
     eps: Positive = param(10.0, "initial step length")
     alpha: Fraction = param(0.5, "step reduction factor of the line search")
     c: Fraction = param(0.3, "Armijo constant")
-    mu: Positive = param(DEFAULT_MU, "barrier weight of (17) (Table 1)")
+    mu: Positive = param(DEFAULT_MU, "barrier weight of eq. (17) (Table 1)")
     W: Weights = param(DEFAULT_W, "weights of the rows (T, L, M, N), Table 1")
     row_scaling: Flag = param(True, "scale the rows by the attainable range")
     margin: Number = param(1e-3, "warm starts are moved this far inside the box", gt=0, lt=0.5)
@@ -379,11 +382,11 @@ class PaperOptions:
 
 @schema(ControllerConfigError, "controller.allocator_options")
 class NewtonOptions:
-    """Options of the `newton` allocator (damped Newton on (17))."""
+    """Options of the `newton` allocator (damped Newton on eq. (17))."""
 
     max_iter: Integer = param(10, "Newton iterations per call", ge=1)
     tol: Positive = param(1e-14, "stop on the Newton decrement of J")
-    mu: Positive = param(DEFAULT_MU, "barrier weight of (17) (Table 1)")
+    mu: Positive = param(DEFAULT_MU, "barrier weight of eq. (17) (Table 1)")
     W: Weights = param(DEFAULT_W, "weights of the rows (T, L, M, N), Table 1")
     row_scaling: Flag = param(True, "scale the rows by the attainable range")
     margin: Number = param(1e-3, "warm starts are moved this far inside the box", gt=0, lt=0.5)
@@ -427,20 +430,20 @@ class ControllerConfig:
         "given are passed, the others keep the allocator's defaults",
     )
     nss: Flag = param(
-        True, "null-space shaping (21)-(23) in the estimator that drives the allocator"
+        True, "null-space shaping eqs. (21)-(23) in the estimator that drives the allocator"
     )
     shadow_estimator: Flag = param(
         False, "run the other NSS setting alongside (Fig. 6 from one run)"
     )
     position: PositionConfig = param(
-        default_factory=PositionConfig, description="position loop (6)-(7) (table below)"
+        default_factory=PositionConfig, description="position loop eqs. (6)-(7) (table below)"
     )
     attitude: AttitudeConfig = param(
-        default_factory=AttitudeConfig, description="attitude loop (9)-(12) (table below)"
+        default_factory=AttitudeConfig, description="attitude loop eqs. (9)-(12) (table below)"
     )
     estimator: EstimatorConfig = param(
         default_factory=EstimatorConfig,
-        description="effectiveness estimator (19)-(23) (table below)",
+        description="effectiveness estimator eqs. (19)-(23) (table below)",
     )
     navigation: NavConfig = param(
         default_factory=NavConfig, description="navigation filter (table below)"

@@ -106,12 +106,13 @@ class Controller:
         return np.array(u)
 
     def command(self, imu: ImuSample, att: AttitudeSample, gps: GpsSample | None = None) -> list:
-        """The part of the period between the sensors and the motors: navigation, (6)-(12) and
-        the allocation (15)-(18) with the lam_hat learnt so far. Returns u_bar as 6 floats.
+        """The part of the period between the sensors and the motors: navigation, eqs. (6)-(12) and
+        the allocation eqs. (15)-(18) with the lam_hat learnt so far. Returns u_bar as 6 floats.
 
-        The estimator update (19)-(23) on this sample is left to `learn` (called here first if the
-        caller skipped it), so a MAVLink node can send the command before learning: lam_hat then
-        reaches the allocation one period (3 ms) later, against lam_hat's ~1 s settling time.
+        The estimator update, eqs. (19)-(23), on this sample is left to `learn` (called here first
+        if the caller skipped it), so a MAVLink node can send the command before learning:
+        lam_hat then reaches the allocation one period (3 ms) later, against lam_hat's ~1 s
+        settling time.
         """
         if self._pending is not None:
             self.learn()
@@ -139,7 +140,7 @@ class Controller:
         if gps is not None:
             self.nav.update_gps(gps, imu.time_us)
 
-        # Position loop (6)-(7) -> specific thrust command.
+        # Position loop eqs. (6)-(7) -> specific thrust command.
         if self.nav.initialized:
             x, vel = self.nav.position_ned_m, self.nav.velocity_ned_m_s
             if not self._pos_started:
@@ -152,12 +153,12 @@ class Controller:
             a_c = (0.0, 0.0, -9.80665)  # no position yet: level hover
         self.a_c = a_c
 
-        # Attitude loop (9)-(12) -> nu_d.
+        # Attitude loop eqs. (9)-(12) -> nu_d.
         tau, M_d = self.attitude.step(a_c, R_IB, gyro, self.omega_z_c, dt)
         nu_d = (self._mass * tau, M_d[0], M_d[1], M_d[2])
         self.nu_d = nu_d
 
-        # Allocation (15)-(18) with lam_hat (learnt up to the last sample), warm-started from
+        # Allocation eqs. (15)-(18) with lam_hat (learnt up to the last sample), warm-started from
         # the last command. nu_d is finite here: every input was checked and every state is
         # bounded (a non-finite nu_d would still give an in-box command; the range check below
         # is the last guard).
@@ -172,14 +173,14 @@ class Controller:
             u = u_prev
         self._u = u
         self.steps += 1
-        # (19)-(23) on this sample, with the command the rotors were following (u_prev).
+        # eqs. (19)-(23) on this sample, with the command the rotors were following (u_prev).
         self._pending = (gyro, accel, u_prev)
         self.command_time_us = (time.perf_counter() - t0) * 1e6
         self.step_time_us = self.command_time_us
         return list(u)
 
     def learn(self) -> None:
-        """Effectiveness estimation (19)-(23) on the last sample given to `command` (no-op if
+        """Effectiveness estimation eqs. (19)-(23) on the last sample given to `command` (no-op if
         there is none); the new lam_hat drives the next allocation."""
         pending = self._pending
         if pending is None:

@@ -109,7 +109,7 @@ def _list3(name: str, doc: str):
 
 
 class PositionLoop:
-    """Reference model (6) and control law (7). Inputs/outputs NED, SI units.
+    """Reference model eq. (6) and control law eq. (7). Inputs/outputs NED, SI units.
 
     State (read-only views of the buffer, fresh lists): x_d, v_d, vdot_d, e_xi; limited (bool);
     a_c the last output.
@@ -148,7 +148,7 @@ class PositionLoop:
     def step(self, x_c, x, v, dt_s: float) -> tuple[float, float, float]:
         """One period: x_c commanded, x and v estimated position/velocity (NED, m, m/s).
 
-        Returns the specific thrust command a_c = t_c / m (NED, m/s^2) of (7).
+        Returns the specific thrust command a_c = t_c / m (NED, m/s^2) of eq. (7).
         """
         self.a_c = a_c = self._step(self._b, x_c, x, v, dt_s)
         return a_c

@@ -6,7 +6,7 @@ range and description are in its declaration. Defaults are the AscTec Firefly as
 RotorS' `firefly.xacro` (mass, arm, inertia, k_T, k_M, max speed); the idle speed and the
 aerodynamic coefficients are our choices, documented per field.
 
-Frames: body FRD. Rotor numbering as in the paper's Fig. 1 and B matrix (5): rotor 1 front-right
+Frames: body FRD. Rotor numbering as in the paper's Fig. 1 and B matrix eq. (5): rotor 1 front-right
 (30 deg), then clockwise seen from above: 2 right, 3 rear-right, 4 rear-left, 5 left, 6 front-left.
 Rotors 1, 3, 5 give yaw moment -k_M u, rotors 2, 4, 6 give +k_M u.
 """
@@ -130,9 +130,9 @@ class Vehicle:
     def field_names(cls) -> tuple[str, ...]:
         return tuple(f.name for f in dataclasses.fields(cls))
 
-    # -- allocation helpers (15)-(16) ----------------------------------------------------------
+    # -- allocation helpers, eqs. (15)-(16) ----------------------------------------------------
     def nu_offset(self, lam) -> np.ndarray:
-        """nu_offset = B_nu_omega Lambda u_min of (16), (4,)."""
+        """nu_offset = B_nu_omega Lambda u_min of eq. (16), (4,)."""
         return self.B_nu_omega @ (np.asarray(lam, dtype=float) * self.u_min)
 
     def u_bar_to_u(self, u_bar) -> np.ndarray:
@@ -140,7 +140,7 @@ class Vehicle:
         return self.u_min + (self.u_max - self.u_min) * np.asarray(u_bar, dtype=float)
 
     def u_to_u_bar(self, u) -> np.ndarray:
-        """Inverse of (15), not clipped."""
+        """Inverse of eq. (15), not clipped."""
         return (np.asarray(u, dtype=float) - self.u_min) / (self.u_max - self.u_min)
 
     @property
@@ -153,7 +153,7 @@ def _derive(v: Vehicle, J: np.ndarray) -> dict:
     az = np.radians(ROTOR_AZIMUTH_DEG)
     rotor_pos = np.stack([l * np.cos(az), l * np.sin(az), np.zeros(N_ROTORS)], axis=1)
     yaw_sign = np.array(ROTOR_YAW_SIGN)
-    # Eq. (5): thrust along -z_B, moment r_i x (0, 0, -k_T u_i) plus drag moment.
+    # eq. (5): thrust along -z_B, moment r_i x (0, 0, -k_T u_i) plus drag moment.
     B = np.zeros((4, N_ROTORS))
     B[0] = kT
     B[1] = -kT * rotor_pos[:, 1]
@@ -162,7 +162,7 @@ def _derive(v: Vehicle, J: np.ndarray) -> dict:
     B[np.abs(B) < 1e-15] = 0.0
     u_min = np.full(N_ROTORS, v.omega_min_rad_s**2)
     u_max = np.full(N_ROTORS, v.omega_max_rad_s**2)
-    S = np.diag(u_max - u_min)  # (16)
+    S = np.diag(u_max - u_min)  # eq. (16)
     omega_hover = math.sqrt(v.mass_kg * G_M_S2 / (N_ROTORS * kT))
     return {
         "k_M_N_m_s2": kM,
@@ -170,13 +170,13 @@ def _derive(v: Vehicle, J: np.ndarray) -> dict:
         "J_inv": np.linalg.inv(J),
         "rotor_position_frd_m": rotor_pos,
         "rotor_yaw_sign": yaw_sign,
-        "B_nu_omega": B,  # (5), rows T, L, M, N; columns rotors 1..6
+        "B_nu_omega": B,  # eq. (5), rows T, L, M, N; columns rotors 1..6
         "B_T_omega": B[:1].copy(),
         "B_M_omega": B[1:].copy(),
         "u_min": u_min,  # squared speeds, (rad/s)^2
         "u_max": u_max,
         "S": S,
-        "B_bar": B @ S,  # (16)
+        "B_bar": B @ S,  # eq. (16)
         "omega_hover_rad_s": omega_hover,
         "u_bar_hover": (omega_hover**2 - u_min[0]) / (u_max[0] - u_min[0]),
     }

@@ -1,4 +1,4 @@
-"""Attainable virtual control set (AVCS) of (14): V = {B_nu_omega Lambda u : u in U}.
+"""Attainable virtual control set (AVCS) of eq. (14): V = {B_nu_omega Lambda u : u in U}.
 
 U is the box u_min <= u <= u_max of squared rotor speeds [rad^2/s^2], so V is a zonotope: the
 convex hull of the images of the 64 box corners. Computed exactly:
@@ -45,12 +45,12 @@ def check_lam(lam) -> np.ndarray:
 
 
 def avcs_vertices(vehicle: Vehicle, lam) -> np.ndarray:
-    """Images B Lambda u of the 64 corners of U (14): (64, 4) [N, N m, N m, N m]."""
+    """Images B Lambda u of the 64 corners of U eq. (14): (64, 4) [N, N m, N m, N m]."""
     lam_a = check_lam(lam)
     B = np.asarray(vehicle.B_nu_omega, dtype=float)
     u_min, u_max = np.asarray(vehicle.u_min), np.asarray(vehicle.u_max)
-    U = u_min + _CORNERS * (u_max - u_min)  # (15) at the corners, squared speeds
-    return U @ (B * lam_a).T  # (14)
+    U = u_min + _CORNERS * (u_max - u_min)  # eq. (15) at the corners, squared speeds
+    return U @ (B * lam_a).T  # eq. (14)
 
 
 def avcs_hull(vehicle: Vehicle, lam) -> tuple[ConvexHull, np.ndarray]:

@@ -1,6 +1,6 @@
 """Run summary (`summary.json`) from a trace: the numbers the paper reports, per fault event.
 
-Errors are true position against the reference position x_d of (6), so a commanded step is not
+Errors are true position against the reference position x_d of eq. (6), so a commanded step is not
 counted as drift. Event window: from the event to the next event or 15 s, whichever is first.
 
 Per event, altitude loss, drift and recovery are measured on the change of that error since the

@@ -15,7 +15,7 @@ Measures in one run (definitions in docs/benchmarks.md), one module per job:
    process only, for subclasses whose methods are wrapped with timers (no instrumentation in
    the product code). Plus a cProfile of the failed transient (hot spots).
 2. `allocation`: allocation quality on the seeded case set of tools/alloc_quality.py (cold and
-   warm): J (17) over its true minimum, r'Wr over the lsq_linear optimum, fraction not worse
+   warm): J eq. (17) over its true minimum, r'Wr over the lsq_linear optimum, fraction not worse
    than pinv, per-call time; and whether any allocator can meet the cost and residual targets
    together (per warm case, the least r'Wr with J <= 1.05 J_min: `compatibility`).
 3. `sim`: in-process simulation speed on the paper scenario (hexftc.sim.run), with a profile.

@@ -1,4 +1,4 @@
-"""2. Allocation quality on the seeded case set of tools/alloc_quality.py (cold and warm): J (17)
+"""2. Allocation quality on the seeded case set of tools/alloc_quality.py (cold, warm): J eq. (17)
 over its true minimum, r'Wr over the lsq_linear optimum, fraction not worse than pinv, per-call
 time, and whether any allocator meets the cost and residual targets together."""
 
@@ -82,7 +82,7 @@ def quality(m: dict, r_opt, r_pinv, ev: dict, name: str) -> dict:
 
 
 def reference_check(P: Problem, cases, J_ref) -> dict:
-    """Is the newton reference the true minimum of (17)? scipy minimize (L-BFGS-B, tight) from
+    """Is the newton reference the true minimum of eq. (17)? scipy minimize (L-BFGS-B, tight) from
     hover and from the reference on a subset; reports the largest relative improvement found."""
     from scipy.optimize import minimize
 

@@ -5,7 +5,7 @@
     alloc.nu_achieved(u_bar, lam_hat) -> (4,) = B Lambda u(u_bar), SI
     alloc.name, alloc.stats (dict of counters), alloc.reset()
 
-nu_d = (T [N], L, M, N [N m]) in the body frame of (5); lam_hat (6,) effectiveness estimates,
+nu_d = (T [N], L, M, N [N m]) in the body frame of eq. (5); lam_hat (6,) effectiveness estimates,
 clipped to [0, 1] internally. u_prev is the warm start; None means the allocator's own last
 output (hover command on the first call). Non-finite or mis-shaped inputs raise ValueError.
 """

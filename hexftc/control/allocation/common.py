@@ -1,15 +1,16 @@
-"""The allocation problem (14)-(18) shared by all allocators.
+"""The allocation problem eqs. (14)-(18) shared by all allocators.
 
-Normalisation (15)-(16): u = u_min + S u_bar, nu_bar = nu - B Lambda u_min = B_bar Lambda u_bar.
-Row scaling (ERRATA 4): each virtual-control row is divided by its nominal attainable range
+Normalisation eqs. (15)-(16): u = u_min + S u_bar,
+nu_bar = nu - B Lambda u_min = B_bar Lambda u_bar.
+Row scaling (errata 4): each virtual-control row is divided by its nominal attainable range
 `range_r = max over u_bar in [0,1]^6 of |B_bar_r u_bar|` (Firefly: 35.3 N, 2.53, 2.19, 0.28 N m),
 so that W = diag(100, 100, 20, 1) weighs dimensionless residuals. With `row_scaling=False` the
 scale is 1 (the literal SI version of the paper).
 
 In scaled units, with A = D^-1 B_bar (4x6), nu_s = D^-1 nu_bar_d and r = nu_s - A Lambda u_bar:
 
-    J(u_bar) = 1/2 r' W r + sum_i mu/2 (1/(1 - u_i)^2 + 1/u_i^2)                    (17)
-    grad J   = -Lambda A' W r + mu (1/(1 - u_i)^3 - 1/u_i^3)_i                          (18)
+    J(u_bar) = 1/2 r' W r + sum_i mu/2 (1/(1 - u_i)^2 + 1/u_i^2)                    eq. (17)
+    grad J   = -Lambda A' W r + mu (1/(1 - u_i)^3 - 1/u_i^3)_i                          eq. (18)
     Hess J   = Lambda A' W A Lambda + diag(3 mu (1/(1 - u_i)^4 + 1/u_i^4))
 
 The allocators evaluate the quadratic part as 1/2 u'Q u - q'u + c0 with Q = Lambda G Lambda,
@@ -35,7 +36,7 @@ DEMAND_CLIP_RANGES = 1e6
 
 
 def attainable_range(vehicle: Vehicle) -> np.ndarray:
-    """Nominal AVCS extent of each row of (16): max over u_bar in [0,1]^6 of |B_bar_r u_bar|.
+    """Nominal AVCS extent of each row of eq. (16): max over u_bar in [0,1]^6 of |B_bar_r u_bar|.
 
     Returns (4,) in N, N m, N m, N m (Firefly: 35.3, 2.53, 2.19, 0.28).
     """
@@ -62,10 +63,10 @@ def as_floats(x, n: int, name: str) -> list[float]:
 
 
 class Problem:
-    """The normalised, optionally row-scaled problem (16)-(17) for one vehicle.
+    """The normalised, optionally row-scaled problem eqs. (16)-(17) for one vehicle.
 
-    Inputs of the methods: nu_d (4,) = (T [N], L, M, N [N m]) in the body frame of (5); lam (6,)
-    effectiveness in [0, 1]; u_bar (6,) normalised commands (15).
+    Inputs of the methods: nu_d (4,) = (T [N], L, M, N [N m]) in the body frame of eq. (5); lam (6,)
+    effectiveness in [0, 1]; u_bar (6,) normalised commands eq. (15).
     """
 
     def __init__(self, vehicle: Vehicle | None = None, W=DEFAULT_W, row_scaling: bool = True):
@@ -102,7 +103,7 @@ class Problem:
 
     # -- hot-path pieces (scalar Python) ---------------------------------------------------------
     def check(self, nu_d, lam_hat) -> tuple[list[float], list[float]]:
-        """Validate; return (nu_s (4,) scaled nu_bar_d of (16), lam (6,) clipped to [0, 1])."""
+        """Validate; return (nu_s (4,) scaled nu_bar_d of eq. (16), lam (6,) clipped to [0, 1])."""
         nu = as_floats(nu_d, 4, "nu_d")
         lam = [
             0.0 if x <= 0.0 else (1.0 if x >= 1.0 else x) for x in as_floats(lam_hat, 6, "lam_hat")
@@ -110,7 +111,7 @@ class Problem:
         return self.nu_s_fast(nu, lam), lam
 
     def nu_s_fast(self, nu_d, lam) -> list[float]:
-        """nu_s (4,) = D^-1 (clip(nu_d) - nu_offset(lam)) of (16), no checks.
+        """nu_s (4,) = D^-1 (clip(nu_d) - nu_offset(lam)) of eq. (16), no checks.
 
         nu_d: 4 finite floats [N, N m]; lam: 6 floats already clipped to [0, 1].
         """
@@ -131,7 +132,7 @@ class Problem:
         ) = self._P
         s0, s1, s2, s3 = self._inv_scale
         k0, k1, k2, k3 = self._clip
-        # D^-1 nu_offset (16): left to right, as the reference
+        # D^-1 nu_offset eq. (16): left to right, as the reference
         o0 = a0 * l0 + a1 * l1 + a2 * l2 + a3 * l3 + a4 * l4 + a5 * l5
         o1 = b0 * l0 + b1 * l1 + b2 * l2 + b3 * l3 + b4 * l4 + b5 * l5
         o2 = c0 * l0 + c1 * l1 + c2 * l2 + c3 * l3 + c4 * l4 + c5 * l5
@@ -165,7 +166,7 @@ class Problem:
 
     # -- numpy reference versions (tests, tools) -------------------------------------------------
     def nu_s(self, nu_d, lam) -> np.ndarray:
-        """Scaled transformed demand D^-1 (nu_d - nu_offset) of (16), (4,)."""
+        """Scaled transformed demand D^-1 (nu_d - nu_offset) of eq. (16), (4,)."""
         lam = np.clip(np.asarray(lam, dtype=float), 0.0, 1.0)
         nu = np.clip(np.asarray(nu_d, dtype=float) / self.scale, -self.clip, self.clip)
         return nu - self.P @ lam
@@ -176,12 +177,12 @@ class Problem:
         return self.nu_s(nu_d, lam) - self.A @ (lam * np.asarray(u_bar, dtype=float))
 
     def weighted_residual(self, u_bar, nu_d, lam) -> float:
-        """r' W r, the primary objective (without the 1/2 of (17))."""
+        """r' W r, the primary objective (without the 1/2 of eq. (17))."""
         r = self.residual(u_bar, nu_d, lam)
         return float(r @ (self.W * r))
 
     def cost(self, u_bar, nu_d, lam, mu: float = DEFAULT_MU) -> float:
-        """J of (17); +inf outside the open box (0, 1)^6."""
+        """J of eq. (17); +inf outside the open box (0, 1)^6."""
         u = np.asarray(u_bar, dtype=float)
         if np.any(u <= 0.0) or np.any(u >= 1.0):
             return math.inf
@@ -189,14 +190,14 @@ class Problem:
         return float(0.5 * r @ (self.W * r) + 0.5 * mu * np.sum(1.0 / (1.0 - u) ** 2 + 1.0 / u**2))
 
     def gradient(self, u_bar, nu_d, lam, mu: float = DEFAULT_MU) -> np.ndarray:
-        """grad J of (18), (6,)."""
+        """grad J of eq. (18), (6,)."""
         lam = np.clip(np.asarray(lam, dtype=float), 0.0, 1.0)
         u = np.asarray(u_bar, dtype=float)
         r = self.residual(u, nu_d, lam)
         return -lam * (self.A.T @ (self.W * r)) + mu * (1.0 / (1.0 - u) ** 3 - 1.0 / u**3)
 
     def hessian(self, u_bar, lam, mu: float = DEFAULT_MU) -> np.ndarray:
-        """Hessian of (17), (6, 6)."""
+        """Hessian of eq. (17), (6, 6)."""
         lam = np.clip(np.asarray(lam, dtype=float), 0.0, 1.0)
         u = np.asarray(u_bar, dtype=float)
         return lam[:, None] * self.G * lam[None, :] + np.diag(

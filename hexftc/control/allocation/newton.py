@@ -1,7 +1,7 @@
-"""`newton`: the exact minimiser of (17), damped Newton with backtracking inside the box.
+"""`newton`: the exact minimiser of eq. (17), damped Newton with backtracking inside the box.
 
 Each iteration solves Hess J p = -grad J (Cholesky, scalar Python), limits the step to stay a
-fraction `tau` of the way to the box boundary, and backtracks (Armijo, c = 1e-4) on J of (17).
+fraction `tau` of the way to the box boundary, and backtracks (Armijo, c = 1e-4) on J of eq. (17).
 Stops when the Newton decrement -grad' p / 2 < tol, or after a full step with a decrement
 < sqrt(tol) (quadratic convergence: the next one would be below tol). Warm-started: a few
 iterations per call.
@@ -67,10 +67,10 @@ class NewtonAllocator(Allocator):
             inv_b = [1.0 / x for x in u]
             g = [
                 gi + mu * (a**3 - b**3) for gi, a, b in zip(g_ls, inv_a, inv_b, strict=True)
-            ]  # (18)
+            ]  # eq. (18)
             H = [list(Qi) for Qi in Q]
             for i in R6:
-                H[i][i] += three_mu * (inv_a[i] ** 4 + inv_b[i] ** 4)  # Hessian of (17)
+                H[i][i] += three_mu * (inv_a[i] ** 4 + inv_b[i] ** 4)  # Hessian of eq. (17)
             p = chol_solve(H, [-gi for gi in g], IDX6)
             gp = sum(map(_mul, g, p))
             dec = -0.5 * gp  # Newton decrement^2 / 2: predicted decrease of J

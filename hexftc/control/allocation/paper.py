@@ -1,9 +1,9 @@
-"""`paper`: gradient descent on (17) with Armijo-Goldstein backtracking (section 4.1, Fig. 5).
+"""`paper`: gradient descent on eq. (17) with Armijo-Goldstein backtracking (section 4.1, Fig. 5).
 
-Fig. 5 as read in ERRATA: k_max outer steps; each tries s = eps, then s *= alpha, at most i_max
-trials, until J(u + s d) <= J(u) + c s grad' d with d = -grad J (18); a step that never passes
+Fig. 5 as read in errata: k_max outer steps; each tries s = eps, then s *= alpha, at most i_max
+trials, until J(u + s d) <= J(u) + c s grad' d with d = -grad J eq. (18); a step that never passes
 is skipped. Trial points outside the open box (0, 1)^6 have J = inf and fail. Table 1 values by
-default; `row_scaling=True` applies ERRATA 4's fix (with False, the literal SI version never
+default; `row_scaling=True` applies errata 4's fix (with False, the literal SI version never
 accepts a step).
 """
 
@@ -76,24 +76,24 @@ class PaperAllocator(Allocator):
         iterations = trials = accepted = 0
         for _ in range(self.k_max):
             iterations += 1
-            g_ls = [sum(map(_mul, Qi, u)) - qi for Qi, qi in zip(Q, q, strict=True)]  # of (18)
+            g_ls = [sum(map(_mul, Qi, u)) - qi for Qi, qi in zip(Q, q, strict=True)]  # of eq. (18)
             d = [
                 -(gi + mu * (1.0 / (1.0 - x) ** 3 - 1.0 / x**3))
                 for gi, x in zip(g_ls, u, strict=True)
-            ]  # -grad J (18)
+            ]  # -grad J eq. (18)
             gd = -sum(map(_mul, d, d))  # grad' d
             if gd == 0.0 or -gd <= g_tol2:  # g_tol = 0 (default): Fig. 5, no stop criterion
                 break
             gls_d = sum(map(_mul, g_ls, d))
             dQd = sum(map(_mul, d, [sum(map(_mul, Qi, d)) for Qi in Q]))
-            Jb0 = half_mu * sum([1.0 / (1.0 - x) ** 2 + 1.0 / x**2 for x in u])  # barrier (17)
+            Jb0 = half_mu * sum([1.0 / (1.0 - x) ** 2 + 1.0 / x**2 for x in u])  # barrier eq. (17)
             s = eps
             for _ in range(i_max):
                 trials += 1
                 trial = [ui + s * di for ui, di in zip(u, d, strict=True)]
                 if min(trial) > 0.0 and max(trial) < 1.0:
                     Jb1 = half_mu * sum([1.0 / (1.0 - x) ** 2 + 1.0 / x**2 for x in trial])
-                    dJ = s * gls_d + 0.5 * s * s * dQd + (Jb1 - Jb0)  # J(u + s d) - J(u), (17)
+                    dJ = s * gls_d + 0.5 * s * s * dQd + (Jb1 - Jb0)  # J(u + s d) - J(u), eq. (17)
                     if dJ <= c * s * gd:  # Armijo-Goldstein
                         u = trial
                         accepted_any = True

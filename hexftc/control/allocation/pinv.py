@@ -1,8 +1,8 @@
 """`pinv`: the pseudo-inverse baseline of section 5, u = sat(pinv(B Lambda_hat) nu_d).
 
-The paper writes sat(Lambda_hat^-1 B^+ nu_d), undefined at lam_hat = 0 (ERRATA 8); this is the
+The paper writes sat(Lambda_hat^-1 B^+ nu_d), undefined at lam_hat = 0 (errata 8); this is the
 prototype's reading: the minimum-norm absolute squared speeds for nu_d, saturated to
-[u_min, u_max], then (15) inverted and clipped to [0, 1]. No optimisation, no prioritisation.
+[u_min, u_max], then eq. (15) inverted and clipped to [0, 1]. No optimisation, no prioritisation.
 
 Scalar closed form: for full row rank, pinv(B Lambda) = M' (M M')^-1 D^-1 with the row-scaled
 M = D^-1 B Lambda (cond(M) 2.5-4.3 with up to two failed rotors that are not opposite). The
@@ -118,25 +118,25 @@ class PinvAllocator(Allocator):
         for lj, (b0, b1, b2, b3), lo, hi, inv_s in zip(
             lam, self._Bs_cols, self._umin, self._umax, self._inv_S, strict=True
         ):
-            u = lj * (b0 * y0 + b1 * y1 + b2 * y2 + b3 * y3)  # M' y: pinv(B Lambda) nu_d
+            u = lj * (b0 * y0 + b1 * y1 + b2 * y2 + b3 * y3)  # M' y = pinv(B Lambda) nu_d, eq. (13)
             if u < lo:  # sat()
                 u, saturated = lo, True
             elif u > hi:
                 u, saturated = hi, True
-            x = (u - lo) * inv_s  # (15) inverted
+            x = (u - lo) * inv_s  # eq. (15) inverted
             out.append(0.0 if x <= 0.0 else (1.0 if x >= 1.0 else x))
         if saturated:
             self.stats["saturated_calls"] += 1
         return out
 
     def _solve_svd(self, nu_s, lam):
-        """numpy's SVD pseudo-inverse with rcond: the rank-deficient case (ERRATA 8)."""
+        """numpy's SVD pseudo-inverse with rcond: the rank-deficient case (errata 8)."""
         self.stats["svd_calls"] += 1
         # nu_d back in SI from the scaled transformed demand: nu_d = D nu_s + B Lambda u_min.
         lam_a = np.array(lam)
         nu_d = np.array(nu_s) * self.problem.scale + self._B @ (lam_a * self._u_min)
-        u = np.linalg.pinv(self._B * lam_a, rcond=self.rcond) @ nu_d  # ERRATA 8
+        u = np.linalg.pinv(self._B * lam_a, rcond=self.rcond) @ nu_d  # errata 8
         u_sat = np.clip(u, self._u_min, self._u_max)  # sat()
         if np.any(u_sat != u):
             self.stats["saturated_calls"] += 1
-        return np.clip((u_sat - self._u_min) / self._S, 0.0, 1.0).tolist()  # (15) inverted
+        return np.clip((u_sat - self._u_min) / self._S, 0.0, 1.0).tolist()  # eq. (15) inverted
