@@ -4,6 +4,7 @@ hexftc sim SCENARIO.toml --out DIR      in-process closed loop (no sockets)
 hexftc launch [SCENARIO] --out DIR      the MAVLink pair (plant + companion), the main job
 hexftc plant / hexftc companion         the two MAVLink processes on their own
 hexftc figures DIR                      the paper's figures and a report from a run
+hexftc campaign SPEC.toml --out DIR     fault campaigns (local processes or a Dask cluster)
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ SUBCOMMANDS = {
     "plant": "sitl.mavlink_plant",
     "companion": "hexftc.link.companion",
     "figures": "hexftc.outputs.make",
+    "campaign": "hexftc.campaign.command",
 }
 
 

@@ -17,7 +17,7 @@ from hexftc import args as cli_args
 from hexftc.control.allocation import ALLOCATORS
 from hexftc.control.controller import build_controller
 from hexftc.link.gcpacer import GcPacer
-from hexftc.outputs.metrics import format_summary, jsonable, summarize
+from hexftc.outputs.metrics import MetricsRecorder, format_summary, jsonable, summarize
 from hexftc.outputs.trace import TraceRecorder, controller_row, plant_row, save_trace
 from hexftc.warmup import warm_up
 from sitl.build import CRASH_GRACE_S, build_plant
@@ -51,11 +51,16 @@ def run(
     progress: bool | None = None,
     controller_overrides: dict | None = None,
     warm: bool = True,
+    trace: bool = True,
 ):
     """Fly `scenario` in process. Returns (trace arrays, summary dict); writes them if out_dir.
 
     `warm`: run `warm_up` first (kernel loading outside the run's wall time; no effect on the
     flight). Off only for profiles of an already warm process.
+    `trace=False` (campaigns): record only the columns `summarize` reads (`MetricsRecorder`),
+    returned as the trace; the flight and the summary's numbers are the same.
+    With `[controller] estimator_mode = "oracle"` the loop gives the controller the scenario's
+    true effectiveness at each fault (`set_effectiveness_oracle`).
     """
     seed = scenario.seed if seed is None else int(seed)
     overrides = dict(controller_overrides or {})
@@ -68,7 +73,19 @@ def run(
     faults = sorted(scenario.faults, key=lambda f: f.t_s)
     commands = sorted(scenario.commands, key=lambda c: c.t_s)
     fi = ci = 0
-    rec_p, rec_c = TraceRecorder(), TraceRecorder()
+    oracle = ctrl.cfg.estimator_mode == "oracle"
+    if trace:
+        rec_p, rec_c = TraceRecorder(), TraceRecorder()
+
+        def record(t_s, u):
+            rec_p.append(plant_row(plant, t_s, u, sensors))
+            rec_c.append(controller_row(ctrl, t_s))
+    else:
+        rec_m = MetricsRecorder()
+
+        def record(t_s, u):
+            rec_m.append(plant, ctrl, t_s, sensors)
+
     prog = _Progress(duration, sys.stderr.isatty() if progress is None else progress)
     crash_t = None
     first_use_s = warm_up(scenario) if warm else 0.0  # kernel loading: not in the wall time
@@ -77,17 +94,19 @@ def run(
     for k in range(n_steps + 1):
         t_s = k * dt
         t_us = int(round(t_s * 1e6))
+        fi0 = fi
         while fi < len(faults) and faults[fi].t_s <= t_s + 1e-9:
             plant.set_effectiveness(faults[fi].rotor, faults[fi].effectiveness)
             fi += 1
+        if oracle and fi > fi0:  # perfect fault detection: the truth from the onset on
+            ctrl.set_effectiveness_oracle(scenario.effectiveness_at(t_s + 1e-9))
         while ci < len(commands) and commands[ci].t_s <= t_s + 1e-9:
             c = commands[ci]
             ctrl.set_position_command(c.position_ned_m, math.radians(c.yaw_rate_deg_s))
             ci += 1
         imu, att, gps = sensors.sample(plant, t_us)
         u = ctrl.step(imu, att, gps)
-        rec_p.append(plant_row(plant, t_s, u, sensors))
-        rec_c.append(controller_row(ctrl, t_s))
+        record(t_s, u)
         if k == n_steps:
             break
         plant.step(u, dt)
@@ -100,14 +119,18 @@ def run(
     prog.close()
     pacer.close()
     wall = time.perf_counter() - wall0
-    tr = rec_p.arrays()
-    tr.update({k: v for k, v in rec_c.arrays().items() if k != "t_s"})
+    if trace:
+        tr = rec_p.arrays()
+        tr.update({k: v for k, v in rec_c.arrays().items() if k != "t_s"})
+    else:
+        tr = rec_m.arrays()
     sim_time = float(tr["t_s"][-1])
     meta = {
         "scenario": scenario.name,
         "seed": seed,
         "allocator": ctrl.cfg.allocator,
         "nss": ctrl.cfg.nss,
+        "estimator_mode": ctrl.cfg.estimator_mode,
         "crashed": bool(plant.crashed),
         "wall_time_s": wall,
         "warm_up_s": first_use_s,

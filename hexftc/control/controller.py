@@ -26,6 +26,10 @@ from hexftc.model.sensing import AttitudeSample, GpsSample, ImuSample
 from hexftc.model.vehicle import Vehicle
 
 DEFAULT_ALLOCATOR = "wls"
+# What drives the allocation: the estimate (19)-(23) of the paper, the true effectiveness given by
+# the caller (`set_effectiveness_oracle`: perfect fault detection, in-process baselines only), or
+# lam_hat held at 1 (no fault tolerance).
+ESTIMATOR_MODES = ("adaptive", "oracle", "nominal")
 
 
 class ControllerConfigError(ValueError):
@@ -43,6 +47,7 @@ class ControllerConfig:
     attitude: AttitudeConfig = field(default_factory=AttitudeConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     navigation: NavConfig = field(default_factory=NavConfig)
+    estimator_mode: str = "adaptive"  # one of ESTIMATOR_MODES
 
     @classmethod
     def from_overrides(cls, overrides: dict | None = None) -> ControllerConfig:
@@ -76,6 +81,13 @@ class ControllerConfig:
                     raise ControllerConfigError(
                         f"controller.allocator = {value!r}: unknown "
                         f"(known: {', '.join(ALLOCATORS)})"
+                    )
+                kwargs[key] = value
+            elif key == "estimator_mode":
+                if value not in ESTIMATOR_MODES:
+                    raise ControllerConfigError(
+                        f"controller.estimator_mode = {value!r}: unknown "
+                        f"(known: {', '.join(ESTIMATOR_MODES)})"
                     )
                 kwargs[key] = value
             elif key in ("nss", "shadow_estimator"):
@@ -200,6 +212,16 @@ class Controller:
         self.x_c = x
         self.omega_z_c = float(yaw_rate_rad_s)
 
+    def set_effectiveness_oracle(self, lam) -> None:
+        """Oracle mode only: the true effectiveness (6 numbers in [0, 1]) replaces lam_hat in
+        the allocation from the next period on (the in-process loop calls it at each fault)."""
+        if self.cfg.estimator_mode != "oracle":
+            raise ValueError(f"set_effectiveness_oracle in {self.cfg.estimator_mode!r} mode")
+        lam = [float(x) for x in lam]
+        if len(lam) != 6 or not all(0.0 <= x <= 1.0 for x in lam):
+            raise ValueError(f"oracle effectiveness {lam!r} must be 6 numbers in [0, 1]")
+        self._lam = lam
+
     # -- the 3 ms step -------------------------------------------------------------------------
     def step(self, imu: ImuSample, att: AttitudeSample, gps: GpsSample | None = None) -> np.ndarray:
         """One period: `command` then `learn`. Returns u_bar (6,) in [0, 1]."""
@@ -288,7 +310,8 @@ class Controller:
             return
         self._pending = None
         t0 = time.perf_counter()
-        self._lam = self.estimator.update_fast(*pending)
+        if self.cfg.estimator_mode == "adaptive":  # oracle / nominal: lam_hat set from outside
+            self._lam = self.estimator.update_fast(*pending)
         self.learn_time_us = (time.perf_counter() - t0) * 1e6
         self.step_time_us = self.command_time_us + self.learn_time_us  # the full period's work
         if self.shadow is not None:  # analysis only (Fig. 6 from one run): outside the timing
@@ -301,7 +324,8 @@ class Controller:
 
     @property
     def lam_hat(self) -> np.ndarray:
-        """The effectiveness estimate (6,) driving the allocation."""
+        """The effectiveness (6,) driving the allocation: the estimate (adaptive mode), the true
+        value (oracle) or ones (nominal)."""
         return np.array(self._lam)
 
     @property

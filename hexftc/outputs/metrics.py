@@ -3,6 +3,7 @@
 Errors are true position against the reference position x_d of (6), so a commanded step is not
 counted as drift. Event window: from the event to the next event or 15 s, whichever is first.
 
+Faults at the same time (rotors failing together) share one window, to the next later event.
 Per event, altitude loss, drift and recovery are measured on the change of that error since the
 second before the event (`pre_event_error_ned_m`, reported): the GPS wander (Gauss-Markov,
 ~1 m vertical, tau ~200 s) offsets the whole flight by a slowly varying amount that no GPS-based
@@ -12,6 +13,7 @@ raw number too.
 
 from __future__ import annotations
 
+import array
 import dataclasses
 import json
 import math
@@ -20,6 +22,7 @@ import numpy as np
 
 EVENT_WINDOW_S = 15.0
 RECOVERY_RADIUS_M = 0.5
+FINAL_WINDOW_S = 2.0  # `final_error_m`: the largest error over the event window's last 2 s
 SETTLE_TOLERANCE = 0.1
 STEADY_YAW_WINDOW_S = 5.0
 
@@ -50,6 +53,8 @@ def event_metrics(tr: dict, t_event: float, t_end: float, rotor: int) -> dict:
             "recovery_time_s": None,
             "lambda_hat_settle_time_s": None,
             "mean_yaw_rate_deg_s": None,
+            "max_tilt_deg": None,
+            "final_error_m": None,
         }
     tw = t[m]
     raw = tr["pos_true_ned_m"] - tr["pos_ref_ned_m"]
@@ -61,6 +66,7 @@ def event_metrics(tr: dict, t_event: float, t_end: float, rotor: int) -> dict:
     horiz = np.hypot(err[:, 0], err[:, 1])
     dist = np.linalg.norm(err, axis=1)
     recovery = _settle_time(tw, dist < RECOVERY_RADIUS_M, t_event)
+    final = float(np.max(dist[tw >= tw[-1] - FINAL_WINDOW_S]))
     i = rotor - 1
     lam_ok = np.abs(tr["lam_hat"][m, i] - tr["lambda_true"][m, i]) < SETTLE_TOLERANCE
     settle = _settle_time(tw, lam_ok, t_event)
@@ -70,6 +76,11 @@ def event_metrics(tr: dict, t_event: float, t_end: float, rotor: int) -> dict:
     yaw = (
         float(np.degrees(np.mean(np.abs(tr["omega_true_body_rad_s"][y, 2])))) if np.any(y) else None
     )
+    tilt = None
+    if "quat_true_wxyz" in tr:  # angle of body z from the vertical: cos = 1 - 2 (qx^2 + qy^2)
+        q = tr["quat_true_wxyz"][m]
+        c = np.clip(1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2), -1.0, 1.0)
+        tilt = float(np.degrees(np.max(np.arccos(c))))
     return {
         "pre_event_error_ned_m": [float(x) for x in pre],
         "max_true_altitude_error_m": float(np.max(err_raw[:, 2])),
@@ -78,6 +89,8 @@ def event_metrics(tr: dict, t_event: float, t_end: float, rotor: int) -> dict:
         "recovery_time_s": recovery,
         "lambda_hat_settle_time_s": settle,
         "mean_yaw_rate_deg_s": yaw,
+        "max_tilt_deg": tilt,
+        "final_error_m": final,
     }
 
 
@@ -94,6 +107,7 @@ def summarize(tr: dict, scenario, meta: dict) -> dict:
         "seed": int(meta.get("seed", getattr(scenario, "seed", 0))),
         "allocator": meta.get("allocator", ""),
         "nss": bool(meta.get("nss", True)),
+        "estimator_mode": meta.get("estimator_mode", "adaptive"),
         "duration_s": float(t[-1] - t[0]) if len(t) else 0.0,
         "crashed": bool(meta.get("crashed", False)),
         "position_rmse_m": float(np.sqrt(np.mean(dist[valid] ** 2))) if np.any(valid) else None,
@@ -110,8 +124,8 @@ def summarize(tr: dict, scenario, meta: dict) -> dict:
     }
     faults = list(getattr(scenario, "faults", []))
     t_last = float(t[-1]) if len(t) else 0.0
-    for k, f in enumerate(faults):
-        t_next = faults[k + 1].t_s if k + 1 < len(faults) else math.inf
+    for f in faults:  # the window ends at the next later event (same-time faults share one)
+        t_next = min((g.t_s for g in faults if g.t_s > f.t_s), default=math.inf)
         t_end = min(t_next, f.t_s + EVENT_WINDOW_S, t_last + 1e-9)
         ev = {"t_s": float(f.t_s), "rotor": int(f.rotor), "effectiveness": float(f.effectiveness)}
         ev.update(event_metrics(tr, f.t_s, t_end, f.rotor))
@@ -139,6 +153,58 @@ def summarize(tr: dict, scenario, meta: dict) -> dict:
         if key in meta:
             out[key] = meta[key]
     return out
+
+
+# The trace keys `summarize` reads (with `quat_true_wxyz` for the tilt), and their widths.
+METRIC_KEYS = (
+    ("t_s", 1),
+    ("pos_true_ned_m", 3),
+    ("quat_true_wxyz", 4),
+    ("omega_true_body_rad_s", 3),
+    ("lambda_true", 6),
+    ("pos_ref_ned_m", 3),
+    ("lam_hat", 6),
+    ("controller_step_us", 1),
+    ("gps_error_ned_m", 3),
+)
+_NAN3 = (math.nan,) * 3
+
+
+class MetricsRecorder:
+    """Only the columns of `METRIC_KEYS`, at full rate, in one flat float buffer (~370 bytes
+    per row against the full trace's ~1 kB and its row dicts): `summarize` of its `arrays()`
+    equals `summarize` of the full trace bit for bit (same values, same numpy operations).
+
+    Reads a `sitl.plant.Plant` through `trace_tuple()` (layout in its docstring: position 0:3,
+    quaternion 6:10, body rates 10:13, lambda 13:19) and the controller as `controller_row`.
+    """
+
+    _WIDTH = sum(n for _, n in METRIC_KEYS)
+
+    def __init__(self) -> None:
+        self._buf = array.array("d")
+
+    def append(self, plant, ctrl, t_s: float, sensors) -> None:
+        v = plant.trace_tuple()
+        b = self._buf
+        b.append(t_s)
+        b.extend(v[0:3])
+        b.extend(v[6:19])
+        b.extend(ctrl.position.x_d if ctrl.position_started else _NAN3)
+        b.extend(ctrl.lam_hat.tolist())
+        b.append(ctrl.step_time_us)
+        b.extend(sensors.gps_error_ned_m)
+
+    def __len__(self) -> int:
+        return len(self._buf) // self._WIDTH
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        a = np.frombuffer(self._buf, dtype=np.float64).reshape(-1, self._WIDTH)
+        out, i = {}, 0
+        for key, n in METRIC_KEYS:
+            out[key] = a[:, i].copy() if n == 1 else a[:, i : i + n].copy()
+            i += n
+        return out
 
 
 def jsonable(x):
