@@ -208,9 +208,9 @@ def case_scenario(spec: Spec, base_data: dict, combo: dict, seed: int, ctl: dict
     return d
 
 
-def _describe(spec: Spec, combo: dict, inputs: dict) -> str:
+def _describe(combo: dict, inputs: dict) -> str:
     text = (
-        f"campaign {spec.name}: rotors {inputs['rotors']} at {_num(inputs['effectiveness'])} "
+        f"campaign case: rotors {inputs['rotors']} at {_num(inputs['effectiveness'])} "
         f"from {_num(inputs['onset_s'])} s"
     )
     if inputs["step_north_m"]:
@@ -260,10 +260,10 @@ def generate_cases(spec: Spec) -> list[Case]:
                     "mass_scale": float(combo["mass_scale"]),
                 }
                 d["name"] = case_id
-                d["description"] = _describe(spec, combo, inputs)
-                text = (
-                    f"# Case {case_id} of campaign {spec.name} ({spec.path.name}); "
-                    f"reproduce: hexftc sim cases/{case_id}.toml --out DIR\n" + tomli_w.dumps(d)
+                d["description"] = _describe(combo, inputs)
+                text = (  # nothing of the spec's file or name: a renamed spec reuses the results
+                    f"# A campaign case (hexftc campaign); fly it: hexftc sim {case_id}.toml "
+                    "--out DIR\n" + tomli_w.dumps(d)
                 )
                 sha = hashlib.sha256(text.encode()).hexdigest()
                 cases.append(Case(case_id, inputs, text, sha))

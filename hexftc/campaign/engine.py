@@ -177,7 +177,7 @@ def run_dask(cases, address: str, sink, stopper: Stopper) -> None:
             )
             by_key[f.key] = c
             futures.append(f)
-        ac = as_completed(futures)
+        ac = as_completed(futures, loop=client.loop)
         while not ac.is_empty():
             if stopper.stopping:
                 break

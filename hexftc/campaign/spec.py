@@ -293,6 +293,9 @@ def _fail(path: str, value, why: str):
 def _check(model: SpecModel, duration_s: float, base) -> None:
     """Checks across fields and against the base scenario (pydantic checked each value)."""
     g, r = model.grid, model.random
+    for i, s in enumerate(g.rotors):
+        if len(set(s)) != len(s):
+            _fail(f"grid.rotors[{i}]", list(s), "a rotor appears twice in the set")
     for name in SCENARIO_AXES + CONTROLLER_AXES:
         values = getattr(g, name)
         if values is None:
@@ -308,9 +311,6 @@ def _check(model: SpecModel, duration_s: float, base) -> None:
             _unique(list(model.campaign.seeds), "campaign.seeds")
         except ValueError as exc:
             raise SpecError(f"campaign.seeds = {model.campaign.seeds!r}: {exc}") from None
-    for i, s in enumerate(g.rotors):
-        if len(set(s)) != len(s):
-            _fail(f"grid.rotors[{i}]", list(s), "a rotor appears twice in the set")
     for i, a in enumerate(g.allocator or []):
         if a not in ALLOCATORS:
             _fail(f"grid.allocator[{i}]", a, f"unknown (known: {', '.join(ALLOCATORS)})")
