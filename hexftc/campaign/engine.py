@@ -52,13 +52,14 @@ def init_worker(warm_toml: str | None = None) -> None:
 def run_case(case_id: str, toml_text: str, sha256: str) -> dict:
     """Fly one case file's text exactly as `hexftc sim` flies the file (no full trace, no
     shadow estimator: neither changes the flight). Returns {case_id, case_sha256, summary,
-    wall_s}; wall_s excludes the kernel loading of the worker's first case."""
+    wall_s, cpu_s}; both exclude the kernel loading of the worker's first case (cpu_s, the
+    process's CPU time, is what a loaded machine does not inflate)."""
     from hexftc import sim
     from hexftc.outputs.metrics import jsonable
     from sitl.scenario import parse_scenario
 
     _warm(toml_text)
-    t0 = time.perf_counter()
+    c0, t0 = time.process_time(), time.perf_counter()
     scenario = parse_scenario(tomllib.loads(toml_text), name=case_id)
     _, summary = sim.run(scenario, shadow_estimator=False, progress=False, warm=False, trace=False)
     return {
@@ -66,6 +67,7 @@ def run_case(case_id: str, toml_text: str, sha256: str) -> dict:
         "case_sha256": sha256,
         "summary": jsonable(summary),
         "wall_s": time.perf_counter() - t0,
+        "cpu_s": time.process_time() - c0,
     }
 
 

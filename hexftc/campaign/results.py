@@ -91,6 +91,7 @@ def write_result(out: Path, case: Case, result: dict, row: dict) -> None:
         "case_id": case.case_id,
         "case_sha256": case.sha256,
         "row": row,
+        "cpu_s": result.get("cpu_s"),
         "summary": result["summary"],
     }
     _atomic_write(out / "results" / f"{case.case_id}.json", json.dumps(doc, indent=1) + "\n")

@@ -1,0 +1,161 @@
+"""Campaign benchmark (issue 12): flights per second on the local pool, 1 and 2 workers.
+
+Usage: .venv/bin/python tools/bench_campaign.py [--spec FILE] [--sample N] [--full DIR]
+                                                [--workers 1 2] [--json FILE]
+
+1. speed-up: an even sample of N cases of the spec (every k-th case, so the mix of faults,
+   crashes, estimators is the spec's) is flown with each --workers count on the local pool,
+   results kept in memory; wall time from the first submission to the last result (pool start
+   and the workers' kernel loading included: what a user waits for).
+2. --full DIR: the whole spec with `hexftc campaign SPEC --out DIR` (the user's command,
+   report included); DIR must not hold results of it (or the cases are skipped).
+
+Targets (issue 12): the shipped envelope (>= 1,000 flights of 30 s) in <= 5 min on this 2-core
+machine (>= 100x real time aggregated) and >= 1.8x from 1 to 2 workers. The load average is
+printed before and after each measurement: other processes on the machine slow it down.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from hexftc.campaign.cases import generate_cases  # noqa: E402
+from hexftc.campaign.engine import Stopper, run_local  # noqa: E402
+from hexftc.campaign.spec import load_spec  # noqa: E402
+
+ENVELOPE = ROOT / "sitl" / "campaigns" / "envelope.toml"
+
+
+class _Collect:
+    def __init__(self) -> None:
+        self.results, self.errors = [], []
+
+    def result(self, case, result) -> None:
+        self.results.append((case, result))
+
+    def error(self, case, text) -> None:
+        self.errors.append((case.case_id, text))
+
+
+def _load() -> list[float]:
+    return [round(x, 2) for x in os.getloadavg()]
+
+
+def _commit() -> str:
+    try:
+        return subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
+        ).stdout.strip()
+    except OSError:
+        return "?"
+
+
+def sample_speed(spec_path: Path, n: int, workers: list[int]) -> dict:
+    spec = load_spec(spec_path)
+    cases = generate_cases(spec)
+    k = max(1, len(cases) // n)
+    sample = cases[::k][:n]
+    out = {"spec": str(spec_path), "cases_in_spec": len(cases), "sample": len(sample), "runs": []}
+    for w in workers:
+        load0 = _load()
+        sink = _Collect()
+        t0 = time.perf_counter()
+        with Stopper() as stop:
+            run_local(sample, w, sink, stop)
+        wall = time.perf_counter() - t0
+        sim_s = sum(r["summary"]["duration_s"] for _, r in sink.results)
+        case_s = sum(r["wall_s"] for _, r in sink.results)
+        cpu_s = sum(r["cpu_s"] for _, r in sink.results)
+        run = {
+            "workers": w,
+            "wall_s": wall,
+            "flights": len(sink.results),
+            "errors": len(sink.errors),
+            "flights_per_s": len(sink.results) / wall,
+            "sim_s": sim_s,
+            "realtime_factor": sim_s / wall,
+            "mean_case_wall_s": case_s / max(1, len(sink.results)),
+            "mean_case_cpu_s": cpu_s / max(1, len(sink.results)),
+            "load_before": load0,
+            "load_after": _load(),
+        }
+        out["runs"].append(run)
+        print(
+            f"  {w} worker(s): {run['flights']} flights ({sim_s:.0f} s flown) in {wall:.1f} s: "
+            f"{run['flights_per_s']:.2f} flights/s, {run['realtime_factor']:.0f}x real time, "
+            f"{run['mean_case_wall_s']:.2f} s per case in a worker "
+            f"({run['mean_case_cpu_s']:.2f} s CPU); load {load0} -> "
+            f"{run['load_after']}",
+            flush=True,
+        )
+    if len(out["runs"]) >= 2:
+        a, b = out["runs"][0], out["runs"][-1]
+        out["speedup"] = a["wall_s"] / b["wall_s"]
+        print(f"  speed-up {a['workers']} -> {b['workers']} workers: {out['speedup']:.2f}x")
+        full = out["cases_in_spec"] / b["flights_per_s"]
+        out["projected_full_s"] = full
+        print(f"  projected whole spec with {b['workers']} workers: {full:.0f} s")
+        cpu = out["cases_in_spec"] * b["mean_case_cpu_s"] / b["workers"]
+        out["projected_full_cpu_bound_s"] = cpu
+        print(
+            f"  ... on an otherwise idle machine (CPU time per case, {b['workers']} cores): "
+            f"{cpu:.0f} s"
+        )
+    return out
+
+
+def full_run(spec_path: Path, out_dir: Path, workers: int) -> dict:
+    load0 = _load()
+    t0 = time.perf_counter()
+    cmd = [sys.executable, "-m", "hexftc.cli", "campaign", str(spec_path), "--out", str(out_dir)]
+    r = subprocess.run(cmd + ["--workers", str(workers)], cwd=ROOT)
+    wall = time.perf_counter() - t0
+    res = {"returncode": r.returncode, "wall_s": wall, "load_before": load0, "load_after": _load()}
+    csv = out_dir / "results.csv"
+    if csv.exists():
+        from hexftc.campaign.results import read_csv
+
+        rows = read_csv(csv)
+        spec = load_spec(spec_path)
+        res["flights"] = len(rows)
+        res["realtime_factor"] = len(rows) * spec.duration_s / wall
+        res["worker_s"] = sum(x["wall_s"] for x in rows)
+    print(f"  full: {json.dumps(res)}")
+    return res
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--spec", type=Path, default=ENVELOPE)
+    p.add_argument("--sample", type=int, default=60, help="cases per speed-up run")
+    p.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    p.add_argument("--full", type=Path, default=None, help="also run the whole spec into DIR")
+    p.add_argument("--json", type=Path, default=None)
+    args = p.parse_args(argv)
+    res = {
+        "machine": f"{platform.node()} {os.cpu_count()} cores, {platform.python_version()}",
+        "commit": _commit(),
+        "time": time.strftime("%Y-%m-%d %H:%M:%S"),
+    }
+    print(f"campaign bench at {res['commit']}, {res['machine']}, load {_load()}")
+    if args.sample > 0:
+        res["sample"] = sample_speed(args.spec, args.sample, args.workers)
+    if args.full is not None:
+        res["full"] = full_run(args.spec, args.full, max(args.workers))
+    if args.json:
+        args.json.write_text(json.dumps(res, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
