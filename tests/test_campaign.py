@@ -571,3 +571,49 @@ def test_progress_lines_without_a_terminal(smoke_local, tmp_path, capsys):
     assert _csv_without_wall(tmp_path / "o" / "results.csv") == _csv_without_wall(
         smoke_local / "results.csv"
     )
+
+
+def test_report_boundary_and_paired_cost_on_known_rows():
+    from hexftc.campaign.report import analyse
+
+    def row(est, eff, seed, survived, loss):
+        return {
+            "case_id": f"{est}{eff}{seed}",
+            "rotors": "1",
+            "effectiveness": eff,
+            "onset_s": 8.0,
+            "step_north_m": 0.0,
+            "wind_m_s": 0.0,
+            "allocator": "wls",
+            "estimator": est,
+            "nss": True,
+            "seed": seed,
+            "crashed": not survived,
+            "survived": survived,
+            "max_altitude_loss_m": loss,
+            "max_horizontal_drift_m": 0.1,
+            "recovery_time_s": None,
+            "lambda_hat_settle_time_s": None,
+            "steady_yaw_rate_deg_s": 0.0,
+            "max_tilt_deg": 1.0,
+            "wall_s": 0.1,
+        }
+
+    rows = [
+        row("adaptive", 0.0, 1, False, 9.0),
+        row("adaptive", 0.0, 2, True, 0.8),
+        row("adaptive", 0.5, 1, True, 0.5),
+        row("adaptive", 0.5, 2, True, 0.4),
+        row("oracle", 0.0, 1, True, 0.3),
+        row("oracle", 0.0, 2, True, 0.2),
+        row("oracle", 0.5, 1, True, 0.1),
+        row("oracle", 0.5, 2, True, 0.1),
+    ]
+    a = analyse(rows)
+    assert a["boundary"][("wls", "adaptive", "1")] == (0.0, 0.5)  # any survived / all from
+    assert a["boundary"][("wls", "oracle", "1")] == (0.0, 0.0)
+    c = a["cost"]["wls"]
+    assert (c["pairs"], c["both"], c["oracle_only"], c["adaptive_only"]) == (4, 3, 1, 0)
+    loss = c["metrics"]["max_altitude_loss_m"]
+    assert loss["adaptive"] == (0.5, 0.8) and loss["oracle"] == (0.1, 0.2)
+    assert loss["difference"] == pytest.approx((0.4, 0.6))  # 0.8-0.2, 0.5-0.1, 0.4-0.1
