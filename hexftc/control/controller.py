@@ -4,7 +4,8 @@ effectiveness estimator closing the adaptive loop (Fig. 2 of the paper).
 I/O-free: fed with sensor samples (`hexftc.model.sensing`), returns normalised motor commands. The
 same object runs in the in-process simulator, in the companion process and in the benchmarks.
 It only ever sees measurements (IMU, AHRS attitude, GPS), never the plant's true state, and it
-never learns of a fault except through its own estimator.
+never learns of a fault except through its own estimator (but for the campaigns' baselines,
+`ControllerConfig.estimator_mode`: "oracle" is told the truth, "nominal" holds lam_hat at 1).
 """
 
 from __future__ import annotations
@@ -213,8 +214,8 @@ class Controller:
         self.omega_z_c = float(yaw_rate_rad_s)
 
     def set_effectiveness_oracle(self, lam) -> None:
-        """Oracle mode only: the true effectiveness (6 numbers in [0, 1]) replaces lam_hat in
-        the allocation from the next period on (the in-process loop calls it at each fault)."""
+        """Oracle mode only: the true effectiveness (6 numbers in [0, 1]) is lam_hat from the
+        next `command` on (the in-process loop calls it at each fault, before the step)."""
         if self.cfg.estimator_mode != "oracle":
             raise ValueError(f"set_effectiveness_oracle in {self.cfg.estimator_mode!r} mode")
         lam = [float(x) for x in lam]
