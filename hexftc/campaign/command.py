@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -78,7 +79,10 @@ class Progress:
         if self.tty and total:
             from tqdm import tqdm
 
-            self.bar = tqdm(total=total, initial=done, unit="case", dynamic_ncols=True)
+            cols = shutil.get_terminal_size((100, 24)).columns  # a pty may report 0 columns
+            self.bar = tqdm(
+                total=total, initial=done, unit="case", ncols=min(cols, 120), desc="campaign"
+            )
 
     def update(self) -> None:
         self.done += 1
