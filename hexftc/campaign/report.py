@@ -202,8 +202,27 @@ def analyse(rows: list[dict]) -> dict:
     }
 
 
+def _matrix(a: dict, c: str, e: str, what: str):
+    import numpy as np
+
+    rs, effs = a["rotor_sets"], a["effectiveness"]
+    m = np.full((len(rs), len(effs)), np.nan)
+    for y, r in enumerate(rs):
+        for x, ef in enumerate(effs):
+            g = a["groups"][(c, e, r, ef, "all")]
+            if not g:
+                continue
+            if what == "survival":
+                m[y, x] = sum(q["survived"] for q in g) / len(g)
+            else:
+                v = [q["max_altitude_loss_m"] for q in g if q["max_altitude_loss_m"] is not None]
+                m[y, x] = statistics.median(v) if v else np.nan
+    return m
+
+
 def heatmaps(out: Path, a: dict) -> list[Path]:
-    """survival_heatmap.png and altitude_loss_heatmap.png in `out`."""
+    """survival_heatmap.png and altitude_loss_heatmap.png in `out` (one colour scale per
+    figure, shared by its panels)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -213,6 +232,12 @@ def heatmaps(out: Path, a: dict) -> list[Path]:
     paths = []
     rs, effs, confs, ests = a["rotor_sets"], a["effectiveness"], a["configs"], a["estimators"]
     for fname, what in zip(FIGURES, ("survival", "loss"), strict=True):
+        ms = {(c, e): _matrix(a, c, e, what) for c in confs for e in ests}
+        if what == "survival":
+            vmax, cmap = 1.0, "RdYlGn"
+        else:
+            finite = [float(np.nanmax(m)) for m in ms.values() if np.any(np.isfinite(m))]
+            vmax, cmap = max([1.0, *finite]), "magma_r"
         fig, axes = plt.subplots(
             len(confs),
             len(ests),
@@ -222,29 +247,20 @@ def heatmaps(out: Path, a: dict) -> list[Path]:
         )
         for i, c in enumerate(confs):
             for j, e in enumerate(ests):
-                m = np.full((len(rs), len(effs)), np.nan)
-                for y, r in enumerate(rs):
-                    for x, ef in enumerate(effs):
-                        g = a["groups"][(c, e, r, ef, "all")]
-                        if not g:
-                            continue
-                        if what == "survival":
-                            m[y, x] = sum(q["survived"] for q in g) / len(g)
-                        else:
-                            v = [q["max_altitude_loss_m"] for q in g]
-                            v = [q for q in v if q is not None]
-                            m[y, x] = statistics.median(v) if v else np.nan
-                ax = axes[i][j]
-                if what == "survival":
-                    im = ax.imshow(m, vmin=0, vmax=1, cmap="RdYlGn", aspect="auto")
-                else:
-                    top = float(np.nanmax(m)) if np.any(np.isfinite(m)) else 1.0
-                    im = ax.imshow(m, vmin=0, vmax=max(1.0, top), cmap="magma_r", aspect="auto")
+                m, ax = ms[(c, e)], axes[i][j]
+                im = ax.imshow(m, vmin=0, vmax=vmax, cmap=cmap, aspect="auto")
                 for y in range(len(rs)):
                     for x in range(len(effs)):
-                        if np.isfinite(m[y, x]):
-                            txt = f"{100 * m[y, x]:.0f}" if what == "survival" else f"{m[y, x]:.1f}"
-                            ax.text(x, y, txt, ha="center", va="center", fontsize=7)
+                        if not np.isfinite(m[y, x]):
+                            continue
+                        if what == "survival":
+                            txt, dark = f"{100 * m[y, x]:.0f}", False
+                        else:
+                            txt, dark = f"{m[y, x]:.1f}", m[y, x] > 0.55 * vmax
+                        ax.text(
+                            x, y, txt, ha="center", va="center", fontsize=7,
+                            color="white" if dark else "black",
+                        )  # fmt: skip
                 ax.set_xticks(range(len(effs)), [f"{x:g}" for x in effs], fontsize=7)
                 ax.set_yticks(range(len(rs)), rs, fontsize=7)
                 ax.set_title(f"{e} ({c})", fontsize=9)
