@@ -8,7 +8,12 @@ Per event, altitude loss, drift and recovery are measured on the change of that 
 second before the event (`pre_event_error_ned_m`, reported): the GPS wander (Gauss-Markov,
 ~1 m vertical, tau ~200 s) offsets the whole flight by a slowly varying amount that no GPS-based
 controller can see, and it is not what the fault did. `max_true_altitude_error_m` gives the
-raw number too.
+raw number too. `final_error_m`: the largest error (same reference) over the window's last 2 s
+(the campaigns' survival test); `max_tilt_deg`: the largest angle of the body z axis from the
+vertical in the window.
+
+`MetricsRecorder` records only the trace columns `summarize` reads (`hexftc.sim.run(trace=
+False)`, the campaigns): the same summary from 30 floats per row.
 """
 
 from __future__ import annotations
@@ -171,9 +176,10 @@ _NAN3 = (math.nan,) * 3
 
 
 class MetricsRecorder:
-    """Only the columns of `METRIC_KEYS`, at full rate, in one flat float buffer (~370 bytes
-    per row against the full trace's ~1 kB and its row dicts): `summarize` of its `arrays()`
-    equals `summarize` of the full trace bit for bit (same values, same numpy operations).
+    """Only the columns of `METRIC_KEYS`, at full rate, in one flat float buffer (30 floats,
+    240 bytes per row, against ~110 Python floats in tuples per row of the full trace):
+    `summarize` of its `arrays()` equals `summarize` of the full trace bit for bit (same
+    values, same numpy operations).
 
     Reads a `sitl.plant.Plant` through `trace_tuple()` (layout in its docstring: position 0:3,
     quaternion 6:10, body rates 10:13, lambda 13:19) and the controller as `controller_row`.
