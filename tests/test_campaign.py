@@ -617,3 +617,25 @@ def test_report_boundary_and_paired_cost_on_known_rows():
     loss = c["metrics"]["max_altitude_loss_m"]
     assert loss["adaptive"] == (0.5, 0.8) and loss["oracle"] == (0.1, 0.2)
     assert loss["difference"] == pytest.approx((0.4, 0.6))  # 0.8-0.2, 0.5-0.1, 0.4-0.1
+
+
+def test_sigterm_abandons_the_cases_in_flight_and_leaves_whole_files(resume_reference, tmp_path):
+    psutil = pytest.importorskip("psutil")
+    spec, ref = resume_reference
+    out = tmp_path / "out"
+    proc = _campaign(spec, out, "--workers", "2", wait=False)
+    _wait_for(lambda: _results(out) >= 1)
+    kids = psutil.Process(proc.pid).children(recursive=True)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130 and "Traceback" not in err, err[-3000:]
+    assert "abandoning" in err
+    psutil.wait_procs(kids, timeout=30)
+    assert not [k for k in kids if k.is_running() and k.status() != psutil.STATUS_ZOMBIE]
+    rows = {r["case_id"]: r for r in read_csv(out / "results.csv")}
+    ref_rows = {r["case_id"]: r for r in read_csv(ref / "results.csv")}
+    assert 0 < len(rows) < N_RESUME
+    for k, r in rows.items():  # what was written is whole and right
+        assert {c: v for c, v in r.items() if c != "wall_s"} == {
+            c: v for c, v in ref_rows[k].items() if c != "wall_s"
+        }

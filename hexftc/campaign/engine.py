@@ -43,8 +43,10 @@ def _warm(toml_text: str) -> None:
 
 
 def init_worker(warm_toml: str | None = None) -> None:
-    """Local pool initializer: Ctrl-C is the parent's to handle; load the kernels once."""
+    """Local pool initializer: Ctrl-C is the parent's to handle, SIGTERM ends the worker (the
+    parent's `Stopper` handlers are not inherited); load the kernels once."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     if warm_toml is not None:
         _warm(warm_toml)
 
@@ -100,7 +102,8 @@ class Stopper:
 
 
 def _terminate(ex: ProcessPoolExecutor) -> None:
-    for p in list(getattr(ex, "_processes", {}).values()):
+    """Abandon the cases in flight: SIGTERM to the pool's processes (None after a shutdown)."""
+    for p in list((getattr(ex, "_processes", None) or {}).values()):
         try:
             p.terminate()
         except (OSError, AttributeError):
@@ -124,7 +127,6 @@ def run_local(cases, workers: int, sink, stopper: Stopper) -> None:
         try:
             while queue or inflight:
                 if stopper.abandon:
-                    _terminate(ex)
                     return
                 while queue and not broken and not stopper.stopping and len(inflight) < 2 * workers:
                     c = queue.popleft()
@@ -155,9 +157,9 @@ def run_local(cases, workers: int, sink, stopper: Stopper) -> None:
                 if broken and not inflight:
                     break  # a fresh pool for the rest
         finally:
-            ex.shutdown(wait=not stopper.abandon, cancel_futures=True)
             if stopper.abandon:
                 _terminate(ex)
+            ex.shutdown(wait=not stopper.abandon, cancel_futures=True)
 
 
 def run_dask(cases, address: str, sink, stopper: Stopper) -> None:
