@@ -88,7 +88,7 @@ class Stopper:
             self._log("campaign: abandoning the cases in flight")
         else:
             self.stopping = True
-            self._log("campaign: stopping after the cases in flight (Ctrl-C again to abandon them)")
+            self._log("campaign: stopping, no new case starts (Ctrl-C again: abandon the rest)")
 
     def __enter__(self) -> Stopper:
         if threading.current_thread() is threading.main_thread():
