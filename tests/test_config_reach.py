@@ -211,6 +211,8 @@ def _controller_carried(path: tuple, ctrl) -> list:
         return [ctrl.estimator.nss]
     if section == "shadow_estimator":
         return [ctrl.shadow is not None]
+    if section == "estimator_mode":  # what learn() and the oracle setter read
+        return [ctrl.cfg.estimator_mode]
     if section == "allocator_options":
         alloc, key = ctrl.allocator, path[2]
         if key in ("W", "row_scaling"):

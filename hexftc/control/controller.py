@@ -4,7 +4,8 @@ effectiveness estimator closing the adaptive loop (Fig. 2 of the paper).
 I/O-free: fed with sensor samples (`hexftc.model.sensing`), returns normalised motor commands. The
 same object runs in the in-process simulator, in the companion process and in the benchmarks.
 It only ever sees measurements (IMU, AHRS attitude, GPS), never the plant's true state, and it
-never learns of a fault except through its own estimator.
+never learns of a fault except through its own estimator (but for the campaigns' baselines,
+`ControllerConfig.estimator_mode`: "oracle" is told the truth, "nominal" holds lam_hat at 1).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from hexftc.control.allocation import make_allocator
 from hexftc.control.attitude import AttitudeLoop
 from hexftc.control.config import (  # noqa: F401 (re-exported)
     DEFAULT_ALLOCATOR,
+    ESTIMATOR_MODES,
     ControllerConfig,
     ControllerConfigError,
     controller_config,
@@ -97,6 +99,16 @@ class Controller:
             )
         self.x_c = x
         self.omega_z_c = float(yaw_rate_rad_s)
+
+    def set_effectiveness_oracle(self, lam) -> None:
+        """Oracle mode only: the true effectiveness (6 numbers in [0, 1]) is lam_hat from the
+        next `command` on (the in-process loop calls it at each fault, before the step)."""
+        if self.cfg.estimator_mode != "oracle":
+            raise ValueError(f"set_effectiveness_oracle in {self.cfg.estimator_mode!r} mode")
+        lam = [float(x) for x in lam]
+        if len(lam) != 6 or not all(0.0 <= x <= 1.0 for x in lam):
+            raise ValueError(f"oracle effectiveness {lam!r} must be 6 numbers in [0, 1]")
+        self._lam = lam
 
     # -- the 3 ms step -------------------------------------------------------------------------
     def step(self, imu: ImuSample, att: AttitudeSample, gps: GpsSample | None = None) -> np.ndarray:
@@ -187,7 +199,8 @@ class Controller:
             return
         self._pending = None
         t0 = time.perf_counter()
-        self._lam = self.estimator.update_fast(*pending)
+        if self.cfg.estimator_mode == "adaptive":  # oracle / nominal: lam_hat set from outside
+            self._lam = self.estimator.update_fast(*pending)
         self.learn_time_us = (time.perf_counter() - t0) * 1e6
         self.step_time_us = self.command_time_us + self.learn_time_us  # the full period's work
         if self.shadow is not None:  # analysis only (Fig. 6 from one run): outside the timing
@@ -200,7 +213,8 @@ class Controller:
 
     @property
     def lam_hat(self) -> np.ndarray:
-        """The effectiveness estimate (6,) driving the allocation."""
+        """The effectiveness (6,) driving the allocation: the estimate (adaptive mode), the true
+        value (oracle) or ones (nominal)."""
         return np.array(self._lam)
 
     @property
