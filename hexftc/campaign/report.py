@@ -19,7 +19,7 @@ import statistics
 from collections import defaultdict
 from pathlib import Path
 
-from hexftc.campaign.results import SURVIVAL_RADIUS_M
+from hexftc.campaign.results import METRICS, SURVIVAL_RADIUS_M
 from hexftc.control.controller import ESTIMATOR_MODES
 from hexftc.outputs.metrics import EVENT_WINDOW_S, FINAL_WINDOW_S
 
@@ -152,16 +152,7 @@ def analyse(rows: list[dict]) -> dict:
                     every = x
                 boundary[(c, e, rs)] = (min(any_ok) if any_ok else None, every)
     # Adaptive against oracle on paired cases.
-    skip = {"case_id", "estimator", "wall_s"} | {
-        "crashed",
-        "survived",
-        "max_altitude_loss_m",
-        "max_horizontal_drift_m",
-        "recovery_time_s",
-        "lambda_hat_settle_time_s",
-        "steady_yaw_rate_deg_s",
-        "max_tilt_deg",
-    }
+    skip = {"case_id", "estimator"} | set(METRICS)
     pairs = defaultdict(dict)
     for r in rows:
         key = tuple(sorted((k, v) for k, v in r.items() if k not in skip))
