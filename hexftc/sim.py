@@ -1,13 +1,14 @@
 """`hexftc sim`: the in-process closed loop: plant + sensors + controller, no sockets.
 
 The MAVLink pair builds its objects with the same `build_*` functions, so both paths fly the
-same vehicle, sensors and controller.
+same vehicle, sensors and controller. With an output directory the trace rows are streamed to
+DIR/plant_trace.npy and DIR/controller_trace.npy during the flight (memory bounded, readable
+after a kill: `hexftc.outputs.trace`), merged into DIR/trace.npz at the end and then removed.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import time
@@ -18,6 +19,7 @@ from hexftc.control.allocation import ALLOCATORS
 from hexftc.control.controller import build_controller
 from hexftc.link.gcpacer import GcPacer
 from hexftc.outputs import provenance
+from hexftc.outputs.files import write_json_atomic
 from hexftc.outputs.metrics import format_summary, jsonable, summarize
 from hexftc.outputs.trace import TraceRecorder, controller_row, plant_row, save_trace
 from hexftc.warmup import warm_up
@@ -52,11 +54,14 @@ def run(
     progress: bool | None = None,
     controller_overrides: dict | None = None,
     warm: bool = True,
+    stream: bool | None = None,
 ):
     """Fly `scenario` in process. Returns (trace arrays, summary dict); writes them if out_dir.
 
     `warm`: run `warm_up` first (kernel loading outside the run's wall time; no effect on the
-    flight). Off only for profiles of an already warm process.
+    flight). Off only for profiles of an already warm process. `stream` (default: when
+    out_dir is given): rows go to out_dir during the flight instead of memory (same arrays
+    returned, read back at the end).
     """
     seed = scenario.seed if seed is None else int(seed)
     overrides = dict(controller_overrides or {})
@@ -71,7 +76,11 @@ def run(
     faults = sorted(scenario.faults, key=lambda f: f.t_s)
     commands = sorted(scenario.commands, key=lambda c: c.t_s)
     fi = ci = 0
-    rec_p, rec_c = TraceRecorder(), TraceRecorder()
+    stream = out_dir is not None if stream is None else bool(stream)
+    if stream and out_dir is None:
+        raise ValueError("sim.run(stream=True) needs out_dir")
+    parts = stream_parts(out_dir) if stream else (None, None)
+    rec_p, rec_c = TraceRecorder(parts[0]), TraceRecorder(parts[1])
     prog = _Progress(duration, sys.stderr.isatty() if progress is None else progress)
     crash_t = None
     first_use_s = warm_up(scenario) if warm else 0.0  # kernel loading: not in the wall time
@@ -96,6 +105,8 @@ def run(
             break
         plant.step(u, dt)
         pacer.tick()
+        rec_p.tick()  # streaming: one slice per step at most
+        rec_c.tick()
         if plant.crashed and crash_t is None:
             crash_t = t_s
         if crash_t is not None and t_s - crash_t > CRASH_GRACE_S:
@@ -104,6 +115,8 @@ def run(
     prog.close()
     pacer.close()
     wall = time.perf_counter() - wall0
+    rec_p.close()
+    rec_c.close()
     tr = rec_p.arrays()
     tr.update({k: v for k, v in rec_c.arrays().items() if k != "t_s"})
     sim_time = float(tr["t_s"][-1])
@@ -124,17 +137,28 @@ def run(
     summary["provenance"] = prov
     if out_dir is not None:
         write_run(out_dir, tr, summary)
+    for part in parts:  # merged into trace.npz: the streamed copies are no longer needed
+        if part is not None:
+            part.unlink(missing_ok=True)
     return tr, summary
 
 
+def stream_parts(out_dir) -> tuple[Path, Path]:
+    """DIR/plant_trace.npy, DIR/controller_trace.npy (DIR created)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    return out / "plant_trace.npy", out / "controller_trace.npy"
+
+
 def write_run(out_dir, trace: dict, summary: dict) -> None:
-    """DIR/trace.npz and DIR/summary.json; the summary's provenance goes into both."""
+    """DIR/trace.npz and DIR/summary.json (each atomically); the summary's provenance goes
+    into both."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     if "provenance" in summary:
         trace = {**trace, provenance.TRACE_KEY: provenance.trace_entry(summary["provenance"])}
     save_trace(out / "trace.npz", trace)
-    (out / "summary.json").write_text(json.dumps(jsonable(summary), indent=2) + "\n")
+    write_json_atomic(out / "summary.json", jsonable(summary))
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

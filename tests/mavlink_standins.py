@@ -204,18 +204,6 @@ def build_controller(scenario, overrides):
     return StandinController(scenario.home_lla)
 
 
-class TraceRecorder:
-    def __init__(self):
-        self.cols: dict = {}
-
-    def append(self, row):
-        for k, v in row.items():
-            self.cols.setdefault(k, []).append(v)
-
-    def arrays(self):
-        return {k: np.asarray(v, dtype=float) for k, v in self.cols.items()}
-
-
 def plant_row(plant, t_s, u_bar_applied, sensors=None):
     return {
         "t_s": t_s,
@@ -231,7 +219,10 @@ def controller_row(ctrl, t_s):
     return {"t_s": t_s, "pos_cmd_ned_m": tuple(x_c), "u_bar_cmd": tuple(ctrl.u_bar)}
 
 
-from hexftc.outputs.trace import merge_by_time  # noqa: E402, F401 - the real join, not a copy
+from hexftc.outputs.trace import (  # noqa: E402, F401 - the real join and recorder, not copies
+    TraceRecorder,
+    merge_by_time,
+)
 
 
 def summarize(tr, scenario, meta):

@@ -21,20 +21,19 @@ flag (lam_hat below lambda_TH) changes; HEARTBEAT 1 Hz.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import select
 import sys
 import time
-
-import numpy as np
 
 from hexftc import args as cli_args
 from hexftc.control.allocation import ALLOCATORS
 from hexftc.link import transport, wire
 from hexftc.link.factory import load as load_factory
 from hexftc.link.gcpacer import GcPacer
+from hexftc.link.runstats import IntervalStats, RunningStats
 from hexftc.outputs import provenance
+from hexftc.outputs.files import close_all, write_json_atomic
 
 m2 = wire.mavlink2
 TELEMETRY_PERIOD_US = 100_000  # LAM1..6 and POSITION_TARGET_LOCAL_NED, simulation time
@@ -46,7 +45,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     cli_args.add_mode(p)
     cli_args.add_port_base(p)
     cli_args.add_controller_overrides(p, ALLOCATORS)
-    p.add_argument("--trace", default=None, help="write controller trace rows (.npz) here")
+    p.add_argument("--trace", default=None, help="stream controller trace rows (.npy) here")
     p.add_argument("--stats", default=None, help="write loop statistics (.json) here")
     p.add_argument(
         "--idle-exit",
@@ -76,7 +75,7 @@ class CompanionNode:
         self.plant_addr = ("127.0.0.1", base)
         self.parser = wire.DatagramParser()
         self.link = transport.LinkStats()
-        self.trace = self.f.TraceRecorder() if args.trace else None
+        self.trace = self.f.TraceRecorder(args.trace) if args.trace else None  # streamed
         self.stop = False
         self.dropped: dict[str, int] = {}
         self.att = None
@@ -89,8 +88,8 @@ class CompanionNode:
         self.steps = 0
         self.overruns = 0
         self.skipped = 0
-        self.step_s: list[float] = []
-        self.start_wall: list[float] = []
+        self.step_s = RunningStats()  # bounded: statistics only, not the samples
+        self.start_wall = IntervalStats()  # the periods between step starts
         self.detected = tuple(bool(x) for x in getattr(self.ctrl, "detected", [False] * 6))
         self.next_telemetry_us = 0
         self.next_hb_wall = 0.0
@@ -245,6 +244,8 @@ class CompanionNode:
                 if self.started and now - self.last_rx_wall > self.args.idle_exit:
                     print("companion: plant silent, exiting", file=sys.stderr)
                     return 0
+                if self.trace is not None:
+                    self.trace.flush()  # idle: nothing is left only in memory
                 continue
             rx_wall = time.perf_counter()
             self.last_rx_wall = now
@@ -271,10 +272,11 @@ class CompanionNode:
             if pending is not None:
                 self.step(pending, rx_wall)
             self.gc.tick()  # answer sent: the idle part of the period
+            if self.trace is not None:
+                self.trace.tick()  # one slice of trace streaming
         return 0
 
     def stats(self) -> dict:
-        st = np.asarray(self.step_s) * 1e3
         d = {
             "mode": "lockstep" if self.lockstep else "realtime",
             "warm_up_s": self.warm_up_s,
@@ -284,27 +286,31 @@ class CompanionNode:
             "dropped": dict(self.dropped),
             "guarded_commands": self.guarded,
             "step_errors": self.step_errors,
-            "step_time_ms": transport.stats_ms(st),
+            "step_time_ms": self.step_s.summary_ms(),
             "gc_collections": list(self.gc.collections) if self.gc is not None else None,
             "allocator": getattr(getattr(self.ctrl, "cfg", None), "allocator", None),
             "nss": getattr(getattr(self.ctrl, "cfg", None), "nss", None),
             "provenance": self.provenance,  # launch moves it into summary.json's provenance
         }
         if not self.lockstep:
-            per = np.diff(np.asarray(self.start_wall)) * 1e3
+            per = self.start_wall
             d["overruns"] = self.overruns
             d["skipped_samples"] = self.skipped
-            d["period_ms"] = transport.stats_ms(per)
-            d["period_jitter_ms"] = float(np.std(per)) if per.size else None
+            d["period_ms"] = per.summary_ms()
+            d["period_jitter_ms"] = per.std * 1e3 if per.n else None
         return d
 
     def close(self) -> None:
-        if self.trace is not None and self.args.trace:
-            np.savez(self.args.trace, **self.trace.arrays())
+        """Complete files whatever stopped the run: each step runs even if one before failed."""
+        close_all([self._close_trace, self._close_stats, self.sock.close], "companion")
+
+    def _close_trace(self) -> None:
+        if self.trace is not None:
+            self.trace.close()
+
+    def _close_stats(self) -> None:
         if self.args.stats:
-            with open(self.args.stats, "w") as fh:
-                json.dump(self.stats(), fh, indent=2)
-        self.sock.close()
+            write_json_atomic(self.args.stats, self.stats())
 
 
 def run_cli(args) -> int:

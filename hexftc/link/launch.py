@@ -10,12 +10,18 @@ waits for the plant to finish the scenario, stops the companion, then writes int
                    companion's controller configuration, both compiled-path flags, code,
                    packages, machine), also in trace.npz as `provenance_json`.
 Ctrl-C stops both processes; each writes what it has, so the tlog stays readable.
+The processes stream their traces (plant_trace.npy, companion_trace.npy: `hexftc.outputs.trace`)
+and flush the tlog at least once per simulated and per wall second, so after either dies (kill
+-9) launch still merges what they left into trace.npz and summary.json, marked
+summary["incomplete"] = {"reason", "last_t_s"}, and returns non-zero (docs/outputs.md).
+Every file launch writes is written atomically (`hexftc.outputs.files`).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import signal
 import subprocess
@@ -30,7 +36,13 @@ from hexftc.control.allocation import ALLOCATORS
 from hexftc.link import transport
 from hexftc.link.factory import load as load_factory
 from hexftc.outputs import provenance
+from hexftc.outputs.files import savez_atomic, write_json_atomic
 from hexftc.outputs.metrics import format_summary, jsonable
+from hexftc.outputs.trace import load_trace
+
+PLANT_TRACE = "plant_trace.npy"  # streamed by the plant process
+COMPANION_TRACE = "companion_trace.npy"  # streamed by the companion process
+COMPLETE_EXITS = ("completed", "crashed")  # plant exit reasons of a run that reached its end
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -54,7 +66,7 @@ def _commands(args, out: Path) -> tuple[list[str], list[str]]:
     if args.scenario is not None:
         common.insert(0, str(args.scenario))
     plant = [py, "-m", "sitl.autopilot.node", *common]
-    plant += ["--tlog", str(out / "telemetry.tlog"), "--trace", str(out / "plant_trace.npz")]
+    plant += ["--tlog", str(out / "telemetry.tlog"), "--trace", str(out / PLANT_TRACE)]
     plant += ["--stats", str(out / "plant_stats.json")]
     for url in args.gcs or [transport.DEFAULT_GCS_URL]:
         plant += ["--gcs", url]
@@ -63,7 +75,7 @@ def _commands(args, out: Path) -> tuple[list[str], list[str]]:
     if args.seed is not None:
         plant += ["--seed", str(args.seed)]
     comp = [py, "-m", "hexftc.link.companion", *common]
-    comp += ["--trace", str(out / "companion_trace.npz")]
+    comp += ["--trace", str(out / COMPANION_TRACE)]
     comp += ["--stats", str(out / "companion_stats.json")]
     if args.allocator is not None:
         comp += ["--allocator", args.allocator]
@@ -103,24 +115,78 @@ def run_provenance(scenario, seed, plant_part: dict | None, companion_part: dict
     return provenance.merge(provenance.base(), own, plant_part, companion_part)
 
 
-def merge_outputs(out: Path, factory, scenario, meta: dict, prov: dict | None = None) -> dict:
-    """Merge DIR/plant_trace.npz + DIR/companion_trace.npz -> DIR/trace.npz (with `prov` as
-    its provenance entry); summary dict."""
-    summary: dict = {}
+def _load_part(path: Path) -> tuple[dict | None, str | None]:
+    """A process's streamed trace (memory-mapped, no copy), or None and why not."""
     try:
-        with np.load(out / "plant_trace.npz") as zp, np.load(out / "companion_trace.npz") as zc:
-            tp = {k: zp[k] for k in zp.files}
-            tc = {k: zc[k] for k in zc.files}
-        tr = factory.merge_by_time(tp, tc)
-        extra = {} if prov is None else {provenance.TRACE_KEY: provenance.trace_entry(prov)}
-        np.savez_compressed(out / "trace.npz", **tr, **extra)
-        if len(tr.get("t_s", ())) > 0:
-            summary = factory.summarize(tr, scenario, meta)
-        else:
-            summary = {"error": "empty trace"}
+        tr = load_trace(path, mmap=True)
+    except FileNotFoundError:
+        return None, f"{path.name} missing"
+    except (OSError, ValueError) as exc:
+        return None, f"{path.name} unreadable: {exc}"
+    if "t_s" not in tr:
+        return None, f"{path.name} has no t_s"
+    return tr, None
+
+
+def merge_outputs(out: Path, factory, scenario, meta: dict, prov: dict | None = None) -> dict:
+    """Merge DIR/plant_trace.npy + DIR/companion_trace.npy (whatever rows they hold) ->
+    DIR/trace.npz (with `prov` as its provenance entry); summary dict. With one part only,
+    trace.npz holds that part and the summary an "error"; with none, no trace.npz."""
+    tp, why_p = _load_part(out / PLANT_TRACE)
+    tc, why_c = _load_part(out / COMPANION_TRACE)
+    if tp is None and tc is None:
+        return {"error": f"no trace: {why_p}; {why_c}"}
+    tr = factory.merge_by_time(tp, tc) if tp is not None and tc is not None else (tp or tc)
+    extra = {} if prov is None else {provenance.TRACE_KEY: provenance.trace_entry(prov)}
+    try:
+        savez_atomic(out / "trace.npz", {**tr, **extra})
+    except OSError as exc:
+        return {"error": f"trace.npz not written: {exc!r}"}
+    if why_p or why_c:
+        return {"error": f"partial trace: {why_p or why_c}", "n_rows": len(tr["t_s"])}
+    if len(tr["t_s"]) == 0:
+        return {"error": "empty trace"}
+    try:
+        return factory.summarize(tr, scenario, meta)
     except Exception as exc:  # noqa: BLE001 - an interrupted run still gets a summary
-        summary = {"error": f"no merged trace: {exc!r}"}
-    return summary
+        return {"error": f"no summary of the merged trace: {exc!r}"}
+
+
+def _last_t_s(path: Path) -> float | None:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            t = z["t_s"]
+            return float(t[-1]) if len(t) else None
+    except (OSError, KeyError, ValueError):
+        return None
+
+
+def incomplete_reason(plant_rc: int, comp_rc: int | None, ps: dict, cs: dict) -> str | None:
+    """Why the run's outputs do not cover the scenario (None: they do), from the processes'
+    exit codes and statistics files (each written at its clean close only)."""
+    why = []
+    if plant_rc < 0:
+        why.append(f"plant killed by signal {-plant_rc}")
+    elif not ps:
+        why.append(f"plant wrote no statistics (exit code {plant_rc})")
+    elif ps.get("exit_reason") not in COMPLETE_EXITS:
+        why.append(f"plant: {ps.get('exit_reason')}")
+    if comp_rc is not None and comp_rc < 0:
+        why.append(f"companion killed by signal {-comp_rc}")
+    elif not cs:
+        why.append(f"companion wrote no statistics (exit code {comp_rc})")
+    return "; ".join(why) or None
+
+
+def mark_incomplete(out: Path, summary: dict, reason: str | None) -> None:
+    """summary["incomplete"] = {"reason", "last_t_s"} (last row of trace.npz) when reason."""
+    if reason is None and "error" not in summary:
+        return
+    last = _last_t_s(out / "trace.npz")
+    summary["incomplete"] = {
+        "reason": reason or summary["error"],
+        "last_t_s": last if last is None or math.isfinite(last) else None,
+    }
 
 
 def _checked_scenario(factory, args):
@@ -186,19 +252,26 @@ def run_cli(args) -> int:
         "interrupted": interrupted,
     }
     summary = merge_outputs(out, factory, scenario, meta, prov)
+    mark_incomplete(out, summary, incomplete_reason(plant.returncode, comp.returncode, ps, cs))
     summary["transport"] = {
         k: meta[k] for k in ("transport", "mode", "wall_time_s", "realtime_factor", "interrupted")
     }
     summary["link"] = link_summary(ps, cs)
     summary["provenance"] = prov
-    (out / "summary.json").write_text(json.dumps(jsonable(summary), indent=2) + "\n")
+    write_json_atomic(out / "summary.json", jsonable(summary))
+    if "incomplete" in summary:
+        print(f"launch: incomplete run: {summary['incomplete']}", file=sys.stderr)
+        if rc == 0:
+            rc = 1
+    if rc < 0:  # the plant was killed by a signal: the shell convention, 128 + signal
+        rc = 128 - rc
     if not interrupted:
         print(
             f"launch: {ps.get('exit_reason', '?')}, sim {ps.get('sim_time_s', 0):.2f} s in "
             f"{wall:.1f} s wall; {out}/summary.json, trace.npz, telemetry.tlog",
             file=sys.stderr,
         )
-    if args.factory is None and (out / "trace.npz").exists():
+    if args.factory is None and (out / "trace.npz").exists() and "error" not in summary:
         print(format_summary(summary))
         if not args.no_figures:
             from hexftc.outputs.make import make_all

@@ -10,6 +10,7 @@ from __future__ import annotations
 import signal
 import socket
 import struct
+import time
 
 DEFAULT_GCS_URL = "udp:127.0.0.1:14550"
 
@@ -62,22 +63,43 @@ def stats_ms(x) -> dict:
 class TlogWriter:
     """The standard .tlog: per message an 8-byte big-endian unix time (us) + the raw packet.
 
-    `write` takes the timestamp from the caller (the shell owns the clock). Buffered; call
-    `flush` periodically and `close` at exit so an interrupted run still leaves a readable log.
+    `write` takes the timestamp from the caller (the shell owns the clock) and only appends to
+    a BUFFER_BYTES buffer; `tick(t_us)` at the shell's idle point writes it out once per
+    FLUSH_SIM_US of simulation time or FLUSH_WALL_S of wall time, whichever comes first, so a
+    kill -9 loses at most that much (the OS keeps what was written; a machine crash is not
+    covered: no fsync). Between ticks the buffer holds ~100 kB per simulated second, so it
+    never fills and the file ends on a record boundary, except if the process dies inside a
+    write (mavlogdump.py and pymavlink then stop at the cut record). `close` at exit.
     """
 
     _ts = struct.Struct(">Q")
+    BUFFER_BYTES = 1 << 21
+    FLUSH_SIM_US = 1_000_000
+    FLUSH_WALL_S = 0.5
 
     def __init__(self, path) -> None:
-        self._f = open(path, "wb", buffering=1 << 16)  # noqa: SIM115 - closed in close()
+        self._f = open(path, "wb", buffering=self.BUFFER_BYTES)  # noqa: SIM115 - closed in close()
         self.records = 0
+        self.flushes = 0
+        self._next_sim_us = self.FLUSH_SIM_US
+        self._next_wall = time.monotonic() + self.FLUSH_WALL_S
 
     def write(self, time_unix_us: int, packet: bytes) -> None:
         self._f.write(self._ts.pack(time_unix_us) + bytes(packet))
         self.records += 1
 
+    def tick(self, t_us: int) -> None:
+        """Flush when t_us (the shell's simulation time) crosses a whole simulated second or
+        FLUSH_WALL_S of wall time passed since the last flush."""
+        if t_us >= self._next_sim_us or time.monotonic() >= self._next_wall:
+            self.flush()
+            self._next_sim_us = (t_us // self.FLUSH_SIM_US + 1) * self.FLUSH_SIM_US
+
     def flush(self) -> None:
-        self._f.flush()
+        if not self._f.closed:
+            self._f.flush()
+            self.flushes += 1
+        self._next_wall = time.monotonic() + self.FLUSH_WALL_S
 
     def close(self) -> None:
         if not self._f.closed:

@@ -14,45 +14,210 @@ Keys (N rows; NED in m and m/s, body FRD in rad/s, nu = (T [N], L, M, N [N m])):
               lam_hat_nss (N,6), lam_hat_no_nss (N,6) (NaN when that estimator did not run),
               nu_d (N,4), nu_alloc (N,4) (B Lambda_hat u: achieved under the estimate),
               u_bar_cmd (N,6), controller_step_us (N,)
+
+Streamed traces (`TraceRecorder(path)`, docs/outputs.md): a plain NumPy `.npy` file holding a
+1-D structured array, one record per row, one field per key (float64, the key's shape). It
+grows by appending whole chunks of records and then rewriting the header's row count in place
+(NumPy pads every .npy header for exactly this: `numpy.lib.format.GROWTH_AXIS_MAX_DIGITS`), so
+at every moment the file is a valid .npy of the rows written so far: `np.load` reads it, and a
+process killed (kill -9) in the middle of a chunk leaves the previous count, with the torn
+chunk past it ignored. `load_trace` reads either kind into the same {key: array} dict.
 """
 
 from __future__ import annotations
 
 import math
+import time
+from itertools import chain
+from pathlib import Path
 
 import numpy as np
+from numpy.lib import format as npy_format
 
 from hexftc.model.rotation import quat_to_euler
 
 _NAN6 = (math.nan,) * 6
 _NAN3 = (math.nan,) * 3
 
+FLUSH_SIM_S = 0.9  # a chunk is started once the held rows span this much simulation time...
+FLUSH_WALL_S = 0.9  # ...or this much wall time passed since the last write...
+CHUNK_ROWS = 300  # ...or this many rows are held (0.9 s at the 3 ms period)
+HARD_CAP_CHUNKS = 8  # append writes synchronously past CHUNK_ROWS * this (no tick called)
+
+
+def _column(values: tuple, shape: tuple, key: str) -> np.ndarray:
+    """One key's values of n rows -> float64 (n, *shape); the values as np.asarray gives them
+    (fromiter for the common flat cases: 2x faster, same doubles)."""
+    n = len(values)
+    try:
+        if not shape:
+            return np.fromiter(values, float, count=n)
+        if len(shape) == 1 and set(map(len, values)) == {shape[0]}:
+            k = shape[0]
+            return np.fromiter(chain.from_iterable(values), float, count=n * k).reshape(n, k)
+    except (TypeError, ValueError):
+        pass  # None (-> NaN), odd types: numpy's general conversion below
+    try:
+        a = np.asarray(values, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"trace key {key!r}: rows of different shapes or types ({exc})") from None
+    if a.shape[1:] != tuple(shape):
+        raise ValueError(f"trace key {key!r}: shape {a.shape[1:]}, first row had {shape}")
+    return a
+
 
 class TraceRecorder:
     """Append rows (dicts of scalars / short sequences, the same keys in the same order every
-    row) fast: one tuple of the row's values per row; `arrays()` stacks them per key."""
+    row) fast: one tuple of the row's values per row.
 
-    def __init__(self) -> None:
+    Without `path`, rows stay in memory until `arrays()` stacks them per key (library use, short
+    runs). With `path`, the rows are streamed to that file (the module docstring's format) and
+    memory stays bounded: `tick()`, called at the loop's idle point, starts a chunk when the
+    held rows span FLUSH_SIM_S of `t_s`, CHUNK_ROWS rows or FLUSH_WALL_S of wall time, then
+    converts one key per call (~35 us each for 300 rows) and writes the chunk on the call after
+    the last key; `flush()` writes everything held now (close path, stalled loops); `close()`
+    flushes and closes the file. `append` itself only stores the tuple (and writes
+    synchronously if nobody ticks for HARD_CAP_CHUNKS chunks).
+    """
+
+    def __init__(self, path=None, *, chunk_rows: int = CHUNK_ROWS) -> None:
         self._keys: tuple[str, ...] | None = None
         self._rows: list[tuple] = []
+        self.path = None if path is None else Path(path)
+        self._chunk_rows = int(chunk_rows)
+        self._cap = self._chunk_rows * HARD_CAP_CHUNKS if path is not None else -1
+        self._shapes: tuple[tuple, ...] = ()
+        self._t_index: int | None = None
+        self._dtype: np.dtype | None = None
+        self._fh = None
+        self._header_len = 0
+        self.rows_written = 0
+        self.chunks_written = 0
+        self._conv: list | None = None  # [chunk array, columns, next key index]
+        self._last_write_wall = time.monotonic()
 
     def append(self, row: dict) -> None:
         keys = tuple(row)
         if keys != self._keys:
             if self._keys is not None:
                 raise ValueError(f"trace row keys {keys} differ from the first row's {self._keys}")
-            self._keys = keys
+            self._first_row(row)
         self._rows.append(tuple(row.values()))
+        if len(self._rows) == self._cap:
+            self.flush()
+
+    def _first_row(self, row: dict) -> None:
+        self._keys = tuple(row)
+        self._shapes = tuple(np.shape(v) for v in row.values())
+        self._t_index = self._keys.index("t_s") if "t_s" in self._keys else None
+        fields = zip(self._keys, self._shapes, strict=True)
+        self._dtype = np.dtype([(k, "<f8", s) for k, s in fields])
 
     def __len__(self) -> int:
-        return len(self._rows)
+        converting = len(self._conv[0]) if self._conv is not None else 0
+        return self.rows_written + converting + len(self._rows)
+
+    @property
+    def held_rows(self) -> int:
+        """Rows held in memory now (pending + the chunk being converted)."""
+        return len(self) - self.rows_written
+
+    # ------------------------------------------------------------ streaming
+
+    def tick(self) -> None:
+        """The idle-point slice: at most one key's conversion or one chunk write."""
+        if self.path is None:
+            return
+        conv = self._conv
+        if conv is not None:
+            chunk, cols, i = conv
+            if i < len(cols):
+                chunk[self._keys[i]] = _column(cols[i], self._shapes[i], self._keys[i])
+                conv[2] = i + 1
+            else:
+                self._conv = None
+                self._write(chunk)
+            return
+        rows = self._rows
+        if not rows:
+            return
+        ti = self._t_index
+        if (
+            len(rows) >= self._chunk_rows
+            or (ti is not None and rows[-1][ti] - rows[0][ti] >= FLUSH_SIM_S)
+            or time.monotonic() - self._last_write_wall >= FLUSH_WALL_S
+        ):
+            self._rows = []
+            self._conv = [np.empty(len(rows), self._dtype), list(zip(*rows, strict=True)), 0]
+
+    def flush(self) -> None:
+        """Write every held row now (the chunk in conversion first)."""
+        if self.path is None:
+            return
+        while self._conv is not None:
+            self.tick()
+        if self._rows:
+            rows, self._rows = self._rows, []
+            self._write(self._stack(rows))
+
+    def close(self) -> None:
+        """Flush and close the file (the recorder stays readable through `arrays()`)."""
+        if self.path is None:
+            return
+        try:
+            self.flush()
+        finally:
+            if self._fh is not None and not self._fh.closed:
+                self._fh.close()
+
+    def _stack(self, rows: list[tuple]) -> np.ndarray:
+        out = np.empty(len(rows), self._dtype)
+        for k, s, c in zip(self._keys, self._shapes, zip(*rows, strict=True), strict=True):
+            out[k] = _column(c, s, k)
+        return out
+
+    def _header(self, n: int) -> None:
+        """The .npy header for n rows at offset 0 (same length for any n < 10**21)."""
+        d = {"descr": npy_format.dtype_to_descr(self._dtype), "fortran_order": False, "shape": (n,)}
+        self._fh.seek(0)
+        npy_format.write_array_header_1_0(self._fh, d)
+        if self._fh.tell() != self._header_len:  # the padding NumPy reserves ran out (never)
+            raise RuntimeError(f"{self.path}: .npy header changed length at {n} rows")
+
+    def _write(self, chunk: np.ndarray) -> None:
+        """Append `chunk`, then the new row count: a kill between the two leaves the old count."""
+        if self._fh is None:
+            self._fh = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+            d = {"descr": npy_format.dtype_to_descr(self._dtype), "fortran_order": False}
+            npy_format.write_array_header_1_0(self._fh, {**d, "shape": (0,)})
+            self._header_len = self._fh.tell()
+        fh = self._fh
+        fh.seek(0, 2)
+        fh.write(memoryview(chunk).cast("B"))
+        fh.flush()
+        self.rows_written += len(chunk)
+        self.chunks_written += 1
+        self._header(self.rows_written)
+        fh.flush()
+        self._last_write_wall = time.monotonic()
+
+    # ------------------------------------------------------------ reading
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """{key: array (N,) or (N, k)}, float64."""
+        """{key: array (N,) or (N, k)}, float64 (a streamed recorder flushes, then reads its
+        file back)."""
         if self._keys is None:
             return {}
-        cols = zip(*self._rows, strict=True)
-        return {k: np.asarray(c, dtype=float) for k, c in zip(self._keys, cols, strict=True)}
+        if self.path is None:
+            return self._columns(self._rows)
+        self.flush()
+        if self._fh is not None and not self._fh.closed:
+            self._fh.flush()
+        return load_trace(self.path)
+
+    def _columns(self, rows: list[tuple]) -> dict[str, np.ndarray]:
+        cols = zip(*rows, strict=True)
+        return {k: _column(c, s, k) for k, s, c in zip(self._keys, self._shapes, cols, strict=True)}
 
 
 def _tup(x) -> tuple | list:
@@ -152,9 +317,26 @@ def merge_by_time(plant: dict, controller: dict) -> dict:
 
 
 def save_trace(path, arrays: dict) -> None:
-    np.savez_compressed(path, **arrays)
+    """`arrays` as a compressed .npz at `path`, atomically (a reader sees the old file or the
+    new one, never a part)."""
+    from hexftc.outputs.files import savez_atomic
+
+    savez_atomic(path, arrays)
 
 
-def load_trace(path) -> dict[str, np.ndarray]:
-    with np.load(path) as z:
-        return {k: z[k] for k in z.files}
+def load_trace(path, mmap: bool = False) -> dict[str, np.ndarray]:
+    """{key: array} of a trace.npz or of a streamed trace (.npy of records, complete or cut by
+    a kill: the rows up to its last header update). `mmap`: a streamed trace's fields as views
+    of a read-only memory map (no copy; for merging large traces)."""
+    with open(path, "rb") as fh:
+        is_npy = fh.read(6) == npy_format.MAGIC_PREFIX
+    if not is_npy:
+        with np.load(path, allow_pickle=False) as z:
+            return {k: z[k] for k in z.files}
+    try:
+        rec = np.load(path, mmap_mode="r", allow_pickle=False)
+    except ValueError:  # an empty trace (0 rows) cannot be mapped
+        rec = np.load(path, allow_pickle=False)
+    if rec.dtype.names is None or rec.ndim != 1:
+        raise ValueError(f"{path}: not a streamed trace (want a 1-D array of records)")
+    return {k: rec[k] if mmap else np.array(rec[k]) for k in rec.dtype.names}

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import json
 import math
 import select
 import sys
@@ -32,8 +31,10 @@ import numpy as np
 from hexftc import args as cli_args
 from hexftc.link import transport, wire
 from hexftc.link.gcpacer import GcPacer
+from hexftc.link.runstats import RunningStats
 from hexftc.model.geodesy import LocalFrame
 from hexftc.outputs import provenance
+from hexftc.outputs.files import close_all, write_json_atomic
 from sitl.autopilot.services import LOCAL_TYPES, Services
 from sitl.autopilot.telemetry import Telemetry
 from sitl.build import CRASH_GRACE_S
@@ -51,7 +52,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     cli_args.add_gcs(p, transport.DEFAULT_GCS_URL)
     cli_args.add_run_overrides(p)
     p.add_argument("--tlog", default=None, help="write every message both ways here")
-    p.add_argument("--trace", default=None, help="write plant trace rows (.npz) here")
+    p.add_argument("--trace", default=None, help="stream plant trace rows (.npy) here")
     p.add_argument("--stats", default=None, help="write link statistics (.json) here")
     p.add_argument("--start-timeout", type=float, default=60.0, help="wait for companion, s")
     p.add_argument("--link-timeout", type=float, default=20.0, help="lockstep: give up, s")
@@ -95,15 +96,15 @@ class PlantNode:
         self.parser_c, self.parser_g = wire.DatagramParser(), wire.DatagramParser()
         self.stats_c, self.stats_g = transport.LinkStats(), transport.LinkStats()
         self.tlog = transport.TlogWriter(args.tlog) if args.tlog else None
-        self.trace = self.f.TraceRecorder() if args.trace else None
+        self.trace = self.f.TraceRecorder(args.trace) if args.trace else None  # streamed
         self.args = args
         self.stop = False
         self.dropped: dict[str, int] = {}
         self.u_bar = tuple(float(x) for x in _hover_u_bar(self.plant))
         self.answer_time_us = -1  # time_usec of the latest ACTUATOR_OUTPUT_STATUS taken
         self.sent_wall: dict[int, float] = {}  # sensor time_us -> wall send time
-        self.rtt_s: list[float] = []
-        self.tick_late_s: list[float] = []
+        self.rtt_s = RunningStats()  # bounded: statistics only, not the samples
+        self.tick_late_s = RunningStats(over=(1e-3,))
         self.resends = 0
         self.unanswered = 0
         self.companion_seen = False
@@ -296,6 +297,20 @@ class PlantNode:
         self.statustext(f"plant: end ({self.exit_reason}) t={self.t_us * 1e-6:.3f} s")
         return rc
 
+    def outputs_tick(self, t_us: int) -> None:
+        """Idle point: one slice of trace streaming, the tlog flushed once per simulated or wall
+        second (a kill -9 loses at most the last second of either)."""
+        if self.trace is not None:
+            self.trace.tick()
+        if self.tlog is not None:
+            self.tlog.tick(t_us)
+
+    def outputs_flush(self) -> None:
+        if self.trace is not None:
+            self.trace.flush()
+        if self.tlog is not None:
+            self.tlog.flush()
+
     def _row(self, t_s: float, u_bar) -> dict:
         sensors = self.sensors if hasattr(self.sensors, "gps_error_ned_m") else None
         return self.f.plant_row(self.plant, t_s, u_bar, sensors)
@@ -325,6 +340,7 @@ class PlantNode:
             self.telemetry.tick(t_us)
             self.telemetry.heartbeat_if_due()
             self.gc.tick()
+            self.outputs_tick(t_us)
             if not self._await_answer(t_us, packets):
                 return 0 if self.stop else 4
             u = self.u_bar
@@ -363,6 +379,7 @@ class PlantNode:
                 self.resends += 1
                 t_resend = now + RESEND_AFTER_S
                 self.telemetry.heartbeat_if_due()
+                self.outputs_flush()  # stalled: nothing is left only in memory
             self.poll(min(0.05, max(0.0, t_resend - now)))
         return True
 
@@ -405,6 +422,7 @@ class PlantNode:
             self.poll(0.0)  # take a command that arrived meanwhile
             self.plant.step(self.u_bar, SUBSTEP_US * 1e-6)
             self.gc.tick()  # before waiting for the next substep
+            self.outputs_tick(t_us)
             if self.plant.crashed and crash_t is None:
                 crash_t = t_us * 1e-6
                 self.statustext("plant: crashed", m2.MAV_SEVERITY_CRITICAL)
@@ -419,8 +437,6 @@ class PlantNode:
 
     def stats(self) -> dict:
         wall = time.perf_counter() - self.wall0
-        rtt = np.asarray(self.rtt_s) * 1e3
-        late = np.asarray(self.tick_late_s) * 1e3
         d = {
             "mode": "lockstep" if self.lockstep else "realtime",
             "warm_up_s": self.warm_up_s,
@@ -438,25 +454,32 @@ class PlantNode:
             "gcs_peers": [f"{h}:{p}" for h, p in self.gcs_peers],
             "crashed": bool(self.plant.crashed),
             "gc_collections": list(self.gc.collections) if self.gc is not None else None,
-            "round_trip_ms": transport.stats_ms(rtt),
+            "round_trip_ms": self.rtt_s.summary_ms(),
             "provenance": self.provenance,  # launch moves it into summary.json's provenance
         }
         if not self.lockstep:
-            d["sensor_tick_lateness_ms"] = transport.stats_ms(late)
-            d["sensor_ticks_late_over_1ms"] = int(np.sum(late > 1.0))
+            d["sensor_tick_lateness_ms"] = self.tick_late_s.summary_ms()
+            d["sensor_ticks_late_over_1ms"] = self.tick_late_s.count_over(1e-3)
         return d
 
     def close(self) -> None:
-        args = self.args
-        if self.trace is not None and args.trace:
-            np.savez(args.trace, **self.trace.arrays())
-        if args.stats:
-            with open(args.stats, "w") as fh:
-                json.dump(self.stats(), fh, indent=2)
+        """Complete files whatever stopped the run: each step runs even if one before failed
+        (trace: the rows held in memory; stats: atomically; tlog: the buffered records)."""
+        steps = [self._close_trace, self._close_stats, self._close_tlog]
+        steps += [self.sock_c.close, self.sock_g.close]
+        close_all(steps, "plant")
+
+    def _close_trace(self) -> None:
+        if self.trace is not None:
+            self.trace.close()
+
+    def _close_stats(self) -> None:
+        if self.args.stats:
+            write_json_atomic(self.args.stats, self.stats())
+
+    def _close_tlog(self) -> None:
         if self.tlog is not None:
             self.tlog.close()
-        self.sock_c.close()
-        self.sock_g.close()
 
 
 def _hover_u_bar(plant) -> np.ndarray:

@@ -1,0 +1,67 @@
+"""Atomic output files: a reader (launch, figures, a user's `cat`) sees the old file or the new
+one, never a part, whatever stops the writer (kill -9, full disk, an exception mid-write).
+
+Each writer fills a temporary file in the destination's directory, fsyncs it and renames it
+over the destination with `os.replace` (atomic on POSIX within one file system; the same
+directory guarantees that). A failed write removes the temporary file and leaves the old
+destination untouched.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import BinaryIO
+
+import numpy as np
+
+
+def _temp_path(path: Path) -> Path:
+    return path.with_name(f".{path.name}.{os.getpid()}.tmp")
+
+
+def replace_atomically(path, write: Callable[[BinaryIO], None]) -> None:
+    """`write(fh)` into a temporary file next to `path`, then `os.replace` it onto `path`."""
+    path = Path(path)
+    tmp = _temp_path(path)
+    try:
+        with open(tmp, "wb") as fh:
+            write(fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def write_text_atomic(path, text: str) -> None:
+    replace_atomically(path, lambda fh: fh.write(text.encode()))
+
+
+def write_json_atomic(path, obj, indent: int | None = 2) -> None:
+    """`obj` as JSON (+ newline) at `path`, atomically; json.dumps errors leave no file."""
+    write_text_atomic(path, json.dumps(obj, indent=indent) + "\n")
+
+
+def savez_atomic(path, arrays: dict, compressed: bool = True) -> None:
+    """`arrays` as an .npz at `path` (exactly that name: no ".npz" appended), atomically."""
+    save = np.savez_compressed if compressed else np.savez
+    replace_atomically(path, lambda fh: save(fh, **arrays))
+
+
+def close_all(steps, who: str) -> list[str]:
+    """Call every step of a close path even if an earlier one fails (one stderr line each);
+    the failures' one-line descriptions."""
+    failed = []
+    for step in steps:
+        try:
+            step()
+        except Exception as exc:  # noqa: BLE001 - the next file must still be written
+            name = getattr(step, "__name__", repr(step))
+            failed.append(f"{name}: {exc!r}")
+            print(f"{who}: closing, {failed[-1]}", file=sys.stderr)
+    return failed

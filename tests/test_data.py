@@ -1,0 +1,355 @@
+"""No data lost, memory bounded (issue 11 item 4), in process: the streamed trace equals the
+in-memory one and survives a torn write, the recorder holds a bounded number of rows over a
+120 s flight, streaming statistics match NumPy within their stated tolerance, the tlog is
+flushed by simulated time and read by mavlogdump.py when cut mid-record, and the output files
+are replaced atomically. The same with real processes killed by SIGKILL: test_data_kill.py."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hexftc.control.controller import build_controller
+from hexftc.link import runstats, transport, wire
+from hexftc.link.runstats import IntervalStats, RunningStats
+from hexftc.outputs import files
+from hexftc.outputs import trace as trace_mod
+from hexftc.outputs.trace import TraceRecorder, controller_row, load_trace, plant_row
+from sitl.build import build_plant
+from sitl.scenario import load_scenario
+
+ROOT = Path(__file__).resolve().parent.parent
+SCEN = ROOT / "sitl" / "scenarios"
+MAVLOGDUMP = Path(sys.executable).parent / "mavlogdump.py"
+
+
+def _closed_loop_rows(n: int = 700):
+    sc = load_scenario(SCEN / "rotor_fail.toml")
+    ctrl = build_controller(sc, {"shadow_estimator": True})
+    plant, sensors = build_plant(sc)
+    plant.set_effectiveness(2, 0.4)
+    rows_p, rows_c = [], []
+    for k in range(n):
+        t_s = k * 0.003
+        imu, att, gps = sensors.sample(plant, round(t_s * 1e6))
+        u = ctrl.step(imu, att, gps)
+        rows_p.append(plant_row(plant, t_s, u, sensors))
+        rows_c.append(controller_row(ctrl, t_s))
+        plant.step(u, 0.003)
+    return rows_p, rows_c
+
+
+@pytest.fixture(scope="module")
+def rows():
+    return _closed_loop_rows()
+
+
+def _assert_same(a: dict, b: dict) -> None:
+    assert list(a) == list(b)
+    for k in a:
+        assert a[k].shape == b[k].shape and a[k].dtype == b[k].dtype == np.float64, k
+        np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+# ---------------------------------------------------------------- streamed trace
+
+
+def test_streamed_trace_equals_the_in_memory_one_key_by_key(rows, tmp_path):
+    for name, rr in zip(("plant", "controller"), rows, strict=True):
+        mem, st = TraceRecorder(), TraceRecorder(tmp_path / f"{name}.npy")
+        for r in rr:
+            mem.append(r)
+            st.append(r)
+            st.tick()
+        assert 0 < st.rows_written < len(rr)  # streamed during the loop, not at the end
+        st.close()
+        want = mem.arrays()
+        _assert_same(st.arrays(), want)
+        _assert_same(load_trace(tmp_path / f"{name}.npy"), want)
+        plain = np.load(tmp_path / f"{name}.npy")  # a plain .npy: numpy alone reads it
+        assert plain.shape == (len(rr),) and plain.dtype.names == tuple(want)
+        np.testing.assert_array_equal(plain["t_s"], want["t_s"])
+
+
+def test_torn_chunk_after_a_kill_leaves_the_rows_of_the_last_header(rows, tmp_path):
+    """A kill between a chunk's data and its header update: the old count stands and the
+    bytes past it (the torn chunk, any length) are ignored."""
+    path = tmp_path / "p.npy"
+    rec = TraceRecorder(path, chunk_rows=100)
+    for r in rows[0][:350]:
+        rec.append(r)
+        rec.tick()
+    rec.flush()
+    n = rec.rows_written
+    assert n == 350
+    clean = path.read_bytes()
+    rec._header = lambda n: (_ for _ in ()).throw(KeyboardInterrupt)  # dies before the count
+    for r in rows[0][350:420]:
+        rec.append(r)
+    with pytest.raises(KeyboardInterrupt):
+        rec.flush()
+    rec._fh.close()
+    assert path.stat().st_size == len(clean) + 70 * 360  # the chunk is on disk...
+    got = load_trace(path)
+    assert len(got["t_s"]) == n  # ...but not counted
+    want = TraceRecorder()
+    for r in rows[0][:350]:
+        want.append(r)
+    _assert_same(got, want.arrays())
+    for cut in (1, 7, 359, 361, 5000):  # torn at any byte
+        path.write_bytes(clean + os.urandom(cut))
+        assert len(load_trace(path)["t_s"]) == n
+
+
+def test_npy_header_keeps_its_length_for_any_row_count(rows, tmp_path):
+    rec = TraceRecorder(tmp_path / "c.npy")
+    rec.append(rows[1][0])
+    rec.flush()
+    for n in (0, 1, 10**6, 10**20):  # NumPy reserves GROWTH_AXIS_MAX_DIGITS = 21 digits
+        rec._header(n)
+    rec._header(1)
+    rec.close()
+    assert len(load_trace(tmp_path / "c.npy")["t_s"]) == 1
+
+
+def test_recorder_ticks_convert_one_key_at_a_time_and_write_by_sim_time(rows, tmp_path):
+    rec = TraceRecorder(tmp_path / "c.npy", chunk_rows=10**6)  # rows never trigger
+    t_sim = 0.0
+    for r in rows[1]:
+        rec.append(r)
+        rec.tick()
+        if rec.chunks_written:
+            t_sim = r["t_s"]
+            break
+    n_keys = len(rows[1][0])
+    # started when the held rows spanned FLUSH_SIM_S, written n_keys + 1 ticks later
+    assert t_sim == pytest.approx(trace_mod.FLUSH_SIM_S + 0.003 * (n_keys + 1), abs=1e-9)
+    assert rec.rows_written == round(trace_mod.FLUSH_SIM_S / 0.003) + 1
+
+
+def test_empty_and_missing_traces(tmp_path):
+    rec = TraceRecorder(tmp_path / "never.npy")
+    rec.close()
+    assert not (tmp_path / "never.npy").exists() and rec.arrays() == {}
+    rec = TraceRecorder(tmp_path / "one.npy")
+    rec.append({"t_s": 0.0, "x": (1.0, None)})  # None -> NaN, as np.asarray
+    rec.close()
+    got = load_trace(tmp_path / "one.npy")
+    assert got["x"].shape == (1, 2) and np.isnan(got["x"][0, 1])
+    with pytest.raises(ValueError, match="'x'"):
+        r = TraceRecorder(tmp_path / "bad.npy")
+        r.append({"t_s": 0.0, "x": (1.0, 2.0)})
+        r.append({"t_s": 0.1, "x": (1.0, 2.0, 3.0)})
+        r.close()
+
+
+def test_recorder_memory_is_bounded_over_a_120_s_flight(tmp_path, monkeypatch):
+    """`hexftc sim --out` streams: over 120 s (40,000 rows per recorder) the rows held in
+    memory never exceed one chunk plus the rows of one conversion, and the file has them all."""
+    from hexftc import sim
+
+    made: list = []
+
+    class Watched(TraceRecorder):
+        def __init__(self, path=None, **kw):
+            super().__init__(path, **kw)
+            self.held_history: list[int] = []
+            made.append(self)
+
+        def tick(self):
+            super().tick()
+            self.held_history.append(self.held_rows)
+
+    monkeypatch.setattr(sim, "TraceRecorder", Watched)
+    sc = load_scenario(SCEN / "hover.toml")
+    tr, _ = sim.run(sc, out_dir=tmp_path, duration_s=120.0, progress=False, warm=False)
+    n = round(120.0 / 0.003) + 1
+    assert len(tr["t_s"]) == n and len(made) == 2
+    bound = trace_mod.CHUNK_ROWS + 20  # a chunk + the rows appended while it is converted
+    for rec in made:
+        h = rec.held_history
+        # every tick of the flight, the first second as the last: no growth with time
+        assert rec.rows_written == n and len(h) == n - 1 and max(h) <= bound
+    assert not (tmp_path / "plant_trace.npy").exists()  # merged into trace.npz, removed
+    saved = load_trace(tmp_path / "trace.npz")
+    saved.pop("provenance_json")
+    _assert_same(saved, tr)
+
+
+# ---------------------------------------------------------------- streaming statistics
+
+
+@pytest.mark.parametrize(
+    "name",
+    ["lognormal_step", "uniform_period", "constant", "zeros_and_exponential", "three", "wide"],
+)
+def test_running_stats_equal_numpy_within_tolerance(name):
+    rng = np.random.default_rng(7)
+    x = {
+        "lognormal_step": rng.lognormal(np.log(1.2e-3), 0.6, 20_000),
+        "uniform_period": rng.uniform(2.9e-3, 3.1e-3, 5_555),
+        "constant": np.full(3000, 3e-3),
+        "zeros_and_exponential": np.r_[np.zeros(400), rng.exponential(2e-4, 3000)],
+        "three": np.array([1e-3, 2e-3, 1.5e-3]),
+        "wide": 10 ** rng.uniform(-6.5, 2.5, 10_000),
+    }[name]
+    s = RunningStats(over=(1e-3,))
+    for v in rng.permutation(x):
+        s.append(float(v))
+    d = s.summary_ms()
+    assert d["n"] == len(x) == len(s)
+    assert d["mean"] == pytest.approx(np.mean(x) * 1e3, rel=1e-12, abs=1e-15)
+    assert d["std"] == pytest.approx(np.std(x) * 1e3, rel=1e-9, abs=1e-12)
+    assert d["max"] == np.max(x) * 1e3
+    for q in (50, 99):
+        want = np.percentile(x, q) * 1e3
+        assert abs(d[f"p{q}"] - want) <= runstats.REL_TOL * want + 1e-12, q
+    assert s.count_over(1e-3) == int(np.sum(x * 1e3 > 1.0))
+    assert s._counts.size == runstats.N_BINS + 2 and len(s._buf) < runstats.BLOCK
+
+
+def test_interval_stats_are_the_stats_of_np_diff():
+    rng = np.random.default_rng(3)
+    t = np.cumsum(rng.uniform(2.5e-3, 3.5e-3, 4000))
+    s = IntervalStats()
+    for v in t:
+        s.append(float(v))
+    per = np.diff(t)
+    d = s.summary_ms()
+    assert d["n"] == per.size and s.std == pytest.approx(np.std(per), rel=1e-9)
+    assert abs(d["p99"] - np.percentile(per, 99) * 1e3) <= runstats.REL_TOL * d["p99"]
+    assert RunningStats().summary_ms() == {"n": 0} == transport.stats_ms([])
+
+
+# ---------------------------------------------------------------- tlog
+
+
+def _tlog(path: Path, n: int, flush_every_s: float | None = None):
+    mav = wire.make_mav(1, 1)
+    w = transport.TlogWriter(path)
+    sizes = []
+    for k in range(n):
+        t_us = k * 3000
+        w.write(1_700_000_000_000_000 + t_us, wire.pack(mav, mav.heartbeat_encode(13, 0, 0, 0, 4)))
+        w.write(1_700_000_000_000_100 + t_us, wire.pack_u_bar(mav, t_us, [0.5] * 6))
+        w.tick(t_us)
+        sizes.append(path.stat().st_size)
+    return w, sizes
+
+
+def _records(raw: bytes) -> list[int]:
+    """Offsets of whole records (8-byte stamp + MAVLink 2 packet)."""
+    k, ends = 0, []
+    while k + 10 < len(raw) and raw[k + 8] == 0xFD:
+        end = k + 8 + 12 + raw[k + 9] + (13 if raw[k + 10] & 1 else 0)
+        if end > len(raw):
+            break
+        ends.append(end)
+        k = end
+    return ends
+
+
+def test_tlog_flush_by_simulated_time_and_mavlogdump_reads_a_cut_tlog(tmp_path, monkeypatch):
+    monkeypatch.setattr(transport.TlogWriter, "FLUSH_WALL_S", 1e9)  # simulated time only
+    path = tmp_path / "a.tlog"
+    w, sizes = _tlog(path, 1200)  # 3.6 s
+    ends = _records(path.read_bytes())
+    # on disk after t = 1, 2, 3 s: every record written up to that step (one flush per second)
+    for k_step in (334, 667, 1000):
+        assert sizes[k_step] == ends[2 * k_step + 1], k_step
+    assert sizes[333] < sizes[334]  # not before: the buffer holds the rest
+    assert w.flushes == 3 and sizes[1199] == sizes[1000]
+    w.close()
+    raw = path.read_bytes()
+    ends = _records(raw)
+    assert ends[-1] == len(raw) and len(ends) == 2400
+    os.environ["MAVLINK20"] = "1"
+    from pymavlink import mavutil
+
+    last = ends[-2]
+    for cut in (last + 3, last + 9, last + 15, len(raw) - 1):  # in the stamp, header, payload
+        p = tmp_path / f"cut{cut}.tlog"
+        p.write_bytes(raw[:cut])
+        r = subprocess.run(
+            [sys.executable, str(MAVLOGDUMP), "--types", "ACTUATOR_OUTPUT_STATUS", str(p)],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert r.returncode == 0, r.stderr[-2000:]
+        assert r.stdout.count("ACTUATOR_OUTPUT_STATUS") == 1199, cut  # all but the cut one
+        log = mavutil.mavlink_connection(str(p))
+        n = 0
+        while log.recv_match() is not None:
+            n += 1
+        assert n == 2399, cut
+
+
+# ---------------------------------------------------------------- atomic files
+
+
+def test_a_reader_never_sees_a_partial_json(tmp_path):
+    path = tmp_path / "summary.json"
+    big = {"rows": list(range(20_000)), "text": "x" * 100_000}
+    files.write_json_atomic(path, {"k": 0, **big})
+    stop = threading.Event()
+    seen, errors = [], []
+
+    def reader():
+        while not stop.is_set():
+            try:
+                seen.append(json.loads(path.read_text())["k"])
+            except ValueError as exc:  # a partial file
+                errors.append(exc)
+
+    th = threading.Thread(target=reader)
+    th.start()
+    try:
+        for k in range(1, 60):
+            files.write_json_atomic(path, {"k": k, **big})
+    finally:
+        stop.set()
+        th.join()
+    assert not errors and len(seen) > 10 and seen == sorted(seen)
+    assert [p.name for p in tmp_path.iterdir()] == ["summary.json"]  # no temp left
+
+
+def test_a_failed_write_leaves_the_old_file_and_no_temp(tmp_path):
+    path = tmp_path / "stats.json"
+    files.write_json_atomic(path, {"ok": 1})
+
+    def half(fh):
+        fh.write(b'{"ok": ')
+        raise OSError("disk full")
+
+    with pytest.raises(OSError, match="disk full"):
+        files.replace_atomically(path, half)
+    with pytest.raises(TypeError):
+        files.write_json_atomic(path, {"bad": object()})
+    assert json.loads(path.read_text()) == {"ok": 1}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["stats.json"]
+
+
+def test_sim_writes_summary_and_trace_through_temp_and_replace(tmp_path, monkeypatch):
+    from hexftc import sim
+
+    calls = []
+    real = os.replace
+
+    def spy(src, dst):
+        src, dst = Path(src), Path(dst)
+        assert src.parent == dst.parent and src.name.startswith(f".{dst.name}.")
+        assert json.loads(src.read_text()) if dst.suffix == ".json" else src.stat().st_size
+        calls.append(dst.name)
+        real(src, dst)
+
+    monkeypatch.setattr(files.os, "replace", spy)
+    sim.run(load_scenario(SCEN / "hover.toml"), out_dir=tmp_path, duration_s=0.3, warm=False)
+    assert calls == ["trace.npz", "summary.json"]
