@@ -39,9 +39,12 @@ from hexftc.model.rotation import quat_to_euler
 _NAN6 = (math.nan,) * 6
 _NAN3 = (math.nan,) * 3
 
-FLUSH_SIM_S = 0.9  # a chunk is started once the held rows span this much simulation time...
-FLUSH_WALL_S = 0.9  # ...or this much wall time passed since the last write...
-CHUNK_ROWS = 300  # ...or this many rows are held (0.9 s at the 3 ms period)
+# A chunk is started once the held rows span FLUSH_SIM_S of simulation time, or FLUSH_WALL_S
+# of wall time passed since the last write, or CHUNK_ROWS rows are held (0.75 s at the 3 ms
+# period); it is on disk ~20 idle points (one per key + 1) later: < 0.82 s of rows at risk.
+FLUSH_SIM_S = 0.75
+FLUSH_WALL_S = 0.75
+CHUNK_ROWS = 250
 HARD_CAP_CHUNKS = 8  # append writes synchronously past CHUNK_ROWS * this (no tick called)
 
 
@@ -74,7 +77,7 @@ class TraceRecorder:
     runs). With `path`, the rows are streamed to that file (the module docstring's format) and
     memory stays bounded: `tick()`, called at the loop's idle point, starts a chunk when the
     held rows span FLUSH_SIM_S of `t_s`, CHUNK_ROWS rows or FLUSH_WALL_S of wall time, then
-    converts one key per call (~35 us each for 300 rows) and writes the chunk on the call after
+    converts one key per call (~35 us each for 250 rows) and writes the chunk on the call after
     the last key; `flush()` writes everything held now (close path, stalled loops); `close()`
     flushes and closes the file. `append` itself only stores the tuple (and writes
     synchronously if nobody ticks for HARD_CAP_CHUNKS chunks).
