@@ -15,6 +15,8 @@ from hexftc.outputs.metrics import jsonable
 from .allocation import bench_allocation
 from .controller import bench_controller
 from .link import bench_lockstep, bench_realtime
+from .longrun import long_run
+from .longrun import table as long_run_table
 from .machine import CpuShare, git_commit, machine, speed_probe
 from .report import markdown, table
 from .sim import bench_sim
@@ -84,7 +86,20 @@ def main(argv=None) -> int:
     ap.add_argument("--quick", action="store_true", help="smaller everything (< 60 s)")
     ap.add_argument("--skip-mavlink", action="store_true", help="no `hexftc launch` runs")
     ap.add_argument("--markdown", help="write the targets table (docs/benchmarks.md) here")
+    ap.add_argument(
+        "--long-run",
+        action="store_true",
+        help="only the long lockstep hover: RSS growth of each process, output sizes",
+    )
+    ap.add_argument("--hours", type=float, default=1.0, help="--long-run: simulated hours")
+    ap.add_argument("--keep", default=None, help="--long-run: keep the run's outputs in DIR")
     a = ap.parse_args(argv)
+    if a.long_run:
+        res = jsonable(long_run(a.hours, keep=a.keep))
+        print(long_run_table(res))
+        if a.json:
+            Path(a.json).write_text(json.dumps(res, indent=2) + "\n")
+        return 0 if res["launch_rc"] == 0 else 1
     res = jsonable(run(a.quick, mavlink=not a.skip_mavlink))
     print(table(res))
     if a.json:
