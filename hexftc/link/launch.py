@@ -13,7 +13,7 @@ Ctrl-C stops both processes; each writes what it has, so the tlog stays readable
 The processes stream their traces (plant_trace.npy, companion_trace.npy: `hexftc.outputs.trace`)
 and flush the tlog at least once per simulated and per wall second, so after either dies (kill
 -9) launch still merges what they left into trace.npz and summary.json, marked
-summary["incomplete"] = {"reason", "last_t_s"}, and returns non-zero (docs/outputs.md).
+summary["incomplete"] = {"reason", "last_t_s"}, and returns non-zero (docs/data.md).
 Every file launch writes is written atomically (`hexftc.outputs.files`).
 """
 

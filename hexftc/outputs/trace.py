@@ -15,7 +15,7 @@ Keys (N rows; NED in m and m/s, body FRD in rad/s, nu = (T [N], L, M, N [N m])):
               nu_d (N,4), nu_alloc (N,4) (B Lambda_hat u: achieved under the estimate),
               u_bar_cmd (N,6), controller_step_us (N,)
 
-Streamed traces (`TraceRecorder(path)`, docs/outputs.md): a plain NumPy `.npy` file holding a
+Streamed traces (`TraceRecorder(path)`, docs/data.md): a plain NumPy `.npy` file holding a
 1-D structured array, one record per row, one field per key (float64, the key's shape). It
 grows by appending whole chunks of records and then rewriting the header's row count in place
 (NumPy pads every .npy header for exactly this: `numpy.lib.format.GROWTH_AXIS_MAX_DIGITS`), so

@@ -177,3 +177,95 @@ def table(res: dict) -> str:
     lines.append(f"  launch peak RSS (merge after the flight): {res['launch_peak_rss_mb']:.0f} MB")
     lines.append("  outputs: " + ", ".join(f"{k} {v:.1f} MB" for k, v in res["sizes_mb"].items()))
     return "\n".join(lines)
+
+
+def trace_cost(n_rows: int = 20_000) -> dict:
+    """Per-row cost of the trace recorder in the loop (us): `append` of today's in-memory
+    recorder vs the streamed one, and the streamed one's `tick` by kind (idle check, start of
+    a chunk, one key's conversion, the chunk write), on rows of a real closed loop (the
+    companion's, 18 keys), GC off as in the shells (GcPacer)."""
+    import gc
+
+    import numpy as np
+
+    from hexftc.control.controller import build_controller
+    from hexftc.outputs.trace import TraceRecorder, controller_row
+    from sitl.build import build_plant
+    from sitl.scenario import load_scenario
+
+    sc = load_scenario(HOVER)
+    ctrl = build_controller(sc, {"shadow_estimator": True})
+    plant, sensors = build_plant(sc)
+    rows = []
+    for k in range(1000):
+        imu, att, gps = sensors.sample(plant, k * 3000)
+        u = ctrl.step(imu, att, gps)
+        rows.append(controller_row(ctrl, k * 0.003))
+        plant.step(u, 0.003)
+    rows = [dict(r, t_s=k * 0.003) for k, r in enumerate(rows * (n_rows // len(rows)))]
+    pc = time.perf_counter
+    out: dict = {"rows": len(rows), "keys": len(rows[0])}
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        with tempfile.TemporaryDirectory(prefix="hexftc_trace_") as tmp:
+            mem, st = TraceRecorder(), TraceRecorder(Path(tmp) / "c.npy")
+            t_mem, t_app = np.empty(len(rows)), np.empty(len(rows))
+            kinds: dict[str, list] = {"idle": [], "start": [], "convert": [], "write": []}
+            for i, r in enumerate(rows):
+                t0 = pc()
+                mem.append(r)
+                t1 = pc()
+                st.append(r)
+                t2 = pc()
+                conv = st._conv
+                kind = "idle" if conv is None else "convert" if conv[2] < len(conv[1]) else "write"
+                st.tick()
+                t3 = pc()
+                if kind == "idle" and st._conv is not None:
+                    kind = "start"
+                t_mem[i], t_app[i] = t1 - t0, t2 - t1
+                kinds[kind].append(t3 - t2)
+            st.close()
+            t0 = pc()
+            mem.arrays()
+            out["in_memory_arrays_at_end_us_per_row"] = (pc() - t0) / len(rows) * 1e6
+    finally:
+        if was:
+            gc.enable()
+    out["append_in_memory_us"] = {
+        "median": np.median(t_mem) * 1e6,
+        "p99": np.percentile(t_mem, 99) * 1e6,
+    }
+    out["append_streamed_us"] = {
+        "median": np.median(t_app) * 1e6,
+        "p99": np.percentile(t_app, 99) * 1e6,
+    }
+    for k, v in kinds.items():
+        v = np.asarray(v) * 1e6
+        out[f"tick_{k}_us"] = {
+            "n": int(v.size),
+            "median": float(np.median(v)),
+            "p99": float(np.percentile(v, 99)),
+            "max": float(v.max()),
+        }
+    total = sum(np.sum(v) for v in kinds.values()) * 1e6 / len(rows)
+    out["tick_total_us_per_row"] = float(total)
+    return out
+
+
+def trace_table(t: dict) -> str:
+    a, b = t["append_in_memory_us"], t["append_streamed_us"]
+    lines = [
+        f"trace recorder, {t['rows']} rows of {t['keys']} keys (us): append in memory "
+        f"{a['median']:.2f} (p99 {a['p99']:.2f}), streamed {b['median']:.2f} (p99 {b['p99']:.2f})",
+        f"  tick per row on average {t['tick_total_us_per_row']:.2f}; in-memory arrays() at the "
+        f"end {t['in_memory_arrays_at_end_us_per_row']:.2f} per row",
+    ]
+    for k in ("idle", "start", "convert", "write"):
+        v = t[f"tick_{k}_us"]
+        lines.append(
+            f"  tick {k:8s} n {v['n']:6d} median {v['median']:8.2f} p99 {v['p99']:8.2f} "
+            f"max {v['max']:8.1f}"
+        )
+    return "\n".join(lines)

@@ -15,7 +15,7 @@ from hexftc.outputs.metrics import jsonable
 from .allocation import bench_allocation
 from .controller import bench_controller
 from .link import bench_lockstep, bench_realtime
-from .longrun import long_run
+from .longrun import long_run, trace_cost, trace_table
 from .longrun import table as long_run_table
 from .machine import CpuShare, git_commit, machine, speed_probe
 from .report import markdown, table
@@ -95,7 +95,8 @@ def main(argv=None) -> int:
     ap.add_argument("--keep", default=None, help="--long-run: keep the run's outputs in DIR")
     a = ap.parse_args(argv)
     if a.long_run:
-        res = jsonable(long_run(a.hours, keep=a.keep))
+        res = jsonable({"trace_cost": trace_cost(), **long_run(a.hours, keep=a.keep)})
+        print(trace_table(res["trace_cost"]))
         print(long_run_table(res))
         if a.json:
             Path(a.json).write_text(json.dumps(res, indent=2) + "\n")
