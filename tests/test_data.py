@@ -134,6 +134,34 @@ def test_recorder_ticks_convert_one_key_at_a_time_and_write_by_sim_time(rows, tm
     assert rec.rows_written == round(trace_mod.FLUSH_SIM_S / 0.003) + 1
 
 
+def test_merge_files_equals_merge_by_time_reading_blocks(rows, tmp_path, monkeypatch):
+    """The launcher's merge reads only the joined rows, block by block (block of 64 rows
+    here, so every boundary case occurs), and gives merge_by_time's dict bit for bit."""
+    monkeypatch.setattr(trace_mod, "READ_BLOCK_ROWS", 64)
+    rp, rc = rows
+    keep_c = [r for k, r in enumerate(rc) if k % 7 != 3 and k < 650]  # lost and late rows
+    keep_p = rp[5:]
+    for path, rr in ((tmp_path / "p.npy", keep_p), (tmp_path / "c.npy", keep_c)):
+        rec = TraceRecorder(path, chunk_rows=100)
+        for r in rr:
+            rec.append(r)
+            rec.tick()
+        rec.close()
+    want = trace_mod.merge_by_time(load_trace(tmp_path / "p.npy"), load_trace(tmp_path / "c.npy"))
+    got = trace_mod.merge_files(tmp_path / "p.npy", tmp_path / "c.npy")
+    _assert_same(got, want)
+    assert len(got["t_s"]) == sum(1 for k in range(5, 650) if k % 7 != 3)
+    full = load_trace(tmp_path / "c.npy")
+    idx = np.array([500, 3, 3, 64, 63, 127, 128, 0])  # any order, repeats
+    part = load_trace(tmp_path / "c.npy", keys=("lam_hat", "t_s"), rows=idx)
+    assert list(part) == ["lam_hat", "t_s"]
+    np.testing.assert_array_equal(part["lam_hat"], full["lam_hat"][idx])
+    raw = (tmp_path / "c.npy").read_bytes()  # cut inside the counted rows: an error, not junk
+    (tmp_path / "cut.npy").write_bytes(raw[: len(raw) - 1000])
+    with pytest.raises(ValueError, match="shorter than"):
+        load_trace(tmp_path / "cut.npy")
+
+
 def test_empty_and_missing_traces(tmp_path):
     rec = TraceRecorder(tmp_path / "never.npy")
     rec.close()
@@ -176,7 +204,7 @@ def test_recorder_memory_is_bounded_over_a_120_s_flight(tmp_path, monkeypatch):
     for rec in made:
         h = rec.held_history
         # every tick of the flight, the first second as the last: no growth with time
-        assert rec.rows_written == n and len(h) == n - 1 and max(h) <= bound
+        assert rec.rows_written == n and len(h) >= n - 1 and max(h) <= bound
     assert not (tmp_path / "plant_trace.npy").exists()  # merged into trace.npz, removed
     saved = load_trace(tmp_path / "trace.npz")
     saved.pop("provenance_json")

@@ -2,7 +2,8 @@
 
 A companion factory is a module exposing `load_scenario(path)`, `build_controller(scenario,
 overrides)`, `TraceRecorder`, `controller_row`, and optionally `warm_up(scenario)` (run before
-the first step); launch also uses its `merge_by_time` and `summarize`, and, if present,
+the first step); launch also uses its `summarize` (the merge by time is the real
+`hexftc.outputs.trace.merge_files`, reading the streamed files), and, if present,
 `controller_config(scenario, overrides)` to validate the `[controller]` table before it starts
 any process. The controller offers
 `command(imu, att, gps) -> 6 floats` and `learn()` (the companion sends the command between the

@@ -38,7 +38,7 @@ from hexftc.link.factory import load as load_factory
 from hexftc.outputs import provenance
 from hexftc.outputs.files import savez_atomic, write_json_atomic
 from hexftc.outputs.metrics import format_summary, jsonable
-from hexftc.outputs.trace import load_trace
+from hexftc.outputs.trace import load_trace, merge_files
 
 PLANT_TRACE = "plant_trace.npy"  # streamed by the plant process
 COMPANION_TRACE = "companion_trace.npy"  # streamed by the companion process
@@ -115,28 +115,30 @@ def run_provenance(scenario, seed, plant_part: dict | None, companion_part: dict
     return provenance.merge(provenance.base(), own, plant_part, companion_part)
 
 
-def _load_part(path: Path) -> tuple[dict | None, str | None]:
-    """A process's streamed trace (memory-mapped, no copy), or None and why not."""
+def _part_problem(path: Path) -> str | None:
+    """Why a process's streamed trace cannot be merged (None: it can)."""
     try:
-        tr = load_trace(path, mmap=True)
+        load_trace(path, keys=("t_s",))
     except FileNotFoundError:
-        return None, f"{path.name} missing"
-    except (OSError, ValueError) as exc:
-        return None, f"{path.name} unreadable: {exc}"
-    if "t_s" not in tr:
-        return None, f"{path.name} has no t_s"
-    return tr, None
+        return f"{path.name} missing"
+    except (OSError, ValueError, KeyError) as exc:
+        return f"{path.name} unreadable: {exc!r}"
+    return None
 
 
 def merge_outputs(out: Path, factory, scenario, meta: dict, prov: dict | None = None) -> dict:
-    """Merge DIR/plant_trace.npy + DIR/companion_trace.npy (whatever rows they hold) ->
-    DIR/trace.npz (with `prov` as its provenance entry); summary dict. With one part only,
-    trace.npz holds that part and the summary an "error"; with none, no trace.npz."""
-    tp, why_p = _load_part(out / PLANT_TRACE)
-    tc, why_c = _load_part(out / COMPANION_TRACE)
-    if tp is None and tc is None:
+    """Merge DIR/plant_trace.npy + DIR/companion_trace.npy (whatever rows they hold, by time:
+    `merge_files`) -> DIR/trace.npz (with `prov` as its provenance entry); summary dict. With
+    one part only, trace.npz holds that part and the summary an "error"; with none, no
+    trace.npz."""
+    pp, pc = out / PLANT_TRACE, out / COMPANION_TRACE
+    why_p, why_c = _part_problem(pp), _part_problem(pc)
+    if why_p and why_c:
         return {"error": f"no trace: {why_p}; {why_c}"}
-    tr = factory.merge_by_time(tp, tc) if tp is not None and tc is not None else (tp or tc)
+    if why_p or why_c:
+        tr = load_trace(pc if why_p else pp)
+    else:
+        tr = merge_files(pp, pc)
     extra = {} if prov is None else {provenance.TRACE_KEY: provenance.trace_entry(prov)}
     try:
         savez_atomic(out / "trace.npz", {**tr, **extra})

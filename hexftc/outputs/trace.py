@@ -308,13 +308,31 @@ def controller_row(ctrl, t_s: float) -> dict:
     }
 
 
+def _time_join(t_plant: np.ndarray, t_controller: np.ndarray):
+    """(common t in us, plant rows, controller rows) of the instants present in both."""
+    tp = np.round(t_plant * 1e6).astype(np.int64)
+    tc = np.round(t_controller * 1e6).astype(np.int64)
+    return np.intersect1d(tp, tc, return_indices=True)
+
+
 def merge_by_time(plant: dict, controller: dict) -> dict:
     """Join plant and controller arrays on t_s (rows present in both), for the MAVLink pair."""
-    tp = np.round(plant["t_s"] * 1e6).astype(np.int64)
-    tc = np.round(controller["t_s"] * 1e6).astype(np.int64)
-    common, ip, ic = np.intersect1d(tp, tc, return_indices=True)
+    common, ip, ic = _time_join(plant["t_s"], controller["t_s"])
     out = {k: v[ip] for k, v in plant.items()}
     out.update({k: v[ic] for k, v in controller.items() if k != "t_s"})
+    out["t_s"] = common * 1e-6
+    return out
+
+
+def merge_files(plant_path, controller_path) -> dict:
+    """`merge_by_time` of two trace files (streamed or .npz), the same dict, reading only the
+    merged rows: memory ~ the result (no full copy of either part held beside it)."""
+    common, ip, ic = _time_join(
+        load_trace(plant_path, keys=("t_s",))["t_s"],
+        load_trace(controller_path, keys=("t_s",))["t_s"],
+    )
+    out = load_trace(plant_path, rows=ip)
+    out.update({k: v for k, v in load_trace(controller_path, rows=ic).items() if k != "t_s"})
     out["t_s"] = common * 1e-6
     return out
 
@@ -327,19 +345,62 @@ def save_trace(path, arrays: dict) -> None:
     savez_atomic(path, arrays)
 
 
-def load_trace(path, mmap: bool = False) -> dict[str, np.ndarray]:
+READ_BLOCK_ROWS = 1 << 15  # records per read of a streamed trace (~16 MB of 500-byte rows)
+
+
+def load_trace(path, keys=None, rows=None) -> dict[str, np.ndarray]:
     """{key: array} of a trace.npz or of a streamed trace (.npy of records, complete or cut by
-    a kill: the rows up to its last header update). `mmap`: a streamed trace's fields as views
-    of a read-only memory map (no copy; for merging large traces)."""
+    a kill: the rows up to its last header update). `keys`: only these; `rows`: only these row
+    indices (any order). A streamed trace is read in blocks of READ_BLOCK_ROWS records (never
+    mapped), so memory is the result plus one block."""
     with open(path, "rb") as fh:
-        is_npy = fh.read(6) == npy_format.MAGIC_PREFIX
-    if not is_npy:
-        with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in z.files}
-    try:
-        rec = np.load(path, mmap_mode="r", allow_pickle=False)
-    except ValueError:  # an empty trace (0 rows) cannot be mapped
-        rec = np.load(path, allow_pickle=False)
-    if rec.dtype.names is None or rec.ndim != 1:
-        raise ValueError(f"{path}: not a streamed trace (want a 1-D array of records)")
-    return {k: rec[k] if mmap else np.array(rec[k]) for k in rec.dtype.names}
+        if fh.read(6) != npy_format.MAGIC_PREFIX:
+            with np.load(path, allow_pickle=False) as z:
+                names = z.files if keys is None else list(keys)
+                return {k: z[k] if rows is None else z[k][rows] for k in names}
+        fh.seek(0)
+        major, _ = npy_format.read_magic(fh)
+        header = (
+            npy_format.read_array_header_1_0 if major == 1 else npy_format.read_array_header_2_0
+        )
+        shape, _, dtype = header(fh)
+        if dtype.names is None or len(shape) != 1:
+            raise ValueError(f"{path}: not a streamed trace (want a 1-D array of records)")
+        return _read_records(fh, path, dtype, shape[0], keys, rows)
+
+
+def _read_records(fh, path, dtype, n: int, keys, rows) -> dict[str, np.ndarray]:
+    names = dtype.names if keys is None else tuple(keys)
+    if rows is None:
+        sel, order = None, None
+        m = n
+    else:
+        rows = np.asarray(rows, dtype=np.int64)
+        order = np.argsort(rows, kind="stable")
+        sel = rows[order]
+        if sel.size and (sel[0] < 0 or sel[-1] >= n):
+            raise IndexError(f"{path}: rows outside 0..{n - 1}")
+        m = sel.size
+    out = {k: np.empty((m, *dtype[k].shape)) for k in names}
+    buf = np.empty(min(n, READ_BLOCK_ROWS), dtype)
+    pos = 0
+    for start in range(0, n, READ_BLOCK_ROWS):
+        count = min(READ_BLOCK_ROWS, n - start)
+        block = buf[:count]
+        if fh.readinto(block.view(np.uint8)) != block.nbytes:
+            raise ValueError(f"{path}: shorter than the {n} rows its header counts")
+        if sel is None:
+            for k in names:
+                out[k][start : start + count] = block[k]
+            continue
+        end = int(np.searchsorted(sel, start + count, side="left"))
+        idx = sel[pos:end] - start
+        for k in names:
+            out[k][pos:end] = block[k][idx]
+        pos = end
+    if order is not None and np.any(order[1:] < order[:-1]):  # back to the asked order
+        for k in names:
+            v = np.empty_like(out[k])
+            v[order] = out[k]
+            out[k] = v
+    return out

@@ -451,6 +451,7 @@ class PlantNode:
             "lockstep_resends": self.resends,
             "unanswered_samples": self.unanswered,
             "tlog_records": self.tlog.records if self.tlog is not None else 0,
+            "tlog_flushes": self.tlog.flushes if self.tlog is not None else 0,
             "gcs_peers": [f"{h}:{p}" for h, p in self.gcs_peers],
             "crashed": bool(self.plant.crashed),
             "gc_collections": list(self.gc.collections) if self.gc is not None else None,
