@@ -1,13 +1,14 @@
 """`hexftc sim`: the in-process closed loop: plant + sensors + controller, no sockets.
 
 The MAVLink pair builds its objects with the same `build_*` functions, so both paths fly the
-same vehicle, sensors and controller.
+same vehicle, sensors and controller. With an output directory the trace rows are streamed to
+DIR/plant_trace.npy and DIR/controller_trace.npy during the flight (memory bounded, readable
+after a kill: `hexftc.outputs.trace`), merged into DIR/trace.npz at the end and then removed.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import time
@@ -18,6 +19,7 @@ from hexftc.control.allocation import ALLOCATORS
 from hexftc.control.controller import build_controller
 from hexftc.link.gcpacer import GcPacer
 from hexftc.outputs import provenance
+from hexftc.outputs.files import write_json_atomic
 from hexftc.outputs.metrics import MetricsRecorder, format_summary, jsonable, summarize
 from hexftc.outputs.trace import TraceRecorder, controller_row, plant_row, save_trace
 from hexftc.warmup import warm_up
@@ -53,6 +55,7 @@ def run(
     controller_overrides: dict | None = None,
     warm: bool = True,
     trace: bool = True,
+    stream: bool | None = None,
 ):
     """Fly `scenario` in process. Returns (trace arrays, summary dict); writes them if out_dir.
 
@@ -60,6 +63,8 @@ def run(
     flight). Off only for profiles of an already warm process.
     `trace=False` (campaigns): record only the columns `summarize` reads (`MetricsRecorder`),
     returned as the trace; the flight and the summary's numbers are the same.
+    `stream` (default: when out_dir is given, with the full trace): rows go to out_dir during
+    the flight instead of memory (same arrays returned, read back at the end).
     With `[controller] estimator_mode = "oracle"` the loop gives the controller the scenario's
     true effectiveness at each fault (`set_effectiveness_oracle`).
     """
@@ -77,14 +82,20 @@ def run(
     commands = sorted(scenario.commands, key=lambda c: c.t_s)
     fi = ci = 0
     oracle = ctrl.cfg.estimator_mode == "oracle"
+    stream = trace and (out_dir is not None if stream is None else bool(stream))
+    if stream and out_dir is None:
+        raise ValueError("sim.run(stream=True) needs out_dir")
+    parts = stream_parts(out_dir) if stream else (None, None)
     if trace:
-        rec_p, rec_c = TraceRecorder(), TraceRecorder()
+        rec_p, rec_c = TraceRecorder(parts[0]), TraceRecorder(parts[1])
+        recorders = (rec_p, rec_c)
 
         def record(t_s, u):
             rec_p.append(plant_row(plant, t_s, u, sensors))
             rec_c.append(controller_row(ctrl, t_s))
     else:
         rec_m = MetricsRecorder()
+        recorders = ()
 
         def record(t_s, u):
             rec_m.append(plant, ctrl, t_s, sensors)
@@ -115,6 +126,8 @@ def run(
             break
         plant.step(u, dt)
         pacer.tick()
+        for rec in recorders:  # streaming: one slice per step at most
+            rec.tick()
         if plant.crashed and crash_t is None:
             crash_t = t_s
         if crash_t is not None and t_s - crash_t > CRASH_GRACE_S:
@@ -124,6 +137,8 @@ def run(
     pacer.close()
     wall = time.perf_counter() - wall0
     if trace:
+        rec_p.close()
+        rec_c.close()
         tr = rec_p.arrays()
         tr.update({k: v for k, v in rec_c.arrays().items() if k != "t_s"})
     else:
@@ -147,17 +162,28 @@ def run(
     summary["provenance"] = prov
     if out_dir is not None:
         write_run(out_dir, tr, summary)
+    for part in parts:  # merged into trace.npz: the streamed copies are no longer needed
+        if part is not None:
+            part.unlink(missing_ok=True)
     return tr, summary
 
 
+def stream_parts(out_dir) -> tuple[Path, Path]:
+    """DIR/plant_trace.npy, DIR/controller_trace.npy (DIR created)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    return out / "plant_trace.npy", out / "controller_trace.npy"
+
+
 def write_run(out_dir, trace: dict, summary: dict) -> None:
-    """DIR/trace.npz and DIR/summary.json; the summary's provenance goes into both."""
+    """DIR/trace.npz and DIR/summary.json (each atomically); the summary's provenance goes
+    into both."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     if "provenance" in summary:
         trace = {**trace, provenance.TRACE_KEY: provenance.trace_entry(summary["provenance"])}
     save_trace(out / "trace.npz", trace)
-    (out / "summary.json").write_text(json.dumps(jsonable(summary), indent=2) + "\n")
+    write_json_atomic(out / "summary.json", jsonable(summary))
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
