@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import bisect
 import math
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from pydantic import Field, Strict, model_validator
 
@@ -187,6 +187,23 @@ class FaultEvent:
     )
 
 
+@schema(ScenarioError)
+class MissionStep:
+    """One item of the vehicle's mission (uploaded to the plant at start, as a ground station
+    would: MISSION_ITEM_INT, altitude above home; `wp list` shows it)."""
+
+    command: Literal["takeoff", "waypoint", "loiter_time", "land", "return"] = param(
+        description="NAV_TAKEOFF (climb to -d at the current n, e), NAV_WAYPOINT, "
+        "NAV_LOITER_TIME, NAV_LAND (at n, e), NAV_RETURN_TO_LAUNCH"
+    )
+    position_ned_m: PositionNed = param(
+        (0.0, 0.0, 0.0), "position, NED about home (d = -altitude above home)", unit="m"
+    )
+    hold_s: NonNegative = param(
+        0.0, "waypoint: hold time after arrival; loiter_time: loiter time", unit="s", le=86400
+    )
+
+
 # -- the scenario -------------------------------------------------------------------------------
 Latitude = Annotated[
     float, Strict(), Field(ge=-90, le=90, json_schema_extra={"unit": "deg"}, title="lat")
@@ -233,6 +250,20 @@ class Scenario:
         "rotor effectiveness events ([[faults]], table below); one rotor twice at one time "
         "is refused",
     )
+    armed: Flag = param(
+        True,
+        "start armed (motors follow the companion); false: disarmed on the ground "
+        "(initial d = 0), motors at zero until a ground station or mission_start_s arms",
+    )
+    mission: tuple[MissionStep, ...] = param(
+        (), "the vehicle's mission ([[mission]], table below); flown in Mission mode"
+    )
+    mission_start_s: Time | None = param(
+        None,
+        "at this time arm and start the mission (no mission: take off to MIS_TAKEOFF_ALT); "
+        "absent: a ground station does it",
+        unit="s",
+    )
     controller: dict[str, Any] = param(
         default_factory=dict,
         description="controller settings, validated by the controller's schema before any "
@@ -265,6 +296,14 @@ class Scenario:
                     f"rotor {f.rotor} already has faults[{seen[f.t_s, f.rotor]}]",
                 )
             seen[f.t_s, f.rotor] = i
+        if not self.armed and self.initial_position_ned_m[2] != 0.0:
+            fail(
+                ("armed",),
+                self.armed,
+                "a disarmed start needs initial_position_ned_m on the ground (d = 0)",
+            )
+        if self.mission_start_s is not None and self.mission_start_s > self.duration_s:
+            fail(("mission_start_s",), self.mission_start_s, "is beyond duration_s")
         commands = tuple(sorted(self.commands, key=lambda c: c.t_s))
         faults = tuple(sorted(self.faults, key=lambda f: f.t_s))
         object.__setattr__(self, "commands", commands)

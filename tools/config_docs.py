@@ -40,6 +40,7 @@ TABLES = {
     "wind": (sc.WindConfig, "docs/scenarios.md"),
     "commands": (sc.PositionCommand, "docs/scenarios.md"),
     "faults": (sc.FaultEvent, "docs/scenarios.md"),
+    "mission": (sc.MissionStep, "docs/scenarios.md"),
     "vehicle": (Vehicle, "docs/scenarios.md"),
     "sensors": (sc.SensorConfig, "docs/sensors.md"),
     "controller": (cc.ControllerConfig, "docs/configuration.md"),

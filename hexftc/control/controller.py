@@ -86,6 +86,7 @@ class Controller:
         self.learn_time_us = 0.0  # estimator update, us
         self._pending = None  # (gyro, accel, u_prev) of the sample `learn` has not seen yet
         self._pos_started = False
+        self._held = False  # `hold` since the last `command`
 
     # -- inputs ------------------------------------------------------------------------------
     def set_position_command(self, position_ned_m, yaw_rate_rad_s: float = 0.0) -> None:
@@ -116,6 +117,7 @@ class Controller:
         """
         if self._pending is not None:
             self.learn()
+        self._held = False
         t0 = time.perf_counter()
         cfg = self.cfg
         dt = cfg.dt_s
@@ -178,6 +180,37 @@ class Controller:
         self.command_time_us = (time.perf_counter() - t0) * 1e6
         self.step_time_us = self.command_time_us
         return list(u)
+
+    def hold(self, imu: ImuSample, att: AttitudeSample, gps: GpsSample | None = None) -> list:
+        """The vehicle holds the motors at idle (disarmed, or landed before a takeoff): only the
+        navigation filter runs. On entering the hold the loops are set to restart from the
+        estimate at the next `command` (position loop reset, integrator empty; attitude
+        reference at the measured attitude) and the command the rotors follow is idle. The
+        estimator is not fed (a rotor that does not follow the command while held must not be
+        learnt as a fault): lam_hat keeps what it learnt in flight, and after the release its
+        update stays frozen until the thrust is back above min_thrust_ratio m g (eq. (20) with
+        the filters of eq. (19) settled by then). Returns u_bar = 0 (6 floats)."""
+        self._pending = None
+        if not self._held:
+            self._held = True
+            self.x_c = None
+            self._pos_started = False
+            self.attitude.initialized = False
+        dt, last = self.cfg.dt_s, self._last_time_us
+        if last is not None and 0.0 < (imu.time_us - last) * 1e-6 < 10.0 * dt:
+            dt = (imu.time_us - last) * 1e-6
+        self._last_time_us = imu.time_us
+        accel, gyro = imu.accel_frd_m_s2, imu.gyro_frd_rad_s
+        if (sum(accel) + sum(gyro) + att.roll_rad + att.pitch_rad + att.yaw_rad) * 0.0 == 0.0:
+            R_IB = euler_to_rot(att.roll_rad, att.pitch_rad, att.yaw_rad)
+            self.R_IB, self.gyro = R_IB, gyro
+            self.nav.predict(accel, R_IB, dt)
+            if gps is not None:
+                self.nav.update_gps(gps, imu.time_us)
+        else:
+            self.rejected_inputs += 1
+        self._u = [0.0] * 6
+        return list(self._u)
 
     def learn(self) -> None:
         """Effectiveness estimation eqs. (19)-(23) on the last sample given to `command` (no-op if

@@ -34,6 +34,7 @@ from hexftc.control.allocation import ALLOCATORS
 from hexftc.link import transport, wire
 from hexftc.link.factory import load as load_factory
 from hexftc.link.gcpacer import GcPacer
+from hexftc.link.params import CompanionParams
 from hexftc.outputs import provenance
 
 m2 = wire.mavlink2
@@ -96,6 +97,9 @@ class CompanionNode:
         self.next_hb_wall = 0.0
         self.last_rx_wall = time.monotonic()
         self.started = False
+        self.held = False  # the plant holds the motors (disarmed / landed): hold the loops
+        self.events: list[dict] = []
+        self.params = CompanionParams(self)
         self.gc = None  # GcPacer while the loop runs
 
     def _drop(self, why: str) -> None:
@@ -108,7 +112,7 @@ class CompanionNode:
             self._drop("send_error")
 
     def statustext(self, text: str, severity: int = m2.MAV_SEVERITY_INFO) -> None:
-        self.send([wire.pack(self.mav, self.mav.statustext_encode(severity, text[:50].encode()))])
+        self.send(wire.statustext_packets(self.mav, severity, text))
 
     def heartbeat_if_due(self) -> None:
         now = time.monotonic()
@@ -132,6 +136,13 @@ class CompanionNode:
                 self.att = wire.msg_to_attitude(msg)
             elif t == "GLOBAL_POSITION_INT":
                 self.gps = wire.msg_to_gps(msg)
+            elif t == "HEARTBEAT":
+                h = msg.get_header()
+                if (h.srcSystem, h.srcComponent) == (wire.SYSID, wire.COMPID_PLANT):
+                    armed = msg.base_mode & m2.MAV_MODE_FLAG_SAFETY_ARMED
+                    self.held = not armed or msg.system_status == m2.MAV_STATE_STANDBY
+            elif t.startswith("PARAM_"):
+                self.params.handle(msg)
             elif t == "SET_POSITION_TARGET_LOCAL_NED":
                 if msg.target_system not in (0, wire.SYSID) or (
                     msg.target_component not in ACCEPTED_TARGET_COMPONENTS
@@ -149,8 +160,9 @@ class CompanionNode:
     def step(self, imu, rx_wall: float) -> None:
         """One controller step on `imu`; answers with ACTUATOR_OUTPUT_STATUS(time_usec)."""
         t0 = time.perf_counter()
+        hold = getattr(self.ctrl, "hold", None) if self.held else None
         try:
-            u = self.ctrl.command(imu, self.att, self.gps)
+            u = (hold or self.ctrl.command)(imu, self.att, self.gps)
             if len(u) != wire.N_MOTORS or not all(map(math.isfinite, u)):
                 raise ValueError(f"controller output {u!r}")
         except Exception as exc:  # noqa: BLE001 - a bad step must not reach the motors
@@ -289,6 +301,7 @@ class CompanionNode:
             "allocator": getattr(getattr(self.ctrl, "cfg", None), "allocator", None),
             "nss": getattr(getattr(self.ctrl, "cfg", None), "nss", None),
             "provenance": self.provenance,  # launch moves it into summary.json's provenance
+            "events": list(self.events),
         }
         if not self.lockstep:
             per = np.diff(np.asarray(self.start_wall)) * 1e3

@@ -95,6 +95,12 @@ def link_summary(plant_stats: dict, comp_stats: dict) -> dict:
     return {"plant": plant_stats, "companion": comp_stats}
 
 
+def merged_events(plant_stats: dict, comp_stats: dict) -> list[dict]:
+    """The events both processes recorded (key "events" of their stats files), by time."""
+    evs = list(plant_stats.pop("events", None) or []) + list(comp_stats.pop("events", None) or [])
+    return sorted((e for e in evs if isinstance(e, dict) and "t_s" in e), key=lambda e: e["t_s"])
+
+
 def run_provenance(scenario, seed, plant_part: dict | None, companion_part: dict | None) -> dict:
     """This process's code, packages and machine, then what the plant (scenario, seed, its
     compiled path) and the companion (controller configuration, its compiled path) reported;
@@ -184,6 +190,7 @@ def run_cli(args) -> int:
         "wall_time_s": wall,
         "realtime_factor": ps.get("realtime_factor"),
         "interrupted": interrupted,
+        "events": merged_events(ps, cs),
     }
     summary = merge_outputs(out, factory, scenario, meta, prov)
     summary["transport"] = {

@@ -2,8 +2,11 @@
 <2.5 in pyproject.toml).
 
 Dialect: MAVLink 2, `common`, imported explicitly as `pymavlink.dialects.v20.common` (exported
-here as `mavlink2`). Nothing sets the MAVLINK20 environment variable: it only steers the dialect
-`pymavlink.mavutil` loads, and hexftc does not use mavutil (a tool reading our tlogs with mavutil
+here as `mavlink2`); the standard-mode messages (AVAILABLE_MODES, CURRENT_MODE,
+AVAILABLE_MODES_MONITOR) are still in `development` in pymavlink 2.4.x (`mavlink2_dev`: their
+generated classes only, packed with a `common` encoder; same bytes as any MAVLink 2 library).
+Nothing sets the MAVLINK20 environment variable: it only steers the dialect `pymavlink.mavutil`
+loads, and hexftc does not use mavutil (a tool reading our tlogs with mavutil
 sets it itself, as the tests do, or lets mavutil switch on the first MAVLink 2 packet).
 
 The fast path of `hexftc.link.wire` needs four things beyond the public API. Each is checked
@@ -21,6 +24,7 @@ release that changes one fails there, not on the wire:
 from __future__ import annotations
 
 from pymavlink.dialects.v20 import common as mavlink2
+from pymavlink.dialects.v20 import development as mavlink2_dev  # noqa: F401 (wire exports it)
 
 _mcrf4xx = getattr(mavlink2, "mcrf4xx", None)
 _x25crc = mavlink2.x25crc

@@ -20,6 +20,7 @@ from hexftc.link.mavlink_compat import (
     crc_checks_enabled,
     mark_decoded,
     mavlink2,
+    mavlink2_dev,  # noqa: F401 (the standard-mode messages; sitl.autopilot.telemetry)
     reset_parser,
 )
 from hexftc.model.config import MAX_TARGET_DISTANCE_M, MAX_YAW_RATE_RAD_S  # as scenarios
@@ -296,6 +297,32 @@ def msg_to_position_target(msg) -> tuple[tuple[float, float, float], float]:
         if not (_isfinite(r) and abs(r) <= MAX_YAW_RATE_RAD_S):
             raise MavlinkInputError(f"SET_POSITION_TARGET_LOCAL_NED.yaw_rate = {r!r} out of range")
     return pos, r
+
+
+# ---------------------------------------------------------------- STATUSTEXT
+
+STATUSTEXT_CHUNK = 50  # bytes of text per STATUSTEXT
+STATUSTEXT_MAX_CHUNKS = 20  # longer texts are cut (with "...") after 1000 bytes
+_statustext_id = [0]
+
+
+def statustext_packets(mav, severity: int, text: str) -> list[bytes]:
+    """STATUSTEXT packets of `text` (MAVLink 2): one packet with id 0 up to 50 bytes; longer
+    texts in 50-byte chunks sharing a non-zero id (1..65535, per process) with chunk_seq 0, 1,
+    ...; a text that fills its last chunk exactly is closed by an empty chunk, as the spec asks
+    (a receiver knows the text is complete at a chunk shorter than 50 bytes)."""
+    raw = str(text).encode("utf-8", errors="replace")
+    if len(raw) <= STATUSTEXT_CHUNK:
+        return [pack(mav, mav.statustext_encode(severity, raw, 0, 0))]
+    limit = STATUSTEXT_CHUNK * STATUSTEXT_MAX_CHUNKS - 1
+    if len(raw) > limit:
+        raw = raw[: limit - 3] + b"..."
+    _statustext_id[0] = _statustext_id[0] % 65535 + 1
+    sid = _statustext_id[0]
+    chunks = [raw[i : i + STATUSTEXT_CHUNK] for i in range(0, len(raw), STATUSTEXT_CHUNK)]
+    if len(chunks[-1]) == STATUSTEXT_CHUNK:
+        chunks.append(b"")
+    return [pack(mav, mav.statustext_encode(severity, c, sid, k)) for k, c in enumerate(chunks)]
 
 
 # ---------------------------------------------------------------- parsing

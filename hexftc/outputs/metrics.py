@@ -81,6 +81,26 @@ def event_metrics(tr: dict, t_event: float, t_end: float, rotor: int) -> dict:
     }
 
 
+def fault_list(scenario, events=()) -> list[dict]:
+    """Rotor faults of a run, by time: the scenario's [[faults]] (source "scenario") and those
+    a ground station injected (plant events of kind "rotor_fault", source "gcs": PARAM
+    SIM_MOTn_EFF, SIM_ENGINE_*, MAV_CMD_INJECT_FAILURE), each {t_s, rotor, effectiveness,
+    source[, detail]}."""
+    out = [
+        {"t_s": float(f.t_s), "rotor": int(f.rotor), "effectiveness": float(f.effectiveness),
+         "source": "scenario"}
+        for f in getattr(scenario, "faults", [])
+    ]  # fmt: skip
+    for e in events or ():
+        if e.get("kind") == "rotor_fault" and e.get("source") not in (None, "scenario"):
+            out.append(
+                {"t_s": float(e["t_s"]), "rotor": int(e["rotor"]),
+                 "effectiveness": float(e["effectiveness"]), "source": str(e["source"]),
+                 "detail": str(e.get("detail", ""))}
+            )  # fmt: skip
+    return sorted(out, key=lambda f: f["t_s"])  # stable: a scenario's file order kept
+
+
 def summarize(tr: dict, scenario, meta: dict) -> dict:
     """The summary.json dict. `meta` holds scenario name, seed, allocator, nss, crashed, ..."""
     t = tr["t_s"]
@@ -108,14 +128,16 @@ def summarize(tr: dict, scenario, meta: dict) -> dict:
             "p99": float(np.percentile(steps, 99)) if len(steps) else None,
         },
     }
-    faults = list(getattr(scenario, "faults", []))
+    faults = fault_list(scenario, meta.get("events", ()))
     t_last = float(t[-1]) if len(t) else 0.0
     for k, f in enumerate(faults):
-        t_next = faults[k + 1].t_s if k + 1 < len(faults) else math.inf
-        t_end = min(t_next, f.t_s + EVENT_WINDOW_S, t_last + 1e-9)
-        ev = {"t_s": float(f.t_s), "rotor": int(f.rotor), "effectiveness": float(f.effectiveness)}
-        ev.update(event_metrics(tr, f.t_s, t_end, f.rotor))
+        t_next = faults[k + 1]["t_s"] if k + 1 < len(faults) else math.inf
+        t_end = min(t_next, f["t_s"] + EVENT_WINDOW_S, t_last + 1e-9)
+        ev = dict(f)
+        ev.update(event_metrics(tr, f["t_s"], t_end, f["rotor"]))
         out["events"].append(ev)
+    if meta.get("events"):
+        out["event_log"] = list(meta["events"])  # everything the processes recorded
     # Position commands: error of the true position against x_c over the last 2 s of each hold.
     cmds = list(getattr(scenario, "commands", []))
     for k, c in enumerate(cmds):
@@ -183,7 +205,8 @@ def format_summary(s: dict) -> str:
     )
     for e in s["events"]:
         lines.append(
-            f"  t={e['t_s']:6.1f} s rotor {e['rotor']} -> {e['effectiveness']:.2f}: "
+            f"  t={e['t_s']:6.1f} s rotor {e['rotor']} -> {e['effectiveness']:.2f}"
+            f" ({e.get('source', 'scenario')}): "
             f"alt loss {f(e['max_altitude_loss_m'])} m, drift {f(e['max_horizontal_drift_m'])} m, "
             f"recovery {f(e['recovery_time_s'], '{:.1f}')} s, "
             f"lam settle {f(e['lambda_hat_settle_time_s'], '{:.1f}')} s, "

@@ -259,7 +259,13 @@ def _beside_the_paper(run, num: dict) -> list[tuple]:
 
 
 _EVENT_HEADER = ["t [s]", "rotor", "λ new", "alt. loss [m]", "drift [m]", "recovery [s]",
-                 "λ̂ settle [s]", "yaw rate [deg/s]"]  # fmt: skip
+                 "λ̂ settle [s]", "yaw rate [deg/s]", "source"]  # fmt: skip
+
+
+def _source(e: dict) -> str:
+    """Who injected a fault: the scenario, or a ground station (and how)."""
+    src = e.get("source", "scenario")
+    return f"{src}: {e['detail']}" if e.get("detail") and src != "scenario" else src
 
 
 def _fault_events(run, num: dict) -> list[tuple]:
@@ -267,7 +273,7 @@ def _fault_events(run, num: dict) -> list[tuple]:
         [fmt(e["t_s"], 1), str(e["rotor"]), fmt(e["effectiveness"]),
          fmt(e.get("max_altitude_loss_m")), fmt(e.get("max_horizontal_drift_m")),
          fmt(e.get("recovery_time_s")), fmt(e.get("lambda_hat_settle_time_s")),
-         fmt(e.get("mean_yaw_rate_deg_s"), 1)]
+         fmt(e.get("mean_yaw_rate_deg_s"), 1), _source(e)]
         for e in num["summary"].get("events", [])
     ]  # fmt: skip
     body = ("table", _EVENT_HEADER, rows) if rows else ("p", "No fault events.")

@@ -12,9 +12,12 @@ u_bar of the ACTUATOR_OUTPUT_STATUS it gets back.
 
 Also the vehicle's MAVLink face: ground-station telemetry (ports as PX4/ArduPilot SITL:
 udp:127.0.0.1:14550 by default), routing GCS <-> companion by target system/component, the
-PARAM protocol for SIM_MOT1_EFF..SIM_MOT6_EFF, MAV_CMD_INJECT_FAILURE (PX4 convention),
-scenario faults and commands (commands are sent to the companion as SET_POSITION_TARGET_LOCAL_NED,
-faults never: the companion must find them itself), and a .tlog of every message both ways.
+PARAM protocol (`params`), commands (`commands`: arming, modes, takeoff, land, return,
+reposition, MAV_CMD_INJECT_FAILURE, REQUEST_MESSAGE, ...), the mission protocol (`mission`),
+the navigator (`navigator`: modes and missions turned into position targets for the companion;
+disarmed or landed, the motors are held at zero), scenario faults and commands (commands are
+sent to the companion as SET_POSITION_TARGET_LOCAL_NED, faults never: the companion must find
+them itself), and a .tlog of every message both ways.
 """
 
 from __future__ import annotations
@@ -34,14 +37,27 @@ from hexftc.link import transport, wire
 from hexftc.link.gcpacer import GcPacer
 from hexftc.model.geodesy import LocalFrame
 from hexftc.outputs import provenance
-from sitl.autopilot.services import LOCAL_TYPES, Services
+from sitl.autopilot import mission as mission_protocol
+from sitl.autopilot import modes
+from sitl.autopilot.commands import Commands
+from sitl.autopilot.navigator import MissionItem, Navigator
+from sitl.autopilot.params import PlantParams
 from sitl.autopilot.telemetry import Telemetry
+from sitl.battery import Battery
 from sitl.build import CRASH_GRACE_S
 
 m2 = wire.mavlink2
 PERIOD_S = wire.PERIOD_US * 1e-6
 SUBSTEP_US = 1000  # real-time plant step, us
 RESEND_AFTER_S = 0.2  # lockstep: resend the sensor datagram if unanswered this long (wall)
+ZERO_U = (0.0,) * wire.N_MOTORS  # disarmed / landed: motors at idle, whatever the companion says
+# Messages the plant answers itself (to component 1, or 0); never forwarded to the companion
+# (an INJECT_FAILURE or SIM_MOTn_EFF must never reach the controller).
+LOCAL_TYPES = frozenset(
+    {"PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET", "COMMAND_LONG", "COMMAND_INT",
+     "SET_MODE", "PING", "SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT"}
+    | mission_protocol.MESSAGES
+)  # fmt: skip
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -108,9 +124,36 @@ class PlantNode:
         self.unanswered = 0
         self.companion_seen = False
         self.last_gps = None
-        self.services = Services(self)
-        self.telemetry = Telemetry(self)
+        self.gps_ned = None  # the last fix, NED about the origin (the navigator's position)
         self.t_us = 0
+        self.events: list[dict] = []  # {t_s, source, kind, detail, ...} (summary.json)
+        self.battery = Battery()
+        p0 = tuple(float(x) for x in sc.initial_position_ned_m)
+        self.navigator = Navigator(
+            p0,
+            on_ground=bool(getattr(self.plant, "on_ground", False)),
+            armed=bool(getattr(sc, "armed", True)),
+            ground_z_m=float(getattr(self.plant, "ground_z_m", 0.0)),
+            to_ned=self.home_frame.to_ned,
+            home_alt_amsl_m=self.home_lla[2],
+        )
+        self.mission = mission_protocol.MissionProtocol(self.mav, self.navigator, self.home_frame)
+        items = (
+            [_scenario_item(self.home_frame, k, it) for k, it in enumerate(sc.mission)]
+            if (getattr(sc, "mission", None))
+            else []
+        )
+        if items:
+            self.navigator.set_mission(items)
+        self.mission_start_s = getattr(sc, "mission_start_s", None)
+        self.params = PlantParams(self)
+        self.command_handler = Commands(self)
+        self.telemetry = Telemetry(self)
+        # State latched at the last control period (what the companion and the motors obey).
+        self.armed_tick = self.navigator.armed
+        self.engaged_tick = True  # the companion's initial assumption: told at t = 0 if not
+        self.mode_tick = self.navigator.mode
+        self.u_applied = self.u_bar
         self.wall0 = time.perf_counter()
         self.gc = None  # GcPacer while the loop runs
         self.exit_reason = "running"
@@ -143,9 +186,52 @@ class PlantNode:
                 self.drop("send_gcs_error")
 
     def statustext(self, text: str, severity: int = m2.MAV_SEVERITY_INFO) -> None:
-        """To the ground stations only (never to the companion)."""
-        msg = self.mav.statustext_encode(severity, text[:50].encode())
-        self.send_gcs([self.pack(msg)])
+        """To the ground stations only (never to the companion); chunked beyond 50 bytes."""
+        pk = wire.statustext_packets(self.mav, severity, text)
+        for b in pk:
+            self._log(b)
+        self.send_gcs(pk)
+
+    @property
+    def armed(self) -> bool:
+        """Armed (contract with the failsafe work): disarmed = motors at zero."""
+        return self.navigator.armed
+
+    def event(self, kind: str, source: str = "plant", detail: str = "", **extra) -> None:
+        self.events.append(
+            {"t_s": self.t_us * 1e-6, "source": source, "kind": kind, "detail": detail, **extra}
+        )
+
+    def log_command(self, what: str, msg) -> None:
+        """An accepted ground-station command: a log line and an event (the tlog has it)."""
+        h = msg.get_header()
+        src = f"{h.srcSystem}:{h.srcComponent}"
+        print(f"plant: t={self.t_us * 1e-6:.3f} s gcs {src}: {what}", file=sys.stderr)
+        self.event("command", "gcs", what, sender=src)
+
+    def set_rotor(self, rotor: int, value: float, via: str, source: str = "gcs") -> None:
+        """Rotor effectiveness lambda (a fault, or its end) from a ground station or the
+        scenario; recorded as an event when it changes."""
+        value = float(value)
+        if float(self.plant.effectiveness[rotor - 1]) == value:
+            return
+        self.plant.set_effectiveness(rotor, value)
+        self.event("rotor_fault", source, via, rotor=int(rotor), effectiveness=value)
+        if source == "gcs":
+            self.statustext(f"plant: rotor {rotor} effectiveness {value:.3f} ({via})")
+
+    def gps_recent(self) -> bool:
+        g = self.last_gps
+        return g is not None and self.t_us - g.time_us < 1_000_000
+
+    def home_amsl_m(self) -> float:
+        return self.home_frame.to_lla(*self.navigator.home_ned)[2]
+
+    def rotor_speeds(self) -> tuple:
+        tt = getattr(self.plant, "trace_tuple", None)
+        if tt is not None:
+            return tuple(tt()[19:25])
+        return tuple(getattr(self.plant.state, "rotor_speed_rad_s", ()))
 
     def drop(self, why: str) -> None:
         self.dropped[why] = self.dropped.get(why, 0) + 1
@@ -199,7 +285,7 @@ class PlantNode:
             return
         ts = getattr(msg, "target_system", None)
         if ts is not None and ts == wire.SYSID and getattr(msg, "target_component", 0) in (0, 1):
-            self.services.handle(msg)
+            self.local(msg)
             return
         self.send_gcs([bytes(msg.get_msgbuf())])  # companion telemetry -> ground stations
 
@@ -210,25 +296,82 @@ class PlantNode:
             return
         ts = getattr(msg, "target_system", None)
         tc = getattr(msg, "target_component", None)
+        if t == "SET_MODE" and ts in (0, wire.SYSID):  # no target_component in SET_MODE
+            self.local(msg)
+            return
         if ts is None:  # broadcast message type (HEARTBEAT, ...): pass on
             self.send_companion([bytes(msg.get_msgbuf())])
             return
         if ts not in (0, wire.SYSID):
             self.drop("unknown_target_system")
             return
-        if tc == wire.COMPID_COMPANION or (
-            t == "SET_POSITION_TARGET_LOCAL_NED" and tc in (0, wire.COMPID_PLANT)
-        ):  # the companion is this vehicle's position controller
+        if t.startswith("SET_POSITION_TARGET") and tc in (0, 1, wire.COMPID_COMPANION):
+            self.position_target(msg)  # the companion is this vehicle's position controller
+        elif tc == wire.COMPID_COMPANION:
             self.send_companion([bytes(msg.get_msgbuf())])
         elif tc == wire.COMPID_PLANT:
-            self.services.handle(msg)
+            self.local(msg)
         elif tc == 0:
             if t in LOCAL_TYPES:
-                self.services.handle(msg)
+                self.local(msg)
+                if t == "PARAM_REQUEST_LIST" or (
+                    t in ("PARAM_REQUEST_READ", "PARAM_SET") and _companion_param(msg)
+                ):
+                    self.send_companion([bytes(msg.get_msgbuf())])  # its own parameters
+            elif t == "PING" or t.startswith("MISSION"):
+                self.local(msg)
             else:
                 self.send_companion([bytes(msg.get_msgbuf())])
         else:
             self.drop("unknown_target_component")
+
+    def local(self, msg) -> None:
+        """A message addressed to the plant (component 1, or 0 for a LOCAL_TYPES one)."""
+        t = msg.get_type()
+        if t.startswith("PARAM_"):
+            self.params.handle(msg)
+        elif t in ("COMMAND_LONG", "COMMAND_INT"):
+            self.command_handler.handle(msg)
+        elif t in mission_protocol.MESSAGES:
+            self.send_gcs([self.pack(m) for m in self.mission.handle(msg, time.monotonic())])
+        elif t == "SET_MODE":
+            mode = modes.from_custom_mode(msg.base_mode, msg.custom_mode)
+            ok, why = self.navigator.set_mode(mode) if mode else (False, "unknown mode")
+            if ok:
+                self.log_command(f"SET_MODE {mode.name}", msg)
+            else:
+                self.statustext(f"plant: SET_MODE denied: {why}")
+        elif t == "PING":
+            h = msg.get_header()
+            if msg.target_system == 0 and msg.target_component == 0:  # a request: answer it
+                pong = self.mav.ping_encode(msg.time_usec, msg.seq, h.srcSystem, h.srcComponent)
+                self.send_gcs([self.pack(pong)])
+
+    def position_target(self, msg) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED (forwarded as it is; the companion validates it) or
+        _GLOBAL_INT (converted to LOCAL_NED here), in Offboard mode only (as PX4)."""
+        nav = self.navigator
+        if nav.mode != modes.OFFBOARD:
+            self.drop("position_target_not_offboard")
+            return
+        if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
+            try:
+                pos, _ = wire.msg_to_position_target(msg)
+                nav.offboard_target(pos)
+            except wire.MavlinkInputError:
+                pass  # the companion counts it
+            self.send_companion([bytes(msg.get_msgbuf())])
+            return
+        try:
+            pos, yaw_rate = _global_target(self.home_frame, nav.home_ned, msg)
+        except (wire.MavlinkInputError, ValueError):
+            self.drop("bad_set_position_target_global_int")
+            return
+        nav.offboard_target(pos)
+        out = wire.position_target_to_msg(
+            self.mav_c, msg.time_boot_ms, pos, yaw_rate, wire.COMPID_COMPANION
+        )
+        self.send_companion([self.pack(out, self.mav_c)])
 
     # ------------------------------------------------------------ PARAM / COMMAND
 
@@ -240,11 +383,19 @@ class PlantNode:
         fi, ci = state
         while fi < len(self.faults) and self.faults[fi].t_s <= t_s + 1e-9:
             f = self.faults[fi]
-            self.plant.set_effectiveness(f.rotor, f.effectiveness)
+            self.set_rotor(f.rotor, f.effectiveness, "scenario", source="scenario")
             self.statustext(f"plant: scenario fault rotor {f.rotor} eff {f.effectiveness:.2f}")
             fi += 1
+        if self.mission_start_s is not None and t_s + 1e-9 >= self.mission_start_s:
+            self.mission_start_s = None
+            nav = self.navigator
+            nav.arm()
+            nav.set_mode(modes.MISSION) if nav.mission else nav.takeoff(None)
         while ci < len(self.commands) and self.commands[ci].t_s <= t_s + 1e-9:
             c = self.commands[ci]
+            ci += 1
+            if not self.navigator.offboard_target(tuple(c.position_ned_m)):
+                continue  # a ground station took the vehicle out of Offboard
             msg = wire.position_target_to_msg(
                 self.mav_c,
                 round(t_s * 1000),
@@ -253,14 +404,66 @@ class PlantNode:
                 wire.COMPID_COMPANION,
             )
             packets.append(self.pack(msg, self.mav_c))
-            ci += 1
         state[0], state[1] = fi, ci
+        self._navigate(t_s, packets)
+
+    def _navigate(self, t_s: float, packets: list[bytes]) -> None:
+        """The navigator's period: its target (to the companion), what happened (to the ground
+        stations and the events), then the state the motors and the companion obey latched."""
+        nav = self.navigator
+        st = self.plant.state_tuple() if hasattr(self.plant, "state_tuple") else None
+        if st is None:
+            s = self.plant.state
+            st = (*s.position_ned_m, *s.velocity_ned_m_s)
+        # What the vehicle knows: its GPS (as PX4's navigator uses its estimate; the companion
+        # holds its GPS-based estimate at the target); ground contact from the plant.
+        pos = self.gps_ned if self.gps_ned is not None else st[0:3]
+        target = nav.tick(t_s, pos, st[3:6], bool(getattr(self.plant, "on_ground", False)))
+        if target is not None:
+            msg = wire.position_target_to_msg(
+                self.mav_c, round(t_s * 1000), target, 0.0, wire.COMPID_COMPANION
+            )
+            packets.append(self.pack(msg, self.mav_c))
+        if nav.events:
+            self._navigator_events(nav.events)
+            nav.events = []
+        eng = nav.engaged
+        if eng != self.engaged_tick or nav.armed != self.armed_tick or nav.mode != self.mode_tick:
+            self.engaged_tick, self.armed_tick, self.mode_tick = eng, nav.armed, nav.mode
+            packets.append(self.telemetry.heartbeat(self.mav_c))  # before the IMU sample
+            self.send_gcs([self.telemetry.heartbeat(self.mav)])
+
+    def _navigator_events(self, events: list[dict]) -> None:
+        out = []
+        for e in events:
+            kind = e["kind"]
+            extra = {k: v for k, v in e.items() if k not in ("t_s", "kind")}
+            self.event(kind, "plant", **extra)
+            if kind == "item_reached":
+                out.append(self.mav.mission_item_reached_encode(e["seq"]))
+            if kind in ("item_reached", "mission_item", "mission_start", "mission_complete"):
+                out.append(self.mission.mission_current())
+            if kind == "mode":
+                out += self.telemetry.message(436)
+            if kind == "home":
+                out += self.telemetry.message(242)
+            if kind in ("armed", "disarmed"):
+                self.telemetry.on_armed(kind == "armed")
+            if kind == "takeoff":
+                self.telemetry.on_takeoff()
+            if kind in ("armed", "disarmed", "takeoff", "landed", "liftoff", "mode",
+                        "mission_start", "mission_complete"):  # fmt: skip
+                why = " ".join(f"{k} {v}" for k, v in extra.items())
+                self.statustext(f"plant: {kind} {why}".rstrip())
+        if out:
+            self.send_gcs([self.pack(m) for m in out])
 
     def _sensor_packets(self, t_us: int, packets: list[bytes]) -> None:
         imu, att, gps = self.sensors.sample(self.plant, t_us)
         mav = self.mav_c
         if gps is not None:
             self.last_gps = gps
+            self.gps_ned = self.home_frame.to_ned(gps.lat_deg, gps.lon_deg, gps.alt_m)
             packets.append(self.pack(wire.gps_to_msg(mav, gps, self.home_lla[2]), mav))
         a = wire.pack_attitude(mav, att, imu.gyro_frd_rad_s)
         b = wire.pack_imu(mav, imu)  # last: triggers the step
@@ -327,7 +530,7 @@ class PlantNode:
             self.gc.tick()
             if not self._await_answer(t_us, packets):
                 return 0 if self.stop else 4
-            u = self.u_bar
+            u = self.u_applied = self.u_bar if self.engaged_tick else ZERO_U
             if row is not None:
                 row["u_bar_applied"] = tuple(u)
                 self.trace.append(row)
@@ -397,13 +600,14 @@ class PlantNode:
                         del self.sent_wall[key]
                         self.unanswered += 1
                 if self.trace is not None:
-                    self._record(t_s, self.u_bar)
+                    self._record(t_s, self.u_bar if self.engaged_tick else ZERO_U)
                 self.telemetry.tick(t_us)
                 self.telemetry.heartbeat_if_due()
             if j == n_sub:
                 break
             self.poll(0.0)  # take a command that arrived meanwhile
-            self.plant.step(self.u_bar, SUBSTEP_US * 1e-6)
+            self.u_applied = self.u_bar if self.engaged_tick else ZERO_U
+            self.plant.step(self.u_applied, SUBSTEP_US * 1e-6)
             self.gc.tick()  # before waiting for the next substep
             if self.plant.crashed and crash_t is None:
                 crash_t = t_us * 1e-6
@@ -440,6 +644,14 @@ class PlantNode:
             "gc_collections": list(self.gc.collections) if self.gc is not None else None,
             "round_trip_ms": transport.stats_ms(rtt),
             "provenance": self.provenance,  # launch moves it into summary.json's provenance
+            "events": list(self.events),
+            "mission_protocol": dict(self.mission.counts),
+            "final_state": {
+                "armed": self.navigator.armed,
+                "mode": self.navigator.mode.name,
+                "landed": self.navigator.landed,
+                "battery_remaining_pct": self.battery.remaining_pct,
+            },
         }
         if not self.lockstep:
             d["sensor_tick_lateness_ms"] = transport.stats_ms(late)
@@ -457,6 +669,60 @@ class PlantNode:
             self.tlog.close()
         self.sock_c.close()
         self.sock_g.close()
+
+
+def _companion_param(msg) -> bool:
+    """A PARAM_REQUEST_READ / PARAM_SET for the companion's parameters (FTC_*)."""
+    pid = msg.param_id
+    name = pid.decode(errors="replace") if isinstance(pid, bytes) else pid
+    return name.rstrip("\x00").startswith("FTC_")
+
+
+def _global_target(frame, home_ned, msg) -> tuple[tuple[float, float, float], float]:
+    """SET_POSITION_TARGET_GLOBAL_INT -> (NED position, yaw rate); validates as LOCAL_NED."""
+    if msg.type_mask & (
+        m2.POSITION_TARGET_TYPEMASK_X_IGNORE
+        | m2.POSITION_TARGET_TYPEMASK_Y_IGNORE
+        | m2.POSITION_TARGET_TYPEMASK_Z_IGNORE
+    ):
+        raise wire.MavlinkInputError("SET_POSITION_TARGET_GLOBAL_INT: position required")
+    lat, lon, alt = msg.lat_int / 1e7, msg.lon_int / 1e7, msg.alt
+    if not (-90 <= lat <= 90 and -180 <= lon <= 180 and math.isfinite(alt)):
+        raise wire.MavlinkInputError("SET_POSITION_TARGET_GLOBAL_INT: position out of range")
+    f = msg.coordinate_frame
+    if f in (m2.MAV_FRAME_GLOBAL_INT, m2.MAV_FRAME_GLOBAL):
+        n, e, d = frame.to_ned(lat, lon, alt)
+    elif f in (m2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, m2.MAV_FRAME_GLOBAL_RELATIVE_ALT):
+        n, e, _ = frame.to_ned(lat, lon, frame.home_alt_m)
+        d = home_ned[2] - alt
+    else:
+        raise wire.MavlinkInputError(f"SET_POSITION_TARGET_GLOBAL_INT.coordinate_frame = {f}")
+    if max(abs(n), abs(e), abs(d)) > wire.MAX_TARGET_DISTANCE_M:
+        raise wire.MavlinkInputError("SET_POSITION_TARGET_GLOBAL_INT: beyond the target limit")
+    r = 0.0
+    if not msg.type_mask & m2.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE:
+        r = msg.yaw_rate
+        if not (math.isfinite(r) and abs(r) <= wire.MAX_YAW_RATE_RAD_S):
+            raise wire.MavlinkInputError("SET_POSITION_TARGET_GLOBAL_INT.yaw_rate out of range")
+    return (n, e, d), r
+
+
+def _scenario_item(frame, seq: int, it) -> MissionItem:
+    """A scenario [[mission]] item as a MISSION_ITEM_INT (global, altitude above home)."""
+    cmd = {
+        "waypoint": m2.MAV_CMD_NAV_WAYPOINT,
+        "takeoff": m2.MAV_CMD_NAV_TAKEOFF,
+        "land": m2.MAV_CMD_NAV_LAND,
+        "loiter_time": m2.MAV_CMD_NAV_LOITER_TIME,
+        "return": m2.MAV_CMD_NAV_RETURN_TO_LAUNCH,
+    }[it.command]
+    n, e, d = it.position_ned_m
+    lat, lon, _ = frame.to_lla(n, e, 0.0)
+    x, y = (0, 0) if it.command in ("takeoff", "return") else (round(lat * 1e7), round(lon * 1e7))
+    return MissionItem(
+        seq, m2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, cmd, 1 if seq == 0 else 0, 1,
+        float(it.hold_s), 0.0, 0.0, math.nan, x, y, float(-d),
+    )  # fmt: skip
 
 
 def _hover_u_bar(plant) -> np.ndarray:

@@ -1,0 +1,135 @@
+"""The plant's PARAM protocol (component 1): simulated faults and navigator settings.
+
+- `SIM_MOT1_EFF` .. `SIM_MOT6_EFF` (ours): rotor effectiveness lambda_i (paper numbering), 0..1.
+- `SIM_ENGINE_FAIL` / `SIM_ENGINE_MUL` (ArduPilot SITL's convention, as its parameter docs
+  say: "mask of motors which SIM_ENGINE_MUL will be applied to" / "engine failure thrust
+  scaler"): bit k is ArduPilot's servo output k+1, i.e. its Hexa-X motor k+1, which sits where
+  our rotor `AP_TO_PAPER[k+1]` sits (ArduPilot MOT_1 at +90 deg is our rotor 2, ...). Setting
+  either applies lambda = SIM_ENGINE_MUL to the motors of the mask and restores lambda = 1 on
+  motors that leave it. The mask is a REAL32 holding an integer (every parameter here is
+  REAL32: AUTOPILOT_VERSION says PARAM_FLOAT, no integer encodings).
+- navigator settings under the PX4 names (MIS_TAKEOFF_ALT, MPC_XY_CRUISE, ...).
+
+A set outside the range is refused: answered with the value in force (as PX4) and a STATUSTEXT.
+"""
+
+from __future__ import annotations
+
+import math
+
+from hexftc.link import wire
+
+m2 = wire.mavlink2
+# ArduPilot Hexa-X (AP_MotorsMatrix, MOTOR_FRAME_TYPE_X): motor k at angle -> our rotor; its
+# "testing order" is our numbering (clockwise from front-right).
+AP_TO_PAPER = {1: 2, 2: 5, 3: 6, 4: 3, 5: 1, 6: 4}
+
+
+class PlantParams:
+    """PARAM_REQUEST_LIST / _READ / PARAM_SET of a `PlantNode`."""
+
+    def __init__(self, node) -> None:
+        self.node = node
+        self.engine_mul = 1.0
+        self.engine_fail = 0
+        s = node.navigator.settings
+        self.table: list[tuple] = []  # (name, get, set, lo, hi)
+        for i in range(wire.N_MOTORS):
+            self.table.append(
+                (
+                    f"SIM_MOT{i + 1}_EFF",
+                    lambda i=i: float(node.plant.effectiveness[i]),
+                    lambda v, i=i: node.set_rotor(i + 1, v, f"PARAM SIM_MOT{i + 1}_EFF"),
+                    0.0,
+                    1.0,
+                )
+            )
+        self.table.append(
+            ("SIM_ENGINE_FAIL", lambda: float(self.engine_fail), self._set_fail, 0.0, 63.0)
+        )
+        self.table.append(("SIM_ENGINE_MUL", lambda: self.engine_mul, self._set_mul, 0.0, 1.0))
+        for name, attr, lo, hi in (
+            ("MIS_TAKEOFF_ALT", "takeoff_alt_m", 0.5, 100.0),
+            ("MPC_XY_CRUISE", "cruise_speed_m_s", 0.1, 10.0),
+            ("MPC_TKO_SPEED", "climb_speed_m_s", 0.1, 5.0),
+            ("MPC_LAND_SPEED", "land_speed_m_s", 0.1, 3.0),
+            ("NAV_ACC_RAD", "acceptance_radius_m", 0.1, 50.0),
+            ("RTL_RETURN_ALT", "rtl_alt_m", 1.0, 500.0),
+            ("COM_DISARM_LAND", "disarm_after_land_s", 0.0, 60.0),
+        ):
+            self.table.append(
+                (
+                    name,
+                    lambda a=attr: float(getattr(s, a)),
+                    lambda v, a=attr: setattr(s, a, v),
+                    lo,
+                    hi,
+                )
+            )
+        self.names = [row[0] for row in self.table]
+
+    def handle(self, msg) -> None:
+        node, t = self.node, msg.get_type()
+        if t == "PARAM_REQUEST_LIST":
+            node.send_gcs([self.value(i) for i in range(len(self.table))])
+        elif t == "PARAM_REQUEST_READ":
+            i = self.index(msg.param_id, msg.param_index)
+            if i is None:
+                node.drop("unknown_param")
+            else:
+                node.send_gcs([self.value(i)])
+        elif t == "PARAM_SET":
+            self.param_set(msg)
+
+    def param_set(self, msg) -> None:
+        node = self.node
+        i = self.index(msg.param_id, -1)
+        if i is None:
+            node.drop("unknown_param")
+            return
+        name, _get, put, lo, hi = self.table[i]
+        v = float(msg.param_value)
+        if name == "SIM_ENGINE_FAIL" and math.isfinite(v) and v != int(v):
+            v = math.nan  # a mask is an integer
+        if math.isfinite(v) and lo <= v <= hi:
+            put(v)
+            node.log_command(f"PARAM_SET {name} = {v:g}", msg)
+        else:
+            node.drop("bad_param_value")
+            node.statustext(f"plant: {name} = {v!r} refused: must be in {lo:g}..{hi:g}")
+        node.send_gcs([self.value(i)])  # the value now in force, as PX4 answers
+
+    def index(self, param_id, index: int) -> int | None:
+        name = param_id.decode(errors="replace") if isinstance(param_id, bytes) else param_id
+        name = name.rstrip("\x00")
+        if name in self.names:
+            return self.names.index(name)
+        if name == "" and 0 <= index < len(self.table):
+            return index
+        return None
+
+    def value(self, i: int) -> bytes:
+        node = self.node
+        name, get, *_ = self.table[i]
+        msg = node.mav.param_value_encode(
+            name.encode(), float(get()), m2.MAV_PARAM_TYPE_REAL32, len(self.table), i
+        )
+        return node.pack(msg)
+
+    # -- ArduPilot's engine failure ------------------------------------------------------------
+    def _apply_engine(self, old_mask: int) -> None:
+        node = self.node
+        for k in range(1, wire.N_MOTORS + 1):
+            rotor, bit = AP_TO_PAPER[k], 1 << (k - 1)
+            if self.engine_fail & bit:
+                node.set_rotor(rotor, self.engine_mul, f"SIM_ENGINE_FAIL bit {k - 1}")
+            elif old_mask & bit:
+                node.set_rotor(rotor, 1.0, f"SIM_ENGINE_FAIL bit {k - 1} cleared")
+
+    def _set_fail(self, v: float) -> None:
+        old, self.engine_fail = self.engine_fail, int(v)
+        self._apply_engine(old)
+
+    def _set_mul(self, v: float) -> None:
+        self.engine_mul = float(v)
+        self._apply_engine(self.engine_fail)
