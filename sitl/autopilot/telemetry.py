@@ -257,7 +257,12 @@ class Telemetry:
             S.MAV_SYS_STATUS_SENSOR_3D_ACCEL: h.get("accel", False),
             S.MAV_SYS_STATUS_SENSOR_3D_MAG: h.get("mag", False),
             S.MAV_SYS_STATUS_SENSOR_GPS: h.get("gps", False) and node.gps_recent(),
-            S.MAV_SYS_STATUS_MOTOR_OUTPUTS: not node.plant.crashed,
+            S.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS: not node.plant.crashed,
+            # the companion's loops (rate, attitude, altitude, position): there when it talks
+            S.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL: node.companion_seen,
+            S.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION: node.companion_seen,
+            S.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL: node.companion_seen,
+            S.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL: node.companion_seen,
             S.MAV_SYS_STATUS_SENSOR_BATTERY: node.battery.soc > 0.1,
         }
         if "baro" in h:

@@ -1,0 +1,156 @@
+"""A real ground station: MAVSDK (the native binding, `mavsdk` 4.x) flies the vehicle.
+
+Real-time launch of a scenario that starts disarmed on the ground; MAVSDK connects over UDP on
+127.0.0.1, reads the version and product (info plugin), home and health (all OK with the GPS),
+uploads a 4-waypoint mission (takeoff, 4 waypoints, land), downloads it back, arms, starts it;
+at waypoint 2 the failure plugin switches motor 3 off (MAV_CMD_INJECT_FAILURE); the mission
+goes on, lands and disarms. The run's summary.json carries the injected fault (source gcs) with
+the metrics of a scenario fault.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hexftc.link import transport
+from hexftc.model.geodesy import LocalFrame
+
+mavsdk = pytest.importorskip("mavsdk")
+from mavsdk.plugins.action import Action  # noqa: E402
+from mavsdk.plugins.failure import Failure, FailureType, FailureUnit  # noqa: E402
+from mavsdk.plugins.info import Info  # noqa: E402
+from mavsdk.plugins.mission import Mission, MissionItem, MissionPlan  # noqa: E402
+from mavsdk.plugins.telemetry import Telemetry  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+HOME = (47.397742, 8.545594, 488.0)
+SCENARIO = f"""
+name = "mavsdk_ground"
+duration_s = 75.0
+seed = 3
+home_lla = [{HOME[0]}, {HOME[1]}, {HOME[2]}]
+initial_position_ned_m = [0.0, 0.0, 0.0]
+armed = false
+"""
+SQUARE_NE = [(8.0, 0.0), (8.0, 8.0), (0.0, 8.0), (0.0, 0.0)]
+ALT_M = 4.0
+
+
+def _wait(pred, timeout_s: float, what: str, step_s: float = 0.2):
+    t_end = time.time() + timeout_s
+    while time.time() < t_end:
+        v = pred()
+        if v:
+            return v
+        time.sleep(step_s)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def _try(fn):
+    try:
+        return fn()
+    except Exception:  # noqa: BLE001 - not there yet
+        return None
+
+
+def test_mavsdk_info_health_mission_failure_landing(tmp_path):
+    base = transport.free_port_base()
+    gcs_port = transport.free_port_base(n=1)
+    scen = tmp_path / "ground.toml"
+    scen.write_text(SCENARIO)
+    out = tmp_path / "run"
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
+    launch = subprocess.Popen(
+        [sys.executable, "-m", "hexftc.link.launch", str(scen), "--realtime", "--no-figures",
+         "--out", str(out), "--port-base", str(base), "--gcs", f"udp:127.0.0.1:{gcs_port}"],
+        env=env, stdout=subprocess.DEVNULL, stderr=(tmp_path / "launch.err").open("w"),
+    )  # fmt: skip
+    drone = mavsdk.Mavsdk(
+        mavsdk.Configuration.create_with_component_type(mavsdk.ComponentType.GROUND_STATION)
+    )
+    log = {}
+    try:
+        assert drone.add_any_connection(f"udpin://127.0.0.1:{gcs_port}") is not None
+        system = drone.first_autopilot(90.0)
+        assert system is not None, (tmp_path / "launch.err").read_text()[-2000:]
+        info, tel = Info(system), Telemetry(system)
+        action, mission, failure = Action(system), Mission(system), Failure(system)
+        version = _wait(lambda: _try(info.get_version), 30, "AUTOPILOT_VERSION")
+        product = _try(info.get_product)
+        assert (version.flight_sw_major, version.flight_sw_minor) == (0, 1)
+        assert product is not None
+        log["version"] = (
+            f"{version.flight_sw_major}.{version.flight_sw_minor}.{version.flight_sw_patch}"
+        )
+        health = _wait(lambda: (lambda h: h if h.is_armable else None)(tel.health()), 40, "health")
+        for k in ("is_gyrometer_calibration_ok", "is_accelerometer_calibration_ok",
+                  "is_magnetometer_calibration_ok", "is_local_position_ok",
+                  "is_global_position_ok", "is_home_position_ok", "is_armable"):  # fmt: skip
+            assert getattr(health, k), (k, vars(health))
+        assert tel.health_all_ok()
+        home = tel.home()
+        assert abs(home.latitude_deg - HOME[0]) < 1e-4 and abs(home.longitude_deg - HOME[1]) < 1e-4
+        assert not tel.armed()
+
+        frame = LocalFrame(*HOME)
+        items = [MissionItem(latitude_deg=HOME[0], longitude_deg=HOME[1], relative_altitude_m=ALT_M,
+                             vehicle_action=MissionItem.VehicleAction.TAKEOFF)]  # fmt: skip
+        for n, e in SQUARE_NE:
+            lat, lon, _ = frame.to_lla(n, e, 0.0)
+            items.append(MissionItem(latitude_deg=lat, longitude_deg=lon, relative_altitude_m=ALT_M,
+                                     acceptance_radius_m=1.0, is_fly_through=False))  # fmt: skip
+        items.append(MissionItem(latitude_deg=HOME[0], longitude_deg=HOME[1], relative_altitude_m=0.0,
+                                 vehicle_action=MissionItem.VehicleAction.LAND))  # fmt: skip
+        mission.upload_mission(MissionPlan(items))
+        back = mission.download_mission()
+        assert len(back.mission_items) == len(items)
+        action.arm()
+        _wait(tel.armed, 10, "armed")
+        mission.start_mission()
+        t_start = time.time()
+        # Waypoint 2 is mission item 2 (item 0 is the takeoff): inject when it is reached.
+        _wait(lambda: mission.mission_progress().current >= 3 or None, 60, "waypoint 2")
+        failure.inject(FailureUnit.SYSTEM_MOTOR, FailureType.OFF, 3)
+        log["failure_wall_s"] = time.time() - t_start
+        _wait(lambda: _try(mission.is_mission_finished), 60, "mission finished")
+        _wait(lambda: not tel.armed(), 30, "auto-disarm after landing")
+        log["mission_wall_s"] = time.time() - t_start
+        launch.wait(timeout=120)
+        assert launch.returncode == 0, (tmp_path / "launch.err").read_text()[-3000:]
+    finally:
+        drone.destroy()
+        if launch.poll() is None:
+            launch.terminate()
+            launch.wait(30)
+    print(json.dumps(log))
+    s = json.loads((out / "summary.json").read_text())
+    assert not s["crashed"]
+    (ev,) = s["events"]  # the GCS-injected fault, with the metrics of a scenario fault
+    assert ev["source"] == "gcs" and ev["rotor"] == 3 and ev["effectiveness"] == 0.0
+    assert "INJECT_FAILURE" in ev["detail"]
+    for k in ("max_altitude_loss_m", "max_horizontal_drift_m", "lambda_hat_settle_time_s"):
+        assert ev[k] is not None, k
+    kinds = [e["kind"] for e in s["event_log"]]
+    for k in ("armed", "takeoff" if "takeoff" in kinds else "mission_start", "landed", "disarmed"):
+        assert k in kinds, (k, kinds)
+    # MAVSDK sends a LAND item with a position as NAV_WAYPOINT + NAV_LAND: 7 MAVLink items
+    started = [e["seq"] for e in s["event_log"] if e["kind"] == "mission_item"]
+    reached = [e["seq"] for e in s["event_log"] if e["kind"] == "item_reached"]
+    assert reached == started == list(range(len(started))) and len(started) >= len(items)
+    with np.load(out / "trace.npz") as z:
+        t, p, lam_hat, lam = z["t_s"], z["pos_true_ned_m"], z["lam_hat"], z["lambda_true"]
+    assert p[:, 2].min() < -ALT_M + 1.5  # it flew
+    assert abs(p[-1, 2]) < 0.05 and np.hypot(*p[-1, :2]) < 2.5  # landed near home
+    off = lam[:, 2] == 0.0
+    assert off.any() and lam_hat[off, 2].min() < 0.3  # the estimator found motor 3 off
+    for n, e in SQUARE_NE:  # every waypoint was flown through, motor 3 off for the last two
+        assert np.min(np.hypot(p[:, 0] - n, p[:, 1] - e)) < 1.5, (n, e)
