@@ -108,8 +108,9 @@ def test_mavsdk_info_health_mission_failure_landing(tmp_path):
             lat, lon, _ = frame.to_lla(n, e, 0.0)
             items.append(MissionItem(latitude_deg=lat, longitude_deg=lon, relative_altitude_m=ALT_M,
                                      acceptance_radius_m=1.0, is_fly_through=False))  # fmt: skip
-        items.append(MissionItem(latitude_deg=HOME[0], longitude_deg=HOME[1], relative_altitude_m=0.0,
-                                 vehicle_action=MissionItem.VehicleAction.LAND))  # fmt: skip
+        land = MissionItem.VehicleAction.LAND
+        items.append(MissionItem(latitude_deg=HOME[0], longitude_deg=HOME[1],
+                                 relative_altitude_m=0.0, vehicle_action=land))  # fmt: skip
         mission.upload_mission(MissionPlan(items))
         back = mission.download_mission()
         assert len(back.mission_items) == len(items)
@@ -147,7 +148,7 @@ def test_mavsdk_info_health_mission_failure_landing(tmp_path):
     reached = [e["seq"] for e in s["event_log"] if e["kind"] == "item_reached"]
     assert reached == started == list(range(len(started))) and len(started) >= len(items)
     with np.load(out / "trace.npz") as z:
-        t, p, lam_hat, lam = z["t_s"], z["pos_true_ned_m"], z["lam_hat"], z["lambda_true"]
+        p, lam_hat, lam = z["pos_true_ned_m"], z["lam_hat"], z["lambda_true"]
     assert p[:, 2].min() < -ALT_M + 1.5  # it flew
     assert abs(p[-1, 2]) < 0.05 and np.hypot(*p[-1, :2]) < 2.5  # landed near home
     off = lam[:, 2] == 0.0
