@@ -7,6 +7,7 @@ lam_hat follows (seen in the merged trace and in MAVProxy's own tlog).
 
 from __future__ import annotations
 
+import json
 import os
 import queue
 import shutil
@@ -129,3 +130,85 @@ def test_mavproxy_detects_injects_and_sets_params(tmp_path):
                  (191, "HEARTBEAT"), (191, "NAMED_VALUE_FLOAT"),
                  (191, "POSITION_TARGET_LOCAL_NED"), (191, "STATUSTEXT")]:  # fmt: skip
         assert want in seen, want
+
+
+GROUND = """
+name = "mavproxy_ground"
+duration_s = 45.0
+seed = 4
+initial_position_ned_m = [0.0, 0.0, 0.0]
+armed = false
+
+[[mission]]
+command = "takeoff"
+position_ned_m = [0.0, 0.0, -5.0]
+
+[[mission]]
+command = "waypoint"
+position_ned_m = [5.0, 0.0, -5.0]
+
+[[mission]]
+command = "land"
+position_ned_m = [5.0, 0.0, 0.0]
+"""
+
+
+@pytest.mark.skipif(not MAVPROXY.exists() and not shutil.which("mavproxy.py"), reason="MAVProxy")
+def test_mavproxy_wp_list_mode_arm_takeoff_land(tmp_path):
+    """`wp list` downloads the scenario's mission; `mode LOITER` (MAVProxy's ArduCopter names
+    for a generic hexarotor: docs/mavlink.md), `arm throttle`, `takeoff 4`, `mode LAND`."""
+    base = transport.free_port_base()
+    gcs_port = transport.free_port_base(n=1)
+    scen = tmp_path / "ground.toml"
+    scen.write_text(GROUND)
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
+    out = tmp_path / "run"
+    launch = subprocess.Popen(
+        [sys.executable, "-m", "hexftc.link.launch", str(scen), "--realtime", "--no-figures",
+         "--out", str(out), "--port-base", str(base), "--gcs", f"udp:127.0.0.1:{gcs_port}"],
+        env=env, stdout=subprocess.DEVNULL, stderr=(tmp_path / "launch.err").open("w"),
+    )  # fmt: skip
+    mp = subprocess.Popen(
+        [str(MAVPROXY), f"--master=udpin:127.0.0.1:{gcs_port}", f"--state-basedir={tmp_path}",
+         "--default-modules=link,param,cmdlong,wp,mode,arm"],
+        cwd=tmp_path, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT, text=True, bufsize=1,
+    )  # fmt: skip
+    con = Console(mp)
+    try:
+        assert con.wait_for("Detected vehicle 1:1 ", 90), con.lines[-20:]
+        assert con.wait_for("plant: start", 60), (tmp_path / "launch.err").read_text()[-3000:]
+        con.send("wp list")
+        assert con.wait_for("Saved 3 waypoints", 20), "".join(con.lines[-30:])
+        con.send("mode LOITER")
+        assert con.wait_for("DO_SET_MODE: ACCEPTED", 10), "".join(con.lines[-30:])
+        time.sleep(2.0)  # a GPS fix and healthy sensors before arming
+        con.send("arm throttle")
+        assert con.wait_for("COMPONENT_ARM_DISARM: ACCEPTED", 10), "".join(con.lines[-30:])
+        con.send("takeoff 4")
+        assert con.wait_for("NAV_TAKEOFF: ACCEPTED", 10), "".join(con.lines[-30:])
+        time.sleep(12.0)
+        con.send("mode LAND")
+        assert con.wait_for("plant: landed", 30), "".join(con.lines[-30:])
+        assert con.wait_for("plant: disarmed", 10), "".join(con.lines[-30:])
+        launch.wait(timeout=120)
+        assert launch.returncode == 0, (tmp_path / "launch.err").read_text()[-3000:]
+    finally:
+        if launch.poll() is None:
+            launch.terminate()
+            launch.wait(30)
+        try:
+            con.send("exit")
+            mp.stdin.close()
+            mp.wait(10)
+        except (OSError, subprocess.TimeoutExpired):
+            mp.kill()
+            mp.wait()
+    with np.load(out / "trace.npz") as z:
+        p = z["pos_true_ned_m"]
+    assert -4.0 - 1.5 < p[:, 2].min() < -4.0 + 1.5  # climbed to about 4 m
+    assert abs(p[-1, 2]) < 0.05  # back on the ground
+    s = json.loads((out / "summary.json").read_text())
+    cmds = [e["detail"] for e in s["event_log"] if e["kind"] == "command"]
+    assert any("ARM_DISARM" in c for c in cmds) and any("NAV_TAKEOFF" in c for c in cmds), cmds
