@@ -108,7 +108,8 @@ class CompanionParams:
         elif t == "PARAM_SET":
             i = self._index(msg.param_id, -1)
             if i is not None:
-                self._set(i, float(msg.param_value))
+                v = float(msg.param_value)
+                self._set(i, float(f"{v:.7g}") if math.isfinite(v) else v)  # REAL32 -> decimal
                 node.send([self._value(i)])
 
     def _index(self, param_id, index: int):

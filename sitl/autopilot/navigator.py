@@ -440,7 +440,8 @@ class Navigator:
             return
         if leg.arrived_t is None:
             leg.arrived_t = t_s
-            if self.mode == MISSION and self.mission_state == m2.MISSION_STATE_ACTIVE:
+            active = self.mode == MISSION and self.mission_state == m2.MISSION_STATE_ACTIVE
+            if active and not self.rtl_phase:  # an RTL item is reached on the ground
                 self._reached(self.mission[self.current].seq)
         if t_s - leg.arrived_t + 1e-9 < leg.wait_s:
             return

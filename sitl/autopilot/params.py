@@ -89,6 +89,7 @@ class PlantParams:
             return
         name, _get, put, lo, hi = self.table[i]
         v = float(msg.param_value)
+        v = float(f"{v:.7g}") if math.isfinite(v) else v  # the REAL32's decimal value
         if name == "SIM_ENGINE_FAIL" and math.isfinite(v) and v != int(v):
             v = math.nan  # a mask is an integer
         if math.isfinite(v) and lo <= v <= hi:
