@@ -188,8 +188,8 @@ class Controller:
         reference at the measured attitude) and the command the rotors follow is idle. The
         estimator is not fed (a rotor that does not follow the command while held must not be
         learnt as a fault): lam_hat keeps what it learnt in flight, and after the release its
-        update stays frozen until the thrust is back above min_thrust_ratio m g (eq. (20) with
-        the filters of eq. (19) settled by then). Returns u_bar = 0 (6 floats)."""
+        update stays frozen until the thrust is back above min_thrust_ratio m g (the
+        estimator's own rule), when its low-pass filters have settled. Returns u_bar = 0."""
         self._pending = None
         if not self._held:
             self._held = True
