@@ -86,8 +86,9 @@ def test_report_numbers_equal_summary(run_dir):
         ("lambda_hat_settle_time_s", 2), ("mean_yaw_rate_deg_s", 1),
     )  # fmt: skip
     for row, ev in zip(rows, s["events"], strict=True):
-        for cell, (k, digits) in zip(row, keys, strict=True):
+        for cell, (k, digits) in zip(row[:-1], keys, strict=True):
             assert _close(cell, ev[k], digits), (k, cell, ev[k])
+        assert row[-1] == ev.get("source", "scenario")  # who injected the fault
     # the paper-comparison row for the total failure quotes the same numbers
     fail = next(e for e in s["events"] if e["effectiveness"] == 0.0)
     line = next(ln for ln in md.splitlines() if ln.startswith("| height loss at total failure"))
