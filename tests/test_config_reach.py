@@ -32,6 +32,7 @@ BASE = {
     "wind": {"mean_ned_m_s": [1.0, 0.5, 0.0], "turbulence_sigma_m_s": 0.5},
     "commands": [{"t_s": 10.0, "position_ned_m": [1.0, 2.0, -11.0], "yaw_rate_deg_s": 2.0}],
     "faults": [{"t_s": 5.0, "rotor": 3, "effectiveness": 0.3}],
+    "mission": [{"command": "waypoint", "position_ned_m": [1.0, 2.0, -5.0], "hold_s": 1.0}],
 }
 # Values the generic rule below would get wrong (cross-field rules, a None default, ...).
 SPECIAL = {
@@ -130,6 +131,8 @@ LEAVES = _scenario_leaves()
 
 def _with(path: tuple, value) -> dict:
     d = copy.deepcopy(BASE)
+    if path == ("armed",) and value is False:  # a disarmed start is on the ground
+        d["initial_position_ned_m"] = [0.0, 0.0, 0.0]
     if path[:2] == ("controller", "allocator_options"):
         d["controller"] = {"allocator": path[2], "allocator_options": {path[3]: value}}
         return d
@@ -185,6 +188,20 @@ def carried(path: tuple, value, sc, plant, sensors, ctrl) -> list:
         got["rotor"] = moved[0] if moved == [f["rotor"]] else None
         got["effectiveness"] = lam[f["rotor"] - 1]
         return [got[path[2]]]
+    if head in ("armed", "mission_start_s"):  # read from the scenario by the plant process
+        return [getattr(sc, head)]
+    if head == "mission":  # the plant process loads it as MISSION_ITEM_INTs
+        from sitl.autopilot.node import _scenario_item
+        from sitl.autopilot.navigator import SUPPORTED_ITEMS
+
+        frame = sensors.frame
+        it = _scenario_item(frame, 0, sc.mission[0])
+        if path[2] == "command":
+            return [SUPPORTED_ITEMS[it.command]]
+        if path[2] == "hold_s":
+            return [it.param1]
+        n, e, _ = frame.to_ned(it.x / 1e7, it.y / 1e7, frame.home_alt_m)
+        return [[round(n, 2), round(e, 2), -it.z]]  # degE7: ~1 cm on the wire
     if head == "controller":
         return _controller_carried(path[1:], ctrl)
     raise AssertionError(f"no rule saying which object carries {path}: add one")
