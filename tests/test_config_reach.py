@@ -191,8 +191,8 @@ def carried(path: tuple, value, sc, plant, sensors, ctrl) -> list:
     if head in ("armed", "mission_start_s"):  # read from the scenario by the plant process
         return [getattr(sc, head)]
     if head == "mission":  # the plant process loads it as MISSION_ITEM_INTs
-        from sitl.autopilot.node import _scenario_item
         from sitl.autopilot.navigator import SUPPORTED_ITEMS
+        from sitl.autopilot.node import _scenario_item
 
         frame = sensors.frame
         it = _scenario_item(frame, 0, sc.mission[0])
