@@ -138,6 +138,8 @@ def test_touchdown_on_a_ground_level_waypoint_completes_the_mission():
     _fly(_BiasedAltitude(nav, 2.0), 0.0, 90.0, st)
     reached = [e["seq"] for e in nav.events if e["kind"] == "item_reached"]
     assert reached == [0, 1, 2, 3], nav.events  # each once
+    started = [e["seq"] for e in nav.events if e["kind"] == "mission_item"]
+    assert started == reached  # MISSION_CURRENT passes through every item
     assert nav.mission_state == m2.MISSION_STATE_COMPLETE and not nav.armed
 
 

@@ -414,9 +414,11 @@ class Navigator:
             self._reached(self.mission[self.current].seq)
         self.current += 1
         while self.current < len(self.mission):
-            if SUPPORTED_ITEMS.get(self.mission[self.current].command) != "land":
+            it = self.mission[self.current]
+            if SUPPORTED_ITEMS.get(it.command) != "land":
                 return True
-            self._reached(self.mission[self.current].seq)
+            self._event("mission_item", seq=it.seq, command="land")  # begun and done on the ground
+            self._reached(it.seq)
             self.current += 1
         self.current = len(self.mission) - 1
         self.mission_state = m2.MISSION_STATE_COMPLETE
