@@ -109,3 +109,14 @@ def add_gcs(p: argparse.ArgumentParser, default_url: str) -> None:
         help=f"ground station to send telemetry to (repeatable; default {default_url}, "
         "'none' for no ground station)",
     )
+
+
+def add_signing_key(p: argparse.ArgumentParser) -> None:
+    """--signing-key FILE: MAVLink 2 signing (hexftc.link.security; the file, never the key)."""
+    p.add_argument(
+        "--signing-key",
+        default=None,
+        metavar="FILE",
+        help="sign every message and drop unsigned or wrongly signed ones; FILE (mode 600) "
+        "holds a passphrase, the secret is its SHA-256 (as MAVProxy's `signing key`)",
+    )

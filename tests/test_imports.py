@@ -20,6 +20,7 @@ ALLOWED = {
         "hexftc.args",
         "hexftc.link.wire",
         "hexftc.link.transport",
+        "hexftc.link.security",
         "hexftc.link.gcpacer",
         "hexftc.outputs.trace",
         "hexftc.outputs.provenance",

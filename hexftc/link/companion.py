@@ -31,7 +31,7 @@ import numpy as np
 
 from hexftc import args as cli_args
 from hexftc.control.allocation import ALLOCATORS
-from hexftc.link import transport, wire
+from hexftc.link import security, transport, wire
 from hexftc.link.factory import load as load_factory
 from hexftc.link.gcpacer import GcPacer
 from hexftc.outputs import provenance
@@ -54,6 +54,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=30.0,
         help="exit after this long without a sensor sample once started, s",
     )
+    cli_args.add_signing_key(p)
     cli_args.add_factory(p)
 
 
@@ -75,6 +76,10 @@ class CompanionNode:
         self.sock = transport.udp_socket(base + 1)
         self.plant_addr = ("127.0.0.1", base)
         self.parser = wire.DatagramParser()
+        # Peer, ids, signing, sample times (hexftc.link.security); drops counted.
+        key = security.load_signing_key(getattr(args, "signing_key", None))
+        security.sign_outgoing(self.mav, key, security.LINK_ID_COMPANION)
+        self.gate = security.companion_plant_gate(base, self.lockstep, key, self._security_report)
         self.link = transport.LinkStats()
         self.trace = self.f.TraceRecorder() if args.trace else None
         self.stop = False
@@ -100,6 +105,10 @@ class CompanionNode:
 
     def _drop(self, why: str) -> None:
         self.dropped[why] = self.dropped.get(why, 0) + 1
+
+    def _security_report(self, text: str) -> None:
+        print(f"companion: {text}", file=sys.stderr)
+        self.statustext(f"companion: {text}", m2.MAV_SEVERITY_WARNING)
 
     def send(self, packets: list[bytes]) -> None:
         try:
@@ -249,15 +258,20 @@ class CompanionNode:
             rx_wall = time.perf_counter()
             self.last_rx_wall = now
             pending = None  # real time: newest sample of this batch
-            for data, _addr in transport.recv_all(self.sock):
+            for data, addr in transport.recv_all(self.sock):
+                if not self.gate.admit(addr):
+                    continue
                 for msg in self.parser.parse(data):
+                    if not self.gate.accept(msg, addr):
+                        continue
                     self.link.on_message(msg)
                     if not self.handle(msg):
                         continue
                     imu = self.imu
                     self.started = True
                     if imu.time_us == self.last_t_us and self.last_packet is not None:
-                        self.send([self.last_packet])  # resent sample: same answer
+                        # resent sample: same answer (re-signed if signing)
+                        self.send(security.fresh(self.mav, [self.last_packet]))
                     elif imu.time_us < self.last_t_us:
                         self._drop("old_sample")
                     elif self.att is None:
@@ -282,6 +296,7 @@ class CompanionNode:
             "from_plant": self.link.as_dict(),
             "bad_packets": self.parser.bad,
             "dropped": dict(self.dropped),
+            "security": {"plant_link": self.gate.as_dict()},
             "guarded_commands": self.guarded,
             "step_errors": self.step_errors,
             "step_time_ms": transport.stats_ms(st),
@@ -308,6 +323,8 @@ class CompanionNode:
 
 
 def run_cli(args) -> int:
+    if security.refuse_bad_key(getattr(args, "signing_key", None), "hexftc companion"):
+        return 2
     return transport.run_node(CompanionNode(args))
 
 

@@ -27,7 +27,7 @@ import numpy as np
 
 from hexftc import args as cli_args
 from hexftc.control.allocation import ALLOCATORS
-from hexftc.link import transport
+from hexftc.link import security, transport
 from hexftc.link.factory import load as load_factory
 from hexftc.outputs import provenance
 from hexftc.outputs.metrics import format_summary, jsonable
@@ -42,6 +42,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     cli_args.add_port_base(p)
     cli_args.add_controller_overrides(p, ALLOCATORS)
     p.add_argument("--no-figures", action="store_true", help="do not draw figures and report")
+    cli_args.add_signing_key(p)
     cli_args.add_factory(p)
 
 
@@ -51,6 +52,8 @@ def _commands(args, out: Path) -> tuple[list[str], list[str]]:
     if args.factory is not None:
         common += ["--factory", args.factory]
     common.append("--lockstep" if args.lockstep else "--realtime")
+    if getattr(args, "signing_key", None) is not None:  # the file's path, never the key
+        common += ["--signing-key", str(Path(args.signing_key).resolve())]
     if args.scenario is not None:
         common.insert(0, str(args.scenario))
     plant = [py, "-m", "sitl.autopilot.node", *common]
@@ -146,6 +149,8 @@ def _checked_scenario(factory, args):
 def run_cli(args) -> int:
     """Run the pair; 0 if the scenario completed, else the plant's code (130 on Ctrl-C); 2
     with one line, before anything starts, on a bad scenario or controller setting."""
+    if security.refuse_bad_key(getattr(args, "signing_key", None), "hexftc launch"):
+        return 2
     factory = load_factory(args.factory)
     scenario = _checked_scenario(factory, args)
     if scenario is None:

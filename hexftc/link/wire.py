@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import struct
+import time
 
 from hexftc.link.mavlink_compat import (
     MessageLayout,
@@ -61,8 +62,17 @@ def make_mav(src_system: int, src_component: int) -> mavlink2.MAVLink:
     return mav
 
 
+def signing_timestamp_now() -> int:
+    """MAVLink 2 signing time: 10 us units since 2015-01-01 00:00:00 UTC."""
+    return max(0, int((time.time() - 1_420_070_400) * 1e5))
+
+
 def pack(mav: mavlink2.MAVLink, msg) -> bytes:
-    """Serialise `msg` with `mav`'s ids and next sequence number (what `mav.send` does)."""
+    """Serialise `msg` with `mav`'s ids and next sequence number (what `mav.send` does); a
+    signing `mav`'s timestamp is kept at the clock at least (pymavlink only adds 1 a packet,
+    and a stream that falls 60 s behind is refused by a ground station that joins late)."""
+    if mav.signing.sign_outgoing:
+        mav.signing.timestamp = max(mav.signing.timestamp, signing_timestamp_now())
     buf = msg.pack(mav)
     mav.seq = (mav.seq + 1) & 0xFF
     return buf

@@ -30,7 +30,7 @@ import time
 import numpy as np
 
 from hexftc import args as cli_args
-from hexftc.link import transport, wire
+from hexftc.link import security, transport, wire
 from hexftc.link.gcpacer import GcPacer
 from hexftc.model.geodesy import LocalFrame
 from hexftc.outputs import provenance
@@ -55,6 +55,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stats", default=None, help="write link statistics (.json) here")
     p.add_argument("--start-timeout", type=float, default=60.0, help="wait for companion, s")
     p.add_argument("--link-timeout", type=float, default=20.0, help="lockstep: give up, s")
+    cli_args.add_signing_key(p)
     cli_args.add_factory(p)
 
 
@@ -93,6 +94,12 @@ class PlantNode:
         self.companion_addr = ("127.0.0.1", base + 1)
         self.gcs_peers = _gcs_addresses(args.gcs)
         self.parser_c, self.parser_g = wire.DatagramParser(), wire.DatagramParser()
+        # Peer, ids, signing, command times (hexftc.link.security); drops counted per link.
+        key = security.load_signing_key(getattr(args, "signing_key", None))
+        security.sign_outgoing(self.mav, key, security.LINK_ID_PLANT_GCS)
+        security.sign_outgoing(self.mav_c, key, security.LINK_ID_PLANT_COMPANION)
+        self.gate_c = security.plant_companion_gate(base, key, self._security_report)
+        self.gate_g = security.plant_gcs_gate(key, self._security_report)
         self.stats_c, self.stats_g = transport.LinkStats(), transport.LinkStats()
         self.tlog = transport.TlogWriter(args.tlog) if args.tlog else None
         self.trace = self.f.TraceRecorder() if args.trace else None
@@ -150,6 +157,10 @@ class PlantNode:
     def drop(self, why: str) -> None:
         self.dropped[why] = self.dropped.get(why, 0) + 1
 
+    def _security_report(self, text: str) -> None:
+        print(f"plant: {text}", file=sys.stderr)
+        self.statustext(f"plant: {text}", m2.MAV_SEVERITY_WARNING)
+
     # ------------------------------------------------------------ receiving / routing
 
     def poll(self, timeout_s: float) -> None:
@@ -159,17 +170,24 @@ class PlantNode:
         except InterruptedError:
             return
         if self.sock_c in r:
-            for data, _addr in transport.recv_all(self.sock_c):
+            for data, addr in transport.recv_all(self.sock_c):
+                if not self.gate_c.admit(addr):
+                    continue
                 for msg in self.parser_c.parse(data):
+                    if not self.gate_c.accept(msg, addr):
+                        continue
                     self.stats_c.on_message(msg)
                     self._log(msg.get_msgbuf())
                     self.from_companion(msg)
         if self.sock_g in r:
             for data, addr in transport.recv_all(self.sock_g):
-                msgs = self.parser_g.parse(data)
-                if msgs and addr not in self.gcs_peers:
-                    self.gcs_peers.append(addr)  # answer whoever talks to us, as PX4 does
-                for msg in msgs:
+                if not self.gate_g.admit(addr):
+                    continue
+                for msg in self.parser_g.parse(data):
+                    if not self.gate_g.accept(msg, addr):
+                        continue
+                    if addr not in self.gcs_peers and len(self.gcs_peers) < security.MAX_GCS_PEERS:
+                        self.gcs_peers.append(addr)  # answer whoever talks to us, as PX4 does
                     self.stats_g.on_message(msg)
                     self._log(msg.get_msgbuf())
                     self.from_gcs(msg)
@@ -188,8 +206,12 @@ class PlantNode:
                 self.drop("bad_actuator_output")
                 return
             tu = int(msg.time_usec)
-            if tu <= self.answer_time_us:
+            why = security.answer_problem(tu, self.answer_time_us, self.sent_wall)
+            if why == "duplicate":
                 self.drop("duplicate_actuator_output")  # answer to a resent sample
+                return
+            if why is not None:  # answers no sample we sent: forged or broken
+                self.gate_c.drop(f"actuator_output_{why}")
                 return
             self.answer_time_us = tu
             self.u_bar = u
@@ -359,7 +381,8 @@ class PlantNode:
                 )
                 return False
             if now >= t_resend:
-                self.send_companion(packets)  # same bytes: the companion answers duplicates
+                # same messages (re-signed if signing): the companion answers duplicates
+                self.send_companion(security.fresh(self.mav_c, packets))
                 self.resends += 1
                 t_resend = now + RESEND_AFTER_S
                 self.telemetry.heartbeat_if_due()
@@ -432,6 +455,10 @@ class PlantNode:
             "from_gcs": self.stats_g.as_dict(),
             "bad_packets": self.parser_c.bad + self.parser_g.bad,
             "dropped": dict(self.dropped),
+            "security": {
+                "companion_link": self.gate_c.as_dict(),
+                "gcs_link": self.gate_g.as_dict(),
+            },
             "lockstep_resends": self.resends,
             "unanswered_samples": self.unanswered,
             "tlog_records": self.tlog.records if self.tlog is not None else 0,
@@ -469,6 +496,8 @@ def _hover_u_bar(plant) -> np.ndarray:
 
 
 def run_cli(args) -> int:
+    if security.refuse_bad_key(getattr(args, "signing_key", None), "hexftc plant"):
+        return 2
     return transport.run_node(PlantNode(args))
 
 
