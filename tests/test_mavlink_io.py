@@ -234,7 +234,7 @@ def test_fast_encoders_fall_back_to_pymavlink_when_signing():
     for m in (fast, ref):
         m.signing.secret_key = bytes(range(32))
         m.signing.sign_outgoing = True
-        m.signing.timestamp = 1000
+        m.signing.timestamp = 1 << 46  # ahead of the clock, which `wire.pack` keeps it at
     imu = ImuSample(3000, (0.1, 0.2, -9.8), (0.0, 0.01, 0.0))
     got = wire.pack_imu(fast, imu)
     assert got == wire.pack(ref, wire.imu_to_msg(ref, imu))
