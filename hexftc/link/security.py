@@ -215,8 +215,9 @@ class SampleTimes:
     same time again is a resend); none is more than `max_ahead_us` ahead of the last accepted
     HIGHRES_IMU (+ REALTIME_WALL_FACTOR x the wall time since it, in real time: there the
     sample clock runs with the wall clock, so a stretch of lost datagrams is accepted once its
-    time has passed); none beyond MAX_SAMPLE_TIME_US. The first sample sets the clock (a
-    companion restarted mid-flight joins at the current time)."""
+    time has passed); none beyond MAX_SAMPLE_TIME_US. The first HIGHRES_IMU sets the clock (a
+    companion restarted mid-flight joins at the current time); what comes before it (the
+    ATTITUDE of the same datagram) is taken but sets no time, so it cannot lock a stream."""
 
     _FIELDS = {"HIGHRES_IMU": ("time_usec", 1), "ATTITUDE": ("time_boot_ms", 1000)}
     _FIELDS["GLOBAL_POSITION_INT"] = ("time_boot_ms", 1000)
@@ -247,9 +248,11 @@ class SampleTimes:
                 bound += int((now - self.imu_wall) * 1e6 * REALTIME_WALL_FACTOR)
             if t_us > bound:
                 return "time_ahead"
-        self.last[t] = t_us
         if t == "HIGHRES_IMU":
             self.imu_wall = now
+        elif ref < 0:
+            return None  # before the first HIGHRES_IMU: taken, but sets no stream's time
+        self.last[t] = t_us
         return None
 
 
@@ -432,7 +435,7 @@ class Gate:
                     return why
         except Exception:  # noqa: BLE001 - untrusted input must never raise out of the gate
             return "unreadable"
-        if t in COMMAND_TYPES:
+        if t in COMMAND_TYPES and getattr(msg, "target_system", 0) in (0, wire.SYSID):
             self.commands.log(msg, addr, signed)
         return None
 
