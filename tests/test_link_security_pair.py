@@ -37,7 +37,7 @@ import fuzz_link  # noqa: E402
 m2 = wire.mavlink2
 PASS = "pair-test-passphrase-7f3a"
 SECRET = hashlib.sha256(PASS.encode()).digest()
-FLIGHT_S = 6.0  # lockstep hover of the forged-traffic cases
+FLIGHT_S = 10.0  # lockstep hover of the forged-traffic cases and the fuzzer
 
 
 def _env():
@@ -447,6 +447,8 @@ def test_signing_mavproxy_signing_key_sets_a_param(tmp_path):
     con = Console(mp)
     try:
         assert con.wait_for("Detected vehicle 1:1 ", 90), con.lines[-20:]
+        con.send("param fetch")  # unsigned: refused
+        time.sleep(2.0)
         con.send(f"signing key {PASS}")
         assert con.wait_for("Setup signing key", 10), con.lines[-20:]
         con.send("param fetch")
@@ -483,13 +485,11 @@ def test_signing_mavproxy_signing_key_sets_a_param(tmp_path):
 # ---------------------------------------------------------------- the fuzzer
 
 
-def test_fuzzer_during_a_signed_lockstep_flight(tmp_path):
+def test_fuzzer_during_a_signed_lockstep_flight(clean_hover, tmp_path):
     """>= 10,000 datagrams of every category during a signed lockstep hover: no crash, every
     motor command finite in [0, 1], the flight within 1 m of a clean (unsigned) run
     (measured: identical), every forgery counted by reason."""
-    duration = "20"
-    clean = tmp_path / "clean"
-    launch(clean, transport.free_port_base(), transport.free_port_base(n=1), "--duration", duration)
+    duration = str(FLIGHT_S)
     base, gcs_port = transport.free_port_base(), transport.free_port_base(n=1)
     out, key = tmp_path / "fuzzed", key_file(tmp_path)
     rep = tmp_path / "fuzz.json"
@@ -508,9 +508,9 @@ def test_fuzzer_during_a_signed_lockstep_flight(tmp_path):
     assert f["sim_time_start_s"] < 2.0 and f["sim_time_end_s"] < float(duration) - 0.5, f
     for cat in fuzz_link.CATEGORIES:
         assert sum(f["sent"][cat].values()) > 100, (cat, f["sent"])
-    tr, tr_clean = load(out), load(clean)
+    tr = load(out)
     assert_safe_commands(tr)
-    d = max_position_difference_m(tr, tr_clean)
+    d = max_position_difference_m(tr, clean_hover)
     print(f"fuzzed vs clean: max |dx| {d:.3g} m")
     assert d < 1.0
     p, c = s["link"]["plant"], s["link"]["companion"]
