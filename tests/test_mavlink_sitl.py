@@ -228,12 +228,14 @@ def test_malformed_traffic_is_dropped_and_changes_nothing(clean_run, tmp_path):
     assert_same_flight(tr_clean, tr)  # deterministic despite the noise
     assert_safe_commands(tr)
     p, c = s["link"]["plant"], s["link"]["companion"]
-    assert p["bad_packets"] > 0 and c["bad_packets"] > 0
+    assert p["bad_packets"] > 0
     for k in ("unknown_target_system", "unknown_target_component", "bad_param_value",
-              "bad_command_param", "gcs_actuator_output", "bad_actuator_output"):  # fmt: skip
+              "bad_command_param", "gcs_actuator_output"):  # fmt: skip
         assert p["dropped"].get(k, 0) > 0, (k, p["dropped"])
-    for k in ("bad_set_position_target_local_ned", "bad_highres_imu"):
-        assert c["dropped"].get(k, 0) > 0, (k, c["dropped"])
+    assert c["dropped"].get("bad_set_position_target_local_ned", 0) > 0, c["dropped"]
+    # sent to the internal ports from another socket: dropped unread (hexftc.link.security)
+    assert p["security"]["companion_link"]["dropped"]["foreign_address"] > 0
+    assert c["security"]["plant_link"]["dropped"]["foreign_address"] > 0
     assert c["guarded_commands"] == 0 and c["step_errors"] == 0
 
 
