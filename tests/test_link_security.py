@@ -235,8 +235,8 @@ def test_drop_reports_are_rate_limited():
     for k in range(100):
         now[0] = k * 0.1
         g.drop("foreign_address" if k % 3 else "unsigned")
-    assert len(seen) == 2 and seen[0] == "x link: dropped 1 (unsigned 1)"  # at 0 s and 5 s
-    assert seen[1].startswith("x link: dropped 50 (foreign_address 3")
+    assert len(seen) == 2 and seen[0] == "x link dropped 1: unsigned 1"  # at 0 s and 5 s
+    assert seen[1].startswith("x link dropped 50: foreign_address 3")
     assert g.as_dict()["dropped_total"] == 100
 
 

@@ -229,16 +229,28 @@ def test_fast_u_bar_encoder_validates_like_the_message_one(mav, bad):
     assert mav.seq == 0
 
 
-def test_fast_encoders_fall_back_to_pymavlink_when_signing():
+def test_fast_encoders_sign_as_pymavlink():
+    """A signing `mav`: the fast encoders give pymavlink's signed bytes (link id, timestamp,
+    signature), and both advance the sequence and the signing timestamp alike."""
     fast, ref = wire.make_mav(1, 1), wire.make_mav(1, 1)
     for m in (fast, ref):
         m.signing.secret_key = bytes(range(32))
         m.signing.sign_outgoing = True
+        m.signing.link_id = 9
         m.signing.timestamp = 1 << 46  # ahead of the clock, which `wire.pack` keeps it at
-    imu = ImuSample(3000, (0.1, 0.2, -9.8), (0.0, 0.01, 0.0))
-    got = wire.pack_imu(fast, imu)
-    assert got == wire.pack(ref, wire.imu_to_msg(ref, imu))
-    assert got[2] & m2.MAVLINK_IFLAG_SIGNED
+    rng = np.random.default_rng(4)
+    for k in range(300):
+        imu, u = _random_sample(rng, k)
+        att = AttitudeSample(imu.time_us // 1000 * 1000, *rng.uniform(-3.2, 3.2, 3))
+        got = wire.pack_imu(fast, imu)
+        assert got == wire.pack(ref, wire.imu_to_msg(ref, imu))
+        assert got[2] & m2.MAVLINK_IFLAG_SIGNED and got[-13] == 9
+        got = wire.pack_attitude(fast, att, imu.gyro_frd_rad_s)
+        assert got == wire.pack(ref, wire.attitude_to_msg(ref, att, imu.gyro_frd_rad_s))
+        assert wire.pack_u_bar(fast, imu.time_us, u) == wire.pack(
+            ref, wire.u_bar_to_msg(ref, imu.time_us, u)
+        )
+        assert (fast.seq, fast.signing.timestamp) == (ref.seq, ref.signing.timestamp)
 
 
 def _msg_key(m):
@@ -277,6 +289,8 @@ def test_fast_parser_equals_pymavlink_parser_on_good_bad_and_foreign_traffic():
             wire.pack(mav, mav.heartbeat_encode(13, 0, 0, 0, 4)),
             wire.pack(mav, mav.statustext_encode(4, b"hello")),
             wire.pack(signer, wire.imu_to_msg(signer, imu)),
+            wire.pack_u_bar(signer, imu.time_us, u),
+            wire.pack(signer, signer.heartbeat_encode(13, 0, 0, 0, 4)),
             wire.imu_to_msg(mav, imu).pack(mav, force_mavlink1=True),
         ]
         parts = [bytearray(pool[j]) for j in rng.integers(0, len(pool), rng.integers(1, 5))]
@@ -337,8 +351,11 @@ def _state(m) -> dict:
 def test_pymavlink_internals_decoded_message_attributes():
     """The fast decoder sets on a message exactly the attributes `MAVLink.decode` sets."""
     rng = np.random.default_rng(2)
-    mav = wire.make_mav(1, 191)
-    for k in range(40):
+    plain, signer = wire.make_mav(1, 191), wire.make_mav(1, 1)
+    signer.signing.secret_key = bytes(range(32))
+    signer.signing.sign_outgoing = True  # signed packets, decoded without a key
+    for k in range(80):
+        mav = signer if k % 2 else plain
         imu, u = _random_sample(rng, k)
         att = AttitudeSample(imu.time_us // 1000 * 1000, *rng.uniform(-3.2, 3.2, 3))
         gps = GpsSample(imu.time_us, *rng.uniform(-80, 80, 2), 500.0, (1.0, -2.0, 0.5))
@@ -350,6 +367,7 @@ def test_pymavlink_internals_decoded_message_attributes():
         ):
             (fast,) = wire.DatagramParser().parse(pkt)
             ref = wire.make_mav(0, 0).decode(bytearray(pkt))
+            assert fast.get_header().incompat_flags == k % 2
             assert type(fast) is type(ref)
             assert _state(fast) == _state(ref), ref.get_type()
 

@@ -14,7 +14,8 @@ release that changes one fails there, not on the wire:
 2. `crc16(buf, extra)`: the X.25 CRC plus crc_extra byte, as `MAVLink.decode` checks it
    (fastcrc's `mcrf4xx` when pymavlink uses it); `crc_checks_enabled()`: its MAV_IGNORE_CRC;
 3. `mark_decoded(...)`: the attributes `MAVLink.decode` sets on a message it decodes
-   (`_signed`, `_msgbuf`, `_payload`, `_crc`, `_header`), for an unsigned MAVLink 2 packet;
+   (`_signed`, `_msgbuf`, `_payload`, `_crc`, `_header`), for a MAVLink 2 packet, unsigned or
+   signed (decoded without a key: `_signed` False, the signature left in `_msgbuf`);
 4. `reset_parser(mav)`: empty a `MAVLink` parser's byte buffer between datagrams.
 """
 
@@ -69,14 +70,16 @@ def crc_checks_enabled() -> bool:
     return not mavlink2.MAVLINK_IGNORE_CRC
 
 
-def mark_decoded(m, pkt: bytearray, crc: int, msg_id: int) -> None:
-    """Set on message `m` what `MAVLink.decode` sets when it decodes the unsigned MAVLink 2
-    packet `pkt` (header bytes: 1 length, 3 compat flags, 4 seq, 5 sysid, 6 compid)."""
-    m._signed = False
+def mark_decoded(m, pkt: bytearray, crc: int, msg_id: int, incompat_flags: int = 0) -> None:
+    """Set on message `m` what `MAVLink.decode` (of a parser without a signing key) sets when
+    it decodes the MAVLink 2 packet `pkt` (header bytes: 1 length, 2 incompat flags, 3 compat
+    flags, 4 seq, 5 sysid, 6 compid; bit 0 of the incompat flags: 13 signature bytes last)."""
+    m._signed = False  # pymavlink: True only after checking the signature with its key
     m._msgbuf = pkt
-    m._payload = pkt[6:-2]  # as decode slices it (from byte 6, in MAVLink 2 too)
+    sig = 13 if incompat_flags & 1 else 0
+    m._payload = pkt[6 : len(pkt) - 2 - sig]  # as decode slices it (from byte 6, in v2 too)
     m._crc = crc
-    m._header = _header(msg_id, 0, pkt[3], pkt[1], pkt[4], pkt[5], pkt[6])
+    m._header = _header(msg_id, incompat_flags, pkt[3], pkt[1], pkt[4], pkt[5], pkt[6])
 
 
 def reset_parser(mav) -> None:

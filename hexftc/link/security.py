@@ -178,12 +178,17 @@ def _resign(s, data: bytes) -> bytes:
 
 def signature_problem(state: dict, secret: bytes, msgbuf, src: tuple[int, int]) -> str | None:
     """None if `msgbuf` (a whole signed MAVLink 2 packet) carries a good signature that is not
-    a replay; else the reason. `state`: {"streams": {(link, sys, comp): ts}, "now": ts}."""
-    buf = bytes(msgbuf)
+    a replay; else the reason. `state`: {"streams": {(link, sys, comp): ts}, "now": ts} (and
+    "hash": SHA-256 of the secret so far, cached)."""
+    buf = msgbuf
     if len(buf) < 12 + _SIG_LEN:
         return "bad_signature"
-    want = hashlib.sha256(secret + buf[:-6]).digest()[:6]
-    if not hmac.compare_digest(want, buf[-6:]):
+    h = state.get("hash")
+    if h is None:
+        h = state["hash"] = hashlib.sha256(secret)
+    h = h.copy()
+    h.update(buf[:-6])
+    if not hmac.compare_digest(h.digest()[:6], bytes(buf[-6:])):
         return "bad_signature"
     ts = int.from_bytes(buf[-12:-6], "little")
     key = (buf[-13], src[0], src[1])
@@ -452,7 +457,7 @@ class Gate:
                 top = sorted(self._unreported.items(), key=lambda kv: -kv[1])[:3]
                 self._unreported = {}
                 detail = ", ".join(f"{k} {v}" for k, v in top)
-                self.report(f"{self.name}: dropped {n} ({detail})")
+                self.report(f"{self.name} dropped {n}: {detail}")  # fits a STATUSTEXT
 
     def as_dict(self) -> dict:
         return {

@@ -11,6 +11,7 @@ the shells drop and count bad traffic instead of passing a NaN on. Dialect: MAVL
 
 from __future__ import annotations
 
+import hashlib
 import math
 import struct
 import time
@@ -189,11 +190,23 @@ def msg_to_u_bar(msg) -> tuple:
 # The hot messages are framed here from pymavlink's own generated classes (payload struct,
 # crc_extra, id) and pymavlink's CRC (fastcrc when installed): the same bytes as `msg.pack`,
 # without building a message object, a header object and four bytearrays per packet.
-# Unsigned MAVLink 2 only; a signing `mav` takes pymavlink's path. Equality with pymavlink is
-# tested byte for byte (tests/test_mavlink_io.py).
+# MAVLink 2, unsigned or signed as pymavlink's `sign_packet` signs (a signing `mav`). Equality
+# with pymavlink is tested byte for byte (tests/test_mavlink_io.py).
 
 _HDR2 = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sys, comp, id lo, id hi
 _CRC16 = struct.Struct("<H")
+_SIGN_TAIL = struct.Struct("<BQ")  # link id, timestamp (48 bits used)
+_SIG_LEN = 13
+
+
+def _sign(s, pkt: bytes) -> bytes:
+    """`pkt` + signature block, as pymavlink's `sign_packet` (link id, timestamp, first 6 bytes
+    of SHA-256(secret + packet + link id + timestamp)); the timestamp at the clock at least, as
+    in `pack`."""
+    ts = max(s.timestamp, signing_timestamp_now())
+    s.timestamp = ts + 1
+    tail = _SIGN_TAIL.pack(s.link_id, ts)[:7]
+    return pkt + tail + hashlib.sha256(s.secret_key + pkt + tail).digest()[:6]
 
 
 class _Wire(MessageLayout):
@@ -202,14 +215,18 @@ class _Wire(MessageLayout):
     __slots__ = ()
 
     def frame(self, mav, payload: bytes) -> bytes:
-        """Header + payload (trailing zeros cut, MAVLink 2) + CRC; advances mav.seq."""
+        """Header + payload (trailing zeros cut, MAVLink 2) + CRC [+ signature if `mav`
+        signs]; advances mav.seq (and the signing timestamp)."""
         p = payload.rstrip(b"\x00") or payload[:1]
+        signing = mav.signing
+        signed = 1 if signing.sign_outgoing else 0
         hdr = _HDR2.pack(
-            253, len(p), 0, 0, mav.seq, mav.srcSystem, mav.srcComponent, self.id_lo, self.id_hi
+            253, len(p), signed, 0, mav.seq, mav.srcSystem, mav.srcComponent, self.id_lo, self.id_hi
         )
         body = hdr[1:] + p
         mav.seq = (mav.seq + 1) & 0xFF
-        return b"\xfd" + body + _CRC16.pack(crc16(body, self.extra))
+        pkt = b"\xfd" + body + _CRC16.pack(crc16(body, self.extra))
+        return _sign(signing, pkt) if signed else pkt
 
 
 _W_IMU = _Wire(mavlink2.MAVLink_highres_imu_message)
@@ -225,8 +242,6 @@ _PACK_ACT = _W_ACT.payload.pack
 
 def pack_imu(mav, imu: ImuSample) -> bytes:
     """Bytes of `pack(mav, imu_to_msg(mav, imu))` (HIGHRES_IMU), built directly."""
-    if mav.signing.sign_outgoing:
-        return pack(mav, imu_to_msg(mav, imu))
     a, g = imu.accel_frd_m_s2, imu.gyro_frd_rad_s
     payload = _PACK_IMU(
         imu.time_us, a[0], a[1], a[2], g[0], g[1], g[2], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0x3F, 0
@@ -236,8 +251,6 @@ def pack_imu(mav, imu: ImuSample) -> bytes:
 
 def pack_attitude(mav, att: AttitudeSample, gyro_frd_rad_s=(0.0, 0.0, 0.0)) -> bytes:
     """Bytes of `pack(mav, attitude_to_msg(mav, att, gyro_frd_rad_s))` (ATTITUDE)."""
-    if mav.signing.sign_outgoing:
-        return pack(mav, attitude_to_msg(mav, att, gyro_frd_rad_s))
     g = gyro_frd_rad_s
     payload = _PACK_ATT(
         att.time_us // 1000, att.roll_rad, att.pitch_rad, att.yaw_rad, g[0], g[1], g[2]
@@ -252,8 +265,6 @@ def pack_u_bar(mav, time_us: int, u_bar) -> bytes:
     for i, v in enumerate(u):
         if not 0.0 <= v <= 1.0:  # False for NaN too
             raise MavlinkInputError(f"u_bar[{i}] = {v!r} is not in [0, 1]")
-    if mav.signing.sign_outgoing:
-        return pack(mav, u_bar_to_msg(mav, time_us, u))
     return _W_ACT.frame(mav, _PACK_ACT(time_us, ACTIVE_MASK, *u, *_ZEROS_26))
 
 
@@ -314,11 +325,13 @@ def msg_to_position_target(msg) -> tuple[tuple[float, float, float], float]:
 class DatagramParser:
     """Parse one UDP datagram at a time (a datagram holds whole packets; leftovers are bad).
 
-    Unsigned MAVLink 2 packets of the 333 Hz types (HIGHRES_IMU, ATTITUDE,
+    MAVLink 2 packets (unsigned or signed) of the 333 Hz types (HIGHRES_IMU, ATTITUDE,
     ACTUATOR_OUTPUT_STATUS, and GLOBAL_POSITION_INT) with a good CRC are decoded here into the
-    same pymavlink message objects `MAVLink.decode` builds; everything else (other types, bad
-    CRC, signed, MAVLink 1, garbage) goes through pymavlink's parser packet by packet, so the
-    result equals pymavlink's on any input (`fast=False`: pymavlink only, the reference).
+    same pymavlink message objects `MAVLink.decode` builds (without a key: a signature is kept
+    in the message buffer, unchecked, as pymavlink does; `hexftc.link.security` checks it);
+    everything else (other types, bad CRC, other flags, MAVLink 1, garbage) goes through
+    pymavlink's parser packet by packet, so the result equals pymavlink's on any input
+    (`fast=False`: pymavlink only, the reference).
     """
 
     def __init__(self, fast: bool = True) -> None:
@@ -338,19 +351,21 @@ class DatagramParser:
         n = len(data)
         i = 0
         fast = _FAST_DECODE
-        while n - i >= 12 and data[i] == 253 and data[i + 2] == 0:  # unsigned MAVLink 2
+        while n - i >= 12 and data[i] == 253 and data[i + 2] <= 1:  # MAVLink 2 [signed]
             mlen = data[i + 1]
-            end = i + 12 + mlen
+            flags = data[i + 2]
+            end = i + 12 + mlen + (_SIG_LEN if flags else 0)
             if end > n:
                 break  # cut by the datagram end: pymavlink counts it
             msg_id = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
             w = fast.get(msg_id)
-            crc = data[end - 2] | data[end - 1] << 8
-            if w is None or crc16(data[i + 1 : end - 2], w.extra) != crc:
+            c = i + 10 + mlen  # the CRC
+            crc = data[c] | data[c + 1] << 8
+            if w is None or crc16(data[i + 1 : c], w.extra) != crc:
                 self._slow(data[i:end], out)  # other type or bad CRC: pymavlink decides
                 i = end
                 continue
-            payload = data[i + 10 : end - 2]
+            payload = data[i + 10 : c]
             if mlen < w.size:
                 payload += bytes(w.size - mlen)  # MAVLink 2 trailing-zero truncation
             elif mlen > w.size:
@@ -360,7 +375,7 @@ class DatagramParser:
                 m = w.cls(*t)
             else:
                 m = w.cls(*[t[a] if k == 1 else list(t[a : a + k]) for a, k in w.fields])
-            mark_decoded(m, bytearray(data[i:end]), crc, msg_id)  # as MAVLink.decode does
+            mark_decoded(m, bytearray(data[i:end]), crc, msg_id, flags)  # as MAVLink.decode
             out.append(m)
             i = end
         if i < n:
