@@ -325,15 +325,12 @@ def test_plant_drops_commands_that_answer_no_sample_from_the_companions_socket(t
 # ---------------------------------------------------------------- signing
 
 
-def _gcs_client(port: int, secret: bytes | None):
+def _gcs_client(port: int):
     os.environ["MAVLINK20"] = "1"
     from pymavlink import mavutil
 
-    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255,
+    return mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255,
                                       source_component=190)  # fmt: skip
-    if secret is not None:
-        conn.setup_signing(secret, sign_outgoing=True)
-    return conn
 
 
 def _param(conn, want: float | None, timeout_s=3.0):
@@ -354,15 +351,18 @@ def test_signing_pymavlink_ground_station(tmp_path):
     unsigned PARAM_SET / INJECT_FAILURE / position target refused, signed ones accepted and
     logged, a replayed or corrupted signed PARAM_SET refused; the key in no output."""
     base, gcs_port = transport.free_port_base(), transport.free_port_base(n=1)
-    conn = _gcs_client(gcs_port, SECRET)
+    conn = _gcs_client(gcs_port)
     key = key_file(tmp_path)
     plant = _start("sitl.autopilot.node", base, tmp_path, "--gcs", f"udp:127.0.0.1:{gcs_port}",
                    "--signing-key", str(key), "--tlog", str(tmp_path / "t.tlog"),
                    "--start-timeout", "60")  # fmt: skip
-    sig = conn.mav.signing
     acks = []
     try:
         assert conn.recv_match(type="HEARTBEAT", blocking=True, timeout=60) is not None
+        # after the first packet: mavutil imported without MAVLINK20 (by an earlier test)
+        # replaces conn.mav on the first MAVLink 2 packet, and its signing state with it
+        conn.setup_signing(SECRET, sign_outgoing=True)
+        sig = conn.mav.signing
         cmdline = Path(f"/proc/{plant.pid}/cmdline").read_bytes()
         assert PASS.encode() not in cmdline and str(key).encode() in cmdline
 
