@@ -37,7 +37,7 @@ import fuzz_link  # noqa: E402
 m2 = wire.mavlink2
 PASS = "pair-test-passphrase-7f3a"
 SECRET = hashlib.sha256(PASS.encode()).digest()
-FLIGHT_S = 10.0  # lockstep hover of the forged-traffic cases and the fuzzer
+FLIGHT_S = 10.0  # lockstep hover of the forged-traffic cases
 
 
 def _env():
@@ -190,15 +190,21 @@ def _stop(proc: subprocess.Popen) -> int:
     return proc.returncode
 
 
-def _fake_plant_run(base: int, forge: bool, n_steps: int = 400) -> list:
+def _fake_plant_run(base: int, forge: bool, n_steps: int = 400, secret=None) -> list:
     """Play the plant on port N for the real companion: sensor datagrams as the plant sends
     them (a GPS fix every 33 periods), lockstep; with `forge`, before some samples, forgeries
-    from the same socket. Returns the answers' (time_usec, u) in order."""
+    from the same socket (with `secret`: the datagrams signed, and the forgeries an unsigned
+    and a wrongly signed copy with another IMU value, and a replay of the last datagram).
+    Returns the answers' (time_usec, u) in order (signed answers checked)."""
+    from hexftc.link import security
     from hexftc.model.sensing import AttitudeSample, GpsSample, ImuSample
 
     sock = transport.udp_socket(base)
     mav, gcs = wire.make_mav(1, 1), wire.make_mav(255, 190)
+    security.sign_outgoing(mav, secret, security.LINK_ID_PLANT_COMPANION)
+    check = security.plant_companion_gate(base, secret) if secret else None
     parser = wire.DatagramParser()
+    last_datagram = b""
     comp = ("127.0.0.1", base + 1)
     answers = []
     last_fix_us = 0
@@ -216,7 +222,15 @@ def _fake_plant_run(base: int, forge: bool, n_steps: int = 400) -> list:
             pk.append(wire.pack_imu(mav, ImuSample(t, (0.0, 0.0, -9.7), (0.0, 0.0, 0.0))))
             if k % 33 == 0:
                 last_fix_us = t
-            if forge and k % 20 == 10 and last_fix_us > 0:
+            if forge and secret and k % 20 == 10:
+                plain = wire.make_mav(1, 1)
+                other = ImuSample(t, (0.0, 0.0, -5.0), (0.0, 0.0, 0.0))  # would change u
+                unsigned = wire.pack_imu(plain, other)
+                corrupt = bytearray(wire.pack_imu(mav, other))
+                corrupt[-1] ^= 0x01
+                for b in (unsigned, bytes(corrupt), last_datagram):
+                    sock.sendto(b, comp)
+            elif forge and k % 20 == 10 and last_fix_us > 0:
 
                 def imu(t_us):
                     return wire.pack_imu(mav, ImuSample(t_us, (0.0, 0.0, -9.8), (0.0,) * 3))
@@ -235,24 +249,29 @@ def _fake_plant_run(base: int, forge: bool, n_steps: int = 400) -> list:
                 ]
                 for b in bad:
                     sock.sendto(b, comp)
-            sock.sendto(b"".join(pk), comp)
+            last_datagram = b"".join(pk)
+            sock.sendto(last_datagram, comp)
             deadline = time.monotonic() + 30.0
             resend = time.monotonic() + 0.2
             got = None
             while got is None and time.monotonic() < deadline:
                 for data, _ in transport.recv_all(sock):
                     for m in parser.parse(data):
+                        if check is not None and not check.accept(m, comp):
+                            continue  # not signed with the key (none should be)
                         if m.get_type() == "ACTUATOR_OUTPUT_STATUS" and m.time_usec == t:
                             got = (m.time_usec, tuple(m.actuator[:6]))
                 if got is None:
                     time.sleep(0.0005)
                     if time.monotonic() > resend:  # lost, or the companion still starting
-                        sock.sendto(b"".join(pk), comp)
+                        sock.sendto(b"".join(security.fresh(mav, pk)), comp)
                         resend = time.monotonic() + 0.2
             assert got is not None, f"no answer to t = {t} us"
             answers.append(got)
     finally:
         sock.close()
+    if check is not None:
+        assert check.dropped == {} and check.accepted > n_steps, check.as_dict()
     return answers
 
 
@@ -277,6 +296,29 @@ def test_companion_drops_implausible_samples_from_the_plants_own_socket(tmp_path
                 "foreign_ids"):  # fmt: skip
         assert g.get(why, 0) >= 10, (why, g)
     assert runs["statsFalse"]["security"]["plant_link"]["dropped_total"] == 0
+
+
+def test_companion_with_signing_takes_only_signed_fresh_samples_from_the_plants_socket(tmp_path):
+    """Signing on the internal link, from the plant's own port: an unsigned and a wrongly
+    signed HIGHRES_IMU (another value) and a replayed datagram are dropped; the answers are
+    signed and equal the unsigned run's."""
+    runs = {}
+    key = key_file(tmp_path)
+    for secret in (None, SECRET):
+        base = transport.free_port_base()
+        d = tmp_path / ("signed" if secret else "plain")
+        d.mkdir()
+        extra = ("--signing-key", str(key)) if secret else ()
+        proc = _start("hexftc.link.companion", base, d, *extra)
+        try:
+            runs[secret] = _fake_plant_run(base, forge=secret is not None, secret=secret)
+        finally:
+            assert _stop(proc) == 0, (d / "hexftc.link.companion.err").read_text()[-2000:]
+    assert runs[SECRET] == runs[None]
+    s = json.loads((tmp_path / "signed" / "companion_stats.json").read_text())
+    g = s["security"]["plant_link"]
+    assert g["signing"] and g["dropped"]["unsigned"] == g["dropped"]["bad_signature"] == 20, g
+    assert g["dropped"]["replayed_signature"] >= 20, g  # a datagram holds 2-4 messages
 
 
 def test_plant_drops_commands_that_answer_no_sample_from_the_companions_socket(tmp_path):
@@ -485,11 +527,13 @@ def test_signing_mavproxy_signing_key_sets_a_param(tmp_path):
 # ---------------------------------------------------------------- the fuzzer
 
 
-def test_fuzzer_during_a_signed_lockstep_flight(clean_hover, tmp_path):
+def test_fuzzer_during_a_signed_lockstep_flight(tmp_path):
     """>= 10,000 datagrams of every category during a signed lockstep hover: no crash, every
     motor command finite in [0, 1], the flight within 1 m of a clean (unsigned) run
     (measured: identical), every forgery counted by reason."""
-    duration = str(FLIGHT_S)
+    duration = "30"  # the fuzzer takes >= 1.6 s; lockstep flies up to ~10x real time
+    clean = tmp_path / "clean"
+    launch(clean, transport.free_port_base(), transport.free_port_base(n=1), "--duration", duration)
     base, gcs_port = transport.free_port_base(), transport.free_port_base(n=1)
     out, key = tmp_path / "fuzzed", key_file(tmp_path)
     rep = tmp_path / "fuzz.json"
@@ -510,7 +554,7 @@ def test_fuzzer_during_a_signed_lockstep_flight(clean_hover, tmp_path):
         assert sum(f["sent"][cat].values()) > 100, (cat, f["sent"])
     tr = load(out)
     assert_safe_commands(tr)
-    d = max_position_difference_m(tr, clean_hover)
+    d = max_position_difference_m(tr, load(clean))
     print(f"fuzzed vs clean: max |dx| {d:.3g} m")
     assert d < 1.0
     p, c = s["link"]["plant"], s["link"]["companion"]

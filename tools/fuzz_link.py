@@ -557,7 +557,7 @@ def main(argv=None) -> int:
         fz.capture(a.capture_s, a.tlog)
         t_start = fz.sim_time_us
         dt = fz.run(a.count, a.rate, a.seconds, a.floods, a.flood_s)
-        fz.capture(0.3, until_flying=False)  # the sim time after the last datagram
+        t_end = fz.sim_time_us  # the pair's time when the last datagram went out
     finally:
         fz.close()
     n = fz.total()
@@ -568,8 +568,8 @@ def main(argv=None) -> int:
         f"{len(fz.frames)} frames captured"
     )
     if fz.sim_time_us is not None:
-        t0, t1 = (t_start or 0) * 1e-6, fz.sim_time_us * 1e-6
-        print(f"  during simulation time {t0:.3f} .. {t1:.3f} s")
+        t0, t1 = (t_start or 0) * 1e-6, (t_end or 0) * 1e-6
+        print(f"  during simulation time {t0:.3f} .. {t1:.3f} s (telemetry seen)")
     if not fz._commands_ok():
         print("  valid commands left out (unsigned pair; --allow-commands to send them)")
     print(fz.sent_table())
@@ -600,7 +600,7 @@ def main(argv=None) -> int:
             "signing_seen": fz.signing_seen,
             "commands_sent": fz._commands_ok(),
             "sim_time_start_s": None if t_start is None else t_start * 1e-6,
-            "sim_time_end_s": None if fz.sim_time_us is None else fz.sim_time_us * 1e-6,
+            "sim_time_end_s": None if t_end is None else t_end * 1e-6,
             "frames_captured": len(fz.frames),
             "reports": fz.reports,
             "dropped": {w: s.get("security") for w, s in stats.items()},
