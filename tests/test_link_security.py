@@ -465,3 +465,16 @@ def test_fuzzer_frames_are_valid_crc_messages():
         ok += len(parser.parse(fuzz_link.random_message(rng, (1, 1), msg_id)))
     assert ok >= 0.95 * len(fuzz_link._MSG_IDS) and parser.bad <= 0.05 * len(fuzz_link._MSG_IDS)
     assert os.path.basename(fuzz_link.__file__) == "fuzz_link.py"
+
+
+def test_launch_passes_the_key_files_path_never_the_key(tmp_path):
+    from hexftc.link import launch
+
+    p = argparse.ArgumentParser()
+    launch.add_arguments(p)
+    key = key_file(tmp_path)
+    args = p.parse_args(["--out", str(tmp_path), "--signing-key", str(key)])
+    for cmd in launch._commands(args, tmp_path):
+        assert cmd[cmd.index("--signing-key") + 1] == str(key.resolve())
+        joined = " ".join(cmd)
+        assert PASS not in joined and SECRET.hex() not in joined
