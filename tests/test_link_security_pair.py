@@ -328,7 +328,7 @@ def test_plant_drops_commands_that_answer_no_sample_from_the_companions_socket(t
     base = transport.free_port_base()
     sock = transport.udp_socket(base + 1)
     plant = _start("sitl.autopilot.node", base, tmp_path, "--duration", "3", "--gcs", "none",
-                   "--trace", str(tmp_path / "plant.npz"), "--link-timeout", "5")  # fmt: skip
+                   "--trace", str(tmp_path / "plant.npy"), "--link-timeout", "5")  # fmt: skip
     mav, parser = wire.make_mav(1, 191), wire.DatagramParser()
     n = 0
     try:
@@ -356,8 +356,9 @@ def test_plant_drops_commands_that_answer_no_sample_from_the_companions_socket(t
     assert rc == 0, err[-2000:]
     s = json.loads((tmp_path / "node_stats.json").read_text())
     assert s["exit_reason"] == "completed", (s["exit_reason"], err[-2000:])
-    with np.load(tmp_path / "plant.npz") as z:
-        u = z["u_bar_applied"]
+    from hexftc.outputs.trace import load_trace
+
+    u = load_trace(tmp_path / "plant.npy", keys=["u_bar_applied"])["u_bar_applied"]
     assert len(u) == round(3 / 0.003) + 1 and np.all(u == 0.5)  # never a forged zero
     g = s["security"]["companion_link"]["dropped"]
     assert g["actuator_output_time_ahead"] >= 3 * (len(u) - 5), g
