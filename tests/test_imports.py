@@ -20,6 +20,7 @@ ALLOWED = {
         "hexftc.args",
         "hexftc.link.wire",
         "hexftc.link.transport",
+        "hexftc.link.security",
         "hexftc.link.gcpacer",
         "hexftc.link.runstats",
         "hexftc.outputs.trace",
