@@ -41,7 +41,12 @@ def build_plant(scenario, seed: int | None = None) -> tuple[Plant, SensorSuite]:
         initial_position_ned_m=tuple(scenario.initial_position_ned_m),
         initial_yaw_rad=math.radians(scenario.initial_yaw_deg),
     )
-    sensors = SensorSuite(scenario.sensors, home_lla=tuple(scenario.home_lla), seed=seed + 104729)
+    sensors = SensorSuite(
+        scenario.sensors,
+        home_lla=tuple(scenario.home_lla),
+        seed=seed + 104729,
+        faults=scenario.sensor_faults,  # [[sensor_faults]]: applied by the suite at its samples
+    )
     return plant, sensors
 
 

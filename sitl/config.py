@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import bisect
 import math
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from pydantic import Field, Strict, model_validator
 
@@ -118,6 +118,31 @@ class SensorConfig:
     )
     gps_vel_sigma_h_m_s: NonNegative = _sigma(0.05, "GPS velocity noise, horizontal", "m/s")
     gps_vel_sigma_v_m_s: NonNegative = _sigma(0.1, "GPS velocity noise, vertical", "m/s")
+    # --- barometer (MS5611-01BA03 at OSR 4096, the Pixhawk barometer) ---
+    baro_present: Flag = param(
+        True, "barometer on board (false: HIGHRES_IMU carries no pressure, as before)"
+    )
+    baro_rate_hz: Positive = param(
+        50.0, "reading rate (pressure + temperature conversions, 2 x 8.22 ms)", unit="Hz"
+    )
+    baro_white_noise: Flag = param(True, "barometer white noise on")
+    baro_turn_on_bias: Flag = param(True, "barometer offset (drawn once) on")
+    baro_drift: Flag = param(True, "barometer offset random walk on")
+    baro_noise_pa: NonNegative = _sigma(
+        1.2, "pressure white noise: RMS resolution 0.012 mbar at OSR 4096 (~0.10 m)", "Pa"
+    )
+    baro_turn_on_bias_sigma_pa: NonNegative = _sigma(
+        75.0, "offset vs the ISA: datasheet accuracy +-1.5 mbar at 25 C as 2 sigma (~6.5 m)", "Pa"
+    )
+    baro_drift_pa_rt_s: NonNegative = _sigma(
+        0.3,
+        "offset random walk: thermal drift (error band +-2.5 mbar over -20..85 C), "
+        "~3 Pa (0.26 m) after 100 s",
+        "Pa/sqrt(s)",
+    )
+    baro_resolution_pa: NonNegative = _sigma(
+        1.0, "output quantum: compensated pressure in 0.01 mbar (0: none)", "Pa"
+    )
 
     def active(self, switch: str) -> bool:
         """True if noise component `switch` (e.g. 'gps_white_noise') is on."""
@@ -187,6 +212,84 @@ class FaultEvent:
     )
 
 
+SensorName = Literal["gps", "imu", "baro"]
+FaultKind = Literal["off", "glitch", "noise", "freeze"]
+# kind -> what it needs, per sensor ("off" of the IMU is refused: HIGHRES_IMU paces the loop)
+_FAULT_PARAMS = {
+    ("gps", "glitch"): ("offset_ned_m",),
+    ("baro", "glitch"): ("offset_m",),
+    ("imu", "glitch"): ("accel_offset_frd_m_s2", "gyro_offset_frd_rad_s"),  # one or both
+    ("gps", "noise"): ("noise_scale",),
+    ("baro", "noise"): ("noise_scale",),
+    ("imu", "noise"): ("noise_scale",),
+}
+FAULT_PARAM_NAMES = (
+    "offset_ned_m",
+    "offset_m",
+    "accel_offset_frd_m_s2",
+    "gyro_offset_frd_rad_s",
+    "noise_scale",
+)
+Offset = Annotated[float, Strict(), Field(ge=-1000.0, le=1000.0)]
+AccelOffset = Annotated[float, Strict(), Field(ge=-100.0, le=100.0)]
+GyroOffset = Annotated[float, Strict(), Field(ge=-10.0, le=10.0)]
+
+
+@schema(ScenarioError)
+class SensorFault:
+    """From `t_s` (s) for `duration_s` (absent: to the end), sensor `sensor` has fault `kind`.
+
+    Kinds: "off" (gps: no fixes; baro: no readings; not for the imu, whose HIGHRES_IMU paces
+    the loop), "glitch" (an offset added to what the sensor reports: gps `offset_ned_m`, baro
+    `offset_m`, imu `accel_offset_frd_m_s2` and/or `gyro_offset_frd_rad_s`), "noise" (white
+    noise times `noise_scale`), "freeze" (the last values repeated with new time stamps).
+    Applied by `sitl.sensors.SensorSuite` at its sample times; two windows of one sensor must
+    not overlap."""
+
+    t_s: Time = param(description="start, <= duration_s", unit="s")
+    sensor: SensorName = param(description='"gps", "imu" or "baro"')
+    kind: FaultKind = param(description='"off", "glitch", "noise" or "freeze" (see above)')
+    duration_s: Positive | None = param(None, "length of the window; absent: to the end", unit="s")
+    offset_ned_m: tuple[Offset, Offset, Offset] | None = param(
+        None, "gps glitch: added to the position of every fix taken in the window", unit="m"
+    )
+    offset_m: Offset | None = param(
+        None, "baro glitch: added to the pressure altitude (+ reads higher)", unit="m"
+    )
+    accel_offset_frd_m_s2: tuple[AccelOffset, AccelOffset, AccelOffset] | None = param(
+        None, "imu glitch: added to the specific force", unit="m/s^2"
+    )
+    gyro_offset_frd_rad_s: tuple[GyroOffset, GyroOffset, GyroOffset] | None = param(
+        None, "imu glitch: added to the angular rate", unit="rad/s"
+    )
+    noise_scale: NonNegative | None = param(
+        None, "noise: factor on the sensor's white-noise sigmas", le=1000
+    )
+
+    @model_validator(mode="after")
+    def _kind_params(self):
+        if self.sensor == "imu" and self.kind == "off":
+            fail(("kind",), self.kind, "not for the imu (HIGHRES_IMU paces the loop): use freeze")
+        need = _FAULT_PARAMS.get((self.sensor, self.kind), ())
+        for name in FAULT_PARAM_NAMES:
+            v = getattr(self, name)
+            if v is not None and name not in need:
+                fail((name,), v, f"not a parameter of {self.sensor} {self.kind}")
+        if need and all(getattr(self, n) is None for n in need):
+            what = " and/or ".join(need)
+            fail(("kind",), self.kind, f"{self.sensor} {self.kind} needs {what}")
+        return self
+
+    @property
+    def params(self) -> dict:
+        """The kind's parameters that are set (name -> value)."""
+        return {n: getattr(self, n) for n in FAULT_PARAM_NAMES if getattr(self, n) is not None}
+
+    def end_s(self, run_end_s: float = math.inf) -> float:
+        """End of the window (s): t_s + duration_s, or run_end_s when it lasts to the end."""
+        return run_end_s if self.duration_s is None else self.t_s + self.duration_s
+
+
 # -- the scenario -------------------------------------------------------------------------------
 Latitude = Annotated[
     float, Strict(), Field(ge=-90, le=90, json_schema_extra={"unit": "deg"}, title="lat")
@@ -233,6 +336,11 @@ class Scenario:
         "rotor effectiveness events ([[faults]], table below); one rotor twice at one time "
         "is refused",
     )
+    sensor_faults: tuple[SensorFault, ...] = param(
+        (),
+        "sensor fault windows ([[sensor_faults]], table below); overlapping windows of one "
+        "sensor are refused",
+    )
     controller: dict[str, Any] = param(
         default_factory=dict,
         description="controller settings, validated by the controller's schema before any "
@@ -265,10 +373,26 @@ class Scenario:
                     f"rotor {f.rotor} already has faults[{seen[f.t_s, f.rotor]}]",
                 )
             seen[f.t_s, f.rotor] = i
+        last: dict = {}
+        order = sorted(range(len(self.sensor_faults)), key=lambda i: self.sensor_faults[i].t_s)
+        for i in order:
+            f = self.sensor_faults[i]
+            if f.t_s > self.duration_s:
+                where = ("sensor_faults", i, "t_s")
+                fail(where, f.t_s, f"is beyond duration_s = {self.duration_s!r}")
+            j = last.get(f.sensor)
+            if j is not None and self.sensor_faults[j].end_s() > f.t_s:
+                fail(
+                    ("sensor_faults", i, "t_s"),
+                    f.t_s,
+                    f"{f.sensor} already has sensor_faults[{j}] then",
+                )
+            last[f.sensor] = i
         commands = tuple(sorted(self.commands, key=lambda c: c.t_s))
         faults = tuple(sorted(self.faults, key=lambda f: f.t_s))
         object.__setattr__(self, "commands", commands)
         object.__setattr__(self, "faults", faults)
+        object.__setattr__(self, "sensor_faults", tuple(self.sensor_faults[i] for i in order))
         # Timeline helpers (not fields: recomputed by every construction, dataclasses.replace too)
         object.__setattr__(self, "_cmd_t", tuple(c.t_s for c in commands))
         object.__setattr__(self, "_hold", PositionCommand(0.0, self.initial_position_ned_m, 0.0))

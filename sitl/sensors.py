@@ -30,6 +30,22 @@ exact quantised truth):
   vertical about twice horizontal as the geometry's VDOP/HDOP). Velocity: datasheet 0.05 m/s
   speed accuracy, 0.1 m/s vertical. Latency 100 ms (typical of M8 navigation output at 10 Hz).
 
+- Barometer: MEAS / TE MS5611-01BA03 (the Pixhawk barometer) at OSR 4096. The reading is the
+  ISA static pressure at the true altitude (home altitude - d) + a turn-on offset (datasheet
+  accuracy +-1.5 mbar at 25 C, taken as 2 sigma: 75 Pa, ~6.5 m) + a random-walk drift (thermal:
+  error band +-2.5 mbar over -20..85 C; 0.3 Pa/sqrt(s), ~3 Pa after 100 s) + white noise (RMS
+  resolution 0.012 mbar = 1.2 Pa, ~0.10 m), quantised to the sensor's 0.01 mbar (1 Pa) output
+  step, at 50 Hz (a pressure and a temperature conversion of 8.22 ms each). The reading goes out
+  as HIGHRES_IMU abs_pressure (hPa), pressure_alt (ISA altitude, m) and temperature (ISA, deg C),
+  float32 (`sensing.baro_from_pressure`); between readings `ImuSample.baro` is None. The
+  conversion's 8 ms integration (truth ~4 ms old) is below one control step and not modelled.
+
+Faults (`set_fault(sensor, kind, **params)`, `clear_fault(sensor)`, and a scenario's
+[[sensor_faults]] applied here at the sample times, so `hexftc sim` and the MAVLink pair see the
+same): gps off / glitch (offset_ned_m) / noise (noise_scale) / freeze, baro the same with
+offset_m, imu glitch (accel/gyro offsets) / noise / freeze. `health()` says which sensors are
+present and fault-free now; `events` lists every fault start and end with its time.
+
 Randomness: one `numpy.random.Generator` per noise component, all spawned from
 `SeedSequence(seed)` in the fixed order of `_STREAMS`, so switching one component off does not
 change any other's noise. Normals are drawn in blocks of 3072 and served as Python floats.
@@ -49,11 +65,13 @@ from hexftc.model.sensing import (
     AttitudeSample,
     GpsSample,
     ImuSample,
+    baro_from_pressure,
+    isa_pressure_pa,
     quantize_gps,
     quantize_imu,
 )
 from hexftc.model.vehicle import G_M_S2
-from sitl.config import SensorConfig, SensorConfigError  # noqa: F401 (re-exported)
+from sitl.config import SensorConfig, SensorConfigError, SensorFault  # noqa: F401 (re-exported)
 
 _D2R = math.pi / 180.0
 _TWO_PI = 2.0 * math.pi
@@ -75,7 +93,11 @@ _STREAMS = (
     "gps_white",
     "gps_markov",
     "gps_vel",
+    "baro_white",
+    "baro_drift",
+    "baro_turn_on",
 )
+SENSORS = ("gps", "imu", "baro")
 
 
 class _Normals:
@@ -114,13 +136,14 @@ def _floats(v) -> list:
         return [float(x) for x in v]
 
 
-def _imu_wire(t_us: int, f0, f1, f2, w0, w1, w2) -> ImuSample:
-    """`quantize_imu(ImuSample(...))`, bit-identical (float32 round-to-nearest), ~8x faster."""
+def _imu_wire(t_us: int, f0, f1, f2, w0, w1, w2, baro=None) -> ImuSample:
+    """`quantize_imu(ImuSample(...))`, bit-identical (float32 round-to-nearest), ~8x faster.
+    `baro` is already quantised (`baro_from_pressure`)."""
     try:
         a0, a1, a2, g0, g1, g2 = _F32x6.unpack(_F32x6.pack(f0, f1, f2, w0, w1, w2))
     except OverflowError:  # beyond float32 range: let the reference quantiser decide
-        return quantize_imu(ImuSample(t_us, (f0, f1, f2), (w0, w1, w2)))
-    return ImuSample(t_us, (a0, a1, a2), (g0, g1, g2))
+        return quantize_imu(ImuSample(t_us, (f0, f1, f2), (w0, w1, w2), baro))
+    return ImuSample(t_us, (a0, a1, a2), (g0, g1, g2), baro)
 
 
 def _attitude_wire(t_us: int, roll: float, pitch: float, yaw: float) -> AttitudeSample:
@@ -152,7 +175,10 @@ class SensorSuite:
         config: SensorConfig | None = None,
         home_lla: tuple[float, float, float] = (47.397742, 8.545594, 488.0),
         seed: int = 0,
+        faults=(),
     ) -> None:
+        """`faults`: a scenario's `sensor_faults` (SensorFault windows), applied from the
+        sample times."""
         c = config if config is not None else SensorConfig()
         if not isinstance(c, SensorConfig):
             raise TypeError(f"config = {c!r}: must be a SensorConfig")
@@ -215,7 +241,42 @@ class SensorSuite:
         self._gps_k = 0  # index of the next epoch
         self._gps_next_us = 0.0
         self._gps_last_valid_us: int | None = None
+        self._gps_last_fix: GpsSample | None = None
         self._t_last_us: int | None = None
+        self._imu_last: tuple | None = None
+
+        # Barometer.
+        self._home_alt_m = float(home_lla[2])
+        self._baro_on = bool(c.baro_present)
+        self._baro_period_us = 1e6 / c.baro_rate_hz
+        self._baro_t0_us: int | None = None
+        self._baro_k = 0
+        self._baro_next_us = 0.0
+        self._baro_w = c.baro_noise_pa if on("baro_white_noise") else 0.0
+        self._baro_rw = c.baro_drift_pa_rt_s if on("baro_drift") else 0.0
+        self._baro_res = c.baro_resolution_pa
+        b0 = 0.0
+        if on("baro_turn_on_bias"):
+            b0 = c.baro_turn_on_bias_sigma_pa * rng["baro_turn_on"].next1()
+        self.baro_turn_on_bias_pa = b0
+        self._baro_drift_pa = 0.0
+        self._baro_last_us: int | None = None
+        self._baro_last_pa: float | None = None
+        self._baro_err_m = 0.0
+
+        # Faults: the scenario's windows (start, end or None, fault), those active now.
+        self.events: list[dict] = []
+        plan = []
+        for f in sorted(faults, key=lambda f: f.t_s):
+            if not isinstance(f, SensorFault):
+                raise TypeError(f"faults: {f!r} is not a sitl.config.SensorFault")
+            end = None if f.duration_s is None else round((f.t_s + f.duration_s) * 1e6)
+            plan.append((round(f.t_s * 1e6), end, f))
+        self._plan = plan
+        self._plan_i = 0
+        self._active: dict[str, tuple] = {}  # sensor -> (fault, source, end_us or None)
+        self._next_fault_us = plan[0][0] if plan else math.inf
+        self._apply_faults()
 
     # -- read-outs for tests and traces --------------------------------------------------------
     @property
@@ -244,6 +305,140 @@ class SensorSuite:
         """Current random-walk part of the AHRS yaw error, rad."""
         return self._yaw_drift
 
+    @property
+    def baro_drift_pa(self) -> float:
+        """Current random-walk part of the barometer offset, Pa."""
+        return self._baro_drift_pa
+
+    @property
+    def baro_error_m(self) -> float:
+        """Pressure-altitude error (m) of the latest reading vs the true altitude, before wire
+        quantisation (the offset, drift, noise and a glitch, in metres)."""
+        return self._baro_err_m
+
+    # -- faults ---------------------------------------------------------------------------------
+    def set_fault(self, sensor: str, kind: str, *, source: str = "gcs", **params) -> None:
+        """Give `sensor` ("gps", "imu", "baro") fault `kind` ("off", "glitch", "noise",
+        "freeze") with its parameters (`offset_ned_m`, `offset_m`, `accel_offset_frd_m_s2`,
+        `gyro_offset_frd_rad_s`, `noise_scale`: see `sitl.config.SensorFault`) from the next
+        sample on, until `clear_fault`. Replaces a fault active on that sensor. Bad arguments
+        raise `ScenarioError` (one line naming the field)."""
+        t_us = self._t_last_us or 0
+        f = SensorFault(t_s=t_us * 1e-6, sensor=sensor, kind=kind, **params)
+        self._start(f, source, None, t_us)
+
+    def clear_fault(self, sensor: str, *, source: str = "gcs") -> bool:
+        """End the fault of `sensor` (True if there was one)."""
+        if sensor not in SENSORS:
+            raise SensorConfigError(f"sensor = {sensor!r}: must be one of {', '.join(SENSORS)}")
+        if sensor not in self._active:
+            return False
+        self._end(sensor, source, self._t_last_us or 0)
+        return True
+
+    def health(self) -> dict[str, bool]:
+        """Present and fault-free now, per sensor: gyro, accel (the IMU), mag (AHRS heading:
+        never faulted), baro, gps."""
+        a = self._active
+        imu = "imu" not in a
+        return {
+            "gyro": imu,
+            "accel": imu,
+            "mag": True,
+            "baro": self._baro_on and "baro" not in a,
+            "gps": "gps" not in a,
+        }
+
+    @property
+    def active_faults(self) -> dict[str, str]:
+        """sensor -> kind of the faults active now."""
+        return {k: v[0].kind for k, v in self._active.items()}
+
+    def _start(self, f: SensorFault, source: str, end_us, t_us: int) -> None:
+        if f.sensor in self._active:
+            self._end(f.sensor, source, t_us)
+        self._active[f.sensor] = (f, source, end_us)
+        p = ", ".join(f"{k} {v}" for k, v in f.params.items())
+        until = "" if end_us is None else f" until {end_us * 1e-6:.3f} s"
+        self.events.append(
+            {
+                "t_s": t_us * 1e-6,
+                "source": source,
+                "kind": "sensor_fault",
+                "sensor": f.sensor,
+                "fault": f.kind,
+                "params": f.params,
+                "detail": f"{f.sensor} {f.kind}{' (' + p + ')' if p else ''}{until}",
+            }
+        )
+        self._apply_faults()
+
+    def _end(self, sensor: str, source: str, t_us: int) -> None:
+        f, _, _ = self._active.pop(sensor)
+        self.events.append(
+            {
+                "t_s": t_us * 1e-6,
+                "source": source,
+                "kind": "sensor_fault_end",
+                "sensor": sensor,
+                "fault": f.kind,
+                "detail": f"{sensor} {f.kind} ended",
+            }
+        )
+        self._apply_faults()
+
+    def _fault_tick(self, t_us: int) -> None:
+        """Scenario windows that end or start at or before t_us (ends first)."""
+        for sensor, (_, _, end) in list(self._active.items()):
+            if end is not None and end <= t_us:
+                self._end(sensor, "scenario", end)
+        plan = self._plan
+        while self._plan_i < len(plan) and plan[self._plan_i][0] <= t_us:
+            t0, end, f = plan[self._plan_i]
+            self._plan_i += 1
+            if end is not None and end <= t_us:  # a window shorter than the call spacing
+                self._start(f, "scenario", end, t0)
+                self._end(f.sensor, "scenario", end)
+            else:
+                self._start(f, "scenario", end, t0)
+        nxt = [e for _, _, e in self._active.values() if e is not None]
+        if self._plan_i < len(plan):
+            nxt.append(plan[self._plan_i][0])
+        self._next_fault_us = min(nxt) if nxt else math.inf
+
+    def _apply_faults(self) -> None:
+        """The per-sensor switches the sample path reads."""
+        a = self._active
+
+        def get(sensor, kind):
+            e = a.get(sensor)
+            return e[0] if e is not None and e[0].kind == kind else None
+
+        g = get("gps", "glitch")
+        self._gps_off = get("gps", "off") is not None
+        self._gps_freeze = get("gps", "freeze") is not None
+        self._gps_offset = g.offset_ned_m if g is not None else None
+        n = get("gps", "noise")
+        self._gps_scale = n.noise_scale if n is not None else 1.0
+        g = get("baro", "glitch")
+        self._baro_off = get("baro", "off") is not None
+        self._baro_freeze = get("baro", "freeze") is not None
+        self._baro_offset_m = g.offset_m if g is not None else 0.0
+        n = get("baro", "noise")
+        self._baro_scale = n.noise_scale if n is not None else 1.0
+        self._imu_fault = "imu" in a
+        g = get("imu", "glitch")
+        self._imu_freeze = get("imu", "freeze") is not None
+        self._imu_acc_off = (g.accel_offset_frd_m_s2 or (0.0, 0.0, 0.0)) if g else (0.0, 0.0, 0.0)
+        self._imu_gyr_off = (g.gyro_offset_frd_rad_s or (0.0, 0.0, 0.0)) if g else (0.0, 0.0, 0.0)
+        n = get("imu", "noise")
+        self._imu_scale = n.noise_scale if n is not None else 1.0
+        if self._t_last_us is not None:  # a fault set from outside: its end may come first
+            nxt = [e for _, _, e in a.values() if e is not None]
+            if self._plan_i < len(self._plan):
+                nxt.append(self._plan[self._plan_i][0])
+            self._next_fault_us = min(nxt) if nxt else math.inf
+
     # -- the 3 ms call --------------------------------------------------------------------------
     def sample(self, plant, t_us: int) -> tuple[ImuSample, AttitudeSample, GpsSample | None]:
         """Samples of all sensors at time t_us (int, us); see the class docstring."""
@@ -260,6 +455,8 @@ class SensorSuite:
         if abs(plant.t_s * 1e6 - t_us) > 1000.0:
             raise ValueError(f"t_us = {t_us}: plant.t_s = {plant.t_s!r} s is more than 1 ms off")
         self._t_last_us = t_us
+        if t_us >= self._next_fault_us:
+            self._fault_tick(t_us)
         state_tuple = getattr(plant, "state_tuple", None)
         if state_tuple is not None:  # sitl.plant.Plant: 13 floats, no arrays
             st = state_tuple()
@@ -298,19 +495,30 @@ class SensorSuite:
         w0 += bg[0]
         w1 += bg[1]
         w2 += bg[2]
+        imu_fault = self._imu_fault
         if self._acc_w:
-            s = self._acc_w
+            s = self._acc_w * self._imu_scale if imu_fault else self._acc_w
             n0, n1, n2 = self._n_acc_w()
             f0 += s * n0
             f1 += s * n1
             f2 += s * n2
         if self._gyr_w:
-            s = self._gyr_w
+            s = self._gyr_w * self._imu_scale if imu_fault else self._gyr_w
             n0, n1, n2 = self._n_gyr_w()
             w0 += s * n0
             w1 += s * n1
             w2 += s * n2
-        imu = _imu_wire(t_us, f0, f1, f2, w0, w1, w2)
+        if imu_fault:
+            if self._imu_freeze and self._imu_last is not None:
+                f0, f1, f2, w0, w1, w2 = self._imu_last
+            else:
+                o, r = self._imu_acc_off, self._imu_gyr_off
+                f0, f1, f2 = f0 + o[0], f1 + o[1], f2 + o[2]
+                w0, w1, w2 = w0 + r[0], w1 + r[1], w2 + r[2]
+        if not (imu_fault and self._imu_freeze):
+            self._imu_last = (f0, f1, f2, w0, w1, w2)
+        baro = self._baro_sample(st, t_us) if self._baro_on else None
+        imu = _imu_wire(t_us, f0, f1, f2, w0, w1, w2, baro)
 
         # AHRS: ZYX Euler of the true attitude + white + yaw random walk.
         roll, pitch, yaw = quat_to_euler(q)
@@ -329,13 +537,50 @@ class SensorSuite:
             self._gps_t0_us = t_us
             self._gps_next_us = float(t_us)
         if t_us >= self._gps_next_us:
-            self._gps_fix(st, t_us)
+            if not self._gps_off:
+                self._gps_fix(st, t_us)
             while self._gps_next_us <= t_us:  # skip epochs missed by sparse calls
                 self._gps_k += 1
                 self._gps_next_us = self._gps_t0_us + self._gps_k * self._gps_period_us
         pending = self._gps_pending
         gps = pending.popleft()[1] if pending and pending[0][0] <= t_us else None
+        if gps is not None and self._gps_off:
+            gps = None  # a receiver switched off delivers nothing, not even older fixes
         return imu, att, gps
+
+    def _baro_sample(self, st, t_us: int):
+        """The barometer reading due at t_us (`BaroSample`), or None between readings / off."""
+        if self._baro_t0_us is None:
+            self._baro_t0_us = t_us
+            self._baro_next_us = float(t_us)
+        if t_us < self._baro_next_us:
+            return None
+        while self._baro_next_us <= t_us:
+            self._baro_k += 1
+            self._baro_next_us = self._baro_t0_us + self._baro_k * self._baro_period_us
+        last = self._baro_last_us
+        self._baro_last_us = t_us
+        if self._baro_rw and last is not None:
+            self._baro_drift_pa += (
+                self._baro_rw * math.sqrt((t_us - last) * 1e-6) * self._rng["baro_drift"].next1()
+            )
+        if self._baro_off:
+            return None
+        d = st[2] if type(st) is tuple else _floats(st.position_ned_m)[2]
+        alt_true = self._home_alt_m - d
+        if self._baro_freeze and self._baro_last_pa is not None:
+            p = self._baro_last_pa
+        else:
+            p = isa_pressure_pa(alt_true + self._baro_offset_m)
+            p += self.baro_turn_on_bias_pa + self._baro_drift_pa
+            if self._baro_w:
+                p += self._baro_w * self._baro_scale * self._rng["baro_white"].next1()
+            if self._baro_res > 0.0:
+                p = round(p / self._baro_res) * self._baro_res
+            self._baro_last_pa = p
+        b = baro_from_pressure(p)
+        self._baro_err_m = b.pressure_alt_m - alt_true
+        return b
 
     def _gps_fix(self, st, t_us: int) -> None:
         """Take a fix from `st`: a 13-float `state_tuple()` or a plant `state` object."""
@@ -357,16 +602,26 @@ class SensorSuite:
                 phi = math.exp(-dt / self._gm_tau[i])
                 gm[i] = phi * gm[i] + self._gm_sigma[i] * math.sqrt(1.0 - phi * phi) * n[i]
         self._gps_last_valid_us = t_us
+        last = self._gps_last_fix
+        if self._gps_freeze and last is not None:  # the last fix again, with a new time
+            fix = GpsSample(t_us, last.lat_deg, last.lon_deg, last.alt_m, last.vel_ned_m_s)
+            self._gps_pending.append((t_us + self._gps_latency_us, quantize_gps(fix)))
+            return
         e = list(gm)
+        k = self._gps_scale
         if self._gps_white_on:
             n = self._rng["gps_white"].next3()
             s = self._gps_white
-            e = [e[0] + s[0] * n[0], e[1] + s[1] * n[1], e[2] + s[2] * n[2]]
+            e = [e[0] + k * s[0] * n[0], e[1] + k * s[1] * n[1], e[2] + k * s[2] * n[2]]
         if self._vel_on:
             n = self._rng["gps_vel"].next3()
             s = self._vel_s
-            v = [v[0] + s[0] * n[0], v[1] + s[1] * n[1], v[2] + s[2] * n[2]]
+            v = [v[0] + k * s[0] * n[0], v[1] + k * s[1] * n[1], v[2] + k * s[2] * n[2]]
+        o = self._gps_offset
+        if o is not None:  # a glitch: the receiver's solution jumps
+            e = [e[0] + o[0], e[1] + o[1], e[2] + o[2]]
         self._gps_err = (e[0], e[1], e[2])
         lat, lon, alt = self.frame.to_lla(p[0] + e[0], p[1] + e[1], p[2] + e[2])
         fix = quantize_gps(GpsSample(t_us, lat, lon, alt, (v[0], v[1], v[2])))
+        self._gps_last_fix = fix
         self._gps_pending.append((t_us + self._gps_latency_us, fix))

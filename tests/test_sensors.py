@@ -8,7 +8,14 @@ import pytest
 
 from hexftc.model.geodesy import LocalFrame
 from hexftc.model.rotation import euler_to_quat, quat_to_euler
-from hexftc.model.sensing import AttitudeSample, ImuSample, quantize_attitude, quantize_imu
+from hexftc.model.sensing import (
+    AttitudeSample,
+    ImuSample,
+    baro_from_pressure,
+    isa_pressure_pa,
+    quantize_attitude,
+    quantize_imu,
+)
 from hexftc.model.vehicle import G_M_S2
 from sitl.sensors import SensorConfig, SensorConfigError, SensorSuite
 
@@ -65,13 +72,18 @@ def gps_ned(frame, fix):
 # ---------------------------------------------------------------------------------------------
 def test_no_noise_is_exact_quantised_truth():
     s, p = suite(**QUIET), FakePlant(moving=True)
-    fixes = 0
+    fixes = baros = 0
     for k in range(400):
         t = 3000 * k
         p.set_time(t)
         imu, att, gps = s.sample(p, t)
+        # the barometer rides in HIGHRES_IMU: exact ISA pressure, 1 Pa steps, float32 fields
+        baro = None
+        if k * 3000 % 20000 < 3000:  # 50 Hz readings at the first call at or after each epoch
+            baro = baro_from_pressure(round(isa_pressure_pa(HOME[2] - p.state.position_ned_m[2])))
+            baros += 1
         assert imu == quantize_imu(
-            ImuSample(t, tuple(p.specific_force_frd_m_s2), tuple(p.state.omega_body_rad_s))
+            ImuSample(t, tuple(p.specific_force_frd_m_s2), tuple(p.state.omega_body_rad_s), baro)
         )
         roll, pitch, yaw = quat_to_euler(tuple(p.state.quaternion_wxyz))
         assert att == quantize_attitude(AttitudeSample(t, roll, pitch, yaw))
@@ -81,8 +93,9 @@ def test_no_noise_is_exact_quantised_truth():
             # Wire quantisation: 1e-7 deg (<= 1.2 cm), 1 mm, 1 cm/s.
             assert np.allclose(gps_ned(s.frame, gps), pos, atol=0.012, rtol=0)
             assert np.allclose(gps.vel_ned_m_s, vel, atol=0.005 + 1e-9, rtol=0)
-    assert fixes >= 10
+    assert fixes >= 10 and baros == 60
     assert s.gps_error_ned_m == (0.0, 0.0, 0.0)
+    assert abs(s.baro_error_m) < 0.05  # the 1 Pa step is ~9 cm
     assert s.accel_bias_frd_m_s2 == (0.0, 0.0, 0.0)
 
 
