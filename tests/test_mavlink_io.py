@@ -19,6 +19,7 @@ from hexftc.model.sensing import (
     AttitudeSample,
     GpsSample,
     ImuSample,
+    baro_from_pressure,
     quantize_attitude,
     quantize_gps,
     quantize_imu,
@@ -47,6 +48,13 @@ def test_sensor_round_trip_is_exactly_the_quantised_sample(mav):
         a, g = tuple(rng.normal(0, 10, 3)), tuple(rng.normal(0, 3, 3))
         imu = quantize_imu(ImuSample(t_us, a, g))
         assert wire.msg_to_imu(_wire(mav, wire.imu_to_msg(mav, imu))) == imu
+        # with a barometer reading (what sitl.sensors produces: 1 Pa steps, float32 fields)
+        baro = baro_from_pressure(float(rng.integers(1000, 120000)))
+        imu = quantize_imu(ImuSample(t_us, a, g, baro))
+        assert imu.baro == baro
+        m = _wire(mav, wire.imu_to_msg(mav, imu))
+        assert m.fields_updated == 0x3F | 0x200 | 0x800 | 0x1000
+        assert wire.msg_to_imu(m) == imu
         att = quantize_attitude(AttitudeSample(t_us, *rng.uniform(-3.1, 3.1, 3)))
         assert wire.msg_to_attitude(_wire(mav, wire.attitude_to_msg(mav, att, g))) == att
         lat, lon = rng.uniform(-89, 89), rng.uniform(-179, 179)
@@ -85,6 +93,20 @@ def test_non_finite_sensor_fields_rejected(mav):
     m = mav.highres_imu_encode(0, math.nan, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0x3F)
     with pytest.raises(wire.MavlinkInputError, match="HIGHRES_IMU.acc"):
         wire.msg_to_imu(_wire(mav, m))
+    # barometer fields are checked only when fields_updated flags them
+    for p, h, temp, what in [
+        (math.nan, 500.0, 15.0, "abs_pressure"),
+        (0.0, 500.0, 15.0, "abs_pressure"),
+        (5000.0, 500.0, 15.0, "abs_pressure"),
+        (950.0, math.inf, 15.0, "pressure_alt"),
+        (950.0, 1e6, 15.0, "pressure_alt"),
+        (950.0, 500.0, math.nan, "temperature"),
+    ]:
+        m = mav.highres_imu_encode(0, 0, 0, -9.8, 0, 0, 0, 0, 0, 0, p, 0, h, temp, 0x1A3F)
+        with pytest.raises(wire.MavlinkInputError, match=f"HIGHRES_IMU.{what}"):
+            wire.msg_to_imu(_wire(mav, m))
+        m = mav.highres_imu_encode(0, 0, 0, -9.8, 0, 0, 0, 0, 0, 0, p, 0, h, temp, 0x3F)
+        assert wire.msg_to_imu(_wire(mav, m)).baro is None
     m = mav.attitude_encode(0, 0.0, math.inf, 0.0, 0, 0, 0)
     with pytest.raises(wire.MavlinkInputError, match="ATTITUDE.pitch"):
         wire.msg_to_attitude(_wire(mav, m))
@@ -202,7 +224,8 @@ def _random_sample(rng, k):
         return ImuSample(t_us, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)), [0.5] * 5 + [0.0]
     a, g = tuple(rng.normal(0, 10, 3)), tuple(rng.normal(0, 3, 3))
     u = list(rng.uniform(0, 1, 6))
-    return ImuSample(t_us, a, g), u
+    baro = baro_from_pressure(float(rng.integers(1000, 120000))) if k % 2 else None
+    return ImuSample(t_us, a, g, baro), u
 
 
 def test_fast_encoders_give_pymavlinks_bytes_and_sequence():

@@ -23,7 +23,7 @@ from hexftc.link.mavlink_compat import (
     reset_parser,
 )
 from hexftc.model.config import MAX_TARGET_DISTANCE_M, MAX_YAW_RATE_RAD_S  # as scenarios
-from hexftc.model.sensing import AttitudeSample, GpsSample, ImuSample
+from hexftc.model.sensing import AttitudeSample, BaroSample, GpsSample, ImuSample
 
 SYSID = 1
 COMPID_PLANT = mavlink2.MAV_COMP_ID_AUTOPILOT1  # 1
@@ -77,22 +77,53 @@ def _finite(name: str, *values: float) -> None:
             raise MavlinkInputError(f"{name} = {v!r} is not finite")
 
 
+# HIGHRES_IMU.fields_updated: bits 0..5 x/y/z acc, x/y/z gyro; with a barometer reading also
+# abs_pressure (bit 9), pressure_alt (bit 11) and temperature (bit 12).
+IMU_FIELDS = 0x3F
+BARO_FIELDS = (
+    mavlink2.HIGHRES_IMU_UPDATED_ABS_PRESSURE
+    | mavlink2.HIGHRES_IMU_UPDATED_PRESSURE_ALT
+    | mavlink2.HIGHRES_IMU_UPDATED_TEMPERATURE
+)
+MAX_ABS_PRESSURE_HPA = 1200.0  # the MS5611's range is 10..1200 mbar
+MAX_PRESSURE_ALT_M = 50000.0
+
+
+def _baro_fields(imu: ImuSample) -> tuple[float, float, float, int]:
+    """(abs_pressure hPa, pressure_alt m, temperature C, fields_updated) of a sample."""
+    b = imu.baro
+    if b is None:
+        return 0.0, 0.0, 0.0, IMU_FIELDS
+    return b.abs_pressure_hpa, b.pressure_alt_m, b.temperature_c, IMU_FIELDS | BARO_FIELDS
+
+
 def imu_to_msg(mav, imu: ImuSample):
-    """HIGHRES_IMU: time_usec = sample time, acc (m/s^2) and gyro (rad/s) body FRD."""
+    """HIGHRES_IMU: time_usec = sample time, acc (m/s^2) and gyro (rad/s) body FRD, and a
+    barometer reading (abs_pressure hPa, pressure_alt m, temperature C) when `imu.baro`."""
     a, g = imu.accel_frd_m_s2, imu.gyro_frd_rad_s
-    # fields_updated bits 0..5: x/y/z acc, x/y/z gyro
+    p, h, temp, bits = _baro_fields(imu)
     return mav.highres_imu_encode(
-        imu.time_us, a[0], a[1], a[2], g[0], g[1], g[2], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0x3F
+        imu.time_us, a[0], a[1], a[2], g[0], g[1], g[2], 0.0, 0.0, 0.0, p, 0.0, h, temp, bits
     )
 
 
 def msg_to_imu(msg) -> ImuSample:
-    """HIGHRES_IMU -> ImuSample (float32 values as the wire carries them)."""
+    """HIGHRES_IMU -> ImuSample (float32 values as the wire carries them); `baro` set when
+    fields_updated flags abs_pressure and pressure_alt."""
     a = (msg.xacc, msg.yacc, msg.zacc)
     g = (msg.xgyro, msg.ygyro, msg.zgyro)
     _finite("HIGHRES_IMU.acc", *a)
     _finite("HIGHRES_IMU.gyro", *g)
-    return ImuSample(int(msg.time_usec), a, g)
+    baro = None
+    if msg.fields_updated & BARO_FIELDS == BARO_FIELDS:
+        p, h, temp = msg.abs_pressure, msg.pressure_alt, msg.temperature
+        if not (_isfinite(p) and 0.0 < p <= MAX_ABS_PRESSURE_HPA):
+            raise MavlinkInputError(f"HIGHRES_IMU.abs_pressure = {p!r} hPa is out of range")
+        if not (_isfinite(h) and abs(h) <= MAX_PRESSURE_ALT_M):
+            raise MavlinkInputError(f"HIGHRES_IMU.pressure_alt = {h!r} m is out of range")
+        _finite("HIGHRES_IMU.temperature", temp)
+        baro = BaroSample(p, h, temp)
+    return ImuSample(int(msg.time_usec), a, g, baro)
 
 
 def attitude_to_msg(mav, att: AttitudeSample, gyro_frd_rad_s=(0.0, 0.0, 0.0)):
@@ -218,9 +249,17 @@ def pack_imu(mav, imu: ImuSample) -> bytes:
     if mav.signing.sign_outgoing:
         return pack(mav, imu_to_msg(mav, imu))
     a, g = imu.accel_frd_m_s2, imu.gyro_frd_rad_s
-    payload = _PACK_IMU(
-        imu.time_us, a[0], a[1], a[2], g[0], g[1], g[2], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0x3F, 0
-    )
+    if imu.baro is None:
+        payload = _PACK_IMU(
+            imu.time_us, a[0], a[1], a[2], g[0], g[1], g[2], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+            IMU_FIELDS, 0,
+        )  # fmt: skip
+    else:
+        p, h, temp, bits = _baro_fields(imu)
+        payload = _PACK_IMU(
+            imu.time_us, a[0], a[1], a[2], g[0], g[1], g[2], 0.0, 0.0, 0.0, p, 0.0, h, temp, bits,
+            0,
+        )  # fmt: skip
     return _W_IMU.frame(mav, payload)
 
 
