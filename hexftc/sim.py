@@ -120,6 +120,8 @@ def run(
     }
     if plant.crashed:
         meta["crash"] = [e for e in plant.events if e.get("kind") == "crash"][:1]
+    # sensor-fault windows (the sensors') and the controller's answers, as the pair's stats carry
+    meta["events"] = sorted([*sensors.events, *ctrl.events], key=lambda e: e["t_s"])
     summary = summarize(tr, scenario, meta)
     summary["provenance"] = prov
     if out_dir is not None:

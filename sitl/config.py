@@ -248,7 +248,7 @@ class SensorFault:
 
     t_s: Time = param(description="start, <= duration_s", unit="s")
     sensor: SensorName = param(description='"gps", "imu" or "baro"')
-    kind: FaultKind = param(description='"off", "glitch", "noise" or "freeze" (see above)')
+    kind: FaultKind = param(description='"off", "glitch", "noise" or "freeze" (see below)')
     duration_s: Positive | None = param(None, "length of the window; absent: to the end", unit="s")
     offset_ned_m: tuple[Offset, Offset, Offset] | None = param(
         None, "gps glitch: added to the position of every fix taken in the window", unit="m"

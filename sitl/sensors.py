@@ -350,6 +350,11 @@ class SensorSuite:
         }
 
     @property
+    def fault_plan(self) -> tuple:
+        """The scenario's fault windows (SensorFault), in time order."""
+        return tuple(f for _, _, f in self._plan)
+
+    @property
     def active_faults(self) -> dict[str, str]:
         """sensor -> kind of the faults active now."""
         return {k: v[0].kind for k, v in self._active.items()}

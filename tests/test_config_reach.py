@@ -32,6 +32,39 @@ BASE = {
     "wind": {"mean_ned_m_s": [1.0, 0.5, 0.0], "turbulence_sigma_m_s": 0.5},
     "commands": [{"t_s": 10.0, "position_ned_m": [1.0, 2.0, -11.0], "yaw_rate_deg_s": 2.0}],
     "faults": [{"t_s": 5.0, "rotor": 3, "effectiveness": 0.3}],
+    "sensor_faults": [
+        {
+            "t_s": 8.0,
+            "sensor": "gps",
+            "kind": "glitch",
+            "offset_ned_m": [5.0, 0.0, 0.0],
+            "duration_s": 2.0,
+        }
+    ],  # fmt: skip
+}
+# [[sensor_faults]]: a kind's parameters go together, so each key is changed in a whole valid
+# entry (key -> the entry whose `key` differs from BASE's).
+_SF = BASE["sensor_faults"][0]
+SENSOR_FAULT_VARIANTS = {
+    "t_s": {**_SF, "t_s": 9.0},
+    "sensor": {"t_s": 8.0, "sensor": "baro", "kind": "glitch", "offset_m": 2.0},
+    "kind": {"t_s": 8.0, "sensor": "gps", "kind": "noise", "noise_scale": 3.0},
+    "duration_s": {**_SF, "duration_s": 3.0},
+    "offset_ned_m": {**_SF, "offset_ned_m": [6.0, 1.0, 0.0]},
+    "offset_m": {"t_s": 8.0, "sensor": "baro", "kind": "glitch", "offset_m": 2.0},
+    "accel_offset_frd_m_s2": {
+        "t_s": 8.0,
+        "sensor": "imu",
+        "kind": "glitch",
+        "accel_offset_frd_m_s2": [0.1, 0.0, 0.0],
+    },  # fmt: skip
+    "gyro_offset_frd_rad_s": {
+        "t_s": 8.0,
+        "sensor": "imu",
+        "kind": "glitch",
+        "gyro_offset_frd_rad_s": [0.0, 0.01, 0.0],
+    },  # fmt: skip
+    "noise_scale": {"t_s": 8.0, "sensor": "gps", "kind": "noise", "noise_scale": 3.0},
 }
 # Values the generic rule below would get wrong (cross-field rules, a None default, ...).
 SPECIAL = {
@@ -112,6 +145,10 @@ def _scenario_leaves() -> list:
             continue
         if "properties" in node:
             out += list(_leaves(type(getattr(base, name)), (name,)))
+        elif name == "sensor_faults":
+            item = schema_node(node["items"], root)
+            assert set(item["properties"]) == set(SENSOR_FAULT_VARIANTS)
+            out += [((name, 0, k), v[k]) for k, v in SENSOR_FAULT_VARIANTS.items()]
         elif node.get("type") == "array" and "prefixItems" not in node:
             item = schema_node(node["items"], root)
             for key, inner in item["properties"].items():
@@ -130,6 +167,9 @@ LEAVES = _scenario_leaves()
 
 def _with(path: tuple, value) -> dict:
     d = copy.deepcopy(BASE)
+    if path[0] == "sensor_faults":
+        d["sensor_faults"] = [copy.deepcopy(SENSOR_FAULT_VARIANTS[path[2]])]
+        return d
     if path[:2] == ("controller", "allocator_options"):
         d["controller"] = {"allocator": path[2], "allocator_options": {path[3]: value}}
         return d
@@ -185,6 +225,8 @@ def carried(path: tuple, value, sc, plant, sensors, ctrl) -> list:
         got["rotor"] = moved[0] if moved == [f["rotor"]] else None
         got["effectiveness"] = lam[f["rotor"] - 1]
         return [got[path[2]]]
+    if head == "sensor_faults":  # the sensor suite applies its plan at the sample times
+        return [getattr(sensors.fault_plan[0], path[2])]
     if head == "controller":
         return _controller_carried(path[1:], ctrl)
     raise AssertionError(f"no rule saying which object carries {path}: add one")
@@ -197,6 +239,7 @@ def _controller_carried(path: tuple, ctrl) -> list:
         "attitude": ctrl.attitude.cfg,
         "estimator": ctrl.estimator.config,
         "navigation": ctrl.nav.config,
+        "sensor_loss": ctrl.cfg.sensor_loss,  # read by the controller's mode logic
     }
     if section in parts:
         out = [getattr(parts[section], path[1])]

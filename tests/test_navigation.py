@@ -170,6 +170,97 @@ def test_matches_numpy_reference_kalman_filter_at_delayed_horizon():
     assert checked >= 38 and nav.stats.fused == checked - 1
 
 
+def test_vertical_channel_with_barometer_matches_a_4_state_reference_filter():
+    """The vertical channel with the barometer offset c (x = p, v, b, c; baro z = p + c) equals
+    a textbook 4-state matrix KF that fuses every reading and fix at its own step in time order
+    (reading before fix at one step), c initialised from the first reading after the first fix
+    (c = z - p, cov(c, x) = -P[p, :]), and then predicts to now."""
+    rng = np.random.default_rng(5)
+    cfg = NavConfig(gate_sigma=50.0)
+    nav = NavFilter(cfg)
+    lag, period, bper = 33, 33, 7  # GPS every 99 ms, 99 ms late; a reading every 21 ms
+    n = 30 * period
+    acc = rng.normal(0.0, 1.0, (n + 1, 3))
+    rots = [quat_to_rot(euler_to_quat(*rng.normal(0.0, 0.3, 3))) for _ in range(n + 1)]
+    fixes = {k: (rng.normal(0, 1, 3), rng.normal(0, 0.3, 3)) for k in range(period, n, period)}
+    baro = {k: float(rng.normal(-3.0, 1.0)) for k in range(0, n + 1, bper)}  # pressure alt (m)
+    T = DT_S
+    Phi = np.eye(4)
+    Phi[:3, :3] = [[1.0, T, -0.5 * T * T], [0.0, 1.0, -T], [0.0, 0.0, 1.0]]
+    qa, qb = cfg.accel_noise_density_m_s2_rtHz**2, cfg.accel_bias_rw_v_m_s3_rtHz**2
+    Q = np.zeros((4, 4))
+    Q[:3, :3] = qa * np.array([[T**3 / 3, T**2 / 2, 0], [T**2 / 2, T, 0], [0, 0, 0]]) + qb * (
+        np.array(
+            [
+                [T**5 / 20, T**4 / 8, -(T**3) / 6],
+                [T**4 / 8, T**3 / 3, -(T**2) / 2],
+                [-(T**3) / 6, -(T**2) / 2, T],
+            ]
+        )  # fmt: skip
+    )
+    Q[3, 3] = cfg.baro_offset_rw_m_rtHz**2 * T
+    B = np.array([0.5 * T * T, T, 0.0, 0.0])
+    Rg = np.diag([cfg.gps_pos_white_sigma_v_m**2, cfg.gps_vel_sigma_v_m_s**2])
+    Hg = np.array([[1.0, 0, 0, 0], [0, 1.0, 0, 0]])
+    Hb, Rb = np.array([[1.0, 0, 0, 1.0]]), cfg.baro_sigma_m**2
+    a_d = np.array([(np.array(r).reshape(3, 3) @ a)[2] for r, a in zip(rots, acc, strict=True)])
+    a_d += G_M_S2
+
+    def update(x, P, H, R, z):
+        S = H @ P @ H.T + R
+        K = P @ H.T @ np.linalg.inv(S)
+        return x + K @ (z - H @ x), (np.eye(len(x)) - K @ H) @ P
+
+    xr = Pr = None
+    kh, c_known, checked = None, False, 0
+    for k in range(1, n + 1):
+        nav.predict(tuple(acc[k]), rots[k], DT_S)
+        if k in baro:
+            nav.update_baro(baro[k], k * DT_US, k * DT_US)
+        kv = k - lag
+        if kv not in fixes:
+            continue
+        z = fixes[kv]
+        nav.update_gps_ned(tuple(z[0]), tuple(z[1]), kv * DT_US, k * DT_US)
+        events = [(j, 0) for j in baro if (kh if kh is not None else kv) <= j <= kv]
+        events += [(kv, 1)]
+        for j, kind in sorted(events):
+            if xr is None:  # initialisation from the first fix (the state is 4 long, c unused)
+                xr = np.array([z[0][2], z[1][2], 0.0, 0.0])
+                Pr = np.diag([Rg[0, 0], Rg[1, 1], cfg.init_accel_bias_sigma_v_m_s2**2, 0.0])
+                kh = kv
+                continue
+            if kind == 0 and j == kh and c_known:
+                continue  # a reading at the horizon step is already fused
+            for m in range(kh + 1, j + 1):
+                xr = Phi @ xr + B * a_d[m]
+                Pr = Phi @ Pr @ Phi.T + Q  # c (unused before it is known) just gains variance
+            kh = j
+            zb = -baro[j] if kind == 0 else None  # home alt 0: z = -pressure_alt
+            if kind == 0 and not c_known:
+                xr[3] = zb - xr[0]
+                Pr[3, :3] = Pr[:3, 3] = -Pr[0, :3]
+                Pr[3, 3] = Pr[0, 0] + Rb
+                c_known = True
+            elif kind == 0:
+                xr, Pr = update(xr, Pr, Hb, np.array([[Rb]]), np.array([zb]))
+            else:
+                xr, Pr = update(xr, Pr, Hg, Rg, np.array([z[0][2], z[1][2]]))
+        x, P = xr.copy(), Pr.copy()
+        for m in range(kv + 1, k + 1):
+            x = Phi @ x + B * a_d[m]
+            P = Phi @ P @ Phi.T + Q
+        est = (nav.position_ned_m[2], nav.velocity_ned_m_s[2], nav.accel_bias_ned_m_s2[2])
+        np.testing.assert_allclose(est, x[:3], rtol=0, atol=1e-9)
+        if c_known:
+            assert abs(nav.baro_offset_m - x[3]) < 1e-9
+        Pn = np.array(nav.covariance_now()[2])[[0, 1, 2, 1, 3, 4, 2, 4, 5]].reshape(3, 3)
+        np.testing.assert_allclose(Pn, P[:3, :3], rtol=1e-7, atol=1e-14)
+        checked += 1
+    s = nav.stats
+    assert checked >= 28 and s.baro_fused > 100 and s.baro_rejected == 0 and s.baro_stale == 0
+
+
 # -- noise ----------------------------------------------------------------------------------------
 def test_noisy_gps_is_averaged_below_white_sigma():
     rng = np.random.default_rng(7)
@@ -269,7 +360,8 @@ def test_single_50m_gps_jump_is_rejected():
 def test_persistent_jump_reinitialises_after_consecutive_rejections():
     rng = np.random.default_rng(4)
     jump = lambda tv: (50.0, 0.0, 0.0) if tv >= 10.0 else (0.0, 0.0, 0.0)  # noqa: E731
-    nav = NavFilter(NavConfig(max_consecutive_rejections=5))
+    # the count rule alone (reinit_after_s = 0); the default time rule is tested below
+    nav = NavFilter(NavConfig(max_consecutive_rejections=5, reinit_after_s=0.0))
     t, p, v, ep, ev, _ = _fly(nav, 14.0, _const_accel((0.0, 0.0, 0.0)), rng=rng,
                               pos_sigma=(0.2, 0.2, 0.4), vel_sigma=0.05,
                               gps_offset_fn=jump)  # fmt: skip

@@ -110,7 +110,45 @@ class NavConfig:
         "quantile with the tail probability of a gate_sigma Gaussian event",
     )
     max_consecutive_rejections: Integer = param(
-        10, "re-initialise from GPS after this many consecutive rejected fixes", ge=1
+        10,
+        "re-initialise from GPS after this many consecutive rejected fixes spanning at least "
+        "reinit_after_s",
+        ge=1,
+    )
+    reinit_after_s: NonNegative = param(
+        7.0,
+        "... and only once the rejected fixes span this long (PX4 EKF2's reset_timeout_max): "
+        "a shorter glitch is never followed",
+        unit="s",
+    )
+    gps_timeout_s: Positive = param(
+        0.6,
+        "no fused fix for this long: GPS lost (the 10 Hz period + 0.5 s); also how long the "
+        "filter waits for a first fix before it starts the vertical channel on the barometer",
+        unit="s",
+    )
+    baro_sigma_m: Positive = param(
+        0.15,
+        "barometer altitude white noise (enters the gain): MS5611 0.10 m + its 1 Pa step",
+        unit="m",
+    )
+    baro_offset_rw_m_rtHz: NonNegative = param(
+        0.1,
+        "random walk of the barometer offset against the GPS altitude while GPS is fused "
+        "(GPS vertical wander ~sqrt(2/200) m/sqrt(s) + baro drift); frozen without GPS",
+        unit="m/sqrt(Hz)",
+    )
+    baro_delay_s: Positive = param(
+        0.15,
+        "barometer readings are fused this long after their time (at least the last GPS "
+        "latency + 10 ms), so every measurement is fused in time order",
+        unit="s",
+    )
+    baro_reinit_after_s: Positive = param(
+        1.0,
+        "barometer readings rejected for this long: re-estimate its offset from the current "
+        "altitude estimate (a baro step is absorbed, not followed)",
+        unit="s",
     )
     latency_compensation: Flag = param(
         True, "false: treat each fix as valid now (for comparison only)"
@@ -130,6 +168,8 @@ class NavConfig:
                 self.buffer_s,
                 f"buffer_s / nominal_dt_s = {n:.0f} buffer entries is unreasonable (> 100000)",
             )
+        if self.baro_delay_s >= self.buffer_s:
+            fail(("baro_delay_s",), self.baro_delay_s, f"must be < buffer_s = {self.buffer_s!r}")
         return self
 
     @property
@@ -137,6 +177,11 @@ class NavConfig:
         """Chi-square (2 DOF) threshold on the per-axis NIS: P(chi2_2 > x) = erfc(N / sqrt 2)."""
         p = math.erfc(self.gate_sigma / math.sqrt(2.0))
         return -2.0 * math.log(max(p, 1e-300))  # chi2_2 survival function is exp(-x / 2)
+
+    @property
+    def gate_nis_1dof(self) -> float:
+        """Threshold on a scalar (barometer) NIS y^2 / S: gate_sigma^2 (same tail probability)."""
+        return self.gate_sigma * self.gate_sigma
 
 
 # -- position loop ------------------------------------------------------------------------------
@@ -414,6 +459,37 @@ ALLOCATOR_OPTIONS = {
 COMPUTED = (("position", "max_specific_thrust_m_s2"), ("attitude", "tau_max_m_s2"))
 
 
+# -- the answer to lost sensors ---------------------------------------------------------------
+@schema(ControllerConfigError, "controller.sensor_loss")
+class SensorLossConfig:
+    """What the controller does without a GPS fix (docs/navigation.md, "Sensor faults"): it holds
+    altitude on the barometer and attitude on the IMU, dead-reckons horizontally (or holds level
+    without any fix yet), and after `land_after_s` descends and lands. Position resets (a
+    returning fix that disagrees, a re-initialisation) are slewed, not jumped."""
+
+    land_after_s: Positive = param(
+        15.0,
+        "no fused fix for this long (lost, rejected or never there): descend and land",
+        unit="s",
+    )
+    land_speed_m_s: Positive = param(0.7, "descent rate (PX4 MPC_LAND_SPEED)", unit="m/s", le=3)
+    landed_after_s: Positive = param(
+        1.0,
+        "land detector: reference >= 1 m below the estimate and |v_d| < 0.2 m/s for this long "
+        "-> motors off",
+        unit="s",
+    )
+    reset_slew_time_s: Positive = param(
+        2.0, "a position reset is removed from the loop's input with this time constant", unit="s"
+    )
+    reset_slew_speed_m_s: Positive = param(
+        0.5, "... at most this fast (bounds the tilt it causes)", unit="m/s"
+    )
+    baro_timeout_s: Positive = param(
+        0.5, "no barometer reading for this long: reported, altitude on GPS alone", unit="s"
+    )
+
+
 # -- the controller -----------------------------------------------------------------------------
 @schema(ControllerConfigError, "controller")
 class ControllerConfig:
@@ -447,6 +523,11 @@ class ControllerConfig:
     )
     navigation: NavConfig = param(
         default_factory=NavConfig, description="navigation filter (table below)"
+    )
+    sensor_loss: SensorLossConfig = param(
+        default_factory=SensorLossConfig,
+        description="the answer to a lost GPS fix or barometer: altitude hold on the barometer, "
+        "landing (table below)",
     )
 
     @model_validator(mode="before")
@@ -511,6 +592,7 @@ __all__ = [
     "PaperOptions",
     "PinvOptions",
     "PositionConfig",
+    "SensorLossConfig",
     "WlsOptions",
     "controller_config",
 ]

@@ -3,8 +3,15 @@ effectiveness estimator closing the adaptive loop (Fig. 2 of the paper).
 
 I/O-free: fed with sensor samples (`hexftc.model.sensing`), returns normalised motor commands. The
 same object runs in the in-process simulator, in the companion process and in the benchmarks.
-It only ever sees measurements (IMU, AHRS attitude, GPS), never the plant's true state, and it
-never learns of a fault except through its own estimator.
+It only ever sees measurements (IMU, AHRS attitude, barometer, GPS), never the plant's true
+state, and it never learns of a fault except through its own estimator.
+
+Sensor loss (docs/navigation.md, "Sensor faults"): `nav_mode` is "wait" (no fix yet, level
+hover, < gps_timeout_s from the start), "gps", "dead_reckoning" (no fused fix for gps_timeout_s:
+position control on the IMU-propagated estimate, altitude on the barometer), "no_position" (no
+fix ever: level attitude, altitude on the barometer), "land" (no fix for land_after_s: descend
+at land_speed_m_s) or "landed" (motors off). Every change is an event in `events` (dicts
+t_s, source "companion", kind, detail, severity) that the companion sends as STATUSTEXT.
 """
 
 from __future__ import annotations
@@ -65,6 +72,12 @@ class Controller:
         self.nav = NavFilter(cfg.navigation, home_lla=home_lla)
         self.home_lla = tuple(home_lla)
         self._mass = v.mass_kg
+        self.events: list[dict] = []  # notable changes (GPS lost, landing, ...), oldest first
+        sl = cfg.sensor_loss
+        self._gps_timeout_us = round(cfg.navigation.gps_timeout_s * 1e6)
+        self._baro_timeout_us = round(sl.baro_timeout_s * 1e6)
+        self._land_after_us = round(sl.land_after_s * 1e6)
+        self._landed_after_us = round(sl.landed_after_s * 1e6)
         self.reset()
 
     def reset(self) -> None:
@@ -86,6 +99,19 @@ class Controller:
         self.learn_time_us = 0.0  # estimator update, us
         self._pending = None  # (gyro, accel, u_prev) of the sample `learn` has not seen yet
         self._pos_started = False
+        # Sensor loss (see the module docstring); times are sample times, int us.
+        self.nav_mode = "wait"
+        self._t0_us = None
+        self._offset = [0.0, 0.0, 0.0]  # a position reset still to slew out of the loop's input
+        self._hold_d = None  # altitude held without a fix (estimate, NED down, m)
+        self._land_t0_us = None  # start of the descent, its start altitude and the held place
+        self._land_d0 = self._land_ne = None
+        self._landed_since_us = None
+        self._last_baro_us = None
+        self._baro_lost = False
+        self._baro_rejecting = False
+        self._gps_rejecting = False
+        self._no_fix_reported = False
 
     # -- inputs ------------------------------------------------------------------------------
     def set_position_command(self, position_ned_m, yaw_rate_rad_s: float = 0.0) -> None:
@@ -135,20 +161,30 @@ class Controller:
         R_IB = euler_to_rot(roll, pitch, yaw)
         self.R_IB, self.gyro = R_IB, gyro
 
-        # Navigation filter: predict with the IMU, correct with GPS when a fix arrives.
-        self.nav.predict(accel, R_IB, dt)
+        # Navigation filter: predict with the IMU, correct with the barometer and GPS.
+        now = imu.time_us
+        if self._t0_us is None:
+            self._t0_us = now
+        nav = self.nav
+        nav.predict(accel, R_IB, dt)
+        if imu.baro is not None or self._last_baro_us is not None:
+            self._baro(imu.baro, now)
+        jump = None
         if gps is not None:
-            self.nav.update_gps(gps, imu.time_us)
+            jump = self._gps(gps, now)
+        self._mode(now, jump)
+        if self.nav_mode == "landed":  # on the ground: motors off
+            self.a_c = (0.0, 0.0, -9.80665)
+            self.steps += 1
+            self._pending = (gyro, accel, self._u)
+            self._u = [0.0] * 6
+            self.command_time_us = (time.perf_counter() - t0) * 1e6
+            self.step_time_us = self.command_time_us
+            return list(self._u)
 
         # Position loop eqs. (6)-(7) -> specific thrust command.
-        if self.nav.initialized:
-            x, vel = self.nav.position_ned_m, self.nav.velocity_ned_m_s
-            if not self._pos_started:
-                self.position.reset(x)
-                if self.x_c is None:
-                    self.x_c = tuple(x)
-                self._pos_started = True
-            a_c = self.position.step(self.x_c, x, vel, dt)
+        if self._pos_started or self.nav_mode in ("no_position", "land"):
+            a_c = self.position.step(*self._loop_inputs(now, dt), dt)
         else:
             a_c = (0.0, 0.0, -9.80665)  # no position yet: level hover
         self.a_c = a_c
@@ -192,6 +228,178 @@ class Controller:
         self.step_time_us = self.command_time_us + self.learn_time_us  # the full period's work
         if self.shadow is not None:  # analysis only (Fig. 6 from one run): outside the timing
             self.shadow.update_fast(*pending)
+
+    # -- sensor loss -----------------------------------------------------------------------------
+    def _event(self, now_us: int, kind: str, detail: str, severity: str = "warning") -> None:
+        self.events.append(
+            {"t_s": now_us * 1e-6, "source": "companion", "kind": kind, "detail": detail,
+             "severity": severity}
+        )  # fmt: skip
+
+    def _baro(self, baro, now: int) -> None:
+        """Fuse a reading (None: none came); report a lost / returning / rejected barometer."""
+        nav = self.nav
+        if baro is None:
+            if not self._baro_lost and now - self._last_baro_us >= self._baro_timeout_us:
+                self._baro_lost = True
+                self._event(now, "baro_lost", "baro lost: altitude on GPS alone")
+            return
+        if self._baro_lost:
+            self._baro_lost = False
+            self._event(now, "baro_regained", "baro regained", "notice")
+        self._last_baro_us = now
+        before = nav.stats
+        try:
+            nav.update_baro(baro.pressure_alt_m, now, now)
+        except ValueError:
+            self.rejected_inputs += 1
+            return
+        after = nav.stats
+        if after.baro_rejected > before.baro_rejected and not self._baro_rejecting:
+            self._baro_rejecting = True
+            self._event(now, "baro_glitch", "baro glitch: readings rejected")
+        elif after.baro_fused > before.baro_fused and self._baro_rejecting:
+            self._baro_rejecting = False
+            self._event(now, "baro_glitch_end", "baro readings fused again", "notice")
+        if after.baro_reinitialised > before.baro_reinitialised:
+            self._baro_rejecting = False
+            self._event(now, "baro_reset", "baro reset: offset re-estimated", "notice")
+
+    def _gps(self, gps, now: int):
+        """Fuse a fix; returns the jump of the estimate (NED, m) when it re-initialised the
+        filter or ended an outage (to be slewed out), else None. Reports glitches."""
+        nav = self.nav
+        before, x0 = nav.stats, nav.position_ned_m
+        was_init = nav.initialized
+        try:
+            nav.update_gps(gps, now)
+        except ValueError:
+            self.rejected_inputs += 1
+            return None
+        after = nav.stats
+        x1 = nav.position_ned_m
+        if after.rejected > before.rejected and not self._gps_rejecting:
+            self._gps_rejecting = True
+            self._event(now, "gps_glitch", f"GPS glitch: fix rejected, NIS {after.last_nis:.0f}")
+        if after.reinitialised > before.reinitialised:
+            self._gps_rejecting = False
+            d = math.dist(x0, x1)
+            self._event(now, "gps_reset", f"GPS reset: estimate moved {d:.1f} m", "critical")
+            return tuple(b - a for a, b in zip(x0, x1, strict=True))
+        if after.fused > before.fused:
+            if self._gps_rejecting:
+                self._gps_rejecting = False
+                self._event(now, "gps_glitch_end", "GPS glitch over: fixes fused", "notice")
+            if self.nav_mode in ("dead_reckoning", "land"):
+                return tuple(b - a for a, b in zip(x0, x1, strict=True))
+        if not was_init and nav.initialized and self.nav_mode == "no_position":
+            # the first fix after flying on the barometer alone: horizontally the loop held
+            # its reference, vertically the estimate jumps from the barometer's to GPS altitude
+            x_d = self.position.x_d
+            return (x1[0] - x_d[0], x1[1] - x_d[1], x1[2] - x0[2])
+        return None
+
+    def _mode(self, now: int, jump) -> None:
+        """The navigation mode state machine (module docstring); events on every change."""
+        nav, sl = self.nav, self.cfg.sensor_loss
+        mode = self.nav_mode
+        if mode == "landed":
+            return
+        last = nav.gps_fused_us
+        since = now - (last if last is not None else self._t0_us)
+        lost = since >= self._gps_timeout_us
+        if jump is not None:
+            o = self._offset
+            o[0], o[1], o[2] = o[0] + jump[0], o[1] + jump[1], o[2] + jump[2]
+        if nav.initialized and not lost:
+            if mode == "wait":  # the first fix: the position loop starts here (as before)
+                x = nav.position_ned_m
+                self.position.reset(x)
+                if self.x_c is None:
+                    self.x_c = tuple(x)
+                self._pos_started = True
+            elif mode != "gps":
+                if not self._pos_started:
+                    self._pos_started = True
+                    if self.x_c is None:
+                        self.x_c = tuple(nav.position_ned_m)
+                o = math.sqrt(sum(x * x for x in self._offset))
+                self._event(now, "gps_regained", f"GPS regained: offset {o:.2f} m slewed", "notice")
+            self.nav_mode = "gps"
+            self._land_t0_us = None
+            return
+        if not lost:
+            return  # waiting for a first fix
+        if mode == "wait":
+            if not nav.vertical_initialized:  # no barometer either: level hover on the IMU
+                if not self._no_fix_reported:
+                    self._no_fix_reported = True
+                    self._event(now, "no_gps", "no GPS fix, no baro: level hover", "critical")
+                return
+            self.nav_mode = mode = "no_position"
+            self.position.reset(nav.position_ned_m)
+            self._hold_d = nav.position_ned_m[2]
+            self._event(now, "no_gps", "no GPS fix: baro altitude, no position", "critical")
+        elif mode == "gps":
+            self.nav_mode = mode = "dead_reckoning"
+            why = " (rejected)" if self._gps_rejecting else ""
+            self._event(now, "gps_lost", f"GPS lost{why}: dead reckoning, baro alt", "critical")
+        if mode != "land" and since >= self._land_after_us:
+            self.nav_mode = "land"
+            self._land_t0_us = now
+            x_d = self.position.x_d
+            self._land_d0 = x_d[2]
+            self._land_ne = (x_d[0], x_d[1]) if self._pos_started else None
+            self._landed_since_us = None
+            self._event(
+                now, "gps_land", f"no GPS {sl.land_after_s:.0f} s: landing at "
+                f"{sl.land_speed_m_s:.1f} m/s", "critical",
+            )  # fmt: skip
+
+    def _loop_inputs(self, now: int, dt: float):
+        """(x_c, x, v) for the position loop in the current mode; slews a reset offset out."""
+        nav, sl = self.nav, self.cfg.sensor_loss
+        x, v = nav.position_ned_m, nav.velocity_ned_m_s
+        o = self._offset
+        if o[0] or o[1] or o[2]:  # x - offset: the loop sees no jump; offset -> 0 at <= v_max
+            rate, tau = sl.reset_slew_speed_m_s * dt, sl.reset_slew_time_s
+            for a, b in ((0, 2), (2, 3)):  # horizontal as a vector, vertical
+                n = math.sqrt(sum(o[i] * o[i] for i in range(a, b)))
+                if n < 1e-6:
+                    o[a:b] = [0.0] * (b - a)
+                    continue
+                f = 1.0 - min(n * dt / tau, rate) / n
+                for i in range(a, b):
+                    o[i] *= f
+            x = (x[0] - o[0], x[1] - o[1], x[2] - o[2])
+        mode = self.nav_mode
+        x_c = self.x_c
+        if mode == "land":
+            d_c = self._land_d0 + sl.land_speed_m_s * (now - self._land_t0_us) * 1e-6
+            ne = self._land_ne
+            if ne is None:  # no horizontal estimate: level
+                x_d = self.position.x_d
+                ne = (x_d[0], x_d[1])
+                x, v = (ne[0], ne[1], x[2]), (0.0, 0.0, v[2])
+            x_c = (ne[0], ne[1], d_c)
+            self._land_detector(now)
+        elif mode == "no_position":  # horizontally neutral (no error, no reference motion)
+            x_d = self.position.x_d
+            x_c = (x_d[0], x_d[1], self._hold_d)
+            x, v = (x_d[0], x_d[1], x[2]), (0.0, 0.0, v[2])
+        return x_c, x, v
+
+    def _land_detector(self, now: int) -> None:
+        """Touchdown: the reference keeps descending, the vehicle does not."""
+        below = self.position.x_d[2] - self.nav.position_ned_m[2]
+        if below >= 1.0 and abs(self.nav.velocity_ned_m_s[2]) < 0.2:
+            if self._landed_since_us is None:
+                self._landed_since_us = now
+            elif now - self._landed_since_us >= round(self.cfg.sensor_loss.landed_after_s * 1e6):
+                self.nav_mode = "landed"
+                self._event(now, "landed", "landed: motors off", "critical")
+        else:
+            self._landed_since_us = None
 
     @property
     def u_bar(self) -> np.ndarray:

@@ -8,6 +8,11 @@ second before the event (`pre_event_error_ned_m`, reported): the GPS wander (Gau
 ~1 m vertical, tau ~200 s) offsets the whole flight by a slowly varying amount that no GPS-based
 controller can see, and it is not what the fault did. `max_true_altitude_error_m` gives the
 raw number too.
+
+Process events (`meta["events"]`: dicts t_s, source, kind, detail from the sensor suite, the
+controller and the plant) give "sensor_faults" (windows t0_s, t1_s, sensor, kind, with what the
+vehicle did in them) and "failsafes" (every other event: activations and recoveries, in time
+order). Without events, the windows come from the scenario's [[sensor_faults]].
 """
 
 from __future__ import annotations
@@ -19,6 +24,9 @@ import math
 import numpy as np
 
 EVENT_WINDOW_S = 15.0
+SENSOR_FAULT_POST_S = 5.0  # a sensor-fault window is measured until this long after its end
+WINDOW_KINDS = ("sensor_fault", "sensor_fault_end")
+_DETECTS = {"gps": ("gps_", "no_gps"), "baro": ("baro_",), "imu": ("imu_",)}
 RECOVERY_RADIUS_M = 0.5
 SETTLE_TOLERANCE = 0.1
 STEADY_YAW_WINDOW_S = 5.0
@@ -135,10 +143,105 @@ def summarize(tr: dict, scenario, meta: dict) -> dict:
                 "gps_error_m": _finite(g),
             }
         )
+    events = meta.get("events")
+    out["sensor_faults"] = sensor_fault_windows(tr, scenario, events)
+    out["failsafes"] = [
+        {k: e.get(k) for k in ("t_s", "source", "kind", "detail")}
+        for e in (events or ())
+        if e.get("kind") not in WINDOW_KINDS
+    ]
+    ref_ok = np.all(np.isfinite(tr["pos_ref_ned_m"]), axis=1) if len(t) else np.zeros(0, bool)
+    landed = [e["t_s"] for e in (events or ()) if e.get("kind") == "landed"]
+    out["navigation"] = {
+        "position_control_fraction": float(np.mean(ref_ok)) if len(t) else 0.0,
+        "no_position_fix": not bool(np.any(ref_ok)),  # never a position fix: no position control
+        "landed_t_s": float(landed[0]) if landed else None,
+    }
     for key in ("wall_time_s", "warm_up_s", "realtime_factor", "crash", "allocator_stats", "link"):
         if key in meta:
             out[key] = meta[key]
     return out
+
+
+def _windows(scenario, events, t_last: float) -> list[dict]:
+    """(t0_s, t1_s, sensor, kind, source, params) of each fault window, from the sensor suite's
+    events (start / end pairs) or else the scenario's [[sensor_faults]]."""
+    if events is None:
+        return [
+            {"t0_s": float(f.t_s), "t1_s": float(f.end_s(t_last)), "sensor": f.sensor,
+             "kind": f.kind, "source": "scenario", "params": dict(f.params)}
+            for f in getattr(scenario, "sensor_faults", ())
+        ]  # fmt: skip
+    out, open_ = [], {}
+    for e in events:
+        if e.get("kind") == "sensor_fault":
+            w = {
+                "t0_s": float(e["t_s"]),
+                "t1_s": t_last,
+                "sensor": e.get("sensor"),
+                "kind": e.get("fault"),
+                "source": e.get("source"),
+                "params": e.get("params"),
+            }
+            open_[w["sensor"]] = w
+            out.append(w)
+        elif e.get("kind") == "sensor_fault_end" and e.get("sensor") in open_:
+            open_.pop(e["sensor"])["t1_s"] = float(e["t_s"])
+    return out
+
+
+def sensor_fault_windows(tr: dict, scenario, events) -> list[dict]:
+    """Each sensor-fault window with what the vehicle did from its start until
+    SENSOR_FAULT_POST_S after its end (or a landing the controller began, or the end):
+    true position change against the reference (or against the start, where no reference was
+    flown) since the second before, tilt, and when the controller first reported it."""
+    t = tr["t_s"]
+    t_last = float(t[-1]) if len(t) else 0.0
+    wins = _windows(scenario, events, t_last)
+    if not len(t):
+        return wins
+    eul = tr["euler_true_rad"]
+    tilt = np.degrees(np.arccos(np.clip(np.cos(eul[:, 0]) * np.cos(eul[:, 1]), -1.0, 1.0)))
+    ref = tr["pos_ref_ned_m"]
+    for w in wins:
+        t0 = w["t0_s"]
+        prefixes = _DETECTS.get(w["sensor"], ("?",))
+        reports = [
+            e
+            for e in (events or ())
+            if e.get("source") == "companion"
+            and e["t_s"] >= t0
+            and e.get("kind", "").startswith(prefixes)
+        ]
+        lands = [
+            e["t_s"]
+            for e in (events or ())
+            if e.get("kind") in ("gps_land", "landed") and e["t_s"] >= t0
+        ]
+        t_end = min(w["t1_s"] + SENSOR_FAULT_POST_S, t_last + 1e-9, *lands)
+        m = (t >= t0) & (t <= t_end)
+        w["measured_until_s"] = float(t_end)
+        w["reported_after_s"] = (
+            float(reports[0]["t_s"] - t0) if reports and reports[0]["t_s"] <= t_end else None
+        )
+        w["report"] = reports[0].get("detail") if reports else None
+        if not np.any(m):
+            w.update(max_altitude_deviation_m=None, max_horizontal_excursion_m=None)
+            w["max_tilt_deg"] = None
+            continue
+        pre_m = (t >= t0 - 1.0) & (t < t0)
+        flown = np.all(np.isfinite(ref[m]), axis=1)
+        if np.all(flown) and np.all(np.isfinite(ref[pre_m])):
+            base = tr["pos_true_ned_m"] - np.where(np.isfinite(ref), ref, 0.0)
+        else:  # no reference through the window (no position fix): change of the true position
+            base = tr["pos_true_ned_m"] - tr["pos_true_ned_m"][np.argmax(t >= t0)]
+            pre_m = np.zeros_like(pre_m)
+        pre = np.mean(base[pre_m], axis=0) if np.any(pre_m) else np.zeros(3)
+        dev = base[m] - pre
+        w["max_altitude_deviation_m"] = float(np.max(np.abs(dev[:, 2])))
+        w["max_horizontal_excursion_m"] = float(np.max(np.hypot(dev[:, 0], dev[:, 1])))
+        w["max_tilt_deg"] = float(np.max(tilt[m]))
+    return wins
 
 
 def jsonable(x):
@@ -189,5 +292,17 @@ def format_summary(s: dict) -> str:
             f"lam settle {f(e['lambda_hat_settle_time_s'], '{:.1f}')} s, "
             f"yaw {f(e.get('mean_yaw_rate_deg_s'), '{:.0f}')} deg/s"
         )
+    for w in s.get("sensor_faults", ()):
+        lines.append(
+            f"  {w['sensor']} {w['kind']} {w['t0_s']:.1f}-{w['t1_s']:.1f} s: "
+            f"alt dev {f(w.get('max_altitude_deviation_m'))} m, "
+            f"excursion {f(w.get('max_horizontal_excursion_m'))} m, "
+            f"tilt {f(w.get('max_tilt_deg'), '{:.1f}')} deg, "
+            f"reported after {f(w.get('reported_after_s'))} s"
+        )
+    for e in s.get("failsafes", ()):
+        lines.append(f"  t={e['t_s']:6.1f} s {e['source']}: {e['detail']}")
+    if s.get("navigation", {}).get("no_position_fix"):
+        lines.append("  no position fix in the whole run: no position control")
     lines.append("  lam_hat final " + json.dumps([round(x, 3) for x in s["lambda_hat_final"]]))
     return "\n".join(lines)
