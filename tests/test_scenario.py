@@ -220,7 +220,10 @@ def test_load_names_file_and_field(tmp_path):
     assert s.name == "bad" and s.source == str(f)
 
 
-@pytest.mark.parametrize("name", ["paper", "hover", "rotor_fail"])
+SHIPPED = ["paper", "hover", "rotor_fail", "gps_off", "gps_glitch", "no_gps"]
+
+
+@pytest.mark.parametrize("name", SHIPPED)
 def test_shipped_scenarios_load(name):
     s = load_scenario(SCENARIOS / f"{name}.toml")
     assert s.name == name

@@ -280,7 +280,7 @@ class Controller:
         x1 = nav.position_ned_m
         if after.rejected > before.rejected and not self._gps_rejecting:
             self._gps_rejecting = True
-            self._event(now, "gps_glitch", f"GPS glitch: fix rejected, NIS {after.last_nis:.0f}")
+            self._event(now, "gps_glitch", f"GPS glitch: fix rejected, NIS {after.last_nis:.3g}")
         if after.reinitialised > before.reinitialised:
             self._gps_rejecting = False
             d = math.dist(x0, x1)
@@ -342,7 +342,7 @@ class Controller:
             self._event(now, "no_gps", "no GPS fix: baro altitude, no position", "critical")
         elif mode == "gps":
             self.nav_mode = mode = "dead_reckoning"
-            why = " (rejected)" if self._gps_rejecting else ""
+            why = " (glitch)" if self._gps_rejecting else ""  # details <= 39 characters
             self._event(now, "gps_lost", f"GPS lost{why}: dead reckoning, baro alt", "critical")
         if mode != "land" and since >= self._land_after_us:
             self.nav_mode = "land"

@@ -15,7 +15,8 @@ carrying the same time_usec.
 It never sends a non-finite or out-of-range command (a bad controller output is replaced by the
 last good one and counted). Telemetry (simulation-time decimated, 10 Hz): NAMED_VALUE_FLOAT
 LAM1..LAM6 (lam_hat), POSITION_TARGET_LOCAL_NED (x_d, v_d); STATUSTEXT when a rotor's detection
-flag (lam_hat below lambda_TH) changes; HEARTBEAT 1 Hz.
+flag (lam_hat below lambda_TH) changes and for each controller event (`Controller.events`: GPS
+lost, glitch, landing, ...; also in the stats file, key "events"); HEARTBEAT 1 Hz.
 """
 
 from __future__ import annotations
@@ -39,6 +40,12 @@ from hexftc.outputs import provenance
 m2 = wire.mavlink2
 TELEMETRY_PERIOD_US = 100_000  # LAM1..6 and POSITION_TARGET_LOCAL_NED, simulation time
 ACCEPTED_TARGET_COMPONENTS = (0, wire.COMPID_PLANT, wire.COMPID_COMPANION)
+EVENT_SEVERITY = {
+    "critical": m2.MAV_SEVERITY_CRITICAL,
+    "warning": m2.MAV_SEVERITY_WARNING,
+    "notice": m2.MAV_SEVERITY_NOTICE,
+    "info": m2.MAV_SEVERITY_INFO,
+}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -93,6 +100,7 @@ class CompanionNode:
         self.start_wall: list[float] = []
         self.detected = tuple(bool(x) for x in getattr(self.ctrl, "detected", [False] * 6))
         self.next_telemetry_us = 0
+        self.events_sent = 0  # controller events already sent as STATUSTEXT
         self.next_hb_wall = 0.0
         self.last_rx_wall = time.monotonic()
         self.started = False
@@ -190,7 +198,17 @@ class CompanionNode:
             self.trace.append(self.f.controller_row(self.ctrl, imu.time_us * 1e-6))
         self.telemetry(imu.time_us)
 
+    def send_events(self) -> None:
+        """The controller's new events (GPS lost, landing, ...) as STATUSTEXT."""
+        events = getattr(self.ctrl, "events", ())
+        while self.events_sent < len(events):
+            e = events[self.events_sent]
+            self.events_sent += 1
+            sev = EVENT_SEVERITY.get(e.get("severity"), m2.MAV_SEVERITY_WARNING)
+            self.statustext(f"companion: {e.get('detail', e.get('kind'))}", sev)
+
     def telemetry(self, t_us: int) -> None:
+        self.send_events()
         det = tuple(bool(x) for x in self.ctrl.detected)
         if det != self.detected:
             for i, (a, b) in enumerate(zip(self.detected, det, strict=True)):
@@ -289,6 +307,7 @@ class CompanionNode:
             "allocator": getattr(getattr(self.ctrl, "cfg", None), "allocator", None),
             "nss": getattr(getattr(self.ctrl, "cfg", None), "nss", None),
             "provenance": self.provenance,  # launch moves it into summary.json's provenance
+            "events": list(getattr(self.ctrl, "events", ())),  # GPS lost, landing, ...
         }
         if not self.lockstep:
             per = np.diff(np.asarray(self.start_wall)) * 1e3

@@ -83,6 +83,10 @@ def _stop(proc: subprocess.Popen, sig=signal.SIGTERM, timeout_s: float = 15.0) -
     return proc.returncode
 
 
+def _event_time(e) -> float:
+    return e.get("t_s", 0.0) if isinstance(e, dict) else 0.0
+
+
 def _read_json(path: Path) -> dict:
     try:
         return json.loads(path.read_text())
@@ -184,6 +188,8 @@ def run_cli(args) -> int:
         "wall_time_s": wall,
         "realtime_factor": ps.get("realtime_factor"),
         "interrupted": interrupted,
+        # the processes' events (sensor faults, GPS lost, ...): "sensor_faults", "failsafes"
+        "events": sorted([*ps.get("events", ()), *cs.get("events", ())], key=_event_time),
     }
     summary = merge_outputs(out, factory, scenario, meta, prov)
     summary["transport"] = {

@@ -441,6 +441,8 @@ class PlantNode:
             "round_trip_ms": transport.stats_ms(rtt),
             "provenance": self.provenance,  # launch moves it into summary.json's provenance
         }
+        # sensor-fault windows (scenario and ground station), merged into summary.json by launch
+        d["events"] = [*d.get("events", ()), *getattr(self.sensors, "events", ())]
         if not self.lockstep:
             d["sensor_tick_lateness_ms"] = transport.stats_ms(late)
             d["sensor_ticks_late_over_1ms"] = int(np.sum(late > 1.0))

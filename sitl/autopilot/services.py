@@ -1,6 +1,7 @@
 """Ground-station services the plant answers itself (never forwarded to the companion):
 the PARAM protocol for SIM_MOT1_EFF..SIM_MOT6_EFF and COMMAND_LONG / COMMAND_INT, of which
-MAV_CMD_INJECT_FAILURE (PX4 convention: unit motor, types OK / OFF, instance 0 = all)."""
+MAV_CMD_INJECT_FAILURE (PX4 convention: unit motor, types OK / OFF, instance 0 = all; units GPS
+and barometer, types OK / OFF / STUCK, applied as sensor faults)."""
 
 from __future__ import annotations
 
@@ -10,6 +11,13 @@ from hexftc.link import wire
 
 m2 = wire.mavlink2
 PARAM_NAMES = tuple(f"SIM_MOT{i}_EFF" for i in range(1, wire.N_MOTORS + 1))
+# MAV_CMD_INJECT_FAILURE on a sensor unit -> `SensorSuite` faults (instance ignored: one each)
+SENSOR_UNITS = {m2.FAILURE_UNIT_SENSOR_GPS: "gps", m2.FAILURE_UNIT_SENSOR_BARO: "baro"}
+SENSOR_TYPES = {
+    m2.FAILURE_TYPE_OK: "ok",
+    m2.FAILURE_TYPE_OFF: "off",
+    m2.FAILURE_TYPE_STUCK: "freeze",
+}
 # Messages the plant answers itself; they are not forwarded to the companion unless addressed
 # to it (an INJECT_FAILURE or SIM_MOTn_EFF must never reach the controller).
 LOCAL_TYPES = frozenset(
@@ -96,6 +104,20 @@ class Services:
             self._ack(msg, m2.MAV_RESULT_DENIED)
             return
         unit, ftype, inst = int(p1), int(p2), int(p3)
+        sensor = SENSOR_UNITS.get(unit)
+        if sensor is not None:  # GPS / barometer: OK clears, OFF / STUCK set a sensor fault
+            sensors = node.sensors
+            kind = SENSOR_TYPES.get(ftype)
+            if kind is None or not hasattr(sensors, "set_fault"):
+                self._ack(msg, m2.MAV_RESULT_UNSUPPORTED)
+                return
+            if kind == "ok":
+                sensors.clear_fault(sensor, source="gcs")
+            else:
+                sensors.set_fault(sensor, kind, source="gcs")
+            self._ack(msg, m2.MAV_RESULT_ACCEPTED)
+            node.statustext(f"plant: failure injected, {sensor} {kind}")
+            return
         if (
             unit != m2.FAILURE_UNIT_SYSTEM_MOTOR
             or ftype not in (m2.FAILURE_TYPE_OK, m2.FAILURE_TYPE_OFF)
