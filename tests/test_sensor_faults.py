@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 import pytest
+from gps_dup_factory import DupSensors
 from test_sensors import HOME, FakePlant, gps_ned
 
 from hexftc import sim
@@ -299,29 +300,6 @@ def test_a_jump_shorter_than_reinit_after_s_is_never_followed_a_longer_one_is():
 
 
 # -- the controller: fix identity, closed loops --------------------------------------------------
-class _DupSensors:
-    """A SensorSuite that hands some fixes over again later (a duplicated or late datagram)."""
-
-    def __init__(self, inner, delays=(7, 20, 130)):
-        self._s, self._delays, self._q, self._n, self.dups = inner, delays, [], 0, 0
-
-    def __getattr__(self, name):
-        return getattr(self._s, name)
-
-    def sample(self, plant, t_us):
-        imu, att, gps = self._s.sample(plant, t_us)
-        k = t_us // DT_US
-        if gps is not None:
-            self._n += 1
-            if self._n % 4 == 0:
-                self._q.append((k + self._delays[(self._n // 4) % len(self._delays)], gps))
-                self._q.sort(key=lambda x: x[0])
-        elif self._q and self._q[0][0] <= k:
-            gps = self._q.pop(0)[1]
-            self.dups += 1
-        return imu, att, gps
-
-
 def _sim_with(monkeypatch, scenario, wrap, duration_s):
     holder = {}
 
@@ -338,7 +316,7 @@ def _sim_with(monkeypatch, scenario, wrap, duration_s):
 def test_duplicated_and_reordered_gps_fixes_do_not_change_the_flight(monkeypatch):
     sc = load_scenario(SCEN / "hover.toml")
     clean, _, _ = _sim_with(monkeypatch, sc, lambda s: s, 6.0)
-    dup, _, sensors = _sim_with(monkeypatch, sc, _DupSensors, 6.0)
+    dup, _, sensors = _sim_with(monkeypatch, sc, DupSensors, 6.0)
     assert sensors.dups >= 12
     for k in clean:
         if k != "controller_step_us":
@@ -351,7 +329,7 @@ def test_duplicated_and_reordered_gps_fixes_do_not_change_the_flight(monkeypatch
         return orig(self, *a)
 
     monkeypatch.setattr(NavFilter, "update_gps_ned", forgetful)
-    again, _, _ = _sim_with(monkeypatch, sc, _DupSensors, 6.0)
+    again, _, _ = _sim_with(monkeypatch, sc, DupSensors, 6.0)
     assert not np.array_equal(clean["pos_true_ned_m"], again["pos_true_ned_m"])
 
 
