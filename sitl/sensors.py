@@ -36,9 +36,10 @@ exact quantised truth):
   error band +-2.5 mbar over -20..85 C; 0.3 Pa/sqrt(s), ~3 Pa after 100 s) + white noise (RMS
   resolution 0.012 mbar = 1.2 Pa, ~0.10 m), quantised to the sensor's 0.01 mbar (1 Pa) output
   step, at 50 Hz (a pressure and a temperature conversion of 8.22 ms each). The reading goes out
-  as HIGHRES_IMU abs_pressure (hPa), pressure_alt (ISA altitude, m) and temperature (ISA, deg C),
-  float32 (`sensing.baro_from_pressure`); between readings `ImuSample.baro` is None. The
-  conversion's 8 ms integration (truth ~4 ms old) is below one control step and not modelled.
+  as HIGHRES_IMU abs_pressure (hPa), pressure_alt (ISA altitude, m) and temperature (ISA,
+  deg C), float32 (`sensing.baro_from_pressure`, bit for bit); between readings `ImuSample.baro`
+  is None. The conversion's 8 ms integration (truth ~4 ms old) is below one control step and is
+  not modelled.
 
 Faults (`set_fault(sensor, kind, **params)`, `clear_fault(sensor)`, and a scenario's
 [[sensor_faults]] applied here at the sample times, so `hexftc sim` and the MAVLink pair see the
@@ -63,10 +64,12 @@ from hexftc.model.geodesy import LocalFrame
 from hexftc.model.rotation import quat_to_euler
 from hexftc.model.sensing import (
     AttitudeSample,
+    BaroSample,
     GpsSample,
     ImuSample,
-    baro_from_pressure,
+    isa_altitude_m,
     isa_pressure_pa,
+    isa_temperature_c,
     quantize_gps,
     quantize_imu,
 )
@@ -144,6 +147,12 @@ def _imu_wire(t_us: int, f0, f1, f2, w0, w1, w2, baro=None) -> ImuSample:
     except OverflowError:  # beyond float32 range: let the reference quantiser decide
         return quantize_imu(ImuSample(t_us, (f0, f1, f2), (w0, w1, w2), baro))
     return ImuSample(t_us, (a0, a1, a2), (g0, g1, g2), baro)
+
+
+def _baro_wire(pressure_pa: float) -> BaroSample:
+    """`sensing.baro_from_pressure(pressure_pa)`, bit-identical (float32 by struct), faster."""
+    alt = isa_altitude_m(pressure_pa)
+    return BaroSample(*_F32x3.unpack(_F32x3.pack(pressure_pa / 100.0, alt, isa_temperature_c(alt))))
 
 
 def _attitude_wire(t_us: int, roll: float, pitch: float, yaw: float) -> AttitudeSample:
@@ -251,7 +260,7 @@ class SensorSuite:
         self._baro_period_us = 1e6 / c.baro_rate_hz
         self._baro_t0_us: int | None = None
         self._baro_k = 0
-        self._baro_next_us = 0.0
+        self._baro_next_us = -math.inf if self._baro_on else math.inf  # first call: a reading
         self._baro_w = c.baro_noise_pa if on("baro_white_noise") else 0.0
         self._baro_rw = c.baro_drift_pa_rt_s if on("baro_drift") else 0.0
         self._baro_res = c.baro_resolution_pa
@@ -522,7 +531,7 @@ class SensorSuite:
                 w0, w1, w2 = w0 + r[0], w1 + r[1], w2 + r[2]
         if not (imu_fault and self._imu_freeze):
             self._imu_last = (f0, f1, f2, w0, w1, w2)
-        baro = self._baro_sample(st, t_us) if self._baro_on else None
+        baro = self._baro_sample(st, t_us) if t_us >= self._baro_next_us else None
         imu = _imu_wire(t_us, f0, f1, f2, w0, w1, w2, baro)
 
         # AHRS: ZYX Euler of the true attitude + white + yaw random walk.
@@ -558,8 +567,6 @@ class SensorSuite:
         if self._baro_t0_us is None:
             self._baro_t0_us = t_us
             self._baro_next_us = float(t_us)
-        if t_us < self._baro_next_us:
-            return None
         while self._baro_next_us <= t_us:
             self._baro_k += 1
             self._baro_next_us = self._baro_t0_us + self._baro_k * self._baro_period_us
@@ -583,7 +590,7 @@ class SensorSuite:
             if self._baro_res > 0.0:
                 p = round(p / self._baro_res) * self._baro_res
             self._baro_last_pa = p
-        b = baro_from_pressure(p)
+        b = _baro_wire(p)
         self._baro_err_m = b.pressure_alt_m - alt_true
         return b
 

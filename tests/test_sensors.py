@@ -340,6 +340,14 @@ def test_fast_wire_quantisation_is_bit_identical_to_reference():
         assert _attitude_wire(t, *v[:3].tolist()) == ref
 
 
+def test_fast_baro_quantisation_is_bit_identical_to_reference():
+    from sitl.sensors import _baro_wire
+
+    rng = np.random.default_rng(2)
+    for p in list(rng.uniform(1000.0, 120000.0, 5000)) + [float(x) for x in range(95000, 96000)]:
+        assert _baro_wire(p) == baro_from_pressure(p)
+
+
 def test_plant_fast_path_equals_the_generic_state_path():
     """A real Plant is read through `state_tuple()`; the same plant seen only through `state`
     (arrays) and `specific_force_frd_m_s2` must give identical samples."""

@@ -2,7 +2,8 @@
 
 A kinematic truth (hover, manoeuvre, hover then a 200 deg/s yaw spin; attitude from the thrust
 direction) drives `sitl.sensors.SensorSuite`; the filter is fed exactly as the companion feeds it
-(IMU specific force, R_IB from the AHRS Euler angles, GPS through the WGS-84 wrapper).
+(IMU specific force, R_IB from the AHRS Euler angles, the barometer's pressure altitude, GPS
+through the WGS-84 wrapper); "no baro" leaves the barometer out (the filter before it).
 
     .venv/bin/python tools/nav_tuning.py
 """
@@ -61,7 +62,7 @@ SCENARIOS = {
 }
 
 
-def run(scenario: str, cfg: NavConfig, T_s: float = 60.0, seed: int = 1) -> dict:
+def run(scenario: str, cfg: NavConfig, T_s: float = 60.0, seed: int = 1, baro=True) -> dict:
     acc_fn, yaw_fn = SCENARIOS[scenario]
     suite = SensorSuite(home_lla=HOME, seed=seed)
     nav = NavFilter(cfg, home_lla=HOME)
@@ -88,6 +89,8 @@ def run(scenario: str, cfg: NavConfig, T_s: float = 60.0, seed: int = 1) -> dict
         imu, att, gps = suite.sample(plant, k * DT_US)
         R_ahrs = quat_to_rot(euler_to_quat(att.roll_rad, att.pitch_rad, att.yaw_rad))
         nav.predict(imu.accel_frd_m_s2, R_ahrs, DT_S)
+        if baro and imu.baro is not None:
+            nav.update_baro(imu.baro.pressure_alt_m, k * DT_US, k * DT_US)
         if gps is not None:
             nav.update_gps(gps, k * DT_US)
         b_ned = rot_apply(quat_to_rot(st.quaternion_wxyz), suite.accel_bias_frd_m_s2)
@@ -119,11 +122,12 @@ def main() -> None:
         "density 0.005": NavConfig(accel_noise_density_m_s2_rtHz=0.005),
         "density 0.05": NavConfig(accel_noise_density_m_s2_rtHz=0.05),
         "no latency comp.": NavConfig(latency_compensation=False),
+        "no baro": None,
     }
     np.set_printoptions(precision=3, suppress=True)
     for scen in SCENARIOS:
         for name, cfg in configs.items():
-            r = run(scen, cfg)
+            r = run(scen, cfg or NavConfig(), baro=cfg is not None)
             print(f"{scen:10s} {name:20s} pos rms {r['pos_rms_vs_truth']} std-vs-gps-frame "
                   f"{r['pos_std_vs_gps_frame']} vel rms {r['vel_rms']} vel max {r['vel_max']} "
                   f"bias err {r['bias_err_end']} rej {r['stats'].rejected}")  # fmt: skip

@@ -139,7 +139,7 @@ class NavConfig:
         unit="m/sqrt(Hz)",
     )
     baro_delay_s: Positive = param(
-        0.15,
+        0.12,
         "barometer readings are fused this long after their time (at least the last GPS "
         "latency + 10 ms), so every measurement is fused in time order",
         unit="s",

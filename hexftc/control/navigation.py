@@ -175,10 +175,11 @@ class NavFilter:
         self._M, self._cc = [0.0, 0.0, 0.0], 0.0
         self._baro_q = deque()  # (time_us, z) readings waiting for their fusion time
         self._rej_t0_us = self._b_rej_t0_us = None
-        # Ring buffer: (t_s, pn, pe, pd, vn, ve, vd, bn, be, bd, an, ae, ad) with a_* the raw NED
-        # acceleration input (R_IB f + g) applied over the step that ends at t_s.
+        # Ring buffer: [t_s, pn, pe, pd, vn, ve, vd, bn, be, bd, an, ae, ad] with a_* the raw NED
+        # acceleration input (R_IB f + g) applied over the step that ends at t_s (lists: the
+        # corrections update them in place).
         self._buf = [None] * self._nbuf
-        self._buf[0] = (self._t,) + (0.0,) * 12
+        self._buf[0] = [self._t] + [0.0] * 12
         self._head = 0
         self._count = 1
 
@@ -211,16 +212,16 @@ class NavFilter:
             vd += ud * dt_s
             self._pn, self._pe, self._pd = pn, pe, pd
             self._vn, self._ve, self._vd = vn, ve, vd
-            entry = (t, pn, pe, pd, vn, ve, vd, self._bn, self._be, self._bd, an, ae, ad)
+            entry = [t, pn, pe, pd, vn, ve, vd, self._bn, self._be, self._bd, an, ae, ad]
         elif self._v_init:  # barometer only: the vertical channel, no horizontal state
             ud = ad - self._bd
             vd = self._vd
             pd = self._pd + vd * dt_s + ud * (0.5 * dt_s * dt_s)
             vd += ud * dt_s
             self._pd, self._vd = pd, vd
-            entry = (t, 0.0, 0.0, pd, 0.0, 0.0, vd, 0.0, 0.0, self._bd, an, ae, ad)
+            entry = [t, 0.0, 0.0, pd, 0.0, 0.0, vd, 0.0, 0.0, self._bd, an, ae, ad]
         else:
-            entry = (t, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, an, ae, ad)
+            entry = [t, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, an, ae, ad]
         i = self._head + 1
         if i == self._nbuf:
             i = 0
@@ -424,7 +425,7 @@ class NavFilter:
             u = e[12] - x[2]
             x[0] += x[1] * dt + u * (0.5 * dt * dt)
             x[1] += u * dt
-            buf[i] = (e[0], 0.0, 0.0, x[0], 0.0, 0.0, x[1], 0.0, 0.0, x[2], e[10], e[11], e[12])
+            buf[i] = [e[0], 0.0, 0.0, x[0], 0.0, 0.0, x[1], 0.0, 0.0, x[2], e[10], e[11], e[12]]
             t_prev = e[0]
         self._load_head()
 
@@ -490,8 +491,9 @@ class NavFilter:
         for i in self._indices_from(k):  # x(t) += Phi(t - t_b) dx, vertical only
             e = buf[i]
             T = e[0] - t_b
-            buf[i] = (e[0], e[1], e[2], e[3] + dp + T * dv - 0.5 * T * T * db, e[4], e[5],
-                      e[6] + dv - T * db, e[7], e[8], e[9] + db, e[10], e[11], e[12])  # fmt: skip
+            e[3] = e[3] + dp + T * dv - 0.5 * T * T * db
+            e[6] = e[6] + dv - T * db
+            e[9] = e[9] + db
         self._load_head()
 
     def _set_offset(self, c, pp, pv, pb, vv, vb, bb, t_b, tb_us) -> None:
@@ -528,26 +530,23 @@ class NavFilter:
             i = i + 1 if i + 1 < n else 0
 
     def _apply_correction(self, k: int, t_v: float, dx) -> None:
-        """x(t) += Phi(t - t_v) dx for every buffered t >= t_v and for now."""
+        """x(t) += Phi(t - t_v) dx for every buffered t >= t_v and for now (in place; each sum
+        left to right as `x + dp + T dv - h db`, the order the numbers were tested with)."""
         buf = self._buf
         (dpn, dvn, dbn), (dpe, dve, dbe), (dpd, dvd, dbd) = dx
         for i in self._indices_from(k):
             e = buf[i]
             T = e[0] - t_v
             h = 0.5 * T * T
-            buf[i] = (
-                e[0],
-                e[1] + dpn + T * dvn - h * dbn,
-                e[2] + dpe + T * dve - h * dbe,
-                e[3] + dpd + T * dvd - h * dbd,
-                e[4] + dvn - T * dbn,
-                e[5] + dve - T * dbe,
-                e[6] + dvd - T * dbd,
-                e[7] + dbn,
-                e[8] + dbe,
-                e[9] + dbd,
-                e[10], e[11], e[12],
-            )  # fmt: skip
+            e[1] = e[1] + dpn + T * dvn - h * dbn
+            e[2] = e[2] + dpe + T * dve - h * dbe
+            e[3] = e[3] + dpd + T * dvd - h * dbd
+            e[4] = e[4] + dvn - T * dbn
+            e[5] = e[5] + dve - T * dbe
+            e[6] = e[6] + dvd - T * dbd
+            e[7] = e[7] + dbn
+            e[8] = e[8] + dbe
+            e[9] = e[9] + dbd
         self._load_head()
 
     def _reset(self, k: int, t_v: float, v_us: int, z, keep_bias: bool) -> None:
@@ -579,7 +578,7 @@ class NavFilter:
                 u = e[10 + ax] - x[6 + ax]
                 x[ax] += x[3 + ax] * dt + u * h
                 x[3 + ax] += u * dt
-            buf[i] = (e[0], *x, e[10], e[11], e[12])
+            buf[i] = [e[0], *x, e[10], e[11], e[12]]
             t_prev = e[0]
         self._load_head()
 
