@@ -392,6 +392,27 @@ def test_no_gps_ever_holds_altitude_on_the_barometer_flags_it_and_lands():
     assert "no position fix" in sim.format_summary(s)
 
 
+def test_gps_lost_for_good_dead_reckons_then_lands_after_land_after_s():
+    import dataclasses
+
+    sc = load_scenario(SCEN / "gps_off.toml")
+    sc = dataclasses.replace(sc, duration_s=45.0, sensor_faults=(
+        SensorFault(t_s=5.0, sensor="gps", kind="off"),))  # fmt: skip
+    tr, s = sim.run(sc, progress=False)
+    assert not s["crashed"]
+    ev = {e["kind"]: e["t_s"] for e in s["failsafes"]}
+    assert list(ev) == ["gps_lost", "gps_land", "landed"]
+    assert ev["gps_land"] - ev["gps_lost"] == pytest.approx(15.0 - 0.6, abs=0.01)
+    t, d, v = tr["t_s"], tr["pos_true_ned_m"][:, 2], tr["vel_true_ned_m_s"][:, 2]
+    hold = (t > 5.0) & (t < ev["gps_land"])
+    assert np.max(np.abs(d[hold] + 10.0)) < 1.0  # measured 0.2 m (dead reckoning 15 s)
+    down = (t > ev["gps_land"] + 4.0) & (d < -1.0)
+    assert np.mean(v[down]) == pytest.approx(0.7, abs=0.05)  # the documented descent rate
+    touchdown = t[np.argmax(d >= 0.0)]
+    assert 0.0 < ev["landed"] - touchdown < 4.0  # measured 2.7 s (the land detector)
+    assert np.all(tr["u_bar_applied"][t > ev["landed"] + 0.01] == 0.0)
+
+
 def test_controller_events_are_plain_records(gps_off_run):
     _, s = gps_off_run
     ctrl = build_controller(load_scenario(SCEN / "gps_off.toml"))
