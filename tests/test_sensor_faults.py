@@ -413,6 +413,25 @@ def test_gps_lost_for_good_dead_reckons_then_lands_after_land_after_s():
     assert np.all(tr["u_bar_applied"][t > ev["landed"] + 0.01] == 0.0)
 
 
+def test_baro_glitch_is_absorbed_and_baro_loss_falls_back_to_gps():
+    import dataclasses
+
+    sc = load_scenario(SCEN / "gps_off.toml")
+    sc = dataclasses.replace(sc, duration_s=25.0, sensor_faults=(
+        SensorFault(t_s=5.0, sensor="baro", kind="glitch", offset_m=5.0, duration_s=5.0),
+        SensorFault(t_s=15.0, sensor="baro", kind="off", duration_s=5.0),
+    ))  # fmt: skip
+    tr, s = sim.run(sc, progress=False)
+    assert not s["crashed"]
+    kinds = [e["kind"] for e in s["failsafes"]]
+    assert kinds == ["baro_glitch", "baro_reset", "baro_glitch", "baro_reset", "baro_lost",
+                     "baro_regained"]  # fmt: skip
+    glitch, off = s["sensor_faults"]
+    assert glitch["reported_after_s"] < 0.2 and off["reported_after_s"] < 0.55  # 0.14, 0.48 s
+    for w in (glitch, off):
+        assert w["max_altitude_deviation_m"] < 1.0  # the 5 m step is not followed
+
+
 def test_controller_events_are_plain_records(gps_off_run):
     _, s = gps_off_run
     ctrl = build_controller(load_scenario(SCEN / "gps_off.toml"))
