@@ -40,6 +40,10 @@ from hexftc.model.vehicle import N_ROTORS
 RECORD_RULES = ("min_eig", "condition", "fifo")
 GAIN_MODES = ("normalised", "literal")
 DEFAULT_ALLOCATOR = "wls"
+# What drives the allocation: the estimate of eqs. (19)-(23), the true effectiveness given by the
+# caller (`Controller.set_effectiveness_oracle`: perfect fault detection, in-process baselines
+# only), or lam_hat held at 1 (no fault tolerance).
+ESTIMATOR_MODES = ("adaptive", "oracle", "nominal")
 # Defaults of the allocation problem (hexftc.control.allocation.common, Table 1); a test checks
 # that they equal the ones there and each allocator's keyword defaults.
 DEFAULT_W = (100.0, 100.0, 20.0, 1.0)
@@ -510,6 +514,12 @@ class ControllerConfig:
     )
     shadow_estimator: Flag = param(
         False, "run the other NSS setting alongside (Fig. 6 from one run)"
+    )
+    estimator_mode: Literal["adaptive", "oracle", "nominal"] = param(
+        "adaptive",
+        "what drives the allocation: the estimate (adaptive), the true effectiveness from the "
+        "in-process loop (oracle: perfect fault detection; flies as nominal over MAVLink) or "
+        "lam_hat held at 1 (nominal)",
     )
     position: PositionConfig = param(
         default_factory=PositionConfig, description="position loop eqs. (6)-(7) (table below)"
