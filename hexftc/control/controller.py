@@ -409,7 +409,7 @@ class Controller:
         if below >= 1.0 and abs(self.nav.velocity_ned_m_s[2]) < 0.2:
             if self._landed_since_us is None:
                 self._landed_since_us = now
-            elif now - self._landed_since_us >= round(self.cfg.sensor_loss.landed_after_s * 1e6):
+            elif now - self._landed_since_us >= self._landed_after_us:
                 self.nav_mode = "landed"
                 self._event(now, "landed", "landed: motors off", "critical")
         else:
