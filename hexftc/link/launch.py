@@ -98,6 +98,10 @@ def _stop(proc: subprocess.Popen, sig=signal.SIGTERM, timeout_s: float = 15.0) -
     return proc.returncode
 
 
+def _event_time(e) -> float:
+    return e.get("t_s", 0.0) if isinstance(e, dict) else 0.0
+
+
 def _read_json(path: Path) -> dict:
     try:
         return json.loads(path.read_text())

@@ -52,13 +52,26 @@ def parse(msg) -> Cmd:
                lat, lon, msg.param7, None, p5, p6)  # fmt: skip
 
 
+# MAV_CMD_INJECT_FAILURE on a sensor unit -> `SensorSuite` faults (instance ignored: one each)
+SENSOR_UNITS = {m2.FAILURE_UNIT_SENSOR_GPS: "gps", m2.FAILURE_UNIT_SENSOR_BARO: "baro"}
+SENSOR_TYPES = {
+    m2.FAILURE_TYPE_OK: "ok",
+    m2.FAILURE_TYPE_OFF: "off",
+    m2.FAILURE_TYPE_STUCK: "freeze",
+}
+
+
 def inject_failure(node, c: Cmd) -> int:
     """MAV_CMD_INJECT_FAILURE: param1 unit, param2 type, param3 instance (0 = all).
-    FAILURE_UNIT_SYSTEM_MOTOR with FAILURE_TYPE_OK (effectiveness 1) / OFF (0)."""
+    FAILURE_UNIT_SYSTEM_MOTOR with FAILURE_TYPE_OK (effectiveness 1) / OFF (0); units GPS and
+    barometer with OK (clears) / OFF / STUCK (sensor faults of `SensorSuite`)."""
     if not all(math.isfinite(x) for x in (c.p1, c.p2, c.p3)):
         node.drop("bad_command_param")
         return m2.MAV_RESULT_DENIED
     unit, ftype, inst = int(c.p1), int(c.p2), int(c.p3)
+    sensor = SENSOR_UNITS.get(unit)
+    if sensor is not None:
+        return _inject_sensor_failure(node, sensor, SENSOR_TYPES.get(ftype))
     if (
         unit != m2.FAILURE_UNIT_SYSTEM_MOTOR
         or ftype not in (m2.FAILURE_TYPE_OK, m2.FAILURE_TYPE_OFF)
@@ -70,6 +83,18 @@ def inject_failure(node, c: Cmd) -> int:
     for r in rotors:
         node.set_rotor(r, value, f"INJECT_FAILURE motor {inst} {'OK' if value else 'OFF'}")
     node.statustext(f"plant: failure injected, motor {inst} {'OK' if value else 'OFF'}")
+    return m2.MAV_RESULT_ACCEPTED
+
+
+def _inject_sensor_failure(node, sensor: str, kind: str | None) -> int:
+    sensors = node.sensors
+    if kind is None or not hasattr(sensors, "set_fault"):
+        return m2.MAV_RESULT_UNSUPPORTED
+    if kind == "ok":
+        sensors.clear_fault(sensor, source="gcs")
+    else:
+        sensors.set_fault(sensor, kind, source="gcs")
+    node.statustext(f"plant: failure injected, {sensor} {kind}")
     return m2.MAV_RESULT_ACCEPTED
 
 

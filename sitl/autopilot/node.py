@@ -697,6 +697,8 @@ class PlantNode:
                 "battery_remaining_pct": self.battery.remaining_pct,
             },
         }
+        # sensor-fault windows (scenario and ground station), merged into summary.json by launch
+        d["events"] = [*d.get("events", ()), *getattr(self.sensors, "events", ())]
         if not self.lockstep:
             d["sensor_tick_lateness_ms"] = self.tick_late_s.summary_ms()
             d["sensor_ticks_late_over_1ms"] = self.tick_late_s.count_over(1e-3)
