@@ -18,7 +18,8 @@ False)`, the campaigns): the same summary from 30 floats per row.
 Process events (`meta["events"]`: dicts t_s, source, kind, detail from the sensor suite, the
 controller and the plant) give "sensor_faults" (windows t0_s, t1_s, sensor, kind, with what the
 vehicle did in them) and "failsafes" (every other event: activations and recoveries, in time
-order). Without events, the windows come from the scenario's [[sensor_faults]].
+order; ground-station commands, parameters and mission progress are records, kept in
+"event_log" only). Without events, the windows come from the scenario's [[sensor_faults]].
 """
 
 from __future__ import annotations
@@ -33,6 +34,12 @@ import numpy as np
 EVENT_WINDOW_S = 15.0
 SENSOR_FAULT_POST_S = 5.0  # a sensor-fault window is measured until this long after its end
 WINDOW_KINDS = ("sensor_fault", "sensor_fault_end")
+# Flight records, not failsafes: ground-station commands and parameters, rotor faults (their own
+# "events"), the navigator's arming, modes and mission progress. They stay in "event_log".
+RECORD_KINDS = (
+    "command", "param", "rotor_fault", "armed", "disarmed", "home", "mode", "takeoff",
+    "reposition", "liftoff", "mission_start", "mission_item", "item_reached", "mission_complete",
+)
 _DETECTS = {"gps": ("gps_", "no_gps"), "baro": ("baro_",), "imu": ("imu_",)}
 RECOVERY_RADIUS_M = 0.5
 FINAL_WINDOW_S = 2.0  # `final_error_m`: the largest error over the event window's last 2 s
@@ -189,7 +196,7 @@ def summarize(tr: dict, scenario, meta: dict) -> dict:
     out["failsafes"] = [
         {k: e.get(k) for k in ("t_s", "source", "kind", "detail")}
         for e in (events or ())
-        if e.get("kind") not in WINDOW_KINDS
+        if e.get("kind") not in WINDOW_KINDS + RECORD_KINDS
     ]
     ref_ok = np.all(np.isfinite(tr["pos_ref_ned_m"]), axis=1) if len(t) else np.zeros(0, bool)
     landed = [e["t_s"] for e in (events or ()) if e.get("kind") == "landed"]
