@@ -36,9 +36,9 @@ SENSOR_FAULT_POST_S = 5.0  # a sensor-fault window is measured until this long a
 WINDOW_KINDS = ("sensor_fault", "sensor_fault_end")
 # Flight records, not failsafes: ground-station commands and parameters, rotor faults (their own
 # "events"), the navigator's arming, modes and mission progress. They stay in "event_log".
-RECORD_KINDS = (
-    "command", "param", "rotor_fault", "armed", "disarmed", "home", "mode", "takeoff",
-    "reposition", "liftoff", "mission_start", "mission_item", "item_reached", "mission_complete",
+RECORD_KINDS = tuple(
+    "command param rotor_fault armed disarmed home mode takeoff reposition liftoff"
+    " mission_start mission_item item_reached mission_complete".split()
 )
 _DETECTS = {"gps": ("gps_", "no_gps"), "baro": ("baro_",), "imu": ("imu_",)}
 RECOVERY_RADIUS_M = 0.5
