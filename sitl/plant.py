@@ -19,7 +19,8 @@ with the command held over a `step()` call, so the motor state is included exact
 stage uses u(tau) = u_cmd + (u_0 - u_cmd) exp(-tau / T_act), the exact solution at the stage's
 time. Rotor drag depends on sqrt(u); its coefficients are exact at the stage times 0 and h and
 averaged between them for the two h/2 stages (an O(h^2 / T_act^2) relative error on a small
-force). The quaternion is renormalised after each RK4 step. The wind is sampled once per RK4 step.
+force). The quaternion is renormalised after each RK4 step. The wind is sampled once per RK4 step,
+before it, from its start state (sitl/wind.py's Dryden cores, called by the substep kernel).
 
 Ground (NED z = ground_z_m, z > ground is below): in contact the net downward acceleration is
 cancelled (normal reaction, part of the specific force), z is clamped, downward velocity killed,
@@ -31,9 +32,10 @@ whenever the tilt passes 90 deg (R_33 < 0), in the air or on the ground.
 One source (hexftc.model.jit): the physics is scalar cores (`_deriv_core`, `_rk4_core`, ...) and
 the substep loop is one kernel (`_run`, entered through `_step` with the command shaping eq. (15)),
 compiled by numba or run unchanged by CPython (HEXFTC_JIT=0), on the flat buffers `_P`
-(parameters) and `_W` (state and work). `Plant.step` calls the kernel the same way in both modes;
-the kernel returns where Python is needed: before each substep in wind (the Dryden noise is
-sampled in Python) and at a substep that touches the ground or changes the tilt state (contact,
+(parameters) and `_W` (state and work), with the wind's buffers (`sitl.wind`: its state `D`
+and the white noise `N`, topped up by the shell before a step). `Plant.step` calls the kernel the
+same way in both modes, once per step in the air, in still air and in wind alike; the kernel
+returns early only at a substep that touches the ground or changes the tilt state (contact,
 friction and events in Python, then the kernel resumes). Both modes give bit-identical numbers
 (tests/test_jit_plant.py).
 """
@@ -48,7 +50,8 @@ import numpy as np
 from hexftc.model import jit
 from hexftc.model.rotation import rot_from_quat
 from hexftc.model.vehicle import G_M_S2, N_ROTORS, Vehicle
-from sitl.wind import Wind
+from sitl.wind import _D as _WIND_D
+from sitl.wind import Wind, airspeed_core, dryden_step
 
 
 @dataclass(frozen=True)
@@ -277,7 +280,7 @@ _P = jit.layout(
     lam=6,  # effectiveness eq. (14)
     kl=6,  # k_D lambda_i, N s/m
     z_ground=1,  # ground_z_m (NED, m)
-    per_substep=1,  # 1.0: one substep per kernel call (in wind: sampled in Python between them)
+    turbulent=1,  # 1.0: the Dryden wind is sampled before each substep (sitl.wind.dryden_step)
     eager=1,  # 1.0: the outputs at the step's end in the kernel call (else when first read)
 )
 # State and work. First what the accessors read (the compiled path's list copy is the first
@@ -337,12 +340,14 @@ def _shape_command(W, P, ub):
     W[_W.e] = 1.0
 
 
-def _substeps(W, P, m, contact, tilted):
+def _substeps(W, P, D, N, m, contact, tilted):
     """Up to m RK4 substeps of h, the motor state exact at each stage time; returns how many.
 
     contact: on the ground; tilted: R_33 < 0 now. Stops before committing a substep that ends at
     or below the ground, starts in contact, or changes the tilt state: that one is left in
-    s_new, e_new, drag_new (pending = 1) for the shell, which commits it.
+    s_new, e_new, drag_new (pending = 1) for the shell, which commits it. With turbulence, the
+    wind over each substep is drawn first (D, N: sitl.wind's buffers), from the substep's start
+    state and the wind of the one before; without, the wind in W stays as it is.
     """
     K, R = P[_P.K : _P.K + 22], P[_P.R : _P.R + 18]
     kl, z_ground = P[_P.kl : _P.kl + 6], P[_P.z_ground]
@@ -363,6 +368,7 @@ def _substeps(W, P, m, contact, tilted):
     o = _W.wind
     wind = (W[o], W[o + 1], W[o + 2])
     t, e0 = W[_W.t], W[_W.e]
+    turbulent = P[_P.turbulent] != 0.0
     settled = P[_P.k_D] == 0.0 or (  # drag sums constant over the step
         du[0] == 0.0 and du[1] == 0.0 and du[2] == 0.0
         and du[3] == 0.0 and du[4] == 0.0 and du[5] == 0.0
@@ -370,6 +376,9 @@ def _substeps(W, P, m, contact, tilted):
     W[_W.pending] = 0.0
     k = 0
     while k < m:
+        if turbulent:  # airspeed against the last wind; altitude above the ground
+            va = airspeed_core(D, s[3], s[4], s[5])
+            wind = dryden_step(D, N, h, va, z_ground - s[2])
         em, e1 = e0 * e_half, e0 * e_full
         if settled:
             drag_m = drag1 = drag0
@@ -400,6 +409,7 @@ def _substeps(W, P, m, contact, tilted):
         k += 1
     W[o_s : o_s + 13] = s
     W[o_dr : o_dr + 4] = drag0
+    W[_W.wind : _W.wind + 3] = wind
     W[_W.t] = t
     W[_W.e] = e0
     return k
@@ -425,12 +435,11 @@ def _outputs(W, P, contact):
         W[o + i] = math.sqrt(u[i])
 
 
-def _run(W, P, n_left, contact, tilted):
-    """The substep loop kernel: `_substeps` (all n_left, or one with per_substep), then, when the
-    step's last is done, the motor state at its end and (eager) the outputs. Returns the number
-    of substeps done: fewer than asked at an event (pending) or per_substep."""
-    m = 1 if P[_P.per_substep] != 0.0 and n_left > 1 else n_left
-    k = _substeps(W, P, m, contact, tilted) if m > 0 else 0
+def _run(W, P, D, N, n_left, contact, tilted):
+    """The substep loop kernel: `_substeps` of the n_left, then, when the step's last is done,
+    the motor state at its end and (eager) the outputs. Returns the number of substeps done:
+    fewer than asked at an event (pending)."""
+    k = _substeps(W, P, D, N, n_left, contact, tilted) if n_left > 0 else 0
     if k == n_left:
         e, o_u, o_c, o_d = W[_W.e], _W.u, _W.u_cmd, _W.du
         for i in range(6):
@@ -440,10 +449,10 @@ def _run(W, P, n_left, contact, tilted):
     return k
 
 
-def _step(W, P, ub, n, contact, tilted):
+def _step(W, P, D, N, ub, n, contact, tilted):
     """A step()'s first kernel call: eq. (15) from the commands ub (6), then `_run` of its n."""
     _shape_command(W, P, ub)
-    return _run(W, P, n, contact, tilted)
+    return _run(W, P, D, N, n, contact, tilted)
 
 
 # The compiled path: twins of these functions (the same code) calling each other compiled, the
@@ -545,6 +554,13 @@ class Plant:
         self._compiled = jit.use_jit()
         self._kernels = _COMPILED if self._compiled else _PURE
         self._P = self._params(veh)
+        # the wind's buffers (state D, noise N) shared with it; placeholders in still air
+        if self._wind is not None:
+            self._D, self._N = self._wind.buffers(self._compiled)
+        else:
+            self._D = jit.new_buffer(_WIND_D, self._compiled)
+            self._N = jit.new_buffer(_WIND_D, self._compiled)
+        self._turbulent = self._wind is not None and self._wind.turbulent
         self._W = self._work([px, py, pz, vx, vy, vz, *q, wx, wy, wz], u0)
         self._ub = np.zeros(N_ROTORS) if self._compiled else None  # commands for numba
         self._stale = None if self._compiled else self._W  # `_values` after W changed: _vals
@@ -569,7 +585,7 @@ class Plant:
         P[_P.lam : _P.lam + 6] = self._lam
         P[_P.kl : _P.kl + 6] = [self._kD * lam for lam in self._lam]  # k_D lambda_i, N s/m
         P[_P.z_ground] = self._ground_z_m
-        P[_P.per_substep] = 0.0 if self._wind is None else 1.0
+        P[_P.turbulent] = 1.0 if self._wind is not None and self._wind.turbulent else 0.0
         # a compiled call makes the outputs for ~0.3 us; under CPython they wait to be read
         self._eager_outputs = self._compiled
         P[_P.eager] = 1.0 if self._eager_outputs else 0.0
@@ -687,30 +703,18 @@ class Plant:
             self._h = (h, self.T_act_s)
 
     def _substep_loop(self, ub, n: int, h: float) -> None:
-        """n substeps of h: kernel calls, and between them what needs Python (the wind sample
-        before each substep in wind; contact and events at a substep the kernel left)."""
+        """n substeps of h: one kernel call, and more only after a substep the kernel left to
+        Python (contact and events). With turbulence the noise for the n substeps (5 normals
+        each) is reserved first; the kernel draws the wind before each substep."""
         k_step, k_run, _ = self._kernels
-        W, P = self._W, self._P
-        if self._wind is not None:
-            self._sample_wind(h)
-        done = k_step(W, P, ub, n, self._on_ground, self._tilted)
-        while done < n:  # stopped early: one substep per call in wind, or an event
+        W, P, D = self._W, self._P, self._D
+        N = self._wind.reserve(5 * n) if self._turbulent else self._N
+        done = k_step(W, P, D, N, ub, n, self._on_ground, self._tilted)
+        while done < n:  # stopped early at an event
             if W[_W.pending] != 0.0:  # substep `done` reached the ground, is in contact or tilts
                 self._finish_substep(h)
                 done += 1
-            if self._wind is not None and done < n:
-                self._sample_wind(h)
-            done += k_run(W, P, n - done, self._on_ground, self._tilted)  # n - done may be 0
-
-    def _sample_wind(self, h: float) -> None:
-        """The wind over the next substep, from the state and wind of the one before."""
-        v = self._all()
-        o = _W.s
-        w_old = v[_W.wind : _W.wind + 3]
-        airspeed = math.sqrt(
-            (v[o + 3] - w_old[0]) ** 2 + (v[o + 4] - w_old[1]) ** 2 + (v[o + 5] - w_old[2]) ** 2
-        )
-        self._W[_W.wind : _W.wind + 3] = self._wind.step(h, airspeed, self.ground_z_m - v[o + 2])
+            done += k_run(W, P, D, N, n - done, self._on_ground, self._tilted)  # may be 0
 
     def _finish_substep(self, h: float) -> None:
         """The substep the kernel left (s_new): ground contact, commit, then the tilt event."""

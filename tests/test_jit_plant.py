@@ -1,10 +1,11 @@
 """Compiled plant step (numba) against the same source under CPython: same numbers, same events.
 
 `Plant.step` calls one kernel source (`_step`, then `_run` to resume) in both modes: all of a
-step's substeps in one call in the air without wind; one substep per call in wind (sampled in
-Python); stopping at a substep that touches the ground or changes the tilt state (finished in
-Python). Every comparison here is exact: the kernels do the same IEEE operations in the same
-order (no fastmath, no exp/log in the kernels).
+step's substeps in one call in the air, in still air and in wind (the Dryden cores of
+sitl/wind.py run inside the kernel); stopping at a substep that touches the ground or changes
+the tilt state (finished in Python). Every comparison here is exact: the kernels do the same IEEE
+operations in the same order (no fastmath; the wind's exp, expm1 and pow are libm's on both
+paths).
 """
 
 from __future__ import annotations
@@ -84,7 +85,7 @@ def _count_kernel(p: Plant) -> dict:
 
         return call
 
-    p._kernels = (counted("step", step, 3), counted("run", run, 2), outputs)
+    p._kernels = (counted("step", step, 5), counted("run", run, 4), outputs)
     return counts
 
 
@@ -232,17 +233,32 @@ def test_random_flight_with_rotor_faults_is_bit_identical(monkeypatch, vehicle):
     assert set(counts) == {("step", m, m) for m in (1, 3, 5)}  # (dt of 1, 2.5, 3, 4.7 ms)
 
 
-def test_wind_and_turbulence_take_the_python_loop_and_stay_identical(monkeypatch):
-    wind = {"mean_ned_m_s": (3.0, -1.0, 0.2), "turbulence_sigma_m_s": 1.0}
+@pytest.mark.parametrize(
+    "wind",
+    [
+        {"mean_ned_m_s": (3.0, -1.0, 0.2), "turbulence_sigma_m_s": 1.0},  # 8785C low altitude
+        {"mean_ned_m_s": (0.0, 0.0, 0.0), "turbulence_sigma_m_s": 2.0, "length_scale_m": 7.0},
+        {"mean_ned_m_s": (-4.0, 2.0, 0.0)},  # mean wind only: no noise drawn
+    ],
+    ids=["low_altitude", "isotropic", "mean_only"],
+)
+def test_wind_and_turbulence_in_the_kernel_stay_identical(monkeypatch, wind):
     pure, fast = _pair(monkeypatch, seed=3, wind=wind, initial_position_ned_m=(0.0, 0.0, -20.0))
     counts = _count_kernel(fast)
     rng = np.random.default_rng(8)
     n = 1500
+    # 4500 substeps: the noise crosses a block (4096 steps of 5 normals) inside a step
     _fly(pure, fast, _random_commands(rng, fast.vehicle.u_bar_hover, n), _dts(n), {700: [(4, 0.5)]})
-    # wind: one substep per call (the Dryden noise sampled in Python in between), all in the air
-    assert {k for _, _, k in counts} <= {0, 1} and _calls(counts, "step") == n
-    assert _calls(counts, "run") > n
-    assert any(x != 0.0 for x in fast.wind_ned_m_s)
+    # a step is one kernel call that does all its substeps, the wind drawn inside; it resumes
+    # only after an event (the random commands tumble the vehicle a few times)
+    stops = _calls(counts, stopped=True)
+    assert _calls(counts, "step") == n and _calls(counts, "run") == stops < 20
+    assert fast.wind_ned_m_s.tolist() == list(fast._wind.wind_ned_m_s)
+    if "turbulence_sigma_m_s" in wind:
+        assert len({tuple(fast.wind_ned_m_s)}) == 1 and any(x != 0.0 for x in fast.wind_ned_m_s)
+        assert tuple(fast.wind_ned_m_s) != wind["mean_ned_m_s"]
+    else:
+        assert tuple(fast.wind_ned_m_s) == wind["mean_ned_m_s"]
 
 
 def test_landing_touchdown_rest_take_off_and_impact_crash(monkeypatch):

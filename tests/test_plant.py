@@ -494,6 +494,20 @@ def test_dryden_low_altitude_form():
     assert abs(x.mean(axis=0)).max() < 0.2 * sigma_uv
 
 
+def test_wind_noise_is_the_generator_stream_across_blocks():
+    """The noise buffer the kernel reads is the seed's stream of normals in order, whatever the
+    top-ups (one block, several blocks, an unread tail carried over)."""
+    w = Wind(mean_ned_m_s=(2.0, 0.0, 0.0), turbulence_sigma_m_s=1.0, seed=5)
+    stream = np.random.default_rng(5).standard_normal(5 + 5 * 4096 * 4)[5:]  # after x_0
+    np.testing.assert_array_equal(w.reserve(12), stream[: 5 * 4096])
+    for _ in range(4000):
+        w.step(0.001, 3.0, 20.0)
+    N = w.reserve(5 * 5000)  # the 480 unread normals, then two new blocks
+    assert len(N) == 480 + 2 * 5 * 4096
+    np.testing.assert_array_equal(N, stream[20000 : 20000 + len(N)])
+    assert w.reserve(5) is N
+
+
 def test_zero_turbulence_is_the_mean_wind():
     w = Wind(mean_ned_m_s=(1.0, -2.0, 0.5))
     assert w.step(0.01, 3.0, 10.0) == (1.0, -2.0, 0.5)

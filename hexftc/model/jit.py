@@ -45,6 +45,7 @@ KERNEL_SOURCES = (
     "hexftc/control/attitude.py",
     "hexftc/control/position.py",
     "sitl/plant.py",
+    "sitl/wind.py",
 )
 
 
