@@ -183,28 +183,41 @@ class MetricsRecorder:
 
     Reads a `sitl.plant.Plant` through `trace_tuple()` (layout in its docstring: position 0:3,
     quaternion 6:10, body rates 10:13, lambda 13:19) and the controller as `controller_row`.
+    A row goes into a Python list first (list.extend of the tuples: ~4x cheaper per row than
+    array.extend), moved into the flat array every `_CHUNK` floats (array.fromlist, one C loop),
+    so memory stays ~240 bytes per row.
     """
 
     _WIDTH = sum(n for _, n in METRIC_KEYS)
+    _CHUNK = 30 * 1024  # floats held as Python objects at most (~1 MB)
 
     def __init__(self) -> None:
         self._buf = array.array("d")
+        self._rows: list[float] = []
+        self._ext, self._app = self._rows.extend, self._rows.append
 
     def append(self, plant, ctrl, t_s: float, sensors) -> None:
         v = plant.trace_tuple()
-        b = self._buf
-        b.append(t_s)
-        b.extend(v[0:3])
-        b.extend(v[6:19])
-        b.extend(ctrl.position.x_d if ctrl.position_started else _NAN3)
-        b.extend(ctrl.lam_hat.tolist())
-        b.append(ctrl.step_time_us)
-        b.extend(sensors.gps_error_ned_m)
+        ext = self._ext
+        self._app(t_s)
+        ext(v[0:3])
+        ext(v[6:19])
+        ext(ctrl.position.x_d if ctrl.position_started else _NAN3)
+        ext(ctrl.lam_hat.tolist())
+        self._app(ctrl.step_time_us)
+        ext(sensors.gps_error_ned_m)
+        if len(self._rows) >= self._CHUNK:
+            self._flush()
+
+    def _flush(self) -> None:
+        self._buf.fromlist(self._rows)
+        self._rows.clear()
 
     def __len__(self) -> int:
-        return len(self._buf) // self._WIDTH
+        return (len(self._buf) + len(self._rows)) // self._WIDTH
 
     def arrays(self) -> dict[str, np.ndarray]:
+        self._flush()
         a = np.frombuffer(self._buf, dtype=np.float64).reshape(-1, self._WIDTH)
         out, i = {}, 0
         for key, n in METRIC_KEYS:
