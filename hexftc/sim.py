@@ -53,6 +53,7 @@ def run(
     controller_overrides: dict | None = None,
     warm: bool = True,
     trace: bool = True,
+    provenance_base: dict | None = None,
 ):
     """Fly `scenario` in process. Returns (trace arrays, summary dict); writes them if out_dir.
 
@@ -62,6 +63,8 @@ def run(
     returned as the trace; the flight and the summary's numbers are the same.
     With `[controller] estimator_mode = "oracle"` the loop gives the controller the scenario's
     true effectiveness at each fault (`set_effectiveness_oracle`).
+    `provenance_base`: `provenance.base()` (code, packages, machine) collected once by a
+    caller that flies many runs in one process (a campaign worker: git takes 30-150 ms a run).
     """
     seed = scenario.seed if seed is None else int(seed)
     overrides = dict(controller_overrides or {})
@@ -92,7 +95,11 @@ def run(
     prog = _Progress(duration, sys.stderr.isatty() if progress is None else progress)
     crash_t = None
     first_use_s = warm_up(scenario) if warm else 0.0  # kernel loading: not in the wall time
-    prov = provenance.collect(scenario, seed, ctrl.cfg)  # git, versions: not in the wall time
+    if provenance_base is None:  # git, versions: not in the wall time
+        prov = provenance.collect(scenario, seed, ctrl.cfg)
+    else:
+        parts = provenance.plant_part(scenario, seed), provenance.controller_part(ctrl.cfg)
+        prov = provenance.merge(provenance_base, *parts)
     pacer = GcPacer()  # no cyclic-GC pass inside a step (the trace lists grow all run)
     wall0 = time.perf_counter()
     for k in range(n_steps + 1):

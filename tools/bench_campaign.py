@@ -6,7 +6,13 @@ Usage: .venv/bin/python tools/bench_campaign.py [--spec FILE] [--sample N] [--fu
 1. speed-up: an even sample of N cases of the spec (every k-th case, so the mix of faults,
    crashes, estimators is the spec's) is flown with each --workers count on the local pool,
    results kept in memory; wall time from the first submission to the last result (pool start
-   and the workers' kernel loading included: what a user waits for).
+   and the workers' kernel loading included: what a user waits for). From the workers'
+   timelines (each result's pid, start and wall_s): the start-up (pool start and kernel
+   loading, until a worker's first case starts), the workers' busy fraction, the mean gap
+   between two cases of a worker (result hand-over and the parent's handling), the tail (the
+   first idle worker to the end), the parent's CPU time; and the CPU time per case (what other
+   jobs on the machine do not inflate much), from which the wall time on otherwise idle cores
+   is projected: start-up + sum(cpu_s) / workers.
 2. --full DIR: the whole spec with `hexftc campaign SPEC --out DIR` (the user's command,
    report included); DIR must not hold results of it (or the cases are skipped).
 
@@ -69,13 +75,15 @@ def sample_speed(spec_path: Path, n: int, workers: list[int]) -> dict:
     for w in workers:
         load0 = _load()
         sink = _Collect()
-        t0 = time.perf_counter()
+        t0, m0, p0 = time.perf_counter(), time.monotonic(), time.process_time()
         with Stopper() as stop:
             run_local(sample, w, sink, stop)
         wall = time.perf_counter() - t0
+        parent_cpu = time.process_time() - p0
         sim_s = sum(r["summary"]["duration_s"] for _, r in sink.results)
         case_s = sum(r["wall_s"] for _, r in sink.results)
         cpu_s = sum(r["cpu_s"] for _, r in sink.results)
+        tl = _timeline([r for _, r in sink.results], m0, wall)
         run = {
             "workers": w,
             "wall_s": wall,
@@ -86,6 +94,10 @@ def sample_speed(spec_path: Path, n: int, workers: list[int]) -> dict:
             "realtime_factor": sim_s / wall,
             "mean_case_wall_s": case_s / max(1, len(sink.results)),
             "mean_case_cpu_s": cpu_s / max(1, len(sink.results)),
+            "median_case_cpu_s": _median([r["cpu_s"] for _, r in sink.results]),
+            "parent_cpu_s": parent_cpu,
+            **tl,
+            "idle_projection_s": tl["startup_s"] + cpu_s / w,
             "load_before": load0,
             "load_after": _load(),
         }
@@ -94,14 +106,22 @@ def sample_speed(spec_path: Path, n: int, workers: list[int]) -> dict:
             f"  {w} worker(s): {run['flights']} flights ({sim_s:.0f} s flown) in {wall:.1f} s: "
             f"{run['flights_per_s']:.2f} flights/s, {run['realtime_factor']:.0f}x real time, "
             f"{run['mean_case_wall_s']:.2f} s per case in a worker "
-            f"({run['mean_case_cpu_s']:.2f} s CPU); load {load0} -> "
-            f"{run['load_after']}",
+            f"({run['mean_case_cpu_s']:.3f} s CPU, median {run['median_case_cpu_s']:.3f}); "
+            f"load {load0} -> {run['load_after']}\n"
+            f"    start-up {tl['startup_s']:.2f} s, workers busy {100 * tl['busy']:.0f} %, gap "
+            f"between cases {1e3 * tl['mean_gap_s']:.1f} ms, tail {tl['tail_s']:.2f} s, parent "
+            f"CPU {parent_cpu:.2f} s; on idle cores: {run['idle_projection_s']:.1f} s",
             flush=True,
         )
     if len(out["runs"]) >= 2:
         a, b = out["runs"][0], out["runs"][-1]
         out["speedup"] = a["wall_s"] / b["wall_s"]
-        print(f"  speed-up {a['workers']} -> {b['workers']} workers: {out['speedup']:.2f}x")
+        out["speedup_idle_projection"] = a["idle_projection_s"] / b["idle_projection_s"]
+        print(
+            f"  speed-up {a['workers']} -> {b['workers']} workers: {out['speedup']:.2f}x wall "
+            f"(at the loads above); {out['speedup_idle_projection']:.2f}x projected on idle "
+            "cores (start-up + CPU time / workers)"
+        )
         full = out["cases_in_spec"] / b["flights_per_s"]
         out["projected_full_s"] = full
         print(f"  projected whole spec with {b['workers']} workers: {full:.0f} s")
@@ -109,9 +129,37 @@ def sample_speed(spec_path: Path, n: int, workers: list[int]) -> dict:
         out["projected_full_cpu_bound_s"] = cpu
         print(
             f"  ... on an otherwise idle machine (CPU time per case, {b['workers']} cores): "
-            f"{cpu:.0f} s"
+            f"{cpu:.0f} s (+ {b['startup_s']:.1f} s start-up)"
         )
     return out
+
+
+def _median(xs: list) -> float:
+    xs = sorted(xs)
+    n = len(xs)
+    return 0.0 if not n else (xs[n // 2] if n % 2 else 0.5 * (xs[n // 2 - 1] + xs[n // 2]))
+
+
+def _timeline(results: list[dict], m0: float, wall: float) -> dict:
+    """Start-up, busy fraction, gaps and tail from the results' (pid, t0, wall_s)."""
+    by_pid: dict = {}
+    for r in results:
+        by_pid.setdefault(r["pid"], []).append((r["t0"] - m0, r["wall_s"]))
+    if not by_pid:
+        return {"startup_s": 0.0, "busy": 0.0, "mean_gap_s": 0.0, "tail_s": 0.0, "pids": 0}
+    gaps, ends = [], []
+    for cases in by_pid.values():
+        cases.sort()
+        gaps += [b[0] - (a[0] + a[1]) for a, b in zip(cases, cases[1:], strict=False)]
+        ends.append(cases[-1][0] + cases[-1][1])
+    busy = sum(w for cases in by_pid.values() for _, w in cases)
+    return {
+        "startup_s": min(c[0][0] for c in by_pid.values()),
+        "busy": busy / (len(by_pid) * wall),
+        "mean_gap_s": sum(gaps) / len(gaps) if gaps else 0.0,
+        "tail_s": max(ends) - min(ends),
+        "pids": len(by_pid),
+    }
 
 
 def full_run(spec_path: Path, out_dir: Path, workers: int) -> dict:

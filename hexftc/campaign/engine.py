@@ -18,6 +18,7 @@ SIGTERM, abandon the cases in flight at once.
 from __future__ import annotations
 
 import multiprocessing
+import os
 import signal
 import sys
 import threading
@@ -29,16 +30,21 @@ from concurrent.futures.process import BrokenProcessPool
 
 MAX_ATTEMPTS = 3  # local pool: a case in flight when the pool broke this often is an error
 _WARM = False  # this process has loaded the kernels
+_PROVENANCE = None  # this process's code, packages and machine (`provenance.base()`)
 
 
 def _warm(toml_text: str) -> None:
-    global _WARM
+    """Once per worker process: load the kernels, and collect the provenance's base (git and
+    package versions: 30-150 ms a case otherwise; the code a worker runs is what it loaded)."""
+    global _WARM, _PROVENANCE
     if _WARM:
         return
+    from hexftc.outputs import provenance
     from hexftc.warmup import warm_up
     from sitl.scenario import parse_scenario
 
     warm_up(parse_scenario(tomllib.loads(toml_text), name="warm-up"))
+    _PROVENANCE = provenance.base()
     _WARM = True
 
 
@@ -54,22 +60,33 @@ def init_worker(warm_toml: str | None = None) -> None:
 def run_case(case_id: str, toml_text: str, sha256: str) -> dict:
     """Fly one case file's text exactly as `hexftc sim` flies the file (no full trace, no
     shadow estimator: neither changes the flight). Returns {case_id, case_sha256, summary,
-    wall_s, cpu_s}; both exclude the kernel loading of the worker's first case (cpu_s, the
-    process's CPU time, is what a loaded machine does not inflate)."""
+    wall_s, cpu_s, pid, t0}; wall_s and cpu_s exclude the kernel loading of the worker's first
+    case (cpu_s, the process's CPU time, is what a loaded machine does not inflate); pid and t0
+    (time.monotonic() at the start: the same clock in every process of this machine) place the
+    case on the worker's timeline (tools/bench_campaign.py)."""
     from hexftc import sim
     from hexftc.outputs.metrics import jsonable
     from sitl.scenario import parse_scenario
 
     _warm(toml_text)
-    c0, t0 = time.process_time(), time.perf_counter()
+    c0, t0, m0 = time.process_time(), time.perf_counter(), time.monotonic()
     scenario = parse_scenario(tomllib.loads(toml_text), name=case_id)
-    _, summary = sim.run(scenario, shadow_estimator=False, progress=False, warm=False, trace=False)
+    _, summary = sim.run(
+        scenario,
+        shadow_estimator=False,
+        progress=False,
+        warm=False,
+        trace=False,
+        provenance_base=_PROVENANCE,
+    )
     return {
         "case_id": case_id,
         "case_sha256": sha256,
         "summary": jsonable(summary),
         "wall_s": time.perf_counter() - t0,
         "cpu_s": time.process_time() - c0,
+        "pid": os.getpid(),
+        "t0": m0,
     }
 
 
