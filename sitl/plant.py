@@ -314,6 +314,7 @@ _N_PUBLIC = _W.wind + 3
 _T, _STATE, _SF = _W.t, slice(_W.s, _W.s + 13), slice(_W.sf, _W.sf + 3)
 _OMEGA_DOT, _TRACE_TAIL = slice(_W.deriv + 7, _W.deriv + 10), slice(_W.rotor, _W.wind + 3)
 _ZERO4 = (0.0, 0.0, 0.0, 0.0)
+_F64 = np.dtype(np.float64)
 _ZERO6 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 # The kernels read constants through slices (a view under numba, a copy under CPython) and never
 # write through one; they write by slice assignment from tuples (a copy into W in both).
@@ -450,7 +451,11 @@ def _run(W, P, D, N, n_left, contact, tilted):
 
 
 def _step(W, P, D, N, ub, n, contact, tilted):
-    """A step()'s first kernel call: eq. (15) from the commands ub (6), then `_run` of its n."""
+    """A step()'s first kernel call: -1 if a command of ub (6) is not finite (nothing changed);
+    else eq. (15) from the commands, then `_run` of its n."""
+    for i in range(6):
+        if ub[i] - ub[i] != 0.0:  # NaN or +-inf
+            return -1
     _shape_command(W, P, ub)
     return _run(W, P, D, N, n, contact, tilted)
 
@@ -663,33 +668,30 @@ class Plant:
         n = max(1, math.ceil(dt_s / self.integration_step_s - 1e-9))
         h = dt_s / n
         self._motor_decay(h)
-        self._outputs_valid = False
-        self._substep_loop(ub, n, h)
+        valid, self._outputs_valid = self._outputs_valid, False
+        if not self._substep_loop(ub, n, h):  # the kernel refused a non-finite command
+            self._outputs_valid = valid
+            vals = ub.tolist() if type(ub) is np.ndarray else ub
+            i = next(i for i, x in enumerate(vals) if not math.isfinite(x))
+            raise ValueError(f"u_bar[{i}] (rotor {i + 1}) = {vals[i]!r} is not finite")
         self._outputs_valid = self._eager_outputs
         self._changed()
 
     def _checked_command(self, u_bar):
-        """u_bar as the kernel's eq. (15) takes it: 6 finite floats, a list (CPython) or a float64
-        array (compiled); ValueError naming the entry otherwise. A float64 (6,) array is the
-        fast path (the controller's output)."""
-        fast = type(u_bar) is np.ndarray and u_bar.dtype == np.float64 and u_bar.shape == (6,)
-        if fast:
-            ub = u_bar.tolist()
-        else:
-            try:
-                ub = list(map(float, u_bar))
-            except (TypeError, ValueError):
-                raise ValueError(f"u_bar = {u_bar!r} must be 6 numbers") from None
-            if len(ub) != N_ROTORS:
-                raise ValueError(f"u_bar has {len(ub)} entries, expected 6")
-        x0, x1, x2, x3, x4, x5 = ub
-        if (x0 + x1 + x2 + x3 + x4 + x5) * 0.0 != 0.0 and not all(map(math.isfinite, ub)):
-            i = next(i for i, x in enumerate(ub) if not math.isfinite(x))
-            raise ValueError(f"u_bar[{i}] (rotor {i + 1}) = {ub[i]!r} is not finite")
+        """u_bar as the kernel's eq. (15) takes it: 6 floats, a list (CPython) or a float64 array
+        (compiled); ValueError otherwise. A float64 (6,) array is the fast path (the
+        controller's output). Finiteness is the kernel's first check (`_step`: -1, nothing
+        changed), named by `step`."""
+        if type(u_bar) is np.ndarray and u_bar.dtype is _F64 and u_bar.shape == (6,):
+            return u_bar if self._compiled else u_bar.tolist()
+        try:
+            ub = list(map(float, u_bar))
+        except (TypeError, ValueError):
+            raise ValueError(f"u_bar = {u_bar!r} must be 6 numbers") from None
+        if len(ub) != N_ROTORS:
+            raise ValueError(f"u_bar has {len(ub)} entries, expected 6")
         if not self._compiled:
             return ub
-        if fast:
-            return u_bar
         self._ub[:] = ub
         return self._ub
 
@@ -702,19 +704,23 @@ class Plant:
             W[_W.h], W[_W.e_half], W[_W.e_full] = h, e_half, e_half * e_half
             self._h = (h, self.T_act_s)
 
-    def _substep_loop(self, ub, n: int, h: float) -> None:
+    def _substep_loop(self, ub, n: int, h: float) -> bool:
         """n substeps of h: one kernel call, and more only after a substep the kernel left to
         Python (contact and events). With turbulence the noise for the n substeps (5 normals
-        each) is reserved first; the kernel draws the wind before each substep."""
+        each) is reserved first; the kernel draws the wind before each substep. False: the
+        kernel refused a non-finite command (nothing changed)."""
         k_step, k_run, _ = self._kernels
         W, P, D = self._W, self._P, self._D
         N = self._wind.reserve(5 * n) if self._turbulent else self._N
         done = k_step(W, P, D, N, ub, n, self._on_ground, self._tilted)
+        if done < 0:
+            return False
         while done < n:  # stopped early at an event
             if W[_W.pending] != 0.0:  # substep `done` reached the ground, is in contact or tilts
                 self._finish_substep(h)
                 done += 1
             done += k_run(W, P, D, N, n - done, self._on_ground, self._tilted)  # may be 0
+        return True
 
     def _finish_substep(self, h: float) -> None:
         """The substep the kernel left (s_new): ground contact, commit, then the tilt event."""
