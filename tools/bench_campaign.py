@@ -72,6 +72,12 @@ def sample_speed(spec_path: Path, n: int, workers: list[int]) -> dict:
     k = max(1, len(cases) // n)
     sample = cases[::k][:n]
     out = {"spec": str(spec_path), "cases_in_spec": len(cases), "sample": len(sample), "runs": []}
+    out["forkserver_s"] = _start_forkserver()
+    print(
+        f"  forkserver started, kernels loaded in it: {out['forkserver_s']:.2f} s (once per "
+        "campaign process; not in the runs below, which fork their workers from it)",
+        flush=True,
+    )
     for w in workers:
         load0 = _load()
         sink = _Collect()
@@ -132,6 +138,20 @@ def sample_speed(spec_path: Path, n: int, workers: list[int]) -> dict:
             f"{cpu:.0f} s (+ {b['startup_s']:.1f} s start-up)"
         )
     return out
+
+
+def _start_forkserver() -> float:
+    """Start the local pool's forkserver with its preload (as `run_local` does) and wait until a
+    worker can fork from it; seconds taken. So every measured run starts from the same state."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    ctx = multiprocessing.get_context("forkserver")
+    ctx.set_forkserver_preload(["hexftc.campaign.preload"])
+    t0 = time.perf_counter()
+    with ProcessPoolExecutor(max_workers=1, mp_context=ctx) as ex:
+        ex.submit(os.getpid).result()
+    return time.perf_counter() - t0
 
 
 def _median(xs: list) -> float:

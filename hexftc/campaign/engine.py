@@ -132,6 +132,8 @@ def run_local(cases, workers: int, sink, stopper: Stopper) -> None:
     if not cases:
         return
     ctx = multiprocessing.get_context("forkserver")
+    # the workers fork from a forkserver that has loaded the kernels (ignored if it runs already)
+    ctx.set_forkserver_preload(["hexftc.campaign.preload"])
     queue = deque(cases)
     attempts: Counter = Counter()
     warm_toml = cases[0].toml
