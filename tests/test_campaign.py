@@ -640,3 +640,36 @@ def test_sigterm_abandons_the_cases_in_flight_and_leaves_whole_files(resume_refe
         assert {c: v for c, v in r.items() if c != "wall_s"} == {
             c: v for c, v in ref_rows[k].items() if c != "wall_s"
         }
+
+
+_FORKED_WARM = """
+import multiprocessing, sys
+from concurrent.futures import ProcessPoolExecutor
+
+def loaded():  # the compiled kernels a worker has before any initializer or case ran
+    from sitl import plant
+    return len(plant._STEP_J.signatures)
+
+if __name__ == "__main__":
+    ctx = multiprocessing.get_context("forkserver")
+    if sys.argv[1] == "preload":
+        ctx.set_forkserver_preload(["hexftc.campaign.preload"])
+    with ProcessPoolExecutor(1, mp_context=ctx) as ex:
+        print(ex.submit(loaded).result())
+"""
+
+
+def test_local_pool_workers_fork_from_a_forkserver_with_the_kernels_loaded(tmp_path):
+    pytest.importorskip("numba")
+    from hexftc.model import jit
+
+    if not jit.use_jit():
+        pytest.skip("numba off (HEXFTC_JIT=0)")
+    script = tmp_path / "forked.py"
+    script.write_text(_FORKED_WARM)
+    counts = {}
+    for mode in ("preload", "plain"):
+        r = subprocess.run([PY, str(script), mode], capture_output=True, text=True, cwd=ROOT)
+        assert r.returncode == 0, r.stderr
+        counts[mode] = int(r.stdout.strip())
+    assert counts == {"preload": 1, "plain": 0}  # the plant's step kernel, loaded in the server
