@@ -100,6 +100,29 @@ def add_controller_overrides(p: argparse.ArgumentParser, allocators) -> None:
     )
 
 
+def link_loss_timeout_s(text: str) -> float:
+    """Seconds without a companion command before the plant's failsafe (as [failsafe])."""
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not 0 < x <= 60:
+        raise argparse.ArgumentTypeError(f"{text!r} must be a time in seconds, > 0 and <= 60")
+    return x
+
+
+def add_failsafe(p: argparse.ArgumentParser) -> None:
+    """--link-loss-timeout: override the scenario's [failsafe] link_loss_timeout_s."""
+    p.add_argument(
+        "--link-loss-timeout",
+        type=link_loss_timeout_s,
+        default=None,
+        metavar="S",
+        help="real time: failsafe after S s without a companion command (default: the "
+        "scenario's [failsafe] link_loss_timeout_s, 0.3; docs/failsafes.md)",
+    )
+
+
 def add_gcs(p: argparse.ArgumentParser, default_url: str) -> None:
     p.add_argument(
         "--gcs",

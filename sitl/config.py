@@ -34,6 +34,7 @@ from hexftc.model.config import (
     schema,
 )
 from hexftc.model.vehicle import G_M_S2, N_ROTORS, Vehicle
+from sitl.fallback import FailsafeConfig
 
 DEFAULT_HOME_LLA = (47.397742, 8.545594, 488.0)  # PX4 SITL's default home (Zurich), deg/deg/m
 _D2R = math.pi / 180.0
@@ -232,6 +233,10 @@ class Scenario:
         (),
         "rotor effectiveness events ([[faults]], table below); one rotor twice at one time "
         "is refused",
+    )
+    failsafe: FailsafeConfig = param(
+        default_factory=FailsafeConfig,
+        description="link supervision and the plant's fallback landing (docs/failsafes.md)",
     )
     controller: dict[str, Any] = param(
         default_factory=dict,

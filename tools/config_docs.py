@@ -42,6 +42,7 @@ TABLES = {
     "faults": (sc.FaultEvent, "docs/scenarios.md"),
     "vehicle": (Vehicle, "docs/scenarios.md"),
     "sensors": (sc.SensorConfig, "docs/sensors.md"),
+    "failsafe": (sc.FailsafeConfig, "docs/failsafes.md"),
     "controller": (cc.ControllerConfig, "docs/configuration.md"),
     "position": (cc.PositionConfig, "docs/configuration.md"),
     "attitude": (cc.AttitudeConfig, "docs/configuration.md"),

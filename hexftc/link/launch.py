@@ -40,6 +40,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     cli_args.add_gcs(p, transport.DEFAULT_GCS_URL)
     cli_args.add_run_overrides(p)
     cli_args.add_port_base(p)
+    cli_args.add_failsafe(p)
     cli_args.add_controller_overrides(p, ALLOCATORS)
     p.add_argument("--no-figures", action="store_true", help="do not draw figures and report")
     cli_args.add_factory(p)
@@ -62,6 +63,8 @@ def _commands(args, out: Path) -> tuple[list[str], list[str]]:
         plant += ["--duration", repr(float(args.duration))]
     if args.seed is not None:
         plant += ["--seed", str(args.seed)]
+    if args.link_loss_timeout is not None:
+        plant += ["--link-loss-timeout", repr(float(args.link_loss_timeout))]
     comp = [py, "-m", "hexftc.link.companion", *common]
     comp += ["--trace", str(out / "companion_trace.npz")]
     comp += ["--stats", str(out / "companion_stats.json")]

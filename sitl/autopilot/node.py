@@ -34,9 +34,11 @@ from hexftc.link import transport, wire
 from hexftc.link.gcpacer import GcPacer
 from hexftc.model.geodesy import LocalFrame
 from hexftc.outputs import provenance
+from sitl.autopilot.failsafe import Failsafe
 from sitl.autopilot.services import LOCAL_TYPES, Services
 from sitl.autopilot.telemetry import Telemetry
 from sitl.build import CRASH_GRACE_S
+from sitl.fallback import FailsafeConfig
 
 m2 = wire.mavlink2
 PERIOD_S = wire.PERIOD_US * 1e-6
@@ -55,6 +57,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stats", default=None, help="write link statistics (.json) here")
     p.add_argument("--start-timeout", type=float, default=60.0, help="wait for companion, s")
     p.add_argument("--link-timeout", type=float, default=20.0, help="lockstep: give up, s")
+    cli_args.add_failsafe(p)
     cli_args.add_factory(p)
 
 
@@ -110,6 +113,9 @@ class PlantNode:
         self.last_gps = None
         self.services = Services(self)
         self.telemetry = Telemetry(self)
+        self.events: list[dict] = []  # {t_s, source, kind, detail}: failsafes, rejoins, ...
+        vehicle = getattr(self.plant, "vehicle", None)  # None: a stand-in plant, report only
+        self.failsafe = Failsafe(self, _failsafe_config(sc, args), vehicle)
         self.t_us = 0
         self.wall0 = time.perf_counter()
         self.gc = None  # GcPacer while the loop runs
@@ -180,6 +186,8 @@ class PlantNode:
             self.drop("companion_link_foreign_source")
             return
         self.companion_seen = True
+        now = time.perf_counter()
+        self.failsafe.on_message(now)
         t = msg.get_type()
         if t == "ACTUATOR_OUTPUT_STATUS":
             try:
@@ -193,9 +201,10 @@ class PlantNode:
                 return
             self.answer_time_us = tu
             self.u_bar = u
+            self.failsafe.on_command(now)
             sent = self.sent_wall.pop(tu, None)
             if sent is not None:
-                self.rtt_s.append(time.perf_counter() - sent)
+                self.rtt_s.append(now - sent)
             return
         ts = getattr(msg, "target_system", None)
         if ts is not None and ts == wire.SYSID and getattr(msg, "target_component", 0) in (0, 1):
@@ -219,6 +228,8 @@ class PlantNode:
         if tc == wire.COMPID_COMPANION or (
             t == "SET_POSITION_TARGET_LOCAL_NED" and tc in (0, wire.COMPID_PLANT)
         ):  # the companion is this vehicle's position controller
+            if t == "SET_POSITION_TARGET_LOCAL_NED":
+                self._note_target(msg)
             self.send_companion([bytes(msg.get_msgbuf())])
         elif tc == wire.COMPID_PLANT:
             self.services.handle(msg)
@@ -229,6 +240,13 @@ class PlantNode:
                 self.send_companion([bytes(msg.get_msgbuf())])
         else:
             self.drop("unknown_target_component")
+
+    def _note_target(self, msg) -> None:
+        """A ground station's position target on its way to the companion: now in force."""
+        try:
+            self.failsafe.note_target(*wire.msg_to_position_target(msg))
+        except wire.MavlinkInputError:
+            pass  # the companion refuses it too
 
     # ------------------------------------------------------------ PARAM / COMMAND
 
@@ -253,10 +271,11 @@ class PlantNode:
                 wire.COMPID_COMPANION,
             )
             packets.append(self.pack(msg, self.mav_c))
+            self.failsafe.note_target(c.position_ned_m, math.radians(c.yaw_rate_deg_s))
             ci += 1
         state[0], state[1] = fi, ci
 
-    def _sensor_packets(self, t_us: int, packets: list[bytes]) -> None:
+    def _sensor_packets(self, t_us: int, packets: list[bytes]) -> tuple:
         imu, att, gps = self.sensors.sample(self.plant, t_us)
         mav = self.mav_c
         if gps is not None:
@@ -268,6 +287,7 @@ class PlantNode:
             self._log(a)
             self._log(b)
         packets += (a, b)
+        return imu, att, gps
 
     # ------------------------------------------------------------ main loops
 
@@ -289,6 +309,7 @@ class PlantNode:
         self.statustext(f"plant: start ({'lockstep' if self.lockstep else 'real time'})")
         self.gc = GcPacer()
         self.wall0 = time.perf_counter()
+        self.failsafe.start(self.wall0)
         try:
             rc = self._run_lockstep() if self.lockstep else self._run_realtime()
         finally:
@@ -348,6 +369,7 @@ class PlantNode:
         t_resend = t_sent + RESEND_AFTER_S
         while self.answer_time_us != t_us:
             now = time.monotonic()
+            self.failsafe.lockstep_waiting(time.perf_counter(), now - t_sent)
             if self.stop:
                 self.exit_reason = "interrupted"
                 return False
@@ -364,6 +386,7 @@ class PlantNode:
                 t_resend = now + RESEND_AFTER_S
                 self.telemetry.heartbeat_if_due()
             self.poll(min(0.05, max(0.0, t_resend - now)))
+        self.failsafe.lockstep_answered(time.monotonic() - t_sent)
         return True
 
     def _run_realtime(self) -> int:
@@ -389,7 +412,8 @@ class PlantNode:
                 self.tick_late_s.append(time.perf_counter() - due)
                 packets: list[bytes] = []
                 self._scenario_events(t_s, ev, packets)
-                self._sensor_packets(t_us, packets)
+                samples = self._sensor_packets(t_us, packets)
+                self.failsafe.realtime_tick(time.perf_counter(), *samples, packets)
                 self.sent_wall[t_us] = time.perf_counter()
                 self.send_companion(packets)
                 if len(self.sent_wall) > 300:  # unanswered for ~1 s: count as lost
@@ -397,13 +421,13 @@ class PlantNode:
                         del self.sent_wall[key]
                         self.unanswered += 1
                 if self.trace is not None:
-                    self._record(t_s, self.u_bar)
+                    self._record(t_s, self.failsafe.applied(self.u_bar))
                 self.telemetry.tick(t_us)
                 self.telemetry.heartbeat_if_due()
             if j == n_sub:
                 break
             self.poll(0.0)  # take a command that arrived meanwhile
-            self.plant.step(self.u_bar, SUBSTEP_US * 1e-6)
+            self.plant.step(self.failsafe.applied(self.u_bar), SUBSTEP_US * 1e-6)
             self.gc.tick()  # before waiting for the next substep
             if self.plant.crashed and crash_t is None:
                 crash_t = t_us * 1e-6
@@ -439,6 +463,8 @@ class PlantNode:
             "crashed": bool(self.plant.crashed),
             "gc_collections": list(self.gc.collections) if self.gc is not None else None,
             "round_trip_ms": transport.stats_ms(rtt),
+            "failsafe": self.failsafe.stats(),
+            "events": list(self.events),
             "provenance": self.provenance,  # launch moves it into summary.json's provenance
         }
         if not self.lockstep:
@@ -457,6 +483,15 @@ class PlantNode:
             self.tlog.close()
         self.sock_c.close()
         self.sock_g.close()
+
+
+def _failsafe_config(scenario, args):
+    """The scenario's [failsafe] table (defaults if it has none) with the CLI override."""
+    cfg = getattr(scenario, "failsafe", None)
+    timeout = getattr(args, "link_loss_timeout", None)
+    if timeout is None:
+        return cfg
+    return FailsafeConfig.from_overrides({"link_loss_timeout_s": timeout}, base=cfg)
 
 
 def _hover_u_bar(plant) -> np.ndarray:

@@ -14,6 +14,16 @@ m2 = wire.mavlink2
 GCS_PERIOD_US = {"fast": 40_000, "slow": 100_000, "status": 1_000_000}
 
 
+def _system_status(node) -> int:
+    """EMERGENCY after a crash, CRITICAL while a failsafe is active, else ACTIVE."""
+    if node.plant.crashed:
+        return m2.MAV_STATE_EMERGENCY
+    fs = getattr(node, "failsafe", None)
+    if fs is not None and fs.active:
+        return m2.MAV_STATE_CRITICAL
+    return m2.MAV_STATE_ACTIVE
+
+
 class Telemetry:
     """Telemetry of a `PlantNode` (its plant, encoders, senders and link statistics)."""
 
@@ -34,7 +44,7 @@ class Telemetry:
             m2.MAV_AUTOPILOT_GENERIC,
             m2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | m2.MAV_MODE_FLAG_SAFETY_ARMED,
             0,
-            m2.MAV_STATE_ACTIVE if not node.plant.crashed else m2.MAV_STATE_EMERGENCY,
+            _system_status(node),
         )
         node.send_gcs([node.pack(hb)])
         node.send_companion([node.pack(hb, node.mav_c)])

@@ -1,0 +1,230 @@
+"""Supervision of the companion link by the plant, and the failsafe it owns (docs/failsafes.md).
+
+Real time (the settings are the scenario's `[failsafe]` table, `sitl.fallback.FailsafeConfig`):
+- link loss: no valid, in-order ACTUATOR_OUTPUT_STATUS for more than `link_loss_timeout_s`
+  (wall clock; the socket is read once more before deciding) -> STATUSTEXT CRITICAL, HEARTBEAT
+  system_status MAV_STATE_CRITICAL, and with `action = "land"` the plant's own
+  `sitl.fallback.FallbackController` flies: level, descend at `land_speed_m_s`, motors cut
+  (u_bar = 0) once the land detector fires; a landed vehicle stays cut (re-arming is a ground
+  station's business);
+- recovery: commands in order, no gap over `recovery_gap_s`, for `recovery_s` -> the companion's
+  commands drive the motors again (STATUSTEXT NOTICE);
+- rejoin: the first companion message after a link loss (a restarted companion's HEARTBEAT)
+  gets the position target in force resent at once; it is also resent every `target_resend_s`.
+Lockstep: nothing flies without an answer, so no fallback: a STATUSTEXT every
+`lockstep_report_s` while the plant waits, the same rejoin resend, then `--link-timeout`.
+
+State for the other parts (PHASE3 contract): `active`, `reason`; events go into `node.events`
+({t_s, source "plant", kind, detail}; kinds starting "failsafe_" are activations/recoveries).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+from hexftc.link import wire
+from sitl.fallback import FailsafeConfig, FallbackController
+
+m2 = wire.mavlink2
+PERIOD_S = wire.PERIOD_US * 1e-6
+
+
+class Failsafe:
+    """The link supervisor of a `PlantNode` (its clock, encoders, statustext and events)."""
+
+    def __init__(self, node, config: FailsafeConfig | None, vehicle=None) -> None:
+        self.node = node
+        self.cfg = cfg = config or FailsafeConfig()
+        land = cfg.action == "land" and vehicle is not None
+        self.fallback = FallbackController(vehicle, cfg) if land else None
+        self.active = False
+        self.reason: str | None = None
+        self.motors_cut = False  # the fallback landed: u_bar = 0 whatever the companion sends
+        self.silent = False  # lost, not heard since: the next message is a rejoin
+        self.last_cmd_wall: float | None = None
+        self.lost_wall = 0.0
+        self._stream_t0: float | None = None
+        self._stream_last = 0.0
+        self._u = None  # the fallback's command in force
+        self.target: tuple | None = None  # (position_ned_m, yaw_rate_rad_s) in force
+        self._next_resend = math.inf
+        self._wait_reports = 0
+        self.activations = 0
+        self.recoveries = 0
+        self.rejoins = 0
+        self.target_resends = 0
+        self.detection_s: list[float] = []  # command silence when the loss was declared, s
+
+    # ------------------------------------------------------------ helpers
+
+    def _event(self, kind: str, detail: str, **extra) -> None:
+        t_s = self.node.t_us * 1e-6
+        self.node.events.append(
+            {"t_s": t_s, "source": "plant", "kind": kind, "detail": detail, **extra}
+        )
+
+    def note_target(self, position_ned_m, yaw_rate_rad_s: float) -> None:
+        """A position target was sent to the companion: it is the one in force."""
+        self.target = (tuple(float(x) for x in position_ned_m), float(yaw_rate_rad_s))
+
+    def target_packet(self) -> list[bytes]:
+        """The target in force, encoded for the companion link (empty if none yet)."""
+        if self.target is None:
+            return []
+        node = self.node
+        msg = wire.position_target_to_msg(
+            node.mav_c, node.t_us // 1000, self.target[0], self.target[1], wire.COMPID_COMPANION
+        )
+        self.target_resends += 1
+        return [node.pack(msg, node.mav_c)]
+
+    # ------------------------------------------------------------ both modes
+
+    def start(self, now: float) -> None:
+        """The loop starts: the command clock starts now."""
+        self.last_cmd_wall = now
+        self._next_resend = now + self.cfg.target_resend_s
+
+    def on_message(self, now: float) -> None:
+        """Any message from the companion (checked source)."""
+        if self.silent:
+            self.silent = False
+            self.rejoins += 1
+            gap = now - self.last_cmd_wall  # since its last command
+            self._event("companion_rejoined", f"heard again after {gap:.2f} s", silence_s=gap)
+            self.node.statustext(
+                f"plant: companion heard again after {gap:.1f} s", m2.MAV_SEVERITY_NOTICE
+            )
+            self.node.send_companion(self.target_packet())
+
+    def on_command(self, now: float) -> None:
+        """A valid, in-order command was taken (time_usec newer than the last)."""
+        self.last_cmd_wall = now
+        if not self.active:
+            return
+        if self._stream_t0 is None or now - self._stream_last > self.cfg.recovery_gap_s:
+            self._stream_t0 = now  # a new stream starts
+        self._stream_last = now
+        if not self.motors_cut and now - self._stream_t0 >= self.cfg.recovery_s:
+            self._recover(now)
+
+    def _recover(self, now: float) -> None:
+        lost_for = now - self.lost_wall
+        self.active = False
+        self.reason = None
+        self._stream_t0 = None
+        self._u = None
+        if self.fallback is not None:
+            self.fallback.release()
+        self.recoveries += 1
+        self._event(
+            "failsafe_recovered",
+            f"companion in control again after {lost_for:.2f} s",
+            lost_for_s=lost_for,
+        )
+        self.node.statustext(
+            f"plant: companion in control again ({lost_for:.1f} s)", m2.MAV_SEVERITY_NOTICE
+        )
+
+    def _declare_loss(self, now: float, silence_s: float) -> None:
+        self.active = True
+        self.silent = True
+        self.lost_wall = now
+        self._stream_t0 = None
+        self.activations += 1
+        self.detection_s.append(silence_s)
+        self.reason = "companion link lost"
+        what = "fallback lands" if self.fallback is not None else "holding last command"
+        short = "landing" if self.fallback is not None else "holding"
+        self._event(
+            "failsafe_link_loss",
+            f"no companion command for {silence_s:.3f} s: {what}",
+            silence_s=silence_s,
+        )
+        self.node.statustext(
+            f"plant: companion lost ({silence_s:.2f} s): {short}", m2.MAV_SEVERITY_CRITICAL
+        )
+        if self.fallback is not None:
+            self.fallback.engage()
+        self.node.telemetry.next_hb_wall = 0.0  # HEARTBEAT CRITICAL now, not within 1 s
+
+    # ------------------------------------------------------------ real time
+
+    def realtime_tick(self, now: float, imu, att, gps, packets: list[bytes]) -> None:
+        """At each sensor sample (real time): supervise, run the fallback, resend the target."""
+        fb = self.fallback
+        if fb is not None:
+            fb.observe(imu, att, gps)
+        if not self.active and now - self.last_cmd_wall > self.cfg.link_loss_timeout_s:
+            self.node.poll(0.0)  # late ourselves? read what is waiting before deciding
+            silence = time.perf_counter() - self.last_cmd_wall
+            if silence > self.cfg.link_loss_timeout_s:
+                self._declare_loss(now, silence)
+        if self.active and fb is not None and not self.motors_cut:
+            self._u = fb.command(imu, att, PERIOD_S)
+            if fb.landed:
+                self._landed()
+        if now >= self._next_resend:
+            self._next_resend = now + self.cfg.target_resend_s
+            packets += self.target_packet()
+
+    def _landed(self) -> None:
+        self.motors_cut = True
+        self.reason = "companion link lost: landed, motors cut"
+        events = getattr(self.node.plant, "events", ())  # the plant's truth, for the record
+        touch = [e for e in events if e.get("kind") == "touchdown"][-1:]
+        self._event(
+            "failsafe_landed",
+            "fallback landed, motors cut",
+            touchdown_t_s=touch[0]["t_s"] if touch else None,
+            touchdown_speed_m_s=touch[0]["impact_speed_m_s"] if touch else None,
+        )
+        self.node.statustext("plant: fallback landed, motors cut", m2.MAV_SEVERITY_CRITICAL)
+
+    def applied(self, u_bar):
+        """What the motors get: the companion's u_bar unless the failsafe flies."""
+        if self.motors_cut:
+            return (0.0,) * wire.N_MOTORS
+        if self.active and self._u is not None:
+            return self._u
+        return u_bar
+
+    # ------------------------------------------------------------ lockstep
+
+    def lockstep_waiting(self, now: float, waited_s: float) -> None:
+        """The plant has waited waited_s (wall) for the answer to the current sample."""
+        cfg = self.cfg
+        if waited_s > cfg.link_loss_timeout_s and not self.silent:
+            self.silent = True  # the next message is a rejoin (a restarted companion?)
+            self.lost_wall = now - waited_s
+        if waited_s >= (self._wait_reports + 1) * cfg.lockstep_report_s:
+            self._wait_reports += 1
+            left = max(0.0, self.node.args.link_timeout - waited_s)
+            if self._wait_reports == 1:
+                self._event("lockstep_wait", "waiting for the companion's answer")
+            self.node.statustext(
+                f"plant: no answer for {waited_s:.0f} s, link timeout in {left:.0f} s",
+                m2.MAV_SEVERITY_WARNING,
+            )
+
+    def lockstep_answered(self, waited_s: float) -> None:
+        if self._wait_reports:
+            self._event("lockstep_resumed", f"answer after {waited_s:.2f} s", waited_s=waited_s)
+            self.node.statustext(f"plant: companion answered after {waited_s:.1f} s")
+        self._wait_reports = 0
+
+    # ------------------------------------------------------------ outputs
+
+    def stats(self) -> dict:
+        return {
+            "config": {k: getattr(self.cfg, k) for k in self.cfg.__dataclass_fields__},
+            "active": self.active,
+            "reason": self.reason,
+            "motors_cut": self.motors_cut,
+            "activations": self.activations,
+            "recoveries": self.recoveries,
+            "rejoins": self.rejoins,
+            "target_resends": self.target_resends,
+            "detection_s": list(self.detection_s),
+        }

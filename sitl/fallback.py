@@ -1,0 +1,249 @@
+"""The plant's own fallback controller: it lands the vehicle when the companion's command stream
+is lost (the autopilot side owns the failsafe, as PX4 does for offboard loss; docs/failsafes.md).
+
+Deliberately small and independent of the companion's controller (it never imports
+`hexftc.control`): it flies on the same sensor samples the plant sends the companion (HIGHRES_IMU,
+ATTITUDE, GLOBAL_POSITION_INT contents), with nominal rotors.
+
+- velocity estimate: the IMU specific force rotated by the AHRS attitude, plus gravity, integrated;
+  each GPS fix corrects it against the estimate at the fix's time of validity (latency
+  compensated, gain `GPS_GAIN` per fix);
+- vertical: a PI loop on the vertical speed to descend at `land_speed_m_s`; thrust
+  T = m (g - a_down) / cos(tilt);
+- horizontal: velocity damping (tilt against the horizontal velocity, at most `MAX_TILT_RAD`)
+  while a fix is recent, else level;
+- attitude: cascaded P on the Euler angles -> body-rate setpoint, P on the rate -> moments J alpha
+  (the companion's default gains K_t = 4 1/s, K_omega = (20, 20, 5) 1/s);
+- mixer: the pseudo-inverse of the nominal B_nu_omega (eq. (5)), u_bar by eq. (15), clipped;
+- land detector (as PX4's: low vertical speed held `land_detect_s` after the descent was seen):
+  then `landed` is True and the motors are cut (u_bar = 0).
+
+`FailsafeConfig` is the scenario's `[failsafe]` table (docs/failsafes.md): the plant's link
+supervision thresholds (`sitl.autopilot.failsafe`) and this controller's descent rate.
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+from typing import Literal
+
+import numpy as np
+
+from hexftc.model.config import ConfigError, Number, param, schema
+from hexftc.model.rotation import euler_to_rot
+from hexftc.model.vehicle import G_M_S2, N_ROTORS, Vehicle
+
+
+class FailsafeConfigError(ConfigError):
+    """A `[failsafe]` field is unknown, of the wrong type or out of range."""
+
+
+@schema(FailsafeConfigError, "failsafe")
+class FailsafeConfig:
+    """Link supervision and the fallback landing (docs/failsafes.md). Times are wall clock."""
+
+    action: Literal["land", "report"] = param(
+        "land",
+        'real time, on link loss: "land" (the fallback takes over) or "report" (STATUSTEXT '
+        "only; the plant holds the last command)",
+    )
+    link_loss_timeout_s: Number = param(
+        0.3,
+        "real time: no valid companion command for longer than this is a link loss "
+        "(PX4: COM_OF_LOSS_T)",
+        unit="s",
+        gt=0,
+        le=60,
+    )
+    land_speed_m_s: Number = param(
+        0.7, "fallback descent rate (PX4's MPC_LAND_SPEED default)", unit="m/s", gt=0, le=3
+    )
+    recovery_s: Number = param(
+        0.5,
+        "control returns to the companion after its commands arrived in order, without a gap "
+        "over recovery_gap_s, for this long",
+        unit="s",
+        gt=0,
+        le=60,
+    )
+    recovery_gap_s: Number = param(
+        0.1, "largest gap between two commands of a healthy stream", unit="s", gt=0, le=10
+    )
+    land_detect_s: Number = param(
+        1.0,
+        "landed (motors cut): vertical speed under land_detect_speed_m_s this long after the "
+        "descent was seen (PX4 / ArduCopter: 1 s)",
+        unit="s",
+        gt=0,
+        le=30,
+    )
+    land_detect_speed_m_s: Number = param(
+        0.25, "landed: vertical speed under this (PX4: LNDMC_Z_VEL_MAX)", unit="m/s", gt=0, le=3
+    )
+    lockstep_report_s: Number = param(
+        2.0,
+        "lockstep: a STATUSTEXT this often while the plant waits for the companion's answer "
+        "(then --link-timeout ends the run)",
+        unit="s",
+        gt=0,
+        le=3600,
+    )
+    target_resend_s: Number = param(
+        1.0,
+        "real time: the position target in force is resent to the companion this often (and at "
+        "once when the companion is heard again after a link loss)",
+        unit="s",
+        gt=0,
+        le=3600,
+    )
+
+
+# Gains, s^-1 (the companion's defaults where it has one) and limits.
+K_ANGLE = 4.0  # attitude angle -> body-rate setpoint (companion K_t)
+K_RATE = (20.0, 20.0, 5.0)  # body-rate error -> angular acceleration (companion K_omega)
+K_VZ = 2.0  # vertical speed error -> vertical acceleration, 1/s
+K_VZ_I = 1.0  # its integral, 1/s^2
+I_MAX_M_S2 = 4.0  # integrator bound, m/s^2
+K_VH = 1.0  # horizontal velocity damping, 1/s
+MAX_TILT_RAD = math.radians(12.0)
+MAX_RATE_RAD_S = 2.0  # body-rate setpoint bound
+GPS_GAIN = 0.4  # fraction of a fix's velocity innovation taken per fix
+GPS_FRESH_US = 1_000_000  # horizontal damping only with a fix this recent
+HISTORY = 128  # velocity estimates kept for latency compensation (~0.4 s at 333 Hz)
+MAX_DT_S = 0.05  # a gap between samples longer than this integrates as this
+MIN_COS_TILT = 0.5
+
+
+class FallbackController:
+    """Level, land, disarm. `observe(imu, att, gps)` every sample (also while the companion
+    flies, so the estimate is warm); `engage()` when taking over; `command(imu, att)` -> u_bar
+    (6 floats in [0, 1]). Deterministic, no I/O, plain floats."""
+
+    def __init__(self, vehicle: Vehicle, config: FailsafeConfig | None = None) -> None:
+        self.cfg = config or FailsafeConfig()
+        v = vehicle
+        P = np.linalg.pinv(np.asarray(v.B_nu_omega, dtype=float))  # (6, 4): nu -> u, nominal
+        self._mix = tuple(tuple(float(x) for x in row) for row in P)
+        self._u_min = float(v.u_min[0])
+        self._u_span = float(v.u_max[0] - v.u_min[0])
+        J = np.asarray(v.J, dtype=float)
+        self._J = (float(J[0, 0]), float(J[1, 1]), float(J[2, 2]))
+        self._mass = float(v.mass_kg)
+        self.v_ned = [0.0, 0.0, 0.0]  # velocity estimate, m/s
+        self._hist: collections.deque = collections.deque(maxlen=HISTORY)  # (t_us, vn, ve, vd)
+        self._t_us: int | None = None
+        self._fix_us: int | None = None
+        self.engaged = False
+        self.landed = False
+        self.descent_seen = False
+        self.engaged_s = 0.0  # time since engage, s (sample time)
+        self._slow_s = 0.0
+        self._i = 0.0
+        self.thrust_N = 0.0
+
+    # -- estimation ------------------------------------------------------------------------
+    def observe(self, imu, att, gps=None) -> None:
+        """One sample: integrate the velocity estimate; correct it with a GPS fix."""
+        t = int(imu.time_us)
+        f = imu.accel_frd_m_s2
+        r, p, y = att.roll_rad, att.pitch_rad, att.yaw_rad
+        if (sum(f) + r + p + y) * 0.0 != 0.0:
+            return  # non-finite sample: keep the estimate
+        dt = 0.0 if self._t_us is None else min(max((t - self._t_us) * 1e-6, 0.0), MAX_DT_S)
+        self._t_us = t
+        R = euler_to_rot(r, p, y)
+        vel = self.v_ned
+        vel[0] += (R[0] * f[0] + R[1] * f[1] + R[2] * f[2]) * dt
+        vel[1] += (R[3] * f[0] + R[4] * f[1] + R[5] * f[2]) * dt
+        vel[2] += (R[6] * f[0] + R[7] * f[1] + R[8] * f[2] + G_M_S2) * dt
+        self._hist.append((t, vel[0], vel[1], vel[2]))
+        if gps is not None and all(math.isfinite(x) for x in gps.vel_ned_m_s):
+            past = self._at(int(gps.time_us))
+            k = GPS_GAIN if self._fix_us is not None else 1.0  # first fix: take it
+            for i in range(3):
+                vel[i] += k * (gps.vel_ned_m_s[i] - past[i])
+            self._fix_us = t
+
+    def _at(self, t_us: int) -> tuple[float, float, float]:
+        """The estimate at t_us (the newest one not after it; the oldest kept if none)."""
+        best = None
+        for h in reversed(self._hist):
+            best = h
+            if h[0] <= t_us:
+                break
+        if best is None:
+            return tuple(self.v_ned)
+        return best[1], best[2], best[3]
+
+    # -- control ---------------------------------------------------------------------------
+    def engage(self) -> None:
+        """Take over: fresh integrator and land detector (the estimate is kept)."""
+        self.engaged = True
+        self.landed = False
+        self.descent_seen = False
+        self.engaged_s = 0.0
+        self._slow_s = 0.0
+        self._i = 0.0
+
+    def release(self) -> None:
+        self.engaged = False
+
+    def command(self, imu, att, dt_s: float) -> tuple[float, ...]:
+        """u_bar for the next dt_s (the sample period) while engaged; zeros once landed."""
+        if self.landed:
+            return (0.0,) * N_ROTORS
+        cfg = self.cfg
+        self.engaged_s += dt_s
+        w = imu.gyro_frd_rad_s
+        r, p, y = att.roll_rad, att.pitch_rad, att.yaw_rad
+        if (sum(w) + r + p + y) * 0.0 != 0.0:
+            r = p = y = 0.0
+            w = (0.0, 0.0, 0.0)
+        vn, ve, vd = self.v_ned
+        # land detector
+        if vd > 0.5 * cfg.land_speed_m_s:
+            self.descent_seen = True
+        if self.descent_seen and abs(vd) < cfg.land_detect_speed_m_s:
+            self._slow_s += dt_s
+        else:
+            self._slow_s = 0.0
+        if self._slow_s >= cfg.land_detect_s:
+            self.landed = True
+            return (0.0,) * N_ROTORS
+        # vertical speed loop (NED: down positive)
+        err = cfg.land_speed_m_s - vd
+        self._i = min(I_MAX_M_S2, max(-I_MAX_M_S2, self._i + K_VZ_I * err * dt_s))
+        a_down = K_VZ * err + self._i
+        cos_tilt = max(MIN_COS_TILT, math.cos(r) * math.cos(p))
+        thrust = self._mass * (G_M_S2 - a_down) / cos_tilt
+        self.thrust_N = thrust = max(0.0, thrust)
+        # horizontal velocity damping -> roll / pitch setpoints (level without a recent fix)
+        roll_d = pitch_d = 0.0
+        if self._fix_us is not None and self._t_us - self._fix_us <= GPS_FRESH_US:
+            an, ae = -K_VH * vn, -K_VH * ve
+            cy, sy = math.cos(y), math.sin(y)
+            a_fwd = cy * an + sy * ae
+            a_right = -sy * an + cy * ae
+            lim = MAX_TILT_RAD
+            pitch_d = min(lim, max(-lim, -math.atan2(a_fwd, G_M_S2)))
+            roll_d = min(lim, max(-lim, math.atan2(a_right, G_M_S2)))
+        # attitude: angle -> rate -> moment (yaw: rate damping only)
+        rate_d = (
+            min(MAX_RATE_RAD_S, max(-MAX_RATE_RAD_S, K_ANGLE * (roll_d - r))),
+            min(MAX_RATE_RAD_S, max(-MAX_RATE_RAD_S, K_ANGLE * (pitch_d - p))),
+            0.0,
+        )
+        J = self._J
+        nu = (
+            thrust,
+            J[0] * K_RATE[0] * (rate_d[0] - w[0]),
+            J[1] * K_RATE[1] * (rate_d[1] - w[1]),
+            J[2] * K_RATE[2] * (rate_d[2] - w[2]),
+        )
+        # mixer: u = pinv(B) nu (squared speeds), then eq. (15) inverted and clipped
+        out = []
+        for row in self._mix:
+            u = row[0] * nu[0] + row[1] * nu[1] + row[2] * nu[2] + row[3] * nu[3]
+            out.append(min(1.0, max(0.0, (u - self._u_min) / self._u_span)))
+        return tuple(out)
