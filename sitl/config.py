@@ -252,6 +252,9 @@ class Scenario:
         hit = first_non_finite(self.controller, ("controller",))
         if hit is not None:
             fail(*hit, "must be finite")
+        if self.initial_position_ned_m[2] > 0.0:  # the plant's ground is d = 0
+            d = self.initial_position_ned_m[2]
+            fail(("initial_position_ned_m", 2), d, "must be <= 0 (above the ground; NED d is down)")
         seen: dict = {}
         for i, c in enumerate(self.commands):
             if c.t_s > self.duration_s:

@@ -308,7 +308,14 @@ class CompanionNode:
 
 
 def run_cli(args) -> int:
-    return transport.run_node(CompanionNode(args))
+    """0 after a clean stop or plant silence, 2 bad input (one line: scenario, [controller],
+    port), 128 + signal when stopped by SIGINT / SIGTERM."""
+
+    def make():
+        transport.check_writable(args.trace, args.stats)
+        return CompanionNode(args)
+
+    return transport.run_program("hexftc companion", make)
 
 
 def main(argv=None) -> int:

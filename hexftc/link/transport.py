@@ -7,9 +7,12 @@ ground-station socket on N+2 (it sends to every `--gcs` address and answers whoe
 
 from __future__ import annotations
 
+import errno
+import os
 import signal
 import socket
 import struct
+import sys
 
 DEFAULT_GCS_URL = "udp:127.0.0.1:14550"
 
@@ -106,11 +109,22 @@ def parse_udp_url(url: str) -> tuple[str, int]:
     return host, p
 
 
+class PortError(OSError):
+    """A port cannot be bound; the message names it (`port 14600 is in use`)."""
+
+
 def udp_socket(port: int, host: str = "127.0.0.1") -> socket.socket:
-    """A non-blocking UDP socket bound to host:port (0 = ephemeral)."""
+    """A non-blocking UDP socket bound to host:port (0 = ephemeral); PortError if it cannot
+    be bound."""
     s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-    s.bind((host, port))
+    try:
+        s.bind((host, port))
+    except OSError as exc:
+        s.close()
+        if exc.errno == errno.EADDRINUSE:
+            raise PortError(f"port {port} is in use") from None
+        raise PortError(f"port {port}: {exc.strerror or exc}") from None
     s.setblocking(False)
     return s
 
@@ -150,15 +164,64 @@ def free_port_base(n: int = 3, start: int = 20000, stop: int = 60000, seed=None)
 
 def run_node(node) -> int:
     """Run a shell's `node.run()` with SIGINT/SIGTERM setting `node.stop` (a clean stop that
-    still writes logs and stats), `node.close()` always, the old handlers restored."""
+    still writes logs and stats), `node.close()` always, the old handlers restored. Returns
+    run()'s code, 128 + the signal number if a signal stopped it."""
+    caught: list[int] = []
 
     def _stop(signum, frame):  # noqa: ARG001
+        caught.append(signum)
         node.stop = True
 
     old = {s: signal.signal(s, _stop) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        return node.run()
+        rc = node.run()
     finally:
         node.close()
+        for s, h in old.items():
+            signal.signal(s, h)
+    return 128 + caught[0] if caught and not rc else rc
+
+
+class _EarlyStop(Exception):
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+def check_writable(*paths) -> None:
+    """ValueError (one line) unless each given path (None: skipped) can be written later: its
+    directory exists and is writable. Output files written at the end of a run are checked
+    before it starts."""
+    for path in paths:
+        if path is None:
+            continue
+        d = os.path.dirname(os.path.abspath(path))
+        if not os.path.isdir(d):
+            raise ValueError(f"cannot write {path}: no directory {d}")
+        if not os.access(d, os.W_OK | os.X_OK) or os.path.isdir(path):
+            raise ValueError(f"cannot write {path}")
+
+
+def run_program(prog: str, make_node) -> int:
+    """A shell process's main: build the node with `make_node()` (bad input, e.g. a scenario,
+    a setting, a port in use: one line naming it, exit code 2, no traceback), then
+    `run_node`. A SIGINT/SIGTERM while building (warm-up) stops at once: 128 + signal."""
+
+    def early(signum, frame):  # noqa: ARG001
+        raise _EarlyStop(signum)
+
+    old = {s: signal.signal(s, early) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        try:
+            node = make_node()
+        except _EarlyStop as e:
+            name = signal.Signals(e.signum).name
+            print(f"{prog}: stopped by {name} before the start", file=sys.stderr)
+            return 128 + e.signum
+        except (ValueError, OSError) as exc:  # ConfigError, ScenarioError, PortError, ...
+            print(f"{prog}: {exc}", file=sys.stderr)
+            return 2
+        return run_node(node)
+    finally:
         for s, h in old.items():
             signal.signal(s, h)

@@ -41,6 +41,8 @@ class Failsafe:
         self.active = False
         self.reason: str | None = None
         self.motors_cut = False  # the fallback landed: u_bar = 0 whatever the companion sends
+        self._cut_t_s: float | None = None
+        self._engaged_t_s = 0.0
         self.silent = False  # lost, not heard since: the next message is a rejoin
         self.last_cmd_wall: float | None = None
         self.lost_wall = 0.0
@@ -147,6 +149,7 @@ class Failsafe:
         )
         if self.fallback is not None:
             self.fallback.engage()
+            self._engaged_t_s = self.node.t_us * 1e-6
         self.node.telemetry.next_hb_wall = 0.0  # HEARTBEAT CRITICAL now, not within 1 s
 
     # ------------------------------------------------------------ real time
@@ -169,16 +172,23 @@ class Failsafe:
             self._next_resend = now + self.cfg.target_resend_s
             packets += self.target_packet()
 
+    def landed_for_s(self, t_s: float) -> float:
+        """Simulation time since the fallback cut the motors (-1 if it has not)."""
+        return -1.0 if self._cut_t_s is None else t_s - self._cut_t_s
+
     def _landed(self) -> None:
         self.motors_cut = True
+        self._cut_t_s = self.node.t_us * 1e-6
         self.reason = "companion link lost: landed, motors cut"
         events = getattr(self.node.plant, "events", ())  # the plant's truth, for the record
-        touch = [e for e in events if e.get("kind") == "touchdown"][-1:]
+        t0 = self._engaged_t_s
+        touch = [e for e in events if e.get("kind") == "touchdown" and e["t_s"] >= t0]
+        speeds = [e["impact_speed_m_s"] for e in touch if e.get("impact_speed_m_s") is not None]
         self._event(
             "failsafe_landed",
             "fallback landed, motors cut",
             touchdown_t_s=touch[0]["t_s"] if touch else None,
-            touchdown_speed_m_s=touch[0]["impact_speed_m_s"] if touch else None,
+            touchdown_speed_m_s=max(speeds) if speeds else None,
         )
         self.node.statustext("plant: fallback landed, motors cut", m2.MAV_SEVERITY_CRITICAL)
 

@@ -435,8 +435,12 @@ class PlantNode:
             if crash_t is not None and t_us * 1e-6 - crash_t > CRASH_GRACE_S:
                 self.exit_reason = "crashed"
                 return 0
+            if self.failsafe.landed_for_s(t_us * 1e-6) > CRASH_GRACE_S:
+                self.exit_reason = "failsafe landed"  # motors cut: nothing more will fly
+                break
         self.unanswered += len(self.sent_wall)
-        self.exit_reason = "completed"
+        if self.exit_reason == "running":
+            self.exit_reason = "completed"
         return 0
 
     # ------------------------------------------------------------ outputs
@@ -504,7 +508,14 @@ def _hover_u_bar(plant) -> np.ndarray:
 
 
 def run_cli(args) -> int:
-    return transport.run_node(PlantNode(args))
+    """0 scenario done (or crashed), 2 bad input (one line), 3 no companion, 4 lockstep link
+    timeout, 128 + signal when stopped by SIGINT / SIGTERM."""
+
+    def make():
+        transport.check_writable(args.trace, args.stats, args.tlog)
+        return PlantNode(args)
+
+    return transport.run_program("hexftc plant", make)
 
 
 def main(argv=None) -> int:
