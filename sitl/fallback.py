@@ -8,8 +8,8 @@ ATTITUDE, GLOBAL_POSITION_INT contents), with nominal rotors.
 - velocity estimate: the IMU specific force rotated by the AHRS attitude, plus gravity, integrated;
   each GPS fix corrects it against the estimate at the fix's time of validity (latency
   compensated, gain `GPS_GAIN` per fix);
-- vertical: a PI loop on the vertical speed to descend at `land_speed_m_s`; thrust
-  T = m (g - a_down) / cos(tilt);
+- vertical: a PI loop on the vertical speed to descend at `land_speed_m_s` (the integral only
+  near the setpoint); thrust T = m (g - a_down) / cos(tilt);
 - horizontal: velocity damping (tilt against the horizontal velocity, at most `MAX_TILT_RAD`)
   while a fix is recent, else level;
 - attitude: cascaded P on the Euler angles -> body-rate setpoint, P on the rate -> moments J alpha
@@ -105,6 +105,7 @@ K_RATE = (20.0, 20.0, 5.0)  # body-rate error -> angular acceleration (companion
 K_VZ = 2.0  # vertical speed error -> vertical acceleration, 1/s
 K_VZ_I = 1.0  # its integral, 1/s^2
 I_MAX_M_S2 = 4.0  # integrator bound, m/s^2
+I_WINDOW_M_S = 0.3  # the integrator runs only while |vertical speed error| is under this
 K_VH = 1.0  # horizontal velocity damping, 1/s
 MAX_TILT_RAD = math.radians(12.0)
 MAX_RATE_RAD_S = 2.0  # body-rate setpoint bound
@@ -213,7 +214,8 @@ class FallbackController:
             return (0.0,) * N_ROTORS
         # vertical speed loop (NED: down positive)
         err = cfg.land_speed_m_s - vd
-        self._i = min(I_MAX_M_S2, max(-I_MAX_M_S2, self._i + K_VZ_I * err * dt_s))
+        if abs(err) < I_WINDOW_M_S:  # integrate near the setpoint only (no windup on transients)
+            self._i = min(I_MAX_M_S2, max(-I_MAX_M_S2, self._i + K_VZ_I * err * dt_s))
         a_down = K_VZ * err + self._i
         cos_tilt = max(MIN_COS_TILT, math.cos(r) * math.cos(p))
         thrust = self._mass * (G_M_S2 - a_down) / cos_tilt

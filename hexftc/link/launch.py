@@ -366,7 +366,8 @@ def run_cli(args) -> int:
     }
     summary = merge_outputs(out, factory, scenario, meta, prov)
     summary["transport"] = {
-        k: meta[k] for k in ("transport", "mode", "wall_time_s", "realtime_factor", "interrupted")
+        k: meta[k]
+        for k in ("transport", "mode", "wall_time_s", "realtime_factor", "interrupted", "signal")
     }
     summary["link"] = link_summary(ps, cs)
     summary.setdefault("failsafes", []).extend(_failsafes(ps, cs))

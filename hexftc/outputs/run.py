@@ -7,6 +7,7 @@ and the report, which both work from the `Run` it returns.
 from __future__ import annotations
 
 import json
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -105,14 +106,22 @@ def load_run(out_dir, vehicle: Vehicle | None = None) -> Run:
     for name in ("trace.npz", "summary.json"):
         if not (d / name).is_file():
             raise ValueError(f"run directory {str(d)!r} has no {name}")
-    tr = load_trace(d / "trace.npz")
+    try:
+        tr = load_trace(d / "trace.npz")
+    except (OSError, ValueError, zipfile.BadZipFile, EOFError) as exc:  # truncated, not npz
+        raise ValueError(f"{d / 'trace.npz'}: not a readable trace ({exc})") from None
     need = ("t_s", "lambda_true", "lam_hat", "nu_d", "u_bar_cmd", "pos_true_ned_m")
     for k in need:
         if k not in tr:
             raise ValueError(f"{d / 'trace.npz'}: key {k!r} missing")
     if len(tr["t_s"]) < 2:
         raise ValueError(f"{d / 'trace.npz'}: t_s has {len(tr['t_s'])} rows, need >= 2")
-    summary = json.loads((d / "summary.json").read_text())
+    try:
+        summary = json.loads((d / "summary.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:  # JSONDecodeError, UnicodeDecodeError
+        raise ValueError(f"{d / 'summary.json'}: not readable JSON ({exc})") from None
+    if not isinstance(summary, dict):
+        raise ValueError(f"{d / 'summary.json'}: not a JSON object")
     if "pos_ref_ned_m" in tr:  # the navigation filter reports zeros until it is initialised
         started = np.all(np.isfinite(tr["pos_ref_ned_m"]), axis=1)
         k0 = int(np.argmax(started)) if np.any(started) else len(started)

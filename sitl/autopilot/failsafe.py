@@ -12,7 +12,9 @@ Real time (the settings are the scenario's `[failsafe]` table, `sitl.fallback.Fa
 - rejoin: the first companion message after a link loss (a restarted companion's HEARTBEAT)
   gets the position target in force resent at once; it is also resent every `target_resend_s`.
 Lockstep: nothing flies without an answer, so no fallback: a STATUSTEXT every
-`lockstep_report_s` while the plant waits, the same rejoin resend, then `--link-timeout`.
+`lockstep_report_s` while the plant waits, then `--link-timeout`; the target in force is resent
+with the first message after any wait over `link_loss_timeout_s` (idempotent for the
+controller; reported as a rejoin only after a reported wait).
 
 State for the other parts (PHASE3 contract): `active`, `reason`; events go into `node.events`
 ({t_s, source "plant", kind, detail}; kinds starting "failsafe_" are activations/recoveries).
@@ -43,7 +45,8 @@ class Failsafe:
         self.motors_cut = False  # the fallback landed: u_bar = 0 whatever the companion sends
         self._cut_t_s: float | None = None
         self._engaged_t_s = 0.0
-        self.silent = False  # lost, not heard since: the next message is a rejoin
+        self.silent = False  # not heard for a while: the next message gets the target resent
+        self._announce = False  # ... and is reported as a rejoin (after a loss / wait report)
         self.last_cmd_wall: float | None = None
         self.lost_wall = 0.0
         self._stream_t0: float | None = None
@@ -92,12 +95,14 @@ class Failsafe:
         """Any message from the companion (checked source)."""
         if self.silent:
             self.silent = False
-            self.rejoins += 1
-            gap = now - self.last_cmd_wall  # since its last command
-            self._event("companion_rejoined", f"heard again after {gap:.2f} s", silence_s=gap)
-            self.node.statustext(
-                f"plant: companion heard again after {gap:.1f} s", m2.MAV_SEVERITY_NOTICE
-            )
+            if self._announce:  # a declared loss / a reported wait: say so
+                self._announce = False
+                self.rejoins += 1
+                gap = now - self.last_cmd_wall  # since its last command
+                self._event("companion_rejoined", f"heard again after {gap:.2f} s", silence_s=gap)
+                self.node.statustext(
+                    f"plant: companion heard again after {gap:.1f} s", m2.MAV_SEVERITY_NOTICE
+                )
             self.node.send_companion(self.target_packet())
 
     def on_command(self, now: float) -> None:
@@ -131,7 +136,7 @@ class Failsafe:
 
     def _declare_loss(self, now: float, silence_s: float) -> None:
         self.active = True
-        self.silent = True
+        self.silent = self._announce = True
         self.lost_wall = now
         self._stream_t0 = None
         self.activations += 1
@@ -210,6 +215,7 @@ class Failsafe:
             self.lost_wall = now - waited_s
         if waited_s >= (self._wait_reports + 1) * cfg.lockstep_report_s:
             self._wait_reports += 1
+            self._announce = True
             left = max(0.0, self.node.args.link_timeout - waited_s)
             if self._wait_reports == 1:
                 self._event("lockstep_wait", "waiting for the companion's answer")
@@ -217,6 +223,12 @@ class Failsafe:
                 f"plant: no answer for {waited_s:.0f} s, link timeout in {left:.0f} s",
                 m2.MAV_SEVERITY_WARNING,
             )
+
+    def resend_prefix(self) -> list[bytes]:
+        """Lockstep: what goes before a resent sensor datagram: the target in force once the
+        wait is over `link_loss_timeout_s` (a restarted companion gets it before its first
+        step), else nothing."""
+        return self.target_packet() if self.silent else []
 
     def lockstep_answered(self, waited_s: float) -> None:
         if self._wait_reports:

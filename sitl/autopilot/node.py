@@ -380,8 +380,9 @@ class PlantNode:
                     file=sys.stderr,
                 )
                 return False
-            if now >= t_resend:
-                self.send_companion(packets)  # same bytes: the companion answers duplicates
+            if now >= t_resend:  # same bytes: the companion answers duplicates (after a long
+                # wait with the target in force first, for a companion that may be new)
+                self.send_companion(self.failsafe.resend_prefix() + packets)
                 self.resends += 1
                 t_resend = now + RESEND_AFTER_S
                 self.telemetry.heartbeat_if_due()
