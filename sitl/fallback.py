@@ -12,8 +12,9 @@ ATTITUDE, GLOBAL_POSITION_INT contents), with nominal rotors.
   near the setpoint); thrust T = m (g - a_down) / cos(tilt);
 - horizontal: velocity damping (tilt against the horizontal velocity, at most `MAX_TILT_RAD`)
   while a fix is recent, else level;
-- attitude: cascaded P on the Euler angles -> body-rate setpoint, P on the rate -> moments J alpha
-  (the companion's default gains K_t = 4 1/s, K_omega = (20, 20, 5) 1/s);
+- attitude: cascaded P on the Euler angles -> body-rate setpoint, PI on the rate -> moments
+  J alpha (the companion's default gains K_t = 4 1/s, K_omega = (20, 20, 5) 1/s; the integral
+  cancels a constant moment such as a weak rotor's);
 - mixer: the pseudo-inverse of the nominal B_nu_omega (eq. (5)), u_bar by eq. (15), clipped;
 - land detector (as PX4's: low vertical speed held `land_detect_s` after the descent was seen):
   then `landed` is True and the motors are cut (u_bar = 0).
@@ -105,7 +106,9 @@ K_RATE = (20.0, 20.0, 5.0)  # body-rate error -> angular acceleration (companion
 K_VZ = 2.0  # vertical speed error -> vertical acceleration, 1/s
 K_VZ_I = 1.0  # its integral, 1/s^2
 I_MAX_M_S2 = 4.0  # integrator bound, m/s^2
-I_WINDOW_M_S = 0.3  # the integrator runs only while |vertical speed error| is under this
+I_WINDOW_M_S = 0.3  # the integrator takes the error clipped to +-this (no windup on transients)
+K_RATE_I = (10.0, 10.0, 2.5)  # body-rate error integral -> angular acceleration, 1/s^2
+RATE_I_MAX = 4.0  # its bound, rad/s^2 (a constant moment, e.g. a weak rotor, is cancelled)
 K_VH = 1.0  # horizontal velocity damping, 1/s
 MAX_TILT_RAD = math.radians(12.0)
 MAX_RATE_RAD_S = 2.0  # body-rate setpoint bound
@@ -141,6 +144,7 @@ class FallbackController:
         self.engaged_s = 0.0  # time since engage, s (sample time)
         self._slow_s = 0.0
         self._i = 0.0
+        self._rate_i = [0.0, 0.0, 0.0]
         self.thrust_N = 0.0
 
     # -- estimation ------------------------------------------------------------------------
@@ -186,6 +190,7 @@ class FallbackController:
         self.engaged_s = 0.0
         self._slow_s = 0.0
         self._i = 0.0
+        self._rate_i = [0.0, 0.0, 0.0]
 
     def release(self) -> None:
         self.engaged = False
@@ -214,8 +219,8 @@ class FallbackController:
             return (0.0,) * N_ROTORS
         # vertical speed loop (NED: down positive)
         err = cfg.land_speed_m_s - vd
-        if abs(err) < I_WINDOW_M_S:  # integrate near the setpoint only (no windup on transients)
-            self._i = min(I_MAX_M_S2, max(-I_MAX_M_S2, self._i + K_VZ_I * err * dt_s))
+        e_i = min(I_WINDOW_M_S, max(-I_WINDOW_M_S, err))  # clipped: slow on transients
+        self._i = min(I_MAX_M_S2, max(-I_MAX_M_S2, self._i + K_VZ_I * e_i * dt_s))
         a_down = K_VZ * err + self._i
         cos_tilt = max(MIN_COS_TILT, math.cos(r) * math.cos(p))
         thrust = self._mass * (G_M_S2 - a_down) / cos_tilt
@@ -236,13 +241,13 @@ class FallbackController:
             min(MAX_RATE_RAD_S, max(-MAX_RATE_RAD_S, K_ANGLE * (pitch_d - p))),
             0.0,
         )
-        J = self._J
-        nu = (
-            thrust,
-            J[0] * K_RATE[0] * (rate_d[0] - w[0]),
-            J[1] * K_RATE[1] * (rate_d[1] - w[1]),
-            J[2] * K_RATE[2] * (rate_d[2] - w[2]),
-        )
+        J, ri = self._J, self._rate_i
+        alpha = [0.0, 0.0, 0.0]
+        for i in range(3):
+            e = rate_d[i] - w[i]
+            ri[i] = min(RATE_I_MAX, max(-RATE_I_MAX, ri[i] + K_RATE_I[i] * e * dt_s))
+            alpha[i] = K_RATE[i] * e + ri[i]
+        nu = (thrust, J[0] * alpha[0], J[1] * alpha[1], J[2] * alpha[2])
         # mixer: u = pinv(B) nu (squared speeds), then eq. (15) inverted and clipped
         out = []
         for row in self._mix:

@@ -169,7 +169,7 @@ def test_companion_killed_in_real_time_statustext_within_half_a_second_and_fallb
     t_lost = pair.text_time("companion lost", after=t_kill)
     assert t_lost is not None, pair.texts
     detection_s = t_lost - t_kill
-    print(f"kill -9 -> STATUSTEXT at the ground station after {detection_s:.3f} s")
+    print(f"kill -9 -> STATUSTEXT at the ground station after {detection_s:.3f} s", end="; ")
     assert detection_s < 0.5
     sev = next(s for t, s, x in pair.texts if t == t_lost)
     assert sev == m2.MAV_SEVERITY_CRITICAL
@@ -177,6 +177,7 @@ def test_companion_killed_in_real_time_statustext_within_half_a_second_and_fallb
     assert all(s == m2.MAV_STATE_ACTIVE for t, s in pair.heartbeats if t < t_kill)
     assert pair.text_time("fallback landed", after=t_lost) is not None
     st = pair.stats()
+    print(f"plant declared the loss after {st['events'][0]['silence_s']:.3f} s of silence")
     assert st["exit_reason"] == "failsafe landed" and not st["crashed"]
     kinds = [e["kind"] for e in st["events"]]
     assert kinds == ["failsafe_link_loss", "failsafe_landed"], st["events"]
