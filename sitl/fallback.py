@@ -3,7 +3,7 @@ is lost (the autopilot side owns the failsafe, as PX4 does for offboard loss; do
 
 Deliberately small and independent of the companion's controller (it never imports
 `hexftc.control`): it flies on the same sensor samples the plant sends the companion (HIGHRES_IMU,
-ATTITUDE, GLOBAL_POSITION_INT contents), with nominal rotors.
+ATTITUDE, GLOBAL_POSITION_INT contents).
 
 - velocity estimate: the IMU specific force rotated by the AHRS attitude, plus gravity, integrated;
   each GPS fix corrects it against the estimate at the fix's time of validity (latency
@@ -15,7 +15,10 @@ ATTITUDE, GLOBAL_POSITION_INT contents), with nominal rotors.
 - attitude: cascaded P on the Euler angles -> body-rate setpoint, PI on the rate -> moments
   J alpha (the companion's default gains K_t = 4 1/s, K_omega = (20, 20, 5) 1/s; the integral
   cancels a constant moment such as a weak rotor's);
-- mixer: the pseudo-inverse of the nominal B_nu_omega (eq. (5)), u_bar by eq. (15), clipped;
+- mixer: the pseudo-inverse of B_nu_omega diag(lam) (eqs. (5), (14)) for the rotor
+  effectiveness it is given at take-over (the plant passes the companion's last reported
+  lam_hat; nominal if none), yaw given up when a rotor is under `YAW_GIVE_UP_LAM`; u_bar by
+  eq. (15), clipped;
 - land detector (as PX4's: low vertical speed held `land_detect_s` after the descent was seen):
   then `landed` is True and the motors are cut (u_bar = 0).
 
@@ -117,6 +120,7 @@ GPS_FRESH_US = 1_000_000  # horizontal damping only with a fix this recent
 HISTORY = 128  # velocity estimates kept for latency compensation (~0.4 s at 333 Hz)
 MAX_DT_S = 0.05  # a gap between samples longer than this integrates as this
 MIN_COS_TILT = 0.5
+YAW_GIVE_UP_LAM = 0.5  # a rotor under this effectiveness: no yaw control (level first)
 
 
 class FallbackController:
@@ -127,8 +131,9 @@ class FallbackController:
     def __init__(self, vehicle: Vehicle, config: FailsafeConfig | None = None) -> None:
         self.cfg = config or FailsafeConfig()
         v = vehicle
-        P = np.linalg.pinv(np.asarray(v.B_nu_omega, dtype=float))  # (6, 4): nu -> u, nominal
-        self._mix = tuple(tuple(float(x) for x in row) for row in P)
+        self._B = np.asarray(v.B_nu_omega, dtype=float)
+        self.lam = (1.0,) * N_ROTORS
+        self.set_effectiveness(self.lam)
         self._u_min = float(v.u_min[0])
         self._u_span = float(v.u_max[0] - v.u_min[0])
         J = np.asarray(v.J, dtype=float)
@@ -146,6 +151,24 @@ class FallbackController:
         self._i = 0.0
         self._rate_i = [0.0, 0.0, 0.0]
         self.thrust_N = 0.0
+
+    def set_effectiveness(self, lam) -> None:
+        """The rotor effectiveness the mixer assumes (default: nominal, 1.0 each): the mixer is
+        the pseudo-inverse of B_nu_omega diag(lam), eq. (14); with a rotor under
+        `YAW_GIVE_UP_LAM` the yaw moment is given up (the vehicle may spin, it stays level), as
+        the paper's controller does after a total failure. Non-finite or out-of-range values
+        count as 1 (nominal)."""
+        lam = tuple(min(1.0, max(0.0, float(x))) if math.isfinite(float(x)) else 1.0 for x in lam)
+        if len(lam) != N_ROTORS:
+            raise ValueError(f"lam = {lam!r}: need {N_ROTORS} values")
+        BL = self._B * np.asarray(lam)  # eq. (14): nu = B Lambda u
+        if min(lam) < YAW_GIVE_UP_LAM:
+            P = np.zeros((N_ROTORS, 4))
+            P[:, :3] = np.linalg.pinv(BL[:3])  # thrust, roll, pitch only
+        else:
+            P = np.linalg.pinv(BL)  # (6, 4): nu -> u
+        self.lam = lam
+        self._mix = tuple(tuple(float(x) for x in row) for row in P)
 
     # -- estimation ------------------------------------------------------------------------
     def observe(self, imu, att, gps=None) -> None:

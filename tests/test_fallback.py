@@ -20,9 +20,18 @@ from sitl.sensors import SensorSuite
 DT_US = 3000  # the sensor period: the fallback runs at each sample, the plant in 1 ms steps
 
 
-def fly(velocity_ned_m_s=(0.0, 0.0, 0.0), roll_rad=0.0, height_m=5.0, seed=3, t_max_s=40.0):
+def fly(
+    velocity_ned_m_s=(0.0, 0.0, 0.0),
+    roll_rad=0.0,
+    height_m=5.0,
+    seed=3,
+    t_max_s=40.0,
+    rotor1=1.0,
+    lam=None,
+):
     """Hover command for 0.3 s (the fallback only observes), then the fallback flies until it
-    has landed and 1 s more. Returns a dict of what happened."""
+    has landed and 1 s more; rotor 1 at effectiveness `rotor1`, the fallback told `lam`.
+    Returns a dict of what happened."""
     veh = Vehicle()
     q = (math.cos(roll_rad / 2), math.sin(roll_rad / 2), 0.0, 0.0)
     plant = Plant(
@@ -32,8 +41,11 @@ def fly(velocity_ned_m_s=(0.0, 0.0, 0.0), roll_rad=0.0, height_m=5.0, seed=3, t_
         initial_velocity_ned_m_s=velocity_ned_m_s,
         initial_quaternion_wxyz=q,
     )
+    plant.set_effectiveness(1, rotor1)
     sensors = SensorSuite(home_lla=(47.397742, 8.545594, 488.0), seed=seed + 1)
     fb = FallbackController(veh)
+    if lam is not None:
+        fb.set_effectiveness(lam)
     u = (veh.u_bar_hover,) * 6
     t_us, t_landed, commands, rows = 0, None, [], []
     while t_us < t_max_s * 1e6:
@@ -154,3 +166,21 @@ def test_failsafe_table_errors_name_the_field(table, message):
         parse_scenario({"duration_s": 1.0, "failsafe": table}, name="x")
     assert str(e.value).startswith(message)
     assert "\n" not in str(e.value)
+
+
+def test_fallback_told_the_effectiveness_lands_after_a_total_rotor_failure():
+    """Rotor 1 off (the link lost too): with the companion's last lam_hat the mixer drops the
+    dead rotor and the yaw moment, and the vehicle lands at the descent rate."""
+    r = fly(rotor1=0.0, lam=(0.0, 1.0, 1.0, 1.0, 1.0, 1.0), t_max_s=30.0)
+    assert not r["plant"].crashed and r["t_landed"] is not None
+    assert abs(r["touchdowns"][0]["impact_speed_m_s"] - FailsafeConfig().land_speed_m_s) < 0.15
+    u = r["commands"]
+    assert np.all(np.isfinite(u)) and u.min() >= 0.0 and u.max() <= 1.0
+
+
+def test_fallback_effectiveness_input_is_checked():
+    fb = FallbackController(Vehicle())
+    fb.set_effectiveness((float("nan"), 2.0, -1.0, 0.5, 1.0, 1.0))
+    assert fb.lam == (1.0, 1.0, 0.0, 0.5, 1.0, 1.0)
+    with pytest.raises(ValueError):
+        fb.set_effectiveness((1.0,) * 5)

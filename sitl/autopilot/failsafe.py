@@ -30,6 +30,7 @@ from sitl.fallback import FailsafeConfig, FallbackController
 
 m2 = wire.mavlink2
 PERIOD_S = wire.PERIOD_US * 1e-6
+MAX_EVENTS = 1000  # events this supervisor records (a flapping link must not grow memory)
 
 
 class Failsafe:
@@ -53,6 +54,7 @@ class Failsafe:
         self._stream_last = 0.0
         self._u = None  # the fallback's command in force
         self.target: tuple | None = None  # (position_ned_m, yaw_rate_rad_s) in force
+        self.lam_reported = [1.0] * wire.N_MOTORS  # the companion's last LAM1..LAM6
         self._next_resend = math.inf
         self._wait_reports = 0
         self.activations = 0
@@ -60,14 +62,30 @@ class Failsafe:
         self.rejoins = 0
         self.target_resends = 0
         self.detection_s: list[float] = []  # command silence when the loss was declared, s
+        self.n_events = 0
+        self.events_dropped = 0
 
     # ------------------------------------------------------------ helpers
 
     def _event(self, kind: str, detail: str, **extra) -> None:
+        if self.n_events >= MAX_EVENTS:
+            self.events_dropped += 1
+            return
+        self.n_events += 1
         t_s = self.node.t_us * 1e-6
         self.node.events.append(
             {"t_s": t_s, "source": "plant", "kind": kind, "detail": detail, **extra}
         )
+
+    def note_named_value(self, msg) -> None:
+        """The companion's NAMED_VALUE_FLOAT telemetry: LAM1..LAM6 (its lam_hat) is what the
+        fallback's mixer assumes when it takes over."""
+        name = msg.name
+        name = (name.decode(errors="replace") if isinstance(name, bytes) else name).rstrip("\0")
+        if len(name) == 4 and name.startswith("LAM") and name[3] in "123456":
+            v = float(msg.value)
+            if math.isfinite(v) and 0.0 <= v <= 1.0:
+                self.lam_reported[int(name[3]) - 1] = v
 
     def note_target(self, position_ned_m, yaw_rate_rad_s: float) -> None:
         """A position target was sent to the companion: it is the one in force."""
@@ -140,7 +158,8 @@ class Failsafe:
         self.lost_wall = now
         self._stream_t0 = None
         self.activations += 1
-        self.detection_s.append(silence_s)
+        if len(self.detection_s) < MAX_EVENTS:
+            self.detection_s.append(silence_s)
         self.reason = "companion link lost"
         what = "fallback lands" if self.fallback is not None else "holding last command"
         short = "landing" if self.fallback is not None else "holding"
@@ -148,11 +167,13 @@ class Failsafe:
             "failsafe_link_loss",
             f"no companion command for {silence_s:.3f} s: {what}",
             silence_s=silence_s,
+            lam_assumed=list(self.lam_reported),
         )
         self.node.statustext(
             f"plant: companion lost ({silence_s:.2f} s): {short}", m2.MAV_SEVERITY_CRITICAL
         )
         if self.fallback is not None:
+            self.fallback.set_effectiveness(self.lam_reported)  # the companion's last lam_hat
             self.fallback.engage()
             self._engaged_t_s = self.node.t_us * 1e-6
         self.node.telemetry.next_hb_wall = 0.0  # HEARTBEAT CRITICAL now, not within 1 s
@@ -164,7 +185,8 @@ class Failsafe:
         fb = self.fallback
         if fb is not None:
             fb.observe(imu, att, gps)
-        if not self.active and now - self.last_cmd_wall > self.cfg.link_loss_timeout_s:
+        armed = getattr(self.node, "armed", True)  # disarmed: motors at zero, nothing to save
+        if armed and not self.active and now - self.last_cmd_wall > self.cfg.link_loss_timeout_s:
             self.node.poll(0.0)  # late ourselves? read what is waiting before deciding
             silence = time.perf_counter() - self.last_cmd_wall
             if silence > self.cfg.link_loss_timeout_s:
@@ -198,8 +220,9 @@ class Failsafe:
         self.node.statustext("plant: fallback landed, motors cut", m2.MAV_SEVERITY_CRITICAL)
 
     def applied(self, u_bar):
-        """What the motors get: the companion's u_bar unless the failsafe flies."""
-        if self.motors_cut:
+        """What the motors get: the companion's u_bar unless the failsafe flies; zeros when
+        disarmed (`node.armed`, if the node has it) or after the fallback landed."""
+        if self.motors_cut or not getattr(self.node, "armed", True):
             return (0.0,) * wire.N_MOTORS
         if self.active and self._u is not None:
             return self._u
@@ -249,4 +272,5 @@ class Failsafe:
             "rejoins": self.rejoins,
             "target_resends": self.target_resends,
             "detection_s": list(self.detection_s),
+            "events_dropped": self.events_dropped,
         }

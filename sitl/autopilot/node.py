@@ -206,6 +206,8 @@ class PlantNode:
             if sent is not None:
                 self.rtt_s.append(now - sent)
             return
+        if t == "NAMED_VALUE_FLOAT":
+            self.failsafe.note_named_value(msg)  # LAM1..6: the fallback's mixer, if it flies
         ts = getattr(msg, "target_system", None)
         if ts is not None and ts == wire.SYSID and getattr(msg, "target_component", 0) in (0, 1):
             self.services.handle(msg)
