@@ -158,8 +158,14 @@ class _Children:
         for name, proc in self.procs.items():
             if name != "plant":
                 _stop(proc, signal.SIGTERM)
+        if exc[0] is not None:
+            self.restore()
+
+    def restore(self) -> None:
+        """Back to the signal handlers launch had (call once its files are written)."""
         for s, h in self._old.items():
             signal.signal(s, h)
+        self._old = {}
 
     def start(self, name: str, cmd: list[str], env: dict) -> None:
         self.procs[name] = subprocess.Popen(cmd, env=env, preexec_fn=_die_with_parent())
@@ -330,7 +336,7 @@ def run_cli(args) -> int:
     plant_cmd, comp_cmd = _commands(args, out)
     env = dict(os.environ)
     wall0 = time.perf_counter()
-    with _Children() as kids:
+    with _Children() as kids:  # its signal handlers stay until summary.json is written
         kids.start("companion", comp_cmd, env)
         kids.start("plant", plant_cmd, env)
         # lockstep: nothing moves without the companion; real time: the plant's failsafe lands
@@ -338,6 +344,7 @@ def run_cli(args) -> int:
     wall = time.perf_counter() - wall0
     refused = [name for name, (code, _) in kids.exits.items() if code == 2]
     if refused and kids.signum is None:  # a process refused its input (its one line above)
+        kids.restore()
         print(f"hexftc launch: the {' and the '.join(refused)} refused the input", file=sys.stderr)
         return 2
     interrupted = kids.signum is not None
@@ -375,8 +382,14 @@ def run_cli(args) -> int:
     summary["processes"] = kids.report()
     summary["provenance"] = prov
     (out / "summary.json").write_text(json.dumps(jsonable(summary), indent=2) + "\n")
+    kids.restore()  # a signal while merging and writing only stopped the figures
+    if kids.signum is not None and not interrupted:
+        interrupted, rc = True, 128 + kids.signum
     wrote = [n for n in ("summary.json", "trace.npz", "telemetry.tlog") if (out / n).exists()]
-    how = f"stopped by {meta['signal']}" if interrupted else ps.get("exit_reason", "no plant stats")
+    how = ps.get("exit_reason", "no plant stats")
+    if interrupted:
+        how = f"stopped by {signal.Signals(kids.signum).name}"
+
     dead = "".join(f"; {name} died ({why})" for name, why in died.items())
     print(
         f"launch: {how}{dead}, sim {ps.get('sim_time_s', 0):.2f} s in {wall:.1f} s wall; "
