@@ -10,6 +10,7 @@ rule in `carried` fails here until it is wired and checked.
 
 from __future__ import annotations
 
+import argparse
 import copy
 import math
 
@@ -187,6 +188,16 @@ def carried(path: tuple, value, sc, plant, sensors, ctrl) -> list:
         return [got[path[2]]]
     if head == "controller":
         return _controller_carried(path[1:], ctrl)
+    if head == "failsafe":  # the plant process's link supervisor and its fallback controller
+        from sitl.autopilot.failsafe import Failsafe
+        from sitl.autopilot.node import _failsafe_config
+
+        cfg = _failsafe_config(sc, argparse.Namespace(link_loss_timeout=None))
+        fs = Failsafe(None, cfg, plant.vehicle)
+        out = [getattr(fs.cfg, path[1])]
+        if fs.fallback is not None:
+            out.append(getattr(fs.fallback.cfg, path[1]))
+        return out
     raise AssertionError(f"no rule saying which object carries {path}: add one")
 
 
