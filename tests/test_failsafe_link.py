@@ -248,7 +248,7 @@ def test_lockstep_wait_is_reported_and_a_restarted_companion_gets_the_target(tmp
     """Stand-in plant and controller (fast); the companion is restarted 3 s after its death."""
     scen = _write(
         tmp_path / "standin.toml",
-        "duration_s = 4.0\ninitial_position_ned_m = [0.0, 0.0, -2.0]\n"
+        "duration_s = 100000.0\ninitial_position_ned_m = [0.0, 0.0, -2.0]\n"
         "[[commands]]\nt_s = 0.0\nposition_ned_m = [1.0, 0.0, -2.0]\n",
     )
     pair = Pair(tmp_path, scen, mode="--lockstep", factory="mavlink_standins")
@@ -261,17 +261,21 @@ def test_lockstep_wait_is_reported_and_a_restarted_companion_gets_the_target(tmp
         pair.companions[0].wait()
         pair.listen(lambda: time.monotonic() > t_kill + 3.0, 10)
         pair.start_companion()
-        pair.listen(lambda: False, 60)
+        assert pair.listen(lambda: pair.text_time("companion answered") is not None, 60)
+        pair.listen(lambda: time.monotonic() > pair.text_time("companion answered") + 1.0, 5)
+        pair.plant.send_signal(signal.SIGINT)  # flying again on the new companion: stop
         rc = pair.plant.wait(30)
     finally:
         pair.stop()
-    assert rc == 0
+    assert rc == 130  # 128 + SIGINT: a clean stop
     waiting = [x for t, s, x in pair.texts if "no answer for" in x]
     assert waiting and waiting[0].startswith("plant: no answer for 2 s, link timeout in 28 s")
     assert pair.text_time("companion heard again", after=t_kill) is not None
     st = pair.stats()
-    assert st["exit_reason"] == "completed" and st["failsafe"]["rejoins"] == 1
-    assert [e["kind"] for e in st["events"]][:2] == ["lockstep_wait", "companion_rejoined"]
+    assert st["exit_reason"] == "interrupted" and st["failsafe"]["rejoins"] == 1
+    kinds = [e["kind"] for e in st["events"]]
+    assert kinds == ["lockstep_wait", "companion_rejoined", "lockstep_resumed"], kinds
+    assert st["sim_time_s"] > st["events"][0]["t_s"] + 1.0  # it flew on after the restart
     with np.load(tmp_path / "companion1_trace.npz") as z:
         assert np.allclose(z["pos_cmd_ned_m"][0], [1.0, 0.0, -2.0])  # before its first step
 

@@ -49,6 +49,7 @@ class Failsafe:
         self.silent = False  # not heard for a while: the next message gets the target resent
         self._announce = False  # ... and is reported as a rejoin (after a loss / wait report)
         self.last_cmd_wall: float | None = None
+        self.last_rx_wall = -math.inf  # any companion message
         self.lost_wall = 0.0
         self._stream_t0: float | None = None
         self._stream_last = 0.0
@@ -111,6 +112,7 @@ class Failsafe:
 
     def on_message(self, now: float) -> None:
         """Any message from the companion (checked source)."""
+        self.last_rx_wall = now
         if self.silent:
             self.silent = False
             if self._announce:  # a declared loss / a reported wait: say so
@@ -233,12 +235,13 @@ class Failsafe:
     def lockstep_waiting(self, now: float, waited_s: float) -> None:
         """The plant has waited waited_s (wall) for the answer to the current sample."""
         cfg = self.cfg
-        if waited_s > cfg.link_loss_timeout_s and not self.silent:
+        quiet_s = now - max(now - waited_s, self.last_rx_wall)  # nothing heard for this long
+        if quiet_s > cfg.link_loss_timeout_s and not self.silent:
             self.silent = True  # the next message is a rejoin (a restarted companion?)
-            self.lost_wall = now - waited_s
+            self.lost_wall = now - quiet_s
         if waited_s >= (self._wait_reports + 1) * cfg.lockstep_report_s:
             self._wait_reports += 1
-            self._announce = True
+            self._announce = self.silent  # heard meanwhile (a new companion): no second rejoin
             left = max(0.0, self.node.args.link_timeout - waited_s)
             if self._wait_reports == 1:
                 self._event("lockstep_wait", "waiting for the companion's answer")
