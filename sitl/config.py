@@ -34,6 +34,7 @@ from hexftc.model.config import (
     schema,
 )
 from hexftc.model.vehicle import G_M_S2, N_ROTORS, Vehicle
+from sitl.fallback import FailsafeConfig
 
 DEFAULT_HOME_LLA = (47.397742, 8.545594, 488.0)  # PX4 SITL's default home (Zurich), deg/deg/m
 _D2R = math.pi / 180.0
@@ -372,6 +373,10 @@ class Scenario:
         "sensor fault windows ([[sensor_faults]], table below); overlapping windows of one "
         "sensor are refused",
     )
+    failsafe: FailsafeConfig = param(
+        default_factory=FailsafeConfig,
+        description="link supervision and the plant's fallback landing (docs/failsafes.md)",
+    )
     controller: dict[str, Any] = param(
         default_factory=dict,
         description="controller settings, validated by the controller's schema before any "
@@ -386,6 +391,9 @@ class Scenario:
         hit = first_non_finite(self.controller, ("controller",))
         if hit is not None:
             fail(*hit, "must be finite")
+        if self.initial_position_ned_m[2] > 0.0:  # the plant's ground is d = 0
+            d = self.initial_position_ned_m[2]
+            fail(("initial_position_ned_m", 2), d, "must be <= 0 (above the ground; NED d is down)")
         seen: dict = {}
         for i, c in enumerate(self.commands):
             if c.t_s > self.duration_s:

@@ -44,6 +44,7 @@ TABLES = {
     "sensor_faults": (sc.SensorFault, "docs/scenarios.md"),
     "vehicle": (Vehicle, "docs/scenarios.md"),
     "sensors": (sc.SensorConfig, "docs/sensors.md"),
+    "failsafe": (sc.FailsafeConfig, "docs/failsafes.md"),
     "controller": (cc.ControllerConfig, "docs/configuration.md"),
     "position": (cc.PositionConfig, "docs/configuration.md"),
     "attitude": (cc.AttitudeConfig, "docs/configuration.md"),

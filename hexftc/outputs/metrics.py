@@ -134,6 +134,17 @@ def fault_list(scenario, events=()) -> list[dict]:
     return sorted(out, key=lambda f: f["t_s"])  # stable: a scenario's file order kept
 
 
+def failsafe_events(events) -> list[dict]:
+    """The summary's "failsafes": the processes' events that are neither sensor-fault windows
+    nor records (RECORD_KINDS), as {t_s, source, kind, detail}, in time order."""
+    fs = [
+        {k: e.get(k) for k in ("t_s", "source", "kind", "detail")}
+        for e in (events or ())
+        if isinstance(e, dict) and e.get("kind") not in WINDOW_KINDS + RECORD_KINDS
+    ]
+    return sorted(fs, key=lambda e: e["t_s"] if isinstance(e["t_s"], (int, float)) else 0.0)
+
+
 def summarize(tr: dict, scenario, meta: dict) -> dict:
     """The summary.json dict. `meta` holds scenario name, seed, allocator, nss, crashed, ..."""
     t = tr["t_s"]
@@ -193,11 +204,7 @@ def summarize(tr: dict, scenario, meta: dict) -> dict:
         )
     events = meta.get("events")
     out["sensor_faults"] = sensor_fault_windows(tr, scenario, events)
-    out["failsafes"] = [
-        {k: e.get(k) for k in ("t_s", "source", "kind", "detail")}
-        for e in (events or ())
-        if e.get("kind") not in WINDOW_KINDS + RECORD_KINDS
-    ]
+    out["failsafes"] = failsafe_events(events)
     ref_ok = np.all(np.isfinite(tr["pos_ref_ned_m"]), axis=1) if len(t) else np.zeros(0, bool)
     landed = [e["t_s"] for e in (events or ()) if e.get("kind") == "landed"]
     out["navigation"] = {

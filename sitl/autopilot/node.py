@@ -41,11 +41,13 @@ from hexftc.outputs.files import close_all, write_json_atomic
 from sitl.autopilot import mission as mission_protocol
 from sitl.autopilot import modes
 from sitl.autopilot.commands import Commands
+from sitl.autopilot.failsafe import Failsafe
 from sitl.autopilot.navigator import MissionItem, Navigator
 from sitl.autopilot.params import PlantParams
 from sitl.autopilot.telemetry import Telemetry
 from sitl.battery import Battery
 from sitl.build import CRASH_GRACE_S
+from sitl.fallback import FailsafeConfig
 
 m2 = wire.mavlink2
 PERIOD_S = wire.PERIOD_US * 1e-6
@@ -73,6 +75,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--start-timeout", type=float, default=60.0, help="wait for companion, s")
     p.add_argument("--link-timeout", type=float, default=20.0, help="lockstep: give up, s")
     cli_args.add_signing_key(p)
+    cli_args.add_failsafe(p)
     cli_args.add_factory(p)
 
 
@@ -157,6 +160,8 @@ class PlantNode:
         self.params = PlantParams(self)
         self.command_handler = Commands(self)
         self.telemetry = Telemetry(self)
+        vehicle = getattr(self.plant, "vehicle", None)  # None: a stand-in plant, report only
+        self.failsafe = Failsafe(self, _failsafe_config(sc, args), vehicle)
         # State latched at the last control period (what the companion and the motors obey).
         self.armed_tick = self.navigator.armed
         self.engaged_tick = True  # the companion's initial assumption: told at t = 0 if not
@@ -285,6 +290,8 @@ class PlantNode:
             self.drop("companion_link_foreign_source")
             return
         self.companion_seen = True
+        now = time.perf_counter()
+        self.failsafe.on_message(now)
         t = msg.get_type()
         if t == "ACTUATOR_OUTPUT_STATUS":
             try:
@@ -302,10 +309,13 @@ class PlantNode:
                 return
             self.answer_time_us = tu
             self.u_bar = u
+            self.failsafe.on_command(now)
             sent = self.sent_wall.pop(tu, None)
             if sent is not None:
-                self.rtt_s.append(time.perf_counter() - sent)
+                self.rtt_s.append(now - sent)
             return
+        if t == "NAMED_VALUE_FLOAT":
+            self.failsafe.note_named_value(msg)  # LAM1..6: the fallback's mixer, if it flies
         ts = getattr(msg, "target_system", None)
         if ts is not None and ts == wire.SYSID and getattr(msg, "target_component", 0) in (0, 1):
             self.local(msg)
@@ -379,8 +389,9 @@ class PlantNode:
             return
         if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
             try:
-                pos, _ = wire.msg_to_position_target(msg)
+                pos, yaw_rate = wire.msg_to_position_target(msg)
                 nav.offboard_target(pos)
+                self.failsafe.note_target(pos, yaw_rate)  # in force: resent on a rejoin
             except wire.MavlinkInputError:
                 pass  # the companion counts it
             self.send_companion([bytes(msg.get_msgbuf())])
@@ -391,6 +402,7 @@ class PlantNode:
             self.drop("bad_set_position_target_global_int")
             return
         nav.offboard_target(pos)
+        self.failsafe.note_target(pos, yaw_rate)
         out = wire.position_target_to_msg(
             self.mav_c, msg.time_boot_ms, pos, yaw_rate, wire.COMPID_COMPANION
         )
@@ -427,6 +439,7 @@ class PlantNode:
                 wire.COMPID_COMPANION,
             )
             packets.append(self.pack(msg, self.mav_c))
+            self.failsafe.note_target(c.position_ned_m, math.radians(c.yaw_rate_deg_s))
         state[0], state[1] = fi, ci
         self._navigate(t_s, packets)
 
@@ -447,6 +460,7 @@ class PlantNode:
                 self.mav_c, round(t_s * 1000), target, 0.0, wire.COMPID_COMPANION
             )
             packets.append(self.pack(msg, self.mav_c))
+            self.failsafe.note_target(target, 0.0)
         if nav.events:
             self._navigator_events(nav.events)
             nav.events = []
@@ -481,7 +495,7 @@ class PlantNode:
         if out:
             self.send_gcs([self.pack(m) for m in out])
 
-    def _sensor_packets(self, t_us: int, packets: list[bytes]) -> None:
+    def _sensor_packets(self, t_us: int, packets: list[bytes]) -> tuple:
         imu, att, gps = self.sensors.sample(self.plant, t_us)
         mav = self.mav_c
         if gps is not None:
@@ -494,6 +508,7 @@ class PlantNode:
             self._log(a)
             self._log(b)
         packets += (a, b)
+        return imu, att, gps
 
     # ------------------------------------------------------------ main loops
 
@@ -515,6 +530,7 @@ class PlantNode:
         self.statustext(f"plant: start ({'lockstep' if self.lockstep else 'real time'})")
         self.gc = GcPacer()
         self.wall0 = time.perf_counter()
+        self.failsafe.start(self.wall0)
         try:
             rc = self._run_lockstep() if self.lockstep else self._run_realtime()
         finally:
@@ -589,6 +605,7 @@ class PlantNode:
         t_resend = t_sent + RESEND_AFTER_S
         while self.answer_time_us != t_us:
             now = time.monotonic()
+            self.failsafe.lockstep_waiting(time.perf_counter(), now - t_sent)
             if self.stop:
                 self.exit_reason = "interrupted"
                 return False
@@ -599,14 +616,17 @@ class PlantNode:
                     file=sys.stderr,
                 )
                 return False
-            if now >= t_resend:
-                # same messages (re-signed if signing): the companion answers duplicates
-                self.send_companion(security.fresh(self.mav_c, packets))
+            if now >= t_resend:  # same messages (re-signed if signing): the companion answers
+                # duplicates; after a long wait the target in force first (a new companion?)
+                self.send_companion(
+                    security.fresh(self.mav_c, self.failsafe.resend_prefix() + packets)
+                )
                 self.resends += 1
                 t_resend = now + RESEND_AFTER_S
                 self.telemetry.heartbeat_if_due()
                 self.outputs_flush()  # stalled: nothing is left only in memory
             self.poll(min(0.05, max(0.0, t_resend - now)))
+        self.failsafe.lockstep_answered(time.monotonic() - t_sent)
         return True
 
     def _run_realtime(self) -> int:
@@ -632,7 +652,8 @@ class PlantNode:
                 self.tick_late_s.append(time.perf_counter() - due)
                 packets: list[bytes] = []
                 self._scenario_events(t_s, ev, packets)
-                self._sensor_packets(t_us, packets)
+                samples = self._sensor_packets(t_us, packets)
+                self.failsafe.realtime_tick(time.perf_counter(), *samples, packets)
                 self.sent_wall[t_us] = time.perf_counter()
                 self.send_companion(packets)
                 if len(self.sent_wall) > 300:  # unanswered for ~1 s: count as lost
@@ -640,13 +661,15 @@ class PlantNode:
                         del self.sent_wall[key]
                         self.unanswered += 1
                 if self.trace is not None:
-                    self._record(t_s, self.u_bar if self.engaged_tick else ZERO_U)
+                    self._record(
+                        t_s, self.failsafe.applied(self.u_bar if self.engaged_tick else ZERO_U)
+                    )
                 self.telemetry.tick(t_us)
                 self.telemetry.heartbeat_if_due()
             if j == n_sub:
                 break
             self.poll(0.0)  # take a command that arrived meanwhile
-            self.u_applied = self.u_bar if self.engaged_tick else ZERO_U
+            self.u_applied = self.failsafe.applied(self.u_bar if self.engaged_tick else ZERO_U)
             self.plant.step(self.u_applied, SUBSTEP_US * 1e-6)
             self.gc.tick()  # before waiting for the next substep
             self.outputs_tick(t_us)
@@ -656,8 +679,12 @@ class PlantNode:
             if crash_t is not None and t_us * 1e-6 - crash_t > CRASH_GRACE_S:
                 self.exit_reason = "crashed"
                 return 0
+            if self.failsafe.landed_for_s(t_us * 1e-6) > CRASH_GRACE_S:
+                self.exit_reason = "failsafe landed"  # motors cut: nothing more will fly
+                break
         self.unanswered += len(self.sent_wall)
-        self.exit_reason = "completed"
+        if self.exit_reason == "running":
+            self.exit_reason = "completed"
         return 0
 
     # ------------------------------------------------------------ outputs
@@ -687,6 +714,7 @@ class PlantNode:
             "crashed": bool(self.plant.crashed),
             "gc_collections": list(self.gc.collections) if self.gc is not None else None,
             "round_trip_ms": self.rtt_s.summary_ms(),
+            "failsafe": self.failsafe.stats(),
             "provenance": self.provenance,  # launch moves it into summary.json's provenance
             "events": list(self.events),
             "mission_protocol": dict(self.mission.counts),
@@ -778,6 +806,15 @@ def _scenario_item(frame, seq: int, it) -> MissionItem:
     )  # fmt: skip
 
 
+def _failsafe_config(scenario, args):
+    """The scenario's [failsafe] table (defaults if it has none) with the CLI override."""
+    cfg = getattr(scenario, "failsafe", None)
+    timeout = getattr(args, "link_loss_timeout", None)
+    if timeout is None:
+        return cfg
+    return FailsafeConfig.from_overrides({"link_loss_timeout_s": timeout}, base=cfg)
+
+
 def _hover_u_bar(plant) -> np.ndarray:
     """Command held until the companion's first answer (real time only): hover for the model."""
     v = getattr(plant, "vehicle", None)
@@ -788,9 +825,16 @@ def _hover_u_bar(plant) -> np.ndarray:
 
 
 def run_cli(args) -> int:
+    """0 scenario done (or crashed), 2 bad input (one line), 3 no companion, 4 lockstep link
+    timeout, 128 + signal when stopped by SIGINT / SIGTERM."""
     if security.refuse_bad_key(getattr(args, "signing_key", None), "hexftc plant"):
         return 2
-    return transport.run_node(PlantNode(args))
+
+    def make():
+        transport.check_writable(args.trace, args.stats, args.tlog)
+        return PlantNode(args)
+
+    return transport.run_program("hexftc plant", make)
 
 
 def main(argv=None) -> int:
