@@ -109,8 +109,8 @@ def run(
     if provenance_base is None:  # git, versions: not in the wall time
         prov = provenance.collect(scenario, seed, ctrl.cfg)
     else:
-        parts = provenance.plant_part(scenario, seed), provenance.controller_part(ctrl.cfg)
-        prov = provenance.merge(provenance_base, *parts)
+        mine = provenance.plant_part(scenario, seed), provenance.controller_part(ctrl.cfg)
+        prov = provenance.merge(provenance_base, *mine)
     pacer = GcPacer()  # no cyclic-GC pass inside a step (the trace lists grow all run)
     wall0 = time.perf_counter()
     for k in range(n_steps + 1):

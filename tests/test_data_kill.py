@@ -110,7 +110,8 @@ def test_plant_kill9_leaves_its_trace_to_within_1s_a_readable_tlog_and_a_marked_
     time.sleep(0.5)
     t_kill_max = gcs.poll() + ATTITUDE_PERIOD_S  # its last telemetry + one period
     _, err = proc.communicate(timeout=120)
-    assert proc.returncode == 128 + 9, err[-2000:]
+    assert proc.returncode == 1, err[-2000:]  # a process died (docs/failsafes.md)
+    assert "plant died (killed by SIGKILL)" in err
     tp = load_trace(tmp_path / "plant_trace.npy")
     assert t_kill_max - 1.0 <= tp["t_s"][-1] < t_kill_max, (tp["t_s"][-1], t_kill_max)
     np.testing.assert_allclose(np.diff(tp["t_s"]), 0.003, atol=1e-9)  # no row lost before

@@ -288,7 +288,8 @@ def test_companion_drops_implausible_samples_from_the_plants_own_socket(tmp_path
         try:
             runs[forge] = _fake_plant_run(base, forge)
         finally:
-            assert _stop(proc) == 0, (d / "hexftc.link.companion.err").read_text()[-2000:]
+            rc = _stop(proc)  # SIGTERM: a clean stop, 128 + 15 (docs/failsafes.md)
+            assert rc == 143, (d / "hexftc.link.companion.err").read_text()[-2000:]
         runs[f"stats{forge}"] = json.loads((d / "companion_stats.json").read_text())
     assert runs[True] == runs[False]  # the same answers to the same real samples
     g = runs["statsTrue"]["security"]["plant_link"]["dropped"]
@@ -313,7 +314,8 @@ def test_companion_with_signing_takes_only_signed_fresh_samples_from_the_plants_
         try:
             runs[secret] = _fake_plant_run(base, forge=secret is not None, secret=secret)
         finally:
-            assert _stop(proc) == 0, (d / "hexftc.link.companion.err").read_text()[-2000:]
+            rc = _stop(proc)  # SIGTERM: a clean stop, 128 + 15 (docs/failsafes.md)
+            assert rc == 143, (d / "hexftc.link.companion.err").read_text()[-2000:]
     assert runs[SECRET] == runs[None]
     s = json.loads((tmp_path / "signed" / "companion_stats.json").read_text())
     g = s["security"]["plant_link"]
@@ -442,7 +444,7 @@ def test_signing_pymavlink_ground_station(tmp_path):
     finally:
         rc = _stop(plant)
         conn.close()
-    assert rc == 0 and acks == [m2.MAV_RESULT_ACCEPTED]
+    assert rc == 143 and acks == [m2.MAV_RESULT_ACCEPTED]  # stopped by SIGTERM: 128 + 15
     s = json.loads((tmp_path / "node_stats.json").read_text())
     g = s["security"]["gcs_link"]
     assert g["signing"] is True
