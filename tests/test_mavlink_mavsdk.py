@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -125,8 +126,9 @@ def test_mavsdk_info_health_mission_failure_landing(tmp_path):
         _wait(lambda: _try(mission.is_mission_finished), 60, "mission finished")
         _wait(lambda: not tel.armed(), 30, "auto-disarm after landing")
         log["mission_wall_s"] = time.time() - t_start
+        launch.send_signal(signal.SIGINT)  # landed and disarmed: the rest of the 75 s is idle
         launch.wait(timeout=120)
-        assert launch.returncode == 0, (tmp_path / "launch.err").read_text()[-3000:]
+        assert launch.returncode == 130, (tmp_path / "launch.err").read_text()[-3000:]
     finally:
         drone.destroy()
         if launch.poll() is None:
