@@ -44,7 +44,7 @@ import sys
 import time
 from pathlib import Path
 
-from hexftc.link import mavlink_compat, transport, wire
+from hexftc.link import mavlink_compat, security, transport, wire
 
 m2 = wire.mavlink2
 LOOPBACK = "127.0.0.1"
@@ -461,32 +461,15 @@ class Fuzzer:
         return sum(sum(r.values()) for r in self.sent.values())
 
 
-_COMMANDS = frozenset(
-    {
-        "PARAM_SET",
-        "COMMAND_LONG",
-        "COMMAND_INT",
-        "SET_POSITION_TARGET_LOCAL_NED",
-        "SET_POSITION_TARGET_GLOBAL_INT",
-        "SET_ATTITUDE_TARGET",
-        "SET_MODE",
-        "MISSION_ITEM",
-        "MISSION_ITEM_INT",
-        "MISSION_COUNT",
-        "MISSION_CLEAR_ALL",
-        "MISSION_SET_CURRENT",
-        "MANUAL_CONTROL",
-        "RC_CHANNELS_OVERRIDE",
-        "SETUP_SIGNING",
-        "PARAM_EXT_SET",
-        "SET_HOME_POSITION",
-        "SET_GPS_GLOBAL_ORIGIN",
-        "SET_ACTUATOR_CONTROL_TARGET",
-        "MISSION_WRITE_PARTIAL_LIST",
-        "FILE_TRANSFER_PROTOCOL",
-        "COMMAND_ACK",
-    }
-)  # fmt: skip - what a vehicle obeys (superset of hexftc.link.security.COMMAND_TYPES)
+_COMMANDS = security.COMMAND_TYPES | {  # what a vehicle obeys: the signed-only set and more
+    "PARAM_EXT_SET",
+    "SET_HOME_POSITION",
+    "SET_GPS_GLOBAL_ORIGIN",
+    "SET_ACTUATOR_CONTROL_TARGET",
+    "MISSION_WRITE_PARTIAL_LIST",
+    "FILE_TRANSFER_PROTOCOL",
+    "COMMAND_ACK",
+}
 
 
 def drops_table(stats: dict, who: str) -> list[str]:

@@ -362,16 +362,11 @@ class CompanionNode:
 
 def run_cli(args) -> int:
     """0 after a clean stop or plant silence, 2 bad input (one line: scenario, [controller],
-    port), 128 + signal when stopped by SIGINT / SIGTERM."""
-
-    if security.refuse_bad_key(getattr(args, "signing_key", None), "hexftc companion"):
-        return 2
-
-    def make():
-        transport.check_writable(args.trace, args.stats)
-        return CompanionNode(args)
-
-    return transport.run_program("hexftc companion", make)
+    port, key file), 128 + signal when stopped by SIGINT / SIGTERM."""
+    paths = (args.trace, args.stats)
+    return transport.run_shell(
+        "hexftc companion", args, CompanionNode, paths, security.refuse_bad_key
+    )
 
 
 def main(argv=None) -> int:

@@ -224,6 +224,20 @@ def check_writable(*paths) -> None:
             raise ValueError(f"cannot write {path}")
 
 
+def run_shell(prog: str, args, node_cls, writable: tuple, refuse_key) -> int:
+    """A shell's `run_cli`: refuse an unusable --signing-key (`refuse_key(path, prog)`), check
+    the output paths `writable` can be written, build `node_cls(args)`, run it
+    (`run_program`)."""
+    if refuse_key(getattr(args, "signing_key", None), prog):
+        return 2
+
+    def make():
+        check_writable(*writable)
+        return node_cls(args)
+
+    return run_program(prog, make)
+
+
 def run_program(prog: str, make_node) -> int:
     """A shell process's main: build the node with `make_node()` (bad input, e.g. a scenario,
     a setting, a port in use: one line naming it, exit code 2, no traceback), then

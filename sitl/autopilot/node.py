@@ -827,14 +827,8 @@ def _hover_u_bar(plant) -> np.ndarray:
 def run_cli(args) -> int:
     """0 scenario done (or crashed), 2 bad input (one line), 3 no companion, 4 lockstep link
     timeout, 128 + signal when stopped by SIGINT / SIGTERM."""
-    if security.refuse_bad_key(getattr(args, "signing_key", None), "hexftc plant"):
-        return 2
-
-    def make():
-        transport.check_writable(args.trace, args.stats, args.tlog)
-        return PlantNode(args)
-
-    return transport.run_program("hexftc plant", make)
+    paths = (args.trace, args.stats, args.tlog)
+    return transport.run_shell("hexftc plant", args, PlantNode, paths, security.refuse_bad_key)
 
 
 def main(argv=None) -> int:
