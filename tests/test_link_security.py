@@ -259,6 +259,19 @@ def test_command_log_one_line_each_then_a_summary(capsys):
     assert "(unsigned)" in err[-1]
 
 
+def test_companion_logs_ground_station_targets_not_the_plants_own(capsys):
+    """The plant's own position targets (scenario, navigator legs at 10 Hz) are accepted but not
+    logged by the companion; a ground station's, routed through the plant, is."""
+    cp = security.companion_plant_gate(BASE, lockstep=True)
+    plant, gcs = wire.make_mav(1, 1), wire.make_mav(255, 190)
+    for mav in (plant, plant, gcs):
+        msg = wire.position_target_to_msg(mav, 0, (1.0, 2.0, -3.0), 0.0, wire.COMPID_COMPANION)
+        assert cp.accept(parse(wire.pack(mav, msg)), PLANT)
+    err = capsys.readouterr().err.splitlines()
+    assert cp.accepted == 3 and cp.commands.count == 1
+    assert len(err) == 1 and "SET_POSITION_TARGET_LOCAL_NED from 255:190" in err[0]
+
+
 # ---------------------------------------------------------------- sample times
 
 

@@ -441,7 +441,10 @@ class Gate:
         except Exception:  # noqa: BLE001 - untrusted input must never raise out of the gate
             return "unreadable"
         if t in COMMAND_TYPES and getattr(msg, "target_system", 0) in (0, wire.SYSID):
-            self.commands.log(msg, addr, signed)
+            h = msg.get_header()
+            if (h.srcSystem, h.srcComponent) != (wire.SYSID, wire.COMPID_PLANT):
+                self.commands.log(msg, addr, signed)  # not the plant's own targets (scenario,
+                # navigator legs, 10 Hz): it logged the ground-station command behind them
         return None
 
     # -- counting -------------------------------------------------------------------------------

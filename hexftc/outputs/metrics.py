@@ -423,7 +423,8 @@ def format_summary(s: dict) -> str:
             f"reported after {f(w.get('reported_after_s'))} s"
         )
     for e in s.get("failsafes", ()):
-        lines.append(f"  t={e['t_s']:6.1f} s {e['source']}: {e['detail']}")
+        what = e.get("detail") or e.get("kind")
+        lines.append(f"  t={e['t_s']:6.1f} s {e['source']}: {what}")
     if s.get("navigation", {}).get("no_position_fix"):
         lines.append("  no position fix in the whole run: no position control")
     lines.append("  lam_hat final " + json.dumps([round(x, 3) for x in s["lambda_hat_final"]]))
