@@ -184,3 +184,54 @@ def test_fallback_effectiveness_input_is_checked():
     assert fb.lam == (1.0, 1.0, 0.0, 0.5, 1.0, 1.0)
     with pytest.raises(ValueError):
         fb.set_effectiveness((1.0,) * 5)
+
+
+class _Nav:
+    def __init__(self):
+        self.armed = True
+
+    def disarm(self, force=False, reason=""):
+        self.armed = False
+        return True, reason
+
+
+class _Node:
+    """What `sitl.autopilot.failsafe.Failsafe` uses of a PlantNode."""
+
+    def __init__(self):
+        self.t_us, self.events, self.texts = 0, [], []
+        self.engaged_tick = True
+        self.navigator = _Nav()
+        self.plant = type("P", (), {"events": []})()
+        self.telemetry = type("T", (), {"next_hb_wall": 1.0})()
+
+    def statustext(self, text, severity=None):
+        self.texts.append(text)
+
+    def poll(self, timeout):
+        pass
+
+
+def test_failsafe_follows_the_navigator_landing_disarms_and_rearming_clears():
+    import time
+
+    from sitl.autopilot.failsafe import Failsafe
+
+    node = _Node()
+    fs = Failsafe(node, FailsafeConfig(), None)  # no vehicle: report only, no fallback
+    fs.start(time.perf_counter() - 1.0)  # the last command 1 s ago
+    node.engaged_tick = False  # disarmed on the ground: nothing to save
+    fs.realtime_tick(time.perf_counter(), None, None, None, [])
+    assert not fs.active and fs.applied((0.5,) * 6) == (0.0,) * 6
+    node.engaged_tick = True
+    fs.realtime_tick(time.perf_counter(), None, None, None, [])
+    assert fs.active and fs.applied((0.5,) * 6) == (0.5,) * 6  # report: holds the command
+    assert node.telemetry.next_hb_wall == 0.0  # HEARTBEAT CRITICAL at once
+    fs._landed()  # as the fallback's land detector does
+    assert fs.motors_cut and not node.navigator.armed
+    assert fs.applied((0.5,) * 6) == (0.0,) * 6
+    node.navigator.armed = True  # a ground station arms again
+    fs.realtime_tick(time.perf_counter(), None, None, None, [])
+    assert not fs.motors_cut and not fs.active
+    kinds = [e["kind"] for e in node.events]
+    assert kinds == ["failsafe_link_loss", "failsafe_landed", "failsafe_cleared"], kinds
