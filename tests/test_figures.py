@@ -163,3 +163,23 @@ def test_fmt():
     assert report.fmt(None) == "-" and report.fmt(math.nan) == "-"
     assert report.fmt(1.005, 1) == "1.0" and report.fmt(2, 0) == "2"
     assert re.fullmatch(r"-?\d+\.\d{2}", report.fmt(-0.123))
+
+
+def test_figures_of_a_trace_whose_last_rows_lack_the_companion(run_dir, tmp_path):
+    """A real-time pair trace ends with plant-only rows (NaN lam_hat after the companion's last
+    answer): the AVCS figure takes the last finite lam_hat, and every figure is drawn."""
+    out, _ = run_dir
+    with np.load(out / "trace.npz") as z:
+        tr = {k: z[k] for k in z.files}
+    good_t = float(tr["t_s"][-6])
+    for key in ("lam_hat", "nu_d"):
+        if key in tr:
+            tr[key] = tr[key].astype(float)
+            tr[key][-5:] = np.nan
+    np.savez(tmp_path / "trace.npz", **tr)
+    (tmp_path / "summary.json").write_text((out / "summary.json").read_text())
+    run = run_mod.load_run(tmp_path)
+    t_star, lam = run_mod.lam_hat_of_interest(run)
+    assert np.all(np.isfinite(lam)) and t_star <= good_t + 1e-9
+    paths = make.make_all(tmp_path)
+    assert {f.file for f in figures.FIGURES.values()} <= {p.name for p in paths}

@@ -139,11 +139,17 @@ def load_run(out_dir, vehicle: Vehicle | None = None) -> Run:
 
 
 def lam_hat_of_interest(run: Run) -> tuple[float, np.ndarray]:
-    """(t_s, lam_hat): at the end of the most severe fault phase, or the final one if no fault."""
+    """(t_s, lam_hat): at the end of the most severe fault phase, or the final one if no fault;
+    the last row at or before it with a finite lam_hat (a merged pair trace has plant-only rows,
+    NaN in the companion's columns, e.g. after its last answer in real time)."""
     severe = [p for p in run.phases if p.kind != "nominal"]
     if severe:
         p = min(severe, key=lambda p: (min(p.lam), -(p.t1_s - p.t0_s)))
         k = max(0, int(np.searchsorted(run.t, p.t1_s)) - 1)
     else:
         k = len(run.t) - 1
-    return float(run.t[k]), np.asarray(run.tr["lam_hat"][k], dtype=float)
+    lam = np.asarray(run.tr["lam_hat"], dtype=float)
+    ok = np.flatnonzero(np.all(np.isfinite(lam[: k + 1]), axis=1))  # merged rows may lack it
+    if len(ok) == 0:  # no companion row at all (a partial run): the nominal set
+        return float(run.t[k]), np.ones(lam.shape[1] if lam.ndim == 2 else 6)
+    return float(run.t[ok[-1]]), lam[ok[-1]]
