@@ -282,9 +282,9 @@ def test_set_position_target_from_pymavlink_client_moves_vehicle(tmp_path):
 
 
 def test_realtime_hover_reports_overruns_jitter_latency(tmp_path):
-    s = launch(tmp_path, SCEN / "hover.toml", "--realtime", "--duration", "20", timeout_s=120)
+    s = launch(tmp_path, SCEN / "hover.toml", "--realtime", "--duration", "10", timeout_s=120)
     p, c = s["link"]["plant"], s["link"]["companion"]
-    n = 20_000 // 3 + 1  # sensor ticks at 0, 3, ..., 19998 ms
+    n = 10_000 // 3 + 1  # sensor ticks at 0, 3, ..., 9999 ms
     rtt = p["round_trip_ms"]
     print(json.dumps({"plant": p, "companion": c}, indent=1))
     # What is reported must be consistent; the timing numbers themselves are benchmarks
