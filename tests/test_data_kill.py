@@ -19,37 +19,22 @@ import numpy as np
 
 from hexftc.link import transport, wire
 from hexftc.outputs.trace import load_trace
+from sitl.autopilot.telemetry import DEFAULT_INTERVAL_US
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "tools"))
+from bench.longrun import launch_children  # noqa: E402 - the bench's /proc scan
+
 HOVER = ROOT / "sitl" / "scenarios" / "hover.toml"
 PY = sys.executable
 MAVLOGDUMP = Path(PY).parent / "mavlogdump.py"
-ATTITUDE_PERIOD_S = 0.04  # sitl/autopilot/telemetry.py GCS_PERIOD_US["fast"]
+ATTITUDE_PERIOD_S = DEFAULT_INTERVAL_US[30] * 1e-6  # ATTITUDE to the ground stations
 
 
 def _env():
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
     return env
-
-
-def _children(pid: int) -> dict[str, int]:
-    """{"plant" | "companion": pid} of launch's child processes (from /proc)."""
-    out = {}
-    for d in Path("/proc").iterdir():
-        if not d.name.isdigit():
-            continue
-        try:
-            ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            cmd = (d / "cmdline").read_bytes().decode(errors="replace")
-        except (OSError, IndexError, ValueError):
-            continue
-        if ppid == pid:
-            if "sitl.autopilot.node" in cmd:
-                out["plant"] = int(d.name)
-            elif "hexftc.link.companion" in cmd:
-                out["companion"] = int(d.name)
-    return out
 
 
 class Gcs:
@@ -83,7 +68,7 @@ def _launch(out: Path, gcs: Gcs, *extra: str) -> subprocess.Popen:
 
 def _kill(proc: subprocess.Popen, who: str) -> None:
     t_end = time.time() + 30
-    while who not in (kids := _children(proc.pid)):
+    while who not in (kids := launch_children(proc.pid)):
         assert time.time() < t_end, f"no {who} process"
         time.sleep(0.05)
     os.kill(kids[who], signal.SIGKILL)

@@ -47,7 +47,7 @@ def _status_kb(pid: int) -> dict[str, int]:
     return out
 
 
-def _children(pid: int) -> dict[str, int]:
+def launch_children(pid: int) -> dict[str, int]:
     """{"plant" | "companion": pid} of launch's children (scanning /proc)."""
     out = {}
     for d in Path("/proc").iterdir():
@@ -97,7 +97,7 @@ def long_run(hours: float = 1.0, sample_s: float = 5.0, keep: str | None = None)
             if now >= next_sample:
                 next_sample = now + sample_s
                 if len(pids) < 2:
-                    pids.update(_children(proc.pid))
+                    pids.update(launch_children(proc.pid))
                 row = {"wall_s": round(now, 2), "sim_s": sim_s}
                 for who, pid in pids.items():
                     st = _status_kb(pid)
