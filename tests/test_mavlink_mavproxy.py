@@ -55,6 +55,17 @@ class Console:
 
 
 @pytest.mark.skipif(not MAVPROXY.exists() and not shutil.which("mavproxy.py"), reason="MAVProxy")
+def _mavproxy(tmp_path, gcs_port: int, env: dict, modules: str) -> subprocess.Popen:
+    """MAVProxy listening on the ground-station port, fed commands on stdin (interactive mode:
+    --non-interactive / --daemon ignore stdin)."""
+    return subprocess.Popen(
+        [str(MAVPROXY), f"--master=udpin:127.0.0.1:{gcs_port}", f"--state-basedir={tmp_path}",
+         f"--default-modules={modules}"],
+        cwd=tmp_path, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT, text=True, bufsize=1,
+    )  # fmt: skip
+
+
 def test_mavproxy_detects_injects_and_sets_params(tmp_path):
     base = transport.free_port_base()
     gcs_port = transport.free_port_base(n=1)
@@ -67,13 +78,7 @@ def test_mavproxy_detects_injects_and_sets_params(tmp_path):
          "--gcs", f"udp:127.0.0.1:{gcs_port}"],
         env=env, stdout=subprocess.DEVNULL, stderr=(tmp_path / "launch.err").open("w"),
     )  # fmt: skip
-    # Interactive mode reads commands from stdin (--non-interactive / --daemon ignore stdin).
-    mp = subprocess.Popen(
-        [str(MAVPROXY), f"--master=udpin:127.0.0.1:{gcs_port}", f"--state-basedir={tmp_path}",
-         "--default-modules=link,param,cmdlong"],
-        cwd=tmp_path, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT, text=True, bufsize=1,
-    )  # fmt: skip
+    mp = _mavproxy(tmp_path, gcs_port, env, "link,param,cmdlong")
     con = Console(mp)
     try:
         assert con.wait_for("Detected vehicle 1:1 ", 90), con.lines[-20:]
@@ -170,12 +175,7 @@ def test_mavproxy_wp_list_mode_arm_takeoff_land(tmp_path):
          "--out", str(out), "--port-base", str(base), "--gcs", f"udp:127.0.0.1:{gcs_port}"],
         env=env, stdout=subprocess.DEVNULL, stderr=(tmp_path / "launch.err").open("w"),
     )  # fmt: skip
-    mp = subprocess.Popen(
-        [str(MAVPROXY), f"--master=udpin:127.0.0.1:{gcs_port}", f"--state-basedir={tmp_path}",
-         "--default-modules=link,param,cmdlong,wp,mode,arm"],
-        cwd=tmp_path, env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT, text=True, bufsize=1,
-    )  # fmt: skip
+    mp = _mavproxy(tmp_path, gcs_port, env, "link,param,cmdlong,wp,mode,arm")
     con = Console(mp)
     try:
         assert con.wait_for("Detected vehicle 1:1 ", 90), con.lines[-20:]
