@@ -152,7 +152,7 @@ class CompanionParams:
             node.ctrl = type(ctrl)(vehicle=ctrl.vehicle, config=new, home_lla=ctrl.home_lla)
         node.events.append(
             {"t_s": node.last_t_us * 1e-6, "source": "gcs", "kind": "param",
-             "detail": f"{name} = {value:g}", "name": name, "value": value}
+             "detail": f"{name} = {value:g}", "name": name, "value": value, "record": True}
         )  # fmt: skip
         node.statustext(f"companion: {name} = {value:g}")
 

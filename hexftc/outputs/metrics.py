@@ -18,8 +18,9 @@ False)`, the campaigns): the same summary from 30 floats per row.
 Process events (`meta["events"]`: dicts t_s, source, kind, detail from the sensor suite, the
 controller and the plant) give "sensor_faults" (windows t0_s, t1_s, sensor, kind, with what the
 vehicle did in them) and "failsafes" (every other event: activations and recoveries, in time
-order; ground-station commands, parameters and mission progress are records, kept in
-"event_log" only). Without events, the windows come from the scenario's [[sensor_faults]].
+order; events marked "record" (ground-station commands, parameters, rotor faults, mission
+progress) are kept in "event_log" only). Without events, the windows come from the
+scenario's [[sensor_faults]].
 """
 
 from __future__ import annotations
@@ -34,12 +35,6 @@ import numpy as np
 EVENT_WINDOW_S = 15.0
 SENSOR_FAULT_POST_S = 5.0  # a sensor-fault window is measured until this long after its end
 WINDOW_KINDS = ("sensor_fault", "sensor_fault_end")
-# Flight records, not failsafes: ground-station commands and parameters, rotor faults (their own
-# "events"), the navigator's arming, modes and mission progress. They stay in "event_log".
-RECORD_KINDS = tuple(
-    "command param rotor_fault armed disarmed home mode takeoff reposition liftoff"
-    " mission_start mission_item item_reached mission_complete".split()
-)
 _DETECTS = {"gps": ("gps_", "no_gps"), "baro": ("baro_",), "imu": ("imu_",)}
 RECOVERY_RADIUS_M = 0.5
 FINAL_WINDOW_S = 2.0  # `final_error_m`: the largest error over the event window's last 2 s
@@ -136,11 +131,13 @@ def fault_list(scenario, events=()) -> list[dict]:
 
 def failsafe_events(events) -> list[dict]:
     """The summary's "failsafes": the processes' events that are neither sensor-fault windows
-    nor records (RECORD_KINDS), as {t_s, source, kind, detail}, in time order."""
+    nor flight records (`"record": true`, set where they are made: ground-station commands and
+    parameters, rotor faults, the navigator's arming, modes and mission progress), as
+    {t_s, source, kind, detail}, in time order."""
     fs = [
         {k: e.get(k) for k in ("t_s", "source", "kind", "detail")}
         for e in (events or ())
-        if isinstance(e, dict) and e.get("kind") not in WINDOW_KINDS + RECORD_KINDS
+        if isinstance(e, dict) and e.get("kind") not in WINDOW_KINDS and not e.get("record")
     ]
     return sorted(fs, key=lambda e: e["t_s"] if isinstance(e["t_s"], (int, float)) else 0.0)
 

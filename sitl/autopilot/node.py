@@ -220,7 +220,7 @@ class PlantNode:
         h = msg.get_header()
         src = f"{h.srcSystem}:{h.srcComponent}"
         print(f"plant: t={self.t_us * 1e-6:.3f} s gcs {src}: {what}", file=sys.stderr)
-        self.event("command", "gcs", what, sender=src)
+        self.event("command", "gcs", what, sender=src, record=True)
 
     def set_rotor(self, rotor: int, value: float, via: str, source: str = "gcs") -> None:
         """Rotor effectiveness lambda (a fault, or its end) from a ground station or the
@@ -229,7 +229,7 @@ class PlantNode:
         if float(self.plant.effectiveness[rotor - 1]) == value:
             return
         self.plant.set_effectiveness(rotor, value)
-        self.event("rotor_fault", source, via, rotor=int(rotor), effectiveness=value)
+        self.event("rotor_fault", source, via, rotor=int(rotor), effectiveness=value, record=True)
         if source == "gcs":
             self.statustext(f"plant: rotor {rotor} effectiveness {value:.3f} ({via})")
 
@@ -475,7 +475,7 @@ class PlantNode:
         for e in events:
             kind = e["kind"]
             extra = {k: v for k, v in e.items() if k not in ("t_s", "kind")}
-            self.event(kind, "plant", **extra)
+            self.event(kind, "plant", **extra, record=True)  # flight record, not a failsafe
             if kind == "item_reached":
                 out.append(self.mav.mission_item_reached_encode(e["seq"]))
             if kind in ("item_reached", "mission_item", "mission_start", "mission_complete"):
@@ -716,7 +716,8 @@ class PlantNode:
             "round_trip_ms": self.rtt_s.summary_ms(),
             "failsafe": self.failsafe.stats(),
             "provenance": self.provenance,  # launch moves it into summary.json's provenance
-            "events": list(self.events),
+            # the plant's events and the sensor-fault windows (scenario and ground station)
+            "events": [*self.events, *getattr(self.sensors, "events", ())],
             "mission_protocol": dict(self.mission.counts),
             "final_state": {
                 "armed": self.navigator.armed,
@@ -725,8 +726,6 @@ class PlantNode:
                 "battery_remaining_pct": self.battery.remaining_pct,
             },
         }
-        # sensor-fault windows (scenario and ground station), merged into summary.json by launch
-        d["events"] = [*d.get("events", ()), *getattr(self.sensors, "events", ())]
         if not self.lockstep:
             d["sensor_tick_lateness_ms"] = self.tick_late_s.summary_ms()
             d["sensor_ticks_late_over_1ms"] = self.tick_late_s.count_over(1e-3)
