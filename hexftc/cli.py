@@ -16,10 +16,10 @@ import sys
 # name -> module exposing add_arguments(parser) and run_cli(args) -> exit code
 SUBCOMMANDS = {
     "sim": "hexftc.sim",
-    "launch": "hexftc.link.launch",
+    "launch": "hexftc.launch",
     "plant": "sitl.autopilot.node",
-    "companion": "hexftc.link.companion",
-    "figures": "hexftc.outputs.make",
+    "companion": "hexftc.companion.process",
+    "figures": "hexftc.analysis.make",
     "campaign": "hexftc.campaign.command",
 }
 
@@ -32,12 +32,16 @@ def _unavailable(name: str, exc: BaseException):
     return run
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The parser; with `only` (a sub-command's name), only that sub-command's module is
+    imported (`hexftc companion` loads neither the simulator nor the analysis)."""
     p = argparse.ArgumentParser(
         prog="hexftc", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     sub = p.add_subparsers(dest="command", required=True)
     for name, module in SUBCOMMANDS.items():
+        if only is not None and name != only:
+            continue
         try:
             mod = importlib.import_module(module)
         except ImportError as exc:  # listed anyway, with the reason (e.g. pymavlink missing)
@@ -52,7 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    first = next((a for a in argv if not a.startswith("-")), None)
+    args = build_parser(first if first in SUBCOMMANDS else None).parse_args(argv)
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:

@@ -15,15 +15,15 @@ import time
 from pathlib import Path
 
 from hexftc import args as cli_args
+from hexftc.analysis.metrics import MetricsRecorder, format_summary, summarize
+from hexftc.companion.warmup import warm_up_controller
 from hexftc.control.allocation import ALLOCATORS
 from hexftc.control.controller import build_controller
 from hexftc.link.gcpacer import GcPacer
 from hexftc.outputs import provenance
-from hexftc.outputs.files import write_json_atomic
-from hexftc.outputs.metrics import MetricsRecorder, format_summary, jsonable, summarize
+from hexftc.outputs.files import jsonable, write_json_atomic
 from hexftc.outputs.trace import TraceRecorder, controller_row, plant_row, save_trace
-from hexftc.warmup import warm_up
-from sitl.build import CRASH_GRACE_S, build_plant
+from sitl.build import CRASH_GRACE_S, build_plant, warm_up_plant
 
 
 class _Progress:
@@ -41,6 +41,12 @@ class _Progress:
     def close(self) -> None:
         if self.enabled:
             sys.stderr.write("\n")
+
+
+def warm_up(scenario) -> float:
+    """Load (or compile) the controller's and the plant's kernels before a run's first step;
+    seconds taken (0.0 on the pure path)."""
+    return warm_up_controller(scenario) + warm_up_plant(scenario)
 
 
 def run(
@@ -206,7 +212,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run_cli(args) -> int:
     """`hexftc sim`: 0, or 2 with one line on a bad scenario or controller setting."""
     from hexftc.control.config import ControllerConfigError, controller_config
-    from sitl.scenario import ScenarioError, load_scenario
+    from hexftc.scenario import ScenarioError, load_scenario
 
     try:
         scenario = load_scenario(args.scenario)
@@ -232,7 +238,7 @@ def run_cli(args) -> int:
         return 2
     print(format_summary(summary))
     if not args.no_figures:
-        from hexftc.outputs.make import make_all
+        from hexftc.analysis.make import make_all
 
         make_all(args.out, vehicle=scenario.vehicle)
     return 0

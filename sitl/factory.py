@@ -9,9 +9,9 @@ transport with tiny stand-ins; this default re-exports the objects `hexftc sim` 
 from __future__ import annotations
 
 from hexftc.outputs.trace import TraceRecorder, plant_row
+from hexftc.scenario import load_scenario
 from sitl.build import build_plant
 from sitl.build import warm_up_plant as warm_up
-from sitl.scenario import load_scenario
 
 NAME = "sitl.factory"
 

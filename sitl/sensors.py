@@ -74,7 +74,7 @@ from hexftc.model.sensing import (
     quantize_imu,
 )
 from hexftc.model.vehicle import G_M_S2
-from sitl.config import SensorConfig, SensorConfigError, SensorFault  # noqa: F401 (re-exported)
+from hexftc.scenario.config import SensorConfig, SensorConfigError, SensorFault  # noqa: F401 (re-exported)
 
 _D2R = math.pi / 180.0
 _TWO_PI = 2.0 * math.pi
@@ -278,7 +278,7 @@ class SensorSuite:
         plan = []
         for f in sorted(faults, key=lambda f: f.t_s):
             if not isinstance(f, SensorFault):
-                raise TypeError(f"faults: {f!r} is not a sitl.config.SensorFault")
+                raise TypeError(f"faults: {f!r} is not a hexftc.scenario.config.SensorFault")
             end = None if f.duration_s is None else round((f.t_s + f.duration_s) * 1e6)
             plan.append((round(f.t_s * 1e6), end, f))
         self._plan = plan
@@ -329,8 +329,8 @@ class SensorSuite:
     def set_fault(self, sensor: str, kind: str, *, source: str = "gcs", **params) -> None:
         """Give `sensor` ("gps", "imu", "baro") fault `kind` ("off", "glitch", "noise",
         "freeze") with its parameters (`offset_ned_m`, `offset_m`, `accel_offset_frd_m_s2`,
-        `gyro_offset_frd_rad_s`, `noise_scale`: see `sitl.config.SensorFault`) from the next
-        sample on, until `clear_fault`. Replaces a fault active on that sensor. Bad arguments
+        `gyro_offset_frd_rad_s`, `noise_scale`: see `hexftc.scenario.config.SensorFault`) from the
+        next sample on, until `clear_fault`. Replaces a fault active on that sensor. Bad arguments
         raise `ScenarioError` (one line naming the field)."""
         t_us = self._t_last_us or 0
         f = SensorFault(t_s=t_us * 1e-6, sensor=sensor, kind=kind, **params)

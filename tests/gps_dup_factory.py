@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import os
 
-from hexftc.link.factory import (  # noqa: F401 (the companion's and launch's objects)
+from hexftc.companion.factory import (  # noqa: F401 (the companion's and launch's objects)
     TraceRecorder,
     build_controller,
     controller_config,

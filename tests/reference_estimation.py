@@ -113,7 +113,7 @@ def record_flight(scenario: str = "sitl/scenarios/rotor_fail.toml", duration_s: 
 
     from hexftc import sim
     from hexftc.control.estimation import EffectivenessEstimator
-    from sitl.scenario import load_scenario
+    from hexftc.scenario import load_scenario
 
     rows = []
     orig = EffectivenessEstimator.update_fast

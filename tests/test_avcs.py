@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
+from hexftc.analysis import avcs
 from hexftc.model.vehicle import G_M_S2, Vehicle
-from hexftc.outputs import avcs
 
 V = Vehicle()
 MG = V.mass_kg * G_M_S2

@@ -20,13 +20,13 @@ import numpy as np
 import pytest
 
 from hexftc import sim
+from hexftc.analysis.metrics import summarize
 from hexftc.campaign.cases import generate_cases, wind_direction_rad
 from hexftc.campaign.command import run_campaign
 from hexftc.campaign.results import METRICS, case_metrics, columns, read_csv
 from hexftc.campaign.spec import SpecError, load_spec
 from hexftc.cli import main as cli_main
-from hexftc.outputs.metrics import summarize
-from sitl.scenario import load_scenario, parse_scenario
+from hexftc.scenario import load_scenario, parse_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 CAMPAIGNS = ROOT / "sitl" / "campaigns"

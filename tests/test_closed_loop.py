@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from hexftc import sim
-from sitl.scenario import FaultEvent, load_scenario
+from hexftc.scenario import FaultEvent, load_scenario
 
 SCEN = Path(__file__).resolve().parent.parent / "sitl" / "scenarios"
 

@@ -22,8 +22,8 @@ from hexftc.model.config import (
     path_text,
 )
 from hexftc.model.vehicle import Vehicle, VehicleError
-from sitl.config import FaultEvent, PositionCommand, SensorConfig, SensorConfigError
-from sitl.scenario import ScenarioError, parse_scenario
+from hexftc.scenario import ScenarioError, parse_scenario
+from hexftc.scenario.config import FaultEvent, PositionCommand, SensorConfig, SensorConfigError
 
 
 def test_path_text():
@@ -210,7 +210,7 @@ def test_validated_objects_pickle_and_copy():
     import pickle
 
     from hexftc.control.config import controller_config
-    from sitl.scenario import load_scenario
+    from hexftc.scenario import load_scenario
 
     s = load_scenario()
     s2 = pickle.loads(pickle.dumps(s))

@@ -11,7 +11,7 @@ sys.path.insert(0, str(ROOT / "tools"))
 
 import config_docs  # noqa: E402
 
-from sitl.config import FaultEvent  # noqa: E402
+from hexftc.scenario.config import FaultEvent  # noqa: E402
 
 
 def test_docs_tables_are_up_to_date():

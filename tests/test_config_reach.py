@@ -21,9 +21,9 @@ from hexftc.control.config import ALLOCATOR_OPTIONS, ControllerConfig
 from hexftc.control.controller import build_controller
 from hexftc.model.config import json_schema, schema_node
 from hexftc.model.rotation import quat_to_euler
+from hexftc.scenario import parse_scenario
+from hexftc.scenario.config import Scenario
 from sitl.build import build_plant
-from sitl.config import Scenario
-from sitl.scenario import parse_scenario
 
 BASE = {
     "name": "reach",

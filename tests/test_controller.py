@@ -112,7 +112,7 @@ def test_cli_refuses_bad_flags_with_a_message(sub, bad, capsys):
 def _rotor_fail_inputs(n: int):
     """Sensor samples of a closed-loop hover in which rotor 1 fails at 1.5 s (seed 3)."""
     from hexftc import sim
-    from sitl.scenario import load_scenario
+    from hexftc.scenario import load_scenario
 
     sc = load_scenario("sitl/scenarios/rotor_fail.toml")
     ctrl = sim.build_controller(sc, {"shadow_estimator": False})
@@ -155,7 +155,7 @@ def test_command_then_learn_equals_step_and_learn_is_caught_up():
 def test_warm_up_changes_nothing_of_the_run():
     from hexftc import sim
     from hexftc.model import jit
-    from sitl.scenario import load_scenario
+    from hexftc.scenario import load_scenario
 
     sc = load_scenario("sitl/scenarios/rotor_fail.toml")
     enabled = jit.ENABLED

@@ -22,8 +22,8 @@ from hexftc.link.runstats import IntervalStats, RunningStats
 from hexftc.outputs import files
 from hexftc.outputs import trace as trace_mod
 from hexftc.outputs.trace import TraceRecorder, controller_row, load_trace, plant_row
+from hexftc.scenario import load_scenario
 from sitl.build import build_plant
-from sitl.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 SCEN = ROOT / "sitl" / "scenarios"

@@ -61,7 +61,7 @@ class Gcs:
 
 
 def _launch(out: Path, gcs: Gcs, *extra: str) -> subprocess.Popen:
-    cmd = [PY, "-m", "hexftc.link.launch", str(HOVER), "--out", str(out), "--no-figures"]
+    cmd = [PY, "-m", "hexftc.launch", str(HOVER), "--out", str(out), "--no-figures"]
     cmd += ["--port-base", str(transport.free_port_base()), "--gcs", f"udp:127.0.0.1:{gcs.port}"]
     return subprocess.Popen([*cmd, *extra], env=_env(), stderr=subprocess.PIPE, text=True)
 

@@ -97,7 +97,7 @@ class Pair:
 
     def start_companion(self) -> None:
         k = len(self.companions)
-        cmd = [PY, "-m", "hexftc.link.companion", *self.common]
+        cmd = [PY, "-m", "hexftc.companion.process", *self.common]
         cmd += ["--trace", str(self.tmp / f"companion{k}_trace.npy")]
         cmd += ["--stats", str(self.tmp / f"companion{k}_stats.json")]
         self.companions.append(subprocess.Popen(cmd, env=_env(), stderr=subprocess.DEVNULL))
@@ -293,7 +293,7 @@ def test_lockstep_wait_is_reported_and_a_restarted_companion_gets_the_target(tmp
 
 def _launch(tmp_path, *extra, factory="mavlink_standins"):
     base = transport.free_port_base()
-    cmd = [PY, "-m", "hexftc.link.launch", "--out", str(tmp_path), "--port-base", str(base)]
+    cmd = [PY, "-m", "hexftc.launch", "--out", str(tmp_path), "--port-base", str(base)]
     cmd += ["--gcs", "none", "--factory", factory, *extra]
     return subprocess.Popen(cmd, env=_env(), stderr=subprocess.PIPE, text=True)
 

@@ -11,10 +11,10 @@ import pytest
 
 from hexftc.model.sensing import AttitudeSample, ImuSample
 from hexftc.model.vehicle import Vehicle
-from sitl.config import ScenarioError
-from sitl.fallback import FailsafeConfig, FallbackController
+from hexftc.scenario import parse_scenario
+from hexftc.scenario.config import FailsafeConfig, ScenarioError
+from sitl.fallback import FallbackController
 from sitl.plant import Plant
-from sitl.scenario import parse_scenario
 from sitl.sensors import SensorSuite
 
 DT_US = 3000  # the sensor period: the fallback runs at each sample, the plant in 1 ms steps

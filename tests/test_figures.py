@@ -8,15 +8,15 @@ import re
 import numpy as np
 import pytest
 
+from hexftc.analysis import figures, make, report
+from hexftc.analysis import run as run_mod
 from hexftc.model.rotation import euler_to_quat, quat_to_rot
-from hexftc.outputs import figures, make, report
-from hexftc.outputs import run as run_mod
 
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory):
     from hexftc import sim
-    from sitl.scenario import load_scenario
+    from hexftc.scenario import load_scenario
 
     sc = load_scenario("sitl/scenarios/rotor_fail.toml")
     sc = dataclasses.replace(sc, duration_s=9.0)  # fault at 5 s, 4 s of total failure

@@ -336,8 +336,8 @@ def test_sys_status_bits_follow_sensor_health():
 
 # -- companion parameters ----------------------------------------------------------------------
 def test_companion_params_ranges_and_in_flight_rules():
+    from hexftc.companion.params import NAMES, CompanionParams
     from hexftc.control.controller import Controller
-    from hexftc.link.params import NAMES, CompanionParams
 
     sent, texts = [], []
     node = SimpleNamespace(

@@ -10,35 +10,41 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("hexftc", "sitl")
 
-# package prefix -> prefixes it may import (longest matching prefix wins)
+# package prefix -> prefixes it may import (longest matching prefix wins); the same table as
+# docs/architecture.md "Where code goes" (test_the_architecture_table_matches below)
 ALLOWED = {
     "hexftc.model": ("hexftc.model",),
+    "hexftc.scenario": ("hexftc.model", "hexftc.scenario"),
     "hexftc.control": ("hexftc.model", "hexftc.control"),
-    "sitl": (
+    "hexftc.link": ("hexftc.model", "hexftc.link"),
+    "hexftc.outputs": ("hexftc.model", "hexftc.outputs"),
+    "hexftc.args": ("hexftc.model",),
+    "hexftc.companion": (
         "hexftc.model",
-        "sitl",
+        "hexftc.scenario",
+        "hexftc.control",
+        "hexftc.link",
+        "hexftc.outputs",
         "hexftc.args",
-        "hexftc.link.wire",
-        "hexftc.link.transport",
-        "hexftc.link.security",
-        "hexftc.link.gcpacer",
-        "hexftc.link.runstats",
-        "hexftc.outputs.trace",
-        "hexftc.outputs.files",
-        "hexftc.outputs.provenance",
+        "hexftc.companion",
     ),
-    "hexftc.outputs": ("hexftc.model", "hexftc.control", "hexftc.outputs"),
-    "hexftc.args": ("hexftc.model.config",),  # the limits shared with the schemas
-    "hexftc.warmup": ("hexftc.model", "hexftc.control", "sitl"),
-    "hexftc.link": (
+    "sitl": ("hexftc.model", "hexftc.scenario", "hexftc.outputs", "sitl"),
+    "sitl.autopilot": (
         "hexftc.model",
+        "hexftc.scenario",
+        "hexftc.link",
+        "hexftc.outputs",
+        "hexftc.args",
+        "sitl",
+    ),
+    "hexftc.analysis": (
+        "hexftc.model",
+        "hexftc.scenario",
         "hexftc.control",
         "hexftc.outputs",
-        "hexftc.link",
-        "hexftc.args",
-        "hexftc.warmup",
-        "sitl.scenario",
+        "hexftc.analysis",
     ),
+    "hexftc.launch": ("hexftc", "sitl"),
     "hexftc.sim": ("hexftc", "sitl"),
     "hexftc.cli": ("hexftc", "sitl"),
     "hexftc.campaign": ("hexftc", "sitl"),
@@ -120,18 +126,31 @@ def test_each_package_imports_only_the_layers_below_it():
     assert not bad, "forbidden imports:\n  " + "\n  ".join(bad)
 
 
+def _reach(g: dict, start: str) -> set[str]:
+    seen, todo = set(), [start]
+    while todo:
+        for t in g.get(todo.pop(), ()):
+            if t not in seen:
+                seen.add(t)
+                todo.append(t)
+    return seen
+
+
 def test_the_plant_side_never_reaches_the_controller_or_the_loop():
     g = graph()
-    forbidden = ("hexftc.control", "hexftc.sim", "hexftc.cli", "hexftc.campaign", "hexftc.warmup")
+    forbidden = ("hexftc.control", "hexftc.companion", "hexftc.analysis", "hexftc.sim",
+                 "hexftc.cli", "hexftc.launch", "hexftc.campaign")  # fmt: skip
     for start in (m for m in g if m == "sitl" or m.startswith("sitl.")):
-        seen, todo = set(), [start]
-        while todo:
-            m = todo.pop()
-            for t in g.get(m, ()):
-                if t not in seen:
-                    seen.add(t)
-                    todo.append(t)
-        hits = sorted(t for t in seen if _allowed(t, forbidden))
+        hits = sorted(t for t in _reach(g, start) if _allowed(t, forbidden))
+        assert not hits, f"{start} reaches {hits} (transitively)"
+
+
+def test_the_companion_never_reaches_the_simulator_or_the_analysis():
+    """What ships on a companion computer: no plant, no figures (matplotlib), no launcher."""
+    g = graph()
+    forbidden = ("sitl", "hexftc.analysis", "hexftc.sim", "hexftc.launch", "hexftc.campaign")
+    for start in (m for m in g if m.startswith("hexftc.companion")):
+        hits = sorted(t for t in _reach(g, start) if _allowed(t, forbidden))
         assert not hits, f"{start} reaches {hits} (transitively)"
 
 

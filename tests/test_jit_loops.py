@@ -231,7 +231,7 @@ from hexftc import sim
 from hexftc.control import attitude, position
 from hexftc.control.allocation import wls
 from hexftc.control.controller import build_controller
-from sitl.scenario import load_scenario
+from hexftc.scenario import load_scenario
 scn = load_scenario("sitl/scenarios/paper.toml")
 ctrl = build_controller(scn)
 parts = (ctrl.position, ctrl.attitude, ctrl.allocator)

@@ -95,7 +95,7 @@ def test_key_file_missing_or_not_a_file(tmp_path):
 
 
 @pytest.mark.parametrize(
-    "module", ["hexftc.link.launch", "sitl.autopilot.node", "hexftc.link.companion"]
+    "module", ["hexftc.launch", "sitl.autopilot.node", "hexftc.companion.process"]
 )
 def test_entry_points_refuse_an_open_key_file_in_one_line(tmp_path, module):
     p = key_file(tmp_path, mode=0o644)
@@ -327,7 +327,7 @@ def test_answer_problem(t_us, why):
 
 
 def _companion_node(tmp_path):
-    from hexftc.link.companion import CompanionNode
+    from hexftc.companion.process import CompanionNode
 
     args = argparse.Namespace(
         scenario=None, lockstep=True, port_base=transport.free_port_base(), allocator=None,
@@ -481,7 +481,7 @@ def test_fuzzer_frames_are_valid_crc_messages():
 
 
 def test_launch_passes_the_key_files_path_never_the_key(tmp_path):
-    from hexftc.link import launch
+    from hexftc import launch
 
     p = argparse.ArgumentParser()
     launch.add_arguments(p)

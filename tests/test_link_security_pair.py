@@ -47,7 +47,7 @@ def _env():
 
 
 def launch(out: Path, base: int, gcs_port: int, *extra: str, timeout_s=240.0, scen="hover"):
-    cmd = [PY, "-m", "hexftc.link.launch", str(SCEN / f"{scen}.toml"), "--out", str(out)]
+    cmd = [PY, "-m", "hexftc.launch", str(SCEN / f"{scen}.toml"), "--out", str(out)]
     cmd += ["--port-base", str(base), "--gcs", f"udp:127.0.0.1:{gcs_port}", "--no-figures"]
     r = subprocess.run(cmd + list(extra), env=_env(), timeout=timeout_s, capture_output=True,
                        text=True)  # fmt: skip
@@ -284,12 +284,12 @@ def test_companion_drops_implausible_samples_from_the_plants_own_socket(tmp_path
         base = transport.free_port_base()
         d = tmp_path / str(forge)
         d.mkdir()
-        proc = _start("hexftc.link.companion", base, d)
+        proc = _start("hexftc.companion.process", base, d)
         try:
             runs[forge] = _fake_plant_run(base, forge)
         finally:
             rc = _stop(proc)  # SIGTERM: a clean stop, 128 + 15 (docs/failsafes.md)
-            assert rc == 143, (d / "hexftc.link.companion.err").read_text()[-2000:]
+            assert rc == 143, (d / "hexftc.companion.process.err").read_text()[-2000:]
         runs[f"stats{forge}"] = json.loads((d / "companion_stats.json").read_text())
     assert runs[True] == runs[False]  # the same answers to the same real samples
     g = runs["statsTrue"]["security"]["plant_link"]["dropped"]
@@ -310,12 +310,12 @@ def test_companion_with_signing_takes_only_signed_fresh_samples_from_the_plants_
         d = tmp_path / ("signed" if secret else "plain")
         d.mkdir()
         extra = ("--signing-key", str(key)) if secret else ()
-        proc = _start("hexftc.link.companion", base, d, *extra)
+        proc = _start("hexftc.companion.process", base, d, *extra)
         try:
             runs[secret] = _fake_plant_run(base, forge=secret is not None, secret=secret)
         finally:
             rc = _stop(proc)  # SIGTERM: a clean stop, 128 + 15 (docs/failsafes.md)
-            assert rc == 143, (d / "hexftc.link.companion.err").read_text()[-2000:]
+            assert rc == 143, (d / "hexftc.companion.process.err").read_text()[-2000:]
     assert runs[SECRET] == runs[None]
     s = json.loads((tmp_path / "signed" / "companion_stats.json").read_text())
     g = s["security"]["plant_link"]
@@ -478,7 +478,7 @@ def test_signing_mavproxy_signing_key_sets_a_param(tmp_path):
     out = tmp_path / "run"
     key = key_file(tmp_path)
     launch_p = subprocess.Popen(
-        [PY, "-m", "hexftc.link.launch", "--factory", "mavlink_standins", "--realtime",
+        [PY, "-m", "hexftc.launch", "--factory", "mavlink_standins", "--realtime",
          "--duration", "40", "--out", str(out), "--port-base", str(base),
          "--gcs", f"udp:127.0.0.1:{gcs_port}", "--signing-key", str(key)],
         env=_env(), stdout=subprocess.DEVNULL, stderr=(tmp_path / "launch.err").open("w"),

@@ -446,7 +446,7 @@ def test_dialect_is_explicit_and_the_environment_untouched():
     assert wire.mavlink2.WIRE_PROTOCOL_VERSION == "2.0"
     env = {k: v for k, v in os.environ.items() if k != "MAVLINK20"}
     code = (
-        "import os, hexftc.link.wire, hexftc.link.transport, hexftc.link.companion, "
+        "import os, hexftc.link.wire, hexftc.link.transport, hexftc.companion.process, "
         "sitl.autopilot.node; print('MAVLINK20' in os.environ)"
     )
     r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)

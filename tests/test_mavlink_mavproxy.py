@@ -73,7 +73,7 @@ def test_mavproxy_detects_injects_and_sets_params(tmp_path):
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
     out = tmp_path / "run"
     launch = subprocess.Popen(
-        [sys.executable, "-m", "hexftc.link.launch", str(ROOT / "sitl/scenarios/hover.toml"),
+        [sys.executable, "-m", "hexftc.launch", str(ROOT / "sitl/scenarios/hover.toml"),
          "--realtime", "--duration", "18", "--out", str(out), "--port-base", str(base),
          "--gcs", f"udp:127.0.0.1:{gcs_port}"],
         env=env, stdout=subprocess.DEVNULL, stderr=(tmp_path / "launch.err").open("w"),
@@ -171,7 +171,7 @@ def test_mavproxy_wp_list_mode_arm_takeoff_land(tmp_path):
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
     out = tmp_path / "run"
     launch = subprocess.Popen(
-        [sys.executable, "-m", "hexftc.link.launch", str(scen), "--realtime", "--no-figures",
+        [sys.executable, "-m", "hexftc.launch", str(scen), "--realtime", "--no-figures",
          "--out", str(out), "--port-base", str(base), "--gcs", f"udp:127.0.0.1:{gcs_port}"],
         env=env, stdout=subprocess.DEVNULL, stderr=(tmp_path / "launch.err").open("w"),
     )  # fmt: skip

@@ -71,7 +71,7 @@ def test_mavsdk_info_health_mission_failure_landing(tmp_path):
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
     launch = subprocess.Popen(
-        [sys.executable, "-m", "hexftc.link.launch", str(scen), "--realtime", "--no-figures",
+        [sys.executable, "-m", "hexftc.launch", str(scen), "--realtime", "--no-figures",
          "--out", str(out), "--port-base", str(base), "--gcs", f"udp:127.0.0.1:{gcs_port}"],
         env=env, stdout=subprocess.DEVNULL, stderr=(tmp_path / "launch.err").open("w"),
     )  # fmt: skip

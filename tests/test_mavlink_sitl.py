@@ -38,7 +38,7 @@ def _env():
 def launch(out: Path, scenario, *extra: str, timeout_s: float = 240.0) -> dict:
     """Run `hexftc launch` in a subprocess; returns summary.json (asserts success)."""
     base = transport.free_port_base()
-    cmd = [PY, "-m", "hexftc.link.launch"] + ([str(scenario)] if scenario else [])
+    cmd = [PY, "-m", "hexftc.launch"] + ([str(scenario)] if scenario else [])
     cmd += ["--out", str(out), "--port-base", str(base), *extra]
     if "--gcs" not in extra:
         cmd += ["--gcs", "none"]
@@ -89,7 +89,7 @@ def test_lockstep_is_deterministic(clean_run, tmp_path):
 def test_lockstep_matches_in_process_sim(clean_run):
     """Same seed: the MAVLink run is the in-process flight up to float32 u_bar on the wire."""
     from hexftc import sim
-    from sitl.scenario import load_scenario
+    from hexftc.scenario import load_scenario
 
     out, s_mav, tr_mav = clean_run
     tr, s_sim = sim.run(load_scenario(SCEN / "rotor_fail.toml"), duration_s=7.0, progress=False)
@@ -109,7 +109,7 @@ def test_launch_records_provenance(clean_run):
     the companion's controller configuration (it rebuilds the flown one), both jit flags."""
     from hexftc.control.controller import build_controller
     from hexftc.model import jit
-    from sitl.scenario import load_scenario
+    from hexftc.scenario import load_scenario
 
     out, s, tr = clean_run
     prov = s["provenance"]
@@ -213,7 +213,7 @@ def test_malformed_traffic_is_dropped_and_changes_nothing(clean_run, tmp_path):
     base = transport.free_port_base()
     stop, counts = threading.Event(), {}
     th = threading.Thread(target=_malformed_traffic, args=(base, stop, counts), daemon=True)
-    cmd = [PY, "-m", "hexftc.link.launch", str(SCEN / "rotor_fail.toml"), "--duration", "7"]
+    cmd = [PY, "-m", "hexftc.launch", str(SCEN / "rotor_fail.toml"), "--duration", "7"]
     cmd += ["--out", str(tmp_path), "--port-base", str(base), "--gcs", "none"]
     th.start()
     try:
@@ -303,7 +303,7 @@ def test_realtime_hover_reports_overruns_jitter_latency(tmp_path):
 
 def test_ctrl_c_leaves_readable_tlog_and_summary(tmp_path):
     base = transport.free_port_base()
-    cmd = [PY, "-m", "hexftc.link.launch", "--factory", "mavlink_standins", "--duration", "600"]
+    cmd = [PY, "-m", "hexftc.launch", "--factory", "mavlink_standins", "--duration", "600"]
     cmd += ["--out", str(tmp_path), "--port-base", str(base), "--gcs", "none", "--realtime"]
     proc = subprocess.Popen(cmd, env=_env(), stderr=subprocess.PIPE, text=True)
     tlog = tmp_path / "telemetry.tlog"
@@ -338,7 +338,7 @@ def test_ctrl_c_leaves_readable_tlog_and_summary(tmp_path):
 def test_paper_scenario_lockstep_summary_equals_sim(tmp_path):
     """Full paper scenario (140 s): ~70 s lockstep + ~25 s in process on 2 cores."""
     from hexftc import sim
-    from sitl.scenario import load_scenario
+    from hexftc.scenario import load_scenario
 
     s_mav = launch(tmp_path, None, timeout_s=600)  # default scenario: the paper's
     _, s_sim = sim.run(load_scenario(SCEN / "paper.toml"), progress=False)

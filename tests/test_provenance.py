@@ -16,8 +16,8 @@ from hexftc import sim
 from hexftc.control.controller import build_controller
 from hexftc.model import jit
 from hexftc.outputs import provenance as pv
-from hexftc.outputs.metrics import jsonable
-from sitl.scenario import load_scenario
+from hexftc.outputs.files import jsonable
+from hexftc.scenario import load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 OVERRIDES = {"allocator": "paper", "nss": False, "position": {"K_x": [0.4, 0.45, 0.5]}}

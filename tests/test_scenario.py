@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 
 from hexftc.model.vehicle import Vehicle
-from sitl.scenario import (
+from hexftc.scenario import (
     FaultEvent,
     PositionCommand,
     ScenarioError,

@@ -18,9 +18,9 @@ from hexftc.control.navigation import NavConfig, NavFilter
 from hexftc.model.rotation import quat_to_rot
 from hexftc.model.sensing import isa_altitude_m, isa_pressure_pa
 from hexftc.model.vehicle import G_M_S2
+from hexftc.scenario import load_scenario, parse_scenario
+from hexftc.scenario.config import ScenarioError, SensorConfig, SensorFault
 from sitl.build import build_plant
-from sitl.config import ScenarioError, SensorConfig, SensorFault
-from sitl.scenario import load_scenario, parse_scenario
 from sitl.sensors import SensorSuite
 
 SCEN = __import__("pathlib").Path(__file__).resolve().parent.parent / "sitl" / "scenarios"

@@ -79,7 +79,7 @@ def _has_text(texts, needle: str, component: int = wire.COMPID_COMPANION) -> boo
 def test_gps_off_in_hover_through_the_pair_reports_gps_lost_to_a_ground_station(tmp_path):
     """Lockstep; the [[sensor_faults]] window is applied by the plant's sensor suite."""
     from hexftc import sim
-    from sitl.scenario import load_scenario
+    from hexftc.scenario import load_scenario
 
     with Ground() as gcs:
         s = launch(tmp_path, SCEN / "gps_off.toml", "--gcs", gcs.url())

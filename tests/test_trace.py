@@ -9,8 +9,8 @@ import pytest
 from hexftc.control.controller import build_controller
 from hexftc.model.rotation import quat_to_euler
 from hexftc.outputs.trace import TraceRecorder, controller_row, plant_row
+from hexftc.scenario import load_scenario
 from sitl.build import build_plant
-from sitl.scenario import load_scenario
 
 _NAN6, _NAN3 = (math.nan,) * 6, (math.nan,) * 3
 

@@ -32,7 +32,7 @@ from hexftc.model.config import (  # noqa: E402
     type_text,
 )
 from hexftc.model.vehicle import Vehicle  # noqa: E402
-from sitl import config as sc  # noqa: E402
+from hexftc.scenario import config as sc  # noqa: E402
 
 # table name -> (schema class, docs file)
 TABLES = {

@@ -35,7 +35,7 @@ from hexftc.campaign.spec import (
     SpecError,
 )
 from hexftc.control.controller import controller_config
-from sitl.scenario import ScenarioError, parse_scenario
+from hexftc.scenario import ScenarioError, parse_scenario
 
 # GPS noise sigmas that `gps_noise_scale` multiplies (sitl.sensors.SensorConfig fields).
 GPS_SIGMAS = (

@@ -40,8 +40,8 @@ def _warm(toml_text: str) -> None:
     if _WARM:
         return
     from hexftc.outputs import provenance
-    from hexftc.warmup import warm_up
-    from sitl.scenario import parse_scenario
+    from hexftc.scenario import parse_scenario
+    from hexftc.sim import warm_up
 
     warm_up(parse_scenario(tomllib.loads(toml_text), name="warm-up"))
     _PROVENANCE = provenance.base()
@@ -65,8 +65,8 @@ def run_case(case_id: str, toml_text: str, sha256: str) -> dict:
     (time.monotonic() at the start: the same clock in every process of this machine) place the
     case on the worker's timeline (tools/bench_campaign.py)."""
     from hexftc import sim
-    from hexftc.outputs.metrics import jsonable
-    from sitl.scenario import parse_scenario
+    from hexftc.outputs.files import jsonable
+    from hexftc.scenario import parse_scenario
 
     _warm(toml_text)
     c0, t0, m0 = time.process_time(), time.perf_counter(), time.monotonic()

@@ -14,8 +14,8 @@ import gc
 def _preload() -> None:
     try:
         from hexftc.campaign import engine  # noqa: F401  (what a worker runs)
-        from hexftc.warmup import warm_up
-        from sitl.scenario import load_scenario
+        from hexftc.scenario import load_scenario
+        from hexftc.sim import warm_up
 
         warm_up(load_scenario(None))  # the paper's: the default controller and plant kernels
     except Exception:  # noqa: BLE001, S110 - a cold start instead

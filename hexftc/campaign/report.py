@@ -19,9 +19,9 @@ import statistics
 from collections import defaultdict
 from pathlib import Path
 
+from hexftc.analysis.metrics import EVENT_WINDOW_S, FINAL_WINDOW_S
 from hexftc.campaign.results import METRICS, SURVIVAL_RADIUS_M
 from hexftc.control.controller import ESTIMATOR_MODES
-from hexftc.outputs.metrics import EVENT_WINDOW_S, FINAL_WINDOW_S
 
 _MED_WORST = ("median", "worst")
 FIGURES = ("survival_heatmap.png", "altitude_loss_heatmap.png")

@@ -1,7 +1,7 @@
 """Per-case results (`DIR/results/CASE_ID.json`, written atomically as each case completes) and
 `DIR/results.csv` assembled from them.
 
-A row's metrics come from the case's `summary.json` dict (`hexftc.outputs.metrics.summarize`,
+A row's metrics come from the case's `summary.json` dict (`hexftc.analysis.metrics.summarize`,
 the same numbers `hexftc sim DIR/cases/CASE_ID.toml` writes), from the fault events at the
 onset (rotors failing together share one window):
 

@@ -361,7 +361,7 @@ def _check(model: SpecModel, duration_s: float, base) -> None:
 
 def parse_spec(data: dict, path: Path, text: str = "") -> Spec:
     """A validated Spec from the TOML dict of the file at `path` (for relative paths)."""
-    from sitl.scenario import ScenarioError, load_scenario
+    from hexftc.scenario import ScenarioError, load_scenario
 
     try:
         model = SpecModel.model_validate(data)

@@ -1,7 +1,7 @@
 """MAVLink 2 wire format of the SITL pair: encode/decode and validation of its messages, the fast
 framing of the 333 Hz ones, and the datagram parser. No sockets (those are `hexftc.link.transport`).
 
-Shared by the plant process (`sitl.autopilot.node`) and the companion (`hexftc.link.companion`).
+Shared by the plant process (`sitl.autopilot.node`) and the companion (`hexftc.companion.process`).
 Sensor samples (`hexftc.model.sensing`) map 1:1 onto HIGHRES_IMU, ATTITUDE and GLOBAL_POSITION_INT;
 the normalised rotor commands u_bar (eq. 15) onto ACTUATOR_OUTPUT_STATUS.actuator[0..5].
 Decoders validate: a non-finite or out-of-range field raises `MavlinkInputError` naming it, so

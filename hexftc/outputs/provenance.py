@@ -19,7 +19,7 @@ Schema (`SCHEMA` 1):
     controller  the resolved controller configuration as data: `build_controller(scenario, it)`
                 builds a controller with an equal configuration
 
-Configuration objects become data through `hexftc.outputs.metrics.jsonable` (dataclasses and
+Configuration objects become data through `hexftc.outputs.files.jsonable` (dataclasses and
 pydantic models alike). Collecting runs `git` a few times (~10-20 ms): call it outside timed
 loops.
 """
@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from hexftc.model import jit
-from hexftc.outputs.metrics import jsonable
+from hexftc.outputs.files import jsonable
 
 SCHEMA = 1
 TRACE_KEY = "provenance_json"

@@ -26,7 +26,8 @@ import math
 import time
 
 from hexftc.link import wire
-from sitl.fallback import FailsafeConfig, FallbackController
+from hexftc.scenario.config import FailsafeConfig
+from sitl.fallback import FallbackController
 
 m2 = wire.mavlink2
 PERIOD_S = wire.PERIOD_US * 1e-6

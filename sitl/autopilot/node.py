@@ -38,6 +38,7 @@ from hexftc.link.runstats import RunningStats
 from hexftc.model.geodesy import LocalFrame
 from hexftc.outputs import provenance
 from hexftc.outputs.files import close_all, write_json_atomic
+from hexftc.scenario.config import FailsafeConfig
 from sitl.autopilot import mission as mission_protocol
 from sitl.autopilot import modes
 from sitl.autopilot.commands import Commands
@@ -47,7 +48,6 @@ from sitl.autopilot.params import PlantParams
 from sitl.autopilot.telemetry import Telemetry
 from sitl.battery import Battery
 from sitl.build import CRASH_GRACE_S
-from sitl.fallback import FailsafeConfig
 
 m2 = wire.mavlink2
 PERIOD_S = wire.PERIOD_US * 1e-6

@@ -12,8 +12,8 @@ import numpy as np
 
 from hexftc.control.controller import build_controller
 from hexftc.link.gcpacer import GcPacer
+from hexftc.scenario import FaultEvent, PositionCommand, load_scenario
 from sitl.build import build_plant
-from sitl.scenario import FaultEvent, PositionCommand, load_scenario
 
 from .common import PAPER, pct, top_functions
 

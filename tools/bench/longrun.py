@@ -61,7 +61,7 @@ def launch_children(pid: int) -> dict[str, int]:
         if ppid == pid:
             if "sitl.autopilot.node" in cmd:
                 out["plant"] = int(d.name)
-            elif "hexftc.link.companion" in cmd:
+            elif "hexftc.companion.process" in cmd:
                 out["companion"] = int(d.name)
     return out
 
@@ -190,8 +190,8 @@ def trace_cost(n_rows: int = 20_000) -> dict:
 
     from hexftc.control.controller import build_controller
     from hexftc.outputs.trace import TraceRecorder, controller_row
+    from hexftc.scenario import load_scenario
     from sitl.build import build_plant
-    from sitl.scenario import load_scenario
 
     sc = load_scenario(HOVER)
     ctrl = build_controller(sc, {"shadow_estimator": True})

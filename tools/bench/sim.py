@@ -6,8 +6,8 @@ import time
 
 from hexftc import sim
 from hexftc.model import jit
-from hexftc.warmup import warm_up
-from sitl.scenario import load_scenario
+from hexftc.scenario import load_scenario
+from hexftc.sim import warm_up
 
 from .common import PAPER, top_functions
 

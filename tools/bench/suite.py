@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 
 from hexftc.outputs import provenance
-from hexftc.outputs.metrics import jsonable
+from hexftc.outputs.files import jsonable
 
 from .allocation import bench_allocation
 from .controller import bench_controller

@@ -14,9 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from hexftc.outputs.figures import caption
-from hexftc.outputs.metrics import EVENT_WINDOW_S
-from hexftc.outputs.run import PINV_SUBSAMPLE, SAT_TOL
+from hexftc.analysis.figures import caption
+from hexftc.analysis.metrics import EVENT_WINDOW_S
+from hexftc.analysis.run import PINV_SUBSAMPLE, SAT_TOL
 
 DEAD_LAM = 0.05  # rotors with lam_hat below this are ignored in "effective" saturation
 SETTLE_EXCLUDE_S = 2.0  # "steady" estimation error leaves out this long after each change
@@ -36,7 +36,7 @@ def _bearing_name(deg: float) -> str:
 
 def drift_direction_deg(tr: dict, t_event: float, t_end: float) -> float | None:
     """Bearing [deg, 0 = north, 90 = east] of the largest horizontal drift in [t_event, t_end),
-    measured against the mean error of the second before (as `hexftc.outputs.metrics` does)."""
+    measured against the mean error of the second before (as `hexftc.analysis.metrics` does)."""
     t = tr["t_s"]
     raw = tr["pos_true_ned_m"] - tr["pos_ref_ned_m"]
     pre_m = (t >= t_event - 1.0) & (t < t_event) & np.all(np.isfinite(raw), axis=1)

@@ -1,10 +1,11 @@
 """`hexftc launch`: run the MAVLink SITL pair (plant + companion) through a scenario.
 
-Starts `sitl.autopilot.node` and `hexftc.link.companion` as subprocesses (`sys.executable -m ...`),
-waits for the plant to finish the scenario, stops the companion, then writes into --out:
+Starts `sitl.autopilot.node` and `hexftc.companion.process` as subprocesses
+(`sys.executable -m ...`), waits for the plant to finish the scenario, stops the companion,
+then writes into --out:
   telemetry.tlog   every MAVLink message both ways (written by the plant, the hub of the link)
   trace.npz        plant rows and controller rows merged by time (same keys as `hexftc sim`)
-  summary.json     `hexftc.outputs.metrics.summarize` of the trace (as `hexftc sim`) plus "link":
+  summary.json     `hexftc.analysis.metrics.summarize` of the trace (as `hexftc sim`) plus "link":
                    message counts, losses, resends, overruns, round-trip latency, jitter; and
                    "provenance" (`hexftc.outputs.provenance`: the plant's scenario and seed, the
                    companion's controller configuration, both compiled-path flags, code,
@@ -45,12 +46,12 @@ from pathlib import Path
 import numpy as np
 
 from hexftc import args as cli_args
+from hexftc.analysis.metrics import failsafe_events, format_summary, summarize
+from hexftc.companion.factory import load as load_factory
 from hexftc.control.allocation import ALLOCATORS
 from hexftc.link import security, transport
-from hexftc.link.factory import load as load_factory
 from hexftc.outputs import provenance
-from hexftc.outputs.files import savez_atomic, write_json_atomic
-from hexftc.outputs.metrics import failsafe_events, format_summary, jsonable
+from hexftc.outputs.files import jsonable, savez_atomic, write_json_atomic
 from hexftc.outputs.trace import load_trace, merge_files
 
 PLANT_TRACE = "plant_trace.npy"  # streamed by the plant process
@@ -93,7 +94,7 @@ def _commands(args, out: Path) -> tuple[list[str], list[str]]:
         plant += ["--seed", str(args.seed)]
     if args.link_loss_timeout is not None:
         plant += ["--link-loss-timeout", repr(float(args.link_loss_timeout))]
-    comp = [py, "-m", "hexftc.link.companion", *common]
+    comp = [py, "-m", "hexftc.companion.process", *common]
     comp += ["--trace", str(out / COMPANION_TRACE)]
     comp += ["--stats", str(out / "companion_stats.json")]
     if args.allocator is not None:
@@ -332,7 +333,7 @@ def merge_outputs(out: Path, factory, scenario, meta: dict, prov: dict | None = 
     if len(tr["t_s"]) == 0:
         return {"error": "empty trace"}
     try:
-        return factory.summarize(tr, scenario, meta)
+        return getattr(factory, "summarize", summarize)(tr, scenario, meta)
     except Exception as exc:  # noqa: BLE001 - an interrupted run still gets a summary
         return {"error": f"no summary of the merged trace: {exc!r}"}
 
@@ -483,7 +484,7 @@ def run_cli(args) -> int:
     if args.factory is None and ok:
         print(format_summary(summary))
         if not args.no_figures:
-            from hexftc.outputs.make import make_all
+            from hexftc.analysis.make import make_all
 
             make_all(out, vehicle=getattr(scenario, "vehicle", None))
             print(f"launch: figures and report in {out}/figures, report.html", file=sys.stderr)

@@ -3,7 +3,7 @@
 Each class is a frozen pydantic dataclass (`hexftc.model.config.schema`): type, unit, range,
 default and description of every field in one place; validation, error messages
 (`faults[2].rotor = 7: must be 1..6`) and the tables of docs/scenarios.md and docs/sensors.md
-(`tools/config_docs.py`) are generated from them. `sitl.scenario.load_scenario` reads a TOML
+(`tools/config_docs.py`) are generated from them. `hexftc.scenario.load_scenario` reads a TOML
 file into a `Scenario`. The `[controller]` table is kept as a dict: the plant side never imports
 the controller; `hexftc.control.config.controller_config` validates it.
 """
@@ -34,7 +34,6 @@ from hexftc.model.config import (
     schema,
 )
 from hexftc.model.vehicle import G_M_S2, N_ROTORS, Vehicle
-from sitl.fallback import FailsafeConfig
 
 DEFAULT_HOME_LLA = (47.397742, 8.545594, 488.0)  # PX4 SITL's default home (Zurich), deg/deg/m
 _D2R = math.pi / 180.0
@@ -47,6 +46,71 @@ class ScenarioError(ConfigError):
 
 class SensorConfigError(ConfigError):
     """A sensor configuration field is unknown, of the wrong type or out of range."""
+
+
+# -- the plant's link supervision and fallback landing (docs/failsafes.md) ---------------
+class FailsafeConfigError(ConfigError):
+    """A `[failsafe]` field is unknown, of the wrong type or out of range."""
+
+
+@schema(FailsafeConfigError, "failsafe")
+class FailsafeConfig:
+    """Link supervision and the fallback landing (docs/failsafes.md). Times are wall clock."""
+
+    action: Literal["land", "report"] = param(
+        "land",
+        'real time, on link loss: "land" (the fallback takes over) or "report" (STATUSTEXT '
+        "only; the plant holds the last command)",
+    )
+    link_loss_timeout_s: Number = param(
+        0.3,
+        "real time: no valid companion command for longer than this is a link loss "
+        "(PX4: COM_OF_LOSS_T)",
+        unit="s",
+        gt=0,
+        le=60,
+    )
+    land_speed_m_s: Number = param(
+        0.7, "fallback descent rate (PX4's MPC_LAND_SPEED default)", unit="m/s", gt=0, le=3
+    )
+    recovery_s: Number = param(
+        0.5,
+        "control returns to the companion after its commands arrived in order, without a gap "
+        "over recovery_gap_s, for this long",
+        unit="s",
+        gt=0,
+        le=60,
+    )
+    recovery_gap_s: Number = param(
+        0.1, "largest gap between two commands of a healthy stream", unit="s", gt=0, le=10
+    )
+    land_detect_s: Number = param(
+        1.0,
+        "landed (motors cut): vertical speed under land_detect_speed_m_s this long after the "
+        "descent was seen (PX4 / ArduCopter: 1 s)",
+        unit="s",
+        gt=0,
+        le=30,
+    )
+    land_detect_speed_m_s: Number = param(
+        0.25, "landed: vertical speed under this (PX4: LNDMC_Z_VEL_MAX)", unit="m/s", gt=0, le=3
+    )
+    lockstep_report_s: Number = param(
+        2.0,
+        "lockstep: a STATUSTEXT this often while the plant waits for the companion's answer "
+        "(then --link-timeout ends the run)",
+        unit="s",
+        gt=0,
+        le=3600,
+    )
+    target_resend_s: Number = param(
+        1.0,
+        "real time: the position target in force is resent to the companion this often (and at "
+        "once when the companion is heard again after a link loss)",
+        unit="s",
+        gt=0,
+        le=3600,
+    )
 
 
 # -- sensors ------------------------------------------------------------------------------------

@@ -2,10 +2,10 @@
 
 A companion factory is a module exposing `load_scenario(path)`, `build_controller(scenario,
 overrides)`, `TraceRecorder`, `controller_row`, and optionally `warm_up(scenario)` (run before
-the first step); launch also uses its `summarize` (the merge by time is the real
-`hexftc.outputs.trace.merge_files`, reading the streamed files), and, if present,
-`controller_config(scenario, overrides)` to validate the `[controller]` table before it starts
-any process. The controller offers
+the first step) and `controller_config(scenario, overrides)` (launch validates the
+`[controller]` table with it before it starts any process). Launch summarises the merged trace
+with the factory's `summarize` if it has one, else `hexftc.analysis.metrics.summarize` (the
+companion itself never analyses). The controller offers
 `command(imu, att, gps) -> 6 floats` and `learn()` (the companion sends the command between the
 two). The plant process's counterpart is `sitl.factory`. `--factory MODULE` (hidden option)
 replaces both, so tests can run the transport with tiny stand-ins.
@@ -15,14 +15,13 @@ from __future__ import annotations
 
 import importlib
 
+from hexftc.companion.warmup import warm_up_controller as warm_up
 from hexftc.control.config import controller_config
 from hexftc.control.controller import build_controller
-from hexftc.outputs.metrics import summarize
-from hexftc.outputs.trace import TraceRecorder, controller_row, merge_by_time
-from hexftc.warmup import warm_up_controller as warm_up
-from sitl.scenario import load_scenario
+from hexftc.outputs.trace import TraceRecorder, controller_row
+from hexftc.scenario import load_scenario
 
-NAME = "hexftc.link.factory"
+NAME = "hexftc.companion.factory"
 PLANT_FACTORY = "sitl.factory"
 
 
@@ -40,7 +39,5 @@ __all__ = [
     "controller_row",
     "load",
     "load_scenario",
-    "merge_by_time",
-    "summarize",
     "warm_up",
 ]

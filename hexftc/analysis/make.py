@@ -5,10 +5,10 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from hexftc.analysis import report
+from hexftc.analysis.figures import make_figures
+from hexftc.analysis.run import load_run
 from hexftc.model.vehicle import Vehicle
-from hexftc.outputs import report
-from hexftc.outputs.figures import make_figures
-from hexftc.outputs.run import load_run
 
 
 def make_all(out_dir, vehicle: Vehicle | None = None, html: bool = True) -> list[Path]:

@@ -26,9 +26,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: E402
 
+from hexftc.analysis import avcs  # noqa: E402
+from hexftc.analysis.run import Run, lam_hat_of_interest  # noqa: E402
 from hexftc.model.vehicle import G_M_S2, N_ROTORS, Vehicle  # noqa: E402
-from hexftc.outputs import avcs  # noqa: E402
-from hexftc.outputs.run import Run, lam_hat_of_interest  # noqa: E402
 
 DEGRADED_COLOR = "#f2b35c"
 FAILED_COLOR = "#e8645a"

@@ -28,11 +28,11 @@ import sys
 import time
 
 from hexftc import args as cli_args
+from hexftc.companion.factory import load as load_factory
+from hexftc.companion.params import CompanionParams
 from hexftc.control.allocation import ALLOCATORS
 from hexftc.link import security, transport, wire
-from hexftc.link.factory import load as load_factory
 from hexftc.link.gcpacer import GcPacer
-from hexftc.link.params import CompanionParams
 from hexftc.link.runstats import IntervalStats, RunningStats
 from hexftc.outputs import provenance
 from hexftc.outputs.files import close_all, write_json_atomic

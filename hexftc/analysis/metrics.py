@@ -26,7 +26,6 @@ scenario's [[sensor_faults]].
 from __future__ import annotations
 
 import array
-import dataclasses
 import json
 import math
 
@@ -360,30 +359,6 @@ class MetricsRecorder:
             out[key] = a[:, i].copy() if n == 1 else a[:, i : i + n].copy()
             i += n
         return out
-
-
-def jsonable(x):
-    """`x` with numpy scalars/arrays, tuples, dataclasses and pydantic models turned into JSON
-    types; non-finite floats become null (summary.json must be strict JSON). Dataclass fields
-    named `_...` (derived caches) are left out, as pydantic leaves out private attributes."""
-    if isinstance(x, dict):
-        return {str(k): jsonable(v) for k, v in x.items()}
-    if isinstance(x, list | tuple):
-        return [jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return jsonable(x.tolist())
-    if isinstance(x, float | np.floating):
-        return float(x) if math.isfinite(x) else None
-    if isinstance(x, np.integer | np.bool_):
-        return x.item()
-    if isinstance(x, type):
-        return x
-    if dataclasses.is_dataclass(x):
-        fields = dataclasses.fields(x)
-        return {f.name: jsonable(getattr(x, f.name)) for f in fields if f.name[0] != "_"}
-    if callable(getattr(x, "model_dump", None)):  # a pydantic v2 model
-        return jsonable(x.model_dump())
-    return x
 
 
 def format_summary(s: dict) -> str:

@@ -1,10 +1,10 @@
 """Scenarios: what to fly and what breaks when, as TOML files (stdlib `tomllib`).
 
-`load_scenario(path)` / `parse_scenario(dict)` give a validated, immutable `Scenario` (the schema
-is `sitl.config.Scenario`). Every mistake raises `ScenarioError`, one line naming the field and
-its value (`faults[2].rotor = 7: must be 1..6`); a file that cannot be read, is not UTF-8 or is
-not TOML gives one line too. The file format, with every key, type, unit and default, is in
-docs/scenarios.md (generated from the schema by tools/config_docs.py).
+`load_scenario(path)` / `parse_scenario(dict)` give a validated, immutable `Scenario` (the
+schema is `hexftc.scenario.config.Scenario`). Every mistake raises `ScenarioError`, one line
+naming the field and its value (`faults[2].rotor = 7: must be 1..6`); a file that cannot be
+read, is not UTF-8 or is not TOML gives one line too. The file format, with every key, type,
+unit and default, is in docs/scenarios.md (generated from the schema by tools/config_docs.py).
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import tomllib
 from pathlib import Path
 
 from hexftc.model.config import validate
-from sitl.config import (
+from hexftc.scenario.config import (
     DEFAULT_HOME_LLA,
     FaultEvent,
     PositionCommand,
@@ -22,7 +22,9 @@ from sitl.config import (
     WindConfig,
 )
 
-PAPER_SCENARIO = Path(__file__).resolve().parent / "scenarios" / "paper.toml"
+# The shipped scenarios are the simulator's inputs (sitl/scenarios/); a companion installed
+# without the simulator is given its scenario file explicitly.
+PAPER_SCENARIO = Path(__file__).resolve().parents[2] / "sitl" / "scenarios" / "paper.toml"
 MAX_FILE_BYTES = 1 << 20  # a scenario is a few kB; refuse to parse anything larger
 
 __all__ = [
