@@ -4,7 +4,10 @@ VENV := .venv
 BIN := $(VENV)/bin
 OUT ?= runs/paper
 
-.PHONY: setup test paper lint bench
+.PHONY: setup test test-fast paper lint bench
+# Tests: everything not real time in parallel (pytest-xdist, one worker per core), then the
+# real-time flights one at a time (their timing checks must not compete with the others).
+XDIST ?= -n auto --dist loadfile
 
 $(BIN)/hexftc: pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -16,7 +19,12 @@ setup: $(BIN)/hexftc
 
 test: setup
 	$(BIN)/ruff check .
-	$(BIN)/pytest -q
+	$(BIN)/pytest -q $(XDIST) -m "not realtime"
+	$(BIN)/pytest -q -p no:xdist -m realtime
+
+# The inner loop: no processes of their own, nothing slow or real time (< 60 s).
+test-fast: setup
+	$(BIN)/pytest -q $(XDIST) -m "not realtime and not pair and not slow"
 
 paper: setup
 	$(BIN)/hexftc launch sitl/scenarios/paper.toml --out $(OUT)

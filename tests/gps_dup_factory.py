@@ -14,8 +14,7 @@ from hexftc.companion.factory import (  # noqa: F401 (the companion's and launch
     controller_config,
     controller_row,
     load_scenario,
-    merge_by_time,
-    summarize,
+    warm_up,
 )
 from hexftc.outputs.trace import plant_row  # noqa: F401 (the plant's)
 from sitl.build import build_plant as _build_plant

@@ -14,7 +14,6 @@ import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "tools"))
 
 from bench import allocation, controller, report, suite  # noqa: E402
 
@@ -43,6 +42,7 @@ def quick_json(tmp_path_factory):
     return json.loads(out.read_text())
 
 
+@pytest.mark.slow
 def test_quick_json_schema(quick_json):
     d = quick_json
     for key in suite.SCHEMA_KEYS:
@@ -92,6 +92,7 @@ def test_quick_json_schema(quick_json):
     assert "(a) with (b), any allocator" in md
 
 
+@pytest.mark.slow
 def test_quick_json_consistent(quick_json):
     """Known facts the numbers must reproduce: newton is the minimiser of eq. (17) that the
     reference is (ratio 1), wls reaches the lsq_linear optimum, pinv is never worse than pinv,
@@ -237,6 +238,7 @@ def test_can_meet_both_counting():
     assert not d["can_meet_both"] and d["implied_min_residual_fail_fraction"] == 0
 
 
+@pytest.mark.pair
 def test_launchers_run_the_same_command_line():
     """`python tools/bench.py` (the launcher) and `python -m tools.bench` parse the same flags."""
     for how in ([str(ROOT / "tools" / "bench.py")], ["-m", "tools.bench"]):

@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import shutil
 import signal
 import socket
@@ -18,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import env
 
 from hexftc import sim
 from hexftc.analysis.metrics import summarize
@@ -67,12 +67,6 @@ onset_s = 3.0
 wind_m_s = [2.0]
 estimator = ["adaptive", "oracle"]
 """
-
-
-def _env() -> dict:
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
-    return env
 
 
 def _csv_without_wall(path: Path) -> list[str]:
@@ -427,7 +421,7 @@ def dask_cluster(tmp_path_factory):
             subprocess.Popen(
                 [_dask_bin(), "scheduler", "--host", "127.0.0.1", "--port", str(port)]
                 + ["--no-dashboard"],
-                env=_env(),
+                env=env(),
                 stdout=log,
                 stderr=subprocess.STDOUT,
             )
@@ -438,7 +432,7 @@ def dask_cluster(tmp_path_factory):
                     [_dask_bin(), "worker", addr, "--nworkers", "1", "--nthreads", "1"]
                     + ["--no-dashboard", "--local-directory", str(d / f"w{i}")]
                     + ["--host", "127.0.0.1", "--name", f"w{i}"],
-                    env=_env(),
+                    env=env(),
                     stdout=log,
                     stderr=subprocess.STDOUT,
                 )
@@ -462,10 +456,12 @@ def dask_cluster(tmp_path_factory):
 def _campaign(spec, out, *extra, wait=True):
     cmd = [PY, "-m", "hexftc.cli", "campaign", str(spec), "--out", str(out), *extra]
     if wait:
-        return subprocess.run(cmd, capture_output=True, text=True, env=_env(), timeout=600)
-    return subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, env=_env())
+        return subprocess.run(cmd, capture_output=True, text=True, env=env(), timeout=600)
+    return subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, env=env())
 
 
+@pytest.mark.pair
+@pytest.mark.slow
 def test_smoke_on_a_dask_cluster_equals_the_local_pool(smoke_local, dask_cluster, tmp_path):
     addr, _ = dask_cluster
     r = _campaign(CAMPAIGNS / "smoke.toml", tmp_path / "dask", "--dask", addr)
@@ -486,6 +482,8 @@ def _wait_for(cond, timeout_s=300.0):
         time.sleep(0.02)
 
 
+@pytest.mark.pair
+@pytest.mark.slow
 def test_dask_worker_killed_midway_loses_nothing(resume_reference, dask_cluster, tmp_path):
     psutil = pytest.importorskip("psutil")
     spec, ref = resume_reference
@@ -506,6 +504,7 @@ def test_dask_worker_killed_midway_loses_nothing(resume_reference, dask_cluster,
     assert _csv_without_wall(out / "results.csv") == _csv_without_wall(ref / "results.csv")
 
 
+@pytest.mark.slow
 def test_interrupted_then_resumed_gives_the_uninterrupted_results(
     resume_reference, tmp_path, capsys
 ):
@@ -620,6 +619,8 @@ def test_report_boundary_and_paired_cost_on_known_rows():
     assert loss["difference"] == pytest.approx((0.4, 0.6))  # 0.8-0.2, 0.5-0.1, 0.4-0.1
 
 
+@pytest.mark.pair
+@pytest.mark.slow
 def test_sigterm_abandons_the_cases_in_flight_and_leaves_whole_files(resume_reference, tmp_path):
     psutil = pytest.importorskip("psutil")
     spec, ref = resume_reference
@@ -659,6 +660,8 @@ if __name__ == "__main__":
 """
 
 
+@pytest.mark.pair
+@pytest.mark.slow
 def test_local_pool_workers_fork_from_a_forkserver_with_the_kernels_loaded(tmp_path):
     pytest.importorskip("numba")
     from hexftc.model import jit

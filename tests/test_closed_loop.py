@@ -38,6 +38,7 @@ def _events(summary, effectiveness):
     return [e for e in summary["events"] if e["effectiveness"] == effectiveness]
 
 
+@pytest.mark.slow
 def test_paper_scenario_paper_allocator_meets_the_bounds(paper_run):
     tr, s = paper_run
     assert not s["crashed"]
@@ -60,6 +61,7 @@ def test_paper_scenario_paper_allocator_meets_the_bounds(paper_run):
     assert np.all((tr["u_bar_cmd"] >= 0.0) & (tr["u_bar_cmd"] <= 1.0))
 
 
+@pytest.mark.slow
 def test_paper_allocator_accepts_a_step_in_most_calls(paper_run):
     _, s = paper_run
     st = s["allocator_stats"]
@@ -67,6 +69,7 @@ def test_paper_allocator_accepts_a_step_in_most_calls(paper_run):
     assert st["calls_with_an_accepted_step"] / st["calls"] >= 0.95
 
 
+@pytest.mark.slow
 def test_controller_runs_on_measurements_only(paper_run):
     # The navigation estimate differs from the truth (GPS noise is on), yet tracks it.
     tr, _ = paper_run
@@ -88,6 +91,7 @@ def test_optimal_allocation_keeps_thrust_roll_pitch_where_pinv_cannot(paper_run,
     assert np.all(results["paper"] < results["pinv"]), results
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("rotor", [1, 2, 3, 4, 5, 6])
 def test_total_failure_of_each_rotor_in_hover(rotor):
     base = load_scenario(SCEN / "hover.toml")

@@ -3,11 +3,9 @@ must be up to date; the checker can fail."""
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "tools"))
 
 import config_docs  # noqa: E402
 

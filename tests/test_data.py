@@ -178,6 +178,7 @@ def test_empty_and_missing_traces(tmp_path):
         r.close()
 
 
+@pytest.mark.slow
 def test_recorder_memory_is_bounded_over_a_120_s_flight(tmp_path, monkeypatch):
     """`hexftc sim --out` streams: over 120 s (40,000 rows per recorder) the rows held in
     memory never exceed one chunk plus the rows of one conversion, and the file has them all."""
@@ -284,6 +285,7 @@ def _records(raw: bytes) -> list[int]:
     return ends
 
 
+@pytest.mark.pair
 def test_tlog_flush_by_simulated_time_and_mavlogdump_reads_a_cut_tlog(tmp_path, monkeypatch):
     monkeypatch.setattr(transport.TlogWriter, "FLUSH_WALL_S", 1e9)  # simulated time only
     path = tmp_path / "a.tlog"

@@ -15,26 +15,23 @@ import sys
 import time
 from pathlib import Path
 
+import helpers
 import numpy as np
+import pytest
 
 from hexftc.link import transport, wire
 from hexftc.outputs.trace import load_trace
 from sitl.autopilot.telemetry import DEFAULT_INTERVAL_US
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "tools"))
 from bench.longrun import launch_children  # noqa: E402 - the bench's /proc scan
+
+pytestmark = [pytest.mark.pair]
 
 HOVER = ROOT / "sitl" / "scenarios" / "hover.toml"
 PY = sys.executable
 MAVLOGDUMP = Path(PY).parent / "mavlogdump.py"
 ATTITUDE_PERIOD_S = DEFAULT_INTERVAL_US[30] * 1e-6  # ATTITUDE to the ground stations
-
-
-def _env():
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
-    return env
 
 
 class Gcs:
@@ -61,9 +58,7 @@ class Gcs:
 
 
 def _launch(out: Path, gcs: Gcs, *extra: str) -> subprocess.Popen:
-    cmd = [PY, "-m", "hexftc.launch", str(HOVER), "--out", str(out), "--no-figures"]
-    cmd += ["--port-base", str(transport.free_port_base()), "--gcs", f"udp:127.0.0.1:{gcs.port}"]
-    return subprocess.Popen([*cmd, *extra], env=_env(), stderr=subprocess.PIPE, text=True)
+    return helpers.launch_bg(out, HOVER, *extra, gcs=f"udp:127.0.0.1:{gcs.port}")
 
 
 def _kill(proc: subprocess.Popen, who: str) -> None:
@@ -114,6 +109,8 @@ def test_plant_kill9_leaves_its_trace_to_within_1s_a_readable_tlog_and_a_marked_
     assert s["duration_s"] == t[-1] - t[0] and not s["crashed"]  # summarised as far as it got
 
 
+@pytest.mark.realtime
+@pytest.mark.slow
 def test_companion_kill9_launch_writes_summary_and_trace_marked_incomplete(tmp_path):
     gcs = Gcs()
     proc = _launch(tmp_path, gcs, "--realtime", "--duration", "6")

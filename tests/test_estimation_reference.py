@@ -116,6 +116,7 @@ CONFIGS = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("compiled", MODES, ids=lambda c: "compiled" if c else "pure")
 @pytest.mark.parametrize("name", sorted(CONFIGS))
 def test_kernel_follows_the_equations_step_by_step(monkeypatch, flight, compiled, name):

@@ -22,8 +22,10 @@ import sys
 import time
 from pathlib import Path
 
+import helpers
 import numpy as np
 import pytest
+from helpers import env
 
 from hexftc.link import transport
 from hexftc.outputs.trace import load_trace
@@ -33,13 +35,9 @@ PY = sys.executable
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402 - after MAVLINK20
 
+pytestmark = [pytest.mark.pair]
+
 m2 = mavutil.mavlink
-
-
-def _env():
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(ROOT / "tests"), str(ROOT), env.get("PYTHONPATH", "")])
-    return env
 
 
 def _write(path: Path, text: str) -> Path:
@@ -91,7 +89,7 @@ class Pair:
 
     def start(self, *plant_extra: str) -> None:
         self.plant = subprocess.Popen(
-            self.plant_cmd + list(plant_extra), env=_env(), stderr=subprocess.PIPE, text=True
+            self.plant_cmd + list(plant_extra), env=env(), stderr=subprocess.PIPE, text=True
         )
         self.start_companion()
 
@@ -100,7 +98,7 @@ class Pair:
         cmd = [PY, "-m", "hexftc.companion.process", *self.common]
         cmd += ["--trace", str(self.tmp / f"companion{k}_trace.npy")]
         cmd += ["--stats", str(self.tmp / f"companion{k}_stats.json")]
-        self.companions.append(subprocess.Popen(cmd, env=_env(), stderr=subprocess.DEVNULL))
+        self.companions.append(subprocess.Popen(cmd, env=env(), stderr=subprocess.DEVNULL))
 
     def listen(self, until, timeout_s: float) -> bool:
         """Collect STATUSTEXT and plant HEARTBEATs until `until()` or the plant ends."""
@@ -155,6 +153,8 @@ position_ned_m = [0.0, 0.0, -2.0]
 """
 
 
+@pytest.mark.realtime
+@pytest.mark.slow
 def test_companion_killed_in_real_time_statustext_within_half_a_second_and_fallback_lands(
     tmp_path,
 ):
@@ -219,6 +219,8 @@ position_ned_m = [2.0, 0.0, -5.0]
 SETPOINT = np.array([2.0, 0.0, -5.0])
 
 
+@pytest.mark.realtime
+@pytest.mark.slow
 def test_companion_restarted_in_real_time_rejoins_and_flies_to_the_scenario_setpoint(tmp_path):
     pair = Pair(tmp_path, _write(tmp_path / "move.toml", MOVE))
     try:
@@ -254,6 +256,7 @@ def test_companion_restarted_in_real_time_rejoins_and_flies_to_the_scenario_setp
     assert tr["pos_true_ned_m"][:, 2].max() < -2.0  # the fallback's descent was short
 
 
+@pytest.mark.slow
 def test_lockstep_wait_is_reported_and_a_restarted_companion_gets_the_target(tmp_path):
     """Stand-in plant and controller (fast); the companion is restarted 3 s after its death."""
     scen = _write(
@@ -292,10 +295,7 @@ def test_lockstep_wait_is_reported_and_a_restarted_companion_gets_the_target(tmp
 
 
 def _launch(tmp_path, *extra, factory="mavlink_standins"):
-    base = transport.free_port_base()
-    cmd = [PY, "-m", "hexftc.launch", "--out", str(tmp_path), "--port-base", str(base)]
-    cmd += ["--gcs", "none", "--factory", factory, *extra]
-    return subprocess.Popen(cmd, env=_env(), stderr=subprocess.PIPE, text=True)
+    return helpers.launch_bg(tmp_path, None, "--factory", factory, *extra)
 
 
 def _wait_for_flight(proc, tmp_path, size=50_000, timeout_s=60):
@@ -306,6 +306,8 @@ def _wait_for_flight(proc, tmp_path, size=50_000, timeout_s=60):
         time.sleep(0.1)
 
 
+@pytest.mark.realtime
+@pytest.mark.slow
 def test_sigterm_to_launch_leaves_complete_files_and_no_orphans(tmp_path):
     proc = _launch(tmp_path, "--realtime", "--duration", "600")
     _wait_for_flight(proc, tmp_path)
@@ -324,6 +326,8 @@ def test_sigterm_to_launch_leaves_complete_files_and_no_orphans(tmp_path):
     assert "stopped by SIGTERM" in err and "(exit code 143)" in err
 
 
+@pytest.mark.realtime
+@pytest.mark.slow
 def test_launch_killed_leaves_no_orphans_and_the_children_write_their_files(tmp_path):
     proc = _launch(tmp_path, "--realtime", "--duration", "600")
     _wait_for_flight(proc, tmp_path)
@@ -340,6 +344,8 @@ def test_launch_killed_leaves_no_orphans_and_the_children_write_their_files(tmp_
     assert json.loads((tmp_path / "companion_stats.json").read_text())["steps"] > 100
 
 
+@pytest.mark.realtime
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["--lockstep", "--realtime"])
 def test_launch_names_a_dead_companion_and_exits_1(tmp_path, mode):
     proc = _launch(tmp_path, mode, "--duration", "600" if mode == "--realtime" else "100000")
@@ -391,7 +397,7 @@ EXPECT = {
 
 def _run(args, timeout_s=120):
     r = subprocess.run(
-        [PY, "-m", "hexftc.cli", *args], env=_env(), capture_output=True, text=True,
+        [PY, "-m", "hexftc.cli", *args], env=env(), capture_output=True, text=True,
         timeout=timeout_s,
     )  # fmt: skip
     lines = r.stderr.strip().splitlines()

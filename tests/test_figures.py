@@ -26,6 +26,7 @@ def run_dir(tmp_path_factory):
     return out, paths
 
 
+@pytest.mark.slow
 def test_every_file_written(run_dir):
     out, paths = run_dir
     names = {p.name for p in paths}

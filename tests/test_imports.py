@@ -5,6 +5,7 @@ layers below it. A new import that breaks a rule fails here with the offending e
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -126,6 +127,28 @@ def test_each_package_imports_only_the_layers_below_it():
     assert not bad, "forbidden imports:\n  " + "\n  ".join(bad)
 
 
+_PLANT_NEVER = ("hexftc.control", "hexftc.companion", "hexftc.analysis", "hexftc.sim",
+                "hexftc.cli", "hexftc.launch", "hexftc.campaign")  # fmt: skip
+# package prefix -> prefixes it must not reach, even transitively
+NEVER = {
+    "hexftc.scenario": ("sitl",),
+    "hexftc.control": ("sitl",),
+    "hexftc.link": ("sitl", "hexftc.control"),
+    "hexftc.outputs": ("sitl", "hexftc.control"),
+    # what ships on a companion computer: no plant, no figures (matplotlib), no launcher
+    "hexftc.companion": (
+        "sitl",
+        "hexftc.analysis",
+        "hexftc.sim",
+        "hexftc.launch",
+        "hexftc.campaign",
+    ),  # fmt: skip
+    "sitl": _PLANT_NEVER,
+    "sitl.autopilot": _PLANT_NEVER,
+    "hexftc.analysis": ("sitl",),
+}
+
+
 def _reach(g: dict, start: str) -> set[str]:
     seen, todo = set(), [start]
     while todo:
@@ -136,22 +159,37 @@ def _reach(g: dict, start: str) -> set[str]:
     return seen
 
 
-def test_the_plant_side_never_reaches_the_controller_or_the_loop():
+def test_no_package_reaches_what_it_must_not():
     g = graph()
-    forbidden = ("hexftc.control", "hexftc.companion", "hexftc.analysis", "hexftc.sim",
-                 "hexftc.cli", "hexftc.launch", "hexftc.campaign")  # fmt: skip
-    for start in (m for m in g if m == "sitl" or m.startswith("sitl.")):
-        hits = sorted(t for t in _reach(g, start) if _allowed(t, forbidden))
-        assert not hits, f"{start} reaches {hits} (transitively)"
+    bad = []
+    for start in g:
+        rule = _rule(start)
+        if rule in NEVER:
+            hits = sorted(t for t in _reach(g, start) if _allowed(t, NEVER[rule]))
+            bad += [f"{start} reaches {t}" for t in hits]
+    assert not bad, "forbidden (transitively):\n  " + "\n  ".join(bad)
 
 
-def test_the_companion_never_reaches_the_simulator_or_the_analysis():
-    """What ships on a companion computer: no plant, no figures (matplotlib), no launcher."""
-    g = graph()
-    forbidden = ("sitl", "hexftc.analysis", "hexftc.sim", "hexftc.launch", "hexftc.campaign")
-    for start in (m for m in g if m.startswith("hexftc.companion")):
-        hits = sorted(t for t in _reach(g, start) if _allowed(t, forbidden))
-        assert not hits, f"{start} reaches {hits} (transitively)"
+def _architecture_table() -> dict[str, tuple[set, set]]:
+    """docs/architecture.md "Where code goes": package -> (may import, never reaches)."""
+    text = (ROOT / "docs" / "architecture.md").read_text()
+    section = text.split("## Where code goes", 1)[1].split("\n## ", 1)[0]
+    rows = {}
+    for line in section.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 4 and cells[0].startswith("`"):
+            names = [set(re.findall(r"`([a-z_.]+)`", c)) for c in cells]
+            (pkg,) = names[0]
+            rows[pkg] = (names[2], names[3])
+    return rows
+
+
+def test_the_architecture_table_matches_the_rules():
+    table = _architecture_table()
+    assert set(table) == set(ALLOWED), set(table) ^ set(ALLOWED)
+    for pkg, (may, never) in table.items():
+        assert may == set(ALLOWED[pkg]), (pkg, may ^ set(ALLOWED[pkg]))
+        assert never == set(NEVER.get(pkg, ())), (pkg, never ^ set(NEVER.get(pkg, ())))
 
 
 def test_no_import_cycles():

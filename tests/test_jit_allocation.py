@@ -11,21 +11,18 @@ import json
 import math
 import operator
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 pytest.importorskip("numba")
 
+import alloc_quality as aq  # noqa: E402  (the bench's seeded case set)
 import allocation_reference  # noqa: E402
 
 from hexftc.control.allocation import make_allocator, wls  # noqa: E402
 from hexftc.model import jit  # noqa: E402
 from hexftc.model.vehicle import Vehicle  # noqa: E402
-
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
-import alloc_quality as aq  # noqa: E402  (the bench's seeded case set)
 
 pytestmark = pytest.mark.skipif(not jit.AVAILABLE, reason="compiled path off (HEXFTC_JIT=0)")
 

@@ -100,6 +100,7 @@ def test_compiled_equals_pure_on_a_rotor_failure_flight(monkeypatch, flight, nss
     assert pure.n_recorded > 50 and 100 < in_python < 0.15 * len(flight), in_python
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "nss, overrides",
     [

@@ -121,6 +121,7 @@ def test_attitude_inputs_cover_the_branches(monkeypatch):
     assert all(hit.values()), hit
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "name, kwargs",
     [
@@ -221,6 +222,7 @@ def test_position_reset_with_int_start(monkeypatch):
     assert _same(pure.x_d, comp.x_d) and _same(pure.e_xi, comp.e_xi)
 
 
+@pytest.mark.pair
 def test_warm_up_leaves_the_state_and_loads_what_the_controller_calls(tmp_path):
     # In a fresh process: each component's warm_up() loads (or compiles) its kernel with the
     # argument types of the real calls, so flying the controller afterwards adds no signature

@@ -152,6 +152,7 @@ def _dts(n):
 
 
 # -- single kernels: numba-compiled cores equal CPython on the same inputs ---------------------
+@pytest.mark.slow
 def test_compiled_cores_equal_the_python_cores_on_random_inputs():
     rng = np.random.default_rng(11)
     veh = Vehicle.from_overrides({"inertia_kg_m2": FULL_J})
@@ -206,6 +207,7 @@ def test_the_compiled_kernels_run_the_same_code_objects_as_the_pure_path():
 
 
 # -- trajectories --------------------------------------------------------------------------------
+@pytest.mark.slow
 @pytest.mark.parametrize("vehicle", ["default", "full_inertia", "no_drag"])
 def test_random_flight_with_rotor_faults_is_bit_identical(monkeypatch, vehicle):
     veh = {

@@ -21,7 +21,6 @@ from hexftc.link import security, transport, wire
 from hexftc.model.sensing import AttitudeSample, GpsSample, ImuSample
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "tools"))
 import fuzz_link  # noqa: E402
 
 m2 = wire.mavlink2
@@ -94,6 +93,7 @@ def test_key_file_missing_or_not_a_file(tmp_path):
         security.load_signing_key(d)
 
 
+@pytest.mark.pair
 @pytest.mark.parametrize(
     "module", ["hexftc.launch", "sitl.autopilot.node", "hexftc.companion.process"]
 )
@@ -452,6 +452,7 @@ def test_every_message_type_with_random_fields_never_raises(tmp_path, standins_o
         assert all(0.0 <= x <= 1.0 for x in u)
 
 
+@pytest.mark.pair
 def test_fuzzer_refuses_non_loopback_and_bounds(tmp_path):
     tool = ROOT / "tools" / "fuzz_link.py"
     for extra in (["--host", "10.1.2.3"], ["--host", "example.com"], ["--count", "2000000"]):
@@ -480,6 +481,7 @@ def test_fuzzer_frames_are_valid_crc_messages():
     assert os.path.basename(fuzz_link.__file__) == "fuzz_link.py"
 
 
+@pytest.mark.pair
 def test_launch_passes_the_key_files_path_never_the_key(tmp_path):
     from hexftc import launch
 

@@ -23,16 +23,20 @@ import threading
 import time
 from pathlib import Path
 
+import helpers
 import numpy as np
 import pytest
+from helpers import env
+from helpers import load_npz as load
 
 from hexftc.link import transport, wire
 
 ROOT = Path(__file__).resolve().parent.parent
 SCEN = ROOT / "sitl" / "scenarios"
 PY = sys.executable
-sys.path.insert(0, str(ROOT / "tools"))
 import fuzz_link  # noqa: E402
+
+pytestmark = [pytest.mark.pair]
 
 m2 = wire.mavlink2
 PASS = "pair-test-passphrase-7f3a"
@@ -40,24 +44,9 @@ SECRET = hashlib.sha256(PASS.encode()).digest()
 FLIGHT_S = 10.0  # lockstep hover of the forged-traffic cases
 
 
-def _env():
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(ROOT / "tests"), str(ROOT), env.get("PYTHONPATH", "")])
-    return env
-
-
 def launch(out: Path, base: int, gcs_port: int, *extra: str, timeout_s=240.0, scen="hover"):
-    cmd = [PY, "-m", "hexftc.launch", str(SCEN / f"{scen}.toml"), "--out", str(out)]
-    cmd += ["--port-base", str(base), "--gcs", f"udp:127.0.0.1:{gcs_port}", "--no-figures"]
-    r = subprocess.run(cmd + list(extra), env=_env(), timeout=timeout_s, capture_output=True,
-                       text=True)  # fmt: skip
-    assert r.returncode == 0, r.stderr[-3000:]
-    return json.loads((out / "summary.json").read_text()), r
-
-
-def load(out: Path) -> dict:
-    with np.load(out / "trace.npz") as z:
-        return {k: z[k] for k in z.files}
+    return helpers.launch(out, SCEN / f"{scen}.toml", *extra, timeout_s=timeout_s,
+                          port_base=base, gcs=f"udp:127.0.0.1:{gcs_port}")  # fmt: skip
 
 
 def key_file(tmp_path) -> Path:
@@ -140,6 +129,7 @@ class Forger(threading.Thread):
 CASES = {"act_2_63": 5, "imu_2_62": 5, "lockstep_ahead": 50, "gps_north": 1333}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", list(CASES))
 def test_forged_traffic_from_another_socket_changes_nothing(clean_hover, tmp_path, case):
     base, gcs_port = transport.free_port_base(), transport.free_port_base(n=1)
@@ -176,7 +166,7 @@ def _start(module: str, base: int, tmp_path: Path, *extra: str) -> subprocess.Po
     cmd = [PY, "-m", module, "--port-base", str(base), "--factory", "mavlink_standins",
            "--stats", str(stats), *extra]  # fmt: skip
     err = (tmp_path / f"{module}.err").open("w")
-    return subprocess.Popen(cmd, env=_env(), stdout=subprocess.DEVNULL, stderr=err)
+    return subprocess.Popen(cmd, env=env(), stdout=subprocess.DEVNULL, stderr=err)
 
 
 def _stop(proc: subprocess.Popen) -> int:
@@ -470,6 +460,7 @@ def test_signing_pymavlink_ground_station(tmp_path):
 MAVPROXY = Path(PY).parent / "mavproxy.py"
 
 
+@pytest.mark.realtime
 @pytest.mark.skipif(not MAVPROXY.exists() and not shutil.which("mavproxy.py"), reason="MAVProxy")
 def test_signing_mavproxy_signing_key_sets_a_param(tmp_path):
     from test_mavlink_mavproxy import Console
@@ -481,12 +472,12 @@ def test_signing_mavproxy_signing_key_sets_a_param(tmp_path):
         [PY, "-m", "hexftc.launch", "--factory", "mavlink_standins", "--realtime",
          "--duration", "40", "--out", str(out), "--port-base", str(base),
          "--gcs", f"udp:127.0.0.1:{gcs_port}", "--signing-key", str(key)],
-        env=_env(), stdout=subprocess.DEVNULL, stderr=(tmp_path / "launch.err").open("w"),
+        env=env(), stdout=subprocess.DEVNULL, stderr=(tmp_path / "launch.err").open("w"),
     )  # fmt: skip
     mp = subprocess.Popen(
         [str(MAVPROXY), f"--master=udpin:127.0.0.1:{gcs_port}", f"--state-basedir={tmp_path}",
          "--default-modules=link,param,cmdlong,signing"],
-        cwd=tmp_path, env=_env(), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+        cwd=tmp_path, env=env(), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT, text=True, bufsize=1,
     )  # fmt: skip
     con = Console(mp)
@@ -530,6 +521,7 @@ def test_signing_mavproxy_signing_key_sets_a_param(tmp_path):
 # ---------------------------------------------------------------- the fuzzer
 
 
+@pytest.mark.slow
 def test_fuzzer_during_a_signed_lockstep_flight(tmp_path):
     """>= 10,000 datagrams of every category during a signed lockstep hover: no crash, every
     motor command finite in [0, 1], the flight within 1 m of a clean (unsigned) run
@@ -544,7 +536,7 @@ def test_fuzzer_during_a_signed_lockstep_flight(tmp_path):
         [PY, str(ROOT / "tools" / "fuzz_link.py"), "--port-base", str(base), "--seed", "7",
          "--count", "10000", "--rate", "6000", "--listen-port", str(gcs_port),
          "--stats-dir", str(out), "--json", str(rep)],
-        env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        env=env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )  # fmt: skip
     s, r = launch(out, base, gcs_port, "--duration", duration, "--signing-key", str(key))
     text, _ = fuzz.communicate(timeout=180)

@@ -441,6 +441,7 @@ def test_pymavlink_internals_layout_and_crc():
         assert mavlink_compat.crc16(buf, extra) == c.crc
 
 
+@pytest.mark.pair
 def test_dialect_is_explicit_and_the_environment_untouched():
     assert wire.mavlink2.__name__ == "pymavlink.dialects.v20.common"
     assert wire.mavlink2.WIRE_PROTOCOL_VERSION == "2.0"

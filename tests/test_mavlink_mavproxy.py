@@ -23,6 +23,8 @@ import pytest
 
 from hexftc.link import transport
 
+pytestmark = [pytest.mark.pair, pytest.mark.realtime, pytest.mark.slow]
+
 ROOT = Path(__file__).resolve().parent.parent
 MAVPROXY = Path(sys.executable).parent / "mavproxy.py"
 

@@ -31,6 +31,8 @@ from mavsdk.plugins.info import Info  # noqa: E402
 from mavsdk.plugins.mission import Mission, MissionItem, MissionPlan  # noqa: E402
 from mavsdk.plugins.telemetry import Telemetry  # noqa: E402
 
+pytestmark = [pytest.mark.pair, pytest.mark.realtime, pytest.mark.slow]
+
 ROOT = Path(__file__).resolve().parent.parent
 HOME = (47.397742, 8.545594, 488.0)
 SCENARIO = f"""

@@ -16,40 +16,22 @@ import threading
 import time
 from pathlib import Path
 
+import helpers
 import numpy as np
 import pytest
+from helpers import env
+from helpers import load_npz as load
 
 from hexftc.link import transport, wire
 from hexftc.outputs import provenance
+
+pytestmark = [pytest.mark.pair]
 
 ROOT = Path(__file__).resolve().parent.parent
 SCEN = ROOT / "sitl" / "scenarios"
 PY = sys.executable
 TIMING_KEYS = {"controller_step_us"}  # wall-clock measurements, not flight data
 m2 = wire.mavlink2
-
-
-def _env():
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(ROOT / "tests"), str(ROOT), env.get("PYTHONPATH", "")])
-    return env
-
-
-def launch(out: Path, scenario, *extra: str, timeout_s: float = 240.0) -> dict:
-    """Run `hexftc launch` in a subprocess; returns summary.json (asserts success)."""
-    base = transport.free_port_base()
-    cmd = [PY, "-m", "hexftc.launch"] + ([str(scenario)] if scenario else [])
-    cmd += ["--out", str(out), "--port-base", str(base), *extra]
-    if "--gcs" not in extra:
-        cmd += ["--gcs", "none"]
-    r = subprocess.run(cmd, env=_env(), timeout=timeout_s, capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr[-3000:]
-    return json.loads((out / "summary.json").read_text())
-
-
-def load(out: Path) -> dict:
-    with np.load(out / "trace.npz") as z:
-        return {k: z[k] for k in z.files}
 
 
 def assert_same_flight(a: dict, b: dict) -> None:
@@ -68,13 +50,14 @@ def assert_safe_commands(tr: dict) -> None:
 def clean_run(tmp_path_factory):
     """Lockstep, rotor 1 fails at 5 s; 7 s of the rotor_fail scenario."""
     out = tmp_path_factory.mktemp("clean")
-    s = launch(out, SCEN / "rotor_fail.toml", "--duration", "7")
+    s, _ = helpers.launch(out, SCEN / "rotor_fail.toml", "--duration", "7")
     return out, s, load(out)
 
 
+@pytest.mark.slow
 def test_lockstep_is_deterministic(clean_run, tmp_path):
     out, s1, tr1 = clean_run
-    s2 = launch(tmp_path, SCEN / "rotor_fail.toml", "--duration", "7")
+    s2, _ = helpers.launch(tmp_path, SCEN / "rotor_fail.toml", "--duration", "7")
     assert_same_flight(tr1, load(tmp_path))
     assert len(tr1["t_s"]) == round(7 / 0.003) + 1
     assert s1["link"]["plant"]["lockstep_resends"] == 0
@@ -208,6 +191,7 @@ def _malformed_traffic(base: int, stop: threading.Event, counts: dict) -> None:
     s.close()
 
 
+@pytest.mark.slow
 def test_malformed_traffic_is_dropped_and_changes_nothing(clean_run, tmp_path):
     _, _, tr_clean = clean_run
     base = transport.free_port_base()
@@ -217,7 +201,7 @@ def test_malformed_traffic_is_dropped_and_changes_nothing(clean_run, tmp_path):
     cmd += ["--out", str(tmp_path), "--port-base", str(base), "--gcs", "none"]
     th.start()
     try:
-        r = subprocess.run(cmd, env=_env(), timeout=240, capture_output=True, text=True)
+        r = subprocess.run(cmd, env=env(), timeout=240, capture_output=True, text=True)
     finally:
         stop.set()
         th.join()
@@ -239,6 +223,7 @@ def test_malformed_traffic_is_dropped_and_changes_nothing(clean_run, tmp_path):
     assert c["guarded_commands"] == 0 and c["step_errors"] == 0
 
 
+@pytest.mark.slow
 def test_set_position_target_from_pymavlink_client_moves_vehicle(tmp_path):
     os.environ["MAVLINK20"] = "1"
     from pymavlink import mavutil
@@ -267,7 +252,7 @@ def test_set_position_target_from_pymavlink_client_moves_vehicle(tmp_path):
     th = threading.Thread(target=client, daemon=True)
     th.start()
     try:
-        s = launch(tmp_path, SCEN / "hover.toml", "--duration", "12", "--gcs",
+        s, _ = helpers.launch(tmp_path, SCEN / "hover.toml", "--duration", "12", "--gcs",
                    f"udp:127.0.0.1:{gcs_port}")  # fmt: skip
     finally:
         th.join(5)
@@ -281,8 +266,11 @@ def test_set_position_target_from_pymavlink_client_moves_vehicle(tmp_path):
     assert s["link"]["plant"]["from_gcs"]["received"] > 0
 
 
+@pytest.mark.realtime
 def test_realtime_hover_reports_overruns_jitter_latency(tmp_path):
-    s = launch(tmp_path, SCEN / "hover.toml", "--realtime", "--duration", "10", timeout_s=120)
+    s, _ = helpers.launch(
+        tmp_path, SCEN / "hover.toml", "--realtime", "--duration", "10", timeout_s=120
+    )
     p, c = s["link"]["plant"], s["link"]["companion"]
     n = 10_000 // 3 + 1  # sensor ticks at 0, 3, ..., 9999 ms
     rtt = p["round_trip_ms"]
@@ -301,11 +289,12 @@ def test_realtime_hover_reports_overruns_jitter_latency(tmp_path):
     assert_safe_commands(load(tmp_path))
 
 
+@pytest.mark.realtime
 def test_ctrl_c_leaves_readable_tlog_and_summary(tmp_path):
     base = transport.free_port_base()
     cmd = [PY, "-m", "hexftc.launch", "--factory", "mavlink_standins", "--duration", "600"]
     cmd += ["--out", str(tmp_path), "--port-base", str(base), "--gcs", "none", "--realtime"]
-    proc = subprocess.Popen(cmd, env=_env(), stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(cmd, env=env(), stderr=subprocess.PIPE, text=True)
     tlog = tmp_path / "telemetry.tlog"
     t_end = time.time() + 60
     while time.time() < t_end and (not tlog.exists() or tlog.stat().st_size < 100_000):
@@ -340,7 +329,7 @@ def test_paper_scenario_lockstep_summary_equals_sim(tmp_path):
     from hexftc import sim
     from hexftc.scenario import load_scenario
 
-    s_mav = launch(tmp_path, None, timeout_s=600)  # default scenario: the paper's
+    s_mav, _ = helpers.launch(tmp_path, None, timeout_s=600)  # default scenario: the paper's
     _, s_sim = sim.run(load_scenario(SCEN / "paper.toml"), progress=False)
     assert s_mav["crashed"] is s_sim["crashed"] is False
     # measured: rmse 0.94493 vs 0.94474 m, max error equal to 2e-6 m, max yaw rate 95.509 vs

@@ -5,11 +5,9 @@ the code cites is an item of docs/errata.md."""
 from __future__ import annotations
 
 import re
-import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "tools"))
 
 import paper_map  # noqa: E402
 

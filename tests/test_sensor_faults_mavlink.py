@@ -10,9 +10,13 @@ import time
 
 import numpy as np
 import pytest
-from test_mavlink_sitl import SCEN, assert_safe_commands, assert_same_flight, launch, load
+from helpers import SCEN, launch
+from helpers import load_npz as load
+from test_mavlink_sitl import assert_safe_commands, assert_same_flight
 
 from hexftc.link import transport, wire
+
+pytestmark = [pytest.mark.pair, pytest.mark.slow]
 
 m2 = wire.mavlink2
 
@@ -82,7 +86,7 @@ def test_gps_off_in_hover_through_the_pair_reports_gps_lost_to_a_ground_station(
     from hexftc.scenario import load_scenario
 
     with Ground() as gcs:
-        s = launch(tmp_path, SCEN / "gps_off.toml", "--gcs", gcs.url())
+        s, _ = launch(tmp_path, SCEN / "gps_off.toml", "--gcs", gcs.url())
         time.sleep(0.5)
     assert not s["crashed"]
     assert _has_text(gcs.texts, "companion: GPS lost"), gcs.texts
@@ -123,7 +127,7 @@ def test_inject_failure_gps_off_and_ok_from_pymavlink(tmp_path):
         g.wait_for(lambda m: m.get_type() == "STATUSTEXT" and "GPS regained" in m.text)
 
     with Ground(script) as gcs:
-        s = launch(tmp_path, SCEN / "hover.toml", "--gcs", gcs.url())
+        s, _ = launch(tmp_path, SCEN / "hover.toml", "--gcs", gcs.url())
         time.sleep(0.5)
     assert gcs.acks == [
         (m2.MAV_CMD_INJECT_FAILURE, m2.MAV_RESULT_UNSUPPORTED),  # garbage: not offered

@@ -1,0 +1,66 @@
+"""Shared fixtures and the rules of the markers (pyproject.toml registers them):
+
+- `pair`: the test starts processes of its own. Enforced: a test that starts a subprocess
+  without the mark fails, so `make test-fast` (which leaves out `pair`) stays in-process.
+- `realtime`: it flies on the wall clock; under pytest-xdist it is skipped with a reason, as
+  `make test` runs these in a second, serial pass (their timing checks must not compete with
+  the parallel tests).
+- `slow`: more than ~5 s.
+Helper functions (paths, a child's environment, `hexftc launch`) are in tests/helpers.py."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+
+import helpers
+import pytest
+
+
+def pytest_collection_modifyitems(config, items):  # noqa: ARG001
+    if os.environ.get("PYTEST_XDIST_WORKER") is None:
+        return
+    skip = pytest.mark.skip(reason="real time: run serially (make test's second pass)")
+    for item in items:
+        if item.get_closest_marker("realtime") is not None:
+            item.add_marker(skip)
+
+
+def _ours(args) -> bool:
+    """A process of the project or of a client it tests against (not git, not a shell tool)."""
+    argv = [str(a) for a in ([args] if isinstance(args, str | os.PathLike) else args)]
+    prog = os.path.basename(argv[0]) if argv else ""
+    return any(k in prog for k in ("python", "hexftc", "mavproxy", "dask", "arducopter"))
+
+
+@pytest.fixture(autouse=True)
+def _pair_mark_is_honest(request, monkeypatch):
+    """Fail a test that starts a process of the project (or a client: MAVProxy, Dask,
+    ArduCopter) without `@pytest.mark.pair`."""
+    if request.node.get_closest_marker("pair") is not None:
+        yield
+        return
+    started = []
+    init = subprocess.Popen.__init__
+
+    def watched(self, args, *a, **k):
+        if _ours(args):
+            started.append(args)
+        init(self, args, *a, **k)
+
+    monkeypatch.setattr(subprocess.Popen, "__init__", watched)
+    yield
+    if started:
+        pytest.fail(f"started {len(started)} process(es) without @pytest.mark.pair: {started[0]}")
+
+
+@pytest.fixture
+def scenarios():
+    """The shipped scenario directory (sitl/scenarios)."""
+    return helpers.SCEN
+
+
+@pytest.fixture
+def mavlink2(monkeypatch):
+    """MAVLINK20=1 for pymavlink in this test only (the dialect the pair speaks)."""
+    monkeypatch.setenv("MAVLINK20", "1")

@@ -1,0 +1,68 @@
+"""What many test modules share: paths, the environment of a child process, `hexftc launch`
+in a subprocess, reading a run's files. Importable from every test (pytest's `pythonpath`
+puts tests/ and tools/ on sys.path); fixtures live in conftest.py."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from hexftc.link import transport
+
+ROOT = Path(__file__).resolve().parent.parent
+TESTS = ROOT / "tests"
+TOOLS = ROOT / "tools"
+SCEN = ROOT / "sitl" / "scenarios"
+PY = sys.executable
+
+
+def env(*first: Path | str, **extra: str) -> dict:
+    """os.environ for a child process that imports this checkout (and tests/ for the
+    stand-in factories), with `first` ahead on PYTHONPATH and `extra` variables set."""
+    e = dict(os.environ)
+    paths = [*map(str, first), str(TESTS), str(ROOT)]
+    if e.get("PYTHONPATH"):
+        paths.append(e["PYTHONPATH"])
+    e["PYTHONPATH"] = os.pathsep.join(paths)
+    e.update(extra)
+    return e
+
+
+def launch_cmd(out: Path, scenario=None, *extra: str, gcs: str | None = "none",
+               figures: bool = False, port_base: int | None = None) -> list[str]:  # fmt: skip
+    """`python -m hexftc.launch [SCENARIO] --out OUT --port-base B [--gcs GCS] [--no-figures]
+    EXTRA...` on a free port base."""
+    cmd = [PY, "-m", "hexftc.launch"] + ([str(scenario)] if scenario is not None else [])
+    base = transport.free_port_base() if port_base is None else port_base
+    cmd += ["--out", str(out), "--port-base", str(base)]
+    if gcs is not None and "--gcs" not in extra:
+        cmd += ["--gcs", gcs]
+    if not figures:
+        cmd.append("--no-figures")
+    return [*cmd, *extra]
+
+
+def launch(out: Path, scenario=None, *extra: str, timeout_s: float = 240.0, **kw):
+    """Run `hexftc launch` to its end; asserts exit 0; (summary.json dict, CompletedProcess)."""
+    r = subprocess.run(launch_cmd(out, scenario, *extra, **kw), env=env(), timeout=timeout_s,
+                       capture_output=True, text=True)  # fmt: skip
+    assert r.returncode == 0, r.stderr[-3000:]
+    return json.loads((Path(out) / "summary.json").read_text()), r
+
+
+def launch_bg(out: Path, scenario=None, *extra: str, **kw) -> subprocess.Popen:
+    """`hexftc launch` started in the background (stderr piped, text)."""
+    return subprocess.Popen(launch_cmd(out, scenario, *extra, **kw), env=env(),
+                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+
+
+def load_npz(path: Path) -> dict:
+    """Every array of an .npz file (e.g. a run's trace.npz), read into memory."""
+    path = Path(path)
+    with np.load(path / "trace.npz" if path.is_dir() else path) as z:
+        return {k: z[k] for k in z.files}
