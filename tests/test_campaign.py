@@ -504,6 +504,7 @@ def test_dask_worker_killed_midway_loses_nothing(resume_reference, dask_cluster,
     assert _csv_without_wall(out / "results.csv") == _csv_without_wall(ref / "results.csv")
 
 
+@pytest.mark.pair
 @pytest.mark.slow
 def test_interrupted_then_resumed_gives_the_uninterrupted_results(
     resume_reference, tmp_path, capsys

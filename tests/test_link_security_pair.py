@@ -162,7 +162,8 @@ def test_forged_traffic_from_another_socket_changes_nothing(clean_hover, tmp_pat
 
 
 def _start(module: str, base: int, tmp_path: Path, *extra: str) -> subprocess.Popen:
-    stats = tmp_path / f"{module.rsplit('.', 1)[-1]}_stats.json"
+    who = "companion" if module.startswith("hexftc.companion") else module.rsplit(".", 1)[-1]
+    stats = tmp_path / f"{who}_stats.json"
     cmd = [PY, "-m", module, "--port-base", str(base), "--factory", "mavlink_standins",
            "--stats", str(stats), *extra]  # fmt: skip
     err = (tmp_path / f"{module}.err").open("w")

@@ -70,7 +70,7 @@ def cache_dir() -> Path:
     return Path(base) / f"numba-{sources_digest()}"
 
 
-try:  # numba is optional (`pip install hexftc[fast]`; in `dev`)
+try:  # numba is a core dependency; HEXFTC_JIT=0 (or a machine without it) runs pure Python
     if os.environ.get("HEXFTC_JIT", "1").strip() == "0":
         raise ImportError("HEXFTC_JIT=0")
     import numba as _numba

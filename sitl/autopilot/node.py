@@ -408,10 +408,6 @@ class PlantNode:
         )
         self.send_companion([self.pack(out, self.mav_c)])
 
-    # ------------------------------------------------------------ PARAM / COMMAND
-
-    # ------------------------------------------------------------ telemetry
-
     # ------------------------------------------------------------ scenario
 
     def _scenario_events(self, t_s: float, state: list[int], packets: list[bytes]) -> None:
