@@ -133,7 +133,7 @@ def run(
             ctrl.set_position_command(c.position_ned_m, math.radians(c.yaw_rate_deg_s))
             ci += 1
         imu, att, gps = sensors.sample(plant, t_us)
-        u = ctrl.step(imu, att, gps)
+        u = ctrl.step(imu, att, gps, getattr(sensors, "imu1", None))  # both IMUs: the vote
         record(t_s, u)
         if k == n_steps:
             break

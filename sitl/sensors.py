@@ -99,8 +99,20 @@ _STREAMS = (
     "baro_white",
     "baro_drift",
     "baro_turn_on",
+    # the second IMU (instance 1): its own streams, so instance 0 draws what it always drew
+    "imu1_accel_white",
+    "imu1_accel_rw",
+    "imu1_accel_turn_on",
+    "imu1_gyro_white",
+    "imu1_gyro_rw",
+    "imu1_gyro_turn_on",
 )
 SENSORS = ("gps", "imu", "baro")
+
+
+def _unit(sensor: str, instance: int = 0) -> str:
+    """Key of a faultable unit: "gps", "baro", "imu" (IMU 0) or "imu1" (IMU 1)."""
+    return f"{sensor}{instance}" if instance else sensor
 
 
 class _Normals:
@@ -167,6 +179,100 @@ def _wrap_pi(a: float) -> float:
     return a - _TWO_PI * math.ceil((a - math.pi) / _TWO_PI)
 
 
+class _Imu:
+    """One IMU (body FRD): truth + bias (turn-on + random walk) + white noise, and its fault
+    switches (glitch offsets, noise factor, freeze). `prefix` names its noise streams ("" for
+    IMU 0: the streams it always had; "imu1_" for IMU 1)."""
+
+    __slots__ = (
+        "acc_w", "gyr_w", "acc_rw", "gyr_rw", "ba", "bg", "b_acc0", "b_gyr0", "n_acc_w",
+        "n_acc_rw", "n_gyr_w", "n_gyr_rw", "fault", "freeze", "acc_off", "gyr_off", "scale",
+        "last",
+    )  # fmt: skip
+
+    def __init__(self, c: SensorConfig, rng: dict, prefix: str) -> None:
+        on = c.active
+        self.n_acc_w = rng[prefix + "accel_white"].next3
+        self.n_acc_rw = rng[prefix + "accel_rw"].next3
+        self.n_gyr_w = rng[prefix + "gyro_white"].next3
+        self.n_gyr_rw = rng[prefix + "gyro_rw"].next3
+        # Per-sample white sigma, random-walk density, turn-on bias (drawn once).
+        rbw = math.sqrt(c.imu_noise_bandwidth_hz)
+        white = on("imu_white_noise")
+        self.acc_w = c.accel_noise_density_ug_rthz * 1e-6 * G_M_S2 * rbw if white else 0.0
+        self.gyr_w = c.gyro_noise_density_mdps_rthz * 1e-3 * _D2R * rbw if white else 0.0
+        self.acc_rw = c.accel_bias_random_walk_m_s3_rthz if on("imu_bias_random_walk") else 0.0
+        self.gyr_rw = c.gyro_bias_random_walk_rad_s2_rthz if on("imu_bias_random_walk") else 0.0
+        b_acc = b_gyr = (0.0, 0.0, 0.0)
+        if on("imu_turn_on_bias"):
+            s = c.accel_turn_on_bias_sigma_m_s2
+            b_acc = tuple(s * n for n in rng[prefix + "accel_turn_on"].next3())
+            s = c.gyro_turn_on_bias_sigma_rad_s
+            b_gyr = tuple(s * n for n in rng[prefix + "gyro_turn_on"].next3())
+        self.b_acc0, self.b_gyr0 = b_acc, b_gyr
+        self.ba = list(b_acc)  # current total accel bias
+        self.bg = list(b_gyr)
+        self.fault = self.freeze = False
+        self.acc_off = self.gyr_off = (0.0, 0.0, 0.0)
+        self.scale = 1.0
+        self.last: tuple | None = None  # the last values sent (what a freeze repeats)
+
+    def set_fault(self, f) -> None:
+        """The switches of fault `f` (a SensorFault of this IMU, or None: healthy)."""
+        self.fault = f is not None
+        self.freeze = f is not None and f.kind == "freeze"
+        g = f if f is not None and f.kind == "glitch" else None
+        self.acc_off = (g.accel_offset_frd_m_s2 or (0.0, 0.0, 0.0)) if g else (0.0, 0.0, 0.0)
+        self.gyr_off = (g.gyro_offset_frd_rad_s or (0.0, 0.0, 0.0)) if g else (0.0, 0.0, 0.0)
+        self.scale = f.noise_scale if f is not None and f.kind == "noise" else 1.0
+
+    def read(self, f0, f1, f2, w0, w1, w2, dt):
+        """The six values (specific force m/s^2, rate rad/s) before wire quantisation, from the
+        true ones; dt (s) since the last call drives the bias random walk."""
+        ba, bg = self.ba, self.bg
+        if dt > 0.0:
+            if self.acc_rw:
+                s = self.acc_rw * math.sqrt(dt)
+                n0, n1, n2 = self.n_acc_rw()
+                ba[0] += s * n0
+                ba[1] += s * n1
+                ba[2] += s * n2
+            if self.gyr_rw:
+                s = self.gyr_rw * math.sqrt(dt)
+                n0, n1, n2 = self.n_gyr_rw()
+                bg[0] += s * n0
+                bg[1] += s * n1
+                bg[2] += s * n2
+        f0 += ba[0]
+        f1 += ba[1]
+        f2 += ba[2]
+        w0 += bg[0]
+        w1 += bg[1]
+        w2 += bg[2]
+        fault = self.fault
+        if self.acc_w:
+            s = self.acc_w * self.scale if fault else self.acc_w
+            n0, n1, n2 = self.n_acc_w()
+            f0 += s * n0
+            f1 += s * n1
+            f2 += s * n2
+        if self.gyr_w:
+            s = self.gyr_w * self.scale if fault else self.gyr_w
+            n0, n1, n2 = self.n_gyr_w()
+            w0 += s * n0
+            w1 += s * n1
+            w2 += s * n2
+        if fault:
+            if self.freeze and self.last is not None:
+                return self.last
+            o, r = self.acc_off, self.gyr_off
+            f0, f1, f2 = f0 + o[0], f1 + o[1], f2 + o[2]
+            w0, w1, w2 = w0 + r[0], w1 + r[1], w2 + r[2]
+        v = (f0, f1, f2, w0, w1, w2)
+        self.last = v
+        return v
+
+
 class SensorSuite:
     """IMU, AHRS and GPS models fed with the plant's true state.
 
@@ -200,28 +306,15 @@ class SensorSuite:
         ss = np.random.SeedSequence(int(seed)).spawn(len(_STREAMS))
         rng = {name: _Normals(s) for name, s in zip(_STREAMS, ss, strict=True)}
         self._rng = rng
-        self._n_acc_w, self._n_acc_rw = rng["accel_white"].next3, rng["accel_rw"].next3
-        self._n_gyr_w, self._n_gyr_rw = rng["gyro_white"].next3, rng["gyro_rw"].next3
         self._n_att_w, self._n_yaw_rw = rng["ahrs_white"].next3, rng["ahrs_yaw_rw"].next1
         on = c.active
 
-        # IMU: per-sample white sigma, random-walk density, turn-on bias (drawn once).
-        rbw = math.sqrt(c.imu_noise_bandwidth_hz)
-        white = on("imu_white_noise")
-        self._acc_w = c.accel_noise_density_ug_rthz * 1e-6 * G_M_S2 * rbw if white else 0.0
-        self._gyr_w = c.gyro_noise_density_mdps_rthz * 1e-3 * _D2R * rbw if white else 0.0
-        self._acc_rw = c.accel_bias_random_walk_m_s3_rthz if on("imu_bias_random_walk") else 0.0
-        self._gyr_rw = c.gyro_bias_random_walk_rad_s2_rthz if on("imu_bias_random_walk") else 0.0
-        b_acc = b_gyr = (0.0, 0.0, 0.0)
-        if on("imu_turn_on_bias"):
-            s = c.accel_turn_on_bias_sigma_m_s2
-            b_acc = tuple(s * n for n in rng["accel_turn_on"].next3())
-            s = c.gyro_turn_on_bias_sigma_rad_s
-            b_gyr = tuple(s * n for n in rng["gyro_turn_on"].next3())
-        self.accel_turn_on_bias_frd_m_s2 = b_acc
-        self.gyro_turn_on_bias_frd_rad_s = b_gyr
-        self._ba = list(b_acc)  # current total accel bias
-        self._bg = list(b_gyr)
+        # IMUs: instance 0 on the streams it always had, instance 1 on its own.
+        self._imus = tuple(_Imu(c, rng, ("", "imu1_")[i]) for i in range(c.imu_count))
+        self._imu0 = self._imus[0]
+        self.accel_turn_on_bias_frd_m_s2 = self._imu0.b_acc0
+        self.gyro_turn_on_bias_frd_rad_s = self._imu0.b_gyr0
+        self.imu1: ImuSample | None = None  # IMU 1's sample of the last `sample` call
 
         # AHRS.
         self._att_w = on("ahrs_white_noise")
@@ -252,7 +345,6 @@ class SensorSuite:
         self._gps_last_valid_us: int | None = None
         self._gps_last_fix: GpsSample | None = None
         self._t_last_us: int | None = None
-        self._imu_last: tuple | None = None
 
         # Barometer.
         self._home_alt_m = float(home_lla[2])
@@ -279,11 +371,15 @@ class SensorSuite:
         for f in sorted(faults, key=lambda f: f.t_s):
             if not isinstance(f, SensorFault):
                 raise TypeError(f"faults: {f!r} is not a hexftc.scenario.config.SensorFault")
+            if f.sensor == "imu" and f.instance >= c.imu_count:
+                raise SensorConfigError(
+                    f"faults: imu instance {f.instance}: imu_count = {c.imu_count}"
+                )
             end = None if f.duration_s is None else round((f.t_s + f.duration_s) * 1e6)
             plan.append((round(f.t_s * 1e6), end, f))
         self._plan = plan
         self._plan_i = 0
-        self._active: dict[str, tuple] = {}  # sensor -> (fault, source, end_us or None)
+        self._active: dict[str, tuple] = {}  # unit (`_unit`) -> (fault, source, end_us or None)
         self._next_fault_us = plan[0][0] if plan else math.inf
         self._apply_faults()
 
@@ -301,13 +397,23 @@ class SensorSuite:
 
     @property
     def accel_bias_frd_m_s2(self) -> tuple[float, float, float]:
-        """Current accelerometer bias (turn-on + random walk), m/s^2."""
-        return tuple(self._ba)
+        """Current accelerometer bias (turn-on + random walk) of IMU 0, m/s^2."""
+        return tuple(self._imu0.ba)
 
     @property
     def gyro_bias_frd_rad_s(self) -> tuple[float, float, float]:
-        """Current gyro bias (turn-on + random walk), rad/s."""
-        return tuple(self._bg)
+        """Current gyro bias (turn-on + random walk) of IMU 0, rad/s."""
+        return tuple(self._imu0.bg)
+
+    def imu_bias(self, instance: int) -> tuple[tuple, tuple, tuple, tuple]:
+        """IMU `instance`'s (accel bias, gyro bias, accel turn-on, gyro turn-on) now: m/s^2,
+        rad/s."""
+        m = self._imus[instance]
+        return tuple(m.ba), tuple(m.bg), m.b_acc0, m.b_gyr0
+
+    @property
+    def imu_count(self) -> int:
+        return len(self._imus)
 
     @property
     def ahrs_yaw_drift_rad(self) -> float:
@@ -326,37 +432,46 @@ class SensorSuite:
         return self._baro_err_m
 
     # -- faults ---------------------------------------------------------------------------------
-    def set_fault(self, sensor: str, kind: str, *, source: str = "gcs", **params) -> None:
-        """Give `sensor` ("gps", "imu", "baro") fault `kind` ("off", "glitch", "noise",
-        "freeze") with its parameters (`offset_ned_m`, `offset_m`, `accel_offset_frd_m_s2`,
-        `gyro_offset_frd_rad_s`, `noise_scale`: see `hexftc.scenario.config.SensorFault`) from the
-        next sample on, until `clear_fault`. Replaces a fault active on that sensor. Bad arguments
-        raise `ScenarioError` (one line naming the field)."""
+    def set_fault(
+        self, sensor: str, kind: str, *, source: str = "gcs", instance: int = 0, **params
+    ) -> None:
+        """Give `sensor` ("gps", "imu", "baro"; an IMU by `instance` 0 or 1) fault `kind`
+        ("off", "glitch", "noise", "freeze") with its parameters (`offset_ned_m`, `offset_m`,
+        `accel_offset_frd_m_s2`, `gyro_offset_frd_rad_s`, `noise_scale`: see
+        `hexftc.scenario.config.SensorFault`) from the next sample on, until `clear_fault`.
+        Replaces a fault active on that unit. Bad arguments raise `ScenarioError` (one line
+        naming the field)."""
         t_us = self._t_last_us or 0
-        f = SensorFault(t_s=t_us * 1e-6, sensor=sensor, kind=kind, **params)
+        f = SensorFault(t_s=t_us * 1e-6, sensor=sensor, kind=kind, instance=instance, **params)
+        if sensor == "imu" and instance >= len(self._imus):
+            raise SensorConfigError(f"instance = {instance}: this suite has {len(self._imus)} IMU")
         self._start(f, source, None, t_us)
 
-    def clear_fault(self, sensor: str, *, source: str = "gcs") -> bool:
-        """End the fault of `sensor` (True if there was one)."""
+    def clear_fault(self, sensor: str, *, source: str = "gcs", instance: int = 0) -> bool:
+        """End the fault of `sensor` (IMU `instance`); True if there was one."""
         if sensor not in SENSORS:
             raise SensorConfigError(f"sensor = {sensor!r}: must be one of {', '.join(SENSORS)}")
-        if sensor not in self._active:
+        unit = _unit(sensor, instance)
+        if unit not in self._active:
             return False
-        self._end(sensor, source, self._t_last_us or 0)
+        self._end(unit, source, self._t_last_us or 0)
         return True
 
     def health(self) -> dict[str, bool]:
-        """Present and fault-free now, per sensor: gyro, accel (the IMU), mag (AHRS heading:
-        never faulted), baro, gps."""
+        """Present and fault-free now, per sensor: gyro, accel (IMU 0), mag (AHRS heading:
+        never faulted), baro, gps; with two IMUs also gyro2, accel2 (IMU 1)."""
         a = self._active
         imu = "imu" not in a
-        return {
+        h = {
             "gyro": imu,
             "accel": imu,
             "mag": True,
             "baro": self._baro_on and "baro" not in a,
             "gps": "gps" not in a,
         }
+        if len(self._imus) > 1:
+            h["gyro2"] = h["accel2"] = "imu1" not in a
+        return h
 
     @property
     def fault_plan(self) -> tuple:
@@ -365,54 +480,64 @@ class SensorSuite:
 
     @property
     def active_faults(self) -> dict[str, str]:
-        """sensor -> kind of the faults active now."""
+        """unit ("gps", "baro", "imu" = IMU 0, "imu1" = IMU 1) -> kind of the faults active now."""
         return {k: v[0].kind for k, v in self._active.items()}
 
+    def _name(self, f: SensorFault) -> str:
+        """How events name the unit: "imu 1" for IMU 1 (and "imu 0" with two IMUs), else the
+        sensor."""
+        if f.sensor == "imu" and (f.instance or len(self._imus) > 1):
+            return f"imu {f.instance}"
+        return f.sensor
+
     def _start(self, f: SensorFault, source: str, end_us, t_us: int) -> None:
-        if f.sensor in self._active:
-            self._end(f.sensor, source, t_us)
-        self._active[f.sensor] = (f, source, end_us)
+        unit = _unit(f.sensor, f.instance)
+        if unit in self._active:
+            self._end(unit, source, t_us)
+        self._active[unit] = (f, source, end_us)
         p = ", ".join(f"{k} {v}" for k, v in f.params.items())
         until = "" if end_us is None else f" until {end_us * 1e-6:.3f} s"
-        self.events.append(
-            {
-                "t_s": t_us * 1e-6,
-                "source": source,
-                "kind": "sensor_fault",
-                "sensor": f.sensor,
-                "fault": f.kind,
-                "params": f.params,
-                "detail": f"{f.sensor} {f.kind}{' (' + p + ')' if p else ''}{until}",
-            }
-        )
+        e = {
+            "t_s": t_us * 1e-6,
+            "source": source,
+            "kind": "sensor_fault",
+            "sensor": f.sensor,
+            "fault": f.kind,
+            "params": f.params,
+            "detail": f"{self._name(f)} {f.kind}{' (' + p + ')' if p else ''}{until}",
+        }
+        if f.sensor == "imu":
+            e["instance"] = f.instance
+        self.events.append(e)
         self._apply_faults()
 
-    def _end(self, sensor: str, source: str, t_us: int) -> None:
-        f, _, _ = self._active.pop(sensor)
-        self.events.append(
-            {
-                "t_s": t_us * 1e-6,
-                "source": source,
-                "kind": "sensor_fault_end",
-                "sensor": sensor,
-                "fault": f.kind,
-                "detail": f"{sensor} {f.kind} ended",
-            }
-        )
+    def _end(self, unit: str, source: str, t_us: int) -> None:
+        f, _, _ = self._active.pop(unit)
+        e = {
+            "t_s": t_us * 1e-6,
+            "source": source,
+            "kind": "sensor_fault_end",
+            "sensor": f.sensor,
+            "fault": f.kind,
+            "detail": f"{self._name(f)} {f.kind} ended",
+        }
+        if f.sensor == "imu":
+            e["instance"] = f.instance
+        self.events.append(e)
         self._apply_faults()
 
     def _fault_tick(self, t_us: int) -> None:
         """Scenario windows that end or start at or before t_us (ends first)."""
-        for sensor, (_, _, end) in list(self._active.items()):
+        for unit, (_, _, end) in list(self._active.items()):
             if end is not None and end <= t_us:
-                self._end(sensor, "scenario", end)
+                self._end(unit, "scenario", end)
         plan = self._plan
         while self._plan_i < len(plan) and plan[self._plan_i][0] <= t_us:
             t0, end, f = plan[self._plan_i]
             self._plan_i += 1
             if end is not None and end <= t_us:  # a window shorter than the call spacing
                 self._start(f, "scenario", end, t0)
-                self._end(f.sensor, "scenario", end)
+                self._end(_unit(f.sensor, f.instance), "scenario", end)
             else:
                 self._start(f, "scenario", end, t0)
         nxt = [e for _, _, e in self._active.values() if e is not None]
@@ -440,13 +565,9 @@ class SensorSuite:
         self._baro_offset_m = g.offset_m if g is not None else 0.0
         n = get("baro", "noise")
         self._baro_scale = n.noise_scale if n is not None else 1.0
-        self._imu_fault = "imu" in a
-        g = get("imu", "glitch")
-        self._imu_freeze = get("imu", "freeze") is not None
-        self._imu_acc_off = (g.accel_offset_frd_m_s2 or (0.0, 0.0, 0.0)) if g else (0.0, 0.0, 0.0)
-        self._imu_gyr_off = (g.gyro_offset_frd_rad_s or (0.0, 0.0, 0.0)) if g else (0.0, 0.0, 0.0)
-        n = get("imu", "noise")
-        self._imu_scale = n.noise_scale if n is not None else 1.0
+        for i, m in enumerate(self._imus):
+            e = a.get(_unit("imu", i))
+            m.set_fault(e[0] if e is not None else None)
         if self._t_last_us is not None:  # a fault set from outside: its end may come first
             nxt = [e for _, _, e in a.values() if e is not None]
             if self._plan_i < len(self._plan):
@@ -488,51 +609,13 @@ class SensorSuite:
                 f"{(f0, f1, f2)}, omega_body_rad_s = {(w0, w1, w2)}, quaternion_wxyz = {list(q)}"
             )
 
-        # IMU: truth + bias (turn-on + random walk) + white.
-        ba, bg = self._ba, self._bg
-        if dt > 0.0:
-            if self._acc_rw:
-                s = self._acc_rw * math.sqrt(dt)
-                n0, n1, n2 = self._n_acc_rw()
-                ba[0] += s * n0
-                ba[1] += s * n1
-                ba[2] += s * n2
-            if self._gyr_rw:
-                s = self._gyr_rw * math.sqrt(dt)
-                n0, n1, n2 = self._n_gyr_rw()
-                bg[0] += s * n0
-                bg[1] += s * n1
-                bg[2] += s * n2
-        f0 += ba[0]
-        f1 += ba[1]
-        f2 += ba[2]
-        w0 += bg[0]
-        w1 += bg[1]
-        w2 += bg[2]
-        imu_fault = self._imu_fault
-        if self._acc_w:
-            s = self._acc_w * self._imu_scale if imu_fault else self._acc_w
-            n0, n1, n2 = self._n_acc_w()
-            f0 += s * n0
-            f1 += s * n1
-            f2 += s * n2
-        if self._gyr_w:
-            s = self._gyr_w * self._imu_scale if imu_fault else self._gyr_w
-            n0, n1, n2 = self._n_gyr_w()
-            w0 += s * n0
-            w1 += s * n1
-            w2 += s * n2
-        if imu_fault:
-            if self._imu_freeze and self._imu_last is not None:
-                f0, f1, f2, w0, w1, w2 = self._imu_last
-            else:
-                o, r = self._imu_acc_off, self._imu_gyr_off
-                f0, f1, f2 = f0 + o[0], f1 + o[1], f2 + o[2]
-                w0, w1, w2 = w0 + r[0], w1 + r[1], w2 + r[2]
-        if not (imu_fault and self._imu_freeze):
-            self._imu_last = (f0, f1, f2, w0, w1, w2)
+        # IMUs: truth + bias (turn-on + random walk) + white; the barometer rides on IMU 0.
+        imus = self._imus
+        v = imus[0].read(f0, f1, f2, w0, w1, w2, dt)
         baro = self._baro_sample(st, t_us) if t_us >= self._baro_next_us else None
-        imu = _imu_wire(t_us, f0, f1, f2, w0, w1, w2, baro)
+        imu = _imu_wire(t_us, *v, baro)
+        if len(imus) > 1:
+            self.imu1 = _imu_wire(t_us, *imus[1].read(f0, f1, f2, w0, w1, w2, dt))
 
         # AHRS: ZYX Euler of the true attitude + white + yaw random walk.
         roll, pitch, yaw = quat_to_euler(q)

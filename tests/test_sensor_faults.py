@@ -123,7 +123,8 @@ def test_baro_model_off_glitch_freeze_and_health():
     assert frozen[-1] - frozen[0] == pytest.approx(-0.1 * 0.48, abs=0.03)
     bad = {t for t, ok in health if not ok}
     assert min(bad) == 501_000 and 999_000 < max(bad) < 3_000_000  # first sample >= 0.5 s
-    assert s.health() == {"gyro": True, "accel": True, "mag": True, "baro": True, "gps": True}
+    assert s.health() == {"gyro": True, "accel": True, "mag": True, "baro": True, "gps": True,
+                          "gyro2": True, "accel2": True}  # fmt: skip
 
 
 def test_baro_noise_from_the_ms5611_datasheet():

@@ -51,6 +51,7 @@ TABLES = {
     "estimator": (cc.EstimatorConfig, "docs/configuration.md"),
     "navigation": (cc.NavConfig, "docs/configuration.md"),
     "sensor_loss": (cc.SensorLossConfig, "docs/configuration.md"),
+    "imu_vote": (cc.ImuVoteConfig, "docs/failsafes.md"),
     "allocator-wls": (cc.WlsOptions, "docs/configuration.md"),
     "allocator-paper": (cc.PaperOptions, "docs/configuration.md"),
     "allocator-newton": (cc.NewtonOptions, "docs/configuration.md"),

@@ -4,7 +4,9 @@ Thin shell around `hexftc.control.controller.Controller` (built by the same `bui
 `hexftc sim`). Receives HIGHRES_IMU, ATTITUDE, GLOBAL_POSITION_INT and
 SET_POSITION_TARGET_LOCAL_NED from the plant (which also routes a ground station's), runs one
 controller step per sensor sample and answers each HIGHRES_IMU with an ACTUATOR_OUTPUT_STATUS
-carrying the same time_usec.
+carrying the same time_usec. Two IMUs: HIGHRES_IMU `id` 1 (the second IMU, sent first) is kept
+and handed to the step of the `id` 0 sample of the same time_usec (the primary paces the loop:
+one step per period); the controller's vote chooses the IMU it flies.
 
 - lockstep: every sample is stepped, in order; a resent sample (same time_usec) gets the same
   answer again without a second step, so runs are deterministic;
@@ -93,6 +95,7 @@ class CompanionNode:
         self.dropped: dict[str, int] = {}
         self.att = None
         self.gps = None
+        self.imu1 = None  # IMU 1's latest sample (HIGHRES_IMU id 1): stepped with IMU 0's
         self.last_t_us = -1
         self.last_packet = None  # answer to the last stepped sample (resent on duplicates)
         self.u_good = None
@@ -146,6 +149,9 @@ class CompanionNode:
         t = msg.get_type()
         try:
             if t == "HIGHRES_IMU":
+                if getattr(msg, "id", 0) == 1:  # the second IMU: kept for IMU 0's step
+                    self.imu1 = wire.msg_to_imu(msg)
+                    return False
                 self.imu = wire.msg_to_imu(msg)
                 return True
             if t == "ATTITUDE":
@@ -177,8 +183,12 @@ class CompanionNode:
         """One controller step on `imu`; answers with ACTUATOR_OUTPUT_STATUS(time_usec)."""
         t0 = time.perf_counter()
         hold = getattr(self.ctrl, "hold", None) if self.held else None
+        imu1 = self.imu1 if self.imu1 is not None and self.imu1.time_us == imu.time_us else None
         try:
-            u = (hold or self.ctrl.command)(imu, self.att, self.gps)
+            if imu1 is None:  # one IMU (and controller stand-ins that know of one only)
+                u = (hold or self.ctrl.command)(imu, self.att, self.gps)
+            else:
+                u = (hold or self.ctrl.command)(imu, self.att, self.gps, imu1)
             if len(u) != wire.N_MOTORS or not all(map(math.isfinite, u)):
                 raise ValueError(f"controller output {u!r}")
         except Exception as exc:  # noqa: BLE001 - a bad step must not reach the motors

@@ -494,6 +494,86 @@ class SensorLossConfig:
     )
 
 
+# -- two IMUs and a vote (docs/failsafes.md, "IMU voting") -----------------------------------------
+@schema(ControllerConfigError, "controller.imu_vote")
+class ImuVoteConfig:
+    """The vote between IMU 0 (HIGHRES_IMU id 0) and IMU 1 (id 1), `hexftc.control.imu_vote`:
+    the primary is flown while healthy; a stale, silent or inconsistent one is found by PX4's
+    checks (DataValidator staleness and timeout, the EKF2 selector's accumulated
+    inconsistency), told apart by each IMU's residual against the AHRS attitude (gyro) and GPS
+    velocity (accelerometer), and the healthy one is flown; both faulty, or a disagreement the
+    references cannot attribute: the best guess is flown and the vehicle lands."""
+
+    enabled: Flag = param(
+        True, "vote (false: fly IMU 0 alone, unchecked, as with one IMU before the vote)"
+    )
+    stale_samples: Integer = param(
+        20,
+        "an IMU whose six values repeat bit for bit this many samples in a row while the "
+        "other's change is stale (PX4 DataValidator: 100 equal axis values)",
+        ge=2,
+        le=100000,
+    )
+    timeout_s: Positive = param(
+        0.05, "IMU 1 heard once, then silent this long: timed out (PX4: 40 ms)", unit="s", le=10
+    )
+    inconsistency_tau_s: Positive = param(
+        0.03, "low-pass time constant of the squared difference of the two IMUs", unit="s", le=10
+    )
+    gyro_rate_threshold_rad_s: Positive = param(
+        0.1,
+        "an RMS gyro difference (or a gyro's residual against the AHRS) above this "
+        "accumulates (PX4 EKF2_SEL_IMU_RAT: 7 deg/s on the difference to the mean)",
+        unit="rad/s",
+        le=10,
+    )
+    gyro_angle_threshold_rad: Positive = param(
+        0.05,
+        "... (excess x time) beyond this: a gyro fault (PX4 EKF2_SEL_IMU_ANG: 15 deg)",
+        unit="rad",
+        le=10,
+    )
+    accel_threshold_m_s2: Positive = param(
+        1.0,
+        "an RMS accelerometer difference (or an accelerometer's residual against GPS "
+        "velocity) above this accumulates (PX4 EKF2_SEL_IMU_ACC)",
+        unit="m/s^2",
+        le=100,
+    )
+    accel_velocity_threshold_m_s: Positive = param(
+        0.3,
+        "... (excess x time) beyond this: an accelerometer fault (PX4 EKF2_SEL_IMU_VEL: 2 m/s)",
+        unit="m/s",
+        le=100,
+    )
+    reference_tau_s: Positive = param(
+        0.5,
+        "low-pass time constant of each IMU's residual against the AHRS rate and GPS velocity",
+        unit="s",
+        le=60,
+    )
+    isolate_ratio: Number = param(
+        0.5,
+        "a disagreement is put on IMU i when the references give it this share of it "
+        "(s = (e0 + e1).D / |D|^2 beyond +-ratio: 0.5 = 75 % of D)",
+        gt=0,
+        lt=1,
+    )
+    isolate_timeout_s: Positive = param(
+        1.0,
+        "a disagreement not attributed for this long: 'cannot tell', land on the one flown",
+        unit="s",
+        le=60,
+    )
+    recover_s: Positive = param(
+        5.0,
+        "a failed IMU passing every check this long is a healthy standby again (flown again "
+        "only if the one in use fails: PX4 lowers a failed sensor's priority)",
+        unit="s",
+        le=3600,
+    )
+
+
 # -- the controller -----------------------------------------------------------------------------
 @schema(ControllerConfigError, "controller")
 class ControllerConfig:
@@ -538,6 +618,11 @@ class ControllerConfig:
         default_factory=SensorLossConfig,
         description="the answer to a lost GPS fix or barometer: altitude hold on the barometer, "
         "landing (table below)",
+    )
+    imu_vote: ImuVoteConfig = param(
+        default_factory=ImuVoteConfig,
+        description="two IMUs: which one is flown, when one is failed, the failsafe when both "
+        "are (docs/failsafes.md, IMU voting)",
     )
 
     @model_validator(mode="before")
@@ -590,6 +675,7 @@ def controller_config(scenario, overrides: dict | None = None) -> ControllerConf
 __all__ = [
     "ALLOCATOR_OPTIONS",
     "GAIN_MODES",
+    "ImuVoteConfig",
     "RECORD_RULES",
     "AttitudeConfig",
     "ControllerConfig",

@@ -14,6 +14,11 @@ position control on the IMU-propagated estimate, altitude on the barometer), "no
 fix ever: level attitude, altitude on the barometer), "land" (no fix for land_after_s: descend
 at land_speed_m_s) or "landed" (motors off). Every change is an event in `events` (dicts
 t_s, source "companion", kind, detail, severity) that the companion sends as STATUSTEXT.
+
+Two IMUs (docs/failsafes.md, "IMU voting"): `step(imu, att, gps, imu1)` takes IMU 1's sample
+too; `vote` (`hexftc.control.imu_vote.ImuVote`) says which one is flown (IMU 0 while healthy:
+its sample is used as it is, so a healthy flight is the one-IMU flight bit for bit) and, with
+both failed or a disagreement it cannot attribute, lands ("land" as above, latched).
 """
 
 from __future__ import annotations
@@ -34,6 +39,7 @@ from hexftc.control.config import (  # noqa: F401 (re-exported)
     controller_config,
 )
 from hexftc.control.estimation import EffectivenessEstimator
+from hexftc.control.imu_vote import ImuVote
 from hexftc.control.navigation import NavFilter
 from hexftc.control.position import PositionLoop
 from hexftc.model.rotation import euler_to_rot
@@ -73,6 +79,7 @@ class Controller:
             else None
         )
         self.nav = NavFilter(cfg.navigation, home_lla=home_lla)
+        self.vote = None  # ImuVote, built by reset() when cfg.imu_vote.enabled
         self.home_lla = tuple(home_lla)
         self._mass = v.mass_kg
         self.events: list[dict] = []  # notable changes (GPS lost, landing, ...), oldest first
@@ -116,6 +123,13 @@ class Controller:
         self._baro_rejecting = False
         self._gps_rejecting = False
         self._no_fix_reported = False
+        self.vote = ImuVote(self.cfg.imu_vote) if self.cfg.imu_vote.enabled else None
+        self._vote_events = 0  # the vote's events already moved into `events`
+        self._imu_land = False  # the vote's failsafe: land (latched)
+        self._nav_reset = False  # a navigation reset asked for by an IMU switch, not yet done
+        self._measured = True  # the sample flown is an IMU's (not the vote's synthetic one)
+        self._raw_fix = None  # no live IMU: (d, v_d) of the last GPS fix (the land detector)
+        self._local = None
 
     # -- inputs ------------------------------------------------------------------------------
     def set_position_command(self, position_ned_m, yaw_rate_rad_s: float = 0.0) -> None:
@@ -139,15 +153,29 @@ class Controller:
         self._lam = lam
 
     # -- the 3 ms step -------------------------------------------------------------------------
-    def step(self, imu: ImuSample, att: AttitudeSample, gps: GpsSample | None = None) -> np.ndarray:
+    def step(
+        self,
+        imu: ImuSample,
+        att: AttitudeSample,
+        gps: GpsSample | None = None,
+        imu1: ImuSample | None = None,
+    ) -> np.ndarray:
         """One period: `command` then `learn`. Returns u_bar (6,) in [0, 1]."""
-        u = self.command(imu, att, gps)
+        u = self.command(imu, att, gps, imu1)
         self.learn()
         return np.array(u)
 
-    def command(self, imu: ImuSample, att: AttitudeSample, gps: GpsSample | None = None) -> list:
+    def command(
+        self,
+        imu: ImuSample,
+        att: AttitudeSample,
+        gps: GpsSample | None = None,
+        imu1: ImuSample | None = None,
+    ) -> list:
         """The part of the period between the sensors and the motors: navigation, eqs. (6)-(12) and
         the allocation eqs. (15)-(18) with the lam_hat learnt so far. Returns u_bar as 6 floats.
+        `imu` is IMU 0 (its time is the step's), `imu1` IMU 1's sample of the same time (None:
+        none came); the vote chooses which one is flown.
 
         The estimator update, eqs. (19)-(23), on this sample is left to `learn` (called here first
         if the caller skipped it), so a MAVLink node can send the command before learning:
@@ -174,6 +202,12 @@ class Controller:
             self.rejected_inputs += 1
             return list(self._u)
         R_IB = euler_to_rot(roll, pitch, yaw)
+        if self.vote is not None:  # the IMU to fly (IMU 0's own tuples while it is healthy)
+            accel, gyro = self._vote(imu, imu1, R_IB, att, dt)
+            self._measured = self.vote.selected >= 0
+            if not self._measured:  # no live IMU: the specific force of the thrust commanded
+                if self.nav_mode != "landed":  # (landed: at rest, the vote's R_IB^T (0, 0, -g))
+                    accel = (0.0, 0.0, -float(self.nu_alloc[0]) / self._mass)
         self.R_IB, self.gyro = R_IB, gyro
 
         # Navigation filter: predict with the IMU, correct with the barometer and GPS.
@@ -187,11 +221,14 @@ class Controller:
         jump = None
         if gps is not None:
             jump = self._gps(gps, now)
+            if not self._measured:  # no live IMU: the land detector reads GPS itself
+                self._raw_fix = (self._frame().to_ned(gps.lat_deg, gps.lon_deg, gps.alt_m)[2],
+                                 gps.vel_ned_m_s[2])  # fmt: skip
         self._mode(now, jump)
         if self.nav_mode == "landed":  # on the ground: motors off
             self.a_c = (0.0, 0.0, -9.80665)
             self.steps += 1
-            self._pending = (gyro, accel, self._u)
+            self._pending = (gyro, accel, self._u) if self._measured else None
             self._u = [0.0] * 6
             self.command_time_us = (time.perf_counter() - t0) * 1e6
             self.step_time_us = self.command_time_us
@@ -224,13 +261,20 @@ class Controller:
             u = u_prev
         self._u = u
         self.steps += 1
-        # eqs. (19)-(23) on this sample, with the command the rotors were following (u_prev).
-        self._pending = (gyro, accel, u_prev)
+        # eqs. (19)-(23) on this sample, with the command the rotors were following (u_prev);
+        # not on the vote's synthetic sample (no live IMU: nothing measured to learn from).
+        self._pending = (gyro, accel, u_prev) if self._measured else None
         self.command_time_us = (time.perf_counter() - t0) * 1e6
         self.step_time_us = self.command_time_us
         return list(u)
 
-    def hold(self, imu: ImuSample, att: AttitudeSample, gps: GpsSample | None = None) -> list:
+    def hold(
+        self,
+        imu: ImuSample,
+        att: AttitudeSample,
+        gps: GpsSample | None = None,
+        imu1: ImuSample | None = None,
+    ) -> list:
         """The vehicle holds the motors at idle (disarmed, or landed before a takeoff): only the
         navigation filter runs. On entering the hold the loops are set to restart from the
         estimate at the next `command` (position loop reset, integrator empty; attitude
@@ -252,10 +296,15 @@ class Controller:
         accel, gyro = imu.accel_frd_m_s2, imu.gyro_frd_rad_s
         if (sum(accel) + sum(gyro) + att.roll_rad + att.pitch_rad + att.yaw_rad) * 0.0 == 0.0:
             R_IB = euler_to_rot(att.roll_rad, att.pitch_rad, att.yaw_rad)
+            if self.vote is not None:  # the vote runs on the ground too (PX4's preflight)
+                accel, gyro = self._vote(imu, imu1, R_IB, att, dt)
             self.R_IB, self.gyro = R_IB, gyro
             self.nav.predict(accel, R_IB, dt)
             if gps is not None:
+                before = self.nav.stats.fused
                 self.nav.update_gps(gps, imu.time_us)
+                if self.vote is not None and self.nav.stats.fused > before:
+                    self.vote.gps_fix(gps.time_us, gps.vel_ned_m_s)
         else:
             self.rejected_inputs += 1
         self._u = [0.0] * 6
@@ -275,6 +324,30 @@ class Controller:
         self.step_time_us = self.command_time_us + self.learn_time_us  # the full period's work
         if self.shadow is not None:  # analysis only (Fig. 6 from one run): outside the timing
             self.shadow.update_fast(*pending)
+
+    # -- two IMUs ------------------------------------------------------------------------------
+    def _vote(self, imu, imu1, R_IB, att, dt: float):
+        """(accel, gyro) of the IMU the vote flies; its new events into `events`; its failsafe
+        latches a landing."""
+        if imu1 is not None:
+            a, g = imu1.accel_frd_m_s2, imu1.gyro_frd_rad_s
+            if (sum(a) + sum(g)) * 0.0 != 0.0:  # untrusted: as if none came
+                imu1 = None
+                self.rejected_inputs += 1
+        vote = self.vote
+        out = vote.update(imu, imu1, R_IB, att, dt)
+        ev = vote.events
+        if len(ev) > self._vote_events:
+            self.events.extend(ev[self._vote_events :])
+            self._vote_events = len(ev)
+            if vote.failsafe is not None:
+                self._imu_land = True
+            if vote.nav_reset:  # the estimate integrated a bad accelerometer: start again
+                vote.nav_reset = False
+                if self.nav.initialized:
+                    self._nav_reset = True
+                    self.nav.reset_at_next_fix()
+        return out
 
     # -- sensor loss -----------------------------------------------------------------------------
     def _event(self, now_us: int, kind: str, detail: str, severity: str = "warning") -> None:
@@ -324,6 +397,8 @@ class Controller:
             self.rejected_inputs += 1
             return None
         after = nav.stats
+        if self.vote is not None and after.fused > before.fused:  # the accelerometers' reference
+            self.vote.gps_fix(gps.time_us, gps.vel_ned_m_s)
         x1 = nav.position_ned_m
         if after.rejected > before.rejected and not self._gps_rejecting:
             self._gps_rejecting = True
@@ -331,7 +406,11 @@ class Controller:
         if after.reinitialised > before.reinitialised:
             self._gps_rejecting = False
             d = math.dist(x0, x1)
-            self._event(now, "gps_reset", f"GPS reset: estimate moved {d:.1f} m", "critical")
+            if self._nav_reset:  # asked for by an IMU switch (`_vote`)
+                self._nav_reset = False
+                self._event(now, "imu_nav_reset", f"nav reset on IMU switch: {d:.2f} m", "notice")
+            else:
+                self._event(now, "gps_reset", f"GPS reset: estimate moved {d:.1f} m", "critical")
             return tuple(b - a for a, b in zip(x0, x1, strict=True))
         if after.fused > before.fused:
             if self._gps_rejecting:
@@ -358,6 +437,10 @@ class Controller:
         if jump is not None:
             o = self._offset
             o[0], o[1], o[2] = o[0] + jump[0], o[1] + jump[1], o[2] + jump[2]
+        if self._imu_land:  # the IMU vote's failsafe: land where it is, whatever GPS does
+            if mode != "land":
+                self._land_start(now)
+            return
         if nav.initialized and not lost:
             if mode == "wait":  # the first fix: the position loop starts here (as before)
                 x = nav.position_ned_m
@@ -392,16 +475,21 @@ class Controller:
             why = " (glitch)" if self._gps_rejecting else ""  # details <= 39 characters
             self._event(now, "gps_lost", f"GPS lost{why}: dead reckoning, baro alt", "critical")
         if mode != "land" and since >= self._land_after_us:
-            self.nav_mode = "land"
-            self._land_t0_us = now
-            x_d = self.position.x_d
-            self._land_d0 = x_d[2]
-            self._land_ne = (x_d[0], x_d[1]) if self._pos_started else None
-            self._landed_since_us = None
+            self._land_start(now)
             self._event(
                 now, "gps_land", f"no GPS {sl.land_after_s:.0f} s: landing at "
                 f"{sl.land_speed_m_s:.1f} m/s", "critical",
             )  # fmt: skip
+
+    def _land_start(self, now: int) -> None:
+        """Descend from the reference's altitude at land_speed_m_s over its place (level
+        without a horizontal estimate)."""
+        self.nav_mode = "land"
+        self._land_t0_us = now
+        x_d = self.position.x_d
+        self._land_d0 = x_d[2]
+        self._land_ne = (x_d[0], x_d[1]) if self._pos_started else None
+        self._landed_since_us = None
 
     def _loop_inputs(self, now: int, dt: float):
         """(x_c, x, v) for the position loop in the current mode; slews a reset offset out."""
@@ -437,9 +525,17 @@ class Controller:
         return x_c, x, v
 
     def _land_detector(self, now: int) -> None:
-        """Touchdown: the reference keeps descending, the vehicle does not."""
-        below = self.position.x_d[2] - self.nav.position_ned_m[2]
-        if below >= 1.0 and abs(self.nav.velocity_ned_m_s[2]) < 0.2:
+        """Touchdown: the reference keeps descending, the vehicle does not (the estimate; with
+        no live IMU, whose estimate runs on a thrust model, the last GPS fix)."""
+        if self._measured:
+            below = self.position.x_d[2] - self.nav.position_ned_m[2]
+            vd = self.nav.velocity_ned_m_s[2]
+        elif self._raw_fix is not None:
+            below = self.position.x_d[2] - self._raw_fix[0]
+            vd = self._raw_fix[1]
+        else:
+            below = vd = 0.0
+        if below >= 1.0 and abs(vd) < 0.2:
             if self._landed_since_us is None:
                 self._landed_since_us = now
             elif now - self._landed_since_us >= self._landed_after_us:
@@ -447,6 +543,14 @@ class Controller:
                 self._event(now, "landed", "landed: motors off", "critical")
         else:
             self._landed_since_us = None
+
+    def _frame(self):
+        """The local NED frame about home (built when first needed)."""
+        if self._local is None:
+            from hexftc.model.geodesy import LocalFrame
+
+            self._local = LocalFrame(*self.home_lla)
+        return self._local
 
     @property
     def u_bar(self) -> np.ndarray:

@@ -110,6 +110,7 @@ class NavFilter:
         "_v_init", "_c", "_c_init", "_M", "_cc", "_qc", "_Rb", "_gate1", "_baro_q",
         "_baro_delay_us", "_first_baro_us", "_last_gps_us", "_rej_t0_us", "_gps_fused_now_us",
         "_timeout_us", "_b_fused", "_b_rejected", "_b_reinit", "_b_stale", "_b_rej_t0_us",
+        "_reset_next",
     )  # fmt: skip
 
     def __init__(self, config: NavConfig | None = None, home_lla=None) -> None:
@@ -158,6 +159,7 @@ class NavFilter:
         self._gps_fused_now_us = None  # sample time at which the last fix was fused
         self._first_baro_us = None
         self._baro_delay_us = round(cfg.baro_delay_s * 1e6)
+        self._reset_next = False
         self._clear()
 
     def _clear(self) -> None:
@@ -276,7 +278,10 @@ class NavFilter:
                 self._stale += 1
                 return False
             k, t_v = self._oldest(), self._buf[self._oldest()][0]  # best effort at start-up
-        if not self._initialized:
+        if not self._initialized or self._reset_next:  # the first fix, or a reset asked for
+            if self._initialized:
+                self._reinit += 1
+            self._reset_next = False
             self._reset(k, t_v, v_us, z, keep_bias=False)
             self._gps_fused_now_us = now_us
             return True
@@ -590,6 +595,12 @@ class NavFilter:
         e = self._buf[self._head]
         self._pn, self._pe, self._pd, self._vn, self._ve, self._vd = e[1:7]
         self._bn, self._be, self._bd = e[7:10]
+
+    def reset_at_next_fix(self) -> None:
+        """Re-initialise from the next fix (position, velocity; the bias estimate back to its
+        initial uncertainty), as the first fix does: the controller asks for it when it starts
+        flying another IMU after an accelerometer fault (counted in `stats.reinitialised`)."""
+        self._reset_next = True
 
     # -- outputs -----------------------------------------------------------------------------
     @property

@@ -109,19 +109,21 @@ def _baro_fields(imu: ImuSample) -> tuple[float, float, float, int]:
     return b.abs_pressure_hpa, b.pressure_alt_m, b.temperature_c, IMU_FIELDS | BARO_FIELDS
 
 
-def imu_to_msg(mav, imu: ImuSample):
+def imu_to_msg(mav, imu: ImuSample, instance: int = 0):
     """HIGHRES_IMU: time_usec = sample time, acc (m/s^2) and gyro (rad/s) body FRD, and a
-    barometer reading (abs_pressure hPa, pressure_alt m, temperature C) when `imu.baro`."""
+    barometer reading (abs_pressure hPa, pressure_alt m, temperature C) when `imu.baro`;
+    `id` = the IMU `instance` (0 primary, 1 second: pymavlink's instance field)."""
     a, g = imu.accel_frd_m_s2, imu.gyro_frd_rad_s
     p, h, temp, bits = _baro_fields(imu)
     return mav.highres_imu_encode(
-        imu.time_us, a[0], a[1], a[2], g[0], g[1], g[2], 0.0, 0.0, 0.0, p, 0.0, h, temp, bits
-    )
+        imu.time_us, a[0], a[1], a[2], g[0], g[1], g[2], 0.0, 0.0, 0.0, p, 0.0, h, temp, bits,
+        instance,
+    )  # fmt: skip
 
 
 def msg_to_imu(msg) -> ImuSample:
     """HIGHRES_IMU -> ImuSample (float32 values as the wire carries them); `baro` set when
-    fields_updated flags abs_pressure and pressure_alt."""
+    fields_updated flags abs_pressure and pressure_alt. The instance is `msg.id`."""
     a = (msg.xacc, msg.yacc, msg.zacc)
     g = (msg.xgyro, msg.ygyro, msg.zgyro)
     _finite("HIGHRES_IMU.acc", *a)
@@ -272,19 +274,19 @@ _PACK_ATT = _W_ATT.payload.pack
 _PACK_ACT = _W_ACT.payload.pack
 
 
-def pack_imu(mav, imu: ImuSample) -> bytes:
-    """Bytes of `pack(mav, imu_to_msg(mav, imu))` (HIGHRES_IMU), built directly."""
+def pack_imu(mav, imu: ImuSample, instance: int = 0) -> bytes:
+    """Bytes of `pack(mav, imu_to_msg(mav, imu, instance))` (HIGHRES_IMU), built directly."""
     a, g = imu.accel_frd_m_s2, imu.gyro_frd_rad_s
     if imu.baro is None:
         payload = _PACK_IMU(
             imu.time_us, a[0], a[1], a[2], g[0], g[1], g[2], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-            IMU_FIELDS, 0,
+            IMU_FIELDS, instance,
         )  # fmt: skip
     else:
         p, h, temp, bits = _baro_fields(imu)
         payload = _PACK_IMU(
             imu.time_us, a[0], a[1], a[2], g[0], g[1], g[2], 0.0, 0.0, 0.0, p, 0.0, h, temp, bits,
-            0,
+            instance,
         )  # fmt: skip
     return _W_IMU.frame(mav, payload)
 

@@ -44,6 +44,7 @@ KERNEL_SOURCES = (
     "hexftc/control/allocation/wls.py",
     "hexftc/control/attitude.py",
     "hexftc/control/position.py",
+    "hexftc/control/imu_vote.py",
     "sitl/plant.py",
     "sitl/wind.py",
 )

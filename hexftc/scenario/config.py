@@ -128,6 +128,13 @@ class SensorConfig:
 
     noise: Flag = param(True, "master switch: false gives exact quantised truth")
     # --- IMU (body FRD) ---
+    imu_count: Integer = param(
+        2,
+        "IMUs on board: 2 (a second, independent one with its own noise draws, sent as "
+        "HIGHRES_IMU id 1; the companion votes) or 1 (IMU 0 alone, no vote)",
+        ge=1,
+        le=2,
+    )
     imu_white_noise: Flag = param(True, "IMU white noise on")
     imu_bias_random_walk: Flag = param(True, "IMU bias random walk on")
     imu_turn_on_bias: Flag = param(True, "IMU turn-on bias (drawn once) on")
@@ -325,12 +332,15 @@ class SensorFault:
     the loop), "glitch" (an offset added to what the sensor reports: gps `offset_ned_m`, baro
     `offset_m`, imu `accel_offset_frd_m_s2` and/or `gyro_offset_frd_rad_s`), "noise" (white
     noise times `noise_scale`), "freeze" (the last values repeated with new time stamps).
-    Applied by `sitl.sensors.SensorSuite` at its sample times; two windows of one sensor must
-    not overlap."""
+    Applied by `sitl.sensors.SensorSuite` at its sample times; two windows of one sensor (one
+    IMU instance) must not overlap."""
 
     t_s: Time = param(description="start, <= duration_s", unit="s")
     sensor: SensorName = param(description='"gps", "imu" or "baro"')
     kind: FaultKind = param(description='"off", "glitch", "noise" or "freeze" (see below)')
+    instance: Integer = param(
+        0, "imu: which IMU, 0 (the primary) or 1 (the second); other sensors: 0", ge=0, le=1
+    )
     duration_s: Positive | None = param(None, "length of the window; absent: to the end", unit="s")
     offset_ned_m: tuple[Offset, Offset, Offset] | None = param(
         None, "gps glitch: added to the position of every fix taken in the window", unit="m"
@@ -350,6 +360,8 @@ class SensorFault:
 
     @model_validator(mode="after")
     def _kind_params(self):
+        if self.instance != 0 and self.sensor != "imu":
+            fail(("instance",), self.instance, f"{self.sensor} has one instance (0)")
         if self.sensor == "imu" and self.kind == "off":
             fail(("kind",), self.kind, "not for the imu (HIGHRES_IMU paces the loop): use freeze")
         need = _FAULT_PARAMS.get((self.sensor, self.kind), ())
@@ -435,7 +447,7 @@ class Scenario:
     sensor_faults: tuple[SensorFault, ...] = param(
         (),
         "sensor fault windows ([[sensor_faults]], table below); overlapping windows of one "
-        "sensor are refused",
+        "sensor (one IMU) are refused",
     )
     failsafe: FailsafeConfig = param(
         default_factory=FailsafeConfig,
@@ -491,14 +503,19 @@ class Scenario:
             if f.t_s > self.duration_s:
                 where = ("sensor_faults", i, "t_s")
                 fail(where, f.t_s, f"is beyond duration_s = {self.duration_s!r}")
-            j = last.get(f.sensor)
+            if f.sensor == "imu" and f.instance >= self.sensors.imu_count:
+                where = ("sensor_faults", i, "instance")
+                fail(where, f.instance, f"sensors.imu_count = {self.sensors.imu_count}")
+            unit = (f.sensor, f.instance)
+            j = last.get(unit)
             if j is not None and self.sensor_faults[j].end_s() > f.t_s:
+                what = f"{f.sensor} {f.instance}" if f.sensor == "imu" else f.sensor
                 fail(
                     ("sensor_faults", i, "t_s"),
                     f.t_s,
-                    f"{f.sensor} already has sensor_faults[{j}] then",
+                    f"{what} already has sensor_faults[{j}] then",
                 )
-            last[f.sensor] = i
+            last[unit] = i
         commands = tuple(sorted(self.commands, key=lambda c: c.t_s))
         faults = tuple(sorted(self.faults, key=lambda f: f.t_s))
         object.__setattr__(self, "commands", commands)

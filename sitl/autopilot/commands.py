@@ -52,8 +52,15 @@ def parse(msg) -> Cmd:
                lat, lon, msg.param7, None, p5, p6)  # fmt: skip
 
 
-# MAV_CMD_INJECT_FAILURE on a sensor unit -> `SensorSuite` faults (instance ignored: one each)
-SENSOR_UNITS = {m2.FAILURE_UNIT_SENSOR_GPS: "gps", m2.FAILURE_UNIT_SENSOR_BARO: "baro"}
+# MAV_CMD_INJECT_FAILURE on a sensor unit -> `SensorSuite` faults. GPS and barometer: one each
+# (instance ignored). Gyro and accelerometer: the IMU (one chip: a fault takes both) by
+# instance, PX4's convention: 0 = all, 1 = IMU 0, 2 = IMU 1.
+SENSOR_UNITS = {
+    m2.FAILURE_UNIT_SENSOR_GPS: "gps",
+    m2.FAILURE_UNIT_SENSOR_BARO: "baro",
+    m2.FAILURE_UNIT_SENSOR_GYRO: "imu",
+    m2.FAILURE_UNIT_SENSOR_ACCEL: "imu",
+}
 SENSOR_TYPES = {
     m2.FAILURE_TYPE_OK: "ok",
     m2.FAILURE_TYPE_OFF: "off",
@@ -64,12 +71,15 @@ SENSOR_TYPES = {
 def inject_failure(node, c: Cmd) -> int:
     """MAV_CMD_INJECT_FAILURE: param1 unit, param2 type, param3 instance (0 = all).
     FAILURE_UNIT_SYSTEM_MOTOR with FAILURE_TYPE_OK (effectiveness 1) / OFF (0); units GPS and
-    barometer with OK (clears) / OFF / STUCK (sensor faults of `SensorSuite`)."""
+    barometer with OK (clears) / OFF / STUCK (sensor faults of `SensorSuite`); units gyro and
+    accelerometer (the IMU, instance 1 or 2, 0 = both) with OK / STUCK (freeze)."""
     if not all(math.isfinite(x) for x in (c.p1, c.p2, c.p3)):
         node.drop("bad_command_param")
         return m2.MAV_RESULT_DENIED
     unit, ftype, inst = int(c.p1), int(c.p2), int(c.p3)
     sensor = SENSOR_UNITS.get(unit)
+    if sensor == "imu":
+        return _inject_imu_failure(node, SENSOR_TYPES.get(ftype), inst)
     if sensor is not None:
         return _inject_sensor_failure(node, sensor, SENSOR_TYPES.get(ftype))
     if (
@@ -95,6 +105,25 @@ def _inject_sensor_failure(node, sensor: str, kind: str | None) -> int:
     else:
         sensors.set_fault(sensor, kind, source="gcs")
     node.statustext(f"plant: failure injected, {sensor} {kind}")
+    return m2.MAV_RESULT_ACCEPTED
+
+
+def _inject_imu_failure(node, kind: str | None, inst: int) -> int:
+    """An IMU: instance 1 / 2 (PX4 numbering from 1) or 0 (every IMU); OK clears, STUCK
+    freezes; OFF is refused (HIGHRES_IMU paces the loop)."""
+    sensors = node.sensors
+    count = getattr(sensors, "imu_count", 1)
+    if kind not in ("ok", "freeze") or not hasattr(sensors, "set_fault"):
+        return m2.MAV_RESULT_UNSUPPORTED
+    if not 0 <= inst <= count:
+        return m2.MAV_RESULT_DENIED
+    for i in range(count) if inst == 0 else (inst - 1,):
+        if kind == "ok":
+            sensors.clear_fault("imu", source="gcs", instance=i)
+        else:
+            sensors.set_fault("imu", kind, source="gcs", instance=i)
+    which = "all IMUs" if inst == 0 else f"IMU {inst - 1}"
+    node.statustext(f"plant: failure injected, {which} {kind}")
     return m2.MAV_RESULT_ACCEPTED
 
 

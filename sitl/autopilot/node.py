@@ -2,8 +2,9 @@
 
 Thin shell around `sitl.plant.Plant` and `sitl.sensors.SensorSuite` (built by the same
 `build_plant` as `hexftc sim`). Every 3 ms of simulation time it sends GLOBAL_POSITION_INT (when
-the GPS yields a fix), ATTITUDE and HIGHRES_IMU to the companion in one datagram, and applies the
-u_bar of the ACTUATOR_OUTPUT_STATUS it gets back.
+the GPS yields a fix), ATTITUDE and HIGHRES_IMU (the second IMU's, `id` 1, then the primary's,
+`id` 0, last) to the companion in one datagram, and applies the u_bar of the
+ACTUATOR_OUTPUT_STATUS it gets back.
 
 - lockstep (default): time advances one period only when the ACTUATOR_OUTPUT_STATUS whose
   time_usec equals the last HIGHRES_IMU time_usec has arrived (the sensor datagram is resent if
@@ -499,11 +500,15 @@ class PlantNode:
             self.gps_ned = self.home_frame.to_ned(gps.lat_deg, gps.lon_deg, gps.alt_m)
             packets.append(self.pack(wire.gps_to_msg(mav, gps, self.home_lla[2]), mav))
         a = wire.pack_attitude(mav, att, imu.gyro_frd_rad_s)
-        b = wire.pack_imu(mav, imu)  # last: triggers the step
+        packets.append(a)
+        imu1 = getattr(self.sensors, "imu1", None)
+        if imu1 is not None:  # the second IMU (HIGHRES_IMU id 1) before the primary
+            packets.append(wire.pack_imu(mav, imu1, 1))
+        b = wire.pack_imu(mav, imu)  # last: id 0, the primary, triggers the step
+        packets.append(b)
         if self.tlog is not None:
-            self._log(a)
-            self._log(b)
-        packets += (a, b)
+            for pkt in packets[-3 if imu1 is not None else -2 :]:
+                self._log(pkt)
         return imu, att, gps
 
     # ------------------------------------------------------------ main loops

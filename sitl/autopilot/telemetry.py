@@ -267,6 +267,9 @@ class Telemetry:
         }
         if "baro" in h:
             bits[S.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE] = h["baro"]
+        if "gyro2" in h:  # the second IMU
+            bits[S.MAV_SYS_STATUS_SENSOR_3D_GYRO2] = h["gyro2"]
+            bits[S.MAV_SYS_STATUS_SENSOR_3D_ACCEL2] = h["accel2"]
         bits[S.MAV_SYS_STATUS_AHRS] = bool(h.get("gyro") and h.get("accel") and h.get("mag"))
         bits[S.MAV_SYS_STATUS_PREARM_CHECK] = all(bits.values())
         present = 0
