@@ -218,13 +218,17 @@ def _windows(scenario, events, t_last: float) -> list[dict]:
     """(t0_s, t1_s, sensor, kind, source, params) of each fault window, from the sensor suite's
     events (start / end pairs) or else the scenario's [[sensor_faults]]."""
     if events is None:
-        return [
-            {"t0_s": float(f.t_s), "t1_s": float(f.end_s(t_last)), "sensor": f.sensor,
-             "kind": f.kind, "source": "scenario", "params": dict(f.params)}
-            for f in getattr(scenario, "sensor_faults", ())
-        ]  # fmt: skip
+        out = []
+        for f in getattr(scenario, "sensor_faults", ()):
+            w = {"t0_s": float(f.t_s), "t1_s": float(f.end_s(t_last)), "sensor": f.sensor,
+                 "kind": f.kind, "source": "scenario", "params": dict(f.params)}  # fmt: skip
+            if f.sensor == "imu":
+                w["instance"] = f.instance
+            out.append(w)
+        return out
     out, open_ = [], {}
     for e in events:
+        unit = (e.get("sensor"), e.get("instance"))  # an IMU: which one
         if e.get("kind") == "sensor_fault":
             w = {
                 "t0_s": float(e["t_s"]),
@@ -234,10 +238,12 @@ def _windows(scenario, events, t_last: float) -> list[dict]:
                 "source": e.get("source"),
                 "params": e.get("params"),
             }
-            open_[w["sensor"]] = w
+            if "instance" in e:
+                w["instance"] = e["instance"]
+            open_[unit] = w
             out.append(w)
-        elif e.get("kind") == "sensor_fault_end" and e.get("sensor") in open_:
-            open_.pop(e["sensor"])["t1_s"] = float(e["t_s"])
+        elif e.get("kind") == "sensor_fault_end" and unit in open_:
+            open_.pop(unit)["t1_s"] = float(e["t_s"])
     return out
 
 
@@ -263,11 +269,12 @@ def sensor_fault_windows(tr: dict, scenario, events) -> list[dict]:
             if e.get("source") == "companion"
             and e["t_s"] >= t0
             and e.get("kind", "").startswith(prefixes)
+            and e.get("imu", w.get("instance")) == w.get("instance")  # that IMU's (or both)
         ]
         lands = [
             e["t_s"]
             for e in (events or ())
-            if e.get("kind") in ("gps_land", "landed") and e["t_s"] >= t0
+            if e.get("kind") in ("gps_land", "imu_land", "landed") and e["t_s"] >= t0
         ]
         t_end = min(w["t1_s"] + SENSOR_FAULT_POST_S, t_last + 1e-9, *lands)
         m = (t >= t0) & (t <= t_end)

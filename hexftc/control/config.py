@@ -546,9 +546,17 @@ class ImuVoteConfig:
         unit="m/s",
         le=100,
     )
-    reference_tau_s: Positive = param(
-        0.5,
-        "low-pass time constant of each IMU's residual against the AHRS rate and GPS velocity",
+    gyro_reference_tau_s: Positive = param(
+        1.0,
+        "low-pass time constant of each gyro's residual against the AHRS rate (its noise: "
+        "the AHRS angle noise / tau)",
+        unit="s",
+        le=60,
+    )
+    accel_reference_tau_s: Positive = param(
+        1.0,
+        "... of each accelerometer's residual against GPS velocity (noise: the GPS velocity "
+        "noise / tau)",
         unit="s",
         le=60,
     )

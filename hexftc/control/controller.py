@@ -300,11 +300,9 @@ class Controller:
                 accel, gyro = self._vote(imu, imu1, R_IB, att, dt)
             self.R_IB, self.gyro = R_IB, gyro
             self.nav.predict(accel, R_IB, dt)
-            if gps is not None:
-                before = self.nav.stats.fused
+            if gps is not None:  # (not the vote's accelerometer reference: on the ground the
+                # friction that holds the vehicle is not in the plant's specific force)
                 self.nav.update_gps(gps, imu.time_us)
-                if self.vote is not None and self.nav.stats.fused > before:
-                    self.vote.gps_fix(gps.time_us, gps.vel_ned_m_s)
         else:
             self.rejected_inputs += 1
         self._u = [0.0] * 6
@@ -397,7 +395,7 @@ class Controller:
             self.rejected_inputs += 1
             return None
         after = nav.stats
-        if self.vote is not None and after.fused > before.fused:  # the accelerometers' reference
+        if self.vote is not None:  # GPS velocity: the accelerometers' reference
             self.vote.gps_fix(gps.time_us, gps.vel_ned_m_s)
         x1 = nav.position_ned_m
         if after.rejected > before.rejected and not self._gps_rejecting:

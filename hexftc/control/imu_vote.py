@@ -25,7 +25,7 @@ PX4's scheme, for two IMUs, plus references to tell them apart:
   priority to the minimum).
 - Both failed: land (ArduPilot's EKF failsafe action, PX4's "land immediately") on the best
   guess: the live IMU with the smaller gyro residual, its gyro corrected by that residual (the
-  AHRS rate below 1 / (2 pi reference_tau_s), the gyro above); no live IMU: the AHRS rate
+  AHRS rate below 1 / (2 pi gyro_reference_tau_s), the gyro above); no live IMU: the AHRS rate
   (low-passed, `AHRS_RATE_TAU_S`; the controller replaces the specific force by its thrust
   model). A disagreement not attributed within `isolate_timeout_s`: land on the IMU flown. The
   landing is latched.
@@ -226,7 +226,7 @@ class ImuVote:
             _L,
             n_stale=cfg.stale_samples,
             tau_inc=cfg.inconsistency_tau_s,
-            tau_ref=cfg.reference_tau_s,
+            tau_ref=cfg.gyro_reference_tau_s,
             g_rate=cfg.gyro_rate_threshold_rad_s,
             g_angle=cfg.gyro_angle_threshold_rad,
             a_rate=cfg.accel_threshold_m_s2,
@@ -318,8 +318,14 @@ class ImuVote:
         return self.seen1 and not have1 and now - self._last1_us >= self._timeout_us
 
     def gps_fix(self, t_valid_us: int, vel_ned_m_s) -> None:
-        """A GPS fix the navigation filter fused (validity time, NED velocity): updates each
-        accelerometer's residual against the velocity change since the last one."""
+        """A GPS fix (validity time, NED velocity: the receiver's, whatever the navigation
+        filter made of its position): updates each accelerometer's residual against the
+        velocity change since the last fix used. Skipped: a fix not newer than that one, or
+        with the very same velocity (a frozen receiver repeats its last fix)."""
+        prev = self._fix_prev
+        v = tuple(float(x) for x in vel_ned_m_s)
+        if prev is not None and (t_valid_us <= prev[0] or v == prev[1]):
+            return
         b, L = self._b, _L
         k = int(b[L.k])
         slot = None
@@ -332,13 +338,11 @@ class ImuVote:
             self._fix_prev = None
             return
         S = [float(b[slot + 1 + i]) for i in range(6)]
-        v = tuple(float(x) for x in vel_ned_m_s)
-        prev = self._fix_prev
         self._fix_prev = (t_valid_us, v, S)
-        if prev is None or t_valid_us <= prev[0]:
+        if prev is None:
             return
         T = (t_valid_us - prev[0]) * 1e-6
-        beta = T / (self.cfg.reference_tau_s + T)
+        beta = T / (self.cfg.accel_reference_tau_s + T)
         dv = [v[i] - prev[1][i] for i in range(3)]
         th, lim = self.cfg.accel_threshold_m_s2, self.cfg.accel_velocity_threshold_m_s
         for n in (0, 1) if self.seen1 else (0,):
@@ -414,13 +418,13 @@ class ImuVote:
     def _attribute(self, flags: int):
         """Which IMU the references put the pair's disagreement on (None: cannot tell yet)."""
         r = self.cfg.isolate_ratio
-        cands = []
+        cands = []  # a bias: (e0, e1, the |D| below which the references' noise decides)
         if flags & GYRO_PAIR:
             e0, e1 = self.e_gyro
-            cands.append((e0, e1, 0.25 * self.cfg.gyro_rate_threshold_rad_s))
+            cands.append((e0, e1, 0.5 * self.cfg.gyro_rate_threshold_rad_s))
         if flags & ACCEL_PAIR:
-            cands.append((self.e_accel[0], self.e_accel[1], 0.25 * self.cfg.accel_threshold_m_s2))
-        for e0, e1, floor in cands:  # a bias: the projection of the references on D
+            cands.append((self.e_accel[0], self.e_accel[1], 0.5 * self.cfg.accel_threshold_m_s2))
+        for e0, e1, floor in cands:  # the projection of the references on D
             D = [e0[i] - e1[i] for i in range(3)]
             dd = D[0] * D[0] + D[1] * D[1] + D[2] * D[2]
             if dd < floor * floor:
@@ -478,7 +482,7 @@ class ImuVote:
             text = f"both IMUs failed: landing on IMU {flown}"
         else:
             text = "no live IMU: landing on AHRS rates"
-        self._event(now, "imu_land", text, "critical", imu=flown, why=why)
+        self._event(now, "imu_land", text, "critical", flown=flown, why=why)
 
     def _fly_guess(self, imu0, imu1, R_IB):
         """The failsafe's sample: the IMU flown when the disagreement could not be attributed;

@@ -19,7 +19,7 @@ from .common import PAPER, pct, top_functions
 
 FAILED_ROTOR = 3  # paper numbering (1..6); the paper's failed rotor
 TRANSIENT_S = 3.0  # the "failed transient" phase: this long after the failure
-COMPONENTS = ("navigation", "estimation", "position", "attitude", "allocation")
+COMPONENTS = ("navigation", "estimation", "position", "attitude", "allocation", "imu_vote")
 
 
 def failure_scenario(t_fail_s: float, duration_s: float):
@@ -38,7 +38,8 @@ def failure_scenario(t_fail_s: float, duration_s: float):
 def record(scenario) -> dict:
     """Fly `scenario` in process (shadow estimator off) and record the controller's inputs.
 
-    Returns {"samples": [(imu, att, gps)], "commands": {step: (pos, yaw_rate)}, "u": (n, 6)}.
+    Returns {"samples": [(imu, att, gps, imu1)], "commands": {step: (pos, yaw_rate)},
+    "u": (n, 6)}: both IMUs' samples (imu1 None with one IMU), as the loop hands them over.
     """
     ctrl = build_controller(scenario, {"shadow_estimator": False})
     plant, sensors = build_plant(scenario)
@@ -58,7 +59,7 @@ def record(scenario) -> dict:
             commands[k] = (c.position_ned_m, math.radians(c.yaw_rate_deg_s))
             ctrl.set_position_command(*commands[k])
             ci += 1
-        s = sensors.sample(plant, int(round(t_s * 1e6)))
+        s = (*sensors.sample(plant, int(round(t_s * 1e6))), getattr(sensors, "imu1", None))
         u = ctrl.step(*s)
         samples.append(s)
         us.append(u)
@@ -103,6 +104,8 @@ def replay(scenario, rec: dict, components: bool) -> tuple[np.ndarray, dict]:
             {"allocate": "allocation", "allocate_fast": "allocation", "nu_achieved": "allocation"},
             acc,
         )
+        if ctrl.vote is not None:
+            _timed_subclass(ctrl.vote, {"update": "imu_vote", "gps_fix": "imu_vote"}, acc)
     samples, commands, u_rec = rec["samples"], rec["commands"], rec["u"]
     n = len(samples)
     # As in the companion and the simulator (GcPacer): no cyclic-GC pass inside a timed step;
@@ -126,9 +129,9 @@ def _replay_loop(ctrl, samples, commands, u_rec, n, components, acc, pacer):
         if components:
             for c in COMPONENTS:
                 acc[c] = 0
-        imu, att, gps = samples[k]
+        imu, att, gps, imu1 = samples[k]
         t0 = clock()
-        u = step(imu, att, gps)
+        u = step(imu, att, gps, imu1)
         total[k] = clock() - t0
         if components:
             for c in COMPONENTS:
