@@ -283,9 +283,11 @@ def test_a_disagreement_no_reference_can_attribute_lands_on_the_imu_flown():
     """An accelerometer offset without GPS: no reference for it; after isolate_timeout_s the
     vote says so and lands on IMU 0 (PX4 with two IMUs: "a fault is present, but the faulty
     sensor cannot be determined"; ArduPilot's EKF failsafe lands)."""
-    f = Flight(seed=9, gps=False, fault=lambda i, t: ((0.0, 0.0, 1.5) if i == 1 and t >= 5.0
-                                                      else (0, 0, 0), (0, 0, 0), 1.0, False))  # fmt: skip
-    vote, _ = fly(f, 8.0)
+
+    def fault(i, t):
+        return (0.0, 0.0, 1.5) if i == 1 and t >= 5.0 else (0, 0, 0), (0, 0, 0), 1.0, False
+
+    vote, _ = fly(Flight(seed=9, gps=False, fault=fault), 8.0)
     (land,) = vote.events
     assert land["kind"] == "imu_land" and land["detail"] == "IMU 0/1 disagree: landing on IMU 0"
     assert vote.failsafe == "disagree" and vote.selected == 0
