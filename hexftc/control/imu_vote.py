@@ -79,11 +79,14 @@ def _accumulate(A, excess_dt, limit):
     return A
 
 
-def _step(b, have1, t_us, dt, a0, g0, a1, g1, R, roll, pitch, yaw):
+def _step(b, have1, t_us, dt, x, roll, pitch, yaw):
     """One sample on buffer b (layout _L): staleness, pair inconsistency, gyro references,
-    accelerometer integrals. have1: 1.0 if IMU 1's sample (a1, g1) is new, else 0.0 (a1, g1
-    ignored). R: R_IB of the AHRS (row-major), roll, pitch, yaw its angles. Returns flags."""
+    accelerometer integrals. x = (a0, g0, a1, g1): the IMUs' specific forces and rates; have1:
+    1.0 if IMU 1's sample (a1, g1) is new, else 0.0 (a1, g1 ignored). roll, pitch, yaw: the
+    AHRS attitude (ZYX). Returns flags. (One nested tuple and no R_IB argument: numba's
+    argument unboxing is most of the call.)"""
     L = _L
+    a0, g0, a1, g1 = x[0], x[1], x[2], x[3]
     p = L.prev
     same0 = (
         a0[0] == b[p] and a0[1] == b[p + 1] and a0[2] == b[p + 2]
@@ -149,6 +152,19 @@ def _step(b, have1, t_us, dt, a0, g0, a1, g1, R, roll, pitch, yaw):
     dyaw = _wrap(yaw - b[L.att_p + 2])
     b[L.att_p], b[L.att_p + 1], b[L.att_p + 2] = roll, pitch, yaw
     cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    R = (
+        cy * cp,
+        cy * sp * sr - sy * cr,
+        cy * sp * cr + sy * sr,
+        sy * cp,
+        sy * sp * sr + cy * cr,
+        sy * sp * cr - cy * sr,
+        -sp,
+        cp * sr,
+        cp * cr,
+    )  # R_IB = Rz(yaw) Ry(pitch) Rx(roll), as rotation.euler_to_rot
     w0 = (dr + R[6] * dyaw) / dt
     w1 = (cr * dp + R[7] * dyaw) / dt
     w2 = (-sr * dp + R[8] * dyaw) / dt
@@ -245,6 +261,7 @@ class ImuVote:
         self._pair_since_us = None  # a pair inconsistency not yet attributed, since
         self._ok_since_us: list[int | None] = [None, None]
         self._rep = (False, False)  # repeating now (IMU 0, IMU 1)
+        self._busy = False  # a failure, a recovery or a failsafe under way
         # accelerometer references (at fused GPS fixes): residual e_ai (NED), accumulators
         self._fix_prev = None  # (t_us, vel, S0, S1) of the last fix used
         self.e_accel = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]
@@ -289,33 +306,37 @@ class ImuVote:
         `att` the AHRS attitude, dt_s the period. Returns (accel, gyro) to fly: IMU 0's or IMU
         1's own tuples, or the best guess after both failed."""
         now = imu0.time_us
-        have1 = imu1 is not None and imu1.time_us == now
-        if have1:
+        a0, g0 = imu0.accel_frd_m_s2, imu0.gyro_frd_rad_s
+        if imu1 is not None and imu1.time_us == now:
+            have1 = True
             self.seen1 = True
             self._last1_us = now
-            a1, g1 = imu1.accel_frd_m_s2, imu1.gyro_frd_rad_s
+            x = (a0, g0, imu1.accel_frd_m_s2, imu1.gyro_frd_rad_s)
         else:
-            a1 = g1 = imu0.gyro_frd_rad_s  # ignored by the kernel
-        flags = self._step(
-            self._b, 1.0 if have1 else 0.0, now, dt_s, imu0.accel_frd_m_s2,
-            imu0.gyro_frd_rad_s, a1, g1, R_IB, att.roll_rad, att.pitch_rad, att.yaw_rad,
-        )  # fmt: skip
-        if flags or self._flags or self._pending(now, have1):
+            have1 = False
+            x = (a0, g0, a0, g0)  # IMU 1's part ignored by the kernel
+        flags = self._step(self._b, 1.0 if have1 else 0.0, now, dt_s, x, att.roll_rad,
+                           att.pitch_rad, att.yaw_rad)  # fmt: skip
+        if (
+            flags
+            or self._flags
+            or self._busy
+            or (not have1 and self.seen1 and now - self._last1_us >= self._timeout_us)
+        ):
             self._decide(flags, now, have1)
+            self._busy = bool(
+                self.failsafe is not None
+                or self.failed[0]
+                or self.failed[1]
+                or self._accel_bad[0]
+                or self._accel_bad[1]
+            )  # a recovery under way, a failsafe: decide at every sample
         self._flags = flags
         if self.failsafe is not None:
             return self._fly_guess(imu0, imu1 if have1 else None, R_IB)
         if self.selected == 1 and have1:
             return imu1.accel_frd_m_s2, imu1.gyro_frd_rad_s
-        return imu0.accel_frd_m_s2, imu0.gyro_frd_rad_s
-
-    def _pending(self, now: int, have1: bool) -> bool:
-        """Anything to decide without a flag: a timeout, a recovery under way, a failsafe."""
-        if self.failsafe is not None or self.failed[0] is not None or self.failed[1] is not None:
-            return True
-        if self._accel_bad[0] or self._accel_bad[1]:
-            return True
-        return self.seen1 and not have1 and now - self._last1_us >= self._timeout_us
+        return a0, g0
 
     def gps_fix(self, t_valid_us: int, vel_ned_m_s) -> None:
         """A GPS fix (validity time, NED velocity: the receiver's, whatever the navigation
@@ -353,6 +374,7 @@ class ImuVote:
             m = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
             self._A_accel[n] = _accumulate(self._A_accel[n], (m - th) * T, lim)
             self._accel_bad[n] = self._A_accel[n] > lim
+            self._busy = self._busy or self._accel_bad[n]
 
     # -- decisions ---------------------------------------------------------------------------
     def _event(self, now: int, kind: str, detail: str, severity: str, **extra) -> None:
@@ -505,5 +527,4 @@ class ImuVote:
     def warm_up(self) -> None:
         """Load (or compile) the kernel: one step on a scratch copy of the buffer."""
         z = (0.0, 0.0, 0.0)
-        R = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
-        self._step(self._b.copy(), 1.0, 0, 0.003, z, z, z, z, R, 0.0, 0.0, 0.0)
+        self._step(self._b.copy(), 1.0, 0, 0.003, (z, z, z, z), 0.0, 0.0, 0.0)
