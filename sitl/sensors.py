@@ -44,8 +44,13 @@ exact quantised truth):
 Faults (`set_fault(sensor, kind, **params)`, `clear_fault(sensor)`, and a scenario's
 [[sensor_faults]] applied here at the sample times, so `hexftc sim` and the MAVLink pair see the
 same): gps off / glitch (offset_ned_m) / noise (noise_scale) / freeze, baro the same with
-offset_m, imu glitch (accel/gyro offsets) / noise / freeze. `health()` says which sensors are
-present and fault-free now; `events` lists every fault start and end with its time.
+offset_m, imu (instance 0 or 1) glitch (accel/gyro offsets) / noise / freeze. `health()` says
+which sensors are present and fault-free now; `events` lists every fault start and end with
+its time.
+
+Two IMUs (`imu_count`, default 2): IMU 1 is the same model with its own draws from its own
+streams (appended to `_STREAMS`, so IMU 0, the AHRS and GPS draw what they drew with one IMU);
+its sample of each call is `imu1` (no barometer). Faults take the IMU `instance`.
 
 Randomness: one `numpy.random.Generator` per noise component, all spawned from
 `SeedSequence(seed)` in the fixed order of `_STREAMS`, so switching one component off does not

@@ -6,6 +6,7 @@ through `hexftc sim` (the MAVLink pair: tests/test_sensor_faults_mavlink.py)."""
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -171,6 +172,80 @@ def test_imu_glitch_freeze_noise():
         b.append(loud.sample(p, k * DT_US)[0].gyro_frd_rad_s)
     a, b = np.array(a), np.array(b)
     assert np.std(b[:, 0]) / np.std(a[:, 0]) == pytest.approx(10.0, rel=0.05)
+
+
+def test_imu_1_is_an_independent_imu_and_leaves_everything_else_as_it_was():
+    """Two IMUs against one (the code before the second: its streams appended), with faults on
+    IMU 0: IMU 0, the AHRS and GPS sample for sample the same; IMU 1 its own draws of the same
+    noise model; a fault on IMU 1 touches IMU 1 only."""
+    faults = [
+        _fault(t_s=0.3, sensor="imu", kind="glitch", gyro_offset_frd_rad_s=(0.5, 0.0, 0.5),
+               duration_s=0.3),
+        _fault(t_s=0.9, sensor="imu", kind="freeze", duration_s=0.3),
+    ]  # fmt: skip
+    cfg = SensorConfig()
+    one = _suite(faults, SensorConfig(imu_count=1), seed=4)
+    two = _suite(faults, cfg, seed=4)
+    frozen1 = _suite([*faults, _fault(t_s=0.6, sensor="imu", instance=1, kind="freeze")], cfg, 4)
+    p = FakePlant(moving=True)
+    g0, g1 = [], []
+    for k in range(6000):
+        t = k * DT_US
+        p.set_time(t)
+        a, b, c = one.sample(p, t), two.sample(p, t), frozen1.sample(p, t)
+        assert a == b == c, t  # IMU 0 (with its faults), AHRS, GPS
+        assert one.imu1 is None and two.imu1.time_us == t and two.imu1.baro is None
+        if t >= 600_000:
+            assert frozen1.imu1.gyro_frd_rad_s == frozen1.imu1_first
+        elif t == 597_000:
+            frozen1.imu1_first = frozen1.imu1.gyro_frd_rad_s
+        if t >= 1_500_000:
+            g0.append(np.subtract(b[0].gyro_frd_rad_s, p.state.omega_body_rad_s))
+            g1.append(np.subtract(two.imu1.gyro_frd_rad_s, p.state.omega_body_rad_s))
+    assert two.health()["gyro"] and two.health()["gyro2"]
+    assert frozen1.health()["gyro2"] is False and frozen1.health()["gyro"] is True
+    e0, e1 = np.array(g0), np.array(g1)
+    w0, w1 = e0 - e0.mean(axis=0), e1 - e1.mean(axis=0)  # white parts
+    sigma = (
+        cfg.gyro_noise_density_mdps_rthz
+        * 1e-3
+        * math.pi
+        / 180
+        * math.sqrt(cfg.imu_noise_bandwidth_hz)
+    )
+    assert np.std(w1, axis=0) == pytest.approx([sigma] * 3, rel=0.06)  # the same model
+    assert abs(np.corrcoef(w0[:, 0], w1[:, 0])[0, 1]) < 0.05  # independent draws
+    (_, _, ab0, gb0), (_, _, ab1, gb1) = two.imu_bias(0), two.imu_bias(1)
+    assert gb0 != gb1 and ab0 != ab1  # own turn-on biases
+    ev = [(e["kind"], e.get("instance"), e["detail"]) for e in frozen1.events]
+    assert ("sensor_fault", 1, "imu 1 freeze") in ev
+
+
+def test_imu_instance_is_validated():
+    base = {"name": "x", "duration_s": 20.0}
+    ok = parse_scenario({**base, "sensor_faults": [  # one window per IMU at the same time
+        {"t_s": 1.0, "sensor": "imu", "kind": "freeze", "duration_s": 5.0},
+        {"t_s": 2.0, "sensor": "imu", "instance": 1, "kind": "freeze"},
+    ]})  # fmt: skip
+    assert [f.instance for f in ok.sensor_faults] == [0, 1]
+    for data, msg in [
+        ({"sensor_faults": [{"t_s": 1.0, "sensor": "gps", "kind": "off", "instance": 1}]},
+         "sensor_faults[0].instance = 1: gps has one instance (0)"),
+        ({"sensor_faults": [{"t_s": 1.0, "sensor": "imu", "kind": "freeze", "instance": 2}]},
+         "sensor_faults[0].instance = 2"),
+        ({"sensors": {"imu_count": 1},
+          "sensor_faults": [{"t_s": 1.0, "sensor": "imu", "kind": "freeze", "instance": 1}]},
+         "sensor_faults[0].instance = 1: sensors.imu_count = 1"),
+        ({"sensor_faults": [{"t_s": 1.0, "sensor": "imu", "instance": 1, "kind": "freeze"},
+                            {"t_s": 2.0, "sensor": "imu", "instance": 1, "kind": "freeze"}]},
+         "sensor_faults[1].t_s = 2.0: imu 1 already has sensor_faults[0] then"),
+        ({"sensors": {"imu_count": 3}}, "sensors.imu_count = 3"),
+    ]:  # fmt: skip
+        with pytest.raises(ScenarioError, match=re.escape(msg)):
+            parse_scenario({**base, **data})
+    s = _suite(config=SensorConfig(imu_count=1))
+    with pytest.raises(ValueError, match="instance = 1: this suite has 1 IMU"):
+        s.set_fault("imu", "freeze", instance=1)
 
 
 def test_set_fault_and_clear_fault_from_anywhere():

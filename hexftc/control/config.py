@@ -536,7 +536,7 @@ class ImuVoteConfig:
     accel_threshold_m_s2: Positive = param(
         1.0,
         "an RMS accelerometer difference (or an accelerometer's residual against GPS "
-        "velocity) above this accumulates (PX4 EKF2_SEL_IMU_ACC)",
+        "velocity) above this accumulates (PX4 EKF2_SEL_IMU_ACC: 1 m/s^2 to the mean)",
         unit="m/s^2",
         le=100,
     )
