@@ -503,6 +503,9 @@ class Plant:
         veh = vehicle if vehicle is not None else Vehicle()
         if not isinstance(veh, Vehicle):
             raise ValueError(f"vehicle = {veh!r} must be a hexftc.model.vehicle.Vehicle")
+        why = veh.flight_limits()
+        if why is not None:
+            raise ValueError(f"vehicle.airframe = {veh.airframe!r}: the plant cannot fly it: {why}")
         self.vehicle = veh
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
             raise ValueError(f"seed = {seed!r} must be an integer")

@@ -48,7 +48,9 @@ def parse_scenario(data: dict, name: str | None = None, source: str | None = Non
     if "name" not in data and name is not None:
         data["name"] = name
     data["source"] = source
-    return validate(Scenario, data)
+    # an airframe file named in [vehicle] is relative to the scenario file
+    context = {"base_dir": str(Path(source).parent)} if source else None
+    return validate(Scenario, data, context=context)
 
 
 def load_scenario(path=None) -> Scenario:

@@ -31,6 +31,7 @@ from hexftc.model.config import (  # noqa: E402
     schema_node,
     type_text,
 )
+from hexftc.model.airframe import Rotor  # noqa: E402
 from hexftc.model.vehicle import Vehicle  # noqa: E402
 from sitl import config as sc  # noqa: E402
 
@@ -43,6 +44,7 @@ TABLES = {
     "mission": (sc.MissionStep, "docs/scenarios.md"),
     "sensor_faults": (sc.SensorFault, "docs/scenarios.md"),
     "vehicle": (Vehicle, "docs/scenarios.md"),
+    "rotors": (Rotor, "docs/airframes.md"),
     "sensors": (sc.SensorConfig, "docs/sensors.md"),
     "failsafe": (sc.FailsafeConfig, "docs/failsafes.md"),
     "controller": (cc.ControllerConfig, "docs/configuration.md"),

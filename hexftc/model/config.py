@@ -121,11 +121,12 @@ def _replace(obj, overrides: dict):
     return dataclasses.replace(obj, **changes)
 
 
-def validate(cls, data, prefix: str | None = None):
-    """`data` (a dict, e.g. a TOML table) validated into `cls`; raises cls's error, one line."""
+def validate(cls, data, prefix: str | None = None, context: dict | None = None):
+    """`data` (a dict, e.g. a TOML table) validated into `cls`; raises cls's error, one line.
+    `context` reaches the validators (`base_dir`: where a scenario's relative paths start)."""
     prefix = cls.config_prefix if prefix is None else prefix
     try:
-        return adapter(cls).validate_python(data)
+        return adapter(cls).validate_python(data, context=context)
     except ValidationError as exc:
         raise cls.config_error(error_line(exc, cls, prefix)) from None
 

@@ -1,14 +1,19 @@
-"""The one vehicle model: geometry, mass properties, rotor constants and limits.
+"""The one vehicle model: rotors, mass properties, rotor constants and limits.
 
 Plant (`sitl`) and controller (`hexftc`) both read a `Vehicle`; a scenario may override any field
 (`Vehicle.from_overrides`). The class is a schema (`hexftc.model.config`): each field's unit,
-range and description are in its declaration. Defaults are the AscTec Firefly as published in
-RotorS' `firefly.xacro` (mass, arm, inertia, k_T, k_M, max speed); the idle speed and the
-aerodynamic coefficients are our choices, documented per field.
+range and description are in its declaration. A vehicle is a list of rotors
+(`hexftc.model.airframe.Rotor`: position, thrust axis, spin direction, own constants) plus mass,
+inertia and the shared rotor constants; `airframe = "NAME"` or `"path/to/file.toml"` starts
+from an airframe file (docs/airframes.md), whose fields the given ones override. Defaults are
+the AscTec Firefly as published in RotorS' `firefly.xacro` (mass, arm, inertia, k_T, k_M, max
+speed, rotor radius); the idle speed and the aerodynamic coefficients are our choices,
+documented per field. `hexftc/model/airframes/firefly.toml` is the same vehicle as a file.
 
-Frames: body FRD. Rotor numbering as in the paper's Fig. 1 and B matrix eq. (5): rotor 1 front-right
-(30 deg), then clockwise seen from above: 2 right, 3 rear-right, 4 rear-left, 5 left, 6 front-left.
-Rotors 1, 3, 5 give yaw moment -k_M u, rotors 2, 4, 6 give +k_M u.
+Frames: body FRD. The Firefly's rotor numbering as in the paper's Fig. 1 and B matrix eq. (5):
+rotor 1 front-right (30 deg), then clockwise seen from above: 2 right, 3 rear-right,
+4 rear-left, 5 left, 6 front-left. Rotors 1, 3, 5 spin clockwise seen from above and give yaw
+moment -k_M u, rotors 2, 4, 6 counter-clockwise, +k_M u.
 """
 
 from __future__ import annotations
@@ -18,18 +23,35 @@ import math
 from typing import Annotated
 
 import numpy as np
-from pydantic import BeforeValidator, model_validator
-from pydantic_core import PydanticCustomError
+from pydantic import BeforeValidator, ValidationError, ValidationInfo, model_validator
+from pydantic_core import ArgsKwargs, PydanticCustomError
 
-from hexftc.model.config import ConfigError, Number, Vec3, fail, param, schema
+from hexftc.model import airframe as af
+from hexftc.model.config import (
+    ConfigError,
+    Number,
+    Text,
+    Vec3,
+    adapter,
+    error_line,
+    fail,
+    param,
+    schema,
+)
 
-N_ROTORS = 6
+N_ROTORS = 6  # the rotors the plant and the controller fly (issue 16 item 2: any N)
 G_M_S2 = 9.80665
 
-# Rotor azimuth in the body x-y plane, measured from body x towards body y (FRD), deg.
+# The Firefly's rotors: azimuth in the body x-y plane, measured from body x towards body y
+# (FRD), deg, and the sign of each rotor's drag moment about body z (eq. 5, row N): +1 for a
+# rotor spinning counter-clockwise seen from above.
 ROTOR_AZIMUTH_DEG = (30.0, 90.0, 150.0, 210.0, 270.0, 330.0)
-# Sign of each rotor's drag moment about body z (eq. 5, row N).
 ROTOR_YAW_SIGN = (-1.0, 1.0, -1.0, 1.0, -1.0, 1.0)
+FIREFLY_ROTORS = tuple(
+    af.Rotor(azimuth_deg=a, direction="ccw" if s > 0 else "cw")
+    for a, s in zip(ROTOR_AZIMUTH_DEG, ROTOR_YAW_SIGN, strict=True)
+)
+FIREFLY_DESCRIPTION = "AscTec Firefly hexacopter, PNPNPN (the paper's; RotorS firefly.xacro)"
 
 
 class VehicleError(ConfigError):
@@ -56,7 +78,7 @@ Matrix3 = Annotated[tuple[Vec3, Vec3, Vec3], BeforeValidator(_inertia_input)]
 
 @schema(VehicleError, "vehicle")
 class Vehicle:
-    """Hexacopter parameters (SI units). Derived matrices are computed once at construction."""
+    """Multirotor parameters (SI units). Derived matrices are computed once at construction."""
 
     mass_kg: Number = param(1.5, "vehicle mass", unit="kg", gt=0)
     arm_length_m: Number = param(0.215, "rotor arm length (hub to rotor axis)", unit="m", gt=0)
@@ -104,6 +126,52 @@ class Vehicle:
         unit="N m s",
         ge=0,
     )
+    # The airframe (docs/airframes.md).
+    airframe: Text | None = param(
+        None,
+        'a shipped airframe ("quad_x", ...) or an airframe file (relative to the scenario); '
+        "the other [vehicle] keys override the file's",
+        min_length=1,
+    )
+    description: Text = param(FIREFLY_DESCRIPTION, "what the airframe is (free text)")
+    rotors: tuple[af.Rotor, ...] = param(
+        default_factory=lambda: FIREFLY_ROTORS,
+        description=f"the rotors, numbered 1..N in this order ([[rotors]]; {af.MIN_ROTORS} to "
+        f"{af.MAX_ROTORS}; table in docs/airframes.md)",
+        shown_default="the Firefly's six",
+    )
+    rotor_radius_m: Number = param(
+        0.1,
+        "propeller radius (RotorS' Firefly): two rotors' discs must not collide "
+        "(docs/airframes.md)",
+        unit="m",
+        gt=0,
+    )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _from_airframe(cls, data, info: ValidationInfo):
+        """`airframe` given: the file's fields, then the given ones over them."""
+        kwargs = data.kwargs if isinstance(data, ArgsKwargs) else data
+        if not isinstance(kwargs, dict) or kwargs.get("airframe") is None:
+            return data
+        if isinstance(data, ArgsKwargs) and data.args:
+            return data  # positional fields: no file (the schema refuses the mix below)
+        name = kwargs["airframe"]
+        if not isinstance(name, str) or not name:
+            return data  # the field's own validation says what is wrong
+        base_dir = (info.context or {}).get("base_dir") if info is not None else None
+        try:
+            path = af.airframe_path(name, base_dir)
+            table = af.read_table(path)
+        except af.AirframeError as e:
+            fail(("airframe",), name, str(e))
+        try:  # an airframe file is a complete, valid vehicle by itself
+            adapter(cls).validate_python(table)
+        except ValidationError as exc:
+            fail(("airframe",), name, f"{path}: {error_line(exc, cls)}")
+        merged = {**table, **kwargs, "airframe": name if af.is_name(name) else str(path)}
+        return ArgsKwargs((), merged) if isinstance(data, ArgsKwargs) else merged
 
     @model_validator(mode="after")
     def _check_and_derive(self):
@@ -113,6 +181,7 @@ class Vehicle:
                 self.omega_min_rad_s,
                 f"must be < omega_max_rad_s = {self.omega_max_rad_s!r}",
             )
+        _check_rotors(self)
         J = np.array(self.inertia_kg_m2, dtype=float)
         if not np.allclose(J, J.T) or np.any(np.linalg.eigvalsh(J) <= 0):
             fail(
@@ -147,30 +216,80 @@ class Vehicle:
     def hover_thrust_N(self) -> float:
         return self.mass_kg * G_M_S2
 
+    def flight_limits(self) -> str | None:
+        """Why the plant and the controller cannot fly this vehicle yet (None: they can). They
+        take six upright rotors with shared speed limits and motor time constant until issue 16
+        item 2; `hexftc airframe` analyses any vehicle."""
+        if self.n_rotors != N_ROTORS:
+            return f"{self.n_rotors} rotors: hexftc flies {N_ROTORS} until issue 16 item 2"
+        if np.any(self.rotor_axis_frd[:, :2] != 0.0):
+            return "tilted rotor axes: the plant's thrust is along -z_B until issue 16 item 2"
+        for name in ("omega_min_rad_s", "omega_max_rad_s", "T_act_s"):
+            if any(getattr(r, name) not in (None, getattr(self, name)) for r in self.rotors):
+                return f"a rotor's own {name}: flown shared until issue 16 item 2"
+        return None
+
+
+def _own(v: Vehicle, name: str) -> list[float]:
+    """Per rotor: the rotor's own value of `name`, else the vehicle's."""
+    shared = getattr(v, name)
+    return [shared if getattr(r, name) is None else getattr(r, name) for r in v.rotors]
+
+
+def _check_rotors(v: Vehicle) -> None:
+    n = len(v.rotors)
+    if not af.MIN_ROTORS <= n <= af.MAX_ROTORS:
+        fail(
+            ("rotors",), n, f"must be {af.MIN_ROTORS} to {af.MAX_ROTORS} rotors ([[rotors]] tables)"
+        )
+    lo, hi = _own(v, "omega_min_rad_s"), _own(v, "omega_max_rad_s")
+    for i in range(n):
+        if not lo[i] < hi[i]:
+            fail(("rotors", i, "omega_min_rad_s"), lo[i], f"must be < omega_max_rad_s = {hi[i]!r}")
+    pos = af.rotor_positions(v.rotors, v.arm_length_m)
+    hit = af.first_overlap(pos, v.rotor_radius_m)
+    if hit is not None:
+        i, j, dxy, dz = hit
+        fail(
+            ("rotors", j),
+            [round(float(x), 4) for x in pos[j]],
+            f"rotor {j + 1} collides with rotor {i + 1}: hubs {dxy:.3g} m apart in plan view "
+            f"(discs of radius rotor_radius_m = {v.rotor_radius_m:g} m need "
+            f"{2 * v.rotor_radius_m:g} m) and {dz:.3g} m in height (coaxial rotors need "
+            f"{af.COAXIAL_MIN_GAP_RADII * v.rotor_radius_m:g} m)",
+        )
+
 
 def _derive(v: Vehicle, J: np.ndarray) -> dict:
-    kT, kM, l = v.k_T_N_s2, v.k_M_m * v.k_T_N_s2, v.arm_length_m
-    az = np.radians(ROTOR_AZIMUTH_DEG)
-    rotor_pos = np.stack([l * np.cos(az), l * np.sin(az), np.zeros(N_ROTORS)], axis=1)
-    yaw_sign = np.array(ROTOR_YAW_SIGN)
-    # eq. (5): thrust along -z_B, moment r_i x (0, 0, -k_T u_i) plus drag moment.
-    B = np.zeros((4, N_ROTORS))
-    B[0] = kT
-    B[1] = -kT * rotor_pos[:, 1]
-    B[2] = kT * rotor_pos[:, 0]
-    B[3] = kM * yaw_sign
-    B[np.abs(B) < 1e-15] = 0.0
-    u_min = np.full(N_ROTORS, v.omega_min_rad_s**2)
-    u_max = np.full(N_ROTORS, v.omega_max_rad_s**2)
+    n = len(v.rotors)
+    kM = v.k_M_m * v.k_T_N_s2  # the shared drag-moment coefficient
+    kT = np.array(_own(v, "k_T_N_s2"))
+    k_M_m = np.array(_own(v, "k_M_m"))
+    rotor_pos = af.rotor_positions(v.rotors, v.arm_length_m)
+    axes = af.rotor_axes(v.rotors)
+    yaw_sign = af.spin_sign(v.rotors)
+    W = af.wrench_effectiveness(rotor_pos, axes, kT, k_M_m * yaw_sign)
+    # eq. (5): thrust T = -F_z, moment r_i x (k_T a_i u_i) plus drag moment (rows L, M, N).
+    B = np.vstack([-W[2], W[3:]])
+    B[np.abs(B) < af.ZERO_EPS] = 0.0
+    u_min = np.array([w**2 for w in _own(v, "omega_min_rad_s")])
+    u_max = np.array([w**2 for w in _own(v, "omega_max_rad_s")])
     S = np.diag(u_max - u_min)  # eq. (16)
-    omega_hover = math.sqrt(v.mass_kg * G_M_S2 / (N_ROTORS * kT))
+    # the common speed at which every rotor together gives T = m g
+    omega_hover = math.sqrt(v.mass_kg * G_M_S2 / math.fsum(B[0]))
     return {
+        "n_rotors": n,
         "k_M_N_m_s2": kM,
         "J": J.copy(),
         "J_inv": np.linalg.inv(J),
-        "rotor_position_frd_m": rotor_pos,
-        "rotor_yaw_sign": yaw_sign,
-        "B_nu_omega": B,  # eq. (5), rows T, L, M, N; columns rotors 1..6
+        "rotor_position_frd_m": rotor_pos,  # (N, 3)
+        "rotor_axis_frd": axes,  # (N, 3), unit
+        "rotor_yaw_sign": yaw_sign,  # +1 ccw, -1 cw
+        "rotor_k_T_N_s2": kT,
+        "rotor_k_M_N_m_s2": kT * k_M_m,
+        "rotor_T_act_s": np.array(_own(v, "T_act_s")),
+        "B_wrench_omega": W,  # (6, N): Fx, Fy, Fz, L, M, N per squared speed (PX4's)
+        "B_nu_omega": B,  # eq. (5), rows T, L, M, N; columns rotors 1..N
         "B_T_omega": B[:1].copy(),
         "B_M_omega": B[1:].copy(),
         "u_min": u_min,  # squared speeds, (rad/s)^2
@@ -178,5 +297,6 @@ def _derive(v: Vehicle, J: np.ndarray) -> dict:
         "S": S,
         "B_bar": B @ S,  # eq. (16)
         "omega_hover_rad_s": omega_hover,
-        "u_bar_hover": (omega_hover**2 - u_min[0]) / (u_max[0] - u_min[0]),
+        "u_bar_hover": (omega_hover**2 - u_min[0]) / (u_max[0] - u_min[0]),  # rotor 1's
+        "u_bar_hover_rotors": (omega_hover**2 - u_min) / (u_max - u_min),
     }
