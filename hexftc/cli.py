@@ -5,6 +5,7 @@ hexftc launch [SCENARIO] --out DIR      the MAVLink pair (plant + companion), th
 hexftc plant / hexftc companion         the two MAVLink processes on their own
 hexftc figures DIR                      the paper's figures and a report from a run
 hexftc campaign SPEC.toml --out DIR     fault campaigns (local processes or a Dask cluster)
+hexftc airframe AIRFRAME                which total rotor failures an airframe survives (ACAI)
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ SUBCOMMANDS = {
     "companion": "hexftc.link.companion",
     "figures": "hexftc.outputs.make",
     "campaign": "hexftc.campaign.command",
+    "airframe": "hexftc.outputs.controllability",
 }
 
 

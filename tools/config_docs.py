@@ -24,6 +24,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from hexftc.control import config as cc  # noqa: E402
+from hexftc.model.airframe import Rotor  # noqa: E402
 from hexftc.model.config import (  # noqa: E402
     json_schema,
     num_text,
@@ -31,7 +32,6 @@ from hexftc.model.config import (  # noqa: E402
     schema_node,
     type_text,
 )
-from hexftc.model.airframe import Rotor  # noqa: E402
 from hexftc.model.vehicle import Vehicle  # noqa: E402
 from sitl import config as sc  # noqa: E402
 
