@@ -257,3 +257,13 @@ def test_text_report_summarises_each_size():
     rep = A.analyse(Vehicle(airframe="octo_x"), "octo_x", 2)
     t = cmd.text(rep)
     assert "1 failed: 8 sets: 8 full, 0 yaw_free, 0 none" in t and "2 failed: 28 sets" in t
+
+
+def test_docs_airframe_tables_are_up_to_date():
+    sys.path.insert(0, str(ROOT / "tools"))
+    import airframe_docs
+
+    assert airframe_docs.main(["--check"]) == 0, "run: .venv/bin/python tools/airframe_docs.py"
+    for name in airframe_docs.names():  # every shipped airframe is drawn and tabulated
+        assert (ROOT / "docs" / "img" / f"airframe_{name}.png").is_file()
+        assert f"<!-- acai-table: {name} -->" in airframe_docs.DOC.read_text()
