@@ -393,7 +393,9 @@ class Scenario:
             fail(*hit, "must be finite")
         why = self.vehicle.flight_limits()
         if why is not None:  # `hexftc airframe` analyses any airframe; flying waits for item 2
-            fail(("vehicle", "airframe"), self.vehicle.airframe, f"cannot fly yet: {why}")
+            v = self.vehicle
+            where, value = (("airframe",), v.airframe) if v.airframe else (("rotors",), v.n_rotors)
+            fail(("vehicle", *where), value, f"cannot fly yet: {why}")
         if self.initial_position_ned_m[2] > 0.0:  # the plant's ground is d = 0
             d = self.initial_position_ned_m[2]
             fail(("initial_position_ned_m", 2), d, "must be <= 0 (above the ground; NED d is down)")

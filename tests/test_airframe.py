@@ -429,3 +429,21 @@ def test_px4_bad_parameters_are_one_line_exit_2(tmp_path, text, needle, capsys):
 
 def test_configerror_is_the_base_of_airframe_errors():
     assert issubclass(af.AirframeError, ConfigError) and issubclass(VehicleError, ConfigError)
+
+
+def test_replace_keeps_every_field_and_reads_no_file(tmp_path):
+    src = tmp_path / "frame.toml"
+    src.write_text((af.AIRFRAME_DIR / "hexa_ppnnpn.toml").read_text())
+    v = Vehicle(airframe=str(src))
+    src.unlink()  # gone: re-validation must not need it
+    w = dataclasses.replace(v, mass_kg=1.6)
+    assert w.mass_kg == 1.6 and w.rotors == v.rotors and w.airframe == str(src)
+
+
+def test_inline_rotors_that_cannot_fly_name_the_rotors(tmp_path):
+    rotors = "".join(
+        f'[[vehicle.rotors]]\nazimuth_deg = {45 + 90 * k}.0\ndirection = "{d}"\n'
+        for k, d in enumerate(["ccw", "cw", "ccw", "cw"])
+    )
+    with pytest.raises(ScenarioError, match=r"vehicle.rotors = 4: cannot fly yet: 4 rotors"):
+        load_scenario(_scenario(tmp_path, rotors))

@@ -74,6 +74,12 @@ SPECIAL = {
     ("controller", "estimator", "band"): [0.1, 1.2],
     ("initial_position_ned_m",): [1.0, -2.0, -12.0],
     ("vehicle", "inertia_kg_m2"): [[0.04, 0.001, 0.0], [0.001, 0.05, 0.0], [0.0, 0.0, 0.1]],
+    ("vehicle", "airframe"): "hexa_ppnnpn",
+    ("vehicle", "rotors"): [  # PPNNPN at 40 + 60k deg
+        {"azimuth_deg": 40.0 + 60.0 * k, "direction": d}
+        for k, d in enumerate(["cw", "cw", "ccw", "ccw", "cw", "ccw"])
+    ],
+    ("vehicle", "rotor_radius_m"): 0.09,  # 0.125 would make the Firefly's discs collide
     ("wind", "turbulence_sigma_m_s"): 0.8,  # BASE has 0.5
 }
 
@@ -186,7 +192,20 @@ def _with(path: tuple, value) -> dict:
     return d
 
 
+def _rotors_of(B, pos) -> list:
+    """[{azimuth_deg, direction}] read back from B_nu_omega (row N's sign) and the positions."""
+    return [
+        {
+            "azimuth_deg": round(math.degrees(math.atan2(p[1], p[0])) % 360.0, 9),
+            "direction": "ccw" if B[3, i] > 0 else "cw",
+        }
+        for i, p in enumerate(pos)
+    ]
+
+
 def _same(a, b) -> bool:
+    if isinstance(b, list) and b and isinstance(b[0], dict):  # [[rotors]]
+        return a == b
     if isinstance(b, str | bool) or b is None or isinstance(a, str | bool) or a is None:
         return a == b
     return np.array_equal(np.asarray(a, dtype=float), np.asarray(b, dtype=float))
@@ -195,6 +214,9 @@ def _same(a, b) -> bool:
 def carried(path: tuple, value, sc, plant, sensors, ctrl) -> list:
     """What the built objects carry for `path`: a list of values that must all equal `value`."""
     head = path[0]
+    if head == "vehicle" and path[1] == "rotors":  # what the B matrices say of the rotors
+        return [_rotors_of(plant.vehicle.B_nu_omega, plant.vehicle.rotor_position_frd_m),
+                _rotors_of(ctrl.vehicle.B_nu_omega, ctrl.vehicle.rotor_position_frd_m)]  # fmt: skip
     if head == "vehicle":
         return [getattr(plant.vehicle, path[1]), getattr(ctrl.vehicle, path[1])]
     if head == "sensors":

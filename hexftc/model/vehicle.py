@@ -5,7 +5,9 @@ Plant (`sitl`) and controller (`hexftc`) both read a `Vehicle`; a scenario may o
 range and description are in its declaration. A vehicle is a list of rotors
 (`hexftc.model.airframe.Rotor`: position, thrust axis, spin direction, own constants) plus mass,
 inertia and the shared rotor constants; `airframe = "NAME"` or `"path/to/file.toml"` starts
-from an airframe file (docs/airframes.md), whose fields the given ones override. Defaults are
+from an airframe file (docs/airframes.md), whose fields the given ones override. A built
+vehicle holds every field, so `dataclasses.replace` never reads the file again (and replacing
+`airframe` alone only relabels it: build `Vehicle(airframe=...)` to change airframes). Defaults are
 the AscTec Firefly as published in RotorS' `firefly.xacro` (mass, arm, inertia, k_T, k_M, max
 speed, rotor radius); the idle speed and the aerodynamic coefficients are our choices,
 documented per field. `hexftc/model/airframes/firefly.toml` is the same vehicle as a file.
@@ -160,6 +162,8 @@ class Vehicle:
         name = kwargs["airframe"]
         if not isinstance(name, str) or not name:
             return data  # the field's own validation says what is wrong
+        if {f.name for f in dataclasses.fields(cls)} <= kwargs.keys():
+            return data  # every field given (dataclasses.replace): the file adds nothing
         base_dir = (info.context or {}).get("base_dir") if info is not None else None
         try:
             path = af.airframe_path(name, base_dir)
