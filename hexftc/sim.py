@@ -23,7 +23,8 @@ from hexftc.link.gcpacer import GcPacer
 from hexftc.outputs import provenance
 from hexftc.outputs.files import jsonable, write_json_atomic
 from hexftc.outputs.trace import TraceRecorder, controller_row, plant_row, save_trace
-from sitl.build import CRASH_GRACE_S, build_plant, warm_up_plant
+from hexftc.scenario.timeline import TIME_EPS_S, CrashClock, Timeline
+from sitl.build import build_plant, warm_up_plant
 
 
 class _Progress:
@@ -87,9 +88,8 @@ def run(
     dt = ctrl.cfg.dt_s
     duration = scenario.duration_s if duration_s is None else float(duration_s)
     n_steps = int(round(duration / dt))
-    faults = sorted(scenario.faults, key=lambda f: f.t_s)
-    commands = sorted(scenario.commands, key=lambda c: c.t_s)
-    fi = ci = 0
+    timeline = Timeline(scenario)
+    crash = CrashClock()
     oracle = ctrl.cfg.estimator_mode == "oracle"
     stream = trace and (out_dir is not None if stream is None else bool(stream))
     if stream and out_dir is None:
@@ -110,7 +110,6 @@ def run(
             rec_m.append(plant, ctrl, t_s, sensors)
 
     prog = _Progress(duration, sys.stderr.isatty() if progress is None else progress)
-    crash_t = None
     first_use_s = warm_up(scenario) if warm else 0.0  # kernel loading: not in the wall time
     if provenance_base is None:  # git, versions: not in the wall time
         prov = provenance.collect(scenario, seed, ctrl.cfg)
@@ -122,16 +121,14 @@ def run(
     for k in range(n_steps + 1):
         t_s = k * dt
         t_us = int(round(t_s * 1e6))
-        fi0 = fi
-        while fi < len(faults) and faults[fi].t_s <= t_s + 1e-9:
-            plant.set_effectiveness(faults[fi].rotor, faults[fi].effectiveness)
-            fi += 1
-        if oracle and fi > fi0:  # perfect fault detection: the truth from the onset on
-            ctrl.set_effectiveness_oracle(scenario.effectiveness_at(t_s + 1e-9))
-        while ci < len(commands) and commands[ci].t_s <= t_s + 1e-9:
-            c = commands[ci]
-            ctrl.set_position_command(c.position_ned_m, math.radians(c.yaw_rate_deg_s))
-            ci += 1
+        due = timeline.due(t_s)
+        if due:
+            for f in due.faults:
+                plant.set_effectiveness(f.rotor, f.effectiveness)
+            if oracle and due.faults:  # perfect fault detection: the truth from the onset on
+                ctrl.set_effectiveness_oracle(scenario.effectiveness_at(t_s + TIME_EPS_S))
+            for c in due.commands:
+                ctrl.set_position_command(c.position_ned_m, math.radians(c.yaw_rate_deg_s))
         imu, att, gps = sensors.sample(plant, t_us)
         u = ctrl.step(imu, att, gps)
         record(t_s, u)
@@ -141,9 +138,7 @@ def run(
         pacer.tick()
         for rec in recorders:  # streaming: one slice per step at most
             rec.tick()
-        if plant.crashed and crash_t is None:
-            crash_t = t_s
-        if crash_t is not None and t_s - crash_t > CRASH_GRACE_S:
+        if crash.ended(t_s, plant.crashed):
             break
         prog.update(t_s)
     prog.close()

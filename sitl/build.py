@@ -14,8 +14,6 @@ from sitl.plant import Plant
 from sitl.sensors import SensorSuite
 from sitl.wind import Wind
 
-CRASH_GRACE_S = 1.0  # a run goes on this long (simulation time) after a crash, then stops
-
 
 def build_wind(scenario, seed: int) -> Wind | None:
     """The scenario's wind (None in still air); its noise seed is derived from `seed`."""

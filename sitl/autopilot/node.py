@@ -39,6 +39,7 @@ from hexftc.model.geodesy import LocalFrame
 from hexftc.outputs import provenance
 from hexftc.outputs.files import close_all, write_json_atomic
 from hexftc.scenario.config import FailsafeConfig
+from hexftc.scenario.timeline import CRASH_GRACE_S, CrashClock, Timeline
 from sitl.autopilot import mission as mission_protocol
 from sitl.autopilot import modes
 from sitl.autopilot.commands import Commands
@@ -47,7 +48,6 @@ from sitl.autopilot.navigator import MissionItem, Navigator
 from sitl.autopilot.params import PlantParams
 from sitl.autopilot.telemetry import Telemetry
 from sitl.battery import Battery
-from sitl.build import CRASH_GRACE_S
 
 m2 = wire.mavlink2
 PERIOD_S = wire.PERIOD_US * 1e-6
@@ -103,8 +103,8 @@ class PlantNode:
             raise ValueError(f"--duration = {self.duration_s!r} must be >= 0")
         self.home_lla = tuple(sc.home_lla)
         self.home_frame = LocalFrame(*self.home_lla)  # ground-station position telemetry
-        self.faults = sorted(sc.faults, key=lambda x: x.t_s)
-        self.commands = sorted(sc.commands, key=lambda x: x.t_s)
+        self.timeline = Timeline(sc)  # rotor faults, commands, mission start (as `hexftc sim`)
+        self.crash = CrashClock()
         # One encoder per link, so each receiver sees a gap-free sequence (loss counting).
         self.mav = wire.make_mav(wire.SYSID, wire.COMPID_PLANT)  # ground-station link
         self.mav_c = wire.make_mav(wire.SYSID, wire.COMPID_PLANT)  # companion link
@@ -156,7 +156,6 @@ class PlantNode:
         )
         if items:
             self.navigator.set_mission(items)
-        self.mission_start_s = getattr(sc, "mission_start_s", None)
         self.params = PlantParams(self)
         self.command_handler = Commands(self)
         self.telemetry = Telemetry(self)
@@ -410,21 +409,16 @@ class PlantNode:
 
     # ------------------------------------------------------------ scenario
 
-    def _scenario_events(self, t_s: float, state: list[int], packets: list[bytes]) -> None:
-        fi, ci = state
-        while fi < len(self.faults) and self.faults[fi].t_s <= t_s + 1e-9:
-            f = self.faults[fi]
+    def _scenario_events(self, t_s: float, packets: list[bytes]) -> None:
+        due = self.timeline.due(t_s)
+        for f in due.faults:
             self.set_rotor(f.rotor, f.effectiveness, "scenario", source="scenario")
             self.statustext(f"plant: scenario fault rotor {f.rotor} eff {f.effectiveness:.2f}")
-            fi += 1
-        if self.mission_start_s is not None and t_s + 1e-9 >= self.mission_start_s:
-            self.mission_start_s = None
+        if due.mission_start:
             nav = self.navigator
             nav.arm()
             nav.set_mode(modes.MISSION) if nav.mission else nav.takeoff(None)
-        while ci < len(self.commands) and self.commands[ci].t_s <= t_s + 1e-9:
-            c = self.commands[ci]
-            ci += 1
+        for c in due.commands:
             if not self.navigator.offboard_target(tuple(c.position_ned_m)):
                 continue  # a ground station took the vehicle out of Offboard
             msg = wire.position_target_to_msg(
@@ -436,7 +430,6 @@ class PlantNode:
             )
             packets.append(self.pack(msg, self.mav_c))
             self.failsafe.note_target(c.position_ned_m, math.radians(c.yaw_rate_deg_s))
-        state[0], state[1] = fi, ci
         self._navigate(t_s, packets)
 
     def _navigate(self, t_s: float, packets: list[bytes]) -> None:
@@ -557,8 +550,6 @@ class PlantNode:
 
     def _run_lockstep(self) -> int:
         n_steps = int(round(self.duration_s / PERIOD_S))
-        ev = [0, 0]
-        crash_t = None
         for k in range(n_steps + 1):
             if self.stop:
                 self.exit_reason = "interrupted"
@@ -567,7 +558,7 @@ class PlantNode:
             t_s = t_us * 1e-6
             self.t_us = t_us
             packets: list[bytes] = []
-            self._scenario_events(t_s, ev, packets)
+            self._scenario_events(t_s, packets)
             self._sensor_packets(t_us, packets)
             self.sent_wall[t_us] = time.perf_counter()
             self.send_companion(packets)
@@ -587,14 +578,19 @@ class PlantNode:
             if k == n_steps:
                 break
             self.plant.step(u, PERIOD_S)  # a tuple of 6 floats: no array needed
-            if self.plant.crashed and crash_t is None:
-                crash_t = t_s
-                self.statustext("plant: crashed", m2.MAV_SEVERITY_CRITICAL)
-            if crash_t is not None and t_s - crash_t > CRASH_GRACE_S:
-                self.exit_reason = "crashed"
+            if self._crash_ended(t_s):
                 return 0
         self.exit_reason = "completed"
         return 0
+
+    def _crash_ended(self, t_s: float) -> bool:
+        """STATUSTEXT at the crash; True (exit reason set) CRASH_GRACE_S after it."""
+        if self.plant.crashed and self.crash.crash_t_s is None:
+            self.statustext("plant: crashed", m2.MAV_SEVERITY_CRITICAL)
+        if not self.crash.ended(t_s, self.plant.crashed):
+            return False
+        self.exit_reason = "crashed"
+        return True
 
     def _await_answer(self, t_us: int, packets: list[bytes]) -> bool:
         t_sent = time.monotonic()
@@ -627,8 +623,6 @@ class PlantNode:
 
     def _run_realtime(self) -> int:
         n_sub = int(round(self.duration_s * 1e6 / SUBSTEP_US))
-        ev = [0, 0]
-        crash_t = None
         t0 = time.perf_counter()
         per_sensor = wire.PERIOD_US // SUBSTEP_US
         for j in range(n_sub + 1):
@@ -647,7 +641,7 @@ class PlantNode:
                 t_s = t_us * 1e-6
                 self.tick_late_s.append(time.perf_counter() - due)
                 packets: list[bytes] = []
-                self._scenario_events(t_s, ev, packets)
+                self._scenario_events(t_s, packets)
                 samples = self._sensor_packets(t_us, packets)
                 self.failsafe.realtime_tick(time.perf_counter(), *samples, packets)
                 self.sent_wall[t_us] = time.perf_counter()
@@ -669,13 +663,9 @@ class PlantNode:
             self.plant.step(self.u_applied, SUBSTEP_US * 1e-6)
             self.gc.tick()  # before waiting for the next substep
             self.outputs_tick(t_us)
-            if self.plant.crashed and crash_t is None:
-                crash_t = t_us * 1e-6
-                self.statustext("plant: crashed", m2.MAV_SEVERITY_CRITICAL)
-            if crash_t is not None and t_us * 1e-6 - crash_t > CRASH_GRACE_S:
-                self.exit_reason = "crashed"
+            if self._crash_ended(t_us * 1e-6):
                 return 0
-            if self.failsafe.landed_for_s(t_us * 1e-6) > CRASH_GRACE_S:
+            if self.failsafe.landed_for_s(t_us * 1e-6) > CRASH_GRACE_S:  # as after a crash
                 self.exit_reason = "failsafe landed"  # motors cut: nothing more will fly
                 break
         self.unanswered += len(self.sent_wall)
