@@ -1,4 +1,4 @@
-"""Controllability before flying (hexftc/outputs/acai.py, `hexftc airframe`): Du et al.'s ACAI
+"""Controllability before flying (hexftc/analysis/acai.py, `hexftc airframe`): Du et al.'s ACAI
 against independent computations (scipy's ConvexHull of the zonotope's vertices, a linear
 program for inside / outside, SLSQP for the distance outside), Du et al.'s published findings,
 the minimum yaw moment and steady spin against the plant, the command line."""
@@ -16,9 +16,9 @@ import pytest
 from scipy.optimize import linprog, minimize
 from scipy.spatial import ConvexHull
 
+from hexftc.analysis import acai as A
+from hexftc.analysis import controllability as cmd
 from hexftc.model.vehicle import Vehicle
-from hexftc.outputs import acai as A
-from hexftc.outputs import controllability as cmd
 from sitl.plant import Plant
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -201,6 +201,7 @@ def _run(*args):
                           capture_output=True, text=True, timeout=120, cwd=ROOT)  # fmt: skip
 
 
+@pytest.mark.pair
 def test_cli_prints_the_table_and_writes_the_issues_json(tmp_path):
     out = tmp_path / "pp.json"
     r = _run("hexa_ppnnpn", "--json", str(out))
@@ -218,6 +219,7 @@ def test_cli_prints_the_table_and_writes_the_issues_json(tmp_path):
     assert [f["rotors"] for f in j["failures"][6:8]] == [[1, 2], [1, 3]]
 
 
+@pytest.mark.pair
 def test_cli_file_and_one_failure(tmp_path):
     r = _run(str(DU / "du2015_pnpnpn.toml"), "--failures", "1", "--json", str(tmp_path / "j.json"))
     assert r.returncode == 0 and "1 failed: 6 sets: 0 full, 6 yaw_free" in r.stdout
@@ -246,6 +248,7 @@ def test_cli_bad_input_is_one_line_exit_2(args, needle, capsys):
     assert err.strip().splitlines()[-1].count(needle) == 1
 
 
+@pytest.mark.pair
 def test_cli_bad_airframe_file_is_one_line_exit_2(tmp_path):
     p = tmp_path / "bad.toml"
     p.write_text("[[rotors]]\nazimuth_deg = 0.0\ndirection = 'cw'\n" * 4)
@@ -260,8 +263,7 @@ def test_text_report_summarises_each_size():
 
 
 def test_docs_airframe_tables_are_up_to_date():
-    sys.path.insert(0, str(ROOT / "tools"))
-    import airframe_docs
+    import airframe_docs  # tools/ (pytest pythonpath)
 
     assert airframe_docs.main(["--check"]) == 0, "run: .venv/bin/python tools/airframe_docs.py"
     for name in airframe_docs.names():  # every shipped airframe is drawn and tabulated

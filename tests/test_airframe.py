@@ -11,6 +11,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import px4_airframe  # tools/ (pytest pythonpath)
 import pytest
 
 from hexftc.model import airframe as af
@@ -23,15 +24,9 @@ from hexftc.model.vehicle import (
     Vehicle,
     VehicleError,
 )
-from sitl.scenario import ScenarioError, load_scenario
+from hexftc.scenario import ScenarioError, load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "tools"))
-import px4_airframe  # noqa: E402
-
-FIREFLY_KEYS = """mass_kg = 1.5
-arm_length_m = 0.215
-"""
 
 
 def _bits(a) -> bytes:
@@ -340,6 +335,7 @@ def test_a_scenario_refuses_what_cannot_fly_yet(tmp_path, name):
         load_scenario(_scenario(tmp_path, f'[vehicle]\nairframe = "{name}"\n'))
 
 
+@pytest.mark.pair
 def test_hexftc_sim_of_a_bad_airframe_is_one_line_exit_2(tmp_path):
     p = _scenario(tmp_path, '[vehicle]\nairframe = "frames/missing.toml"\n')
     cmd = [sys.executable, "-m", "hexftc.cli", "sim", str(p), "--out", str(tmp_path / "o")]

@@ -5,40 +5,47 @@ layers below it. A new import that breaks a rule fails here with the offending e
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("hexftc", "sitl")
 
-# package prefix -> prefixes it may import (longest matching prefix wins)
+# package prefix -> prefixes it may import (longest matching prefix wins); the same table as
+# docs/architecture.md "Where code goes" (test_the_architecture_table_matches below)
 ALLOWED = {
     "hexftc.model": ("hexftc.model",),
+    "hexftc.scenario": ("hexftc.model", "hexftc.scenario"),
     "hexftc.control": ("hexftc.model", "hexftc.control"),
-    "sitl": (
+    "hexftc.link": ("hexftc.model", "hexftc.link"),
+    "hexftc.outputs": ("hexftc.model", "hexftc.outputs"),
+    "hexftc.args": ("hexftc.model",),
+    "hexftc.companion": (
         "hexftc.model",
-        "sitl",
+        "hexftc.scenario",
+        "hexftc.control",
+        "hexftc.link",
+        "hexftc.outputs",
         "hexftc.args",
-        "hexftc.link.wire",
-        "hexftc.link.transport",
-        "hexftc.link.security",
-        "hexftc.link.gcpacer",
-        "hexftc.link.runstats",
-        "hexftc.outputs.trace",
-        "hexftc.outputs.files",
-        "hexftc.outputs.provenance",
+        "hexftc.companion",
     ),
-    "hexftc.outputs": ("hexftc.model", "hexftc.control", "hexftc.outputs"),
-    "hexftc.args": ("hexftc.model.config",),  # the limits shared with the schemas
-    "hexftc.warmup": ("hexftc.model", "hexftc.control", "sitl"),
-    "hexftc.link": (
+    "sitl": ("hexftc.model", "hexftc.scenario", "hexftc.outputs", "sitl"),
+    "sitl.autopilot": (
         "hexftc.model",
+        "hexftc.scenario",
+        "hexftc.link",
+        "hexftc.outputs",
+        "hexftc.args",
+        "sitl",
+    ),
+    "hexftc.analysis": (
+        "hexftc.model",
+        "hexftc.scenario",
         "hexftc.control",
         "hexftc.outputs",
-        "hexftc.link",
-        "hexftc.args",
-        "hexftc.warmup",
-        "sitl.scenario",
+        "hexftc.analysis",
     ),
+    "hexftc.launch": ("hexftc", "sitl"),
     "hexftc.sim": ("hexftc", "sitl"),
     "hexftc.cli": ("hexftc", "sitl"),
     "hexftc.campaign": ("hexftc", "sitl"),
@@ -120,19 +127,69 @@ def test_each_package_imports_only_the_layers_below_it():
     assert not bad, "forbidden imports:\n  " + "\n  ".join(bad)
 
 
-def test_the_plant_side_never_reaches_the_controller_or_the_loop():
+_PLANT_NEVER = ("hexftc.control", "hexftc.companion", "hexftc.analysis", "hexftc.sim",
+                "hexftc.cli", "hexftc.launch", "hexftc.campaign")  # fmt: skip
+# package prefix -> prefixes it must not reach, even transitively
+NEVER = {
+    "hexftc.scenario": ("sitl",),
+    "hexftc.control": ("sitl",),
+    "hexftc.link": ("sitl", "hexftc.control"),
+    "hexftc.outputs": ("sitl", "hexftc.control"),
+    # what ships on a companion computer: no plant, no figures (matplotlib), no launcher
+    "hexftc.companion": (
+        "sitl",
+        "hexftc.analysis",
+        "hexftc.sim",
+        "hexftc.launch",
+        "hexftc.campaign",
+    ),  # fmt: skip
+    "sitl": _PLANT_NEVER,
+    "sitl.autopilot": _PLANT_NEVER,
+    "hexftc.analysis": ("sitl",),
+}
+
+
+def _reach(g: dict, start: str) -> set[str]:
+    seen, todo = set(), [start]
+    while todo:
+        for t in g.get(todo.pop(), ()):
+            if t not in seen:
+                seen.add(t)
+                todo.append(t)
+    return seen
+
+
+def test_no_package_reaches_what_it_must_not():
     g = graph()
-    forbidden = ("hexftc.control", "hexftc.sim", "hexftc.cli", "hexftc.campaign", "hexftc.warmup")
-    for start in (m for m in g if m == "sitl" or m.startswith("sitl.")):
-        seen, todo = set(), [start]
-        while todo:
-            m = todo.pop()
-            for t in g.get(m, ()):
-                if t not in seen:
-                    seen.add(t)
-                    todo.append(t)
-        hits = sorted(t for t in seen if _allowed(t, forbidden))
-        assert not hits, f"{start} reaches {hits} (transitively)"
+    bad = []
+    for start in g:
+        rule = _rule(start)
+        if rule in NEVER:
+            hits = sorted(t for t in _reach(g, start) if _allowed(t, NEVER[rule]))
+            bad += [f"{start} reaches {t}" for t in hits]
+    assert not bad, "forbidden (transitively):\n  " + "\n  ".join(bad)
+
+
+def _architecture_table() -> dict[str, tuple[set, set]]:
+    """docs/architecture.md "Where code goes": package -> (may import, never reaches)."""
+    text = (ROOT / "docs" / "architecture.md").read_text()
+    section = text.split("## Where code goes", 1)[1].split("\n## ", 1)[0]
+    rows = {}
+    for line in section.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 4 and cells[0].startswith("`"):
+            names = [set(re.findall(r"`([a-z_.]+)`", c)) for c in cells]
+            (pkg,) = names[0]
+            rows[pkg] = (names[2], names[3])
+    return rows
+
+
+def test_the_architecture_table_matches_the_rules():
+    table = _architecture_table()
+    assert set(table) == set(ALLOWED), set(table) ^ set(ALLOWED)
+    for pkg, (may, never) in table.items():
+        assert may == set(ALLOWED[pkg]), (pkg, may ^ set(ALLOWED[pkg]))
+        assert never == set(NEVER.get(pkg, ())), (pkg, never ^ set(NEVER.get(pkg, ())))
 
 
 def test_no_import_cycles():

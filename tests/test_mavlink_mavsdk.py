@@ -31,6 +31,8 @@ from mavsdk.plugins.info import Info  # noqa: E402
 from mavsdk.plugins.mission import Mission, MissionItem, MissionPlan  # noqa: E402
 from mavsdk.plugins.telemetry import Telemetry  # noqa: E402
 
+pytestmark = [pytest.mark.pair, pytest.mark.realtime, pytest.mark.slow]
+
 ROOT = Path(__file__).resolve().parent.parent
 HOME = (47.397742, 8.545594, 488.0)
 SCENARIO = f"""
@@ -71,7 +73,7 @@ def test_mavsdk_info_health_mission_failure_landing(tmp_path):
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
     launch = subprocess.Popen(
-        [sys.executable, "-m", "hexftc.link.launch", str(scen), "--realtime", "--no-figures",
+        [sys.executable, "-m", "hexftc.launch", str(scen), "--realtime", "--no-figures",
          "--out", str(out), "--port-base", str(base), "--gcs", f"udp:127.0.0.1:{gcs_port}"],
         env=env, stdout=subprocess.DEVNULL, stderr=(tmp_path / "launch.err").open("w"),
     )  # fmt: skip

@@ -5,7 +5,7 @@ top view as PX4's airframe reference draws them) and the ACAI tables (`hexftc ai
     .venv/bin/python tools/airframe_docs.py --check   # exit 1 if the tables are stale (a test)
 
 The tables sit between `<!-- acai-table: NAME -->` and `<!-- /acai-table -->` markers; edit the
-airframes or hexftc/outputs/acai.py, not the tables.
+airframes or hexftc/analysis/acai.py, not the tables.
 """
 
 from __future__ import annotations
@@ -22,9 +22,9 @@ sys.path.insert(0, str(ROOT))
 
 import numpy as np  # noqa: E402
 
+from hexftc.analysis.acai import analyse  # noqa: E402
 from hexftc.model.airframe import shipped_airframes  # noqa: E402
 from hexftc.model.vehicle import Vehicle  # noqa: E402
-from hexftc.outputs.acai import analyse  # noqa: E402
 
 DOC = ROOT / "docs" / "airframes.md"
 IMG = ROOT / "docs" / "img"

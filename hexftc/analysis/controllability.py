@@ -16,10 +16,10 @@ import sys
 from collections import Counter
 from pathlib import Path
 
+from hexftc.analysis.acai import analyse
 from hexftc.model import airframe as af
 from hexftc.model.config import ConfigError
 from hexftc.model.vehicle import Vehicle
-from hexftc.outputs.acai import analyse
 from hexftc.outputs.files import write_json_atomic
 
 
