@@ -21,8 +21,9 @@ from hexftc.model.sensing import (
     quantize_gps,
     quantize_imu,
 )
+from hexftc.model.vehicle import G_M_S2
 
-G = 9.80665
+G = G_M_S2
 HOVER = 0.5  # u_bar of all six rotors that balances gravity
 A_MAX = 2.0 * G  # vertical specific force at u_bar = 1 (all rotors)
 K_XY = 4.0  # m/s^2 per unit of differential command

@@ -35,6 +35,7 @@ from hexftc.model.rotation import (
     rot_apply_T,
     rot_from_quat,
 )
+from hexftc.model.vehicle import G_M_S2
 
 # The loop's buffer: constants (set once), the states, then the outputs of the last step.
 _L = jit.layout(
@@ -299,8 +300,8 @@ class AttitudeLoop:
             literal_td=1.0 if cfg.literal_td_in_u2 else 0.0,  # errata 2
             J=[x for row in self.J for x in row],
             q_r=(1.0, 0.0, 0.0, 0.0),  # R_IR = I
-            tau_d=9.81,
-            tau_u=9.81,
+            tau_d=G_M_S2,  # until reset() starts the filter at the measured thrust
+            tau_u=G_M_S2,
             z_d=(0.0, 0.0, 1.0),
         )
         self.initialized = False
@@ -326,7 +327,7 @@ class AttitudeLoop:
     def warm_up(self) -> None:
         """Load (or compile) the kernel: one step on a scratch copy of the buffer."""
         R = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
-        self._step(self._b.copy(), (0.0, 0.0, -9.80665), R, (0.0, 0.0, 0.0), 0.0, 0.003)
+        self._step(self._b.copy(), (0.0, 0.0, -G_M_S2), R, (0.0, 0.0, 0.0), 0.0, 0.003)
 
     q_r = _read("q_r", 4, "R_IR of eq. (10) as a quaternion (w, x, y, z)")
     omega_r = _read("omega_r", 3, "rate of the reference frame (rad/s)")

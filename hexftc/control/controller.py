@@ -38,7 +38,7 @@ from hexftc.control.navigation import NavFilter
 from hexftc.control.position import PositionLoop
 from hexftc.model.rotation import euler_to_rot
 from hexftc.model.sensing import AttitudeSample, GpsSample, ImuSample
-from hexftc.model.vehicle import Vehicle
+from hexftc.model.vehicle import G_M_S2, Vehicle
 
 
 class Controller:
@@ -90,7 +90,7 @@ class Controller:
         self.x_c = None  # commanded position, NED m (None: hold the first estimate)
         self.omega_z_c = 0.0
         self.nu_d = (v.hover_thrust_N, 0.0, 0.0, 0.0)
-        self.a_c = (0.0, 0.0, -9.80665)
+        self.a_c = (0.0, 0.0, -G_M_S2)
         self.R_IB = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
         self.gyro = (0.0, 0.0, 0.0)
         self._last_time_us = None
@@ -139,6 +139,17 @@ class Controller:
         self._lam = lam
 
     # -- the 3 ms step -------------------------------------------------------------------------
+    def _step_dt(self, time_us: int) -> float:
+        """The period ending at sample time `time_us`: measured from the last sample when it is
+        plausible (0 < dt < 10 dt_s), else the nominal dt_s (first sample, a gap, a reset)."""
+        dt, last = self.cfg.dt_s, self._last_time_us
+        self._last_time_us = time_us
+        if last is not None:
+            measured = (time_us - last) * 1e-6
+            if 0.0 < measured < 10.0 * dt:
+                return measured
+        return dt
+
     def step(self, imu: ImuSample, att: AttitudeSample, gps: GpsSample | None = None) -> np.ndarray:
         """One period: `command` then `learn`. Returns u_bar (6,) in [0, 1]."""
         u = self.command(imu, att, gps)
@@ -158,13 +169,7 @@ class Controller:
             self.learn()
         self._held = False
         t0 = time.perf_counter()
-        cfg = self.cfg
-        dt = cfg.dt_s
-        if self._last_time_us is not None:
-            measured = (imu.time_us - self._last_time_us) * 1e-6
-            if 0.0 < measured < 10.0 * cfg.dt_s:
-                dt = measured
-        self._last_time_us = imu.time_us
+        dt = self._step_dt(imu.time_us)
 
         accel, gyro = imu.accel_frd_m_s2, imu.gyro_frd_rad_s
         roll, pitch, yaw = att.roll_rad, att.pitch_rad, att.yaw_rad
@@ -189,7 +194,7 @@ class Controller:
             jump = self._gps(gps, now)
         self._mode(now, jump)
         if self.nav_mode == "landed":  # on the ground: motors off
-            self.a_c = (0.0, 0.0, -9.80665)
+            self.a_c = (0.0, 0.0, -G_M_S2)
             self.steps += 1
             self._pending = (gyro, accel, self._u)
             self._u = [0.0] * 6
@@ -201,7 +206,7 @@ class Controller:
         if self._pos_started or self.nav_mode in ("no_position", "land"):
             a_c = self.position.step(*self._loop_inputs(now, dt), dt)
         else:
-            a_c = (0.0, 0.0, -9.80665)  # no position yet: level hover
+            a_c = (0.0, 0.0, -G_M_S2)  # no position yet: level hover
         self.a_c = a_c
 
         # Attitude loop eqs. (9)-(12) -> nu_d.
@@ -245,10 +250,7 @@ class Controller:
             self.x_c = None
             self._pos_started = False
             self.attitude.initialized = False
-        dt, last = self.cfg.dt_s, self._last_time_us
-        if last is not None and 0.0 < (imu.time_us - last) * 1e-6 < 10.0 * dt:
-            dt = (imu.time_us - last) * 1e-6
-        self._last_time_us = imu.time_us
+        dt = self._step_dt(imu.time_us)
         accel, gyro = imu.accel_frd_m_s2, imu.gyro_frd_rad_s
         if (sum(accel) + sum(gyro) + att.roll_rad + att.pitch_rad + att.yaw_rad) * 0.0 == 0.0:
             R_IB = euler_to_rot(att.roll_rad, att.pitch_rad, att.yaw_rad)

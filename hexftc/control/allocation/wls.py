@@ -353,6 +353,6 @@ class WlsAllocator(Allocator):
 
     def warm_up(self) -> None:
         """Load (or compile) the kernel: one hover allocation on a scratch copy of the buffer."""
-        T = float(self.vehicle.mass_kg) * 9.80665
+        T = float(self.vehicle.hover_thrust_N)
         b, ib = self._b.copy(), self._ib.copy()
         self._allocate(b, ib, T, 0.0, 0.0, 0.0, *([1.0] * 6), *self.u_neutral)
