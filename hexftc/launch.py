@@ -48,7 +48,7 @@ import numpy as np
 from hexftc import args as cli_args
 from hexftc.analysis.metrics import failsafe_events, format_summary, summarize
 from hexftc.companion.factory import load as load_factory
-from hexftc.control.allocation import ALLOCATORS
+from hexftc.control.config import ALLOCATOR_NAMES
 from hexftc.link import security, transport
 from hexftc.outputs import provenance
 from hexftc.outputs.files import jsonable, savez_atomic, write_json_atomic
@@ -67,7 +67,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     cli_args.add_run_overrides(p)
     cli_args.add_port_base(p)
     cli_args.add_failsafe(p)
-    cli_args.add_controller_overrides(p, ALLOCATORS)
+    cli_args.add_controller_overrides(p, ALLOCATOR_NAMES)
     p.add_argument("--no-figures", action="store_true", help="do not draw figures and report")
     cli_args.add_signing_key(p)
     cli_args.add_factory(p)

@@ -17,7 +17,7 @@ from pathlib import Path
 from hexftc import args as cli_args
 from hexftc.analysis.metrics import MetricsRecorder, format_summary, summarize
 from hexftc.companion.warmup import warm_up_controller
-from hexftc.control.allocation import ALLOCATORS
+from hexftc.control.config import ALLOCATOR_NAMES
 from hexftc.control.controller import build_controller
 from hexftc.link.gcpacer import GcPacer
 from hexftc.outputs import provenance
@@ -204,7 +204,7 @@ def write_run(out_dir, trace: dict, summary: dict) -> None:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     cli_args.add_scenario(p, optional=False)
     p.add_argument("--out", required=True, help="output directory (trace.npz, summary.json)")
-    cli_args.add_controller_overrides(p, ALLOCATORS)
+    cli_args.add_controller_overrides(p, ALLOCATOR_NAMES)
     cli_args.add_run_overrides(p)
     p.add_argument("--no-figures", action="store_true", help="do not draw figures and report")
 

@@ -291,7 +291,7 @@ def test_lam_all_zero_gives_neutral_commands():
 def test_make_allocator_rejects_unknown_names_and_options():
     with pytest.raises(ValueError, match="nope"):
         make_allocator("nope")
-    with pytest.raises(ValueError, match="paper"):
+    with pytest.raises(ValueError, match="bogus = 1: unknown key"):
         make_allocator("paper", bogus=1)
     with pytest.raises(ValueError, match="alpha"):
         make_allocator("paper", alpha=1.5)

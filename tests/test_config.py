@@ -5,14 +5,16 @@ refusing a bad scenario or [controller] table with one line and exit code 2."""
 
 from __future__ import annotations
 
+import copy
 import dataclasses
-import inspect
 import math
+import typing
 
 import pytest
 
+import hexftc.control.allocation as alloc_pkg
 from hexftc.control import config as cc
-from hexftc.control.allocation import ALLOCATORS
+from hexftc.control.allocation import ALLOCATORS, make_allocator
 from hexftc.control.allocation import common as alloc_common
 from hexftc.model.config import (
     MAX_DURATION_S,
@@ -20,6 +22,7 @@ from hexftc.model.config import (
     MAX_YAW_RATE_RAD_S,
     ConfigError,
     path_text,
+    schema,
 )
 from hexftc.model.vehicle import Vehicle, VehicleError
 from hexftc.scenario import ScenarioError, parse_scenario
@@ -102,17 +105,99 @@ def test_computed_limits_are_refused_in_a_table():
             cc.ControllerConfig.from_overrides({section: {key: 3.0}})
 
 
-@pytest.mark.parametrize("name", sorted(ALLOCATORS))
-def test_allocator_options_are_the_constructor_keywords(name):
-    """The options schema and the allocator's keyword defaults are the same (names, defaults):
-    an option is neither refused when the allocator takes it nor passed when it does not."""
-    schema = cc.ALLOCATOR_OPTIONS[name]
-    sig = inspect.signature(ALLOCATORS[name].__init__)
-    kw = {p.name: p.default for p in sig.parameters.values() if p.name not in ("self", "vehicle")}
-    fields = {f.name: getattr(schema(), f.name) for f in dataclasses.fields(schema)}
-    assert kw == fields
-    assert set(cc.ALLOCATOR_OPTIONS) == set(ALLOCATORS)
-    assert cc.DEFAULT_W == alloc_common.DEFAULT_W and cc.DEFAULT_MU == alloc_common.DEFAULT_MU
+def schema_copy(cls, **defaults):
+    """A copy of the schema class `cls` whose defaults are `defaults` (types, ranges and
+    messages kept): what the allocator would see if the schema's default changed."""
+    ns = {"__annotations__": {}}
+    for key, value in defaults.items():
+        info = copy.copy(cls.__pydantic_fields__[key])
+        info.default = value
+        ns["__annotations__"][key] = info.annotation
+        ns[key] = info
+    return schema(cls.config_error, cls.config_prefix)(type(cls.__name__, (cls,), ns))
+
+
+# A valid value other than the default for every allocator option (every field of every options
+# schema must be here: a new option gets its single-source check too).
+CHANGED_DEFAULTS = {
+    "max_iter": 3, "tol": 1e-10, "mu": 2e-4, "W": (50.0, 40.0, 10.0, 2.0), "row_scaling": False,
+    "margin": 2e-3, "tau": 0.8, "k_max": 2, "i_max": 7, "eps": 5.0, "alpha": 0.4, "c": 0.2,
+    "g_tol": 1e-6, "gamma": 1e4, "u_pref": (0.4, 0.4, 0.4, 0.4, 0.4, 0.4), "rcond": 1e-8,
+}  # fmt: skip
+
+
+def _in_force(alloc, key):
+    """The value of option `key` the allocator computes with."""
+    if key in ("W", "row_scaling"):  # the allocation problem's
+        return tuple(alloc.problem.W) if key == "W" else alloc.problem.row_scaling
+    value = getattr(alloc, key)
+    return tuple(value) if key == "u_pref" else value
+
+
+def test_allocator_names_are_one_literal():
+    assert (
+        cc.ALLOCATOR_NAMES
+        == typing.get_args(cc.AllocatorName)
+        == ("paper", "newton", "wls", "pinv")
+    )
+    assert tuple(ALLOCATORS) == tuple(cc.ALLOCATOR_OPTIONS) == cc.ALLOCATOR_NAMES
+    assert cc.DEFAULT_ALLOCATOR in cc.ALLOCATOR_NAMES
+    assert cc.ControllerConfig().allocator == cc.DEFAULT_ALLOCATOR
+    assert (
+        cc.ESTIMATOR_MODES == typing.get_args(cc.EstimatorMode) == ("adaptive", "oracle", "nominal")
+    )
+    assert not hasattr(alloc_pkg, "DEFAULT_ALLOCATOR")  # one definition: hexftc.control.config
+    assert alloc_common.DEFAULT_W is cc.DEFAULT_W and alloc_common.DEFAULT_MU is cc.DEFAULT_MU
+    with pytest.raises(cc.ControllerConfigError, match="must be one of 'paper', 'newton'"):
+        cc.ControllerConfig(allocator="lsq")
+
+
+@pytest.mark.parametrize("name", cc.ALLOCATOR_NAMES)
+def test_allocators_are_built_from_their_options_schema(name):
+    cls, schema_cls = ALLOCATORS[name], cc.ALLOCATOR_OPTIONS[name]
+    assert cls.Options is schema_cls
+    alloc = make_allocator(name)
+    assert alloc.options == schema_cls()
+    fields = [f.name for f in dataclasses.fields(schema_cls)]
+    assert set(fields) <= set(CHANGED_DEFAULTS), set(fields) - set(CHANGED_DEFAULTS)
+    for key in fields:  # the schema's defaults are the values in force
+        default = getattr(schema_cls(), key)
+        if default is not None:
+            assert _in_force(alloc, key) == default, key
+    given = schema_cls(**{fields[0]: CHANGED_DEFAULTS[fields[0]]})  # an options object ...
+    assert make_allocator(name, options=given).options == given  # ... is taken as it is
+    with pytest.raises(cc.ControllerConfigError) as e:  # the schema's one-line message
+        make_allocator(name, bogus=1)
+    assert str(e.value).startswith("controller.allocator_options.bogus = 1: unknown key (known: ")
+
+
+@pytest.mark.parametrize("name", cc.ALLOCATOR_NAMES)
+def test_allocator_defaults_follow_the_schema(name, monkeypatch):
+    """Change every default in a copy of the schema: the allocator computes with the copy's
+    values (no default written again in the allocator)."""
+    cls, schema_cls = ALLOCATORS[name], cc.ALLOCATOR_OPTIONS[name]
+    keys = [f.name for f in dataclasses.fields(schema_cls)]
+    changed = schema_copy(schema_cls, **{k: CHANGED_DEFAULTS[k] for k in keys})
+    monkeypatch.setattr(cls, "Options", changed)
+    alloc = make_allocator(name)
+    for key in keys:
+        assert _in_force(alloc, key) == CHANGED_DEFAULTS[key], key
+    with pytest.raises(cc.ControllerConfigError):  # and its ranges
+        make_allocator(name, W=(1.0, 1.0, 0.0, 1.0))
+
+
+def test_a_changed_default_changes_the_flight_of_the_allocator(monkeypatch):
+    """Behaviour, not only attributes: newton with a schema default of one iteration per call
+    stops after one (the default, 10, needs more from a cold start on this demand)."""
+    nu, lam = (40.0, 0.3, -0.2, 0.05), [1.0, 1.0, 0.0, 1.0, 1.0, 1.0]
+    make_allocator("newton").allocate(nu, lam)
+    default = make_allocator("newton")
+    default.allocate(nu, lam)
+    assert default.stats["iterations"] > 1
+    monkeypatch.setattr(ALLOCATORS["newton"], "Options", schema_copy(cc.NewtonOptions, max_iter=1))
+    one = make_allocator("newton")
+    one.allocate(nu, lam)
+    assert one.stats["iterations"] == 1
 
 
 def test_allocator_options_reach_the_allocator_converted():

@@ -21,7 +21,7 @@ from pathlib import Path
 
 from hexftc.analysis.metrics import EVENT_WINDOW_S, FINAL_WINDOW_S
 from hexftc.campaign.results import METRICS, SURVIVAL_RADIUS_M
-from hexftc.control.controller import ESTIMATOR_MODES
+from hexftc.control.config import ESTIMATOR_MODES
 
 _MED_WORST = ("median", "worst")
 FIGURES = ("survival_heatmap.png", "altitude_loss_heatmap.png")

@@ -16,13 +16,11 @@ import dataclasses
 import math
 
 from hexftc.control import position as position_mod
-from hexftc.control.allocation import ALLOCATORS
-from hexftc.control.config import ControllerConfig, ControllerConfigError
+from hexftc.control.config import ALLOCATOR_NAMES, ControllerConfig, ControllerConfigError
 from hexftc.link import wire
 from hexftc.model import jit
 
 m2 = wire.mavlink2
-ALLOC_NAMES = ("paper", "newton", "wls", "pinv")
 
 
 def _axes(section: str, key: str, horizontal: bool):
@@ -47,12 +45,12 @@ def _scalar(section: str | None, key: str, cast=float):
     def get(cfg):
         obj = getattr(cfg, section) if section else cfg
         v = getattr(obj, key)
-        return float(ALLOC_NAMES.index(v)) if key == "allocator" else float(v)
+        return float(ALLOCATOR_NAMES.index(v)) if key == "allocator" else float(v)
 
     def put(cfg, x):
         if key == "allocator":
             i = int(x)
-            val = ALLOC_NAMES[i] if x == i and 0 <= i < len(ALLOC_NAMES) else f"index {x!r}"
+            val = ALLOCATOR_NAMES[i] if x == i and 0 <= i < len(ALLOCATOR_NAMES) else f"index {x!r}"
         elif cast is bool:
             val = bool(x) if x in (0.0, 1.0) else x
         else:
@@ -79,7 +77,6 @@ PARAMS = {
     "FTC_TILT_MAX": (*_scalar("position", "max_tilt_deg"), True),
 }
 NAMES = tuple(PARAMS)
-assert set(ALLOC_NAMES) == set(ALLOCATORS), ALLOCATORS
 
 
 class CompanionParams:

@@ -30,7 +30,7 @@ import time
 from hexftc import args as cli_args
 from hexftc.companion.factory import load as load_factory
 from hexftc.companion.params import CompanionParams
-from hexftc.control.allocation import ALLOCATORS
+from hexftc.control.config import ALLOCATOR_NAMES
 from hexftc.link import security, transport, wire
 from hexftc.link.gcpacer import GcPacer
 from hexftc.link.runstats import IntervalStats, RunningStats
@@ -52,7 +52,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     cli_args.add_scenario(p, what=": vehicle and [controller] only")
     cli_args.add_mode(p)
     cli_args.add_port_base(p)
-    cli_args.add_controller_overrides(p, ALLOCATORS)
+    cli_args.add_controller_overrides(p, ALLOCATOR_NAMES)
     p.add_argument("--trace", default=None, help="stream controller trace rows (.npy) here")
     p.add_argument("--stats", default=None, help="write loop statistics (.json) here")
     p.add_argument(

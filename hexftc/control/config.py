@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, get_args
 
 from pydantic import BeforeValidator, Field, Strict, ValidationError, model_validator
 from pydantic_core import PydanticCustomError
@@ -37,15 +37,21 @@ from hexftc.model.config import (
 )
 from hexftc.model.vehicle import N_ROTORS
 
-RECORD_RULES = ("min_eig", "condition", "fifo")
-GAIN_MODES = ("normalised", "literal")
-DEFAULT_ALLOCATOR = "wls"
+# Each set of names is one Literal (the schema field's type); the tuple is derived from it.
+RecordRule = Literal["min_eig", "condition", "fifo"]
+GainMode = Literal["normalised", "literal"]
+AllocatorName = Literal["paper", "newton", "wls", "pinv"]  # docs/allocation.md
 # What drives the allocation: the estimate of eqs. (19)-(23), the true effectiveness given by the
 # caller (`Controller.set_effectiveness_oracle`: perfect fault detection, in-process baselines
 # only), or lam_hat held at 1 (no fault tolerance).
-ESTIMATOR_MODES = ("adaptive", "oracle", "nominal")
-# Defaults of the allocation problem (hexftc.control.allocation.common, Table 1); a test checks
-# that they equal the ones there and each allocator's keyword defaults.
+EstimatorMode = Literal["adaptive", "oracle", "nominal"]
+RECORD_RULES: tuple[str, ...] = get_args(RecordRule)
+GAIN_MODES: tuple[str, ...] = get_args(GainMode)
+ALLOCATOR_NAMES: tuple[str, ...] = get_args(AllocatorName)  # FTC_ALLOC numbers them in this order
+ESTIMATOR_MODES: tuple[str, ...] = get_args(EstimatorMode)
+DEFAULT_ALLOCATOR: AllocatorName = "wls"
+# Defaults of the allocation problem eqs. (16)-(17), Table 1: row weights (T, L, M, N) and the
+# barrier weight; the options schemas below and hexftc.control.allocation.common use these.
 DEFAULT_W = (100.0, 100.0, 20.0, 1.0)
 DEFAULT_MU = 1e-4
 
@@ -303,7 +309,7 @@ class EstimatorConfig:
         1, "identical first-order sections in the y and U filters (1: the paper's)", ge=1
     )
     p: Integer = param(10, "history stack size (recorded points)", ge=1)
-    gain_mode: Literal["normalised", "literal"] = param(
+    gain_mode: GainMode = param(
         "normalised",
         "normalised: gamma = gamma_0 / (dt_s tr H) in eq. (20) (errata 5); literal: "
         "gamma used directly (diverges with 0.1; errata test)",
@@ -326,7 +332,7 @@ class EstimatorConfig:
         "absent: no age limit",
         unit="s",
     )
-    record_rule: Literal["min_eig", "condition", "fifo"] = param(
+    record_rule: RecordRule = param(
         "min_eig",
         "stack full: replace the point whose replacement maximises the smallest "
         "eigenvalue of H (min_eig, Chowdhary), minimises its condition number (condition), or "
@@ -389,7 +395,7 @@ class EstimatorConfig:
         return self
 
 
-# -- allocator options (keyword arguments of the allocator classes) ------------------------------
+# -- allocator options: each allocator is built from its schema object (its `Options`) ------------
 Weights = tuple[Positive, Positive, Positive, Positive]
 Fraction = Annotated[float, Strict(), Field(gt=0, lt=1)]
 
@@ -456,7 +462,7 @@ ALLOCATOR_OPTIONS = {
     "newton": NewtonOptions,
     "wls": WlsOptions,
     "pinv": PinvOptions,
-}
+}  # in ALLOCATOR_NAMES' order (a test checks it)
 
 
 # Set by the controller from the vehicle (Controller.__init__), refused in a [controller] table.
@@ -501,7 +507,7 @@ class ControllerConfig:
     loops, the estimator and the navigation filter."""
 
     dt_s: Number = param(0.003, "control period", unit="s", ge=0.0005, le=0.05)
-    allocator: Literal["paper", "newton", "wls", "pinv"] = param(
+    allocator: AllocatorName = param(
         DEFAULT_ALLOCATOR, "control allocation method (docs/allocation.md)"
     )
     allocator_options: dict[str, Any] = param(
@@ -515,7 +521,7 @@ class ControllerConfig:
     shadow_estimator: Flag = param(
         False, "run the other NSS setting alongside (Fig. 6 from one run)"
     )
-    estimator_mode: Literal["adaptive", "oracle", "nominal"] = param(
+    estimator_mode: EstimatorMode = param(
         "adaptive",
         "what drives the allocation: the estimate (adaptive), the true effectiveness from the "
         "in-process loop (oracle: perfect fault detection; flies as nominal over MAVLink) or "
@@ -588,9 +594,16 @@ def controller_config(scenario, overrides: dict | None = None) -> ControllerConf
 
 
 __all__ = [
+    "ALLOCATOR_NAMES",
     "ALLOCATOR_OPTIONS",
+    "DEFAULT_ALLOCATOR",
+    "DEFAULT_MU",
+    "DEFAULT_W",
+    "ESTIMATOR_MODES",
     "GAIN_MODES",
     "RECORD_RULES",
+    "AllocatorName",
+    "EstimatorMode",
     "AttitudeConfig",
     "ControllerConfig",
     "ControllerConfigError",

@@ -18,33 +18,27 @@ from hexftc.control.allocation.pinv import PinvAllocator
 from hexftc.control.allocation.wls import WlsAllocator
 from hexftc.model.vehicle import Vehicle
 
+# name -> class, in the order of hexftc.control.config.AllocatorName (a test checks it)
 ALLOCATORS: dict[str, type[Allocator]] = {
-    "paper": PaperAllocator,
-    "newton": NewtonAllocator,
-    "wls": WlsAllocator,
-    "pinv": PinvAllocator,
+    c.name: c for c in (PaperAllocator, NewtonAllocator, WlsAllocator, PinvAllocator)
 }
 
-DEFAULT_ALLOCATOR = "wls"
 
-
-def make_allocator(name: str, vehicle: Vehicle | None = None, **options) -> Allocator:
-    """A new allocator `name` (one of ALLOCATORS) for `vehicle` (Firefly default) with options."""
+def make_allocator(name: str, vehicle: Vehicle | None = None, options=None, **overrides):
+    """A new allocator `name` (one of ALLOCATORS) for `vehicle` (Firefly default), built from
+    its options schema object `options` (default: the schema's defaults) with `overrides`
+    applied. A bad name or option raises ValueError with one line."""
     try:
         cls = ALLOCATORS[name]
     except KeyError:
         raise ValueError(
             f"allocator name = {name!r} is unknown (known: {', '.join(ALLOCATORS)})"
         ) from None
-    try:
-        return cls(vehicle, **options)
-    except TypeError as e:
-        raise ValueError(f"allocator {name!r}: bad option ({e})") from None
+    return cls(vehicle, options, **overrides)
 
 
 __all__ = [
     "ALLOCATORS",
-    "DEFAULT_ALLOCATOR",
     "Allocator",
     "NewtonAllocator",
     "PaperAllocator",

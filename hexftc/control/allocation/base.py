@@ -3,7 +3,12 @@
     alloc.allocate(nu_d, lam_hat, u_prev=None) -> u_bar (6,) in [0, 1], finite
     alloc.allocate_fast(nu_d, lam_hat, u_prev) -> list of 6 floats in [0, 1], finite
     alloc.nu_achieved(u_bar, lam_hat) -> (4,) = B Lambda u(u_bar), SI
-    alloc.name, alloc.stats (dict of counters), alloc.reset()
+    alloc.name, alloc.options, alloc.stats (dict of counters), alloc.reset()
+
+Each allocator is built from its options schema object (`Options`, in hexftc.control.config:
+defaults and ranges in one place): `Cls(vehicle, options)` or `Cls(vehicle, **overrides)` (the
+schema's defaults with the keys given; a bad value raises its one-line ConfigError, a
+ValueError).
 
 nu_d = (T [N], L, M, N [N m]) in the body frame of eq. (5); lam_hat (6,) effectiveness estimates,
 clipped to [0, 1] internally. u_prev is the warm start; None means the allocator's own last
@@ -16,7 +21,7 @@ import math
 
 import numpy as np
 
-from hexftc.control.allocation.common import DEFAULT_W, Problem, as_floats
+from hexftc.control.allocation.common import Problem, as_floats
 from hexftc.model.vehicle import N_ROTORS, Vehicle
 
 _isfinite = math.isfinite
@@ -26,11 +31,15 @@ class Allocator:
     """Base: input checks, warm-start bookkeeping, output guard. Subclasses define `_solve`."""
 
     name = "base"
+    Options: type  # the options schema (hexftc.control.config), set by each allocator
     stat_keys: tuple[str, ...] = ("calls",)
 
-    def __init__(self, vehicle: Vehicle | None = None, W=DEFAULT_W, row_scaling: bool = True):
+    def __init__(self, vehicle: Vehicle | None = None, options=None, **overrides):
+        """`options`: an `Options` object (default: the schema's defaults), with `overrides`
+        (option name -> value) applied and validated."""
+        self.options = opts = self.Options.from_overrides(overrides, base=options)
         self.vehicle = vehicle if vehicle is not None else Vehicle()
-        self.problem = Problem(self.vehicle, W=W, row_scaling=row_scaling)
+        self.problem = Problem(self.vehicle, W=opts.W, row_scaling=opts.row_scaling)
         self.u_neutral = [float(self.vehicle.u_bar_hover)] * N_ROTORS
         self.reset()
 

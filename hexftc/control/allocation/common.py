@@ -26,10 +26,9 @@ import operator
 
 import numpy as np
 
+from hexftc.control.config import DEFAULT_MU, DEFAULT_W  # noqa: F401 (Table 1; re-exported)
 from hexftc.model.vehicle import N_ROTORS, Vehicle
 
-DEFAULT_W = (100.0, 100.0, 20.0, 1.0)  # Table 1, rows (T, L, M, N)
-DEFAULT_MU = 1e-4  # Table 1
 # Demands beyond this many attainable ranges are clipped there (keeps the arithmetic finite for
 # absurd inputs such as 1e300 N; the answer is saturated long before).
 DEMAND_CLIP_RANGES = 1e6

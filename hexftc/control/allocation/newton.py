@@ -12,7 +12,8 @@ from __future__ import annotations
 from operator import mul as _mul
 
 from hexftc.control.allocation.base import Allocator
-from hexftc.control.allocation.common import DEFAULT_MU, DEFAULT_W, chol_solve
+from hexftc.control.allocation.common import chol_solve
+from hexftc.control.config import NewtonOptions
 from hexftc.model.vehicle import N_ROTORS, Vehicle
 
 R6 = range(N_ROTORS)
@@ -20,38 +21,20 @@ IDX6 = list(R6)
 
 
 class NewtonAllocator(Allocator):
-    """Options: max_iter (per call), tol (on the Newton decrement of J), mu, W, row_scaling,
-    margin (warm starts are moved at least `margin` inside the box), tau (fraction to boundary)."""
+    """Options (`NewtonOptions`): max_iter (per call), tol (on the Newton decrement of J), mu,
+    W, row_scaling, margin (warm starts are moved at least `margin` inside the box), tau
+    (fraction to boundary)."""
 
     name = "newton"
+    Options = NewtonOptions
     stat_keys = ("calls", "iterations", "converged_calls", "backtracks")
 
-    def __init__(
-        self,
-        vehicle: Vehicle | None = None,
-        *,
-        max_iter: int = 10,
-        tol: float = 1e-14,
-        mu: float = DEFAULT_MU,
-        W=DEFAULT_W,
-        row_scaling: bool = True,
-        margin: float = 1e-3,
-        tau: float = 0.9,
-    ):
-        checks = {
-            "max_iter": isinstance(max_iter, int) and max_iter >= 1,
-            "tol": tol > 0,
-            "mu": mu > 0,
-            "margin": 0 < margin < 0.5,
-            "tau": 0 < tau < 1,
-        }
-        for key, ok in checks.items():
-            if not ok:
-                raise ValueError(f"newton allocator: {key} = {locals()[key]!r} is out of range")
-        self.max_iter, self.tol, self.mu = max_iter, float(tol), float(mu)
-        self.margin, self.tau = float(margin), float(tau)
+    def __init__(self, vehicle: Vehicle | None = None, options: NewtonOptions | None = None, **kw):
+        super().__init__(vehicle, options, **kw)
+        o = self.options
+        self.max_iter, self.tol, self.mu = o.max_iter, o.tol, o.mu
+        self.margin, self.tau = o.margin, o.tau
         self._quad_tol = self.tol**0.5
-        super().__init__(vehicle, W=W, row_scaling=row_scaling)
 
     def _solve(self, nu_s, lam, start):
         Q, q, _ = self.problem.quadratic(nu_s, lam)

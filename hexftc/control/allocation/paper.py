@@ -12,18 +12,19 @@ from __future__ import annotations
 from operator import mul as _mul
 
 from hexftc.control.allocation.base import Allocator
-from hexftc.control.allocation.common import DEFAULT_MU, DEFAULT_W
+from hexftc.control.config import PaperOptions
 from hexftc.model.vehicle import N_ROTORS, Vehicle
 
 R6 = range(N_ROTORS)
 
 
 class PaperAllocator(Allocator):
-    """Options: k_max, i_max, eps, alpha, c, mu, W, row_scaling, margin (warm starts are moved
-    at least `margin` inside the box, where the barrier is finite), g_tol (stop when
-    ||grad J||_2 <= g_tol; 0, the default, is Fig. 5: no stop criterion)."""
+    """Options (`PaperOptions`): k_max, i_max, eps, alpha, c, mu, W, row_scaling, margin (warm
+    starts are moved at least `margin` inside the box, where the barrier is finite), g_tol (stop
+    when ||grad J||_2 <= g_tol; 0, the default, is Fig. 5: no stop criterion)."""
 
     name = "paper"
+    Options = PaperOptions
     stat_keys = (
         "calls",
         "calls_with_an_accepted_step",
@@ -32,38 +33,12 @@ class PaperAllocator(Allocator):
         "line_search_trials",
     )
 
-    def __init__(
-        self,
-        vehicle: Vehicle | None = None,
-        *,
-        k_max: int = 5,
-        i_max: int = 30,
-        eps: float = 10.0,
-        alpha: float = 0.5,
-        c: float = 0.3,
-        mu: float = DEFAULT_MU,
-        W=DEFAULT_W,
-        row_scaling: bool = True,
-        margin: float = 1e-3,
-        g_tol: float = 0.0,
-    ):
-        checks = {
-            "k_max": isinstance(k_max, int) and k_max >= 0,
-            "i_max": isinstance(i_max, int) and i_max >= 1,
-            "eps": eps > 0,
-            "alpha": 0 < alpha < 1,
-            "c": 0 < c < 1,
-            "mu": mu > 0,
-            "margin": 0 < margin < 0.5,
-            "g_tol": g_tol >= 0,
-        }
-        for key, ok in checks.items():
-            if not ok:
-                raise ValueError(f"paper allocator: {key} = {locals()[key]!r} is out of range")
-        self.k_max, self.i_max = k_max, i_max
-        self.eps, self.alpha, self.c, self.mu = float(eps), float(alpha), float(c), float(mu)
-        self.margin, self.g_tol = float(margin), float(g_tol)
-        super().__init__(vehicle, W=W, row_scaling=row_scaling)
+    def __init__(self, vehicle: Vehicle | None = None, options: PaperOptions | None = None, **kw):
+        super().__init__(vehicle, options, **kw)
+        o = self.options
+        self.k_max, self.i_max = o.k_max, o.i_max
+        self.eps, self.alpha, self.c, self.mu = o.eps, o.alpha, o.c, o.mu
+        self.margin, self.g_tol = o.margin, o.g_tol
 
     def _solve(self, nu_s, lam, start):
         Q, q, _ = self.problem.quadratic(nu_s, lam)

@@ -18,7 +18,7 @@ import math
 import numpy as np
 
 from hexftc.control.allocation.base import Allocator
-from hexftc.control.allocation.common import DEFAULT_W
+from hexftc.control.config import PinvOptions
 from hexftc.model.vehicle import N_ROTORS, Vehicle
 
 # Below this pivot / max diagonal ratio of M M' (cond(M)^2 ~ 1e2 or more) the SVD path runs:
@@ -28,25 +28,17 @@ _PAIRS = ((0, 0), (1, 0), (1, 1), (2, 0), (2, 1), (2, 2), (3, 0), (3, 1), (3, 2)
 
 
 class PinvAllocator(Allocator):
-    """Options: rcond (relative cut-off of numpy.linalg.pinv, on the rank-deficient path). W
-    and row_scaling only affect the problem used by the shared helpers; the pseudo-inverse
-    itself is unweighted."""
+    """Options (`PinvOptions`): rcond (relative cut-off of numpy.linalg.pinv, on the
+    rank-deficient path). W and row_scaling only affect the problem used by the shared helpers;
+    the pseudo-inverse itself is unweighted."""
 
     name = "pinv"
+    Options = PinvOptions
     stat_keys = ("calls", "saturated_calls", "svd_calls")
 
-    def __init__(
-        self,
-        vehicle: Vehicle | None = None,
-        *,
-        rcond: float = 1e-10,
-        W=DEFAULT_W,
-        row_scaling: bool = True,
-    ):
-        if not 0 < rcond < 1:
-            raise ValueError(f"pinv allocator: rcond = {rcond!r} must be in (0, 1)")
-        self.rcond = float(rcond)
-        super().__init__(vehicle, W=W, row_scaling=row_scaling)
+    def __init__(self, vehicle: Vehicle | None = None, options: PinvOptions | None = None, **kw):
+        super().__init__(vehicle, options, **kw)
+        self.rcond = self.options.rcond
         v = self.vehicle
         self._B = np.array(v.B_nu_omega)
         self._u_min, self._u_max = np.array(v.u_min), np.array(v.u_max)

@@ -25,7 +25,7 @@ import math
 import numpy as np
 
 from hexftc.control.allocation.base import Allocator
-from hexftc.control.allocation.common import DEFAULT_W, as_floats
+from hexftc.control.config import WlsOptions
 from hexftc.model import jit
 from hexftc.model.vehicle import N_ROTORS, Vehicle
 
@@ -272,33 +272,18 @@ _ALLOCATE_COMPILED, _ALLOCATE_PURE = jit.kernel(_allocate)
 
 
 class WlsAllocator(Allocator):
-    """Options: gamma (primary weight), u_pref (6,) or None (hover), max_iter, W, row_scaling."""
+    """Options (`WlsOptions`): gamma (primary weight), u_pref (6,) or None (hover), max_iter, W,
+    row_scaling."""
 
     name = "wls"
+    Options = WlsOptions
     stat_keys = ("calls", "iterations", "max_iter_hits")
 
-    def __init__(
-        self,
-        vehicle: Vehicle | None = None,
-        *,
-        gamma: float = 1e6,
-        u_pref=None,
-        max_iter: int = 20,
-        W=DEFAULT_W,
-        row_scaling: bool = True,
-    ):
-        if not gamma > 0:
-            raise ValueError(f"wls allocator: gamma = {gamma!r} must be > 0")
-        if not (isinstance(max_iter, int) and max_iter >= 1):
-            raise ValueError(f"wls allocator: max_iter = {max_iter!r} must be an int >= 1")
-        super().__init__(vehicle, W=W, row_scaling=row_scaling)
-        self.gamma, self.max_iter = float(gamma), max_iter
-        if u_pref is None:
-            self.u_pref = list(self.u_neutral)
-        else:
-            self.u_pref = as_floats(u_pref, N_ROTORS, "u_pref")
-            if not all(0.0 <= x <= 1.0 for x in self.u_pref):
-                raise ValueError(f"wls allocator: u_pref = {u_pref!r} must lie in [0, 1]^6")
+    def __init__(self, vehicle: Vehicle | None = None, options: WlsOptions | None = None, **kw):
+        super().__init__(vehicle, options, **kw)
+        o = self.options
+        self.gamma, self.max_iter = o.gamma, o.max_iter
+        self.u_pref = list(self.u_neutral if o.u_pref is None else o.u_pref)
         self._tol = 1e-9 * self.gamma  # multiplier tolerance, in units of the scaled gradient
         compiled = jit.use_jit()
         self._kernel = _ALLOCATE_COMPILED if compiled else None
@@ -317,7 +302,7 @@ class WlsAllocator(Allocator):
             u_pref=self.u_pref,
             gamma=self.gamma,
             tol=self._tol,
-            max_iter=max_iter,
+            max_iter=self.max_iter,
             neumaier=1.0 if _NEUMAIER_SUM else 0.0,
         )
         self._u_view = None if type(b) is list else b[_L.u : _L.u + N_ROTORS]  # numpy: a view
