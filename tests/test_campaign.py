@@ -298,6 +298,22 @@ BAD_SPECS = [
         "random.effectiveness",
     ),
     ("[campaign]\nbase = BASE\n[random]\neffectiveness = [0.1]\n", "random.samples: missing"),
+    # a random range is checked against the axis' own bounds (the grid's, written once)
+    (
+        "[campaign]\nbase = BASE\n[random]\nsamples = 3\neffectiveness = {min = 0.2, max = 1.5}\n",
+        "random.effectiveness.max = 1.5: must be within 0..1",
+    ),
+    (
+        "[campaign]\nbase = BASE\n[random]\nsamples = 3\nmass_scale = {min = 0.1, max = 1}\n",
+        "random.mass_scale.min = 0.1: must be within 0.5..2",
+    ),
+    ("[campaign]\nbase = BASE\n[random]\nsamples = 3\nrotors = [[2, 2]]\n", "random.rotors[0]"),
+    ("[campaign]\nbase = BASE\nseeds = [1, 1]\n", "campaign.seeds = [1, 1]: duplicate value 1"),
+    (
+        "[campaign]\nbase = BASE\nduration_s = 20.0\n[grid]\nonset_s = 5.0\n"
+        "step_before_onset_s = 6.0\n",
+        "grid.step_before_onset_s = 6.0: is more than onset_s = 5 s",
+    ),
     ("[campaign\nbase = 1\n", "not valid TOML"),
 ]
 

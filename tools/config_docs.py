@@ -23,6 +23,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from hexftc.campaign import spec as campaign  # noqa: E402
 from hexftc.control import config as cc  # noqa: E402
 from hexftc.model.config import (  # noqa: E402
     json_schema,
@@ -55,6 +56,9 @@ TABLES = {
     "allocator-paper": (cc.PaperOptions, "docs/configuration.md"),
     "allocator-newton": (cc.NewtonOptions, "docs/configuration.md"),
     "allocator-pinv": (cc.PinvOptions, "docs/configuration.md"),
+    "campaign": (campaign.CampaignTable, "docs/campaigns.md"),
+    "grid": (campaign.GridTable, "docs/campaigns.md"),
+    "random": (campaign.RandomTable, "docs/campaigns.md"),
 }
 BLOCK = re.compile(r"(<!-- config-table: ([\w-]+) -->\n)(.*?)(<!-- /config-table -->)", re.DOTALL)
 
@@ -100,8 +104,18 @@ def _range(node: dict, root: dict) -> str:
             return "each " + parts[0][1]
         return "; ".join(f"{title or i}: {t or 'any'}" for i, (title, t) in enumerate(parts))
     if node.get("type") == "array" and "items" in node:
-        inner = range_text(schema_node(node["items"], root), unit=False)
-        return f"each {inner}" if inner else ""
+        items = schema_node(node["items"], root)
+        if "enum" in items:
+            inner = "one of " + ", ".join(f'"{v}"' for v in items["enum"])
+        else:
+            inner = _range(items, root)
+        return inner if not inner or inner.startswith("each ") else f"each {inner}"
+    if "anyOf" in node:  # e.g. a table {min, max} or a list: the bounds they share
+        texts = [_range(o, root) for o in node["anyOf"] if o.get("type") != "null"]
+        return "; ".join(dict.fromkeys(t.removeprefix("each ") for t in texts if t))
+    if node.get("type") == "object" and "properties" in node:  # {min, max}: their common range
+        texts = {range_text(schema_node(p, root), unit=False) for p in node["properties"].values()}
+        return texts.pop() if len(texts) == 1 else ""
     return range_text(node, unit=False)
 
 

@@ -1,4 +1,4 @@
-"""Campaign spec: a TOML file, validated by pydantic v2 models (self-contained here).
+"""Campaign spec: a TOML file, validated by schemas on the project's base (hexftc.model.config).
 
 ```toml
 [campaign]
@@ -25,22 +25,49 @@ effectiveness = {min = 0.0, max = 0.9}  # a table: uniform in [min, max]; a list
 ```
 
 Every mistake raises `SpecError` with one line naming the field path and its value
-(`grid.effectiveness[2] = 1.5: must be <= 1`). Reference: docs/campaigns.md.
+(`grid.effectiveness[2] = 1.5: must be within 0..1`), made by the schema base like every other
+configuration error. Each axis' item type holds its bounds once: the grid's lists and the
+random draws' ranges and lists are checked against it. The tables of docs/campaigns.md are
+generated from these schemas (tools/config_docs.py). What the schemas cannot know is checked
+against the base scenario after it is loaded (`_check_against_base`): the fault onsets against
+the flight's duration, and a base without faults.
 """
 
 from __future__ import annotations
 
-import math
 import tomllib
 from pathlib import Path
 from typing import Annotated, Any
 
-from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError
+from pydantic import (
+    AfterValidator,
+    BeforeValidator,
+    Field,
+    PlainValidator,
+    Strict,
+    ValidationError,
+    WithJsonSchema,
+    model_validator,
+)
+from pydantic_core import PydanticCustomError
 
-from hexftc.control.allocation import ALLOCATORS
-from hexftc.control.controller import ESTIMATOR_MODES
+from hexftc.control.config import DEFAULT_ALLOCATOR, AllocatorName, EstimatorMode
+from hexftc.model.config import (
+    ConfigError,
+    Flag,
+    Number,
+    Text,
+    adapter,
+    fail,
+    first_non_finite,
+    nest,
+    param,
+    path_text,
+    schema,
+    validate,
+)
+from hexftc.model.vehicle import N_ROTORS
 
-N_ROTORS = 6
 DEFAULT_ONSET_S = 8.0
 SURVIVAL_TAIL_S = 2.0  # onset_s must leave at least this much flight after the fault
 MAX_CASES = 200_000
@@ -62,13 +89,25 @@ CONTROLLER_AXES = ("allocator", "estimator", "nss")
 CONTINUOUS_AXES = tuple(a for a in SCENARIO_AXES if a != "rotors")
 
 
-class SpecError(ValueError):
+class SpecError(ConfigError):
     """A campaign spec is invalid; the message is one line naming the field and the value."""
 
 
-def _listify(v):
-    """A scalar is one value."""
-    return v if isinstance(v, list) else [v]
+# -- the values of one axis (each bound written once) --------------------------------------------
+def _bounded(lo: float, hi: float):
+    return Annotated[float, Strict(), Field(ge=lo, le=hi)]
+
+
+Effectiveness = _bounded(0.0, 1.0)
+Onset = _bounded(1.0, 3600.0)  # >= 1 s: the metrics use the second before the fault
+StepNorth = _bounded(-50.0, 50.0)
+StepLead = _bounded(0.0, 60.0)
+Wind = _bounded(0.0, 20.0)
+Turbulence = _bounded(0.0, 5.0)
+GpsScale = _bounded(0.0, 20.0)
+MassScale = _bounded(0.5, 2.0)
+Seed = Annotated[int, Strict(), Field(ge=0, lt=2**32)]
+Rotor = Annotated[int, Strict(), Field(ge=1, le=N_ROTORS)]
 
 
 def _rotor_set(v):
@@ -77,7 +116,7 @@ def _rotor_set(v):
         try:
             return [int(p) for p in v.split("+")]
         except ValueError:
-            raise ValueError(f"{v!r} is not a rotor set like '1+2'") from None
+            raise PydanticCustomError("config", f"{v!r} is not a rotor set like '1+2'") from None
     if isinstance(v, int) and not isinstance(v, bool):
         return [v]
     return v
@@ -87,140 +126,244 @@ def _rotor_sets(v):
     """`rotors`: 3 or "1+2" or [1, 2] is ONE set; [[1], [2]] or [1, "2+3"]... is a list of sets
     when any item is a list or string; a flat list of integers is one set."""
     if not isinstance(v, list):
-        return [_rotor_set(v)]
+        return [v]
     if v and all(isinstance(x, int) and not isinstance(x, bool) for x in v):
         return [v]
-    return [_rotor_set(x) for x in v]
+    return v
 
 
-def _unique(values: list, what: str) -> list:
-    seen = []
-    for x in values:
-        if x in seen:
-            raise ValueError(f"duplicate value {x!r} in {what}")
-        seen.append(x)
-    return values
-
-
-Rotor = Annotated[int, Field(ge=1, le=N_ROTORS)]
-
-
-def _check_set(s: list) -> list:
+def _one_set(s: list) -> list:
     if len(set(s)) != len(s):
-        raise ValueError("a rotor appears twice in the set")
+        raise PydanticCustomError("config", "a rotor appears twice in the set")
     return sorted(s)
 
 
 RotorSet = Annotated[
-    list[Rotor], Field(min_length=1, max_length=N_ROTORS), BeforeValidator(_rotor_set)
+    list[Rotor],
+    Field(min_length=1, max_length=N_ROTORS),
+    BeforeValidator(_rotor_set),
+    AfterValidator(_one_set),
 ]
 
 
-def _axis(item_type, normalise=_listify):
-    return Annotated[list[item_type], Field(min_length=1), BeforeValidator(normalise)]
+def _listify(v):
+    """A scalar is one value."""
+    return v if isinstance(v, list) else [v]
 
 
-Effectiveness = Annotated[float, Field(ge=0.0, le=1.0)]
-Onset = Annotated[float, Field(ge=1.0, le=3600.0)]  # >= 1 s: the metrics use the second before
-StepNorth = Annotated[float, Field(ge=-50.0, le=50.0)]
-StepLead = Annotated[float, Field(ge=0.0, le=60.0)]
-Wind = Annotated[float, Field(ge=0.0, le=20.0)]
-Turbulence = Annotated[float, Field(ge=0.0, le=5.0)]
-GpsScale = Annotated[float, Field(ge=0.0, le=20.0)]
-MassScale = Annotated[float, Field(ge=0.5, le=2.0)]
-Seed = Annotated[int, Field(ge=0, lt=2**32)]
+def _distinct(values: list) -> list:
+    seen = []
+    for x in values:
+        if x in seen:
+            raise PydanticCustomError("config", f"duplicate value {x!r}")
+        seen.append(x)
+    return values
 
 
-class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
-
-
-class CampaignTable(_Strict):
-    base: str
-    duration_s: Annotated[float, Field(gt=0.0, le=3600.0)] | None = None
-    seeds: _axis(Seed) | None = None
-    name: str | None = None
-    description: str = ""
-
-
-class GridTable(_Strict):
-    rotors: _axis(RotorSet, _rotor_sets) = [[r] for r in range(1, N_ROTORS + 1)]
-    effectiveness: _axis(Effectiveness) = [0.0]
-    onset_s: _axis(Onset) = [DEFAULT_ONSET_S]
-    step_north_m: _axis(StepNorth) = [0.0]
-    step_before_onset_s: _axis(StepLead) = [0.0]
-    wind_m_s: _axis(Wind) | None = None  # None: the base's wind
-    turbulence_m_s: _axis(Turbulence) | None = None  # None: the base's
-    gps_noise_scale: _axis(GpsScale) = [1.0]
-    mass_scale: _axis(MassScale) = [1.0]
-    allocator: _axis(str) | None = None  # None: the base's [controller] (default wls)
-    estimator: _axis(str) = ["adaptive"]
-    nss: _axis(bool) | None = None  # None: the base's [controller] (default true)
-
-
-class Range(_Strict):
-    min: float
-    max: float
-
-
-def _range_or_list(v):
-    return v if isinstance(v, dict | list) else [v]
-
-
-def _random_axis(item_type):
+def _axis(item, normalise=_listify):
+    """A [grid] axis: a list of distinct values (a scalar is one value)."""
     return Annotated[
-        Range | Annotated[list[item_type], Field(min_length=1)], BeforeValidator(_range_or_list)
+        list[item], Field(min_length=1), BeforeValidator(normalise), AfterValidator(_distinct)
     ]
 
 
-class RandomTable(_Strict):
-    samples: Annotated[int, Field(ge=1, le=MAX_CASES)]
-    seed: Seed = 0
-    rotors: Annotated[list[RotorSet], Field(min_length=1), BeforeValidator(_rotor_sets)] | None = (
-        None
+@schema(SpecError)
+class Range:
+    """A uniform draw in [min, max] (random axes)."""
+
+    min: Number = param(description="lower end")
+    max: Number = param(description="upper end, >= min")
+
+    @model_validator(mode="after")
+    def _ordered(self):
+        if not self.min <= self.max:
+            fail((), {"min": self.min, "max": self.max}, "needs min <= max")
+        return self
+
+
+def _random_axis(item, name: str):
+    """A [random] axis: a table {min, max} (uniform in it, both within the item's bounds) or a
+    list of values to choose from (a scalar is one value)."""
+    bounded = {"__annotations__": {"min": item, "max": item}}
+    bounded.update(min=param(description="lower end"), max=param(description="upper end"))
+    rng = schema(SpecError)(type(name, (Range,), bounded))
+    choices = Annotated[list[item], Field(min_length=1)]
+
+    def check(v):
+        kind = rng if isinstance(v, dict) else choices
+        try:
+            return adapter(kind).validate_python(v if isinstance(v, dict | list) else [v])
+        except ValidationError as exc:
+            nest(exc, kind, ())
+
+    shown = {"anyOf": [adapter(rng).json_schema(), adapter(choices).json_schema()]}
+    return Annotated[Any, PlainValidator(check), WithJsonSchema(shown)]
+
+
+# -- the tables --------------------------------------------------------------------------------
+@schema(SpecError, "campaign")
+class CampaignTable:
+    """`[campaign]`: the base scenario and the flights' duration and seeds."""
+
+    base: Text = param(
+        description="every case starts from this scenario file (relative to the spec); it "
+        "must not have faults"
     )
-    effectiveness: _random_axis(Effectiveness) | None = None
-    onset_s: _random_axis(Onset) | None = None
-    step_north_m: _random_axis(StepNorth) | None = None
-    step_before_onset_s: _random_axis(StepLead) | None = None
-    wind_m_s: _random_axis(Wind) | None = None
-    turbulence_m_s: _random_axis(Turbulence) | None = None
-    gps_noise_scale: _random_axis(GpsScale) | None = None
-    mass_scale: _random_axis(MassScale) | None = None
+    duration_s: Annotated[float, Strict(), Field(gt=0.0, le=3600.0)] | None = param(
+        None, "length of every flight", unit="s", shown_default="the base's"
+    )
+    seeds: _axis(Seed) | None = param(
+        None, "every case is flown with each seed", shown_default="[the base's seed]"
+    )
+    name: Text | None = param(None, "the report's title", shown_default="the file's stem")
+    description: Text = param("", "free text")
 
 
-class SpecModel(_Strict):
-    campaign: CampaignTable
-    grid: GridTable = GridTable()
-    random: RandomTable | None = None
+@schema(SpecError, "grid")
+class GridTable:
+    """`[grid]`: the cases are the full factorial of these axes, times the seeds."""
+
+    rotors: _axis(RotorSet, _rotor_sets) = param(
+        default_factory=lambda: [[r] for r in range(1, N_ROTORS + 1)],
+        description="rotor sets failing together (1..6, paper numbering): [[1], [2, 5]]; one "
+        'set: 3, [1, 4] or "1+4" (a flat list of integers is ONE set)',
+        shown_default="the six single rotors",
+    )
+    effectiveness: _axis(Effectiveness) = param(
+        [0.0], "their effectiveness from the onset on (lambda_i: 0 failed, 1 healthy)"
+    )
+    onset_s: _axis(Onset) = param(
+        [DEFAULT_ONSET_S],
+        "fault time, <= duration_s - 2 s (the metrics use the second before it and need 2 s "
+        "after it)",
+        unit="s",
+    )
+    step_north_m: _axis(StepNorth) = param(
+        [0.0],
+        "position step: from the step time on, every commanded position of the base moves "
+        "this far north (0: hover)",
+        unit="m",
+    )
+    step_before_onset_s: _axis(StepLead) = param(
+        [0.0],
+        "the step is commanded this long before the fault, <= onset_s (0: at the fault; > 0: "
+        "the fault hits during the step)",
+        unit="s",
+    )
+    wind_m_s: _axis(Wind) | None = param(
+        None,
+        "horizontal mean wind of this speed towards a direction drawn from the seed alone "
+        "(every case of a seed meets the same wind)",
+        unit="m/s",
+        shown_default="the base's wind",
+    )
+    turbulence_m_s: _axis(Turbulence) | None = param(
+        None, "Dryden turbulence intensity", unit="m/s", shown_default="the base's"
+    )
+    gps_noise_scale: _axis(GpsScale) = param(
+        [1.0], "factor on every GPS noise sigma of the base (white, Gauss-Markov, velocity)"
+    )
+    mass_scale: _axis(MassScale) = param(
+        [1.0],
+        "factor on the vehicle's mass and inertia (a heavier build of the same frame; same rotors)",
+    )
+    allocator: _axis(AllocatorName) | None = param(
+        None,
+        "control allocation (docs/allocation.md)",
+        shown_default=f"the base's [controller] ({DEFAULT_ALLOCATOR})",
+    )
+    estimator: _axis(EstimatorMode) = param(
+        ["adaptive"], "what drives the allocation (Estimators, below)"
+    )
+    nss: _axis(Flag) | None = param(
+        None, "null-space shaping (21)-(23)", shown_default="the base's (true)"
+    )
 
 
-# Bounds per axis, for the ranges of [random] (the lists are checked by their item types).
-_BOUNDS = {
-    "effectiveness": (0.0, 1.0),
-    "onset_s": (1.0, 3600.0),
-    "step_north_m": (-50.0, 50.0),
-    "step_before_onset_s": (0.0, 60.0),
-    "wind_m_s": (0.0, 20.0),
-    "turbulence_m_s": (0.0, 5.0),
-    "gps_noise_scale": (0.0, 20.0),
-    "mass_scale": (0.5, 2.0),
-}
+@schema(SpecError, "random")
+class RandomTable:
+    """`[random]`: random draws of the scenario axes, flown in addition to the grid."""
+
+    samples: Annotated[int, Strict(), Field(ge=1, le=MAX_CASES)] = param(
+        description="number of draws of the scenario axes"
+    )
+    seed: Seed = param(0, "draw seed: the same spec draws the same samples")
+    rotors: Annotated[list[RotorSet], Field(min_length=1), BeforeValidator(_rotor_sets)] | None = (
+        param(None, "rotor sets to choose from", shown_default="the grid's")
+    )
+    effectiveness: _random_axis(Effectiveness, "EffectivenessRange") | None = param(
+        None,
+        "a table {min, max}: uniform in it; a list: one of its values",
+        shown_default="the grid's",
+    )
+    onset_s: _random_axis(Onset, "OnsetRange") | None = param(
+        None, "as effectiveness", unit="s", shown_default="the grid's"
+    )
+    step_north_m: _random_axis(StepNorth, "StepNorthRange") | None = param(
+        None, "as effectiveness", unit="m", shown_default="the grid's"
+    )
+    step_before_onset_s: _random_axis(StepLead, "StepLeadRange") | None = param(
+        None, "as effectiveness", unit="s", shown_default="the grid's"
+    )
+    wind_m_s: _random_axis(Wind, "WindRange") | None = param(
+        None, "as effectiveness", unit="m/s", shown_default="the grid's"
+    )
+    turbulence_m_s: _random_axis(Turbulence, "TurbulenceRange") | None = param(
+        None, "as effectiveness", unit="m/s", shown_default="the grid's"
+    )
+    gps_noise_scale: _random_axis(GpsScale, "GpsScaleRange") | None = param(
+        None, "as effectiveness", shown_default="the grid's"
+    )
+    mass_scale: _random_axis(MassScale, "MassScaleRange") | None = param(
+        None, "as effectiveness", shown_default="the grid's"
+    )
+
+
+def _extreme(values, pick):
+    """min / max of a random axis' possible draws (a Range's end or a list's extreme)."""
+    if isinstance(values, Range):
+        return values.min if pick is min else values.max
+    return pick(values)
+
+
+@schema(SpecError)
+class SpecModel:
+    """A campaign spec file: `[campaign]`, `[grid]`, `[random]`."""
+
+    campaign: CampaignTable = param(description="the base scenario, duration and seeds")
+    grid: GridTable = param(default_factory=GridTable, description="the grid's axes")
+    random: RandomTable | None = param(None, "random draws in addition to the grid")
+
+    @model_validator(mode="after")
+    def _step_after_start(self):
+        """The step is commanded at onset - lead >= 0 for every combination."""
+        g, r = self.grid, self.random
+        leads, onsets = list(g.step_before_onset_s), list(g.onset_s)
+        if r is not None and r.step_before_onset_s is not None:
+            leads.append(_extreme(r.step_before_onset_s, max))
+        if r is not None and r.onset_s is not None:
+            onsets.append(_extreme(r.onset_s, min))
+        if max(leads) > min(onsets):
+            fail(
+                ("grid", "step_before_onset_s"),
+                max(leads),
+                f"is more than onset_s = {min(onsets):g} s",
+            )
+        return self
 
 
 class Spec:
-    """A validated campaign spec: `model` (the pydantic tables), the base scenario path and its
-    parsed `base` scenario, `duration_s`, `seeds`, and `present` (the axes the file names)."""
+    """A validated campaign spec: `model` (the tables), the base scenario path and its parsed
+    `base` scenario, `duration_s`, `seeds`, and `present` (the axes the file names)."""
 
-    def __init__(self, model: SpecModel, path: Path, base, text: str) -> None:
+    def __init__(self, model: SpecModel, path: Path, base, text: str, data: dict) -> None:
         self.model, self.path, self.base, self.text = model, path, base, text
         c = model.campaign
         self.base_path = (path.parent / c.base).resolve()
         self.name = c.name or path.stem
         self.duration_s = float(c.duration_s if c.duration_s is not None else base.duration_s)
         self.seeds = list(c.seeds) if c.seeds is not None else [int(base.seed)]
-        grid = model.grid.model_dump(exclude_unset=True)
-        rnd = model.random.model_dump(exclude_unset=True) if model.random else {}
+        grid, rnd = data.get("grid", {}), data.get("random", {})
         self.present = set(grid) | (set(rnd) - {"samples", "seed"})
 
     @property
@@ -232,149 +375,44 @@ class Spec:
         return self.model.random
 
 
-def _path(loc) -> str:
-    out = ""
-    for part in loc:
-        if isinstance(part, int):
-            out += f"[{part}]"
-        elif part in ("list[int]", "Range") or "[" in str(part) or "function-" in str(part):
-            continue  # pydantic's union-branch names are not part of the field path
-        else:
-            out += f".{part}" if out else str(part)
-    return out
-
-
-def _known(loc) -> str:
-    model = SpecModel
-    for part in loc[:-1]:
-        field = model.model_fields.get(part) if isinstance(part, str) else None
-        ann = getattr(field, "annotation", None)
-        ann = next((a for a in getattr(ann, "__args__", ()) if isinstance(a, type)), ann)
-        if not (isinstance(ann, type) and issubclass(ann, BaseModel)):
-            return ""
-        model = ann
-    return ", ".join(model.model_fields)
-
-
-def _message(err: dict) -> str:
-    kind, msg = err["type"], err["msg"]
-    if kind == "extra_forbidden":
-        known = _known(err["loc"])
-        return f"unknown key (known: {known})" if known else "unknown key"
-    if kind == "missing":
-        return "missing (required)"
-    for prefix in ("Value error, ", "Assertion failed, "):
-        if msg.startswith(prefix):
-            msg = msg[len(prefix) :]
-    return {
-        "Input should be a valid number": "must be a number",
-        "Input should be a valid integer": "must be an integer",
-        "Input should be a valid boolean": "must be true or false",
-        "Input should be a valid string": "must be a string",
-        "Input should be a valid list": "must be a list",
-        "Input should be a finite number": "must be finite",
-    }.get(msg, msg.replace("Input should be ", "must be "))
-
-
-def _first_error(exc: ValidationError) -> str:
-    errs = exc.errors()
-    # Union branches give one error per branch: prefer the deepest location (the real item).
-    err = max(errs, key=lambda e: len([p for p in e["loc"] if _path([p])]))
-    path = _path(err["loc"]) or "spec"
-    if err["type"] == "missing":
-        return f"{path}: {_message(err)}"
-    return f"{path} = {err['input']!r}: {_message(err)}"
-
-
-def _fail(path: str, value, why: str):
-    raise SpecError(f"{path} = {value!r}: {why}")
-
-
-def _check(model: SpecModel, duration_s: float, base) -> None:
-    """Checks across fields and against the base scenario (pydantic checked each value)."""
-    g, r = model.grid, model.random
-    for i, s in enumerate(g.rotors):
-        if len(set(s)) != len(s):
-            _fail(f"grid.rotors[{i}]", list(s), "a rotor appears twice in the set")
-    for name in SCENARIO_AXES + CONTROLLER_AXES:
-        values = getattr(g, name)
-        if values is None:
-            continue
-        if name == "rotors":
-            values = [_check_set(list(s)) for s in values]
-        try:
-            _unique(values, f"grid.{name}")
-        except ValueError as exc:
-            raise SpecError(f"grid.{name} = {getattr(g, name)!r}: {exc}") from None
-    if model.campaign.seeds is not None:
-        try:
-            _unique(list(model.campaign.seeds), "campaign.seeds")
-        except ValueError as exc:
-            raise SpecError(f"campaign.seeds = {model.campaign.seeds!r}: {exc}") from None
-    for i, a in enumerate(g.allocator or []):
-        if a not in ALLOCATORS:
-            _fail(f"grid.allocator[{i}]", a, f"unknown (known: {', '.join(ALLOCATORS)})")
-    for i, e in enumerate(g.estimator):
-        if e not in ESTIMATOR_MODES:
-            _fail(f"grid.estimator[{i}]", e, f"unknown (known: {', '.join(ESTIMATOR_MODES)})")
+def _check_against_base(model: SpecModel, data: dict, duration_s: float, base) -> None:
+    """What the schemas cannot know: the onsets against the flight's duration (the base's when
+    the spec gives none), and a base without faults."""
     latest = duration_s - SURVIVAL_TAIL_S
-    for i, t in enumerate(g.onset_s):
-        where = f"grid.onset_s[{i}]" if "onset_s" in g.model_fields_set else "grid.onset_s"
+    given = "onset_s" in data.get("grid", {})
+    for i, t in enumerate(model.grid.onset_s):
         if t > latest:
-            _fail(
-                where,
-                t,
-                f"must be <= duration_s - {SURVIVAL_TAIL_S:g} s = {latest:g} s"
-                + ("" if "onset_s" in g.model_fields_set else " (the default; set grid.onset_s)"),
+            raise SpecError(
+                f"grid.onset_s{f'[{i}]' if given else ''} = {t!r}: must be <= duration_s - "
+                f"{SURVIVAL_TAIL_S:g} s = {latest:g} s"
+                + ("" if given else " (the default; set grid.onset_s)")
             )
-    if r is not None:
-        for name in SCENARIO_AXES:
-            v = getattr(r, name)
-            if isinstance(v, Range):
-                lo, hi = _BOUNDS[name]
-                if not v.min <= v.max:
-                    _fail(f"random.{name}", v.model_dump(), "needs min <= max")
-                if v.min < lo or v.max > hi:
-                    _fail(f"random.{name}", v.model_dump(), f"must be within [{lo:g}, {hi:g}]")
-            if name == "onset_s" and v is not None:
-                top = v.max if isinstance(v, Range) else max(v)
-                if top > latest:
-                    _fail("random.onset_s", top, f"must be <= duration_s - 2 s = {latest:g} s")
-            if name == "rotors" and v is not None:
-                for i, s in enumerate(v):
-                    if len(set(s)) != len(s):
-                        _fail(f"random.rotors[{i}]", list(s), "a rotor appears twice in the set")
-    # The step must happen at t >= 0.
-    leads = list(g.step_before_onset_s)
-    if r is not None and r.step_before_onset_s is not None:
-        v = r.step_before_onset_s
-        leads.append(v.max if isinstance(v, Range) else max(v))
-    onsets = list(g.onset_s)
-    if r is not None and r.onset_s is not None:
-        v = r.onset_s
-        onsets.append(v.min if isinstance(v, Range) else min(v))
-    if max(leads) > min(onsets):
-        _fail("grid.step_before_onset_s", max(leads), f"is more than onset_s = {min(onsets):g} s")
+    r = model.random
+    if r is not None and r.onset_s is not None and _extreme(r.onset_s, max) > latest:
+        top = _extreme(r.onset_s, max)
+        raise SpecError(
+            f"random.onset_s = {top!r}: must be <= duration_s - {SURVIVAL_TAIL_S:g} s = "
+            f"{latest:g} s"
+        )
     if base.faults:
-        _fail("campaign.base", model.campaign.base, "has faults; a campaign adds its own")
+        raise SpecError(
+            f"campaign.base = {model.campaign.base!r}: has faults; a campaign adds its own"
+        )
 
 
 def parse_spec(data: dict, path: Path, text: str = "") -> Spec:
     """A validated Spec from the TOML dict of the file at `path` (for relative paths)."""
     from hexftc.scenario import ScenarioError, load_scenario
 
-    try:
-        model = SpecModel.model_validate(data)
-    except ValidationError as exc:
-        raise SpecError(_first_error(exc)) from None
+    model = validate(SpecModel, data)
     base_path = (path.parent / model.campaign.base).resolve()
     try:
         base = load_scenario(base_path)
     except ScenarioError as exc:
         raise SpecError(f"campaign.base = {model.campaign.base!r}: {exc}") from None
     duration = model.campaign.duration_s or base.duration_s
-    _check(model, duration, base)
-    spec = Spec(model, path, base, text)
+    _check_against_base(model, data, duration, base)
+    spec = Spec(model, path, base, text, data)
     n = count_cases(spec)
     if n > MAX_CASES:
         raise SpecError(f"spec: {n} cases: more than {MAX_CASES}")
@@ -406,19 +444,10 @@ def load_spec(path) -> Spec:
         raise SpecError(f"{p}: not valid TOML: {exc}") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise SpecError(f"{p}: cannot read: {getattr(exc, 'strerror', None) or exc}") from None
-    _no_nan(data, "")
     try:
+        hit = first_non_finite(data)  # named as written (a scalar axis is not yet a list)
+        if hit is not None:
+            raise SpecError(f"{path_text(hit[0])} = {hit[1]!r}: must be finite")
         return parse_spec(data, p.resolve(), text)
     except SpecError as exc:
         raise SpecError(f"{p}: {exc}") from None
-
-
-def _no_nan(value: Any, path: str) -> None:
-    if isinstance(value, float) and not math.isfinite(value):
-        raise SpecError(f"{path} = {value!r}: must be finite")
-    if isinstance(value, dict):
-        for k, v in value.items():
-            _no_nan(v, f"{path}.{k}" if path else k)
-    elif isinstance(value, list):
-        for i, v in enumerate(value):
-            _no_nan(v, f"{path}[{i}]")

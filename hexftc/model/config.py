@@ -334,12 +334,16 @@ def type_text(node: dict, root: dict, long: bool = False) -> str:
         items = schema_node(node.get("items", {}), root)
         if items.get("type") == "object" or "properties" in items:
             return "an array of tables" if long else "array of tables"
+        if items.get("type") == "array" and not long:  # a list of lists: [[integers]]
+            return f"[{type_text(items, root)}]"
         kind = _SCALAR.get(items.get("type"), "value")
-        return f"a list of {kind}s" if long else f"[{kind}s]"
+        plural = kind if kind == "true/false" else f"{kind}s"
+        return f"a list of {plural}" if long else f"[{plural}]"
     if t == "object":
         return "a table" if long else "table"
-    if "anyOf" in node:
-        return " or ".join(type_text(o, root, long) for o in node["anyOf"])
+    if "anyOf" in node:  # null (absent) is the default column's business
+        options = [o for o in node["anyOf"] if o.get("type") != "null"]
+        return " or ".join(type_text(o, root, long) for o in options)
     if "enum" in node or "const" in node:
         vals = node.get("enum", [node.get("const")])
         return "one of " + ", ".join(f'"{v}"' for v in vals)
