@@ -2,7 +2,8 @@
 
 MAVProxy detects the vehicle and both components, injects `long INJECT_FAILURE 101 1 3`
 (motor 3 off), restores it, sets SIM_MOT2_EFF = 0.5; the plant applies each, and the companion's
-lam_hat follows (seen in the merged trace and in MAVProxy's own tlog).
+lam_hat follows (seen in the merged trace and in MAVProxy's own tlog). With its `ftp` module,
+`param fetch` downloads the parameters by MAVLink FTP (@PARAM/param.pck) in well under 2 s.
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import queue
+import re
 import shutil
 import signal
 import subprocess
@@ -25,36 +27,51 @@ from hexftc.link import transport
 
 ROOT = Path(__file__).resolve().parent.parent
 MAVPROXY = Path(sys.executable).parent / "mavproxy.py"
+needs_mavproxy = pytest.mark.skipif(
+    not MAVPROXY.exists() and not shutil.which("mavproxy.py"), reason="MAVProxy not installed"
+)
+pytestmark = [pytest.mark.pair, pytest.mark.realtime]
 
 
 class Console:
     """MAVProxy's stdout as a queue of lines; `wait_for(text)` blocks until it appears."""
 
     def __init__(self, proc):
-        self.proc, self.lines, self.q = proc, [], queue.Queue()
+        self.proc, self.lines, self.times, self.q = proc, [], [], queue.Queue()
         threading.Thread(target=self._read, daemon=True).start()
 
     def _read(self):
         for line in self.proc.stdout:
-            self.q.put(line)
+            self.q.put((time.monotonic(), line))  # when MAVProxy printed it
 
-    def wait_for(self, text: str, timeout_s: float, also: str = "") -> bool:
+    def _take(self, timeout_s: float) -> None:
+        try:
+            t, line = self.q.get(timeout=timeout_s)
+        except queue.Empty:
+            return
+        self.times.append(t)
+        self.lines.append(line)
+
+    def wait_for(self, text: str, timeout_s: float, also: str = "", after: float = -1.0) -> bool:
+        """A line printed after monotonic time `after` holds `text` (and `also` after it)."""
+        return self.first(text, timeout_s, also, after) is not None
+
+    def first(self, text: str, timeout_s: float, also: str = "", after: float = -1.0):
+        """(monotonic time, line) of the first such line, or None after timeout_s."""
         t_end = time.time() + timeout_s
-        while time.time() < t_end:
-            if any(text in x and also in x.split(text, 1)[1] for x in self.lines):
-                return True
-            try:
-                self.lines.append(self.q.get(timeout=0.2))
-            except queue.Empty:
-                pass
-        return False
+        while True:
+            for t, x in zip(self.times, self.lines, strict=True):
+                if t >= after and text in x and also in x.split(text, 1)[1]:
+                    return t, x
+            if time.time() >= t_end:
+                return None
+            self._take(0.2)
 
     def send(self, cmd: str) -> None:
         self.proc.stdin.write(cmd + "\n")
         self.proc.stdin.flush()
 
 
-@pytest.mark.skipif(not MAVPROXY.exists() and not shutil.which("mavproxy.py"), reason="MAVProxy")
 def _mavproxy(tmp_path, gcs_port: int, env: dict, modules: str) -> subprocess.Popen:
     """MAVProxy listening on the ground-station port, fed commands on stdin (interactive mode:
     --non-interactive / --daemon ignore stdin)."""
@@ -66,6 +83,7 @@ def _mavproxy(tmp_path, gcs_port: int, env: dict, modules: str) -> subprocess.Po
     )  # fmt: skip
 
 
+@needs_mavproxy
 def test_mavproxy_detects_injects_and_sets_params(tmp_path):
     base = transport.free_port_base()
     gcs_port = transport.free_port_base(n=1)
@@ -159,7 +177,7 @@ position_ned_m = [5.0, 0.0, 0.0]
 """
 
 
-@pytest.mark.skipif(not MAVPROXY.exists() and not shutil.which("mavproxy.py"), reason="MAVProxy")
+@needs_mavproxy
 def test_mavproxy_wp_list_mode_arm_takeoff_land(tmp_path):
     """`wp list` downloads the scenario's mission; `mode LOITER` (MAVProxy's ArduCopter names
     for a generic hexarotor: docs/mavlink.md), `arm throttle`, `takeoff 4`, `mode LAND`."""
@@ -214,3 +232,64 @@ def test_mavproxy_wp_list_mode_arm_takeoff_land(tmp_path):
     s = json.loads((out / "summary.json").read_text())
     cmds = [e["detail"] for e in s["event_log"] if e["kind"] == "command"]
     assert any("ARM_DISARM" in c for c in cmds) and any("NAV_TAKEOFF" in c for c in cmds), cmds
+
+
+@needs_mavproxy
+def test_mavproxy_param_fetch_by_ftp_within_2_s_then_param_set(tmp_path):
+    """MAVProxy with its `ftp` module (loaded by default) fetches the parameters by MAVLink FTP
+    (@PARAM/param.pck?withdefaults=1) from the flying real-time pair: `param fetch` is answered
+    within 2 s, no FTP timeout, and `param set SIM_MOT2_EFF 0.5` right after it is applied."""
+    base = transport.free_port_base()
+    gcs_port = transport.free_port_base(n=1)
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
+    out = tmp_path / "run"
+    launch = subprocess.Popen(
+        [sys.executable, "-m", "hexftc.link.launch", str(ROOT / "sitl/scenarios/hover.toml"),
+         "--realtime", "--duration", "10", "--no-figures", "--out", str(out), "--port-base",
+         str(base), "--gcs", f"udp:127.0.0.1:{gcs_port}"],
+        env=env, stdout=subprocess.DEVNULL, stderr=(tmp_path / "launch.err").open("w"),
+    )  # fmt: skip
+    mp = _mavproxy(tmp_path, gcs_port, env, "link,param,cmdlong,ftp")
+    con = Console(mp)
+    try:
+        assert con.wait_for("Detected vehicle 1:1 ", 90), con.lines[-20:]
+        assert con.wait_for("plant: start", 60), (tmp_path / "launch.err").read_text()[-3000:]
+        time.sleep(1.0)  # flying in real time (MAVProxy's own first download is done by now)
+        t_req = time.monotonic()
+        con.send("param fetch")
+        got = con.first("parameters (ftp)", 10, after=t_req)
+        assert got is not None, "".join(con.lines[-30:])
+        fetch_s = got[0] - t_req
+        n = int(re.search(r"Received (\d+) parameters \(ftp\)", got[1]).group(1))
+        con.send("param set SIM_MOT2_EFF 0.5")
+        t_set = time.monotonic()
+        applied = con.first("rotor 2 effectiveness 0.500", 10, after=t_set)
+        assert applied is not None, "".join(con.lines[-30:])
+        print(f"param fetch (ftp): {n} parameters {fetch_s * 1e3:.0f} ms after the request; "
+              f"param set applied {(applied[0] - t_set) * 1e3:.0f} ms after it")  # fmt: skip
+        launch.wait(timeout=120)
+        assert launch.returncode == 0, (tmp_path / "launch.err").read_text()[-3000:]
+    finally:
+        if launch.poll() is None:
+            launch.terminate()
+            launch.wait(30)
+        try:
+            con.send("exit")
+            mp.stdin.close()
+            mp.wait(10)
+        except (OSError, subprocess.TimeoutExpired):
+            mp.kill()
+            mp.wait()
+    con.wait_for("\0never", 0.5)  # take the last lines
+    text = "".join(con.lines)
+    assert fetch_s <= 2.0
+    assert n >= 15 and "Requested parameter list (ftp)" in text
+    assert "timed out" not in text and "Unable to find parameter" not in text, text[-3000:]
+    s = json.loads((out / "summary.json").read_text())
+    ev = [e for e in s["events"] if e.get("source") == "gcs" and e.get("rotor") == 2]
+    assert ev and ev[0]["effectiveness"] == 0.5, s["events"]
+    with np.load(out / "trace.npz") as z:
+        assert z["lambda_true"][-1, 1] == 0.5
+    assert s["link"]["plant"]["ftp"]["errors"] == 0
+    assert s["link"]["plant"]["ftp"]["naks"].get("file_not_found", 0) == 0

@@ -6,6 +6,7 @@
                RTL, reposition, home, intervals, failure injection, ...);
 - `params`     the plant's PARAM protocol (SIM_*, MIS_*, ...);
 - `mission`    the MAVLink mission protocol (upload, download, clear, set current);
+- `ftp`        MAVLink FTP: `@PARAM/param.pck` (ArduPilot's packed parameters), NAKs for the rest;
 - `navigator`  arming, modes, takeoff / land / RTL / mission legs: the target it sends to the
                companion (the only controller);
 - `modes`      the standard mode microservice and the PX4 custom-mode encoding;

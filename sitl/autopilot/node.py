@@ -42,6 +42,7 @@ from sitl.autopilot import mission as mission_protocol
 from sitl.autopilot import modes
 from sitl.autopilot.commands import Commands
 from sitl.autopilot.failsafe import Failsafe
+from sitl.autopilot.ftp import PlantFtp
 from sitl.autopilot.navigator import MissionItem, Navigator
 from sitl.autopilot.params import PlantParams
 from sitl.autopilot.telemetry import Telemetry
@@ -58,7 +59,8 @@ ZERO_U = (0.0,) * wire.N_MOTORS  # disarmed / landed: motors at idle, whatever t
 # (an INJECT_FAILURE or SIM_MOTn_EFF must never reach the controller).
 LOCAL_TYPES = frozenset(
     {"PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET", "COMMAND_LONG", "COMMAND_INT",
-     "SET_MODE", "PING", "SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT"}
+     "SET_MODE", "PING", "SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT",
+     "FILE_TRANSFER_PROTOCOL"}
     | mission_protocol.MESSAGES
 )  # fmt: skip
 
@@ -158,6 +160,7 @@ class PlantNode:
             self.navigator.set_mission(items)
         self.mission_start_s = getattr(sc, "mission_start_s", None)
         self.params = PlantParams(self)
+        self.ftp = PlantFtp(self)  # MAVLink FTP: @PARAM/param.pck, NAKs for the rest
         self.command_handler = Commands(self)
         self.telemetry = Telemetry(self)
         vehicle = getattr(self.plant, "vehicle", None)  # None: a stand-in plant, report only
@@ -365,6 +368,8 @@ class PlantNode:
             self.params.handle(msg)
         elif t in ("COMMAND_LONG", "COMMAND_INT"):
             self.command_handler.handle(msg)
+        elif t == "FILE_TRANSFER_PROTOCOL":
+            self.ftp.handle(msg)
         elif t in mission_protocol.MESSAGES:
             self.send_gcs([self.pack(m) for m in self.mission.handle(msg, time.monotonic())])
         elif t == "SET_MODE":
@@ -719,6 +724,7 @@ class PlantNode:
             # the plant's events and the sensor-fault windows (scenario and ground station)
             "events": [*self.events, *getattr(self.sensors, "events", ())],
             "mission_protocol": dict(self.mission.counts),
+            "ftp": self.ftp.counts,
             "final_state": {
                 "armed": self.navigator.armed,
                 "mode": self.navigator.mode.name,

@@ -26,6 +26,7 @@ CAPABILITIES = (
     | m2.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
     | m2.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
     | m2.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+    | m2.MAV_PROTOCOL_CAPABILITY_FTP  # sitl/autopilot/ftp.py
 )
 # Default intervals of the streamed messages, simulation time, us (-1: off until requested).
 DEFAULT_INTERVAL_US = {
