@@ -21,7 +21,13 @@ from hexftc.link import runstats, transport, wire
 from hexftc.link.runstats import IntervalStats, RunningStats
 from hexftc.outputs import files
 from hexftc.outputs import trace as trace_mod
-from hexftc.outputs.trace import TraceRecorder, controller_row, load_trace, plant_row
+from hexftc.outputs.trace import (
+    TraceRecorder,
+    controller_row,
+    load_trace,
+    plant_row,
+    row_sources,
+)
 from sitl.build import build_plant
 from sitl.scenario import load_scenario
 
@@ -135,8 +141,9 @@ def test_recorder_ticks_convert_one_key_at_a_time_and_write_by_sim_time(rows, tm
 
 
 def test_merge_files_equals_merge_by_time_reading_blocks(rows, tmp_path, monkeypatch):
-    """The launcher's merge reads only the joined rows, block by block (block of 64 rows
-    here, so every boundary case occurs), and gives merge_by_time's dict bit for bit."""
+    """The launcher's merge reads the parts block by block (block of 64 rows here, so every
+    boundary case occurs) and gives merge_by_time's dict bit for bit: an outer join, every
+    row of either side, the other side's columns NaN where it wrote none."""
     monkeypatch.setattr(trace_mod, "READ_BLOCK_ROWS", 64)
     rp, rc = rows
     keep_c = [r for k, r in enumerate(rc) if k % 7 != 3 and k < 650]  # lost and late rows
@@ -150,7 +157,22 @@ def test_merge_files_equals_merge_by_time_reading_blocks(rows, tmp_path, monkeyp
     want = trace_mod.merge_by_time(load_trace(tmp_path / "p.npy"), load_trace(tmp_path / "c.npy"))
     got = trace_mod.merge_files(tmp_path / "p.npy", tmp_path / "c.npy")
     _assert_same(got, want)
-    assert len(got["t_s"]) == sum(1 for k in range(5, 650) if k % 7 != 3)
+    # plant rows 5..699, controller rows k < 650 with k % 7 != 3: all but k = 3 (in neither)
+    ks = [k for k in range(700) if k != 3]
+    assert len(got["t_s"]) == len(ks)
+    np.testing.assert_allclose(got["t_s"], np.array(ks) * 0.003, atol=1e-12)
+    has_p, has_c = trace_mod.row_sources(got)
+    np.testing.assert_array_equal(has_p, [k >= 5 for k in ks])
+    np.testing.assert_array_equal(has_c, [k < 650 and k % 7 != 3 for k in ks])
+    for k in ("pos_true_ned_m", "lambda_true", "u_bar_applied"):  # plant columns
+        assert np.all(np.isnan(got[k][~has_p])) and np.all(np.isfinite(got[k][has_p])), k
+    for k in ("lam_hat", "nu_d", "u_bar_cmd"):  # controller columns
+        assert np.all(np.isnan(got[k][~has_c])) and np.all(np.isfinite(got[k][has_c])), k
+    i = ks.index(100)  # a row of both: each side's own values
+    np.testing.assert_array_equal(got["lam_hat"][i], rc[100]["lam_hat"])
+    np.testing.assert_array_equal(got["pos_true_ned_m"][i], rp[100]["pos_true_ned_m"])
+    spans = trace_mod.missing_spans(got["t_s"], has_c)  # single lost rows are not listed
+    assert spans == [(pytest.approx(650 * 0.003), pytest.approx(699 * 0.003))]
     full = load_trace(tmp_path / "c.npy")
     idx = np.array([500, 3, 3, 64, 63, 127, 128, 0])  # any order, repeats
     part = load_trace(tmp_path / "c.npy", keys=("lam_hat", "t_s"), rows=idx)
@@ -160,6 +182,66 @@ def test_merge_files_equals_merge_by_time_reading_blocks(rows, tmp_path, monkeyp
     (tmp_path / "cut.npy").write_bytes(raw[: len(raw) - 1000])
     with pytest.raises(ValueError, match="shorter than"):
         load_trace(tmp_path / "cut.npy")
+
+
+def test_merge_joins_a_restarted_companions_rows_again(rows, tmp_path):
+    """Two controller parts (a companion killed at row 300, a new one from row 420): one trace,
+    the first part's rows, a gap of NaN controller columns with the plant's rows, the second
+    part's rows; merge_files of the three files gives the same."""
+    rp, rc = rows
+    parts = {"p": rp, "c0": rc[:300], "c1": rc[420:]}
+    for name, rr in parts.items():
+        rec = TraceRecorder(tmp_path / f"{name}.npy")
+        for r in rr:
+            rec.append(r)
+        rec.close()
+    got = trace_mod.merge_files(tmp_path / "p.npy", [tmp_path / "c0.npy", tmp_path / "c1.npy"])
+    want = trace_mod.merge_by_time(
+        load_trace(tmp_path / "p.npy"), [load_trace(tmp_path / f"{c}.npy") for c in ("c0", "c1")]
+    )
+    _assert_same(got, want)
+    assert len(got["t_s"]) == len(rp)
+    has_p, has_c = trace_mod.row_sources(got)
+    assert has_p.all() and has_c[:300].all() and not has_c[300:420].any() and has_c[420:].all()
+    np.testing.assert_array_equal(got["lam_hat"][500], rc[500]["lam_hat"])
+    gap = trace_mod.missing_spans(got["t_s"], has_c)
+    assert gap == [(pytest.approx(0.9), pytest.approx(419 * 0.003))]
+    assert trace_mod.missing_spans(got["t_s"], has_c, min_s=1.0) == []
+
+
+def test_launch_merges_every_companion_part_of_the_run(rows, tmp_path):
+    """launch's merge takes companion_trace.npy and those of companions restarted into the run
+    (companion_trace.N.npy, in the order of N), skipping an unreadable part."""
+    from hexftc.link import launch
+
+    rp, rc = rows
+    for name, rr in (
+        ("plant_trace", rp),
+        ("companion_trace", rc[:200]),
+        ("companion_trace.2", rc[600:]),
+        ("companion_trace.1", rc[400:500]),
+    ):
+        rec = TraceRecorder(tmp_path / f"{name}.npy")
+        for r in rr:
+            rec.append(r)
+        rec.close()  # fmt: skip
+    (tmp_path / "companion_trace.x.npy").write_bytes(b"not a trace")
+    names = [p.name for p in launch.companion_parts(tmp_path)]
+    assert names == ["companion_trace.npy", "companion_trace.1.npy", "companion_trace.2.npy",
+                     "companion_trace.x.npy"]  # fmt: skip
+
+    class Factory:
+        @staticmethod
+        def summarize(tr, scenario, meta):
+            return {"n": len(tr["t_s"]), "controller_rows": int(row_sources(tr)[1].sum())}
+
+    s = launch.merge_outputs(tmp_path, Factory, None, {})
+    assert s == {"n": len(rp), "controller_rows": 200 + 100 + 100}
+    got = load_trace(tmp_path / "trace.npz")
+    assert trace_mod.missing_spans(got["t_s"], row_sources(got)[1]) == [
+        (pytest.approx(200 * 0.003), pytest.approx(399 * 0.003)),
+        (pytest.approx(500 * 0.003), pytest.approx(599 * 0.003)),
+    ]
 
 
 def test_empty_and_missing_traces(tmp_path):

@@ -26,7 +26,7 @@ import numpy as np
 import pytest
 
 from hexftc.link import transport
-from hexftc.outputs.trace import load_trace
+from hexftc.outputs.trace import load_trace, merge_files, missing_spans, row_sources
 
 ROOT = Path(__file__).resolve().parent.parent
 PY = sys.executable
@@ -252,6 +252,22 @@ def test_companion_restarted_in_real_time_rejoins_and_flies_to_the_scenario_setp
     assert err[-1] < 0.3  # noise-free sensors: the pair is on the setpoint at the end
     assert np.all(np.abs(lam[-1] - 1.0) < 0.1)  # healthy rotors: lam_hat back at 1
     assert tr["pos_true_ned_m"][:, 2].max() < -2.0  # the fallback's descent was short
+    # the record of the whole flight (launch's merge): both companions' rows join the plant's,
+    # the span between them without controller rows
+    parts = [tmp_path / "companion0_trace.npy", tmp_path / "companion1_trace.npy"]
+    m = merge_files(tmp_path / "plant_trace.npy", parts)
+    has_p, has_c = row_sources(m)
+    t0 = load_trace(parts[0], keys=("t_s",))["t_s"]
+    assert m["t_s"][-1] == max(tr["t_s"][-1], t_c[-1]) and has_p.sum() == len(tr["t_s"])
+    assert has_c.sum() == len(t0) + len(t_c)
+    i = np.searchsorted(m["t_s"], t_c[-1])
+    np.testing.assert_array_equal(m["lam_hat"][i], lam[-1])  # the new companion's own row
+    gap = missing_spans(m["t_s"], has_c)[-1]
+    assert gap[0] > t0[-1] and gap[1] < t_c[0], (gap, t0[-1], t_c[0])
+    print(
+        f"merged record: companion 0 to {t0[-1]:.2f} s, none {gap[0]:.2f}-{gap[1]:.2f} s, "
+        f"companion 1 from {t_c[0]:.2f} s"
+    )
 
 
 def test_lockstep_wait_is_reported_and_a_restarted_companion_gets_the_target(tmp_path):

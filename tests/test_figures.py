@@ -183,3 +183,59 @@ def test_figures_of_a_trace_whose_last_rows_lack_the_companion(run_dir, tmp_path
     assert np.all(np.isfinite(lam)) and t_star <= good_t + 1e-9
     paths = make.make_all(tmp_path)
     assert {f.file for f in figures.FIGURES.values()} <= {p.name for p in paths}
+
+
+def test_a_merged_record_with_spans_of_one_process_only(run_dir, tmp_path):
+    """The record of a pair whose companion died at 6 s and came back at 8 s, and whose plant
+    lost its last 40 rows: summary, figures and report from it; no fault invented where the
+    plant wrote no row, the truth's numbers over every plant row, the spans listed and drawn."""
+    from hexftc.outputs import metrics
+    from hexftc.outputs.trace import CONTROLLER_MARK, PLANT_MARK, row_sources
+    from sitl.scenario import load_scenario
+
+    out, _ = run_dir
+    with np.load(out / "trace.npz") as z:
+        tr = {k: z[k].astype(float) for k in z.files if k != "provenance_json"}
+    ref = run_mod.load_run(out)
+    t = tr["t_s"]
+    plant_keys = ("pos_true_ned_m", "vel_true_ned_m_s", "quat_true_wxyz", "euler_true_rad",
+                  "omega_true_body_rad_s", "lambda_true", "rotor_speed_rad_s", "nu_true",
+                  PLANT_MARK, "wind_ned_m_s", "gps_error_ned_m")  # fmt: skip
+    alone = (t >= 6.0) & (t < 8.0)
+    lost = np.arange(len(t)) >= len(t) - 40  # 0.117 s: a span (>= 0.1 s)
+    for k in tr:
+        if k != "t_s":
+            tr[k][lost if k in plant_keys else alone] = np.nan
+    has_p, has_c = row_sources(tr)
+    assert not has_c[alone].any() and not has_p[lost].any() and tr[CONTROLLER_MARK].ndim == 2
+    sc = dataclasses.replace(load_scenario("sitl/scenarios/rotor_fail.toml"), duration_s=9.0)
+    s = metrics.jsonable(metrics.summarize(tr, sc, {"crashed": False}))
+    rec = s["record"]
+    assert rec["plant_rows"] == len(t) - 40 and rec["controller_rows"] == len(t) - alone.sum()
+    assert rec["without_controller"] == [[t[alone][0], t[alone][-1]]]
+    assert rec["without_plant"] == [[t[lost][0], t[-1]]]
+    assert s["duration_s"] == t[-1] - t[0]
+    r = tr["omega_true_body_rad_s"][has_p, 2]
+    assert s["max_yaw_rate_deg_s"] == pytest.approx(np.degrees(np.max(np.abs(r))))
+    assert s["lambda_true_final"] == list(tr["lambda_true"][has_p][-1])
+    assert s["lambda_hat_final"] == list(tr["lam_hat"][has_c][-1])
+    (ev,) = s["events"]  # the scenario's fault at 5 s, measured on the rows there are
+    assert ev["max_altitude_loss_m"] is not None and ev["mean_yaw_rate_deg_s"] is not None
+    d = tmp_path / "merged"
+    d.mkdir()
+    np.savez(d / "trace.npz", **tr)
+    s["failsafes"] = [{"t_s": 6.3, "source": "plant", "kind": "failsafe_link_loss",
+                       "detail": "no companion command for 0.300 s: fallback lands"},
+                      {"t_s": 8.0, "source": "plant", "kind": "companion_rejoined",
+                       "detail": "heard again after 1.7 s"}]  # fmt: skip
+    (d / "summary.json").write_text(json.dumps(s))
+    paths = make.make_all(d)
+    assert {f.file for f in figures.FIGURES.values()} <= {p.name for p in paths}
+    run = run_mod.load_run(d)
+    assert [(e.t_s, e.rotor, e.effectiveness) for e in run.events] == [
+        (e.t_s, e.rotor, e.effectiveness) for e in ref.events
+    ]  # no change invented in the rows the plant lost
+    assert run.no_controller == [(t[alone][0], t[alone][-1])] and len(run.link_events) == 2
+    md = (d / "report.md").read_text()
+    assert "## The record: who wrote what" in md and "the plant flew alone" in md
+    assert "no plant rows" in md and "heard again after 1.7 s" in md

@@ -3,7 +3,9 @@
 Starts `sitl.autopilot.node` and `hexftc.link.companion` as subprocesses (`sys.executable -m ...`),
 waits for the plant to finish the scenario, stops the companion, then writes into --out:
   telemetry.tlog   every MAVLink message both ways (written by the plant, the hub of the link)
-  trace.npz        plant rows and controller rows merged by time (same keys as `hexftc sim`)
+  trace.npz        plant rows and controller rows merged by time (same keys as `hexftc sim`):
+                   every row either process wrote, the other side's columns NaN where it
+                   wrote none (the plant's fallback after the companion's death, ...)
   summary.json     `hexftc.outputs.metrics.summarize` of the trace (as `hexftc sim`) plus "link":
                    message counts, losses, resends, overruns, round-trip latency, jitter; and
                    "provenance" (`hexftc.outputs.provenance`: the plant's scenario and seed, the
@@ -55,6 +57,9 @@ from hexftc.outputs.trace import load_trace, merge_files
 
 PLANT_TRACE = "plant_trace.npy"  # streamed by the plant process
 COMPANION_TRACE = "companion_trace.npy"  # streamed by the companion process
+# A companion restarted by hand into the run (`hexftc companion ... --trace DIR/
+# companion_trace.1.npy`): its rows join the record too (merge_outputs).
+COMPANION_PARTS = "companion_trace.*.npy"
 COMPLETE_EXITS = ("completed", "crashed")  # plant exit reasons of a run that reached its end
 
 
@@ -250,6 +255,8 @@ def _preflight(args, out: Path) -> str | None:
         out.mkdir(parents=True, exist_ok=True)
         for name in OUTPUT_FILES:  # an earlier run's files must not pass for this run's
             (out / name).unlink(missing_ok=True)
+        for part in out.glob(COMPANION_PARTS):
+            part.unlink(missing_ok=True)
     except OSError as exc:
         return f"--out {out}: {exc.strerror or exc}"
     if not os.access(out, os.W_OK | os.X_OK):
@@ -309,19 +316,34 @@ def _part_problem(path: Path) -> str | None:
     return None
 
 
+def companion_parts(out: Path) -> list[Path]:
+    """The companion's streamed traces in DIR: companion_trace.npy, then those of companions
+    restarted into the run (companion_trace.1.npy, ...), in the order of their numbers."""
+
+    def number(p: Path) -> int:
+        n = p.name[len("companion_trace.") : -len(".npy")]
+        return int(n) if n.isdigit() else 1 << 30
+
+    return [out / COMPANION_TRACE] + sorted(out.glob(COMPANION_PARTS), key=number)
+
+
 def merge_outputs(out: Path, factory, scenario, meta: dict, prov: dict | None = None) -> dict:
-    """Merge DIR/plant_trace.npy + DIR/companion_trace.npy (whatever rows they hold, by time:
-    `merge_files`) -> DIR/trace.npz (with `prov` as its provenance entry); summary dict. With
-    one part only, trace.npz holds that part and the summary an "error"; with none, no
-    trace.npz."""
-    pp, pc = out / PLANT_TRACE, out / COMPANION_TRACE
-    why_p, why_c = _part_problem(pp), _part_problem(pc)
+    """Merge DIR/plant_trace.npy + DIR/companion_trace*.npy (every row either process wrote,
+    by time: `merge_files`, an outer join) -> DIR/trace.npz (with `prov` as its provenance
+    entry); summary dict. With one side only, trace.npz holds that side and the summary an
+    "error"; with none, no trace.npz."""
+    pp = out / PLANT_TRACE
+    why_p = _part_problem(pp)
+    parts = companion_parts(out)
+    problems = [_part_problem(p) for p in parts]
+    pcs = [p for p, why in zip(parts, problems, strict=True) if why is None]
+    why_c = None if pcs else problems[0]
     if why_p and why_c:
         return {"error": f"no trace: {why_p}; {why_c}"}
     if why_p or why_c:
-        tr = load_trace(pc if why_p else pp)
+        tr = load_trace(pcs[0] if why_p else pp)
     else:
-        tr = merge_files(pp, pc)
+        tr = merge_files(pp, pcs)
     extra = {} if prov is None else {provenance.TRACE_KEY: provenance.trace_entry(prov)}
     try:
         savez_atomic(out / "trace.npz", {**tr, **extra})
@@ -441,13 +463,16 @@ def run_cli(args) -> int:
         "nss": cs.get("nss"),
         "transport": "mavlink",
         "mode": "lockstep" if args.lockstep else "realtime",
-        "crashed": bool(ps.get("crashed", False)),
+        "crashed": bool(ps.get("crashed", False)),  # the plant's judgement, its whole run
         "wall_time_s": wall,
         "realtime_factor": ps.get("realtime_factor"),
         "interrupted": interrupted,
         "signal": signal.Signals(kids.signum).name if interrupted else None,
         "events": merged_events(ps, cs),
     }
+    crash = [e for e in ps.pop("contacts", None) or () if e.get("kind") == "crash"][:1]
+    if crash:  # as hexftc sim reports it
+        meta["crash"] = crash
     summary = merge_outputs(out, factory, scenario, meta, prov)
     rcs = kids.procs["plant"].returncode, kids.procs["companion"].returncode
     mark_incomplete(out, summary, incomplete_reason(*rcs, ps, cs))

@@ -9,7 +9,10 @@ NSS setting on the same data), Fig. 7/8 position and velocity, Fig. 9 attitude a
 Fig. 10 virtual controls (optimal allocation from the trace vs the pseudo-inverse allocation
 recomputed offline on the same nu_d and lam_hat), Fig. 11 normalised rotor commands, and the
 north-east ground track. Fault phases come from `lambda_true` changes in the trace (any run, no
-scenario file needed): degradation shaded orange, total failure red.
+scenario file needed): degradation shaded orange, total failure red. A merged pair trace's spans
+without controller rows (the plant flying alone: its fallback landing after the companion's
+death) are hatched grey, the link failsafe's events drawn as dash-dot lines and named on the
+top panel, and the ground track draws the path flown alone in grey.
 """
 
 from __future__ import annotations
@@ -33,6 +36,8 @@ from hexftc.outputs.run import Run, lam_hat_of_interest  # noqa: E402
 DEGRADED_COLOR = "#f2b35c"
 FAILED_COLOR = "#e8645a"
 PHASE_ALPHA = 0.28
+ALONE_COLOR = "0.6"  # hatching of the spans without controller rows (the plant alone)
+LINK_COLOR = "#6a3d9a"  # the link failsafe's events
 DPI = 110
 C_TRUE, C_EST, C_REF, C_CMD = "#1f4e9c", "#2ca02c", "#ff7f0e", "#7f7f7f"
 C_OPT, C_PINV, C_DES = "#1f4e9c", "#d62728", "#444444"
@@ -47,6 +52,19 @@ def _shade(ax, run: Run) -> None:
         if p.kind != "nominal":
             c = FAILED_COLOR if p.kind == "failed" else DEGRADED_COLOR
             ax.axvspan(p.t0_s, p.t1_s, color=c, alpha=PHASE_ALPHA, lw=0, zorder=0)
+    for t0, t1 in run.no_controller:
+        ax.axvspan(t0, t1, facecolor="none", edgecolor=ALONE_COLOR, hatch="//", lw=0, zorder=0)
+    for e in run.link_events:
+        ax.axvline(e["t_s"], color=LINK_COLOR, ls="-.", lw=0.9, zorder=1)
+
+
+def _link_labels(ax, run: Run) -> None:
+    """The link failsafe's events named above the top panel (link loss, landed, rejoined)."""
+    for e in run.link_events:
+        name = str(e["kind"]).removeprefix("failsafe_").replace("_", " ")
+        ax.annotate(name, (e["t_s"], 1.0), xycoords=("data", "axes fraction"), xytext=(2, 2),
+                    textcoords="offset points", rotation=90, va="bottom", ha="left",
+                    fontsize=7, color=LINK_COLOR, annotation_clip=False)  # fmt: skip
 
 
 def _lam_axis(ax, run: Run, label: bool = True):
@@ -73,6 +91,11 @@ def _phase_handles(run: Run) -> list:
     if "failed" in kinds:
         h.append(Patch(color=FAILED_COLOR, alpha=0.6, label="total failure"))
     h.append(plt.Line2D([], [], color="k", ls=":", lw=1.0, label=f"λ{run.rotor} true (right axis)"))
+    if run.no_controller:
+        h.append(Patch(facecolor="none", edgecolor=ALONE_COLOR, hatch="//",
+                       label="no controller rows: the plant alone (fallback)"))  # fmt: skip
+    if run.link_events:
+        h.append(plt.Line2D([], [], color=LINK_COLOR, ls="-.", lw=0.9, label="link failsafe"))
     return h
 
 
@@ -86,6 +109,7 @@ def _time_figure(run: Run, n_rows: int, title: str, height_in: float | None = No
         _shade(ax, run)
         ax.grid(True, alpha=0.3)
         ax.margins(x=0)
+    _link_labels(axes[0], run)
     axes[-1].set_xlabel("time [s]")
     axes[-1].set_xlim(run.t[0], run.t[-1])
     return fig, axes
@@ -241,7 +265,7 @@ def plot_effectiveness(run: Run, path: Path) -> Path:
         ax.set_ylim(-0.08, 1.25)
     h = [plt.Line2D([], [], color=ROTOR_COLORS[i], label=f"λ̂{i + 1}") for i in range(N_ROTORS)]
     h.append(plt.Line2D([], [], color="k", ls="--", label="true λ (dashed)"))
-    _legend_top(fig, h + _phase_handles(run)[:-1])
+    _legend_top(fig, h + [x for x in _phase_handles(run) if not x.get_label().startswith("λ")])
     return _save(fig, path)
 
 
@@ -417,6 +441,16 @@ def plot_ground_track(run: Run, path: Path) -> Path:
         pe = tr["pos_est_ned_m"]
         ax.plot(pe[:, 1], pe[:, 0], color=C_EST, lw=0.6, alpha=0.7, label="estimate")
     ax.plot(p[:, 1], p[:, 0], color=C_TRUE, lw=0.9, label="truth")
+    for j, (t0, t1) in enumerate(run.no_controller):  # the path the plant flew alone
+        m = (run.t >= t0) & (run.t <= t1)
+        lab = "truth, the plant alone (fallback)" if j == 0 else None
+        ax.plot(p[m, 1], p[m, 0], color=ALONE_COLOR, lw=2.2, ls="--", label=lab, zorder=4)
+        end = np.flatnonzero(m & np.all(np.isfinite(p), axis=1))
+        if len(end):
+            k = end[-1]
+            lab = f"the plant's last row, t = {run.t[k]:.1f} s" if j == 0 else None
+            ax.scatter([p[k, 1]], [p[k, 0]], marker="v", s=70, color=ALONE_COLOR, zorder=6,
+                       label=lab)  # fmt: skip
     if "pos_cmd_ned_m" in tr:
         c = tr["pos_cmd_ned_m"]
         c = c[np.all(np.isfinite(c), axis=1)]

@@ -15,6 +15,11 @@ vertical in the window.
 `MetricsRecorder` records only the trace columns `summarize` reads (`hexftc.sim.run(trace=
 False)`, the campaigns): the same summary from 30 floats per row.
 
+A trace merged from the two processes (`hexftc launch`) holds every row either wrote, the other
+side's columns NaN where it wrote none: the numbers of a side are taken over its rows (errors
+against the reference where both are there), `duration_s` runs to the last row of either,
+`lambda_*_final` are each side's last row, and "record" says which process wrote which span.
+
 Process events (`meta["events"]`: dicts t_s, source, kind, detail from the sensor suite, the
 controller and the plant) give "sensor_faults" (windows t0_s, t1_s, sensor, kind, with what the
 vehicle did in them) and "failsafes" (every other event: activations and recoveries, in time
@@ -32,6 +37,8 @@ import math
 
 import numpy as np
 
+from hexftc.outputs.trace import missing_spans, row_sources
+
 EVENT_WINDOW_S = 15.0
 SENSOR_FAULT_POST_S = 5.0  # a sensor-fault window is measured until this long after its end
 WINDOW_KINDS = ("sensor_fault", "sensor_fault_end")
@@ -42,8 +49,52 @@ SETTLE_TOLERANCE = 0.1
 STEADY_YAW_WINDOW_S = 5.0
 
 
+def _degrees(x):
+    return None if x is None else float(np.degrees(x))
+
+
 def _finite(x):
     return None if x is None or not math.isfinite(x) else float(x)
+
+
+def _tilt_deg(q) -> np.ndarray:
+    """Angle of the body z axis from the vertical [deg] per row of quaternions (N, 4)."""
+    return np.degrees(np.arccos(np.clip(1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2), -1.0, 1.0)))
+
+
+def _max_or_none(x):
+    """max over the finite values (rows one process did not write are NaN), None if none."""
+    x = np.asarray(x)
+    x = x[np.isfinite(x)]
+    return float(np.max(x)) if len(x) else None
+
+
+def _last_finite(a) -> list | None:
+    """The last row of (N, k) `a` with every value finite, as floats (None if there is none)."""
+    ok = np.flatnonzero(np.all(np.isfinite(a), axis=1))
+    return [float(x) for x in a[ok[-1]]] if len(ok) else None
+
+
+def record_coverage(tr: dict) -> dict:
+    """summary["record"]: which process wrote which rows of the (merged) trace: row counts, the
+    span of each side, and the spans of at least trace.MIN_GAP_S with no row of the controller
+    (the plant flew alone: its fallback after the companion's death) or of the plant."""
+    t = tr["t_s"]
+    has_p, has_c = row_sources(tr)
+
+    def span(ok):
+        k = np.flatnonzero(ok)
+        return [float(t[k[0]]), float(t[k[-1]])] if len(k) else None
+
+    return {
+        "rows": int(len(t)),
+        "plant_rows": int(np.sum(has_p)),
+        "controller_rows": int(np.sum(has_c)),
+        "plant_t_s": span(has_p),
+        "controller_t_s": span(has_c),
+        "without_controller": [list(x) for x in missing_spans(t, has_c)],
+        "without_plant": [list(x) for x in missing_spans(t, has_p)],
+    }
 
 
 def _settle_time(t, ok, t0):
@@ -71,11 +122,13 @@ def event_metrics(tr: dict, t_event: float, t_end: float, rotor: int) -> dict:
             "max_tilt_deg": None,
             "final_error_m": None,
         }
-    tw = t[m]
     raw = tr["pos_true_ned_m"] - tr["pos_ref_ned_m"]
-    pre_m = (t >= t_event - 1.0) & (t < t_event) & np.all(np.isfinite(raw), axis=1)
+    finite = np.all(np.isfinite(raw), axis=1)  # a reference flown and the truth recorded
+    pre_m = (t >= t_event - 1.0) & (t < t_event) & finite
     pre = np.mean(raw[pre_m], axis=0) if np.any(pre_m) else np.zeros(3)
-    err_raw = np.where(np.isfinite(raw[m]), raw[m], 0.0)
+    m_err = m & finite
+    tw = t[m_err] if np.any(m_err) else t[m]
+    err_raw = raw[m_err] if np.any(m_err) else np.zeros((len(tw), 3))
     err = err_raw - pre
     alt_loss = float(np.max(err[:, 2]))  # NED: positive down = below the reference
     horiz = np.hypot(err[:, 0], err[:, 1])
@@ -83,19 +136,19 @@ def event_metrics(tr: dict, t_event: float, t_end: float, rotor: int) -> dict:
     recovery = _settle_time(tw, dist < RECOVERY_RADIUS_M, t_event)
     final = float(np.max(dist[tw >= tw[-1] - FINAL_WINDOW_S]))
     i = rotor - 1
-    lam_ok = np.abs(tr["lam_hat"][m, i] - tr["lambda_true"][m, i]) < SETTLE_TOLERANCE
-    settle = _settle_time(tw, lam_ok, t_event)
+    lam_hat, lam = tr["lam_hat"][m, i], tr["lambda_true"][m, i]
+    est = np.isfinite(lam_hat) & np.isfinite(lam)  # rows the controller wrote (merged trace)
+    lam_ok = np.abs(lam_hat[est] - lam[est]) < SETTLE_TOLERANCE
+    settle = _settle_time(t[m][est], lam_ok, t_event)
     # Mean |yaw rate| over the last seconds before the next event (steady spin after a failure).
     t_next = min(t_end, float(t[-1]))
     y = (t >= max(t_event, t_next - STEADY_YAW_WINDOW_S)) & (t <= t_next)
-    yaw = (
-        float(np.degrees(np.mean(np.abs(tr["omega_true_body_rad_s"][y, 2])))) if np.any(y) else None
-    )
+    r = tr["omega_true_body_rad_s"][y, 2]
+    r = r[np.isfinite(r)]
+    yaw = float(np.degrees(np.mean(np.abs(r)))) if len(r) else None
     tilt = None
     if "quat_true_wxyz" in tr:  # angle of body z from the vertical: cos = 1 - 2 (qx^2 + qy^2)
-        q = tr["quat_true_wxyz"][m]
-        c = np.clip(1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2), -1.0, 1.0)
-        tilt = float(np.degrees(np.max(np.arccos(c))))
+        tilt = _max_or_none(_tilt_deg(tr["quat_true_wxyz"][m]))
     return {
         "pre_event_error_ned_m": [float(x) for x in pre],
         "max_true_altitude_error_m": float(np.max(err_raw[:, 2])),
@@ -160,9 +213,9 @@ def summarize(tr: dict, scenario, meta: dict) -> dict:
         "crashed": bool(meta.get("crashed", False)),
         "position_rmse_m": float(np.sqrt(np.mean(dist[valid] ** 2))) if np.any(valid) else None,
         "max_position_error_m": float(np.max(dist[valid])) if np.any(valid) else None,
-        "max_yaw_rate_deg_s": float(np.degrees(np.max(np.abs(tr["omega_true_body_rad_s"][:, 2])))),
-        "lambda_hat_final": [float(x) for x in tr["lam_hat"][-1]],
-        "lambda_true_final": [float(x) for x in tr["lambda_true"][-1]],
+        "max_yaw_rate_deg_s": _degrees(_max_or_none(np.abs(tr["omega_true_body_rad_s"][:, 2]))),
+        "lambda_hat_final": _last_finite(tr["lam_hat"]),  # the controller's last row
+        "lambda_true_final": _last_finite(tr["lambda_true"]),  # the plant's last row
         "events": [],
         "commands": [],
         "controller_step_us": {
@@ -186,6 +239,7 @@ def summarize(tr: dict, scenario, meta: dict) -> dict:
         t_next = cmds[k + 1].t_s if k + 1 < len(cmds) else t_last
         m = (t >= t_next - 2.0) & (t <= t_next) & (t >= c.t_s)
         e = g = None
+        m &= np.all(np.isfinite(tr["pos_true_ned_m"]), axis=1)  # the plant's rows
         if np.any(m):
             d = tr["pos_true_ned_m"][m] - np.asarray(c.position_ned_m)
             e = float(np.mean(np.linalg.norm(d, axis=1)))
@@ -200,6 +254,7 @@ def summarize(tr: dict, scenario, meta: dict) -> dict:
             }
         )
     events = meta.get("events")
+    out["record"] = record_coverage(tr)
     out["sensor_faults"] = sensor_fault_windows(tr, scenario, events)
     out["failsafes"] = failsafe_events(events)
     ref_ok = np.all(np.isfinite(tr["pos_ref_ned_m"]), axis=1) if len(t) else np.zeros(0, bool)
@@ -252,8 +307,7 @@ def sensor_fault_windows(tr: dict, scenario, events) -> list[dict]:
     wins = _windows(scenario, events, t_last)
     if not len(t):
         return wins
-    q = tr["quat_true_wxyz"]  # angle of body z from the vertical: cos = 1 - 2 (qx^2 + qy^2)
-    tilt = np.degrees(np.arccos(np.clip(1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2), -1.0, 1.0)))
+    tilt = _tilt_deg(tr["quat_true_wxyz"])
     ref = tr["pos_ref_ned_m"]
     for w in wins:
         t0 = w["t0_s"]
@@ -290,9 +344,9 @@ def sensor_fault_windows(tr: dict, scenario, events) -> list[dict]:
             pre_m = np.zeros_like(pre_m)
         pre = np.mean(base[pre_m], axis=0) if np.any(pre_m) else np.zeros(3)
         dev = base[m] - pre
-        w["max_altitude_deviation_m"] = float(np.max(np.abs(dev[:, 2])))
-        w["max_horizontal_excursion_m"] = float(np.max(np.hypot(dev[:, 0], dev[:, 1])))
-        w["max_tilt_deg"] = float(np.max(tilt[m]))
+        w["max_altitude_deviation_m"] = _max_or_none(np.abs(dev[:, 2]))
+        w["max_horizontal_excursion_m"] = _max_or_none(np.hypot(dev[:, 0], dev[:, 1]))
+        w["max_tilt_deg"] = _max_or_none(tilt[m])
     return wins
 
 
@@ -424,5 +478,13 @@ def format_summary(s: dict) -> str:
         lines.append(f"  t={e['t_s']:6.1f} s {e['source']}: {what}")
     if s.get("navigation", {}).get("no_position_fix"):
         lines.append("  no position fix in the whole run: no position control")
-    lines.append("  lam_hat final " + json.dumps([round(x, 3) for x in s["lambda_hat_final"]]))
+    rec = s.get("record") or {}
+    for t0, t1 in rec.get("without_controller", ()):
+        lines.append(f"  t={t0:6.1f}-{t1:.1f} s no controller rows: the plant flew alone")
+    for t0, t1 in rec.get("without_plant", ()):
+        lines.append(f"  t={t0:6.1f}-{t1:.1f} s no plant rows (lost with the plant)")
+    lam = s.get("lambda_hat_final")
+    lines.append(
+        "  lam_hat final " + ("-" if lam is None else json.dumps([round(x, 3) for x in lam]))
+    )
     return "\n".join(lines)

@@ -17,6 +17,7 @@ import numpy as np
 from hexftc.outputs.figures import caption
 from hexftc.outputs.metrics import EVENT_WINDOW_S
 from hexftc.outputs.run import PINV_SUBSAMPLE, SAT_TOL
+from hexftc.outputs.trace import row_sources
 
 DEAD_LAM = 0.05  # rotors with lam_hat below this are ignored in "effective" saturation
 SETTLE_EXCLUDE_S = 2.0  # "steady" estimation error leaves out this long after each change
@@ -87,6 +88,7 @@ def _saturation_numbers(run, dt: float) -> dict:
     row, offline pinv on every PINV_SUBSAMPLE-th), per rotor, and the nu error RMS per axis."""
     tr, t = run.tr, run.t
     u = tr["u_bar_cmd"]
+    ctrl = row_sources(tr)[1]  # the allocators' numbers: over the controller's rows only
     sat_opt = saturated(u, SAT_TOL)
     idx, u_p, nu_p = run.pinv()
     sat_p = saturated(u_p, SAT_TOL)
@@ -95,7 +97,7 @@ def _saturation_numbers(run, dt: float) -> dict:
     sat_p_eff = np.any(_at_bound(u_p) & live[idx], axis=1)
     sat = {}
     for kind in ("all", "nominal", "degraded", "failed"):
-        m = _phase_mask(run, t, kind)
+        m = _phase_mask(run, t, kind) & ctrl
         mp = m[idx]
         dur = float(np.sum(m) * dt)
         if dur <= 0:
@@ -123,16 +125,18 @@ def _saturation_numbers(run, dt: float) -> dict:
 def _estimation_numbers(run) -> dict:
     """RMS of lam_hat - lambda per estimator (with / without NSS) that ran the whole run."""
     tr = run.tr
-    lt = tr["lambda_true"]
-    settled = _settled_mask(run, run.t)
+    has_p, has_c = row_sources(tr)
+    rows = has_p & has_c  # estimate and truth both recorded
+    lt = tr["lambda_true"][rows]
+    settled = _settled_mask(run, run.t)[rows]
     i_f = run.rotor - 1
     healthy = [i for i in range(lt.shape[1]) if i != i_f]
     est = {}
     for key, name in (("lam_hat_nss", "with NSS"), ("lam_hat_no_nss", "without NSS")):
         lam = tr.get(key)
-        if lam is None or not np.all(np.isfinite(lam)):
-            continue
-        err = lam - lt
+        if lam is None or not np.any(rows) or not np.all(np.isfinite(lam[rows])):
+            continue  # not run (NaN: a shadow estimator that was off)
+        err = lam[rows] - lt
         est[name] = {
             "rms_all": float(np.sqrt(np.mean(err**2))),
             "rms_all_settled": float(np.sqrt(np.mean(err[settled] ** 2))),
@@ -358,7 +362,32 @@ def _estimation(run, num: dict) -> list[tuple]:
     return out
 
 
-SECTIONS = (_title, _beside_the_paper, _fault_events, _saturation, _estimation)
+def _record(run, num: dict) -> list[tuple]:
+    """Which process wrote which rows (summary "record"), the spans the plant flew alone and
+    the link failsafe's events: present only when the record is not both sides throughout."""
+    rec = num["summary"].get("record") or {}
+    alone, lost = rec.get("without_controller") or [], rec.get("without_plant") or []
+    if not (alone or lost or run.link_events):
+        return []
+    pt, ct = rec.get("plant_t_s"), rec.get("controller_t_s")
+
+    def span(x):
+        return "none" if not x else f"{fmt(x[0], 2)}-{fmt(x[1], 2)} s"
+
+    out: list[tuple] = [("h2", "The record: who wrote what")]
+    out.append(("p", f"{rec.get('rows')} rows: the plant's {rec.get('plant_rows')} "
+                     f"({span(pt)}), the controller's {rec.get('controller_rows')} ({span(ct)}). "
+                     "Where one process wrote no row its columns are empty (NaN in trace.npz); "
+                     "crashed and the truth's numbers cover the whole flight."))  # fmt: skip
+    rows = [[span(x), "no controller rows: the plant flew alone (its fallback)"] for x in alone]
+    rows += [[span(x), "no plant rows (lost when the plant died)"] for x in lost]
+    rows += [[f"{fmt(e['t_s'], 2)} s", f"{e['source']}: {e.get('detail') or e['kind']}"]
+             for e in run.link_events]  # fmt: skip
+    out.append(("table", ["when", "what"], rows))
+    return out
+
+
+SECTIONS = (_title, _record, _beside_the_paper, _fault_events, _saturation, _estimation)
 
 
 def _figures(run, figs: dict[str, Path]) -> list[tuple]:

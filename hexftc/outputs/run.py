@@ -14,8 +14,9 @@ from pathlib import Path
 import numpy as np
 
 from hexftc.model.vehicle import N_ROTORS, Vehicle
-from hexftc.outputs.trace import load_trace
+from hexftc.outputs.trace import load_trace, missing_spans, row_sources
 
+LINK_EVENT_PREFIXES = ("failsafe_", "companion_", "lockstep_")  # the plant's link supervisor
 PINV_SUBSAMPLE = 10  # offline pinv allocation on every 10th trace row (Fig. 10/11, report)
 SAT_TOL = 1e-3  # u_bar within this of 0 or 1 counts as saturated
 
@@ -39,9 +40,21 @@ class Event:
     effectiveness: float
 
 
+def _held(lambda_true) -> np.ndarray:
+    """lambda_true with rows the plant did not write (NaN in a merged trace) holding the value
+    of the row before (the first written row for leading ones): no change is invented there."""
+    lt = np.array(lambda_true, dtype=float)
+    ok = np.all(np.isfinite(lt), axis=1)
+    if ok.all() or not ok.any():
+        return lt if ok.all() else np.ones_like(lt)
+    idx = np.maximum.accumulate(np.where(ok, np.arange(len(lt)), 0))
+    idx[: int(np.argmax(ok))] = int(np.argmax(ok))
+    return lt[idx]
+
+
 def fault_events(t, lambda_true) -> list[Event]:
     """Every change of one rotor's lambda_true, from the trace (t (N,) s, lambda_true (N, 6))."""
-    lt = np.asarray(lambda_true)
+    lt = _held(lambda_true)
     out = []
     for k in np.nonzero(np.any(np.diff(lt, axis=0) != 0, axis=1))[0] + 1:
         for i in np.nonzero(lt[k] != lt[k - 1])[0]:
@@ -51,7 +64,7 @@ def fault_events(t, lambda_true) -> list[Event]:
 
 def fault_phases(t, lambda_true) -> list[Phase]:
     """Spans of constant lambda_true; kind 'failed' if any lambda is 0, 'degraded' if any < 1."""
-    lt = np.asarray(lambda_true)
+    lt = _held(lambda_true)
     t = np.asarray(t)
     cuts = [0, *(np.nonzero(np.any(np.diff(lt, axis=0) != 0, axis=1))[0] + 1), len(t)]
     out = []
@@ -74,6 +87,10 @@ class Run:
     events: list = field(default_factory=list)
     phases: list = field(default_factory=list)
     rotor: int = 3  # the faulted rotor (1-based) whose lambda is overlaid
+    # Spans (t0_s, t1_s) with no controller row: the plant flew alone (its link-loss fallback
+    # after the companion died); and the link failsafe's events (summary "failsafes").
+    no_controller: list = field(default_factory=list)
+    link_events: list = field(default_factory=list)
     _pinv: tuple | None = None
 
     @property
@@ -132,7 +149,13 @@ def load_run(out_dir, vehicle: Vehicle | None = None) -> Run:
     run = Run(d, tr, summary, vehicle if vehicle is not None else Vehicle())
     run.events = fault_events(tr["t_s"], tr["lambda_true"])
     run.phases = fault_phases(tr["t_s"], tr["lambda_true"])
-    lt = tr["lambda_true"]
+    run.no_controller = missing_spans(tr["t_s"], row_sources(tr)[1])
+    run.link_events = [
+        e for e in summary.get("failsafes") or () if isinstance(e, dict)
+        and str(e.get("kind", "")).startswith(LINK_EVENT_PREFIXES)
+        and isinstance(e.get("t_s"), int | float)
+    ]  # fmt: skip
+    lt = _held(tr["lambda_true"])
     if np.any(lt < 1.0):
         run.rotor = int(np.argmin(np.min(lt, axis=0))) + 1
     return run

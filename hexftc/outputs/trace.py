@@ -1,7 +1,9 @@
 """Full-rate traces of a run: one row per control period, saved as `trace.npz`.
 
 Plant-side rows (truth) and controller-side rows (estimates, commands) are recorded separately,
-so the MAVLink pair can record each in its own process and the launcher merge them by time.
+so the MAVLink pair can record each in its own process and the launcher merge them by time:
+an outer join, so the record covers every row either process wrote, the other side's columns
+NaN where it wrote none (`merge_by_time`, `row_sources`, `missing_spans`).
 
 Keys (N rows; NED in m and m/s, body FRD in rad/s, nu = (T [N], L, M, N [N m])):
   plant:      t_s, pos_true_ned_m (N,3), vel_true_ned_m_s (N,3), quat_true_wxyz (N,4),
@@ -308,33 +310,90 @@ def controller_row(ctrl, t_s: float) -> dict:
     }
 
 
-def _time_join(t_plant: np.ndarray, t_controller: np.ndarray):
-    """(common t in us, plant rows, controller rows) of the instants present in both."""
-    tp = np.round(t_plant * 1e6).astype(np.int64)
-    tc = np.round(t_controller * 1e6).astype(np.int64)
-    return np.intersect1d(tp, tc, return_indices=True)
+PLANT_MARK, CONTROLLER_MARK = "u_bar_applied", "u_bar_cmd"  # finite in every row of their side
+MIN_GAP_S = 0.1  # `missing_spans`: shorter runs of missing rows (a skipped sample) are not listed
 
 
-def merge_by_time(plant: dict, controller: dict) -> dict:
-    """Join plant and controller arrays on t_s (rows present in both), for the MAVLink pair."""
-    common, ip, ic = _time_join(plant["t_s"], controller["t_s"])
-    out = {k: v[ip] for k, v in plant.items()}
-    out.update({k: v[ic] for k, v in controller.items() if k != "t_s"})
-    out["t_s"] = common * 1e-6
+def _us(t) -> np.ndarray:
+    return np.round(np.asarray(t, dtype=float) * 1e6).astype(np.int64)
+
+
+def _outer_join(t_plant, t_controllers) -> tuple[np.ndarray, tuple, list[tuple]]:
+    """(every instant of either side in us, sorted; (plant rows, their positions); per controller
+    part (its rows, their positions)). The first row of an instant counts (in a part, and across
+    controller parts the earlier part: a restarted companion never overlaps the dead one)."""
+    tp, pfirst = np.unique(_us(t_plant), return_index=True)
+    tcs = [_us(t) for t in t_controllers]
+    allc = np.concatenate(tcs) if tcs else np.zeros(0, np.int64)
+    part = np.concatenate([np.full(len(t), j) for j, t in enumerate(tcs)]) if tcs else allc
+    row = np.concatenate([np.arange(len(t)) for t in tcs]) if tcs else allc
+    tc, cfirst = np.unique(allc, return_index=True)
+    common = np.union1d(tp, tc)
+    pos_p, pos_c = np.searchsorted(common, tp), np.searchsorted(common, tc)
+    parts = [(row[cfirst][part[cfirst] == j], pos_c[part[cfirst] == j]) for j in range(len(tcs))]
+    return common, (pfirst, pos_p), parts
+
+
+def _scatter(out: dict, n: int, arrays: dict, rows, pos) -> None:
+    """out[k][pos] = arrays[k][rows] for every key but t_s; NaN where a key has no row."""
+    for k, v in arrays.items():
+        if k == "t_s":
+            continue
+        if k not in out:
+            out[k] = np.full((n, *v.shape[1:]), np.nan)
+        out[k][pos] = v[rows]
+
+
+def merge_by_time(plant: dict, controller) -> dict:
+    """Outer join of the plant's arrays and the controller's (a dict, or several: the parts of
+    a restarted companion) on t_s: one row per instant either side wrote, the other side's
+    columns NaN where it wrote none (the plant flying on after the companion's death, rows the
+    plant lost when it was killed, a real-time sample the companion skipped)."""
+    parts = [controller] if isinstance(controller, dict) else list(controller)
+    common, (rp, pp), cparts = _outer_join(plant["t_s"], [c["t_s"] for c in parts])
+    out = {"t_s": common * 1e-6}
+    _scatter(out, len(common), plant, rp, pp)
+    for c, (rc, pc) in zip(parts, cparts, strict=True):
+        _scatter(out, len(common), c, rc, pc)
     return out
 
 
 def merge_files(plant_path, controller_path) -> dict:
-    """`merge_by_time` of two trace files (streamed or .npz), the same dict, reading only the
-    merged rows: memory ~ the result (no full copy of either part held beside it)."""
-    common, ip, ic = _time_join(
-        load_trace(plant_path, keys=("t_s",))["t_s"],
-        load_trace(controller_path, keys=("t_s",))["t_s"],
-    )
-    out = load_trace(plant_path, rows=ip)
-    out.update({k: v for k, v in load_trace(controller_path, rows=ic).items() if k != "t_s"})
-    out["t_s"] = common * 1e-6
+    """`merge_by_time` of trace files (streamed or .npz; `controller_path` one path or several),
+    the same dict; each part read once, only its joined rows: memory ~ the result + one part."""
+    paths = [controller_path] if isinstance(controller_path, str | Path) else controller_path
+    t_c = [load_trace(p, keys=("t_s",))["t_s"] for p in paths]
+    common, (rp, pp), cparts = _outer_join(load_trace(plant_path, keys=("t_s",))["t_s"], t_c)
+    out = {"t_s": common * 1e-6}
+    _scatter(out, len(common), load_trace(plant_path, rows=rp), slice(None), pp)
+    for path, (rc, pc) in zip(paths, cparts, strict=True):
+        _scatter(out, len(common), load_trace(path, rows=rc), slice(None), pc)
     return out
+
+
+def row_sources(tr: dict) -> tuple[np.ndarray, np.ndarray]:
+    """(plant wrote this row, controller wrote this row): (N,) bools of a (merged) trace, from
+    the columns each side always fills (`PLANT_MARK`, `CONTROLLER_MARK`); all True for a side
+    whose mark is not in the trace (a trace of `hexftc sim` has both everywhere)."""
+    n = len(tr["t_s"])
+    out = []
+    for key in (PLANT_MARK, CONTROLLER_MARK):
+        v = tr.get(key)
+        ok = np.ones(n, bool) if v is None else np.isfinite(np.asarray(v, float).reshape(n, -1))
+        out.append(ok if ok.ndim == 1 else np.all(ok, axis=1))
+    return out[0], out[1]
+
+
+def missing_spans(t, ok, min_s: float = MIN_GAP_S) -> list[tuple[float, float]]:
+    """[(t of the first, t of the last row)] of each run of rows with `ok` False lasting at
+    least min_s (t (N,) s, ok (N,) bool)."""
+    t, bad = np.asarray(t, dtype=float), ~np.asarray(ok, bool)
+    if not np.any(bad):
+        return []
+    d = np.diff(np.concatenate([[0], bad.astype(np.int8), [0]]))
+    starts, ends = np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1
+    return [(float(t[a]), float(t[b])) for a, b in zip(starts, ends, strict=True)
+            if t[b] - t[a] >= min_s - 1e-9]  # fmt: skip
 
 
 def save_trace(path, arrays: dict) -> None:

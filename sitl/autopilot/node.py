@@ -717,6 +717,7 @@ class PlantNode:
             "tlog_flushes": self.tlog.flushes if self.tlog is not None else 0,
             "gcs_peers": [f"{h}:{p}" for h, p in self.gcs_peers],
             "crashed": bool(self.plant.crashed),
+            "contacts": list(getattr(self.plant, "events", ())),  # touchdowns, crash (launch)
             "gc_collections": list(self.gc.collections) if self.gc is not None else None,
             "round_trip_ms": self.rtt_s.summary_ms(),
             "failsafe": self.failsafe.stats(),
