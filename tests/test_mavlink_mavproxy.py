@@ -24,6 +24,7 @@ import numpy as np
 import pytest
 
 from hexftc.link import transport
+from hexftc.outputs.trace import load_trace, row_sources
 
 ROOT = Path(__file__).resolve().parent.parent
 MAVPROXY = Path(sys.executable).parent / "mavproxy.py"
@@ -129,16 +130,16 @@ def test_mavproxy_detects_injects_and_sets_params(tmp_path):
     acks = [x for x in con.lines if "INJECT_FAILURE: ACCEPTED" in x]
     assert len(acks) == 2, acks  # OFF and OK both acknowledged
 
-    with np.load(out / "trace.npz") as z:
-        t, lam, lam_hat = z["t_s"], z["lambda_true"], z["lam_hat"]
-        u = z["u_bar_applied"]
+    tr = load_trace(out / "trace.npz")
+    t, lam, lam_hat, u = tr["t_s"], tr["lambda_true"], tr["lam_hat"], tr["u_bar_applied"]
+    ctrl = row_sources(tr)[1]  # real time: a sample the companion skipped is a NaN row
     assert np.all(np.isfinite(u)) and u.min() >= 0 and u.max() <= 1
     off = lam[:, 2] == 0.0
     assert off.any() and lam[-1, 2] == 1.0  # injected, then restored
     assert 3.0 < t[off].max() - t[off].min() < 6.0
-    assert lam_hat[off, 2].min() < 0.3  # the estimator found motor 3 off
+    assert lam_hat[off & ctrl, 2].min() < 0.3  # the estimator found motor 3 off
     assert lam[-1, 1] == 0.5  # SIM_MOT2_EFF applied
-    assert lam_hat[-1, 1] < 0.7  # and lam_hat_2 followed it down from 1
+    assert lam_hat[ctrl][-1, 1] < 0.7  # and lam_hat_2 followed it down from 1
 
     # MAVProxy's own tlog: telemetry from both components.
     os.environ["MAVLINK20"] = "1"

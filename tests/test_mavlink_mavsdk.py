@@ -23,6 +23,7 @@ import pytest
 
 from hexftc.link import transport
 from hexftc.model.geodesy import LocalFrame
+from hexftc.outputs.trace import load_trace, row_sources
 
 mavsdk = pytest.importorskip("mavsdk")
 from mavsdk.plugins.action import Action  # noqa: E402
@@ -149,11 +150,12 @@ def test_mavsdk_info_health_mission_failure_landing(tmp_path):
     started = [e["seq"] for e in s["event_log"] if e["kind"] == "mission_item"]
     reached = [e["seq"] for e in s["event_log"] if e["kind"] == "item_reached"]
     assert reached == started == list(range(len(started))) and len(started) >= len(items)
-    with np.load(out / "trace.npz") as z:
-        p, lam_hat, lam = z["pos_true_ned_m"], z["lam_hat"], z["lambda_true"]
+    tr = load_trace(out / "trace.npz")
+    p, lam_hat, lam = tr["pos_true_ned_m"], tr["lam_hat"], tr["lambda_true"]
+    ctrl = row_sources(tr)[1]  # real time: a sample the companion skipped is a NaN row
     assert p[:, 2].min() < -ALT_M + 1.5  # it flew
     assert abs(p[-1, 2]) < 0.05 and np.hypot(*p[-1, :2]) < 2.5  # landed near home
     off = lam[:, 2] == 0.0
-    assert off.any() and lam_hat[off, 2].min() < 0.3  # the estimator found motor 3 off
+    assert off.any() and lam_hat[off & ctrl, 2].min() < 0.3  # the estimator found motor 3 off
     for n, e in SQUARE_NE:  # every waypoint was flown through, motor 3 off for the last two
         assert np.min(np.hypot(p[:, 0] - n, p[:, 1] - e)) < 1.5, (n, e)
