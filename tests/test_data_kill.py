@@ -172,6 +172,9 @@ position_ned_m = [0.0, 0.0, -3.0]
 """
 
 
+@pytest.mark.pair
+@pytest.mark.realtime
+@pytest.mark.slow
 def test_companion_kill9_in_real_time_the_record_holds_the_fallback_landing(tmp_path):
     """Companion killed 4 s into a real-time 3 m hover: the plant's fallback lands and cuts the
     motors; trace.npz and summary.json reach the plant's last row (on the ground), `crashed`

@@ -31,7 +31,7 @@ MAVPROXY = Path(sys.executable).parent / "mavproxy.py"
 needs_mavproxy = pytest.mark.skipif(
     not MAVPROXY.exists() and not shutil.which("mavproxy.py"), reason="MAVProxy not installed"
 )
-pytestmark = [pytest.mark.pair, pytest.mark.realtime]
+pytestmark = [pytest.mark.pair, pytest.mark.realtime, pytest.mark.slow]
 
 
 class Console:
