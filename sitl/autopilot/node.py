@@ -44,6 +44,7 @@ from sitl.autopilot import mission as mission_protocol
 from sitl.autopilot import modes
 from sitl.autopilot.commands import Commands
 from sitl.autopilot.failsafe import Failsafe
+from sitl.autopilot.ftp import PlantFtp
 from sitl.autopilot.navigator import MissionItem, Navigator
 from sitl.autopilot.params import PlantParams
 from sitl.autopilot.telemetry import Telemetry
@@ -58,7 +59,8 @@ ZERO_U = (0.0,) * wire.N_MOTORS  # disarmed / landed: motors at idle, whatever t
 # (an INJECT_FAILURE or SIM_MOTn_EFF must never reach the controller).
 LOCAL_TYPES = frozenset(
     {"PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET", "COMMAND_LONG", "COMMAND_INT",
-     "SET_MODE", "PING", "SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT"}
+     "SET_MODE", "PING", "SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT",
+     "FILE_TRANSFER_PROTOCOL"}
     | mission_protocol.MESSAGES
 )  # fmt: skip
 
@@ -157,6 +159,7 @@ class PlantNode:
         if items:
             self.navigator.set_mission(items)
         self.params = PlantParams(self)
+        self.ftp = PlantFtp(self)  # MAVLink FTP: @PARAM/param.pck, NAKs for the rest
         self.command_handler = Commands(self)
         self.telemetry = Telemetry(self)
         vehicle = getattr(self.plant, "vehicle", None)  # None: a stand-in plant, report only
@@ -364,6 +367,8 @@ class PlantNode:
             self.params.handle(msg)
         elif t in ("COMMAND_LONG", "COMMAND_INT"):
             self.command_handler.handle(msg)
+        elif t == "FILE_TRANSFER_PROTOCOL":
+            self.ftp.handle(msg)
         elif t in mission_protocol.MESSAGES:
             self.send_gcs([self.pack(m) for m in self.mission.handle(msg, time.monotonic())])
         elif t == "SET_MODE":
@@ -698,6 +703,7 @@ class PlantNode:
             "tlog_flushes": self.tlog.flushes if self.tlog is not None else 0,
             "gcs_peers": [f"{h}:{p}" for h, p in self.gcs_peers],
             "crashed": bool(self.plant.crashed),
+            "contacts": list(getattr(self.plant, "events", ())),  # touchdowns, crash (launch)
             "gc_collections": list(self.gc.collections) if self.gc is not None else None,
             "round_trip_ms": self.rtt_s.summary_ms(),
             "failsafe": self.failsafe.stats(),
@@ -705,6 +711,7 @@ class PlantNode:
             # the plant's events and the sensor-fault windows (scenario and ground station)
             "events": [*self.events, *getattr(self.sensors, "events", ())],
             "mission_protocol": dict(self.mission.counts),
+            "ftp": self.ftp.counts,
             "final_state": {
                 "armed": self.navigator.armed,
                 "mode": self.navigator.mode.name,
