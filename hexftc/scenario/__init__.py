@@ -1,27 +1,8 @@
 """The scenario: what to fly and what breaks when (shared by the plant, the companion and the
 in-process loop; imports only `hexftc.model`). `config` holds the schemas, `loader` reads TOML
-files; the names a caller needs are re-exported here."""
+files, `timeline` says which events are due when; the loader's names are re-exported here."""
 
-from hexftc.scenario.loader import (
-    DEFAULT_HOME_LLA,
-    PAPER_SCENARIO,
-    FaultEvent,
-    PositionCommand,
-    Scenario,
-    ScenarioError,
-    WindConfig,
-    load_scenario,
-    parse_scenario,
-)
+from hexftc.scenario import loader
+from hexftc.scenario.loader import *  # noqa: F403 - the loader's public names
 
-__all__ = [
-    "DEFAULT_HOME_LLA",
-    "PAPER_SCENARIO",
-    "FaultEvent",
-    "PositionCommand",
-    "Scenario",
-    "ScenarioError",
-    "WindConfig",
-    "load_scenario",
-    "parse_scenario",
-]
+__all__ = loader.__all__
