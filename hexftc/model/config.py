@@ -121,11 +121,12 @@ def _replace(obj, overrides: dict):
     return dataclasses.replace(obj, **changes)
 
 
-def validate(cls, data, prefix: str | None = None):
-    """`data` (a dict, e.g. a TOML table) validated into `cls`; raises cls's error, one line."""
+def validate(cls, data, prefix: str | None = None, context: dict | None = None):
+    """`data` (a dict, e.g. a TOML table) validated into `cls`; raises cls's error, one line.
+    `context` reaches the validators (`base_dir`: where a scenario's relative paths start)."""
     prefix = cls.config_prefix if prefix is None else prefix
     try:
-        return adapter(cls).validate_python(data)
+        return adapter(cls).validate_python(data, context=context)
     except ValidationError as exc:
         raise cls.config_error(error_line(exc, cls, prefix)) from None
 
@@ -334,12 +335,16 @@ def type_text(node: dict, root: dict, long: bool = False) -> str:
         items = schema_node(node.get("items", {}), root)
         if items.get("type") == "object" or "properties" in items:
             return "an array of tables" if long else "array of tables"
+        if items.get("type") == "array" and not long:  # a list of lists: [[integers]]
+            return f"[{type_text(items, root)}]"
         kind = _SCALAR.get(items.get("type"), "value")
-        return f"a list of {kind}s" if long else f"[{kind}s]"
+        plural = kind if kind == "true/false" else f"{kind}s"
+        return f"a list of {plural}" if long else f"[{plural}]"
     if t == "object":
         return "a table" if long else "table"
-    if "anyOf" in node:
-        return " or ".join(type_text(o, root, long) for o in node["anyOf"])
+    if "anyOf" in node:  # null (absent) is the default column's business
+        options = [o for o in node["anyOf"] if o.get("type") != "null"]
+        return " or ".join(type_text(o, root, long) for o in options)
     if "enum" in node or "const" in node:
         vals = node.get("enum", [node.get("const")])
         return "one of " + ", ".join(f'"{v}"' for v in vals)
