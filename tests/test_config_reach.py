@@ -67,6 +67,7 @@ SENSOR_FAULT_VARIANTS = {
         "gyro_offset_frd_rad_s": [0.0, 0.01, 0.0],
     },  # fmt: skip
     "noise_scale": {"t_s": 8.0, "sensor": "gps", "kind": "noise", "noise_scale": 3.0},
+    "instance": {"t_s": 8.0, "sensor": "imu", "instance": 1, "kind": "freeze"},
 }
 # Values the generic rule below would get wrong (cross-field rules, a None default, ...).
 SPECIAL = {
@@ -296,6 +297,10 @@ def _controller_carried(path: tuple, ctrl) -> list:
         if section == "estimator" and ctrl.shadow is not None:
             out.append(getattr(ctrl.shadow.config, path[1]))
         return out
+    if section == "imu_vote":  # the vote's own settings (its kernel buffer is filled from them)
+        if path[1] == "enabled":
+            return [ctrl.vote is not None]
+        return [getattr(ctrl.vote.cfg, path[1])]
     if section == "dt_s":
         return [ctrl.cfg.dt_s, ctrl.estimator.dt_s]
     if section == "allocator":

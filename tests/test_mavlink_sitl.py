@@ -132,11 +132,12 @@ def test_mavlogdump_reads_tlog(clean_run):
     from pymavlink import mavutil
 
     log = mavutil.mavlink_connection(str(out / "telemetry.tlog"))
-    n = {"HIGHRES_IMU": 0, "ACTUATOR_OUTPUT_STATUS": 0}
-    while (m := log.recv_match(type=list(n))) is not None:
-        if m.get_srcComponent() in (1, 191) and m.get_type() in n:
-            n[m.get_type()] += 1
-    assert n["HIGHRES_IMU"] == round(7 / 0.003) + 1
+    n = {"HIGHRES_IMU": 0, "HIGHRES_IMU[1]": 0, "ACTUATOR_OUTPUT_STATUS": 0}
+    while (m := log.recv_match(type=["HIGHRES_IMU", "ACTUATOR_OUTPUT_STATUS"])) is not None:
+        if m.get_srcComponent() in (1, 191):
+            t = m.get_type()
+            n[t + "[1]" if t == "HIGHRES_IMU" and m.id == 1 else t] += 1  # the second IMU
+    assert n["HIGHRES_IMU"] == n["HIGHRES_IMU[1]"] == round(7 / 0.003) + 1
     assert n["ACTUATOR_OUTPUT_STATUS"] >= n["HIGHRES_IMU"]  # + the plant's 10 Hz GCS copy
 
 
