@@ -5,6 +5,8 @@ hexftc launch [SCENARIO] --out DIR      the MAVLink pair (plant + companion), th
 hexftc plant / hexftc companion         the two MAVLink processes on their own
 hexftc figures DIR                      the paper's figures and a report from a run
 hexftc campaign SPEC.toml --out DIR     fault campaigns (local processes or a Dask cluster)
+hexftc ardupilot SCENARIO --out DIR     ArduCopter SITL flies the scenario on our plant
+hexftc ardupilot-physics SCENARIO       the plant as ArduPilot SITL's JSON physics, alone
 """
 
 from __future__ import annotations
@@ -21,6 +23,8 @@ SUBCOMMANDS = {
     "companion": "hexftc.link.companion",
     "figures": "hexftc.outputs.make",
     "campaign": "hexftc.campaign.command",
+    "ardupilot": "hexftc.ardupilot.driver",
+    "ardupilot-physics": "sitl.ardupilot.physics",
 }
 
 

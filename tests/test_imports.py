@@ -42,6 +42,7 @@ ALLOWED = {
     "hexftc.sim": ("hexftc", "sitl"),
     "hexftc.cli": ("hexftc", "sitl"),
     "hexftc.campaign": ("hexftc", "sitl"),
+    "hexftc.ardupilot": ("hexftc", "sitl"),
 }
 
 

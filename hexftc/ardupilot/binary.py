@@ -1,0 +1,196 @@
+"""The ArduCopter SITL binary: where it is, its parameter files, its command line, its process.
+
+The binary: `--arducopter BIN`, else the environment variable HEXFTC_ARDUCOPTER, else
+`../shared/ardupilot/arducopter` beside the repository (where CI has it). Its parameter files
+(ArduPilot's Tools/autotest/default_params: copter.parm, copter-hexa.parm, ...): a `params/`
+directory beside the binary, or the clone's Tools/autotest/default_params when the binary is
+a clone's build/sitl/bin/arducopter. hexftc's own settings go in one more file, last
+(`hexftc.parm`, written into the scratch directory: later files override earlier ones).
+
+The process: started in a scratch directory of its own (eeprom.bin, logs, terrain), in its own
+session (a Ctrl-C to the terminal reaches the driver only, which stops it in order), with
+PR_SET_PDEATHSIG = SIGKILL (it goes when the driver goes, even killed -9), MAVLink only to
+`udpclient:127.0.0.1:PORT` (SERIAL0; SERIAL1 and SERIAL2, TCP listeners on every interface by
+default, set to none). Stopping: SIGTERM while the physics keeps answering (ArduPilot blocks
+in its physics wait and was seen to outlive a SIGTERM by seconds without it), SIGKILL after a
+grace period.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ENV_BINARY = "HEXFTC_ARDUCOPTER"
+REPO_ROOT = Path(__file__).resolve().parents[2]
+SHARED_BINARY = REPO_ROOT.parent / "shared" / "ardupilot" / "arducopter"
+BASE_PARAMS = "copter.parm"
+PR_SET_PDEATHSIG = 1
+STOP_GRACE_S = 3.0
+
+
+class ArduPilotError(ValueError):
+    """Bad input about ArduCopter (no binary, no parameter files, a wrong version); one line."""
+
+
+def find_binary(given: str | None = None) -> Path:
+    """The binary to run (module docstring); ArduPilotError if none is usable."""
+    if given:
+        where, p = "--arducopter", Path(given).expanduser()
+    elif os.environ.get(ENV_BINARY):
+        where, p = ENV_BINARY, Path(os.environ[ENV_BINARY]).expanduser()
+    elif SHARED_BINARY.exists():
+        where, p = str(SHARED_BINARY.parent), SHARED_BINARY
+    else:
+        raise ArduPilotError(
+            f"no ArduCopter SITL binary: give --arducopter BIN or set {ENV_BINARY} "
+            "(README: building ArduCopter SITL)"
+        )
+    if not p.is_file():
+        raise ArduPilotError(f"{where} = {p}: no such file")
+    if not os.access(p, os.X_OK):
+        raise ArduPilotError(f"{where} = {p}: not executable")
+    return p.resolve()
+
+
+def find_params(binary: Path, given: str | None = None) -> Path:
+    """The directory holding ArduPilot's copter.parm (module docstring)."""
+    cands = [Path(given).expanduser()] if given else []
+    cands += [binary.parent / "params"]
+    if len(binary.parents) > 3:  # ardupilot/build/sitl/bin/arducopter
+        cands.append(binary.parents[3] / "Tools" / "autotest" / "default_params")
+    for d in cands:
+        if (d / BASE_PARAMS).is_file():
+            return d.resolve()
+    raise ArduPilotError(
+        f"no ArduPilot parameter files ({BASE_PARAMS}) in {', '.join(str(c) for c in cands)}: "
+        "give --ardupilot-params DIR (an ArduPilot clone's Tools/autotest/default_params)"
+    )
+
+
+def probe(binary: Path, timeout_s: float = 10.0) -> None:
+    """ArduPilotError unless `BIN --help` looks like an ArduPilot SITL binary."""
+    try:
+        p = subprocess.run(
+            [str(binary), "--help"], capture_output=True, text=True, timeout=timeout_s
+        )
+    except (OSError, subprocess.SubprocessError) as exc:
+        raise ArduPilotError(f"{binary}: cannot run it ({exc})") from None
+    text = p.stdout + p.stderr
+    if "--model" not in text or "--defaults" not in text:
+        raise ArduPilotError(f"{binary}: not an ArduPilot SITL binary (no --model in --help)")
+
+
+def write_parm(path: Path, params: dict[str, float], comments: dict[str, str]) -> Path:
+    """hexftc's parameter file: NAME VALUE lines, each with its reason as a comment above."""
+    lines = ["# hexftc's settings for ArduCopter on the plant (docs/ardupilot.md)"]
+    for name, value in params.items():
+        if name in comments:
+            lines.append(f"# {comments[name]}")
+        v = int(value) if float(value).is_integer() else float(value)
+        lines.append(f"{name} {v}")
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def command(binary: Path, defaults, instance: int, gcs_port: int, home_lla, yaw_deg) -> list[str]:
+    """arducopter's command line: the JSON model on loopback, the defaults files, loopback-only
+    MAVLink (SERIAL0 a UDP client of the ground station; SERIAL1, SERIAL2 off)."""
+    lat, lon, alt = home_lla
+    return [
+        str(binary),
+        "--model",
+        "JSON:127.0.0.1",
+        "--defaults",
+        ",".join(str(d) for d in defaults),
+        "-I",
+        str(int(instance)),
+        "--home",
+        f"{lat:.9f},{lon:.9f},{alt:.3f},{yaw_deg % 360.0:.2f}",
+        "--serial0",
+        f"udpclient:127.0.0.1:{int(gcs_port)}",
+        "--serial1",
+        "none",
+        "--serial2",
+        "none",
+    ]
+
+
+def _die_with_parent():
+    """Popen preexec_fn: SIGKILL when the driver dies (Linux); exit at once if it is gone."""
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        prctl = ctypes.CDLL(None, use_errno=True).prctl
+    except (OSError, AttributeError):
+        return None
+    parent = os.getpid()
+
+    def setup() -> None:
+        prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+        if os.getppid() != parent:
+            os._exit(1)
+
+    return setup
+
+
+class ArduCopter:
+    """The running binary (module docstring). `stop(serve)` calls `serve()` (one physics
+    exchange) while it waits, so ArduPilot can leave its physics wait."""
+
+    def __init__(self, cmd: list[str], workdir: Path, log_path: Path) -> None:
+        self.cmd = cmd
+        self.workdir = workdir
+        self.log_path = log_path
+        self._log = open(log_path, "wb")  # noqa: SIM115 - closed in stop()
+        self.proc = subprocess.Popen(
+            cmd,
+            cwd=workdir,
+            stdin=subprocess.DEVNULL,
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+            preexec_fn=_die_with_parent(),
+            start_new_session=True,
+        )
+        self.stopped_by: str | None = None
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def alive(self) -> bool:
+        return self.proc.poll() is None
+
+    def stop(self, serve=None, grace_s: float = STOP_GRACE_S) -> int:
+        """SIGTERM, serve the physics until it exits or grace_s passed, then SIGKILL."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            self.stopped_by = "SIGTERM"
+            end = time.monotonic() + grace_s
+            while self.proc.poll() is None and time.monotonic() < end:
+                if serve is not None:
+                    try:
+                        serve()
+                    except OSError:
+                        serve = None
+                else:
+                    time.sleep(0.02)
+            if self.proc.poll() is None:
+                self.proc.kill()
+                self.stopped_by = "SIGKILL"
+        rc = self.proc.wait()
+        if not self._log.closed:
+            self._log.close()
+        return rc
+
+    def log_tail(self, n: int = 5) -> str:
+        try:
+            lines = self.log_path.read_text(errors="replace").strip().splitlines()
+        except OSError:
+            return ""
+        return " | ".join(lines[-n:])
