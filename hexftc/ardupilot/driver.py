@@ -229,8 +229,8 @@ def run(
     """Fly `scenario` with ArduCopter; (exit code, summary or None). Raises ArduPilotError /
     ValueError (bad input: the caller prints one line, exit 2) before anything starts."""
     bin_path = apbin.find_binary(binary)
-    pdir = apbin.find_params(bin_path, params_dir)
     apbin.probe(bin_path)
+    pdir = apbin.find_params(bin_path, params_dir)
     seed = scenario.seed if seed is None else int(seed)
     plant = ground_plant(scenario, seed)
     try:
