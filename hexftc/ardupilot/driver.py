@@ -270,6 +270,7 @@ def run(
     def start(t0_s: float) -> None:
         phys.schedule_faults(scenario.faults, t0_s)
         rows.append(_Rows(scenario, flight, phys, t0_s))
+        rows[0].tick()  # the row at t = 0
 
     flight.on_start = start
     rc, error = 0, None
