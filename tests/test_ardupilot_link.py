@@ -10,6 +10,7 @@ import os
 import re
 import socket
 import stat
+import tomllib
 from types import SimpleNamespace
 
 import numpy as np
@@ -378,7 +379,7 @@ def test_parameter_file_has_each_reason(tmp_path):
     [
         (["--arducopter", "/nonexistent/arducopter"], "no such file"),
         (["--arducopter", "/bin/true"], "not an ArduPilot SITL binary"),
-        (["--instance", "500"], "--instance 500"),
+        (["--instance", "500"], "--instance 500: must be 0..99"),
     ],
 )
 def test_driver_bad_input_is_one_line_exit_2(tmp_path, capsys, extra, why, monkeypatch):
@@ -389,3 +390,40 @@ def test_driver_bad_input_is_one_line_exit_2(tmp_path, capsys, extra, why, monke
     rc = main(["ardupilot", scen, "--out", str(tmp_path / "o"), *extra])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and why in err[0], err
+
+
+# -- the campaign axis ----------------------------------------------------------------------------
+def test_campaign_cases_flown_by_arducopter(tmp_path):
+    from hexftc.campaign.cases import generate_cases
+    from hexftc.campaign.spec import load_spec
+
+    root = os.path.join(os.path.dirname(__file__), "..")
+    spec = load_spec(os.path.join(root, "sitl", "campaigns", "arducopter.toml"))
+    cases = generate_cases(spec)
+    ap = [c for c in cases if c.inputs["estimator"] == "arducopter"]
+    assert len(cases) == 144 and len(ap) == 48
+    c = next(c for c in ap if c.inputs["rotors"] == "3" and c.inputs["step_north_m"] == 5.0)
+    assert c.toml.startswith("# A campaign case (hexftc campaign); fly it: hexftc ardupilot ")
+    assert "estimator_mode" not in c.toml and "arducopter" in c.case_id
+    sc = parse_scenario(tomllib.loads(c.toml), name=c.case_id)
+    assert [(f.t_s, f.rotor, f.effectiveness) for f in sc.faults] == [
+        (10.0, 3, c.inputs["effectiveness"])
+    ]
+    assert sc.command_at(10.0).position_ned_m == (5.0, 0.0, -10.0)
+    twin = next(x for x in cases if x.inputs == {**c.inputs, "estimator": "adaptive"})
+    a, b = tomllib.loads(c.toml), tomllib.loads(twin.toml)
+    assert b["controller"].pop("estimator_mode") == "adaptive"
+    for d in (a, b):
+        del d["name"], d["description"]
+    assert a == b  # the scenario the paper's controller flies; only who flies it differs
+
+
+def test_campaign_without_an_arducopter_binary_is_one_line_exit_2(tmp_path, capsys, monkeypatch):
+    from hexftc.campaign.command import run_campaign
+
+    monkeypatch.delenv(apbin.ENV_BINARY, raising=False)
+    monkeypatch.setattr(apbin, "SHARED_BINARY", tmp_path / "nowhere")
+    root = os.path.join(os.path.dirname(__file__), "..")
+    rc = run_campaign(os.path.join(root, "sitl", "campaigns", "arducopter.toml"), tmp_path / "o")
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "estimator arducopter: no ArduCopter SITL binary" in err[0]

@@ -38,6 +38,7 @@ import signal
 import socket
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -64,6 +65,7 @@ ROW_PERIOD_S = 0.003  # trace rows, as hexftc sim's control period
 GCS_PORT = 14570  # + 10 * instance: the ground station's UDP port (ArduCopter's SERIAL0)
 RC_IN_PORT = 5501  # + 10 * instance: ArduPilot SITL binds it for RC input (all interfaces)
 NO_PHYSICS_WALL_S = 30.0  # no datagram for this long (wall): ArduCopter hung
+MAX_INSTANCE = 99
 THRUST_LOSS_WINDOW_S = 15.0  # a "Potential Thrust Loss" this long after a fault is its answer
 _NAN3, _NAN4, _NAN6 = (math.nan,) * 3, (math.nan,) * 4, (math.nan,) * 6
 
@@ -106,16 +108,18 @@ def ardupilot_parameters(motor_map, output: MotorOutput, vehicle, motor_loss: bo
 class _Stop:
     """SIGINT / SIGTERM set `signum` (the loop stops ArduCopter, then the files)."""
 
-    def __init__(self) -> None:
+    def __init__(self, install: bool = True) -> None:
         self.signum: int | None = None
         self._old: dict = {}
+        self._install = install and threading.current_thread() is threading.main_thread()
 
     def __enter__(self):
         def on(signum, frame):  # noqa: ARG001
             if self.signum is None:
                 self.signum = signum
 
-        self._old = {s: signal.signal(s, on) for s in (signal.SIGINT, signal.SIGTERM)}
+        if self._install:
+            self._old = {s: signal.signal(s, on) for s in (signal.SIGINT, signal.SIGTERM)}
         return self
 
     def __exit__(self, *exc) -> None:
@@ -132,6 +136,32 @@ def _port_free(port: int, host: str) -> bool:
         return exc.errno != errno.EADDRINUSE
     finally:
         s.close()
+
+
+def _open_ports(plant, mmap, output, instance: int | None):
+    """(instance, physics, ground station) with their sockets bound: the given instance (a
+    busy port: ValueError, one line), or the first of 0..MAX_INSTANCE that is free."""
+    tries = range(MAX_INSTANCE + 1) if instance is None else (instance,)
+    why = ""
+    for n in tries:
+        rc_port = RC_IN_PORT + INSTANCE_PORT_STEP * n
+        gcs_port = GCS_PORT + INSTANCE_PORT_STEP * n
+        if not _port_free(rc_port, "0.0.0.0"):
+            why = f"port {rc_port} (ArduPilot's RC input, instance {n}) is in use"
+            continue
+        try:
+            phys = JsonPhysics(plant, mmap, output, physics_port(n))
+        except OSError as exc:
+            why = str(exc)
+            continue
+        try:
+            return n, phys, GroundStation(gcs_port)
+        except OSError as exc:
+            phys.close()
+            why = f"port {gcs_port}: {exc.strerror or exc}"
+    if instance is None:
+        why = f"no free ArduPilot instance 0..{MAX_INSTANCE} (last: {why})"
+    raise ValueError(why)
 
 
 class _Rows:
@@ -220,14 +250,19 @@ def run(
     *,
     binary=None,
     params_dir=None,
-    instance: int = 0,
+    instance: int | None = None,
     seed=None,
     motor_loss: bool = True,
     figures: bool = True,
     log=print,
+    signals: bool = True,
 ) -> tuple[int, dict | None]:
     """Fly `scenario` with ArduCopter; (exit code, summary or None). Raises ArduPilotError /
-    ValueError (bad input: the caller prints one line, exit 2) before anything starts."""
+    ValueError (bad input: the caller prints one line, exit 2) before anything starts.
+
+    `out_dir` None: no files (a campaign case: the summary only). `instance` None: the first
+    ArduPilot instance whose ports are free (workers of a campaign each take their own).
+    `signals`: SIGINT / SIGTERM stop the flight in order (False where the caller owns them)."""
     bin_path = apbin.find_binary(binary)
     apbin.probe(bin_path)
     pdir = apbin.find_params(bin_path, params_dir)
@@ -239,23 +274,15 @@ def run(
         raise ValueError(f"{getattr(scenario, 'source', None) or scenario.name}: {exc}") from None
     output = MotorOutput.for_vehicle(plant.vehicle)
     params = ardupilot_parameters(mmap, output, plant.vehicle, motor_loss)
-    out = Path(out_dir)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        for name in ("trace.npz", "summary.json", "arducopter.log"):
-            (out / name).unlink(missing_ok=True)
-    except OSError as exc:
-        raise ValueError(f"--out {out}: {exc.strerror or exc}") from None
-    gcs_port = GCS_PORT + INSTANCE_PORT_STEP * instance
-    rc_port = RC_IN_PORT + INSTANCE_PORT_STEP * instance
-    if not _port_free(rc_port, "0.0.0.0"):
-        raise ValueError(f"port {rc_port} (ArduPilot's RC input, instance {instance}) is in use")
-    phys = JsonPhysics(plant, mmap, output, physics_port(instance))  # PortError: bad input
-    try:
-        gcs = GroundStation(gcs_port)
-    except OSError as exc:
-        phys.close()
-        raise ValueError(f"port {gcs_port}: {exc.strerror or exc}") from None
+    out = None if out_dir is None else Path(out_dir)
+    if out is not None:
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+            for name in ("trace.npz", "summary.json", "arducopter.log"):
+                (out / name).unlink(missing_ok=True)
+        except OSError as exc:
+            raise ValueError(f"--out {out}: {exc.strerror or exc}") from None
+    instance, phys, gcs = _open_ports(plant, mmap, output, instance)
     scratch = Path(tempfile.mkdtemp(prefix="hexftc-arducopter-"))
     parm = apbin.write_parm(scratch / "hexftc.parm", params, REASONS)
     defaults = [pdir / apbin.BASE_PARAMS]
@@ -263,6 +290,7 @@ def run(
         defaults.append(pdir / mmap.frame.defaults_file)
     defaults.append(parm)
     yaw_ap = scenario.initial_yaw_deg + mmap.yaw_offset_deg
+    gcs_port = GCS_PORT + INSTANCE_PORT_STEP * instance
     cmd = apbin.command(bin_path, defaults, instance, gcs_port, scenario.home_lla, yaw_ap)
     rows: list[_Rows] = []
     flight = Flight(scenario, plant, gcs, mmap, mmap.frame)
@@ -276,8 +304,9 @@ def run(
     rc, error = 0, None
     wall0 = time.perf_counter()
     t_scn0 = None
-    with _Stop() as stop:
-        ac = apbin.ArduCopter(cmd, scratch, out / "arducopter.log")
+    log_path = (scratch if out is None else out) / "arducopter.log"
+    with _Stop(signals) as stop:
+        ac = apbin.ArduCopter(cmd, scratch, log_path)
         try:
             next_tick, last_datagram = 0.0, time.monotonic()
             while stop.signum is None and flight.phase != "done":
@@ -306,6 +335,8 @@ def run(
             ac_rc = ac.stop(lambda: phys.exchange(0.05))
             gcs.close()
             phys.close()
+            if out is None and error:
+                error += f" (ArduCopter's last lines: {ac.log_tail()})"
             shutil.rmtree(scratch, ignore_errors=True)
     wall = time.perf_counter() - wall0
     interrupted = stop.signum is not None
@@ -356,6 +387,9 @@ def run(
         "interrupted": interrupted,
     }
     summary["provenance"] = provenance.collect(scenario, seed, None)
+    summary["arducopter"]["instance"] = instance
+    if out is None:
+        return rc, summary
     from hexftc.sim import write_run
 
     write_run(out, tr, summary)
@@ -387,8 +421,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--instance",
         type=int,
-        default=0,
-        help="ArduPilot's -I N: physics port 9002 + 10 N, ground station 14570 + 10 N",
+        default=None,
+        help="ArduPilot's -I N: physics port 9002 + 10 N, ground station 14570 + 10 N "
+        "(default: the first N whose ports are free)",
     )
     p.add_argument("--seed", type=cli_args.seed, default=None, help="override the scenario's")
     p.add_argument(
@@ -405,8 +440,8 @@ def run_cli(args) -> int:
     prog = "hexftc ardupilot"
     try:
         scenario = load_scenario(args.scenario)
-        if not 0 <= args.instance <= 100:
-            raise ValueError(f"--instance {args.instance}: must be 0..100")
+        if args.instance is not None and not 0 <= args.instance <= MAX_INSTANCE:
+            raise ValueError(f"--instance {args.instance}: must be 0..{MAX_INSTANCE}")
         rc, _ = run(
             scenario,
             args.out,

@@ -10,7 +10,9 @@ A case is the base scenario with:
   Dryden intensity;
 - `sensors` (if `gps_noise_scale` != 1): every GPS noise sigma of the base times the scale;
 - `vehicle` (if `mass_scale` != 1): mass and inertia of the base times the scale;
-- `[controller]`: allocator, nss and `estimator_mode` of the case;
+- `[controller]`: allocator, nss and `estimator_mode` of the case (estimator "arducopter":
+  ArduCopter SITL flies the case, `hexftc ardupilot CASE_ID.toml`; the [controller] table is
+  the base's, its allocator and nss are the grid's values for the report's pairing only);
 - `duration_s` and `seed` of the campaign.
 """
 
@@ -27,6 +29,7 @@ import numpy as np
 import tomli_w
 
 from hexftc.campaign.spec import (
+    ARDUCOPTER,
     CONTROLLER_AXES,
     ROUND_DECIMALS,
     SCENARIO_AXES,
@@ -203,7 +206,8 @@ def case_scenario(spec: Spec, base_data: dict, combo: dict, seed: int, ctl: dict
         c["allocator"] = ctl["allocator"]
     if ctl["nss"] is not None:
         c["nss"] = bool(ctl["nss"])
-    c["estimator_mode"] = ctl["estimator"]
+    if ctl["estimator"] != ARDUCOPTER:
+        c["estimator_mode"] = ctl["estimator"]
     d["controller"] = c
     return d
 
@@ -238,7 +242,8 @@ def generate_cases(spec: Spec) -> list[Case]:
                     cfg = controller_config(scenario)
                 except (ScenarioError, ValueError) as exc:
                     raise SpecError(f"a case of the spec is not a valid scenario: {exc}") from None
-                ctl = {"allocator": cfg.allocator, "estimator": cfg.estimator_mode, "nss": cfg.nss}
+                est = ARDUCOPTER if raw["estimator"] == ARDUCOPTER else cfg.estimator_mode
+                ctl = {"allocator": cfg.allocator, "estimator": est, "nss": cfg.nss}
                 case_id = _case_id(combo, seed, ctl, present)
                 if case_id in ids:
                     continue  # e.g. a random sample equal to a grid case
@@ -261,8 +266,9 @@ def generate_cases(spec: Spec) -> list[Case]:
                 }
                 d["name"] = case_id
                 d["description"] = _describe(combo, inputs)
+                fly = "ardupilot" if est == ARDUCOPTER else "sim"
                 text = (  # nothing of the spec's file or name: a renamed spec reuses the results
-                    f"# A campaign case (hexftc campaign); fly it: hexftc sim {case_id}.toml "
+                    f"# A campaign case (hexftc campaign); fly it: hexftc {fly} {case_id}.toml "
                     "--out DIR\n" + tomli_w.dumps(d)
                 )
                 sha = hashlib.sha256(text.encode()).hexdigest()

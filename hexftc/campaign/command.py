@@ -61,6 +61,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="run on the Dask scheduler at ADDRESS (e.g. tcp://127.0.0.1:8786) instead",
     )
     p.add_argument("--no-report", action="store_true", help="results only (no md/html/png)")
+    p.add_argument(
+        "--arducopter",
+        default=None,
+        metavar="BIN",
+        help='ArduCopter SITL binary for the estimator "arducopter" cases (default: '
+        "$HEXFTC_ARDUCOPTER, else ../shared/ardupilot/arducopter beside the repository)",
+    )
 
 
 def _log(msg: str) -> None:
@@ -144,6 +151,25 @@ def _write_if_changed(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+def _arducopter_ready(cases, binary: str | None) -> str | None:
+    """Where ArduCopter flies cases: its binary and parameter files checked before anything
+    flies (one line on a problem), and $HEXFTC_ARDUCOPTER set to it for the workers."""
+    from hexftc.campaign.spec import ARDUCOPTER
+
+    if not any(c.inputs["estimator"] == ARDUCOPTER for c in cases):
+        return None
+    from hexftc.ardupilot import binary as apbin
+
+    try:
+        path = apbin.find_binary(binary)
+        apbin.probe(path)
+        apbin.find_params(path)
+    except apbin.ArduPilotError as exc:
+        return f"estimator {ARDUCOPTER}: {exc}"
+    os.environ[apbin.ENV_BINARY] = str(path)  # the workers (forked after this) read it
+    return None
+
+
 def run_campaign(
     spec_path,
     out,
@@ -151,17 +177,23 @@ def run_campaign(
     dask: str | None = None,
     report: bool = True,
     progress: bool | None = None,
+    arducopter: str | None = None,
 ) -> int:
     """The whole command: 0 done, 1 some cases failed, 2 bad spec, 130 interrupted."""
     from hexftc.campaign.cases import generate_cases
     from hexftc.campaign.engine import Stopper, run_dask, run_local
     from hexftc.campaign.results import columns, load_result, write_csv
+    from hexftc.campaign.spec import ARDUCOPTER
 
     try:
         spec = load_spec(spec_path)
         cases = generate_cases(spec)
     except SpecError as exc:
         _log(f"hexftc campaign: {exc}")
+        return 2
+    problem = _arducopter_ready(cases, arducopter)
+    if problem is not None:
+        _log(f"hexftc campaign: {problem}")
         return 2
     out = Path(out)
     try:
@@ -197,7 +229,8 @@ def run_campaign(
             prog.close()
     elapsed = time.perf_counter() - t0
     rows = [r for r in (load_result(out, c) for c in cases) if r is not None]
-    write_csv(out / "results.csv", rows, columns(spec.present))
+    flies_ap = any(c.inputs["estimator"] == ARDUCOPTER for c in cases)
+    write_csv(out / "results.csv", rows, columns(spec.present, flies_ap))
     complete = len(rows) == len(cases)
     _log(
         f"campaign {spec.name}: {len(rows)}/{len(cases)} cases in {out / 'results.csv'} "
@@ -236,7 +269,14 @@ def run_cli(args) -> int:
         except ImportError:
             _log("hexftc campaign: --dask needs dask.distributed: pip install 'hexftc[campaign]'")
             return 2
-    return run_campaign(args.spec, args.out, args.workers, args.dask, report=not args.no_report)
+    return run_campaign(
+        args.spec,
+        args.out,
+        args.workers,
+        args.dask,
+        report=not args.no_report,
+        arducopter=args.arducopter,
+    )
 
 
 __all__ = ["add_arguments", "run_campaign", "run_cli"]

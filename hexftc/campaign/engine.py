@@ -28,6 +28,8 @@ from collections import Counter, deque
 from concurrent.futures import FIRST_COMPLETED, CancelledError, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 
+from hexftc.campaign.spec import ARDUCOPTER
+
 MAX_ATTEMPTS = 3  # local pool: a case in flight when the pool broke this often is an error
 _WARM = False  # this process has loaded the kernels
 _PROVENANCE = None  # this process's code, packages and machine (`provenance.base()`)
@@ -57,9 +59,11 @@ def init_worker(warm_toml: str | None = None) -> None:
         _warm(warm_toml)
 
 
-def run_case(case_id: str, toml_text: str, sha256: str) -> dict:
+def run_case(case_id: str, toml_text: str, sha256: str, estimator: str | None = None) -> dict:
     """Fly one case file's text exactly as `hexftc sim` flies the file (no full trace, no
-    shadow estimator: neither changes the flight). Returns {case_id, case_sha256, summary,
+    shadow estimator: neither changes the flight), or, for estimator "arducopter", as
+    `hexftc ardupilot` flies it (ArduCopter SITL from $HEXFTC_ARDUCOPTER; the worker's own
+    ArduPilot instance, the first whose ports are free). Returns {case_id, case_sha256, summary,
     wall_s, cpu_s, pid, t0}; wall_s and cpu_s exclude the kernel loading of the worker's first
     case (cpu_s, the process's CPU time, is what a loaded machine does not inflate); pid and t0
     (time.monotonic() at the start: the same clock in every process of this machine) place the
@@ -71,14 +75,17 @@ def run_case(case_id: str, toml_text: str, sha256: str) -> dict:
     _warm(toml_text)
     c0, t0, m0 = time.process_time(), time.perf_counter(), time.monotonic()
     scenario = parse_scenario(tomllib.loads(toml_text), name=case_id)
-    _, summary = sim.run(
-        scenario,
-        shadow_estimator=False,
-        progress=False,
-        warm=False,
-        trace=False,
-        provenance_base=_PROVENANCE,
-    )
+    if estimator == ARDUCOPTER:
+        summary = _fly_arducopter(scenario)
+    else:
+        _, summary = sim.run(
+            scenario,
+            shadow_estimator=False,
+            progress=False,
+            warm=False,
+            trace=False,
+            provenance_base=_PROVENANCE,
+        )
     return {
         "case_id": case_id,
         "case_sha256": sha256,
@@ -88,6 +95,20 @@ def run_case(case_id: str, toml_text: str, sha256: str) -> dict:
         "pid": os.getpid(),
         "t0": m0,
     }
+
+
+def _fly_arducopter(scenario) -> dict:
+    """The summary of `hexftc ardupilot` on the case (no files); RuntimeError if it could not
+    fly it to its end (the sink records the case as an error, the campaign goes on)."""
+    from hexftc.ardupilot.driver import run
+
+    lines: list[str] = []
+    rc, summary = run(
+        scenario, None, figures=False, signals=False, log=lambda *a, **k: lines.append(str(a[0]))
+    )
+    if rc != 0 or summary is None:
+        raise RuntimeError(f"hexftc ardupilot exit {rc}: {' | '.join(lines)[-2000:]}")
+    return summary
 
 
 class Stopper:
@@ -149,7 +170,8 @@ def run_local(cases, workers: int, sink, stopper: Stopper) -> None:
                     return
                 while queue and not broken and not stopper.stopping and len(inflight) < 2 * workers:
                     c = queue.popleft()
-                    inflight[ex.submit(run_case, c.case_id, c.toml, c.sha256)] = c
+                    est = c.inputs["estimator"]
+                    inflight[ex.submit(run_case, c.case_id, c.toml, c.sha256, est)] = c
                 if stopper.stopping:  # drop what has not started
                     for f in [f for f in inflight if f.cancel()]:
                         del inflight[f]
@@ -195,6 +217,7 @@ def run_dask(cases, address: str, sink, stopper: Stopper) -> None:
                 c.case_id,
                 c.toml,
                 c.sha256,
+                c.inputs["estimator"],
                 key=f"hexftc-case-{c.case_id}-{c.sha256[:12]}",
                 pure=False,
             )

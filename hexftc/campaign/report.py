@@ -20,7 +20,7 @@ from collections import defaultdict
 from pathlib import Path
 
 from hexftc.campaign.results import METRICS, SURVIVAL_RADIUS_M
-from hexftc.control.controller import ESTIMATOR_MODES
+from hexftc.campaign.spec import ESTIMATORS
 from hexftc.outputs.metrics import EVENT_WINDOW_S, FINAL_WINDOW_S
 
 _MED_WORST = ("median", "worst")
@@ -125,7 +125,7 @@ def analyse(rows: list[dict]) -> dict:
     """The numbers of the report (also the closing note's): survival, boundary and cost."""
     nss_varies = len({r["nss"] for r in rows}) > 1
     configs = sorted({_config(r, nss_varies) for r in rows})
-    estimators = [e for e in ESTIMATOR_MODES if any(r["estimator"] == e for r in rows)]
+    estimators = [e for e in ESTIMATORS if any(r["estimator"] == e for r in rows)]
     rotor_sets = sorted({r["rotors"] for r in rows}, key=_rotor_key)
     effs = sorted({r["effectiveness"] for r in rows})
     groups = defaultdict(list)  # (config, estimator, rotors, effectiveness, manoeuvre) -> rows

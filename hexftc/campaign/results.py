@@ -14,6 +14,8 @@ onset (rotors failing together share one window):
 - lambda_hat_settle_time_s: the latest of the failed rotors' lam_hat settling times (within 0.1
   of the true effectiveness; empty if any does not settle);
 - steady_yaw_rate_deg_s: mean |yaw rate| over the window's last 5 s;
+- thrust_loss_after_s: ArduCopter's cases only: from the onset to its first "Potential Thrust
+  Loss" (empty if none within 15 s; docs/ardupilot.md);
 - wall_s: the case's seconds in its worker (build, flight and summary; kernel loading excluded).
 """
 
@@ -40,11 +42,14 @@ METRICS = (
     "max_tilt_deg",
     "wall_s",
 )
+ARDUCOPTER_METRICS = ("thrust_loss_after_s",)  # columns only when ArduCopter flies cases
 
 
-def columns(present: set) -> list[str]:
-    """results.csv columns: case_id, the issue's inputs, the extra axes the spec names, metrics."""
-    return ["case_id", *BASE_INPUTS, *(a for a in EXTRA_INPUTS if a in present), *METRICS]
+def columns(present: set, arducopter: bool = False) -> list[str]:
+    """results.csv columns: case_id, the issue's inputs, the extra axes the spec names, metrics
+    (thrust_loss_after_s only when ArduCopter flies cases)."""
+    extra = ARDUCOPTER_METRICS if arducopter else ()
+    return ["case_id", *BASE_INPUTS, *(a for a in EXTRA_INPUTS if a in present), *METRICS, *extra]
 
 
 def case_metrics(summary: dict, onset_s: float) -> dict:
@@ -56,7 +61,7 @@ def case_metrics(summary: dict, onset_s: float) -> dict:
     e = evs[0]
     settle = [x["lambda_hat_settle_time_s"] for x in evs]
     final = e.get("final_error_m")
-    return {
+    out = {
         "crashed": crashed,
         "survived": (not crashed) and final is not None and final <= SURVIVAL_RADIUS_M,
         "max_altitude_loss_m": e["max_altitude_loss_m"],
@@ -66,6 +71,10 @@ def case_metrics(summary: dict, onset_s: float) -> dict:
         "steady_yaw_rate_deg_s": e["mean_yaw_rate_deg_s"],
         "max_tilt_deg": e.get("max_tilt_deg"),
     }
+    for k in ARDUCOPTER_METRICS:  # ArduCopter's summaries only
+        if k in e:
+            out[k] = e[k]
+    return out
 
 
 def make_row(case: Case, result: dict) -> dict:

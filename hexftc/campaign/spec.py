@@ -16,7 +16,7 @@ turbulence_m_s = [0.0]            # Dryden turbulence intensity, m/s
 gps_noise_scale = [1.0]           # factor on every GPS noise sigma of the base
 mass_scale = [1.0]                # factor on the vehicle's mass and inertia
 allocator = ["wls", "pinv"]
-estimator = ["adaptive", "oracle", "nominal"]
+estimator = ["adaptive", "oracle", "nominal"]  # and "arducopter": ArduCopter SITL flies it
 nss = [true]
 [random]                          # optional: random samples, flown in addition to the grid
 samples = 50                      # number of draws of the scenario axes
@@ -39,6 +39,11 @@ from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationEr
 
 from hexftc.control.allocation import ALLOCATORS
 from hexftc.control.controller import ESTIMATOR_MODES
+
+# What flies a case: the paper's controller with its estimator mode (hexftc sim), or
+# ArduCopter SITL on the same plant (hexftc ardupilot; docs/ardupilot.md).
+ARDUCOPTER = "arducopter"
+ESTIMATORS = (*ESTIMATOR_MODES, ARDUCOPTER)
 
 N_ROTORS = 6
 DEFAULT_ONSET_S = 8.0
@@ -315,8 +320,8 @@ def _check(model: SpecModel, duration_s: float, base) -> None:
         if a not in ALLOCATORS:
             _fail(f"grid.allocator[{i}]", a, f"unknown (known: {', '.join(ALLOCATORS)})")
     for i, e in enumerate(g.estimator):
-        if e not in ESTIMATOR_MODES:
-            _fail(f"grid.estimator[{i}]", e, f"unknown (known: {', '.join(ESTIMATOR_MODES)})")
+        if e not in ESTIMATORS:
+            _fail(f"grid.estimator[{i}]", e, f"unknown (known: {', '.join(ESTIMATORS)})")
     latest = duration_s - SURVIVAL_TAIL_S
     for i, t in enumerate(g.onset_s):
         where = f"grid.onset_s[{i}]" if "onset_s" in g.model_fields_set else "grid.onset_s"
