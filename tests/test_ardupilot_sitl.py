@@ -141,9 +141,13 @@ def test_arducopter_hovers_on_our_plant_and_leaves_nothing_behind(tmp_path):
 
 
 def test_a_rotor_failure_arducopter_is_not_told_of(tmp_path):
+    """Flown in a network namespace of its own where the machine allows one (--netns)."""
+    from hexftc.ardupilot.binary import netns_problem
+
     n = free_instance()
     out = tmp_path / "run"
-    r = drive(scenario(tmp_path, FAULT), out, n, "--no-figures")
+    netns = ["--netns"] if netns_problem() is None else []
+    r = drive(scenario(tmp_path, FAULT), out, n, "--no-figures", *netns)
     assert r.returncode == 0, r.stderr[-3000:]
     s = json.loads((out / "summary.json").read_text())
     (ev,) = s["events"]

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import ctypes
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -137,6 +138,50 @@ def _die_with_parent():
             os._exit(1)
 
     return setup
+
+
+NETNS_ENV = "HEXFTC_NETNS"  # set in the re-executed driver inside its network namespace
+SIOCGIFFLAGS, SIOCSIFFLAGS, IFF_UP = 0x8913, 0x8914, 0x1
+
+
+def netns_problem() -> str | None:
+    """Why `--netns` cannot work here (None: it can): Linux `unshare` with user namespaces."""
+    exe = shutil.which("unshare")
+    if exe is None or not sys.platform.startswith("linux"):
+        return "--netns needs Linux's unshare(1)"
+    try:
+        p = subprocess.run([exe, "--net", "--map-root-user", "true"], capture_output=True,
+                           timeout=10)  # fmt: skip
+    except (OSError, subprocess.SubprocessError) as exc:
+        return f"--netns: unshare failed ({exc})"
+    if p.returncode != 0:
+        return f"--netns: no network namespace here ({p.stderr.decode(errors='replace').strip()})"
+    return None
+
+
+def reexec_in_netns(argv: list[str]) -> None:
+    """Replace this process by the same command in a new network namespace of its own (user
+    namespace, no privileges needed): only its loopback exists, so none of ArduPilot's
+    sockets (its RC input and physics sockets listen on every interface) can be reached from
+    outside. Same pid: signals and the exit code stay the caller's."""
+    env = dict(os.environ, **{NETNS_ENV: "1"})
+    cmd = ["unshare", "--net", "--map-root-user", sys.executable, "-m", "hexftc.cli", *argv]
+    os.execvpe("unshare", cmd, env)
+
+
+def loopback_up() -> None:
+    """Inside a fresh network namespace: bring `lo` up (SIOCSIFFLAGS; we are its root)."""
+    import fcntl
+    import socket
+    import struct
+
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        ifr = struct.pack("16sh", b"lo", 0)
+        flags = struct.unpack("16sh", fcntl.ioctl(s, SIOCGIFFLAGS, ifr))[1]
+        fcntl.ioctl(s, SIOCSIFFLAGS, struct.pack("16sh", b"lo", flags | IFF_UP))
+    finally:
+        s.close()
 
 
 class ArduCopter:

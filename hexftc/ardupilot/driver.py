@@ -432,12 +432,28 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="leave MOT_YAW_HEADROOM and ATC_RAT_*_IMAX at ArduPilot's defaults",
     )
     p.add_argument("--no-figures", action="store_true", help="do not draw figures and report")
+    p.add_argument(
+        "--netns",
+        action="store_true",
+        help="fly in a network namespace of its own (Linux, unprivileged): ArduPilot's UDP "
+        "sockets on every interface (RC input, physics) are out of reach from outside",
+    )
 
 
 def run_cli(args) -> int:
+    import os
+
     from sitl.scenario import ScenarioError, load_scenario
 
     prog = "hexftc ardupilot"
+    if args.netns:
+        if not os.environ.get(apbin.NETNS_ENV):
+            why = apbin.netns_problem()
+            if why is not None:
+                print(f"{prog}: {why}", file=sys.stderr)
+                return 2
+            apbin.reexec_in_netns(getattr(args, "argv", None) or sys.argv[1:])
+        apbin.loopback_up()
     try:
         scenario = load_scenario(args.scenario)
         if args.instance is not None and not 0 <= args.instance <= MAX_INSTANCE:
