@@ -203,7 +203,7 @@ class _Rows:
         x_c = self.flight.x_c
         s = p.state_tuple()
         if self.last_t is not None:
-            self.ref.step(x_c, s[0:3], s[3:6], dt)  # eq. (6): x_d does not depend on x
+            self.ref.step(x_c, s[0:3], s[3:6], dt)  # the reference model (6): x_d ignores x
         self.last_t, self.next_t = t, t + ROW_PERIOD_S
         ub = tuple(self.phys.u_bar)
         row = plant_row(p, t, ub)
