@@ -427,3 +427,55 @@ def test_campaign_without_an_arducopter_binary_is_one_line_exit_2(tmp_path, caps
     rc = run_campaign(os.path.join(root, "sitl", "campaigns", "arducopter.toml"), tmp_path / "o")
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "estimator arducopter: no ArduCopter SITL binary" in err[0]
+
+
+@pytest.mark.slow
+def test_physics_alone_serves_a_stand_in_and_stops_on_sigterm(tmp_path):
+    """`hexftc ardupilot-physics` (for an arducopter started by someone else): a real process
+    on 127.0.0.1:9002 + 10 N answering a stand-in's datagrams; SIGTERM stops it (143)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    root = os.path.join(os.path.dirname(__file__), "..")
+    n = next(k for k in range(30, 99) if _port_is_free(9002 + 10 * k))
+    scen = os.path.join(root, "sitl", "scenarios", "rotor_fail.toml")
+    cmd = [sys.executable, "-m", "hexftc.cli", "ardupilot-physics", scen, "--instance", str(n)]
+    p = subprocess.Popen(cmd, cwd=root, stderr=subprocess.PIPE, text=True)
+    ap = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    ap.settimeout(0.5)
+    try:
+        first = None
+        for count in range(400):  # until it listens (imports), then 0.25 s of physics
+            ap.sendto(json_link.pack_servo(1200, count, [1000] * 16), ("127.0.0.1", 9002 + 10 * n))
+            try:
+                d = json.loads(ap.recv(4096))
+            except TimeoutError:
+                assert p.poll() is None, p.stderr.read()
+                continue
+            first = d["timestamp"] if first is None else first
+            if d["timestamp"] - first > 0.25:
+                break
+        np.testing.assert_allclose(d["imu"]["accel_body"], [0, 0, -G], atol=1e-9)  # on the ground
+        time.sleep(0.2)
+        p.send_signal(signal.SIGTERM)
+        assert p.wait(20) == 143
+        err = p.stderr.read()
+        assert "frame hexa_x" in err and "'frames': " in err
+    finally:
+        ap.close()
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+
+
+def _port_is_free(port: int) -> bool:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        s.bind(("127.0.0.1", port))
+        return True
+    except OSError:
+        return False
+    finally:
+        s.close()
