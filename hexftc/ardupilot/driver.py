@@ -178,7 +178,7 @@ class _Rows:
         self.next_t = 0.0
         self.last_t: float | None = None
         self.home = tuple(scenario.home_lla)
-        self.beta = math.radians(phys.motor_map.yaw_offset_deg)
+        self.back = json_link.BodyTurn(-phys.motor_map.yaw_offset_deg)  # ArduPilot's -> ours
 
     def _estimate(self):
         g = self.flight.gcs
@@ -191,7 +191,7 @@ class _Rows:
         if g.attitude is not None:
             a = g.attitude
             q_ap = euler_to_quat(a.roll, a.pitch, a.yaw)
-            eul = quat_to_euler(json_link.BodyTurn(-math.degrees(self.beta)).quaternion(q_ap))
+            eul = quat_to_euler(self.back.quaternion(q_ap))
         return pos, eul
 
     def tick(self) -> None:
