@@ -20,7 +20,7 @@ from collections import defaultdict
 from pathlib import Path
 
 from hexftc.campaign.results import METRICS, SURVIVAL_RADIUS_M
-from hexftc.campaign.spec import ESTIMATORS
+from hexftc.campaign.spec import ARDUCOPTER, ESTIMATORS
 from hexftc.outputs.metrics import EVENT_WINDOW_S, FINAL_WINDOW_S
 
 _MED_WORST = ("median", "worst")
@@ -34,6 +34,11 @@ def _rotor_key(label: str):
 
 def _config(r: dict, nss_varies: bool) -> str:
     return r["allocator"] + ("" if not nss_varies else (" NSS" if r["nss"] else " no-NSS"))
+
+
+def _label(c: str, e: str) -> str:
+    """A column's name: estimator (configuration); ArduCopter has no allocator of ours."""
+    return "ArduCopter" if e == ARDUCOPTER else f"{e} ({c})"
 
 
 def _manoeuvre(r: dict) -> str:
@@ -254,7 +259,7 @@ def heatmaps(out: Path, a: dict) -> list[Path]:
                         )  # fmt: skip
                 ax.set_xticks(range(len(effs)), [f"{x:g}" for x in effs], fontsize=7)
                 ax.set_yticks(range(len(rs)), rs, fontsize=7)
-                ax.set_title(f"{e} ({c})", fontsize=9)
+                ax.set_title(_label(c, e), fontsize=9)
         fig.supxlabel("effectiveness of the failed rotors", fontsize=8)
         fig.supylabel("failed rotors", fontsize=8)
         label = "survival rate (%)" if what == "survival" else "median altitude loss (m)"
@@ -287,7 +292,7 @@ def build(rows: list[dict], meta: dict, out: Path) -> _Doc:
         "Cells: survived / flown, over every other swept axis (seeds, wind, onsets, ...)."
     )
     header_cols = [(c, e) for c in a["configs"] for e in a["estimators"]]
-    head = ["rotors", "effectiveness"] + [f"{e} ({c})" for c, e in header_cols]
+    head = ["rotors", "effectiveness"] + [_label(c, e) for c, e in header_cols]
     manoeuvres = sorted({_manoeuvre(r) for r in rows}, key=lambda m: (m != "hover", m))
     for man in manoeuvres:
         d.h(2, f"Survival: {man}")
@@ -310,7 +315,7 @@ def build(rows: list[dict], meta: dict, out: Path) -> _Doc:
             lo, every = a["boundary"][(c, e, rs)]
             row.append(f"{_fmt(lo, '{:g}')} ({_fmt(every, '{:g}')})")
         table.append(row)
-    d.table(["rotors"] + [f"{e} ({c})" for c, e in header_cols], table)
+    d.table(["rotors"] + [_label(c, e) for c, e in header_cols], table)
     if any(v["pairs"] for v in a["cost"].values()):
         d.h(2, "Cost of online estimation: adaptive against oracle")
         d.p(
@@ -365,7 +370,7 @@ def build(rows: list[dict], meta: dict, out: Path) -> _Doc:
                     for c, e in header_cols
                 ]
                 table.append([f"{k} = {v:g}"] + cells)
-            d.table([k] + [f"{e} ({c})" for c, e in header_cols], table)
+            d.table([k] + [_label(c, e) for c, e in header_cols], table)
     d.h(2, "Heatmaps")
     for p, alt in zip(figs, ("survival rate", "median altitude loss"), strict=True):
         d.img(p, alt)
