@@ -8,14 +8,13 @@ from __future__ import annotations
 
 import os
 
-from hexftc.link.factory import (  # noqa: F401 (the companion's and launch's objects)
+from hexftc.companion.factory import (  # noqa: F401 (the companion's and launch's objects)
     TraceRecorder,
     build_controller,
     controller_config,
     controller_row,
     load_scenario,
-    merge_by_time,
-    summarize,
+    warm_up,
 )
 from hexftc.outputs.trace import plant_row  # noqa: F401 (the plant's)
 from sitl.build import build_plant as _build_plant

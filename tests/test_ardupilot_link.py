@@ -22,10 +22,10 @@ from hexftc.ardupilot.driver import MOTOR_LOSS, REASONS, ardupilot_parameters
 from hexftc.model import geodesy
 from hexftc.model.rotation import euler_to_quat, quat_to_euler, quat_to_rot, rot_apply
 from hexftc.model.vehicle import Vehicle
+from hexftc.scenario import parse_scenario
 from sitl.ardupilot import frames, json_link
 from sitl.ardupilot.motors import MotorOutput
 from sitl.ardupilot.physics import JsonPhysics, ground_plant
-from sitl.scenario import parse_scenario
 
 G = 9.80665
 
@@ -225,6 +225,32 @@ def test_an_airframe_in_ardupilots_own_layout_maps_one_to_one(name):
     assert m.rotor_of_motor == tuple(range(1, f.n_motors + 1))
 
 
+@pytest.mark.parametrize(
+    "name, frame, offset, rotors",
+    [
+        ("firefly", "hexa_x", -60.0, (1, 4, 5, 2, 6, 3)),
+        ("hexa_x_ardupilot", "hexa_x", 0.0, (1, 2, 3, 4, 5, 6)),  # ArduPilot's own layout
+        ("quad_x", "quad_x", 0.0, (1, 3, 4, 2)),
+        ("octo_x", "octa_x", 0.0, (1, 5, 2, 4, 8, 6, 7, 3)),
+        ("hexa_ppnnpn", None, None, None),
+        ("hexa_tilted", None, None, None),
+        ("hexa_y6", None, None, None),
+        ("octo_coax_x8", None, None, None),
+    ],
+)
+def test_the_shipped_airframes_on_ardupilots_frames(name, frame, offset, rotors):
+    v = Vehicle(airframe=name)
+    if frame is None:
+        with pytest.raises(frames.FrameError, match="no ArduPilot frame"):
+            frames.frame_for(v)
+        return
+    m = frames.frame_for(v)
+    assert (m.frame.name, m.yaw_offset_deg, m.rotor_of_motor) == (frame, offset, rotors)
+    for command, axis in (("roll", 0), ("pitch", 1), ("yaw", 2)):
+        mom = _moments_ap(m, v, command)
+        assert mom[axis] > 0 and max(abs(mom[i]) for i in range(3) if i != axis) < 1e-9
+
+
 def test_airframes_no_ardupilot_frame_fits_are_one_line_errors():
     with pytest.raises(frames.FrameError, match="no ArduPilot frame .* 6 rotors"):
         frames.frame_for(_layout([30, 90, 150, 210, 270, 330], [1, 1, -1, -1, 1, -1]))
@@ -328,7 +354,7 @@ def test_version_number_of_autopilot_version():
 
 # -- the binary -----------------------------------------------------------------------------------
 def test_binary_lookup_order_and_errors(tmp_path, monkeypatch):
-    fake = tmp_path / "arducopter"
+    fake = tmp_path / "copter-sitl"  # any name; not run as "arducopter" (not a pair test)
     fake.write_text("#!/bin/sh\n")
     monkeypatch.delenv(apbin.ENV_BINARY, raising=False)
     monkeypatch.setattr(apbin, "SHARED_BINARY", tmp_path / "nowhere")
@@ -429,6 +455,7 @@ def test_campaign_without_an_arducopter_binary_is_one_line_exit_2(tmp_path, caps
     assert rc == 2 and len(err) == 1 and "estimator arducopter: no ArduCopter SITL binary" in err[0]
 
 
+@pytest.mark.pair
 @pytest.mark.slow
 def test_physics_alone_serves_a_stand_in_and_stops_on_sigterm(tmp_path):
     """`hexftc ardupilot-physics` (for an arducopter started by someone else): a real process

@@ -130,7 +130,7 @@ def test_arducopter_hovers_on_our_plant_and_leaves_nothing_behind(tmp_path):
     with np.load(out / "trace.npz") as z:
         keys = set(z.files)
         t = z["t_s"]
-    from hexftc.outputs.metrics import METRIC_KEYS
+    from hexftc.analysis.metrics import METRIC_KEYS
 
     assert {k for k, _ in METRIC_KEYS} - {"gps_error_ned_m"} <= keys
     assert t[0] == 0.0 and t[-1] == pytest.approx(6.0, abs=0.01)

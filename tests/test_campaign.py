@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import shutil
 import signal
 import socket
@@ -18,15 +17,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import env
 
 from hexftc import sim
+from hexftc.analysis.metrics import summarize
 from hexftc.campaign.cases import generate_cases, wind_direction_rad
 from hexftc.campaign.command import run_campaign
 from hexftc.campaign.results import METRICS, case_metrics, columns, read_csv
 from hexftc.campaign.spec import SpecError, load_spec
 from hexftc.cli import main as cli_main
-from hexftc.outputs.metrics import summarize
-from sitl.scenario import load_scenario, parse_scenario
+from hexftc.scenario import load_scenario, parse_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
 CAMPAIGNS = ROOT / "sitl" / "campaigns"
@@ -67,12 +67,6 @@ onset_s = 3.0
 wind_m_s = [2.0]
 estimator = ["adaptive", "oracle"]
 """
-
-
-def _env() -> dict:
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
-    return env
 
 
 def _csv_without_wall(path: Path) -> list[str]:
@@ -304,6 +298,22 @@ BAD_SPECS = [
         "random.effectiveness",
     ),
     ("[campaign]\nbase = BASE\n[random]\neffectiveness = [0.1]\n", "random.samples: missing"),
+    # a random range is checked against the axis' own bounds (the grid's, written once)
+    (
+        "[campaign]\nbase = BASE\n[random]\nsamples = 3\neffectiveness = {min = 0.2, max = 1.5}\n",
+        "random.effectiveness.max = 1.5: must be within 0..1",
+    ),
+    (
+        "[campaign]\nbase = BASE\n[random]\nsamples = 3\nmass_scale = {min = 0.1, max = 1}\n",
+        "random.mass_scale.min = 0.1: must be within 0.5..2",
+    ),
+    ("[campaign]\nbase = BASE\n[random]\nsamples = 3\nrotors = [[2, 2]]\n", "random.rotors[0]"),
+    ("[campaign]\nbase = BASE\nseeds = [1, 1]\n", "campaign.seeds = [1, 1]: duplicate value 1"),
+    (
+        "[campaign]\nbase = BASE\nduration_s = 20.0\n[grid]\nonset_s = 5.0\n"
+        "step_before_onset_s = 6.0\n",
+        "grid.step_before_onset_s = 6.0: is more than onset_s = 5 s",
+    ),
     ("[campaign\nbase = 1\n", "not valid TOML"),
 ]
 
@@ -427,7 +437,7 @@ def dask_cluster(tmp_path_factory):
             subprocess.Popen(
                 [_dask_bin(), "scheduler", "--host", "127.0.0.1", "--port", str(port)]
                 + ["--no-dashboard"],
-                env=_env(),
+                env=env(),
                 stdout=log,
                 stderr=subprocess.STDOUT,
             )
@@ -438,7 +448,7 @@ def dask_cluster(tmp_path_factory):
                     [_dask_bin(), "worker", addr, "--nworkers", "1", "--nthreads", "1"]
                     + ["--no-dashboard", "--local-directory", str(d / f"w{i}")]
                     + ["--host", "127.0.0.1", "--name", f"w{i}"],
-                    env=_env(),
+                    env=env(),
                     stdout=log,
                     stderr=subprocess.STDOUT,
                 )
@@ -462,10 +472,12 @@ def dask_cluster(tmp_path_factory):
 def _campaign(spec, out, *extra, wait=True):
     cmd = [PY, "-m", "hexftc.cli", "campaign", str(spec), "--out", str(out), *extra]
     if wait:
-        return subprocess.run(cmd, capture_output=True, text=True, env=_env(), timeout=600)
-    return subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, env=_env())
+        return subprocess.run(cmd, capture_output=True, text=True, env=env(), timeout=600)
+    return subprocess.Popen(cmd, stderr=subprocess.PIPE, text=True, env=env())
 
 
+@pytest.mark.pair
+@pytest.mark.slow
 def test_smoke_on_a_dask_cluster_equals_the_local_pool(smoke_local, dask_cluster, tmp_path):
     addr, _ = dask_cluster
     r = _campaign(CAMPAIGNS / "smoke.toml", tmp_path / "dask", "--dask", addr)
@@ -486,6 +498,8 @@ def _wait_for(cond, timeout_s=300.0):
         time.sleep(0.02)
 
 
+@pytest.mark.pair
+@pytest.mark.slow
 def test_dask_worker_killed_midway_loses_nothing(resume_reference, dask_cluster, tmp_path):
     psutil = pytest.importorskip("psutil")
     spec, ref = resume_reference
@@ -506,6 +520,8 @@ def test_dask_worker_killed_midway_loses_nothing(resume_reference, dask_cluster,
     assert _csv_without_wall(out / "results.csv") == _csv_without_wall(ref / "results.csv")
 
 
+@pytest.mark.pair
+@pytest.mark.slow
 def test_interrupted_then_resumed_gives_the_uninterrupted_results(
     resume_reference, tmp_path, capsys
 ):
@@ -620,6 +636,8 @@ def test_report_boundary_and_paired_cost_on_known_rows():
     assert loss["difference"] == pytest.approx((0.4, 0.6))  # 0.8-0.2, 0.5-0.1, 0.4-0.1
 
 
+@pytest.mark.pair
+@pytest.mark.slow
 def test_sigterm_abandons_the_cases_in_flight_and_leaves_whole_files(resume_reference, tmp_path):
     psutil = pytest.importorskip("psutil")
     spec, ref = resume_reference
@@ -659,6 +677,8 @@ if __name__ == "__main__":
 """
 
 
+@pytest.mark.pair
+@pytest.mark.slow
 def test_local_pool_workers_fork_from_a_forkserver_with_the_kernels_loaded(tmp_path):
     pytest.importorskip("numba")
     from hexftc.model import jit

@@ -23,16 +23,20 @@ import threading
 import time
 from pathlib import Path
 
+import helpers
 import numpy as np
 import pytest
+from helpers import env
+from helpers import load_npz as load
 
 from hexftc.link import transport, wire
 
 ROOT = Path(__file__).resolve().parent.parent
 SCEN = ROOT / "sitl" / "scenarios"
 PY = sys.executable
-sys.path.insert(0, str(ROOT / "tools"))
 import fuzz_link  # noqa: E402
+
+pytestmark = [pytest.mark.pair]
 
 m2 = wire.mavlink2
 PASS = "pair-test-passphrase-7f3a"
@@ -40,24 +44,9 @@ SECRET = hashlib.sha256(PASS.encode()).digest()
 FLIGHT_S = 10.0  # lockstep hover of the forged-traffic cases
 
 
-def _env():
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(ROOT / "tests"), str(ROOT), env.get("PYTHONPATH", "")])
-    return env
-
-
 def launch(out: Path, base: int, gcs_port: int, *extra: str, timeout_s=240.0, scen="hover"):
-    cmd = [PY, "-m", "hexftc.link.launch", str(SCEN / f"{scen}.toml"), "--out", str(out)]
-    cmd += ["--port-base", str(base), "--gcs", f"udp:127.0.0.1:{gcs_port}", "--no-figures"]
-    r = subprocess.run(cmd + list(extra), env=_env(), timeout=timeout_s, capture_output=True,
-                       text=True)  # fmt: skip
-    assert r.returncode == 0, r.stderr[-3000:]
-    return json.loads((out / "summary.json").read_text()), r
-
-
-def load(out: Path) -> dict:
-    with np.load(out / "trace.npz") as z:
-        return {k: z[k] for k in z.files}
+    return helpers.launch(out, SCEN / f"{scen}.toml", *extra, timeout_s=timeout_s,
+                          port_base=base, gcs=f"udp:127.0.0.1:{gcs_port}")  # fmt: skip
 
 
 def key_file(tmp_path) -> Path:
@@ -140,6 +129,7 @@ class Forger(threading.Thread):
 CASES = {"act_2_63": 5, "imu_2_62": 5, "lockstep_ahead": 50, "gps_north": 1333}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", list(CASES))
 def test_forged_traffic_from_another_socket_changes_nothing(clean_hover, tmp_path, case):
     base, gcs_port = transport.free_port_base(), transport.free_port_base(n=1)
@@ -172,11 +162,12 @@ def test_forged_traffic_from_another_socket_changes_nothing(clean_hover, tmp_pat
 
 
 def _start(module: str, base: int, tmp_path: Path, *extra: str) -> subprocess.Popen:
-    stats = tmp_path / f"{module.rsplit('.', 1)[-1]}_stats.json"
+    who = "companion" if module.startswith("hexftc.companion") else module.rsplit(".", 1)[-1]
+    stats = tmp_path / f"{who}_stats.json"
     cmd = [PY, "-m", module, "--port-base", str(base), "--factory", "mavlink_standins",
            "--stats", str(stats), *extra]  # fmt: skip
     err = (tmp_path / f"{module}.err").open("w")
-    return subprocess.Popen(cmd, env=_env(), stdout=subprocess.DEVNULL, stderr=err)
+    return subprocess.Popen(cmd, env=env(), stdout=subprocess.DEVNULL, stderr=err)
 
 
 def _stop(proc: subprocess.Popen) -> int:
@@ -284,12 +275,12 @@ def test_companion_drops_implausible_samples_from_the_plants_own_socket(tmp_path
         base = transport.free_port_base()
         d = tmp_path / str(forge)
         d.mkdir()
-        proc = _start("hexftc.link.companion", base, d)
+        proc = _start("hexftc.companion.process", base, d)
         try:
             runs[forge] = _fake_plant_run(base, forge)
         finally:
             rc = _stop(proc)  # SIGTERM: a clean stop, 128 + 15 (docs/failsafes.md)
-            assert rc == 143, (d / "hexftc.link.companion.err").read_text()[-2000:]
+            assert rc == 143, (d / "hexftc.companion.process.err").read_text()[-2000:]
         runs[f"stats{forge}"] = json.loads((d / "companion_stats.json").read_text())
     assert runs[True] == runs[False]  # the same answers to the same real samples
     g = runs["statsTrue"]["security"]["plant_link"]["dropped"]
@@ -310,12 +301,12 @@ def test_companion_with_signing_takes_only_signed_fresh_samples_from_the_plants_
         d = tmp_path / ("signed" if secret else "plain")
         d.mkdir()
         extra = ("--signing-key", str(key)) if secret else ()
-        proc = _start("hexftc.link.companion", base, d, *extra)
+        proc = _start("hexftc.companion.process", base, d, *extra)
         try:
             runs[secret] = _fake_plant_run(base, forge=secret is not None, secret=secret)
         finally:
             rc = _stop(proc)  # SIGTERM: a clean stop, 128 + 15 (docs/failsafes.md)
-            assert rc == 143, (d / "hexftc.link.companion.err").read_text()[-2000:]
+            assert rc == 143, (d / "hexftc.companion.process.err").read_text()[-2000:]
     assert runs[SECRET] == runs[None]
     s = json.loads((tmp_path / "signed" / "companion_stats.json").read_text())
     g = s["security"]["plant_link"]
@@ -470,6 +461,7 @@ def test_signing_pymavlink_ground_station(tmp_path):
 MAVPROXY = Path(PY).parent / "mavproxy.py"
 
 
+@pytest.mark.realtime
 @pytest.mark.skipif(not MAVPROXY.exists() and not shutil.which("mavproxy.py"), reason="MAVProxy")
 def test_signing_mavproxy_signing_key_sets_a_param(tmp_path):
     from test_mavlink_mavproxy import Console
@@ -478,15 +470,15 @@ def test_signing_mavproxy_signing_key_sets_a_param(tmp_path):
     out = tmp_path / "run"
     key = key_file(tmp_path)
     launch_p = subprocess.Popen(
-        [PY, "-m", "hexftc.link.launch", "--factory", "mavlink_standins", "--realtime",
+        [PY, "-m", "hexftc.launch", "--factory", "mavlink_standins", "--realtime",
          "--duration", "40", "--out", str(out), "--port-base", str(base),
          "--gcs", f"udp:127.0.0.1:{gcs_port}", "--signing-key", str(key)],
-        env=_env(), stdout=subprocess.DEVNULL, stderr=(tmp_path / "launch.err").open("w"),
+        env=env(), stdout=subprocess.DEVNULL, stderr=(tmp_path / "launch.err").open("w"),
     )  # fmt: skip
     mp = subprocess.Popen(
         [str(MAVPROXY), f"--master=udpin:127.0.0.1:{gcs_port}", f"--state-basedir={tmp_path}",
          "--default-modules=link,param,cmdlong,signing"],
-        cwd=tmp_path, env=_env(), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+        cwd=tmp_path, env=env(), stdin=subprocess.PIPE, stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT, text=True, bufsize=1,
     )  # fmt: skip
     con = Console(mp)
@@ -530,6 +522,7 @@ def test_signing_mavproxy_signing_key_sets_a_param(tmp_path):
 # ---------------------------------------------------------------- the fuzzer
 
 
+@pytest.mark.slow
 def test_fuzzer_during_a_signed_lockstep_flight(tmp_path):
     """>= 10,000 datagrams of every category during a signed lockstep hover: no crash, every
     motor command finite in [0, 1], the flight within 1 m of a clean (unsigned) run
@@ -544,7 +537,7 @@ def test_fuzzer_during_a_signed_lockstep_flight(tmp_path):
         [PY, str(ROOT / "tools" / "fuzz_link.py"), "--port-base", str(base), "--seed", "7",
          "--count", "10000", "--rate", "6000", "--listen-port", str(gcs_port),
          "--stats-dir", str(out), "--json", str(rep)],
-        env=_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        env=env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )  # fmt: skip
     s, r = launch(out, base, gcs_port, "--duration", duration, "--signing-key", str(key))
     text, _ = fuzz.communicate(timeout=180)

@@ -12,13 +12,13 @@ plant unknown to ArduCopter). It writes what `hexftc sim` writes, from the same 
                 vel_ref_ned_m_s (the paper's reference model eq. (6) run on those targets: the
                 same reference the paper's controller is measured against), u_bar_cmd (its
                 motor outputs as the plant's u_bar); lam_hat, nu_d, ... NaN (it has none)
-  summary.json  `hexftc.outputs.metrics.summarize` (per fault event: altitude loss, drift,
+  summary.json  `hexftc.analysis.metrics.summarize` (per fault event: altitude loss, drift,
                 recovery, yaw rate, tilt, final error), ArduCopter's STATUSTEXTs, mode and
                 arming changes in the events (those during the scenario in "failsafes"), per
                 fault event the time to its first "Potential Thrust Loss" and the motor it
                 named, and "arducopter": version, frame, motor map, the parameters hexftc set,
                 the boot timeline, the physics link's counts
-  figures/, report.md  `hexftc.outputs.make.make_all`
+  figures/, report.md  `hexftc.analysis.make.make_all`
   arducopter.log ArduCopter's own output
 Event times are scenario times (before the hover they are negative).
 
@@ -43,6 +43,7 @@ import time
 from pathlib import Path
 
 from hexftc import args as cli_args
+from hexftc.analysis.metrics import format_summary, summarize
 from hexftc.ardupilot import binary as apbin
 from hexftc.ardupilot.flight import (
     TICK_S,
@@ -54,7 +55,6 @@ from hexftc.ardupilot.flight import (
 )
 from hexftc.model.rotation import euler_to_quat, quat_to_euler
 from hexftc.outputs import provenance
-from hexftc.outputs.metrics import format_summary, summarize
 from hexftc.outputs.trace import TraceRecorder, plant_row
 from sitl.ardupilot import json_link
 from sitl.ardupilot.frames import FrameError, frame_for
@@ -395,7 +395,7 @@ def run(
     write_run(out, tr, summary)
     log(format_summary(summary))
     if figures and not interrupted:
-        from hexftc.outputs.make import make_all
+        from hexftc.analysis.make import make_all
 
         make_all(out, vehicle=scenario.vehicle)
     return rc, summary
@@ -443,7 +443,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run_cli(args) -> int:
     import os
 
-    from sitl.scenario import ScenarioError, load_scenario
+    from hexftc.scenario import ScenarioError, load_scenario
 
     prog = "hexftc ardupilot"
     if args.netns:

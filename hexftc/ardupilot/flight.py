@@ -34,7 +34,7 @@ import re
 
 from pymavlink import mavutil
 
-from sitl.build import CRASH_GRACE_S
+from hexftc.scenario.timeline import CrashClock, Timeline
 
 mav = mavutil.mavlink
 GCS_SYSID, GCS_COMPID = 255, mav.MAV_COMP_ID_MISSIONPLANNER
@@ -227,12 +227,11 @@ class Flight:
         n, e, d = scenario.initial_position_ned_m
         self.x_c = (float(n), float(e), float(d))
         self.yaw_rate_c = 0.0
-        self._commands = sorted(scenario.commands, key=lambda c: c.t_s)
-        self._ci = 0
+        self._timeline = Timeline(scenario)  # its commands (the faults are the physics')
+        self._crash = CrashClock()
         self._mode = None
         self._armed = None
         self._hb_t = -math.inf
-        self.crash_t: float | None = None
         self.version = None
 
     # -- helpers -----------------------------------------------------------------------------
@@ -258,7 +257,7 @@ class Flight:
         self.gcs.position_target(lat, lon, -x_ned[2], yaw_rate_rad_s)
 
     def _watch(self, t_s: float) -> None:
-        """Mode and arming changes, STATUSTEXTs, the plant's crash: into `events`."""
+        """Mode and arming changes, STATUSTEXTs: into `events`."""
         g = self.gcs
         during = self.t0_s is not None  # ArduCopter's answers in the scenario are not records
         for sev, text in g.take_texts():
@@ -284,8 +283,6 @@ class Flight:
                     what = "armed" if g.armed else "disarmed"
                     self._event(t_s, "arducopter", what, what, record=not during)
                 self._armed = g.armed
-        if self.plant.crashed and self.crash_t is None:
-            self.crash_t = t_s
 
     def _timeout(self, t_s: float) -> None:
         limit = PHASE_TIMEOUT_S.get(self.phase)
@@ -394,14 +391,12 @@ class Flight:
 
     def _scenario(self, t_s: float) -> None:
         t = t_s - self.t0_s
-        while self._ci < len(self._commands) and self._commands[self._ci].t_s <= t + 1e-9:
-            c = self._commands[self._ci]
+        for c in self._timeline.due(t).commands:
             self.x_c = tuple(float(x) for x in c.position_ned_m)
             self.yaw_rate_c = math.radians(c.yaw_rate_deg_s)
             self.send_target(self.x_c, self.yaw_rate_c)
             self._event(t_s, "gcs", "position_target", f"{list(self.x_c)}")
-            self._ci += 1
-        crashed_out = self.crash_t is not None and t_s - self.crash_t > CRASH_GRACE_S
+        crashed_out = self._crash.ended(t_s, self.plant.crashed)
         if t >= self.scenario.duration_s - 1e-9 or crashed_out:
             self._enter("done", t_s)
 

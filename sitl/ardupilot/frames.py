@@ -184,7 +184,7 @@ def motor_map(frame: Frame, vehicle) -> MotorMap | None:
                 break
             rotors.append(hit[0] + 1)
         if len(rotors) == n and len(set(rotors)) == n:
-            return MotorMap(frame, float(beta), tuple(rotors))
+            return MotorMap(frame, float(beta) + 0.0, tuple(rotors))  # + 0.0: no -0.0
     return None
 
 

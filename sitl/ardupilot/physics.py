@@ -20,9 +20,11 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from types import SimpleNamespace
 
 from hexftc import args as cli_args
 from hexftc.link import transport
+from hexftc.scenario.timeline import Timeline
 from sitl.ardupilot import json_link
 from sitl.ardupilot.frames import FrameError, MotorMap, frame_for
 from sitl.ardupilot.motors import MotorOutput
@@ -72,21 +74,22 @@ class JsonPhysics:
         self.peer = None
         self._last_count = None
         self._reply = b""
-        self._faults: list[tuple[float, int, float]] = []
+        self._faults: Timeline | None = None  # the scenario's rotor faults
+        self._t0_s = 0.0  # plant time of the scenario's t = 0
         self.frame_rate_hz = 0
         self.stats = {"frames": 0, "resent": 0, "foreign": 0, "bad": 0}
 
     def schedule_faults(self, faults, t0_s: float = 0.0) -> None:
         """Rotor faults (objects with t_s, rotor, effectiveness; scenario times) at plant time
-        t0_s + t_s, applied before the first step that starts at or after it."""
-        out = [(t0_s + float(f.t_s), int(f.rotor), float(f.effectiveness)) for f in faults]
-        self._faults = sorted(self._faults + out, key=lambda x: x[0])
+        t0_s + t_s, applied before the first step that starts then or later (the scenario's
+        `Timeline`, as `hexftc sim` and the plant process step it)."""
+        self._faults = Timeline(SimpleNamespace(faults=tuple(faults), commands=()))
+        self._t0_s = float(t0_s)
 
     def _apply_faults(self) -> None:
-        t = self.plant.t_s + 1e-9
-        while self._faults and self._faults[0][0] <= t:
-            _, rotor, eff = self._faults.pop(0)
-            self.plant.set_effectiveness(rotor, eff)
+        if self._faults is not None:
+            for f in self._faults.due(self.plant.t_s - self._t0_s).faults:
+                self.plant.set_effectiveness(f.rotor, f.effectiveness)
 
     def exchange(self, timeout_s: float | None) -> int:
         self.sock.settimeout(timeout_s)
@@ -150,7 +153,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 class _Serve:
     def __init__(self, args) -> None:
-        from sitl.scenario import load_scenario
+        from hexftc.scenario import load_scenario
 
         scenario = load_scenario(args.scenario)
         if not 0 <= args.instance <= 100:
