@@ -19,8 +19,9 @@ ATTITUDE, GLOBAL_POSITION_INT contents).
   effectiveness it is given at take-over (the plant passes the companion's last reported
   lam_hat; nominal if none), yaw given up when a rotor is under `YAW_GIVE_UP_LAM`; u_bar by
   eq. (15), clipped;
-- land detector (as PX4's: low vertical speed held `land_detect_s` after the descent was seen):
-  then `landed` is True and the motors are cut (u_bar = 0).
+- no land detector of its own: the vehicle's one (`sitl.autopilot.landing`, every landing's)
+  tells the link supervisor (`sitl.autopilot.failsafe`) when it has landed, which then cuts the
+  motors (u_bar = 0).
 
 `FailsafeConfig` is the scenario's `[failsafe]` table (docs/failsafes.md): the plant's link
 supervision thresholds (`sitl.autopilot.failsafe`) and this controller's descent rate.
@@ -76,14 +77,18 @@ class FailsafeConfig:
     )
     land_detect_s: Number = param(
         1.0,
-        "landed (motors cut): vertical speed under land_detect_speed_m_s this long after the "
-        "descent was seen (PX4 / ArduCopter: 1 s)",
+        "the land detector of every landing (LAND, mission, RTL, this fallback, GPS loss): "
+        "ground contact, maybe landed, landed, each held a third of this (PX4 LNDMC_TRIG_TIME)",
         unit="s",
         gt=0,
         le=30,
     )
     land_detect_speed_m_s: Number = param(
-        0.25, "landed: vertical speed under this (PX4: LNDMC_Z_VEL_MAX)", unit="m/s", gt=0, le=3
+        0.25,
+        "land detector: vertical speed under this (PX4 LNDMC_Z_VEL_MAX)",
+        unit="m/s",
+        gt=0,
+        le=3,
     )
     lockstep_report_s: Number = param(
         2.0,
@@ -124,9 +129,10 @@ YAW_GIVE_UP_LAM = 0.5  # a rotor under this effectiveness: no yaw control (level
 
 
 class FallbackController:
-    """Level, land, disarm. `observe(imu, att, gps)` every sample (also while the companion
-    flies, so the estimate is warm); `engage()` when taking over; `command(imu, att)` -> u_bar
-    (6 floats in [0, 1]). Deterministic, no I/O, plain floats."""
+    """Level and descend; the vehicle's land detector decides when it has landed.
+    `observe(imu, att, gps)` every sample (also while the companion flies, so the estimate is
+    warm); `engage()` when taking over; `command(imu, att)` -> u_bar (6 floats in [0, 1]).
+    Deterministic, no I/O, plain floats."""
 
     def __init__(self, vehicle: Vehicle, config: FailsafeConfig | None = None) -> None:
         self.cfg = config or FailsafeConfig()
@@ -144,10 +150,7 @@ class FallbackController:
         self._t_us: int | None = None
         self._fix_us: int | None = None
         self.engaged = False
-        self.landed = False
-        self.descent_seen = False
         self.engaged_s = 0.0  # time since engage, s (sample time)
-        self._slow_s = 0.0
         self._i = 0.0
         self._rate_i = [0.0, 0.0, 0.0]
         self.thrust_N = 0.0
@@ -206,12 +209,9 @@ class FallbackController:
 
     # -- control ---------------------------------------------------------------------------
     def engage(self) -> None:
-        """Take over: fresh integrator and land detector (the estimate is kept)."""
+        """Take over: fresh integrators (the estimate is kept)."""
         self.engaged = True
-        self.landed = False
-        self.descent_seen = False
         self.engaged_s = 0.0
-        self._slow_s = 0.0
         self._i = 0.0
         self._rate_i = [0.0, 0.0, 0.0]
 
@@ -219,9 +219,7 @@ class FallbackController:
         self.engaged = False
 
     def command(self, imu, att, dt_s: float) -> tuple[float, ...]:
-        """u_bar for the next dt_s (the sample period) while engaged; zeros once landed."""
-        if self.landed:
-            return (0.0,) * N_ROTORS
+        """u_bar for the next dt_s (the sample period) while engaged."""
         cfg = self.cfg
         self.engaged_s += dt_s
         w = imu.gyro_frd_rad_s
@@ -230,16 +228,6 @@ class FallbackController:
             r = p = y = 0.0
             w = (0.0, 0.0, 0.0)
         vn, ve, vd = self.v_ned
-        # land detector
-        if vd > 0.5 * cfg.land_speed_m_s:
-            self.descent_seen = True
-        if self.descent_seen and abs(vd) < cfg.land_detect_speed_m_s:
-            self._slow_s += dt_s
-        else:
-            self._slow_s = 0.0
-        if self._slow_s >= cfg.land_detect_s:
-            self.landed = True
-            return (0.0,) * N_ROTORS
         # vertical speed loop (NED: down positive)
         err = cfg.land_speed_m_s - vd
         e_i = min(I_WINDOW_M_S, max(-I_WINDOW_M_S, err))  # clipped: slow on transients

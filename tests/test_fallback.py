@@ -11,6 +11,7 @@ import pytest
 
 from hexftc.model.sensing import AttitudeSample, ImuSample
 from hexftc.model.vehicle import Vehicle
+from sitl.autopilot.landing import LandingMonitor
 from sitl.config import ScenarioError
 from sitl.fallback import FailsafeConfig, FallbackController
 from sitl.plant import Plant
@@ -46,22 +47,25 @@ def fly(
     fb = FallbackController(veh)
     if lam is not None:
         fb.set_effectiveness(lam)
+    landing = LandingMonitor(veh)  # the vehicle's land detector, as the plant runs it
     u = (veh.u_bar_hover,) * 6
     t_us, t_landed, commands, rows = 0, None, [], []
     while t_us < t_max_s * 1e6:
         imu, att, gps = sensors.sample(plant, t_us)
         fb.observe(imu, att, gps)
+        landing.observe(imu, att, gps, u, fb.lam)
+        landing.update(DT_US * 1e-6, descending=fb.engaged)
         if t_us >= 300_000:
             if not fb.engaged:
                 fb.engage()
-            u = fb.command(imu, att, DT_US * 1e-6)
+            u = (0.0,) * 6 if landing.landed else fb.command(imu, att, DT_US * 1e-6)
             commands.append(u)
         for _ in range(3):
             plant.step(u, 1e-3)
         t_us += DT_US
         s = plant.state
         rows.append((t_us * 1e-6, *s.position_ned_m, *s.velocity_ned_m_s))
-        if fb.landed and t_landed is None:
+        if landing.landed and t_landed is None:
             t_landed = t_us * 1e-6
         if t_landed is not None and t_us * 1e-6 > t_landed + 1.0:
             break
@@ -189,6 +193,7 @@ def test_fallback_effectiveness_input_is_checked():
 class _Nav:
     def __init__(self):
         self.armed = True
+        self.landed = False
 
     def disarm(self, force=False, reason=""):
         self.armed = False
@@ -227,9 +232,13 @@ def test_failsafe_follows_the_navigator_landing_disarms_and_rearming_clears():
     fs.realtime_tick(time.perf_counter(), None, None, None, [])
     assert fs.active and fs.applied((0.5,) * 6) == (0.5,) * 6  # report: holds the command
     assert node.telemetry.next_hb_wall == 0.0  # HEARTBEAT CRITICAL at once
-    fs._landed()  # as the fallback's land detector does
-    assert fs.motors_cut and not node.navigator.armed
+    fs._landed()  # as when the vehicle's land detector fires while the fallback flies
+    assert fs.motors_cut and node.navigator.armed  # the navigator disarms after 2 s
     assert fs.applied((0.5,) * 6) == (0.0,) * 6
+    fs.realtime_tick(time.perf_counter(), None, None, None, [])
+    assert fs.motors_cut  # still armed: not a re-arm
+    node.navigator.armed = False  # the navigator's disarm after COM_DISARM_LAND
+    fs.realtime_tick(time.perf_counter(), None, None, None, [])
     node.navigator.armed = True  # a ground station arms again
     fs.realtime_tick(time.perf_counter(), None, None, None, [])
     assert not fs.motors_cut and not fs.active

@@ -5,8 +5,9 @@ Real time (the settings are the scenario's `[failsafe]` table, `sitl.fallback.Fa
   (wall clock; the socket is read once more before deciding) -> STATUSTEXT CRITICAL, HEARTBEAT
   system_status MAV_STATE_CRITICAL, and with `action = "land"` the plant's own
   `sitl.fallback.FallbackController` flies: level, descend at `land_speed_m_s`, motors cut
-  (u_bar = 0) once the land detector fires; a landed vehicle stays cut (re-arming is a ground
-  station's business);
+  (u_bar = 0) once the vehicle's land detector (`sitl.autopilot.landing`, the one every landing
+  uses) says landed; the navigator then disarms after COM_DISARM_LAND; a landed vehicle stays
+  cut (re-arming is a ground station's business);
 - recovery: commands in order, no gap over `recovery_gap_s`, for `recovery_s` -> the companion's
   commands drive the motors again (STATUSTEXT NOTICE);
 - rejoin: the first companion message after a link loss (a restarted companion's HEARTBEAT)
@@ -26,6 +27,7 @@ import math
 import time
 
 from hexftc.link import wire
+from sitl.autopilot.landing import LandDetectorSettings
 from sitl.fallback import FailsafeConfig, FallbackController
 
 m2 = wire.mavlink2
@@ -44,6 +46,7 @@ class Failsafe:
         self.active = False
         self.reason: str | None = None
         self.motors_cut = False  # the fallback landed: u_bar = 0 whatever the companion sends
+        self._disarmed_since_cut = False  # ... and the navigator has disarmed since
         self._cut_t_s: float | None = None
         self._engaged_t_s = 0.0
         self.silent = False  # not heard for a while: the next message gets the target resent
@@ -67,6 +70,23 @@ class Failsafe:
         self.events_dropped = 0
 
     # ------------------------------------------------------------ helpers
+
+    @property
+    def flying(self) -> bool:
+        """The fallback flies the vehicle now (it always descends)."""
+        return self.active and self.fallback is not None and not self.motors_cut
+
+    def lam_in_force(self):
+        """The rotor effectiveness the command in force assumes: the fallback's while it flies,
+        else the companion's last reported lam_hat."""
+        return self.fallback.lam if self.flying else self.lam_reported
+
+    def land_detector_settings(self) -> LandDetectorSettings:
+        """The land detector's trigger time and vertical-speed bound from `[failsafe]`."""
+        return LandDetectorSettings(
+            trigger_s=float(self.cfg.land_detect_s),
+            vz_max_m_s=float(self.cfg.land_detect_speed_m_s),
+        )
 
     def _event(self, kind: str, detail: str, **extra) -> None:
         if self.n_events >= MAX_EVENTS:
@@ -188,8 +208,11 @@ class Failsafe:
         if fb is not None:
             fb.observe(imu, att, gps)
         nav = getattr(self.node, "navigator", None)
-        if self.motors_cut and nav is not None and nav.armed:
-            self._rearmed()  # a ground station armed again after the fallback landing
+        if self.motors_cut and nav is not None:
+            if not nav.armed:
+                self._disarmed_since_cut = True
+            elif self._disarmed_since_cut:
+                self._rearmed()  # a ground station armed again after the fallback landing
         # not engaged (disarmed, or landed before a takeoff): motors at zero, nothing to save
         engaged = getattr(self.node, "engaged_tick", True)
         if engaged and not self.active and now - self.last_cmd_wall > self.cfg.link_loss_timeout_s:
@@ -197,10 +220,11 @@ class Failsafe:
             silence = time.perf_counter() - self.last_cmd_wall
             if silence > self.cfg.link_loss_timeout_s:
                 self._declare_loss(now, silence)
-        if self.active and fb is not None and not self.motors_cut:
-            self._u = fb.command(imu, att, PERIOD_S)
-            if fb.landed:
+        if self.flying:
+            if nav is not None and nav.landed:  # the land detector (node._landing_tick)
                 self._landed()
+            else:
+                self._u = fb.command(imu, att, PERIOD_S)
         if now >= self._next_resend:
             self._next_resend = now + self.cfg.target_resend_s
             packets += self.target_packet()
@@ -224,14 +248,12 @@ class Failsafe:
             touchdown_speed_m_s=max(speeds) if speeds else None,
         )
         self.node.statustext("plant: fallback landed, motors cut", m2.MAV_SEVERITY_CRITICAL)
-        nav = getattr(self.node, "navigator", None)
-        if nav is not None and nav.armed:  # what a ground station sees: landed and disarmed
-            nav.disarm(force=True, reason="failsafe landing")
+        # the navigator (landed) disarms after COM_DISARM_LAND, as after any landing
 
     def _rearmed(self) -> None:
         """Armed again after a fallback landing: the failsafe starts afresh (it triggers again
         after link_loss_timeout_s if the companion is still silent)."""
-        self.motors_cut = False
+        self.motors_cut = self._disarmed_since_cut = False
         self._cut_t_s = None
         self.active = False
         self.reason = None

@@ -10,11 +10,18 @@ engaged / landed state and queues what happened (`events`). No sockets, no clock
   SET_POSITION_TARGET_* go to the companion unchanged (the navigator only watches them). In
   the other modes a "carrot" moves toward the goal at the cruise / climb / land speeds and is
   sent every `target_period_s`; the controller's reference model eq. (6) smooths it.
-- landed detection: ground contact and speed below 0.3 m/s for `land_detect_s`, counted once
-  the vehicle was airborne (so a spool-up on the ground is not a landing); then the motors
-  idle and the vehicle disarms after `disarm_after_land_s` (PX4 COM_DISARM_LAND, 2 s).
-  The navigator sees the plant's true state (perfect sensing for these decisions only; the
-  companion sees sensors alone).
+- landing: a LAND leg (LAND command or mode, a mission's LAND item, RTL's last leg) moves the
+  carrot down at `land_speed_m_s` with no floor, as PX4 flies a landing on a velocity
+  setpoint: the vehicle descends until it stops on the ground, wherever its estimate puts the
+  ground (a GPS altitude error of a metre or two must not leave it hovering above a target it
+  believes is below the ground). The carrot never moves up during a landing, and never more
+  than `land_lead_m` below the vehicle.
+- landed: the plant's land detector (`sitl.autopilot.landing`, fed with the vehicle's own
+  sensors and the applied command) says so; the navigator tells it whether a descent is
+  commanded (`descending`). Landed, the motors idle and the vehicle disarms after
+  `disarm_after_land_s` (PX4 COM_DISARM_LAND, 2 s). Nothing lifts it again but a command (a
+  takeoff, a mission (re)started, an arm, an Offboard target above the ground); a lift-off the
+  detector sees without one is ignored (the motors are at idle anyway).
 """
 
 from __future__ import annotations
@@ -36,8 +43,8 @@ SUPPORTED_ITEMS = {
     m2.MAV_CMD_NAV_DELAY: "delay",
     m2.MAV_CMD_DO_CHANGE_SPEED: "change_speed",
 }
-LANDED_SPEED_M_S = 0.3
-SUBMERGE_M = 0.5  # a landing target sits this far below the ground: the vehicle settles
+SUBMERGE_M = 0.5  # an Offboard target this far above the ground lifts a landed vehicle
+DESCENT_M = 0.3  # the carrot this far below the vehicle: a descent is commanded
 
 
 @dataclass
@@ -52,7 +59,7 @@ class NavSettings:
     acceptance_radius_m: float = 1.0  # NAV_ACC_RAD
     altitude_acceptance_m: float = 1.0  # NAV_MC_ALT_RAD
     rtl_alt_m: float = 10.0  # RTL_RETURN_ALT (above home)
-    land_detect_s: float = 1.0
+    land_lead_m: float = 3.0  # a landing carrot at most this far below the vehicle
     disarm_after_land_s: float = 2.0  # COM_DISARM_LAND
     target_period_s: float = 0.1
 
@@ -106,7 +113,6 @@ class Navigator:
         self.mode: Mode = OFFBOARD
         self.landed = bool(self.on_ground)
         self.flying = not self.landed and self.armed  # intent to be in the air
-        self.airborne = not self.landed
         self.home_ned = (p[0], p[1], self.ground_z_m if self.landed else 0.0)
         self.carrot = p
         self.offboard = p  # last offboard target
@@ -119,7 +125,6 @@ class Navigator:
         self._t = 0.0
         self._next_send = 0.0
         self._sent = None
-        self._quiet_since = None
         self._disarm_at = None
 
     # -- state ---------------------------------------------------------------------------------
@@ -193,7 +198,7 @@ class Navigator:
             if self.landed and not self.flying:
                 self.mode = LAND
                 return True, "landed"
-            self.leg = _Leg((self.pos[0], self.pos[1], self.ground_z_m + SUBMERGE_M), land=True)
+            self.leg = _Leg((self.pos[0], self.pos[1], self.ground_z_m), land=True)
         elif mode == OFFBOARD:
             self.offboard = self.pos if self.engaged else self.offboard
             self.leg = None
@@ -220,7 +225,7 @@ class Navigator:
 
     def land(self, ned: tuple | None = None) -> tuple[bool, str]:
         if ned is not None:
-            self.leg = _Leg((ned[0], ned[1], self.ground_z_m + SUBMERGE_M), land=True)
+            self.leg = _Leg((ned[0], ned[1], self.ground_z_m), land=True)
             self.mode = LAND
             self._event("mode", mode=LAND.name)
             return True, "land"
@@ -302,7 +307,7 @@ class Navigator:
             self._lift()
         elif kind == "land":
             n, e = (here[0], here[1]) if here is not None and it.x != 0 else (p[0], p[1])
-            self.leg = _Leg((n, e, self.ground_z_m + SUBMERGE_M), land=True)
+            self.leg = _Leg((n, e, self.ground_z_m), land=True)
         elif kind == "return":
             self._start_rtl(in_mission=True)
         elif kind == "delay":
@@ -351,14 +356,15 @@ class Navigator:
             self.mode = RETURN
 
     # -- the periodic step ---------------------------------------------------------------------
-    def tick(self, t_s: float, pos, vel, on_ground: bool):
-        """One period at t_s with the vehicle's position / velocity (NED) and ground contact.
-        Returns the position target to send to the companion now, or None."""
+    def tick(self, t_s: float, pos, vel, landed: bool):
+        """One period at t_s with the vehicle's position / velocity (NED, its estimate) and the
+        land detector's verdict. Returns the position target to send to the companion now, or
+        None."""
         dt = max(0.0, t_s - self._t)
         self._t = t_s
         self.pos = tuple(pos)
         self.vel = tuple(vel)
-        self._landing_detector(t_s, on_ground)
+        self._landed_input(t_s, landed)
         if self._disarm_at is not None and t_s >= self._disarm_at:
             self.disarm(reason="landed")
         if self.mode == OFFBOARD or not self.engaged or self.leg is None:
@@ -372,34 +378,37 @@ class Navigator:
             return self.carrot
         return None
 
-    def _landing_detector(self, t_s: float, on_ground: bool) -> None:
-        if not on_ground:
-            self.airborne = True
-            self._quiet_since = None
-            if self.landed and self.flying:
+    def _landed_input(self, t_s: float, landed: bool) -> None:
+        """The land detector's verdict this period."""
+        if not landed:
+            if self.landed and self.flying:  # a takeoff that left the ground
                 self.landed = False
                 self._event("liftoff")
             return
-        if not self.airborne or self.landed:
+        if self.landed:
             return
-        if math.sqrt(sum(v * v for v in self.vel)) > LANDED_SPEED_M_S:
-            self._quiet_since = None
-            return
-        if self._quiet_since is None:
-            self._quiet_since = t_s
-        if t_s - self._quiet_since >= self.settings.land_detect_s:
-            self.landed = True
-            self.flying = False
-            self.airborne = False
-            self._event("landed")
-            leg, self.leg = self.leg, None
-            active = self.mode == MISSION and self.mission_state == m2.MISSION_STATE_ACTIVE
-            if active and leg is not None and (leg.land or self._on_ground(leg.goal)):
-                if self._touchdown_items(leg):  # items left that need flight: go on
-                    self._begin_item()
-                    return
-            if self.armed:
-                self._disarm_at = t_s + self.settings.disarm_after_land_s
+        self.landed = True
+        self.flying = False
+        self._event("landed")
+        leg, self.leg = self.leg, None
+        active = self.mode == MISSION and self.mission_state == m2.MISSION_STATE_ACTIVE
+        if active and leg is not None and (leg.land or self._on_ground(leg.goal)):
+            if self._touchdown_items(leg):  # items left that need flight: go on
+                self._begin_item()
+                return
+        if self.armed:
+            self._disarm_at = t_s + self.settings.disarm_after_land_s
+
+    @property
+    def descending(self) -> bool:
+        """A descent is commanded (the land detector's condition for a touchdown in flight):
+        a landing leg, or the target this period well below the vehicle."""
+        if not self.engaged or self.landed:
+            return False
+        if self.leg is not None and self.leg.land:
+            return True
+        target = self.offboard if self.mode == OFFBOARD else self.carrot
+        return target[2] > self.pos[2] + DESCENT_M
 
     def _on_ground(self, goal) -> bool:
         """A goal at or below the ground (within the altitude acceptance): reached by touching
@@ -446,8 +455,11 @@ class Navigator:
         h = math.hypot(dn, de)
         step_h = s.cruise_speed_m_s * dt
         f = 1.0 if h <= step_h else step_h / h
-        v_down = s.land_speed_m_s if leg.land else s.descend_speed_m_s
-        step_d = max(-s.climb_speed_m_s * dt, min(v_down * dt, dd))
+        if leg.land:  # down at the land speed until the detector says landed; never up
+            z = max(c[2], min(c[2] + s.land_speed_m_s * dt, self.pos[2] + s.land_lead_m))
+            self.carrot = (c[0] + f * dn, c[1] + f * de, z)
+            return
+        step_d = max(-s.climb_speed_m_s * dt, min(s.descend_speed_m_s * dt, dd))
         self.carrot = (c[0] + f * dn, c[1] + f * de, c[2] + step_d)
         if leg.climb_first and abs(self.carrot[2] - leg.goal[2]) <= 0.5:
             leg.climb_first = False
@@ -490,7 +502,7 @@ class Navigator:
             self.leg = _Leg((h[0], h[1], self.carrot[2]))
         else:
             self.rtl_phase = 0
-            self.leg = _Leg((h[0], h[1], self.ground_z_m + SUBMERGE_M), land=True)
+            self.leg = _Leg((h[0], h[1], self.ground_z_m), land=True)
 
 
 __all__ = ["MissionItem", "NavSettings", "Navigator", "SUPPORTED_ITEMS", "modes"]

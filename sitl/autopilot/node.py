@@ -42,6 +42,7 @@ from sitl.autopilot import mission as mission_protocol
 from sitl.autopilot import modes
 from sitl.autopilot.commands import Commands
 from sitl.autopilot.failsafe import Failsafe
+from sitl.autopilot.landing import LandingMonitor
 from sitl.autopilot.navigator import MissionItem, Navigator
 from sitl.autopilot.params import PlantParams
 from sitl.autopilot.telemetry import Telemetry
@@ -162,6 +163,10 @@ class PlantNode:
         self.telemetry = Telemetry(self)
         vehicle = getattr(self.plant, "vehicle", None)  # None: a stand-in plant, report only
         self.failsafe = Failsafe(self, _failsafe_config(sc, args), vehicle)
+        # The one land detector of every landing path (sensors and the applied command only).
+        self.landing = LandingMonitor(
+            vehicle, self.failsafe.land_detector_settings(), landed=self.navigator.landed
+        )
         # State latched at the last control period (what the companion and the motors obey).
         self.armed_tick = self.navigator.armed
         self.engaged_tick = True  # the companion's initial assumption: told at t = 0 if not
@@ -452,9 +457,9 @@ class PlantNode:
             s = self.plant.state
             st = (*s.position_ned_m, *s.velocity_ned_m_s)
         # What the vehicle knows: its GPS (as PX4's navigator uses its estimate; the companion
-        # holds its GPS-based estimate at the target); ground contact from the plant.
+        # holds its GPS-based estimate at the target) and its land detector (`_landing_tick`).
         pos = self.gps_ned if self.gps_ned is not None else st[0:3]
-        target = nav.tick(t_s, pos, st[3:6], bool(getattr(self.plant, "on_ground", False)))
+        target = nav.tick(t_s, pos, self.landing.velocity_ned_m_s(), self.landing.landed)
         if target is not None:
             msg = wire.position_target_to_msg(
                 self.mav_c, round(t_s * 1000), target, 0.0, wire.COMPID_COMPANION
@@ -494,6 +499,14 @@ class PlantNode:
                 self.statustext(f"plant: {kind} {why}".rstrip())
         if out:
             self.send_gcs([self.pack(m) for m in out])
+
+    def _landing_tick(self, samples: tuple) -> None:
+        """The land detector on this period's samples and the command applied now (whoever
+        flies: the companion, or the fallback), with the effectiveness that command assumes."""
+        imu, att, gps = samples
+        fs = self.failsafe
+        self.landing.observe(imu, att, gps, self.u_applied, fs.lam_in_force())
+        self.landing.update(PERIOD_S, self.navigator.descending or fs.flying)
 
     def _sensor_packets(self, t_us: int, packets: list[bytes]) -> tuple:
         imu, att, gps = self.sensors.sample(self.plant, t_us)
@@ -572,7 +585,7 @@ class PlantNode:
             self.t_us = t_us
             packets: list[bytes] = []
             self._scenario_events(t_s, ev, packets)
-            self._sensor_packets(t_us, packets)
+            self._landing_tick(self._sensor_packets(t_us, packets))
             self.sent_wall[t_us] = time.perf_counter()
             self.send_companion(packets)
             # While the companion computes: the trace row of this instant (its u_bar filled in
@@ -653,6 +666,7 @@ class PlantNode:
                 packets: list[bytes] = []
                 self._scenario_events(t_s, ev, packets)
                 samples = self._sensor_packets(t_us, packets)
+                self._landing_tick(samples)
                 self.failsafe.realtime_tick(time.perf_counter(), *samples, packets)
                 self.sent_wall[t_us] = time.perf_counter()
                 self.send_companion(packets)
@@ -679,8 +693,9 @@ class PlantNode:
             if crash_t is not None and t_us * 1e-6 - crash_t > CRASH_GRACE_S:
                 self.exit_reason = "crashed"
                 return 0
-            if self.failsafe.landed_for_s(t_us * 1e-6) > CRASH_GRACE_S:
-                self.exit_reason = "failsafe landed"  # motors cut: nothing more will fly
+            after = self.navigator.settings.disarm_after_land_s + CRASH_GRACE_S
+            if self.failsafe.landed_for_s(t_us * 1e-6) > after and not self.navigator.armed:
+                self.exit_reason = "failsafe landed"  # landed, disarmed: nothing more will fly
                 break
         self.unanswered += len(self.sent_wall)
         if self.exit_reason == "running":

@@ -89,8 +89,8 @@ class Telemetry:
         if node.plant.crashed:
             return m2.MAV_STATE_EMERGENCY
         fs = getattr(node, "failsafe", None)
-        if fs is not None and getattr(fs, "active", False):
-            return m2.MAV_STATE_CRITICAL
+        if fs is not None and getattr(fs, "active", False) and not getattr(fs, "motors_cut", 0):
+            return m2.MAV_STATE_CRITICAL  # the failsafe flies (landed by it: STANDBY / ACTIVE)
         return m2.MAV_STATE_ACTIVE if node.engaged_tick else m2.MAV_STATE_STANDBY
 
     def heartbeat(self, mav) -> bytes:
