@@ -57,7 +57,7 @@ def fly(scenario, actions=(), link_loss_s=None, seed=None, t_max_s=None, after_d
     mission_start = sc.mission_start_s
     fi = ci = ai = 0
     gps_ned = None
-    u_applied = ZERO_U
+    u_applied = (veh.u_bar_hover,) * 6 if nav.engaged else ZERO_U  # the node's start
     lost = cut = False
     t_end = sc.duration_s if t_max_s is None else t_max_s
     rows = []  # (t, d_true, vd_true, armed, landed, engaged)

@@ -11,6 +11,7 @@ the metrics of a scenario fault.
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -29,7 +30,7 @@ from mavsdk.plugins.action import Action  # noqa: E402
 from mavsdk.plugins.failure import Failure, FailureType, FailureUnit  # noqa: E402
 from mavsdk.plugins.info import Info  # noqa: E402
 from mavsdk.plugins.mission import Mission, MissionItem, MissionPlan  # noqa: E402
-from mavsdk.plugins.telemetry import Telemetry  # noqa: E402
+from mavsdk.plugins.telemetry import LandedState, Telemetry  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 HOME = (47.397742, 8.545594, 488.0)
@@ -157,3 +158,100 @@ def test_mavsdk_info_health_mission_failure_landing(tmp_path):
     assert off.any() and lam_hat[off, 2].min() < 0.3  # the estimator found motor 3 off
     for n, e in SQUARE_NE:  # every waypoint was flown through, motor 3 off for the last two
         assert np.min(np.hypot(p[:, 0] - n, p[:, 1] - e)) < 1.5, (n, e)
+
+
+GOTO_NE = (12.0, 12.0)  # 17 m from home
+TAKEOFF_M = 6.0
+
+
+@pytest.mark.realtime
+@pytest.mark.pair
+@pytest.mark.slow
+def test_mavsdk_action_takeoff_goto_motor_off_rtl_lands_and_disarms(tmp_path):
+    """Issue 17's flight, Action plugin only: arm, takeoff to 6 m, goto a point 17 m away,
+    motor 5 off on the way (failure plugin), return to launch (RTL_RETURN_ALT 6 m through
+    Action): it comes home, lands, MAVSDK sees ON_GROUND and disarmed, and it never rises
+    again after the touchdown (it used to hover at 0.45-0.7 m, armed, LANDING)."""
+    base = transport.free_port_base()
+    gcs_port = transport.free_port_base(n=1)
+    scen = tmp_path / "ground.toml"
+    scen.write_text(SCENARIO.replace("duration_s = 75.0", "duration_s = 120.0"))
+    out = tmp_path / "run"
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
+    launch = subprocess.Popen(
+        [sys.executable, "-m", "hexftc.link.launch", str(scen), "--realtime", "--no-figures",
+         "--out", str(out), "--port-base", str(base), "--gcs", f"udp:127.0.0.1:{gcs_port}"],
+        env=env, stdout=subprocess.DEVNULL, stderr=(tmp_path / "launch.err").open("w"),
+    )  # fmt: skip
+    drone = mavsdk.Mavsdk(
+        mavsdk.Configuration.create_with_component_type(mavsdk.ComponentType.GROUND_STATION)
+    )
+    log = {}
+    landed_states = []
+    try:
+        assert drone.add_any_connection(f"udpin://127.0.0.1:{gcs_port}") is not None
+        system = drone.first_autopilot(90.0)
+        assert system is not None, (tmp_path / "launch.err").read_text()[-2000:]
+        tel, action, failure = Telemetry(system), Action(system), Failure(system)
+        _wait(lambda: tel.health().is_armable, 40, "armable")
+        frame = LocalFrame(*HOME)
+        action.set_takeoff_altitude(TAKEOFF_M)
+        action.set_return_to_launch_altitude(TAKEOFF_M)
+        action.arm()
+        t0 = time.time()
+        action.takeoff()
+        _wait(lambda: tel.position().relative_altitude_m > TAKEOFF_M - 0.5, 30, "at altitude")
+        lat, lon, _ = frame.to_lla(*GOTO_NE, 0.0)
+        action.goto_location(lat, lon, HOME[2] + TAKEOFF_M, 0.0)
+
+        def away_m():
+            p = tel.position()
+            n, e, _ = frame.to_ned(p.latitude_deg, p.longitude_deg, p.absolute_altitude_m)
+            return math.hypot(n, e)
+
+        _wait(lambda: away_m() > 9.0, 30, "half way")
+        failure.inject(FailureUnit.SYSTEM_MOTOR, FailureType.OFF, 5)
+        log["motor_off_wall_s"] = round(time.time() - t0, 1)
+        _wait(lambda: away_m() > 15.0, 30, "near the goto point")
+        action.return_to_launch()
+        log["rtl_wall_s"] = round(time.time() - t0, 1)
+
+        def disarmed():
+            landed_states.append(tel.landed_state())
+            return not tel.armed()
+
+        _wait(disarmed, 60, "landed and disarmed after RTL")
+        log["disarmed_wall_s"] = round(time.time() - t0, 1)
+        time.sleep(1.0)  # what the ground station sees now
+        log["landed_state"] = str(tel.landed_state())
+        assert tel.landed_state() == LandedState.ON_GROUND
+        assert not tel.armed() and away_m() < 2.5
+        launch.send_signal(signal.SIGINT)
+        launch.wait(timeout=120)
+        assert launch.returncode == 130, (tmp_path / "launch.err").read_text()[-3000:]
+    finally:
+        drone.destroy()
+        if launch.poll() is None:
+            launch.terminate()
+            launch.wait(30)
+    assert LandedState.LANDING in landed_states  # it was seen landing, then on the ground
+    s = json.loads((out / "summary.json").read_text())
+    assert not s["crashed"]
+    (ev,) = s["events"]
+    assert ev["source"] == "gcs" and ev["rotor"] == 5 and ev["effectiveness"] == 0.0
+    plant_ev = [e for e in s["event_log"] if e["source"] == "plant"]
+    t_landed = next(e["t_s"] for e in plant_ev if e["kind"] == "landed")
+    disarm = next(e for e in plant_ev if e["kind"] == "disarmed")
+    assert disarm["reason"] == "landed" and disarm["t_s"] == pytest.approx(t_landed + 2.0, abs=0.01)
+    with np.load(out / "trace.npz") as z:
+        t, p = z["t_s"], z["pos_true_ned_m"]
+    touch = np.argmax(p[:, 2] >= 0.0)
+    assert p[:, 2].min() < -TAKEOFF_M + 0.7 and touch > 0  # it flew, it touched down
+    t_touch = t[touch]
+    assert t_touch < t_landed < t_touch + 5.0
+    after = p[t >= t_touch, 2]
+    assert -after.min() < 0.03  # never rose again after the touchdown
+    log.update(touchdown_s=round(float(t_touch), 2), landed_s=round(t_landed, 2))
+    log.update(disarmed_s=round(disarm["t_s"], 2), height_after_touchdown_m=float(-after.min()))
+    print(json.dumps(log))

@@ -225,6 +225,7 @@ class LandingMonitor:
         self.accel_m_s2 = 0.0  # |a_ned| low-passed (1 Hz)
         self._a = [0.0, 0.0, 0.0]
         self._t_us: int | None = None
+        self._first = True
 
     @property
     def landed(self) -> bool:
@@ -252,7 +253,9 @@ class LandingMonitor:
             return
         lam = tuple(x if math.isfinite(x) else 1.0 for x in lam)
         thrust = self.thrust_of(u_bar, lam)
-        a_load = dt / (LOAD_LP_S + dt) if dt > 0 else 1.0
+        a_load = dt / (LOAD_LP_S + dt)
+        if self._first:  # the filters start at the first sample
+            self._first, a_load = False, 1.0
         self.thrust_N += a_load * (thrust - self.thrust_N)
         if math.isfinite(est.f_z_m_s2):
             self.f_z_m_s2 += a_load * (est.f_z_m_s2 - self.f_z_m_s2)

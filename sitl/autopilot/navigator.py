@@ -393,9 +393,13 @@ class Navigator:
         leg, self.leg = self.leg, None
         active = self.mode == MISSION and self.mission_state == m2.MISSION_STATE_ACTIVE
         if active and leg is not None and (leg.land or self._on_ground(leg.goal)):
-            if self._touchdown_items(leg):  # items left that need flight: go on
-                self._begin_item()
-                return
+            if self._touchdown_items(leg):  # items left that need flight
+                if not leg.land:  # touched down on a ground-level waypoint: the plan goes on
+                    self._begin_item()
+                    return
+                # after a LAND item the vehicle stays down: an arm or MISSION_START resumes
+                self.mission_state = m2.MISSION_STATE_PAUSED
+                self._event("mission_paused", seq=self.mission[self.current].seq)
         if self.armed:
             self._disarm_at = t_s + self.settings.disarm_after_land_s
 
