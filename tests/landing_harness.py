@@ -60,7 +60,7 @@ def fly(scenario, actions=(), link_loss_s=None, seed=None, t_max_s=None, after_d
     u_applied = (veh.u_bar_hover,) * 6 if nav.engaged else ZERO_U  # the node's start
     lost = cut = False
     t_end = sc.duration_s if t_max_s is None else t_max_s
-    rows = []  # (t, d_true, vd_true, armed, landed, engaged)
+    rows = []  # (t, d_true, vd_true, armed, landed, engaged, yaw rate true rad/s)
     events = []
     t_disarm = None
     k = 0
@@ -118,7 +118,7 @@ def fly(scenario, actions=(), link_loss_s=None, seed=None, t_max_s=None, after_d
         else:
             u = ctrl.hold(imu, att, gps)
         u_applied = tuple(u) if engaged else ZERO_U
-        rows.append((t, st[2], st[5], nav.armed, nav.landed, engaged))
+        rows.append((t, st[2], st[5], nav.armed, nav.landed, engaged, st[12]))
         if t_disarm is not None and t > t_disarm + after_disarm_s:
             break
         if plant.crashed:

@@ -293,7 +293,7 @@ def fly_path(path, rotor, gps_bias_m=0.0):
 
 def landing_numbers(r) -> dict:
     """What the table in docs/failsafes.md reports for one flight."""
-    rows = np.array([x[:3] for x in r["rows"]])
+    rows = np.array([x[:3] + x[6:7] for x in r["rows"]])
     td = r["touchdowns"]
     t_td = td[0]["t_s"]
     landed = next(e["t_s"] for e in r["events"] if e["kind"] == "landed")
@@ -304,6 +304,7 @@ def landing_numbers(r) -> dict:
         "landed_after_s": landed - t_td,
         "disarmed_after_s": r["t_disarm"] - t_td,
         "max_height_after_m": float(-after[:, 1].min()),
+        "yaw_rate_deg_s": float(np.degrees(np.abs(rows[rows[:, 0] < t_td, 3][-333:]).mean())),
     }
 
 

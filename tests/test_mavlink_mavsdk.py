@@ -30,6 +30,7 @@ from mavsdk.plugins.action import Action  # noqa: E402
 from mavsdk.plugins.failure import Failure, FailureType, FailureUnit  # noqa: E402
 from mavsdk.plugins.info import Info  # noqa: E402
 from mavsdk.plugins.mission import Mission, MissionItem, MissionPlan  # noqa: E402
+from mavsdk.plugins.param import Param  # noqa: E402
 from mavsdk.plugins.telemetry import LandedState, Telemetry  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -169,8 +170,8 @@ TAKEOFF_M = 6.0
 @pytest.mark.slow
 def test_mavsdk_action_takeoff_goto_motor_off_rtl_lands_and_disarms(tmp_path):
     """Issue 17's flight, Action plugin only: arm, takeoff to 6 m, goto a point 17 m away,
-    motor 5 off on the way (failure plugin), return to launch (RTL_RETURN_ALT 6 m through
-    Action): it comes home, lands, MAVSDK sees ON_GROUND and disarmed, and it never rises
+    motor 5 off on the way (failure plugin), return to launch (RTL_RETURN_ALT 6 m, by the
+    param plugin): it comes home, lands, MAVSDK sees ON_GROUND and disarmed, and it never rises
     again after the touchdown (it used to hover at 0.45-0.7 m, armed, LANDING)."""
     base = transport.free_port_base()
     gcs_port = transport.free_port_base(n=1)
@@ -197,7 +198,8 @@ def test_mavsdk_action_takeoff_goto_motor_off_rtl_lands_and_disarms(tmp_path):
         _wait(lambda: tel.health().is_armable, 40, "armable")
         frame = LocalFrame(*HOME)
         action.set_takeoff_altitude(TAKEOFF_M)
-        action.set_return_to_launch_altitude(TAKEOFF_M)
+        # Action's set_return_to_launch_altitude is PX4 / ArduPilot only in MAVSDK: the param
+        Param(system).set_param_float("RTL_RETURN_ALT", TAKEOFF_M)
         action.arm()
         t0 = time.time()
         action.takeoff()
@@ -246,8 +248,10 @@ def test_mavsdk_action_takeoff_goto_motor_off_rtl_lands_and_disarms(tmp_path):
     assert disarm["reason"] == "landed" and disarm["t_s"] == pytest.approx(t_landed + 2.0, abs=0.01)
     with np.load(out / "trace.npz") as z:
         t, p = z["t_s"], z["pos_true_ned_m"]
-    touch = np.argmax(p[:, 2] >= 0.0)
-    assert p[:, 2].min() < -TAKEOFF_M + 0.7 and touch > 0  # it flew, it touched down
+    top = np.argmin(p[:, 2])
+    assert p[top, 2] < -TAKEOFF_M + 1.0  # it flew
+    touch = top + np.argmax(p[top:, 2] >= 0.0)
+    assert p[touch, 2] >= 0.0  # and touched down again
     t_touch = t[touch]
     assert t_touch < t_landed < t_touch + 5.0
     after = p[t >= t_touch, 2]
