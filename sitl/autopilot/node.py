@@ -483,7 +483,8 @@ class PlantNode:
             self.event(kind, "plant", **extra, record=True)  # flight record, not a failsafe
             if kind == "item_reached":
                 out.append(self.mav.mission_item_reached_encode(e["seq"]))
-            if kind in ("item_reached", "mission_item", "mission_start", "mission_complete"):
+            if kind in ("item_reached", "mission_item", "mission_start", "mission_complete",
+                        "mission_paused"):  # fmt: skip
                 out.append(self.mission.mission_current())
             if kind == "mode":
                 out += self.telemetry.message(436)
@@ -494,7 +495,7 @@ class PlantNode:
             if kind == "takeoff":
                 self.telemetry.on_takeoff()
             if kind in ("armed", "disarmed", "takeoff", "landed", "liftoff", "mode",
-                        "mission_start", "mission_complete"):  # fmt: skip
+                        "mission_start", "mission_complete", "mission_paused"):  # fmt: skip
                 why = " ".join(f"{k} {v}" for k, v in extra.items())
                 self.statustext(f"plant: {kind} {why}".rstrip())
         if out:
