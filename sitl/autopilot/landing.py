@@ -76,7 +76,10 @@ class VerticalEstimator:
         self._alt0: float | None = None
         self._t_us: int | None = None
         self._baro_us: int | None = None
-        self._hist: collections.deque = collections.deque(maxlen=HISTORY)  # (t_us, vd)
+        # (t_us, vd - the GPS corrections so far): the estimate at a fix's time of validity
+        # with every later correction in it
+        self._hist: collections.deque = collections.deque(maxlen=HISTORY)
+        self._gps_corr = 0.0
         self.vn_m_s = self.ve_m_s = None  # horizontal speed of the last fresh fix
         self._fix_us: int | None = None
 
@@ -107,20 +110,23 @@ class VerticalEstimator:
             self.d_m += self.k1 * e * dtb
             self.vd_m_s += self.k2 * e * dtb
             self.bias_m_s2 -= self.k3 * e * dtb
-        self._hist.append((t, self.vd_m_s))
+        self._hist.append((t, self.vd_m_s - self._gps_corr))
         if gps is not None and all(math.isfinite(x) for x in gps.vel_ned_m_s):
-            past = self._at(int(gps.time_us))
-            self.vd_m_s += GPS_VZ_GAIN * (gps.vel_ned_m_s[2] - past)
+            k = GPS_VZ_GAIN * (gps.vel_ned_m_s[2] - self._at(int(gps.time_us)))
+            self.vd_m_s += k
+            self._gps_corr += k
             self.vn_m_s, self.ve_m_s = gps.vel_ned_m_s[0], gps.vel_ned_m_s[1]
             self._fix_us = t
 
     def _at(self, t_us: int) -> float:
-        best = self.vd_m_s
+        """vd at t_us (the newest kept not after it; the oldest if none), later GPS
+        corrections included."""
+        best = self.vd_m_s - self._gps_corr
         for h in reversed(self._hist):
             best = h[1]
             if h[0] <= t_us:
                 break
-        return best
+        return best + self._gps_corr
 
     def horizontal_speed_m_s(self) -> float | None:
         """|v_NE| of the last fix if it is under 1 s old, else None (not known)."""
