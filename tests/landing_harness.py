@@ -13,12 +13,14 @@ import math
 
 from hexftc.control.controller import build_controller
 from hexftc.model.geodesy import LocalFrame
+from hexftc.scenario.config import FailsafeConfig
+from hexftc.scenario.timeline import Timeline
 from sitl.autopilot import modes
 from sitl.autopilot.landing import LandDetectorSettings, LandingMonitor
 from sitl.autopilot.navigator import Navigator
 from sitl.autopilot.node import _scenario_item
 from sitl.build import build_plant
-from sitl.fallback import FailsafeConfig, FallbackController
+from sitl.fallback import FallbackController
 
 DT_US = 3000
 ZERO_U = (0.0,) * 6
@@ -51,11 +53,9 @@ def fly(scenario, actions=(), link_loss_s=None, seed=None, t_max_s=None, after_d
         landed=nav.landed,
     )
     fb = FallbackController(veh, cfg)
-    faults = sorted(sc.faults, key=lambda f: f.t_s)
-    commands = sorted(sc.commands, key=lambda c: c.t_s)
+    timeline = Timeline(sc)  # as the plant process steps it
     actions = sorted(actions, key=lambda a: a[0])
-    mission_start = sc.mission_start_s
-    fi = ci = ai = 0
+    ai = 0
     gps_ned = None
     u_applied = (veh.u_bar_hover,) * 6 if nav.engaged else ZERO_U  # the node's start
     lost = cut = False
@@ -69,16 +69,13 @@ def fly(scenario, actions=(), link_loss_s=None, seed=None, t_max_s=None, after_d
         t = t_us * 1e-6
         if t > t_end + 1e-9:
             break
-        while fi < len(faults) and faults[fi].t_s <= t + 1e-9:
-            plant.set_effectiveness(faults[fi].rotor, faults[fi].effectiveness)
-            fi += 1
-        if mission_start is not None and t + 1e-9 >= mission_start:
-            mission_start = None
+        due = timeline.due(t)
+        for f in due.faults:
+            plant.set_effectiveness(f.rotor, f.effectiveness)
+        if due.mission_start:
             nav.arm()
             nav.set_mode(modes.MISSION) if nav.mission else nav.takeoff(None)
-        while ci < len(commands) and commands[ci].t_s <= t + 1e-9:
-            c = commands[ci]
-            ci += 1
+        for c in due.commands:
             if nav.offboard_target(tuple(c.position_ned_m)):
                 ctrl.set_position_command(c.position_ned_m, math.radians(c.yaw_rate_deg_s))
         while ai < len(actions) and actions[ai][0] <= t + 1e-9:

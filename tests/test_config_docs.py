@@ -3,15 +3,13 @@ must be up to date; the checker can fail."""
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT / "tools"))
 
 import config_docs  # noqa: E402
 
-from sitl.config import FaultEvent  # noqa: E402
+from hexftc.scenario.config import FaultEvent  # noqa: E402
 
 
 def test_docs_tables_are_up_to_date():

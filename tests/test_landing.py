@@ -23,16 +23,16 @@ import tomllib
 
 import numpy as np
 import pytest
+from helpers import launch, load_npz
 from landing_harness import fly
-from test_mavlink_sitl import launch, load
 from test_sensor_faults_mavlink import Ground
 
 from hexftc.link import wire
 from hexftc.model.geodesy import LocalFrame
+from hexftc.scenario import parse_scenario
 from sitl.autopilot import modes
 from sitl.autopilot.landing import LandDetector, VerticalEstimator
 from sitl.autopilot.navigator import Navigator
-from sitl.scenario import parse_scenario
 
 m2 = wire.mavlink2
 DT = 0.003
@@ -409,7 +409,7 @@ def test_lockstep_pair_lands_and_disarms(tmp_path, path, rotor, gps_bias_m):
     scen = tmp_path / "land.toml"
     scen.write_text(scenario_text(path, rotor, gps_bias_m))
     with _Watch(SCRIPTS.get(path)) as gcs:
-        s = launch(tmp_path / "run", scen, "--gcs", gcs.url(), "--no-figures")
+        s, _ = launch(tmp_path / "run", scen, gcs=gcs.url())
         time.sleep(0.5)
     assert not s["crashed"]
     ev = [e for e in s["event_log"] if e["source"] == "plant"]  # the companion's are its own
@@ -418,7 +418,7 @@ def test_lockstep_pair_lands_and_disarms(tmp_path, path, rotor, gps_bias_m):
     t_landed = next(e["t_s"] for e in ev if e["kind"] == "landed")
     t_disarmed = next(e["t_s"] for e in ev if e["kind"] == "disarmed")
     assert t_disarmed == pytest.approx(t_landed + 2.0, abs=0.01)  # COM_DISARM_LAND
-    tr = load(tmp_path / "run")
+    tr = load_npz(tmp_path / "run")
     t, d = tr["t_s"], tr["pos_true_ned_m"][:, 2]
     t_touch = t[np.argmax(d >= 0.0)]
     assert t_touch < t_landed < t_touch + 5.0

@@ -33,6 +33,8 @@ from mavsdk.plugins.mission import Mission, MissionItem, MissionPlan  # noqa: E4
 from mavsdk.plugins.param import Param  # noqa: E402
 from mavsdk.plugins.telemetry import LandedState, Telemetry  # noqa: E402
 
+pytestmark = [pytest.mark.pair, pytest.mark.realtime, pytest.mark.slow]
+
 ROOT = Path(__file__).resolve().parent.parent
 HOME = (47.397742, 8.545594, 488.0)
 SCENARIO = f"""
@@ -73,7 +75,7 @@ def test_mavsdk_info_health_mission_failure_landing(tmp_path):
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
     launch = subprocess.Popen(
-        [sys.executable, "-m", "hexftc.link.launch", str(scen), "--realtime", "--no-figures",
+        [sys.executable, "-m", "hexftc.launch", str(scen), "--realtime", "--no-figures",
          "--out", str(out), "--port-base", str(base), "--gcs", f"udp:127.0.0.1:{gcs_port}"],
         env=env, stdout=subprocess.DEVNULL, stderr=(tmp_path / "launch.err").open("w"),
     )  # fmt: skip
@@ -165,9 +167,6 @@ GOTO_NE = (12.0, 12.0)  # 17 m from home
 TAKEOFF_M = 6.0
 
 
-@pytest.mark.realtime
-@pytest.mark.pair
-@pytest.mark.slow
 def test_mavsdk_action_takeoff_goto_motor_off_rtl_lands_and_disarms(tmp_path):
     """Issue 17's flight, Action plugin only: arm, takeoff to 6 m, goto a point 17 m away,
     motor 5 off on the way (failure plugin), return to launch (RTL_RETURN_ALT 6 m, by the
@@ -181,7 +180,7 @@ def test_mavsdk_action_takeoff_goto_motor_off_rtl_lands_and_disarms(tmp_path):
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
     launch = subprocess.Popen(
-        [sys.executable, "-m", "hexftc.link.launch", str(scen), "--realtime", "--no-figures",
+        [sys.executable, "-m", "hexftc.launch", str(scen), "--realtime", "--no-figures",
          "--out", str(out), "--port-base", str(base), "--gcs", f"udp:127.0.0.1:{gcs_port}"],
         env=env, stdout=subprocess.DEVNULL, stderr=(tmp_path / "launch.err").open("w"),
     )  # fmt: skip

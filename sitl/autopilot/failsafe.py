@@ -27,8 +27,9 @@ import math
 import time
 
 from hexftc.link import wire
+from hexftc.scenario.config import FailsafeConfig
 from sitl.autopilot.landing import LandDetectorSettings
-from sitl.fallback import FailsafeConfig, FallbackController
+from sitl.fallback import FallbackController
 
 m2 = wire.mavlink2
 PERIOD_S = wire.PERIOD_US * 1e-6
