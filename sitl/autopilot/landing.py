@@ -238,11 +238,13 @@ class LandingMonitor:
         return self.detector.landed
 
     def thrust_of(self, u_bar, lam) -> float:
-        """Thrust (N) of the command u_bar with effectiveness lam: eqs. (15), (5), (14)."""
+        """Thrust (N) of the command u_bar (in [0, 1], as the plant applies it) with
+        effectiveness lam: eqs. (15), (5), (14)."""
         k, u0, du = self._k, self._u_min, self._u_span
-        return sum(
-            k[i] * lam[i] * (u0[i] + du[i] * min(1.0, max(0.0, u_bar[i]))) for i in range(N_ROTORS)
-        )
+        T = 0.0
+        for i in range(N_ROTORS):
+            T += k[i] * lam[i] * (u0[i] + du[i] * u_bar[i])
+        return T
 
     def observe(self, imu, att, gps, u_bar, lam) -> None:
         """One sample and the command in force over it (with the effectiveness it assumes)."""
@@ -252,13 +254,14 @@ class LandingMonitor:
         dt = 0.0 if self._t_us is None else min(max((t - self._t_us) * 1e-6, 0.0), MAX_DT_S)
         self._t_us = t
         a_acc = dt / (ACCEL_LP_S + dt) if dt > 0 else 0.0
-        for i in range(3):
-            self._a[i] += a_acc * (est.a_ned_m_s2[i] - self._a[i])
-        self.accel_m_s2 = math.sqrt(sum(x * x for x in self._a))
+        a, an = self._a, est.a_ned_m_s2
+        a[0] += a_acc * (an[0] - a[0])
+        a[1] += a_acc * (an[1] - a[1])
+        a[2] += a_acc * (an[2] - a[2])
+        self.accel_m_s2 = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
         if self.vehicle is None:
             return
-        lam = tuple(x if math.isfinite(x) else 1.0 for x in lam)
-        thrust = self.thrust_of(u_bar, lam)
+        thrust = self.thrust_of(u_bar, lam)  # lam: checked finite in [0, 1] by its sources
         a_load = dt / (LOAD_LP_S + dt)
         if self._first:  # the filters start at the first sample
             self._first, a_load = False, 1.0
