@@ -175,7 +175,11 @@ def test_mavsdk_action_takeoff_goto_motor_off_rtl_lands_and_disarms(tmp_path):
     base = transport.free_port_base()
     gcs_port = transport.free_port_base(n=1)
     scen = tmp_path / "ground.toml"
-    scen.write_text(SCENARIO.replace("duration_s = 75.0", "duration_s = 120.0"))
+    # seed 6: the GPS altitude reads 0.3-2.2 m low (1.1 m mean) from 55 to 95 s, where this
+    # flight lands; on main at 3eb24ce it then hovered 0.06-0.8 m up, armed, LANDING
+    scen.write_text(
+        SCENARIO.replace("duration_s = 75.0", "duration_s = 120.0").replace("seed = 3", "seed = 6")
+    )
     out = tmp_path / "run"
     env = dict(os.environ)
     env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
