@@ -86,14 +86,18 @@ class FailsafeConfig:
     )
     land_detect_s: Number = param(
         1.0,
-        "landed (motors cut): vertical speed under land_detect_speed_m_s this long after the "
-        "descent was seen (PX4 / ArduCopter: 1 s)",
+        "the land detector of every landing (LAND, mission, RTL, this fallback, GPS loss): "
+        "ground contact, maybe landed, landed, each held a third of this (PX4 LNDMC_TRIG_TIME)",
         unit="s",
         gt=0,
         le=30,
     )
     land_detect_speed_m_s: Number = param(
-        0.25, "landed: vertical speed under this (PX4: LNDMC_Z_VEL_MAX)", unit="m/s", gt=0, le=3
+        0.25,
+        "land detector: vertical speed under this (PX4 LNDMC_Z_VEL_MAX)",
+        unit="m/s",
+        gt=0,
+        le=3,
     )
     lockstep_report_s: Number = param(
         2.0,

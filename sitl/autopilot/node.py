@@ -44,6 +44,8 @@ from sitl.autopilot import mission as mission_protocol
 from sitl.autopilot import modes
 from sitl.autopilot.commands import Commands
 from sitl.autopilot.failsafe import Failsafe
+from sitl.autopilot.ftp import PlantFtp
+from sitl.autopilot.landing import LandingMonitor
 from sitl.autopilot.navigator import MissionItem, Navigator
 from sitl.autopilot.params import PlantParams
 from sitl.autopilot.telemetry import Telemetry
@@ -58,7 +60,8 @@ ZERO_U = (0.0,) * wire.N_MOTORS  # disarmed / landed: motors at idle, whatever t
 # (an INJECT_FAILURE or SIM_MOTn_EFF must never reach the controller).
 LOCAL_TYPES = frozenset(
     {"PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET", "COMMAND_LONG", "COMMAND_INT",
-     "SET_MODE", "PING", "SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT"}
+     "SET_MODE", "PING", "SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT",
+     "FILE_TRANSFER_PROTOCOL"}
     | mission_protocol.MESSAGES
 )  # fmt: skip
 
@@ -157,10 +160,15 @@ class PlantNode:
         if items:
             self.navigator.set_mission(items)
         self.params = PlantParams(self)
+        self.ftp = PlantFtp(self)  # MAVLink FTP: @PARAM/param.pck, NAKs for the rest
         self.command_handler = Commands(self)
         self.telemetry = Telemetry(self)
         vehicle = getattr(self.plant, "vehicle", None)  # None: a stand-in plant, report only
         self.failsafe = Failsafe(self, _failsafe_config(sc, args), vehicle)
+        # The one land detector of every landing path (sensors and the applied command only).
+        self.landing = LandingMonitor(
+            vehicle, self.failsafe.land_detector_settings(), landed=self.navigator.landed
+        )
         # State latched at the last control period (what the companion and the motors obey).
         self.armed_tick = self.navigator.armed
         self.engaged_tick = True  # the companion's initial assumption: told at t = 0 if not
@@ -364,6 +372,8 @@ class PlantNode:
             self.params.handle(msg)
         elif t in ("COMMAND_LONG", "COMMAND_INT"):
             self.command_handler.handle(msg)
+        elif t == "FILE_TRANSFER_PROTOCOL":
+            self.ftp.handle(msg)
         elif t in mission_protocol.MESSAGES:
             self.send_gcs([self.pack(m) for m in self.mission.handle(msg, time.monotonic())])
         elif t == "SET_MODE":
@@ -441,9 +451,9 @@ class PlantNode:
             s = self.plant.state
             st = (*s.position_ned_m, *s.velocity_ned_m_s)
         # What the vehicle knows: its GPS (as PX4's navigator uses its estimate; the companion
-        # holds its GPS-based estimate at the target); ground contact from the plant.
+        # holds its GPS-based estimate at the target) and its land detector (`_landing_tick`).
         pos = self.gps_ned if self.gps_ned is not None else st[0:3]
-        target = nav.tick(t_s, pos, st[3:6], bool(getattr(self.plant, "on_ground", False)))
+        target = nav.tick(t_s, pos, self.landing.velocity_ned_m_s(), self.landing.landed)
         if target is not None:
             msg = wire.position_target_to_msg(
                 self.mav_c, round(t_s * 1000), target, 0.0, wire.COMPID_COMPANION
@@ -467,7 +477,8 @@ class PlantNode:
             self.event(kind, "plant", **extra, record=True)  # flight record, not a failsafe
             if kind == "item_reached":
                 out.append(self.mav.mission_item_reached_encode(e["seq"]))
-            if kind in ("item_reached", "mission_item", "mission_start", "mission_complete"):
+            if kind in ("item_reached", "mission_item", "mission_start", "mission_complete",
+                        "mission_paused"):  # fmt: skip
                 out.append(self.mission.mission_current())
             if kind == "mode":
                 out += self.telemetry.message(436)
@@ -478,11 +489,19 @@ class PlantNode:
             if kind == "takeoff":
                 self.telemetry.on_takeoff()
             if kind in ("armed", "disarmed", "takeoff", "landed", "liftoff", "mode",
-                        "mission_start", "mission_complete"):  # fmt: skip
+                        "mission_start", "mission_complete", "mission_paused"):  # fmt: skip
                 why = " ".join(f"{k} {v}" for k, v in extra.items())
                 self.statustext(f"plant: {kind} {why}".rstrip())
         if out:
             self.send_gcs([self.pack(m) for m in out])
+
+    def _landing_tick(self, samples: tuple) -> None:
+        """The land detector on this period's samples and the command applied now (whoever
+        flies: the companion, or the fallback), with the effectiveness that command assumes."""
+        imu, att, gps = samples
+        fs = self.failsafe
+        self.landing.observe(imu, att, gps, self.u_applied, fs.lam_in_force())
+        self.landing.update(PERIOD_S, self.navigator.descending or fs.flying)
 
     def _sensor_packets(self, t_us: int, packets: list[bytes]) -> tuple:
         imu, att, gps = self.sensors.sample(self.plant, t_us)
@@ -559,7 +578,7 @@ class PlantNode:
             self.t_us = t_us
             packets: list[bytes] = []
             self._scenario_events(t_s, packets)
-            self._sensor_packets(t_us, packets)
+            self._landing_tick(self._sensor_packets(t_us, packets))
             self.sent_wall[t_us] = time.perf_counter()
             self.send_companion(packets)
             # While the companion computes: the trace row of this instant (its u_bar filled in
@@ -643,6 +662,7 @@ class PlantNode:
                 packets: list[bytes] = []
                 self._scenario_events(t_s, packets)
                 samples = self._sensor_packets(t_us, packets)
+                self._landing_tick(samples)
                 self.failsafe.realtime_tick(time.perf_counter(), *samples, packets)
                 self.sent_wall[t_us] = time.perf_counter()
                 self.send_companion(packets)
@@ -665,8 +685,9 @@ class PlantNode:
             self.outputs_tick(t_us)
             if self._crash_ended(t_us * 1e-6):
                 return 0
-            if self.failsafe.landed_for_s(t_us * 1e-6) > CRASH_GRACE_S:  # as after a crash
-                self.exit_reason = "failsafe landed"  # motors cut: nothing more will fly
+            after = self.navigator.settings.disarm_after_land_s + CRASH_GRACE_S
+            if self.failsafe.landed_for_s(t_us * 1e-6) > after and not self.navigator.armed:
+                self.exit_reason = "failsafe landed"  # landed, disarmed: nothing more will fly
                 break
         self.unanswered += len(self.sent_wall)
         if self.exit_reason == "running":
@@ -698,6 +719,7 @@ class PlantNode:
             "tlog_flushes": self.tlog.flushes if self.tlog is not None else 0,
             "gcs_peers": [f"{h}:{p}" for h, p in self.gcs_peers],
             "crashed": bool(self.plant.crashed),
+            "contacts": list(getattr(self.plant, "events", ())),  # touchdowns, crash (launch)
             "gc_collections": list(self.gc.collections) if self.gc is not None else None,
             "round_trip_ms": self.rtt_s.summary_ms(),
             "failsafe": self.failsafe.stats(),
@@ -705,6 +727,7 @@ class PlantNode:
             # the plant's events and the sensor-fault windows (scenario and ground station)
             "events": [*self.events, *getattr(self.sensors, "events", ())],
             "mission_protocol": dict(self.mission.counts),
+            "ftp": self.ftp.counts,
             "final_state": {
                 "armed": self.navigator.armed,
                 "mode": self.navigator.mode.name,

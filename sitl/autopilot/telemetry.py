@@ -26,6 +26,7 @@ CAPABILITIES = (
     | m2.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
     | m2.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
     | m2.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT
+    | m2.MAV_PROTOCOL_CAPABILITY_FTP  # sitl/autopilot/ftp.py
 )
 # Default intervals of the streamed messages, simulation time, us (-1: off until requested).
 DEFAULT_INTERVAL_US = {
@@ -89,8 +90,8 @@ class Telemetry:
         if node.plant.crashed:
             return m2.MAV_STATE_EMERGENCY
         fs = getattr(node, "failsafe", None)
-        if fs is not None and getattr(fs, "active", False):
-            return m2.MAV_STATE_CRITICAL
+        if fs is not None and getattr(fs, "active", False) and not getattr(fs, "motors_cut", 0):
+            return m2.MAV_STATE_CRITICAL  # the failsafe flies (landed by it: STANDBY / ACTIVE)
         return m2.MAV_STATE_ACTIVE if node.engaged_tick else m2.MAV_STATE_STANDBY
 
     def heartbeat(self, mav) -> bytes:
