@@ -23,7 +23,9 @@ ATTITUDE, GLOBAL_POSITION_INT contents).
   then `landed` is True and the motors are cut (u_bar = 0).
 
 `FailsafeConfig` is the scenario's `[failsafe]` table (docs/failsafes.md): the plant's link
-supervision thresholds (`sitl.autopilot.failsafe`) and this controller's descent rate.
+supervision thresholds (`sitl.autopilot.failsafe`) and this controller's land detector. Its
+descent rate `land_speed_m_s` is the vehicle's one land speed, `[navigator] land_speed_m_s`
+(PX4 MPC_LAND_SPEED): the supervisor sets the value in force when it takes over.
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ import numpy as np
 
 from hexftc.model.rotation import euler_to_rot
 from hexftc.model.vehicle import G_M_S2, N_ROTORS, Vehicle
-from hexftc.scenario.config import FailsafeConfig
+from hexftc.scenario.config import FailsafeConfig, NavSettings
 
 # Gains, s^-1 (the companion's defaults where it has one) and limits.
 K_ANGLE = 4.0  # attitude angle -> body-rate setpoint (companion K_t)
@@ -62,8 +64,17 @@ class FallbackController:
     flies, so the estimate is warm); `engage()` when taking over; `command(imu, att)` -> u_bar
     (6 floats in [0, 1]). Deterministic, no I/O, plain floats."""
 
-    def __init__(self, vehicle: Vehicle, config: FailsafeConfig | None = None) -> None:
+    def __init__(
+        self,
+        vehicle: Vehicle,
+        config: FailsafeConfig | None = None,
+        land_speed_m_s: float | None = None,
+    ) -> None:
         self.cfg = config or FailsafeConfig()
+        # descent rate, m/s: the navigator's land speed (default: NavSettings')
+        self.land_speed_m_s = (
+            NavSettings().land_speed_m_s if land_speed_m_s is None else float(land_speed_m_s)
+        )
         v = vehicle
         self._B = np.asarray(v.B_nu_omega, dtype=float)
         self.lam = (1.0,) * N_ROTORS
@@ -165,7 +176,7 @@ class FallbackController:
             w = (0.0, 0.0, 0.0)
         vn, ve, vd = self.v_ned
         # land detector
-        if vd > 0.5 * cfg.land_speed_m_s:
+        if vd > 0.5 * self.land_speed_m_s:
             self.descent_seen = True
         if self.descent_seen and abs(vd) < cfg.land_detect_speed_m_s:
             self._slow_s += dt_s
@@ -175,7 +186,7 @@ class FallbackController:
             self.landed = True
             return (0.0,) * N_ROTORS
         # vertical speed loop (NED: down positive)
-        err = cfg.land_speed_m_s - vd
+        err = self.land_speed_m_s - vd
         e_i = min(I_WINDOW_M_S, max(-I_WINDOW_M_S, err))  # clipped: slow on transients
         self._i = min(I_MAX_M_S2, max(-I_MAX_M_S2, self._i + K_VZ_I * e_i * dt_s))
         a_down = K_VZ * err + self._i

@@ -390,7 +390,7 @@ EXPECT = {
     "controller.toml": "controller.foo = 1: unknown key",
     "duration.toml": "duration_s = 1e+300: must be <= 1000000 s",
     "target.toml": "commands[0].position_ned_m[0] = 1000000.0: must be within -10000..10000 m",
-    "failsafe.toml": "failsafe.land_speed_m_s = 0.0: must be > 0 m/s",
+    "failsafe.toml": "failsafe.land_speed_m_s = 0.0: must be within 0.1..3 m/s",
     "underground.toml": "initial_position_ned_m[2] = 5.0: must be <= 0",
 }
 

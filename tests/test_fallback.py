@@ -12,7 +12,7 @@ import pytest
 from hexftc.model.sensing import AttitudeSample, ImuSample
 from hexftc.model.vehicle import Vehicle
 from hexftc.scenario import parse_scenario
-from hexftc.scenario.config import FailsafeConfig, ScenarioError
+from hexftc.scenario.config import FailsafeConfig, NavSettings, ScenarioError
 from sitl.fallback import FallbackController
 from sitl.plant import Plant
 from sitl.sensors import SensorSuite
@@ -87,7 +87,7 @@ def test_fallback_lands_at_the_documented_rate_without_a_crash(moving_start):
     assert not plant.crashed
     assert r["t_landed"] is not None
     first = r["touchdowns"][0]
-    rate = FailsafeConfig().land_speed_m_s
+    rate = NavSettings().land_speed_m_s
     assert abs(first["impact_speed_m_s"] - rate) < 0.15, first  # ~ the descent rate
     assert first["tilt_deg"] < 5.0
     # steady descent between 4 m and 1 m above the ground at the documented rate
@@ -131,7 +131,7 @@ def test_fallback_mixer_gives_hover_for_the_hover_wrench():
     rotor (the mixer inverts eq. (5) and eq. (15) of the same Vehicle)."""
     veh = Vehicle()
     fb = FallbackController(veh)
-    fb.v_ned = [0.0, 0.0, FailsafeConfig().land_speed_m_s]  # on the descent rate: no error
+    fb.v_ned = [0.0, 0.0, NavSettings().land_speed_m_s]  # on the descent rate: no error
     fb.engage()
     imu = ImuSample(0, (0.0, 0.0, -9.80665), (0.0, 0.0, 0.0))
     u = fb.command(imu, AttitudeSample(0, 0.0, 0.0, 0.0), 0.003)
@@ -155,7 +155,8 @@ def test_fallback_on_non_finite_samples_stays_finite():
 @pytest.mark.parametrize(
     "table, message",
     [
-        ({"land_speed_m_s": 0.0}, "failsafe.land_speed_m_s = 0.0: must be > 0 m/s"),
+        # the one land speed is [navigator]'s (read from [failsafe] too): its range
+        ({"land_speed_m_s": 0.0}, "failsafe.land_speed_m_s = 0.0: must be within 0.1..3 m/s"),
         ({"link_loss_timeout_s": -1.0}, "failsafe.link_loss_timeout_s = -1.0: must be > 0 s"),
         ({"action": "hover"}, "failsafe.action = 'hover': must be one of 'land' or 'report'"),
         ({"loss_timeout": 0.3}, "failsafe.loss_timeout = 0.3: unknown key"),
@@ -173,7 +174,7 @@ def test_fallback_told_the_effectiveness_lands_after_a_total_rotor_failure():
     dead rotor and the yaw moment, and the vehicle lands at the descent rate."""
     r = fly(rotor1=0.0, lam=(0.0, 1.0, 1.0, 1.0, 1.0, 1.0), t_max_s=30.0)
     assert not r["plant"].crashed and r["t_landed"] is not None
-    assert abs(r["touchdowns"][0]["impact_speed_m_s"] - FailsafeConfig().land_speed_m_s) < 0.15
+    assert abs(r["touchdowns"][0]["impact_speed_m_s"] - NavSettings().land_speed_m_s) < 0.15
     u = r["commands"]
     assert np.all(np.isfinite(u)) and u.min() >= 0.0 and u.max() <= 1.0
 

@@ -10,6 +10,7 @@ from types import SimpleNamespace
 import pytest
 
 from hexftc.link import wire
+from hexftc.scenario.config import NavSettings
 from sitl.autopilot import modes
 from sitl.autopilot.mission import MissionProtocol
 from sitl.autopilot.navigator import MissionItem, Navigator
@@ -381,3 +382,82 @@ def test_controller_hold_keeps_navigation_and_does_not_learn():
     u = c.command(ImuSample(400 * 3000, (0.0, 0.0, -9.80665), (0.0, 0.0, 0.0)),
                   AttitudeSample(400 * 3000, 0.0, 0.0, 0.0))  # fmt: skip
     assert len(u) == 6 and all(0.0 <= x <= 1.0 for x in u)
+
+
+# -- navigator settings: one schema, one land speed --------------------------------------------
+def _param_set(params, name: str, value: float) -> None:
+    msg = GCS.param_set_encode(1, 1, name.encode(), value, m2.MAV_PARAM_TYPE_REAL32)
+    params.handle(_parse(GCS, msg))
+
+
+def test_plant_navigator_params_take_their_ranges_from_the_schema():
+    from hexftc.model.config import bounds, json_schema
+    from sitl.autopilot.params import NAV_PARAMS, PlantParams
+
+    node = _node()
+    params = PlantParams(node)
+    rows = {row[0]: row for row in params.table}
+    props = json_schema(NavSettings)["properties"]
+    for name, attr in NAV_PARAMS:
+        lo, hi = rows[name][3:]
+        assert (lo, hi) == (props[attr]["minimum"], props[attr]["maximum"]), name
+        assert (lo, hi) == bounds(NavSettings, attr)
+        assert rows[name][1]() == getattr(NavSettings(), attr)  # served: the value in force
+    # the ranges the plant served when params.py typed them itself
+    assert {name: rows[name][3:] for name, _ in NAV_PARAMS} == {
+        "MIS_TAKEOFF_ALT": (0.5, 100.0), "MPC_XY_CRUISE": (0.1, 10.0),
+        "MPC_TKO_SPEED": (0.1, 5.0), "MPC_LAND_SPEED": (0.1, 3.0), "NAV_ACC_RAD": (0.1, 50.0),
+        "RTL_RETURN_ALT": (1.0, 500.0), "COM_DISARM_LAND": (0.0, 60.0),
+    }  # fmt: skip
+    _param_set(params, "MPC_LAND_SPEED", 1.2)  # inside: the navigator's settings change
+    assert node.navigator.settings.land_speed_m_s == 1.2
+    assert node.navigator.settings == NavSettings(land_speed_m_s=1.2)
+    _param_set(params, "MPC_LAND_SPEED", 3.5)  # outside: refused, the value in force answered
+    assert node.navigator.settings.land_speed_m_s == 1.2
+    assert ("text", "plant: MPC_LAND_SPEED = 3.5 refused: must be in 0.1..3") in node.events
+    last = wire.DatagramParser().parse(node.sent[-1])[0]
+    assert last.param_id == "MPC_LAND_SPEED" and abs(last.param_value - 1.2) < 1e-6
+
+
+def test_one_land_speed_for_the_navigator_and_the_fallback():
+    import dataclasses
+
+    from hexftc.model.sensing import AttitudeSample, ImuSample
+    from hexftc.model.vehicle import G_M_S2, Vehicle
+    from hexftc.scenario import ScenarioError, parse_scenario
+    from hexftc.scenario.config import FailsafeConfig
+    from sitl.autopilot.failsafe import Failsafe
+    from sitl.autopilot.params import PlantParams
+    from sitl.fallback import FallbackController
+
+    assert NavSettings().land_speed_m_s == 0.7  # PX4's MPC_LAND_SPEED default
+    assert "land_speed_m_s" not in {f.name for f in dataclasses.fields(FailsafeConfig)}
+    assert FallbackController(Vehicle()).land_speed_m_s == NavSettings().land_speed_m_s
+    # a file that sets it where it was ([failsafe]) sets the one setting
+    sc = parse_scenario({"duration_s": 1.0, "failsafe": {"land_speed_m_s": 0.9}}, name="x")
+    assert sc.navigator.land_speed_m_s == 0.9 and sc.failsafe == FailsafeConfig()
+    both = {"failsafe": {"land_speed_m_s": 0.9}, "navigator": {"land_speed_m_s": 0.8}}
+    with pytest.raises(ScenarioError, match=r"^failsafe.land_speed_m_s = 0.9: is navigator"):
+        parse_scenario({"duration_s": 1.0, **both}, name="x")
+    # the navigator's landing descends at it ...
+    nav = Navigator((0.0, 0.0, -10.0), on_ground=False, armed=True, settings=sc.navigator)
+    assert nav.land()[0]
+    for k in (1, 2):
+        nav.tick(0.1 * k, (0.0, 0.0, -10.0), (0.0, 0.0, 0.0), False)
+    assert nav.carrot[2] == pytest.approx(-10.0 + 2 * 0.1 * 0.9)
+    # ... and the fallback takes over at the value in force (PARAM_SET MPC_LAND_SPEED) and holds
+    # that descent rate: on it, no vertical error, the hover command
+    node = _node()
+    node.t_us, node.telemetry = 0, SimpleNamespace(next_hb_wall=1.0)
+    _param_set(PlantParams(node), "MPC_LAND_SPEED", 1.5)
+    veh = Vehicle()
+    failsafe = Failsafe(node, None, veh)
+    failsafe._declare_loss(0.0, 0.4)
+    fb = failsafe.fallback
+    assert fb.engaged and fb.land_speed_m_s == 1.5
+    fb.v_ned = [0.0, 0.0, 1.5]
+    u = fb.command(ImuSample(0, (0.0, 0.0, -G_M_S2), (0.0,) * 3), AttitudeSample(0, 0, 0, 0), 0.003)
+    assert u == pytest.approx([veh.u_bar_hover] * 6, abs=1e-12)
+    fb.v_ned = [0.0, 0.0, 0.7]  # slower than the setting: more descent asked (less thrust)
+    u = fb.command(ImuSample(0, (0.0, 0.0, -G_M_S2), (0.0,) * 3), AttitudeSample(0, 0, 0, 0), 0.003)
+    assert max(u) < veh.u_bar_hover

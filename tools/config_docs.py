@@ -46,6 +46,7 @@ TABLES = {
     "vehicle": (Vehicle, "docs/scenarios.md"),
     "sensors": (sc.SensorConfig, "docs/sensors.md"),
     "failsafe": (sc.FailsafeConfig, "docs/failsafes.md"),
+    "navigator": (sc.NavSettings, "docs/mavlink.md"),
     "controller": (cc.ControllerConfig, "docs/configuration.md"),
     "position": (cc.PositionConfig, "docs/configuration.md"),
     "attitude": (cc.AttitudeConfig, "docs/configuration.md"),

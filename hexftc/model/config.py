@@ -142,6 +142,16 @@ def json_schema(cls) -> dict:
     return adapter(cls).json_schema()
 
 
+def bounds(cls, name: str) -> tuple[float, float]:
+    """(lo, hi) of the schema field `name` declared with ge= and le= (both inclusive): for a
+    shell that checks a value against the schema's range itself (a MAVLink PARAM_SET)."""
+    root = json_schema(cls)
+    node = schema_node(root["properties"][name], root)
+    if "minimum" not in node or "maximum" not in node:
+        raise ValueError(f"{cls.__name__}.{name} has no inclusive range (ge=, le=)")
+    return float(node["minimum"]), float(node["maximum"])
+
+
 def fail(loc: tuple, value, reason: str, title: str = "config"):
     """Raise from a validator: an error at `loc` (relative to the schema being validated, so a
     nested schema's path is prefixed by where it sits) whose reason is `reason`."""

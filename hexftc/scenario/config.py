@@ -1,4 +1,5 @@
-"""The plant side's configuration schemas: sensors, wind, commands, faults and the scenario.
+"""The plant side's configuration schemas: sensors, wind, commands, faults, failsafe, navigator
+and the scenario.
 
 Each class is a frozen pydantic dataclass (`hexftc.model.config.schema`): type, unit, range,
 default and description of every field in one place; validation, error messages
@@ -11,10 +12,11 @@ the controller; `hexftc.control.config.controller_config` validates it.
 from __future__ import annotations
 
 import bisect
+import dataclasses
 import math
 from typing import Annotated, Any, Literal
 
-from pydantic import Field, Strict, model_validator
+from pydantic import Field, Strict, ValidationError, model_validator
 
 from hexftc.model.config import (
     MAX_DURATION_S,
@@ -28,8 +30,11 @@ from hexftc.model.config import (
     Positive,
     Text,
     Vec3,
+    adapter,
+    bounds,
     fail,
     first_non_finite,
+    nest,
     param,
     schema,
 )
@@ -70,9 +75,6 @@ class FailsafeConfig:
         gt=0,
         le=60,
     )
-    land_speed_m_s: Number = param(
-        0.7, "fallback descent rate (PX4's MPC_LAND_SPEED default)", unit="m/s", gt=0, le=3
-    )
     recovery_s: Number = param(
         0.5,
         "control returns to the companion after its commands arrived in order, without a gap "
@@ -111,6 +113,80 @@ class FailsafeConfig:
         gt=0,
         le=3600,
     )
+
+
+# -- the plant's navigator (sitl.autopilot.navigator; docs/mavlink.md) -----------------------
+class NavSettingsError(ConfigError):
+    """A `[navigator]` field is unknown, of the wrong type or out of range."""
+
+
+@schema(NavSettingsError, "navigator")
+class NavSettings:
+    """The plant's navigator: speeds, distances and times of takeoffs, missions, returns and
+    landings (the PX4 parameter of each is named; the plant serves them over MAVLink PARAM_*
+    within these ranges, sitl.autopilot.params)."""
+
+    takeoff_alt_m: Number = param(
+        2.5, "takeoff altitude above home (PX4 MIS_TAKEOFF_ALT)", unit="m", ge=0.5, le=100
+    )
+    cruise_speed_m_s: Number = param(
+        2.0,
+        "horizontal speed of the carrot (PX4 MPC_XY_CRUISE; 5 on PX4, the FTC controller is "
+        "gentler); DO_CHANGE_SPEED sets it",
+        unit="m/s",
+        ge=0.1,
+        le=10,
+    )
+    climb_speed_m_s: Number = param(
+        1.0, "climb speed of the carrot (PX4 MPC_TKO_SPEED)", unit="m/s", ge=0.1, le=5
+    )
+    descend_speed_m_s: Number = param(
+        1.0,
+        "descent speed of the carrot outside a landing (PX4 MPC_Z_VEL_MAX_DN)",
+        unit="m/s",
+        ge=0.1,
+        le=5,
+    )
+    land_speed_m_s: Number = param(
+        0.7,
+        "descent rate of every landing: the navigator's (LAND, a mission's LAND item, RTL) and "
+        "the plant's fallback after a link loss (PX4 MPC_LAND_SPEED, default 0.7); "
+        "[failsafe] land_speed_m_s of older files is read as this",
+        unit="m/s",
+        ge=0.1,
+        le=3,
+    )
+    acceptance_radius_m: Number = param(
+        1.0, "a waypoint is reached within this distance (PX4 NAV_ACC_RAD)", unit="m", ge=0.1, le=50
+    )
+    altitude_acceptance_m: Number = param(
+        1.0, "... and this altitude error (PX4 NAV_MC_ALT_RAD)", unit="m", ge=0.1, le=50
+    )
+    rtl_alt_m: Number = param(
+        10.0, "return altitude above home (PX4 RTL_RETURN_ALT)", unit="m", ge=1, le=500
+    )
+    land_detect_s: Number = param(
+        1.0,
+        "landed: ground contact and speed under 0.3 m/s this long, once airborne",
+        unit="s",
+        ge=0.1,
+        le=30,
+    )
+    disarm_after_land_s: Number = param(
+        2.0, "disarm this long after landing (PX4 COM_DISARM_LAND)", unit="s", ge=0, le=60
+    )
+    target_period_s: Number = param(
+        0.1, "the carrot is sent to the companion this often (sim time)", unit="s", ge=0.01, le=10
+    )
+
+    def clipped(self, **values) -> NavSettings:
+        """A copy with `values` (field -> number) set, each clipped to its field's range (a
+        DO_CHANGE_SPEED above the maximum flies at the maximum)."""
+        changes = {}
+        for key, value in values.items():
+            lo, hi = bounds(NavSettings, key)
+            changes[key] = min(max(float(value), lo), hi)
+        return dataclasses.replace(self, **changes)
 
 
 # -- sensors ------------------------------------------------------------------------------------
@@ -441,6 +517,11 @@ class Scenario:
         default_factory=FailsafeConfig,
         description="link supervision and the plant's fallback landing (docs/failsafes.md)",
     )
+    navigator: NavSettings = param(
+        default_factory=NavSettings,
+        description="the plant's navigator: takeoff, cruise, climb and land speeds, "
+        "acceptance radii (docs/mavlink.md)",
+    )
     controller: dict[str, Any] = param(
         default_factory=dict,
         description="controller settings, validated by the controller's schema before any "
@@ -449,6 +530,32 @@ class Scenario:
     source: str | None = param(
         None, "path of the file it was loaded from (set by load_scenario)", internal=True
     )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _one_land_speed(cls, data):
+        """`[failsafe] land_speed_m_s` (files written before the one land speed) is
+        `[navigator] land_speed_m_s`: the same setting, named once."""
+        failsafe = data.get("failsafe") if isinstance(data, dict) else None
+        if not (isinstance(failsafe, dict) and "land_speed_m_s" in failsafe):
+            return data
+        nav = data.get("navigator", {})
+        if not isinstance(nav, dict):
+            return data  # refused as "must be a table" below
+        value = failsafe["land_speed_m_s"]
+        if "land_speed_m_s" in nav and nav["land_speed_m_s"] != value:
+            fail(
+                ("failsafe", "land_speed_m_s"),
+                value,
+                f"is navigator.land_speed_m_s (one land speed) = {nav['land_speed_m_s']!r}; "
+                "set it there only",
+            )
+        try:
+            adapter(NavSettings).validate_python({"land_speed_m_s": value})
+        except ValidationError as exc:
+            nest(exc, NavSettings, ("failsafe",))
+        rest = {k: v for k, v in failsafe.items() if k != "land_speed_m_s"}
+        return {**data, "failsafe": rest, "navigator": {**nav, "land_speed_m_s": value}}
 
     @model_validator(mode="after")
     def _timeline(self):

@@ -14,6 +14,8 @@ import math
 from dataclasses import dataclass
 
 from hexftc.link import wire
+from hexftc.model.config import bounds
+from hexftc.scenario.config import NavSettings
 from sitl.autopilot import modes
 
 m2 = wire.mavlink2
@@ -219,7 +221,7 @@ class Commands:
         if max(abs(n), abs(e), abs(d)) > wire.MAX_TARGET_DISTANCE_M:
             return m2.MAV_RESULT_DENIED, []
         if math.isfinite(c.p1) and c.p1 > 0:
-            nav.settings.cruise_speed_m_s = min(float(c.p1), 10.0)
+            nav.settings = nav.settings.clipped(cruise_speed_m_s=c.p1)
         return self._result(nav.reposition((n, e, d)))
 
     def _set_mode(self, c: Cmd):
@@ -263,9 +265,10 @@ class Commands:
         return m2.MAV_RESULT_ACCEPTED, [self.node.mission.mission_current()]
 
     def _change_speed(self, c: Cmd):
-        if not (math.isfinite(c.p2) and 0.0 < c.p2 <= 10.0):
+        nav = self.node.navigator
+        if not (math.isfinite(c.p2) and 0.0 < c.p2 <= bounds(NavSettings, "cruise_speed_m_s")[1]):
             return m2.MAV_RESULT_DENIED, []
-        self.node.navigator.settings.cruise_speed_m_s = float(c.p2)
+        nav.settings = nav.settings.clipped(cruise_speed_m_s=c.p2)
         return m2.MAV_RESULT_ACCEPTED, []
 
 

@@ -177,6 +177,9 @@ class Failsafe:
         )
         if self.fallback is not None:
             self.fallback.set_effectiveness(self.lam_reported)  # the companion's last lam_hat
+            nav = getattr(self.node, "navigator", None)
+            if nav is not None:  # the one land speed in force (MPC_LAND_SPEED may have changed)
+                self.fallback.land_speed_m_s = nav.settings.land_speed_m_s
             self.fallback.engage()
             self._engaged_t_s = self.node.t_us * 1e-6
         self.node.telemetry.next_hb_wall = 0.0  # HEARTBEAT CRITICAL now, not within 1 s

@@ -23,6 +23,7 @@ import math
 from dataclasses import dataclass, field
 
 from hexftc.link import wire
+from hexftc.scenario.config import NavSettings  # the settings schema ([navigator])
 from sitl.autopilot import modes
 from sitl.autopilot.modes import HOLD, LAND, MISSION, OFFBOARD, RETURN, TAKEOFF, Mode
 
@@ -38,23 +39,6 @@ SUPPORTED_ITEMS = {
 }
 LANDED_SPEED_M_S = 0.3
 SUBMERGE_M = 0.5  # a landing target sits this far below the ground: the vehicle settles
-
-
-@dataclass
-class NavSettings:
-    """Navigator speeds, distances and times (PX4 names of the nearest parameters)."""
-
-    takeoff_alt_m: float = 2.5  # MIS_TAKEOFF_ALT
-    cruise_speed_m_s: float = 2.0  # MPC_XY_CRUISE (5 on PX4; the FTC controller is gentler)
-    climb_speed_m_s: float = 1.0  # MPC_TKO_SPEED
-    descend_speed_m_s: float = 1.0  # MPC_Z_VEL_MAX_DN
-    land_speed_m_s: float = 0.5  # MPC_LAND_SPEED
-    acceptance_radius_m: float = 1.0  # NAV_ACC_RAD
-    altitude_acceptance_m: float = 1.0  # NAV_MC_ALT_RAD
-    rtl_alt_m: float = 10.0  # RTL_RETURN_ALT (above home)
-    land_detect_s: float = 1.0
-    disarm_after_land_s: float = 2.0  # COM_DISARM_LAND
-    target_period_s: float = 0.1
 
 
 @dataclass
@@ -289,7 +273,7 @@ class Navigator:
             kind = SUPPORTED_ITEMS.get(it.command)
             if kind == "change_speed":
                 if math.isfinite(it.param2) and it.param2 > 0:
-                    s.cruise_speed_m_s = min(float(it.param2), 10.0)
+                    self.settings = s = s.clipped(cruise_speed_m_s=it.param2)
                 self._reached(it.seq)
                 self.current += 1
                 continue

@@ -38,7 +38,7 @@ from hexftc.link.runstats import RunningStats
 from hexftc.model.geodesy import LocalFrame
 from hexftc.outputs import provenance
 from hexftc.outputs.files import close_all, write_json_atomic
-from hexftc.scenario.config import FailsafeConfig
+from hexftc.scenario.config import FailsafeConfig, NavSettings
 from sitl.autopilot import mission as mission_protocol
 from sitl.autopilot import modes
 from sitl.autopilot.commands import Commands
@@ -147,6 +147,7 @@ class PlantNode:
             ground_z_m=float(getattr(self.plant, "ground_z_m", 0.0)),
             to_ned=self.home_frame.to_ned,
             home_alt_amsl_m=self.home_lla[2],
+            settings=getattr(sc, "navigator", None) or NavSettings(),
         )
         self.mission = mission_protocol.MissionProtocol(self.mav, self.navigator, self.home_frame)
         items = (

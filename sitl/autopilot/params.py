@@ -8,21 +8,35 @@
   either applies lambda = SIM_ENGINE_MUL to the motors of the mask and restores lambda = 1 on
   motors that leave it. The mask is a REAL32 holding an integer (every parameter here is
   REAL32: AUTOPILOT_VERSION says PARAM_FLOAT, no integer encodings).
-- navigator settings under the PX4 names (MIS_TAKEOFF_ALT, MPC_XY_CRUISE, ...).
+- navigator settings under the PX4 names (MIS_TAKEOFF_ALT, MPC_XY_CRUISE, ...): the fields of
+  the scenario's `[navigator]` (`NavSettings`), within the ranges its schema declares.
 
 A set outside the range is refused: answered with the value in force (as PX4) and a STATUSTEXT.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 from hexftc.link import wire
+from hexftc.model.config import bounds
+from hexftc.scenario.config import NavSettings
 
 m2 = wire.mavlink2
 # ArduPilot Hexa-X (AP_MotorsMatrix, MOTOR_FRAME_TYPE_X): motor k at angle -> our rotor; its
 # "testing order" is our numbering (clockwise from front-right).
 AP_TO_PAPER = {1: 2, 2: 5, 3: 6, 4: 3, 5: 1, 6: 4}
+# PX4 parameter name -> NavSettings field (the range is the schema's)
+NAV_PARAMS = (
+    ("MIS_TAKEOFF_ALT", "takeoff_alt_m"),
+    ("MPC_XY_CRUISE", "cruise_speed_m_s"),
+    ("MPC_TKO_SPEED", "climb_speed_m_s"),
+    ("MPC_LAND_SPEED", "land_speed_m_s"),
+    ("NAV_ACC_RAD", "acceptance_radius_m"),
+    ("RTL_RETURN_ALT", "rtl_alt_m"),
+    ("COM_DISARM_LAND", "disarm_after_land_s"),
+)
 
 
 class PlantParams:
@@ -32,7 +46,6 @@ class PlantParams:
         self.node = node
         self.engine_mul = 1.0
         self.engine_fail = 0
-        s = node.navigator.settings
         self.table: list[tuple] = []  # (name, get, set, lo, hi)
         for i in range(wire.N_MOTORS):
             self.table.append(
@@ -48,22 +61,13 @@ class PlantParams:
             ("SIM_ENGINE_FAIL", lambda: float(self.engine_fail), self._set_fail, 0.0, 63.0)
         )
         self.table.append(("SIM_ENGINE_MUL", lambda: self.engine_mul, self._set_mul, 0.0, 1.0))
-        for name, attr, lo, hi in (
-            ("MIS_TAKEOFF_ALT", "takeoff_alt_m", 0.5, 100.0),
-            ("MPC_XY_CRUISE", "cruise_speed_m_s", 0.1, 10.0),
-            ("MPC_TKO_SPEED", "climb_speed_m_s", 0.1, 5.0),
-            ("MPC_LAND_SPEED", "land_speed_m_s", 0.1, 3.0),
-            ("NAV_ACC_RAD", "acceptance_radius_m", 0.1, 50.0),
-            ("RTL_RETURN_ALT", "rtl_alt_m", 1.0, 500.0),
-            ("COM_DISARM_LAND", "disarm_after_land_s", 0.0, 60.0),
-        ):
+        for name, attr in NAV_PARAMS:
             self.table.append(
                 (
                     name,
-                    lambda a=attr: float(getattr(s, a)),
-                    lambda v, a=attr: setattr(s, a, v),
-                    lo,
-                    hi,
+                    lambda a=attr: float(getattr(node.navigator.settings, a)),
+                    lambda v, a=attr: self._set_nav(a, v),
+                    *bounds(NavSettings, attr),
                 )
             )
         self.names = [row[0] for row in self.table]
@@ -116,6 +120,10 @@ class PlantParams:
             name.encode(), float(get()), m2.MAV_PARAM_TYPE_REAL32, len(self.table), i
         )
         return node.pack(msg)
+
+    def _set_nav(self, attr: str, v: float) -> None:
+        nav = self.node.navigator
+        nav.settings = dataclasses.replace(nav.settings, **{attr: v})
 
     # -- ArduPilot's engine failure ------------------------------------------------------------
     def _apply_engine(self, old_mask: int) -> None:
