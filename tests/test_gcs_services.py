@@ -422,6 +422,8 @@ def test_plant_navigator_params_take_their_ranges_from_the_schema():
 def test_one_land_speed_for_the_navigator_and_the_fallback():
     import dataclasses
 
+    from hexftc.control.config import SensorLossConfig
+    from hexftc.model.config import LAND_SPEED_M_S
     from hexftc.model.sensing import AttitudeSample, ImuSample
     from hexftc.model.vehicle import G_M_S2, Vehicle
     from hexftc.scenario import ScenarioError, parse_scenario
@@ -430,7 +432,8 @@ def test_one_land_speed_for_the_navigator_and_the_fallback():
     from sitl.autopilot.params import PlantParams
     from sitl.fallback import FallbackController
 
-    assert NavSettings().land_speed_m_s == 0.7  # PX4's MPC_LAND_SPEED default
+    assert NavSettings().land_speed_m_s == LAND_SPEED_M_S == 0.7  # PX4's MPC_LAND_SPEED default
+    assert SensorLossConfig().land_speed_m_s == LAND_SPEED_M_S  # the companion's: same default
     assert "land_speed_m_s" not in {f.name for f in dataclasses.fields(FailsafeConfig)}
     assert FallbackController(Vehicle()).land_speed_m_s == NavSettings().land_speed_m_s
     # a file that sets it where it was ([failsafe]) sets the one setting

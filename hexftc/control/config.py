@@ -22,6 +22,7 @@ from pydantic import BeforeValidator, Field, Strict, ValidationError, model_vali
 from pydantic_core import PydanticCustomError
 
 from hexftc.model.config import (
+    LAND_SPEED_M_S,
     ConfigError,
     Flag,
     Integer,
@@ -482,7 +483,9 @@ class SensorLossConfig:
         "no fused fix for this long (lost, rejected or never there): descend and land",
         unit="s",
     )
-    land_speed_m_s: Positive = param(0.7, "descent rate (PX4 MPC_LAND_SPEED)", unit="m/s", le=3)
+    land_speed_m_s: Positive = param(
+        LAND_SPEED_M_S, "descent rate (PX4 MPC_LAND_SPEED)", unit="m/s", le=3
+    )
     landed_after_s: Positive = param(
         1.0,
         "land detector: reference >= 1 m below the estimate and |v_d| < 0.2 m/s for this long "

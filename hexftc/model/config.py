@@ -15,7 +15,8 @@ ValueError) with that line. Schemas stay dataclasses: `dataclasses.replace`, `fi
 `asdict` work on them, and they compare by their fields.
 
 Limits shared with the wire (`hexftc.link.wire` imports them): `MAX_DURATION_S`,
-`MAX_TARGET_DISTANCE_M`, `MAX_YAW_RATE_RAD_S`.
+`MAX_TARGET_DISTANCE_M`, `MAX_YAW_RATE_RAD_S`; the default shared by the plant's and the
+companion's landings: `LAND_SPEED_M_S`.
 """
 
 from __future__ import annotations
@@ -32,6 +33,10 @@ from pydantic_core import InitErrorDetails, PydanticCustomError
 MAX_DURATION_S = 1e6  # longest run, s (~11.6 days): a scenario's duration_s and --duration
 MAX_TARGET_DISTANCE_M = 10000.0  # accepted |x|, |y|, |z| of a position target, m (NED)
 MAX_YAW_RATE_RAD_S = 10.0  # accepted |yaw rate| of a position target, rad/s
+# Default descent rate of a landing, m/s: PX4's MPC_LAND_SPEED default. The plant's navigator
+# and fallback share one setting ([navigator] land_speed_m_s); the companion's landing without
+# GPS ([controller.sensor_loss]) is its own setting with the same default.
+LAND_SPEED_M_S = 0.7
 
 # The common model settings: unknown keys refused, NaN / inf refused in every float.
 SETTINGS = ConfigDict(extra="forbid", allow_inf_nan=False)

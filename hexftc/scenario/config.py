@@ -19,6 +19,7 @@ from typing import Annotated, Any, Literal
 from pydantic import Field, Strict, ValidationError, model_validator
 
 from hexftc.model.config import (
+    LAND_SPEED_M_S,
     MAX_DURATION_S,
     MAX_TARGET_DISTANCE_M,
     MAX_YAW_RATE_RAD_S,
@@ -148,7 +149,7 @@ class NavSettings:
         le=5,
     )
     land_speed_m_s: Number = param(
-        0.7,
+        LAND_SPEED_M_S,
         "descent rate of every landing: the navigator's (LAND, a mission's LAND item, RTL) and "
         "the plant's fallback after a link loss (PX4 MPC_LAND_SPEED, default 0.7); "
         "[failsafe] land_speed_m_s of older files is read as this",
