@@ -25,6 +25,7 @@ sys.path.insert(0, str(ROOT))
 
 from hexftc.campaign import spec as campaign  # noqa: E402
 from hexftc.control import config as cc  # noqa: E402
+from hexftc.model.airframe import Rotor  # noqa: E402
 from hexftc.model.config import (  # noqa: E402
     json_schema,
     num_text,
@@ -44,6 +45,7 @@ TABLES = {
     "mission": (sc.MissionStep, "docs/scenarios.md"),
     "sensor_faults": (sc.SensorFault, "docs/scenarios.md"),
     "vehicle": (Vehicle, "docs/scenarios.md"),
+    "rotors": (Rotor, "docs/airframes.md"),
     "sensors": (sc.SensorConfig, "docs/sensors.md"),
     "failsafe": (sc.FailsafeConfig, "docs/failsafes.md"),
     "navigator": (sc.NavSettings, "docs/mavlink.md"),
