@@ -693,3 +693,20 @@ def test_local_pool_workers_fork_from_a_forkserver_with_the_kernels_loaded(tmp_p
         assert r.returncode == 0, r.stderr
         counts[mode] = int(r.stdout.strip())
     assert counts == {"preload": 1, "plain": 0}  # the plant's step kernel, loaded in the server
+
+
+def test_each_axis_bound_is_written_once():
+    """A [random] axis (its {min, max} table and its list) takes its bounds from the same item
+    type as the [grid] axis: one definition per axis."""
+    from hexftc.campaign.spec import CONTINUOUS_AXES, GridTable, RandomTable
+    from hexftc.model.config import json_schema, schema_node
+
+    g, r = json_schema(GridTable), json_schema(RandomTable)
+    for axis in CONTINUOUS_AXES:
+        item = schema_node(schema_node(g["properties"][axis], g)["items"], g)
+        grid = (item["minimum"], item["maximum"])
+        options = schema_node(r["properties"][axis], r)["anyOf"]
+        table, choices = (schema_node(o, r) for o in options if o.get("type") != "null")
+        got = {(schema_node(n, r)["minimum"], schema_node(n, r)["maximum"])
+               for n in (*table["properties"].values(), choices["items"])}  # fmt: skip
+        assert got == {grid}, axis

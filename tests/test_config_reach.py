@@ -279,6 +279,12 @@ def carried(path: tuple, value, sc, plant, sensors, ctrl) -> list:
         if fs.fallback is not None:
             out.append(getattr(fs.fallback.cfg, path[1]))
         return out
+    if head == "navigator":  # the plant process's navigator (its settings: PARAMs, landings)
+        from sitl.autopilot.navigator import Navigator
+        from sitl.autopilot.node import _nav_settings
+
+        nav = Navigator(sc.initial_position_ned_m, on_ground=False, settings=_nav_settings(sc))
+        return [getattr(nav.settings, path[1])]
     raise AssertionError(f"no rule saying which object carries {path}: add one")
 
 

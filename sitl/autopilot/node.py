@@ -147,7 +147,7 @@ class PlantNode:
             ground_z_m=float(getattr(self.plant, "ground_z_m", 0.0)),
             to_ned=self.home_frame.to_ned,
             home_alt_amsl_m=self.home_lla[2],
-            settings=getattr(sc, "navigator", None) or NavSettings(),
+            settings=_nav_settings(sc),
         )
         self.mission = mission_protocol.MissionProtocol(self.mav, self.navigator, self.home_frame)
         items = (
@@ -790,6 +790,11 @@ def _scenario_item(frame, seq: int, it) -> MissionItem:
         seq, m2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, cmd, 1 if seq == 0 else 0, 1,
         float(it.hold_s), 0.0, 0.0, math.nan, x, y, float(-d),
     )  # fmt: skip
+
+
+def _nav_settings(scenario) -> NavSettings:
+    """The scenario's [navigator] table (defaults for a stand-in scenario without one)."""
+    return getattr(scenario, "navigator", None) or NavSettings()
 
 
 def _failsafe_config(scenario, args):
