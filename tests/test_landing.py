@@ -275,7 +275,7 @@ def _scenario(path, rotor, gps_bias_m=0.0):
 
 
 def _rtl(nav):  # as a ground station: RTL_RETURN_ALT 4 m, home at the origin, RTL
-    nav.settings.rtl_alt_m = 4.0
+    nav.settings = nav.settings.clipped(rtl_alt_m=4.0)
     nav.set_home((0.0, 0.0, 0.0))
     nav.set_mode(modes.RETURN)
 

@@ -38,7 +38,7 @@ from hexftc.link.runstats import RunningStats
 from hexftc.model.geodesy import LocalFrame
 from hexftc.outputs import provenance
 from hexftc.outputs.files import close_all, write_json_atomic
-from hexftc.scenario.config import FailsafeConfig
+from hexftc.scenario.config import FailsafeConfig, NavSettings
 from hexftc.scenario.timeline import CRASH_GRACE_S, CrashClock, Timeline
 from sitl.autopilot import mission as mission_protocol
 from sitl.autopilot import modes
@@ -150,6 +150,7 @@ class PlantNode:
             ground_z_m=float(getattr(self.plant, "ground_z_m", 0.0)),
             to_ned=self.home_frame.to_ned,
             home_alt_amsl_m=self.home_lla[2],
+            settings=_nav_settings(sc),
         )
         self.mission = mission_protocol.MissionProtocol(self.mav, self.navigator, self.home_frame)
         items = (
@@ -812,6 +813,11 @@ def _scenario_item(frame, seq: int, it) -> MissionItem:
         seq, m2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, cmd, 1 if seq == 0 else 0, 1,
         float(it.hold_s), 0.0, 0.0, math.nan, x, y, float(-d),
     )  # fmt: skip
+
+
+def _nav_settings(scenario) -> NavSettings:
+    """The scenario's [navigator] table (defaults for a stand-in scenario without one)."""
+    return getattr(scenario, "navigator", None) or NavSettings()
 
 
 def _failsafe_config(scenario, args):
