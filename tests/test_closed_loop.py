@@ -78,6 +78,7 @@ def test_controller_runs_on_measurements_only(paper_run):
     assert np.percentile(d, 99) < 2.0
 
 
+@pytest.mark.slow
 def test_optimal_allocation_keeps_thrust_roll_pitch_where_pinv_cannot(paper_run, pinv_run):
     # During the total failure the demands lie outside the AVCS; the weighted optimum gives up
     # yaw first, pinv loses all four (the paper's Fig. 10). Compare achieved vs desired under

@@ -270,6 +270,7 @@ def test_errata_5_literal_gain_diverges_where_normalised_converges():
     assert res["literal"] > 0.5, res  # bangs between the band limits
 
 
+@pytest.mark.slow
 def test_errata_6_age_limit_lets_the_estimate_follow_a_late_fault():
     """Stack filled with healthy, strongly exciting data; then a fault with milder excitation
     (the new points do not raise the smallest eigenvalue, so min-eig recording keeps the old)."""

@@ -166,6 +166,7 @@ def test_fmt():
     assert re.fullmatch(r"-?\d+\.\d{2}", report.fmt(-0.123))
 
 
+@pytest.mark.slow
 def test_figures_of_a_trace_whose_last_rows_lack_the_companion(run_dir, tmp_path):
     """A real-time pair trace ends with plant-only rows (NaN lam_hat after the companion's last
     answer): the AVCS figure takes the last finite lam_hat, and every figure is drawn."""
@@ -186,6 +187,7 @@ def test_figures_of_a_trace_whose_last_rows_lack_the_companion(run_dir, tmp_path
     assert {f.file for f in figures.FIGURES.values()} <= {p.name for p in paths}
 
 
+@pytest.mark.slow
 def test_a_merged_record_with_spans_of_one_process_only(run_dir, tmp_path):
     """The record of a pair whose companion died at 6 s and came back at 8 s, and whose plant
     lost its last 40 rows: summary, figures and report from it; no fault invented where the

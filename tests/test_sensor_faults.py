@@ -392,6 +392,7 @@ def test_no_gps_ever_holds_altitude_on_the_barometer_flags_it_and_lands():
     assert "no position fix" in sim.format_summary(s)
 
 
+@pytest.mark.slow
 def test_gps_lost_for_good_dead_reckons_then_lands_after_land_after_s():
     import dataclasses
 
