@@ -12,7 +12,8 @@ import pytest
 from hexftc.model.sensing import AttitudeSample, ImuSample
 from hexftc.model.vehicle import Vehicle
 from hexftc.scenario import parse_scenario
-from hexftc.scenario.config import FailsafeConfig, ScenarioError
+from hexftc.scenario.config import FailsafeConfig, NavSettings, ScenarioError
+from sitl.autopilot.landing import LandingMonitor
 from sitl.fallback import FallbackController
 from sitl.plant import Plant
 from sitl.sensors import SensorSuite
@@ -46,22 +47,25 @@ def fly(
     fb = FallbackController(veh)
     if lam is not None:
         fb.set_effectiveness(lam)
+    landing = LandingMonitor(veh)  # the vehicle's land detector, as the plant runs it
     u = (veh.u_bar_hover,) * 6
     t_us, t_landed, commands, rows = 0, None, [], []
     while t_us < t_max_s * 1e6:
         imu, att, gps = sensors.sample(plant, t_us)
         fb.observe(imu, att, gps)
+        landing.observe(imu, att, gps, u, fb.lam)
+        landing.update(DT_US * 1e-6, descending=fb.engaged)
         if t_us >= 300_000:
             if not fb.engaged:
                 fb.engage()
-            u = fb.command(imu, att, DT_US * 1e-6)
+            u = (0.0,) * 6 if landing.landed else fb.command(imu, att, DT_US * 1e-6)
             commands.append(u)
         for _ in range(3):
             plant.step(u, 1e-3)
         t_us += DT_US
         s = plant.state
         rows.append((t_us * 1e-6, *s.position_ned_m, *s.velocity_ned_m_s))
-        if fb.landed and t_landed is None:
+        if landing.landed and t_landed is None:
             t_landed = t_us * 1e-6
         if t_landed is not None and t_us * 1e-6 > t_landed + 1.0:
             break
@@ -87,7 +91,7 @@ def test_fallback_lands_at_the_documented_rate_without_a_crash(moving_start):
     assert not plant.crashed
     assert r["t_landed"] is not None
     first = r["touchdowns"][0]
-    rate = FailsafeConfig().land_speed_m_s
+    rate = NavSettings().land_speed_m_s
     assert abs(first["impact_speed_m_s"] - rate) < 0.15, first  # ~ the descent rate
     assert first["tilt_deg"] < 5.0
     # steady descent between 4 m and 1 m above the ground at the documented rate
@@ -131,7 +135,7 @@ def test_fallback_mixer_gives_hover_for_the_hover_wrench():
     rotor (the mixer inverts eq. (5) and eq. (15) of the same Vehicle)."""
     veh = Vehicle()
     fb = FallbackController(veh)
-    fb.v_ned = [0.0, 0.0, FailsafeConfig().land_speed_m_s]  # on the descent rate: no error
+    fb.v_ned = [0.0, 0.0, NavSettings().land_speed_m_s]  # on the descent rate: no error
     fb.engage()
     imu = ImuSample(0, (0.0, 0.0, -9.80665), (0.0, 0.0, 0.0))
     u = fb.command(imu, AttitudeSample(0, 0.0, 0.0, 0.0), 0.003)
@@ -155,7 +159,8 @@ def test_fallback_on_non_finite_samples_stays_finite():
 @pytest.mark.parametrize(
     "table, message",
     [
-        ({"land_speed_m_s": 0.0}, "failsafe.land_speed_m_s = 0.0: must be > 0 m/s"),
+        # the one land speed is [navigator]'s (read from [failsafe] too): its range
+        ({"land_speed_m_s": 0.0}, "failsafe.land_speed_m_s = 0.0: must be within 0.1..3 m/s"),
         ({"link_loss_timeout_s": -1.0}, "failsafe.link_loss_timeout_s = -1.0: must be > 0 s"),
         ({"action": "hover"}, "failsafe.action = 'hover': must be one of 'land' or 'report'"),
         ({"loss_timeout": 0.3}, "failsafe.loss_timeout = 0.3: unknown key"),
@@ -173,7 +178,7 @@ def test_fallback_told_the_effectiveness_lands_after_a_total_rotor_failure():
     dead rotor and the yaw moment, and the vehicle lands at the descent rate."""
     r = fly(rotor1=0.0, lam=(0.0, 1.0, 1.0, 1.0, 1.0, 1.0), t_max_s=30.0)
     assert not r["plant"].crashed and r["t_landed"] is not None
-    assert abs(r["touchdowns"][0]["impact_speed_m_s"] - FailsafeConfig().land_speed_m_s) < 0.15
+    assert abs(r["touchdowns"][0]["impact_speed_m_s"] - NavSettings().land_speed_m_s) < 0.15
     u = r["commands"]
     assert np.all(np.isfinite(u)) and u.min() >= 0.0 and u.max() <= 1.0
 
@@ -189,6 +194,7 @@ def test_fallback_effectiveness_input_is_checked():
 class _Nav:
     def __init__(self):
         self.armed = True
+        self.landed = False
 
     def disarm(self, force=False, reason=""):
         self.armed = False
@@ -227,9 +233,13 @@ def test_failsafe_follows_the_navigator_landing_disarms_and_rearming_clears():
     fs.realtime_tick(time.perf_counter(), None, None, None, [])
     assert fs.active and fs.applied((0.5,) * 6) == (0.5,) * 6  # report: holds the command
     assert node.telemetry.next_hb_wall == 0.0  # HEARTBEAT CRITICAL at once
-    fs._landed()  # as the fallback's land detector does
-    assert fs.motors_cut and not node.navigator.armed
+    fs._landed()  # as when the vehicle's land detector fires while the fallback flies
+    assert fs.motors_cut and node.navigator.armed  # the navigator disarms after 2 s
     assert fs.applied((0.5,) * 6) == (0.0,) * 6
+    fs.realtime_tick(time.perf_counter(), None, None, None, [])
+    assert fs.motors_cut  # still armed: not a re-arm
+    node.navigator.armed = False  # the navigator's disarm after COM_DISARM_LAND
+    fs.realtime_tick(time.perf_counter(), None, None, None, [])
     node.navigator.armed = True  # a ground station arms again
     fs.realtime_tick(time.perf_counter(), None, None, None, [])
     assert not fs.motors_cut and not fs.active

@@ -38,6 +38,14 @@ ALLOWED = {
         "hexftc.args",
         "sitl",
     ),
+    "sitl.ardupilot": (
+        "hexftc.model",
+        "hexftc.scenario",
+        "hexftc.link",
+        "hexftc.outputs",
+        "hexftc.args",
+        "sitl",
+    ),
     "hexftc.analysis": (
         "hexftc.model",
         "hexftc.scenario",
@@ -49,6 +57,7 @@ ALLOWED = {
     "hexftc.sim": ("hexftc", "sitl"),
     "hexftc.cli": ("hexftc", "sitl"),
     "hexftc.campaign": ("hexftc", "sitl"),
+    "hexftc.ardupilot": ("hexftc", "sitl"),
 }
 
 
@@ -145,6 +154,7 @@ NEVER = {
     ),  # fmt: skip
     "sitl": _PLANT_NEVER,
     "sitl.autopilot": _PLANT_NEVER,
+    "sitl.ardupilot": _PLANT_NEVER,
     "hexftc.analysis": ("sitl",),
 }
 

@@ -48,6 +48,7 @@ TABLES = {
     "rotors": (Rotor, "docs/airframes.md"),
     "sensors": (sc.SensorConfig, "docs/sensors.md"),
     "failsafe": (sc.FailsafeConfig, "docs/failsafes.md"),
+    "navigator": (sc.NavSettings, "docs/mavlink.md"),
     "controller": (cc.ControllerConfig, "docs/configuration.md"),
     "position": (cc.PositionConfig, "docs/configuration.md"),
     "attitude": (cc.AttitudeConfig, "docs/configuration.md"),

@@ -16,7 +16,7 @@ turbulence_m_s = [0.0]            # Dryden turbulence intensity, m/s
 gps_noise_scale = [1.0]           # factor on every GPS noise sigma of the base
 mass_scale = [1.0]                # factor on the vehicle's mass and inertia
 allocator = ["wls", "pinv"]
-estimator = ["adaptive", "oracle", "nominal"]
+estimator = ["adaptive", "oracle", "nominal"]  # and "arducopter": ArduCopter SITL flies it
 nss = [true]
 [random]                          # optional: random samples, flown in addition to the grid
 samples = 50                      # number of draws of the scenario axes
@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import tomllib
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal, get_args
 
 from pydantic import (
     AfterValidator,
@@ -67,6 +67,12 @@ from hexftc.model.config import (
     validate,
 )
 from hexftc.model.vehicle import N_ROTORS
+
+# What flies a case: the paper's controller with its estimator mode (hexftc sim), or
+# ArduCopter SITL on the same plant (hexftc ardupilot; docs/ardupilot.md).
+ARDUCOPTER = "arducopter"
+ESTIMATORS: tuple[str, ...] = (*get_args(EstimatorMode), ARDUCOPTER)
+CaseEstimator = Literal[ESTIMATORS]  # the estimator modes and "arducopter"
 
 DEFAULT_ONSET_S = 8.0
 SURVIVAL_TAIL_S = 2.0  # onset_s must leave at least this much flight after the fault
@@ -272,8 +278,10 @@ class GridTable:
         "control allocation (docs/allocation.md)",
         shown_default=f"the base's [controller] ({DEFAULT_ALLOCATOR})",
     )
-    estimator: _axis(EstimatorMode) = param(
-        ["adaptive"], "what drives the allocation (Estimators, below)"
+    estimator: _axis(CaseEstimator) = param(
+        ["adaptive"],
+        'what drives the allocation (Estimators, below); "arducopter": ArduCopter SITL flies '
+        "the case (docs/ardupilot.md)",
     )
     nss: _axis(Flag) | None = param(
         None, "null-space shaping (21)-(23)", shown_default="the base's (true)"
