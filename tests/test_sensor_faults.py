@@ -14,6 +14,7 @@ from gps_dup_factory import DupSensors
 from test_sensors import HOME, FakePlant, gps_ned
 
 from hexftc import sim
+from hexftc.control import navigation
 from hexftc.control.controller import build_controller
 from hexftc.control.navigation import NavConfig, NavFilter
 from hexftc.model.rotation import quat_to_rot
@@ -401,7 +402,7 @@ def test_duplicated_and_reordered_gps_fixes_do_not_change_the_flight(monkeypatch
     orig = NavFilter.update_gps_ned
 
     def forgetful(self, *a):
-        self._last_gps_us = None
+        self._I[navigation._I.has_last_gps] = 0
         return orig(self, *a)
 
     monkeypatch.setattr(NavFilter, "update_gps_ned", forgetful)

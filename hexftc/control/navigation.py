@@ -31,15 +31,23 @@ gain) and only adds its variance to the reported `position_std_ned_m`.
 
 Functional core: no clocks, no I/O. `predict` runs every control step (3 ms); `update_gps*` at the
 GPS rate (10 Hz). See docs/navigation.md for the choices and the measured numbers.
+
+One source (hexftc.model.jit): the filter is three kernels, `_predict`, `_update_baro` and
+`_update_gps`, and the cores they call, on two flat buffers: floats `F` (layout `_F`: settings,
+state, covariances at the horizons; then the ring buffer and the barometer queue's readings) and
+integers `I` (layout `_I`: microsecond times, flags, counters, ring and queue indices; then the
+queue's times). Compiled by numba, or run as they are by CPython (HEXFTC_JIT=0): the same
+numbers bit for bit (tests/test_jit_navigation.py). `NavFilter` is the shell: it checks the
+inputs, calls one kernel per call and reads the outputs by name.
 """
 
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
 
 from hexftc.control.config import NavConfig, NavConfigError
+from hexftc.model import jit
 from hexftc.model.vehicle import G_M_S2
 
 __all__ = ["NavConfig", "NavConfigError", "NavFilter", "NavStats"]
@@ -62,6 +70,43 @@ class NavStats:
     baro_stale: int = 0
 
 
+# -- the kernel's buffers --------------------------------------------------------------------------
+# Floats: settings (set once), then the state. Per axis (N, E, D) the covariance (pp, pv, pb, vv,
+# vb, bb) is kept at its fusion horizon: tf (N, E) and tfd (D). After `_F.size` come the ring
+# buffer (`nbuf` entries of `_E` floats: t_s, p (3), v (3), b (3), a (3), with a the raw NED
+# input R_IB f + g applied over the step that ends at t_s) and the barometer queue's readings
+# (`nq` floats from I[qz]).
+_F = jit.layout(
+    "NavF",
+    max_dt=1, qa=3, qb=3, R=6, gate=1, gate1=1, qc=1, Rb=1, bb0=3, vv0=1, baro_reinit_s=1,
+    reinit_s=1,  # settings: R per axis (position, velocity) variance; bb0 the prior bias var
+    x=9, t=1, tf=1, tfd=1, P=18,  # state (p, v, b) now, filter time, horizons, covariances
+    c=1, M=3, cc=1,  # barometer offset c (m, down), cov((p_d, v_d, b_d), c), var c
+    last_nis=1,
+    scratch=33,  # per axis (y1, y2, i11, i12, i22, pp, pv, pb, vv, vb, bb) of the fix examined
+    dx=9,  # its correction K y per axis (dp, dv, db)
+)  # fmt: skip
+# Integers: settings, then times (us), flags (0 / 1: a `has_*` flag says a time is set) and
+# counters. After `_I.size`: the barometer queue's times (`nq` ints, a ring from q_head).
+_I = jit.layout(
+    "NavI",
+    nbuf=1, nq=1, qz=1, timeout_us=1, max_consec=1, comp=1,  # settings (qz: F offset)
+    head=1, count=1, q_head=1, q_len=1,  # ring buffer and barometer queue
+    initialized=1, v_init=1, c_init=1, reset_next=1,
+    tf_us=1, tfd_us=1, baro_delay_us=1,
+    has_first_baro=1, first_baro_us=1, has_last_gps=1, last_gps_us=1, has_rej_t0=1,
+    rej_t0_us=1, has_b_rej_t0=1, b_rej_t0_us=1, has_gps_fused=1, gps_fused_now_us=1,
+    fused=1, rejected=1, consec=1, reinit=1, stale=1,  # GPS counters (NavStats)
+    b_fused=1, b_rejected=1, b_reinit=1, b_stale=1,  # barometer counters
+)  # fmt: skip
+_RING = _F.size  # F offset of the ring buffer
+_E = 13  # floats per ring entry
+# `_update_gps` outcomes
+_STALE, _FUSED, _REJECTED, _INITIALISED, _REINITIALISED = 0, 1, 2, 3, 4
+
+
+# -- the kernel: closed forms ----------------------------------------------------------------------
+@jit.core
 def _phi_p_phi(T: float, a, b, c, d, e, f) -> tuple:
     """Phi(T) P Phi(T)^T for P = [[a, b, c], [b, d, e], [c, e, f]].
 
@@ -76,6 +121,7 @@ def _phi_p_phi(T: float, a, b, c, d, e, f) -> tuple:
     return (m10 + T * m11 - h * m12, m11 - T * m12, m12, m21 - T * m22, m22, f)
 
 
+@jit.core
 def _qd(T: float, qa: float, qb: float) -> tuple:
     """Exact discrete process noise over T of white accel noise (qa) and bias random walk (qb)."""
     T2 = T * T
@@ -90,6 +136,498 @@ def _qd(T: float, qa: float, qb: float) -> tuple:
     )
 
 
+@jit.core
+def _prior(F, ax, T):
+    """Axis ax's covariance brought from its horizon by T: Phi P Phi^T + Qd(T)."""
+    o = _F.P + 6 * ax
+    pp, pv, pb, vv, vb, bb = _phi_p_phi(T, F[o], F[o + 1], F[o + 2], F[o + 3], F[o + 4], F[o + 5])
+    q = _qd(T, F[_F.qa + ax], F[_F.qb + ax])
+    return (pp + q[0], pv + q[1], pb + q[2], vv + q[3], vb + q[4], bb + q[5])
+
+
+@jit.core
+def _set_P(F, ax, pp, pv, pb, vv, vb, bb):
+    o = _F.P + 6 * ax
+    F[o], F[o + 1], F[o + 2], F[o + 3], F[o + 4], F[o + 5] = pp, pv, pb, vv, vb, bb
+
+
+# -- the kernel: ring buffer -----------------------------------------------------------------------
+@jit.core
+def _entry(i):
+    """F offset of ring entry i."""
+    return _RING + _E * i
+
+
+@jit.core
+def _oldest(I):
+    o = I[_I.head] - I[_I.count] + 1
+    return o + I[_I.nbuf] if o < 0 else o
+
+
+@jit.core
+def _next(I, i):
+    """The entry after i (the caller stops at the head)."""
+    return i + 1 if i + 1 < I[_I.nbuf] else 0
+
+
+@jit.core
+def _find(F, I, t_v):
+    """Index of the oldest buffered entry with time >= t_v (its step contains t_v); -1 when
+    t_v is older than the buffer."""
+    n, i = I[_I.nbuf], I[_I.head]  # (t_v after now, by round-off: the newest, as now)
+    for _ in range(I[_I.count] - 1):
+        j = i - 1 if i else n - 1
+        if F[_entry(j)] < t_v:
+            return i
+        i = j
+    return i if F[_entry(i)] - t_v < 1e-9 else -1
+
+
+@jit.core
+def _load_head(F, I):
+    """The current state x = the newest entry's (p, v, b)."""
+    e = _entry(I[_I.head])
+    for j in range(9):
+        F[_F.x + j] = F[e + 1 + j]
+
+
+@jit.core
+def _apply_correction(F, I, k, t_v):
+    """x(t) += Phi(t - t_v) dx (F[dx]) for every buffered t >= t_v and for now (in place; each
+    sum left to right as `x + dp + T dv - h db`, the order the numbers were tested with)."""
+    s = _F.dx
+    dpn, dvn, dbn = F[s], F[s + 1], F[s + 2]
+    dpe, dve, dbe = F[s + 3], F[s + 4], F[s + 5]
+    dpd, dvd, dbd = F[s + 6], F[s + 7], F[s + 8]
+    head, i = I[_I.head], k
+    while True:
+        e = _entry(i)
+        T = F[e] - t_v
+        h = 0.5 * T * T
+        F[e + 1] = F[e + 1] + dpn + T * dvn - h * dbn
+        F[e + 2] = F[e + 2] + dpe + T * dve - h * dbe
+        F[e + 3] = F[e + 3] + dpd + T * dvd - h * dbd
+        F[e + 4] = F[e + 4] + dvn - T * dbn
+        F[e + 5] = F[e + 5] + dve - T * dbe
+        F[e + 6] = F[e + 6] + dvd - T * dbd
+        F[e + 7] = F[e + 7] + dbn
+        F[e + 8] = F[e + 8] + dbe
+        F[e + 9] = F[e + 9] + dbd
+        if i == head:
+            break
+        i = _next(I, i)
+    _load_head(F, I)
+
+
+# -- the kernel: prediction ------------------------------------------------------------------------
+def _predict(F, I, fx, fy, fz, R, dt_s):
+    """Advance by dt_s with specific force f (body FRD) and R_IB (row-major 9-tuple): integrate
+    the state (exact for a constant input) and record one ring entry. Returns 1 (state
+    unchanged) on a non-finite input or dt_s outside (0, max_dt], else 0."""
+    r0, r1, r2, r3, r4, r5, r6, r7, r8 = R
+    chk = fx + fy + fz + r0 + r1 + r2 + r3 + r4 + r5 + r6 + r7 + r8 + dt_s
+    if chk - chk != 0.0 or not 0.0 < dt_s <= F[_F.max_dt]:
+        return 1
+    an = r0 * fx + r1 * fy + r2 * fz  # a_m = R_IB f + g (NED)
+    ae = r3 * fx + r4 * fy + r5 * fz
+    ad = r6 * fx + r7 * fy + r8 * fz + G_M_S2
+    t = F[_F.t] + dt_s
+    F[_F.t] = t
+    x = _F.x
+    i = _next(I, I[_I.head])
+    e = _entry(i)
+    F[e] = t
+    if I[_I.initialized]:
+        h = 0.5 * dt_s * dt_s
+        un = an - F[x + 6]  # v_dot = a_m - b
+        ue = ae - F[x + 7]
+        ud = ad - F[x + 8]
+        vn, ve, vd = F[x + 3], F[x + 4], F[x + 5]
+        pn = F[x] + vn * dt_s + un * h
+        pe = F[x + 1] + ve * dt_s + ue * h
+        pd = F[x + 2] + vd * dt_s + ud * h
+        vn += un * dt_s
+        ve += ue * dt_s
+        vd += ud * dt_s
+        F[x], F[x + 1], F[x + 2], F[x + 3], F[x + 4], F[x + 5] = pn, pe, pd, vn, ve, vd
+        for j in range(9):
+            F[e + 1 + j] = F[x + j]
+    elif I[_I.v_init]:  # barometer only: the vertical channel, no horizontal state
+        ud = ad - F[x + 8]
+        vd = F[x + 5]
+        pd = F[x + 2] + vd * dt_s + ud * (0.5 * dt_s * dt_s)
+        vd += ud * dt_s
+        F[x + 2], F[x + 5] = pd, vd
+        for j in range(9):
+            F[e + 1 + j] = 0.0
+        F[e + 3], F[e + 6], F[e + 9] = pd, vd, F[x + 8]
+    else:
+        for j in range(9):
+            F[e + 1 + j] = 0.0
+    F[e + 10], F[e + 11], F[e + 12] = an, ae, ad
+    I[_I.head] = i
+    if I[_I.count] < I[_I.nbuf]:
+        I[_I.count] += 1
+    return 0
+
+
+# -- the kernel: GPS -------------------------------------------------------------------------------
+@jit.core
+def _aided(I, t_us):
+    """GPS fused within gps_timeout_s of t_us: the barometer offset may wander (it follows the
+    GPS altitude); without GPS it is unobservable and frozen."""
+    return I[_I.initialized] != 0 and t_us - I[_I.tf_us] <= I[_I.timeout_us]
+
+
+@jit.core
+def _reset(F, I, k, t_v, v_us, z, keep_bias):
+    """(Re)initialise at t_v from fix z and re-integrate the buffered inputs from entry k up to
+    now. The barometer offset is re-estimated from the next reading."""
+    x = _F.x
+    for ax in range(3):
+        bb = F[_F.P + 6 * ax + 5] if keep_bias else F[_F.bb0 + ax]
+        _set_P(F, ax, F[_F.R + 2 * ax], 0.0, 0.0, F[_F.R + 2 * ax + 1], 0.0, bb)
+    if keep_bias:
+        b0, b1, b2 = F[x + 6], F[x + 7], F[x + 8]
+    else:
+        b0, b1, b2 = 0.0, 0.0, 0.0
+    F[_F.tf] = F[_F.tfd] = t_v
+    I[_I.tf_us] = I[_I.tfd_us] = v_us
+    I[_I.consec] = 0
+    I[_I.has_rej_t0] = 0
+    I[_I.initialized] = I[_I.v_init] = 1
+    I[_I.c_init] = 0  # (the queue holds no reading before the fix: those were taken first)
+    p0, p1, p2, v0, v1, v2 = z[0], z[1], z[2], z[3], z[4], z[5]
+    t_prev, head, i = t_v, I[_I.head], k
+    while True:
+        e = _entry(i)
+        dt = F[e] - t_prev
+        h = 0.5 * dt * dt
+        u = F[e + 10] - b0
+        p0 += v0 * dt + u * h
+        v0 += u * dt
+        u = F[e + 11] - b1
+        p1 += v1 * dt + u * h
+        v1 += u * dt
+        u = F[e + 12] - b2
+        p2 += v2 * dt + u * h
+        v2 += u * dt
+        F[e + 1], F[e + 2], F[e + 3], F[e + 4], F[e + 5], F[e + 6] = p0, p1, p2, v0, v1, v2
+        F[e + 7], F[e + 8], F[e + 9] = b0, b1, b2
+        t_prev = F[e]
+        if i == head:
+            break
+        i = _next(I, i)
+    _load_head(F, I)
+
+
+@jit.core
+def _innovations(F, I, k, t_v, z):
+    """Per axis the prior covariance at t_v, the innovation of fix z against the buffered
+    state back-propagated to t_v, and S^-1 (into scratch). Returns the largest per-axis NIS."""
+    e = _entry(k)
+    s = F[e] - t_v  # back-propagate the buffered step to t_v (exact, same input)
+    nis_max = 0.0
+    for ax in range(3):
+        T = t_v - (F[_F.tf] if ax < 2 else F[_F.tfd])
+        p, v, b, a = F[e + 1 + ax], F[e + 4 + ax], F[e + 7 + ax], F[e + 10 + ax]
+        u = a - b
+        x_p = p - v * s + 0.5 * u * s * s
+        x_v = v - u * s
+        pp, pv, pb, vv, vb, bb = _prior(F, ax, T)
+        s11, s12, s22 = pp + F[_F.R + 2 * ax], pv, vv + F[_F.R + 2 * ax + 1]  # S = H P H^T + R
+        det = s11 * s22 - s12 * s12
+        i11, i12, i22 = s22 / det, -s12 / det, s11 / det
+        y1, y2 = z[ax] - x_p, z[3 + ax] - x_v  # innovation
+        nis = y1 * (i11 * y1 + i12 * y2) + y2 * (i12 * y1 + i22 * y2)
+        if nis > nis_max:  # max(nis_max, nis) as CPython's max: a NaN nis leaves it
+            nis_max = nis
+        o = _F.scratch + 11 * ax
+        F[o], F[o + 1], F[o + 2], F[o + 3], F[o + 4] = y1, y2, i11, i12, i22
+        F[o + 5], F[o + 6], F[o + 7], F[o + 8], F[o + 9], F[o + 10] = pp, pv, pb, vv, vb, bb
+    return nis_max
+
+
+@jit.core
+def _gain_update(F, I, t_v, v_us):
+    """The Kalman update of the fix examined (scratch): P+ = P - K H P per axis, the barometer
+    offset through its cross-covariance M, the horizons to t_v; dx = K y into F[dx]."""
+    Td = t_v - F[_F.tfd]
+    c_init = I[_I.c_init] != 0
+    mp = mv = mb = cc = 0.0
+    if c_init:  # the barometer offset's cross-covariance, brought to t_v
+        mp, mv, mb = F[_F.M], F[_F.M + 1], F[_F.M + 2]
+        h = 0.5 * Td * Td
+        mp, mv = mp + Td * mv - h * mb, mv - Td * mb
+        cc = F[_F.cc] + (F[_F.qc] * Td if _aided(I, v_us) else 0.0)
+    for ax in range(3):
+        o = _F.scratch + 11 * ax
+        y1, y2, i11, i12, i22 = F[o], F[o + 1], F[o + 2], F[o + 3], F[o + 4]
+        pp, pv, pb, vv, vb, bb = F[o + 5], F[o + 6], F[o + 7], F[o + 8], F[o + 9], F[o + 10]
+        # K = P H^T S^-1, rows (p, v, b); U = P H^T rows (pp, pv), (pv, vv), (pb, vb)
+        k_p1, k_p2 = pp * i11 + pv * i12, pp * i12 + pv * i22
+        k_v1, k_v2 = pv * i11 + vv * i12, pv * i12 + vv * i22
+        k_b1, k_b2 = pb * i11 + vb * i12, pb * i12 + vb * i22
+        # P+ = P - K (H P)
+        _set_P(F, ax, pp - (k_p1 * pp + k_p2 * pv), pv - (k_p1 * pv + k_p2 * vv),
+               pb - (k_p1 * pb + k_p2 * vb), vv - (k_v1 * pv + k_v2 * vv),
+               vb - (k_v1 * pb + k_v2 * vb), bb - (k_b1 * pb + k_b2 * vb))  # fmt: skip
+        if ax == 2 and c_init:  # the offset c: its gain and covariance (H P)_c
+            k_c1, k_c2 = mp * i11 + mv * i12, mp * i12 + mv * i22
+            F[_F.c] += k_c1 * y1 + k_c2 * y2
+            F[_F.M] = mp - (k_p1 * mp + k_p2 * mv)
+            F[_F.M + 1] = mv - (k_v1 * mp + k_v2 * mv)
+            F[_F.M + 2] = mb - (k_b1 * mp + k_b2 * mv)
+            F[_F.cc] = cc - (k_c1 * mp + k_c2 * mv)
+        s = _F.dx + 3 * ax
+        F[s], F[s + 1] = k_p1 * y1 + k_p2 * y2, k_v1 * y1 + k_v2 * y2
+        F[s + 2] = k_b1 * y1 + k_b2 * y2
+    F[_F.tf] = F[_F.tfd] = t_v
+    I[_I.tf_us] = I[_I.tfd_us] = v_us
+
+
+def _update_gps(F, I, z, validity_us, now_us):
+    """Fuse fix z = (p, v) NED valid at validity_us, handed over at now_us: identity and time
+    order, the barometer readings due first, then (re)initialisation, gate or Kalman update.
+    Returns _STALE, _FUSED, _REJECTED, _INITIALISED or _REINITIALISED."""
+    if I[_I.has_last_gps] != 0 and validity_us <= I[_I.last_gps_us]:
+        I[_I.stale] += 1  # already fused / rejected, or older than one that was
+        return _STALE
+    I[_I.has_last_gps], I[_I.last_gps_us] = 1, validity_us
+    lat_us = now_us - validity_us
+    comp = I[_I.comp] != 0
+    v_us = validity_us if comp else now_us  # the time it is fused at
+    I[_I.baro_delay_us] = max(I[_I.baro_delay_us], lat_us + 10_000 if comp else 0)
+    _fuse_baro_until(F, I, v_us, now_us)  # readings up to the fix first: time order
+    t_v = F[_F.t] - (lat_us * 1e-6 if comp else 0.0)
+    initialized = I[_I.initialized] != 0
+    if initialized and (v_us <= I[_I.tf_us] or v_us < I[_I.tfd_us]):
+        I[_I.stale] += 1  # behind a fused measurement: its information is superseded
+        return _STALE
+    k = _find(F, I, t_v)
+    if k < 0:  # older than the buffer
+        if initialized:
+            I[_I.stale] += 1
+            return _STALE
+        k = _oldest(I)
+        t_v = F[_entry(k)]  # best effort at start-up
+    if not initialized or I[_I.reset_next] != 0:  # the first fix, or a reset asked for
+        if initialized:
+            I[_I.reinit] += 1
+        I[_I.reset_next] = 0
+        _reset(F, I, k, t_v, v_us, z, False)
+        I[_I.has_gps_fused], I[_I.gps_fused_now_us] = 1, now_us
+        return _REINITIALISED if initialized else _INITIALISED
+    nis_max = _innovations(F, I, k, t_v, z)
+    F[_F.last_nis] = nis_max
+    if not nis_max <= F[_F.gate]:  # chi-square gate (also catches a NaN)
+        return _gps_rejected(F, I, k, t_v, v_us, z, validity_us, now_us)
+    I[_I.consec] = 0
+    I[_I.has_rej_t0] = 0
+    I[_I.fused] += 1
+    I[_I.has_gps_fused], I[_I.gps_fused_now_us] = 1, now_us
+    _gain_update(F, I, t_v, v_us)
+    _apply_correction(F, I, k, t_v)
+    return _FUSED
+
+
+@jit.core
+def _gps_rejected(F, I, k, t_v, v_us, z, validity_us, now_us):
+    """A fix outside the gate: counted; once the rejections are max_consecutive_rejections in
+    a row spanning reinit_after_s, the filter re-initialises from it (the bias kept)."""
+    I[_I.rejected] += 1
+    I[_I.consec] += 1
+    if not I[_I.has_rej_t0]:
+        I[_I.has_rej_t0], I[_I.rej_t0_us] = 1, validity_us
+    span_s = (validity_us - I[_I.rej_t0_us]) * 1e-6
+    if I[_I.consec] >= I[_I.max_consec] and span_s >= F[_F.reinit_s]:
+        I[_I.reinit] += 1
+        _reset(F, I, k, t_v, v_us, z, True)
+        I[_I.has_gps_fused], I[_I.gps_fused_now_us] = 1, now_us
+        return _REINITIALISED
+    return _REJECTED
+
+
+# -- the kernel: barometer -------------------------------------------------------------------------
+@jit.core
+def _q_pop(I):
+    """Drop the oldest queued reading."""
+    h = I[_I.q_head] + 1
+    I[_I.q_head] = h if h < I[_I.nq] else 0
+    I[_I.q_len] -= 1
+
+
+@jit.core
+def _q_push(F, I, t_us, z):
+    """Queue a reading; when the queue is full (nq readings: far older than the buffer by the
+    time they would be fused) the oldest is dropped and counted stale."""
+    nq = I[_I.nq]
+    if I[_I.q_len] == nq:
+        _q_pop(I)
+        I[_I.b_stale] += 1
+    j = I[_I.q_head] + I[_I.q_len]
+    if j >= nq:
+        j -= nq
+    I[_I.size + j] = t_us
+    F[I[_I.qz] + j] = z
+    I[_I.q_len] += 1
+
+
+@jit.core
+def _set_offset(F, I, c, pp, pv, pb, vv, vb, bb, t_b, tb_us):
+    """(Re)initialise the offset from a reading: c = z - p_d, cov(c, x) = -P[p, :],
+    var c = pp + R_b; the vertical covariance at t_b becomes the horizon."""
+    I[_I.has_b_rej_t0] = 0
+    _set_P(F, 2, pp, pv, pb, vv, vb, bb)
+    F[_F.c] = c
+    I[_I.c_init] = 1
+    F[_F.M], F[_F.M + 1], F[_F.M + 2], F[_F.cc] = -pp, -pv, -pb, pp + F[_F.Rb]
+    F[_F.tfd] = t_b
+    I[_I.tfd_us] = tb_us
+
+
+@jit.core
+def _fuse_baro(F, I, tb_us, z, now_us):
+    """Scalar update of the vertical channel with z = p_d + c (H = [1, 0, 0, 1])."""
+    if tb_us < I[_I.tfd_us]:
+        I[_I.b_stale] += 1
+        return
+    t_b = F[_F.t] - (now_us - tb_us) * 1e-6
+    k = _find(F, I, t_b)
+    if k < 0:
+        I[_I.b_stale] += 1
+        return
+    e = _entry(k)
+    s = F[e] - t_b
+    p, v, b, a = F[e + 3], F[e + 6], F[e + 9], F[e + 12]
+    u = a - b
+    x_p = p - v * s + 0.5 * u * s * s
+    T = t_b - F[_F.tfd]
+    pp, pv, pb, vv, vb, bb = _prior(F, 2, T)
+    Rb = F[_F.Rb]
+    if not I[_I.c_init]:  # first reading after a GPS (re)initialisation: c = z - p_d
+        _set_offset(F, I, z - x_p, pp, pv, pb, vv, vb, bb, t_b, tb_us)
+        return
+    mp, mv, mb = F[_F.M], F[_F.M + 1], F[_F.M + 2]
+    h = 0.5 * T * T
+    mp, mv = mp + T * mv - h * mb, mv - T * mb
+    cc = F[_F.cc] + (F[_F.qc] * T if _aided(I, tb_us) else 0.0)
+    y = z - (x_p + F[_F.c])
+    Up, Uv, Ub, Uc = pp + mp, pv + mv, pb + mb, mp + cc  # U = P H^T (p, v, b, c)
+    S = Up + Uc + Rb  # = pp + 2 mp + cc + R
+    if not y * y <= F[_F.gate1] * S:  # chi-square gate, 1 DOF (also catches a NaN)
+        I[_I.b_rejected] += 1
+        if not I[_I.has_b_rej_t0]:
+            I[_I.has_b_rej_t0], I[_I.b_rej_t0_us] = 1, tb_us
+        elif (tb_us - I[_I.b_rej_t0_us]) * 1e-6 >= F[_F.baro_reinit_s]:
+            I[_I.b_reinit] += 1  # a step of the barometer: re-estimate its offset
+            _set_offset(F, I, z - x_p, pp, pv, pb, vv, vb, bb, t_b, tb_us)
+        return
+    I[_I.has_b_rej_t0] = 0
+    I[_I.b_fused] += 1
+    inv = 1.0 / S
+    kp, kv, kb, kc = Up * inv, Uv * inv, Ub * inv, Uc * inv
+    _set_P(F, 2, pp - kp * Up, pv - kp * Uv, pb - kp * Ub, vv - kv * Uv, vb - kv * Ub,
+           bb - kb * Ub)  # fmt: skip
+    F[_F.M], F[_F.M + 1], F[_F.M + 2] = mp - kp * Uc, mv - kv * Uc, mb - kb * Uc
+    F[_F.cc] = cc - kc * Uc
+    F[_F.c] += kc * y
+    F[_F.tfd] = t_b
+    I[_I.tfd_us] = tb_us
+    dp, dv, db = kp * y, kv * y, kb * y
+    head, i = I[_I.head], k
+    while True:  # x(t) += Phi(t - t_b) dx, vertical only
+        e = _entry(i)
+        T = F[e] - t_b
+        F[e + 3] = F[e + 3] + dp + T * dv - 0.5 * T * T * db
+        F[e + 6] = F[e + 6] + dv - T * db
+        F[e + 9] = F[e + 9] + db
+        if i == head:
+            break
+        i = _next(I, i)
+    _load_head(F, I)
+
+
+@jit.core
+def _fuse_baro_until(F, I, until_us, now_us):
+    """Fuse the queued readings with time <= until_us, oldest first."""
+    while I[_I.q_len] > 0 and I[_I.size + I[_I.q_head]] <= until_us:
+        j = I[_I.q_head]
+        tb_us, z = I[_I.size + j], F[I[_I.qz] + j]
+        _q_pop(I)
+        if I[_I.v_init]:
+            _fuse_baro(F, I, tb_us, z, now_us)
+
+
+@jit.core
+def _init_vertical(F, I, z, time_us, now_us):
+    """Start the vertical channel on the barometer alone (no GPS yet): p_d = z, c = 0 (so the
+    estimate is the pressure altitude below home), offset frozen until GPS."""
+    I[_I.q_len] = 0
+    t = F[_F.t] - (now_us - time_us) * 1e-6
+    k = _find(F, I, t)
+    if k < 0:
+        k = _oldest(I)
+        t = F[_entry(k)]
+    I[_I.v_init] = 1
+    F[_F.c], F[_F.M], F[_F.M + 1], F[_F.M + 2], F[_F.cc] = 0.0, 0.0, 0.0, 0.0, 0.0
+    I[_I.c_init] = 1
+    _set_P(F, 2, F[_F.Rb], 0.0, 0.0, F[_F.vv0], 0.0, F[_F.bb0 + 2])
+    F[_F.tfd] = t
+    I[_I.tfd_us] = time_us
+    x0, x1, x2 = z, 0.0, 0.0
+    t_prev, head, i = t, I[_I.head], k
+    while True:
+        e = _entry(i)
+        dt = F[e] - t_prev
+        u = F[e + 12] - x2
+        x0 += x1 * dt + u * (0.5 * dt * dt)
+        x1 += u * dt
+        for j in range(9):
+            F[e + 1 + j] = 0.0
+        F[e + 3], F[e + 6], F[e + 9] = x0, x1, x2
+        t_prev = F[e]
+        if i == head:
+            break
+        i = _next(I, i)
+    _load_head(F, I)
+
+
+def _update_baro(F, I, z, time_us, now_us):
+    """Take reading z (m, down about home, plus the offset c) of time_us at now_us: queued and
+    fused baro_delay_us later (or before a later fix); before any fix, kept for the first fix
+    or, gps_timeout_s after the first reading, the vertical channel started on it alone."""
+    q_len = I[_I.q_len]
+    if q_len:
+        j = I[_I.q_head] + q_len - 1
+        if j >= I[_I.nq]:
+            j -= I[_I.nq]
+        if time_us <= I[_I.size + j]:
+            I[_I.b_stale] += 1  # not after the previous reading: a duplicate or reordered
+            return 0
+    if I[_I.initialized] == 0 and I[_I.v_init] == 0:
+        if not I[_I.has_first_baro]:
+            I[_I.has_first_baro], I[_I.first_baro_us] = 1, time_us
+        if time_us - I[_I.first_baro_us] < I[_I.timeout_us]:
+            _q_push(F, I, time_us, z)  # kept for when the first fix comes
+            while I[_I.q_len] > I[_I.nbuf]:
+                _q_pop(I)
+            return 0
+        _init_vertical(F, I, z, time_us, now_us)  # no fix in time: barometer only
+        return 0
+    _q_push(F, I, time_us, z)
+    _fuse_baro_until(F, I, now_us - I[_I.baro_delay_us], now_us)
+    return 0
+
+
+_PREDICT_COMPILED, _PREDICT_PURE = jit.kernel(_predict)
+_UPDATE_GPS_COMPILED, _UPDATE_GPS_PURE = jit.kernel(_update_gps)
+_UPDATE_BARO_COMPILED, _UPDATE_BARO_PURE = jit.kernel(_update_baro)
+_STATS_FIELDS = ("fused", "rejected", "consec", "reinit", "stale", "b_fused", "b_rejected",
+                 "b_reinit", "b_stale")  # fmt: skip
+_INT64_US = 2**62  # times beyond +-this (146,000 years) are refused: they must fit the int buffer
+
+
 class NavFilter:
     """Kalman filter for local-NED position and velocity with GPS latency compensation and a
     barometer in the vertical channel.
@@ -102,16 +640,8 @@ class NavFilter:
     `gps_timeout_s` after the first reading (`vertical_initialized`).
     """
 
-    __slots__ = (
-        "config", "_pn", "_pe", "_pd", "_vn", "_ve", "_vd", "_bn", "_be", "_bd", "_t",
-        "_buf", "_nbuf", "_head", "_count", "_max_dt", "_initialized", "_tf", "_P", "_qa",
-        "_qb", "_R", "_gate", "_fused", "_rejected", "_consec", "_reinit", "_stale",
-        "_last_nis", "_wander_var", "_frame", "_home_alt", "_tf_us", "_tfd", "_tfd_us",
-        "_v_init", "_c", "_c_init", "_M", "_cc", "_qc", "_Rb", "_gate1", "_baro_q",
-        "_baro_delay_us", "_first_baro_us", "_last_gps_us", "_rej_t0_us", "_gps_fused_now_us",
-        "_timeout_us", "_b_fused", "_b_rejected", "_b_reinit", "_b_stale", "_b_rej_t0_us",
-        "_reset_next",
-    )  # fmt: skip
+    __slots__ = ("config", "_F", "_I", "_frame", "_home_alt", "_wander_var", "_predict_k",
+                 "_update_gps_k", "_update_baro_k")  # fmt: skip
 
     def __init__(self, config: NavConfig | None = None, home_lla=None) -> None:
         """`home_lla`: (lat_deg, lon_deg, alt_m) of the local NED origin, needed by `update_gps`;
@@ -135,55 +665,16 @@ class NavFilter:
 
             self._frame = LocalFrame(lat, lon, alt)
             self._home_alt = alt
-        self._max_dt = cfg.max_dt_s
-        self._nbuf = int(math.ceil(cfg.buffer_s / cfg.nominal_dt_s)) + 2
-        qa = cfg.accel_noise_density_m_s2_rtHz**2
-        self._qa = (qa, qa, qa)
-        qbh, qbv = cfg.accel_bias_rw_h_m_s3_rtHz**2, cfg.accel_bias_rw_v_m_s3_rtHz**2
-        self._qb = (qbh, qbh, qbv)
-        rph, rpv = cfg.gps_pos_white_sigma_h_m**2, cfg.gps_pos_white_sigma_v_m**2
-        rvh, rvv = cfg.gps_vel_sigma_h_m_s**2, cfg.gps_vel_sigma_v_m_s**2
-        self._R = ((rph, rvh), (rph, rvh), (rpv, rvv))  # per axis (position, velocity) variance
+        compiled = jit.use_jit()
+        if compiled:
+            self._predict_k, self._update_gps_k = _PREDICT_COMPILED, _UPDATE_GPS_COMPILED
+            self._update_baro_k = _UPDATE_BARO_COMPILED
+        else:
+            self._predict_k, self._update_gps_k = _PREDICT_PURE, _UPDATE_GPS_PURE
+            self._update_baro_k = _UPDATE_BARO_PURE
         wh, wv = cfg.gps_pos_wander_sigma_h_m**2, cfg.gps_pos_wander_sigma_v_m**2
         self._wander_var = (wh, wh, wv)
-        self._gate = cfg.gate_nis
-        self._gate1 = cfg.gate_nis_1dof
-        self._qc = cfg.baro_offset_rw_m_rtHz**2
-        self._Rb = cfg.baro_sigma_m**2
-        self._timeout_us = round(cfg.gps_timeout_s * 1e6)
-        self._fused = self._rejected = self._consec = self._reinit = self._stale = 0
-        self._b_fused = self._b_rejected = self._b_reinit = self._b_stale = 0
-        self._last_nis = 0.0
-        self._t = 0.0
-        self._last_gps_us = None  # validity time of the last fix examined (identity, order)
-        self._gps_fused_now_us = None  # sample time at which the last fix was fused
-        self._first_baro_us = None
-        self._baro_delay_us = round(cfg.baro_delay_s * 1e6)
-        self._reset_next = False
-        self._clear()
-
-    def _clear(self) -> None:
-        self._pn = self._pe = self._pd = 0.0
-        self._vn = self._ve = self._vd = 0.0
-        self._bn = self._be = self._bd = 0.0
-        self._initialized = False
-        self._v_init = False
-        self._tf = self._tfd = self._t  # fusion horizons, horizontal (N, E) and vertical (D)
-        self._tf_us = self._tfd_us = -1
-        self._P = [[0.0, 0.0, 0.0, 0.0, 0.0, s2] for s2 in self._init_bb()]
-        # Barometer offset c (m, "down": a reading z = -(pressure_alt - home alt) = p_d + c),
-        # its covariance with (p_d, v_d, b_d) and its variance, at the vertical horizon.
-        self._c, self._c_init = 0.0, False
-        self._M, self._cc = [0.0, 0.0, 0.0], 0.0
-        self._baro_q = deque()  # (time_us, z) readings waiting for their fusion time
-        self._rej_t0_us = self._b_rej_t0_us = None
-        # Ring buffer: [t_s, pn, pe, pd, vn, ve, vd, bn, be, bd, an, ae, ad] with a_* the raw NED
-        # acceleration input (R_IB f + g) applied over the step that ends at t_s (lists: the
-        # corrections update them in place).
-        self._buf = [None] * self._nbuf
-        self._buf[0] = [self._t] + [0.0] * 12
-        self._head = 0
-        self._count = 1
+        self._F, self._I = _new_buffers(cfg, compiled)
 
     # -- hot path ----------------------------------------------------------------------------
     def predict(self, accel_frd_m_s2, R_IB, dt_s: float) -> None:
@@ -191,52 +682,15 @@ class NavFilter:
         body -> NED, as `rotation.quat_to_rot`). Raises ValueError on non-finite input or
         dt_s outside (0, max_dt_s]; the state is then unchanged."""
         fx, fy, fz = accel_frd_m_s2
-        r0, r1, r2, r3, r4, r5, r6, r7, r8 = R_IB
-        chk = fx + fy + fz + r0 + r1 + r2 + r3 + r4 + r5 + r6 + r7 + r8 + dt_s
-        if chk - chk != 0.0 or not 0.0 < dt_s <= self._max_dt:
+        if self._predict_k(self._F, self._I, fx, fy, fz, R_IB, dt_s):
             self._bad_predict(accel_frd_m_s2, R_IB, dt_s)
-        an = r0 * fx + r1 * fy + r2 * fz  # a_m = R_IB f + g (NED)
-        ae = r3 * fx + r4 * fy + r5 * fz
-        ad = r6 * fx + r7 * fy + r8 * fz + G_M_S2
-        t = self._t + dt_s
-        self._t = t
-        if self._initialized:
-            h = 0.5 * dt_s * dt_s
-            un = an - self._bn  # v_dot = a_m - b
-            ue = ae - self._be
-            ud = ad - self._bd
-            vn, ve, vd = self._vn, self._ve, self._vd
-            pn = self._pn + vn * dt_s + un * h
-            pe = self._pe + ve * dt_s + ue * h
-            pd = self._pd + vd * dt_s + ud * h
-            vn += un * dt_s
-            ve += ue * dt_s
-            vd += ud * dt_s
-            self._pn, self._pe, self._pd = pn, pe, pd
-            self._vn, self._ve, self._vd = vn, ve, vd
-            entry = [t, pn, pe, pd, vn, ve, vd, self._bn, self._be, self._bd, an, ae, ad]
-        elif self._v_init:  # barometer only: the vertical channel, no horizontal state
-            ud = ad - self._bd
-            vd = self._vd
-            pd = self._pd + vd * dt_s + ud * (0.5 * dt_s * dt_s)
-            vd += ud * dt_s
-            self._pd, self._vd = pd, vd
-            entry = [t, 0.0, 0.0, pd, 0.0, 0.0, vd, 0.0, 0.0, self._bd, an, ae, ad]
-        else:
-            entry = [t, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, an, ae, ad]
-        i = self._head + 1
-        if i == self._nbuf:
-            i = 0
-        self._buf[i] = entry
-        self._head = i
-        if self._count < self._nbuf:
-            self._count += 1
 
     def _bad_predict(self, accel, R, dt_s) -> None:
         for name, vals in (("accel_frd_m_s2", accel), ("R_IB", R), ("dt_s", (dt_s,))):
             if not all(math.isfinite(v) for v in vals):
                 raise ValueError(f"NavFilter.predict: {name} = {tuple(vals)!r} is not finite")
-        raise ValueError(f"NavFilter.predict: dt_s = {dt_s!r} outside (0, {self._max_dt}] s")
+        max_dt = self.config.max_dt_s
+        raise ValueError(f"NavFilter.predict: dt_s = {dt_s!r} outside (0, {max_dt}] s")
 
     # -- GPS ---------------------------------------------------------------------------------
     def update_gps(self, gps, now_us: int) -> bool:
@@ -258,130 +712,9 @@ class NavFilter:
 
         Identity is the integer validity time: a fix whose validity_us is not after the last
         one examined (a duplicated or reordered datagram) is skipped (`stats.stale`)."""
-        z = self._check_fix(pos_ned_m, vel_ned_m_s, validity_us, now_us)
-        if self._last_gps_us is not None and validity_us <= self._last_gps_us:
-            self._stale += 1  # already fused / rejected, or older than one that was
-            return False
-        self._last_gps_us = validity_us
-        lat_us = now_us - validity_us
-        comp = self.config.latency_compensation
-        v_us = validity_us if comp else now_us  # the time it is fused at
-        self._baro_delay_us = max(self._baro_delay_us, lat_us + 10_000 if comp else 0)
-        self._fuse_baro_until(v_us, now_us)  # readings up to the fix first: time order
-        t_v = self._t - (lat_us * 1e-6 if comp else 0.0)
-        if self._initialized and (v_us <= self._tf_us or v_us < self._tfd_us):
-            self._stale += 1  # behind a fused measurement: its information is superseded
-            return False
-        k = self._find(t_v)
-        if k is None:  # older than the buffer
-            if self._initialized:
-                self._stale += 1
-                return False
-            k, t_v = self._oldest(), self._buf[self._oldest()][0]  # best effort at start-up
-        if not self._initialized or self._reset_next:  # the first fix, or a reset asked for
-            if self._initialized:
-                self._reinit += 1
-            self._reset_next = False
-            self._reset(k, t_v, v_us, z, keep_bias=False)
-            self._gps_fused_now_us = now_us
-            return True
-        e = self._buf[k]
-        s = e[0] - t_v  # back-propagate the buffered step to t_v (exact, same input)
-        xs, Ps, nis_max = [], [], 0.0
-        for ax in range(3):
-            T = t_v - (self._tf if ax < 2 else self._tfd)
-            p, v, b, a = e[1 + ax], e[4 + ax], e[7 + ax], e[10 + ax]
-            u = a - b
-            x_p = p - v * s + 0.5 * u * s * s
-            x_v = v - u * s
-            pp, pv, pb, vv, vb, bb = _phi_p_phi(T, *self._P[ax])
-            q = _qd(T, self._qa[ax], self._qb[ax])
-            pp, pv, pb, vv, vb, bb = (pp + q[0], pv + q[1], pb + q[2], vv + q[3], vb + q[4],
-                                      bb + q[5])  # fmt: skip
-            rp, rv = self._R[ax]
-            s11, s12, s22 = pp + rp, pv, vv + rv  # S = H P H^T + R
-            det = s11 * s22 - s12 * s12
-            i11, i12, i22 = s22 / det, -s12 / det, s11 / det
-            y1, y2 = z[ax] - x_p, z[3 + ax] - x_v  # innovation
-            nis = y1 * (i11 * y1 + i12 * y2) + y2 * (i12 * y1 + i22 * y2)
-            nis_max = max(nis_max, nis)
-            xs.append((y1, y2, i11, i12, i22))
-            Ps.append((pp, pv, pb, vv, vb, bb))
-        self._last_nis = nis_max
-        if not nis_max <= self._gate:  # chi-square gate (also catches a NaN)
-            self._rejected += 1
-            self._consec += 1
-            if self._rej_t0_us is None:
-                self._rej_t0_us = validity_us
-            span_s = (validity_us - self._rej_t0_us) * 1e-6
-            if (
-                self._consec >= self.config.max_consecutive_rejections
-                and span_s >= self.config.reinit_after_s
-            ):
-                self._reinit += 1
-                self._reset(k, t_v, v_us, z, keep_bias=True)
-                self._gps_fused_now_us = now_us
-                return True
-            return False
-        self._consec = 0
-        self._rej_t0_us = None
-        self._fused += 1
-        self._gps_fused_now_us = now_us
-        Td = t_v - self._tfd
-        if self._c_init:  # the barometer offset's cross-covariance, brought to t_v
-            mp, mv, mb = self._M
-            h = 0.5 * Td * Td
-            mp, mv = mp + Td * mv - h * mb, mv - Td * mb
-            cc = self._cc + (self._qc * Td if self._aided(v_us) else 0.0)
-        dx = []
-        for ax in range(3):
-            y1, y2, i11, i12, i22 = xs[ax]
-            pp, pv, pb, vv, vb, bb = Ps[ax]
-            # K = P H^T S^-1, rows (p, v, b); U = P H^T rows (pp, pv), (pv, vv), (pb, vb)
-            k_p1, k_p2 = pp * i11 + pv * i12, pp * i12 + pv * i22
-            k_v1, k_v2 = pv * i11 + vv * i12, pv * i12 + vv * i22
-            k_b1, k_b2 = pb * i11 + vb * i12, pb * i12 + vb * i22
-            dx.append((k_p1 * y1 + k_p2 * y2, k_v1 * y1 + k_v2 * y2, k_b1 * y1 + k_b2 * y2))
-            # P+ = P - K (H P)
-            self._P[ax] = [
-                pp - (k_p1 * pp + k_p2 * pv),
-                pv - (k_p1 * pv + k_p2 * vv),
-                pb - (k_p1 * pb + k_p2 * vb),
-                vv - (k_v1 * pv + k_v2 * vv),
-                vb - (k_v1 * pb + k_v2 * vb),
-                bb - (k_b1 * pb + k_b2 * vb),
-            ]
-            if ax == 2 and self._c_init:  # the offset c: its gain and covariance (H P)_c
-                k_c1, k_c2 = mp * i11 + mv * i12, mp * i12 + mv * i22
-                self._c += k_c1 * y1 + k_c2 * y2
-                self._M = [
-                    mp - (k_p1 * mp + k_p2 * mv),
-                    mv - (k_v1 * mp + k_v2 * mv),
-                    mb - (k_b1 * mp + k_b2 * mv),
-                ]
-                self._cc = cc - (k_c1 * mp + k_c2 * mv)
-        self._tf = self._tfd = t_v
-        self._tf_us = self._tfd_us = v_us
-        self._apply_correction(k, t_v, dx)
-        return True
-
-    def _check_fix(self, pos, vel, validity_us, now_us) -> tuple:
-        try:
-            z = tuple(float(v) for v in pos) + tuple(float(v) for v in vel)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"NavFilter: bad GPS fix pos={pos!r} vel={vel!r}") from exc
-        if len(z) != 6:
-            raise ValueError(f"NavFilter: GPS pos={pos!r} and vel={vel!r} must have 3 entries")
-        for name, vals in (("pos_ned_m", z[:3]), ("vel_ned_m_s", z[3:])):
-            if not all(math.isfinite(v) for v in vals):
-                raise ValueError(f"NavFilter.update_gps_ned: {name} = {vals!r} is not finite")
-        _check_times("update_gps_ned", validity_us, now_us)
-        return z
-
-    def _aided(self, t_us: int) -> bool:
-        """GPS fused within gps_timeout_s of t_us: the barometer offset may wander (it follows
-        the GPS altitude); without GPS it is unobservable and frozen."""
-        return self._initialized and t_us - self._tf_us <= self._timeout_us
+        z = _check_fix(pos_ned_m, vel_ned_m_s, validity_us, now_us)
+        r = self._update_gps_k(self._F, self._I, z, validity_us, now_us)
+        return r == _FUSED or r >= _INITIALISED
 
     # -- barometer ---------------------------------------------------------------------------
     def update_baro(self, pressure_alt_m: float, time_us: int, now_us: int) -> None:
@@ -392,275 +725,91 @@ class NavFilter:
         if not math.isfinite(z):
             raise ValueError(f"NavFilter.update_baro: pressure_alt_m = {pressure_alt_m!r}")
         _check_times("update_baro", time_us, now_us)
-        q = self._baro_q
-        if q and time_us <= q[-1][0]:
-            self._b_stale += 1  # not after the previous reading: a duplicate or reordered
-            return
-        if not (self._initialized or self._v_init):
-            if self._first_baro_us is None:
-                self._first_baro_us = time_us
-            if time_us - self._first_baro_us < self._timeout_us:
-                q.append((time_us, z))  # kept for when the first fix comes
-                while len(q) > self._nbuf:
-                    q.popleft()
-                return
-            self._init_vertical(z, time_us, now_us)  # no fix in time: barometer only
-            return
-        q.append((time_us, z))
-        self._fuse_baro_until(now_us - self._baro_delay_us, now_us)
-
-    def _init_vertical(self, z: float, time_us: int, now_us: int) -> None:
-        """Start the vertical channel on the barometer alone (no GPS yet): p_d = z, c = 0 (so
-        the estimate is the pressure altitude below home), offset frozen until GPS."""
-        self._baro_q.clear()
-        t = self._t - (now_us - time_us) * 1e-6
-        k = self._find(t)
-        if k is None:
-            k, t = self._oldest(), self._buf[self._oldest()][0]
-        self._v_init = True
-        self._c, self._c_init, self._M, self._cc = 0.0, True, [0.0, 0.0, 0.0], 0.0
-        cfg = self.config
-        self._P[2] = [self._Rb, 0.0, 0.0, cfg.gps_vel_sigma_v_m_s**2, 0.0, self._init_bb()[2]]
-        self._tfd, self._tfd_us = t, time_us
-        x = [z, 0.0, 0.0]
-        t_prev, buf = t, self._buf
-        for i in self._indices_from(k):
-            e = buf[i]
-            dt = e[0] - t_prev
-            u = e[12] - x[2]
-            x[0] += x[1] * dt + u * (0.5 * dt * dt)
-            x[1] += u * dt
-            buf[i] = [e[0], 0.0, 0.0, x[0], 0.0, 0.0, x[1], 0.0, 0.0, x[2], e[10], e[11], e[12]]
-            t_prev = e[0]
-        self._load_head()
-
-    def _fuse_baro_until(self, until_us: int, now_us: int) -> None:
-        """Fuse the queued readings with time <= until_us, oldest first."""
-        q = self._baro_q
-        while q and q[0][0] <= until_us:
-            tb_us, z = q.popleft()
-            if self._v_init:
-                self._fuse_baro(tb_us, z, now_us)
-
-    def _fuse_baro(self, tb_us: int, z: float, now_us: int) -> None:
-        """Scalar update of the vertical channel with z = p_d + c (H = [1, 0, 0, 1])."""
-        if tb_us < self._tfd_us:
-            self._b_stale += 1
-            return
-        t_b = self._t - (now_us - tb_us) * 1e-6
-        k = self._find(t_b)
-        if k is None:
-            self._b_stale += 1
-            return
-        e = self._buf[k]
-        s = e[0] - t_b
-        p, v, b, a = e[3], e[6], e[9], e[12]
-        u = a - b
-        x_p = p - v * s + 0.5 * u * s * s
-        T = t_b - self._tfd
-        pp, pv, pb, vv, vb, bb = _phi_p_phi(T, *self._P[2])
-        q = _qd(T, self._qa[2], self._qb[2])
-        pp, pv, pb, vv, vb, bb = (pp + q[0], pv + q[1], pb + q[2], vv + q[3], vb + q[4],
-                                  bb + q[5])  # fmt: skip
-        Rb = self._Rb
-        if not self._c_init:  # first reading after a GPS (re)initialisation: c = z - p_d
-            self._set_offset(z - x_p, pp, pv, pb, vv, vb, bb, t_b, tb_us)
-            return
-        mp, mv, mb = self._M
-        h = 0.5 * T * T
-        mp, mv = mp + T * mv - h * mb, mv - T * mb
-        cc = self._cc + (self._qc * T if self._aided(tb_us) else 0.0)
-        y = z - (x_p + self._c)
-        Up, Uv, Ub, Uc = pp + mp, pv + mv, pb + mb, mp + cc  # U = P H^T (p, v, b, c)
-        S = Up + Uc + Rb  # = pp + 2 mp + cc + R
-        if not y * y <= self._gate1 * S:  # chi-square gate, 1 DOF (also catches a NaN)
-            self._b_rejected += 1
-            if self._b_rej_t0_us is None:
-                self._b_rej_t0_us = tb_us
-            elif (tb_us - self._b_rej_t0_us) * 1e-6 >= self.config.baro_reinit_after_s:
-                self._b_reinit += 1  # a step of the barometer: re-estimate its offset
-                self._set_offset(z - x_p, pp, pv, pb, vv, vb, bb, t_b, tb_us)
-            return
-        self._b_rej_t0_us = None
-        self._b_fused += 1
-        inv = 1.0 / S
-        kp, kv, kb, kc = Up * inv, Uv * inv, Ub * inv, Uc * inv
-        self._P[2] = [pp - kp * Up, pv - kp * Uv, pb - kp * Ub, vv - kv * Uv, vb - kv * Ub,
-                      bb - kb * Ub]  # fmt: skip
-        self._M = [mp - kp * Uc, mv - kv * Uc, mb - kb * Uc]
-        self._cc = cc - kc * Uc
-        self._c += kc * y
-        self._tfd, self._tfd_us = t_b, tb_us
-        dp, dv, db = kp * y, kv * y, kb * y
-        buf = self._buf
-        for i in self._indices_from(k):  # x(t) += Phi(t - t_b) dx, vertical only
-            e = buf[i]
-            T = e[0] - t_b
-            e[3] = e[3] + dp + T * dv - 0.5 * T * T * db
-            e[6] = e[6] + dv - T * db
-            e[9] = e[9] + db
-        self._load_head()
-
-    def _set_offset(self, c, pp, pv, pb, vv, vb, bb, t_b, tb_us) -> None:
-        """(Re)initialise the offset from a reading: c = z - p_d, cov(c, x) = -P[p, :],
-        var c = pp + R_b; the vertical covariance at t_b becomes the horizon."""
-        self._b_rej_t0_us = None
-        self._P[2] = [pp, pv, pb, vv, vb, bb]
-        self._c, self._c_init = c, True
-        self._M, self._cc = [-pp, -pv, -pb], pp + self._Rb
-        self._tfd, self._tfd_us = t_b, tb_us
-
-    # -- ring buffer -------------------------------------------------------------------------
-    def _oldest(self) -> int:
-        return (self._head - self._count + 1) % self._nbuf
-
-    def _find(self, t_v: float):
-        """Index of the oldest buffered entry with time >= t_v (its step contains t_v)."""
-        n, i, buf = self._nbuf, self._head, self._buf
-        if t_v > buf[i][0]:
-            return i  # tiny round-off beyond now: treat as now
-        for _ in range(self._count - 1):
-            j = i - 1 if i else n - 1
-            if buf[j][0] < t_v:
-                return i
-            i = j
-        return i if buf[i][0] - t_v < 1e-9 else None
-
-    def _indices_from(self, k: int):
-        n, i = self._nbuf, k
-        while True:
-            yield i
-            if i == self._head:
-                return
-            i = i + 1 if i + 1 < n else 0
-
-    def _apply_correction(self, k: int, t_v: float, dx) -> None:
-        """x(t) += Phi(t - t_v) dx for every buffered t >= t_v and for now (in place; each sum
-        left to right as `x + dp + T dv - h db`, the order the numbers were tested with)."""
-        buf = self._buf
-        (dpn, dvn, dbn), (dpe, dve, dbe), (dpd, dvd, dbd) = dx
-        for i in self._indices_from(k):
-            e = buf[i]
-            T = e[0] - t_v
-            h = 0.5 * T * T
-            e[1] = e[1] + dpn + T * dvn - h * dbn
-            e[2] = e[2] + dpe + T * dve - h * dbe
-            e[3] = e[3] + dpd + T * dvd - h * dbd
-            e[4] = e[4] + dvn - T * dbn
-            e[5] = e[5] + dve - T * dbe
-            e[6] = e[6] + dvd - T * dbd
-            e[7] = e[7] + dbn
-            e[8] = e[8] + dbe
-            e[9] = e[9] + dbd
-        self._load_head()
-
-    def _reset(self, k: int, t_v: float, v_us: int, z, keep_bias: bool) -> None:
-        """(Re)initialise at t_v from fix z and re-integrate the buffered inputs up to now. The
-        barometer offset is re-estimated from the next reading."""
-        if keep_bias:
-            b = (self._bn, self._be, self._bd)
-            bb = [self._P[ax][5] for ax in range(3)]
-        else:
-            b = (0.0, 0.0, 0.0)
-            bb = self._init_bb()
-        self._P = [[self._R[ax][0], 0.0, 0.0, self._R[ax][1], 0.0, bb[ax]] for ax in range(3)]
-        self._tf = self._tfd = t_v
-        self._tf_us = self._tfd_us = v_us
-        self._consec = 0
-        self._rej_t0_us = None
-        self._initialized = self._v_init = True
-        self._c_init = False
-        q = self._baro_q
-        while q and q[0][0] < v_us:  # readings before the fix: no use for the offset
-            q.popleft()
-        buf = self._buf
-        t_prev, x = t_v, list(z) + list(b)
-        for i in self._indices_from(k):
-            e = buf[i]
-            dt = e[0] - t_prev
-            h = 0.5 * dt * dt
-            for ax in range(3):
-                u = e[10 + ax] - x[6 + ax]
-                x[ax] += x[3 + ax] * dt + u * h
-                x[3 + ax] += u * dt
-            buf[i] = [e[0], *x, e[10], e[11], e[12]]
-            t_prev = e[0]
-        self._load_head()
-
-    def _init_bb(self) -> list:
-        h, v = self.config.init_accel_bias_sigma_h_m_s2, self.config.init_accel_bias_sigma_v_m_s2
-        return [h * h, h * h, v * v]
-
-    def _load_head(self) -> None:
-        e = self._buf[self._head]
-        self._pn, self._pe, self._pd, self._vn, self._ve, self._vd = e[1:7]
-        self._bn, self._be, self._bd = e[7:10]
+        self._update_baro_k(self._F, self._I, z, time_us, now_us)
 
     def reset_at_next_fix(self) -> None:
         """Re-initialise from the next fix (position, velocity; the bias estimate back to its
         initial uncertainty), as the first fix does: the controller asks for it when it starts
         flying another IMU after an accelerometer fault (counted in `stats.reinitialised`)."""
-        self._reset_next = True
+        self._I[_I.reset_next] = 1
+
+    def warm_up(self) -> None:
+        """Load (or compile) the kernels with the argument types of the real calls, on scratch
+        copies of the buffers (the state is unchanged)."""
+        F, I = self._F.copy(), self._I.copy()
+        self._predict_k(F, I, 0.0, 0.0, -G_M_S2, (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0),
+                        0.003)  # fmt: skip
+        self._update_baro_k(F, I, 0.0, 0, 0)
+        self._update_gps_k(F, I, (0.0, 0.0, 0.0, 0.0, 0.0, 0.0), 0, 0)
 
     # -- outputs -----------------------------------------------------------------------------
     @property
     def initialized(self) -> bool:
         """A GPS fix has initialised the filter (horizontal and vertical)."""
-        return self._initialized
+        return bool(self._I[_I.initialized])
 
     @property
     def vertical_initialized(self) -> bool:
         """The vertical channel runs: from a fix, or from the barometer alone."""
-        return self._v_init
+        return bool(self._I[_I.v_init])
 
     @property
     def gps_fused_us(self) -> int | None:
         """The `now_us` at which the last fix was fused (or (re)initialised the filter)."""
-        return self._gps_fused_now_us
+        I = self._I
+        return int(I[_I.gps_fused_now_us]) if I[_I.has_gps_fused] else None
 
     @property
     def gps_rejecting(self) -> bool:
         """The last fix examined was rejected by the gate."""
-        return self._consec > 0
+        return bool(self._I[_I.consec] > 0)
 
     @property
     def baro_offset_m(self) -> float | None:
         """Estimated barometer offset c (m, down): reading - true altitude = -c. None until
         estimated."""
-        return self._c if self._c_init else None
+        return float(self._F[_F.c]) if self._I[_I.c_init] else None
 
     @property
     def position_ned_m(self) -> tuple[float, float, float]:
-        return (self._pn, self._pe, self._pd)
+        return tuple(jit.read(self._F, _F.x, 3))
 
     @property
     def velocity_ned_m_s(self) -> tuple[float, float, float]:
-        return (self._vn, self._ve, self._vd)
+        return tuple(jit.read(self._F, _F.x + 3, 3))
 
     @property
     def accel_bias_ned_m_s2(self) -> tuple[float, float, float]:
         """Estimated bias b in NED: true acceleration = R_IB f + g - b."""
-        return (self._bn, self._be, self._bd)
+        return tuple(jit.read(self._F, _F.x + 6, 3))
 
     @property
     def time_s(self) -> float:
         """Filter time: the sum of the predict steps, s."""
-        return self._t
+        return float(self._F[_F.t])
+
+    @property
+    def counts(self) -> tuple[int, int, int, int, int, int]:
+        """(fused, rejected, reinitialised, baro_fused, baro_rejected, baro_reinitialised): the
+        counters the controller's events follow (cheaper than `stats`)."""
+        I = self._I
+        c = (I[_I.fused], I[_I.rejected], I[_I.reinit], I[_I.b_fused], I[_I.b_rejected],
+             I[_I.b_reinit])  # fmt: skip
+        return c if type(I) is list else tuple(int(v) for v in c)
 
     @property
     def stats(self) -> NavStats:
-        return NavStats(self._fused, self._rejected, self._consec, self._reinit, self._stale,
-                        self._last_nis, self._b_fused, self._b_rejected, self._b_reinit,
-                        self._b_stale)  # fmt: skip
+        I = self._I
+        n = [int(I[getattr(_I, f)]) for f in _STATS_FIELDS]
+        return NavStats(*n[:5], float(self._F[_F.last_nis]), *n[5:])
 
     def covariance_now(self) -> tuple:
         """Per axis (N, E, D) the covariance (pp, pv, pb, vv, vb, bb) of the current state (SI)."""
+        F = jit.read(self._F, 0, _F.size)
         out = []
         for ax in range(3):
-            T = self._t - (self._tf if ax < 2 else self._tfd)
-            P = _phi_p_phi(T, *self._P[ax])
-            q = _qd(T, self._qa[ax], self._qb[ax])
-            out.append(tuple(P[i] + q[i] for i in range(6)))
+            T = F[_F.t] - (F[_F.tf] if ax < 2 else F[_F.tfd])
+            out.append(_prior(F, ax, T))
         return tuple(out)
 
     @property
@@ -675,10 +824,73 @@ class NavFilter:
         return tuple(math.sqrt(c[ax][3]) for ax in range(3))
 
 
+def _new_buffers(cfg: NavConfig, compiled: bool):
+    """The filter's (F, I) buffers for cfg: settings filled in, the state of no measurement yet
+    (time 0, one ring entry, the bias variances at their priors)."""
+    nbuf = int(math.ceil(cfg.buffer_s / cfg.nominal_dt_s)) + 2
+    nq = 2 * nbuf  # readings queued: before the first fix at most nbuf are kept
+    F = jit.new_buffer(jit.layout("NavFBuffer", fixed=_F.size, ring=_E * nbuf, q=nq), compiled)
+    I = jit.new_buffer(jit.layout("NavIBuffer", fixed=_I.size, q=nq), compiled, dtype=int)
+    qa = cfg.accel_noise_density_m_s2_rtHz**2
+    qbh, qbv = cfg.accel_bias_rw_h_m_s3_rtHz**2, cfg.accel_bias_rw_v_m_s3_rtHz**2
+    rph, rpv = cfg.gps_pos_white_sigma_h_m**2, cfg.gps_pos_white_sigma_v_m**2
+    rvh, rvv = cfg.gps_vel_sigma_h_m_s**2, cfg.gps_vel_sigma_v_m_s**2
+    h, v = cfg.init_accel_bias_sigma_h_m_s2, cfg.init_accel_bias_sigma_v_m_s2
+    bb0 = (h * h, h * h, v * v)
+    jit.fill(
+        F,
+        _F,
+        max_dt=cfg.max_dt_s,
+        qa=(qa, qa, qa),
+        qb=(qbh, qbh, qbv),
+        R=(rph, rvh, rph, rvh, rpv, rvv),  # per axis (position, velocity) variance
+        gate=cfg.gate_nis,
+        gate1=cfg.gate_nis_1dof,
+        qc=cfg.baro_offset_rw_m_rtHz**2,
+        Rb=cfg.baro_sigma_m**2,
+        bb0=bb0,
+        vv0=cfg.gps_vel_sigma_v_m_s**2,
+        baro_reinit_s=cfg.baro_reinit_after_s,
+        reinit_s=cfg.reinit_after_s,
+        P=[bb0[ax] if j == 5 else 0.0 for ax in range(3) for j in range(6)],
+    )
+    settings = {
+        "nbuf": nbuf,
+        "nq": nq,
+        "qz": _RING + _E * nbuf,
+        "timeout_us": round(cfg.gps_timeout_s * 1e6),
+        "max_consec": cfg.max_consecutive_rejections,
+        "comp": int(cfg.latency_compensation),
+        "count": 1,  # entry 0: time 0, zero state and input
+        "tf_us": -1,
+        "tfd_us": -1,
+        "baro_delay_us": round(cfg.baro_delay_s * 1e6),
+    }
+    for name, value in settings.items():
+        I[getattr(_I, name)] = value
+    return F, I
+
+
+def _check_fix(pos, vel, validity_us, now_us) -> tuple:
+    try:
+        z = tuple(float(v) for v in pos) + tuple(float(v) for v in vel)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"NavFilter: bad GPS fix pos={pos!r} vel={vel!r}") from exc
+    if len(z) != 6:
+        raise ValueError(f"NavFilter: GPS pos={pos!r} and vel={vel!r} must have 3 entries")
+    for name, vals in (("pos_ned_m", z[:3]), ("vel_ned_m_s", z[3:])):
+        if not all(math.isfinite(v) for v in vals):
+            raise ValueError(f"NavFilter.update_gps_ned: {name} = {vals!r} is not finite")
+    _check_times("update_gps_ned", validity_us, now_us)
+    return z
+
+
 def _check_times(where: str, validity_us, now_us) -> None:
     for name, v in (("validity_us", validity_us), ("now_us", now_us)):
         if not isinstance(v, int) or isinstance(v, bool):
             raise ValueError(f"NavFilter.{where}: {name} = {v!r} must be an int (us)")
+        if not -_INT64_US < v < _INT64_US:
+            raise ValueError(f"NavFilter.{where}: {name} = {v!r} is out of range (|t| < 2^62 us)")
     if validity_us > now_us:
         raise ValueError(
             f"NavFilter.{where}: validity_us = {validity_us} is after now_us = {now_us}"

@@ -1,11 +1,12 @@
 """One source per kernel: compiled by numba when it is there, the same code as plain Python.
 
-Every hot algorithm (plant step, estimator step, `wls` allocation, attitude and position loops)
-is written once as a *kernel*: a module-level function of floats, tuples and flat buffers, with
-no numpy calls, no slicing and no closures. `njit(fn)` compiles it with numba (nopython, cached
-on disk, IEEE maths: no fastmath); without numba, or with HEXFTC_JIT=0, the very same function
-runs under CPython. A component picks its path when it is built (`use_jit()`), so a test can
-build it both ways (set `ENABLED` before construction) and compare the numbers bit for bit.
+Every hot algorithm (plant step, estimator step, `wls` allocation, attitude and position loops,
+navigation filter, IMU vote) is written once as a *kernel*: a module-level function of floats,
+tuples and flat buffers, with no numpy calls, no slicing and no closures. `njit(fn)` compiles
+it with numba (nopython, cached on disk, IEEE maths: no fastmath); without numba, or with
+HEXFTC_JIT=0, the very same function runs under CPython. A component picks its path when it is
+built (`use_jit()`), so a test can build it both ways (set `ENABLED` before construction) and
+compare the numbers bit for bit.
 
 Cores: the functions a kernel calls are marked `@core` (numba's register_jitable): CPython calls
 the plain function, numba compiles it into the kernel (small ones get inlined; a large one stays
@@ -45,6 +46,7 @@ KERNEL_SOURCES = (
     "hexftc/control/attitude.py",
     "hexftc/control/position.py",
     "hexftc/control/imu_vote.py",
+    "hexftc/control/navigation.py",
     "sitl/plant.py",
     "sitl/wind.py",
 )
