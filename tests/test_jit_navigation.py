@@ -76,8 +76,8 @@ def _same(a, b) -> bool:
 
 def snapshot(nav):
     return (nav.position_ned_m, nav.velocity_ned_m_s, nav.accel_bias_ned_m_s2, nav.time_s,
-            nav.stats, nav.counts, nav.initialized, nav.vertical_initialized, nav.gps_fused_us,
-            nav.gps_rejecting, nav.baro_offset_m, nav.covariance_now(),
+            nav.stats, nav.gps_outcome, nav.last_nis, nav.initialized, nav.vertical_initialized,
+            nav.gps_fused_us, nav.gps_rejecting, nav.baro_offset_m, nav.covariance_now(),
             nav.position_std_ned_m)  # fmt: skip
 
 

@@ -40,11 +40,23 @@ from hexftc.control.config import (  # noqa: F401 (re-exported)
 )
 from hexftc.control.estimation import EffectivenessEstimator
 from hexftc.control.imu_vote import ImuVote
-from hexftc.control.navigation import NavFilter
+from hexftc.control.navigation import (
+    BARO_FUSED,
+    BARO_REINITIALISED,
+    BARO_REJECTED,
+    GPS_FUSED,
+    GPS_REINITIALISED,
+    GPS_REJECTED,
+    GPS_RESET,
+    NavFilter,
+)
 from hexftc.control.position import PositionLoop
 from hexftc.model.rotation import euler_to_rot
 from hexftc.model.sensing import AttitudeSample, GpsSample, ImuSample
 from hexftc.model.vehicle import G_M_S2, Vehicle
+
+# x >= 0 and x <= 1 as bound methods, so the motor check runs in C (all(map(...))); NaN fails
+_GE0, _LE1 = (0.0).__le__, (1.0).__ge__
 
 
 class Controller:
@@ -261,7 +273,7 @@ class Controller:
         except (ValueError, ArithmeticError, np.linalg.LinAlgError):
             u = None
         # Never a NaN or out-of-range value on a motor: hold the last good command instead.
-        if u is None or not all(0.0 <= x <= 1.0 for x in u):
+        if u is None or not (all(map(_GE0, u)) and all(map(_LE1, u))):
             self.fallbacks += 1
             u = u_prev
         self._u = u
@@ -368,20 +380,18 @@ class Controller:
             self._baro_lost = False
             self._event(now, "baro_regained", "baro regained", "notice")
         self._last_baro_us = now
-        before = nav.stats
         try:
-            nav.update_baro(baro.pressure_alt_m, now, now)
+            did = nav.update_baro(baro.pressure_alt_m, now, now)
         except ValueError:
             self.rejected_inputs += 1
             return
-        after = nav.stats
-        if after.baro_rejected > before.baro_rejected and not self._baro_rejecting:
+        if did & BARO_REJECTED and not self._baro_rejecting:
             self._baro_rejecting = True
             self._event(now, "baro_glitch", "baro glitch: readings rejected")
-        elif after.baro_fused > before.baro_fused and self._baro_rejecting:
+        elif did & BARO_FUSED and self._baro_rejecting:
             self._baro_rejecting = False
             self._event(now, "baro_glitch_end", "baro readings fused again", "notice")
-        if after.baro_reinitialised > before.baro_reinitialised:
+        if did & BARO_REINITIALISED:
             self._baro_rejecting = False
             self._event(now, "baro_reset", "baro reset: offset re-estimated", "notice")
 
@@ -389,21 +399,21 @@ class Controller:
         """Fuse a fix; returns the jump of the estimate (NED, m) when it re-initialised the
         filter or ended an outage (to be slewed out), else None. Reports glitches."""
         nav = self.nav
-        before, x0 = nav.stats, nav.position_ned_m
+        x0 = nav.position_ned_m
         was_init = nav.initialized
         try:
             nav.update_gps(gps, now)
         except ValueError:
             self.rejected_inputs += 1
             return None
-        after = nav.stats
+        did = nav.gps_outcome
         if self.vote is not None:  # GPS velocity: the accelerometers' reference
             self.vote.gps_fix(gps.time_us, gps.vel_ned_m_s)
         x1 = nav.position_ned_m
-        if after.rejected > before.rejected and not self._gps_rejecting:
+        if (did == GPS_REJECTED or did == GPS_REINITIALISED) and not self._gps_rejecting:
             self._gps_rejecting = True
-            self._event(now, "gps_glitch", f"GPS glitch: fix rejected, NIS {after.last_nis:.3g}")
-        if after.reinitialised > before.reinitialised:
+            self._event(now, "gps_glitch", f"GPS glitch: fix rejected, NIS {nav.last_nis:.3g}")
+        if did == GPS_RESET or did == GPS_REINITIALISED:
             self._gps_rejecting = False
             d = math.dist(x0, x1)
             if self._nav_reset:  # asked for by an IMU switch (`_vote`)
@@ -412,7 +422,7 @@ class Controller:
             else:
                 self._event(now, "gps_reset", f"GPS reset: estimate moved {d:.1f} m", "critical")
             return tuple(b - a for a, b in zip(x0, x1, strict=True))
-        if after.fused > before.fused:
+        if did == GPS_FUSED:
             if self._gps_rejecting:
                 self._gps_rejecting = False
                 self._event(now, "gps_glitch_end", "GPS glitch over: fixes fused", "notice")

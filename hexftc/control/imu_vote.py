@@ -227,6 +227,21 @@ def _step(b, have1, t_us, dt, x, roll, pitch, yaw):
 _STEP_COMPILED, _STEP_PURE = jit.kernel(_step)
 
 
+def _ring_slot(b, t_valid_us):
+    """Offset in b of the newest ring sample at or before t_valid_us (its time, then S), or -1
+    when there is none or it is 20 ms or more before t_valid_us (GPS fixes only)."""
+    L = _L
+    k = int(b[L.k])
+    for j in range(1, min(k, RING) + 1):  # newest first: the last sample at or before it
+        o = L.ring + 7 * ((k - j) % RING)
+        if b[o] <= t_valid_us:
+            return o if t_valid_us - b[o] < 20_000 else -1
+    return -1
+
+
+_SLOT_COMPILED, _SLOT_PURE = jit.kernel(_ring_slot)
+
+
 class ImuVote:
     """The vote (module docstring). `update(imu0, imu1, R_IB, att, dt_s)` -> (accel, gyro) to fly;
     `events` (dicts as the controller's), `selected` (0, 1; -1: no live IMU), `failsafe` (None,
@@ -236,6 +251,7 @@ class ImuVote:
         self.cfg = cfg = config or ImuVoteConfig()
         compiled = jit.use_jit()
         self._step = _STEP_COMPILED if compiled else _STEP_PURE
+        self._slot = _SLOT_COMPILED if compiled else _SLOT_PURE
         self._b = b = jit.new_buffer(_L, compiled)
         jit.fill(
             b,
@@ -347,18 +363,12 @@ class ImuVote:
         v = tuple(float(x) for x in vel_ned_m_s)
         if prev is not None and (t_valid_us <= prev[0] or v == prev[1]):
             return
-        b, L = self._b, _L
-        k = int(b[L.k])
-        slot = None
-        for j in range(1, min(k, RING) + 1):  # newest first: the last sample at or before it
-            o = L.ring + 7 * ((k - j) % RING)
-            if b[o] <= t_valid_us:
-                slot = o if t_valid_us - b[o] < 20_000 else None
-                break
-        if slot is None:  # older than the ring (or no sample near it): start again
+        b = self._b
+        slot = self._slot(b, t_valid_us)
+        if slot < 0:  # older than the ring (or no sample near it): start again
             self._fix_prev = None
             return
-        S = [float(b[slot + 1 + i]) for i in range(6)]
+        S = jit.read(b, slot + 1, 6)
         self._fix_prev = (t_valid_us, v, S)
         if prev is None:
             return
@@ -528,3 +538,4 @@ class ImuVote:
         """Load (or compile) the kernel: one step on a scratch copy of the buffer."""
         z = (0.0, 0.0, 0.0)
         self._step(self._b.copy(), 1.0, 0, 0.003, (z, z, z, z), 0.0, 0.0, 0.0)
+        self._slot(self._b, 0)

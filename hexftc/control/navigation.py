@@ -50,7 +50,7 @@ from hexftc.control.config import NavConfig, NavConfigError
 from hexftc.model import jit
 from hexftc.model.vehicle import G_M_S2
 
-__all__ = ["NavConfig", "NavConfigError", "NavFilter", "NavStats"]
+__all__ = ["NavConfig", "NavConfigError", "NavFilter", "NavStats"]  # and the GPS_*, BARO_* codes
 
 
 @dataclass(frozen=True)
@@ -101,8 +101,14 @@ _I = jit.layout(
 )  # fmt: skip
 _RING = _F.size  # F offset of the ring buffer
 _E = 13  # floats per ring entry
-# `_update_gps` outcomes
-_STALE, _FUSED, _REJECTED, _INITIALISED, _REINITIALISED = 0, 1, 2, 3, 4
+# What a fix did (`NavFilter.gps_outcome`): skipped as stale, fused, rejected by the gate, the
+# first fix (initialised), re-initialised on request (`reset_at_next_fix`) or after rejections
+GPS_STALE, GPS_FUSED, GPS_REJECTED, GPS_INITIALISED, GPS_RESET, GPS_REINITIALISED = range(6)
+_STALE, _FUSED, _REJECTED = GPS_STALE, GPS_FUSED, GPS_REJECTED
+_INITIALISED, _RESET, _REINITIALISED = GPS_INITIALISED, GPS_RESET, GPS_REINITIALISED
+# What `update_baro` did, bits (to the readings it fused, counted in NavStats): one fused,
+# one rejected, the offset re-estimated
+BARO_FUSED, BARO_REJECTED, BARO_REINITIALISED = 1, 2, 4
 
 
 # -- the kernel: closed forms ----------------------------------------------------------------------
@@ -389,7 +395,7 @@ def _gain_update(F, I, t_v, v_us):
 def _update_gps(F, I, z, validity_us, now_us):
     """Fuse fix z = (p, v) NED valid at validity_us, handed over at now_us: identity and time
     order, the barometer readings due first, then (re)initialisation, gate or Kalman update.
-    Returns _STALE, _FUSED, _REJECTED, _INITIALISED or _REINITIALISED."""
+    Returns one of the GPS_* outcomes."""
     if I[_I.has_last_gps] != 0 and validity_us <= I[_I.last_gps_us]:
         I[_I.stale] += 1  # already fused / rejected, or older than one that was
         return _STALE
@@ -417,7 +423,7 @@ def _update_gps(F, I, z, validity_us, now_us):
         I[_I.reset_next] = 0
         _reset(F, I, k, t_v, v_us, z, False)
         I[_I.has_gps_fused], I[_I.gps_fused_now_us] = 1, now_us
-        return _REINITIALISED if initialized else _INITIALISED
+        return _RESET if initialized else _INITIALISED
     nis_max = _innovations(F, I, k, t_v, z)
     F[_F.last_nis] = nis_max
     if not nis_max <= F[_F.gate]:  # chi-square gate (also catches a NaN)
@@ -596,7 +602,20 @@ def _init_vertical(F, I, z, time_us, now_us):
 def _update_baro(F, I, z, time_us, now_us):
     """Take reading z (m, down about home, plus the offset c) of time_us at now_us: queued and
     fused baro_delay_us later (or before a later fix); before any fix, kept for the first fix
-    or, gps_timeout_s after the first reading, the vertical channel started on it alone."""
+    or, gps_timeout_s after the first reading, the vertical channel started on it alone.
+    Returns the BARO_* bits of what the readings fused now did."""
+    n0, n1, n2 = I[_I.b_fused], I[_I.b_rejected], I[_I.b_reinit]
+    _take_baro(F, I, z, time_us, now_us)
+    return (
+        (BARO_FUSED if I[_I.b_fused] > n0 else 0)
+        | (BARO_REJECTED if I[_I.b_rejected] > n1 else 0)
+        | (BARO_REINITIALISED if I[_I.b_reinit] > n2 else 0)
+    )
+
+
+@jit.core
+def _take_baro(F, I, z, time_us, now_us):
+    """`_update_baro` without its outcome."""
     q_len = I[_I.q_len]
     if q_len:
         j = I[_I.q_head] + q_len - 1
@@ -604,7 +623,7 @@ def _update_baro(F, I, z, time_us, now_us):
             j -= I[_I.nq]
         if time_us <= I[_I.size + j]:
             I[_I.b_stale] += 1  # not after the previous reading: a duplicate or reordered
-            return 0
+            return
     if I[_I.initialized] == 0 and I[_I.v_init] == 0:
         if not I[_I.has_first_baro]:
             I[_I.has_first_baro], I[_I.first_baro_us] = 1, time_us
@@ -612,12 +631,11 @@ def _update_baro(F, I, z, time_us, now_us):
             _q_push(F, I, time_us, z)  # kept for when the first fix comes
             while I[_I.q_len] > I[_I.nbuf]:
                 _q_pop(I)
-            return 0
+            return
         _init_vertical(F, I, z, time_us, now_us)  # no fix in time: barometer only
-        return 0
+        return
     _q_push(F, I, time_us, z)
     _fuse_baro_until(F, I, now_us - I[_I.baro_delay_us], now_us)
-    return 0
 
 
 _PREDICT_COMPILED, _PREDICT_PURE = jit.kernel(_predict)
@@ -641,7 +659,8 @@ class NavFilter:
     """
 
     __slots__ = ("config", "_F", "_I", "_frame", "_home_alt", "_wander_var", "_predict_k",
-                 "_update_gps_k", "_update_baro_k")  # fmt: skip
+                 "_update_gps_k", "_update_baro_k", "_x", "_initialized", "_v_init", "_fused_us",
+                 "gps_outcome")  # fmt: skip
 
     def __init__(self, config: NavConfig | None = None, home_lla=None) -> None:
         """`home_lla`: (lat_deg, lon_deg, alt_m) of the local NED origin, needed by `update_gps`;
@@ -675,6 +694,12 @@ class NavFilter:
         wh, wv = cfg.gps_pos_wander_sigma_h_m**2, cfg.gps_pos_wander_sigma_v_m**2
         self._wander_var = (wh, wh, wv)
         self._F, self._I = _new_buffers(cfg, compiled)
+        # Read-outs kept in Python between kernel calls: the state (p, v, b) as read after the
+        # last call (None: read it again), the flags only the updates change.
+        self._x = None
+        self._initialized = self._v_init = False
+        self._fused_us = None
+        self.gps_outcome = None  # GPS_* outcome of the last update_gps* call (None before one)
 
     # -- hot path ----------------------------------------------------------------------------
     def predict(self, accel_frd_m_s2, R_IB, dt_s: float) -> None:
@@ -684,6 +709,7 @@ class NavFilter:
         fx, fy, fz = accel_frd_m_s2
         if self._predict_k(self._F, self._I, fx, fy, fz, R_IB, dt_s):
             self._bad_predict(accel_frd_m_s2, R_IB, dt_s)
+        self._x = None
 
     def _bad_predict(self, accel, R, dt_s) -> None:
         for name, vals in (("accel_frd_m_s2", accel), ("R_IB", R), ("dt_s", (dt_s,))):
@@ -713,19 +739,30 @@ class NavFilter:
         Identity is the integer validity time: a fix whose validity_us is not after the last
         one examined (a duplicated or reordered datagram) is skipped (`stats.stale`)."""
         z = _check_fix(pos_ned_m, vel_ned_m_s, validity_us, now_us)
-        r = self._update_gps_k(self._F, self._I, z, validity_us, now_us)
+        self.gps_outcome = r = self._update_gps_k(self._F, self._I, z, validity_us, now_us)
+        self._updated()
         return r == _FUSED or r >= _INITIALISED
 
+    def _updated(self) -> None:
+        """After an update: the state and flags read again."""
+        I = self._I
+        self._x = None
+        self._initialized, self._v_init = bool(I[_I.initialized]), bool(I[_I.v_init])
+        self._fused_us = int(I[_I.gps_fused_now_us]) if I[_I.has_gps_fused] else None
+
     # -- barometer ---------------------------------------------------------------------------
-    def update_baro(self, pressure_alt_m: float, time_us: int, now_us: int) -> None:
+    def update_baro(self, pressure_alt_m: float, time_us: int, now_us: int) -> int:
         """Take a barometer reading: ISA pressure altitude (m above mean sea level) at time_us,
         handed over at now_us. It is fused `baro_delay_s` later (or before a later GPS fix), in
-        time order with the fixes; readings wait in a queue till then."""
+        time order with the fixes; readings wait in a queue till then. Returns the BARO_* bits
+        of what the readings fused in this call did (0: none fused, rejected or re-estimated)."""
         z = self._home_alt - float(pressure_alt_m)  # "down" about home, plus the offset c
         if not math.isfinite(z):
             raise ValueError(f"NavFilter.update_baro: pressure_alt_m = {pressure_alt_m!r}")
         _check_times("update_baro", time_us, now_us)
-        self._update_baro_k(self._F, self._I, z, time_us, now_us)
+        r = self._update_baro_k(self._F, self._I, z, time_us, now_us)
+        self._updated()
+        return r
 
     def reset_at_next_fix(self) -> None:
         """Re-initialise from the next fix (position, velocity; the bias estimate back to its
@@ -746,18 +783,17 @@ class NavFilter:
     @property
     def initialized(self) -> bool:
         """A GPS fix has initialised the filter (horizontal and vertical)."""
-        return bool(self._I[_I.initialized])
+        return self._initialized
 
     @property
     def vertical_initialized(self) -> bool:
         """The vertical channel runs: from a fix, or from the barometer alone."""
-        return bool(self._I[_I.v_init])
+        return self._v_init
 
     @property
     def gps_fused_us(self) -> int | None:
         """The `now_us` at which the last fix was fused (or (re)initialised the filter)."""
-        I = self._I
-        return int(I[_I.gps_fused_now_us]) if I[_I.has_gps_fused] else None
+        return self._fused_us
 
     @property
     def gps_rejecting(self) -> bool:
@@ -770,32 +806,34 @@ class NavFilter:
         estimated."""
         return float(self._F[_F.c]) if self._I[_I.c_init] else None
 
+    def _state(self) -> tuple:
+        x = self._x
+        if x is None:
+            x = self._x = tuple(jit.read(self._F, _F.x, 9))
+        return x
+
     @property
     def position_ned_m(self) -> tuple[float, float, float]:
-        return tuple(jit.read(self._F, _F.x, 3))
+        return self._state()[0:3]
 
     @property
     def velocity_ned_m_s(self) -> tuple[float, float, float]:
-        return tuple(jit.read(self._F, _F.x + 3, 3))
+        return self._state()[3:6]
 
     @property
     def accel_bias_ned_m_s2(self) -> tuple[float, float, float]:
         """Estimated bias b in NED: true acceleration = R_IB f + g - b."""
-        return tuple(jit.read(self._F, _F.x + 6, 3))
+        return self._state()[6:9]
+
+    @property
+    def last_nis(self) -> float:
+        """Largest per-axis NIS of the last fix examined (as `stats.last_nis`)."""
+        return float(self._F[_F.last_nis])
 
     @property
     def time_s(self) -> float:
         """Filter time: the sum of the predict steps, s."""
         return float(self._F[_F.t])
-
-    @property
-    def counts(self) -> tuple[int, int, int, int, int, int]:
-        """(fused, rejected, reinitialised, baro_fused, baro_rejected, baro_reinitialised): the
-        counters the controller's events follow (cheaper than `stats`)."""
-        I = self._I
-        c = (I[_I.fused], I[_I.rejected], I[_I.reinit], I[_I.b_fused], I[_I.b_rejected],
-             I[_I.b_reinit])  # fmt: skip
-        return c if type(I) is list else tuple(int(v) for v in c)
 
     @property
     def stats(self) -> NavStats:

@@ -95,7 +95,8 @@ def replay(scenario, rec: dict, components: bool) -> tuple[np.ndarray, dict]:
     ctrl = build_controller(scenario, {"shadow_estimator": False})
     acc = dict.fromkeys(COMPONENTS, 0)
     if components:
-        _timed_subclass(ctrl.nav, {"predict": "navigation", "update_gps": "navigation"}, acc)
+        nav = dict.fromkeys(("predict", "update_baro", "update_gps"), "navigation")
+        _timed_subclass(ctrl.nav, nav, acc)
         _timed_subclass(ctrl.estimator, {"update": "estimation", "update_fast": "estimation"}, acc)
         _timed_subclass(ctrl.position, {"step": "position"}, acc)
         _timed_subclass(ctrl.attitude, {"step": "attitude"}, acc)
