@@ -103,7 +103,7 @@ def run(
             rec_p.append(plant_row(plant, t_s, u, sensors))
             rec_c.append(controller_row(ctrl, t_s))
     else:
-        rec_m = MetricsRecorder()
+        rec_m = MetricsRecorder(plant.n_rotors)
         recorders = ()
 
         def record(t_s, u):

@@ -56,7 +56,7 @@ def warm_up_plant(scenario, duration_s: float = 0.3) -> float:
         return 0.0
     t0 = time.perf_counter()
     plant, sensors = build_plant(scenario)
-    u = [plant.vehicle.u_bar_hover] * 6
+    u = plant.vehicle.u_bar_hover_rotors.tolist()
     dt_us = 3000
     for k in range(int(round(duration_s / (dt_us * 1e-6)))):
         sensors.sample(plant, k * dt_us)

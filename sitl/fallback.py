@@ -17,8 +17,8 @@ ATTITUDE, GLOBAL_POSITION_INT contents).
   cancels a constant moment such as a weak rotor's);
 - mixer: the pseudo-inverse of B_nu_omega diag(lam) (eqs. (5), (14)) for the rotor
   effectiveness it is given at take-over (the plant passes the companion's last reported
-  lam_hat; nominal if none), yaw given up when a rotor is under `YAW_GIVE_UP_LAM`; u_bar by
-  eq. (15), clipped;
+  lam_hat; nominal if none), for the vehicle's N rotors, yaw given up when a rotor is under
+  `YAW_GIVE_UP_LAM`; u_bar by eq. (15) with each rotor's own speed limits, clipped;
 - land detector (as PX4's: low vertical speed held `land_detect_s` after the descent was seen):
   then `landed` is True and the motors are cut (u_bar = 0).
 
@@ -34,7 +34,7 @@ import math
 import numpy as np
 
 from hexftc.model.rotation import euler_to_rot
-from hexftc.model.vehicle import G_M_S2, N_ROTORS, Vehicle
+from hexftc.model.vehicle import G_M_S2, Vehicle
 from hexftc.scenario.config import FailsafeConfig
 
 # Gains, s^-1 (the companion's defaults where it has one) and limits.
@@ -60,16 +60,17 @@ YAW_GIVE_UP_LAM = 0.5  # a rotor under this effectiveness: no yaw control (level
 class FallbackController:
     """Level, land, disarm. `observe(imu, att, gps)` every sample (also while the companion
     flies, so the estimate is warm); `engage()` when taking over; `command(imu, att)` -> u_bar
-    (6 floats in [0, 1]). Deterministic, no I/O, plain floats."""
+    (N floats in [0, 1], N = vehicle.n_rotors). Deterministic, no I/O, plain floats."""
 
     def __init__(self, vehicle: Vehicle, config: FailsafeConfig | None = None) -> None:
         self.cfg = config or FailsafeConfig()
         v = vehicle
         self._B = np.asarray(v.B_nu_omega, dtype=float)
-        self.lam = (1.0,) * N_ROTORS
+        self.n_rotors = v.n_rotors
+        self.lam = (1.0,) * self.n_rotors
         self.set_effectiveness(self.lam)
-        self._u_min = float(v.u_min[0])
-        self._u_span = float(v.u_max[0] - v.u_min[0])
+        self._u_min = tuple(float(x) for x in v.u_min)
+        self._inv_span = tuple(float(1.0 / x) for x in v.u_max - v.u_min)
         J = np.asarray(v.J, dtype=float)
         self._J = (float(J[0, 0]), float(J[1, 1]), float(J[2, 2]))
         self._mass = float(v.mass_kg)
@@ -93,14 +94,15 @@ class FallbackController:
         the paper's controller does after a total failure. Non-finite or out-of-range values
         count as 1 (nominal)."""
         lam = tuple(min(1.0, max(0.0, float(x))) if math.isfinite(float(x)) else 1.0 for x in lam)
-        if len(lam) != N_ROTORS:
-            raise ValueError(f"lam = {lam!r}: need {N_ROTORS} values")
+        n = self.n_rotors
+        if len(lam) != n:
+            raise ValueError(f"lam = {lam!r}: need {n} values")
         BL = self._B * np.asarray(lam)  # eq. (14): nu = B Lambda u
         if min(lam) < YAW_GIVE_UP_LAM:
-            P = np.zeros((N_ROTORS, 4))
+            P = np.zeros((n, 4))
             P[:, :3] = np.linalg.pinv(BL[:3])  # thrust, roll, pitch only
         else:
-            P = np.linalg.pinv(BL)  # (6, 4): nu -> u
+            P = np.linalg.pinv(BL)  # (N, 4): nu -> u
         self.lam = lam
         self._mix = tuple(tuple(float(x) for x in row) for row in P)
 
@@ -155,7 +157,7 @@ class FallbackController:
     def command(self, imu, att, dt_s: float) -> tuple[float, ...]:
         """u_bar for the next dt_s (the sample period) while engaged; zeros once landed."""
         if self.landed:
-            return (0.0,) * N_ROTORS
+            return (0.0,) * self.n_rotors
         cfg = self.cfg
         self.engaged_s += dt_s
         w = imu.gyro_frd_rad_s
@@ -173,7 +175,7 @@ class FallbackController:
             self._slow_s = 0.0
         if self._slow_s >= cfg.land_detect_s:
             self.landed = True
-            return (0.0,) * N_ROTORS
+            return (0.0,) * self.n_rotors
         # vertical speed loop (NED: down positive)
         err = cfg.land_speed_m_s - vd
         e_i = min(I_WINDOW_M_S, max(-I_WINDOW_M_S, err))  # clipped: slow on transients
@@ -207,7 +209,7 @@ class FallbackController:
         nu = (thrust, J[0] * alpha[0], J[1] * alpha[1], J[2] * alpha[2])
         # mixer: u = pinv(B) nu (squared speeds), then eq. (15) inverted and clipped
         out = []
-        for row in self._mix:
+        for row, lo, inv_span in zip(self._mix, self._u_min, self._inv_span, strict=True):
             u = row[0] * nu[0] + row[1] * nu[1] + row[2] * nu[2] + row[3] * nu[3]
-            out.append(min(1.0, max(0.0, (u - self._u_min) / self._u_span)))
+            out.append(min(1.0, max(0.0, (u - lo) * inv_span)))
         return tuple(out)

@@ -48,8 +48,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from hexftc.model import jit
+from hexftc.model.airframe import MAX_ROTORS
 from hexftc.model.rotation import rot_from_quat
-from hexftc.model.vehicle import G_M_S2, N_ROTORS, Vehicle
+from hexftc.model.vehicle import G_M_S2, Vehicle
 from sitl.wind import _D as _WIND_D
 from sitl.wind import Wind, airspeed_core, dryden_step
 
@@ -99,18 +100,21 @@ def _rigid_constants(veh: Vehicle) -> tuple[float, ...]:
     )
 
 
-def _deriv_core(y, nu, drag, wind, contact, K):
+def _deriv_core(y, nu, drag, G, og, wind, contact, K):
     """The rigid-body right-hand side: (v', q', w') of y = (v NED m/s, q wxyz, w body rad/s).
 
-    nu = (T N, L, M, N N m) propulsion, eqs. (5) and (14); drag = rotor-drag sums (C = sum c_i,
-    Cx = sum c_i r_x,i, Cy = sum c_i r_y,i, Crr = sum c_i |r_i|^2, c_i = k_D lambda_i omega_i,
-    N s/m); wind NED (m/s); contact: on the ground (the reaction cancels a net downward force);
-    K = _rigid_constants(vehicle). Returns the 10 derivatives.
+    nu = (T N, L, M, N N m, Fx, Fy N) propulsion, eqs. (5) and (14) (Fx, Fy: the lateral thrust
+    of tilted rotors); drag = rotor-drag sums of upright rotors in the body plane (C = sum c_i,
+    Cx = sum c_i r_x,i, Cy = sum c_i r_y,i, Crr = sum c_i |r_xy,i|^2, c_i = k_D lambda_i omega_i,
+    N s/m); og >= 0: the general rotor drag (tilted axes, hub heights) instead, its 3x3 sums at
+    G[og:] (`_gdrag_core`), with the lateral thrust; wind NED (m/s); contact: on the ground
+    (the reaction cancels a net downward force); K = _rigid_constants(vehicle). Returns the
+    10 derivatives.
     """
     (inv_m, g, c_fus, d_rot, j00, j01, j02, j10, j11, j12, j20, j21, j22,
      i00, i01, i02, i10, i11, i12, i20, i21, i22) = K  # fmt: skip
     vx, vy, vz, qw, qx, qy, qz, wx, wy, wz = y
-    T, L, M, N = nu
+    T, L, M, N = nu[0], nu[1], nu[2], nu[3]
     C, Cx, Cy, Crr = drag
     wn, we, wd = wind
     r00, r01, r02, r10, r11, r12, r20, r21, r22 = rot_from_quat(qw, qx, qy, qz)  # R_IB
@@ -124,6 +128,20 @@ def _deriv_core(y, nu, drag, wind, contact, K):
     fx = (f - C) * bx + wz * Cy
     fy = (f - C) * by - wz * Cx
     fz = f * bz - T  # thrust along -z_B, eq. (1) with t = -T z_B
+    gx = gy = gz = 0.0
+    if og >= 0:  # F_rd = -A v_air + Bm w, M_rd = -Cm v_air + Dm w (sums of _gdrag_core)
+        fx += nu[4] - (G[og] * bx + G[og + 1] * by + G[og + 2] * bz) + (
+            G[og + 9] * wx + G[og + 10] * wy + G[og + 11] * wz)  # fmt: skip
+        fy += nu[5] - (G[og + 3] * bx + G[og + 4] * by + G[og + 5] * bz) + (
+            G[og + 12] * wx + G[og + 13] * wy + G[og + 14] * wz)  # fmt: skip
+        fz += (G[og + 15] * wx + G[og + 16] * wy + G[og + 17] * wz) - (
+            G[og + 6] * bx + G[og + 7] * by + G[og + 8] * bz)  # fmt: skip
+        gx = (G[og + 27] * wx + G[og + 28] * wy + G[og + 29] * wz) - (
+            G[og + 18] * bx + G[og + 19] * by + G[og + 20] * bz)  # fmt: skip
+        gy = (G[og + 30] * wx + G[og + 31] * wy + G[og + 32] * wz) - (
+            G[og + 21] * bx + G[og + 22] * by + G[og + 23] * bz)  # fmt: skip
+        gz = (G[og + 33] * wx + G[og + 34] * wy + G[og + 35] * wz) - (
+            G[og + 24] * bx + G[og + 25] * by + G[og + 26] * bz)  # fmt: skip
     # eq. (1): m v' = R F + m g
     ax = (r00 * fx + r01 * fy + r02 * fz) * inv_m
     ay = (r10 * fx + r11 * fy + r12 * fz) * inv_m
@@ -136,6 +154,10 @@ def _deriv_core(y, nu, drag, wind, contact, K):
     mx = L - d_rot * wx - (wy * hz - wz * hy)
     my = M - d_rot * wy - (wz * hx - wx * hz)
     mz = N + bx * Cy - by * Cx - wz * Crr - d_rot * wz - (wx * hy - wy * hx)
+    if og >= 0:
+        mx += gx
+        my += gy
+        mz += gz
     return (
         ax,
         ay,
@@ -158,21 +180,22 @@ def _stage(y, a, k):
     )  # fmt: skip
 
 
-def _rk4_core(s, h, nu0, nu_m, nu1, drag0, drag_m, drag1, wind, contact, K):
+def _rk4_core(s, h, nu0, nu_m, nu1, drag0, drag_m, drag1, G, og0, og_m, og1, wind, contact, K):
     """One classical RK4 step of h (s): eq. (2) and _deriv_core at the stage times 0, h/2, h/2, h.
 
-    s: the 13-state (p, v, q, w); nu*, drag*: propulsion and rotor-drag sums at the stage times
-    0, h/2, h. Returns the new 13-state, quaternion not yet renormalised.
+    s: the 13-state (p, v, q, w); nu*, drag* (and the general drag sums at G[og*:]):
+    propulsion and rotor-drag sums at the stage times 0, h/2, h. Returns the new 13-state,
+    quaternion not yet renormalised.
     """
     y1 = (s[3], s[4], s[5], s[6], s[7], s[8], s[9], s[10], s[11], s[12])
     hh = 0.5 * h
-    k1 = _deriv_core(y1, nu0, drag0, wind, contact, K)
+    k1 = _deriv_core(y1, nu0, drag0, G, og0, wind, contact, K)
     y2 = _stage(y1, hh, k1)
-    k2 = _deriv_core(y2, nu_m, drag_m, wind, contact, K)
+    k2 = _deriv_core(y2, nu_m, drag_m, G, og_m, wind, contact, K)
     y3 = _stage(y1, hh, k2)
-    k3 = _deriv_core(y3, nu_m, drag_m, wind, contact, K)
+    k3 = _deriv_core(y3, nu_m, drag_m, G, og_m, wind, contact, K)
     y4 = _stage(y1, h, k3)
-    k4 = _deriv_core(y4, nu1, drag1, wind, contact, K)
+    k4 = _deriv_core(y4, nu1, drag1, G, og1, wind, contact, K)
     h6 = h / 6.0
     return (
         s[0] + h6 * (y1[0] + 2.0 * (y2[0] + y3[0]) + y4[0]),  # eq. (2): x' = v
@@ -191,65 +214,86 @@ def _rk4_core(s, h, nu0, nu_m, nu1, drag0, drag_m, drag1, wind, contact, K):
     )
 
 
-def _sums_core(lam, u, B):
-    """(T, L, M, N) = B_nu_omega Lambda u, eqs. (5) and (14), unrolled over the six rotors.
-
-    lam (6), u (6 squared speeds, (rad/s)^2), B = B_nu_omega row-major (24). Same operation
-    order as a loop accumulating from 0.0 (so bit-identical to it).
-    """
-    (t0, t1, t2, t3, t4, t5, l0, l1, l2, l3, l4, l5,
-     m0, m1, m2, m3, m4, m5, n0, n1, n2, n3, n4, n5) = B  # fmt: skip
-    a0, a1, a2, a3, a4, a5 = lam
-    u0, u1, u2, u3, u4, u5 = u
-    lu0, lu1, lu2, lu3, lu4, lu5 = a0 * u0, a1 * u1, a2 * u2, a3 * u3, a4 * u4, a5 * u5
-    return (
-        t0 * lu0 + t1 * lu1 + t2 * lu2 + t3 * lu3 + t4 * lu4 + t5 * lu5,
-        l0 * lu0 + l1 * lu1 + l2 * lu2 + l3 * lu3 + l4 * lu4 + l5 * lu5,
-        m0 * lu0 + m1 * lu1 + m2 * lu2 + m3 * lu3 + m4 * lu4 + m5 * lu5,
-        n0 * lu0 + n1 * lu1 + n2 * lu2 + n3 * lu3 + n4 * lu4 + n5 * lu5,
-    )
-
-
-def _rotor_geometry(veh: Vehicle) -> tuple[float, ...]:
-    """R for _drag_core: rotor x (6, m), y (6, m), x^2 + y^2 (6, m^2), FRD."""
-    rp = veh.rotor_position_frd_m
-    return (
-        *rp[:, 0].tolist(),
-        *rp[:, 1].tolist(),
-        *(float(r[0] ** 2 + r[1] ** 2) for r in rp),
-    )
+def _sums_core(P, U, ou, g):
+    """(T, L, M, N, Fx, Fy) = B Lambda u, eqs. (5) and (14), u = U[ou : ou + n] (squared speeds,
+    (rad/s)^2), over the rotors of motor group g (all rotors if g < 0). Left to right from the
+    first rotor's term (the order of the unrolled six-rotor sums before, bit for bit)."""
+    n, oB, ol, og = int(P[_P.n]), _P.B, _P.lam, _P.grp
+    T = L = M = N = X = Y = 0.0
+    first = True
+    for i in range(n):
+        if g >= 0 and P[og + i] != g:
+            continue
+        a = P[ol + i] * U[ou + i]
+        if first:
+            T, L, M = P[oB + i] * a, P[oB + _NR + i] * a, P[oB + 2 * _NR + i] * a
+            N, X, Y = P[oB + 3 * _NR + i] * a, P[oB + 4 * _NR + i] * a, P[oB + 5 * _NR + i] * a
+            first = False
+        else:
+            T += P[oB + i] * a
+            L += P[oB + _NR + i] * a
+            M += P[oB + 2 * _NR + i] * a
+            N += P[oB + 3 * _NR + i] * a
+            X += P[oB + 4 * _NR + i] * a
+            Y += P[oB + 5 * _NR + i] * a
+    return (T, L, M, N, X, Y)
 
 
-def _drag_core(kl, uc, du, e, R):
-    """Rotor-drag sums (C, Cx, Cy, Crr) at squared speeds u = uc + du e, unrolled.
+def _rotor_geometry(veh: Vehicle) -> list:
+    """R for _drag_core, stride _NR: rotor x (m), y (m), x^2 + y^2 (m^2), FRD."""
+    n, rp = veh.n_rotors, veh.rotor_position_frd_m
+    R = [0.0] * (3 * _NR)
+    R[0:n] = rp[:, 0].tolist()
+    R[_NR : _NR + n] = rp[:, 1].tolist()
+    R[2 * _NR : 2 * _NR + n] = [float(r[0] ** 2 + r[1] ** 2) for r in rp]
+    return R
 
-    kl (6: k_D lambda_i, N s/m), uc, du (6 each, (rad/s)^2), e (decay factor), R from
-    _rotor_geometry. c_i = k_D lambda_i sqrt(max(u_i, 0)); C = sum c_i, Cx = sum c_i r_x,i,
-    Cy = sum c_i r_y,i, Crr = sum c_i |r_xy,i|^2 (same order as a loop from 0.0).
-    """
-    (x0, x1, x2, x3, x4, x5, y0, y1, y2, y3, y4, y5,
-     r0, r1, r2, r3, r4, r5) = R  # fmt: skip
-    k0, k1, k2, k3, k4, k5 = kl
-    a0, a1, a2, a3, a4, a5 = uc
-    b0, b1, b2, b3, b4, b5 = du
-    u = a0 + b0 * e
-    c0 = k0 * math.sqrt(u if u > 0.0 else 0.0)
-    u = a1 + b1 * e
-    c1 = k1 * math.sqrt(u if u > 0.0 else 0.0)
-    u = a2 + b2 * e
-    c2 = k2 * math.sqrt(u if u > 0.0 else 0.0)
-    u = a3 + b3 * e
-    c3 = k3 * math.sqrt(u if u > 0.0 else 0.0)
-    u = a4 + b4 * e
-    c4 = k4 * math.sqrt(u if u > 0.0 else 0.0)
-    u = a5 + b5 * e
-    c5 = k5 * math.sqrt(u if u > 0.0 else 0.0)
-    return (
-        c0 + c1 + c2 + c3 + c4 + c5,
-        c0 * x0 + c1 * x1 + c2 * x2 + c3 * x3 + c4 * x4 + c5 * x5,
-        c0 * y0 + c1 * y1 + c2 * y2 + c3 * y3 + c4 * y4 + c5 * y5,
-        c0 * r0 + c1 * r1 + c2 * r2 + c3 * r3 + c4 * r4 + c5 * r5,
-    )
+
+def _drag_matrices(veh: Vehicle) -> list:
+    """Per rotor (stride 36) the general rotor drag's matrices, row-major 3x3: P = I - a a'
+    (the rotor plane of thrust axis a), P [r]x, [r]x P, [r]x P [r]x (r the hub, [r]x w = r x w):
+    the hub's air velocity is v_air + w x r = v_air - [r]x w, so rotor i adds
+    F = -c_i P (v_air - [r]x w) and M = [r]x F (`_deriv_core` with og >= 0)."""
+    out = []
+    for r, a in zip(veh.rotor_position_frd_m, veh.rotor_axis_frd, strict=True):
+        Pm = np.eye(3) - np.outer(a, a)
+        S = np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]])
+        for m in (Pm, Pm @ S, S @ Pm, S @ Pm @ S):
+            out += m.ravel().tolist()
+    return out
+
+
+def _drag_core(P, W, ou, odu, oe):
+    """Upright rotors' drag sums (C, Cx, Cy, Crr) at squared speeds u_i = W[ou+i] +
+    W[odu+i] e_g (e_g = W[oe+g], g the rotor's motor group), P from _rotor_geometry:
+    c_i = k_D lambda_i sqrt(max(u_i, 0)); C = sum c_i, Cx = sum c_i r_x,i, Cy = sum c_i r_y,i,
+    Crr = sum c_i |r_xy,i|^2 (left to right from the first rotor's)."""
+    n, okl, oR, og = int(P[_P.n]), _P.kl, _P.R, _P.grp
+    u = W[ou] + W[odu] * W[oe + int(P[og])]
+    c = P[okl] * math.sqrt(u if u > 0.0 else 0.0)
+    C, Cx, Cy, Crr = c, c * P[oR], c * P[oR + _NR], c * P[oR + 2 * _NR]
+    for i in range(1, n):
+        u = W[ou + i] + W[odu + i] * W[oe + int(P[og + i])]
+        c = P[okl + i] * math.sqrt(u if u > 0.0 else 0.0)
+        C += c
+        Cx += c * P[oR + i]
+        Cy += c * P[oR + _NR + i]
+        Crr += c * P[oR + 2 * _NR + i]
+    return (C, Cx, Cy, Crr)
+
+
+def _gdrag_core(P, W, ou, odu, oe, o_out):
+    """The general rotor drag's sums into W[o_out : o_out + 36]: sum_i c_i D_i (the four 3x3
+    matrices of _drag_matrices), c_i as in _drag_core."""
+    n, okl, oD, og = int(P[_P.n]), _P.kl, _P.D, _P.grp
+    for k in range(36):
+        W[o_out + k] = 0.0
+    for i in range(n):
+        u = W[ou + i] + W[odu + i] * W[oe + int(P[og + i])]
+        c = P[okl + i] * math.sqrt(u if u > 0.0 else 0.0)
+        d = oD + 36 * i
+        for k in range(36):
+            W[o_out + k] += c * P[d + k]
 
 
 def _specific_force_core(qw, qx, qy, qz, ax, ay, az):
@@ -268,17 +312,25 @@ def _cos_tilt(qx, qy):
 
 
 # -- the substep loop: one kernel on two flat buffers ---------------------------------------------
+# Per-rotor fields have room for MAX_ROTORS (stride _NR); P.n says how many are used, so one
+# compiled kernel flies every airframe (the layouts are module constants numba folds).
+_NR = MAX_ROTORS
 # Parameters: the vehicle's, fixed at construction but for lam / kl (set_effectiveness).
 _P = jit.layout(
     "PlantParams",
     K=22,  # _rigid_constants
-    B=24,  # B_nu_omega, row-major
-    R=18,  # _rotor_geometry
-    u_min=6,  # (rad/s)^2
-    u_span=6,  # u_max - u_min, (rad/s)^2
+    n=1,  # rotors
+    groups=1,  # motor groups: rotors sharing one time constant T_act (the Firefly: 1)
+    general=1,  # 1.0: tilted axes or hub heights: lateral thrust and the general rotor drag
+    B=6 * _NR,  # rows T, L, M, N (B_nu_omega) and Fx, Fy per squared speed; row r at B + _NR r
+    R=3 * _NR,  # _rotor_geometry
+    D=36 * _NR,  # _drag_matrices
+    grp=_NR,  # each rotor's motor group (0..groups - 1)
+    u_min=_NR,  # (rad/s)^2
+    u_span=_NR,  # u_max - u_min, (rad/s)^2
     k_D=1,  # N s/m
-    lam=6,  # effectiveness eq. (14)
-    kl=6,  # k_D lambda_i, N s/m
+    lam=_NR,  # effectiveness eq. (14)
+    kl=_NR,  # k_D lambda_i, N s/m
     z_ground=1,  # ground_z_m (NED, m)
     turbulent=1,  # 1.0: the Dryden wind is sampled before each substep (sitl.wind.dryden_step)
     eager=1,  # 1.0: the outputs at the step's end in the kernel call (else when first read)
@@ -289,56 +341,85 @@ _W = jit.layout(
     "PlantWork",
     s=13,  # p NED (m), v NED (m/s), q wxyz body -> NED, w body FRD (rad/s)
     t=1,  # t_s (s)
-    u=6,  # squared rotor speeds at t_s, (rad/s)^2
+    u=_NR,  # squared rotor speeds at t_s, (rad/s)^2
     deriv=10,  # outputs at the current state: _deriv_core (v', q', w')
     sf=3,  # specific force FRD (m/s^2)
-    rotor=6,  # rotor speeds sqrt(u) (rad/s)
+    rotor=_NR,  # rotor speeds sqrt(u) (rad/s)
     nu=4,  # nu_true (T N, L, M, N N m)
-    wind=3,  # wind NED of the (last) substep (m/s); rotor .. wind: trace_tuple's tail
-    h=1,  # substep (s), and the motor decay over h/2 and h (set by the shell, Plant._motor_decay)
-    e_half=1,
-    e_full=1,
-    u_cmd=6,  # eq. (15), held over the step, (rad/s)^2
-    du=6,  # u - u_cmd at the step's start: u(tau) = u_cmd + du exp(-tau / T_act)
-    nu_cmd=4,  # B_nu_omega Lambda u_cmd
-    nu_du=4,  # B_nu_omega Lambda du
-    e=1,  # exp(-tau / T_act) at t_s
-    drag=4,  # rotor-drag sums at t_s
+    wind=3,  # wind NED of the (last) substep (m/s)
+    h=1,  # substep (s); per motor group the decay over h/2 and h (the shell: Plant._motor_decay)
+    e_half=_NR,
+    e_full=_NR,
+    u_cmd=_NR,  # eq. (15), held over the step, (rad/s)^2
+    du=_NR,  # u - u_cmd at the step's start: u(tau) = u_cmd + du exp(-tau / T_act)
+    nu_cmd=6,  # B Lambda u_cmd (T, L, M, N, Fx, Fy)
+    nu_du=6 * _NR,  # per motor group g (at 6 g): B Lambda du over its rotors
+    e=_NR,  # per motor group: exp(-tau / T_act) at t_s
+    e_mid=_NR,  # ... at the substep's h/2 and h
+    e_end=_NR,
+    zero=_NR,  # zeros (no lag, for the outputs)
+    drag=4,  # upright rotor-drag sums at t_s
+    gd0=36,  # general rotor-drag sums at t_s, h/2, h, and of the outputs
+    gd_mid=36,
+    gd_end=36,
+    gd_out=36,
     pending=1,  # 1.0: the kernel left a substep to the shell (Plant._finish_substep):
-    s_new=13,  # its end state, e and drag sums
-    e_new=1,
+    s_new=13,  # its end state, e (per group) and drag sums (the general ones in gd_end)
+    e_new=_NR,
     drag_new=4,
 )
 _N_PUBLIC = _W.wind + 3
 # what the accessors read
 _T, _STATE, _SF = _W.t, slice(_W.s, _W.s + 13), slice(_W.sf, _W.sf + 3)
-_OMEGA_DOT, _TRACE_TAIL = slice(_W.deriv + 7, _W.deriv + 10), slice(_W.rotor, _W.wind + 3)
+_OMEGA_DOT, _NU_WIND = slice(_W.deriv + 7, _W.deriv + 10), slice(_W.nu, _W.wind + 3)
 _ZERO4 = (0.0, 0.0, 0.0, 0.0)
 _F64 = np.dtype(np.float64)
-_ZERO6 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 # The kernels read constants through slices (a view under numba, a copy under CPython) and never
 # write through one; they write by slice assignment from tuples (a copy into W in both).
 
 
+def _nu_at(W, oe, ng):
+    """(T, L, M, N, Fx, Fy) at the stage whose motor decays are W[oe : oe + ng]:
+    B Lambda u_cmd + sum_g (B Lambda du)_g e_g, eqs. (5), (14)."""
+    o = _W.nu_cmd
+    T, L, M, N, X, Y = W[o], W[o + 1], W[o + 2], W[o + 3], W[o + 4], W[o + 5]
+    for g in range(ng):
+        e, d = W[oe + g], _W.nu_du + 6 * g
+        T = T + W[d] * e
+        L = L + W[d + 1] * e
+        M = M + W[d + 2] * e
+        N = N + W[d + 3] * e
+        X = X + W[d + 4] * e
+        Y = Y + W[d + 5] * e
+    return (T, L, M, N, X, Y)
+
+
 def _shape_command(W, P, ub):
     """u_cmd = u_min + (u_max - u_min) clip(u_bar, 0, 1) (eq. (15)), held over the step; the lag's
-    du = u - u_cmd; their B-sums eqs. (5), (14); the rotor-drag sums at the step's start."""
+    du = u - u_cmd; their B-sums eqs. (5), (14) (du's per motor group); the rotor-drag sums at
+    the step's start."""
     o_min, o_span, o_cmd, o_du, o_u = _P.u_min, _P.u_span, _W.u_cmd, _W.du, _W.u
-    for i in range(6):
+    n, ng = int(P[_P.n]), int(P[_P.groups])
+    for i in range(n):
         x = ub[i]
         c = P[o_min + i] + P[o_span + i] * (0.0 if x < 0.0 else 1.0 if x > 1.0 else x)
         W[o_cmd + i] = c
         W[o_du + i] = W[o_u + i] - c
-    lam, B = P[_P.lam : _P.lam + 6], P[_P.B : _P.B + 24]
-    uc, du = W[o_cmd : o_cmd + 6], W[o_du : o_du + 6]
-    nc = _sums_core(lam, uc, B)
-    nd = _sums_core(lam, du, B)
-    drag = _ZERO4 if P[_P.k_D] == 0.0 else _drag_core(P[_P.kl : _P.kl + 6], uc, du, 1.0,
-                                                      P[_P.R : _P.R + 18])  # fmt: skip
-    W[_W.nu_cmd : _W.nu_cmd + 4] = nc
-    W[_W.nu_du : _W.nu_du + 4] = nd
+    W[_W.nu_cmd : _W.nu_cmd + 6] = _sums_core(P, W, o_cmd, -1)
+    for g in range(ng):
+        o = _W.nu_du + 6 * g
+        W[o : o + 6] = _sums_core(P, W, o_du, g)
+        W[_W.e + g] = 1.0
+    if P[_P.k_D] == 0.0:
+        drag = _ZERO4
+        for k in range(36):
+            W[_W.gd0 + k] = 0.0
+    elif P[_P.general] != 0.0:
+        drag = _ZERO4
+        _gdrag_core(P, W, o_cmd, o_du, _W.e, _W.gd0)
+    else:
+        drag = _drag_core(P, W, o_cmd, o_du, _W.e)
     W[_W.drag : _W.drag + 4] = drag
-    W[_W.e] = 1.0
 
 
 def _substeps(W, P, D, N, m, contact, tilted):
@@ -346,55 +427,58 @@ def _substeps(W, P, D, N, m, contact, tilted):
 
     contact: on the ground; tilted: R_33 < 0 now. Stops before committing a substep that ends at
     or below the ground, starts in contact, or changes the tilt state: that one is left in
-    s_new, e_new, drag_new (pending = 1) for the shell, which commits it. With turbulence, the
-    wind over each substep is drawn first (D, N: sitl.wind's buffers), from the substep's start
-    state and the wind of the one before; without, the wind in W stays as it is.
+    s_new, e_new, drag_new (and gd_end) with pending = 1 for the shell, which commits it. With
+    turbulence, the wind over each substep is drawn first (D, N: sitl.wind's buffers), from the
+    substep's start state and the wind of the one before; without, the wind in W stays as it is.
     """
-    K, R = P[_P.K : _P.K + 22], P[_P.R : _P.R + 18]
-    kl, z_ground = P[_P.kl : _P.kl + 6], P[_P.z_ground]
-    h, e_half, e_full = W[_W.h], W[_W.e_half], W[_W.e_full]
+    K = P[_P.K : _P.K + 22]
+    z_ground, h = P[_P.z_ground], W[_W.h]
+    n, ng, general = int(P[_P.n]), int(P[_P.groups]), P[_P.general] != 0.0
     o_s, o_dr = _W.s, _W.drag
     o = o_s
     s = (W[o], W[o + 1], W[o + 2], W[o + 3], W[o + 4], W[o + 5], W[o + 6],
          W[o + 7], W[o + 8], W[o + 9], W[o + 10], W[o + 11], W[o + 12])  # fmt: skip
-    o = _W.u_cmd
-    uc = (W[o], W[o + 1], W[o + 2], W[o + 3], W[o + 4], W[o + 5])
-    o = _W.du
-    du = (W[o], W[o + 1], W[o + 2], W[o + 3], W[o + 4], W[o + 5])
-    o = _W.nu_cmd
-    Tc, Lc, Mc, Nc = W[o], W[o + 1], W[o + 2], W[o + 3]
-    o = _W.nu_du
-    dT, dL, dM, dN = W[o], W[o + 1], W[o + 2], W[o + 3]
     drag0 = (W[o_dr], W[o_dr + 1], W[o_dr + 2], W[o_dr + 3])
     o = _W.wind
     wind = (W[o], W[o + 1], W[o + 2])
-    t, e0 = W[_W.t], W[_W.e]
+    t = W[_W.t]
     turbulent = P[_P.turbulent] != 0.0
-    settled = P[_P.k_D] == 0.0 or (  # drag sums constant over the step
-        du[0] == 0.0 and du[1] == 0.0 and du[2] == 0.0
-        and du[3] == 0.0 and du[4] == 0.0 and du[5] == 0.0
-    )  # fmt: skip
+    settled = P[_P.k_D] == 0.0  # drag sums constant over the step
+    if not settled:
+        settled = True
+        for i in range(n):
+            if W[_W.du + i] != 0.0:
+                settled = False
+    og0 = _W.gd0 if general else -1
+    og_m, og1 = og0, og0
+    if general and not settled:
+        og_m, og1 = _W.gd_mid, _W.gd_end
     W[_W.pending] = 0.0
     k = 0
     while k < m:
         if turbulent:  # airspeed against the last wind; altitude above the ground
             va = airspeed_core(D, s[3], s[4], s[5])
             wind = dryden_step(D, N, h, va, z_ground - s[2])
-        em, e1 = e0 * e_half, e0 * e_full
+        for g in range(ng):
+            e0 = W[_W.e + g]
+            W[_W.e_mid + g] = e0 * W[_W.e_half + g]
+            W[_W.e_end + g] = e0 * W[_W.e_full + g]
         if settled:
             drag_m = drag1 = drag0
+        elif general:  # sqrt(u) at h/2 by averaging the ends: O(h^2), see the module docstring
+            drag_m = drag1 = drag0
+            _gdrag_core(P, W, _W.u_cmd, _W.du, _W.e_end, _W.gd_end)
+            for j in range(36):
+                W[_W.gd_mid + j] = 0.5 * (W[_W.gd0 + j] + W[_W.gd_end + j])
         else:  # sqrt(u) at h/2 by averaging the ends: O(h^2), see the module docstring
-            drag1 = _drag_core(kl, uc, du, e1, R)
+            drag1 = _drag_core(P, W, _W.u_cmd, _W.du, _W.e_end)
             drag_m = (
                 0.5 * (drag0[0] + drag1[0]), 0.5 * (drag0[1] + drag1[1]),
                 0.5 * (drag0[2] + drag1[2]), 0.5 * (drag0[3] + drag1[3]),
             )  # fmt: skip
         sn = _rk4_core(
-            s, h,
-            (Tc + dT * e0, Lc + dL * e0, Mc + dM * e0, Nc + dN * e0),  # eq. (5) at 0, h/2, h
-            (Tc + dT * em, Lc + dL * em, Mc + dM * em, Nc + dN * em),
-            (Tc + dT * e1, Lc + dL * e1, Mc + dM * e1, Nc + dN * e1),
-            drag0, drag_m, drag1, wind, contact, K,
+            s, h, _nu_at(W, _W.e, ng), _nu_at(W, _W.e_mid, ng), _nu_at(W, _W.e_end, ng),  # eq. (5)
+            drag0, drag_m, drag1, W, og0, og_m, og1, wind, contact, K,
         )  # fmt: skip
         qw, qx, qy, qz = sn[6], sn[7], sn[8], sn[9]
         qn = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
@@ -403,37 +487,54 @@ def _substeps(W, P, D, N, m, contact, tilted):
         if sn[2] >= z_ground or contact or (_cos_tilt(qx, qy) < 0.0) != tilted:
             W[_W.s_new : _W.s_new + 13] = sn
             W[_W.drag_new : _W.drag_new + 4] = drag1
-            W[_W.e_new] = e1
+            for g in range(ng):
+                W[_W.e_new + g] = W[_W.e_end + g]
+            if general and settled:  # the shell commits gd_end
+                for j in range(36):
+                    W[_W.gd_end + j] = W[_W.gd0 + j]
             W[_W.pending] = 1.0
             break
-        s, t, e0, drag0 = sn, t + h, e1, drag1
+        s, t, drag0 = sn, t + h, drag1
+        for g in range(ng):
+            W[_W.e + g] = W[_W.e_end + g]
+        if general and not settled:
+            for j in range(36):
+                W[_W.gd0 + j] = W[_W.gd_end + j]
         k += 1
     W[o_s : o_s + 13] = s
     W[o_dr : o_dr + 4] = drag0
     W[_W.wind : _W.wind + 3] = wind
     W[_W.t] = t
-    W[_W.e] = e0
     return k
 
 
 def _outputs(W, P, contact):
     """At the current state: derivative, specific force R^T (a - g e_z), rotor speeds, nu_true."""
     K, o, o_u = P[_P.K : _P.K + 22], _W.s, _W.u
-    u = W[o_u : o_u + 6]
-    nu = _sums_core(P[_P.lam : _P.lam + 6], u, P[_P.B : _P.B + 24])
-    drag = _ZERO4 if P[_P.k_D] == 0.0 else _drag_core(P[_P.kl : _P.kl + 6], u, _ZERO6, 0.0,
-                                                      P[_P.R : _P.R + 18])  # fmt: skip
+    n = int(P[_P.n])
+    nu = _sums_core(P, W, o_u, -1)
+    og = -1
+    if P[_P.general] != 0.0:
+        og = _W.gd_out
+        drag = _ZERO4
+        if P[_P.k_D] == 0.0:
+            for k in range(36):
+                W[og + k] = 0.0
+        else:
+            _gdrag_core(P, W, o_u, _W.zero, _W.zero, og)
+    else:
+        drag = _ZERO4 if P[_P.k_D] == 0.0 else _drag_core(P, W, o_u, _W.zero, _W.zero)
     y = (W[o + 3], W[o + 4], W[o + 5], W[o + 6], W[o + 7],
          W[o + 8], W[o + 9], W[o + 10], W[o + 11], W[o + 12])  # fmt: skip
     o = _W.wind
-    d = _deriv_core(y, nu, drag, (W[o], W[o + 1], W[o + 2]), contact, K)
+    d = _deriv_core(y, nu, drag, W, og, (W[o], W[o + 1], W[o + 2]), contact, K)
     f = _specific_force_core(y[3], y[4], y[5], y[6], d[0], d[1], d[2] - K[1])
     W[_W.deriv : _W.deriv + 10] = d
     W[_W.sf : _W.sf + 3] = f
-    W[_W.nu : _W.nu + 4] = nu
+    W[_W.nu : _W.nu + 4] = (nu[0], nu[1], nu[2], nu[3])
     o = _W.rotor
-    for i in range(6):
-        W[o + i] = math.sqrt(u[i])
+    for i in range(n):
+        W[o + i] = math.sqrt(W[o_u + i])
 
 
 def _run(W, P, D, N, n_left, contact, tilted):
@@ -442,18 +543,18 @@ def _run(W, P, D, N, n_left, contact, tilted):
     fewer than asked at an event (pending)."""
     k = _substeps(W, P, D, N, n_left, contact, tilted) if n_left > 0 else 0
     if k == n_left:
-        e, o_u, o_c, o_d = W[_W.e], _W.u, _W.u_cmd, _W.du
-        for i in range(6):
-            W[o_u + i] = W[o_c + i] + W[o_d + i] * e
+        o_u, o_c, o_d, o_e, o_g = _W.u, _W.u_cmd, _W.du, _W.e, _P.grp
+        for i in range(int(P[_P.n])):
+            W[o_u + i] = W[o_c + i] + W[o_d + i] * W[o_e + int(P[o_g + i])]
         if P[_P.eager] != 0.0:
             _outputs(W, P, contact)
     return k
 
 
 def _step(W, P, D, N, ub, n, contact, tilted):
-    """A step()'s first kernel call: -1 if a command of ub (6) is not finite (nothing changed);
-    else eq. (15) from the commands, then `_run` of its n."""
-    for i in range(6):
+    """A step()'s first kernel call: -1 if a command of ub (P.n) is not finite (nothing
+    changed); else eq. (15) from the commands, then `_run` of its n."""
+    for i in range(int(P[_P.n])):
         if ub[i] - ub[i] != 0.0:  # NaN or +-inf
             return -1
     _shape_command(W, P, ub)
@@ -465,8 +566,8 @@ def _step(W, P, D, N, ub, n, contact, tilted):
 _TWINS = jit.twins(
     globals(),
     compiled=("_step", "_run", "_outputs", "_shape_command", "_substeps"),
-    inline=("rot_from_quat", "_deriv_core", "_stage", "_rk4_core",
-            "_sums_core", "_drag_core", "_specific_force_core", "_cos_tilt"),
+    inline=("rot_from_quat", "_deriv_core", "_stage", "_rk4_core", "_sums_core", "_nu_at",
+            "_drag_core", "_gdrag_core", "_specific_force_core", "_cos_tilt"),
 )  # fmt: skip
 _STEP_J, _RUN_J, _OUTPUTS_J = (_TWINS.get(k) for k in ("_step", "_run", "_outputs"))
 _COMPILED = (_STEP_J, _RUN_J, _OUTPUTS_J)  # (step, run, outputs) kernels, as Plant calls them
@@ -474,11 +575,13 @@ _PURE = (_step, _run, _outputs)
 
 
 class Plant:
-    """Hexacopter physics. SI units; NED inertial, FRD body; rotors numbered 1..6 (paper Fig. 1).
+    """Multirotor physics. SI units; NED inertial, FRD body; rotors numbered 1..N in the
+    airframe's order (the Firefly's: paper Fig. 1).
 
     Construction: see the keyword list below; `wind` is None (still air), a `Wind`, or a dict of
-    `Wind` keyword arguments (its seed defaults to this plant's `seed`).
-    `step(u_bar, dt_s)` advances dt_s seconds holding the six normalised commands u_bar eq. (15).
+    `Wind` keyword arguments (its seed defaults to this plant's `seed`). `T_act_s` given: every
+    rotor's motor time constant (else each rotor's own, `Vehicle.rotor_T_act_s`).
+    `step(u_bar, dt_s)` advances dt_s seconds holding the N normalised commands u_bar eq. (15).
     """
 
     def __init__(
@@ -503,10 +606,9 @@ class Plant:
         veh = vehicle if vehicle is not None else Vehicle()
         if not isinstance(veh, Vehicle):
             raise ValueError(f"vehicle = {veh!r} must be a hexftc.model.vehicle.Vehicle")
-        why = veh.flight_limits()
-        if why is not None:
-            raise ValueError(f"vehicle.airframe = {veh.airframe!r}: the plant cannot fly it: {why}")
         self.vehicle = veh
+        self.n_rotors = n = veh.n_rotors
+        self.trace_layout = veh.truth_layout
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
             raise ValueError(f"seed = {seed!r} must be an integer")
         self.seed = int(seed)
@@ -514,6 +616,11 @@ class Plant:
         self.T_act_s = (
             veh.T_act_s if T_act_s is None else _scalar("T_act_s", T_act_s, 0.0, lo_open=True)
         )
+        taus = veh.rotor_T_act_s.tolist() if T_act_s is None else [self.T_act_s] * n
+        self.rotor_T_act_s = tuple(taus)
+        # motor groups: rotors sharing a time constant share the lag's decay (one for the Firefly)
+        self._group_T = tuple(dict.fromkeys(taus))
+        self._group = [self._group_T.index(x) for x in taus]
         self._ground_z_m = _scalar("ground_z_m", ground_z_m)  # read-only: the kernel has it
         self.crash_impact_speed_m_s = _scalar("crash_impact_speed_m_s", crash_impact_speed_m_s, 0)
         self.ground_friction_coeff = _scalar("ground_friction_coeff", ground_friction_coeff, 0.0)
@@ -546,17 +653,21 @@ class Plant:
             q = tuple(c / n for c in q)
         vx, vy, vz = _vec("initial_velocity_ned_m_s", initial_velocity_ned_m_s, 3)
         wx, wy, wz = _vec("initial_omega_body_rad_s", initial_omega_body_rad_s, 3)
-        if initial_rotor_speed_rad_s is None:
-            w0 = veh.omega_min_rad_s if self._on_ground else veh.omega_hover_rad_s
-            w_rot = (w0,) * N_ROTORS
+        nr = self.n_rotors
+        if initial_rotor_speed_rad_s is None:  # idle on the ground (each rotor's), else hover
+            w_rot = (
+                tuple(math.sqrt(u) for u in veh.u_min.tolist())
+                if self._on_ground
+                else (veh.omega_hover_rad_s,) * nr
+            )
         elif np.ndim(initial_rotor_speed_rad_s) == 0:
-            w_rot = (_scalar("initial_rotor_speed_rad_s", initial_rotor_speed_rad_s, 0.0),) * 6
+            w_rot = (_scalar("initial_rotor_speed_rad_s", initial_rotor_speed_rad_s, 0.0),) * nr
         else:
-            w_rot = _vec("initial_rotor_speed_rad_s", initial_rotor_speed_rad_s, N_ROTORS)
+            w_rot = _vec("initial_rotor_speed_rad_s", initial_rotor_speed_rad_s, nr)
             if min(w_rot) < 0.0:
                 raise ValueError(f"initial_rotor_speed_rad_s = {w_rot!r} must be >= 0")
         u0 = [w * w for w in w_rot]  # squared rotor speeds, (rad/s)^2
-        self._lam = [1.0] * N_ROTORS
+        self._lam = [1.0] * nr
         self._kD = veh.rotor_drag_k_D_N_s_m
 
         self._compiled = jit.use_jit()
@@ -570,7 +681,7 @@ class Plant:
             self._N = jit.new_buffer(_WIND_D, self._compiled)
         self._turbulent = self._wind is not None and self._wind.turbulent
         self._W = self._work([px, py, pz, vx, vy, vz, *q, wx, wy, wz], u0)
-        self._ub = np.zeros(N_ROTORS) if self._compiled else None  # commands for numba
+        self._ub = np.zeros(nr) if self._compiled else None  # commands for numba
         self._stale = None if self._compiled else self._W  # `_values` after W changed: _vals
         self._values = self._stale
         self._outputs_valid = False  # deriv, sf, rotor, nu of W at the current state
@@ -584,14 +695,26 @@ class Plant:
     def _params(self, veh: Vehicle):
         """The kernel's parameter buffer _P (numpy for numba, a list for CPython)."""
         P = jit.new_buffer(_P, self._compiled)
+        n = self.n_rotors
         P[_P.K : _P.K + 22] = _rigid_constants(veh)
-        P[_P.B : _P.B + 24] = veh.B_nu_omega.ravel().tolist()
-        P[_P.R : _P.R + 18] = _rotor_geometry(veh)
-        P[_P.u_min : _P.u_min + 6] = veh.u_min.tolist()
-        P[_P.u_span : _P.u_span + 6] = (veh.u_max - veh.u_min).tolist()
+        P[_P.n] = n
+        P[_P.groups] = len(self._group_T)
+        # tilted axes or hubs off the body plane: lateral thrust and the general rotor drag
+        general = bool(
+            np.any(veh.rotor_axis_frd != (0.0, 0.0, -1.0)) or np.any(veh.rotor_position_frd_m[:, 2])
+        )
+        P[_P.general] = 1.0 if general else 0.0
+        W6 = veh.B_wrench_omega
+        for r, row in enumerate((*veh.B_nu_omega, W6[0], W6[1])):  # T, L, M, N, Fx, Fy
+            P[_P.B + _NR * r : _P.B + _NR * r + n] = row.tolist()
+        P[_P.R : _P.R + 3 * _NR] = _rotor_geometry(veh)
+        P[_P.D : _P.D + 36 * n] = _drag_matrices(veh)
+        P[_P.grp : _P.grp + n] = [float(g) for g in self._group]
+        P[_P.u_min : _P.u_min + n] = veh.u_min.tolist()
+        P[_P.u_span : _P.u_span + n] = (veh.u_max - veh.u_min).tolist()
         P[_P.k_D] = self._kD
-        P[_P.lam : _P.lam + 6] = self._lam
-        P[_P.kl : _P.kl + 6] = [self._kD * lam for lam in self._lam]  # k_D lambda_i, N s/m
+        P[_P.lam : _P.lam + n] = self._lam
+        P[_P.kl : _P.kl + n] = [self._kD * lam for lam in self._lam]  # k_D lambda_i, N s/m
         P[_P.z_ground] = self._ground_z_m
         P[_P.turbulent] = 1.0 if self._wind is not None and self._wind.turbulent else 0.0
         # a compiled call makes the outputs for ~0.3 us; under CPython they wait to be read
@@ -604,12 +727,13 @@ class Plant:
         u0."""
         W = jit.new_buffer(_W, self._compiled)
         W[_W.s : _W.s + 13] = s0
-        W[_W.u : _W.u + 6] = u0
-        W[_W.u_cmd : _W.u_cmd + 6] = u0
+        n = self.n_rotors
+        W[_W.u : _W.u + n] = u0
+        W[_W.u_cmd : _W.u_cmd + n] = u0
         if self._wind is not None:
             W[_W.wind : _W.wind + 3] = self._wind.wind_ned_m_s
         W[_W.t] = 0.0
-        W[_W.e] = 1.0
+        W[_W.e : _W.e + len(self._group_T)] = [1.0] * len(self._group_T)
         return W
 
     # -- buffer access ------------------------------------------------------------------------
@@ -638,11 +762,12 @@ class Plant:
 
     # -- effectiveness eq. (14) -------------------------------------------------------------------
     def set_effectiveness(self, rotor: int, value: float) -> None:
-        """Set lambda of `rotor` (1..6) to `value` in [0, 1] (eq. (14)): its thrust and drag."""
+        """Set lambda of `rotor` (1..N) to `value` in [0, 1] (eq. (14)): its thrust and drag."""
+        n = self.n_rotors
         if isinstance(rotor, bool) or not isinstance(rotor, (int, np.integer)):
-            raise ValueError(f"rotor = {rotor!r} must be an integer 1..6")
-        if not 1 <= rotor <= N_ROTORS:
-            raise ValueError(f"rotor = {rotor!r} must be in 1..6")
+            raise ValueError(f"rotor = {rotor!r} must be an integer 1..{n}")
+        if not 1 <= rotor <= n:
+            raise ValueError(f"rotor = {rotor!r} must be in 1..{n}")
         if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
             raise ValueError(f"effectiveness value = {value!r} for rotor {rotor} must be a number")
         value = float(value)
@@ -656,12 +781,12 @@ class Plant:
 
     @property
     def effectiveness(self) -> np.ndarray:
-        """(6,) copy of lambda_1..6."""
+        """(N,) copy of lambda_1..N."""
         return np.array(self._lam)
 
     # -- stepping -----------------------------------------------------------------------------
     def step(self, u_bar, dt_s: float) -> None:
-        """Advance by dt_s (s) holding the normalised commands u_bar (6, clipped to [0, 1]).
+        """Advance by dt_s (s) holding the normalised commands u_bar (N, clipped to [0, 1]).
 
         Substeps of at most integration_step_s. Non-finite input -> ValueError.
         """
@@ -681,31 +806,35 @@ class Plant:
         self._changed()
 
     def _checked_command(self, u_bar):
-        """u_bar as the kernel's eq. (15) takes it: 6 floats, a list (CPython) or a float64 array
-        (compiled); ValueError otherwise. A float64 (6,) array is the fast path (the
+        """u_bar as the kernel's eq. (15) takes it: N floats, a list (CPython) or a float64 array
+        (compiled); ValueError otherwise. A float64 (N,) array is the fast path (the
         controller's output). Finiteness is the kernel's first check (`_step`: -1, nothing
         changed), named by `step`."""
-        if type(u_bar) is np.ndarray and u_bar.dtype is _F64 and u_bar.shape == (6,):
+        n = self.n_rotors
+        if type(u_bar) is np.ndarray and u_bar.dtype is _F64 and u_bar.shape == (n,):
             return u_bar if self._compiled else u_bar.tolist()
         try:
             ub = list(map(float, u_bar))
         except (TypeError, ValueError):
-            raise ValueError(f"u_bar = {u_bar!r} must be 6 numbers") from None
-        if len(ub) != N_ROTORS:
-            raise ValueError(f"u_bar has {len(ub)} entries, expected 6")
+            raise ValueError(f"u_bar = {u_bar!r} must be {n} numbers") from None
+        if len(ub) != n:
+            raise ValueError(f"u_bar has {len(ub)} entries, expected {n}")
         if not self._compiled:
             return ub
         self._ub[:] = ub
         return self._ub
 
     def _motor_decay(self, h: float) -> None:
-        """The substep h and the motor lag over h/2 and h, exp(-h / (2 T_act)), exp(-h / T_act),
-        into W when h changes (exp stays in Python: both modes use the same libm value)."""
-        if self._h != (h, self.T_act_s):
-            e_half = math.exp(-0.5 * h / self.T_act_s)
+        """The substep h and, per motor group, the motor lag over h/2 and h, exp(-h / (2 T_act)),
+        exp(-h / T_act), into W when h changes (exp stays in Python: both modes use the same
+        libm value)."""
+        if self._h != h:
             W = self._W
-            W[_W.h], W[_W.e_half], W[_W.e_full] = h, e_half, e_half * e_half
-            self._h = (h, self.T_act_s)
+            W[_W.h] = h
+            for g, tau in enumerate(self._group_T):
+                e_half = math.exp(-0.5 * h / tau)
+                W[_W.e_half + g], W[_W.e_full + g] = e_half, e_half * e_half
+            self._h = h
 
     def _substep_loop(self, ub, n: int, h: float) -> bool:
         """n substeps of h: one kernel call, and more only after a substep the kernel left to
@@ -731,14 +860,18 @@ class Plant:
         self._changed()
         v = self._all()
         s0, s1 = v[_W.s : _W.s + 13], v[_W.s_new : _W.s_new + 13]
+        ng = len(self._group_T)
         if s1[2] >= self.ground_z_m or self._on_ground:
-            e1 = v[_W.e_new]
-            self._contact(s0, s1, h, v[_W.nu_cmd] + v[_W.nu_du] * e1)  # thrust at its end
+            T_N = v[_W.nu_cmd]  # thrust at its end
+            for g in range(ng):
+                T_N = T_N + v[_W.nu_du + 6 * g] * v[_W.e_new + g]
+            self._contact(s0, s1, h, T_N)
         t_s = v[_W.t] + h
         W[_W.s : _W.s + 13] = s1
         W[_W.t] = t_s
-        W[_W.e] = v[_W.e_new]
+        W[_W.e : _W.e + ng] = v[_W.e_new : _W.e_new + ng]
         W[_W.drag : _W.drag + 4] = v[_W.drag_new : _W.drag_new + 4]
+        W[_W.gd0 : _W.gd0 + 36] = v[_W.gd_end : _W.gd_end + 36]
         self._changed()
         tilted = _cos_tilt(s1[7], s1[8]) < 0.0
         if tilted != self._tilted:
@@ -816,7 +949,7 @@ class Plant:
             velocity_ned_m_s=np.array(v[o + 3 : o + 6]),
             quaternion_wxyz=np.array(v[o + 6 : o + 10]),
             omega_body_rad_s=np.array(v[o + 10 : o + 13]),
-            rotor_speed_rad_s=np.sqrt(np.array(v[_W.u : _W.u + 6])),
+            rotor_speed_rad_s=np.sqrt(np.array(v[_W.u : _W.u + self.n_rotors])),
         )
 
     def state_tuple(self) -> tuple[float, ...]:
@@ -825,12 +958,14 @@ class Plant:
         return tuple((self._values or self._vals())[_STATE])
 
     def trace_tuple(self) -> tuple[float, ...]:
-        """Everything a trace row records of the plant, as 32 floats (no arrays):
-        `state_tuple()` (13), lambda (6), rotor speeds sqrt(u) (6, rad/s), nu_true (4: T in N,
-        L, M, N in N m), wind NED of the last substep (3, m/s). Equal to the array properties."""
+        """Everything a trace row records of the plant, as floats (no arrays), in the layout
+        `self.trace_layout` (`hexftc.model.vehicle.truth_layout`, read by name): position,
+        velocity, quaternion, body rates (`state_tuple()`, 13), lambda (N), rotor speeds sqrt(u)
+        (N, rad/s), nu_true (4: T in N, L, M, N in N m), wind NED of the last substep (3, m/s).
+        Equal to the array properties."""
         v = self._values if self._outputs_valid else None
         v = v or self._view()
-        return (*v[_STATE], *self._lam, *v[_TRACE_TAIL])
+        return (*v[_STATE], *self._lam, *v[_W.rotor : _W.rotor + self.n_rotors], *v[_NU_WIND])
 
     @property
     def specific_force_frd_m_s2(self) -> tuple[float, float, float]:
@@ -851,8 +986,8 @@ class Plant:
 
     @property
     def u_true(self) -> np.ndarray:
-        """(6,) actual squared rotor speeds u = omega^2, (rad/s)^2."""
-        return np.array(self._vals()[_W.u : _W.u + 6])
+        """(N,) actual squared rotor speeds u = omega^2, (rad/s)^2."""
+        return np.array(self._vals()[_W.u : _W.u + self.n_rotors])
 
     @property
     def wind_ned_m_s(self) -> np.ndarray:

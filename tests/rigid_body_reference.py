@@ -3,14 +3,15 @@ paper's eqs. (1)-(3), (5), (14) and the drag and damping terms of docs/plant.md)
 sitl/plant.py, for tests/test_plant.py to compare `sitl.plant._deriv_core` against.
 
 Frames: NED inertial, FRD body, q = (w, x, y, z) maps body to NED. Per rotor i at r_i (FRD),
-effectiveness lambda_i, squared speed u_i = omega_i^2:
+thrust axis a_i (unit; (0, 0, -1) upright), spin sign s_i (+1 ccw), its own k_T,i and k_M,i
+(m), effectiveness lambda_i, squared speed u_i = omega_i^2:
 
-    thrust       f_T,i = (0, 0, -k_T lambda_i u_i) at r_i                            eqs. (5), (14)
-    yaw reaction M_Q,i = (0, 0, s_i k_M lambda_i u_i)                                eqs. (5), (14)
-    rotor drag   f_D,i = -k_D lambda_i omega_i P (v_a + w x r_i) at r_i   (RotorS' rotor drag)
+    thrust       f_T,i = k_T,i lambda_i u_i a_i at r_i                               eqs. (5), (14)
+    yaw reaction M_Q,i = -s_i k_M,i k_T,i lambda_i u_i a_i          (PX4's drag moment, eq. (5))
+    rotor drag   f_D,i = -k_D lambda_i omega_i P_i (v_a + w x r_i) at r_i   (RotorS' rotor drag)
     fuselage     F_fus = -c |v_a| v_a
 
-with v_a = R^T (v - wind) the body air velocity and P = diag(1, 1, 0) the rotor plane. Then
+with v_a = R^T (v - wind) the body air velocity and P_i = I - a_i a_i' the rotor plane. Then
 
     (2)  x' = v
     (1)  m v' = R F_B + m g e_z,   F_B = sum_i (f_T,i + f_D,i) + F_fus
@@ -59,23 +60,24 @@ def quat_product(p, q) -> np.ndarray:
 def derivative(veh, v, q, w, u, lam, wind_ned=(0.0, 0.0, 0.0), contact=False) -> Derivative:
     """The right-hand side of eqs. (1), (3) and q' for `veh` (a hexftc.model.vehicle.Vehicle).
 
-    v NED (m/s), q wxyz, w body (rad/s), u (6) squared rotor speeds ((rad/s)^2), lam (6)
+    v NED (m/s), q wxyz, w body (rad/s), u (N) squared rotor speeds ((rad/s)^2), lam (N)
     effectiveness, wind NED (m/s), contact: resting on the ground.
     """
     v, q, w = (np.asarray(a, dtype=float) for a in (v, q, w))
     u, lam = np.asarray(u, dtype=float), np.asarray(lam, dtype=float)
     R = rotation_matrix(q)
     v_air = R.T @ (v - np.asarray(wind_ned, dtype=float))
-    plane = np.diag([1.0, 1.0, 0.0])
     F, M = np.zeros(3), np.zeros(3)
     for i in range(len(u)):
-        r = veh.rotor_position_frd_m[i]
-        f_thrust = np.array([0.0, 0.0, -veh.k_T_N_s2 * lam[i] * u[i]])
+        r, a = veh.rotor_position_frd_m[i], veh.rotor_axis_frd[i]
+        kT, kM_m = veh.rotor_k_T_N_s2[i], veh.rotor_k_M_N_m_s2[i] / veh.rotor_k_T_N_s2[i]
+        plane = np.eye(3) - np.outer(a, a)
+        f_thrust = kT * lam[i] * u[i] * a
         v_hub = v_air + skew(w) @ r  # the hub's air velocity, body axes
         f_drag = -veh.rotor_drag_k_D_N_s_m * lam[i] * np.sqrt(u[i]) * (plane @ v_hub)
         F += f_thrust + f_drag
         M += np.cross(r, f_thrust + f_drag)
-        M[2] += veh.rotor_yaw_sign[i] * veh.k_M_N_m_s2 * lam[i] * u[i]
+        M += -veh.rotor_yaw_sign[i] * kM_m * kT * lam[i] * u[i] * a
     F += -veh.body_drag_coeff_N_s2_m2 * np.linalg.norm(v_air) * v_air
     M += -veh.rot_damping_N_m_s * w
     v_dot = R @ F / veh.mass_kg + np.array([0.0, 0.0, G_M_S2])

@@ -18,7 +18,6 @@ from hexftc.model import airframe as af
 from hexftc.model.config import ConfigError
 from hexftc.model.vehicle import (
     G_M_S2,
-    N_ROTORS,
     ROTOR_AZIMUTH_DEG,
     ROTOR_YAW_SIGN,
     Vehicle,
@@ -27,6 +26,7 @@ from hexftc.model.vehicle import (
 from hexftc.scenario import ScenarioError, load_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
+N_ROTORS = 6  # the Firefly's
 
 
 def _bits(a) -> bytes:
@@ -58,7 +58,7 @@ def test_firefly_matrices_are_bit_identical_to_the_hard_coded_hexacopter():
     assert _bits(v.S) == _bits(S) and _bits(v.B_bar) == _bits(B @ S)
     assert v.omega_hover_rad_s == omega_hover
     assert v.u_bar_hover == (omega_hover**2 - u_min[0]) / (u_max[0] - u_min[0])
-    assert v.k_M_N_m_s2 == kM and v.n_rotors == 6 and v.flight_limits() is None
+    assert v.k_M_N_m_s2 == kM and v.n_rotors == 6 and v.mav_type == "HEXAROTOR"
 
 
 def test_the_firefly_file_is_the_default_vehicle():
@@ -138,7 +138,6 @@ def test_tilted_hexacopter_lateral_thrust_cancels_and_yaw_authority_grows():
     ratio = abs(v.B_nu_omega[3, 0]) / abs(f.B_nu_omega[3, 0])
     assert ratio == pytest.approx(math.cos(math.radians(15)) + 0.215 * math.sin(math.radians(15))
                                   / 0.016, rel=1e-8)  # fmt: skip
-    assert "tilted" in v.flight_limits()
 
 
 # -- shipped airframes ----------------------------------------------------------------------------
@@ -330,9 +329,13 @@ def test_scenario_inline_rotors_and_shipped_names(tmp_path):
 
 
 @pytest.mark.parametrize("name", ["quad_x", "octo_x", "hexa_tilted"])
-def test_a_scenario_refuses_what_cannot_fly_yet(tmp_path, name):
-    with pytest.raises(ScenarioError, match=f"vehicle.airframe = '{name}': cannot fly yet"):
-        load_scenario(_scenario(tmp_path, f'[vehicle]\nairframe = "{name}"\n'))
+def test_a_scenario_takes_any_airframe_and_checks_rotor_numbers_against_it(tmp_path, name):
+    s = load_scenario(_scenario(tmp_path, f'[vehicle]\nairframe = "{name}"\n'))
+    n = s.vehicle.n_rotors
+    assert s.effectiveness_at(0.0) == (1.0,) * n
+    fault = f"[[faults]]\nt_s = 1.0\nrotor = {n + 1}\neffectiveness = 0.0\n"
+    with pytest.raises(ScenarioError, match=rf"faults\[0\].rotor = {n + 1}: must be 1..{n}"):
+        load_scenario(_scenario(tmp_path, f'[vehicle]\nairframe = "{name}"\n' + fault))
 
 
 @pytest.mark.pair
@@ -436,10 +439,13 @@ def test_replace_keeps_every_field_and_reads_no_file(tmp_path):
     assert w.mass_kg == 1.6 and w.rotors == v.rotors and w.airframe == str(src)
 
 
-def test_inline_rotors_that_cannot_fly_name_the_rotors(tmp_path):
+def test_inline_rotors_fly_and_rotor_numbers_are_checked_against_them(tmp_path):
     rotors = "".join(
         f'[[vehicle.rotors]]\nazimuth_deg = {45 + 90 * k}.0\ndirection = "{d}"\n'
         for k, d in enumerate(["ccw", "cw", "ccw", "cw"])
     )
-    with pytest.raises(ScenarioError, match=r"vehicle.rotors = 4: cannot fly yet: 4 rotors"):
-        load_scenario(_scenario(tmp_path, rotors))
+    s = load_scenario(_scenario(tmp_path, rotors))
+    assert s.vehicle.n_rotors == 4 and s.vehicle.mav_type == "QUADROTOR"
+    with pytest.raises(ScenarioError, match=r"faults\[0\].rotor = 5: must be 1..4"):
+        load_scenario(_scenario(tmp_path, rotors + "[[faults]]\nt_s = 1.0\nrotor = 5\n"
+                                "effectiveness = 0.0\n"))  # fmt: skip

@@ -43,7 +43,7 @@ def test_path_text():
          "vehicle.omega_min_rad_s = 120.0: must be < omega_max_rad_s = 100.0"),
         (lambda: SensorConfig(gps_rate_hz=-1), SensorConfigError,
          "sensors.gps_rate_hz = -1: must be > 0 Hz"),
-        (lambda: FaultEvent(1.0, 7, 0.0), ScenarioError, "rotor = 7: must be 1..6"),
+        (lambda: FaultEvent(1.0, 0, 0.0), ScenarioError, "rotor = 0: must be >= 1"),
         (lambda: PositionCommand(0.0, (0.0, 0.0)), ScenarioError,
          "position_ned_m = (0.0, 0.0): must be a list of 3 numbers"),
         (lambda: cc.NavConfig(gate_sigma=True), cc.NavConfigError,

@@ -24,8 +24,9 @@ def test_every_table_has_its_marker():
 def test_a_table_shows_what_the_schema_says():
     rows = {r.split(" | ")[0].strip("| `"): r for r in config_docs.table(FaultEvent).splitlines()}
     assert rows["rotor"] == (
-        "| `rotor` | integer |  | **required** | 1..6 | paper numbering: 1 front-right (30 deg), "
-        "clockwise: 2 right, 3 rear-right, 4 rear-left, 5 left, 6 front-left |"
+        "| `rotor` | integer |  | **required** | >= 1 | 1..N in the airframe's order (checked "
+        "against the vehicle's rotors); the Firefly's: 1 front-right (30 deg), clockwise: "
+        "2 right, 3 rear-right, 4 rear-left, 5 left, 6 front-left |"
     )
     assert "| within 0..1 |" in rows["effectiveness"] and "| s |" in rows["t_s"]
 

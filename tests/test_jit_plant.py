@@ -10,6 +10,7 @@ paths).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -134,6 +135,7 @@ def u_bar_pd(p: Plant, vz_ref: float | None = None) -> np.ndarray:
     _, _, z, _, _, vz, qw, qx, qy, qz, wx, wy, wz = p.state_tuple()
     # small-angle attitude error from the quaternion vector part, PD to body moments (N m)
     M = np.array([-2.0 * qx * 0.8 - 0.15 * wx, -2.0 * qy * 0.8 - 0.15 * wy, -0.05 * wz])
+    M *= np.diag(veh.J) / np.diag(Vehicle().J)  # the Firefly's gains, scaled by the inertia
     if vz_ref is None:
         dT = veh.mass_kg * (2.0 * (z + 500.0) + 2.0 * vz)  # N, NED z down
     else:
@@ -143,7 +145,9 @@ def u_bar_pd(p: Plant, vz_ref: float | None = None) -> np.ndarray:
 
 
 def _random_commands(rng, u0, n, sigma=0.08):
-    return [np.clip(u0 + sigma * rng.standard_normal(6), -0.1, 1.1) for _ in range(n)]
+    """n commands about u0 (a number: six rotors; else one per rotor)."""
+    u0 = np.full(6, u0) if np.ndim(u0) == 0 else np.asarray(u0, dtype=float)
+    return [np.clip(u0 + sigma * rng.standard_normal(len(u0)), -0.1, 1.1) for _ in range(n)]
 
 
 def _dts(n):
@@ -152,41 +156,74 @@ def _dts(n):
 
 
 # -- single kernels: numba-compiled cores equal CPython on the same inputs ---------------------
+def odd_vehicle() -> Vehicle:
+    """The plant's general path with everything per rotor: canted axes (hexa_tilted), a rotor
+    with its own k_T and k_M, a hub below the body plane, two rotors with their own motor time
+    constants (three motor groups), full inertia."""
+    rotors = list(Vehicle(airframe="hexa_tilted").rotors)
+    rotors[0] = dataclasses.replace(rotors[0], T_act_s=0.05)
+    rotors[1] = dataclasses.replace(rotors[1], k_T_N_s2=9.5e-6, k_M_m=0.02)
+    rotors[3] = dataclasses.replace(rotors[3], T_act_s=0.12)
+    rotors[4] = dataclasses.replace(rotors[4], z_m=0.05)
+    return Vehicle.from_overrides(
+        {"airframe": "hexa_tilted", "rotors": rotors, "inertia_kg_m2": FULL_J}
+    )
+
+
 @pytest.mark.slow
-def test_compiled_cores_equal_the_python_cores_on_random_inputs():
+@pytest.mark.parametrize("vehicle", ["firefly", "odd", "octo_x"])
+def test_compiled_cores_equal_the_python_cores_on_random_inputs(vehicle):
     rng = np.random.default_rng(11)
-    veh = Vehicle.from_overrides({"inertia_kg_m2": FULL_J})
+    veh = {
+        "firefly": Vehicle.from_overrides({"inertia_kg_m2": FULL_J}),
+        "odd": odd_vehicle(),
+        "octo_x": Vehicle(airframe="octo_x"),
+    }[vehicle]
+    n, Wl = veh.n_rotors, plant_mod._W
     K = np.array(plant_mod._rigid_constants(veh))
-    B = np.array(veh.B_nu_omega.ravel())
-    R = np.array(plant_mod._rotor_geometry(veh))
+    P = Plant(veh, initial_position_ned_m=(0.0, 0.0, -50.0))._P
+    P = np.array(P, dtype=float)
     ns = plant_mod._STEP_J.py_func.__globals__  # the compiled twins (called from Python here)
-    rk4_j, deriv_j, sums_j, drag_j, sf_j = (
-        ns[f] for f in ("_rk4_core", "_deriv_core", "_sums_core", "_drag_core",
+    rk4_j, deriv_j, sums_j, drag_j, gdrag_j, sf_j = (
+        ns[f] for f in ("_rk4_core", "_deriv_core", "_sums_core", "_drag_core", "_gdrag_core",
                         "_specific_force_core")
     )  # fmt: skip
-    for _ in range(300):
+    groups = int(P[plant_mod._P.groups])
+    assert groups == (3 if vehicle == "odd" else 1)
+    for _ in range(200):
+        lam = rng.uniform(0.0, 1.0, n)
+        P[plant_mod._P.lam : plant_mod._P.lam + n] = lam
+        P[plant_mod._P.kl : plant_mod._P.kl + n] = lam * veh.rotor_drag_k_D_N_s_m
+        W = rng.uniform(-1e4, 6e5, Wl.size)  # any numbers: squared speeds, lags, decays
+        W[Wl.e : Wl.e + groups] = rng.uniform(0.0, 1.0, groups)
+        Wj, Wp = W.copy(), W.tolist()
+        Pp = P.tolist()
+        for g in (-1, *range(groups)):
+            assert _bits(sums_j(P, Wj, Wl.u, g)) == _bits(plant_mod._sums_core(Pp, Wp, Wl.u, g))
+        args = (Wl.u_cmd, Wl.du, Wl.e)
+        assert _bits(drag_j(P, Wj, *args)) == _bits(plant_mod._drag_core(Pp, Wp, *args))
+        gdrag_j(P, Wj, *args, Wl.gd0)
+        plant_mod._gdrag_core(Pp, Wp, *args, Wl.gd0)
+        assert _bits(Wj) == _bits(Wp)
         s = rng.uniform(-5.0, 5.0, 13)
         s[6:10] /= np.linalg.norm(s[6:10])
         s = tuple(s.tolist())
-        p = [tuple(rng.uniform(-20.0, 20.0, 4).tolist()) for _ in range(3)]
+        p = [tuple(rng.uniform(-20.0, 20.0, 6).tolist()) for _ in range(3)]
         d = [tuple(rng.uniform(0.0, 0.1, 4).tolist()) for _ in range(3)]
+        Wj[Wl.gd_mid : Wl.gd_out] = rng.uniform(-0.1, 0.1, Wl.gd_out - Wl.gd_mid)
+        Wp = Wj.tolist()
+        og = (Wl.gd0, Wl.gd_mid, Wl.gd_end) if rng.random() < 0.5 else (-1, -1, -1)
         wind = tuple(rng.uniform(-3.0, 3.0, 3).tolist())
         contact = bool(rng.random() < 0.3)
         h = float(rng.uniform(1e-4, 1e-2))
-        args = (s, h, *p, *d, wind, contact)
-        assert _bits(rk4_j(*args, K)) == _bits(plant_mod._rk4_core(*args, tuple(K)))
-        dargs = (s[3:], p[0], d[0], wind, contact)
-        assert _bits(deriv_j(*dargs, K)) == _bits(plant_mod._deriv_core(*dargs, tuple(K)))
-        lam = rng.uniform(0.0, 1.0, 6)
-        u = rng.uniform(-1e4, 6e5, 6)
-        du = rng.uniform(-3e5, 3e5, 6)
-        e = float(rng.uniform(0.0, 1.0))
-        assert _bits(sums_j(lam, u, B)) == _bits(
-            plant_mod._sums_core(lam.tolist(), u.tolist(), tuple(B))
+        args = (s, h, *p, *d)
+        rest = (*og, wind, contact)
+        assert _bits(rk4_j(*args, Wj, *rest, K)) == _bits(
+            plant_mod._rk4_core(*args, Wp, *rest, tuple(K))
         )
-        kl = lam * veh.rotor_drag_k_D_N_s_m
-        assert _bits(drag_j(kl, u, du, e, R)) == _bits(
-            plant_mod._drag_core(kl.tolist(), u.tolist(), du.tolist(), e, tuple(R))
+        dargs = (s[3:], p[0], d[0])
+        assert _bits(deriv_j(*dargs, Wj, og[0], wind, contact, K)) == _bits(
+            plant_mod._deriv_core(*dargs, Wp, og[0], wind, contact, tuple(K))
         )
         q = s[6:10]
         acc = tuple(rng.uniform(-30.0, 30.0, 3).tolist())
@@ -208,13 +245,17 @@ def test_the_compiled_kernels_run_the_same_code_objects_as_the_pure_path():
 
 # -- trajectories --------------------------------------------------------------------------------
 @pytest.mark.slow
-@pytest.mark.parametrize("vehicle", ["default", "full_inertia", "no_drag"])
+@pytest.mark.parametrize(
+    "vehicle", ["default", "full_inertia", "no_drag", "odd", "octo_x", "quad_x", "octo_coax_x8"]
+)
 def test_random_flight_with_rotor_faults_is_bit_identical(monkeypatch, vehicle):
     veh = {
         "default": Vehicle(),
         "full_inertia": Vehicle.from_overrides({"inertia_kg_m2": FULL_J}),
         "no_drag": Vehicle.from_overrides({"rotor_drag_k_D_N_s_m": 0.0}),
-    }[vehicle]
+        "odd": odd_vehicle(),
+    }.get(vehicle) or Vehicle(airframe=vehicle)
+    nr = veh.n_rotors
     pure, fast = _pair(
         monkeypatch, vehicle=veh, initial_position_ned_m=(0.0, 0.0, -500.0),
         initial_omega_body_rad_s=(0.3, -0.2, 0.5),
@@ -222,15 +263,19 @@ def test_random_flight_with_rotor_faults_is_bit_identical(monkeypatch, vehicle):
     counts = _count_kernel(fast)
     rng = np.random.default_rng(7)
     n = 3000
-    cmds = _random_commands(rng, veh.u_bar_hover, n, 0.04)
+    cmds = _random_commands(rng, veh.u_bar_hover_rotors, n, 0.04)
     for k in range(0, n, 250):
-        cmds[k] = np.full(6, veh.u_bar_hover)  # the same command twice: motors settled
-        cmds[k + 1] = np.full(6, veh.u_bar_hover)
-    faults = {1000: [(2, 0.6)], 1800: [(2, 1.0), (5, 0.7)], 2500: [(5, 0.5)]}
+        cmds[k] = veh.u_bar_hover_rotors.copy()  # the same command twice: motors settled
+        cmds[k + 1] = veh.u_bar_hover_rotors.copy()
+    faults = {1000: [(2, 0.6)], 1800: [(2, 1.0), (nr - 1, 0.7)], 2500: [(nr - 1, 0.5)]}
+    if nr == 4:  # a quadrotor has no margin for such losses: milder ones
+        faults = {1000: [(2, 0.9)], 1800: [(2, 1.0), (3, 0.9)], 2500: [(3, 0.85)]}
     _fly(pure, fast, cmds, _dts(n), faults, stabilise=True)
     assert not fast.on_ground and not fast.events
     z = fast.state_tuple()[2]
-    assert -510.0 < z < -490.0 and fast.trace_tuple()[19:25] != (fast.trace_tuple()[19],) * 6
+    L = fast.trace_layout
+    speeds = fast.trace_tuple()[L.rotor : L.rotor + nr]
+    assert -510.0 < z < -490.0 and len(set(speeds)) > 1 and L.nu - L.rotor == nr
     assert sum(counts.values()) == n  # every step in one kernel call, all its substeps done
     assert set(counts) == {("step", m, m) for m in (1, 3, 5)}  # (dt of 1, 2.5, 3, 4.7 ms)
 
@@ -263,21 +308,26 @@ def test_wind_and_turbulence_in_the_kernel_stay_identical(monkeypatch, wind):
         assert tuple(fast.wind_ned_m_s) == wind["mean_ned_m_s"]
 
 
-def test_landing_touchdown_rest_take_off_and_impact_crash(monkeypatch):
-    pure, fast = _pair(monkeypatch, initial_position_ned_m=(0.0, 0.0, -1.0),
+@pytest.mark.parametrize("vehicle", [None, "octo_coax_x8"])  # upright path, general path
+def test_landing_touchdown_rest_take_off_and_impact_crash(monkeypatch, vehicle):
+    veh = Vehicle(airframe=vehicle) if vehicle else Vehicle()
+    pure, fast = _pair(monkeypatch, vehicle=veh, initial_position_ned_m=(0.0, 0.0, -1.0),
                        initial_velocity_ned_m_s=(1.5, -0.5, 0.0))  # fmt: skip
     counts = _count_kernel(fast)
     rng = np.random.default_rng(9)
-    u0 = fast.vehicle.u_bar_hover
+    u0 = fast.vehicle.u_bar_hover_rotors
     phases = [(800, 0.5), (400, -1.5), (1500, 0.5), (500, -2.5), (600, None)]  # (steps, vz_ref)
     cmds, vz_ref = [], []
     for steps, vz in phases:  # land, take off, land, climb, rotors idle: fall and crash
         cmds += _random_commands(rng, u0 if vz is not None else 0.0 * u0, steps, 0.02)
         vz_ref += [vz] * steps
-    cmds[-600:] = [np.zeros(6)] * 600
+    cmds[-600:] = [np.zeros(veh.n_rotors)] * 600
     _fly(pure, fast, cmds, _dts(len(cmds)), vz_ref=vz_ref)
     kinds = [e["kind"] for e in fast.events]
-    assert kinds == ["touchdown", "touchdown", "touchdown", "crash"], fast.events
+    if vehicle is None:
+        assert kinds == ["touchdown", "touchdown", "touchdown", "crash"], fast.events
+    else:  # the same phases, another vehicle: a bounce may add a touchdown
+        assert kinds[-1] == "crash" and set(kinds[:-1]) == {"touchdown"} and len(kinds) >= 4
     assert fast.events[0]["impact_speed_m_s"] < 1.0  # soft landings
     assert fast.events[-1]["impact_speed_m_s"] > fast.crash_impact_speed_m_s
     assert fast.on_ground and fast.crashed

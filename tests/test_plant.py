@@ -3,6 +3,7 @@ statistical checks."""
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 import math
 
@@ -50,6 +51,71 @@ def test_hover_at_analytic_speed_stays_put():
     assert np.linalg.norm(p.state.position_ned_m - (0.0, 0.0, -10.0)) < 1e-9  # in fact exact
     np.testing.assert_allclose(p.specific_force_frd_m_s2, (0.0, 0.0, -G_M_S2), atol=1e-9)
     np.testing.assert_allclose(p.nu_true, (veh.hover_thrust_N, 0, 0, 0), atol=1e-12)
+
+
+@pytest.mark.parametrize("airframe", ["quad_x", "octo_x", "hexa_tilted", "octo_coax_x8"])
+def test_every_airframe_hovers_at_its_analytic_speed(airframe):
+    """N rotors, tilted axes, coaxial hubs: at the common hover speed the propulsion wrench is
+    (0, 0, -m g, 0, 0, 0) (B_wrench_omega), so the plant stays put; the trace row is sized N."""
+    veh = Vehicle(airframe=airframe)
+    n = veh.n_rotors
+    wrench = veh.B_wrench_omega @ np.full(n, veh.omega_hover_rad_s**2)
+    np.testing.assert_allclose(wrench, (0, 0, -veh.hover_thrust_N, 0, 0, 0), atol=1e-7)
+    p = Plant(veh, initial_position_ned_m=(0.0, 0.0, -10.0))
+    for _ in range(333):
+        p.step(veh.u_bar_hover_rotors, 0.003)
+    assert np.linalg.norm(p.state.position_ned_m - (0.0, 0.0, -10.0)) < 1e-6
+    np.testing.assert_allclose(p.specific_force_frd_m_s2, (0.0, 0.0, -G_M_S2), atol=1e-8)
+    L = p.trace_layout
+    assert len(p.trace_tuple()) == L.size == 13 + 2 * n + 7
+    assert p.trace_tuple()[L.lam : L.lam + n] == (1.0,) * n
+    with pytest.raises(ValueError, match=f"expected {n}"):
+        p.step([0.5] * (n + 1), 0.003)
+    with pytest.raises(ValueError, match=f"1..{n}"):
+        p.set_effectiveness(n + 1, 0.0)
+
+
+def test_a_tilted_rotor_failure_gives_the_lateral_force_and_moments_the_wrench_predicts():
+    """hexa_tilted: rotor 2's axis leans along -x; off, the other five push the body along
+    +x (specific force) and the moments change by its column of B_wrench_omega."""
+    veh = Vehicle(airframe="hexa_tilted")
+    p = Plant(veh, initial_position_ned_m=(0, 0, -50))
+    p.step(veh.u_bar_hover_rotors, 0.01)
+    np.testing.assert_allclose(p.specific_force_frd_m_s2, (0, 0, -G_M_S2), atol=1e-7)
+    p.set_effectiveness(2, 0.0)
+    lost = -veh.B_wrench_omega[:, 1] * veh.omega_hover_rad_s**2
+    np.testing.assert_allclose(  # atol: the file's 9-digit axes leave ~5e-9 N at hover
+        p.specific_force_frd_m_s2, np.r_[0, 0, -G_M_S2] + lost[:3] / veh.mass_kg, atol=1e-7
+    )
+    assert p.specific_force_frd_m_s2[0] > 0.1  # a lateral push the upright model has not
+    np.testing.assert_allclose(
+        p.omega_dot_body_rad_s2, veh.J_inv @ lost[3:], rtol=1e-12, atol=1e-12
+    )
+
+
+def test_each_rotor_follows_its_own_motor_time_constant():
+    """Rotors with their own T_act_s (three motor groups): each reaches 63 % of a step at its
+    own time constant, exactly (the lag is exponential per group)."""
+    taus = (0.05, 0.08, 0.12, 0.08, 0.05, 0.08)
+    rotors = [
+        dataclasses.replace(r, T_act_s=t) for r, t in zip(Vehicle().rotors, taus, strict=True)
+    ]
+    veh = Vehicle.from_overrides({"rotors": rotors})
+    assert veh.rotor_T_act_s.tolist() == list(taus)
+    p = Plant(veh, initial_position_ned_m=(0, 0, -100))
+    u0 = p.u_true.copy()
+    ub = np.full(6, 0.9)
+    u1 = veh.u_bar_to_u(ub)
+    t = 0.0
+    while t < 0.3:
+        p.step(ub, 1e-3)
+        t += 1e-3
+    expect = u1 + (u0 - u1) * np.exp(-p.t_s / np.array(taus))
+    np.testing.assert_allclose(p.u_true, expect, rtol=1e-12)
+    with pytest.raises(ValueError):  # a shared T_act_s given to the plant overrides them
+        Plant(veh, T_act_s=-1.0)
+    shared = Plant(veh, initial_position_ned_m=(0, 0, -100), T_act_s=0.03)
+    assert shared.rotor_T_act_s == (0.03,) * 6
 
 
 def _torque_free(h: float, T: float = 2.0):
@@ -103,33 +169,59 @@ FULL_J_DRAG = {
 DERIV_RTOL = 1e-12
 
 
+def odd_vehicle() -> Vehicle:
+    """Every per-rotor feature the plant's general path has: canted axes (hexa_tilted), a rotor
+    with its own k_T and k_M, a hub below the body plane; full inertia and drag."""
+    rotors = list(Vehicle(airframe="hexa_tilted").rotors)
+    rotors[1] = dataclasses.replace(rotors[1], k_T_N_s2=9.5e-6, k_M_m=0.02)
+    rotors[4] = dataclasses.replace(rotors[4], z_m=0.05)
+    return Vehicle.from_overrides({"airframe": "hexa_tilted", "rotors": rotors, **FULL_J_DRAG})
+
+
+def deriv_terms(veh: Vehicle, lam, u):
+    """(nu, drag, G, og) of _deriv_core at effectiveness lam and squared speeds u, from the
+    plant's own parameter buffer and sums (the pure cores on lists)."""
+    p = Plant(veh, initial_position_ned_m=(0.0, 0.0, -50.0))
+    for i, x in enumerate(lam):
+        p.set_effectiveness(i + 1, float(x))
+    P = p._P if isinstance(p._P, list) else p._P.tolist()
+    W, Wl = [0.0] * plant_mod._W.size, plant_mod._W
+    W[Wl.u : Wl.u + len(u)] = [float(x) for x in u]
+    nu = plant_mod._sums_core(P, W, Wl.u, -1)
+    if P[plant_mod._P.general]:
+        plant_mod._gdrag_core(P, W, Wl.u, Wl.zero, Wl.zero, Wl.gd_out)
+        return nu, (0.0, 0.0, 0.0, 0.0), W, Wl.gd_out
+    return nu, plant_mod._drag_core(P, W, Wl.u, Wl.zero, Wl.zero), W, -1
+
+
 def _deriv_cases(n=200, seed=21):
-    """Random (vehicle, y, nu, drag, wind, contact, reference) for _deriv_core: full inertia,
-    rotor and fuselage drag, wind, faults, in the air and resting (with a net downward force)."""
+    """Random (vehicle, y, nu, drag, G, og, wind, contact, reference) for _deriv_core: full
+    inertia, rotor and fuselage drag, wind, faults, in the air and resting (with a net downward
+    force); the Firefly (upright path) and `odd_vehicle` (the general path), alternately."""
     rng = np.random.default_rng(seed)
-    veh = Vehicle.from_overrides(FULL_J_DRAG | {"body_drag_coeff_N_s2_m2": 0.02})
-    K = plant_mod._rigid_constants(veh)
-    B, R = tuple(veh.B_nu_omega.ravel().tolist()), plant_mod._rotor_geometry(veh)
+    vehicles = (Vehicle.from_overrides(FULL_J_DRAG | {"body_drag_coeff_N_s2_m2": 0.02}),
+                odd_vehicle())  # fmt: skip
     for k in range(n):
+        veh = vehicles[(k // 2) % 2]
+        K = plant_mod._rigid_constants(veh)
+        nr = veh.n_rotors
         q = rng.normal(size=4)
         q /= np.linalg.norm(q)
         v, w, wind = rng.normal(size=3) * 4, rng.normal(size=3) * 3, rng.normal(size=3) * 3
-        u = rng.uniform(100.0, 800.0, size=6) ** 2 * (0.3 if k % 4 == 3 else 1.0)
-        lam = np.where(rng.random(6) < 0.3, rng.uniform(0.0, 1.0, 6), 1.0)
+        u = rng.uniform(100.0, 800.0, size=nr) ** 2 * (0.3 if k % 4 == 3 else 1.0)
+        lam = np.where(rng.random(nr) < 0.3, rng.uniform(0.0, 1.0, nr), 1.0)
         contact = k % 2 == 1
-        nu = plant_mod._sums_core(lam.tolist(), u.tolist(), B)
-        kl = (veh.rotor_drag_k_D_N_s_m * lam).tolist()
-        drag = plant_mod._drag_core(kl, u.tolist(), [0.0] * 6, 0.0, R)
+        nu, drag, G, og = deriv_terms(veh, lam, u)
         y = (*v.tolist(), *q.tolist(), *w.tolist())
         ref = reference.derivative(veh, v, q, w, u, lam, wind, contact)
-        yield y, nu, drag, tuple(wind.tolist()), contact, K, ref
+        yield y, nu, drag, G, og, tuple(wind.tolist()), contact, K, ref
 
 
 def _deriv_error(deriv) -> float:
     """max over the cases and the blocks (v', q', w') of |deriv - reference| / (1 + |ref|_inf)."""
     worst = 0.0
-    for y, nu, drag, wind, contact, K, ref in _deriv_cases():
-        d = np.array(deriv(y, nu, drag, wind, contact, K))
+    for y, nu, drag, G, og, wind, contact, K, ref in _deriv_cases():
+        d = np.array(deriv(y, nu, drag, G, og, wind, contact, K))
         for got, want in ((d[0:3], ref.v_dot_ned_m_s2), (d[3:7], ref.q_dot),
                           (d[7:10], ref.w_dot_body_rad_s2)):  # fmt: skip
             worst = max(worst, float(np.max(np.abs(got - want)) / (1.0 + np.max(np.abs(want)))))
@@ -138,7 +230,8 @@ def _deriv_error(deriv) -> float:
 
 def test_deriv_core_matches_the_numpy_reference_of_eqs_1_to_3():
     cases = list(_deriv_cases())
-    assert any(c[4] and c[6].v_dot_ned_m_s2[2] == 0.0 for c in cases)  # the reaction is exercised
+    assert any(c[6] and c[8].v_dot_ned_m_s2[2] == 0.0 for c in cases)  # the reaction is exercised
+    assert {c[4] >= 0 for c in cases} == {False, True}  # both paths
     assert _deriv_error(plant_mod._deriv_core) <= DERIV_RTOL
 
 
@@ -151,6 +244,8 @@ def test_deriv_core_matches_the_numpy_reference_of_eqs_1_to_3():
         ("f = -c_fus *", "f = c_fus *"),  # fuselage drag pushes
         ("0.5 * (qw * wy - qx * wz + qz * wx)", "0.5 * (qw * wy + qx * wz - qz * wx)"),  # q'
         ("az > 0.0", "az < 0.0"),  # the ground holds the vehicle up instead of down
+        ("fx += nu[4] -", "fx += -nu[4] -"),  # tilted rotors' lateral thrust reversed
+        ("        mx += gx", "        mx -= gx"),  # general rotor drag's roll moment reversed
     ],
 )
 def test_the_reference_comparison_fails_on_a_deliberately_broken_derivative(old, new):
@@ -547,7 +642,7 @@ def test_rk4_core_equals_the_list_rk4_of_four_derivative_calls(full_inertia):
     K = _rigid_constants(veh)
 
     def deriv(y, nu, drag, wind, contact):
-        return _deriv_core(tuple(y), nu, drag, wind, contact, K)
+        return _deriv_core(tuple(y), nu, drag, [], -1, wind, contact, K)
 
     rng = np.random.default_rng(5)
     for _ in range(300):
@@ -560,7 +655,8 @@ def test_rk4_core_equals_the_list_rk4_of_four_derivative_calls(full_inertia):
         contact = bool(rng.random() < 0.3)
         args = (s, 1e-3, *p, *d, wind, contact)
         # exact: same operations in the same order
-        assert list(_rk4_core(*args, K)) == _reference_rk4(deriv, *args)
+        got = _rk4_core(s, 1e-3, *p, *d, [], -1, -1, -1, wind, contact, K)
+        assert list(got) == _reference_rk4(deriv, *args)
 
 
 def test_trajectories_equal_the_stored_pre_optimisation_ones():

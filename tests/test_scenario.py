@@ -112,7 +112,7 @@ def test_effectiveness_at():
         (("duration_s",), "30", "duration_s = '30': must be a number"),
         (("seed",), 1.5, "seed = 1.5: must be an integer >= 0"),
         (("seed",), -1, "seed = -1: must be >= 0"),
-        (("faults", 0, "rotor"), 3.0, "faults[0].rotor = 3.0: must be an integer 1..6"),
+        (("faults", 0, "rotor"), 3.0, "faults[0].rotor = 3.0: must be an integer >= 1"),
         (("faults", 0, "rotor"), True, "faults[0].rotor = True: must be an integer"),
         (("faults", 1, "effectiveness"), False, "faults[1].effectiveness = False: must be a num"),
         (("initial_yaw_deg",), [30], "initial_yaw_deg = [30]: must be a number"),
@@ -124,7 +124,7 @@ def test_effectiveness_at():
         (("name",), 5, "name = 5: must be a string"),
         # rotor and effectiveness ranges
         (("faults", 2, "rotor"), 7, "faults[2].rotor = 7: must be 1..6"),
-        (("faults", 2, "rotor"), 0, "faults[2].rotor = 0: must be 1..6"),
+        (("faults", 2, "rotor"), 0, "faults[2].rotor = 0: must be >= 1"),
         (("faults", 1, "effectiveness"), 1.5, "faults[1].effectiveness = 1.5: must be within 0..1"),
         (("faults", 1, "effectiveness"), -0.1, "faults[1].effectiveness = -0.1: must be within"),
         # times

@@ -15,6 +15,7 @@ program). Not a hot path (milliseconds per call); for figures, tools and tests.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 
@@ -22,22 +23,27 @@ import numpy as np
 from scipy.optimize import linprog
 from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError
 
-from hexftc.model.vehicle import N_ROTORS, Vehicle
+from hexftc.model.vehicle import Vehicle
 
 NU_NAMES = ("T", "L", "M", "N")
 NU_UNITS = ("N", "N m", "N m", "N m")
-_CORNERS = np.array(list(itertools.product((0.0, 1.0), repeat=N_ROTORS)))  # (64, 6) u_bar
+
+
+@functools.cache
+def _corners(n: int) -> np.ndarray:
+    """The 2^n corners of [0, 1]^n (u_bar), (2^n, n)."""
+    return np.array(list(itertools.product((0.0, 1.0), repeat=n)))
 
 
 class AvcsError(ValueError):
     """The AVCS or a slice of it cannot be formed (degenerate effectiveness, empty slice)."""
 
 
-def check_lam(lam) -> np.ndarray:
-    """lam as a (6,) float array in [0, 1]; ValueError naming the bad entry otherwise."""
+def check_lam(lam, n_rotors: int = 6) -> np.ndarray:
+    """lam as a (n_rotors,) float array in [0, 1]; ValueError naming the bad entry otherwise."""
     a = np.asarray(lam, dtype=float).reshape(-1)
-    if a.shape != (N_ROTORS,):
-        raise ValueError(f"lam = {lam!r} must have {N_ROTORS} entries")
+    if a.shape != (n_rotors,):
+        raise ValueError(f"lam = {lam!r} must have {n_rotors} entries (one per rotor)")
     for i, x in enumerate(a):
         if not (math.isfinite(x) and 0.0 <= x <= 1.0):
             raise ValueError(f"lam[{i}] = {float(x)!r} must be a finite number in [0, 1]")
@@ -45,11 +51,13 @@ def check_lam(lam) -> np.ndarray:
 
 
 def avcs_vertices(vehicle: Vehicle, lam) -> np.ndarray:
-    """Images B Lambda u of the 64 corners of U eq. (14): (64, 4) [N, N m, N m, N m]."""
-    lam_a = check_lam(lam)
+    """Images B Lambda u of the 2^N corners of U eq. (14): (2^N, 4) [N, N m, N m, N m]."""
+    lam_a = check_lam(lam, vehicle.n_rotors)
     B = np.asarray(vehicle.B_nu_omega, dtype=float)
     u_min, u_max = np.asarray(vehicle.u_min), np.asarray(vehicle.u_max)
-    U = u_min + _CORNERS * (u_max - u_min)  # eq. (15) at the corners, squared speeds
+    U = u_min + _corners(vehicle.n_rotors) * (
+        u_max - u_min
+    )  # eq. (15) at the corners, squared speeds
     return U @ (B * lam_a).T  # eq. (14)
 
 
@@ -58,8 +66,9 @@ def avcs_hull(vehicle: Vehicle, lam) -> tuple[ConvexHull, np.ndarray]:
     largest magnitude, so N [N m] and T [N] are equally well resolved). Returns (hull, scale);
     AvcsError if V is not full-dimensional."""
     V = avcs_vertices(vehicle, lam)
-    scale = np.max(np.abs(avcs_vertices(vehicle, np.ones(N_ROTORS))), axis=0)
-    rank = np.linalg.matrix_rank(np.asarray(vehicle.B_nu_omega) * check_lam(lam))
+    n = vehicle.n_rotors
+    scale = np.max(np.abs(avcs_vertices(vehicle, np.ones(n))), axis=0)
+    rank = np.linalg.matrix_rank(np.asarray(vehicle.B_nu_omega) * check_lam(lam, n))
     if rank < 4:
         raise AvcsError(f"AVCS for lam = {np.round(lam, 4).tolist()} has rank {rank} < 4")
     try:
@@ -164,7 +173,7 @@ def support_lp(vehicle: Vehicle, lam, fixed: dict, direction) -> float:
     """
     fx = _fixed_map(fixed)
     free = [i for i in range(4) if i not in fx]
-    BL = np.asarray(vehicle.B_nu_omega, dtype=float) * check_lam(lam)
+    BL = np.asarray(vehicle.B_nu_omega, dtype=float) * check_lam(lam, vehicle.n_rotors)
     d = np.asarray(direction, dtype=float)
     c = -(d @ BL[free])
     idx = sorted(fx)

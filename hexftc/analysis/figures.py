@@ -28,7 +28,7 @@ from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: E402
 
 from hexftc.analysis import avcs  # noqa: E402
 from hexftc.analysis.run import Run, lam_hat_of_interest  # noqa: E402
-from hexftc.model.vehicle import G_M_S2, N_ROTORS, Vehicle  # noqa: E402
+from hexftc.model.vehicle import G_M_S2, Vehicle  # noqa: E402
 
 DEGRADED_COLOR = "#f2b35c"
 FAILED_COLOR = "#e8645a"
@@ -36,7 +36,9 @@ PHASE_ALPHA = 0.28
 DPI = 110
 C_TRUE, C_EST, C_REF, C_CMD = "#1f4e9c", "#2ca02c", "#ff7f0e", "#7f7f7f"
 C_OPT, C_PINV, C_DES = "#1f4e9c", "#d62728", "#444444"
-ROTOR_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b")
+# one colour per rotor, up to MAX_ROTORS (matplotlib's tab10, then two more)
+ROTOR_COLORS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b",
+                "#e377c2", "#7f7f7f", "#bcbd22", "#17becf", "#393b79", "#8c6d31")  # fmt: skip
 
 
 # ---------------------------------------------------------------- plot helpers
@@ -112,10 +114,16 @@ def _wrap_gaps(y, jump=math.pi):
 
 
 def _avcs_cases(run: Run | None) -> list[tuple[str, np.ndarray, str]]:
-    cases = [
-        ("nominal", np.ones(N_ROTORS), "#1f77b4"),
-        ("rotor 3 failed (paper)", np.array([1, 1, 0, 1, 1, 1.0]), "#d62728"),
-    ]
+    """Nominal, one rotor failed (the paper's rotor 3 on the Firefly; the run's most degraded
+    rotor, else rotor 1, on other airframes) and the run's lam_hat of interest."""
+    n = run.vehicle.n_rotors if run is not None else 6
+    rotor = 3 if n == 6 else 1
+    if run is not None and n != 6 and getattr(run, "rotor", None):
+        rotor = run.rotor
+    failed = np.ones(n)
+    failed[rotor - 1] = 0.0
+    label = "rotor 3 failed (paper)" if n == 6 and rotor == 3 else f"rotor {rotor} failed"
+    cases = [("nominal", np.ones(n), "#1f77b4"), (label, failed, "#d62728")]
     if run is not None:
         t_star, lam = lam_hat_of_interest(run)
         cases.append((f"λ̂ at t = {t_star:.1f} s", np.clip(lam, 0, 1), "#2ca02c"))
@@ -233,13 +241,14 @@ def plot_effectiveness(run: Run, path: Path) -> Path:
         if lam is None or not np.any(np.isfinite(lam)):
             ax.text(0.5, 0.5, "estimator did not run", transform=ax.transAxes, ha="center")
         else:
-            for i in range(N_ROTORS):
+            for i in range(lam.shape[1]):
                 ax.plot(t, lam[:, i], color=ROTOR_COLORS[i], lw=1.0)
-        for i in range(N_ROTORS):
+        for i in range(tr["lambda_true"].shape[1]):
             ax.plot(t, tr["lambda_true"][:, i], color=ROTOR_COLORS[i], ls="--", lw=1.0)
         ax.set_ylabel(f"{tag}\nλ̂ [-]")
         ax.set_ylim(-0.08, 1.25)
-    h = [plt.Line2D([], [], color=ROTOR_COLORS[i], label=f"λ̂{i + 1}") for i in range(N_ROTORS)]
+    n = tr["lambda_true"].shape[1]
+    h = [plt.Line2D([], [], color=ROTOR_COLORS[i], label=f"λ̂{i + 1}") for i in range(n)]
     h.append(plt.Line2D([], [], color="k", ls="--", label="true λ (dashed)"))
     _legend_top(fig, h + _phase_handles(run)[:-1])
     return _save(fig, path)
@@ -388,9 +397,11 @@ def plot_rotor_commands(run: Run, path: Path) -> Path:
     tr, t = run.tr, run.t
     idx, u_p, _ = run.pinv()
     alloc = run.summary.get("allocator", "optimal") or "optimal"
+    n = tr["u_bar_cmd"].shape[1]
     fig, axes = _time_figure(
-        run, 6, f"Fig. 11: normalised rotor commands ū ({alloc} vs pseudo-inverse)", 11.5
-    )
+        run, n, f"Fig. 11: normalised rotor commands ū ({alloc} vs pseudo-inverse)",
+        1.5 + 10.0 * n / 6,
+    )  # fmt: skip
     for i, ax in enumerate(axes):
         ax.axhline(0.0, color="k", lw=0.6)
         ax.axhline(1.0, color="k", lw=0.6)

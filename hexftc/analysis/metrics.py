@@ -295,48 +295,57 @@ def sensor_fault_windows(tr: dict, scenario, events) -> list[dict]:
     return wins
 
 
-# The trace keys `summarize` reads (with `quat_true_wxyz` for the tilt), and their widths.
-METRIC_KEYS = (
-    ("t_s", 1),
-    ("pos_true_ned_m", 3),
-    ("quat_true_wxyz", 4),
-    ("omega_true_body_rad_s", 3),
-    ("lambda_true", 6),
-    ("pos_ref_ned_m", 3),
-    ("lam_hat", 6),
-    ("controller_step_us", 1),
-    ("gps_error_ned_m", 3),
-)
+def metric_keys(n_rotors: int) -> tuple:
+    """The trace keys `summarize` reads (with `quat_true_wxyz` for the tilt), and their widths
+    for a vehicle of n_rotors rotors."""
+    return (
+        ("t_s", 1),
+        ("pos_true_ned_m", 3),
+        ("quat_true_wxyz", 4),
+        ("omega_true_body_rad_s", 3),
+        ("lambda_true", n_rotors),
+        ("pos_ref_ned_m", 3),
+        ("lam_hat", n_rotors),
+        ("controller_step_us", 1),
+        ("gps_error_ned_m", 3),
+    )
+
+
 _NAN3 = (math.nan,) * 3
 
 
 class MetricsRecorder:
-    """Only the columns of `METRIC_KEYS`, at full rate, in one flat float buffer (30 floats,
-    240 bytes per row, against ~110 Python floats in tuples per row of the full trace):
-    `summarize` of its `arrays()` equals `summarize` of the full trace bit for bit (same
-    values, same numpy operations).
+    """Only the columns of `metric_keys(n_rotors)`, at full rate, in one flat float buffer
+    (30 floats, 240 bytes per row for six rotors, against ~110 Python floats in tuples per row
+    of the full trace): `summarize` of its `arrays()` equals `summarize` of the full trace bit
+    for bit (same values, same numpy operations).
 
-    Reads a `sitl.plant.Plant` through `trace_tuple()` (layout in its docstring: position 0:3,
-    quaternion 6:10, body rates 10:13, lambda 13:19) and the controller as `controller_row`.
-    A row goes into a Python list first (list.extend of the tuples: ~4x cheaper per row than
-    array.extend), moved into the flat array every `_CHUNK` floats (array.fromlist, one C loop),
-    so memory stays ~240 bytes per row.
+    Reads a `sitl.plant.Plant` through `trace_tuple()` by the names of its `trace_layout`
+    (position, then quaternion, body rates and lambda, which follow each other) and the
+    controller as `controller_row`. A row goes into a Python list first (list.extend of the
+    tuples: ~4x cheaper per row than array.extend), moved into the flat array every `_CHUNK`
+    floats (array.fromlist, one C loop), so memory stays ~240 bytes per row.
     """
 
-    _WIDTH = sum(n for _, n in METRIC_KEYS)
     _CHUNK = 30 * 1024  # floats held as Python objects at most (~1 MB)
 
-    def __init__(self) -> None:
+    def __init__(self, n_rotors: int = 6) -> None:
+        self.keys = metric_keys(n_rotors)
+        self._width = sum(n for _, n in self.keys)
         self._buf = array.array("d")
         self._rows: list[float] = []
         self._ext, self._app = self._rows.extend, self._rows.append
+        self._p = self._qwl = None
 
     def append(self, plant, ctrl, t_s: float, sensors) -> None:
         v = plant.trace_tuple()
+        if self._p is None:
+            L = plant.trace_layout  # q, w, lam follow each other: one slice
+            self._p, self._qwl = slice(L.p, L.p + 3), slice(L.q, L.lam + (L.rotor - L.lam))
         ext = self._ext
         self._app(t_s)
-        ext(v[0:3])
-        ext(v[6:19])
+        ext(v[self._p])
+        ext(v[self._qwl])
         ext(ctrl.position.x_d if ctrl.position_started else _NAN3)
         ext(ctrl.lam_hat.tolist())
         self._app(ctrl.step_time_us)
@@ -349,13 +358,13 @@ class MetricsRecorder:
         self._rows.clear()
 
     def __len__(self) -> int:
-        return (len(self._buf) + len(self._rows)) // self._WIDTH
+        return (len(self._buf) + len(self._rows)) // self._width
 
     def arrays(self) -> dict[str, np.ndarray]:
         self._flush()
-        a = np.frombuffer(self._buf, dtype=np.float64).reshape(-1, self._WIDTH)
+        a = np.frombuffer(self._buf, dtype=np.float64).reshape(-1, self._width)
         out, i = {}, 0
-        for key, n in METRIC_KEYS:
+        for key, n in self.keys:
             out[key] = a[:, i].copy() if n == 1 else a[:, i : i + n].copy()
             i += n
         return out

@@ -326,7 +326,8 @@ def _saturation(run, num: dict) -> list[tuple]:
     )
     if per_rotor:
         out.append(("p", "Share of the phase each rotor's ū sits at a bound [%]:"))
-        out.append(("table", ["phase: allocator"] + [f"ū{i + 1}" for i in range(6)], per_rotor))
+        n = run.vehicle.n_rotors
+        out.append(("table", ["phase: allocator"] + [f"ū{i + 1}" for i in range(n)], per_rotor))
     nu_rows = _per_phase_rows(num, ("nu_rms_optimal", "nu_rms_pinv"), lambda x: fmt(x, 3))
     if nu_rows:
         out.append(("p", "Virtual-control error under Λ̂, RMS of ν_achieved − ν_d (Fig. 10):"))

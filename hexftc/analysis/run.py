@@ -13,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hexftc.model.vehicle import N_ROTORS, Vehicle
+from hexftc.model.config import ConfigError, validate
+from hexftc.model.vehicle import Vehicle
 from hexftc.outputs.trace import load_trace
 
 PINV_SUBSAMPLE = 10  # offline pinv allocation on every 10th trace row (Fig. 10/11, report)
@@ -81,7 +82,7 @@ class Run:
         return self.tr["t_s"]
 
     def pinv(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Offline pinv allocation on every PINV_SUBSAMPLE-th row: (idx, u_bar (n,6), nu (n,4))."""
+        """Offline pinv allocation on every PINV_SUBSAMPLE-th row: (idx, u_bar (n,N), nu (n,4))."""
         if self._pinv is None:
             from hexftc.control.allocation import make_allocator
 
@@ -91,7 +92,7 @@ class Run:
             idx = idx[
                 np.all(np.isfinite(nu_d[idx]), axis=1) & np.all(np.isfinite(lam[idx]), axis=1)
             ]
-            u = np.empty((len(idx), N_ROTORS))
+            u = np.empty((len(idx), self.vehicle.n_rotors))
             nu = np.empty((len(idx), 4))
             for j, k in enumerate(idx):
                 u[j] = alloc.allocate(nu_d[k], lam[k])
@@ -129,13 +130,32 @@ def load_run(out_dir, vehicle: Vehicle | None = None) -> Run:
             if key in tr and k0 > 0:
                 tr[key] = np.array(tr[key], dtype=float)
                 tr[key][:k0] = np.nan
-    run = Run(d, tr, summary, vehicle if vehicle is not None else Vehicle())
+    if vehicle is None:
+        vehicle = run_vehicle(summary)
+    n = np.shape(tr["lambda_true"])[1] if np.ndim(tr["lambda_true"]) == 2 else None
+    if n is not None and n != vehicle.n_rotors:
+        raise ValueError(
+            f"{d / 'trace.npz'}: {n} rotors in the trace, {vehicle.n_rotors} in the vehicle"
+        )
+    run = Run(d, tr, summary, vehicle)
     run.events = fault_events(tr["t_s"], tr["lambda_true"])
     run.phases = fault_phases(tr["t_s"], tr["lambda_true"])
     lt = tr["lambda_true"]
     if np.any(lt < 1.0):
         run.rotor = int(np.argmin(np.min(lt, axis=0))) + 1
     return run
+
+
+def run_vehicle(summary: dict) -> Vehicle:
+    """The vehicle a run flew: the resolved scenario's in its summary's provenance (every
+    field, the rotors included), else the default (a summary from before airframes)."""
+    data = ((summary.get("provenance") or {}).get("scenario") or {}).get("vehicle")
+    if not isinstance(data, dict):
+        return Vehicle()
+    try:
+        return validate(Vehicle, data)
+    except ConfigError:
+        return Vehicle()
 
 
 def lam_hat_of_interest(run: Run) -> tuple[float, np.ndarray]:
@@ -151,5 +171,5 @@ def lam_hat_of_interest(run: Run) -> tuple[float, np.ndarray]:
     lam = np.asarray(run.tr["lam_hat"], dtype=float)
     ok = np.flatnonzero(np.all(np.isfinite(lam[: k + 1]), axis=1))  # merged rows may lack it
     if len(ok) == 0:  # no companion row at all (a partial run): the nominal set
-        return float(run.t[k]), np.ones(lam.shape[1] if lam.ndim == 2 else 6)
+        return float(run.t[k]), np.ones(lam.shape[1] if lam.ndim == 2 else run.vehicle.n_rotors)
     return float(run.t[ok[-1]]), lam[ok[-1]]

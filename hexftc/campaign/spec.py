@@ -52,6 +52,7 @@ from pydantic import (
 from pydantic_core import PydanticCustomError
 
 from hexftc.control.config import DEFAULT_ALLOCATOR, AllocatorName, EstimatorMode
+from hexftc.model.airframe import MAX_ROTORS as N_ROTORS
 from hexftc.model.config import (
     ConfigError,
     Flag,
@@ -66,7 +67,6 @@ from hexftc.model.config import (
     schema,
     validate,
 )
-from hexftc.model.vehicle import N_ROTORS
 
 DEFAULT_ONSET_S = 8.0
 SURVIVAL_TAIL_S = 2.0  # onset_s must leave at least this much flight after the fault
@@ -398,6 +398,17 @@ def _check_against_base(model: SpecModel, data: dict, duration_s: float, base) -
         raise SpecError(
             f"campaign.base = {model.campaign.base!r}: has faults; a campaign adds its own"
         )
+    n = base.vehicle.n_rotors
+    sets = [("grid.rotors", model.grid.rotors)]
+    if r is not None and r.rotors is not None:
+        sets.append(("random.rotors", r.rotors))
+    for where, rotor_sets in sets:
+        for i, rs in enumerate(rotor_sets):
+            for j, rotor in enumerate(rs):
+                if rotor > n:
+                    raise SpecError(
+                        f"{where}[{i}][{j}] = {rotor}: must be 1..{n} (the base vehicle's rotors)"
+                    )
 
 
 def parse_spec(data: dict, path: Path, text: str = "") -> Spec:

@@ -21,6 +21,7 @@ from typing import Annotated, Any, Literal, get_args
 from pydantic import BeforeValidator, Field, Strict, ValidationError, model_validator
 from pydantic_core import PydanticCustomError
 
+from hexftc.model.airframe import MAX_ROTORS, MIN_ROTORS
 from hexftc.model.config import (
     ConfigError,
     Flag,
@@ -35,7 +36,6 @@ from hexftc.model.config import (
     schema,
     validate,
 )
-from hexftc.model.vehicle import N_ROTORS
 
 # Each set of names is one Literal (the schema field's type); the tuple is derived from it.
 RecordRule = Literal["min_eig", "condition", "fifo"]
@@ -278,18 +278,31 @@ class AttitudeConfig:
 
 
 # -- estimator ----------------------------------------------------------------------------------
-def _number_or_vector(n: int):
+def _number_or_vector(lo: int, hi: int):
     def check(value):
         if isinstance(value, list | tuple):
-            if len(value) != n:
-                raise PydanticCustomError("config", f"must be a number or {n} numbers")
+            if not lo <= len(value) <= hi:
+                raise PydanticCustomError(
+                    "config", f"must be a number or one per rotor ({lo} to {hi} numbers)"
+                )
             return tuple(value)
         return value
 
     return BeforeValidator(check)
 
 
-LamInit = Annotated[Number | tuple[Number, ...], _number_or_vector(N_ROTORS)]
+def _rotor_vector(value):
+    """One number per rotor (MIN_ROTORS to MAX_ROTORS of them); the count is checked against
+    the vehicle by `controller_config`."""
+    if isinstance(value, list | tuple) and not MIN_ROTORS <= len(value) <= MAX_ROTORS:
+        raise PydanticCustomError(
+            "config", f"must be one number per rotor ({MIN_ROTORS} to {MAX_ROTORS} numbers)"
+        )
+    return value
+
+
+LamInit = Annotated[Number | tuple[Number, ...], _number_or_vector(MIN_ROTORS, MAX_ROTORS)]
+RotorVector = Annotated[tuple[Number, ...], BeforeValidator(_rotor_vector)]
 
 
 @schema(EstimatorError, "estimator")
@@ -388,8 +401,6 @@ class EstimatorConfig:
         if not lo < hi:
             fail(("band",), self.band, "needs low < high")
         lam0 = self.lam_hat_init
-        if isinstance(lam0, tuple) and len(lam0) != N_ROTORS:
-            fail(("lam_hat_init",), lam0, f"must be a number or {N_ROTORS} numbers")
         if any(not lo <= x <= hi for x in (lam0 if isinstance(lam0, tuple) else (lam0,))):
             fail(("lam_hat_init",), lam0, f"must lie in the band {self.band}")
         return self
@@ -405,8 +416,8 @@ class WlsOptions:
     """Options of the `wls` allocator (active-set weighted least squares)."""
 
     gamma: Positive = param(1e6, "weight of the primary (virtual control) term")
-    u_pref: tuple[Number, Number, Number, Number, Number, Number] | None = param(
-        None, "preferred command of the secondary term, in [0, 1]^6 (absent: hover)"
+    u_pref: RotorVector | None = param(
+        None, "preferred command of the secondary term, one per rotor in [0, 1] (absent: hover)"
     )
     max_iter: Integer = param(20, "active-set iterations per call", ge=1)
     W: Weights = param(DEFAULT_W, "weights of the rows (T, L, M, N), Table 1")
@@ -415,7 +426,7 @@ class WlsOptions:
     @model_validator(mode="after")
     def _u_pref_in_box(self):
         if self.u_pref is not None and not all(0.0 <= x <= 1.0 for x in self.u_pref):
-            fail(("u_pref",), self.u_pref, "must lie in [0, 1]^6")
+            fail(("u_pref",), self.u_pref, "must lie in [0, 1]")
         return self
 
 
@@ -590,7 +601,28 @@ def controller_config(scenario, overrides: dict | None = None) -> ControllerConf
     it; the plant side never imports it."""
     merged = dict(getattr(scenario, "controller", {}) or {})
     merged.update({k: v for k, v in (overrides or {}).items() if v is not None})
-    return validate(ControllerConfig, merged)
+    cfg = validate(ControllerConfig, merged)
+    vehicle = getattr(scenario, "vehicle", None)
+    if vehicle is not None:
+        check_rotor_count(cfg, vehicle.n_rotors)
+    return cfg
+
+
+def check_rotor_count(cfg: ControllerConfig, n_rotors: int) -> None:
+    """The per-rotor settings (estimator.lam_hat_init, allocator_options.u_pref) have one
+    value per rotor of the vehicle; ControllerConfigError (one line) otherwise."""
+    lam0 = cfg.estimator.lam_hat_init
+    if isinstance(lam0, tuple) and len(lam0) != n_rotors:
+        raise ControllerConfigError(
+            f"controller.estimator.lam_hat_init = {list(lam0)!r}: must be a number or "
+            f"{n_rotors} numbers (the vehicle's rotors)"
+        )
+    u_pref = cfg.allocator_options.get("u_pref")
+    if u_pref is not None and len(u_pref) != n_rotors:
+        raise ControllerConfigError(
+            f"controller.allocator_options.u_pref = {list(u_pref)!r}: must be {n_rotors} "
+            "numbers (the vehicle's rotors)"
+        )
 
 
 __all__ = [

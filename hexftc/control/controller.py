@@ -31,6 +31,7 @@ from hexftc.control.config import (  # noqa: F401 (re-exported)
     ESTIMATOR_MODES,
     ControllerConfig,
     ControllerConfigError,
+    check_rotor_count,
     controller_config,
 )
 from hexftc.control.estimation import EffectivenessEstimator
@@ -44,7 +45,9 @@ from hexftc.model.vehicle import G_M_S2, Vehicle
 class Controller:
     """Adaptive fault-tolerant position controller (the companion computer's job).
 
-    `step(imu, att, gps)` once per control period returns u_bar (6,) in [0, 1], always finite.
+    `step(imu, att, gps)` once per control period returns u_bar (N,) in [0, 1], always finite
+    (N = vehicle.n_rotors; the loops are the same for every airframe, the allocation and the
+    estimator are sized by N).
     """
 
     def __init__(
@@ -54,8 +57,10 @@ class Controller:
         home_lla: tuple = (48.0, 11.0, 500.0),
     ) -> None:
         self.vehicle = v = vehicle or Vehicle()
+        self.n_rotors = v.n_rotors
         if config is None or isinstance(config, dict):
             config = ControllerConfig.from_overrides(config)
+        check_rotor_count(config, v.n_rotors)
         self.cfg = cfg = config
         # Thrust limits from the vehicle: the loops never ask for more than ~90 % of full thrust.
         tau_max = 0.9 * float(v.B_nu_omega[0] @ v.u_max) / v.mass_kg
@@ -85,8 +90,9 @@ class Controller:
 
     def reset(self) -> None:
         v = self.vehicle
-        self._u = [float(v.u_bar_hover)] * 6  # last command (what the rotors now follow)
-        self._lam = [1.0] * 6
+        n = self.n_rotors
+        self._u = [float(v.u_bar_hover)] * n  # last command (what the rotors now follow)
+        self._lam = [1.0] * n
         self.x_c = None  # commanded position, NED m (None: hold the first estimate)
         self.omega_z_c = 0.0
         self.nu_d = (v.hover_thrust_N, 0.0, 0.0, 0.0)
@@ -129,13 +135,14 @@ class Controller:
         self.omega_z_c = float(yaw_rate_rad_s)
 
     def set_effectiveness_oracle(self, lam) -> None:
-        """Oracle mode only: the true effectiveness (6 numbers in [0, 1]) is lam_hat from the
+        """Oracle mode only: the true effectiveness (N numbers in [0, 1]) is lam_hat from the
         next `command` on (the in-process loop calls it at each fault, before the step)."""
         if self.cfg.estimator_mode != "oracle":
             raise ValueError(f"set_effectiveness_oracle in {self.cfg.estimator_mode!r} mode")
         lam = [float(x) for x in lam]
-        if len(lam) != 6 or not all(0.0 <= x <= 1.0 for x in lam):
-            raise ValueError(f"oracle effectiveness {lam!r} must be 6 numbers in [0, 1]")
+        n = self.n_rotors
+        if len(lam) != n or not all(0.0 <= x <= 1.0 for x in lam):
+            raise ValueError(f"oracle effectiveness {lam!r} must be {n} numbers in [0, 1]")
         self._lam = lam
 
     # -- the 3 ms step -------------------------------------------------------------------------
@@ -151,14 +158,14 @@ class Controller:
         return dt
 
     def step(self, imu: ImuSample, att: AttitudeSample, gps: GpsSample | None = None) -> np.ndarray:
-        """One period: `command` then `learn`. Returns u_bar (6,) in [0, 1]."""
+        """One period: `command` then `learn`. Returns u_bar (N,) in [0, 1]."""
         u = self.command(imu, att, gps)
         self.learn()
         return np.array(u)
 
     def command(self, imu: ImuSample, att: AttitudeSample, gps: GpsSample | None = None) -> list:
         """The part of the period between the sensors and the motors: navigation, eqs. (6)-(12) and
-        the allocation eqs. (15)-(18) with the lam_hat learnt so far. Returns u_bar as 6 floats.
+        the allocation eqs. (15)-(18) with the lam_hat learnt so far. Returns u_bar as N floats.
 
         The estimator update, eqs. (19)-(23), on this sample is left to `learn` (called here first
         if the caller skipped it), so a MAVLink node can send the command before learning:
@@ -197,7 +204,7 @@ class Controller:
             self.a_c = (0.0, 0.0, -G_M_S2)
             self.steps += 1
             self._pending = (gyro, accel, self._u)
-            self._u = [0.0] * 6
+            self._u = [0.0] * self.n_rotors
             self.command_time_us = (time.perf_counter() - t0) * 1e6
             self.step_time_us = self.command_time_us
             return list(self._u)
@@ -260,7 +267,7 @@ class Controller:
                 self.nav.update_gps(gps, imu.time_us)
         else:
             self.rejected_inputs += 1
-        self._u = [0.0] * 6
+        self._u = [0.0] * self.n_rotors
         return list(self._u)
 
     def learn(self) -> None:
@@ -452,12 +459,12 @@ class Controller:
 
     @property
     def u_bar(self) -> np.ndarray:
-        """The last command u_bar (6,) in [0, 1] (what the rotors are following)."""
+        """The last command u_bar (N,) in [0, 1] (what the rotors are following)."""
         return np.array(self._u)
 
     @property
     def lam_hat(self) -> np.ndarray:
-        """The effectiveness (6,) driving the allocation: the estimate (adaptive mode), the true
+        """The effectiveness (N,) driving the allocation: the estimate (adaptive mode), the true
         value (oracle) or ones (nominal)."""
         return np.array(self._lam)
 
@@ -465,7 +472,7 @@ class Controller:
     def nu_alloc(self) -> np.ndarray:
         """B Lambda_hat u(u_bar): the virtual control the last command achieves under lam_hat."""
         problem = getattr(self.allocator, "problem", None)
-        if problem is not None:  # the internal lists are 6 trusted floats: skip the checks
+        if problem is not None:  # the internal lists are N trusted floats: skip the checks
             return problem.nu_achieved(self._u, self._lam)
         return self.allocator.nu_achieved(self._u, self._lam)
 

@@ -2,8 +2,9 @@
 
 `EffectivenessEstimator.update` is called once per control step (dt_s, 3 ms) with the IMU sample
 of this step and the normalised command u_bar sent at the previous step (the one the rotors are
-following now). It returns lam_hat (6,), the estimated effectiveness lambda_i of each rotor
-(1 = nominal, 0 = total failure), eq. (14).
+following now). It returns lam_hat (N,), the estimated effectiveness lambda_i of each of the
+vehicle's N rotors (1 = nominal, 0 = total failure), eq. (14); lambda, B_y, H and the
+null-space shaping of eqs. (21)-(23) are sized by N.
 
 Pipeline per step (see docs/estimation.md for the choices and the measurements):
   actuator model U (first-order lag, exact discretisation) -> output y = (omega_dot +
@@ -34,7 +35,8 @@ import numpy as np
 
 from hexftc.control.config import RECORD_RULES, EstimatorConfig, EstimatorError  # noqa: F401
 from hexftc.model import jit
-from hexftc.model.vehicle import G_M_S2, N_ROTORS, Vehicle
+from hexftc.model.airframe import MAX_ROTORS
+from hexftc.model.vehicle import G_M_S2, Vehicle
 
 _isfinite = math.isfinite
 
@@ -48,15 +50,15 @@ class EffectivenessEstimator:
         nss: null-space shaping eqs. (21)-(23) on/off.
         config: EstimatorConfig (defaults if None).
 
-    Attributes (read-only copies, valid after each `update`):
-        lam_hat (6,): current estimate. detected (6,) bool: lam_hat < lambda_TH (sigma_i = 0).
-        H (6x6): history stack matrix of eq. (20), sum over stored points of U_f,i B' B U_f,i,
+    Attributes (read-only copies, valid after each `update`; N the vehicle's rotors):
+        lam_hat (N,): current estimate. detected (N,) bool: lam_hat < lambda_TH (sigma_i = 0).
+        H (NxN): history stack matrix of eq. (20), sum over stored points of U_f,i B' B U_f,i,
             in (rad/s^2)^2 (weighted by y_weights). stack_size: number of stored points.
-        stack_U_f (stack_size x 6): stored diag(U_f,i), (rad/s)^2; stack_y_f (stack_size x 4);
+        stack_U_f (stack_size x N): stored diag(U_f,i), (rad/s)^2; stack_y_f (stack_size x 4);
         stack_time_s (stack_size,): recording times since reset. n_recorded: points recorded
         since reset (diagnostics).
-        U (6,), U_f (6,), y_f (4,): actuator-model state and filtered signals.
-        B_y_omega (4x6): [J^-1 B_M_omega; -(1/m) B_T_omega] (unweighted).
+        U (N,), U_f (N,), y_f (4,): actuator-model state and filtered signals.
+        B_y_omega (4xN): [J^-1 B_M_omega; -(1/m) B_T_omega] (unweighted).
     """
 
     def __init__(
@@ -74,6 +76,8 @@ class EffectivenessEstimator:
         self.config = cfg = config or EstimatorConfig()
         self.dt_s = dt = float(dt_s)
         self.nss = bool(nss)
+        self.n_rotors = n = v.n_rotors
+        self._pad = PAD[n:]  # u_bar to the kernel: n values, then zeros up to MAX_ROTORS
         self.B_y_omega = np.vstack([v.J_inv @ v.B_M_omega, -v.B_T_omega / v.mass_kg])  # eq. (19)
         self.B_y_omega.setflags(write=False)
         self._sqw = np.sqrt(np.array(cfg.y_weights))
@@ -86,10 +90,10 @@ class EffectivenessEstimator:
             self._step_k, self._law_k = _STEP_KERNEL, _LAW_KERNEL
         else:
             self._step_k, self._law_k = _step_kernel, _law
-        self._FL, self._IL = FL, IL = _buffer_layouts(cfg.filter_order, cfg.p)
+        self._FL, self._IL = FL, IL = _buffer_layouts(cfg.filter_order, cfg.p, n)
         self._F = jit.new_buffer(FL, self._compiled)
         self._I = jit.new_buffer(IL, self._compiled, dtype=int)
-        self._lam_view = self._F[FL.lam : FL.lam + N_ROTORS] if self._compiled else None
+        self._lam_view = self._F[FL.lam : FL.lam + n] if self._compiled else None
         T_act = cfg.T_act_s if cfg.T_act_s is not None else v.T_act_s
         consts = {
             "a_act": 1.0 - math.exp(-dt / T_act),  # exact discretisation of the U lag
@@ -116,7 +120,10 @@ class EffectivenessEstimator:
             "D": cfg.rot_damping_N_m_s,
             "B_y": self._By,
         }
-        jit.fill(self._F, FL, **{name: np.ravel(value) for name, value in consts.items()})
+        for name, value in consts.items():  # per-rotor fields: n values of their room
+            vals = np.ravel(value).tolist()
+            off = getattr(FL, name)
+            self._F[off : off + len(vals)] = vals
         ints = {
             "warmup": int(math.ceil(cfg.warmup_s / dt)),
             "max_age": -1 if cfg.max_age_s is None else max(1, int(round(cfg.max_age_s / dt))),
@@ -128,6 +135,7 @@ class EffectivenessEstimator:
             "normalised": int(cfg.gain_mode == "normalised"),
             "nss": int(self.nss and cfg.k_w > 0.0),
             "neumaier": int(jit.PY_SUM_NEUMAIER),
+            "n": n,
         }
         for name, value in ints.items():
             self._I[getattr(IL, name)] = value
@@ -139,7 +147,13 @@ class EffectivenessEstimator:
         F, I, FL, IL = self._F, self._I, self._FL, self._IL
         F[FL.U :] = [0.0] * (FL.size - FL.U)
         I[IL.step :] = [0] * (IL.size - IL.step)
-        lam0 = np.broadcast_to(np.asarray(self.config.lam_hat_init, dtype=float), (N_ROTORS,))
+        lam0 = np.asarray(self.config.lam_hat_init, dtype=float)
+        if lam0.ndim and lam0.shape != (self.n_rotors,):
+            raise EstimatorError(
+                f"estimator lam_hat_init = {lam0.tolist()!r} must be a number or "
+                f"{self.n_rotors} numbers (the vehicle's rotors)"
+            )
+        lam0 = np.broadcast_to(lam0, (self.n_rotors,))
         self._put(FL.lam, lam0)
         I[IL.score_ok] = 1  # the score of the empty stack: 0.0
         I[IL.v_version] = -1  # no eigenvector of H yet
@@ -147,7 +161,7 @@ class EffectivenessEstimator:
 
     @property
     def lam_hat(self) -> np.ndarray:
-        return self._get(self._FL.lam, N_ROTORS)
+        return self._get(self._FL.lam, self.n_rotors)
 
     @property
     def detected(self) -> np.ndarray:
@@ -155,11 +169,12 @@ class EffectivenessEstimator:
 
     @property
     def H(self) -> np.ndarray:
-        return self._get(self._FL.H, 36, (6, 6))
+        n = self.n_rotors
+        return self._get(self._FL.H, n * n, (n, n))
 
     @property
     def stack_size(self) -> int:
-        return int(self._I[self._IL.n])
+        return int(self._I[self._IL.n_stack])
 
     @property
     def n_recorded(self) -> int:
@@ -167,7 +182,8 @@ class EffectivenessEstimator:
 
     @property
     def stack_U_f(self) -> np.ndarray:
-        return self._get(self._FL.stack_U, 6 * self._p, (self._p, 6))[: self.stack_size]
+        n = self.n_rotors
+        return self._get(self._FL.stack_U, n * self._p, (self._p, n))[: self.stack_size]
 
     @property
     def stack_y_f(self) -> np.ndarray:
@@ -181,11 +197,11 @@ class EffectivenessEstimator:
 
     @property
     def U(self) -> np.ndarray:
-        return self._get(self._FL.U, N_ROTORS)
+        return self._get(self._FL.U, self.n_rotors)
 
     @property
     def U_f(self) -> np.ndarray:
-        return self._get(self._FL.U_f + 6 * (self.config.filter_order - 1), N_ROTORS)
+        return self._get(self._uf_off(), self.n_rotors)
 
     @property
     def y_f(self) -> np.ndarray:
@@ -216,26 +232,26 @@ class EffectivenessEstimator:
         Args:
             gyro_frd_rad_s: (3,) body rate measured at this step, rad/s.
             accel_frd_m_s2: (3,) specific force measured at this step, m/s^2 (z < 0 in hover).
-            u_bar_cmd: (6,) normalised command of the previous step, [0, 1] (clipped).
+            u_bar_cmd: (N,) normalised command of the previous step, [0, 1] (clipped).
         Returns:
-            lam_hat (6,) (a new array).
+            lam_hat (N,) (a new array).
         Raises:
             EstimatorError (a ValueError) naming the input if it is malformed or non-finite; the
             estimator state is then unchanged.
         """
         g = _vec(gyro_frd_rad_s, 3, "gyro_frd_rad_s")
         a = _vec(accel_frd_m_s2, 3, "accel_frd_m_s2")
-        ub = _vec(u_bar_cmd, N_ROTORS, "u_bar_cmd")
+        ub = _vec(u_bar_cmd, self.n_rotors, "u_bar_cmd")
         return np.array(self._run(g[0], g[1], g[2], a[2], ub))
 
     def update_fast(self, gyro_frd_rad_s, accel_frd_m_s2, u_bar_cmd) -> list:
         """`update` for a trusted caller (the controller): same state change, same numbers.
 
-        Args: as `update`, but as tuples / lists of Python floats (3, 3, 6); numpy arrays work
+        Args: as `update`, but as tuples / lists of Python floats (3, 3, N); numpy arrays work
             but their scalars make the arithmetic slower (compiled path: other scalar types than
             float / numpy float64 compile a kernel specialisation, seconds, on first use).
         Returns:
-            lam_hat as a new list of 6 floats.
+            lam_hat as a new list of N floats.
         Raises:
             EstimatorError naming the input if it is non-finite or malformed (checked by one
             sum; the state is then unchanged).
@@ -244,7 +260,7 @@ class EffectivenessEstimator:
             g0, g1, g2 = gyro_frd_rad_s
             a0, a1, a2 = accel_frd_m_s2
             chk = g0 + g1 + g2 + a0 + a1 + a2 + sum(u_bar_cmd)
-            ok = _isfinite(chk) and len(u_bar_cmd) == N_ROTORS
+            ok = _isfinite(chk) and len(u_bar_cmd) == self.n_rotors
         except (TypeError, ValueError):
             ok = False
         if not ok:  # name the bad input
@@ -252,10 +268,9 @@ class EffectivenessEstimator:
         return self._run(g0, g1, g2, a2, u_bar_cmd)
 
     def _run(self, g0, g1, g2, a2, ub) -> list:
-        """The step on finite inputs: gyro (3 components), accel z, u_bar (6). Returns lam_hat."""
+        """The step on finite inputs: gyro (3 components), accel z, u_bar (N). Returns lam_hat."""
         F, I = self._F, self._I
-        u0, u1, u2, u3, u4, u5 = ub
-        action = self._step_k(F, I, g0, g1, g2, a2, u0, u1, u2, u3, u4, u5)
+        action = self._step_k(F, I, g0, g1, g2, a2, *ub, *self._pad)
         if action > _DONE:  # the recording rule has numpy work (~7 % of the steps)
             self._record(action)
             action = self._law_k(F, I)
@@ -263,7 +278,7 @@ class EffectivenessEstimator:
             raise EstimatorError("estimator produced a non-finite lam_hat (internal error)")
         if self._compiled:
             return self._lam_view.tolist()
-        return F[_F.lam : _F.lam + 6]
+        return F[_F.lam : _F.lam + self.n_rotors]
 
     def warm_up(self) -> float:
         """Load (or compile) the kernels without flying: one call of each on scratch copies of
@@ -272,10 +287,10 @@ class EffectivenessEstimator:
         Returns the time it took, s."""
         t0 = time.perf_counter()
         F, I = self._F.copy(), self._I.copy()
-        self._step_k(F, I, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        self._step_k(F, I, 0.0, 0.0, 0.0, 0.0, *PAD)
         self._law_k(F, I)
-        np.linalg.eigvalsh(np.eye(N_ROTORS))
-        np.linalg.eigh(np.eye(N_ROTORS))
+        np.linalg.eigvalsh(np.eye(self.n_rotors))
+        np.linalg.eigh(np.eye(self.n_rotors))
         return time.perf_counter() - t0
 
     # -- history stack: the numpy part of the recording rule ----------------------------------
@@ -292,13 +307,13 @@ class EffectivenessEstimator:
     def _evaluate_candidate(self) -> None:
         """Stack full, current point novel: replace the stored point whose replacement maximises
         the score of H (smallest eigenvalue, or 1 / condition number), if that beats H's."""
-        FL, p = self._FL, self._p
+        FL, p, n = self._FL, self._p, self.n_rotors
         if not self._I[_I.score_ok]:  # the score of the current H (if housekeeping has not yet)
             self._set_score()
-        A = self._By * self._arr(self._uf_off(), N_ROTORS)
+        A = self._By * self._arr(self._uf_off(), n)
         AtA = A.T @ A
-        H = self._arr(FL.H, 36, (6, 6))
-        cand = H + AtA - self._arr(FL.stack_AtA, 36 * p, (p, 6, 6))  # H with point j replaced
+        H = self._arr(FL.H, n * n, (n, n))
+        cand = H + AtA - self._arr(FL.stack_AtA, n * n * p, (p, n, n))  # H with point j replaced
         score, trH = self._F[FL.score], self._F[FL.trH]
         if self._rule == _MIN_EIG:
             j, score = _best_min_eig(cand, score, trH, self._bound_vectors(H))
@@ -314,12 +329,16 @@ class EffectivenessEstimator:
         I = self._I
         if not I[_I.score_ok]:
             self._set_score()
-        elif I[_I.v_version] != I[_I.n_recorded] and I[_I.n] == self._p and self._rule == _MIN_EIG:
-            self._set_eigenvector(self._arr(self._FL.H, 36, (6, 6)))
+        elif (
+            I[_I.v_version] != I[_I.n_recorded]
+            and I[_I.n_stack] == self._p
+            and self._rule == _MIN_EIG
+        ):
+            self._set_eigenvector(self._H_view())
 
     def _set_score(self) -> None:
         """The recording score of the current H: its smallest eigenvalue (or 1 / cond)."""
-        e = np.linalg.eigvalsh(self._arr(self._FL.H, 36, (6, 6)))
+        e = np.linalg.eigvalsh(self._H_view())
         self._F[_F.score] = float(e[0] if self._rule == _MIN_EIG else e[0] / max(e[-1], 1e-300))
         self._I[_I.score_ok] = 1
 
@@ -336,32 +355,35 @@ class EffectivenessEstimator:
         only if slots survive it, the eigenvector of the current H."""
         I = self._I
         if I[_I.v_version] >= 0:
-            yield self._get(_F.v, N_ROTORS)  # a copy: the next vector overwrites F.v
+            yield self._get(_F.v, self.n_rotors)  # a copy: the next vector overwrites F.v
         if I[_I.v_version] != I[_I.n_recorded]:
             yield self._set_eigenvector(H)
 
     def _store(self, j: int, A=None, AtA=None, score=None) -> None:
         """Put the current point (U_f, W^.5 y_f) into slot j; recompute H and b of eq. (20)."""
-        F, I, FL, IL, p = self._F, self._I, self._FL, self._IL, self._p
-        Uf = self._arr(self._uf_off(), N_ROTORS)
+        F, I, FL, IL, p, nr = self._F, self._I, self._FL, self._IL, self._p, self.n_rotors
+        Uf = self._arr(self._uf_off(), nr)
         if A is None:
             A = self._By * Uf
             AtA = A.T @ A
-        self._put(FL.stack_U + 6 * j, Uf)
+        self._put(FL.stack_U + nr * j, Uf)
         self._put(FL.stack_yw + 4 * j, self._arr(FL.yw, 4))
-        self._put(FL.stack_AtA + 36 * j, AtA)
+        self._put(FL.stack_AtA + nr * nr * j, AtA)
         I[IL.stack_step + j] = I[IL.step]
-        n = int(I[IL.n])
+        n = int(I[IL.n_stack])
         n += j == n
-        I[IL.n] = n
+        I[IL.n_stack] = n
         I[IL.oldest] = int(np.argmin(I[IL.stack_step : IL.stack_step + n]))  # first oldest slot
-        H = self._arr(FL.stack_AtA, 36 * p, (p, 6, 6))[:n].sum(axis=0)  # H of eq. (20)
-        A_all = self._By * self._arr(FL.stack_U, 6 * p, (p, 1, 6))[:n]  # W^.5 B_y diag(U_f,i)
+        H = self._arr(FL.stack_AtA, nr * nr * p, (p, nr, nr))[:n].sum(axis=0)  # H of eq. (20)
+        A_all = self._By * self._arr(FL.stack_U, nr * p, (p, 1, nr))[:n]  # W^.5 B_y diag(U_f,i)
         b = np.einsum("kij,ki->j", A_all, self._arr(FL.stack_yw, 4 * p, (p, 4))[:n])
         self._put(FL.H, H)
         self._put(FL.b, b)
         h = H.tolist()
-        F[FL.trH] = h[0][0] + h[1][1] + h[2][2] + h[3][3] + h[4][4] + h[5][5]  # = H.trace()
+        trH = h[0][0]
+        for i in range(1, nr):  # = H.trace(), summed left to right
+            trH += h[i][i]
+        F[FL.trH] = trH
         u = Uf.tolist()
         self._put(FL.U_last, u)
         F[FL.novelty_d2] = self.config.record_threshold**2 * sum(x * x for x in u)
@@ -373,7 +395,12 @@ class EffectivenessEstimator:
 
     def _uf_off(self) -> int:
         """Offset of U_f (the last filter section) in F."""
-        return self._FL.U_f + 6 * (self.config.filter_order - 1)
+        return self._FL.U_f + self.n_rotors * (self.config.filter_order - 1)
+
+    def _H_view(self) -> np.ndarray:
+        """H (n x n) for the numpy code (`_arr`)."""
+        n = self.n_rotors
+        return self._arr(self._FL.H, n * n, (n, n))
 
 
 def _best_min_eig(cand: np.ndarray, score: float, trH: float, vectors):
@@ -383,7 +410,7 @@ def _best_min_eig(cand: np.ndarray, score: float, trH: float, vectors):
     for any unit vector v, the Rayleigh quotient v' H_j v bounds lambda_min(H_j) from above, so
     slots whose bound is below `score` (minus a margin of 1e-12 tr H, far above the rounding of
     both computations) cannot win and are not decomposed. `vectors`: an iterable of unit
-    vectors (6,) tried in turn while slots survive. eigvalsh of a subset gives, per matrix, the
+    vectors (N,) tried in turn while slots survive. eigvalsh of a subset gives, per matrix, the
     same bits as of the whole stack.
     """
     thr = score - 1e-12 * trH
@@ -424,23 +451,31 @@ def _vec(value, n: int, name: str) -> list:
 
 
 # -- the kernel (hexftc.model.jit): buffers --------------------------------------------------------
-# Float buffer F: the kernel's constants (set once by __init__), then the state. After `_F.size`
-# come the sections whose sizes depend on the config (`_buffer_layouts`): the filter states U_f
-# (filter_order x 6) and y_f (filter_order x 4), read by the kernel, then the history stack
-# (numpy side only): U_f,i (p x 6), W^.5 y_f,i (p x 4), A_i' A_i (p x 36).
+# Float buffer F: the kernel's constants (set once by __init__), then the state. Per-rotor
+# fields have room for MAX_ROTORS (the vehicle's n = I.n are used; matrices are stored compact,
+# row stride n), so one compiled kernel serves every airframe. After `_F.size` come the sections
+# whose sizes depend on the config and n (`_buffer_layouts`): the filter states U_f
+# (filter_order x n) and y_f (filter_order x 4), read by the kernel, then the history stack
+# (numpy side only): U_f,i (p x n), W^.5 y_f,i (p x 4), A_i' A_i (p x n x n).
+_NR = MAX_ROTORS
 _F_FIELDS = dict(
     a_act=1, a_f=1, idt=1, dt=1, min_thrust=1, gyro_range=1, accel_range=1, gamma_0=1, gamma=1,
     lo=1, hi=1, lambda_TH=1, k_w=1, min_trace_H=1,
-    u_min=6, du=6, B_T=6, sqw=4, colnorm2=6, J=9, J_inv=9, D=3, B_y=24,  # row-major matrices
+    u_min=_NR, du=_NR, B_T=_NR, sqw=4, colnorm2=_NR, J=9, J_inv=9, D=3,
+    B_y=4 * _NR,  # 4 x n, row stride n
     # state: actuator model, previous sample, filter inputs, current point, estimate, stack sums
-    U=6, gyro_prev=3, fz_prev=1, U_mid=6, y=4, yw=4, lam=6, H=36, b=6, trH=1,
-    U_last=6, novelty_d2=1, score=1, v=6,  # recording rule: last recorded U_f, score of H, its v
+    U=_NR, gyro_prev=3, fz_prev=1, U_mid=_NR, y=4, yw=4, lam=_NR,
+    H=_NR * _NR,  # n x n, row stride n
+    b=_NR, trH=1,
+    U_last=_NR, novelty_d2=1, score=1, v=_NR,  # recording rule: last recorded U_f, score of H, v
+    xi=_NR, ul=_NR, w=_NR, new=_NR, d=_NR,  # the law's work vectors
 )  # fmt: skip
 # Int buffer I: config (set once), then counters and flags, then the p slots' recording steps.
 _I_FIELDS = dict(
     warmup=1, max_age=1, min_interval=1, order=1, p=1, rule=1, current=1, normalised=1, nss=1,
-    neumaier=1,
-    step=1, started=1, n=1, oldest=1, last_try=1, score_ok=1, v_version=1, n_recorded=1, slot=1,
+    neumaier=1, n=1,
+    step=1, started=1, n_stack=1, oldest=1, last_try=1, score_ok=1, v_version=1, n_recorded=1,
+    slot=1,
 )  # fmt: skip
 _F = jit.layout("EstimatorF", **_F_FIELDS)
 _I = jit.layout("EstimatorI", **_I_FIELDS)
@@ -448,18 +483,19 @@ _MIN_EIG, _FIFO = RECORD_RULES.index("min_eig"), RECORD_RULES.index("fifo")
 # Kernel outcomes: lam_hat updated (or frozen); the recording rule's numpy work to do (then
 # `_law`); a non-finite lam_hat (unreachable with finite inputs).
 _DONE, _STORE, _CANDIDATE, _HOUSEKEEPING, _NON_FINITE = 0, 1, 2, 3, -1
+PAD = (0.0,) * _NR  # u_bar is passed as _NR scalars (the vehicle's n, then zeros)
 
 
-def _buffer_layouts(order: int, p: int):
+def _buffer_layouts(order: int, p: int, n: int):
     """(float, int) layouts of one estimator's buffers: `_F` / `_I` and the sized sections."""
     FL = jit.layout(
         "EstimatorBuffer",
         **_F_FIELDS,
-        U_f=6 * order,
+        U_f=n * order,
         y_f=4 * order,
-        stack_U=6 * p,
+        stack_U=n * p,
         stack_yw=4 * p,
-        stack_AtA=36 * p,
+        stack_AtA=n * n * p,
     )
     IL = jit.layout("EstimatorIntBuffer", **_I_FIELDS, stack_step=p)
     assert FL.U_f == _F.size and IL.stack_step == _I.size  # where the kernel expects them
@@ -471,30 +507,19 @@ _clip01 = jit.clip01_py
 
 
 @jit.core
-def _vec6(F, o):
-    return (F[o], F[o + 1], F[o + 2], F[o + 3], F[o + 4], F[o + 5])
-
-
-@jit.core
-def _vec4(F, o):
-    return (F[o], F[o + 1], F[o + 2], F[o + 3])
-
-
-@jit.core
 def _clip(x, lo, hi):
     return lo if x < lo else (hi if x > hi else x)
 
 
 # -- the kernel: the maths of one step --------------------------------------------------------
 @jit.core
-def _actuator(F, u0, u1, u2, u3, u4, u5, start):
-    """Actuator model (section 4.2): U_cmd = u_min + (u_max - u_min) clip(u_bar, 0, 1), eq. (15),
-    and dU/dt = (U_cmd - U) / T_act discretised exactly; writes U and its mid-step value U_mid
-    (omega_dot by backward difference is the mean over the step, see `_output`). `start`: the
-    first step after reset, U starts at U_cmd (steady state)."""
-    ub = (_clip01(u0), _clip01(u1), _clip01(u2), _clip01(u3), _clip01(u4), _clip01(u5))
+def _actuator(F, ub, n, start):
+    """Actuator model (section 4.2): U_cmd = u_min + (u_max - u_min) clip(u_bar, 0, 1), eq. (15)
+    (ub: u_bar already clipped), and dU/dt = (U_cmd - U) / T_act discretised exactly; writes U
+    and its mid-step value U_mid (omega_dot by backward difference is the mean over the step,
+    see `_output`). `start`: the first step after reset, U starts at U_cmd (steady state)."""
     a = F[_F.a_act]
-    for i in range(6):
+    for i in range(n):
         uc = F[_F.u_min + i] + F[_F.du + i] * ub[i]
         uo = uc if start else F[_F.U + i]
         un = uo + a * (uc - uo)
@@ -540,15 +565,15 @@ def _lowpass(F, o_in, o_f, n, a, first):
 
 
 @jit.core
-def _filters(F, I, first):
+def _filters(F, I, first, n):
     """The low-pass filters of eq. (19): `filter_order` identical cascaded sections on U_mid and
     on y (the same filter on both, so that y_f = B_y U_f lambda still holds)."""
     a, order = F[_F.a_f], I[_I.order]
-    o_u, o_y = _F.size, _F.size + 6 * order  # U_f and y_f sections
-    _lowpass(F, _F.U_mid, o_u, 6, a, first)
+    o_u, o_y = _F.size, _F.size + n * order  # U_f and y_f sections
+    _lowpass(F, _F.U_mid, o_u, n, a, first)
     _lowpass(F, _F.y, o_y, 4, a, first)
     for k in range(1, order):
-        _lowpass(F, o_u + 6 * (k - 1), o_u + 6 * k, 6, a, first)
+        _lowpass(F, o_u + n * (k - 1), o_u + n * k, n, a, first)
         _lowpass(F, o_y + 4 * (k - 1), o_y + 4 * k, 4, a, first)
 
 
@@ -558,16 +583,18 @@ def _housekeeping_due(I):
     smallest eigenvector, when not yet computed for the current H."""
     if I[_I.score_ok] == 0:
         return True
-    return I[_I.rule] == _MIN_EIG and I[_I.n] == I[_I.p] and I[_I.v_version] != I[_I.n_recorded]
+    return (
+        I[_I.rule] == _MIN_EIG and I[_I.n_stack] == I[_I.p] and I[_I.v_version] != I[_I.n_recorded]
+    )
 
 
 @jit.core
-def _recording_rule(F, I, step, uf, neu):
-    """The recording rule's decision for the current point (docs/estimation.md): _DONE
-    (nothing to record, nothing to prepare), _STORE into slot I.slot, _CANDIDATE (numpy
+def _recording_rule(F, I, step, o_uf, neu, n):
+    """The recording rule's decision for the current point U_f = F[o_uf:] (docs/estimation.md):
+    _DONE (nothing to record, nothing to prepare), _STORE into slot I.slot, _CANDIDATE (numpy
     evaluates the replacement) or _HOUSEKEEPING."""
-    n = I[_I.n]
-    if n > 0:
+    ns = I[_I.n_stack]
+    if ns > 0:
         max_age = I[_I.max_age]
         oldest = I[_I.oldest]
         if max_age >= 0 and step - I[_I.size + oldest] > max_age:  # errata 6: age limit
@@ -575,15 +602,15 @@ def _recording_rule(F, I, step, uf, neu):
             return _STORE
         novel = False
         if step - I[_I.last_try] >= I[_I.min_interval]:
-            last = _vec6(F, _F.U_last)
-            d = (uf[0] - last[0], uf[1] - last[1], uf[2] - last[2],
-                 uf[3] - last[3], uf[4] - last[4], uf[5] - last[5])  # fmt: skip
-            novel = not _sumprod(d, 0, d, 0, 6, neu) < F[_F.novelty_d2]  # |dU_f| >= thr |U_f,last|
+            od, ol = _F.d, _F.U_last
+            for i in range(n):
+                F[od + i] = F[o_uf + i] - F[ol + i]
+            novel = not _sumprod(F, od, F, od, n, neu) < F[_F.novelty_d2]  # |dU_f| >= thr |U_f|
         if not novel:
             return _HOUSEKEEPING if _housekeeping_due(I) else _DONE
     I[_I.last_try] = step
-    if n < I[_I.p]:
-        I[_I.slot] = n
+    if ns < I[_I.p]:
+        I[_I.slot] = ns
         return _STORE
     if I[_I.rule] == _FIFO:
         I[_I.slot] = I[_I.oldest]
@@ -592,43 +619,31 @@ def _recording_rule(F, I, step, uf, neu):
 
 
 @jit.core
-def _xi_stack(F, lam, neu):
-    """H lam - b: the history stack's part of xi in eq. (20) (H, b kept by `_store`)."""
-    oH, ob = _F.H, _F.b
-    return (
-        _sumprod(F, oH, lam, 0, 6, neu) - F[ob],
-        _sumprod(F, oH + 6, lam, 0, 6, neu) - F[ob + 1],
-        _sumprod(F, oH + 12, lam, 0, 6, neu) - F[ob + 2],
-        _sumprod(F, oH + 18, lam, 0, 6, neu) - F[ob + 3],
-        _sumprod(F, oH + 24, lam, 0, 6, neu) - F[ob + 4],
-        _sumprod(F, oH + 30, lam, 0, 6, neu) - F[ob + 5],
-    )
+def _xi_stack(F, neu, n):
+    """F.xi = H lam - b: the history stack's part of xi in eq. (20) (H, b kept by `_store`)."""
+    oH, ob, ox, ol = _F.H, _F.b, _F.xi, _F.lam
+    for r in range(n):
+        F[ox + r] = _sumprod(F, oH + n * r, F, ol, n, neu) - F[ob + r]
 
 
 @jit.core
-def _current_point(F, xi, trH, uf, lam, neu):
-    """(xi, tr H) with the current point c added, as usual in CL: xi += A_c' (A_c lam - W^.5
-    y_f), tr H += tr(A_c' A_c), A_c = W^.5 B_y diag(U_f)."""
-    ob = _F.B_y
-    B0, B1, B2, B3 = _vec6(F, ob), _vec6(F, ob + 6), _vec6(F, ob + 12), _vec6(F, ob + 18)
-    yw = _vec4(F, _F.yw)
-    ul = (uf[0] * lam[0], uf[1] * lam[1], uf[2] * lam[2],
-          uf[3] * lam[3], uf[4] * lam[4], uf[5] * lam[5])  # fmt: skip
-    r0 = _sumprod(B0, 0, ul, 0, 6, neu) - yw[0]  # residual W^.5 (B_y U_f lam - y_f)
-    r1 = _sumprod(B1, 0, ul, 0, 6, neu) - yw[1]
-    r2 = _sumprod(B2, 0, ul, 0, 6, neu) - yw[2]
-    r3 = _sumprod(B3, 0, ul, 0, 6, neu) - yw[3]
-    xi = (
-        xi[0] + uf[0] * (B0[0] * r0 + B1[0] * r1 + B2[0] * r2 + B3[0] * r3),
-        xi[1] + uf[1] * (B0[1] * r0 + B1[1] * r1 + B2[1] * r2 + B3[1] * r3),
-        xi[2] + uf[2] * (B0[2] * r0 + B1[2] * r1 + B2[2] * r2 + B3[2] * r3),
-        xi[3] + uf[3] * (B0[3] * r0 + B1[3] * r1 + B2[3] * r2 + B3[3] * r3),
-        xi[4] + uf[4] * (B0[4] * r0 + B1[4] * r1 + B2[4] * r2 + B3[4] * r3),
-        xi[5] + uf[5] * (B0[5] * r0 + B1[5] * r1 + B2[5] * r2 + B3[5] * r3),
-    )
-    for i in range(6):
-        trH += F[_F.colnorm2 + i] * uf[i] * uf[i]
-    return xi, trH
+def _current_point(F, trH, o_uf, neu, n):
+    """(F.xi, tr H) with the current point c added, as usual in CL: xi += A_c' (A_c lam - W^.5
+    y_f), tr H += tr(A_c' A_c), A_c = W^.5 B_y diag(U_f); returns tr H."""
+    ob, oy, ox, ou, ol = _F.B_y, _F.yw, _F.xi, _F.ul, _F.lam
+    for i in range(n):
+        F[ou + i] = F[o_uf + i] * F[ol + i]
+    r0 = _sumprod(F, ob, F, ou, n, neu) - F[oy]  # residual W^.5 (B_y U_f lam - y_f)
+    r1 = _sumprod(F, ob + n, F, ou, n, neu) - F[oy + 1]
+    r2 = _sumprod(F, ob + 2 * n, F, ou, n, neu) - F[oy + 2]
+    r3 = _sumprod(F, ob + 3 * n, F, ou, n, neu) - F[oy + 3]
+    for i in range(n):
+        B0, B1, B2, B3 = F[ob + i], F[ob + n + i], F[ob + 2 * n + i], F[ob + 3 * n + i]
+        F[ox + i] = F[ox + i] + F[o_uf + i] * (B0 * r0 + B1 * r1 + B2 * r2 + B3 * r3)
+    for i in range(n):
+        uf = F[o_uf + i]
+        trH += F[_F.colnorm2 + i] * uf * uf
+    return trH
 
 
 @jit.core
@@ -638,19 +653,19 @@ def _sigma_w(lam_i, lambda_TH):
 
 
 @jit.core
-def _shaping(xi, lam, lambda_TH, neu):
-    """Null-space shaping: Q_xi w of eq. (21), w_i = sigma_i (1 - lam_i) with sigma_i = 0 when
-    lam_i < lambda_TH (eq. (23)); Q_xi w = w - xi (xi'w) / (xi'xi) (Q_xi = I if xi = 0). It is
-    orthogonal to xi, so it leaves the Lyapunov rate of eq. (22) unchanged."""
-    th = lambda_TH
-    w = (_sigma_w(lam[0], th), _sigma_w(lam[1], th), _sigma_w(lam[2], th),
-         _sigma_w(lam[3], th), _sigma_w(lam[4], th), _sigma_w(lam[5], th))  # fmt: skip
-    xx = _sumprod(xi, 0, xi, 0, 6, neu)
+def _shaping(F, lambda_TH, neu, n):
+    """Null-space shaping into F.w: Q_xi w of eq. (21), w_i = sigma_i (1 - lam_i) with
+    sigma_i = 0 when lam_i < lambda_TH (eq. (23)); Q_xi w = w - xi (xi'w) / (xi'xi) (Q_xi = I if
+    xi = 0), for any number of rotors n. It is orthogonal to xi, so it leaves the Lyapunov rate
+    of eq. (22) unchanged."""
+    ow, ox, ol = _F.w, _F.xi, _F.lam
+    for i in range(n):
+        F[ow + i] = _sigma_w(F[ol + i], lambda_TH)
+    xx = _sumprod(F, ox, F, ox, n, neu)
     if xx > 1e-300:
-        c = _sumprod(xi, 0, w, 0, 6, neu) / xx
-        w = (w[0] - c * xi[0], w[1] - c * xi[1], w[2] - c * xi[2],
-             w[3] - c * xi[3], w[4] - c * xi[4], w[5] - c * xi[5])  # fmt: skip
-    return w
+        c = _sumprod(F, ox, F, ow, n, neu) / xx
+        for i in range(n):
+            F[ow + i] = F[ow + i] - c * F[ox + i]
 
 
 @jit.core
@@ -660,45 +675,43 @@ def _law(F, I):
     null-space shaping eqs. (21)-(23); one Euler step, clamped to the band.
 
     Returns _DONE, or _NON_FINITE (lam_hat then unchanged)."""
-    neu = I[_I.neumaier] != 0
-    lam = _vec6(F, _F.lam)
-    xi = _xi_stack(F, lam, neu)
+    neu, n = I[_I.neumaier] != 0, I[_I.n]
+    _xi_stack(F, neu, n)
     trH = F[_F.trH]
     if I[_I.current] != 0:
-        uf = _vec6(F, _F.size + 6 * (I[_I.order] - 1))
-        xi, trH = _current_point(F, xi, trH, uf, lam, neu)
+        trH = _current_point(F, trH, _F.size + n * (I[_I.order] - 1), neu, n)
     if I[_I.normalised] != 0:  # errata 5
         gamma = F[_F.gamma_0] / (F[_F.dt] * trH) if trH > F[_F.min_trace_H] else 0.0
     else:
         gamma = F[_F.gamma]
-    if I[_I.nss] != 0:
-        w, kw = _shaping(xi, lam, F[_F.lambda_TH], neu), F[_F.k_w]
-        s = (-gamma * xi[0] + kw * w[0], -gamma * xi[1] + kw * w[1],
-             -gamma * xi[2] + kw * w[2], -gamma * xi[3] + kw * w[3],
-             -gamma * xi[4] + kw * w[4], -gamma * xi[5] + kw * w[5])  # fmt: skip
-    else:
-        s = (-gamma * xi[0], -gamma * xi[1], -gamma * xi[2],
-             -gamma * xi[3], -gamma * xi[4], -gamma * xi[5])  # fmt: skip
-    dt, lo, hi = F[_F.dt], F[_F.lo], F[_F.hi]
-    new = (_clip(lam[0] + dt * s[0], lo, hi), _clip(lam[1] + dt * s[1], lo, hi),
-           _clip(lam[2] + dt * s[2], lo, hi), _clip(lam[3] + dt * s[3], lo, hi),
-           _clip(lam[4] + dt * s[4], lo, hi), _clip(lam[5] + dt * s[5], lo, hi))  # fmt: skip
-    chk = new[0] + new[1] + new[2] + new[3] + new[4] + new[5]
+    nss = I[_I.nss] != 0
+    if nss:
+        _shaping(F, F[_F.lambda_TH], neu, n)
+    kw, dt, lo, hi = F[_F.k_w], F[_F.dt], F[_F.lo], F[_F.hi]
+    ox, ow, ol, on = _F.xi, _F.w, _F.lam, _F.new
+    chk = 0.0
+    for i in range(n):
+        s = -gamma * F[ox + i] + kw * F[ow + i] if nss else -gamma * F[ox + i]
+        x = _clip(F[ol + i] + dt * s, lo, hi)
+        F[on + i] = x
+        chk = x if i == 0 else chk + x
     if chk - chk != 0.0:  # unreachable with finite inputs
         return _NON_FINITE
-    for i in range(6):
-        F[_F.lam + i] = new[i]
+    for i in range(n):
+        F[ol + i] = F[on + i]
     return _DONE
 
 
-def _step_kernel(F, I, g0, g1, g2, a2, u0, u1, u2, u3, u4, u5):
-    """One estimator step on the buffers: gyro (3 components, rad/s), accel z (m/s^2), u_bar (6)
-    of the previous step, all finite.
+def _step_kernel(F, I, g0, g1, g2, a2, u0, u1, u2, u3, u4, u5, u6, u7, u8, u9, u10, u11):
+    """One estimator step on the buffers: gyro (3 components, rad/s), accel z (m/s^2), u_bar
+    (u0.., MAX_ROTORS scalars, the first I.n used, zeros after) of the previous step, all
+    finite.
 
     Returns _DONE (lam_hat updated, or frozen during warm-up and without excitation), or the
     recording rule's numpy work (_STORE, _CANDIDATE, _HOUSEKEEPING: the caller does it, then
     runs `_law`), or _NON_FINITE.
     """
+    n = I[_I.n]
     lg, la = F[_F.gyro_range], F[_F.accel_range]  # finite values beyond the IMU range: clipped
     g0, g1, g2, a2 = _clip(g0, -lg, lg), _clip(g1, -lg, lg), _clip(g2, -lg, lg), _clip(a2, -la, la)
     start = I[_I.started] == 0
@@ -708,21 +721,34 @@ def _step_kernel(F, I, g0, g1, g2, a2, u0, u1, u2, u3, u4, u5):
         F[_F.gyro_prev + 1] = g1
         F[_F.gyro_prev + 2] = g2
         F[_F.fz_prev] = a2
-    _actuator(F, u0, u1, u2, u3, u4, u5, start)
+    ub = (
+        _clip01(u0),
+        _clip01(u1),
+        _clip01(u2),
+        _clip01(u3),
+        _clip01(u4),
+        _clip01(u5),
+        _clip01(u6),
+        _clip01(u7),
+        _clip01(u8),
+        _clip01(u9),
+        _clip01(u10),
+        _clip01(u11),
+    )
+    _actuator(F, ub, n, start)
     _output(F, g0, g1, g2, a2)
-    _filters(F, I, I[_I.step] == 0)
+    _filters(F, I, I[_I.step] == 0, n)
     step = I[_I.step] + 1
     I[_I.step] = step
     if step <= I[_I.warmup]:
         return _DONE  # the filters settle
     neu, order = I[_I.neumaier] != 0, I[_I.order]
-    o_uf, o_yf = _F.size + 6 * (order - 1), _F.size + 6 * order + 4 * (order - 1)  # last sections
-    uf = _vec6(F, o_uf)
-    if _sumprod(F, _F.B_T, F, o_uf, 6, neu) < F[_F.min_thrust]:
+    o_uf, o_yf = _F.size + n * (order - 1), _F.size + n * order + 4 * (order - 1)  # last sections
+    if _sumprod(F, _F.B_T, F, o_uf, n, neu) < F[_F.min_thrust]:
         return _DONE  # no excitation: on the ground / idle
     for i in range(4):
         F[_F.yw + i] = F[o_yf + i] * F[_F.sqw + i]  # the current point's weighted output
-    action = _recording_rule(F, I, step, uf, neu)
+    action = _recording_rule(F, I, step, o_uf, neu, n)
     if action != _DONE:
         return action
     return _law(F, I)

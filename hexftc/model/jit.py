@@ -166,6 +166,12 @@ def layout(name: str, **sizes: int):
     return cls(**offsets, size=off)
 
 
+def slices(lay) -> dict:
+    """{field: slice} of a layout (shell code that reads a row by name: `v[S["lam"]]`)."""
+    names = lay._fields
+    return {f: slice(getattr(lay, f), getattr(lay, names[i + 1])) for i, f in enumerate(names[:-1])}
+
+
 def new_buffer(lay, compiled: bool, dtype=float):
     """A zeroed buffer of lay.size: numpy (float64 or int64) for numba, a list for CPython."""
     if compiled:

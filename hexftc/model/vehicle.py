@@ -21,6 +21,7 @@ moment -k_M u, rotors 2, 4, 6 counter-clockwise, +k_M u.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Annotated
 
@@ -29,6 +30,7 @@ from pydantic import BeforeValidator, ValidationError, ValidationInfo, model_val
 from pydantic_core import ArgsKwargs, PydanticCustomError
 
 from hexftc.model import airframe as af
+from hexftc.model import jit
 from hexftc.model.config import (
     ConfigError,
     Number,
@@ -41,8 +43,21 @@ from hexftc.model.config import (
     schema,
 )
 
-N_ROTORS = 6  # the rotors the plant and the controller fly (issue 16 item 2: any N)
 G_M_S2 = 9.80665
+# MAVLink's MAV_TYPE by rotor count (common dialect; other counts: GENERIC_MULTIROTOR)
+MAV_TYPES = {
+    4: "QUADROTOR", 6: "HEXAROTOR", 8: "OCTOROTOR", 10: "DECAROTOR", 12: "DODECAROTOR"
+}  # fmt: skip
+
+
+@functools.cache
+def truth_layout(n_rotors: int):
+    """The plant's trace row (`sitl.plant.Plant.trace_tuple`) for n_rotors rotors, read by name
+    everywhere (`jit.slices`): p position NED (m), v velocity NED (m/s), q quaternion wxyz
+    (body FRD -> NED), w body rates FRD (rad/s), lam effectiveness (N), rotor speeds (N, rad/s),
+    nu nu_true (T N, L, M, N N m), wind NED (m/s)."""
+    return jit.layout("PlantTruth", p=3, v=3, q=4, w=3, lam=n_rotors, rotor=n_rotors, nu=4, wind=3)
+
 
 # The Firefly's rotors: azimuth in the body x-y plane, measured from body x towards body y
 # (FRD), deg, and the sign of each rotor's drag moment about body z (eq. 5, row N): +1 for a
@@ -220,18 +235,15 @@ class Vehicle:
     def hover_thrust_N(self) -> float:
         return self.mass_kg * G_M_S2
 
-    def flight_limits(self) -> str | None:
-        """Why the plant and the controller cannot fly this vehicle yet (None: they can). They
-        take six upright rotors with shared speed limits and motor time constant until issue 16
-        item 2; `hexftc airframe` analyses any vehicle."""
-        if self.n_rotors != N_ROTORS:
-            return f"{self.n_rotors} rotors: hexftc flies {N_ROTORS} until issue 16 item 2"
-        if np.any(self.rotor_axis_frd[:, :2] != 0.0):
-            return "tilted rotor axes: the plant's thrust is along -z_B until issue 16 item 2"
-        for name in ("omega_min_rad_s", "omega_max_rad_s", "T_act_s"):
-            if any(getattr(r, name) not in (None, getattr(self, name)) for r in self.rotors):
-                return f"a rotor's own {name}: flown shared until issue 16 item 2"
-        return None
+    @property
+    def truth_layout(self):
+        """The plant's trace row for this vehicle's rotor count (`truth_layout`)."""
+        return truth_layout(self.n_rotors)
+
+    @property
+    def mav_type(self) -> str:
+        """The MAVLink MAV_TYPE name of this rotor count (HEARTBEAT.type)."""
+        return MAV_TYPES.get(self.n_rotors, "GENERIC_MULTIROTOR")
 
 
 def _own(v: Vehicle, name: str) -> list[float]:

@@ -5,15 +5,16 @@ so the MAVLink pair can record each in its own process and the launcher merge th
 
 Keys (N rows; NED in m and m/s, body FRD in rad/s, nu = (T [N], L, M, N [N m])):
   plant:      t_s, pos_true_ned_m (N,3), vel_true_ned_m_s (N,3), quat_true_wxyz (N,4),
-              euler_true_rad (N,3), omega_true_body_rad_s (N,3), lambda_true (N,6),
-              rotor_speed_rad_s (N,6), nu_true (N,4), u_bar_applied (N,6), wind_ned_m_s (N,3),
+              euler_true_rad (N,3), omega_true_body_rad_s (N,3), lambda_true (N,R),
+              rotor_speed_rad_s (N,R), nu_true (N,4), u_bar_applied (N,R), wind_ned_m_s (N,3),
               gps_error_ned_m (N,3) (GPS position error at that instant, from the sensor model)
   controller: t_s, pos_est_ned_m, vel_est_ned_m_s, pos_cmd_ned_m, pos_ref_ned_m,
               vel_ref_ned_m_s, yaw_rate_cmd_rad_s (N,), gyro_rad_s (N,3),
-              omega_cmd_body_rad_s (N,3), z_des_ned (N,3), euler_est_rad (N,3), lam_hat (N,6),
-              lam_hat_nss (N,6), lam_hat_no_nss (N,6) (NaN when that estimator did not run),
+              omega_cmd_body_rad_s (N,3), z_des_ned (N,3), euler_est_rad (N,3), lam_hat (N,R),
+              lam_hat_nss (N,R), lam_hat_no_nss (N,R) (NaN when that estimator did not run),
               nu_d (N,4), nu_alloc (N,4) (B Lambda_hat u: achieved under the estimate),
-              u_bar_cmd (N,6), controller_step_us (N,)
+              u_bar_cmd (N,R), controller_step_us (N,)
+(R: the vehicle's rotor count.)
 
 Streamed traces (`TraceRecorder(path)`, docs/data.md): a plain NumPy `.npy` file holding a
 1-D structured array, one record per row, one field per key (float64, the key's shape). It
@@ -26,6 +27,7 @@ chunk past it ignored. `load_trace` reads either kind into the same {key: array}
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from itertools import chain
@@ -34,9 +36,9 @@ from pathlib import Path
 import numpy as np
 from numpy.lib import format as npy_format
 
+from hexftc.model import jit
 from hexftc.model.rotation import quat_to_euler
 
-_NAN6 = (math.nan,) * 6
 _NAN3 = (math.nan,) * 3
 
 # A chunk is started once the held rows span FLUSH_SIM_S of simulation time, or FLUSH_WALL_S
@@ -231,25 +233,27 @@ def _tup(x) -> tuple | list:
 def plant_row(plant, t_s: float, u_bar_applied, sensors=None) -> dict:
     """Truth at t_s; with `sensors` (a `SensorSuite`) also the GPS error it had then.
 
-    A `sitl.plant.Plant` is read through `trace_tuple()` (no arrays); any other plant through
-    `state`, `effectiveness`, `nu_true`, `wind_ned_m_s`. Same values either way.
+    A `sitl.plant.Plant` is read through `trace_tuple()` (no arrays; fields by name from its
+    `trace_layout`, `hexftc.model.vehicle.truth_layout`); any other plant through `state`,
+    `effectiveness`, `nu_true`, `wind_ned_m_s`. Same values either way.
     """
     trace_tuple = getattr(plant, "trace_tuple", None)
     if trace_tuple is not None:
         v = trace_tuple()
-        q = v[6:10]
+        S = _slices(plant.trace_layout)
+        q = v[S["q"]]
         row = {
             "t_s": t_s,
-            "pos_true_ned_m": v[0:3],
-            "vel_true_ned_m_s": v[3:6],
+            "pos_true_ned_m": v[S["p"]],
+            "vel_true_ned_m_s": v[S["v"]],
             "quat_true_wxyz": q,
             "euler_true_rad": quat_to_euler(q),
-            "omega_true_body_rad_s": v[10:13],
-            "lambda_true": v[13:19],
-            "rotor_speed_rad_s": v[19:25],
-            "nu_true": v[25:29],
+            "omega_true_body_rad_s": v[S["w"]],
+            "lambda_true": v[S["lam"]],
+            "rotor_speed_rad_s": v[S["rotor"]],
+            "nu_true": v[S["nu"]],
             "u_bar_applied": _tup(u_bar_applied),
-            "wind_ned_m_s": v[29:32],
+            "wind_ned_m_s": v[S["wind"]],
         }
     else:
         s = plant.state
@@ -272,11 +276,17 @@ def plant_row(plant, t_s: float, u_bar_applied, sensors=None) -> dict:
     return row
 
 
+@functools.cache
+def _slices(lay) -> dict:
+    """{field: slice} of a trace layout (cached: one dict per rotor count)."""
+    return jit.slices(lay)
+
+
 def controller_row(ctrl, t_s: float) -> dict:
     pos = ctrl.position
     att = ctrl.attitude
     lam = _tup(ctrl.lam_hat)
-    shadow = _tup(ctrl.shadow.lam_hat) if ctrl.shadow is not None else _NAN6
+    shadow = _tup(ctrl.shadow.lam_hat) if ctrl.shadow is not None else (math.nan,) * len(lam)
     R = ctrl.R_IB
     started = ctrl.position_started
     x_c = ctrl.x_c if ctrl.x_c is not None else _NAN3

@@ -33,7 +33,7 @@ from hexftc.model.config import (
     param,
     schema,
 )
-from hexftc.model.vehicle import G_M_S2, N_ROTORS, Vehicle
+from hexftc.model.vehicle import G_M_S2, Vehicle
 
 DEFAULT_HOME_LLA = (47.397742, 8.545594, 488.0)  # PX4 SITL's default home (Zurich), deg/deg/m
 _D2R = math.pi / 180.0
@@ -260,15 +260,15 @@ class PositionCommand:
 
 @schema(ScenarioError)
 class FaultEvent:
-    """From `t_s` on (s), rotor `rotor` (1..6, paper numbering) has `effectiveness` in [0, 1]
-    (lambda_i of the paper: 1 healthy, 0 failed). Events are absolute, not cumulative."""
+    """From `t_s` on (s), rotor `rotor` (1..N, the airframe's numbering) has `effectiveness` in
+    [0, 1] (lambda_i of the paper: 1 healthy, 0 failed). Events are absolute, not cumulative."""
 
     t_s: Time = param(description="from this time on, <= duration_s", unit="s")
     rotor: Integer = param(
-        description="paper numbering: 1 front-right (30 deg), clockwise: 2 right, 3 rear-right, "
-        "4 rear-left, 5 left, 6 front-left",
+        description="1..N in the airframe's order (checked against the vehicle's rotors); the "
+        "Firefly's: 1 front-right (30 deg), clockwise: 2 right, 3 rear-right, 4 rear-left, "
+        "5 left, 6 front-left",
         ge=1,
-        le=N_ROTORS,
     )
     effectiveness: Number = param(
         description="lambda_i: 1 healthy, 0 total failure (idle); absolute, not cumulative",
@@ -455,11 +455,6 @@ class Scenario:
         hit = first_non_finite(self.controller, ("controller",))
         if hit is not None:
             fail(*hit, "must be finite")
-        why = self.vehicle.flight_limits()
-        if why is not None:  # `hexftc airframe` analyses any airframe; flying waits for item 2
-            v = self.vehicle
-            where, value = (("airframe",), v.airframe) if v.airframe else (("rotors",), v.n_rotors)
-            fail(("vehicle", *where), value, f"cannot fly yet: {why}")
         if self.initial_position_ned_m[2] > 0.0:  # the plant's ground is d = 0
             d = self.initial_position_ned_m[2]
             fail(("initial_position_ned_m", 2), d, "must be <= 0 (above the ground; NED d is down)")
@@ -471,7 +466,10 @@ class Scenario:
                 fail(("commands", i, "t_s"), c.t_s, f"same time as commands[{seen[c.t_s]}]")
             seen[c.t_s] = i
         seen = {}
+        n = self.vehicle.n_rotors
         for i, f in enumerate(self.faults):
+            if not 1 <= f.rotor <= n:
+                fail(("faults", i, "rotor"), f.rotor, f"must be 1..{n} (the vehicle's rotors)")
             if f.t_s > self.duration_s:
                 fail(("faults", i, "t_s"), f.t_s, f"is beyond duration_s = {self.duration_s!r}")
             if (f.t_s, f.rotor) in seen:
@@ -512,7 +510,7 @@ class Scenario:
         # Timeline helpers (not fields: recomputed by every construction, dataclasses.replace too)
         object.__setattr__(self, "_cmd_t", tuple(c.t_s for c in commands))
         object.__setattr__(self, "_hold", PositionCommand(0.0, self.initial_position_ned_m, 0.0))
-        lam = [1.0] * N_ROTORS
+        lam = [1.0] * n
         eff_t, eff = [], []
         for f in faults:
             lam[f.rotor - 1] = f.effectiveness
@@ -532,6 +530,6 @@ class Scenario:
         return self._hold if k == 0 else self.commands[k - 1]
 
     def effectiveness_at(self, t_s: float) -> tuple[float, ...]:
-        """True rotor effectiveness (lambda_1..lambda_6) at t_s, after all faults with t <= t_s."""
+        """True rotor effectiveness (lambda_1..lambda_N) at t_s, after all faults with t <= t_s."""
         k = bisect.bisect_right(self._eff_t, t_s)
-        return (1.0,) * N_ROTORS if k == 0 else self._eff[k - 1]
+        return (1.0,) * self.vehicle.n_rotors if k == 0 else self._eff[k - 1]

@@ -242,7 +242,8 @@ class PlantNode:
     def rotor_speeds(self) -> tuple:
         tt = getattr(self.plant, "trace_tuple", None)
         if tt is not None:
-            return tuple(tt()[19:25])
+            L = self.plant.trace_layout
+            return tuple(tt()[L.rotor : L.nu])
         return tuple(getattr(self.plant.state, "rotor_speed_rad_s", ()))
 
     def drop(self, why: str) -> None:

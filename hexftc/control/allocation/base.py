@@ -1,7 +1,7 @@
 """The allocator interface shared by all methods.
 
-    alloc.allocate(nu_d, lam_hat, u_prev=None) -> u_bar (6,) in [0, 1], finite
-    alloc.allocate_fast(nu_d, lam_hat, u_prev) -> list of 6 floats in [0, 1], finite
+    alloc.allocate(nu_d, lam_hat, u_prev=None) -> u_bar (N,) in [0, 1], finite
+    alloc.allocate_fast(nu_d, lam_hat, u_prev) -> list of N floats in [0, 1], finite
     alloc.nu_achieved(u_bar, lam_hat) -> (4,) = B Lambda u(u_bar), SI
     alloc.name, alloc.options, alloc.stats (dict of counters), alloc.reset()
 
@@ -10,7 +10,8 @@ defaults and ranges in one place): `Cls(vehicle, options)` or `Cls(vehicle, **ov
 schema's defaults with the keys given; a bad value raises its one-line ConfigError, a
 ValueError).
 
-nu_d = (T [N], L, M, N [N m]) in the body frame of eq. (5); lam_hat (6,) effectiveness estimates,
+nu_d = (T [N], L, M, N [N m]) in the body frame of eq. (5); lam_hat (N,) effectiveness estimates
+of the vehicle's N rotors,
 clipped to [0, 1] internally. u_prev is the warm start; None means the allocator's own last
 output (hover command on the first call). Non-finite or mis-shaped inputs raise ValueError.
 """
@@ -22,7 +23,7 @@ import math
 import numpy as np
 
 from hexftc.control.allocation.common import Problem, as_floats
-from hexftc.model.vehicle import N_ROTORS, Vehicle
+from hexftc.model.vehicle import Vehicle
 
 _isfinite = math.isfinite
 
@@ -40,7 +41,8 @@ class Allocator:
         self.options = opts = self.Options.from_overrides(overrides, base=options)
         self.vehicle = vehicle if vehicle is not None else Vehicle()
         self.problem = Problem(self.vehicle, W=opts.W, row_scaling=opts.row_scaling)
-        self.u_neutral = [float(self.vehicle.u_bar_hover)] * N_ROTORS
+        self.n_rotors = self.vehicle.n_rotors
+        self.u_neutral = [float(self.vehicle.u_bar_hover)] * self.n_rotors
         self.reset()
 
     def reset(self) -> None:
@@ -50,33 +52,25 @@ class Allocator:
         self.stats["nonfinite_fallbacks"] = 0
 
     def allocate(self, nu_d, lam_hat, u_prev=None) -> np.ndarray:
-        """u_bar (6,) in [0, 1] for demand nu_d (4,) [N, N m] and effectiveness lam_hat (6,)."""
+        """u_bar (N,) in [0, 1] for demand nu_d (4,) [N, N m] and effectiveness lam_hat (N,)."""
         nu = as_floats(nu_d, 4, "nu_d")
-        lam = as_floats(lam_hat, N_ROTORS, "lam_hat")
+        lam = as_floats(lam_hat, self.n_rotors, "lam_hat")
         if u_prev is not None:
-            u_prev = as_floats(u_prev, N_ROTORS, "u_prev")
+            u_prev = as_floats(u_prev, self.n_rotors, "u_prev")
         return np.array(self.allocate_fast(nu, lam, u_prev))
 
     def allocate_fast(self, nu_d, lam_hat, u_prev) -> list[float]:
         """`allocate` without input validation, for callers that guarantee the contract.
 
         Contract: nu_d a sequence of 4 finite floats [N, N m]; lam_hat a list, tuple or numpy
-        array of 6 finite floats (any value: clipped to [0, 1]); u_prev None or 6 finite floats
+        array of N finite floats (any value: clipped to [0, 1]); u_prev None or N finite floats
         (list, tuple or numpy array; clipped to [0, 1]). Non-finite inputs here give undefined
-        (but in-box, finite) outputs instead of a ValueError. Returns a new list of 6 floats in
+        (but in-box, finite) outputs instead of a ValueError. Returns a new list of N floats in
         [0, 1], the same numbers `allocate` returns.
         """
         if type(lam_hat) is np.ndarray:
             lam_hat = lam_hat.tolist()
-        l0, l1, l2, l3, l4, l5 = lam_hat
-        lam = [
-            0.0 if l0 <= 0.0 else (1.0 if l0 >= 1.0 else l0),
-            0.0 if l1 <= 0.0 else (1.0 if l1 >= 1.0 else l1),
-            0.0 if l2 <= 0.0 else (1.0 if l2 >= 1.0 else l2),
-            0.0 if l3 <= 0.0 else (1.0 if l3 >= 1.0 else l3),
-            0.0 if l4 <= 0.0 else (1.0 if l4 >= 1.0 else l4),
-            0.0 if l5 <= 0.0 else (1.0 if l5 >= 1.0 else l5),
-        ]
+        lam = [0.0 if x <= 0.0 else (1.0 if x >= 1.0 else x) for x in lam_hat]
         if u_prev is not None:
             if type(u_prev) is np.ndarray:
                 u_prev = u_prev.tolist()
@@ -87,12 +81,14 @@ class Allocator:
             start = self.u_neutral
         self.stats["calls"] += 1
         u = self._solve(self.problem.nu_s_fast(nu_d, lam), lam, start)
-        u0, u1, u2, u3, u4, u5 = u
-        if _isfinite(u0 + u1 + u2 + u3 + u4 + u5):  # all finite (or an overflow: checked below)
+        s = u[0]
+        for x in u[1:]:
+            s += x
+        if _isfinite(s):  # all finite (or an overflow: checked below)
             out = [0.0 if x <= 0.0 else (1.0 if x >= 1.0 else x) for x in u]
         else:
             out = [x for x in u if _isfinite(x)]
-            if len(out) == N_ROTORS:
+            if len(out) == self.n_rotors:
                 out = [0.0 if x <= 0.0 else (1.0 if x >= 1.0 else x) for x in u]
             else:  # never expected; a guard, counted
                 self.stats["nonfinite_fallbacks"] += 1
@@ -102,8 +98,8 @@ class Allocator:
 
     def nu_achieved(self, u_bar, lam_hat) -> np.ndarray:
         """B Lambda u(u_bar) (4,) in SI (T [N], L, M, N [N m]), lam_hat clipped to [0, 1]."""
-        u = as_floats(u_bar, N_ROTORS, "u_bar")
-        lam = as_floats(lam_hat, N_ROTORS, "lam_hat")
+        u = as_floats(u_bar, self.n_rotors, "u_bar")
+        lam = as_floats(lam_hat, self.n_rotors, "lam_hat")
         return self.problem.nu_achieved(u, lam)
 
     def _solve(self, nu_s: list[float], lam: list[float], start: list[float]) -> list[float]:

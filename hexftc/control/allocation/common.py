@@ -3,11 +3,12 @@
 Normalisation eqs. (15)-(16): u = u_min + S u_bar,
 nu_bar = nu - B Lambda u_min = B_bar Lambda u_bar.
 Row scaling (errata 4): each virtual-control row is divided by its nominal attainable range
-`range_r = max over u_bar in [0,1]^6 of |B_bar_r u_bar|` (Firefly: 35.3 N, 2.53, 2.19, 0.28 N m),
+`range_r = max over u_bar in [0,1]^N of |B_bar_r u_bar|` (Firefly: 35.3 N, 2.53, 2.19, 0.28 N m),
 so that W = diag(100, 100, 20, 1) weighs dimensionless residuals. With `row_scaling=False` the
 scale is 1 (the literal SI version of the paper).
 
-In scaled units, with A = D^-1 B_bar (4x6), nu_s = D^-1 nu_bar_d and r = nu_s - A Lambda u_bar:
+In scaled units, with A = D^-1 B_bar (4xN, N the vehicle's rotors), nu_s = D^-1 nu_bar_d and
+r = nu_s - A Lambda u_bar:
 
     J(u_bar) = 1/2 r' W r + sum_i mu/2 (1/(1 - u_i)^2 + 1/u_i^2)                    eq. (17)
     grad J   = -Lambda A' W r + mu (1/(1 - u_i)^3 - 1/u_i^3)_i                          eq. (18)
@@ -27,7 +28,8 @@ import operator
 import numpy as np
 
 from hexftc.control.config import DEFAULT_MU, DEFAULT_W  # noqa: F401 (Table 1; re-exported)
-from hexftc.model.vehicle import N_ROTORS, Vehicle
+from hexftc.model.airframe import MAX_ROTORS
+from hexftc.model.vehicle import Vehicle
 
 # Demands beyond this many attainable ranges are clipped there (keeps the arithmetic finite for
 # absurd inputs such as 1e300 N; the answer is saturated long before).
@@ -35,7 +37,7 @@ DEMAND_CLIP_RANGES = 1e6
 
 
 def attainable_range(vehicle: Vehicle) -> np.ndarray:
-    """Nominal AVCS extent of each row of eq. (16): max over u_bar in [0,1]^6 of |B_bar_r u_bar|.
+    """Nominal AVCS extent of each row of eq. (16): max over u_bar in [0,1]^N of |B_bar_r u_bar|.
 
     Returns (4,) in N, N m, N m, N m (Firefly: 35.3, 2.53, 2.19, 0.28).
     """
@@ -64,8 +66,8 @@ def as_floats(x, n: int, name: str) -> list[float]:
 class Problem:
     """The normalised, optionally row-scaled problem eqs. (16)-(17) for one vehicle.
 
-    Inputs of the methods: nu_d (4,) = (T [N], L, M, N [N m]) in the body frame of eq. (5); lam (6,)
-    effectiveness in [0, 1]; u_bar (6,) normalised commands eq. (15).
+    Inputs of the methods: nu_d (4,) = (T [N], L, M, N [N m]) in the body frame of eq. (5); lam (N,)
+    effectiveness in [0, 1]; u_bar (N,) normalised commands eq. (15); N = vehicle.n_rotors.
     """
 
     def __init__(self, vehicle: Vehicle | None = None, W=DEFAULT_W, row_scaling: bool = True):
@@ -82,18 +84,17 @@ class Problem:
         self.range = attainable_range(self.vehicle)  # (4,) N, N m
         self.scale = self.range.copy() if self.row_scaling else np.ones(4)
         v = self.vehicle
-        self.A = v.B_bar / self.scale[:, None]  # D^-1 B_bar, (4, 6)
-        self.G = self.A.T @ (self.W[:, None] * self.A)  # A' W A, (6, 6)
-        self.P = v.B_nu_omega * v.u_min / self.scale[:, None]  # D^-1 B diag(u_min), (4, 6)
+        self.n_rotors = n = v.n_rotors
+        self.A = v.B_bar / self.scale[:, None]  # D^-1 B_bar, (4, N)
+        self.G = self.A.T @ (self.W[:, None] * self.A)  # A' W A, (N, N)
+        self.P = v.B_nu_omega * v.u_min / self.scale[:, None]  # D^-1 B diag(u_min), (4, N)
         self.clip = DEMAND_CLIP_RANGES * self.range / self.scale  # (4,), in scaled units
         # Scalar copies for the hot paths.
         self._B = tuple(tuple(float(b) for b in row) for row in v.B_nu_omega)
         self._u_min = tuple(float(x) for x in v.u_min)
         self._u_span = tuple(float(x) for x in (v.u_max - v.u_min))
         self._A = tuple(tuple(float(a) for a in row) for row in self.A)
-        self._AW = tuple(
-            tuple(float(self.A[r, j] * self.W[r]) for r in range(4)) for j in range(N_ROTORS)
-        )
+        self._AW = tuple(tuple(float(self.A[r, j] * self.W[r]) for r in range(4)) for j in range(n))
         self._G = tuple(tuple(float(g) for g in row) for row in self.G)
         self._P = tuple(tuple(float(p) for p in row) for row in self.P)
         self._inv_scale = tuple(float(1.0 / s) for s in self.scale)
@@ -102,40 +103,24 @@ class Problem:
 
     # -- hot-path pieces (scalar Python) ---------------------------------------------------------
     def check(self, nu_d, lam_hat) -> tuple[list[float], list[float]]:
-        """Validate; return (nu_s (4,) scaled nu_bar_d of eq. (16), lam (6,) clipped to [0, 1])."""
+        """Validate; return (nu_s (4,) scaled nu_bar_d of eq. (16), lam (N,) clipped to [0, 1])."""
         nu = as_floats(nu_d, 4, "nu_d")
         lam = [
-            0.0 if x <= 0.0 else (1.0 if x >= 1.0 else x) for x in as_floats(lam_hat, 6, "lam_hat")
+            0.0 if x <= 0.0 else (1.0 if x >= 1.0 else x)
+            for x in as_floats(lam_hat, self.n_rotors, "lam_hat")
         ]
         return self.nu_s_fast(nu, lam), lam
 
     def nu_s_fast(self, nu_d, lam) -> list[float]:
         """nu_s (4,) = D^-1 (clip(nu_d) - nu_offset(lam)) of eq. (16), no checks.
 
-        nu_d: 4 finite floats [N, N m]; lam: 6 floats already clipped to [0, 1].
+        nu_d: 4 finite floats [N, N m]; lam: N floats already clipped to [0, 1].
         """
-        l0, l1, l2, l3, l4, l5 = lam
         n0, n1, n2, n3 = nu_d
-        (
-            (a0, a1, a2, a3, a4, a5),
-            (b0, b1, b2, b3, b4, b5),
-            (c0, c1, c2, c3, c4, c5),
-            (
-                d0,
-                d1,
-                d2,
-                d3,
-                d4,
-                d5,
-            ),
-        ) = self._P
         s0, s1, s2, s3 = self._inv_scale
         k0, k1, k2, k3 = self._clip
-        # D^-1 nu_offset eq. (16): left to right, as the reference
-        o0 = a0 * l0 + a1 * l1 + a2 * l2 + a3 * l3 + a4 * l4 + a5 * l5
-        o1 = b0 * l0 + b1 * l1 + b2 * l2 + b3 * l3 + b4 * l4 + b5 * l5
-        o2 = c0 * l0 + c1 * l1 + c2 * l2 + c3 * l3 + c4 * l4 + c5 * l5
-        o3 = d0 * l0 + d1 * l1 + d2 * l2 + d3 * l3 + d4 * l4 + d5 * l5
+        # D^-1 nu_offset eq. (16): left to right from the first rotor's term, as the reference
+        o0, o1, o2, o3 = (_dot(row, lam) for row in self._P)
         n0 *= s0
         n1 *= s1
         n2 *= s2
@@ -149,10 +134,9 @@ class Problem:
 
     def quadratic(self, nu_s, lam) -> tuple[list[list[float]], list[float], float]:
         """(Q, q, c0): 1/2 r'W r = 1/2 u'Qu - q'u + c0, Q = Lambda G Lambda, q = Lambda A'W nu_s."""
-        l0, l1, l2, l3, l4, l5 = lam
         Q = [
-            [li * l0 * G0, li * l1 * G1, li * l2 * G2, li * l3 * G3, li * l4 * G4, li * l5 * G5]
-            for li, (G0, G1, G2, G3, G4, G5) in zip(lam, self._G, strict=True)
+            [li * lj * Gij for lj, Gij in zip(lam, Gi, strict=True)]
+            for li, Gi in zip(lam, self._G, strict=True)
         ]
         n0, n1, n2, n3 = nu_s
         q = [
@@ -215,11 +199,19 @@ class Problem:
         return np.array([sum(map(operator.mul, row, lu)) for row in self._B])
 
 
+def _dot(row, x) -> float:
+    """row . x summed left to right from the first term (the unrolled sums' order)."""
+    s = row[0] * x[0]
+    for i in range(1, len(row)):
+        s += row[i] * x[i]
+    return s
+
+
 def chol_solve(H, b, idx) -> list[float]:
     """Solve H[idx, idx] x = b[idx] by Cholesky (H symmetric positive definite, lists of lists).
 
-    Returns x as a list aligned with `idx`. Scalar Python: faster than numpy for n <= 6. Reads
-    the lower triangle of H[idx, idx] only. n <= 6 runs unrolled code (`_CHOL`), with the
+    Returns x as a list aligned with `idx`. Scalar Python: faster than numpy for n <= 12. Reads
+    the lower triangle of H[idx, idx] only. n <= 12 runs unrolled code (`_CHOL`), with the
     operations in the same order as `chol_solve_loops`, hence the same numbers.
     """
     n = len(idx)
@@ -294,5 +286,5 @@ def _make_chol(n: int):
     return scope[f"_chol_{n}"]
 
 
-_CHOL_MAX_N = N_ROTORS
+_CHOL_MAX_N = MAX_ROTORS
 _CHOL = [_make_chol(n) for n in range(_CHOL_MAX_N + 1)]

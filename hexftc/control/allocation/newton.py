@@ -14,10 +14,7 @@ from operator import mul as _mul
 from hexftc.control.allocation.base import Allocator
 from hexftc.control.allocation.common import chol_solve
 from hexftc.control.config import NewtonOptions
-from hexftc.model.vehicle import N_ROTORS, Vehicle
-
-R6 = range(N_ROTORS)
-IDX6 = list(R6)
+from hexftc.model.vehicle import Vehicle
 
 
 class NewtonAllocator(Allocator):
@@ -35,6 +32,7 @@ class NewtonAllocator(Allocator):
         self.max_iter, self.tol, self.mu = o.max_iter, o.tol, o.mu
         self.margin, self.tau = o.margin, o.tau
         self._quad_tol = self.tol**0.5
+        self._idx = list(range(self.n_rotors))
 
     def _solve(self, nu_s, lam, start):
         Q, q, _ = self.problem.quadratic(nu_s, lam)
@@ -52,9 +50,9 @@ class NewtonAllocator(Allocator):
                 gi + mu * (a**3 - b**3) for gi, a, b in zip(g_ls, inv_a, inv_b, strict=True)
             ]  # eq. (18)
             H = [list(Qi) for Qi in Q]
-            for i in R6:
+            for i in self._idx:
                 H[i][i] += three_mu * (inv_a[i] ** 4 + inv_b[i] ** 4)  # Hessian of eq. (17)
-            p = chol_solve(H, [-gi for gi in g], IDX6)
+            p = chol_solve(H, [-gi for gi in g], self._idx)
             gp = sum(map(_mul, g, p))
             dec = -0.5 * gp  # Newton decrement^2 / 2: predicted decrease of J
             if dec < self.tol:

@@ -2,7 +2,7 @@
 
 Fig. 5 as read in errata: k_max outer steps; each tries s = eps, then s *= alpha, at most i_max
 trials, until J(u + s d) <= J(u) + c s grad' d with d = -grad J eq. (18); a step that never passes
-is skipped. Trial points outside the open box (0, 1)^6 have J = inf and fail. Table 1 values by
+is skipped. Trial points outside the open box (0, 1)^N have J = inf and fail. Table 1 values by
 default; `row_scaling=True` applies errata 4's fix (with False, the literal SI version never
 accepts a step).
 """
@@ -13,9 +13,7 @@ from operator import mul as _mul
 
 from hexftc.control.allocation.base import Allocator
 from hexftc.control.config import PaperOptions
-from hexftc.model.vehicle import N_ROTORS, Vehicle
-
-R6 = range(N_ROTORS)
+from hexftc.model.vehicle import Vehicle
 
 
 class PaperAllocator(Allocator):

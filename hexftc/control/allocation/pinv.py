@@ -18,8 +18,9 @@ import math
 import numpy as np
 
 from hexftc.control.allocation.base import Allocator
+from hexftc.control.allocation.common import _dot
 from hexftc.control.config import PinvOptions
-from hexftc.model.vehicle import N_ROTORS, Vehicle
+from hexftc.model.vehicle import Vehicle
 
 # Below this pivot / max diagonal ratio of M M' (cond(M)^2 ~ 1e2 or more) the SVD path runs:
 # the normal equations then lose more than ~1e-13 relative to the SVD.
@@ -48,10 +49,9 @@ class PinvAllocator(Allocator):
         # the products of its rows for M M' = sum_j lam_j^2 Bs_r,j Bs_s,j.
         rng = self.problem.range
         Bs = self._B / rng[:, None]
-        self._Bs_cols = tuple(tuple(float(x) for x in Bs[:, j]) for j in range(N_ROTORS))
-        self._K = tuple(
-            tuple(float(Bs[r, j] * Bs[s, j]) for j in range(N_ROTORS)) for r, s in _PAIRS
-        )
+        n = self.n_rotors
+        self._Bs_cols = tuple(tuple(float(x) for x in Bs[:, j]) for j in range(n))
+        self._K = tuple(tuple(float(Bs[r, j] * Bs[s, j]) for j in range(n)) for r, s in _PAIRS)
         # D^-1 nu_d = nu_s * scale / range + (B diag(u_min) / range) lam, per row.
         self._ns_gain = tuple(float(x) for x in self.problem.scale / rng)
         self._Pr = tuple(
@@ -62,13 +62,9 @@ class PinvAllocator(Allocator):
         self._inv_S = tuple(float(1.0 / x) for x in self._S)
 
     def _solve(self, nu_s, lam, start):
-        l0, l1, l2, l3, l4, l5 = lam
-        q0, q1, q2, q3, q4, q5 = l0 * l0, l1 * l1, l2 * l2, l3 * l3, l4 * l4, l5 * l5
+        q = [x * x for x in lam]
         # N = M M' (lower triangle), M = D^-1 B Lambda
-        n00, n10, n11, n20, n21, n22, n30, n31, n32, n33 = [
-            k0 * q0 + k1 * q1 + k2 * q2 + k3 * q3 + k4 * q4 + k5 * q5
-            for k0, k1, k2, k3, k4, k5 in self._K
-        ]
+        n00, n10, n11, n20, n21, n22, n30, n31, n32, n33 = [_dot(k, q) for k in self._K]
         # Cholesky N = L L' with a conditioning check on the pivots
         tiny = PIVOT_RTOL * max(n00, n11, n22, n33)
         if not (n00 > tiny and tiny > 0.0):
@@ -93,10 +89,7 @@ class PinvAllocator(Allocator):
             return self._solve_svd(nu_s, lam)
         L33 = math.sqrt(p)
         # z = D^-1 nu_d (the demand in SI, row-scaled), then N y = z
-        z = [
-            g * ns + (a0 * l0 + a1 * l1 + a2 * l2 + a3 * l3 + a4 * l4 + a5 * l5)
-            for g, ns, (a0, a1, a2, a3, a4, a5) in zip(self._ns_gain, nu_s, self._Pr, strict=True)
-        ]
+        z = [g * ns + _dot(a, lam) for g, ns, a in zip(self._ns_gain, nu_s, self._Pr, strict=True)]
         y0 = z[0] / L00
         y1 = (z[1] - L10 * y0) / L11
         y2 = (z[2] - L20 * y0 - L21 * y1) / L22

@@ -1,6 +1,6 @@
 """`wls`: active-set solver of the box-constrained weighted least-squares allocation.
 
-    min over u_bar in [0, 1]^6 of gamma ||W^(1/2) (nu_s - A Lambda u_bar)||^2 + ||u_bar - u_pref||^2
+    min over u_bar in [0, 1]^N of gamma ||W^(1/2) (nu_s - A Lambda u_bar)||^2 + ||u_bar - u_pref||^2
 
 (Haerkegaard 2002's WLS with W_u = I, W_v = W; A, nu_s the row-scaled problem of common.py). The
 small secondary term picks one solution among the redundant ones (u_pref = hover command by
@@ -27,72 +27,78 @@ import numpy as np
 from hexftc.control.allocation.base import Allocator
 from hexftc.control.config import WlsOptions
 from hexftc.model import jit
-from hexftc.model.vehicle import N_ROTORS, Vehicle
+from hexftc.model.airframe import MAX_ROTORS
+from hexftc.model.vehicle import Vehicle
 
 # sum() of floats is compensated (Neumaier) from CPython 3.12 on; the KKT sums follow this
 # interpreter's flavour (`jit.sumprod_at`), as the pure path's sum() did before the kernel.
 _NEUMAIER_SUM = jit.PY_SUM_NEUMAIER
 _clip01, _sumprod_at = jit.clip01_py, jit.sumprod_at
 
-# The solver's buffer: constants (set once), then the per-call work arrays. Matrices row-major.
+# The solver's buffer: constants (set once), then the per-call work arrays. Per-rotor fields have
+# room for MAX_ROTORS (the vehicle's nr = LI.nr are used); matrices are stored compact, row
+# stride nr, so one compiled kernel serves every airframe.
+_NR = MAX_ROTORS
 _L = jit.layout(
     "WlsBuffer",
-    P=24,  # D^-1 B diag(u_min), 4 x 6: the offset of eq. (16) is P lam
+    P=4 * _NR,  # D^-1 B diag(u_min), 4 x nr: the offset of eq. (16) is P lam
     inv_scale=4,  # D^-1 (row scaling, errata 4)
     clip=4,  # demand bound (scaled units)
-    G=36,  # A'WA, 6 x 6
-    AW=24,  # A'W, 6 x 4 (row j: A[r, j] W[r])
-    u_pref=6,
+    G=_NR * _NR,  # A'WA, nr x nr
+    AW=4 * _NR,  # A'W, nr x 4 (row j: A[r, j] W[r])
+    u_pref=_NR,
     gamma=1,
     tol=1,  # multiplier tolerance (scaled gradient units)
     max_iter=1,
     neumaier=1,  # 1.0: compensated KKT sums (CPython >= 3.12's sum)
-    lam=6,  # lam_hat clipped to [0, 1]
-    start=6,  # warm start clipped to [0, 1]
+    lam=_NR,  # lam_hat clipped to [0, 1]
+    start=_NR,  # warm start clipped to [0, 1]
     nu_s=4,  # scaled demand of eq. (16)
-    H=36,  # gamma Lambda G Lambda + I
-    H_lam=6,  # the lam H was built for
+    H=_NR * _NR,  # gamma Lambda G Lambda + I
+    H_lam=_NR,  # the lam H was built for
     H_ok=1,  # 1.0 once H is built (0 after reset)
-    c=6,  # gamma Lambda A'W nu_s + u_pref
-    u=6,  # iterate, then the output u_bar
-    rhs=6,  # right-hand side of the free subproblem
-    x=6,  # its solution (aligned with free)
-    chol=36,  # Cholesky factor of H[free, free] (stride 6)
+    c=_NR,  # gamma Lambda A'W nu_s + u_pref
+    u=_NR,  # iterate, then the output u_bar
+    rhs=_NR,  # right-hand side of the free subproblem
+    x=_NR,  # its solution (aligned with free)
+    chol=_NR * _NR,  # Cholesky factor of H[free, free] (stride nr)
 )
-# ... and its integer buffer (the working set and the free indices: list indices for CPython).
+# ... and its integer buffer (the rotor count, the working set and the free indices).
 _LI = jit.layout(
     "WlsIndex",
-    ws=6,  # working set: -1 at the lower bound, +1 at the upper, 0 free
-    free=6,  # indices of the free entries (the first nf)
+    nr=1,  # the vehicle's rotors
+    ws=_NR,  # working set: -1 at the lower bound, +1 at the upper, 0 free
+    free=_NR,  # indices of the free entries (the first nf)
 )
+PAD = (0.0,) * _NR  # lam_hat and the start are passed as _NR scalars each (nr, then zeros)
 
 
 @jit.core
-def _demand(b, r, n):
+def _demand(b, r, n, nr):
     """Row r of nu_s = D^-1 (clip(nu_d) - nu_offset(lam)), eq. (16); n = nu_d[r] (N or N m)."""
-    P, lam = _L.P + 6 * r, _L.lam
+    P, lam = _L.P + nr * r, _L.lam
     o = b[P] * b[lam]
-    for j in range(1, 6):
+    for j in range(1, nr):
         o += b[P + j] * b[lam + j]
     k, ns = b[_L.clip + r], n * b[_L.inv_scale + r]
     b[_L.nu_s + r] = (k if ns >= k else (-k if ns <= -k else ns)) - o
 
 
 @jit.core
-def _normal_matrix(b):
+def _normal_matrix(b, nr):
     """H = gamma Lambda G Lambda + I, unless it is already built for this lam."""
     H, G, lam, H_lam = _L.H, _L.G, _L.lam, _L.H_lam
     if b[_L.H_ok] != 0.0:
         same = True
-        for i in range(6):
+        for i in range(nr):
             if b[lam + i] != b[H_lam + i]:
                 same = False
         if same:
             return
     gam = b[_L.gamma]
-    for i in range(6):
-        g, row = gam * b[lam + i], 6 * i
-        for j in range(6):
+    for i in range(nr):
+        g, row = gam * b[lam + i], nr * i
+        for j in range(nr):
             b[H + row + j] = g * b[lam + j] * b[G + row + j]
         b[H + row + i] += 1.0
         b[H_lam + i] = b[lam + i]
@@ -100,20 +106,20 @@ def _normal_matrix(b):
 
 
 @jit.core
-def _setup(b, n0, n1, n2, n3, l0, l1, l2, l3, l4, l5, s0, s1, s2, s3, s4, s5):
-    """lam and start clipped to [0, 1], nu_s, H and c = gamma Lambda A'W nu_s + u_pref."""
+def _setup(b, n0, n1, n2, n3, lam_hat, start_u, nr):
+    """lam and start (clipped to [0, 1]) into b, nu_s, H and c = gamma Lambda A'W nu_s +
+    u_pref."""
     lam, start, nu_s, AW, c, u_pref = _L.lam, _L.start, _L.nu_s, _L.AW, _L.c, _L.u_pref
-    b[lam], b[lam + 1], b[lam + 2] = _clip01(l0), _clip01(l1), _clip01(l2)
-    b[lam + 3], b[lam + 4], b[lam + 5] = _clip01(l3), _clip01(l4), _clip01(l5)
-    b[start], b[start + 1], b[start + 2] = _clip01(s0), _clip01(s1), _clip01(s2)
-    b[start + 3], b[start + 4], b[start + 5] = _clip01(s3), _clip01(s4), _clip01(s5)
-    _demand(b, 0, n0)
-    _demand(b, 1, n1)
-    _demand(b, 2, n2)
-    _demand(b, 3, n3)
-    _normal_matrix(b)
+    for i in range(nr):
+        b[lam + i] = lam_hat[i]
+        b[start + i] = start_u[i]
+    _demand(b, 0, n0, nr)
+    _demand(b, 1, n1, nr)
+    _demand(b, 2, n2, nr)
+    _demand(b, 3, n3, nr)
+    _normal_matrix(b, nr)
     gam = b[_L.gamma]
-    for i in range(6):
+    for i in range(nr):
         aw = AW + 4 * i
         a = b[aw] * b[nu_s] + b[aw + 1] * b[nu_s + 1] + b[aw + 2] * b[nu_s + 2]
         a = a + b[aw + 3] * b[nu_s + 3]
@@ -121,19 +127,19 @@ def _setup(b, n0, n1, n2, n3, l0, l1, l2, l3, l4, l5, s0, s1, s2, s3, s4, s5):
 
 
 @jit.core
-def _free_rhs(b, ib):
+def _free_rhs(b, ib, nr):
     """Collects the free indices; rhs = c - H[:, bound] u[bound] on them. Returns their number."""
     L, LI = _L, _LI
     ws, free, H, u = LI.ws, LI.free, L.H, L.u
     nf = 0
-    for i in range(6):
+    for i in range(nr):
         if ib[ws + i] == 0:
             ib[free + nf] = i
             nf += 1
     for a in range(nf):
         i = ib[free + a]
-        hi, s = H + 6 * i, 0.0
-        for j in range(6):
+        hi, s = H + nr * i, 0.0
+        for j in range(nr):
             if ib[ws + j] != 0:
                 s += b[hi + j] * b[u + j]
         b[L.rhs + i] = b[L.c + i] - s
@@ -141,13 +147,13 @@ def _free_rhs(b, ib):
 
 
 @jit.core
-def _cholesky(b, ib, nf):
+def _cholesky(b, ib, nf, nr):
     """chol = the lower Cholesky factor of H[free, free] (a singular pivot becomes 1e-300)."""
     C, H, free = _L.chol, _L.H, _LI.free
     for a in range(nf):
-        ra, ha = C + 6 * a, H + 6 * ib[free + a]
+        ra, ha = C + nr * a, H + nr * ib[free + a]
         for k in range(a):
-            rk, s = C + 6 * k, b[ha + ib[free + k]]
+            rk, s = C + nr * k, b[ha + ib[free + k]]
             for m in range(k):
                 s -= b[ra + m] * b[rk + m]
             b[ra + k] = s / b[rk + k]
@@ -158,19 +164,19 @@ def _cholesky(b, ib, nf):
 
 
 @jit.core
-def _chol_solve(b, ib, nf):
+def _chol_solve(b, ib, nf, nr):
     """x = H[free, free]^-1 rhs[free] from the factor: forward, then back substitution."""
     C, x, rhs, free = _L.chol, _L.x, _L.rhs, _LI.free
     for a in range(nf):
-        ra, s = C + 6 * a, b[rhs + ib[free + a]]
+        ra, s = C + nr * a, b[rhs + ib[free + a]]
         for m in range(a):
             s -= b[ra + m] * b[x + m]
         b[x + a] = s / b[ra + a]
     for a in range(nf - 1, -1, -1):
         s = b[x + a]
         for m in range(a + 1, nf):
-            s -= b[C + 6 * m + a] * b[x + m]
-        b[x + a] = s / b[C + 7 * a]
+            s -= b[C + nr * m + a] * b[x + m]
+        b[x + a] = s / b[C + (nr + 1) * a]
 
 
 @jit.core
@@ -195,16 +201,16 @@ def _step_to_box(b, ib, nf):
 
 
 @jit.core
-def _worst_multiplier(b, ib):
+def _worst_multiplier(b, ib, nr):
     """The active bound whose multiplier (from the gradient H u - c) is most negative below
     -tol: it leaves the working set. -1 if none (u is optimal)."""
     L, ws = _L, _LI.ws
     neumaier = b[L.neumaier] != 0.0
     worst, worst_i = -b[L.tol], -1
-    for i in range(6):
+    for i in range(nr):
         w = ib[ws + i]
         if w != 0:
-            g = _sumprod_at(b, L.H + 6 * i, b, L.u, 6, neumaier) - b[L.c + i]
+            g = _sumprod_at(b, L.H + nr * i, b, L.u, nr, neumaier) - b[L.c + i]
             m = g if w < 0 else -g
             if m < worst:
                 worst, worst_i = m, i
@@ -212,20 +218,20 @@ def _worst_multiplier(b, ib):
 
 
 @jit.core
-def _active_set(b, ib):
+def _active_set(b, ib, nr):
     """Primal active-set iterations from u = start, the working set its entries at a bound.
     Returns (iterations, converged)."""
     u, x, start, ws, free = _L.u, _L.x, _L.start, _LI.ws, _LI.free
-    for i in range(6):
+    for i in range(nr):
         ui = b[start + i]
         b[u + i] = ui
         ib[ws + i] = -1 if ui <= 0.0 else (1 if ui >= 1.0 else 0)
     max_iter = int(b[_L.max_iter])
     for it in range(1, max_iter + 1):
-        nf = _free_rhs(b, ib)
+        nf = _free_rhs(b, ib, nr)
         if nf > 0:
-            _cholesky(b, ib, nf)
-            _chol_solve(b, ib, nf)  # optimum on the free entries, the bound ones fixed
+            _cholesky(b, ib, nf, nr)
+            _chol_solve(b, ib, nf, nr)  # optimum on the free entries, the bound ones fixed
         step, block, xb = _step_to_box(b, ib, nf)
         if block >= 0:  # move to the box boundary; the blocking entry becomes bound
             for a in range(nf):
@@ -236,7 +242,7 @@ def _active_set(b, ib):
             continue
         for a in range(nf):
             b[u + ib[free + a]] = b[x + a]
-        worst = _worst_multiplier(b, ib)
+        worst = _worst_multiplier(b, ib, nr)
         if worst < 0:
             return it, True
         ib[ws + worst] = 0
@@ -244,27 +250,58 @@ def _active_set(b, ib):
 
 
 @jit.core
-def _output_guard(b):
+def _output_guard(b, nr):
     """u clipped to [0, 1], or the start if any entry is not finite. Returns 1 on the fallback."""
     u, start = _L.u, _L.start
     fallback = 0
-    for i in range(6):
+    for i in range(nr):
         if not math.isfinite(b[u + i]):
             fallback = 1
-    for i in range(6):
+    for i in range(nr):
         b[u + i] = b[start + i] if fallback else _clip01(b[u + i])
     return fallback
 
 
-def _allocate(b, ib, n0, n1, n2, n3, l0, l1, l2, l3, l4, l5, s0, s1, s2, s3, s4, s5):
+def _allocate(b, ib, n0, n1, n2, n3, l0, l1, l2, l3, l4, l5, l6, l7, l8, l9, l10, l11,
+              s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11):  # fmt: skip
     """One `allocate_fast` after the start choice, on buffers b (layout _L) and ib (_LI).
 
-    nu_d = (n0..n3) [N, N m]; lam_hat (l0..l5) and the start (s0..s5), unclipped. u_bar goes to
-    b[_L.u:]. Returns 4 * iterations + 2 * (max_iter hit) + (non-finite fallback).
+    nu_d = (n0..n3) [N, N m]; lam_hat (l0..) and the start (s0..), unclipped, MAX_ROTORS of
+    each (the first LI.nr used, zeros after; scalars, so that integers work as before). u_bar
+    goes to b[_L.u:]. Returns 4 * iterations + 2 * (max_iter hit) + (non-finite fallback).
     """
-    _setup(b, n0, n1, n2, n3, l0, l1, l2, l3, l4, l5, s0, s1, s2, s3, s4, s5)
-    iterations, converged = _active_set(b, ib)
-    fallback = _output_guard(b)
+    nr = ib[_LI.nr]
+    lam = (
+        _clip01(l0),
+        _clip01(l1),
+        _clip01(l2),
+        _clip01(l3),
+        _clip01(l4),
+        _clip01(l5),
+        _clip01(l6),
+        _clip01(l7),
+        _clip01(l8),
+        _clip01(l9),
+        _clip01(l10),
+        _clip01(l11),
+    )
+    start = (
+        _clip01(s0),
+        _clip01(s1),
+        _clip01(s2),
+        _clip01(s3),
+        _clip01(s4),
+        _clip01(s5),
+        _clip01(s6),
+        _clip01(s7),
+        _clip01(s8),
+        _clip01(s9),
+        _clip01(s10),
+        _clip01(s11),
+    )
+    _setup(b, n0, n1, n2, n3, lam, start, nr)
+    iterations, converged = _active_set(b, ib, nr)
+    fallback = _output_guard(b, nr)
     return 4 * iterations + (0 if converged else 2) + fallback
 
 
@@ -272,7 +309,7 @@ _ALLOCATE_COMPILED, _ALLOCATE_PURE = jit.kernel(_allocate)
 
 
 class WlsAllocator(Allocator):
-    """Options (`WlsOptions`): gamma (primary weight), u_pref (6,) or None (hover), max_iter, W,
+    """Options (`WlsOptions`): gamma (primary weight), u_pref (N,) or None (hover), max_iter, W,
     row_scaling."""
 
     name = "wls"
@@ -284,6 +321,13 @@ class WlsAllocator(Allocator):
         o = self.options
         self.gamma, self.max_iter = o.gamma, o.max_iter
         self.u_pref = list(self.u_neutral if o.u_pref is None else o.u_pref)
+        n = self.n_rotors
+        if len(self.u_pref) != n:
+            raise ValueError(
+                f"controller.allocator_options.u_pref = {self.u_pref!r}: must be {n} numbers "
+                "(the vehicle's rotors)"
+            )
+        self._pad = PAD[n:]
         self._tol = 1e-9 * self.gamma  # multiplier tolerance, in units of the scaled gradient
         compiled = jit.use_jit()
         self._kernel = _ALLOCATE_COMPILED if compiled else None
@@ -291,21 +335,23 @@ class WlsAllocator(Allocator):
         self._b = b = jit.new_buffer(_L, compiled)
         self._ib = jit.new_buffer(_LI, compiled, int)
         P = self.problem
-        jit.fill(
-            b,
-            _L,
+        fields = dict(
             P=[x for row in P._P for x in row],
             inv_scale=P._inv_scale,
             clip=P._clip,
             G=[x for row in P._G for x in row],
             AW=[x for row in P._AW for x in row],
             u_pref=self.u_pref,
-            gamma=self.gamma,
-            tol=self._tol,
-            max_iter=self.max_iter,
-            neumaier=1.0 if _NEUMAIER_SUM else 0.0,
+            gamma=[self.gamma],
+            tol=[self._tol],
+            max_iter=[self.max_iter],
+            neumaier=[1.0 if _NEUMAIER_SUM else 0.0],
         )
-        self._u_view = None if type(b) is list else b[_L.u : _L.u + N_ROTORS]  # numpy: a view
+        for name, vals in fields.items():  # per-rotor fields: n values of their room
+            off = getattr(_L, name)
+            b[off : off + len(vals)] = [float(x) for x in vals]
+        self._ib[_LI.nr] = n
+        self._u_view = None if type(b) is list else b[_L.u : _L.u + n]  # numpy: a view
 
     def reset(self) -> None:
         super().reset()
@@ -321,18 +367,16 @@ class WlsAllocator(Allocator):
         elif type(u_prev) is np.ndarray:
             u_prev = u_prev.tolist()
         n0, n1, n2, n3 = nu_d
-        l0, l1, l2, l3, l4, l5 = lam_hat
-        s0, s1, s2, s3, s4, s5 = u_prev
         st = self.stats
         st["calls"] += 1
-        r = self._allocate(self._b, self._ib, n0, n1, n2, n3, l0, l1, l2, l3, l4, l5,
-                           s0, s1, s2, s3, s4, s5)  # fmt: skip
+        pad = self._pad
+        r = self._allocate(self._b, self._ib, n0, n1, n2, n3, *lam_hat, *pad, *u_prev, *pad)
         st["iterations"] += r >> 2
         if r & 3:
             st["max_iter_hits"] += (r >> 1) & 1
             st["nonfinite_fallbacks"] += r & 1
         view = self._u_view
-        out = view.tolist() if view is not None else self._b[_L.u : _L.u + N_ROTORS]
+        out = view.tolist() if view is not None else self._b[_L.u : _L.u + self.n_rotors]
         self._last = out
         return out[:]
 
@@ -340,4 +384,6 @@ class WlsAllocator(Allocator):
         """Load (or compile) the kernel: one hover allocation on a scratch copy of the buffer."""
         T = float(self.vehicle.hover_thrust_N)
         b, ib = self._b.copy(), self._ib.copy()
-        self._allocate(b, ib, T, 0.0, 0.0, 0.0, *([1.0] * 6), *self.u_neutral)
+        pad = self._pad
+        self._allocate(b, ib, T, 0.0, 0.0, 0.0, *[1.0] * self.n_rotors, *pad,
+                       *self.u_neutral, *pad)  # fmt: skip
