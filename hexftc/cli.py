@@ -5,6 +5,8 @@ hexftc launch [SCENARIO] --out DIR      the MAVLink pair (plant + companion), th
 hexftc plant / hexftc companion         the two MAVLink processes on their own
 hexftc figures DIR                      the paper's figures and a report from a run
 hexftc campaign SPEC.toml --out DIR     fault campaigns (local processes or a Dask cluster)
+hexftc ardupilot SCENARIO --out DIR     ArduCopter SITL flies the scenario on our plant
+hexftc ardupilot-physics SCENARIO       the plant as ArduPilot SITL's JSON physics, alone
 hexftc airframe AIRFRAME                which total rotor failures an airframe survives (ACAI)
 """
 
@@ -22,6 +24,8 @@ SUBCOMMANDS = {
     "companion": "hexftc.companion.process",
     "figures": "hexftc.analysis.make",
     "campaign": "hexftc.campaign.command",
+    "ardupilot": "hexftc.ardupilot.driver",
+    "ardupilot-physics": "sitl.ardupilot.physics",
     "airframe": "hexftc.analysis.controllability",
 }
 
@@ -61,6 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     first = next((a for a in argv if not a.startswith("-")), None)
     args = build_parser(first if first in SUBCOMMANDS else None).parse_args(argv)
+    args.argv = list(argv)  # the command, to run it again (hexftc ardupilot --netns)
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
