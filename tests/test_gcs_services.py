@@ -10,6 +10,7 @@ from types import SimpleNamespace
 import pytest
 
 from hexftc.link import wire
+from hexftc.model.vehicle import Vehicle
 from sitl.autopilot import modes
 from sitl.autopilot.mission import MissionProtocol
 from sitl.autopilot.navigator import MissionItem, Navigator
@@ -262,19 +263,22 @@ def test_battery_drains_with_rotor_power():
 
 # -- plant parameters and health bits (a stand-in node) ---------------------------------------
 class _Plant:
-    def __init__(self):
-        self.effectiveness = [1.0] * 6
+    def __init__(self, vehicle=None):
+        self.vehicle = vehicle or Vehicle()
+        self.effectiveness = [1.0] * self.vehicle.n_rotors
         self.crashed = False
 
     def set_effectiveness(self, rotor, v):
         self.effectiveness[rotor - 1] = v
 
 
-def _node(health=None):
+def _node(health=None, vehicle=None):
     sent, events = [], []
     nav = Navigator((0.0, 0.0, 0.0), on_ground=True, armed=False)
+    plant = _Plant(vehicle)
     node = SimpleNamespace(
-        plant=_Plant(), navigator=nav, mav=wire.make_mav(1, 1), sent=sent, events=events,
+        plant=plant, n_rotors=plant.vehicle.n_rotors, navigator=nav, mav=wire.make_mav(1, 1),
+        sent=sent, events=events,
         sensors=SimpleNamespace(health=health) if health else SimpleNamespace(),
         battery=Battery(), companion_seen=True, gps_recent=lambda: True,
     )  # fmt: skip
@@ -293,10 +297,12 @@ def _node(health=None):
 
 
 def test_sim_engine_fail_mask_is_ardupilot_servo_numbering():
-    from sitl.autopilot.params import AP_TO_PAPER, PlantParams
+    from sitl.autopilot.params import PlantParams
 
     node = _node()
     params = PlantParams(node)
+    AP_TO_PAPER = dict(enumerate(params.engine_order, start=1))
+    assert params.engine_order == (2, 5, 6, 3, 1, 4)  # Hexa X motor k where our rotor sits
     mul = GCS.param_set_encode(1, 1, b"SIM_ENGINE_MUL", 0.25, m2.MAV_PARAM_TYPE_REAL32)
     params.handle(_parse(GCS, mul))
     assert node.plant.effectiveness == [1.0] * 6  # no motor in the mask yet
@@ -312,6 +318,29 @@ def test_sim_engine_fail_mask_is_ardupilot_servo_numbering():
     assert ("drop", "bad_param_value") in node.events
     last = wire.DatagramParser().parse(node.sent[-1])[0]
     assert last.param_id == "SIM_ENGINE_FAIL" and last.param_value == 4.0  # value in force
+
+
+def test_sim_engine_and_sim_mot_parameters_follow_the_rotor_count():
+    """octo_x: SIM_MOT1..8_EFF (no SIM_MOT9), SIM_ENGINE_FAIL up to 0xff in ArduPilot's Octa X
+    order (motor 1 at 22.5 deg, 2 at -157.5, 3 at 67.5, ...: our rotors 1, 5, 2, 4, 8, 6, 7, 3),
+    bit 8 refused."""
+    from sitl.autopilot.params import PlantParams
+
+    node = _node(vehicle=Vehicle(airframe="octo_x"))
+    params = PlantParams(node)
+    assert [n for n in params.names if n.startswith("SIM_MOT")] == [
+        f"SIM_MOT{i}_EFF" for i in range(1, 9)
+    ]
+    assert params.engine_order == (1, 5, 2, 4, 8, 6, 7, 3)
+    params.handle(_parse(GCS, GCS.param_set_encode(1, 1, b"SIM_MOT8_EFF", 0.5, 9)))
+    params.handle(_parse(GCS, GCS.param_set_encode(1, 1, b"SIM_ENGINE_MUL", 0.0, 9)))
+    params.handle(_parse(GCS, GCS.param_set_encode(1, 1, b"SIM_ENGINE_FAIL", 2 + 64, 9)))
+    lam = node.plant.effectiveness
+    assert [i + 1 for i, x in enumerate(lam) if x == 0.0] == [5, 7] and lam[7] == 0.5
+    params.handle(_parse(GCS, GCS.param_set_encode(1, 1, b"SIM_ENGINE_FAIL", 256, 9)))
+    assert ("drop", "bad_param_value") in node.events  # no ninth motor
+    params.handle(_parse(GCS, GCS.param_set_encode(1, 1, b"SIM_MOT9_EFF", 0.0, 9)))
+    assert ("drop", "unknown_param") in node.events
 
 
 def test_sys_status_bits_follow_sensor_health():

@@ -362,7 +362,7 @@ def _random_fields(rng, cls, t, src=(1, 1)):
     t_size = 8 if cls.fieldtypes[0] == "uint64_t" else 4
     raw[:t_size] = int(t).to_bytes(t_size, "little")
     if cls is m2.MAVLink_actuator_output_status_message:
-        raw[8:12] = (wire.ACTIVE_MASK if rng.random() < 0.8 else 7).to_bytes(4, "little")
+        raw[8:12] = (wire.active_mask(6) if rng.random() < 0.8 else 7).to_bytes(4, "little")
         if rng.random() < 0.5:  # in range, to reach the plant's command path
             raw[12:36] = struct.pack("<6f", *(rng.random() for _ in range(6)))
     if cls is m2.MAVLink_global_position_int_message and rng.random() < 0.7:

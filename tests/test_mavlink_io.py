@@ -78,7 +78,7 @@ def test_u_bar_out_of_range_never_encoded_nor_decoded(mav, bad):
     u[4] = bad
     with pytest.raises(wire.MavlinkInputError, match=r"u_bar\[4\]"):
         wire.u_bar_to_msg(mav, 0, u)
-    raw = mav.actuator_output_status_encode(0, wire.ACTIVE_MASK, u + [0.0] * 26)
+    raw = mav.actuator_output_status_encode(0, wire.active_mask(6), u + [0.0] * 26)
     with pytest.raises(wire.MavlinkInputError, match=r"actuator\[4\]"):
         wire.msg_to_u_bar(_wire(mav, raw))
 
@@ -87,6 +87,20 @@ def test_u_bar_wrong_active_mask_rejected(mav):
     raw = mav.actuator_output_status_encode(0, 0x0F, [0.5] * 32)
     with pytest.raises(wire.MavlinkInputError, match="active"):
         wire.msg_to_u_bar(_wire(mav, raw))
+
+
+@pytest.mark.parametrize("n", [4, 8, 12])
+def test_u_bar_of_n_rotors_active_bitmask_and_fast_framing(mav, n):
+    """N rotors: actuator[0..N-1], `active` the N low bits; the fast framing is the same bytes
+    as pymavlink's; a receiver expecting another count refuses it (one line)."""
+    u = [round(0.05 + 0.07 * i, 6) for i in range(n)]
+    m = _wire(mav, wire.u_bar_to_msg(mav, 42, u))
+    assert m.active == (1 << n) - 1 and list(m.actuator[n:]) == [0.0] * (32 - n)
+    assert wire.msg_to_u_bar(m, n) == tuple(float(np.float32(x)) for x in u)
+    with pytest.raises(wire.MavlinkInputError, match="want 0x3f \\(6 motors\\)"):
+        wire.msg_to_u_bar(m, 6)
+    ref, fast = wire.make_mav(1, 191), wire.make_mav(1, 191)
+    assert wire.pack_u_bar(fast, 42, u) == wire.pack(ref, wire.u_bar_to_msg(ref, 42, u))
 
 
 def test_non_finite_sensor_fields_rejected(mav):

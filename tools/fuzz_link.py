@@ -126,7 +126,7 @@ def random_message(rng: random.Random, src, msg_id: int | None = None) -> bytes:
 def forged_act(t_us: int, u: float = 0.0, seq: int = 0) -> bytes:
     """ACTUATOR_OUTPUT_STATUS as the companion (1, 191): time_usec `t_us`, all six u = `u`."""
     cls = m2.MAVLink_actuator_output_status_message
-    payload = cls.unpacker.pack(t_us & (2**64 - 1), wire.ACTIVE_MASK, *([u] * 6), *([0.0] * 26))
+    payload = cls.unpacker.pack(t_us & (2**64 - 1), wire.active_mask(6), *([u] * 6), *([0.0] * 26))
     return frame(cls.id, payload, (wire.SYSID, wire.COMPID_COMPANION), seq)
 
 

@@ -14,7 +14,8 @@ carrying the same time_usec.
 
 It never sends a non-finite or out-of-range command (a bad controller output is replaced by the
 last good one and counted). Telemetry (simulation-time decimated, 10 Hz): NAMED_VALUE_FLOAT
-LAM1..LAM6 (lam_hat), POSITION_TARGET_LOCAL_NED (x_d, v_d); STATUSTEXT when a rotor's detection
+LAM1..LAMN (lam_hat, N the vehicle's rotors), POSITION_TARGET_LOCAL_NED (x_d, v_d); STATUSTEXT
+when a rotor's detection
 flag (lam_hat below lambda_TH) changes and for each controller event (`Controller.events`: GPS
 lost, glitch, landing, ...; also in the stats file, key "events"); HEARTBEAT 1 Hz.
 """
@@ -38,7 +39,7 @@ from hexftc.outputs import provenance
 from hexftc.outputs.files import close_all, write_json_atomic
 
 m2 = wire.mavlink2
-TELEMETRY_PERIOD_US = 100_000  # LAM1..6 and POSITION_TARGET_LOCAL_NED, simulation time
+TELEMETRY_PERIOD_US = 100_000  # LAM1..LAMN and POSITION_TARGET_LOCAL_NED, simulation time
 ACCEPTED_TARGET_COMPONENTS = (0, wire.COMPID_PLANT, wire.COMPID_COMPANION)
 EVENT_SEVERITY = {
     "critical": m2.MAV_SEVERITY_CRITICAL,
@@ -73,6 +74,8 @@ class CompanionNode:
         self.scenario = self.f.load_scenario(args.scenario)
         overrides = {"allocator": args.allocator, "nss": args.nss, "shadow_estimator": True}
         self.ctrl = self.f.build_controller(self.scenario, overrides)
+        vehicle = getattr(self.scenario, "vehicle", None)  # the rotors the plant flies
+        self.n_rotors = int(getattr(self.ctrl, "n_rotors", getattr(vehicle, "n_rotors", 6)))
         self.provenance = provenance.controller_part(getattr(self.ctrl, "cfg", None))
         warm = getattr(self.f, "warm_up", None)  # kernels loaded before the first heartbeat
         self.warm_up_s = warm(self.scenario) if warm is not None else 0.0
@@ -103,7 +106,9 @@ class CompanionNode:
         self.skipped = 0
         self.step_s = RunningStats()  # bounded: statistics only, not the samples
         self.start_wall = IntervalStats()  # the periods between step starts
-        self.detected = tuple(bool(x) for x in getattr(self.ctrl, "detected", [False] * 6))
+        self.detected = tuple(
+            bool(x) for x in getattr(self.ctrl, "detected", [False] * self.n_rotors)
+        )
         self.next_telemetry_us = 0
         self.events_sent = 0  # controller events already sent as STATUSTEXT
         self.next_hb_wall = 0.0
@@ -179,7 +184,7 @@ class CompanionNode:
         hold = getattr(self.ctrl, "hold", None) if self.held else None
         try:
             u = (hold or self.ctrl.command)(imu, self.att, self.gps)
-            if len(u) != wire.N_MOTORS or not all(map(math.isfinite, u)):
+            if len(u) != self.n_rotors or not all(map(math.isfinite, u)):
                 raise ValueError(f"controller output {u!r}")
         except Exception as exc:  # noqa: BLE001 - a bad step must not reach the motors
             self.step_errors += 1
@@ -188,7 +193,7 @@ class CompanionNode:
             u = None
         self.gps = None  # each fix goes to the controller once
         if u is None:
-            u = self.u_good if self.u_good is not None else [0.0] * wire.N_MOTORS
+            u = self.u_good if self.u_good is not None else [0.0] * self.n_rotors
         else:
             clipped = [min(1.0, max(0.0, x)) for x in u]
             if clipped != u:

@@ -3,7 +3,8 @@ framing of the 333 Hz ones, and the datagram parser. No sockets (those are `hexf
 
 Shared by the plant process (`sitl.autopilot.node`) and the companion (`hexftc.companion.process`).
 Sensor samples (`hexftc.model.sensing`) map 1:1 onto HIGHRES_IMU, ATTITUDE and GLOBAL_POSITION_INT;
-the normalised rotor commands u_bar (eq. 15) onto ACTUATOR_OUTPUT_STATUS.actuator[0..5].
+the normalised rotor commands u_bar (eq. 15) of the vehicle's N rotors onto
+ACTUATOR_OUTPUT_STATUS.actuator[0..N-1], its `active` bitmask the N low bits.
 Decoders validate: a non-finite or out-of-range field raises `MavlinkInputError` naming it, so
 the shells drop and count bad traffic instead of passing a NaN on. Dialect: MAVLink 2 `common`
 (`mavlink2`, from `hexftc.link.mavlink_compat`, the one place that uses pymavlink internals).
@@ -32,8 +33,13 @@ SYSID = 1
 COMPID_PLANT = mavlink2.MAV_COMP_ID_AUTOPILOT1  # 1
 COMPID_COMPANION = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 PERIOD_US = 3000  # control / sensor period of the pair, us
-N_MOTORS = 6
-ACTIVE_MASK = (1 << N_MOTORS) - 1  # ACTUATOR_OUTPUT_STATUS.active: actuator[0..5] used
+MAX_MOTORS = 32  # ACTUATOR_OUTPUT_STATUS.actuator holds 32 outputs
+
+
+def active_mask(n_motors: int) -> int:
+    """ACTUATOR_OUTPUT_STATUS.active for n motors: actuator[0..n-1] used (0x3f for six)."""
+    return (1 << n_motors) - 1
+
 
 # SET_POSITION_TARGET_LOCAL_NED: position valid, velocity/accel/yaw ignored, yaw rate valid.
 POS_YAWRATE_TYPE_MASK = (
@@ -197,21 +203,29 @@ def msg_to_gps(msg) -> GpsSample:
 
 
 def u_bar_to_msg(mav, time_us: int, u_bar):
-    """ACTUATOR_OUTPUT_STATUS: time_usec answers the HIGHRES_IMU it was computed from."""
-    act = [0.0] * 32
-    for i in range(N_MOTORS):
+    """ACTUATOR_OUTPUT_STATUS of the len(u_bar) rotors: time_usec answers the HIGHRES_IMU it was
+    computed from."""
+    act = [0.0] * MAX_MOTORS
+    n = len(u_bar)
+    if not 1 <= n <= MAX_MOTORS:
+        raise MavlinkInputError(f"u_bar has {n} entries: ACTUATOR_OUTPUT_STATUS holds 1..32")
+    for i in range(n):
         v = float(u_bar[i])
         if not (_isfinite(v) and 0.0 <= v <= 1.0):
             raise MavlinkInputError(f"u_bar[{i}] = {v!r} is not in [0, 1]")
         act[i] = v
-    return mav.actuator_output_status_encode(time_us, ACTIVE_MASK, act)
+    return mav.actuator_output_status_encode(time_us, active_mask(n), act)
 
 
-def msg_to_u_bar(msg) -> tuple:
-    """ACTUATOR_OUTPUT_STATUS -> u_bar (6,) in [0, 1]; anything else raises."""
-    if msg.active != ACTIVE_MASK:
-        raise MavlinkInputError(f"ACTUATOR_OUTPUT_STATUS.active = {msg.active:#x}, want 0x3f")
-    u = tuple(msg.actuator[:N_MOTORS])
+def msg_to_u_bar(msg, n_motors: int = 6) -> tuple:
+    """ACTUATOR_OUTPUT_STATUS -> u_bar (n_motors,) in [0, 1] (the receiver's rotor count: its
+    `active` bitmask must be exactly the n low bits); anything else raises."""
+    want = active_mask(n_motors)
+    if msg.active != want:
+        raise MavlinkInputError(
+            f"ACTUATOR_OUTPUT_STATUS.active = {msg.active:#x}, want {want:#x} ({n_motors} motors)"
+        )
+    u = tuple(msg.actuator[:n_motors])
     for i, v in enumerate(u):
         if not (_isfinite(v) and 0.0 <= v <= 1.0):
             raise MavlinkInputError(f"ACTUATOR_OUTPUT_STATUS.actuator[{i}] = {v!r} not in [0, 1]")
@@ -266,7 +280,7 @@ _W_ATT = _Wire(mavlink2.MAVLink_attitude_message)
 _W_ACT = _Wire(mavlink2.MAVLink_actuator_output_status_message)
 _W_GPI = _Wire(mavlink2.MAVLink_global_position_int_message)
 _FAST_DECODE = {w.cls.id: w for w in (_W_IMU, _W_ATT, _W_ACT, _W_GPI)}
-_ZEROS_26 = (0.0,) * 26
+_ZEROS = tuple((0.0,) * (MAX_MOTORS - n) for n in range(MAX_MOTORS + 1))  # the unused outputs
 _PACK_IMU = _W_IMU.payload.pack
 _PACK_ATT = _W_ATT.payload.pack
 _PACK_ACT = _W_ACT.payload.pack
@@ -301,11 +315,14 @@ def pack_attitude(mav, att: AttitudeSample, gyro_frd_rad_s=(0.0, 0.0, 0.0)) -> b
 def pack_u_bar(mav, time_us: int, u_bar) -> bytes:
     """Bytes of `pack(mav, u_bar_to_msg(mav, time_us, u_bar))`; same validation (raises
     `MavlinkInputError` naming u_bar[i] unless 0 <= u_bar[i] <= 1)."""
-    u = [float(u_bar[i]) for i in range(N_MOTORS)]
+    u = [float(x) for x in u_bar]
+    n = len(u)
+    if not 1 <= n <= MAX_MOTORS:
+        raise MavlinkInputError(f"u_bar has {n} entries: ACTUATOR_OUTPUT_STATUS holds 1..32")
     for i, v in enumerate(u):
         if not 0.0 <= v <= 1.0:  # False for NaN too
             raise MavlinkInputError(f"u_bar[{i}] = {v!r} is not in [0, 1]")
-    return _W_ACT.frame(mav, _PACK_ACT(time_us, ACTIVE_MASK, *u, *_ZEROS_26))
+    return _W_ACT.frame(mav, _PACK_ACT(time_us, (1 << n) - 1, *u, *_ZEROS[n]))
 
 
 # ---------------------------------------------------------------- position targets

@@ -23,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+from pathlib import Path
 from typing import Annotated
 
 import numpy as np
@@ -244,6 +245,20 @@ class Vehicle:
     def mav_type(self) -> str:
         """The MAVLink MAV_TYPE name of this rotor count (HEARTBEAT.type)."""
         return MAV_TYPES.get(self.n_rotors, "GENERIC_MULTIROTOR")
+
+    @property
+    def airframe_name(self) -> str:
+        """A short name: the shipped airframe's, an airframe file's stem, "firefly" for the
+        default, "inline" for rotors given in a scenario."""
+        if self.airframe is None:
+            return "firefly" if self.rotors == FIREFLY_ROTORS else "inline"
+        return self.airframe if af.is_name(self.airframe) else Path(self.airframe).stem
+
+    @property
+    def kind(self) -> str:
+        """What the vehicle is, for messages: "octorotor octo_x", "hexarotor firefly"."""
+        t = MAV_TYPES.get(self.n_rotors)
+        return f"{t.lower() if t else f'{self.n_rotors}-rotor'} {self.airframe_name}"
 
 
 def _own(v: Vehicle, name: str) -> list[float]:

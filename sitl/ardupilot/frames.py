@@ -188,6 +188,26 @@ def motor_map(frame: Frame, vehicle) -> MotorMap | None:
     return None
 
 
+def engine_order(vehicle) -> tuple[int, ...]:
+    """Our rotor (1-based) at the place of ArduPilot motor k (1-based, k - 1 the list index) of
+    the default X frame of the vehicle's rotor count, matched by azimuth alone (spin ignored, as
+    ArduPilot SITL's SIM_ENGINE_FAIL bit k - 1 names servo output k): the Firefly's (30 + 60 k
+    deg) is (2, 5, 6, 3, 1, 4). An airframe with no such frame, or whose rotors are not at its
+    angles, keeps its own order (1, 2, ..., N)."""
+    az, _, _ = rotor_layout(vehicle)
+    n = len(az)
+    own = tuple(range(1, n + 1))
+    if n not in DEFAULT_FRAME:
+        return own
+    out = []
+    for angle, _yaw in FRAMES_BY_NAME[DEFAULT_FRAME[n]].motors:
+        hit = [i + 1 for i in range(n) if abs(wrap_deg(az[i] - angle)) < ANGLE_TOL_DEG]
+        if len(hit) != 1:
+            return own
+        out.append(hit[0])
+    return tuple(out) if len(set(out)) == n else own
+
+
 def frame_for(vehicle, name: str | None = None) -> MotorMap:
     """The motor map of frame `name` (default: DEFAULT_FRAME of the rotor count, else the first
     frame that fits) on the vehicle. FrameError (one line) when none fits."""

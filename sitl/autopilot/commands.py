@@ -61,10 +61,11 @@ SENSOR_TYPES = {
 }
 
 
-def inject_failure(node, c: Cmd) -> int:
+def inject_failure(node, c: Cmd) -> int | tuple[int, int]:
     """MAV_CMD_INJECT_FAILURE: param1 unit, param2 type, param3 instance (0 = all).
-    FAILURE_UNIT_SYSTEM_MOTOR with FAILURE_TYPE_OK (effectiveness 1) / OFF (0); units GPS and
-    barometer with OK (clears) / OFF / STUCK (sensor faults of `SensorSuite`)."""
+    FAILURE_UNIT_SYSTEM_MOTOR with FAILURE_TYPE_OK (effectiveness 1) / OFF (0) on motor 1..N
+    (the vehicle's rotors); units GPS and barometer with OK (clears) / OFF / STUCK (sensor faults
+    of `SensorSuite`). A motor number outside 0..N is refused (`motor_refused`)."""
     if not all(math.isfinite(x) for x in (c.p1, c.p2, c.p3)):
         node.drop("bad_command_param")
         return m2.MAV_RESULT_DENIED
@@ -72,18 +73,34 @@ def inject_failure(node, c: Cmd) -> int:
     sensor = SENSOR_UNITS.get(unit)
     if sensor is not None:
         return _inject_sensor_failure(node, sensor, SENSOR_TYPES.get(ftype))
-    if (
-        unit != m2.FAILURE_UNIT_SYSTEM_MOTOR
-        or ftype not in (m2.FAILURE_TYPE_OK, m2.FAILURE_TYPE_OFF)
-        or not 0 <= inst <= wire.N_MOTORS
-    ):
+    motor_types = (m2.FAILURE_TYPE_OK, m2.FAILURE_TYPE_OFF)
+    if unit != m2.FAILURE_UNIT_SYSTEM_MOTOR or ftype not in motor_types:
         return m2.MAV_RESULT_UNSUPPORTED
+    n = node.n_rotors
+    if not 0 <= inst <= n:
+        return motor_refused(node, inst, n)
     value = 1.0 if ftype == m2.FAILURE_TYPE_OK else 0.0
-    rotors = range(1, wire.N_MOTORS + 1) if inst == 0 else (inst,)  # 0: all motors (PX4)
+    rotors = range(1, n + 1) if inst == 0 else (inst,)  # 0: all motors (PX4)
     for r in rotors:
         node.set_rotor(r, value, f"INJECT_FAILURE motor {inst} {'OK' if value else 'OFF'}")
     node.statustext(f"plant: failure injected, motor {inst} {'OK' if value else 'OFF'}")
     return m2.MAV_RESULT_ACCEPTED
+
+
+MOTOR_PARAM = 3  # COMMAND_ACK.result_param2 of a refused motor number: param3 is wrong
+
+
+def motor_refused(node, motor: int, n: int) -> tuple[int, int]:
+    """A motor this vehicle does not have (INJECT_FAILURE motor 9 on an octorotor): COMMAND_ACK
+    MAV_RESULT_DENIED naming param3 (result_param2 = 3, as MAVLink's COMMAND_ACK says: the
+    parameter that caused the denial) and a STATUSTEXT saying why; nothing changes."""
+    kind = node.vehicle_kind
+    node.statustext(
+        f"plant: INJECT_FAILURE motor {motor} refused: {kind}, motors 1..{n}",
+        m2.MAV_SEVERITY_WARNING,
+    )
+    node.drop("inject_failure_no_such_motor")
+    return m2.MAV_RESULT_DENIED, MOTOR_PARAM
 
 
 def _inject_sensor_failure(node, sensor: str, kind: str | None) -> int:
@@ -127,8 +144,11 @@ class Commands:
         c = parse(msg)
         fn = self.handlers.get(c.command)
         result, after = (m2.MAV_RESULT_UNSUPPORTED, []) if fn is None else fn(c)
+        param2 = 0  # COMMAND_ACK.result_param2: which parameter a denial is about, if any
+        if isinstance(result, tuple):
+            result, param2 = result
         h = msg.get_header()
-        ack = node.mav.command_ack_encode(c.command, result, 0, 0, h.srcSystem, h.srcComponent)
+        ack = node.mav.command_ack_encode(c.command, result, 0, param2, h.srcSystem, h.srcComponent)
         node.send_gcs([node.pack(ack)] + [node.pack(m) for m in after])
         if result == m2.MAV_RESULT_ACCEPTED and c.command not in _QUIET:
             node.log_command(_name(c.command), msg)

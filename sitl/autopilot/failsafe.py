@@ -59,7 +59,9 @@ class Failsafe:
         self._stream_last = 0.0
         self._u = None  # the fallback's command in force
         self.target: tuple | None = None  # (position_ned_m, yaw_rate_rad_s) in force
-        self.lam_reported = [1.0] * wire.N_MOTORS  # the companion's last LAM1..LAM6
+        self.n_rotors = n = int(getattr(node, "n_rotors", 6))
+        self.lam_reported = [1.0] * n  # the companion's last LAM1..LAMN
+        self._lam_names = {f"LAM{i + 1}": i for i in range(n)}
         self._next_resend = math.inf
         self._wait_reports = 0
         self.activations = 0
@@ -100,14 +102,16 @@ class Failsafe:
         )
 
     def note_named_value(self, msg) -> None:
-        """The companion's NAMED_VALUE_FLOAT telemetry: LAM1..LAM6 (its lam_hat) is what the
-        fallback's mixer assumes when it takes over."""
+        """The companion's NAMED_VALUE_FLOAT telemetry: LAM1..LAMN (its lam_hat, N the
+        vehicle's rotors; other names ignored) is what the fallback's mixer assumes when it takes
+        over."""
         name = msg.name
         name = (name.decode(errors="replace") if isinstance(name, bytes) else name).rstrip("\0")
-        if len(name) == 4 and name.startswith("LAM") and name[3] in "123456":
+        i = self._lam_names.get(name)
+        if i is not None:
             v = float(msg.value)
             if math.isfinite(v) and 0.0 <= v <= 1.0:
-                self.lam_reported[int(name[3]) - 1] = v
+                self.lam_reported[i] = v
 
     def note_target(self, position_ned_m, yaw_rate_rad_s: float) -> None:
         """A position target was sent to the companion: it is the one in force."""
@@ -269,7 +273,7 @@ class Failsafe:
         not engaged (`node.engaged_tick`: disarmed, or on the ground before a takeoff) or after
         the fallback landed."""
         if self.motors_cut or not getattr(self.node, "engaged_tick", True):
-            return (0.0,) * wire.N_MOTORS
+            return (0.0,) * self.n_rotors
         if self.active and self._u is not None:
             return self._u
         return u_bar

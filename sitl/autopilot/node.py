@@ -1,4 +1,5 @@
-"""`hexftc plant`: the plant + sensors as a MAVLink 2 vehicle (sysid 1, compid 1, HEXAROTOR).
+"""`hexftc plant`: the plant + sensors as a MAVLink 2 vehicle (sysid 1, compid 1; HEARTBEAT type
+by its rotor count: HEXAROTOR for the Firefly, OCTOROTOR, QUADROTOR, ...).
 
 Thin shell around `sitl.plant.Plant` and `sitl.sensors.SensorSuite` (built by the same
 `build_plant` as `hexftc sim`). Every 3 ms of simulation time it sends GLOBAL_POSITION_INT (when
@@ -55,7 +56,6 @@ m2 = wire.mavlink2
 PERIOD_S = wire.PERIOD_US * 1e-6
 SUBSTEP_US = 1000  # real-time plant step, us
 RESEND_AFTER_S = 0.2  # lockstep: resend the sensor datagram if unanswered this long (wall)
-ZERO_U = (0.0,) * wire.N_MOTORS  # disarmed / landed: motors at idle, whatever the companion says
 # Messages the plant answers itself (to component 1, or 0); never forwarded to the companion
 # (an INJECT_FAILURE or SIM_MOTn_EFF must never reach the controller).
 LOCAL_TYPES = frozenset(
@@ -97,6 +97,10 @@ class PlantNode:
         sc = self.scenario
         self.seed = sc.seed if args.seed is None else int(args.seed)
         self.plant, self.sensors = self.f.build_plant(sc, self.seed)
+        self.n_rotors = _rotor_count(self.plant, sc)
+        v = getattr(self.plant, "vehicle", None)
+        self.vehicle_kind = v.kind if v is not None else f"{self.n_rotors}-rotor stand-in"
+        self.zero_u = (0.0,) * self.n_rotors  # disarmed / landed: idle, whatever the companion says
         self.provenance = provenance.plant_part(sc, self.seed)
         warm = getattr(self.f, "warm_up", None)  # kernels loaded before the first period
         self.warm_up_s = warm(sc) if warm is not None else 0.0
@@ -303,7 +307,7 @@ class PlantNode:
         t = msg.get_type()
         if t == "ACTUATOR_OUTPUT_STATUS":
             try:
-                u = wire.msg_to_u_bar(msg)
+                u = wire.msg_to_u_bar(msg, self.n_rotors)
             except wire.MavlinkInputError:
                 self.drop("bad_actuator_output")
                 return
@@ -591,7 +595,7 @@ class PlantNode:
             self.outputs_tick(t_us)
             if not self._await_answer(t_us, packets):
                 return 0 if self.stop else 4
-            u = self.u_applied = self.u_bar if self.engaged_tick else ZERO_U
+            u = self.u_applied = self.u_bar if self.engaged_tick else self.zero_u
             if row is not None:
                 row["u_bar_applied"] = tuple(u)
                 self.trace.append(row)
@@ -673,14 +677,14 @@ class PlantNode:
                         self.unanswered += 1
                 if self.trace is not None:
                     self._record(
-                        t_s, self.failsafe.applied(self.u_bar if self.engaged_tick else ZERO_U)
+                        t_s, self.failsafe.applied(self.u_bar if self.engaged_tick else self.zero_u)
                     )
                 self.telemetry.tick(t_us)
                 self.telemetry.heartbeat_if_due()
             if j == n_sub:
                 break
             self.poll(0.0)  # take a command that arrived meanwhile
-            self.u_applied = self.failsafe.applied(self.u_bar if self.engaged_tick else ZERO_U)
+            self.u_applied = self.failsafe.applied(self.u_bar if self.engaged_tick else self.zero_u)
             self.plant.step(self.u_applied, SUBSTEP_US * 1e-6)
             self.gc.tick()  # before waiting for the next substep
             self.outputs_tick(t_us)
@@ -824,13 +828,24 @@ def _failsafe_config(scenario, args):
     return FailsafeConfig.from_overrides({"link_loss_timeout_s": timeout}, base=cfg)
 
 
+def _rotor_count(plant, scenario) -> int:
+    """The rotors the plant flies: its own count, else its vehicle's or the scenario's (a
+    stand-in plant), else six."""
+    for obj in (plant, getattr(plant, "vehicle", None), getattr(scenario, "vehicle", None)):
+        n = getattr(obj, "n_rotors", None)
+        if isinstance(n, int):
+            return n
+    return 6
+
+
 def _hover_u_bar(plant) -> np.ndarray:
     """Command held until the companion's first answer (real time only): hover for the model."""
     v = getattr(plant, "vehicle", None)
-    hover = getattr(v, "u_bar_hover", None)
+    n = _rotor_count(plant, None)
+    hover = getattr(v, "u_bar_hover_rotors", getattr(v, "u_bar_hover", None))
     if hover is None:
-        return np.zeros(wire.N_MOTORS)
-    return np.clip(np.broadcast_to(np.asarray(hover, dtype=float), (wire.N_MOTORS,)), 0.0, 1.0)
+        return np.zeros(n)
+    return np.clip(np.broadcast_to(np.asarray(hover, dtype=float), (n,)), 0.0, 1.0)
 
 
 def run_cli(args) -> int:

@@ -1,13 +1,16 @@
 """The plant's PARAM protocol (component 1): simulated faults and navigator settings.
 
-- `SIM_MOT1_EFF` .. `SIM_MOT6_EFF` (ours): rotor effectiveness lambda_i (paper numbering), 0..1.
+- `SIM_MOT1_EFF` .. `SIM_MOTN_EFF` (ours; N the vehicle's rotors): rotor effectiveness
+  lambda_i (the airframe's numbering), 0..1.
 - `SIM_ENGINE_FAIL` / `SIM_ENGINE_MUL` (ArduPilot SITL's convention, as its parameter docs
   say: "mask of motors which SIM_ENGINE_MUL will be applied to" / "engine failure thrust
-  scaler"): bit k is ArduPilot's servo output k+1, i.e. its Hexa-X motor k+1, which sits where
-  our rotor `AP_TO_PAPER[k+1]` sits (ArduPilot MOT_1 at +90 deg is our rotor 2, ...). Setting
-  either applies lambda = SIM_ENGINE_MUL to the motors of the mask and restores lambda = 1 on
-  motors that leave it. The mask is a REAL32 holding an integer (every parameter here is
-  REAL32: AUTOPILOT_VERSION says PARAM_FLOAT, no integer encodings).
+  scaler"): bit k is ArduPilot's servo output k+1, i.e. motor k+1 of its X frame of N rotors
+  (quad, hexa, octa X), which sits where our rotor `engine_order[k]` sits
+  (`sitl.ardupilot.frames.engine_order`; the Firefly: ArduPilot MOT_1 at +90 deg is our rotor
+  2, ...; airframes off those angles: our own order). Bits N.. are refused. Setting either
+  applies lambda = SIM_ENGINE_MUL to the motors of the mask and restores lambda = 1 on motors
+  that leave it. The mask is a REAL32 holding an integer (every parameter here is REAL32:
+  AUTOPILOT_VERSION says PARAM_FLOAT, no integer encodings).
 - navigator settings under the PX4 names (MIS_TAKEOFF_ALT, MPC_XY_CRUISE, ...).
 
 A set outside the range is refused: answered with the value in force (as PX4) and a STATUSTEXT.
@@ -18,11 +21,9 @@ from __future__ import annotations
 import math
 
 from hexftc.link import wire
+from sitl.ardupilot.frames import engine_order
 
 m2 = wire.mavlink2
-# ArduPilot Hexa-X (AP_MotorsMatrix, MOTOR_FRAME_TYPE_X): motor k at angle -> our rotor; its
-# "testing order" is our numbering (clockwise from front-right).
-AP_TO_PAPER = {1: 2, 2: 5, 3: 6, 4: 3, 5: 1, 6: 4}
 
 
 class PlantParams:
@@ -33,8 +34,12 @@ class PlantParams:
         self.engine_mul = 1.0
         self.engine_fail = 0
         s = node.navigator.settings
+        n = self.n_rotors = int(getattr(node, "n_rotors", 6))
+        vehicle = getattr(node.plant, "vehicle", None)
+        # ArduPilot motor k + 1 -> our rotor (a stand-in plant without a vehicle: our order)
+        self.engine_order = engine_order(vehicle) if vehicle is not None else tuple(range(1, n + 1))
         self.table: list[tuple] = []  # (name, get, set, lo, hi)
-        for i in range(wire.N_MOTORS):
+        for i in range(n):
             self.table.append(
                 (
                     f"SIM_MOT{i + 1}_EFF",
@@ -45,7 +50,13 @@ class PlantParams:
                 )
             )
         self.table.append(
-            ("SIM_ENGINE_FAIL", lambda: float(self.engine_fail), self._set_fail, 0.0, 63.0)
+            (
+                "SIM_ENGINE_FAIL",
+                lambda: float(self.engine_fail),
+                self._set_fail,
+                0.0,
+                float((1 << n) - 1),
+            )  # fmt: skip
         )
         self.table.append(("SIM_ENGINE_MUL", lambda: self.engine_mul, self._set_mul, 0.0, 1.0))
         for name, attr, lo, hi in (
@@ -120,8 +131,8 @@ class PlantParams:
     # -- ArduPilot's engine failure ------------------------------------------------------------
     def _apply_engine(self, old_mask: int) -> None:
         node = self.node
-        for k in range(1, wire.N_MOTORS + 1):
-            rotor, bit = AP_TO_PAPER[k], 1 << (k - 1)
+        for k in range(1, self.n_rotors + 1):
+            rotor, bit = self.engine_order[k - 1], 1 << (k - 1)
             if self.engine_fail & bit:
                 node.set_rotor(rotor, self.engine_mul, f"SIM_ENGINE_FAIL bit {k - 1}")
             elif old_mask & bit:

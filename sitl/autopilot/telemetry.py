@@ -12,6 +12,7 @@ import uuid
 
 from hexftc.link import wire
 from hexftc.model.rotation import quat_to_euler
+from hexftc.model.vehicle import MAV_TYPES
 from sitl.autopilot import modes
 
 m2 = wire.mavlink2
@@ -83,6 +84,14 @@ class Telemetry:
         self.flight_uuid = 0
         self.arming_time_us = 0
         self.takeoff_time_us = 0
+        # What the vehicle is: HEARTBEAT.type by its rotor count (MAV_TYPE_HEXAROTOR for the
+        # Firefly, OCTOROTOR, QUADROTOR, ...); AUTOPILOT_VERSION.product_id the same MAV_TYPE,
+        # board_version the rotor count, middleware_custom_version the airframe's name (8 bytes).
+        n = self.n_rotors = int(getattr(node, "n_rotors", 6))
+        self.mav_type = getattr(m2, "MAV_TYPE_" + MAV_TYPES.get(n, "GENERIC_MULTIROTOR"))
+        vehicle = getattr(node.plant, "vehicle", None)
+        self.airframe = vehicle.airframe_name if vehicle is not None else "stand-in"
+        self.airframe8 = self.airframe.encode()[:8].ljust(8, b"\0")
 
     # -- heartbeat -----------------------------------------------------------------------------
     def system_status(self) -> int:
@@ -100,7 +109,7 @@ class Telemetry:
         node = self.node
         mode, armed = node.mode_tick, node.armed_tick
         hb = mav.heartbeat_encode(
-            m2.MAV_TYPE_HEXAROTOR,
+            self.mav_type,
             m2.MAV_AUTOPILOT_GENERIC,
             modes.base_mode(mode, armed),
             mode.custom_mode,
@@ -216,13 +225,14 @@ class Telemetry:
         p, v = tuple(s.position_ned_m), tuple(s.velocity_ned_m_s)
         hdg = round(math.degrees(quat_to_euler(tuple(s.quaternion_wxyz))[2]) % 360.0)
         gs = math.hypot(v[0], v[1])
-        thr = round(100 * sum(node.u_applied) / wire.N_MOTORS)
+        thr = round(100 * sum(node.u_applied) / self.n_rotors)
         _, _, alt = node.home_frame.to_lla(*p)
         return [node.mav.vfr_hud_encode(gs, gs, hdg % 360, thr, alt, -v[2])]
 
     def _actuators(self, t_us: int) -> list:
-        u = list(self.node.u_applied) + [0.0] * 26
-        return [self.node.mav.actuator_output_status_encode(t_us, wire.ACTIVE_MASK, u)]
+        n = self.n_rotors
+        u = list(self.node.u_applied) + [0.0] * (wire.MAX_MOTORS - n)
+        return [self.node.mav.actuator_output_status_encode(t_us, wire.active_mask(n), u)]
 
     def _gps_raw(self, t_us: int) -> list:
         g, mav = self.node.last_gps, self.node.mav
@@ -395,7 +405,7 @@ class Telemetry:
         sw = (major << 24) | (minor << 16) | (patch << 8) | m2.FIRMWARE_VERSION_TYPE_DEV
         return [
             self.node.mav.autopilot_version_encode(
-                CAPABILITIES, sw, 0, 0, 0, list(self.git8), [0] * 8, [0] * 8, 0, 0, self.uid,
-                list(self.uid2),
+                CAPABILITIES, sw, 0, 0, self.n_rotors, list(self.git8), list(self.airframe8),
+                [0] * 8, 0, self.mav_type, self.uid, list(self.uid2),
             )
         ]  # fmt: skip

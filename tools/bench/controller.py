@@ -12,6 +12,7 @@ import numpy as np
 
 from hexftc.control.controller import build_controller
 from hexftc.link.gcpacer import GcPacer
+from hexftc.model.vehicle import Vehicle
 from hexftc.scenario import FaultEvent, PositionCommand, load_scenario
 from sitl.build import build_plant
 
@@ -22,16 +23,19 @@ TRANSIENT_S = 3.0  # the "failed transient" phase: this long after the failure
 COMPONENTS = ("navigation", "estimation", "position", "attitude", "allocation")
 
 
-def failure_scenario(t_fail_s: float, duration_s: float):
-    """The paper scenario's vehicle, sensors, home and hover, with only rotor 3 -> 0 at t_fail_s."""
+def failure_scenario(t_fail_s: float, duration_s: float, airframe: str | None = None):
+    """The paper scenario's vehicle (or `airframe`), sensors, home and hover, with only rotor 3
+    -> 0 at t_fail_s."""
     base = load_scenario(PAPER)
     hold = PositionCommand(0.0, tuple(base.initial_position_ned_m), 0.0)
+    extra = {} if airframe is None else {"vehicle": Vehicle(airframe=airframe)}
     return dataclasses.replace(
         base,
-        name="bench_rotor3_fail",
+        name="bench_rotor3_fail" + ("" if airframe is None else f"_{airframe}"),
         duration_s=duration_s,
         commands=(hold,),
         faults=(FaultEvent(t_fail_s, FAILED_ROTOR, 0.0),),
+        **extra,
     )
 
 
@@ -194,6 +198,36 @@ def bench_controller(quick: bool, repeats: int) -> dict:
     out["p99"] = worst_p99[1]["total"]["p99"]
     out["median_phase"], out["p99_phase"] = worst_med[0], worst_p99[0]
     out["hot_spots"] = profile(scn, rec, phases["failed_transient"])
+    return out
+
+
+ROTOR_COUNT_AIRFRAMES = {6: None, 8: "octo_x"}  # the Firefly, the octorotor X
+ROTOR_COUNT_TARGET = 1.3  # controller step for N = 8 within 1.3x of N = 6 (issue 16)
+
+
+def bench_rotor_count(quick: bool, repeats: int) -> dict:
+    """Controller step for N = 6 (the Firefly) and N = 8 (octo_x): the same hover with rotor 3
+    failing, recorded then replayed (plain, no instrumentation), the two interleaved in every
+    repeat so that both see the same machine. Per N the per-step median over repeats, then
+    median / p99 over the steps after the first second; the ratio N = 8 / N = 6 of the medians
+    (target <= ROTOR_COUNT_TARGET)."""
+    t_fail, duration = (3.0, 8.0) if quick else (10.0, 25.0)
+    scns = {n: failure_scenario(t_fail, duration, af) for n, af in ROTOR_COUNT_AIRFRAMES.items()}
+    recs = {n: record(s) for n, s in scns.items()}
+    times = {n: [] for n in scns}
+    k0 = int(round(1.0 / 0.003))
+    for _ in range(repeats):
+        for n, s in scns.items():
+            t, _c = replay(s, recs[n], components=False)
+            times[n].append(t[k0:])
+    out = {"scenario": f"paper hover, rotor {FAILED_ROTOR} -> 0 at {t_fail} s", "per_n": {}}
+    for n, ts in times.items():
+        out["per_n"][n] = {"airframe": ROTOR_COUNT_AIRFRAMES[n] or "firefly",
+                           **step_stats(np.array(ts))}  # fmt: skip
+    m6, m8 = out["per_n"][6]["median"], out["per_n"][8]["median"]
+    out["ratio_median"] = m8 / m6
+    out["ratio_p99"] = out["per_n"][8]["p99"] / out["per_n"][6]["p99"]
+    out["target"] = ROTOR_COUNT_TARGET
     return out
 
 

@@ -155,6 +155,8 @@ def table(res: dict) -> str:
     """The terminal table of a results dict: one block per part of the bench."""
     lines = _machine_lines(res)
     lines += _controller_lines(res["controller"])
+    if res.get("rotor_count"):
+        lines += _rotor_count_lines(res["rotor_count"])
     lines += _allocation_lines(res["allocation_detail"])
     lines += _sim_lines(res["sim"])
     lines += _link_lines(res["lockstep"], res["realtime"])
@@ -180,6 +182,31 @@ def _gu(x, fmt="{:.3g}", unit="") -> str:
 
 def _pc(x) -> str:
     return "null" if x is None else f"{100 * x:.1f} %"
+
+
+def _rotor_count_lines(r: dict) -> list[str]:
+    lines = ["controller step by rotor count [us] (replays interleaved; median / p99)"]
+    for n, d in r["per_n"].items():
+        lines.append(f"  N = {n} ({d['airframe']}): {d['median']:.1f} / {d['p99']:.1f}")
+    lines.append(
+        f"  N = 8 / N = 6: median {r['ratio_median']:.2f}, p99 {r['ratio_p99']:.2f}"
+        f"   [target <= {r['target']:g}]"
+    )
+    return lines
+
+
+def _rotor_count_rows(r: dict | None) -> list[tuple]:
+    if not r:
+        return []
+    per = {int(k): v for k, v in r["per_n"].items()}  # JSON keys are strings
+    d6, d8 = per[6], per[8]
+    return [
+        (
+            "controller step N = 8 (octo_x) / N = 6 (Firefly), median",
+            f"<= {r['target']:g}",
+            f"{r['ratio_median']:.2f} ({d8['median']:.0f} / {d6['median']:.0f} us)",
+        )
+    ]
 
 
 def _controller_rows(c: dict) -> list[tuple]:
@@ -258,7 +285,8 @@ def _markdown_head(res: dict) -> str:
 
 def markdown(res: dict) -> str:
     """The targets table of docs/benchmarks.md (issue 6) from a results dict."""
-    rows = _controller_rows(res["controller"]) + _allocation_rows(res) + _speed_rows(res)
+    rows = _controller_rows(res["controller"]) + _rotor_count_rows(res.get("rotor_count"))
+    rows += _allocation_rows(res) + _speed_rows(res)
     lines = ["| what | target | measured |", "|---|---|---|"]
     lines += [f"| {w} | {t} | {m} |" for w, t, m in rows]
     return _markdown_head(res) + "\n".join(lines) + "\n"
