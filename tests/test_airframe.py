@@ -252,6 +252,15 @@ def _quad(**rotor_keys):
             "vehicle.airframe = 'hexa_nine': unknown airframe (shipped: firefly,",
         ),
         ({"airframe": "nowhere/x.toml"}, "nowhere/x.toml: cannot read: No such file"),
+        (  # what flying adds: the rotors must lift the vehicle
+            {"airframe": "quad_x", "mass_kg": 3.0},
+            "vehicle.mass_kg = 3.0: the rotors lift at most 24.01 N at full speed, not the "
+            "weight m g = 29.42 N: it cannot fly",
+        ),
+        (
+            {"rotors": _quad(omega_max_rad_s=200.0), "mass_kg": 1.9},  # one rotor too slow
+            "vehicle.mass_kg = 1.9: the rotors lift at most 18.35 N",
+        ),
     ],
 )
 def test_bad_airframe_is_one_line_naming_the_key(overrides, needle):
@@ -278,6 +287,14 @@ def test_coaxial_rotors_with_the_gap_are_fine():
         (
             b"[[rotors]]\nazimuth_deg = 0\naxis = [0, 0, 0]\ndirection = 'cw'\n" * 4,
             "bad.toml: rotors[0].axis = [0.0, 0.0, 0.0]: must not be zero",
+        ),
+        (
+            b"mass_kg = 5.0\n"
+            + b"".join(
+                b"[[rotors]]\nazimuth_deg = %d\ndirection = '%s'\n" % (45 + 90 * k, d)
+                for k, d in enumerate((b"ccw", b"cw", b"ccw", b"cw"))
+            ),
+            "bad.toml: mass_kg = 5.0: the rotors lift at most 24.01 N",
         ),
     ],
 )

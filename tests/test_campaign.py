@@ -34,6 +34,7 @@ HOVER = ROOT / "sitl" / "scenarios" / "hover.toml"
 PY = sys.executable
 ISSUE_COLUMNS = [
     "case_id",
+    "airframe",
     "rotors",
     "effectiveness",
     "onset_s",
@@ -43,6 +44,8 @@ ISSUE_COLUMNS = [
     "estimator",
     "nss",
     "seed",
+    "acai_full",
+    "acai_yaw_free",
     "crashed",
     "survived",
     "max_altitude_loss_m",
@@ -50,6 +53,8 @@ ISSUE_COLUMNS = [
     "recovery_time_s",
     "lambda_hat_settle_time_s",
     "steady_yaw_rate_deg_s",
+    "end_yaw_rate_deg_s",
+    "end_error_m",
     "max_tilt_deg",
     "wall_s",
 ]
@@ -195,10 +200,12 @@ nss = false
     spec = load_spec(spec_file)
     cases = generate_cases(spec)
     assert len(cases) == 2 * 2 * 2  # steps x seeds x estimators; scalars are one value
-    assert columns(spec.present)[10:14] == [
+    assert columns(spec.present)[11:17] == [
         "step_before_onset_s",
         "gps_noise_scale",
         "mass_scale",
+        "acai_full",
+        "acai_yaw_free",
         "crashed",
     ]
     base = load_scenario(HOVER)

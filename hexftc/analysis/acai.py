@@ -40,12 +40,14 @@ def thrust_effectiveness(v: Vehicle) -> np.ndarray:
     return v.B_nu_omega / v.rotor_k_T_N_s2[None, :]
 
 
-def thrust_bounds(v: Vehicle, failed=()) -> tuple[np.ndarray, np.ndarray]:
-    """(f_min, f_max) per rotor (N); the rotors in `failed` (1-based) are [0, 0]."""
+def thrust_bounds(v: Vehicle, failed=(), effectiveness: float = 0.0):
+    """(f_min, f_max) per rotor (N); the rotors in `failed` (1-based) have them times
+    `effectiveness` (lambda of eq. (14); 0, the default: a total failure, [0, 0])."""
     f_min = v.rotor_k_T_N_s2 * v.u_min
     f_max = v.rotor_k_T_N_s2 * v.u_max
     for r in failed:
-        f_min[r - 1] = f_max[r - 1] = 0.0
+        f_min[r - 1] *= effectiveness
+        f_max[r - 1] *= effectiveness
     return f_min, f_max
 
 
@@ -140,14 +142,16 @@ def yaw_interval(B, f_min, f_max, hover_thrust_N: float):
     return float(B[3] @ out[0]), float(B[3] @ out[1]), out[0], out[1]
 
 
-def yaw_damping_N_m_s(v: Vehicle, f, failed=()) -> float:
+def yaw_damping_N_m_s(v: Vehicle, f, failed=(), effectiveness: float = 0.0) -> float:
     """The plant's yaw damping in a spin at rotor thrusts f (N): rotor drag
     k_D sum_i lambda_i omega_i (x_i^2 + y_i^2) plus the fuselage's d_rot (docs/plant.md), with
-    omega_i = sqrt(f_i / k_T,i) and lambda_i = 0 for a failed rotor."""
+    omega_i = sqrt(f_i / (lambda_i k_T,i)) and lambda_i = `effectiveness` for a failed rotor
+    (0: it adds nothing)."""
     lam = np.ones(v.n_rotors)
     for r in failed:
-        lam[r - 1] = 0.0
-    omega = np.sqrt(np.maximum(np.asarray(f, float), 0.0) / v.rotor_k_T_N_s2)
+        lam[r - 1] = effectiveness
+    kT = v.rotor_k_T_N_s2 * np.where(lam > 0.0, lam, 1.0)  # the thrust a speed gives now
+    omega = np.sqrt(np.maximum(np.asarray(f, float), 0.0) / kT)
     p = v.rotor_position_frd_m
     r2 = p[:, 0] ** 2 + p[:, 1] ** 2
     return float(v.rotor_drag_k_D_N_s_m * np.sum(lam * omega * r2) + v.rot_damping_N_m_s)
@@ -160,11 +164,12 @@ def verdict(acai_full: float, acai_yaw_free: float) -> str:
     return "yaw_free" if acai_yaw_free > 0.0 else "none"
 
 
-def failure_case(v: Vehicle, failed=()) -> dict:
+def failure_case(v: Vehicle, failed=(), effectiveness: float = 0.0) -> dict:
     """ACAI (T, L, M, N) and (T, L, M), verdict, the smallest |N| at T = m g, L = M = 0 and
-    the predicted steady spin (that moment over the yaw damping) with `failed` rotors off."""
+    the predicted steady spin (that moment over the yaw damping) with `failed` rotors off (or
+    at `effectiveness`, a degradation: their thrust bounds times it, as Du et al.)."""
     B = thrust_effectiveness(v)
-    f_min, f_max = thrust_bounds(v, failed)
+    f_min, f_max = thrust_bounds(v, failed, effectiveness)
     mg = v.mass_kg * G_M_S2
     a4 = acai(B, f_min, f_max, np.array([mg, 0.0, 0.0, 0.0]))
     a3 = acai(B[:3], f_min, f_max, np.array([mg, 0.0, 0.0]))
@@ -174,11 +179,11 @@ def failure_case(v: Vehicle, failed=()) -> dict:
         lo, hi, f_lo, f_hi = yaw
         if lo <= 0.0 <= hi:
             min_yaw, spin = 0.0, 0.0
-            damping = yaw_damping_N_m_s(v, f_lo if -lo < hi else f_hi, failed)
+            damping = yaw_damping_N_m_s(v, f_lo if -lo < hi else f_hi, failed, effectiveness)
         else:
             n_yaw, f = (lo, f_lo) if lo > 0.0 else (hi, f_hi)
             min_yaw = abs(n_yaw)
-            damping = yaw_damping_N_m_s(v, f, failed)
+            damping = yaw_damping_N_m_s(v, f, failed, effectiveness)
             spin = math.degrees(min_yaw / damping)
     return {
         "rotors": sorted(int(r) for r in failed),

@@ -106,9 +106,14 @@ def _settle_time(t, ok, t0):
     return float(t[bad[-1] + 1] - t0) if bad[-1] + 1 < len(t) else None
 
 
-def event_metrics(tr: dict, t_event: float, t_end: float, rotor: int) -> dict:
+def event_metrics(
+    tr: dict, t_event: float, t_end: float, rotor: int, t_stop: float | None = None
+) -> dict:
+    """The metrics of the event window [t_event, t_end); `t_stop` (the next event or the end
+    of the flight, beyond the 15 s window) for `end_yaw_rate_deg_s` and `end_error_m`."""
     t = tr["t_s"]
     m = (t >= t_event) & (t < t_end)
+    end = _end_metrics(tr, t_event, t_end if t_stop is None else t_stop)
     if not np.any(m):
         return {
             "pre_event_error_ned_m": None,
@@ -120,6 +125,7 @@ def event_metrics(tr: dict, t_event: float, t_end: float, rotor: int) -> dict:
             "mean_yaw_rate_deg_s": None,
             "max_tilt_deg": None,
             "final_error_m": None,
+            **end,
         }
     raw = tr["pos_true_ned_m"] - tr["pos_ref_ned_m"]
     finite = np.all(np.isfinite(raw), axis=1)  # a reference flown and the truth recorded
@@ -158,7 +164,28 @@ def event_metrics(tr: dict, t_event: float, t_end: float, rotor: int) -> dict:
         "mean_yaw_rate_deg_s": yaw,
         "max_tilt_deg": tilt,
         "final_error_m": final,
+        **end,
     }
+
+
+def _end_metrics(tr: dict, t_event: float, t_stop: float) -> dict:
+    """Where the vehicle is at the end of the event's span (the next event or the end of the
+    flight): mean |yaw rate| over its last STEADY_YAW_WINDOW_S (a settled spin), and the
+    largest position error over its last FINAL_WINDOW_S, counted as `final_error_m` (from the
+    second before the event)."""
+    t = tr["t_s"]
+    t_last = min(t_stop, float(t[-1])) if len(t) else t_stop
+    y = (t >= max(t_event, t_last - STEADY_YAW_WINDOW_S)) & (t <= t_last)
+    r = tr["omega_true_body_rad_s"][y, 2]
+    r = r[np.isfinite(r)]
+    yaw = float(np.degrees(np.mean(np.abs(r)))) if len(r) else None
+    raw = tr["pos_true_ned_m"] - tr["pos_ref_ned_m"]
+    finite = np.all(np.isfinite(raw), axis=1)
+    pre_m = (t >= t_event - 1.0) & (t < t_event) & finite
+    pre = np.mean(raw[pre_m], axis=0) if np.any(pre_m) else np.zeros(3)
+    w = (t >= max(t_event, t_last - FINAL_WINDOW_S)) & (t <= t_last) & finite
+    err = float(np.max(np.linalg.norm(raw[w] - pre, axis=1))) if np.any(w) else None
+    return {"end_yaw_rate_deg_s": yaw, "end_error_m": err}
 
 
 def fault_list(scenario, events=()) -> list[dict]:
@@ -228,7 +255,8 @@ def summarize(tr: dict, scenario, meta: dict) -> dict:
         t_next = min((g["t_s"] for g in faults if g["t_s"] > f["t_s"]), default=math.inf)
         t_end = min(t_next, f["t_s"] + EVENT_WINDOW_S, t_last + 1e-9)
         ev = dict(f)
-        ev.update(event_metrics(tr, f["t_s"], t_end, f["rotor"]))
+        t_stop = min(t_next, t_last + 1e-9)
+        ev.update(event_metrics(tr, f["t_s"], t_end, f["rotor"], t_stop))
         out["events"].append(ev)
     if meta.get("events"):
         out["event_log"] = list(meta["events"])  # everything the processes recorded

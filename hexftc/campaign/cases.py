@@ -9,7 +9,9 @@ A case is the base scenario with:
   drawn from the seed alone (the same for every case of that seed); `turbulence_m_s` sets the
   Dryden intensity;
 - `sensors` (if `gps_noise_scale` != 1): every GPS noise sigma of the base times the scale;
-- `vehicle` (if `mass_scale` != 1): mass and inertia of the base times the scale;
+- `vehicle` (with the `airframe` axis): the airframe's vehicle, every field and its rotors
+  inlined (the case file is self-contained; the base's [vehicle] is replaced); if
+  `mass_scale` != 1: mass and inertia (of the base's vehicle or the airframe's) times the scale;
 - `[controller]`: allocator, nss and `estimator_mode` of the case (estimator "arducopter":
   ArduCopter SITL flies the case, `hexftc ardupilot CASE_ID.toml`; the [controller] table is
   the base's, its allocator and nss are the grid's values for the report's pairing only);
@@ -19,15 +21,19 @@ A case is the base scenario with:
 from __future__ import annotations
 
 import copy
+import dataclasses
 import hashlib
 import itertools
 import math
+import re
 import tomllib
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import tomli_w
 
+from hexftc.analysis.acai import failure_case
 from hexftc.campaign.spec import (
     ARDUCOPTER,
     CONTROLLER_AXES,
@@ -38,6 +44,7 @@ from hexftc.campaign.spec import (
     SpecError,
 )
 from hexftc.control.controller import controller_config
+from hexftc.model import airframe as af
 from hexftc.scenario import ScenarioError, parse_scenario
 
 # GPS noise sigmas that `gps_noise_scale` multiplies (sitl.sensors.SensorConfig fields).
@@ -62,6 +69,10 @@ BASE_INPUTS = (
     "seed",
 )
 EXTRA_INPUTS = ("step_before_onset_s", "turbulence_m_s", "gps_noise_scale", "mass_scale")
+# Columns of every row beside the inputs: the airframe, and Du et al.'s ACAI of the case's
+# failure (the rotor set at its effectiveness, hexftc.analysis.acai; docs/airframes.md).
+AIRFRAME_COLUMNS = ("airframe",)
+ACAI_COLUMNS = ("acai_full", "acai_yaw_free")
 _ID_KEYS = {  # short names in case ids
     "effectiveness": "e",
     "onset_s": "t",
@@ -108,34 +119,90 @@ def wind_direction_rad(seed: int) -> float:
 
 
 def scenario_combos(spec: Spec) -> list[dict]:
-    """The scenario-axis values of every case before seeds and controller settings: the grid's
-    full factorial, then the random samples (duplicates of earlier combos dropped)."""
+    """The scenario-axis values of every case before seeds and controller settings: per
+    airframe (the grid's `airframe` axis, else the base's vehicle: key "airframe", None) the
+    grid's full factorial with its rotor sets, then the random samples (an airframe drawn
+    first when there are several), duplicates of earlier combos dropped."""
     g = spec.grid
-    axes = {a: getattr(g, a) for a in SCENARIO_AXES}
-    axes["rotors"] = [tuple(sorted(s)) for s in axes["rotors"]]
-    lists = [axes[a] if axes[a] is not None else [None] for a in SCENARIO_AXES]
-    combos = [dict(zip(SCENARIO_AXES, v, strict=True)) for v in itertools.product(*lists)]
+    combos = []
+    lists = {}
+    for i, (label, veh) in enumerate(spec.airframes):
+        axes = {a: getattr(g, a) for a in SCENARIO_AXES}
+        axes["rotors"] = spec.rotor_sets(veh.n_rotors)
+        lists[i] = [axes[a] if axes[a] is not None else [None] for a in SCENARIO_AXES]
+        combos += [
+            {**dict(zip(SCENARIO_AXES, v, strict=True)), "airframe": label}
+            for v in itertools.product(*lists[i])
+        ]
     r = spec.random
     if r is not None:
         rng = np.random.default_rng(np.random.SeedSequence([int(r.seed), 0x43414D50]))
         for _ in range(r.samples):
-            combo = {}
+            k = 0 if len(spec.airframes) == 1 else int(rng.integers(len(spec.airframes)))
+            label, veh = spec.airframes[k]
+            combo = {"airframe": label}
             for a in SCENARIO_AXES:  # fixed order: the same spec draws the same samples
                 rv = getattr(r, a)
                 if isinstance(rv, Range):
                     combo[a] = round(float(rng.uniform(rv.min, rv.max)), ROUND_DECIMALS)
                 else:
-                    choices = rv if rv is not None else lists[SCENARIO_AXES.index(a)]
+                    if a == "rotors":
+                        choices = spec.rotor_sets(veh.n_rotors, random=True)
+                    else:
+                        choices = rv if rv is not None else lists[k][SCENARIO_AXES.index(a)]
                     v = choices[int(rng.integers(len(choices)))]
                     combo[a] = tuple(sorted(v)) if a == "rotors" else v
             combos.append(combo)
     seen, out = set(), []
     for c in combos:
-        key = tuple(c[a] for a in SCENARIO_AXES)
+        key = (c["airframe"], *(c[a] for a in SCENARIO_AXES))
         if key not in seen:
             seen.add(key)
             out.append(c)
     return out
+
+
+def airframe_id(label: str) -> str:
+    """The case-id prefix of an airframe: its name, or an airframe file's stem (characters
+    other than letters, digits, '.', '-' and '_' replaced by '-')."""
+    stem = label if af.is_name(label) else Path(label).stem
+    return re.sub(r"[^A-Za-z0-9_.-]", "-", stem)
+
+
+def vehicle_table(v) -> dict:
+    """A vehicle as a scenario's [vehicle] table: every field but `airframe`, the rotors
+    inlined as written (their absent keys left out), so a case file needs no airframe file."""
+    out = {}
+    for name in v.field_names():
+        if name == "airframe":
+            continue
+        x = getattr(v, name)
+        if name == "rotors":
+            x = [
+                {k: list(val) if isinstance(val, tuple) else val
+                 for k, val in dataclasses.asdict(r).items() if val is not None}
+                for r in x
+            ]  # fmt: skip
+        elif name == "inertia_kg_m2":
+            x = [list(row) for row in x]
+        out[name] = x
+    return out
+
+
+_ACAI_CACHE: dict = {}
+
+
+def case_acai(vehicle, rotors, effectiveness: float) -> dict:
+    """acai_full, acai_yaw_free of the case's failure (hexftc.analysis.acai), cached per
+    (vehicle effectiveness and mass, rotor set, effectiveness)."""
+    v = vehicle
+    key = (v.mass_kg, v.B_nu_omega.tobytes(), v.u_min.tobytes(), v.u_max.tobytes(),
+           tuple(int(r) for r in rotors), float(effectiveness))  # fmt: skip
+    if key not in _ACAI_CACHE:
+        c = failure_case(vehicle, key[4], key[5])
+        _ACAI_CACHE[key] = {"acai_full": float(c["acai_full"]),
+                            "acai_yaw_free": float(c["acai_yaw_free"])}  # fmt: skip
+    return dict(_ACAI_CACHE[key])
 
 
 def _controller_lists(spec: Spec) -> list[list]:
@@ -145,6 +212,8 @@ def _controller_lists(spec: Spec) -> list[list]:
 
 def _case_id(combo: dict, seed: int, ctl: dict, present: set) -> str:
     parts = ["r" + rotors_label(combo["rotors"])]
+    if combo.get("airframe") is not None:
+        parts.insert(0, airframe_id(combo["airframe"]))
     for a in ("effectiveness", "onset_s", "step_north_m", "wind_m_s") + EXTRA_INPUTS:
         if combo[a] is not None and (a in present or a not in EXTRA_INPUTS):
             parts.append(_ID_KEYS[a] + _num(combo[a]))
@@ -160,6 +229,10 @@ def case_scenario(spec: Spec, base_data: dict, combo: dict, seed: int, ctl: dict
     (None: the base's)."""
     base = spec.base
     d = copy.deepcopy(base_data)
+    vehicle = base.vehicle
+    if combo.get("airframe") is not None:
+        vehicle = dict(spec.airframes)[combo["airframe"]]
+        d["vehicle"] = vehicle_table(vehicle)
     onset = float(combo["onset_s"])
     d["duration_s"] = spec.duration_s
     d["seed"] = int(seed)
@@ -198,8 +271,8 @@ def case_scenario(spec: Spec, base_data: dict, combo: dict, seed: int, ctl: dict
     if combo["mass_scale"] != 1.0:
         v = dict(d.get("vehicle", {}))
         k = float(combo["mass_scale"])
-        v["mass_kg"] = base.vehicle.mass_kg * k
-        v["inertia_kg_m2"] = [[x * k for x in row] for row in base.vehicle.inertia_kg_m2]
+        v["mass_kg"] = vehicle.mass_kg * k
+        v["inertia_kg_m2"] = [[x * k for x in row] for row in vehicle.inertia_kg_m2]
         d["vehicle"] = v
     c = dict(d.get("controller", {}))
     if ctl["allocator"] is not None:
@@ -217,6 +290,8 @@ def _describe(combo: dict, inputs: dict) -> str:
         f"campaign case: rotors {inputs['rotors']} at {_num(inputs['effectiveness'])} "
         f"from {_num(inputs['onset_s'])} s"
     )
+    if combo.get("airframe") is not None:
+        text = f"campaign case: airframe {combo['airframe']}, " + text[len("campaign case: ") :]
     if inputs["step_north_m"]:
         text += f", step {_num(inputs['step_north_m'])} m north"
         if combo["step_before_onset_s"]:
@@ -249,7 +324,9 @@ def generate_cases(spec: Spec) -> list[Case]:
                     continue  # e.g. a random sample equal to a grid case
                 ids.add(case_id)
                 w = scenario.wind.mean_ned_m_s
+                label = combo.get("airframe")
                 inputs = {
+                    "airframe": label if label is not None else scenario.vehicle.airframe_name,
                     "rotors": rotors_label(combo["rotors"]),
                     "effectiveness": float(combo["effectiveness"]),
                     "onset_s": float(combo["onset_s"]),
@@ -263,6 +340,7 @@ def generate_cases(spec: Spec) -> list[Case]:
                     "turbulence_m_s": float(scenario.wind.turbulence_sigma_m_s),
                     "gps_noise_scale": float(combo["gps_noise_scale"]),
                     "mass_scale": float(combo["mass_scale"]),
+                    **case_acai(scenario.vehicle, combo["rotors"], combo["effectiveness"]),
                 }
                 d["name"] = case_id
                 d["description"] = _describe(combo, inputs)

@@ -8,7 +8,10 @@
   the estimator): altitude loss, drift, recovery time, median and worst;
 - survival by every other swept axis;
 - heatmaps: survival rate and median altitude loss, rotor set x effectiveness, one panel per
-  estimator (a row of panels per allocator setting).
+  estimator (a row of panels per allocator setting);
+- per airframe: the failure sets x survival of each estimator beside Du et al.'s ACAI of the
+  failure and its verdict, and the yaw rate at the end of the flights (held or given up).
+  With several airframes the other sections name each rotor set with its airframe.
 """
 
 from __future__ import annotations
@@ -27,9 +30,14 @@ _MED_WORST = ("median", "worst")
 FIGURES = ("survival_heatmap.png", "altitude_loss_heatmap.png")
 
 
+YAW_HELD_DEG_S = 10.0  # a steady |yaw rate| below this: yaw held (issue 16)
+
+
 def _rotor_key(label: str):
-    parts = [int(p) for p in label.split("+")]
-    return (len(parts), parts)
+    """Sort key of a rotor-set label "1+2" (or "AIRFRAME 1+2" when airframes vary)."""
+    frame, _, rotors = label.rpartition(" ")
+    parts = [int(p) for p in rotors.split("+")]
+    return (frame, len(parts), parts)
 
 
 def _config(r: dict, nss_varies: bool) -> str:
@@ -234,10 +242,14 @@ def heatmaps(out: Path, a: dict) -> list[Path]:
         else:
             finite = [float(np.nanmax(m)) for m in ms.values() if np.any(np.isfinite(m))]
             vmax, cmap = max([1.0, *finite]), "magma_r"
+        row_in = min(0.32, 24.0 / max(1, len(rs) * len(confs)))  # many sets: thinner rows
         fig, axes = plt.subplots(
             len(confs),
             len(ests),
-            figsize=(1.2 + 0.55 * len(effs) * len(ests) + 1.0, 0.9 + 0.32 * len(rs) * len(confs)),
+            figsize=(
+                1.2 + 0.55 * len(effs) * len(ests) + 1.0,
+                0.9 + row_in * len(rs) * len(confs),
+            ),
             squeeze=False,
             constrained_layout=True,
         )
@@ -274,7 +286,82 @@ def heatmaps(out: Path, a: dict) -> list[Path]:
     return paths
 
 
+def _airframes(rows: list[dict]) -> list[str]:
+    """The airframes of the rows, in the order they first appear."""
+    out: list[str] = []
+    for r in rows:
+        f = r.get("airframe") or "-"
+        if f not in out:
+            out.append(f)
+    return out
+
+
+def _verdict(r: dict) -> str:
+    full, free = r.get("acai_full"), r.get("acai_yaw_free")
+    if full is None or free is None:
+        return "-"
+    return "full" if full > 0.0 else ("yaw_free" if free > 0.0 else "none")
+
+
+def _yaw(rows: list[dict]) -> str:
+    """The yaw rate at the end of the surviving flights (median |r|, deg/s): held or given up."""
+    ys = [r.get("end_yaw_rate_deg_s") for r in rows if r["survived"]]
+    ys = [y for y in ys if y is not None]
+    if not ys:
+        return "-"
+    y = statistics.median(ys)
+    return f"held ({y:.0f})" if y < YAW_HELD_DEG_S else f"given up ({y:.0f})"
+
+
+def airframe_section(d: _Doc, rows: list[dict], nss_varies: bool, level: int = 2) -> None:
+    """Per airframe: rotor set x effectiveness, the failure's ACAI and verdict, survival per
+    estimator (and allocator setting), and the yaw rate at the end of the adaptive flights."""
+    configs = sorted({_config(r, nss_varies) for r in rows})
+    ests = [e for e in ESTIMATORS if any(r["estimator"] == e for r in rows)]
+    cols = [(c, e) for c in configs for e in ests]
+    yaw_est = "adaptive" if "adaptive" in ests else ests[0]
+    d.h(level, "Airframes: failures survived beside the controllability index")
+    d.p(
+        "Per airframe and failure (rotor set at its effectiveness): Du et al.'s ACAI of the "
+        "failure, with yaw (acai_full) and yaw given up (acai_yaw_free), its verdict, the "
+        f"flights survived / flown per estimator, and the {yaw_est} flights' yaw rate over "
+        f"the last 5 s of the flight (median of the survivors, deg/s): held below "
+        f"{YAW_HELD_DEG_S:g} deg/s, else given up."
+    )
+    for frame in _airframes(rows):
+        fr = [r for r in rows if (r.get("airframe") or "-") == frame]
+        d.h(level + 1, f"`{frame}`")
+        sets = sorted({r["rotors"] for r in fr}, key=_rotor_key)
+        effs = sorted({r["effectiveness"] for r in fr})
+        table = []
+        for rs in sets:
+            for ef in effs:
+                g = [r for r in fr if r["rotors"] == rs and r["effectiveness"] == ef]
+                if not g:
+                    continue
+                cells = [
+                    _rate([r for r in g if r["estimator"] == e and _config(r, nss_varies) == c])
+                    for c, e in cols
+                ]
+                a0 = g[0]
+                table.append(
+                    [rs, f"{ef:g}", _fmt(a0.get("acai_full"), "{:+.4f}"),
+                     _fmt(a0.get("acai_yaw_free"), "{:+.4f}"), _verdict(a0), *cells,
+                     _yaw([r for r in g if r["estimator"] == yaw_est])]
+                )  # fmt: skip
+        d.table(
+            ["rotors", "effectiveness", "acai_full", "acai_yaw_free", "verdict"]
+            + [_label(c, e) for c, e in cols]
+            + [f"yaw ({yaw_est})"],
+            table,
+        )
+
+
 def build(rows: list[dict], meta: dict, out: Path) -> _Doc:
+    frames = _airframes(rows)
+    all_rows = rows
+    if len(frames) > 1:  # the other sections name each set with its airframe
+        rows = [{**r, "rotors": f"{r.get('airframe') or '-'} {r['rotors']}"} for r in rows]
     a = analyse(rows)
     figs = heatmaps(out, a)
     d = _Doc()
@@ -303,6 +390,7 @@ def build(rows: list[dict], meta: dict, out: Path) -> _Doc:
                 if any(x != "-" for x in cells):
                     table.append([rs, f"{ef:g}"] + cells)
         d.table(head, table)
+    airframe_section(d, all_rows, a["nss_varies"])
     d.h(2, "Envelope boundary: the least effectiveness survived")
     d.p(
         "Per rotor set: the least effectiveness at which any case survived, and in brackets "

@@ -14,6 +14,9 @@ onset (rotors failing together share one window):
 - lambda_hat_settle_time_s: the latest of the failed rotors' lam_hat settling times (within 0.1
   of the true effectiveness; empty if any does not settle);
 - steady_yaw_rate_deg_s: mean |yaw rate| over the window's last 5 s;
+- end_yaw_rate_deg_s, end_error_m: the mean |yaw rate| over the flight's last 5 s and the
+  largest position error (as above) over its last 2 s: where a long spin-up has settled (the
+  event window ends 15 s after the onset);
 - thrust_loss_after_s: ArduCopter's cases only: from the onset to its first "Potential Thrust
   Loss" (empty if none within 15 s; docs/ardupilot.md);
 - wall_s: the case's seconds in its worker (build, flight and summary; kernel loading excluded).
@@ -28,7 +31,7 @@ import math
 import os
 from pathlib import Path
 
-from hexftc.campaign.cases import BASE_INPUTS, EXTRA_INPUTS, Case
+from hexftc.campaign.cases import ACAI_COLUMNS, AIRFRAME_COLUMNS, BASE_INPUTS, EXTRA_INPUTS, Case
 
 SURVIVAL_RADIUS_M = 2.0
 METRICS = (
@@ -39,6 +42,8 @@ METRICS = (
     "recovery_time_s",
     "lambda_hat_settle_time_s",
     "steady_yaw_rate_deg_s",
+    "end_yaw_rate_deg_s",
+    "end_error_m",
     "max_tilt_deg",
     "wall_s",
 )
@@ -46,10 +51,11 @@ ARDUCOPTER_METRICS = ("thrust_loss_after_s",)  # columns only when ArduCopter fl
 
 
 def columns(present: set, arducopter: bool = False) -> list[str]:
-    """results.csv columns: case_id, the issue's inputs, the extra axes the spec names, metrics
-    (thrust_loss_after_s only when ArduCopter flies cases)."""
+    """results.csv columns: case_id, the airframe, the issue's inputs, the extra axes the spec
+    names, the failure's ACAI, metrics (thrust_loss_after_s only when ArduCopter flies cases)."""
     extra = ARDUCOPTER_METRICS if arducopter else ()
-    return ["case_id", *BASE_INPUTS, *(a for a in EXTRA_INPUTS if a in present), *METRICS, *extra]
+    inputs = (*AIRFRAME_COLUMNS, *BASE_INPUTS, *(a for a in EXTRA_INPUTS if a in present))
+    return ["case_id", *inputs, *ACAI_COLUMNS, *METRICS, *extra]
 
 
 def case_metrics(summary: dict, onset_s: float) -> dict:
@@ -69,6 +75,8 @@ def case_metrics(summary: dict, onset_s: float) -> dict:
         "recovery_time_s": e["recovery_time_s"],
         "lambda_hat_settle_time_s": None if any(x is None for x in settle) else max(settle),
         "steady_yaw_rate_deg_s": e["mean_yaw_rate_deg_s"],
+        "end_yaw_rate_deg_s": e.get("end_yaw_rate_deg_s"),
+        "end_error_m": e.get("end_error_m"),
         "max_tilt_deg": e.get("max_tilt_deg"),
     }
     for k in ARDUCOPTER_METRICS:  # ArduCopter's summaries only
@@ -146,7 +154,7 @@ def read_csv(path) -> list[dict]:
     for r in rows:
         t = {}
         for k, v in r.items():
-            if k in ("case_id", "rotors", "allocator", "estimator"):
+            if k in ("case_id", "airframe", "rotors", "allocator", "estimator"):
                 t[k] = v
             elif k in ("nss", "crashed", "survived"):
                 t[k] = v == "True"

@@ -35,6 +35,7 @@ the flight's duration, and a base without faults.
 
 from __future__ import annotations
 
+import itertools
 import tomllib
 from pathlib import Path
 from typing import Annotated, Any, Literal, get_args
@@ -52,7 +53,7 @@ from pydantic import (
 from pydantic_core import PydanticCustomError
 
 from hexftc.control.config import DEFAULT_ALLOCATOR, AllocatorName, EstimatorMode
-from hexftc.model.airframe import MAX_ROTORS as N_ROTORS
+from hexftc.model.airframe import MAX_ROTORS
 from hexftc.model.config import (
     ConfigError,
     Flag,
@@ -113,7 +114,9 @@ Turbulence = _bounded(0.0, 5.0)
 GpsScale = _bounded(0.0, 20.0)
 MassScale = _bounded(0.5, 2.0)
 Seed = Annotated[int, Strict(), Field(ge=0, lt=2**32)]
-Rotor = Annotated[int, Strict(), Field(ge=1, le=N_ROTORS)]
+Rotor = Annotated[int, Strict(), Field(ge=1, le=MAX_ROTORS)]
+# `rotors` shorthands, expanded per airframe: every single rotor, every pair
+SHORTHANDS = ("all_single", "all_pairs")
 
 
 def _rotor_set(v):
@@ -130,7 +133,8 @@ def _rotor_set(v):
 
 def _rotor_sets(v):
     """`rotors`: 3 or "1+2" or [1, 2] is ONE set; [[1], [2]] or [1, "2+3"]... is a list of sets
-    when any item is a list or string; a flat list of integers is one set."""
+    when any item is a list or string; a flat list of integers is one set. "all_single" and
+    "all_pairs" (alone or as items) stand for every single rotor / every pair of the airframe."""
     if not isinstance(v, list):
         return [v]
     if v and all(isinstance(x, int) and not isinstance(x, bool) for x in v):
@@ -144,12 +148,45 @@ def _one_set(s: list) -> list:
     return sorted(s)
 
 
-RotorSet = Annotated[
+_ExplicitSet = Annotated[
     list[Rotor],
-    Field(min_length=1, max_length=N_ROTORS),
+    Field(min_length=1, max_length=MAX_ROTORS),
     BeforeValidator(_rotor_set),
     AfterValidator(_one_set),
 ]
+
+
+def _set_or_shorthand(v):
+    """One item of `rotors`: a shorthand kept as its string, else an explicit set."""
+    if isinstance(v, str) and v in SHORTHANDS:
+        return v
+    try:
+        return adapter(_ExplicitSet).validate_python(v)
+    except ValidationError as exc:
+        nest(exc, _ExplicitSet, ())
+
+
+RotorSet = Annotated[
+    Any,
+    PlainValidator(_set_or_shorthand),
+    WithJsonSchema({"anyOf": [adapter(_ExplicitSet).json_schema(), {"enum": list(SHORTHANDS)}]}),
+]
+
+
+def expand_rotor_sets(items, n_rotors: int) -> list[tuple[int, ...]]:
+    """The rotor sets of `rotors` items for an airframe of n_rotors: the shorthands expanded
+    (all_single: (1,), ..., (n,); all_pairs: (1, 2), (1, 3), ...), duplicates dropped (first
+    kept), each set sorted."""
+    out: list[tuple[int, ...]] = []
+    for it in items:
+        if it == "all_single":
+            sets = [(r,) for r in range(1, n_rotors + 1)]
+        elif it == "all_pairs":
+            sets = list(itertools.combinations(range(1, n_rotors + 1), 2))
+        else:
+            sets = [tuple(sorted(it))]
+        out += [s for s in sets if s not in out]
+    return out
 
 
 def _listify(v):
@@ -229,11 +266,18 @@ class CampaignTable:
 class GridTable:
     """`[grid]`: the cases are the full factorial of these axes, times the seeds."""
 
+    airframe: _axis(Text) | None = param(
+        None,
+        "airframes flown (shipped names or airframe files relative to the spec): each case's "
+        "[vehicle] is the airframe's, inlined; the base's [vehicle] is replaced",
+        shown_default="the base's vehicle",
+    )
     rotors: _axis(RotorSet, _rotor_sets) = param(
-        default_factory=lambda: [[r] for r in range(1, N_ROTORS + 1)],
-        description="rotor sets failing together (1..6, paper numbering): [[1], [2, 5]]; one "
-        'set: 3, [1, 4] or "1+4" (a flat list of integers is ONE set)',
-        shown_default="the six single rotors",
+        default_factory=lambda: ["all_single"],
+        description="rotor sets failing together (1..N, the airframe's numbering, checked "
+        'per airframe): [[1], [2, 5]]; one set: 3, [1, 4] or "1+4" (a flat list of integers '
+        'is ONE set); "all_single", "all_pairs": every single rotor / every pair, per airframe',
+        shown_default='"all_single"',
     )
     effectiveness: _axis(Effectiveness) = param(
         [0.0], "their effectiveness from the onset on (lambda_i: 0 failed, 1 healthy)"
@@ -364,8 +408,12 @@ class Spec:
     """A validated campaign spec: `model` (the tables), the base scenario path and its parsed
     `base` scenario, `duration_s`, `seeds`, and `present` (the axes the file names)."""
 
-    def __init__(self, model: SpecModel, path: Path, base, text: str, data: dict) -> None:
+    def __init__(
+        self, model: SpecModel, path: Path, base, text: str, data: dict, airframes=None
+    ) -> None:
         self.model, self.path, self.base, self.text = model, path, base, text
+        # (label, Vehicle) per airframe of the grid; [(None, the base's vehicle)] without it
+        self.airframes = airframes or [(None, base.vehicle)]
         c = model.campaign
         self.base_path = (path.parent / c.base).resolve()
         self.name = c.name or path.stem
@@ -381,6 +429,12 @@ class Spec:
     @property
     def random(self) -> RandomTable | None:
         return self.model.random
+
+    def rotor_sets(self, n_rotors: int, random: bool = False) -> list[tuple[int, ...]]:
+        """The grid's (or [random]'s) rotor sets for an airframe of n_rotors."""
+        r = self.random
+        items = r.rotors if random and r is not None and r.rotors is not None else self.grid.rotors
+        return expand_rotor_sets(items, n_rotors)
 
 
 def _check_against_base(model: SpecModel, data: dict, duration_s: float, base) -> None:
@@ -406,17 +460,46 @@ def _check_against_base(model: SpecModel, data: dict, duration_s: float, base) -
         raise SpecError(
             f"campaign.base = {model.campaign.base!r}: has faults; a campaign adds its own"
         )
-    n = base.vehicle.n_rotors
+
+
+def _check_rotor_sets(model: SpecModel, airframes) -> None:
+    """Every explicit rotor set against every airframe's rotor count (one line naming the set,
+    the rotor and the airframe)."""
+    r = model.random
     sets = [("grid.rotors", model.grid.rotors)]
     if r is not None and r.rotors is not None:
         sets.append(("random.rotors", r.rotors))
-    for where, rotor_sets in sets:
-        for i, rs in enumerate(rotor_sets):
-            for j, rotor in enumerate(rs):
-                if rotor > n:
-                    raise SpecError(
-                        f"{where}[{i}][{j}] = {rotor}: must be 1..{n} (the base vehicle's rotors)"
-                    )
+    for label, vehicle in airframes:
+        n = vehicle.n_rotors
+        whose = "the base vehicle's" if label is None else f"airframe {label!r} has {n}"
+        for where, rotor_sets in sets:
+            for i, rs in enumerate(rotor_sets):
+                for j, rotor in enumerate([] if isinstance(rs, str) else rs):
+                    if rotor > n:
+                        raise SpecError(
+                            f"{where}[{i}][{j}] = {rotor}: must be 1..{n} ({whose} rotors)"
+                        )
+
+
+def resolve_airframes(model: SpecModel, spec_dir: Path) -> list | None:
+    """[(label, Vehicle)] of the grid's airframe axis (names, or files relative to the spec),
+    None without it; SpecError (one line) naming the entry that is not a valid vehicle."""
+    from hexftc.model.vehicle import Vehicle
+
+    names = model.grid.airframe
+    if names is None:
+        return None
+    out = []
+    for i, name in enumerate(names):
+        try:
+            v = validate(Vehicle, {"airframe": name}, context={"base_dir": spec_dir})
+        except ConfigError as exc:
+            why = str(exc)
+            lead = f"vehicle.airframe = {name!r}: "
+            why = why[len(lead) :] if why.startswith(lead) else why
+            raise SpecError(f"grid.airframe[{i}] = {name!r}: {why}") from None
+        out.append((name, v))
+    return out
 
 
 def parse_spec(data: dict, path: Path, text: str = "") -> Spec:
@@ -431,7 +514,9 @@ def parse_spec(data: dict, path: Path, text: str = "") -> Spec:
         raise SpecError(f"campaign.base = {model.campaign.base!r}: {exc}") from None
     duration = model.campaign.duration_s or base.duration_s
     _check_against_base(model, data, duration, base)
-    spec = Spec(model, path, base, text, data)
+    airframes = resolve_airframes(model, path.parent)
+    _check_rotor_sets(model, airframes or [(None, base.vehicle)])
+    spec = Spec(model, path, base, text, data, airframes)
     n = count_cases(spec)
     if n > MAX_CASES:
         raise SpecError(f"spec: {n} cases: more than {MAX_CASES}")
@@ -442,6 +527,9 @@ def count_cases(spec: Spec) -> int:
     """The number of cases before duplicates are dropped (for the size check)."""
     n = len(spec.seeds)
     for a in SCENARIO_AXES + CONTROLLER_AXES:
+        if a == "rotors":  # per airframe, the shorthands expanded
+            n *= sum(len(spec.rotor_sets(v.n_rotors)) for _, v in spec.airframes)
+            continue
         values = getattr(spec.grid, a)
         n *= len(values) if values is not None else 1
     if spec.random is not None:

@@ -209,7 +209,16 @@ class Vehicle:
                 self.inertia_kg_m2,
                 "must be a symmetric positive definite 3x3 matrix",
             )
-        for k, v in _derive(self, J).items():
+        derived = _derive(self, J)
+        lift = float(derived["B_nu_omega"][0] @ derived["u_max"])  # all rotors at full speed
+        if not lift > self.mass_kg * G_M_S2:
+            fail(
+                ("mass_kg",),
+                self.mass_kg,
+                f"the rotors lift at most {lift:.4g} N at full speed, not the weight m g = "
+                f"{self.mass_kg * G_M_S2:.4g} N: it cannot fly",
+            )
+        for k, v in derived.items():
             if isinstance(v, np.ndarray):
                 v.setflags(write=False)
             object.__setattr__(self, k, v)
