@@ -29,11 +29,12 @@ def fly(
     t_max_s=40.0,
     rotor1=1.0,
     lam=None,
+    veh=None,
 ):
     """Hover command for 0.3 s (the fallback only observes), then the fallback flies until it
     has landed and 1 s more; rotor 1 at effectiveness `rotor1`, the fallback told `lam`.
     Returns a dict of what happened."""
-    veh = Vehicle()
+    veh = veh or Vehicle()
     q = (math.cos(roll_rad / 2), math.sin(roll_rad / 2), 0.0, 0.0)
     plant = Plant(
         vehicle=veh,
@@ -48,7 +49,7 @@ def fly(
     if lam is not None:
         fb.set_effectiveness(lam)
     landing = LandingMonitor(veh)  # the vehicle's land detector, as the plant runs it
-    u = (veh.u_bar_hover,) * 6
+    u = tuple(veh.u_bar_hover_rotors.tolist())
     t_us, t_landed, commands, rows = 0, None, [], []
     while t_us < t_max_s * 1e6:
         imu, att, gps = sensors.sample(plant, t_us)
@@ -58,7 +59,7 @@ def fly(
         if t_us >= 300_000:
             if not fb.engaged:
                 fb.engage()
-            u = (0.0,) * 6 if landing.landed else fb.command(imu, att, DT_US * 1e-6)
+            u = (0.0,) * veh.n_rotors if landing.landed else fb.command(imu, att, DT_US * 1e-6)
             commands.append(u)
         for _ in range(3):
             plant.step(u, 1e-3)
@@ -180,6 +181,23 @@ def test_fallback_told_the_effectiveness_lands_after_a_total_rotor_failure():
     assert abs(r["touchdowns"][0]["impact_speed_m_s"] - FailsafeConfig().land_speed_m_s) < 0.15
     u = r["commands"]
     assert np.all(np.isfinite(u)) and u.min() >= 0.0 and u.max() <= 1.0
+
+
+@pytest.mark.parametrize("airframe", ["octo_x", "quad_x", "hexa_tilted"])
+def test_fallback_lands_any_airframe(airframe):
+    """N rotors, tilted axes: the fallback's mixer is the pseudo-inverse of the airframe's
+    B_nu_omega with its own limits; it lands at the descent rate (an octorotor also with rotor 1
+    off, told)."""
+    veh = Vehicle(airframe=airframe)
+    cases = [fly(veh=veh, t_max_s=30.0)]
+    if airframe == "octo_x":
+        cases.append(fly(veh=veh, rotor1=0.0, lam=(0.0,) + (1.0,) * 7, t_max_s=30.0))
+    for r in cases:
+        assert not r["plant"].crashed and r["t_landed"] is not None
+        touch = r["touchdowns"][0]["impact_speed_m_s"]
+        assert abs(touch - FailsafeConfig().land_speed_m_s) < 0.15
+        u = r["commands"]
+        assert u.shape[1] == veh.n_rotors and u.min() >= 0.0 and u.max() <= 1.0
 
 
 def test_fallback_effectiveness_input_is_checked():

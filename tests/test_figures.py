@@ -241,3 +241,24 @@ def test_a_merged_record_with_spans_of_one_process_only(run_dir, tmp_path):
     md = (d / "report.md").read_text()
     assert "## The record: who wrote what" in md and "the plant flew alone" in md
     assert "no plant rows" in md and "heard again after 1.7 s" in md
+
+
+@pytest.mark.slow
+def test_figures_and_report_of_an_octorotor_run(tmp_path):
+    """N = 8: the run's vehicle comes back from its summary (the resolved airframe, rotors
+    inlined), Fig. 6 draws eight estimates, Fig. 11 eight panels, the report's per-rotor table
+    eight columns; the AVCS cases fail the run's rotor."""
+    from hexftc import sim
+    from hexftc.scenario import FaultEvent, load_scenario
+
+    sc = load_scenario("sitl/scenarios/octo_hover.toml")
+    sc = dataclasses.replace(sc, duration_s=5.0, faults=(FaultEvent(2.0, 7, 0.0),))
+    sim.run(sc, out_dir=tmp_path, progress=False)
+    paths = make.make_all(tmp_path)  # no vehicle given: from summary.json
+    run = run_mod.load_run(tmp_path)
+    assert run.vehicle.n_rotors == 8 and run.vehicle.airframe == "octo_x" and run.rotor == 7
+    md = (tmp_path / "report.md").read_text()
+    assert "| ū1 | ū2 | ū3 | ū4 | ū5 | ū6 | ū7 | ū8 |" in md
+    cases = figures._avcs_cases(run)
+    assert cases[1][0] == "rotor 7 failed" and cases[1][1].tolist() == [1, 1, 1, 1, 1, 1, 0, 1]
+    assert {p.name for p in paths} >= {"fig06_effectiveness.png", "fig11_rotor_commands.png"}
