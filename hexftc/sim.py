@@ -9,9 +9,11 @@ after a kill: `hexftc.outputs.trace`), merged into DIR/trace.npz at the end and 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 from hexftc import args as cli_args
@@ -50,107 +52,109 @@ def warm_up(scenario) -> float:
     return warm_up_controller(scenario) + warm_up_plant(scenario)
 
 
-def run(
-    scenario,
-    out_dir: str | Path | None = None,
-    seed: int | None = None,
-    allocator: str | None = None,
-    nss: bool | None = None,
-    shadow_estimator: bool = True,
-    duration_s: float | None = None,
-    progress: bool | None = None,
-    controller_overrides: dict | None = None,
-    warm: bool = True,
-    trace: bool = True,
-    stream: bool | None = None,
-    provenance_base: dict | None = None,
-):
-    """Fly `scenario` in process. Returns (trace arrays, summary dict); writes them if out_dir.
+@dataclass(frozen=True, slots=True)
+class RunOptions:
+    """How `run` flies a scenario (every field optional; None: the scenario's own value).
 
-    `warm`: run `warm_up` first (kernel loading outside the run's wall time; no effect on the
-    flight). Off only for profiles of an already warm process.
-    `trace=False` (campaigns): record only the columns `summarize` reads (`MetricsRecorder`),
+    seed, duration_s: override the scenario's. allocator, nss, shadow_estimator: controller
+    settings that win over `controller_overrides` (the `[controller]` table's keys), except
+    where None. progress: a progress bar on stderr (None: when stderr is a terminal).
+    warm: run `warm_up` first (kernel loading outside the run's wall time; no effect on the
+    flight); off only for profiles of an already warm process.
+    trace=False (campaigns): record only the columns `summarize` reads (`MetricsRecorder`),
     returned as the trace; the flight and the summary's numbers are the same.
-    `stream` (default: when out_dir is given, with the full trace): rows go to out_dir during
+    stream (default: when out_dir is given, with the full trace): rows go to out_dir during
     the flight instead of memory (same arrays returned, read back at the end).
-    With `[controller] estimator_mode = "oracle"` the loop gives the controller the scenario's
-    true effectiveness at each fault (`set_effectiveness_oracle`).
-    `provenance_base`: `provenance.base()` (code, packages, machine) collected once by a
+    provenance_base: `provenance.base()` (code, packages, machine) collected once by a
     caller that flies many runs in one process (a campaign worker: git takes 30-150 ms a run).
     """
-    seed = scenario.seed if seed is None else int(seed)
-    overrides = dict(controller_overrides or {})
-    # the arguments win over controller_overrides, except where they are None (not given)
-    given = {"allocator": allocator, "nss": nss, "shadow_estimator": shadow_estimator}
-    overrides.update({k: v for k, v in given.items() if v is not None})
-    ctrl = build_controller(scenario, overrides)
+
+    seed: int | None = None
+    allocator: str | None = None
+    nss: bool | None = None
+    shadow_estimator: bool = True
+    duration_s: float | None = None
+    progress: bool | None = None
+    controller_overrides: dict | None = None
+    warm: bool = True
+    trace: bool = True
+    stream: bool | None = None
+    provenance_base: dict | None = None
+
+    def controller(self) -> dict:
+        """The controller overrides: the table's keys, then the options that are given."""
+        overrides = dict(self.controller_overrides or {})
+        given = {"allocator": self.allocator, "nss": self.nss,
+                 "shadow_estimator": self.shadow_estimator}  # fmt: skip
+        overrides.update({k: v for k, v in given.items() if v is not None})
+        return overrides
+
+
+class _Recorder:
+    """The rows of a run: the full trace (plant + controller rows, in memory or streamed to
+    out_dir) or only what `summarize` reads."""
+
+    def __init__(self, opts: RunOptions, out_dir, plant, sensors, ctrl) -> None:
+        self.plant, self.sensors, self.ctrl = plant, sensors, ctrl
+        stream = opts.trace and (out_dir is not None if opts.stream is None else bool(opts.stream))
+        if stream and out_dir is None:
+            raise ValueError("sim.run(stream=True) needs out_dir")
+        self.parts = stream_parts(out_dir) if stream else (None, None)
+        self.full = opts.trace
+        if self.full:
+            self.rec = (TraceRecorder(self.parts[0]), TraceRecorder(self.parts[1]))
+        else:
+            self.rec_m = MetricsRecorder()
+            self.rec = ()
+
+    def append(self, t_s: float, u) -> None:
+        if self.full:
+            self.rec[0].append(plant_row(self.plant, t_s, u, self.sensors))
+            self.rec[1].append(controller_row(self.ctrl, t_s))
+        else:
+            self.rec_m.append(self.plant, self.ctrl, t_s, self.sensors)
+
+    def tick(self) -> None:  # streaming: one slice per step at most
+        for rec in self.rec:
+            rec.tick()
+
+    def arrays(self) -> dict:
+        if not self.full:
+            return self.rec_m.arrays()
+        for rec in self.rec:
+            rec.close()
+        tr = self.rec[0].arrays()
+        tr.update({k: v for k, v in self.rec[1].arrays().items() if k != "t_s"})
+        return tr
+
+    def remove_parts(self) -> None:  # merged into trace.npz: the streamed copies go
+        for part in self.parts:
+            if part is not None:
+                part.unlink(missing_ok=True)
+
+
+def run(scenario, out_dir: str | Path | None = None, opts: RunOptions | None = None, **kw):
+    """Fly `scenario` in process. Returns (trace arrays, summary dict); writes them if out_dir.
+    `opts` (a `RunOptions`) or its fields as keywords (`run(sc, duration_s=5.0)`).
+    With `[controller] estimator_mode = "oracle"` the loop gives the controller the scenario's
+    true effectiveness at each fault (`set_effectiveness_oracle`)."""
+    opts = dataclasses.replace(opts or RunOptions(), **kw)
+    seed = scenario.seed if opts.seed is None else int(opts.seed)
+    ctrl = build_controller(scenario, opts.controller())
     plant, sensors = build_plant(scenario, seed)
-    dt = ctrl.cfg.dt_s
-    duration = scenario.duration_s if duration_s is None else float(duration_s)
-    n_steps = int(round(duration / dt))
-    timeline = Timeline(scenario)
-    crash = CrashClock()
-    oracle = ctrl.cfg.estimator_mode == "oracle"
-    stream = trace and (out_dir is not None if stream is None else bool(stream))
-    if stream and out_dir is None:
-        raise ValueError("sim.run(stream=True) needs out_dir")
-    parts = stream_parts(out_dir) if stream else (None, None)
-    if trace:
-        rec_p, rec_c = TraceRecorder(parts[0]), TraceRecorder(parts[1])
-        recorders = (rec_p, rec_c)
-
-        def record(t_s, u):
-            rec_p.append(plant_row(plant, t_s, u, sensors))
-            rec_c.append(controller_row(ctrl, t_s))
-    else:
-        rec_m = MetricsRecorder()
-        recorders = ()
-
-        def record(t_s, u):
-            rec_m.append(plant, ctrl, t_s, sensors)
-
-    prog = _Progress(duration, sys.stderr.isatty() if progress is None else progress)
-    first_use_s = warm_up(scenario) if warm else 0.0  # kernel loading: not in the wall time
-    if provenance_base is None:  # git, versions: not in the wall time
+    duration = scenario.duration_s if opts.duration_s is None else float(opts.duration_s)
+    rec = _Recorder(opts, out_dir, plant, sensors, ctrl)
+    prog = _Progress(duration, sys.stderr.isatty() if opts.progress is None else opts.progress)
+    first_use_s = warm_up(scenario) if opts.warm else 0.0  # kernel loading: not in the wall time
+    if opts.provenance_base is None:  # git, versions: not in the wall time
         prov = provenance.collect(scenario, seed, ctrl.cfg)
     else:
         mine = provenance.plant_part(scenario, seed), provenance.controller_part(ctrl.cfg)
-        prov = provenance.merge(provenance_base, *mine)
-    pacer = GcPacer()  # no cyclic-GC pass inside a step (the trace lists grow all run)
+        prov = provenance.merge(opts.provenance_base, *mine)
     wall0 = time.perf_counter()
-    for k in range(n_steps + 1):
-        t_s = k * dt
-        t_us = int(round(t_s * 1e6))
-        due = timeline.due(t_s)
-        if due:
-            for f in due.faults:
-                plant.set_effectiveness(f.rotor, f.effectiveness)
-            if oracle and due.faults:  # perfect fault detection: the truth from the onset on
-                ctrl.set_effectiveness_oracle(scenario.effectiveness_at(t_s + TIME_EPS_S))
-            for c in due.commands:
-                ctrl.set_position_command(c.position_ned_m, math.radians(c.yaw_rate_deg_s))
-        imu, att, gps = sensors.sample(plant, t_us)
-        u = ctrl.step(imu, att, gps, getattr(sensors, "imu1", None))  # both IMUs: the vote
-        record(t_s, u)
-        if k == n_steps:
-            break
-        plant.step(u, dt)
-        pacer.tick()
-        for rec in recorders:  # streaming: one slice per step at most
-            rec.tick()
-        if crash.ended(t_s, plant.crashed):
-            break
-        prog.update(t_s)
-    prog.close()
-    pacer.close()
+    _fly(scenario, plant, sensors, ctrl, rec, duration, prog)
     wall = time.perf_counter() - wall0
-    if trace:
-        rec_p.close()
-        rec_c.close()
-        tr = rec_p.arrays()
-        tr.update({k: v for k, v in rec_c.arrays().items() if k != "t_s"})
-    else:
-        tr = rec_m.arrays()
+    tr = rec.arrays()
     sim_time = float(tr["t_s"][-1])
     meta = {
         "scenario": scenario.name,
@@ -172,10 +176,43 @@ def run(
     summary["provenance"] = prov
     if out_dir is not None:
         write_run(out_dir, tr, summary)
-    for part in parts:  # merged into trace.npz: the streamed copies are no longer needed
-        if part is not None:
-            part.unlink(missing_ok=True)
+    rec.remove_parts()
     return tr, summary
+
+
+def _fly(scenario, plant, sensors, ctrl, rec: _Recorder, duration_s: float, prog) -> None:
+    """The closed loop: the timeline's events, sensors -> controller -> plant every dt, until
+    duration_s or CRASH_GRACE_S after a crash."""
+    dt = ctrl.cfg.dt_s
+    n_steps = int(round(duration_s / dt))
+    timeline = Timeline(scenario)
+    crash = CrashClock()
+    oracle = ctrl.cfg.estimator_mode == "oracle"
+    pacer = GcPacer()  # no cyclic-GC pass inside a step (the trace lists grow all run)
+    for k in range(n_steps + 1):
+        t_s = k * dt
+        t_us = int(round(t_s * 1e6))
+        due = timeline.due(t_s)
+        if due:
+            for f in due.faults:
+                plant.set_effectiveness(f.rotor, f.effectiveness)
+            if oracle and due.faults:  # perfect fault detection: the truth from the onset on
+                ctrl.set_effectiveness_oracle(scenario.effectiveness_at(t_s + TIME_EPS_S))
+            for c in due.commands:
+                ctrl.set_position_command(c.position_ned_m, math.radians(c.yaw_rate_deg_s))
+        imu, att, gps = sensors.sample(plant, t_us)
+        u = ctrl.step(imu, att, gps, getattr(sensors, "imu1", None))  # both IMUs: the vote
+        rec.append(t_s, u)
+        if k == n_steps:
+            break
+        plant.step(u, dt)
+        pacer.tick()
+        rec.tick()
+        if crash.ended(t_s, plant.crashed):
+            break
+        prog.update(t_s)
+    prog.close()
+    pacer.close()
 
 
 def stream_parts(out_dir) -> tuple[Path, Path]:
