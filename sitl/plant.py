@@ -25,9 +25,13 @@ before it, from its start state (sitl/wind.py's Dryden cores, called by the subs
 Ground (NED z = ground_z_m, z > ground is below): in contact the net downward acceleration is
 cancelled (normal reaction, part of the specific force), z is clamped, downward velocity killed,
 horizontal velocity reduced by Coulomb friction mu N / m per step (static friction holds the
-position), body rates damped with time constant ground_rate_damping_time_s. Events: touchdown at
-first contact (vertical speed at the crossing), crash if that speed > crash_impact_speed_m_s, crash
-whenever the tilt passes 90 deg (R_33 < 0), in the air or on the ground.
+position), body rates damped with time constant ground_rate_damping_time_s. The velocity these
+contact corrections take away (the touchdown's impulse, friction) is a force the ground applies:
+it is summed in `contact_dv_ned_m_s`, which the IMU model adds to the specific force over its
+sample interval (sitl/sensors.py), so that the accelerometer integrates to the motion. Events:
+touchdown at first contact (vertical speed at the crossing), crash if that speed >
+crash_impact_speed_m_s, crash whenever the tilt passes 90 deg (R_33 < 0), in the air or on the
+ground.
 
 One source (hexftc.model.jit): the physics is scalar cores (`_deriv_core`, `_rk4_core`, ...) and
 the substep loop is one kernel (`_run`, entered through `_step` with the command shaping eq. (15)),
@@ -576,6 +580,7 @@ class Plant:
         self._outputs_valid = False  # deriv, sf, rotor, nu of W at the current state
         self._h = None  # (h, T_act_s) of W's h, e_half, e_full
         self._events: list[dict] = []
+        self._contact_dv = [0.0, 0.0, 0.0]  # velocity the ground's corrections removed, NED m/s
         self._crashed = False
         self._tilted = self._tilt_cos() < 0.0
         if self._tilted:
@@ -765,6 +770,7 @@ class Plant:
             if v_imp > self.crash_impact_speed_m_s:
                 self._record("crash", t_imp, v_imp)
             self._on_ground = True
+        v0 = (s1[3], s1[4], s1[5])  # before the ground's corrections
         s1[2] = zg
         if s1[5] > 0.0:
             s1[5] = 0.0
@@ -779,6 +785,10 @@ class Plant:
             f = 1.0 - dv / vh
             s1[3] *= f
             s1[4] *= f
+        dv = self._contact_dv  # the impulse (touchdown, friction): an accelerometer senses it
+        dv[0] += s1[3] - v0[0]
+        dv[1] += s1[4] - v0[1]
+        dv[2] += s1[5] - v0[2]
         d = math.exp(-h / self.ground_rate_damping_time_s)
         s1[10] *= d
         s1[11] *= d
@@ -838,6 +848,15 @@ class Plant:
         the ground reaction when resting. R^T (a - g e_z)."""
         v = self._values if self._outputs_valid else None
         return tuple((v or self._view())[_SF])
+
+    @property
+    def contact_dv_ned_m_s(self) -> tuple[float, float, float]:
+        """Velocity change (NED, m/s) the ground's contact corrections made since the start,
+        summed: the clamp of the downward velocity at a touchdown (an impulse, within one
+        substep) and the friction. Not in `specific_force_frd_m_s2` (a reading at an instant);
+        its change over an IMU sample interval, divided by that interval, is the mean
+        acceleration the ground gave (a delta-velocity IMU senses it). Zero in the air."""
+        return tuple(self._contact_dv)
 
     @property
     def omega_dot_body_rad_s2(self) -> tuple[float, float, float]:

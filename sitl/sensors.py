@@ -17,6 +17,12 @@ exact quantised truth):
   (ADIS16448-derived: 6e-3 m/s^3/sqrt(Hz), 3.9e-5 rad/s^2/sqrt(Hz)). Turn-on bias: what is left
   after the autopilot's calibration (datasheet raw tolerances +-25 mg / +-1 dps are removed by
   calibration): 3 mg and 0.1 deg/s per axis (1 sigma).
+  The truth is the plant's specific force at the sample time plus, as a delta-velocity IMU
+  integrates it, the mean acceleration the ground's contact gave over the sample interval
+  (`Plant.contact_dv_ned_m_s`: a touchdown's impulse, friction; zero in the air), rotated to
+  the body: the readings integrate to the motion. The rigid ground stops a touchdown within
+  one substep, so its impulse falls into one sample (0.7 m/s in 3 ms: ~24 g, no range limit
+  modelled; a real landing gear spreads it over tens of ms).
 - AHRS (ZYX Euler): truth + white (0.2 deg roll/pitch, 0.5 deg yaw) + a yaw random walk
   (0.05 deg/sqrt(s): ~0.6 deg after 140 s, a magnetometer-aided heading wandering slowly).
 - GPS: position truth(t_v) + white + first-order Gauss-Markov, velocity truth(t_v) + white,
@@ -61,7 +67,7 @@ from collections import deque
 import numpy as np
 
 from hexftc.model.geodesy import LocalFrame
-from hexftc.model.rotation import quat_to_euler
+from hexftc.model.rotation import quat_to_euler, rot_apply_T, rot_from_quat
 from hexftc.model.sensing import (
     AttitudeSample,
     BaroSample,
@@ -253,6 +259,7 @@ class SensorSuite:
         self._gps_last_fix: GpsSample | None = None
         self._t_last_us: int | None = None
         self._imu_last: tuple | None = None
+        self._contact_dv: tuple | None = None  # the plant's contact_dv_ned_m_s at the last sample
 
         # Barometer.
         self._home_alt_m = float(home_lla[2])
@@ -482,6 +489,15 @@ class SensorSuite:
             q = _floats(st.quaternion_wxyz)
         sf = plant.specific_force_frd_m_s2
         f0, f1, f2 = sf if type(sf) is tuple else _floats(sf)
+        dv = getattr(plant, "contact_dv_ned_m_s", None)  # the ground's impulse since the last
+        last = self._contact_dv
+        if dv is not None and (last is None or dt > 0.0):
+            self._contact_dv = dv
+            if last is not None and dv != last:  # its mean over the interval, in the body
+                a = rot_apply_T(
+                    rot_from_quat(*q), [(x - y) / dt for x, y in zip(dv, last, strict=True)]
+                )
+                f0, f1, f2 = f0 + a[0], f1 + a[1], f2 + a[2]
         if not math.isfinite(f0 + f1 + f2 + w0 + w1 + w2 + q[0] + q[1] + q[2] + q[3]):
             raise ValueError(
                 f"plant state not finite at t_us = {t_us}: specific_force_frd_m_s2 = "

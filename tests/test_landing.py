@@ -8,7 +8,8 @@ and every landing path with every single rotor failed.
 - every rotor (total failure, yaw given up: the vehicle spins) x every landing path (LAND
   command, mission LAND, RTL, link-loss fallback, GPS-loss landing), in process on the plant's
   autopilot objects and the companion's controller (tests/landing_harness.py): landed,
-  disarmed, touchdown speed, no lift-off after touchdown;
+  disarmed, touchdown speed at the land speed, landed at the detector's time, no lift-off
+  after touchdown (LIFTOFF_M);
 - the MAVLink pair in lockstep (`hexftc launch`, a pymavlink ground station sending the
   commands): the reported defect (rotor 5 off, the GPS reading low), a LAND command, an RTL
   command and a GPS-loss landing, each landed and disarmed with EXTENDED_SYS_STATE ON_GROUND and
@@ -37,6 +38,11 @@ from sitl.autopilot.navigator import Navigator
 m2 = wire.mavlink2
 DT = 0.003
 HOME = (47.397742, 8.545594, 488.0)
+# No lift-off after touchdown: never more than this above the ground. The rigid ground has no
+# bounce; what it shows right after an impact is the thrust coming down through the rotors' lag
+# (<= 0.05 mm measured; a real landing gear would stay compressed). The controller's hop that
+# this catches (the companion's estimate blind to the touchdown) was 1.3-3.8 cm.
+LIFTOFF_M = 0.001
 
 
 # -- the detector, fed with numbers ----------------------------------------------------------
@@ -120,10 +126,11 @@ def test_detector_uses_no_body_rates_and_stays_landed_until_a_climb():
 
 
 def test_vertical_estimator_follows_a_touchdown_with_and_without_gps():
-    """Descending at 0.5 m/s, then on the ground (the accelerometer never sees the impulse
-    that stopped it): the speed estimate is under the detector's 0.25 m/s within 0.3 s with
-    GPS, within 0.7 s on the barometer alone, and stays there (the filter's undershoot is
-    under 0.15 m/s); the height estimate moves by under 0.1 m (the lift-off bound is 0.3 m)."""
+    """Descending at 0.5 m/s, then on the ground, with an accelerometer that never sees the
+    impulse that stopped it (the worst case; the plant's IMU does sense it): the speed estimate
+    is under the detector's 0.25 m/s within 0.3 s with GPS, within 0.7 s on the barometer
+    alone, and stays there (the filter's undershoot is under 0.15 m/s); the height estimate
+    moves by under 0.1 m (the lift-off bound is 0.3 m)."""
     from hexftc.model.sensing import AttitudeSample, BaroSample, GpsSample, ImuSample
     from hexftc.model.vehicle import G_M_S2
 
@@ -286,6 +293,16 @@ ACTIONS = {
 }
 
 
+def _landed_within_s(path: str, land_speed_m_s: float) -> float:
+    """Touchdown -> landed at most: the detector's three stages (1 s, `land_detect_s`) once the
+    ground carries weight, + 0.2 s. The GPS-loss landing first waits for the companion's own
+    detector (its reference 1 m below the estimate at the land speed, held `landed_after_s`
+    1 s, hexftc/control/controller.py) to cut the motors."""
+    if path == "gps_loss":
+        return 1.0 / land_speed_m_s + 1.0 + 1.0 + 0.2
+    return 1.0 + 0.2
+
+
 def fly_path(path, rotor, gps_bias_m=0.0):
     link = T_ACTION_S if path == "link_loss" else None
     return fly(_scenario(path, rotor, gps_bias_m), ACTIONS.get(path, ()), link_loss_s=link)
@@ -324,11 +341,13 @@ def test_every_rotor_every_landing_path_lands_and_disarms(path, rotor):
     assert nav.landed_state == m2.MAV_LANDED_STATE_ON_GROUND
     n = landing_numbers(r)
     print(f"{path} rotor {rotor}: {n}")
-    assert 0.2 < n["touchdown_speed_m_s"] < 1.0  # the land speed (0.5 / fallback 0.7 m/s)
-    assert n["landed_after_s"] < 5.0  # the detector after the touchdown
-    d = nav.settings.disarm_after_land_s
-    assert n["disarmed_after_s"] == pytest.approx(n["landed_after_s"] + d, abs=0.01)
-    assert n["max_height_after_m"] < 0.03  # no lift-off after the touchdown
+    s = nav.settings
+    assert n["touchdown_speed_m_s"] == pytest.approx(s.land_speed_m_s, abs=0.1)  # one land speed
+    assert n["landed_after_s"] < _landed_within_s(path, s.land_speed_m_s)
+    assert n["disarmed_after_s"] == pytest.approx(
+        n["landed_after_s"] + s.disarm_after_land_s, abs=0.01
+    )
+    assert n["max_height_after_m"] < LIFTOFF_M  # no lift-off after the touchdown
     assert plant.on_ground and plant.state_tuple()[2] == 0.0
     where = {"mission_land": (1.0, 1.0), "rtl": (0.0, 0.0)}.get(path, START[:2])
     off = 5.0 if path == "gps_loss" else 2.5  # dead reckoning for 9 s (docs/navigation.md)
@@ -339,7 +358,7 @@ def test_landing_with_the_gps_reading_low_in_process():
     """The reported defect in process: rotor 5 off, the GPS altitude 1.2 m low."""
     r = fly_path("mission_land", 5, gps_bias_m=1.2)
     n = landing_numbers(r)
-    assert not r["navigator"].armed and n["max_height_after_m"] < 0.03
+    assert not r["navigator"].armed and n["max_height_after_m"] < LIFTOFF_M
 
 
 # -- the MAVLink pair in lockstep ------------------------------------------------------------
@@ -420,9 +439,9 @@ def test_lockstep_pair_lands_and_disarms(tmp_path, path, rotor, gps_bias_m):
     assert t_disarmed == pytest.approx(t_landed + 2.0, abs=0.01)  # COM_DISARM_LAND
     tr = load_npz(tmp_path / "run")
     t, d = tr["t_s"], tr["pos_true_ned_m"][:, 2]
-    t_touch = t[np.argmax(d >= 0.0)]
+    t_touch = t[np.argmax(d >= -LIFTOFF_M)]  # the row of the first contact (a 3 ms row)
     assert t_touch < t_landed < t_touch + 5.0
-    assert -d[t >= t_touch].min() < 0.03  # no lift-off after the touchdown
+    assert -d[t >= t_touch].min() < LIFTOFF_M  # no lift-off after the touchdown
     assert np.all(tr["u_bar_applied"][t > t_landed + 0.01] == 0.0)  # motors at idle, held
     # what the ground station sees at the end
     assert gcs.last("landed_state") == m2.MAV_LANDED_STATE_ON_GROUND
@@ -437,7 +456,7 @@ def test_lockstep_pair_lands_and_disarms(tmp_path, path, rotor, gps_bias_m):
         f"(in process {n['touchdown_s']:.2f}, {t_ref:.2f} s), disarmed {t_disarmed:.2f} s"
     )
     if path in SCRIPTS:  # commanded within a few periods of 3 s: a slightly different flight
-        assert t_landed - t_touch == pytest.approx(n["landed_after_s"], abs=0.5)
+        assert t_landed - t_touch == pytest.approx(n["landed_after_s"], abs=0.1)
     else:  # the scenario's own landing: the same flight (up to the float32 wire)
         assert t_landed == pytest.approx(t_ref, abs=0.05)
 

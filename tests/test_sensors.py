@@ -373,3 +373,33 @@ def test_plant_fast_path_equals_the_generic_state_path():
         p.step(np.clip(p.vehicle.u_bar_hover + 0.05 * rng.standard_normal(6), 0, 1), 0.003)
     assert fixes >= 4  # 0.6 s at 10 Hz, 0.1 s latency
     assert s_fast.gps_error_ned_m == s_ref.gps_error_ned_m
+
+
+def test_accelerometer_integrates_to_the_motion_through_a_touchdown_and_a_slide():
+    """Newton: the accelerometer reads every non-gravitational force, the ground's too, so
+    R f + g integrated over the samples is the velocity change. The rigid ground stops a
+    touchdown within one substep and friction stops the slide; a point sample of the specific
+    force misses both (the issue-17 hop: the companion's estimate went on descending at
+    0.7 m/s for a second after touchdown). Idle rotors, 0.2 m up, sliding at (2, 1) m/s."""
+    from hexftc.model.rotation import quat_to_rot, rot_apply
+    from hexftc.model.vehicle import Vehicle
+    from sitl.plant import Plant
+
+    veh = Vehicle()
+    v0 = (2.0, 1.0, 0.0)
+    p = Plant(veh, initial_position_ned_m=(0.0, 0.0, -0.2), initial_velocity_ned_m_s=v0,
+              initial_rotor_speed_rad_s=veh.omega_min_rad_s)  # fmt: skip
+    s = suite(**QUIET)
+    s.sample(p, 0)
+    v = list(v0)
+    for k in range(1, 501):  # 1.5 s: falls, touches down, slides, stops
+        p.step([0.0] * 6, 0.003)
+        imu = s.sample(p, 3000 * k)[0]
+        a = rot_apply(quat_to_rot(p.state_tuple()[6:10]), imu.accel_frd_m_s2)
+        v = [v[0] + a[0] * 0.003, v[1] + a[1] * 0.003, v[2] + (a[2] + G_M_S2) * 0.003]
+    assert [e["kind"] for e in p.events] == ["touchdown"] and p.on_ground
+    assert p.events[0]["impact_speed_m_s"] > 1.5
+    np.testing.assert_array_equal(p.state.velocity_ned_m_s, 0.0)  # at rest
+    np.testing.assert_allclose(v, 0.0, atol=0.02)  # ... and the IMU says so
+    p.step([0.0] * 6, 0.003)  # resting: the ground holds the weight, nothing more
+    assert s.sample(p, 3000 * 501)[0].accel_frd_m_s2 == pytest.approx((0, 0, -G_M_S2), abs=1e-4)
