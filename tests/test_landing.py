@@ -438,10 +438,11 @@ def test_lockstep_pair_lands_and_disarms(tmp_path, path, rotor, gps_bias_m):
     t_disarmed = next(e["t_s"] for e in ev if e["kind"] == "disarmed")
     assert t_disarmed == pytest.approx(t_landed + 2.0, abs=0.01)  # COM_DISARM_LAND
     tr = load_npz(tmp_path / "run")
-    t, d = tr["t_s"], tr["pos_true_ned_m"][:, 2]
-    t_touch = t[np.argmax(d >= -LIFTOFF_M)]  # the row of the first contact (a 3 ms row)
+    t, d, vd = tr["t_s"], tr["pos_true_ned_m"][:, 2], tr["vel_true_ned_m_s"][:, 2]
+    t_touch = t[np.argmax((d >= -LIFTOFF_M) & (vd < 0.1))]  # the first row on the ground
     assert t_touch < t_landed < t_touch + 5.0
-    assert -d[t >= t_touch].min() < LIFTOFF_M  # no lift-off after the touchdown
+    h_after = -d[t >= t_touch].min()
+    assert h_after < LIFTOFF_M  # no lift-off after the touchdown
     assert np.all(tr["u_bar_applied"][t > t_landed + 0.01] == 0.0)  # motors at idle, held
     # what the ground station sees at the end
     assert gcs.last("landed_state") == m2.MAV_LANDED_STATE_ON_GROUND
@@ -453,7 +454,8 @@ def test_lockstep_pair_lands_and_disarms(tmp_path, path, rotor, gps_bias_m):
     t_ref = n["touchdown_s"] + n["landed_after_s"]
     print(
         f"{path} rotor {rotor}: touchdown {t_touch:.2f} s, landed {t_landed:.2f} s "
-        f"(in process {n['touchdown_s']:.2f}, {t_ref:.2f} s), disarmed {t_disarmed:.2f} s"
+        f"(in process {n['touchdown_s']:.2f}, {t_ref:.2f} s), disarmed {t_disarmed:.2f} s, "
+        f"{h_after * 1000:.3f} mm the highest after touchdown"
     )
     if path in SCRIPTS:  # commanded within a few periods of 3 s: a slightly different flight
         assert t_landed - t_touch == pytest.approx(n["landed_after_s"], abs=0.1)

@@ -166,6 +166,7 @@ def test_mavsdk_info_health_mission_failure_landing(tmp_path):
 
 
 GOTO_NE = (12.0, 12.0)  # 17 m from home
+LIFTOFF_M = 0.001  # no lift-off: as tests/test_landing.py (a controller hop was 1.3-3.8 cm)
 TAKEOFF_M = 6.0
 
 
@@ -252,15 +253,15 @@ def test_mavsdk_action_takeoff_goto_motor_off_rtl_lands_and_disarms(tmp_path):
     disarm = next(e for e in plant_ev if e["kind"] == "disarmed")
     assert disarm["reason"] == "landed" and disarm["t_s"] == pytest.approx(t_landed + 2.0, abs=0.01)
     with np.load(out / "trace.npz") as z:
-        t, p = z["t_s"], z["pos_true_ned_m"]
+        t, p, vd = z["t_s"], z["pos_true_ned_m"], z["vel_true_ned_m_s"][:, 2]
     top = np.argmin(p[:, 2])
     assert p[top, 2] < -TAKEOFF_M + 1.0  # it flew
-    touch = top + np.argmax(p[top:, 2] >= 0.0)
-    assert p[touch, 2] >= 0.0  # and touched down again
+    touch = top + np.argmax((p[top:, 2] >= -LIFTOFF_M) & (vd[top:] < 0.1))  # on the ground
+    assert p[touch, 2] >= -LIFTOFF_M  # and touched down again
     t_touch = t[touch]
     assert t_touch < t_landed < t_touch + 5.0
     after = p[t >= t_touch, 2]
-    assert -after.min() < 0.03  # never rose again after the touchdown
+    assert -after.min() < LIFTOFF_M  # never rose again after the touchdown
     log.update(touchdown_s=round(float(t_touch), 2), landed_s=round(t_landed, 2))
     log.update(disarmed_s=round(disarm["t_s"], 2), height_after_touchdown_m=float(-after.min()))
     print(json.dumps(log))

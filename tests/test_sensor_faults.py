@@ -409,7 +409,7 @@ def test_gps_lost_for_good_dead_reckons_then_lands_after_land_after_s():
     down = (t > ev["gps_land"] + 4.0) & (d < -1.0)
     assert np.mean(v[down]) == pytest.approx(0.7, abs=0.05)  # the documented descent rate
     touchdown = t[np.argmax(d >= 0.0)]
-    assert 0.0 < ev["landed"] - touchdown < 4.0  # measured 2.7 s (the land detector)
+    assert 0.0 < ev["landed"] - touchdown < 4.0  # measured 2.3 s (the land detector)
     assert np.all(tr["u_bar_applied"][t > ev["landed"] + 0.01] == 0.0)
 
 
