@@ -130,7 +130,7 @@ def run(
             for c in due.commands:
                 ctrl.set_position_command(c.position_ned_m, math.radians(c.yaw_rate_deg_s))
         imu, att, gps = sensors.sample(plant, t_us)
-        u = ctrl.step(imu, att, gps)
+        u = ctrl.step(imu, att, gps, getattr(sensors, "imu1", None))  # both IMUs: the vote
         record(t_s, u)
         if k == n_steps:
             break
