@@ -24,8 +24,10 @@ ATTITUDE, GLOBAL_POSITION_INT contents).
   motors (u_bar = 0).
 
 `FailsafeConfig` is the scenario's `[failsafe]` table (docs/failsafes.md): the plant's link
-supervision thresholds (`sitl.autopilot.failsafe`), this controller's descent rate and the
-land detector's trigger time and vertical-speed bound.
+supervision thresholds (`sitl.autopilot.failsafe`) and the land detector's trigger time and
+vertical-speed bound. Its descent rate `land_speed_m_s` is the vehicle's one land speed,
+`[navigator] land_speed_m_s` (PX4 MPC_LAND_SPEED): the supervisor sets the value in force
+when it takes over.
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ import numpy as np
 
 from hexftc.model.rotation import euler_to_rot
 from hexftc.model.vehicle import G_M_S2, Vehicle
-from hexftc.scenario.config import FailsafeConfig
+from hexftc.scenario.config import FailsafeConfig, NavSettings
 
 # Gains, s^-1 (the companion's defaults where it has one) and limits.
 K_ANGLE = 4.0  # attitude angle -> body-rate setpoint (companion K_t)
@@ -66,8 +68,17 @@ class FallbackController:
     N = vehicle.n_rotors).
     Deterministic, no I/O, plain floats."""
 
-    def __init__(self, vehicle: Vehicle, config: FailsafeConfig | None = None) -> None:
+    def __init__(
+        self,
+        vehicle: Vehicle,
+        config: FailsafeConfig | None = None,
+        land_speed_m_s: float | None = None,
+    ) -> None:
         self.cfg = config or FailsafeConfig()
+        # descent rate, m/s: the navigator's land speed (default: NavSettings')
+        self.land_speed_m_s = (
+            NavSettings().land_speed_m_s if land_speed_m_s is None else float(land_speed_m_s)
+        )
         v = vehicle
         self._B = np.asarray(v.B_nu_omega, dtype=float)
         self.n_rotors = v.n_rotors
@@ -154,7 +165,6 @@ class FallbackController:
 
     def command(self, imu, att, dt_s: float) -> tuple[float, ...]:
         """u_bar for the next dt_s (the sample period) while engaged."""
-        cfg = self.cfg
         self.engaged_s += dt_s
         w = imu.gyro_frd_rad_s
         r, p, y = att.roll_rad, att.pitch_rad, att.yaw_rad
@@ -163,7 +173,7 @@ class FallbackController:
             w = (0.0, 0.0, 0.0)
         vn, ve, vd = self.v_ned
         # vertical speed loop (NED: down positive)
-        err = cfg.land_speed_m_s - vd
+        err = self.land_speed_m_s - vd
         e_i = min(I_WINDOW_M_S, max(-I_WINDOW_M_S, err))  # clipped: slow on transients
         self._i = min(I_MAX_M_S2, max(-I_MAX_M_S2, self._i + K_VZ_I * e_i * dt_s))
         a_down = K_VZ * err + self._i

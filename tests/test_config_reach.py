@@ -67,6 +67,7 @@ SENSOR_FAULT_VARIANTS = {
         "gyro_offset_frd_rad_s": [0.0, 0.01, 0.0],
     },  # fmt: skip
     "noise_scale": {"t_s": 8.0, "sensor": "gps", "kind": "noise", "noise_scale": 3.0},
+    "instance": {"t_s": 8.0, "sensor": "imu", "instance": 1, "kind": "freeze"},
 }
 # Values the generic rule below would get wrong (cross-field rules, a None default, ...).
 SPECIAL = {
@@ -279,6 +280,12 @@ def carried(path: tuple, value, sc, plant, sensors, ctrl) -> list:
         if fs.fallback is not None:
             out.append(getattr(fs.fallback.cfg, path[1]))
         return out
+    if head == "navigator":  # the plant process's navigator (its settings: PARAMs, landings)
+        from sitl.autopilot.navigator import Navigator
+        from sitl.autopilot.node import _nav_settings
+
+        nav = Navigator(sc.initial_position_ned_m, on_ground=False, settings=_nav_settings(sc))
+        return [getattr(nav.settings, path[1])]
     raise AssertionError(f"no rule saying which object carries {path}: add one")
 
 
@@ -296,6 +303,10 @@ def _controller_carried(path: tuple, ctrl) -> list:
         if section == "estimator" and ctrl.shadow is not None:
             out.append(getattr(ctrl.shadow.config, path[1]))
         return out
+    if section == "imu_vote":  # the vote's own settings (its kernel buffer is filled from them)
+        if path[1] == "enabled":
+            return [ctrl.vote is not None]
+        return [getattr(ctrl.vote.cfg, path[1])]
     if section == "dt_s":
         return [ctrl.cfg.dt_s, ctrl.estimator.dt_s]
     if section == "allocator":

@@ -75,7 +75,7 @@ def _settled_mask(run, t) -> np.ndarray:
 
 
 def _at_bound(u) -> np.ndarray:
-    """(N, 6) bool: u_bar within SAT_TOL of 0 or 1."""
+    """(T, N) bool: u_bar within SAT_TOL of 0 or 1."""
     return (u <= SAT_TOL) | (u >= 1 - SAT_TOL)
 
 

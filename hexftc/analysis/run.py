@@ -54,7 +54,7 @@ def _held(lambda_true) -> np.ndarray:
 
 
 def fault_events(t, lambda_true) -> list[Event]:
-    """Every change of one rotor's lambda_true, from the trace (t (N,) s, lambda_true (N, 6))."""
+    """Every change of one rotor's lambda_true, from the trace (t (T,) s, lambda_true (T, N))."""
     lt = _held(lambda_true)
     out = []
     for k in np.nonzero(np.any(np.diff(lt, axis=0) != 0, axis=1))[0] + 1:

@@ -23,6 +23,7 @@ from pydantic_core import PydanticCustomError
 
 from hexftc.model.airframe import MAX_ROTORS, MIN_ROTORS
 from hexftc.model.config import (
+    LAND_SPEED_M_S,
     ConfigError,
     Flag,
     Integer,
@@ -493,7 +494,9 @@ class SensorLossConfig:
         "no fused fix for this long (lost, rejected or never there): descend and land",
         unit="s",
     )
-    land_speed_m_s: Positive = param(0.7, "descent rate (PX4 MPC_LAND_SPEED)", unit="m/s", le=3)
+    land_speed_m_s: Positive = param(
+        LAND_SPEED_M_S, "descent rate (PX4 MPC_LAND_SPEED)", unit="m/s", le=3
+    )
     landed_after_s: Positive = param(
         1.0,
         "land detector: reference >= 1 m below the estimate and |v_d| < 0.2 m/s for this long "
@@ -508,6 +511,94 @@ class SensorLossConfig:
     )
     baro_timeout_s: Positive = param(
         0.5, "no barometer reading for this long: reported, altitude on GPS alone", unit="s"
+    )
+
+
+# -- two IMUs and a vote (docs/failsafes.md, "IMU voting") -----------------------------------------
+@schema(ControllerConfigError, "controller.imu_vote")
+class ImuVoteConfig:
+    """The vote between IMU 0 (HIGHRES_IMU id 0) and IMU 1 (id 1), `hexftc.control.imu_vote`:
+    the primary is flown while healthy; a stale, silent or inconsistent one is found by PX4's
+    checks (DataValidator staleness and timeout, the EKF2 selector's accumulated
+    inconsistency), told apart by each IMU's residual against the AHRS attitude (gyro) and GPS
+    velocity (accelerometer), and the healthy one is flown; both faulty, or a disagreement the
+    references cannot attribute: the best guess is flown and the vehicle lands."""
+
+    enabled: Flag = param(
+        True, "vote (false: fly IMU 0 alone, unchecked, as with one IMU before the vote)"
+    )
+    stale_samples: Integer = param(
+        20,
+        "an IMU whose six values repeat bit for bit this many samples in a row while the "
+        "other's change is stale (PX4 DataValidator: 100 equal axis values)",
+        ge=2,
+        le=100000,
+    )
+    timeout_s: Positive = param(
+        0.05, "IMU 1 heard once, then silent this long: timed out (PX4: 40 ms)", unit="s", le=10
+    )
+    inconsistency_tau_s: Positive = param(
+        0.03, "low-pass time constant of the squared difference of the two IMUs", unit="s", le=10
+    )
+    gyro_rate_threshold_rad_s: Positive = param(
+        0.1,
+        "an RMS gyro difference (or a gyro's residual against the AHRS) above this "
+        "accumulates (PX4 EKF2_SEL_IMU_RAT: 7 deg/s on the difference to the mean)",
+        unit="rad/s",
+        le=10,
+    )
+    gyro_angle_threshold_rad: Positive = param(
+        0.05,
+        "... (excess x time) beyond this: a gyro fault (PX4 EKF2_SEL_IMU_ANG: 15 deg)",
+        unit="rad",
+        le=10,
+    )
+    accel_threshold_m_s2: Positive = param(
+        1.0,
+        "an RMS accelerometer difference (or an accelerometer's residual against GPS "
+        "velocity) above this accumulates (PX4 EKF2_SEL_IMU_ACC: 1 m/s^2 to the mean)",
+        unit="m/s^2",
+        le=100,
+    )
+    accel_velocity_threshold_m_s: Positive = param(
+        0.3,
+        "... (excess x time) beyond this: an accelerometer fault (PX4 EKF2_SEL_IMU_VEL: 2 m/s)",
+        unit="m/s",
+        le=100,
+    )
+    gyro_reference_tau_s: Positive = param(
+        1.0,
+        "low-pass time constant of each gyro's residual against the AHRS rate (its noise: "
+        "the AHRS angle noise / tau)",
+        unit="s",
+        le=60,
+    )
+    accel_reference_tau_s: Positive = param(
+        1.0,
+        "... of each accelerometer's residual against GPS velocity (noise: the GPS velocity "
+        "noise / tau)",
+        unit="s",
+        le=60,
+    )
+    isolate_ratio: Number = param(
+        0.5,
+        "a disagreement is put on IMU i when the references give it this share of it "
+        "(s = (e0 + e1).D / |D|^2 beyond +-ratio: 0.5 = 75 % of D)",
+        gt=0,
+        lt=1,
+    )
+    isolate_timeout_s: Positive = param(
+        1.0,
+        "a disagreement not attributed for this long: 'cannot tell', land on the one flown",
+        unit="s",
+        le=60,
+    )
+    recover_s: Positive = param(
+        5.0,
+        "a failed IMU passing every check this long is a healthy standby again (flown again "
+        "only if the one in use fails: PX4 lowers a failed sensor's priority)",
+        unit="s",
+        le=3600,
     )
 
 
@@ -555,6 +646,11 @@ class ControllerConfig:
         default_factory=SensorLossConfig,
         description="the answer to a lost GPS fix or barometer: altitude hold on the barometer, "
         "landing (table below)",
+    )
+    imu_vote: ImuVoteConfig = param(
+        default_factory=ImuVoteConfig,
+        description="two IMUs: which one is flown, when one is failed, the failsafe when both "
+        "are (docs/failsafes.md, IMU voting)",
     )
 
     @model_validator(mode="before")
@@ -633,6 +729,7 @@ __all__ = [
     "DEFAULT_W",
     "ESTIMATOR_MODES",
     "GAIN_MODES",
+    "ImuVoteConfig",
     "RECORD_RULES",
     "AllocatorName",
     "EstimatorMode",

@@ -1,4 +1,5 @@
-"""The plant side's configuration schemas: sensors, wind, commands, faults and the scenario.
+"""The plant side's configuration schemas: sensors, wind, commands, faults, failsafe, navigator
+and the scenario.
 
 Each class is a frozen pydantic dataclass (`hexftc.model.config.schema`): type, unit, range,
 default and description of every field in one place; validation, error messages
@@ -11,12 +12,14 @@ the controller; `hexftc.control.config.controller_config` validates it.
 from __future__ import annotations
 
 import bisect
+import dataclasses
 import math
 from typing import Annotated, Any, Literal
 
-from pydantic import Field, Strict, model_validator
+from pydantic import Field, Strict, ValidationError, model_validator
 
 from hexftc.model.config import (
+    LAND_SPEED_M_S,
     MAX_DURATION_S,
     MAX_TARGET_DISTANCE_M,
     MAX_YAW_RATE_RAD_S,
@@ -28,8 +31,11 @@ from hexftc.model.config import (
     Positive,
     Text,
     Vec3,
+    adapter,
+    bounds,
     fail,
     first_non_finite,
+    nest,
     param,
     schema,
 )
@@ -69,9 +75,6 @@ class FailsafeConfig:
         unit="s",
         gt=0,
         le=60,
-    )
-    land_speed_m_s: Number = param(
-        0.7, "fallback descent rate (PX4's MPC_LAND_SPEED default)", unit="m/s", gt=0, le=3
     )
     recovery_s: Number = param(
         0.5,
@@ -117,6 +120,81 @@ class FailsafeConfig:
     )
 
 
+# -- the plant's navigator (sitl.autopilot.navigator; docs/mavlink.md) -----------------------
+class NavSettingsError(ConfigError):
+    """A `[navigator]` field is unknown, of the wrong type or out of range."""
+
+
+@schema(NavSettingsError, "navigator")
+class NavSettings:
+    """The plant's navigator: speeds, distances and times of takeoffs, missions, returns and
+    landings (the PX4 parameter of each is named; the plant serves them over MAVLink PARAM_*
+    within these ranges, sitl.autopilot.params)."""
+
+    takeoff_alt_m: Number = param(
+        2.5, "takeoff altitude above home (PX4 MIS_TAKEOFF_ALT)", unit="m", ge=0.5, le=100
+    )
+    cruise_speed_m_s: Number = param(
+        2.0,
+        "horizontal speed of the carrot (PX4 MPC_XY_CRUISE; 5 on PX4, the FTC controller is "
+        "gentler); DO_CHANGE_SPEED sets it",
+        unit="m/s",
+        ge=0.1,
+        le=10,
+    )
+    climb_speed_m_s: Number = param(
+        1.0, "climb speed of the carrot (PX4 MPC_TKO_SPEED)", unit="m/s", ge=0.1, le=5
+    )
+    descend_speed_m_s: Number = param(
+        1.0,
+        "descent speed of the carrot outside a landing (PX4 MPC_Z_VEL_MAX_DN)",
+        unit="m/s",
+        ge=0.1,
+        le=5,
+    )
+    land_speed_m_s: Number = param(
+        LAND_SPEED_M_S,
+        "descent rate of every landing: the navigator's (LAND, a mission's LAND item, RTL) and "
+        "the plant's fallback after a link loss (PX4 MPC_LAND_SPEED, default 0.7); "
+        "[failsafe] land_speed_m_s of older files is read as this",
+        unit="m/s",
+        ge=0.1,
+        le=3,
+    )
+    acceptance_radius_m: Number = param(
+        1.0, "a waypoint is reached within this distance (PX4 NAV_ACC_RAD)", unit="m", ge=0.1, le=50
+    )
+    altitude_acceptance_m: Number = param(
+        1.0, "... and this altitude error (PX4 NAV_MC_ALT_RAD)", unit="m", ge=0.1, le=50
+    )
+    rtl_alt_m: Number = param(
+        10.0, "return altitude above home (PX4 RTL_RETURN_ALT)", unit="m", ge=1, le=500
+    )
+    land_lead_m: Number = param(
+        3.0,
+        "a landing's target is at most this far below the vehicle (the descent never stops "
+        'at a height the navigation may misjudge; docs/failsafes.md "Landing")',
+        unit="m",
+        ge=0.5,
+        le=20,
+    )
+    disarm_after_land_s: Number = param(
+        2.0, "disarm this long after landing (PX4 COM_DISARM_LAND)", unit="s", ge=0, le=60
+    )
+    target_period_s: Number = param(
+        0.1, "the carrot is sent to the companion this often (sim time)", unit="s", ge=0.01, le=10
+    )
+
+    def clipped(self, **values) -> NavSettings:
+        """A copy with `values` (field -> number) set, each clipped to its field's range (a
+        DO_CHANGE_SPEED above the maximum flies at the maximum)."""
+        changes = {}
+        for key, value in values.items():
+            lo, hi = bounds(NavSettings, key)
+            changes[key] = min(max(float(value), lo), hi)
+        return dataclasses.replace(self, **changes)
+
+
 # -- sensors ------------------------------------------------------------------------------------
 def _sigma(default: float, description: str, unit: str):
     return param(default, description, unit=unit, ge=0)
@@ -132,6 +210,13 @@ class SensorConfig:
 
     noise: Flag = param(True, "master switch: false gives exact quantised truth")
     # --- IMU (body FRD) ---
+    imu_count: Integer = param(
+        2,
+        "IMUs on board: 2 (a second, independent one with its own noise draws, sent as "
+        "HIGHRES_IMU id 1; the companion votes) or 1 (IMU 0 alone, no vote)",
+        ge=1,
+        le=2,
+    )
     imu_white_noise: Flag = param(True, "IMU white noise on")
     imu_bias_random_walk: Flag = param(True, "IMU bias random walk on")
     imu_turn_on_bias: Flag = param(True, "IMU turn-on bias (drawn once) on")
@@ -329,12 +414,15 @@ class SensorFault:
     the loop), "glitch" (an offset added to what the sensor reports: gps `offset_ned_m`, baro
     `offset_m`, imu `accel_offset_frd_m_s2` and/or `gyro_offset_frd_rad_s`), "noise" (white
     noise times `noise_scale`), "freeze" (the last values repeated with new time stamps).
-    Applied by `sitl.sensors.SensorSuite` at its sample times; two windows of one sensor must
-    not overlap."""
+    Applied by `sitl.sensors.SensorSuite` at its sample times; two windows of one sensor (one
+    IMU instance) must not overlap."""
 
     t_s: Time = param(description="start, <= duration_s", unit="s")
     sensor: SensorName = param(description='"gps", "imu" or "baro"')
     kind: FaultKind = param(description='"off", "glitch", "noise" or "freeze" (see below)')
+    instance: Integer = param(
+        0, "imu: which IMU, 0 (the primary) or 1 (the second); other sensors: 0", ge=0, le=1
+    )
     duration_s: Positive | None = param(None, "length of the window; absent: to the end", unit="s")
     offset_ned_m: tuple[Offset, Offset, Offset] | None = param(
         None, "gps glitch: added to the position of every fix taken in the window", unit="m"
@@ -354,6 +442,8 @@ class SensorFault:
 
     @model_validator(mode="after")
     def _kind_params(self):
+        if self.instance != 0 and self.sensor != "imu":
+            fail(("instance",), self.instance, f"{self.sensor} has one instance (0)")
         if self.sensor == "imu" and self.kind == "off":
             fail(("kind",), self.kind, "not for the imu (HIGHRES_IMU paces the loop): use freeze")
         need = _FAULT_PARAMS.get((self.sensor, self.kind), ())
@@ -439,11 +529,16 @@ class Scenario:
     sensor_faults: tuple[SensorFault, ...] = param(
         (),
         "sensor fault windows ([[sensor_faults]], table below); overlapping windows of one "
-        "sensor are refused",
+        "sensor (one IMU) are refused",
     )
     failsafe: FailsafeConfig = param(
         default_factory=FailsafeConfig,
         description="link supervision and the plant's fallback landing (docs/failsafes.md)",
+    )
+    navigator: NavSettings = param(
+        default_factory=NavSettings,
+        description="the plant's navigator: takeoff, cruise, climb and land speeds, "
+        "acceptance radii (docs/mavlink.md)",
     )
     controller: dict[str, Any] = param(
         default_factory=dict,
@@ -453,6 +548,32 @@ class Scenario:
     source: str | None = param(
         None, "path of the file it was loaded from (set by load_scenario)", internal=True
     )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _one_land_speed(cls, data):
+        """`[failsafe] land_speed_m_s` (files written before the one land speed) is
+        `[navigator] land_speed_m_s`: the same setting, named once."""
+        failsafe = data.get("failsafe") if isinstance(data, dict) else None
+        if not (isinstance(failsafe, dict) and "land_speed_m_s" in failsafe):
+            return data
+        nav = data.get("navigator", {})
+        if not isinstance(nav, dict):
+            return data  # refused as "must be a table" below
+        value = failsafe["land_speed_m_s"]
+        if "land_speed_m_s" in nav and nav["land_speed_m_s"] != value:
+            fail(
+                ("failsafe", "land_speed_m_s"),
+                value,
+                f"is navigator.land_speed_m_s (one land speed) = {nav['land_speed_m_s']!r}; "
+                "set it there only",
+            )
+        try:
+            adapter(NavSettings).validate_python({"land_speed_m_s": value})
+        except ValidationError as exc:
+            nest(exc, NavSettings, ("failsafe",))
+        rest = {k: v for k, v in failsafe.items() if k != "land_speed_m_s"}
+        return {**data, "failsafe": rest, "navigator": {**nav, "land_speed_m_s": value}}
 
     @model_validator(mode="after")
     def _timeline(self):
@@ -498,14 +619,19 @@ class Scenario:
             if f.t_s > self.duration_s:
                 where = ("sensor_faults", i, "t_s")
                 fail(where, f.t_s, f"is beyond duration_s = {self.duration_s!r}")
-            j = last.get(f.sensor)
+            if f.sensor == "imu" and f.instance >= self.sensors.imu_count:
+                where = ("sensor_faults", i, "instance")
+                fail(where, f.instance, f"sensors.imu_count = {self.sensors.imu_count}")
+            unit = (f.sensor, f.instance)
+            j = last.get(unit)
             if j is not None and self.sensor_faults[j].end_s() > f.t_s:
+                what = f"{f.sensor} {f.instance}" if f.sensor == "imu" else f.sensor
                 fail(
                     ("sensor_faults", i, "t_s"),
                     f.t_s,
-                    f"{f.sensor} already has sensor_faults[{j}] then",
+                    f"{what} already has sensor_faults[{j}] then",
                 )
-            last[f.sensor] = i
+            last[unit] = i
         commands = tuple(sorted(self.commands, key=lambda c: c.t_s))
         faults = tuple(sorted(self.faults, key=lambda f: f.t_s))
         object.__setattr__(self, "commands", commands)

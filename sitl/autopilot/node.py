@@ -3,8 +3,9 @@ by its rotor count: HEXAROTOR for the Firefly, OCTOROTOR, QUADROTOR, ...).
 
 Thin shell around `sitl.plant.Plant` and `sitl.sensors.SensorSuite` (built by the same
 `build_plant` as `hexftc sim`). Every 3 ms of simulation time it sends GLOBAL_POSITION_INT (when
-the GPS yields a fix), ATTITUDE and HIGHRES_IMU to the companion in one datagram, and applies the
-u_bar of the ACTUATOR_OUTPUT_STATUS it gets back.
+the GPS yields a fix), ATTITUDE and HIGHRES_IMU (the second IMU's, `id` 1, then the primary's,
+`id` 0, last) to the companion in one datagram, and applies the u_bar of the
+ACTUATOR_OUTPUT_STATUS it gets back.
 
 - lockstep (default): time advances one period only when the ACTUATOR_OUTPUT_STATUS whose
   time_usec equals the last HIGHRES_IMU time_usec has arrived (the sensor datagram is resent if
@@ -39,7 +40,7 @@ from hexftc.link.runstats import RunningStats
 from hexftc.model.geodesy import LocalFrame
 from hexftc.outputs import provenance
 from hexftc.outputs.files import close_all, write_json_atomic
-from hexftc.scenario.config import FailsafeConfig
+from hexftc.scenario.config import FailsafeConfig, NavSettings
 from hexftc.scenario.timeline import CRASH_GRACE_S, CrashClock, Timeline
 from sitl.autopilot import mission as mission_protocol
 from sitl.autopilot import modes
@@ -154,6 +155,7 @@ class PlantNode:
             ground_z_m=float(getattr(self.plant, "ground_z_m", 0.0)),
             to_ned=self.home_frame.to_ned,
             home_alt_amsl_m=self.home_lla[2],
+            settings=_nav_settings(sc),
         )
         self.mission = mission_protocol.MissionProtocol(self.mav, self.navigator, self.home_frame)
         items = (
@@ -516,11 +518,15 @@ class PlantNode:
             self.gps_ned = self.home_frame.to_ned(gps.lat_deg, gps.lon_deg, gps.alt_m)
             packets.append(self.pack(wire.gps_to_msg(mav, gps, self.home_lla[2]), mav))
         a = wire.pack_attitude(mav, att, imu.gyro_frd_rad_s)
-        b = wire.pack_imu(mav, imu)  # last: triggers the step
+        packets.append(a)
+        imu1 = getattr(self.sensors, "imu1", None)
+        if imu1 is not None:  # the second IMU (HIGHRES_IMU id 1) before the primary
+            packets.append(wire.pack_imu(mav, imu1, 1))
+        b = wire.pack_imu(mav, imu)  # last: id 0, the primary, triggers the step
+        packets.append(b)
         if self.tlog is not None:
-            self._log(a)
-            self._log(b)
-        packets += (a, b)
+            for pkt in packets[-3 if imu1 is not None else -2 :]:
+                self._log(pkt)
         return imu, att, gps
 
     # ------------------------------------------------------------ main loops
@@ -817,6 +823,11 @@ def _scenario_item(frame, seq: int, it) -> MissionItem:
         seq, m2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, cmd, 1 if seq == 0 else 0, 1,
         float(it.hold_s), 0.0, 0.0, math.nan, x, y, float(-d),
     )  # fmt: skip
+
+
+def _nav_settings(scenario) -> NavSettings:
+    """The scenario's [navigator] table (defaults for a stand-in scenario without one)."""
+    return getattr(scenario, "navigator", None) or NavSettings()
 
 
 def _failsafe_config(scenario, args):

@@ -11,19 +11,33 @@
   applies lambda = SIM_ENGINE_MUL to the motors of the mask and restores lambda = 1 on motors
   that leave it. The mask is a REAL32 holding an integer (every parameter here is REAL32:
   AUTOPILOT_VERSION says PARAM_FLOAT, no integer encodings).
-- navigator settings under the PX4 names (MIS_TAKEOFF_ALT, MPC_XY_CRUISE, ...).
+- navigator settings under the PX4 names (MIS_TAKEOFF_ALT, MPC_XY_CRUISE, ...): the fields of
+  the scenario's `[navigator]` (`NavSettings`), within the ranges its schema declares.
 
 A set outside the range is refused: answered with the value in force (as PX4) and a STATUSTEXT.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 from hexftc.link import wire
+from hexftc.model.config import bounds
+from hexftc.scenario.config import NavSettings
 from sitl.ardupilot.frames import engine_order
 
 m2 = wire.mavlink2
+# PX4 parameter name -> NavSettings field (the range is the schema's)
+NAV_PARAMS = (
+    ("MIS_TAKEOFF_ALT", "takeoff_alt_m"),
+    ("MPC_XY_CRUISE", "cruise_speed_m_s"),
+    ("MPC_TKO_SPEED", "climb_speed_m_s"),
+    ("MPC_LAND_SPEED", "land_speed_m_s"),
+    ("NAV_ACC_RAD", "acceptance_radius_m"),
+    ("RTL_RETURN_ALT", "rtl_alt_m"),
+    ("COM_DISARM_LAND", "disarm_after_land_s"),
+)
 
 
 class PlantParams:
@@ -33,7 +47,6 @@ class PlantParams:
         self.node = node
         self.engine_mul = 1.0
         self.engine_fail = 0
-        s = node.navigator.settings
         n = self.n_rotors = int(getattr(node, "n_rotors", 6))
         vehicle = getattr(node.plant, "vehicle", None)
         # ArduPilot motor k + 1 -> our rotor (a stand-in plant without a vehicle: our order)
@@ -59,22 +72,13 @@ class PlantParams:
             )  # fmt: skip
         )
         self.table.append(("SIM_ENGINE_MUL", lambda: self.engine_mul, self._set_mul, 0.0, 1.0))
-        for name, attr, lo, hi in (
-            ("MIS_TAKEOFF_ALT", "takeoff_alt_m", 0.5, 100.0),
-            ("MPC_XY_CRUISE", "cruise_speed_m_s", 0.1, 10.0),
-            ("MPC_TKO_SPEED", "climb_speed_m_s", 0.1, 5.0),
-            ("MPC_LAND_SPEED", "land_speed_m_s", 0.1, 3.0),
-            ("NAV_ACC_RAD", "acceptance_radius_m", 0.1, 50.0),
-            ("RTL_RETURN_ALT", "rtl_alt_m", 1.0, 500.0),
-            ("COM_DISARM_LAND", "disarm_after_land_s", 0.0, 60.0),
-        ):
+        for name, attr in NAV_PARAMS:
             self.table.append(
                 (
                     name,
-                    lambda a=attr: float(getattr(s, a)),
-                    lambda v, a=attr: setattr(s, a, v),
-                    lo,
-                    hi,
+                    lambda a=attr: float(getattr(node.navigator.settings, a)),
+                    lambda v, a=attr: self._set_nav(a, v),
+                    *bounds(NavSettings, attr),
                 )
             )
         self.names = [row[0] for row in self.table]
@@ -127,6 +131,10 @@ class PlantParams:
             name.encode(), float(get()), m2.MAV_PARAM_TYPE_REAL32, len(self.table), i
         )
         return node.pack(msg)
+
+    def _set_nav(self, attr: str, v: float) -> None:
+        nav = self.node.navigator
+        nav.settings = dataclasses.replace(nav.settings, **{attr: v})
 
     # -- ArduPilot's engine failure ------------------------------------------------------------
     def _apply_engine(self, old_mask: int) -> None:

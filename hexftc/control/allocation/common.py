@@ -173,14 +173,14 @@ class Problem:
         return float(0.5 * r @ (self.W * r) + 0.5 * mu * np.sum(1.0 / (1.0 - u) ** 2 + 1.0 / u**2))
 
     def gradient(self, u_bar, nu_d, lam, mu: float = DEFAULT_MU) -> np.ndarray:
-        """grad J of eq. (18), (6,)."""
+        """grad J of eq. (18), (N,)."""
         lam = np.clip(np.asarray(lam, dtype=float), 0.0, 1.0)
         u = np.asarray(u_bar, dtype=float)
         r = self.residual(u, nu_d, lam)
         return -lam * (self.A.T @ (self.W * r)) + mu * (1.0 / (1.0 - u) ** 3 - 1.0 / u**3)
 
     def hessian(self, u_bar, lam, mu: float = DEFAULT_MU) -> np.ndarray:
-        """Hessian of eq. (17), (6, 6)."""
+        """Hessian of eq. (17), (N, N)."""
         lam = np.clip(np.asarray(lam, dtype=float), 0.0, 1.0)
         u = np.asarray(u_bar, dtype=float)
         return lam[:, None] * self.G * lam[None, :] + np.diag(
