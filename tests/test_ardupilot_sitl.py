@@ -130,9 +130,9 @@ def test_arducopter_hovers_on_our_plant_and_leaves_nothing_behind(tmp_path):
     with np.load(out / "trace.npz") as z:
         keys = set(z.files)
         t = z["t_s"]
-    from hexftc.analysis.metrics import METRIC_KEYS
+    from hexftc.analysis.metrics import metric_keys
 
-    assert {k for k, _ in METRIC_KEYS} - {"gps_error_ned_m"} <= keys
+    assert {k for k, _ in metric_keys(6)} - {"gps_error_ned_m"} <= keys
     assert t[0] == 0.0 and t[-1] == pytest.approx(6.0, abs=0.01)
     assert (out / "figures" / "fig07_position.png").is_file()
     assert (out / "arducopter.log").is_file()

@@ -196,7 +196,7 @@ def test_fallback_lands_any_airframe(airframe):
     for r in cases:
         assert not r["plant"].crashed and r["t_landed"] is not None
         touch = r["touchdowns"][0]["impact_speed_m_s"]
-        assert abs(touch - FailsafeConfig().land_speed_m_s) < 0.15
+        assert abs(touch - NavSettings().land_speed_m_s) < 0.15
         u = r["commands"]
         assert u.shape[1] == veh.n_rotors and u.min() >= 0.0 and u.max() <= 1.0
 
