@@ -17,8 +17,8 @@ ATTITUDE, GLOBAL_POSITION_INT contents).
   cancels a constant moment such as a weak rotor's);
 - mixer: the pseudo-inverse of B_nu_omega diag(lam) (eqs. (5), (14)) for the rotor
   effectiveness it is given at take-over (the plant passes the companion's last reported
-  lam_hat; nominal if none), yaw given up when a rotor is under `YAW_GIVE_UP_LAM`; u_bar by
-  eq. (15), clipped;
+  lam_hat; nominal if none), for the vehicle's N rotors, yaw given up when a rotor is under
+  `YAW_GIVE_UP_LAM`; u_bar by eq. (15) with each rotor's own speed limits, clipped;
 - no land detector of its own: the vehicle's one (`sitl.autopilot.landing`, every landing's)
   tells the link supervisor (`sitl.autopilot.failsafe`) when it has landed, which then cuts the
   motors (u_bar = 0).
@@ -38,7 +38,7 @@ import math
 import numpy as np
 
 from hexftc.model.rotation import euler_to_rot
-from hexftc.model.vehicle import G_M_S2, N_ROTORS, Vehicle
+from hexftc.model.vehicle import G_M_S2, Vehicle
 from hexftc.scenario.config import FailsafeConfig, NavSettings
 
 # Gains, s^-1 (the companion's defaults where it has one) and limits.
@@ -64,7 +64,8 @@ YAW_GIVE_UP_LAM = 0.5  # a rotor under this effectiveness: no yaw control (level
 class FallbackController:
     """Level and descend; the vehicle's land detector decides when it has landed.
     `observe(imu, att, gps)` every sample (also while the companion flies, so the estimate is
-    warm); `engage()` when taking over; `command(imu, att)` -> u_bar (6 floats in [0, 1]).
+    warm); `engage()` when taking over; `command(imu, att)` -> u_bar (N floats in [0, 1],
+    N = vehicle.n_rotors).
     Deterministic, no I/O, plain floats."""
 
     def __init__(
@@ -80,10 +81,11 @@ class FallbackController:
         )
         v = vehicle
         self._B = np.asarray(v.B_nu_omega, dtype=float)
-        self.lam = (1.0,) * N_ROTORS
+        self.n_rotors = v.n_rotors
+        self.lam = (1.0,) * self.n_rotors
         self.set_effectiveness(self.lam)
-        self._u_min = float(v.u_min[0])
-        self._u_span = float(v.u_max[0] - v.u_min[0])
+        self._u_min = tuple(float(x) for x in v.u_min)
+        self._inv_span = tuple(float(1.0 / x) for x in v.u_max - v.u_min)
         J = np.asarray(v.J, dtype=float)
         self._J = (float(J[0, 0]), float(J[1, 1]), float(J[2, 2]))
         self._mass = float(v.mass_kg)
@@ -104,14 +106,15 @@ class FallbackController:
         the paper's controller does after a total failure. Non-finite or out-of-range values
         count as 1 (nominal)."""
         lam = tuple(min(1.0, max(0.0, float(x))) if math.isfinite(float(x)) else 1.0 for x in lam)
-        if len(lam) != N_ROTORS:
-            raise ValueError(f"lam = {lam!r}: need {N_ROTORS} values")
+        n = self.n_rotors
+        if len(lam) != n:
+            raise ValueError(f"lam = {lam!r}: need {n} values")
         BL = self._B * np.asarray(lam)  # eq. (14): nu = B Lambda u
         if min(lam) < YAW_GIVE_UP_LAM:
-            P = np.zeros((N_ROTORS, 4))
+            P = np.zeros((n, 4))
             P[:, :3] = np.linalg.pinv(BL[:3])  # thrust, roll, pitch only
         else:
-            P = np.linalg.pinv(BL)  # (6, 4): nu -> u
+            P = np.linalg.pinv(BL)  # (N, 4): nu -> u
         self.lam = lam
         self._mix = tuple(tuple(float(x) for x in row) for row in P)
 
@@ -202,7 +205,7 @@ class FallbackController:
         nu = (thrust, J[0] * alpha[0], J[1] * alpha[1], J[2] * alpha[2])
         # mixer: u = pinv(B) nu (squared speeds), then eq. (15) inverted and clipped
         out = []
-        for row in self._mix:
+        for row, lo, inv_span in zip(self._mix, self._u_min, self._inv_span, strict=True):
             u = row[0] * nu[0] + row[1] * nu[1] + row[2] * nu[2] + row[3] * nu[3]
-            out.append(min(1.0, max(0.0, (u - self._u_min) / self._u_span)))
+            out.append(min(1.0, max(0.0, (u - lo) * inv_span)))
         return tuple(out)

@@ -75,7 +75,7 @@ def _settled_mask(run, t) -> np.ndarray:
 
 
 def _at_bound(u) -> np.ndarray:
-    """(N, 6) bool: u_bar within SAT_TOL of 0 or 1."""
+    """(T, N) bool: u_bar within SAT_TOL of 0 or 1."""
     return (u <= SAT_TOL) | (u >= 1 - SAT_TOL)
 
 
@@ -330,7 +330,8 @@ def _saturation(run, num: dict) -> list[tuple]:
     )
     if per_rotor:
         out.append(("p", "Share of the phase each rotor's ū sits at a bound [%]:"))
-        out.append(("table", ["phase: allocator"] + [f"ū{i + 1}" for i in range(6)], per_rotor))
+        n = run.vehicle.n_rotors
+        out.append(("table", ["phase: allocator"] + [f"ū{i + 1}" for i in range(n)], per_rotor))
     nu_rows = _per_phase_rows(num, ("nu_rms_optimal", "nu_rms_pinv"), lambda x: fmt(x, 3))
     if nu_rows:
         out.append(("p", "Virtual-control error under Λ̂, RMS of ν_achieved − ν_d (Fig. 10):"))

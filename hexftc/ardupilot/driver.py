@@ -67,7 +67,7 @@ RC_IN_PORT = 5501  # + 10 * instance: ArduPilot SITL binds it for RC input (all 
 NO_PHYSICS_WALL_S = 30.0  # no datagram for this long (wall): ArduCopter hung
 MAX_INSTANCE = 99
 THRUST_LOSS_WINDOW_S = 15.0  # a "Potential Thrust Loss" this long after a fault is its answer
-_NAN3, _NAN4, _NAN6 = (math.nan,) * 3, (math.nan,) * 4, (math.nan,) * 6
+_NAN3, _NAN4 = (math.nan,) * 3, (math.nan,) * 4
 
 # ArduPilot parameters hexftc sets on top of ArduPilot's autotest defaults, with the reason.
 REASONS = {
@@ -207,6 +207,7 @@ class _Rows:
         self.last_t, self.next_t = t, t + ROW_PERIOD_S
         ub = tuple(self.phys.u_bar)
         row = plant_row(p, t, ub)
+        nan_lam = (math.nan,) * len(ub)  # no estimate: one NaN per rotor
         pos_est, eul_est = self._estimate()
         row.update(
             {
@@ -220,9 +221,9 @@ class _Rows:
                 "omega_cmd_body_rad_s": _NAN3,
                 "z_des_ned": _NAN3,
                 "euler_est_rad": eul_est,
-                "lam_hat": _NAN6,
-                "lam_hat_nss": _NAN6,
-                "lam_hat_no_nss": _NAN6,
+                "lam_hat": nan_lam,
+                "lam_hat_nss": nan_lam,
+                "lam_hat_no_nss": nan_lam,
                 "nu_d": _NAN4,
                 "nu_alloc": _NAN4,
                 "u_bar_cmd": ub,

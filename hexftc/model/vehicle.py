@@ -21,7 +21,9 @@ moment -k_M u, rotors 2, 4, 6 counter-clockwise, +k_M u.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
+from pathlib import Path
 from typing import Annotated
 
 import numpy as np
@@ -29,6 +31,7 @@ from pydantic import BeforeValidator, ValidationError, ValidationInfo, model_val
 from pydantic_core import ArgsKwargs, PydanticCustomError
 
 from hexftc.model import airframe as af
+from hexftc.model import jit
 from hexftc.model.config import (
     ConfigError,
     Number,
@@ -41,8 +44,21 @@ from hexftc.model.config import (
     schema,
 )
 
-N_ROTORS = 6  # the rotors the plant and the controller fly (issue 16 item 2: any N)
 G_M_S2 = 9.80665
+# MAVLink's MAV_TYPE by rotor count (common dialect; other counts: GENERIC_MULTIROTOR)
+MAV_TYPES = {
+    4: "QUADROTOR", 6: "HEXAROTOR", 8: "OCTOROTOR", 10: "DECAROTOR", 12: "DODECAROTOR"
+}  # fmt: skip
+
+
+@functools.cache
+def truth_layout(n_rotors: int):
+    """The plant's trace row (`sitl.plant.Plant.trace_tuple`) for n_rotors rotors, read by name
+    everywhere (`jit.slices`): p position NED (m), v velocity NED (m/s), q quaternion wxyz
+    (body FRD -> NED), w body rates FRD (rad/s), lam effectiveness (N), rotor speeds (N, rad/s),
+    nu nu_true (T N, L, M, N N m), wind NED (m/s)."""
+    return jit.layout("PlantTruth", p=3, v=3, q=4, w=3, lam=n_rotors, rotor=n_rotors, nu=4, wind=3)
+
 
 # The Firefly's rotors: azimuth in the body x-y plane, measured from body x towards body y
 # (FRD), deg, and the sign of each rotor's drag moment about body z (eq. 5, row N): +1 for a
@@ -193,7 +209,16 @@ class Vehicle:
                 self.inertia_kg_m2,
                 "must be a symmetric positive definite 3x3 matrix",
             )
-        for k, v in _derive(self, J).items():
+        derived = _derive(self, J)
+        lift = float(derived["B_nu_omega"][0] @ derived["u_max"])  # all rotors at full speed
+        if not lift > self.mass_kg * G_M_S2:
+            fail(
+                ("mass_kg",),
+                self.mass_kg,
+                f"the rotors lift at most {lift:.4g} N at full speed, not the weight m g = "
+                f"{self.mass_kg * G_M_S2:.4g} N: it cannot fly",
+            )
+        for k, v in derived.items():
             if isinstance(v, np.ndarray):
                 v.setflags(write=False)
             object.__setattr__(self, k, v)
@@ -220,18 +245,29 @@ class Vehicle:
     def hover_thrust_N(self) -> float:
         return self.mass_kg * G_M_S2
 
-    def flight_limits(self) -> str | None:
-        """Why the plant and the controller cannot fly this vehicle yet (None: they can). They
-        take six upright rotors with shared speed limits and motor time constant until issue 16
-        item 2; `hexftc airframe` analyses any vehicle."""
-        if self.n_rotors != N_ROTORS:
-            return f"{self.n_rotors} rotors: hexftc flies {N_ROTORS} until issue 16 item 2"
-        if np.any(self.rotor_axis_frd[:, :2] != 0.0):
-            return "tilted rotor axes: the plant's thrust is along -z_B until issue 16 item 2"
-        for name in ("omega_min_rad_s", "omega_max_rad_s", "T_act_s"):
-            if any(getattr(r, name) not in (None, getattr(self, name)) for r in self.rotors):
-                return f"a rotor's own {name}: flown shared until issue 16 item 2"
-        return None
+    @property
+    def truth_layout(self):
+        """The plant's trace row for this vehicle's rotor count (`truth_layout`)."""
+        return truth_layout(self.n_rotors)
+
+    @property
+    def mav_type(self) -> str:
+        """The MAVLink MAV_TYPE name of this rotor count (HEARTBEAT.type)."""
+        return MAV_TYPES.get(self.n_rotors, "GENERIC_MULTIROTOR")
+
+    @property
+    def airframe_name(self) -> str:
+        """A short name: the shipped airframe's, an airframe file's stem, "firefly" for the
+        default, "inline" for rotors given in a scenario."""
+        if self.airframe is None:
+            return "firefly" if self.rotors == FIREFLY_ROTORS else "inline"
+        return self.airframe if af.is_name(self.airframe) else Path(self.airframe).stem
+
+    @property
+    def kind(self) -> str:
+        """What the vehicle is, for messages: "octorotor octo_x", "hexarotor firefly"."""
+        t = MAV_TYPES.get(self.n_rotors)
+        return f"{t.lower() if t else f'{self.n_rotors}-rotor'} {self.airframe_name}"
 
 
 def _own(v: Vehicle, name: str) -> list[float]:

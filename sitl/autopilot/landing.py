@@ -37,7 +37,7 @@ import math
 from dataclasses import dataclass
 
 from hexftc.model.rotation import euler_to_rot
-from hexftc.model.vehicle import G_M_S2, N_ROTORS
+from hexftc.model.vehicle import G_M_S2
 
 # Vertical estimator: complementary-filter time constant and GPS gain.
 TAU_S = 0.8  # baro / IMU crossover, s (third-order filter: k1 = 3/tau, k2 = 3/tau^2, k3 = 1/tau^3)
@@ -242,7 +242,7 @@ class LandingMonitor:
         effectiveness lam: eqs. (15), (5), (14)."""
         k, u0, du = self._k, self._u_min, self._u_span
         T = 0.0
-        for i in range(N_ROTORS):
+        for i in range(len(k)):  # the vehicle's N rotors
             T += k[i] * lam[i] * (u0[i] + du[i] * u_bar[i])
         return T
 

@@ -2,7 +2,7 @@
 
     from hexftc.control.allocation import make_allocator, ALLOCATORS
     alloc = make_allocator("newton", vehicle)          # or "paper", "wls", "pinv"
-    u_bar = alloc.allocate(nu_d, lam_hat, u_prev=None) # (6,) in [0, 1]
+    u_bar = alloc.allocate(nu_d, lam_hat, u_prev=None) # (N,) in [0, 1]
     alloc.nu_achieved(u_bar, lam_hat)                  # (4,) SI, what the command produces
 
 See docs/allocation.md for the measured comparison and the recommended default.
