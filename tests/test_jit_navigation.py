@@ -297,7 +297,8 @@ def _recorded_flight(monkeypatch, scenario: str, duration_s: float):
 
 
 @pytest.mark.parametrize(
-    "scenario, duration_s", [("gps_glitch", 25.0), ("no_gps", 20.0), ("gps_off", 30.0)]
+    "scenario, duration_s",
+    [("gps_glitch", 25.0), ("no_gps", 20.0), ("gps_off", 30.0), ("octo_hover", 15.0)],
 )
 def test_recorded_flights_compiled_equal_pure(monkeypatch, scenario, duration_s):
     ops = _recorded_flight(monkeypatch, scenario, duration_s)
