@@ -122,8 +122,13 @@ def record_flight(scenario: str = "sitl/scenarios/rotor_fail.toml", duration_s: 
         rows.append((tuple(g), tuple(a), list(u)))
         return orig(self, g, a, u)
 
+    from hexftc.control.controller import Controller
+
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(EffectivenessEstimator, "update_fast", recording)
+        # every period component by component (the fast path calls the kernels directly; the
+        # same flight, tests/test_fastpath.py)
+        mp.setattr(Controller, "_fast_ok", lambda self, imu: False)
         mp.setattr(sim, "warm_up", lambda *a, **k: 0.0)  # record the flight's steps only
         sim.run(
             load_scenario(scenario), progress=False, shadow_estimator=False, duration_s=duration_s

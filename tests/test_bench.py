@@ -88,7 +88,7 @@ def test_quick_json_schema(quick_json):
         and f"{prov['machine']['cores']} cores" in d["machine"]
     )
     md = report.markdown(d)
-    assert "| controller step p99 (worst phase) | <= 300 us |" in md and d["machine"] in md
+    assert "| controller step p99 (worst phase) | <= 60 us |" in md and d["machine"] in md
     assert "(a) with (b), any allocator" in md
 
 

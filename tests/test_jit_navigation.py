@@ -25,6 +25,7 @@ pytest.importorskip("numba")
 
 from hexftc import sim  # noqa: E402
 from hexftc.control import navigation  # noqa: E402
+from hexftc.control.controller import Controller  # noqa: E402
 from hexftc.control.navigation import NavConfig, NavFilter  # noqa: E402
 from hexftc.model import jit  # noqa: E402
 from hexftc.model.rotation import euler_to_rot  # noqa: E402
@@ -286,6 +287,9 @@ def _recorded_flight(monkeypatch, scenario: str, duration_s: float):
 
     for name in orig:
         monkeypatch.setattr(NavFilter, name, recorder(name))
+    # every period through NavFilter's methods (the fast path calls the prediction's kernel
+    # directly; the same flight, tests/test_fastpath.py)
+    monkeypatch.setattr(Controller, "_fast_ok", lambda self, imu: False)
     reset = NavFilter.reset_at_next_fix
     monkeypatch.setattr(
         NavFilter, "reset_at_next_fix", lambda self: (ops.append(("reset",)), reset(self))[1]

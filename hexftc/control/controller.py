@@ -29,7 +29,9 @@ import time
 
 import numpy as np
 
+from hexftc.control import fastpath
 from hexftc.control.allocation import make_allocator
+from hexftc.control.allocation.wls import WlsAllocator
 from hexftc.control.attitude import AttitudeLoop
 from hexftc.control.config import (  # noqa: F401 (re-exported)
     DEFAULT_ALLOCATOR,
@@ -52,6 +54,8 @@ from hexftc.control.navigation import (
     NavFilter,
 )
 from hexftc.control.position import PositionLoop
+from hexftc.model import jit
+from hexftc.model.airframe import MAX_ROTORS
 from hexftc.model.rotation import euler_to_rot
 from hexftc.model.sensing import AttitudeSample, GpsSample, ImuSample
 from hexftc.model.vehicle import G_M_S2, Vehicle
@@ -105,6 +109,17 @@ class Controller:
         self._baro_timeout_us = round(sl.baro_timeout_s * 1e6)
         self._land_after_us = round(sl.land_after_s * 1e6)
         self._landed_after_us = round(sl.landed_after_s * 1e6)
+        # The usual period in one kernel call (`fastpath`): with the WLS allocator's kernel,
+        # compiled when the components are (built above with the same `jit.use_jit()`).
+        self._fast = None
+        if isinstance(self.allocator, WlsAllocator):
+            compiled = jit.use_jit()
+            self._fast = fastpath.FAST_COMPILED if compiled else fastpath.FAST_PURE
+            self._fast_out = jit.new_buffer(
+                jit.layout("FastOut", out=fastpath.OUT_SIZE), compiled and self._fast is not None
+            )
+        self._pad = (0.0,) * (MAX_ROTORS - v.n_rotors)
+        self._adaptive = cfg.estimator_mode == "adaptive"
         self.reset()
 
     def reset(self) -> None:
@@ -191,8 +206,11 @@ class Controller:
         imu1: ImuSample | None = None,
     ) -> np.ndarray:
         """One period: `command` then `learn`. Returns u_bar (N,) in [0, 1]."""
-        u = self.command(imu, att, gps, imu1)
-        self.learn()
+        if self._pending is not None:
+            self.learn()
+        u = self._command(imu, att, gps, imu1, True)
+        if self._pending is not None:  # not learnt inside the fast path
+            self.learn()
         return np.array(u)
 
     def command(
@@ -214,6 +232,10 @@ class Controller:
         """
         if self._pending is not None:
             self.learn()
+        return self._command(imu, att, gps, imu1, False)
+
+    def _command(self, imu, att, gps, imu1, learn: bool) -> list:
+        """`command`; with learn, the fast path (`_fast_command`) also runs `learn` inside."""
         self._held = False
         t0 = time.perf_counter()
         dt = self._step_dt(imu.time_us)
@@ -226,8 +248,14 @@ class Controller:
             self.rejected_inputs += 1
             return list(self._u)
         R_IB = euler_to_rot(roll, pitch, yaw)
+        flags = None  # the vote's kernel flags when the fast path ran it and stopped there
+        if self._fast is not None and gps is None and imu.baro is None and self._fast_ok(imu):
+            u = self._fast_command(imu, imu1, att, R_IB, dt, learn, t0)
+            if type(u) is list:
+                return u
+            flags = u
         if self.vote is not None:  # the IMU to fly (IMU 0's own tuples while it is healthy)
-            accel, gyro = self._vote(imu, imu1, R_IB, att, dt)
+            accel, gyro = self._vote(imu, imu1, R_IB, att, dt, flags)
             self._measured = self.vote.selected >= 0
             if not self._measured:  # no live IMU: the specific force of the thrust commanded
                 if self.nav_mode != "landed":  # (landed: at rest, the vote's R_IB^T (0, 0, -g))
@@ -292,6 +320,142 @@ class Controller:
         self.step_time_us = self.command_time_us
         return list(u)
 
+    # -- the usual period in one kernel call ---------------------------------------------------
+    def _fast_ok(self, imu) -> bool:
+        """Nothing in this period needs Python (`fastpath`): no fix or reading arrived (the
+        caller checks), GPS navigation within its timeout and no reset offset to slew out, the
+        barometer not timing out, the loops started, nothing pending from the vote (no flags
+        of the last sample, no failure, recovery, failsafe or timeout under way, no event)."""
+        if self.nav_mode != "gps" or self._imu_land or not self._pos_started:
+            return False
+        now = imu.time_us
+        nav = self.nav
+        last = nav._fused_us  # as `_mode`
+        if not nav._initialized or now - (last if last is not None else self._t0_us) >= (
+            self._gps_timeout_us
+        ):
+            return False
+        o = self._offset
+        if o[0] or o[1] or o[2] or self.x_c is None or not self.attitude.initialized:
+            return False
+        last = self._last_baro_us
+        if last is not None and not self._baro_lost and now - last >= self._baro_timeout_us:
+            return False
+        vote = self.vote
+        if vote is not None and (
+            vote._flags
+            or vote._busy
+            or vote.failsafe is not None
+            or vote.selected < 0
+            or len(vote.events) != self._vote_events
+        ):
+            return False
+        return True
+
+    def warm_up_fast(self) -> None:
+        """Load (or compile) the fast path's kernel: one call on scratch copies of the buffers
+        with the argument types of real calls (so the first fast period compiles nothing): a
+        level hover sample. The state is unchanged."""
+        if self._fast is None or self._fast is fastpath.FAST_PURE:
+            return
+        z, f = (0.0, 0.0, 0.0), (0.0, 0.0, -G_M_S2)
+        vote, nav = self.vote, self.nav
+        vb = vote._b.copy() if vote is not None else nav._F.copy()
+        R = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+        ones = (*[1.0] * self.n_rotors, *self._pad)
+        for use_vote, learn in ((vote is not None, True), (vote is not None, False)):
+            self._fast(self._fast_out.copy(), use_vote, vb.copy(), 0.0, 0, self.cfg.dt_s,
+                       (f, z, f, z), 0.0, 0.0, 0.0, R, False, nav._F.copy(), nav._I.copy(),
+                       self.position._b.copy(), z, self.attitude._b.copy(), 0.0, self._mass,
+                       self.allocator._b.copy(), self.allocator._ib.copy(), ones, ones,
+                       self.estimator._F.copy(), self.estimator._I.copy(), learn)  # fmt: skip
+
+    def _fast_command(self, imu, imu1, att, R_IB, dt: float, learn: bool, t0: float):
+        """The period through `fastpath`: u_bar (a list), or the vote's flags (an int) when its
+        kernel raised some (the caller goes on in Python from the vote's decisions)."""
+        now = imu.time_us
+        a0, g0 = imu.accel_frd_m_s2, imu.gyro_frd_rad_s
+        vote, nav = self.vote, self.nav
+        have1 = sel1 = False
+        if vote is not None:  # as ImuVote.update before its kernel
+            if imu1 is not None:
+                a1, g1 = imu1.accel_frd_m_s2, imu1.gyro_frd_rad_s
+                if (sum(a1) + sum(g1)) * 0.0 != 0.0:  # untrusted: `_vote` counts it
+                    return None
+                have1 = imu1.time_us == now
+            if have1:
+                vote.seen1 = True
+                vote._last1_us = now
+                x = (a0, g0, a1, g1)
+                sel1 = vote.selected == 1
+            else:
+                if vote.seen1 and now - vote._last1_us >= vote._timeout_us:
+                    return None  # IMU 1 timing out: the vote decides (Python)
+                x = (a0, g0, a0, g0)
+            vb = vote._b
+        else:
+            x, vb = (a0, g0, a0, g0), nav._F  # (vb unused without a vote)
+        pos, att_loop, alloc, est = self.position, self.attitude, self.allocator, self.estimator
+        u_prev = self._u
+        k_learn = learn and self._adaptive
+        out, pad = self._fast_out, self._pad
+        alloc.stats["calls"] += 1
+        try:
+            ret = self._fast(out, vote is not None, vb, 1.0 if have1 else 0.0, now, dt, x,
+                             att.roll_rad, att.pitch_rad, att.yaw_rad, R_IB, sel1, nav._F,
+                             nav._I, pos._b, self.x_c, att_loop._b, self.omega_z_c,
+                             self._mass, alloc._b, alloc._ib, (*self._lam, *pad),
+                             (*u_prev, *pad), est._F, est._I, k_learn)  # fmt: skip
+        except (ValueError, ArithmeticError):
+            if out[fastpath.STAGE] != fastpath.ALLOCATING:
+                raise
+            ret = None  # inside the allocation: the fallback below, as around allocate_fast
+        if ret is not None and ret < 0:
+            if ret != fastpath.BAIL_PREDICT:  # the vote's flags: Python goes on from there
+                alloc.stats["calls"] -= 1
+                return -ret
+            alloc.stats["calls"] -= 1
+            accel, gyro = (a1, g1) if sel1 else (a0, g0)
+            if vote is not None:
+                vote._flags = 0
+            nav._bad_predict(accel, R_IB, dt)  # raises, as NavFilter.predict
+        accel, gyro = (a1, g1) if sel1 else (a0, g0)
+        if vote is not None:
+            vote._flags = 0
+        self._measured = True
+        self.R_IB, self.gyro = R_IB, gyro
+        nav._x = None
+        self._land_t0_us = None
+        pos.a_c = self.a_c = (out[0], out[1], out[2])
+        self.nu_d = (out[3], out[4], out[5], out[6])
+        action = -2
+        if ret is None:
+            u = None
+        else:
+            r, action = fastpath.decode(ret)
+            u = alloc.finish(r)
+        if u is None or not (all(map(_GE0, u)) and all(map(_LE1, u))):
+            self.fallbacks += 1
+            u = u_prev
+        self._u = u
+        self.steps += 1
+        t1 = time.perf_counter()
+        self.command_time_us = (t1 - t0) * 1e6
+        if learn and action == -2 and (k_learn or self.shadow is not None):
+            self._pending = (gyro, accel, u_prev)  # (the estimator step did not run)
+        elif learn:
+            if k_learn:
+                self._lam = est.finish(action)
+            self.learn_time_us = (time.perf_counter() - t1) * 1e6
+            self.step_time_us = self.command_time_us + self.learn_time_us
+            if self.shadow is not None:
+                self.shadow.update_fast(gyro, accel, u_prev)
+            return list(u)
+        else:
+            self._pending = (gyro, accel, u_prev)
+        self.step_time_us = self.command_time_us
+        return list(u)
+
     def hold(
         self,
         imu: ImuSample,
@@ -345,16 +509,16 @@ class Controller:
             self.shadow.update_fast(*pending)
 
     # -- two IMUs ------------------------------------------------------------------------------
-    def _vote(self, imu, imu1, R_IB, att, dt: float):
+    def _vote(self, imu, imu1, R_IB, att, dt: float, flags: int | None = None):
         """(accel, gyro) of the IMU the vote flies; its new events into `events`; its failsafe
-        latches a landing."""
+        latches a landing. flags: of the vote's kernel when the fast path ran it (else None)."""
         if imu1 is not None:
             a, g = imu1.accel_frd_m_s2, imu1.gyro_frd_rad_s
             if (sum(a) + sum(g)) * 0.0 != 0.0:  # untrusted: as if none came
                 imu1 = None
                 self.rejected_inputs += 1
         vote = self.vote
-        out = vote.update(imu, imu1, R_IB, att, dt)
+        out = vote.update(imu, imu1, R_IB, att, dt, flags)
         ev = vote.events
         if len(ev) > self._vote_events:
             self.events.extend(ev[self._vote_events :])

@@ -38,6 +38,11 @@ from hexftc.model import jit
 from hexftc.model.airframe import MAX_ROTORS
 from hexftc.model.vehicle import G_M_S2, Vehicle
 
+try:  # the gufuncs behind np.linalg.eigvalsh / eigh (the same LAPACK calls, same bits)
+    from numpy.linalg import _umath_linalg as _lapack
+except ImportError:  # pragma: no cover - another numpy layout: the public functions
+    _lapack = None
+
 _isfinite = math.isfinite
 
 
@@ -269,16 +274,19 @@ class EffectivenessEstimator:
 
     def _run(self, g0, g1, g2, a2, ub) -> list:
         """The step on finite inputs: gyro (3 components), accel z, u_bar (N). Returns lam_hat."""
-        F, I = self._F, self._I
-        action = self._step_k(F, I, g0, g1, g2, a2, *ub, *self._pad)
+        return self.finish(self._step_k(self._F, self._I, g0, g1, g2, a2, *ub, *self._pad))
+
+    def finish(self, action: int) -> list:
+        """After the step kernel (here, or in the controller's `fastpath`) returned `action`:
+        the recording rule's numpy work and the update law when it asks for them. lam_hat."""
         if action > _DONE:  # the recording rule has numpy work (~7 % of the steps)
             self._record(action)
-            action = self._law_k(F, I)
+            action = self._law_k(self._F, self._I)
         if action != _DONE:  # unreachable with finite inputs
             raise EstimatorError("estimator produced a non-finite lam_hat (internal error)")
         if self._compiled:
             return self._lam_view.tolist()
-        return F[_F.lam : _F.lam + self.n_rotors]
+        return self._F[_F.lam : _F.lam + self.n_rotors]
 
     def warm_up(self) -> float:
         """Load (or compile) the kernels without flying: one call of each on scratch copies of
@@ -289,8 +297,8 @@ class EffectivenessEstimator:
         F, I = self._F.copy(), self._I.copy()
         self._step_k(F, I, 0.0, 0.0, 0.0, 0.0, *PAD)
         self._law_k(F, I)
-        np.linalg.eigvalsh(np.eye(self.n_rotors))
-        np.linalg.eigh(np.eye(self.n_rotors))
+        _eigvalsh(np.eye(self.n_rotors))
+        _eigh(np.eye(self.n_rotors))
         return time.perf_counter() - t0
 
     # -- history stack: the numpy part of the recording rule ----------------------------------
@@ -338,13 +346,13 @@ class EffectivenessEstimator:
 
     def _set_score(self) -> None:
         """The recording score of the current H: its smallest eigenvalue (or 1 / cond)."""
-        e = np.linalg.eigvalsh(self._H_view())
+        e = _eigvalsh(self._H_view())
         self._F[_F.score] = float(e[0] if self._rule == _MIN_EIG else e[0] / max(e[-1], 1e-300))
         self._I[_I.score_ok] = 1
 
     def _set_eigenvector(self, H: np.ndarray) -> np.ndarray:
         """v: the eigenvector of H's smallest eigenvalue, cached in F (version n_recorded)."""
-        v = np.linalg.eigh(H)[1][:, 0]
+        v = _eigh(H)[1][:, 0]
         self._put(_F.v, v)
         self._I[_I.v_version] = self._I[_I.n_recorded]
         return v
@@ -419,16 +427,46 @@ def _best_min_eig(cand: np.ndarray, score: float, trH: float, vectors):
         keep = keep[(cand[keep] @ v) @ v > thr]  # v' H_j v >= lambda_min(H_j)
         if keep.size == 0:
             return None, None
-    scores = np.linalg.eigvalsh(cand[keep])[:, 0]
+    scores = _eigvalsh(cand[keep])[:, 0]
     k = int(np.argmax(scores))
     if scores[k] > score:
         return int(keep[k]), float(scores[k])
     return None, None
 
 
+def _eigvalsh(a: np.ndarray) -> np.ndarray:
+    """np.linalg.eigvalsh(a) (ascending) of finite float64 symmetric (..., n, n) arrays: its
+    LAPACK gufunc called directly, without the wrapper's checks and error-state switch (~3 us
+    of a 6 x 6 call's ~8 us; the recording rule's steps set the step's p99). NaN
+    eigenvalues (LAPACK's non-convergence, where np.linalg raises too, or a non-finite matrix,
+    which the recording rule never builds) raise LinAlgError."""
+    if _lapack is None:  # pragma: no cover
+        return np.linalg.eigvalsh(a)
+    w = _lapack.eigvalsh_lo(a, signature="d->d")  # a failure: NaN (and numpy's warning)
+    _converged(w)
+    return w
+
+
+def _eigh(a: np.ndarray):
+    """np.linalg.eigh(a) as (eigenvalues ascending, eigenvectors in columns): as `_eigvalsh`."""
+    if _lapack is None:  # pragma: no cover
+        return np.linalg.eigh(a)
+    w, v = _lapack.eigh_lo(a, signature="d->dd")
+    _converged(w)
+    return w, v
+
+
+def _converged(w: np.ndarray) -> None:
+    """LinAlgError when a matrix's eigenvalues are NaN (LAPACK did not converge); plain Python
+    on the smallest ones (numpy's isnan / any on a few numbers cost more than the check)."""
+    t = w[..., 0].tolist()
+    if t != t if type(t) is float else any(x != x for x in t):
+        raise np.linalg.LinAlgError("Eigenvalues did not converge")
+
+
 def _reference_best_candidate(cand: np.ndarray, score: float, rule: str):
     """Chowdhary's replacement on the full stack: (slot, score) or (None, None)."""
-    eig = np.linalg.eigvalsh(cand)  # ascending
+    eig = _eigvalsh(cand)  # ascending
     if rule == "min_eig":
         scores = eig[:, 0]
     else:  # "condition": maximise 1 / cond

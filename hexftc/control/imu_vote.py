@@ -317,10 +317,11 @@ class ImuVote:
         }
 
     # -- the sample --------------------------------------------------------------------------
-    def update(self, imu0, imu1, R_IB, att, dt_s: float):
+    def update(self, imu0, imu1, R_IB, att, dt_s: float, flags: int | None = None):
         """One sample: imu0 (paces the loop), imu1 (None when none came with it), R_IB and
         `att` the AHRS attitude, dt_s the period. Returns (accel, gyro) to fly: IMU 0's or IMU
-        1's own tuples, or the best guess after both failed."""
+        1's own tuples, or the best guess after both failed. flags: the kernel's flags of this
+        sample when it already ran on it (the controller's `fastpath`), else None."""
         now = imu0.time_us
         a0, g0 = imu0.accel_frd_m_s2, imu0.gyro_frd_rad_s
         if imu1 is not None and imu1.time_us == now:
@@ -331,8 +332,9 @@ class ImuVote:
         else:
             have1 = False
             x = (a0, g0, a0, g0)  # IMU 1's part ignored by the kernel
-        flags = self._step(self._b, 1.0 if have1 else 0.0, now, dt_s, x, att.roll_rad,
-                           att.pitch_rad, att.yaw_rad)  # fmt: skip
+        if flags is None:
+            flags = self._step(self._b, 1.0 if have1 else 0.0, now, dt_s, x, att.roll_rad,
+                               att.pitch_rad, att.yaw_rad)  # fmt: skip
         if (
             flags
             or self._flags

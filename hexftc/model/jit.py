@@ -47,6 +47,7 @@ KERNEL_SOURCES = (
     "hexftc/control/position.py",
     "hexftc/control/imu_vote.py",
     "hexftc/control/navigation.py",
+    "hexftc/control/fastpath.py",
     "sitl/plant.py",
     "sitl/wind.py",
 )

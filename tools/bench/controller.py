@@ -1,5 +1,8 @@
 """1. Controller step time: a recorded closed loop replayed into fresh controllers, total and
-per component, per phase of a rotor-3 failure; cProfile hot spots of the failed transient."""
+per component, per phase of a rotor-3 failure; cProfile hot spots of the failed transient.
+The totals are the controller as it flies (its fast path, `hexftc.control.fastpath`, on the
+usual periods); the per-component times are of a replay without it (every component called
+from Python, so that each can be timed)."""
 
 from __future__ import annotations
 
@@ -98,7 +101,8 @@ def replay(scenario, rec: dict, components: bool) -> tuple[np.ndarray, dict]:
     """
     ctrl = build_controller(scenario, {"shadow_estimator": False})
     acc = dict.fromkeys(COMPONENTS, 0)
-    if components:
+    if components:  # per component: the component-by-component period (no fast path)
+        ctrl._fast = None
         nav = dict.fromkeys(("predict", "update_baro", "update_gps"), "navigation")
         _timed_subclass(ctrl.nav, nav, acc)
         _timed_subclass(ctrl.estimator, {"update": "estimation", "update_fast": "estimation"}, acc)

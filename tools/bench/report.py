@@ -215,9 +215,9 @@ def _controller_rows(c: dict) -> list[tuple]:
         f"{k} {max(p[k]['median'] for p in ph.values()):.0f}" for k in (*COMPONENTS, "other")
     )
     return [
-        ("controller step median (worst phase)", "<= 100 us", f"{c['median']:.0f} us"),
-        ("controller step p99 (worst phase)", "<= 300 us", f"{c['p99']:.0f} us"),
-        ("  per component, median (worst phase)", "", comp + " us"),
+        ("controller step median (worst phase)", "<= 12 us", f"{c['median']:.1f} us"),
+        ("controller step p99 (worst phase)", "<= 60 us", f"{c['p99']:.0f} us"),
+        ("  per component, median (worst phase; no fast path)", "", comp + " us"),
     ]
 
 

@@ -367,10 +367,15 @@ class WlsAllocator(Allocator):
         elif type(u_prev) is np.ndarray:
             u_prev = u_prev.tolist()
         n0, n1, n2, n3 = nu_d
-        st = self.stats
-        st["calls"] += 1
+        self.stats["calls"] += 1
         pad = self._pad
         r = self._allocate(self._b, self._ib, n0, n1, n2, n3, *lam_hat, *pad, *u_prev, *pad)
+        return self.finish(r)
+
+    def finish(self, r: int) -> list[float]:
+        """After the kernel (here, or in the controller's `fastpath`, which counts the call
+        in stats["calls"] first) returned r: the counters, the command (a new list)."""
+        st = self.stats
         st["iterations"] += r >> 2
         if r & 3:
             st["max_iter_hits"] += (r >> 1) & 1

@@ -1,0 +1,183 @@
+"""The controller's fast path (`hexftc.control.fastpath`: the usual period in one kernel call)
+against the component calls it replaces, in closed loop.
+
+Each flight is flown twice in process, once as it is and once with `Controller._fast_ok`
+refusing every period (so every period takes the component-by-component path, the code
+before the fast path), and every column of the trace, the events and the allocator's counters
+must be the same bit for bit; the fast path must also have flown most periods (an oracle that
+never ran would pass). Flights that reach its stops and branches: the paper's hexacopter
+through its first fault, an octorotor X with a failed rotor, an IMU 0 fault (the vote raises
+flags: the period goes on in Python), a GPS glitch (fixes rejected, a reset offset slewed out),
+the nominal estimator with the shadow estimator, the vote off, and the MAVLink node's split
+period (`command`, then `learn`). Runs on the compiled path and on the pure one.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hexftc import sim
+from hexftc.control import fastpath
+from hexftc.control.controller import Controller
+from hexftc.model import jit
+from hexftc.scenario import load_scenario, parse_scenario
+
+ROOT = Path(__file__).resolve().parent.parent
+SCEN = ROOT / "sitl/scenarios"
+TIMINGS = {"controller_step_us", "learn_step_us", "command_step_us"}  # the machine, not the flight
+
+
+def _toml(name: str) -> dict:
+    return tomllib.loads((SCEN / f"{name}.toml").read_text())
+
+
+def _octo_failure():
+    data = _toml("octo_hover")
+    data["commands"].append({"t_s": 4.0, "position_ned_m": [1.5, -1.0, -11.0]})
+    data["faults"] = [{"t_s": 2.0, "rotor": 3, "effectiveness": 0.0}]
+    return parse_scenario(data, name="octo_failure"), 8.0
+
+
+def _imu0_fault():
+    data = _toml("hover")
+    data["sensor_faults"] = [
+        {"t_s": 3.003, "duration_s": 3.0, "sensor": "imu", "kind": "glitch",
+         "gyro_offset_frd_rad_s": [0.5, 0.0, 0.5]}
+    ]  # fmt: skip
+    return parse_scenario(data, name="imu0_fault"), 9.0
+
+
+def _paper(**controller):
+    def make():
+        data = _toml("paper")
+        data.setdefault("controller", {}).update(controller)
+        return parse_scenario(data, name="paper"), 9.0
+
+    return make
+
+
+FLIGHTS = {
+    "paper_hexa": _paper(),
+    "octo_x_failure": _octo_failure,
+    "imu0_gyro_fault": _imu0_fault,
+    "gps_glitch": lambda: (load_scenario(SCEN / "gps_glitch.toml"), 12.0),
+    "nominal_with_shadow": _paper(estimator_mode="nominal"),
+    "vote_off": _paper(imu_vote={"enabled": False}),
+}
+
+
+def _fly(monkeypatch, scenario, duration_s, fast: bool, split: bool = False, shadow=False):
+    calls = {"fast": 0, "steps": 0, "vote_stop": 0}
+    orig_fast, orig_ok = Controller._fast_command, Controller._fast_ok
+
+    def counted(self, *a):
+        u = orig_fast(self, *a)
+        calls["fast"] += type(u) is list
+        calls["vote_stop"] += type(u) is int  # the vote's flags: Python goes on
+        return u
+
+    def ok(self, imu):
+        calls["steps"] += 1
+        return fast and orig_ok(self, imu)
+
+    with monkeypatch.context() as m:
+        m.setattr(Controller, "_fast_command", counted)
+        m.setattr(Controller, "_fast_ok", ok)
+        if split:  # as the MAVLink node: the command sent, then the estimator
+
+            def step(self, imu, att, gps=None, imu1=None):
+                u = self.command(imu, att, gps, imu1)
+                self.learn()
+                return np.array(u)
+
+            m.setattr(Controller, "step", step)
+        tr, summary = sim.run(scenario, duration_s=duration_s, progress=False, warm=False,
+                              shadow_estimator=shadow)  # fmt: skip
+    return tr, summary, calls
+
+
+def _differing(a: dict, b: dict) -> list:
+    out = sorted(set(a) ^ set(b))
+    for k in sorted((set(a) & set(b)) - TIMINGS):
+        x, y = np.asarray(a[k]), np.asarray(b[k])
+        same = x.shape == y.shape and x.dtype == y.dtype
+        if same and x.dtype.kind == "f":
+            same = np.array_equal(x.view(np.uint8), y.view(np.uint8))
+        elif same:
+            same = np.array_equal(x, y)
+        if not same:
+            out.append(k)
+    return out
+
+
+def _compare(monkeypatch, name, split=False):
+    scenario, duration_s = FLIGHTS[name]()
+    shadow = name == "nominal_with_shadow"
+    ref, s_ref, c_ref = _fly(monkeypatch, scenario, duration_s, False, split, shadow)
+    new, s_new, c_new = _fly(monkeypatch, scenario, duration_s, True, split, shadow)
+    assert c_ref["fast"] == 0
+    # most periods took the fast path (the vote decides in Python from an IMU fault on)
+    share = 0.25 if name == "imu0_gyro_fault" else 0.6
+    assert c_new["fast"] >= share * c_new["steps"], c_new
+    assert not _differing(ref, new), _differing(ref, new)
+    assert s_ref["events"] == s_new["events"]
+    assert s_ref["allocator_stats"] == s_new["allocator_stats"]
+    return s_new, c_new
+
+
+@pytest.mark.parametrize("name", list(FLIGHTS))
+def test_the_fast_path_flies_the_component_calls_flight(monkeypatch, name):
+    s, calls = _compare(monkeypatch, name)
+    kinds = {e.get("kind") for e in [*s["events"], *s.get("failsafes", [])]}
+    if name == "imu0_gyro_fault":
+        assert any(str(k).startswith("imu") for k in kinds), kinds
+        assert calls["vote_stop"] >= 1  # (the fault's first flags on a fast period)
+    if name == "gps_glitch":
+        assert "gps_glitch" in kinds, kinds
+
+
+def test_the_split_period_of_the_mavlink_node_too(monkeypatch):
+    _compare(monkeypatch, "paper_hexa", split=True)
+
+
+def test_the_pure_fast_path_flies_the_same(monkeypatch):
+    monkeypatch.setattr(jit, "ENABLED", False)
+    ctrl = Controller()
+    assert ctrl._fast is fastpath.FAST_PURE and type(ctrl._fast_out) is list
+    _compare(monkeypatch, "imu0_gyro_fault")
+
+
+@pytest.mark.pair
+@pytest.mark.skipif(not jit.AVAILABLE, reason="compiled path off (HEXFTC_JIT=0)")
+def test_the_companion_warm_up_loads_the_fast_kernel(tmp_path):
+    # In a fresh process: the companion's warm-up loads the fast path's kernel (and the
+    # kernels it calls) with the types of the real calls: flying adds no signature.
+    code = """
+import json
+from hexftc import sim
+from hexftc.companion.warmup import warm_up_controller
+from hexftc.control import attitude, estimation, fastpath, imu_vote, navigation, position
+from hexftc.control.allocation import wls
+from hexftc.scenario import load_scenario
+scn = load_scenario("sitl/scenarios/paper.toml")
+warm_up_controller(scn)
+ks = (fastpath.FAST_COMPILED, navigation._PREDICT_COMPILED, position._STEP_COMPILED,
+      attitude._STEP_COMPILED, imu_vote._STEP_COMPILED, wls._ALLOCATE_COMPILED,
+      estimation._STEP_KERNEL)
+before = [sorted(map(str, k.signatures)) for k in ks]
+sim.run(scn, duration_s=3.0, warm=False, shadow_estimator=False, progress=False)
+print(json.dumps([before, [sorted(map(str, k.signatures)) for k in ks]]))
+"""
+    import json
+    import subprocess
+    import sys
+
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                         timeout=300, check=True).stdout  # fmt: skip
+    before, after = json.loads(out.strip().splitlines()[-1])
+    assert all(len(b) == 1 for b in before), before
+    assert after == before
