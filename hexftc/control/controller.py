@@ -380,12 +380,10 @@ class Controller:
         if vote is not None:  # as ImuVote.update before its kernel
             if imu1 is not None:
                 a1, g1 = imu1.accel_frd_m_s2, imu1.gyro_frd_rad_s
-                if (sum(a1) + sum(g1)) * 0.0 != 0.0:  # untrusted: `_vote` counts it
-                    return None
                 have1 = imu1.time_us == now
+                if not have1 and (sum(a1) + sum(g1)) * 0.0 != 0.0:  # untrusted: `_vote`
+                    return None  # counts it (with have1 the kernel checks it: BAIL_IMU1)
             if have1:
-                vote.seen1 = True
-                vote._last1_us = now
                 x = (a0, g0, a1, g1)
                 sel1 = vote.selected == 1
             else:
@@ -411,10 +409,14 @@ class Controller:
                 raise
             ret = None  # inside the allocation: the fallback below, as around allocate_fast
         if ret is not None and ret < 0:
-            if ret != fastpath.BAIL_PREDICT:  # the vote's flags: Python goes on from there
-                alloc.stats["calls"] -= 1
-                return -ret
             alloc.stats["calls"] -= 1
+            if ret == fastpath.BAIL_IMU1:  # nothing ran: `_vote` counts the rejected input
+                return None
+            if have1:  # (Python state of ImuVote.update, as before its kernel)
+                vote.seen1 = True
+                vote._last1_us = now
+            if ret != fastpath.BAIL_PREDICT:  # the vote's flags: Python goes on from there
+                return -ret
             accel, gyro = (a1, g1) if sel1 else (a0, g0)
             if vote is not None:
                 vote._flags = 0
@@ -422,19 +424,23 @@ class Controller:
         accel, gyro = (a1, g1) if sel1 else (a0, g0)
         if vote is not None:
             vote._flags = 0
+            if have1:
+                vote.seen1 = True
+                vote._last1_us = now
         self._measured = True
         self.R_IB, self.gyro = R_IB, gyro
         nav._x = None
         self._land_t0_us = None
         pos.a_c = self.a_c = (out[0], out[1], out[2])
         self.nu_d = (out[3], out[4], out[5], out[6])
-        action = -2
-        if ret is None:
-            u = None
-        else:
-            r, action = fastpath.decode(ret)
-            u = alloc.finish(r)
-        if u is None or not (all(map(_GE0, u)) and all(map(_LE1, u))):
+        if ret is None:  # the allocation raised
+            action, u = -2, None
+        else:  # fastpath.decode, inlined
+            action = (ret & 7) - 2
+            u = alloc.finish(ret >> 4)
+            if (ret >> 3) & 1:  # NaN or out of range (the kernel's check of the same floats)
+                u = None
+        if u is None:
             self.fallbacks += 1
             u = u_prev
         self._u = u

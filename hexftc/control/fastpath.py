@@ -25,6 +25,7 @@ from hexftc.control.allocation import wls
 from hexftc.model import jit
 
 BAIL_PREDICT = -(1 << 30)  # the prediction refused its input (state unchanged)
+BAIL_IMU1 = -(1 << 31)  # IMU 1's sample is not finite (nothing ran: Python counts it)
 # out[STAGE]: how far the call got (an exception inside the allocation is the controller's
 # fallback, as around `allocate_fast`; anywhere else it propagates)
 STAGE, ALLOCATING, ALLOCATED = 7, 1.0, 2.0
@@ -34,6 +35,7 @@ _VOTE, _PREDICT = imu_vote._STEP_PURE, navigation._PREDICT_PURE
 _POSITION, _ATTITUDE = position._STEP_PURE, attitude._STEP_PURE
 _ALLOCATE, _ESTIMATE = wls._ALLOCATE_PURE, estimation._step_kernel
 _OX = navigation._F.x  # the state p (3), v (3) in the navigation filter's float buffer
+_OU, _ONR = wls._L.u, wls._LI.nr  # the allocator's command u_bar, its rotor count
 
 
 def _fast_step(out, use_vote, vb, have1, now, dt, x, roll, pitch, yaw, R, sel1, nF, nI, pb,
@@ -42,10 +44,15 @@ def _fast_step(out, use_vote, vb, have1, now, dt, x, roll, pitch, yaw, R, sel1, 
     1's sample (else IMU 0's); lam, u: lam_hat and the last command, MAX_ROTORS values each
     (zeros after the vehicle's n); learn: also run the estimator step on (g, a, u).
 
-    Returns -flags (> BAIL_PREDICT) when the vote raised flags (nothing after it ran),
-    BAIL_PREDICT, or r * 8 + action + 2 with r the allocation's code and action the
-    estimator's (-2: not run; `decode`). out: a_c, nu_d, stage."""
+    Returns BAIL_IMU1, -flags (> BAIL_PREDICT) when the vote raised flags (nothing after it
+    ran), BAIL_PREDICT, or (2 r + bad) * 8 + action + 2 with r the allocation's code, bad 1
+    when a motor command is not in [0, 1] and action the estimator's (-2: not run; `decode`).
+    out: a_c, nu_d, stage."""
     out[STAGE] = 0.0
+    if have1:  # untrusted: as Controller._vote (x - x is 0.0 for finite x)
+        a1, g1 = x[2], x[3]
+        if ((a1[0] + a1[1] + a1[2]) + (g1[0] + g1[1] + g1[2])) * 0.0 != 0.0:
+            return BAIL_IMU1
     if use_vote:
         flags = _VOTE(vb, have1, now, dt, x, roll, pitch, yaw)
         if flags != 0:
@@ -69,19 +76,25 @@ def _fast_step(out, use_vote, vb, have1, now, dt, x, roll, pitch, yaw, R, sel1, 
                   u[0], u[1], u[2], u[3], u[4], u[5],
                   u[6], u[7], u[8], u[9], u[10], u[11])  # fmt: skip
     out[STAGE] = ALLOCATED
+    bad = 0  # a motor command NaN or outside [0, 1]: the controller's fallback
+    for i in range(alib[_ONR]):
+        ui = alb[_OU + i]
+        if not (ui >= 0.0 and ui <= 1.0):
+            bad = 1
     action = -2  # not run
     if learn:  # eqs. (19)-(23) on this sample with the command the rotors followed (u)
         action = _ESTIMATE(eF, eI, g[0], g[1], g[2], a[2], u[0], u[1], u[2], u[3], u[4], u[5],
                            u[6], u[7], u[8], u[9], u[10], u[11])  # fmt: skip
-    return r * 8 + action + 2
+    return (r * 2 + bad) * 8 + action + 2
 
 
 FAST_PURE = _fast_step
 
 
-def decode(ret: int) -> tuple[int, int]:
-    """(allocation code r, estimator action or -2) of a completed `_fast_step` (ret >= 0)."""
-    return ret >> 3, (ret & 7) - 2
+def decode(ret: int) -> tuple[int, int, int]:
+    """(allocation code r, bad, estimator action or -2) of a completed `_fast_step` (ret >= 0;
+    the controller inlines it)."""
+    return ret >> 4, (ret >> 3) & 1, (ret & 7) - 2
 
 
 def _compiled_twin():
