@@ -116,6 +116,16 @@ def test_quick_json_consistent(quick_json):
     assert sv["max_relative_duality_gap"] < 1e-8 and sv["undecided_cases"] == 0
     assert sv["infeasible_outputs"] == 0 and sv["slsqp"]["cases"] >= 10
     assert sv["slsqp"]["max_relative_disagreement"] < 1e-7
+    # the pinned replay (tools/bench/budget.py): one CPU, the command inside the period, the
+    # quotas as the equivalent slowdown of the same numbers
+    b = quick_json["budget"]
+    assert b["affinity"] == [b["cpu"]] and b["steps"] > 1000
+    assert 0 < b["command_us"]["median"] <= b["period_us"]["median"]
+    assert b["command_us"]["p99"] <= b["period_us"]["p99"] <= b["period_us"]["max"]
+    for q, d in b["quotas"].items():
+        assert d["period_p99_ms"] == pytest.approx(b["period_us"]["p99"] / float(q) / 1e3)
+        assert d["margin_max_ms"] == pytest.approx(3.0 - b["period_us"]["max"] / float(q) / 1e3)
+    assert set(b["quotas"]) == {"1", "0.25", "0.1"}
     c = quick_json["controller"]
     phases = c["phases"]
     assert c["p99"] == max(p["total"]["p99"] for p in phases.values())

@@ -4,8 +4,9 @@ Usage: .venv/bin/python tools/bench.py [--json FILE] [--markdown FILE] [--quick]
 (or `python -m tools.bench ...` from the repository root).
 
 Measures in one run (definitions in docs/benchmarks.md), one module per job:
-1. `controller`: controller step time, total and per component (navigation, estimation,
-   position, attitude, allocation, other = the rest of Controller.step), in three phases of a
+1. `controller`: controller step time, total (as it flies: the fast path on the usual periods)
+   and per component (navigation, estimation, position, attitude, allocation, other = the rest
+   of Controller.step; from a replay without the fast path), in three phases of a
    hover with rotor 3 failing (healthy; failed transient, the 3 s after the failure; failed
    steady). Sensor samples are recorded once from the closed loop, then replayed `repeats` times
    into fresh controllers (same inputs -> same computation, checked bit for bit). Per step index
@@ -20,6 +21,9 @@ Measures in one run (definitions in docs/benchmarks.md), one module per job:
    together (per warm case, the least r'Wr with J <= 1.05 J_min: `compatibility`).
 3. `sim`: in-process simulation speed on the paper scenario (hexftc.sim.run), with a profile.
 4. `link`: the MAVLink pair (`hexftc launch`): lockstep speed, real time overruns, jitter, latency.
+5. `budget`: the companion's 3 ms budget on a slower computer: the controller replayed in a
+   process pinned to one CPU (command, then learn, as the MAVLink node), its step times scaled
+   by the CPU share of a 25 % / 10 % quota; the margin against 3 ms.
 The other parts: `machine` (speed probe, CPU share of each section, the commit and machine
 strings, from `hexftc.outputs.provenance`), `report` (the terminal table and the
 docs/benchmarks.md targets table), `suite` (runs the parts in order: the results dict, whose

@@ -70,7 +70,7 @@ def _controller_lines(c: dict) -> list[str]:
             lines.append(f"  {ph + ' ' + stat:<18}" + "".join(f"{d[k][stat]:12.1f}" for k in cols))
     lines.append(
         f"  worst phase: median {c['median']:.1f} us ({c['median_phase']}), "
-        f"p99 {c['p99']:.1f} us ({c['p99_phase']})   [target 100 / 300]"
+        f"p99 {c['p99']:.1f} us ({c['p99_phase']})   [target 12 / 60]"
     )
     lines.append("hot spots (cProfile, failed transient, own time per step):")
     return lines + _hot_spot_lines(c["hot_spots"], 12)
@@ -115,7 +115,7 @@ def _sim_lines(s: dict) -> list[str]:
     lines = [
         f"in-process paper scenario ({s['sim_s']} s): {_g(s['default']['realtime_factor'])}x "
         f"(shadow estimator on, as `hexftc sim`), {_g(s['no_shadow']['realtime_factor'])}x "
-        f"without   [target 20x]; first use (kernel load) {s['first_use_s']:.2f} s, "
+        f"without   [target 60x]; first use (kernel load) {s['first_use_s']:.2f} s, "
         f"{s['compiled_path']}",
         "  hot spots (cProfile, own time per 3 ms step):",
     ]
@@ -124,7 +124,7 @@ def _sim_lines(s: dict) -> list[str]:
 
 def _link_lines(lk: dict, rt: dict) -> list[str]:
     lines = [
-        f"lockstep MAVLink pair: {_g(lk.get('realtime_factor'))}x   [target 5x]"
+        f"lockstep MAVLink pair: {_g(lk.get('realtime_factor'))}x   [target 25x]"
         + (f"  ({lk['reason']})" if "reason" in lk else "")
     ]
     if rt.get("overrun_fraction") is None:
@@ -132,8 +132,8 @@ def _link_lines(lk: dict, rt: dict) -> list[str]:
     else:
         lines.append(
             f"real time ({rt['sim_s']} s): overruns {100 * rt['overrun_fraction']:.2f} % "
-            f"[<0.5], jitter p99 {rt['jitter_p99_ms']:.3f} ms [<0.5], latency p50 "
-            f"{rt['latency_p50_ms']:.3f} / p99 {rt['latency_p99_ms']:.3f} ms [<1]"
+            f"[0], jitter p99 {rt['jitter_p99_ms']:.3f} ms [<=0.25], latency p50 "
+            f"{rt['latency_p50_ms']:.3f} / p99 {rt['latency_p99_ms']:.3f} ms [<=0.5]"
         )
     return lines
 
@@ -157,6 +157,8 @@ def table(res: dict) -> str:
     lines += _controller_lines(res["controller"])
     if res.get("rotor_count"):
         lines += _rotor_count_lines(res["rotor_count"])
+    if res.get("budget"):
+        lines += _budget_lines(res["budget"])
     lines += _allocation_lines(res["allocation_detail"])
     lines += _sim_lines(res["sim"])
     lines += _link_lines(res["lockstep"], res["realtime"])
@@ -209,6 +211,40 @@ def _rotor_count_rows(r: dict | None) -> list[tuple]:
     ]
 
 
+def _budget_lines(b: dict) -> list[str]:
+    if not b.get("quotas"):
+        return [f"companion on one core: null ({b.get('reason')})"]
+    c, p = b["command_us"], b["period_us"]
+    lines = [
+        f"companion pinned to CPU {b['cpu']} (command / whole period, us): median "
+        f"{c['median']:.1f} / {p['median']:.1f}, p99 {c['p99']:.0f} / {p['p99']:.0f}, max "
+        f"{c['max']:.0f} / {p['max']:.0f}"
+    ]
+    for q, d in b["quotas"].items():
+        lines.append(
+            f"  at {100 * float(q):.0f} % of the core: period p99 {d['period_p99_ms']:.2f} ms, "
+            f"max {d['period_max_ms']:.2f} ms, margin {d['margin_p99_ms']:.2f} / "
+            f"{d['margin_max_ms']:.2f} ms of 3 ms; latency p99 {d['latency_p99_ms']:.2f} ms"
+        )
+    return lines
+
+
+def _budget_rows(b: dict | None) -> list[tuple]:
+    if not b or not b.get("quotas"):
+        return []
+    return [
+        (
+            f"companion at {100 * float(q):.0f} % of one core ({1 / float(q):.0f}x slower): "
+            "period p99 / max; margin of 3 ms",
+            "margin > 0",
+            f"{d['period_p99_ms']:.2f} / {d['period_max_ms']:.2f} ms; "
+            f"{d['margin_p99_ms']:.2f} / {d['margin_max_ms']:.2f} ms",
+        )
+        for q, d in b["quotas"].items()
+        if float(q) < 1.0
+    ]
+
+
 def _controller_rows(c: dict) -> list[tuple]:
     ph = c["phases"]
     comp = ", ".join(
@@ -250,12 +286,12 @@ def _allocation_rows(res: dict) -> list[tuple]:
 def _speed_rows(res: dict) -> list[tuple]:
     rt = res["realtime"]
     return [
-        ("in-process paper scenario", ">= 20x", _gu(res["sim_realtime_factor"], unit="x")),
-        ("lockstep MAVLink pair, paper scenario", ">= 5x",
+        ("in-process paper scenario", ">= 60x", _gu(res["sim_realtime_factor"], unit="x")),
+        ("lockstep MAVLink pair, paper scenario", ">= 25x",
          _gu(res["lockstep_realtime_factor"], unit="x")),
-        ("real time: overruns", "< 0.5 %", _pc(rt.get("overrun_fraction"))),
-        ("real time: period jitter p99", "< 0.5 ms", _gu(rt.get("jitter_p99_ms"), unit=" ms")),
-        ("real time: latency p50 / p99", "p99 < 1 ms",
+        ("real time: overruns", "0", _pc(rt.get("overrun_fraction"))),
+        ("real time: period jitter p99", "<= 0.25 ms", _gu(rt.get("jitter_p99_ms"), unit=" ms")),
+        ("real time: latency p50 / p99", "p99 <= 0.5 ms",
          f"{_gu(rt.get('latency_p50_ms'))} / {_gu(rt.get('latency_p99_ms'), unit=' ms')}"),
     ]  # fmt: skip
 
@@ -286,7 +322,7 @@ def _markdown_head(res: dict) -> str:
 def markdown(res: dict) -> str:
     """The targets table of docs/benchmarks.md (issue 6) from a results dict."""
     rows = _controller_rows(res["controller"]) + _rotor_count_rows(res.get("rotor_count"))
-    rows += _allocation_rows(res) + _speed_rows(res)
+    rows += _budget_rows(res.get("budget")) + _allocation_rows(res) + _speed_rows(res)
     lines = ["| what | target | measured |", "|---|---|---|"]
     lines += [f"| {w} | {t} | {m} |" for w, t, m in rows]
     return _markdown_head(res) + "\n".join(lines) + "\n"

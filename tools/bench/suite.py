@@ -13,6 +13,7 @@ from hexftc.outputs import provenance
 from hexftc.outputs.files import jsonable
 
 from .allocation import bench_allocation
+from .budget import bench_budget
 from .controller import bench_controller, bench_rotor_count
 from .link import bench_lockstep, bench_realtime
 from .longrun import long_run, trace_cost, trace_table
@@ -53,6 +54,7 @@ def run(quick: bool, mavlink: bool = True) -> dict:
     res["controller"] = _section(cpu, "controller", bench_controller, quick, 3 if quick else 7)
     res["load_after_controller"] = list(os.getloadavg())
     res["rotor_count"] = _section(cpu, "rotor_count", bench_rotor_count, quick, 3 if quick else 7)
+    res["budget"] = _section(cpu, "budget", bench_budget, quick)
     res["allocation_detail"] = _section(cpu, "allocation", bench_allocation, quick)
     res["sim"] = _section(cpu, "sim", bench_sim, quick)
     if mavlink:
