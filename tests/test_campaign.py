@@ -370,6 +370,8 @@ def _record_allocator_inputs(monkeypatch):
 
     def wrapped(scenario, overrides=None):
         ctrl = build(scenario, overrides)
+        ctrl._fast = None  # every period through allocate_fast (the same flight as with the
+        # fast path, which calls the allocation's kernel directly: tests/test_fastpath.py)
         inner = ctrl.allocator.allocate_fast
 
         def allocate_fast(nu_d, lam, u_prev):

@@ -181,3 +181,51 @@ print(json.dumps([before, [sorted(map(str, k.signatures)) for k in ks]]))
     before, after = json.loads(out.strip().splitlines()[-1])
     assert all(len(b) == 1 for b in before), before
     assert after == before
+
+
+def _samples(duration_s: float):
+    """The controller's inputs (imu, att, gps, imu1) of an in-process paper hover."""
+    rows = []
+    orig = Controller.step
+
+    def recording(self, imu, att, gps=None, imu1=None):
+        rows.append((imu, att, gps, imu1))
+        return orig(self, imu, att, gps, imu1)
+
+    with pytest.MonkeyPatch.context() as m:
+        m.setattr(Controller, "step", recording)
+        sim.run(load_scenario(SCEN / "paper.toml"), duration_s=duration_s, progress=False,
+                warm=False, shadow_estimator=False)  # fmt: skip
+    return rows
+
+
+def test_a_refused_prediction_raises_alike_on_both_paths():
+    # A gap of 20 ms between samples with the prediction's limit at 10 ms: the navigation
+    # filter refuses it. On the fast path the kernel stops there (BAIL_PREDICT) and Python
+    # raises NavFilter.predict's error; the component path raises it from predict itself.
+    import dataclasses
+
+    rows = _samples(3.0)
+    scn = load_scenario(SCEN / "paper.toml")
+    over = {"shadow_estimator": False, "navigation": {"max_dt_s": 0.01}}
+    from hexftc.control.controller import build_controller
+
+    fast, slow = build_controller(scn, over), build_controller(scn, over)
+    slow._fast = None
+    i = max(k for k, r in enumerate(rows) if r[2] is None and r[0].baro is None)
+    for r in rows[:i]:
+        assert np.array_equal(fast.step(*r), slow.step(*r))
+    imu, att, gps, imu1 = rows[i]
+    assert fast._fast_ok(imu)  # a fast period
+    late = 20_000
+    imu = dataclasses.replace(imu, time_us=imu.time_us + late)
+    att = dataclasses.replace(att, time_us=att.time_us + late)
+    imu1 = dataclasses.replace(imu1, time_us=imu1.time_us + late)
+    assert fast._fast_ok(imu)  # still: the refusal comes from inside the kernel
+    errors = []
+    for ctrl in (fast, slow):
+        with pytest.raises(ValueError, match=r"dt_s = 0.023 outside \(0, 0.01\]") as e:
+            ctrl.step(imu, att, None, imu1)
+        errors.append(str(e.value))
+    assert errors[0] == errors[1]
+    assert fast.R_IB == slow.R_IB and fast.gyro == slow.gyro and fast._u == slow._u

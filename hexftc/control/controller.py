@@ -420,6 +420,8 @@ class Controller:
             accel, gyro = (a1, g1) if sel1 else (a0, g0)
             if vote is not None:
                 vote._flags = 0
+            self._measured = True  # as the component path had before its predict raised
+            self.R_IB, self.gyro = R_IB, gyro
             nav._bad_predict(accel, R_IB, dt)  # raises, as NavFilter.predict
         accel, gyro = (a1, g1) if sel1 else (a0, g0)
         if vote is not None:
