@@ -8,6 +8,7 @@ must be the same bit for bit; the fast path must also have flown most periods (a
 never ran would pass). Flights that reach its stops and branches: the paper's hexacopter
 through its first fault, an octorotor X with a failed rotor, an IMU 0 fault (the vote raises
 flags: the period goes on in Python), a GPS glitch (fixes rejected, a reset offset slewed out),
+a barometer glitch and loss (readings rejected inside the fast path, events from its bits),
 the nominal estimator with the shadow estimator, the vote off, and the MAVLink node's split
 period (`command`, then `learn`). Runs on the compiled path and on the pure one.
 """
@@ -51,6 +52,15 @@ def _imu0_fault():
     return parse_scenario(data, name="imu0_fault"), 9.0
 
 
+def _baro_faults():
+    data = _toml("hover")
+    data["sensor_faults"] = [  # rejected readings (a glitch), then none (lost), then back
+        {"t_s": 3.0, "duration_s": 2.0, "sensor": "baro", "kind": "glitch", "offset_m": 8.0},
+        {"t_s": 6.0, "duration_s": 1.5, "sensor": "baro", "kind": "off"},
+    ]
+    return parse_scenario(data, name="baro_faults"), 10.0
+
+
 def _paper(**controller):
     def make():
         data = _toml("paper")
@@ -65,6 +75,7 @@ FLIGHTS = {
     "octo_x_failure": _octo_failure,
     "imu0_gyro_fault": _imu0_fault,
     "gps_glitch": lambda: (load_scenario(SCEN / "gps_glitch.toml"), 12.0),
+    "baro_glitch_and_loss": _baro_faults,
     "nominal_with_shadow": _paper(estimator_mode="nominal"),
     "vote_off": _paper(imu_vote={"enabled": False}),
 }
@@ -138,6 +149,8 @@ def test_the_fast_path_flies_the_component_calls_flight(monkeypatch, name):
         assert calls["vote_stop"] >= 1  # (the fault's first flags on a fast period)
     if name == "gps_glitch":
         assert "gps_glitch" in kinds, kinds
+    if name == "baro_glitch_and_loss":
+        assert {"baro_glitch", "baro_glitch_end", "baro_lost", "baro_regained"} <= kinds, kinds
 
 
 def test_the_split_period_of_the_mavlink_node_too(monkeypatch):

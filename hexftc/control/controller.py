@@ -249,7 +249,7 @@ class Controller:
             return list(self._u)
         R_IB = euler_to_rot(roll, pitch, yaw)
         flags = None  # the vote's kernel flags when the fast path ran it and stopped there
-        if self._fast is not None and gps is None and imu.baro is None and self._fast_ok(imu):
+        if self._fast is not None and gps is None and self._fast_ok(imu):
             u = self._fast_command(imu, imu1, att, R_IB, dt, learn, t0)
             if type(u) is list:
                 return u
@@ -322,10 +322,11 @@ class Controller:
 
     # -- the usual period in one kernel call ---------------------------------------------------
     def _fast_ok(self, imu) -> bool:
-        """Nothing in this period needs Python (`fastpath`): no fix or reading arrived (the
-        caller checks), GPS navigation within its timeout and no reset offset to slew out, the
-        barometer not timing out, the loops started, nothing pending from the vote (no flags
-        of the last sample, no failure, recovery, failsafe or timeout under way, no event)."""
+        """Nothing in this period needs Python (`fastpath`): no fix arrived (the caller checks),
+        GPS navigation within its timeout and no reset offset to slew out, the barometer not
+        timing out nor coming back (a reading is taken inside), the loops started, nothing
+        pending from the vote (no flags of the last sample, no failure, recovery, failsafe or
+        timeout under way, no event)."""
         if self.nav_mode != "gps" or self._imu_land or not self._pos_started:
             return False
         now = imu.time_us
@@ -339,7 +340,12 @@ class Controller:
         if o[0] or o[1] or o[2] or self.x_c is None or not self.attitude.initialized:
             return False
         last = self._last_baro_us
-        if last is not None and not self._baro_lost and now - last >= self._baro_timeout_us:
+        if imu.baro is not None:  # taken inside: a valid reading, no regained event
+            if self._baro_lost or type(now) is not int or not -(2**62) < now < 2**62:
+                return False
+            if not math.isfinite(nav._home_alt - float(imu.baro.pressure_alt_m)):
+                return False
+        elif last is not None and not self._baro_lost and now - last >= self._baro_timeout_us:
             return False
         vote = self.vote
         if vote is not None and (
@@ -368,7 +374,8 @@ class Controller:
                        (f, z, f, z), 0.0, 0.0, 0.0, R, False, nav._F.copy(), nav._I.copy(),
                        self.position._b.copy(), z, self.attitude._b.copy(), 0.0, self._mass,
                        self.allocator._b.copy(), self.allocator._ib.copy(), ones, ones,
-                       self.estimator._F.copy(), self.estimator._I.copy(), learn)  # fmt: skip
+                       self.estimator._F.copy(), self.estimator._I.copy(), learn, learn,
+                       0.0)  # fmt: skip
 
     def _fast_command(self, imu, imu1, att, R_IB, dt: float, learn: bool, t0: float):
         """The period through `fastpath`: u_bar (a list), or the vote's flags (an int) when its
@@ -394,6 +401,8 @@ class Controller:
         else:
             x, vb = (a0, g0, a0, g0), nav._F  # (vb unused without a vote)
         pos, att_loop, alloc, est = self.position, self.attitude, self.allocator, self.estimator
+        baro = imu.baro
+        z_baro = 0.0 if baro is None else nav._home_alt - float(baro.pressure_alt_m)
         u_prev = self._u
         k_learn = learn and self._adaptive
         out, pad = self._fast_out, self._pad
@@ -403,7 +412,8 @@ class Controller:
                              att.roll_rad, att.pitch_rad, att.yaw_rad, R_IB, sel1, nav._F,
                              nav._I, pos._b, self.x_c, att_loop._b, self.omega_z_c,
                              self._mass, alloc._b, alloc._ib, (*self._lam, *pad),
-                             (*u_prev, *pad), est._F, est._I, k_learn)  # fmt: skip
+                             (*u_prev, *pad), est._F, est._I, k_learn, baro is not None,
+                             z_baro)  # fmt: skip
         except (ValueError, ArithmeticError):
             if out[fastpath.STAGE] != fastpath.ALLOCATING:
                 raise
@@ -432,6 +442,10 @@ class Controller:
         self._measured = True
         self.R_IB, self.gyro = R_IB, gyro
         nav._x = None
+        if baro is not None:  # as `_baro` after NavFilter.update_baro
+            self._last_baro_us = now
+            nav._updated()
+            self._baro_events(int(out[fastpath.BARO]), now)
         self._land_t0_us = None
         pos.a_c = self.a_c = (out[0], out[1], out[2])
         self.nu_d = (out[3], out[4], out[5], out[6])
@@ -564,6 +578,10 @@ class Controller:
         except ValueError:
             self.rejected_inputs += 1
             return
+        self._baro_events(did, now)
+
+    def _baro_events(self, did: int, now: int) -> None:
+        """Events of a reading's BARO_* outcome bits: a glitch, its end, a reset."""
         if did & BARO_REJECTED and not self._baro_rejecting:
             self._baro_rejecting = True
             self._event(now, "baro_glitch", "baro glitch: readings rejected")

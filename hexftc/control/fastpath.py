@@ -6,8 +6,9 @@ Each of these is a kernel of its own (`hexftc.model.jit`); called one by one fro
 period paid ~6 kernel dispatches (argument unboxing) and the Python glue between them, about
 twice the kernels' own time. `_fast_step` calls the very same kernels in the same order with
 the same arguments, so its numbers are theirs bit for bit; it runs only when nothing in the
-period needs Python (`Controller._fast_ok`: no GPS fix or barometer reading this period, GPS
-navigation without a reset offset to slew out, the vote quiet, the loops started). It stops
+period needs Python (`Controller._fast_ok`: no GPS fix this period, GPS
+navigation without a reset offset to slew out, the vote quiet, the loops started; a
+barometer reading is taken inside). It stops
 early, returning a code, where Python must take over: the vote raised flags (`_decide` runs
 in Python, then the rest of the period), the prediction refused its input.
 
@@ -29,9 +30,10 @@ BAIL_IMU1 = -(1 << 31)  # IMU 1's sample is not finite (nothing ran: Python coun
 # out[STAGE]: how far the call got (an exception inside the allocation is the controller's
 # fallback, as around `allocate_fast`; anywhere else it propagates)
 STAGE, ALLOCATING, ALLOCATED = 7, 1.0, 2.0
-OUT_SIZE = 8  # out: a_c (3), nu_d (4), stage
+BARO = 8  # out[BARO]: the BARO_* bits of the barometer reading taken (0.0: none)
+OUT_SIZE = 9  # out: a_c (3), nu_d (4), stage, baro bits
 
-_VOTE, _PREDICT = imu_vote._STEP_PURE, navigation._PREDICT_PURE
+_VOTE, _PREDICT, _BARO = imu_vote._STEP_PURE, navigation._PREDICT_PURE, navigation._UPDATE_BARO_PURE
 _POSITION, _ATTITUDE = position._STEP_PURE, attitude._STEP_PURE
 _ALLOCATE, _ESTIMATE = wls._ALLOCATE_PURE, estimation._step_kernel
 _OX = navigation._F.x  # the state p (3), v (3) in the navigation filter's float buffer
@@ -39,10 +41,12 @@ _OU, _ONR = wls._L.u, wls._LI.nr  # the allocator's command u_bar, its rotor cou
 
 
 def _fast_step(out, use_vote, vb, have1, now, dt, x, roll, pitch, yaw, R, sel1, nF, nI, pb,
-               x_c, ab, omega_z_c, mass, alb, alib, lam, u, eF, eI, learn):  # fmt: skip
+               x_c, ab, omega_z_c, mass, alb, alib, lam, u, eF, eI, learn, has_baro,
+               z_baro):  # fmt: skip
     """One period (module docstring). x = (a0, g0, a1, g1) as the vote's kernel; sel1: fly IMU
     1's sample (else IMU 0's); lam, u: lam_hat and the last command, MAX_ROTORS values each
-    (zeros after the vehicle's n); learn: also run the estimator step on (g, a, u).
+    (zeros after the vehicle's n); learn: also run the estimator step on (g, a, u); has_baro:
+    a barometer reading came (z_baro: NavFilter.update_baro's z, taken after the prediction).
 
     Returns BAIL_IMU1, -flags (> BAIL_PREDICT) when the vote raised flags (nothing after it
     ran), BAIL_PREDICT, or (2 r + bad) * 8 + action + 2 with r the allocation's code, bad 1
@@ -61,6 +65,9 @@ def _fast_step(out, use_vote, vb, have1, now, dt, x, roll, pitch, yaw, R, sel1, 
     g = x[3] if sel1 else x[1]
     if _PREDICT(nF, nI, a[0], a[1], a[2], R, dt):
         return BAIL_PREDICT
+    out[BARO] = 0.0
+    if has_baro:
+        out[BARO] = float(_BARO(nF, nI, z_baro, now, now))
     o = _OX
     xe = (nF[o], nF[o + 1], nF[o + 2])
     ve = (nF[o + 3], nF[o + 4], nF[o + 5])
@@ -102,6 +109,7 @@ def _compiled_twin():
     compiled = {
         "_VOTE": imu_vote._STEP_COMPILED,
         "_PREDICT": navigation._PREDICT_COMPILED,
+        "_BARO": navigation._UPDATE_BARO_COMPILED,
         "_POSITION": position._STEP_COMPILED,
         "_ATTITUDE": attitude._STEP_COMPILED,
         "_ALLOCATE": wls._ALLOCATE_COMPILED,
