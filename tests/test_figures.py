@@ -264,3 +264,20 @@ def test_figures_and_report_of_an_octorotor_run(tmp_path):
     cases = figures._avcs_cases(run)
     assert cases[1][0] == "rotor 7 failed" and cases[1][1].tolist() == [1, 1, 1, 1, 1, 1, 0, 1]
     assert {p.name for p in paths} >= {"fig06_effectiveness.png", "fig11_rotor_commands.png"}
+
+
+def test_avcs_figure_limits_survive_a_degenerate_nominal_slice(tmp_path, monkeypatch):
+    """Fig. 3's common axis limits come from the nominal slice: a vertex with a NaN (a
+    degenerate hull) or a flat slice must not reach matplotlib's set_xlim (which raises
+    "Axis limits cannot be NaN or Inf")."""
+    from hexftc.analysis import avcs
+    from hexftc.model.vehicle import Vehicle
+
+    v = Vehicle()
+    real = avcs.avcs_slice(v, np.ones(6), {"T": v.mass_kg * 9.80665})
+    for bad in (np.vstack([real, [np.nan, 0.0, 0.0]]), np.zeros_like(real)):
+        monkeypatch.setattr(avcs, "avcs_slice", lambda *a, _b=bad, **k: _b)
+        monkeypatch.setattr(avcs, "facets_3d", lambda P: [])
+        cases = [("nominal", np.ones(6), "#1f77b4"), ("rotor 3 failed", np.ones(6), "#d62728")]
+        out = figures.plot_avcs_T(v, cases, tmp_path / "fig03.png")
+        assert out.is_file() and out.stat().st_size > 1000

@@ -174,7 +174,12 @@ def plot_avcs_T(vehicle: Vehicle, cases, path: Path, T_N: float | None = None) -
         f"Fig. 3: attainable virtual controls at T = m g = {T:.2f} N (black dot: L = M = N = 0)",
         fontsize=12,
     )
-    lim = np.max(np.abs(nominal), axis=0) * 1.08 if nominal is not None else np.ones(3)
+    lim = np.ones(3)
+    if nominal is not None:  # the nominal slice's extent (finite vertices only), else 1 N m
+        ext = np.abs(np.asarray(nominal, dtype=float))
+        ext = ext[np.all(np.isfinite(ext), axis=1)]
+        if len(ext) and np.all(ext.max(axis=0) > 0.0):
+            lim = ext.max(axis=0) * 1.08
     for j, (name, lam, color, P) in enumerate(slices):
         ax = fig.add_subplot(1, len(cases), j + 1, projection="3d")
         if nominal is not None and j > 0:
