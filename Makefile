@@ -6,7 +6,8 @@ OUT ?= runs/paper
 
 .PHONY: setup test test-fast paper lint bench
 # Tests: everything not real time in parallel (pytest-xdist, one worker per core), then the
-# real-time flights one at a time (their timing checks must not compete with the others).
+# real-time flights one at a time (their timing checks must not compete with the others). The
+# kernels are compiled once first (tools/warm_kernels.py), not by every process that starts cold.
 XDIST ?= -n auto --dist loadfile
 
 $(BIN)/hexftc: pyproject.toml
@@ -19,11 +20,13 @@ setup: $(BIN)/hexftc
 
 test: setup
 	$(BIN)/ruff check .
+	$(BIN)/python tools/warm_kernels.py
 	$(BIN)/pytest -q $(XDIST) -m "not realtime"
 	$(BIN)/pytest -q -p no:xdist -m realtime
 
 # The inner loop: no processes of their own, nothing slow or real time (< 60 s).
 test-fast: setup
+	$(BIN)/python tools/warm_kernels.py
 	$(BIN)/pytest -q $(XDIST) -m "not realtime and not pair and not slow"
 
 paper: setup
