@@ -55,10 +55,11 @@ def launch(out: Path, scenario=None, *extra: str, timeout_s: float = 240.0, **kw
     return json.loads((Path(out) / "summary.json").read_text()), r
 
 
-def launch_bg(out: Path, scenario=None, *extra: str, **kw) -> subprocess.Popen:
-    """`hexftc launch` started in the background (stderr piped, text)."""
-    return subprocess.Popen(launch_cmd(out, scenario, *extra, **kw), env=env(),
-                            stderr=subprocess.PIPE, text=True)  # fmt: skip
+def launch_bg(out: Path, scenario=None, *extra: str, stdout=None, stderr=subprocess.PIPE,
+              **kw) -> subprocess.Popen:  # fmt: skip
+    """`hexftc launch` started in the background (text; stderr piped unless given)."""
+    return subprocess.Popen(launch_cmd(out, scenario, *extra, **kw), env=env(), stdout=stdout,
+                            stderr=stderr, text=True)  # fmt: skip
 
 
 def load_npz(path: Path) -> dict:

@@ -20,6 +20,7 @@ import threading
 import time
 from pathlib import Path
 
+import helpers
 import numpy as np
 import pytest
 
@@ -86,19 +87,32 @@ def _mavproxy(tmp_path, gcs_port: int, env: dict, modules: str) -> subprocess.Po
     )  # fmt: skip
 
 
+def _stop(launch: subprocess.Popen, con: Console, mp: subprocess.Popen) -> None:
+    """The launch terminated if still running; MAVProxy told to exit (its interactive shell
+    ignores SIGTERM for a while), killed if it does not within 10 s."""
+    if launch.poll() is None:
+        launch.terminate()
+        launch.wait(30)
+    try:
+        con.send("exit")
+        mp.stdin.close()
+        mp.wait(10)
+    except (OSError, subprocess.TimeoutExpired):
+        mp.kill()
+        mp.wait()
+
+
 @needs_mavproxy
 def test_mavproxy_detects_injects_and_sets_params(tmp_path):
     base = transport.free_port_base()
     gcs_port = transport.free_port_base(n=1)
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
+    env = helpers.env()
     out = tmp_path / "run"
-    launch = subprocess.Popen(
-        [sys.executable, "-m", "hexftc.launch", str(ROOT / "sitl/scenarios/hover.toml"),
-         "--realtime", "--duration", "18", "--out", str(out), "--port-base", str(base),
-         "--gcs", f"udp:127.0.0.1:{gcs_port}"],
-        env=env, stdout=subprocess.DEVNULL, stderr=(tmp_path / "launch.err").open("w"),
-    )  # fmt: skip
+    launch = helpers.launch_bg(out, ROOT / "sitl/scenarios/hover.toml", "--realtime",
+                               "--duration", "18", gcs=f"udp:127.0.0.1:{gcs_port}",
+                               port_base=base, figures=True,
+                               stdout=subprocess.DEVNULL,
+                               stderr=(tmp_path / "launch.err").open("w"))  # fmt: skip
     mp = _mavproxy(tmp_path, gcs_port, env, "link,param,cmdlong")
     con = Console(mp)
     try:
@@ -119,16 +133,7 @@ def test_mavproxy_detects_injects_and_sets_params(tmp_path):
         launch.wait(timeout=120)
         assert launch.returncode == 0, (tmp_path / "launch.err").read_text()[-3000:]
     finally:
-        if launch.poll() is None:
-            launch.terminate()
-            launch.wait(30)
-        try:
-            con.send("exit")  # MAVProxy's interactive shell ignores SIGTERM for a while
-            mp.stdin.close()
-            mp.wait(10)
-        except (OSError, subprocess.TimeoutExpired):
-            mp.kill()
-            mp.wait()
+        _stop(launch, con, mp)
     acks = [x for x in con.lines if "INJECT_FAILURE: ACCEPTED" in x]
     assert len(acks) == 2, acks  # OFF and OK both acknowledged
 
@@ -188,14 +193,11 @@ def test_mavproxy_wp_list_mode_arm_takeoff_land(tmp_path):
     gcs_port = transport.free_port_base(n=1)
     scen = tmp_path / "ground.toml"
     scen.write_text(GROUND)
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
+    env = helpers.env()
     out = tmp_path / "run"
-    launch = subprocess.Popen(
-        [sys.executable, "-m", "hexftc.launch", str(scen), "--realtime", "--no-figures",
-         "--out", str(out), "--port-base", str(base), "--gcs", f"udp:127.0.0.1:{gcs_port}"],
-        env=env, stdout=subprocess.DEVNULL, stderr=(tmp_path / "launch.err").open("w"),
-    )  # fmt: skip
+    launch = helpers.launch_bg(out, scen, "--realtime", gcs=f"udp:127.0.0.1:{gcs_port}",
+                               port_base=base, stdout=subprocess.DEVNULL,
+                               stderr=(tmp_path / "launch.err").open("w"))  # fmt: skip
     mp = _mavproxy(tmp_path, gcs_port, env, "link,param,cmdlong,wp,mode,arm")
     con = Console(mp)
     try:
@@ -218,16 +220,7 @@ def test_mavproxy_wp_list_mode_arm_takeoff_land(tmp_path):
         launch.wait(timeout=120)
         assert launch.returncode == 130, (tmp_path / "launch.err").read_text()[-3000:]
     finally:
-        if launch.poll() is None:
-            launch.terminate()
-            launch.wait(30)
-        try:
-            con.send("exit")
-            mp.stdin.close()
-            mp.wait(10)
-        except (OSError, subprocess.TimeoutExpired):
-            mp.kill()
-            mp.wait()
+        _stop(launch, con, mp)
     with np.load(out / "trace.npz") as z:
         p = z["pos_true_ned_m"]
     assert -4.0 - 1.5 < p[:, 2].min() < -4.0 + 1.5  # climbed to about 4 m
@@ -244,15 +237,12 @@ def test_mavproxy_param_fetch_by_ftp_within_2_s_then_param_set(tmp_path):
     within 2 s, no FTP timeout, and `param set SIM_MOT2_EFF 0.5` right after it is applied."""
     base = transport.free_port_base()
     gcs_port = transport.free_port_base(n=1)
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
+    env = helpers.env()
     out = tmp_path / "run"
-    launch = subprocess.Popen(
-        [sys.executable, "-m", "hexftc.launch", str(ROOT / "sitl/scenarios/hover.toml"),
-         "--realtime", "--duration", "10", "--no-figures", "--out", str(out), "--port-base",
-         str(base), "--gcs", f"udp:127.0.0.1:{gcs_port}"],
-        env=env, stdout=subprocess.DEVNULL, stderr=(tmp_path / "launch.err").open("w"),
-    )  # fmt: skip
+    launch = helpers.launch_bg(out, ROOT / "sitl/scenarios/hover.toml", "--realtime",
+                               "--duration", "10", gcs=f"udp:127.0.0.1:{gcs_port}",
+                               port_base=base, stdout=subprocess.DEVNULL,
+                               stderr=(tmp_path / "launch.err").open("w"))  # fmt: skip
     mp = _mavproxy(tmp_path, gcs_port, env, "link,param,cmdlong,ftp")
     con = Console(mp)
     try:
@@ -274,16 +264,7 @@ def test_mavproxy_param_fetch_by_ftp_within_2_s_then_param_set(tmp_path):
         launch.wait(timeout=120)
         assert launch.returncode == 0, (tmp_path / "launch.err").read_text()[-3000:]
     finally:
-        if launch.poll() is None:
-            launch.terminate()
-            launch.wait(30)
-        try:
-            con.send("exit")
-            mp.stdin.close()
-            mp.wait(10)
-        except (OSError, subprocess.TimeoutExpired):
-            mp.kill()
-            mp.wait()
+        _stop(launch, con, mp)
     con.wait_for("\0never", 0.5)  # take the last lines
     text = "".join(con.lines)
     assert fetch_s <= 2.0

@@ -12,13 +12,12 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
+import helpers
 import numpy as np
 import pytest
 
@@ -73,13 +72,9 @@ def test_mavsdk_info_health_mission_failure_landing(tmp_path):
     scen = tmp_path / "ground.toml"
     scen.write_text(SCENARIO)
     out = tmp_path / "run"
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
-    launch = subprocess.Popen(
-        [sys.executable, "-m", "hexftc.launch", str(scen), "--realtime", "--no-figures",
-         "--out", str(out), "--port-base", str(base), "--gcs", f"udp:127.0.0.1:{gcs_port}"],
-        env=env, stdout=subprocess.DEVNULL, stderr=(tmp_path / "launch.err").open("w"),
-    )  # fmt: skip
+    launch = helpers.launch_bg(out, scen, "--realtime", gcs=f"udp:127.0.0.1:{gcs_port}",
+                               port_base=base, stdout=subprocess.DEVNULL,
+                               stderr=(tmp_path / "launch.err").open("w"))  # fmt: skip
     drone = mavsdk.Mavsdk(
         mavsdk.Configuration.create_with_component_type(mavsdk.ComponentType.GROUND_STATION)
     )
@@ -184,13 +179,9 @@ def test_mavsdk_action_takeoff_goto_motor_off_rtl_lands_and_disarms(tmp_path):
         SCENARIO.replace("duration_s = 75.0", "duration_s = 120.0").replace("seed = 3", "seed = 6")
     )
     out = tmp_path / "run"
-    env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(ROOT), env.get("PYTHONPATH", "")])
-    launch = subprocess.Popen(
-        [sys.executable, "-m", "hexftc.launch", str(scen), "--realtime", "--no-figures",
-         "--out", str(out), "--port-base", str(base), "--gcs", f"udp:127.0.0.1:{gcs_port}"],
-        env=env, stdout=subprocess.DEVNULL, stderr=(tmp_path / "launch.err").open("w"),
-    )  # fmt: skip
+    launch = helpers.launch_bg(out, scen, "--realtime", gcs=f"udp:127.0.0.1:{gcs_port}",
+                               port_base=base, stdout=subprocess.DEVNULL,
+                               stderr=(tmp_path / "launch.err").open("w"))  # fmt: skip
     drone = mavsdk.Mavsdk(
         mavsdk.Configuration.create_with_component_type(mavsdk.ComponentType.GROUND_STATION)
     )
