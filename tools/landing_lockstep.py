@@ -83,7 +83,7 @@ def table(results: list[dict], rotors) -> str:
             elif not x["ok"]:
                 cells.append("**did not land**" if "touchdown_s" not in x else "**failed**")
             else:
-                h_mm = max(x["max_height_after_m"], 0.0) * 1e3  # the ground: no -0.00
+                h_mm = max(x["max_height_after_m"], 0.0) * 1e3 + 0.0  # no -0.00 on the ground
                 cells.append(f"{x['touchdown_speed_m_s']:.2f} m/s, {x['landed_after_s']:.2f} s, "
                              f"{x['disarmed_after_s']:.2f} s, {h_mm:.2f} mm")  # fmt: skip
         rows.append(f"| {LABEL[p]} | " + " | ".join(cells) + " |")
