@@ -5,9 +5,11 @@ BIN := $(VENV)/bin
 OUT ?= runs/paper
 
 .PHONY: setup test test-fast paper lint bench
-# Tests: everything not real time in parallel (pytest-xdist, one worker per core), then the
-# real-time flights one at a time (their timing checks must not compete with the others). The
-# kernels are compiled once first (tools/warm_kernels.py), not by every process that starts cold.
+# Tests: everything not real time in parallel (pytest-xdist, one worker per core, at nice 5) and,
+# beside them, the real-time flights one at a time (their timing checks never compete with each
+# other; mostly waiting on the wall clock, they take little CPU and get the larger share of it).
+# The kernels are compiled once first (tools/warm_kernels.py), not by every process that starts
+# cold.
 XDIST ?= -n auto --dist loadfile
 
 $(BIN)/hexftc: pyproject.toml
@@ -21,8 +23,11 @@ setup: $(BIN)/hexftc
 test: setup
 	$(BIN)/ruff check .
 	$(BIN)/python tools/warm_kernels.py
-	$(BIN)/pytest -q $(XDIST) -m "not realtime"
-	$(BIN)/pytest -q -p no:xdist -m realtime
+	@rm -f .pytest-realtime.log; \
+	$(BIN)/pytest -q -p no:xdist -m realtime --durations=5 > .pytest-realtime.log 2>&1 & rt=$$!; \
+	nice -n 5 $(BIN)/pytest -q $(XDIST) -m "not realtime" --durations=10; x=$$?; \
+	wait $$rt; r=$$?; echo "-- the real-time flights (one at a time, beside the others):"; \
+	cat .pytest-realtime.log; test $$x -eq 0 -a $$r -eq 0
 
 # The inner loop: no processes of their own, nothing slow or real time (< 60 s).
 test-fast: setup
