@@ -317,24 +317,33 @@ class SensorSuite:
         ss = np.random.SeedSequence(int(seed)).spawn(len(_STREAMS))
         rng = {name: _Normals(s) for name, s in zip(_STREAMS, ss, strict=True)}
         self._rng = rng
-        self._n_att_w, self._n_yaw_rw = rng["ahrs_white"].next3, rng["ahrs_yaw_rw"].next1
-        on = c.active
+        self._init_imus(c, rng)
+        self._init_ahrs(c, rng)
+        self._init_gps(c, rng)
+        self._init_baro(c, rng, float(home_lla[2]))
+        self._init_faults(c, faults)
 
-        # IMUs: instance 0 on the streams it always had, instance 1 on its own.
+    def _init_imus(self, c: SensorConfig, rng: dict) -> None:
+        """IMUs: instance 0 on the streams it always had, instance 1 on its own."""
         self._imus = tuple(_Imu(c, rng, ("", "imu1_")[i]) for i in range(c.imu_count))
         self._imu0 = self._imus[0]
         self.accel_turn_on_bias_frd_m_s2 = self._imu0.b_acc0
         self.gyro_turn_on_bias_frd_rad_s = self._imu0.b_gyr0
         self.imu1: ImuSample | None = None  # IMU 1's sample of the last `sample` call
+        self._t_last_us: int | None = None
+        self._contact_dv: tuple | None = None  # the plant's contact_dv_ned_m_s at the last sample
 
-        # AHRS.
+    def _init_ahrs(self, c: SensorConfig, rng: dict) -> None:
+        on = c.active
+        self._n_att_w, self._n_yaw_rw = rng["ahrs_white"].next3, rng["ahrs_yaw_rw"].next1
         self._att_w = on("ahrs_white_noise")
         self._rp_s = c.ahrs_roll_pitch_sigma_deg * _D2R
         self._yaw_s = c.ahrs_yaw_sigma_deg * _D2R
         self._yaw_rw = c.ahrs_yaw_random_walk_deg_rt_s * _D2R if on("ahrs_yaw_random_walk") else 0.0
         self._yaw_drift = 0.0
 
-        # GPS.
+    def _init_gps(self, c: SensorConfig, rng: dict) -> None:
+        on = c.active
         self._gps_period_us = 1e6 / c.gps_rate_hz
         self._gps_latency_us = c.gps_latency_s * 1e6
         self._gps_white = (c.gps_white_sigma_h_m, c.gps_white_sigma_h_m, c.gps_white_sigma_v_m)
@@ -355,11 +364,10 @@ class SensorSuite:
         self._gps_next_us = 0.0
         self._gps_last_valid_us: int | None = None
         self._gps_last_fix: GpsSample | None = None
-        self._t_last_us: int | None = None
-        self._contact_dv: tuple | None = None  # the plant's contact_dv_ned_m_s at the last sample
 
-        # Barometer.
-        self._home_alt_m = float(home_lla[2])
+    def _init_baro(self, c: SensorConfig, rng: dict, home_alt_m: float) -> None:
+        on = c.active
+        self._home_alt_m = home_alt_m
         self._baro_on = bool(c.baro_present)
         self._baro_period_us = 1e6 / c.baro_rate_hz
         self._baro_t0_us: int | None = None
@@ -377,7 +385,8 @@ class SensorSuite:
         self._baro_last_pa: float | None = None
         self._baro_err_m = 0.0
 
-        # Faults: the scenario's windows (start, end or None, fault), those active now.
+    def _init_faults(self, c: SensorConfig, faults) -> None:
+        """The scenario's windows (start, end or None, fault), those active now."""
         self.events: list[dict] = []
         plan = []
         for f in sorted(faults, key=lambda f: f.t_s):
@@ -589,6 +598,17 @@ class SensorSuite:
     # -- the 3 ms call --------------------------------------------------------------------------
     def sample(self, plant, t_us: int) -> tuple[ImuSample, AttitudeSample, GpsSample | None]:
         """Samples of all sensors at time t_us (int, us); see the class docstring."""
+        dt = self._advance(plant, t_us)
+        t_us = int(t_us)
+        if t_us >= self._next_fault_us:
+            self._fault_tick(t_us)
+        st, q, f, w = self._truth(plant, t_us, dt)
+        imu = self._imu_samples(st, f, w, t_us, dt)
+        att = self._ahrs_sample(q, t_us, dt)
+        return imu, att, self._gps_sample(st, t_us)
+
+    def _advance(self, plant, t_us: int) -> float:
+        """The time since the last call, s (0 at the first); t_us becomes the last call's."""
         if isinstance(t_us, bool) or not isinstance(t_us, (int, np.integer)):
             raise TypeError(f"t_us = {t_us!r}: must be an integer number of microseconds")
         t_us = int(t_us)
@@ -602,8 +622,12 @@ class SensorSuite:
         if abs(plant.t_s * 1e6 - t_us) > 1000.0:
             raise ValueError(f"t_us = {t_us}: plant.t_s = {plant.t_s!r} s is more than 1 ms off")
         self._t_last_us = t_us
-        if t_us >= self._next_fault_us:
-            self._fault_tick(t_us)
+        return dt
+
+    def _truth(self, plant, t_us: int, dt: float):
+        """(state, quaternion, specific force FRD m/s^2, rate FRD rad/s) the sensors measure:
+        the ground's contact impulse since the last call added to the specific force as its
+        mean over the interval."""
         state_tuple = getattr(plant, "state_tuple", None)
         if state_tuple is not None:  # sitl.plant.Plant: 13 floats, no arrays
             st = state_tuple()
@@ -629,16 +653,21 @@ class SensorSuite:
                 f"plant state not finite at t_us = {t_us}: specific_force_frd_m_s2 = "
                 f"{(f0, f1, f2)}, omega_body_rad_s = {(w0, w1, w2)}, quaternion_wxyz = {list(q)}"
             )
+        return st, q, (f0, f1, f2), (w0, w1, w2)
 
-        # IMUs: truth + bias (turn-on + random walk) + white; the barometer rides on IMU 0.
+    def _imu_samples(self, st, f, w, t_us: int, dt: float) -> ImuSample:
+        """IMUs: truth + bias (turn-on + random walk) + white; the barometer rides on IMU 0.
+        IMU 1's sample (if any) goes to `imu1`; IMU 0's is returned."""
         imus = self._imus
-        v = imus[0].read(f0, f1, f2, w0, w1, w2, dt)
+        v = imus[0].read(*f, *w, dt)
         baro = self._baro_sample(st, t_us) if t_us >= self._baro_next_us else None
         imu = _imu_wire(t_us, *v, baro)
         if len(imus) > 1:
-            self.imu1 = _imu_wire(t_us, *imus[1].read(f0, f1, f2, w0, w1, w2, dt))
+            self.imu1 = _imu_wire(t_us, *imus[1].read(*f, *w, dt))
+        return imu
 
-        # AHRS: ZYX Euler of the true attitude + white + yaw random walk.
+    def _ahrs_sample(self, q, t_us: int, dt: float) -> AttitudeSample:
+        """AHRS: ZYX Euler of the true attitude + white + yaw random walk."""
         roll, pitch, yaw = quat_to_euler(q)
         if self._yaw_rw and dt > 0.0:
             self._yaw_drift += self._yaw_rw * math.sqrt(dt) * self._n_yaw_rw()
@@ -648,9 +677,10 @@ class SensorSuite:
             roll = _wrap_pi(roll + self._rp_s * n0)
             pitch = min(_HALF_PI, max(-_HALF_PI, pitch + self._rp_s * n1))
             yaw += self._yaw_s * n2
-        att = _attitude_wire(t_us, roll, pitch, _wrap_pi(yaw))
+        return _attitude_wire(t_us, roll, pitch, _wrap_pi(yaw))
 
-        # GPS: take a fix at each epoch, deliver it `latency` later.
+    def _gps_sample(self, st, t_us: int) -> GpsSample | None:
+        """GPS: take a fix at each epoch, deliver it `latency` later (None: nothing due)."""
         if self._gps_t0_us is None:
             self._gps_t0_us = t_us
             self._gps_next_us = float(t_us)
@@ -664,7 +694,7 @@ class SensorSuite:
         gps = pending.popleft()[1] if pending and pending[0][0] <= t_us else None
         if gps is not None and self._gps_off:
             gps = None  # a receiver switched off delivers nothing, not even older fixes
-        return imu, att, gps
+        return gps
 
     def _baro_sample(self, st, t_us: int):
         """The barometer reading due at t_us (`BaroSample`), or None between readings / off."""
