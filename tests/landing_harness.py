@@ -18,7 +18,7 @@ from hexftc.scenario.timeline import Timeline
 from sitl.autopilot import modes
 from sitl.autopilot.landing import LandDetectorSettings, LandingMonitor
 from sitl.autopilot.navigator import Navigator
-from sitl.autopilot.node import _scenario_item
+from sitl.autopilot.scenario_driver import scenario_item
 from sitl.build import build_plant
 from sitl.fallback import FallbackController
 
@@ -45,7 +45,7 @@ def fly(scenario, actions=(), link_loss_s=None, seed=None, t_max_s=None, after_d
         home_alt_amsl_m=sc.home_lla[2],
     )
     if sc.mission:
-        nav.set_mission([_scenario_item(frame, k, it) for k, it in enumerate(sc.mission)])
+        nav.set_mission([scenario_item(frame, k, it) for k, it in enumerate(sc.mission)])
     cfg = sc.failsafe if sc.failsafe is not None else FailsafeConfig()
     landing = LandingMonitor(
         veh,

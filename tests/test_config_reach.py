@@ -256,10 +256,10 @@ def carried(path: tuple, value, sc, plant, sensors, ctrl) -> list:
         return [getattr(sc, head)]
     if head == "mission":  # the plant process loads it as MISSION_ITEM_INTs
         from sitl.autopilot.navigator import SUPPORTED_ITEMS
-        from sitl.autopilot.node import _scenario_item
+        from sitl.autopilot.scenario_driver import scenario_item
 
         frame = sensors.frame
-        it = _scenario_item(frame, 0, sc.mission[0])
+        it = scenario_item(frame, 0, sc.mission[0])
         if path[2] == "command":
             return [SUPPORTED_ITEMS[it.command]]
         if path[2] == "hold_s":
@@ -282,9 +282,9 @@ def carried(path: tuple, value, sc, plant, sensors, ctrl) -> list:
         return out
     if head == "navigator":  # the plant process's navigator (its settings: PARAMs, landings)
         from sitl.autopilot.navigator import Navigator
-        from sitl.autopilot.node import _nav_settings
+        from sitl.autopilot.scenario_driver import nav_settings
 
-        nav = Navigator(sc.initial_position_ned_m, on_ground=False, settings=_nav_settings(sc))
+        nav = Navigator(sc.initial_position_ned_m, on_ground=False, settings=nav_settings(sc))
         return [getattr(nav.settings, path[1])]
     raise AssertionError(f"no rule saying which object carries {path}: add one")
 

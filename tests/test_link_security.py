@@ -406,12 +406,12 @@ def test_every_message_type_with_random_fields_never_raises(tmp_path, standins_o
                     elif where == "plant_c":
                         for msg in plant.parser_c.parse(data):
                             if plant.gate_c.accept(msg, p_peer):
-                                plant.from_companion(msg)
+                                plant.router.from_companion(msg)
                                 n[where] += 1
                     else:
                         for msg in plant.parser_g.parse(data):
                             if plant.gate_g.accept(msg, ("127.0.0.1", 14550)):
-                                plant.from_gcs(msg)
+                                plant.router.from_gcs(msg)
                                 n[where] += 1
         # samples with random field values at plausible times: decoded, stepped, or dropped
         steps0 = comp.steps
@@ -429,11 +429,11 @@ def test_every_message_type_with_random_fields_never_raises(tmp_path, standins_o
             for msg in comp.parser.parse(b"".join(pk)):
                 if comp.gate.accept(msg, c_peer) and comp.handle(msg) and comp.att is not None:
                     comp.step(comp.imu, 0.0)
-            plant.sent_wall[t] = 0.0  # outstanding: the answer's time is plausible
+            plant.link.sent_wall[t] = 0.0  # outstanding: the answer's time is plausible
             act = _random_fields(rng, m2.MAVLink_actuator_output_status_message, t, (1, 191))
             for msg in plant.parser_c.parse(act):
                 if plant.gate_c.accept(msg, p_peer):
-                    plant.from_companion(msg)
+                    plant.router.from_companion(msg)
         assert comp.steps - steps0 > 50, (comp.dropped, comp.gate.as_dict())
         # forged samples from the right socket: clipped to a plausible clock, never a crash
         for t in (2**62, 2**63 - 1, 2**64 - 1):

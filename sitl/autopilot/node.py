@@ -27,7 +27,6 @@ from __future__ import annotations
 import argparse
 import importlib
 import math
-import select
 import sys
 import time
 
@@ -40,16 +39,19 @@ from hexftc.link.runstats import RunningStats
 from hexftc.model.geodesy import LocalFrame
 from hexftc.outputs import provenance
 from hexftc.outputs.files import close_all, write_json_atomic
-from hexftc.scenario.config import FailsafeConfig, NavSettings
-from hexftc.scenario.timeline import CRASH_GRACE_S, CrashClock, Timeline
+from hexftc.scenario.config import FailsafeConfig
+from hexftc.scenario.timeline import CRASH_GRACE_S
 from sitl.autopilot import mission as mission_protocol
-from sitl.autopilot import modes
 from sitl.autopilot.commands import Commands
+from sitl.autopilot.companion_link import CompanionLink
 from sitl.autopilot.failsafe import Failsafe
 from sitl.autopilot.ftp import PlantFtp
 from sitl.autopilot.landing import LandingMonitor
-from sitl.autopilot.navigator import MissionItem, Navigator
+from sitl.autopilot.navigator import Navigator
 from sitl.autopilot.params import PlantParams
+from sitl.autopilot.record import PlantRecord, plant_stats
+from sitl.autopilot.routing import Router
+from sitl.autopilot.scenario_driver import ScenarioDriver, mission_items, nav_settings
 from sitl.autopilot.telemetry import Telemetry
 from sitl.battery import Battery
 
@@ -57,14 +59,6 @@ m2 = wire.mavlink2
 PERIOD_S = wire.PERIOD_US * 1e-6
 SUBSTEP_US = 1000  # real-time plant step, us
 RESEND_AFTER_S = 0.2  # lockstep: resend the sensor datagram if unanswered this long (wall)
-# Messages the plant answers itself (to component 1, or 0); never forwarded to the companion
-# (an INJECT_FAILURE or SIM_MOTn_EFF must never reach the controller).
-LOCAL_TYPES = frozenset(
-    {"PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET", "COMMAND_LONG", "COMMAND_INT",
-     "SET_MODE", "PING", "SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT",
-     "FILE_TRANSFER_PROTOCOL"}
-    | mission_protocol.MESSAGES
-)  # fmt: skip
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -111,15 +105,15 @@ class PlantNode:
             raise ValueError(f"--duration = {self.duration_s!r} must be >= 0")
         self.home_lla = tuple(sc.home_lla)
         self.home_frame = LocalFrame(*self.home_lla)  # ground-station position telemetry
-        self.timeline = Timeline(sc)  # rotor faults, commands, mission start (as `hexftc sim`)
-        self.crash = CrashClock()
         # One encoder per link, so each receiver sees a gap-free sequence (loss counting).
         self.mav = wire.make_mav(wire.SYSID, wire.COMPID_PLANT)  # ground-station link
         self.mav_c = wire.make_mav(wire.SYSID, wire.COMPID_PLANT)  # companion link
         base = int(args.port_base)
         self.sock_c = transport.udp_socket(base)  # companion link
         self.sock_g = transport.udp_socket(base + 2)  # ground stations
-        self.companion_addr = ("127.0.0.1", base + 1)
+        self.dropped: dict[str, int] = {}
+        self.link = CompanionLink(self.sock_c, ("127.0.0.1", base + 1), self.drop)
+        self.send_companion = self.link.send
         self.gcs_peers = _gcs_addresses(args.gcs)
         self.parser_c, self.parser_g = wire.DatagramParser(), wire.DatagramParser()
         # Peer, ids, signing, command times (hexftc.link.security); drops counted per link.
@@ -129,23 +123,16 @@ class PlantNode:
         self.gate_c = security.plant_companion_gate(base, key, self._security_report)
         self.gate_g = security.plant_gcs_gate(key, self._security_report)
         self.stats_c, self.stats_g = transport.LinkStats(), transport.LinkStats()
-        self.tlog = transport.TlogWriter(args.tlog) if args.tlog else None
-        self.trace = self.f.TraceRecorder(args.trace) if args.trace else None  # streamed
+        self.record = PlantRecord(args.tlog, args.trace, self.f)
+        self.tlog, self.trace, self.events = self.record.tlog, self.record.trace, self.record.events
         self.args = args
         self.stop = False
-        self.dropped: dict[str, int] = {}
         self.u_bar = tuple(float(x) for x in _hover_u_bar(self.plant))
-        self.answer_time_us = -1  # time_usec of the latest ACTUATOR_OUTPUT_STATUS taken
-        self.sent_wall: dict[int, float] = {}  # sensor time_us -> wall send time
-        self.rtt_s = RunningStats()  # bounded: statistics only, not the samples
         self.tick_late_s = RunningStats(over=(1e-3,))
-        self.resends = 0
-        self.unanswered = 0
         self.companion_seen = False
         self.last_gps = None
         self.gps_ned = None  # the last fix, NED about the origin (the navigator's position)
         self.t_us = 0
-        self.events: list[dict] = []  # {t_s, source, kind, detail, ...} (summary.json)
         self.battery = Battery()
         p0 = tuple(float(x) for x in sc.initial_position_ned_m)
         self.navigator = Navigator(
@@ -155,14 +142,10 @@ class PlantNode:
             ground_z_m=float(getattr(self.plant, "ground_z_m", 0.0)),
             to_ned=self.home_frame.to_ned,
             home_alt_amsl_m=self.home_lla[2],
-            settings=_nav_settings(sc),
+            settings=nav_settings(sc),
         )
         self.mission = mission_protocol.MissionProtocol(self.mav, self.navigator, self.home_frame)
-        items = (
-            [_scenario_item(self.home_frame, k, it) for k, it in enumerate(sc.mission)]
-            if (getattr(sc, "mission", None))
-            else []
-        )
+        items = mission_items(self.home_frame, sc)
         if items:
             self.navigator.set_mission(items)
         self.params = PlantParams(self)
@@ -180,26 +163,19 @@ class PlantNode:
         self.engaged_tick = True  # the companion's initial assumption: told at t = 0 if not
         self.mode_tick = self.navigator.mode
         self.u_applied = self.u_bar
+        self.router = Router(self)  # what arrives, and where it goes
+        self.poll = self.router.poll
+        self.scenario_driver = ScenarioDriver(self, sc)  # as `hexftc sim` steps its timeline
         self.wall0 = time.perf_counter()
         self.gc = None  # GcPacer while the loop runs
         self.exit_reason = "running"
 
     # ------------------------------------------------------------ sending / logging
 
-    def _log(self, packet: bytes) -> None:
-        if self.tlog is not None:
-            self.tlog.write(time.time_ns() // 1000, packet)
-
     def pack(self, msg, mav=None) -> bytes:
         buf = wire.pack(mav or self.mav, msg)
-        self._log(buf)
+        self.record.log(buf)
         return buf
-
-    def send_companion(self, packets: list[bytes]) -> None:
-        try:
-            self.sock_c.sendto(b"".join(packets), self.companion_addr)
-        except OSError:
-            self.drop("send_companion_error")
 
     def send_gcs(self, packets: list[bytes]) -> None:
         if not packets:
@@ -215,7 +191,7 @@ class PlantNode:
         """To the ground stations only (never to the companion); chunked beyond 50 bytes."""
         pk = wire.statustext_packets(self.mav, severity, text)
         for b in pk:
-            self._log(b)
+            self.record.log(b)
         self.send_gcs(pk)
 
     @property
@@ -224,9 +200,7 @@ class PlantNode:
         return self.navigator.armed
 
     def event(self, kind: str, source: str = "plant", detail: str = "", **extra) -> None:
-        self.events.append(
-            {"t_s": self.t_us * 1e-6, "source": source, "kind": kind, "detail": detail, **extra}
-        )
+        self.record.event(self.t_us, kind, source, detail, extra)
 
     def log_command(self, what: str, msg) -> None:
         """An accepted ground-station command: a log line and an event (the tlog has it)."""
@@ -267,240 +241,7 @@ class PlantNode:
         print(f"plant: {text}", file=sys.stderr)
         self.statustext(f"plant: {text}", m2.MAV_SEVERITY_WARNING)
 
-    # ------------------------------------------------------------ receiving / routing
-
-    def poll(self, timeout_s: float) -> None:
-        """Wait up to timeout_s for traffic, then handle every waiting datagram."""
-        try:
-            r, _, _ = select.select([self.sock_c, self.sock_g], [], [], max(0.0, timeout_s))
-        except InterruptedError:
-            return
-        if self.sock_c in r:
-            for data, addr in transport.recv_all(self.sock_c):
-                if not self.gate_c.admit(addr):
-                    continue
-                for msg in self.parser_c.parse(data):
-                    if not self.gate_c.accept(msg, addr):
-                        continue
-                    self.stats_c.on_message(msg)
-                    self._log(msg.get_msgbuf())
-                    self.from_companion(msg)
-        if self.sock_g in r:
-            for data, addr in transport.recv_all(self.sock_g):
-                if not self.gate_g.admit(addr):
-                    continue
-                for msg in self.parser_g.parse(data):
-                    if not self.gate_g.accept(msg, addr):
-                        continue
-                    if addr not in self.gcs_peers and len(self.gcs_peers) < security.MAX_GCS_PEERS:
-                        self.gcs_peers.append(addr)  # answer whoever talks to us, as PX4 does
-                    self.stats_g.on_message(msg)
-                    self._log(msg.get_msgbuf())
-                    self.from_gcs(msg)
-
-    def from_companion(self, msg) -> None:
-        h = msg.get_header()
-        if h.srcSystem != wire.SYSID or h.srcComponent != wire.COMPID_COMPANION:
-            self.drop("companion_link_foreign_source")
-            return
-        self.companion_seen = True
-        now = time.perf_counter()
-        self.failsafe.on_message(now)
-        t = msg.get_type()
-        if t == "ACTUATOR_OUTPUT_STATUS":
-            try:
-                u = wire.msg_to_u_bar(msg, self.n_rotors)
-            except wire.MavlinkInputError:
-                self.drop("bad_actuator_output")
-                return
-            tu = int(msg.time_usec)
-            why = security.answer_problem(tu, self.answer_time_us, self.sent_wall)
-            if why == "duplicate":
-                self.drop("duplicate_actuator_output")  # answer to a resent sample
-                return
-            if why is not None:  # answers no sample we sent: forged or broken
-                self.gate_c.drop(f"actuator_output_{why}")
-                return
-            self.answer_time_us = tu
-            self.u_bar = u
-            self.failsafe.on_command(now)
-            sent = self.sent_wall.pop(tu, None)
-            if sent is not None:
-                self.rtt_s.append(now - sent)
-            return
-        if t == "NAMED_VALUE_FLOAT":
-            self.failsafe.note_named_value(msg)  # LAM1..6: the fallback's mixer, if it flies
-        ts = getattr(msg, "target_system", None)
-        if ts is not None and ts == wire.SYSID and getattr(msg, "target_component", 0) in (0, 1):
-            self.local(msg)
-            return
-        self.send_gcs([bytes(msg.get_msgbuf())])  # companion telemetry -> ground stations
-
-    def from_gcs(self, msg) -> None:
-        t = msg.get_type()
-        if t == "ACTUATOR_OUTPUT_STATUS":
-            self.drop("gcs_actuator_output")  # motors obey the companion only
-            return
-        ts = getattr(msg, "target_system", None)
-        tc = getattr(msg, "target_component", None)
-        if t == "SET_MODE" and ts in (0, wire.SYSID):  # no target_component in SET_MODE
-            self.local(msg)
-            return
-        if ts is None:  # broadcast message type (HEARTBEAT, ...): pass on
-            self.send_companion([bytes(msg.get_msgbuf())])
-            return
-        if ts not in (0, wire.SYSID):
-            self.drop("unknown_target_system")
-            return
-        if t.startswith("SET_POSITION_TARGET") and tc in (0, 1, wire.COMPID_COMPANION):
-            self.position_target(msg)  # the companion is this vehicle's position controller
-        elif tc == wire.COMPID_COMPANION:
-            self.send_companion([bytes(msg.get_msgbuf())])
-        elif tc == wire.COMPID_PLANT:
-            self.local(msg)
-        elif tc == 0:
-            if t in LOCAL_TYPES:
-                self.local(msg)
-                if t == "PARAM_REQUEST_LIST" or (
-                    t in ("PARAM_REQUEST_READ", "PARAM_SET") and _companion_param(msg)
-                ):
-                    self.send_companion([bytes(msg.get_msgbuf())])  # its own parameters
-            elif t == "PING" or t.startswith("MISSION"):
-                self.local(msg)
-            else:
-                self.send_companion([bytes(msg.get_msgbuf())])
-        else:
-            self.drop("unknown_target_component")
-
-    def local(self, msg) -> None:
-        """A message addressed to the plant (component 1, or 0 for a LOCAL_TYPES one)."""
-        t = msg.get_type()
-        if t.startswith("PARAM_"):
-            self.params.handle(msg)
-        elif t in ("COMMAND_LONG", "COMMAND_INT"):
-            self.command_handler.handle(msg)
-        elif t == "FILE_TRANSFER_PROTOCOL":
-            self.ftp.handle(msg)
-        elif t in mission_protocol.MESSAGES:
-            self.send_gcs([self.pack(m) for m in self.mission.handle(msg, time.monotonic())])
-        elif t == "SET_MODE":
-            mode = modes.from_custom_mode(msg.base_mode, msg.custom_mode)
-            ok, why = self.navigator.set_mode(mode) if mode else (False, "unknown mode")
-            if ok:
-                self.log_command(f"SET_MODE {mode.name}", msg)
-            else:
-                self.statustext(f"plant: SET_MODE denied: {why}")
-        elif t == "PING":
-            h = msg.get_header()
-            if msg.target_system == 0 and msg.target_component == 0:  # a request: answer it
-                pong = self.mav.ping_encode(msg.time_usec, msg.seq, h.srcSystem, h.srcComponent)
-                self.send_gcs([self.pack(pong)])
-
-    def position_target(self, msg) -> None:
-        """SET_POSITION_TARGET_LOCAL_NED (forwarded as it is; the companion validates it) or
-        _GLOBAL_INT (converted to LOCAL_NED here), in Offboard mode only (as PX4)."""
-        nav = self.navigator
-        if nav.mode != modes.OFFBOARD:
-            self.drop("position_target_not_offboard")
-            return
-        if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
-            try:
-                pos, yaw_rate = wire.msg_to_position_target(msg)
-                nav.offboard_target(pos)
-                self.failsafe.note_target(pos, yaw_rate)  # in force: resent on a rejoin
-            except wire.MavlinkInputError:
-                pass  # the companion counts it
-            self.send_companion([bytes(msg.get_msgbuf())])
-            return
-        try:
-            pos, yaw_rate = _global_target(self.home_frame, nav.home_ned, msg)
-        except (wire.MavlinkInputError, ValueError):
-            self.drop("bad_set_position_target_global_int")
-            return
-        nav.offboard_target(pos)
-        self.failsafe.note_target(pos, yaw_rate)
-        out = wire.position_target_to_msg(
-            self.mav_c, msg.time_boot_ms, pos, yaw_rate, wire.COMPID_COMPANION
-        )
-        self.send_companion([self.pack(out, self.mav_c)])
-
-    # ------------------------------------------------------------ scenario
-
-    def _scenario_events(self, t_s: float, packets: list[bytes]) -> None:
-        due = self.timeline.due(t_s)
-        for f in due.faults:
-            self.set_rotor(f.rotor, f.effectiveness, "scenario", source="scenario")
-            self.statustext(f"plant: scenario fault rotor {f.rotor} eff {f.effectiveness:.2f}")
-        if due.mission_start:
-            nav = self.navigator
-            nav.arm()
-            nav.set_mode(modes.MISSION) if nav.mission else nav.takeoff(None)
-        for c in due.commands:
-            if not self.navigator.offboard_target(tuple(c.position_ned_m)):
-                continue  # a ground station took the vehicle out of Offboard
-            msg = wire.position_target_to_msg(
-                self.mav_c,
-                round(t_s * 1000),
-                tuple(c.position_ned_m),
-                math.radians(c.yaw_rate_deg_s),
-                wire.COMPID_COMPANION,
-            )
-            packets.append(self.pack(msg, self.mav_c))
-            self.failsafe.note_target(c.position_ned_m, math.radians(c.yaw_rate_deg_s))
-        self._navigate(t_s, packets)
-
-    def _navigate(self, t_s: float, packets: list[bytes]) -> None:
-        """The navigator's period: its target (to the companion), what happened (to the ground
-        stations and the events), then the state the motors and the companion obey latched."""
-        nav = self.navigator
-        st = self.plant.state_tuple() if hasattr(self.plant, "state_tuple") else None
-        if st is None:
-            s = self.plant.state
-            st = (*s.position_ned_m, *s.velocity_ned_m_s)
-        # What the vehicle knows: its GPS (as PX4's navigator uses its estimate; the companion
-        # holds its GPS-based estimate at the target) and its land detector (`_landing_tick`).
-        pos = self.gps_ned if self.gps_ned is not None else st[0:3]
-        target = nav.tick(t_s, pos, self.landing.velocity_ned_m_s(), self.landing.landed)
-        if target is not None:
-            msg = wire.position_target_to_msg(
-                self.mav_c, round(t_s * 1000), target, 0.0, wire.COMPID_COMPANION
-            )
-            packets.append(self.pack(msg, self.mav_c))
-            self.failsafe.note_target(target, 0.0)
-        if nav.events:
-            self._navigator_events(nav.events)
-            nav.events = []
-        eng = nav.engaged
-        if eng != self.engaged_tick or nav.armed != self.armed_tick or nav.mode != self.mode_tick:
-            self.engaged_tick, self.armed_tick, self.mode_tick = eng, nav.armed, nav.mode
-            packets.append(self.telemetry.heartbeat(self.mav_c))  # before the IMU sample
-            self.send_gcs([self.telemetry.heartbeat(self.mav)])
-
-    def _navigator_events(self, events: list[dict]) -> None:
-        out = []
-        for e in events:
-            kind = e["kind"]
-            extra = {k: v for k, v in e.items() if k not in ("t_s", "kind")}
-            self.event(kind, "plant", **extra, record=True)  # flight record, not a failsafe
-            if kind == "item_reached":
-                out.append(self.mav.mission_item_reached_encode(e["seq"]))
-            if kind in ("item_reached", "mission_item", "mission_start", "mission_complete",
-                        "mission_paused"):  # fmt: skip
-                out.append(self.mission.mission_current())
-            if kind == "mode":
-                out += self.telemetry.message(436)
-            if kind == "home":
-                out += self.telemetry.message(242)
-            if kind in ("armed", "disarmed"):
-                self.telemetry.on_armed(kind == "armed")
-            if kind == "takeoff":
-                self.telemetry.on_takeoff()
-            if kind in ("armed", "disarmed", "takeoff", "landed", "liftoff", "mode",
-                        "mission_start", "mission_complete", "mission_paused"):  # fmt: skip
-                why = " ".join(f"{k} {v}" for k, v in extra.items())
-                self.statustext(f"plant: {kind} {why}".rstrip())
-        if out:
-            self.send_gcs([self.pack(m) for m in out])
+    # ------------------------------------------------------------ one period
 
     def _landing_tick(self, samples: tuple) -> None:
         """The land detector on this period's samples and the command applied now (whoever
@@ -526,7 +267,7 @@ class PlantNode:
         packets.append(b)
         if self.tlog is not None:
             for pkt in packets[-3 if imu1 is not None else -2 :]:
-                self._log(pkt)
+                self.record.log(pkt)
         return imu, att, gps
 
     # ------------------------------------------------------------ main loops
@@ -557,26 +298,8 @@ class PlantNode:
         self.statustext(f"plant: end ({self.exit_reason}) t={self.t_us * 1e-6:.3f} s")
         return rc
 
-    def outputs_tick(self, t_us: int) -> None:
-        """Idle point: one slice of trace streaming, the tlog flushed once per simulated or wall
-        second (a kill -9 loses at most the last second of either)."""
-        if self.trace is not None:
-            self.trace.tick()
-        if self.tlog is not None:
-            self.tlog.tick(t_us)
-
-    def outputs_flush(self) -> None:
-        if self.trace is not None:
-            self.trace.flush()
-        if self.tlog is not None:
-            self.tlog.flush()
-
     def _row(self, t_s: float, u_bar) -> dict:
-        sensors = self.sensors if hasattr(self.sensors, "gps_error_ned_m") else None
-        return self.f.plant_row(self.plant, t_s, u_bar, sensors)
-
-    def _record(self, t_s: float, u_bar) -> None:
-        self.trace.append(self._row(t_s, u_bar))
+        return self.record.row(self.plant, self.sensors, t_s, u_bar)
 
     def _run_lockstep(self) -> int:
         n_steps = int(round(self.duration_s / PERIOD_S))
@@ -588,23 +311,22 @@ class PlantNode:
             t_s = t_us * 1e-6
             self.t_us = t_us
             packets: list[bytes] = []
-            self._scenario_events(t_s, packets)
+            self.scenario_driver.tick(t_s, packets)
             self._landing_tick(self._sensor_packets(t_us, packets))
-            self.sent_wall[t_us] = time.perf_counter()
-            self.send_companion(packets)
+            self.link.send_sample(t_us, packets, time.perf_counter())
             # While the companion computes: the trace row of this instant (its u_bar filled in
             # below), ground-station telemetry, heartbeat, a GC slice.
             row = self._row(t_s, self.u_bar) if self.trace is not None else None
             self.telemetry.tick(t_us)
             self.telemetry.heartbeat_if_due()
             self.gc.tick()
-            self.outputs_tick(t_us)
+            self.record.tick(t_us)
             if not self._await_answer(t_us, packets):
                 return 0 if self.stop else 4
             u = self.u_applied = self.u_bar if self.engaged_tick else self.zero_u
             if row is not None:
                 row["u_bar_applied"] = tuple(u)
-                self.trace.append(row)
+                self.record.append(row)
             if k == n_steps:
                 break
             self.plant.step(u, PERIOD_S)  # a tuple of 6 floats: no array needed
@@ -614,10 +336,8 @@ class PlantNode:
         return 0
 
     def _crash_ended(self, t_s: float) -> bool:
-        """STATUSTEXT at the crash; True (exit reason set) CRASH_GRACE_S after it."""
-        if self.plant.crashed and self.crash.crash_t_s is None:
-            self.statustext("plant: crashed", m2.MAV_SEVERITY_CRITICAL)
-        if not self.crash.ended(t_s, self.plant.crashed):
+        """True (exit reason set) CRASH_GRACE_S after a crash."""
+        if not self.scenario_driver.crash_ended(t_s):
             return False
         self.exit_reason = "crashed"
         return True
@@ -625,7 +345,7 @@ class PlantNode:
     def _await_answer(self, t_us: int, packets: list[bytes]) -> bool:
         t_sent = time.monotonic()
         t_resend = t_sent + RESEND_AFTER_S
-        while self.answer_time_us != t_us:
+        while self.link.answer_time_us != t_us:
             now = time.monotonic()
             self.failsafe.lockstep_waiting(time.perf_counter(), now - t_sent)
             if self.stop:
@@ -643,10 +363,10 @@ class PlantNode:
                 self.send_companion(
                     security.fresh(self.mav_c, self.failsafe.resend_prefix() + packets)
                 )
-                self.resends += 1
+                self.link.resends += 1
                 t_resend = now + RESEND_AFTER_S
                 self.telemetry.heartbeat_if_due()
-                self.outputs_flush()  # stalled: nothing is left only in memory
+                self.record.flush()  # stalled: nothing is left only in memory
             self.poll(min(0.05, max(0.0, t_resend - now)))
         self.failsafe.lockstep_answered(time.monotonic() - t_sent)
         return True
@@ -671,20 +391,15 @@ class PlantNode:
                 t_s = t_us * 1e-6
                 self.tick_late_s.append(time.perf_counter() - due)
                 packets: list[bytes] = []
-                self._scenario_events(t_s, packets)
+                self.scenario_driver.tick(t_s, packets)
                 samples = self._sensor_packets(t_us, packets)
                 self._landing_tick(samples)
                 self.failsafe.realtime_tick(time.perf_counter(), *samples, packets)
-                self.sent_wall[t_us] = time.perf_counter()
-                self.send_companion(packets)
-                if len(self.sent_wall) > 300:  # unanswered for ~1 s: count as lost
-                    for key in sorted(self.sent_wall)[:-300]:
-                        del self.sent_wall[key]
-                        self.unanswered += 1
+                self.link.send_sample(t_us, packets, time.perf_counter())
+                self.link.expire()
                 if self.trace is not None:
-                    self._record(
-                        t_s, self.failsafe.applied(self.u_bar if self.engaged_tick else self.zero_u)
-                    )
+                    u = self.failsafe.applied(self.u_bar if self.engaged_tick else self.zero_u)
+                    self.record.append(self._row(t_s, u))
                 self.telemetry.tick(t_us)
                 self.telemetry.heartbeat_if_due()
             if j == n_sub:
@@ -693,14 +408,14 @@ class PlantNode:
             self.u_applied = self.failsafe.applied(self.u_bar if self.engaged_tick else self.zero_u)
             self.plant.step(self.u_applied, SUBSTEP_US * 1e-6)
             self.gc.tick()  # before waiting for the next substep
-            self.outputs_tick(t_us)
+            self.record.tick(t_us)
             if self._crash_ended(t_us * 1e-6):
                 return 0
             after = self.navigator.settings.disarm_after_land_s + CRASH_GRACE_S
             if self.failsafe.landed_for_s(t_us * 1e-6) > after and not self.navigator.armed:
                 self.exit_reason = "failsafe landed"  # landed, disarmed: nothing more will fly
                 break
-        self.unanswered += len(self.sent_wall)
+        self.link.close_books()
         if self.exit_reason == "running":
             self.exit_reason = "completed"
         return 0
@@ -708,53 +423,12 @@ class PlantNode:
     # ------------------------------------------------------------ outputs
 
     def stats(self) -> dict:
-        wall = time.perf_counter() - self.wall0
-        d = {
-            "mode": "lockstep" if self.lockstep else "realtime",
-            "warm_up_s": self.warm_up_s,
-            "exit_reason": self.exit_reason,
-            "sim_time_s": self.t_us * 1e-6,
-            "wall_time_s": wall,
-            "realtime_factor": self.t_us * 1e-6 / wall if wall > 0 else None,
-            "from_companion": self.stats_c.as_dict(),
-            "from_gcs": self.stats_g.as_dict(),
-            "bad_packets": self.parser_c.bad + self.parser_g.bad,
-            "dropped": dict(self.dropped),
-            "security": {
-                "companion_link": self.gate_c.as_dict(),
-                "gcs_link": self.gate_g.as_dict(),
-            },
-            "lockstep_resends": self.resends,
-            "unanswered_samples": self.unanswered,
-            "tlog_records": self.tlog.records if self.tlog is not None else 0,
-            "tlog_flushes": self.tlog.flushes if self.tlog is not None else 0,
-            "gcs_peers": [f"{h}:{p}" for h, p in self.gcs_peers],
-            "crashed": bool(self.plant.crashed),
-            "contacts": list(getattr(self.plant, "events", ())),  # touchdowns, crash (launch)
-            "gc_collections": list(self.gc.collections) if self.gc is not None else None,
-            "round_trip_ms": self.rtt_s.summary_ms(),
-            "failsafe": self.failsafe.stats(),
-            "provenance": self.provenance,  # launch moves it into summary.json's provenance
-            # the plant's events and the sensor-fault windows (scenario and ground station)
-            "events": [*self.events, *getattr(self.sensors, "events", ())],
-            "mission_protocol": dict(self.mission.counts),
-            "ftp": self.ftp.counts,
-            "final_state": {
-                "armed": self.navigator.armed,
-                "mode": self.navigator.mode.name,
-                "landed": self.navigator.landed,
-                "battery_remaining_pct": self.battery.remaining_pct,
-            },
-        }
-        if not self.lockstep:
-            d["sensor_tick_lateness_ms"] = self.tick_late_s.summary_ms()
-            d["sensor_ticks_late_over_1ms"] = self.tick_late_s.count_over(1e-3)
-        return d
+        return plant_stats(self, time.perf_counter() - self.wall0)
 
     def close(self) -> None:
         """Complete files whatever stopped the run: each step runs even if one before failed
         (trace: the rows held in memory; stats: atomically; tlog: the buffered records)."""
-        steps = [self._close_trace, self._close_stats, self._close_tlog]
+        steps = [self._close_trace, self._close_stats, self.record.close_tlog]
         steps += [self.sock_c.close, self.sock_g.close]
         close_all(steps, "plant")
 
@@ -765,69 +439,6 @@ class PlantNode:
     def _close_stats(self) -> None:
         if self.args.stats:
             write_json_atomic(self.args.stats, self.stats())
-
-    def _close_tlog(self) -> None:
-        if self.tlog is not None:
-            self.tlog.close()
-
-
-def _companion_param(msg) -> bool:
-    """A PARAM_REQUEST_READ / PARAM_SET for the companion's parameters (FTC_*)."""
-    pid = msg.param_id
-    name = pid.decode(errors="replace") if isinstance(pid, bytes) else pid
-    return name.rstrip("\x00").startswith("FTC_")
-
-
-def _global_target(frame, home_ned, msg) -> tuple[tuple[float, float, float], float]:
-    """SET_POSITION_TARGET_GLOBAL_INT -> (NED position, yaw rate); validates as LOCAL_NED."""
-    if msg.type_mask & (
-        m2.POSITION_TARGET_TYPEMASK_X_IGNORE
-        | m2.POSITION_TARGET_TYPEMASK_Y_IGNORE
-        | m2.POSITION_TARGET_TYPEMASK_Z_IGNORE
-    ):
-        raise wire.MavlinkInputError("SET_POSITION_TARGET_GLOBAL_INT: position required")
-    lat, lon, alt = msg.lat_int / 1e7, msg.lon_int / 1e7, msg.alt
-    if not (-90 <= lat <= 90 and -180 <= lon <= 180 and math.isfinite(alt)):
-        raise wire.MavlinkInputError("SET_POSITION_TARGET_GLOBAL_INT: position out of range")
-    f = msg.coordinate_frame
-    if f in (m2.MAV_FRAME_GLOBAL_INT, m2.MAV_FRAME_GLOBAL):
-        n, e, d = frame.to_ned(lat, lon, alt)
-    elif f in (m2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, m2.MAV_FRAME_GLOBAL_RELATIVE_ALT):
-        n, e, _ = frame.to_ned(lat, lon, frame.home_alt_m)
-        d = home_ned[2] - alt
-    else:
-        raise wire.MavlinkInputError(f"SET_POSITION_TARGET_GLOBAL_INT.coordinate_frame = {f}")
-    if max(abs(n), abs(e), abs(d)) > wire.MAX_TARGET_DISTANCE_M:
-        raise wire.MavlinkInputError("SET_POSITION_TARGET_GLOBAL_INT: beyond the target limit")
-    r = 0.0
-    if not msg.type_mask & m2.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE:
-        r = msg.yaw_rate
-        if not (math.isfinite(r) and abs(r) <= wire.MAX_YAW_RATE_RAD_S):
-            raise wire.MavlinkInputError("SET_POSITION_TARGET_GLOBAL_INT.yaw_rate out of range")
-    return (n, e, d), r
-
-
-def _scenario_item(frame, seq: int, it) -> MissionItem:
-    """A scenario [[mission]] item as a MISSION_ITEM_INT (global, altitude above home)."""
-    cmd = {
-        "waypoint": m2.MAV_CMD_NAV_WAYPOINT,
-        "takeoff": m2.MAV_CMD_NAV_TAKEOFF,
-        "land": m2.MAV_CMD_NAV_LAND,
-        "loiter_time": m2.MAV_CMD_NAV_LOITER_TIME,
-        "return": m2.MAV_CMD_NAV_RETURN_TO_LAUNCH,
-    }[it.command]
-    n, e, d = it.position_ned_m
-    lat, lon, _ = frame.to_lla(n, e, 0.0)
-    x, y = (0, 0) if it.command in ("takeoff", "return") else (round(lat * 1e7), round(lon * 1e7))
-    return MissionItem(
-        seq, m2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, cmd, 1 if seq == 0 else 0, 1,
-        float(it.hold_s), 0.0, 0.0, math.nan, x, y, float(-d),
-    )  # fmt: skip
-
-
-def _nav_settings(scenario) -> NavSettings:
-    """The scenario's [navigator] table (defaults for a stand-in scenario without one)."""
-    return getattr(scenario, "navigator", None) or NavSettings()
 
 
 def _failsafe_config(scenario, args):
