@@ -121,6 +121,7 @@ class CompanionNode:
         self.events: list[dict] = []
         self.params = CompanionParams(self)
         self.gc = None  # GcPacer while the loop runs
+        self.cpu0 = None
 
     def _drop(self, why: str) -> None:
         self.dropped[why] = self.dropped.get(why, 0) + 1
@@ -280,6 +281,7 @@ class CompanionNode:
     # ------------------------------------------------------------ loop
 
     def run(self) -> int:
+        self.cpu0 = time.process_time()  # from the loop's start (stats: cpu_time_s)
         self.gc = GcPacer()
         try:
             return self._loop()
@@ -340,6 +342,7 @@ class CompanionNode:
             "mode": "lockstep" if self.lockstep else "realtime",
             "warm_up_s": self.warm_up_s,
             "steps": self.steps,
+            "cpu_time_s": time.process_time() - self.cpu0 if self.cpu0 is not None else None,
             "from_plant": self.link.as_dict(),
             "bad_packets": self.parser.bad,
             "dropped": dict(self.dropped),

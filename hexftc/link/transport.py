@@ -164,6 +164,54 @@ def recv_all(sock: socket.socket, limit: int = 1000) -> list[tuple[bytes, tuple]
     return out
 
 
+DATAGRAM_BYTES = 1400  # a batch of packets per datagram, about an Ethernet MTU (as PX4 sends)
+
+
+class Outbox:
+    """Packets to a set of UDP peers, gathered into datagrams of up to DATAGRAM_BYTES (whole
+    packets: a receiver parses a datagram as a packet stream, as MAVLink over UDP allows). A
+    datagram leaves when it is full, at `flush()`, or at `tick(now)` once its first packet has
+    waited `max_wait_s` (wall); fewer send calls for the same bytes in the same order."""
+
+    def __init__(self, sock, peers: list, max_wait_s: float, on_error) -> None:
+        self.sock, self.peers, self.max_wait_s = sock, peers, float(max_wait_s)
+        self._on_error = on_error
+        self._buf: list[bytes] = []
+        self._bytes = 0
+        self._since = 0.0  # wall time of the first packet waiting
+        self.datagrams = 0
+
+    def put(self, packets: list[bytes], now: float) -> None:
+        if not self.peers:
+            return
+        for pkt in packets:
+            if self._bytes + len(pkt) > DATAGRAM_BYTES and self._buf:
+                self._send()
+            if not self._buf:
+                self._since = now
+            self._buf.append(pkt)
+            self._bytes += len(pkt)
+
+    def tick(self, now: float) -> None:
+        """Send what has waited max_wait_s or longer."""
+        if self._buf and now - self._since >= self.max_wait_s:
+            self._send()
+
+    def flush(self) -> None:
+        if self._buf:
+            self._send()
+
+    def _send(self) -> None:
+        data = b"".join(self._buf)
+        self._buf, self._bytes = [], 0
+        self.datagrams += 1
+        for addr in self.peers:
+            try:
+                self.sock.sendto(data, addr)
+            except OSError:
+                self._on_error()
+
+
 def free_port_base(n: int = 3, start: int = 20000, stop: int = 60000, seed=None) -> int:
     """A base port N with N..N+n-1 bindable on 127.0.0.1 now (random start, for tests)."""
     import random

@@ -59,6 +59,7 @@ m2 = wire.mavlink2
 PERIOD_S = wire.PERIOD_US * 1e-6
 SUBSTEP_US = 1000  # real-time plant step, us
 RESEND_AFTER_S = 0.2  # lockstep: resend the sensor datagram if unanswered this long (wall)
+GCS_BATCH_S = 0.002  # ground-station packets wait at most this long (wall) to share a datagram
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -115,6 +116,9 @@ class PlantNode:
         self.link = CompanionLink(self.sock_c, ("127.0.0.1", base + 1), self.drop)
         self.send_companion = self.link.send
         self.gcs_peers = _gcs_addresses(args.gcs)
+        self.gcs_out = transport.Outbox(
+            self.sock_g, self.gcs_peers, GCS_BATCH_S, lambda: self.drop("send_gcs_error")
+        )
         self.parser_c, self.parser_g = wire.DatagramParser(), wire.DatagramParser()
         # Peer, ids, signing, command times (hexftc.link.security); drops counted per link.
         key = security.load_signing_key(getattr(args, "signing_key", None))
@@ -167,6 +171,7 @@ class PlantNode:
         self.poll = self.router.poll
         self.scenario_driver = ScenarioDriver(self, sc)  # as `hexftc sim` steps its timeline
         self.wall0 = time.perf_counter()
+        self.cpu0 = time.process_time()  # the flight's CPU time from its start (stats)
         self.gc = None  # GcPacer while the loop runs
         self.exit_reason = "running"
 
@@ -178,14 +183,8 @@ class PlantNode:
         return buf
 
     def send_gcs(self, packets: list[bytes]) -> None:
-        if not packets:
-            return
-        data = b"".join(packets)
-        for addr in self.gcs_peers:
-            try:
-                self.sock_g.sendto(data, addr)
-            except OSError:
-                self.drop("send_gcs_error")
+        """To the ground stations, batched (`transport.Outbox`: sent within GCS_BATCH_S)."""
+        self.gcs_out.put(packets, time.perf_counter())
 
     def statustext(self, text: str, severity: int = m2.MAV_SEVERITY_INFO) -> None:
         """To the ground stations only (never to the companion); chunked beyond 50 bytes."""
@@ -278,6 +277,7 @@ class PlantNode:
             if time.monotonic() > deadline:
                 return False
             self.telemetry.heartbeat_if_due()
+            self.gcs_out.flush()
             self.poll(0.05)
         return self.companion_seen
 
@@ -289,13 +289,14 @@ class PlantNode:
             return 0 if self.stop else 3
         self.statustext(f"plant: start ({'lockstep' if self.lockstep else 'real time'})")
         self.gc = GcPacer()
-        self.wall0 = time.perf_counter()
+        self.wall0, self.cpu0 = time.perf_counter(), time.process_time()
         self.failsafe.start(self.wall0)
         try:
             rc = self._run_lockstep() if self.lockstep else self._run_realtime()
         finally:
             self.gc.close()
         self.statustext(f"plant: end ({self.exit_reason}) t={self.t_us * 1e-6:.3f} s")
+        self.gcs_out.flush()
         return rc
 
     def _row(self, t_s: float, u_bar) -> dict:
@@ -319,6 +320,7 @@ class PlantNode:
             row = self._row(t_s, self.u_bar) if self.trace is not None else None
             self.telemetry.tick(t_us)
             self.telemetry.heartbeat_if_due()
+            self.gcs_out.tick(time.perf_counter())
             self.gc.tick()
             self.record.tick(t_us)
             if not self._await_answer(t_us, packets):
@@ -366,6 +368,7 @@ class PlantNode:
                 self.link.resends += 1
                 t_resend = now + RESEND_AFTER_S
                 self.telemetry.heartbeat_if_due()
+                self.gcs_out.flush()
                 self.record.flush()  # stalled: nothing is left only in memory
             self.poll(min(0.05, max(0.0, t_resend - now)))
         self.failsafe.lockstep_answered(time.monotonic() - t_sent)
@@ -407,6 +410,7 @@ class PlantNode:
             self.poll(0.0)  # take a command that arrived meanwhile
             self.u_applied = self.failsafe.applied(self.u_bar if self.engaged_tick else self.zero_u)
             self.plant.step(self.u_applied, SUBSTEP_US * 1e-6)
+            self.gcs_out.tick(time.perf_counter())
             self.gc.tick()  # before waiting for the next substep
             self.record.tick(t_us)
             if self._crash_ended(t_us * 1e-6):
@@ -429,7 +433,7 @@ class PlantNode:
         """Complete files whatever stopped the run: each step runs even if one before failed
         (trace: the rows held in memory; stats: atomically; tlog: the buffered records)."""
         steps = [self._close_trace, self._close_stats, self.record.close_tlog]
-        steps += [self.sock_c.close, self.sock_g.close]
+        steps += [self.gcs_out.flush, self.sock_c.close, self.sock_g.close]
         close_all(steps, "plant")
 
     def _close_trace(self) -> None:

@@ -64,6 +64,7 @@ def plant_stats(node, wall_s: float) -> dict:
         "exit_reason": node.exit_reason,
         "sim_time_s": node.t_us * 1e-6,
         "wall_time_s": wall_s,
+        "cpu_time_s": time.process_time() - node.cpu0,  # this process, the flight proper
         "realtime_factor": node.t_us * 1e-6 / wall_s if wall_s > 0 else None,
         "from_companion": node.stats_c.as_dict(),
         "from_gcs": node.stats_g.as_dict(),
@@ -77,6 +78,7 @@ def plant_stats(node, wall_s: float) -> dict:
         "unanswered_samples": link.unanswered,
         "tlog_records": rec.tlog.records if rec.tlog is not None else 0,
         "tlog_flushes": rec.tlog.flushes if rec.tlog is not None else 0,
+        "gcs_datagrams": node.gcs_out.datagrams,
         "gcs_peers": [f"{h}:{p}" for h, p in node.gcs_peers],
         "crashed": bool(node.plant.crashed),
         "contacts": list(getattr(node.plant, "events", ())),  # touchdowns, crash (launch)
