@@ -313,10 +313,12 @@ class PlantNode:
             self.t_us = t_us
             packets: list[bytes] = []
             self.scenario_driver.tick(t_s, packets)
-            self._landing_tick(self._sensor_packets(t_us, packets))
+            samples = self._sensor_packets(t_us, packets)
             self.link.send_sample(t_us, packets, time.perf_counter())
-            # While the companion computes: the trace row of this instant (its u_bar filled in
+            # While the companion computes: the land detector on these samples (read at the next
+            # period's navigator tick), the trace row of this instant (its u_bar filled in
             # below), ground-station telemetry, heartbeat, a GC slice.
+            self._landing_tick(samples)
             row = self._row(t_s, self.u_bar) if self.trace is not None else None
             self.telemetry.tick(t_us)
             self.telemetry.heartbeat_if_due()
