@@ -518,30 +518,17 @@ class SensorSuite:
         self._active[unit] = (f, source, end_us)
         p = ", ".join(f"{k} {v}" for k, v in f.params.items())
         until = "" if end_us is None else f" until {end_us * 1e-6:.3f} s"
-        e = {
-            "t_s": t_us * 1e-6,
-            "source": source,
-            "kind": "sensor_fault",
-            "sensor": f.sensor,
-            "fault": f.kind,
-            "params": f.params,
-            "detail": f"{self._name(f)} {f.kind}{' (' + p + ')' if p else ''}{until}",
-        }
-        if f.sensor == "imu":
-            e["instance"] = f.instance
-        self.events.append(e)
-        self._apply_faults()
+        detail = f"{self._name(f)} {f.kind}{' (' + p + ')' if p else ''}{until}"
+        self._event("sensor_fault", f, source, t_us, detail, params=f.params)
 
     def _end(self, unit: str, source: str, t_us: int) -> None:
         f, _, _ = self._active.pop(unit)
-        e = {
-            "t_s": t_us * 1e-6,
-            "source": source,
-            "kind": "sensor_fault_end",
-            "sensor": f.sensor,
-            "fault": f.kind,
-            "detail": f"{self._name(f)} {f.kind} ended",
-        }
+        self._event("sensor_fault_end", f, source, t_us, f"{self._name(f)} {f.kind} ended")
+
+    def _event(self, kind: str, f: SensorFault, source: str, t_us: int, detail: str, **extra):
+        """A fault window's start or end in `events` (then the switches set anew)."""
+        e = {"t_s": t_us * 1e-6, "source": source, "kind": kind, "sensor": f.sensor}
+        e.update(fault=f.kind, **extra, detail=detail)
         if f.sensor == "imu":
             e["instance"] = f.instance
         self.events.append(e)

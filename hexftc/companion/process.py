@@ -38,7 +38,7 @@ from hexftc.link import security, transport, wire
 from hexftc.link.gcpacer import GcPacer
 from hexftc.link.runstats import IntervalStats, RunningStats
 from hexftc.outputs import provenance
-from hexftc.outputs.files import close_all, write_json_atomic
+from hexftc.outputs.files import close_outputs
 
 m2 = wire.mavlink2
 TELEMETRY_PERIOD_US = 100_000  # LAM1..LAMN and POSITION_TARGET_LOCAL_NED, simulation time
@@ -306,30 +306,25 @@ class CompanionNode:
             rx_wall = time.perf_counter()
             self.last_rx_wall = now
             pending = None  # real time: newest sample of this batch
-            for data, addr in transport.recv_all(self.sock):
-                if not self.gate.admit(addr):
+            for msg, _ in transport.admitted_messages(self.sock, self.parser, self.gate):
+                self.link.on_message(msg)
+                if not self.handle(msg):
                     continue
-                for msg in self.parser.parse(data):
-                    if not self.gate.accept(msg, addr):
-                        continue
-                    self.link.on_message(msg)
-                    if not self.handle(msg):
-                        continue
-                    imu = self.imu
-                    self.started = True
-                    if imu.time_us == self.last_t_us and self.last_packet is not None:
-                        # resent sample: same answer (re-signed if signing)
-                        self.send(security.fresh(self.mav, [self.last_packet]))
-                    elif imu.time_us < self.last_t_us:
-                        self._drop("old_sample")
-                    elif self.att is None:
-                        self._drop("no_attitude_yet")
-                    elif self.lockstep:
-                        self.step(imu, rx_wall)
-                    else:
-                        if pending is not None:
-                            self.skipped += 1
-                        pending = imu
+                imu = self.imu
+                self.started = True
+                if imu.time_us == self.last_t_us and self.last_packet is not None:
+                    # resent sample: same answer (re-signed if signing)
+                    self.send(security.fresh(self.mav, [self.last_packet]))
+                elif imu.time_us < self.last_t_us:
+                    self._drop("old_sample")
+                elif self.att is None:
+                    self._drop("no_attitude_yet")
+                elif self.lockstep:
+                    self.step(imu, rx_wall)
+                else:
+                    if pending is not None:
+                        self.skipped += 1
+                    pending = imu
             if pending is not None:
                 self.step(pending, rx_wall)
             self.gc.tick()  # answer sent: the idle part of the period
@@ -367,15 +362,7 @@ class CompanionNode:
 
     def close(self) -> None:
         """Complete files whatever stopped the run: each step runs even if one before failed."""
-        close_all([self._close_trace, self._close_stats, self.sock.close], "companion")
-
-    def _close_trace(self) -> None:
-        if self.trace is not None:
-            self.trace.close()
-
-    def _close_stats(self) -> None:
-        if self.args.stats:
-            write_json_atomic(self.args.stats, self.stats())
+        close_outputs("companion", self.trace, self.args.stats, self.stats, [self.sock.close])
 
 
 def run_cli(args) -> int:

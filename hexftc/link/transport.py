@@ -164,6 +164,18 @@ def recv_all(sock: socket.socket, limit: int = 1000) -> list[tuple[bytes, tuple]
     return out
 
 
+def admitted_messages(sock: socket.socket, parser, gate):
+    """(message, sender) for each message waiting on `sock` (`recv_all`, parsed by `parser`, a
+    `wire.DatagramParser`) whose sender `gate` admits and which it accepts (a
+    `hexftc.link.security` gate: peer, ids, signing, times; it counts what it drops)."""
+    for data, addr in recv_all(sock):
+        if not gate.admit(addr):
+            continue
+        for msg in parser.parse(data):
+            if gate.accept(msg, addr):
+                yield msg, addr
+
+
 DATAGRAM_BYTES = 1400  # a batch of packets per datagram, about an Ethernet MTU (as PX4 sends)
 
 

@@ -69,6 +69,22 @@ def close_all(steps, who: str) -> list[str]:
     return failed
 
 
+def close_outputs(who: str, trace, stats_path, stats, more=()) -> list[str]:
+    """The close path of a shell process (plant, companion): the streamed trace (the rows held
+    in memory), the statistics file (`stats()` now, written atomically) if asked for, then
+    `more` (tlog, sockets, ...), each even if one before failed (`close_all`)."""
+
+    def close_trace() -> None:
+        if trace is not None:
+            trace.close()
+
+    def write_stats() -> None:
+        if stats_path:
+            write_json_atomic(stats_path, stats())
+
+    return close_all([close_trace, write_stats, *more], who)
+
+
 def jsonable(x):
     """`x` with numpy scalars/arrays, tuples, dataclasses and pydantic models turned into JSON
     types; non-finite floats become null (summary.json must be strict JSON). Dataclass fields

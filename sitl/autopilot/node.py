@@ -38,7 +38,7 @@ from hexftc.link.gcpacer import GcPacer
 from hexftc.link.runstats import RunningStats
 from hexftc.model.geodesy import LocalFrame
 from hexftc.outputs import provenance
-from hexftc.outputs.files import close_all, write_json_atomic
+from hexftc.outputs.files import close_outputs
 from hexftc.scenario.config import FailsafeConfig
 from hexftc.scenario.timeline import CRASH_GRACE_S
 from sitl.autopilot import mission as mission_protocol
@@ -434,17 +434,8 @@ class PlantNode:
     def close(self) -> None:
         """Complete files whatever stopped the run: each step runs even if one before failed
         (trace: the rows held in memory; stats: atomically; tlog: the buffered records)."""
-        steps = [self._close_trace, self._close_stats, self.record.close_tlog]
-        steps += [self.gcs_out.flush, self.sock_c.close, self.sock_g.close]
-        close_all(steps, "plant")
-
-    def _close_trace(self) -> None:
-        if self.trace is not None:
-            self.trace.close()
-
-    def _close_stats(self) -> None:
-        if self.args.stats:
-            write_json_atomic(self.args.stats, self.stats())
+        more = [self.record.close_tlog, self.gcs_out.flush, self.sock_c.close, self.sock_g.close]
+        close_outputs("plant", self.trace, self.args.stats, self.stats, more)
 
 
 def _failsafe_config(scenario, args):

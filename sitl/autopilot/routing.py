@@ -45,27 +45,18 @@ class Router:
         except InterruptedError:
             return
         if n.sock_c in r:
-            for data, addr in transport.recv_all(n.sock_c):
-                if not n.gate_c.admit(addr):
-                    continue
-                for msg in n.parser_c.parse(data):
-                    if not n.gate_c.accept(msg, addr):
-                        continue
-                    n.stats_c.on_message(msg)
-                    n.record.log(msg.get_msgbuf())
-                    self.from_companion(msg)
+            for msg, _ in transport.admitted_messages(n.sock_c, n.parser_c, n.gate_c):
+                n.stats_c.on_message(msg)
+                n.record.log(msg.get_msgbuf())
+                self.from_companion(msg)
         if n.sock_g in r:
-            for data, addr in transport.recv_all(n.sock_g):
-                if not n.gate_g.admit(addr):
-                    continue
-                for msg in n.parser_g.parse(data):
-                    if not n.gate_g.accept(msg, addr):
-                        continue
-                    if addr not in n.gcs_peers and len(n.gcs_peers) < security.MAX_GCS_PEERS:
-                        n.gcs_peers.append(addr)  # answer whoever talks to us, as PX4 does
-                    n.stats_g.on_message(msg)
-                    n.record.log(msg.get_msgbuf())
-                    self.from_gcs(msg)
+            peers = n.gcs_peers
+            for msg, addr in transport.admitted_messages(n.sock_g, n.parser_g, n.gate_g):
+                if addr not in peers and len(peers) < security.MAX_GCS_PEERS:
+                    peers.append(addr)  # answer whoever talks to us, as PX4 does
+                n.stats_g.on_message(msg)
+                n.record.log(msg.get_msgbuf())
+                self.from_gcs(msg)
 
     def from_companion(self, msg) -> None:
         n = self.node
