@@ -52,8 +52,14 @@ def bench_lockstep(quick: bool) -> dict:
     except Exception as exc:  # noqa: BLE001 - keep the schema, say why
         return {"realtime_factor": None, "reason": f"{exc}"}
     ps = s.get("link", {}).get("plant", {})
+    cs = s.get("link", {}).get("companion", {})
+    steps = cs.get("steps") or 0
+    cpu_p, cpu_c = ps.get("cpu_time_s"), cs.get("cpu_time_s")
     return {
         "realtime_factor": ps.get("realtime_factor"),
+        # CPU of each process per period, the flight proper: steadier than wall on a shared machine
+        "plant_cpu_us_per_step": cpu_p / steps * 1e6 if cpu_p is not None and steps else None,
+        "companion_cpu_us_per_step": cpu_c / steps * 1e6 if cpu_c is not None and steps else None,
         "sim_s": ps.get("sim_time_s"),
         "wall_s": ps.get("wall_time_s"),
         "wall_incl_startup_s": s["_wall_incl_startup_s"],
