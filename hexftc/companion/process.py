@@ -109,9 +109,7 @@ class CompanionNode:
         self.skipped = 0
         self.step_s = RunningStats()  # bounded: statistics only, not the samples
         self.start_wall = IntervalStats()  # the periods between step starts
-        self.detected = tuple(
-            bool(x) for x in getattr(self.ctrl, "detected", [False] * self.n_rotors)
-        )
+        self.detected = _flags(getattr(self.ctrl, "detected", [False] * self.n_rotors))
         self.next_telemetry_us = 0
         self.events_sent = 0  # controller events already sent as STATUSTEXT
         self.next_hb_wall = 0.0
@@ -245,7 +243,7 @@ class CompanionNode:
 
     def telemetry(self, t_us: int) -> None:
         self.send_events()
-        det = tuple(bool(x) for x in self.ctrl.detected)
+        det = _flags(self.ctrl.detected)  # every step: detections as they change
         if det != self.detected:
             for i, (a, b) in enumerate(zip(self.detected, det, strict=True)):
                 if a != b:
@@ -363,6 +361,12 @@ class CompanionNode:
     def close(self) -> None:
         """Complete files whatever stopped the run: each step runs even if one before failed."""
         close_outputs("companion", self.trace, self.args.stats, self.stats, [self.sock.close])
+
+
+def _flags(detected) -> tuple:
+    """Detection flags as a tuple of bools (a numpy array through `tolist`: 2x faster)."""
+    tolist = getattr(detected, "tolist", None)
+    return tuple(tolist()) if tolist is not None else tuple(bool(x) for x in detected)
 
 
 def run_cli(args) -> int:
