@@ -85,7 +85,11 @@ def _gcs_addresses(urls) -> list[tuple[str, int]]:
 
 
 class PlantNode:
-    """Plant process state: sockets, plant, routing, statistics. `run()` is the main loop."""
+    """The plant process: its sockets, plant and sensors, and the loops (`run()`: sample, send,
+    wait for the answer, step). The rest is wired here and lives apart: `router` (what arrives
+    and where it goes), `link` (the lockstep answer books), `scenario_driver` (timeline and
+    navigator), `record` (tlog, trace, events, statistics), `telemetry`, `command_handler`,
+    `mission`, `params`, `ftp`, `failsafe`, `landing`; they reach each other through it."""
 
     def __init__(self, args, factory=None) -> None:
         self.f = factory or importlib.import_module(args.factory or "sitl.factory")
