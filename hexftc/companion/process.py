@@ -38,7 +38,7 @@ from hexftc.link import security, transport, wire
 from hexftc.link.gcpacer import GcPacer
 from hexftc.link.runstats import IntervalStats, RunningStats
 from hexftc.outputs import provenance
-from hexftc.outputs.files import close_all, write_json_atomic
+from hexftc.outputs.files import close_outputs
 
 m2 = wire.mavlink2
 TELEMETRY_PERIOD_US = 100_000  # LAM1..LAMN and POSITION_TARGET_LOCAL_NED, simulation time
@@ -109,9 +109,7 @@ class CompanionNode:
         self.skipped = 0
         self.step_s = RunningStats()  # bounded: statistics only, not the samples
         self.start_wall = IntervalStats()  # the periods between step starts
-        self.detected = tuple(
-            bool(x) for x in getattr(self.ctrl, "detected", [False] * self.n_rotors)
-        )
+        self.detected = _flags(getattr(self.ctrl, "detected", [False] * self.n_rotors))
         self.next_telemetry_us = 0
         self.events_sent = 0  # controller events already sent as STATUSTEXT
         self.next_hb_wall = 0.0
@@ -121,6 +119,7 @@ class CompanionNode:
         self.events: list[dict] = []
         self.params = CompanionParams(self)
         self.gc = None  # GcPacer while the loop runs
+        self.cpu0 = None
 
     def _drop(self, why: str) -> None:
         self.dropped[why] = self.dropped.get(why, 0) + 1
@@ -244,7 +243,7 @@ class CompanionNode:
 
     def telemetry(self, t_us: int) -> None:
         self.send_events()
-        det = tuple(bool(x) for x in self.ctrl.detected)
+        det = _flags(self.ctrl.detected)  # every step: detections as they change
         if det != self.detected:
             for i, (a, b) in enumerate(zip(self.detected, det, strict=True)):
                 if a != b:
@@ -280,6 +279,7 @@ class CompanionNode:
     # ------------------------------------------------------------ loop
 
     def run(self) -> int:
+        self.cpu0 = time.process_time()  # from the loop's start (stats: cpu_time_s)
         self.gc = GcPacer()
         try:
             return self._loop()
@@ -304,30 +304,25 @@ class CompanionNode:
             rx_wall = time.perf_counter()
             self.last_rx_wall = now
             pending = None  # real time: newest sample of this batch
-            for data, addr in transport.recv_all(self.sock):
-                if not self.gate.admit(addr):
+            for msg, _ in transport.admitted_messages(self.sock, self.parser, self.gate):
+                self.link.on_message(msg)
+                if not self.handle(msg):
                     continue
-                for msg in self.parser.parse(data):
-                    if not self.gate.accept(msg, addr):
-                        continue
-                    self.link.on_message(msg)
-                    if not self.handle(msg):
-                        continue
-                    imu = self.imu
-                    self.started = True
-                    if imu.time_us == self.last_t_us and self.last_packet is not None:
-                        # resent sample: same answer (re-signed if signing)
-                        self.send(security.fresh(self.mav, [self.last_packet]))
-                    elif imu.time_us < self.last_t_us:
-                        self._drop("old_sample")
-                    elif self.att is None:
-                        self._drop("no_attitude_yet")
-                    elif self.lockstep:
-                        self.step(imu, rx_wall)
-                    else:
-                        if pending is not None:
-                            self.skipped += 1
-                        pending = imu
+                imu = self.imu
+                self.started = True
+                if imu.time_us == self.last_t_us and self.last_packet is not None:
+                    # resent sample: same answer (re-signed if signing)
+                    self.send(security.fresh(self.mav, [self.last_packet]))
+                elif imu.time_us < self.last_t_us:
+                    self._drop("old_sample")
+                elif self.att is None:
+                    self._drop("no_attitude_yet")
+                elif self.lockstep:
+                    self.step(imu, rx_wall)
+                else:
+                    if pending is not None:
+                        self.skipped += 1
+                    pending = imu
             if pending is not None:
                 self.step(pending, rx_wall)
             self.gc.tick()  # answer sent: the idle part of the period
@@ -340,6 +335,7 @@ class CompanionNode:
             "mode": "lockstep" if self.lockstep else "realtime",
             "warm_up_s": self.warm_up_s,
             "steps": self.steps,
+            "cpu_time_s": time.process_time() - self.cpu0 if self.cpu0 is not None else None,
             "from_plant": self.link.as_dict(),
             "bad_packets": self.parser.bad,
             "dropped": dict(self.dropped),
@@ -364,15 +360,13 @@ class CompanionNode:
 
     def close(self) -> None:
         """Complete files whatever stopped the run: each step runs even if one before failed."""
-        close_all([self._close_trace, self._close_stats, self.sock.close], "companion")
+        close_outputs("companion", self.trace, self.args.stats, self.stats, [self.sock.close])
 
-    def _close_trace(self) -> None:
-        if self.trace is not None:
-            self.trace.close()
 
-    def _close_stats(self) -> None:
-        if self.args.stats:
-            write_json_atomic(self.args.stats, self.stats())
+def _flags(detected) -> tuple:
+    """Detection flags as a tuple of bools (a numpy array through `tolist`: 2x faster)."""
+    tolist = getattr(detected, "tolist", None)
+    return tuple(tolist()) if tolist is not None else tuple(bool(x) for x in detected)
 
 
 def run_cli(args) -> int:
