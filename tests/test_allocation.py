@@ -206,6 +206,7 @@ def test_wls_reaches_the_box_constrained_optimum():
 
 
 @pytest.mark.parametrize("name", ["newton", "paper"])
+@pytest.mark.slow
 def test_barrier_allocators_within_the_barrier_price(name):
     opts = {"i_max": 30} if name == "paper" else {}
     alloc = make_allocator(name, **opts)

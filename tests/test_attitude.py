@@ -121,6 +121,7 @@ def test_controller_refuses_nonfinite_position_command(bad):
         c.set_position_command((0.0, bad, -10.0), 0.0)
 
 
+@pytest.mark.slow
 def test_spin_lag_compensation_keeps_level_in_a_fast_spin():
     # At ~230 deg/s (the spin after a rotor failure) the 0.08 s motor lag turns the produced
     # roll/pitch moments by atan(r T_act) ~ 18 deg in the body frame: uncompensated the loop

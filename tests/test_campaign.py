@@ -267,6 +267,7 @@ wind_m_s = {{min = 0.0, max = 4.0}}
     assert "wind_m_s" in spec.present
 
 
+@pytest.mark.slow
 def test_shipped_envelope_spec_is_the_issue_s_envelope():
     spec = load_spec(CAMPAIGNS / "envelope.toml")
     cases = generate_cases(spec)
@@ -585,6 +586,7 @@ def test_a_changed_case_file_is_flown_again_a_renamed_spec_is_not(smoke_local, t
     assert _csv_without_wall(out / "results.csv") != _csv_without_wall(smoke_local / "results.csv")
 
 
+@pytest.mark.slow
 def test_progress_lines_without_a_terminal(smoke_local, tmp_path, capsys):
     shutil.copytree(smoke_local, tmp_path / "o")
     for p in list((tmp_path / "o" / "results").glob("*.json"))[:3]:

@@ -407,6 +407,7 @@ def test_tlog_flush_by_simulated_time_and_mavlogdump_reads_a_cut_tlog(tmp_path, 
 # ---------------------------------------------------------------- atomic files
 
 
+@pytest.mark.slow
 def test_a_reader_never_sees_a_partial_json(tmp_path):
     path = tmp_path / "summary.json"
     big = {"rows": list(range(20_000)), "text": "x" * 100_000}

@@ -188,6 +188,7 @@ def test_H_is_the_sum_over_the_stored_points():
 
 # -- convergence -------------------------------------------------------------------------------
 @pytest.mark.parametrize("nss", [True, False])
+@pytest.mark.slow
 def test_converges_on_exciting_data_and_tracks_changes(nss):
     est = EffectivenessEstimator(nss=nss)
 
@@ -210,6 +211,7 @@ def test_converges_on_exciting_data_and_tracks_changes(nss):
     assert np.abs(lam_hat[m, 2]).max() < 0.05
 
 
+@pytest.mark.slow
 def test_poor_excitation_nss_keeps_healthy_rotors_nearer_one():
     """Hover, constant rotor speeds (2 of 6 directions of lambda unobservable), rotor 3 at 0.3,
     estimate starting at 0.9 everywhere: the unobservable part of the error does not return
@@ -260,6 +262,7 @@ def test_no_excitation_leaves_the_unobservable_part_unchanged():
 
 
 # -- errata ----------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_errata_5_literal_gain_diverges_where_normalised_converges():
     res = {}
     for mode in ("literal", "normalised"):
@@ -293,6 +296,7 @@ def test_errata_6_age_limit_lets_the_estimate_follow_a_late_fault():
     assert est.stack_time_s.min() < 10.0  # pre-fault points still there
 
 
+@pytest.mark.slow
 def test_errata_7_nss_biases_a_partial_fault_above_threshold_towards_one():
     lam = np.array([1.0, 1.0, 0.75, 1.0, 1.0, 1.0])
     mean3 = {}

@@ -185,6 +185,7 @@ def test_fallback_told_the_effectiveness_lands_after_a_total_rotor_failure():
 
 
 @pytest.mark.parametrize("airframe", ["octo_x", "quad_x", "hexa_tilted"])
+@pytest.mark.slow
 def test_fallback_lands_any_airframe(airframe):
     """N rotors, tilted axes: the fallback's mixer is the pseudo-inverse of the airframe's
     B_nu_omega with its own limits; it lands at the descent rate (an octorotor also with rotor 1

@@ -141,6 +141,7 @@ def _compare(monkeypatch, name, split=False):
 
 
 @pytest.mark.parametrize("name", list(FLIGHTS))
+@pytest.mark.slow
 def test_the_fast_path_flies_the_component_calls_flight(monkeypatch, name):
     s, calls = _compare(monkeypatch, name)
     kinds = {e.get("kind") for e in [*s["events"], *s.get("failsafes", [])]}
@@ -153,10 +154,12 @@ def test_the_fast_path_flies_the_component_calls_flight(monkeypatch, name):
         assert {"baro_glitch", "baro_glitch_end", "baro_lost", "baro_regained"} <= kinds, kinds
 
 
+@pytest.mark.slow
 def test_the_split_period_of_the_mavlink_node_too(monkeypatch):
     _compare(monkeypatch, "paper_hexa", split=True)
 
 
+@pytest.mark.slow
 def test_the_pure_fast_path_flies_the_same(monkeypatch):
     monkeypatch.setattr(jit, "ENABLED", False)
     ctrl = Controller()

@@ -45,6 +45,7 @@ def _fly(monkeypatch, scenario, duration_s, compiled):
     [(lambda: load_scenario(ROOT / "sitl/scenarios/paper.toml"), 9.0), (_octo_with_a_failure, 8.0)],
     ids=["paper_hexa", "octo_x_failure"],
 )
+@pytest.mark.slow
 def test_whole_flight_compiled_equals_pure(monkeypatch, make, duration_s):
     scenario = make()
     pure, s_pure = _fly(monkeypatch, scenario, duration_s, compiled=False)

@@ -212,7 +212,10 @@ def test_edge_calls_compiled_equal_pure(monkeypatch, run):
     assert nav.vertical_initialized and nav.initialized == (run == 2)
 
 
-@pytest.mark.parametrize("name", list(CONFIGS))
+# the default settings with every sequence in the fast tier; the other settings `slow`
+@pytest.mark.parametrize(
+    "name", [n if n == "default" else pytest.param(n, marks=pytest.mark.slow) for n in CONFIGS]
+)
 @pytest.mark.parametrize("seed, no_gps_s", SEQUENCES)
 def test_random_calls_compiled_equal_pure(monkeypatch, name, seed, no_gps_s):
     run_both(monkeypatch, CONFIGS[name], random_ops(seed, 5000, no_gps_s))
@@ -228,6 +231,7 @@ def _kernel_lines():
     return out
 
 
+@pytest.mark.slow
 def test_the_random_calls_reach_every_line_of_the_kernels(monkeypatch):
     # Line coverage of the pure run (the same source the compiled path is built from): a branch
     # the sequences never took would be a branch the bit-for-bit comparison never checked.
@@ -300,6 +304,7 @@ def _recorded_flight(monkeypatch, scenario: str, duration_s: float):
     return ops
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "scenario, duration_s",
     [("gps_glitch", 25.0), ("no_gps", 20.0), ("gps_off", 30.0), ("octo_hover", 15.0)],

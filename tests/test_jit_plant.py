@@ -309,6 +309,7 @@ def test_wind_and_turbulence_in_the_kernel_stay_identical(monkeypatch, wind):
 
 
 @pytest.mark.parametrize("vehicle", [None, "octo_coax_x8"])  # upright path, general path
+@pytest.mark.slow
 def test_landing_touchdown_rest_take_off_and_impact_crash(monkeypatch, vehicle):
     veh = Vehicle(airframe=vehicle) if vehicle else Vehicle()
     pure, fast = _pair(monkeypatch, vehicle=veh, initial_position_ned_m=(0.0, 0.0, -1.0),

@@ -76,6 +76,7 @@ def test_gps_glitch_offsets_every_fix_taken_in_the_window():
     assert n_glitched == 10
 
 
+@pytest.mark.slow
 def test_gps_freeze_and_noise():
     s, p = _suite([_fault(t_s=1.0, sensor="gps", kind="freeze", duration_s=1.0)]), FakePlant(True)
     frozen = [g for _, _, _, g in _fly(s, p, 700) if g is not None and g.time_us >= 1_000_000]
@@ -129,6 +130,7 @@ def test_baro_model_off_glitch_freeze_and_health():
                           "gyro2": True, "accel2": True}  # fmt: skip
 
 
+@pytest.mark.slow
 def test_baro_noise_from_the_ms5611_datasheet():
     s = _suite(config=SensorConfig(baro_turn_on_bias=False, baro_drift=False))
     p = FakePlant()
@@ -390,6 +392,7 @@ def _sim_with(monkeypatch, scenario, wrap, duration_s):
     return tr, s, holder["sensors"]
 
 
+@pytest.mark.slow
 def test_duplicated_and_reordered_gps_fixes_do_not_change_the_flight(monkeypatch):
     sc = load_scenario(SCEN / "hover.toml")
     clean, _, _ = _sim_with(monkeypatch, sc, lambda s: s, 6.0)
@@ -439,6 +442,7 @@ def test_gps_off_10_s_in_hover_holds_altitude_and_reports(gps_off_run):
     assert np.ptp(est_err[:, 2]) < 0.5  # the vertical estimate on the barometer
 
 
+@pytest.mark.slow
 def test_gps_glitch_10_m_is_rejected_reported_and_not_followed():
     tr, s = sim.run(load_scenario(SCEN / "gps_glitch.toml"), progress=False)
     assert not s["crashed"]
@@ -452,6 +456,7 @@ def test_gps_glitch_10_m_is_rejected_reported_and_not_followed():
     assert "gps_regained" in kinds
 
 
+@pytest.mark.slow
 def test_no_gps_ever_holds_altitude_on_the_barometer_flags_it_and_lands():
     tr, s = sim.run(load_scenario(SCEN / "no_gps.toml"), progress=False)
     assert not s["crashed"] and s["navigation"]["no_position_fix"] is True
@@ -491,6 +496,7 @@ def test_gps_lost_for_good_dead_reckons_then_lands_after_land_after_s():
     assert np.all(tr["u_bar_applied"][t > ev["landed"] + 0.01] == 0.0)
 
 
+@pytest.mark.slow
 def test_baro_glitch_is_absorbed_and_baro_loss_falls_back_to_gps():
     import dataclasses
 

@@ -145,6 +145,7 @@ def test_gps_at_most_one_per_call_in_order():
     assert out[4][3] is not None and out[4][0] - out[4][3].time_us == 1_000_000
 
 
+@pytest.mark.slow
 def test_gps_white_noise_statistics():
     s, p = suite(gps_markov_noise=False, gps_latency_s=0.0), FakePlant()
     pos, _, _ = p.truth(0.0)
@@ -155,6 +156,7 @@ def test_gps_white_noise_statistics():
     assert abs(np.corrcoef(err[1:, 0], err[:-1, 0])[0, 1]) < 0.05
 
 
+@pytest.mark.slow
 def test_gps_markov_statistics():
     """Gauss-Markov: stationary std = sigma, autocorrelation exp(-lag / tau)."""
     s = suite(
@@ -216,6 +218,7 @@ def test_imu_bias_random_walk_growth(step_us):
     assert abs(np.corrcoef(dg[1:, 0], dg[:-1, 0])[0, 1]) < 0.05
 
 
+@pytest.mark.slow
 def test_imu_turn_on_bias_is_constant_and_distributed():
     draws = []
     for seed in range(300):
@@ -229,6 +232,7 @@ def test_imu_turn_on_bias_is_constant_and_distributed():
     assert np.std(draws) == pytest.approx(0.1 * D2R, rel=0.08)
 
 
+@pytest.mark.slow
 def test_ahrs_noise_and_yaw_random_walk():
     s = suite(ahrs_yaw_random_walk=False)
     p = FakePlant()
