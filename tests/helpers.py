@@ -67,3 +67,23 @@ def load_npz(path: Path) -> dict:
     path = Path(path)
     with np.load(path / "trace.npz" if path.is_dir() else path) as z:
         return {k: z[k] for k in z.files}
+
+
+_SIGNATURES_TAIL = """
+import json
+from hexftc import sim
+before = [sorted(map(str, k.signatures)) for k in kernels]
+sim.run(scn, duration_s=2.0, warm=False, shadow_estimator=False, progress=False)
+after = [sorted(map(str, k.signatures)) for k in kernels]
+print(json.dumps([before, after]))
+"""
+
+
+def kernel_signatures_around_a_flight(setup: str) -> tuple[list, list]:
+    """In a fresh interpreter: run `setup` (Python that warms kernels up and defines `scn`, a
+    scenario, and `kernels`, compiled dispatchers), fly 2 s of `scn`; the numba signatures of
+    each kernel before and after the flight (a signature the warm-up missed appears after)."""
+    out = subprocess.run([PY, "-c", setup + _SIGNATURES_TAIL], cwd=ROOT, capture_output=True,
+                         text=True, timeout=300, check=True).stdout  # fmt: skip
+    before, after = json.loads(out.strip().splitlines()[-1])
+    return before, after

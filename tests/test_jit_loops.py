@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 
+import helpers
 import numpy as np
 import pytest
 
@@ -242,19 +243,7 @@ for p in parts:
     p.warm_up()
 assert [list(p._b) for p in parts] == state
 kernels = (position._STEP_COMPILED, attitude._STEP_COMPILED, wls._ALLOCATE_COMPILED)
-before = [sorted(map(str, k.signatures)) for k in kernels]
-sim.run(scn, duration_s=2.0, warm=False, shadow_estimator=False, progress=False)
-after = [sorted(map(str, k.signatures)) for k in kernels]
-print(json.dumps([before, after]))
 """
-    import json
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    root = Path(__file__).resolve().parent.parent
-    out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True,
-                         timeout=300, check=True).stdout  # fmt: skip
-    before, after = json.loads(out.strip().splitlines()[-1])
+    before, after = helpers.kernel_signatures_around_a_flight(code)
     assert all(len(b) == 1 for b in before), before
     assert after == before

@@ -18,6 +18,7 @@ import dataclasses
 import math
 import sys
 
+import helpers
 import numpy as np
 import pytest
 
@@ -353,18 +354,7 @@ from hexftc.scenario import load_scenario
 scn = load_scenario("sitl/scenarios/paper.toml")
 warm_up_controller(scn)
 kernels = (n._PREDICT_COMPILED, n._UPDATE_GPS_COMPILED, n._UPDATE_BARO_COMPILED)
-before = [sorted(map(str, k.signatures)) for k in kernels]
-sim.run(scn, duration_s=2.0, warm=False, shadow_estimator=False, progress=False)
-after = [sorted(map(str, k.signatures)) for k in kernels]
-print(json.dumps([before, after]))
 """
-    import json
-    import subprocess
-    from pathlib import Path
-
-    root = Path(__file__).resolve().parent.parent
-    out = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True,
-                         timeout=300, check=True).stdout  # fmt: skip
-    before, after = json.loads(out.strip().splitlines()[-1])
+    before, after = helpers.kernel_signatures_around_a_flight(code)
     assert all(len(b) == 1 for b in before), before
     assert after == before
