@@ -47,6 +47,17 @@ def launch_cmd(out: Path, scenario=None, *extra: str, gcs: str | None = "none",
     return [*cmd, *extra]
 
 
+def launch_realtime_bg(tmp_path: Path, scenario, gcs_port: int, *extra: str,
+                       figures: bool = False) -> subprocess.Popen:  # fmt: skip
+    """`hexftc launch SCENARIO --realtime EXTRA...` in the background into tmp_path/run, a ground
+    station expected at udp 127.0.0.1:gcs_port; stdout discarded, stderr to tmp_path/launch.err
+    (what the real-time client tests read when they fail)."""
+    err = (Path(tmp_path) / "launch.err").open("w")
+    return launch_bg(Path(tmp_path) / "run", scenario, "--realtime", *extra,
+                     gcs=f"udp:127.0.0.1:{gcs_port}", figures=figures,
+                     stdout=subprocess.DEVNULL, stderr=err)  # fmt: skip
+
+
 def launch(out: Path, scenario=None, *extra: str, timeout_s: float = 240.0, **kw):
     """Run `hexftc launch` to its end; asserts exit 0; (summary.json dict, CompletedProcess)."""
     r = subprocess.run(launch_cmd(out, scenario, *extra, **kw), env=env(), timeout=timeout_s,

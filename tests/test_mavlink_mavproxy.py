@@ -104,15 +104,12 @@ def _stop(launch: subprocess.Popen, con: Console, mp: subprocess.Popen) -> None:
 
 @needs_mavproxy
 def test_mavproxy_detects_injects_and_sets_params(tmp_path):
-    base = transport.free_port_base()
     gcs_port = transport.free_port_base(n=1)
     env = helpers.env()
     out = tmp_path / "run"
-    launch = helpers.launch_bg(out, ROOT / "sitl/scenarios/hover.toml", "--realtime",
-                               "--duration", "18", gcs=f"udp:127.0.0.1:{gcs_port}",
-                               port_base=base, figures=True,
-                               stdout=subprocess.DEVNULL,
-                               stderr=(tmp_path / "launch.err").open("w"))  # fmt: skip
+    launch = helpers.launch_realtime_bg(
+        tmp_path, ROOT / "sitl/scenarios/hover.toml", gcs_port, "--duration", "18", figures=True
+    )
     mp = _mavproxy(tmp_path, gcs_port, env, "link,param,cmdlong")
     con = Console(mp)
     try:
@@ -189,15 +186,12 @@ position_ned_m = [5.0, 0.0, 0.0]
 def test_mavproxy_wp_list_mode_arm_takeoff_land(tmp_path):
     """`wp list` downloads the scenario's mission; `mode LOITER` (MAVProxy's ArduCopter names
     for a generic hexarotor: docs/mavlink.md), `arm throttle`, `takeoff 4`, `mode LAND`."""
-    base = transport.free_port_base()
     gcs_port = transport.free_port_base(n=1)
     scen = tmp_path / "ground.toml"
     scen.write_text(GROUND)
     env = helpers.env()
     out = tmp_path / "run"
-    launch = helpers.launch_bg(out, scen, "--realtime", gcs=f"udp:127.0.0.1:{gcs_port}",
-                               port_base=base, stdout=subprocess.DEVNULL,
-                               stderr=(tmp_path / "launch.err").open("w"))  # fmt: skip
+    launch = helpers.launch_realtime_bg(tmp_path, scen, gcs_port)
     mp = _mavproxy(tmp_path, gcs_port, env, "link,param,cmdlong,wp,mode,arm")
     con = Console(mp)
     try:
@@ -235,14 +229,12 @@ def test_mavproxy_param_fetch_by_ftp_within_2_s_then_param_set(tmp_path):
     """MAVProxy with its `ftp` module (loaded by default) fetches the parameters by MAVLink FTP
     (@PARAM/param.pck?withdefaults=1) from the flying real-time pair: `param fetch` is answered
     within 2 s, no FTP timeout, and `param set SIM_MOT2_EFF 0.5` right after it is applied."""
-    base = transport.free_port_base()
     gcs_port = transport.free_port_base(n=1)
     env = helpers.env()
     out = tmp_path / "run"
-    launch = helpers.launch_bg(out, ROOT / "sitl/scenarios/hover.toml", "--realtime",
-                               "--duration", "10", gcs=f"udp:127.0.0.1:{gcs_port}",
-                               port_base=base, stdout=subprocess.DEVNULL,
-                               stderr=(tmp_path / "launch.err").open("w"))  # fmt: skip
+    launch = helpers.launch_realtime_bg(
+        tmp_path, ROOT / "sitl/scenarios/hover.toml", gcs_port, "--duration", "10"
+    )
     mp = _mavproxy(tmp_path, gcs_port, env, "link,param,cmdlong,ftp")
     con = Console(mp)
     try:

@@ -13,7 +13,6 @@ from __future__ import annotations
 import json
 import math
 import signal
-import subprocess
 import time
 from pathlib import Path
 
@@ -67,14 +66,11 @@ def _try(fn):
 
 
 def test_mavsdk_info_health_mission_failure_landing(tmp_path):
-    base = transport.free_port_base()
     gcs_port = transport.free_port_base(n=1)
     scen = tmp_path / "ground.toml"
     scen.write_text(SCENARIO)
     out = tmp_path / "run"
-    launch = helpers.launch_bg(out, scen, "--realtime", gcs=f"udp:127.0.0.1:{gcs_port}",
-                               port_base=base, stdout=subprocess.DEVNULL,
-                               stderr=(tmp_path / "launch.err").open("w"))  # fmt: skip
+    launch = helpers.launch_realtime_bg(tmp_path, scen, gcs_port)
     drone = mavsdk.Mavsdk(
         mavsdk.Configuration.create_with_component_type(mavsdk.ComponentType.GROUND_STATION)
     )
@@ -170,7 +166,6 @@ def test_mavsdk_action_takeoff_goto_motor_off_rtl_lands_and_disarms(tmp_path):
     motor 5 off on the way (failure plugin), return to launch (RTL_RETURN_ALT 6 m, by the
     param plugin): it comes home, lands, MAVSDK sees ON_GROUND and disarmed, and it never rises
     again after the touchdown (it used to hover at 0.45-0.7 m, armed, LANDING)."""
-    base = transport.free_port_base()
     gcs_port = transport.free_port_base(n=1)
     scen = tmp_path / "ground.toml"
     # seed 6: the GPS altitude reads 0.3-2.2 m low (1.1 m mean) from 55 to 95 s, where this
@@ -179,9 +174,7 @@ def test_mavsdk_action_takeoff_goto_motor_off_rtl_lands_and_disarms(tmp_path):
         SCENARIO.replace("duration_s = 75.0", "duration_s = 120.0").replace("seed = 3", "seed = 6")
     )
     out = tmp_path / "run"
-    launch = helpers.launch_bg(out, scen, "--realtime", gcs=f"udp:127.0.0.1:{gcs_port}",
-                               port_base=base, stdout=subprocess.DEVNULL,
-                               stderr=(tmp_path / "launch.err").open("w"))  # fmt: skip
+    launch = helpers.launch_realtime_bg(tmp_path, scen, gcs_port)
     drone = mavsdk.Mavsdk(
         mavsdk.Configuration.create_with_component_type(mavsdk.ComponentType.GROUND_STATION)
     )
