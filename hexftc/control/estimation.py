@@ -22,14 +22,17 @@ buffer `_I` (layouts at the end of this file); one kernel per step, `_step_kerne
 cores `_actuator`, `_output`, `_filters`, `_recording_rule`, `_law` (with `_xi_stack`,
 `_current_point`, `_shaping`), runs compiled by numba or, unchanged, as plain Python
 (HEXFTC_JIT=0). The parts of the recording rule that need eigenvalues or BLAS (`_store`,
-`_evaluate_candidate`, `_housekeeping`) run in numpy between the kernel's two calls, on the
-same buffers.
+`_evaluate_candidate`, `_housekeeping`) are numpy methods on the pure path (the reference: the
+step kernel returns, numpy works on the buffers, then `_law` runs); the compiled step kernel
+does the same work in `_record_kernel` (numba's np.linalg, the products written out as numpy
+rounds them), to the bit, so a compiled step never leaves the kernel.
 """
 
 from __future__ import annotations
 
 import math
 import time
+import types
 
 import numpy as np
 
@@ -115,6 +118,7 @@ class EffectivenessEstimator:
             "lambda_TH": cfg.lambda_TH,
             "k_w": cfg.k_w,
             "min_trace_H": cfg.min_trace_H,
+            "thr2": cfg.record_threshold**2,  # the novelty threshold, squared (`_store`)
             "u_min": v.u_min,
             "du": v.u_max - v.u_min,
             "B_T": v.B_T_omega[0],
@@ -278,8 +282,9 @@ class EffectivenessEstimator:
 
     def finish(self, action: int) -> list:
         """After the step kernel (here, or in the controller's `fastpath`) returned `action`:
-        the recording rule's numpy work and the update law when it asks for them. lam_hat."""
-        if action > _DONE:  # the recording rule has numpy work (~7 % of the steps)
+        the recording rule's numpy work and the update law when it asks for them (the pure
+        path, ~7 % of the steps; compiled, only `_candidate_k`'s undecided case). lam_hat."""
+        if action > _DONE:  # the recording rule has numpy work
             self._record(action)
             action = self._law_k(self._F, self._I)
         if action != _DONE:  # unreachable with finite inputs
@@ -394,7 +399,7 @@ class EffectivenessEstimator:
         F[FL.trH] = trH
         u = Uf.tolist()
         self._put(FL.U_last, u)
-        F[FL.novelty_d2] = self.config.record_threshold**2 * sum(x * x for x in u)
+        F[FL.novelty_d2] = F[FL.thr2] * sum(x * x for x in u)
         I[IL.n_recorded] += 1
         if score is not None:
             F[FL.score], I[IL.score_ok] = score, 1
@@ -498,7 +503,7 @@ def _vec(value, n: int, name: str) -> list:
 _NR = MAX_ROTORS
 _F_FIELDS = dict(
     a_act=1, a_f=1, idt=1, dt=1, min_thrust=1, gyro_range=1, accel_range=1, gamma_0=1, gamma=1,
-    lo=1, hi=1, lambda_TH=1, k_w=1, min_trace_H=1,
+    lo=1, hi=1, lambda_TH=1, k_w=1, min_trace_H=1, thr2=1,
     u_min=_NR, du=_NR, B_T=_NR, sqw=4, colnorm2=_NR, J=9, J_inv=9, D=3,
     B_y=4 * _NR,  # 4 x n, row stride n
     # state: actuator model, previous sample, filter inputs, current point, estimate, stack sums
@@ -740,6 +745,230 @@ def _law(F, I):
     return _DONE
 
 
+# -- the recording rule's linear algebra, compiled ---------------------------------------------
+# The compiled twin of `_step_kernel` does here what the numpy methods `_store`,
+# `_evaluate_candidate` and `_housekeeping` do on the pure path (the reference), to the bit:
+# every product is written out in the order and rounding numpy's code gives it (`A.T @ A`:
+# OpenBLAS's dsyrk, fused multiply-adds; `einsum` and `sum(axis=0)`: plain sums in index
+# order), the eigenvalues and eigenvectors come from numba's np.linalg (LAPACK's dsyevd, 'L',
+# as numpy's). tests/test_jit_recording.py compares both on recorded and random inputs.
+_fma = jit.fma
+# The candidate bound v' H_j v: numpy's BLAS rounds it in an order not reproduced here. Two
+# roundings of it (any order, fused or not) differ by at most 4 gamma_n S, S = sum |H_j,rc v_r
+# v_c|, gamma_n ~ n 2^-53: a slot whose bound is within twice that of the threshold is
+# undecided (`_prune`).
+_BOUND_TOL = 8.0 * 2.0**-53
+
+
+@jit.core
+def _rec_offsets(I):
+    """Offsets in F of U_f (the last filter section), stack_U, stack_yw, stack_AtA."""
+    n, order, p = I[_I.n], I[_I.order], I[_I.p]
+    o_su = _F.size + n * order + 4 * order
+    return _F.size + n * (order - 1), o_su, o_su + n * p, o_su + n * p + 4 * p
+
+
+@jit.core
+def _point_AtA(F, o_uf, n):
+    """A'A (n x n) of the current point, A = W^.5 B_y diag(U_f) (4 x n), rounded as numpy's
+    `A.T @ A` (OpenBLAS's dsyrk: fused multiply-adds over the rows k = 0..3 from +0.0)."""
+    A = np.empty((4, n))
+    for k in range(4):
+        for i in range(n):
+            A[k, i] = F[_F.B_y + n * k + i] * F[o_uf + i]
+    AtA = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            s = 0.0
+            for k in range(4):
+                s = _fma(A[k, i], A[k, j], s)
+            AtA[i, j] = s
+    return AtA
+
+
+@jit.core
+def _H_matrix(F, n):
+    """H (n x n) as a new array."""
+    H = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            H[i, j] = F[_F.H + n * i + j]
+    return H
+
+
+@jit.core
+def _score_of(e, n, min_eig):
+    """The recording score of ascending eigenvalues e: e[0], or e[0] / max(e[-1], 1e-300)."""
+    if min_eig:
+        return e[0]
+    hi = e[n - 1]
+    return e[0] / (1e-300 if 1e-300 > hi else hi)
+
+
+@jit.core
+def _set_score_k(F, I, n):
+    """`_set_score`: the recording score of the current H."""
+    F[_F.score] = _score_of(np.linalg.eigvalsh(_H_matrix(F, n)), n, I[_I.rule] == _MIN_EIG)
+    I[_I.score_ok] = 1
+
+
+@jit.core
+def _set_eigenvector_k(F, I, n):
+    """`_set_eigenvector`: F.v, the eigenvector of H's smallest eigenvalue (version
+    n_recorded)."""
+    V = np.linalg.eigh(_H_matrix(F, n))[1]
+    for i in range(n):
+        F[_F.v + i] = V[i, 0]
+    I[_I.v_version] = I[_I.n_recorded]
+
+
+@jit.core
+def _store_k(F, I, j, AtA, score, has_score):
+    """`_store`: the current point (U_f, W^.5 y_f, A'A) into slot j; H, b, tr H of eq. (20)
+    recomputed from the stack, the novelty reference updated."""
+    n, p = I[_I.n], I[_I.p]
+    o_uf, o_su, o_sy, o_sa = _rec_offsets(I)
+    nn, o_st = n * n, _I.size  # stack_step: the slots' recording steps
+    for i in range(n):
+        F[o_su + n * j + i] = F[o_uf + i]
+    for r in range(4):
+        F[o_sy + 4 * j + r] = F[_F.yw + r]
+    for i in range(n):
+        for c in range(n):
+            F[o_sa + nn * j + n * i + c] = AtA[i, c]
+    I[o_st + j] = I[_I.step]
+    ns = I[_I.n_stack]
+    if j == ns:
+        ns += 1
+    I[_I.n_stack] = ns
+    oldest = 0
+    for k in range(1, ns):  # the first oldest slot (np.argmin)
+        if I[o_st + k] < I[o_st + oldest]:
+            oldest = k
+    I[_I.oldest] = oldest
+    for e in range(nn):  # H of eq. (20): the slots' A'A summed from slot 0 (sum(axis=0))
+        h = F[o_sa + e]
+        for k in range(1, ns):
+            h = h + F[o_sa + nn * k + e]
+        F[_F.H + e] = h
+    for c in range(n):  # b = sum_k A_k' W^.5 y_k, slots then rows (einsum "kij,ki->j")
+        s = 0.0
+        for k in range(ns):
+            u = F[o_su + n * k + c]
+            for r in range(4):
+                s += (F[_F.B_y + n * r + c] * u) * F[o_sy + 4 * k + r]
+        F[_F.b + c] = s
+    trH = F[_F.H]
+    for i in range(1, n):  # = H.trace(), left to right
+        trH += F[_F.H + n * i + i]
+    F[_F.trH] = trH
+    for i in range(n):
+        F[_F.U_last + i] = F[o_uf + i]
+    F[_F.novelty_d2] = F[_F.thr2] * _sumprod(F, o_uf, F, o_uf, n, I[_I.neumaier] != 0)
+    I[_I.n_recorded] += 1
+    if has_score:
+        F[_F.score] = score
+        I[_I.score_ok] = 1
+    elif I[_I.rule] != _FIFO and ns == p:
+        I[_I.score_ok] = 0  # the score of this H, computed when a candidate needs it
+
+
+@jit.core
+def _prune(cand, keep, v, thr, p, n):
+    """numpy's `keep[(cand[keep] @ v) @ v > thr]` of `_best_min_eig` where the rounding of the
+    bound cannot change it: drops the kept slots whose bound is surely <= thr (whatever the
+    order numpy's BLAS sums in), keeps the others. Returns (surely kept, undecided) counts."""
+    sure, undecided = 0, 0
+    for j in range(p):
+        if not keep[j]:
+            continue
+        b, S = 0.0, 0.0
+        for r in range(n):
+            y, ya = 0.0, 0.0
+            for c in range(n):
+                t = cand[j, r, c] * v[c]
+                y += t
+                ya += abs(t)
+            b += y * v[r]
+            S += ya * abs(v[r])
+        tol = _BOUND_TOL * n * S
+        if b - tol > thr:
+            sure += 1
+        elif b + tol <= thr:
+            keep[j] = False
+        else:
+            undecided += 1
+    return sure, undecided
+
+
+@jit.core
+def _candidate_k(F, I, n):
+    """`_evaluate_candidate` (with `_best_min_eig` or `_reference_best_candidate`): replace the
+    stored point whose replacement maximises the score of H, if that beats H's. Returns _DONE,
+    or _CANDIDATE when the first bound leaves numpy's choice to compute the current H's
+    eigenvector undecided (never seen; only the score of H is then set, numpy goes on)."""
+    p, min_eig = I[_I.p], I[_I.rule] == _MIN_EIG
+    if I[_I.score_ok] == 0:
+        _set_score_k(F, I, n)
+    o_uf, o_su, o_sy, o_sa = _rec_offsets(I)
+    AtA = _point_AtA(F, o_uf, n)
+    nn = n * n
+    cand = np.empty((p, n, n))  # H with point j replaced
+    for j in range(p):
+        for r in range(n):
+            for c in range(n):
+                e = n * r + c
+                cand[j, r, c] = (F[_F.H + e] + AtA[r, c]) - F[o_sa + nn * j + e]
+    score, trH = F[_F.score], F[_F.trH]
+    keep = np.ones(p, dtype=np.bool_)
+    if min_eig:  # the bounds of `_best_min_eig`: the cached eigenvector, then the current one
+        thr = score - 1e-12 * trH
+        v = np.empty(n)
+        if I[_I.v_version] >= 0:
+            for i in range(n):
+                v[i] = F[_F.v + i]
+            sure, undecided = _prune(cand, keep, v, thr, p, n)
+            if sure == 0:
+                return _CANDIDATE if undecided > 0 else _DONE
+        if I[_I.v_version] != I[_I.n_recorded]:
+            _set_eigenvector_k(F, I, n)
+            for i in range(n):
+                v[i] = F[_F.v + i]
+            _prune(cand, keep, v, thr, p, n)  # undecided slots kept: they cannot win
+    best, best_j = 0.0, -1
+    for j in range(p):
+        if keep[j]:
+            sc = _score_of(np.linalg.eigvalsh(cand[j]), n, min_eig)
+            if best_j < 0 or sc > best:  # the first maximum (np.argmax)
+                best, best_j = sc, j
+    if best_j >= 0 and best > score:
+        _store_k(F, I, best_j, AtA, best, True)
+    return _DONE
+
+
+@jit.core
+def _housekeeping_k(F, I, n):
+    """`_housekeeping`: the score of H, then (min_eig, stack full) its smallest eigenvector."""
+    if I[_I.score_ok] == 0:
+        _set_score_k(F, I, n)
+    elif _housekeeping_due(I):
+        _set_eigenvector_k(F, I, n)
+
+
+def _record_kernel(F, I, action):
+    """The recording rule's `action` (`_STORE`, `_CANDIDATE`, `_HOUSEKEEPING`) as `_record`
+    does it in numpy, compiled (the step kernel's compiled twin calls it). Returns _DONE, or
+    _CANDIDATE for numpy to decide (`_candidate_k`)."""
+    n = I[_I.n]
+    if action == _STORE:
+        _store_k(F, I, I[_I.slot], _point_AtA(F, _rec_offsets(I)[0], n), 0.0, False)
+        return _DONE
+    if action == _CANDIDATE:
+        return _candidate_k(F, I, n)
+    _housekeeping_k(F, I, n)
+    return _DONE
+
+
 def _step_kernel(F, I, g0, g1, g2, a2, u0, u1, u2, u3, u4, u5, u6, u7, u8, u9, u10, u11):
     """One estimator step on the buffers: gyro (3 components, rad/s), accel z (m/s^2), u_bar
     (u0.., MAX_ROTORS scalars, the first I.n used, zeros after) of the previous step, all
@@ -788,10 +1017,35 @@ def _step_kernel(F, I, g0, g1, g2, a2, u0, u1, u2, u3, u4, u5, u6, u7, u8, u9, u
         F[_F.yw + i] = F[o_yf + i] * F[_F.sqw + i]  # the current point's weighted output
     action = _recording_rule(F, I, step, o_uf, neu, n)
     if action != _DONE:
-        return action
+        action = _RECORD(F, I, action)  # compiled: `_record_kernel`; pure: numpy in `finish`
+        if action != _DONE:
+            return action
     return _law(F, I)
 
 
+def _defer_record(F, I, action):
+    """The pure path's `_RECORD`: the recording rule's work is left to numpy (`finish`)."""
+    return action
+
+
+_RECORD = _defer_record  # in the pure `_step_kernel`; its compiled twin calls `_record_kernel`
+
+
+def _compiled_step_kernel():
+    """`_step_kernel` with `_RECORD` naming the compiled `_record_kernel`, compiled (None
+    without numba): a step never leaves the kernel for numpy (but for `_record_kernel`'s
+    rare hand-back of a candidate evaluation)."""
+    rec = jit.njit(_record_kernel)
+    if rec is None:
+        return None, None
+    g = dict(globals())
+    g["_RECORD"] = rec
+    fn = _step_kernel
+    twin = types.FunctionType(fn.__code__, g, fn.__name__, fn.__defaults__, fn.__closure__)
+    twin.__qualname__, twin.__doc__ = fn.__qualname__, fn.__doc__
+    return jit.njit(twin), rec
+
+
 # Compiled on first use (loaded from numba's cache), None without numba; `warm_up` loads them.
-_STEP_KERNEL = jit.njit(_step_kernel)
+_STEP_KERNEL, _RECORD_KERNEL = _compiled_step_kernel()
 _LAW_KERNEL = jit.njit(_law)

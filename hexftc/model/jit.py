@@ -247,3 +247,30 @@ def clip01_py(x):
 
 sumprod = njit(sumprod_py) or sumprod_py
 clip01 = njit(clip01_py) or clip01_py
+
+
+def _fma_intrinsic():
+    """fma(a, b, c) = a * b + c rounded once (llvm.fma.f64, exact in IEEE double whether or not
+    the CPU has an FMA unit), for compiled kernels that reproduce a BLAS kernel's rounding;
+    None without numba (CPython 3.11 has no math.fma: pure-path code must not call it)."""
+    if _numba is None:
+        return None
+    from llvmlite import ir
+    from numba.core import types as nt
+    from numba.extending import intrinsic
+
+    @intrinsic
+    def fma(typingctx, a, b, c):
+        sig = nt.float64(nt.float64, nt.float64, nt.float64)
+
+        def codegen(context, builder, signature, args):
+            d = ir.DoubleType()
+            fn = builder.module.declare_intrinsic("llvm.fma", [d], ir.FunctionType(d, [d, d, d]))
+            return builder.call(fn, args)
+
+        return sig, codegen
+
+    return fma
+
+
+fma = _fma_intrinsic()
