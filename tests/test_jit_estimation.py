@@ -1,7 +1,9 @@
 """The estimator's one kernel source, compiled (numba, model.jit) against itself in CPython.
 
 Each test builds the same estimator twice, with `jit.ENABLED` False (`_step_kernel` and `_law`
-run as plain Python on list buffers) and True (the same functions compiled, on numpy buffers),
+run as plain Python on list buffers, the recording rule's numpy `_record` between them) and True
+(the same functions compiled, on numpy buffers, with `_record_kernel` inside the step kernel:
+tests/test_jit_recording.py compares that one with `_record` call by call),
 feeds both identical inputs and requires identical outputs bit for bit: lam_hat at every step,
 then both whole buffers (filter states, stack, H, b, counters). Inputs: the estimator inputs of
 an in-process flight with a total rotor failure (`hexftc.sim.run`,
@@ -81,7 +83,8 @@ def _record_state(est):
 @pytest.mark.parametrize("nss", [True, False])
 def test_compiled_equals_pure_on_a_rotor_failure_flight(monkeypatch, flight, nss, rule):
     pure, comp = pair(monkeypatch, nss=nss, record_rule=rule)
-    comp._step_k = counting = Counting(comp._step_k)
+    pure._step_k = counting = Counting(pure._step_k)
+    comp._step_k = counting_c = Counting(comp._step_k)
     lam, in_python = [], 0
     for k, (g, a, u) in enumerate(flight):
         before = _record_state(pure)
@@ -89,10 +92,12 @@ def test_compiled_equals_pure_on_a_rotor_failure_flight(monkeypatch, flight, nss
         got = comp.update_fast(g, a, u)
         assert type(got) is list and got == want, k
         lam.append(got)
-        # The kernel hands over to numpy exactly on the steps where the recording rule has work
-        # (a store, a candidate evaluation, housekeeping), never for nothing.
+        # The pure kernel hands over to numpy exactly on the steps where the recording rule has
+        # work (a store, a candidate evaluation, housekeeping), never for nothing; the compiled
+        # one does that work itself (`_record_kernel`) and never hands over.
         work = _record_state(pure) != before
         assert (counting.last != estimation._DONE) == work, k
+        assert counting_c.last == estimation._DONE, k
         in_python += work
     assert_same_state(pure, comp)
     lam = np.array(lam)
@@ -218,9 +223,10 @@ def test_warm_up_compiles_the_signatures_real_calls_use(monkeypatch):
         assert est.warm_up() >= 0.0
         np.testing.assert_array_equal(np.array(est._F), before[0])
         np.testing.assert_array_equal(np.array(est._I), before[1])
-    kernels = (estimation._STEP_KERNEL, estimation._LAW_KERNEL)
+    # (_RECORD_KERNEL: called inside the step kernel only, its code linked into it)
+    kernels = (estimation._STEP_KERNEL, estimation._LAW_KERNEL, estimation._RECORD_KERNEL)
     signatures = [list(k.signatures) for k in kernels]
-    assert all(len(s) >= 1 for s in signatures)
+    assert all(len(s) >= 1 for s in signatures[:2])
     twin = _Twin(pure, comp)
     simulate(twin, _lam_step_at_2s, 3.0, seed=2)
     assert comp.n_recorded > 20

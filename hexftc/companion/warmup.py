@@ -62,4 +62,5 @@ def warm_up_controller(scenario, duration_s: float = 1.5) -> float:
     for imu, att, gps in hover_samples(scenario, duration_s, dt_us):
         ctrl.step(imu, att, gps)
     ctrl.warm_up_fast()  # the usual period's kernel (the vote may keep the hover off it)
+    ctrl.estimator.warm_up()  # and the recording rule's eigenvalue routines
     return time.perf_counter() - t0

@@ -296,7 +296,8 @@ class EffectivenessEstimator:
     def warm_up(self) -> float:
         """Load (or compile) the kernels without flying: one call of each on scratch copies of
         the buffers, with the argument types of real calls (so no second specialisation), and
-        one call of the eigenvalue routines of the recording rule. The state is unchanged.
+        one call of the eigenvalue routines of the recording rule (numpy's, and on the compiled
+        path `_record_kernel`'s: numba looks LAPACK up on the first call). The state is unchanged.
         Returns the time it took, s."""
         t0 = time.perf_counter()
         F, I = self._F.copy(), self._I.copy()
@@ -304,6 +305,10 @@ class EffectivenessEstimator:
         self._law_k(F, I)
         _eigvalsh(np.eye(self.n_rotors))
         _eigh(np.eye(self.n_rotors))
+        if self._compiled:  # the compiled recording rule's LAPACK calls (looked up on first use)
+            I[_I.score_ok], I[_I.rule], I[_I.n_stack], I[_I.v_version] = 0, _MIN_EIG, self._p, -1
+            _RECORD_KERNEL(F, I, _HOUSEKEEPING)  # eigvalsh: the score of H (0 here)
+            _RECORD_KERNEL(F, I, _HOUSEKEEPING)  # eigh: its eigenvector
         return time.perf_counter() - t0
 
     # -- history stack: the numpy part of the recording rule ----------------------------------
