@@ -1,6 +1,6 @@
 """No data lost, memory bounded (issue 11 item 4), in process: the streamed trace equals the
 in-memory one and survives a torn write, the recorder holds a bounded number of rows over a
-120 s flight, streaming statistics match NumPy within their stated tolerance, the tlog is
+30 s flight, streaming statistics match NumPy within their stated tolerance, the tlog is
 flushed by simulated time and read by mavlogdump.py when cut mid-record, and the output files
 are replaced atomically. The same with real processes killed by SIGKILL: test_data_kill.py."""
 
@@ -261,8 +261,8 @@ def test_empty_and_missing_traces(tmp_path):
 
 
 @pytest.mark.slow
-def test_recorder_memory_is_bounded_over_a_120_s_flight(tmp_path, monkeypatch):
-    """`hexftc sim --out` streams: over 120 s (40,000 rows per recorder) the rows held in
+def test_recorder_memory_is_bounded_over_a_30_s_flight(tmp_path, monkeypatch):
+    """`hexftc sim --out` streams: over 30 s (10,000 rows per recorder, 40 chunks) the rows held in
     memory never exceed one chunk plus the rows of one conversion, and the file has them all."""
     from hexftc import sim
 
@@ -280,8 +280,8 @@ def test_recorder_memory_is_bounded_over_a_120_s_flight(tmp_path, monkeypatch):
 
     monkeypatch.setattr(sim, "TraceRecorder", Watched)
     sc = load_scenario(SCEN / "hover.toml")
-    tr, _ = sim.run(sc, out_dir=tmp_path, duration_s=120.0, progress=False, warm=False)
-    n = round(120.0 / 0.003) + 1
+    tr, _ = sim.run(sc, out_dir=tmp_path, duration_s=30.0, progress=False, warm=False)
+    n = round(30.0 / 0.003) + 1
     assert len(tr["t_s"]) == n and len(made) == 2
     bound = trace_mod.CHUNK_ROWS + 20  # a chunk + the rows appended while it is converted
     for rec in made:

@@ -15,6 +15,7 @@ sensor-fault scenarios. Skipped when numba is not installed or HEXFTC_JIT=0.
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 import sys
 
@@ -243,7 +244,7 @@ def test_the_random_calls_reach_every_line_of_the_kernels(monkeypatch):
 
     def tracer(frame, event, arg):  # noqa: ARG001
         name = codes.get(frame.f_code)
-        if name is None:
+        if name is None or hit[name] >= wanted[name]:  # done with this one: no line events
             return None
 
         def local(frame, event, arg):  # noqa: ARG001
@@ -256,12 +257,16 @@ def test_the_random_calls_reach_every_line_of_the_kernels(monkeypatch):
     old = sys.gettrace()
     sys.settrace(tracer)
     try:
-        runs = [(cfg, random_ops(seed, 5000, no_gps)) for cfg in CONFIGS.values()
-                for seed, no_gps in SEQUENCES]  # fmt: skip
-        for cfg, ops in runs + [(CONFIGS["default"], ops) for ops in edge_ops()]:
+        # the edge runs first, the random ones made as they are needed (the order of a union
+        # does not matter; it stops once every line is reached)
+        runs = ((cfg, random_ops(seed, 5000, no_gps)) for cfg in CONFIGS.values()
+                for seed, no_gps in SEQUENCES)  # fmt: skip
+        for cfg, ops in itertools.chain(((CONFIGS["default"], ops) for ops in edge_ops()), runs):
             nav = NavFilter(cfg, home_lla=HOME)
-            for op in ops:
+            for k, op in enumerate(ops):
                 call(nav, op)
+                if k % 200 == 0 and all(hit[n] >= wanted[n] for n in KERNEL_FUNCTIONS):
+                    break  # every line reached: the rest of the union adds nothing
     finally:
         sys.settrace(old)
     missed = {n: sorted(wanted[n] - hit[n]) for n in KERNEL_FUNCTIONS if wanted[n] - hit[n]}

@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import helpers
 import numpy as np
 import pytest
 
@@ -185,8 +186,9 @@ def test_compiled_cores_equal_the_python_cores_on_random_inputs(vehicle):
     P = np.array(P, dtype=float)
     ns = plant_mod._STEP_J.py_func.__globals__  # the compiled twins (called from Python here)
     rk4_j, deriv_j, sums_j, drag_j, gdrag_j, sf_j = (
-        ns[f] for f in ("_rk4_core", "_deriv_core", "_sums_core", "_drag_core", "_gdrag_core",
-                        "_specific_force_core")
+        helpers.cached_standalone(ns[f])
+        for f in ("_rk4_core", "_deriv_core", "_sums_core", "_drag_core", "_gdrag_core",
+                  "_specific_force_core")
     )  # fmt: skip
     groups = int(P[plant_mod._P.groups])
     assert groups == (3 if vehicle == "odd" else 1)

@@ -108,7 +108,7 @@ def test_mavproxy_detects_injects_and_sets_params(tmp_path):
     env = helpers.env()
     out = tmp_path / "run"
     launch = helpers.launch_realtime_bg(
-        tmp_path, ROOT / "sitl/scenarios/hover.toml", gcs_port, "--duration", "18", figures=True
+        tmp_path, ROOT / "sitl/scenarios/hover.toml", gcs_port, "--duration", "14", figures=True
     )
     mp = _mavproxy(tmp_path, gcs_port, env, "link,param,cmdlong")
     con = Console(mp)
@@ -206,7 +206,7 @@ def test_mavproxy_wp_list_mode_arm_takeoff_land(tmp_path):
         assert con.wait_for("COMPONENT_ARM_DISARM: ACCEPTED", 10), "".join(con.lines[-30:])
         con.send("takeoff 4")
         assert con.wait_for("NAV_TAKEOFF: ACCEPTED", 10), "".join(con.lines[-30:])
-        time.sleep(12.0)
+        time.sleep(8.0)  # the climb to 4 m at the takeoff speed, then hover
         con.send("mode LAND")
         assert con.wait_for("plant: landed", 30), "".join(con.lines[-30:])
         assert con.wait_for("plant: disarmed", 10), "".join(con.lines[-30:])
@@ -233,7 +233,7 @@ def test_mavproxy_param_fetch_by_ftp_within_2_s_then_param_set(tmp_path):
     env = helpers.env()
     out = tmp_path / "run"
     launch = helpers.launch_realtime_bg(
-        tmp_path, ROOT / "sitl/scenarios/hover.toml", gcs_port, "--duration", "10"
+        tmp_path, ROOT / "sitl/scenarios/hover.toml", gcs_port, "--duration", "7"
     )
     mp = _mavproxy(tmp_path, gcs_port, env, "link,param,cmdlong,ftp")
     con = Console(mp)

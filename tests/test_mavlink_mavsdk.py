@@ -44,8 +44,8 @@ home_lla = [{HOME[0]}, {HOME[1]}, {HOME[2]}]
 initial_position_ned_m = [0.0, 0.0, 0.0]
 armed = false
 """
-SQUARE_NE = [(8.0, 0.0), (8.0, 8.0), (0.0, 8.0), (0.0, 0.0)]
-ALT_M = 4.0
+SQUARE_NE = [(5.0, 0.0), (5.0, 5.0), (0.0, 5.0), (0.0, 0.0)]
+ALT_M = 3.0
 
 
 def _wait(pred, timeout_s: float, what: str, step_s: float = 0.2):
