@@ -113,4 +113,3 @@ def cached_standalone(twin):
                               fn.__closure__)  # fmt: skip
     copy.__qualname__ = fn.__qualname__
     return jit.njit(copy)
-
