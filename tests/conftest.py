@@ -10,6 +10,7 @@ Helper functions (paths, a child's environment, `hexftc launch`) are in tests/he
 
 from __future__ import annotations
 
+import functools
 import os
 import subprocess
 
@@ -64,3 +65,15 @@ def scenarios():
 def mavlink2(monkeypatch):
     """MAVLINK20=1 for pymavlink in this test only (the dialect the pair speaks)."""
     monkeypatch.setenv("MAVLINK20", "1")
+
+
+@pytest.fixture(scope="session")
+def shipped_flight(tmp_path_factory):
+    """fly(name) -> (trace, summary) of `sim.run(load_scenario(SCEN / name), progress=False)`,
+    flown once per test run and shared by every test and xdist worker that asks for the same
+    shipped scenario (a file per flight, made under a lock). The arrays are read-only: a test
+    that changed them would change them for the others."""
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):  # the workers' base directories share a parent
+        root = root.parent
+    return functools.partial(helpers.shipped_flight, root / "shipped-flights")

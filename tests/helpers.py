@@ -113,3 +113,29 @@ def cached_standalone(twin):
                               fn.__closure__)  # fmt: skip
     copy.__qualname__ = fn.__qualname__
     return jit.njit(copy)
+
+
+def shipped_flight(cache_dir: Path, name: str):
+    """(trace, summary) of the shipped scenario `name` flown by `hexftc sim` with its defaults,
+    from cache_dir when another test (or worker) flew it already; the trace's arrays read-only.
+    The conftest fixture `shipped_flight` gives it its run-wide directory."""
+    import fcntl
+    import pickle
+
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    path = cache_dir / f"{name}.pickle"
+    with open(cache_dir / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # one worker flies it, the others wait and read it
+        if not path.exists():
+            from hexftc import sim
+            from hexftc.scenario import load_scenario
+
+            result = sim.run(load_scenario(SCEN / name), progress=False)
+            tmp = path.with_suffix(".tmp")
+            tmp.write_bytes(pickle.dumps(result, protocol=pickle.HIGHEST_PROTOCOL))
+            tmp.replace(path)
+        tr, summary = pickle.loads(path.read_bytes())
+    for v in tr.values():
+        if isinstance(v, np.ndarray):
+            v.flags.writeable = False
+    return tr, summary

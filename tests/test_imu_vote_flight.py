@@ -14,7 +14,7 @@ import pytest
 from helpers import SCEN
 
 from hexftc import sim
-from hexftc.scenario import load_scenario, parse_scenario
+from hexftc.scenario import parse_scenario
 
 pytestmark = pytest.mark.slow
 HOVER = tomllib.loads((SCEN / "hover.toml").read_text())
@@ -129,12 +129,12 @@ def _shipped():
 
 
 @pytest.mark.parametrize("name", _shipped())
-def test_no_false_alarm_over_the_shipped_scenarios(name):
+def test_no_false_alarm_over_the_shipped_scenarios(shipped_flight, name):
     """The paper's flight included: the total failure of rotor 3 and the fast yaw spin after
     it (95 deg/s). Measured maxima over them: RMS gyro difference 0.0067 rad/s (threshold
     0.1), accelerometer difference 0.17 m/s^2 (1.0), gyro against the AHRS 0.039 rad/s (0.1),
     accelerometer against GPS velocity 0.69 m/s^2 (1.0, on the ground); no accumulator left 0."""
-    tr, s = sim.run(load_scenario(SCEN / name), progress=False)
+    tr, s = shipped_flight(name)
     assert _imu_events(s) == []
     assert not any(e["kind"].startswith("imu") for e in s.get("event_log", ()))
 

@@ -303,9 +303,24 @@ def _landed_within_s(path: str, land_speed_m_s: float) -> float:
     return 1.0 + 0.2
 
 
+LOCKSTEP_CASES = [
+    ("mission_land", 5, 1.2),  # the reported defect: motor 5 off, GPS altitude low
+    ("land_command", 2, 0.0),
+    ("rtl", 4, 0.0),
+    ("gps_loss", 6, 0.0),
+]
+_KEPT: dict = {}  # the in-process flights the lockstep tests compare with, flown once
+
+
 def fly_path(path, rotor, gps_bias_m=0.0):
+    key = (path, rotor, float(gps_bias_m))
+    if key in _KEPT:
+        return _KEPT[key]
     link = T_ACTION_S if path == "link_loss" else None
-    return fly(_scenario(path, rotor, gps_bias_m), ACTIONS.get(path, ()), link_loss_s=link)
+    r = fly(_scenario(path, rotor, gps_bias_m), ACTIONS.get(path, ()), link_loss_s=link)
+    if key in LOCKSTEP_CASES:
+        _KEPT[key] = r
+    return r
 
 
 def landing_numbers(r) -> dict:
@@ -415,15 +430,7 @@ SCRIPTS = {"land_command": _gcs_land, "rtl": _gcs_rtl}
 
 @pytest.mark.pair
 @pytest.mark.slow
-@pytest.mark.parametrize(
-    "path, rotor, gps_bias_m",
-    [
-        ("mission_land", 5, 1.2),  # the reported defect: motor 5 off, GPS altitude low
-        ("land_command", 2, 0.0),
-        ("rtl", 4, 0.0),
-        ("gps_loss", 6, 0.0),
-    ],
-)
+@pytest.mark.parametrize("path, rotor, gps_bias_m", LOCKSTEP_CASES)
 def test_lockstep_pair_lands_and_disarms(tmp_path, path, rotor, gps_bias_m):
     scen = tmp_path / "land.toml"
     scen.write_text(scenario_text(path, rotor, gps_bias_m))

@@ -325,13 +325,10 @@ def test_ctrl_c_leaves_readable_tlog_and_summary(tmp_path):
 
 
 @pytest.mark.slow
-def test_paper_scenario_lockstep_summary_equals_sim(tmp_path):
-    """Full paper scenario (140 s): ~70 s lockstep + ~25 s in process on 2 cores."""
-    from hexftc import sim
-    from hexftc.scenario import load_scenario
-
+def test_paper_scenario_lockstep_summary_equals_sim(tmp_path, shipped_flight):
+    """Full paper scenario (140 s) in lockstep and in process (the run's shared flight)."""
     s_mav, _ = helpers.launch(tmp_path, None, timeout_s=600)  # default scenario: the paper's
-    _, s_sim = sim.run(load_scenario(SCEN / "paper.toml"), progress=False)
+    _, s_sim = shipped_flight("paper.toml")
     assert s_mav["crashed"] is s_sim["crashed"] is False
     # measured: rmse 0.94493 vs 0.94474 m, max error equal to 2e-6 m, max yaw rate 95.509 vs
     # 95.511 deg/s; after the total failure the spin amplifies float32 differences to ~mm.

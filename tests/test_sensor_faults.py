@@ -419,8 +419,8 @@ def _window(s, sensor):
 
 
 @pytest.fixture(scope="module")
-def gps_off_run():
-    return sim.run(load_scenario(SCEN / "gps_off.toml"), progress=False)
+def gps_off_run(shipped_flight):
+    return shipped_flight("gps_off.toml")
 
 
 def test_gps_off_10_s_in_hover_holds_altitude_and_reports(gps_off_run):
@@ -443,8 +443,8 @@ def test_gps_off_10_s_in_hover_holds_altitude_and_reports(gps_off_run):
 
 
 @pytest.mark.slow
-def test_gps_glitch_10_m_is_rejected_reported_and_not_followed():
-    tr, s = sim.run(load_scenario(SCEN / "gps_glitch.toml"), progress=False)
+def test_gps_glitch_10_m_is_rejected_reported_and_not_followed(shipped_flight):
+    tr, s = shipped_flight("gps_glitch.toml")
     assert not s["crashed"]
     w = _window(s, "gps")
     assert w["kind"] == "glitch" and list(w["params"]["offset_ned_m"]) == [10.0, 0.0, 0.0]
@@ -457,8 +457,8 @@ def test_gps_glitch_10_m_is_rejected_reported_and_not_followed():
 
 
 @pytest.mark.slow
-def test_no_gps_ever_holds_altitude_on_the_barometer_flags_it_and_lands():
-    tr, s = sim.run(load_scenario(SCEN / "no_gps.toml"), progress=False)
+def test_no_gps_ever_holds_altitude_on_the_barometer_flags_it_and_lands(shipped_flight):
+    tr, s = shipped_flight("no_gps.toml")
     assert not s["crashed"] and s["navigation"]["no_position_fix"] is True
     assert s["position_rmse_m"] is None  # no reference flown: said so, no number made up
     kinds = [e["kind"] for e in s["failsafes"]]

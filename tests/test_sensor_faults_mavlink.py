@@ -80,10 +80,10 @@ def _has_text(texts, needle: str, component: int = wire.COMPID_COMPANION) -> boo
     return any(c == component and needle in t for c, _, t in texts)
 
 
-def test_gps_off_in_hover_through_the_pair_reports_gps_lost_to_a_ground_station(tmp_path):
+def test_gps_off_in_hover_through_the_pair_reports_gps_lost_to_a_ground_station(
+    tmp_path, shipped_flight
+):
     """Lockstep; the [[sensor_faults]] window is applied by the plant's sensor suite."""
-    from hexftc import sim
-    from hexftc.scenario import load_scenario
 
     with Ground() as gcs:
         s, _ = launch(tmp_path, SCEN / "gps_off.toml", "--gcs", gcs.url())
@@ -99,7 +99,7 @@ def test_gps_off_in_hover_through_the_pair_reports_gps_lost_to_a_ground_station(
     tr = load(tmp_path)
     assert_safe_commands(tr)
     # the same flight as `hexftc sim` (up to the float32 commands on the wire), same events
-    tr_sim, s_sim = sim.run(load_scenario(SCEN / "gps_off.toml"), progress=False)
+    tr_sim, s_sim = shipped_flight("gps_off.toml")
     assert np.max(np.abs(tr["pos_true_ned_m"] - tr_sim["pos_true_ned_m"])) < 1e-3
     assert [(e["t_s"], e["kind"]) for e in s["failsafes"]] == [
         (e["t_s"], e["kind"]) for e in s_sim["failsafes"]
