@@ -98,3 +98,44 @@ def kernel_signatures_around_a_flight(setup: str) -> tuple[list, list]:
                          text=True, timeout=300, check=True).stdout  # fmt: skip
     before, after = json.loads(out.strip().splitlines()[-1])
     return before, after
+
+
+def cached_standalone(twin):
+    """A compiled twin called from Python, compiled once to numba's disk cache: an inline twin
+    (`njit(inline="always")`) compiles afresh, uncached, in every process that calls it from
+    Python (~8 s of CPU for the plant's cores). The same code object and globals as `twin`."""
+    import types
+
+    from hexftc.model import jit
+
+    fn = twin.py_func
+    copy = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__, fn.__defaults__,
+                              fn.__closure__)  # fmt: skip
+    copy.__qualname__ = fn.__qualname__
+    return jit.njit(copy)
+
+
+def shipped_flight(cache_dir: Path, name: str):
+    """(trace, summary) of the shipped scenario `name` flown by `hexftc sim` with its defaults,
+    from cache_dir when another test (or worker) flew it already; the trace's arrays read-only.
+    The conftest fixture `shipped_flight` gives it its run-wide directory."""
+    import fcntl
+    import pickle
+
+    cache_dir.mkdir(parents=True, exist_ok=True)
+    path = cache_dir / f"{name}.pickle"
+    with open(cache_dir / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # one worker flies it, the others wait and read it
+        if not path.exists():
+            from hexftc import sim
+            from hexftc.scenario import load_scenario
+
+            result = sim.run(load_scenario(SCEN / name), progress=False)
+            tmp = path.with_suffix(".tmp")
+            tmp.write_bytes(pickle.dumps(result, protocol=pickle.HIGHEST_PROTOCOL))
+            tmp.replace(path)
+        tr, summary = pickle.loads(path.read_bytes())
+    for v in tr.values():
+        if isinstance(v, np.ndarray):
+            v.flags.writeable = False
+    return tr, summary
