@@ -14,15 +14,35 @@ replaces both, so tests can run the transport with tiny stand-ins.
 from __future__ import annotations
 
 import importlib
+from typing import TYPE_CHECKING
 
-from hexftc.companion.warmup import warm_up_controller as warm_up
 from hexftc.control.config import controller_config
-from hexftc.control.controller import build_controller
-from hexftc.outputs.trace import TraceRecorder, controller_row
 from hexftc.scenario import load_scenario
+
+if TYPE_CHECKING:  # at run time: module __getattr__ below
+    from hexftc.companion.warmup import warm_up_controller as warm_up
+    from hexftc.control.controller import build_controller
+    from hexftc.outputs.trace import TraceRecorder, controller_row
 
 NAME = "hexftc.companion.factory"
 PLANT_FACTORY = "sitl.factory"
+# The controller's side, imported when first asked for: launch reads the scenario and the
+# [controller] table from here, and loads neither the controller nor numba (~0.8 s of CPU).
+_LAZY = {
+    "build_controller": ("hexftc.control.controller", "build_controller"),
+    "warm_up": ("hexftc.companion.warmup", "warm_up_controller"),
+    "TraceRecorder": ("hexftc.outputs.trace", "TraceRecorder"),
+    "controller_row": ("hexftc.outputs.trace", "controller_row"),
+}
+
+
+def __getattr__(name: str):
+    if name not in _LAZY:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    module, attr = _LAZY[name]
+    value = getattr(importlib.import_module(module), attr)
+    globals()[name] = value
+    return value
 
 
 def load(name: str | None, default: str = NAME):

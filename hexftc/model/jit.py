@@ -74,29 +74,47 @@ def cache_dir() -> Path:
     return Path(base) / f"numba-{sources_digest()}"
 
 
-try:  # numba is a core dependency; HEXFTC_JIT=0 (or a machine without it) runs pure Python
+def _numba_found() -> bool:
+    """numba importable and not switched off (HEXFTC_JIT=0), without importing it (~0.4 s):
+    a process that only reads traces (launch, figures) never loads it."""
     if os.environ.get("HEXFTC_JIT", "1").strip() == "0":
-        raise ImportError("HEXFTC_JIT=0")
-    import numba as _numba
+        return False
+    import importlib.util
 
-    try:
-        _dir = cache_dir()
-        _dir.mkdir(parents=True, exist_ok=True)
-        _numba.config.CACHE_DIR = str(_dir)
-    except OSError:  # read-only home: numba's default (__pycache__ beside the sources)
-        pass
-except ImportError:  # pragma: no cover - depends on the environment
-    _numba = None
+    return importlib.util.find_spec("numba") is not None
 
-AVAILABLE = _numba is not None
+
+AVAILABLE = _numba_found()  # numba is a core dependency; without it everything runs pure Python
 ENABLED = AVAILABLE
+_numba = None  # the module, imported by the first kernel, core or twin a process defines
+_PENDING_CORES: list = []  # cores defined before that: registered with it
+
+
+def _load_numba():
+    global _numba
+    if _numba is None:
+        import numba
+
+        try:
+            _dir = cache_dir()
+            _dir.mkdir(parents=True, exist_ok=True)
+            numba.config.CACHE_DIR = str(_dir)
+        except OSError:  # read-only home: numba's default (__pycache__ beside the sources)
+            pass
+        from numba.extending import register_jitable
+
+        for fn in _PENDING_CORES:
+            register_jitable(fn)
+        _PENDING_CORES.clear()
+        _numba = numba
+    return _numba
 
 
 def njit(fn):
     """`fn` compiled with numba (nopython, cached, no fastmath), or None without numba."""
-    if _numba is None:
+    if not AVAILABLE:
         return None
-    return _numba.njit(cache=True, nogil=True)(fn)
+    return _load_numba().njit(cache=True, nogil=True)(fn)
 
 
 def kernel(fn):
@@ -109,10 +127,13 @@ def core(fn):
     is), and with numba registers it so that a call from a compiled kernel compiles it too
     (numba.extending.register_jitable). One source for both paths, no dispatcher on the pure
     path. The file defining it must be in KERNEL_SOURCES."""
-    if _numba is not None:
-        from numba.extending import register_jitable
+    if AVAILABLE:  # registered when numba is loaded (the first kernel), or now if it is
+        if _numba is None:
+            _PENDING_CORES.append(fn)
+        else:
+            from numba.extending import register_jitable
 
-        register_jitable(fn)
+            register_jitable(fn)
     fn.hexftc_core = True
     return fn
 
@@ -130,15 +151,16 @@ def twins(namespace: dict, compiled, inline=()) -> dict:
     another module (e.g. `rotation.rot_from_quat`) keeps its own globals: it must call nothing.
     Returns {name: dispatcher} for `compiled` ({} without numba).
     """
-    if _numba is None:
+    if not AVAILABLE:
         return {}
+    nb = _load_numba()
     ns = dict(namespace)
     for name in (*inline, *compiled):
         fn = namespace[name]
         g = ns if fn.__globals__ is namespace else fn.__globals__
         twin = types.FunctionType(fn.__code__, g, fn.__name__, fn.__defaults__, fn.__closure__)
         twin.__qualname__, twin.__doc__ = fn.__qualname__, fn.__doc__
-        ns[name] = _numba.njit(inline="always")(twin) if name in inline else njit(twin)
+        ns[name] = nb.njit(inline="always")(twin) if name in inline else njit(twin)
     return {name: ns[name] for name in compiled}
 
 
@@ -151,7 +173,9 @@ def describe() -> str:
     """One line for benchmarks, logs and run provenance."""
     if not AVAILABLE:
         return "pure Python (numba not installed or HEXFTC_JIT=0)"
-    return f"numba {_numba.__version__} ({'on' if ENABLED else 'off'})"
+    from importlib.metadata import version  # not the module: describing it does not load it
+
+    return f"numba {version('numba')} ({'on' if ENABLED else 'off'})"
 
 
 # -- buffer layouts ------------------------------------------------------------------------------
@@ -245,5 +269,15 @@ def clip01_py(x):
     return 0.0 if x <= 0.0 else (1.0 if x >= 1.0 else x)
 
 
-sumprod = njit(sumprod_py) or sumprod_py
-clip01 = njit(clip01_py) or clip01_py
+_STANDALONE = {"sumprod": sumprod_py, "clip01": clip01_py}  # compiled on their own, for tests
+
+
+def __getattr__(name: str):
+    """`sumprod` and `clip01` compiled (or the plain ones without numba), made when first asked
+    for, so importing this module does not import numba."""
+    if name not in _STANDALONE:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    fn = _STANDALONE[name]
+    value = njit(fn) or fn
+    globals()[name] = value
+    return value
