@@ -11,6 +11,10 @@ OUT ?= runs/paper
 # The kernels are compiled once first (tools/warm_kernels.py), not by every process that starts
 # cold.
 XDIST ?= -n auto --dist loadfile
+# Bytecode caches on (an environment may switch them off): the tests start ~300 Python
+# processes, each would compile the project's modules again (~0.2 s), and every pytest process
+# would rewrite the asserts of every test module again (~5 s). __pycache__/ is ignored by git.
+unexport PYTHONDONTWRITEBYTECODE
 
 $(BIN)/hexftc: pyproject.toml
 	$(PY) -m venv $(VENV)
