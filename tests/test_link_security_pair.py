@@ -1,7 +1,8 @@
 """Link security with real processes on 127.0.0.1 (random free ports per test).
 
 - The forged-traffic cases of issue 11 from another local socket, each during a lockstep
-  flight: the flight equals a clean run with the same seed (within 1 cm; measured: identical).
+  flight: the flight equals the clean one flown in process (within 1 cm; measured ~1e-6 m,
+  float32 on the wire).
 - The same forgeries from the peer's own socket (a test harness in the peer's place), so the
   sample-time checks of the real processes are what stops them.
 - Signing: a pymavlink ground station (unsigned / signed / replayed / corrupted PARAM_SET,
@@ -67,11 +68,14 @@ def assert_safe_commands(tr: dict) -> None:
 
 
 @pytest.fixture(scope="module")
-def clean_hover(tmp_path_factory):
-    out = tmp_path_factory.mktemp("clean")
-    s, _ = launch(out, transport.free_port_base(), transport.free_port_base(n=1),
-                  "--duration", str(FLIGHT_S))  # fmt: skip
-    return load(out)
+def clean_hover():
+    """The hover in process (`hexftc sim`): an unforged lockstep pair flies it to within float32
+    on the wire (~1e-6 m), far inside the cases' 1 cm."""
+    from hexftc import sim
+    from hexftc.scenario import load_scenario
+
+    tr, _ = sim.run(load_scenario(SCEN / "hover.toml"), duration_s=FLIGHT_S, progress=False)
+    return tr
 
 
 # ---------------------------------------------------------------- forged, from another socket
@@ -525,11 +529,15 @@ def test_signing_mavproxy_signing_key_sets_a_param(tmp_path):
 @pytest.mark.slow
 def test_fuzzer_during_a_signed_lockstep_flight(tmp_path):
     """>= 10,000 datagrams of every category during a signed lockstep hover: no crash, every
-    motor command finite in [0, 1], the flight within 1 m of a clean (unsigned) run
-    (measured: identical), every forgery counted by reason."""
+    motor command finite in [0, 1], the flight within 1 m of the clean one (the same hover in
+    process, `hexftc sim`, which an unfuzzed pair flies to within float32 on the wire:
+    measured 1e-6 m), every forgery counted by reason."""
+    from hexftc import sim
+    from hexftc.scenario import load_scenario
+
     duration = "30"  # the fuzzer takes >= 1.6 s; lockstep flies up to ~10x real time
-    clean = tmp_path / "clean"
-    launch(clean, transport.free_port_base(), transport.free_port_base(n=1), "--duration", duration)
+    clean, _ = sim.run(load_scenario(SCEN / "hover.toml"), duration_s=float(duration),
+                       progress=False)  # fmt: skip
     base, gcs_port = transport.free_port_base(), transport.free_port_base(n=1)
     out, key = tmp_path / "fuzzed", key_file(tmp_path)
     rep = tmp_path / "fuzz.json"
@@ -550,7 +558,7 @@ def test_fuzzer_during_a_signed_lockstep_flight(tmp_path):
         assert sum(f["sent"][cat].values()) > 100, (cat, f["sent"])
     tr = load(out)
     assert_safe_commands(tr)
-    d = max_position_difference_m(tr, load(clean))
+    d = max_position_difference_m(tr, clean)
     print(f"fuzzed vs clean: max |dx| {d:.3g} m")
     assert d < 1.0
     p, c = s["link"]["plant"], s["link"]["companion"]
