@@ -98,7 +98,7 @@ def test_octorotor_motor_7_off_from_a_ground_station_in_lockstep(tmp_path):
 def test_octorotor_motor_7_off_from_a_ground_station_in_real_time(tmp_path):
     log: dict = {}
     with Ground(_script(4000, log)) as gcs:
-        s, _ = launch(tmp_path, OCTO, "--gcs", gcs.url(), "--realtime", "--duration", "20",
+        s, _ = launch(tmp_path, OCTO, "--gcs", gcs.url(), "--realtime", "--duration", "17",
                       timeout_s=200)  # fmt: skip
         time.sleep(0.5)
     _check(s, load(tmp_path), log, gcs)

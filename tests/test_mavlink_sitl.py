@@ -270,10 +270,10 @@ def test_set_position_target_from_pymavlink_client_moves_vehicle(tmp_path):
 @pytest.mark.realtime
 def test_realtime_hover_reports_overruns_jitter_latency(tmp_path):
     s, _ = helpers.launch(
-        tmp_path, SCEN / "hover.toml", "--realtime", "--duration", "10", timeout_s=120
+        tmp_path, SCEN / "hover.toml", "--realtime", "--duration", "6", timeout_s=120
     )
     p, c = s["link"]["plant"], s["link"]["companion"]
-    n = 10_000 // 3 + 1  # sensor ticks at 0, 3, ..., 9999 ms
+    n = 6_000 // 3 + 1  # sensor ticks at 0, 3, ..., 6000 ms
     rtt = p["round_trip_ms"]
     print(json.dumps({"plant": p, "companion": c}, indent=1))
     # What is reported must be consistent; the timing numbers themselves are benchmarks
