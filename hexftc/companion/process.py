@@ -110,6 +110,8 @@ class CompanionNode:
         self.step_s = RunningStats()  # bounded: statistics only, not the samples
         self.start_wall = IntervalStats()  # the periods between step starts
         self.detected = _flags(getattr(self.ctrl, "detected", [False] * self.n_rotors))
+        flags = getattr(self.ctrl, "detected_flags", None)  # no array per period if it has it
+        self._detected_flags = flags if flags is not None else lambda: _flags(self.ctrl.detected)
         self.next_telemetry_us = 0
         self.events_sent = 0  # controller events already sent as STATUSTEXT
         self.next_hb_wall = 0.0
@@ -243,7 +245,7 @@ class CompanionNode:
 
     def telemetry(self, t_us: int) -> None:
         self.send_events()
-        det = _flags(self.ctrl.detected)  # every step: detections as they change
+        det = self._detected_flags()  # every step: detections as they change
         if det != self.detected:
             for i, (a, b) in enumerate(zip(self.detected, det, strict=True)):
                 if a != b:

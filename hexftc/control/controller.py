@@ -778,6 +778,21 @@ class Controller:
             return problem.nu_achieved(self._u, self._lam)
         return self.allocator.nu_achieved(self._u, self._lam)
 
+    def trace_lists(self) -> tuple[list, list, list]:
+        """(lam_hat, u_bar, nu_alloc) as lists of Python floats: the values of `lam_hat`,
+        `u_bar` and `nu_alloc` without building arrays (a trace row every period)."""
+        problem = getattr(self.allocator, "problem", None)
+        if problem is not None:
+            nu = problem.nu_achieved_list(self._u, self._lam)
+        else:
+            nu = self.allocator.nu_achieved(self._u, self._lam).tolist()
+        return list(self._lam), list(self._u), nu
+
+    def detected_flags(self) -> tuple:
+        """`detected` as a tuple of Python bools (the same comparisons, no array)."""
+        th = self.cfg.estimator.lambda_TH
+        return tuple([x < th for x in self._lam])
+
     # -- outputs for telemetry and traces --------------------------------------------------------
     @property
     def x_d(self) -> np.ndarray:

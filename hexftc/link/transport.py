@@ -91,6 +91,12 @@ class TlogWriter:
         self._f.write(self._ts.pack(time_unix_us) + bytes(packet))
         self.records += 1
 
+    def write_many(self, time_unix_us: int, packets) -> None:
+        """`write` of each packet, all with the same timestamp, in one buffered write."""
+        ts = self._ts.pack(time_unix_us)
+        self._f.write(b"".join([ts + p for p in packets]))
+        self.records += len(packets)
+
     def tick(self, t_us: int) -> None:
         """Flush when t_us (the shell's simulation time) crosses a whole simulated second or
         FLUSH_WALL_S of wall time passed since the last flush."""

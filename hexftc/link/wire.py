@@ -132,8 +132,9 @@ def msg_to_imu(msg) -> ImuSample:
     fields_updated flags abs_pressure and pressure_alt. The instance is `msg.id`."""
     a = (msg.xacc, msg.yacc, msg.zacc)
     g = (msg.xgyro, msg.ygyro, msg.zgyro)
-    _finite("HIGHRES_IMU.acc", *a)
-    _finite("HIGHRES_IMU.gyro", *g)
+    if (a[0] + a[1] + a[2] + g[0] + g[1] + g[2]) * 0.0 != 0.0:  # a NaN or inf among them
+        _finite("HIGHRES_IMU.acc", *a)
+        _finite("HIGHRES_IMU.gyro", *g)
     baro = None
     if msg.fields_updated & BARO_FIELDS == BARO_FIELDS:
         p, h, temp = msg.abs_pressure, msg.pressure_alt, msg.temperature
@@ -156,11 +157,15 @@ def attitude_to_msg(mav, att: AttitudeSample, gyro_frd_rad_s=(0.0, 0.0, 0.0)):
 
 def msg_to_attitude(msg) -> AttitudeSample:
     """ATTITUDE -> AttitudeSample; angles must be finite and within +-2 pi."""
-    for name in ("roll", "pitch", "yaw"):
-        v = getattr(msg, name)
-        if not (_isfinite(v) and abs(v) <= 2.0 * math.pi + 1e-6):
-            raise MavlinkInputError(f"ATTITUDE.{name} = {v!r} is out of range")
-    return AttitudeSample(int(msg.time_boot_ms) * 1000, msg.roll, msg.pitch, msg.yaw)
+    r, p, y = msg.roll, msg.pitch, msg.yaw
+    if not (abs(r) <= _ANGLE_MAX and abs(p) <= _ANGLE_MAX and abs(y) <= _ANGLE_MAX):  # NaN too
+        for name, v in (("roll", r), ("pitch", p), ("yaw", y)):
+            if not (_isfinite(v) and abs(v) <= _ANGLE_MAX):
+                raise MavlinkInputError(f"ATTITUDE.{name} = {v!r} is out of range")
+    return AttitudeSample(int(msg.time_boot_ms) * 1000, r, p, y)
+
+
+_ANGLE_MAX = 2.0 * math.pi + 1e-6  # ATTITUDE angles, rad
 
 
 def _i16(name: str, x: float) -> int:

@@ -287,7 +287,11 @@ def _slices(lay) -> dict:
 def controller_row(ctrl, t_s: float) -> dict:
     pos = ctrl.position
     att = ctrl.attitude
-    lam = _tup(ctrl.lam_hat)
+    lists = getattr(ctrl, "trace_lists", None)  # the controller's values without arrays
+    if lists is not None:
+        lam, u_bar, nu_alloc = lists()
+    else:
+        lam, u_bar, nu_alloc = _tup(ctrl.lam_hat), _tup(ctrl.u_bar), _tup(ctrl.nu_alloc)
     shadow = _tup(ctrl.shadow.lam_hat) if ctrl.shadow is not None else (math.nan,) * len(lam)
     R = ctrl.R_IB
     started = ctrl.position_started
@@ -314,8 +318,8 @@ def controller_row(ctrl, t_s: float) -> dict:
         "lam_hat_nss": lam if ctrl.cfg.nss else shadow,
         "lam_hat_no_nss": shadow if ctrl.cfg.nss else lam,
         "nu_d": _tup(ctrl.nu_d),
-        "nu_alloc": _tup(ctrl.nu_alloc),
-        "u_bar_cmd": _tup(ctrl.u_bar),
+        "nu_alloc": nu_alloc,
+        "u_bar_cmd": u_bar,
         "controller_step_us": ctrl.step_time_us,
     }
 

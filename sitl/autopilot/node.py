@@ -269,8 +269,7 @@ class PlantNode:
         b = wire.pack_imu(mav, imu)  # last: id 0, the primary, triggers the step
         packets.append(b)
         if self.tlog is not None:
-            for pkt in packets[-3 if imu1 is not None else -2 :]:
-                self.record.log(pkt)
+            self.record.log_many(packets[-3 if imu1 is not None else -2 :])
         return imu, att, gps
 
     # ------------------------------------------------------------ main loops

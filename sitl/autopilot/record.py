@@ -22,6 +22,11 @@ class PlantRecord:
         if self.tlog is not None:
             self.tlog.write(time.time_ns() // 1000, packet)
 
+    def log_many(self, packets) -> None:
+        """`log` of each packet (one timestamp: they leave together)."""
+        if self.tlog is not None:
+            self.tlog.write_many(time.time_ns() // 1000, packets)
+
     def event(self, t_us: int, kind: str, source: str, detail: str, extra: dict) -> None:
         self.events.append(
             {"t_s": t_us * 1e-6, "source": source, "kind": kind, "detail": detail, **extra}

@@ -192,11 +192,15 @@ class Problem:
 
         Scalar sums (it runs once per trace row): equal to the numpy product to rounding.
         """
+        return np.array(self.nu_achieved_list(u_bar, lam))
+
+    def nu_achieved_list(self, u_bar, lam) -> list:
+        """`nu_achieved` as a list of 4 Python floats (the same values, no array: trace rows)."""
         lu = [
             (0.0 if l <= 0.0 else (1.0 if l >= 1.0 else l)) * (m + s * x)
             for l, m, s, x in zip(lam, self._u_min, self._u_span, u_bar, strict=True)
         ]
-        return np.array([sum(map(operator.mul, row, lu)) for row in self._B])
+        return [sum(map(operator.mul, row, lu)) for row in self._B]
 
 
 def _dot(row, x) -> float:
