@@ -476,3 +476,53 @@ def test_installed_pymavlink_is_in_the_pinned_range():
     (req,) = [Requirement(d) for d in deps if d.startswith("pymavlink")]
     assert req.specifier and "<" in str(req.specifier)  # an upper bound
     assert req.specifier.contains(importlib.metadata.version("pymavlink"))
+
+
+_RANGES = {"uint8_t": (0, 255), "int8_t": (-128, 127), "uint16_t": (0, 65535),
+           "int16_t": (-32768, 32767), "uint32_t": (0, 2**32 - 1), "int32_t": (-2**31, 2**31 - 1),
+           "uint64_t": (0, 2**64 - 1), "int64_t": (-2**63, 2**63 - 1)}  # fmt: skip
+
+
+def _random_value(t: str, rng, zero: bool):
+    if t in ("float", "double"):
+        return 0.0 if zero else float(rng.normal() * 10.0 ** rng.integers(-3, 4))
+    lo, hi = _RANGES[t]
+    return 0 if zero else lo + int(rng.integers(0, 2**62)) * (hi - lo) // (2**62 - 1)
+
+
+def _random_fields(cls, rng, zero_tail: bool) -> list:
+    """Random values of every field of `cls` (arrays as lists), or zeros for the last ones."""
+    arrays = dict(zip(cls.ordered_fieldnames, cls.array_lengths, strict=True))  # wire order
+    vals = []
+    for k, (t, name) in enumerate(zip(cls.fieldtypes, cls.fieldnames, strict=True)):
+        n, zero = arrays[name], zero_tail and k >= len(cls.fieldtypes) // 2
+        one = [_random_value(t, rng, zero) for _ in range(max(n, 1))]
+        vals.append(one if n else one[0])
+    return vals
+
+
+def test_pack_equals_pymavlink_for_every_numeric_message_type():
+    """`wire.pack` frames numeric messages itself: the bytes pymavlink's `pack` gives, for
+    every message type of the dialect without strings, unsigned and signed, with zero tails
+    (MAVLink 2 truncation); the others still go through pymavlink."""
+    rng = np.random.default_rng(7)
+    classes = [c for c in m2.mavlink_map.values() if "char" not in c.fieldtypes]
+    assert len(classes) > 100
+    for signed in (False, True):
+        a, b = wire.make_mav(1, 1), wire.make_mav(1, 1)
+        if signed:
+            for mav in (a, b):
+                mav.signing.secret_key = bytes(range(32))
+                mav.signing.sign_outgoing = True
+                mav.signing.timestamp = 10**15  # ahead of the clock: the same in both
+        for cls in classes:
+            for zero_tail in (False, True):
+                vals = _random_fields(cls, rng, zero_tail)
+                m = cls(*vals)
+                b.signing.timestamp = a.signing.timestamp
+                want = m.pack(b)
+                b.seq = (b.seq + 1) & 0xFF
+                assert wire.pack(a, cls(*vals)) == want, cls.msgname
+    text = m2.MAVLink_statustext_message(4, b"hello", 0, 0)
+    assert wire._layout(type(text)) is None  # strings: pymavlink's pack
+    assert wire.pack(wire.make_mav(1, 1), text) == text.pack(wire.make_mav(1, 1))

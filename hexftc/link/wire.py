@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import operator
 import struct
 import time
 
@@ -79,11 +80,32 @@ def pack(mav: mavlink2.MAVLink, msg) -> bytes:
     """Serialise `msg` with `mav`'s ids and next sequence number (what `mav.send` does); a
     signing `mav`'s timestamp is kept at the clock at least (pymavlink only adds 1 a packet,
     and a stream that falls 60 s behind is refused by a ground station that joins late)."""
+    w = _layout(type(msg))
+    if w is not None:  # the same bytes, framed here (`_Wire`): no pymavlink header objects
+        return w.frame(mav, w.payload.pack(*w.values(msg)))
     if mav.signing.sign_outgoing:
         mav.signing.timestamp = max(mav.signing.timestamp, signing_timestamp_now())
     buf = msg.pack(mav)
     mav.seq = (mav.seq + 1) & 0xFF
     return buf
+
+
+_LAYOUTS: dict = {}
+
+
+def _layout(cls):
+    """The `_Wire` of a message class, or None where `MessageLayout` does not apply (strings,
+    reordered fields: pymavlink packs those); cached per class."""
+    try:
+        return _LAYOUTS[cls]
+    except KeyError:
+        pass
+    try:
+        w = _Wire(cls)
+    except (TypeError, AttributeError):
+        w = None
+    _LAYOUTS[cls] = w
+    return w
 
 
 # ---------------------------------------------------------------- sensor samples
@@ -265,7 +287,25 @@ def _sign(s, pkt: bytes) -> bytes:
 class _Wire(MessageLayout):
     """A message type's layout (`MessageLayout`, from its pymavlink class) and its framing."""
 
-    __slots__ = ()
+    __slots__ = ("_get",)
+
+    def __init__(self, cls) -> None:
+        super().__init__(cls)
+        names = cls.ordered_fieldnames
+        self._get = operator.attrgetter(*names) if len(names) > 1 else None
+
+    def values(self, msg) -> tuple | list:
+        """A message's field values in wire order, arrays flattened (as its `pack` does)."""
+        v = (getattr(msg, self.cls.ordered_fieldnames[0]),) if self._get is None else self._get(msg)
+        if self.fields is None:
+            return v
+        out: list = []
+        for (_, k), x in zip(self.fields, v, strict=True):
+            if k == 1:
+                out.append(x)
+            else:
+                out.extend(x)
+        return out
 
     def frame(self, mav, payload: bytes) -> bytes:
         """Header + payload (trailing zeros cut, MAVLink 2) + CRC [+ signature if `mav`
@@ -455,12 +495,13 @@ class DatagramParser:
                 self._slow(data[i:end], out)  # other type or bad CRC: pymavlink decides
                 i = end
                 continue
-            payload = data[i + 10 : c]
-            if mlen < w.size:
-                payload += bytes(w.size - mlen)  # MAVLink 2 trailing-zero truncation
-            elif mlen > w.size:
-                payload = payload[: w.size]
-            t = w.payload.unpack(payload)
+            size = w.size
+            if mlen == size:
+                t = w.payload.unpack_from(data, i + 10)
+            elif mlen < size:  # MAVLink 2 trailing-zero truncation
+                t = w.payload.unpack(data[i + 10 : c] + bytes(size - mlen))
+            else:
+                t = w.payload.unpack_from(data, i + 10)  # the first `size` bytes
             if w.fields is None:
                 m = w.cls(*t)
             else:
