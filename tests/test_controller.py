@@ -165,3 +165,22 @@ def test_warm_up_changes_nothing_of_the_run():
     for key in ("pos_true_ned_m", "u_bar_applied", "lam_hat", "lam_hat_no_nss"):
         assert np.array_equal(tr1[key], tr2[key], equal_nan=True), key
     assert s2["warm_up_s"] == 0.0 and (s1["warm_up_s"] > 0.0) == jit.use_jit()
+
+
+def test_trace_lists_and_detected_flags_equal_the_array_outputs():
+    """The list readers the trace row and the companion use every period give the values of
+    `lam_hat`, `u_bar`, `nu_alloc` and `detected` (through a rotor failure being detected)."""
+    from hexftc import sim
+
+    sc, samples = _rotor_fail_inputs(1200)
+    ctrl = sim.build_controller(sc, {"shadow_estimator": False})
+    seen = set()
+    for s in samples:
+        ctrl.step(*s)
+        lam, u, nu = ctrl.trace_lists()
+        assert lam == ctrl.lam_hat.tolist() and u == ctrl.u_bar.tolist()
+        assert nu == ctrl.nu_alloc.tolist()
+        flags = ctrl.detected_flags()
+        assert flags == tuple(ctrl.detected.tolist())
+        seen.add(flags[0])
+    assert seen == {False, True}  # rotor 1's flag went up

@@ -188,6 +188,18 @@ def test_link_stats_counts_sequence_gaps_and_duplicates(mav):
     assert st.as_dict() == {"received": len(keep) + 1, "lost": 30, "duplicates": 1}
 
 
+def test_tlog_write_many_equals_writes_with_one_time(tmp_path, mav):
+    pk = [wire.pack(mav, wire.u_bar_to_msg(mav, k * 3000, [0.1 * k] * 6)) for k in range(5)]
+    a, b = transport.TlogWriter(tmp_path / "a.tlog"), transport.TlogWriter(tmp_path / "b.tlog")
+    for p in pk:
+        a.write(1_700_000_000_000_000, p)
+    b.write_many(1_700_000_000_000_000, pk)
+    a.close()
+    b.close()
+    assert a.records == b.records == 5
+    assert (tmp_path / "a.tlog").read_bytes() == (tmp_path / "b.tlog").read_bytes()
+
+
 def test_tlog_readable_by_pymavlink(tmp_path, mav):
     os.environ["MAVLINK20"] = "1"
     from pymavlink import mavutil
