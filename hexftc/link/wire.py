@@ -79,7 +79,9 @@ def signing_timestamp_now() -> int:
 def pack(mav: mavlink2.MAVLink, msg) -> bytes:
     """Serialise `msg` with `mav`'s ids and next sequence number (what `mav.send` does); a
     signing `mav`'s timestamp is kept at the clock at least (pymavlink only adds 1 a packet,
-    and a stream that falls 60 s behind is refused by a ground station that joins late)."""
+    and a stream that falls 60 s behind is refused by a ground station that joins late).
+    Message types without strings are framed here (`_Wire`, the bytes of pymavlink's `pack`;
+    `msg` itself is left as encoded, no `_msgbuf` set); the others by pymavlink."""
     w = _layout(type(msg))
     if w is not None:  # the same bytes, framed here (`_Wire`): no pymavlink header objects
         return w.frame(mav, w.payload.pack(*w.values(msg)))
