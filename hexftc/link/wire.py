@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import operator
 import struct
 import time
 
@@ -78,12 +79,35 @@ def signing_timestamp_now() -> int:
 def pack(mav: mavlink2.MAVLink, msg) -> bytes:
     """Serialise `msg` with `mav`'s ids and next sequence number (what `mav.send` does); a
     signing `mav`'s timestamp is kept at the clock at least (pymavlink only adds 1 a packet,
-    and a stream that falls 60 s behind is refused by a ground station that joins late)."""
+    and a stream that falls 60 s behind is refused by a ground station that joins late).
+    Message types without strings are framed here (`_Wire`, the bytes of pymavlink's `pack`;
+    `msg` itself is left as encoded, no `_msgbuf` set); the others by pymavlink."""
+    w = _layout(type(msg))
+    if w is not None:  # the same bytes, framed here (`_Wire`): no pymavlink header objects
+        return w.frame(mav, w.payload.pack(*w.values(msg)))
     if mav.signing.sign_outgoing:
         mav.signing.timestamp = max(mav.signing.timestamp, signing_timestamp_now())
     buf = msg.pack(mav)
     mav.seq = (mav.seq + 1) & 0xFF
     return buf
+
+
+_LAYOUTS: dict = {}
+
+
+def _layout(cls):
+    """The `_Wire` of a message class, or None where `MessageLayout` does not apply (strings,
+    reordered fields: pymavlink packs those); cached per class."""
+    try:
+        return _LAYOUTS[cls]
+    except KeyError:
+        pass
+    try:
+        w = _Wire(cls)
+    except (TypeError, AttributeError):
+        w = None
+    _LAYOUTS[cls] = w
+    return w
 
 
 # ---------------------------------------------------------------- sensor samples
@@ -132,8 +156,9 @@ def msg_to_imu(msg) -> ImuSample:
     fields_updated flags abs_pressure and pressure_alt. The instance is `msg.id`."""
     a = (msg.xacc, msg.yacc, msg.zacc)
     g = (msg.xgyro, msg.ygyro, msg.zgyro)
-    _finite("HIGHRES_IMU.acc", *a)
-    _finite("HIGHRES_IMU.gyro", *g)
+    if (a[0] + a[1] + a[2] + g[0] + g[1] + g[2]) * 0.0 != 0.0:  # a NaN or inf among them
+        _finite("HIGHRES_IMU.acc", *a)
+        _finite("HIGHRES_IMU.gyro", *g)
     baro = None
     if msg.fields_updated & BARO_FIELDS == BARO_FIELDS:
         p, h, temp = msg.abs_pressure, msg.pressure_alt, msg.temperature
@@ -156,11 +181,15 @@ def attitude_to_msg(mav, att: AttitudeSample, gyro_frd_rad_s=(0.0, 0.0, 0.0)):
 
 def msg_to_attitude(msg) -> AttitudeSample:
     """ATTITUDE -> AttitudeSample; angles must be finite and within +-2 pi."""
-    for name in ("roll", "pitch", "yaw"):
-        v = getattr(msg, name)
-        if not (_isfinite(v) and abs(v) <= 2.0 * math.pi + 1e-6):
-            raise MavlinkInputError(f"ATTITUDE.{name} = {v!r} is out of range")
-    return AttitudeSample(int(msg.time_boot_ms) * 1000, msg.roll, msg.pitch, msg.yaw)
+    r, p, y = msg.roll, msg.pitch, msg.yaw
+    if not (abs(r) <= _ANGLE_MAX and abs(p) <= _ANGLE_MAX and abs(y) <= _ANGLE_MAX):  # NaN too
+        for name, v in (("roll", r), ("pitch", p), ("yaw", y)):
+            if not (_isfinite(v) and abs(v) <= _ANGLE_MAX):
+                raise MavlinkInputError(f"ATTITUDE.{name} = {v!r} is out of range")
+    return AttitudeSample(int(msg.time_boot_ms) * 1000, r, p, y)
+
+
+_ANGLE_MAX = 2.0 * math.pi + 1e-6  # ATTITUDE angles, rad
 
 
 def _i16(name: str, x: float) -> int:
@@ -260,7 +289,25 @@ def _sign(s, pkt: bytes) -> bytes:
 class _Wire(MessageLayout):
     """A message type's layout (`MessageLayout`, from its pymavlink class) and its framing."""
 
-    __slots__ = ()
+    __slots__ = ("_get",)
+
+    def __init__(self, cls) -> None:
+        super().__init__(cls)
+        names = cls.ordered_fieldnames
+        self._get = operator.attrgetter(*names) if len(names) > 1 else None
+
+    def values(self, msg) -> tuple | list:
+        """A message's field values in wire order, arrays flattened (as its `pack` does)."""
+        v = (getattr(msg, self.cls.ordered_fieldnames[0]),) if self._get is None else self._get(msg)
+        if self.fields is None:
+            return v
+        out: list = []
+        for (_, k), x in zip(self.fields, v, strict=True):
+            if k == 1:
+                out.append(x)
+            else:
+                out.extend(x)
+        return out
 
     def frame(self, mav, payload: bytes) -> bytes:
         """Header + payload (trailing zeros cut, MAVLink 2) + CRC [+ signature if `mav`
@@ -450,12 +497,13 @@ class DatagramParser:
                 self._slow(data[i:end], out)  # other type or bad CRC: pymavlink decides
                 i = end
                 continue
-            payload = data[i + 10 : c]
-            if mlen < w.size:
-                payload += bytes(w.size - mlen)  # MAVLink 2 trailing-zero truncation
-            elif mlen > w.size:
-                payload = payload[: w.size]
-            t = w.payload.unpack(payload)
+            size = w.size
+            if mlen == size:
+                t = w.payload.unpack_from(data, i + 10)
+            elif mlen < size:  # MAVLink 2 trailing-zero truncation
+                t = w.payload.unpack(data[i + 10 : c] + bytes(size - mlen))
+            else:
+                t = w.payload.unpack_from(data, i + 10)  # the first `size` bytes
             if w.fields is None:
                 m = w.cls(*t)
             else:
