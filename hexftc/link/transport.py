@@ -327,3 +327,18 @@ def run_program(prog: str, make_node) -> int:
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+
+
+PR_SET_TIMERSLACK = 29  # <linux/prctl.h>
+
+
+def set_timer_slack_ns(ns: int) -> bool:
+    """Ask Linux to wake this process's timed waits (select, sleep) within `ns` of their
+    deadline rather than the default 50 us (prctl PR_SET_TIMERSLACK). False where prctl is not
+    available (not Linux); the waits are then only later, never wrong."""
+    try:
+        import ctypes
+
+        return ctypes.CDLL(None, use_errno=True).prctl(PR_SET_TIMERSLACK, int(ns), 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False

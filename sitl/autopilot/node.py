@@ -58,6 +58,9 @@ from sitl.battery import Battery
 m2 = wire.mavlink2
 PERIOD_S = wire.PERIOD_US * 1e-6
 SUBSTEP_US = 1000  # real-time plant step, us
+SENSOR_SPIN_S = 0.0003  # real time: the last 0.3 ms before a sensor tick polled, not slept
+ANSWER_WAIT_S = 0.0005  # real time: how long a sensor tick waits for its answer (wall)
+TIMER_SLACK_NS = 1000  # real time: the kernel's timer slack for this process (default 50 us)
 RESEND_AFTER_S = 0.2  # lockstep: resend the sensor datagram if unanswered this long (wall)
 GCS_BATCH_S = 0.002  # ground-station packets wait at most this long (wall) to share a datagram
 
@@ -379,17 +382,33 @@ class PlantNode:
         self.failsafe.lockstep_answered(time.monotonic() - t_sent)
         return True
 
+    def _answer_in_time(self, t_us: int) -> None:
+        """Real time: serve the links up to ANSWER_WAIT_S (wall) for the companion's answer to
+        the sample just sent, so that it is taken (and its round trip timed) when it lands,
+        not after this tick's trace row and telemetry. A silent companion costs a sleep."""
+        end = time.perf_counter() + ANSWER_WAIT_S
+        while self.link.answer_time_us != t_us and not self.stop:
+            left = end - time.perf_counter()
+            if left <= 0.0:
+                return
+            self.poll(left)
+
     def _run_realtime(self) -> int:
         n_sub = int(round(self.duration_s * 1e6 / SUBSTEP_US))
         t0 = time.perf_counter()
         per_sensor = wire.PERIOD_US // SUBSTEP_US
+        transport.set_timer_slack_ns(TIMER_SLACK_NS)
         for j in range(n_sub + 1):
             due = t0 + j * SUBSTEP_US * 1e-6
+            spin_s = SENSOR_SPIN_S if j % per_sensor == 0 else 0.0
             while True:  # serve the links until this substep is due
                 now = time.perf_counter()
                 if now >= due or self.stop:
                     break
-                self.poll(due - now)
+                # a sensor tick is the companion's clock: the last SENSOR_SPIN_S are polled
+                # without sleeping (a select wake-up comes 50-100 us late, scheduler and slack)
+                left = due - now
+                self.poll(left - spin_s if left > spin_s else 0.0)
             if self.stop:
                 self.exit_reason = "interrupted"
                 return 0
@@ -404,10 +423,11 @@ class PlantNode:
                 self._landing_tick(samples)
                 self.failsafe.realtime_tick(time.perf_counter(), *samples, packets)
                 self.link.send_sample(t_us, packets, time.perf_counter())
+                u = self.failsafe.applied(self.u_bar if self.engaged_tick else self.zero_u)
+                self._answer_in_time(t_us)  # the answer taken as it lands, the books after it
                 self.link.expire()
                 if self.trace is not None:
-                    u = self.failsafe.applied(self.u_bar if self.engaged_tick else self.zero_u)
-                    self.record.append(self._row(t_s, u))
+                    self.record.append(self._row(t_s, u))  # the command flown up to t_s
                 self.telemetry.tick(t_us)
                 self.telemetry.heartbeat_if_due()
             if j == n_sub:
