@@ -3,11 +3,15 @@ processes at once: each process that finds numba's cache cold compiles the kerne
 (~40 s of CPU each on this machine), so a cold `make test` would compile them in both pytest
 workers and in every early `hexftc launch` process.
 
-    .venv/bin/python tools/warm_kernels.py     # prints the seconds it took (0.5 s when warm)
+    .venv/bin/python tools/warm_kernels.py     # prints the seconds it took (~2 s when warm)
+
+Measured on this 2-core machine, cold cache: 46 s with the plant's kernels compiled in a
+second process beside the controller's, 69 s one after the other.
 """
 
 from __future__ import annotations
 
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -15,13 +19,27 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from hexftc.companion.warmup import warm_up_controller  # noqa: E402
 from hexftc.model import jit  # noqa: E402
 from hexftc.scenario import load_scenario  # noqa: E402
 from hexftc.sim import warm_up  # noqa: E402
 
+PLANT_SIDE = (
+    "import sys; from sitl.build import warm_up_plant; from hexftc.scenario import load_scenario; "
+    "warm_up_plant(load_scenario(sys.argv[1]))"
+)
+
 
 def main() -> int:
     t0 = time.perf_counter()
+    paper = ROOT / "sitl" / "scenarios" / "paper.toml"
+    # numba compiles on one core: the plant's kernels in a second process while this one
+    # compiles the controller's (a cold cache in ~half the time; ~1 s more when it is warm)
+    plant = subprocess.Popen([sys.executable, "-c", PLANT_SIDE, str(paper)], cwd=ROOT)
+    warm_up_controller(load_scenario(paper))
+    if plant.wait() != 0:
+        print("warm_kernels: the plant's warm-up failed (see above)", file=sys.stderr)
+        return 1
     for name in ("paper.toml", "octo_hover.toml"):  # the Firefly and an N = 8 vehicle
         warm_up(load_scenario(ROOT / "sitl" / "scenarios" / name))
     dt = time.perf_counter() - t0

@@ -173,9 +173,13 @@ def describe() -> str:
     """One line for benchmarks, logs and run provenance."""
     if not AVAILABLE:
         return "pure Python (numba not installed or HEXFTC_JIT=0)"
-    from importlib.metadata import version  # not the module: describing it does not load it
+    from importlib.metadata import PackageNotFoundError, version
 
-    return f"numba {version('numba')} ({'on' if ENABLED else 'off'})"
+    try:  # the installed distribution's version: describing numba does not import it
+        v = version("numba")
+    except PackageNotFoundError:  # importable without package metadata
+        v = _load_numba().__version__
+    return f"numba {v} ({'on' if ENABLED else 'off'})"
 
 
 # -- buffer layouts ------------------------------------------------------------------------------
