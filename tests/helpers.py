@@ -103,16 +103,10 @@ def kernel_signatures_around_a_flight(setup: str) -> tuple[list, list]:
 def cached_standalone(twin):
     """A compiled twin called from Python, compiled once to numba's disk cache: an inline twin
     (`njit(inline="always")`) compiles afresh, uncached, in every process that calls it from
-    Python (~8 s of CPU for the plant's cores). The same code object and globals as `twin`."""
-    import types
-
+    Python (~8 s of CPU for the plant's cores). The same function (code object and globals)."""
     from hexftc.model import jit
 
-    fn = twin.py_func
-    copy = types.FunctionType(fn.__code__, fn.__globals__, fn.__name__, fn.__defaults__,
-                              fn.__closure__)  # fmt: skip
-    copy.__qualname__ = fn.__qualname__
-    return jit.njit(copy)
+    return jit.njit(twin.py_func)
 
 
 def shipped_flight(cache_dir: Path, name: str):

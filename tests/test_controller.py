@@ -179,8 +179,11 @@ def test_trace_lists_and_detected_flags_equal_the_array_outputs():
         ctrl.step(*s)
         lam, u, nu = ctrl.trace_lists()
         assert lam == ctrl.lam_hat.tolist() and u == ctrl.u_bar.tolist()
+        # the allocator's own checked nu_achieved, the threshold on the array: independent
+        assert nu == ctrl.allocator.nu_achieved(ctrl.u_bar, ctrl.lam_hat).tolist()
         assert nu == ctrl.nu_alloc.tolist()
         flags = ctrl.detected_flags()
-        assert flags == tuple(ctrl.detected.tolist())
+        lam_TH = ctrl.cfg.estimator.lambda_TH
+        assert flags == tuple((ctrl.lam_hat < lam_TH).tolist()) == tuple(ctrl.detected.tolist())
         seen.add(flags[0])
     assert seen == {False, True}  # rotor 1's flag went up

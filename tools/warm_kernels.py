@@ -24,8 +24,9 @@ from hexftc.model import jit  # noqa: E402
 from hexftc.scenario import load_scenario  # noqa: E402
 from hexftc.sim import warm_up  # noqa: E402
 
-PLANT_SIDE = (
-    "import sys; from sitl.build import warm_up_plant; from hexftc.scenario import load_scenario; "
+PLANT_SIDE = (  # Ctrl-C is the parent's to handle: it terminates this one
+    "import signal, sys; signal.signal(signal.SIGINT, signal.SIG_IGN); "
+    "from sitl.build import warm_up_plant; from hexftc.scenario import load_scenario; "
     "warm_up_plant(load_scenario(sys.argv[1]))"
 )
 
@@ -36,8 +37,15 @@ def main() -> int:
     # numba compiles on one core: the plant's kernels in a second process while this one
     # compiles the controller's (a cold cache in ~half the time; ~1 s more when it is warm)
     plant = subprocess.Popen([sys.executable, "-c", PLANT_SIDE, str(paper)], cwd=ROOT)
-    warm_up_controller(load_scenario(paper))
-    if plant.wait() != 0:
+    try:
+        warm_up_controller(load_scenario(paper))
+        rc = plant.wait()
+    except KeyboardInterrupt:  # Ctrl-C: both stop, no traceback (a half-written cache is
+        plant.terminate()  # numba's to redo: it writes each entry whole)
+        plant.wait()
+        print("warm_kernels: interrupted", file=sys.stderr)
+        return 130
+    if rc != 0:
         print("warm_kernels: the plant's warm-up failed (see above)", file=sys.stderr)
         return 1
     for name in ("paper.toml", "octo_hover.toml"):  # the Firefly and an N = 8 vehicle

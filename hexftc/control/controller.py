@@ -770,23 +770,21 @@ class Controller:
         value (oracle) or ones (nominal)."""
         return np.array(self._lam)
 
+    def _nu_alloc_list(self) -> list:
+        problem = getattr(self.allocator, "problem", None)
+        if problem is not None:  # the internal lists are N trusted floats: skip the checks
+            return problem.nu_achieved_list(self._u, self._lam)
+        return self.allocator.nu_achieved(self._u, self._lam).tolist()
+
     @property
     def nu_alloc(self) -> np.ndarray:
         """B Lambda_hat u(u_bar): the virtual control the last command achieves under lam_hat."""
-        problem = getattr(self.allocator, "problem", None)
-        if problem is not None:  # the internal lists are N trusted floats: skip the checks
-            return problem.nu_achieved(self._u, self._lam)
-        return self.allocator.nu_achieved(self._u, self._lam)
+        return np.array(self._nu_alloc_list())
 
     def trace_lists(self) -> tuple[list, list, list]:
         """(lam_hat, u_bar, nu_alloc) as lists of Python floats: the values of `lam_hat`,
         `u_bar` and `nu_alloc` without building arrays (a trace row every period)."""
-        problem = getattr(self.allocator, "problem", None)
-        if problem is not None:
-            nu = problem.nu_achieved_list(self._u, self._lam)
-        else:
-            nu = self.allocator.nu_achieved(self._u, self._lam).tolist()
-        return list(self._lam), list(self._u), nu
+        return list(self._lam), list(self._u), self._nu_alloc_list()
 
     def detected_flags(self) -> tuple:
         """`detected` as a tuple of Python bools (the same comparisons, no array)."""
@@ -809,7 +807,7 @@ class Controller:
 
     @property
     def detected(self) -> np.ndarray:
-        return self.lam_hat < self.cfg.estimator.lambda_TH
+        return np.array(self.detected_flags())
 
 
 def build_controller(scenario, overrides: dict | None = None) -> Controller:
