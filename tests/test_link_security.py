@@ -391,7 +391,10 @@ def test_every_message_type_with_random_fields_never_raises(tmp_path, standins_o
     try:
         cb, pb = comp.args.port_base, plant.args.port_base
         c_peer, p_peer = ("127.0.0.1", cb), ("127.0.0.1", pb + 1)
-        n = {"companion": 0, "plant_c": 0, "plant_g": 0}
+        n = {"companion": 0, "plant_c": 0, "plant_g": 0, "plant_raw": 0}
+        from hexftc.companion.process import RAW_IDS as RAW_C
+        from sitl.autopilot.routing import RAW_IDS as RAW_P
+
         for msg_id in fuzz_link._MSG_IDS:
             for _ in range(4):
                 for src, where in (((1, 1), "companion"), ((1, 191), "plant_c"),
@@ -426,13 +429,21 @@ def test_every_message_type_with_random_fields_never_raises(tmp_path, standins_o
             pk.append(_random_fields(rng, m2.MAVLink_highres_imu_message, t))
             if k % 2 == 0:
                 pk[0] = wire.pack_attitude(comp.mav, AttitudeSample(t, 0.1, -0.1, 1.0))
-            for msg in comp.parser.parse(b"".join(pk)):
-                if comp.gate.accept(msg, c_peer) and comp.handle(msg) and comp.att is not None:
+            raw = k % 2 == 1  # every other sample through the shells' raw hot path
+            for msg in comp.parser.parse(b"".join(pk), RAW_C if raw else ()):
+                if type(msg) is tuple:
+                    if comp.gate.accept_raw(msg) and comp.handle_raw(msg) and comp.att:
+                        comp.step(comp.imu, 0.0)
+                elif comp.gate.accept(msg, c_peer) and comp.handle(msg) and comp.att is not None:
                     comp.step(comp.imu, 0.0)
             plant.link.sent_wall[t] = 0.0  # outstanding: the answer's time is plausible
             act = _random_fields(rng, m2.MAVLink_actuator_output_status_message, t, (1, 191))
-            for msg in plant.parser_c.parse(act):
-                if plant.gate_c.accept(msg, p_peer):
+            for msg in plant.parser_c.parse(act, RAW_P if raw else ()):
+                if type(msg) is tuple:
+                    if plant.gate_c.accept_raw(msg):
+                        n["plant_raw"] += 1
+                        plant.router.answer(msg[1], msg[2], msg[3])
+                elif plant.gate_c.accept(msg, p_peer):
                     plant.router.from_companion(msg)
         assert comp.steps - steps0 > 50, (comp.dropped, comp.gate.as_dict())
         # forged samples from the right socket: clipped to a plausible clock, never a crash
@@ -441,6 +452,7 @@ def test_every_message_type_with_random_fields_never_raises(tmp_path, standins_o
                 assert not comp.gate.accept(msg, c_peer)
         assert all(0.0 <= u <= 1.0 for u in plant.u_bar) and all(map(math.isfinite, plant.u_bar))
         assert n["plant_g"] > 100 and n["plant_c"] > 100 and n["companion"] > 10, n
+        assert n["plant_raw"] > 50, n
     finally:
         comp.close()
         plant.close()
@@ -493,3 +505,121 @@ def test_launch_passes_the_key_files_path_never_the_key(tmp_path):
         assert cmd[cmd.index("--signing-key") + 1] == str(key.resolve())
         joined = " ".join(cmd)
         assert PASS not in joined and SECRET.hex() not in joined
+
+
+# ---------------------------------------------------------------- the raw sample path
+
+
+def _raw_key(item):
+    """What a shell reads of an accepted packet: type, header fields, bytes, values."""
+    if type(item) is tuple:
+        msg_id, values, sysid, compid, seq, flags, pkt = item
+        return (wire.RAW_NAMES[msg_id], sysid, compid, seq, flags, bytes(pkt), repr(values))
+    h, w = item.get_header(), wire._FAST_DECODE[item.get_msgId()]
+    values = tuple(w.values(item))
+    return (item.get_type(), h.srcSystem, h.srcComponent, h.seq, h.incompat_flags,
+            bytes(item.get_msgbuf()), repr(values))  # fmt: skip
+
+
+def _converted(f, arg):
+    try:
+        return repr(f(arg))
+    except wire.MavlinkInputError as exc:
+        return f"raises {exc}"
+
+
+@pytest.mark.parametrize("secret", [None, SECRET])
+def test_raw_sample_path_equals_the_message_path(secret):
+    """The shells' hot path (`parse(data, raw_ids)`, `Gate.accept_raw`, `LinkStats.on_seq`,
+    the `*_from_values` converters) against the message objects' path on the same traffic:
+    random field values (NaN, extremes), good / wrong / no signatures, foreign ids, replays,
+    corrupted and cut datagrams, times forward, backward and far ahead. Same packets accepted,
+    same drops by reason, same samples (or the same error), same link counts."""
+    rng = random.Random(19)
+    raw_ids = frozenset(wire.RAW_NAMES)
+    key, wrong = (secret, hashlib.sha256(b"other").digest()) if secret else (None, None)
+    links = []
+    for _ in range(2):  # [message path, raw path]
+        links.append((
+            wire.DatagramParser(),
+            security.companion_plant_gate(BASE, True, secret),
+            security.plant_companion_gate(BASE, secret),
+            transport.LinkStats(),
+        ))  # fmt: skip
+    senders = {(1, 1): signer(1, 1, key or SECRET), (1, 191): signer(1, 191, key or SECRET)}
+    forgers = {(1, 1): signer(1, 1, wrong or SECRET, 9), (2, 1): signer(2, 1, key or SECRET, 4)}
+    dec = wire.DatagramParser()
+    converters = {
+        "HIGHRES_IMU": (wire.msg_to_imu, wire.imu_from_values),
+        "ATTITUDE": (wire.msg_to_attitude, wire.attitude_from_values),
+        "GLOBAL_POSITION_INT": (wire.msg_to_gps, wire.gps_from_values),
+        "ACTUATOR_OUTPUT_STATUS": (lambda m: wire.msg_to_u_bar(m, 6),
+                                   lambda t: wire.u_bar_from_values(t, 6)),
+    }  # fmt: skip
+    classes = (
+        m2.MAVLink_highres_imu_message,
+        m2.MAVLink_attitude_message,
+        m2.MAVLink_global_position_int_message,
+        m2.MAVLink_actuator_output_status_message,
+    )
+    n_accepted, t_us, last = 0, 3000, b""
+    for k in range(3000):
+        t_us += 1000 if rng.random() < 0.9 else -rng.randrange(0, 4) * wire.PERIOD_US
+        ahead = rng.choice((10**6, 2**40)) if rng.random() < 0.02 else 0  # this datagram only
+        pk = []
+        n_pk = rng.randrange(1, 5)
+        for j in range(n_pk):
+            cls = rng.choice(classes)
+            src = rng.choice(((1, 1), (1, 1), (1, 191), (2, 1), (1, 7)))
+            if j == n_pk - 1 and rng.random() < 0.7:  # mostly the plant's last packet: its clock
+                cls, src = m2.MAVLink_highres_imu_message, (1, 1)
+            t = t_us + ahead
+            t = t if cls.fieldtypes[0] == "uint64_t" else t // 1000 % 2**32
+            data = _random_fields(rng, cls, max(0, t), src)
+            how = rng.random()
+            if secret is not None and how < 0.85 or secret is None and how < 0.1:
+                (m,) = dec.parse(data)
+                mav = (forgers if how < 0.1 and src in forgers else senders).get(src)
+                data = wire.pack(mav, m) if mav is not None else data
+            pk.append(data)
+        data = b"".join(pk)
+        what = rng.random()
+        if what < 0.05:
+            data = last  # a replayed datagram
+        elif what < 0.1:
+            b = bytearray(data)
+            b[rng.randrange(len(b))] ^= 1 << rng.randrange(8)
+            data = bytes(b)
+        elif what < 0.13:
+            data = data[: rng.randrange(1, len(data) + 1)]
+        last = data
+        got = []
+        for path, (parser, gate_c, gate_p, stats) in enumerate(links):
+            gate, peer = (gate_c, PLANT) if k % 2 else (gate_p, COMPANION)
+            out = []
+            for item in parser.parse(data, raw_ids if path else ()):
+                ok = gate.accept_raw(item) if type(item) is tuple else gate.accept(item, peer)
+                if not ok:
+                    continue
+                if type(item) is tuple:
+                    stats.on_seq(item[2], item[3], item[4])
+                    conv = converters[wire.RAW_NAMES[item[0]]][1]
+                    out.append((_raw_key(item), _converted(conv, item[1])))
+                else:
+                    stats.on_message(item)
+                    conv = converters.get(item.get_type(), (repr,))[0]
+                    out.append((_raw_key(item), _converted(conv, item)))
+            got.append(out)
+        assert got[0] == got[1], k
+        n_accepted += len(got[0])
+    (pa, ca, pla, sa), (pb, cb, plb, sb) = links
+    assert ca.as_dict() == cb.as_dict() and pla.as_dict() == plb.as_dict()
+    assert ca.times.last == cb.times.last and sa.as_dict() == sb.as_dict()
+    assert pa.bad == pb.bad > 0
+    dropped = set(ca.dropped) | set(pla.dropped)
+    assert n_accepted > 1000 and {"foreign_ids", "time_backwards", "time_ahead"} <= dropped, (
+        ca.dropped,
+        pla.dropped,
+    )
+    if secret is not None:
+        assert {"bad_signature", "replayed_signature", "unsigned"} <= dropped, dropped

@@ -43,6 +43,8 @@ from hexftc.outputs.files import close_outputs
 m2 = wire.mavlink2
 TELEMETRY_PERIOD_US = 100_000  # LAM1..LAMN and POSITION_TARGET_LOCAL_NED, simulation time
 ACCEPTED_TARGET_COMPONENTS = (0, wire.COMPID_PLANT, wire.COMPID_COMPANION)
+# Sample packets taken raw (no pymavlink objects): the plant's 333 Hz datagram.
+RAW_IDS = frozenset({wire.HIGHRES_IMU_ID, wire.ATTITUDE_ID, wire.GLOBAL_POSITION_INT_ID})
 EVENT_SEVERITY = {
     "critical": m2.MAV_SEVERITY_CRITICAL,
     "warning": m2.MAV_SEVERITY_WARNING,
@@ -82,6 +84,9 @@ class CompanionNode:
         warm = getattr(self.f, "warm_up", None)  # kernels loaded before the first heartbeat
         self.warm_up_s = warm(self.scenario) if warm is not None else 0.0
         self.lockstep = bool(args.lockstep)
+        # lockstep: one datagram per wake-up (the plant sends one per period; the next select
+        # returns at once if more wait), so no second recvfrom that only finds the socket empty
+        self.recv_limit = 1 if self.lockstep else 1000
         self.args = args
         self.mav = wire.make_mav(wire.SYSID, wire.COMPID_COMPANION)
         base = int(args.port_base)
@@ -181,6 +186,24 @@ class CompanionNode:
                 self.ctrl.set_position_command(pos, yaw_rate)
         except wire.MavlinkInputError:
             self._drop(f"bad_{t.lower()}")
+        return False
+
+    def handle_raw(self, item) -> bool:
+        """`handle` of a raw sample packet (`RAW_IDS`: the parser's tuple, no message object)."""
+        msg_id, values = item[0], item[1]
+        try:
+            if msg_id == wire.HIGHRES_IMU_ID:
+                if values[wire.IMU_INSTANCE] == 1:  # the second IMU: kept for IMU 0's step
+                    self.imu1 = wire.imu_from_values(values)
+                    return False
+                self.imu = wire.imu_from_values(values)
+                return True
+            if msg_id == wire.ATTITUDE_ID:
+                self.att = wire.attitude_from_values(values)
+            elif msg_id == wire.GLOBAL_POSITION_INT_ID:
+                self.gps = wire.gps_from_values(values)
+        except wire.MavlinkInputError:
+            self._drop(f"bad_{wire.RAW_NAMES[msg_id].lower()}")
         return False
 
     # ------------------------------------------------------------ step
@@ -306,10 +329,17 @@ class CompanionNode:
             rx_wall = time.perf_counter()
             self.last_rx_wall = now
             pending = None  # real time: newest sample of this batch
-            for msg, _ in transport.admitted_messages(self.sock, self.parser, self.gate):
-                self.link.on_message(msg)
-                if not self.handle(msg):
-                    continue
+            for msg, _ in transport.admitted_messages(
+                self.sock, self.parser, self.gate, RAW_IDS, self.recv_limit
+            ):
+                if type(msg) is tuple:  # a sample packet, raw (the hot path)
+                    self.link.on_seq(msg[2], msg[3], msg[4])
+                    if not self.handle_raw(msg):
+                        continue
+                else:
+                    self.link.on_message(msg)
+                    if not self.handle(msg):
+                        continue
                 imu = self.imu
                 self.started = True
                 if imu.time_us == self.last_t_us and self.last_packet is not None:

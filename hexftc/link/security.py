@@ -240,13 +240,16 @@ class SampleTimes:
         spec = self._FIELDS.get(t)
         if spec is None:
             return None
-        t_us = int(getattr(msg, spec[0])) * spec[1]
+        return self.problem_at(t, int(getattr(msg, spec[0])) * spec[1])
+
+    def problem_at(self, t: str, t_us: int) -> str | None:
+        """`problem` of a message of type `t` (one of the sample types) with sample time t_us."""
         if not 0 <= t_us <= MAX_SAMPLE_TIME_US:
             return "time_out_of_range"
         if t_us < self.last[t]:
             return "time_backwards"
         ref = self.last["HIGHRES_IMU"]
-        now = self.clock()
+        now = 0.0 if self.lockstep else self.clock()  # the wall clock counts in real time only
         if ref >= 0:
             bound = ref + self.max_ahead_us
             if not self.lockstep:
@@ -398,6 +401,29 @@ class Gate:
     def accept(self, msg, addr) -> bool:
         """True if `msg`, received from `addr`, may be used; else it is counted by reason."""
         why = self._problem(msg, addr)
+        if why is not None:
+            self.drop(why)
+            return False
+        self.accepted += 1
+        return True
+
+    def accept_raw(self, item) -> bool:
+        """`accept` of a raw sample packet of a datagram `admit` took (`wire.DatagramParser.
+        parse(data, raw_ids)`: id, values, ids, seq, flags, packet): the same checks and
+        counts, read from the packet's fields instead of a message object (the address was
+        checked for the datagram; sample types are never commands)."""
+        msg_id, values, sysid, compid, _seq, flags, pkt = item
+        t = wire.RAW_NAMES[msg_id]
+        why = self.sources(sysid, compid, t)
+        if why is None and self.secret is not None:
+            if not flags & _IFLAG_SIGNED:
+                why = "unsigned"
+            else:
+                why = signature_problem(self.sig_state, self.secret, pkt, (sysid, compid))
+        if why is None and self.times is not None:
+            spec = SampleTimes._FIELDS.get(t)
+            if spec is not None:  # the time field comes first in each sample type's payload
+                why = self.times.problem_at(t, int(values[0]) * spec[1])
         if why is not None:
             self.drop(why)
             return False

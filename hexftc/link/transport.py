@@ -28,16 +28,20 @@ class LinkStats:
         self._last_seq: dict[tuple[int, int], int] = {}
 
     def on_message(self, msg) -> None:
-        self.received += 1
         h = msg.get_header()
-        key = (h.srcSystem, h.srcComponent)
+        self.on_seq(h.srcSystem, h.srcComponent, h.seq)
+
+    def on_seq(self, sysid: int, compid: int, seq: int) -> None:
+        """`on_message` of a message with these header fields (a raw packet's)."""
+        self.received += 1
+        key = (sysid, compid)
         last = self._last_seq.get(key)
         if last is not None:
-            if h.seq == last:
+            if seq == last:
                 self.duplicates += 1  # a resent datagram
                 return
-            self.lost += (h.seq - last - 1) & 0xFF
-        self._last_seq[key] = h.seq
+            self.lost += (seq - last - 1) & 0xFF
+        self._last_seq[key] = seq
 
     def as_dict(self) -> dict:
         return {"received": self.received, "lost": self.lost, "duplicates": self.duplicates}
@@ -170,15 +174,16 @@ def recv_all(sock: socket.socket, limit: int = 1000) -> list[tuple[bytes, tuple]
     return out
 
 
-def admitted_messages(sock: socket.socket, parser, gate):
-    """(message, sender) for each message waiting on `sock` (`recv_all`, parsed by `parser`, a
-    `wire.DatagramParser`) whose sender `gate` admits and which it accepts (a
-    `hexftc.link.security` gate: peer, ids, signing, times; it counts what it drops)."""
-    for data, addr in recv_all(sock):
+def admitted_messages(sock: socket.socket, parser, gate, raw_ids=(), limit: int = 1000):
+    """(message, sender) for each message waiting on `sock` (`recv_all` of up to `limit`
+    datagrams, parsed by `parser`, a `wire.DatagramParser`) whose sender `gate` admits and
+    which it accepts (a `hexftc.link.security` gate: peer, ids, signing, times; it counts what
+    it drops). Messages of `raw_ids` come as the parser's raw tuples (`gate.accept_raw`)."""
+    for data, addr in recv_all(sock, limit):
         if not gate.admit(addr):
             continue
-        for msg in parser.parse(data):
-            if gate.accept(msg, addr):
+        for msg in parser.parse(data, raw_ids):
+            if gate.accept_raw(msg) if type(msg) is tuple else gate.accept(msg, addr):
                 yield msg, addr
 
 

@@ -154,21 +154,33 @@ def imu_to_msg(mav, imu: ImuSample, instance: int = 0):
 def msg_to_imu(msg) -> ImuSample:
     """HIGHRES_IMU -> ImuSample (float32 values as the wire carries them); `baro` set when
     fields_updated flags abs_pressure and pressure_alt. The instance is `msg.id`."""
-    a = (msg.xacc, msg.yacc, msg.zacc)
-    g = (msg.xgyro, msg.ygyro, msg.zgyro)
-    if (a[0] + a[1] + a[2] + g[0] + g[1] + g[2]) * 0.0 != 0.0:  # a NaN or inf among them
+    return _imu(
+        msg.time_usec, msg.xacc, msg.yacc, msg.zacc, msg.xgyro, msg.ygyro, msg.zgyro,
+        msg.fields_updated, msg.abs_pressure, msg.pressure_alt, msg.temperature,
+    )  # fmt: skip
+
+
+def imu_from_values(t: tuple) -> ImuSample:
+    """`msg_to_imu` of a raw HIGHRES_IMU (`DatagramParser.parse(..., raw_ids)`: its payload
+    values in wire order): the same sample, the same errors."""
+    return _imu(t[0], t[1], t[2], t[3], t[4], t[5], t[6], t[14], t[10], t[12], t[13])
+
+
+def _imu(time_usec, ax, ay, az, gx, gy, gz, fields_updated, p, h, temp) -> ImuSample:
+    a = (ax, ay, az)
+    g = (gx, gy, gz)
+    if (ax + ay + az + gx + gy + gz) * 0.0 != 0.0:  # a NaN or inf among them
         _finite("HIGHRES_IMU.acc", *a)
         _finite("HIGHRES_IMU.gyro", *g)
     baro = None
-    if msg.fields_updated & BARO_FIELDS == BARO_FIELDS:
-        p, h, temp = msg.abs_pressure, msg.pressure_alt, msg.temperature
+    if fields_updated & BARO_FIELDS == BARO_FIELDS:
         if not (_isfinite(p) and 0.0 < p <= MAX_ABS_PRESSURE_HPA):
             raise MavlinkInputError(f"HIGHRES_IMU.abs_pressure = {p!r} hPa is out of range")
         if not (_isfinite(h) and abs(h) <= MAX_PRESSURE_ALT_M):
             raise MavlinkInputError(f"HIGHRES_IMU.pressure_alt = {h!r} m is out of range")
         _finite("HIGHRES_IMU.temperature", temp)
         baro = BaroSample(p, h, temp)
-    return ImuSample(int(msg.time_usec), a, g, baro)
+    return ImuSample(int(time_usec), a, g, baro)
 
 
 def attitude_to_msg(mav, att: AttitudeSample, gyro_frd_rad_s=(0.0, 0.0, 0.0)):
@@ -181,12 +193,20 @@ def attitude_to_msg(mav, att: AttitudeSample, gyro_frd_rad_s=(0.0, 0.0, 0.0)):
 
 def msg_to_attitude(msg) -> AttitudeSample:
     """ATTITUDE -> AttitudeSample; angles must be finite and within +-2 pi."""
-    r, p, y = msg.roll, msg.pitch, msg.yaw
+    return _attitude(msg.time_boot_ms, msg.roll, msg.pitch, msg.yaw)
+
+
+def attitude_from_values(t: tuple) -> AttitudeSample:
+    """`msg_to_attitude` of a raw ATTITUDE (payload values in wire order)."""
+    return _attitude(t[0], t[1], t[2], t[3])
+
+
+def _attitude(time_boot_ms, r, p, y) -> AttitudeSample:
     if not (abs(r) <= _ANGLE_MAX and abs(p) <= _ANGLE_MAX and abs(y) <= _ANGLE_MAX):  # NaN too
         for name, v in (("roll", r), ("pitch", p), ("yaw", y)):
             if not (_isfinite(v) and abs(v) <= _ANGLE_MAX):
                 raise MavlinkInputError(f"ATTITUDE.{name} = {v!r} is out of range")
-    return AttitudeSample(int(msg.time_boot_ms) * 1000, r, p, y)
+    return AttitudeSample(int(time_boot_ms) * 1000, r, p, y)
 
 
 _ANGLE_MAX = 2.0 * math.pi + 1e-6  # ATTITUDE angles, rad
@@ -219,14 +239,23 @@ def gps_to_msg(mav, gps: GpsSample, home_alt_m: float = 0.0):
 
 def msg_to_gps(msg) -> GpsSample:
     """GLOBAL_POSITION_INT -> GpsSample (exactly `quantize_gps` of what was encoded)."""
-    if not (-900_000_000 <= msg.lat <= 900_000_000 and -1_800_000_000 <= msg.lon <= 1_800_000_000):
-        raise MavlinkInputError(f"GLOBAL_POSITION_INT lat/lon = {msg.lat}, {msg.lon} out of range")
+    return _gps(msg.time_boot_ms, msg.lat, msg.lon, msg.alt, msg.vx, msg.vy, msg.vz)
+
+
+def gps_from_values(t: tuple) -> GpsSample:
+    """`msg_to_gps` of a raw GLOBAL_POSITION_INT (payload values in wire order)."""
+    return _gps(t[0], t[1], t[2], t[3], t[5], t[6], t[7])
+
+
+def _gps(time_boot_ms, lat, lon, alt, vx, vy, vz) -> GpsSample:
+    if not (-900_000_000 <= lat <= 900_000_000 and -1_800_000_000 <= lon <= 1_800_000_000):
+        raise MavlinkInputError(f"GLOBAL_POSITION_INT lat/lon = {lat}, {lon} out of range")
     return GpsSample(
-        int(msg.time_boot_ms) * 1000,
-        msg.lat / 1e7,
-        msg.lon / 1e7,
-        msg.alt / 1000.0,
-        (msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0),
+        int(time_boot_ms) * 1000,
+        lat / 1e7,
+        lon / 1e7,
+        alt / 1000.0,
+        (vx / 100.0, vy / 100.0, vz / 100.0),
     )
 
 
@@ -251,12 +280,21 @@ def u_bar_to_msg(mav, time_us: int, u_bar):
 def msg_to_u_bar(msg, n_motors: int = 6) -> tuple:
     """ACTUATOR_OUTPUT_STATUS -> u_bar (n_motors,) in [0, 1] (the receiver's rotor count: its
     `active` bitmask must be exactly the n low bits); anything else raises."""
+    return _u_bar(msg.active, tuple(msg.actuator[:n_motors]), n_motors)
+
+
+def u_bar_from_values(t: tuple, n_motors: int = 6) -> tuple:
+    """`msg_to_u_bar` of a raw ACTUATOR_OUTPUT_STATUS (payload values in wire order: time_usec,
+    active, actuator[32])."""
+    return _u_bar(t[1], t[2 : 2 + min(n_motors, MAX_MOTORS)], n_motors)
+
+
+def _u_bar(active: int, u: tuple, n_motors: int) -> tuple:
     want = active_mask(n_motors)
-    if msg.active != want:
+    if active != want:
         raise MavlinkInputError(
-            f"ACTUATOR_OUTPUT_STATUS.active = {msg.active:#x}, want {want:#x} ({n_motors} motors)"
+            f"ACTUATOR_OUTPUT_STATUS.active = {active:#x}, want {want:#x} ({n_motors} motors)"
         )
-    u = tuple(msg.actuator[:n_motors])
     for i, v in enumerate(u):
         if not (_isfinite(v) and 0.0 <= v <= 1.0):
             raise MavlinkInputError(f"ACTUATOR_OUTPUT_STATUS.actuator[{i}] = {v!r} not in [0, 1]")
@@ -454,6 +492,25 @@ def statustext_packets(mav, severity: int, text: str) -> list[bytes]:
 # ---------------------------------------------------------------- parsing
 
 
+# Message ids the shells take raw (`DatagramParser.parse(data, raw_ids)`), and the payload
+# positions the raw converters read (checked against pymavlink's field names at import).
+HIGHRES_IMU_ID = _W_IMU.cls.id
+ATTITUDE_ID = _W_ATT.cls.id
+ACTUATOR_OUTPUT_STATUS_ID = _W_ACT.cls.id
+GLOBAL_POSITION_INT_ID = _W_GPI.cls.id
+RAW_NAMES = {w.cls.id: w.cls.msgname for w in (_W_IMU, _W_ATT, _W_ACT, _W_GPI)}
+IMU_INSTANCE = 15  # HIGHRES_IMU.id in a raw payload
+for _cls, _names in (
+    (_W_IMU.cls, {0: "time_usec", 1: "xacc", 4: "xgyro", 10: "abs_pressure", 12: "pressure_alt",
+                  13: "temperature", 14: "fields_updated", 15: "id"}),
+    (_W_ATT.cls, {0: "time_boot_ms", 1: "roll", 2: "pitch", 3: "yaw"}),
+    (_W_GPI.cls, {0: "time_boot_ms", 1: "lat", 2: "lon", 3: "alt", 5: "vx", 6: "vy", 7: "vz"}),
+    (_W_ACT.cls, {0: "time_usec", 1: "active", 2: "actuator"}),
+):  # fmt: skip
+    if any(_cls.fieldnames[i] != name for i, name in _names.items()):
+        raise ImportError(f"pymavlink's {_cls.msgname} fields moved: {_cls.fieldnames}")
+
+
 class DatagramParser:
     """Parse one UDP datagram at a time (a datagram holds whole packets; leftovers are bad).
 
@@ -464,6 +521,12 @@ class DatagramParser:
     everything else (other types, bad CRC, other flags, MAVLink 1, garbage) goes through
     pymavlink's parser packet by packet, so the result equals pymavlink's on any input
     (`fast=False`: pymavlink only, the reference).
+
+    `parse(data, raw_ids)`: the good packets of those types whose id is in `raw_ids` come as
+    raw tuples instead of message objects (the shells' hot path: no pymavlink objects),
+    `(msg_id, values, src_system, src_component, seq, incompat_flags, packet)`: the payload
+    values in wire order (arrays flattened, trailing zeros restored) and the packet's bytes
+    (signature included). The same packets, in the same order, as the objects would be.
     """
 
     def __init__(self, fast: bool = True) -> None:
@@ -471,8 +534,9 @@ class DatagramParser:
         self._fast = bool(fast) and crc_checks_enabled()
         self.bad = 0  # bad CRC, bad prefix, unknown id, truncated packets
 
-    def parse(self, data: bytes) -> list:
-        """Messages in `data` (BAD_DATA / unknown-id ones counted in `bad` and left out)."""
+    def parse(self, data: bytes, raw_ids=()) -> list:
+        """Messages in `data` (BAD_DATA / unknown-id ones counted in `bad` and left out);
+        those of `raw_ids` as raw tuples (see the class)."""
         if not self._fast:
             out: list = []
             self._slow(data, out)
@@ -504,6 +568,10 @@ class DatagramParser:
                 t = w.payload.unpack(data[i + 10 : c] + bytes(size - mlen))
             else:
                 t = w.payload.unpack_from(data, i + 10)  # the first `size` bytes
+            if msg_id in raw_ids:
+                out.append((msg_id, t, data[i + 5], data[i + 6], data[i + 4], flags, data[i:end]))
+                i = end
+                continue
             if w.fields is None:
                 m = w.cls(*t)
             else:

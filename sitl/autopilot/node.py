@@ -108,6 +108,9 @@ class PlantNode:
         warm = getattr(self.f, "warm_up", None)  # kernels loaded before the first period
         self.warm_up_s = warm(sc) if warm is not None else 0.0
         self.lockstep = bool(args.lockstep)
+        # lockstep: one datagram per wake-up of the companion link (one answer per period;
+        # select returns at once if more wait): no recvfrom that only finds the socket empty
+        self.recv_limit = 1 if self.lockstep else 1000
         self.duration_s = float(sc.duration_s if args.duration is None else args.duration)
         if not (math.isfinite(self.duration_s) and self.duration_s >= 0):
             raise ValueError(f"--duration = {self.duration_s!r} must be >= 0")

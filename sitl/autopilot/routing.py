@@ -21,6 +21,7 @@ from sitl.autopilot import mission as mission_protocol
 from sitl.autopilot import modes
 
 m2 = wire.mavlink2
+RAW_IDS = frozenset({wire.ACTUATOR_OUTPUT_STATUS_ID})  # from the companion, taken raw
 # Messages the plant answers itself (to component 1, or 0); never forwarded to the companion
 # (an INJECT_FAILURE or SIM_MOTn_EFF must never reach the controller).
 LOCAL_TYPES = frozenset(
@@ -45,7 +46,14 @@ class Router:
         except InterruptedError:
             return
         if n.sock_c in r:
-            for msg, _ in transport.admitted_messages(n.sock_c, n.parser_c, n.gate_c):
+            for msg, _ in transport.admitted_messages(
+                n.sock_c, n.parser_c, n.gate_c, RAW_IDS, n.recv_limit
+            ):
+                if type(msg) is tuple:  # an ACTUATOR_OUTPUT_STATUS, raw (the hot path)
+                    n.stats_c.on_seq(msg[2], msg[3], msg[4])
+                    n.record.log(msg[6])
+                    self.answer(msg[1], msg[2], msg[3])
+                    continue
                 n.stats_c.on_message(msg)
                 n.record.log(msg.get_msgbuf())
                 self.from_companion(msg)
@@ -57,6 +65,35 @@ class Router:
                 n.stats_g.on_message(msg)
                 n.record.log(msg.get_msgbuf())
                 self.from_gcs(msg)
+
+    def answer(self, values: tuple, sysid: int, compid: int) -> None:
+        """`from_companion` of a raw ACTUATOR_OUTPUT_STATUS (payload values in wire order)."""
+        n = self.node
+        if sysid != wire.SYSID or compid != wire.COMPID_COMPANION:
+            n.drop("companion_link_foreign_source")
+            return
+        n.companion_seen = True
+        now = time.perf_counter()
+        n.failsafe.on_message(now)
+        try:
+            u = wire.u_bar_from_values(values, n.n_rotors)
+        except wire.MavlinkInputError:
+            n.drop("bad_actuator_output")
+            return
+        self._take(int(values[0]), u, now)
+
+    def _take(self, time_usec: int, u: tuple, now: float) -> None:
+        """The u_bar of an ACTUATOR_OUTPUT_STATUS, if it answers a sample sent."""
+        n = self.node
+        why = n.link.take_answer(time_usec, now)
+        if why == "duplicate":
+            n.drop("duplicate_actuator_output")  # answer to a resent sample
+            return
+        if why is not None:  # answers no sample we sent: forged or broken
+            n.gate_c.drop(f"actuator_output_{why}")
+            return
+        n.u_bar = u
+        n.failsafe.on_command(now)
 
     def from_companion(self, msg) -> None:
         n = self.node
@@ -74,15 +111,7 @@ class Router:
             except wire.MavlinkInputError:
                 n.drop("bad_actuator_output")
                 return
-            why = n.link.take_answer(int(msg.time_usec), now)
-            if why == "duplicate":
-                n.drop("duplicate_actuator_output")  # answer to a resent sample
-                return
-            if why is not None:  # answers no sample we sent: forged or broken
-                n.gate_c.drop(f"actuator_output_{why}")
-                return
-            n.u_bar = u
-            n.failsafe.on_command(now)
+            self._take(int(msg.time_usec), u, now)
             return
         if t == "NAMED_VALUE_FLOAT":
             n.failsafe.note_named_value(msg)  # LAM1..6: the fallback's mixer, if it flies
