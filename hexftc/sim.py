@@ -24,7 +24,14 @@ from hexftc.control.controller import build_controller
 from hexftc.link.gcpacer import GcPacer
 from hexftc.outputs import provenance
 from hexftc.outputs.files import jsonable, write_json_atomic
-from hexftc.outputs.trace import TraceRecorder, controller_row, plant_row, save_trace
+from hexftc.outputs.trace import (
+    TraceRecorder,
+    controller_layout,
+    controller_values,
+    plant_layout,
+    plant_values,
+    save_trace,
+)
 from hexftc.scenario.timeline import TIME_EPS_S, CrashClock, Timeline
 from sitl.build import build_plant, warm_up_plant
 
@@ -102,15 +109,17 @@ class _Recorder:
         self.parts = stream_parts(out_dir) if stream else (None, None)
         self.full = opts.trace
         if self.full:
-            self.rec = (TraceRecorder(self.parts[0]), TraceRecorder(self.parts[1]))
+            lays = plant_layout(plant.n_rotors), controller_layout(ctrl.n_rotors)
+            parts = zip(self.parts, lays, strict=True)
+            self.rec = tuple(TraceRecorder(p, layout=lay) for p, lay in parts)
         else:
             self.rec_m = MetricsRecorder(plant.n_rotors)
             self.rec = ()
 
     def append(self, t_s: float, u) -> None:
         if self.full:
-            self.rec[0].append(plant_row(self.plant, t_s, u, self.sensors))
-            self.rec[1].append(controller_row(self.ctrl, t_s))
+            self.rec[0].append_values(plant_values(self.plant, t_s, u, self.sensors))
+            self.rec[1].append_values(controller_values(self.ctrl, t_s))
         else:
             self.rec_m.append(self.plant, self.ctrl, t_s, self.sensors)
 

@@ -2,17 +2,28 @@
 
 A plant factory is a module exposing `load_scenario(path)`, `build_plant(scenario, seed) ->
 (plant, sensors)`, `TraceRecorder`, `plant_row`, and optionally `warm_up(scenario)` (run before
-the first step). The shells take `--factory MODULE` (hidden option) so that tests can run the
-transport with tiny stand-ins; this default re-exports the objects `hexftc sim` flies.
+the first step) and `plant_values` with its `plant_layout` (flat trace rows, no dict per
+period: `hexftc.outputs.trace`). The shells take `--factory MODULE` (hidden option) so that
+tests can run the transport with tiny stand-ins; this default re-exports the objects `hexftc
+sim` flies.
 """
 
 from __future__ import annotations
 
-from hexftc.outputs.trace import TraceRecorder, plant_row
+from hexftc.outputs.trace import TraceRecorder, plant_layout, plant_row, plant_values
 from hexftc.scenario import load_scenario
 from sitl.build import build_plant
 from sitl.build import warm_up_plant as warm_up
 
 NAME = "sitl.factory"
 
-__all__ = ["NAME", "TraceRecorder", "build_plant", "load_scenario", "plant_row", "warm_up"]
+__all__ = [
+    "NAME",
+    "TraceRecorder",
+    "build_plant",
+    "load_scenario",
+    "plant_layout",
+    "plant_row",
+    "plant_values",
+    "warm_up",
+]

@@ -125,7 +125,7 @@ def test_npy_header_keeps_its_length_for_any_row_count(rows, tmp_path):
     assert len(load_trace(tmp_path / "c.npy")["t_s"]) == 1
 
 
-def test_recorder_ticks_convert_one_key_at_a_time_and_write_by_sim_time(rows, tmp_path):
+def test_recorder_ticks_convert_a_few_rows_at_a_time_and_write_by_sim_time(rows, tmp_path):
     rec = TraceRecorder(tmp_path / "c.npy", chunk_rows=10**6)  # rows never trigger
     t_sim = 0.0
     for r in rows[1]:
@@ -134,10 +134,12 @@ def test_recorder_ticks_convert_one_key_at_a_time_and_write_by_sim_time(rows, tm
         if rec.chunks_written:
             t_sim = r["t_s"]
             break
-    n_keys = len(rows[1][0])
-    # started when the held rows spanned FLUSH_SIM_S, written n_keys + 1 ticks later
-    assert t_sim == pytest.approx(trace_mod.FLUSH_SIM_S + 0.003 * (n_keys + 1), abs=1e-9)
-    assert rec.rows_written == round(trace_mod.FLUSH_SIM_S / 0.003) + 1
+    n_rows = round(trace_mod.FLUSH_SIM_S / 0.003) + 1
+    # started when the held rows spanned FLUSH_SIM_S, written one tick after the last of
+    # ceil(n_rows / CONVERT_ROWS) conversion ticks
+    n_ticks = -(-n_rows // trace_mod.CONVERT_ROWS) + 1
+    assert t_sim == pytest.approx(trace_mod.FLUSH_SIM_S + 0.003 * n_ticks, abs=1e-9)
+    assert rec.rows_written == n_rows
 
 
 def test_merge_files_equals_merge_by_time_reading_blocks(rows, tmp_path, monkeypatch):

@@ -8,7 +8,16 @@ import pytest
 
 from hexftc.control.controller import build_controller
 from hexftc.model.rotation import quat_to_euler
-from hexftc.outputs.trace import TraceRecorder, controller_row, plant_row
+from hexftc.outputs.trace import (
+    RowLayout,
+    TraceRecorder,
+    controller_layout,
+    controller_row,
+    controller_values,
+    plant_layout,
+    plant_row,
+    plant_values,
+)
 from hexftc.scenario import load_scenario
 from sitl.build import build_plant
 
@@ -87,6 +96,9 @@ def test_rows_and_arrays_equal_the_reference_in_a_faulted_closed_loop():
     plant, sensors = build_plant(sc)
     plant.set_effectiveness(1, 0.3)
     rec_p, rec_g, rec_c = TraceRecorder(), TraceRecorder(), TraceRecorder()
+    # the flat rows (no dict), in memory in blocks of 64 rows
+    flat_p = TraceRecorder(layout=plant_layout(6), chunk_rows=64)
+    flat_c = TraceRecorder(layout=controller_layout(6), chunk_rows=64)
     ref_p, ref_c = [], []
     for k in range(400):  # 1.2 s: GPS fixes, position loop started, a degraded rotor
         t_s = k * 0.003
@@ -95,11 +107,14 @@ def test_rows_and_arrays_equal_the_reference_in_a_faulted_closed_loop():
         rec_p.append(plant_row(plant, t_s, u, sensors))
         rec_g.append(plant_row(_ArraysOnlyPlant(plant), t_s, u, sensors))
         rec_c.append(controller_row(ctrl, t_s))
+        flat_p.append_values(plant_values(plant, t_s, u, sensors))
+        flat_c.append_values(controller_values(ctrl, t_s))
         ref_p.append(_reference_plant_row(plant, t_s, u, sensors))
         ref_c.append(_reference_controller_row(ctrl, t_s))
         plant.step(u, 0.003)
     assert ctrl.position_started and len(rec_p) == len(rec_c) == 400
-    for rec, ref in ((rec_p, ref_p), (rec_g, ref_p), (rec_c, ref_c)):
+    cases = (rec_p, ref_p), (rec_g, ref_p), (rec_c, ref_c), (flat_p, ref_p), (flat_c, ref_c)
+    for rec, ref in cases:
         got, want = rec.arrays(), _stack_reference(ref)
         assert list(got) == list(want)  # same keys, same order
         for key in want:
@@ -116,3 +131,23 @@ def test_recorder_refuses_rows_with_other_keys():
         rec.append({"x": (1.0, 2.0), "t_s": 0.2})
     a = rec.arrays()
     assert len(rec) == 2 and a["x"].shape == (2, 2) and a["x"][1, 0] == 3.0
+
+
+def test_recorder_refuses_rows_of_another_shape_or_width_with_one_line():
+    rec = TraceRecorder()
+    rec.append({"t_s": 0.0, "x": (1.0, 2.0), "y": 5.0})
+    for bad in ({"t_s": 0.1, "x": (1.0,), "y": 5.0}, {"t_s": 0.1, "x": None, "y": 5.0},
+                {"t_s": 0.1, "x": (1.0, 2.0, 3.0), "y": 5.0}):  # fmt: skip
+        with pytest.raises(ValueError, match="trace key 'x'"):
+            rec.append(bad)
+    rec.append({"t_s": 0.2, "x": (3.0, 4.0), "y": None})  # None: NaN
+    a = rec.arrays()
+    assert len(rec) == 2 and a["x"].tolist() == [[1.0, 2.0], [3.0, 4.0]]
+    assert a["y"][0] == 5.0 and np.isnan(a["y"][1])
+    flat = TraceRecorder(layout=RowLayout([("t_s", ()), ("x", (2,))]))
+    with pytest.raises(ValueError, match="4 values, the layout has 3"):
+        flat.append_values([0.0, 1.0, 2.0, 3.0])
+    with pytest.raises(ValueError, match="needs a layout"):
+        TraceRecorder().append_values([0.0])
+    with pytest.raises(ValueError, match="repeated keys"):
+        RowLayout([("t_s", ()), ("t_s", (2,))])

@@ -2,10 +2,11 @@
 
 A companion factory is a module exposing `load_scenario(path)`, `build_controller(scenario,
 overrides)`, `TraceRecorder`, `controller_row`, and optionally `warm_up(scenario)` (run before
-the first step) and `controller_config(scenario, overrides)` (launch validates the
-`[controller]` table with it before it starts any process). Launch summarises the merged trace
-with the factory's `summarize` if it has one, else `hexftc.analysis.metrics.summarize` (the
-companion itself never analyses). The controller offers
+the first step), `controller_values` with its `controller_layout` (flat trace rows, no dict
+per period: `hexftc.outputs.trace`) and `controller_config(scenario, overrides)` (launch
+validates the `[controller]` table with it before it starts any process). Launch summarises
+the merged trace with the factory's `summarize` if it has one, else
+`hexftc.analysis.metrics.summarize` (the companion itself never analyses). The controller offers
 `command(imu, att, gps) -> 6 floats` and `learn()` (the companion sends the command between the
 two). The plant process's counterpart is `sitl.factory`. `--factory MODULE` (hidden option)
 replaces both, so tests can run the transport with tiny stand-ins.
@@ -22,7 +23,12 @@ from hexftc.scenario import load_scenario
 if TYPE_CHECKING:  # at run time: module __getattr__ below
     from hexftc.companion.warmup import warm_up_controller as warm_up
     from hexftc.control.controller import build_controller
-    from hexftc.outputs.trace import TraceRecorder, controller_row
+    from hexftc.outputs.trace import (
+        TraceRecorder,
+        controller_layout,
+        controller_row,
+        controller_values,
+    )
 
 NAME = "hexftc.companion.factory"
 PLANT_FACTORY = "sitl.factory"
@@ -33,6 +39,8 @@ _LAZY = {
     "warm_up": ("hexftc.companion.warmup", "warm_up_controller"),
     "TraceRecorder": ("hexftc.outputs.trace", "TraceRecorder"),
     "controller_row": ("hexftc.outputs.trace", "controller_row"),
+    "controller_values": ("hexftc.outputs.trace", "controller_values"),
+    "controller_layout": ("hexftc.outputs.trace", "controller_layout"),
 }
 
 
@@ -56,7 +64,9 @@ __all__ = [
     "TraceRecorder",
     "build_controller",
     "controller_config",
+    "controller_layout",
     "controller_row",
+    "controller_values",
     "load",
     "load_scenario",
     "warm_up",

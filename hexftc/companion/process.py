@@ -94,6 +94,10 @@ class CompanionNode:
         self.gate = security.companion_plant_gate(base, self.lockstep, key, self._security_report)
         self.link = transport.LinkStats()
         self.trace = self.f.TraceRecorder(args.trace) if args.trace else None  # streamed
+        # Flat trace rows (no dict per period) where the factory offers them.
+        self._trace_values = getattr(self.f, "controller_values", None)
+        if self.trace is not None and self._trace_values is not None:
+            self.trace.layout = self.f.controller_layout(self.n_rotors)
         self.stop = False
         self.dropped: dict[str, int] = {}
         self.att = None
@@ -231,7 +235,10 @@ class CompanionNode:
             if t_sent - rx_wall > wire.PERIOD_US * 1e-6:  # the answer was late
                 self.overruns += 1
         if self.trace is not None:
-            self.trace.append(self.f.controller_row(self.ctrl, imu.time_us * 1e-6))
+            if self._trace_values is not None:
+                self.trace.append_values(self._trace_values(self.ctrl, imu.time_us * 1e-6))
+            else:
+                self.trace.append(self.f.controller_row(self.ctrl, imu.time_us * 1e-6))
         self.telemetry(imu.time_us)
 
     def send_events(self) -> None:

@@ -30,15 +30,14 @@ chunk past it ignored. `load_trace` reads either kind into the same {key: array}
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 import time
-from itertools import chain
 from pathlib import Path
 
 import numpy as np
 from numpy.lib import format as npy_format
 
-from hexftc.model import jit
 from hexftc.model.rotation import quat_to_euler
 
 _NAN3 = (math.nan,) * 3
@@ -52,77 +51,136 @@ CHUNK_ROWS = 250
 HARD_CAP_CHUNKS = 8  # append writes synchronously past CHUNK_ROWS * this (no tick called)
 
 
-def _column(values: tuple, shape: tuple, key: str) -> np.ndarray:
-    """One key's values of n rows -> float64 (n, *shape); the values as np.asarray gives them
-    (fromiter for the common flat cases: 2x faster, same doubles)."""
-    n = len(values)
-    try:
-        if not shape:
-            return np.fromiter(values, float, count=n)
-        if len(shape) == 1 and set(map(len, values)) == {shape[0]}:
-            k = shape[0]
-            return np.fromiter(chain.from_iterable(values), float, count=n * k).reshape(n, k)
-    except (TypeError, ValueError):
-        pass  # None (-> NaN), odd types: numpy's general conversion below
-    try:
-        a = np.asarray(values, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"trace key {key!r}: rows of different shapes or types ({exc})") from None
-    if a.shape[1:] != tuple(shape):
-        raise ValueError(f"trace key {key!r}: shape {a.shape[1:]}, first row had {shape}")
-    return a
+CONVERT_ROWS = 64  # rows converted per `tick` while a chunk is under way (~40 us of a 3 ms period)
+
+
+class RowLayout:
+    """A flat trace row: its keys in order and each key's shape; a row is `width` numbers, each
+    key's values following the previous key's (row-major for shapes of more than one axis)."""
+
+    def __init__(self, fields) -> None:
+        self.keys = tuple(str(k) for k, _ in fields)
+        self.shapes = tuple(tuple(int(n) for n in s) for _, s in fields)
+        if len(set(self.keys)) != len(self.keys):
+            raise ValueError(f"trace layout: repeated keys in {self.keys}")
+        sizes = [math.prod(s) for s in self.shapes]
+        self.offsets = (0, *itertools.accumulate(sizes))  # key i: offsets[i] .. offsets[i + 1]
+        self.width = self.offsets[-1]
+        self.dtype = np.dtype([(k, "<f8", s) for k, s in zip(self.keys, self.shapes, strict=True)])
+        self.t_index = self.offsets[self.keys.index("t_s")] if "t_s" in self.keys else None
+
+    @classmethod
+    def of_row(cls, row: dict) -> RowLayout:
+        """The layout of a dict row (each value's numpy shape)."""
+        return cls([(k, np.shape(v)) for k, v in row.items()])
+
+    def block(self, values, n: int) -> np.ndarray:
+        """n rows of flat values (a sequence of n * width numbers; None -> NaN) -> (n, width)."""
+        try:
+            a = np.array(values, dtype=float)
+        except (TypeError, ValueError) as exc:
+            msg = f"trace rows of keys {self.keys}: values not numbers ({exc})"
+            raise ValueError(msg) from None
+        return a.reshape(n, self.width)
+
+    def records(self, block: np.ndarray) -> np.ndarray:
+        """(n, width) float64 -> the (n,) structured records of `dtype` (a view, no copy)."""
+        return np.ascontiguousarray(block).view(self.dtype).reshape(len(block))
+
+    def columns(self, block: np.ndarray) -> dict[str, np.ndarray]:
+        """(n, width) -> {key: (n, *shape)} (contiguous copies)."""
+        n, o = len(block), self.offsets
+        return {k: block[:, o[i] : o[i + 1]].reshape(n, *s).copy()
+                for i, (k, s) in enumerate(zip(self.keys, self.shapes, strict=True))}  # fmt: skip
+
+    def as_dict(self, values) -> dict:
+        """One flat row as {key: float, or tuple of floats}."""
+        o = self.offsets
+        return {k: (values[o[i]] if not s else tuple(values[o[i] : o[i + 1]]))
+                for i, (k, s) in enumerate(zip(self.keys, self.shapes, strict=True))}  # fmt: skip
+
+    def flatten(self, row: dict) -> list:
+        """A dict row of this layout's keys -> its flat values (a clear error on any other)."""
+        if tuple(row) != self.keys:
+            raise ValueError(f"trace row keys {tuple(row)} differ from the first row's {self.keys}")
+        out: list = []
+        for k, s, v in zip(self.keys, self.shapes, row.values(), strict=True):
+            if not s:
+                out.append(v)
+                continue
+            try:
+                flat = np.ravel(v).tolist() if len(s) > 1 else list(v)
+            except TypeError:
+                flat = None
+            if flat is None or len(flat) != math.prod(s):
+                raise ValueError(f"trace key {k!r}: value {v!r}, first row had shape {s}")
+            out += flat
+        return out
 
 
 class TraceRecorder:
-    """Append rows (dicts of scalars / short sequences, the same keys in the same order every
-    row) fast: one tuple of the row's values per row.
+    """Append rows fast: a dict per row (keys and shapes from the first row, the same in every
+    row) or, with `layout`, flat values (`append_values`: one sequence of `layout.width`
+    numbers per row, no dict). Held rows are one flat list of Python numbers.
 
-    Without `path`, rows stay in memory until `arrays()` stacks them per key (library use, short
-    runs). With `path`, the rows are streamed to that file (the module docstring's format) and
-    memory stays bounded: `tick()`, called at the loop's idle point, starts a chunk when the
-    held rows span FLUSH_SIM_S of `t_s`, CHUNK_ROWS rows or FLUSH_WALL_S of wall time, then
-    converts one key per call (~35 us each for 250 rows) and writes the chunk on the call after
-    the last key; `flush()` writes everything held now (close path, stalled loops); `close()`
-    flushes and closes the file. `append` itself only stores the tuple (and writes
+    Without `path`, rows are kept in memory (as float64 blocks every `chunk_rows` rows) until
+    `arrays()` returns them per key. With `path`, the rows are streamed to that file (the module
+    docstring's format) and memory stays bounded: `tick()`, called at the loop's idle point,
+    starts a chunk when the held rows span FLUSH_SIM_S of `t_s`, CHUNK_ROWS rows or FLUSH_WALL_S
+    of wall time, then converts CONVERT_ROWS rows per call and writes the chunk on the call after
+    the last; `flush()` writes everything held now (close path, stalled loops); `close()`
+    flushes and closes the file. `append` itself only stores the values (and writes
     synchronously if nobody ticks for HARD_CAP_CHUNKS chunks).
     """
 
-    def __init__(self, path=None, *, chunk_rows: int = CHUNK_ROWS) -> None:
-        self._keys: tuple[str, ...] | None = None
-        self._rows: list[tuple] = []
+    def __init__(self, path=None, *, chunk_rows: int = CHUNK_ROWS, layout=None) -> None:
+        self.layout: RowLayout | None = layout
+        self._flat: list = []  # the held rows' values, row after row
+        self._n = 0  # rows in _flat
+        self._blocks: list[np.ndarray] = []  # in memory: converted (k, width) blocks
         self.path = None if path is None else Path(path)
-        self._chunk_rows = int(chunk_rows)
+        self._chunk_rows = max(1, int(chunk_rows))
         self._cap = self._chunk_rows * HARD_CAP_CHUNKS if path is not None else -1
-        self._shapes: tuple[tuple, ...] = ()
-        self._t_index: int | None = None
-        self._dtype: np.dtype | None = None
         self._fh = None
         self._header_len = 0
         self.rows_written = 0
         self.chunks_written = 0
-        self._conv: list | None = None  # [chunk array, columns, next key index]
+        self._conv: list | None = None  # [flat values, rows, rows converted, (rows, width)]
         self._last_write_wall = time.monotonic()
 
     def append(self, row: dict) -> None:
-        keys = tuple(row)
-        if keys != self._keys:
-            if self._keys is not None:
-                raise ValueError(f"trace row keys {keys} differ from the first row's {self._keys}")
-            self._first_row(row)
-        self._rows.append(tuple(row.values()))
-        if len(self._rows) == self._cap:
-            self.flush()
+        """One dict row (the first row's keys, in its order, with its shapes)."""
+        if self.layout is None:
+            self.layout = RowLayout.of_row(row)
+        self._flat += self.layout.flatten(row)
+        self._added()
 
-    def _first_row(self, row: dict) -> None:
-        self._keys = tuple(row)
-        self._shapes = tuple(np.shape(v) for v in row.values())
-        self._t_index = self._keys.index("t_s") if "t_s" in self._keys else None
-        fields = zip(self._keys, self._shapes, strict=True)
-        self._dtype = np.dtype([(k, "<f8", s) for k, s in fields])
+    def append_values(self, values) -> None:
+        """One flat row of `layout.width` numbers (`RowLayout`)."""
+        lay = self.layout
+        if lay is None:
+            raise ValueError("TraceRecorder.append_values needs a layout")
+        if len(values) != lay.width:
+            raise ValueError(f"trace row of {len(values)} values, the layout has {lay.width}")
+        self._flat += values
+        self._added()
+
+    def _added(self) -> None:
+        self._n += 1
+        if self._n == self._cap:
+            self.flush()
+        elif self.path is None and self._n >= self._chunk_rows:  # in memory: float64 blocks
+            self._blocks.append(self._take())
+
+    def _take(self) -> np.ndarray:
+        """The held rows as one (n, width) block; nothing held afterwards."""
+        flat, n = self._flat, self._n
+        self._flat, self._n = [], 0
+        return self.layout.block(flat, n)
 
     def __len__(self) -> int:
-        converting = len(self._conv[0]) if self._conv is not None else 0
-        return self.rows_written + converting + len(self._rows)
+        converting = self._conv[1] if self._conv is not None else 0
+        return self.rows_written + sum(map(len, self._blocks)) + converting + self._n
 
     @property
     def held_rows(self) -> int:
@@ -132,30 +190,33 @@ class TraceRecorder:
     # ------------------------------------------------------------ streaming
 
     def tick(self) -> None:
-        """The idle-point slice: at most one key's conversion or one chunk write."""
+        """The idle-point slice: at most CONVERT_ROWS rows' conversion or one chunk write."""
         if self.path is None:
             return
         conv = self._conv
         if conv is not None:
-            chunk, cols, i = conv
-            if i < len(cols):
-                chunk[self._keys[i]] = _column(cols[i], self._shapes[i], self._keys[i])
-                conv[2] = i + 1
+            flat, n, done, block = conv
+            if done < n:
+                m = min(CONVERT_ROWS, n - done)
+                w = self.layout.width
+                block[done : done + m] = self.layout.block(flat[done * w : (done + m) * w], m)
+                conv[2] = done + m
             else:
                 self._conv = None
-                self._write(chunk)
+                self._write(self.layout.records(block))
             return
-        rows = self._rows
-        if not rows:
+        n = self._n
+        if not n:
             return
-        ti = self._t_index
+        ti, w = self.layout.t_index, self.layout.width
+        flat = self._flat
         if (
-            len(rows) >= self._chunk_rows
-            or (ti is not None and rows[-1][ti] - rows[0][ti] >= FLUSH_SIM_S)
+            n >= self._chunk_rows
+            or (ti is not None and flat[(n - 1) * w + ti] - flat[ti] >= FLUSH_SIM_S)
             or time.monotonic() - self._last_write_wall >= FLUSH_WALL_S
         ):
-            self._rows = []
-            self._conv = [np.empty(len(rows), self._dtype), list(zip(*rows, strict=True)), 0]
+            self._flat, self._n = [], 0
+            self._conv = [flat, n, 0, np.empty((n, w))]
 
     def flush(self) -> None:
         """Write every held row now (the chunk in conversion first)."""
@@ -163,9 +224,8 @@ class TraceRecorder:
             return
         while self._conv is not None:
             self.tick()
-        if self._rows:
-            rows, self._rows = self._rows, []
-            self._write(self._stack(rows))
+        if self._n:
+            self._write(self.layout.records(self._take()))
 
     def close(self) -> None:
         """Flush and close the file (the recorder stays readable through `arrays()`)."""
@@ -177,15 +237,10 @@ class TraceRecorder:
             if self._fh is not None and not self._fh.closed:
                 self._fh.close()
 
-    def _stack(self, rows: list[tuple]) -> np.ndarray:
-        out = np.empty(len(rows), self._dtype)
-        for k, s, c in zip(self._keys, self._shapes, zip(*rows, strict=True), strict=True):
-            out[k] = _column(c, s, k)
-        return out
-
     def _header(self, n: int) -> None:
         """The .npy header for n rows at offset 0 (same length for any n < 10**21)."""
-        d = {"descr": npy_format.dtype_to_descr(self._dtype), "fortran_order": False, "shape": (n,)}
+        d = {"descr": npy_format.dtype_to_descr(self.layout.dtype), "fortran_order": False,
+             "shape": (n,)}  # fmt: skip
         self._fh.seek(0)
         npy_format.write_array_header_1_0(self._fh, d)
         if self._fh.tell() != self._header_len:  # the padding NumPy reserves ran out (never)
@@ -195,7 +250,7 @@ class TraceRecorder:
         """Append `chunk`, then the new row count: a kill between the two leaves the old count."""
         if self._fh is None:
             self._fh = open(self.path, "wb")  # noqa: SIM115 - closed in close()
-            d = {"descr": npy_format.dtype_to_descr(self._dtype), "fortran_order": False}
+            d = {"descr": npy_format.dtype_to_descr(self.layout.dtype), "fortran_order": False}
             npy_format.write_array_header_1_0(self._fh, {**d, "shape": (0,)})
             self._header_len = self._fh.tell()
         fh = self._fh
@@ -213,18 +268,16 @@ class TraceRecorder:
     def arrays(self) -> dict[str, np.ndarray]:
         """{key: array (N,) or (N, k)}, float64 (a streamed recorder flushes, then reads its
         file back)."""
-        if self._keys is None:
+        if self.layout is None:
             return {}
         if self.path is None:
-            return self._columns(self._rows)
+            blocks = [*self._blocks, self._take()]
+            self._blocks = [np.concatenate(blocks) if len(blocks) > 1 else blocks[0]]
+            return self.layout.columns(self._blocks[0])
         self.flush()
         if self._fh is not None and not self._fh.closed:
             self._fh.flush()
         return load_trace(self.path)
-
-    def _columns(self, rows: list[tuple]) -> dict[str, np.ndarray]:
-        cols = zip(*rows, strict=True)
-        return {k: _column(c, s, k) for k, s, c in zip(self._keys, self._shapes, cols, strict=True)}
 
 
 def _tup(x) -> tuple | list:
@@ -232,96 +285,101 @@ def _tup(x) -> tuple | list:
     return x.tolist() if type(x) is np.ndarray else tuple(x)
 
 
-def plant_row(plant, t_s: float, u_bar_applied, sensors=None) -> dict:
-    """Truth at t_s; with `sensors` (a `SensorSuite`) also the GPS error it had then.
+@functools.cache
+def plant_layout(n_rotors: int, gps_error: bool = True) -> RowLayout:
+    """The plant's trace row (`plant_values`; module docstring: keys and units)."""
+    n = int(n_rotors)
+    return RowLayout([
+        ("t_s", ()), ("pos_true_ned_m", (3,)), ("vel_true_ned_m_s", (3,)),
+        ("quat_true_wxyz", (4,)), ("euler_true_rad", (3,)), ("omega_true_body_rad_s", (3,)),
+        ("lambda_true", (n,)), ("rotor_speed_rad_s", (n,)), ("nu_true", (4,)),
+        ("u_bar_applied", (n,)), ("wind_ned_m_s", (3,)),
+        *([("gps_error_ned_m", (3,))] if gps_error else []),
+    ])  # fmt: skip
 
-    A `sitl.plant.Plant` is read through `trace_tuple()` (no arrays; fields by name from its
-    `trace_layout`, `hexftc.model.vehicle.truth_layout`); any other plant through `state`,
-    `effectiveness`, `nu_true`, `wind_ned_m_s`. Same values either way.
+
+def plant_values(plant, t_s: float, u_bar_applied, sensors=None) -> list:
+    """The flat row of `plant_layout(N, sensors is not None)`: truth at t_s; with `sensors` (a
+    `SensorSuite`) also the GPS error it had then.
+
+    A `sitl.plant.Plant` is read through `trace_tuple()` (no arrays; its `trace_layout`,
+    `hexftc.model.vehicle.truth_layout`: p v q w lam rotor nu wind); any other plant through
+    `state`, `effectiveness`, `nu_true`, `wind_ned_m_s`. Same values either way.
     """
     trace_tuple = getattr(plant, "trace_tuple", None)
     if trace_tuple is not None:
         v = trace_tuple()
-        S = _slices(plant.trace_layout)
-        q = v[S["q"]]
-        row = {
-            "t_s": t_s,
-            "pos_true_ned_m": v[S["p"]],
-            "vel_true_ned_m_s": v[S["v"]],
-            "quat_true_wxyz": q,
-            "euler_true_rad": quat_to_euler(q),
-            "omega_true_body_rad_s": v[S["w"]],
-            "lambda_true": v[S["lam"]],
-            "rotor_speed_rad_s": v[S["rotor"]],
-            "nu_true": v[S["nu"]],
-            "u_bar_applied": _tup(u_bar_applied),
-            "wind_ned_m_s": v[S["wind"]],
-        }
+        L = plant.trace_layout
+        q = v[L.q : L.w]
+        row = [t_s, *v[: L.w], *quat_to_euler(q), *v[L.w : L.wind], *u_bar_applied,
+               *v[L.wind :]]  # fmt: skip
     else:
         s = plant.state
         q = tuple(s.quaternion_wxyz)
-        row = {
-            "t_s": t_s,
-            "pos_true_ned_m": tuple(s.position_ned_m),
-            "vel_true_ned_m_s": tuple(s.velocity_ned_m_s),
-            "quat_true_wxyz": q,
-            "euler_true_rad": quat_to_euler(q),
-            "omega_true_body_rad_s": tuple(s.omega_body_rad_s),
-            "lambda_true": tuple(plant.effectiveness),
-            "rotor_speed_rad_s": tuple(s.rotor_speed_rad_s),
-            "nu_true": tuple(plant.nu_true),
-            "u_bar_applied": tuple(u_bar_applied),
-            "wind_ned_m_s": tuple(plant.wind_ned_m_s),
-        }
+        row = [t_s, *s.position_ned_m, *s.velocity_ned_m_s, *q, *quat_to_euler(q),
+               *s.omega_body_rad_s, *plant.effectiveness, *s.rotor_speed_rad_s, *plant.nu_true,
+               *u_bar_applied, *plant.wind_ned_m_s]  # fmt: skip
     if sensors is not None:
-        row["gps_error_ned_m"] = tuple(sensors.gps_error_ned_m)
+        row += sensors.gps_error_ned_m
     return row
 
 
+def plant_row(plant, t_s: float, u_bar_applied, sensors=None) -> dict:
+    """`plant_values` as a dict {key: float or tuple}."""
+    v = plant_values(plant, t_s, u_bar_applied, sensors)
+    return plant_layout(
+        _rotors(plant_layout, len(v), sensors is not None), sensors is not None
+    ).as_dict(v)
+
+
 @functools.cache
-def _slices(lay) -> dict:
-    """{field: slice} of a trace layout (cached: one dict per rotor count)."""
-    return jit.slices(lay)
+def controller_layout(n_rotors: int) -> RowLayout:
+    """The controller's trace row (`controller_values`; module docstring: keys and units)."""
+    n = int(n_rotors)
+    return RowLayout([
+        ("t_s", ()), ("pos_est_ned_m", (3,)), ("vel_est_ned_m_s", (3,)), ("pos_cmd_ned_m", (3,)),
+        ("pos_ref_ned_m", (3,)), ("vel_ref_ned_m_s", (3,)), ("yaw_rate_cmd_rad_s", ()),
+        ("gyro_rad_s", (3,)), ("omega_cmd_body_rad_s", (3,)), ("z_des_ned", (3,)),
+        ("euler_est_rad", (3,)), ("lam_hat", (n,)), ("lam_hat_nss", (n,)),
+        ("lam_hat_no_nss", (n,)), ("nu_d", (4,)), ("nu_alloc", (4,)), ("u_bar_cmd", (n,)),
+        ("controller_step_us", ()),
+    ])  # fmt: skip
 
 
-def controller_row(ctrl, t_s: float) -> dict:
+def controller_values(ctrl, t_s: float) -> list:
+    """The flat row of `controller_layout(N)` (one list display, no dict, no arrays)."""
     pos = ctrl.position
     att = ctrl.attitude
+    nav = ctrl.nav
     lists = getattr(ctrl, "trace_lists", None)  # the controller's values without arrays
     if lists is not None:
         lam, u_bar, nu_alloc = lists()
     else:
         lam, u_bar, nu_alloc = _tup(ctrl.lam_hat), _tup(ctrl.u_bar), _tup(ctrl.nu_alloc)
     shadow = _tup(ctrl.shadow.lam_hat) if ctrl.shadow is not None else (math.nan,) * len(lam)
+    nss_lam, no_nss_lam = (lam, shadow) if ctrl.cfg.nss else (shadow, lam)
     R = ctrl.R_IB
     started = ctrl.position_started
     x_c = ctrl.x_c if ctrl.x_c is not None else _NAN3
-    x_d = tuple(pos.x_d) if started else _NAN3
-    v_d = tuple(pos.v_d) if started else _NAN3
-    return {
-        "t_s": t_s,
-        "pos_est_ned_m": tuple(ctrl.nav.position_ned_m),
-        "vel_est_ned_m_s": tuple(ctrl.nav.velocity_ned_m_s),
-        "pos_cmd_ned_m": tuple(x_c),
-        "pos_ref_ned_m": x_d,
-        "vel_ref_ned_m_s": v_d,
-        "yaw_rate_cmd_rad_s": ctrl.omega_z_c,
-        "gyro_rad_s": tuple(ctrl.gyro),
-        "omega_cmd_body_rad_s": tuple(att.omega_d),
-        "z_des_ned": tuple(att.z_d),
-        "euler_est_rad": (
-            math.atan2(R[7], R[8]),
-            math.asin(max(-1.0, min(1.0, -R[6]))),
-            math.atan2(R[3], R[0]),
-        ),
-        "lam_hat": lam,
-        "lam_hat_nss": lam if ctrl.cfg.nss else shadow,
-        "lam_hat_no_nss": shadow if ctrl.cfg.nss else lam,
-        "nu_d": _tup(ctrl.nu_d),
-        "nu_alloc": nu_alloc,
-        "u_bar_cmd": u_bar,
-        "controller_step_us": ctrl.step_time_us,
-    }
+    return [
+        t_s, *nav.position_ned_m, *nav.velocity_ned_m_s, *x_c,
+        *(pos.x_d if started else _NAN3), *(pos.v_d if started else _NAN3), ctrl.omega_z_c,
+        *ctrl.gyro, *att.omega_d, *att.z_d,
+        math.atan2(R[7], R[8]), math.asin(max(-1.0, min(1.0, -R[6]))), math.atan2(R[3], R[0]),
+        *lam, *nss_lam, *no_nss_lam, *ctrl.nu_d, *nu_alloc, *u_bar, ctrl.step_time_us,
+    ]  # fmt: skip
+
+
+def controller_row(ctrl, t_s: float) -> dict:
+    """`controller_values` as a dict {key: float or tuple}."""
+    v = controller_values(ctrl, t_s)
+    return controller_layout(_rotors(controller_layout, len(v))).as_dict(v)
+
+
+def _rotors(layout_of, width: int, *args) -> int:
+    """The rotor count whose `layout_of(n, *args)` is `width` numbers wide."""
+    base = layout_of(0, *args).width
+    return (width - base) // (layout_of(1, *args).width - base)
 
 
 PLANT_MARK, CONTROLLER_MARK = "u_bar_applied", "u_bar_cmd"  # finite in every row of their side

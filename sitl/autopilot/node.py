@@ -335,7 +335,7 @@ class PlantNode:
                 return 0 if self.stop else 4
             u = self.u_applied = self.u_bar if self.engaged_tick else self.zero_u
             if row is not None:
-                row["u_bar_applied"] = tuple(u)
+                self.record.set_applied(row, u)
                 self.record.append(row)
             if k == n_steps:
                 break

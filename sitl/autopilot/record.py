@@ -16,6 +16,11 @@ class PlantRecord:
         self.tlog = transport.TlogWriter(tlog_path) if tlog_path else None
         self.trace = factory.TraceRecorder(trace_path) if trace_path else None  # streamed
         self._plant_row = factory.plant_row
+        # Flat rows (no dict per period) where the factory offers them: `plant_values` and its
+        # `plant_layout(n_rotors, gps_error)`, hexftc.outputs.trace's.
+        flat = getattr(factory, "plant_values", None), getattr(factory, "plant_layout", None)
+        self._values, self._layout_of = flat if None not in flat else (None, None)
+        self._u_slice: slice | None = None  # u_bar_applied in a flat row
         self.events: list[dict] = []  # {t_s, source, kind, detail, ...} (summary.json)
 
     def log(self, packet: bytes) -> None:
@@ -32,13 +37,31 @@ class PlantRecord:
             {"t_s": t_us * 1e-6, "source": source, "kind": kind, "detail": detail, **extra}
         )
 
-    def row(self, plant, sensors, t_s: float, u_bar) -> dict:
-        """The trace row of this instant (the sensors' errors too, if the suite has them)."""
+    def row(self, plant, sensors, t_s: float, u_bar) -> dict | list:
+        """The trace row of this instant (the sensors' errors too, if the suite has them): a
+        dict, or the factory's flat values (`append` and `set_applied` take either)."""
         s = sensors if hasattr(sensors, "gps_error_ned_m") else None
-        return self._plant_row(plant, t_s, u_bar, s)
+        if self._values is None:
+            return self._plant_row(plant, t_s, u_bar, s)
+        if self._u_slice is None:  # the first row: the layout of this plant and sensors
+            lay = self._layout_of(len(u_bar), s is not None)
+            i = lay.keys.index("u_bar_applied")
+            self._u_slice = slice(lay.offsets[i], lay.offsets[i + 1])
+            self.trace.layout = lay
+        return self._values(plant, t_s, u_bar, s)
 
-    def append(self, row: dict) -> None:
-        self.trace.append(row)
+    def set_applied(self, row: dict | list, u_bar) -> None:
+        """The command flown up to the row's instant (known after the row was taken)."""
+        if type(row) is dict:
+            row["u_bar_applied"] = tuple(u_bar)
+        else:
+            row[self._u_slice] = u_bar
+
+    def append(self, row: dict | list) -> None:
+        if type(row) is dict:
+            self.trace.append(row)
+        else:
+            self.trace.append_values(row)
 
     def tick(self, t_us: int) -> None:
         """Idle point: one slice of trace streaming, the tlog flushed once per simulated or wall
