@@ -45,6 +45,11 @@ TELEMETRY_PERIOD_US = 100_000  # LAM1..LAMN and POSITION_TARGET_LOCAL_NED, simul
 ACCEPTED_TARGET_COMPONENTS = (0, wire.COMPID_PLANT, wire.COMPID_COMPANION)
 # Sample packets taken raw (no pymavlink objects): the plant's 333 Hz datagram.
 RAW_IDS = frozenset({wire.HIGHRES_IMU_ID, wire.ATTITUDE_ID, wire.GLOBAL_POSITION_INT_ID})
+# The longest wait for a datagram (then heartbeat, idle checks, a stop request), s. Lockstep:
+# the socket blocks in recvfrom with this kernel timeout, one datagram per call (the plant
+# sends one per period): one system call per received datagram instead of select + recvfrom
+# + the recvfrom that finds the socket empty.
+IDLE_WAIT_S = 0.2
 EVENT_SEVERITY = {
     "critical": m2.MAV_SEVERITY_CRITICAL,
     "warning": m2.MAV_SEVERITY_WARNING,
@@ -84,9 +89,6 @@ class CompanionNode:
         warm = getattr(self.f, "warm_up", None)  # kernels loaded before the first heartbeat
         self.warm_up_s = warm(self.scenario) if warm is not None else 0.0
         self.lockstep = bool(args.lockstep)
-        # lockstep: one datagram per wake-up (the plant sends one per period; the next select
-        # returns at once if more wait), so no second recvfrom that only finds the socket empty
-        self.recv_limit = 1 if self.lockstep else 1000
         self.args = args
         self.mav = wire.make_mav(wire.SYSID, wire.COMPID_COMPANION)
         base = int(args.port_base)
@@ -319,14 +321,20 @@ class CompanionNode:
             self.gc.close()
 
     def _loop(self) -> int:
+        if self.lockstep:  # one datagram per period: recvfrom waits itself (no select)
+            transport.set_blocking_timeout(self.sock, IDLE_WAIT_S)
         while not self.stop:
             self.heartbeat_if_due()
-            try:
-                r, _, _ = select.select([self.sock], [], [], 0.2)
-            except InterruptedError:
-                continue
+            if self.lockstep:
+                batch = transport.recv_one(self.sock)
+            else:
+                try:
+                    r, _, _ = select.select([self.sock], [], [], IDLE_WAIT_S)
+                except InterruptedError:
+                    continue
+                batch = transport.recv_all(self.sock) if r else []
             now = time.monotonic()
-            if not r:
+            if not batch:
                 if self.started and now - self.last_rx_wall > self.args.idle_exit:
                     print("companion: plant silent, exiting", file=sys.stderr)
                     return 0
@@ -336,9 +344,7 @@ class CompanionNode:
             rx_wall = time.perf_counter()
             self.last_rx_wall = now
             pending = None  # real time: newest sample of this batch
-            for msg, _ in transport.admitted_messages(
-                self.sock, self.parser, self.gate, RAW_IDS, self.recv_limit
-            ):
+            for msg, _ in transport.admitted(batch, self.parser, self.gate, RAW_IDS):
                 if type(msg) is tuple:  # a sample packet, raw (the hot path)
                     self.link.on_seq(msg[2], msg[3], msg[4])
                     if not self.handle_raw(msg):

@@ -174,12 +174,38 @@ def recv_all(sock: socket.socket, limit: int = 1000) -> list[tuple[bytes, tuple]
     return out
 
 
+def set_blocking_timeout(sock: socket.socket, timeout_s: float) -> None:
+    """Make `sock` blocking with kernel timeouts (SO_RCVTIMEO / SO_SNDTIMEO): a `recvfrom`
+    waits for a datagram itself (one system call instead of select + recvfrom) and raises
+    BlockingIOError after `timeout_s`. A signal handler runs during the wait and the call goes
+    on waiting (PEP 475), so a stop flag is seen within `timeout_s`."""
+    sec = int(timeout_s)
+    tv = struct.pack("ll", sec, int((timeout_s - sec) * 1e6))
+    sock.setblocking(True)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVTIMEO, tv)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDTIMEO, tv)
+
+
+def recv_one(sock: socket.socket) -> list[tuple[bytes, tuple]]:
+    """The next datagram on a `set_blocking_timeout` socket as a one-item list, [] after the
+    timeout (or an ICMP error of an earlier send, or a signal)."""
+    try:
+        return [sock.recvfrom(65535)]
+    except (BlockingIOError, InterruptedError, ConnectionRefusedError):
+        return []
+
+
 def admitted_messages(sock: socket.socket, parser, gate, raw_ids=(), limit: int = 1000):
     """(message, sender) for each message waiting on `sock` (`recv_all` of up to `limit`
     datagrams, parsed by `parser`, a `wire.DatagramParser`) whose sender `gate` admits and
     which it accepts (a `hexftc.link.security` gate: peer, ids, signing, times; it counts what
     it drops). Messages of `raw_ids` come as the parser's raw tuples (`gate.accept_raw`)."""
-    for data, addr in recv_all(sock, limit):
+    return admitted(recv_all(sock, limit), parser, gate, raw_ids)
+
+
+def admitted(datagrams, parser, gate, raw_ids=()):
+    """`admitted_messages` of received (data, sender) pairs."""
+    for data, addr in datagrams:
         if not gate.admit(addr):
             continue
         for msg in parser.parse(data, raw_ids):
