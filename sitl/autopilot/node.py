@@ -63,6 +63,13 @@ ANSWER_WAIT_S = 0.0005  # real time: how long a sensor tick waits for its answer
 TIMER_SLACK_NS = 1000  # real time: the kernel's timer slack for this process (default 50 us)
 RESEND_AFTER_S = 0.2  # lockstep: resend the sensor datagram if unanswered this long (wall)
 GCS_BATCH_S = 0.002  # ground-station packets wait at most this long (wall) to share a datagram
+# Lockstep: the companion link's socket blocks in recvfrom (one system call per answer, no
+# select) up to LOCKSTEP_WAIT_S; the ground-station socket is read every GCS_POLL_PERIODS
+# periods while the companion computes (off the critical path), and at every wait longer than
+# GCS_STALL_S (the companion late or gone: ground stations are still served at once).
+LOCKSTEP_WAIT_S = 0.02
+GCS_POLL_PERIODS = 4
+GCS_STALL_S = 0.005
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -108,9 +115,6 @@ class PlantNode:
         warm = getattr(self.f, "warm_up", None)  # kernels loaded before the first period
         self.warm_up_s = warm(sc) if warm is not None else 0.0
         self.lockstep = bool(args.lockstep)
-        # lockstep: one datagram per wake-up of the companion link (one answer per period;
-        # select returns at once if more wait): no recvfrom that only finds the socket empty
-        self.recv_limit = 1 if self.lockstep else 1000
         self.duration_s = float(sc.duration_s if args.duration is None else args.duration)
         if not (math.isfinite(self.duration_s) and self.duration_s >= 0):
             raise ValueError(f"--duration = {self.duration_s!r} must be >= 0")
@@ -301,9 +305,12 @@ class PlantNode:
         self.wall0, self.cpu0 = time.perf_counter(), time.process_time()
         self.failsafe.start(self.wall0)
         try:
+            if self.lockstep:
+                transport.set_blocking_timeout(self.sock_c, LOCKSTEP_WAIT_S)
             rc = self._run_lockstep() if self.lockstep else self._run_realtime()
         finally:
             self.gc.close()
+            self.sock_c.setblocking(False)
         self.statustext(f"plant: end ({self.exit_reason}) t={self.t_us * 1e-6:.3f} s")
         self.gcs_out.flush()
         return rc
@@ -331,6 +338,8 @@ class PlantNode:
             row = self._row(t_s, self.u_bar) if self.trace is not None else None
             self.telemetry.tick(t_us)
             self.telemetry.heartbeat_if_due()
+            if k % GCS_POLL_PERIODS == 0:
+                self.router.poll_gcs()
             self.gcs_out.tick(time.perf_counter())
             self.gc.tick()
             self.record.tick(t_us)
@@ -381,7 +390,9 @@ class PlantNode:
                 self.telemetry.heartbeat_if_due()
                 self.gcs_out.flush()
                 self.record.flush()  # stalled: nothing is left only in memory
-            self.poll(min(0.05, max(0.0, t_resend - now)))
+            if now - t_sent > GCS_STALL_S:
+                self.router.poll_gcs()
+            self.router.poll_companion()  # up to LOCKSTEP_WAIT_S
         self.failsafe.lockstep_answered(time.monotonic() - t_sent)
         return True
 

@@ -46,25 +46,37 @@ class Router:
         except InterruptedError:
             return
         if n.sock_c in r:
-            for msg, _ in transport.admitted_messages(
-                n.sock_c, n.parser_c, n.gate_c, RAW_IDS, n.recv_limit
-            ):
-                if type(msg) is tuple:  # an ACTUATOR_OUTPUT_STATUS, raw (the hot path)
-                    n.stats_c.on_seq(msg[2], msg[3], msg[4])
-                    n.record.log(msg[6])
-                    self.answer(msg[1], msg[2], msg[3])
-                    continue
-                n.stats_c.on_message(msg)
-                n.record.log(msg.get_msgbuf())
-                self.from_companion(msg)
+            self._companion(transport.recv_all(n.sock_c))
         if n.sock_g in r:
-            peers = n.gcs_peers
-            for msg, addr in transport.admitted_messages(n.sock_g, n.parser_g, n.gate_g):
-                if addr not in peers and len(peers) < security.MAX_GCS_PEERS:
-                    peers.append(addr)  # answer whoever talks to us, as PX4 does
-                n.stats_g.on_message(msg)
-                n.record.log(msg.get_msgbuf())
-                self.from_gcs(msg)
+            self.poll_gcs()
+
+    def poll_companion(self) -> None:
+        """Lockstep: the next datagram of the companion link (the socket blocks in recvfrom up
+        to its kernel timeout, `transport.set_blocking_timeout`: one system call), handled."""
+        self._companion(transport.recv_one(self.node.sock_c))
+
+    def poll_gcs(self) -> None:
+        """Every datagram waiting on the ground-station socket (non-blocking), handled."""
+        n = self.node
+        peers = n.gcs_peers
+        for msg, addr in transport.admitted_messages(n.sock_g, n.parser_g, n.gate_g):
+            if addr not in peers and len(peers) < security.MAX_GCS_PEERS:
+                peers.append(addr)  # answer whoever talks to us, as PX4 does
+            n.stats_g.on_message(msg)
+            n.record.log(msg.get_msgbuf())
+            self.from_gcs(msg)
+
+    def _companion(self, datagrams) -> None:
+        n = self.node
+        for msg, _ in transport.admitted(datagrams, n.parser_c, n.gate_c, RAW_IDS):
+            if type(msg) is tuple:  # an ACTUATOR_OUTPUT_STATUS, raw (the hot path)
+                n.stats_c.on_seq(msg[2], msg[3], msg[4])
+                n.record.log(msg[6])
+                self.answer(msg[1], msg[2], msg[3])
+                continue
+            n.stats_c.on_message(msg)
+            n.record.log(msg.get_msgbuf())
+            self.from_companion(msg)
 
     def answer(self, values: tuple, sysid: int, compid: int) -> None:
         """`from_companion` of a raw ACTUATOR_OUTPUT_STATUS (payload values in wire order)."""
