@@ -5,10 +5,13 @@ tlog, sensors, controller, trace, ...). A table of us of CPU per period by part,
 each process's parts add up to the CPU it spent per period in a run without the profiler (the
 stats files' `cpu_time_s`, from a second, unprofiled flight of the same length): cProfile
 inflates Python calls more than C calls, so the shares are an estimate, the totals measured.
-cProfile times by the wall clock: the loop's idle time (wall minus CPU: blocked in select,
-waiting for the other process) is taken out of the select calls.
+cProfile times by the wall clock, and every wait (for the other process, for a core) happens
+inside a socket call: those are counted by calls x their CPU cost on loopback (measured here).
 
-    python -m tools.bench.pair_profile [--duration S] [--top N] [--no-plain]
+    python -m tools.bench.pair_profile [--duration S] [--top N] [--no-plain] [--tree DIR]
+
+`--tree DIR`: the processes of another checkout (its .venv's python, its modules), e.g. main
+for a before / after table.
 
 Numbers of one machine at one load: compare runs of the same session, interleaved.
 """
@@ -30,14 +33,15 @@ ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "sitl" / "scenarios" / "paper.toml"
 
 # (part, test on "file:function") in order: the first match names a function's part.
+SOCKET = "socket calls (select, recv, send)"
 PARTS = (
-    ("socket calls (select, recv, send)", ("select", "recvfrom", "sendto", "'poll'")),
+    (SOCKET, ("select", "recvfrom", "sendto", "'poll'")),
     ("GC pacing", ("gcpacer", "gc.collect", "gc.get_count")),
     ("security gate (signing, ids, times)", ("link/security.py",)),
     ("MAVLink decode / encode", ("link/wire.py", "mavlink_compat", "pymavlink", "_struct")),
+    ("tlog", ("record.py:log", "transport.py:write", "transport.py:tick", "'write'")),
     ("link bookkeeping (stats, runstats)", ("link/transport.py", "runstats", "companion_link")),
     ("ground-station telemetry", ("autopilot/telemetry.py", "battery.py")),
-    ("tlog", ("autopilot/record.py:log", "TlogWriter", "write_many", "'write'")),
     ("trace rows and streaming", ("outputs/trace.py", "controller_row", "plant_row", "record.py")),
     ("sensors", ("sitl/sensors", "sensing.py")),
     ("plant physics", ("sitl/plant", "sitl/dynamics", "sitl/rotor", "rotation.py")),
@@ -85,16 +89,17 @@ def child(which: str, out: str, argv: list[str]) -> int:
     return main_mod.main(argv)
 
 
-def _flight(duration_s: float, out: Path, profile: bool) -> tuple[dict, dict]:
+def _flight(duration_s: float, out: Path, profile: bool, tree: Path) -> tuple[dict, dict]:
     from hexftc.link import transport
 
     base = str(transport.free_port_base())
-    common = [str(PAPER), "--port-base", base, "--lockstep"]
-    py = [sys.executable]
+    common = [str(tree / PAPER.relative_to(ROOT)), "--port-base", base, "--lockstep"]
+    venv = tree / ".venv" / "bin" / "python"
+    py = [str(venv) if venv.exists() else sys.executable]
 
     def cmd(which: str, mod: str) -> list[str]:
-        if profile:
-            return [*py, "-m", "tools.bench.pair_profile", "--child", which,
+        if profile:  # this file run by path: the tree's own modules profiled
+            return [*py, str(Path(__file__).resolve()), "--child", which,
                     str(out / f"{which}.prof"), *common]  # fmt: skip
         return [*py, "-m", mod, *common]
 
@@ -103,10 +108,10 @@ def _flight(duration_s: float, out: Path, profile: bool) -> tuple[dict, dict]:
     plant = cmd("plant", "sitl.autopilot.node")
     plant += ["--stats", str(out / "plant_stats.json"), "--trace", str(out / "p.npy")]
     plant += ["--tlog", str(out / "t.tlog"), "--duration", str(duration_s)]
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    c = subprocess.Popen(comp, cwd=ROOT, env=env, stderr=subprocess.DEVNULL)
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    c = subprocess.Popen(comp, cwd=tree, env=env, stderr=subprocess.DEVNULL)
     try:
-        subprocess.run(plant, cwd=ROOT, env=env, stderr=subprocess.DEVNULL, check=True)
+        subprocess.run(plant, cwd=tree, env=env, stderr=subprocess.DEVNULL, check=True)
     finally:
         c.terminate()
         c.wait(30)
@@ -115,24 +120,68 @@ def _flight(duration_s: float, out: Path, profile: bool) -> tuple[dict, dict]:
     return ps, cs
 
 
-def parts(prof_path: Path, top: int) -> tuple[dict, float, list]:
-    """Own time by part (s), their total and the `top` functions. cProfile's clock is the wall
-    clock: the time blocked in select (the loop's wall time minus its CPU time) is taken out of
-    the socket calls, so the parts are CPU."""
+def syscall_costs(n: int = 3000) -> dict:
+    """CPU s per call of the socket calls the loops make, on loopback, in this process (no
+    peer to wake): sendto of a 150-byte datagram, recvfrom of one, recvfrom of an empty
+    non-blocking socket (EAGAIN), select on a ready socket."""
+    import select
+    import socket
+
+    a, b = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+    try:
+        for s in (a, b):
+            s.bind(("127.0.0.1", 0))
+            s.setblocking(False)
+        b.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
+        addr, data = b.getsockname(), bytes(150)
+        out = {}
+        c0 = time.process_time()
+        for _ in range(n):
+            a.sendto(data, addr)
+        out["sendto"] = (time.process_time() - c0) / n
+        c0 = time.process_time()
+        for _ in range(n):
+            select.select([b], [], [], 0.0)
+        out["select"] = (time.process_time() - c0) / n
+        c0 = time.process_time()
+        for _ in range(n):
+            b.recvfrom(65535)
+        out["recvfrom"] = (time.process_time() - c0) / n
+        c0 = time.process_time()
+        for _ in range(n):
+            try:
+                b.recvfrom(65535)
+            except BlockingIOError:
+                pass
+        out["recvfrom_empty"] = (time.process_time() - c0) / n
+        return out
+    finally:
+        a.close()
+        b.close()
+
+
+def parts(prof_path: Path, top: int, costs: dict) -> tuple[dict, float, list, float]:
+    """Own time by part (s), their total (socket calls left out), the `top` functions and the
+    socket calls' CPU (s: calls x `costs`, the loopback cost of each call without a peer).
+    cProfile's clock is the wall clock, and the loop's waits (for the other process, for a
+    core: the peer woken by a send often runs first) all happen inside the socket calls, so
+    their own time is not CPU: they are counted by calls instead."""
     st = pstats.Stats(str(prof_path))
-    idle = float(Path(str(prof_path) + ".idle").read_text())
     acc: dict = defaultdict(float)
     rows = []
-    total = 0.0
-    for (file, line, fn), (_cc, _nc, tt, _ct, _callers) in st.stats.items():
+    total = sock = 0.0
+    for (file, line, fn), (_cc, nc, tt, _ct, _callers) in st.stats.items():
         key = f"{file}:{fn}"
-        if "select.select" in key or "'poll'" in key:
-            tt = max(0.0, tt - idle)
-        acc[part_of(key)] += tt
+        part = part_of(key)
+        if part == SOCKET:
+            kind = next((k for k in ("sendto", "select", "recvfrom") if k in key), None)
+            if kind is not None:  # an empty read costs about as much as one that gets data
+                sock += nc * costs[kind]
+            continue
+        acc[part] += tt
         total += tt
         rows.append((tt, f"{Path(file).name}:{line}:{fn}" if line else fn))
-    rows.sort(reverse=True)
-    return acc, total, rows[:top]
+    return acc, total, sorted(rows, reverse=True)[:top], sock
 
 
 def main(argv=None) -> int:
@@ -144,31 +193,35 @@ def main(argv=None) -> int:
     p.add_argument("--top", type=int, default=12, help="functions listed per process")
     p.add_argument("--no-plain", action="store_true", help="no unprofiled flight (cProfile CPU)")
     p.add_argument("--json", default=None, help="write the table here")
+    p.add_argument("--tree", default=str(ROOT), help="profile this checkout (its .venv)")
     a = p.parse_args(argv)
     res: dict = {}
     with tempfile.TemporaryDirectory(prefix="pair_profile_") as tmp:
         out = Path(tmp)
-        ps, cs = _flight(a.duration, out, profile=True)
+        tree = Path(a.tree).resolve()
+        ps, cs = _flight(a.duration, out, profile=True, tree=tree)
         steps = cs["steps"]
         if not a.no_plain:
-            pps, pcs = _flight(a.duration, out, profile=False)
+            pps, pcs = _flight(a.duration, out, profile=False, tree=tree)
             res["plain"] = {
                 "wall_s": pps["wall_time_s"],
                 "realtime_factor": pps["realtime_factor"],
                 "plant_cpu_us": pps["cpu_time_s"] / pcs["steps"] * 1e6,
                 "companion_cpu_us": pcs["cpu_time_s"] / pcs["steps"] * 1e6,
             }
+        costs = syscall_costs()
+        res["syscall_us"] = {k: v * 1e6 for k, v in costs.items()}
         for side in ("plant", "companion"):
-            acc, total, rows = parts(out / f"{side}.prof", a.top)
+            acc, total, rows, sock = parts(out / f"{side}.prof", a.top, costs)
             plain = res.get("plain", {}).get(f"{side}_cpu_us")
             cpu = (ps if side == "plant" else cs)["cpu_time_s"] / steps * 1e6
-            scale = (plain if plain else cpu) / (total / steps * 1e6)
+            sock_us = sock / steps * 1e6
+            scale = ((plain if plain else cpu) - sock_us) / (total / steps * 1e6)
+            parts_us = {k: v / steps * 1e6 * scale for k, v in acc.items()}
+            parts_us[SOCKET] = sock_us
             res[side] = {
                 "profiled_cpu_us": cpu,
-                "parts_us": {
-                    k: v / steps * 1e6 * scale
-                    for k, v in sorted(acc.items(), key=lambda kv: -kv[1])
-                },
+                "parts_us": dict(sorted(parts_us.items(), key=lambda kv: -kv[1])),
                 "top_us": [(f, tt / steps * 1e6 * scale) for tt, f in rows],
             }
     if "plain" in res:
@@ -177,12 +230,13 @@ def main(argv=None) -> int:
             f"unprofiled: flight {pl['wall_s']:.2f} s, {pl['realtime_factor']:.2f}x, CPU per "
             f"period plant {pl['plant_cpu_us']:.0f} us, companion {pl['companion_cpu_us']:.0f} us"
         )
+    print("socket calls, CPU us per call:", {k: round(v, 1) for k, v in res["syscall_us"].items()})
     for side in ("plant", "companion"):
         r = res[side]
         print(f"{side} (us of CPU per period, scaled; profiled {r['profiled_cpu_us']:.0f} us):")
         for k, v in r["parts_us"].items():
             print(f"  {k:40s} {v:7.1f}")
-        print("  top functions (own time):")
+        print("  top functions (own time, the socket calls left out):")
         for f, v in r["top_us"]:
             print(f"    {f:60s} {v:7.1f}")
     if a.json:
