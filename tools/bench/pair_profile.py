@@ -194,10 +194,12 @@ def main(argv=None) -> int:
     p.add_argument("--no-plain", action="store_true", help="no unprofiled flight (cProfile CPU)")
     p.add_argument("--json", default=None, help="write the table here")
     p.add_argument("--tree", default=str(ROOT), help="profile this checkout (its .venv)")
+    p.add_argument("--keep", default=None, help="keep the .prof files in this directory")
     a = p.parse_args(argv)
     res: dict = {}
     with tempfile.TemporaryDirectory(prefix="pair_profile_") as tmp:
-        out = Path(tmp)
+        out = Path(a.keep or tmp)
+        out.mkdir(parents=True, exist_ok=True)
         tree = Path(a.tree).resolve()
         ps, cs = _flight(a.duration, out, profile=True, tree=tree)
         steps = cs["steps"]
