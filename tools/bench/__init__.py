@@ -28,7 +28,10 @@ The other parts: `machine` (speed probe, CPU share of each section, the commit a
 strings, from `hexftc.outputs.provenance`), `report` (the terminal table and the
 docs/benchmarks.md targets table), `suite` (runs the parts in order: the results dict, whose
 top-level keys `suite.SCHEMA_KEYS` lists, and the command line), `common` (paths, percentiles,
-the cProfile summary).
+the cProfile summary). Run on their own (not by the suite): `pair_phases` (wall-clock
+accumulators around each phase of both lockstep processes) and `pair_profile` (both lockstep
+processes under cProfile, the CPU per period by part of the shell, `--tree` for another
+checkout: docs/benchmarks.md, "The shells' hot path").
 
 Prints a table and writes JSON (--json). --quick: smaller everything, < 60 s.
 """
