@@ -71,6 +71,7 @@ from collections import deque
 
 import numpy as np
 
+from hexftc.model import jit
 from hexftc.model.geodesy import LocalFrame
 from hexftc.model.rotation import quat_to_euler, rot_apply_T, rot_from_quat
 from hexftc.model.sensing import (
@@ -152,6 +153,13 @@ class _Normals:
             i = 0
         self._i = i + 1
         return self._buf[i]
+
+    def take_block(self) -> np.ndarray:
+        """The next block as a float64 array, for a kernel that serves it instead (the same
+        numbers in the same order as `next3` / `next1` would: only when this buffer is used up)."""
+        if self._i < _BLOCK:
+            raise RuntimeError("take_block: the current block is not used up")
+        return self._rng.standard_normal(_BLOCK)
 
 
 def _floats(v) -> list:
@@ -284,6 +292,172 @@ class _Imu:
         return v
 
 
+# -- the compiled twin of the 3 ms path (IMUs and AHRS) --------------------------------------
+# `_Imu.read` + `_imu_wire` for both IMUs and `SensorSuite._ahrs_sample` as one numba kernel,
+# the same operations in the same order (bit for bit: tests/test_jit_sensors.py). The Python
+# code above stays the reference and the path without numba (HEXFTC_JIT=0). The kernel's state
+# (switches, biases, the last values, the AHRS yaw drift) lives in one float64 buffer `S`; its
+# normals in `NB`, one row of _BLOCK per stream of _KERNEL_STREAMS, with the read position of
+# each row in S: the numbers the `_Normals` of that stream would serve, in the same order (a row
+# is refilled from its generator by the shell once the kernel has used it up).
+_KERNEL_STREAMS = (
+    "accel_white", "accel_rw", "gyro_white", "gyro_rw",  # IMU 0: rows 0-3
+    "imu1_accel_white", "imu1_accel_rw", "imu1_gyro_white", "imu1_gyro_rw",  # IMU 1: rows 4-7
+    "ahrs_white", "ahrs_yaw_rw",  # rows 8, 9
+)  # fmt: skip
+_ROWS = len(_KERNEL_STREAMS)
+_ROW_AHRS_W, _ROW_YAW_RW = 8, 9
+# One IMU's fields (`_Imu`'s attributes); has_last: `last` is set (1.0) or None (0.0).
+_IMU = jit.layout(
+    "ImuState", acc_w=1, gyr_w=1, acc_rw=1, gyr_rw=1, fault=1, freeze=1, scale=1, acc_off=3,
+    gyr_off=3, ba=3, bg=3, last=6, has_last=1,
+)  # fmt: skip
+_SS = jit.layout(
+    "SensorState", imu=2 * _IMU.size, n_imu=1, att_w=1, rp_s=1, yaw_s=1, yaw_rw=1, yaw_drift=1,
+    idx=_ROWS,
+)  # fmt: skip
+_ST_REFILL, _ST_OVER0, _ST_OVER1 = 1, 2, 4  # status bits of `_sense`
+
+
+@jit.core
+def _draw3(S, NB, row):
+    """`_Normals.next3` of kernel stream `row` (the shell keeps the row from running dry)."""
+    i = int(S[_SS.idx + row])
+    S[_SS.idx + row] = i + 3
+    return NB[row, i], NB[row, i + 1], NB[row, i + 2]
+
+
+@jit.core
+def _draw1(S, NB, row):
+    """`_Normals.next1` of kernel stream `row`."""
+    i = int(S[_SS.idx + row])
+    S[_SS.idx + row] = i + 1
+    return NB[row, i]
+
+
+@jit.core
+def _wrap_pi_k(a):
+    """`_wrap_pi`."""
+    if -math.pi < a <= math.pi:
+        return a
+    return a - _TWO_PI * math.ceil((a - math.pi) / _TWO_PI)
+
+
+@jit.core
+def _f32_over(x):
+    """(x rounded to float32 as a float, 1 if that overflows: struct.pack's OverflowError)."""
+    y = float(np.float32(x))
+    return y, (1 if math.isinf(y) and not math.isinf(x) else 0)
+
+
+@jit.core
+def _imu_read_k(S, NB, o, row, f0, f1, f2, w0, w1, w2, dt):
+    """`_Imu.read` of the IMU at S[o:], its streams at rows row..row + 3."""
+    if dt > 0.0:
+        rw = S[o + _IMU.acc_rw]
+        if rw != 0.0:
+            s = rw * math.sqrt(dt)
+            n0, n1, n2 = _draw3(S, NB, row + 1)
+            S[o + _IMU.ba] += s * n0
+            S[o + _IMU.ba + 1] += s * n1
+            S[o + _IMU.ba + 2] += s * n2
+        rw = S[o + _IMU.gyr_rw]
+        if rw != 0.0:
+            s = rw * math.sqrt(dt)
+            n0, n1, n2 = _draw3(S, NB, row + 3)
+            S[o + _IMU.bg] += s * n0
+            S[o + _IMU.bg + 1] += s * n1
+            S[o + _IMU.bg + 2] += s * n2
+    f0 += S[o + _IMU.ba]
+    f1 += S[o + _IMU.ba + 1]
+    f2 += S[o + _IMU.ba + 2]
+    w0 += S[o + _IMU.bg]
+    w1 += S[o + _IMU.bg + 1]
+    w2 += S[o + _IMU.bg + 2]
+    fault = S[o + _IMU.fault] != 0.0
+    aw = S[o + _IMU.acc_w]
+    if aw != 0.0:
+        s = aw * S[o + _IMU.scale] if fault else aw
+        n0, n1, n2 = _draw3(S, NB, row)
+        f0 += s * n0
+        f1 += s * n1
+        f2 += s * n2
+    gw = S[o + _IMU.gyr_w]
+    if gw != 0.0:
+        s = gw * S[o + _IMU.scale] if fault else gw
+        n0, n1, n2 = _draw3(S, NB, row + 2)
+        w0 += s * n0
+        w1 += s * n1
+        w2 += s * n2
+    L = o + _IMU.last
+    if fault:
+        if S[o + _IMU.freeze] != 0.0 and S[o + _IMU.has_last] != 0.0:
+            return S[L], S[L + 1], S[L + 2], S[L + 3], S[L + 4], S[L + 5]
+        a, g = o + _IMU.acc_off, o + _IMU.gyr_off
+        f0, f1, f2 = f0 + S[a], f1 + S[a + 1], f2 + S[a + 2]
+        w0, w1, w2 = w0 + S[g], w1 + S[g + 1], w2 + S[g + 2]
+    S[L], S[L + 1], S[L + 2], S[L + 3], S[L + 4], S[L + 5] = f0, f1, f2, w0, w1, w2
+    S[o + _IMU.has_last] = 1.0
+    return f0, f1, f2, w0, w1, w2
+
+
+@jit.core
+def _imu_wire_k(S, NB, o, row, f0, f1, f2, w0, w1, w2, dt):
+    """`_imu_wire` of `_imu_read_k`: the six values as float32, and 1 if one overflows (then
+    the shell quantises S's `last` with the reference quantiser)."""
+    v0, v1, v2, v3, v4, v5 = _imu_read_k(S, NB, o, row, f0, f1, f2, w0, w1, w2, dt)
+    a0, o0 = _f32_over(v0)
+    a1, o1 = _f32_over(v1)
+    a2, o2 = _f32_over(v2)
+    a3, o3 = _f32_over(v3)
+    a4, o4 = _f32_over(v4)
+    a5, o5 = _f32_over(v5)
+    return a0, a1, a2, a3, a4, a5, (o0 | o1 | o2 | o3 | o4 | o5)
+
+
+@jit.core
+def _ahrs_k(S, NB, dt, qw, qx, qy, qz):
+    """`SensorSuite._ahrs_sample`'s angles, as float32."""
+    roll, pitch, yaw = quat_to_euler((qw, qx, qy, qz))
+    yaw_rw = S[_SS.yaw_rw]
+    if yaw_rw != 0.0 and dt > 0.0:
+        S[_SS.yaw_drift] += yaw_rw * math.sqrt(dt) * _draw1(S, NB, _ROW_YAW_RW)
+    yaw += S[_SS.yaw_drift]
+    if S[_SS.att_w] != 0.0:
+        n0, n1, n2 = _draw3(S, NB, _ROW_AHRS_W)
+        rp_s = S[_SS.rp_s]
+        roll = _wrap_pi_k(roll + rp_s * n0)
+        pitch = min(_HALF_PI, max(-_HALF_PI, pitch + rp_s * n1))
+        yaw += S[_SS.yaw_s] * n2
+    yaw = _wrap_pi_k(yaw)
+    return float(np.float32(roll)), float(np.float32(pitch)), float(np.float32(yaw))
+
+
+def _sense(S, NB, dt, f0, f1, f2, w0, w1, w2, qw, qx, qy, qz):
+    """One call's IMU and AHRS values from the truth (`SensorSuite._truth`): (status, IMU 0's
+    six wire values, IMU 1's six (zeros with one IMU), roll, pitch, yaw). Status bits:
+    _ST_REFILL a stream's row is used up (refill before the next call), _ST_OVER0 / _ST_OVER1
+    an IMU's value overflows float32."""
+    a0, a1, a2, a3, a4, a5, over0 = _imu_wire_k(S, NB, _SS.imu, 0, f0, f1, f2, w0, w1, w2, dt)
+    b0 = b1 = b2 = b3 = b4 = b5 = 0.0
+    over1 = 0
+    if S[_SS.n_imu] > 1.0:
+        o = _SS.imu + _IMU.size
+        b0, b1, b2, b3, b4, b5, over1 = _imu_wire_k(S, NB, o, 4, f0, f1, f2, w0, w1, w2, dt)
+    roll, pitch, yaw = _ahrs_k(S, NB, dt, qw, qx, qy, qz)
+    status = _ST_OVER0 * over0 + _ST_OVER1 * over1
+    for r in range(_ROWS):
+        if S[_SS.idx + r] >= _BLOCK:
+            status |= _ST_REFILL
+            break
+    return (
+        float(status), a0, a1, a2, a3, a4, a5, b0, b1, b2, b3, b4, b5, roll, pitch, yaw,
+    )  # fmt: skip
+
+
+_SENSE_J, _SENSE_PY = jit.kernel(_sense)
+
+
 class SensorSuite:
     """IMU, AHRS and GPS models fed with the plant's true state.
 
@@ -321,6 +495,9 @@ class SensorSuite:
         self._init_ahrs(c, rng)
         self._init_gps(c, rng)
         self._init_baro(c, rng, float(home_lla[2]))
+        self._S = self._NB = None  # the compiled path's buffers (None: the Python path)
+        if jit.use_jit():
+            self._init_kernel()
         self._init_faults(c, faults)
 
     def _init_imus(self, c: SensorConfig, rng: dict) -> None:
@@ -385,6 +562,33 @@ class SensorSuite:
         self._baro_last_pa: float | None = None
         self._baro_err_m = 0.0
 
+    def _init_kernel(self) -> None:
+        """The compiled path's buffers: S with the IMUs' and the AHRS's constants and state
+        (as built above), NB with the first block of each kernel stream."""
+        S = np.zeros(_SS.size)
+        for i, m in enumerate(self._imus):
+            o = _SS.imu + i * _IMU.size
+            S[o + _IMU.acc_w], S[o + _IMU.gyr_w] = m.acc_w, m.gyr_w
+            S[o + _IMU.acc_rw], S[o + _IMU.gyr_rw] = m.acc_rw, m.gyr_rw
+            S[o + _IMU.ba : o + _IMU.ba + 3] = m.ba
+            S[o + _IMU.bg : o + _IMU.bg + 3] = m.bg
+        S[_SS.n_imu] = len(self._imus)
+        S[_SS.att_w] = 1.0 if self._att_w else 0.0
+        S[_SS.rp_s], S[_SS.yaw_s] = self._rp_s, self._yaw_s
+        S[_SS.yaw_rw], S[_SS.yaw_drift] = self._yaw_rw, self._yaw_drift
+        NB = np.empty((_ROWS, _BLOCK))
+        for r, name in enumerate(_KERNEL_STREAMS):
+            NB[r] = self._rng[name].take_block()
+        self._S, self._NB = S, NB
+
+    def _refill(self) -> None:
+        """The kernel streams whose row is used up: their generator's next block."""
+        S, NB = self._S, self._NB
+        for r, name in enumerate(_KERNEL_STREAMS):
+            if S[_SS.idx + r] >= _BLOCK:
+                NB[r] = self._rng[name].take_block()
+                S[_SS.idx + r] = 0.0
+
     def _init_faults(self, c: SensorConfig, faults) -> None:
         """The scenario's windows (start, end or None, fault), those active now."""
         self.events: list[dict] = []
@@ -419,18 +623,22 @@ class SensorSuite:
     @property
     def accel_bias_frd_m_s2(self) -> tuple[float, float, float]:
         """Current accelerometer bias (turn-on + random walk) of IMU 0, m/s^2."""
-        return tuple(self._imu0.ba)
+        return self.imu_bias(0)[0]
 
     @property
     def gyro_bias_frd_rad_s(self) -> tuple[float, float, float]:
         """Current gyro bias (turn-on + random walk) of IMU 0, rad/s."""
-        return tuple(self._imu0.bg)
+        return self.imu_bias(0)[1]
 
     def imu_bias(self, instance: int) -> tuple[tuple, tuple, tuple, tuple]:
         """IMU `instance`'s (accel bias, gyro bias, accel turn-on, gyro turn-on) now: m/s^2,
         rad/s."""
         m = self._imus[instance]
-        return tuple(m.ba), tuple(m.bg), m.b_acc0, m.b_gyr0
+        if self._S is None:
+            return tuple(m.ba), tuple(m.bg), m.b_acc0, m.b_gyr0
+        o = _SS.imu + instance * _IMU.size + _IMU.ba
+        b = self._S[o : o + 6].tolist()  # ba, bg
+        return tuple(b[:3]), tuple(b[3:]), m.b_acc0, m.b_gyr0
 
     @property
     def imu_count(self) -> int:
@@ -439,7 +647,7 @@ class SensorSuite:
     @property
     def ahrs_yaw_drift_rad(self) -> float:
         """Current random-walk part of the AHRS yaw error, rad."""
-        return self._yaw_drift
+        return self._yaw_drift if self._S is None else float(self._S[_SS.yaw_drift])
 
     @property
     def baro_drift_pa(self) -> float:
@@ -576,6 +784,13 @@ class SensorSuite:
         for i, m in enumerate(self._imus):
             e = a.get(_unit("imu", i))
             m.set_fault(e[0] if e is not None else None)
+            if self._S is not None:  # the compiled path reads the switches from S
+                o = _SS.imu + i * _IMU.size
+                S = self._S
+                S[o + _IMU.fault], S[o + _IMU.freeze] = float(m.fault), float(m.freeze)
+                S[o + _IMU.scale] = m.scale
+                S[o + _IMU.acc_off : o + _IMU.acc_off + 3] = m.acc_off
+                S[o + _IMU.gyr_off : o + _IMU.gyr_off + 3] = m.gyr_off
         if self._t_last_us is not None:  # a fault set from outside: its end may come first
             nxt = [e for _, _, e in a.values() if e is not None]
             if self._plan_i < len(self._plan):
@@ -590,8 +805,31 @@ class SensorSuite:
         if t_us >= self._next_fault_us:
             self._fault_tick(t_us)
         st, q, f, w = self._truth(plant, t_us, dt)
+        if self._S is not None:  # the IMUs and the AHRS in one compiled call
+            return self._sample_compiled(st, q, f, w, t_us, dt)
         imu = self._imu_samples(st, f, w, t_us, dt)
         att = self._ahrs_sample(q, t_us, dt)
+        return imu, att, self._gps_sample(st, t_us)
+
+    def _sample_compiled(self, st, q, f, w, t_us: int, dt: float):
+        """`_imu_samples`, `_ahrs_sample` and `_gps_sample` with the first two as `_sense`."""
+        r = _SENSE_J(self._S, self._NB, dt, *f, *w, *q)
+        status = int(r[0])
+        if status & _ST_REFILL:
+            self._refill()
+        baro = self._baro_sample(st, t_us) if t_us >= self._baro_next_us else None
+        if status & _ST_OVER0:  # beyond float32: the reference quantiser on the raw values
+            o = _SS.imu + _IMU.last
+            imu = _imu_wire(t_us, *self._S[o : o + 6].tolist(), baro)
+        else:
+            imu = ImuSample(t_us, r[1:4], r[4:7], baro)
+        if len(self._imus) > 1:
+            if status & _ST_OVER1:
+                o = _SS.imu + _IMU.size + _IMU.last
+                self.imu1 = _imu_wire(t_us, *self._S[o : o + 6].tolist())
+            else:
+                self.imu1 = ImuSample(t_us, r[7:10], r[10:13], None)
+        att = AttitudeSample((t_us // 1000) * 1000, r[13], r[14], r[15])
         return imu, att, self._gps_sample(st, t_us)
 
     def _advance(self, plant, t_us: int) -> float:

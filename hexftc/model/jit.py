@@ -50,6 +50,7 @@ KERNEL_SOURCES = (
     "hexftc/control/fastpath.py",
     "sitl/plant.py",
     "sitl/wind.py",
+    "sitl/sensors.py",
 )
 
 

@@ -120,8 +120,10 @@ def euler_to_rot(roll_rad: float, pitch_rad: float, yaw_rad: float) -> tuple:
     )  # fmt: skip
 
 
+@jit.core
 def quat_to_euler(q) -> tuple[float, float, float]:
-    """Quaternion to ZYX Euler (roll, pitch, yaw) in rad; pitch clamped at +-90 deg."""
+    """Quaternion to ZYX Euler (roll, pitch, yaw) in rad; pitch clamped at +-90 deg. A scalar
+    core: the AHRS model's kernel (sitl/sensors.py) calls it compiled; do not reorder."""
     w, x, y, z = q
     roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
     s = 2.0 * (w * y - z * x)
