@@ -377,6 +377,8 @@ _N_PUBLIC = _W.wind + 3
 _T, _STATE, _SF = _W.t, slice(_W.s, _W.s + 13), slice(_W.sf, _W.sf + 3)
 _OMEGA_DOT, _NU_WIND = slice(_W.deriv + 7, _W.deriv + 10), slice(_W.nu, _W.wind + 3)
 _ZERO4 = (0.0, 0.0, 0.0, 0.0)
+# where `sensor_buffer()` holds what `state_tuple()` (13) and `specific_force_frd_m_s2` (3) read
+SENSOR_STATE, SENSOR_SF = _W.s, _W.sf
 _F64 = np.dtype(np.float64)
 # The kernels read constants through slices (a view under numba, a copy under CPython) and never
 # write through one; they write by slice assignment from tuples (a copy into W in both).
@@ -976,6 +978,17 @@ class Plant:
         v = self._values if self._outputs_valid else None
         v = v or self._view()
         return (*v[_STATE], *self._lam, *v[_W.rotor : _W.rotor + self.n_rotors], *v[_NU_WIND])
+
+    def sensor_buffer(self):
+        """The compiled path's work buffer (float64 numpy) with the outputs valid at the current
+        state, for the sensor models' kernel (sitl/sensors.py): from SENSOR_STATE the 13 floats
+        of `state_tuple()`, from SENSOR_SF the 3 of `specific_force_frd_m_s2`. Read only. None
+        on the pure path."""
+        if not self._compiled:
+            return None
+        if not self._outputs_valid:
+            self._view()
+        return self._W
 
     @property
     def specific_force_frd_m_s2(self) -> tuple[float, float, float]:

@@ -87,6 +87,7 @@ from hexftc.model.sensing import (
 )
 from hexftc.model.vehicle import G_M_S2
 from hexftc.scenario.config import SensorConfig, SensorConfigError, SensorFault  # noqa: F401 (re-exported)
+from sitl.plant import SENSOR_SF, SENSOR_STATE
 
 _D2R = math.pi / 180.0
 _TWO_PI = 2.0 * math.pi
@@ -316,7 +317,7 @@ _SS = jit.layout(
     "SensorState", imu=2 * _IMU.size, n_imu=1, att_w=1, rp_s=1, yaw_s=1, yaw_rw=1, yaw_drift=1,
     idx=_ROWS,
 )  # fmt: skip
-_ST_REFILL, _ST_OVER0, _ST_OVER1 = 1, 2, 4  # status bits of `_sense`
+_ST_REFILL, _ST_OVER0, _ST_OVER1, _ST_NONFINITE = 1, 2, 4, 8  # status bits of `_sense`
 
 
 @jit.core
@@ -433,7 +434,8 @@ def _ahrs_k(S, NB, dt, qw, qx, qy, qz):
     return float(np.float32(roll)), float(np.float32(pitch)), float(np.float32(yaw))
 
 
-def _sense(S, NB, dt, f0, f1, f2, w0, w1, w2, qw, qx, qy, qz):
+@jit.core
+def _sense_core(S, NB, dt, f0, f1, f2, w0, w1, w2, qw, qx, qy, qz):
     """One call's IMU and AHRS values from the truth (`SensorSuite._truth`): (status, IMU 0's
     six wire values, IMU 1's six (zeros with one IMU), roll, pitch, yaw). Status bits:
     _ST_REFILL a stream's row is used up (refill before the next call), _ST_OVER0 / _ST_OVER1
@@ -455,7 +457,27 @@ def _sense(S, NB, dt, f0, f1, f2, w0, w1, w2, qw, qx, qy, qz):
     )  # fmt: skip
 
 
+def _sense(S, NB, dt, f0, f1, f2, w0, w1, w2, qw, qx, qy, qz):
+    """`_sense_core` of `SensorSuite._truth`'s floats (any plant; a ground impulse added)."""
+    return _sense_core(S, NB, dt, f0, f1, f2, w0, w1, w2, qw, qx, qy, qz)
+
+
+def _sense_w(S, NB, W, dt):
+    """`_sense_core` of the truth in a compiled Plant's buffer (`Plant.sensor_buffer`: the state
+    at SENSOR_STATE as `state_tuple()`, the specific force at SENSOR_SF), with no ground impulse
+    to add; only _ST_NONFINITE (nothing done) if `_truth` would raise."""
+    o = SENSOR_STATE
+    f0, f1, f2 = W[SENSOR_SF], W[SENSOR_SF + 1], W[SENSOR_SF + 2]
+    w0, w1, w2 = W[o + 10], W[o + 11], W[o + 12]
+    qw, qx, qy, qz = W[o + 6], W[o + 7], W[o + 8], W[o + 9]
+    if not math.isfinite(f0 + f1 + f2 + w0 + w1 + w2 + qw + qx + qy + qz):
+        z = 0.0
+        return (float(_ST_NONFINITE), z, z, z, z, z, z, z, z, z, z, z, z, z, z, z)
+    return _sense_core(S, NB, dt, f0, f1, f2, w0, w1, w2, qw, qx, qy, qz)
+
+
 _SENSE_J, _SENSE_PY = jit.kernel(_sense)
+_SENSE_W, _SENSE_W_PY = jit.kernel(_sense_w)
 
 
 class SensorSuite:
@@ -804,17 +826,41 @@ class SensorSuite:
         t_us = int(t_us)
         if t_us >= self._next_fault_us:
             self._fault_tick(t_us)
-        st, q, f, w = self._truth(plant, t_us, dt)
         if self._S is not None:  # the IMUs and the AHRS in one compiled call
-            return self._sample_compiled(st, q, f, w, t_us, dt)
+            return self._sample_compiled(plant, t_us, dt)
+        st, q, f, w = self._truth(plant, t_us, dt)
         imu = self._imu_samples(st, f, w, t_us, dt)
         att = self._ahrs_sample(q, t_us, dt)
         return imu, att, self._gps_sample(st, t_us)
 
-    def _sample_compiled(self, st, q, f, w, t_us: int, dt: float):
-        """`_imu_samples`, `_ahrs_sample` and `_gps_sample` with the first two as `_sense`."""
-        r = _SENSE_J(self._S, self._NB, dt, *f, *w, *q)
+    def _sample_compiled(self, plant, t_us: int, dt: float):
+        """`_truth`, `_imu_samples`, `_ahrs_sample` and `_gps_sample` with the IMUs and the
+        AHRS as one kernel call: `_sense_w` on a compiled `sitl.plant.Plant`'s own buffer when
+        the ground gave no impulse since the last call (the usual period), else `_sense` of
+        `_truth`'s floats. The state tuple only when the barometer or the GPS reads it."""
+        get_buffer = getattr(plant, "sensor_buffer", None)
+        W = get_buffer() if get_buffer is not None else None
+        st = None
+        if W is not None:  # `_truth`'s contact bookkeeping: no new impulse -> nothing to add
+            dv = plant.contact_dv_ned_m_s
+            last = self._contact_dv
+            if last is not None and dt > 0.0 and dv != last:
+                W = None  # an impulse: `_truth` adds it to the specific force
+            elif last is None or dt > 0.0:
+                self._contact_dv = dv
+        if W is not None:
+            r = _SENSE_W(self._S, self._NB, W, dt)
+            if r[0] == _ST_NONFINITE:  # nothing done: `_truth` raises its error
+                self._contact_dv = last
+                self._truth(plant, t_us, dt)
+        else:
+            st, q, f, w = self._truth(plant, t_us, dt)
+            r = _SENSE_J(self._S, self._NB, dt, *f, *w, *q)
         status = int(r[0])
+        if st is None and (
+            t_us >= self._baro_next_us or self._gps_t0_us is None or t_us >= self._gps_next_us
+        ):
+            st = plant.state_tuple()
         if status & _ST_REFILL:
             self._refill()
         baro = self._baro_sample(st, t_us) if t_us >= self._baro_next_us else None
