@@ -12,6 +12,7 @@ import time
 from hexftc.model import jit
 from sitl.plant import Plant
 from sitl.sensors import SensorSuite
+from sitl.sensors import warm_up as warm_up_sensors
 from sitl.wind import Wind
 
 
@@ -61,4 +62,5 @@ def warm_up_plant(scenario, duration_s: float = 0.3) -> float:
     for k in range(int(round(duration_s / (dt_us * 1e-6)))):
         sensors.sample(plant, k * dt_us)
         plant.step(u, dt_us * 1e-6)
+    warm_up_sensors(plant)  # the sensors' second kernel: a touchdown's
     return time.perf_counter() - t0

@@ -480,6 +480,27 @@ _SENSE_J, _SENSE_PY = jit.kernel(_sense)
 _SENSE_W, _SENSE_W_PY = jit.kernel(_sense_w)
 
 
+class _FloatsView:
+    """A plant seen without its buffer: the suite takes `_sense` (the touchdown's path)."""
+
+    def __init__(self, plant) -> None:
+        self.t_s = plant.t_s
+        self.state_tuple = plant.state_tuple
+        self.specific_force_frd_m_s2 = plant.specific_force_frd_m_s2
+        self.contact_dv_ned_m_s = plant.contact_dv_ned_m_s
+
+
+def warm_up(plant) -> None:
+    """Load (or compile) both kernels, `_sense_w` on `plant`'s buffer and `_sense` of its
+    floats (first needed at a touchdown, mid-flight), with throwaway suites. Nothing on the
+    Python path."""
+    if not jit.use_jit():
+        return
+    t_us = round(plant.t_s * 1e6)
+    SensorSuite().sample(plant, t_us)
+    SensorSuite().sample(_FloatsView(plant), t_us)
+
+
 class SensorSuite:
     """IMU, AHRS and GPS models fed with the plant's true state.
 

@@ -19,6 +19,7 @@ import math
 import warnings
 from types import SimpleNamespace
 
+import helpers
 import numpy as np
 import pytest
 
@@ -269,3 +270,21 @@ def test_float32_overflow_takes_the_reference_quantiser(monkeypatch):
             if abs(value) > 3.5e38:
                 assert math.isinf(a[0].accel_frd_m_s2[k % 3])
             plant.step(plant.vehicle.u_bar_hover_rotors, 0.003)
+
+
+@pytest.mark.pair
+def test_the_plant_warm_up_loads_both_sensor_kernels():
+    # In a fresh process: `warm_up_plant` loads (or compiles) `_sense_w` and `_sense` (the
+    # touchdown's, not needed before one) with the argument types of the real calls, so flying
+    # afterwards adds no signature (a missing one would compile, seconds, inside a 3 ms step).
+    code = """
+from sitl import sensors
+from sitl.build import warm_up_plant
+from hexftc.scenario import load_scenario
+scn = load_scenario("sitl/scenarios/paper.toml")
+warm_up_plant(scn)
+kernels = (sensors._SENSE_W, sensors._SENSE_J)
+"""
+    before, after = helpers.kernel_signatures_around_a_flight(code)
+    assert all(len(b) == 1 for b in before), before
+    assert after == before
