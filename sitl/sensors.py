@@ -61,6 +61,13 @@ its sample of each call is `imu1` (no barometer). Faults take the IMU `instance`
 Randomness: one `numpy.random.Generator` per noise component, all spawned from
 `SeedSequence(seed)` in the fixed order of `_STREAMS`, so switching one component off does not
 change any other's noise. Normals are drawn in blocks of 3072 and served as Python floats.
+
+Compiled path (numba, `hexftc.model.jit`; off with HEXFTC_JIT=0): the IMUs and the AHRS of a
+call are one kernel call (`_sense_w`, reading a compiled `sitl.plant.Plant`'s own buffer, or
+`_sense` of the truth's floats for any other plant and at a ground impulse), the same
+operations in the same order as the Python model above, which stays the reference; their
+streams' blocks are served from a float64 array instead of a list, the same numbers in the same
+order. Barometer, GPS and faults stay Python. Bit for bit: tests/test_jit_sensors.py.
 """
 
 from __future__ import annotations
@@ -878,9 +885,8 @@ class SensorSuite:
             st, q, f, w = self._truth(plant, t_us, dt)
             r = _SENSE_J(self._S, self._NB, dt, *f, *w, *q)
         status = int(r[0])
-        if st is None and (
-            t_us >= self._baro_next_us or self._gps_t0_us is None or t_us >= self._gps_next_us
-        ):
+        gps_due = self._gps_t0_us is None or t_us >= self._gps_next_us  # a fix to take
+        if st is None and (gps_due or t_us >= self._baro_next_us):
             st = plant.state_tuple()
         if status & _ST_REFILL:
             self._refill()
@@ -897,7 +903,10 @@ class SensorSuite:
             else:
                 self.imu1 = ImuSample(t_us, r[7:10], r[10:13], None)
         att = AttitudeSample((t_us // 1000) * 1000, r[13], r[14], r[15])
-        return imu, att, self._gps_sample(st, t_us)
+        pending = self._gps_pending
+        if gps_due or (pending and pending[0][0] <= t_us):  # else `_gps_sample` gives None
+            return imu, att, self._gps_sample(st, t_us)
+        return imu, att, None
 
     def _advance(self, plant, t_us: int) -> float:
         """The time since the last call, s (0 at the first); t_us becomes the last call's."""
