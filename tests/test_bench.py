@@ -1,6 +1,7 @@
-"""tools/bench (the package; `python tools/bench.py` launches it): `--quick` runs and writes the
-issue-6 JSON schema; its pieces measure what they claim (replay reproduces the closed loop, the
-timers see the components, the quality ratios are the ones defined in docs/benchmarks.md)."""
+"""tools/bench (the package; `python tools/bench.py` launches it): `--smoke` (`--quick`, smaller)
+runs and writes the issue-6 JSON schema; its pieces measure what they claim (replay reproduces
+the closed loop, the timers see the components, the quality ratios are the ones defined in
+docs/benchmarks.md)."""
 
 from __future__ import annotations
 
@@ -28,10 +29,10 @@ def _num(x) -> bool:
 
 
 @pytest.fixture(scope="module")
-def quick_json(tmp_path_factory):
+def smoke_json(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench") / "bench.json"
     p = subprocess.run(
-        [sys.executable, str(ROOT / "tools" / "bench.py"), "--quick", "--json", str(out)],
+        [sys.executable, str(ROOT / "tools" / "bench.py"), "--smoke", "--json", str(out)],
         cwd=ROOT,
         capture_output=True,
         text=True,
@@ -43,8 +44,8 @@ def quick_json(tmp_path_factory):
 
 
 @pytest.mark.slow
-def test_quick_json_schema(quick_json):
-    d = quick_json
+def test_smoke_json_schema(smoke_json):
+    d = smoke_json
     for key in suite.SCHEMA_KEYS:
         assert key in d, key
     assert isinstance(d["machine"], str) and "cores" in d["machine"] and "numpy" in d["machine"]
@@ -76,9 +77,11 @@ def test_quick_json_schema(quick_json):
     k = d["allocation_detail"]["compatibility"]
     assert k["cases_from"] == "warm" and k["cases"] == len(range(0, k["of_cases"], k["stride"]))
     assert set(k["by_kind"]) == {"nominal", "rotor_at_0", "rotor_at_0.3", "rotor_at_0.7"}
-    for part in (k, *k["by_kind"].values()):
-        for key in ("incompatible_fraction", "implied_min_residual_fail_fraction"):
-            assert 0.0 <= part[key] <= 1.0, key
+    for part in (k, *k["by_kind"].values()):  # a fraction of no cases is null
+        for key, of in (("incompatible_fraction", "cases"),
+                        ("implied_min_residual_fail_fraction", "unattainable")):  # fmt: skip
+            assert (part[key] is None) == (part[of] == 0), (key, part)
+            assert part[key] is None or 0.0 <= part[key] <= 1.0, key
         assert isinstance(part["can_meet_both"], bool)
     prov = d["provenance"]  # the run's provenance (hexftc.outputs.provenance), as sim's
     assert prov["code"]["version"] == "0.1.0" and prov["packages"]["numpy"] == np.__version__
@@ -93,11 +96,11 @@ def test_quick_json_schema(quick_json):
 
 
 @pytest.mark.slow
-def test_quick_json_consistent(quick_json):
+def test_smoke_json_consistent(smoke_json):
     """Known facts the numbers must reproduce: newton is the minimiser of eq. (17) that the
     reference is (ratio 1), wls reaches the lsq_linear optimum, pinv is never worse than pinv,
     the worst phase is the one reported, and the components fit inside the total."""
-    a = quick_json["allocation"]
+    a = smoke_json["allocation"]
     for mode in (a["newton"], a["newton"]["cold"]):
         assert 1.0 - 1e-9 <= mode["cost_ratio_p99"] < 1.01
         assert mode["cost_within_5pct_fraction"] == 1.0
@@ -106,11 +109,11 @@ def test_quick_json_consistent(quick_json):
     assert a["pinv"]["worse_than_pinv_fraction"] == 0.0
     # wls lands on the box boundary under failures: J = inf there, so p99 is null, not a number
     assert a["wls"]["cost_boundary_fraction"] > 0.01 and a["wls"]["cost_ratio_p99"] is None
-    ref = quick_json["allocation_detail"]["cases"]["reference_check"]
+    ref = smoke_json["allocation_detail"]["cases"]["reference_check"]
     assert ref["max_relative_improvement_by_scipy"] < 1e-9
     # (a) and (b) cannot hold together (docs/benchmarks.md), and the per-case solver is exact:
     # dual bound and SLSQP agree with it, every answer meets the cost constraint
-    k = quick_json["allocation_detail"]["compatibility"]
+    k = smoke_json["allocation_detail"]["compatibility"]
     assert not k["can_meet_both"] and k["implied_min_residual_fail_fraction"] > 0.5
     sv = k["solver"]
     assert sv["max_relative_duality_gap"] < 1e-8 and sv["undecided_cases"] == 0
@@ -118,7 +121,7 @@ def test_quick_json_consistent(quick_json):
     assert sv["slsqp"]["max_relative_disagreement"] < 1e-7
     # the pinned replay (tools/bench/budget.py): one CPU, the command inside the period, the
     # quotas as the equivalent slowdown of the same numbers
-    b = quick_json["budget"]
+    b = smoke_json["budget"]
     assert b["affinity"] == [b["cpu"]] and b["steps"] > 1000
     assert 0 < b["command_us"]["median"] <= b["period_us"]["median"]
     assert b["command_us"]["p99"] <= b["period_us"]["p99"] <= b["period_us"]["max"]
@@ -126,7 +129,7 @@ def test_quick_json_consistent(quick_json):
         assert d["period_p99_ms"] == pytest.approx(b["period_us"]["p99"] / float(q) / 1e3)
         assert d["margin_max_ms"] == pytest.approx(3.0 - b["period_us"]["max"] / float(q) / 1e3)
     assert set(b["quotas"]) == {"1", "0.25", "0.1"}
-    c = quick_json["controller"]
+    c = smoke_json["controller"]
     phases = c["phases"]
     assert c["p99"] == max(p["total"]["p99"] for p in phases.values())
     assert c["median"] == max(p["total"]["median"] for p in phases.values())
@@ -256,5 +259,5 @@ def test_launchers_run_the_same_command_line():
             [sys.executable, *how, "--help"], cwd=ROOT, capture_output=True, text=True, timeout=120
         )
         assert p.returncode == 0, p.stderr[-1000:]
-        for flag in ("--quick", "--json", "--markdown", "--skip-mavlink"):
+        for flag in ("--quick", "--smoke", "--json", "--markdown", "--skip-mavlink"):
             assert flag in p.stdout, (how, flag)

@@ -1,7 +1,7 @@
 """Benchmark suite (issue 6): controller step time, allocation quality, simulation and link speed.
 
-Usage: .venv/bin/python tools/bench.py [--json FILE] [--markdown FILE] [--quick] [--skip-mavlink]
-(or `python -m tools.bench ...` from the repository root).
+Usage: .venv/bin/python tools/bench.py [--json FILE] [--markdown FILE] [--quick | --smoke]
+[--skip-mavlink] (or `python -m tools.bench ...` from the repository root).
 
 Measures in one run (definitions in docs/benchmarks.md), one module per job:
 1. `controller`: controller step time, total (as it flies: the fast path on the usual periods)
@@ -30,7 +30,8 @@ docs/benchmarks.md targets table), `suite` (runs the parts in order: the results
 top-level keys `suite.SCHEMA_KEYS` lists, and the command line), `common` (paths, percentiles,
 the cProfile summary).
 
-Prints a table and writes JSON (--json). --quick: smaller everything, < 60 s.
+Prints a table and writes JSON (--json). --quick: smaller everything, < 60 s. --smoke: tiny
+everything (~15 s; the tests' run: every figure computed, none of them meaningful).
 """
 
 import sys

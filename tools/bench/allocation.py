@@ -12,19 +12,20 @@ import numpy as np
 from hexftc.control.allocation import Problem, make_allocator
 from hexftc.model.vehicle import Vehicle
 
-from .common import finite_or_none, pct
+from .common import Size, finite_or_none, pct
 
 
-def bench_allocation(quick: bool, seed: int = 1) -> dict:
+def bench_allocation(size: Size, seed: int = 1) -> dict:
     v = Vehicle()
     P = Problem(v)
-    n_cold, n_seq, seq_len = (4, 1, 40) if quick else (40, 4, 100)
+    n_cold, n_seq, seq_len = size.alloc_cases
     cold, warm = aq.case_set(seed, n_cold, n_seq, seq_len, v)
     flat_warm = [(lam, nu) for lam, seq in warm for nu in seq]
     ref = aq.reference_allocator(v)
     refs = {"cold": aq.references(P, ref, cold), "warm": aq.references(P, ref, flat_warm)}
     cases = {"cold": cold, "warm": flat_warm}
-    check = reference_check(P, cold[:: 4 if quick else 8], refs["cold"][0][:: 4 if quick else 8])
+    k = size.alloc_check_stride
+    check = reference_check(P, cold[::k], refs["cold"][0][::k])
     # pinv per case, the "never worse than pinv" baseline (same mode)
     r_pinv = {}
     for mode in ("cold", "warm"):
@@ -44,7 +45,7 @@ def bench_allocation(quick: bool, seed: int = 1) -> dict:
         out[label] = entry
     att = int(np.sum(refs["cold"][1] < aq.ATTAINABLE))
     # can any allocator meet (a) and (b) together? On the warm demands (the targets' set)
-    compat = aq.compatibility(P, flat_warm, *refs["warm"], ref, n_check=24 if quick else 100)
+    compat = aq.compatibility(P, flat_warm, *refs["warm"], ref, n_check=size.compat_checks)
     meta = {
         "cases_cold": len(cold),
         "cases_warm": len(flat_warm),

@@ -26,7 +26,7 @@ import time
 
 import numpy as np
 
-from .common import PERIOD_MS, ROOT, pct
+from .common import PERIOD_MS, ROOT, SIZES, Size, pct
 
 QUOTAS = (1.0, 0.25, 0.10)  # CPU share of the core left to the companion
 
@@ -37,7 +37,7 @@ def _stats(us: np.ndarray) -> dict:
     return {"median": pct(per_step, 50), "p99": pct(per_step, 99), "max": float(per_step.max())}
 
 
-def child(quick: bool) -> dict:
+def child(size_name: str) -> dict:
     """In the pinned process: command / whole-period times of the replayed flight (us)."""
     from hexftc.control.controller import build_controller
     from hexftc.link.gcpacer import GcPacer
@@ -46,12 +46,13 @@ def child(quick: bool) -> dict:
 
     cpus = sorted(os.sched_getaffinity(0))
     os.sched_setaffinity(0, {cpus[0]})
-    t_fail, duration = (3.0, 8.0) if quick else (10.0, 25.0)
+    size = SIZES[size_name]
+    t_fail, duration = size.t_fail_s, size.duration_s
     scn = failure_scenario(t_fail, duration)
     rec = record(scn)
     samples, commands = rec["samples"], rec["commands"]
     n, k0 = len(samples), int(round(1.0 / 0.003))
-    repeats = 3 if quick else 7
+    repeats = size.repeats
     cmd, period = np.empty((repeats, n)), np.empty((repeats, n))
     clock = time.perf_counter_ns
     pacer = GcPacer()
@@ -82,11 +83,11 @@ def child(quick: bool) -> dict:
     }
 
 
-def bench_budget(quick: bool) -> dict:
+def bench_budget(size: Size) -> dict:
     """The child's times and, per quota, the scaled period and latency against 3 ms."""
     code = (
         "import json, sys; sys.path.insert(0, 'tools'); from tools.bench.budget import child; "
-        f"print(json.dumps(child({quick!r})))"
+        f"print(json.dumps(child({size.name!r})))"
     )
     try:
         p = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +12,34 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "sitl" / "scenarios" / "paper.toml"
 PERIOD_MS = 3.0  # control period (ControllerConfig.dt_s)
+
+
+@dataclass(frozen=True)
+class Size:
+    """How much each section measures: the full run, `--quick` (< 60 s) or `--smoke` (the
+    tests: every figure computed the same way, on so little that the numbers mean nothing)."""
+
+    name: str
+    t_fail_s: float  # controller replays: rotor 3 fails at (s)
+    duration_s: float  # ... and the flight ends at (s)
+    repeats: int  # interleaved replays
+    sim_s: float | None  # in-process paper scenario (None: the whole 140 s)
+    profile_s: float  # its cProfile
+    lockstep_s: float | None  # the MAVLink pair in lockstep (None: the whole scenario)
+    lockstep_timeout_s: float
+    realtime_s: float  # the pair in real time
+    alloc_cases: tuple[int, int, int]  # allocation: cold cases, warm sequences, their length
+    alloc_check_stride: int  # every k-th cold case against the reference solver
+    compat_checks: int  # compatibility checks of warm demands
+    probe_n: int  # speed probe iterations
+
+
+SIZES = {
+    "full": Size("full", 10.0, 25.0, 7, None, 10.0, None, 900.0, 30.0, (40, 4, 100), 8, 100,
+                 20000),
+    "quick": Size("quick", 3.0, 8.0, 3, 15.0, 3.0, 6.0, 120.0, 4.0, (4, 1, 40), 4, 24, 5000),
+    "smoke": Size("smoke", 1.5, 5.5, 1, 2.0, 0.5, 1.0, 120.0, 1.5, (2, 1, 20), 2, 12, 1000),
+}  # fmt: skip
 
 
 def pct(x, q: float) -> float | None:

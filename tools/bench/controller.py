@@ -19,7 +19,7 @@ from hexftc.model.vehicle import Vehicle
 from hexftc.scenario import FaultEvent, PositionCommand, load_scenario
 from sitl.build import build_plant
 
-from .common import PAPER, pct, top_functions
+from .common import PAPER, Size, pct, top_functions
 
 FAILED_ROTOR = 3  # paper numbering (1..6); the paper's failed rotor
 TRANSIENT_S = 3.0  # the "failed transient" phase: this long after the failure
@@ -167,8 +167,8 @@ def step_stats(ns_by_repeat: np.ndarray) -> dict:
     }
 
 
-def bench_controller(quick: bool, repeats: int) -> dict:
-    t_fail, duration = (3.0, 8.0) if quick else (10.0, 25.0)
+def bench_controller(size: Size) -> dict:
+    t_fail, duration, repeats = size.t_fail_s, size.duration_s, size.repeats
     scn = failure_scenario(t_fail, duration)
     rec = record(scn)
     n = len(rec["samples"])
@@ -213,13 +213,13 @@ ROTOR_COUNT_AIRFRAMES = {6: None, 8: "octo_x"}  # the Firefly, the octorotor X
 ROTOR_COUNT_TARGET = 1.3  # controller step for N = 8 within 1.3x of N = 6 (issue 16)
 
 
-def bench_rotor_count(quick: bool, repeats: int) -> dict:
+def bench_rotor_count(size: Size) -> dict:
     """Controller step for N = 6 (the Firefly) and N = 8 (octo_x): the same hover with rotor 3
     failing, recorded then replayed (plain, no instrumentation), the two interleaved in every
     repeat so that both see the same machine. Per N the per-step median over repeats, then
     median / p99 over the steps after the first second; the ratio N = 8 / N = 6 of the medians
     (target <= ROTOR_COUNT_TARGET)."""
-    t_fail, duration = (3.0, 8.0) if quick else (10.0, 25.0)
+    t_fail, duration, repeats = size.t_fail_s, size.duration_s, size.repeats
     scns = {n: failure_scenario(t_fail, duration, af) for n, af in ROTOR_COUNT_AIRFRAMES.items()}
     recs = {n: record(s) for n, s in scns.items()}
     times = {n: [] for n in scns}

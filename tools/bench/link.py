@@ -10,7 +10,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from .common import PAPER, PERIOD_MS, ROOT
+from .common import PAPER, PERIOD_MS, ROOT, Size
 
 
 def _launch_help() -> str:
@@ -46,9 +46,9 @@ def launch(mode: str, duration_s: float | None, timeout_s: float) -> dict:
     return summ
 
 
-def bench_lockstep(quick: bool) -> dict:
+def bench_lockstep(size: Size) -> dict:
     try:
-        s = launch("lockstep", 6.0 if quick else None, 120.0 if quick else 900.0)
+        s = launch("lockstep", size.lockstep_s, size.lockstep_timeout_s)
     except Exception as exc:  # noqa: BLE001 - keep the schema, say why
         return {"realtime_factor": None, "reason": f"{exc}"}
     ps = s.get("link", {}).get("plant", {})
@@ -68,10 +68,10 @@ def bench_lockstep(quick: bool) -> dict:
     }
 
 
-def bench_realtime(quick: bool) -> dict:
+def bench_realtime(size: Size) -> dict:
     null = {"overrun_fraction": None, "jitter_p99_ms": None, "latency_p99_ms": None}
     try:
-        s = launch("realtime", 4.0 if quick else 30.0, 120.0)
+        s = launch("realtime", size.realtime_s, 120.0)
     except Exception as exc:  # noqa: BLE001
         return {**null, "reason": f"{exc}"}
     link = s.get("link", {})

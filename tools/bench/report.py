@@ -296,12 +296,18 @@ def _speed_rows(res: dict) -> list[tuple]:
     ]  # fmt: skip
 
 
+def _size_label(res: dict) -> str:
+    """ "full", "--quick" or "--smoke" (results written before `size` existed: from `quick`)."""
+    size = res.get("size") or ("quick" if res.get("quick") else "full")
+    return size if size == "full" else f"--{size}"
+
+
 def _markdown_head(res: dict) -> str:
     """The sentence above the targets table: machine, commit, load, speed probe, CPU share."""
     load = [round(x, 1) for x in res["load_start"]]
     head = (
         f"Machine: {res['machine']}. Commit {res['git_commit']}, "
-        f"{'--quick' if res['quick'] else 'full'} run, load average at start {load}, "
+        f"{_size_label(res)} run, load average at start {load}, "
         f"speed probe {res['speed_probe_us']:.1f} / {res['speed_probe_end_us']:.1f} us "
         "(start / end; attitude step, lower = faster machine)"
     )

@@ -9,12 +9,12 @@ from hexftc.model import jit
 from hexftc.scenario import load_scenario
 from hexftc.sim import warm_up
 
-from .common import PAPER, top_functions
+from .common import PAPER, Size, top_functions
 
 
-def bench_sim(quick: bool) -> dict:
+def bench_sim(size: Size) -> dict:
     scn = load_scenario(PAPER)
-    duration = 15.0 if quick else None
+    duration = size.sim_s
     # First use in a process loads the compiled kernels from numba's disk cache (~1-2 s; a
     # compile after a source change ~20 s): timed apart, so the factors below are steady state.
     t0 = time.perf_counter()
@@ -28,7 +28,7 @@ def bench_sim(quick: bool) -> dict:
             "crashed": summ.get("crashed", summ.get("meta", {}).get("crashed")),
         }
     out["sim_s"] = duration if duration is not None else scn.duration_s
-    out["hot_spots"] = profile_sim(scn, 3.0 if quick else 10.0)
+    out["hot_spots"] = profile_sim(scn, size.profile_s)
     return out
 
 

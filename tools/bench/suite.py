@@ -14,6 +14,7 @@ from hexftc.outputs.files import jsonable
 
 from .allocation import bench_allocation
 from .budget import bench_budget
+from .common import SIZES, Size
 from .controller import bench_controller, bench_rotor_count
 from .link import bench_lockstep, bench_realtime
 from .longrun import long_run, trace_cost, trace_table
@@ -44,22 +45,25 @@ def _section(cpu: dict, name: str, fn, *args):
     return out
 
 
-def run(quick: bool, mavlink: bool = True) -> dict:
+def run(size: Size | str, mavlink: bool = True) -> dict:
+    """The whole bench at `size` (a `Size` or its name: "full", "quick", "smoke")."""
+    size = SIZES[size] if isinstance(size, str) else size
     wall0 = time.perf_counter()
-    res = {"machine": machine(), "git_commit": git_commit(), "quick": quick}
+    res = {"machine": machine(), "git_commit": git_commit(), "quick": size.name != "full",
+           "size": size.name}  # fmt: skip
     res["provenance"] = provenance.collect()  # code, packages, machine, compiled path
-    res["speed_probe_us"] = speed_probe(5000 if quick else 20000)
+    res["speed_probe_us"] = speed_probe(size.probe_n)
     res["load_start"] = list(os.getloadavg())
     cpu = res["cpu_share"] = {}
-    res["controller"] = _section(cpu, "controller", bench_controller, quick, 3 if quick else 7)
+    res["controller"] = _section(cpu, "controller", bench_controller, size)
     res["load_after_controller"] = list(os.getloadavg())
-    res["rotor_count"] = _section(cpu, "rotor_count", bench_rotor_count, quick, 3 if quick else 7)
-    res["budget"] = _section(cpu, "budget", bench_budget, quick)
-    res["allocation_detail"] = _section(cpu, "allocation", bench_allocation, quick)
-    res["sim"] = _section(cpu, "sim", bench_sim, quick)
+    res["rotor_count"] = _section(cpu, "rotor_count", bench_rotor_count, size)
+    res["budget"] = _section(cpu, "budget", bench_budget, size)
+    res["allocation_detail"] = _section(cpu, "allocation", bench_allocation, size)
+    res["sim"] = _section(cpu, "sim", bench_sim, size)
     if mavlink:
-        res["lockstep"] = _section(cpu, "lockstep", bench_lockstep, quick)
-        res["realtime"] = _section(cpu, "realtime", bench_realtime, quick)
+        res["lockstep"] = _section(cpu, "lockstep", bench_lockstep, size)
+        res["realtime"] = _section(cpu, "realtime", bench_realtime, size)
     else:
         why = "skipped (--skip-mavlink)"
         res["lockstep"] = {"realtime_factor": None, "reason": why}
@@ -70,7 +74,7 @@ def run(quick: bool, mavlink: bool = True) -> dict:
             "reason": why,
         }
     res["load_end"] = list(os.getloadavg())
-    res["speed_probe_end_us"] = speed_probe(5000 if quick else 20000)
+    res["speed_probe_end_us"] = speed_probe(size.probe_n)
     res["wall_s"] = time.perf_counter() - wall0
     # The keys issue 6 requires, at the top level.
     res["controller_step_us"] = {
@@ -87,6 +91,11 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="tools/bench.py", description=DESCRIPTION)
     ap.add_argument("--json", help="write the results here")
     ap.add_argument("--quick", action="store_true", help="smaller everything (< 60 s)")
+    ap.add_argument(
+        "--smoke",
+        action="store_true",
+        help="tiny everything (the tests: every figure, numbers without meaning)",
+    )
     ap.add_argument("--skip-mavlink", action="store_true", help="no `hexftc launch` runs")
     ap.add_argument("--markdown", help="write the targets table (docs/benchmarks.md) here")
     ap.add_argument(
@@ -104,7 +113,8 @@ def main(argv=None) -> int:
         if a.json:
             Path(a.json).write_text(json.dumps(res, indent=2) + "\n")
         return 0 if res["launch_rc"] == 0 else 1
-    res = jsonable(run(a.quick, mavlink=not a.skip_mavlink))
+    size = "smoke" if a.smoke else ("quick" if a.quick else "full")
+    res = jsonable(run(size, mavlink=not a.skip_mavlink))
     print(table(res))
     if a.json:
         Path(a.json).write_text(json.dumps(res, indent=2) + "\n")
