@@ -6,7 +6,9 @@ tuples and flat buffers, with no numpy calls, no slicing and no closures. `njit(
 it with numba (nopython, cached on disk, IEEE maths: no fastmath); without numba, or with
 HEXFTC_JIT=0, the very same function runs under CPython. A component picks its path when it is
 built (`use_jit()`), so a test can build it both ways (set `ENABLED` before construction) and
-compare the numbers bit for bit.
+compare the numbers bit for bit. One exception: the sensor models' kernels (sitl/sensors.py,
+the IMUs and the AHRS of a call) are a compiled twin of the Python model, which stays their
+pure path (tests/test_jit_sensors.py compares the two sample by sample).
 
 Cores: the functions a kernel calls are marked `@core` (numba's register_jitable): CPython calls
 the plain function, numba compiles it into the kernel (small ones get inlined; a large one stays
