@@ -200,7 +200,9 @@ def _attitude_wire(t_us: int, roll: float, pitch: float, yaw: float) -> Attitude
     return AttitudeSample((t_us // 1000) * 1000, r, p, y)
 
 
+@jit.core
 def _wrap_pi(a: float) -> float:
+    """a wrapped to (-pi, pi] (a scalar core: the AHRS kernel calls it too)."""
     if -math.pi < a <= math.pi:
         return a
     return a - _TWO_PI * math.ceil((a - math.pi) / _TWO_PI)
@@ -344,14 +346,6 @@ def _draw1(S, NB, row):
 
 
 @jit.core
-def _wrap_pi_k(a):
-    """`_wrap_pi`."""
-    if -math.pi < a <= math.pi:
-        return a
-    return a - _TWO_PI * math.ceil((a - math.pi) / _TWO_PI)
-
-
-@jit.core
 def _f32_over(x):
     """(x rounded to float32 as a float, 1 if that overflows: struct.pack's OverflowError)."""
     y = float(np.float32(x))
@@ -434,10 +428,10 @@ def _ahrs_k(S, NB, dt, qw, qx, qy, qz):
     if S[_SS.att_w] != 0.0:
         n0, n1, n2 = _draw3(S, NB, _ROW_AHRS_W)
         rp_s = S[_SS.rp_s]
-        roll = _wrap_pi_k(roll + rp_s * n0)
+        roll = _wrap_pi(roll + rp_s * n0)
         pitch = min(_HALF_PI, max(-_HALF_PI, pitch + rp_s * n1))
         yaw += S[_SS.yaw_s] * n2
-    yaw = _wrap_pi_k(yaw)
+    yaw = _wrap_pi(yaw)
     return float(np.float32(roll)), float(np.float32(pitch)), float(np.float32(yaw))
 
 
