@@ -43,6 +43,7 @@ KERNEL_SOURCES = (
     "hexftc/model/rotation.py",
     "hexftc/control/estimation.py",
     "hexftc/control/allocation/wls.py",
+    "hexftc/control/allocation/paper.py",
     "hexftc/control/attitude.py",
     "hexftc/control/position.py",
     "hexftc/control/imu_vote.py",

@@ -5,15 +5,193 @@ trials, until J(u + s d) <= J(u) + c s grad' d with d = -grad J eq. (18); a step
 is skipped. Trial points outside the open box (0, 1)^N have J = inf and fail. Table 1 values by
 default; `row_scaling=True` applies errata 4's fix (with False, the literal SI version never
 accepts a step).
+
+Two paths, the same numbers bit for bit (tests/test_jit_allocation.py): `_solve_pure`, scalar
+Python on lists (the reference; HEXFTC_JIT=0), and `_solve_kernel`, the same operations in the
+same order on a flat buffer, compiled by numba (hexftc.model.jit).
 """
 
 from __future__ import annotations
 
+import math
 from operator import mul as _mul
 
 from hexftc.control.allocation.base import Allocator
 from hexftc.control.config import PaperOptions
+from hexftc.model import jit
+from hexftc.model.airframe import MAX_ROTORS
 from hexftc.model.vehicle import Vehicle
+
+# -- the compiled path ---------------------------------------------------------------------------
+# `_solve_kernel` reproduces `_solve_pure`: CPython's sum() as `jit.sumprod_at`/`_sum_at`
+# (Neumaier from 3.12), min()/max() as left-to-right scans (NaN semantics included), and x ** k
+# as C pow(), which CPython's float ** int calls (numba's x ** 2 is x * x: it rounds differently
+# in ~1 of 1000 cases). The exponents are read from the buffer, so LLVM cannot fold pow(x, 2.0)
+# into x * x. Where the pure path could raise (a power that is 0 or subnormal: OverflowError or
+# ZeroDivisionError in CPython) or meets a NaN there, the kernel gives up (returns -1) and the
+# pure path runs that call instead.
+_NEUMAIER_SUM = jit.PY_SUM_NEUMAIER
+_sumprod_at = jit.sumprod_at
+_TINY = 2.2250738585072014e-308  # the smallest normal double
+
+_NR = MAX_ROTORS
+_L = jit.layout(
+    "PaperBuffer",
+    nr=1,  # the vehicle's rotors
+    G=_NR * _NR,  # A'WA, nr x nr (row stride nr)
+    AW=4 * _NR,  # A'W, nr x 4 (row j: A[r, j] W[r])
+    mu=1,
+    half_mu=1,
+    c=1,
+    alpha=1,
+    eps=1,
+    g_tol2=1,
+    lo=1,  # margin
+    hi=1,  # 1 - margin
+    k_max=1,
+    i_max=1,
+    two=1,  # the exponents of eqs. (17)-(18), read at run time (see above)
+    three=1,
+    neumaier=1,  # 1.0: compensated sums (CPython >= 3.12's sum)
+    Q=_NR * _NR,  # Lambda G Lambda
+    q=_NR,  # Lambda A'W nu_s
+    u=_NR,  # iterate, then the output
+    g_ls=_NR,  # Q u - q
+    d=_NR,  # -grad J eq. (18)
+    Qd=_NR,  # Q d
+    trial=_NR,  # u + s d
+    terms=_NR,  # barrier terms of one point
+)
+PAD = (0.0,) * _NR  # lam and the start are passed as _NR scalars each (nr, then zeros)
+
+
+@jit.core
+def _sum_at(a, ia, n, neumaier):
+    """sum(a[ia : ia + n]) as CPython's sum() of floats computes it (as `jit.sumprod_at`)."""
+    s = 0.0
+    c = 0.0
+    for i in range(n):
+        x = a[ia + i]
+        if neumaier and i > 0:
+            t = s + x
+            if abs(s) >= abs(x):
+                c += (s - t) + x
+            else:
+                c += (x - t) + s
+            s = t
+        else:
+            s += x
+    if neumaier and c != 0.0 and math.isfinite(c):
+        s += c
+    return s
+
+
+@jit.core
+def _barrier(b, off, nr, neumaier):
+    """sum of 1/(1 - x)^2 + 1/x^2 over x = b[off + i] (eq. (17) without mu/2), and False where
+    CPython may raise (a power not a normal number)."""
+    L = _L
+    two = b[L.two]
+    for i in range(nr):
+        x = b[off + i]
+        pa = math.pow(1.0 - x, two)
+        pb = math.pow(x, two)
+        if not (pa >= _TINY and pb >= _TINY):
+            return 0.0, False
+        b[L.terms + i] = 1.0 / pa + 1.0 / pb
+    return _sum_at(b, L.terms, nr, neumaier), True
+
+
+@jit.core
+def _quadratic(b, nr, n0, n1, n2, n3, lam):
+    """Q = Lambda G Lambda and q = Lambda A'W nu_s (`Problem.quadratic`, the same order)."""
+    L = _L
+    for i in range(nr):
+        li, row = lam[i], nr * i
+        for j in range(nr):
+            b[L.Q + row + j] = li * lam[j] * b[L.G + row + j]
+        aw = L.AW + 4 * i
+        b[L.q + i] = li * (b[aw] * n0 + b[aw + 1] * n1 + b[aw + 2] * n2 + b[aw + 3] * n3)
+
+
+@jit.core
+def _descend(b, nr, neumaier):
+    """Fig. 5 from u: returns (iterations, line-search trials, accepted steps), or iterations
+    -1 where the pure path must run instead. The result is left in u."""
+    L = _L
+    Q, q, u, g_ls, d, Qd, T = L.Q, L.q, L.u, L.g_ls, L.d, L.Qd, L.trial
+    mu, half_mu, c, alpha = b[L.mu], b[L.half_mu], b[L.c], b[L.alpha]
+    eps, g_tol2, three = b[L.eps], b[L.g_tol2], b[L.three]
+    i_max = int(b[L.i_max])
+    iterations = trials = accepted = 0
+    for _ in range(int(b[L.k_max])):
+        iterations += 1
+        for i in range(nr):
+            b[g_ls + i] = _sumprod_at(b, Q + nr * i, b, u, nr, neumaier) - b[q + i]
+        for i in range(nr):
+            x = b[u + i]
+            pa = math.pow(1.0 - x, three)
+            pb = math.pow(x, three)
+            if not (pa >= _TINY and pb >= _TINY):
+                return -1, 0, 0
+            b[d + i] = -(b[g_ls + i] + mu * (1.0 / pa - 1.0 / pb))  # -grad J eq. (18)
+        gd = -_sumprod_at(b, d, b, d, nr, neumaier)  # grad' d
+        if gd == 0.0 or -gd <= g_tol2:
+            break
+        gls_d = _sumprod_at(b, g_ls, b, d, nr, neumaier)
+        for i in range(nr):
+            b[Qd + i] = _sumprod_at(b, Q + nr * i, b, d, nr, neumaier)
+        dQd = _sumprod_at(b, d, b, Qd, nr, neumaier)
+        Jb0, ok = _barrier(b, u, nr, neumaier)
+        if not ok:
+            return -1, 0, 0
+        Jb0 = half_mu * Jb0  # barrier eq. (17)
+        s = eps
+        for _ in range(i_max):
+            trials += 1
+            for i in range(nr):
+                b[T + i] = b[u + i] + s * b[d + i]
+            lo = hi = b[T]  # min(trial), max(trial)
+            for i in range(1, nr):
+                x = b[T + i]
+                if x < lo:
+                    lo = x
+                if x > hi:
+                    hi = x
+            if lo > 0.0 and hi < 1.0:
+                Jb1, ok = _barrier(b, T, nr, neumaier)
+                if not ok:
+                    return -1, 0, 0
+                Jb1 = half_mu * Jb1
+                dJ = s * gls_d + 0.5 * s * s * dQd + (Jb1 - Jb0)  # J(u + s d) - J(u), eq. (17)
+                if dJ <= c * s * gd:  # Armijo-Goldstein
+                    for i in range(nr):
+                        b[u + i] = b[T + i]
+                    accepted += 1
+                    break
+            s *= alpha
+    return iterations, trials, accepted
+
+
+def _solve_kernel(b, n0, n1, n2, n3, l0, l1, l2, l3, l4, l5, l6, l7, l8, l9, l10, l11,
+                  s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11):  # fmt: skip
+    """`PaperAllocator._solve_pure` on buffer b (layout _L): nu_s = (n0..n3), lam (l0..,
+    clipped) and the start (s0..), MAX_ROTORS of each (the first nr used). u goes to b[_L.u:].
+    Returns (iterations, trials, accepted steps); iterations -1: run the pure path instead."""
+    L = _L
+    nr = int(b[L.nr])
+    neumaier = b[L.neumaier] != 0.0
+    lam = (l0, l1, l2, l3, l4, l5, l6, l7, l8, l9, l10, l11)
+    start = (s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11)
+    _quadratic(b, nr, n0, n1, n2, n3, lam)
+    lo, hi = b[L.lo], b[L.hi]
+    for i in range(nr):
+        x = start[i]
+        b[L.u + i] = lo if x <= lo else (hi if x >= hi else x)
+    return _descend(b, nr, neumaier)
+
+
+_SOLVE_COMPILED, _SOLVE_PURE = jit.kernel(_solve_kernel)
 
 
 class PaperAllocator(Allocator):
@@ -37,8 +215,64 @@ class PaperAllocator(Allocator):
         self.k_max, self.i_max = o.k_max, o.i_max
         self.eps, self.alpha, self.c, self.mu = o.eps, o.alpha, o.c, o.mu
         self.margin, self.g_tol = o.margin, o.g_tol
+        compiled = jit.use_jit()
+        self._kernel = _SOLVE_COMPILED if compiled else None
+        n = self.n_rotors
+        self._pad = PAD[n:]
+        self._b = b = jit.new_buffer(_L, compiled)
+        P = self.problem
+        fields = dict(
+            nr=[n],
+            G=[x for row in P._G for x in row],
+            AW=[x for row in P._AW for x in row],
+            mu=[self.mu],
+            half_mu=[0.5 * self.mu],
+            c=[self.c],
+            alpha=[self.alpha],
+            eps=[self.eps],
+            g_tol2=[self.g_tol * self.g_tol],
+            lo=[self.margin],
+            hi=[1.0 - self.margin],
+            k_max=[self.k_max],
+            i_max=[self.i_max],
+            two=[2.0],
+            three=[3.0],
+            neumaier=[1.0 if _NEUMAIER_SUM else 0.0],
+        )
+        for name, vals in fields.items():  # per-rotor fields: their first values
+            off = getattr(_L, name)
+            b[off : off + len(vals)] = [float(x) for x in vals]
+        self._u_view = None if type(b) is list else b[_L.u : _L.u + n]
 
     def _solve(self, nu_s, lam, start):
+        kernel = self._kernel
+        if kernel is None:
+            return self._solve_pure(nu_s, lam, start)
+        n0, n1, n2, n3 = nu_s
+        pad = self._pad
+        iterations, trials, accepted = kernel(self._b, n0, n1, n2, n3, *lam, *pad, *start, *pad)
+        if iterations < 0:  # where CPython may raise: the reference decides
+            return self._solve_pure(nu_s, lam, start)
+        st = self.stats
+        st["iterations"] += iterations
+        st["line_search_trials"] += trials
+        st["accepted_steps"] += accepted
+        if accepted:
+            st["calls_with_an_accepted_step"] += 1
+        return self._u_view.tolist()
+
+    def warm_up(self) -> None:
+        """Load (or compile) the kernel: one hover allocation on a scratch copy of the buffer."""
+        if self._kernel is None:
+            return
+        T = float(self.vehicle.hover_thrust_N)
+        ones = [1.0] * self.n_rotors
+        nu_s = self.problem.nu_s_fast((T, 0.0, 0.0, 0.0), ones)
+        pad = self._pad
+        self._kernel(self._b.copy(), *nu_s, *ones, *pad, *self.u_neutral, *pad)
+
+    def _solve_pure(self, nu_s, lam, start):
+        """Fig. 5 in scalar Python on lists: the reference the kernel reproduces."""
         Q, q, _ = self.problem.quadratic(nu_s, lam)
         mu, half_mu, c, alpha = self.mu, 0.5 * self.mu, self.c, self.alpha
         eps, i_max, g_tol2 = self.eps, self.i_max, self.g_tol * self.g_tol
@@ -49,7 +283,7 @@ class PaperAllocator(Allocator):
         iterations = trials = accepted = 0
         for _ in range(self.k_max):
             iterations += 1
-            g_ls = [sum(map(_mul, Qi, u)) - qi for Qi, qi in zip(Q, q, strict=True)]  # of eq. (18)
+            g_ls = [sum(map(_mul, Qi, u)) - qi for Qi, qi in zip(Q, q, strict=True)]  # eq. (18)
             d = [
                 -(gi + mu * (1.0 / (1.0 - x) ** 3 - 1.0 / x**3))
                 for gi, x in zip(g_ls, u, strict=True)
@@ -59,14 +293,14 @@ class PaperAllocator(Allocator):
                 break
             gls_d = sum(map(_mul, g_ls, d))
             dQd = sum(map(_mul, d, [sum(map(_mul, Qi, d)) for Qi in Q]))
-            Jb0 = half_mu * sum([1.0 / (1.0 - x) ** 2 + 1.0 / x**2 for x in u])  # barrier eq. (17)
+            Jb0 = half_mu * sum([1.0 / (1.0 - x) ** 2 + 1.0 / x**2 for x in u])  # barrier (17)
             s = eps
             for _ in range(i_max):
                 trials += 1
                 trial = [ui + s * di for ui, di in zip(u, d, strict=True)]
                 if min(trial) > 0.0 and max(trial) < 1.0:
                     Jb1 = half_mu * sum([1.0 / (1.0 - x) ** 2 + 1.0 / x**2 for x in trial])
-                    dJ = s * gls_d + 0.5 * s * s * dQd + (Jb1 - Jb0)  # J(u + s d) - J(u), eq. (17)
+                    dJ = s * gls_d + 0.5 * s * s * dQd + (Jb1 - Jb0)  # J(u + s d) - J(u), (17)
                     if dJ <= c * s * gd:  # Armijo-Goldstein
                         u = trial
                         accepted_any = True
