@@ -20,6 +20,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from hexftc.companion.warmup import warm_up_controller  # noqa: E402
+from hexftc.control.allocation import make_allocator  # noqa: E402
 from hexftc.model import jit  # noqa: E402
 from hexftc.scenario import load_scenario  # noqa: E402
 from hexftc.sim import warm_up  # noqa: E402
@@ -50,6 +51,8 @@ def main() -> int:
         return 1
     for name in ("paper.toml", "octo_hover.toml"):  # the Firefly and an N = 8 vehicle
         warm_up(load_scenario(ROOT / "sitl" / "scenarios" / name))
+    for name in ("paper",):  # the other allocators' kernels (the scenarios fly `wls`)
+        make_allocator(name).warm_up()
     dt = time.perf_counter() - t0
     print(f"warm_kernels: {dt:.1f} s ({jit.describe()}, cache {jit.cache_dir()})")
     return 0
