@@ -20,7 +20,7 @@ pytest.importorskip("numba")
 import alloc_quality as aq  # noqa: E402  (the bench's seeded case set)
 import allocation_reference  # noqa: E402
 
-from hexftc.control.allocation import make_allocator, wls  # noqa: E402
+from hexftc.control.allocation import make_allocator, paper, wls  # noqa: E402
 from hexftc.model import jit  # noqa: E402
 from hexftc.model.vehicle import Vehicle  # noqa: E402
 
@@ -280,3 +280,203 @@ def _naive_sum(it):
     for x in it:
         s = s + x
     return s
+
+
+# -- the `paper` allocator: its kernel (paper._solve_kernel) against its pure path (_solve_pure) --
+PAPER_VARIANTS = [
+    {},
+    {"row_scaling": False},
+    {"i_max": 10},
+    {"i_max": 10, "row_scaling": False},
+    {"k_max": 1, "i_max": 1},
+    {"k_max": 0},
+    {"k_max": 20, "i_max": 60, "eps": 100.0},
+    {"g_tol": 1e-3, "margin": 0.05, "alpha": 0.7, "c": 0.01, "mu": 1e-4},
+]
+
+
+def paper_pair(monkeypatch, vehicle=V, **options):
+    """(pure, compiled) paper allocators with the same options."""
+    monkeypatch.setattr(jit, "ENABLED", False)
+    pure = make_allocator("paper", vehicle, **options)
+    monkeypatch.setattr(jit, "ENABLED", True)
+    comp = make_allocator("paper", vehicle, **options)
+    assert pure._kernel is None and comp._kernel is not None  # really two different paths
+    return pure, comp
+
+
+def _paper_inputs(rng, n, mg):
+    """Random (nu_d, lam_hat, u_prev) of n rotors with the edge cases mixed in: saturating and
+    absurd demands, lam exactly 0 or 1 (or outside [0, 1]), starts at and beyond the box edges,
+    None (the allocator's own last output)."""
+    kind = rng.integers(0, 6)
+    if kind == 0:  # absurd: clipped to DEMAND_CLIP_RANGES ranges
+        nu = (rng.choice([-1.0, 1.0]) * 1e300, *rng.uniform(-1e6, 1e6, 3))
+    elif kind == 1:  # far outside the attainable set
+        nu = (rng.uniform(-1.0, 4.0) * mg, *rng.uniform(-20.0, 20.0, 2), rng.uniform(-3.0, 3.0))
+    else:  # near hover
+        nu = (rng.uniform(0.5, 1.6) * mg, *rng.uniform(-1.5, 1.5, 2), rng.uniform(-0.3, 0.3))
+    lam = rng.uniform(-0.2, 1.2, n)
+    lam[rng.random(n) < 0.25] = 0.0
+    lam[rng.random(n) < 0.25] = 1.0
+    r = rng.random()
+    if r < 0.2:
+        u_prev = None
+    elif r < 0.5:  # box edges, the margin's edges and beyond
+        u_prev = rng.choice([0.0, 1.0, 1e-3, 1.0 - 1e-3, -0.5, 1.5, 0.5], n).tolist()
+    else:
+        u_prev = rng.uniform(-0.1, 1.1, n).tolist()
+    return tuple(float(x) for x in nu), lam.tolist(), u_prev
+
+
+@pytest.mark.parametrize("options", PAPER_VARIANTS, ids=json.dumps)
+def test_paper_random_calls_equal(monkeypatch, options):
+    pure, comp = paper_pair(monkeypatch, **options)
+    rng = np.random.default_rng(21)
+    mg = V.mass_kg * 9.80665
+    for k in range(400):
+        if k % 50 == 0:
+            pure.reset()
+            comp.reset()
+        nu, lam, u_prev = _paper_inputs(rng, 6, mg)
+        a = pure.allocate_fast(nu, lam, u_prev)
+        b = comp.allocate_fast(nu, lam, u_prev)
+        assert same(a, b), (nu, lam, u_prev, a, b)
+    assert pure.stats == comp.stats
+    if options.get("k_max", 5) == 0:
+        assert comp.stats["iterations"] == 0
+    else:
+        assert comp.stats["line_search_trials"] > 0
+    if options.get("row_scaling", True) and options.get("i_max", 30) > 1 and "k_max" not in options:
+        assert comp.stats["accepted_steps"] > 0  # (unscaled, Fig. 5 never accepts: module doc)
+
+
+@pytest.mark.parametrize("airframe", ["quad_x", "octo_x"])
+def test_paper_other_airframes_equal(monkeypatch, airframe):
+    v = Vehicle(airframe=airframe)
+    pure, comp = paper_pair(monkeypatch, vehicle=v)
+    rng = np.random.default_rng(22)
+    mg = v.mass_kg * 9.80665
+    for _ in range(150):
+        nu, lam, u_prev = _paper_inputs(rng, v.n_rotors, mg)
+        assert same(pure.allocate_fast(nu, lam, u_prev), comp.allocate_fast(nu, lam, u_prev))
+    assert pure.stats == comp.stats
+
+
+def test_paper_warm_ramps_equal(monkeypatch, cases):
+    # the bench's ramps, warm-started as the controller does (and from the own last output)
+    pure, comp = paper_pair(monkeypatch)
+    _, warm = cases
+    for lam, seq in warm[::6]:
+        pure.reset()
+        comp.reset()
+        ua = ub = None
+        for k, nu in enumerate(seq):
+            own = k % 3 == 2
+            ua = pure.allocate_fast(tuple(_flat(nu)), _flat(lam), None if own else ua)
+            ub = comp.allocate_fast(tuple(_flat(nu)), _flat(lam), None if own else ub)
+            assert same(ua, ub), (lam, nu, k)
+    assert pure.stats == comp.stats
+    assert comp.stats["calls_with_an_accepted_step"] > 0.9 * comp.stats["calls"]
+
+
+@pytest.mark.parametrize("options", [o for n, o in allocation_reference.VARIANTS if n == "paper"])
+def test_paper_recorded_reference_sequence_equal(monkeypatch, options):
+    calls = allocation_reference.calls()
+    monkeypatch.setattr(jit, "ENABLED", False)
+    out_p, st_p = allocation_reference.replay("paper", options, calls, fast=True)
+    monkeypatch.setattr(jit, "ENABLED", True)
+    out_c, st_c = allocation_reference.replay("paper", options, calls, fast=True)
+    assert all(same(a, b) for a, b in zip(out_p, out_c, strict=True))
+    assert st_p == st_c
+
+
+@pytest.mark.parametrize("compensated", [False, True])
+def test_paper_kernel_copies_both_sum_flavours(monkeypatch, compensated):
+    # the pure path's sum() is this interpreter's; forced to both flavours (the builtin replaced
+    # in the module) with the kernel's flag set to match, whatever this Python is
+    pure, comp = paper_pair(monkeypatch)
+    monkeypatch.setattr(paper, "sum", neumaier_sum if compensated else _naive_sum, raising=False)
+    comp._b[paper._L.neumaier] = 1.0 if compensated else 0.0
+    rng = np.random.default_rng(23)
+    mg = V.mass_kg * 9.80665
+    for _ in range(300):
+        nu, lam, u_prev = _paper_inputs(rng, 6, mg)
+        assert same(pure.allocate_fast(nu, lam, u_prev), comp.allocate_fast(nu, lam, u_prev))
+    assert pure.stats == comp.stats
+
+
+def test_paper_barrier_sum_and_powers_are_pythons():
+    # the kernel's pieces against CPython: x ** 2 and x ** 3 (C pow(), not x * x) and sum()
+    rng = np.random.default_rng(24)
+    xs = rng.uniform(0.0, 1.0, 6000)
+    buf = np.zeros(paper._L.size)
+    kern = jit.njit(_paper_barrier_kernel)
+    differ = 0
+    for k in range(0, xs.size, 6):
+        x = xs[k : k + 6].tolist()
+        buf[paper._L.u : paper._L.u + 6] = x
+        buf[paper._L.two] = 2.0
+        want = sum([1.0 / (1.0 - v) ** 2 + 1.0 / v**2 for v in x])
+        got, ok = kern(buf, paper._L.u, 6, jit.PY_SUM_NEUMAIER)
+        assert ok and got.hex() == want.hex()
+        differ += any(v**2 != v * v or v**3 != v * v * v for v in x)
+    assert differ > 10  # products would not do
+
+
+def _paper_barrier_kernel(b, off, nr, neumaier):
+    return paper._barrier(b, off, nr, neumaier)
+
+
+@pytest.mark.parametrize("margin", [1e-120, 1e-105])
+def test_paper_gives_pythons_error_back_to_the_pure_path(monkeypatch, margin):
+    # a start on the box edge moved only `margin` inside: x ** 3 underflows to 0 (CPython
+    # raises ZeroDivisionError) or to a subnormal (1 / x ** 3 = inf); the kernel hands the call
+    # to the pure path, which raises or answers as it does alone (the controller's fallback
+    # handles an error), and counts nothing more
+    pure, comp = paper_pair(monkeypatch, margin=margin)
+    nu = (V.mass_kg * 9.80665, 0.0, 0.0, 0.0)
+    start = [0.0, 0.5, 0.5, 0.5, 0.5, 0.5]
+    results = []
+    for alloc in (pure, comp):
+        try:
+            results.append(alloc.allocate_fast(nu, [1.0] * 6, start))
+        except ArithmeticError as e:
+            results.append(type(e))
+    if margin < 1e-108:  # margin ** 3 is 0
+        assert results[0] is ZeroDivisionError
+    if isinstance(results[0], list):
+        assert same(*results)
+    else:
+        assert results[0] is results[1]
+    assert pure.stats == comp.stats
+    # and a NaN start (outside the contract): the kernel gives up, the outputs are the pure ones
+    bad = [math.nan, 0.5, 0.5, 0.5, 0.5, 0.5]
+    assert same(pure.allocate_fast(nu, [1.0] * 6, bad), comp.allocate_fast(nu, [1.0] * 6, bad))
+    assert pure.stats == comp.stats
+
+
+def test_paper_nonfinite_inputs_equal(monkeypatch):
+    pure, comp = paper_pair(monkeypatch)
+    start = [0.1, 0.9, 0.5, 1.5, -0.2, 0.3]
+    for nu, lam in (
+        ((math.nan, 0.0, 0.0, 0.0), [1.0] * 6),
+        ((10.0, math.inf, -math.inf, 0.0), [1.0] * 6),
+        ((10.0, 0.1, 0.0, 0.0), [1.0, math.nan, 1.0, 1.0, 1.0, 1.0]),
+    ):
+        a = pure.allocate_fast(nu, lam, start)
+        b = comp.allocate_fast(nu, lam, start)
+        assert same(a, b), (nu, lam, a, b)
+        assert all(0.0 <= x <= 1.0 for x in b)
+    assert pure.stats == comp.stats
+
+
+def test_paper_allocate_and_warm_up(monkeypatch):
+    pure, comp = paper_pair(monkeypatch)
+    b0 = comp._b.copy()
+    comp.warm_up()  # scratch buffer: no state change
+    assert np.array_equal(b0, comp._b) and comp.stats["calls"] == 0
+    u = comp.allocate((V.mass_kg * 9.80665, 0.1, 0.0, 0.0), np.ones(6))
+    assert np.array_equal(u, pure.allocate((V.mass_kg * 9.80665, 0.1, 0.0, 0.0), np.ones(6)))
+    v = comp.allocate_fast((V.mass_kg * 9.80665, 0.0, 0.0, 0.0), [1.0] * 6, None)
+    assert type(v) is list and type(v[0]) is float and v is not comp._last
