@@ -51,7 +51,7 @@ def main() -> int:
         return 1
     for name in ("paper.toml", "octo_hover.toml"):  # the Firefly and an N = 8 vehicle
         warm_up(load_scenario(ROOT / "sitl" / "scenarios" / name))
-    for name in ("paper",):  # the other allocators' kernels (the scenarios fly `wls`)
+    for name in ("paper", "newton"):  # the other allocators' kernels (the scenarios fly `wls`)
         make_allocator(name).warm_up()
     dt = time.perf_counter() - t0
     print(f"warm_kernels: {dt:.1f} s ({jit.describe()}, cache {jit.cache_dir()})")

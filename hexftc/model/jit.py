@@ -44,6 +44,7 @@ KERNEL_SOURCES = (
     "hexftc/control/estimation.py",
     "hexftc/control/allocation/wls.py",
     "hexftc/control/allocation/paper.py",
+    "hexftc/control/allocation/newton.py",
     "hexftc/control/attitude.py",
     "hexftc/control/position.py",
     "hexftc/control/imu_vote.py",

@@ -5,16 +5,224 @@ fraction `tau` of the way to the box boundary, and backtracks (Armijo, c = 1e-4)
 Stops when the Newton decrement -grad' p / 2 < tol, or after a full step with a decrement
 < sqrt(tol) (quadratic convergence: the next one would be below tol). Warm-started: a few
 iterations per call.
+
+Two paths, the same numbers bit for bit (tests/test_jit_allocation.py): `_solve_pure`, scalar
+Python on lists (the reference; HEXFTC_JIT=0), and `_solve_kernel`, the same operations in the
+same order on a flat buffer, compiled by numba (hexftc.model.jit); as in paper.py, C pow() with
+run-time exponents, and the pure path runs a call where CPython could raise.
 """
 
 from __future__ import annotations
 
+import math
 from operator import mul as _mul
 
 from hexftc.control.allocation.base import Allocator
 from hexftc.control.allocation.common import chol_solve
+from hexftc.control.allocation.paper import _sum_at
 from hexftc.control.config import NewtonOptions
+from hexftc.model import jit
+from hexftc.model.airframe import MAX_ROTORS
 from hexftc.model.vehicle import Vehicle
+
+_NEUMAIER_SUM = jit.PY_SUM_NEUMAIER
+_sumprod_at = jit.sumprod_at
+_TINY = 2.2250738585072014e-308  # the smallest normal double
+_INF = math.inf
+
+_NR = MAX_ROTORS
+_L = jit.layout(
+    "NewtonBuffer",
+    nr=1,  # the vehicle's rotors
+    G=_NR * _NR,  # A'WA, nr x nr (row stride nr)
+    AW=4 * _NR,  # A'W, nr x 4 (row j: A[r, j] W[r])
+    mu=1,
+    half_mu=1,
+    three_mu=1,
+    tau=1,
+    tol=1,
+    quad_tol=1,  # sqrt(tol)
+    lo=1,  # margin
+    hi=1,  # 1 - margin
+    max_iter=1,
+    two=1,  # exponents, read at run time (paper.py: C pow(), never products)
+    three=1,
+    four=1,
+    neumaier=1,  # 1.0: compensated sums (CPython >= 3.12's sum)
+    Q=_NR * _NR,  # Lambda G Lambda
+    q=_NR,  # Lambda A'W nu_s
+    u=_NR,  # iterate, then the output
+    g_ls=_NR,  # Q u - q
+    inv_a=_NR,  # 1 / (1 - u)
+    inv_b=_NR,  # 1 / u
+    g=_NR,  # grad J eq. (18)
+    H=_NR * _NR,  # Hess J (stride nr)
+    C=_NR * _NR,  # its Cholesky factor (stride nr)
+    y=_NR,  # forward substitution
+    p=_NR,  # Newton step
+    Qp=_NR,  # Q p
+    trial=_NR,  # u + s p
+    terms=_NR,  # summands of one sum
+)
+PAD = (0.0,) * _NR  # lam and the start are passed as _NR scalars each (nr, then zeros)
+
+
+@jit.core
+def _finite(x):
+    """x neither inf nor NaN."""
+    return abs(x) < _INF
+
+
+@jit.core
+def _chol_step(b, nr):
+    """p = -H^-1 g (`common.chol_solve_loops`, the same operations in the same order)."""
+    L = _L
+    H, C, y, p, g = L.H, L.C, L.y, L.p, L.g
+    for a in range(nr):
+        ra, ha = C + nr * a, H + nr * a
+        for k in range(a):
+            rk, s = C + nr * k, b[ha + k]
+            for m in range(k):
+                s -= b[ra + m] * b[rk + m]
+            b[ra + k] = s / b[rk + k]
+        s = b[ha + a]
+        for m in range(a):
+            s -= b[ra + m] * b[ra + m]
+        b[ra + a] = math.sqrt(1e-300 if s <= 0.0 else s)
+    for a in range(nr):
+        ra, s = C + nr * a, -b[g + a]
+        for m in range(a):
+            s -= b[ra + m] * b[y + m]
+        b[y + a] = s / b[ra + a]
+    for a in range(nr - 1, -1, -1):
+        s = b[y + a]
+        for m in range(a + 1, nr):
+            s -= b[C + nr * m + a] * b[p + m]
+        b[p + a] = s / b[C + (nr + 1) * a]
+
+
+@jit.core
+def _trial_barrier(b, nr, neumaier):
+    """sum of 1/(1 - x)^2 + 1/x^2 over the trial point (eq. (17) without mu/2), and False where
+    CPython may raise (a power not a finite normal number)."""
+    L = _L
+    two = b[L.two]
+    for i in range(nr):
+        x = b[L.trial + i]
+        pa = math.pow(1.0 - x, two)
+        pb = math.pow(x, two)
+        if not (pa >= _TINY and pb >= _TINY and pa < _INF and pb < _INF):
+            return 0.0, False
+        b[L.terms + i] = 1.0 / pa + 1.0 / pb
+    return _sum_at(b, L.terms, nr, neumaier), True
+
+
+@jit.core
+def _newton(b, nr, neumaier):
+    """The iterations from u: returns (iterations, converged calls, backtracks), or iterations
+    -1 where the pure path must run instead. The result is left in u."""
+    L = _L
+    Q, q, u, g_ls, g, H, p, T = L.Q, L.q, L.u, L.g_ls, L.g, L.H, L.p, L.trial
+    inv_a, inv_b, terms = L.inv_a, L.inv_b, L.terms
+    mu, half_mu, three_mu, tau = b[L.mu], b[L.half_mu], b[L.three_mu], b[L.tau]
+    tol, quad_tol, three, four = b[L.tol], b[L.quad_tol], b[L.three], b[L.four]
+    iterations = converged = backtracks = 0
+    for _ in range(int(b[L.max_iter])):
+        iterations += 1
+        for i in range(nr):
+            b[g_ls + i] = _sumprod_at(b, Q + nr * i, b, u, nr, neumaier) - b[q + i]
+        for i in range(nr):
+            x = b[u + i]
+            da = 1.0 - x
+            if da == 0.0 or x == 0.0:  # ZeroDivisionError in CPython
+                return -1, 0, 0
+            b[inv_a + i] = 1.0 / da
+            b[inv_b + i] = 1.0 / x
+        for i in range(nr):
+            a, c = b[inv_a + i], b[inv_b + i]
+            a3, c3 = math.pow(a, three), math.pow(c, three)
+            if not (_finite(a3) and _finite(c3)):  # OverflowError (or NaN) in CPython
+                return -1, 0, 0
+            b[g + i] = b[g_ls + i] + mu * (a3 - c3)  # eq. (18)
+        for i in range(nr * nr):
+            b[H + i] = b[Q + i]
+        for i in range(nr):
+            a4, c4 = math.pow(b[inv_a + i], four), math.pow(b[inv_b + i], four)
+            if not (_finite(a4) and _finite(c4)):
+                return -1, 0, 0
+            b[H + (nr + 1) * i] += three_mu * (a4 + c4)  # Hessian of eq. (17)
+        _chol_step(b, nr)
+        gp = _sumprod_at(b, g, b, p, nr, neumaier)
+        dec = -0.5 * gp  # Newton decrement^2 / 2: predicted decrease of J
+        if dec < tol:
+            converged += 1
+            break
+        s = 1.0
+        for i in range(nr):  # fraction to the boundary
+            pi, ui = b[p + i], b[u + i]
+            if pi < 0.0:
+                t = -tau * ui / pi
+                if t < s:
+                    s = t
+            elif pi > 0.0:
+                t = tau * (1.0 - ui) / pi
+                if t < s:
+                    s = t
+        for i in range(nr):
+            b[L.Qp + i] = _sumprod_at(b, Q + nr * i, b, p, nr, neumaier)
+        pQp = _sumprod_at(b, p, b, L.Qp, nr, neumaier)
+        gls_p = _sumprod_at(b, g_ls, b, p, nr, neumaier)
+        for i in range(nr):
+            a, c = b[inv_a + i], b[inv_b + i]
+            b[terms + i] = a * a + c * c
+        Jb0 = half_mu * _sum_at(b, terms, nr, neumaier)
+        decreased = False
+        for _ in range(60):
+            for i in range(nr):
+                b[T + i] = b[u + i] + s * b[p + i]
+            Jb1, ok = _trial_barrier(b, nr, neumaier)
+            if not ok:
+                return -1, 0, 0
+            Jb1 = half_mu * Jb1
+            if s * gls_p + 0.5 * s * s * pQp + (Jb1 - Jb0) <= 1e-4 * s * gp:
+                decreased = True
+                break
+            backtracks += 1
+            s *= 0.5
+        if not decreased:
+            break  # no decrease possible at machine precision
+        for i in range(nr):
+            b[u + i] = b[T + i]
+        if s == 1.0 and dec < quad_tol:  # quadratic convergence: next dec < ~tol
+            converged += 1
+            break
+    return iterations, converged, backtracks
+
+
+def _solve_kernel(b, n0, n1, n2, n3, l0, l1, l2, l3, l4, l5, l6, l7, l8, l9, l10, l11,
+                  s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11):  # fmt: skip
+    """`NewtonAllocator._solve_pure` on buffer b (layout _L): nu_s = (n0..n3), lam (l0..,
+    clipped) and the start (s0..), MAX_ROTORS of each (the first nr used). u goes to b[_L.u:].
+    Returns (iterations, converged calls, backtracks); iterations -1: run the pure path."""
+    L = _L
+    nr = int(b[L.nr])
+    neumaier = b[L.neumaier] != 0.0
+    lam = (l0, l1, l2, l3, l4, l5, l6, l7, l8, l9, l10, l11)
+    start = (s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11)
+    for i in range(nr):  # Q = Lambda G Lambda, q = Lambda A'W nu_s (`Problem.quadratic`)
+        li, row = lam[i], nr * i
+        for j in range(nr):
+            b[L.Q + row + j] = li * lam[j] * b[L.G + row + j]
+        aw = L.AW + 4 * i
+        b[L.q + i] = li * (b[aw] * n0 + b[aw + 1] * n1 + b[aw + 2] * n2 + b[aw + 3] * n3)
+    lo, hi = b[L.lo], b[L.hi]
+    for i in range(nr):
+        x = start[i]
+        b[L.u + i] = lo if x <= lo else (hi if x >= hi else x)
+    return _newton(b, nr, neumaier)
+
+
+_SOLVE_COMPILED, _SOLVE_PURE = jit.kernel(_solve_kernel)
 
 
 class NewtonAllocator(Allocator):
@@ -33,8 +241,64 @@ class NewtonAllocator(Allocator):
         self.margin, self.tau = o.margin, o.tau
         self._quad_tol = self.tol**0.5
         self._idx = list(range(self.n_rotors))
+        compiled = jit.use_jit()
+        self._kernel = _SOLVE_COMPILED if compiled else None
+        n = self.n_rotors
+        self._pad = PAD[n:]
+        self._b = b = jit.new_buffer(_L, compiled)
+        P = self.problem
+        fields = dict(
+            nr=[n],
+            G=[x for row in P._G for x in row],
+            AW=[x for row in P._AW for x in row],
+            mu=[self.mu],
+            half_mu=[0.5 * self.mu],
+            three_mu=[3.0 * self.mu],
+            tau=[self.tau],
+            tol=[self.tol],
+            quad_tol=[self._quad_tol],
+            lo=[self.margin],
+            hi=[1.0 - self.margin],
+            max_iter=[self.max_iter],
+            two=[2.0],
+            three=[3.0],
+            four=[4.0],
+            neumaier=[1.0 if _NEUMAIER_SUM else 0.0],
+        )
+        for name, vals in fields.items():  # per-rotor fields: their first values
+            off = getattr(_L, name)
+            b[off : off + len(vals)] = [float(x) for x in vals]
+        self._u_view = None if type(b) is list else b[_L.u : _L.u + n]
 
     def _solve(self, nu_s, lam, start):
+        kernel = self._kernel
+        if kernel is None:
+            return self._solve_pure(nu_s, lam, start)
+        n0, n1, n2, n3 = nu_s
+        pad = self._pad
+        iterations, converged, backtracks = kernel(
+            self._b, n0, n1, n2, n3, *lam, *pad, *start, *pad
+        )
+        if iterations < 0:  # where CPython may raise: the reference decides
+            return self._solve_pure(nu_s, lam, start)
+        st = self.stats
+        st["iterations"] += iterations
+        st["converged_calls"] += converged
+        st["backtracks"] += backtracks
+        return self._u_view.tolist()
+
+    def warm_up(self) -> None:
+        """Load (or compile) the kernel: one hover allocation on a scratch copy of the buffer."""
+        if self._kernel is None:
+            return
+        T = float(self.vehicle.hover_thrust_N)
+        ones = [1.0] * self.n_rotors
+        nu_s = self.problem.nu_s_fast((T, 0.0, 0.0, 0.0), ones)
+        pad = self._pad
+        self._kernel(self._b.copy(), *nu_s, *ones, *pad, *self.u_neutral, *pad)
+
+    def _solve_pure(self, nu_s, lam, start):
+        """Damped Newton in scalar Python on lists: the reference the kernel reproduces."""
         Q, q, _ = self.problem.quadratic(nu_s, lam)
         mu, half_mu, tau = self.mu, 0.5 * self.mu, self.tau
         three_mu = 3.0 * mu
