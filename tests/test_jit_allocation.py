@@ -20,7 +20,7 @@ pytest.importorskip("numba")
 import alloc_quality as aq  # noqa: E402  (the bench's seeded case set)
 import allocation_reference  # noqa: E402
 
-from hexftc.control.allocation import make_allocator, paper, wls  # noqa: E402
+from hexftc.control.allocation import make_allocator, newton, paper, wls  # noqa: E402
 from hexftc.model import jit  # noqa: E402
 from hexftc.model.vehicle import Vehicle  # noqa: E402
 
@@ -295,12 +295,12 @@ PAPER_VARIANTS = [
 ]
 
 
-def paper_pair(monkeypatch, vehicle=V, **options):
-    """(pure, compiled) paper allocators with the same options."""
+def paper_pair(monkeypatch, vehicle=V, name="paper", **options):
+    """(pure, compiled) `name` allocators (paper, newton) with the same options."""
     monkeypatch.setattr(jit, "ENABLED", False)
-    pure = make_allocator("paper", vehicle, **options)
+    pure = make_allocator(name, vehicle, **options)
     monkeypatch.setattr(jit, "ENABLED", True)
-    comp = make_allocator("paper", vehicle, **options)
+    comp = make_allocator(name, vehicle, **options)
     assert pure._kernel is None and comp._kernel is not None  # really two different paths
     return pure, comp
 
@@ -480,3 +480,108 @@ def test_paper_allocate_and_warm_up(monkeypatch):
     assert np.array_equal(u, pure.allocate((V.mass_kg * 9.80665, 0.1, 0.0, 0.0), np.ones(6)))
     v = comp.allocate_fast((V.mass_kg * 9.80665, 0.0, 0.0, 0.0), [1.0] * 6, None)
     assert type(v) is list and type(v[0]) is float and v is not comp._last
+
+
+# -- the `newton` allocator: its kernel (newton._solve_kernel) against its pure path ---------------
+NEWTON_VARIANTS = [
+    {},
+    {"row_scaling": False},
+    {"max_iter": 100, "tol": 1e-22},
+    {"max_iter": 1},
+    {"tau": 0.5, "margin": 0.05, "mu": 1e-2},
+]
+
+
+@pytest.mark.parametrize("options", NEWTON_VARIANTS, ids=json.dumps)
+def test_newton_random_calls_equal(monkeypatch, options):
+    pure, comp = paper_pair(monkeypatch, name="newton", **options)
+    rng = np.random.default_rng(31)
+    mg = V.mass_kg * 9.80665
+    for k in range(400):
+        if k % 50 == 0:
+            pure.reset()
+            comp.reset()
+        nu, lam, u_prev = _paper_inputs(rng, 6, mg)
+        a = pure.allocate_fast(nu, lam, u_prev)
+        b = comp.allocate_fast(nu, lam, u_prev)
+        assert same(a, b), (nu, lam, u_prev, a, b)
+    assert pure.stats == comp.stats
+    assert comp.stats["iterations"] >= 50  # since the last reset
+    if options.get("max_iter", 10) > 1:
+        assert comp.stats["converged_calls"] > 0 and comp.stats["backtracks"] > 0
+
+
+@pytest.mark.parametrize("airframe", ["quad_x", "octo_x"])
+def test_newton_other_airframes_equal(monkeypatch, airframe):
+    v = Vehicle(airframe=airframe)
+    pure, comp = paper_pair(monkeypatch, vehicle=v, name="newton")
+    rng = np.random.default_rng(32)
+    mg = v.mass_kg * 9.80665
+    for _ in range(150):
+        nu, lam, u_prev = _paper_inputs(rng, v.n_rotors, mg)
+        assert same(pure.allocate_fast(nu, lam, u_prev), comp.allocate_fast(nu, lam, u_prev))
+    assert pure.stats == comp.stats
+
+
+def test_newton_warm_ramps_equal(monkeypatch, cases):
+    pure, comp = paper_pair(monkeypatch, name="newton")
+    _, warm = cases
+    for lam, seq in warm[::6]:
+        pure.reset()
+        comp.reset()
+        ua = ub = None
+        for k, nu in enumerate(seq):
+            own = k % 3 == 2
+            ua = pure.allocate_fast(tuple(_flat(nu)), _flat(lam), None if own else ua)
+            ub = comp.allocate_fast(tuple(_flat(nu)), _flat(lam), None if own else ub)
+            assert same(ua, ub), (lam, nu, k)
+    assert pure.stats == comp.stats
+
+
+@pytest.mark.parametrize("options", [o for n, o in allocation_reference.VARIANTS if n == "newton"])
+def test_newton_recorded_reference_sequence_equal(monkeypatch, options):
+    calls = allocation_reference.calls()
+    monkeypatch.setattr(jit, "ENABLED", False)
+    out_p, st_p = allocation_reference.replay("newton", options, calls, fast=True)
+    monkeypatch.setattr(jit, "ENABLED", True)
+    out_c, st_c = allocation_reference.replay("newton", options, calls, fast=True)
+    assert all(same(a, b) for a, b in zip(out_p, out_c, strict=True))
+    assert st_p == st_c
+
+
+@pytest.mark.parametrize("compensated", [False, True])
+def test_newton_kernel_copies_both_sum_flavours(monkeypatch, compensated):
+    pure, comp = paper_pair(monkeypatch, name="newton")
+    monkeypatch.setattr(newton, "sum", neumaier_sum if compensated else _naive_sum, raising=False)
+    comp._b[newton._L.neumaier] = 1.0 if compensated else 0.0
+    rng = np.random.default_rng(33)
+    mg = V.mass_kg * 9.80665
+    for _ in range(300):
+        nu, lam, u_prev = _paper_inputs(rng, 6, mg)
+        assert same(pure.allocate_fast(nu, lam, u_prev), comp.allocate_fast(nu, lam, u_prev))
+    assert pure.stats == comp.stats
+
+
+@pytest.mark.parametrize("margin", [1e-120, 1e-200])
+def test_newton_gives_pythons_error_back_to_the_pure_path(monkeypatch, margin):
+    # a start on the box edge moved only `margin` inside: (1 / margin) ** 3 overflows and
+    # CPython raises OverflowError; the kernel hands the call to the pure path, which raises
+    pure, comp = paper_pair(monkeypatch, name="newton", margin=margin)
+    nu = (V.mass_kg * 9.80665, 0.0, 0.0, 0.0)
+    start = [0.0, 0.5, 0.5, 0.5, 0.5, 0.5]
+    for alloc in (pure, comp):
+        with pytest.raises(OverflowError):
+            alloc.allocate_fast(nu, [1.0] * 6, start)
+    assert pure.stats == comp.stats
+    bad = [math.nan, 0.5, 0.5, 0.5, 0.5, 0.5]  # outside the contract: the pure path's answer
+    assert same(pure.allocate_fast(nu, [1.0] * 6, bad), comp.allocate_fast(nu, [1.0] * 6, bad))
+    assert pure.stats == comp.stats
+
+
+def test_newton_warm_up_keeps_the_state(monkeypatch):
+    pure, comp = paper_pair(monkeypatch, name="newton")
+    b0 = comp._b.copy()
+    comp.warm_up()
+    assert np.array_equal(b0, comp._b) and comp.stats["calls"] == 0
+    nu = (V.mass_kg * 9.80665, 0.1, 0.0, 0.0)
+    assert np.array_equal(comp.allocate(nu, np.ones(6)), pure.allocate(nu, np.ones(6)))
