@@ -45,6 +45,8 @@ KERNEL_SOURCES = (
     "hexftc/model/rotation.py",
     "hexftc/control/estimation.py",
     "hexftc/control/allocation/wls.py",
+    "hexftc/control/allocation/paper.py",
+    "hexftc/control/allocation/newton.py",
     "hexftc/control/attitude.py",
     "hexftc/control/position.py",
     "hexftc/control/imu_vote.py",
