@@ -61,6 +61,13 @@ its sample of each call is `imu1` (no barometer). Faults take the IMU `instance`
 Randomness: one `numpy.random.Generator` per noise component, all spawned from
 `SeedSequence(seed)` in the fixed order of `_STREAMS`, so switching one component off does not
 change any other's noise. Normals are drawn in blocks of 3072 and served as Python floats.
+
+Compiled path (numba, `hexftc.model.jit`; off with HEXFTC_JIT=0): the IMUs and the AHRS of a
+call are one kernel call (`_sense_w`, reading a compiled `sitl.plant.Plant`'s own buffer, or
+`_sense` of the truth's floats for any other plant and at a ground impulse), the same
+operations in the same order as the Python model above, which stays the reference; their
+streams' blocks are served from a float64 array instead of a list, the same numbers in the same
+order. Barometer, GPS and faults stay Python. Bit for bit: tests/test_jit_sensors.py.
 """
 
 from __future__ import annotations
@@ -71,6 +78,7 @@ from collections import deque
 
 import numpy as np
 
+from hexftc.model import jit
 from hexftc.model.geodesy import LocalFrame
 from hexftc.model.rotation import quat_to_euler, rot_apply_T, rot_from_quat
 from hexftc.model.sensing import (
@@ -86,6 +94,7 @@ from hexftc.model.sensing import (
 )
 from hexftc.model.vehicle import G_M_S2
 from hexftc.scenario.config import SensorConfig, SensorConfigError, SensorFault  # noqa: F401 (re-exported)
+from sitl.plant import SENSOR_SF, SENSOR_STATE
 
 _D2R = math.pi / 180.0
 _TWO_PI = 2.0 * math.pi
@@ -153,6 +162,13 @@ class _Normals:
         self._i = i + 1
         return self._buf[i]
 
+    def take_block(self) -> np.ndarray:
+        """The next block as a float64 array, for a kernel that serves it instead (the same
+        numbers in the same order as `next3` / `next1` would: only when this buffer is used up)."""
+        if self._i < _BLOCK:
+            raise RuntimeError("take_block: the current block is not used up")
+        return self._rng.standard_normal(_BLOCK)
+
 
 def _floats(v) -> list:
     """A plant vector (numpy array, tuple or list) as a list of Python floats."""
@@ -184,7 +200,9 @@ def _attitude_wire(t_us: int, roll: float, pitch: float, yaw: float) -> Attitude
     return AttitudeSample((t_us // 1000) * 1000, r, p, y)
 
 
+@jit.core
 def _wrap_pi(a: float) -> float:
+    """a wrapped to (-pi, pi] (a scalar core: the AHRS kernel calls it too)."""
     if -math.pi < a <= math.pi:
         return a
     return a - _TWO_PI * math.ceil((a - math.pi) / _TWO_PI)
@@ -284,6 +302,206 @@ class _Imu:
         return v
 
 
+# -- the compiled twin of the 3 ms path (IMUs and AHRS) --------------------------------------
+# `_Imu.read` + `_imu_wire` for both IMUs and `SensorSuite._ahrs_sample` as one numba kernel,
+# the same operations in the same order (bit for bit: tests/test_jit_sensors.py). The Python
+# code above stays the reference and the path without numba (HEXFTC_JIT=0). The kernel's state
+# (switches, biases, the last values, the AHRS yaw drift) lives in one float64 buffer `S`; its
+# normals in `NB`, one row of _BLOCK per stream of _KERNEL_STREAMS, with the read position of
+# each row in S: the numbers the `_Normals` of that stream would serve, in the same order (a row
+# is refilled from its generator by the shell once the kernel has used it up).
+_KERNEL_STREAMS = (
+    "accel_white", "accel_rw", "gyro_white", "gyro_rw",  # IMU 0: rows 0-3
+    "imu1_accel_white", "imu1_accel_rw", "imu1_gyro_white", "imu1_gyro_rw",  # IMU 1: rows 4-7
+    "ahrs_white", "ahrs_yaw_rw",  # rows 8, 9
+)  # fmt: skip
+_ROWS = len(_KERNEL_STREAMS)
+_ROW_AHRS_W, _ROW_YAW_RW = 8, 9
+# One IMU's fields (`_Imu`'s attributes); has_last: `last` is set (1.0) or None (0.0).
+_IMU = jit.layout(
+    "ImuState", acc_w=1, gyr_w=1, acc_rw=1, gyr_rw=1, fault=1, freeze=1, scale=1, acc_off=3,
+    gyr_off=3, ba=3, bg=3, last=6, has_last=1,
+)  # fmt: skip
+_SS = jit.layout(
+    "SensorState", imu=2 * _IMU.size, n_imu=1, att_w=1, rp_s=1, yaw_s=1, yaw_rw=1, yaw_drift=1,
+    idx=_ROWS,
+)  # fmt: skip
+_ST_REFILL, _ST_OVER0, _ST_OVER1, _ST_NONFINITE = 1, 2, 4, 8  # status bits of `_sense`
+
+
+@jit.core
+def _draw3(S, NB, row):
+    """`_Normals.next3` of kernel stream `row` (the shell keeps the row from running dry)."""
+    i = int(S[_SS.idx + row])
+    S[_SS.idx + row] = i + 3
+    return NB[row, i], NB[row, i + 1], NB[row, i + 2]
+
+
+@jit.core
+def _draw1(S, NB, row):
+    """`_Normals.next1` of kernel stream `row`."""
+    i = int(S[_SS.idx + row])
+    S[_SS.idx + row] = i + 1
+    return NB[row, i]
+
+
+@jit.core
+def _f32_over(x):
+    """(x rounded to float32 as a float, 1 if that overflows: struct.pack's OverflowError)."""
+    y = float(np.float32(x))
+    return y, (1 if math.isinf(y) and not math.isinf(x) else 0)
+
+
+@jit.core
+def _imu_read_k(S, NB, o, row, f0, f1, f2, w0, w1, w2, dt):
+    """`_Imu.read` of the IMU at S[o:], its streams at rows row..row + 3."""
+    if dt > 0.0:
+        rw = S[o + _IMU.acc_rw]
+        if rw != 0.0:
+            s = rw * math.sqrt(dt)
+            n0, n1, n2 = _draw3(S, NB, row + 1)
+            S[o + _IMU.ba] += s * n0
+            S[o + _IMU.ba + 1] += s * n1
+            S[o + _IMU.ba + 2] += s * n2
+        rw = S[o + _IMU.gyr_rw]
+        if rw != 0.0:
+            s = rw * math.sqrt(dt)
+            n0, n1, n2 = _draw3(S, NB, row + 3)
+            S[o + _IMU.bg] += s * n0
+            S[o + _IMU.bg + 1] += s * n1
+            S[o + _IMU.bg + 2] += s * n2
+    f0 += S[o + _IMU.ba]
+    f1 += S[o + _IMU.ba + 1]
+    f2 += S[o + _IMU.ba + 2]
+    w0 += S[o + _IMU.bg]
+    w1 += S[o + _IMU.bg + 1]
+    w2 += S[o + _IMU.bg + 2]
+    fault = S[o + _IMU.fault] != 0.0
+    aw = S[o + _IMU.acc_w]
+    if aw != 0.0:
+        s = aw * S[o + _IMU.scale] if fault else aw
+        n0, n1, n2 = _draw3(S, NB, row)
+        f0 += s * n0
+        f1 += s * n1
+        f2 += s * n2
+    gw = S[o + _IMU.gyr_w]
+    if gw != 0.0:
+        s = gw * S[o + _IMU.scale] if fault else gw
+        n0, n1, n2 = _draw3(S, NB, row + 2)
+        w0 += s * n0
+        w1 += s * n1
+        w2 += s * n2
+    L = o + _IMU.last
+    if fault:
+        if S[o + _IMU.freeze] != 0.0 and S[o + _IMU.has_last] != 0.0:
+            return S[L], S[L + 1], S[L + 2], S[L + 3], S[L + 4], S[L + 5]
+        a, g = o + _IMU.acc_off, o + _IMU.gyr_off
+        f0, f1, f2 = f0 + S[a], f1 + S[a + 1], f2 + S[a + 2]
+        w0, w1, w2 = w0 + S[g], w1 + S[g + 1], w2 + S[g + 2]
+    S[L], S[L + 1], S[L + 2], S[L + 3], S[L + 4], S[L + 5] = f0, f1, f2, w0, w1, w2
+    S[o + _IMU.has_last] = 1.0
+    return f0, f1, f2, w0, w1, w2
+
+
+@jit.core
+def _imu_wire_k(S, NB, o, row, f0, f1, f2, w0, w1, w2, dt):
+    """`_imu_wire` of `_imu_read_k`: the six values as float32, and 1 if one overflows (then
+    the shell quantises S's `last` with the reference quantiser)."""
+    v0, v1, v2, v3, v4, v5 = _imu_read_k(S, NB, o, row, f0, f1, f2, w0, w1, w2, dt)
+    a0, o0 = _f32_over(v0)
+    a1, o1 = _f32_over(v1)
+    a2, o2 = _f32_over(v2)
+    a3, o3 = _f32_over(v3)
+    a4, o4 = _f32_over(v4)
+    a5, o5 = _f32_over(v5)
+    return a0, a1, a2, a3, a4, a5, (o0 | o1 | o2 | o3 | o4 | o5)
+
+
+@jit.core
+def _ahrs_k(S, NB, dt, qw, qx, qy, qz):
+    """`SensorSuite._ahrs_sample`'s angles, as float32."""
+    roll, pitch, yaw = quat_to_euler((qw, qx, qy, qz))
+    yaw_rw = S[_SS.yaw_rw]
+    if yaw_rw != 0.0 and dt > 0.0:
+        S[_SS.yaw_drift] += yaw_rw * math.sqrt(dt) * _draw1(S, NB, _ROW_YAW_RW)
+    yaw += S[_SS.yaw_drift]
+    if S[_SS.att_w] != 0.0:
+        n0, n1, n2 = _draw3(S, NB, _ROW_AHRS_W)
+        rp_s = S[_SS.rp_s]
+        roll = _wrap_pi(roll + rp_s * n0)
+        pitch = min(_HALF_PI, max(-_HALF_PI, pitch + rp_s * n1))
+        yaw += S[_SS.yaw_s] * n2
+    yaw = _wrap_pi(yaw)
+    return float(np.float32(roll)), float(np.float32(pitch)), float(np.float32(yaw))
+
+
+@jit.core
+def _sense_core(S, NB, dt, f0, f1, f2, w0, w1, w2, qw, qx, qy, qz):
+    """One call's IMU and AHRS values from the truth (`SensorSuite._truth`): (status, IMU 0's
+    six wire values, IMU 1's six (zeros with one IMU), roll, pitch, yaw). Status bits:
+    _ST_REFILL a stream's row is used up (refill before the next call), _ST_OVER0 / _ST_OVER1
+    an IMU's value overflows float32."""
+    a0, a1, a2, a3, a4, a5, over0 = _imu_wire_k(S, NB, _SS.imu, 0, f0, f1, f2, w0, w1, w2, dt)
+    b0 = b1 = b2 = b3 = b4 = b5 = 0.0
+    over1 = 0
+    if S[_SS.n_imu] > 1.0:
+        o = _SS.imu + _IMU.size
+        b0, b1, b2, b3, b4, b5, over1 = _imu_wire_k(S, NB, o, 4, f0, f1, f2, w0, w1, w2, dt)
+    roll, pitch, yaw = _ahrs_k(S, NB, dt, qw, qx, qy, qz)
+    status = _ST_OVER0 * over0 + _ST_OVER1 * over1
+    for r in range(_ROWS):
+        if S[_SS.idx + r] >= _BLOCK:
+            status |= _ST_REFILL
+            break
+    return (
+        float(status), a0, a1, a2, a3, a4, a5, b0, b1, b2, b3, b4, b5, roll, pitch, yaw,
+    )  # fmt: skip
+
+
+def _sense(S, NB, dt, f0, f1, f2, w0, w1, w2, qw, qx, qy, qz):
+    """`_sense_core` of `SensorSuite._truth`'s floats (any plant; a ground impulse added)."""
+    return _sense_core(S, NB, dt, f0, f1, f2, w0, w1, w2, qw, qx, qy, qz)
+
+
+def _sense_w(S, NB, W, dt):
+    """`_sense_core` of the truth in a compiled Plant's buffer (`Plant.sensor_buffer`: the state
+    at SENSOR_STATE as `state_tuple()`, the specific force at SENSOR_SF), with no ground impulse
+    to add; only _ST_NONFINITE (nothing done) if `_truth` would raise."""
+    o = SENSOR_STATE
+    f0, f1, f2 = W[SENSOR_SF], W[SENSOR_SF + 1], W[SENSOR_SF + 2]
+    w0, w1, w2 = W[o + 10], W[o + 11], W[o + 12]
+    qw, qx, qy, qz = W[o + 6], W[o + 7], W[o + 8], W[o + 9]
+    if not math.isfinite(f0 + f1 + f2 + w0 + w1 + w2 + qw + qx + qy + qz):
+        z = 0.0
+        return (float(_ST_NONFINITE), z, z, z, z, z, z, z, z, z, z, z, z, z, z, z)
+    return _sense_core(S, NB, dt, f0, f1, f2, w0, w1, w2, qw, qx, qy, qz)
+
+
+_SENSE_J, _SENSE_PY = jit.kernel(_sense)
+_SENSE_W, _SENSE_W_PY = jit.kernel(_sense_w)
+
+
+class _FloatsView:
+    """A plant seen without its buffer: the suite takes `_sense` (the touchdown's path)."""
+
+    def __init__(self, plant) -> None:
+        self.t_s = plant.t_s
+        self.state_tuple = plant.state_tuple
+        self.specific_force_frd_m_s2 = plant.specific_force_frd_m_s2
+        self.contact_dv_ned_m_s = plant.contact_dv_ned_m_s
+
+
+def warm_up(plant) -> None:
+    """Load (or compile) both kernels, `_sense_w` on `plant`'s buffer and `_sense` of its
+    floats (first needed at a touchdown, mid-flight), with throwaway suites. Nothing on the
+    Python path."""
+    if not jit.use_jit():
+        return
+    t_us = round(plant.t_s * 1e6)
+    SensorSuite().sample(plant, t_us)
+    SensorSuite().sample(_FloatsView(plant), t_us)
+
+
 class SensorSuite:
     """IMU, AHRS and GPS models fed with the plant's true state.
 
@@ -321,6 +539,9 @@ class SensorSuite:
         self._init_ahrs(c, rng)
         self._init_gps(c, rng)
         self._init_baro(c, rng, float(home_lla[2]))
+        self._S = self._NB = None  # the compiled path's buffers (None: the Python path)
+        if jit.use_jit():
+            self._init_kernel()
         self._init_faults(c, faults)
 
     def _init_imus(self, c: SensorConfig, rng: dict) -> None:
@@ -385,6 +606,33 @@ class SensorSuite:
         self._baro_last_pa: float | None = None
         self._baro_err_m = 0.0
 
+    def _init_kernel(self) -> None:
+        """The compiled path's buffers: S with the IMUs' and the AHRS's constants and state
+        (as built above), NB with the first block of each kernel stream."""
+        S = np.zeros(_SS.size)
+        for i, m in enumerate(self._imus):
+            o = _SS.imu + i * _IMU.size
+            S[o + _IMU.acc_w], S[o + _IMU.gyr_w] = m.acc_w, m.gyr_w
+            S[o + _IMU.acc_rw], S[o + _IMU.gyr_rw] = m.acc_rw, m.gyr_rw
+            S[o + _IMU.ba : o + _IMU.ba + 3] = m.ba
+            S[o + _IMU.bg : o + _IMU.bg + 3] = m.bg
+        S[_SS.n_imu] = len(self._imus)
+        S[_SS.att_w] = 1.0 if self._att_w else 0.0
+        S[_SS.rp_s], S[_SS.yaw_s] = self._rp_s, self._yaw_s
+        S[_SS.yaw_rw], S[_SS.yaw_drift] = self._yaw_rw, self._yaw_drift
+        NB = np.empty((_ROWS, _BLOCK))
+        for r, name in enumerate(_KERNEL_STREAMS):
+            NB[r] = self._rng[name].take_block()
+        self._S, self._NB = S, NB
+
+    def _refill(self) -> None:
+        """The kernel streams whose row is used up: their generator's next block."""
+        S, NB = self._S, self._NB
+        for r, name in enumerate(_KERNEL_STREAMS):
+            if S[_SS.idx + r] >= _BLOCK:
+                NB[r] = self._rng[name].take_block()
+                S[_SS.idx + r] = 0.0
+
     def _init_faults(self, c: SensorConfig, faults) -> None:
         """The scenario's windows (start, end or None, fault), those active now."""
         self.events: list[dict] = []
@@ -419,18 +667,22 @@ class SensorSuite:
     @property
     def accel_bias_frd_m_s2(self) -> tuple[float, float, float]:
         """Current accelerometer bias (turn-on + random walk) of IMU 0, m/s^2."""
-        return tuple(self._imu0.ba)
+        return self.imu_bias(0)[0]
 
     @property
     def gyro_bias_frd_rad_s(self) -> tuple[float, float, float]:
         """Current gyro bias (turn-on + random walk) of IMU 0, rad/s."""
-        return tuple(self._imu0.bg)
+        return self.imu_bias(0)[1]
 
     def imu_bias(self, instance: int) -> tuple[tuple, tuple, tuple, tuple]:
         """IMU `instance`'s (accel bias, gyro bias, accel turn-on, gyro turn-on) now: m/s^2,
         rad/s."""
         m = self._imus[instance]
-        return tuple(m.ba), tuple(m.bg), m.b_acc0, m.b_gyr0
+        if self._S is None:
+            return tuple(m.ba), tuple(m.bg), m.b_acc0, m.b_gyr0
+        o = _SS.imu + instance * _IMU.size + _IMU.ba
+        b = self._S[o : o + 6].tolist()  # ba, bg
+        return tuple(b[:3]), tuple(b[3:]), m.b_acc0, m.b_gyr0
 
     @property
     def imu_count(self) -> int:
@@ -439,7 +691,7 @@ class SensorSuite:
     @property
     def ahrs_yaw_drift_rad(self) -> float:
         """Current random-walk part of the AHRS yaw error, rad."""
-        return self._yaw_drift
+        return self._yaw_drift if self._S is None else float(self._S[_SS.yaw_drift])
 
     @property
     def baro_drift_pa(self) -> float:
@@ -576,6 +828,13 @@ class SensorSuite:
         for i, m in enumerate(self._imus):
             e = a.get(_unit("imu", i))
             m.set_fault(e[0] if e is not None else None)
+            if self._S is not None:  # the compiled path reads the switches from S
+                o = _SS.imu + i * _IMU.size
+                S = self._S
+                S[o + _IMU.fault], S[o + _IMU.freeze] = float(m.fault), float(m.freeze)
+                S[o + _IMU.scale] = m.scale
+                S[o + _IMU.acc_off : o + _IMU.acc_off + 3] = m.acc_off
+                S[o + _IMU.gyr_off : o + _IMU.gyr_off + 3] = m.gyr_off
         if self._t_last_us is not None:  # a fault set from outside: its end may come first
             nxt = [e for _, _, e in a.values() if e is not None]
             if self._plan_i < len(self._plan):
@@ -589,10 +848,59 @@ class SensorSuite:
         t_us = int(t_us)
         if t_us >= self._next_fault_us:
             self._fault_tick(t_us)
+        if self._S is not None:  # the IMUs and the AHRS in one compiled call
+            return self._sample_compiled(plant, t_us, dt)
         st, q, f, w = self._truth(plant, t_us, dt)
         imu = self._imu_samples(st, f, w, t_us, dt)
         att = self._ahrs_sample(q, t_us, dt)
         return imu, att, self._gps_sample(st, t_us)
+
+    def _sample_compiled(self, plant, t_us: int, dt: float):
+        """`_truth`, `_imu_samples`, `_ahrs_sample` and `_gps_sample` with the IMUs and the
+        AHRS as one kernel call: `_sense_w` on a compiled `sitl.plant.Plant`'s own buffer when
+        the ground gave no impulse since the last call (the usual period), else `_sense` of
+        `_truth`'s floats. The state tuple only when the barometer or the GPS reads it."""
+        get_buffer = getattr(plant, "sensor_buffer", None)
+        W = get_buffer() if get_buffer is not None else None
+        st = None
+        if W is not None:  # `_truth`'s contact bookkeeping: no new impulse -> nothing to add
+            dv = plant.contact_dv_ned_m_s
+            last = self._contact_dv
+            if last is not None and dt > 0.0 and dv != last:
+                W = None  # an impulse: `_truth` adds it to the specific force
+            elif last is None or dt > 0.0:
+                self._contact_dv = dv
+        if W is not None:
+            r = _SENSE_W(self._S, self._NB, W, dt)
+            if r[0] == _ST_NONFINITE:  # nothing done: `_truth` raises its error
+                self._contact_dv = last
+                self._truth(plant, t_us, dt)
+        else:
+            st, q, f, w = self._truth(plant, t_us, dt)
+            r = _SENSE_J(self._S, self._NB, dt, *f, *w, *q)
+        status = int(r[0])
+        gps_due = self._gps_t0_us is None or t_us >= self._gps_next_us  # a fix to take
+        if st is None and (gps_due or t_us >= self._baro_next_us):
+            st = plant.state_tuple()
+        if status & _ST_REFILL:
+            self._refill()
+        baro = self._baro_sample(st, t_us) if t_us >= self._baro_next_us else None
+        if status & _ST_OVER0:  # beyond float32: the reference quantiser on the raw values
+            o = _SS.imu + _IMU.last
+            imu = _imu_wire(t_us, *self._S[o : o + 6].tolist(), baro)
+        else:
+            imu = ImuSample(t_us, r[1:4], r[4:7], baro)
+        if len(self._imus) > 1:
+            if status & _ST_OVER1:
+                o = _SS.imu + _IMU.size + _IMU.last
+                self.imu1 = _imu_wire(t_us, *self._S[o : o + 6].tolist())
+            else:
+                self.imu1 = ImuSample(t_us, r[7:10], r[10:13], None)
+        att = AttitudeSample((t_us // 1000) * 1000, r[13], r[14], r[15])
+        pending = self._gps_pending
+        if gps_due or (pending and pending[0][0] <= t_us):  # else `_gps_sample` gives None
+            return imu, att, self._gps_sample(st, t_us)
+        return imu, att, None
 
     def _advance(self, plant, t_us: int) -> float:
         """The time since the last call, s (0 at the first); t_us becomes the last call's."""
