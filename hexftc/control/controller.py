@@ -60,6 +60,8 @@ from hexftc.model.rotation import euler_to_rot
 from hexftc.model.sensing import AttitudeSample, GpsSample, ImuSample
 from hexftc.model.vehicle import G_M_S2, Vehicle
 
+_NO_FIX = (0.0,) * 6  # the fast path's z_gps without a fix
+_ROT, _X0 = fastpath.ROT, fastpath.X0
 # x >= 0 and x <= 1 as bound methods, so the motor check runs in C (all(map(...))); NaN fails
 _GE0, _LE1 = (0.0).__le__, (1.0).__ge__
 
@@ -247,13 +249,20 @@ class Controller:
         if (sum(accel) + sum(gyro) + roll + pitch + yaw) * 0.0 != 0.0:
             self.rejected_inputs += 1
             return list(self._u)
-        R_IB = euler_to_rot(roll, pitch, yaw)
         flags = None  # the vote's kernel flags when the fast path ran it and stopped there
-        if self._fast is not None and gps is None and self._fast_ok(imu):
-            u = self._fast_command(imu, imu1, att, R_IB, dt, learn, t0)
-            if type(u) is list:
-                return u
-            flags = u
+        if self._fast is not None and self._fast_ok(imu):
+            z = None  # a fix as the navigation filter takes it (None: it would refuse it)
+            if gps is not None:
+                try:
+                    z = self.nav.gps_z(gps, imu.time_us)
+                except ValueError:
+                    pass  # the component path counts it
+            if gps is None or z is not None:
+                u = self._fast_command(imu, imu1, att, dt, learn, t0, gps, z)
+                if type(u) is list:
+                    return u
+                flags = u
+        R_IB = euler_to_rot(roll, pitch, yaw)
         if self.vote is not None:  # the IMU to fly (IMU 0's own tuples while it is healthy)
             accel, gyro = self._vote(imu, imu1, R_IB, att, dt, flags)
             self._measured = self.vote.selected >= 0
@@ -276,6 +285,11 @@ class Controller:
             if not self._measured:  # no live IMU: the land detector reads GPS itself
                 self._raw_fix = (self._frame().to_ned(gps.lat_deg, gps.lon_deg, gps.alt_m)[2],
                                  gps.vel_ned_m_s[2])  # fmt: skip
+        return self._after_nav(now, dt, R_IB, gyro, accel, jump, t0)
+
+    def _after_nav(self, now: int, dt: float, R_IB, gyro, accel, jump, t0: float) -> list:
+        """The period after the navigation filter (`command`): the mode, the loops, the
+        allocation; jump: the estimate's jump to slew out (`_gps`). Returns u_bar (N floats)."""
         self._mode(now, jump)
         if self.nav_mode == "landed":  # on the ground: motors off
             self.a_c = (0.0, 0.0, -G_M_S2)
@@ -322,11 +336,11 @@ class Controller:
 
     # -- the usual period in one kernel call ---------------------------------------------------
     def _fast_ok(self, imu) -> bool:
-        """Nothing in this period needs Python (`fastpath`): no fix arrived (the caller checks),
-        GPS navigation within its timeout and no reset offset to slew out, the barometer not
-        timing out nor coming back (a reading is taken inside), the loops started, nothing
-        pending from the vote (no flags of the last sample, no failure, recovery, failsafe or
-        timeout under way, no event)."""
+        """Nothing in this period needs Python before its GPS fix (`fastpath`; a fix is the
+        kernel's to take, or to hand back to Python): GPS navigation within its timeout and no
+        reset offset to slew out, the barometer not timing out nor coming back (a reading is
+        taken inside), the loops started, nothing pending from the vote (no flags of the last
+        sample, no failure, recovery, failsafe or timeout under way, no event)."""
         if self.nav_mode != "gps" or self._imu_land or not self._pos_started:
             return False
         now = imu.time_us
@@ -367,19 +381,20 @@ class Controller:
         z, f = (0.0, 0.0, 0.0), (0.0, 0.0, -G_M_S2)
         vote, nav = self.vote, self.nav
         vb = vote._b.copy() if vote is not None else nav._F.copy()
-        R = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
         ones = (*[1.0] * self.n_rotors, *self._pad)
         for use_vote, learn in ((vote is not None, True), (vote is not None, False)):
             self._fast(self._fast_out.copy(), use_vote, vb.copy(), 0.0, 0, self.cfg.dt_s,
-                       (f, z, f, z), 0.0, 0.0, 0.0, R, False, nav._F.copy(), nav._I.copy(),
+                       (f, z, f, z), 0.0, 0.0, 0.0, False, nav._F.copy(), nav._I.copy(),
                        self.position._b.copy(), z, self.attitude._b.copy(), 0.0, self._mass,
                        self.allocator._b.copy(), self.allocator._ib.copy(), ones, ones,
                        self.estimator._F.copy(), self.estimator._I.copy(), learn, learn,
-                       0.0)  # fmt: skip
+                       0.0, learn, _NO_FIX, 0, False)  # fmt: skip
 
-    def _fast_command(self, imu, imu1, att, R_IB, dt: float, learn: bool, t0: float):
-        """The period through `fastpath`: u_bar (a list), or the vote's flags (an int) when its
-        kernel raised some (the caller goes on in Python from the vote's decisions)."""
+    def _fast_command(self, imu, imu1, att, dt: float, learn: bool, t0: float, gps, z):
+        """The period through `fastpath`: u_bar (a list), the vote's flags (an int) when its
+        kernel raised some (the caller goes on in Python from the vote's decisions), or None
+        (the caller runs the period in Python). gps, z: the fix and its NED (NavFilter.gps_z),
+        or None."""
         now = imu.time_us
         a0, g0 = imu.accel_frd_m_s2, imu.gyro_frd_rad_s
         vote, nav = self.vote, self.nav
@@ -409,15 +424,19 @@ class Controller:
         alloc.stats["calls"] += 1
         try:
             ret = self._fast(out, vote is not None, vb, 1.0 if have1 else 0.0, now, dt, x,
-                             att.roll_rad, att.pitch_rad, att.yaw_rad, R_IB, sel1, nav._F,
+                             att.roll_rad, att.pitch_rad, att.yaw_rad, sel1, nav._F,
                              nav._I, pos._b, self.x_c, att_loop._b, self.omega_z_c,
                              self._mass, alloc._b, alloc._ib, (*self._lam, *pad),
                              (*u_prev, *pad), est._F, est._I, k_learn, baro is not None,
-                             z_baro)  # fmt: skip
+                             z_baro, z is not None, _NO_FIX if z is None else z,
+                             0 if gps is None else gps.time_us,
+                             self._gps_rejecting)  # fmt: skip
         except (ValueError, ArithmeticError):
             if out[fastpath.STAGE] != fastpath.ALLOCATING:
                 raise
             ret = None  # inside the allocation: the fallback below, as around allocate_fast
+        o = out if type(out) is list else out.tolist()
+        R_IB = tuple(o[_ROT : _ROT + 9])
         if ret is not None and ret < 0:
             alloc.stats["calls"] -= 1
             if ret == fastpath.BAIL_IMU1:  # nothing ran: `_vote` counts the rejected input
@@ -425,14 +444,15 @@ class Controller:
             if have1:  # (Python state of ImuVote.update, as before its kernel)
                 vote.seen1 = True
                 vote._last1_us = now
-            if ret != fastpath.BAIL_PREDICT:  # the vote's flags: Python goes on from there
+            if ret == fastpath.BAIL_PREDICT:
+                accel, gyro = (a1, g1) if sel1 else (a0, g0)
+                if vote is not None:
+                    vote._flags = 0
+                self._measured = True  # as the component path had before its predict raised
+                self.R_IB, self.gyro = R_IB, gyro
+                nav._bad_predict(accel, R_IB, dt)  # raises, as NavFilter.predict
+            elif ret != fastpath.BAIL_GPS:  # the vote's flags: Python goes on from there
                 return -ret
-            accel, gyro = (a1, g1) if sel1 else (a0, g0)
-            if vote is not None:
-                vote._flags = 0
-            self._measured = True  # as the component path had before its predict raised
-            self.R_IB, self.gyro = R_IB, gyro
-            nav._bad_predict(accel, R_IB, dt)  # raises, as NavFilter.predict
         accel, gyro = (a1, g1) if sel1 else (a0, g0)
         if vote is not None:
             vote._flags = 0
@@ -442,13 +462,18 @@ class Controller:
         self._measured = True
         self.R_IB, self.gyro = R_IB, gyro
         nav._x = None
-        if baro is not None:  # as `_baro` after NavFilter.update_baro
-            self._last_baro_us = now
+        if baro is not None:  # as `_baro` after NavFilter.update_baro (which, the filter
+            self._last_baro_us = now  # initialised, changes none of the flags `_updated` reads)
+            self._baro_events(int(o[fastpath.BARO]), now)
+        if z is not None:  # as `_gps` after NavFilter.update_gps
+            nav.gps_outcome = int(o[fastpath.GPS])
             nav._updated()
-            self._baro_events(int(out[fastpath.BARO]), now)
+            jump = self._gps_fused(gps, now, (o[_X0], o[_X0 + 1], o[_X0 + 2]), True)
+            if ret == fastpath.BAIL_GPS:  # the rest of the period in Python
+                return self._after_nav(now, dt, R_IB, gyro, accel, jump, t0)
         self._land_t0_us = None
-        pos.a_c = self.a_c = (out[0], out[1], out[2])
-        self.nu_d = (out[3], out[4], out[5], out[6])
+        pos.a_c = self.a_c = (o[0], o[1], o[2])
+        self.nu_d = (o[3], o[4], o[5], o[6])
         if ret is None:  # the allocation raised
             action, u = -2, None
         else:  # fastpath.decode, inlined
@@ -603,6 +628,11 @@ class Controller:
         except ValueError:
             self.rejected_inputs += 1
             return None
+        return self._gps_fused(gps, now, x0, was_init)
+
+    def _gps_fused(self, gps, now: int, x0, was_init: bool):
+        """`_gps` after the filter took the fix (nav.gps_outcome; x0: the estimate before)."""
+        nav = self.nav
         did = nav.gps_outcome
         if self.vote is not None:  # GPS velocity: the accelerometers' reference
             self.vote.gps_fix(gps.time_us, gps.vel_ned_m_s)

@@ -722,14 +722,20 @@ class NavFilter:
     def update_gps(self, gps, now_us: int) -> bool:
         """Fuse a `hexftc.model.sensing.GpsSample` (WGS-84, validity time gps.time_us) at now_us.
         Needs `home_lla`. Returns True when the fix was fused (or initialised the filter)."""
+        return self._fuse(self.gps_z(gps, now_us), gps.time_us, now_us)
+
+    def gps_z(self, gps, now_us: int) -> tuple:
+        """The fix as `update_gps` fuses it: z = (p, v), NED about home (m, m/s), checked.
+        Raises ValueError where `update_gps` would (then nothing was fused)."""
         if self._frame is None:
             raise ValueError("NavFilter.update_gps needs home_lla (or use update_gps_ned)")
-        for name in ("lat_deg", "lon_deg", "alt_m"):
-            v = getattr(gps, name)
-            if not math.isfinite(v):
-                raise ValueError(f"NavFilter.update_gps: gps.{name} = {v!r} is not finite")
-        pos = self._frame.to_ned(gps.lat_deg, gps.lon_deg, gps.alt_m)
-        return self.update_gps_ned(pos, gps.vel_ned_m_s, gps.time_us, now_us)
+        lat, lon, alt = gps.lat_deg, gps.lon_deg, gps.alt_m
+        if not (math.isfinite(lat) and math.isfinite(lon) and math.isfinite(alt)):
+            for name, v in (("lat_deg", lat), ("lon_deg", lon), ("alt_m", alt)):
+                if not math.isfinite(v):
+                    raise ValueError(f"NavFilter.update_gps: gps.{name} = {v!r} is not finite")
+        pos = self._frame.to_ned(lat, lon, alt)
+        return _check_fix(pos, gps.vel_ned_m_s, gps.time_us, now_us)
 
     def update_gps_ned(self, pos_ned_m, vel_ned_m_s, validity_us: int, now_us: int) -> bool:
         """Fuse a GPS fix already in local NED: position (m), velocity (m/s), valid at validity_us,
@@ -738,7 +744,11 @@ class NavFilter:
 
         Identity is the integer validity time: a fix whose validity_us is not after the last
         one examined (a duplicated or reordered datagram) is skipped (`stats.stale`)."""
-        z = _check_fix(pos_ned_m, vel_ned_m_s, validity_us, now_us)
+        return self._fuse(_check_fix(pos_ned_m, vel_ned_m_s, validity_us, now_us), validity_us,
+                          now_us)  # fmt: skip
+
+    def _fuse(self, z: tuple, validity_us: int, now_us: int) -> bool:
+        """The checked fix z = (p, v) through the kernel (`update_gps_ned`)."""
         self.gps_outcome = r = self._update_gps_k(self._F, self._I, z, validity_us, now_us)
         self._updated()
         return r == _FUSED or r >= _INITIALISED
@@ -911,15 +921,18 @@ def _new_buffers(cfg: NavConfig, compiled: bool):
 
 def _check_fix(pos, vel, validity_us, now_us) -> tuple:
     try:
-        z = tuple(float(v) for v in pos) + tuple(float(v) for v in vel)
+        z = (*map(float, pos), *map(float, vel))
     except (TypeError, ValueError) as exc:
         raise ValueError(f"NavFilter: bad GPS fix pos={pos!r} vel={vel!r}") from exc
     if len(z) != 6:
         raise ValueError(f"NavFilter: GPS pos={pos!r} and vel={vel!r} must have 3 entries")
-    for name, vals in (("pos_ned_m", z[:3]), ("vel_ned_m_s", z[3:])):
-        if not all(math.isfinite(v) for v in vals):
-            raise ValueError(f"NavFilter.update_gps_ned: {name} = {vals!r} is not finite")
-    _check_times("update_gps_ned", validity_us, now_us)
+    if not all(map(math.isfinite, z)):
+        for name, vals in (("pos_ned_m", z[:3]), ("vel_ned_m_s", z[3:])):
+            if not all(math.isfinite(v) for v in vals):
+                raise ValueError(f"NavFilter.update_gps_ned: {name} = {vals!r} is not finite")
+    if not (type(validity_us) is int and type(now_us) is int  # (the usual case, quickly)
+            and -_INT64_US < validity_us <= now_us < _INT64_US):  # fmt: skip
+        _check_times("update_gps_ned", validity_us, now_us)
     return z
 
 

@@ -108,6 +108,7 @@ def euler_to_quat(roll_rad: float, pitch_rad: float, yaw_rad: float) -> tuple:
     )
 
 
+@jit.core
 def euler_to_rot(roll_rad: float, pitch_rad: float, yaw_rad: float) -> tuple:
     """R_IB (row-major 9-tuple) of ZYX Euler angles: R = Rz(yaw) Ry(pitch) Rx(roll)."""
     cr, sr = math.cos(roll_rad), math.sin(roll_rad)
