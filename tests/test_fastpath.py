@@ -8,6 +8,8 @@ must be the same bit for bit; the fast path must also have flown most periods (a
 never ran would pass). Flights that reach its stops and branches: the paper's hexacopter
 through its first fault, an octorotor X with a failed rotor, an IMU 0 fault (the vote raises
 flags: the period goes on in Python), a GPS glitch (fixes rejected, a reset offset slewed out),
+the fixes of every outcome (fused and rejected inside the kernel; a glitch's start and end, a
+re-initialisation, a reset after an IMU switch handed back to Python), a GPS outage's end,
 a barometer glitch and loss (readings rejected inside the fast path, events from its bits),
 the nominal estimator with the shadow estimator, the vote off, and the MAVLink node's split
 period (`command`, then `learn`). Runs on the compiled path and on the pure one.
@@ -16,6 +18,7 @@ period (`command`, then `learn`). Runs on the compiled path and on the pure one.
 from __future__ import annotations
 
 import tomllib
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -61,6 +64,15 @@ def _baro_faults():
     return parse_scenario(data, name="baro_faults"), 10.0
 
 
+def _imu0_accel_fault():
+    data = _toml("hover")  # IMU 1 flown from ~0.5 s after: the estimate re-initialised
+    data["sensor_faults"] = [
+        {"t_s": 3.0, "duration_s": 4.0, "sensor": "imu", "kind": "glitch",
+         "accel_offset_frd_m_s2": [0.0, 2.0, 0.0]}
+    ]  # fmt: skip
+    return parse_scenario(data, name="imu0_accel_fault"), 10.0
+
+
 def _paper(**controller):
     def make():
         data = _toml("paper")
@@ -74,7 +86,9 @@ FLIGHTS = {
     "paper_hexa": _paper(),
     "octo_x_failure": _octo_failure,
     "imu0_gyro_fault": _imu0_fault,
-    "gps_glitch": lambda: (load_scenario(SCEN / "gps_glitch.toml"), 12.0),
+    "gps_glitch": lambda: (load_scenario(SCEN / "gps_glitch.toml"), 25.0),
+    "gps_off": lambda: (load_scenario(SCEN / "gps_off.toml"), 30.0),
+    "imu0_accel_fault": _imu0_accel_fault,
     "baro_glitch_and_loss": _baro_faults,
     "nominal_with_shadow": _paper(estimator_mode="nominal"),
     "vote_off": _paper(imu_vote={"enabled": False}),
@@ -82,14 +96,23 @@ FLIGHTS = {
 
 
 def _fly(monkeypatch, scenario, duration_s, fast: bool, split: bool = False, shadow=False):
-    calls = {"fast": 0, "steps": 0, "vote_stop": 0}
+    calls = {"fast": 0, "steps": 0, "vote_stop": 0, "gps": Counter()}
     orig_fast, orig_ok = Controller._fast_command, Controller._fast_ok
+    orig_after = Controller._after_nav
+    handed = []
 
     def counted(self, *a):
+        handed.clear()
         u = orig_fast(self, *a)
         calls["fast"] += type(u) is list
         calls["vote_stop"] += type(u) is int  # the vote's flags: Python goes on
+        if a[7] is not None and type(u) is list:  # a fix the kernel took: (outcome, handed)
+            calls["gps"][(self.nav.gps_outcome, bool(handed))] += 1
         return u
+
+    def after_nav(self, *a):
+        handed.append(1)
+        return orig_after(self, *a)
 
     def ok(self, imu):
         calls["steps"] += 1
@@ -98,6 +121,7 @@ def _fly(monkeypatch, scenario, duration_s, fast: bool, split: bool = False, sha
     with monkeypatch.context() as m:
         m.setattr(Controller, "_fast_command", counted)
         m.setattr(Controller, "_fast_ok", ok)
+        m.setattr(Controller, "_after_nav", after_nav)
         if split:  # as the MAVLink node: the command sent, then the estimator
 
             def step(self, imu, att, gps=None, imu1=None):
@@ -132,7 +156,7 @@ def _compare(monkeypatch, name, split=False):
     new, s_new, c_new = _fly(monkeypatch, scenario, duration_s, True, split, shadow)
     assert c_ref["fast"] == 0
     # most periods took the fast path (the vote decides in Python from an IMU fault on)
-    share = 0.25 if name == "imu0_gyro_fault" else 0.6
+    share = {"imu0_gyro_fault": 0.25, "gps_off": 0.4}.get(name, 0.6)
     assert c_new["fast"] >= share * c_new["steps"], c_new
     assert not _differing(ref, new), _differing(ref, new)
     assert s_ref["events"] == s_new["events"]

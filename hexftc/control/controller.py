@@ -114,6 +114,7 @@ class Controller:
         # The usual period in one kernel call (`fastpath`): with the WLS allocator's kernel,
         # compiled when the components are (built above with the same `jit.use_jit()`).
         self._fast = None
+        self._fast_entry = None  # (kernel, its compiled entry point: `_fast_entry_point`)
         if isinstance(self.allocator, WlsAllocator):
             compiled = jit.use_jit()
             self._fast = fastpath.FAST_COMPILED if compiled else fastpath.FAST_PURE
@@ -390,6 +391,20 @@ class Controller:
                        self.estimator._F.copy(), self.estimator._I.copy(), learn, learn,
                        0.0, learn, _NO_FIX, 0, False)  # fmt: skip
 
+    def _fast_entry_point(self, fast, args) -> None:
+        """After a call of the compiled kernel through its numba dispatcher: keep the compiled
+        entry point of that call's signature, called directly from then on (the dispatcher's
+        type resolution of ~30 arguments, ~2-3 us a period, skipped). Every argument of a
+        period has the type it had in this call: the buffers are the components' (float64 and
+        int64 arrays), the rest Python floats, ints, bools and tuples of floats, by
+        construction (warm_up_fast calls it with the same types)."""
+        overloads = getattr(fast, "overloads", None)  # (None: the pure kernel, or a stand-in)
+        if overloads is None:
+            return
+        cres = overloads.get(tuple(fast.typeof_pyval(a) for a in args))
+        if cres is not None:
+            self._fast_entry = (fast, cres.entry_point)
+
     def _fast_command(self, imu, imu1, att, dt: float, learn: bool, t0: float, gps, z):
         """The period through `fastpath`: u_bar (a list), the vote's flags (an int) when its
         kernel raised some (the caller goes on in Python from the vote's decisions), or None
@@ -422,15 +437,19 @@ class Controller:
         k_learn = learn and self._adaptive
         out, pad = self._fast_out, self._pad
         alloc.stats["calls"] += 1
+        args = (out, vote is not None, vb, 1.0 if have1 else 0.0, now, dt, x, att.roll_rad,
+                att.pitch_rad, att.yaw_rad, sel1, nav._F, nav._I, pos._b, self.x_c,
+                att_loop._b, self.omega_z_c, self._mass, alloc._b, alloc._ib,
+                (*self._lam, *pad), (*u_prev, *pad), est._F, est._I, k_learn,
+                baro is not None, z_baro, z is not None, _NO_FIX if z is None else z,
+                0 if gps is None else gps.time_us, self._gps_rejecting)  # fmt: skip
+        fast, entry = self._fast, self._fast_entry
         try:
-            ret = self._fast(out, vote is not None, vb, 1.0 if have1 else 0.0, now, dt, x,
-                             att.roll_rad, att.pitch_rad, att.yaw_rad, sel1, nav._F,
-                             nav._I, pos._b, self.x_c, att_loop._b, self.omega_z_c,
-                             self._mass, alloc._b, alloc._ib, (*self._lam, *pad),
-                             (*u_prev, *pad), est._F, est._I, k_learn, baro is not None,
-                             z_baro, z is not None, _NO_FIX if z is None else z,
-                             0 if gps is None else gps.time_us,
-                             self._gps_rejecting)  # fmt: skip
+            if entry is not None and entry[0] is fast:
+                ret = entry[1](*args)
+            else:
+                ret = fast(*args)
+                self._fast_entry_point(fast, args)
         except (ValueError, ArithmeticError):
             if out[fastpath.STAGE] != fastpath.ALLOCATING:
                 raise

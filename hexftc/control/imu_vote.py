@@ -362,7 +362,7 @@ class ImuVote:
         velocity change since the last fix used. Skipped: a fix not newer than that one, or
         with the very same velocity (a frozen receiver repeats its last fix)."""
         prev = self._fix_prev
-        v = tuple(float(x) for x in vel_ned_m_s)
+        v = tuple(map(float, vel_ned_m_s))
         if prev is not None and (t_valid_us <= prev[0] or v == prev[1]):
             return
         b = self._b
@@ -374,19 +374,23 @@ class ImuVote:
         self._fix_prev = (t_valid_us, v, S)
         if prev is None:
             return
-        T = (t_valid_us - prev[0]) * 1e-6
-        beta = T / (self.cfg.accel_reference_tau_s + T)
-        dv = [v[i] - prev[1][i] for i in range(3)]
-        th, lim = self.cfg.accel_threshold_m_s2, self.cfg.accel_velocity_threshold_m_s
+        t0, v0, S0 = prev
+        T = (t_valid_us - t0) * 1e-6
+        cfg = self.cfg
+        beta = T / (cfg.accel_reference_tau_s + T)
+        dv = (v[0] - v0[0], v[1] - v0[1], v[2] - v0[2])
+        th, lim = cfg.accel_threshold_m_s2, cfg.accel_velocity_threshold_m_s
+        A, bad = self._A_accel, self._accel_bad
         for n in (0, 1) if self.seen1 else (0,):
-            e = self.e_accel[n]
+            e, j = self.e_accel[n], 3 * n
             for i in range(3):
-                r = (S[3 * n + i] - prev[2][3 * n + i] - dv[i]) / T
+                r = (S[j + i] - S0[j + i] - dv[i]) / T
                 e[i] += beta * (r - e[i])
             m = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
-            self._A_accel[n] = _accumulate(self._A_accel[n], (m - th) * T, lim)
-            self._accel_bad[n] = self._A_accel[n] > lim
-            self._busy = self._busy or self._accel_bad[n]
+            A[n] = a = _accumulate(A[n], (m - th) * T, lim)
+            bad[n] = a > lim
+            if a > lim:
+                self._busy = True
 
     # -- decisions ---------------------------------------------------------------------------
     def _event(self, now: int, kind: str, detail: str, severity: str, **extra) -> None:

@@ -722,7 +722,8 @@ class NavFilter:
     def update_gps(self, gps, now_us: int) -> bool:
         """Fuse a `hexftc.model.sensing.GpsSample` (WGS-84, validity time gps.time_us) at now_us.
         Needs `home_lla`. Returns True when the fix was fused (or initialised the filter)."""
-        return self._fuse(self.gps_z(gps, now_us), gps.time_us, now_us)
+        z = self.gps_z(gps, now_us)
+        return self.update_gps_ned(z[:3], z[3:], gps.time_us, now_us)
 
     def gps_z(self, gps, now_us: int) -> tuple:
         """The fix as `update_gps` fuses it: z = (p, v), NED about home (m, m/s), checked.
@@ -744,11 +745,7 @@ class NavFilter:
 
         Identity is the integer validity time: a fix whose validity_us is not after the last
         one examined (a duplicated or reordered datagram) is skipped (`stats.stale`)."""
-        return self._fuse(_check_fix(pos_ned_m, vel_ned_m_s, validity_us, now_us), validity_us,
-                          now_us)  # fmt: skip
-
-    def _fuse(self, z: tuple, validity_us: int, now_us: int) -> bool:
-        """The checked fix z = (p, v) through the kernel (`update_gps_ned`)."""
+        z = _check_fix(pos_ned_m, vel_ned_m_s, validity_us, now_us)
         self.gps_outcome = r = self._update_gps_k(self._F, self._I, z, validity_us, now_us)
         self._updated()
         return r == _FUSED or r >= _INITIALISED
