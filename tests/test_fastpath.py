@@ -27,6 +27,7 @@ import pytest
 from hexftc import sim
 from hexftc.control import fastpath
 from hexftc.control.controller import Controller
+from hexftc.control.navigation import GPS_FUSED, GPS_REINITIALISED, GPS_REJECTED
 from hexftc.model import jit
 from hexftc.scenario import load_scenario, parse_scenario
 
@@ -73,6 +74,21 @@ def _imu0_accel_fault():
     return parse_scenario(data, name="imu0_accel_fault"), 10.0
 
 
+def _gps_glitches(**navigation):
+    def make():
+        data = _toml("hover")  # shorter than the GPS timeout: fixes rejected, then fused again
+        data["sensor_faults"] = [
+            {"t_s": 3.0, "duration_s": 0.35, "sensor": "gps", "kind": "glitch",
+             "offset_ned_m": [10.0, 0.0, 0.0]},
+            {"t_s": 5.0, "duration_s": 1.2, "sensor": "gps", "kind": "glitch",
+             "offset_ned_m": [0.0, -8.0, 0.0]},
+        ]  # fmt: skip
+        data.setdefault("controller", {})["navigation"] = navigation
+        return parse_scenario(data, name="gps_glitches"), 8.0
+
+    return make
+
+
 def _paper(**controller):
     def make():
         data = _toml("paper")
@@ -87,6 +103,10 @@ FLIGHTS = {
     "octo_x_failure": _octo_failure,
     "imu0_gyro_fault": _imu0_fault,
     "gps_glitch": lambda: (load_scenario(SCEN / "gps_glitch.toml"), 25.0),
+    "gps_short_glitches": _gps_glitches(),
+    "gps_reinit": _gps_glitches(
+        gps_timeout_s=2.0, max_consecutive_rejections=3, reinit_after_s=0.25
+    ),  # fmt: skip
     "gps_off": lambda: (load_scenario(SCEN / "gps_off.toml"), 30.0),
     "imu0_accel_fault": _imu0_accel_fault,
     "baro_glitch_and_loss": _baro_faults,
@@ -155,8 +175,10 @@ def _compare(monkeypatch, name, split=False):
     ref, s_ref, c_ref = _fly(monkeypatch, scenario, duration_s, False, split, shadow)
     new, s_new, c_new = _fly(monkeypatch, scenario, duration_s, True, split, shadow)
     assert c_ref["fast"] == 0
-    # most periods took the fast path (the vote decides in Python from an IMU fault on)
-    share = {"imu0_gyro_fault": 0.25, "gps_off": 0.4}.get(name, 0.6)
+    # most periods took the fast path (the vote decides in Python from an IMU fault on, the
+    # controller without GPS)
+    share = {"imu0_gyro_fault": 0.25, "imu0_accel_fault": 0.25, "gps_off": 0.3,
+             "gps_glitch": 0.35, "gps_reinit": 0.35}.get(name, 0.6)  # fmt: skip
     assert c_new["fast"] >= share * c_new["steps"], c_new
     assert not _differing(ref, new), _differing(ref, new)
     assert s_ref["events"] == s_new["events"]
@@ -174,6 +196,19 @@ def test_the_fast_path_flies_the_component_calls_flight(monkeypatch, name):
         assert calls["vote_stop"] >= 1  # (the fault's first flags on a fast period)
     if name == "gps_glitch":
         assert "gps_glitch" in kinds, kinds
+    # the fixes the kernel took: (GPS_* outcome, handed back to Python)
+    gps = calls["gps"]
+    assert gps[(GPS_FUSED, False)] > 0.5 * sum(gps.values()), gps
+    if name in ("gps_glitch", "gps_short_glitches", "gps_reinit"):
+        assert gps[(GPS_REJECTED, True)] >= 1 and gps[(GPS_REJECTED, False)] >= 1, gps
+    if name == "gps_short_glitches":  # fused again within the timeout: the glitch's end
+        assert gps[(GPS_FUSED, True)] >= 1 and "gps_glitch_end" in kinds, (gps, kinds)
+    if name == "gps_reinit":
+        assert gps[(GPS_REINITIALISED, True)] >= 1, gps
+    if name == "gps_off":
+        assert "gps_regained" in kinds, kinds
+    if name == "imu0_accel_fault":  # (the reset's fix in Python: the vote is busy then)
+        assert "imu_nav_reset" in kinds, kinds
     if name == "baro_glitch_and_loss":
         assert {"baro_glitch", "baro_glitch_end", "baro_lost", "baro_regained"} <= kinds, kinds
 

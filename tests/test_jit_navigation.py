@@ -363,3 +363,62 @@ kernels = (n._PREDICT_COMPILED, n._UPDATE_GPS_COMPILED, n._UPDATE_BARO_COMPILED)
     before, after = helpers.kernel_signatures_around_a_flight(code)
     assert all(len(b) == 1 for b in before), before
     assert after == before
+
+
+def test_the_fix_the_fast_path_takes_is_update_gps_s_and_so_are_its_refusals(monkeypatch):
+    # The controller's fast path converts a fix with NavFilter.gps_z and fuses z in its kernel
+    # (`_update_gps`, as update_gps_ned); it takes the component path whenever gps_z raises.
+    # Against update_gps on the other path: the same outcome, the same error, the same buffers.
+    from hexftc.model.geodesy import ned_to_lla
+    from hexftc.model.sensing import GpsSample
+
+    lat, lon, alt = ned_to_lla(1.0, -2.0, -10.0, *HOME)
+    nan, inf = float("nan"), float("inf")
+    fixes = [
+        (GpsSample(100_000, lat, lon, alt, (0.1, 0.0, -0.2)), 150_000),
+        (GpsSample(200_000, lat + 1e-6, lon, alt, (0.1, 0.1, 0.0)), 250_000),
+        (GpsSample(300_000, nan, lon, alt, (0.0, 0.0, 0.0)), 350_000),
+        (GpsSample(300_000, lat, inf, alt, (0.0, 0.0, 0.0)), 350_000),
+        (GpsSample(300_000, lat, lon, -inf, (0.0, 0.0, 0.0)), 350_000),
+        (GpsSample(300_000, 91.0, lon, alt, (0.0, 0.0, 0.0)), 350_000),
+        (GpsSample(300_000, lat, lon, alt, (0.0, nan, 0.0)), 350_000),
+        (GpsSample(300_000, lat, lon, alt, (0.0, 0.0)), 350_000),
+        (GpsSample(300_000, lat, lon, alt, ("x", 0.0, 0.0)), 350_000),
+        (GpsSample(300_000.0, lat, lon, alt, (0.0, 0.0, 0.0)), 350_000),
+        (GpsSample(True, lat, lon, alt, (0.0, 0.0, 0.0)), 350_000),
+        (GpsSample(400_000, lat, lon, alt, (0.0, 0.0, 0.0)), 350_000),
+        (GpsSample(2**62, lat, lon, alt, (0.0, 0.0, 0.0)), 2**62),
+        (GpsSample(200_000, lat, lon, alt, (0.0, 0.0, 0.0)), 450_000),  # stale
+        (GpsSample(500_000, lat + 2e-4, lon, alt, (0.0, 0.0, 0.0)), 550_000),  # rejected
+    ]
+    monkeypatch.setattr(jit, "ENABLED", False)
+    ref = NavFilter(CONFIGS["default"], home_lla=HOME)
+    monkeypatch.setattr(jit, "ENABLED", True)
+    fast = NavFilter(CONFIGS["default"], home_lla=HOME)
+    R = euler_to_rot(0.0, 0.0, 0.0)
+    outcomes, t_us = set(), 0
+    for gps, now in fixes:
+        while t_us < min(now, 10**6):  # the filter's time at now (3 ms steps)
+            t_us += 3000
+            for nav in (ref, fast):
+                nav.predict((0.0, 0.0, -9.80665), R, 0.003)
+        try:
+            a = ("ok", ref.update_gps(gps, now), ref.gps_outcome)
+        except ValueError as e:
+            a = ("error", str(e))
+        try:
+            z = fast.gps_z(gps, now)
+        except ValueError as e:
+            b = ("error", str(e))
+        else:
+            assert type(z) is tuple and len(z) == 6 and all(type(v) is float for v in z)
+            r = fast._update_gps_k(fast._F, fast._I, z, gps.time_us, now)
+            fast.gps_outcome = r
+            fast._updated()
+            b = ("ok", r == navigation.GPS_FUSED or r >= navigation.GPS_INITIALISED, r)
+        assert a == b, (gps, a, b)
+        outcomes.add(a[0] if a[0] == "error" else a[2])
+        assert _same(snapshot(ref), snapshot(fast))
+    assert_same_buffers(ref, fast)
+    assert {"error", navigation.GPS_INITIALISED, navigation.GPS_FUSED} <= outcomes, outcomes
+    assert {navigation.GPS_STALE, navigation.GPS_REJECTED} <= outcomes, outcomes

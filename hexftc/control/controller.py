@@ -485,8 +485,11 @@ class Controller:
             self._last_baro_us = now  # initialised, changes none of the flags `_updated` reads)
             self._baro_events(int(o[fastpath.BARO]), now)
         if z is not None:  # as `_gps` after NavFilter.update_gps
-            nav.gps_outcome = int(o[fastpath.GPS])
-            nav._updated()
+            nav.gps_outcome = did = int(o[fastpath.GPS])
+            if ret == fastpath.BAIL_GPS:
+                nav._updated()
+            elif did == GPS_FUSED:  # (what `_updated` would read: the filter stays initialised)
+                nav._fused_us = now
             jump = self._gps_fused(gps, now, (o[_X0], o[_X0 + 1], o[_X0 + 2]), True)
             if ret == fastpath.BAIL_GPS:  # the rest of the period in Python
                 return self._after_nav(now, dt, R_IB, gyro, accel, jump, t0)
@@ -655,12 +658,12 @@ class Controller:
         did = nav.gps_outcome
         if self.vote is not None:  # GPS velocity: the accelerometers' reference
             self.vote.gps_fix(gps.time_us, gps.vel_ned_m_s)
-        x1 = nav.position_ned_m
         if (did == GPS_REJECTED or did == GPS_REINITIALISED) and not self._gps_rejecting:
             self._gps_rejecting = True
             self._event(now, "gps_glitch", f"GPS glitch: fix rejected, NIS {nav.last_nis:.3g}")
         if did == GPS_RESET or did == GPS_REINITIALISED:
             self._gps_rejecting = False
+            x1 = nav.position_ned_m
             d = math.dist(x0, x1)
             if self._nav_reset:  # asked for by an IMU switch (`_vote`)
                 self._nav_reset = False
@@ -673,11 +676,12 @@ class Controller:
                 self._gps_rejecting = False
                 self._event(now, "gps_glitch_end", "GPS glitch over: fixes fused", "notice")
             if self.nav_mode in ("dead_reckoning", "land"):
+                x1 = nav.position_ned_m
                 return tuple(b - a for a, b in zip(x0, x1, strict=True))
         if not was_init and nav.initialized and self.nav_mode == "no_position":
             # the first fix after flying on the barometer alone: horizontally the loop held
             # its reference, vertically the estimate jumps from the barometer's to GPS altitude
-            x_d = self.position.x_d
+            x_d, x1 = self.position.x_d, nav.position_ned_m
             return (x1[0] - x_d[0], x1[1] - x_d[1], x1[2] - x0[2])
         return None
 
