@@ -246,8 +246,11 @@ class Controller:
         accel, gyro = imu.accel_frd_m_s2, imu.gyro_frd_rad_s
         roll, pitch, yaw = att.roll_rad, att.pitch_rad, att.yaw_rad
         # Untrusted input: on a non-finite value keep the last command rather than feed NaN to
-        # any filter (x - x is 0.0 for finite x, NaN for NaN and inf).
-        if (sum(accel) + sum(gyro) + roll + pitch + yaw) * 0.0 != 0.0:
+        # any filter (x - x is 0.0 for finite x, NaN for NaN and inf; the sums as sum() adds
+        # up three floats, without its call).
+        a0, a1, a2 = accel
+        g0, g1, g2 = gyro
+        if ((a0 + a1 + a2) + (g0 + g1 + g2) + roll + pitch + yaw) * 0.0 != 0.0:
             self.rejected_inputs += 1
             return list(self._u)
         flags = None  # the vote's kernel flags when the fast path ran it and stopped there
@@ -519,7 +522,7 @@ class Controller:
             self.step_time_us = self.command_time_us + self.learn_time_us
             if self.shadow is not None:
                 self.shadow.update_fast(gyro, accel, u_prev)
-            return list(u)
+            return u  # (to `step`, which returns an array of it: no copy needed)
         else:
             self._pending = (gyro, accel, u_prev)
         self.step_time_us = self.command_time_us
