@@ -401,14 +401,15 @@ def test_duplicated_and_reordered_gps_fixes_do_not_change_the_flight(monkeypatch
     for k in clean:
         if k != "controller_step_us":
             np.testing.assert_array_equal(clean[k], dup[k], err_msg=k)
-    # the check can fail: a filter that forgets which fixes it handled fuses them twice
-    orig = NavFilter.update_gps_ned
+    # the check can fail: a filter that forgets which fixes it handled fuses them twice (gps_z
+    # comes before every fusion of a fix, in the fast path's kernel and in update_gps alike)
+    orig = NavFilter.gps_z
 
     def forgetful(self, *a):
         self._I[navigation._I.has_last_gps] = 0
         return orig(self, *a)
 
-    monkeypatch.setattr(NavFilter, "update_gps_ned", forgetful)
+    monkeypatch.setattr(NavFilter, "gps_z", forgetful)
     again, _, _ = _sim_with(monkeypatch, sc, DupSensors, 6.0)
     assert not np.array_equal(clean["pos_true_ned_m"], again["pos_true_ned_m"])
 
