@@ -58,7 +58,7 @@ from sitl.battery import Battery
 m2 = wire.mavlink2
 PERIOD_S = wire.PERIOD_US * 1e-6
 SUBSTEP_US = 1000  # real-time plant step, us
-SENSOR_SPIN_S = 0.0003  # real time: the last 0.3 ms before a sensor tick polled, not slept
+SENSOR_SPIN_S = 0.00015  # real time: the last 0.15 ms before a sensor tick polled, not slept
 ANSWER_WAIT_S = 0.0005  # real time: how long a sensor tick waits for its answer (wall)
 TIMER_SLACK_NS = 1000  # real time: the kernel's timer slack for this process (default 50 us)
 RESEND_AFTER_S = 0.2  # lockstep: resend the sensor datagram if unanswered this long (wall)
