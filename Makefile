@@ -10,7 +10,10 @@ OUT ?= runs/paper
 # other; mostly waiting on the wall clock, they take little CPU and get the larger share of it).
 # The kernels are compiled once first (tools/warm_kernels.py), not by every process that starts
 # cold.
-XDIST ?= -n auto --dist loadfile
+# One worker more than cores: the parallel tests wait too (their flights' processes, ArduCopter's
+# boot, a Dask cluster's start), and the spare worker fills those waits (2 cores: -n 2 408 s,
+# -n 3 372 s, -n 4 406 s of `make test`: README).
+XDIST ?= -n $(shell echo $$(( $$(nproc) + 1 ))) --dist loadfile
 # Bytecode caches on (an environment may switch them off): the tests start ~300 Python
 # processes, each would compile the project's modules again (~0.2 s), and every pytest process
 # would rewrite the asserts of every test module again (~5 s). __pycache__/ is ignored by git.

@@ -452,6 +452,29 @@ def test_a_failed_write_leaves_the_old_file_and_no_temp(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["stats.json"]
 
 
+@pytest.mark.parametrize("compressed", [True, False])
+def test_savez_atomic_is_the_npz_numpy_writes_and_reads(tmp_path, compressed):
+    """The same members, values, dtypes and shapes as np.savez(_compressed), deflated (at
+    NPZ_COMPRESSLEVEL) or stored; no temporary file left."""
+    import zipfile
+
+    rng = np.random.default_rng(3)
+    arrays = {"t_s": np.arange(5000) * 0.003, "u_bar": rng.random((5000, 6)),
+              "step_us": rng.integers(0, 99, 5000), "provenance_json": np.array('{"a": 1}'),
+              "flags": rng.random(7) > 0.5, "empty": np.zeros((0, 3))}  # fmt: skip
+    files.savez_atomic(tmp_path / "ours.npz", arrays, compressed=compressed)
+    (np.savez_compressed if compressed else np.savez)(tmp_path / "numpy.npz", **arrays)
+    with np.load(tmp_path / "ours.npz") as ours, np.load(tmp_path / "numpy.npz") as ref:
+        assert ours.files == ref.files == list(arrays)
+        for k in arrays:
+            assert ours[k].dtype == ref[k].dtype and ours[k].shape == ref[k].shape, k
+            np.testing.assert_array_equal(ours[k], ref[k], err_msg=k)
+    with zipfile.ZipFile(tmp_path / "ours.npz") as zf:
+        kinds = {i.compress_type for i in zf.infolist()}
+        assert kinds == {zipfile.ZIP_DEFLATED if compressed else zipfile.ZIP_STORED}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["numpy.npz", "ours.npz"]
+
+
 def test_sim_writes_summary_and_trace_through_temp_and_replace(tmp_path, monkeypatch):
     from hexftc import sim
 
