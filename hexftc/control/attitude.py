@@ -339,3 +339,10 @@ class AttitudeLoop:
     omega_d = _read("omega_d", 3, "rate command (u_2x, u_2y, omega_z_c) (rad/s)")
     omega_dot_d = _read("omega_dot_d", 3, "its derivative (rad/s^2)")
     M_d = _read("M_d", 3, "moment demand (N m)")
+
+    def z_d_e_a_omega_d_list(self) -> list:
+        """z_d, e_a, omega_d (9 floats, in the layout's order) in one read (a trace row)."""
+        return jit.read(self._b, _L.z_d, 9)
+
+
+assert _L.e_a == _L.z_d + 3 and _L.omega_d == _L.e_a + 3  # z_d_e_a_omega_d_list, one read

@@ -172,6 +172,10 @@ class EffectivenessEstimator:
     def lam_hat(self) -> np.ndarray:
         return self._get(self._FL.lam, self.n_rotors)
 
+    def lam_hat_list(self) -> list:
+        """`lam_hat` as a list of Python floats (the same values, no array: a trace row)."""
+        return jit.read(self._F, self._FL.lam, self.n_rotors)
+
     @property
     def detected(self) -> np.ndarray:
         return self.lam_hat < self.config.lambda_TH  # sigma_i = 0 in eq. (23)

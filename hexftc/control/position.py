@@ -163,3 +163,10 @@ class PositionLoop:
     vdot_d = _list3("vdot_d", "reference acceleration of the last step (m/s^2)")
     e_xi = _list3("e_xi", "integrated position error (m s), eq. (7)")
     limited = property(lambda self: bool(self._b[_L.limited]), doc="last command limited")
+
+    def reference_list(self) -> list:
+        """x_d then v_d (m, m/s): 6 floats in one read of the buffer (a trace row)."""
+        return jit.read(self._b, _L.x_d, 6)
+
+
+assert _L.v_d == _L.x_d + 3  # reference_list reads both at once

@@ -41,6 +41,7 @@ from numpy.lib import format as npy_format
 from hexftc.model.rotation import quat_to_euler
 
 _NAN3 = (math.nan,) * 3
+_NAN6 = (math.nan,) * 6
 
 # A chunk is started once the held rows span FLUSH_SIM_S of simulation time, or FLUSH_WALL_S
 # of wall time passed since the last write, or CHUNK_ROWS rows are held (0.75 s at the 3 ms
@@ -356,15 +357,28 @@ def controller_values(ctrl, t_s: float) -> list:
         lam, u_bar, nu_alloc = lists()
     else:
         lam, u_bar, nu_alloc = _tup(ctrl.lam_hat), _tup(ctrl.u_bar), _tup(ctrl.nu_alloc)
-    shadow = _tup(ctrl.shadow.lam_hat) if ctrl.shadow is not None else (math.nan,) * len(lam)
+    sh = ctrl.shadow
+    if sh is None:
+        shadow = (math.nan,) * len(lam)
+    else:
+        shadow = sh.lam_hat_list() if hasattr(sh, "lam_hat_list") else _tup(sh.lam_hat)
     nss_lam, no_nss_lam = (lam, shadow) if ctrl.cfg.nss else (shadow, lam)
     R = ctrl.R_IB
-    started = ctrl.position_started
     x_c = ctrl.x_c if ctrl.x_c is not None else _NAN3
+    if not ctrl.position_started:
+        ref = _NAN6
+    elif hasattr(pos, "reference_list"):  # x_d, v_d in one read
+        ref = pos.reference_list()
+    else:
+        ref = [*pos.x_d, *pos.v_d]
+    if hasattr(att, "z_d_e_a_omega_d_list"):  # z_d, e_a, omega_d in one read
+        a = att.z_d_e_a_omega_d_list()
+        omega_d, z_d = a[6:9], a[0:3]
+    else:
+        omega_d, z_d = att.omega_d, att.z_d
     return [
-        t_s, *nav.position_ned_m, *nav.velocity_ned_m_s, *x_c,
-        *(pos.x_d if started else _NAN3), *(pos.v_d if started else _NAN3), ctrl.omega_z_c,
-        *ctrl.gyro, *att.omega_d, *att.z_d,
+        t_s, *nav.position_ned_m, *nav.velocity_ned_m_s, *x_c, *ref, ctrl.omega_z_c,
+        *ctrl.gyro, *omega_d, *z_d,
         math.atan2(R[7], R[8]), math.asin(max(-1.0, min(1.0, -R[6]))), math.atan2(R[3], R[0]),
         *lam, *nss_lam, *no_nss_lam, *ctrl.nu_d, *nu_alloc, *u_bar, ctrl.step_time_us,
     ]  # fmt: skip
