@@ -14,6 +14,9 @@ OUT ?= runs/paper
 # boot, a Dask cluster's start), and the spare worker fills those waits (2 cores: -n 2 408 s,
 # -n 3 372 s, -n 4 406 s of `make test`: README).
 XDIST ?= -n $(shell echo $$(( $$(nproc) + 1 ))) --dist loadfile
+# The inner loop only computes (no processes, nothing waits): one worker per core (2 cores:
+# 45.2 s, 3 workers 52.4 s).
+XDIST_FAST ?= -n auto --dist loadfile
 # Bytecode caches on (an environment may switch them off): the tests start ~300 Python
 # processes, each would compile the project's modules again (~0.2 s), and every pytest process
 # would rewrite the asserts of every test module again (~5 s). __pycache__/ is ignored by git.
@@ -39,7 +42,7 @@ test: setup
 # The inner loop: no processes of their own, nothing slow or real time (< 60 s).
 test-fast: setup
 	$(BIN)/python tools/warm_kernels.py
-	$(BIN)/pytest -q $(XDIST) -m "not realtime and not pair and not slow"
+	$(BIN)/pytest -q $(XDIST_FAST) -m "not realtime and not pair and not slow"
 
 paper: setup
 	$(BIN)/hexftc launch sitl/scenarios/paper.toml --out $(OUT)
