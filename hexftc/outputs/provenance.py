@@ -26,6 +26,7 @@ loops.
 
 from __future__ import annotations
 
+import functools
 import importlib.metadata
 import json
 import os
@@ -56,6 +57,7 @@ def _git(root: Path, *args: str) -> str | None:
     return p.stdout.strip() if p.returncode == 0 else None
 
 
+@functools.cache  # a process runs the versions it imported: read once
 def _version(dist: str) -> str | None:
     try:
         return importlib.metadata.version(dist)
@@ -74,16 +76,15 @@ def code(root: Path = ROOT, paths: tuple[str, ...] = CODE_PATHS) -> dict:
         "dirty": None,
         "source": "package",
     }
-    top = _git(root, "rev-parse", "--show-toplevel")
-    if top is None or Path(top).resolve() != Path(root).resolve():
+    # top, commit and short commit in one call (fails without a commit: then no git source)
+    got = _git(root, "rev-parse", "--show-toplevel", "HEAD", "--short", "HEAD")
+    lines = (got or "").splitlines()
+    if len(lines) != 3 or Path(lines[0]).resolve() != Path(root).resolve():
         return out  # installed elsewhere (a site-packages inside some repository is not it)
-    commit = _git(root, "rev-parse", "HEAD")
-    if not commit:
-        return out
     status = _git(root, "status", "--porcelain", "--", *paths)
     out.update(
-        commit=commit,
-        commit_short=_git(root, "rev-parse", "--short", "HEAD"),
+        commit=lines[1],
+        commit_short=lines[2],
         describe=_git(root, "describe", "--always", "--tags"),
         dirty=None if status is None else bool(status),
         source="git",
@@ -114,8 +115,14 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
+@functools.cache
+def _machine() -> tuple:
+    return platform.platform(), cpu_model(), os.cpu_count()
+
+
 def machine() -> dict:
-    return {"platform": platform.platform(), "cpu": cpu_model(), "cores": os.cpu_count()}
+    plat, cpu, cores = _machine()
+    return {"platform": plat, "cpu": cpu, "cores": cores}
 
 
 def compiled_path() -> dict:
