@@ -31,6 +31,7 @@ it calls is defined in one of those files.
 from __future__ import annotations
 
 import collections
+import functools
 import hashlib
 import math
 import os
@@ -178,13 +179,17 @@ def describe() -> str:
     """One line for benchmarks, logs and run provenance."""
     if not AVAILABLE:
         return "pure Python (numba not installed or HEXFTC_JIT=0)"
+    return f"numba {_numba_version()} ({'on' if ENABLED else 'off'})"
+
+
+@functools.cache  # once per process (~2 ms: the package metadata is parsed)
+def _numba_version() -> str:
     from importlib.metadata import PackageNotFoundError, version
 
     try:  # the installed distribution's version: describing numba does not import it
-        v = version("numba")
+        return version("numba")
     except PackageNotFoundError:  # importable without package metadata
-        v = _load_numba().__version__
-    return f"numba {v} ({'on' if ENABLED else 'off'})"
+        return _load_numba().__version__
 
 
 # -- buffer layouts ------------------------------------------------------------------------------
