@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import json
 import math
 import os
+import subprocess
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -70,3 +72,21 @@ def top_functions(pr, n_steps: int, top: int) -> list:
         )
     rows.sort(key=lambda r: -r["own_us_per_step"])
     return rows[:top]
+
+
+def fly_pair(comp: list, plant: list, out: Path, duration_s: float, tree: Path) -> tuple:
+    """Fly a lockstep pair to the plant's end: `comp` and `plant` are the two processes'
+    commands (without their output arguments), run in `tree` with it on PYTHONPATH; stats,
+    traces and the tlog go to `out`. (plant stats, companion stats), the dicts of their files."""
+    comp = [*comp, "--stats", str(out / "companion_stats.json"), "--trace", str(out / "c.npy")]
+    plant = [*plant, "--stats", str(out / "plant_stats.json"), "--trace", str(out / "p.npy"),
+             "--tlog", str(out / "t.tlog"), "--duration", str(duration_s)]  # fmt: skip
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    c = subprocess.Popen(comp, cwd=tree, env=env, stderr=subprocess.DEVNULL)
+    try:
+        subprocess.run(plant, cwd=tree, env=env, stderr=subprocess.DEVNULL, check=True)
+    finally:
+        c.terminate()
+        c.wait(30)
+    read = lambda name: json.loads((out / f"{name}_stats.json").read_text())  # noqa: E731
+    return read("plant"), read("companion")

@@ -15,8 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -47,7 +45,7 @@ COMPANION_PHASES = (
     ("hexftc.control.controller", "Controller", "command", "  Controller.command"),
     ("hexftc.companion.process", "CompanionNode", "send", "  datagram sent"),
     ("hexftc.control.controller", "Controller", "learn", "  Controller.learn"),
-    ("hexftc.companion.factory", None, "controller_row", "  trace row"),
+    ("hexftc.outputs.trace", None, "controller_values", "  trace row"),
     ("hexftc.companion.process", "CompanionNode", "telemetry", "  telemetry"),
 )
 
@@ -112,20 +110,11 @@ def run(duration_s: float, out: Path) -> dict:
     base = str(transport.free_port_base())
     common = [str(PAPER), "--port-base", base, "--lockstep"]
     me = [sys.executable, "-m", "tools.bench.pair_phases", "--child"]
+    from .common import fly_pair
+
     comp = [*me, "companion", str(out / "companion_phases.json"), *common]
-    comp += ["--stats", str(out / "companion_stats.json"), "--trace", str(out / "c.npy")]
     plant = [*me, "plant", str(out / "plant_phases.json"), *common]
-    plant += ["--stats", str(out / "plant_stats.json"), "--trace", str(out / "p.npy")]
-    plant += ["--tlog", str(out / "t.tlog"), "--duration", str(duration_s)]
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
-    c = subprocess.Popen(comp, cwd=ROOT, env=env, stderr=subprocess.DEVNULL)
-    try:
-        subprocess.run(plant, cwd=ROOT, env=env, stderr=subprocess.DEVNULL, check=True)
-    finally:
-        c.terminate()
-        c.wait(30)
-    ps = json.loads((out / "plant_stats.json").read_text())
-    cs = json.loads((out / "companion_stats.json").read_text())
+    ps, cs = fly_pair(comp, plant, out, duration_s, ROOT)
     steps = cs["steps"]
     res = {"steps": steps, "wall_s": ps["wall_time_s"], "realtime_factor": ps["realtime_factor"]}
     for side in ("plant", "companion"):

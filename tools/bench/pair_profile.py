@@ -20,9 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import pstats
-import subprocess
 import sys
 import tempfile
 import time
@@ -103,21 +101,10 @@ def _flight(duration_s: float, out: Path, profile: bool, tree: Path) -> tuple[di
                     str(out / f"{which}.prof"), *common]  # fmt: skip
         return [*py, "-m", mod, *common]
 
-    comp = cmd("companion", "hexftc.companion.process")
-    comp += ["--stats", str(out / "companion_stats.json"), "--trace", str(out / "c.npy")]
-    plant = cmd("plant", "sitl.autopilot.node")
-    plant += ["--stats", str(out / "plant_stats.json"), "--trace", str(out / "p.npy")]
-    plant += ["--tlog", str(out / "t.tlog"), "--duration", str(duration_s)]
-    env = dict(os.environ, PYTHONPATH=str(tree))
-    c = subprocess.Popen(comp, cwd=tree, env=env, stderr=subprocess.DEVNULL)
-    try:
-        subprocess.run(plant, cwd=tree, env=env, stderr=subprocess.DEVNULL, check=True)
-    finally:
-        c.terminate()
-        c.wait(30)
-    ps = json.loads((out / "plant_stats.json").read_text())
-    cs = json.loads((out / "companion_stats.json").read_text())
-    return ps, cs
+    from .common import fly_pair  # (not at the top: the children run this file by path)
+
+    comp, plant = cmd("companion", "hexftc.companion.process"), cmd("plant", "sitl.autopilot.node")
+    return fly_pair(comp, plant, out, duration_s, tree)
 
 
 def syscall_costs(n: int = 3000) -> dict:
