@@ -17,10 +17,23 @@ import subprocess
 import helpers
 import pytest
 
+# The longest files first under pytest-xdist (`--dist loadfile` hands files out in collection
+# order): a long file left for the end keeps one worker busy while the others idle. Their wall
+# time in `make test` (tools/pytest_cpu.py), longest first; the other files keep their order.
+LONGEST_FIRST = (
+    "test_landing.py", "test_mavlink_sitl.py", "test_ardupilot_sitl.py", "test_jit_navigation.py",
+    "test_campaign.py", "test_link_security_pair.py", "test_sensor_faults_mavlink.py",
+    "test_jit_plant.py", "test_failsafe_link.py", "test_estimation.py", "test_imu_vote_flight.py",
+    "test_bench.py", "test_imu_vote_mavlink.py", "test_figures.py", "test_fastpath.py",
+)  # fmt: skip
+
 
 def pytest_collection_modifyitems(config, items):  # noqa: ARG001
     if os.environ.get("PYTEST_XDIST_WORKER") is None:
         return
+    rank = {name: i for i, name in enumerate(LONGEST_FIRST)}
+    order = {item: k for k, item in enumerate(items)}  # stable: a file's tests keep their order
+    items.sort(key=lambda it: (rank.get(it.path.name, len(rank)), order[it]))
     skip = pytest.mark.skip(reason="real time: run serially (make test's second pass)")
     for item in items:
         if item.get_closest_marker("realtime") is not None:
