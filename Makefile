@@ -13,7 +13,7 @@ OUT ?= runs/paper
 # One worker more than cores: the parallel tests wait too (their flights' processes, ArduCopter's
 # boot, a Dask cluster's start), and the spare worker fills those waits (2 cores: -n 2 408 s,
 # -n 3 372 s, -n 4 406 s of `make test`: README).
-XDIST ?= -n $(shell echo $$(( $$(nproc) + 1 ))) --dist loadfile
+XDIST ?= -n $(shell $(PY) -c 'import os; print((os.cpu_count() or 1) + 1)') --dist loadfile
 # The inner loop only computes (no processes, nothing waits): one worker per core (2 cores:
 # 45.2 s, 3 workers 52.4 s).
 XDIST_FAST ?= -n auto --dist loadfile
