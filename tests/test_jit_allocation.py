@@ -20,7 +20,7 @@ pytest.importorskip("numba")
 import alloc_quality as aq  # noqa: E402  (the bench's seeded case set)
 import allocation_reference  # noqa: E402
 
-from hexftc.control.allocation import make_allocator, newton, paper, wls  # noqa: E402
+from hexftc.control.allocation import barrier, make_allocator, newton, paper, wls  # noqa: E402
 from hexftc.model import jit  # noqa: E402
 from hexftc.model.vehicle import Vehicle  # noqa: E402
 
@@ -425,7 +425,7 @@ def test_paper_barrier_sum_and_powers_are_pythons():
 
 
 def _paper_barrier_kernel(b, off, nr, neumaier):
-    return paper._barrier(b, off, nr, neumaier)
+    return barrier.barrier_at(b, off, paper._L.terms, b[paper._L.two], nr, neumaier)
 
 
 @pytest.mark.parametrize("margin", [1e-120, 1e-105])

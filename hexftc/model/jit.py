@@ -46,6 +46,7 @@ KERNEL_SOURCES = (
     "hexftc/model/rotation.py",
     "hexftc/control/estimation.py",
     "hexftc/control/allocation/wls.py",
+    "hexftc/control/allocation/barrier.py",
     "hexftc/control/allocation/paper.py",
     "hexftc/control/allocation/newton.py",
     "hexftc/control/attitude.py",
@@ -270,6 +271,16 @@ def sumprod_at(a, ia, b, ib, n, neumaier):
     if neumaier and c != 0.0 and math.isfinite(c):
         s += c
     return s
+
+
+_ONES = (1.0,) * 64  # sum_at's factors: x * 1.0 is x, bit for bit
+
+
+@core
+def sum_at(a, ia, n, neumaier):
+    """sum(a[ia : ia + n]) as CPython's sum() of floats computes it (n <= 64): `sumprod_at`
+    with factors 1.0."""
+    return sumprod_at(a, ia, _ONES, 0, n, neumaier)
 
 
 def sumprod_py(a, b, n, neumaier):

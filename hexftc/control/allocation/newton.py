@@ -17,17 +17,15 @@ from __future__ import annotations
 import math
 from operator import mul as _mul
 
+from hexftc.control.allocation import barrier
 from hexftc.control.allocation.base import Allocator
 from hexftc.control.allocation.common import chol_solve
-from hexftc.control.allocation.paper import _sum_at
 from hexftc.control.config import NewtonOptions
 from hexftc.model import jit
 from hexftc.model.airframe import MAX_ROTORS
 from hexftc.model.vehicle import Vehicle
 
-_NEUMAIER_SUM = jit.PY_SUM_NEUMAIER
-_sumprod_at = jit.sumprod_at
-_TINY = 2.2250738585072014e-308  # the smallest normal double
+_sumprod_at, _sum_at = jit.sumprod_at, jit.sum_at
 _INF = math.inf
 
 _NR = MAX_ROTORS
@@ -64,7 +62,6 @@ _L = jit.layout(
     trial=_NR,  # u + s p
     terms=_NR,  # summands of one sum
 )
-PAD = (0.0,) * _NR  # lam and the start are passed as _NR scalars each (nr, then zeros)
 
 
 @jit.core
@@ -99,22 +96,6 @@ def _chol_step(b, nr):
         for m in range(a + 1, nr):
             s -= b[C + nr * m + a] * b[p + m]
         b[p + a] = s / b[C + (nr + 1) * a]
-
-
-@jit.core
-def _trial_barrier(b, nr, neumaier):
-    """sum of 1/(1 - x)^2 + 1/x^2 over the trial point (eq. (17) without mu/2), and False where
-    CPython may raise (a power not a finite normal number)."""
-    L = _L
-    two = b[L.two]
-    for i in range(nr):
-        x = b[L.trial + i]
-        pa = math.pow(1.0 - x, two)
-        pb = math.pow(x, two)
-        if not (pa >= _TINY and pb >= _TINY and pa < _INF and pb < _INF):
-            return 0.0, False
-        b[L.terms + i] = 1.0 / pa + 1.0 / pb
-    return _sum_at(b, L.terms, nr, neumaier), True
 
 
 @jit.core
@@ -180,7 +161,7 @@ def _newton(b, nr, neumaier):
         for _ in range(60):
             for i in range(nr):
                 b[T + i] = b[u + i] + s * b[p + i]
-            Jb1, ok = _trial_barrier(b, nr, neumaier)
+            Jb1, ok = barrier.barrier_at(b, L.trial, L.terms, b[L.two], nr, neumaier)
             if not ok:
                 return -1, 0, 0
             Jb1 = half_mu * Jb1
@@ -209,23 +190,15 @@ def _solve_kernel(b, n0, n1, n2, n3, l0, l1, l2, l3, l4, l5, l6, l7, l8, l9, l10
     neumaier = b[L.neumaier] != 0.0
     lam = (l0, l1, l2, l3, l4, l5, l6, l7, l8, l9, l10, l11)
     start = (s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11)
-    for i in range(nr):  # Q = Lambda G Lambda, q = Lambda A'W nu_s (`Problem.quadratic`)
-        li, row = lam[i], nr * i
-        for j in range(nr):
-            b[L.Q + row + j] = li * lam[j] * b[L.G + row + j]
-        aw = L.AW + 4 * i
-        b[L.q + i] = li * (b[aw] * n0 + b[aw + 1] * n1 + b[aw + 2] * n2 + b[aw + 3] * n3)
-    lo, hi = b[L.lo], b[L.hi]
-    for i in range(nr):
-        x = start[i]
-        b[L.u + i] = lo if x <= lo else (hi if x >= hi else x)
+    barrier.quadratic_at(b, L.Q, L.q, L.G, L.AW, nr, n0, n1, n2, n3, lam)
+    barrier.clip_start_at(b, L.u, start, nr, b[L.lo], b[L.hi])
     return _newton(b, nr, neumaier)
 
 
 _SOLVE_COMPILED, _SOLVE_PURE = jit.kernel(_solve_kernel)
 
 
-class NewtonAllocator(Allocator):
+class NewtonAllocator(barrier.BarrierKernel, Allocator):
     """Options (`NewtonOptions`): max_iter (per call), tol (on the Newton decrement of J), mu,
     W, row_scaling, margin (warm starts are moved at least `margin` inside the box), tau
     (fraction to boundary)."""
@@ -241,61 +214,16 @@ class NewtonAllocator(Allocator):
         self.margin, self.tau = o.margin, o.tau
         self._quad_tol = self.tol**0.5
         self._idx = list(range(self.n_rotors))
-        compiled = jit.use_jit()
-        self._kernel = _SOLVE_COMPILED if compiled else None
-        n = self.n_rotors
-        self._pad = PAD[n:]
-        self._b = b = jit.new_buffer(_L, compiled)
-        P = self.problem
-        fields = dict(
-            nr=[n],
-            G=[x for row in P._G for x in row],
-            AW=[x for row in P._AW for x in row],
-            mu=[self.mu],
-            half_mu=[0.5 * self.mu],
-            three_mu=[3.0 * self.mu],
-            tau=[self.tau],
-            tol=[self.tol],
-            quad_tol=[self._quad_tol],
-            lo=[self.margin],
-            hi=[1.0 - self.margin],
-            max_iter=[self.max_iter],
-            two=[2.0],
-            three=[3.0],
-            four=[4.0],
-            neumaier=[1.0 if _NEUMAIER_SUM else 0.0],
-        )
-        for name, vals in fields.items():  # per-rotor fields: their first values
-            off = getattr(_L, name)
-            b[off : off + len(vals)] = [float(x) for x in vals]
-        self._u_view = None if type(b) is list else b[_L.u : _L.u + n]
+        self._init_kernel(_L, _SOLVE_COMPILED, dict(
+            three_mu=[3.0 * self.mu], tau=[self.tau], tol=[self.tol], quad_tol=[self._quad_tol],
+            max_iter=[self.max_iter], four=[4.0],
+        ))  # fmt: skip
 
-    def _solve(self, nu_s, lam, start):
-        kernel = self._kernel
-        if kernel is None:
-            return self._solve_pure(nu_s, lam, start)
-        n0, n1, n2, n3 = nu_s
-        pad = self._pad
-        iterations, converged, backtracks = kernel(
-            self._b, n0, n1, n2, n3, *lam, *pad, *start, *pad
-        )
-        if iterations < 0:  # where CPython may raise: the reference decides
-            return self._solve_pure(nu_s, lam, start)
+    def _count(self, iterations, converged, backtracks) -> None:
         st = self.stats
         st["iterations"] += iterations
         st["converged_calls"] += converged
         st["backtracks"] += backtracks
-        return self._u_view.tolist()
-
-    def warm_up(self) -> None:
-        """Load (or compile) the kernel: one hover allocation on a scratch copy of the buffer."""
-        if self._kernel is None:
-            return
-        T = float(self.vehicle.hover_thrust_N)
-        ones = [1.0] * self.n_rotors
-        nu_s = self.problem.nu_s_fast((T, 0.0, 0.0, 0.0), ones)
-        pad = self._pad
-        self._kernel(self._b.copy(), *nu_s, *ones, *pad, *self.u_neutral, *pad)
 
     def _solve_pure(self, nu_s, lam, start):
         """Damped Newton in scalar Python on lists: the reference the kernel reproduces."""

@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 from operator import mul as _mul
 
+from hexftc.control.allocation import barrier
 from hexftc.control.allocation.base import Allocator
 from hexftc.control.config import PaperOptions
 from hexftc.model import jit
@@ -23,16 +24,15 @@ from hexftc.model.airframe import MAX_ROTORS
 from hexftc.model.vehicle import Vehicle
 
 # -- the compiled path ---------------------------------------------------------------------------
-# `_solve_kernel` reproduces `_solve_pure`: CPython's sum() as `jit.sumprod_at`/`_sum_at`
+# `_solve_kernel` reproduces `_solve_pure`: CPython's sum() as `jit.sumprod_at`/`jit.sum_at`
 # (Neumaier from 3.12), min()/max() as left-to-right scans (NaN semantics included), and x ** k
 # as C pow(), which CPython's float ** int calls (numba's x ** 2 is x * x: it rounds differently
 # in ~1 of 1000 cases). The exponents are read from the buffer, so LLVM cannot fold pow(x, 2.0)
 # into x * x. Where the pure path could raise (a power that is 0 or subnormal: OverflowError or
 # ZeroDivisionError in CPython) or meets a NaN there, the kernel gives up (returns -1) and the
 # pure path runs that call instead.
-_NEUMAIER_SUM = jit.PY_SUM_NEUMAIER
 _sumprod_at = jit.sumprod_at
-_TINY = 2.2250738585072014e-308  # the smallest normal double
+_TINY = barrier.TINY
 
 _NR = MAX_ROTORS
 _L = jit.layout(
@@ -62,56 +62,6 @@ _L = jit.layout(
     trial=_NR,  # u + s d
     terms=_NR,  # barrier terms of one point
 )
-PAD = (0.0,) * _NR  # lam and the start are passed as _NR scalars each (nr, then zeros)
-
-
-@jit.core
-def _sum_at(a, ia, n, neumaier):
-    """sum(a[ia : ia + n]) as CPython's sum() of floats computes it (as `jit.sumprod_at`)."""
-    s = 0.0
-    c = 0.0
-    for i in range(n):
-        x = a[ia + i]
-        if neumaier and i > 0:
-            t = s + x
-            if abs(s) >= abs(x):
-                c += (s - t) + x
-            else:
-                c += (x - t) + s
-            s = t
-        else:
-            s += x
-    if neumaier and c != 0.0 and math.isfinite(c):
-        s += c
-    return s
-
-
-@jit.core
-def _barrier(b, off, nr, neumaier):
-    """sum of 1/(1 - x)^2 + 1/x^2 over x = b[off + i] (eq. (17) without mu/2), and False where
-    CPython may raise (a power not a normal number)."""
-    L = _L
-    two = b[L.two]
-    for i in range(nr):
-        x = b[off + i]
-        pa = math.pow(1.0 - x, two)
-        pb = math.pow(x, two)
-        if not (pa >= _TINY and pb >= _TINY):
-            return 0.0, False
-        b[L.terms + i] = 1.0 / pa + 1.0 / pb
-    return _sum_at(b, L.terms, nr, neumaier), True
-
-
-@jit.core
-def _quadratic(b, nr, n0, n1, n2, n3, lam):
-    """Q = Lambda G Lambda and q = Lambda A'W nu_s (`Problem.quadratic`, the same order)."""
-    L = _L
-    for i in range(nr):
-        li, row = lam[i], nr * i
-        for j in range(nr):
-            b[L.Q + row + j] = li * lam[j] * b[L.G + row + j]
-        aw = L.AW + 4 * i
-        b[L.q + i] = li * (b[aw] * n0 + b[aw + 1] * n1 + b[aw + 2] * n2 + b[aw + 3] * n3)
 
 
 @jit.core
@@ -142,7 +92,7 @@ def _descend(b, nr, neumaier):
         for i in range(nr):
             b[Qd + i] = _sumprod_at(b, Q + nr * i, b, d, nr, neumaier)
         dQd = _sumprod_at(b, d, b, Qd, nr, neumaier)
-        Jb0, ok = _barrier(b, u, nr, neumaier)
+        Jb0, ok = barrier.barrier_at(b, u, L.terms, b[L.two], nr, neumaier)
         if not ok:
             return -1, 0, 0
         Jb0 = half_mu * Jb0  # barrier eq. (17)
@@ -159,7 +109,7 @@ def _descend(b, nr, neumaier):
                 if x > hi:
                     hi = x
             if lo > 0.0 and hi < 1.0:
-                Jb1, ok = _barrier(b, T, nr, neumaier)
+                Jb1, ok = barrier.barrier_at(b, T, L.terms, b[L.two], nr, neumaier)
                 if not ok:
                     return -1, 0, 0
                 Jb1 = half_mu * Jb1
@@ -183,18 +133,15 @@ def _solve_kernel(b, n0, n1, n2, n3, l0, l1, l2, l3, l4, l5, l6, l7, l8, l9, l10
     neumaier = b[L.neumaier] != 0.0
     lam = (l0, l1, l2, l3, l4, l5, l6, l7, l8, l9, l10, l11)
     start = (s0, s1, s2, s3, s4, s5, s6, s7, s8, s9, s10, s11)
-    _quadratic(b, nr, n0, n1, n2, n3, lam)
-    lo, hi = b[L.lo], b[L.hi]
-    for i in range(nr):
-        x = start[i]
-        b[L.u + i] = lo if x <= lo else (hi if x >= hi else x)
+    barrier.quadratic_at(b, L.Q, L.q, L.G, L.AW, nr, n0, n1, n2, n3, lam)
+    barrier.clip_start_at(b, L.u, start, nr, b[L.lo], b[L.hi])
     return _descend(b, nr, neumaier)
 
 
 _SOLVE_COMPILED, _SOLVE_PURE = jit.kernel(_solve_kernel)
 
 
-class PaperAllocator(Allocator):
+class PaperAllocator(barrier.BarrierKernel, Allocator):
     """Options (`PaperOptions`): k_max, i_max, eps, alpha, c, mu, W, row_scaling, margin (warm
     starts are moved at least `margin` inside the box, where the barrier is finite), g_tol (stop
     when ||grad J||_2 <= g_tol; 0, the default, is Fig. 5: no stop criterion)."""
@@ -215,61 +162,18 @@ class PaperAllocator(Allocator):
         self.k_max, self.i_max = o.k_max, o.i_max
         self.eps, self.alpha, self.c, self.mu = o.eps, o.alpha, o.c, o.mu
         self.margin, self.g_tol = o.margin, o.g_tol
-        compiled = jit.use_jit()
-        self._kernel = _SOLVE_COMPILED if compiled else None
-        n = self.n_rotors
-        self._pad = PAD[n:]
-        self._b = b = jit.new_buffer(_L, compiled)
-        P = self.problem
-        fields = dict(
-            nr=[n],
-            G=[x for row in P._G for x in row],
-            AW=[x for row in P._AW for x in row],
-            mu=[self.mu],
-            half_mu=[0.5 * self.mu],
-            c=[self.c],
-            alpha=[self.alpha],
-            eps=[self.eps],
-            g_tol2=[self.g_tol * self.g_tol],
-            lo=[self.margin],
-            hi=[1.0 - self.margin],
-            k_max=[self.k_max],
-            i_max=[self.i_max],
-            two=[2.0],
-            three=[3.0],
-            neumaier=[1.0 if _NEUMAIER_SUM else 0.0],
-        )
-        for name, vals in fields.items():  # per-rotor fields: their first values
-            off = getattr(_L, name)
-            b[off : off + len(vals)] = [float(x) for x in vals]
-        self._u_view = None if type(b) is list else b[_L.u : _L.u + n]
+        self._init_kernel(_L, _SOLVE_COMPILED, dict(
+            c=[self.c], alpha=[self.alpha], eps=[self.eps], g_tol2=[self.g_tol * self.g_tol],
+            k_max=[self.k_max], i_max=[self.i_max],
+        ))  # fmt: skip
 
-    def _solve(self, nu_s, lam, start):
-        kernel = self._kernel
-        if kernel is None:
-            return self._solve_pure(nu_s, lam, start)
-        n0, n1, n2, n3 = nu_s
-        pad = self._pad
-        iterations, trials, accepted = kernel(self._b, n0, n1, n2, n3, *lam, *pad, *start, *pad)
-        if iterations < 0:  # where CPython may raise: the reference decides
-            return self._solve_pure(nu_s, lam, start)
+    def _count(self, iterations, trials, accepted) -> None:
         st = self.stats
         st["iterations"] += iterations
         st["line_search_trials"] += trials
         st["accepted_steps"] += accepted
         if accepted:
             st["calls_with_an_accepted_step"] += 1
-        return self._u_view.tolist()
-
-    def warm_up(self) -> None:
-        """Load (or compile) the kernel: one hover allocation on a scratch copy of the buffer."""
-        if self._kernel is None:
-            return
-        T = float(self.vehicle.hover_thrust_N)
-        ones = [1.0] * self.n_rotors
-        nu_s = self.problem.nu_s_fast((T, 0.0, 0.0, 0.0), ones)
-        pad = self._pad
-        self._kernel(self._b.copy(), *nu_s, *ones, *pad, *self.u_neutral, *pad)
 
     def _solve_pure(self, nu_s, lam, start):
         """Fig. 5 in scalar Python on lists: the reference the kernel reproduces."""
