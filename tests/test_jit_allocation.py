@@ -351,11 +351,15 @@ def test_paper_random_calls_equal(monkeypatch, options):
         assert comp.stats["accepted_steps"] > 0  # (unscaled, Fig. 5 never accepts: module doc)
 
 
+BARRIER_ALLOCATORS = [("paper", 22), ("newton", 32)]  # (name, its seed)
+
+
 @pytest.mark.parametrize("airframe", ["quad_x", "octo_x"])
-def test_paper_other_airframes_equal(monkeypatch, airframe):
+@pytest.mark.parametrize("name, seed", BARRIER_ALLOCATORS)
+def test_barrier_allocators_other_airframes_equal(monkeypatch, airframe, name, seed):
     v = Vehicle(airframe=airframe)
-    pure, comp = paper_pair(monkeypatch, vehicle=v)
-    rng = np.random.default_rng(22)
+    pure, comp = paper_pair(monkeypatch, vehicle=v, name=name)
+    rng = np.random.default_rng(seed)
     mg = v.mass_kg * 9.80665
     for _ in range(150):
         nu, lam, u_prev = _paper_inputs(rng, v.n_rotors, mg)
@@ -363,9 +367,10 @@ def test_paper_other_airframes_equal(monkeypatch, airframe):
     assert pure.stats == comp.stats
 
 
-def test_paper_warm_ramps_equal(monkeypatch, cases):
+@pytest.mark.parametrize("name", ["paper", "newton"])
+def test_barrier_allocators_warm_ramps_equal(monkeypatch, cases, name):
     # the bench's ramps, warm-started as the controller does (and from the own last output)
-    pure, comp = paper_pair(monkeypatch)
+    pure, comp = paper_pair(monkeypatch, name=name)
     _, warm = cases
     for lam, seq in warm[::6]:
         pure.reset()
@@ -377,28 +382,33 @@ def test_paper_warm_ramps_equal(monkeypatch, cases):
             ub = comp.allocate_fast(tuple(_flat(nu)), _flat(lam), None if own else ub)
             assert same(ua, ub), (lam, nu, k)
     assert pure.stats == comp.stats
-    assert comp.stats["calls_with_an_accepted_step"] > 0.9 * comp.stats["calls"]
+    if name == "paper":
+        assert comp.stats["calls_with_an_accepted_step"] > 0.9 * comp.stats["calls"]
 
 
-@pytest.mark.parametrize("options", [o for n, o in allocation_reference.VARIANTS if n == "paper"])
-def test_paper_recorded_reference_sequence_equal(monkeypatch, options):
+@pytest.mark.parametrize(
+    "name, options", [(n, o) for n, o in allocation_reference.VARIANTS if n in ("paper", "newton")]
+)
+def test_barrier_allocators_recorded_reference_sequence_equal(monkeypatch, name, options):
     calls = allocation_reference.calls()
     monkeypatch.setattr(jit, "ENABLED", False)
-    out_p, st_p = allocation_reference.replay("paper", options, calls, fast=True)
+    out_p, st_p = allocation_reference.replay(name, options, calls, fast=True)
     monkeypatch.setattr(jit, "ENABLED", True)
-    out_c, st_c = allocation_reference.replay("paper", options, calls, fast=True)
+    out_c, st_c = allocation_reference.replay(name, options, calls, fast=True)
     assert all(same(a, b) for a, b in zip(out_p, out_c, strict=True))
     assert st_p == st_c
 
 
 @pytest.mark.parametrize("compensated", [False, True])
-def test_paper_kernel_copies_both_sum_flavours(monkeypatch, compensated):
+@pytest.mark.parametrize("name, module, seed", [("paper", paper, 23), ("newton", newton, 33)])
+def test_barrier_allocators_kernels_copy_both_sum_flavours(monkeypatch, compensated, name, module,
+                                                           seed):  # fmt: skip
     # the pure path's sum() is this interpreter's; forced to both flavours (the builtin replaced
     # in the module) with the kernel's flag set to match, whatever this Python is
-    pure, comp = paper_pair(monkeypatch)
-    monkeypatch.setattr(paper, "sum", neumaier_sum if compensated else _naive_sum, raising=False)
-    comp._b[paper._L.neumaier] = 1.0 if compensated else 0.0
-    rng = np.random.default_rng(23)
+    pure, comp = paper_pair(monkeypatch, name=name)
+    monkeypatch.setattr(module, "sum", neumaier_sum if compensated else _naive_sum, raising=False)
+    comp._b[module._L.neumaier] = 1.0 if compensated else 0.0
+    rng = np.random.default_rng(seed)
     mg = V.mass_kg * 9.80665
     for _ in range(300):
         nu, lam, u_prev = _paper_inputs(rng, 6, mg)
@@ -509,57 +519,6 @@ def test_newton_random_calls_equal(monkeypatch, options):
     assert comp.stats["iterations"] >= 50  # since the last reset
     if options.get("max_iter", 10) > 1:
         assert comp.stats["converged_calls"] > 0 and comp.stats["backtracks"] > 0
-
-
-@pytest.mark.parametrize("airframe", ["quad_x", "octo_x"])
-def test_newton_other_airframes_equal(monkeypatch, airframe):
-    v = Vehicle(airframe=airframe)
-    pure, comp = paper_pair(monkeypatch, vehicle=v, name="newton")
-    rng = np.random.default_rng(32)
-    mg = v.mass_kg * 9.80665
-    for _ in range(150):
-        nu, lam, u_prev = _paper_inputs(rng, v.n_rotors, mg)
-        assert same(pure.allocate_fast(nu, lam, u_prev), comp.allocate_fast(nu, lam, u_prev))
-    assert pure.stats == comp.stats
-
-
-def test_newton_warm_ramps_equal(monkeypatch, cases):
-    pure, comp = paper_pair(monkeypatch, name="newton")
-    _, warm = cases
-    for lam, seq in warm[::6]:
-        pure.reset()
-        comp.reset()
-        ua = ub = None
-        for k, nu in enumerate(seq):
-            own = k % 3 == 2
-            ua = pure.allocate_fast(tuple(_flat(nu)), _flat(lam), None if own else ua)
-            ub = comp.allocate_fast(tuple(_flat(nu)), _flat(lam), None if own else ub)
-            assert same(ua, ub), (lam, nu, k)
-    assert pure.stats == comp.stats
-
-
-@pytest.mark.parametrize("options", [o for n, o in allocation_reference.VARIANTS if n == "newton"])
-def test_newton_recorded_reference_sequence_equal(monkeypatch, options):
-    calls = allocation_reference.calls()
-    monkeypatch.setattr(jit, "ENABLED", False)
-    out_p, st_p = allocation_reference.replay("newton", options, calls, fast=True)
-    monkeypatch.setattr(jit, "ENABLED", True)
-    out_c, st_c = allocation_reference.replay("newton", options, calls, fast=True)
-    assert all(same(a, b) for a, b in zip(out_p, out_c, strict=True))
-    assert st_p == st_c
-
-
-@pytest.mark.parametrize("compensated", [False, True])
-def test_newton_kernel_copies_both_sum_flavours(monkeypatch, compensated):
-    pure, comp = paper_pair(monkeypatch, name="newton")
-    monkeypatch.setattr(newton, "sum", neumaier_sum if compensated else _naive_sum, raising=False)
-    comp._b[newton._L.neumaier] = 1.0 if compensated else 0.0
-    rng = np.random.default_rng(33)
-    mg = V.mass_kg * 9.80665
-    for _ in range(300):
-        nu, lam, u_prev = _paper_inputs(rng, 6, mg)
-        assert same(pure.allocate_fast(nu, lam, u_prev), comp.allocate_fast(nu, lam, u_prev))
-    assert pure.stats == comp.stats
 
 
 @pytest.mark.parametrize("margin", [1e-120, 1e-200])
