@@ -355,21 +355,15 @@ def _f32_over(x):
 @jit.core
 def _imu_read_k(S, NB, o, row, f0, f1, f2, w0, w1, w2, dt):
     """`_Imu.read` of the IMU at S[o:], its streams at rows row..row + 3."""
-    if dt > 0.0:
-        rw = S[o + _IMU.acc_rw]
-        if rw != 0.0:
-            s = rw * math.sqrt(dt)
-            n0, n1, n2 = _draw3(S, NB, row + 1)
-            S[o + _IMU.ba] += s * n0
-            S[o + _IMU.ba + 1] += s * n1
-            S[o + _IMU.ba + 2] += s * n2
-        rw = S[o + _IMU.gyr_rw]
-        if rw != 0.0:
-            s = rw * math.sqrt(dt)
-            n0, n1, n2 = _draw3(S, NB, row + 3)
-            S[o + _IMU.bg] += s * n0
-            S[o + _IMU.bg + 1] += s * n1
-            S[o + _IMU.bg + 2] += s * n2
+    if dt > 0.0:  # the bias random walks: accelerometer (stream row + 1), then gyro (row + 3)
+        for rw_at, bias, r in ((_IMU.acc_rw, _IMU.ba, row + 1), (_IMU.gyr_rw, _IMU.bg, row + 3)):
+            rw = S[o + rw_at]
+            if rw != 0.0:
+                s = rw * math.sqrt(dt)
+                n0, n1, n2 = _draw3(S, NB, r)
+                S[o + bias] += s * n0
+                S[o + bias + 1] += s * n1
+                S[o + bias + 2] += s * n2
     f0 += S[o + _IMU.ba]
     f1 += S[o + _IMU.ba + 1]
     f2 += S[o + _IMU.ba + 2]
