@@ -135,9 +135,13 @@ def test_smoke_json_consistent(smoke_json):
     assert c["median"] == max(p["total"]["median"] for p in phases.values())
     for p in phases.values():
         parts = sum(p[k]["median"] for k in controller.COMPONENTS)
-        # Components and totals come from separate (interleaved) replays, so on a busy
-        # machine they need not add up closely; this only catches a component not measured.
-        assert 0.1 * p["total"]["median"] < parts < 3.0 * p["total"]["median"]
+        # The components are timed inside the instrumented replay's step (nested timers, the
+        # component-by-component path, not the fast path that `total` times): what is left
+        # ("other": the glue and the timers themselves, about as much as the parts) is never
+        # negative, and a component not measured would move its time there. No ratio to
+        # `total`: another replay, another path, and a busy machine scales both.
+        assert all(p[k]["median"] > 0 for k in controller.COMPONENTS if k != "position")
+        assert p["other"]["median"] >= 0 and parts > p["other"]["median"] / 3
 
 
 def test_replay_reproduces_closed_loop_and_times_components():

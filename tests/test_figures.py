@@ -281,3 +281,30 @@ def test_avcs_figure_limits_survive_a_degenerate_nominal_slice(tmp_path, monkeyp
         cases = [("nominal", np.ones(6), "#1f77b4"), ("rotor 3 failed", np.ones(6), "#d62728")]
         out = figures.plot_avcs_T(v, cases, tmp_path / "fig03.png")
         assert out.is_file() and out.stat().st_size > 1000
+
+
+def test_avcs_figure_ignores_matplotlibs_padding_of_ragged_faces(tmp_path, monkeypatch):
+    """Fig. 3's faces have different vertex counts; matplotlib (3.11) pads them into an
+    `np.empty` block and its 3-D autoscale reads the padding too, so uninitialised memory
+    holding a huge number raised "Axis limits cannot be NaN or Inf" at random (a make test
+    run: the margin takes a value near -1.8e308 to -inf). The figure sets its own limits: no
+    autoscale. Here the padding is -1.79e308 every time."""
+    from mpl_toolkits.mplot3d import art3d
+
+    from hexftc.model.vehicle import Vehicle
+
+    real_empty = np.empty
+
+    def dirty_empty(shape, *a, **k):
+        out = real_empty(shape, *a, **k)
+        if out.dtype == np.float64:
+            out.fill(-1.79e308)
+        return out
+
+    monkeypatch.setattr(art3d.np, "empty", dirty_empty)
+    v = Vehicle()
+    failed = np.ones(6)
+    failed[2] = 0.0
+    cases = [("nominal", np.ones(6), "#1f77b4"), ("rotor 3 failed", failed, "#d62728")]
+    out = figures.plot_avcs_T(v, cases, tmp_path / "fig03.png")
+    assert out.is_file() and out.stat().st_size > 1000

@@ -182,16 +182,18 @@ def plot_avcs_T(vehicle: Vehicle, cases, path: Path, T_N: float | None = None) -
             lim = ext.max(axis=0) * 1.08
     for j, (name, lam, color, P) in enumerate(slices):
         ax = fig.add_subplot(1, len(cases), j + 1, projection="3d")
+        # autolim=False: the limits are set below; matplotlib's 3-D autoscale also reads the
+        # uninitialised padding of faces with fewer vertices (a random "Axis limits" error)
         if nominal is not None and j > 0:
-            ax.add_collection3d(
-                Poly3DCollection(avcs.facets_3d(nominal), facecolor="none", edgecolor="0.6", lw=0.5)
+            nom = Poly3DCollection(
+                avcs.facets_3d(nominal), facecolor="none", edgecolor="0.6", lw=0.5
             )
+            ax.add_collection3d(nom, autolim=False)
         if P is not None:
-            ax.add_collection3d(
-                Poly3DCollection(
-                    avcs.facets_3d(P), facecolor=color, alpha=0.35, edgecolor="k", lw=0.6
-                )
+            faces = Poly3DCollection(
+                avcs.facets_3d(P), facecolor=color, alpha=0.35, edgecolor="k", lw=0.6
             )
+            ax.add_collection3d(faces, autolim=False)
             n_rng = yaw_range_at_hover(vehicle, lam, T)
             note = "at L = M = 0: N in " + (
                 "(empty)" if n_rng is None else f"[{n_rng[0]:+.3f}, {n_rng[1]:+.3f}] N m"
