@@ -123,3 +123,34 @@ def test_core_is_the_plain_function_and_compiles_inside_a_kernel():
             return twice(x) + 1.0
 
         assert jit.njit(kern)(3.0) == 7.0
+
+
+_CAPSULES_CHECK = """
+import sys
+import numpy as np
+from hexftc.companion.warmup import warm_up_controller
+from hexftc.scenario import load_scenario
+warm_up_controller(load_scenario("sitl/scenarios/paper.toml"))  # every controller kernel, LAPACK's
+assert "scipy.linalg" not in sys.modules, "the package's __init__ ran"
+assert all(n in sys.modules for n in ("scipy.linalg.cython_blas", "scipy.linalg.cython_lapack"))
+import scipy.linalg
+import scipy.linalg.cython_blas as cb
+assert scipy.linalg.cython_lapack is sys.modules["scipy.linalg.cython_lapack"] and cb.__pyx_capi__
+print(scipy.linalg.eigvalsh(np.diag([2.0, 1.0])).tolist())
+"""
+
+
+@pytest.mark.pair
+def test_kernels_load_the_lapack_capsules_without_scipy_linalgs_init():
+    """numba's BLAS check wants scipy.linalg.cython_blas/cython_lapack: loaded alone (not the
+    package, ~0.25 s a process); the controller's LAPACK kernel runs on them, and a later
+    `import scipy.linalg` is the whole package with them as its attributes."""
+    pytest.importorskip("numba")
+    import subprocess
+
+    from helpers import PY, env
+
+    p = subprocess.run([PY, "-c", _CAPSULES_CHECK], cwd=ROOT, env=env(), capture_output=True,
+                       text=True, timeout=120)  # fmt: skip
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert p.stdout.strip() == "[1.0, 2.0]"

@@ -97,9 +97,80 @@ _numba = None  # the module, imported by the first kernel, core or twin a proces
 _PENDING_CORES: list = []  # cores defined before that: registered with it
 
 
+# numba's first kernel (its target's refresh: numba.np.arraymath's BLAS check) imports
+# scipy.linalg only for the BLAS and LAPACK entry points of its linear algebra, the
+# extension modules scipy.linalg.cython_blas and cython_lapack. The package's __init__ costs
+# ~0.25 s of CPU a process (its array-API layer imports numpy.f2py, docstrings are parsed);
+# the two modules alone ~6 ms. So they are loaded alone, before numba, unless scipy.linalg is
+# already there; a later `import scipy.linalg` finds them in sys.modules and gets them as its
+# attributes too (`_CapsuleAttributes`), as its own import would have set them.
+SCIPY_CAPSULES = ("scipy.linalg.cython_blas", "scipy.linalg.cython_lapack")
+
+
+def _preload_scipy_capsules() -> None:
+    if "scipy.linalg" in sys.modules:
+        return
+    import importlib.machinery
+    import importlib.util
+
+    spec = importlib.util.find_spec("scipy")
+    if spec is None or spec.origin is None:
+        return  # no scipy: numba says so at its first linear algebra call
+    linalg = Path(spec.origin).parent / "linalg"
+    for name in SCIPY_CAPSULES:
+        leaf = name.rpartition(".")[2]
+        paths = [linalg / (leaf + s) for s in importlib.machinery.EXTENSION_SUFFIXES]
+        path = next((p for p in paths if p.is_file()), None)
+        if name in sys.modules or path is None:
+            continue
+        mod_spec = importlib.util.spec_from_file_location(name, path)
+        module = importlib.util.module_from_spec(mod_spec)
+        sys.modules[name] = module
+        try:
+            mod_spec.loader.exec_module(module)
+        except Exception:  # noqa: BLE001 - numba imports the package the usual way then
+            del sys.modules[name]
+    if any(name in sys.modules for name in SCIPY_CAPSULES):
+        sys.meta_path.insert(0, _CapsuleAttributes())
+
+
+class _CapsuleAttributes:
+    """A meta path finder for scipy.linalg only, once: its usual spec, with a loader that
+    sets the preloaded capsule modules as the package's attributes after its __init__."""
+
+    def find_spec(self, name, path=None, target=None):  # noqa: ARG002
+        if name != "scipy.linalg":
+            return None
+        import importlib.util
+
+        sys.meta_path.remove(self)
+        spec = importlib.util.find_spec(name)
+        if spec is not None and spec.loader is not None:
+            spec.loader = _SetAttributesLoader(spec.loader)
+        return spec
+
+
+class _SetAttributesLoader:
+    def __init__(self, inner) -> None:
+        self.inner = inner
+
+    def __getattr__(self, attr):  # everything else (resources, get_code, ...): the usual loader
+        return getattr(self.inner, attr)
+
+    def create_module(self, spec):
+        return self.inner.create_module(spec)
+
+    def exec_module(self, module) -> None:
+        self.inner.exec_module(module)
+        for name in SCIPY_CAPSULES:
+            if name in sys.modules:
+                setattr(module, name.rpartition(".")[2], sys.modules[name])
+
+
 def _load_numba():
     global _numba
     if _numba is None:
+        _preload_scipy_capsules()
         import numba
 
         try:
