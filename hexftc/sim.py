@@ -27,9 +27,9 @@ from hexftc.outputs.files import jsonable, write_json_atomic
 from hexftc.outputs.trace import (
     TraceRecorder,
     controller_layout,
-    controller_values,
+    controller_writer,
     plant_layout,
-    plant_values,
+    plant_writer,
     save_trace,
 )
 from hexftc.scenario.timeline import TIME_EPS_S, CrashClock, Timeline
@@ -112,14 +112,17 @@ class _Recorder:
             lays = plant_layout(plant.n_rotors), controller_layout(ctrl.n_rotors)
             parts = zip(self.parts, lays, strict=True)
             self.rec = tuple(TraceRecorder(p, layout=lay) for p, lay in parts)
+            # compiled row writers (plant_values / controller_values where there are none)
+            self._write_p = plant_writer(plant, sensors)
+            self._write_c = controller_writer(ctrl)
         else:
             self.rec_m = MetricsRecorder(plant.n_rotors)
             self.rec = ()
 
     def append(self, t_s: float, u) -> None:
         if self.full:
-            self.rec[0].append_values(plant_values(self.plant, t_s, u, self.sensors))
-            self.rec[1].append_values(controller_values(self.ctrl, t_s))
+            self._write_p(self.rec[0].next_row(), t_s, u)
+            self._write_c(self.rec[1].next_row(), t_s)
         else:
             self.rec_m.append(self.plant, self.ctrl, t_s, self.sensors)
 

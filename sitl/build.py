@@ -9,7 +9,10 @@ from __future__ import annotations
 import math
 import time
 
+import numpy as np
+
 from hexftc.model import jit
+from hexftc.outputs.trace import plant_layout
 from sitl.plant import Plant
 from sitl.sensors import SensorSuite
 from sitl.sensors import warm_up as warm_up_sensors
@@ -63,4 +66,8 @@ def warm_up_plant(scenario, duration_s: float = 0.3) -> float:
         sensors.sample(plant, k * dt_us)
         plant.step(u, dt_us * 1e-6)
     warm_up_sensors(plant)  # the sensors' second kernel: a touchdown's
+    write = plant.trace_writer(sensors)  # the trace row's, u_bar a tuple (MAVLink) or an array
+    row = np.empty(plant_layout(plant.n_rotors).width)
+    write(row, 0.0, tuple(u))
+    write(row, 0.0, np.array(u))
     return time.perf_counter() - t0

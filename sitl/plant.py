@@ -53,7 +53,7 @@ import numpy as np
 
 from hexftc.model import jit
 from hexftc.model.airframe import MAX_ROTORS
-from hexftc.model.rotation import rot_from_quat
+from hexftc.model.rotation import quat_to_euler, rot_from_quat
 from hexftc.model.vehicle import G_M_S2, Vehicle
 from sitl.wind import _D as _WIND_D
 from sitl.wind import Wind, airspeed_core, dryden_step
@@ -567,17 +567,50 @@ def _step(W, P, D, N, ub, n, contact, tilted):
     return _run(W, P, D, N, n, contact, tilted)
 
 
+def _trace_row(row, t_s, W, P, u_bar, gps, n, has_gps):
+    """A plant trace row into `row` (hexftc.outputs.trace.plant_layout(n, has_gps)), the values
+    of plant_values: t_s, p v q, euler(q) (rotation.quat_to_euler), w, lambda, rotor speeds,
+    nu_true, u_bar (n), wind, and with has_gps the GPS error `gps` (3). W's outputs valid."""
+    row[0] = t_s
+    o = _W.s
+    for i in range(10):
+        row[1 + i] = W[o + i]
+    roll, pitch, yaw = quat_to_euler((W[o + 6], W[o + 7], W[o + 8], W[o + 9]))
+    row[11] = roll
+    row[12] = pitch
+    row[13] = yaw
+    for i in range(3):
+        row[14 + i] = W[o + 10 + i]
+    k = 17
+    for i in range(n):
+        row[k + i] = P[_P.lam + i]
+        row[k + n + i] = W[_W.rotor + i]
+    k += 2 * n
+    for i in range(4):
+        row[k + i] = W[_W.nu + i]
+    k += 4
+    for i in range(n):
+        row[k + i] = u_bar[i]
+    k += n
+    for i in range(3):
+        row[k + i] = W[_W.wind + i]
+        if has_gps:
+            row[k + 3 + i] = gps[i]
+
+
 # The compiled path: twins of these functions (the same code) calling each other compiled, the
 # scalar cores inlined into the kernels (None without numba); the pure path runs them as they are.
 _TWINS = jit.twins(
     globals(),
-    compiled=("_step", "_run", "_outputs", "_shape_command", "_substeps"),
+    compiled=("_step", "_run", "_outputs", "_shape_command", "_substeps", "_trace_row"),
     inline=("rot_from_quat", "_deriv_core", "_stage", "_rk4_core", "_sums_core", "_nu_at",
             "_drag_core", "_gdrag_core", "_specific_force_core", "_cos_tilt"),
 )  # fmt: skip
 _STEP_J, _RUN_J, _OUTPUTS_J = (_TWINS.get(k) for k in ("_step", "_run", "_outputs"))
 _COMPILED = (_STEP_J, _RUN_J, _OUTPUTS_J)  # (step, run, outputs) kernels, as Plant calls them
 _PURE = (_step, _run, _outputs)
+_TRACE_ROW_J = _TWINS.get("_trace_row")
+_NAN3 = (math.nan, math.nan, math.nan)
 
 
 class Plant:
@@ -978,6 +1011,30 @@ class Plant:
         v = self._values if self._outputs_valid else None
         v = v or self._view()
         return (*v[_STATE], *self._lam, *v[_W.rotor : _W.rotor + self.n_rotors], *v[_NU_WIND])
+
+    def trace_writer(self, sensors=None):
+        """A compiled writer of this plant's trace rows, write(row, t_s, u_bar): into `row`
+        (float64, hexftc.outputs.trace.plant_layout(N, sensors is not None)) the values of
+        plant_values(self, t_s, u_bar, sensors), from the work buffer (no Python float per
+        value); u_bar N floats (a tuple or a float64 array). None on the pure path."""
+        if not self._compiled or _TRACE_ROW_J is None:
+            return None
+        kernel, W, P, n = _TRACE_ROW_J, self._W, self._P, self.n_rotors
+        if sensors is None:
+
+            def write(row, t_s, u_bar):
+                if not self._outputs_valid:
+                    self._view()
+                kernel(row, t_s, W, P, u_bar, _NAN3, n, False)
+
+        else:
+
+            def write(row, t_s, u_bar):
+                if not self._outputs_valid:
+                    self._view()
+                kernel(row, t_s, W, P, u_bar, sensors.gps_error_ned_m, n, True)
+
+        return write
 
     def sensor_buffer(self):
         """The compiled path's work buffer (float64 numpy) with the outputs valid at the current

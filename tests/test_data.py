@@ -125,7 +125,7 @@ def test_npy_header_keeps_its_length_for_any_row_count(rows, tmp_path):
     assert len(load_trace(tmp_path / "c.npy")["t_s"]) == 1
 
 
-def test_recorder_ticks_convert_a_few_rows_at_a_time_and_write_by_sim_time(rows, tmp_path):
+def test_recorder_ticks_write_a_chunk_once_the_rows_span_the_sim_time(rows, tmp_path):
     rec = TraceRecorder(tmp_path / "c.npy", chunk_rows=10**6)  # rows never trigger
     t_sim = 0.0
     for r in rows[1]:
@@ -135,11 +135,10 @@ def test_recorder_ticks_convert_a_few_rows_at_a_time_and_write_by_sim_time(rows,
             t_sim = r["t_s"]
             break
     n_rows = round(trace_mod.FLUSH_SIM_S / 0.003) + 1
-    # started when the held rows spanned FLUSH_SIM_S, written one tick after the last of
-    # ceil(n_rows / CONVERT_ROWS) conversion ticks
-    n_ticks = -(-n_rows // trace_mod.CONVERT_ROWS) + 1
-    assert t_sim == pytest.approx(trace_mod.FLUSH_SIM_S + 0.003 * n_ticks, abs=1e-9)
-    assert rec.rows_written == n_rows
+    # written by the tick after the row that made the held rows span FLUSH_SIM_S (the rows are
+    # float64 as they are appended: nothing to convert first)
+    assert t_sim == pytest.approx(trace_mod.FLUSH_SIM_S, abs=1e-9)
+    assert rec.rows_written == n_rows and rec.held_rows == 0
 
 
 def test_merge_files_equals_merge_by_time_reading_blocks(rows, tmp_path, monkeypatch):
@@ -265,7 +264,7 @@ def test_empty_and_missing_traces(tmp_path):
 @pytest.mark.slow
 def test_recorder_memory_is_bounded_over_a_30_s_flight(tmp_path, monkeypatch):
     """`hexftc sim --out` streams: over 30 s (10,000 rows per recorder, 40 chunks) the rows held in
-    memory never exceed one chunk plus the rows of one conversion, and the file has them all."""
+    memory never exceed one chunk, and the file has them all."""
     from hexftc import sim
 
     made: list = []
@@ -285,7 +284,7 @@ def test_recorder_memory_is_bounded_over_a_30_s_flight(tmp_path, monkeypatch):
     tr, _ = sim.run(sc, out_dir=tmp_path, duration_s=30.0, progress=False, warm=False)
     n = round(30.0 / 0.003) + 1
     assert len(tr["t_s"]) == n and len(made) == 2
-    bound = trace_mod.CHUNK_ROWS + 20  # a chunk + the rows appended while it is converted
+    bound = trace_mod.CHUNK_ROWS  # a chunk (written by the tick that finds it due)
     for rec in made:
         h = rec.held_history
         # every tick of the flight, the first second as the last: no growth with time

@@ -14,6 +14,8 @@ from __future__ import annotations
 import math
 import time
 
+import numpy as np
+
 from hexftc.control.controller import build_controller
 from hexftc.model import jit
 from hexftc.model.geodesy import ned_to_lla
@@ -28,6 +30,7 @@ from hexftc.model.sensing import (
     quantize_imu,
 )
 from hexftc.model.vehicle import G_M_S2
+from hexftc.outputs.trace import controller_layout
 
 
 def hover_samples(scenario, duration_s: float, dt_us: int):
@@ -63,4 +66,7 @@ def warm_up_controller(scenario, duration_s: float = 1.5) -> float:
         ctrl.step(imu, att, gps)
     ctrl.warm_up_fast()  # the usual period's kernel (the vote may keep the hover off it)
     ctrl.estimator.warm_up()  # and the recording rule's eigenvalue routines
+    write = ctrl.trace_writer()  # the trace row's
+    if write is not None:
+        write(np.empty(controller_layout(ctrl.n_rotors).width), 0.0)
     return time.perf_counter() - t0

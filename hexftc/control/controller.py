@@ -29,8 +29,12 @@ import time
 
 import numpy as np
 
-from hexftc.control import fastpath
+from hexftc.control import attitude as _attitude
+from hexftc.control import fastpath, tracerow
+from hexftc.control import navigation as _navigation
+from hexftc.control import position as _position
 from hexftc.control.allocation import make_allocator
+from hexftc.control.allocation.common import Problem
 from hexftc.control.allocation.wls import WlsAllocator
 from hexftc.control.attitude import AttitudeLoop
 from hexftc.control.config import (  # noqa: F401 (re-exported)
@@ -841,6 +845,38 @@ class Controller:
         """(lam_hat, u_bar, nu_alloc) as lists of Python floats: the values of `lam_hat`,
         `u_bar` and `nu_alloc` without building arrays (a trace row every period)."""
         return list(self._lam), list(self._u), self._nu_alloc_list()
+
+    def trace_writer(self):
+        """A compiled writer of this controller's trace rows, write(row, t_s): into `row`
+        (float64, hexftc.outputs.trace.controller_layout(N)) the values of
+        controller_values(self, t_s), from the components' buffers (`tracerow`, one kernel
+        call). None on the pure path (or with components whose buffers are not float64)."""
+        kernel, sh = tracerow.CONTROLLER_ROW_J, self.shadow
+        nav, pos, att = self.nav, self.position, self.attitude
+        sh_F = sh._F if sh is not None else np.zeros(1)
+        problem = getattr(self.allocator, "problem", None)
+        if kernel is None or type(problem) is not Problem:
+            return None
+        if not all(type(b) is np.ndarray for b in (nav._F, pos._b, att._b, sh_F)):
+            return None
+        n = self.n_rotors
+        o = np.zeros(tracerow.O_SIZE, np.int64)
+        o[tracerow.O_N], o[tracerow.O_NAV_X] = n, _navigation._F.x
+        o[tracerow.O_POS_XD] = _position._L.x_d
+        o[tracerow.O_ATT_ZD], o[tracerow.O_ATT_OMEGA_D] = _attitude._L.z_d, _attitude._L.omega_d
+        o[tracerow.O_SH_LAM] = sh._FL.lam if sh is not None else 0
+        o[tracerow.O_SHADOW], o[tracerow.O_NSS] = sh is not None, self.cfg.nss
+        alloc = np.array([*(b for r in problem._B for b in r), *problem._u_min,
+                          *problem._u_span, *(0.0,) * n])  # fmt: skip
+        nav_F, pos_b, att_b, nan3 = nav._F, pos._b, att._b, (math.nan,) * 3
+
+        def write(row, t_s):
+            x_c = self.x_c
+            x = (*(nan3 if x_c is None else x_c), self.omega_z_c, *self.gyro, *self.R_IB,
+                 *self.nu_d, self.step_time_us, *self._lam, *self._u)  # fmt: skip
+            kernel(row, t_s, x, self._pos_started, nav_F, pos_b, att_b, sh_F, alloc, o)
+
+        return write
 
     def detected_flags(self) -> tuple:
         """`detected` as a tuple of Python bools (the same comparisons, no array)."""

@@ -54,6 +54,7 @@ KERNEL_SOURCES = (
     "hexftc/control/imu_vote.py",
     "hexftc/control/navigation.py",
     "hexftc/control/fastpath.py",
+    "hexftc/control/tracerow.py",
     "sitl/plant.py",
     "sitl/wind.py",
     "sitl/sensors.py",

@@ -43,16 +43,13 @@ from hexftc.model.rotation import quat_to_euler
 _NAN3 = (math.nan,) * 3
 _NAN6 = (math.nan,) * 6
 
-# A chunk is started once the held rows span FLUSH_SIM_S of simulation time, or FLUSH_WALL_S
+# A chunk is written once the held rows span FLUSH_SIM_S of simulation time, or FLUSH_WALL_S
 # of wall time passed since the last write, or CHUNK_ROWS rows are held (0.75 s at the 3 ms
-# period); it is on disk ~20 idle points (one per key + 1) later: < 0.82 s of rows at risk.
+# period), at the next idle point (`tick`): < 0.76 s of rows at risk.
 FLUSH_SIM_S = 0.75
 FLUSH_WALL_S = 0.75
 CHUNK_ROWS = 250
-HARD_CAP_CHUNKS = 8  # append writes synchronously past CHUNK_ROWS * this (no tick called)
-
-
-CONVERT_ROWS = 64  # rows converted per `tick` while a chunk is under way (~40 us of a 3 ms period)
+HARD_CAP_CHUNKS = 8  # rows are written synchronously past CHUNK_ROWS * this (no tick called)
 
 
 class RowLayout:
@@ -121,24 +118,26 @@ class RowLayout:
 
 class TraceRecorder:
     """Append rows fast: a dict per row (keys and shapes from the first row, the same in every
-    row) or, with `layout`, flat values (`append_values`: one sequence of `layout.width`
-    numbers per row, no dict). Held rows are one flat list of Python numbers.
+    row), or with `layout` flat values (`append_values`: one sequence of `layout.width` numbers
+    per row, no dict), or the row itself (`next_row`: a float64 row to fill in place, e.g. by a
+    compiled writer, `plant_writer` / `controller_writer`). Held rows are preallocated float64
+    blocks of `chunk_rows` rows: no Python number per value, no conversion later.
 
-    Without `path`, rows are kept in memory (as float64 blocks every `chunk_rows` rows) until
-    `arrays()` returns them per key. With `path`, the rows are streamed to that file (the module
-    docstring's format) and memory stays bounded: `tick()`, called at the loop's idle point,
-    starts a chunk when the held rows span FLUSH_SIM_S of `t_s`, CHUNK_ROWS rows or FLUSH_WALL_S
-    of wall time, then converts CONVERT_ROWS rows per call and writes the chunk on the call after
-    the last; `flush()` writes everything held now (close path, stalled loops); `close()`
-    flushes and closes the file. `append` itself only stores the values (and writes
-    synchronously if nobody ticks for HARD_CAP_CHUNKS chunks).
+    Without `path`, the blocks are kept in memory until `arrays()` returns them per key. With
+    `path`, the rows are streamed to that file (the module docstring's format) and memory stays
+    bounded: `tick()`, called at the loop's idle point, writes the held rows as one chunk when
+    they span FLUSH_SIM_S of `t_s`, CHUNK_ROWS rows or FLUSH_WALL_S of wall time; `flush()`
+    writes everything held now (close path, stalled loops); `close()` flushes and closes the
+    file. Appending only stores the values (and writes synchronously if nobody ticks for
+    HARD_CAP_CHUNKS chunks).
     """
 
     def __init__(self, path=None, *, chunk_rows: int = CHUNK_ROWS, layout=None) -> None:
         self.layout: RowLayout | None = layout
-        self._flat: list = []  # the held rows' values, row after row
-        self._n = 0  # rows in _flat
-        self._blocks: list[np.ndarray] = []  # in memory: converted (k, width) blocks
+        self._blocks: list[np.ndarray] = []  # full (chunk_rows, width) blocks held
+        self._block: np.ndarray | None = None  # the block being filled: rows 0 .. _n - 1
+        self._n = 0
+        self._held = 0  # rows held: in _blocks and _block
         self.path = None if path is None else Path(path)
         self._chunk_rows = max(1, int(chunk_rows))
         self._cap = self._chunk_rows * HARD_CAP_CHUNKS if path is not None else -1
@@ -146,86 +145,98 @@ class TraceRecorder:
         self._header_len = 0
         self.rows_written = 0
         self.chunks_written = 0
-        self._conv: list | None = None  # [flat values, rows, rows converted, (rows, width)]
         self._last_write_wall = time.monotonic()
+
+    def next_row(self) -> np.ndarray:
+        """Append one row and return it: a writable (layout.width,) float64 view, NaN until
+        written. Fill it before the next call of any other method (tick may write it)."""
+        if self._held == self._cap:  # nobody ticks: write before handing out another row
+            self.flush()
+        b, n = self._block, self._n
+        if b is None or n == len(b):
+            if b is not None:
+                self._blocks.append(b)
+            if self.layout is None:
+                raise ValueError("TraceRecorder.next_row needs a layout")
+            b = self._block = np.full((self._chunk_rows, self.layout.width), math.nan)
+            n = 0
+        self._n = n + 1
+        self._held += 1
+        return b[n]
 
     def append(self, row: dict) -> None:
         """One dict row (the first row's keys, in its order, with its shapes)."""
         if self.layout is None:
             self.layout = RowLayout.of_row(row)
-        self._flat += self.layout.flatten(row)
-        self._added()
+        self._put(self.layout.flatten(row))
 
     def append_values(self, values) -> None:
-        """One flat row of `layout.width` numbers (`RowLayout`)."""
+        """One flat row of `layout.width` numbers (`RowLayout`; None -> NaN)."""
         lay = self.layout
         if lay is None:
             raise ValueError("TraceRecorder.append_values needs a layout")
         if len(values) != lay.width:
             raise ValueError(f"trace row of {len(values)} values, the layout has {lay.width}")
-        self._flat += values
-        self._added()
+        self._put(values)
 
-    def _added(self) -> None:
-        self._n += 1
-        if self._n == self._cap:
-            self.flush()
-        elif self.path is None and self._n >= self._chunk_rows:  # in memory: float64 blocks
-            self._blocks.append(self._take())
+    def _put(self, values) -> None:
+        row = self.next_row()
+        try:
+            row[:] = values
+        except (TypeError, ValueError) as exc:  # not appended after all
+            self._n -= 1
+            self._held -= 1
+            row[:] = math.nan
+            msg = f"trace rows of keys {self.layout.keys}: values not numbers ({exc})"
+            raise ValueError(msg) from None
 
     def _take(self) -> np.ndarray:
-        """The held rows as one (n, width) block; nothing held afterwards."""
-        flat, n = self._flat, self._n
-        self._flat, self._n = [], 0
-        return self.layout.block(flat, n)
+        """The held rows as one (n, width) block (a view when they are in one block); nothing
+        held afterwards."""
+        if self.layout is None:
+            return np.zeros((0, 0))
+        parts = self._blocks
+        if self._block is not None:
+            parts = [*parts, self._block[: self._n]]
+        self._blocks, self._block, self._n, self._held = [], None, 0, 0
+        if not parts:
+            return np.zeros((0, self.layout.width))
+        return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
     def __len__(self) -> int:
-        converting = self._conv[1] if self._conv is not None else 0
-        return self.rows_written + sum(map(len, self._blocks)) + converting + self._n
+        return self.rows_written + self._held
 
     @property
     def held_rows(self) -> int:
-        """Rows held in memory now (pending + the chunk being converted)."""
-        return len(self) - self.rows_written
+        """Rows held in memory now (not written to the file yet)."""
+        return self._held
 
     # ------------------------------------------------------------ streaming
 
     def tick(self) -> None:
-        """The idle-point slice: at most CONVERT_ROWS rows' conversion or one chunk write."""
-        if self.path is None:
+        """The idle point: the held rows written as one chunk once one is due."""
+        if self.path is None or not self._held:
             return
-        conv = self._conv
-        if conv is not None:
-            flat, n, done, block = conv
-            if done < n:
-                m = min(CONVERT_ROWS, n - done)
-                w = self.layout.width
-                block[done : done + m] = self.layout.block(flat[done * w : (done + m) * w], m)
-                conv[2] = done + m
-            else:
-                self._conv = None
-                self._write(self.layout.records(block))
-            return
-        n = self._n
-        if not n:
-            return
-        ti, w = self.layout.t_index, self.layout.width
-        flat = self._flat
+        ti = self.layout.t_index
         if (
-            n >= self._chunk_rows
-            or (ti is not None and flat[(n - 1) * w + ti] - flat[ti] >= FLUSH_SIM_S)
+            self._held >= self._chunk_rows
+            or (ti is not None and self._last_t() - self._first_t() >= FLUSH_SIM_S)
             or time.monotonic() - self._last_write_wall >= FLUSH_WALL_S
         ):
-            self._flat, self._n = [], 0
-            self._conv = [flat, n, 0, np.empty((n, w))]
+            self._write(self.layout.records(self._take()))
+
+    def _first_t(self) -> float:
+        b = self._blocks[0] if self._blocks else self._block
+        return b[0, self.layout.t_index]
+
+    def _last_t(self) -> float:
+        return self._block[self._n - 1, self.layout.t_index]
 
     def flush(self) -> None:
-        """Write every held row now (the chunk in conversion first)."""
+        """Write every held row now."""
         if self.path is None:
             return
-        while self._conv is not None:
-            self.tick()
-        if self._n:
+        if self._held:
             self._write(self.layout.records(self._take()))
 
     def close(self) -> None:
@@ -272,9 +283,10 @@ class TraceRecorder:
         if self.layout is None:
             return {}
         if self.path is None:
-            blocks = [*self._blocks, self._take()]
-            self._blocks = [np.concatenate(blocks) if len(blocks) > 1 else blocks[0]]
-            return self.layout.columns(self._blocks[0])
+            block = self._take()
+            self._blocks, self._block, self._n = [], block, len(block)  # kept, appendable
+            self._held = len(block)
+            return self.layout.columns(block)
         self.flush()
         if self._fh is not None and not self._fh.closed:
             self._fh.flush()
@@ -323,6 +335,21 @@ def plant_values(plant, t_s: float, u_bar_applied, sensors=None) -> list:
     if sensors is not None:
         row += sensors.gps_error_ned_m
     return row
+
+
+def plant_writer(plant, sensors=None):
+    """write(row, t_s, u_bar_applied): fills `row` (a float64 row of plant_layout(N, sensors is
+    not None), e.g. `TraceRecorder.next_row()`) with plant_values(plant, t_s, u_bar_applied,
+    sensors): the plant's compiled `trace_writer` where it has one, else plant_values."""
+    make = getattr(plant, "trace_writer", None)
+    fast = make(sensors) if make is not None else None
+    if fast is not None:
+        return fast
+
+    def write(row, t_s, u_bar_applied):
+        row[:] = plant_values(plant, t_s, u_bar_applied, sensors)
+
+    return write
 
 
 def plant_row(plant, t_s: float, u_bar_applied, sensors=None) -> dict:
@@ -382,6 +409,21 @@ def controller_values(ctrl, t_s: float) -> list:
         math.atan2(R[7], R[8]), math.asin(max(-1.0, min(1.0, -R[6]))), math.atan2(R[3], R[0]),
         *lam, *nss_lam, *no_nss_lam, *ctrl.nu_d, *nu_alloc, *u_bar, ctrl.step_time_us,
     ]  # fmt: skip
+
+
+def controller_writer(ctrl):
+    """write(row, t_s): fills `row` (a float64 row of controller_layout(N)) with
+    controller_values(ctrl, t_s): the controller's compiled `trace_writer` where it has one,
+    else controller_values."""
+    make = getattr(ctrl, "trace_writer", None)
+    fast = make() if make is not None else None
+    if fast is not None:
+        return fast
+
+    def write(row, t_s):
+        row[:] = controller_values(ctrl, t_s)
+
+    return write
 
 
 def controller_row(ctrl, t_s: float) -> dict:

@@ -181,8 +181,8 @@ def table(res: dict) -> str:
 
 def trace_cost(n_rows: int = 20_000) -> dict:
     """Per-row cost of the trace recorder in the loop (us): `append` of today's in-memory
-    recorder vs the streamed one, and the streamed one's `tick` by kind (idle check, start of
-    a chunk, one key's conversion, the chunk write), on rows of a real closed loop (the
+    recorder vs the streamed one, and the streamed one's `tick` by kind (idle check, the chunk
+    write), on rows of a real closed loop (the
     companion's, 18 keys), GC off as in the shells (GcPacer)."""
     import gc
 
@@ -211,19 +211,17 @@ def trace_cost(n_rows: int = 20_000) -> dict:
         with tempfile.TemporaryDirectory(prefix="hexftc_trace_") as tmp:
             mem, st = TraceRecorder(), TraceRecorder(Path(tmp) / "c.npy")
             t_mem, t_app = np.empty(len(rows)), np.empty(len(rows))
-            kinds: dict[str, list] = {"idle": [], "start": [], "convert": [], "write": []}
+            kinds: dict[str, list] = {"idle": [], "write": []}
             for i, r in enumerate(rows):
                 t0 = pc()
                 mem.append(r)
                 t1 = pc()
                 st.append(r)
                 t2 = pc()
-                conv = st._conv
-                kind = "idle" if conv is None else "convert" if conv[2] < len(conv[1]) else "write"
+                before = st.chunks_written
                 st.tick()
                 t3 = pc()
-                if kind == "idle" and st._conv is not None:
-                    kind = "start"
+                kind = "write" if st.chunks_written != before else "idle"
                 t_mem[i], t_app[i] = t1 - t0, t2 - t1
                 kinds[kind].append(t3 - t2)
             st.close()
@@ -262,7 +260,7 @@ def trace_table(t: dict) -> str:
         f"  tick per row on average {t['tick_total_us_per_row']:.2f}; in-memory arrays() at the "
         f"end {t['in_memory_arrays_at_end_us_per_row']:.2f} per row",
     ]
-    for k in ("idle", "start", "convert", "write"):
+    for k in ("idle", "write"):
         v = t[f"tick_{k}_us"]
         lines.append(
             f"  tick {k:8s} n {v['n']:6d} median {v['median']:8.2f} p99 {v['p99']:8.2f} "
