@@ -3,14 +3,20 @@
 A plant factory is a module exposing `load_scenario(path)`, `build_plant(scenario, seed) ->
 (plant, sensors)`, `TraceRecorder`, `plant_row`, and optionally `warm_up(scenario)` (run before
 the first step) and `plant_values` with its `plant_layout` (flat trace rows, no dict per
-period: `hexftc.outputs.trace`). The shells take `--factory MODULE` (hidden option) so that
-tests can run the transport with tiny stand-ins; this default re-exports the objects `hexftc
-sim` flies.
+period: `hexftc.outputs.trace`) and `plant_writer` (those rows written in place, compiled). The
+shells take `--factory MODULE` (hidden option) so that tests can run the transport with tiny
+stand-ins; this default re-exports the objects `hexftc sim` flies.
 """
 
 from __future__ import annotations
 
-from hexftc.outputs.trace import TraceRecorder, plant_layout, plant_row, plant_values
+from hexftc.outputs.trace import (
+    TraceRecorder,
+    plant_layout,
+    plant_row,
+    plant_values,
+    plant_writer,
+)
 from hexftc.scenario import load_scenario
 from sitl.build import build_plant
 from sitl.build import warm_up_plant as warm_up
@@ -25,5 +31,6 @@ __all__ = [
     "plant_layout",
     "plant_row",
     "plant_values",
+    "plant_writer",
     "warm_up",
 ]

@@ -2,14 +2,15 @@
 
 A companion factory is a module exposing `load_scenario(path)`, `build_controller(scenario,
 overrides)`, `TraceRecorder`, `controller_row`, and optionally `warm_up(scenario)` (run before
-the first step), `controller_values` with its `controller_layout` (flat trace rows, no dict
-per period: `hexftc.outputs.trace`) and `controller_config(scenario, overrides)` (launch
-validates the `[controller]` table with it before it starts any process). Launch summarises
-the merged trace with the factory's `summarize` if it has one, else
-`hexftc.analysis.metrics.summarize` (the companion itself never analyses). The controller offers
-`command(imu, att, gps) -> 6 floats` and `learn()` (the companion sends the command between the
-two). The plant process's counterpart is `sitl.factory`. `--factory MODULE` (hidden option)
-replaces both, so tests can run the transport with tiny stand-ins.
+the first step), `controller_values` with its `controller_layout` (flat trace rows, no dict per
+period: `hexftc.outputs.trace`; `controller_writer`: those rows written in place, compiled) and
+`controller_config(scenario, overrides)` (launch validates the `[controller]` table with it
+before it starts any process). Launch summarises the merged trace with the factory's
+`summarize` if it has one, else `hexftc.analysis.metrics.summarize` (the companion itself never
+analyses). The controller offers `command(imu, att, gps) -> 6 floats` and `learn()` (the
+companion sends the command between the two). The plant process's counterpart is
+`sitl.factory`. `--factory MODULE` (hidden option) replaces both, so tests can run the
+transport with tiny stand-ins.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ if TYPE_CHECKING:  # at run time: module __getattr__ below
         controller_layout,
         controller_row,
         controller_values,
+        controller_writer,
     )
 
 NAME = "hexftc.companion.factory"
@@ -41,6 +43,7 @@ _LAZY = {
     "controller_row": ("hexftc.outputs.trace", "controller_row"),
     "controller_values": ("hexftc.outputs.trace", "controller_values"),
     "controller_layout": ("hexftc.outputs.trace", "controller_layout"),
+    "controller_writer": ("hexftc.outputs.trace", "controller_writer"),
 }
 
 
@@ -67,6 +70,7 @@ __all__ = [
     "controller_layout",
     "controller_row",
     "controller_values",
+    "controller_writer",
     "load",
     "load_scenario",
     "warm_up",

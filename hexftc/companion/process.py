@@ -101,10 +101,14 @@ class CompanionNode:
         self.gate = security.companion_plant_gate(base, self.lockstep, key, self._security_report)
         self.link = transport.LinkStats()
         self.trace = self.f.TraceRecorder(args.trace) if args.trace else None  # streamed
-        # Flat trace rows (no dict per period) where the factory offers them.
+        # Flat trace rows (no dict per period) where the factory offers them: written in place
+        # (`controller_writer`, compiled) or as values (`controller_values`).
         self._trace_values = getattr(self.f, "controller_values", None)
+        self._trace_write = None
         if self.trace is not None and self._trace_values is not None:
             self.trace.layout = self.f.controller_layout(self.n_rotors)
+            writer = getattr(self.f, "controller_writer", None)
+            self._trace_write = writer(self.ctrl) if writer is not None else None
         self.stop = False
         self.dropped: dict[str, int] = {}
         self.att = None
@@ -260,7 +264,9 @@ class CompanionNode:
             if t_sent - rx_wall > wire.PERIOD_US * 1e-6:  # the answer was late
                 self.overruns += 1
         if self.trace is not None:
-            if self._trace_values is not None:
+            if self._trace_write is not None:
+                self._trace_write(self.trace.next_row(), imu.time_us * 1e-6)
+            elif self._trace_values is not None:
                 self.trace.append_values(self._trace_values(self.ctrl, imu.time_us * 1e-6))
             else:
                 self.trace.append(self.f.controller_row(self.ctrl, imu.time_us * 1e-6))

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
+
 from hexftc.link import transport
 
 
@@ -20,6 +22,9 @@ class PlantRecord:
         # `plant_layout(n_rotors, gps_error)`, hexftc.outputs.trace's.
         flat = getattr(factory, "plant_values", None), getattr(factory, "plant_layout", None)
         self._values, self._layout_of = flat if None not in flat else (None, None)
+        # ... written in place into one float64 row where it offers `plant_writer` (compiled)
+        self._writer_of = getattr(factory, "plant_writer", None) if self._values else None
+        self._write = None  # (write, the row it fills): built with the first row
         self._u_slice: slice | None = None  # u_bar_applied in a flat row
         self.events: list[dict] = []  # {t_s, source, kind, detail, ...} (summary.json)
 
@@ -37,9 +42,10 @@ class PlantRecord:
             {"t_s": t_us * 1e-6, "source": source, "kind": kind, "detail": detail, **extra}
         )
 
-    def row(self, plant, sensors, t_s: float, u_bar) -> dict | list:
+    def row(self, plant, sensors, t_s: float, u_bar):
         """The trace row of this instant (the sensors' errors too, if the suite has them): a
-        dict, or the factory's flat values (`append` and `set_applied` take either)."""
+        dict, or the factory's flat values (a list, or one float64 row reused for every row:
+        `append` copies it; `append` and `set_applied` take any of them)."""
         s = sensors if hasattr(sensors, "gps_error_ned_m") else None
         if self._values is None:
             return self._plant_row(plant, t_s, u_bar, s)
@@ -48,16 +54,22 @@ class PlantRecord:
             i = lay.keys.index("u_bar_applied")
             self._u_slice = slice(lay.offsets[i], lay.offsets[i + 1])
             self.trace.layout = lay
-        return self._values(plant, t_s, u_bar, s)
+            if self._writer_of is not None:
+                self._write = self._writer_of(plant, s), np.full(lay.width, np.nan)
+        if self._write is None:
+            return self._values(plant, t_s, u_bar, s)
+        write, row = self._write
+        write(row, t_s, u_bar if type(u_bar) is not list else tuple(u_bar))
+        return row
 
-    def set_applied(self, row: dict | list, u_bar) -> None:
+    def set_applied(self, row, u_bar) -> None:
         """The command flown up to the row's instant (known after the row was taken)."""
         if type(row) is dict:
             row["u_bar_applied"] = tuple(u_bar)
         else:
             row[self._u_slice] = u_bar
 
-    def append(self, row: dict | list) -> None:
+    def append(self, row) -> None:
         if type(row) is dict:
             self.trace.append(row)
         else:
