@@ -141,6 +141,26 @@ def test_recorder_ticks_write_a_chunk_once_the_rows_span_the_sim_time(rows, tmp_
     assert rec.rows_written == n_rows and rec.held_rows == 0
 
 
+def test_recorder_with_a_large_chunk_allocates_rows_as_they_come(tmp_path):
+    """chunk_rows only says when a chunk is written: the rows are held in blocks of at most
+    BLOCK_ROWS (a recorder of chunk_rows = 10**7 once allocated 10**7 rows, 3.3 GB here, at its
+    first row), and every row still reaches the file."""
+    import tracemalloc
+
+    lay = trace_mod.plant_layout(6)
+    rec = TraceRecorder(tmp_path / "big.npy", chunk_rows=10**7, layout=lay)
+    tracemalloc.start()
+    for k in range(3 * trace_mod.BLOCK_ROWS + 5):
+        row = rec.next_row()
+        row[:] = k
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert peak < 8 * (4 * trace_mod.BLOCK_ROWS) * lay.width * 1.5
+    rec.close()
+    t = load_trace(tmp_path / "big.npy")["t_s"]
+    assert t.tolist() == list(range(3 * trace_mod.BLOCK_ROWS + 5))
+
+
 def test_merge_files_equals_merge_by_time_reading_blocks(rows, tmp_path, monkeypatch):
     """The launcher's merge reads the parts block by block (block of 64 rows here, so every
     boundary case occurs) and gives merge_by_time's dict bit for bit: an outer join, every

@@ -50,6 +50,7 @@ FLUSH_SIM_S = 0.75
 FLUSH_WALL_S = 0.75
 CHUNK_ROWS = 250
 HARD_CAP_CHUNKS = 8  # rows are written synchronously past CHUNK_ROWS * this (no tick called)
+BLOCK_ROWS = 1024  # rows per float64 block at most (a large chunk_rows allocates as rows come)
 
 
 class RowLayout:
@@ -134,12 +135,13 @@ class TraceRecorder:
 
     def __init__(self, path=None, *, chunk_rows: int = CHUNK_ROWS, layout=None) -> None:
         self.layout: RowLayout | None = layout
-        self._blocks: list[np.ndarray] = []  # full (chunk_rows, width) blocks held
+        self._blocks: list[np.ndarray] = []  # full (block rows, width) blocks held
         self._block: np.ndarray | None = None  # the block being filled: rows 0 .. _n - 1
         self._n = 0
         self._held = 0  # rows held: in _blocks and _block
         self.path = None if path is None else Path(path)
         self._chunk_rows = max(1, int(chunk_rows))
+        self._block_rows = min(self._chunk_rows, BLOCK_ROWS)
         self._cap = self._chunk_rows * HARD_CAP_CHUNKS if path is not None else -1
         self._fh = None
         self._header_len = 0
@@ -158,7 +160,7 @@ class TraceRecorder:
                 self._blocks.append(b)
             if self.layout is None:
                 raise ValueError("TraceRecorder.next_row needs a layout")
-            b = self._block = np.full((self._chunk_rows, self.layout.width), math.nan)
+            b = self._block = np.full((self._block_rows, self.layout.width), math.nan)
             n = 0
         self._n = n + 1
         self._held += 1
