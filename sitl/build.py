@@ -66,8 +66,6 @@ def warm_up_plant(scenario, duration_s: float = 0.3) -> float:
         sensors.sample(plant, k * dt_us)
         plant.step(u, dt_us * 1e-6)
     warm_up_sensors(plant)  # the sensors' second kernel: a touchdown's
-    write = plant.trace_writer(sensors)  # the trace row's, u_bar a tuple (MAVLink) or an array
-    row = np.empty(plant_layout(plant.n_rotors).width)
-    write(row, 0.0, tuple(u))
-    write(row, 0.0, np.array(u))
+    write = plant.trace_writer(sensors)  # the trace row's (u_bar an array, or copied into one)
+    write(np.empty(plant_layout(plant.n_rotors).width), 0.0, np.array(u))
     return time.perf_counter() - t0

@@ -1016,23 +1016,22 @@ class Plant:
         """A compiled writer of this plant's trace rows, write(row, t_s, u_bar): into `row`
         (float64, hexftc.outputs.trace.plant_layout(N, sensors is not None)) the values of
         plant_values(self, t_s, u_bar, sensors), from the work buffer (no Python float per
-        value); u_bar N floats (a tuple or a float64 array). None on the pure path."""
+        value); u_bar N floats (a float64 array, or a list or tuple: copied into one, so that
+        the kernel has one signature for every N). None on the pure path."""
         if not self._compiled or _TRACE_ROW_J is None:
             return None
         kernel, W, P, n = _TRACE_ROW_J, self._W, self._P, self.n_rotors
-        if sensors is None:
+        u_arr = np.empty(n)
+        has_gps = sensors is not None
 
-            def write(row, t_s, u_bar):
-                if not self._outputs_valid:
-                    self._view()
-                kernel(row, t_s, W, P, u_bar, _NAN3, n, False)
-
-        else:
-
-            def write(row, t_s, u_bar):
-                if not self._outputs_valid:
-                    self._view()
-                kernel(row, t_s, W, P, u_bar, sensors.gps_error_ned_m, n, True)
+        def write(row, t_s, u_bar):
+            if type(u_bar) is not np.ndarray:
+                u_arr[:] = u_bar
+                u_bar = u_arr
+            if not self._outputs_valid:
+                self._view()
+            gps = sensors.gps_error_ned_m if has_gps else _NAN3
+            kernel(row, t_s, W, P, u_bar, gps, n, has_gps)
 
         return write
 

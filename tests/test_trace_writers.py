@@ -144,6 +144,39 @@ def test_writers_equal_the_reference_on_a_single_row_and_write_nothing_else():
         assert (buf[lay.width :] == 7.0).all()
 
 
+@compiled_only
+def test_one_compiled_signature_for_every_rotor_count():
+    """A writer's arguments have no N in their types (u_bar an array, the controller's floats
+    one tuple of X_SIZE): a quadrotor, the Firefly and an octorotor share the compiled code
+    (a per-N signature compiled ~10 s at each new airframe's first flight)."""
+    from hexftc.control import tracerow
+    from hexftc.control.controller import build_controller
+    from sitl import plant as plant_mod
+    from sitl.build import build_plant
+
+    for name in ("quad_hover_test", "paper", "octo"):
+        if name == "octo":
+            sc = _octo_failure()
+        else:
+            data = tomllib.loads((ROOT / "sitl/scenarios/paper.toml").read_text())
+            if name == "quad_hover_test":
+                data["vehicle"] = {"airframe": "quad_x"}
+                data["faults"] = []
+            sc = parse_scenario(data, name=name)
+        plant, sensors = build_plant(sc, 0)
+        n = plant.n_rotors
+        row = np.empty(plant_layout(n).width)
+        trace_mod.plant_writer(plant, sensors)(row, 0.0, [0.5] * n)  # a list, as from MAVLink
+        trace_mod.plant_writer(plant, sensors)(row, 0.0, (0.5,) * n)
+        trace_mod.controller_writer(build_controller(sc))(np.empty(controller_layout(n).width), 0.0)
+    from numba import types
+
+    for sig in plant_mod._TRACE_ROW_J.signatures:
+        assert isinstance(sig[4], types.Array) and sig[4].dtype == types.float64, sig  # u_bar
+    for sig in tracerow.CONTROLLER_ROW_J.signatures:
+        assert sig[2] == types.UniTuple(types.float64, tracerow.X_SIZE), sig  # x
+
+
 def test_pure_path_writers_fall_back_to_the_reference(monkeypatch):
     from hexftc.control.controller import build_controller
     from sitl.build import build_plant

@@ -869,11 +869,12 @@ class Controller:
         alloc = np.array([*(b for r in problem._B for b in r), *problem._u_min,
                           *problem._u_span, *(0.0,) * n])  # fmt: skip
         nav_F, pos_b, att_b, nan3 = nav._F, pos._b, att._b, (math.nan,) * 3
+        pad = (0.0,) * (tracerow.X_U - tracerow.X_LAM - n)  # x: one length for every N
 
         def write(row, t_s):
             x_c = self.x_c
             x = (*(nan3 if x_c is None else x_c), self.omega_z_c, *self.gyro, *self.R_IB,
-                 *self.nu_d, self.step_time_us, *self._lam, *self._u)  # fmt: skip
+                 *self.nu_d, self.step_time_us, *self._lam, *pad, *self._u, *pad)  # fmt: skip
             kernel(row, t_s, x, self._pos_started, nav_F, pos_b, att_b, sh_F, alloc, o)
 
         return write

@@ -4,7 +4,8 @@ tuple of the controller's own floats into a row of a `TraceRecorder` block, no P
 value. The reference stays `controller_values` (tests/test_trace_writers.py: equal bit for bit).
 
 x, the controller's floats (X_* below): x_c (NaN before a command), omega_z_c, gyro, R_IB (row
-major), nu_d, step_time_us, then lam_hat (N) and u_bar (N).
+major), nu_d, step_time_us, then lam_hat (N) at X_LAM and u_bar (N) at X_U, each slot
+MAX_ROTORS long (zeros after N): one length of tuple, so one compiled signature for every N.
 o, the offsets (O_* below): N, nav x (position then velocity), position loop x_d (then v_d),
 attitude loop z_d and omega_d, the shadow estimator's lam, shadow present, nss.
 alloc: B_nu_omega (4 x N, row major), u_min (N), u_span (N), then N scratch numbers.
@@ -15,8 +16,11 @@ from __future__ import annotations
 import math
 
 from hexftc.model import jit
+from hexftc.model.airframe import MAX_ROTORS
 
-X_XC, X_OZC, X_GYRO, X_R, X_NU_D, X_STEP_US, X_LAM = 0, 3, 4, 7, 16, 20, 21  # x; u_bar at X_LAM + N
+X_XC, X_OZC, X_GYRO, X_R, X_NU_D, X_STEP_US, X_LAM = 0, 3, 4, 7, 16, 20, 21  # x
+X_U = X_LAM + MAX_ROTORS
+X_SIZE = X_U + MAX_ROTORS
 O_N, O_NAV_X, O_POS_XD, O_ATT_ZD, O_ATT_OMEGA_D, O_SH_LAM, O_SHADOW, O_NSS = range(8)
 O_SIZE = 8
 _NEUMAIER_SUM = jit.PY_SUM_NEUMAIER  # nu_alloc summed as Problem.nu_achieved_list's sum()
@@ -64,12 +68,12 @@ def controller_row(row, t_s, x, started, nav, pos, att, sh, alloc, o):
     for i in range(n):  # Lambda_hat u(u_bar), lam clipped to [0, 1]
         lam = x[X_LAM + i]
         lam = 0.0 if lam <= 0.0 else (1.0 if lam >= 1.0 else lam)
-        alloc[o_lu + i] = lam * (alloc[o_min + i] + alloc[o_span + i] * x[X_LAM + n + i])
+        alloc[o_lu + i] = lam * (alloc[o_min + i] + alloc[o_span + i] * x[X_U + i])
     for r in range(4):
         row[k + 4 + r] = jit.sumprod_at(alloc, r * n, alloc, o_lu, n, _NEUMAIER_SUM)
     k += 8
     for i in range(n):
-        row[k + i] = x[X_LAM + n + i]
+        row[k + i] = x[X_U + i]
     row[k + n] = x[X_STEP_US]
 
 

@@ -59,7 +59,7 @@ class PlantRecord:
         if self._write is None:
             return self._values(plant, t_s, u_bar, s)
         write, row = self._write
-        write(row, t_s, u_bar if type(u_bar) is not list else tuple(u_bar))
+        write(row, t_s, u_bar)
         return row
 
     def set_applied(self, row, u_bar) -> None:
