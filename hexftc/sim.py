@@ -201,9 +201,10 @@ def _fly(scenario, plant, sensors, ctrl, rec: _Recorder, duration_s: float, prog
     crash = CrashClock()
     oracle = ctrl.cfg.estimator_mode == "oracle"
     pacer = GcPacer()  # no cyclic-GC pass inside a step (the trace lists grow all run)
+    sample, step, append, plant_step = sensors.sample, ctrl.step, rec.append, plant.step
+    streaming = any(p is not None for p in rec.parts)
     for k in range(n_steps + 1):
         t_s = k * dt
-        t_us = int(round(t_s * 1e6))
         due = timeline.due(t_s)
         if due:
             for f in due.faults:
@@ -212,17 +213,19 @@ def _fly(scenario, plant, sensors, ctrl, rec: _Recorder, duration_s: float, prog
                 ctrl.set_effectiveness_oracle(scenario.effectiveness_at(t_s + TIME_EPS_S))
             for c in due.commands:
                 ctrl.set_position_command(c.position_ned_m, math.radians(c.yaw_rate_deg_s))
-        imu, att, gps = sensors.sample(plant, t_us)
-        u = ctrl.step(imu, att, gps, getattr(sensors, "imu1", None))  # both IMUs: the vote
-        rec.append(t_s, u)
+        imu, att, gps = sample(plant, int(round(t_s * 1e6)))
+        u = step(imu, att, gps, getattr(sensors, "imu1", None))  # both IMUs: the vote
+        append(t_s, u)
         if k == n_steps:
             break
-        plant.step(u, dt)
+        plant_step(u, dt)
         pacer.tick()
-        rec.tick()
-        if crash.ended(t_s, plant.crashed):
+        if streaming:
+            rec.tick()
+        if (plant.crashed or crash.crash_t_s is not None) and crash.ended(t_s, plant.crashed):
             break
-        prog.update(t_s)
+        if prog.enabled:
+            prog.update(t_s)
     prog.close()
     pacer.close()
 

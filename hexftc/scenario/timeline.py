@@ -9,6 +9,7 @@ simulated time after a crash, then stops (`CrashClock`).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 TIME_EPS_S = 1e-9
@@ -42,10 +43,24 @@ class Timeline:
         self.commands = tuple(sorted(scenario.commands, key=lambda e: e.t_s))
         self.mission_start_s = getattr(scenario, "mission_start_s", None)
         self._fi = self._ci = 0
+        self._next_s = self._next()
+
+    def _next(self) -> float:
+        """The time of the next event not handed out (inf: none left)."""
+        times = [math.inf]
+        if self._fi < len(self.faults):
+            times.append(self.faults[self._fi].t_s)
+        if self._ci < len(self.commands):
+            times.append(self.commands[self._ci].t_s)
+        if self.mission_start_s is not None:
+            times.append(self.mission_start_s)
+        return min(times)
 
     def due(self, t_s: float) -> Due:
         """The events due at step time t_s (s) not handed out before; NOTHING if none."""
         t = t_s + TIME_EPS_S
+        if t < self._next_s:  # every step but an event's: one comparison
+            return NOTHING
         fi, ci = self._fi, self._ci
         faults, commands = self.faults, self.commands
         while fi < len(faults) and faults[fi].t_s <= t:
@@ -59,6 +74,7 @@ class Timeline:
         self._fi, self._ci = fi, ci
         if start:
             self.mission_start_s = None
+        self._next_s = self._next()
         return due
 
 
