@@ -493,3 +493,13 @@ def test_one_land_speed_for_the_navigator_and_the_fallback():
     fb.v_ned = [0.0, 0.0, 0.7]  # slower than the setting: more descent asked (less thrust)
     u = fb.command(ImuSample(0, (0.0, 0.0, -G_M_S2), (0.0,) * 3), AttitudeSample(0, 0, 0, 0), 0.003)
     assert max(u) < veh.u_bar_hover
+
+
+def test_modes_compare_by_identity():
+    """The six modes are the only Mode instances: == is identity (no dataclass __eq__ on the
+    navigator's every period), and each is its own dict key."""
+    all_modes = (modes.HOLD, modes.TAKEOFF, modes.MISSION, modes.RETURN, modes.LAND)
+    all_modes += (modes.OFFBOARD,)
+    assert modes.Mode.__eq__ is object.__eq__
+    assert len({m: m.name for m in all_modes}) == 6
+    assert [m == modes.MISSION for m in all_modes] == [m is modes.MISSION for m in all_modes]

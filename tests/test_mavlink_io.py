@@ -101,6 +101,11 @@ def test_u_bar_of_n_rotors_active_bitmask_and_fast_framing(mav, n):
         wire.msg_to_u_bar(m, 6)
     ref, fast = wire.make_mav(1, 191), wire.make_mav(1, 191)
     assert wire.pack_u_bar(fast, 42, u) == wire.pack(ref, wire.u_bar_to_msg(ref, 42, u))
+    # the companion's unchecked form (its commands clipped to [0, 1]): the same bytes
+    unit = wire.make_mav(1, 191)
+    assert wire.pack_u_bar_unit(unit, 42, [0.0, *u[1:-1], 1.0]) == wire.pack_u_bar(
+        wire.make_mav(1, 191), 42, [0.0, *u[1:-1], 1.0]
+    )
 
 
 def test_non_finite_sensor_fields_rejected(mav):

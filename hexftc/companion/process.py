@@ -244,7 +244,7 @@ class CompanionNode:
                 self.guarded += 1
             u = clipped
             self.u_good = u
-        pkt = wire.pack_u_bar(self.mav, imu.time_us, u)
+        pkt = wire.pack_u_bar_unit(self.mav, imu.time_us, u)  # clipped above, or u_good
         self.send([pkt])
         t_sent = time.perf_counter()
         self.last_packet = pkt

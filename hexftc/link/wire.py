@@ -412,6 +412,13 @@ def pack_u_bar(mav, time_us: int, u_bar) -> bytes:
     return _W_ACT.frame(mav, _PACK_ACT(time_us, (1 << n) - 1, *u, *_ZEROS[n]))
 
 
+def pack_u_bar_unit(mav, time_us: int, u_bar) -> bytes:
+    """`pack_u_bar` of 1..32 finite floats already in [0, 1] (the companion's clipped
+    command): the same bytes, without the checks."""
+    n = len(u_bar)
+    return _W_ACT.frame(mav, _PACK_ACT(time_us, (1 << n) - 1, *u_bar, *_ZEROS[n]))
+
+
 # ---------------------------------------------------------------- position targets
 
 

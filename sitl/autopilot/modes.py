@@ -35,9 +35,11 @@ def px4_custom_mode(main: int, sub: int = 0) -> int:
     return (main << 16) | (sub << 24)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Mode:
-    """One flight mode: its name, HEARTBEAT custom_mode, MAV_STANDARD_MODE and base_mode flags."""
+    """One flight mode: its name, HEARTBEAT custom_mode, MAV_STANDARD_MODE and base_mode flags.
+    The six modes below are the only instances: they compare by identity (the navigator
+    compares its mode every period; a dataclass __eq__ built two tuples each time)."""
 
     name: str
     custom_mode: int

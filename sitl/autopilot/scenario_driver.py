@@ -63,13 +63,15 @@ class ScenarioDriver:
         stations and the events), then the state the motors and the companion obey latched."""
         n = self.node
         nav = n.navigator
-        st = n.plant.state_tuple() if hasattr(n.plant, "state_tuple") else None
-        if st is None:
-            s = n.plant.state
-            st = (*s.position_ned_m, *s.velocity_ned_m_s)
         # What the vehicle knows: its GPS (as PX4's navigator uses its estimate; the companion
-        # holds its GPS-based estimate at the target) and its land detector (`_landing_tick`).
-        pos = n.gps_ned if n.gps_ned is not None else st[0:3]
+        # holds its GPS-based estimate at the target) and its land detector (`_landing_tick`);
+        # the true position only before the first fix.
+        pos = n.gps_ned
+        if pos is None:
+            if hasattr(n.plant, "state_tuple"):
+                pos = n.plant.state_tuple()[0:3]
+            else:
+                pos = tuple(n.plant.state.position_ned_m)
         target = nav.tick(t_s, pos, n.landing.velocity_ned_m_s(), n.landing.landed)
         if target is not None:
             msg = wire.position_target_to_msg(
