@@ -122,7 +122,8 @@ class TraceRecorder:
     row), or with `layout` flat values (`append_values`: one sequence of `layout.width` numbers
     per row, no dict), or the row itself (`next_row`: a float64 row to fill in place, e.g. by a
     compiled writer, `plant_writer` / `controller_writer`). Held rows are preallocated float64
-    blocks of `chunk_rows` rows: no Python number per value, no conversion later.
+    blocks (of chunk_rows rows, at most BLOCK_ROWS): no Python number per value, no conversion
+    later.
 
     Without `path`, the blocks are kept in memory until `arrays()` returns them per key. With
     `path`, the rows are streamed to that file (the module docstring's format) and memory stays
