@@ -293,15 +293,18 @@ def test_avcs_figure_ignores_matplotlibs_padding_of_ragged_faces(tmp_path, monke
 
     from hexftc.model.vehicle import Vehicle
 
-    real_empty = np.empty
+    class DirtyEmptyNumpy:  # numpy as art3d sees it, with np.empty's memory holding -1.79e308
+        def __getattr__(self, name):
+            return getattr(np, name)
 
-    def dirty_empty(shape, *a, **k):
-        out = real_empty(shape, *a, **k)
-        if out.dtype == np.float64:
-            out.fill(-1.79e308)
-        return out
+        @staticmethod
+        def empty(shape, *a, **k):
+            out = np.empty(shape, *a, **k)
+            if out.dtype == np.float64:
+                out.fill(-1.79e308)
+            return out
 
-    monkeypatch.setattr(art3d.np, "empty", dirty_empty)
+    monkeypatch.setattr(art3d, "np", DirtyEmptyNumpy())
     v = Vehicle()
     failed = np.ones(6)
     failed[2] = 0.0
