@@ -33,7 +33,6 @@ incomplete; else the plant's code (3 no companion, 4 lockstep link timeout).
 from __future__ import annotations
 
 import argparse
-import ctypes
 import errno
 import json
 import math
@@ -52,6 +51,7 @@ from hexftc.analysis.metrics import failsafe_events, format_summary, summarize
 from hexftc.companion.factory import load as load_factory
 from hexftc.control.config import ALLOCATOR_NAMES
 from hexftc.link import security, transport
+from hexftc.model.lifetime import die_with_parent
 from hexftc.outputs import provenance
 from hexftc.outputs.files import jsonable, savez_atomic, write_json_atomic
 from hexftc.outputs.trace import load_trace, merge_files
@@ -118,26 +118,6 @@ OUTPUT_FILES = (
     "trace.npz",
     "summary.json",
 )
-PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
-
-
-def _die_with_parent():
-    """A Popen preexec_fn: the child gets SIGTERM when launch dies (Linux), and exits at once
-    if launch is already gone. None where prctl is not available."""
-    if not sys.platform.startswith("linux"):
-        return None
-    try:
-        prctl = ctypes.CDLL(None, use_errno=True).prctl  # resolved here, not in the child
-    except (OSError, AttributeError):
-        return None
-    parent = os.getpid()
-
-    def setup() -> None:
-        prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
-        if os.getppid() != parent:  # launch died between fork and prctl
-            os._exit(1)
-
-    return setup
 
 
 def _exit_text(rc: int | None) -> str:
@@ -152,8 +132,8 @@ def _exit_text(rc: int | None) -> str:
 
 
 class _Children:
-    """The two processes: started with `_die_with_parent`, supervised, always stopped on the
-    way out (normal end, SIGINT/SIGTERM to launch, or launch's own error). While it is
+    """The two processes: started with `die_with_parent` (SIGTERM), supervised, always stopped
+    on the way out (normal end, SIGINT/SIGTERM to launch, or launch's own error). While it is
     entered, SIGINT and SIGTERM only record the signal (`signum`): the loop stops the
     children, and launch still writes its files."""
 
@@ -189,7 +169,9 @@ class _Children:
         self._old = {}
 
     def start(self, name: str, cmd: list[str], env: dict) -> None:
-        self.procs[name] = subprocess.Popen(cmd, env=env, preexec_fn=_die_with_parent())
+        self.procs[name] = subprocess.Popen(
+            cmd, env=env, preexec_fn=die_with_parent(signal.SIGTERM)
+        )
 
     def wait(self, main: str = "plant", end_on_death: bool = False, poll_s: float = 0.05) -> None:
         """Until `main` exits or a stop signal arrives; says at once when a process dies;

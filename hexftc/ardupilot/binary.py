@@ -18,7 +18,6 @@ grace period.
 
 from __future__ import annotations
 
-import ctypes
 import os
 import shutil
 import signal
@@ -27,11 +26,12 @@ import sys
 import time
 from pathlib import Path
 
+from hexftc.model.lifetime import die_with_parent
+
 ENV_BINARY = "HEXFTC_ARDUCOPTER"
 REPO_ROOT = Path(__file__).resolve().parents[2]
 SHARED_BINARY = REPO_ROOT.parent / "shared" / "ardupilot" / "arducopter"
 BASE_PARAMS = "copter.parm"
-PR_SET_PDEATHSIG = 1
 STOP_GRACE_S = 3.0
 
 
@@ -122,24 +122,6 @@ def command(binary: Path, defaults, instance: int, gcs_port: int, home_lla, yaw_
     ]
 
 
-def _die_with_parent():
-    """Popen preexec_fn: SIGKILL when the driver dies (Linux); exit at once if it is gone."""
-    if not sys.platform.startswith("linux"):
-        return None
-    try:
-        prctl = ctypes.CDLL(None, use_errno=True).prctl
-    except (OSError, AttributeError):
-        return None
-    parent = os.getpid()
-
-    def setup() -> None:
-        prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
-        if os.getppid() != parent:
-            os._exit(1)
-
-    return setup
-
-
 NETNS_ENV = "HEXFTC_NETNS"  # set in the re-executed driver inside its network namespace
 SIOCGIFFLAGS, SIOCSIFFLAGS, IFF_UP = 0x8913, 0x8914, 0x1
 
@@ -199,7 +181,7 @@ class ArduCopter:
             stdin=subprocess.DEVNULL,
             stdout=self._log,
             stderr=subprocess.STDOUT,
-            preexec_fn=_die_with_parent(),
+            preexec_fn=die_with_parent(signal.SIGKILL),
             start_new_session=True,
         )
         self.stopped_by: str | None = None
