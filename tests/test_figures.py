@@ -311,3 +311,124 @@ def test_avcs_figure_ignores_matplotlibs_padding_of_ragged_faces(tmp_path, monke
     cases = [("nominal", np.ones(6), "#1f77b4"), ("rotor 3 failed", failed, "#d62728")]
     out = figures.plot_avcs_T(v, cases, tmp_path / "fig03.png")
     assert out.is_file() and out.stat().st_size > 1000
+
+
+def test_figures_drawn_by_forked_processes_are_the_files_drawn_here(run_dir, tmp_path):
+    """make_all draws with one process per CPU (2 here): byte for byte the figures of one
+    process drawing them all, in FIGURES order."""
+    from hexftc.analysis.run import load_run
+
+    out, paths = run_dir
+    if figures.figure_jobs() < 2:
+        pytest.skip("one CPU: the figures are drawn in this process anyway")
+    serial = figures.make_figures(load_run(out), tmp_path / "serial", jobs=1)
+    assert list(serial) == list(figures.FIGURES)
+    for name, f in figures.FIGURES.items():
+        assert (out / "figures" / f.file).read_bytes() == serial[name].read_bytes(), name
+
+
+def test_figure_jobs_fall_back_to_this_process_where_a_fork_is_unsafe(monkeypatch):
+    import multiprocessing
+    import threading
+    from types import SimpleNamespace
+
+    n = len(figures.FIGURES)
+    assert figures.figure_jobs(1) == 1 and figures.figure_jobs(50) == min(50, n)
+    assert figures.figure_jobs(3, n=2) == 2
+    stop = threading.Event()
+    other = threading.Thread(target=stop.wait)
+    other.start()
+    try:  # another thread: its locks would be copied as they are
+        assert figures.figure_jobs(4) == 1
+    finally:
+        stop.set()
+        other.join()
+    monkeypatch.setattr(multiprocessing, "get_all_start_methods", lambda: ["spawn"])
+    assert figures.figure_jobs(4) == 1
+    monkeypatch.undo()
+    monkeypatch.setattr(multiprocessing, "current_process", lambda: SimpleNamespace(daemon=True))
+    assert figures.figure_jobs(4) == 1  # a daemonic process may not have children
+
+
+def test_a_drawing_process_that_dies_leaves_the_figures_to_this_one(monkeypatch, tmp_path):
+    """BrokenProcessPool (a worker killed: memory, a signal): every figure drawn here, once."""
+    import os
+
+    parent = os.getpid()
+
+    def dies_in_a_worker(run, path):
+        if os.getpid() != parent:
+            os._exit(9)
+        path.write_text("drawn here")
+        return path
+
+    def fine(run, path):
+        path.write_text(f"drawn by {os.getpid()}")
+        return path
+
+    fake = {
+        "a": figures.Figure("a.txt", "", fine),
+        "b": figures.Figure("b.txt", "", dies_in_a_worker),
+    }
+    monkeypatch.setattr(figures, "FIGURES", fake)
+    run = SimpleRun()
+    got = figures.make_figures(run, tmp_path, jobs=2)
+    assert list(got) == ["a", "b"] and os.getpid() == parent
+    assert (tmp_path / "b.txt").read_text() == "drawn here"
+    assert (tmp_path / "a.txt").read_text() == f"drawn by {parent}"  # drawn again, here
+
+
+class SimpleRun:
+    """A stand-in run: what make_figures asks of it before drawing."""
+
+    def pinv(self):
+        return None
+
+
+@pytest.mark.pair
+@pytest.mark.parametrize("sig", ["SIGKILL", "SIGINT"])
+def test_hexftc_figures_stopped_leaves_no_drawing_process(run_dir, sig):
+    """kill -9 of `hexftc figures` takes its drawing processes with it (PR_SET_PDEATHSIG); a
+    Ctrl-C (SIGINT to the process group) stops them at once, exit code 130."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    if figures.figure_jobs() < 2:
+        pytest.skip("one CPU: no drawing processes")
+    out, _ = run_dir
+    cmd = [sys.executable, "-m", "hexftc.cli", "figures", str(out)]
+    p = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL,
+                         stderr=subprocess.PIPE, text=True)  # fmt: skip
+
+    def children() -> list[int]:
+        try:
+            text = open(f"/proc/{p.pid}/task/{p.pid}/children").read()
+        except OSError:
+            return []
+        return [int(c) for c in text.split()]
+
+    end = time.monotonic() + 60
+    while not children() and time.monotonic() < end and p.poll() is None:
+        time.sleep(0.02)
+    kids = children()
+    assert kids, "no drawing process started"
+    t0 = time.monotonic()
+    if sig == "SIGKILL":
+        p.kill()
+    else:
+        os.killpg(p.pid, signal.SIGINT)
+    rc = p.wait(30)
+    assert rc == (-9 if sig == "SIGKILL" else 130), p.stderr.read()[-500:]
+    while any(os.path.exists(f"/proc/{k}") and "Z" not in _state(k) for k in kids):
+        assert time.monotonic() - t0 < 5.0, f"drawing processes left: {kids}"
+        time.sleep(0.05)
+
+
+def _state(pid: int) -> str:
+    try:
+        return open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return "Z"

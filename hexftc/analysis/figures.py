@@ -18,7 +18,13 @@ top panel, and the ground track draws the path flown alone in grey.
 from __future__ import annotations
 
 import math
+import multiprocessing
+import os
+import signal
+import threading
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,6 +37,7 @@ from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # noqa: E402
 
 from hexftc.analysis import avcs  # noqa: E402
 from hexftc.analysis.run import Run, lam_hat_of_interest  # noqa: E402
+from hexftc.model.lifetime import die_with_parent  # noqa: E402
 from hexftc.model.vehicle import G_M_S2, Vehicle  # noqa: E402
 
 DEGRADED_COLOR = "#f2b35c"
@@ -572,7 +579,75 @@ def caption(name: str, run: Run) -> str:
 # ---------------------------------------------------------------- entry points
 
 
-def make_figures(run: Run, fig_dir: Path) -> dict[str, Path]:
-    """Draw every figure of FIGURES into fig_dir; returns name -> path, in FIGURES order."""
+_FORKED: tuple | None = None  # (run, fig_dir) that the forked drawing processes inherit
+
+
+def _draw(name: str, run: Run | None = None, fig_dir: Path | None = None) -> Path:
+    if run is None:  # in a forked drawing process
+        run, fig_dir = _FORKED
+    f = FIGURES[name]
+    return f.draw(run, fig_dir / f.file)
+
+
+def figure_jobs(jobs: int | None = None, n: int = len(FIGURES)) -> int:
+    """Processes that draw the figures: `jobs`, default one per CPU this process may use, at
+    most n; 1 where fork is not there, in a daemonic process (no children allowed) or beside
+    other threads (a fork copies their locks as they are)."""
+    if jobs is None:
+        try:
+            jobs = len(os.sched_getaffinity(0))
+        except AttributeError:  # not Linux
+            jobs = os.cpu_count() or 1
+    jobs = max(1, min(int(jobs), n))
+    if jobs > 1 and (
+        "fork" not in multiprocessing.get_all_start_methods()
+        or multiprocessing.current_process().daemon
+        or threading.active_count() > 1
+    ):
+        return 1
+    return jobs
+
+
+def _stop_now(pool: ProcessPoolExecutor) -> None:
+    """The drawing processes stopped at once: queued figures are not drawn, and the exit does
+    not wait for them (shutdown alone lets the workers finish what is queued; Python 3.14 has
+    `terminate_workers`, before it the pool's own process table)."""
+    terminate = getattr(pool, "terminate_workers", None)
+    if terminate is not None:
+        terminate()
+        return
+    for proc in list((getattr(pool, "_processes", None) or {}).values()):
+        proc.terminate()
+    pool.shutdown(cancel_futures=True)  # the pool's thread ends as it sees them gone
+
+
+def make_figures(run: Run, fig_dir: Path, jobs: int | None = None) -> dict[str, Path]:
+    """Draw every figure of FIGURES into fig_dir; returns name -> path, in FIGURES order.
+
+    With more than one job (`figure_jobs`) the figures are drawn by forked processes, each
+    from this process's `run` (nothing pickled but the names and paths), the time series first
+    (the heavier ones): 4.5 s -> ~2.5 s wall for the paper's on 2 cores, the same files."""
+    global _FORKED
     fig_dir.mkdir(parents=True, exist_ok=True)
-    return {name: f.draw(run, fig_dir / f.file) for name, f in FIGURES.items()}
+    names = list(FIGURES)
+    jobs = figure_jobs(jobs, len(names))
+    if jobs == 1:
+        return {name: _draw(name, run, fig_dir) for name in names}
+    run.pinv()  # Fig. 10, 11 and the report's: computed once, here, inherited by the workers
+    _FORKED = (run, fig_dir)
+    # the drawing processes go with this one, however it ends (kill -9 included)
+    ctx, init = multiprocessing.get_context("fork"), die_with_parent(signal.SIGKILL)
+    pool = ProcessPoolExecutor(jobs, mp_context=ctx, initializer=init)
+    try:
+        futures = {name: pool.submit(_draw, name) for name in reversed(names)}
+        drawn = {name: futures[name].result() for name in names}
+    except BrokenProcessPool:  # a drawing process died (memory, a signal): draw them here
+        pool.shutdown(cancel_futures=True)  # (the others are gone too: no wait)
+        return {name: _draw(name, run, fig_dir) for name in names}
+    except BaseException:  # an error drawing one, Ctrl-C: no waiting for the rest
+        _stop_now(pool)
+        raise
+    finally:
+        _FORKED = None
+    pool.shutdown()
+    return drawn
