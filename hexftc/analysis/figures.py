@@ -17,6 +17,7 @@ top panel, and the ground track draws the path flown alone in grey.
 
 from __future__ import annotations
 
+import gc
 import math
 import multiprocessing
 import os
@@ -639,7 +640,11 @@ def make_figures(run: Run, fig_dir: Path, jobs: int | None = None) -> dict[str, 
     ctx, init = multiprocessing.get_context("fork"), die_with_parent(signal.SIGKILL)
     pool = ProcessPoolExecutor(jobs, mp_context=ctx, initializer=init)
     try:
-        futures = {name: pool.submit(_draw, name) for name in reversed(names)}
+        gc.freeze()  # forked below: the workers' GC leaves this heap's pages shared, not copied
+        try:
+            futures = {name: pool.submit(_draw, name) for name in reversed(names)}
+        finally:
+            gc.unfreeze()
         drawn = {name: futures[name].result() for name in names}
     except BrokenProcessPool:  # a drawing process died (memory, a signal): draw them here
         pool.shutdown(cancel_futures=True)  # (the others are gone too: no wait)
