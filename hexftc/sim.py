@@ -107,6 +107,7 @@ class _Recorder:
         if stream and out_dir is None:
             raise ValueError("sim.run(stream=True) needs out_dir")
         self.parts = stream_parts(out_dir) if stream else (None, None)
+        self.streaming = stream
         self.full = opts.trace
         if self.full:
             lays = plant_layout(plant.n_rotors), controller_layout(ctrl.n_rotors)
@@ -126,9 +127,10 @@ class _Recorder:
         else:
             self.rec_m.append(self.plant, self.ctrl, t_s, self.sensors)
 
-    def tick(self) -> None:  # streaming: one slice per step at most
-        for rec in self.rec:
-            rec.tick()
+    def tick(self) -> None:  # streaming: one chunk write per step at most
+        if self.streaming:
+            for rec in self.rec:
+                rec.tick()
 
     def arrays(self) -> dict:
         if not self.full:
@@ -202,7 +204,6 @@ def _fly(scenario, plant, sensors, ctrl, rec: _Recorder, duration_s: float, prog
     oracle = ctrl.cfg.estimator_mode == "oracle"
     pacer = GcPacer()  # no cyclic-GC pass inside a step (the trace lists grow all run)
     sample, step, append, plant_step = sensors.sample, ctrl.step, rec.append, plant.step
-    streaming = any(p is not None for p in rec.parts)
     for k in range(n_steps + 1):
         t_s = k * dt
         due = timeline.due(t_s)
@@ -220,12 +221,10 @@ def _fly(scenario, plant, sensors, ctrl, rec: _Recorder, duration_s: float, prog
             break
         plant_step(u, dt)
         pacer.tick()
-        if streaming:
-            rec.tick()
-        if (plant.crashed or crash.crash_t_s is not None) and crash.ended(t_s, plant.crashed):
+        rec.tick()
+        if crash.ended(t_s, plant.crashed):
             break
-        if prog.enabled:
-            prog.update(t_s)
+        prog.update(t_s)
     prog.close()
     pacer.close()
 
