@@ -432,3 +432,30 @@ def _state(pid: int) -> str:
         return open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0]
     except (OSError, IndexError):
         return "Z"
+
+
+def test_a_ctrl_c_while_the_drawing_processes_fork_is_not_lost(run_dir, tmp_path):
+    """A SIGINT that lands in the parent's at-fork hooks (logging's) was "ignored" there: the
+    drawing went on to the end. make_figures holds SIGINT back while it forks and raises it
+    after, and the workers leave Ctrl-C to it."""
+    import os
+    import signal
+
+    from hexftc.analysis.run import load_run
+
+    if figures.figure_jobs() < 2:
+        pytest.skip("one CPU: no drawing processes")
+    out, _ = run_dir
+    armed = [True]
+
+    def ctrl_c_in_the_hook() -> None:
+        if armed and armed.pop():
+            os.kill(os.getpid(), signal.SIGINT)
+
+    os.register_at_fork(after_in_parent=ctrl_c_in_the_hook)  # one shot (no unregistering)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            figures.make_figures(load_run(out), tmp_path / "figs", jobs=2)
+    finally:
+        armed.clear()
+    assert not armed and not list((tmp_path / "figs").glob("*.png"))

@@ -609,6 +609,21 @@ def figure_jobs(jobs: int | None = None, n: int = len(FIGURES)) -> int:
     return jobs
 
 
+def _worker_setup():
+    """A drawing process's set-up: it dies with its parent, however that ends (kill -9
+    included), and leaves Ctrl-C to it (the parent stops the workers: `_stop_now`); it was
+    forked with SIGINT blocked (make_figures), which it takes back."""
+    die = die_with_parent(signal.SIGKILL)
+
+    def setup() -> None:
+        if die is not None:
+            die()
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # also drops one pending from the fork
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+
+    return setup
+
+
 def _stop_now(pool: ProcessPoolExecutor) -> None:
     """The drawing processes stopped at once: queued figures are not drawn, and the exit does
     not wait for them (shutdown alone lets the workers finish what is queued; Python 3.14 has
@@ -636,14 +651,17 @@ def make_figures(run: Run, fig_dir: Path, jobs: int | None = None) -> dict[str, 
         return {name: _draw(name, run, fig_dir) for name in names}
     run.pinv()  # Fig. 10, 11 and the report's: computed once, here, inherited by the workers
     _FORKED = (run, fig_dir)
-    # the drawing processes go with this one, however it ends (kill -9 included)
-    ctx, init = multiprocessing.get_context("fork"), die_with_parent(signal.SIGKILL)
-    pool = ProcessPoolExecutor(jobs, mp_context=ctx, initializer=init)
+    ctx = multiprocessing.get_context("fork")
+    pool = ProcessPoolExecutor(jobs, mp_context=ctx, initializer=_worker_setup())
     try:
         gc.freeze()  # forked below: the workers' GC leaves this heap's pages shared, not copied
+        # Ctrl-C held back while the first submit forks: in a fork's at-fork hooks (logging's)
+        # the KeyboardInterrupt is "ignored", and the drawing went on to the end (exit 0)
+        held = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
         try:
             futures = {name: pool.submit(_draw, name) for name in reversed(names)}
         finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, held)  # a held Ctrl-C is raised here
             gc.unfreeze()
         drawn = {name: futures[name].result() for name in names}
     except BrokenProcessPool:  # a drawing process died (memory, a signal): draw them here
