@@ -154,3 +154,68 @@ def test_kernels_load_the_lapack_capsules_without_scipy_linalgs_init():
                        text=True, timeout=120)  # fmt: skip
     assert p.returncode == 0, p.stderr[-2000:]
     assert p.stdout.strip() == "[1.0, 2.0]"
+
+
+_LEAN_LOADS_CHECK = """
+import sys
+import numpy as np
+from hexftc.model import jit
+numba = jit._load_numba()
+from numba.core import base, caching
+refreshes, misses = [], []
+refresh, load = base.BaseContext.refresh, caching.Cache._load_overload
+def counted_refresh(self):
+    refreshes.append(1)
+    return refresh(self)
+def counted_load(self, sig, ctx):
+    cres = load(self, sig, ctx)
+    misses.extend([] if cres is not None else [sig])
+    return cres
+base.BaseContext.refresh, caching.Cache._load_overload = counted_refresh, counted_load
+from hexftc.companion.warmup import warm_up_controller
+from hexftc.control.controller import build_controller
+from hexftc.scenario import load_scenario
+from sitl.build import build_plant, warm_up_plant
+sc = load_scenario("sitl/scenarios/rotor_fail.toml")
+warm_up_controller(sc)
+warm_up_plant(sc)
+ctrl = build_controller(sc, {"shadow_estimator": False})
+plant, sensors = build_plant(sc, 1)
+out = []
+for k in range(400):
+    imu, att, gps = sensors.sample(plant, k * 3000)
+    u = ctrl.step(imu, att, gps)
+    plant.step(u, 0.003)
+    out.append((tuple(float(x) for x in u), plant.state_tuple()))
+loaded = (len(refreshes), len(misses), "numba.np.arraymath" in sys.modules)
+twice = numba.njit(lambda x: np.sum(2.0 * x))(np.arange(4.0))  # a compile: refreshes itself
+print(repr((loaded, twice, len(refreshes) > loaded[0], out)))
+"""
+
+
+@pytest.mark.pair
+def test_kernels_load_from_the_cache_without_numbas_target_refresh():
+    """A process that only loads cached kernels never runs numba's target refresh (its lowering
+    and typing registries: ~0.18 s of CPU a process) and flies bit for bit as with it
+    (HEXFTC_NUMBA_REFRESH=1: numba's own loads); a compile afterwards still refreshes."""
+    pytest.importorskip("numba")
+    import ast
+    import subprocess
+
+    from helpers import PY, env
+
+    def run(**extra):
+        p = subprocess.run([PY, "-c", _LEAN_LOADS_CHECK], cwd=ROOT, env={**env(), **extra},
+                           capture_output=True, text=True, timeout=300)  # fmt: skip
+        assert p.returncode == 0, p.stderr[-2000:]
+        return ast.literal_eval(p.stdout.strip())
+
+    lean = run()
+    if lean[0][1]:  # a cold cache: the kernels compiled (and refreshed); now they are stored
+        lean = run()
+    (refreshes, misses, registries), twice, compile_refreshed, flight = lean
+    assert (refreshes, misses, registries) == (0, 0, False)
+    assert twice == 12.0 and compile_refreshed
+    (refreshes, misses, _), _, _, numba_flight = run(HEXFTC_NUMBA_REFRESH="1")
+    assert refreshes > 0 and misses == 0
+    assert flight == numba_flight  # the same commands and states, bit for bit (repr: exact)

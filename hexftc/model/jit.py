@@ -151,6 +151,31 @@ class _CapsuleAttributes:
         return spec
 
 
+# A kernel loaded from numba's cache is machine code, its wrapper and its environment: it needs
+# the runtime (NRT: the allocator's symbols its code links to), not the lowering and typing
+# registries numba's target refresh installs before every cache load (~0.18 s of CPU a process:
+# numba.np.arraymath, numba.cpython.unicode, ... imported and registered). A compile after a
+# cache miss refreshes both contexts itself (numba's CompilerBase), so only the loads skip it.
+def _lean_cache_loads() -> None:
+    from numba.core import caching
+    from numba.core.runtime import rtsys
+
+    cache = getattr(caching, "Cache", None)
+    needed = ("load_overload", "_load_overload", "_guard_against_spurious_io_errors")
+    if cache is None or not all(hasattr(cache, n) for n in needed):
+        return  # another numba: its own loads, unchanged
+    if getattr(cache.load_overload, "_hexftc_lean", False):
+        return
+
+    def load_overload(self, sig, target_context):
+        rtsys.initialize(target_context)
+        with self._guard_against_spurious_io_errors():
+            return self._load_overload(sig, target_context)
+
+    load_overload._hexftc_lean = True
+    cache.load_overload = load_overload
+
+
 class _SetAttributesLoader:
     def __init__(self, inner) -> None:
         self.inner = inner
@@ -173,6 +198,9 @@ def _load_numba():
     if _numba is None:
         _preload_scipy_capsules()
         import numba
+
+        if os.environ.get("HEXFTC_NUMBA_REFRESH") != "1":  # 1: numba's own cache loads
+            _lean_cache_loads()
 
         try:
             _dir = cache_dir()
