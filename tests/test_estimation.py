@@ -19,6 +19,9 @@ from hexftc.model.vehicle import Vehicle
 DT = 0.003
 VEH = Vehicle()
 B_Y = np.vstack([VEH.J_inv @ VEH.B_M_omega, -VEH.B_T_omega / VEH.mass_kg])
+B_Y_M = B_Y[:3]  # the moment rows (a view: the same numbers)
+ONES = np.ones(6)
+ONES.flags.writeable = False
 FREQS_HZ = np.array([0.7, 1.1, 1.7, 2.3, 2.9, 3.7])
 
 
@@ -47,7 +50,7 @@ def simulate(
     lam_hat = np.zeros((n, 6))
     lam_tr = np.zeros((n, 6))
     lam0 = np.asarray(lam_fn(0.0), float)
-    ub = _allocate(np.zeros(3), lam0 if alloc_true_lam else np.ones(6))
+    ub = _allocate(np.zeros(3), lam0 if alloc_true_lam else ONES)
     U = v.u_bar_to_u(ub)
     w = np.zeros(3)
     for k in range(n):
@@ -58,7 +61,7 @@ def simulate(
         U_mid = 0.5 * (U + U_prev)
         w_mid = w
         for _ in range(2):  # implicit mid-point Euler step of J w_dot = M - w x J w
-            alpha = B_Y[:3] @ (U_mid * lam) - v.J_inv @ np.cross(w_mid, v.J @ w_mid)
+            alpha = B_Y_M @ (U_mid * lam) - v.J_inv @ _cross(w_mid, v.J @ w_mid)
             w_mid = w + 0.5 * DT * alpha
         w = w + DT * alpha
         f_z = B_Y[3] @ (U * lam)
@@ -67,16 +70,31 @@ def simulate(
         lam_hat[k] = est.update(gyro, acc, ub)
         lam_tr[k] = lam
         ex = excite(t) if callable(excite) else excite
-        ub = _allocate(-K_rate * (v.J @ gyro), lam if alloc_true_lam else np.ones(6))
+        ub = _allocate(-K_rate * (v.J @ gyro), lam if alloc_true_lam else ONES)
         ub = np.clip(ub + ex * np.sin(2.0 * np.pi * FREQS_HZ * t + phases), 0.0, 1.0)
     return np.arange(n) * DT, lam_hat, lam_tr
+
+
+def _cross(a, b):
+    """np.cross of two 3-vectors, the same products and differences in the same order (so the
+    same bits), without np.cross's generic axis handling (most of `simulate`'s time)."""
+    a0, a1, a2 = a.tolist()
+    b0, b1, b2 = b.tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
+_PINV: dict = {}  # lam's bytes -> (pinv(B_bar Lambda), nu_offset(lam)): lam is constant for long
 
 
 def _allocate(moment_N_m, lam):
     """u_bar for hover thrust and the given moment (pseudo-inverse of B_bar Lambda, no yaw care)."""
     nu = np.array([VEH.hover_thrust_N, *moment_N_m, 0.0])[:4]
     nu[3] = moment_N_m[2]
-    return np.linalg.pinv(VEH.B_bar * lam) @ (nu - VEH.nu_offset(lam))
+    key = lam.tobytes()
+    if key not in _PINV:
+        _PINV[key] = (np.linalg.pinv(VEH.B_bar * lam), VEH.nu_offset(lam))
+    P, offset = _PINV[key]
+    return P @ (nu - offset)
 
 
 def settle_time(t, lam_hat, lam_tr, tol=0.05, after_s=0.0):
