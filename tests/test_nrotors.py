@@ -132,6 +132,14 @@ def test_allocators_refuse_a_wrong_rotor_count():
 
 
 # -- estimator -----------------------------------------------------------------------------------
+def _cross(a, b):
+    """np.cross of two 3-vectors, the same products and differences in the same order (so the
+    same bits), without np.cross's generic axis handling."""
+    a0, a1, a2 = a.tolist()
+    b0, b1, b2 = b.tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def simulate(est, veh: Vehicle, lam_fn, T_s, seed=0, excite=0.1):
     """The estimator's own model as the plant (as tests/test_estimation.py, any rotor count):
     rotors follow the command with the first-order lag; body rates from B_y U lambda; f_z;
@@ -144,9 +152,11 @@ def simulate(est, veh: Vehicle, lam_fn, T_s, seed=0, excite=0.1):
     phases = rng.uniform(0.0, 2.0 * np.pi, N)
     a_act = 1.0 - math.exp(-DT / veh.T_act_s)
 
+    P, offset = np.linalg.pinv(veh.B_bar), veh.nu_offset(np.ones(N))  # constant: once
+
     def alloc(moment):
         nu = np.array([veh.hover_thrust_N, *moment])
-        return np.linalg.pinv(veh.B_bar) @ (nu - veh.nu_offset(np.ones(N)))
+        return P @ (nu - offset)
 
     n = int(round(T_s / DT))
     lam_hat, lam_tr = np.zeros((n, N)), np.zeros((n, N))
@@ -161,7 +171,7 @@ def simulate(est, veh: Vehicle, lam_fn, T_s, seed=0, excite=0.1):
         U_mid = 0.5 * (U + U_prev)
         w_mid = w
         for _ in range(2):
-            alpha = B_y[:3] @ (U_mid * lam) - veh.J_inv @ np.cross(w_mid, veh.J @ w_mid)
+            alpha = B_y[:3] @ (U_mid * lam) - veh.J_inv @ _cross(w_mid, veh.J @ w_mid)
             w_mid = w + 0.5 * DT * alpha
         w = w + DT * alpha
         gyro = w + 0.002 * rng.standard_normal(3)
