@@ -48,14 +48,31 @@ def lowpass_19(x_f, x, a_f, first):
 def history_stack_20(stack_U_f, stack_y_f, B_y, weights):
     """H and b of eq. (20) over the stored points: H = sum_i U_f,i' B' W B U_f,i,
     b = sum_i U_f,i' B' W y_f,i (W = diag(weights): the output weights of J_CL)."""
-    W = np.diag(weights)
     H = np.zeros((6, 6))
     b = np.zeros(6)
     for U_f, y_f in zip(stack_U_f, stack_y_f, strict=True):
-        BU = B_y @ np.diag(U_f)
-        H += BU.T @ W @ BU
-        b += BU.T @ W @ y_f
+        H_i, b_i = _point_20(U_f, y_f, B_y, weights)
+        H += H_i
+        b += b_i
     return H, b
+
+
+_POINTS: dict = {}  # a stored point's terms, by the bytes of its inputs (read-only arrays)
+
+
+def _point_20(U_f, y_f, B_y, weights):
+    """One stored point's terms of eq. (20): U_f' B' W B U_f and U_f' B' W y_f. A point stays
+    in the stack for many steps: its terms are computed once (the same numbers every time)."""
+    key = (U_f.tobytes(), y_f.tobytes(), B_y.tobytes(), np.asarray(weights).tobytes())
+    terms = _POINTS.get(key)
+    if terms is None:
+        W = np.diag(weights)
+        BU = B_y @ np.diag(U_f)
+        terms = BU.T @ W @ BU, BU.T @ W @ y_f
+        for t in terms:
+            t.flags.writeable = False
+        _POINTS[key] = terms
+    return terms
 
 
 def gradient_xi_20(lam_hat, H, b, current=None):

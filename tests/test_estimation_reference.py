@@ -39,26 +39,28 @@ def _close(got, want, rel, what):
     return err / scale
 
 
-def run_side_by_side(est: EffectivenessEstimator, rows, nss: bool):
-    """Run `est` and the references on `rows`; assert every step; return the largest relative
-    errors seen and the number of steps where the law ran."""
-    cfg, v, dt = est.config, est.vehicle, est.dt_s
+_SIGNALS: dict = {}  # the references' signal path of a flight, by its inputs: computed once
+
+
+def signal_path(rows, cfg, v, dt):
+    """The references' signal path on `rows` (actuator model, output y, filters eq. (19)):
+    (U, U_f, y_f) of each step, read-only. It depends on the rows and these settings only,
+    not on the estimator under test: tests that share them (the pure and the compiled path,
+    configurations that differ in the update law) share one computation."""
     a_act = 1.0 - math.exp(-dt / (cfg.T_act_s or v.T_act_s))
     a_f = 1.0 - math.exp(-dt / cfg.T_f_s)
-    B_y, wts = est.B_y_omega, np.array(cfg.y_weights)
     D = np.array(cfg.rot_damping_N_m_s)
-    warmup = int(math.ceil(cfg.warmup_s / dt))
-    min_thrust = cfg.min_thrust_ratio * v.mass_kg * G_M_S2
+    key = (id(rows), id(v), dt, a_act, a_f, cfg.filter_order, D.tobytes(),
+           cfg.gyro_range_rad_s, cfg.accel_range_m_s2)  # fmt: skip
+    if key in _SIGNALS:
+        return _SIGNALS[key][1]
     U = gyro_prev = fz_prev = None
     U_f = [None] * cfg.filter_order
     y_f = [None] * cfg.filter_order
-    worst = {"U": 0.0, "U_f": 0.0, "y_f": 0.0, "H": 0.0, "lam": 0.0, "xi_Qw": 0.0}
-    n_law = 0
+    out = []
     for k, (g, a, u) in enumerate(rows):
         gyro = np.clip(np.array(g), -cfg.gyro_range_rad_s, cfg.gyro_range_rad_s)
         f_z = float(np.clip(a[2], -cfg.accel_range_m_s2, cfg.accel_range_m_s2))
-        lam_before = est.lam_hat
-        est.update_fast(g, a, u)
         first = k == 0
         if first:
             gyro_prev, fz_prev = gyro, f_z
@@ -69,6 +71,27 @@ def run_side_by_side(est: EffectivenessEstimator, rows, nss: bool):
         for i in range(cfg.filter_order):  # eq. (19), cascaded identical sections
             U_f[i] = x_u = ref.lowpass_19(U_f[i], x_u, a_f, first)
             y_f[i] = x_y = ref.lowpass_19(y_f[i], x_y, a_f, first)
+        for x in (U, x_u, x_y):
+            x.flags.writeable = False
+        out.append((U, x_u, x_y))
+    _SIGNALS[key] = (rows, out)  # (the rows kept alive: their id stays theirs)
+    return out
+
+
+def run_side_by_side(est: EffectivenessEstimator, rows, nss: bool):
+    """Run `est` and the references on `rows`; assert every step; return the largest relative
+    errors seen and the number of steps where the law ran."""
+    cfg, v, dt = est.config, est.vehicle, est.dt_s
+    B_y, wts = est.B_y_omega, np.array(cfg.y_weights)
+    warmup = int(math.ceil(cfg.warmup_s / dt))
+    min_thrust = cfg.min_thrust_ratio * v.mass_kg * G_M_S2
+    signals = signal_path(rows, cfg, v, dt)
+    worst = {"U": 0.0, "U_f": 0.0, "y_f": 0.0, "H": 0.0, "lam": 0.0, "xi_Qw": 0.0}
+    n_law = 0
+    for k, (g, a, u) in enumerate(rows):
+        lam_before = est.lam_hat
+        est.update_fast(g, a, u)
+        U, x_u, x_y = signals[k]
         worst["U"] = max(worst["U"], _close(est.U, U, TOL_SIGNAL, f"U, step {k}"))
         worst["U_f"] = max(worst["U_f"], _close(est.U_f, x_u, TOL_SIGNAL, f"U_f, step {k}"))
         worst["y_f"] = max(worst["y_f"], _close(est.y_f, x_y, TOL_SIGNAL, f"y_f, step {k}"))
