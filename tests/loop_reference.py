@@ -21,6 +21,14 @@ def skew(w) -> np.ndarray:
     return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
 
 
+def cross(a, b) -> np.ndarray:
+    """a x b of two 3-vectors: np.cross's products and differences in its order (the same
+    numbers), without its generic axis handling (most of the references' time)."""
+    a0, a1, a2 = np.asarray(a, dtype=float).tolist()
+    b0, b1, b2 = np.asarray(b, dtype=float).tolist()
+    return np.array([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0])
+
+
 def expm_so3(phi) -> np.ndarray:
     """exp(phi^x) (Rodrigues)."""
     a = np.linalg.norm(phi)
@@ -112,7 +120,7 @@ def reference_model_10(R_IR, w_r, z_c, K_p, K_d):
     """eq. (10) with errata 1's sign: R_IR_dot = R_IR w_r^x,
     w_r_dot = -K_d w_r + K_p R_IR^T (z_d x z_c), z_d = R_IR e3."""
     z_d = R_IR @ E3
-    return R_IR @ skew(w_r), -K_d * np.asarray(w_r) + K_p * (R_IR.T @ np.cross(z_d, z_c))
+    return R_IR @ skew(w_r), -K_d * np.asarray(w_r) + K_p * (R_IR.T @ cross(z_d, z_c))
 
 
 def z_d_derivatives(R_IR, w_r, w_r_dot):
@@ -153,7 +161,7 @@ def omega_d_dot(R_IB, omega, w, a_d_dot, a_d_ddot, tau_u, u2z, tau, K_t):
     and a_dot = R_IB T_u(tau_u) (omega_x, omega_y, u_2z); z component 0 (omega_z_c held)."""
     a_dot = R_IB @ T_u(tau_u) @ np.array([omega[0], omega[1], u2z])
     v_dot = a_d_ddot + np.diag(K_t) @ (a_d_dot - a_dot)
-    w_dot = -np.cross(omega, w) + R_IB.T @ v_dot
+    w_dot = -cross(omega, w) + R_IB.T @ v_dot
     Tinv = np.linalg.inv(T_u(tau))
     dTinv = np.array([[0.0, -u2z / tau**2, 0.0], [u2z / tau**2, 0.0, 0.0], [0.0, 0.0, 0.0]])
     d = Tinv @ w_dot + dTinv @ w
@@ -165,7 +173,7 @@ def moment_12(R_IB, omega, e_t, omega_d, omega_dot_d, tau, coupling, K_w, J):
     J = np.asarray(J, float)
     inner = coupling * T_omega(tau).T @ R_IB.T @ e_t + omega_dot_d
     inner = inner + np.diag(K_w) @ (np.asarray(omega_d) - omega)
-    return np.cross(omega, J @ omega) + J @ inner
+    return cross(omega, J @ omega) + J @ inner
 
 
 def spin_lag(M_d, omega_z, T_s):
