@@ -97,7 +97,7 @@ def fly(scenario, actions=(), link_loss_s=None, seed=None, t_max_s=None, after_d
             gps_ned = frame.to_ned(gps.lat_deg, gps.lon_deg, gps.alt_m)
         fb.observe(imu, att, gps)
         flying_fb = lost and not cut
-        lam = fb.lam if flying_fb else tuple(float(x) for x in ctrl.lam_hat)
+        lam = fb.lam if flying_fb else tuple(ctrl.lam_hat.tolist())  # the same floats
         landing.observe(imu, att, gps, u_applied, lam)
         landing.update(DT_US * 1e-6, nav.descending or flying_fb)
         if link_loss_s is not None and not lost and t + 1e-9 >= link_loss_s and engaged:
