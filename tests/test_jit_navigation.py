@@ -15,8 +15,10 @@ sensor-fault scenarios. Skipped when numba is not installed or HEXFTC_JIT=0.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import itertools
 import math
+import pickle
 import sys
 
 import helpers
@@ -64,13 +66,27 @@ def pair(monkeypatch, cfg):
 
 
 def _same(a, b) -> bool:
-    """Bit-identical values (NaN equal to NaN) and the same container / element types."""
+    """Bit-identical values (NaN equal to NaN) and the same container / element types.
+
+    Decided by `_same_walk`; equal protocol-5 pickles prove it first, cheaply (they are written
+    in C): a pickle is a function of the value that keeps each object's type (bool, int, float,
+    str, tuple, list, the dataclass and numpy scalar classes each by their own opcodes or class
+    reference), every float's 8 bytes (-0.0 differs from 0.0) and the order of the items, so for
+    the values compared here (snapshot(), call() results: None, bool, int, float, str, tuples,
+    lists and NavStats; no dicts or sets) equal pickles mean `_same_walk` is true. Unequal
+    pickles (a NaN of another payload, an object shared on one side only) decide nothing: the
+    walk does."""
+    return pickle.dumps(a, protocol=5) == pickle.dumps(b, protocol=5) or _same_walk(a, b)
+
+
+def _same_walk(a, b) -> bool:
+    """The recursive comparison `_same` falls back to."""
     if dataclasses.is_dataclass(a):
-        return type(a) is type(b) and _same(dataclasses.astuple(a), dataclasses.astuple(b))
+        return type(a) is type(b) and _same_walk(dataclasses.astuple(a), dataclasses.astuple(b))
     if type(a) is not type(b):
         return False
     if isinstance(a, (tuple, list)):
-        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
+        return len(a) == len(b) and all(_same_walk(x, y) for x, y in zip(a, b, strict=True))
     if isinstance(a, float):
         return (math.isnan(a) and math.isnan(b)) or (a == b and math.copysign(1, a) ==
                                                      math.copysign(1, b))  # fmt: skip
@@ -113,6 +129,13 @@ def run_both(monkeypatch, cfg, ops):
 
 
 def random_ops(seed: int, n_steps: int, no_gps_s: float = 0.0, bad_inputs: bool = True):
+    """`_random_ops`, made once per arguments in this process (a fresh list of the same ops:
+    tuples of floats, ints and tuples, which no call changes)."""
+    return list(_random_ops(seed, n_steps, no_gps_s, bad_inputs))
+
+
+@functools.cache
+def _random_ops(seed: int, n_steps: int, no_gps_s: float, bad_inputs: bool) -> tuple:
     """A vehicle moving at random, its IMU every ~3 ms (dt sometimes 1-6 ms), barometer readings
     (~50 Hz: noise, steps that stay, duplicated and late readings, bursts that overflow the
     queue), GPS fixes every 33 steps after no_gps_s (latency 60-600 ms, jumps of 20 m for 10 to
@@ -168,7 +191,7 @@ def random_ops(seed: int, n_steps: int, no_gps_s: float = 0.0, bad_inputs: bool 
                 ("update_gps_ned", (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 2**62, 2**62),
                 ("update_gps_ned", (0.0, 0.0), (0.0, 0.0, 0.0), t_us, t_us),
             ]
-    return ops
+    return tuple(ops)
 
 
 def edge_ops():
