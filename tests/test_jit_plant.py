@@ -65,7 +65,8 @@ def _outputs(p: Plant) -> list[float]:
 
 def _assert_same(pure: Plant, fast: Plant, where: str) -> None:
     a, b = _outputs(pure), _outputs(fast)
-    if _bits(a) != _bits(b):
+    # the float64 bytes: equal exactly when _bits(a) == _bits(b) (one conversion, no int lists)
+    if np.asarray(a, dtype=np.float64).tobytes() != np.asarray(b, dtype=np.float64).tobytes():
         i = next(i for i, (x, y) in enumerate(zip(_bits(a), _bits(b), strict=True)) if x != y)
         pytest.fail(f"{where}: output {i} pure {a[i]!r} != compiled {b[i]!r}")
     assert pure.events == fast.events, where
@@ -133,16 +134,38 @@ def u_bar_pd(p: Plant, vz_ref: float | None = None) -> np.ndarray:
     """Command correction of a PD loop on roll, pitch, yaw rate and altitude (z = -500 m), or
     on the vertical speed vz_ref (m/s, NED: > 0 descends) when given."""
     veh = p.vehicle
+    j_scale, B_pinv, u_span = _pd_constants(veh)
     _, _, z, _, _, vz, qw, qx, qy, qz, wx, wy, wz = p.state_tuple()
     # small-angle attitude error from the quaternion vector part, PD to body moments (N m)
     M = np.array([-2.0 * qx * 0.8 - 0.15 * wx, -2.0 * qy * 0.8 - 0.15 * wy, -0.05 * wz])
-    M *= np.diag(veh.J) / np.diag(Vehicle().J)  # the Firefly's gains, scaled by the inertia
+    M *= j_scale  # the Firefly's gains, scaled by the inertia
     if vz_ref is None:
         dT = veh.mass_kg * (2.0 * (z + 500.0) + 2.0 * vz)  # N, NED z down
     else:
         dT = veh.mass_kg * 3.0 * (vz - vz_ref)
-    du = np.linalg.pinv(veh.B_nu_omega) @ np.array([dT, *M])  # (rad/s)^2
-    return -du / (veh.u_max - veh.u_min)
+    du = B_pinv @ np.array([dT, *M])  # (rad/s)^2
+    return -du / u_span
+
+
+_FIREFLY_J_DIAG = np.diag(Vehicle().J)
+_PD_CONSTANTS: dict[int, tuple] = {}  # id(vehicle): (vehicle, its constants), kept alive
+
+
+def _pd_constants(veh: Vehicle) -> tuple:
+    """u_bar_pd's factors that depend on the vehicle alone, computed once per vehicle object
+    (its derived matrices are fixed at construction; the same operations on the same arrays as
+    per call, so the same bits): the inertia scale diag(J) / diag(J_Firefly), the pseudo-inverse
+    of B_nu_omega and u_max - u_min."""
+    c = _PD_CONSTANTS.get(id(veh))
+    if c is None or c[0] is not veh:
+        scale = np.diag(veh.J) / _FIREFLY_J_DIAG
+        c = _PD_CONSTANTS[id(veh)] = (
+            veh,
+            scale,
+            np.linalg.pinv(veh.B_nu_omega),
+            veh.u_max - veh.u_min,
+        )
+    return c[1:]
 
 
 def _random_commands(rng, u0, n, sigma=0.08):
