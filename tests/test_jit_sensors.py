@@ -16,6 +16,7 @@ numba is not installed or HEXFTC_JIT=0.
 from __future__ import annotations
 
 import math
+import pickle
 import warnings
 from types import SimpleNamespace
 
@@ -47,33 +48,41 @@ def pair(monkeypatch, config=None, faults=(), seed=5):
     return pure, comp
 
 
-def readouts(s: SensorSuite) -> str:
-    """Everything a suite shows after a call, as one exact string."""
+def readouts(s: SensorSuite) -> tuple:
+    """Everything a suite shows after a call (compared as one exact string: `_same_repr`)."""
     n = s.imu_count
-    return repr(
-        (
-            s.imu1,
-            [s.imu_bias(i) for i in range(n)],
-            s.accel_bias_frd_m_s2,
-            s.gyro_bias_frd_rad_s,
-            s.ahrs_yaw_drift_rad,
-            s.gps_error_ned_m,
-            s.gps_markov_error_ned_m,
-            s.baro_drift_pa,
-            s.baro_error_m,
-            s.health(),
-            s.active_faults,
-            s.events,
-        )
+    return (
+        s.imu1,
+        [s.imu_bias(i) for i in range(n)],
+        s.accel_bias_frd_m_s2,
+        s.gyro_bias_frd_rad_s,
+        s.ahrs_yaw_drift_rad,
+        s.gps_error_ned_m,
+        s.gps_markov_error_ned_m,
+        s.baro_drift_pa,
+        s.baro_error_m,
+        s.health(),
+        s.active_faults,
+        s.events,
     )
+
+
+def _same_repr(a, b) -> bool:
+    """repr(a) == repr(b), proven first by equal protocol-5 pickles (C speed; the repr of the
+    growing event list was most of a call). The values here (None, bool, int, float, str, tuple,
+    list, dict, the slotted sample dataclasses, numpy scalars and arrays) pickle as their type,
+    their items in order and every float's 8 bytes, and their repr is a function of just that:
+    equal pickles, equal repr. Unequal pickles (an object shared on one side only, a NaN of
+    another payload) decide nothing: repr does."""
+    return pickle.dumps(a, protocol=5) == pickle.dumps(b, protocol=5) or repr(a) == repr(b)
 
 
 def same_call(pure, comp, plant, t_us, plant_b=None):
     """Both suites sample at t_us (the compiled one `plant_b` if given); the same out."""
     a = pure.sample(plant, t_us)
     b = comp.sample(plant if plant_b is None else plant_b, t_us)
-    assert repr(a) == repr(b), t_us
-    assert readouts(pure) == readouts(comp), t_us
+    assert _same_repr(a, b), t_us
+    assert _same_repr(readouts(pure), readouts(comp)), t_us
     return a
 
 
