@@ -33,12 +33,20 @@ def fly_attitude(
         for _ in range(sub):
             h = dt_c / sub
             M += (np.asarray(M_d) - M) * (1.0 - math.exp(-h / T_act_s))
-            wdot = Jinv @ (M - np.cross(w, J @ w))
+            wdot = Jinv @ (M - _cross(w.tolist(), (J @ w).tolist()))
             w = w + wdot * h
             q = quat_normalize(quat_multiply(q, quat_from_rotvec(tuple(w * h))))
         zB = quat_to_rot(q)[8]
-        out.append((k * dt_c, math.degrees(math.acos(max(-1.0, min(1.0, zB)))), tau,
-                    float(np.linalg.norm(w))))  # fmt: skip
-        if not np.all(np.isfinite(w)) or np.linalg.norm(w) > 100:
+        w_norm = float(np.linalg.norm(w))
+        out.append((k * dt_c, math.degrees(math.acos(max(-1.0, min(1.0, zB)))), tau, w_norm))
+        if not np.all(np.isfinite(w)) or w_norm > 100:
             break
     return np.array(out).T
+
+
+def _cross(a, b) -> np.ndarray:
+    """np.cross of two 3-vectors (lists of floats) with the same operations (a1 b2 - a2 b1, ...,
+    each product rounded, then the difference), without its general-axis machinery."""
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
