@@ -8,6 +8,7 @@ P feedback (keeps the open-loop vehicle from spinning up) plus per-rotor sinusoi
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -58,7 +59,9 @@ def simulate(
         U_mid = 0.5 * (U + U_prev)
         w_mid = w
         for _ in range(2):  # implicit mid-point Euler step of J w_dot = M - w x J w
-            alpha = B_Y[:3] @ (U_mid * lam) - v.J_inv @ np.cross(w_mid, v.J @ w_mid)
+            alpha = B_Y[:3] @ (U_mid * lam) - v.J_inv @ _cross(
+                w_mid.tolist(), (v.J @ w_mid).tolist()
+            )
             w_mid = w + 0.5 * DT * alpha
         w = w + DT * alpha
         f_z = B_Y[3] @ (U * lam)
@@ -72,11 +75,28 @@ def simulate(
     return np.arange(n) * DT, lam_hat, lam_tr
 
 
+def _cross(a, b) -> np.ndarray:
+    """np.cross of two 3-vectors (lists of floats) with the same operations (a1 b2 - a2 b1, ...,
+    each product rounded, then the difference), without its general-axis machinery."""
+    return np.array(
+        [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    )
+
+
 def _allocate(moment_N_m, lam):
     """u_bar for hover thrust and the given moment (pseudo-inverse of B_bar Lambda, no yaw care)."""
     nu = np.array([VEH.hover_thrust_N, *moment_N_m, 0.0])[:4]
     nu[3] = moment_N_m[2]
-    return np.linalg.pinv(VEH.B_bar * lam) @ (nu - VEH.nu_offset(lam))
+    pinv, offset = _alloc_factors(np.asarray(lam, dtype=float).tobytes())
+    return pinv @ (nu - offset)
+
+
+@functools.lru_cache(maxsize=64)
+def _alloc_factors(lam_bytes: bytes) -> tuple:
+    """pinv(B_bar Lambda) and nu_offset(lam) of one lambda (its float64 bytes): the same
+    operations on the same numbers as per call, made once (lambda is piecewise constant)."""
+    lam = np.frombuffer(lam_bytes)
+    return np.linalg.pinv(VEH.B_bar * lam), VEH.nu_offset(lam)
 
 
 def settle_time(t, lam_hat, lam_tr, tol=0.05, after_s=0.0):

@@ -55,6 +55,22 @@ def assert_same_state(pure, comp):
     np.testing.assert_array_equal(np.array(pure._I, dtype=np.int64), comp._I)
 
 
+def _assert_array_equal(got, want, err_msg: str) -> None:
+    """np.testing.assert_array_equal(got, want, err_msg=err_msg), not called when both are
+    numeric numpy arrays of one dtype and shape with the same bytes (it would pass: the same
+    values, NaN where NaN)."""
+    same = (
+        type(got) is np.ndarray
+        and type(want) is np.ndarray
+        and got.dtype == want.dtype
+        and got.dtype.kind in "biuf"
+        and got.shape == want.shape
+        and got.tobytes() == want.tobytes()
+    )
+    if not same:
+        np.testing.assert_array_equal(got, want, err_msg=err_msg)
+
+
 @pytest.fixture(scope="module")
 def flight():
     """Estimator inputs (gyro, accel, u_prev) of 9 s in process: hover, rotor 1 off at 5 s."""
@@ -128,7 +144,7 @@ def test_compiled_equals_pure_on_model_data(monkeypatch, nss, overrides):
         def update(self, g, a, u):
             want = pure.update(g, a, u)
             got = comp.update(g, a, u)
-            np.testing.assert_array_equal(got, want, err_msg=str(self.steps))
+            _assert_array_equal(got, want, str(self.steps))
             self.steps += 1
             return want
 

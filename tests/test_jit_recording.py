@@ -52,7 +52,7 @@ class Checked:
         ret = estimation._RECORD_KERNEL(F0, I0, action)
         assert ret == estimation._DONE  # never undecided on these data
         want_F, want_I = _bits(est._F, est._I)
-        got_F, got_I = _bits(F0, I0)
+        got_F, got_I = F0.view(np.int64), I0  # (already float64 / int64: _bits without a copy)
         bad = np.flatnonzero(got_F != want_F)
         assert bad.size == 0, (action, bad[:8], F0[bad[:4]], np.array(est._F)[bad[:4]])
         np.testing.assert_array_equal(got_I, want_I, err_msg=str(action))
