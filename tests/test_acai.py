@@ -13,8 +13,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.optimize import linprog, minimize
-from scipy.spatial import ConvexHull
 
 from hexftc.analysis import acai as A
 from hexftc.analysis import controllability as cmd
@@ -28,6 +26,8 @@ DU = ROOT / "tests" / "data" / "airframes"
 # -- independent computations ----------------------------------------------------------------------
 def hull_distance(B, f_min, f_max, G) -> float:
     """Signed distance to the boundary from qhull's facets of the vertex set (inside > 0)."""
+    from scipy.spatial import ConvexHull  # here, not at collection (every pytest process)
+
     corners = np.array(list(itertools.product(*zip(f_min, f_max, strict=True))))
     hull = ConvexHull(corners @ B.T)
     n, b = hull.equations[:, :-1], hull.equations[:, -1]  # n.x + b <= 0 inside, |n| = 1
@@ -35,12 +35,16 @@ def hull_distance(B, f_min, f_max, G) -> float:
 
 
 def in_set_lp(B, f_min, f_max, G) -> bool:
+    from scipy.optimize import linprog
+
     res = linprog(np.zeros(B.shape[1]), A_eq=B, b_eq=G, bounds=list(zip(f_min, f_max, strict=True)),
                   method="highs")  # fmt: skip
     return res.status == 0
 
 
 def distance_slsqp(B, f_min, f_max, G) -> float:
+    from scipy.optimize import minimize
+
     x0 = 0.5 * (f_min + f_max)
     res = minimize(lambda f: 0.5 * np.sum((B @ f - G) ** 2), x0, jac=lambda f: B.T @ (B @ f - G),
                    bounds=list(zip(f_min, f_max, strict=True)), method="SLSQP",

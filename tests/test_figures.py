@@ -8,9 +8,18 @@ import re
 import numpy as np
 import pytest
 
-from hexftc.analysis import figures, make, report
-from hexftc.analysis import run as run_mod
 from hexftc.model.rotation import euler_to_quat, quat_to_rot
+
+# matplotlib and the analysis modules: imported by the module's first test, not at collection
+# (every pytest process collects every file; ~0.4 s of CPU each)
+figures = make = report = run_mod = None
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _analysis():
+    global figures, make, report, run_mod  # noqa: PLW0603
+    from hexftc.analysis import figures, make, report
+    from hexftc.analysis import run as run_mod
 
 
 @pytest.fixture(scope="module")
@@ -434,28 +443,41 @@ def _state(pid: int) -> str:
         return "Z"
 
 
+_CTRL_C_IN_THE_FORK = """
+import os, signal, sys
+from pathlib import Path
+from hexftc.analysis import figures
+from hexftc.analysis.run import load_run
+run = load_run(sys.argv[1])
+armed = [True]
+def ctrl_c_in_the_hook():
+    if armed and armed.pop():
+        os.kill(os.getpid(), signal.SIGINT)
+os.register_at_fork(after_in_parent=ctrl_c_in_the_hook)
+try:
+    figures.make_figures(run, Path(sys.argv[2]), jobs=2)
+except KeyboardInterrupt:
+    print("interrupted", armed, len(list(Path(sys.argv[2]).glob("*.png"))))
+else:
+    print("drawn", armed)
+"""
+
+
+@pytest.mark.pair
 def test_a_ctrl_c_while_the_drawing_processes_fork_is_not_lost(run_dir, tmp_path):
     """A SIGINT that lands in the parent's at-fork hooks (logging's) was "ignored" there: the
     drawing went on to the end. make_figures holds SIGINT back while it forks and raises it
-    after, and the workers leave Ctrl-C to it."""
-    import os
-    import signal
+    after, and the workers leave Ctrl-C to it. In a process of its own (its signal handling and
+    threads are those of a program, not of a test worker)."""
+    import subprocess
+    import sys
 
-    from hexftc.analysis.run import load_run
+    from helpers import env
 
     if figures.figure_jobs() < 2:
         pytest.skip("one CPU: no drawing processes")
     out, _ = run_dir
-    armed = [True]
-
-    def ctrl_c_in_the_hook() -> None:
-        if armed and armed.pop():
-            os.kill(os.getpid(), signal.SIGINT)
-
-    os.register_at_fork(after_in_parent=ctrl_c_in_the_hook)  # one shot (no unregistering)
-    try:
-        with pytest.raises(KeyboardInterrupt):
-            figures.make_figures(load_run(out), tmp_path / "figs", jobs=2)
-    finally:
-        armed.clear()
-    assert not armed and not list((tmp_path / "figs").glob("*.png"))
+    r = subprocess.run([sys.executable, "-c", _CTRL_C_IN_THE_FORK, str(out), str(tmp_path / "f")],
+                       env=env(), capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.split() == ["interrupted", "[]", "0"], (r.stdout, r.stderr[-2000:])
