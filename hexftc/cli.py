@@ -12,6 +12,9 @@ hexftc airframe AIRFRAME                which total rotor failures an airframe s
 
 from __future__ import annotations
 
+from hexftc.model import startup  # first: this program's start-up runs without GC passes
+
+# isort: split
 import argparse
 import importlib
 import sys
@@ -66,6 +69,7 @@ def main(argv: list[str] | None = None) -> int:
     first = next((a for a in argv if not a.startswith("-")), None)
     args = build_parser(first if first in SUBCOMMANDS else None).parse_args(argv)
     args.argv = list(argv)  # the command, to run it again (hexftc ardupilot --netns)
+    startup.done()  # the subcommand's modules imported: the collector back on
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:

@@ -32,6 +32,9 @@ incomplete; else the plant's code (3 no companion, 4 lockstep link timeout).
 
 from __future__ import annotations
 
+from hexftc.model import startup  # first: this program's start-up runs without GC passes
+
+# isort: split
 import argparse
 import errno
 import json
@@ -501,7 +504,9 @@ def run_cli(args) -> int:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="hexftc launch", description=__doc__.splitlines()[0])
     add_arguments(p)
-    return run_cli(p.parse_args(argv))
+    args = p.parse_args(argv)
+    startup.done()
+    return run_cli(args)
 
 
 if __name__ == "__main__":

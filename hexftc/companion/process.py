@@ -24,6 +24,9 @@ lost, glitch, landing, ...; also in the stats file, key "events"); HEARTBEAT 1 H
 
 from __future__ import annotations
 
+from hexftc.model import startup  # noqa: F401 - first: its start-up without GC passes
+
+# isort: split
 import argparse
 import math
 import select

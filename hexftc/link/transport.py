@@ -15,6 +15,8 @@ import struct
 import sys
 import time
 
+from hexftc.model import startup
+
 DEFAULT_GCS_URL = "udp:127.0.0.1:14550"
 
 
@@ -354,6 +356,7 @@ def run_program(prog: str, make_node) -> int:
         except (ValueError, OSError) as exc:  # ConfigError, ScenarioError, PortError, ...
             print(f"{prog}: {exc}", file=sys.stderr)
             return 2
+        startup.done()  # built and warm: the loop's GcPacer takes over
         return run_node(node)
     finally:
         for s, h in old.items():

@@ -24,6 +24,9 @@ them itself), and a .tlog of every message both ways.
 
 from __future__ import annotations
 
+from hexftc.model import startup  # noqa: F401 - first: its start-up without GC passes
+
+# isort: split
 import argparse
 import importlib
 import math
