@@ -10,6 +10,9 @@ stand-ins; this default re-exports the objects `hexftc sim` flies.
 
 from __future__ import annotations
 
+import importlib
+from typing import TYPE_CHECKING
+
 from hexftc.outputs.trace import (
     TraceRecorder,
     plant_layout,
@@ -18,10 +21,25 @@ from hexftc.outputs.trace import (
     plant_writer,
 )
 from hexftc.scenario import load_scenario
-from sitl.build import build_plant
-from sitl.build import warm_up_plant as warm_up
+
+if TYPE_CHECKING:  # at run time: module __getattr__ below
+    from sitl.build import build_plant
+    from sitl.build import warm_up_plant as warm_up
 
 NAME = "sitl.factory"
+# The plant and its sensors (their kernels, numba: ~0.3 s of CPU) imported when first asked
+# for, after the scenario was read: a bad scenario is named without them.
+_LAZY = {"build_plant": ("sitl.build", "build_plant"), "warm_up": ("sitl.build", "warm_up_plant")}
+
+
+def __getattr__(name: str):
+    if name not in _LAZY:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    module, attr = _LAZY[name]
+    value = getattr(importlib.import_module(module), attr)
+    globals()[name] = value
+    return value
+
 
 __all__ = [
     "NAME",

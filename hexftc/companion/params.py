@@ -15,7 +15,6 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from hexftc.control import position as position_mod
 from hexftc.control.config import ALLOCATOR_NAMES, ControllerConfig, ControllerConfigError
 from hexftc.link import wire
 from hexftc.model import jit
@@ -157,6 +156,8 @@ class CompanionParams:
 def _retune_position(ctrl, cfg: ControllerConfig) -> None:
     """New position-loop gains in flight: a loop built from them, with the old loop's state
     (reference x_d, v_d, vdot_d; integral e_xi kept within the new authority)."""
+    from hexftc.control import position as position_mod  # (the kernels: not at import)
+
     old = ctrl.position
     pc = dataclasses.replace(
         cfg.position, max_specific_thrust_m_s2=old.cfg.max_specific_thrust_m_s2
