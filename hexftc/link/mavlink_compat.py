@@ -25,7 +25,18 @@ release that changes one fails there, not on the wire:
 from __future__ import annotations
 
 from pymavlink.dialects.v20 import common as mavlink2
-from pymavlink.dialects.v20 import development as mavlink2_dev  # noqa: F401 (wire exports it)
+
+
+def __getattr__(name: str):
+    """`mavlink2_dev` (the development dialect, ~30 ms of CPU to import) when first asked for:
+    the plant's standard-mode telemetry needs it, the companion and the launcher do not."""
+    if name == "mavlink2_dev":
+        from pymavlink.dialects.v20 import development
+
+        globals()[name] = development
+        return development
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 _mcrf4xx = getattr(mavlink2, "mcrf4xx", None)
 _x25crc = mavlink2.x25crc
