@@ -17,6 +17,9 @@ XDIST ?= -n $(shell $(PY) -c 'import os; print((os.cpu_count() or 1) + 1)') --di
 # The inner loop only computes (no processes, nothing waits): one worker per core (2 cores:
 # 45.2 s, 3 workers 52.4 s).
 XDIST_FAST ?= -n auto --dist loadfile
+# The real-time pass collects only the files that mention the marker (a realtime test's file
+# must: the mark is written in it), not all of them (~1.5 s of CPU).
+RT_FILES = $(shell grep -l realtime tests/test_*.py)
 # Bytecode caches on (an environment may switch them off): the tests start ~300 Python
 # processes, each would compile the project's modules again (~0.2 s), and every pytest process
 # would rewrite the asserts of every test module again (~5 s). __pycache__/ is ignored by git.
@@ -34,7 +37,7 @@ test: setup
 	$(BIN)/ruff check .
 	$(BIN)/python tools/warm_kernels.py
 	@rm -f .pytest-realtime.log; \
-	$(BIN)/pytest -q -p no:xdist -m realtime --durations=5 > .pytest-realtime.log 2>&1 & rt=$$!; \
+	$(BIN)/pytest -q -p no:xdist -m realtime --durations=5 $(RT_FILES) > .pytest-realtime.log 2>&1 & rt=$$!; \
 	nice -n 5 $(BIN)/pytest -q $(XDIST) -m "not realtime" --durations=10; x=$$?; \
 	wait $$rt; r=$$?; echo "-- the real-time flights (one at a time, beside the others):"; \
 	cat .pytest-realtime.log; test $$x -eq 0 -a $$r -eq 0
