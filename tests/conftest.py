@@ -18,13 +18,19 @@ import helpers
 import pytest
 
 # The longest files first under pytest-xdist (`--dist loadfile` hands files out in collection
-# order): a long file left for the end keeps one worker busy while the others idle. Their wall
-# time in `make test` (tools/pytest_cpu.py), longest first; the other files keep their order.
+# order): a long file left for the end keeps one worker busy while the others idle. Every file
+# of more than 6 s of wall time under `-n 3` (tools/pytest_cpu.py), longest first; the other
+# files keep their order.
 LONGEST_FIRST = (
-    "test_landing.py", "test_mavlink_sitl.py", "test_ardupilot_sitl.py", "test_jit_navigation.py",
-    "test_campaign.py", "test_link_security_pair.py", "test_sensor_faults_mavlink.py",
-    "test_jit_plant.py", "test_failsafe_link.py", "test_estimation.py", "test_imu_vote_flight.py",
-    "test_bench.py", "test_imu_vote_mavlink.py", "test_figures.py", "test_fastpath.py",
+    "test_mavlink_sitl.py", "test_landing.py", "test_ardupilot_sitl.py", "test_campaign.py",
+    "test_link_security_pair.py", "test_sensor_faults_mavlink.py", "test_figures.py",
+    "test_failsafe_link.py", "test_bench.py", "test_jit_navigation.py", "test_imu_vote_flight.py",
+    "test_fastpath.py", "test_closed_loop.py", "test_jit_plant.py", "test_imu_vote_mavlink.py",
+    "test_companion_alone.py", "test_jit_recording.py", "test_sensor_faults.py",
+    "test_estimation_reference.py", "test_jit_allocation.py", "test_jit_loops.py",
+    "test_sensors.py", "test_mavlink_nrotors.py", "test_estimation.py", "test_paper_map.py",
+    "test_jit.py", "test_link_security.py", "test_data.py", "test_acai.py",
+    "test_jit_estimation.py",
 )  # fmt: skip
 
 
