@@ -219,3 +219,18 @@ def test_kernels_load_from_the_cache_without_numbas_target_refresh():
     (refreshes, misses, _), _, _, numba_flight = run(HEXFTC_NUMBA_REFRESH="1")
     assert refreshes > 0 and misses == 0
     assert flight == numba_flight  # the same commands and states, bit for bit (repr: exact)
+
+
+def test_warm_kernels_marker_matches_only_its_numba_python_and_machine(tmp_path, monkeypatch):
+    """tools/warm_kernels.py returns at once only where it left its marker for this numba,
+    Python and machine (in the cache directory, itself named by the kernels' sources)."""
+    import warm_kernels as wk
+
+    monkeypatch.setenv("HEXFTC_CACHE_DIR", str(tmp_path))
+    assert not wk._warm_already()  # no marker
+    d = jit.cache_dir()
+    d.mkdir(parents=True)
+    (d / wk.MARKER).write_text("numba 0.1, python 2.7, vax\n")
+    assert not wk._warm_already()  # another numba or Python: warmed again
+    (d / wk.MARKER).write_text(wk._key())
+    assert wk._warm_already() and d.name == f"numba-{jit.sources_digest()}"
