@@ -35,8 +35,8 @@ MARKER = "warm_kernels.done"  # in the cache directory, once every kernel below 
 
 
 def _key() -> str:
-    """What else the cached code depends on: numba's and Python's versions and the machine
-    (the directory's name is the digest of the kernels' sources)."""
+    """What else the cached code depends on: numba's and Python's versions and the CPU (the
+    directory's name is the digest of the kernels' sources)."""
     import importlib.metadata
     import platform
 
@@ -44,7 +44,13 @@ def _key() -> str:
         numba = importlib.metadata.version("numba")
     except importlib.metadata.PackageNotFoundError:
         numba = None
-    return f"numba {numba}, python {platform.python_version()}, {platform.machine()}\n"
+    cpu = platform.machine()
+    try:  # numba compiles for this CPU's model and features: another CPU, another warm-up
+        cpu = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo")
+                   if line.startswith("model name"))  # fmt: skip
+    except (OSError, StopIteration):
+        pass
+    return f"numba {numba}, python {platform.python_version()}, {cpu}\n"
 
 
 def _warm_already() -> bool:
