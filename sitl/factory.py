@@ -10,9 +10,9 @@ stand-ins; this default re-exports the objects `hexftc sim` flies.
 
 from __future__ import annotations
 
-import importlib
 from typing import TYPE_CHECKING
 
+from hexftc.model import lazy
 from hexftc.outputs.trace import (
     TraceRecorder,
     plant_layout,
@@ -31,14 +31,7 @@ NAME = "sitl.factory"
 # for, after the scenario was read: a bad scenario is named without them.
 _LAZY = {"build_plant": ("sitl.build", "build_plant"), "warm_up": ("sitl.build", "warm_up_plant")}
 
-
-def __getattr__(name: str):
-    if name not in _LAZY:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    module, attr = _LAZY[name]
-    value = getattr(importlib.import_module(module), attr)
-    globals()[name] = value
-    return value
+__getattr__ = lazy.attributes(__name__, _LAZY)
 
 
 __all__ = [

@@ -19,6 +19,7 @@ import importlib
 from typing import TYPE_CHECKING
 
 from hexftc.control.config import controller_config
+from hexftc.model import lazy
 from hexftc.scenario import load_scenario
 
 if TYPE_CHECKING:  # at run time: module __getattr__ below
@@ -46,14 +47,7 @@ _LAZY = {
     "controller_writer": ("hexftc.outputs.trace", "controller_writer"),
 }
 
-
-def __getattr__(name: str):
-    if name not in _LAZY:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    module, attr = _LAZY[name]
-    value = getattr(importlib.import_module(module), attr)
-    globals()[name] = value
-    return value
+__getattr__ = lazy.attributes(__name__, _LAZY)
 
 
 def load(name: str | None, default: str = NAME):
