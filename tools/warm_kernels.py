@@ -6,7 +6,7 @@ workers and in every early `hexftc launch` process.
     .venv/bin/python tools/warm_kernels.py     # prints the seconds it took (~2 s when warm)
 
 Once every kernel is in the cache it leaves a marker there (`warm_kernels.done`: numba's and
-Python's versions and the machine); a later run that finds it returns at once.
+Python's versions and the CPU model); a later run that finds it returns at once.
 
 Measured on this 2-core machine, cold cache: 46 s with the plant's kernels compiled in a
 second process beside the controller's, 69 s one after the other.
@@ -46,8 +46,8 @@ def _key() -> str:
         numba = None
     cpu = platform.machine()
     try:  # numba compiles for this CPU's model and features: another CPU, another warm-up
-        cpu = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo")
-                   if line.startswith("model name"))  # fmt: skip
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+        cpu = next(ln.split(":", 1)[1].strip() for ln in lines if ln.startswith("model name"))
     except (OSError, StopIteration):
         pass
     return f"numba {numba}, python {platform.python_version()}, {cpu}\n"

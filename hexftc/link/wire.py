@@ -29,15 +29,6 @@ from hexftc.link.mavlink_compat import (
 from hexftc.model.config import MAX_TARGET_DISTANCE_M, MAX_YAW_RATE_RAD_S  # as scenarios
 from hexftc.model.sensing import AttitudeSample, BaroSample, GpsSample, ImuSample
 
-
-def __getattr__(name: str):  # mavlink2_dev: the standard-mode messages (sitl.autopilot.telemetry)
-    if name == "mavlink2_dev":
-        from hexftc.link import mavlink_compat
-
-        return mavlink_compat.mavlink2_dev
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
 SYSID = 1
 COMPID_PLANT = mavlink2.MAV_COMP_ID_AUTOPILOT1  # 1
 COMPID_COMPANION = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER  # 191

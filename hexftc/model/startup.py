@@ -3,7 +3,8 @@
 Starting a process (imports, numba, pydantic's schemas, kernels from the cache, the warm-up)
 allocates hundreds of thousands of objects that live as long as the process; the collector's
 passes over them find next to nothing to free. Without them a `hexftc launch` of its three
-processes takes ~0.2 s less CPU (2.74 -> 2.53 s, medians of six 0.1 s hover launches).
+processes takes ~0.1 s less CPU (2.74 -> 2.62 s, medians of six 0.1 s hover launches; 2.53 s
+with the collector off for the whole run).
 
 A program module imports this module first (before anything else it imports). When that
 module is the process's program (`python -m MODULE` for one of `PROGRAMS`, or the `hexftc`

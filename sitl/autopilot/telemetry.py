@@ -10,13 +10,13 @@ import math
 import time
 import uuid
 
-from hexftc.link import wire
+from hexftc.link import mavlink_compat, wire
 from hexftc.model.rotation import quat_to_euler
 from hexftc.model.vehicle import MAV_TYPES
 from sitl.autopilot import modes
 
 m2 = wire.mavlink2
-dev = wire.mavlink2_dev
+dev = mavlink_compat.mavlink2_dev  # the standard-mode messages (loaded here, by the plant)
 S = m2  # MAV_SYS_STATUS_* bits
 VERSION = (0, 1, 0)  # hexftc's version (pyproject), in AUTOPILOT_VERSION.flight_sw_version
 CAPABILITIES = (
